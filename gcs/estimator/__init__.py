@@ -1,0 +1,1 @@
+"""Pure-numpy estimation core (no I/O): FTR, derivatives, multisine design, RLS."""

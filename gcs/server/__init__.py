@@ -1,0 +1,1 @@
+"""FastAPI app and the session tying link, estimators and subscribers."""

@@ -1,0 +1,1 @@
+"""The simulated vehicle: plant, onboard firmware loop and the paper's scenarios."""

@@ -1,0 +1,1 @@
+"""MAVLink link, decoding to samples, parameter and command clients, log readers."""
