@@ -1,0 +1,218 @@
+"""Recursive FTR (eqs. 20-25) against known truth, a direct DFT, and itself."""
+
+import numpy as np
+import pytest
+from axis_data import TRUTH, roll_record
+
+from gcs.estimator.ftr import (
+    FourierRegression,
+    FtrConfig,
+    default_bins_hz,
+    ftr_batch,
+    sidpac_config,
+)
+from gcs.estimator.model import ModelParams, plus_model
+
+ROLL = plus_model().select(("roll",))
+HARMONIC_BINS = tuple(np.round(np.arange(1, 16) * 0.1, 6).tolist())  # the excitation's
+# Telemetry reports the command computed at each sample; a zero-order hold applies it
+# for the next period, i.e. half a period late on average.
+CONFIG = FtrConfig(frequencies_hz=HARMONIC_BINS, input_delay_s=0.005)
+
+
+def _errors(est):
+    truth = np.array([TRUTH[p] for p in est.parameters])
+    return (est.values - truth) / np.abs(truth), truth
+
+
+def test_default_bins_are_sidpacs():
+    bins = default_bins_hz()
+    assert len(bins) == 36 and bins[0] == 0.1 and bins[-1] == pytest.approx(1.5)
+    assert np.allclose(np.diff(bins), 0.04)
+
+
+def test_recursive_transform_equals_direct_dft_on_real_timestamps():
+    rec = roll_record(seed=4, duration_s=8.0)
+    config = FtrConfig(frequencies_hz=HARMONIC_BINS, derivative="jw", forgetting=0.995)
+    est = FourierRegression(ROLL, config)
+    for t, s in zip(rec.t, rec.signals, strict=True):
+        est.update(t, s)
+    w = 2 * np.pi * np.array(HARMONIC_BINS)
+    # eq. 20 unrolled: X_N(w) = sum_i lam^((t_N - t_i)/T_s) x(i) exp(-j w t_i)
+    weights = config.forgetting ** ((rec.t[-1] - rec.t) / config.sample_period_s)
+    direct = (weights * rec.signals[:, 4]) @ np.exp(-1j * np.outer(rec.t, w))
+    np.testing.assert_allclose(est.spectrum("u2"), direct, rtol=1e-10)
+
+
+def test_estimates_within_two_percent_with_noise_jitter_and_drops():
+    rec = roll_record(seed=11, duration_s=30.0, jitter=0.3, drop=0.1)
+    assert len(rec.t) < 0.92 * 3000  # about 10 % of the samples are missing
+    est = ftr_batch(ROLL, CONFIG, rec.t, rec.signals).final()[0]
+    rel, _ = _errors(est)
+    assert est.status == "ok"
+    assert abs(rel[1]) < 0.02 and abs(rel[2]) < 0.02, f"Br, Cr relative errors {rel[1:]}"
+    # damping is weakly excited (the paper: 'larger variations'); hold it to its bound
+    assert abs(est.values[0] - TRUTH["Ar"]) < 3 * est.sigmas[0]
+
+
+def test_constant_offsets_change_nothing():
+    """Trim PWM, gyro bias and the D term must not bias the estimates."""
+    rec = roll_record(seed=5, duration_s=20.0)
+    base = ftr_batch(ROLL, CONFIG, rec.t, rec.signals).final()[0]
+    shifted = rec.signals.copy()
+    shifted[:, 0] += 0.2  # gyro bias, rad/s
+    shifted[:, 3:] += 160.0  # a different hover trim, us
+    moved = ftr_batch(ROLL, CONFIG, rec.t, shifted).final()[0]
+    np.testing.assert_allclose(moved.values, base.values, rtol=1e-9)
+    np.testing.assert_allclose(moved.sigmas, base.sigmas, rtol=1e-6)
+    # Without the removal the same trim wrecks the fit: the removal is doing the work.
+    raw = ftr_batch(ROLL, FtrConfig(frequencies_hz=HARMONIC_BINS, bias="none"),
+                    rec.t, shifted).final()[0]
+    assert np.max(np.abs(_errors(raw)[0][1:])) > 0.05
+
+
+def test_the_d_term_itself_is_removed():
+    plain = roll_record(seed=6, duration_s=20.0, bias_accel=0.0)
+    biased = roll_record(seed=6, duration_s=20.0, bias_accel=0.8)
+    a = ftr_batch(ROLL, CONFIG, plain.t, plain.signals).final()[0]
+    b = ftr_batch(ROLL, CONFIG, biased.t, biased.signals).final()[0]
+    # The closed loop trims the bias out with a different attitude; estimates agree
+    # to well inside their bounds.
+    assert np.all(np.abs(a.values - b.values) < 0.25 * a.sigmas)
+
+
+def test_unexcited_data_is_flagged_not_trusted():
+    rec = roll_record(seed=7, duration_s=20.0, excite=False)
+    prior = ModelParams.from_named(ROLL, {"Ar": -0.3, "Br": -0.09, "Cr": 0.09})
+    est = ftr_batch(ROLL, CONFIG, rec.t, rec.signals, prior=prior).final()[0]
+    # Without excitation the feedback moves u2 and u4 together: collinear regressors.
+    assert est.status == "unexcited"
+    assert est.condition > CONFIG.max_condition
+    assert np.all(np.isinf(est.sigmas))
+    np.testing.assert_allclose(est.values, [-0.3, -0.09, 0.09])  # the prior is held
+
+
+def test_no_motion_at_all_is_unexcited_and_never_nan():
+    t = np.arange(0, 10, 0.01)
+    signals = np.tile([0.0, 0, 0, 1500, 1500, 1500, 1500], (t.size, 1))
+    live = FourierRegression(ROLL, CONFIG)
+    for ti, si in zip(t, signals, strict=True):
+        live.update(ti, si)
+    est = live.estimates()[0]
+    assert est.status == "unexcited"
+    assert np.all(np.isfinite(est.values)) and not np.any(np.isnan(est.sigmas))
+
+
+def test_warming_up_before_enough_data():
+    rec = roll_record(seed=8, duration_s=0.5)
+    live = FourierRegression(ROLL, CONFIG)
+    for t, s in zip(rec.t[:30], rec.signals[:30], strict=True):
+        live.update(t, s)
+    assert live.estimates()[0].status == "warming_up"
+
+
+def test_per_sample_and_batch_agree():
+    rec = roll_record(seed=9, duration_s=12.0)
+    t, signals = rec.t.copy(), rec.signals.copy()
+    # bad samples the live path must reject the same way the batch path does
+    signals[100, 2] = np.nan
+    signals[200, 4] = 5000.0
+    t[300] = t[299] - 0.5  # out of order
+    for config in (CONFIG, FtrConfig(frequencies_hz=HARMONIC_BINS, derivative="jw"),
+                   FtrConfig(bounds="eq25", forgetting=0.99)):
+        history = ftr_batch(ROLL, config, t, signals)
+        live = FourierRegression(ROLL, config)
+        wanted = set(history.raw_index.tolist())
+        values, sigmas = [], []
+        for i in range(t.size):
+            live.update(t[i], signals[i])
+            if i in wanted:
+                est = live.estimates()[0]
+                values.append(est.values)
+                sigmas.append(est.sigmas)
+        assert live.rejected_samples == history.rejected_samples == 3
+        np.testing.assert_allclose(values, history.values[0], rtol=1e-9, atol=1e-12)
+        finite = np.isfinite(history.sigmas[0])
+        assert np.array_equal(np.isfinite(np.array(sigmas)), finite)
+        np.testing.assert_allclose(np.array(sigmas)[finite], history.sigmas[0][finite],
+                                   rtol=1e-9)
+
+
+def test_bad_samples_are_counted_and_never_raise():
+    live = FourierRegression(ROLL, CONFIG)
+    good = np.array([0.0, 0, 0, 1500, 1500, 1500, 1500])
+    assert live.update(1.0, good)
+    assert not live.update(0.5, good)  # older than the last
+    assert not live.update(2.0, good * np.nan)
+    assert not live.update(np.inf, good)
+    assert not live.update(3.0, np.array([99.0, 0, 0, 1500, 1500, 1500, 1500]))
+    assert not live.update(4.0, np.zeros(3))  # wrong shape
+    assert live.rejected_samples == 5 and live.accepted_samples == 1
+
+
+def test_state_does_not_grow_with_flight_length():
+    live = FourierRegression(ROLL, CONFIG)
+    size = live.state_size
+    rec = roll_record(seed=10, duration_s=5.0)
+    for t, s in zip(rec.t, rec.signals, strict=True):
+        live.update(t, s)
+    assert live.state_size == size
+
+
+@pytest.mark.slow
+def test_two_sigma_bounds_hold_the_truth_about_95_percent():
+    """Monte Carlo: the corrected bound is honest; eq. 25's is reported beside it."""
+    eq25 = FtrConfig(frequencies_hz=HARMONIC_BINS, input_delay_s=0.005, bounds="eq25")
+    hits, hits_eq25, n = 0, 0, 0
+    for seed in range(120):
+        rec = roll_record(seed=1000 + seed, duration_s=20.0)
+        est = ftr_batch(ROLL, CONFIG, rec.t, rec.signals).final()[0]
+        naive = ftr_batch(ROLL, eq25, rec.t, rec.signals).final()[0]
+        truth = np.array([TRUTH[p] for p in est.parameters])
+        hits += int(np.sum(np.abs(est.values - truth) <= 2 * est.sigmas))
+        hits_eq25 += int(np.sum(np.abs(naive.values - truth) <= 2 * naive.sigmas))
+        n += truth.size
+    coverage, coverage_eq25 = hits / n, hits_eq25 / n
+    report = f"2-sigma coverage: corrected {coverage:.3f}, eq. 25 {coverage_eq25:.3f}"
+    print(report)
+    assert 0.91 <= coverage <= 0.985, report
+
+
+def test_sidpac_configuration_recovers_the_model():
+    """No forgetting, jw, first-sample removal, 0.1:0.04:1.5 Hz, eq. 25: as SIDPAC."""
+    rec = roll_record(seed=12, duration_s=60.0, jitter=0.0, drop=0.0)
+    config = sidpac_config()
+    assert config.forgetting == 1.0 and config.derivative == "jw"
+    assert config.bias == "first_sample" and config.bounds == "eq25"
+    est = ftr_batch(ROLL, config, rec.t, rec.signals).final()[0]
+    rel, _ = _errors(est)
+    assert est.status == "ok"
+    assert np.all(np.abs(rel[1:]) < 0.03), rel
+
+
+def test_model_without_drag():
+    model = plus_model(drag=False).select(("roll",))
+    rec = roll_record(seed=13, duration_s=30.0)
+    est = ftr_batch(model, CONFIG, rec.t, rec.signals).final()[0]
+    assert est.parameters == ("Br", "Cr")
+    rel, _ = _errors(est)
+    assert np.all(np.abs(rel) < 0.03), rel
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(frequencies_hz=()),
+        dict(frequencies_hz=(0.0, 1.0)),
+        dict(frequencies_hz=(1.0, 1.0)),
+        dict(frequencies_hz=(60.0,)),
+        dict(forgetting=1.5),
+        dict(derivative="euler"),
+        dict(bias="median"),
+        dict(bounds="loose"),
+        dict(input_lag_s=-1.0),
+    ],
+)
+def test_bad_configuration_is_refused_at_construction(kwargs):
+    with pytest.raises(ValueError):
+        FtrConfig(**kwargs)
