@@ -106,7 +106,7 @@ def test_no_motion_at_all_is_unexcited_and_never_nan():
 def test_warming_up_before_enough_data():
     rec = roll_record(seed=8, duration_s=0.5)
     live = FourierRegression(ROLL, CONFIG)
-    for t, s in zip(rec.t[:30], rec.signals[:30], strict=True):
+    for t, s in zip(rec.t[:20], rec.signals[:20], strict=True):
         live.update(t, s)
     assert live.estimates()[0].status == "warming_up"
 

@@ -72,7 +72,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gcs.estimator.derivative import N_SIGNALS, Slope6, slope6_batch
+from gcs.estimator.derivative import N_SIGNALS, AlignedSample, Slope6, slope6_batch
 from gcs.estimator.model import (
     MOTOR_SIGNALS,
     RATE_SIGNALS,
@@ -127,7 +127,7 @@ class FtrConfig:
     bias: str = "window_mean"
     bounds: str = "corrected"
     max_condition: float = 1e3
-    min_samples: float = 100.0
+    min_samples: float = 25.0
     max_gap_s: float = 0.1
     input_delay_s: float = 0.0
     input_lag_s: float = 0.0
@@ -431,11 +431,25 @@ class FourierRegression:
         self._held = _prior_values(self.model, self._prior)
         self.accepted_samples = 0
         self.rejected_samples = 0
+        self.last_aligned: AlignedSample | None = None
+        """The aligned sample the last update added (slope6 only), for change detection."""
 
     @property
     def effective_samples(self) -> float:
         """Forgetting-weighted count of the samples in the transform."""
         return float(self._spectra[0, ONE].real)
+
+    def window_means(self) -> tuple[np.ndarray, np.ndarray]:
+        """Forgetting-weighted means of the 7 signals and (slope6) the 3 accelerations.
+
+        With ``bias="window_mean"`` these are the trim the regression is taken about;
+        together with the estimates they give the bias ``D = z_bar - x_bar^T gamma``.
+        """
+        weight = self._spectra[0, ONE].real
+        if weight <= 0:
+            return np.zeros(N_SIGNALS), np.zeros(len(RATE_SIGNALS))
+        means = self._spectra[0, 1:].real / weight
+        return means[:N_SIGNALS], means[N_SIGNALS:]
 
     @property
     def state_size(self) -> int:
@@ -467,6 +481,7 @@ class FourierRegression:
         self.accepted_samples += 1
         if self.config.derivative == "slope6":
             aligned = self._slope.update(t, signals)
+            self.last_aligned = aligned
             if aligned is None:
                 return True
             y = np.concatenate(([1.0], aligned.signals, aligned.accel))
