@@ -216,3 +216,19 @@ def test_model_without_drag():
 def test_bad_configuration_is_refused_at_construction(kwargs):
     with pytest.raises(ValueError):
         FtrConfig(**kwargs)
+
+
+def test_a_long_lost_link_does_not_overflow_the_batch_path():
+    a = roll_record(seed=14, duration_s=10.0)
+    b = roll_record(seed=15, duration_s=10.0)
+    t = np.concatenate([a.t, b.t + 4000.0])
+    signals = np.vstack([a.signals, b.signals])
+    config = FtrConfig(frequencies_hz=HARMONIC_BINS, input_delay_s=0.005, forgetting=0.99)
+    with np.errstate(over="raise", invalid="raise"):
+        history = ftr_batch(ROLL, config, t, signals)
+    live = FourierRegression(ROLL, config)
+    for ti, si in zip(t[: history.raw_index[-1] + 1], signals, strict=False):
+        live.update(ti, si)
+    final = history.final()[0]
+    np.testing.assert_allclose(final.values, live.estimates()[0].values, rtol=1e-9)
+    assert final.status == "ok" and np.all(np.isfinite(final.sigmas))

@@ -158,6 +158,14 @@ class FtrConfig:
             raise ValueError("input delay and lag must be non-negative")
 
     @property
+    def required_samples(self) -> float:
+        """Effective samples before a fit is trusted: ``min_samples``, or half of what
+        the window holds in steady state (1 / (1 - lam)) if that is less."""
+        if self.forgetting >= 1.0:
+            return self.min_samples
+        return min(self.min_samples, 0.5 / (1.0 - self.forgetting))
+
+    @property
     def forgetting_time_s(self) -> float:
         """Time constant of the data window (inf without forgetting)."""
         if self.forgetting >= 1.0:
@@ -318,9 +326,17 @@ def _noise_kernels(
 
 
 def _solve(
-    layout: _Layout, spectra: np.ndarray, kernel: np.ndarray, first: np.ndarray | None
+    layout: _Layout,
+    spectra: np.ndarray,
+    kernel: np.ndarray,
+    first: np.ndarray | None,
+    fixed: list[dict[int, tuple[float, float]]] | None = None,
 ) -> _Solution:
-    """Eqs. 24-25 (and the corrected bounds) at K instants at once."""
+    """Eqs. 24-25 (and the corrected bounds) at K instants at once.
+
+    ``fixed[axis]`` maps a parameter's index to a known (value, sigma): that term is
+    moved to the output side (``Z - X_j * value``) and not estimated.
+    """
     config = layout.config
     k = spectra.shape[0]
     data = _debiased(layout, spectra, first)  # (K, M, C-1)
@@ -330,16 +346,23 @@ def _solve(
         P, Q = _noise_kernels(layout, spectra, kernel)
         trace_omega = np.einsum("kaa->k", P).real
     values, sigmas, conds, fits, statuses = [], [], [], [], []
-    for cols, out, response in zip(
+    for axis_index, (cols, out, response) in enumerate(zip(
         layout.axis_regressor_cols, layout.axis_output, layout.axis_column_response,
         strict=True,
-    ):
-        s = len(cols)
+    )):
+        s_all = len(cols)
         X = data[:, :, cols - 1] * response[None]  # (K, M, s)
         if config.derivative == "slope6":
             Z = data[:, :, ACCEL_COL0 + out - 1]
         else:
             Z = 1j * layout.w[None, 1:] * data[:, :, SIGNAL_COL[RATE_SIGNALS[out]] - 1]
+        known = fixed[axis_index] if fixed else {}
+        free = [j for j in range(s_all) if j not in known]
+        if known:
+            idx = list(known)
+            Z = Z - X[:, :, idx] @ np.array([known[j][0] for j in idx])
+            X = X[:, :, free]
+        s = len(free)
         XH = np.conj(np.swapaxes(X, 1, 2))
         A = (XH @ X).real  # Re(X^H X)         (K, s, s)
         b = np.einsum("ksm,km->ks", XH, Z).real  # Re(X^H Z)
@@ -382,13 +405,20 @@ def _solve(
         status = np.full(k, _OK)
         status[cond > config.max_condition] = _UNEXCITED
         status[~solvable] = _UNEXCITED
-        status[(n_eff < config.min_samples) | (2 * layout.m <= s)] = _WARMING
+        status[(n_eff < config.required_samples) | (2 * layout.m <= s)] = _WARMING
         good = status == _OK
         finite_cov = np.all(np.isfinite(cov_diag) & (cov_diag >= 0), axis=1)
         with np.errstate(invalid="ignore"):
             sig = np.where((good & finite_cov)[:, None], np.sqrt(np.abs(cov_diag)), np.inf)
-        values.append(np.where(np.isfinite(gamma), gamma, 0.0))
-        sigmas.append(sig)
+        gamma_all = np.zeros((k, s_all))
+        sig_all = np.zeros((k, s_all))
+        gamma_all[:, free] = np.where(np.isfinite(gamma), gamma, 0.0)
+        sig_all[:, free] = sig
+        for j, (value, sigma) in known.items():
+            gamma_all[:, j] = value
+            sig_all[:, j] = sigma
+        values.append(gamma_all)
+        sigmas.append(sig_all)
         conds.append(cond)
         fits.append(np.where(np.isfinite(sigma2), np.sqrt(np.abs(sigma2)), np.inf))
         statuses.append(status)
@@ -419,8 +449,10 @@ class FourierRegression:
         self._prior = prior
         self.reset()
 
-    def reset(self) -> None:
-        """Forget all data (estimates fall back to the prior)."""
+    def reset(self, keep_estimates: bool = False) -> None:
+        """Forget all data; estimates fall back to the prior, or with
+        ``keep_estimates`` hold their last good values until the new data tells."""
+        held = getattr(self, "_held", None) if keep_estimates else None
         layout = self._layout
         self._spectra = np.zeros((layout.w.size, layout.n_cols), dtype=complex)
         self._kernel = np.zeros(layout.kernel_w.size, dtype=complex)
@@ -428,9 +460,10 @@ class FourierRegression:
         self._first: np.ndarray | None = None
         self._last_raw_t = -np.inf
         self._last_t: float | None = None
-        self._held = _prior_values(self.model, self._prior)
+        self._held = held if held is not None else _prior_values(self.model, self._prior)
         self.accepted_samples = 0
         self.rejected_samples = 0
+        self._fixed: list[dict[int, tuple[float, float]]] | None = None
         self.last_aligned: AlignedSample | None = None
         """The aligned sample the last update added (slope6 only), for change detection."""
 
@@ -438,6 +471,22 @@ class FourierRegression:
     def effective_samples(self) -> float:
         """Forgetting-weighted count of the samples in the transform."""
         return float(self._spectra[0, ONE].real)
+
+    def fix_parameters(self, known: dict[str, tuple[float, float]]) -> None:
+        """Hold some parameters at known (value, sigma) instead of estimating them.
+
+        After a motor fault the damping has not changed but a short post-fault record
+        cannot separate it from the motors (in closed loop the rate follows the
+        commands); fixing it makes the motor terms identifiable from far less data.
+        """
+        fixed = []
+        for axis in self.model.axes:
+            fixed.append({axis.parameters.index(n): (float(v), float(sd))
+                          for n, (v, sd) in known.items() if n in axis.parameters})
+        self._fixed = fixed if any(fixed) else None
+
+    def release_parameters(self) -> None:
+        self._fixed = None
 
     def window_means(self) -> tuple[np.ndarray, np.ndarray]:
         """Forgetting-weighted means of the 7 signals and (slope6) the 3 accelerations.
@@ -511,7 +560,9 @@ class FourierRegression:
     def estimates(self) -> list[AxisEstimate]:
         t = self._last_t if self._last_t is not None else 0.0
         first = None if self._first is None else self._first[None, :]
-        solution = _solve(self._layout, self._spectra[None], self._kernel[None], first)
+        solution = _solve(
+            self._layout, self._spectra[None], self._kernel[None], first, self._fixed
+        )
         out = []
         for i, axis in enumerate(self.model.axes):
             status = int(solution.status[i][0])
@@ -587,7 +638,10 @@ def _chunk_spectra(
     short enough that e^{-L} stays within a few e-folds, so the cumulative sum is as
     precise as the recursion. Returns (spectra at the picked rows, end state).
     """
-    L = np.cumsum(log_decay)
+    # The first sample's decay applies to the start state alone, so a long gap before
+    # the chunk (a lost link) never enters exp(-L).
+    start = np.exp(log_decay[0]) * start
+    L = np.cumsum(log_decay) - log_decay[0]
     phasor = np.exp(-1j * np.outer(tau, w))  # (n, W)
     terms = (np.exp(-L)[:, None, None] * phasor[:, :, None]) * y[:, None, :]
     partial = np.cumsum(terms, axis=0)
@@ -603,7 +657,7 @@ def _chunks(log_decay: np.ndarray, max_len: int = 1024, max_efolds: float = 3.0)
     i = 0
     cum = np.cumsum(-log_decay)
     while i < n:
-        base = cum[i - 1] if i else 0.0
+        base = cum[i]  # the chunk's first decay is applied to its start state
         j = int(np.searchsorted(cum, base + max_efolds, side="right"))
         j = max(i + 1, min(j, i + max_len, n))
         yield i, j
