@@ -52,8 +52,10 @@ def assert_model_equal(got: ModelParams, want: ModelParams) -> None:
 # -- linearization equals the truth ------------------------------------------------------
 
 
-def test_paper_linearization_equals_paper_truth():
-    config = VehicleConfig.paper()
+@pytest.mark.parametrize("expo", [0.0, 0.65, 1.0])
+def test_paper_linearization_equals_paper_truth(expo):
+    """Linearized thrust (default), ArduPilot's default expo, and a bare propeller."""
+    config = VehicleConfig.paper(thrust_expo=expo)
     lin = linearize(config)
     assert_model_equal(lin, PAPER_TRUTH)
     # Much tighter than the requirement: the derivation is exact.
@@ -66,7 +68,8 @@ def test_paper_derived_constants():
     assert config.frame == "plus" and config.mass_kg == 1.223 and config.arm_length_m == 0.225
     i_xx, i_yy, i_zz = config.inertia_kg_m2
     assert i_xx == pytest.approx(i_yy) and i_zz == pytest.approx(2 * i_xx)
-    assert 0.02 < i_xx < 0.05  # what |B| ~ 0.09 rad/s^2/us implies for a 1.2 kg vehicle
+    # what |B| ~ 0.09 rad/s^2/us implies for a 1.2 kg vehicle with linearized thrust
+    assert 0.01 < i_xx < 0.05
     # the motors sit on the nominal plus cross
     np.testing.assert_allclose(config.motor_xy_m, PLUS.motor_xy * 0.225, atol=1e-12)
     # b = -A I
@@ -379,3 +382,12 @@ def test_turbulence_statistics_and_zeroing():
     off = Plant(quiet(config), np.random.default_rng(9))
     off.step(dt, [1000.0] * 4)
     np.testing.assert_array_equal(off.turbulence_torque_nm, 0.0)
+
+
+def test_an_output_cut_is_an_effectiveness_cut_with_linearized_thrust():
+    """Linear thrust: the motor's slope is the same at any command, so scaling its
+    output by 0.7 scales its effectiveness by 0.7 wherever it re-trims."""
+    config = VehicleConfig.paper()
+    u = np.array([1200.0, 1500.0, 1800.0])
+    thrust = np.array([config.thrust_n(np.full(4, ui))[1] for ui in u])
+    assert np.allclose(np.diff(thrust) / np.diff(u), (thrust[1] - thrust[0]) / 300.0)

@@ -127,7 +127,14 @@ class VehicleConfig:
     mass_kg:               total mass m (paper: 1.223 kg).
     arm_length_m:          centre to motor axis L (paper: 0.45 m diameter / 2).
     inertia_kg_m2:         (Ixx, Iyy, Izz), principal axes = body axes.
-    kt_n:                  (4,) thrust of each motor at full command, N: ``T = kT s^2``.
+    kt_n:                  (4,) thrust of each motor at full command, N:
+                           ``T = kT * ((1 - e) s + e s^2)``, s the normalized command.
+    thrust_expo:           e, the curvature of the command-to-thrust map, as
+                           ArduPilot's MOT_THST_EXPO: 1 is a bare propeller (thrust
+                           quadratic in the command), 0 is fully linearized. Default 0:
+                           a flight controller linearizes thrust before its control
+                           law, so the law (and the identified model) sees a linear map,
+                           and a 30 % output cut is a 30 % effectiveness cut at once.
     kq_m:                  (4,) reaction torque per thrust ``Q/T``, N m per N (>= 0; the
                            sign is the frame's ``yaw_sign``).
     damping_nm_s:          (3,) rotational damping b, N m per rad/s: torque ``-b omega``.
@@ -154,6 +161,7 @@ class VehicleConfig:
     arm_length_m: float = 0.225
     inertia_kg_m2: np.ndarray = field(default_factory=lambda: np.array([0.03, 0.03, 0.06]))
     kt_n: np.ndarray = field(default_factory=lambda: np.full(4, 12.0))
+    thrust_expo: float = 0.0
     kq_m: np.ndarray = field(default_factory=lambda: np.full(4, 0.006))
     damping_nm_s: np.ndarray = field(default_factory=lambda: np.array([0.011, 0.011, 0.018]))
     motor_xy_m: np.ndarray | None = None
@@ -192,6 +200,7 @@ class VehicleConfig:
             (self.arm_length_m > 0, "arm_length_m must be > 0"),
             (np.all(self.inertia_kg_m2 > 0), "inertia must be > 0"),
             (np.all(self.kt_n >= 0), "kt_n must be >= 0"),
+            (0.0 <= self.thrust_expo <= 1.0, "thrust_expo must be in [0, 1]"),
             (np.all(self.kq_m >= 0), "kq_m must be >= 0 (the sign is the frame's yaw_sign)"),
             (np.all(self.damping_nm_s >= 0), "damping_nm_s must be >= 0"),
             (self.motor_time_constant_s > 0, "motor_time_constant_s must be > 0"),
@@ -218,12 +227,12 @@ class VehicleConfig:
         return np.vstack([-xy[:, 1], xy[:, 0], self.yaw_sign * self.kq_m])
 
     def thrust_n(self, pwm_us: np.ndarray) -> np.ndarray:
-        """(4,) static thrust of each motor at a steady PWM: ``kT * s^2``, saturated."""
+        """(4,) static thrust of each motor at a steady PWM, saturated."""
         s = (np.asarray(pwm_us, dtype=float) - self.pwm_min_us) / (
             self.pwm_max_us - self.pwm_min_us
         )
         s = np.clip(s, 0.0, 1.0)
-        return self.kt_n * s * s
+        return self.kt_n * thrust_shape(s, self.thrust_expo)
 
     def hover_thrusts_n(self) -> np.ndarray:
         """(4,) thrusts that hold the weight with zero net torque (level hover at rest).
@@ -245,10 +254,11 @@ class VehicleConfig:
         """
         thrusts = self.hover_thrusts_n()
         with np.errstate(divide="ignore", invalid="ignore"):
-            s2 = thrusts / self.kt_n
-        if not np.all((s2 >= 0) & (s2 <= 1)):
+            fraction = thrusts / self.kt_n
+        if not np.all((fraction >= 0) & (fraction <= 1)):
             raise ValueError(f"hover needs thrusts {thrusts} outside [0, kT] = {self.kt_n}")
-        return self.pwm_min_us + (self.pwm_max_us - self.pwm_min_us) * np.sqrt(s2)
+        s = inverse_thrust_shape(fraction, self.thrust_expo)
+        return self.pwm_min_us + (self.pwm_max_us - self.pwm_min_us) * s
 
     def without_disturbances(self) -> VehicleConfig:
         """The same vehicle with gyro noise, gyro bias and turbulence set to zero."""
@@ -276,9 +286,11 @@ class VehicleConfig:
 
         Unknowns: inertia ``I``, per-motor thrust constant ``kT_i``, torque ratio
         ``kQ_i``, damping ``b``, the motors' arm directions and per-motor hover
-        commands ``u_h,i``. With ``s_i = (u_h,i - u_min)/W`` (``W = u_max - u_min``)
-        and slope ``g_i = dT_i/du = 2 kT_i s_i / W``, the quadratic thrust curve gives
-        ``T_i = g_i s_i W / 2`` at hover. The derivation:
+        commands ``u_h,i``. With ``s_i = (u_h,i - u_min)/W`` (``W = u_max - u_min``),
+        the thrust curve ``T = kT f(s)``, ``f(s) = (1-e) s + e s^2`` and the slope
+        ``g_i = dT_i/du = kT_i f'(s_i) / W``, the hover thrust is ``T_i = g_i q_i`` with
+        ``q_i = W f(s_i) / f'(s_i)`` (``s_i W / 2`` for a bare propeller, ``e = 1``; ``s_i W``
+        when linearized, ``e = 0``). The derivation:
 
         1. Inertia shape. The model fixes ``B/I`` ratios only, and the weight fixes one
            overall scale, so the *shape* ``I = c * rho`` (``rho = inertia_shape``) is
@@ -299,13 +311,13 @@ class VehicleConfig:
            or numbering), as is a yaw sign that contradicts the frame's spin directions.
         3. Hover trims. The per-motor slopes differ (|Br| 0.095 vs |Cr| 0.087), so equal
            commands would not give zero torque: the hover commands differ per motor.
-           Zero net torque at hover is ``sum_i B_k,i s_i = 0`` for each axis k (the
-           torque of motor i at hover is ``I_k B_k,i s_i W / 2``), i.e. ``s`` lies in
-           the null space of B. ``s`` is scaled so that ``mean(u_h) = hover_us``.
+           Zero net torque at hover is ``sum_i B_k,i q_i = 0`` for each axis k (the
+           torque of motor i at hover is ``I_k B_k,i q_i``), i.e. ``q`` lies in the
+           null space of B; its scale is set so that ``mean(u_h) = hover_us``.
            (If B has rank < 3 the minimum-norm thrust split is used, as in
            ``hover_thrusts_n``.)
-        4. Scale. ``sum_i T_i = m g`` gives ``c = 2 m g L / (W sum_i h_i s_i)``; then
-           ``I = c rho``, ``g_i = c h_i / L``, ``kT_i = g_i W / (2 s_i)``,
+        4. Scale. ``sum_i T_i = m g`` gives ``c = m g L / sum_i h_i q_i``; then
+           ``I = c rho``, ``g_i = c h_i / L``, ``kT_i = g_i W / f'(s_i)``,
            ``kQ_i = |B_yaw,i| Izz / g_i``, ``b = -A I``.
 
         ``overrides`` set any other field (noise, turbulence, drag, lag, PWM range, g);
@@ -362,17 +374,27 @@ class VehicleConfig:
         split, *_ = np.linalg.lstsq(rows, rhs, rcond=None)
         if not np.allclose(rows @ split, rhs, atol=1e-9) or np.any(split <= 0):
             raise ValueError("the model admits no hover with positive thrusts and zero torque")
-        s = split / h
-        s *= s_mean / s.mean()
+        expo = float(overrides.get("thrust_expo", 0.0))  # type: ignore[arg-type]
+        q_shape = split / h  # q_i up to one scale; s_i = q_to_s(scale * q_shape)
+
+        def trims(scale: float) -> np.ndarray:
+            return _s_from_q(scale * q_shape, expo)
+
+        lo, hi = 0.0, 1.0 / float(np.max(q_shape))  # q <= 1 (in units of W) keeps s <= 1
+        for _ in range(80):  # bisection on mean(s) = s_mean (monotonic in the scale)
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if trims(mid).mean() < s_mean else (lo, mid)
+        s = trims(0.5 * (lo + hi))
         if np.any(s >= 1.0):
             raise ValueError(f"hover trims {pwm_min + width * s} exceed the PWM range")
+        q = width * _q_from_s(s, expo)
 
         # 4. scale from the weight
         gravity = float(overrides.get("gravity_m_s2", GRAVITY_M_S2))
-        c = 2.0 * mass_kg * gravity * arm_length_m / (width * float(np.sum(h * s)))
+        c = mass_kg * gravity * arm_length_m / float(np.sum(h * q))
         inertia = c * rho
         slope = c * h / arm_length_m  # dT_i/du at hover, N/us
-        kt = slope * width / (2.0 * s)
+        kt = slope * width / thrust_shape_slope(s, expo)
         kq = np.abs(b_mat[2]) * inertia[2] / slope
         b = -damping * inertia
         fields = dict(
@@ -478,6 +500,40 @@ class ImuReading:
 # -- dynamics --------------------------------------------------------------------------
 
 
+def thrust_shape(s, expo: float):
+    """f(s) = (1 - e) s + e s^2: thrust over kT at normalized command s in [0, 1]."""
+    return (1.0 - expo) * s + expo * s * s
+
+
+def thrust_shape_slope(s, expo: float):
+    """f'(s) = (1 - e) + 2 e s."""
+    return (1.0 - expo) + 2.0 * expo * s
+
+
+def inverse_thrust_shape(fraction, expo: float):
+    """s with f(s) = fraction (the positive root)."""
+    fraction = np.asarray(fraction, dtype=float)
+    if expo == 0.0:
+        return fraction
+    a, b = expo, 1.0 - expo
+    return (-b + np.sqrt(b * b + 4.0 * a * fraction)) / (2.0 * a)
+
+
+def _q_from_s(s, expo: float):
+    """q / W = f(s) / f'(s): hover thrust over thrust slope, in units of W."""
+    return thrust_shape(s, expo) / thrust_shape_slope(s, expo)
+
+
+def _s_from_q(q, expo: float):
+    """Inverse of ``_q_from_s``: e s^2 + (1-e) s = q ((1-e) + 2 e s), for s."""
+    q = np.asarray(q, dtype=float)
+    a, b = expo, (1.0 - expo) - 2.0 * expo * q
+    c = -(1.0 - expo) * q
+    if expo == 0.0:
+        return q
+    return (-b + np.sqrt(b * b - 4.0 * a * c)) / (2.0 * a)
+
+
 def _make_rhs(config: VehicleConfig):
     """The state derivative as a closure over plain-float constants (fast to call).
 
@@ -487,6 +543,8 @@ def _make_rhs(config: VehicleConfig):
     u_min = float(config.pwm_min_us)
     inv_width = 1.0 / (float(config.pwm_max_us) - u_min)
     kt1, kt2, kt3, kt4 = (float(v) for v in config.kt_n)
+    e = float(config.thrust_expo)
+    lin = 1.0 - e
     (rx1, rx2, rx3, rx4), (ry1, ry2, ry3, ry4), (rz1, rz2, rz3, rz4) = (
         [float(v) for v in row] for row in config.torque_matrix()
     )
@@ -502,15 +560,15 @@ def _make_rhs(config: VehicleConfig):
         (_, _, _, vn, ve, vd, qw, qx, qy, qz, p, q, r, m1, m2, m3, m4) = x
         c1, c2, c3, c4 = u_cmd
         f1, f2, f3, f4 = scale
-        # Thrust T = kT s^2 on the lagged PWM; the clamp is the saturation at u_max.
+        # Thrust T = kT ((1-e) s + e s^2) on the lagged PWM; the clamp saturates at u_max.
         s1 = min(max((m1 - u_min) * inv_width, 0.0), 1.0)
         s2 = min(max((m2 - u_min) * inv_width, 0.0), 1.0)
         s3 = min(max((m3 - u_min) * inv_width, 0.0), 1.0)
         s4 = min(max((m4 - u_min) * inv_width, 0.0), 1.0)
-        t1 = f1 * kt1 * s1 * s1
-        t2 = f2 * kt2 * s2 * s2
-        t3 = f3 * kt3 * s3 * s3
-        t4 = f4 * kt4 * s4 * s4
+        t1 = f1 * kt1 * s1 * (lin + e * s1)
+        t2 = f2 * kt2 * s2 * (lin + e * s2)
+        t3 = f3 * kt3 * s3 * (lin + e * s3)
+        t4 = f4 * kt4 * s4 * (lin + e * s4)
         thrust = t1 + t2 + t3 + t4
         # Body torque: motor levers and reaction, - b omega, turbulence.
         tx = rx1 * t1 + rx2 * t2 + rx3 * t3 + rx4 * t4 - bx * p + d[0]
@@ -677,12 +735,8 @@ class Plant:
         """Upward component of the total thrust, N (``T * R33``)."""
         x = self._x
         r33 = 1.0 - 2.0 * (x[7] * x[7] + x[8] * x[8])
-        total = 0.0
-        inv_width = 1.0 / (self._u_max - self._u_min)
-        for i in range(4):
-            s = min(max((x[13 + i] - self._u_min) * inv_width, 0.0), 1.0)
-            total += self._scale[i] * self._kt[i] * s * s
-        return total * r33
+        thrusts = self.config.thrust_n(np.array(x[13:17])) * np.array(self._scale)
+        return float(thrusts.sum()) * r33
 
     def step(self, dt: float, motor_commands_us) -> None:
         """Advance the physics by one RK4 step of ``dt`` seconds with the given commands.
