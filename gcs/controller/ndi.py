@@ -24,7 +24,14 @@ Virtual inputs, PD on attitude (eqs. 8-10)::
     v_theta = theta_ddot_des + Kd_rp * (q_des - q) + Kp_rp * (theta_des - theta)
     v_psi   = psi_ddot_des   + Kd_y  * (r_des - r) + Kp_y  * wrap(psi_des - psi)
 
-with ``wrap`` into [-pi, pi] so a yaw step never goes the long way round. The body
+plus an optional integral ``+ Ki * integral(error)`` per axis (``ki_rp``, ``ki_yaw``;
+0 by default, the paper's law; the vehicle flies with it, parameters ``NDI_KI_RP``,
+``NDI_KI_Y``) that absorbs the bias D the model cannot hold -- trim, or the torque
+imbalance of a motor that lost effectiveness -- so the attitude returns to the
+setpoint instead of settling ``D/Kp`` away; it is frozen while the mixer saturates.
+With ``ki_rp = 30`` the roll/pitch loop ``s^3 + 9.6 s^2 + 36 s + 30`` has poles
+``-1.1`` and ``-4.25 +/- 2.8j``. ``wrap`` maps into [-pi, pi] so a yaw step never goes
+the long way round. The body
 rates p, q, r stand in for the Euler-angle rates: the small-angle assumption of the
 paper's decoupled model (``phi_dot = p + (q sin(phi) + r cos(phi)) tan(theta)`` and
 so on reduce to ``p, q, r`` for small roll and pitch). With an exact model and no
@@ -116,6 +123,9 @@ class NdiGains:
     kd_rp: float = 9.6
     kp_yaw: float = 4.0
     kd_yaw: float = 3.6
+    ki_rp: float = 0.0
+    ki_yaw: float = 0.0
+    attitude_integral_limit_rad_s2: float = 15.0
     kp_z: float = 5.6
     kd_z: float = 3.7
     ki_z: float = 2.0
@@ -127,7 +137,8 @@ class NdiGains:
 
     def __post_init__(self) -> None:
         positive = ("kp_rp", "kd_rp", "kp_yaw", "kd_yaw")
-        non_negative = ("kp_z", "kd_z", "ki_z", "hover_integral_limit_m_s2")
+        non_negative = ("kp_z", "kd_z", "ki_z", "hover_integral_limit_m_s2", "ki_rp", "ki_yaw",
+                        "attitude_integral_limit_rad_s2")
         for name in positive + non_negative + ("hover_us", "zero_thrust_us", "min_tilt_cos"):
             value = float(getattr(self, name))
             if not np.isfinite(value):
@@ -169,6 +180,11 @@ class NdiGains:
     def kd(self) -> np.ndarray:
         """(3,) rate gains, roll/pitch/yaw."""
         return np.array([self.kd_rp, self.kd_rp, self.kd_yaw])
+
+    @property
+    def ki(self) -> np.ndarray:
+        """(3,) attitude integral gains, roll/pitch/yaw."""
+        return np.array([self.ki_rp, self.ki_rp, self.ki_yaw])
 
     def attitude_poles(self) -> dict[str, np.ndarray]:
         """Closed-loop poles of ``s^2 + Kd s + Kp`` per axis (exact model, no lag)."""
@@ -341,8 +357,9 @@ class NdiController:
         self._gains = gains
 
     def reset(self) -> None:
-        """Forget the loop's memory: hover integral, last time and altitude."""
+        """Forget the loop's memory: integrals, last time and altitude."""
         self._accel_integral = 0.0
+        self._attitude_integral = np.zeros(3)
         self._t_prev: float | None = None
         self._altitude_prev: float | None = None
         self._last_saturation = NOT_SATURATED
@@ -391,7 +408,19 @@ class NdiController:
         # Eqs. 8-10: PD virtual inputs; yaw error the short way round.
         error = setpoint.attitude_rad - att
         error[2] = _wrap_pi(error[2])
-        v = setpoint.accel_ff_rad_s2 + gains.kd * (setpoint.rates_rad_s - rates) + gains.kp * error
+        # The integral absorbs the bias D the model cannot know (trim, a motor that lost
+        # effectiveness); frozen while the mixer gives up authority (anti-windup).
+        if dt > 0.0 and not self._last_saturation.saturated:
+            limit = gains.attitude_integral_limit_rad_s2
+            self._attitude_integral = np.clip(
+                self._attitude_integral + gains.ki * error * dt, -limit, limit
+            )
+        v = (
+            setpoint.accel_ff_rad_s2
+            + gains.kd * (setpoint.rates_rad_s - rates)
+            + gains.kp * error
+            + self._attitude_integral
+        )
 
         collective, trim, altitude_hold, altitude_ok = self._collective(
             att, setpoint, z_ned_m, vz_ned_m_s, dt
