@@ -449,10 +449,10 @@ class FourierRegression:
         self._prior = prior
         self.reset()
 
-    def reset(self, keep_estimates: bool = False) -> None:
-        """Forget all data; estimates fall back to the prior, or with
-        ``keep_estimates`` hold their last good values until the new data tells."""
-        held = getattr(self, "_held", None) if keep_estimates else None
+    def reset(self, hold: list[np.ndarray] | None = None) -> None:
+        """Forget all data. Until the new data tells, estimates fall back to the prior,
+        or hold ``hold`` (one array of values per axis), e.g. the pre-change fit."""
+        held = [np.array(v, dtype=float) for v in hold] if hold is not None else None
         layout = self._layout
         self._spectra = np.zeros((layout.w.size, layout.n_cols), dtype=complex)
         self._kernel = np.zeros(layout.kernel_w.size, dtype=complex)

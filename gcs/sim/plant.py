@@ -146,7 +146,9 @@ class VehicleConfig:
                            (rad/s/sqrt(Hz)) read at f Hz: ``std = n sqrt(f / 2)``; the
                            default 0.01 rad/s is vibration-dominated, as in flight.
     gyro_bias_rad_s:       (3,) constant gyro bias.
-    turbulence_std_nm:     (3,) stationary std of the Gauss-Markov turbulence torque.
+    turbulence_std_nm:     (3,) stationary std of the Gauss-Markov turbulence torque
+                           (default: calm indoor air, as in the paper's netted lab; it
+                           is ~1.5 us of motor command, against the 40 us excitation).
     turbulence_time_s:     its correlation time T_c.
     drag_n_s_m:            (3,) linear translational drag per body axis, N per m/s.
     gravity_m_s2:          g.
@@ -170,7 +172,7 @@ class VehicleConfig:
     pwm_max_us: float = 2000.0
     gyro_noise_std_rad_s: np.ndarray = field(default_factory=lambda: np.full(3, 0.01))
     gyro_bias_rad_s: np.ndarray = field(default_factory=lambda: np.array([0.008, -0.005, 0.003]))
-    turbulence_std_nm: np.ndarray = field(default_factory=lambda: np.array([0.004, 0.004, 0.002]))
+    turbulence_std_nm: np.ndarray = field(default_factory=lambda: np.array([0.002, 0.002, 0.001]))
     turbulence_time_s: float = 0.5
     drag_n_s_m: np.ndarray = field(default_factory=lambda: np.array([0.25, 0.25, 0.4]))
     gravity_m_s2: float = GRAVITY_M_S2

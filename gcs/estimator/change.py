@@ -1,0 +1,519 @@
+"""Change detection and fast re-identification after a fault.
+
+A forgetting factor trades noise for speed: lam = 0.999 (a 10 s window at 100 Hz)
+gives steady, accurate estimates but needs seconds to follow a 30 % motor cut; lam =
+0.95 follows in 0.2 s but is noisy all the time and its wandering estimates raise
+false alarms. Instead we keep lam = 0.999 and watch the equation error.
+
+Innovation. With the current trusted estimate gamma and the estimator's window means
+(x_bar, z_bar, the trim the regression is taken about), each aligned sample gives
+
+    eps_k = (z_k - z_bar) - (x_k - x_bar)^T gamma
+
+which, while the model holds, is the equation error. A motor losing effectiveness
+adds ``dB * (u_k - u_bar)`` (the excitation makes it visible) and, much larger, a trim
+step: a 30 % cut of a hover motor is a 6 rad/s^2 torque the old model cannot explain.
+
+The equation error is strongly coloured (overlapping slope windows, turbulence with
+0.5 s correlation, residual unmodelled dynamics at the excitation frequencies), so
+a per-sample test would either raise false alarms or need huge thresholds. The test
+runs on blocks of ``block_s`` (0.1 s): the block's mean square innovation over the
+reference variance,
+
+    r_b = mean_block(eps^2) / v_hat,     g = max(0, g + r_b - k),    alarm when g > h
+
+(Page's CUSUM on the variance ratio). Fault-free simulated flight with excitation
+gives r_b < 6 at the 99.9th percentile; a 30 % motor cut gives r_b ~ 200 in its first
+block. ``v_hat`` is a slow exponential average of the block mean squares, frozen
+while g > 0, so a fault cannot teach the detector that it is normal. The onset is
+dated at the first sample of the alarm's run whose innovation exceeds 3 sigma (else
+the start of the run's first block).
+
+Isolation. Motor commands are PWM with zero thrust at ``u0`` (1000 us) and thrust
+linear in the command (as the flight controller linearizes it), so a motor's torque
+is ``B_i (u_i - u0)``. Then, exactly, after motor i's effectiveness changes by dB_i,
+
+    eps_k = dB_i * (u_i,k - u0)        (+ equation error)
+
+because the pre-change window means satisfy the old model. This is the trim step the
+FTR (which removes all constants) cannot see, and it is very informative: at hover
+``u_i - u0`` is ~480 us, so a tenth of a second of innovations pins dB_i to a few
+percent. Each motor that serves the axis is tried as the sole cause (least squares
+of eps on ``u_i - u0``); the hypothesis with the smallest residual is taken if it
+explains most of the innovation energy (else no motor is named: a change of trim or
+a gust front rather than a motor). Its standard error counts one independent
+innovation per slope window (six samples), since consecutive aligned samples share
+five of their six.
+
+Re-identification. On an alarm, that axis's estimator is restarted on the buffered
+samples since the onset: it then holds only post-change data, still with lam =
+0.999, so its estimate converges as the data allow and is as steady as before once
+the window fills. A motor fault changes B, not the damping, so the damping is held
+at its pre-change value, and with a motor isolated the other motors' terms are held
+too, for ``release_s``; meanwhile the isolated term is published from whichever of
+the isolation fit and the restarted FTR has the smaller sigma. All bounds are
+honest throughout, so a consumer such as the NDI adaptation gate can wait until they
+are tight.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from gcs.estimator.ftr import FourierRegression, FtrConfig
+from gcs.estimator.model import (
+    MOTOR_SIGNALS,
+    RATE_SIGNALS,
+    SIGNAL_INDEX,
+    AxisEstimate,
+    AxisModel,
+    ModelParams,
+    RegressionModel,
+)
+
+
+@dataclass(frozen=True)
+class ChangeDetectorConfig:
+    """The block CUSUM (see module doc).
+
+    block_s:         block length.
+    drift:           k, in units of the reference variance per block.
+    threshold:       h.
+    variance_time_s: time constant of the reference variance.
+    hold_off_s:      no new alarm on an axis for this long after one (re-convergence).
+    buffer_s:        raw samples kept for restarting from the onset.
+    warmup_s:        detection starts this long after the estimator first trusts a fit.
+    release_s:       after a restart, parameters not suspected of the change (the
+                     damping; with a motor isolated, the other motors) are held at
+                     their pre-change values for this long
+                     (``FourierRegression.fix_parameters``).
+    zero_thrust_us:  the command at which a motor makes no thrust (isolation).
+    min_explained:   fraction of the innovation energy a single-motor hypothesis must
+                     explain to name that motor.
+    isolation_s:     innovations against the pre-change model are collected this long
+                     after the onset to refine the isolated motor's new value.
+    """
+
+    block_s: float = 0.1
+    drift: float = 4.0
+    threshold: float = 30.0
+    variance_time_s: float = 5.0
+    hold_off_s: float = 2.0
+    buffer_s: float = 2.0
+    warmup_s: float = 3.0
+    release_s: float = 5.0
+    zero_thrust_us: float = 1000.0
+    min_explained: float = 0.6
+    isolation_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("block_s", "drift", "threshold", "variance_time_s", "buffer_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be positive")
+        if self.hold_off_s < 0 or self.warmup_s < 0:
+            raise ValueError("hold_off_s and warmup_s must be non-negative")
+
+
+@dataclass(frozen=True)
+class ChangeEvent:
+    """An alarm: ``axis`` changed at about ``onset_t``; detected at ``detected_t``.
+
+    before:    the estimate in force before the change (to report what moved).
+    motor:     the isolated motor (1-4), or None when no single motor explains it.
+    parameter: that motor's parameter on this axis (e.g. ``"Br"``), or None.
+    value, sigma: the isolation's new value of ``parameter`` and its standard error.
+    explained: fraction of the innovation energy the isolated motor explains.
+    """
+
+    axis: str
+    onset_t: float
+    detected_t: float
+    before: AxisEstimate
+    motor: int | None = None
+    parameter: str | None = None
+    value: float | None = None
+    sigma: float | None = None
+    explained: float = 0.0
+
+    @property
+    def relative_change(self) -> float | None:
+        """New over old effectiveness minus one (-0.3 for a 30 % cut)."""
+        if self.parameter is None or self.value is None:
+            return None
+        old = self.before.named()[self.parameter]
+        return self.value / old - 1.0 if old else None
+
+    def describe(self) -> str:
+        when = f"{self.axis} model changed at t = {self.onset_t:.2f} s"
+        change = self.relative_change
+        if self.motor is None or change is None:
+            return when + " (no single motor explains it)"
+        return f"{when}: motor {self.motor} effectiveness {change:+.0%}"
+
+
+class _BlockCusum:
+    """Page's CUSUM on the block mean-square innovation ratio, for one axis."""
+
+    def __init__(self, config: ChangeDetectorConfig) -> None:
+        self.config = config
+        self.alpha = min(1.0, config.block_s / config.variance_time_s)
+        self.reset()
+
+    def reset(self) -> None:
+        self.variance: float | None = None
+        self.g = 0.0
+        self._block_start: float | None = None
+        self._block: list[tuple[float, float, np.ndarray]] = []
+        self.run: list[tuple[float, float, np.ndarray]] = []  # samples since g left zero
+
+    def update(self, t: float, eps: float, signals: np.ndarray) -> float | None:
+        """Add one innovation (and the aligned signals it came with); return the onset
+        time when an alarm is raised (``run`` then holds the evidence)."""
+        if self._block_start is None:
+            self._block_start = t
+        self._block.append((t, eps, signals))
+        if t - self._block_start < self.config.block_s:
+            return None
+        block, self._block, self._block_start = self._block, [], None
+        mean_square = float(np.mean([e * e for _, e, _ in block]))
+        if self.variance is None:
+            self.variance = max(mean_square, 1e-12)
+            return None
+        ratio = mean_square / self.variance
+        self.g = max(0.0, self.g + ratio - self.config.drift)
+        if self.g == 0.0:
+            self.run = []
+            self.variance += self.alpha * (min(mean_square, 9 * self.variance) - self.variance)
+            return None
+        self.run.extend(block)
+        if self.g <= self.config.threshold:
+            return None
+        three_sigma = 3.0 * np.sqrt(self.variance)
+        onset = next((ts for ts, e, _ in self.run if abs(e) > three_sigma), self.run[0][0])
+        return float(onset)
+
+
+@dataclass(frozen=True)
+class Isolation:
+    """The single-motor explanation of a change (see module doc).
+
+    index: the parameter's index within the axis; value, sigma: its new value and
+    standard error; explained: fraction of the innovation energy explained; samples:
+    innovations used.
+    """
+
+    index: int
+    value: float
+    sigma: float
+    explained: float
+    samples: int
+
+
+def isolate_motor(
+    axis: AxisModel,
+    before: AxisEstimate,
+    eps: np.ndarray,
+    signals: np.ndarray,
+    x_bar: np.ndarray,
+    zero_thrust_us: float,
+    min_explained: float,
+) -> Isolation | None:
+    """Single-motor hypotheses ``eps = dB_i (u_i - u0)``; the best one if it explains at
+    least ``min_explained`` of the innovation energy (see module doc).
+
+    eps: (n,) innovations since the onset against the pre-change model; signals: (n, 7)
+    the aligned signals they came with; x_bar: (7,) the pre-change window means.
+
+    The standard error has two parts: the equation error of the innovations, and the
+    pre-change model's own uncertainty, which enters every innovation through
+    ``(x - x_bar) * d_gamma`` and the new value through ``gamma_i`` itself.
+    """
+    n = eps.size
+    if n < 6:
+        return None
+    energy = float(eps @ eps)
+    best: Isolation | None = None
+    for index, regressor in enumerate(axis.regressors):
+        if regressor not in MOTOR_SIGNALS:
+            continue
+        lever = signals[:, SIGNAL_INDEX[regressor]] - zero_thrust_us
+        norm = float(lever @ lever)
+        if norm <= 0:
+            continue
+        delta = float(eps @ lever) / norm
+        rss = float(np.sum((eps - delta * lever) ** 2))
+        explained = 1.0 - rss / energy if energy > 0 else 0.0
+        # Consecutive aligned samples share five of their six gyro samples: count one
+        # independent innovation per window, i.e. inflate the white-noise variance 6x.
+        noise_var = 6.0 * rss / max(n - 1, 1) / norm
+        # Sensitivity of the new value to the old estimate: e_i - c, c_j the regression
+        # of (x_j - x_bar_j) on the lever.
+        deviations = signals[:, list(axis.regressor_indices)] - x_bar[list(axis.regressor_indices)]
+        sensitivity = -(lever @ deviations) / norm
+        sensitivity[index] += 1.0
+        model_var = float(np.sum((sensitivity * before.sigmas) ** 2))
+        sigma = float(np.sqrt(noise_var + model_var))
+        if best is None or explained > best.explained:
+            best = Isolation(index, float(before.values[index]) + delta, sigma, explained, n)
+    if best is None or best.explained < min_explained:
+        return None
+    return best
+
+
+class _Reference:
+    """The pre-change model frozen at an alarm, against which the innovations keep
+    being collected for the isolation."""
+
+    def __init__(self, before: AxisEstimate, x_bar: np.ndarray, z_bar: np.ndarray,
+                 evidence: list[tuple[float, float, np.ndarray]], onset_t: float) -> None:
+        self.before = before
+        self.x_bar = x_bar
+        self.z_bar = z_bar
+        kept = [(e, x) for t, e, x in evidence if t >= onset_t]
+        self.eps = [e for e, _ in kept]
+        self.signals = [x for _, x in kept]
+
+
+class _AxisTracker:
+    """One axis: its FTR, detector, trust bookkeeping and post-change state."""
+
+    def __init__(self, axis: AxisModel, est: FourierRegression,
+                 detector: ChangeDetectorConfig) -> None:
+        self.axis = axis
+        self.est = est
+        self.cusum = _BlockCusum(detector)
+        self.trusted: AxisEstimate | None = None
+        self.trusted_since: float | None = None
+        self.hold_until = -np.inf
+        self.release_at: float | None = None
+        self.reference: _Reference | None = None
+        # Recent trusted fits with the window means they were taken about: at an alarm
+        # the reference is the last one from before the onset, not the latest, whose
+        # window already holds the first post-change samples.
+        self.history: deque[tuple[float, AxisEstimate, np.ndarray, np.ndarray]] = deque()
+        self.collect_until = -np.inf
+        self.isolation: Isolation | None = None
+        self.regressors = list(axis.regressor_indices)
+        self.output = axis.output_index
+        self._motors_applied: np.ndarray | None = None
+        self._last_t: float | None = None
+
+    def applied(self, aligned, time_constant_s: float) -> np.ndarray:
+        """The aligned signals with the motor commands passed through the actuator
+        (first-order, delay folded into the time constant): what the motors did,
+        which is what the innovations must be taken against in the time domain."""
+        out = aligned.signals.copy()
+        motors = aligned.signals[len(RATE_SIGNALS):]
+        if self._motors_applied is None or time_constant_s <= 0:
+            self._motors_applied = motors.copy()
+        else:
+            dt = max(aligned.t - self._last_t, 0.0)
+            alpha = 1.0 - np.exp(-dt / time_constant_s)
+            self._motors_applied += alpha * (motors - self._motors_applied)
+        self._last_t = aligned.t
+        out[len(RATE_SIGNALS):] = self._motors_applied
+        return out
+
+    def innovation(self, accel, signals, gamma, x_bar, z_bar) -> float:
+        """eps = (z - z_bar) - (x - x_bar)^T gamma."""
+        r, o = self.regressors, self.output
+        return float((accel[o] - z_bar[o]) - (signals[r] - x_bar[r]) @ gamma)
+
+
+class AdaptiveEstimator:
+    """FTR per axis with change detection, motor isolation and restart-from-onset.
+
+    ``update(t, signals)`` takes raw samples like ``FourierRegression.update`` and
+    returns a ``ChangeEvent`` on the sample that raised an alarm (else None).
+    ``estimates()`` returns the current ``AxisEstimate`` of every axis.
+    """
+
+    def __init__(
+        self,
+        model: RegressionModel,
+        config: FtrConfig | None = None,
+        detector: ChangeDetectorConfig | None = None,
+        prior: ModelParams | None = None,
+    ) -> None:
+        self.model = model
+        self.config = config or FtrConfig()
+        if self.config.derivative != "slope6":
+            raise ValueError("change detection needs the slope6 derivative (time-domain z)")
+        self.detector = detector or ChangeDetectorConfig()
+        self._axes = [
+            _AxisTracker(a, FourierRegression(model.select((a.axis,)), self.config, prior),
+                         self.detector)
+            for a in model.axes
+        ]
+        self._buffer: deque[tuple[float, np.ndarray]] = deque()
+        self._actuator_time_s = self.config.input_lag_s + self.config.input_delay_s
+        self.events: list[ChangeEvent] = []
+        self.rejected_samples = 0
+
+    def update(self, t: float, signals: np.ndarray) -> ChangeEvent | None:
+        signals = np.asarray(signals, dtype=float)
+        event = None
+        accepted = False
+        for tracker in self._axes:
+            if not tracker.est.update(t, signals):
+                continue
+            accepted = True
+            aligned = tracker.est.last_aligned
+            if aligned is None:
+                continue
+            applied = tracker.applied(aligned, self._actuator_time_s)
+            self._collect(tracker, aligned.t, aligned.accel, applied)
+            if tracker.release_at is not None and aligned.t >= tracker.release_at:
+                tracker.est.release_parameters()
+                tracker.release_at = None
+                tracker.isolation = None
+            found = self._detect(tracker, aligned.t, aligned.accel, applied)
+            if found is not None:
+                event = found
+        if not accepted:
+            self.rejected_samples += 1
+        else:
+            self._buffer.append((float(t), signals.copy()))
+            while self._buffer and self._buffer[0][0] < t - self.detector.buffer_s:
+                self._buffer.popleft()
+        return event
+
+    def _detect(self, tracker: _AxisTracker, t: float, accel: np.ndarray,
+                signals: np.ndarray) -> ChangeEvent | None:
+        trusted = tracker.trusted
+        if trusted is None or t < tracker.hold_until:
+            return None
+        if tracker.trusted_since is None or t - tracker.trusted_since < self.detector.warmup_s:
+            return None
+        x_bar, z_bar = tracker.est.window_means()
+        eps = tracker.innovation(accel, signals, trusted.values, x_bar, z_bar)
+        onset = tracker.cusum.update(t, eps, signals)
+        if onset is None:
+            return None
+        before = [h for h in tracker.history if h[0] < onset]
+        if before:
+            _, trusted, x_bar, z_bar = before[-1]
+            tracker.trusted = trusted
+        tracker.reference = _Reference(trusted, x_bar, z_bar, tracker.cusum.run, onset)
+        tracker.collect_until = onset + self.detector.isolation_s
+        found = self._isolate(tracker)
+        event = self._event(tracker, onset, float(t), found)
+        self.events.append(event)
+        self._restart(tracker, onset, found)
+        return event
+
+    def _collect(self, tracker: _AxisTracker, t: float, accel: np.ndarray,
+                 signals: np.ndarray) -> None:
+        """After an alarm, keep collecting innovations against the frozen pre-change
+        model and refine the isolation (``isolation_s`` after the onset)."""
+        ref = tracker.reference
+        if ref is None:
+            return
+        if t > tracker.collect_until:
+            tracker.reference = None
+            return
+        ref.eps.append(tracker.innovation(accel, signals, ref.before.values, ref.x_bar,
+                                          ref.z_bar))
+        ref.signals.append(signals)
+        if tracker.isolation is not None and len(ref.eps) % 10 == 0:
+            refined = self._isolate(tracker)
+            if refined is not None and refined.index == tracker.isolation.index:
+                tracker.isolation = refined
+
+    def _isolate(self, tracker: _AxisTracker) -> Isolation | None:
+        ref = tracker.reference
+        assert ref is not None
+        return isolate_motor(
+            tracker.axis, ref.before, np.array(ref.eps), np.array(ref.signals), ref.x_bar,
+            self.detector.zero_thrust_us, self.detector.min_explained,
+        )
+
+    @staticmethod
+    def _event(tracker: _AxisTracker, onset: float, detected: float,
+               found: Isolation | None) -> ChangeEvent:
+        axis, before = tracker.axis, tracker.reference.before  # type: ignore[union-attr]
+        if found is None:
+            return ChangeEvent(axis.axis, onset, detected, before)
+        return ChangeEvent(
+            axis.axis, onset, detected, before,
+            motor=MOTOR_SIGNALS.index(axis.regressors[found.index]) + 1,
+            parameter=axis.parameters[found.index],
+            value=found.value, sigma=found.sigma, explained=found.explained,
+        )
+
+    def _restart(self, tracker: _AxisTracker, onset_t: float,
+                 isolation: Isolation | None) -> None:
+        """Re-identify the axis from the buffered samples since the change onset."""
+        before = tracker.trusted
+        est = tracker.est
+        est.reset(hold=[before.values] if before is not None else None)
+        if before is not None:
+            # Hold what the change is not suspected of: the damping always, the other
+            # motors when one was isolated.
+            axis = tracker.axis
+            est.fix_parameters({
+                p: (float(v), float(sd))
+                for j, (p, r, v, sd) in enumerate(zip(
+                    axis.parameters, axis.regressors, before.values, before.sigmas,
+                    strict=True,
+                ))
+                if r in RATE_SIGNALS or (isolation is not None and j != isolation.index)
+            })
+        for t, s in self._buffer:
+            if t >= onset_t:
+                est.update(t, s)
+        tracker.cusum.reset()
+        tracker.trusted = None
+        tracker.trusted_since = None
+        tracker.history.clear()
+        tracker.isolation = isolation
+        tracker.hold_until = onset_t + self.detector.hold_off_s
+        tracker.release_at = onset_t + self.detector.release_s
+
+    def estimates(self) -> list[AxisEstimate]:
+        """Solve every axis now (eq. 24); call at the publish rate (50 Hz)."""
+        out = []
+        for tracker in self._axes:
+            estimate = self._with_isolation(tracker, tracker.est.estimates()[0])
+            if estimate.ok:
+                tracker.trusted = estimate
+                if tracker.trusted_since is None:
+                    tracker.trusted_since = estimate.t
+                tracker.history.append((estimate.t, estimate, *tracker.est.window_means()))
+                while tracker.history and (
+                    tracker.history[0][0] < estimate.t - self.detector.buffer_s
+                ):
+                    tracker.history.popleft()
+            out.append(estimate)
+        return out
+
+    @staticmethod
+    def _with_isolation(tracker: _AxisTracker, estimate: AxisEstimate) -> AxisEstimate:
+        """While a motor is isolated, its term is the inverse-variance combination of
+        the isolation fit (the trim step) and the restarted FTR (the excitation band):
+        the two draw on disjoint parts of the spectrum."""
+        found = tracker.isolation
+        if found is None:
+            return estimate
+        j = found.index
+        values = estimate.values.copy()
+        sigmas = estimate.sigmas.copy()
+        if estimate.ok and np.isfinite(sigmas[j]) and sigmas[j] > 0:
+            w_iso, w_ftr = 1.0 / found.sigma**2, 1.0 / sigmas[j] ** 2
+            values[j] = (w_iso * found.value + w_ftr * values[j]) / (w_iso + w_ftr)
+            sigmas[j] = float(np.sqrt(1.0 / (w_iso + w_ftr)))
+        else:
+            # Not yet re-fitted: the held values and bounds are the pre-change ones.
+            ref = tracker.reference
+            if ref is not None:
+                sigmas = np.where(np.isfinite(sigmas), sigmas, ref.before.sigmas)
+            values[j], sigmas[j] = found.value, found.sigma
+        return AxisEstimate(
+            axis=estimate.axis, t=estimate.t, parameters=estimate.parameters,
+            values=values, sigmas=sigmas, status="ok",
+            condition=estimate.condition if np.isfinite(estimate.condition) else 1.0,
+            fit_error=estimate.fit_error if np.isfinite(estimate.fit_error) else 0.0,
+        )

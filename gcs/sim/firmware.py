@@ -1,0 +1,370 @@
+"""The vehicle's onboard software: the code a companion computer would run.
+
+Each control tick (100 Hz by default), in the order the paper's vehicle runs it:
+
+    sensors -> NDI (eqs. 7-18) -> + multisine excitation -> nominal motor commands
+            -> fault (one motor's output scaled by FAIL_MOT_SCALE) -> motors
+    nominal commands + gyro -> (serial link) -> onboard FTR -> [FTR_ADAPT] -> NDI model
+
+The fault acts downstream of the nominal commands, as in the paper ("cutting single
+motor output command by 30 %"): telemetry and the onboard estimator see the commands
+the controller asked for, the motor gets ``u0 + scale * (u - u0)`` (u0 = 1000 us, the
+zero-thrust command). With thrust quadratic in the command, the vehicle re-trims
+that motor higher and its effectiveness at the new trim is exactly ``scale`` times
+the old one: a 30 % cut of the output is a 30 % cut of B.
+
+The firmware does not know how it is clocked: ``tick(imu)`` is called by a headless
+runner (faster than real time) or by a real-time loop alike. The NDI's gains come
+from the parameter store (``NDI_K*``), its hover trim and altitude loop from the
+``NdiGains`` it was built with.
+
+Adaptation gate. With ``FTR_ADAPT = 1`` an axis's estimates replace the NDI's model
+only when the estimator trusts the fit (status ok) and every motor term of that axis
+is tight (2 sigma under ``adapt_rel_bound`` of its value) and the resulting model
+passes ``check_model``: an estimate restarting after a fault is adopted as soon as it
+is good, never before.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import heapq
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from gcs.controller.frames import geometry
+from gcs.controller.mixer import check_model
+from gcs.controller.ndi import NdiController, NdiGains, NdiOutput, Setpoint
+from gcs.estimator.change import AdaptiveEstimator, ChangeDetectorConfig, ChangeEvent
+from gcs.estimator.ftr import FtrConfig
+from gcs.estimator.model import (
+    AXES,
+    AxisEstimate,
+    ModelParams,
+    RegressionModel,
+    model_for,
+)
+from gcs.estimator.multisine import MultisineDesign, design_multisine
+from gcs.sim.params import ParameterStore
+from gcs.sim.plant import ImuReading
+
+# MAV_CMD_INJECT_FAILURE vocabulary (common.xml).
+FAILURE_UNIT_SYSTEM_MOTOR = 101
+FAILURE_TYPE_OK = 0
+FAILURE_TYPE_OFF = 1
+FAILURE_TYPE_WRONG = 4
+# MAV_RESULT
+RESULT_ACCEPTED, RESULT_DENIED, RESULT_UNSUPPORTED, RESULT_FAILED = 0, 2, 3, 4
+
+AXIS_BITS = {"roll": 1, "pitch": 2, "yaw": 4}
+GAIN_PARAMS = ("NDI_KP_RP", "NDI_KD_RP", "NDI_KP_Y", "NDI_KD_Y", "NDI_KI_RP", "NDI_KI_Y")
+GAIN_FIELDS = ("kp_rp", "kd_rp", "kp_yaw", "kd_yaw", "ki_rp", "ki_yaw")
+
+
+@dataclass(frozen=True)
+class SerialLinkConfig:
+    """The link between flight controller and companion computer (the paper's serial
+    line lost packets and added a ~1 s buffer delay). Zero delay and no drops: ideal."""
+
+    delay_s: float = 0.0
+    jitter_s: float = 0.0
+    drop_probability: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.delay_s < 0 or self.jitter_s < 0 or not 0 <= self.drop_probability < 1:
+            raise ValueError("serial link: delay, jitter >= 0 and drop probability in [0, 1)")
+
+
+class SerialLink:
+    """Delivers (t, payload) after delay + jitter, drops some; keeps order of delivery
+    by arrival time (a late packet may overtake an earlier one, as on a real link)."""
+
+    def __init__(self, config: SerialLinkConfig, rng: np.random.Generator) -> None:
+        self.config = config
+        self._rng = rng
+        self._queue: list[tuple[float, int, object]] = []
+        self._seq = 0
+        self.dropped = 0
+
+    def send(self, t: float, payload: object) -> None:
+        c = self.config
+        if c.drop_probability and self._rng.uniform() < c.drop_probability:
+            self.dropped += 1
+            return
+        arrival = t + c.delay_s + (self._rng.uniform(0, c.jitter_s) if c.jitter_s else 0.0)
+        heapq.heappush(self._queue, (arrival, self._seq, payload))
+        self._seq += 1
+
+    def receive(self, t: float) -> list[object]:
+        out = []
+        while self._queue and self._queue[0][0] <= t + 1e-12:
+            out.append(heapq.heappop(self._queue)[2])
+        return out
+
+
+@dataclass(frozen=True)
+class FirmwareConfig:
+    """Onboard settings that are not MAVLink parameters.
+
+    control_rate_hz:  control loop and telemetry rate.
+    publish_rate_hz:  onboard estimates per second (the paper: 50 Hz).
+    input_delay_s / input_lag_s: the actuator the estimator compensates (zero-order
+                      hold of the command = half a tick; motor time constant).
+    adapt_rel_bound:  FTR_ADAPT adopts a motor term only when 2 sigma < this x |value|.
+    adapt_damping_bound: ... and a damping term only when 2 sigma < this (1/s).
+    """
+
+    frame: str = "plus"
+    control_rate_hz: float = 100.0
+    publish_rate_hz: float = 50.0
+    input_delay_s: float = 0.005
+    input_lag_s: float = 0.03
+    adapt_rel_bound: float = 0.1
+    adapt_damping_bound: float = 0.3
+    estimated_axes: tuple[str, ...] = ("roll", "pitch", "yaw")
+    serial: SerialLinkConfig = field(default_factory=SerialLinkConfig)
+    detector: ChangeDetectorConfig = field(default_factory=ChangeDetectorConfig)
+    altitude_setpoint_m: float = 1.0
+
+
+@dataclass(frozen=True)
+class TickOutput:
+    """What one tick produced.
+
+    motor_us:       (4,) nominal commands (NDI + excitation), as telemetry reports them.
+    applied_us:     (4,) what the motors get (after an injected fault).
+    output_scale:   (4,) each motor's output scale (1 healthy; FAIL_MOT_SCALE when cut).
+    ndi:            the controller's output (before excitation).
+    excitation_us:  (4,) the multisine added this tick.
+    """
+
+    t: float
+    motor_us: np.ndarray
+    applied_us: np.ndarray
+    output_scale: np.ndarray
+    ndi: NdiOutput
+    excitation_us: np.ndarray
+    gyro_rad_s: np.ndarray
+    attitude_rad: np.ndarray
+
+
+class Firmware:
+    """NDI + excitation + fault injection + parameters + onboard FTR."""
+
+    def __init__(
+        self,
+        config: FirmwareConfig | None = None,
+        initial_model: ModelParams | None = None,
+        gains: NdiGains | None = None,
+        param_overrides: dict[str, float] | None = None,
+        rng: np.random.Generator | None = None,
+    ) -> None:
+        self.config = config or FirmwareConfig()
+        self.model: RegressionModel = model_for(self.config.frame)
+        self.geometry = geometry(self.config.frame)
+        if initial_model is None:
+            raise ValueError("the firmware needs the NDI's initial model")
+        self._rng = rng or np.random.default_rng(0)
+        base_gains = gains or NdiGains()
+        self.params = ParameterStore(
+            self.model,
+            initial_model,
+            commit_check=lambda m: check_model(m, self.config.frame),
+            overrides=param_overrides,
+        )
+        self.ndi = NdiController(initial_model, self.config.frame, base_gains)
+        self._gains_key: tuple[float, ...] | None = None  # applied on the first tick
+        self._commits_seen = 0
+        self._output_scale = np.ones(4)
+        self._excitation_start: float | None = None
+        self._design_key: tuple | None = None
+        self._design: MultisineDesign | None = None
+        self._yaw_hold: float | None = None
+        self._estimation_on = False
+        self._estimator: AdaptiveEstimator | None = None
+        self._lambda_in_use: float | None = None
+        self._link = SerialLink(self.config.serial, self._rng)
+        self._ticks = 0
+        self._publish_every = max(1, round(self.config.control_rate_hz
+                                           / self.config.publish_rate_hz))
+        self.estimates: list[AxisEstimate] = []
+        self.events: list[ChangeEvent] = []
+        self.adoptions = 0
+        self.t = 0.0
+
+    # -- operator-facing actions (the MAVLink endpoint maps commands to these) --------
+    def inject_failure(self, unit: int, failure_type: int, motor: int) -> int:
+        """MAV_CMD_INJECT_FAILURE: returns a MAV_RESULT."""
+        if unit != FAILURE_UNIT_SYSTEM_MOTOR:
+            return RESULT_UNSUPPORTED
+        if self.params.get("SYS_FAILURE_EN") != 1.0:
+            return RESULT_DENIED
+        if motor not in range(0, 5):
+            return RESULT_FAILED
+        scale = {
+            FAILURE_TYPE_OK: 1.0,
+            FAILURE_TYPE_WRONG: self.params.get("FAIL_MOT_SCALE"),
+            FAILURE_TYPE_OFF: 0.0,
+        }.get(failure_type)
+        if scale is None:
+            return RESULT_UNSUPPORTED
+        motors = range(4) if motor == 0 else [motor - 1]
+        for m in motors:
+            self._output_scale[m] = scale
+        return RESULT_ACCEPTED
+
+    def start_estimation(self) -> None:
+        """Start (or restart) the onboard FTR from now."""
+        self._estimator = self._new_estimator()
+        self._estimation_on = True
+
+    def stop_estimation(self) -> None:
+        self._estimation_on = False
+
+    @property
+    def output_scale(self) -> np.ndarray:
+        return self._output_scale.copy()
+
+    @property
+    def excitation_design(self) -> MultisineDesign:
+        self._refresh_design()
+        assert self._design is not None
+        return self._design
+
+    def excitation_amplitudes_us(self) -> np.ndarray:
+        """(4,) multisine amplitude per motor from EXC_AXES, EXC_AMP_RP, EXC_AMP_Y."""
+        axes = int(self.params.get("EXC_AXES"))
+        amp_rp = self.params.get("EXC_AMP_RP")
+        amp_y = self.params.get("EXC_AMP_Y")
+        directions = self.geometry.torque_directions()  # (3, 4)
+        amps = np.zeros(4)
+        for axis_index, name in enumerate(AXES):
+            if not axes & AXIS_BITS[name]:
+                continue
+            serves = np.abs(directions[axis_index]) > 1e-9
+            amps[serves] = np.maximum(amps[serves], amp_y if name == "yaw" else amp_rp)
+        return amps
+
+    def estimator_config(self) -> FtrConfig:
+        """The onboard FTR settings: the excitation's harmonics as bins (DESIGN 3)."""
+        design = self.excitation_design
+        return FtrConfig(
+            frequencies_hz=tuple(design.frequencies_hz().tolist()),
+            forgetting=self.params.get("FTR_LAMBDA"),
+            sample_period_s=1.0 / self.config.control_rate_hz,
+            input_delay_s=self.config.input_delay_s,
+            input_lag_s=self.config.input_lag_s,
+        )
+
+    # -- the loop -------------------------------------------------------------------
+    def tick(self, imu: ImuReading) -> TickOutput:
+        t = imu.t_s
+        self.t = t
+        self._apply_parameters()
+        attitude = np.array([imu.roll_rad, imu.pitch_rad, imu.yaw_rad])
+        if self._yaw_hold is None and np.isfinite(imu.yaw_rad):
+            self._yaw_hold = float(imu.yaw_rad)
+        setpoint = Setpoint(
+            attitude_rad=[0.0, 0.0, self._yaw_hold or 0.0],
+            altitude_m=self.config.altitude_setpoint_m,
+        )
+        out = self.ndi.update(
+            t, attitude, imu.gyro_rad_s, setpoint,
+            z_ned_m=-imu.altitude_m, vz_ned_m_s=-imu.vertical_speed_m_s,
+        )
+        excitation = self._excitation(t)
+        limits = self.ndi.gains.limits
+        motors = np.clip(out.motor_us + excitation, limits.min_us, limits.max_us)
+
+        if self._estimation_on:
+            sample = np.concatenate([imu.gyro_rad_s, motors])
+            self._link.send(t, (t, sample))
+            assert self._estimator is not None
+            for ts, s in self._link.receive(t):
+                event = self._estimator.update(ts, s)
+                if event is not None:
+                    self.events.append(event)
+            self._ticks += 1
+            if self._ticks % self._publish_every == 0:
+                self.estimates = self._estimator.estimates()
+                if self.params.get("FTR_ADAPT") == 1.0:
+                    self._adapt(self.estimates)
+        scale = self._output_scale
+        applied = limits.min_us + scale * (motors - limits.min_us)
+        return TickOutput(t, motors, applied, scale.copy(), out, excitation,
+                          np.asarray(imu.gyro_rad_s, dtype=float).copy(), attitude)
+
+    # -- internals ------------------------------------------------------------------
+    def _new_estimator(self) -> AdaptiveEstimator:
+        self._lambda_in_use = self.params.get("FTR_LAMBDA")
+        return AdaptiveEstimator(
+            self.model.select(self.config.estimated_axes),
+            self.estimator_config(),
+            self.config.detector,
+            prior=self.ndi.params,
+        )
+
+    def _gain_values(self) -> tuple[float, ...]:
+        return tuple(self.params.get(n) for n in GAIN_PARAMS)
+
+    def _apply_parameters(self) -> None:
+        gains = self._gain_values()
+        if gains != self._gains_key:
+            self._gains_key = gains
+            self.ndi.set_gains(
+                dataclasses.replace(self.ndi.gains, **dict(zip(GAIN_FIELDS, gains, strict=True)))
+            )
+        commits = int(max(self.params.get("NDI_COMMIT"), 0))
+        if commits != self._commits_seen:
+            self._commits_seen = commits
+            self.ndi.try_set_model(self.params.committed_model)
+        if (
+            self._estimation_on
+            and self._lambda_in_use is not None
+            and self.params.get("FTR_LAMBDA") != self._lambda_in_use
+        ):
+            self._estimator = self._new_estimator()
+
+    def _refresh_design(self) -> None:
+        key = (
+            self.params.get("EXC_PERIOD"),
+            self.params.get("EXC_FMIN"),
+            self.params.get("EXC_FMAX"),
+        )
+        if key != self._design_key:
+            self._design_key = key
+            self._design = design_multisine(
+                4, period_s=key[0], f_min_hz=key[1], f_max_hz=key[2],
+                sample_period_s=1.0 / self.config.control_rate_hz, amplitude=1.0,
+            )
+
+    def _excitation(self, t: float) -> np.ndarray:
+        if self.params.get("EXC_ENABLE") != 1.0:
+            self._excitation_start = None
+            return np.zeros(4)
+        self._refresh_design()
+        assert self._design is not None
+        if self._excitation_start is None:
+            self._excitation_start = t  # the design starts and ends near zero
+        unit = self._design.signals(t - self._excitation_start)[0]
+        return unit * self.excitation_amplitudes_us()
+
+    def _adapt(self, estimates: list[AxisEstimate]) -> None:
+        active = self.ndi.params
+        values: dict[str, float] = {}
+        for est in estimates:
+            if not est.ok:
+                continue
+            for name, value, sigma in zip(est.parameters, est.values, est.sigmas, strict=True):
+                if name.startswith("A"):
+                    tight = 2 * sigma < self.config.adapt_damping_bound
+                else:
+                    tight = 2 * sigma < self.config.adapt_rel_bound * abs(value)
+                if tight:
+                    values[name] = float(value)
+        if not values:
+            return
+        candidate = active.with_values(self.model, values)
+        if not self.ndi.try_set_model(candidate):
+            self.adoptions += 1
