@@ -13,6 +13,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=_version())
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_excitation_command(sub)
+    _add_estimate_command(sub)
     return parser
 
 
@@ -90,6 +91,73 @@ def _add_excitation_command(sub: argparse._SubParsersAction) -> None:
         return 0
 
     design.set_defaults(handler=run)
+
+
+def _add_estimate_command(sub: argparse._SubParsersAction) -> None:
+    """``gcs estimate LOG``: offline FTR (or the RLS baseline) over a recorded log."""
+    estimate = sub.add_parser(
+        "estimate",
+        help="estimate the model offline from a recorded log (FTR or RLS)",
+        description=(
+            "Run recursive Fourier transform regression (or the time-domain RLS baseline) "
+            "over a recorded flight log, on its real sample times, publishing estimates "
+            "as the live station would. Prints the final estimates with 2-sigma bounds "
+            "per axis, and says clearly when an axis must not be trusted. Logs: CSV with "
+            "columns t,p,q,r,u1,u2,u3,u4 (s, rad/s, us)."
+        ),
+    )
+    estimate.add_argument("log", metavar="LOG", help="the flight log to read")
+    model = estimate.add_argument_group("model")
+    model.add_argument("--frame", choices=("plus", "x"),
+                       help="frame type (default: the log's, else plus)")
+    model.add_argument("--axes", metavar="LIST",
+                       help="comma list of roll,pitch,yaw to estimate (default all)")
+    model.add_argument("--no-drag", dest="drag", action="store_false",
+                       help="drop the damping term (Ar, Ap, Ay), as the paper's later tests")
+    est = estimate.add_argument_group("estimator")
+    est.add_argument("--estimator", choices=("ftr", "rls"), default="ftr",
+                     help="ftr (default) or the time-domain rls baseline")
+    est.add_argument("--lambda", dest="forgetting", type=float, metavar="LAM",
+                     help="forgetting factor per sample period, (0.5, 1] (default 0.999; "
+                          "1 with --sidpac)")
+    est.add_argument("--sample-period", dest="sample_period_s", type=float, metavar="S",
+                     help="nominal sample period the forgetting refers to, s "
+                          "(default: the log's median sample interval)")
+    est.add_argument("--bins", metavar="HZ",
+                     help="FTR bins: fmin:step:fmax or a comma list, Hz (default 0.1:0.04:1.5)")
+    est.add_argument("--derivative", choices=("slope6", "jw"),
+                     help="angular acceleration: slope6 (eq. 19, default) or jw (FTR only)")
+    est.add_argument("--bias", choices=("window_mean", "first_sample", "none"),
+                     help="offset removal (default window_mean; first_sample with --sidpac)")
+    est.add_argument("--bounds", choices=("corrected", "eq25"),
+                     help="FTR error bounds (default corrected; eq25 with --sidpac)")
+    est.add_argument("--sidpac", action="store_true",
+                     help="SIDPAC-compatible preset: no forgetting, jw, first_sample, eq25 "
+                          "(explicit options still apply)")
+    est.add_argument("--input-delay", dest="input_delay_s", type=float, default=0.0,
+                     metavar="S", help="known command-to-motor delay, s (default 0)")
+    est.add_argument("--input-lag", dest="input_lag_s", type=float, default=0.0,
+                     metavar="S", help="known first-order motor time constant, s (default 0)")
+    est.add_argument("--publish-rate", dest="publish_rate_hz", type=float, default=50.0,
+                     metavar="HZ", help="estimates per second of log (default 50)")
+    output = estimate.add_argument_group("output")
+    output.add_argument("--json", action="store_true",
+                        help="print the final estimates, settings and log facts as JSON")
+    output.add_argument("--csv", dest="csv_path", metavar="FILE",
+                        help="write the estimate history to FILE")
+
+    def run(args: argparse.Namespace) -> int:
+        from gcs.estimate import EstimateOptions
+        from gcs.estimate import run as run_estimate
+
+        options = EstimateOptions(
+            log_path=args.log,
+            **{k: v for k, v in vars(args).items()
+               if k in EstimateOptions.__dataclass_fields__ and k != "log_path"},
+        )
+        return run_estimate(options)
+
+    estimate.set_defaults(handler=run)
 
 
 def _version() -> str:

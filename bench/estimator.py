@@ -1,0 +1,365 @@
+"""Estimator speed, accuracy and memory, FTR and RLS side by side (``make bench``).
+
+Prints figures, asserts nothing: DESIGN.md section 7 says what "fast" means here (a
+one-hour 100 Hz log replayed in seconds, a live update in tens of microseconds, state
+that does not grow with flight length), and speed is never printed without the
+accuracy reached on the same data.
+
+The data: the plus-frame linear model of ``gcs.estimator.model.PAPER_TRUTH`` on all
+three axes,
+
+    omega_dot = A omega + B (u - trim) + w,        omega = (p, q, r), u = (u1..u4)
+
+flown closed loop with a rate damper ``u = trim + e(t) - K omega``, K = B^+ diag(kd)
+(so B K = diag(kd): each axis stays a first-order system and the whole record is
+simulated with one linear filter per axis, vectorized), e the orthogonal multisine
+of ``gcs.estimator.multisine`` (4 inputs, 0.1-1.5 Hz, T = 10 s, 40 us per motor,
+independent per motor), white equation noise w, gyro noise and bias, 100 Hz samples
+with +-20 % timing jitter and 10 % of them dropped. The plant is integrated exactly
+(zero-order hold) on a 1 ms grid with the excitation at the step midpoints, and
+sampled by interpolation; the reported command is the one applied at the sample
+instant, so no actuator delay needs compensating. Nothing is cached on disk.
+
+Usage: ``python bench/estimator.py [--seconds S] [--quick]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from gcs.estimator.derivative import Slope6, slope6_batch
+from gcs.estimator.ftr import FourierRegression, FtrConfig, ftr_batch
+from gcs.estimator.model import (
+    MOTOR_SIGNALS,
+    PAPER_TRUTH,
+    RATE_SIGNALS,
+    AxisEstimate,
+    plus_model,
+)
+from gcs.estimator.multisine import design_multisine
+from gcs.estimator.rls import RecursiveLeastSquares, rls_batch
+
+DT_S = 0.01  # 100 Hz telemetry
+FINE_STEPS = 10  # plant steps per nominal sample
+TRIM_US = 1500.0
+AMPLITUDE_US = 40.0
+KD = np.array([8.0, 8.0, 2.0])  # closed-loop rate damping added per axis, 1/s
+EQUATION_NOISE = np.array([0.3, 0.3, 0.02])  # rad/s^2 RMS over one sample period
+GYRO_NOISE_RAD_S = 0.002
+GYRO_BIAS_RAD_S = np.array([0.01, -0.008, 0.004])
+HOUR_SAMPLES = 360_000
+HOUR_BUDGET_S = 30.0  # run the real one-hour record only if projected under this
+PUBLISH_PERIOD_S = 0.02  # 50 Hz, the paper's rate
+
+MODEL = plus_model()
+
+
+@dataclass
+class Record:
+    t: np.ndarray  # (N,) s
+    signals: np.ndarray  # (N, 7) p, q, r (rad/s), u1..u4 (us)
+
+
+def simulate(duration_s: float, seed: int = 0) -> Record:
+    """The closed-loop 3-axis record described in the module docstring."""
+    rng = np.random.default_rng(seed)
+    design = design_multisine(4, 10.0, 0.1, 1.5, DT_S, AMPLITUDE_US)
+    A = PAPER_TRUTH.damping
+    B = PAPER_TRUTH.effectiveness  # (3, 4)
+    K = B.T @ np.linalg.solve(B @ B.T, np.diag(KD))  # (4, 3): B K = diag(kd)
+    a_cl = A - KD
+
+    h = DT_S / FINE_STEPS
+    n_fine = int(np.ceil((duration_s + 2 * DT_S) / h)) + 1
+    t0 = 0.37
+    # The excitation is periodic and T is a whole number of fine steps: evaluate one
+    # period at the step midpoints (second-order accurate hold) and tile it.
+    per_period = int(round(design.period_s / h))
+    e_period = design.signals(t0 + (np.arange(per_period) + 0.5) * h)  # (P, 4)
+    reps = -(-n_fine // per_period)
+    forcing = np.tile(e_period @ B.T, (reps, 1))[:n_fine]  # B e, (n_fine, 3)
+    # White noise with RMS EQUATION_NOISE when averaged over one sample period.
+    forcing += rng.standard_normal((n_fine, 3)) * (EQUATION_NOISE * np.sqrt(FINE_STEPS))
+
+    # Exact ZOH discretization per axis: x_{k+1} = phi x_k + gamma f_k.
+    phi = np.exp(a_cl * h)
+    gamma = (phi - 1.0) / a_cl
+    from scipy.signal import lfilter  # a dependency of the project (multisine design)
+
+    rate = np.zeros((n_fine, 3))
+    for j in range(3):
+        rate[1:, j] = lfilter([gamma[j]], [1.0, -phi[j]], forcing[:-1, j])
+    t_fine = t0 + np.arange(n_fine) * h
+
+    n = int(round(duration_s / DT_S))
+    t = t0 + DT_S + np.arange(n) * DT_S + rng.uniform(-0.2, 0.2, n) * DT_S
+    keep = rng.uniform(size=n) >= 0.1
+    keep[:6] = True
+    t = t[keep]
+    true_rate = np.column_stack([np.interp(t, t_fine, rate[:, j]) for j in range(3)])
+    u = TRIM_US + design.signals(t) - true_rate @ K.T
+    p_meas = true_rate + GYRO_BIAS_RAD_S + GYRO_NOISE_RAD_S * rng.standard_normal(true_rate.shape)
+    return Record(t, np.column_stack([p_meas, u]))
+
+
+# -- helpers -----------------------------------------------------------------------------
+def _truth(name: str) -> float:
+    return PAPER_TRUTH.value(MODEL, name)
+
+
+def _motor_errors(estimates: list[AxisEstimate]) -> dict[str, float]:
+    """Relative error of every motor (B/C) term, by parameter name."""
+    out = {}
+    for est in estimates:
+        axis = MODEL.axis(est.axis)
+        for name, reg, value in zip(est.parameters, axis.regressors, est.values, strict=True):
+            if reg in MOTOR_SIGNALS:
+                out[name] = value / _truth(name) - 1.0
+    return out
+
+
+def _accuracy_line(label: str, estimates: list[AxisEstimate]) -> str:
+    errors = _motor_errors(estimates)
+    rp = [abs(v) for k, v in errors.items() if not k.startswith("By")]
+    yaw = [abs(v) for k, v in errors.items() if k.startswith("By")]
+    status = ",".join(f"{e.axis}={e.status}" for e in estimates)
+    damping = " ".join(
+        f"{p}={v:+.3f}(truth {_truth(p):+.2f})"
+        for e in estimates
+        for p, reg, v in zip(e.parameters, MODEL.axis(e.axis).regressors, e.values, strict=True)
+        if reg in RATE_SIGNALS
+    )
+    return (f"  {label:<26} roll/pitch B,C max |err| {max(rp) * 100:5.2f} %   "
+            f"yaw B max |err| {max(yaw) * 100:6.1f} %   [{status}]\n"
+            f"  {'':<26} damping {damping}")
+
+
+def _detail_line(estimates: list[AxisEstimate]) -> str:
+    errors = _motor_errors(estimates)
+    return "  " + "  ".join(f"{k} {v * 100:+.2f}%" for k, v in errors.items())
+
+
+def _time(fn):
+    start = time.perf_counter()
+    value = fn()
+    return value, time.perf_counter() - start
+
+
+REPEATS = 3
+
+
+def _best_of(fn, repeats: int = REPEATS):
+    """(value, best s, median s) over ``repeats`` runs after one warm-up run.
+
+    The best run is the machine's speed; the median shows how much a shared machine
+    (other processes, CPU frequency) moved it.
+    """
+    fn()  # warm-up: first-call costs (lazy imports, allocator, BLAS threads)
+    times = []
+    for _ in range(repeats):
+        value, elapsed = _time(fn)
+        times.append(elapsed)
+    return value, min(times), float(np.median(times))
+
+
+def _us(ns: np.ndarray) -> str:
+    return f"mean {ns.mean() / 1e3:7.1f} us   p95 {np.percentile(ns, 95) / 1e3:7.1f} us"
+
+
+def _config(**overrides) -> FtrConfig:
+    return FtrConfig(sample_period_s=DT_S, **overrides)  # default bins 0.1:0.04:1.5 Hz
+
+
+# -- sections ----------------------------------------------------------------------------
+def machine() -> None:
+    print("== machine ==")
+    import scipy
+
+    cores = os.cpu_count()
+    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else cores
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")),
+                       cpu)
+    except OSError:
+        pass
+    print(f"  python {platform.python_version()} ({platform.python_implementation()}), "
+          f"numpy {np.__version__}, scipy {scipy.__version__}")
+    print(f"  {platform.system()} {platform.release()}, {cpu}, {cores} cores "
+          f"({usable} usable by this process)")
+
+
+def ftr_batch_section(rec: Record, run_hour: bool) -> list[AxisEstimate]:
+    print("== FTR batch (ftr_batch: plus model, 3 axes, 36 default bins, 50 Hz publish) ==")
+    n = rec.t.size
+    hist, elapsed, median = _best_of(
+        lambda: ftr_batch(MODEL, _config(), rec.t, rec.signals, PUBLISH_PERIOD_S)
+    )
+    rate = n / elapsed
+    print(f"  {n} samples in {elapsed:.3f} s (best of {REPEATS}; median {median:.3f} s): "
+          f"{rate:,.0f} samples/s ({rate * DT_S:,.0f}x real time), "
+          f"{hist.t.size} estimates published")
+    projected = HOUR_SAMPLES / rate
+    print(f"  projected one-hour 100 Hz log ({HOUR_SAMPLES:,} samples): {projected:.1f} s")
+    _, elapsed_eq25, _ = _best_of(
+        lambda: ftr_batch(MODEL, _config(bounds="eq25"), rec.t, rec.signals, PUBLISH_PERIOD_S)
+    )
+    print(f"  same with --bounds eq25 (no noise-kernel sandwich): {n / elapsed_eq25:,.0f} "
+          f"samples/s; the corrected bounds cost {elapsed / elapsed_eq25:.1f}x")
+    if run_hour and projected < HOUR_BUDGET_S:
+        hour, gen_s = _time(lambda: simulate(HOUR_SAMPLES * DT_S / 0.9, seed=1))
+        t, s = hour.t[:HOUR_SAMPLES], hour.signals[:HOUR_SAMPLES]
+        hour_hist, hour_s = _time(lambda: ftr_batch(MODEL, _config(), t, s, PUBLISH_PERIOD_S))
+        print(f"  real one-hour run: {t.size:,} samples ({t[-1] - t[0]:.0f} s of flight) in "
+              f"{hour_s:.1f} s ({t.size / hour_s:,.0f} samples/s); simulating it took "
+              f"{gen_s:.1f} s")
+        print(_accuracy_line("one-hour record, final", hour_hist.final()))
+    elif run_hour:
+        print(f"  real one-hour run skipped: projected over {HOUR_BUDGET_S:g} s")
+    else:
+        print("  real one-hour run skipped (--quick)")
+    return hist.final()
+
+
+def ftr_live_section(rec: Record, n_samples: int) -> list[AxisEstimate]:
+    print(f"== FTR per sample (FourierRegression, {n_samples} samples, estimates() at 50 Hz) ==")
+    est = FourierRegression(MODEL, _config())
+    update_ns = np.empty(n_samples, dtype=np.int64)
+    solve_ns = []
+    clock = time.perf_counter_ns
+    last_publish = -np.inf
+    final = est.estimates()
+    for i in range(n_samples):
+        t, s = float(rec.t[i]), rec.signals[i]
+        start = clock()
+        est.update(t, s)
+        update_ns[i] = clock() - start
+        if t - last_publish >= PUBLISH_PERIOD_S:
+            last_publish = t
+            start = clock()
+            final = est.estimates()
+            solve_ns.append(clock() - start)
+    solve = np.array(solve_ns)
+    print(f"  update():    {_us(update_ns)}")
+    print(f"  estimates(): {_us(solve)}   ({solve.size} calls)")
+    per_second = (update_ns.mean() / DT_S + solve.mean() / PUBLISH_PERIOD_S) / 1e9
+    print(f"  live load at 100 Hz in, 50 Hz out: {per_second * 100:.2f} % of one core")
+    return final
+
+
+def rls_section(rec: Record, n_samples: int) -> tuple[list[AxisEstimate], list[AxisEstimate]]:
+    print("== RLS (time-domain baseline, same model and forgetting, slope6 accelerations) ==")
+    n = rec.t.size
+
+    def batch():
+        tau, x, accel, _ = slope6_batch(rec.t, rec.signals)
+        return rls_batch(MODEL, tau, x, accel, PUBLISH_PERIOD_S, sample_period_s=DT_S)
+
+    hist, elapsed, median = _best_of(batch)
+    print(f"  batch (slope6_batch + rls_batch): {n} samples in {elapsed:.3f} s (best of "
+          f"{REPEATS}; median {median:.3f} s): {n / elapsed:,.0f} samples/s; projected "
+          f"one-hour log {HOUR_SAMPLES * elapsed / n:.1f} s")
+
+    rls = RecursiveLeastSquares(MODEL, sample_period_s=DT_S)
+    slope = Slope6()
+    clock = time.perf_counter_ns
+    slope_ns, update_ns, solve_ns = [], [], []
+    last_publish = -np.inf
+    live_final = rls.estimates()
+    for i in range(n_samples):
+        t, s = float(rec.t[i]), rec.signals[i]
+        start = clock()
+        aligned = slope.update(t, s)
+        slope_ns.append(clock() - start)
+        if aligned is None:
+            continue
+        start = clock()
+        rls.update(aligned.t, aligned.signals, aligned.accel)
+        update_ns.append(clock() - start)
+        if t - last_publish >= PUBLISH_PERIOD_S:
+            last_publish = t
+            start = clock()
+            live_final = rls.estimates()
+            solve_ns.append(clock() - start)
+    print(f"  per sample: Slope6.update() {_us(np.array(slope_ns))}")
+    print(f"              RLS update()    {_us(np.array(update_ns))}")
+    print(f"              estimates()     {_us(np.array(solve_ns))}")
+    return hist.final(), live_final
+
+
+def state_section(rec60: Record) -> None:
+    print("== state size (FourierRegression.state_size, complex numbers held) ==")
+    est = FourierRegression(MODEL, _config())
+    marks = {10.0: None, 60.0: None}
+    t_start = rec60.t[0]
+    for t, s in zip(rec60.t, rec60.signals, strict=True):
+        est.update(float(t), s)
+        for mark in marks:
+            if marks[mark] is None and t - t_start >= mark - DT_S:
+                marks[mark] = est.state_size
+    for mark, size in marks.items():
+        print(f"  after {mark:4.0f} s of data: {size} complex ({size * 16 / 1024:.1f} KiB)")
+    print("  (bins x regressor columns plus the noise kernel: fixed by the settings)")
+
+
+def _peak_memory() -> None:
+    try:
+        import resource
+    except ImportError:  # not on this platform
+        return
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    # Linux reports KiB, macOS bytes.
+    mib = peak / 2**20 if sys.platform == "darwin" else peak / 1024
+    print(f"  peak resident memory of this whole run: {mib:.0f} MiB")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=60.0,
+                        help="length of the simulated record, s (default 60)")
+    parser.add_argument("--quick", action="store_true",
+                        help="small sizes and no one-hour run (smoke test)")
+    args = parser.parse_args(argv)
+    seconds = min(args.seconds, 20.0) if args.quick else args.seconds
+    if not seconds >= 2.0:
+        parser.error("--seconds must be at least 2")
+    live_samples = 1000 if args.quick else 6000
+
+    machine()
+    print("== data ==")
+    rec, gen_s = _time(lambda: simulate(seconds))
+    rec60 = rec if seconds >= 61.0 else simulate(61.0, seed=2)
+    live_samples = min(live_samples, rec.t.size)
+    gaps = np.diff(rec.t)
+    print(f"  plus frame, truth PAPER_TRUTH, {seconds:g} s at 100 Hz: {rec.t.size} samples "
+          f"({100 * (1 - rec.t.size / round(seconds / DT_S)):.1f} % dropped, intervals "
+          f"{gaps.min() * 1e3:.1f}-{gaps.max() * 1e3:.1f} ms), simulated in {gen_s:.2f} s")
+    print(f"  multisine 0.1-1.5 Hz, T 10 s, {AMPLITUDE_US:g} us per motor; equation noise "
+          f"{EQUATION_NOISE.tolist()} rad/s^2; lambda 0.999 (10 s window); 36 bins")
+
+    ftr_final = ftr_batch_section(rec, run_hour=not args.quick)
+    ftr_live = ftr_live_section(rec, live_samples)
+    rls_final, rls_live = rls_section(rec, live_samples)
+    print("== accuracy (final estimates; relative error of the motor terms vs truth) ==")
+    print(_accuracy_line(f"FTR batch, {seconds:g} s", ftr_final))
+    print(_detail_line(ftr_final))
+    print(_accuracy_line(f"RLS batch, {seconds:g} s", rls_final))
+    print(_detail_line(rls_final))
+    live_s = rec.t[live_samples - 1] - rec.t[0]
+    print(_accuracy_line(f"FTR per sample, {live_s:.0f} s", ftr_live))
+    print(_accuracy_line(f"RLS per sample, {live_s:.0f} s", rls_live))
+    state_section(rec60)
+    _peak_memory()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

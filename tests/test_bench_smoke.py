@@ -1,0 +1,33 @@
+"""``bench/estimator.py --quick`` runs to the end and prints every section.
+
+Figures only, no timing assertions: a slow or busy machine must not fail the tests.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+BENCH = Path(__file__).resolve().parents[1] / "bench" / "estimator.py"
+HEADINGS = (
+    "== machine ==",
+    "== data ==",
+    "== FTR batch",
+    "== FTR per sample",
+    "== RLS",
+    "== accuracy",
+    "== state size",
+)
+
+
+def test_quick_bench_runs_and_prints_its_headings():
+    done = subprocess.run(
+        [sys.executable, str(BENCH), "--quick"],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert done.returncode == 0, done.stderr
+    for heading in HEADINGS:
+        assert heading in done.stdout, f"missing {heading!r} in:\n{done.stdout}"
+    assert "samples/s" in done.stdout and "numpy" in done.stdout
+    assert "Traceback" not in done.stderr
