@@ -63,7 +63,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gcs.estimator.ftr import FourierRegression, FtrConfig
+from gcs.estimator.derivative import Slope6
+from gcs.estimator.ftr import FourierRegression, FtrConfig, sample_is_usable
 from gcs.estimator.model import (
     MOTOR_SIGNALS,
     RATE_SIGNALS,
@@ -349,21 +350,29 @@ class AdaptiveEstimator:
             for a in model.axes
         ]
         self._buffer: deque[tuple[float, np.ndarray]] = deque()
+        self._slope = Slope6(self.config.max_gap_s)
+        self._last_t = -np.inf
         self._actuator_time_s = self.config.input_lag_s + self.config.input_delay_s
         self.events: list[ChangeEvent] = []
         self.rejected_samples = 0
 
     def update(self, t: float, signals: np.ndarray) -> ChangeEvent | None:
         signals = np.asarray(signals, dtype=float)
+        if signals.shape != (len(SIGNAL_INDEX),) or not sample_is_usable(
+            t, signals, self._last_t
+        ):
+            self.rejected_samples += 1
+            return None
+        self._last_t = t
+        self._buffer.append((float(t), signals.copy()))
+        while self._buffer and self._buffer[0][0] < t - self.detector.buffer_s:
+            self._buffer.popleft()
+        aligned = self._slope.update(t, signals)
+        if aligned is None:
+            return None
         event = None
-        accepted = False
         for tracker in self._axes:
-            if not tracker.est.update(t, signals):
-                continue
-            accepted = True
-            aligned = tracker.est.last_aligned
-            if aligned is None:
-                continue
+            tracker.est.add_aligned(aligned)
             applied = tracker.applied(aligned, self._actuator_time_s)
             self._collect(tracker, aligned.t, aligned.accel, applied)
             if tracker.release_at is not None and aligned.t >= tracker.release_at:
@@ -373,12 +382,6 @@ class AdaptiveEstimator:
             found = self._detect(tracker, aligned.t, aligned.accel, applied)
             if found is not None:
                 event = found
-        if not accepted:
-            self.rejected_samples += 1
-        else:
-            self._buffer.append((float(t), signals.copy()))
-            while self._buffer and self._buffer[0][0] < t - self.detector.buffer_s:
-                self._buffer.popleft()
         return event
 
     def _detect(self, tracker: _AxisTracker, t: float, accel: np.ndarray,
@@ -462,9 +465,11 @@ class AdaptiveEstimator:
                 ))
                 if r in RATE_SIGNALS or (isolation is not None and j != isolation.index)
             })
+        replay = Slope6(self.config.max_gap_s)
         for t, s in self._buffer:
-            if t >= onset_t:
-                est.update(t, s)
+            aligned = replay.update(t, s)
+            if aligned is not None and aligned.t >= onset_t:
+                est.add_aligned(aligned)
         tracker.cusum.reset()
         tracker.trusted = None
         tracker.trusted_since = None

@@ -531,15 +531,19 @@ class FourierRegression:
         if self.config.derivative == "slope6":
             aligned = self._slope.update(t, signals)
             self.last_aligned = aligned
-            if aligned is None:
-                return True
-            y = np.concatenate(([1.0], aligned.signals, aligned.accel))
-            tau = aligned.t
-        else:
-            y = np.concatenate(([1.0], signals))
-            tau = t
-        self._transform(tau, y)
+            if aligned is not None:
+                self.add_aligned(aligned)
+            return True
+        self._transform(t, np.concatenate(([1.0], signals)))
         return True
+
+    def add_aligned(self, aligned: AlignedSample) -> None:
+        """Add a sample already through the slope stage (slope6 only).
+
+        Several estimators fed from one ``Slope6`` (one per axis, restarted separately
+        after a change) then share the derivative work instead of repeating it.
+        """
+        self._transform(aligned.t, np.concatenate(([1.0], aligned.signals, aligned.accel)))
 
     def _transform(self, tau: float, y: np.ndarray) -> None:
         layout = self._layout

@@ -19,10 +19,10 @@ from the parameter store (``NDI_K*``), its hover trim and altitude loop from the
 ``NdiGains`` it was built with.
 
 Adaptation gate. With ``FTR_ADAPT = 1`` an axis's estimates replace the NDI's model
-only when the estimator trusts the fit (status ok) and every motor term of that axis
-is tight (2 sigma under ``adapt_rel_bound`` of its value) and the resulting model
-passes ``check_model``: an estimate restarting after a fault is adopted as soon as it
-is good, never before.
+only when the estimator trusts the fit (status ok), every motor term of that axis is
+tight (2 sigma under ``adapt_rel_bound`` of its value) and the resulting model passes
+``check_model``: an estimate restarting after a fault is adopted as soon as it is
+good, never before, and never one motor of an axis without the others.
 """
 
 from __future__ import annotations
@@ -103,11 +103,42 @@ class SerialLink:
         return out
 
 
+class LowPass2:
+    """Second-order Butterworth low-pass (bilinear transform, pre-warped), per axis."""
+
+    def __init__(self, cutoff_hz: float, sample_rate_hz: float) -> None:
+        if not 0 < cutoff_hz < 0.5 * sample_rate_hz:
+            raise ValueError("gyro filter cutoff must be between 0 and Nyquist")
+        k = np.tan(np.pi * cutoff_hz / sample_rate_hz)
+        norm = 1.0 / (1.0 + np.sqrt(2.0) * k + k * k)
+        self.b = np.array([k * k, 2 * k * k, k * k]) * norm
+        self.a = np.array([2.0 * (k * k - 1.0), 1.0 - np.sqrt(2.0) * k + k * k]) * norm
+        self._x = self._y = None
+
+    def update(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        if not np.all(np.isfinite(x)):
+            return x  # the NDI flags it; the filter state stays clean
+        if self._x is None:
+            self._x = [x.copy(), x.copy()]
+            self._y = [x.copy(), x.copy()]
+        y = (self.b[0] * x + self.b[1] * self._x[0] + self.b[2] * self._x[1]
+             - self.a[0] * self._y[0] - self.a[1] * self._y[1])
+        self._x = [x.copy(), self._x[0]]
+        self._y = [y, self._y[0]]
+        return y
+
+
 @dataclass(frozen=True)
 class FirmwareConfig:
     """Onboard settings that are not MAVLink parameters.
 
-    control_rate_hz:  control loop and telemetry rate.
+    control_rate_hz:  control loop and telemetry rate. The loop is a one-tick pipeline
+                      (each tick writes the command the previous one computed), as a
+                      flight controller's is; with the gyro filter and the motor lag
+                      that is the latency the NDI's gains must respect.
+    gyro_lpf_hz:      second-order Butterworth on the gyro for the controller (the
+                      estimator and telemetry get the raw gyro).
     publish_rate_hz:  onboard estimates per second (the paper: 50 Hz).
     input_delay_s / input_lag_s: the actuator the estimator compensates (zero-order
                       hold of the command = half a tick; motor time constant).
@@ -117,6 +148,7 @@ class FirmwareConfig:
 
     frame: str = "plus"
     control_rate_hz: float = 100.0
+    gyro_lpf_hz: float = 30.0
     publish_rate_hz: float = 50.0
     input_delay_s: float = 0.005
     input_lag_s: float = 0.03
@@ -177,6 +209,8 @@ class Firmware:
         self._gains_key: tuple[float, ...] | None = None  # applied on the first tick
         self._commits_seen = 0
         self._output_scale = np.ones(4)
+        self._pending: np.ndarray | None = None
+        self._gyro_filter = LowPass2(self.config.gyro_lpf_hz, self.config.control_rate_hz)
         self._excitation_start: float | None = None
         self._design_key: tuple | None = None
         self._design: MultisineDesign | None = None
@@ -270,12 +304,16 @@ class Firmware:
             altitude_m=self.config.altitude_setpoint_m,
         )
         out = self.ndi.update(
-            t, attitude, imu.gyro_rad_s, setpoint,
+            t, attitude, self._gyro_filter.update(imu.gyro_rad_s), setpoint,
             z_ned_m=-imu.altitude_m, vz_ned_m_s=-imu.vertical_speed_m_s,
         )
         excitation = self._excitation(t)
         limits = self.ndi.gains.limits
-        motors = np.clip(out.motor_us + excitation, limits.min_us, limits.max_us)
+        computed = np.clip(out.motor_us + excitation, limits.min_us, limits.max_us)
+        # One-tick pipeline: this tick writes what the last tick computed. Telemetry and
+        # the estimator report what is written, when it is written.
+        motors = self._pending if self._pending is not None else computed
+        self._pending = computed
 
         if self._estimation_on:
             sample = np.concatenate([imu.gyro_rad_s, motors])
@@ -351,20 +389,26 @@ class Firmware:
         return unit * self.excitation_amplitudes_us()
 
     def _adapt(self, estimates: list[AxisEstimate]) -> None:
-        active = self.ndi.params
+        """Adopt an axis's motor terms together, only when all of them are tight (a
+        half-adopted axis would mix a new motor with an old one); its damping term
+        separately, only when tight in absolute terms."""
         values: dict[str, float] = {}
         for est in estimates:
             if not est.ok:
                 continue
+            motors, damping = {}, {}
             for name, value, sigma in zip(est.parameters, est.values, est.sigmas, strict=True):
                 if name.startswith("A"):
-                    tight = 2 * sigma < self.config.adapt_damping_bound
+                    if 2 * sigma < self.config.adapt_damping_bound:
+                        damping[name] = float(value)
                 else:
-                    tight = 2 * sigma < self.config.adapt_rel_bound * abs(value)
-                if tight:
-                    values[name] = float(value)
+                    motors[name] = (float(value), 2 * sigma < self.config.adapt_rel_bound
+                                    * abs(value))
+            if motors and all(tight for _, tight in motors.values()):
+                values.update({n: v for n, (v, _) in motors.items()})
+                values.update(damping)
         if not values:
             return
-        candidate = active.with_values(self.model, values)
+        candidate = self.ndi.params.with_values(self.model, values)
         if not self.ndi.try_set_model(candidate):
             self.adoptions += 1

@@ -38,11 +38,15 @@ def model_param_name(parameter: str) -> str:
 COMMIT = "NDI_COMMIT"
 
 _FIXED_SPECS = (
-    ParamSpec("NDI_KP_RP", 36.0, 1.0, 400.0, "roll/pitch attitude gain Kp, 1/s^2 (eqs. 8-9)"),
-    ParamSpec("NDI_KD_RP", 9.6, 0.5, 60.0, "roll/pitch rate gain Kd, 1/s (eqs. 8-9)"),
+    # Roll/pitch s^2 + 14.4 s + 64: wn = 8 rad/s, zeta = 0.9. With the vehicle's
+    # 30 ms motor lag and ~22 ms of sensing/pipeline latency the rate loop keeps ~50
+    # deg of phase margin; a model whose B is half the truth doubles the loop gain
+    # and leaves ~15 deg: the oscillation the paper's learning flight starts from.
+    ParamSpec("NDI_KP_RP", 64.0, 1.0, 400.0, "roll/pitch attitude gain Kp, 1/s^2 (eqs. 8-9)"),
+    ParamSpec("NDI_KD_RP", 14.4, 0.5, 60.0, "roll/pitch rate gain Kd, 1/s (eqs. 8-9)"),
     ParamSpec("NDI_KP_Y", 4.0, 0.1, 100.0, "yaw attitude gain Kp, 1/s^2 (eq. 10)"),
     ParamSpec("NDI_KD_Y", 3.6, 0.1, 30.0, "yaw rate gain Kd, 1/s (eq. 10)"),
-    ParamSpec("NDI_KI_RP", 30.0, 0.0, 300.0, "roll/pitch attitude integral gain, 1/s^3"),
+    ParamSpec("NDI_KI_RP", 40.0, 0.0, 300.0, "roll/pitch attitude integral gain, 1/s^3"),
     ParamSpec("NDI_KI_Y", 2.0, 0.0, 50.0, "yaw attitude integral gain, 1/s^3"),
     ParamSpec(COMMIT, 0.0, -1.0, 1.0, "write 1: apply the staged NDI_* model atomically",
               integer=True),

@@ -1,0 +1,428 @@
+"""The paper's three flights (section III-IV), headless, in simulated time.
+
+- ``normal``: estimation from take-off with the benchmark model programmed; the
+  estimates are not used by the NDI (paper Figs. 2-4).
+- ``failure``: estimation running 10 s before a 30 % output cut on one motor (a roll
+  motor by default, a pitch motor with ``motor=1``); estimates stream into the NDI
+  from the failure on (Figs. 5-7).
+- ``learning``: the NDI starts with every B term at half; estimation starts after a
+  stabilized hover and drives the NDI one second later (Figs. 8-9).
+
+Each run returns its metrics (against the simulated vehicle's truth, which after a
+fault is the cut model) and the record needed for the paper-style figures.
+``monte_carlo`` repeats a scenario over seeds and reports the spread.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from gcs.estimator.model import AXES, PAPER_TRUTH, ModelParams, RegressionModel
+from gcs.sim.firmware import FAILURE_TYPE_WRONG, FAILURE_UNIT_SYSTEM_MOTOR, FirmwareConfig
+from gcs.sim.vehicle import SimulatedVehicle
+
+SCENARIOS = ("normal", "failure", "learning")
+PAPER = {
+    "roll_std_deg_excited": 7.08,
+    "roll_std_deg_unexcited": 3.25,
+    "yaw_std_deg_excited": 2.3,
+    "yaw_std_deg_unexcited": 3.90,
+    "failure_convergence_s": 1.5,  # includes a 1 s serial-buffer delay
+    "nominal_undershoot": 0.10,
+    "learning_convergence_s": 3.0,
+    "learning_oscillation_reduction": 3.0,
+}
+LIFTOFF_ALTITUDE_M = 0.05
+CONVERGENCE_BAND = 0.10  # "90 % convergence": within 10 % of the truth
+
+
+@dataclass
+class FlightRecord:
+    """What a scenario keeps: per tick and per published estimate."""
+
+    model: RegressionModel
+    t: list[float] = field(default_factory=list)
+    rates: list[np.ndarray] = field(default_factory=list)  # true body rates
+    attitude: list[np.ndarray] = field(default_factory=list)
+    motors: list[np.ndarray] = field(default_factory=list)
+    est_t: list[float] = field(default_factory=list)
+    est_values: list[np.ndarray] = field(default_factory=list)  # all parameters, model order
+    est_sigmas: list[np.ndarray] = field(default_factory=list)
+    truth: list[np.ndarray] = field(default_factory=list)  # true parameters at est_t
+    ndi_values: list[np.ndarray] = field(default_factory=list)  # what the NDI flies
+    marks: dict[str, float] = field(default_factory=dict)  # named instants
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {
+            name: np.array(getattr(self, name))
+            for name in ("t", "rates", "attitude", "motors", "est_t", "est_values",
+                         "est_sigmas", "truth", "ndi_values")
+        }
+
+
+@dataclass(frozen=True)
+class ScenarioResult:
+    name: str
+    seed: int
+    metrics: dict
+    record: FlightRecord
+    events: tuple[str, ...]
+
+
+class _Flight:
+    """A vehicle flown tick by tick, recording as it goes."""
+
+    def __init__(self, seed: int, initial_model: ModelParams | None = None,
+                 params: dict[str, float] | None = None,
+                 firmware: FirmwareConfig | None = None) -> None:
+        overrides = {"EXC_ENABLE": 0.0, "SYS_FAILURE_EN": 1.0, **(params or {})}
+        self.vehicle = SimulatedVehicle(
+            seed=seed, initial_model=initial_model, param_overrides=overrides,
+            firmware_config=firmware,
+        )
+        self.firmware = self.vehicle.firmware
+        self.model = self.firmware.model
+        self.record = FlightRecord(self.model)
+        self._publish_seen: int | None = None
+
+    def set(self, name: str, value: float) -> None:
+        result = self.firmware.params.set(name, value)
+        if not result.accepted:
+            raise ValueError(result.message)
+
+    def fly(self, seconds: float) -> None:
+        for _ in range(int(round(seconds / self.vehicle.dt))):
+            self.tick()
+
+    def fly_until_liftoff(self, timeout_s: float = 10.0) -> float:
+        for _ in range(int(round(timeout_s / self.vehicle.dt))):
+            self.tick()
+            if self.vehicle.plant.state.position_ned_m[2] < -LIFTOFF_ALTITUDE_M:
+                return self.vehicle.t
+        raise RuntimeError("the vehicle did not lift off")
+
+    def tick(self) -> None:
+        rec = self.vehicle.step()
+        r = self.record
+        r.t.append(rec.imu.t_s)
+        r.rates.append(rec.true_rates)
+        r.attitude.append(rec.out.attitude_rad)
+        r.motors.append(rec.out.motor_us)
+        estimates = self.firmware.estimates
+        if estimates and id(estimates) != self._publish_seen:
+            self._publish_seen = id(estimates)
+            values = {}
+            sigmas = {}
+            for e in estimates:
+                values.update(e.named())
+                sigmas.update(e.named_sigmas())
+            names = self.model.parameter_names
+            r.est_t.append(estimates[0].t)
+            r.est_values.append(np.array([values.get(n, np.nan) for n in names]))
+            r.est_sigmas.append(np.array([sigmas.get(n, np.inf) for n in names]))
+            r.truth.append(np.array([self.vehicle.true_model().value(self.model, n)
+                                     for n in names]))
+            r.ndi_values.append(np.array([self.firmware.ndi.params.value(self.model, n)
+                                          for n in names]))
+
+
+# -- metrics -------------------------------------------------------------------------
+def _motor_terms(model: RegressionModel, axes: tuple[str, ...]) -> list[str]:
+    return [p for a in model.axes if a.axis in axes for p in a.parameters
+            if not p.startswith("A")]
+
+
+def convergence_time(t: np.ndarray, est: np.ndarray, truth: np.ndarray, start: float,
+                     band: float = CONVERGENCE_BAND) -> float | None:
+    """Seconds after ``start`` from which the estimate stays within ``band`` of the
+    truth until the end of the record (None if it never settles)."""
+    after = t >= start
+    if not np.any(after):
+        return None
+    inside = np.abs(est[after] - truth[after]) <= band * np.abs(truth[after])
+    if not inside[-1]:
+        return None
+    outside = np.nonzero(~inside)[0]
+    first_inside = 0 if outside.size == 0 else outside[-1] + 1
+    return float(t[after][first_inside] - start)
+
+
+def _index(record: FlightRecord, name: str) -> int:
+    return record.model.parameter_names.index(name)
+
+
+def _series(record: FlightRecord, name: str):
+    a = record.arrays()
+    j = _index(record, name)
+    return a["est_t"], a["est_values"][:, j], a["est_sigmas"][:, j], a["truth"][:, j]
+
+
+def _std_deg(record: FlightRecord, start: float, stop: float) -> np.ndarray:
+    a = record.arrays()
+    sel = (a["t"] >= start) & (a["t"] < stop)
+    return np.degrees(a["attitude"][sel].std(axis=0))
+
+
+def _rate_std(record: FlightRecord, axis: str, start: float, stop: float) -> float:
+    a = record.arrays()
+    sel = (a["t"] >= start) & (a["t"] < stop)
+    return float(a["rates"][sel, AXES.index(axis)].std())
+
+
+def _coverage(record: FlightRecord, name: str, start: float) -> float:
+    t, v, s, truth = _series(record, name)
+    sel = (t >= start) & np.isfinite(s)
+    if not np.any(sel):
+        return float("nan")
+    return float(np.mean(np.abs(v[sel] - truth[sel]) <= 2 * s[sel]))
+
+
+def _convergence(record: FlightRecord, name: str, start: float) -> float | None:
+    t, v, _, truth = _series(record, name)
+    return convergence_time(t, v, truth, start)
+
+
+def _relative_error_at(record: FlightRecord, name: str, when: float) -> float:
+    t, v, _, truth = _series(record, name)
+    k = min(int(np.searchsorted(t, when)), t.size - 1)
+    return float((v[k] - truth[k]) / abs(truth[k]))
+
+
+# -- the three flights ---------------------------------------------------------------
+def run_normal(seed: int = 0, duration_s: float = 30.0, amplitude_us: float = 40.0,
+               axes: int = 3, lam: float = 0.999,
+               params: dict[str, float] | None = None) -> ScenarioResult:
+    """Estimation from take-off, benchmark model programmed, estimates not used."""
+    baseline = _Flight(seed, params=params)
+    baseline.fly_until_liftoff()
+    t_base = baseline.vehicle.t
+    baseline.fly(15.0)  # A = 0: the attitude the controller holds without excitation
+    unexcited = _std_deg(baseline.record, t_base + 5.0, t_base + 15.0)
+
+    flight = _Flight(seed, params={"EXC_AMP_RP": amplitude_us, "EXC_AXES": axes,
+                                   "FTR_LAMBDA": lam, **(params or {})})
+    liftoff = flight.fly_until_liftoff()
+    flight.set("EXC_ENABLE", 1)
+    flight.firmware.start_estimation()
+    flight.record.marks["estimation start"] = liftoff
+    flight.fly(duration_s)
+    rec = flight.record
+    end = liftoff + duration_s
+    excited = _std_deg(rec, end - 10.0, end)
+    terms = _motor_terms(rec.model, ("roll", "pitch"))
+    metrics = {
+        "error_at_20s": {p: _relative_error_at(rec, p, liftoff + 20.0) for p in terms},
+        "final_error": {p: _relative_error_at(rec, p, end) for p in rec.model.parameter_names},
+        "convergence_90_s": {p: _convergence(rec, p, liftoff) for p in terms},
+        "coverage_2sigma_after_10s": {p: _coverage(rec, p, liftoff + 10.0)
+                                      for p in rec.model.parameter_names},
+        "attitude_std_deg": {
+            "excited": dict(zip(AXES, excited.round(3).tolist(), strict=True)),
+            "unexcited": dict(zip(AXES, unexcited.round(3).tolist(), strict=True)),
+            "paper_roll_excited": PAPER["roll_std_deg_excited"],
+            "paper_roll_unexcited": PAPER["roll_std_deg_unexcited"],
+        },
+        "false_alarms": len(flight.firmware.events),
+    }
+    metrics["max_abs_error_at_20s"] = max(abs(v) for v in metrics["error_at_20s"].values())
+    return ScenarioResult("normal", seed, metrics, rec, _describe(flight))
+
+
+def run_failure(seed: int = 0, motor: int = 2, before_s: float = 10.0,
+                after_s: float = 10.0, lam: float = 0.999,
+                params: dict[str, float] | None = None) -> ScenarioResult:
+    """A 30 % output cut on ``motor``, 10 s into estimation; estimates drive the NDI
+    from the failure on."""
+    flight = _Flight(seed, params={"FTR_LAMBDA": lam, **(params or {})})
+    liftoff = flight.fly_until_liftoff()
+    flight.set("EXC_ENABLE", 1)
+    flight.firmware.start_estimation()
+    flight.record.marks["estimation start"] = liftoff
+    flight.fly(before_s)
+    cut = flight.vehicle.t
+    result = flight.firmware.inject_failure(FAILURE_UNIT_SYSTEM_MOTOR, FAILURE_TYPE_WRONG, motor)
+    if result != 0:
+        raise RuntimeError(f"failure injection refused (MAV_RESULT {result})")
+    flight.set("FTR_ADAPT", 1)
+    flight.record.marks["failure"] = cut
+    flight.fly(after_s)
+    rec = flight.record
+    model = rec.model
+    axis = "roll" if motor in _motors_serving(model, "roll") else "pitch"
+    failed = _parameter_of(model, axis, motor)
+    nominal = [p for p in _motor_terms(model, (axis,)) if p != failed]
+    t, v, s, truth = _series(rec, failed)
+    after = t >= cut
+    events = flight.firmware.events
+    detected = [e for e in events if e.onset_t >= cut - 0.1]
+    false_alarms = [e for e in events if e.onset_t < cut - 0.1]
+    undershoot = {}
+    for p in nominal:
+        tn, vn, _, truth_n = _series(rec, p)
+        window = (tn >= cut) & (tn < cut + 3.0)
+        low = np.min(np.abs(vn[window]) / np.abs(truth_n[window])) if np.any(window) else 1.0
+        undershoot[p] = float(max(0.0, 1.0 - low))
+    k_half = min(int(np.searchsorted(t, cut + 0.5)), t.size - 1)
+    metrics = {
+        "axis": axis,
+        "motor": motor,
+        "failed_parameter": failed,
+        "new_value": float(truth[after][0]) if np.any(after) else None,
+        "detection_delay_s": (detected[0].detected_t - cut) if detected else None,
+        "isolated_motor": detected[0].motor if detected else None,
+        "reported": detected[0].describe() if detected else "no change detected",
+        "convergence_10pct_s": convergence_time(t, v, truth, cut),
+        "error_at_0.5s": float((v[k_half] - truth[k_half]) / abs(truth[k_half])),
+        "final_error": {p: _relative_error_at(rec, p, cut + after_s)
+                        for p in _motor_terms(model, (axis,))},
+        "nominal_undershoot": undershoot,
+        "false_alarms_before_cut": len(false_alarms),
+        "rate_std_rad_s": {
+            "before_cut": _rate_std(rec, axis, cut - 3.0, cut),
+            "first_2s_after": _rate_std(rec, axis, cut, cut + 2.0),
+            "4_to_8s_after": _rate_std(rec, axis, cut + 4.0, cut + 8.0),
+        },
+        "max_attitude_excursion_deg": float(np.degrees(np.max(np.abs(
+            rec.arrays()["attitude"][np.array(rec.t) >= cut, AXES.index(axis)])))),
+        "paper_convergence_s": PAPER["failure_convergence_s"],
+    }
+    return ScenarioResult("failure", seed, metrics, rec, _describe(flight))
+
+
+def run_learning(seed: int = 0, initial_scale: float = 0.5, hover_s: float = 8.0,
+                 adapt_after_s: float = 1.0, after_s: float = 10.0,
+                 lam: float = 0.999, params: dict[str, float] | None = None) -> ScenarioResult:
+    """The NDI starts with every B at ``initial_scale``; estimation starts after a
+    stabilized hover and drives the NDI ``adapt_after_s`` later."""
+    start_model = PAPER_TRUTH.scaled_effectiveness(initial_scale)
+    flight = _Flight(seed, initial_model=start_model,
+                     params={"FTR_LAMBDA": lam, **(params or {})})
+    flight.fly_until_liftoff()
+    flight.set("EXC_ENABLE", 1)
+    flight.fly(hover_s)
+    t0 = flight.vehicle.t
+    flight.firmware.start_estimation()
+    flight.record.marks["estimation start"] = t0
+    flight.fly(adapt_after_s)
+    flight.set("FTR_ADAPT", 1)
+    flight.record.marks["adaptation on"] = flight.vehicle.t
+    flight.fly(after_s)
+    rec = flight.record
+    terms = _motor_terms(rec.model, ("roll", "pitch"))
+    convergence = {}
+    ndi_convergence = {}
+    a = rec.arrays()
+    for p in terms:
+        t, v, _, truth = _series(rec, p)
+        convergence[p] = convergence_time(t, v, truth, t0)
+        # what the controller flies, not just what the estimator says
+        ndi_convergence[p] = convergence_time(t, a["ndi_values"][:, _index(rec, p)], truth, t0)
+    oscillation = {}
+    for axis in ("roll", "pitch"):
+        before = _rate_std(rec, axis, t0 - 3.0, t0)
+        after = _rate_std(rec, axis, t0 + 3.0, t0 + 3.0 + min(after_s - 2.0, 6.0))
+        oscillation[axis] = {"before": before, "after": after,
+                             "reduction": before / after if after > 0 else float("inf")}
+    metrics = {
+        "initial_scale": initial_scale,
+        "convergence_90_s": convergence,
+        "ndi_convergence_90_s": ndi_convergence,
+        "max_convergence_90_s": _max_or_none(convergence.values()),
+        "rate_oscillation_rad_s": oscillation,
+        "final_error": {p: _relative_error_at(rec, p, t0 + adapt_after_s + after_s)
+                        for p in terms},
+        "paper_convergence_s": PAPER["learning_convergence_s"],
+        "paper_oscillation_reduction": PAPER["learning_oscillation_reduction"],
+    }
+    return ScenarioResult("learning", seed, metrics, rec, _describe(flight))
+
+
+def _max_or_none(values) -> float | None:
+    values = list(values)
+    if any(v is None for v in values) or not values:
+        return None
+    return float(max(values))
+
+
+def _motors_serving(model: RegressionModel, axis: str) -> list[int]:
+    a = model.axis(axis)
+    return [int(r[1]) for r in a.regressors if r.startswith("u")]
+
+
+def _parameter_of(model: RegressionModel, axis: str, motor: int) -> str:
+    a = model.axis(axis)
+    return a.parameters[a.regressors.index(f"u{motor}")]
+
+
+def _describe(flight: _Flight) -> tuple[str, ...]:
+    return tuple(e.describe() for e in flight.firmware.events)
+
+
+RUNNERS = {"normal": run_normal, "failure": run_failure, "learning": run_learning}
+
+
+def run(name: str, seed: int = 0, **options) -> ScenarioResult:
+    if name not in RUNNERS:
+        raise ValueError(f"unknown scenario {name!r}; expected one of {SCENARIOS}")
+    return RUNNERS[name](seed=seed, **options)
+
+
+def _run_metrics(args: tuple[str, int, dict]) -> dict:
+    name, seed, options = args
+    return run(name, seed, **options).metrics
+
+
+def monte_carlo(name: str, seeds: list[int], processes: int = 2, progress=None,
+                **options) -> dict:
+    """Run ``name`` over ``seeds`` (in ``processes`` worker processes) and summarize
+    every numeric metric: median, 10th/90th percentile, worst, and the runs."""
+    jobs = [(name, s, options) for s in seeds]
+    results: list[dict] = []
+    if processes > 1 and len(jobs) > 1:
+        import multiprocessing
+
+        with multiprocessing.get_context("spawn").Pool(processes) as pool:
+            for i, m in enumerate(pool.imap(_run_metrics, jobs)):
+                results.append(m)
+                if progress:
+                    progress(i + 1, len(jobs))
+    else:
+        for i, job in enumerate(jobs):
+            results.append(_run_metrics(job))
+            if progress:
+                progress(i + 1, len(jobs))
+    return {"scenario": name, "seeds": seeds, "runs": results,
+            "summary": summarize(results)}
+
+
+def summarize(results: list[dict]) -> dict:
+    """Spread of every numeric leaf over the runs (None counts as 'never')."""
+    leaves: dict[str, list] = {}
+
+    def walk(prefix: str, node) -> None:
+        if isinstance(node, dict):
+            for k, v in node.items():
+                walk(f"{prefix}.{k}" if prefix else str(k), v)
+        elif node is None or isinstance(node, int | float) and not isinstance(node, bool):
+            leaves.setdefault(prefix, []).append(node)
+
+    for r in results:
+        walk("", r)
+    summary = {}
+    for key, values in leaves.items():
+        numbers = np.array([v for v in values if v is not None], dtype=float)
+        entry = {"runs": len(values), "missing": len(values) - numbers.size}
+        if numbers.size:
+            entry.update(
+                median=float(np.median(numbers)),
+                p10=float(np.percentile(numbers, 10)),
+                p90=float(np.percentile(numbers, 90)),
+                min=float(numbers.min()),
+                max=float(numbers.max()),
+            )
+        summary[key] = entry
+    return summary
+
+
