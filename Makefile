@@ -20,8 +20,12 @@ test: $(STAMP)
 	$(BIN)/ruff check gcs tests bench
 	$(BIN)/python -m pytest
 
+lint: $(STAMP)
+	$(BIN)/ruff check gcs tests bench
+
 bench: $(STAMP)
 	$(BIN)/python bench/estimator.py
+	$(BIN)/python bench/scenarios.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -14,6 +15,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_excitation_command(sub)
     _add_estimate_command(sub)
+    _add_scenario_command(sub)
+    _add_demo_command(sub)
     return parser
 
 
@@ -160,6 +163,94 @@ def _add_estimate_command(sub: argparse._SubParsersAction) -> None:
     estimate.set_defaults(handler=run)
 
 
+def _add_scenario_command(sub: argparse._SubParsersAction) -> None:
+    """``gcs scenario normal|failure|learning``: the paper's flights, headless."""
+    scenario = sub.add_parser(
+        "scenario",
+        help="fly one of the paper's three flights on the simulated vehicle, headless",
+        description=(
+            "The paper's normal, failure and learning flights on the simulated vehicle, "
+            "in simulated time (faster than real time). Prints the metrics against the "
+            "simulated truth beside the paper's figures and writes paper-style figures "
+            "(estimate, 2-sigma band, truth, 90 %% convergence) as PNG."
+        ),
+    )
+    scenario.add_argument("name", choices=("normal", "failure", "learning"))
+    scenario.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    scenario.add_argument("--runs", type=int, default=1,
+                          help="Monte Carlo: run seeds seed..seed+N-1 and print the spread")
+    scenario.add_argument("--out", type=Path, help="output folder (default runs/...)")
+    scenario.add_argument("--no-figures", dest="figures", action="store_false",
+                          help="metrics only")
+    scenario.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    scenario.add_argument("--lambda", dest="lam", type=float, default=0.999,
+                          help="FTR forgetting factor (FTR_LAMBDA, default 0.999)")
+    scenario.add_argument("--motor", type=int, choices=(1, 2, 3, 4), default=2,
+                          help="failure: the motor to cut (2: roll, as the paper; 1 or 3: pitch)")
+    scenario.add_argument("--duration", type=float, default=30.0,
+                          help="normal: seconds of estimation after take-off (default 30)")
+    scenario.add_argument("--initial-scale", type=float, default=0.5,
+                          help="learning: the NDI's starting B as a fraction of truth (0.5)")
+    scenario.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                          help="vehicle parameter override, e.g. --param EXC_AMP_RP=60")
+
+    def run(args: argparse.Namespace) -> int:
+        from gcs.sim.report import run_command
+
+        params = {}
+        for item in args.param:
+            name, sep, value = item.partition("=")
+            try:
+                params[name.strip()] = float(value)
+            except ValueError:
+                sep = ""
+            if not sep:
+                print(f"gcs scenario: error: --param wants NAME=VALUE, got {item!r}",
+                      file=sys.stderr)
+                return 2
+        options: dict = {"lam": args.lam, "params": params}
+        if args.name == "failure":
+            options["motor"] = args.motor
+        elif args.name == "normal":
+            options["duration_s"] = args.duration
+        else:
+            options["initial_scale"] = args.initial_scale
+        if args.runs < 1:
+            print("gcs scenario: error: --runs must be at least 1", file=sys.stderr)
+            return 2
+        try:
+            return run_command(args.name, args.seed, args.runs, args.out, args.figures,
+                               args.json, options)
+        except ValueError as exc:  # a refused parameter, an impossible setting
+            print(f"gcs scenario: error: {exc}", file=sys.stderr)
+            return 2
+
+    scenario.set_defaults(handler=run)
+
+
+def _add_demo_command(sub: argparse._SubParsersAction) -> None:
+    """``gcs demo``: the simulated vehicle's failure flight, with its results."""
+    demo = sub.add_parser(
+        "demo",
+        help="fly the simulated vehicle through the paper's failure flight",
+        description=(
+            "Flies the simulated vehicle (NDI, multisine excitation, onboard FTR) through "
+            "a 30 %% motor cut and prints what the estimator reported, with the folder "
+            "holding the metrics and the paper-style figures."
+        ),
+    )
+    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--out", type=Path, default=Path("runs") / "demo")
+
+    def run(args: argparse.Namespace) -> int:
+        from gcs.sim.report import run_command
+
+        return run_command("failure", args.seed, 1, args.out, True, False,
+                           {"motor": 2, "lam": 0.999, "params": {}})
+
+    demo.set_defaults(handler=run)
+
+
 def _version() -> str:
     from gcs import __version__
 
@@ -169,7 +260,16 @@ def _version() -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    return int(args.handler(args) or 0)
+    try:
+        return int(args.handler(args) or 0)
+    except BrokenPipeError:
+        # the reader went away (``| head``): stop quietly, as command-line tools do
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
+    except KeyboardInterrupt:
+        return 130
 
 
 if __name__ == "__main__":

@@ -246,8 +246,9 @@ class _Layout:
         keys = np.round(candidates, 9)
         self.kernel_w, inverse = np.unique(keys, return_inverse=True)
         mm = self.m * self.m
-        self.k_diff = inverse[:mm].reshape(self.m, self.m)
-        self.k_diff_conj = diffs < 0
+        k_diff = inverse[:mm].reshape(self.m, self.m)
+        # index into [K(v), conj K(v)]: negative differences take the conjugate
+        self.k_diff_full = np.where(diffs < 0, k_diff + self.kernel_w.size, k_diff)
         self.k_sum = inverse[mm : 2 * mm].reshape(self.m, self.m)
         self.k_bin = inverse[2 * mm : 2 * mm + self.m]
         self.k_zero = int(inverse[-1])
@@ -255,14 +256,16 @@ class _Layout:
             np.array([SIGNAL_COL[r] for r in a.regressors]) for a in model.axes
         ]
         self.axis_output = [RATE_SIGNALS.index(a.output) for a in model.axes]
-        # Known actuator response per bin, applied to the motor regressor columns.
+        # Every regressor column of every axis once, with the known actuator response
+        # per bin applied to the motor columns; axes take their columns from it.
+        self.columns = np.unique(np.concatenate(self.axis_regressor_cols))
         actuator = np.exp(-1j * wb * config.input_delay_s) / (1 + 1j * wb * config.input_lag_s)
-        self.axis_column_response = [
-            np.where(
-                np.isin(cols, [SIGNAL_COL[m] for m in MOTOR_SIGNALS])[None, :],
-                actuator[:, None],
-                1.0,
-            )
+        motor_cols = [SIGNAL_COL[m] for m in MOTOR_SIGNALS]
+        self.column_response = np.where(
+            np.isin(self.columns, motor_cols)[None, :], actuator[:, None], 1.0
+        )
+        self.axis_positions = [
+            [int(np.searchsorted(self.columns, c)) for c in cols]
             for cols in self.axis_regressor_cols
         ]
 
@@ -297,32 +300,50 @@ def _debiased(layout: _Layout, spectra: np.ndarray, first: np.ndarray | None) ->
     return bins[:, :, 1:] - bins[:, :, ONE : ONE + 1] * mean[:, None, :]
 
 
-def _noise_kernels(
-    layout: _Layout, spectra: np.ndarray, kernel: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """P = E[E E^H]/sigma^2 and Q = E[E E^T]/sigma^2 over the M bins: (K, M, M) each."""
-    kd = kernel[:, layout.k_diff]
-    P = np.where(layout.k_diff_conj, np.conj(kd), kd)
-    Q = kernel[:, layout.k_sum]
-    if layout.config.bias == "window_mean":
-        # E~_a = E_a - g_a E_0 with g_a = One(w_a)/One(0): propagate the mean removal.
-        weight = spectra[:, 0, ONE].real
-        g = spectra[:, 1:, ONE] / np.where(weight > 0, weight, 1.0)[:, None]
-        kb = kernel[:, layout.k_bin]
-        k0 = kernel[:, layout.k_zero].real[:, None, None]
-        P = (
-            P
-            - kb[:, :, None] * np.conj(g)[:, None, :]
-            - g[:, :, None] * np.conj(kb)[:, None, :]
-            + g[:, :, None] * np.conj(g)[:, None, :] * k0
-        )
-        Q = (
-            Q
-            - kb[:, :, None] * g[:, None, :]
-            - g[:, :, None] * kb[:, None, :]
-            + g[:, :, None] * g[:, None, :] * k0
-        )
-    return P, Q
+class _NoiseProjection:
+    """The corrected bounds' ingredients at K instants.
+
+    With P = E[E E^H]/sigma^2 and Q = E[E E^T]/sigma^2 over the bins (module doc), the
+    sandwich needs ``X^H P X`` and ``X^H Q conj(X)`` for each axis's X and
+    ``tr(Omega) = tr(P)``. The mean removal makes them ``P~ = P - k g^H - g k^H +
+    k0 g g^H`` (and likewise Q~ with transposes), g_a = One(w_a)/One(0), k_a = K(w_a),
+    k0 = K(0); those rank-one terms are applied after projecting onto X, so no M x M
+    correction is ever formed, and P X, Q conj(X) are computed once for the columns of
+    all axes together.
+    """
+
+    def __init__(self, layout: _Layout, spectra: np.ndarray, kernel: np.ndarray,
+                 columns: np.ndarray) -> None:
+        full = np.concatenate([kernel, np.conj(kernel)], axis=1)  # K(v), then K(-v)
+        P = full[:, layout.k_diff_full]
+        Q = kernel[:, layout.k_sum]
+        self.PX = P @ columns
+        self.QX = Q @ np.conj(columns)
+        self.trace = layout.m * kernel[:, layout.k_zero].real
+        self.mean_removed = layout.config.bias == "window_mean"
+        if self.mean_removed:
+            weight = spectra[:, 0, ONE].real
+            self.g = spectra[:, 1:, ONE] / np.where(weight > 0, weight, 1.0)[:, None]
+            self.k = kernel[:, layout.k_bin]
+            self.k0 = kernel[:, layout.k_zero].real
+            self.trace = (self.trace
+                          - 2 * np.einsum("ka,ka->k", self.k, np.conj(self.g)).real
+                          + self.k0 * np.einsum("ka,ka->k", self.g, np.conj(self.g)).real)
+
+    def middle(self, X: np.ndarray, select: list[int]) -> np.ndarray:
+        """M = 1/2 Re(X^H P~ X + X^H Q~ conj(X)) for the columns ``select``: (K, s, s)."""
+        XH = np.conj(np.swapaxes(X, 1, 2))
+        xpx = XH @ self.PX[:, :, select]
+        xqx = XH @ self.QX[:, :, select]
+        if self.mean_removed:
+            h = XH @ self.g[:, :, None]  # X^H g      (K, s, 1)
+            kx = XH @ self.k[:, :, None]  # X^H k
+            h_row = np.swapaxes(h, 1, 2)
+            kx_row = np.swapaxes(kx, 1, 2)
+            k0 = self.k0[:, None, None]
+            xpx = xpx - kx @ np.conj(h_row) - h @ np.conj(kx_row) + k0 * (h @ np.conj(h_row))
+            xqx = xqx - kx @ h_row - h @ kx_row + k0 * (h @ h_row)
+        return 0.5 * (xpx + xqx).real
 
 
 def _solve(
@@ -341,23 +362,23 @@ def _solve(
     k = spectra.shape[0]
     data = _debiased(layout, spectra, first)  # (K, M, C-1)
     n_eff = spectra[:, 0, ONE].real
+    columns = data[:, :, layout.columns - 1] * layout.column_response[None]  # (K, M, c)
     need_kernel = config.bounds == "corrected"
     if need_kernel:
-        P, Q = _noise_kernels(layout, spectra, kernel)
-        trace_omega = np.einsum("kaa->k", P).real
+        noise = _NoiseProjection(layout, spectra, kernel, columns)
     values, sigmas, conds, fits, statuses = [], [], [], [], []
-    for axis_index, (cols, out, response) in enumerate(zip(
-        layout.axis_regressor_cols, layout.axis_output, layout.axis_column_response,
-        strict=True,
-    )):
-        s_all = len(cols)
-        X = data[:, :, cols - 1] * response[None]  # (K, M, s)
+    for axis_index, (positions, out) in enumerate(
+        zip(layout.axis_positions, layout.axis_output, strict=True)
+    ):
+        s_all = len(positions)
+        X = columns[:, :, positions]  # (K, M, s)
         if config.derivative == "slope6":
             Z = data[:, :, ACCEL_COL0 + out - 1]
         else:
             Z = 1j * layout.w[None, 1:] * data[:, :, SIGNAL_COL[RATE_SIGNALS[out]] - 1]
         known = fixed[axis_index] if fixed else {}
         free = [j for j in range(s_all) if j not in known]
+        free_positions = [positions[j] for j in free]
         if known:
             idx = list(known)
             Z = Z - X[:, :, idx] @ np.array([known[j][0] for j in idx])
@@ -386,9 +407,8 @@ def _solve(
         rss = np.einsum("km,km->k", np.conj(resid), resid).real
 
         if need_kernel:
-            # M = 1/2 Re(X^H P X + X^H Q conj(X))
-            Mmat = 0.5 * (XH @ P @ X + XH @ Q @ np.conj(X)).real
-            dof = trace_omega - np.einsum("kij,kji->k", A_inv, Mmat)
+            Mmat = noise.middle(X, free_positions)  # 1/2 Re(X^H P X + X^H Q conj(X))
+            dof = noise.trace - np.einsum("kij,kji->k", A_inv, Mmat)
             with np.errstate(divide="ignore", invalid="ignore"):
                 sigma2 = np.where(dof > 0, rss / dof, np.inf)
                 cov_diag = sigma2[:, None] * np.einsum("kij,kjl,kli->ki", A_inv, Mmat, A_inv)

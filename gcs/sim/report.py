@@ -130,3 +130,107 @@ def _rate_figure(result: ScenarioResult, out_dir: Path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+# -- the command ---------------------------------------------------------------------
+def _pct(x: float | None) -> str:
+    return "n/a" if x is None else f"{100 * x:+.2f} %"
+
+
+def _secs(x: float | None) -> str:
+    return "never" if x is None else f"{x:.2f} s"
+
+
+def summary_lines(result: ScenarioResult) -> list[str]:
+    """The headline figures of one run, beside the paper's."""
+    m = result.metrics
+    lines = [f"scenario {result.name}, seed {result.seed}"]
+    if result.name == "normal":
+        lines.append("  error at 20 s:  " + "  ".join(
+            f"{p} {_pct(v)}" for p, v in m["error_at_20s"].items()))
+        lines.append("  90 % convergence: " + "  ".join(
+            f"{p} {_secs(v)}" for p, v in m["convergence_90_s"].items()))
+        cov = m["coverage_2sigma_after_10s"]
+        lines.append("  2-sigma band holds the truth (after 10 s): " + "  ".join(
+            f"{p} {100 * v:.0f} %" for p, v in cov.items() if not p.startswith("By")))
+        att = m["attitude_std_deg"]
+        lines.append(
+            "  attitude std, deg (roll/pitch/yaw): excited "
+            + "/".join(f"{v:.2f}" for v in att["excited"].values())
+            + ", unexcited " + "/".join(f"{v:.2f}" for v in att["unexcited"].values())
+            + f"   (paper roll: {att['paper_roll_excited']} at A = 40 vs "
+              f"{att['paper_roll_unexcited']} without)")
+        lines.append(f"  change alarms (false): {m['false_alarms']}")
+    elif result.name == "failure":
+        lines.append(f"  cut: motor {m['motor']} ({m['failed_parameter']}, {m['axis']}), "
+                     f"new value {m['new_value']:.4f}")
+        lines.append(f"  detected after {_secs(m['detection_delay_s'])}: {m['reported']}"
+                     " (first isolation)")
+        lines.append(f"  0.5 s after the cut: motor {m['motor']} effectiveness "
+                     f"{100 * m['relative_change_at_0.5s']:+.0f} % (cut: -30 %)")
+        lines.append(f"  {m['failed_parameter']} within 10 % of its new value after "
+                     f"{_secs(m['convergence_10pct_s'])} (paper: {m['paper_convergence_s']} s "
+                     "incl. a 1 s delay); error 0.5 s after the cut "
+                     f"{_pct(m['error_at_0.5s'])}")
+        lines.append("  nominal motor undershoot: " + "  ".join(
+            f"{p} {100 * v:.1f} %" for p, v in m["nominal_undershoot"].items())
+            + "   (paper: 10 %)")
+        r = m["rate_std_rad_s"]
+        lines.append(f"  {m['axis']} rate std, rad/s: before {r['before_cut']:.3f}, first 2 s "
+                     f"{r['first_2s_after']:.3f}, 4-8 s after {r['4_to_8s_after']:.3f}; "
+                     f"largest excursion {m['max_attitude_excursion_deg']:.1f} deg")
+        lines.append(f"  false alarms before the cut: {m['false_alarms_before_cut']}")
+    else:
+        lines.append(f"  NDI started at {m['initial_scale']:g} x B")
+        lines.append("  90 % convergence after estimation start: " + "  ".join(
+            f"{p} {_secs(v)}" for p, v in m["convergence_90_s"].items())
+            + f"   (paper: {m['paper_convergence_s']} s)")
+        lines.append("  ... of the model the NDI flies: " + "  ".join(
+            f"{p} {_secs(v)}" for p, v in m["ndi_convergence_90_s"].items()))
+        for axis, o in m["rate_oscillation_rad_s"].items():
+            lines.append(f"  {axis} rate std, rad/s: before {o['before']:.3f}, after "
+                         f"{o['after']:.3f} (reduction {o['reduction']:.2f}x; paper 3x)")
+    return lines
+
+
+def run_command(name: str, seed: int, runs: int, out: Path | None, figures: bool,
+                as_json: bool, options: dict) -> int:
+    """``gcs scenario``: one run (figures + metrics) or a Monte Carlo over seeds."""
+    import sys
+
+    from gcs.progress import progress_bar
+    from gcs.sim.scenarios import monte_carlo, run
+
+    if runs > 1:
+        out = out or Path("runs") / f"montecarlo-{name}-{runs}x-seed{seed}"
+        with progress_bar(f"{name} x{runs}") as progress:
+            summary = monte_carlo(name, list(range(seed, seed + runs)), progress=progress,
+                                  **options)
+        out.mkdir(parents=True, exist_ok=True)
+        path = out / "summary.json"
+        path.write_text(json.dumps(jsonable(summary), indent=2) + "\n")
+        if as_json:
+            print(json.dumps(jsonable(summary["summary"]), indent=2))
+        else:
+            print(f"scenario {name}: {runs} runs, seeds {seed}..{seed + runs - 1}")
+            print(f"{'metric':<48} {'median':>10} {'p10':>10} {'p90':>10} {'worst':>10} missing")
+            for key, entry in summary["summary"].items():
+                if "median" not in entry:
+                    print(f"{key:<48} {'never':>10}")
+                    continue
+                worst = entry["max"] if abs(entry["max"]) >= abs(entry["min"]) else entry["min"]
+                print(f"{key:<48} {entry['median']:>10.4g} {entry['p10']:>10.4g} "
+                      f"{entry['p90']:>10.4g} {worst:>10.4g} {entry['missing']:>7}")
+        print(f"summary written to {path}", file=sys.stderr)
+        return 0
+    result = run(name, seed, **options)
+    out = out or Path("runs") / f"scenario-{name}-seed{seed}"
+    written = write_report(result, out, figures=figures)
+    if as_json:
+        print(json.dumps({"scenario": name, "seed": seed, "events": list(result.events),
+                          "metrics": jsonable(result.metrics)}, indent=2))
+    else:
+        print("\n".join(summary_lines(result)))
+    print(f"metrics and figures in {out}/: " + ", ".join(p.name for p in written),
+          file=sys.stderr if as_json else sys.stdout)
+    return 0

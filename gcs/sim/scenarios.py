@@ -265,6 +265,7 @@ def run_failure(seed: int = 0, motor: int = 2, before_s: float = 10.0,
         low = np.min(np.abs(vn[window]) / np.abs(truth_n[window])) if np.any(window) else 1.0
         undershoot[p] = float(max(0.0, 1.0 - low))
     k_half = min(int(np.searchsorted(t, cut + 0.5)), t.size - 1)
+    k_before = max(int(np.searchsorted(t, cut)) - 1, 0)
     metrics = {
         "axis": axis,
         "motor": motor,
@@ -275,6 +276,9 @@ def run_failure(seed: int = 0, motor: int = 2, before_s: float = 10.0,
         "reported": detected[0].describe() if detected else "no change detected",
         "convergence_10pct_s": convergence_time(t, v, truth, cut),
         "error_at_0.5s": float((v[k_half] - truth[k_half]) / abs(truth[k_half])),
+        # what the station would report: the estimate against the one before the cut
+        "relative_change_at_0.5s": float(v[k_half] / v[k_before] - 1.0),
+        "first_isolation": detected[0].relative_change if detected else None,
         "final_error": {p: _relative_error_at(rec, p, cut + after_s)
                         for p in _motor_terms(model, (axis,))},
         "nominal_undershoot": undershoot,
