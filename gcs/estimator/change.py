@@ -39,7 +39,9 @@ because the pre-change window means satisfy the old model. This is the trim step
 FTR (which removes all constants) cannot see, and it is very informative: at hover
 ``u_i - u0`` is ~480 us, so a tenth of a second of innovations pins dB_i to a few
 percent. Each motor that serves the axis is tried as the sole cause (least squares
-of eps on ``u_i - u0``); the hypothesis with the smallest residual is taken if it
+of eps on ``u_i - u0``), as a loss (motors fail weaker: at hover all levers are
+~480 us, so a loss on one motor fits nearly as well as a gain on another, and only
+physics tells them apart); the hypothesis with the smallest residual is taken if it
 explains most of the innovation energy (else no motor is named: a change of trim or
 a gust front rather than a motor). Its standard error counts one independent
 innovation per slope window (six samples), since consecutive aligned samples share
@@ -81,6 +83,7 @@ class ChangeDetectorConfig:
     """The block CUSUM (see module doc).
 
     block_s:         block length.
+    reference_blocks: blocks that set the reference variance before testing starts.
     drift:           k, in units of the reference variance per block.
     threshold:       h.
     variance_time_s: time constant of the reference variance.
@@ -100,7 +103,8 @@ class ChangeDetectorConfig:
 
     block_s: float = 0.1
     drift: float = 4.0
-    threshold: float = 30.0
+    threshold: float = 40.0
+    reference_blocks: int = 20
     variance_time_s: float = 5.0
     hold_off_s: float = 2.0
     buffer_s: float = 2.0
@@ -165,6 +169,7 @@ class _BlockCusum:
 
     def reset(self) -> None:
         self.variance: float | None = None
+        self._reference: list[float] = []  # block mean squares while learning v_hat
         self.g = 0.0
         self._block_start: float | None = None
         self._block: list[tuple[float, float, np.ndarray]] = []
@@ -181,7 +186,11 @@ class _BlockCusum:
         block, self._block, self._block_start = self._block, [], None
         mean_square = float(np.mean([e * e for _, e, _ in block]))
         if self.variance is None:
-            self.variance = max(mean_square, 1e-12)
+            # Learn the reference over several blocks before testing: one block of
+            # strongly correlated innovations is too few to know the normal level by.
+            self._reference.append(mean_square)
+            if len(self._reference) >= self.config.reference_blocks:
+                self.variance = max(float(np.median(self._reference)), 1e-12)
             return None
         ratio = mean_square / self.variance
         self.g = max(0.0, self.g + ratio - self.config.drift)
@@ -221,12 +230,15 @@ def isolate_motor(
     x_bar: np.ndarray,
     zero_thrust_us: float,
     min_explained: float,
+    max_gain: float = 0.05,
 ) -> Isolation | None:
     """Single-motor hypotheses ``eps = dB_i (u_i - u0)``; the best one if it explains at
     least ``min_explained`` of the innovation energy (see module doc).
 
     eps: (n,) innovations since the onset against the pre-change model; signals: (n, 7)
-    the aligned signals they came with; x_bar: (7,) the pre-change window means.
+    the aligned signals they came with; x_bar: (7,) the pre-change window means;
+    max_gain: the largest relative gain of effectiveness a hypothesis may claim
+    (motors fail weaker; a little slack for noise).
 
     The standard error has two parts: the equation error of the innovations, and the
     pre-change model's own uncertainty, which enters every innovation through
@@ -245,6 +257,12 @@ def isolate_motor(
         if norm <= 0:
             continue
         delta = float(eps @ lever) / norm
+        old = float(before.values[index])
+        if old != 0.0 and delta / old > max_gain:
+            # A failing motor only gets weaker. At hover the motors' levers are all
+            # ~480 us, so a loss on one is nearly as well fitted by a gain on another;
+            # physics settles what the data cannot.
+            continue
         rss = float(np.sum((eps - delta * lever) ** 2))
         explained = 1.0 - rss / energy if energy > 0 else 0.0
         # Consecutive aligned samples share five of their six gyro samples: count one
@@ -421,10 +439,19 @@ class AdaptiveEstimator:
         ref.eps.append(tracker.innovation(accel, signals, ref.before.values, ref.x_bar,
                                           ref.z_bar))
         ref.signals.append(signals)
-        if tracker.isolation is not None and len(ref.eps) % 10 == 0:
-            refined = self._isolate(tracker)
-            if refined is not None and refined.index == tracker.isolation.index:
-                tracker.isolation = refined
+        if len(ref.eps) % 10:
+            return
+        found = self._isolate(tracker)
+        if found is None:
+            return
+        current = tracker.isolation
+        if current is not None and found.index != current.index:
+            return  # keep the motor first named; the evidence only refines its value
+        if current is None:
+            # Named late (too few innovations at the alarm): hold the other motors now.
+            tracker.est.fix_parameters(self._held_terms(tracker.axis, ref.before, found))
+        tracker.isolation = found
+        self._update_event(tracker, found)
 
     def _isolate(self, tracker: _AxisTracker) -> Isolation | None:
         ref = tracker.reference
@@ -433,6 +460,27 @@ class AdaptiveEstimator:
             tracker.axis, ref.before, np.array(ref.eps), np.array(ref.signals), ref.x_bar,
             self.detector.zero_thrust_us, self.detector.min_explained,
         )
+
+    @staticmethod
+    def _held_terms(axis: AxisModel, before: AxisEstimate,
+                    isolation: Isolation | None) -> dict[str, tuple[float, float]]:
+        """What the change is not suspected of, held at its pre-change value: the
+        damping always, the other motors when one was isolated."""
+        return {
+            p: (float(v), float(sd))
+            for j, (p, r, v, sd) in enumerate(zip(
+                axis.parameters, axis.regressors, before.values, before.sigmas, strict=True,
+            ))
+            if r in RATE_SIGNALS or (isolation is not None and j != isolation.index)
+        }
+
+    def _update_event(self, tracker: _AxisTracker, found: Isolation) -> None:
+        """Refine the axis's latest event with the isolation as the evidence grows."""
+        for k in range(len(self.events) - 1, -1, -1):
+            old = self.events[k]
+            if old.axis == tracker.axis.axis:
+                self.events[k] = self._event(tracker, old.onset_t, old.detected_t, found)
+                return
 
     @staticmethod
     def _event(tracker: _AxisTracker, onset: float, detected: float,
@@ -454,17 +502,7 @@ class AdaptiveEstimator:
         est = tracker.est
         est.reset(hold=[before.values] if before is not None else None)
         if before is not None:
-            # Hold what the change is not suspected of: the damping always, the other
-            # motors when one was isolated.
-            axis = tracker.axis
-            est.fix_parameters({
-                p: (float(v), float(sd))
-                for j, (p, r, v, sd) in enumerate(zip(
-                    axis.parameters, axis.regressors, before.values, before.sigmas,
-                    strict=True,
-                ))
-                if r in RATE_SIGNALS or (isolation is not None and j != isolation.index)
-            })
+            est.fix_parameters(self._held_terms(tracker.axis, before, isolation))
         replay = Slope6(self.config.max_gap_s)
         for t, s in self._buffer:
             aligned = replay.update(t, s)

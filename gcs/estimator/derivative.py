@@ -105,7 +105,7 @@ class Slope6:
         # eq. 19, centred form: slope = sum(s * (w - w_bar)) / sum(s^2)
         rates = self._y[:, :N_RATES]
         accel = s @ (rates - rates.mean(axis=0)) / (s @ s)
-        weights = matched_weights(s[None, :])[0]
+        weights = _matched_weights_one(s.tolist())
         return AlignedSample(t + t_bar, weights @ self._y, accel)
 
 
@@ -162,3 +162,32 @@ def matched_weights(s: np.ndarray) -> np.ndarray:
     # a = V^T (V V^T)^-1 c
     gram = V @ np.swapaxes(V, 1, 2)
     return np.einsum("kiw,ki->kw", V, np.linalg.solve(gram, c[:, :, None])[:, :, 0])
+
+
+def _matched_weights_one(s: list[float]) -> np.ndarray:
+    """``matched_weights`` for one window in plain floats (the live path's hot spot:
+    numpy's per-call overhead on 3 x 3 systems dominates there). Same algebra:
+    ``a = V^T (V V^T)^-1 c`` with V rows 1, s, s^2, solved by Cramer's rule."""
+    s1 = sum(s)
+    s2 = sum(x * x for x in s)
+    s3 = sum(x * x * x for x in s)
+    s4 = sum(x**4 for x in s)
+    n = float(len(s))
+    # gram = [[n, S1, S2], [S1, S2, S3], [S2, S3, S4]]; rhs c
+    c0, c1, c2 = 1.0, s3 / (2.0 * s2), s4 / (3.0 * s2)
+    g = ((n, s1, s2), (s1, s2, s3), (s2, s3, s4))
+
+    def det(m) -> float:
+        return (m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+                - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+                + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]))
+
+    d = det(g)
+    rhs = (c0, c1, c2)
+    lam = []
+    for col in range(3):
+        m = [list(row) for row in g]
+        for r in range(3):
+            m[r][col] = rhs[r]
+        lam.append(det(m) / d)
+    return np.array([lam[0] + lam[1] * x + lam[2] * x * x for x in s])

@@ -223,7 +223,7 @@ class Firmware:
         self._publish_every = max(1, round(self.config.control_rate_hz
                                            / self.config.publish_rate_hz))
         self.estimates: list[AxisEstimate] = []
-        self.events: list[ChangeEvent] = []
+        self._past_events: list[ChangeEvent] = []
         self.adoptions = 0
         self.t = 0.0
 
@@ -252,6 +252,12 @@ class Firmware:
         """Start (or restart) the onboard FTR from now."""
         self._estimator = self._new_estimator()
         self._estimation_on = True
+
+    @property
+    def events(self) -> list[ChangeEvent]:
+        """Change events of this flight, oldest first (each refined as its motor
+        isolation gathers evidence)."""
+        return self._past_events + (self._estimator.events if self._estimator else [])
 
     def stop_estimation(self) -> None:
         self._estimation_on = False
@@ -320,9 +326,7 @@ class Firmware:
             self._link.send(t, (t, sample))
             assert self._estimator is not None
             for ts, s in self._link.receive(t):
-                event = self._estimator.update(ts, s)
-                if event is not None:
-                    self.events.append(event)
+                self._estimator.update(ts, s)
             self._ticks += 1
             if self._ticks % self._publish_every == 0:
                 self.estimates = self._estimator.estimates()
@@ -335,6 +339,8 @@ class Firmware:
 
     # -- internals ------------------------------------------------------------------
     def _new_estimator(self) -> AdaptiveEstimator:
+        if self._estimator is not None:
+            self._past_events += self._estimator.events
         self._lambda_in_use = self.params.get("FTR_LAMBDA")
         return AdaptiveEstimator(
             self.model.select(self.config.estimated_axes),
@@ -353,7 +359,10 @@ class Firmware:
             self.ndi.set_gains(
                 dataclasses.replace(self.ndi.gains, **dict(zip(GAIN_FIELDS, gains, strict=True)))
             )
-        commits = int(max(self.params.get("NDI_COMMIT"), 0))
+        # The store's own count, not the NDI_COMMIT read-back: a refused commit reads
+        # -1 and must leave the NDI alone (not re-apply the last committed model over
+        # one that FTR_ADAPT adopted since).
+        commits = self.params.commits
         if commits != self._commits_seen:
             self._commits_seen = commits
             self.ndi.try_set_model(self.params.committed_model)
@@ -390,8 +399,8 @@ class Firmware:
 
     def _adapt(self, estimates: list[AxisEstimate]) -> None:
         """Adopt an axis's motor terms together, only when all of them are tight (a
-        half-adopted axis would mix a new motor with an old one); its damping term
-        separately, only when tight in absolute terms."""
+        half-adopted axis would mix a new motor with an old one); with them, its
+        damping term if that is tight in absolute terms."""
         values: dict[str, float] = {}
         for est in estimates:
             if not est.ok:

@@ -126,6 +126,13 @@ class ParameterStore:
         with self._lock:
             return self._committed_model
 
+    @property
+    def commits(self) -> int:
+        """Commits applied so far. Unlike the ``NDI_COMMIT`` read-back (-1 after a
+        refused commit) it only ever counts up, so a refused commit is not a change."""
+        with self._lock:
+            return self._commits
+
     def staged_model(self) -> ModelParams:
         with self._lock:
             values = {p: self._values[model_param_name(p)] for p in self.model.parameter_names}

@@ -417,7 +417,8 @@ def summarize(results: list[dict]) -> dict:
     summary = {}
     for key, values in leaves.items():
         numbers = np.array([v for v in values if v is not None], dtype=float)
-        entry = {"runs": len(values), "missing": len(values) - numbers.size}
+        numbers = numbers[np.isfinite(numbers)]  # NaN/inf count as missing too
+        entry = {"runs": len(values), "missing": len(values) - int(numbers.size)}
         if numbers.size:
             entry.update(
                 median=float(np.median(numbers)),
