@@ -339,3 +339,16 @@ def test_jsonable_turns_numpy_and_non_finite_into_json():
                                                              "f": "text"}}
     assert isinstance(out["a"], float) and isinstance(out["c"][0], int)
     _no_nan(json.dumps(out))
+
+
+def test_convergence_time_with_dwell_ignores_a_later_excursion():
+    """The paper's 90 % convergence: first entry that holds for the dwell; a later
+    noisy excursion does not undo it (the settling form does)."""
+    t = np.arange(0.0, 10.0, 0.1)
+    truth = np.full_like(t, 1.0)
+    est = np.where(t < 2.0, 0.5, 1.0)
+    est[(t > 6.0) & (t < 6.35)] = 1.3  # a short excursion outside 10 %
+    est[(t > 1.0) & (t < 1.25)] = 1.0  # a brief pass through the band: too short
+    assert convergence_time(t, est, truth, 0.0, dwell_s=1.0) == pytest.approx(2.0)
+    assert convergence_time(t, est, truth, 0.0) == pytest.approx(6.4)
+    assert convergence_time(t, np.full_like(t, 0.5), truth, 0.0, dwell_s=1.0) is None

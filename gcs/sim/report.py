@@ -185,6 +185,8 @@ def summary_lines(result: ScenarioResult) -> list[str]:
         lines.append("  90 % convergence after estimation start: " + "  ".join(
             f"{p} {_secs(v)}" for p, v in m["convergence_90_s"].items())
             + f"   (paper: {m['paper_convergence_s']} s)")
+        lines.append("  settled for good within 10 %: " + "  ".join(
+            f"{p} {_secs(v)}" for p, v in m["settled_10pct_s"].items()))
         lines.append("  ... of the model the NDI flies: " + "  ".join(
             f"{p} {_secs(v)}" for p, v in m["ndi_convergence_90_s"].items()))
         for axis, o in m["rate_oscillation_rad_s"].items():

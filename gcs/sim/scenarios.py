@@ -35,7 +35,7 @@ PAPER = {
     "learning_oscillation_reduction": 3.0,
 }
 LIFTOFF_ALTITUDE_M = 0.05
-CONVERGENCE_BAND = 0.10  # "90 % convergence": within 10 % of the truth
+CONVERGENCE_BAND = 0.10  # "90 % convergence": within 10 % of the truth (for 1 s)
 
 
 @dataclass
@@ -135,18 +135,39 @@ def _motor_terms(model: RegressionModel, axes: tuple[str, ...]) -> list[str]:
 
 
 def convergence_time(t: np.ndarray, est: np.ndarray, truth: np.ndarray, start: float,
-                     band: float = CONVERGENCE_BAND) -> float | None:
-    """Seconds after ``start`` from which the estimate stays within ``band`` of the
-    truth until the end of the record (None if it never settles)."""
+                     band: float = CONVERGENCE_BAND, dwell_s: float | None = None
+                     ) -> float | None:
+    """Seconds after ``start`` until the estimate is within ``band`` of the truth.
+
+    With ``dwell_s`` None (settling): from then on it stays inside until the end of the
+    record. With ``dwell_s``: the first entry after which it stays inside for at least
+    ``dwell_s`` -- the paper's "90 % convergence", which a later noisy excursion does
+    not undo. None if that never happens.
+    """
     after = t >= start
     if not np.any(after):
         return None
+    ta = t[after]
     inside = np.abs(est[after] - truth[after]) <= band * np.abs(truth[after])
-    if not inside[-1]:
-        return None
-    outside = np.nonzero(~inside)[0]
-    first_inside = 0 if outside.size == 0 else outside[-1] + 1
-    return float(t[after][first_inside] - start)
+    if dwell_s is None:
+        if not inside[-1]:
+            return None
+        outside = np.nonzero(~inside)[0]
+        first_inside = 0 if outside.size == 0 else outside[-1] + 1
+        return float(ta[first_inside] - start)
+    k = 0
+    while k < inside.size:
+        if not inside[k]:
+            k += 1
+            continue
+        run_end = k
+        while run_end + 1 < inside.size and inside[run_end + 1]:
+            run_end += 1
+        # a run reaching the end of the record counts only if it lasted dwell_s
+        if ta[run_end] - ta[k] >= dwell_s:
+            return float(ta[k] - start)
+        k = run_end + 1
+    return None
 
 
 def _index(record: FlightRecord, name: str) -> int:
@@ -179,9 +200,10 @@ def _coverage(record: FlightRecord, name: str, start: float) -> float:
     return float(np.mean(np.abs(v[sel] - truth[sel]) <= 2 * s[sel]))
 
 
-def _convergence(record: FlightRecord, name: str, start: float) -> float | None:
+def _convergence(record: FlightRecord, name: str, start: float,
+                 dwell_s: float | None = 1.0) -> float | None:
     t, v, _, truth = _series(record, name)
-    return convergence_time(t, v, truth, start)
+    return convergence_time(t, v, truth, start, dwell_s=dwell_s)
 
 
 def _relative_error_at(record: FlightRecord, name: str, when: float) -> float:
@@ -216,6 +238,7 @@ def run_normal(seed: int = 0, duration_s: float = 30.0, amplitude_us: float = 40
         "error_at_20s": {p: _relative_error_at(rec, p, liftoff + 20.0) for p in terms},
         "final_error": {p: _relative_error_at(rec, p, end) for p in rec.model.parameter_names},
         "convergence_90_s": {p: _convergence(rec, p, liftoff) for p in terms},
+        "settled_10pct_s": {p: _convergence(rec, p, liftoff, dwell_s=None) for p in terms},
         "coverage_2sigma_after_10s": {p: _coverage(rec, p, liftoff + 10.0)
                                       for p in rec.model.parameter_names},
         "attitude_std_deg": {
@@ -316,13 +339,16 @@ def run_learning(seed: int = 0, initial_scale: float = 0.5, hover_s: float = 8.0
     rec = flight.record
     terms = _motor_terms(rec.model, ("roll", "pitch"))
     convergence = {}
+    settled = {}
     ndi_convergence = {}
     a = rec.arrays()
     for p in terms:
         t, v, _, truth = _series(rec, p)
-        convergence[p] = convergence_time(t, v, truth, t0)
+        convergence[p] = convergence_time(t, v, truth, t0, dwell_s=1.0)
+        settled[p] = convergence_time(t, v, truth, t0)
         # what the controller flies, not just what the estimator says
-        ndi_convergence[p] = convergence_time(t, a["ndi_values"][:, _index(rec, p)], truth, t0)
+        ndi_convergence[p] = convergence_time(t, a["ndi_values"][:, _index(rec, p)], truth, t0,
+                                              dwell_s=1.0)
     oscillation = {}
     for axis in ("roll", "pitch"):
         before = _rate_std(rec, axis, t0 - 3.0, t0)
@@ -332,8 +358,10 @@ def run_learning(seed: int = 0, initial_scale: float = 0.5, hover_s: float = 8.0
     metrics = {
         "initial_scale": initial_scale,
         "convergence_90_s": convergence,
-        "ndi_convergence_90_s": ndi_convergence,
         "max_convergence_90_s": _max_or_none(convergence.values()),
+        "settled_10pct_s": settled,
+        "max_settled_10pct_s": _max_or_none(settled.values()),
+        "ndi_convergence_90_s": ndi_convergence,
         "rate_oscillation_rad_s": oscillation,
         "final_error": {p: _relative_error_at(rec, p, t0 + adapt_after_s + after_s)
                         for p in terms},
