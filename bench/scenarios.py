@@ -17,10 +17,12 @@ import time
 
 import numpy as np
 
+from gcs.sim.report import spread_table
 from gcs.sim.scenarios import monte_carlo, run_normal
 
 HEADLINES = {
-    "normal": ["max_abs_error_at_20s", "error_at_20s.Br", "error_at_20s.Cr", "error_at_20s.Bp",
+    "normal": ["max_abs_error_at_20s", "convergence_90_s.Br", "convergence_90_s.Cr",
+               "error_at_20s.Br", "error_at_20s.Cr", "error_at_20s.Bp",
                "error_at_20s.Cp", "coverage_2sigma_after_10s.Br",
                "coverage_2sigma_after_10s.Cr", "coverage_2sigma_after_10s.Bp",
                "coverage_2sigma_after_10s.Cp", "attitude_std_deg.excited.roll",
@@ -30,7 +32,8 @@ HEADLINES = {
                 "max_attitude_excursion_deg", "rate_std_rad_s.4_to_8s_after"],
     "failure_pitch": ["detection_delay_s", "isolated_motor", "convergence_10pct_s",
                       "error_at_0.5s", "nominal_undershoot.Bp", "false_alarms_before_cut"],
-    "learning": ["max_convergence_90_s", "convergence_90_s.Br", "convergence_90_s.Cr",
+    "learning": ["max_convergence_90_s", "max_settled_10pct_s", "convergence_90_s.Br",
+                 "convergence_90_s.Cr",
                  "convergence_90_s.Bp", "convergence_90_s.Cp",
                  "rate_oscillation_rad_s.roll.reduction",
                  "rate_oscillation_rad_s.pitch.reduction"],
@@ -39,17 +42,7 @@ HEADLINES = {
 
 def _table(title: str, summary: dict, keys: list[str], seconds: float) -> None:
     print(f"== {title} ({seconds:.0f} s) ==")
-    print(f"  {'metric':<42} {'median':>9} {'p10':>9} {'p90':>9} {'worst':>9} {'never':>6}")
-    for key in keys:
-        entry = summary.get(key)
-        if entry is None:
-            continue
-        if "median" not in entry:
-            print(f"  {key:<42} {'':>9} {'':>9} {'':>9} {'':>9} {entry['missing']:>6}")
-            continue
-        worst = entry["max"] if abs(entry["max"]) >= abs(entry["min"]) else entry["min"]
-        print(f"  {key:<42} {entry['median']:>9.4g} {entry['p10']:>9.4g} "
-              f"{entry['p90']:>9.4g} {worst:>9.4g} {entry['missing']:>6}")
+    print("\n".join(spread_table(summary, keys)))
 
 
 def main(argv: list[str] | None = None) -> int:

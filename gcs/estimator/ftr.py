@@ -74,12 +74,17 @@ import numpy as np
 
 from gcs.estimator.derivative import N_SIGNALS, AlignedSample, Slope6, slope6_batch
 from gcs.estimator.model import (
+    ESTIMATE_STATUSES,
     MOTOR_SIGNALS,
+    OK,
     RATE_SIGNALS,
     SIGNAL_INDEX,
+    UNEXCITED,
+    WARMING_UP,
     AxisEstimate,
     ModelParams,
     RegressionModel,
+    latest_estimates,
 )
 
 DERIVATIVES = ("slope6", "jw")
@@ -281,8 +286,8 @@ class _Solution:
     status: list[np.ndarray]  # per axis (K,) int codes into STATUS_CODES
 
 
-STATUS_CODES = ("warming_up", "unexcited", "ok")
-_WARMING, _UNEXCITED, _OK = 0, 1, 2
+STATUS_CODES = ESTIMATE_STATUSES
+_WARMING, _UNEXCITED, _OK = WARMING_UP, UNEXCITED, OK
 
 
 def _debiased(layout: _Layout, spectra: np.ndarray, first: np.ndarray | None) -> np.ndarray:
@@ -587,24 +592,7 @@ class FourierRegression:
         solution = _solve(
             self._layout, self._spectra[None], self._kernel[None], first, self._fixed
         )
-        out = []
-        for i, axis in enumerate(self.model.axes):
-            status = int(solution.status[i][0])
-            if status == _OK:
-                self._held[i] = solution.values[i][0].copy()
-            out.append(
-                AxisEstimate(
-                    axis=axis.axis,
-                    t=float(t),
-                    parameters=axis.parameters,
-                    values=self._held[i],
-                    sigmas=solution.sigmas[i][0],
-                    status=STATUS_CODES[status],
-                    condition=float(solution.condition[i][0]),
-                    fit_error=float(solution.fit_error[i][0]),
-                )
-            )
-        return out
+        return latest_estimates(self.model, t, solution, self._held)
 
 
 @dataclass(frozen=True)

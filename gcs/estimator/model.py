@@ -225,6 +225,8 @@ PAPER_TRUTH = ModelParams(
 
 
 ESTIMATE_STATUSES = ("warming_up", "unexcited", "ok")
+"""Status names; estimators carry them as integer codes into this tuple."""
+WARMING_UP, UNEXCITED, OK = 0, 1, 2
 
 
 @dataclass(frozen=True)
@@ -283,3 +285,33 @@ def params_from_estimates(
         if est.ok:
             values.update(est.named())
     return base.with_values(model, values)
+
+
+def latest_estimates(
+    model: RegressionModel, t: float, solution, held: list[np.ndarray]
+) -> list[AxisEstimate]:
+    """``AxisEstimate``s from the last row of an estimator's per-axis solution.
+
+    ``solution`` has per-axis lists ``values``, ``sigmas``, ``status`` (codes into
+    ``ESTIMATE_STATUSES``), ``condition`` and ``fit_error`` with the instants as rows.
+    ``held`` (one array per axis) is updated in place with each trusted fit and is
+    what an untrusted axis reports.
+    """
+    out = []
+    for i, axis in enumerate(model.axes):
+        status = int(solution.status[i][-1])
+        if status == OK:
+            held[i] = np.array(solution.values[i][-1], dtype=float)
+        out.append(
+            AxisEstimate(
+                axis=axis.axis,
+                t=float(t),
+                parameters=axis.parameters,
+                values=held[i],
+                sigmas=solution.sigmas[i][-1],
+                status=ESTIMATE_STATUSES[status],
+                condition=float(solution.condition[i][-1]),
+                fit_error=float(solution.fit_error[i][-1]),
+            )
+        )
+    return out

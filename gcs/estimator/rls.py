@@ -94,12 +94,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from gcs.estimator.model import (
+    ESTIMATE_STATUSES,
+    OK,
     RATE_SIGNALS,
     SIGNAL_INDEX,
     SIGNALS,
+    UNEXCITED,
+    WARMING_UP,
     AxisEstimate,
     ModelParams,
     RegressionModel,
+    latest_estimates,
 )
 
 N_SIGNALS = len(SIGNALS)
@@ -116,8 +121,8 @@ MAX_ACCEL_RAD_S2 = 1e4
 _LOW = np.array([-MAX_RATE_RAD_S] * N_ACCEL + [PWM_RANGE_US[0]] * (N_SIGNALS - N_ACCEL))
 _HIGH = np.array([MAX_RATE_RAD_S] * N_ACCEL + [PWM_RANGE_US[1]] * (N_SIGNALS - N_ACCEL))
 
-STATUS_CODES = ("warming_up", "unexcited", "ok")
-_WARMING, _UNEXCITED, _OK = 0, 1, 2
+STATUS_CODES = ESTIMATE_STATUSES
+_WARMING, _UNEXCITED, _OK = WARMING_UP, UNEXCITED, OK
 _ONE = N_SIGNALS  # index of the constant 1 in the extended signal vector
 
 
@@ -326,24 +331,7 @@ class RecursiveLeastSquares:
         R, r, q, W = _unpack(self._s1[None], lay.n_axes, lay.n)
         sol = _solve(self, R, r, q, self._s2.reshape(1, lay.n_axes, lay.n, lay.n), W)
         t = self._last_t if math.isfinite(self._last_t) else 0.0
-        out = []
-        for i, axis in enumerate(self.model.axes):
-            status = int(sol.status[i][0])
-            if status == _OK:
-                self._held[i] = sol.values[i][0].copy()
-            out.append(
-                AxisEstimate(
-                    axis=axis.axis,
-                    t=float(t),
-                    parameters=axis.parameters,
-                    values=self._held[i],
-                    sigmas=sol.sigmas[i][0],
-                    status=STATUS_CODES[status],
-                    condition=float(sol.condition[i][0]),
-                    fit_error=float(sol.fit_error[i][0]),
-                )
-            )
-        return out
+        return latest_estimates(self.model, t, sol, self._held)
 
     # -- vectorized path -----------------------------------------------------------------
     def update_batch(

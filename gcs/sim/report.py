@@ -195,6 +195,23 @@ def summary_lines(result: ScenarioResult) -> list[str]:
     return lines
 
 
+def spread_table(summary: dict, keys: list[str] | None = None) -> list[str]:
+    """Rows of a Monte Carlo summary (``scenarios.summarize``): median, 10th and 90th
+    percentile, the worst run (largest magnitude) and how many runs had no value."""
+    rows = [f"  {'metric':<44} {'median':>9} {'p10':>9} {'p90':>9} {'worst':>9} {'never':>6}"]
+    for key in keys if keys is not None else list(summary):
+        entry = summary.get(key)
+        if entry is None:
+            continue
+        if "median" not in entry:
+            rows.append(f"  {key:<44} {'':>9} {'':>9} {'':>9} {'':>9} {entry['missing']:>6}")
+            continue
+        worst = entry["max"] if abs(entry["max"]) >= abs(entry["min"]) else entry["min"]
+        rows.append(f"  {key:<44} {entry['median']:>9.4g} {entry['p10']:>9.4g} "
+                    f"{entry['p90']:>9.4g} {worst:>9.4g} {entry['missing']:>6}")
+    return rows
+
+
 def run_command(name: str, seed: int, runs: int, out: Path | None, figures: bool,
                 as_json: bool, options: dict) -> int:
     """``gcs scenario``: one run (figures + metrics) or a Monte Carlo over seeds."""
@@ -215,14 +232,7 @@ def run_command(name: str, seed: int, runs: int, out: Path | None, figures: bool
             print(json.dumps(jsonable(summary["summary"]), indent=2))
         else:
             print(f"scenario {name}: {runs} runs, seeds {seed}..{seed + runs - 1}")
-            print(f"{'metric':<48} {'median':>10} {'p10':>10} {'p90':>10} {'worst':>10} missing")
-            for key, entry in summary["summary"].items():
-                if "median" not in entry:
-                    print(f"{key:<48} {'never':>10}")
-                    continue
-                worst = entry["max"] if abs(entry["max"]) >= abs(entry["min"]) else entry["min"]
-                print(f"{key:<48} {entry['median']:>10.4g} {entry['p10']:>10.4g} "
-                      f"{entry['p90']:>10.4g} {worst:>10.4g} {entry['missing']:>7}")
+            print("\n".join(spread_table(summary["summary"])))
         print(f"summary written to {path}", file=sys.stderr)
         return 0
     result = run(name, seed, **options)
