@@ -214,3 +214,10 @@ def test_flight_log_checks_itself():
     with pytest.raises(ValueError, match="frame"):
         FlightLog(t, signals, "hexa", "x")
     assert CSV_COLUMNS == ("t", *SIGNALS)
+
+
+def test_a_binary_file_named_csv_is_a_clear_format_error(tmp_path):
+    path = tmp_path / "flight.csv"
+    path.write_bytes(bytes(range(256)) * 8)
+    with pytest.raises(LogFormatError, match="not a text CSV log"):
+        read_log(path)

@@ -92,7 +92,11 @@ def test_normal_flight_record_is_consistent(normal):
     assert np.median(np.diff(a["est_t"])) == pytest.approx(0.02, abs=1e-9)
     j = normal.record.model.parameter_names.index("Br")
     assert np.all(a["truth"][:, j] == -0.095)
-    assert np.all(np.isfinite(a["est_values"]))
+    # untrusted estimates are recorded as missing (NaN), never as the held prior; once
+    # trusted, every axis stays trusted through a fault-free flight
+    trusted = np.isfinite(a["est_values"])
+    first = np.argmax(trusted.all(axis=1))
+    assert trusted[first:].all() and first < 0.25 * trusted.shape[0]
 
 
 # -- failure flights -----------------------------------------------------------------

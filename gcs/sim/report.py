@@ -164,10 +164,9 @@ def summary_lines(result: ScenarioResult) -> list[str]:
     elif result.name == "failure":
         lines.append(f"  cut: motor {m['motor']} ({m['failed_parameter']}, {m['axis']}), "
                      f"new value {m['new_value']:.4f}")
-        lines.append(f"  detected after {_secs(m['detection_delay_s'])}: {m['reported']}"
-                     " (first isolation)")
+        lines.append(f"  detected after {_secs(m['detection_delay_s'])}: {m['reported']}")
         lines.append(f"  0.5 s after the cut: motor {m['motor']} effectiveness "
-                     f"{100 * m['relative_change_at_0.5s']:+.0f} % (cut: -30 %)")
+                     f"{_pct(m['relative_change_at_0.5s'])} (cut: -30 %)")
         lines.append(f"  {m['failed_parameter']} within 10 % of its new value after "
                      f"{_secs(m['convergence_10pct_s'])} (paper: {m['paper_convergence_s']} s "
                      "incl. a 1 s delay); error 0.5 s after the cut "

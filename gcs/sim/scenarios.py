@@ -48,7 +48,7 @@ class FlightRecord:
     attitude: list[np.ndarray] = field(default_factory=list)
     motors: list[np.ndarray] = field(default_factory=list)
     est_t: list[float] = field(default_factory=list)
-    est_values: list[np.ndarray] = field(default_factory=list)  # all parameters, model order
+    est_values: list[np.ndarray] = field(default_factory=list)  # model order; NaN: untrusted
     est_sigmas: list[np.ndarray] = field(default_factory=list)
     truth: list[np.ndarray] = field(default_factory=list)  # true parameters at est_t
     ndi_values: list[np.ndarray] = field(default_factory=list)  # what the NDI flies
@@ -116,7 +116,9 @@ class _Flight:
             values = {}
             sigmas = {}
             for e in estimates:
-                values.update(e.named())
+                # an untrusted axis reports held values (the prior, at first): not an
+                # estimate, so it is recorded as missing
+                values.update(e.named() if e.ok else dict.fromkeys(e.parameters, np.nan))
                 sigmas.update(e.named_sigmas())
             names = self.model.parameter_names
             r.est_t.append(estimates[0].t)
@@ -206,10 +208,12 @@ def _convergence(record: FlightRecord, name: str, start: float,
     return convergence_time(t, v, truth, start, dwell_s=dwell_s)
 
 
-def _relative_error_at(record: FlightRecord, name: str, when: float) -> float:
+def _relative_error_at(record: FlightRecord, name: str, when: float) -> float | None:
+    """Relative error of the estimate published at ``when``; None if untrusted then."""
     t, v, _, truth = _series(record, name)
     k = min(int(np.searchsorted(t, when)), t.size - 1)
-    return float((v[k] - truth[k]) / abs(truth[k]))
+    error = (v[k] - truth[k]) / abs(truth[k])
+    return float(error) if np.isfinite(error) else None
 
 
 # -- the three flights ---------------------------------------------------------------
@@ -249,7 +253,10 @@ def run_normal(seed: int = 0, duration_s: float = 30.0, amplitude_us: float = 40
         },
         "false_alarms": len(flight.firmware.events),
     }
-    metrics["max_abs_error_at_20s"] = max(abs(v) for v in metrics["error_at_20s"].values())
+    errors = list(metrics["error_at_20s"].values())
+    metrics["max_abs_error_at_20s"] = (
+        None if any(e is None for e in errors) else max(abs(e) for e in errors)
+    )
     return ScenarioResult("normal", seed, metrics, rec, _describe(flight))
 
 
@@ -285,7 +292,8 @@ def run_failure(seed: int = 0, motor: int = 2, before_s: float = 10.0,
     for p in nominal:
         tn, vn, _, truth_n = _series(rec, p)
         window = (tn >= cut) & (tn < cut + 3.0)
-        low = np.min(np.abs(vn[window]) / np.abs(truth_n[window])) if np.any(window) else 1.0
+        ratio = np.abs(vn[window]) / np.abs(truth_n[window])
+        low = float(np.nanmin(ratio)) if np.any(np.isfinite(ratio)) else 1.0
         undershoot[p] = float(max(0.0, 1.0 - low))
     k_half = min(int(np.searchsorted(t, cut + 0.5)), t.size - 1)
     k_before = max(int(np.searchsorted(t, cut)) - 1, 0)
@@ -298,10 +306,9 @@ def run_failure(seed: int = 0, motor: int = 2, before_s: float = 10.0,
         "isolated_motor": detected[0].motor if detected else None,
         "reported": detected[0].describe() if detected else "no change detected",
         "convergence_10pct_s": convergence_time(t, v, truth, cut),
-        "error_at_0.5s": float((v[k_half] - truth[k_half]) / abs(truth[k_half])),
+        "error_at_0.5s": _relative_error_at(rec, failed, cut + 0.5),
         # what the station would report: the estimate against the one before the cut
-        "relative_change_at_0.5s": float(v[k_half] / v[k_before] - 1.0),
-        "first_isolation": detected[0].relative_change if detected else None,
+        "relative_change_at_0.5s": _finite_or_none(v[k_half] / v[k_before] - 1.0),
         "final_error": {p: _relative_error_at(rec, p, cut + after_s)
                         for p in _motor_terms(model, (axis,))},
         "nominal_undershoot": undershoot,
@@ -369,6 +376,10 @@ def run_learning(seed: int = 0, initial_scale: float = 0.5, hover_s: float = 8.0
         "paper_oscillation_reduction": PAPER["learning_oscillation_reduction"],
     }
     return ScenarioResult("learning", seed, metrics, rec, _describe(flight))
+
+
+def _finite_or_none(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
 
 
 def _max_or_none(values) -> float | None:

@@ -216,15 +216,18 @@ def read_log(path: str | Path, frame: str | None = None) -> FlightLog:
 def read_csv_log(path: str | Path, frame: str | None = None) -> FlightLog:
     """Read a CSV with columns ``t,p,q,r,u1,u2,u3,u4`` (see the module docstring)."""
     path = Path(path)
-    with path.open(newline="", encoding="utf-8-sig") as f:  # -sig: tolerate a BOM
-        lines = (line for line in f if line.strip() and not line.lstrip().startswith("#"))
-        reader = csv.reader(lines)
-        header = next(reader, None)
-        if header is None:
-            raise LogFormatError(f"{path}: the file is empty (expected a header row "
-                                 f"{','.join(CSV_COLUMNS)})")
-        columns = _csv_columns(path, header)
-        rows = list(reader)
+    try:
+        with path.open(newline="", encoding="utf-8-sig") as f:  # -sig: tolerate a BOM
+            lines = (line for line in f if line.strip() and not line.lstrip().startswith("#"))
+            reader = csv.reader(lines)
+            header = next(reader, None)
+            if header is None:
+                raise LogFormatError(f"{path}: the file is empty (expected a header row "
+                                     f"{','.join(CSV_COLUMNS)})")
+            columns = _csv_columns(path, header)
+            rows = list(reader)
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise LogFormatError(f"{path}: not a text CSV log ({exc})") from None
     if not rows:
         raise LogFormatError(f"{path}: the file has a header but no data rows")
 
