@@ -67,6 +67,7 @@ FRAME_GEOMETRY = {"plus": PLUS, "x": X}
 
 
 def geometry(frame: str) -> FrameGeometry:
+    """The motor layout of a frame type; ValueError for an unknown one."""
     try:
         return FRAME_GEOMETRY[frame]
     except KeyError:

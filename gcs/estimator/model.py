@@ -132,6 +132,7 @@ def x_model(drag: bool = True) -> RegressionModel:
 
 
 def model_for(frame: str, drag: bool = True) -> RegressionModel:
+    """The regression model of a frame type (``"plus"`` or ``"x"``)."""
     if frame == "plus":
         return plus_model(drag)
     if frame == "x":
