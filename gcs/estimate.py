@@ -658,10 +658,6 @@ def run(options: EstimateOptions, out: TextIO | None = None, err: TextIO | None 
     except (EstimateError, LogFormatError, FileNotFoundError) as exc:
         print(f"gcs estimate: error: {exc}", file=err)
         return 2
-    except UnicodeDecodeError:
-        print(f"gcs estimate: error: {options.log_path}: not a text file (it does not "
-              f"decode as UTF-8)", file=err)
-        return 2
     except OSError as exc:
         print(f"gcs estimate: error: {exc.filename or options.log_path}: "
               f"{exc.strerror or exc}", file=err)

@@ -192,7 +192,7 @@ def test_json_is_strict(capsys, unexcited):
         (["{good}", "--estimator", "rls", "--bias", "first_sample"], "ftr only"),
         (["{good}", "--csv", "{nodir}"], "no such directory"),
         (["{short}"], "too short"),
-        (["{binary}"], "not a text file"),
+        (["{binary}"], "not a text CSV log"),
         (["{tlog}"], "no reader for this file type"),
     ],
 )

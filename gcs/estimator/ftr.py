@@ -75,8 +75,10 @@ import numpy as np
 from gcs.estimator.derivative import N_SIGNALS, AlignedSample, Slope6, slope6_batch
 from gcs.estimator.model import (
     ESTIMATE_STATUSES,
+    MAX_RATE_RAD_S,
     MOTOR_SIGNALS,
     OK,
+    PWM_RANGE_US,
     RATE_SIGNALS,
     SIGNAL_INDEX,
     UNEXCITED,
@@ -91,8 +93,6 @@ DERIVATIVES = ("slope6", "jw")
 BIAS_MODES = ("window_mean", "first_sample", "none")
 BOUNDS = ("corrected", "eq25")
 
-MAX_RATE_RAD_S = 35.0  # beyond any gyro range: a decoding error, not flight
-PWM_RANGE_US = (800.0, 2200.0)
 
 
 def default_bins_hz() -> tuple[float, ...]:

@@ -33,6 +33,11 @@ SIGNALS = RATE_SIGNALS + MOTOR_SIGNALS
 """Every signal a sample carries, in the column order used throughout the core."""
 
 SIGNAL_INDEX = {name: i for i, name in enumerate(SIGNALS)}
+
+MAX_RATE_RAD_S = 35.0
+"""Beyond any gyro's range: a sample with a larger rate is a decoding error, not flight."""
+PWM_RANGE_US = (800.0, 2200.0)
+"""Motor commands outside this range are not PWM: such a sample is refused."""
 FRAMES = ("plus", "x")
 
 

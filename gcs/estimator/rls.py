@@ -95,7 +95,9 @@ import numpy as np
 
 from gcs.estimator.model import (
     ESTIMATE_STATUSES,
+    MAX_RATE_RAD_S,
     OK,
+    PWM_RANGE_US,
     RATE_SIGNALS,
     SIGNAL_INDEX,
     SIGNALS,
@@ -115,8 +117,6 @@ INFORMATION_MARGIN = 1e3  # data information must exceed this many times the pri
 
 # Physical screening, as in gcs.estimator.ftr: a value beyond these is a decoding error,
 # not flight, and one such sample would dominate the sums for minutes.
-MAX_RATE_RAD_S = 35.0
-PWM_RANGE_US = (800.0, 2200.0)
 MAX_ACCEL_RAD_S2 = 1e4
 _LOW = np.array([-MAX_RATE_RAD_S] * N_ACCEL + [PWM_RANGE_US[0]] * (N_SIGNALS - N_ACCEL))
 _HIGH = np.array([MAX_RATE_RAD_S] * N_ACCEL + [PWM_RANGE_US[1]] * (N_SIGNALS - N_ACCEL))

@@ -30,12 +30,10 @@ from pathlib import Path
 
 import numpy as np
 
-from gcs.estimator.model import FRAMES, RATE_SIGNALS, SIGNALS
+from gcs.estimator.model import FRAMES, MAX_RATE_RAD_S, PWM_RANGE_US, RATE_SIGNALS, SIGNALS
 
 TIME_COLUMN = "t"
 CSV_COLUMNS = (TIME_COLUMN, *SIGNALS)
-MAX_RATE_RAD_S = 35.0  # beyond any gyro's range: a decoding error, not flight
-PWM_RANGE_US = (800.0, 2200.0)
 
 _N_RATES = len(RATE_SIGNALS)
 
