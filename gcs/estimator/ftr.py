@@ -84,6 +84,7 @@ from gcs.estimator.model import (
     UNEXCITED,
     WARMING_UP,
     AxisEstimate,
+    EstimateHistory,
     ModelParams,
     RegressionModel,
     latest_estimates,
@@ -595,44 +596,8 @@ class FourierRegression:
         return latest_estimates(self.model, t, solution, self._held)
 
 
-@dataclass(frozen=True)
-class FtrHistory:
-    """Estimates of every axis at each publish instant of a batch run.
-
-    t:            (K,) time the estimates refer to (s).
-    raw_index:    (K,) index of the raw input sample after which each was taken.
-    values, sigmas: per axis (K, s); status per axis (K,) strings; condition,
-    fit_error per axis (K,). ``axes`` and ``parameters`` name them.
-    """
-
-    model: RegressionModel
-    t: np.ndarray
-    raw_index: np.ndarray
-    values: list[np.ndarray]
-    sigmas: list[np.ndarray]
-    status: list[np.ndarray]
-    condition: list[np.ndarray]
-    fit_error: list[np.ndarray]
-    accepted_samples: int
-    rejected_samples: int
-
-    def final(self) -> list[AxisEstimate]:
-        """The last published estimate of every axis."""
-        if self.t.size == 0:
-            raise ValueError("no estimates were published (record too short)")
-        return [
-            AxisEstimate(
-                axis=a.axis,
-                t=float(self.t[-1]),
-                parameters=a.parameters,
-                values=self.values[i][-1],
-                sigmas=self.sigmas[i][-1],
-                status=str(self.status[i][-1]),
-                condition=float(self.condition[i][-1]),
-                fit_error=float(self.fit_error[i][-1]),
-            )
-            for i, a in enumerate(self.model.axes)
-        ]
+FtrHistory = EstimateHistory
+"""The batch result (``gcs.estimator.model.EstimateHistory``)."""
 
 
 def _chunk_spectra(

@@ -321,3 +321,47 @@ def latest_estimates(
             )
         )
     return out
+
+
+@dataclass(frozen=True)
+class EstimateHistory:
+    """Every axis's estimates at each publish instant of a batch run (FTR or RLS).
+
+    t:              (K,) time the estimates refer to (s).
+    raw_index:      (K,) index of the input sample after which each was taken.
+    values, sigmas: per axis (K, s); status per axis (K,) strings; condition and
+                    fit_error per axis (K,). ``model.axes`` and their ``parameters``
+                    name them.
+    """
+
+    model: RegressionModel
+    t: np.ndarray
+    raw_index: np.ndarray
+    values: list[np.ndarray]
+    sigmas: list[np.ndarray]
+    status: list[np.ndarray]
+    condition: list[np.ndarray]
+    fit_error: list[np.ndarray]
+    accepted_samples: int
+    rejected_samples: int
+
+    def axis_index(self, axis: str) -> int:
+        return [a.axis for a in self.model.axes].index(axis)
+
+    def final(self) -> list[AxisEstimate]:
+        """The last published estimate of every axis."""
+        if self.t.size == 0:
+            raise ValueError("no estimates were published (too few usable samples)")
+        return [
+            AxisEstimate(
+                axis=a.axis,
+                t=float(self.t[-1]),
+                parameters=a.parameters,
+                values=self.values[i][-1],
+                sigmas=self.sigmas[i][-1],
+                status=str(self.status[i][-1]),
+                condition=float(self.condition[i][-1]),
+                fit_error=float(self.fit_error[i][-1]),
+            )
+            for i, a in enumerate(self.model.axes)
+        ]

@@ -104,6 +104,7 @@ from gcs.estimator.model import (
     UNEXCITED,
     WARMING_UP,
     AxisEstimate,
+    EstimateHistory,
     ModelParams,
     RegressionModel,
     latest_estimates,
@@ -607,48 +608,8 @@ def _prior_values(model: RegressionModel, prior: ModelParams | None) -> list[np.
     return [np.array([base.value(model, p) for p in a.parameters]) for a in model.axes]
 
 
-@dataclass(frozen=True)
-class RlsHistory:
-    """Estimates of every axis at each publish instant of a batch run.
-
-    t:              (K,) time of the sample each estimate was taken after (s).
-    raw_index:      (K,) index of that sample in the input arrays.
-    values, sigmas: per axis (K, s); status per axis (K,) strings; condition and
-                    fit_error per axis (K,). ``model.axes`` and their ``parameters``
-                    name them. Counts are cumulative over the estimator's life.
-    """
-
-    model: RegressionModel
-    t: np.ndarray
-    raw_index: np.ndarray
-    values: list[np.ndarray]
-    sigmas: list[np.ndarray]
-    status: list[np.ndarray]
-    condition: list[np.ndarray]
-    fit_error: list[np.ndarray]
-    accepted_samples: int
-    rejected_samples: int
-
-    def axis_index(self, axis: str) -> int:
-        return [a.axis for a in self.model.axes].index(axis)
-
-    def final(self) -> list[AxisEstimate]:
-        """The last published estimate of every axis."""
-        if self.t.size == 0:
-            raise ValueError("no estimates were published (no usable samples)")
-        return [
-            AxisEstimate(
-                axis=a.axis,
-                t=float(self.t[-1]),
-                parameters=a.parameters,
-                values=self.values[i][-1],
-                sigmas=self.sigmas[i][-1],
-                status=str(self.status[i][-1]),
-                condition=float(self.condition[i][-1]),
-                fit_error=float(self.fit_error[i][-1]),
-            )
-            for i, a in enumerate(self.model.axes)
-        ]
+RlsHistory = EstimateHistory
+"""The batch result (``gcs.estimator.model.EstimateHistory``)."""
 
 
 def _empty_history(model: RegressionModel, accepted: int, rejected: int) -> RlsHistory:
