@@ -189,6 +189,11 @@ def _add_scenario_command(sub: argparse._SubParsersAction) -> None:
                           help="failure: the motor to cut (2: roll, as the paper; 1 or 3: pitch)")
     scenario.add_argument("--duration", type=float, default=30.0,
                           help="normal: seconds of estimation after take-off (default 30)")
+    scenario.add_argument("--serial-delay", type=float, default=0.0, metavar="S",
+                          help="failure: delay of the link to the onboard estimator, s "
+                               "(the paper's serial buffer: about 1)")
+    scenario.add_argument("--serial-drop", type=float, default=0.0, metavar="P",
+                          help="failure: fraction of samples the link drops (paper: 2 %%)")
     scenario.add_argument("--initial-scale", type=float, default=0.5,
                           help="learning: the NDI's starting B as a fraction of truth (0.5)")
     scenario.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
@@ -211,6 +216,12 @@ def _add_scenario_command(sub: argparse._SubParsersAction) -> None:
         options: dict = {"lam": args.lam, "params": params}
         if args.name == "failure":
             options["motor"] = args.motor
+            if args.serial_delay or args.serial_drop:
+                from gcs.sim.firmware import SerialLinkConfig
+
+                options["serial"] = SerialLinkConfig(
+                    delay_s=args.serial_delay, drop_probability=args.serial_drop
+                )
         elif args.name == "normal":
             options["duration_s"] = args.duration
         else:

@@ -20,7 +20,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from gcs.estimator.model import AXES, PAPER_TRUTH, ModelParams, RegressionModel
-from gcs.sim.firmware import FAILURE_TYPE_WRONG, FAILURE_UNIT_SYSTEM_MOTOR, FirmwareConfig
+from gcs.sim.firmware import (
+    FAILURE_TYPE_WRONG,
+    FAILURE_UNIT_SYSTEM_MOTOR,
+    FirmwareConfig,
+    SerialLinkConfig,
+)
 from gcs.sim.vehicle import SimulatedVehicle
 
 SCENARIOS = ("normal", "failure", "learning")
@@ -53,6 +58,7 @@ class FlightRecord:
     truth: list[np.ndarray] = field(default_factory=list)  # true parameters at est_t
     ndi_values: list[np.ndarray] = field(default_factory=list)  # what the NDI flies
     marks: dict[str, float] = field(default_factory=dict)  # named instants
+    event_t: list[float] = field(default_factory=list)  # when each change event was known
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {
@@ -110,6 +116,8 @@ class _Flight:
         r.rates.append(rec.true_rates)
         r.attitude.append(rec.out.attitude_rad)
         r.motors.append(rec.out.motor_us)
+        while len(r.event_t) < len(self.firmware.events):
+            r.event_t.append(rec.imu.t_s)  # when each change event became known
         estimates = self.firmware.estimates
         if estimates and id(estimates) != self._publish_seen:
             self._publish_seen = id(estimates)
@@ -121,7 +129,10 @@ class _Flight:
                 values.update(e.named() if e.ok else dict.fromkeys(e.parameters, np.nan))
                 sigmas.update(e.named_sigmas())
             names = self.model.parameter_names
-            r.est_t.append(estimates[0].t)
+            # when the estimate is available onboard (what the NDI and the operator
+            # have), not the older instant of the data it refers to: a slow link to
+            # the estimator then counts against convergence, as in the paper
+            r.est_t.append(rec.imu.t_s)
             r.est_values.append(np.array([values.get(n, np.nan) for n in names]))
             r.est_sigmas.append(np.array([sigmas.get(n, np.inf) for n in names]))
             r.truth.append(np.array([self.vehicle.true_model().value(self.model, n)
@@ -262,10 +273,13 @@ def run_normal(seed: int = 0, duration_s: float = 30.0, amplitude_us: float = 40
 
 def run_failure(seed: int = 0, motor: int = 2, before_s: float = 10.0,
                 after_s: float = 10.0, lam: float = 0.999,
-                params: dict[str, float] | None = None) -> ScenarioResult:
+                params: dict[str, float] | None = None,
+                serial: SerialLinkConfig | None = None) -> ScenarioResult:
     """A 30 % output cut on ``motor``, 10 s into estimation; estimates drive the NDI
-    from the failure on."""
-    flight = _Flight(seed, params={"FTR_LAMBDA": lam, **(params or {})})
+    from the failure on. ``serial`` models the link to the onboard estimator (the
+    paper's serial buffer delayed its estimates by about 1 s)."""
+    firmware = FirmwareConfig(serial=serial) if serial is not None else None
+    flight = _Flight(seed, params={"FTR_LAMBDA": lam, **(params or {})}, firmware=firmware)
     liftoff = flight.fly_until_liftoff()
     flight.set("EXC_ENABLE", 1)
     flight.firmware.start_estimation()
@@ -286,6 +300,8 @@ def run_failure(seed: int = 0, motor: int = 2, before_s: float = 10.0,
     t, v, s, truth = _series(rec, failed)
     after = t >= cut
     events = flight.firmware.events
+    # events keep their place in the list as their isolation is refined
+    known_at = {id(e): t for e, t in zip(events, rec.event_t, strict=False)}
     detected = [e for e in events if e.onset_t >= cut - 0.1]
     false_alarms = [e for e in events if e.onset_t < cut - 0.1]
     undershoot = {}
@@ -302,7 +318,8 @@ def run_failure(seed: int = 0, motor: int = 2, before_s: float = 10.0,
         "motor": motor,
         "failed_parameter": failed,
         "new_value": float(truth[after][0]) if np.any(after) else None,
-        "detection_delay_s": (detected[0].detected_t - cut) if detected else None,
+        # from the cut to the alarm being known onboard (includes any link delay)
+        "detection_delay_s": (known_at[id(detected[0])] - cut) if detected else None,
         "isolated_motor": detected[0].motor if detected else None,
         "reported": detected[0].describe() if detected else "no change detected",
         "convergence_10pct_s": convergence_time(t, v, truth, cut),
