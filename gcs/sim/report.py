@@ -121,6 +121,7 @@ def _rate_figure(result: ScenarioResult, out_dir: Path) -> Path:
     ax.plot(t[sel], a["rates"][sel, AXES.index(axis)], lw=0.9)
     for when in rec.marks.values():
         ax.axvline(when - t_ref, color="gray", lw=0.6)
+    ax.set_xlim(-2.0, 8.0)
     ax.set_xlabel(f"time from {_REFERENCE_MARK[result.name]} [s]")
     ax.set_ylabel(f"{axis} rate [rad/s]")
     ax.set_title(f"{result.name} flight, {axis} rate (seed {result.seed})")
