@@ -302,7 +302,8 @@ def test_write_report_failure(failure_roll, tmp_path):
     out = tmp_path / "failure"
     written = write_report(failure_roll, out)
     names = sorted(p.name for p in written)
-    assert names == ["failure_roll_parameters.png", "failure_roll_rate.png", "metrics.json"]
+    assert names == ["failure_roll_parameters.png", "failure_roll_rate.png", "metrics.json",
+                     "telemetry.csv"]
     data = _no_nan((out / "metrics.json").read_text())
     assert data["scenario"] == "failure" and data["seed"] == 0
     assert data["metrics"]["isolated_motor"] == failure_roll.metrics["isolated_motor"]
@@ -318,9 +319,10 @@ def test_write_report_failure(failure_roll, tmp_path):
 
 
 def test_write_report_normal_metrics_only(normal, tmp_path):
-    """figures=False writes metrics.json alone; its numbers round-trip."""
+    """figures=False writes metrics.json and the telemetry alone; the numbers
+    round-trip."""
     written = write_report(normal, tmp_path, figures=False)
-    assert written == [tmp_path / "metrics.json"]
+    assert written == [tmp_path / "metrics.json", tmp_path / "telemetry.csv"]
     data = _no_nan(written[0].read_text())
     for p, e in normal.metrics["error_at_20s"].items():
         assert data["metrics"]["error_at_20s"][p] == pytest.approx(e)
@@ -360,3 +362,25 @@ def test_convergence_time_with_dwell_ignores_a_later_excursion():
     assert convergence_time(t, est, truth, 0.0, dwell_s=1.0) == pytest.approx(2.0)
     assert convergence_time(t, est, truth, 0.0) == pytest.approx(6.4)
     assert convergence_time(t, np.full_like(t, 0.5), truth, 0.0, dwell_s=1.0) is None
+
+
+def test_the_flight_telemetry_estimates_offline_like_onboard(normal, tmp_path, capsys):
+    """The scenario's telemetry.csv through ``gcs estimate`` (the post-flight path)
+    recovers the vehicle's model like the onboard estimator did."""
+    import json
+
+    from gcs.cli import main
+
+    write_report(normal, tmp_path, figures=False)
+    code = main(["estimate", str(tmp_path / "telemetry.csv"), "--axes", "roll,pitch",
+                 "--bins", "0.1:0.1:1.5", "--input-delay", "0.005", "--input-lag", "0.03",
+                 "--sample-period", "0.01", "--json"])
+    assert code == 0
+    doc = json.loads(capsys.readouterr().out)
+    truth = {"Br": -0.095, "Cr": 0.087, "Bp": -0.075, "Cp": 0.079}
+    found = {}
+    for axis in doc["axes"].values():
+        assert axis["status"] == "ok"
+        found.update({p: entry["value"] for p, entry in axis["parameters"].items()})
+    for name, value in truth.items():
+        assert abs(found[name] / value - 1) < 0.03, (name, found[name])

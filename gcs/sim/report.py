@@ -31,17 +31,31 @@ def _pyplot():
 
 
 def write_report(result: ScenarioResult, out_dir: Path, figures: bool = True) -> list[Path]:
-    """Write ``metrics.json`` and (optionally) the figures; return the paths written."""
+    """Write ``metrics.json``, the flight's telemetry as ``telemetry.csv`` (gyro and
+    motor commands as the vehicle reports them, readable by ``gcs estimate``) and
+    (optionally) the figures; return the paths written."""
     out_dir.mkdir(parents=True, exist_ok=True)
     written = [out_dir / "metrics.json"]
     written[0].write_text(json.dumps(
         {"scenario": result.name, "seed": result.seed, "events": list(result.events),
          "metrics": jsonable(result.metrics)}, indent=2) + "\n")
+    written.append(write_telemetry_csv(result, out_dir / "telemetry.csv"))
     if figures:
         written += _parameter_figures(result, out_dir)
         if result.name in ("failure", "learning"):
             written.append(_rate_figure(result, out_dir))
     return written
+
+
+def write_telemetry_csv(result: ScenarioResult, path: Path) -> Path:
+    """The flight as a ``t,p,q,r,u1..u4`` log (``gcs.telemetry.logs``)."""
+    from gcs.telemetry.logs import FlightLog, write_csv_log
+
+    a = result.record.arrays()
+    log = FlightLog(a["t"], np.column_stack([a["gyro"], a["motors"]]),
+                    frame=result.record.model.frame,
+                    source=f"scenario {result.name}, seed {result.seed}")
+    return write_csv_log(log, path)
 
 
 def jsonable(value):

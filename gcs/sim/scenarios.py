@@ -50,6 +50,7 @@ class FlightRecord:
     model: RegressionModel
     t: list[float] = field(default_factory=list)
     rates: list[np.ndarray] = field(default_factory=list)  # true body rates
+    gyro: list[np.ndarray] = field(default_factory=list)  # as telemetry reports them
     attitude: list[np.ndarray] = field(default_factory=list)
     motors: list[np.ndarray] = field(default_factory=list)
     est_t: list[float] = field(default_factory=list)
@@ -63,7 +64,7 @@ class FlightRecord:
     def arrays(self) -> dict[str, np.ndarray]:
         return {
             name: np.array(getattr(self, name))
-            for name in ("t", "rates", "attitude", "motors", "est_t", "est_values",
+            for name in ("t", "rates", "gyro", "attitude", "motors", "est_t", "est_values",
                          "est_sigmas", "truth", "ndi_values")
         }
 
@@ -114,6 +115,7 @@ class _Flight:
         r = self.record
         r.t.append(rec.imu.t_s)
         r.rates.append(rec.true_rates)
+        r.gyro.append(rec.imu.gyro_rad_s)
         r.attitude.append(rec.out.attitude_rad)
         r.motors.append(rec.out.motor_us)
         while len(r.event_t) < len(self.firmware.events):
