@@ -384,3 +384,17 @@ def test_the_flight_telemetry_estimates_offline_like_onboard(normal, tmp_path, c
         found.update({p: entry["value"] for p, entry in axis["parameters"].items()})
     for name, value in truth.items():
         assert abs(found[name] / value - 1) < 0.03, (name, found[name])
+
+
+def test_a_seed_makes_a_run_repeatable():
+    """--seed: the same seed gives the same flight, to the last bit of every metric."""
+    import json
+
+    from gcs.sim.scenarios import run_learning
+
+    a = run_learning(seed=7, hover_s=2.0, after_s=3.0)
+    b = run_learning(seed=7, hover_s=2.0, after_s=3.0)
+    c = run_learning(seed=8, hover_s=2.0, after_s=3.0)
+    dump = lambda r: json.dumps(jsonable(r.metrics), sort_keys=True)  # noqa: E731
+    assert dump(a) == dump(b)
+    assert dump(a) != dump(c)
