@@ -490,8 +490,6 @@ class FourierRegression:
         self.accepted_samples = 0
         self.rejected_samples = 0
         self._fixed: list[dict[int, tuple[float, float]]] | None = None
-        self.last_aligned: AlignedSample | None = None
-        """The aligned sample the last update added (slope6 only), for change detection."""
 
     @property
     def effective_samples(self) -> float:
@@ -556,7 +554,6 @@ class FourierRegression:
         self.accepted_samples += 1
         if self.config.derivative == "slope6":
             aligned = self._slope.update(t, signals)
-            self.last_aligned = aligned
             if aligned is not None:
                 self.add_aligned(aligned)
             return True

@@ -186,8 +186,8 @@ class Firmware:
 
     def __init__(
         self,
+        initial_model: ModelParams,
         config: FirmwareConfig | None = None,
-        initial_model: ModelParams | None = None,
         gains: NdiGains | None = None,
         param_overrides: dict[str, float] | None = None,
         rng: np.random.Generator | None = None,
@@ -195,8 +195,6 @@ class Firmware:
         self.config = config or FirmwareConfig()
         self.model: RegressionModel = model_for(self.config.frame)
         self.geometry = geometry(self.config.frame)
-        if initial_model is None:
-            raise ValueError("the firmware needs the NDI's initial model")
         self._rng = rng or np.random.default_rng(0)
         base_gains = gains or NdiGains()
         self.params = ParameterStore(

@@ -59,8 +59,8 @@ class SimulatedVehicle:
         # altitude loop's integral learns the rest.
         base_gains = gains or NdiGains(hover_us=hover_us)
         self.firmware = Firmware(
-            fw_config,
             initial_model=initial_model if initial_model is not None else truth,
+            config=fw_config,
             gains=base_gains,
             param_overrides=param_overrides,
             rng=firmware_rng,
