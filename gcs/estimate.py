@@ -17,12 +17,9 @@ at the end of the flight.
 Actuator compensation: ``input_delay_s`` and ``input_lag_s`` describe the known
 response ``exp(-s*delay) / (1 + s*lag)`` from a reported motor command to the torque
 (telemetry reports the command computed at a sample; a zero-order hold applies it
-until the next one, i.e. half a period late on average, and motors lag ~30 ms).
-FTR applies it per bin to the motor columns (``FtrConfig``). RLS works in the time
-domain, so the motor columns are passed through the same response before the slope
-stage: delayed by linear interpolation at ``t - delay`` and filtered by the
-first-order lag, discretized exactly for a piecewise-linear input on the real
-sample times.
+until the next one, i.e. half a period late on average, and motors lag ~30 ms). Both
+estimators pass the motor columns through it before the slope stage
+(``gcs.estimator.actuator``).
 
 Trust: an axis whose final status is not ``ok`` (``warming_up``: too little data;
 ``unexcited``: condition number over the limit) holds its last good estimate, or the
@@ -46,6 +43,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from gcs.estimator.actuator import actuator_batch
 from gcs.estimator.derivative import slope6_batch
 from gcs.estimator.ftr import (
     BIAS_MODES,
@@ -59,8 +57,6 @@ from gcs.estimator.ftr import (
 from gcs.estimator.model import (
     AXES,
     FRAMES,
-    MOTOR_SIGNALS,
-    SIGNAL_INDEX,
     AxisEstimate,
     RegressionModel,
     model_for,
@@ -390,43 +386,6 @@ class EstimateResult:
         return all(e.ok for e in self.final)
 
 
-def compensate_actuator(
-    t: np.ndarray, signals: np.ndarray, delay_s: float, lag_s: float
-) -> np.ndarray:
-    """Motor columns through ``exp(-s*delay) / (1 + s*lag)``, on the real times.
-
-    The time-domain twin of ``FtrConfig``'s per-bin response, for the RLS path: the
-    delay by linear interpolation at ``t - delay`` (held at the first value before the
-    record starts), then the lag exactly for an input linear between samples::
-
-        x_k = a x_{k-1} + (1 - a) u_{k-1} + (u_k - u_{k-1}) (1 - lag (1 - a) / h),
-        a = exp(-h / lag),  h = t_k - t_{k-1}
-
-    starting in steady state (x_0 = u_0).
-    """
-    out = np.array(signals, dtype=float)
-    cols = [SIGNAL_INDEX[m] for m in MOTOR_SIGNALS]
-    if delay_s > 0:
-        for c in cols:
-            out[:, c] = np.interp(t - delay_s, t, out[:, c])
-    if lag_s > 0 and t.size > 1:
-        h = np.diff(t)
-        a = np.exp(-h / lag_s)
-        gain_new = 1.0 - lag_s * (1.0 - a) / h
-        u = out[:, cols]
-        du = np.diff(u, axis=0)
-        x = np.empty_like(u)
-        x[0] = u[0]
-        # A recursion with time-varying coefficients: a plain loop over rows of 4.
-        prev = x[0].copy()
-        drive = (1.0 - a)[:, None] * u[:-1] + gain_new[:, None] * du
-        for k in range(h.size):
-            prev = a[k] * prev + drive[k]
-            x[k + 1] = prev
-        out[:, cols] = x
-    return out
-
-
 def estimate(log: FlightLog, settings: Settings, progress: Progress = quiet) -> EstimateResult:
     """Run the chosen estimator over the whole log (raises ``EstimateError`` if the log
     is too short to publish a single estimate)."""
@@ -437,7 +396,7 @@ def estimate(log: FlightLog, settings: Settings, progress: Progress = quiet) -> 
             publish_period_s=publish_period, progress=progress,
         )
     else:
-        signals = compensate_actuator(
+        signals = actuator_batch(
             log.t, log.signals, settings.input_delay_s, settings.input_lag_s
         )
         tau, aligned, accel, _ = slope6_batch(log.t, signals, MAX_GAP_S)
@@ -688,7 +647,6 @@ __all__ = [
     "EstimateResult",
     "Settings",
     "check_options",
-    "compensate_actuator",
     "estimate",
     "format_report",
     "parse_axes",

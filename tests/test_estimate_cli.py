@@ -13,12 +13,11 @@ import csv
 import io
 import json
 
-import numpy as np
 import pytest
 from axis_data import TRUTH, roll_record
 
 from gcs.cli import main
-from gcs.estimate import compensate_actuator, parse_bins
+from gcs.estimate import parse_bins
 from gcs.estimator.ftr import default_bins_hz
 from gcs.progress import ProgressBar, progress_bar
 from gcs.telemetry.logs import build_log, write_csv_log
@@ -222,23 +221,6 @@ def test_bins_syntax():
     assert parse_bins("0.1:0.04:1.5") == default_bins_hz()
     assert parse_bins("0.2, 0.4,0.6") == (0.2, 0.4, 0.6)
     assert parse_bins("0.5:0.5:0.5") == (0.5,)
-
-
-def test_rls_actuator_compensation_matches_the_transfer_function():
-    """Delay then lag on a sine: the gain and phase of exp(-s d) / (1 + s T)."""
-    rng = np.random.default_rng(0)
-    t = np.cumsum(0.01 * (1 + rng.uniform(-0.2, 0.2, 6000)))
-    f, delay, lag = 1.2, 0.005, 0.03
-    signals = np.zeros((t.size, 7))
-    signals[:, 3:] = 1500 + 40 * np.sin(2 * np.pi * f * t)[:, None]
-    out = compensate_actuator(t, signals, delay, lag)
-    w = 2 * np.pi * f
-    response = np.exp(-1j * w * delay) / (1 + 1j * w * lag)
-    expected = 1500 + 40 * np.abs(response) * np.sin(w * t + np.angle(response))
-    settled = t > t[0] + 10 * lag
-    # Linear interpolation between samples costs about A (w h)^2 / 8 = 0.03 us here.
-    np.testing.assert_allclose(out[settled, 4], expected[settled], atol=0.1)
-    np.testing.assert_array_equal(out[:, :3], signals[:, :3])  # rates untouched
 
 
 def test_progress_bar_draws_only_on_a_terminal():

@@ -82,10 +82,13 @@ def test_normal_flight_excitation_shows_in_the_attitude(normal):
 
 def test_normal_flight_bounds_are_mostly_honest(normal):
     """The 2-sigma band holds the truth of the roll/pitch motor terms most of the time
-    after 10 s (DESIGN 3 asks ~95 %; 85 % is the floor on one seed)."""
+    after 10 s (DESIGN 3 asks ~95 %). One seed's 20 s of estimates from a 10 s window
+    are only a few independent draws per term, so the four terms are pooled (>= 90 %)
+    and none may fall below 75 %; the spread over seeds is bench/scenarios.py's."""
     coverage = normal.metrics["coverage_2sigma_after_10s"]
-    for p in ("Br", "Cr", "Bp", "Cp"):
-        assert coverage[p] >= 0.85, coverage
+    terms = [coverage[p] for p in ("Br", "Cr", "Bp", "Cp")]
+    assert np.mean(terms) >= 0.9, coverage
+    assert min(terms) >= 0.75, coverage
 
 
 def test_normal_flight_record_is_consistent(normal):

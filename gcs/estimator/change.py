@@ -48,7 +48,11 @@ innovation per slope window (six samples), since consecutive aligned samples sha
 five of their six.
 
 Re-identification. On an alarm, that axis's estimator is restarted on the buffered
-samples since the onset: it then holds only post-change data, still with lam =
+samples since the onset, less the actuator's transition (``settle_s``: for a few
+motor time constants after a step in effectiveness the motors' state still holds
+the old regime, consistent with neither model, and a tenth of a second of that
+biased the restarted fit by 5-30 % depending on where the onset fell); it then
+holds only post-change data, still with lam =
 0.999, so its estimate converges as the data allow and is as steady as before once
 the window fills. A motor fault changes B, not the damping, so the damping is held
 at its pre-change value, and with a motor isolated the other motors' terms are held
@@ -65,6 +69,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gcs.estimator.actuator import ActuatorModel
 from gcs.estimator.derivative import Slope6
 from gcs.estimator.ftr import FourierRegression, FtrConfig, sample_is_usable
 from gcs.estimator.model import (
@@ -99,6 +104,8 @@ class ChangeDetectorConfig:
                      explain to name that motor.
     isolation_s:     innovations against the pre-change model are collected this long
                      after the onset to refine the isolated motor's new value.
+    settle_s:        the restarted fit skips this long after the onset (three motor
+                     time constants plus the hold: the actuator's transition).
     """
 
     block_s: float = 0.1
@@ -113,13 +120,14 @@ class ChangeDetectorConfig:
     zero_thrust_us: float = 1000.0
     min_explained: float = 0.6
     isolation_s: float = 1.0
+    settle_s: float = 0.1
 
     def __post_init__(self) -> None:
         for name in ("block_s", "drift", "threshold", "variance_time_s", "buffer_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive")
-        if self.hold_off_s < 0 or self.warmup_s < 0:
-            raise ValueError("hold_off_s and warmup_s must be non-negative")
+        if self.hold_off_s < 0 or self.warmup_s < 0 or self.settle_s < 0:
+            raise ValueError("hold_off_s, warmup_s and settle_s must be non-negative")
 
 
 @dataclass(frozen=True)
@@ -317,24 +325,6 @@ class _AxisTracker:
         self.isolation: Isolation | None = None
         self.regressors = list(axis.regressor_indices)
         self.output = axis.output_index
-        self._motors_applied: np.ndarray | None = None
-        self._last_t: float | None = None
-
-    def applied(self, aligned, time_constant_s: float) -> np.ndarray:
-        """The aligned signals with the motor commands passed through the actuator
-        (first-order, delay folded into the time constant): what the motors did,
-        which is what the innovations must be taken against in the time domain."""
-        out = aligned.signals.copy()
-        motors = aligned.signals[len(RATE_SIGNALS):]
-        if self._motors_applied is None or time_constant_s <= 0:
-            self._motors_applied = motors.copy()
-        else:
-            dt = max(aligned.t - self._last_t, 0.0)
-            alpha = 1.0 - np.exp(-dt / time_constant_s)
-            self._motors_applied += alpha * (motors - self._motors_applied)
-        self._last_t = aligned.t
-        out[len(RATE_SIGNALS):] = self._motors_applied
-        return out
 
     def innovation(self, accel, signals, gamma, x_bar, z_bar) -> float:
         """eps = (z - z_bar) - (x - x_bar)^T gamma."""
@@ -369,8 +359,10 @@ class AdaptiveEstimator:
         ]
         self._buffer: deque[tuple[float, np.ndarray]] = deque()
         self._slope = Slope6(self.config.max_gap_s)
+        # One actuator model for every axis and for the innovations: the buffer keeps
+        # its output, so a restart replays what the motors did.
+        self._actuator = ActuatorModel(self.config.input_delay_s, self.config.input_lag_s)
         self._last_t = -np.inf
-        self._actuator_time_s = self.config.input_lag_s + self.config.input_delay_s
         self.events: list[ChangeEvent] = []
         self.rejected_samples = 0
 
@@ -382,7 +374,8 @@ class AdaptiveEstimator:
             self.rejected_samples += 1
             return None
         self._last_t = t
-        self._buffer.append((float(t), signals.copy()))
+        signals = self._actuator.update(t, signals)
+        self._buffer.append((float(t), signals))
         while self._buffer and self._buffer[0][0] < t - self.detector.buffer_s:
             self._buffer.popleft()
         aligned = self._slope.update(t, signals)
@@ -391,13 +384,12 @@ class AdaptiveEstimator:
         event = None
         for tracker in self._axes:
             tracker.est.add_aligned(aligned)
-            applied = tracker.applied(aligned, self._actuator_time_s)
-            self._collect(tracker, aligned.t, aligned.accel, applied)
+            self._collect(tracker, aligned.t, aligned.accel, aligned.signals)
             if tracker.release_at is not None and aligned.t >= tracker.release_at:
                 tracker.est.release_parameters()
                 tracker.release_at = None
                 tracker.isolation = None
-            found = self._detect(tracker, aligned.t, aligned.accel, applied)
+            found = self._detect(tracker, aligned.t, aligned.accel, aligned.signals)
             if found is not None:
                 event = found
         return event
@@ -506,7 +498,7 @@ class AdaptiveEstimator:
         replay = Slope6(self.config.max_gap_s)
         for t, s in self._buffer:
             aligned = replay.update(t, s)
-            if aligned is not None and aligned.t >= onset_t:
+            if aligned is not None and aligned.t >= onset_t + self.detector.settle_s:
                 est.add_aligned(aligned)
         tracker.cusum.reset()
         tracker.trusted = None

@@ -72,11 +72,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from gcs.estimator.actuator import ActuatorModel, actuator_batch
 from gcs.estimator.derivative import N_SIGNALS, AlignedSample, Slope6, slope6_batch
 from gcs.estimator.model import (
     ESTIMATE_STATUSES,
     MAX_RATE_RAD_S,
-    MOTOR_SIGNALS,
     OK,
     PWM_RANGE_US,
     RATE_SIGNALS,
@@ -120,10 +120,11 @@ class FtrConfig:
     input_delay_s:   known pure delay from a reported motor command to its effect
                      (half a control period for a zero-order hold, plus any latency).
     input_lag_s:     known first-order time constant of the motors (about 30 ms).
-                     Commands are reported before the motors respond; the transfer
-                     ``exp(-jw*delay) / (1 + jw*lag)`` is applied to each motor column
-                     per bin, so B keeps its meaning as the steady-state effectiveness
-                     and the actuator's phase lag is not mistaken for damping.
+                     The motor columns go through ``exp(-s*delay) / (1 + s*lag)`` in the
+                     time domain before the slope stage (``gcs.estimator.actuator``),
+                     so B keeps its meaning as the steady-state effectiveness, the
+                     actuator's phase lag is not mistaken for damping, and the
+                     equation holds for content outside the bins too.
     """
 
     frequencies_hz: tuple[float, ...] = field(default_factory=default_bins_hz)
@@ -160,8 +161,9 @@ class FtrConfig:
             raise ValueError(f"bounds must be one of {BOUNDS}")
         if not self.max_condition > 1:
             raise ValueError("max_condition must exceed 1")
-        if not (self.input_delay_s >= 0 and self.input_lag_s >= 0):
-            raise ValueError("input delay and lag must be non-negative")
+        if not (self.input_delay_s >= 0 and self.input_lag_s >= 0
+                and np.isfinite(self.input_delay_s) and np.isfinite(self.input_lag_s)):
+            raise ValueError("input delay and lag must be finite and non-negative")
 
     @property
     def required_samples(self) -> float:
@@ -262,14 +264,8 @@ class _Layout:
             np.array([SIGNAL_COL[r] for r in a.regressors]) for a in model.axes
         ]
         self.axis_output = [RATE_SIGNALS.index(a.output) for a in model.axes]
-        # Every regressor column of every axis once, with the known actuator response
-        # per bin applied to the motor columns; axes take their columns from it.
+        # Every regressor column of every axis once; axes take their columns from it.
         self.columns = np.unique(np.concatenate(self.axis_regressor_cols))
-        actuator = np.exp(-1j * wb * config.input_delay_s) / (1 + 1j * wb * config.input_lag_s)
-        motor_cols = [SIGNAL_COL[m] for m in MOTOR_SIGNALS]
-        self.column_response = np.where(
-            np.isin(self.columns, motor_cols)[None, :], actuator[:, None], 1.0
-        )
         self.axis_positions = [
             [int(np.searchsorted(self.columns, c)) for c in cols]
             for cols in self.axis_regressor_cols
@@ -368,7 +364,7 @@ def _solve(
     k = spectra.shape[0]
     data = _debiased(layout, spectra, first)  # (K, M, C-1)
     n_eff = spectra[:, 0, ONE].real
-    columns = data[:, :, layout.columns - 1] * layout.column_response[None]  # (K, M, c)
+    columns = data[:, :, layout.columns - 1]  # (K, M, c)
     need_kernel = config.bounds == "corrected"
     if need_kernel:
         noise = _NoiseProjection(layout, spectra, kernel, columns)
@@ -483,6 +479,7 @@ class FourierRegression:
         self._spectra = np.zeros((layout.w.size, layout.n_cols), dtype=complex)
         self._kernel = np.zeros(layout.kernel_w.size, dtype=complex)
         self._slope = Slope6(self.config.max_gap_s)
+        self._actuator = ActuatorModel(self.config.input_delay_s, self.config.input_lag_s)
         self._first: np.ndarray | None = None
         self._last_raw_t = -np.inf
         self._last_t: float | None = None
@@ -552,6 +549,7 @@ class FourierRegression:
             return False
         self._last_raw_t = t
         self.accepted_samples += 1
+        signals = self._actuator.update(t, signals)
         if self.config.derivative == "slope6":
             aligned = self._slope.update(t, signals)
             if aligned is not None:
@@ -561,7 +559,8 @@ class FourierRegression:
         return True
 
     def add_aligned(self, aligned: AlignedSample) -> None:
-        """Add a sample already through the slope stage (slope6 only).
+        """Add a sample already through the actuator model and the slope stage
+        (slope6 only).
 
         Several estimators fed from one ``Slope6`` (one per axis, restarted separately
         after a change) then share the derivative work instead of repeating it.
@@ -660,7 +659,8 @@ def ftr_batch(
         raise ValueError(f"signals must be (N, {N_SIGNALS}) matching t")
     keep = usable_mask(t, signals)
     raw_index = np.nonzero(keep)[0]
-    tk, yk = t[keep], signals[keep]
+    tk = t[keep]
+    yk = actuator_batch(tk, signals[keep], config.input_delay_s, config.input_lag_s)
     if config.derivative == "slope6":
         tau, x, accel, done_by = slope6_batch(tk, yk, config.max_gap_s)
         y = np.column_stack([np.ones(tau.size), x, accel])

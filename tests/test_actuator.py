@@ -1,0 +1,75 @@
+"""The actuator model: the known response from a reported command to the torque."""
+
+import numpy as np
+import pytest
+
+from gcs.estimator.actuator import ActuatorModel, actuator_batch
+
+
+def _uneven_sine(f_hz: float, n: int = 6000, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    t = np.cumsum(0.01 * (1 + rng.uniform(-0.2, 0.2, n)))
+    signals = np.zeros((t.size, 7))
+    signals[:, :3] = rng.normal(size=(t.size, 3))
+    signals[:, 3:] = 1500 + 40 * np.sin(2 * np.pi * f_hz * t[:, None] + np.arange(4)[None, :])
+    return t, signals
+
+
+@pytest.mark.parametrize("f_hz", [0.3, 1.2, 4.0])
+def test_batch_matches_the_transfer_function_on_uneven_times(f_hz):
+    """Delay then lag on a sine: the gain and phase of exp(-s d) / (1 + s T), at the
+    bins and beyond them (an out-of-band oscillation must satisfy the model too)."""
+    t, signals = _uneven_sine(f_hz)
+    delay, lag = 0.005, 0.03
+    out = actuator_batch(t, signals, delay, lag)
+    w = 2 * np.pi * f_hz
+    response = np.exp(-1j * w * delay) / (1 + 1j * w * lag)
+    phase = np.arange(4)[None, :]
+    expected = 1500 + 40 * np.abs(response) * np.sin(w * t[:, None] + phase + np.angle(response))
+    settled = t > t[0] + 10 * lag
+    # Linear interpolation between samples costs up to A (w h)^2 / 8 (h the longest
+    # interval): 0.04 us at 1.2 Hz, 0.45 us at 4 Hz.
+    bound = 40 * (w * np.diff(t).max()) ** 2 / 8
+    np.testing.assert_allclose(out[settled, 3:], expected[settled], atol=1.3 * bound + 0.01)
+    np.testing.assert_array_equal(out[:, :3], signals[:, :3])  # rates untouched
+
+
+def test_streaming_gives_the_batch_numbers():
+    t, signals = _uneven_sine(1.0, n=800, seed=3)
+    signals[200:260, 4] = 1000.0  # a step: the recursion, not only sines
+    for delay, lag in [(0.0, 0.0), (0.005, 0.0), (0.0, 0.03), (0.005, 0.05), (0.037, 0.02)]:
+        model = ActuatorModel(delay, lag)
+        streamed = np.array([model.update(tk, s) for tk, s in zip(t, signals, strict=True)])
+        np.testing.assert_allclose(streamed, actuator_batch(t, signals, delay, lag),
+                                   rtol=0, atol=1e-9)
+
+
+def test_steady_input_is_unchanged_and_the_start_is_steady():
+    t = np.arange(100) * 0.01
+    signals = np.tile([0.1, -0.2, 0.3, 1400.0, 1500.0, 1600.0, 1700.0], (100, 1))
+    for delay, lag in [(0.005, 0.03), (0.1, 0.05)]:
+        np.testing.assert_allclose(actuator_batch(t, signals, delay, lag), signals)
+
+
+def test_a_step_follows_the_first_order_lag_exactly():
+    """A step between two samples is a ramp over that interval for the piecewise-linear
+    input; the lag's response is then known in closed form at every later sample:
+    x = u1 - (u1 - u0) (T / h) (1 - exp(-h / T)) exp(-(t - t_step) / T)."""
+    dt, lag, u0, u1 = 0.01, 0.04, 1000.0, 1400.0
+    t = np.arange(200) * dt
+    signals = np.zeros((200, 7))
+    signals[:, 3:] = u0
+    signals[100:, 3:] = u1
+    out = actuator_batch(t, signals, 0.0, lag)
+    after = t[100:] - t[100]
+    expected = u1 - (u1 - u0) * (lag / dt) * (1 - np.exp(-dt / lag)) * np.exp(-after / lag)
+    np.testing.assert_allclose(out[100:, 3], expected, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(out[:100, 3], u0)
+
+
+@pytest.mark.parametrize("bad", [(-0.1, 0.0), (0.0, -1.0), (np.nan, 0.0), (0.0, np.inf)])
+def test_bad_settings_are_refused(bad):
+    with pytest.raises(ValueError, match="delay and lag"):
+        ActuatorModel(*bad)
+    with pytest.raises(ValueError, match="delay and lag"):
+        actuator_batch(np.arange(3.0), np.zeros((3, 7)), *bad)
