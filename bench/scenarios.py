@@ -35,8 +35,12 @@ HEADLINES = {
     "learning": ["max_convergence_90_s", "max_settled_10pct_s", "convergence_90_s.Br",
                  "convergence_90_s.Cr",
                  "convergence_90_s.Bp", "convergence_90_s.Cp",
-                 "rate_oscillation_rad_s.roll.reduction",
-                 "rate_oscillation_rad_s.pitch.reduction"],
+                 "rate_oscillation_rad_s.roll.total.reduction",
+                 "rate_oscillation_rad_s.pitch.total.reduction",
+                 "rate_oscillation_rad_s.roll.above_excitation.before",
+                 "rate_oscillation_rad_s.roll.above_excitation.reduction",
+                 "rate_oscillation_rad_s.pitch.above_excitation.reduction",
+                 "final_error.Br", "final_error.Bp"],
 }
 
 
@@ -63,6 +67,8 @@ def main(argv: list[str] | None = None) -> int:
         ("failure flight, roll motor 2", "failure", {"motor": 2}),
         ("failure flight, pitch motor 1", "failure", {"motor": 1}),
         ("learning flight, NDI at 0.5 B", "learning", {}),
+        # the simulated vehicle rings below ~0.35 B: the paper's oscillating case
+        ("learning flight, NDI at 0.3 B (ringing)", "learning", {"initial_scale": 0.3}),
     ):
         start = time.perf_counter()
         result = monte_carlo(name, seeds, **options)

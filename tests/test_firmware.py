@@ -473,14 +473,24 @@ def _estimate(axis: str, params: tuple[str, ...], values, sigmas, status="ok"):
 
 def test_adapt_gate_on_hand_made_estimates():
     """The gate alone: an axis's motor terms are adopted together only when every one
-    is tight (2 sigma < 10 % of the value) and the status is ok; a loose damping term
-    is not adopted; a model failing check_model is never adopted."""
+    is tight (2 sigma < 10 % of the value) and the status is ok, or, when the data
+    reject the flown model (a term > 3 sigma from it), every one within 30 %; a loose
+    damping term is not adopted; a model failing check_model is never adopted."""
     fw = firmware()
     start = fw.ndi.params
     roll = ("Ar", "Br", "Cr")
-    # Cr loose (2 sigma = 0.01 > 0.1 * 0.06): nothing of roll adopted
-    fw._adapt([_estimate("roll", roll, [-0.4, -0.06, 0.06], [0.01, 0.001, 0.005])])
+    # agrees with the flown model (-0.095, 0.087), Cr loose (2 sigma 12 %): nothing
+    fw._adapt([_estimate("roll", roll, [-0.4, -0.094, 0.086], [0.01, 0.001, 0.005])])
     assert fw.ndi.params is start and fw.adoptions == 0
+    # rejects the flown model but Cr looser than 30 % (2 sigma 33 %): nothing
+    fw._adapt([_estimate("roll", roll, [-0.4, -0.06, 0.06], [0.01, 0.001, 0.01])])
+    assert fw.ndi.params is start and fw.adoptions == 0
+    # rejects the flown model, every motor term within 30 % (Cr 17 %): adopted
+    fw._adapt([_estimate("roll", roll, [-0.9, -0.06, 0.06], [0.2, 0.001, 0.005])])
+    assert fw.adoptions == 1 and fw.ndi.params.value(MODEL, "Cr") == 0.06
+    fw.ndi.try_set_model(start)  # back to the benchmark for the cases below
+    start = fw.ndi.params
+    fw.adoptions = 0
     # tight but not ok: nothing
     fw._adapt([_estimate("roll", roll, [-0.4, -0.06, 0.06], [0.01, 0.001, 0.001],
                          status="unexcited")])
@@ -512,7 +522,7 @@ def _liftoff(v: SimulatedVehicle) -> None:
 def test_ftr_adapt_gate_in_flight():
     """Vehicle whose NDI starts at half the true B, excited hover, onboard FTR on.
     With FTR_ADAPT = 0 the NDI model never changes (4 s); with 1 it is adopted only
-    when the published estimate is tight, and within 6 s every roll/pitch B term the
+    when the published estimate passes the gate, and within 6 s every roll/pitch B term the
     NDI flies is within 10 % of the truth."""
     half = PAPER_TRUTH.scaled_effectiveness(0.5)
     v = SimulatedVehicle(seed=0, initial_model=half, param_overrides={"EXC_ENABLE": 1})
@@ -535,7 +545,8 @@ def test_ftr_adapt_gate_in_flight():
         if after is before:
             continue
         # an adoption: every roll/pitch motor term the NDI now flies is one the
-        # estimator published with 2 sigma under 10 % of its value
+        # estimator published with 2 sigma under 10 % of its value, or under 30 % with
+        # the flown value rejected (> 3 sigma away) for some term of that axis
         published = {}
         for e in fw.estimates:
             for p, val, sd in zip(e.parameters, e.values, e.sigmas, strict=True):
@@ -544,7 +555,11 @@ def test_ftr_adapt_gate_in_flight():
             new = after.value(MODEL, p)
             if new != before.value(MODEL, p):
                 val, sd = published[p]
-                assert new == val and 2 * sd < 0.1 * abs(val), p
+                axis_terms = [q for q in terms if q[1] == p[1]]
+                rejected = any(abs(published[q][0] - before.value(MODEL, q))
+                               > 3 * published[q][1] for q in axis_terms)
+                bound = 0.3 if rejected else 0.1
+                assert new == val and 2 * sd < bound * abs(val), p
     assert fw.adoptions > 0
     errors = {p: fw.ndi.params.value(MODEL, p) / truth.value(MODEL, p) - 1 for p in terms}
     assert all(abs(e) < 0.10 for e in errors.values()), errors

@@ -152,16 +152,34 @@ def test_failure_report_text(failure_roll):
 
 def test_learning_flight_converges_in_under_2s(learning):
     """From half the model: every roll/pitch B term within 10 % of the truth in < 2 s
-    (paper: 3 s). The rate-oscillation figures are shown, not asserted."""
+    (paper: 3 s). At 0.5 B the simulated vehicle does not ring (see the 0.3 B test),
+    so its rate figures are shown, not asserted."""
     m = learning.metrics
     osc = m["rate_oscillation_rad_s"]
-    note = f"rate oscillation (not asserted; lead investigating): {osc}"
+    note = f"rate oscillation: {osc}"
     assert m["initial_scale"] == 0.5
     assert m["max_convergence_90_s"] is not None, f"{m['convergence_90_s']}; {note}"
     assert m["max_convergence_90_s"] < 2.0, f"{m['convergence_90_s']}; {note}"
     assert all(abs(e) < 0.10 for e in m["final_error"].values()), f"{m['final_error']}; {note}"
     for axis in ("roll", "pitch"):
-        assert osc[axis]["before"] > 0 and osc[axis]["after"] > 0, note
+        for kind in ("total", "above_excitation"):
+            assert osc[axis][kind]["before"] > 0 and osc[axis][kind]["after"] > 0, note
+
+
+def test_learning_from_a_ringing_vehicle_ends_the_oscillation():
+    """From 0.3 B the over-gained NDI rings in a limit cycle (~5 Hz, motors hitting
+    both limits). The estimator must identify the vehicle from those data (the
+    time-domain actuator model keeps the ringing consistent with the regression) and
+    the adaptation must end the ringing: the rate above the excitation band falls at
+    least 3x on both axes (paper: 3x), the whole roll rate too, and the final model is
+    within 10 %."""
+    m = run_learning(seed=0, initial_scale=0.3).metrics
+    osc = m["rate_oscillation_rad_s"]
+    assert osc["roll"]["above_excitation"]["before"] > 0.3, osc  # it did ring
+    for axis in ("roll", "pitch"):
+        assert osc[axis]["above_excitation"]["reduction"] >= 3.0, osc
+    assert osc["roll"]["total"]["reduction"] >= 3.0, osc
+    assert all(abs(e) < 0.10 for e in m["final_error"].values()), m["final_error"]
 
 
 def test_learning_flight_ndi_adopts_the_estimates(learning):

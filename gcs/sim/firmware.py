@@ -23,6 +23,13 @@ only when the estimator trusts the fit (status ok), every motor term of that axi
 tight (2 sigma under ``adapt_rel_bound`` of its value) and the resulting model passes
 ``check_model``: an estimate restarting after a fault is adopted as soon as it is
 good, never before, and never one motor of an axis without the others.
+
+A looser bound (``adapt_reject_bound``) applies when the data reject the model being
+flown: some motor term of the axis lies more than 3 sigma from what the NDI uses. An
+over-gained NDI ringing in a limit cycle (the learning flight) gives the estimator
+its hardest data, with honest bounds of 10-20 % for seconds; a 15 %-good model is
+then far better than a 50 %-wrong one, and adopting it ends the ringing and with it
+the bad data (measured at 0.3 B: adoption 0.5-8 s later without this rule).
 """
 
 from __future__ import annotations
@@ -142,7 +149,8 @@ class FirmwareConfig:
     publish_rate_hz:  onboard estimates per second (the paper: 50 Hz).
     input_delay_s / input_lag_s: the actuator the estimator compensates (zero-order
                       hold of the command = half a tick; motor time constant).
-    adapt_rel_bound:  FTR_ADAPT adopts a motor term only when 2 sigma < this x |value|.
+    adapt_rel_bound:  FTR_ADAPT adopts a motor term only when 2 sigma < this x |value|,
+    adapt_reject_bound: or < this x |value| when the flown model is rejected (above).
     adapt_damping_bound: ... and a damping term only when 2 sigma < this (1/s).
     """
 
@@ -153,6 +161,7 @@ class FirmwareConfig:
     input_delay_s: float = 0.005
     input_lag_s: float = 0.03
     adapt_rel_bound: float = 0.1
+    adapt_reject_bound: float = 0.3
     adapt_damping_bound: float = 0.3
     estimated_axes: tuple[str, ...] = ("roll", "pitch", "yaw")
     serial: SerialLinkConfig = field(default_factory=SerialLinkConfig)
@@ -404,14 +413,18 @@ class Firmware:
             if not est.ok:
                 continue
             motors, damping = {}, {}
+            rejected = False
             for name, value, sigma in zip(est.parameters, est.values, est.sigmas, strict=True):
                 if name.startswith("A"):
                     if 2 * sigma < self.config.adapt_damping_bound:
                         damping[name] = float(value)
-                else:
-                    motors[name] = (float(value), 2 * sigma < self.config.adapt_rel_bound
-                                    * abs(value))
-            if motors and all(tight for _, tight in motors.values()):
+                    continue
+                motors[name] = (float(value), 2 * sigma / abs(value))
+                flown = self.ndi.params.value(self.model, name)
+                rejected |= abs(value - flown) > 3 * sigma
+            bound = (self.config.adapt_reject_bound if rejected
+                     else self.config.adapt_rel_bound)
+            if motors and all(rel < bound for _, rel in motors.values()):
                 values.update({n: v for n, (v, _) in motors.items()})
                 values.update(damping)
         if not values:

@@ -203,9 +203,13 @@ def summary_lines(result: ScenarioResult) -> list[str]:
             f"{p} {_secs(v)}" for p, v in m["settled_10pct_s"].items()))
         lines.append("  ... of the model the NDI flies: " + "  ".join(
             f"{p} {_secs(v)}" for p, v in m["ndi_convergence_90_s"].items()))
-        for axis, o in m["rate_oscillation_rad_s"].items():
-            lines.append(f"  {axis} rate std, rad/s: before {o['before']:.3f}, after "
-                         f"{o['after']:.3f} (reduction {o['reduction']:.2f}x; paper 3x)")
+        for axis, kinds in m["rate_oscillation_rad_s"].items():
+            total, ringing = kinds["total"], kinds["above_excitation"]
+            lines.append(
+                f"  {axis} rate std, rad/s: before {total['before']:.3f}, after "
+                f"{total['after']:.3f} ({total['reduction']:.2f}x; paper 3x); "
+                f"above the excitation band: {ringing['before']:.3f} -> "
+                f"{ringing['after']:.3f} ({ringing['reduction']:.1f}x)")
     return lines
 
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.signal import butter, sosfiltfilt
 
 from gcs.estimator.model import AXES, PAPER_TRUTH, ModelParams, RegressionModel
 from gcs.sim.firmware import (
@@ -40,6 +41,7 @@ PAPER = {
     "learning_oscillation_reduction": 3.0,
 }
 LIFTOFF_ALTITUDE_M = 0.05
+OSCILLATION_BAND_HZ = (2.0, 10.0)  # above the excitation's 0.1-1.5 Hz
 CONVERGENCE_BAND = 0.10  # "90 % convergence": within 10 % of the truth (for 1 s)
 
 
@@ -201,10 +203,18 @@ def _std_deg(record: FlightRecord, start: float, stop: float) -> np.ndarray:
     return np.degrees(a["attitude"][sel].std(axis=0))
 
 
-def _rate_std(record: FlightRecord, axis: str, start: float, stop: float) -> float:
+def _rate_std(record: FlightRecord, axis: str, start: float, stop: float,
+              band_hz: tuple[float, float] | None = None) -> float:
+    """Body-rate standard deviation over [start, stop); with ``band_hz``, of the rate
+    band-passed (zero phase, over the whole record) to that band first."""
     a = record.arrays()
+    rate = a["rates"][:, AXES.index(axis)]
+    if band_hz is not None:
+        sos = butter(4, band_hz, btype="bandpass", fs=1.0 / float(np.median(np.diff(a["t"]))),
+                     output="sos")
+        rate = sosfiltfilt(sos, rate)
     sel = (a["t"] >= start) & (a["t"] < stop)
-    return float(a["rates"][sel, AXES.index(axis)].std())
+    return float(rate[sel].std())
 
 
 def _coverage(record: FlightRecord, name: str, start: float) -> float:
@@ -376,11 +386,17 @@ def run_learning(seed: int = 0, initial_scale: float = 0.5, hover_s: float = 8.0
         ndi_convergence[p] = convergence_time(t, a["ndi_values"][:, _index(rec, p)], truth, t0,
                                               dwell_s=1.0)
     oscillation = {}
+    after_window = (t0 + 3.0, t0 + 3.0 + min(after_s - 2.0, 6.0))
     for axis in ("roll", "pitch"):
-        before = _rate_std(rec, axis, t0 - 3.0, t0)
-        after = _rate_std(rec, axis, t0 + 3.0, t0 + 3.0 + min(after_s - 2.0, 6.0))
-        oscillation[axis] = {"before": before, "after": after,
-                             "reduction": before / after if after > 0 else float("inf")}
+        # the whole rate (the paper's Fig. 9), and the part above the excitation band
+        # (2-10 Hz): the ringing of an over-gained loop, without the excitation's
+        # response, which a well-gained NDI lets through more
+        for key, band in (("total", None), ("above_excitation", OSCILLATION_BAND_HZ)):
+            before = _rate_std(rec, axis, t0 - 3.0, t0, band)
+            after = _rate_std(rec, axis, *after_window, band)
+            oscillation.setdefault(axis, {})[key] = {
+                "before": before, "after": after,
+                "reduction": before / after if after > 0 else float("inf")}
     metrics = {
         "initial_scale": initial_scale,
         "convergence_90_s": convergence,
