@@ -105,11 +105,13 @@ def _add_estimate_command(sub: argparse._SubParsersAction) -> None:
             "Run recursive Fourier transform regression (or the time-domain RLS baseline) "
             "over a recorded flight log, on its real sample times, publishing estimates "
             "as the live station would. Prints the final estimates with 2-sigma bounds "
-            "per axis, and says clearly when an axis must not be trusted. Logs: CSV with "
-            "columns t,p,q,r,u1,u2,u3,u4 (s, rad/s, us)."
+            "per axis, and says clearly when an axis must not be trusted. Logs: MAVLink "
+            ".tlog (HIGHRES_IMU + SERVO_OUTPUT_RAW), ArduPilot DataFlash .bin (IMU + RCOU), "
+            "or CSV with columns t,p,q,r,u1,u2,u3,u4 (s, rad/s, us)."
         ),
     )
-    estimate.add_argument("log", metavar="LOG", help="the flight log to read")
+    estimate.add_argument("log", metavar="LOG",
+                          help="the flight log to read (.tlog, .bin or .csv)")
     model = estimate.add_argument_group("model")
     model.add_argument("--frame", choices=("plus", "x"),
                        help="frame type (default: the log's, else plus)")
