@@ -574,6 +574,13 @@ def _unwrap(raw: np.ndarray, modulus: float) -> np.ndarray:
     return raw + wraps
 
 
+def _read_bytes(path: Path, expected: str) -> bytes:
+    data = path.read_bytes()
+    if not data:
+        raise LogFormatError(f"{path}: the file is empty (expected {expected})")
+    return data
+
+
 def read_tlog(path: str | Path, frame: str | None = None) -> FlightLog:
     """Read a MAVLink telemetry log (``.tlog``, as pymavlink and MAVProxy write it).
 
@@ -588,9 +595,7 @@ def read_tlog(path: str | Path, frame: str | None = None) -> FlightLog:
     valid MAVLink are skipped and counted in the notes.
     """
     path = Path(path)
-    data = path.read_bytes()
-    if not data:
-        raise LogFormatError(f"{path}: the file is empty (expected a MAVLink telemetry log)")
+    data = _read_bytes(path, "a MAVLink telemetry log")
     dialect = _pymavlink(path, "pymavlink.dialects.v20.all")
     scan = _scan_tlog(data, dialect)
     if scan.messages == 0:
@@ -862,9 +867,7 @@ def read_dataflash_log(path: str | Path, frame: str | None = None) -> FlightLog:
     ``frame``. Corrupt bytes are skipped and counted in the notes.
     """
     path = Path(path)
-    data = path.read_bytes()
-    if not data:
-        raise LogFormatError(f"{path}: the file is empty (expected an ArduPilot DataFlash log)")
+    data = _read_bytes(path, "an ArduPilot DataFlash log")
     dfreader = _pymavlink(path, "pymavlink.DFReader")
     index = _index_dataflash(data, dfreader)
     if len(index.formats) == 1:  # only the built-in FMT
