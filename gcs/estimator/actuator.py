@@ -38,10 +38,14 @@ import numpy as np
 
 from gcs.estimator.model import MOTOR_SIGNALS, SIGNAL_INDEX
 
-MOTOR_COLUMNS = tuple(SIGNAL_INDEX[m] for m in MOTOR_SIGNALS)
+_FIRST_MOTOR = SIGNAL_INDEX[MOTOR_SIGNALS[0]]
+MOTOR_COLUMNS = slice(_FIRST_MOTOR, _FIRST_MOTOR + len(MOTOR_SIGNALS))  # u1..u4, adjacent
+assert [SIGNAL_INDEX[m] for m in MOTOR_SIGNALS] == list(range(MOTOR_COLUMNS.start,
+                                                              MOTOR_COLUMNS.stop))
 
 
-def _check(delay_s: float, lag_s: float) -> None:
+def check_actuator(delay_s: float, lag_s: float) -> None:
+    """Refuse a delay or lag that is negative or not finite (ValueError)."""
     if not (np.isfinite(delay_s) and np.isfinite(lag_s) and delay_s >= 0 and lag_s >= 0):
         raise ValueError(f"actuator delay and lag must be finite and >= 0, got "
                          f"{delay_s}, {lag_s}")
@@ -56,12 +60,12 @@ def actuator_batch(t: np.ndarray, signals: np.ndarray, delay_s: float,
                    lag_s: float) -> np.ndarray:
     """The motor columns of ``signals`` (N, 7) through the actuator response, on the
     strictly increasing times ``t``; a new array."""
-    _check(delay_s, lag_s)
+    check_actuator(delay_s, lag_s)
     t = np.asarray(t, dtype=float)
     out = np.array(signals, dtype=float)
-    cols = list(MOTOR_COLUMNS)
+    cols = MOTOR_COLUMNS
     if delay_s > 0 and t.size:
-        for c in cols:
+        for c in range(cols.start, cols.stop):
             out[:, c] = np.interp(t - delay_s, t, out[:, c])
     if lag_s > 0 and t.size > 1:
         a, one_minus_a, gain_new = _lag_coefficients(np.diff(t), lag_s)
@@ -86,7 +90,7 @@ class ActuatorModel:
     """
 
     def __init__(self, delay_s: float = 0.0, lag_s: float = 0.0) -> None:
-        _check(delay_s, lag_s)
+        check_actuator(delay_s, lag_s)
         self.delay_s = float(delay_s)
         self.lag_s = float(lag_s)
         self.reset()
@@ -104,7 +108,7 @@ class ActuatorModel:
         out = np.array(signals, dtype=float)
         if self.identity:
             return out
-        cols = list(MOTOR_COLUMNS)
+        cols = MOTOR_COLUMNS
         v = self._delayed(float(t), out[cols])
         if self.lag_s > 0 and self._last is not None:
             t_prev, v_prev, x_prev = self._last

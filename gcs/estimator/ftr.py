@@ -72,7 +72,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gcs.estimator.actuator import ActuatorModel, actuator_batch
+from gcs.estimator.actuator import ActuatorModel, actuator_batch, check_actuator
 from gcs.estimator.derivative import N_SIGNALS, AlignedSample, Slope6, slope6_batch
 from gcs.estimator.model import (
     ESTIMATE_STATUSES,
@@ -161,9 +161,7 @@ class FtrConfig:
             raise ValueError(f"bounds must be one of {BOUNDS}")
         if not self.max_condition > 1:
             raise ValueError("max_condition must exceed 1")
-        if not (self.input_delay_s >= 0 and self.input_lag_s >= 0
-                and np.isfinite(self.input_delay_s) and np.isfinite(self.input_lag_s)):
-            raise ValueError("input delay and lag must be finite and non-negative")
+        check_actuator(self.input_delay_s, self.input_lag_s)
 
     @property
     def required_samples(self) -> float:
