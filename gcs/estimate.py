@@ -43,7 +43,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from gcs.estimator.actuator import actuator_batch
+from gcs.estimator.actuator import actuator_batch, settled_mask
 from gcs.estimator.derivative import slope6_batch
 from gcs.estimator.ftr import (
     BIAS_MODES,
@@ -396,10 +396,10 @@ def estimate(log: FlightLog, settings: Settings, progress: Progress = quiet) -> 
             publish_period_s=publish_period, progress=progress,
         )
     else:
-        signals = actuator_batch(
-            log.t, log.signals, settings.input_delay_s, settings.input_lag_s
-        )
-        tau, aligned, accel, _ = slope6_batch(log.t, signals, MAX_GAP_S)
+        actuator = (settings.input_delay_s, settings.input_lag_s, MAX_GAP_S)
+        settled = settled_mask(log.t, *actuator)
+        signals = actuator_batch(log.t, log.signals, *actuator)[settled]
+        tau, aligned, accel, _ = slope6_batch(log.t[settled], signals, MAX_GAP_S)
         estimator = RecursiveLeastSquares(settings.model, **settings.rls_options)
         history = estimator.update_batch(tau, aligned, accel, publish_period, progress)
     if history.t.size == 0:

@@ -3,7 +3,14 @@
 import numpy as np
 import pytest
 
-from gcs.estimator.actuator import ActuatorModel, actuator_batch
+from gcs.estimator.actuator import (
+    ActuatorModel,
+    actuator_batch,
+    settled_mask,
+    settling_time_s,
+)
+from gcs.estimator.ftr import FtrConfig, ftr_batch
+from gcs.estimator.model import plus_model
 
 
 def _uneven_sine(f_hz: float, n: int = 6000, seed: int = 0):
@@ -34,14 +41,73 @@ def test_batch_matches_the_transfer_function_on_uneven_times(f_hz):
     np.testing.assert_array_equal(out[:, :3], signals[:, :3])  # rates untouched
 
 
-def test_streaming_gives_the_batch_numbers():
+def test_streaming_gives_the_batch_numbers_and_settles_alike():
     t, signals = _uneven_sine(1.0, n=800, seed=3)
     signals[200:260, 4] = 1000.0  # a step: the recursion, not only sines
+    t[500:] += 0.5  # a lost link: both restart after it
     for delay, lag in [(0.0, 0.0), (0.005, 0.0), (0.0, 0.03), (0.005, 0.05), (0.037, 0.02)]:
-        model = ActuatorModel(delay, lag)
-        streamed = np.array([model.update(tk, s) for tk, s in zip(t, signals, strict=True)])
-        np.testing.assert_allclose(streamed, actuator_batch(t, signals, delay, lag),
+        model = ActuatorModel(delay, lag, max_gap_s=0.1)
+        streamed, settled = [], []
+        for tk, s in zip(t, signals, strict=True):
+            streamed.append(model.update(tk, s))
+            settled.append(model.settled)
+        np.testing.assert_allclose(np.array(streamed),
+                                   actuator_batch(t, signals, delay, lag, max_gap_s=0.1),
                                    rtol=0, atol=1e-9)
+        expected = settled_mask(t, delay, lag, max_gap_s=0.1)
+        np.testing.assert_array_equal(settled, expected)
+        wait = settling_time_s(delay, lag)
+        assert not expected[0] or wait == 0
+        # unsettled exactly for the settling time after the start and after the gap
+        for start in (0, 500):
+            after = t - t[start]
+            window = (after >= 0) & (after < wait)
+            window[500 if start == 0 else t.size:] = False
+            assert not expected[window].any() and expected[start:][after[start:] >= wait][
+                :10].all()
+
+
+def test_a_record_starting_in_a_limit_cycle_is_fitted_without_bias():
+    """The record starts in a 3.7 Hz, 300 us limit cycle whose motors are far from the
+    steady state the model must assume at its first sample. Kept out of the fit for
+    the settling time, that guess costs nothing: the terms come out within 1 %."""
+    ar, br, cr, lag, trim = -0.36, -0.095, 0.087, 0.03, 1500.0
+    dt, sub = 0.01, 20
+    h = dt / sub
+    t_all = np.arange(-1.0, 12.0, h)
+    ring = 300.0 * np.sin(2 * np.pi * 3.7 * t_all)
+    rng = np.random.default_rng(5)
+
+    def multisine(harmonics):
+        return sum(20 * np.sin(2 * np.pi * 0.1 * k * t_all + rng.uniform(0, 6.3))
+                   for k in harmonics)
+
+    exc2, exc4 = multisine((1, 3, 5, 7, 9, 11, 13)), multisine((2, 4, 6, 8, 10, 12, 14))
+    tick = np.floor(t_all / dt + 1e-9) * dt  # the command is held over each tick
+    hold = np.searchsorted(t_all, tick - 1e-12)
+    u2, u4 = (trim + ring + exc2)[hold], (trim - ring + exc4)[hold]
+    m2, m4, p = trim, trim, 0.0
+    rows = []
+    for k, tk in enumerate(t_all):
+        if tk >= 0 and k % sub == 0:
+            rows.append((tk, p, u2[k], u4[k]))
+        p_dot = ar * p + br * (m2 - trim) + cr * (m4 - trim)
+        m2 += (u2[k] - m2) * h / lag
+        m4 += (u4[k] - m4) * h / lag
+        p += p_dot * h
+    rec = np.array(rows)
+    signals = np.zeros((rec.shape[0], 7))
+    signals[:, 0] = rec[:, 1]
+    signals[:, 3:] = trim
+    signals[:, 4], signals[:, 6] = rec[:, 2], rec[:, 3]
+    model = plus_model().select(("roll",))
+    config = FtrConfig(frequencies_hz=tuple(0.1 * np.arange(1, 15)), forgetting=0.999,
+                       input_delay_s=0.5 * dt, input_lag_s=lag)
+    history = ftr_batch(model, config, rec[:, 0], signals)
+    for when in (3.0, 6.0, 11.0):
+        values = history.values[0][np.searchsorted(history.t, when)]
+        assert values[1] == pytest.approx(br, rel=0.01)
+        assert values[2] == pytest.approx(cr, rel=0.01)
 
 
 def test_steady_input_is_unchanged_and_the_start_is_steady():

@@ -48,10 +48,11 @@ innovation per slope window (six samples), since consecutive aligned samples sha
 five of their six.
 
 Re-identification. On an alarm, that axis's estimator is restarted on the buffered
-samples since the onset, less the actuator's transition (``settle_s``: for a few
-motor time constants after a step in effectiveness the motors' state still holds
-the old regime, consistent with neither model, and a tenth of a second of that
-biased the restarted fit by 5-30 % depending on where the onset fell); it then
+samples since the onset, less the actuator's transition (its settling time, the
+delay plus five motor time constants: after a step in effectiveness the motors'
+state still holds the old regime, consistent with neither model, and a tenth of a
+second of that biased the restarted fit by 5-30 % depending on where the onset
+fell); it then
 holds only post-change data, still with lam =
 0.999, so its estimate converges as the data allow and is as steady as before once
 the window fills. A motor fault changes B, not the damping, so the damping is held
@@ -69,7 +70,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gcs.estimator.actuator import ActuatorModel
+from gcs.estimator.actuator import ActuatorModel, settling_time_s
 from gcs.estimator.derivative import Slope6
 from gcs.estimator.ftr import FourierRegression, FtrConfig, sample_is_usable
 from gcs.estimator.model import (
@@ -104,8 +105,6 @@ class ChangeDetectorConfig:
                      explain to name that motor.
     isolation_s:     innovations against the pre-change model are collected this long
                      after the onset to refine the isolated motor's new value.
-    settle_s:        the restarted fit skips this long after the onset (three motor
-                     time constants plus the hold: the actuator's transition).
     """
 
     block_s: float = 0.1
@@ -120,14 +119,13 @@ class ChangeDetectorConfig:
     zero_thrust_us: float = 1000.0
     min_explained: float = 0.6
     isolation_s: float = 1.0
-    settle_s: float = 0.1
 
     def __post_init__(self) -> None:
         for name in ("block_s", "drift", "threshold", "variance_time_s", "buffer_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive")
-        if self.hold_off_s < 0 or self.warmup_s < 0 or self.settle_s < 0:
-            raise ValueError("hold_off_s, warmup_s and settle_s must be non-negative")
+        if self.hold_off_s < 0 or self.warmup_s < 0:
+            raise ValueError("hold_off_s and warmup_s must be non-negative")
 
 
 @dataclass(frozen=True)
@@ -315,6 +313,7 @@ class _AxisTracker:
         self.trusted: AxisEstimate | None = None
         self.trusted_since: float | None = None
         self.hold_until = -np.inf
+        self.fit_from = -np.inf  # a restarted fit takes samples from this time on
         self.release_at: float | None = None
         self.reference: _Reference | None = None
         # Recent trusted fits with the window means they were taken about: at an alarm
@@ -361,7 +360,8 @@ class AdaptiveEstimator:
         self._slope = Slope6(self.config.max_gap_s)
         # One actuator model for every axis and for the innovations: the buffer keeps
         # its output, so a restart replays what the motors did.
-        self._actuator = ActuatorModel(self.config.input_delay_s, self.config.input_lag_s)
+        self._actuator = ActuatorModel(self.config.input_delay_s, self.config.input_lag_s,
+                                       self.config.max_gap_s)
         self._last_t = -np.inf
         self.events: list[ChangeEvent] = []
         self.rejected_samples = 0
@@ -375,6 +375,8 @@ class AdaptiveEstimator:
             return None
         self._last_t = t
         signals = self._actuator.update(t, signals)
+        if not self._actuator.settled:
+            return None
         self._buffer.append((float(t), signals))
         while self._buffer and self._buffer[0][0] < t - self.detector.buffer_s:
             self._buffer.popleft()
@@ -383,7 +385,8 @@ class AdaptiveEstimator:
             return None
         event = None
         for tracker in self._axes:
-            tracker.est.add_aligned(aligned)
+            if aligned.t >= tracker.fit_from:
+                tracker.est.add_aligned(aligned)
             self._collect(tracker, aligned.t, aligned.accel, aligned.signals)
             if tracker.release_at is not None and aligned.t >= tracker.release_at:
                 tracker.est.release_parameters()
@@ -496,9 +499,12 @@ class AdaptiveEstimator:
         if before is not None:
             est.fix_parameters(self._held_terms(tracker.axis, before, isolation))
         replay = Slope6(self.config.max_gap_s)
+        # the motors' state after the step is as unknown as at a start
+        tracker.fit_from = onset_t + settling_time_s(self.config.input_delay_s,
+                                                     self.config.input_lag_s)
         for t, s in self._buffer:
             aligned = replay.update(t, s)
-            if aligned is not None and aligned.t >= onset_t + self.detector.settle_s:
+            if aligned is not None and aligned.t >= tracker.fit_from:
                 est.add_aligned(aligned)
         tracker.cusum.reset()
         tracker.trusted = None

@@ -72,7 +72,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gcs.estimator.actuator import ActuatorModel, actuator_batch, check_actuator
+from gcs.estimator.actuator import ActuatorModel, actuator_batch, check_actuator, settled_mask
 from gcs.estimator.derivative import N_SIGNALS, AlignedSample, Slope6, slope6_batch
 from gcs.estimator.model import (
     ESTIMATE_STATUSES,
@@ -477,7 +477,8 @@ class FourierRegression:
         self._spectra = np.zeros((layout.w.size, layout.n_cols), dtype=complex)
         self._kernel = np.zeros(layout.kernel_w.size, dtype=complex)
         self._slope = Slope6(self.config.max_gap_s)
-        self._actuator = ActuatorModel(self.config.input_delay_s, self.config.input_lag_s)
+        self._actuator = ActuatorModel(self.config.input_delay_s, self.config.input_lag_s,
+                                       self.config.max_gap_s)
         self._first: np.ndarray | None = None
         self._last_raw_t = -np.inf
         self._last_t: float | None = None
@@ -548,6 +549,8 @@ class FourierRegression:
         self._last_raw_t = t
         self.accepted_samples += 1
         signals = self._actuator.update(t, signals)
+        if not self._actuator.settled:
+            return True  # accepted, but the motors' state is still a guess
         if self.config.derivative == "slope6":
             aligned = self._slope.update(t, signals)
             if aligned is not None:
@@ -658,7 +661,10 @@ def ftr_batch(
     keep = usable_mask(t, signals)
     raw_index = np.nonzero(keep)[0]
     tk = t[keep]
-    yk = actuator_batch(tk, signals[keep], config.input_delay_s, config.input_lag_s)
+    actuator = (config.input_delay_s, config.input_lag_s, config.max_gap_s)
+    yk = actuator_batch(tk, signals[keep], *actuator)
+    settled = settled_mask(tk, *actuator)
+    raw_index, tk, yk = raw_index[settled], tk[settled], yk[settled]
     if config.derivative == "slope6":
         tau, x, accel, done_by = slope6_batch(tk, yk, config.max_gap_s)
         y = np.column_stack([np.ones(tau.size), x, accel])
