@@ -66,9 +66,8 @@ def main(argv: list[str] | None = None) -> int:
         ("normal flight", "normal", {}),
         ("failure flight, roll motor 2", "failure", {"motor": 2}),
         ("failure flight, pitch motor 1", "failure", {"motor": 1}),
-        ("learning flight, NDI at 0.5 B", "learning", {}),
-        # the simulated vehicle rings below ~0.35 B: the paper's oscillating case
-        ("learning flight, NDI at 0.3 B (ringing)", "learning", {"initial_scale": 0.3}),
+        # the simulated vehicle rings below ~0.52 B: a limit cycle, as the paper's did
+        ("learning flight, NDI at 0.5 B (ringing)", "learning", {}),
     ):
         start = time.perf_counter()
         result = monte_carlo(name, seeds, **options)

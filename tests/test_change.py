@@ -35,9 +35,11 @@ class Flight:
     vehicle: SimulatedVehicle
     estimation_start: float = 0.0
     cut_t: float | None = None
-    # (t, estimates) at every tick, and the first tick's view of each new event
+    # (t, estimates) at every tick, the first tick's view of each new event, and the
+    # (t, motor named) of every tick's view of the first event
     estimates: list[tuple[float, list[AxisEstimate]]] = field(default_factory=list)
     first_seen: list[tuple[float, ChangeEvent]] = field(default_factory=list)
+    first_event_motor: list[tuple[float, int | None]] = field(default_factory=list)
 
     def fly(self, seconds: float) -> None:
         v = self.vehicle
@@ -46,6 +48,8 @@ class Flight:
             events = v.firmware.events
             if len(events) > len(self.first_seen):
                 self.first_seen += [(v.t, e) for e in events[len(self.first_seen):]]
+            if events:
+                self.first_event_motor.append((v.t, events[0].motor))
             self.estimates.append((v.t, v.firmware.estimates))
 
     def published(self, name: str, when: float) -> float:
@@ -159,13 +163,17 @@ def test_pitch_motor_cut_detected_isolated_and_reidentified(cut_motor_3):
     _check_cut(cut_motor_3, 3)
 
 
-def test_event_is_named_at_detection(cut_motor_2, cut_motor_3):
-    """At the moment it is first published the event already names the cut motor,
-    with a change in the right direction (a loss)."""
+def test_event_names_the_cut_motor_within_0_15_s_and_never_another(cut_motor_2, cut_motor_3):
+    """The alarm may come before six innovations exist to isolate a motor (it is raised
+    as soon as the change is certain); the cut motor is then named within 0.15 s of
+    the cut, with a loss, and no view of the event ever names another motor."""
     for flight, motor in ((cut_motor_2, 2), (cut_motor_3, 3)):
-        _, first = flight.first_seen[0]
-        assert first.motor == motor, first.describe()
-        assert first.relative_change < -0.1, first.describe()
+        named = [(t, m) for t, m in flight.first_event_motor if m is not None]
+        assert named, flight.first_seen[0][1].describe()
+        assert named[0][0] - flight.cut_t < 0.15
+        assert {m for _, m in named} == {motor}
+        event = flight.vehicle.firmware.events[0]
+        assert event.relative_change < -0.1, event.describe()
 
 
 def test_other_axes_quiet_after_the_cut(cut_motor_2):

@@ -25,6 +25,7 @@ from gcs.sim.firmware import (
     RESULT_FAILED,
     RESULT_UNSUPPORTED,
     Firmware,
+    FirmwareConfig,
     LowPass2,
     SerialLink,
     SerialLinkConfig,
@@ -563,3 +564,21 @@ def test_ftr_adapt_gate_in_flight():
     assert fw.adoptions > 0
     errors = {p: fw.ndi.params.value(MODEL, p) / truth.value(MODEL, p) - 1 for p in terms}
     assert all(abs(e) < 0.10 for e in errors.values()), errors
+
+
+@pytest.mark.parametrize("delay_ticks", [0, 1, 3])
+def test_the_controller_sees_a_gyro_step_after_the_sensor_delay(delay_ticks):
+    """A roll-rate step at tick 10 first moves the commands written at tick
+    11 + delay: one tick of output pipeline plus the sensing pipeline."""
+    fw = Firmware(initial_model=PAPER_TRUTH,
+                  config=FirmwareConfig(sensor_delay_ticks=delay_ticks))
+    written = [fw.tick(imu(0.01 * k, p=0.5 if k >= 10 else 0.0)).motor_us for k in range(20)]
+    moved = [k for k in range(1, 20)
+             if not np.allclose(written[k], written[k - 1], atol=1e-6)]
+    assert moved[0] == 11 + delay_ticks, moved
+
+
+@pytest.mark.parametrize("bad", [-1, 1.5])
+def test_a_bad_sensor_delay_is_refused(bad):
+    with pytest.raises(ValueError, match="sensor_delay_ticks"):
+        FirmwareConfig(sensor_delay_ticks=bad)

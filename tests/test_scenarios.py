@@ -152,34 +152,25 @@ def test_failure_report_text(failure_roll):
 
 def test_learning_flight_converges_in_under_2s(learning):
     """From half the model: every roll/pitch B term within 10 % of the truth in < 2 s
-    (paper: 3 s). At 0.5 B the simulated vehicle does not ring (see the 0.3 B test),
-    so its rate figures are shown, not asserted."""
+    (paper: 3 s), from data of a vehicle ringing in a limit cycle."""
     m = learning.metrics
-    osc = m["rate_oscillation_rad_s"]
-    note = f"rate oscillation: {osc}"
+    note = f"rate oscillation: {m['rate_oscillation_rad_s']}"
     assert m["initial_scale"] == 0.5
     assert m["max_convergence_90_s"] is not None, f"{m['convergence_90_s']}; {note}"
     assert m["max_convergence_90_s"] < 2.0, f"{m['convergence_90_s']}; {note}"
     assert all(abs(e) < 0.10 for e in m["final_error"].values()), f"{m['final_error']}; {note}"
-    for axis in ("roll", "pitch"):
-        for kind in ("total", "above_excitation"):
-            assert osc[axis][kind]["before"] > 0 and osc[axis][kind]["after"] > 0, note
 
 
-def test_learning_from_a_ringing_vehicle_ends_the_oscillation():
-    """From 0.3 B the over-gained NDI rings in a limit cycle (~5 Hz, motors hitting
-    both limits). The estimator must identify the vehicle from those data (the
-    time-domain actuator model keeps the ringing consistent with the regression) and
-    the adaptation must end the ringing: the rate above the excitation band falls at
-    least 3x on both axes (paper: 3x), the whole roll rate too, and the final model is
-    within 10 %."""
-    m = run_learning(seed=0, initial_scale=0.3).metrics
-    osc = m["rate_oscillation_rad_s"]
-    assert osc["roll"]["above_excitation"]["before"] > 0.3, osc  # it did ring
+def test_learning_flight_ends_the_oscillation(learning):
+    """At 0.5 B the doubled loop gain leaves no gain margin: the NDI rings in a limit
+    cycle (~3.7 Hz, motors at both limits), as the paper's vehicle did. Adapting to
+    the learned model ends it: the whole rate falls at least 3x on both axes (paper:
+    3x, Fig. 9), the ringing above the excitation band far more."""
+    osc = learning.metrics["rate_oscillation_rad_s"]
     for axis in ("roll", "pitch"):
-        assert osc[axis]["above_excitation"]["reduction"] >= 3.0, osc
-    assert osc["roll"]["total"]["reduction"] >= 3.0, osc
-    assert all(abs(e) < 0.10 for e in m["final_error"].values()), m["final_error"]
+        assert osc[axis]["above_excitation"]["before"] > 0.3, osc  # it did ring
+        assert osc[axis]["above_excitation"]["reduction"] >= 10.0, osc
+        assert osc[axis]["total"]["reduction"] >= 3.0, osc
 
 
 def test_learning_flight_ndi_adopts_the_estimates(learning):

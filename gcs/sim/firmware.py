@@ -29,13 +29,15 @@ flown: some motor term of the axis lies more than 3 sigma from what the NDI uses
 over-gained NDI ringing in a limit cycle (the learning flight) gives the estimator
 its hardest data, with honest bounds of 10-20 % for seconds; a 15 %-good model is
 then far better than a 50 %-wrong one, and adopting it ends the ringing and with it
-the bad data (measured at 0.3 B: adoption 0.5-8 s later without this rule).
+the bad data (measured in the ringing learning flight: adoption 0.5-8 s later
+without this rule).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import heapq
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -145,7 +147,15 @@ class FirmwareConfig:
                       flight controller's is; with the gyro filter and the motor lag
                       that is the latency the NDI's gains must respect.
     gyro_lpf_hz:      second-order Butterworth on the gyro for the controller (the
-                      estimator and telemetry get the raw gyro).
+                      estimator and telemetry get the raw gyro); 20 Hz, ArduCopter's
+                      default gyro filter.
+    sensor_delay_ticks: ticks from a sensor sample to the controller using it (the
+                      attitude filter's pipeline). With the output pipeline, the
+                      filter and the 30 ms motors the rate loop has a gain margin of
+                      about 1.9: an NDI whose B is half the truth doubles the loop gain
+                      and rings in a limit cycle (~3.7 Hz) as the paper's vehicle did
+                      in its learning flight; the estimator is not affected (it sees
+                      the raw gyro at its own time stamp).
     publish_rate_hz:  onboard estimates per second (the paper: 50 Hz).
     input_delay_s / input_lag_s: the actuator the estimator compensates (zero-order
                       hold of the command = half a tick; motor time constant).
@@ -156,7 +166,8 @@ class FirmwareConfig:
 
     frame: str = "plus"
     control_rate_hz: float = 100.0
-    gyro_lpf_hz: float = 30.0
+    gyro_lpf_hz: float = 20.0
+    sensor_delay_ticks: int = 1
     publish_rate_hz: float = 50.0
     input_delay_s: float = 0.005
     input_lag_s: float = 0.03
@@ -167,6 +178,10 @@ class FirmwareConfig:
     serial: SerialLinkConfig = field(default_factory=SerialLinkConfig)
     detector: ChangeDetectorConfig = field(default_factory=ChangeDetectorConfig)
     altitude_setpoint_m: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.sensor_delay_ticks, int) and self.sensor_delay_ticks >= 0):
+            raise ValueError("sensor_delay_ticks must be a whole number of ticks >= 0")
 
 
 @dataclass(frozen=True)
@@ -218,6 +233,9 @@ class Firmware:
         self._output_scale = np.ones(4)
         self._pending: np.ndarray | None = None
         self._gyro_filter = LowPass2(self.config.gyro_lpf_hz, self.config.control_rate_hz)
+        # (attitude, filtered gyro) of the last ticks; the controller uses the oldest
+        self._sensed: deque[tuple[np.ndarray, np.ndarray]] = deque(
+            maxlen=self.config.sensor_delay_ticks + 1)
         self._excitation_start: float | None = None
         self._design_key: tuple | None = None
         self._design: MultisineDesign | None = None
@@ -316,8 +334,10 @@ class Firmware:
             attitude_rad=[0.0, 0.0, self._yaw_hold or 0.0],
             altitude_m=self.config.altitude_setpoint_m,
         )
+        self._sensed.append((attitude, self._gyro_filter.update(imu.gyro_rad_s)))
+        sensed_attitude, sensed_gyro = self._sensed[0]
         out = self.ndi.update(
-            t, attitude, self._gyro_filter.update(imu.gyro_rad_s), setpoint,
+            t, sensed_attitude, sensed_gyro, setpoint,
             z_ned_m=-imu.altitude_m, vz_ned_m_s=-imu.vertical_speed_m_s,
         )
         excitation = self._excitation(t)

@@ -39,9 +39,10 @@ COMMIT = "NDI_COMMIT"
 
 _FIXED_SPECS = (
     # Roll/pitch s^2 + 14.4 s + 64: wn = 8 rad/s, zeta = 0.9. With the vehicle's
-    # 30 ms motor lag and ~22 ms of sensing/pipeline latency the rate loop keeps ~50
-    # deg of phase margin; a model whose B is half the truth doubles the loop gain
-    # and leaves ~15 deg: the oscillation the paper's learning flight starts from.
+    # 30 ms motors, 20 Hz gyro filter and two-tick sensing-to-output pipeline the rate
+    # loop's gain margin is ~1.9 (it rings below 0.52 B, measured); a model whose B is
+    # half the truth doubles the loop gain: the limit cycle the paper's learning
+    # flight starts from.
     ParamSpec("NDI_KP_RP", 64.0, 1.0, 400.0, "roll/pitch attitude gain Kp, 1/s^2 (eqs. 8-9)"),
     ParamSpec("NDI_KD_RP", 14.4, 0.5, 60.0, "roll/pitch rate gain Kd, 1/s (eqs. 8-9)"),
     ParamSpec("NDI_KP_Y", 4.0, 0.1, 100.0, "yaw attitude gain Kp, 1/s^2 (eq. 10)"),
