@@ -57,6 +57,7 @@ from gcs.estimator.ftr import (
 from gcs.estimator.model import (
     AXES,
     FRAMES,
+    MOTOR_SIGNALS,
     AxisEstimate,
     RegressionModel,
     model_for,
@@ -444,6 +445,26 @@ def untrusted_reason(est: AxisEstimate, settings: Settings) -> str | None:
     )
 
 
+POOR_RELATIVE_BOUND = 0.25  # a motor term whose 2 sigma exceeds this x |value|
+
+
+def poorly_determined(est: AxisEstimate, model: RegressionModel) -> dict[str, float]:
+    """Motor terms of a trusted axis whose 2-sigma bound exceeds ``POOR_RELATIVE_BOUND``
+    of their magnitude, as {name: 2 sigma / |value|}. The fit is solvable (status ok)
+    but says little: typical of a log flown without excitation."""
+    if not est.ok:
+        return {}
+    out = {}
+    regressors = model.axis(est.axis).regressors
+    for name, regressor, v, sd in zip(est.parameters, regressors, est.values,
+                                      est.sigmas, strict=True):
+        if regressor in MOTOR_SIGNALS:
+            rel = 2 * sd / abs(v) if v != 0 else math.inf
+            if not rel <= POOR_RELATIVE_BOUND:
+                out[name] = float(rel)
+    return out
+
+
 def _held_note(result: EstimateResult, axis_index: int) -> str:
     """What the values of an untrusted axis are: a held estimate or the prior."""
     status = result.history.status[axis_index]
@@ -474,6 +495,9 @@ def result_to_dict(result: EstimateResult) -> dict[str, Any]:
             "t": est.t,
             "condition": _json_float(est.condition),
             "fit_error": _json_float(est.fit_error),
+            "poorly_determined": {k: _json_float(v)
+                                  for k, v in poorly_determined(
+                                      est, result.settings.model).items()},
             "parameters": {
                 name: {"value": float(v), "sigma": _json_float(s)}
                 for name, v, s in zip(est.parameters, est.values, est.sigmas, strict=True)
@@ -559,7 +583,7 @@ def format_report(result: EstimateResult) -> str:
     if s.input_delay_s or s.input_lag_s:
         how += f", actuator delay {s.input_delay_s:g} s lag {s.input_lag_s:g} s"
     lines.append(how)
-    warnings = []
+    warnings, vague = [], []
     for i, est in enumerate(result.final):
         cond = "inf" if not math.isfinite(est.condition) else f"{est.condition:.3g}"
         fit = _fmt(est.fit_error)
@@ -575,12 +599,21 @@ def format_report(result: EstimateResult) -> str:
         if warning:
             lines.append(f"  WARNING: {warning}")
             warnings.append(est.axis)
+        poor = poorly_determined(est, s.model)
+        if poor:
+            terms = ", ".join(f"{k} ±{100 * v:.0f} %" for k, v in poor.items())
+            lines.append(f"  note: poorly determined ({terms} at 2σ, over "
+                         f"{100 * POOR_RELATIVE_BOUND:.0f} %): the log has little "
+                         f"excitation for this axis")
+            vague.append(est.axis)
     ok = [e.axis for e in result.final if e.ok]
     summary = (f"summary: {len(ok)} of {len(result.final)} axes ok "
                f"({result.samples_used} samples used, {result.samples_rejected} rejected, "
                f"{result.history.t.size} estimates published)")
     if warnings:
         summary += f"; NOT trustworthy: {', '.join(warnings)}"
+    if vague:
+        summary += f"; poorly determined: {', '.join(vague)}"
     lines += ["", summary]
     return "\n".join(lines)
 

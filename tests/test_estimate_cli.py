@@ -58,6 +58,7 @@ def test_recovers_the_truth_within_two_percent(capsys, excited, estimator):
     doc = _json(capsys, excited, "--axes", "roll", "--estimator", estimator, *ZOH_DELAY)
     roll = doc["axes"]["roll"]
     assert roll["status"] == "ok" and roll["trusted"] and roll["warning"] is None
+    assert roll["poorly_determined"] == {}  # tight bounds: nothing to flag
     errors = _relative_errors(roll)
     assert all(abs(e) < 0.02 for e in errors.values()), errors
     # The bounds are finite and honest-looking: the truth within 3 sigma.
@@ -247,3 +248,21 @@ def test_progress_bar_draws_only_on_a_terminal():
     assert bar.stream.getvalue() == first
     bar(100, 100)  # the final state is always drawn
     assert "100%" in bar.stream.getvalue()
+
+
+def test_a_faintly_excited_log_is_flagged_poorly_determined(capsys, tmp_path):
+    """A 1.5 us multisine: the fit is solvable (status ok) but its 2-sigma bounds are
+    wide; the report says which terms are poorly determined instead of an unqualified
+    ok, and the summary says it too."""
+    path = _write(tmp_path / "faint.csv", amplitude_us=1.5)
+    doc = _json(capsys, path, "--axes", "roll", *ZOH_DELAY)
+    roll = doc["axes"]["roll"]
+    assert roll["status"] == "ok", roll
+    poor = roll["poorly_determined"]
+    assert poor and all(v > 0.25 for v in poor.values()), roll
+    for name, rel in poor.items():
+        p = roll["parameters"][name]
+        assert rel == pytest.approx(2 * p["sigma"] / abs(p["value"]))
+    assert main(["estimate", str(path), "--axes", "roll", *ZOH_DELAY]) == 0
+    out = capsys.readouterr().out
+    assert "note: poorly determined" in out and "poorly determined: roll" in out.splitlines()[-1]
