@@ -1,0 +1,57 @@
+"""pymavlink, imported once, with MAVLink 2 and the common dialect: the one place the
+product's MAVLink code gets it from.
+
+pymavlink reads ``MAVLINK20`` when ``mavutil`` is first imported, so it is set here,
+before that import; every module that speaks MAVLink imports ``mavutil`` and
+``mavlink`` (the generated ``common.xml`` module: message classes, ``MAV_*``
+constants) from this one. Only common.xml messages are used, so other tools
+(MAVProxy, QGroundControl, ``mavlogdump.py``) read everything we send.
+
+The identities and protocol constants of DESIGN.md section 5 live here too.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ["MAVLINK20"] = "1"
+
+from pymavlink import mavutil  # noqa: E402  (must follow the environment variable)
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+DIALECT = "common"
+
+VEHICLE_SYSTEM_ID = 1
+VEHICLE_COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1  # 1
+STATION_SYSTEM_ID = 255
+STATION_COMPONENT_ID = mavlink.MAV_COMP_ID_MISSIONPLANNER  # 190
+
+# Per-tick telemetry the station's estimators need (DESIGN.md section 5).
+TELEMETRY_MESSAGE_IDS = (
+    mavlink.MAVLINK_MSG_ID_HIGHRES_IMU,
+    mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE,
+)
+HIGHRES_IMU_GYRO_FIELDS = 0b111000  # fields_updated bits 3-5: xgyro, ygyro, zgyro
+
+SIGNING_KEY_BYTES = 32
+
+
+def connect(connection: str, source_system: int, source_component: int, **kwargs):
+    """``mavutil.mavlink_connection`` with MAVLink 2, the common dialect and our ids.
+
+    ``connection`` is pymavlink's string: ``udpin:127.0.0.1:14550`` binds and replies
+    to whoever spoke, ``udpout:127.0.0.1:14550`` sends to a fixed address, ``tcp:``,
+    a serial device path, ...
+    """
+    return mavutil.mavlink_connection(
+        connection, source_system=source_system, source_component=source_component,
+        dialect=DIALECT, **kwargs,
+    )
+
+
+def check_signing_key(key: bytes) -> bytes:
+    """A MAVLink 2 signing secret: exactly 32 bytes (ValueError otherwise)."""
+    if not isinstance(key, bytes | bytearray) or len(key) != SIGNING_KEY_BYTES:
+        raise ValueError(f"a MAVLink signing key is {SIGNING_KEY_BYTES} bytes")
+    return bytes(key)
