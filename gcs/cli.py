@@ -17,6 +17,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_estimate_command(sub)
     _add_scenario_command(sub)
     _add_demo_command(sub)
+    _add_sim_command(sub)
     return parser
 
 
@@ -262,6 +263,82 @@ def _add_demo_command(sub: argparse._SubParsersAction) -> None:
                            {"motor": 2, "lam": 0.999, "params": {}})
 
     demo.set_defaults(handler=run)
+
+
+def _add_sim_command(sub: argparse._SubParsersAction) -> None:
+    """``gcs sim``: the simulated vehicle in real time, speaking MAVLink to a station."""
+    sim = sub.add_parser(
+        "sim",
+        help="fly the simulated vehicle in real time behind a MAVLink endpoint",
+        description=(
+            "Runs the simulated vehicle (NDI, excitation, fault injection, onboard FTR) "
+            "in real time and speaks the vehicle side of the MAVLink contract: heartbeat, "
+            "per-tick HIGHRES_IMU / SERVO_OUTPUT_RAW / ATTITUDE, onboard estimates as "
+            "NAMED_VALUE_FLOAT, change events as STATUSTEXT, the PARAM protocol and "
+            "COMMAND_LONG (failure injection, message intervals, AUTOPILOT_VERSION)."
+        ),
+    )
+    sim.add_argument("--connect", default="udpout:127.0.0.1:14550", metavar="CONN",
+                     help="pymavlink connection string (default udpout:127.0.0.1:14550)")
+    sim.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    sim.add_argument("--duration", type=float, metavar="S",
+                     help="seconds of wall time to fly (default: until Ctrl-C)")
+    sim.add_argument("--signing-key", metavar="HEX",
+                     help="MAVLink 2 signing secret, 64 hex characters (default: no signing)")
+    sim.add_argument("--failure-enable", action="store_true",
+                     help="allow MAV_CMD_INJECT_FAILURE from the start (SYS_FAILURE_EN=1)")
+    sim.add_argument("--excite", action="store_true",
+                     help="start with the multisine excitation on (EXC_ENABLE=1)")
+
+    def run(args: argparse.Namespace) -> int:
+        import math
+
+        def fail(message: str) -> int:
+            print(f"gcs sim: error: {message}", file=sys.stderr)
+            return 2
+
+        duration = math.inf if args.duration is None else args.duration
+        if not duration > 0 or math.isnan(duration):
+            return fail("--duration must be a positive number of seconds")
+        key = None
+        if args.signing_key is not None:
+            try:
+                key = bytes.fromhex(args.signing_key)
+            except ValueError:
+                key = b""
+            if len(key) != 32:
+                return fail("--signing-key wants 64 hex characters (a 32-byte secret)")
+
+        from gcs.sim.endpoint import VehicleEndpoint
+        from gcs.sim.endpoint import run as run_endpoint
+        from gcs.sim.vehicle import SimulatedVehicle
+
+        overrides = {}
+        if args.failure_enable:
+            overrides["SYS_FAILURE_EN"] = 1.0
+        if args.excite:
+            overrides["EXC_ENABLE"] = 1.0
+        vehicle = SimulatedVehicle(seed=args.seed, param_overrides=overrides)
+        try:
+            endpoint = VehicleEndpoint(vehicle, args.connect, signing_key=key)
+        except (ValueError, OSError) as exc:  # a bad connection string, an unusable address
+            return fail(f"cannot open {args.connect!r}: {exc}")
+        until = "until Ctrl-C" if math.isinf(duration) else f"for {duration:g} s"
+        print(f"gcs sim: vehicle sysid 1 on {args.connect} "
+              f"(signing {'on' if key else 'off'}), {until}", flush=True)
+        try:
+            run_endpoint(vehicle, endpoint, duration)
+        except KeyboardInterrupt:
+            pass  # Ctrl-C is how an open-ended run ends
+        finally:
+            endpoint.close()
+        s = endpoint.stats
+        print(f"gcs sim: {vehicle.ticks} ticks, {s.messages_out} sent, {s.messages_in} "
+              f"received, {s.bad_packets} bad, {s.refused_unsigned} refused unsigned",
+              file=sys.stderr)
+        return 0
+
+    sim.set_defaults(handler=run)
 
 
 def _version() -> str:

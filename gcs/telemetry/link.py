@@ -1,0 +1,471 @@
+"""The station's MAVLink link to one vehicle, its health, and a feed of ``Sample`` s.
+
+``Link`` opens a pymavlink connection (``udpin:127.0.0.1:14550`` by default: bind and
+reply to whoever spoke) as the station (sysid 255, compid 190), and hands every message
+the vehicle sends to its subscribers. ``SampleFeed`` is one such subscriber: it turns
+HIGHRES_IMU + SERVO_OUTPUT_RAW into time-ordered ``Sample`` s for the estimators.
+
+Threading model
+---------------
+``start()`` starts two daemon threads; ``stop()`` (or leaving the ``with`` block) sets
+an event, joins both (each wakes within ~50 ms) and closes the connection.
+
+- The receive thread reads and decodes one message at a time (non-blocking
+  ``recv_msg``), and waits in ``select`` (at most ``poll_s``) when there is none. For
+  each decoded message from the vehicle's system it calls every subscriber, on this
+  thread, in subscription order: a callback must be quick (hand work to a queue) and
+  may call ``link.send``. A callback that raises is counted (``callback_errors``) and
+  the others still run; nothing a packet does stops the thread.
+- The heartbeat thread sends the station's HEARTBEAT (MAV_TYPE_GCS,
+  MAV_AUTOPILOT_INVALID) every ``heartbeat_period_s`` (1 s). With ``udpin`` it reaches
+  the vehicle once the vehicle has spoken.
+- ``send(msg)`` may be called from any thread. One lock serializes every use of the
+  pymavlink connection (encoding with its sequence number and signing timestamp,
+  writing, and parsing), so the receive thread never blocks a sender for longer than
+  one message's decoding. ``health()`` and ``vehicle`` read a snapshot under a second
+  lock and may also be called from any thread.
+
+Which messages are the vehicle's
+--------------------------------
+The vehicle is the (system, component) of the first HEARTBEAT whose MAV_TYPE is a
+vehicle (not a GCS, gimbal, camera, companion computer, ...) and whose autopilot is
+not MAV_AUTOPILOT_INVALID; until one arrives it is the contract's (1, 1). Subscribers
+get every decoded message whose source system is the vehicle's. Packets that do not
+decode (bad prefix, bad CRC, bad length: pymavlink's BAD_DATA), and with a signing key
+every unsigned or wrongly signed packet, are counted and never delivered.
+
+What health means (``LinkHealth``)
+----------------------------------
+- ``connected``: a vehicle HEARTBEAT arrived within ``heartbeat_timeout_s`` (3 s;
+  heartbeats come at 1 Hz, so two may be lost);
+- ``heartbeat_age_s`` / ``message_age_s``: seconds since the last vehicle heartbeat /
+  the last vehicle message (None: never), on the link's ``clock``;
+- ``messages_received``: decoded vehicle messages; ``other_messages`` from other systems;
+- ``bad_packets`` / ``bad_bytes``: stretches of bytes that did not decode, and their
+  length; ``signature_rejected``: packets refused by signing;
+- ``lost_packets``: gaps in the MAVLink sequence numbers, per source (system,
+  component): a jump from s to s + k + 1 (mod 256) counts k lost; a repeated number
+  counts nothing. ``loss_percent`` = lost / (lost + received in sequence). A gap of
+  more than 255 cannot be seen in an 8-bit sequence number: after a long silence,
+  ``heartbeat_age_s`` tells the story;
+- ``rates_hz``: per message type, the vehicle's arrival rate over the last
+  ``rate_window_s`` (2 s);
+- ``callback_errors``: subscriber exceptions; ``io_errors``: errors reading or writing
+  the connection (the loop carries on).
+
+``describe()`` says it in a few words: ``link up, 100 Hz IMU, 0.3 % lost`` or
+``no heartbeat for 4.2 s``.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from gcs.telemetry.mav import (
+    HIGHRES_IMU_GYRO_FIELDS,
+    STATION_COMPONENT_ID,
+    STATION_SYSTEM_ID,
+    VEHICLE_COMPONENT_ID,
+    VEHICLE_SYSTEM_ID,
+    check_signing_key,
+    connect,
+    mavlink,
+)
+from gcs.telemetry.samples import AssemblerStats, Sample, SampleAssembler
+
+DEFAULT_CONNECTION = "udpin:127.0.0.1:14550"
+
+_NOT_VEHICLE_TYPES = frozenset(
+    getattr(mavlink, f"MAV_TYPE_{name}")
+    for name in ("GCS", "ANTENNA_TRACKER", "ONBOARD_CONTROLLER", "GIMBAL", "ADSB", "CAMERA",
+                 "CHARGING_STATION", "FLARM", "SERVO", "ODID", "BATTERY", "PARACHUTE", "LOG",
+                 "OSD", "IMU", "GPS", "WINCH", "ILLUMINATOR", "GRIPPER")
+    if hasattr(mavlink, f"MAV_TYPE_{name}")
+)
+_SEQ_MODULUS = 256
+
+
+def is_vehicle_heartbeat(msg) -> bool:
+    """A HEARTBEAT from a vehicle, not from a station, gimbal, camera or companion."""
+    return (msg.get_type() == "HEARTBEAT" and msg.type not in _NOT_VEHICLE_TYPES
+            and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID)
+
+
+@dataclass(frozen=True, eq=False)
+class _Subscription:
+    """One subscribe() call: unsubscribing removes this entry only, even if the same
+    callback was subscribed twice."""
+
+    callback: Callable
+
+
+def _refuse_unsigned(_mav, _msg_id: int) -> bool:
+    """Signing's allow_unsigned_callback: with a key set, nothing unsigned is accepted."""
+    return False
+
+
+@dataclass(frozen=True)
+class LinkHealth:
+    """A snapshot of the link's state (see the module docstring for each field)."""
+
+    connected: bool
+    vehicle: tuple[int, int]
+    heartbeat_age_s: float | None
+    message_age_s: float | None
+    messages_received: int
+    other_messages: int
+    bad_packets: int
+    bad_bytes: int
+    signature_rejected: int
+    lost_packets: int
+    loss_percent: float
+    callback_errors: int
+    io_errors: int
+    rates_hz: dict[str, float] = field(default_factory=dict)
+
+    def describe(self) -> str:
+        """A few words for an operator: ``link up, 100 Hz IMU, 0.3 % lost``."""
+        if self.heartbeat_age_s is None:
+            text = "no heartbeat yet"
+            if self.messages_received:
+                text += f" ({self.messages_received} messages)"
+        elif not self.connected:
+            text = f"no heartbeat for {self.heartbeat_age_s:.1f} s"
+        else:
+            imu_hz = self.rates_hz.get("HIGHRES_IMU", 0.0)
+            imu = f"{imu_hz:.0f} Hz IMU" if imu_hz > 0 else "no IMU"
+            text = f"link up, {imu}, {self.loss_percent:.1f} % lost"
+        extras = [(self.bad_packets, "bad packets"), (self.signature_rejected, "unsigned"),
+                  (self.callback_errors, "callback errors"), (self.io_errors, "I/O errors")]
+        return text + "".join(f", {n} {what}" for n, what in extras if n)
+
+
+class Link:
+    """The station's MAVLink connection to one vehicle (threads: module docstring)."""
+
+    def __init__(self, connection: str = DEFAULT_CONNECTION, *,
+                 signing_key: bytes | None = None, heartbeat_timeout_s: float = 3.0,
+                 clock: Callable[[], float] = time.monotonic,
+                 heartbeat_period_s: float = 1.0, rate_window_s: float = 2.0,
+                 poll_s: float = 0.05) -> None:
+        if not isinstance(connection, str) or not connection.strip():
+            raise ValueError(f"connection must be a pymavlink connection string, "
+                             f"got {connection!r}")
+        for name, value in (("heartbeat_timeout_s", heartbeat_timeout_s),
+                            ("heartbeat_period_s", heartbeat_period_s),
+                            ("rate_window_s", rate_window_s), ("poll_s", poll_s)):
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        if not callable(clock):
+            raise ValueError("clock must be a callable returning seconds")
+        self.connection = connection
+        self.heartbeat_timeout_s = float(heartbeat_timeout_s)
+        self.heartbeat_period_s = float(heartbeat_period_s)
+        self.rate_window_s = float(rate_window_s)
+        self.poll_s = float(poll_s)
+        self._signing_key = None if signing_key is None else check_signing_key(signing_key)
+        self._clock = clock
+
+        self._conn = None
+        self._io_lock = threading.Lock()  # every use of the pymavlink connection
+        self._state_lock = threading.Lock()  # counters, vehicle id, subscribers
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._subscribers: tuple[_Subscription, ...] = ()
+
+        self._vehicle = (VEHICLE_SYSTEM_ID, VEHICLE_COMPONENT_ID)
+        self._vehicle_learnt = False
+        self._last_heartbeat: float | None = None
+        self._last_message: float | None = None
+        self._counts = dict.fromkeys(
+            ("messages_received", "other_messages", "bad_packets", "bad_bytes",
+             "signature_rejected", "lost_packets", "in_sequence", "callback_errors",
+             "io_errors"), 0)
+        self._last_seq: dict[tuple[int, int], int] = {}
+        self._arrivals: dict[str, deque[float]] = {}
+
+    # -- lifecycle ---------------------------------------------------------------------
+
+    def start(self) -> Link:
+        """Open the connection and start the receive and heartbeat threads."""
+        if self._conn is not None or self._stop.is_set():
+            raise RuntimeError("a Link is started once")
+        conn = connect(self.connection, STATION_SYSTEM_ID, STATION_COMPONENT_ID)
+        conn.mav.robust_parsing = True  # bad bytes come back as BAD_DATA, never raise
+        if self._signing_key is not None:
+            conn.setup_signing(self._signing_key, sign_outgoing=True,
+                               allow_unsigned_callback=_refuse_unsigned)
+        self._conn = conn
+        self._threads = [
+            threading.Thread(target=self._receive_loop, name="mavlink-rx", daemon=True),
+            threading.Thread(target=self._heartbeat_loop, name="mavlink-hb", daemon=True),
+        ]
+        for thread in self._threads:
+            thread.start()
+        return self
+
+    def stop(self) -> None:
+        """Stop both threads and close the connection (idempotent)."""
+        self._stop.set()
+        for thread in self._threads:
+            if thread is not threading.current_thread():
+                thread.join(timeout=2.0)
+        self._threads = []
+        conn = self._conn
+        if conn is not None:
+            with self._io_lock:
+                try:
+                    conn.close()
+                except Exception:  # closing a dead port: nothing left to do
+                    pass
+
+    @property
+    def running(self) -> bool:
+        return self._conn is not None and not self._stop.is_set()
+
+    def __enter__(self) -> Link:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    # -- sending -----------------------------------------------------------------------
+
+    @property
+    def mav(self):
+        """The pymavlink ``MAVLink`` object: build messages with ``link.mav.<name>_encode``.
+
+        Encode only; send them with ``link.send`` (which holds the lock).
+        """
+        if self._conn is None:
+            raise RuntimeError("the link is not started")
+        return self._conn.mav
+
+    def send(self, msg) -> None:
+        """Send one pymavlink message (from any thread; signed if a key is set)."""
+        if not self.running:
+            raise RuntimeError("the link is not running")
+        with self._io_lock:
+            self._conn.mav.send(msg)
+
+    # -- receiving ---------------------------------------------------------------------
+
+    def subscribe(self, callback: Callable[[object], None]) -> Callable[[], None]:
+        """Call ``callback(msg)`` on the receive thread for each vehicle message.
+
+        Returns a function that unsubscribes (idempotent).
+        """
+        if not callable(callback):
+            raise ValueError("callback must be callable")
+        entry = _Subscription(callback)
+        with self._state_lock:
+            self._subscribers = (*self._subscribers, entry)
+
+        def unsubscribe() -> None:
+            with self._state_lock:
+                self._subscribers = tuple(s for s in self._subscribers if s is not entry)
+
+        return unsubscribe
+
+    @property
+    def vehicle(self) -> tuple[int, int]:
+        """(system, component) of the vehicle: learnt from its first HEARTBEAT."""
+        with self._state_lock:
+            return self._vehicle
+
+    def health(self) -> LinkHealth:
+        """A snapshot of the link's state, now."""
+        now = self._clock()
+        with self._state_lock:
+            c = self._counts
+            hb_age = None if self._last_heartbeat is None else now - self._last_heartbeat
+            msg_age = None if self._last_message is None else now - self._last_message
+            rates = {}
+            for kind, arrivals in self._arrivals.items():
+                self._prune(arrivals, now)
+                if len(arrivals) >= 2:
+                    rates[kind] = (len(arrivals) - 1) / max(now - arrivals[0], 1e-9)
+                elif arrivals:
+                    rates[kind] = 1.0 / self.rate_window_s
+            sequenced = c["lost_packets"] + c["in_sequence"]
+            return LinkHealth(
+                connected=hb_age is not None and hb_age <= self.heartbeat_timeout_s,
+                vehicle=self._vehicle,
+                heartbeat_age_s=hb_age,
+                message_age_s=msg_age,
+                messages_received=c["messages_received"],
+                other_messages=c["other_messages"],
+                bad_packets=c["bad_packets"],
+                bad_bytes=c["bad_bytes"],
+                signature_rejected=c["signature_rejected"],
+                lost_packets=c["lost_packets"],
+                loss_percent=100.0 * c["lost_packets"] / sequenced if sequenced else 0.0,
+                callback_errors=c["callback_errors"],
+                io_errors=c["io_errors"],
+                rates_hz=rates,
+            )
+
+    # -- threads -----------------------------------------------------------------------
+
+    def _receive_loop(self) -> None:
+        conn = self._conn
+        while not self._stop.is_set():
+            try:
+                with self._io_lock:
+                    msg = conn.recv_msg()
+                if msg is None:
+                    conn.select(self.poll_s)  # wakes as soon as bytes arrive
+                    continue
+                self._handle(msg)
+            except Exception:  # a socket error, a pymavlink surprise: count, carry on
+                with self._state_lock:
+                    self._counts["io_errors"] += 1
+                self._stop.wait(self.poll_s)
+
+    def _heartbeat_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self.send(self._conn.mav.heartbeat_encode(
+                    mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                    mavlink.MAV_STATE_ACTIVE))
+            except Exception:
+                if self._stop.is_set():
+                    break
+                with self._state_lock:
+                    self._counts["io_errors"] += 1
+            self._stop.wait(self.heartbeat_period_s)
+
+    def _handle(self, msg) -> None:
+        now = self._clock()
+        kind = msg.get_type()
+        with self._state_lock:
+            c = self._counts
+            if kind == "BAD_DATA":
+                if "signature" in str(getattr(msg, "reason", "")).lower():
+                    c["signature_rejected"] += 1
+                else:
+                    c["bad_packets"] += 1
+                    c["bad_bytes"] += len(msg.data)
+                return
+            source = (msg.get_srcSystem(), msg.get_srcComponent())
+            if msg.get_msgId() >= 0:  # known message ids only, as pymavlink does
+                self._count_sequence(source, msg.get_seq())
+            if not self._vehicle_learnt and is_vehicle_heartbeat(msg):
+                self._vehicle = source
+                self._vehicle_learnt = True
+            if source[0] != self._vehicle[0]:
+                c["other_messages"] += 1
+                return
+            c["messages_received"] += 1
+            self._last_message = now
+            if is_vehicle_heartbeat(msg):
+                self._last_heartbeat = now
+            arrivals = self._arrivals.setdefault(kind, deque())
+            arrivals.append(now)
+            self._prune(arrivals, now)
+            subscribers = self._subscribers
+        for entry in subscribers:
+            try:
+                entry.callback(msg)
+            except Exception:
+                with self._state_lock:
+                    c["callback_errors"] += 1
+
+    def _count_sequence(self, source: tuple[int, int], seq: int) -> None:
+        last = self._last_seq.get(source)
+        self._last_seq[source] = seq
+        if last is None:
+            self._counts["in_sequence"] += 1
+            return
+        gap = (seq - last - 1) % _SEQ_MODULUS
+        if gap == _SEQ_MODULUS - 1:  # the same number again: a repeat, not a loss
+            return
+        self._counts["lost_packets"] += gap
+        self._counts["in_sequence"] += 1
+
+    def _prune(self, arrivals: deque[float], now: float) -> None:
+        while arrivals and now - arrivals[0] > self.rate_window_s:
+            arrivals.popleft()
+
+
+class SampleFeed:
+    """Samples from a link: HIGHRES_IMU + SERVO_OUTPUT_RAW through a ``SampleAssembler``.
+
+    Subscribes on construction; ``close()`` (or the ``with`` block's end) unsubscribes.
+    Subscribers get each ``Sample`` on the link's receive thread, in time order; a
+    subscriber that raises is counted (``callback_errors``) and the others still run.
+    Only the primary IMU (``id`` 0) with gyro fields set and servo port 0 are used; other
+    HIGHRES_IMU / SERVO_OUTPUT_RAW messages are counted in ``ignored_messages``.
+    """
+
+    def __init__(self, link: Link, *, max_wait_s: float = 0.05,
+                 max_reorder_s: float = 0.05) -> None:
+        self._assembler = SampleAssembler(max_wait_s=max_wait_s, max_reorder_s=max_reorder_s)
+        self._lock = threading.RLock()  # the assembler and in-order delivery
+        self._subscribers: tuple[_Subscription, ...] = ()
+        self.ignored_messages = 0
+        self.callback_errors = 0
+        self._unsubscribe = link.subscribe(self._on_message)
+
+    def subscribe(self, callback: Callable[[Sample], None]) -> Callable[[], None]:
+        """Call ``callback(sample)`` for each sample; returns the unsubscribe function."""
+        if not callable(callback):
+            raise ValueError("callback must be callable")
+        entry = _Subscription(callback)
+        with self._lock:
+            self._subscribers = (*self._subscribers, entry)
+
+        def unsubscribe() -> None:
+            with self._lock:
+                self._subscribers = tuple(s for s in self._subscribers if s is not entry)
+
+        return unsubscribe
+
+    @property
+    def stats(self) -> AssemblerStats:
+        """The assembler's counters (a snapshot)."""
+        with self._lock:
+            return self._assembler.stats
+
+    def flush(self) -> None:
+        """Deliver every completed pair now (end of a stream); drop waiting halves."""
+        with self._lock:
+            self._deliver(self._assembler.flush())
+
+    def close(self) -> None:
+        """Stop listening to the link (idempotent)."""
+        self._unsubscribe()
+
+    def __enter__(self) -> SampleFeed:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _on_message(self, msg) -> None:
+        kind = msg.get_type()
+        if kind == "HIGHRES_IMU":
+            usable = (msg.fields_updated & HIGHRES_IMU_GYRO_FIELDS == HIGHRES_IMU_GYRO_FIELDS
+                      and getattr(msg, "id", 0) == 0)
+        elif kind == "SERVO_OUTPUT_RAW":
+            usable = getattr(msg, "port", 0) == 0
+        else:
+            return
+        with self._lock:
+            if not usable:
+                self.ignored_messages += 1
+                return
+            self._deliver(self._assembler.add_message(msg))
+
+    def _deliver(self, samples: list[Sample]) -> None:
+        for sample in samples:
+            for entry in self._subscribers:
+                try:
+                    entry.callback(sample)
+                except Exception:
+                    self.callback_errors += 1
