@@ -270,6 +270,19 @@ def test_garbage_and_corrupted_packets_are_counted_not_delivered(port, link, veh
     assert "bad packets" in link.health().describe()
 
 
+def test_a_truncated_datagram_does_not_swallow_the_next_packet(link, vehicle):
+    """A datagram cut inside a packet: its tail is dropped at the datagram's end and
+    counted, and the good packet in the next datagram is delivered."""
+    got = Recorder()
+    link.subscribe(got)
+    cut = vehicle.mav.named_value_float_encode(0, b"cut", 1.0).pack(vehicle.mav)
+    vehicle.raw(bytes(cut[: len(cut) // 2]))
+    vehicle.named("whole", 2.0)
+    assert wait_for(lambda: any(getattr(m, "name", "") == "whole" for m in got.snapshot()))
+    assert link.health().bad_packets >= 1
+    assert [m.name for m in got.snapshot() if m.get_type() == "NAMED_VALUE_FLOAT"] == ["whole"]
+
+
 def test_a_raising_callback_is_counted_and_others_still_get_messages(link, vehicle):
     def boom(msg):
         raise RuntimeError("subscriber bug")

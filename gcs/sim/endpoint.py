@@ -54,7 +54,7 @@ from gcs.telemetry.mav import (
     check_signing_key,
     connect,
     mavlink,
-    mavutil,
+    receive,
 )
 
 HEARTBEAT_PERIOD_S = 1.0
@@ -296,21 +296,12 @@ class VehicleEndpoint:
         return handled
 
     def _receive(self):
-        """The next message: ``conn.recv_msg()``, except that on UDP the packets left in
-        the parser from the last datagram are taken first and a truncated tail is
-        dropped. A packet never continues in the next datagram; joined to it, a
-        truncated packet would swallow the start of the next good one."""
-        mav = self.conn.mav
-        if isinstance(self.conn, mavutil.mavudp) and mav.buf_len() > 0:
-            msg = mav.parse_char(b"")
-            if msg is not None:
-                self.conn.post_message(msg)
-                return msg
-            self.stats.bad_packets += 1  # the datagram ended inside a packet
-            mav.buf = bytearray()
-            mav.buf_index = 0
-            mav.expected_length = mavlink.HEADER_LEN_V1 + 2
-        return self.conn.recv_msg()
+        """The next message (``gcs.telemetry.mav.receive``: UDP datagram boundaries
+        respected); a datagram that ended inside a packet counts as a bad packet."""
+        msg, truncated = receive(self.conn)
+        if truncated:
+            self.stats.bad_packets += 1
+        return msg
 
     def _handle(self, msg) -> None:
         kind = msg.get_type()
@@ -412,15 +403,21 @@ def run(
     endpoint: VehicleEndpoint,
     duration_s: float,
     should_stop: Callable[[], bool] | None = None,
+    speed: float = 1.0,
 ) -> EndpointStats:
-    """Fly ``vehicle`` in real time for ``duration_s`` (``math.inf``: until
+    """Fly ``vehicle`` in real time for ``duration_s`` of wall time (``math.inf``: until
     ``should_stop()`` or Ctrl-C), sending and answering after every tick on this one
-    thread. Returns a copy of the endpoint's counters."""
+    thread; ``speed`` > 1 flies simulated time that many times faster than the wall
+    clock (a station under test sees a faster vehicle, nothing else changes). Returns
+    a copy of the endpoint's counters."""
+    if not (math.isfinite(speed) and speed > 0):
+        raise ValueError("speed must be a positive number")
 
     def on_tick(record: TickRecord) -> None:
         endpoint.on_tick(record)
         endpoint.poll()
 
-    runner = RealTimeRunner(vehicle, clock=endpoint.clock)
-    runner.run(duration_s, on_tick=on_tick, should_stop=should_stop)
+    runner = RealTimeRunner(vehicle, clock=lambda: speed * endpoint.clock(),
+                            sleep=lambda s: time.sleep(s / speed))
+    runner.run(duration_s * speed, on_tick=on_tick, should_stop=should_stop)
     return dataclasses.replace(endpoint.stats)

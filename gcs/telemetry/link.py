@@ -75,6 +75,7 @@ from gcs.telemetry.mav import (
     check_signing_key,
     connect,
     mavlink,
+    receive,
 )
 from gcs.telemetry.samples import AssemblerStats, Sample, SampleAssembler
 
@@ -317,7 +318,11 @@ class Link:
         while not self._stop.is_set():
             try:
                 with self._io_lock:
-                    msg = conn.recv_msg()
+                    msg, truncated = receive(conn)
+                if truncated:  # a datagram ended inside a packet: its tail is dropped
+                    with self._state_lock:
+                        self._counts["bad_packets"] += 1
+                    continue
                 if msg is None:
                     conn.select(self.poll_s)  # wakes as soon as bytes arrive
                     continue
@@ -404,7 +409,7 @@ class SampleFeed:
     """
 
     def __init__(self, link: Link, *, max_wait_s: float = 0.05,
-                 max_reorder_s: float = 0.05) -> None:
+                 max_reorder_s: float = 0.02) -> None:
         self._assembler = SampleAssembler(max_wait_s=max_wait_s, max_reorder_s=max_reorder_s)
         self._lock = threading.RLock()  # the assembler and in-order delivery
         self._subscribers: tuple[_Subscription, ...] = ()

@@ -55,3 +55,26 @@ def check_signing_key(key: bytes) -> bytes:
     if not isinstance(key, bytes | bytearray) or len(key) != SIGNING_KEY_BYTES:
         raise ValueError(f"a MAVLink signing key is {SIGNING_KEY_BYTES} bytes")
     return bytes(key)
+
+
+def receive(conn) -> tuple[object | None, bool]:
+    """The next message from ``conn`` (``conn.recv_msg()``), respecting UDP datagram
+    boundaries: ``(message or None, truncated)``.
+
+    pymavlink parses UDP as one byte stream, so a datagram that ends inside a packet
+    (a truncated send) leaves its head in the parser, where it swallows the start of
+    the next, good datagram. On UDP the packets left from the last datagram are taken
+    first, and a tail that is not a whole packet is dropped (``truncated`` True: count
+    it as a bad packet). Other transports are streams; they pass straight through.
+    """
+    mav = conn.mav
+    if isinstance(conn, mavutil.mavudp) and mav.buf_len() > 0:
+        msg = mav.parse_char(b"")
+        if msg is not None:
+            conn.post_message(msg)
+            return msg, False
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+        return None, True
+    return conn.recv_msg(), False

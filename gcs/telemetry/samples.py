@@ -17,7 +17,10 @@ increasing time order, robust to what a UDP link does to packets:
   waits, unresolved, for the first IMU time;
 - reordering: a completed pair is held until the newest vehicle time seen is more than
   ``max_reorder_s`` past it, and until no unpaired half older than it is still waiting,
-  so packets (halves or whole ticks) shuffled within that window come out sorted;
+  so packets (halves or whole ticks) shuffled within that window come out sorted.
+  Every sample is that much late: the default 0.02 s (two ticks at 100 Hz) gives a
+  vehicle-to-subscriber latency of 31 ms p50 / 32 ms p95 on loopback at 100 Hz,
+  0.05 s gave 60 ms (``bench/link.py``); a packet later than the window is dropped;
 - a half whose partner has not arrived when the newest vehicle time is more than
   ``max_wait_s`` past it is dropped (``dropped_unpaired``);
 - a half at the time of the last emitted sample, or at a time already held, is a
@@ -115,7 +118,7 @@ class SampleAssembler:
     Single-threaded: the caller serializes calls.
     """
 
-    def __init__(self, max_wait_s: float = 0.05, max_reorder_s: float = 0.05,
+    def __init__(self, max_wait_s: float = 0.05, max_reorder_s: float = 0.02,
                  *, reboot_jump_s: float = 1.0) -> None:
         for name, value in (("max_wait_s", max_wait_s), ("max_reorder_s", max_reorder_s),
                             ("reboot_jump_s", reboot_jump_s)):
