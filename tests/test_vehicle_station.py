@@ -9,17 +9,15 @@ injects a motor fault. Everything on loopback, every wait bounded.
 
 from __future__ import annotations
 
-import socket
 import threading
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
+from flying import FlyingVehicle, wait_for
 
 from gcs.estimator.ftr import FourierRegression
 from gcs.estimator.model import PAPER_TRUTH
-from gcs.sim.endpoint import VehicleEndpoint, run
 from gcs.sim.vehicle import SimulatedVehicle
 from gcs.telemetry.commands import CommandClient, MavResult
 from gcs.telemetry.link import Link, SampleFeed
@@ -30,20 +28,6 @@ from gcs.telemetry.tlog import TlogRecorder
 
 SPEED = 3.0  # simulated seconds per wall second
 MOTOR_TERMS = ("Br", "Cr", "Bp", "Cp")
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _wait_for(condition, timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(0.02)
 
 
 @dataclass
@@ -74,47 +58,36 @@ class Session:
 
 @pytest.fixture(scope="module")
 def session(tmp_path_factory):
-    port = _free_udp_port()
-    vehicle = SimulatedVehicle(seed=1, param_overrides={"EXC_ENABLE": 1, "SYS_FAILURE_EN": 1})
-    vehicle.firmware.start_estimation()
-    endpoint = VehicleEndpoint(vehicle, f"udpout:127.0.0.1:{port}", estimate_rate_hz=10.0)
-    link = Link(f"udpin:127.0.0.1:{port}", heartbeat_timeout_s=2.0).start()
-    feed = SampleFeed(link)
-    ftr = FourierRegression(vehicle.firmware.model.select(("roll", "pitch")),
-                            vehicle.firmware.estimator_config())
-    mirror = OnboardMirror(vehicle.firmware.model, link)
-    recorder = TlogRecorder(tmp_path_factory.mktemp("session") / "telemetry.tlog")
-    recorder.attach(link)
-    s = Session(vehicle, link, feed, ftr, mirror, recorder,
-                ParamClient(link, timeout_s=0.5), CommandClient(link, timeout_s=0.5))
+    with FlyingVehicle(speed=SPEED) as flying:
+        vehicle = flying.vehicle
+        link = Link(flying.station_connection, heartbeat_timeout_s=2.0).start()
+        feed = SampleFeed(link)
+        ftr = FourierRegression(vehicle.firmware.model.select(("roll", "pitch")),
+                                vehicle.firmware.estimator_config())
+        mirror = OnboardMirror(vehicle.firmware.model, link)
+        recorder = TlogRecorder(tmp_path_factory.mktemp("session") / "telemetry.tlog")
+        recorder.attach(link)
+        s = Session(vehicle, link, feed, ftr, mirror, recorder,
+                    ParamClient(link, timeout_s=0.5), CommandClient(link, timeout_s=0.5))
 
-    def on_sample(sample) -> None:
-        with s.lock:
-            s.samples.append(sample)
-            s.ftr.update(sample.t_s, sample.signals)
+        def on_sample(sample) -> None:
+            with s.lock:
+                s.samples.append(sample)
+                s.ftr.update(sample.t_s, sample.signals)
 
-    feed.subscribe(on_sample)
-    stop = threading.Event()
-    flying = threading.Thread(target=run, args=(vehicle, endpoint, 60.0),
-                              kwargs={"should_stop": stop.is_set, "speed": SPEED},
-                              daemon=True)
-    flying.start()
-    try:
-        yield s
-    finally:
-        stop.set()
-        flying.join(timeout=5.0)
-        feed.close()
-        recorder.close()
-        link.stop()
-        endpoint.close()
-    assert not flying.is_alive()
+        feed.subscribe(on_sample)
+        try:
+            yield s
+        finally:
+            feed.close()
+            recorder.close()
+            link.stop()
 
 
 def test_link_comes_up_and_samples_arrive_in_order(session):
-    _wait_for(lambda: session.link.health().connected, 5.0, "the vehicle's heartbeat")
+    wait_for(lambda: session.link.health().connected, 5.0, "the vehicle's heartbeat")
     assert session.link.vehicle == (1, 1)
-    _wait_for(lambda: len(session.samples) > 300, 10.0, "300 samples")
+    wait_for(lambda: len(session.samples) > 300, 10.0, "300 samples")
     with session.lock:
         t = np.array([x.t_s for x in session.samples])
     assert np.all(np.diff(t) > 0)
@@ -133,7 +106,7 @@ def test_station_ftr_and_onboard_mirror_both_find_the_truth(session):
     """After ~15 simulated seconds of excited hover both the station's FTR (on the
     decoded telemetry) and the vehicle's own (mirrored) are within 5 % of the truth,
     and within their 3-sigma bounds."""
-    _wait_for(lambda: session.vehicle_t() > 16.0, 30.0, "16 simulated seconds")
+    wait_for(lambda: session.vehicle_t() > 16.0, 30.0, "16 simulated seconds")
     station = session.station_estimates()
     onboard = {}
     for est in session.mirror.latest().values():
@@ -169,7 +142,7 @@ def test_an_injected_fault_is_reported_back_with_its_motor(session):
         return any(e.axis == "roll" and e.motor == 2 and e.relative_change is not None
                    and -0.4 < e.relative_change < -0.2 for e in session.mirror.events)
 
-    _wait_for(settled, 10.0, "the roll change event: motor 2, about -30 %")
+    wait_for(settled, 10.0, "the roll change event: motor 2, about -30 %")
     assert [e.axis for e in session.mirror.events] == ["roll"], session.mirror.events
     event = session.mirror.events[0]
     assert event.motor == 2 and abs(event.onset_t - cut_t) < 0.5, event
@@ -177,10 +150,10 @@ def test_an_injected_fault_is_reported_back_with_its_motor(session):
 
 
 def test_the_recorded_tlog_reads_back_as_the_samples_received(session):
+    with session.lock:  # first: each sample's packets were recorded before it was made
+        received = np.array([x.t_s for x in session.samples])
     session.recorder.flush()
     log = read_tlog(session.recorder.path)
-    with session.lock:
-        received = np.array([x.t_s for x in session.samples])
     assert len(log) >= 0.99 * received.size
     # the same vehicle clock: every sample the station used is in the log
     assert np.isin(np.round(received, 6), np.round(log.t, 6)).mean() > 0.99

@@ -1,0 +1,125 @@
+"""The station's session (gcs.server.session) against the simulated vehicle over real
+loopback UDP: estimates from both sources, operator actions confirmed by the vehicle
+and recorded, the session archive."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+
+import pytest
+from flying import FlyingVehicle, wait_for
+
+from gcs.estimator.model import PAPER_TRUTH
+from gcs.server.session import StationSession
+from gcs.telemetry.link import Link
+
+MOTOR_TERMS = ("Br", "Cr", "Bp", "Cp")
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory):
+    record = tmp_path_factory.mktemp("record")
+    with FlyingVehicle(speed=3.0, seed=2) as flying:
+        link = Link(flying.station_connection, heartbeat_timeout_s=2.0).start()
+        session = StationSession(link, record_dir=record, action_timeout_s=0.5).start()
+        try:
+            yield flying, session
+        finally:
+            session.stop()
+            link.stop()
+
+
+def test_parameters_known_and_state_published(flight):
+    flying, session = flight
+    seen = []
+    unsubscribe = session.subscribe(seen.append)
+    wait_for(lambda: session.snapshot().params.get("EXC_ENABLE") == 1.0, 10.0, "parameters")
+    wait_for(lambda: len(seen) >= 3, 5.0, "three published snapshots")
+    unsubscribe()
+    snap = seen[-1]
+    assert snap.link.connected and snap.samples > 0
+    assert snap.attitude_rad is not None and snap.motors_us is not None
+    assert set(snap.params) == set(flying.vehicle.firmware.params.names())
+
+
+def test_both_sources_find_the_truth(flight):
+    flying, session = flight
+    wait_for(lambda: flying.t > 16.0, 30.0, "16 simulated seconds")
+    snap = session.snapshot()
+    model = session.model
+    for source in ("station", "onboard"):
+        estimates = getattr(snap, source)
+        for axis in ("roll", "pitch"):
+            assert estimates[axis].ok, (source, axis, estimates[axis].status)
+        for name in MOTOR_TERMS:
+            axis = "roll" if name.endswith("r") else "pitch"
+            value = estimates[axis].named()[name]
+            assert value == pytest.approx(PAPER_TRUTH.value(model, name), rel=0.05), (
+                source, name)
+    history = session.history(10.0)
+    assert history["t"] and len(history["station.Br"]) == len(history["t"])
+    assert history["t"][-1] - history["t"][0] <= 10.0 + 1e-9
+
+
+def test_dangerous_actions_need_confirmation_and_are_logged(flight):
+    flying, session = flight
+    refused = session.inject_fault(2, who="test")
+    assert not refused.ok and "confirmation required" in refused.message
+    assert flying.vehicle.firmware.output_scale.tolist() == [1.0] * 4
+    result = session.push_model("station", who="test")
+    assert not result.ok and "confirmation required" in result.message
+    log = session.operator_log()
+    assert [(e.action, e.ok) for e in log[-2:]] == [("fault", False), ("push", False)]
+
+
+def test_excitation_switch_is_confirmed_by_the_vehicle(flight):
+    flying, session = flight
+    off = session.set_excitation(False, who="test")
+    assert off.ok and flying.vehicle.firmware.params.get("EXC_ENABLE") == 0.0
+    on = session.set_excitation(True, who="test")
+    assert on.ok and flying.vehicle.firmware.params.get("EXC_ENABLE") == 1.0
+
+
+def test_a_confirmed_push_lands_whole(flight):
+    flying, session = flight
+    wait_for(lambda: session.snapshot().station.get("roll") is not None
+             and session.snapshot().station["roll"].ok, 20.0, "a trusted station estimate")
+    rows = session.plan_push("station")
+    assert {r.name for r in rows} >= {"NDI_BR", "NDI_CR", "NDI_BP", "NDI_CP"}
+    result = session.push_model("station", who="test", confirm=True)
+    assert result.ok, result.message
+    flown = flying.vehicle.firmware.ndi.params
+    for name, value in result.detail["after"].items():
+        parameter = name.removeprefix("NDI_")
+        parameter = next(p for p in session.model.parameter_names if p.upper() == parameter)
+        assert flown.value(session.model, parameter) == pytest.approx(value, rel=1e-6)
+
+
+def test_a_confirmed_fault_is_seen_by_both_estimators(flight):
+    flying, session = flight
+    result = session.inject_fault(2, who="test", confirm=True)
+    assert result.ok, result.message
+
+    def both() -> bool:
+        sources = {e.source for e in session.snapshot().events
+                   if e.axis == "roll" and e.motor == 2}
+        return sources == {"station", "onboard"}
+
+    wait_for(both, 10.0, "the roll motor 2 change from the station and the vehicle")
+    assert session.clear_fault(who="test").ok
+
+
+def test_export_holds_the_whole_session(flight, tmp_path):
+    _, session = flight
+    path = session.export(tmp_path / "session.zip")
+    with zipfile.ZipFile(path) as archive:
+        names = set(archive.namelist())
+        assert {"telemetry.tlog", "estimates.csv", "events.jsonl", "params_before.json",
+                "params_after.json", "report.md", "estimates.png"} <= names
+        events = [json.loads(line) for line in archive.read("events.jsonl").splitlines()]
+        report = archive.read("report.md").decode()
+    actions = [e["operator"]["action"] for e in events if "operator" in e]
+    assert "fault" in actions and "push" in actions
+    assert any("change" in e for e in events)
+    assert "## Operator actions" in report and "test fault" in report
