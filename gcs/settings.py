@@ -1,0 +1,195 @@
+"""The station's settings: one TOML file, each setting also an environment variable and a
+command-line flag (DESIGN.md section 6).
+
+Precedence, lowest first: the defaults below, the TOML file (``--config FILE``, else
+``$GCS_CONFIG``, else ``./gcs.toml`` if present), environment variables
+(``GCS_<NAME>``, e.g. ``GCS_REST_PORT=8001``), command-line flags
+(``--rest-port 8001``). ``gcs settings`` prints every setting with its value, where
+that value came from and what it does; ``gcs settings --toml`` prints a complete,
+commented file to start from.
+
+Servers bind 127.0.0.1 unless told otherwise. The operator token is never printed;
+without one, ``gcs serve`` makes a fresh token and prints it once.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+
+ENV_PREFIX = "GCS_"
+DEFAULT_FILE = Path("gcs.toml")
+
+
+@dataclass(frozen=True)
+class Setting:
+    name: str
+    default: object
+    kind: type
+    help: str
+    secret: bool = False
+
+
+SETTINGS: tuple[Setting, ...] = (
+    Setting("connect", "udpin:127.0.0.1:14550", str,
+            "MAVLink connection to the vehicle (pymavlink string: udpin:HOST:PORT, "
+            "udpout:HOST:PORT, tcp:HOST:PORT or a serial device)"),
+    Setting("frame", "plus", str, "vehicle frame: plus (the paper's) or x"),
+    Setting("rest_host", "127.0.0.1", str, "address the REST API binds to"),
+    Setting("rest_port", 8000, int, "REST API port (OpenAPI at /docs)"),
+    Setting("dashboard_host", "127.0.0.1", str, "address the dashboard binds to"),
+    Setting("dashboard_port", 8080, int, "dashboard (viser) port"),
+    Setting("operator_token", "", str,
+            "token for operator actions (REST: Authorization: Bearer; dashboard: typed "
+            "in); at least 16 characters; empty: a fresh one is made and printed",
+            secret=True),
+    Setting("record_dir", "sessions", str,
+            "where sessions are recorded (one folder per session: tlog, estimates, "
+            "events, parameters)"),
+    Setting("publish_rate_hz", 10.0, float, "station estimates and dashboard updates per second"),
+    Setting("action_timeout_s", 1.0, float,
+            "how long the station waits for the vehicle to confirm each step of an action"),
+    Setting("signing_key", "", str,
+            "MAVLink 2 signing secret, 64 hex characters; empty: signing off", secret=True),
+)
+_BY_NAME = {s.name: s for s in SETTINGS}
+
+
+class SettingsError(ValueError):
+    """A bad settings file, variable or value (one clear line)."""
+
+
+@dataclass(frozen=True)
+class Settings:
+    connect: str = "udpin:127.0.0.1:14550"
+    frame: str = "plus"
+    rest_host: str = "127.0.0.1"
+    rest_port: int = 8000
+    dashboard_host: str = "127.0.0.1"
+    dashboard_port: int = 8080
+    operator_token: str = ""
+    record_dir: str = "sessions"
+    publish_rate_hz: float = 10.0
+    action_timeout_s: float = 1.0
+    signing_key: str = ""
+
+    def __post_init__(self) -> None:
+        if self.frame not in ("plus", "x"):
+            raise SettingsError(f"frame must be plus or x, got {self.frame!r}")
+        for name in ("rest_port", "dashboard_port"):
+            port = getattr(self, name)
+            if not 0 <= port <= 65535:
+                raise SettingsError(f"{name} must be a port number (0-65535), got {port}")
+        for name in ("publish_rate_hz", "action_timeout_s"):
+            if not getattr(self, name) > 0:
+                raise SettingsError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.operator_token and len(self.operator_token) < 16:
+            raise SettingsError("operator_token must be at least 16 characters")
+        if self.signing_key:
+            try:
+                key = bytes.fromhex(self.signing_key)
+            except ValueError:
+                raise SettingsError("signing_key must be hexadecimal") from None
+            if len(key) != 32:
+                raise SettingsError("signing_key must be 64 hex characters (32 bytes)")
+
+    @property
+    def signing_key_bytes(self) -> bytes | None:
+        return bytes.fromhex(self.signing_key) if self.signing_key else None
+
+
+assert [f.name for f in fields(Settings)] == [s.name for s in SETTINGS]
+assert all(getattr(Settings(), s.name) == s.default for s in SETTINGS)
+
+
+def _convert(setting: Setting, value: object, where: str) -> object:
+    try:
+        if setting.kind is int and isinstance(value, bool):
+            raise ValueError
+        if setting.kind in (int, float) and isinstance(value, str):
+            value = value.strip()
+        return setting.kind(value)
+    except (TypeError, ValueError):
+        raise SettingsError(f"{where}: {setting.name} must be {setting.kind.__name__}, "
+                            f"got {value!r}") from None
+
+
+def add_arguments(parser: argparse.ArgumentParser, names: tuple[str, ...] | None = None,
+                  ) -> None:
+    """``--config`` and one flag per setting (default None: 'not given')."""
+    parser.add_argument("--config", type=Path, default=None,
+                        help=f"settings file (TOML; default ${ENV_PREFIX}CONFIG or ./gcs.toml)")
+    for s in SETTINGS:
+        if names is None or s.name in names:
+            parser.add_argument("--" + s.name.replace("_", "-"), dest=s.name, default=None,
+                                help=f"{s.help} (default {s.default!r}; env "
+                                     f"{ENV_PREFIX}{s.name.upper()})")
+
+
+def load(args: argparse.Namespace | None = None,
+         environ: Mapping[str, str] | None = None) -> tuple[Settings, dict[str, str]]:
+    """The settings and, per name, where its value came from."""
+    environ = os.environ if environ is None else environ
+    values: dict[str, object] = {}
+    origin = {s.name: "default" for s in SETTINGS}
+    config = getattr(args, "config", None) if args is not None else None
+    path = Path(config) if config else (
+        Path(environ[ENV_PREFIX + "CONFIG"]) if environ.get(ENV_PREFIX + "CONFIG")
+        else DEFAULT_FILE if DEFAULT_FILE.is_file() else None)
+    if path is not None:
+        for name, value in _read_file(path).items():
+            values[name] = _convert(_BY_NAME[name], value, str(path))
+            origin[name] = str(path)
+    for s in SETTINGS:
+        key = ENV_PREFIX + s.name.upper()
+        if key in environ:
+            values[s.name] = _convert(s, environ[key], key)
+            origin[s.name] = key
+    if args is not None:
+        for s in SETTINGS:
+            given = getattr(args, s.name, None)
+            if given is not None:
+                values[s.name] = _convert(s, given, "--" + s.name.replace("_", "-"))
+                origin[s.name] = "command line"
+    return replace(Settings(), **values), origin
+
+
+def _read_file(path: Path) -> dict[str, object]:
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise SettingsError(f"{path}: no such settings file") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise SettingsError(f"{path}: not valid TOML ({exc})") from None
+    unknown = sorted(set(data) - set(_BY_NAME))
+    if unknown:
+        raise SettingsError(f"{path}: unknown settings {', '.join(unknown)} "
+                            f"(known: {', '.join(_BY_NAME)})")
+    return data
+
+
+def describe(settings: Settings, origin: dict[str, str]) -> str:
+    """Every setting, its value (secrets masked), its origin and its meaning."""
+    lines = []
+    for s in SETTINGS:
+        value = getattr(settings, s.name)
+        shown = ("(set)" if value else "(empty)") if s.secret else repr(value)
+        lines.append(f"{s.name:<17} {shown:<26} [{origin[s.name]}]  {s.help}")
+    return "\n".join(lines)
+
+
+def example_toml() -> str:
+    """A complete settings file with the defaults, each setting commented."""
+    out = ["# gcs station settings (every key optional; see `gcs settings`)", ""]
+    for s in SETTINGS:
+        out.append(f"# {s.help}")
+        out.append(f"# env {ENV_PREFIX}{s.name.upper()}, flag --{s.name.replace('_', '-')}")
+        value = s.default
+        literal = f'"{value}"' if isinstance(value, str) else repr(value)
+        out.append(f"{s.name} = {literal}")
+        out.append("")
+    return "\n".join(out)

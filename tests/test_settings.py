@@ -1,0 +1,107 @@
+"""Station settings: file < environment < flags, every setting documented and checked."""
+
+from __future__ import annotations
+
+import argparse
+import tomllib
+
+import pytest
+
+from gcs.settings import (
+    SETTINGS,
+    Settings,
+    SettingsError,
+    add_arguments,
+    describe,
+    example_toml,
+    load,
+)
+
+TOKEN = "a-long-enough-operator-token"
+
+
+def _args(*argv: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    return parser.parse_args(list(argv))
+
+
+def test_defaults_bind_loopback_and_need_no_file(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # no ./gcs.toml here
+    settings, origin = load(_args(), environ={})
+    assert settings == Settings()
+    assert settings.rest_host == settings.dashboard_host == "127.0.0.1"
+    assert set(origin.values()) == {"default"}
+
+
+def test_file_then_environment_then_flag(tmp_path):
+    path = tmp_path / "station.toml"
+    path.write_text('rest_port = 8100\ndashboard_port = 8180\nframe = "x"\n')
+    env = {"GCS_REST_PORT": "8200"}
+    settings, origin = load(_args("--config", str(path), "--dashboard-port", "8300"), env)
+    assert (settings.rest_port, settings.dashboard_port, settings.frame) == (8200, 8300, "x")
+    assert origin["rest_port"] == "GCS_REST_PORT"
+    assert origin["dashboard_port"] == "command line"
+    assert origin["frame"] == str(path)
+    assert origin["connect"] == "default"
+
+
+def test_config_file_from_the_environment_and_the_working_directory(tmp_path, monkeypatch):
+    (tmp_path / "other.toml").write_text('record_dir = "elsewhere"\n')
+    settings, _ = load(_args(), {"GCS_CONFIG": str(tmp_path / "other.toml")})
+    assert settings.record_dir == "elsewhere"
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "gcs.toml").write_text("publish_rate_hz = 5.0\n")
+    settings, origin = load(_args(), {})
+    assert settings.publish_rate_hz == 5.0 and origin["publish_rate_hz"] == "gcs.toml"
+
+
+@pytest.mark.parametrize("content, message", [
+    ("rest_prot = 1\n", "unknown settings rest_prot"),
+    ("rest_port = \n", "not valid TOML"),
+    ('rest_port = "eighty"\n', "rest_port must be int"),
+    ("rest_port = true\n", "rest_port must be int"),
+    ("rest_port = 70000\n", "port number"),
+    ('operator_token = "short"\n', "at least 16"),
+    ('signing_key = "xyz"\n', "hexadecimal"),
+    ('signing_key = "00ff"\n', "64 hex"),
+    ('frame = "hexa"\n', "plus or x"),
+    ("action_timeout_s = 0\n", "positive"),
+])
+def test_bad_files_are_one_clear_error(tmp_path, content, message):
+    path = tmp_path / "bad.toml"
+    path.write_text(content)
+    with pytest.raises(SettingsError, match=message):
+        load(_args("--config", str(path)), {})
+
+
+def test_bad_environment_and_missing_file(tmp_path):
+    with pytest.raises(SettingsError, match="GCS_REST_PORT: rest_port must be int"):
+        load(_args(), {"GCS_REST_PORT": "http"})
+    with pytest.raises(SettingsError, match="no such settings file"):
+        load(_args("--config", str(tmp_path / "missing.toml")), {})
+
+
+def test_signing_key_and_token(tmp_path):
+    key = "ab" * 32
+    settings, _ = load(_args("--signing-key", key, "--operator-token", TOKEN), {})
+    assert settings.signing_key_bytes == bytes.fromhex(key)
+    assert Settings().signing_key_bytes is None
+
+
+def test_describe_documents_every_setting_and_hides_secrets():
+    settings = Settings(operator_token=TOKEN, signing_key="cd" * 32)
+    text = describe(settings, {s.name: "default" for s in SETTINGS})
+    assert len(text.splitlines()) == len(SETTINGS)
+    assert TOKEN not in text and "cd" * 32 not in text and "(set)" in text
+    for s in SETTINGS:
+        assert s.name in text and s.help in text
+
+
+def test_the_example_file_is_complete_and_loads_as_the_defaults(tmp_path):
+    text = example_toml()
+    assert set(tomllib.loads(text)) == {s.name for s in SETTINGS}
+    path = tmp_path / "gcs.toml"
+    path.write_text(text)
+    settings, _ = load(_args("--config", str(path)), {})
+    assert settings == Settings()
