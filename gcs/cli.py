@@ -17,6 +17,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_estimate_command(sub)
     _add_scenario_command(sub)
     _add_demo_command(sub)
+    _add_serve_command(sub)
+    _add_settings_command(sub)
     _add_sim_command(sub)
     return parser
 
@@ -243,26 +245,175 @@ def _add_scenario_command(sub: argparse._SubParsersAction) -> None:
 
 
 def _add_demo_command(sub: argparse._SubParsersAction) -> None:
-    """``gcs demo``: the simulated vehicle's failure flight, with its results."""
+    """``gcs demo``: the simulated vehicle and the station together, on this machine."""
     demo = sub.add_parser(
         "demo",
-        help="fly the simulated vehicle through the paper's failure flight",
+        help="the simulated vehicle and the station together (prints the dashboard URL)",
         description=(
-            "Flies the simulated vehicle (NDI, multisine excitation, onboard FTR) through "
-            "a 30 %% motor cut and prints what the estimator reported, with the folder "
-            "holding the metrics and the paper-style figures."
+            "Flies the simulated vehicle in real time (NDI, multisine excitation, fault "
+            "injection, onboard FTR) behind its MAVLink endpoint and runs the station "
+            "attached to it on 127.0.0.1: live estimates with 2-sigma bounds beside a 3D "
+            "attitude view, operator controls (token), the REST API, session recording. "
+            "The station's settings apply (see `gcs settings`); the vehicle sends to the "
+            "port of --connect."
         ),
     )
-    demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument("--out", type=Path, default=Path("runs") / "demo")
+    demo.add_argument("--seed", type=int, default=0, help="the vehicle's random seed")
+    demo.add_argument("--duration", type=float, metavar="S",
+                      help="seconds to run (default: until Ctrl-C)")
+    demo.add_argument("--no-dashboard", action="store_true",
+                      help="the REST API only (no viser dashboard)")
+    add_settings_arguments(demo)
 
     def run(args: argparse.Namespace) -> int:
-        from gcs.sim.report import run_command
+        settings = _settings_or_exit(args, "demo")
+        if settings is None:
+            return 2
+        vehicle_side = _vehicle_connection(settings.connect)
+        if vehicle_side is None:
+            print(f"gcs demo: error: --connect must be udpin:127.0.0.1:PORT for the demo, "
+                  f"got {settings.connect!r}", file=sys.stderr)
+            return 2
+        import math
+        import threading
 
-        return run_command("failure", args.seed, 1, args.out, True, False,
-                           {"motor": 2, "lam": 0.999, "params": {}})
+        from gcs.sim.endpoint import VehicleEndpoint
+        from gcs.sim.endpoint import run as run_endpoint
+        from gcs.sim.vehicle import SimulatedVehicle
+
+        vehicle = SimulatedVehicle(seed=args.seed, param_overrides={"SYS_FAILURE_EN": 1.0})
+        vehicle.firmware.start_estimation()
+        endpoint = VehicleEndpoint(vehicle, vehicle_side,
+                                   signing_key=settings.signing_key_bytes)
+        stop = threading.Event()
+        flying = threading.Thread(target=run_endpoint, args=(vehicle, endpoint, math.inf),
+                                  kwargs={"should_stop": stop.is_set}, daemon=True)
+        flying.start()
+        try:
+            return _run_station(settings, args, "demo", not args.no_dashboard,
+                                f"simulated vehicle (seed {args.seed}) on {vehicle_side}")
+        finally:
+            stop.set()
+            flying.join(timeout=5.0)
+            endpoint.close()
 
     demo.set_defaults(handler=run)
+
+
+def _add_serve_command(sub: argparse._SubParsersAction) -> None:
+    """``gcs serve``: the station for any vehicle that speaks the MAVLink contract."""
+    serve = sub.add_parser(
+        "serve",
+        help="run the station: MAVLink link, live estimation, dashboard and REST API",
+        description=(
+            "Connects to a vehicle over MAVLink (--connect, default udpin:127.0.0.1:14550), "
+            "estimates its model live and mirrors its onboard estimates, records the "
+            "session, and serves the dashboard and the REST API on 127.0.0.1 unless told "
+            "otherwise. Settings: a TOML file, GCS_* variables or these flags."
+        ),
+    )
+    serve.add_argument("--duration", type=float, metavar="S",
+                       help="seconds to run (default: until Ctrl-C)")
+    serve.add_argument("--no-dashboard", action="store_true",
+                       help="the REST API only (no viser dashboard)")
+    add_settings_arguments(serve)
+
+    def run(args: argparse.Namespace) -> int:
+        settings = _settings_or_exit(args, "serve")
+        if settings is None:
+            return 2
+        return _run_station(settings, args, "serve", not args.no_dashboard,
+                            f"vehicle on {settings.connect}")
+
+    serve.set_defaults(handler=run)
+
+
+def _add_settings_command(sub: argparse._SubParsersAction) -> None:
+    """``gcs settings``: every station setting, its value, origin and meaning."""
+    command = sub.add_parser(
+        "settings",
+        help="show the station's settings (value, where it came from, what it does)",
+        description="Shows every station setting with its value and origin; --toml "
+                    "prints a complete commented settings file to start from.",
+    )
+    command.add_argument("--toml", action="store_true", help="print a settings file")
+    add_settings_arguments(command)
+
+    def run(args: argparse.Namespace) -> int:
+        from gcs.settings import describe, example_toml
+
+        if args.toml:
+            print(example_toml())
+            return 0
+        settings = _settings_or_exit(args, "settings")
+        if settings is None:
+            return 2
+        print(describe(settings, args.origin))
+        return 0
+
+    command.set_defaults(handler=run)
+
+
+def add_settings_arguments(parser: argparse.ArgumentParser) -> None:
+    from gcs.settings import add_arguments
+
+    add_arguments(parser)
+
+
+def _settings_or_exit(args: argparse.Namespace, command: str):
+    from gcs.settings import SettingsError, load
+
+    try:
+        settings, args.origin = load(args)
+    except SettingsError as exc:
+        print(f"gcs {command}: error: {exc}", file=sys.stderr)
+        return None
+    return settings
+
+
+def _vehicle_connection(station_connection: str) -> str | None:
+    """The simulated vehicle's side of a station listening on udpin:HOST:PORT."""
+    kind, _, address = station_connection.partition(":")
+    host, _, port = address.rpartition(":")
+    if kind != "udpin" or not port.isdigit() or not host.startswith("127."):
+        return None
+    return f"udpout:{host}:{port}"
+
+
+def _run_station(settings, args: argparse.Namespace, command: str, dashboard: bool,
+                 vehicle: str) -> int:
+    from gcs.server.station import Station
+
+    duration = args.duration
+    if duration is not None and not duration > 0:
+        print(f"gcs {command}: error: --duration must be positive", file=sys.stderr)
+        return 2
+    station = Station(settings, dashboard=dashboard)
+    try:
+        station.start()
+    except (RuntimeError, OSError, ValueError) as exc:
+        print(f"gcs {command}: error: cannot start the station: {exc}", file=sys.stderr)
+        return 2
+    try:
+        urls = station.urls()
+        print(f"gcs {command}: {vehicle}; recording to {station.record_dir}")
+        if "dashboard" in urls:
+            print(f"  dashboard  {urls['dashboard']}")
+        print(f"  REST API   {urls['rest']}  (OpenAPI: {urls['docs']})")
+        if station.token_generated:
+            print(f"  operator token (this run only): {station.token}")
+        else:
+            print("  operator token: from the settings")
+        print("  Ctrl-C to stop" if duration is None else f"  running for {duration:g} s",
+              flush=True)
+        try:
+            station.wait(duration)
+        except KeyboardInterrupt:
+            pass
+    finally:
+        station.stop()
+    print(f"gcs {command}: stopped; session in {station.record_dir}", flush=True)
+    return 0
 
 
 def _add_sim_command(sub: argparse._SubParsersAction) -> None:

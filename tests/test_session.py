@@ -35,10 +35,10 @@ def test_parameters_known_and_state_published(flight):
     seen = []
     unsubscribe = session.subscribe(seen.append)
     wait_for(lambda: session.snapshot().params.get("EXC_ENABLE") == 1.0, 10.0, "parameters")
-    wait_for(lambda: len(seen) >= 3, 5.0, "three published snapshots")
+    wait_for(lambda: len(seen) >= 3 and seen[-1].link.connected and seen[-1].samples > 0,
+             5.0, "published snapshots with the link up")
     unsubscribe()
     snap = seen[-1]
-    assert snap.link.connected and snap.samples > 0
     assert snap.attitude_rad is not None and snap.motors_us is not None
     assert set(snap.params) == set(flying.vehicle.firmware.params.names())
 

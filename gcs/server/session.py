@@ -551,13 +551,18 @@ class StationSession:
 
         motor_terms = [p for a in self.model.axes for p in a.parameters
                        if not p.startswith("A")]
-        fig, ax = plt.subplots(figsize=(9, 4))
         t = np.array(history["t"], dtype=float)
+        curves = []
         for p in motor_terms:
             for src, style in (("station", "-"), ("onboard", "--")):
                 y = np.array([np.nan if v is None else v for v in history[f"{src}.{p}"]])
                 if np.isfinite(y).any():
-                    ax.plot(t, y, style, label=f"{src} {p}")
+                    curves.append((y, style, f"{src} {p}"))
+        if not curves:
+            return None  # no trusted estimate yet: nothing to draw
+        fig, ax = plt.subplots(figsize=(9, 4))
+        for y, style, label in curves:
+            ax.plot(t, y, style, label=label)
         ax.set_xlabel("vehicle time [s]")
         ax.set_ylabel("effectiveness [rad/s² per µs]")
         ax.grid(alpha=0.3)

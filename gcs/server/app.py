@@ -1,0 +1,419 @@
+"""The station's REST API: read the live state, command the vehicle through the session.
+
+``create_app(session, operator_token)`` builds a FastAPI app over a ``StationSession``
+(``gcs.server.session``; any object with the same methods will do, which is how the
+tests drive it). The app holds no state of its own: every view reads the session and
+every action goes through it, so the session stays the one place that turns operator
+actions into MAVLink commands and records who did what (DESIGN 2, 6).
+
+Routes (OpenAPI at ``/docs``, ``/openapi.json``)
+-----------------------------------------------
+Open (read-only; the server binds 127.0.0.1):
+
+- ``GET /api/health``: ``{"status": "ok", "link": {...LinkHealth..., "describe"}}``
+- ``GET /api/state``: the session's snapshot (attitude in rad and deg, rates, motors,
+  station and onboard estimates with sigma and two_sigma per parameter, change events,
+  vehicle parameters, sample count)
+- ``GET /api/history?seconds=60``: estimate histories for plotting
+- ``GET /api/events``: change events and the operator log
+- ``GET /api/push/plan?source=station``: the diff a push would make (409 when that
+  source has no trusted estimate)
+
+Operator actions (``Authorization: Bearer <token>``, see ``gcs.server.auth``):
+
+- ``POST /api/excitation {"on": bool}``
+- ``POST /api/fault {"motor": 1..4, "confirm": bool}``, ``POST /api/fault/clear``
+- ``POST /api/push {"source": "station"|"onboard", "confirm": bool}``
+- ``POST /api/adaptive {"on": bool, "confirm": bool}`` (confirm needed to turn it on)
+- ``POST /api/export``: the session archive (.zip) as a download
+
+Status codes of an action: 200 done (the ``ActionResult``); 401 no or wrong token;
+422 a malformed body (FastAPI's detail); 428 a dangerous action without
+``"confirm": true`` (nothing is sent to the vehicle); 409 the action was refused or
+failed (the vehicle denied it, timed out, a read-back disagreed: the ``ActionResult``
+says which); 503 the session raised (``{"detail": ...}``; the server keeps serving).
+
+Every body is strict JSON: NaN and infinities (an unknown sigma is ``inf``) are sent
+as ``null``, so any JSON parser, not only Python's, reads them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import shutil
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar
+
+import numpy as np
+import uvicorn
+from fastapi import APIRouter, Depends, FastAPI, HTTPException, Query, Request
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import FileResponse, JSONResponse
+from pydantic import BaseModel, ConfigDict, Field
+from starlette.background import BackgroundTask
+
+import gcs
+from gcs.server.auth import operator_dependency
+
+if TYPE_CHECKING:
+    from gcs.server.session import StationSession
+
+log = logging.getLogger(__name__)
+
+T = TypeVar("T")
+Source = Literal["station", "onboard"]
+CONFIRMATION_REQUIRED = "confirmation required"
+"""How a refused-for-want-of-confirmation ``ActionResult`` message starts (-> 428)."""
+
+
+# -- strict JSON -----------------------------------------------------------------------
+def finite_or_none(x: Any) -> float | None:
+    """``x`` as a float, or None when it is missing, NaN or infinite (strict JSON)."""
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def strict_json(obj: Any) -> Any:
+    """``obj`` made of dicts, lists, str, int, finite float, bool and None only.
+
+    Dataclasses and named tuples become dicts (their field names are the keys), numpy
+    scalars and arrays plain numbers and lists, paths strings, and every non-finite
+    float None. Why: ``json.dumps`` would write ``NaN`` / ``Infinity``, which browsers'
+    ``JSON.parse`` and most other parsers refuse.
+    """
+    if obj is None or isinstance(obj, bool | str | int):
+        return obj
+    if isinstance(obj, float | np.floating):
+        return finite_or_none(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, np.ndarray):
+        return strict_json(obj.tolist())
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: strict_json(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, tuple) and hasattr(obj, "_asdict"):
+        return strict_json(obj._asdict())
+    if isinstance(obj, Mapping):
+        return {str(k): strict_json(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple | set | frozenset):
+        return [strict_json(v) for v in obj]
+    if isinstance(obj, Path):
+        return str(obj)
+    return str(obj)
+
+
+class StrictJSONResponse(JSONResponse):
+    """A JSONResponse that never writes NaN or Infinity (see ``strict_json``)."""
+
+    def render(self, content: Any) -> bytes:
+        return super().render(strict_json(content))
+
+
+# -- views of the session's data ---------------------------------------------------------
+def link_json(link: Any) -> dict[str, Any]:
+    """A ``LinkHealth`` as a dict, with its one-line ``describe()`` for an operator."""
+    out = strict_json(link)
+    out["describe"] = link.describe()
+    return out
+
+
+def estimate_json(est: Any) -> dict[str, Any]:
+    """An ``AxisEstimate``: status, fit quality and each parameter's value, sigma, 2 sigma.
+
+    ``two_sigma`` is the half-width of the ±2σ band the dashboard draws (eq. 25); an
+    unknown sigma (``inf``: the data cannot tell) is null, and so is its band.
+    """
+    sigmas = est.named_sigmas()
+    return {
+        "axis": est.axis,
+        "status": est.status,
+        "ok": bool(est.ok),
+        "t": finite_or_none(est.t),
+        "condition": finite_or_none(est.condition),
+        "fit_error": finite_or_none(est.fit_error),
+        "parameters": {
+            name: {
+                "value": finite_or_none(value),
+                "sigma": finite_or_none(sigmas[name]),
+                "two_sigma": finite_or_none(2.0 * sigmas[name]),
+            }
+            for name, value in est.named().items()
+        },
+    }
+
+
+def _angles(values: Any, names: tuple[str, str, str], unit: str) -> dict[str, Any] | None:
+    if values is None:
+        return None
+    scale = 1.0 if unit == "rad" else 180.0 / math.pi
+    return {n: finite_or_none(float(v) * scale) for n, v in zip(names, values, strict=True)}
+
+
+def snapshot_json(snap: Any) -> dict[str, Any]:
+    """The session's ``Snapshot`` as the ``/api/state`` document."""
+    euler = ("roll", "pitch", "yaw")
+    body_rates = ("p", "q", "r")
+    motors = None if snap.motors_us is None else {
+        f"u{i + 1}": finite_or_none(v) for i, v in enumerate(snap.motors_us)}
+    return {
+        "wall_time_s": finite_or_none(snap.wall_time_s),
+        "vehicle_time_s": finite_or_none(snap.vehicle_time_s),
+        "link": link_json(snap.link),
+        "attitude_rad": _angles(snap.attitude_rad, euler, "rad"),
+        "attitude_deg": _angles(snap.attitude_rad, euler, "deg"),
+        "rates_rad_s": _angles(snap.rates_rad_s, body_rates, "rad"),
+        "rates_deg_s": _angles(snap.rates_rad_s, body_rates, "deg"),
+        "motors_us": motors,
+        "estimates": {
+            "station": {axis: estimate_json(e) for axis, e in snap.station.items()},
+            "onboard": {axis: estimate_json(e) for axis, e in snap.onboard.items()},
+        },
+        "events": strict_json(list(snap.events)),
+        "params": strict_json(dict(snap.params)),
+        "samples": int(snap.samples),
+    }
+
+
+# -- request bodies ------------------------------------------------------------------------
+class _Body(BaseModel):
+    """Strict bodies: an unknown field (``"confirmed": true``) or ``"on": "yes"`` is a
+    422, never a silent default, because these bodies command a flying vehicle."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+
+class ExcitationRequest(_Body):
+    on: bool = Field(description="true: start the orthogonal multisine; false: stop it")
+
+
+class FaultRequest(_Body):
+    motor: int = Field(ge=1, le=4, description="the motor to cut (1..4, paper numbering)")
+    confirm: bool = Field(False, description="must be true: cuts that motor's effectiveness")
+
+
+class PushRequest(_Body):
+    source: Source = Field(description="whose estimate to push: the station's or onboard's")
+    confirm: bool = Field(False, description="must be true: review GET /api/push/plan first")
+
+
+class AdaptiveRequest(_Body):
+    on: bool = Field(description="true: onboard estimates stream into the NDI (FTR_ADAPT)")
+    confirm: bool = Field(False, description="must be true to turn adaptation on")
+
+
+_ACTION_RESPONSES: dict[int | str, dict[str, Any]] = {
+    401: {"description": "no or wrong operator token"},
+    409: {"description": "the action was refused or failed; the ActionResult says why"},
+    428: {"description": "a dangerous action without \"confirm\": true; nothing was sent"},
+    503: {"description": "the session failed; the server carries on"},
+}
+
+
+# -- calling the session -------------------------------------------------------------------
+def _call(what: str, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
+    """``fn(*args, **kwargs)``; any exception becomes a 503 so the server keeps serving."""
+    try:
+        return fn(*args, **kwargs)
+    except HTTPException:
+        raise
+    except Exception as exc:
+        log.exception("session %s failed", what)
+        raise HTTPException(status_code=503,
+                            detail=f"{what} failed: {type(exc).__name__}: {exc}") from exc
+
+
+def _who(request: Request) -> str:
+    """The operator event's ``who``: the REST client's address."""
+    host = request.client.host if request.client is not None else "unknown"
+    return f"rest:{host}"
+
+
+def _action_response(result: Any) -> StrictJSONResponse:
+    """200 for a done action, 428 for a missing confirmation, 409 for a refusal."""
+    if result.ok:
+        code = 200
+    elif str(result.message).lower().startswith(CONFIRMATION_REQUIRED):
+        code = 428
+    else:
+        code = 409
+    return StrictJSONResponse(strict_json(result), status_code=code)
+
+
+def _needs_confirmation(action: str, why: str) -> StrictJSONResponse:
+    """428 with an ActionResult-shaped body, without calling the session at all."""
+    return StrictJSONResponse(
+        {"ok": False, "action": action,
+         "message": f"{CONFIRMATION_REQUIRED}: {why}; resend with \"confirm\": true",
+         "detail": {}},
+        status_code=428,
+    )
+
+
+# -- the app -------------------------------------------------------------------------------
+def create_app(session: StationSession, operator_token: str) -> FastAPI:
+    """The REST app over ``session``; ``operator_token`` unlocks the action routes.
+
+    Raises ValueError for a weak token (``gcs.server.auth.check_token_strength``).
+    """
+    require_operator = operator_dependency(operator_token)
+    app = FastAPI(title="gcs station", version=gcs.__version__,
+                  default_response_class=StrictJSONResponse,
+                  description=(__doc__ or "").split("Routes", 1)[0].strip())
+    app.state.session = session
+
+    @app.exception_handler(RequestValidationError)
+    async def invalid_request(_request: Request, exc: RequestValidationError) -> JSONResponse:
+        # FastAPI's own 422 body, but strict: a body such as {"motor": NaN} (Python's
+        # parser accepts it) must give a 422, not a 500 from rendering the NaN back
+        return StrictJSONResponse({"detail": jsonable_encoder(exc.errors())}, status_code=422)
+
+    # -- open, read-only views -----------------------------------------------------------
+    @app.get("/api/health", summary="Is the station up, and how is the link?")
+    def health() -> dict[str, Any]:
+        snap = _call("snapshot", session.snapshot)
+        return {"status": "ok", "link": link_json(snap.link)}
+
+    @app.get("/api/state", summary="The live snapshot: attitude, estimates, events")
+    def state() -> dict[str, Any]:
+        return snapshot_json(_call("snapshot", session.snapshot))
+
+    @app.get("/api/history", summary="Estimate histories over the last seconds")
+    def history(seconds: Annotated[float, Query(gt=0, le=24 * 3600)] = 60.0) -> Any:
+        """Bounded: the session keeps a window, older history is on disk (DESIGN 7)."""
+        return strict_json(_call("history", session.history, seconds))
+
+    @app.get("/api/events", summary="Change events and the operator log")
+    def events() -> dict[str, Any]:
+        snap = _call("snapshot", session.snapshot)
+        operator = _call("operator_log", session.operator_log)
+        return {"changes": strict_json(list(snap.events)),
+                "operator": strict_json(list(operator))}
+
+    @app.get("/api/push/plan", summary="The parameter diff a push would make",
+             responses={409: {"description": "that source has no trusted estimate"}})
+    def push_plan(source: Source = "station") -> dict[str, Any]:
+        try:
+            rows = session.plan_push(source)
+        except ValueError as exc:  # no trusted estimate from that source: not a failure
+            raise HTTPException(status_code=409, detail=str(exc)) from exc
+        except Exception as exc:
+            log.exception("session plan_push failed")
+            raise HTTPException(
+                status_code=503,
+                detail=f"plan_push failed: {type(exc).__name__}: {exc}") from exc
+        return {"source": source, "rows": strict_json(list(rows))}
+
+    # -- operator actions ----------------------------------------------------------------
+    actions = APIRouter(prefix="/api", dependencies=[Depends(require_operator)],
+                        responses=_ACTION_RESPONSES, tags=["operator actions"])
+
+    @actions.post("/excitation", summary="Switch the multisine excitation on or off")
+    def excitation(body: ExcitationRequest, request: Request) -> StrictJSONResponse:
+        return _action_response(
+            _call("set_excitation", session.set_excitation, body.on, who=_who(request)))
+
+    @actions.post("/fault", summary="Inject a test fault: cut one motor (dangerous)")
+    def fault(body: FaultRequest, request: Request) -> StrictJSONResponse:
+        if not body.confirm:
+            return _needs_confirmation("fault", f"cutting motor {body.motor}")
+        return _action_response(_call("inject_fault", session.inject_fault, body.motor,
+                                      who=_who(request), confirm=True))
+
+    @actions.post("/fault/clear", summary="Clear an injected fault")
+    def fault_clear(request: Request) -> StrictJSONResponse:
+        return _action_response(_call("clear_fault", session.clear_fault, who=_who(request)))
+
+    @actions.post("/push", summary="Push the learned model to the onboard NDI (dangerous)")
+    def push(body: PushRequest, request: Request) -> StrictJSONResponse:
+        if not body.confirm:
+            return _needs_confirmation(
+                "push", f"pushing the {body.source} model to the NDI "
+                f"(review GET /api/push/plan?source={body.source})")
+        return _action_response(_call("push_model", session.push_model, body.source,
+                                      who=_who(request), confirm=True))
+
+    @actions.post("/adaptive", summary="Onboard estimates into the NDI on/off (FTR_ADAPT)")
+    def adaptive(body: AdaptiveRequest, request: Request) -> StrictJSONResponse:
+        if body.on and not body.confirm:
+            return _needs_confirmation("adaptive", "turning adaptive mode on")
+        return _action_response(_call("set_adaptive", session.set_adaptive, body.on,
+                                      who=_who(request), confirm=body.confirm))
+
+    @actions.post("/export", summary="Download the session archive (.zip)",
+                  response_class=FileResponse,
+                  responses={200: {"content": {"application/zip": {}}}})
+    def export() -> FileResponse:
+        folder = Path(tempfile.mkdtemp(prefix="gcs-export-"))
+        cleanup = BackgroundTask(shutil.rmtree, folder, ignore_errors=True)
+        name = time.strftime("gcs-session-%Y%m%d-%H%M%S.zip")
+        try:
+            path = Path(_call("export", session.export, folder / name))
+            if not path.is_file():
+                raise HTTPException(status_code=503,
+                                    detail=f"export wrote no archive at {path}")
+        except HTTPException:
+            shutil.rmtree(folder, ignore_errors=True)
+            raise
+        # the temporary folder goes once the file is sent; an archive the session
+        # chose to keep elsewhere stays where it is
+        return FileResponse(path, media_type="application/zip", filename=path.name,
+                            background=cleanup)
+
+    app.include_router(actions)
+    return app
+
+
+# -- serving -------------------------------------------------------------------------------
+def serve(app: FastAPI, host: str = "127.0.0.1", port: int = 8000,
+          start_timeout_s: float = 10.0) -> tuple[uvicorn.Server, threading.Thread]:
+    """Run ``app`` with uvicorn on a daemon thread; return once it accepts connections.
+
+    The station's main thread stays free for the link, the session and the dashboard.
+    Binds 127.0.0.1 unless told otherwise (DESIGN 6). Raises RuntimeError if the server
+    does not start (the port is taken, say) within ``start_timeout_s``.
+    """
+    config = uvicorn.Config(app, host=host, port=port, log_level="warning")
+    server = uvicorn.Server(config)
+    thread = threading.Thread(target=_run, args=(server,), name=f"rest-{host}:{port}",
+                              daemon=True)
+    thread.start()
+    deadline = time.monotonic() + start_timeout_s
+    while not server.started:
+        if not thread.is_alive() or time.monotonic() > deadline:
+            server.should_exit = True
+            thread.join(timeout=2.0)
+            raise RuntimeError(f"the REST server did not start on {host}:{port}")
+        time.sleep(0.01)
+    return server, thread
+
+
+def _run(server: uvicorn.Server) -> None:
+    """The server thread: uvicorn exits with SystemExit when it cannot bind (it has
+    logged why); end the thread quietly so ``serve`` reports it as a RuntimeError."""
+    try:
+        server.run()
+    except SystemExit as exc:
+        log.debug("the REST server exited: %s", exc)
+
+
+def bound_address(server: uvicorn.Server) -> tuple[str, int]:
+    """(host, port) the running server listens on (the real port when asked for 0)."""
+    sockname = server.servers[0].sockets[0].getsockname()
+    return sockname[0], sockname[1]
+
+
+def stop(server: uvicorn.Server, thread: threading.Thread, timeout_s: float = 5.0) -> None:
+    """Ask the server to exit and wait for its thread (idempotent)."""
+    server.should_exit = True
+    thread.join(timeout=timeout_s)

@@ -1,0 +1,80 @@
+"""The operator token: who may command the vehicle over REST.
+
+Read-only views (state, history, events, the push plan) are open on 127.0.0.1; every
+operator action (excitation, fault, push, adaptive mode, export) needs
+``Authorization: Bearer <token>``. The station makes one token per run (``new_token``)
+and prints it to the operator's terminal; the dashboard asks for the same token.
+
+The comparison is constant-time (``hmac.compare_digest``) so the token cannot be
+guessed a character at a time from response timings, and a weak token is refused at
+start-up (``check_token_strength``) rather than accepted silently.
+"""
+
+from __future__ import annotations
+
+import hmac
+import secrets
+from collections.abc import Callable
+
+from fastapi import Depends, HTTPException, status
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+
+MIN_TOKEN_CHARS = 16
+"""Shorter tokens are refused: 16 URL-safe characters carry about 96 bits."""
+
+TOKEN_BYTES = 24
+"""``new_token``'s entropy: 24 random bytes, 32 URL-safe characters."""
+
+
+def new_token() -> str:
+    """A fresh random operator token (URL-safe, so it pastes into a header or a URL)."""
+    return secrets.token_urlsafe(TOKEN_BYTES)
+
+
+def check_token_strength(token: str) -> str:
+    """``token`` if it is usable as an operator token; ValueError otherwise.
+
+    Refuses anything shorter than ``MIN_TOKEN_CHARS``, and characters an HTTP header
+    cannot carry intact (whitespace, control or non-ASCII characters): such a token
+    could never be presented, so every action would be locked out.
+    """
+    if not isinstance(token, str):
+        raise ValueError(f"the operator token must be a string, got {type(token).__name__}")
+    if len(token) < MIN_TOKEN_CHARS:
+        raise ValueError(
+            f"the operator token is {len(token)} characters; at least {MIN_TOKEN_CHARS} "
+            "are needed (make one with gcs.server.auth.new_token())"
+        )
+    if not all(33 <= ord(c) <= 126 for c in token):
+        raise ValueError("the operator token must be printable ASCII without spaces")
+    return token
+
+
+_bearer = HTTPBearer(
+    auto_error=False,  # we answer 401 ourselves, with one message for every failure
+    scheme_name="operator token",
+    description="The station's operator token, printed when the station starts.",
+)
+
+
+def operator_dependency(token: str) -> Callable[..., None]:
+    """A FastAPI dependency that lets a request through only with ``Bearer <token>``.
+
+    Use it as ``dependencies=[Depends(operator_dependency(token))]`` on the action
+    routes. Missing header, another scheme and a wrong token all give the same 401, so
+    a client learns nothing about which part was wrong.
+    """
+    expected = check_token_strength(token).encode()
+
+    def require_operator(
+        credentials: HTTPAuthorizationCredentials | None = Depends(_bearer),  # noqa: B008
+    ) -> None:
+        presented = b"" if credentials is None else credentials.credentials.encode()
+        if not hmac.compare_digest(presented, expected):
+            raise HTTPException(
+                status_code=status.HTTP_401_UNAUTHORIZED,
+                detail="operator token required: send 'Authorization: Bearer <token>'",
+                headers={"WWW-Authenticate": "Bearer"},
+            )
+
+    return require_operator

@@ -1,0 +1,93 @@
+"""The whole station for one vehicle: MAVLink link, session, REST API and dashboard,
+started and stopped together (``gcs serve``; ``gcs demo`` adds the simulated vehicle).
+
+Each session records into its own folder under ``record_dir`` (named by its UTC start
+time). The operator token comes from the settings; without one a fresh token is made
+for this run and shown once to whoever started the station.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+from gcs.server.app import bound_address, create_app, serve
+from gcs.server.app import stop as stop_rest
+from gcs.server.auth import new_token
+from gcs.server.session import StationSession
+from gcs.settings import Settings
+from gcs.telemetry.link import Link
+
+
+class Station:
+    """``Station(settings).start()``; ``urls()``; ``stop()`` (idempotent)."""
+
+    def __init__(self, settings: Settings, dashboard: bool = True) -> None:
+        self.settings = settings
+        self.token = settings.operator_token or new_token()
+        self.token_generated = not settings.operator_token
+        self._with_dashboard = dashboard
+        self.link: Link | None = None
+        self.session: StationSession | None = None
+        self.dashboard = None
+        self._rest = None
+        self.record_dir: Path | None = None
+        self._stopped = threading.Event()
+
+    def start(self) -> Station:
+        s = self.settings
+        stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+        self.record_dir = Path(s.record_dir) / stamp
+        self.link = Link(s.connect, signing_key=s.signing_key_bytes).start()
+        try:
+            self.session = StationSession(
+                self.link, frame=s.frame, record_dir=self.record_dir,
+                publish_rate_hz=s.publish_rate_hz, action_timeout_s=s.action_timeout_s,
+            ).start()
+            self._rest = serve(create_app(self.session, self.token), s.rest_host, s.rest_port)
+            if self._with_dashboard:
+                from gcs.ui.dashboard import Dashboard
+
+                self.dashboard = Dashboard(self.session, self.token, host=s.dashboard_host,
+                                           port=s.dashboard_port)
+                self.dashboard.start()
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def urls(self) -> dict[str, str]:
+        out = {}
+        if self._rest is not None:
+            host, port = bound_address(self._rest[0])
+            out["rest"] = f"http://{host}:{port}/api/state"
+            out["docs"] = f"http://{host}:{port}/docs"
+        if self.dashboard is not None:
+            out["dashboard"] = self.dashboard.url
+        return out
+
+    def wait(self, duration_s: float | None = None) -> None:
+        """Block until ``stop()`` or ``duration_s`` (Ctrl-C raises KeyboardInterrupt)."""
+        self._stopped.wait(duration_s)
+
+    def stop(self) -> None:
+        self._stopped.set()
+        if self.dashboard is not None:
+            self.dashboard.stop()
+            self.dashboard = None
+        if self._rest is not None:
+            stop_rest(*self._rest)
+            self._rest = None
+        if self.session is not None:
+            self.session.stop()
+            self.session = None
+        if self.link is not None:
+            self.link.stop()
+            self.link = None
+
+    def __enter__(self) -> Station:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()

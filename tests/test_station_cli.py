@@ -1,0 +1,117 @@
+"""``gcs demo``, ``gcs serve`` and ``gcs settings`` end to end: the real station (link,
+session, uvicorn REST API) on loopback, driven over HTTP while it runs."""
+
+from __future__ import annotations
+
+import json
+import threading
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import pytest
+from flying import FlyingVehicle, free_udp_port, wait_for
+
+from gcs.cli import main
+
+TOKEN = "demo-operator-token-0123456789"
+
+
+def _free_tcp_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _get(url: str) -> dict:
+    with urllib.request.urlopen(url, timeout=3) as response:
+        return json.loads(response.read())
+
+
+def _post(url: str, body: dict, token: str | None) -> tuple[int, dict]:
+    headers = {"Content-Type": "application/json"}
+    if token:
+        headers["Authorization"] = f"Bearer {token}"
+    request = urllib.request.Request(url, data=json.dumps(body).encode(), headers=headers,
+                                     method="POST")
+    try:
+        with urllib.request.urlopen(request, timeout=5) as response:
+            return response.status, json.loads(response.read())
+    except urllib.error.HTTPError as exc:
+        return exc.code, json.loads(exc.read() or b"{}")
+
+
+def _run_in_thread(argv: list[str]) -> tuple[threading.Thread, list[int]]:
+    code: list[int] = []
+    thread = threading.Thread(target=lambda: code.append(main(argv)), daemon=True)
+    thread.start()
+    return thread, code
+
+
+def _state_up(base: str) -> bool:
+    try:
+        state = _get(base + "/api/state")
+    except (urllib.error.URLError, ConnectionError, TimeoutError):
+        return False
+    return state["link"]["connected"] and state["samples"] > 0
+
+
+def test_demo_flies_the_vehicle_and_serves_the_station(tmp_path, capsys):
+    rest = _free_tcp_port()
+    argv = ["demo", "--no-dashboard", "--duration", "6", "--rest-port", str(rest),
+            "--connect", f"udpin:127.0.0.1:{free_udp_port()}", "--record-dir",
+            str(tmp_path), "--operator-token", TOKEN]
+    thread, code = _run_in_thread(argv)
+    base = f"http://127.0.0.1:{rest}"
+    wait_for(lambda: _state_up(base), 8.0, "the station's state with the link up")
+    assert _post(base + "/api/excitation", {"on": True}, None)[0] == 401
+    status, body = _post(base + "/api/excitation", {"on": True}, TOKEN)
+    assert status == 200 and body["ok"], body
+    status, body = _post(base + "/api/fault", {"motor": 2, "confirm": False}, TOKEN)
+    assert status == 428, body
+    thread.join(timeout=15.0)
+    assert not thread.is_alive() and code == [0]
+    out = capsys.readouterr().out
+    assert "REST API   http://127.0.0.1:" in out and "operator token: from the settings" in out
+    assert TOKEN not in out
+    (session_dir,) = [p for p in Path(tmp_path).iterdir() if p.is_dir()]
+    names = {p.name for p in session_dir.iterdir()}
+    assert {"telemetry.tlog", "events.jsonl", "params_before.json",
+            "params_after.json"} <= names
+    events = [json.loads(line) for line in (session_dir / "events.jsonl").read_text().splitlines()]
+    assert any(e.get("operator", {}).get("action") == "excitation" for e in events)
+
+
+def test_serve_attaches_to_a_vehicle_and_prints_a_fresh_token(tmp_path, capsys):
+    rest = _free_tcp_port()
+    with FlyingVehicle(speed=1.0) as flying:
+        argv = ["serve", "--no-dashboard", "--duration", "3", "--rest-port", str(rest),
+                "--connect", flying.station_connection, "--record-dir", str(tmp_path)]
+        thread, code = _run_in_thread(argv)
+        wait_for(lambda: _state_up(f"http://127.0.0.1:{rest}"), 6.0, "the station's state")
+        thread.join(timeout=10.0)
+    assert code == [0]
+    out = capsys.readouterr().out
+    assert "operator token (this run only): " in out
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["demo", "--connect", "udpout:10.0.0.1:14550"], "must be udpin:127.0.0.1:PORT"),
+    (["serve", "--rest-port", "99999"], "port number"),
+    (["serve", "--operator-token", "short"], "at least 16"),
+    (["serve", "--duration", "-1", "--no-dashboard"], "--duration must be positive"),
+])
+def test_bad_station_arguments_exit_2_with_one_line(capsys, argv, message, tmp_path):
+    assert main([*argv, "--record-dir", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err
+
+
+def test_settings_command_shows_values_and_a_file(capsys):
+    assert main(["settings", "--rest-port", "8123"]) == 0
+    out = capsys.readouterr().out
+    assert "rest_port" in out and "8123" in out and "[command line]" in out
+    assert main(["settings", "--toml"]) == 0
+    assert 'connect = "udpin:127.0.0.1:14550"' in capsys.readouterr().out
