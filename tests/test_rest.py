@@ -15,7 +15,6 @@ import time
 import urllib.error
 import urllib.request
 import zipfile
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -26,6 +25,7 @@ import gcs
 from gcs.estimator.model import AxisEstimate
 from gcs.server.app import bound_address, create_app, serve, stop, strict_json
 from gcs.server.auth import MIN_TOKEN_CHARS, check_token_strength, new_token
+from gcs.server.session import ActionResult, ChangeReport, OperatorEvent, Snapshot
 from gcs.telemetry.link import LinkHealth
 from gcs.telemetry.params import DiffRow
 
@@ -34,49 +34,6 @@ TIMEOUT_S = 5.0
 
 
 # -- the fake session ----------------------------------------------------------------------
-@dataclass(frozen=True)
-class ChangeReport:
-    source: str
-    axis: str
-    onset_t: float
-    motor: int | None
-    relative_change: float | None
-    text: str
-
-
-@dataclass(frozen=True)
-class Snapshot:
-    wall_time_s: float
-    vehicle_time_s: float | None
-    link: LinkHealth
-    attitude_rad: tuple[float, float, float] | None
-    rates_rad_s: tuple[float, float, float] | None
-    motors_us: tuple[float, float, float, float] | None
-    station: dict[str, AxisEstimate]
-    onboard: dict[str, AxisEstimate]
-    events: tuple[ChangeReport, ...]
-    params: dict[str, float]
-    samples: int
-
-
-@dataclass(frozen=True)
-class OperatorEvent:
-    wall_time_s: float
-    who: str
-    action: str
-    request: dict
-    ok: bool
-    message: str
-
-
-@dataclass(frozen=True)
-class ActionResult:
-    ok: bool
-    action: str
-    message: str
-    detail: dict = field(default_factory=dict)
-
-
 class Call(NamedTuple):
     method: str
     args: tuple

@@ -61,6 +61,7 @@ from gcs.telemetry.params import (
     push_values,
 )
 from gcs.telemetry.samples import Sample
+from gcs.telemetry.subscribers import Subscribers
 from gcs.telemetry.tlog import TlogRecorder
 
 SOURCES = ("station", "onboard")
@@ -182,11 +183,10 @@ class StationSession:
         self._history: deque[tuple[float, dict[str, float | None]]] = deque(
             maxlen=max(1, round(history_s * publish_rate_hz)))
         self._operator_log: list[OperatorEvent] = []
-        self._subscribers: list[Callable[[Snapshot], None]] = []
+        self._subscribers: Subscribers[Snapshot] = Subscribers()
         self._snapshot: Snapshot | None = None
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
-        self.subscriber_errors = 0
 
         self.mirror = OnboardMirror(self.model)
         self.feed = SampleFeed(link)
@@ -244,15 +244,11 @@ class StationSession:
 
     def subscribe(self, callback: Callable[[Snapshot], None]) -> Callable[[], None]:
         """``callback(snapshot)`` at the publish rate, on the publisher thread."""
-        with self._lock:
-            self._subscribers.append(callback)
+        return self._subscribers.subscribe(callback)
 
-        def unsubscribe() -> None:
-            with self._lock:
-                if callback in self._subscribers:
-                    self._subscribers.remove(callback)
-
-        return unsubscribe
+    @property
+    def subscriber_errors(self) -> int:
+        return self._subscribers.errors
 
     def history(self, seconds: float = 60.0) -> dict[str, list]:
         """The published estimates of the last ``seconds`` of vehicle time, as lists:
@@ -401,12 +397,7 @@ class StationSession:
                     self._station_events = list(self._estimator.events)
                 snapshot = self._make_snapshot()
                 self._append_history(snapshot)
-                subscribers = list(self._subscribers)
-            for callback in subscribers:
-                try:
-                    callback(snapshot)
-                except Exception:  # a consumer's bug must not stop the station
-                    self.subscriber_errors += 1
+            self._subscribers.notify(snapshot)  # a consumer's bug never stops the station
             self._stop.wait(max(0.0, next_t - time.monotonic()))
 
     def _make_snapshot(self) -> Snapshot:

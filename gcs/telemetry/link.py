@@ -78,6 +78,7 @@ from gcs.telemetry.mav import (
     receive,
 )
 from gcs.telemetry.samples import AssemblerStats, Sample, SampleAssembler
+from gcs.telemetry.subscribers import Subscribers
 
 DEFAULT_CONNECTION = "udpin:127.0.0.1:14550"
 
@@ -95,14 +96,6 @@ def is_vehicle_heartbeat(msg) -> bool:
     """A HEARTBEAT from a vehicle, not from a station, gimbal, camera or companion."""
     return (msg.get_type() == "HEARTBEAT" and msg.type not in _NOT_VEHICLE_TYPES
             and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID)
-
-
-@dataclass(frozen=True, eq=False)
-class _Subscription:
-    """One subscribe() call: unsubscribing removes this entry only, even if the same
-    callback was subscribed twice."""
-
-    callback: Callable
 
 
 def _refuse_unsigned(_mav, _msg_id: int) -> bool:
@@ -177,7 +170,7 @@ class Link:
         self._state_lock = threading.Lock()  # counters, vehicle id, subscribers
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
-        self._subscribers: tuple[_Subscription, ...] = ()
+        self._subscribers: Subscribers[object] = Subscribers()
 
         self._vehicle = (VEHICLE_SYSTEM_ID, VEHICLE_COMPONENT_ID)
         self._vehicle_learnt = False
@@ -185,7 +178,7 @@ class Link:
         self._last_message: float | None = None
         self._counts = dict.fromkeys(
             ("messages_received", "other_messages", "bad_packets", "bad_bytes",
-             "signature_rejected", "lost_packets", "in_sequence", "callback_errors",
+             "signature_rejected", "lost_packets", "in_sequence",
              "io_errors"), 0)
         self._last_seq: dict[tuple[int, int], int] = {}
         self._arrivals: dict[str, deque[float]] = {}
@@ -261,17 +254,7 @@ class Link:
 
         Returns a function that unsubscribes (idempotent).
         """
-        if not callable(callback):
-            raise ValueError("callback must be callable")
-        entry = _Subscription(callback)
-        with self._state_lock:
-            self._subscribers = (*self._subscribers, entry)
-
-        def unsubscribe() -> None:
-            with self._state_lock:
-                self._subscribers = tuple(s for s in self._subscribers if s is not entry)
-
-        return unsubscribe
+        return self._subscribers.subscribe(callback)
 
     @property
     def vehicle(self) -> tuple[int, int]:
@@ -306,7 +289,7 @@ class Link:
                 signature_rejected=c["signature_rejected"],
                 lost_packets=c["lost_packets"],
                 loss_percent=100.0 * c["lost_packets"] / sequenced if sequenced else 0.0,
-                callback_errors=c["callback_errors"],
+                callback_errors=self._subscribers.errors,
                 io_errors=c["io_errors"],
                 rates_hz=rates,
             )
@@ -373,13 +356,7 @@ class Link:
             arrivals = self._arrivals.setdefault(kind, deque())
             arrivals.append(now)
             self._prune(arrivals, now)
-            subscribers = self._subscribers
-        for entry in subscribers:
-            try:
-                entry.callback(msg)
-            except Exception:
-                with self._state_lock:
-                    c["callback_errors"] += 1
+        self._subscribers.notify(msg)
 
     def _count_sequence(self, source: tuple[int, int], seq: int) -> None:
         last = self._last_seq.get(source)
@@ -412,24 +389,17 @@ class SampleFeed:
                  max_reorder_s: float = 0.02) -> None:
         self._assembler = SampleAssembler(max_wait_s=max_wait_s, max_reorder_s=max_reorder_s)
         self._lock = threading.RLock()  # the assembler and in-order delivery
-        self._subscribers: tuple[_Subscription, ...] = ()
+        self._subscribers: Subscribers[Sample] = Subscribers()
         self.ignored_messages = 0
-        self.callback_errors = 0
         self._unsubscribe = link.subscribe(self._on_message)
 
     def subscribe(self, callback: Callable[[Sample], None]) -> Callable[[], None]:
         """Call ``callback(sample)`` for each sample; returns the unsubscribe function."""
-        if not callable(callback):
-            raise ValueError("callback must be callable")
-        entry = _Subscription(callback)
-        with self._lock:
-            self._subscribers = (*self._subscribers, entry)
+        return self._subscribers.subscribe(callback)
 
-        def unsubscribe() -> None:
-            with self._lock:
-                self._subscribers = tuple(s for s in self._subscribers if s is not entry)
-
-        return unsubscribe
+    @property
+    def callback_errors(self) -> int:
+        return self._subscribers.errors
 
     @property
     def stats(self) -> AssemblerStats:
@@ -469,8 +439,4 @@ class SampleFeed:
 
     def _deliver(self, samples: list[Sample]) -> None:
         for sample in samples:
-            for entry in self._subscribers:
-                try:
-                    entry.callback(sample)
-                except Exception:
-                    self.callback_errors += 1
+            self._subscribers.notify(sample)

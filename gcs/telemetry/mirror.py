@@ -22,7 +22,6 @@ exception is logged and counted, and does not stop the others.
 
 from __future__ import annotations
 
-import logging
 import math
 import re
 import threading
@@ -34,8 +33,7 @@ from typing import Any
 import numpy as np
 
 from gcs.estimator.model import AXES, AxisEstimate, RegressionModel
-
-log = logging.getLogger(__name__)
+from gcs.telemetry.subscribers import Subscribers
 
 WIRE_STATUS = {0: "ok", 1: "warming_up", 2: "unexcited"}
 """The ``<axis>.st`` codes on the wire (not the estimators' internal codes)."""
@@ -153,10 +151,9 @@ class OnboardMirror:
         }
         self._latest: dict[str, AxisEstimate] = {}
         self._events: deque[RemoteChangeEvent] = deque(maxlen=MAX_EVENTS)
-        self._subscribers: list[Callable[[Update], Any]] = []
+        self._subscribers: Subscribers[Update] = Subscribers()
         self._counts = dict.fromkeys(
-            ("received", "estimates", "incomplete", "stale", "garbage", "events",
-             "subscriber_errors"), 0)
+            ("received", "estimates", "incomplete", "stale", "garbage", "events"), 0)
         self._unsubscribe: Callable[[], Any] | None = None
         if link is not None:
             self.attach(link)
@@ -176,20 +173,12 @@ class OnboardMirror:
     @property
     def stats(self) -> MirrorStats:
         with self._lock:
-            return MirrorStats(**self._counts)
+            return MirrorStats(**self._counts, subscriber_errors=self._subscribers.errors)
 
     def subscribe(self, callback: Callable[[Update], Any]) -> Callable[[], None]:
         """Call ``callback(update)`` for each new estimate or event; returns unsubscribe.
         Callbacks run on the thread that fed the mirror (the link's receive thread)."""
-        with self._lock:
-            self._subscribers.append(callback)
-
-        def unsubscribe() -> None:
-            with self._lock:
-                if callback in self._subscribers:
-                    self._subscribers.remove(callback)
-
-        return unsubscribe
+        return self._subscribers.subscribe(callback)
 
     # -- the link --------------------------------------------------------------------------
     def attach(self, link: Any) -> None:
@@ -325,11 +314,4 @@ class OnboardMirror:
             self._counts[what] += 1
 
     def _notify(self, update: Update) -> None:
-        with self._lock:
-            subscribers = list(self._subscribers)
-        for callback in subscribers:
-            try:
-                callback(update)
-            except Exception:  # one bad subscriber must not stop the rest
-                log.exception("onboard-mirror subscriber failed")
-                self._count("subscriber_errors")
+        self._subscribers.notify(update)
