@@ -18,6 +18,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scenario_command(sub)
     _add_demo_command(sub)
     _add_serve_command(sub)
+    _add_replay_command(sub)
     _add_settings_command(sub)
     _add_sim_command(sub)
     return parser
@@ -326,6 +327,71 @@ def _add_serve_command(sub: argparse._SubParsersAction) -> None:
                             f"vehicle on {settings.connect}")
 
     serve.set_defaults(handler=run)
+
+
+def _add_replay_command(sub: argparse._SubParsersAction) -> None:
+    """``gcs replay LOG``: a recorded session through the station, at a chosen speed."""
+    replay = sub.add_parser(
+        "replay",
+        help="replay a recorded session (.tlog) through the station",
+        description=(
+            "Sends a recorded telemetry log's packets (a session's telemetry.tlog, or any "
+            "tlog of a vehicle that speaks the contract) to the station at the recorded "
+            "pace times --speed, and runs the station on it: estimates, mirror, "
+            "dashboard, REST API and a new recording, as for a live vehicle. The "
+            "station stays up after the replay ends, until Ctrl-C or --duration."
+        ),
+    )
+    replay.add_argument("log", type=Path, help="the .tlog to replay")
+    replay.add_argument("--speed", type=float, default=1.0,
+                        help="times the recorded pace (default 1)")
+    replay.add_argument("--duration", type=float, metavar="S",
+                        help="seconds to run in all (default: until Ctrl-C)")
+    replay.add_argument("--no-dashboard", action="store_true",
+                        help="the REST API only (no viser dashboard)")
+    add_settings_arguments(replay)
+
+    def run(args: argparse.Namespace) -> int:
+        settings = _settings_or_exit(args, "replay")
+        if settings is None:
+            return 2
+        target = _vehicle_connection(settings.connect)
+        if target is None:
+            print(f"gcs replay: error: --connect must be udpin:127.0.0.1:PORT to replay "
+                  f"into, got {settings.connect!r}", file=sys.stderr)
+            return 2
+        import threading
+
+        from gcs.progress import progress_bar
+        from gcs.telemetry.logs import LogFormatError
+        from gcs.telemetry.replay import TlogReplay
+
+        try:
+            replay = TlogReplay(args.log, target, speed=args.speed)
+        except (LogFormatError, OSError, ValueError) as exc:
+            print(f"gcs replay: error: {exc}", file=sys.stderr)
+            return 2
+        stop = threading.Event()
+
+        def send() -> None:
+            with progress_bar("replay") as progress:
+                stats = replay.run(should_stop=stop.is_set, progress=progress)
+            if not stats.stopped:
+                print(f"gcs replay: replay finished ({stats.sent} packets, "
+                      f"{stats.recorded_s:.1f} s recorded, {stats.wall_s:.1f} s)", flush=True)
+
+        sending = threading.Thread(target=send, daemon=True)
+        sending.start()
+        try:
+            return _run_station(settings, args, "replay", not args.no_dashboard,
+                                f"replaying {args.log} ({len(replay.packets)} packets, "
+                                f"{replay.recorded_s:.1f} s) at {args.speed:g}x")
+        finally:
+            stop.set()
+            sending.join(timeout=5.0)
+            replay.close()
+
+    replay.set_defaults(handler=run)
 
 
 def _add_settings_command(sub: argparse._SubParsersAction) -> None:

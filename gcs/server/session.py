@@ -174,6 +174,8 @@ class StationSession:
         self._estimator: AdaptiveEstimator | None = None
         self._params: dict[str, float] = {}
         self._params_before: dict[str, float] | None = None
+        self._heard: dict[int, tuple[str, float]] = {}  # PARAM_VALUEs by index, unasked
+        self._heard_count = 0
         self._station: dict[str, AxisEstimate] = {}
         self._station_events: list[ChangeEvent] = []
         self._attitude: tuple[float, float, float] | None = None
@@ -350,9 +352,31 @@ class StationSession:
 
     # -- internals: data in -----------------------------------------------------------
     def _on_message(self, msg: Any) -> None:
-        if msg.get_type() == "ATTITUDE":
+        kind = msg.get_type()
+        if kind == "ATTITUDE":
             with self._lock:
                 self._attitude = (float(msg.roll), float(msg.pitch), float(msg.yaw))
+        elif kind == "PARAM_VALUE":
+            self._heard_parameter(msg)
+
+    def _heard_parameter(self, msg: Any) -> None:
+        """Every PARAM_VALUE the vehicle sends keeps the known values current (a value
+        another station set, a replayed session's parameters): once a whole list has
+        been heard, the parameters are known even if nobody asked."""
+        name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
+        value = float(msg.param_value)
+        if not math.isfinite(value):
+            return
+        with self._lock:
+            if self._estimator is not None:
+                self._params[name] = value
+                return
+            if msg.param_count != self._heard_count:
+                self._heard, self._heard_count = {}, int(msg.param_count)
+            if 0 <= msg.param_index < msg.param_count:
+                self._heard[int(msg.param_index)] = (name, value)
+            if self._heard_count and len(self._heard) == self._heard_count:
+                self._adopt_parameters(dict(self._heard[i] for i in sorted(self._heard)))
 
     def _on_sample(self, sample: Sample) -> None:
         with self._lock:
@@ -371,20 +395,28 @@ class StationSession:
 
     def _fetch_parameters(self) -> None:
         while not self._stop.is_set():
+            with self._lock:
+                if self._estimator is not None:  # heard them all already
+                    return
             try:
                 params = self._params_client.fetch_all()
             except ParamError:
                 self._stop.wait(1.0)
                 continue
             with self._lock:
-                self._params = dict(params)
-                if self._params_before is None:
-                    self._params_before = dict(params)
-                    if self.record_dir is not None:
-                        self._write_json("params_before.json", params)
-                self._estimator = AdaptiveEstimator(
-                    self.model, estimator_config(params))
+                if self._estimator is None:
+                    self._adopt_parameters(params)
             return
+
+    def _adopt_parameters(self, params: dict[str, float]) -> None:
+        """The vehicle's parameters are known: start the station's estimator with the
+        excitation they describe (caller holds the lock)."""
+        self._params = dict(params)
+        if self._params_before is None:
+            self._params_before = dict(params)
+            if self.record_dir is not None:
+                self._write_json("params_before.json", params)
+        self._estimator = AdaptiveEstimator(self.model, estimator_config(params))
 
     def _publish_loop(self) -> None:
         period = 1.0 / self.publish_rate_hz

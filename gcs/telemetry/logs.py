@@ -487,23 +487,17 @@ class _TlogScan:
     skipped_stretches: int = 0
 
 
-def _scan_tlog(data: bytes, dialect) -> _TlogScan:
-    """Walk the tlog's records (8-byte stamp, then a MAVLink 1 or 2 packet).
+def _walk_tlog(data: bytes, dialect, scan: _TlogScan):
+    """Walk the tlog's records (8-byte stamp, then a MAVLink 1 or 2 packet), yielding
+    ``(record_start, packet_start, packet_end, msgid, header_len, payload_len)`` for each
+    valid packet.
 
     Every packet is checked by its CRC (with the message's CRC_EXTRA from pymavlink's
     dialect), so bytes that are not a valid packet are skipped up to the next packet
-    start and counted, never mistaken for data. Only the wanted messages are unpacked,
-    with the dialect's own wire layout (``unpacker``, ``ordered_fieldnames``); the rest
-    are stepped over, which keeps a long log fast.
+    start and counted in ``scan``, never mistaken for data.
     """
     known = dialect.mavlink_map
     crc16 = dialect.x25crc
-    wanted: dict[int, tuple[str, object, int, list[int]]] = {}
-    for name, fields in _TLOG_FIELDS.items():
-        cls = known[getattr(dialect, f"MAVLINK_MSG_ID_{name}")]
-        wire = list(cls.ordered_fieldnames)
-        wanted[cls.id] = (name, cls.unpacker, cls.unpacker.size, [wire.index(f) for f in fields])
-    scan = _TlogScan(rows={name: [] for name in _TLOG_FIELDS})
     size = len(data)
     pos = 0
     in_gap = False
@@ -542,27 +536,55 @@ def _scan_tlog(data: bytes, dialect) -> _TlogScan:
             pos = new_pos
             continue
         in_gap = False
-        target = wanted.get(msgid)
-        if target is not None:
-            name, unpacker, unpacked_size, picks = target
-            payload = data[start + header:crc_at]
-            if len(payload) < unpacked_size:  # MAVLink 2 trims trailing zeros
-                payload = payload + bytes(unpacked_size - len(payload))
-            values = unpacker.unpack(payload[:unpacked_size])
-            if marker == 0xFD:
-                sysid, compid = data[start + 5], data[start + 6]
-            else:
-                sysid, compid = data[start + 3], data[start + 4]
-            stamp_s = int.from_bytes(data[pos:start], "big") * 1e-6
-            scan.rows[name].append(
-                (scan.messages, stamp_s, sysid, compid, *(values[i] for i in picks))
-            )
+        yield pos, start, end, msgid, header, payload_len
         scan.messages += 1
         pos = end
     if pos < size:  # a truncated last record
         scan.skipped_bytes += size - pos
         scan.skipped_stretches += not in_gap
+
+
+def _scan_tlog(data: bytes, dialect) -> _TlogScan:
+    """One pass over a tlog (``_walk_tlog``) unpacking only the wanted messages, with
+    the dialect's own wire layout (``unpacker``, ``ordered_fieldnames``); the rest are
+    stepped over, which keeps a long log fast."""
+    known = dialect.mavlink_map
+    wanted: dict[int, tuple[str, object, int, list[int]]] = {}
+    for name, fields in _TLOG_FIELDS.items():
+        cls = known[getattr(dialect, f"MAVLINK_MSG_ID_{name}")]
+        wire = list(cls.ordered_fieldnames)
+        wanted[cls.id] = (name, cls.unpacker, cls.unpacker.size, [wire.index(f) for f in fields])
+    scan = _TlogScan(rows={name: [] for name in _TLOG_FIELDS})
+    for pos, start, _end, msgid, header, payload_len in _walk_tlog(data, dialect, scan):
+        target = wanted.get(msgid)
+        if target is None:
+            continue
+        name, unpacker, unpacked_size, picks = target
+        payload = data[start + header:start + header + payload_len]
+        if len(payload) < unpacked_size:  # MAVLink 2 trims trailing zeros
+            payload = payload + bytes(unpacked_size - len(payload))
+        values = unpacker.unpack(payload[:unpacked_size])
+        if data[start] == 0xFD:
+            sysid, compid = data[start + 5], data[start + 6]
+        else:
+            sysid, compid = data[start + 3], data[start + 4]
+        stamp_s = int.from_bytes(data[pos:start], "big") * 1e-6
+        scan.rows[name].append(
+            (scan.messages, stamp_s, sysid, compid, *(values[i] for i in picks))
+        )
     return scan
+
+
+def tlog_packets(path: str | Path) -> tuple[list[tuple[float, bytes]], int]:
+    """Every valid packet of a tlog with its wall-clock stamp, in file order, and the
+    number of bytes skipped as not MAVLink (what ``gcs replay`` sends)."""
+    path = Path(path)
+    data = _read_bytes(path, "a MAVLink telemetry log")
+    dialect = _pymavlink(path, "pymavlink.dialects.v20.all")
+    scan = _TlogScan(rows={})
+    packets = [(int.from_bytes(data[pos:start], "big") * 1e-6, data[start:end])
+               for pos, start, end, *_ in _walk_tlog(data, dialect, scan)]
+    return packets, scan.skipped_bytes
 
 
 def _unwrap(raw: np.ndarray, modulus: float) -> np.ndarray:
