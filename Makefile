@@ -27,6 +27,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/estimator.py
 	$(BIN)/python bench/scenarios.py
 	$(BIN)/python bench/link.py
+	$(BIN)/python bench/dashboard.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache

@@ -50,7 +50,10 @@ SETTINGS: tuple[Setting, ...] = (
     Setting("record_dir", "sessions", str,
             "where sessions are recorded (one folder per session: tlog, estimates, "
             "events, parameters)"),
-    Setting("publish_rate_hz", 10.0, float, "station estimates and dashboard updates per second"),
+    Setting("publish_rate_hz", 25.0, float,
+            "live state snapshots per second (dashboard attitude and status, REST state)"),
+    Setting("estimate_rate_hz", 10.0, float,
+            "station estimates solved, plotted and recorded per second"),
     Setting("action_timeout_s", 1.0, float,
             "how long the station waits for the vehicle to confirm each step of an action"),
     Setting("signing_key", "", str,
@@ -73,7 +76,8 @@ class Settings:
     dashboard_port: int = 8080
     operator_token: str = ""
     record_dir: str = "sessions"
-    publish_rate_hz: float = 10.0
+    publish_rate_hz: float = 25.0
+    estimate_rate_hz: float = 10.0
     action_timeout_s: float = 1.0
     signing_key: str = ""
 
@@ -84,9 +88,11 @@ class Settings:
             port = getattr(self, name)
             if not 0 <= port <= 65535:
                 raise SettingsError(f"{name} must be a port number (0-65535), got {port}")
-        for name in ("publish_rate_hz", "action_timeout_s"):
+        for name in ("publish_rate_hz", "estimate_rate_hz", "action_timeout_s"):
             if not getattr(self, name) > 0:
                 raise SettingsError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.estimate_rate_hz > self.publish_rate_hz:
+            raise SettingsError("estimate_rate_hz must not exceed publish_rate_hz")
         if self.operator_token and len(self.operator_token) < 16:
             raise SettingsError("operator_token must be at least 16 characters")
         if self.signing_key:

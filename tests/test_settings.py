@@ -51,9 +51,9 @@ def test_config_file_from_the_environment_and_the_working_directory(tmp_path, mo
     settings, _ = load(_args(), {"GCS_CONFIG": str(tmp_path / "other.toml")})
     assert settings.record_dir == "elsewhere"
     monkeypatch.chdir(tmp_path)
-    (tmp_path / "gcs.toml").write_text("publish_rate_hz = 5.0\n")
+    (tmp_path / "gcs.toml").write_text("action_timeout_s = 2.5\n")
     settings, origin = load(_args(), {})
-    assert settings.publish_rate_hz == 5.0 and origin["publish_rate_hz"] == "gcs.toml"
+    assert settings.action_timeout_s == 2.5 and origin["action_timeout_s"] == "gcs.toml"
 
 
 @pytest.mark.parametrize("content, message", [
@@ -67,6 +67,7 @@ def test_config_file_from_the_environment_and_the_working_directory(tmp_path, mo
     ('signing_key = "00ff"\n', "64 hex"),
     ('frame = "hexa"\n', "plus or x"),
     ("action_timeout_s = 0\n", "positive"),
+    ("estimate_rate_hz = 30.0\n", "must not exceed publish_rate_hz"),
 ])
 def test_bad_files_are_one_clear_error(tmp_path, content, message):
     path = tmp_path / "bad.toml"

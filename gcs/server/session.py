@@ -6,10 +6,10 @@ vehicle's telemetry; ``SampleFeed`` turns HIGHRES_IMU + SERVO_OUTPUT_RAW into
 time-ordered samples, which feed the station's own estimator (FTR with change
 detection, ``gcs.estimator.change.AdaptiveEstimator``, configured from the vehicle's
 excitation parameters so its bins are the multisine's harmonics); ``OnboardMirror``
-collects the estimates the vehicle computes itself. A publisher thread solves the
-station's estimator at ``publish_rate_hz``, builds one immutable ``Snapshot`` and hands
-it to subscribers (dashboard, REST): they see the latest state at a fixed rate, never
-one message per packet.
+collects the estimates the vehicle computes itself. A publisher thread builds one
+immutable ``Snapshot`` at ``publish_rate_hz`` (25 Hz) and hands it to subscribers
+(dashboard, REST): they see the latest state at a fixed rate, never one message per
+packet; it solves the station's estimator at ``estimate_rate_hz`` (10 Hz).
 
 Operator actions go the other way only through the session, which turns them into
 PARAM_SET / COMMAND_LONG exchanges that the vehicle must confirm (``ParamClient``,
@@ -155,18 +155,22 @@ class StationSession:
         *,
         frame: str = "plus",
         record_dir: str | Path | None = None,
-        publish_rate_hz: float = 10.0,
+        publish_rate_hz: float = 25.0,
+        estimate_rate_hz: float = 10.0,
         history_s: float = 120.0,
         action_timeout_s: float = 1.0,
         clock: Callable[[], float] = time.time,
     ) -> None:
         if not (0 < publish_rate_hz <= 100):
             raise ValueError("publish_rate_hz must be in (0, 100]")
+        if not (0 < estimate_rate_hz <= publish_rate_hz):
+            raise ValueError("estimate_rate_hz must be in (0, publish_rate_hz]")
         if not history_s > 0:
             raise ValueError("history_s must be positive")
         self.link = link
         self.model: RegressionModel = model_for(frame)
         self.publish_rate_hz = float(publish_rate_hz)
+        self.estimate_rate_hz = float(estimate_rate_hz)
         self._clock = clock
         self._params_client = ParamClient(link, timeout_s=action_timeout_s)
         self._commands = CommandClient(link, timeout_s=action_timeout_s)
@@ -183,7 +187,7 @@ class StationSession:
         self._samples = 0
         self._samples_before_params = 0
         self._history: deque[tuple[float, dict[str, float | None]]] = deque(
-            maxlen=max(1, round(history_s * publish_rate_hz)))
+            maxlen=max(1, round(history_s * estimate_rate_hz)))
         self._operator_log: list[OperatorEvent] = []
         self._subscribers: Subscribers[Snapshot] = Subscribers()
         self._snapshot: Snapshot | None = None
@@ -419,16 +423,25 @@ class StationSession:
         self._estimator = AdaptiveEstimator(self.model, estimator_config(params))
 
     def _publish_loop(self) -> None:
+        # Snapshots (the live view: attitude, rates, motors, link) at publish_rate_hz;
+        # the station's estimator is solved, and the history and the estimates file
+        # written, at the slower estimate_rate_hz (the estimates move slowly; the
+        # attitude the operator watches should lag as little as possible).
         period = 1.0 / self.publish_rate_hz
-        next_t = time.monotonic()
+        estimate_period = 1.0 / self.estimate_rate_hz
+        next_t = next_estimate = time.monotonic()
         while not self._stop.is_set():
             next_t += period
             with self._lock:
-                if self._estimator is not None and self._last_sample is not None:
-                    self._station = {e.axis: e for e in self._estimator.estimates()}
-                    self._station_events = list(self._estimator.events)
+                solve = time.monotonic() >= next_estimate
+                if solve:
+                    next_estimate += estimate_period
+                    if self._estimator is not None and self._last_sample is not None:
+                        self._station = {e.axis: e for e in self._estimator.estimates()}
+                        self._station_events = list(self._estimator.events)
                 snapshot = self._make_snapshot()
-                self._append_history(snapshot)
+                if solve:
+                    self._append_history(snapshot)
             self._subscribers.notify(snapshot)  # a consumer's bug never stops the station
             self._stop.wait(max(0.0, next_t - time.monotonic()))
 

@@ -26,8 +26,9 @@ forward, y left, z up). Both conversions are the same 180° turn about x,
 conjugation keeps w and x and negates y and z.
 
 Threads: ``StationSession`` calls ``_on_snapshot`` on its publisher thread; it only
-stores the latest snapshot (never blocks). One dashboard thread pushes the latest
-state to the GUI at ``update_rate_hz`` (repeated updates collapse to the latest).
+stores the latest snapshot (never blocks) and wakes the dashboard thread, which pushes
+the live view (status, attitude, rotors) of each new snapshot at once and the plots and
+tables at most at ``update_rate_hz`` (repeated updates collapse to the latest).
 viser runs GUI callbacks in its thread pool, so per-client state sits behind a lock,
 and a session call (which waits for the vehicle) is made outside it. Memory stays flat:
 the plots are a bounded window of the session's bounded history.
@@ -580,6 +581,7 @@ class Dashboard:
         self._latest: Any = None
         self._panels: dict[int, OperatorPanel] = {}
         self._stop = threading.Event()
+        self._fresh = threading.Event()  # a snapshot arrived that is not shown yet
         self._thread: threading.Thread | None = None
         self._unsubscribe: Callable[[], None] | None = None
         self.server: viser.ViserServer | None = None
@@ -607,6 +609,7 @@ class Dashboard:
 
     def stop(self) -> None:
         self._stop.set()
+        self._fresh.set()  # wake the update thread now
         if self._unsubscribe is not None:
             self._unsubscribe()
             self._unsubscribe = None
@@ -640,6 +643,7 @@ class Dashboard:
     def _on_snapshot(self, snapshot: Any) -> None:
         with self._lock:
             self._latest = snapshot
+        self._fresh.set()
 
     # -- clients ---------------------------------------------------------------------------
     def _on_connect(self, client: viser.ClientHandle) -> None:
@@ -723,9 +727,19 @@ class Dashboard:
 
     # -- the update thread ---------------------------------------------------------------
     def _update_loop(self) -> None:
-        period = 1.0 / self.update_rate_hz
+        # The live view (status, attitude, rotors) follows each snapshot as it arrives,
+        # so what the operator sees lags the vehicle by the link and the session's
+        # publish period only; the plots and tables, which cost far more to send, at
+        # most at ``update_rate_hz``. Waking at least every 0.1 s keeps the panels'
+        # confirmation timeouts running without telemetry.
+        plot_period = 1.0 / self.update_rate_hz
+        next_plot = 0.0
         shown = None
-        while not self._stop.wait(period):
+        while not self._stop.is_set():
+            self._fresh.wait(0.1)
+            self._fresh.clear()
+            if self._stop.is_set():
+                break
             try:
                 with self._lock:
                     snap = self._latest
@@ -733,13 +747,18 @@ class Dashboard:
                 for panel in panels:
                     panel.tick()
                 if snap is not None and snap is not shown:
-                    self.refresh(snap)
+                    now = time.monotonic()
+                    plots = now >= next_plot
+                    self.refresh(snap, plots=plots)
+                    if plots:
+                        next_plot = now + plot_period
                     shown = snap
             except Exception:  # a display bug must not stop the dashboard
                 self.update_errors += 1
 
-    def refresh(self, snap: Any) -> None:
-        """Push one snapshot (and the plot window) to every client."""
+    def refresh(self, snap: Any, plots: bool = True) -> None:
+        """Push one snapshot to every client: the live view always, the plot window
+        and the tables when ``plots``."""
         self.status.content = status_html(snap)
         self.vehicle.wxyz = attitude_wxyz(snap.attitude_rad)
         failed = failed_motors(snap.events)
@@ -749,6 +768,9 @@ class Dashboard:
             if rgb != self._rotor_rgb[i]:
                 rotor.color = rgb
                 self._rotor_rgb[i] = rgb
+        if not plots:
+            self.updates += 1
+            return
         history = self.session.history(self.plot_window_s)
         for axis, params in self._plot_parameters.items():
             data = plot_data(history, params, self.max_plot_points)
