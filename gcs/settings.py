@@ -56,6 +56,13 @@ SETTINGS: tuple[Setting, ...] = (
             "station estimates solved, plotted and recorded per second"),
     Setting("action_timeout_s", 1.0, float,
             "how long the station waits for the vehicle to confirm each step of an action"),
+    Setting("input_delay_s", 0.005, float,
+            "the vehicle's delay from a reported motor command to its effect, s (half "
+            "a 100 Hz tick of zero-order hold, plus any latency); the station's FTR "
+            "compensates it"),
+    Setting("motor_lag_s", 0.03, float,
+            "the motors' first-order time constant, s (the simulated vehicle's 30 ms; "
+            "measure a real vehicle's); the station's FTR compensates it"),
     Setting("signing_key", "", str,
             "MAVLink 2 signing secret, 64 hex characters; empty: signing off", secret=True),
 )
@@ -79,6 +86,8 @@ class Settings:
     publish_rate_hz: float = 25.0
     estimate_rate_hz: float = 10.0
     action_timeout_s: float = 1.0
+    input_delay_s: float = 0.005
+    motor_lag_s: float = 0.03
     signing_key: str = ""
 
     def __post_init__(self) -> None:
@@ -91,6 +100,10 @@ class Settings:
         for name in ("publish_rate_hz", "estimate_rate_hz", "action_timeout_s"):
             if not getattr(self, name) > 0:
                 raise SettingsError(f"{name} must be positive, got {getattr(self, name)}")
+        for name in ("input_delay_s", "motor_lag_s"):
+            if not 0 <= getattr(self, name) <= 1.0:
+                raise SettingsError(f"{name} must be between 0 and 1 s, got "
+                                    f"{getattr(self, name)}")
         if self.estimate_rate_hz > self.publish_rate_hz:
             raise SettingsError("estimate_rate_hz must not exceed publish_rate_hz")
         if self.operator_token and len(self.operator_token) < 16:

@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from gcs.estimator.actuator import check_actuator
 from gcs.estimator.change import AdaptiveEstimator, ChangeEvent
 from gcs.estimator.ftr import FtrConfig
 from gcs.estimator.model import AxisEstimate, RegressionModel, model_for
@@ -66,8 +67,6 @@ from gcs.telemetry.tlog import TlogRecorder
 
 SOURCES = ("station", "onboard")
 CONTROL_RATE_HZ = 100.0  # the vehicle's tick (DESIGN.md section 5)
-INPUT_DELAY_S = 0.005  # half a tick of zero-order hold
-MOTOR_LAG_S = 0.03  # the motors' time constant (the simulated vehicle's; a real one: measure)
 
 
 @dataclass(frozen=True)
@@ -117,9 +116,12 @@ class Snapshot:
     samples: int
 
 
-def estimator_config(params: dict[str, float]) -> FtrConfig:
+def estimator_config(params: dict[str, float], input_delay_s: float = 0.005,
+                     motor_lag_s: float = 0.03) -> FtrConfig:
     """The station's FTR settings from the vehicle's parameters: the multisine's
-    harmonics as bins (as the onboard estimator), FTR_LAMBDA, the known actuator."""
+    harmonics as bins (as the onboard estimator), FTR_LAMBDA, and the known actuator
+    (``input_delay_s``: half a tick of zero-order hold plus any latency; ``motor_lag_s``:
+    the motors' time constant, the simulated vehicle's by default; measure a real one)."""
     design = design_multisine(
         4, period_s=params.get("EXC_PERIOD", 10.0), f_min_hz=params.get("EXC_FMIN", 0.1),
         f_max_hz=params.get("EXC_FMAX", 1.5), sample_period_s=1.0 / CONTROL_RATE_HZ)
@@ -127,8 +129,8 @@ def estimator_config(params: dict[str, float]) -> FtrConfig:
         frequencies_hz=tuple(design.frequencies_hz().tolist()),
         forgetting=params.get("FTR_LAMBDA", 0.999),
         sample_period_s=1.0 / CONTROL_RATE_HZ,
-        input_delay_s=INPUT_DELAY_S,
-        input_lag_s=MOTOR_LAG_S,
+        input_delay_s=input_delay_s,
+        input_lag_s=motor_lag_s,
     )
 
 
@@ -159,6 +161,8 @@ class StationSession:
         estimate_rate_hz: float = 10.0,
         history_s: float = 120.0,
         action_timeout_s: float = 1.0,
+        input_delay_s: float = 0.005,
+        motor_lag_s: float = 0.03,
         clock: Callable[[], float] = time.time,
     ) -> None:
         if not (0 < publish_rate_hz <= 100):
@@ -169,6 +173,8 @@ class StationSession:
             raise ValueError("history_s must be positive")
         self.link = link
         self.model: RegressionModel = model_for(frame)
+        check_actuator(input_delay_s, motor_lag_s)
+        self._actuator = (float(input_delay_s), float(motor_lag_s))
         self.publish_rate_hz = float(publish_rate_hz)
         self.estimate_rate_hz = float(estimate_rate_hz)
         self._clock = clock
@@ -420,7 +426,7 @@ class StationSession:
             self._params_before = dict(params)
             if self.record_dir is not None:
                 self._write_json("params_before.json", params)
-        self._estimator = AdaptiveEstimator(self.model, estimator_config(params))
+        self._estimator = AdaptiveEstimator(self.model, estimator_config(params, *self._actuator))
 
     def _publish_loop(self) -> None:
         # Snapshots (the live view: attitude, rates, motors, link) at publish_rate_hz;

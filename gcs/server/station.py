@@ -44,7 +44,8 @@ class Station:
             self.session = StationSession(
                 self.link, frame=s.frame, record_dir=self.record_dir,
                 publish_rate_hz=s.publish_rate_hz, estimate_rate_hz=s.estimate_rate_hz,
-                action_timeout_s=s.action_timeout_s,
+                action_timeout_s=s.action_timeout_s, input_delay_s=s.input_delay_s,
+                motor_lag_s=s.motor_lag_s,
             ).start()
             self._rest = serve(create_app(self.session, self.token), s.rest_host, s.rest_port)
             if self._with_dashboard:
