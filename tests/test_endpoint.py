@@ -229,6 +229,26 @@ def test_param_set_accepted_refused_and_unknown(link):
     assert warnings[0].severity == mavlink.MAV_SEVERITY_WARNING
 
 
+def test_a_model_adopted_onboard_is_announced_once(link):
+    """FTR_ADAPT changes the NDI's model without any PARAM_SET: the changed NDI_*
+    parameters are announced (PARAM_VALUE) within half a second, once each, and the
+    commit count does not move."""
+    fw = link.vehicle.firmware
+    model = fw.model
+    adopted = fw.ndi.params.with_values(model, {"Br": -0.070, "Cr": 0.080})
+    commits = fw.params.get("NDI_COMMIT")
+    fw.params.reflect_model(adopted)  # what an adoption does (gcs.sim.firmware._adapt)
+    link.received.clear()
+    link.tick(60)  # 0.6 s
+    announced = [(m.param_id, m.param_value) for m in link.received
+                 if m.get_type() == "PARAM_VALUE"]
+    assert sorted(announced) == [("NDI_BR", f32(-0.070)), ("NDI_CR", f32(0.080))]
+    assert fw.params.get("NDI_COMMIT") == commits
+    link.received.clear()
+    link.tick(60)
+    assert not [m for m in link.received if m.get_type() == "PARAM_VALUE"]
+
+
 def test_param_and_command_for_another_system_are_ignored(link):
     before = link.endpoint.stats.ignored
     assert link.param_set("EXC_AMP_RP", 55.0, target=7) == []

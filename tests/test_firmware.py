@@ -489,6 +489,9 @@ def test_adapt_gate_on_hand_made_estimates():
     # rejects the flown model, every motor term within 30 % (Cr 17 %): adopted
     fw._adapt([_estimate("roll", roll, [-0.9, -0.06, 0.06], [0.2, 0.001, 0.005])])
     assert fw.adoptions == 1 and fw.ndi.params.value(MODEL, "Cr") == 0.06
+    # the read-backs show what is flown, without a commit
+    assert fw.params.get("NDI_CR") == 0.06 and fw.params.get("NDI_BR") == -0.06
+    assert fw.params.committed_model is fw.ndi.params and fw.params.commits == 0
     fw.ndi.try_set_model(start)  # back to the benchmark for the cases below
     start = fw.ndi.params
     fw.adoptions = 0

@@ -13,14 +13,16 @@ from gcs.telemetry.link import Link
 from gcs.telemetry.logs import LogFormatError, read_tlog, tlog_packets
 from gcs.telemetry.replay import TlogReplay
 
-SPEED = 3.0  # the station keeps up with this on 2 busy cores (4000 packets/s did not)
+RECORDED_AT = 3.0  # the recorded vehicle flew this many times faster than real time
+SPEED = 1.0  # the recorded pace: what the station handled live (at 3x and 6x of it, on
+# two busy cores, the station dropped 11 % of the packets)
 
 
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
     """A session recorded from the simulated vehicle: ~12 simulated seconds."""
     record = tmp_path_factory.mktemp("recorded")
-    with FlyingVehicle(speed=4.0, seed=3) as flying:
+    with FlyingVehicle(speed=RECORDED_AT, seed=3) as flying:
         link = Link(flying.station_connection).start()
         session = StationSession(link, record_dir=record).start()
         try:

@@ -16,7 +16,9 @@ Contract, in brief (common.xml only, MAVLink 2; sysid 1, compid 1):
 - Change events: STATUSTEXT (WARNING) ``CHANGE <axis> t=<onset> motor=<m|?>
   change=<+pct%|?>`` when an event appears or its report changes (events are refined
   in place as motor isolation gathers evidence, so they are compared by index).
-- PARAM protocol over the firmware's ``ParameterStore`` (all REAL32): a PARAM_SET is
+- PARAM protocol over the firmware's ``ParameterStore`` (all REAL32): a parameter that
+  changed by any means (a model adopted onboard by FTR_ADAPT, say) is announced with
+  a PARAM_VALUE within 0.5 s; a PARAM_SET is
   always answered with PARAM_VALUE holding the store's resulting value, plus a
   ``PARAM ...`` STATUSTEXT when refused. Writing NDI_COMMIT = 1 applies the staged
   model atomically (the store does that). Unknown names get no PARAM_VALUE (there
@@ -58,6 +60,7 @@ from gcs.telemetry.mav import (
 )
 
 HEARTBEAT_PERIOD_S = 1.0
+PARAM_ANNOUNCE_PERIOD_S = 0.5  # changed parameters are announced at most this often
 STATUS_CODES = {"ok": 0, "warming_up": 1, "unexcited": 2}
 """``<axis>.st`` values: the estimator's status as a number."""
 NAME_LEN = 10  # NAMED_VALUE_FLOAT.name is char[10]
@@ -160,6 +163,8 @@ class VehicleEndpoint:
         self._last_sent_us: dict[int, int] = {}
         self._next_heartbeat_s: float | None = None
         self._next_estimates_s: float | None = None
+        self._next_param_check_s: float | None = None
+        self._announced: dict[str, float] = vehicle.firmware.params.snapshot()
         self._estimates_key: tuple | None = None
         self._event_texts: list[str] = []
         self._half_tick_s = 0.5 * vehicle.dt
@@ -214,7 +219,21 @@ class VehicleEndpoint:
         if self._due(t_s, self._next_estimates_s):
             self._next_estimates_s = t_s + self.estimate_period_s
             self._send_estimates()
+        if self._due(t_s, self._next_param_check_s):
+            self._next_param_check_s = t_s + PARAM_ANNOUNCE_PERIOD_S
+            self._announce_changed_parameters()
         self._send_events()
+
+    def _announce_changed_parameters(self) -> None:
+        """A PARAM_VALUE for every parameter that changed since it was last announced
+        (as MAVLink autopilots do), whatever changed it: a model FTR_ADAPT adopted
+        onboard, another station's PARAM_SET. At most every PARAM_ANNOUNCE_PERIOD_S,
+        so a model adopted at 50 Hz costs a few messages a second, not hundreds."""
+        params = self.vehicle.firmware.params
+        now = params.snapshot()
+        for index, name in enumerate(params.names()):
+            if now[name] != self._announced.get(name):
+                self._send_param(name, index)
 
     def _telemetry_due(self, msg_id: int, t_us: int) -> bool:
         interval = self.intervals_us.get(msg_id, 0)
@@ -326,8 +345,10 @@ class VehicleEndpoint:
         names = params.names()
         if index is None:
             index = names.index(name)
-        self._send(self.conn.mav.param_value_send, name.encode("ascii"), params.get(name),
+        value = params.get(name)
+        self._send(self.conn.mav.param_value_send, name.encode("ascii"), value,
                    mavlink.MAV_PARAM_TYPE_REAL32, len(names), index)
+        self._announced[name] = value  # a reply announces the value as well
 
     def _param_read(self, msg) -> None:
         names = self.vehicle.firmware.params.names()

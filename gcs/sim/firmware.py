@@ -452,3 +452,4 @@ class Firmware:
         candidate = self.ndi.params.with_values(self.model, values)
         if not self.ndi.try_set_model(candidate):
             self.adoptions += 1
+            self.params.reflect_model(candidate)

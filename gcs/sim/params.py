@@ -161,6 +161,16 @@ class ParameterStore:
             self._values[name] = value
         return SetResult(True, value)
 
+    def reflect_model(self, flown: ModelParams) -> None:
+        """The NDI now flies ``flown`` without a commit (FTR_ADAPT adopted it onboard):
+        the NDI_* read-backs and the committed model show it, so a station reading the
+        parameters sees what is flown. Values staged but not committed are replaced;
+        the commit count does not move (nothing was committed)."""
+        with self._lock:
+            for p in self.model.parameter_names:
+                self._values[model_param_name(p)] = flown.value(self.model, p)
+            self._committed_model = flown
+
     def _commit(self) -> SetResult:
         staged = self.staged_model()
         problems = self._commit_check(staged) if self._commit_check else []
