@@ -14,34 +14,18 @@ loopback).
 from __future__ import annotations
 
 import argparse
-import socket
 import sys
 import threading
 import time
 
 import numpy as np
+from stamped import StampedEndpoint, free_port
 
 from gcs.server.session import StationSession
-from gcs.sim.endpoint import VehicleEndpoint, run
+from gcs.sim.endpoint import run
 from gcs.sim.vehicle import SimulatedVehicle
 from gcs.telemetry.link import Link
 from gcs.ui.dashboard import Dashboard
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class _StampedEndpoint(VehicleEndpoint):
-    def __init__(self, *args, **kwargs) -> None:
-        super().__init__(*args, **kwargs)
-        self.sent_at: dict[int, float] = {}
-
-    def on_tick(self, record) -> None:
-        self.sent_at[round(record.imu.t_s * 1e6)] = time.perf_counter()
-        super().on_tick(record)
 
 
 class _TimedDashboard(Dashboard):
@@ -59,10 +43,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=20.0, help="wall seconds to fly")
     args = parser.parse_args(argv)
-    port = _free_udp_port()
+    port = free_port()
     vehicle = SimulatedVehicle(seed=0, param_overrides={"EXC_ENABLE": 1})
     vehicle.firmware.start_estimation()
-    endpoint = _StampedEndpoint(vehicle, f"udpout:127.0.0.1:{port}")
+    endpoint = StampedEndpoint(vehicle, f"udpout:127.0.0.1:{port}")
     link = Link(f"udpin:127.0.0.1:{port}").start()
     session = StationSession(link).start()
     dashboard = _TimedDashboard(session, "bench-operator-token-0123", port=0).start()

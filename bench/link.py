@@ -6,46 +6,28 @@ UDP; the station's ``Link`` + ``SampleFeed`` turn its telemetry into samples. Fo
 sample: the latency from the vehicle handing the tick to its endpoint to the sample
 reaching a station subscriber (one process, one clock), and whether any were lost.
 
-    python bench/link.py [--seconds 10] [--reorder-ms 50]
+    python bench/link.py [--seconds 10] [--reorder-ms 20]
 """
 
 from __future__ import annotations
 
 import argparse
-import socket
 import sys
 import time
 
 import numpy as np
+from stamped import StampedEndpoint, free_port
 
-from gcs.sim.endpoint import VehicleEndpoint, run
+from gcs.sim.endpoint import run
 from gcs.sim.vehicle import SimulatedVehicle
 from gcs.telemetry.link import Link, SampleFeed
 
 
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class _StampedEndpoint(VehicleEndpoint):
-    """Notes the wall time each tick is handed to the endpoint, by vehicle time."""
-
-    def __init__(self, *args, **kwargs) -> None:
-        super().__init__(*args, **kwargs)
-        self.sent_at: dict[int, float] = {}
-
-    def on_tick(self, record) -> None:
-        self.sent_at[round(record.imu.t_s * 1e6)] = time.perf_counter()
-        super().on_tick(record)
-
-
 def measure(seconds: float, speed: float, reorder_s: float) -> dict:
-    port = _free_udp_port()
+    port = free_port()
     vehicle = SimulatedVehicle(seed=0, param_overrides={"EXC_ENABLE": 1})
     vehicle.firmware.start_estimation()
-    endpoint = _StampedEndpoint(vehicle, f"udpout:127.0.0.1:{port}")
+    endpoint = StampedEndpoint(vehicle, f"udpout:127.0.0.1:{port}")
     received: list[tuple[int, float]] = []
     with Link(f"udpin:127.0.0.1:{port}") as link:
         feed = SampleFeed(link, max_reorder_s=reorder_s)
@@ -70,8 +52,8 @@ def measure(seconds: float, speed: float, reorder_s: float) -> dict:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=10.0, help="wall seconds per run")
-    parser.add_argument("--reorder-ms", type=float, default=50.0,
-                        help="the sample feed's reorder window (default 50 ms)")
+    parser.add_argument("--reorder-ms", type=float, default=20.0,
+                        help="the sample feed's reorder window (default 20 ms, the product's)")
     args = parser.parse_args(argv)
     print("== vehicle -> station samples over loopback UDP ==")
     for speed in (1.0, 3.0, 10.0):

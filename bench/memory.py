@@ -13,7 +13,6 @@ warm-up the growth per simulated hour is what a long session would add.
 from __future__ import annotations
 
 import argparse
-import socket
 import sys
 import tempfile
 import threading
@@ -21,6 +20,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from stamped import free_port
 
 from gcs.server.station import Station
 from gcs.settings import Settings
@@ -28,12 +28,6 @@ from gcs.sim.endpoint import VehicleEndpoint, run
 from gcs.sim.vehicle import SimulatedVehicle
 
 WARM_UP_WALL_S = 150.0
-
-
-def _free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _rss_mb() -> float:
@@ -48,7 +42,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--minutes", type=float, default=24.0, help="simulated minutes")
     parser.add_argument("--speed", type=float, default=4.0, help="times real time")
     args = parser.parse_args(argv)
-    udp = _free_port(socket.SOCK_DGRAM)
+    udp = free_port()
     with tempfile.TemporaryDirectory() as record:
         settings = Settings(connect=f"udpin:127.0.0.1:{udp}", rest_port=0,
                             dashboard_port=0, record_dir=record)

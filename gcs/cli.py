@@ -276,7 +276,6 @@ def _add_demo_command(sub: argparse._SubParsersAction) -> None:
                   f"got {settings.connect!r}", file=sys.stderr)
             return 2
         import math
-        import threading
 
         from gcs.sim.endpoint import VehicleEndpoint
         from gcs.sim.endpoint import run as run_endpoint
@@ -286,17 +285,10 @@ def _add_demo_command(sub: argparse._SubParsersAction) -> None:
         vehicle.firmware.start_estimation()
         endpoint = VehicleEndpoint(vehicle, vehicle_side,
                                    signing_key=settings.signing_key_bytes)
-        stop = threading.Event()
-        flying = threading.Thread(target=run_endpoint, args=(vehicle, endpoint, math.inf),
-                                  kwargs={"should_stop": stop.is_set}, daemon=True)
-        flying.start()
-        try:
-            return _run_station(settings, args, "demo", not args.no_dashboard,
-                                f"simulated vehicle (seed {args.seed}) on {vehicle_side}")
-        finally:
-            stop.set()
-            flying.join(timeout=5.0)
-            endpoint.close()
+        return _run_station_beside(
+            lambda stop: run_endpoint(vehicle, endpoint, math.inf, should_stop=stop.is_set),
+            endpoint.close, settings, args, "demo",
+            f"simulated vehicle (seed {args.seed}) on {vehicle_side}")
 
     demo.set_defaults(handler=run)
 
@@ -371,25 +363,17 @@ def _add_replay_command(sub: argparse._SubParsersAction) -> None:
         except (LogFormatError, OSError, ValueError) as exc:
             print(f"gcs replay: error: {exc}", file=sys.stderr)
             return 2
-        stop = threading.Event()
-
-        def send() -> None:
+        def send(stop: threading.Event) -> None:
             with progress_bar("replay") as progress:
                 stats = replay.run(should_stop=stop.is_set, progress=progress)
             if not stats.stopped:
                 print(f"gcs replay: replay finished ({stats.sent} packets, "
                       f"{stats.recorded_s:.1f} s recorded, {stats.wall_s:.1f} s)", flush=True)
 
-        sending = threading.Thread(target=send, daemon=True)
-        sending.start()
-        try:
-            return _run_station(settings, args, "replay", not args.no_dashboard,
-                                f"replaying {args.log} ({len(replay.packets)} packets, "
-                                f"{replay.recorded_s:.1f} s) at {args.speed:g}x")
-        finally:
-            stop.set()
-            sending.join(timeout=5.0)
-            replay.close()
+        return _run_station_beside(
+            send, replay.close, settings, args, "replay",
+            f"replaying {args.log} ({len(replay.packets)} packets, "
+            f"{replay.recorded_s:.1f} s) at {args.speed:g}x")
 
     replay.set_defaults(handler=run)
 
@@ -444,6 +428,23 @@ def _vehicle_connection(station_connection: str) -> str | None:
     if kind != "udpin" or not port.isdigit() or not host.startswith("127."):
         return None
     return f"udpout:{host}:{port}"
+
+
+def _run_station_beside(source, close, settings, args: argparse.Namespace, command: str,
+                        vehicle: str) -> int:
+    """The station, with ``source(stop_event)`` (the simulated vehicle, a replay)
+    feeding it on a thread of its own; the source is stopped and ``close()``d after."""
+    import threading
+
+    stop = threading.Event()
+    feeding = threading.Thread(target=source, args=(stop,), daemon=True)
+    feeding.start()
+    try:
+        return _run_station(settings, args, command, not args.no_dashboard, vehicle)
+    finally:
+        stop.set()
+        feeding.join(timeout=5.0)
+        close()
 
 
 def _run_station(settings, args: argparse.Namespace, command: str, dashboard: bool,
