@@ -332,11 +332,15 @@ def test_token_helpers():
     ("/api/adaptive", {"on": True, "confirm": False}),
 ])
 def test_dangerous_actions_need_confirmation(base, session, path, body):
+    """428, and the attempt reaches the session only as unconfirmed (for its operator
+    log); even a session that answered ok would not turn it into a 200."""
     reply = request(base, "POST", path, body)
     assert reply.status == 428
     doc = reply.json()
     assert doc["ok"] is False and doc["message"].startswith("confirmation required")
-    assert session.action_calls == []
+    assert len(session.action_calls) == 1
+    call = session.action_calls[0]
+    assert call.kwargs["confirm"] is False and call.kwargs["who"].startswith("rest:")
 
 
 def test_a_confirmation_refused_by_the_session_is_428(base, session):
@@ -515,7 +519,9 @@ def test_the_real_session_over_rest(tmp_path):
             assert request(base, "POST", "/api/fault/clear").status == 200
 
             operator = request(base, "GET", "/api/events").json()["operator"]
-            assert len(operator) == 3 and [e["ok"] for e in operator] == [True] * 3
+            # every attempt is on record, the unconfirmed one too
+            assert [(e["action"], e["ok"]) for e in operator] == [
+                ("excitation", True), ("fault", False), ("fault", True), ("clear fault", True)]
             assert {e["who"] for e in operator} == {"rest:127.0.0.1"}
             assert request(base, "GET", "/api/history?seconds=5").status == 200
             assert request(base, "GET", "/api/push/plan").status in (200, 409)

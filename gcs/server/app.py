@@ -250,8 +250,15 @@ def _action_response(result: Any) -> StrictJSONResponse:
     return StrictJSONResponse(strict_json(result), status_code=code)
 
 
-def _needs_confirmation(action: str, why: str) -> StrictJSONResponse:
-    """428 with an ActionResult-shaped body, without calling the session at all."""
+def _needs_confirmation(action: str, why: str, record: Callable[[], Any]) -> StrictJSONResponse:
+    """428 with an ActionResult-shaped body. ``record()`` hands the unconfirmed request
+    to the session (``confirm=False``), which refuses it too and writes it to the
+    operator log, so every attempt is on record; whatever it answers, nothing was
+    confirmed and the answer stays 428."""
+    try:
+        record()
+    except Exception:  # the audit trail failed; the refusal stands regardless
+        log.exception("recording an unconfirmed %s failed", action)
     return StrictJSONResponse(
         {"ok": False, "action": action,
          "message": f"{CONFIRMATION_REQUIRED}: {why}; resend with \"confirm\": true",
@@ -326,7 +333,8 @@ def create_app(session: StationSession, operator_token: str) -> FastAPI:
     @actions.post("/fault", summary="Inject a test fault: cut one motor (dangerous)")
     def fault(body: FaultRequest, request: Request) -> StrictJSONResponse:
         if not body.confirm:
-            return _needs_confirmation("fault", f"cutting motor {body.motor}")
+            return _needs_confirmation("fault", f"cutting motor {body.motor}", lambda: (
+                session.inject_fault(body.motor, who=_who(request), confirm=False)))
         return _action_response(_call("inject_fault", session.inject_fault, body.motor,
                                       who=_who(request), confirm=True))
 
@@ -339,14 +347,16 @@ def create_app(session: StationSession, operator_token: str) -> FastAPI:
         if not body.confirm:
             return _needs_confirmation(
                 "push", f"pushing the {body.source} model to the NDI "
-                f"(review GET /api/push/plan?source={body.source})")
+                f"(review GET /api/push/plan?source={body.source})", lambda: (
+                    session.push_model(body.source, who=_who(request), confirm=False)))
         return _action_response(_call("push_model", session.push_model, body.source,
                                       who=_who(request), confirm=True))
 
     @actions.post("/adaptive", summary="Onboard estimates into the NDI on/off (FTR_ADAPT)")
     def adaptive(body: AdaptiveRequest, request: Request) -> StrictJSONResponse:
         if body.on and not body.confirm:
-            return _needs_confirmation("adaptive", "turning adaptive mode on")
+            return _needs_confirmation("adaptive", "turning adaptive mode on", lambda: (
+                session.set_adaptive(True, who=_who(request), confirm=False)))
         return _action_response(_call("set_adaptive", session.set_adaptive, body.on,
                                       who=_who(request), confirm=body.confirm))
 
