@@ -520,12 +520,12 @@ def _add_sim_command(sub: argparse._SubParsersAction) -> None:
             return fail("--duration must be a positive number of seconds")
         key = None
         if args.signing_key is not None:
+            from gcs.telemetry.mav import parse_signing_key
+
             try:
-                key = bytes.fromhex(args.signing_key)
-            except ValueError:
-                key = b""
-            if len(key) != 32:
-                return fail("--signing-key wants 64 hex characters (a 32-byte secret)")
+                key = parse_signing_key(args.signing_key)
+            except ValueError as exc:
+                return fail(f"--signing-key: {exc}")
 
         from gcs.sim.endpoint import VehicleEndpoint
         from gcs.sim.endpoint import run as run_endpoint

@@ -18,8 +18,10 @@ import argparse
 import os
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
+
+from gcs.telemetry.mav import parse_signing_key
 
 ENV_PREFIX = "GCS_"
 DEFAULT_FILE = Path("gcs.toml")
@@ -27,6 +29,8 @@ DEFAULT_FILE = Path("gcs.toml")
 
 @dataclass(frozen=True)
 class Setting:
+    """One setting as documented: its name, default, type and meaning."""
+
     name: str
     default: object
     kind: type
@@ -34,61 +38,48 @@ class Setting:
     secret: bool = False
 
 
-SETTINGS: tuple[Setting, ...] = (
-    Setting("connect", "udpin:127.0.0.1:14550", str,
-            "MAVLink connection to the vehicle (pymavlink string: udpin:HOST:PORT, "
-            "udpout:HOST:PORT, tcp:HOST:PORT or a serial device)"),
-    Setting("frame", "plus", str, "vehicle frame: plus (the paper's) or x"),
-    Setting("rest_host", "127.0.0.1", str, "address the REST API binds to"),
-    Setting("rest_port", 8000, int, "REST API port (OpenAPI at /docs)"),
-    Setting("dashboard_host", "127.0.0.1", str, "address the dashboard binds to"),
-    Setting("dashboard_port", 8080, int, "dashboard (viser) port"),
-    Setting("operator_token", "", str,
-            "token for operator actions (REST: Authorization: Bearer; dashboard: typed "
-            "in); at least 16 characters; empty: a fresh one is made and printed",
-            secret=True),
-    Setting("record_dir", "sessions", str,
-            "where sessions are recorded (one folder per session: tlog, estimates, "
-            "events, parameters)"),
-    Setting("publish_rate_hz", 25.0, float,
-            "live state snapshots per second (dashboard attitude and status, REST state)"),
-    Setting("estimate_rate_hz", 10.0, float,
-            "station estimates solved, plotted and recorded per second"),
-    Setting("action_timeout_s", 1.0, float,
-            "how long the station waits for the vehicle to confirm each step of an action"),
-    Setting("input_delay_s", 0.005, float,
-            "the vehicle's delay from a reported motor command to its effect, s (half "
-            "a 100 Hz tick of zero-order hold, plus any latency); the station's FTR "
-            "compensates it"),
-    Setting("motor_lag_s", 0.03, float,
-            "the motors' first-order time constant, s (the simulated vehicle's 30 ms; "
-            "measure a real vehicle's); the station's FTR compensates it"),
-    Setting("signing_key", "", str,
-            "MAVLink 2 signing secret, 64 hex characters; empty: signing off", secret=True),
-)
-_BY_NAME = {s.name: s for s in SETTINGS}
-
-
 class SettingsError(ValueError):
     """A bad settings file, variable or value (one clear line)."""
 
 
+def _setting(default: object, help: str, secret: bool = False):
+    return field(default=default, metadata={"help": help, "secret": secret})
+
+
 @dataclass(frozen=True)
 class Settings:
-    connect: str = "udpin:127.0.0.1:14550"
-    frame: str = "plus"
-    rest_host: str = "127.0.0.1"
-    rest_port: int = 8000
-    dashboard_host: str = "127.0.0.1"
-    dashboard_port: int = 8080
-    operator_token: str = ""
-    record_dir: str = "sessions"
-    publish_rate_hz: float = 25.0
-    estimate_rate_hz: float = 10.0
-    action_timeout_s: float = 1.0
-    input_delay_s: float = 0.005
-    motor_lag_s: float = 0.03
-    signing_key: str = ""
+    """Every station setting: its default and meaning are written here once."""
+
+    connect: str = _setting(
+        "udpin:127.0.0.1:14550",
+        "MAVLink connection to the vehicle (pymavlink string: udpin:HOST:PORT, "
+        "udpout:HOST:PORT, tcp:HOST:PORT or a serial device)")
+    frame: str = _setting("plus", "vehicle frame: plus (the paper's) or x")
+    rest_host: str = _setting("127.0.0.1", "address the REST API binds to")
+    rest_port: int = _setting(8000, "REST API port (OpenAPI at /docs)")
+    dashboard_host: str = _setting("127.0.0.1", "address the dashboard binds to")
+    dashboard_port: int = _setting(8080, "dashboard (viser) port")
+    operator_token: str = _setting(
+        "", "token for operator actions (REST: Authorization: Bearer; dashboard: typed "
+        "in); at least 16 characters; empty: a fresh one is made and printed", secret=True)
+    record_dir: str = _setting(
+        "sessions", "where sessions are recorded (one folder per session: tlog, "
+        "estimates, events, parameters)")
+    publish_rate_hz: float = _setting(
+        25.0, "live state snapshots per second (dashboard attitude and status, REST state)")
+    estimate_rate_hz: float = _setting(
+        10.0, "station estimates solved, plotted and recorded per second")
+    action_timeout_s: float = _setting(
+        1.0, "how long the station waits for the vehicle to confirm each step of an action")
+    input_delay_s: float = _setting(
+        0.005, "the vehicle's delay from a reported motor command to its effect, s (half "
+        "a 100 Hz tick of zero-order hold, plus any latency); the station's FTR "
+        "compensates it")
+    motor_lag_s: float = _setting(
+        0.03, "the motors' first-order time constant, s (the simulated vehicle's 30 ms; "
+        "measure a real vehicle's); the station's FTR compensates it")
+    signing_key: str = _setting(
+        "", "MAVLink 2 signing secret, 64 hex characters; empty: signing off", secret=True)
 
     def __post_init__(self) -> None:
         if self.frame not in ("plus", "x"):
@@ -110,19 +101,20 @@ class Settings:
             raise SettingsError("operator_token must be at least 16 characters")
         if self.signing_key:
             try:
-                key = bytes.fromhex(self.signing_key)
-            except ValueError:
-                raise SettingsError("signing_key must be hexadecimal") from None
-            if len(key) != 32:
-                raise SettingsError("signing_key must be 64 hex characters (32 bytes)")
+                parse_signing_key(self.signing_key)
+            except ValueError as exc:
+                raise SettingsError(f"signing_key: {exc}") from None
 
     @property
     def signing_key_bytes(self) -> bytes | None:
-        return bytes.fromhex(self.signing_key) if self.signing_key else None
+        return parse_signing_key(self.signing_key) if self.signing_key else None
 
 
-assert [f.name for f in fields(Settings)] == [s.name for s in SETTINGS]
-assert all(getattr(Settings(), s.name) == s.default for s in SETTINGS)
+_KINDS = {"str": str, "int": int, "float": float}
+SETTINGS: tuple[Setting, ...] = tuple(
+    Setting(f.name, f.default, _KINDS[f.type], f.metadata["help"], f.metadata["secret"])
+    for f in fields(Settings))
+_BY_NAME = {s.name: s for s in SETTINGS}
 
 
 def _convert(setting: Setting, value: object, where: str) -> object:

@@ -50,6 +50,18 @@ def connect(connection: str, source_system: int, source_component: int, **kwargs
     )
 
 
+def parse_signing_key(text: str) -> bytes:
+    """A signing secret written as 64 hex characters (settings, command lines)."""
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        raise ValueError("a MAVLink signing key is written as hexadecimal") from None
+    if len(key) != SIGNING_KEY_BYTES:
+        raise ValueError(f"a MAVLink signing key is {2 * SIGNING_KEY_BYTES} hex characters "
+                         f"({SIGNING_KEY_BYTES} bytes)")
+    return key
+
+
 def check_signing_key(key: bytes) -> bytes:
     """A MAVLink 2 signing secret: exactly 32 bytes (ValueError otherwise)."""
     if not isinstance(key, bytes | bytearray) or len(key) != SIGNING_KEY_BYTES:
