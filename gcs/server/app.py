@@ -39,18 +39,16 @@ as ``null``, so any JSON parser, not only Python's, reads them.
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 import shutil
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar
 
-import numpy as np
 import uvicorn
 from fastapi import APIRouter, Depends, FastAPI, HTTPException, Query, Request
 from fastapi.encoders import jsonable_encoder
@@ -61,6 +59,7 @@ from starlette.background import BackgroundTask
 
 import gcs
 from gcs.server.auth import operator_dependency
+from gcs.server.strict_json import finite_or_none, strict_json
 
 if TYPE_CHECKING:
     from gcs.server.session import StationSession
@@ -73,46 +72,7 @@ CONFIRMATION_REQUIRED = "confirmation required"
 """How a refused-for-want-of-confirmation ``ActionResult`` message starts (-> 428)."""
 
 
-# -- strict JSON -----------------------------------------------------------------------
-def finite_or_none(x: Any) -> float | None:
-    """``x`` as a float, or None when it is missing, NaN or infinite (strict JSON)."""
-    if x is None:
-        return None
-    x = float(x)
-    return x if math.isfinite(x) else None
-
-
-def strict_json(obj: Any) -> Any:
-    """``obj`` made of dicts, lists, str, int, finite float, bool and None only.
-
-    Dataclasses and named tuples become dicts (their field names are the keys), numpy
-    scalars and arrays plain numbers and lists, paths strings, and every non-finite
-    float None. Why: ``json.dumps`` would write ``NaN`` / ``Infinity``, which browsers'
-    ``JSON.parse`` and most other parsers refuse.
-    """
-    if obj is None or isinstance(obj, bool | str | int):
-        return obj
-    if isinstance(obj, float | np.floating):
-        return finite_or_none(obj)
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    if isinstance(obj, np.ndarray):
-        return strict_json(obj.tolist())
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return {f.name: strict_json(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
-    if isinstance(obj, tuple) and hasattr(obj, "_asdict"):
-        return strict_json(obj._asdict())
-    if isinstance(obj, Mapping):
-        return {str(k): strict_json(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple | set | frozenset):
-        return [strict_json(v) for v in obj]
-    if isinstance(obj, Path):
-        return str(obj)
-    return str(obj)
-
-
+# -- strict JSON (gcs.server.strict_json) ------------------------------------------
 class StrictJSONResponse(JSONResponse):
     """A JSONResponse that never writes NaN or Infinity (see ``strict_json``)."""
 

@@ -45,6 +45,7 @@ from gcs.estimator.change import AdaptiveEstimator, ChangeEvent
 from gcs.estimator.ftr import FtrConfig
 from gcs.estimator.model import AxisEstimate, RegressionModel, model_for
 from gcs.estimator.multisine import design_multisine
+from gcs.server.strict_json import finite_or_none, strict_json
 from gcs.telemetry.commands import (
     MAV_CMD_INJECT_FAILURE,
     CommandClient,
@@ -142,10 +143,6 @@ def _station_report(event: ChangeEvent) -> ChangeReport:
 def _onboard_report(event: RemoteChangeEvent) -> ChangeReport:
     return ChangeReport("onboard", event.axis, event.onset_t, event.motor,
                         event.relative_change, event.text)
-
-
-def _finite_or_none(x: float) -> float | None:
-    return float(x) if math.isfinite(x) else None
 
 
 class StationSession:
@@ -485,7 +482,7 @@ class StationSession:
                     continue
                 for name, v, s in zip(est.parameters, est.values, est.sigmas, strict=True):
                     row[f"{src}.{name}"] = float(v)
-                    row[f"{src}.{name}.sd"] = _finite_or_none(s)
+                    row[f"{src}.{name}.sd"] = finite_or_none(s)
         if self._history and self._history[-1][0] >= snap.vehicle_time_s:
             return  # no new telemetry since the last publish
         self._history.append((snap.vehicle_time_s, row))
@@ -504,7 +501,7 @@ class StationSession:
         with self._lock:
             if self._events_file is not None:
                 self._events_file.write(json.dumps(
-                    {"wall_time_s": self._clock(), **record}, default=str) + "\n")
+                    strict_json({"wall_time_s": self._clock(), **record})) + "\n")
                 self._events_file.flush()
 
     def _write_json(self, name: str, data: dict) -> None:
