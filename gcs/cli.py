@@ -277,11 +277,12 @@ def _add_demo_command(sub: argparse._SubParsersAction) -> None:
             return 2
         import math
 
+        from gcs.contract import parameters as P
         from gcs.sim.endpoint import VehicleEndpoint
         from gcs.sim.endpoint import run as run_endpoint
         from gcs.sim.vehicle import SimulatedVehicle
 
-        vehicle = SimulatedVehicle(seed=args.seed, param_overrides={"SYS_FAILURE_EN": 1.0})
+        vehicle = SimulatedVehicle(seed=args.seed, param_overrides={P.SYS_FAILURE_EN: 1.0})
         vehicle.firmware.start_estimation()
         endpoint = VehicleEndpoint(vehicle, vehicle_side,
                                    signing_key=settings.signing_key_bytes)
@@ -520,22 +521,23 @@ def _add_sim_command(sub: argparse._SubParsersAction) -> None:
             return fail("--duration must be a positive number of seconds")
         key = None
         if args.signing_key is not None:
-            from gcs.telemetry.mav import parse_signing_key
+            from gcs.contract.dialect import parse_signing_key
 
             try:
                 key = parse_signing_key(args.signing_key)
             except ValueError as exc:
                 return fail(f"--signing-key: {exc}")
 
+        from gcs.contract import parameters as P
         from gcs.sim.endpoint import VehicleEndpoint
         from gcs.sim.endpoint import run as run_endpoint
         from gcs.sim.vehicle import SimulatedVehicle
 
         overrides = {}
         if args.failure_enable:
-            overrides["SYS_FAILURE_EN"] = 1.0
+            overrides[P.SYS_FAILURE_EN] = 1.0
         if args.excite:
-            overrides["EXC_ENABLE"] = 1.0
+            overrides[P.EXC_ENABLE] = 1.0
         vehicle = SimulatedVehicle(seed=args.seed, param_overrides=overrides)
         try:
             endpoint = VehicleEndpoint(vehicle, args.connect, signing_key=key)

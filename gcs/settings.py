@@ -21,7 +21,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
-from gcs.telemetry.mav import parse_signing_key
+from gcs.contract.dialect import parse_signing_key
+from gcs.contract.excitation import INPUT_DELAY_S, MOTOR_LAG_S
 
 ENV_PREFIX = "GCS_"
 DEFAULT_FILE = Path("gcs.toml")
@@ -72,11 +73,11 @@ class Settings:
     action_timeout_s: float = _setting(
         1.0, "how long the station waits for the vehicle to confirm each step of an action")
     input_delay_s: float = _setting(
-        0.005, "the vehicle's delay from a reported motor command to its effect, s (half "
+        INPUT_DELAY_S, "the vehicle's delay from a reported motor command to its effect, s (half "
         "a 100 Hz tick of zero-order hold, plus any latency); the station's FTR "
         "compensates it")
     motor_lag_s: float = _setting(
-        0.03, "the motors' first-order time constant, s (the simulated vehicle's 30 ms; "
+        MOTOR_LAG_S, "the motors' first-order time constant, s (the simulated vehicle's 30 ms; "
         "measure a real vehicle's); the station's FTR compensates it")
     signing_key: str = _setting(
         "", "MAVLink 2 signing secret, 64 hex characters; empty: signing off", secret=True)

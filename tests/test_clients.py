@@ -18,26 +18,26 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from gcs.controller.mixer import check_model
-from gcs.estimator.model import PAPER_TRUTH, AxisEstimate, plus_model
-from gcs.sim.params import COMMIT, ParameterStore, model_param_name
-from gcs.telemetry.commands import (
+from gcs.contract.commands import (
     FAILURE_TYPE_OFF,
     MAV_CMD_INJECT_FAILURE,
     MAV_CMD_REQUEST_MESSAGE,
     MAV_CMD_SET_MESSAGE_INTERVAL,
-    CommandClient,
-    CommandTimeout,
     MavResult,
     describe_result,
 )
-from gcs.telemetry.mav import (
+from gcs.contract.dialect import (
     STATION_COMPONENT_ID,
     STATION_SYSTEM_ID,
     VEHICLE_COMPONENT_ID,
     VEHICLE_SYSTEM_ID,
     mavlink,
 )
+from gcs.contract.parameters import COMMIT, model_param_name
+from gcs.controller.mixer import check_model
+from gcs.estimator.model import PAPER_TRUTH, AxisEstimate, plus_model
+from gcs.sim.params import ParameterStore
+from gcs.telemetry.commands import CommandClient, CommandTimeout
 from gcs.telemetry.mirror import OnboardMirror, RemoteChangeEvent, parse_change
 from gcs.telemetry.params import (
     ParamClient,

@@ -18,16 +18,17 @@ import numpy as np
 import pytest
 
 from gcs import cli
-from gcs.sim.endpoint import STATUS_CODES, VehicleEndpoint, change_text, estimate_values, run
-from gcs.sim.firmware import FAILURE_TYPE_WRONG, FAILURE_UNIT_SYSTEM_MOTOR
-from gcs.sim.vehicle import SimulatedVehicle
-from gcs.telemetry.mav import (
+from gcs.contract.commands import FAILURE_TYPE_WRONG, FAILURE_UNIT_SYSTEM_MOTOR
+from gcs.contract.dialect import (
     HIGHRES_IMU_GYRO_FIELDS,
     STATION_COMPONENT_ID,
     STATION_SYSTEM_ID,
     connect,
     mavlink,
 )
+from gcs.contract.estimates import STATUS_CODES, change_text, estimate_values
+from gcs.sim.endpoint import VehicleEndpoint, run
+from gcs.sim.vehicle import SimulatedVehicle
 
 KEY = bytes(range(32))
 DEADLINE_S = 3.0

@@ -13,17 +13,16 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from gcs.controller.ndi import NdiGains
-from gcs.estimator.model import PAPER_TRUTH, AxisEstimate, plus_model
-from gcs.sim.firmware import (
+from gcs.contract.commands import (
     FAILURE_TYPE_OFF,
     FAILURE_TYPE_OK,
     FAILURE_TYPE_WRONG,
     FAILURE_UNIT_SYSTEM_MOTOR,
-    RESULT_ACCEPTED,
-    RESULT_DENIED,
-    RESULT_FAILED,
-    RESULT_UNSUPPORTED,
+    MavResult,
+)
+from gcs.controller.ndi import NdiGains
+from gcs.estimator.model import PAPER_TRUTH, AxisEstimate, plus_model
+from gcs.sim.firmware import (
     Firmware,
     FirmwareConfig,
     LowPass2,
@@ -63,19 +62,19 @@ def test_inject_failure_denied_until_enabled():
     """SYS_FAILURE_EN = 0 (default): DENIED (2) and nothing is scaled."""
     fw = firmware()
     assert fw.params.get("SYS_FAILURE_EN") == 0.0
-    assert fw.inject_failure(FAILURE_UNIT_SYSTEM_MOTOR, FAILURE_TYPE_WRONG, 2) == RESULT_DENIED
-    assert RESULT_DENIED == 2
+    assert fw.inject_failure(FAILURE_UNIT_SYSTEM_MOTOR, FAILURE_TYPE_WRONG, 2) == MavResult.DENIED
+    assert MavResult.DENIED == 2
     np.testing.assert_array_equal(fw.output_scale, np.ones(4))
 
 
 def test_inject_failure_other_unit_unsupported():
     """Another failure unit (e.g. 0, gyro) is UNSUPPORTED (3), enabled or not."""
     fw = firmware()
-    assert fw.inject_failure(0, FAILURE_TYPE_WRONG, 2) == RESULT_UNSUPPORTED == 3
+    assert fw.inject_failure(0, FAILURE_TYPE_WRONG, 2) == MavResult.UNSUPPORTED == 3
     fw.params.set("SYS_FAILURE_EN", 1)
-    assert fw.inject_failure(0, FAILURE_TYPE_WRONG, 2) == RESULT_UNSUPPORTED
-    assert fw.inject_failure(FAILURE_UNIT_SYSTEM_MOTOR, 99, 2) == RESULT_UNSUPPORTED
-    assert fw.inject_failure(FAILURE_UNIT_SYSTEM_MOTOR, FAILURE_TYPE_WRONG, 5) == RESULT_FAILED
+    assert fw.inject_failure(0, FAILURE_TYPE_WRONG, 2) == MavResult.UNSUPPORTED
+    assert fw.inject_failure(FAILURE_UNIT_SYSTEM_MOTOR, 99, 2) == MavResult.UNSUPPORTED
+    assert fw.inject_failure(FAILURE_UNIT_SYSTEM_MOTOR, FAILURE_TYPE_WRONG, 5) == MavResult.FAILED
     np.testing.assert_array_equal(fw.output_scale, np.ones(4))
 
 
@@ -85,7 +84,7 @@ def test_cut_scales_the_applied_output_not_the_reported_command():
     fw = firmware(SYS_FAILURE_EN=1)
     for k in range(5):
         fw.tick(wobble(k))
-    assert fw.inject_failure(FAILURE_UNIT_SYSTEM_MOTOR, FAILURE_TYPE_WRONG, 2) == RESULT_ACCEPTED
+    assert fw.inject_failure(FAILURE_UNIT_SYSTEM_MOTOR, FAILURE_TYPE_WRONG, 2) == MavResult.ACCEPTED
     np.testing.assert_array_equal(fw.output_scale, [1.0, 0.7, 1.0, 1.0])
     for k in range(5, 25):
         out = fw.tick(wobble(k))
@@ -112,9 +111,9 @@ def test_failure_ok_clears_and_motor_zero_means_all():
     np.testing.assert_array_equal(fw.output_scale, np.full(4, 0.7))
     out = fw.tick(imu(0.0))
     np.testing.assert_allclose(out.applied_us, U0 + 0.7 * (out.motor_us - U0))
-    assert fw.inject_failure(FAILURE_UNIT_SYSTEM_MOTOR, FAILURE_TYPE_OK, 4) == RESULT_ACCEPTED
+    assert fw.inject_failure(FAILURE_UNIT_SYSTEM_MOTOR, FAILURE_TYPE_OK, 4) == MavResult.ACCEPTED
     np.testing.assert_array_equal(fw.output_scale, [0.7, 0.7, 0.7, 1.0])
-    assert fw.inject_failure(FAILURE_UNIT_SYSTEM_MOTOR, FAILURE_TYPE_OK, 0) == RESULT_ACCEPTED
+    assert fw.inject_failure(FAILURE_UNIT_SYSTEM_MOTOR, FAILURE_TYPE_OK, 0) == MavResult.ACCEPTED
     np.testing.assert_array_equal(fw.output_scale, np.ones(4))
     out = fw.tick(imu(DT))
     np.testing.assert_array_equal(out.applied_us, out.motor_us)
@@ -234,7 +233,7 @@ def test_refused_commit_leaves_the_ndi_alone():
     fw.tick(imu(DT))
     assert fw.ndi.params.value(MODEL, "Cr") == 0.080
     adopted = fw.ndi.params.with_values(MODEL, {"Br": -0.070})  # as FTR_ADAPT would
-    assert fw.ndi.try_set_model(adopted) == []
+    assert fw.ndi.adopt_model(adopted)
     fw.params.set("NDI_BR", 0.095)
     assert fw.params.set("NDI_COMMIT", 1).value == -1.0
     for k in range(2, 5):
@@ -492,7 +491,7 @@ def test_adapt_gate_on_hand_made_estimates():
     # the read-backs show what is flown, without a commit
     assert fw.params.get("NDI_CR") == 0.06 and fw.params.get("NDI_BR") == -0.06
     assert fw.params.committed_model is fw.ndi.params and fw.params.commits == 0
-    fw.ndi.try_set_model(start)  # back to the benchmark for the cases below
+    fw.ndi.adopt_model(start)  # back to the benchmark for the cases below
     start = fw.ndi.params
     fw.adoptions = 0
     # tight but not ok: nothing

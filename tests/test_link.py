@@ -10,14 +10,14 @@ import time
 import numpy as np
 import pytest
 
-from gcs.telemetry.link import Link, LinkHealth, SampleFeed
-from gcs.telemetry.mav import (
+from gcs.contract.dialect import (
     HIGHRES_IMU_GYRO_FIELDS,
     STATION_COMPONENT_ID,
     STATION_SYSTEM_ID,
     connect,
     mavlink,
 )
+from gcs.telemetry.link import Link, LinkHealth, SampleFeed
 
 HOST = "127.0.0.1"
 DEADLINE_S = 3.0

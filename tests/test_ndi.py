@@ -309,10 +309,10 @@ def test_set_model_is_all_or_nothing() -> None:
         controller.set_model(ModelParams(PAPER_TRUTH.damping, bad_b))
     assert "roll: motor 2" in info.value.problems[0]
     assert controller.params is PAPER_TRUTH and controller.allocation is before
-    assert controller.try_set_model(ModelParams(PAPER_TRUTH.damping, np.zeros((3, 4))))
+    assert not controller.adopt_model(ModelParams(PAPER_TRUTH.damping, np.zeros((3, 4))))
     assert controller.params is PAPER_TRUTH
     learned = PAPER_TRUTH.scaled_effectiveness(0.7)
-    assert controller.try_set_model(learned) == []
+    assert controller.adopt_model(learned)
     assert controller.params is learned
     np.testing.assert_allclose(
         controller.allocation.effectiveness @ controller.allocation.increments([1.0, 2.0, 0.1]),

@@ -304,7 +304,7 @@ def test_a_small_step_back_is_late_not_a_reboot():
 
 
 def test_add_message_takes_pymavlink_messages():
-    from gcs.telemetry.mav import HIGHRES_IMU_GYRO_FIELDS, mavlink
+    from gcs.contract.dialect import HIGHRES_IMU_GYRO_FIELDS, mavlink
 
     mav = mavlink.MAVLink(None, 1, 1)
     t_us = SERVO_TIME_MODULUS + 5

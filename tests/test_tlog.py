@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from gcs.contract.dialect import mavlink, mavutil
 from gcs.telemetry.logs import read_tlog
-from gcs.telemetry.mav import mavlink, mavutil
 from gcs.telemetry.tlog import TlogRecorder
 
 START_S = 1_765_000_000.0  # a wall-clock time, s since the epoch

@@ -16,10 +16,11 @@ import numpy as np
 import pytest
 from flying import FlyingVehicle, wait_for
 
+from gcs.contract.commands import MavResult
 from gcs.estimator.ftr import FourierRegression
 from gcs.estimator.model import PAPER_TRUTH
 from gcs.sim.vehicle import SimulatedVehicle
-from gcs.telemetry.commands import CommandClient, MavResult
+from gcs.telemetry.commands import CommandClient
 from gcs.telemetry.link import Link, SampleFeed
 from gcs.telemetry.logs import read_tlog
 from gcs.telemetry.mirror import OnboardMirror

@@ -344,13 +344,14 @@ class NdiController:
         """Adopt ``params``, or raise ``ModelRejected`` and keep the current model."""
         self._model = self._build(params)
 
-    def try_set_model(self, params: ModelParams) -> list[str]:
-        """``set_model`` without raising: the problems (empty if adopted)."""
+    def adopt_model(self, params: ModelParams) -> bool:
+        """``set_model`` without raising: True if ``params`` are now flown; False if
+        they were refused and the model flown before is kept (``set_model`` says why)."""
         try:
             self.set_model(params)
-        except ModelRejected as exc:
-            return exc.problems
-        return []
+        except ModelRejected:
+            return False
+        return True
 
     def set_gains(self, gains: NdiGains) -> None:
         """New gains (already validated by ``NdiGains``); the hover integral is kept."""

@@ -39,6 +39,8 @@ MAX_RATE_RAD_S = 35.0
 PWM_RANGE_US = (800.0, 2200.0)
 """Motor commands outside this range are not PWM: such a sample is refused."""
 FRAMES = ("plus", "x")
+DAMPING_UNIT = "1/s"
+EFFECTIVENESS_UNIT = "rad/s^2 per us"
 
 
 @dataclass(frozen=True)
@@ -71,6 +73,21 @@ class AxisModel:
         return SIGNAL_INDEX[self.output]
 
     @property
+    def motor_parameters(self) -> tuple[str, ...]:
+        """The effectiveness terms: coefficients of motor commands (rad/s^2 per us)."""
+        return tuple(p for r, p in zip(self.regressors, self.parameters, strict=True)
+                     if r in MOTOR_SIGNALS)
+
+    @property
+    def damping_parameters(self) -> tuple[str, ...]:
+        """The damping terms: coefficients of body rates (1/s)."""
+        return tuple(p for r, p in zip(self.regressors, self.parameters, strict=True)
+                     if r in RATE_SIGNALS)
+
+    def is_motor_parameter(self, name: str) -> bool:
+        return name in self.motor_parameters
+
+    @property
     def regressor_indices(self) -> tuple[int, ...]:
         return tuple(SIGNAL_INDEX[r] for r in self.regressors)
 
@@ -98,6 +115,18 @@ class RegressionModel:
     @property
     def parameter_names(self) -> tuple[str, ...]:
         return tuple(p for a in self.axes for p in a.parameters)
+
+    @property
+    def motor_parameters(self) -> tuple[str, ...]:
+        """Every axis's effectiveness terms, in axis order."""
+        return tuple(p for a in self.axes for p in a.motor_parameters)
+
+    def axis_of(self, parameter: str) -> AxisModel:
+        """The axis whose regression has ``parameter`` (KeyError if none)."""
+        for a in self.axes:
+            if parameter in a.parameters:
+                return a
+        raise KeyError(parameter)
 
     def select(self, axes: tuple[str, ...]) -> RegressionModel:
         """The same model restricted to ``axes`` (e.g. the paper's roll/pitch-only tests)."""
@@ -230,9 +259,10 @@ PAPER_TRUTH = ModelParams(
 """The paper's identified plus-frame model: the simulated vehicle's default truth."""
 
 
-ESTIMATE_STATUSES = ("warming_up", "unexcited", "ok")
-"""Status names; estimators carry them as integer codes into this tuple."""
-WARMING_UP, UNEXCITED, OK = 0, 1, 2
+ESTIMATE_STATUSES = ("ok", "warming_up", "unexcited")
+"""Status names. Estimators carry them as integer codes into this tuple, and the
+onboard-estimate wire format sends the same codes (``gcs.contract.estimates``)."""
+OK, WARMING_UP, UNEXCITED = 0, 1, 2
 
 
 @dataclass(frozen=True)

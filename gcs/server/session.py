@@ -40,19 +40,14 @@ from typing import Any
 
 import numpy as np
 
+from gcs.contract import parameters as P
+from gcs.contract.commands import MAV_CMD_INJECT_FAILURE, MavResult, describe_result
+from gcs.contract.excitation import INPUT_DELAY_S, MOTOR_LAG_S, estimator_config
 from gcs.estimator.actuator import check_actuator
 from gcs.estimator.change import AdaptiveEstimator, ChangeEvent
-from gcs.estimator.ftr import FtrConfig
 from gcs.estimator.model import AxisEstimate, RegressionModel, model_for
-from gcs.estimator.multisine import design_multisine
 from gcs.server.strict_json import finite_or_none, strict_json
-from gcs.telemetry.commands import (
-    MAV_CMD_INJECT_FAILURE,
-    CommandClient,
-    CommandError,
-    MavResult,
-    describe_result,
-)
+from gcs.telemetry.commands import CommandClient, CommandError
 from gcs.telemetry.link import Link, LinkHealth, SampleFeed
 from gcs.telemetry.mirror import OnboardMirror, RemoteChangeEvent
 from gcs.telemetry.params import (
@@ -67,7 +62,6 @@ from gcs.telemetry.subscribers import Subscribers
 from gcs.telemetry.tlog import TlogRecorder
 
 SOURCES = ("station", "onboard")
-CONTROL_RATE_HZ = 100.0  # the vehicle's tick (DESIGN.md section 5)
 
 
 @dataclass(frozen=True)
@@ -117,24 +111,6 @@ class Snapshot:
     samples: int
 
 
-def estimator_config(params: dict[str, float], input_delay_s: float = 0.005,
-                     motor_lag_s: float = 0.03) -> FtrConfig:
-    """The station's FTR settings from the vehicle's parameters: the multisine's
-    harmonics as bins (as the onboard estimator), FTR_LAMBDA, and the known actuator
-    (``input_delay_s``: half a tick of zero-order hold plus any latency; ``motor_lag_s``:
-    the motors' time constant, the simulated vehicle's by default; measure a real one)."""
-    design = design_multisine(
-        4, period_s=params.get("EXC_PERIOD", 10.0), f_min_hz=params.get("EXC_FMIN", 0.1),
-        f_max_hz=params.get("EXC_FMAX", 1.5), sample_period_s=1.0 / CONTROL_RATE_HZ)
-    return FtrConfig(
-        frequencies_hz=tuple(design.frequencies_hz().tolist()),
-        forgetting=params.get("FTR_LAMBDA", 0.999),
-        sample_period_s=1.0 / CONTROL_RATE_HZ,
-        input_delay_s=input_delay_s,
-        input_lag_s=motor_lag_s,
-    )
-
-
 def _station_report(event: ChangeEvent) -> ChangeReport:
     return ChangeReport("station", event.axis, event.onset_t, event.motor,
                         event.relative_change, event.describe())
@@ -158,8 +134,8 @@ class StationSession:
         estimate_rate_hz: float = 10.0,
         history_s: float = 120.0,
         action_timeout_s: float = 1.0,
-        input_delay_s: float = 0.005,
-        motor_lag_s: float = 0.03,
+        input_delay_s: float = INPUT_DELAY_S,
+        motor_lag_s: float = MOTOR_LAG_S,
         clock: Callable[[], float] = time.time,
     ) -> None:
         if not (0 < publish_rate_hz <= 100):
@@ -281,14 +257,14 @@ class StationSession:
     # -- operator actions -------------------------------------------------------------
     def set_excitation(self, on: bool, who: str) -> ActionResult:
         return self._param_action("excitation", who, {"on": bool(on)},
-                                  "EXC_ENABLE", 1.0 if on else 0.0)
+                                  P.EXC_ENABLE, 1.0 if on else 0.0)
 
     def set_adaptive(self, on: bool, who: str, confirm: bool = False) -> ActionResult:
         request = {"on": bool(on), "confirm": bool(confirm)}
         if on and not confirm:
             return self._refuse_unconfirmed("adaptive", who, request,
                                             "onboard estimates will drive the NDI")
-        return self._param_action("adaptive", who, request, "FTR_ADAPT", 1.0 if on else 0.0)
+        return self._param_action("adaptive", who, request, P.FTR_ADAPT, 1.0 if on else 0.0)
 
     def inject_fault(self, motor: int, who: str, confirm: bool = False) -> ActionResult:
         request = {"motor": motor, "confirm": bool(confirm)}
@@ -588,8 +564,7 @@ class StationSession:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        motor_terms = [p for a in self.model.axes for p in a.parameters
-                       if not p.startswith("A")]
+        motor_terms = self.model.motor_parameters
         t = np.array(history["t"], dtype=float)
         curves = []
         for p in motor_terms:

@@ -45,11 +45,15 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from gcs.estimator.model import AxisEstimate
-from gcs.sim.clock import RealTimeRunner
-from gcs.sim.vehicle import SimulatedVehicle, TickRecord
-from gcs.telemetry.mav import (
+from gcs.contract.commands import (
+    MAV_CMD_INJECT_FAILURE,
+    MAV_CMD_REQUEST_MESSAGE,
+    MAV_CMD_SET_MESSAGE_INTERVAL,
+)
+from gcs.contract.dialect import (
     HIGHRES_IMU_GYRO_FIELDS,
+    NAMED_VALUE_CHARS,
+    STATUSTEXT_CHARS,
     TELEMETRY_MESSAGE_IDS,
     VEHICLE_COMPONENT_ID,
     VEHICLE_SYSTEM_ID,
@@ -58,20 +62,16 @@ from gcs.telemetry.mav import (
     mavlink,
     receive,
 )
+from gcs.contract.estimates import change_text, estimate_values
+from gcs.contract.parameters import PARAM_REASON_PREFIX
+from gcs.sim.clock import RealTimeRunner
+from gcs.sim.vehicle import SimulatedVehicle, TickRecord
 
 HEARTBEAT_PERIOD_S = 1.0
 PARAM_ANNOUNCE_PERIOD_S = 0.5  # changed parameters are announced at most this often
-STATUS_CODES = {"ok": 0, "warming_up": 1, "unexcited": 2}
-"""``<axis>.st`` values: the estimator's status as a number."""
-NAME_LEN = 10  # NAMED_VALUE_FLOAT.name is char[10]
-TEXT_LEN = 50  # STATUSTEXT.text is char[50]
 MAX_MESSAGES_PER_POLL = 1000  # a flood must not starve the control loop
 _UINT16_MAX = 2**16 - 1
 _UINT32 = 2**32
-
-MAV_CMD_INJECT_FAILURE = 420
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
-MAV_CMD_REQUEST_MESSAGE = 512
 
 _BASE_MODE = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 _CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
@@ -106,23 +106,6 @@ def _u16(value: float) -> int:
 
 def _ascii(text: str, length: int) -> bytes:
     return text.encode("ascii", "replace")[:length]
-
-
-def change_text(axis: str, onset_t: float, motor: int | None,
-                relative_change: float | None) -> str:
-    """The STATUSTEXT of a change event (at most 50 ASCII characters)."""
-    pct = "?" if relative_change is None else f"{100 * relative_change:+.0f}%"
-    return f"CHANGE {axis} t={onset_t:.2f} motor={motor or '?'} change={pct}"[:TEXT_LEN]
-
-
-def estimate_values(est: AxisEstimate) -> list[tuple[str, float]]:
-    """One axis's NAMED_VALUE_FLOAT (name, value) pairs, in sending order: each
-    parameter and its ``.sd``, then ``<axis>.st`` last (it closes the set)."""
-    pairs: list[tuple[str, float]] = []
-    for name, value, sigma in zip(est.parameters, est.values, est.sigmas, strict=True):
-        pairs += [(name, float(value)), (f"{name}.sd", float(sigma))]
-    pairs.append((f"{est.axis}.st", float(STATUS_CODES.get(est.status, 2))))
-    return pairs
 
 
 def _flight_sw_version() -> int:
@@ -260,9 +243,8 @@ class VehicleEndpoint:
         for est in estimates:
             time_boot_ms = round(est.t * 1000) % _UINT32
             for name, value in estimate_values(est):
-                if len(name) <= NAME_LEN:
-                    self._send(self.conn.mav.named_value_float_send, time_boot_ms,
-                               _ascii(name, NAME_LEN), value)
+                self._send(self.conn.mav.named_value_float_send, time_boot_ms,
+                           _ascii(name, NAMED_VALUE_CHARS), value)
 
     def _send_events(self) -> None:
         """A STATUSTEXT per new event, and again whenever an event's report changes
@@ -279,7 +261,7 @@ class VehicleEndpoint:
 
     def send_statustext(self, text: str,
                         severity: int = mavlink.MAV_SEVERITY_WARNING) -> None:
-        self._send(self.conn.mav.statustext_send, severity, _ascii(text, TEXT_LEN))
+        self._send(self.conn.mav.statustext_send, severity, _ascii(text, STATUSTEXT_CHARS))
 
     # -- receiving -----------------------------------------------------------------
     def poll(self) -> int:
@@ -315,7 +297,7 @@ class VehicleEndpoint:
         return handled
 
     def _receive(self):
-        """The next message (``gcs.telemetry.mav.receive``: UDP datagram boundaries
+        """The next message (``gcs.contract.dialect.receive``: UDP datagram boundaries
         respected); a datagram that ended inside a packet counts as a bad packet."""
         msg, truncated = receive(self.conn)
         if truncated:
@@ -364,7 +346,7 @@ class VehicleEndpoint:
         name = msg.param_id
         result = params.set(name, msg.param_value)
         if not result.accepted:
-            self.send_statustext(f"PARAM {result.message}")
+            self.send_statustext(PARAM_REASON_PREFIX + result.message)
         if name in params.names():
             self._send_param(name)
 

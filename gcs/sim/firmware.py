@@ -42,32 +42,39 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from gcs.contract import parameters as P
+from gcs.contract.commands import (
+    FAILURE_TYPE_OFF,
+    FAILURE_TYPE_OK,
+    FAILURE_TYPE_WRONG,
+    FAILURE_UNIT_SYSTEM_MOTOR,
+    MavResult,
+)
+from gcs.contract.excitation import (
+    INPUT_DELAY_S,
+    MOTOR_LAG_S,
+    estimator_config,
+    excitation_amplitudes_us,
+    excitation_design,
+    excitation_on,
+)
 from gcs.controller.frames import geometry
 from gcs.controller.mixer import check_model
 from gcs.controller.ndi import NdiController, NdiGains, NdiOutput, Setpoint
 from gcs.estimator.change import AdaptiveEstimator, ChangeDetectorConfig, ChangeEvent
 from gcs.estimator.ftr import FtrConfig
 from gcs.estimator.model import (
-    AXES,
     AxisEstimate,
     ModelParams,
     RegressionModel,
     model_for,
 )
-from gcs.estimator.multisine import MultisineDesign, design_multisine
+from gcs.estimator.multisine import MultisineDesign
 from gcs.sim.params import ParameterStore
 from gcs.sim.plant import ImuReading
 
-# MAV_CMD_INJECT_FAILURE vocabulary (common.xml).
-FAILURE_UNIT_SYSTEM_MOTOR = 101
-FAILURE_TYPE_OK = 0
-FAILURE_TYPE_OFF = 1
-FAILURE_TYPE_WRONG = 4
-# MAV_RESULT
-RESULT_ACCEPTED, RESULT_DENIED, RESULT_UNSUPPORTED, RESULT_FAILED = 0, 2, 3, 4
-
-AXIS_BITS = {"roll": 1, "pitch": 2, "yaw": 4}
-GAIN_PARAMS = ("NDI_KP_RP", "NDI_KD_RP", "NDI_KP_Y", "NDI_KD_Y", "NDI_KI_RP", "NDI_KI_Y")
+# The NDI gains the parameters set, and the NdiGains fields they set.
+GAIN_PARAMS = (P.KP_RP, P.KD_RP, P.KP_Y, P.KD_Y, P.KI_RP, P.KI_Y)
 GAIN_FIELDS = ("kp_rp", "kd_rp", "kp_yaw", "kd_yaw", "ki_rp", "ki_yaw")
 
 
@@ -169,8 +176,8 @@ class FirmwareConfig:
     gyro_lpf_hz: float = 20.0
     sensor_delay_ticks: int = 1
     publish_rate_hz: float = 50.0
-    input_delay_s: float = 0.005
-    input_lag_s: float = 0.03
+    input_delay_s: float = INPUT_DELAY_S
+    input_lag_s: float = MOTOR_LAG_S
     adapt_rel_bound: float = 0.1
     adapt_reject_bound: float = 0.3
     adapt_damping_bound: float = 0.3
@@ -256,22 +263,22 @@ class Firmware:
     def inject_failure(self, unit: int, failure_type: int, motor: int) -> int:
         """MAV_CMD_INJECT_FAILURE: returns a MAV_RESULT."""
         if unit != FAILURE_UNIT_SYSTEM_MOTOR:
-            return RESULT_UNSUPPORTED
-        if self.params.get("SYS_FAILURE_EN") != 1.0:
-            return RESULT_DENIED
+            return MavResult.UNSUPPORTED
+        if self.params.get(P.SYS_FAILURE_EN) != 1.0:
+            return MavResult.DENIED
         if motor not in range(0, 5):
-            return RESULT_FAILED
+            return MavResult.FAILED
         scale = {
             FAILURE_TYPE_OK: 1.0,
-            FAILURE_TYPE_WRONG: self.params.get("FAIL_MOT_SCALE"),
+            FAILURE_TYPE_WRONG: self.params.get(P.FAIL_MOT_SCALE),
             FAILURE_TYPE_OFF: 0.0,
         }.get(failure_type)
         if scale is None:
-            return RESULT_UNSUPPORTED
+            return MavResult.UNSUPPORTED
         motors = range(4) if motor == 0 else [motor - 1]
         for m in motors:
             self._output_scale[m] = scale
-        return RESULT_ACCEPTED
+        return MavResult.ACCEPTED
 
     def start_estimation(self) -> None:
         """Start (or restart) the onboard FTR from now."""
@@ -299,28 +306,13 @@ class Firmware:
 
     def excitation_amplitudes_us(self) -> np.ndarray:
         """(4,) multisine amplitude per motor from EXC_AXES, EXC_AMP_RP, EXC_AMP_Y."""
-        axes = int(self.params.get("EXC_AXES"))
-        amp_rp = self.params.get("EXC_AMP_RP")
-        amp_y = self.params.get("EXC_AMP_Y")
-        directions = self.geometry.torque_directions()  # (3, 4)
-        amps = np.zeros(4)
-        for axis_index, name in enumerate(AXES):
-            if not axes & AXIS_BITS[name]:
-                continue
-            serves = np.abs(directions[axis_index]) > 1e-9
-            amps[serves] = np.maximum(amps[serves], amp_y if name == "yaw" else amp_rp)
-        return amps
+        return excitation_amplitudes_us(self.params.snapshot(),
+                                        self.geometry.torque_directions())
 
     def estimator_config(self) -> FtrConfig:
         """The onboard FTR settings: the excitation's harmonics as bins (DESIGN 3)."""
-        design = self.excitation_design
-        return FtrConfig(
-            frequencies_hz=tuple(design.frequencies_hz().tolist()),
-            forgetting=self.params.get("FTR_LAMBDA"),
-            sample_period_s=1.0 / self.config.control_rate_hz,
-            input_delay_s=self.config.input_delay_s,
-            input_lag_s=self.config.input_lag_s,
-        )
+        return estimator_config(self.params.snapshot(), self.config.input_delay_s,
+                                self.config.input_lag_s, self.config.control_rate_hz)
 
     # -- the loop -------------------------------------------------------------------
     def tick(self, imu: ImuReading) -> TickOutput:
@@ -357,7 +349,7 @@ class Firmware:
             self._ticks += 1
             if self._ticks % self._publish_every == 0:
                 self.estimates = self._estimator.estimates()
-                if self.params.get("FTR_ADAPT") == 1.0:
+                if self.params.get(P.FTR_ADAPT) == 1.0:
                     self._adapt(self.estimates)
         scale = self._output_scale
         applied = limits.min_us + scale * (motors - limits.min_us)
@@ -368,7 +360,7 @@ class Firmware:
     def _new_estimator(self) -> AdaptiveEstimator:
         if self._estimator is not None:
             self._past_events += self._estimator.events
-        self._lambda_in_use = self.params.get("FTR_LAMBDA")
+        self._lambda_in_use = self.params.get(P.FTR_LAMBDA)
         return AdaptiveEstimator(
             self.model.select(self.config.estimated_axes),
             self.estimator_config(),
@@ -392,29 +384,23 @@ class Firmware:
         commits = self.params.commits
         if commits != self._commits_seen:
             self._commits_seen = commits
-            self.ndi.try_set_model(self.params.committed_model)
+            self.ndi.adopt_model(self.params.committed_model)
         if (
             self._estimation_on
             and self._lambda_in_use is not None
-            and self.params.get("FTR_LAMBDA") != self._lambda_in_use
+            and self.params.get(P.FTR_LAMBDA) != self._lambda_in_use
         ):
             self._estimator = self._new_estimator()
 
     def _refresh_design(self) -> None:
-        key = (
-            self.params.get("EXC_PERIOD"),
-            self.params.get("EXC_FMIN"),
-            self.params.get("EXC_FMAX"),
-        )
+        key = tuple(self.params.get(n) for n in (P.EXC_PERIOD, P.EXC_FMIN, P.EXC_FMAX))
         if key != self._design_key:
             self._design_key = key
-            self._design = design_multisine(
-                4, period_s=key[0], f_min_hz=key[1], f_max_hz=key[2],
-                sample_period_s=1.0 / self.config.control_rate_hz, amplitude=1.0,
-            )
+            self._design = excitation_design(self.params.snapshot(),
+                                             self.config.control_rate_hz)
 
     def _excitation(self, t: float) -> np.ndarray:
-        if self.params.get("EXC_ENABLE") != 1.0:
+        if not excitation_on(self.params.snapshot()):
             self._excitation_start = None
             return np.zeros(4)
         self._refresh_design()
@@ -434,8 +420,9 @@ class Firmware:
                 continue
             motors, damping = {}, {}
             rejected = False
+            damping_terms = self.model.axis(est.axis).damping_parameters
             for name, value, sigma in zip(est.parameters, est.values, est.sigmas, strict=True):
-                if name.startswith("A"):
+                if name in damping_terms:
                     if 2 * sigma < self.config.adapt_damping_bound:
                         damping[name] = float(value)
                     continue
@@ -450,6 +437,6 @@ class Firmware:
         if not values:
             return
         candidate = self.ndi.params.with_values(self.model, values)
-        if not self.ndi.try_set_model(candidate):
+        if self.ndi.adopt_model(candidate):
             self.adoptions += 1
             self.params.reflect_model(candidate)

@@ -1,15 +1,10 @@
-"""The vehicle's parameter store, with the names of the MAVLink contract.
+"""The vehicle's parameter store over the contract's table (``gcs.contract.parameters``).
 
-Every parameter has a default, a range and a description; a set outside the range
-is refused (and answered with the unchanged value, as the PARAM protocol does).
-
-Model parameters (``NDI_AR``, ``NDI_BR`` ...; one per identified parameter of the
-frame's regression model, ``"NDI_" + name.upper()``) are *staged*: writing them
-changes what is read back but not what the NDI flies. Writing ``NDI_COMMIT = 1``
-checks the staged model (``gcs.controller.mixer.check_model``) and applies all of it
-at once, or none of it: the NDI never runs half an old model and half a new one.
-``NDI_COMMIT`` then reads back the number of commits applied so far (a station can
-verify that its commit landed), or -1 if the last commit was refused.
+A set outside a parameter's range is refused and the old value kept (the PARAM
+protocol answers with it). Model parameters are staged; ``NDI_COMMIT = 1`` checks the
+staged model (``commit_check``, ``gcs.controller.mixer.check_model`` in the firmware)
+and applies all of it at once, or none of it: the NDI never runs half an old model
+and half a new one.
 """
 
 from __future__ import annotations
@@ -17,56 +12,8 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass
 
+from gcs.contract.parameters import COMMIT, model_param_name, parameter_table
 from gcs.estimator.model import ModelParams, RegressionModel
-
-
-@dataclass(frozen=True)
-class ParamSpec:
-    name: str
-    default: float
-    minimum: float
-    maximum: float
-    description: str
-    integer: bool = False
-
-
-def model_param_name(parameter: str) -> str:
-    """``"Br"`` -> ``"NDI_BR"``, ``"By1"`` -> ``"NDI_BY1"``."""
-    return "NDI_" + parameter.upper()
-
-
-COMMIT = "NDI_COMMIT"
-
-_FIXED_SPECS = (
-    # Roll/pitch s^2 + 14.4 s + 64: wn = 8 rad/s, zeta = 0.9. With the vehicle's
-    # 30 ms motors, 20 Hz gyro filter and two-tick sensing-to-output pipeline the rate
-    # loop's gain margin is ~1.9 (it rings below 0.52 B, measured); a model whose B is
-    # half the truth doubles the loop gain: the limit cycle the paper's learning
-    # flight starts from.
-    ParamSpec("NDI_KP_RP", 64.0, 1.0, 400.0, "roll/pitch attitude gain Kp, 1/s^2 (eqs. 8-9)"),
-    ParamSpec("NDI_KD_RP", 14.4, 0.5, 60.0, "roll/pitch rate gain Kd, 1/s (eqs. 8-9)"),
-    ParamSpec("NDI_KP_Y", 4.0, 0.1, 100.0, "yaw attitude gain Kp, 1/s^2 (eq. 10)"),
-    ParamSpec("NDI_KD_Y", 3.6, 0.1, 30.0, "yaw rate gain Kd, 1/s (eq. 10)"),
-    ParamSpec("NDI_KI_RP", 40.0, 0.0, 300.0, "roll/pitch attitude integral gain, 1/s^3"),
-    ParamSpec("NDI_KI_Y", 2.0, 0.0, 50.0, "yaw attitude integral gain, 1/s^3"),
-    ParamSpec(COMMIT, 0.0, -1.0, 1.0, "write 1: apply the staged NDI_* model atomically",
-              integer=True),
-    ParamSpec("EXC_ENABLE", 0.0, 0.0, 1.0, "1: add the orthogonal multisine to the motors",
-              integer=True),
-    ParamSpec("EXC_AMP_RP", 40.0, 0.0, 200.0, "multisine amplitude on roll/pitch motors, us"),
-    ParamSpec("EXC_AMP_Y", 60.0, 0.0, 200.0, "multisine amplitude when yaw is excited, us"),
-    ParamSpec("EXC_AXES", 3.0, 1.0, 7.0, "excited axes, bitmask: 1 roll, 2 pitch, 4 yaw",
-              integer=True),
-    ParamSpec("EXC_PERIOD", 10.0, 2.0, 60.0, "multisine period T, s (harmonics of 1/T)"),
-    ParamSpec("EXC_FMIN", 0.1, 0.01, 5.0, "lowest multisine frequency, Hz"),
-    ParamSpec("EXC_FMAX", 1.5, 0.1, 10.0, "highest multisine frequency, Hz"),
-    ParamSpec("FTR_ADAPT", 0.0, 0.0, 1.0, "1: onboard estimates stream into the NDI",
-              integer=True),
-    ParamSpec("FTR_LAMBDA", 0.999, 0.9, 1.0, "onboard FTR forgetting factor per sample"),
-    ParamSpec("SYS_FAILURE_EN", 0.0, 0.0, 1.0, "1: allow MAV_CMD_INJECT_FAILURE",
-              integer=True),
-    ParamSpec("FAIL_MOT_SCALE", 0.7, 0.0, 1.0, "motor effectiveness under FAILURE_TYPE_WRONG"),
-)
 
 
 @dataclass(frozen=True)
@@ -89,18 +36,7 @@ class ParameterStore:
         self.model = model
         self._lock = threading.Lock()
         self._commit_check = commit_check
-        model_specs = tuple(
-            ParamSpec(
-                model_param_name(p),
-                initial_model.value(model, p),
-                -10.0,
-                10.0,
-                f"NDI model {p} ({'1/s' if p.startswith('A') else 'rad/s^2 per us'}),"
-                " staged until NDI_COMMIT",
-            )
-            for p in model.parameter_names
-        )
-        self.specs = {s.name: s for s in model_specs + _FIXED_SPECS}
+        self.specs = parameter_table(model, initial_model)
         self._values = {s.name: float(s.default) for s in self.specs.values()}
         self._committed_model = initial_model
         self._commits = 0
@@ -148,7 +84,7 @@ class ParameterStore:
             value = float(value)
         except (TypeError, ValueError):
             return SetResult(False, self.get(name), f"{name}: not a number")
-        if value != value or not spec.minimum <= value <= spec.maximum:
+        if not spec.accepts(value):
             return SetResult(
                 False, self.get(name), f"{name}={value} outside [{spec.minimum}, {spec.maximum}]"
             )

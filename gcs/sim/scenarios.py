@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.signal import butter, sosfiltfilt
 
+from gcs.contract import parameters as P
 from gcs.estimator.model import AXES, PAPER_TRUTH, ModelParams, RegressionModel
 from gcs.sim.firmware import (
     FAILURE_TYPE_WRONG,
@@ -86,7 +87,7 @@ class _Flight:
     def __init__(self, seed: int, initial_model: ModelParams | None = None,
                  params: dict[str, float] | None = None,
                  firmware: FirmwareConfig | None = None) -> None:
-        overrides = {"EXC_ENABLE": 0.0, "SYS_FAILURE_EN": 1.0, **(params or {})}
+        overrides = {P.EXC_ENABLE: 0.0, P.SYS_FAILURE_EN: 1.0, **(params or {})}
         self.vehicle = SimulatedVehicle(
             seed=seed, initial_model=initial_model, param_overrides=overrides,
             firmware_config=firmware,
@@ -250,10 +251,10 @@ def run_normal(seed: int = 0, duration_s: float = 30.0, amplitude_us: float = 40
     baseline.fly(15.0)  # A = 0: the attitude the controller holds without excitation
     unexcited = _std_deg(baseline.record, t_base + 5.0, t_base + 15.0)
 
-    flight = _Flight(seed, params={"EXC_AMP_RP": amplitude_us, "EXC_AXES": axes,
-                                   "FTR_LAMBDA": lam, **(params or {})})
+    flight = _Flight(seed, params={P.EXC_AMP_RP: amplitude_us, P.EXC_AXES: axes,
+                                   P.FTR_LAMBDA: lam, **(params or {})})
     liftoff = flight.fly_until_liftoff()
-    flight.set("EXC_ENABLE", 1)
+    flight.set(P.EXC_ENABLE, 1)
     flight.firmware.start_estimation()
     flight.record.marks["estimation start"] = liftoff
     flight.fly(duration_s)
@@ -291,9 +292,9 @@ def run_failure(seed: int = 0, motor: int = 2, before_s: float = 10.0,
     from the failure on. ``serial`` models the link to the onboard estimator (the
     paper's serial buffer delayed its estimates by about 1 s)."""
     firmware = FirmwareConfig(serial=serial) if serial is not None else None
-    flight = _Flight(seed, params={"FTR_LAMBDA": lam, **(params or {})}, firmware=firmware)
+    flight = _Flight(seed, params={P.FTR_LAMBDA: lam, **(params or {})}, firmware=firmware)
     liftoff = flight.fly_until_liftoff()
-    flight.set("EXC_ENABLE", 1)
+    flight.set(P.EXC_ENABLE, 1)
     flight.firmware.start_estimation()
     flight.record.marks["estimation start"] = liftoff
     flight.fly(before_s)
@@ -301,7 +302,7 @@ def run_failure(seed: int = 0, motor: int = 2, before_s: float = 10.0,
     result = flight.firmware.inject_failure(FAILURE_UNIT_SYSTEM_MOTOR, FAILURE_TYPE_WRONG, motor)
     if result != 0:
         raise RuntimeError(f"failure injection refused (MAV_RESULT {result})")
-    flight.set("FTR_ADAPT", 1)
+    flight.set(P.FTR_ADAPT, 1)
     flight.record.marks["failure"] = cut
     flight.fly(after_s)
     rec = flight.record
@@ -361,15 +362,15 @@ def run_learning(seed: int = 0, initial_scale: float = 0.5, hover_s: float = 8.0
     stabilized hover and drives the NDI ``adapt_after_s`` later."""
     start_model = PAPER_TRUTH.scaled_effectiveness(initial_scale)
     flight = _Flight(seed, initial_model=start_model,
-                     params={"FTR_LAMBDA": lam, **(params or {})})
+                     params={P.FTR_LAMBDA: lam, **(params or {})})
     flight.fly_until_liftoff()
-    flight.set("EXC_ENABLE", 1)
+    flight.set(P.EXC_ENABLE, 1)
     flight.fly(hover_s)
     t0 = flight.vehicle.t
     flight.firmware.start_estimation()
     flight.record.marks["estimation start"] = t0
     flight.fly(adapt_after_s)
-    flight.set("FTR_ADAPT", 1)
+    flight.set(P.FTR_ADAPT, 1)
     flight.record.marks["adaptation on"] = flight.vehicle.t
     flight.fly(after_s)
     rec = flight.record

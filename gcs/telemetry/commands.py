@@ -1,20 +1,10 @@
 """The station's side of the MAVLink command protocol (COMMAND_LONG -> COMMAND_ACK).
 
-Protocol (DESIGN.md section 5, MAVLink command microservice): the station sends
-COMMAND_LONG(command, confirmation, param1..7); the vehicle always answers with
-COMMAND_ACK(command, result). A command whose ACK did not come within ``timeout_s``
+The commands, their parameters and results are the contract's
+(``gcs.contract.commands``). A command whose ACK did not come within ``timeout_s``
 is sent again with ``confirmation`` counted up (0, 1, 2, ...), so the vehicle can tell
 a retry from a new command. ``MAV_RESULT_IN_PROGRESS`` is not an answer yet: the
 wait restarts and the command is not re-sent (re-sending would restart the work).
-
-Commands the vehicle knows:
-
-    MAV_CMD_INJECT_FAILURE (420)        param1 unit (101 = motor), param2 failure type,
-                                        param3 motor 1..4 (0 = all); DENIED while
-                                        SYS_FAILURE_EN = 0, UNSUPPORTED for other units
-    MAV_CMD_SET_MESSAGE_INTERVAL (511)  param1 message id, param2 interval, us
-                                        (-1 stops the message, 0 restores the default)
-    MAV_CMD_REQUEST_MESSAGE (512)       param1 message id (e.g. AUTOPILOT_VERSION)
 """
 
 from __future__ import annotations
@@ -22,83 +12,25 @@ from __future__ import annotations
 import math
 import threading
 import time
-from enum import IntEnum
 from numbers import Real
 from typing import Any
 
-from gcs.telemetry.mav import mavlink
+from gcs.contract.commands import (
+    COMMAND_PARAMS,
+    FAILURE_MOTORS,
+    FAILURE_TYPE_OK,
+    FAILURE_TYPE_WRONG,
+    FAILURE_TYPES,
+    FAILURE_UNIT_SYSTEM_MOTOR,
+    MAV_CMD_INJECT_FAILURE,
+    MAV_CMD_REQUEST_MESSAGE,
+    MAV_CMD_SET_MESSAGE_INTERVAL,
+    MAX_MESSAGE_ID,
+    MavResult,
+    as_result,
+    command_name,
+)
 from gcs.telemetry.params import Inbox
-
-MAV_CMD_INJECT_FAILURE = mavlink.MAV_CMD_INJECT_FAILURE  # 420
-MAV_CMD_SET_MESSAGE_INTERVAL = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL  # 511
-MAV_CMD_REQUEST_MESSAGE = mavlink.MAV_CMD_REQUEST_MESSAGE  # 512
-
-FAILURE_UNIT_SYSTEM_MOTOR = mavlink.FAILURE_UNIT_SYSTEM_MOTOR  # 101
-FAILURE_TYPE_OK = mavlink.FAILURE_TYPE_OK  # 0: clears the failure
-FAILURE_TYPE_OFF = mavlink.FAILURE_TYPE_OFF  # 1: motor output cut
-FAILURE_TYPE_WRONG = mavlink.FAILURE_TYPE_WRONG  # 4: output scaled by FAIL_MOT_SCALE
-FAILURE_TYPES = tuple(range(mavlink.FAILURE_TYPE_ENUM_END))
-MOTORS = (0, 1, 2, 3, 4)
-"""Motor numbers for MAV_CMD_INJECT_FAILURE: 1..4, or 0 for all of them."""
-
-MAX_MESSAGE_ID = 2**24 - 1  # MAVLink 2 message ids are 24-bit
-MAX_PARAMS = 7
-
-
-class MavResult(IntEnum):
-    """MAV_RESULT (common.xml), so a result prints as its name."""
-
-    ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
-    TEMPORARILY_REJECTED = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
-    DENIED = mavlink.MAV_RESULT_DENIED
-    UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
-    FAILED = mavlink.MAV_RESULT_FAILED
-    IN_PROGRESS = mavlink.MAV_RESULT_IN_PROGRESS
-    CANCELLED = 6  # in newer common.xml than the bundled dialect
-    COMMAND_LONG_ONLY = mavlink.MAV_RESULT_COMMAND_LONG_ONLY
-    COMMAND_INT_ONLY = mavlink.MAV_RESULT_COMMAND_INT_ONLY
-
-
-_EXPLANATIONS = {
-    (MAV_CMD_INJECT_FAILURE, MavResult.DENIED): "fault injection is disabled (SYS_FAILURE_EN = 0)",
-    (MAV_CMD_INJECT_FAILURE, MavResult.UNSUPPORTED):
-        "the vehicle injects motor failures only (FAILURE_UNIT_SYSTEM_MOTOR)",
-    (MAV_CMD_REQUEST_MESSAGE, MavResult.UNSUPPORTED): "the vehicle cannot send that message",
-    (MAV_CMD_SET_MESSAGE_INTERVAL, MavResult.UNSUPPORTED):
-        "the vehicle does not stream that message",
-}
-
-
-def result_name(result: int) -> str:
-    """``2`` -> ``"DENIED"``; an unknown code -> ``"RESULT_9"``."""
-    try:
-        return MavResult(result).name
-    except ValueError:
-        return f"RESULT_{int(result)}"
-
-
-def command_name(command: int) -> str:
-    """``420`` -> ``"MAV_CMD_INJECT_FAILURE"``; an unknown id -> ``"MAV_CMD_<id>"``."""
-    entry = mavlink.enums.get("MAV_CMD", {}).get(int(command))
-    return entry.name if entry is not None else f"MAV_CMD_{int(command)}"
-
-
-def describe_result(command: int, result: int) -> str:
-    """A one-line text for an operator: the result's name and, where we know it, why.
-
-    ``describe_result(420, 2)`` -> ``"DENIED: fault injection is disabled
-    (SYS_FAILURE_EN = 0)"``.
-    """
-    name = result_name(result)
-    why = _EXPLANATIONS.get((int(command), int(result)))
-    return f"{name}: {why}" if why else name
-
-
-def _as_result(result: int) -> int:
-    try:
-        return MavResult(result)
-    except ValueError:
-        return int(result)
 
 
 class CommandError(RuntimeError):
@@ -145,14 +77,14 @@ class CommandClient:
         (a ``MavResult`` when the code is known). Raises CommandTimeout if no final
         ACK came, ValueError for a command id or param list MAVLink cannot carry."""
         command = _check_int("command", command, range(65536))
-        if len(params) > MAX_PARAMS:
-            raise ValueError(f"COMMAND_LONG has {MAX_PARAMS} params, got {len(params)}")
+        if len(params) > COMMAND_PARAMS:
+            raise ValueError(f"COMMAND_LONG has {COMMAND_PARAMS} params, got {len(params)}")
         values = []
         for i, p in enumerate(params):
             if isinstance(p, bool) or not isinstance(p, Real):
                 raise ValueError(f"param{i + 1} must be a number, got {p!r}")
             values.append(float(p))  # NaN allowed: MAVLink's "no value" for some commands
-        values += [0.0] * (MAX_PARAMS - len(values))
+        values += [0.0] * (COMMAND_PARAMS - len(values))
         ts, tc = self.link.vehicle if getattr(self.link, "vehicle", None) else (1, 1)
         with self._lock, Inbox(self.link, {"COMMAND_ACK"}) as inbox:
             progress: int | None = None
@@ -167,7 +99,7 @@ class CommandClient:
                         progress = int(getattr(ack, "progress", 0) or 0)
                         deadline = time.monotonic() + self.timeout_s
                         continue
-                    return _as_result(int(ack.result))
+                    return as_result(int(ack.result))
                 if progress is not None:
                     raise CommandTimeout(
                         f"{command_name(command)} was in progress ({progress}%) but no final "
@@ -182,7 +114,7 @@ class CommandClient:
     def inject_failure(self, motor: int, failure_type: int = FAILURE_TYPE_WRONG) -> int:
         """MAV_CMD_INJECT_FAILURE on ``motor`` (1..4, 0 = all). The vehicle answers
         DENIED unless SYS_FAILURE_EN = 1 (see ``describe_result``)."""
-        motor = _check_int("motor", motor, MOTORS)
+        motor = _check_int("motor", motor, FAILURE_MOTORS)
         failure_type = _check_int("failure_type", failure_type, FAILURE_TYPES)
         return self.command_long(
             MAV_CMD_INJECT_FAILURE, FAILURE_UNIT_SYSTEM_MOTOR, failure_type, motor)

@@ -66,7 +66,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from gcs.telemetry.mav import (
+from gcs.contract.dialect import (
     HIGHRES_IMU_GYRO_FIELDS,
     STATION_COMPONENT_ID,
     STATION_SYSTEM_ID,

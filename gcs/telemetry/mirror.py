@@ -1,19 +1,12 @@
 """A mirror of the vehicle's onboard estimates and change events, off the MAVLink stream.
 
-Wire format (DESIGN.md section 5). Each publish, for each axis, the vehicle sends
-
-    NAMED_VALUE_FLOAT(time_boot_ms, "Br",     value)   one per parameter of the axis
-    NAMED_VALUE_FLOAT(time_boot_ms, "Br.sd",  sigma)   its one-sigma standard error
-    NAMED_VALUE_FLOAT(time_boot_ms, "roll.st", code)   last: 0 ok, 1 warming_up, 2 unexcited
-
-all with the estimate's time in ``time_boot_ms``. The ``.st`` closes the set: the
-values and sigmas with the same time form one ``AxisEstimate`` (its ``condition`` and
-``fit_error`` are not sent and are NaN). A set with a value or sigma missing (a lost
-packet) is skipped and counted, never half-filled from an older publish.
-
-Change events arrive as STATUSTEXT ``CHANGE {axis} t={onset:.2f} motor={n|?}
-change={+-NN%|?}``; a later text with the same axis and onset refines the event (the
-motor named once isolation is done), and replaces it.
+The wire format is the contract's (``gcs.contract.estimates``): per axis and publish,
+a NAMED_VALUE_FLOAT per parameter and its ``.sd``, closed by ``<axis>.st``; change
+events as CHANGE STATUSTEXTs. The values and sigmas with the ``.st``'s time form one
+``AxisEstimate`` (its ``condition`` and ``fit_error`` are not sent and are NaN). A set
+with a value or sigma missing (a lost packet) is skipped and counted, never
+half-filled from an older publish. A later CHANGE text with the same axis and onset
+refines the event (the motor named once isolation is done), and replaces it.
 
 This runs on the link's receive thread: malformed input (NaN, unknown names, negative
 sigmas, garbled CHANGE texts) is counted and dropped, never raised; a subscriber's
@@ -23,7 +16,6 @@ exception is logged and counted, and does not stop the others.
 from __future__ import annotations
 
 import math
-import re
 import threading
 from collections import deque
 from collections.abc import Callable
@@ -32,21 +24,18 @@ from typing import Any
 
 import numpy as np
 
+from gcs.contract.estimates import (
+    CHANGE_PREFIX,
+    parse_estimate_name,
+    status_name,
+)
+from gcs.contract.estimates import parse_change as parse_change_text
 from gcs.estimator.model import AXES, AxisEstimate, RegressionModel
 from gcs.telemetry.subscribers import Subscribers
 
-WIRE_STATUS = {0: "ok", 1: "warming_up", 2: "unexcited"}
-"""The ``<axis>.st`` codes on the wire (not the estimators' internal codes)."""
-SIGMA_SUFFIX = ".sd"
-STATUS_SUFFIX = ".st"
 PENDING_PER_AXIS = 8
 """Publishes of one axis kept open at once; older unfinished ones are dropped."""
 MAX_EVENTS = 1000
-
-_CHANGE = re.compile(
-    r"^CHANGE (?P<axis>[a-z]+) t=(?P<t>[-+]?\d+(?:\.\d*)?) motor=(?P<motor>\d+|\?)"
-    r" change=(?P<change>[-+]?\d+(?:\.\d*)?%|\?)$"
-)
 
 
 @dataclass(frozen=True)
@@ -85,15 +74,11 @@ class RemoteChangeEvent:
 
 def parse_change(text: str) -> RemoteChangeEvent | None:
     """The event a CHANGE STATUSTEXT describes, or None if it does not parse."""
-    match = _CHANGE.match(text.strip())
-    if match is None:
+    fields = parse_change_text(text)
+    if fields is None:
         return None
-    motor = None if match["motor"] == "?" else int(match["motor"])
-    change = None if match["change"] == "?" else float(match["change"][:-1]) / 100.0
-    try:
-        return RemoteChangeEvent(match["axis"], float(match["t"]), motor, change, text.strip())
-    except ValueError:
-        return None
+    return RemoteChangeEvent(fields.axis, fields.onset_t, fields.motor,
+                             fields.relative_change, text.strip())
 
 
 def _refine(old: RemoteChangeEvent, new: RemoteChangeEvent) -> RemoteChangeEvent:
@@ -242,7 +227,7 @@ class OnboardMirror:
                 parameters=parameters,
                 values=np.array([values[i] for i in range(n)]),
                 sigmas=np.array([sigmas[i] for i in range(n)]),
-                status=WIRE_STATUS[int(number)],
+                status=status_name(number),
                 condition=math.nan,
                 fit_error=math.nan,
             )
@@ -266,15 +251,11 @@ class OnboardMirror:
             return None
         if t_ms < 0 or t_ms != time_boot_ms:
             return None
-        name = name.split("\x00", 1)[0]
-        if name.endswith(STATUS_SUFFIX):
-            axis = name[: -len(STATUS_SUFFIX)]
-            if axis not in self._pending or number not in WIRE_STATUS:
+        kind, name = parse_estimate_name(name.split("\x00", 1)[0])
+        if kind == "status":
+            if name not in self._pending or status_name(number) is None:
                 return None
-            return "status", axis, -1, number, t_ms
-        kind = "value"
-        if name.endswith(SIGMA_SUFFIX):
-            kind, name = "sigma", name[: -len(SIGMA_SUFFIX)]
+            return "status", name, -1, number, t_ms
         owner = self._owner.get(name)
         if owner is None or math.isnan(number):
             return None
@@ -289,7 +270,7 @@ class OnboardMirror:
         not ours and are ignored. Returns the event it created or refined."""
         if isinstance(text, bytes | bytearray):
             text = bytes(text).split(b"\x00", 1)[0].decode("ascii", errors="replace")
-        if not isinstance(text, str) or not text.startswith("CHANGE"):
+        if not isinstance(text, str) or not text.startswith(CHANGE_PREFIX):
             return None
         event = parse_change(text)
         if event is None or event.axis not in self._pending:

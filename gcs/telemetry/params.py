@@ -44,18 +44,17 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from gcs.contract.dialect import STATUSTEXT_CHARS, mavlink
+from gcs.contract.parameters import (
+    COMMIT,
+    MODEL_PREFIX,
+    PARAM_ID_MAX_CHARS,
+    PARAM_REASON_PREFIX,
+    model_param_name,
+)
 from gcs.estimator.model import ModelParams, RegressionModel
-from gcs.sim.params import COMMIT, model_param_name
-from gcs.telemetry.mav import mavlink
 
 log = logging.getLogger(__name__)
-
-MODEL_PREFIX = "NDI_"
-PARAM_ID_MAX_CHARS = 16
-"""PARAM_* messages carry the name in a char[16]."""
-STATUSTEXT_CHARS = 50
-"""STATUSTEXT carries char[50]; longer texts come in chunks (same id, chunk_seq 0, 1...)."""
-PARAM_REASON_PREFIX = "PARAM "
 
 
 class ParamError(RuntimeError):

@@ -16,9 +16,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from gcs.contract.dialect import VEHICLE_COMPONENT_ID, VEHICLE_SYSTEM_ID, connect
 from gcs.progress import Progress, quiet
 from gcs.telemetry.logs import LogFormatError, tlog_packets
-from gcs.telemetry.mav import VEHICLE_COMPONENT_ID, VEHICLE_SYSTEM_ID, connect
 
 
 @dataclass(frozen=True)

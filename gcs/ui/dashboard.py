@@ -51,12 +51,12 @@ from typing import Any
 import numpy as np
 import viser
 
+from gcs.contract import parameters as P
 from gcs.controller.frames import geometry
 from gcs.estimator.model import AXES, AxisEstimate, RegressionModel, model_for
 
 SOURCES = ("station", "onboard")
 MOTORS = (1, 2, 3, 4)
-DEFAULT_FAULT_SCALE = 0.7  # FAIL_MOT_SCALE when the vehicle has not reported it
 ARM_LENGTH_M = 0.225  # half the paper's 0.45 m frame diameter
 PARAMETER_COLORS = ((28, 126, 214), (240, 140, 0), (55, 178, 77), (174, 62, 201))
 LINK_UP_COLOR = "#2b8a3e"
@@ -181,13 +181,6 @@ def motor_color(command_us: float | None, failed: bool = False) -> tuple[int, in
     f = min(1.0, max(0.0, (command_us - 1000.0) / 1000.0))
     return tuple(round(a + f * (b - a)) for a, b in zip(MOTOR_IDLE_RGB, MOTOR_FULL_RGB,
                                                          strict=True))
-
-
-def effectiveness_parameters(model: RegressionModel, axis: str) -> tuple[str, ...]:
-    """The motor-effectiveness terms of one axis (the coefficients of u1..u4)."""
-    a = model.axis(axis)
-    return tuple(p for r, p in zip(a.regressors, a.parameters, strict=True)
-                 if r.startswith("u"))
 
 
 def _column(values: Sequence[float | None] | None, n: int) -> np.ndarray:
@@ -335,7 +328,7 @@ class OperatorPanel:
 
     def __init__(self, gui: Any, session: Any, who: str, token: str, *,
                  clock: Callable[[], float] = time.monotonic, confirm_timeout_s: float = 10.0,
-                 fault_scale: Callable[[], float] = lambda: DEFAULT_FAULT_SCALE,
+                 fault_scale: Callable[[], float] = lambda: P.default(P.FAIL_MOT_SCALE),
                  notify: Callable[[str, str, bool], None] | None = None,
                  order: float = 1.0) -> None:
         self.session = session
@@ -665,8 +658,7 @@ class Dashboard:
     def _fault_scale(self) -> float:
         with self._lock:
             snap = self._latest
-        scale = (snap.params.get("FAIL_MOT_SCALE") if snap is not None else None)
-        return float(scale) if scale is not None else DEFAULT_FAULT_SCALE
+        return P.value_or_default(snap.params if snap is not None else {}, P.FAIL_MOT_SCALE)
 
     # -- building ------------------------------------------------------------------------
     def _build_scene(self) -> None:
@@ -709,7 +701,7 @@ class Dashboard:
         self._ranges: dict[str, tuple[float, float]] = {}
         empty = {"t": []}
         for k, axis in enumerate(a for a in AXES if a in {x.axis for x in self.model.axes}):
-            params = effectiveness_parameters(self.model, axis)
+            params = self.model.axis(axis).motor_parameters
             self._plot_parameters[axis] = params
             series, bands = plot_series(params)
             with gui.add_folder(f"{axis} effectiveness", order=10.0 + k):

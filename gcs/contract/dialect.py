@@ -1,5 +1,5 @@
 """pymavlink, imported once, with MAVLink 2 and the common dialect: the one place the
-product's MAVLink code gets it from.
+product's MAVLink code gets it from, with the identities both ends use.
 
 pymavlink reads ``MAVLINK20`` when ``mavutil`` is first imported, so it is set here,
 before that import; every module that speaks MAVLink imports ``mavutil`` and
@@ -7,7 +7,8 @@ before that import; every module that speaks MAVLink imports ``mavutil`` and
 constants) from this one. Only common.xml messages are used, so other tools
 (MAVProxy, QGroundControl, ``mavlogdump.py``) read everything we send.
 
-The identities and protocol constants of DESIGN.md section 5 live here too.
+The identities, field sizes and rates of DESIGN.md section 5 live here too, and
+``receive``, which both ends use to read UDP without losing datagram boundaries.
 """
 
 from __future__ import annotations
@@ -35,6 +36,13 @@ TELEMETRY_MESSAGE_IDS = (
 HIGHRES_IMU_GYRO_FIELDS = 0b111000  # fields_updated bits 3-5: xgyro, ygyro, zgyro
 
 SIGNING_KEY_BYTES = 32
+
+STATUSTEXT_CHARS = 50
+"""STATUSTEXT carries char[50]; longer texts come in chunks (same id, chunk_seq 0, 1...)."""
+NAMED_VALUE_CHARS = 10
+"""NAMED_VALUE_FLOAT carries its name in a char[10]."""
+CONTROL_RATE_HZ = 100.0
+"""The vehicle's control tick and default telemetry rate."""
 
 
 def connect(connection: str, source_system: int, source_component: int, **kwargs):

@@ -1,0 +1,107 @@
+"""How the vehicle tells the station its onboard estimates and change events.
+
+Estimates (NAMED_VALUE_FLOAT, DESIGN.md section 5). Each publish, for each axis:
+
+    NAMED_VALUE_FLOAT(time_boot_ms, "Br",      value)   one per parameter of the axis
+    NAMED_VALUE_FLOAT(time_boot_ms, "Br.sd",   sigma)   its one-sigma standard error
+    NAMED_VALUE_FLOAT(time_boot_ms, "roll.st", code)    last: the status code
+
+all with the estimate's time in ``time_boot_ms`` (ms, modulo 2**32). The ``.st``
+closes the set: the values and sigmas with the same time form one estimate. The code
+is the estimators' own numbering (``gcs.estimator.model.ESTIMATE_STATUSES``: 0 ok,
+1 warming up, 2 unexcited). A sigma may be ``inf`` (the data cannot bound it).
+
+Change events (STATUSTEXT, WARNING):
+
+    CHANGE <axis> t=<onset, s, 0.01> motor=<1..4|?> change=<+-NN%|?>
+
+sent when an event appears and again whenever its report changes (the motor named
+once isolation is done); a later text with the same axis and onset refines the event.
+
+This module holds both halves, encoding (``estimate_values``, ``change_text``) and
+decoding (``parse_estimate_name``, ``parse_change``), so the vehicle and the
+station cannot drift apart.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+
+from gcs.contract.dialect import NAMED_VALUE_CHARS, STATUSTEXT_CHARS
+from gcs.estimator.model import AXES, ESTIMATE_STATUSES, AxisEstimate
+
+SIGMA_SUFFIX = ".sd"
+STATUS_SUFFIX = ".st"
+CHANGE_PREFIX = "CHANGE"
+STATUS_NAMES = dict(enumerate(ESTIMATE_STATUSES))
+"""Wire code -> status name."""
+STATUS_CODES = {name: code for code, name in STATUS_NAMES.items()}
+"""Status name -> wire code."""
+
+_CHANGE = re.compile(
+    r"^CHANGE (?P<axis>[a-z]+) t=(?P<t>[-+]?\d+(?:\.\d*)?) motor=(?P<motor>\d+|\?)"
+    r" change=(?P<change>[-+]?\d+(?:\.\d*)?%|\?)$"
+)
+
+
+def estimate_values(est: AxisEstimate) -> list[tuple[str, float]]:
+    """One axis's NAMED_VALUE_FLOAT (name, value) pairs, in sending order: each
+    parameter and its ``.sd``, then ``<axis>.st`` last (it closes the set). Names
+    longer than the field (``NAMED_VALUE_CHARS``) cannot be sent and are left out."""
+    pairs: list[tuple[str, float]] = []
+    for name, value, sigma in zip(est.parameters, est.values, est.sigmas, strict=True):
+        pairs += [(name, float(value)), (name + SIGMA_SUFFIX, float(sigma))]
+    pairs.append((est.axis + STATUS_SUFFIX, float(STATUS_CODES[est.status])))
+    return [(n, v) for n, v in pairs if len(n) <= NAMED_VALUE_CHARS]
+
+
+def parse_estimate_name(name: str) -> tuple[str, str]:
+    """``"Br"`` -> ("value", "Br"); ``"Br.sd"`` -> ("sigma", "Br"); ``"roll.st"`` ->
+    ("status", "roll")."""
+    if name.endswith(STATUS_SUFFIX):
+        return "status", name[: -len(STATUS_SUFFIX)]
+    if name.endswith(SIGMA_SUFFIX):
+        return "sigma", name[: -len(SIGMA_SUFFIX)]
+    return "value", name
+
+
+def status_name(code: float) -> str | None:
+    """The status a ``.st`` value stands for, or None if it is not a code."""
+    if not (isinstance(code, int | float) and math.isfinite(code) and code == int(code)):
+        return None
+    return STATUS_NAMES.get(int(code))
+
+
+@dataclass(frozen=True)
+class ChangeText:
+    """The fields of a CHANGE STATUSTEXT."""
+
+    axis: str
+    onset_t: float
+    motor: int | None
+    relative_change: float | None
+
+
+def change_text(axis: str, onset_t: float, motor: int | None,
+                relative_change: float | None) -> str:
+    """The STATUSTEXT of a change event (at most one STATUSTEXT's characters)."""
+    pct = "?" if relative_change is None else f"{100 * relative_change:+.0f}%"
+    text = f"{CHANGE_PREFIX} {axis} t={onset_t:.2f} motor={motor or '?'} change={pct}"
+    return text[:STATUSTEXT_CHARS]
+
+
+def parse_change(text: str) -> ChangeText | None:
+    """The fields of a CHANGE STATUSTEXT, or None if it does not parse."""
+    match = _CHANGE.match(text.strip())
+    if match is None or match["axis"] not in AXES:
+        return None
+    motor = None if match["motor"] == "?" else int(match["motor"])
+    if motor is not None and motor not in (1, 2, 3, 4):
+        return None
+    change = None if match["change"] == "?" else float(match["change"][:-1]) / 100.0
+    onset = float(match["t"])
+    if not math.isfinite(onset):
+        return None
+    return ChangeText(match["axis"], onset, motor, change)

@@ -1,0 +1,104 @@
+"""What the excitation parameters mean to both ends: the multisine, which motors it
+drives, and the FTR estimator whose bins are its harmonics (DESIGN.md section 3).
+
+The orthogonal multisine is a pure function of ``EXC_PERIOD``, ``EXC_FMIN`` and
+``EXC_FMAX`` (``gcs.estimator.multisine``): the vehicle flies it, and the station,
+knowing the same parameters, uses its harmonics as the estimator's bins without being
+told them. The harmonics need no phase optimisation (``harmonic_indices``), so the
+station's estimator configuration is cheap to build; only the vehicle needs the
+optimised phases, for the signal itself.
+
+The known actuator: telemetry reports the command computed at a tick, which a
+zero-order hold applies until the next one (half a tick late on average), and the
+motors follow it with a first-order lag. Both ends compensate the same response,
+``exp(-s*delay) / (1 + s*lag)``, in their estimators; the defaults are the simulated
+vehicle's (a real vehicle's motor lag should be measured).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+from gcs.contract.dialect import CONTROL_RATE_HZ
+from gcs.contract.parameters import (
+    EXC_AMP_RP,
+    EXC_AMP_Y,
+    EXC_AXES,
+    EXC_ENABLE,
+    EXC_FMAX,
+    EXC_FMIN,
+    EXC_PERIOD,
+    FTR_LAMBDA,
+    value_or_default,
+)
+from gcs.estimator.ftr import FtrConfig
+from gcs.estimator.model import AXES
+from gcs.estimator.multisine import MultisineDesign, design_multisine, harmonic_indices
+
+INPUT_DELAY_S = 0.5 / CONTROL_RATE_HZ
+"""Half a control tick: the zero-order hold of a reported command."""
+MOTOR_LAG_S = 0.03
+"""The simulated vehicle's motor time constant."""
+AXIS_BITS = {"roll": 1, "pitch": 2, "yaw": 4}
+"""``EXC_AXES`` bits."""
+N_MOTORS = 4
+
+
+def _settings(params: Mapping[str, float]) -> tuple[float, float, float]:
+    return (value_or_default(params, EXC_PERIOD), value_or_default(params, EXC_FMIN),
+            value_or_default(params, EXC_FMAX))
+
+
+def excitation_frequencies_hz(params: Mapping[str, float]) -> tuple[float, ...]:
+    """Every harmonic the multisine of ``params`` uses, sorted (the estimator's bins)."""
+    period, f_min, f_max = _settings(params)
+    return tuple((harmonic_indices(period, f_min, f_max) / period).tolist())
+
+
+def excitation_design(params: Mapping[str, float],
+                      control_rate_hz: float = CONTROL_RATE_HZ) -> MultisineDesign:
+    """The unit-amplitude multisine of ``params``, one input per motor (cached by its
+    settings; the first build of a new one optimises phases and takes seconds)."""
+    period, f_min, f_max = _settings(params)
+    return design_multisine(N_MOTORS, period_s=period, f_min_hz=f_min, f_max_hz=f_max,
+                            sample_period_s=1.0 / control_rate_hz, amplitude=1.0)
+
+
+def excitation_on(params: Mapping[str, float]) -> bool:
+    return value_or_default(params, EXC_ENABLE) == 1.0
+
+
+def excited_axes(params: Mapping[str, float]) -> tuple[str, ...]:
+    """The axes ``EXC_AXES`` selects (whether or not the excitation is on)."""
+    bits = int(value_or_default(params, EXC_AXES))
+    return tuple(a for a in AXES if bits & AXIS_BITS[a])
+
+
+def excitation_amplitudes_us(params: Mapping[str, float],
+                             torque_directions: np.ndarray) -> np.ndarray:
+    """(4,) multisine amplitude per motor: every motor that serves an excited axis
+    (``torque_directions`` (3, 4), the frame's) gets that axis's amplitude, the larger
+    one where axes share a motor."""
+    amp_rp = value_or_default(params, EXC_AMP_RP)
+    amp_y = value_or_default(params, EXC_AMP_Y)
+    amps = np.zeros(N_MOTORS)
+    for axis in excited_axes(params):
+        serves = np.abs(torque_directions[AXES.index(axis)]) > 1e-9
+        amps[serves] = np.maximum(amps[serves], amp_y if axis == "yaw" else amp_rp)
+    return amps
+
+
+def estimator_config(params: Mapping[str, float], input_delay_s: float = INPUT_DELAY_S,
+                     motor_lag_s: float = MOTOR_LAG_S,
+                     control_rate_hz: float = CONTROL_RATE_HZ) -> FtrConfig:
+    """The FTR settings for a vehicle with ``params``: the multisine's harmonics as
+    bins, ``FTR_LAMBDA`` per control tick, and the known actuator."""
+    return FtrConfig(
+        frequencies_hz=excitation_frequencies_hz(params),
+        forgetting=value_or_default(params, FTR_LAMBDA),
+        sample_period_s=1.0 / control_rate_hz,
+        input_delay_s=input_delay_s,
+        input_lag_s=motor_lag_s,
+    )

@@ -1,0 +1,60 @@
+"""The layers of DESIGN.md section 2, checked on the source: the core (estimator,
+controller) imports only numpy, scipy and the standard library; the MAVLink contract
+imports only pymavlink and the core; the station (telemetry, server, ui) never
+imports the simulated vehicle."""
+
+import ast
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent / "gcs"
+STDLIB = set(sys.stdlib_module_names) | {"__future__"}
+
+
+def _imports(package: str) -> list[tuple[str, str]]:
+    """(file, imported module) for every import in ``gcs/<package>/``."""
+    found = []
+    for path in sorted((ROOT / package).rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                found += [(path.name, a.name) for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+                found.append((path.name, node.module))
+    return found
+
+
+def _top(module: str) -> str:
+    return module.split(".")[0]
+
+
+@pytest.mark.parametrize("package", ["estimator", "controller"])
+def test_the_core_imports_only_numpy_scipy_and_itself(package):
+    allowed = STDLIB | {"numpy", "scipy"}
+    core = ("gcs.estimator", "gcs.controller")
+    bad = [(f, m) for f, m in _imports(package)
+           if not (_top(m) in allowed or m.startswith(core))]
+    assert not bad, f"the core must not import {bad}"
+
+
+def test_the_contract_imports_only_pymavlink_and_the_core():
+    allowed = STDLIB | {"numpy", "pymavlink"}
+    ours = ("gcs.contract", "gcs.estimator", "gcs.controller")
+    bad = [(f, m) for f, m in _imports("contract")
+           if not (_top(m) in allowed or m.startswith(ours))]
+    assert not bad, f"the contract must not import {bad}"
+
+
+@pytest.mark.parametrize("package", ["telemetry", "server", "ui", "logs"])
+def test_the_station_never_imports_the_vehicle(package):
+    if not (ROOT / package).is_dir():
+        pytest.skip(f"gcs/{package} does not exist")
+    bad = [(f, m) for f, m in _imports(package) if m.startswith("gcs.sim")]
+    assert not bad, f"the station must not import the simulated vehicle: {bad}"
+
+
+def test_the_checks_see_imports():
+    """The scan itself works: the contract does import pymavlink through its dialect."""
+    assert any(m.startswith("pymavlink") for _, m in _imports("contract"))
+    assert any(m.startswith("gcs.contract") for _, m in _imports("telemetry"))
