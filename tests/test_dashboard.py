@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from gcs.estimator.model import AxisEstimate, model_for
-from gcs.server.session import ActionResult, ChangeReport, Snapshot
+from gcs.server.state import ActionResult, ChangeReport, Snapshot
 from gcs.telemetry.link import LinkHealth
 from gcs.telemetry.params import DiffRow
 from gcs.ui.dashboard import (

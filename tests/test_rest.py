@@ -25,7 +25,7 @@ import gcs
 from gcs.estimator.model import AxisEstimate
 from gcs.server.app import bound_address, create_app, serve, stop, strict_json
 from gcs.server.auth import MIN_TOKEN_CHARS, check_token_strength, new_token
-from gcs.server.session import ActionResult, ChangeReport, OperatorEvent, Snapshot
+from gcs.server.state import ActionResult, ChangeReport, OperatorEvent, Refusal, Snapshot
 from gcs.telemetry.link import LinkHealth
 from gcs.telemetry.params import DiffRow
 
@@ -345,8 +345,19 @@ def test_dangerous_actions_need_confirmation(base, session, path, body):
 
 def test_a_confirmation_refused_by_the_session_is_428(base, session):
     session.results["inject_fault"] = ActionResult(False, "inject_fault",
-                                                   "confirmation required for a fault")
-    assert request(base, "POST", "/api/fault", {"motor": 1, "confirm": True}).status == 428
+                                                   "the session wants it confirmed",
+                                                   refusal=Refusal.UNCONFIRMED)
+    reply = request(base, "POST", "/api/fault", {"motor": 1, "confirm": True})
+    assert reply.status == 428 and reply.json()["refusal"] == "unconfirmed"
+
+
+def test_the_status_follows_the_refusal_not_the_words(base, session):
+    """A vehicle's refusal whose text happens to mention confirmation is still 409."""
+    session.results["inject_fault"] = ActionResult(False, "inject_fault",
+                                                   "confirmation required by the vehicle",
+                                                   refusal=Refusal.REFUSED)
+    reply = request(base, "POST", "/api/fault", {"motor": 1, "confirm": True})
+    assert reply.status == 409 and reply.json()["refusal"] == "refused"
 
 
 # -- happy paths -----------------------------------------------------------------------------
@@ -365,7 +376,7 @@ def test_actions_reach_the_session(base, session, path, body, method, args, kwar
     reply = request(base, "POST", path, body)
     assert reply.status == 200
     assert reply.json() == {"ok": True, "action": method, "message": "done",
-                            "detail": {"x": None}}  # inf in the detail: null
+                            "detail": {"x": None}, "refusal": None}  # inf in detail: null
     [call] = session.action_calls
     assert call.method == method and call.args == args
     assert call.kwargs == {"who": "rest:127.0.0.1", **kwargs}
@@ -524,7 +535,15 @@ def test_the_real_session_over_rest(tmp_path):
                 ("excitation", True), ("fault", False), ("fault", True), ("clear fault", True)]
             assert {e["who"] for e in operator} == {"rest:127.0.0.1"}
             assert request(base, "GET", "/api/history?seconds=5").status == 200
-            assert request(base, "GET", "/api/push/plan").status in (200, 409)
+
+            def station_roll_trusted() -> bool:
+                roll = request(base, "GET", "/api/state").json()["estimates"]["station"]
+                return bool(roll.get("roll", {}).get("ok"))
+
+            wait_for(station_roll_trusted, 15.0, "a trusted station roll estimate")
+            plan = request(base, "GET", "/api/push/plan")
+            assert plan.status == 200
+            assert {"NDI_BR", "NDI_CR"} <= {row["name"] for row in plan.json()["rows"]}
             assert request(base, "POST", "/api/export").body.startswith(b"PK")
         finally:
             stop(server, thread)

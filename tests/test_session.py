@@ -123,3 +123,21 @@ def test_export_holds_the_whole_session(flight, tmp_path):
     assert "fault" in actions and "push" in actions
     assert any("change" in e for e in events)
     assert "## Operator actions" in report and "test fault" in report
+
+
+def test_reads_never_wait_on_the_estimator(flight):
+    """The REST API and the dashboard read the published snapshot: while the
+    estimator's lock is held (a solve, a rebuild), reads still answer."""
+    import threading
+
+    _, session = flight
+    wait_for(lambda: session.snapshot().samples > 0, 10.0, "a published snapshot")
+    answers = []
+    with session._lock:
+        reader = threading.Thread(target=lambda: answers.append(
+            (session.snapshot(), session.history(5.0), session.operator_log())))
+        reader.start()
+        reader.join(timeout=2.0)
+        assert not reader.is_alive(), "a read waited on the estimator's lock"
+    snap, history, _ = answers[0]
+    assert snap.samples > 0 and "t" in history

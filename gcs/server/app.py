@@ -59,6 +59,7 @@ from starlette.background import BackgroundTask
 
 import gcs
 from gcs.server.auth import operator_dependency
+from gcs.server.state import Refusal
 from gcs.server.strict_json import finite_or_none, strict_json
 
 if TYPE_CHECKING:
@@ -69,7 +70,6 @@ log = logging.getLogger(__name__)
 T = TypeVar("T")
 Source = Literal["station", "onboard"]
 CONFIRMATION_REQUIRED = "confirmation required"
-"""How a refused-for-want-of-confirmation ``ActionResult`` message starts (-> 428)."""
 
 
 # -- strict JSON (gcs.server.strict_json) ------------------------------------------
@@ -203,7 +203,7 @@ def _action_response(result: Any) -> StrictJSONResponse:
     """200 for a done action, 428 for a missing confirmation, 409 for a refusal."""
     if result.ok:
         code = 200
-    elif str(result.message).lower().startswith(CONFIRMATION_REQUIRED):
+    elif result.refusal == Refusal.UNCONFIRMED:
         code = 428
     else:
         code = 409
@@ -222,7 +222,7 @@ def _needs_confirmation(action: str, why: str, record: Callable[[], Any]) -> Str
     return StrictJSONResponse(
         {"ok": False, "action": action,
          "message": f"{CONFIRMATION_REQUIRED}: {why}; resend with \"confirm\": true",
-         "detail": {}},
+         "detail": {}, "refusal": Refusal.UNCONFIRMED.value},
         status_code=428,
     )
 

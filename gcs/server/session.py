@@ -1,114 +1,57 @@
-"""The station's session: link -> samples -> estimators -> state, and operator actions
-back to the vehicle, everything recorded.
+"""The station's session: link -> samples -> estimators -> published state.
 
 Data flows one way (DESIGN.md section 2). The link's receive thread decodes the
 vehicle's telemetry; ``SampleFeed`` turns HIGHRES_IMU + SERVO_OUTPUT_RAW into
 time-ordered samples, which feed the station's own estimator (FTR with change
-detection, ``gcs.estimator.change.AdaptiveEstimator``, configured from the vehicle's
-excitation parameters so its bins are the multisine's harmonics); ``OnboardMirror``
-collects the estimates the vehicle computes itself. A publisher thread builds one
-immutable ``Snapshot`` at ``publish_rate_hz`` (25 Hz) and hands it to subscribers
-(dashboard, REST): they see the latest state at a fixed rate, never one message per
-packet; it solves the station's estimator at ``estimate_rate_hz`` (10 Hz).
+detection, ``gcs.estimator.change.AdaptiveEstimator``), configured from the vehicle's
+excitation parameters so its bins are the multisine's harmonics
+(``gcs.contract.excitation``); ``OnboardMirror`` collects the estimates the vehicle
+computes itself.
 
-Operator actions go the other way only through the session, which turns them into
-PARAM_SET / COMMAND_LONG exchanges that the vehicle must confirm (``ParamClient``,
-``CommandClient``), and records who asked for what and what came of it. Dangerous
-actions (a fault, a model push, the adaptive mode) need ``confirm=True``; the caller
-(REST, dashboard) checks the operator token, the session records ``who``.
+A publisher thread solves the station's estimator at ``estimate_rate_hz`` and builds
+one immutable ``Snapshot`` at ``publish_rate_hz``; the snapshot is swapped in whole, so
+the REST API and the dashboard read the latest one without waiting on anything, and
+subscribers get it at a fixed rate, never one message per packet.
 
-Recording (``record_dir``): ``telemetry.tlog`` (every packet, as received),
-``estimates.csv`` (both sources at the publish rate), ``events.jsonl`` (operator actions
-and change events), ``params_before.json`` / ``params_after.json``; ``export`` zips them
-with a short report and plots. Memory stays flat: the plot history is a bounded window,
-the rest goes to disk.
+Threads and locks: ``_lock`` guards the estimator and the latest telemetry, and is
+held only for short, bounded work (a sample's update, a solve, copying the state).
+Building a new estimator (when the vehicle's parameters arrive) happens outside it;
+files are written by the recorder's own thread (``gcs.server.recording``).
+
+Operator actions go the other way only through the session (``gcs.server.actions``),
+which records who asked for what and what came of it.
 """
 
 from __future__ import annotations
 
-import csv
-import json
-import math
 import threading
 import time
-import zipfile
 from collections import deque
-from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from collections.abc import Callable, Mapping
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from gcs.contract import parameters as P
-from gcs.contract.commands import MAV_CMD_INJECT_FAILURE, MavResult, describe_result
 from gcs.contract.excitation import INPUT_DELAY_S, MOTOR_LAG_S, estimator_config
 from gcs.estimator.actuator import check_actuator
 from gcs.estimator.change import AdaptiveEstimator, ChangeEvent
 from gcs.estimator.model import AxisEstimate, RegressionModel, model_for
-from gcs.server.strict_json import finite_or_none, strict_json
-from gcs.telemetry.commands import CommandClient, CommandError
-from gcs.telemetry.link import Link, LinkHealth, SampleFeed
-from gcs.telemetry.mirror import OnboardMirror, RemoteChangeEvent
-from gcs.telemetry.params import (
-    DiffRow,
-    ParamClient,
-    ParamError,
-    plan_push,
-    push_values,
+from gcs.server import report
+from gcs.server.actions import OperatorActions
+from gcs.server.recording import PARAMS_AFTER, PARAMS_BEFORE, SessionRecorder
+from gcs.server.state import (
+    SOURCES,
+    ActionResult,
+    ChangeReport,
+    OperatorEvent,
+    Snapshot,
 )
+from gcs.server.strict_json import finite_or_none
+from gcs.telemetry.link import Link, SampleFeed
+from gcs.telemetry.mirror import OnboardMirror, RemoteChangeEvent
+from gcs.telemetry.params import DiffRow, ParamClient, ParamError
 from gcs.telemetry.samples import Sample
 from gcs.telemetry.subscribers import Subscribers
-from gcs.telemetry.tlog import TlogRecorder
-
-SOURCES = ("station", "onboard")
-
-
-@dataclass(frozen=True)
-class ChangeReport:
-    """A change event from either estimator, in one shape for the consumers."""
-
-    source: str
-    axis: str
-    onset_t: float
-    motor: int | None
-    relative_change: float | None
-    text: str
-
-
-@dataclass(frozen=True)
-class OperatorEvent:
-    wall_time_s: float
-    who: str
-    action: str
-    request: dict
-    ok: bool
-    message: str
-
-
-@dataclass(frozen=True)
-class ActionResult:
-    ok: bool
-    action: str
-    message: str
-    detail: dict = field(default_factory=dict)
-
-
-@dataclass(frozen=True)
-class Snapshot:
-    """The station's state at one instant (immutable: safe to hand to any thread)."""
-
-    wall_time_s: float
-    vehicle_time_s: float | None
-    link: LinkHealth
-    attitude_rad: tuple[float, float, float] | None
-    rates_rad_s: tuple[float, float, float] | None
-    motors_us: tuple[float, float, float, float] | None
-    station: dict[str, AxisEstimate]
-    onboard: dict[str, AxisEstimate]
-    events: tuple[ChangeReport, ...]
-    params: dict[str, float]
-    samples: int
 
 
 def _station_report(event: ChangeEvent) -> ChangeReport:
@@ -151,41 +94,39 @@ class StationSession:
         self.publish_rate_hz = float(publish_rate_hz)
         self.estimate_rate_hz = float(estimate_rate_hz)
         self._clock = clock
-        self._params_client = ParamClient(link, timeout_s=action_timeout_s)
-        self._commands = CommandClient(link, timeout_s=action_timeout_s)
-        self._lock = threading.RLock()  # estimator, latest telemetry, history, logs
+        self._lock = threading.Lock()  # estimator and latest telemetry: short work only
         self._estimator: AdaptiveEstimator | None = None
         self._params: dict[str, float] = {}
         self._params_before: dict[str, float] | None = None
         self._heard: dict[int, tuple[str, float]] = {}  # PARAM_VALUEs by index, unasked
         self._heard_count = 0
+        self._adopting = threading.Lock()  # one estimator build at a time
         self._station: dict[str, AxisEstimate] = {}
         self._station_events: list[ChangeEvent] = []
         self._attitude: tuple[float, float, float] | None = None
         self._last_sample: Sample | None = None
         self._samples = 0
-        self._samples_before_params = 0
         self._history: deque[tuple[float, dict[str, float | None]]] = deque(
             maxlen=max(1, round(history_s * estimate_rate_hz)))
-        self._operator_log: list[OperatorEvent] = []
+        self._operator_log: deque[OperatorEvent] = deque(maxlen=10_000)
         self._subscribers: Subscribers[Snapshot] = Subscribers()
         self._snapshot: Snapshot | None = None
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
+        self._params_client = ParamClient(link, timeout_s=action_timeout_s)
+        self.actions = OperatorActions(
+            link, self.model, timeout_s=action_timeout_s, params=self._known_params,
+            params_changed=self._params_confirmed, estimates=self._estimates_of,
+            record=self._record_operator, clock=clock)
 
         self.mirror = OnboardMirror(self.model)
         self.feed = SampleFeed(link)
         self.feed.subscribe(self._on_sample)
         self._unsubscribe_link = link.subscribe(self._on_message)
         self.record_dir = Path(record_dir) if record_dir is not None else None
-        self._recorder: TlogRecorder | None = None
-        self._estimates_csv = None
-        self._events_file = None
+        self.recorder: SessionRecorder | None = None
         if self.record_dir is not None:
-            self.record_dir.mkdir(parents=True, exist_ok=True)
-            self._recorder = TlogRecorder(self.record_dir / "telemetry.tlog")
-            self._recorder.attach(link)
-            self._events_file = open(self.record_dir / "events.jsonl", "a")  # noqa: SIM115
+            self.recorder = SessionRecorder(self.record_dir, link, self._history_keys())
         self.mirror.attach(link)
         self.mirror.subscribe(self._on_mirror)
 
@@ -206,15 +147,9 @@ class StationSession:
         self.feed.close()
         self.mirror.detach()
         self._unsubscribe_link()
-        with self._lock:
-            if self.record_dir is not None:
-                self._write_json("params_after.json", self._params)
-            if self._recorder is not None:
-                self._recorder.close()
-            for f in (self._estimates_csv, self._events_file):
-                if f is not None:
-                    f.close()
-            self._estimates_csv = self._events_file = None
+        if self.recorder is not None:
+            self.recorder.params(PARAMS_AFTER, self._known_params())
+            self.recorder.close()
 
     def __enter__(self) -> StationSession:
         return self.start()
@@ -224,8 +159,12 @@ class StationSession:
 
     # -- reading ----------------------------------------------------------------------
     def snapshot(self) -> Snapshot:
-        with self._lock:
-            return self._make_snapshot()
+        """The latest published state (never waits on the estimator)."""
+        snap = self._snapshot
+        if snap is None:
+            with self._lock:
+                snap = self._make_snapshot()
+        return snap
 
     def subscribe(self, callback: Callable[[Snapshot], None]) -> Callable[[], None]:
         """``callback(snapshot)`` at the publish rate, on the publisher thread."""
@@ -239,101 +178,68 @@ class StationSession:
         """The published estimates of the last ``seconds`` of vehicle time, as lists:
         ``t`` and ``<source>.<parameter>`` / ``<source>.<parameter>.sd`` (None where
         that source had no trusted value)."""
-        with self._lock:
-            rows = list(self._history)
+        rows = list(self._history)
         if rows:
             newest = rows[-1][0]
             rows = [r for r in rows if r[0] >= newest - seconds]
-        keys = self._history_keys()
         out: dict[str, list] = {"t": [r[0] for r in rows]}
-        for k in keys:
+        for k in self._history_keys():
             out[k] = [r[1].get(k) for r in rows]
         return out
 
     def operator_log(self) -> list[OperatorEvent]:
-        with self._lock:
-            return list(self._operator_log)
+        return list(self._operator_log)
 
-    # -- operator actions -------------------------------------------------------------
+    # -- operator actions (gcs.server.actions) ----------------------------------------
     def set_excitation(self, on: bool, who: str) -> ActionResult:
-        return self._param_action("excitation", who, {"on": bool(on)},
-                                  P.EXC_ENABLE, 1.0 if on else 0.0)
+        return self.actions.set_excitation(on, who)
 
     def set_adaptive(self, on: bool, who: str, confirm: bool = False) -> ActionResult:
-        request = {"on": bool(on), "confirm": bool(confirm)}
-        if on and not confirm:
-            return self._refuse_unconfirmed("adaptive", who, request,
-                                            "onboard estimates will drive the NDI")
-        return self._param_action("adaptive", who, request, P.FTR_ADAPT, 1.0 if on else 0.0)
+        return self.actions.set_adaptive(on, who, confirm)
 
     def inject_fault(self, motor: int, who: str, confirm: bool = False) -> ActionResult:
-        request = {"motor": motor, "confirm": bool(confirm)}
-        if motor not in (1, 2, 3, 4):
-            return self._record(who, "fault", request, ActionResult(
-                False, "fault", f"motor must be 1..4, got {motor!r}"))
-        if not confirm:
-            return self._refuse_unconfirmed("fault", who, request,
-                                            f"motor {motor} output cut to FAIL_MOT_SCALE")
-        return self._command_action("fault", who, request,
-                                    lambda: self._commands.inject_failure(motor))
+        return self.actions.inject_fault(motor, who, confirm)
 
     def clear_fault(self, who: str) -> ActionResult:
-        return self._command_action("clear fault", who, {},
-                                    lambda: self._commands.clear_failure(0))
+        return self.actions.clear_fault(who)
 
     def plan_push(self, source: str = "station") -> list[DiffRow]:
-        """What a push of ``source``'s trusted estimates would change on the vehicle
-        (ValueError when that source has no trusted axis or the parameters are not
-        known yet)."""
-        proposed = self._proposed(source)
-        with self._lock:
-            current = dict(self._params)
-        return plan_push(current, proposed, self.model)
+        return self.actions.plan_push(source)
 
     def push_model(self, source: str, who: str, confirm: bool = False) -> ActionResult:
-        request = {"source": source, "confirm": bool(confirm)}
-        try:
-            proposed = self._proposed(source)
-        except ValueError as exc:
-            return self._record(who, "push", request, ActionResult(False, "push", str(exc)))
-        if not confirm:
-            return self._refuse_unconfirmed("push", who, request,
-                                            f"{len(proposed)} NDI parameters change together")
-        try:
-            pushed = self._params_client.push_model(proposed, model=self.model)
-        except (ParamError, ValueError) as exc:
-            return self._record(who, "push", request, ActionResult(False, "push", str(exc)))
-        with self._lock:
-            self._params.update(pushed.after)
-        detail = {"after": dict(pushed.after), "before": dict(pushed.before),
-                  "commits": pushed.commits_after}
-        return self._record(who, "push", request, ActionResult(
-            True, "push", f"{len(pushed.after)} parameters pushed and read back", detail))
+        return self.actions.push_model(source, who, confirm)
 
     def export(self, path: str | Path) -> Path:
-        """Zip the recording with a report and plots; returns the archive's path."""
-        if self.record_dir is None:
+        """Zip the recording with a report and a figure; returns the archive's path."""
+        if self.recorder is None or self.record_dir is None:
             raise ValueError("this session is not recorded (no record_dir)")
-        path = Path(path)
-        with self._lock:
-            if self._recorder is not None:
-                self._recorder.flush()
-            for f in (self._estimates_csv, self._events_file):
-                if f is not None:
-                    f.flush()
-            self._write_json("params_after.json", self._params)
-            report = self._report()
-        plot = self._plot()
-        with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as archive:
-            for item in sorted(self.record_dir.iterdir()):
-                if item.is_file() and item.resolve() != path.resolve():
-                    archive.write(item, item.name)
-            archive.writestr("report.md", report)
-            if plot is not None:
-                archive.writestr("estimates.png", plot)
-        return path
+        self.recorder.params(PARAMS_AFTER, self._known_params())
+        self.recorder.flush()
+        snap = self.snapshot()
+        live = {"vehicle time": snap.vehicle_time_s, "samples": snap.samples,
+                "link": snap.link.describe()}
+        return report.write_archive(self.record_dir, path, self.model, live)
 
-    # -- internals: data in -----------------------------------------------------------
+    # -- what the actions see ---------------------------------------------------------
+    def _known_params(self) -> dict[str, float]:
+        with self._lock:
+            return dict(self._params)
+
+    def _params_confirmed(self, values: Mapping[str, float]) -> None:
+        with self._lock:
+            self._params.update(values)
+
+    def _estimates_of(self, source: str) -> Mapping[str, AxisEstimate]:
+        if source == "station":
+            with self._lock:
+                return dict(self._station)
+        return self.mirror.latest()
+
+    def _record_operator(self, event: OperatorEvent) -> None:
+        self._operator_log.append(event)
+        self._log_event({"operator": asdict(event)})
+
+    # -- data in (the link's receive thread) ------------------------------------------
     def _on_message(self, msg: Any) -> None:
         kind = msg.get_type()
         if kind == "ATTITUDE":
@@ -348,8 +254,9 @@ class StationSession:
         been heard, the parameters are known even if nobody asked."""
         name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
         value = float(msg.param_value)
-        if not math.isfinite(value):
+        if value != value or value in (float("inf"), float("-inf")):
             return
+        complete = None
         with self._lock:
             if self._estimator is not None:
                 self._params[name] = value
@@ -359,18 +266,19 @@ class StationSession:
             if 0 <= msg.param_index < msg.param_count:
                 self._heard[int(msg.param_index)] = (name, value)
             if self._heard_count and len(self._heard) == self._heard_count:
-                self._adopt_parameters(dict(self._heard[i] for i in sorted(self._heard)))
+                complete = dict(self._heard[i] for i in sorted(self._heard))
+        if complete is not None:
+            self._adopt_parameters(complete)
 
     def _on_sample(self, sample: Sample) -> None:
         with self._lock:
             self._samples += 1
             self._last_sample = sample
             if self._estimator is None:
-                self._samples_before_params += 1
                 return
             event = self._estimator.update(sample.t_s, sample.signals)
-            if event is not None:
-                self._log_event({"change": asdict(_station_report(event))})
+        if event is not None:
+            self._log_event({"change": asdict(_station_report(event))})
 
     def _on_mirror(self, update: Any) -> None:
         if isinstance(update, RemoteChangeEvent):
@@ -386,21 +294,27 @@ class StationSession:
             except ParamError:
                 self._stop.wait(1.0)
                 continue
-            with self._lock:
-                if self._estimator is None:
-                    self._adopt_parameters(params)
+            self._adopt_parameters(params)
             return
 
     def _adopt_parameters(self, params: dict[str, float]) -> None:
-        """The vehicle's parameters are known: start the station's estimator with the
-        excitation they describe (caller holds the lock)."""
-        self._params = dict(params)
-        if self._params_before is None:
-            self._params_before = dict(params)
-            if self.record_dir is not None:
-                self._write_json("params_before.json", params)
-        self._estimator = AdaptiveEstimator(self.model, estimator_config(params, *self._actuator))
+        """The vehicle's parameters are known: build the station's estimator for the
+        excitation they describe (outside the lock) and start it."""
+        with self._adopting:
+            with self._lock:
+                if self._estimator is not None:
+                    return
+            estimator = AdaptiveEstimator(self.model, estimator_config(params, *self._actuator))
+            with self._lock:
+                self._params = dict(params)
+                self._estimator = estimator
+                first = self._params_before is None
+                if first:
+                    self._params_before = dict(params)
+        if first and self.recorder is not None:
+            self.recorder.params(PARAMS_BEFORE, params)
 
+    # -- the publisher ----------------------------------------------------------------
     def _publish_loop(self) -> None:
         # Snapshots (the live view: attitude, rates, motors, link) at publish_rate_hz;
         # the station's estimator is solved, and the history and the estimates file
@@ -411,24 +325,26 @@ class StationSession:
         next_t = next_estimate = time.monotonic()
         while not self._stop.is_set():
             next_t += period
+            solve = time.monotonic() >= next_estimate
             with self._lock:
-                solve = time.monotonic() >= next_estimate
                 if solve:
                     next_estimate += estimate_period
                     if self._estimator is not None and self._last_sample is not None:
                         self._station = {e.axis: e for e in self._estimator.estimates()}
                         self._station_events = list(self._estimator.events)
                 snapshot = self._make_snapshot()
-                if solve:
-                    self._append_history(snapshot)
+            self._snapshot = snapshot
+            if solve:
+                self._append_history(snapshot)
             self._subscribers.notify(snapshot)  # a consumer's bug never stops the station
             self._stop.wait(max(0.0, next_t - time.monotonic()))
 
     def _make_snapshot(self) -> Snapshot:
+        """The state now (caller holds the lock)."""
         sample = self._last_sample
         events = tuple(_station_report(e) for e in self._station_events) + tuple(
             _onboard_report(e) for e in self.mirror.events)
-        self._snapshot = Snapshot(
+        return Snapshot(
             wall_time_s=self._clock(),
             vehicle_time_s=sample.t_s if sample is not None else None,
             link=self.link.health(),
@@ -441,9 +357,8 @@ class StationSession:
             params=dict(self._params),
             samples=self._samples,
         )
-        return self._snapshot
 
-    # -- internals: history and recording ---------------------------------------------
+    # -- history and recording --------------------------------------------------------
     def _history_keys(self) -> list[str]:
         return [f"{src}.{p}{sfx}" for src in SOURCES for p in self.model.parameter_names
                 for sfx in ("", ".sd")]
@@ -451,6 +366,8 @@ class StationSession:
     def _append_history(self, snap: Snapshot) -> None:
         if snap.vehicle_time_s is None:
             return
+        if self._history and self._history[-1][0] >= snap.vehicle_time_s:
+            return  # no new telemetry since the last publish
         row: dict[str, float | None] = {}
         for src, estimates in (("station", snap.station), ("onboard", snap.onboard)):
             for est in estimates.values():
@@ -459,129 +376,10 @@ class StationSession:
                 for name, v, s in zip(est.parameters, est.values, est.sigmas, strict=True):
                     row[f"{src}.{name}"] = float(v)
                     row[f"{src}.{name}.sd"] = finite_or_none(s)
-        if self._history and self._history[-1][0] >= snap.vehicle_time_s:
-            return  # no new telemetry since the last publish
         self._history.append((snap.vehicle_time_s, row))
-        if self.record_dir is not None:
-            if self._estimates_csv is None:
-                new = not (self.record_dir / "estimates.csv").exists()
-                self._estimates_csv = open(self.record_dir / "estimates.csv", "a",  # noqa: SIM115
-                                           newline="")
-                self._csv = csv.writer(self._estimates_csv)
-                if new:
-                    self._csv.writerow(["t", *self._history_keys()])
-            self._csv.writerow([f"{snap.vehicle_time_s:.3f}", *(
-                "" if row.get(k) is None else f"{row[k]:.6g}" for k in self._history_keys())])
+        if self.recorder is not None:
+            self.recorder.estimates(snap.vehicle_time_s, row)
 
     def _log_event(self, record: dict) -> None:
-        with self._lock:
-            if self._events_file is not None:
-                self._events_file.write(json.dumps(
-                    strict_json({"wall_time_s": self._clock(), **record})) + "\n")
-                self._events_file.flush()
-
-    def _write_json(self, name: str, data: dict) -> None:
-        assert self.record_dir is not None
-        (self.record_dir / name).write_text(json.dumps(data, indent=1, sort_keys=True))
-
-    def _record(self, who: str, action: str, request: dict, result: ActionResult) -> ActionResult:
-        event = OperatorEvent(self._clock(), who, action, request, result.ok, result.message)
-        with self._lock:
-            self._operator_log.append(event)
-        self._log_event({"operator": asdict(event)})
-        return result
-
-    def _refuse_unconfirmed(self, action: str, who: str, request: dict,
-                            consequence: str) -> ActionResult:
-        return self._record(who, action, request, ActionResult(
-            False, action, f"confirmation required: {consequence}; repeat with confirm"))
-
-    def _param_action(self, action: str, who: str, request: dict, name: str,
-                      value: float) -> ActionResult:
-        try:
-            confirmed = self._params_client.set(name, value)
-        except (ParamError, ValueError) as exc:
-            return self._record(who, action, request, ActionResult(False, action, str(exc)))
-        with self._lock:
-            self._params[name] = confirmed
-        return self._record(who, action, request, ActionResult(
-            True, action, f"{name} = {confirmed:g} (confirmed by the vehicle)",
-            {name: confirmed}))
-
-    def _command_action(self, action: str, who: str, request: dict,
-                        send: Callable[[], int]) -> ActionResult:
-        try:
-            result = send()
-        except (CommandError, ValueError) as exc:
-            return self._record(who, action, request, ActionResult(False, action, str(exc)))
-        ok = result == MavResult.ACCEPTED
-        return self._record(who, action, request, ActionResult(
-            ok, action, describe_result(MAV_CMD_INJECT_FAILURE, result),
-            {"result": int(result)}))
-
-    def _proposed(self, source: str) -> dict[str, float]:
-        if source not in SOURCES:
-            raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
-        with self._lock:
-            estimates = self._station if source == "station" else self.mirror.latest()
-            known = bool(self._params)
-        if not known:
-            raise ValueError("the vehicle's parameters are not known yet")
-        trusted = [e for e in estimates.values() if e.ok]
-        if not trusted:
-            raise ValueError(f"no trusted {source} estimate to push yet")
-        values: dict[str, float] = {}
-        for est in trusted:
-            values.update(est.named())
-        return push_values(self.model, values)
-
-    def _report(self) -> str:
-        snap = self._snapshot or self._make_snapshot()
-        lines = ["# Session report", "",
-                 f"- vehicle time: {snap.vehicle_time_s}", f"- samples: {snap.samples}",
-                 f"- link: {snap.link.describe()}", "", "## Estimates (±2σ)", ""]
-        for src, estimates in (("station", snap.station), ("onboard", snap.onboard)):
-            for est in estimates.values():
-                terms = ", ".join(f"{n} {v:.4g} ± {2 * s:.2g}" for n, v, s in zip(
-                    est.parameters, est.values, est.sigmas, strict=True))
-                lines.append(f"- {src} {est.axis} ({est.status}): {terms}")
-        lines += ["", "## Change events", ""]
-        lines += [f"- {e.source}: {e.text}" for e in snap.events] or ["- none"]
-        lines += ["", "## Operator actions", ""]
-        lines += [f"- {time.strftime('%H:%M:%S', time.gmtime(e.wall_time_s))} {e.who} "
-                  f"{e.action} {e.request}: {'ok' if e.ok else 'refused'}, {e.message}"
-                  for e in self._operator_log] or ["- none"]
-        return "\n".join(lines) + "\n"
-
-    def _plot(self) -> bytes | None:
-        history = self.history(seconds=math.inf)
-        if not history["t"]:
-            return None
-        import io
-
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        motor_terms = self.model.motor_parameters
-        t = np.array(history["t"], dtype=float)
-        curves = []
-        for p in motor_terms:
-            for src, style in (("station", "-"), ("onboard", "--")):
-                y = np.array([np.nan if v is None else v for v in history[f"{src}.{p}"]])
-                if np.isfinite(y).any():
-                    curves.append((y, style, f"{src} {p}"))
-        if not curves:
-            return None  # no trusted estimate yet: nothing to draw
-        fig, ax = plt.subplots(figsize=(9, 4))
-        for y, style, label in curves:
-            ax.plot(t, y, style, label=label)
-        ax.set_xlabel("vehicle time [s]")
-        ax.set_ylabel("effectiveness [rad/s² per µs]")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=6, ncol=4)
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=100, bbox_inches="tight")
-        plt.close(fig)
-        return buf.getvalue()
+        if self.recorder is not None:
+            self.recorder.event({"wall_time_s": self._clock(), **record})

@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Mapping
+from enum import Enum
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +30,8 @@ def strict_json(obj: Any) -> Any:
     float None. Why: ``json.dumps`` would write ``NaN`` / ``Infinity``, which browsers'
     ``JSON.parse`` and most other parsers refuse.
     """
+    if isinstance(obj, Enum):
+        return strict_json(obj.value)
     if obj is None or isinstance(obj, bool | str | int):
         return obj
     if isinstance(obj, float | np.floating):

@@ -1,0 +1,142 @@
+"""A session's recording: its files, written by one writer thread from a queue.
+
+The folder holds:
+
+- ``telemetry.tlog``: every packet as it crossed the link (``TlogRecorder``, written on
+  the link's receive thread, in MAVProxy's format);
+- ``estimates.csv``: ``t`` (vehicle time) then ``<source>.<parameter>`` and
+  ``<source>.<parameter>.sd`` at the estimate rate, empty where a source had no
+  trusted value;
+- ``events.jsonl``: one JSON object a line, ``{"wall_time_s": ..., "change": {...}}``
+  or ``{"wall_time_s": ..., "operator": {...}}``;
+- ``params_before.json`` / ``params_after.json``: the vehicle's parameters when first
+  known and at the end.
+
+The threads that produce records (the link's receive thread, the publisher, the
+operator's requests) only put them on a queue; the writer thread does the file work
+and flushes at least every ``flush_period_s``, so a crash loses at most that much,
+and nobody that the REST API or the dashboard waits on ever waits for a disk.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import queue
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from gcs.server.strict_json import strict_json
+from gcs.telemetry.tlog import TlogRecorder
+
+TLOG = "telemetry.tlog"
+ESTIMATES = "estimates.csv"
+EVENTS = "events.jsonl"
+PARAMS_BEFORE = "params_before.json"
+PARAMS_AFTER = "params_after.json"
+
+_STOP = object()
+
+
+class SessionRecorder:
+    """Writes one session's folder (see the module docstring)."""
+
+    def __init__(self, folder: str | Path, link: Any, estimate_columns: Sequence[str],
+                 flush_period_s: float = 0.5) -> None:
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self._columns = list(estimate_columns)
+        self._flush_period_s = float(flush_period_s)
+        self._queue: queue.Queue = queue.Queue()
+        self.tlog = TlogRecorder(self.folder / TLOG)
+        self.tlog.attach(link)
+        self._events = open(self.folder / EVENTS, "a", encoding="utf-8")  # noqa: SIM115
+        self._estimates_file = None
+        self._estimates_writer = None
+        self.write_errors = 0
+        self._thread = threading.Thread(target=self._write_loop, name="session-recorder",
+                                        daemon=True)
+        self._thread.start()
+
+    # -- producers (any thread) --------------------------------------------------------
+    def event(self, record: dict) -> None:
+        """One line of ``events.jsonl`` (strict JSON: NaN and infinities become null)."""
+        self._queue.put(("event", record))
+
+    def estimates(self, t: float, row: dict[str, float | None]) -> None:
+        """One row of ``estimates.csv`` at vehicle time ``t``."""
+        self._queue.put(("estimates", (t, row)))
+
+    def params(self, name: str, values: dict[str, float]) -> None:
+        """``params_before.json`` or ``params_after.json`` (replaced whole)."""
+        self._queue.put(("params", (name, dict(values))))
+
+    def flush(self, timeout_s: float = 5.0) -> None:
+        """Wait until everything queued so far is on disk."""
+        done = threading.Event()
+        self._queue.put(("flush", done))
+        done.wait(timeout_s)
+
+    def close(self) -> None:
+        """Write what is queued, then close every file (idempotent)."""
+        if self._thread.is_alive():
+            self._queue.put((_STOP, None))
+            self._thread.join(timeout=5.0)
+        self.tlog.close()
+
+    # -- the writer thread -------------------------------------------------------------
+    def _write_loop(self) -> None:
+        while True:
+            try:
+                kind, payload = self._queue.get(timeout=self._flush_period_s)
+            except queue.Empty:
+                self._flush_files()
+                continue
+            if kind is _STOP:
+                break
+            try:
+                self._write(kind, payload)
+            except Exception:  # a full disk must not stop the session
+                self.write_errors += 1
+            if kind == "flush" or self._queue.empty():
+                self._flush_files()
+            if kind == "flush":
+                payload.set()
+        self._flush_files()
+        for f in (self._events, self._estimates_file):
+            if f is not None:
+                f.close()
+
+    def _write(self, kind: str, payload: Any) -> None:
+        if kind == "event":
+            self._events.write(json.dumps(strict_json(payload)) + "\n")
+        elif kind == "estimates":
+            t, row = payload
+            writer = self._estimates_csv()
+            writer.writerow([f"{t:.3f}", *(
+                "" if row.get(k) is None else f"{row[k]:.6g}" for k in self._columns)])
+        elif kind == "params":
+            name, values = payload
+            (self.folder / name).write_text(json.dumps(strict_json(values), indent=1,
+                                                       sort_keys=True))
+
+    def _estimates_csv(self):
+        if self._estimates_writer is None:
+            path = self.folder / ESTIMATES
+            new = not path.exists()
+            self._estimates_file = open(path, "a", newline="", encoding="utf-8")  # noqa: SIM115
+            self._estimates_writer = csv.writer(self._estimates_file)
+            if new:
+                self._estimates_writer.writerow(["t", *self._columns])
+        return self._estimates_writer
+
+    def _flush_files(self) -> None:
+        try:
+            self.tlog.flush()
+            for f in (self._events, self._estimates_file):
+                if f is not None:
+                    f.flush()
+        except Exception:
+            self.write_errors += 1

@@ -1,0 +1,103 @@
+"""The MAVLink contract (gcs.contract): each encoding and its decoding agree, the
+parameter table is what the vehicle serves, and the station's estimator settings come
+from the excitation parameters without designing the multisine."""
+
+import math
+
+import numpy as np
+import pytest
+
+from gcs.contract import excitation, parameters
+from gcs.contract.estimates import (
+    STATUS_CODES,
+    change_text,
+    estimate_values,
+    parse_change,
+    parse_estimate_name,
+    status_name,
+)
+from gcs.estimator import multisine
+from gcs.estimator.model import ESTIMATE_STATUSES, PAPER_TRUTH, AxisEstimate, plus_model
+from gcs.sim.params import ParameterStore
+
+
+def test_status_codes_are_the_estimators_numbering():
+    assert [STATUS_CODES[s] for s in ESTIMATE_STATUSES] == list(range(len(ESTIMATE_STATUSES)))
+    assert STATUS_CODES["ok"] == 0
+    assert [status_name(c) for c in range(len(ESTIMATE_STATUSES))] == list(ESTIMATE_STATUSES)
+    assert status_name(0.5) is None and status_name(float("nan")) is None
+    assert status_name(len(ESTIMATE_STATUSES)) is None
+
+
+def test_estimate_values_order_and_names():
+    est = AxisEstimate("roll", 3.0, ("Ar", "Br", "Cr"), [-0.36, -0.095, 0.087],
+                       [0.01, 0.002, math.inf], "ok", 2.0, 0.1)
+    pairs = estimate_values(est)
+    assert pairs == [("Ar", -0.36), ("Ar.sd", 0.01), ("Br", -0.095), ("Br.sd", 0.002),
+                     ("Cr", 0.087), ("Cr.sd", math.inf), ("roll.st", 0.0)]
+    kinds = [parse_estimate_name(n) for n, _ in pairs]
+    assert kinds[1] == ("sigma", "Ar") and kinds[-1] == ("status", "roll")
+    assert kinds[0] == ("value", "Ar")
+
+
+@pytest.mark.parametrize(("motor", "change"), [(2, -0.29), (None, None), (4, 0.05)])
+def test_change_text_parses_back(motor, change):
+    text = change_text("pitch", 12.345, motor, change)
+    assert len(text) <= 50
+    fields = parse_change(text)
+    assert fields.axis == "pitch" and fields.onset_t == pytest.approx(12.35)
+    assert fields.motor == motor
+    if change is None:
+        assert fields.relative_change is None
+    else:
+        assert fields.relative_change == pytest.approx(change, abs=0.005)
+
+
+@pytest.mark.parametrize("text", ["CHANGE sideways t=1.00 motor=1 change=-30%",
+                                  "CHANGE roll t=1.00 motor=7 change=-30%",
+                                  "CHANGE roll t=nan motor=1 change=-30%", "hello"])
+def test_bad_change_texts_do_not_parse(text):
+    assert parse_change(text) is None
+
+
+def test_the_vehicle_serves_the_contracts_table():
+    model = plus_model()
+    store = ParameterStore(model, PAPER_TRUTH)
+    table = parameters.parameter_table(model, PAPER_TRUTH)
+    assert store.names() == list(table)
+    for name, spec in table.items():
+        assert store.get(name) == spec.default
+    assert table["NDI_BR"].default == PAPER_TRUTH.value(model, "Br")
+    assert table[parameters.COMMIT].integer and table[parameters.EXC_AXES].integer
+    assert all(len(n) <= parameters.PARAM_ID_MAX_CHARS for n in table)
+
+
+def test_spec_refuses_a_default_outside_its_range():
+    with pytest.raises(ValueError, match="outside its range"):
+        parameters.ParamSpec("X", 5.0, 0.0, 1.0, "bad")
+
+
+def test_estimator_bins_are_the_designs_harmonics_without_designing(monkeypatch):
+    params = {parameters.EXC_PERIOD: 10.0, parameters.EXC_FMIN: 0.1,
+              parameters.EXC_FMAX: 1.5, parameters.FTR_LAMBDA: 0.998}
+    design = excitation.excitation_design(params)
+    monkeypatch.setattr(multisine, "design_multisine", lambda *a, **k: pytest.fail(
+        "the station's estimator needs only the harmonics, not a design"))
+    config = excitation.estimator_config(params)
+    np.testing.assert_allclose(config.frequencies_hz, design.frequencies_hz())
+    assert config.forgetting == 0.998
+    assert config.input_delay_s == excitation.INPUT_DELAY_S
+    assert config.input_lag_s == excitation.MOTOR_LAG_S
+
+
+def test_a_long_period_is_cheap_for_the_station():
+    config = excitation.estimator_config({parameters.EXC_PERIOD: 60.0})
+    assert len(config.frequencies_hz) == 85  # 0.1..1.5 Hz in 1/60 Hz steps
+
+
+def test_missing_parameters_take_the_contracts_defaults():
+    assert excitation.excited_axes({}) == ("roll", "pitch")  # EXC_AXES 3
+    assert not excitation.excitation_on({})
+    amps = excitation.excitation_amplitudes_us(
+        {parameters.EXC_AXES: 4.0}, np.array([[0, -1, 0, 1], [1, 0, -1, 0], [1, -1, 1, -1]]))
+    np.testing.assert_array_equal(amps, [60.0] * 4)
