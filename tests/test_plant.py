@@ -8,17 +8,10 @@ import numpy as np
 import pytest
 
 from gcs.controller.frames import PLUS, X
+from gcs.controller.rotations import quaternion_from_euler, rotation_from_quaternion
 from gcs.estimator.model import PAPER_TRUTH, ModelParams
-from gcs.sim.plant import (
-    GRAVITY_M_S2,
-    Plant,
-    PlantState,
-    VehicleConfig,
-    euler_from_quaternion,
-    linearize,
-    quaternion_from_euler,
-    rotation_from_quaternion,
-)
+from gcs.sim.airframe import GRAVITY_M_S2, VehicleConfig
+from gcs.sim.plant import Plant, PlantState, linearize
 
 
 def quiet(config: VehicleConfig) -> VehicleConfig:
@@ -193,25 +186,6 @@ def test_free_rotation_conserves_angular_momentum():
     assert np.linalg.norm(s.quaternion_wxyz) == pytest.approx(1.0, abs=1e-12)
     # the gyroscopic term really acts: the body rates have changed a lot
     assert np.linalg.norm(w - omega0) > 0.5
-
-
-def test_euler_angles_zyx():
-    roll, pitch, yaw = 0.4, -0.3, 2.5
-    q = quaternion_from_euler(roll, pitch, yaw)
-    assert euler_from_quaternion(q) == pytest.approx((roll, pitch, yaw), abs=1e-12)
-
-    def rx(a):
-        return np.array([[1, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]])
-
-    def ry(a):
-        return np.array([[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]])
-
-    def rz(a):
-        return np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
-
-    np.testing.assert_allclose(
-        rotation_from_quaternion(q), rz(yaw) @ ry(pitch) @ rx(roll), atol=1e-12
-    )
 
 
 # -- motors ------------------------------------------------------------------------------

@@ -38,3 +38,17 @@ def test_core_imports_no_edge_and_no_io(package):
             for name in names:
                 assert not name.startswith(EDGES), f"{path.name} imports {name}"
                 assert name.split(".")[0] not in FORBIDDEN, f"{path.name} imports {name}"
+
+
+@pytest.mark.parametrize("package", ("gcs.ui", "gcs.server"))
+def test_the_station_does_not_import_the_simulated_vehicle(package):
+    folder = Path(importlib.import_module(package).__file__).parent
+    for path in folder.glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            for name in names:
+                assert not name.startswith("gcs.sim"), f"{path.name} imports {name}"

@@ -6,8 +6,9 @@ import pytest
 
 from gcs.controller.frames import X
 from gcs.estimator.model import ModelParams, x_model
+from gcs.sim.airframe import VehicleConfig
 from gcs.sim.firmware import FirmwareConfig
-from gcs.sim.plant import VehicleConfig, linearize
+from gcs.sim.plant import linearize
 from gcs.sim.vehicle import SimulatedVehicle
 
 DIRECTIONS = X.torque_directions()

@@ -15,8 +15,9 @@ import numpy as np
 
 from gcs.controller.ndi import NdiGains
 from gcs.estimator.model import PAPER_TRUTH, ModelParams
+from gcs.sim.airframe import VehicleConfig
 from gcs.sim.firmware import Firmware, FirmwareConfig, TickOutput
-from gcs.sim.plant import ImuReading, Plant, PlantState, VehicleConfig
+from gcs.sim.plant import ImuReading, Plant, PlantState
 
 
 @dataclass(frozen=True)

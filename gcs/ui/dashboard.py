@@ -52,6 +52,7 @@ import numpy as np
 import viser
 
 from gcs.controller.frames import geometry
+from gcs.controller.rotations import quaternion_from_euler
 from gcs.estimator.model import AXES, AxisEstimate, RegressionModel, model_for
 
 SOURCES = ("station", "onboard")
@@ -110,28 +111,13 @@ class Confirmation:
         self._deadline = -math.inf
 
 
-def euler_to_wxyz(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """Unit quaternion (wxyz) of ``Rz(yaw) Ry(pitch) Rx(roll)`` (ZYX Euler, rad): the
-    FRD body's attitude in NED, ``R_ned_frd``."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    q = np.array([
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    ])
-    return q / np.linalg.norm(q)
-
-
 def attitude_wxyz(attitude_rad: Sequence[float] | None) -> np.ndarray:
     """The drawn model's orientation in the dashboard's world, ``R_w_flu = D R_ned_frd D``
     (module docstring) as a unit wxyz quaternion; level when the attitude is unknown or
     not finite."""
     if attitude_rad is None or not all(math.isfinite(a) for a in attitude_rad):
         return np.array([1.0, 0.0, 0.0, 0.0])
-    w, x, y, z = euler_to_wxyz(*attitude_rad)
+    w, x, y, z = quaternion_from_euler(*attitude_rad)  # R_ned_frd
     q = np.array([w, x, -y, -z])
     if q[0] < 0:  # one of the two equal quaternions, w >= 0
         q = -q
