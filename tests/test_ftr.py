@@ -1,5 +1,8 @@
 """Recursive FTR (eqs. 20-25) against known truth, a direct DFT, and itself."""
 
+import gc
+import tracemalloc
+
 import numpy as np
 import pytest
 from axis_data import TRUTH, roll_record
@@ -151,12 +154,42 @@ def test_bad_samples_are_counted_and_never_raise():
 
 
 def test_state_does_not_grow_with_flight_length():
-    live = FourierRegression(ROLL, CONFIG)
-    size = live.state_size
+    """Memory the live estimator keeps (traced allocations still alive, not a size it
+    reports) after a 10 s and after a 45 s flight, estimates published throughout: a
+    recursive estimator keeps M bins x regressors whatever the length, so the longer
+    flight may not retain even one byte per extra sample (any history would be tens)."""
     rec = roll_record(seed=10, duration_s=5.0)
-    for t, s in zip(rec.t, rec.signals, strict=True):
-        live.update(t, s)
-    assert live.state_size == size
+    period_s = 5.0
+    live = FourierRegression(ROLL, CONFIG)
+    flown = 0
+
+    def fly(seconds: float) -> None:
+        nonlocal flown
+        for _ in range(round(seconds / period_s)):  # the record again, later in time
+            t_offset = flown * period_s
+            for i, (t, s) in enumerate(zip(rec.t, rec.signals, strict=True)):
+                live.update(t + t_offset, s)
+                if i % 50 == 0:
+                    live.estimates()
+            flown += 1
+
+    fly(5.0)  # warm-up: first-use caches are not growth
+    gc.collect()
+    tracemalloc.start()
+    try:
+        fly(5.0)
+        gc.collect()
+        short_bytes, short_samples = tracemalloc.get_traced_memory()[0], live.accepted_samples
+        fly(35.0)
+        gc.collect()
+        long_bytes, long_samples = tracemalloc.get_traced_memory()[0], live.accepted_samples
+    finally:
+        tracemalloc.stop()
+    assert long_samples - short_samples > 3000
+    assert long_bytes - short_bytes < long_samples - short_samples, (
+        f"{long_bytes - short_bytes} bytes more after {long_samples - short_samples} "
+        "more samples"
+    )
 
 
 @pytest.mark.slow
