@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from gcs.estimator.change import ChangeEvent, isolate_motor
-from gcs.estimator.model import SIGNAL_INDEX, AxisEstimate, plus_model
+from gcs.estimator.model import SIGNAL_INDEX, AxisEstimate, AxisModel, plus_model
 from gcs.sim.firmware import FAILURE_TYPE_WRONG, FAILURE_UNIT_SYSTEM_MOTOR
 from gcs.sim.vehicle import SimulatedVehicle
 
@@ -269,16 +269,28 @@ def test_isolate_motor_names_no_motor_for_noise():
         assert isolate_motor(ROLL, before, eps, signals, x_bar, 1000.0, 0.6) is None
 
 
-def test_isolate_motor_needs_a_few_samples_and_only_tries_motors():
-    """Fewer than 6 innovations: no verdict. The damping regressor is never a cause."""
+def test_isolate_motor_needs_six_samples_and_only_tries_motors():
+    """Known truth, no noise: eps = dB (u2 - u0) exactly. Five innovations give no
+    verdict; six give motor 2 with the new value exactly and all the energy explained.
+    A damping change is no motor's; a regressor that is not a motor is never a
+    hypothesis, even when it would explain everything."""
     signals, x_bar, before, _ = _synthetic_roll()
-    lever = signals[:, SIGNAL_INDEX["u2"]] - 1000.0
-    assert isolate_motor(ROLL, before, 0.03 * lever[:5], signals[:5], x_bar, 1000.0, 0.6) \
-        is None
-    # eps proportional to p (a damping change) is not a motor: nothing named
-    eps = 2.0 * signals[:, SIGNAL_INDEX["p"]]
-    found = isolate_motor(ROLL, before, eps, signals, x_bar, 1000.0, 0.6)
-    assert found is None or found.index != 0
+    d_b = 0.0285  # Br -0.095 -> -0.0665: a 30 % loss
+    eps = d_b * (signals[:, SIGNAL_INDEX["u2"]] - 1000.0)
+    assert isolate_motor(ROLL, before, eps[:5], signals[:5], x_bar, 1000.0, 0.6) is None
+    found = isolate_motor(ROLL, before, eps[:6], signals[:6], x_bar, 1000.0, 0.6)
+    assert found is not None
+    assert (found.index, found.samples) == (1, 6)
+    assert found.value == pytest.approx(before.values[1] + d_b, abs=1e-12)
+    assert found.explained == pytest.approx(1.0, abs=1e-12)
+    # eps = 2 p: a damping change; neither motor's lever explains it
+    p = signals[:, SIGNAL_INDEX["p"]]
+    assert isolate_motor(ROLL, before, 2.0 * p, signals, x_bar, 1000.0, 0.6) is None
+    # an axis whose only regressor is p, and eps exactly its "lever" p - u0: not a motor
+    damping_only = AxisModel("roll", "p", ("p",), ("Ar",))
+    prior = AxisEstimate("roll", 0.0, ("Ar",), [-0.36], [0.02], "ok", 1.0, 0.3)
+    eps_p = -0.01 * (p - 1000.0)  # 3 % more, inside max_gain: were p a motor, it is named
+    assert isolate_motor(damping_only, prior, eps_p, signals, x_bar, 1000.0, 0.6) is None
 
 
 def test_isolate_motor_pitch_axis():
