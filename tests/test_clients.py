@@ -311,7 +311,7 @@ def test_set_refused_out_of_range_carries_the_vehicle_reason(link, params, statu
 
 def test_set_answered_with_a_wrong_value_is_refused_without_reason(link, params):
     link.wrong_value = {"EXC_AMP_Y": 61.0}
-    with pytest.raises(ParamRefused) as info:
+    with pytest.raises(ParamRefused, match="refused EXC_AMP_Y=70 \\(it holds 61\\)") as info:
         params.set("EXC_AMP_Y", 70.0)
     assert (info.value.actual, info.value.reason) == (61.0, "")
 
@@ -336,13 +336,18 @@ def test_set_of_an_unknown_parameter_times_out_with_the_vehicle_reason(link):
         client.set("NO_SUCH", 1.0)
 
 
-@pytest.mark.parametrize("name, value", [
-    ("EXC_AMP_RP", math.nan), ("EXC_AMP_RP", math.inf), ("EXC_AMP_RP", 1e39),
-    ("EXC_AMP_RP", "40"), ("EXC_AMP_RP", True), ("A_NAME_TOO_LONG_XX", 1.0), ("", 1.0),
+@pytest.mark.parametrize("name, value, message", [
+    ("EXC_AMP_RP", math.nan, "must be finite as a float32"),
+    ("EXC_AMP_RP", math.inf, "must be finite as a float32"),
+    ("EXC_AMP_RP", 1e39, "must be finite as a float32"),
+    ("EXC_AMP_RP", "40", "must be a real number"),
+    ("EXC_AMP_RP", True, "must be a real number"),
+    ("A_NAME_TOO_LONG_XX", 1.0, "a parameter name is 1..16 characters"),
+    ("", 1.0, "a parameter name is 1..16 characters"),
 ])
 def test_set_refuses_what_the_protocol_cannot_carry_and_sends_nothing(link, params, name,
-                                                                      value):
-    with pytest.raises(ValueError):
+                                                                      value, message):
+    with pytest.raises(ValueError, match=message):
         params.set(name, value)
     assert link.sent == []
 
@@ -361,7 +366,7 @@ def test_push_model_lands_all_values_with_one_commit(link, params):
     assert rows["NDI_BR"].relative_change == pytest.approx(-0.2, rel=1e-6)
     assert rows["NDI_AR"].relative_change == 0.0
     assert len(link.sent_of("PARAM_SET")) == len(proposed) + 1
-    with pytest.raises(TypeError):
+    with pytest.raises(TypeError, match="does not support item assignment"):
         result.after["NDI_BR"] = 0.0  # read-only record
 
 
@@ -381,7 +386,7 @@ def test_push_model_refused_by_the_vehicle_leaves_the_flown_model(link, params):
 
 def test_push_model_after_a_refused_commit_counts_from_the_vehicle(link, params):
     bad = {"NDI_BR": 0.095}
-    with pytest.raises(ParamRefused):
+    with pytest.raises(ParamRefused, match="refused NDI_COMMIT=1: model refused: roll: motor 2"):
         params.push_model(bad)
     assert link.store.get(COMMIT) == -1.0
     result = params.push_model({"NDI_BR": -0.1})
@@ -412,15 +417,20 @@ def test_push_model_refused_while_staging_never_commits(link, params):
     assert link.store.get("NDI_AR") == f32(-0.36)  # restored
 
 
-@pytest.mark.parametrize("values", [
-    {}, {"NDI_BR": math.nan}, {"NDI_AR": -0.3, "NDI_BR": math.inf},
-    {"NDI_AR": -0.3, "EXC_AMP_RP": 40.0}, {COMMIT: 1.0}, {"NDI_BR": "-0.1"},
-    {"NDI_KP_RP": 50.0},  # a gain, not a parameter of the model
+@pytest.mark.parametrize("values, message", [
+    ({}, "a model push needs at least one NDI_"),
+    ({"NDI_BR": math.nan}, "NDI_BR: value must be finite as a float32"),
+    ({"NDI_AR": -0.3, "NDI_BR": math.inf}, "NDI_BR: value must be finite as a float32"),
+    ({"NDI_AR": -0.3, "EXC_AMP_RP": 40.0}, "'EXC_AMP_RP' is not a model parameter"),
+    ({COMMIT: 1.0}, f"{COMMIT} is written by the push itself"),
+    ({"NDI_BR": "-0.1"}, "NDI_BR: value must be a real number"),
+    # a gain, not a parameter of the model
+    ({"NDI_KP_RP": 50.0}, "'NDI_KP_RP' is not a parameter of the plus model"),
 ])
-def test_push_model_validation_failure_sends_nothing(link, params, values):
-    with pytest.raises(ValueError):
+def test_push_model_validation_failure_sends_nothing(link, params, values, message):
+    with pytest.raises(ValueError, match=message):
         params.push_model(values, model=MODEL)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=message):
         plan_push({}, values, model=MODEL)
     assert link.sent == []
 
@@ -505,14 +515,18 @@ def test_command_ignores_acks_of_other_commands(link, commands):
     assert len(link.sent_of("COMMAND_LONG")) == 1
 
 
-@pytest.mark.parametrize("call", [
-    lambda c: c.inject_failure(5), lambda c: c.inject_failure(-1),
-    lambda c: c.inject_failure(True), lambda c: c.inject_failure(1, 9),
-    lambda c: c.request_message(-1), lambda c: c.set_message_interval(30, -2),
-    lambda c: c.command_long(420, *range(8)), lambda c: c.command_long(70000),
+@pytest.mark.parametrize("call, message", [
+    (lambda c: c.inject_failure(5), "motor must be an integer in .*got 5"),
+    (lambda c: c.inject_failure(-1), "motor must be an integer in .*got -1"),
+    (lambda c: c.inject_failure(True), "motor must be an integer in .*got True"),
+    (lambda c: c.inject_failure(1, 9), "failure_type must be an integer in .*got 9"),
+    (lambda c: c.request_message(-1), "msg_id must be an integer in 0..16777215, got -1"),
+    (lambda c: c.set_message_interval(30, -2), "interval_us must be -1, 0 or a positive"),
+    (lambda c: c.command_long(420, *range(8)), "COMMAND_LONG has 7 params, got 8"),
+    (lambda c: c.command_long(70000), "command must be an integer in 0..65535, got 70000"),
 ])
-def test_command_validation_sends_nothing(link, commands, call):
-    with pytest.raises(ValueError):
+def test_command_validation_sends_nothing(link, commands, call, message):
+    with pytest.raises(ValueError, match=message):
         call(commands)
     assert link.sent == []
 
@@ -618,7 +632,7 @@ def test_parse_change():
     unknown = parse_change("CHANGE yaw t=5.00 motor=? change=?")
     assert (unknown.motor, unknown.relative_change) == (None, None)
     assert parse_change("CHANGE pitch t=1 motor=3 change=30") is None
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="motor must be 1..4 or None, got 7"):
         RemoteChangeEvent("pitch", 1.0, 7, None, "")
 
 

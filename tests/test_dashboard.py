@@ -209,7 +209,7 @@ def test_token_check():
     assert not token_matches(TOKEN[:-1], TOKEN)
     assert not token_matches("", TOKEN)
     assert not token_matches("", "")  # an empty token never unlocks
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="non-empty operator token"):
         Dashboard(FakeSession(), "")
 
 

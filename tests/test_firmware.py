@@ -392,7 +392,7 @@ def test_serial_link_config_is_checked():
     """Negative delay or jitter, drop probability outside [0, 1): refused at construction."""
     for bad in ({"delay_s": -0.1}, {"jitter_s": -1.0}, {"drop_probability": 1.0},
                 {"drop_probability": -0.1}):
-        with pytest.raises(ValueError):
+        with pytest.raises(ValueError, match="serial link: delay, jitter >= 0 and drop"):
             SerialLinkConfig(**bad)
 
 
@@ -461,7 +461,7 @@ def test_lowpass_axes_are_independent_and_nan_passes_through():
             bad = f.update(np.array([np.nan, 0.0, 0.0]))
             assert np.isnan(bad[0])
         assert y[1] == pytest.approx(g.update(x[k])[1])
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="gyro filter cutoff must be between 0 and Nyquist"):
         LowPass2(60.0, 100.0)
 
 

@@ -233,21 +233,21 @@ def test_model_without_drag():
 
 
 @pytest.mark.parametrize(
-    "kwargs",
+    ("kwargs", "message"),
     [
-        dict(frequencies_hz=()),
-        dict(frequencies_hz=(0.0, 1.0)),
-        dict(frequencies_hz=(1.0, 1.0)),
-        dict(frequencies_hz=(60.0,)),
-        dict(forgetting=1.5),
-        dict(derivative="euler"),
-        dict(bias="median"),
-        dict(bounds="loose"),
-        dict(input_lag_s=-1.0),
+        (dict(frequencies_hz=()), "frequency bins must be positive and finite"),
+        (dict(frequencies_hz=(0.0, 1.0)), "frequency bins must be positive and finite"),
+        (dict(frequencies_hz=(1.0, 1.0)), "frequency bins must be distinct"),
+        (dict(frequencies_hz=(60.0,)), "bin 60.0 Hz is at or above Nyquist"),
+        (dict(forgetting=1.5), "forgetting factor must be in .*got 1.5"),
+        (dict(derivative="euler"), "derivative must be one of"),
+        (dict(bias="median"), "bias must be one of"),
+        (dict(bounds="loose"), "bounds must be one of"),
+        (dict(input_lag_s=-1.0), "actuator delay and lag must be finite and >= 0"),
     ],
 )
-def test_bad_configuration_is_refused_at_construction(kwargs):
-    with pytest.raises(ValueError):
+def test_bad_configuration_is_refused_at_construction(kwargs, message):
+    with pytest.raises(ValueError, match=message):
         FtrConfig(**kwargs)
 
 

@@ -106,13 +106,18 @@ def vehicle(port):
 
 
 def test_bad_configuration_is_refused():
-    for kwargs in ({"heartbeat_timeout_s": 0}, {"heartbeat_timeout_s": float("inf")},
-                   {"signing_key": b"short"}, {"clock": 3.0}, {"rate_window_s": -1}):
-        with pytest.raises(ValueError):
+    for kwargs, message in (
+        ({"heartbeat_timeout_s": 0}, "heartbeat_timeout_s must be a finite number > 0, got 0"),
+        ({"heartbeat_timeout_s": float("inf")}, "heartbeat_timeout_s must be .*got inf"),
+        ({"signing_key": b"short"}, "a MAVLink signing key is 32 bytes"),
+        ({"clock": 3.0}, "clock must be a callable"),
+        ({"rate_window_s": -1}, "rate_window_s must be a finite number > 0, got -1"),
+    ):
+        with pytest.raises(ValueError, match=message):
             Link(f"udpin:{HOST}:1", **kwargs)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="connection must be a pymavlink connection string"):
         Link("")
-    with pytest.raises(RuntimeError):
+    with pytest.raises(RuntimeError, match="the link is not running"):
         Link(f"udpin:{HOST}:1").send(None)
 
 
@@ -339,9 +344,9 @@ def test_stop_is_prompt_and_idempotent(port):
     assert time.monotonic() - t0 < 1.0
     assert not lk.running
     lk.stop()
-    with pytest.raises(RuntimeError):
+    with pytest.raises(RuntimeError, match="the link is not running"):
         lk.send(None)
-    with pytest.raises(RuntimeError):
+    with pytest.raises(RuntimeError, match="a Link is started once"):
         lk.start()
 
 
@@ -395,7 +400,7 @@ def test_health_is_a_frozen_snapshot_on_the_link_clock(port):
             assert not health.connected
             assert health.heartbeat_age_s == pytest.approx(4.2)
             assert health.describe() == "no heartbeat for 4.2 s"
-            with pytest.raises(AttributeError):
+            with pytest.raises(AttributeError, match="cannot assign to field 'connected'"):
                 health.connected = True
         finally:
             vehicle.close()

@@ -126,7 +126,7 @@ def test_comments_blank_lines_and_a_bom_are_tolerated(tmp_path):
 
 def test_missing_column_is_named(tmp_path):
     path = write_rows(tmp_path / "m.csv", ["t", "p", "q", "u1", "u2", "u3"], [[0] * 6])
-    with pytest.raises(LogFormatError) as err:
+    with pytest.raises(LogFormatError, match="missing column") as err:
         read_log(path)
     message = str(err.value)
     assert "missing column(s) r, u4" in message and str(path) in message
@@ -160,10 +160,10 @@ def test_empty_files_raise_clear_errors(tmp_path, content, expected):
 def test_unknown_suffix_lists_the_supported_ones(tmp_path):
     path = tmp_path / "flight.ulg"
     path.write_text("whatever")
-    with pytest.raises(LogFormatError) as err:
+    with pytest.raises(LogFormatError, match="no reader for this file type") as err:
         read_log(path)
     assert ".ulg" in str(err.value) and ".csv" in str(err.value)
-    with pytest.raises(FileNotFoundError):
+    with pytest.raises(FileNotFoundError, match="no such log file: .*absent.csv"):
         read_log(tmp_path / "absent.csv")
     with pytest.raises(ValueError, match="frame"):
         read_log(tmp_path / "absent.csv", frame="hexa")

@@ -95,7 +95,7 @@ def test_allocation_refuses_singular_models() -> None:
     assert 1000.0 < allocation_condition(b) < 2000.0
     with pytest.raises(ValueError, match="singular or badly conditioned"):
         Allocation.from_effectiveness(b)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="singular or badly conditioned"):
         allocate(np.zeros((3, 4)), [1.0, 0.0, 0.0])
     assert allocation_condition(SYMMETRIC_PLUS.effectiveness) == pytest.approx(1.0)
     assert allocation_condition(X_TRUTH.effectiveness) == pytest.approx(1.0)
@@ -197,7 +197,7 @@ def test_non_finite_inputs_are_replaced_and_flagged() -> None:
     motors, report = saturate(float("nan"), np.full(4, np.nan), np.array([np.inf, 0, 0, 0]))
     assert report.invalid_input
     np.testing.assert_array_equal(motors, np.full(4, 1500.0))
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="motor limits need finite min_us < max_us"):
         MotorLimits(2000.0, 1000.0)
 
 

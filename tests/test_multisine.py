@@ -274,9 +274,9 @@ def test_design_does_not_hinge_on_round_off(paper_design, monkeypatch):
 
 
 def test_design_is_read_only(paper_design):
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="read-only"):
         paper_design.phases_rad[0][0] = 0.0
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="read-only"):
         paper_design.amplitudes[0] = 1.0
 
 

@@ -111,9 +111,9 @@ def test_default_gains_give_the_documented_poles() -> None:
     np.testing.assert_allclose(sorted(g.altitude_poles().real), [-1.6, -1.6, -0.5], atol=1e-9)
     placed = NdiGains.from_poles(6.0, 0.8, 2.0, 0.9)
     np.testing.assert_allclose(np.r_[placed.kp, placed.kd], np.r_[g.kp, g.kd], rtol=1e-12)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="kp_rp must be positive"):
         NdiGains(kp_rp=-1.0)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="hover_us 2100.0 must lie inside the motor limits"):
         NdiGains(hover_us=2100.0)
 
 
@@ -305,7 +305,7 @@ def test_set_model_is_all_or_nothing() -> None:
     before = controller.allocation
     bad_b = PAPER_TRUTH.effectiveness.copy()
     bad_b[0, 1] = 0.095  # wrong sign on motor 2
-    with pytest.raises(ModelRejected) as info:
+    with pytest.raises(ModelRejected, match="motor 2 effectiveness .* wrong sign") as info:
         controller.set_model(ModelParams(PAPER_TRUTH.damping, bad_b))
     assert "roll: motor 2" in info.value.problems[0]
     assert controller.params is PAPER_TRUTH and controller.allocation is before
@@ -318,7 +318,7 @@ def test_set_model_is_all_or_nothing() -> None:
         controller.allocation.effectiveness @ controller.allocation.increments([1.0, 2.0, 0.1]),
         [1.0, 2.0, 0.1],
     )
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="wrong sign for a plus frame"):
         NdiController(X_TRUTH, "plus")
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="unknown frame 'hexa'"):
         NdiController(PAPER_TRUTH, "hexa")

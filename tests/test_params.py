@@ -147,7 +147,7 @@ def test_unknown_name_is_refused_with_nan():
     assert math.isnan(result.value)
     assert "unknown" in result.message
     assert s.names() == names
-    with pytest.raises(KeyError):
+    with pytest.raises(KeyError, match="NDI_XX"):
         s.get("NDI_XX")
 
 

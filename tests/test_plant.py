@@ -123,7 +123,7 @@ def test_from_linear_model_refuses_inconsistent_models():
     flipped[2] *= -1.0
     with pytest.raises(ValueError, match="spin"):
         VehicleConfig.from_linear_model(ModelParams(PAPER_TRUTH.damping, flipped))
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="mass_kg must be > 0"):
         VehicleConfig(mass_kg=-1.0)
 
 

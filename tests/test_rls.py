@@ -336,7 +336,7 @@ def test_before_any_data_reports_the_prior_warming_up():
     assert np.all(np.isinf(e.sigmas))
     hist = est.update_batch(np.zeros(0), np.zeros((0, 7)), np.zeros((0, 3)))
     assert hist.t.size == 0
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="no estimates were published"):
         hist.final()
 
 
@@ -354,17 +354,17 @@ def test_full_models_run_on_roll_only_data(record):
 
 
 @pytest.mark.parametrize(
-    "options",
+    ("options", "message"),
     [
-        dict(forgetting=0.0),
-        dict(forgetting=1.01),
-        dict(sample_period_s=0.0),
-        dict(sample_period_s=math.inf),
-        dict(max_condition=1.0),
-        dict(regularization=0.0),
-        dict(min_samples=-1.0),
+        (dict(forgetting=0.0), "forgetting factor must be in .*got 0.0"),
+        (dict(forgetting=1.01), "forgetting factor must be in .*got 1.01"),
+        (dict(sample_period_s=0.0), "sample_period_s must be positive and finite"),
+        (dict(sample_period_s=math.inf), "sample_period_s must be positive and finite"),
+        (dict(max_condition=1.0), "max_condition must exceed 1"),
+        (dict(regularization=0.0), "regularization must be positive and finite"),
+        (dict(min_samples=-1.0), "min_samples must be finite and non-negative"),
     ],
 )
-def test_bad_configuration_is_refused_at_construction(options):
-    with pytest.raises(ValueError):
+def test_bad_configuration_is_refused_at_construction(options, message):
+    with pytest.raises(ValueError, match=message):
         RecursiveLeastSquares(ROLL, **options)

@@ -63,9 +63,9 @@ def test_sample_is_frozen_checked_and_read_only():
     assert s.signals.dtype == np.float64 and not s.signals.flags.writeable
     np.testing.assert_array_equal(s.rates_rad_s, [0.1, 0.2, 0.3])
     np.testing.assert_array_equal(s.motors_us, [1500] * 4)
-    with pytest.raises(dataclasses.FrozenInstanceError):
+    with pytest.raises(dataclasses.FrozenInstanceError, match="cannot assign to field 't_s'"):
         s.t_s = 2.0
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="read-only"):
         s.signals[0] = 1.0
     with pytest.raises(ValueError, match="shape"):
         Sample(0.0, np.zeros(6))
@@ -82,12 +82,15 @@ def test_sample_copies_its_input():
     assert s.signals[0] == 1.0
 
 
-@pytest.mark.parametrize("kwargs", [
-    {"max_wait_s": -0.1}, {"max_reorder_s": float("nan")}, {"max_wait_s": "1"},
-    {"max_reorder_s": 2.0},  # not below the reboot jump
+@pytest.mark.parametrize("kwargs, message", [
+    ({"max_wait_s": -0.1}, "max_wait_s must be a finite number >= 0, got -0.1"),
+    ({"max_reorder_s": float("nan")}, "max_reorder_s must be a finite number >= 0, got nan"),
+    ({"max_wait_s": "1"}, "max_wait_s must be a finite number >= 0, got '1'"),
+    # not below the reboot jump
+    ({"max_reorder_s": 2.0}, "reboot_jump_s must exceed max_wait_s and max_reorder_s"),
 ])
-def test_bad_config_is_refused(kwargs):
-    with pytest.raises(ValueError):
+def test_bad_config_is_refused(kwargs, message):
+    with pytest.raises(ValueError, match=message):
         SampleAssembler(**kwargs)
 
 
