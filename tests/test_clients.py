@@ -67,6 +67,8 @@ class FakeLink:
     ignore:      request types never answered.
     drop_indices: indices left out of the next PARAM_REQUEST_LIST answer.
     wrong_value: ``{name: value}`` answered to a PARAM_SET instead of applying it.
+    after_commit: ``{name: value}`` answered to a PARAM_REQUEST_READ once a commit has
+                 landed, instead of the value the store holds.
     statustext_first: send a refusal's STATUSTEXT before (True) or after its PARAM_VALUE.
     command_script: ``{command: [[results of 1st send], [of 2nd], ...]}``; a result
                  may be a (command, result) pair: an ACK of another command.
@@ -91,6 +93,7 @@ class FakeLink:
         self.ignore: set[str] = set()
         self.drop_indices: set[int] = set()
         self.wrong_value: dict[str, float] = {}
+        self.after_commit: dict[str, float] = {}
         self.statustext_first = False
         self.command_script: dict[int, list[list[int]]] = {}
 
@@ -181,6 +184,8 @@ class FakeLink:
             name = names[index] if 0 <= index < len(names) else request.param_id
             if name not in names:
                 return self.statustext(f"PARAM unknown parameter {name!r}")
+            if self.store.commits > 0 and name in self.after_commit:
+                return [self.param_value(name, self.after_commit[name])]
             return [self.param_value(name)]
         if kind == "PARAM_SET":
             name = request.param_id
@@ -382,6 +387,19 @@ def test_push_model_refused_by_the_vehicle_leaves_the_flown_model(link, params):
     # the refused values do not stay staged for someone else's commit
     assert link.store.get("NDI_BR") == f32(-0.095)
     assert link.store.get("NDI_AR") == f32(-0.36)
+
+
+def test_push_model_fails_when_a_value_reads_back_otherwise_after_the_commit(link, params):
+    """Staged and committed as asked, but the vehicle then reads NDI_CR back as 0.07:
+    the push is not verified, and the error names that parameter (and only that one)."""
+    link.after_commit = {"NDI_CR": 0.07}
+    with pytest.raises(ParamError, match=r"after the commit the vehicle reads NDI_CR=0\.07 "
+                                         r"\(pushed 0\.08\)$") as info:
+        params.push_model({"NDI_BR": -0.1, "NDI_CR": 0.08})
+    assert type(info.value) is ParamError  # neither a refusal nor a timeout
+    assert "NDI_BR" not in str(info.value)
+    assert link.store.commits == 1  # the commit landed; the read-back is what failed
+    assert len([m for m in link.sent_of("PARAM_SET") if m.param_id == COMMIT]) == 1
 
 
 def test_push_model_after_a_refused_commit_counts_from_the_vehicle(link, params):
