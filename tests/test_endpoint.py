@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from gcs import cli
-from gcs.sim.endpoint import STATUS_CODES, VehicleEndpoint, change_text, estimate_values, run
+from gcs.sim.endpoint import VehicleEndpoint, change_text, run
 from gcs.sim.firmware import FAILURE_TYPE_WRONG, FAILURE_UNIT_SYSTEM_MOTOR
 from gcs.sim.vehicle import SimulatedVehicle
 from gcs.telemetry.mav import (
@@ -28,6 +28,7 @@ from gcs.telemetry.mav import (
     connect,
     mavlink,
 )
+from gcs.telemetry.mirror import OnboardMirror
 
 KEY = bytes(range(32))
 DEADLINE_S = 3.0
@@ -342,34 +343,86 @@ def mirrored_sets(msgs) -> list[list]:
     return sets
 
 
+# The onboard-estimate wire format of DESIGN.md section 5, written out by hand: per axis,
+# each parameter then its sigma, and the status code last (it closes the set).
+WIRE_NAMES = {
+    "roll": ("Ar", "Ar.sd", "Br", "Br.sd", "Cr", "Cr.sd", "roll.st"),
+    "pitch": ("Ap", "Ap.sd", "Bp", "Bp.sd", "Cp", "Cp.sd", "pitch.st"),
+    "yaw": ("Ay", "Ay.sd", "By1", "By1.sd", "By2", "By2.sd", "By3", "By3.sd", "By4",
+            "By4.sd", "yaw.st"),
+}
+WIRE_STATUS_CODE = {"ok": 0.0, "warming_up": 1.0, "unexcited": 2.0}
+
+
+def expected_set(est) -> list[tuple[int, str, float]]:
+    """(time_boot_ms, name, value) of the NAMED_VALUE_FLOATs that carry ``est``."""
+    value = dict(zip(est.parameters, est.values, strict=True))
+    sigma = dict(zip(est.parameters, est.sigmas, strict=True))
+    stamp = round(est.t * 1000)
+    out = []
+    for name in WIRE_NAMES[est.axis]:
+        if name.endswith(".st"):
+            number = WIRE_STATUS_CODE[est.status]
+        elif name.endswith(".sd"):
+            number = sigma[name[: -len(".sd")]]
+        else:
+            number = value[name]
+        out.append((stamp, name, f32(number)))
+    return out
+
+
 def test_estimates_mirror_the_onboard_estimator():
+    """Each set on the wire is the one built by hand from the firmware's published
+    estimate; the station's mirror decodes the stream back to those estimates; and
+    after 10 s of excited hover they find the simulated vehicle's truth."""
     vehicle = SimulatedVehicle(seed=2, start_altitude_m=1.0, param_overrides={"EXC_ENABLE": 1})
     link = Link(vehicle)
     try:
         link.tick(50)
         assert not any(m.get_type() == "NAMED_VALUE_FLOAT" for m in link.received)  # off
         vehicle.firmware.start_estimation()
-        published = {}  # time_boot_ms -> the firmware's estimates at that tick
-        for _ in range(300):
+        published = {}  # (axis, time_boot_ms) -> the firmware's estimate at that tick
+        for _ in range(1000):
             link.tick()
             for est in vehicle.firmware.estimates:
                 published[(est.axis, round(est.t * 1000))] = est
         link.tick(2)
         sets = mirrored_sets(link.received)
-        assert len(sets) >= 3 * 25  # 3 axes at 10 Hz over 3 s, less the warm-up start
+        assert len(sets) >= 3 * 95  # 3 axes at 10 Hz over 10 s, less the warm-up start
         statuses = set()
         for group in sets:
-            axis = group[-1].name[: -len(".st")]
-            stamp = group[0].time_boot_ms
-            assert all(m.time_boot_ms == stamp for m in group)
-            est = published[(axis, stamp)]
-            expected = estimate_values(est)
-            assert [m.name for m in group] == [n for n, _ in expected]  # .st last
-            assert [m.value for m in group] == [f32(v) for _, v in expected]
+            got = [(m.time_boot_ms, m.name, m.value) for m in group]
+            est = published[(group[-1].name[: -len(".st")], group[0].time_boot_ms)]
+            assert got == expected_set(est)
             statuses.add(est.status)
-        assert group[-1].value == STATUS_CODES[est.status]
-        assert "ok" in statuses or "warming_up" in statuses
+        assert {"warming_up", "ok"} <= statuses
         assert {g[-1].name for g in sets} == {"roll.st", "pitch.st", "yaw.st"}
+
+        # the station's decoder, fed the same stream, holds the last published estimates
+        mirror = OnboardMirror(vehicle.firmware.model)
+        for m in link.received:
+            mirror.on_message(m)
+        assert mirror.stats.garbage == 0 and mirror.stats.incomplete == 0
+        latest = mirror.latest()
+        assert set(latest) == {"roll", "pitch", "yaw"}
+        for axis, mirrored in latest.items():
+            last = max((e for (a, _), e in published.items() if a == axis), key=lambda e: e.t)
+            assert (mirrored.t, mirrored.status, mirrored.parameters) == (
+                round(last.t * 1000) / 1000, last.status, last.parameters)
+            np.testing.assert_array_equal(mirrored.values, [f32(v) for v in last.values])
+            np.testing.assert_array_equal(mirrored.sigmas, [f32(s) for s in last.sigmas])
+
+        # and what the vehicle estimated is the simulated truth
+        truth, model = vehicle.true_model(), vehicle.firmware.model
+        for axis in ("roll", "pitch"):
+            est = latest[axis]
+            assert est.status == "ok"
+            for name, value, sd in zip(est.parameters, est.values, est.sigmas, strict=True):
+                true = truth.value(model, name)
+                assert abs(value - true) < 3 * sd, (name, value, sd, true)
+                if name[0] in "BC":
+                    assert value == pytest.approx(true, rel=0.05), (name, value, true)
+
         # stopped: the last estimate is mirrored (once), then nothing
         vehicle.firmware.stop_estimation()
         link.tick(15)
