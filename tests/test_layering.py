@@ -11,6 +11,9 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent / "gcs"
 STDLIB = set(sys.stdlib_module_names) | {"__future__"}
+IO = {"socket", "threading", "subprocess", "asyncio", "select", "selectors", "http",
+      "urllib", "multiprocessing", "logging"}
+"""Standard modules the core never needs: it is numbers in, numbers out."""
 
 
 def _imports(package: str) -> list[tuple[str, str]]:
@@ -31,7 +34,7 @@ def _top(module: str) -> str:
 
 @pytest.mark.parametrize("package", ["estimator", "controller"])
 def test_the_core_imports_only_numpy_scipy_and_itself(package):
-    allowed = STDLIB | {"numpy", "scipy"}
+    allowed = (STDLIB - IO) | {"numpy", "scipy"}
     core = ("gcs.estimator", "gcs.controller")
     bad = [(f, m) for f, m in _imports(package)
            if not (_top(m) in allowed or m.startswith(core))]
