@@ -269,7 +269,7 @@ def test_plot_data_is_bounded_and_carries_the_bands():
     assert plot_range(data, (-10.0, 10.0)) == (lo, hi)  # too loose: tightened
     assert plot_range(tuple(np.full(3, np.nan) for _ in range(4))) == (-1.0, 1.0)
     table = estimate_table(MODEL.axis("roll"), _estimates()["roll"], None)
-    assert "| Br | -0.095 ± 0.0038 | — |" in table and "| status | ok | — |" in table
+    assert "| Br | -0.095 ± 0.0038 | — |" in table and "| verdict | ok | — |" in table
 
 
 # -- a real viser server, clients on raw websockets -------------------------------------------

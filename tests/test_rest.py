@@ -541,6 +541,8 @@ def test_the_real_session_over_rest(tmp_path):
                 return bool(roll.get("roll", {}).get("ok"))
 
             wait_for(station_roll_trusted, 15.0, "a trusted station roll estimate")
+            roll = request(base, "GET", "/api/state").json()["estimates"]["station"]["roll"]
+            assert roll["verdict"]["usable"] and roll["verdict"]["word"] == "ok"
             plan = request(base, "GET", "/api/push/plan")
             assert plan.status == 200
             assert {"NDI_BR", "NDI_CR"} <= {row["name"] for row in plan.json()["rows"]}

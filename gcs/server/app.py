@@ -88,14 +88,26 @@ def link_json(link: Any) -> dict[str, Any]:
     return out
 
 
-def estimate_json(est: Any) -> dict[str, Any]:
-    """An ``AxisEstimate``: status, fit quality and each parameter's value, sigma, 2 sigma.
+def verdict_json(verdict: Any) -> dict[str, Any] | None:
+    """A ``Verdict``: usable or not, in a word, and why."""
+    if verdict is None:
+        return None
+    return {"usable": bool(verdict.usable), "word": verdict.word,
+            "reasons": list(verdict.reasons),
+            "poorly_determined": strict_json(verdict.poorly_determined)}
 
-    ``two_sigma`` is the half-width of the ±2σ band the dashboard draws (eq. 25); an
-    unknown sigma (``inf``: the data cannot tell) is null, and so is its band.
+
+def estimate_json(est: Any, verdict: Any = None) -> dict[str, Any]:
+    """An ``AxisEstimate`` with its verdict: status, fit quality and each parameter's
+    value, sigma and 2 sigma.
+
+    ``two_sigma`` is the half-width of the ±2σ band the dashboard draws (the
+    estimator's bounds: ``gcs.estimator.ftr``); an unknown sigma (``inf``: the data
+    cannot tell) is null, and so is its band.
     """
     sigmas = est.named_sigmas()
     return {
+        "verdict": verdict_json(verdict),
         "axis": est.axis,
         "status": est.status,
         "ok": bool(est.ok),
@@ -136,8 +148,9 @@ def snapshot_json(snap: Any) -> dict[str, Any]:
         "rates_deg_s": _angles(snap.rates_rad_s, body_rates, "deg"),
         "motors_us": motors,
         "estimates": {
-            "station": {axis: estimate_json(e) for axis, e in snap.station.items()},
-            "onboard": {axis: estimate_json(e) for axis, e in snap.onboard.items()},
+            source: {axis: estimate_json(e, snap.verdict(source, axis))
+                     for axis, e in getattr(snap, source).items()}
+            for source in ("station", "onboard")
         },
         "events": strict_json(list(snap.events)),
         "params": strict_json(dict(snap.params)),

@@ -36,6 +36,7 @@ from gcs.contract.excitation import INPUT_DELAY_S, MOTOR_LAG_S, estimator_config
 from gcs.estimator.actuator import check_actuator
 from gcs.estimator.change import AdaptiveEstimator, ChangeEvent
 from gcs.estimator.model import AxisEstimate, RegressionModel, model_for
+from gcs.estimator.verdict import axis_verdict
 from gcs.server import report
 from gcs.server.actions import OperatorActions
 from gcs.server.recording import PARAMS_AFTER, PARAMS_BEFORE, SessionRecorder
@@ -344,6 +345,9 @@ class StationSession:
         sample = self._last_sample
         events = tuple(_station_report(e) for e in self._station_events) + tuple(
             _onboard_report(e) for e in self.mirror.events)
+        onboard = self.mirror.latest()
+        verdicts = {source: {axis: axis_verdict(est, self.model) for axis, est in ests.items()}
+                    for source, ests in (("station", self._station), ("onboard", onboard))}
         return Snapshot(
             wall_time_s=self._clock(),
             vehicle_time_s=sample.t_s if sample is not None else None,
@@ -352,10 +356,11 @@ class StationSession:
             rates_rad_s=tuple(float(v) for v in sample.signals[:3]) if sample else None,
             motors_us=tuple(float(v) for v in sample.signals[3:]) if sample else None,
             station=dict(self._station),
-            onboard=dict(self.mirror.latest()),
+            onboard=dict(onboard),
             events=events,
             params=dict(self._params),
             samples=self._samples,
+            verdicts=verdicts,
         )
 
     # -- history and recording --------------------------------------------------------

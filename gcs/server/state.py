@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 
 from gcs.estimator.model import AxisEstimate
+from gcs.estimator.verdict import Verdict
 from gcs.telemetry.link import LinkHealth
 
 SOURCES = ("station", "onboard")
@@ -81,3 +82,8 @@ class Snapshot:
     events: tuple[ChangeReport, ...]
     params: dict[str, float]
     samples: int
+    verdicts: dict[str, dict[str, Verdict]] = field(default_factory=dict)
+    """Per source and axis, the verdict on its estimate (``gcs.estimator.verdict``)."""
+
+    def verdict(self, source: str, axis: str) -> Verdict | None:
+        return self.verdicts.get(source, {}).get(axis)

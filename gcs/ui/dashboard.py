@@ -102,6 +102,11 @@ class Confirmation:
         return self._payload
 
     def confirm(self, now: float) -> Any:
+        """The payload, once, if it is confirmed in time (None otherwise)."""
+        return self.withdraw(now)
+
+    def withdraw(self, now: float) -> Any:
+        """Take back what was asked: the payload it was for (None if nothing, or lapsed)."""
         payload = self.pending(now)
         self.cancel()
         return payload
@@ -254,8 +259,9 @@ def _pm(value: float, sigma: float) -> str:
 
 
 def estimate_table(axis_model: Any, station: AxisEstimate | None,
-                   onboard: AxisEstimate | None) -> str:
-    """Markdown table of one axis's latest estimates (value ± 2σ) and status per source."""
+                   onboard: AxisEstimate | None, verdicts: Sequence[Any] = (None, None)) -> str:
+    """Markdown table of one axis's latest estimates (value ± 2σ) and the verdict per
+    source (the estimator's status where no verdict is given)."""
     cols = [("station", station), ("onboard", onboard)]
     lines = ["| | station | onboard |", "|---|---|---|"]
     for p in axis_model.parameters:
@@ -266,8 +272,10 @@ def estimate_table(axis_model: Any, station: AxisEstimate | None,
             else:
                 cells.append(_pm(est.named()[p], est.named_sigmas()[p]))
         lines.append(f"| {p} | {cells[0]} | {cells[1]} |")
-    status = [("—" if est is None else est.status.replace("_", " ")) for _, est in cols]
-    lines.append(f"| status | {status[0]} | {status[1]} |")
+    status = ["—" if est is None else (verdict.word if verdict is not None
+                                       else est.status.replace("_", " "))
+              for (_, est), verdict in zip(cols, verdicts, strict=True)]
+    lines.append(f"| verdict | {status[0]} | {status[1]} |")
     return "\n".join(lines)
 
 
@@ -452,7 +460,7 @@ class OperatorPanel:
 
     def cancel_pending(self) -> None:
         with self._lock:
-            was = self._confirmation.confirm(self._clock())
+            was = self._confirmation.withdraw(self._clock())
             self._show_prompt(None)
         if was is not None:
             self._show_result(False, f"{was.action}: cancelled")
@@ -758,5 +766,6 @@ class Dashboard:
                 self.plots[axis].scales = _scales(y_range)
             self.plots[axis].data = data
             self.tables[axis].content = estimate_table(
-                self.model.axis(axis), snap.station.get(axis), snap.onboard.get(axis))
+                self.model.axis(axis), snap.station.get(axis), snap.onboard.get(axis),
+                (snap.verdict("station", axis), snap.verdict("onboard", axis)))
         self.updates += 1

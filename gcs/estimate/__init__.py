@@ -1,0 +1,85 @@
+"""Offline estimation over a recorded flight log: ``gcs estimate LOG``.
+
+A log (any format ``gcs.telemetry.logs.read_log`` knows) is run through one of the
+two estimators of the paper's comparison on the log's real sample times: FTR
+(``ftr``, eqs. 19-25, vectorized ``ftr_batch``; ``sidpac`` for SIDPAC-compatible
+settings) or the time-domain RLS baseline (``rls``). The parts:
+
+- ``options``: the options, checked and completed from the log into the settings;
+- ``pipeline``: the run itself;
+- ``output``: the report, ``--json`` and ``--csv``, each axis with its verdict.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from dataclasses import replace
+from pathlib import Path
+from typing import TextIO
+
+from gcs.estimate.options import ESTIMATORS as ESTIMATORS
+from gcs.estimate.options import EstimateError as EstimateError
+from gcs.estimate.options import EstimateOptions as EstimateOptions
+from gcs.estimate.options import EstimateSettings as EstimateSettings
+from gcs.estimate.options import check_options as check_options
+from gcs.estimate.options import parse_axes as parse_axes
+from gcs.estimate.options import parse_bins as parse_bins
+from gcs.estimate.options import resolve_settings as resolve_settings
+from gcs.estimate.output import format_report as format_report
+from gcs.estimate.output import result_to_dict as result_to_dict
+from gcs.estimate.output import write_history_csv as write_history_csv
+from gcs.estimate.pipeline import EstimateResult as EstimateResult
+from gcs.estimate.pipeline import estimate as estimate
+from gcs.progress import progress_bar
+from gcs.telemetry.logs import LogFormatError, read_log
+
+
+def _check_output_path(path: str) -> None:
+    """Fail before a long run, not after it, if the history cannot be written."""
+    target = Path(path)
+    parent = target.parent if str(target.parent) else Path(".")
+    if target.is_dir():
+        raise EstimateError(f"--csv {path}: is a directory")
+    if not parent.is_dir():
+        raise EstimateError(f"--csv {path}: no such directory {parent}")
+    if not os.access(parent, os.W_OK) or (target.exists() and not os.access(target, os.W_OK)):
+        raise EstimateError(f"--csv {path}: not writable")
+
+
+def run(options: EstimateOptions, out: TextIO | None = None, err: TextIO | None = None) -> int:
+    """``gcs estimate``: 0 when the run completed (whatever the axes' status; the output
+    says which to trust), 2 on a user error (one line on ``err``), 130 if interrupted."""
+    out = sys.stdout if out is None else out
+    err = sys.stderr if err is None else err
+    try:
+        check_options(options)
+        if options.csv_path:
+            _check_output_path(options.csv_path)
+        log = read_log(options.log_path)
+        settings, notes = resolve_settings(options, log)
+        with progress_bar("gcs estimate", stream=err) as progress:
+            result = estimate(log, settings, progress)
+        result = replace(result, notes=(*notes, *result.notes))
+        if options.csv_path:
+            write_history_csv(result, options.csv_path)
+    except (EstimateError, LogFormatError, FileNotFoundError) as exc:
+        print(f"gcs estimate: error: {exc}", file=err)
+        return 2
+    except OSError as exc:
+        print(f"gcs estimate: error: {exc.filename or options.log_path}: "
+              f"{exc.strerror or exc}", file=err)
+        return 2
+    except KeyboardInterrupt:
+        print("gcs estimate: interrupted", file=err)
+        return 130
+    text = (json.dumps(result_to_dict(result), indent=2, allow_nan=False) if options.json
+            else format_report(result))
+    print(text, file=out)  # a reader gone away (``| head``) is the command line's matter
+    out.flush()
+    if options.csv_path:
+        print(f"wrote {options.csv_path} ({result.history.t.size} rows)", file=err)
+    return 0
+
+

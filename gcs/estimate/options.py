@@ -1,0 +1,326 @@
+"""What ``gcs estimate`` was asked for, checked, and completed from the log.
+
+``EstimateOptions`` holds the command's options as given (None: the default);
+``check_options`` refuses bad values before any work; ``resolve_settings`` completes
+them from the log (frame, sample period) into the ``EstimateSettings`` a run uses,
+with notes on what was assumed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from gcs.estimator.ftr import (
+    BIAS_MODES,
+    BOUNDS,
+    DERIVATIVES,
+    FtrConfig,
+    sidpac_config,
+)
+from gcs.estimator.model import AXES, FRAMES, RegressionModel, model_for
+from gcs.estimator.rls import RecursiveLeastSquares
+from gcs.telemetry.logs import FlightLog
+
+ESTIMATORS = ("ftr", "rls")
+DEFAULT_BINS = "0.1:0.04:1.5"
+"""SIDPAC's default estimation bins, Hz (``fmin:step:fmax``)."""
+DEFAULT_FORGETTING = 0.999
+DEFAULT_PUBLISH_RATE_HZ = 50.0
+MAX_GAP_S = FtrConfig().max_gap_s  # the slope window restarts across longer gaps
+RLS_BOUNDS = "sandwich"  # the RLS's own weighted-least-squares bounds (gcs.estimator.rls)
+MAX_BINS = 2000  # beyond this a typo in the step is likelier than intent
+
+
+
+def json_float(value: float) -> float | None:
+    """A float for strict JSON: infinities and NaN become None (``null``)."""
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+class EstimateError(ValueError):
+    """A user error (bad option, unusable log): one line that says what and how."""
+
+
+# -- options -----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class EstimateOptions:
+    """What the user asked for, as given; None means "the default" (see ``gcs estimate
+    --help``). Checked by ``check_options`` and completed by ``resolve_settings``."""
+
+    log_path: str
+    frame: str | None = None
+    axes: str | None = None
+    drag: bool = True
+    estimator: str = "ftr"
+    forgetting: float | None = None
+    sample_period_s: float | None = None
+    bins: str | None = None
+    derivative: str | None = None
+    bias: str | None = None
+    bounds: str | None = None
+    sidpac: bool = False
+    input_delay_s: float = 0.0
+    input_lag_s: float = 0.0
+    publish_rate_hz: float = DEFAULT_PUBLISH_RATE_HZ
+    json: bool = False
+    csv_path: str | None = None
+
+
+def parse_bins(text: str) -> tuple[float, ...]:
+    """``"fmin:step:fmax"`` (Hz, both ends included) or ``"f1,f2,..."`` -> bins in Hz."""
+    text = text.strip()
+    usage = (f"--bins {text!r}: expected fmin:step:fmax or a comma list, in Hz "
+             f"(e.g. {DEFAULT_BINS} or 0.2,0.4,0.6)")
+    try:
+        parts = [float(p) for p in text.split(":" if ":" in text else ",")]
+    except ValueError:
+        raise EstimateError(usage) from None
+    if ":" in text:
+        if len(parts) != 3:
+            raise EstimateError(usage)
+        fmin, step, fmax = parts
+        if not all(math.isfinite(p) for p in parts) or step <= 0 or fmax < fmin:
+            raise EstimateError(f"--bins {text!r}: need a positive step and fmin <= fmax")
+        count = int(math.floor((fmax - fmin) / step + 1e-9)) + 1
+        if count > MAX_BINS:
+            raise EstimateError(f"--bins {text!r} makes {count} bins (at most {MAX_BINS})")
+        # Rounded so that 0.1:0.04:1.5 gives the same bins as default_bins_hz().
+        bins = np.round(fmin + step * np.arange(count), 9)
+    else:
+        bins = np.array(parts)
+    if not np.all(np.isfinite(bins)) or np.any(bins <= 0):
+        raise EstimateError(f"--bins {text!r}: bins must be positive (0 Hz is the bias term)")
+    if np.unique(bins).size != bins.size:
+        raise EstimateError(f"--bins {text!r}: bins must be distinct")
+    return tuple(float(b) for b in bins)
+
+
+def parse_axes(text: str) -> tuple[str, ...]:
+    """``"roll,pitch"`` -> ("roll", "pitch"), in the order given."""
+    axes = tuple(a.strip().lower() for a in text.split(",") if a.strip())
+    unknown = [a for a in axes if a not in AXES]
+    if not axes or unknown:
+        raise EstimateError(
+            f"--axes {text!r}: expected a comma list from {','.join(AXES)}"
+        )
+    if len(set(axes)) != len(axes):
+        raise EstimateError(f"--axes {text!r}: each axis at most once")
+    return axes
+
+
+def _check_number(name: str, value: float | None, *, positive: bool) -> None:
+    if value is None:
+        return
+    if not math.isfinite(value) or (value <= 0 if positive else value < 0):
+        need = "a positive" if positive else "a non-negative"
+        raise EstimateError(f"{name} must be {need} finite number, got {value:g}")
+
+
+def check_options(options: EstimateOptions) -> None:
+    """Refuse bad option values before any work (raises ``EstimateError``)."""
+    if options.estimator not in ESTIMATORS:
+        raise EstimateError(f"--estimator must be one of {', '.join(ESTIMATORS)}")
+    if options.frame is not None and options.frame not in FRAMES:
+        raise EstimateError(f"--frame must be one of {', '.join(FRAMES)}")
+    if options.forgetting is not None and not 0.5 < options.forgetting <= 1.0:
+        raise EstimateError(
+            f"--lambda must be in (0.5, 1] (forgetting per sample period; 1: none), "
+            f"got {options.forgetting:g}"
+        )
+    _check_number("--sample-period", options.sample_period_s, positive=True)
+    _check_number("--publish-rate", options.publish_rate_hz, positive=True)
+    _check_number("--input-delay", options.input_delay_s, positive=False)
+    _check_number("--input-lag", options.input_lag_s, positive=False)
+    for name, value, allowed in (
+        ("--derivative", options.derivative, DERIVATIVES),
+        ("--bias", options.bias, BIAS_MODES),
+        ("--bounds", options.bounds, BOUNDS),
+    ):
+        if value is not None and value not in allowed:
+            raise EstimateError(f"{name} must be one of {', '.join(allowed)}, got {value!r}")
+    if options.estimator == "rls":
+        # Silently ignoring an FTR setting would let a user believe it was applied.
+        given = [f"--{n}" for n in ("bins", "bounds") if getattr(options, n) is not None]
+        if options.derivative not in (None, "slope6"):
+            given.append(f"--derivative {options.derivative}")
+        if options.sidpac:
+            given.append("--sidpac")
+        if given:
+            raise EstimateError(
+                f"{', '.join(given)}: FTR option(s), not for --estimator rls (RLS uses "
+                f"the slope6 derivative and its own bounds)"
+            )
+        if options.bias == "first_sample":
+            raise EstimateError(
+                "--bias first_sample applies to --estimator ftr only; RLS offers "
+                "window_mean (an estimated bias term) or none"
+            )
+    if options.bins is not None:
+        parse_bins(options.bins)
+    if options.axes is not None:
+        parse_axes(options.axes)
+
+
+@dataclass(frozen=True)
+class EstimateSettings:
+    """Everything an estimation run uses, completed from the options and the log.
+
+    ``frame_from`` / ``sample_period_from`` say where a value came from (``"option"``,
+    ``"log"``, ``"default"``), so the report can show what was assumed.
+    """
+
+    estimator: str
+    model: RegressionModel
+    frame_from: str
+    forgetting: float
+    sample_period_s: float
+    sample_period_from: str
+    publish_rate_hz: float
+    input_delay_s: float
+    input_lag_s: float
+    sidpac: bool
+    drag: bool
+    bias: str
+    ftr: FtrConfig | None = None
+    rls_options: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def frame(self) -> str:
+        return self.model.frame
+
+    @property
+    def axes(self) -> tuple[str, ...]:
+        return tuple(a.axis for a in self.model.axes)
+
+    @property
+    def max_condition(self) -> float:
+        if self.ftr is not None:
+            return self.ftr.max_condition
+        return float(self.rls_options.get("max_condition", 1e3))
+
+    @property
+    def forgetting_time_s(self) -> float:
+        if self.forgetting >= 1.0:
+            return math.inf
+        return -self.sample_period_s / math.log(self.forgetting)
+
+    def to_dict(self) -> dict[str, Any]:
+        ftr = self.ftr
+        return {
+            "estimator": self.estimator,
+            "frame": self.frame,
+            "frame_from": self.frame_from,
+            "axes": list(self.axes),
+            "drag": self.drag,
+            "parameters": list(self.model.parameter_names),
+            "forgetting": self.forgetting,
+            "forgetting_time_s": json_float(self.forgetting_time_s),
+            "sample_period_s": self.sample_period_s,
+            "sample_period_from": self.sample_period_from,
+            "publish_rate_hz": self.publish_rate_hz,
+            "bins_hz": list(ftr.frequencies_hz) if ftr else None,
+            "derivative": ftr.derivative if ftr else "slope6",
+            "bias": self.bias,
+            "bounds": ftr.bounds if ftr else RLS_BOUNDS,
+            "sidpac": self.sidpac,
+            "input_delay_s": self.input_delay_s,
+            "input_lag_s": self.input_lag_s,
+            "max_condition": self.max_condition,
+        }
+
+
+def median_sample_interval(log: FlightLog) -> float:
+    """The log's median sample interval, s (dropped packets lengthen it slightly)."""
+    if len(log) < 2:
+        raise EstimateError(f"{log.source}: {len(log)} usable sample(s); need at least 2")
+    return float(np.median(np.diff(log.t)))
+
+
+def resolve_settings(options: EstimateOptions,
+                     log: FlightLog) -> tuple[EstimateSettings, list[str]]:
+    """Complete the options from the log; returns the settings and notes on what was
+    assumed. Raises ``EstimateError`` for settings the estimators refuse."""
+    check_options(options)
+    notes: list[str] = []
+    if options.frame is not None:
+        frame, frame_from = options.frame, "option"
+        if log.frame is not None and log.frame != options.frame:
+            notes.append(f"the log says frame {log.frame}; estimating with --frame "
+                         f"{options.frame} as asked")
+    elif log.frame is not None:
+        frame, frame_from = log.frame, "log"
+    else:
+        frame, frame_from = "plus", "default"
+        notes.append("the log does not say its frame; assuming plus (use --frame)")
+    model = model_for(frame, drag=options.drag)
+    if options.axes is not None:
+        model = model.select(parse_axes(options.axes))
+
+    if options.sample_period_s is not None:
+        sample_period, period_from = float(options.sample_period_s), "option"
+    else:
+        sample_period, period_from = median_sample_interval(log), "log"
+
+    common = dict(
+        estimator=options.estimator,
+        model=model,
+        frame_from=frame_from,
+        sample_period_s=sample_period,
+        sample_period_from=period_from,
+        publish_rate_hz=float(options.publish_rate_hz),
+        input_delay_s=float(options.input_delay_s),
+        input_lag_s=float(options.input_lag_s),
+        sidpac=options.sidpac,
+        drag=options.drag,
+    )
+    if options.estimator == "rls":
+        forgetting = DEFAULT_FORGETTING if options.forgetting is None else options.forgetting
+        bias = options.bias or "window_mean"
+        rls_options = dict(
+            forgetting=forgetting, sample_period_s=sample_period, bias=bias == "window_mean"
+        )
+        try:
+            RecursiveLeastSquares(model, **rls_options)  # refuse bad settings now
+        except ValueError as exc:
+            raise EstimateError(f"RLS settings: {exc}") from None
+        return EstimateSettings(forgetting=forgetting, bias=bias, rls_options=rls_options,
+                        **common), notes
+
+    overrides: dict[str, Any] = dict(
+        sample_period_s=sample_period,
+        input_delay_s=float(options.input_delay_s),
+        input_lag_s=float(options.input_lag_s),
+        max_gap_s=MAX_GAP_S,
+    )
+    # Explicit options win over the SIDPAC preset, so a preset can be varied one knob
+    # at a time.
+    for key, value in (
+        ("forgetting", options.forgetting),
+        ("derivative", options.derivative),
+        ("bias", options.bias),
+        ("bounds", options.bounds),
+    ):
+        if value is not None:
+            overrides[key] = value
+    bins = parse_bins(options.bins if options.bins is not None else DEFAULT_BINS)
+    try:
+        if options.sidpac:
+            config = sidpac_config(bins, **overrides)
+        else:
+            overrides.setdefault("forgetting", DEFAULT_FORGETTING)
+            config = FtrConfig(frequencies_hz=bins, **overrides)
+    except ValueError as exc:
+        hint = ""
+        if "Nyquist" in str(exc):
+            hint = f" (sample period {sample_period:g} s from the {period_from}; see --bins)"
+        raise EstimateError(f"FTR settings: {exc}{hint}") from None
+    settings = EstimateSettings(forgetting=config.forgetting, bias=config.bias, ftr=config,
+                                **common)
+    return settings, notes
+
+

@@ -1,0 +1,185 @@
+"""What ``gcs estimate`` prints and writes: the readable report, the ``--json``
+document and the ``--csv`` history. Each axis carries its verdict
+(``gcs.estimator.verdict``): an axis that must not be trusted says so and why, in
+every format; infinite sigmas (and condition numbers) are JSON ``null``.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gcs.estimate.options import RLS_BOUNDS, json_float
+from gcs.estimate.pipeline import EstimateResult
+from gcs.estimator.model import RegressionModel
+from gcs.estimator.verdict import POOR_RELATIVE_BOUND, Verdict, axis_verdict
+
+NULL_MEANS = (
+    "null stands for an infinite sigma, condition number or fit error: the data cannot "
+    "bound it (the axis status says why)"
+)
+
+
+def _held_note(result: EstimateResult, axis_index: int) -> str:
+    """What the values of an untrusted axis are: a held estimate or the prior."""
+    status = result.history.status[axis_index]
+    good = np.nonzero(status == "ok")[0]
+    if good.size:
+        return f"values held from the last good estimate at t = {result.history.t[good[-1]]:.2f} s"
+    return "no good estimate at any time; values are the prior (zeros)"
+
+
+def verdict_of(result: EstimateResult, axis_index: int) -> Verdict:
+    return axis_verdict(result.final[axis_index], result.settings.model,
+                        result.settings.max_condition)
+
+
+def axis_warning(result: EstimateResult, axis_index: int) -> str | None:
+    verdict = verdict_of(result, axis_index)
+    if verdict.usable:
+        return None
+    return (f"{verdict.axis}: do not trust these numbers: {verdict.word}: "
+            f"{'; '.join(verdict.reasons)}; {_held_note(result, axis_index)}")
+
+
+def result_to_dict(result: EstimateResult) -> dict[str, Any]:
+    """The ``--json`` document: strict JSON (infinities as null, see ``null_means``)."""
+    log = result.log
+    axes = {}
+    for i, est in enumerate(result.final):
+        verdict = verdict_of(result, i)
+        axes[est.axis] = {
+            "status": est.status,
+            "trusted": verdict.usable,
+            "verdict": verdict.word,
+            "reasons": list(verdict.reasons),
+            "warning": axis_warning(result, i),
+            "t": est.t,
+            "condition": json_float(est.condition),
+            "fit_error": json_float(est.fit_error),
+            "poorly_determined": {k: json_float(v)
+                                  for k, v in verdict.poorly_determined.items()},
+            "parameters": {
+                name: {"value": float(v), "sigma": json_float(s)}
+                for name, v, s in zip(est.parameters, est.values, est.sigmas, strict=True)
+            },
+        }
+    return {
+        "log": {
+            "source": log.source,
+            "samples": len(log),
+            "rejected_rows": log.rejected_rows,
+            "duration_s": log.duration_s,
+            "frame": log.frame,
+            "median_sample_interval_s": float(np.median(np.diff(log.t)))
+            if len(log) > 1 else None,
+            "notes": list(log.notes),
+        },
+        "settings": result.settings.to_dict(),
+        "samples_used": result.samples_used,
+        "samples_rejected": result.samples_rejected,
+        "estimates_published": int(result.history.t.size),
+        "all_ok": result.all_ok,
+        "axes": axes,
+        "notes": list(result.notes),
+        "null_means": NULL_MEANS,
+    }
+
+
+def history_columns(model: RegressionModel) -> list[str]:
+    cols = ["t"]
+    for a in model.axes:
+        for p in a.parameters:
+            cols += [p, f"{p}_sigma"]
+    for a in model.axes:
+        cols += [f"{a.axis}_status", f"{a.axis}_condition"]
+    return cols
+
+
+def write_history_csv(result: EstimateResult, path: str | Path) -> Path:
+    """Write every published estimate: ``t``, each parameter and ``<name>_sigma``, each
+    axis's ``<axis>_status`` and ``<axis>_condition``; ``inf`` where unbounded. Numbers
+    are written exactly (repr), so the last row equals the ``--json`` final values."""
+    path = Path(path)
+    h = result.history
+    model = result.settings.model
+    n_axes = len(model.axes)
+    columns: list[list[Any]] = [h.t.tolist()]
+    for i in range(n_axes):
+        for j in range(h.values[i].shape[1]):
+            columns += [h.values[i][:, j].tolist(), h.sigmas[i][:, j].tolist()]
+    for i in range(n_axes):
+        columns += [h.status[i].tolist(), h.condition[i].tolist()]
+    with path.open("w", newline="", encoding="utf-8") as f:
+        writer = csv.writer(f)
+        writer.writerow(history_columns(model))
+        for row in zip(*columns, strict=True):
+            writer.writerow([repr(v) if isinstance(v, float) else v for v in row])
+    return path
+
+
+def _fmt(value: float) -> str:
+    return f"{value:.5g}" if math.isfinite(value) else "unbounded"
+
+
+def format_report(result: EstimateResult) -> str:
+    """The readable text: what was read and how, one table per axis, warnings, summary."""
+    log, s = result.log, result.settings
+    lines = [
+        f"{log.source}: {len(log)} samples over {log.duration_s:.2f} s "
+        f"({log.rejected_rows} rows rejected), frame {s.frame} ({s.frame_from})"
+    ]
+    lines += [f"  note: {n}" for n in (*log.notes, *result.notes)]
+    window = ("no forgetting" if not math.isfinite(s.forgetting_time_s)
+              else f"{s.forgetting_time_s:.3g} s window")
+    period = f"T_s {s.sample_period_s:.4g} s ({s.sample_period_from})"
+    if s.ftr is not None:
+        bins = s.ftr.frequencies_hz
+        how = (f"FTR{' (SIDPAC preset)' if s.sidpac else ''}: lambda {s.forgetting:g} "
+               f"({window}), {period}, {len(bins)} bins {min(bins):g}-{max(bins):g} Hz, "
+               f"{s.ftr.derivative}, bias {s.ftr.bias}, {s.ftr.bounds} bounds")
+    else:
+        how = (f"RLS: lambda {s.forgetting:g} ({window}), {period}, slope6, "
+               f"bias {s.bias}, {RLS_BOUNDS} bounds")
+    if s.input_delay_s or s.input_lag_s:
+        how += f", actuator delay {s.input_delay_s:g} s lag {s.input_lag_s:g} s"
+    lines.append(how)
+    warnings, vague = [], []
+    for i, est in enumerate(result.final):
+        cond = "inf" if not math.isfinite(est.condition) else f"{est.condition:.3g}"
+        fit = _fmt(est.fit_error)
+        lines += [
+            "",
+            f"{est.axis}: {est.status}  (t = {est.t:.2f} s, condition {cond}, "
+            f"fit error {fit} rad/s^2)",
+            f"  {'parameter':<10} {'estimate':>12} {'±2σ':>12}",
+        ]
+        for name, v, sd in zip(est.parameters, est.values, est.sigmas, strict=True):
+            lines.append(f"  {name:<10} {v:>12.5g} {_fmt(2 * sd):>12}")
+        warning = axis_warning(result, i)
+        if warning:
+            lines.append(f"  WARNING: {warning}")
+            warnings.append(est.axis)
+        poor = verdict_of(result, i).poorly_determined
+        if poor:
+            terms = ", ".join(f"{k} ±{100 * v:.0f} %" for k, v in poor.items())
+            lines.append(f"  note: poorly determined ({terms} at 2σ, over "
+                         f"{100 * POOR_RELATIVE_BOUND:.0f} %): the log has little "
+                         f"excitation for this axis")
+            vague.append(est.axis)
+    ok = [e.axis for e in result.final if e.ok]
+    summary = (f"summary: {len(ok)} of {len(result.final)} axes ok "
+               f"({result.samples_used} samples used, {result.samples_rejected} rejected, "
+               f"{result.history.t.size} estimates published)")
+    if warnings:
+        summary += f"; NOT trustworthy: {', '.join(warnings)}"
+    if vague:
+        summary += f"; poorly determined: {', '.join(vague)}"
+    lines += ["", summary]
+    return "\n".join(lines)
+
+

@@ -1,0 +1,87 @@
+"""The estimation run of ``gcs estimate``: a log through FTR or RLS.
+
+Both estimators publish at ``publish_rate_hz`` (the paper's 50 Hz) on the log's real
+sample times, so the history is what the live station would have shown, and the
+final estimate what it would show at the end of the flight. The motor columns pass
+through the known actuator first (``gcs.estimator.actuator``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from gcs.estimate.options import MAX_GAP_S, EstimateError, EstimateSettings
+from gcs.estimator.actuator import actuator_batch, settled_mask
+from gcs.estimator.derivative import slope6_batch
+from gcs.estimator.ftr import FtrHistory, ftr_batch
+from gcs.estimator.model import AxisEstimate
+from gcs.estimator.rls import RecursiveLeastSquares, RlsHistory
+from gcs.progress import Progress, quiet
+from gcs.telemetry.logs import FlightLog
+
+
+@dataclass(frozen=True)
+class EstimateResult:
+    """One estimation run over a log.
+
+    history:          every published estimate (``FtrHistory`` or ``RlsHistory``).
+    final:            the last published estimate of each axis.
+    samples_used:     samples the estimator accepted (raw log samples for FTR, aligned
+                      slope6 samples for RLS).
+    samples_rejected: samples the estimator's own screening refused.
+    notes:            what was assumed or cleaned, in words.
+    """
+
+    log: FlightLog
+    settings: EstimateSettings
+    history: FtrHistory | RlsHistory
+    final: list[AxisEstimate]
+    samples_used: int
+    samples_rejected: int
+    notes: tuple[str, ...] = ()
+
+    @property
+    def all_ok(self) -> bool:
+        return all(e.ok for e in self.final)
+
+
+def estimate(log: FlightLog, settings: EstimateSettings,
+             progress: Progress = quiet) -> EstimateResult:
+    """Run the chosen estimator over the whole log (raises ``EstimateError`` if the log
+    is too short to publish a single estimate)."""
+    publish_period = 1.0 / settings.publish_rate_hz
+    if settings.ftr is not None:
+        history: FtrHistory | RlsHistory = ftr_batch(
+            settings.model, settings.ftr, log.t, log.signals,
+            publish_period_s=publish_period, progress=progress,
+        )
+    else:
+        actuator = (settings.input_delay_s, settings.input_lag_s, MAX_GAP_S)
+        settled = settled_mask(log.t, *actuator)
+        signals = actuator_batch(log.t, log.signals, *actuator)[settled]
+        tau, aligned, accel, _ = slope6_batch(log.t[settled], signals, MAX_GAP_S)
+        estimator = RecursiveLeastSquares(settings.model, **settings.rls_options)
+        history = estimator.update_batch(tau, aligned, accel, publish_period, progress)
+    if history.t.size == 0:
+        raise EstimateError(
+            f"{log.source}: too short to estimate ({len(log)} samples over "
+            f"{log.duration_s:.3g} s; the slope needs 6 samples without a gap "
+            f"over {MAX_GAP_S:g} s)"
+        )
+    notes = []
+    # FTR publishes on its grid only, so a slow publish rate can end well before the log.
+    unseen_s = log.t[-1] - history.t[-1]
+    if unseen_s > 0.1:  # more than the slope lag and a 50 Hz publish step
+        notes.append(f"the final estimate is at t = {history.t[-1]:.2f} s, {unseen_s:.2f} s "
+                     f"before the end of the log (raise --publish-rate)")
+    return EstimateResult(
+        log=log,
+        settings=settings,
+        history=history,
+        final=history.final(),
+        samples_used=int(history.accepted_samples),
+        samples_rejected=int(history.rejected_samples),
+        notes=tuple(notes),
+    )
+
+
