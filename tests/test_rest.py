@@ -131,6 +131,9 @@ class FakeSession:
     def set_adaptive(self, on: bool, who: str, confirm: bool = False) -> ActionResult:
         return self._action("set_adaptive", on, who=who, confirm=confirm)
 
+    def acknowledge_event(self, event_id: int, who: str) -> ActionResult:
+        return self._action("acknowledge_event", event_id, who=who)
+
     def export(self, path: Path) -> Path:
         self._record("export", path)
         path = Path(path)
@@ -209,6 +212,7 @@ ACTIONS = [
     ("/api/fault/clear", None),
     ("/api/push", {"source": "station", "confirm": True}),
     ("/api/adaptive", {"on": True, "confirm": True}),
+    ("/api/events/1/acknowledge", None),
     ("/api/export", None),
 ]
 
@@ -248,11 +252,16 @@ def test_state_is_strict_json_and_unknowns_are_null(base, session):
     assert pitch["parameters"]["Bp"] == {"value": 0.0, "sigma": None, "two_sigma": None}
     assert list(doc["estimates"]["onboard"]) == ["roll"]
 
-    assert doc["events"][0] == {"source": "station", "axis": "roll", "onset_t": 11.0,
-                                "motor": 2, "relative_change": -0.3,
-                                "text": "motor 2 lost 30 %"}
+    first = doc["events"][0]
+    assert {k: first[k] for k in ("source", "axis", "onset_t", "motor", "relative_change",
+                                  "text", "state", "active", "acknowledged_by")} == {
+        "source": "station", "axis": "roll", "onset_t": 11.0, "motor": 2,
+        "relative_change": -0.3, "text": "motor 2 lost 30 %", "state": "active",
+        "active": True, "acknowledged_by": None}
     assert doc["events"][1]["relative_change"] is None  # NaN
     assert doc["params"] == {"NDI_BR": -0.095, "FTR_ADAPT": 0.0}
+    assert doc["vehicle"]["armed"] is None and doc["vehicle"]["injected_faults"] == []
+    assert doc["stale"] is False and doc["recording"] is None
 
 
 def test_history_passes_seconds_and_is_strict(base, session):
@@ -371,6 +380,7 @@ def test_the_status_follows_the_refusal_not_the_words(base, session):
     ("/api/adaptive", {"on": True, "confirm": True}, "set_adaptive", (True,),
      {"confirm": True}),
     ("/api/adaptive", {"on": False}, "set_adaptive", (False,), {"confirm": False}),
+    ("/api/events/7/acknowledge", None, "acknowledge_event", (7,), {}),
 ])
 def test_actions_reach_the_session(base, session, path, body, method, args, kwargs):
     reply = request(base, "POST", path, body)

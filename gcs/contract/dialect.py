@@ -98,3 +98,21 @@ def receive(conn) -> tuple[object | None, bool]:
         mav.expected_length = mavlink.HEADER_LEN_V1 + 2
         return None, True
     return conn.recv_msg(), False
+
+
+VEHICLE_MODES = {0: "ATTITUDE"}
+"""The contract's custom modes (HEARTBEAT.custom_mode with MAV_AUTOPILOT_GENERIC)."""
+
+
+def is_armed(heartbeat) -> bool:
+    return bool(heartbeat.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+
+
+def mode_name(heartbeat) -> str:
+    """The flight mode a HEARTBEAT reports, in the autopilot's own words: ArduPilot's
+    and PX4's mode names (pymavlink's tables), the contract's for our vehicle."""
+    if heartbeat.autopilot in (mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, mavlink.MAV_AUTOPILOT_PX4):
+        return mavutil.mode_string_v10(heartbeat)
+    if heartbeat.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        return VEHICLE_MODES.get(heartbeat.custom_mode, f"custom {heartbeat.custom_mode}")
+    return "no custom mode"

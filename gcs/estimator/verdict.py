@@ -7,6 +7,8 @@ the operator may act on it.
 - ``warming up``: too little data for a fit (effective samples under the minimum);
 - ``unexcited/collinear``: the condition number of the normalized information matrix
   is over the limit: no excitation, or regressors that move together;
+- ``stale``: no telemetry for a while (the caller knows): the estimate describes
+  the past, whatever its fit;
 - ``ok``: usable. A usable axis may still have *poorly determined* terms: motor terms
   whose 2-sigma bound exceeds ``POOR_RELATIVE_BOUND`` of their magnitude (a log with
   little excitation); they are named, and a push leaves them out unless asked.
@@ -76,8 +78,13 @@ def poorly_determined(est: AxisEstimate, model: RegressionModel) -> dict[str, fl
 
 
 def axis_verdict(est: AxisEstimate, model: RegressionModel,
-                 max_condition: float = DEFAULT_MAX_CONDITION) -> Verdict:
-    """The verdict on one axis's estimate (see the module docstring)."""
+                 max_condition: float = DEFAULT_MAX_CONDITION, *,
+                 stale_s: float | None = None) -> Verdict:
+    """The verdict on one axis's estimate (see the module docstring). ``stale_s``: the
+    telemetry stopped that many seconds ago (None: it is flowing)."""
+    if stale_s is not None:
+        return Verdict(est.axis, False, "stale", (
+            f"no telemetry for {stale_s:.1f} s: the estimate describes the past",))
     word = WORDS[est.status]
     if est.status == ESTIMATE_STATUSES[WARMING_UP]:
         return Verdict(est.axis, False, word, ("too little data for a fit",))

@@ -58,6 +58,12 @@ class OperatorActions:
         self._estimates = estimates
         self._record = record
         self._clock = clock
+        self._injected: set[int] = set()
+
+    @property
+    def injected_faults(self) -> tuple[int, ...]:
+        """Motors this station cut (the vehicle accepted) and has not cleared since."""
+        return tuple(sorted(self._injected))
 
     # -- the actions ------------------------------------------------------------------
     def set_excitation(self, on: bool, who: str) -> ActionResult:
@@ -79,11 +85,30 @@ class OperatorActions:
         if not confirm:
             return self._unconfirmed("fault", who, request,
                                      f"motor {motor} output cut to {P.FAIL_MOT_SCALE}")
-        return self._command("fault", who, request,
-                             lambda: self._commands.inject_failure(motor))
+        result = self._command("fault", who, request,
+                               lambda: self._commands.inject_failure(motor))
+        if result.ok:
+            self._injected.add(motor)
+        return result
 
     def clear_fault(self, who: str) -> ActionResult:
-        return self._command("clear fault", who, {}, lambda: self._commands.clear_failure(0))
+        result = self._command("clear fault", who, {}, lambda: self._commands.clear_failure(0))
+        if result.ok:
+            self._injected.clear()
+        return result
+
+    def acknowledge(self, event_id: int, who: str,
+                    acknowledge: Callable[[int, str], Any]) -> ActionResult:
+        """Mark change event ``event_id`` as seen (``acknowledge`` is the event log's)."""
+        request = {"event": event_id}
+        try:
+            event = acknowledge(event_id, who)
+        except KeyError:
+            return self._done(who, "acknowledge", request, _refused(
+                "acknowledge", f"no change event {event_id}", Refusal.INVALID))
+        return self._done(who, "acknowledge", request, ActionResult(
+            True, "acknowledge", f"event {event_id} acknowledged: {event.text}",
+            {"event": event_id, "acknowledged_by": event.acknowledged_by}))
 
     def plan_push(self, source: str = "station") -> list[DiffRow]:
         """What a push of ``source``'s trusted estimates would change on the vehicle

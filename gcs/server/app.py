@@ -12,10 +12,11 @@ Open (read-only; the server binds 127.0.0.1):
 
 - ``GET /api/health``: ``{"status": "ok", "link": {...LinkHealth..., "describe"}}``
 - ``GET /api/state``: the session's snapshot (attitude in rad and deg, rates, motors,
-  station and onboard estimates with sigma and two_sigma per parameter, change events,
-  vehicle parameters, sample count)
+  station and onboard estimates with sigma and two_sigma per parameter and the axis's
+  verdict, change events with their state, the vehicle's status and parameters, whether
+  the telemetry is stale, sample count)
 - ``GET /api/history?seconds=60``: estimate histories for plotting
-- ``GET /api/events``: change events and the operator log
+- ``GET /api/events``: change events (active, acknowledged, cleared) and the operator log
 - ``GET /api/push/plan?source=station``: the diff a push would make (409 when that
   source has no trusted estimate)
 
@@ -25,6 +26,7 @@ Operator actions (``Authorization: Bearer <token>``, see ``gcs.server.auth``):
 - ``POST /api/fault {"motor": 1..4, "confirm": bool}``, ``POST /api/fault/clear``
 - ``POST /api/push {"source": "station"|"onboard", "confirm": bool}``
 - ``POST /api/adaptive {"on": bool, "confirm": bool}`` (confirm needed to turn it on)
+- ``POST /api/events/{id}/acknowledge``: mark a change event seen
 - ``POST /api/export``: the session archive (.zip) as a download
 
 Status codes of an action: 200 done (the ``ActionResult``); 401 no or wrong token;
@@ -51,6 +53,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar
 
 import uvicorn
 from fastapi import APIRouter, Depends, FastAPI, HTTPException, Query, Request
+from fastapi import Path as PathParam
 from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse
@@ -132,6 +135,13 @@ def _angles(values: Any, names: tuple[str, str, str], unit: str) -> dict[str, An
     return {n: finite_or_none(float(v) * scale) for n, v in zip(names, values, strict=True)}
 
 
+def event_json(event: Any) -> dict[str, Any]:
+    """A ``ChangeReport`` with its state word (``active``, ``acknowledged``, ``cleared``)."""
+    out = strict_json(event)
+    out["state"] = event.state
+    return out
+
+
 def snapshot_json(snap: Any) -> dict[str, Any]:
     """The session's ``Snapshot`` as the ``/api/state`` document."""
     euler = ("roll", "pitch", "yaw")
@@ -152,9 +162,13 @@ def snapshot_json(snap: Any) -> dict[str, Any]:
                      for axis, e in getattr(snap, source).items()}
             for source in ("station", "onboard")
         },
-        "events": strict_json(list(snap.events)),
+        "events": [event_json(e) for e in snap.events],
         "params": strict_json(dict(snap.params)),
         "samples": int(snap.samples),
+        "vehicle": strict_json(snap.vehicle),
+        "stale": bool(snap.stale),
+        "sample_age_s": finite_or_none(snap.sample_age_s),
+        "recording": snap.recording,
     }
 
 
@@ -277,7 +291,7 @@ def create_app(session: StationSession, operator_token: str) -> FastAPI:
     def events() -> dict[str, Any]:
         snap = _call("snapshot", session.snapshot)
         operator = _call("operator_log", session.operator_log)
-        return {"changes": strict_json(list(snap.events)),
+        return {"changes": [event_json(e) for e in snap.events],
                 "operator": strict_json(list(operator))}
 
     @app.get("/api/push/plan", summary="The parameter diff a push would make",
@@ -332,6 +346,13 @@ def create_app(session: StationSession, operator_token: str) -> FastAPI:
                 session.set_adaptive(True, who=_who(request), confirm=False)))
         return _action_response(_call("set_adaptive", session.set_adaptive, body.on,
                                       who=_who(request), confirm=body.confirm))
+
+    @actions.post("/events/{event_id}/acknowledge", summary="Acknowledge a change event",
+                  responses={409: {"description": "no change event with that id"}})
+    def acknowledge(event_id: Annotated[int, PathParam(ge=0)], request: Request
+                    ) -> StrictJSONResponse:
+        return _action_response(_call("acknowledge_event", session.acknowledge_event,
+                                      event_id, who=_who(request)))
 
     @actions.post("/export", summary="Download the session archive (.zip)",
                   response_class=FileResponse,

@@ -32,20 +32,25 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+from gcs.contract import parameters as P
+from gcs.contract.dialect import is_armed, mode_name
 from gcs.contract.excitation import INPUT_DELAY_S, MOTOR_LAG_S, estimator_config
 from gcs.estimator.actuator import check_actuator
-from gcs.estimator.change import AdaptiveEstimator, ChangeEvent
+from gcs.estimator.change import AdaptiveEstimator
 from gcs.estimator.model import AxisEstimate, RegressionModel, model_for
 from gcs.estimator.verdict import axis_verdict
 from gcs.server import report
 from gcs.server.actions import OperatorActions
+from gcs.server.events import EventLog
 from gcs.server.recording import PARAMS_AFTER, PARAMS_BEFORE, SessionRecorder
 from gcs.server.state import (
     SOURCES,
+    STALE_AFTER_S,
     ActionResult,
     ChangeReport,
     OperatorEvent,
     Snapshot,
+    VehicleStatus,
 )
 from gcs.server.strict_json import finite_or_none
 from gcs.telemetry.link import Link, SampleFeed
@@ -53,16 +58,6 @@ from gcs.telemetry.mirror import OnboardMirror, RemoteChangeEvent
 from gcs.telemetry.params import DiffRow, ParamClient, ParamError
 from gcs.telemetry.samples import Sample
 from gcs.telemetry.subscribers import Subscribers
-
-
-def _station_report(event: ChangeEvent) -> ChangeReport:
-    return ChangeReport("station", event.axis, event.onset_t, event.motor,
-                        event.relative_change, event.describe())
-
-
-def _onboard_report(event: RemoteChangeEvent) -> ChangeReport:
-    return ChangeReport("onboard", event.axis, event.onset_t, event.motor,
-                        event.relative_change, event.text)
 
 
 class StationSession:
@@ -103,9 +98,10 @@ class StationSession:
         self._heard_count = 0
         self._adopting = threading.Lock()  # one estimator build at a time
         self._station: dict[str, AxisEstimate] = {}
-        self._station_events: list[ChangeEvent] = []
         self._attitude: tuple[float, float, float] | None = None
+        self._heartbeat: tuple[bool, str] | None = None  # armed, mode
         self._last_sample: Sample | None = None
+        self._last_sample_wall: float | None = None  # time.monotonic() of its arrival
         self._samples = 0
         self._history: deque[tuple[float, dict[str, float | None]]] = deque(
             maxlen=max(1, round(history_s * estimate_rate_hz)))
@@ -120,6 +116,7 @@ class StationSession:
             params_changed=self._params_confirmed, estimates=self._estimates_of,
             record=self._record_operator, clock=clock)
 
+        self.events = EventLog(self._record_change, clock)
         self.mirror = OnboardMirror(self.model)
         self.feed = SampleFeed(link)
         self.feed.subscribe(self._on_sample)
@@ -210,6 +207,9 @@ class StationSession:
     def push_model(self, source: str, who: str, confirm: bool = False) -> ActionResult:
         return self.actions.push_model(source, who, confirm)
 
+    def acknowledge_event(self, event_id: int, who: str) -> ActionResult:
+        return self.actions.acknowledge(event_id, who, self.events.acknowledge)
+
     def export(self, path: str | Path) -> Path:
         """Zip the recording with a report and a figure; returns the archive's path."""
         if self.recorder is None or self.record_dir is None:
@@ -240,12 +240,21 @@ class StationSession:
         self._operator_log.append(event)
         self._log_event({"operator": asdict(event)})
 
+    def _record_change(self, report: ChangeReport) -> None:
+        self._log_event({"change": asdict(report)})
+
+    def _report_station_events(self, events: list) -> None:
+        for index, e in enumerate(events):
+            self.events.report("station", index, e.axis, e.onset_t, e.motor, e.relative_change)
+
     # -- data in (the link's receive thread) ------------------------------------------
     def _on_message(self, msg: Any) -> None:
         kind = msg.get_type()
         if kind == "ATTITUDE":
             with self._lock:
                 self._attitude = (float(msg.roll), float(msg.pitch), float(msg.yaw))
+        elif kind == "HEARTBEAT":
+            self._heartbeat = (is_armed(msg), mode_name(msg))
         elif kind == "PARAM_VALUE":
             self._heard_parameter(msg)
 
@@ -275,15 +284,18 @@ class StationSession:
         with self._lock:
             self._samples += 1
             self._last_sample = sample
+            self._last_sample_wall = time.monotonic()
             if self._estimator is None:
                 return
             event = self._estimator.update(sample.t_s, sample.signals)
-        if event is not None:
-            self._log_event({"change": asdict(_station_report(event))})
+            events = list(self._estimator.events) if event is not None else None
+        if events is not None:
+            self._report_station_events(events)
 
     def _on_mirror(self, update: Any) -> None:
         if isinstance(update, RemoteChangeEvent):
-            self._log_event({"change": asdict(_onboard_report(update))})
+            self.events.report("onboard", update.key, update.axis, update.onset_t,
+                               update.motor, update.relative_change)
 
     def _fetch_parameters(self) -> None:
         while not self._stop.is_set():
@@ -327,12 +339,16 @@ class StationSession:
         while not self._stop.is_set():
             next_t += period
             solve = time.monotonic() >= next_estimate
+            station_events = None
             with self._lock:
                 if solve:
                     next_estimate += estimate_period
                     if self._estimator is not None and self._last_sample is not None:
                         self._station = {e.axis: e for e in self._estimator.estimates()}
-                        self._station_events = list(self._estimator.events)
+                        station_events = list(self._estimator.events)
+            if station_events:
+                self._report_station_events(station_events)  # revisions since the last
+            with self._lock:
                 snapshot = self._make_snapshot()
             self._snapshot = snapshot
             if solve:
@@ -343,11 +359,20 @@ class StationSession:
     def _make_snapshot(self) -> Snapshot:
         """The state now (caller holds the lock)."""
         sample = self._last_sample
-        events = tuple(_station_report(e) for e in self._station_events) + tuple(
-            _onboard_report(e) for e in self.mirror.events)
         onboard = self.mirror.latest()
-        verdicts = {source: {axis: axis_verdict(est, self.model) for axis, est in ests.items()}
+        age = (None if self._last_sample_wall is None
+               else time.monotonic() - self._last_sample_wall)
+        stale_s = age if age is not None and age > STALE_AFTER_S else None
+        verdicts = {source: {axis: axis_verdict(est, self.model, stale_s=stale_s)
+                             for axis, est in ests.items()}
                     for source, ests in (("station", self._station), ("onboard", onboard))}
+        armed, mode = self._heartbeat or (None, None)
+        flag = {name: (None if name not in self._params else self._params[name] == 1.0)
+                for name in (P.EXC_ENABLE, P.FTR_ADAPT, P.SYS_FAILURE_EN)}
+        vehicle = VehicleStatus(armed=armed, mode=mode, excitation=flag[P.EXC_ENABLE],
+                                adaptive=flag[P.FTR_ADAPT],
+                                failure_injection=flag[P.SYS_FAILURE_EN],
+                                injected_faults=self.actions.injected_faults)
         return Snapshot(
             wall_time_s=self._clock(),
             vehicle_time_s=sample.t_s if sample is not None else None,
@@ -357,10 +382,14 @@ class StationSession:
             motors_us=tuple(float(v) for v in sample.signals[3:]) if sample else None,
             station=dict(self._station),
             onboard=dict(onboard),
-            events=events,
+            events=self.events.events(),
             params=dict(self._params),
             samples=self._samples,
             verdicts=verdicts,
+            vehicle=vehicle,
+            stale=stale_s is not None,
+            sample_age_s=age,
+            recording=str(self.record_dir) if self.record_dir is not None else None,
         )
 
     # -- history and recording --------------------------------------------------------

@@ -16,11 +16,21 @@ from gcs.telemetry.link import LinkHealth
 
 SOURCES = ("station", "onboard")
 """Whose estimates: the station's own FTR, or the vehicle's onboard FTR (mirrored)."""
+STALE_AFTER_S = 0.5
+"""Without a telemetry sample for this long, the estimates are stale."""
+
+
+EVENT_KINDS = ("loss", "recovery", "gain", "change")
+"""A motor's effectiveness fell; it came back after a loss; it rose with no loss to
+come back from; the model changed with no single motor to blame."""
 
 
 @dataclass(frozen=True)
 class ChangeReport:
-    """A change event from either estimator, in one shape for the consumers."""
+    """A change event from either estimator, in one shape for the consumers, with its
+    life: ``revision`` counts the refinements (the motor named, the change sharpened),
+    ``active`` turns False when a later event clears it (the motor's recovery), and
+    ``acknowledged_by`` names the operator who acknowledged it."""
 
     source: str
     axis: str
@@ -28,6 +38,37 @@ class ChangeReport:
     motor: int | None
     relative_change: float | None
     text: str
+    id: int = 0
+    kind: str = "change"
+    active: bool = True
+    acknowledged_by: str | None = None
+    revision: int = 0
+    detected_wall_s: float | None = None
+    cleared_by: int | None = None
+
+    @property
+    def state(self) -> str:
+        """``active``, ``acknowledged`` (active, seen by an operator) or ``cleared``."""
+        if not self.active:
+            return "cleared"
+        return "acknowledged" if self.acknowledged_by else "active"
+
+
+@dataclass(frozen=True)
+class VehicleStatus:
+    """What the station knows of the vehicle's state (None: not heard yet).
+
+    armed, mode: from its HEARTBEAT; excitation, adaptive, failure_injection: its
+    EXC_ENABLE, FTR_ADAPT and SYS_FAILURE_EN parameters; injected_faults: motors this
+    station cut (accepted by the vehicle) and has not cleared since.
+    """
+
+    armed: bool | None = None
+    mode: str | None = None
+    excitation: bool | None = None
+    adaptive: bool | None = None
+    failure_injection: bool | None = None
+    injected_faults: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -84,6 +125,13 @@ class Snapshot:
     samples: int
     verdicts: dict[str, dict[str, Verdict]] = field(default_factory=dict)
     """Per source and axis, the verdict on its estimate (``gcs.estimator.verdict``)."""
+    vehicle: VehicleStatus = field(default_factory=VehicleStatus)
+    stale: bool = False
+    """No telemetry sample for ``STALE_AFTER_S``: every estimate is stale."""
+    sample_age_s: float | None = None
+    """Seconds since the last telemetry sample arrived (None: never)."""
+    recording: str | None = None
+    """The session's folder, when recorded."""
 
     def verdict(self, source: str, axis: str) -> Verdict | None:
         return self.verdicts.get(source, {}).get(axis)
