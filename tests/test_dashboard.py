@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 
 from gcs.estimator.model import AxisEstimate, model_for
+from gcs.server.actions import PlanRow, PushPlan
 from gcs.server.state import ActionResult, ChangeReport, Snapshot
 from gcs.telemetry.link import LinkHealth
-from gcs.telemetry.params import DiffRow
 from gcs.ui.dashboard import (
     Confirmation,
     Dashboard,
@@ -134,10 +134,13 @@ class FakeSession:
         self._record("plan_push", source)
         if source == "onboard":
             raise ValueError("no trusted onboard estimate to push yet")
-        return [DiffRow("NDI_BR", -0.095, -0.067, -0.2947), DiffRow("NDI_CR", 0.087, 0.087, 0.0)]
+        return PushPlan("plan1", source, 0.0, (
+            PlanRow("NDI_BR", "Br", "roll", -0.095, -0.067, 0.001, -0.2947, (), True),
+            PlanRow("NDI_CR", "Cr", "roll", 0.087, 0.087, 0.03, 0.0, ("poorly determined",),
+                    False)))
 
-    def push_model(self, source, who, confirm=False):
-        self._record("push_model", source, who, confirm)
+    def push_plan(self, plan_id, who, confirm=False, include=()):
+        self._record("push_plan", plan_id, who, confirm)
         return ActionResult(True, "push", "2 parameters pushed and read back",
                             {"after": {"NDI_BR": -0.067, "NDI_CR": 0.087}, "before": {}})
 
@@ -397,10 +400,12 @@ def test_push_shows_the_diff_then_the_verified_result(served):
     panel.request_push("onboard")
     assert "no trusted onboard estimate" in panel.result.content and not panel.prompt.visible
     panel.request_push("station")
-    assert "| NDI_BR | -0.095 | -0.067 | -29.5 % |" in panel.prompt.content
-    assert session.of("push_model") == []
+    assert "| NDI_BR | -0.095 | -0.067 ± 0.002 | -29.5 % | yes |" in panel.prompt.content
+    assert "| NDI_CR | 0.087 | 0.087 ± 0.06 | +0.0 % | no: poorly determined |" in (
+        panel.prompt.content)
+    assert session.of("push_plan") == []
     panel.confirm_pending()
-    assert session.of("push_model") == [("push_model", "station", panel.who, True)]
+    assert session.of("push_plan") == [("push_plan", "plan1", panel.who, True)]
     assert "read back" in panel.result.content and "| NDI_BR | -0.067 |" in panel.result.content
     panel.set_adaptive_off()
     panel.request_adaptive()

@@ -23,6 +23,7 @@ import pytest
 
 import gcs
 from gcs.estimator.model import AxisEstimate
+from gcs.server.actions import PlanRow, PushPlan
 from gcs.server.app import bound_address, create_app, serve, stop, strict_json
 from gcs.server.auth import MIN_TOKEN_CHARS, check_token_strength, new_token
 from gcs.server.state import ActionResult, ChangeReport, OperatorEvent, Refusal, Snapshot
@@ -111,9 +112,12 @@ class FakeSession:
         return [OperatorEvent(1.7e9, "rest:127.0.0.1", "set_excitation", {"on": True}, True,
                               "excitation on")]
 
-    def plan_push(self, source: str = "station") -> list[DiffRow]:
+    def plan_push(self, source: str = "station") -> PushPlan:
         self._record("plan_push", source)
-        return [DiffRow("NDI_BR", -0.1, -0.095, -0.05), DiffRow("NDI_CR", None, 0.087, None)]
+        return PushPlan("a1b2c3", source, 1.7e9, (
+            PlanRow("NDI_BR", "Br", "roll", -0.1, -0.095, 0.001, -0.05, (), True),
+            PlanRow("NDI_CR", "Cr", "roll", None, 0.087, np.inf, None, ("roll: warming up",),
+                    False)))
 
     # -- actions
     def set_excitation(self, on: bool, who: str) -> ActionResult:
@@ -125,8 +129,9 @@ class FakeSession:
     def clear_fault(self, who: str) -> ActionResult:
         return self._action("clear_fault", who=who)
 
-    def push_model(self, source: str, who: str, confirm: bool = False) -> ActionResult:
-        return self._action("push_model", source, who=who, confirm=confirm)
+    def push_plan(self, plan_id: str, who: str, confirm: bool = False,
+                  include: tuple[str, ...] = ()) -> ActionResult:
+        return self._action("push_plan", plan_id, who=who, confirm=confirm, include=include)
 
     def set_adaptive(self, on: bool, who: str, confirm: bool = False) -> ActionResult:
         return self._action("set_adaptive", on, who=who, confirm=confirm)
@@ -210,7 +215,7 @@ ACTIONS = [
     ("/api/excitation", {"on": True}),
     ("/api/fault", {"motor": 2, "confirm": True}),
     ("/api/fault/clear", None),
-    ("/api/push", {"source": "station", "confirm": True}),
+    ("/api/push", {"plan": "a1b2c3", "confirm": True}),
     ("/api/adaptive", {"on": True, "confirm": True}),
     ("/api/events/1/acknowledge", None),
     ("/api/export", None),
@@ -284,9 +289,14 @@ def test_events_lists_changes_and_operator_log(base, session):
 def test_push_plan_reads_the_diff(base, session):
     reply = request(base, "GET", "/api/push/plan?source=onboard", token=None)
     assert reply.status == 200
-    assert reply.json() == {"source": "onboard", "rows": [
-        {"name": "NDI_BR", "before": -0.1, "after": -0.095, "relative_change": -0.05},
-        {"name": "NDI_CR", "before": None, "after": 0.087, "relative_change": None}]}
+    doc = reply.json()
+    assert doc["id"] == "a1b2c3" and doc["source"] == "onboard"
+    assert doc["rows"][0] == {"name": "NDI_BR", "parameter": "Br", "axis": "roll",
+                              "before": -0.1, "after": -0.095, "sigma": 0.001,
+                              "two_sigma": 0.002, "relative_change": -0.05, "flags": [],
+                              "included": True}
+    assert doc["rows"][1]["sigma"] is None and doc["rows"][1]["two_sigma"] is None
+    assert doc["rows"][1]["flags"] == ["roll: warming up"] and not doc["rows"][1]["included"]
     assert session.calls == [Call("plan_push", ("onboard",), {})]
     assert request(base, "GET", "/api/push/plan").json()["source"] == "station"
     assert request(base, "GET", "/api/push/plan?source=ground").status == 422
@@ -335,8 +345,8 @@ def test_token_helpers():
 @pytest.mark.parametrize(("path", "body"), [
     ("/api/fault", {"motor": 1}),
     ("/api/fault", {"motor": 4, "confirm": False}),
-    ("/api/push", {"source": "station"}),
-    ("/api/push", {"source": "onboard", "confirm": False}),
+    ("/api/push", {"plan": "a1b2c3"}),
+    ("/api/push", {"plan": "a1b2c3", "confirm": False}),
     ("/api/adaptive", {"on": True}),
     ("/api/adaptive", {"on": True, "confirm": False}),
 ])
@@ -375,8 +385,10 @@ def test_the_status_follows_the_refusal_not_the_words(base, session):
     ("/api/excitation", {"on": False}, "set_excitation", (False,), {}),
     ("/api/fault", {"motor": 3, "confirm": True}, "inject_fault", (3,), {"confirm": True}),
     ("/api/fault/clear", None, "clear_fault", (), {}),
-    ("/api/push", {"source": "onboard", "confirm": True}, "push_model", ("onboard",),
-     {"confirm": True}),
+    ("/api/push", {"plan": "a1b2c3", "confirm": True}, "push_plan", ("a1b2c3",),
+     {"confirm": True, "include": ()}),
+    ("/api/push", {"plan": "a1b2c3", "confirm": True, "include": ["NDI_CR"]}, "push_plan",
+     ("a1b2c3",), {"confirm": True, "include": ("NDI_CR",)}),
     ("/api/adaptive", {"on": True, "confirm": True}, "set_adaptive", (True,),
      {"confirm": True}),
     ("/api/adaptive", {"on": False}, "set_adaptive", (False,), {"confirm": False}),
@@ -403,9 +415,9 @@ def test_a_refused_action_is_409_with_the_result(base, session):
 
 
 def test_a_timed_out_push_is_409(base, session):
-    session.results["push_model"] = ActionResult(
-        False, "push_model", "no PARAM_VALUE for NDI_BR after 3 sets: timed out")
-    reply = request(base, "POST", "/api/push", {"source": "station", "confirm": True})
+    session.results["push_plan"] = ActionResult(
+        False, "push_plan", "no PARAM_VALUE for NDI_BR after 3 sets: timed out")
+    reply = request(base, "POST", "/api/push", {"plan": "a1b2c3", "confirm": True})
     assert reply.status == 409 and "timed out" in reply.json()["message"]
 
 
@@ -434,7 +446,8 @@ def test_a_slow_action_does_not_block_the_views(base, session):
     ("/api/excitation", {}),
     ("/api/excitation", {"on": "on"}),
     ("/api/push", {"confirm": True}),
-    ("/api/push", {"source": "ground", "confirm": True}),
+    ("/api/push", {"plan": "", "confirm": True}),
+    ("/api/push", {"plan": "a1b2c3", "include": "NDI_CR", "confirm": True}),
     ("/api/adaptive", {"confirm": True}),
 ])
 def test_bad_bodies_are_422(base, session, path, body):

@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import zipfile
 
+import numpy as np
 import pytest
 from flying import FlyingVehicle, wait_for
 
@@ -67,7 +68,9 @@ def test_dangerous_actions_need_confirmation_and_are_logged(flight):
     refused = session.inject_fault(2, who="test")
     assert not refused.ok and "confirmation required" in refused.message
     assert flying.vehicle.firmware.output_scale.tolist() == [1.0] * 4
-    result = session.push_model("station", who="test")
+    wait_for(lambda: session.snapshot().params, 10.0, "the vehicle's parameters")
+    plan = session.plan_push("station")
+    result = session.push_plan(plan.id, who="test")
     assert not result.ok and "confirmation required" in result.message
     log = session.operator_log()
     assert [(e.action, e.ok) for e in log[-2:]] == [("fault", False), ("push", False)]
@@ -85,15 +88,47 @@ def test_a_confirmed_push_lands_whole(flight):
     flying, session = flight
     wait_for(lambda: session.snapshot().station.get("roll") is not None
              and session.snapshot().station["roll"].ok, 20.0, "a trusted station estimate")
-    rows = session.plan_push("station")
-    assert {r.name for r in rows} >= {"NDI_BR", "NDI_CR", "NDI_BP", "NDI_CP"}
-    result = session.push_model("station", who="test", confirm=True)
+    plan = session.plan_push("station")
+    sent = {r.name for r in plan.rows if r.included}
+    assert sent >= {"NDI_BR", "NDI_CR", "NDI_BP", "NDI_CP"}
+    result = session.push_plan(plan.id, who="test", confirm=True)
     assert result.ok, result.message
-    flown = flying.vehicle.firmware.ndi.params
-    for name, value in result.detail["after"].items():
-        parameter = name.removeprefix("NDI_")
-        parameter = next(p for p in session.model.parameter_names if p.upper() == parameter)
-        assert flown.value(session.model, parameter) == pytest.approx(value, rel=1e-6)
+    assert [r["name"] for r in result.detail["readback"]] == [
+        r.name for r in plan.rows if r.included]
+    assert all(r["match"] for r in result.detail["readback"])
+    firmware = flying.vehicle.firmware
+    for row in plan.rows:
+        if row.included:
+            assert firmware.params.get(row.name) == np.float32(row.after)
+    again = session.push_plan(plan.id, who="test", confirm=True)
+    assert not again.ok and "unknown or already pushed" in again.message
+
+
+def test_the_push_sends_the_reviewed_plan_not_the_live_estimate(flight):
+    """Review, let the estimates move on, confirm: the vehicle reads back exactly the
+    reviewed values (float32), over repeated pushes."""
+    flying, session = flight
+    wait_for(lambda: session.snapshot().verdict("station", "roll") is not None
+             and session.snapshot().verdict("station", "roll").usable, 20.0, "usable roll")
+    model = session.model
+    firmware = flying.vehicle.firmware
+    for _ in range(20):
+        plan = session.plan_push("station")
+        t_plan = session.snapshot().vehicle_time_s
+        wait_for(lambda t=t_plan: session.snapshot().vehicle_time_s > t + 0.3, 5.0,
+                 "the estimates to move on")
+        live = session.snapshot().station["roll"].named()
+        result = session.push_plan(plan.id, who="test", confirm=True)
+        assert result.ok, result.message
+        sent = [row for row in plan.rows if row.included]
+        for row in sent:
+            read = firmware.params.get(row.name)
+            assert read == row.after == np.float32(read)  # what was reviewed, to float32
+        wait_for(lambda sent=sent: all(  # the NDI takes the commit on its next tick
+            firmware.ndi.params.value(model, r.parameter) == r.after for r in sent), 2.0,
+            "the NDI to fly the pushed model")
+    reviewed = {r.parameter: r.after for r in plan.rows}
+    assert live["Br"] != reviewed["Br"]  # the estimate had moved on: it was not sent
 
 
 def test_a_confirmed_fault_is_seen_by_both_estimators(flight):

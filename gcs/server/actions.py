@@ -10,30 +10,92 @@ dashboard) has checked the operator token; ``who`` names the caller.
 - excitation on/off: PARAM_SET EXC_ENABLE, confirmed by the PARAM_VALUE answer;
 - adaptive mode: PARAM_SET FTR_ADAPT (confirmed to switch on);
 - fault: MAV_CMD_INJECT_FAILURE on one motor (confirmed), clear: FAILURE_TYPE_OK;
-- push: the trusted estimates of one source staged, committed together and read back
-  (``gcs.telemetry.params.ParamClient.push_model``).
+- push: pinned to a reviewed plan. ``plan_push(source)`` makes a ``PushPlan`` (an id,
+  each row's value as the wire carries it, its ±2σ and its flags) and keeps it;
+  ``push_plan(id)`` sends exactly that plan's rows, staged, committed together and read
+  back (``gcs.telemetry.params.ParamClient.push_model``). Rows that are not trustworthy
+  (the axis's verdict is not usable, the term is poorly determined, the value is out
+  of the vehicle's range) are left out unless the operator includes them by name; a
+  plan whose review no longer holds (the vehicle's values changed since, or it is
+  older than ``PLAN_LIFETIME_S``) or that is unknown is refused.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+import math
+import secrets
+from collections import OrderedDict
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, replace
 from typing import Any
 
 from gcs.contract import parameters as P
 from gcs.contract.commands import MAV_CMD_INJECT_FAILURE, MavResult, describe_result
-from gcs.estimator.model import AxisEstimate, RegressionModel
+from gcs.controller.mixer import check_model
+from gcs.estimator.model import AxisEstimate, ModelParams, RegressionModel
+from gcs.estimator.verdict import Verdict
 from gcs.server.state import SOURCES, ActionResult, OperatorEvent, Refusal
 from gcs.telemetry.commands import CommandClient, CommandError
 from gcs.telemetry.params import (
-    DiffRow,
     ParamClient,
     ParamError,
     ParamRefused,
-    plan_push,
-    push_values,
+    f32,
+    same_at_f32,
+    validate_push,
 )
 
 MOTORS = (1, 2, 3, 4)
+PLAN_LIFETIME_S = 300.0
+"""A reviewed plan older than this is refused: review again."""
+PLANS_KEPT = 32
+OUT_OF_RANGE = "out of the vehicle's range"
+POORLY_DETERMINED = "poorly determined"
+
+
+@dataclass(frozen=True)
+class PlanRow:
+    """One parameter of a push plan.
+
+    name: the vehicle's parameter (``NDI_BR``); parameter, axis: the model's term.
+    before: what the vehicle holds now (None: not known). after: the value the push
+    sends, as the wire carries it (float32). sigma: its one-sigma standard error.
+    relative_change: ``after / before - 1`` (None without a meaningful before).
+    flags: why the row is not trustworthy (empty: it is). included: sent by default.
+    """
+
+    name: str
+    parameter: str
+    axis: str
+    before: float | None
+    after: float
+    sigma: float
+    relative_change: float | None
+    flags: tuple[str, ...]
+    included: bool
+
+
+@dataclass(frozen=True)
+class PushPlan:
+    """A reviewable push: its id, whose estimates, when, and its rows in order.
+    ``problems``: what the vehicle's model check would refuse in the default push."""
+
+    id: str
+    source: str
+    created_wall_s: float
+    rows: tuple[PlanRow, ...]
+    problems: tuple[str, ...] = ()
+
+    def values(self, include: Iterable[str] = ()) -> dict[str, float]:
+        """What a push of this plan sends: the included rows, and those named."""
+        named = set(include)
+        return {r.name: r.after for r in self.rows if r.included or r.name in named}
+
+
+def _relative(before: float | None, after: float) -> float | None:
+    if before is None or not math.isfinite(before) or before == 0.0:
+        return None
+    return after / before - 1.0
 
 
 class OperatorActions:
@@ -41,13 +103,15 @@ class OperatorActions:
 
     ``params()`` is what the station knows of the vehicle's parameters and
     ``params_changed(values)`` tells it of confirmed new values; ``estimates(source)``
-    are that source's latest estimates; ``record(event)`` writes the operator log.
+    are that source's latest estimates and ``verdicts(source)`` the verdicts on them;
+    ``record(event)`` writes the operator log.
     """
 
     def __init__(self, link: Any, model: RegressionModel, *, timeout_s: float,
                  params: Callable[[], Mapping[str, float]],
                  params_changed: Callable[[Mapping[str, float]], None],
                  estimates: Callable[[str], Mapping[str, AxisEstimate]],
+                 verdicts: Callable[[str], Mapping[str, Verdict]],
                  record: Callable[[OperatorEvent], None],
                  clock: Callable[[], float]) -> None:
         self.model = model
@@ -56,7 +120,9 @@ class OperatorActions:
         self._params = params
         self._params_changed = params_changed
         self._estimates = estimates
+        self._verdicts = verdicts
         self._record = record
+        self._plans: OrderedDict[str, PushPlan] = OrderedDict()
         self._clock = clock
         self._injected: set[int] = set()
 
@@ -110,32 +176,78 @@ class OperatorActions:
             True, "acknowledge", f"event {event_id} acknowledged: {event.text}",
             {"event": event_id, "acknowledged_by": event.acknowledged_by}))
 
-    def plan_push(self, source: str = "station") -> list[DiffRow]:
-        """What a push of ``source``'s trusted estimates would change on the vehicle
-        (ValueError when that source has no trusted axis or the parameters are not
-        known yet)."""
-        return plan_push(dict(self._params()), self._proposed(source), self.model)
+    def plan_push(self, source: str = "station") -> PushPlan:
+        """A push plan of ``source``'s estimates, kept for ``push_plan`` (ValueError when
+        that source has no estimate or the vehicle's parameters are not known yet)."""
+        if source not in SOURCES:
+            raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
+        current = dict(self._params())
+        if not current:
+            raise ValueError("the vehicle's parameters are not known yet")
+        estimates, verdicts = self._estimates(source), self._verdicts(source)
+        if not estimates:
+            raise ValueError(f"no {source} estimate to push yet")
+        rows = []
+        for axis in self.model.axes:
+            est = estimates.get(axis.axis)
+            if est is None:
+                continue
+            verdict = verdicts.get(axis.axis)
+            sigmas = est.named_sigmas()
+            for parameter, value in est.named().items():
+                name = P.model_param_name(parameter)
+                after = f32(value)
+                flags = []
+                if verdict is None or not verdict.usable:
+                    flags.append(f"{axis.axis}: {verdict.word if verdict else 'no verdict'}")
+                elif parameter in verdict.poorly_determined:
+                    flags.append(POORLY_DETERMINED)
+                low, high = P.MODEL_PARAM_RANGE
+                if not low <= after <= high:
+                    flags.append(OUT_OF_RANGE)
+                before = current.get(name)
+                rows.append(PlanRow(name, parameter, axis.axis, before, after,
+                                    float(sigmas[parameter]), _relative(before, after),
+                                    tuple(flags), not flags))
+        plan = PushPlan(secrets.token_hex(6), source, self._clock(), tuple(rows))
+        plan = replace(plan, problems=tuple(self._model_problems(plan.values(), current)))
+        self._plans[plan.id] = plan
+        while len(self._plans) > PLANS_KEPT:
+            self._plans.popitem(last=False)
+        return plan
 
-    def push_model(self, source: str, who: str, confirm: bool = False) -> ActionResult:
-        request = {"source": source, "confirm": bool(confirm)}
-        try:
-            proposed = self._proposed(source)
-        except ValueError as exc:
-            return self._done(who, "push", request, _refused("push", str(exc), Refusal.INVALID))
+    def push_plan(self, plan_id: str, who: str, confirm: bool = False,
+                  include: Iterable[str] = ()) -> ActionResult:
+        """Send exactly the reviewed plan ``plan_id`` (its included rows, plus the rows
+        named in ``include``), commit them together, read them back."""
+        include = tuple(include)
+        request = {"plan": plan_id, "confirm": bool(confirm), "include": list(include)}
+        plan = self._plans.get(plan_id)
+        problem = self._plan_problem(plan, plan_id, include)
+        if problem is not None:
+            return self._done(who, "push", request, _refused("push", problem, Refusal.INVALID))
+        assert plan is not None
+        values = plan.values(include)
         if not confirm:
             return self._unconfirmed("push", who, request,
-                                     f"{len(proposed)} NDI parameters change together")
+                                     f"{len(values)} NDI parameters change together")
         try:
-            pushed = self._param_client.push_model(proposed, model=self.model)
+            pushed = self._param_client.push_model(values, model=self.model)
         except ValueError as exc:
             return self._done(who, "push", request, _refused("push", str(exc), Refusal.INVALID))
         except ParamError as exc:
             return self._done(who, "push", request, _refused("push", str(exc), _why(exc)))
         self._params_changed(pushed.after)
-        detail = {"after": dict(pushed.after), "before": dict(pushed.before),
+        self._plans.pop(plan_id, None)  # a plan is pushed once
+        readback = [{"name": r.name, "expected": r.after, "read": pushed.after[r.name],
+                     "match": same_at_f32(pushed.after[r.name], r.after)}
+                    for r in plan.rows if r.name in values]
+        detail = {"plan": plan_id, "source": plan.source, "readback": readback,
+                  "after": dict(pushed.after), "before": dict(pushed.before),
                   "commits": pushed.commits_after}
         return self._done(who, "push", request, ActionResult(
-            True, "push", f"{len(pushed.after)} parameters pushed and read back", detail))
+            True, "push", f"{len(values)} parameters of plan {plan_id} pushed and read back",
+            detail))
 
     # -- internals --------------------------------------------------------------------
     def _done(self, who: str, action: str, request: dict, result: ActionResult) -> ActionResult:
@@ -177,18 +289,55 @@ class OperatorActions:
         return self._done(who, action, request, ActionResult(
             True, action, text, {"result": int(result)}))
 
-    def _proposed(self, source: str) -> dict[str, float]:
-        if source not in SOURCES:
-            raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
-        if not self._params():
-            raise ValueError("the vehicle's parameters are not known yet")
-        trusted = [e for e in self._estimates(source).values() if e.ok]
-        if not trusted:
-            raise ValueError(f"no trusted {source} estimate to push yet")
-        values: dict[str, float] = {}
-        for est in trusted:
-            values.update(est.named())
-        return push_values(self.model, values)
+    def _plan_problem(self, plan: PushPlan | None, plan_id: str,
+                      include: tuple[str, ...]) -> str | None:
+        """Why ``plan`` cannot be pushed as asked, or None."""
+        if plan is None:
+            return f"unknown or already pushed plan {plan_id!r}: review a plan first"
+        age = self._clock() - plan.created_wall_s
+        if age > PLAN_LIFETIME_S:
+            return (f"plan {plan_id} is {age:.0f} s old (over {PLAN_LIFETIME_S:.0f} s): "
+                    "review again")
+        rows = {r.name: r for r in plan.rows}
+        for name in include:
+            if name not in rows:
+                return f"{name} is not a row of plan {plan_id}"
+            if OUT_OF_RANGE in rows[name].flags:
+                return f"{name} = {rows[name].after:g} is {OUT_OF_RANGE}"
+        current = self._params()
+        for r in plan.rows:
+            now = current.get(r.name)
+            if (r.before is None) != (now is None) or (
+                    now is not None and not same_at_f32(now, r.before)):
+                return (f"the vehicle's {r.name} changed since plan {plan_id} was made "
+                        f"({r.before} -> {now}): review again")
+        values = plan.values(include)
+        if not values:
+            return f"plan {plan_id} has no trustworthy row to push (include rows by name)"
+        problems = self._model_problems(values, current)
+        if problems:
+            return "the vehicle would refuse this model: " + "; ".join(problems)
+        return None
+
+    def _model_problems(self, values: Mapping[str, float],
+                        current: Mapping[str, float]) -> list[str]:
+        """What the vehicle's model check would say of its current model with
+        ``values`` written in (it refuses an unflyable commit, DESIGN 5)."""
+        if not values:
+            return []
+        named = {}
+        for parameter in self.model.parameter_names:
+            name = P.model_param_name(parameter)
+            value = values.get(name, current.get(name))
+            if value is None:
+                return []  # the vehicle's model is not fully known: it will judge
+            named[parameter] = float(value)
+        try:
+            validate_push(values, self.model)
+            flown = ModelParams.from_named(self.model, named)
+        except ValueError as exc:
+            return [str(exc)]
+        return check_model(flown, self.model.frame)
 
 
 def _refused(action: str, message: str, refusal: Refusal) -> ActionResult:

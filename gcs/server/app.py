@@ -17,14 +17,17 @@ Open (read-only; the server binds 127.0.0.1):
   the telemetry is stale, sample count)
 - ``GET /api/history?seconds=60``: estimate histories for plotting
 - ``GET /api/events``: change events (active, acknowledged, cleared) and the operator log
-- ``GET /api/push/plan?source=station``: the diff a push would make (409 when that
-  source has no trusted estimate)
+- ``GET /api/push/plan?source=station``: a push plan to review: its id, and per row the
+  value now, the value it would send, ±2σ, the change and why a row is left out (409
+  when that source has no estimate yet)
 
 Operator actions (``Authorization: Bearer <token>``, see ``gcs.server.auth``):
 
 - ``POST /api/excitation {"on": bool}``
 - ``POST /api/fault {"motor": 1..4, "confirm": bool}``, ``POST /api/fault/clear``
-- ``POST /api/push {"source": "station"|"onboard", "confirm": bool}``
+- ``POST /api/push {"plan": id, "confirm": bool, "include": [names]}``: sends exactly
+  that plan (its trustworthy rows, and the flagged rows named in ``include``); an
+  unknown or stale plan is refused (409)
 - ``POST /api/adaptive {"on": bool, "confirm": bool}`` (confirm needed to turn it on)
 - ``POST /api/events/{id}/acknowledge``: mark a change event seen
 - ``POST /api/export``: the session archive (.zip) as a download
@@ -190,8 +193,11 @@ class FaultRequest(_Body):
 
 
 class PushRequest(_Body):
-    source: Source = Field(description="whose estimate to push: the station's or onboard's")
-    confirm: bool = Field(False, description="must be true: review GET /api/push/plan first")
+    plan: str = Field(min_length=1, max_length=64,
+                      description="the id of the plan reviewed (GET /api/push/plan)")
+    confirm: bool = Field(False, description="must be true: pushes the reviewed plan")
+    include: list[str] = Field(default_factory=list, max_length=64,
+                               description="flagged rows to push anyway, by name")
 
 
 class AdaptiveRequest(_Body):
@@ -294,11 +300,11 @@ def create_app(session: StationSession, operator_token: str) -> FastAPI:
         return {"changes": [event_json(e) for e in snap.events],
                 "operator": strict_json(list(operator))}
 
-    @app.get("/api/push/plan", summary="The parameter diff a push would make",
-             responses={409: {"description": "that source has no trusted estimate"}})
+    @app.get("/api/push/plan", summary="A push plan to review (id, rows with ±2σ, flags)",
+             responses={409: {"description": "that source has no estimate yet"}})
     def push_plan(source: Source = "station") -> dict[str, Any]:
         try:
-            rows = session.plan_push(source)
+            plan = session.plan_push(source)
         except ValueError as exc:  # no trusted estimate from that source: not a failure
             raise HTTPException(status_code=409, detail=str(exc)) from exc
         except Exception as exc:
@@ -306,7 +312,10 @@ def create_app(session: StationSession, operator_token: str) -> FastAPI:
             raise HTTPException(
                 status_code=503,
                 detail=f"plan_push failed: {type(exc).__name__}: {exc}") from exc
-        return {"source": source, "rows": strict_json(list(rows))}
+        doc = strict_json(plan)
+        for row, out in zip(plan.rows, doc["rows"], strict=True):
+            out["two_sigma"] = finite_or_none(2.0 * row.sigma)
+        return doc
 
     # -- operator actions ----------------------------------------------------------------
     actions = APIRouter(prefix="/api", dependencies=[Depends(require_operator)],
@@ -329,15 +338,16 @@ def create_app(session: StationSession, operator_token: str) -> FastAPI:
     def fault_clear(request: Request) -> StrictJSONResponse:
         return _action_response(_call("clear_fault", session.clear_fault, who=_who(request)))
 
-    @actions.post("/push", summary="Push the learned model to the onboard NDI (dangerous)")
+    @actions.post("/push", summary="Push a reviewed plan to the onboard NDI (dangerous)")
     def push(body: PushRequest, request: Request) -> StrictJSONResponse:
         if not body.confirm:
             return _needs_confirmation(
-                "push", f"pushing the {body.source} model to the NDI "
-                f"(review GET /api/push/plan?source={body.source})", lambda: (
-                    session.push_model(body.source, who=_who(request), confirm=False)))
-        return _action_response(_call("push_model", session.push_model, body.source,
-                                      who=_who(request), confirm=True))
+                "push", f"pushing plan {body.plan} to the NDI", lambda: (
+                    session.push_plan(body.plan, who=_who(request), confirm=False,
+                                      include=tuple(body.include))))
+        return _action_response(_call("push_plan", session.push_plan, body.plan,
+                                      who=_who(request), confirm=True,
+                                      include=tuple(body.include)))
 
     @actions.post("/adaptive", summary="Onboard estimates into the NDI on/off (FTR_ADAPT)")
     def adaptive(body: AdaptiveRequest, request: Request) -> StrictJSONResponse:

@@ -38,9 +38,9 @@ from gcs.contract.excitation import INPUT_DELAY_S, MOTOR_LAG_S, estimator_config
 from gcs.estimator.actuator import check_actuator
 from gcs.estimator.change import AdaptiveEstimator
 from gcs.estimator.model import AxisEstimate, RegressionModel, model_for
-from gcs.estimator.verdict import axis_verdict
+from gcs.estimator.verdict import Verdict, axis_verdict
 from gcs.server import report
-from gcs.server.actions import OperatorActions
+from gcs.server.actions import OperatorActions, PushPlan
 from gcs.server.events import EventLog
 from gcs.server.recording import PARAMS_AFTER, PARAMS_BEFORE, SessionRecorder
 from gcs.server.state import (
@@ -55,7 +55,7 @@ from gcs.server.state import (
 from gcs.server.strict_json import finite_or_none
 from gcs.telemetry.link import Link, SampleFeed
 from gcs.telemetry.mirror import OnboardMirror, RemoteChangeEvent
-from gcs.telemetry.params import DiffRow, ParamClient, ParamError
+from gcs.telemetry.params import ParamClient, ParamError
 from gcs.telemetry.samples import Sample
 from gcs.telemetry.subscribers import Subscribers
 
@@ -114,7 +114,7 @@ class StationSession:
         self.actions = OperatorActions(
             link, self.model, timeout_s=action_timeout_s, params=self._known_params,
             params_changed=self._params_confirmed, estimates=self._estimates_of,
-            record=self._record_operator, clock=clock)
+            verdicts=self._verdicts_of, record=self._record_operator, clock=clock)
 
         self.events = EventLog(self._record_change, clock)
         self.mirror = OnboardMirror(self.model)
@@ -201,11 +201,12 @@ class StationSession:
     def clear_fault(self, who: str) -> ActionResult:
         return self.actions.clear_fault(who)
 
-    def plan_push(self, source: str = "station") -> list[DiffRow]:
+    def plan_push(self, source: str = "station") -> PushPlan:
         return self.actions.plan_push(source)
 
-    def push_model(self, source: str, who: str, confirm: bool = False) -> ActionResult:
-        return self.actions.push_model(source, who, confirm)
+    def push_plan(self, plan_id: str, who: str, confirm: bool = False,
+                  include: tuple[str, ...] = ()) -> ActionResult:
+        return self.actions.push_plan(plan_id, who, confirm, include)
 
     def acknowledge_event(self, event_id: int, who: str) -> ActionResult:
         return self.actions.acknowledge(event_id, who, self.events.acknowledge)
@@ -231,10 +232,10 @@ class StationSession:
             self._params.update(values)
 
     def _estimates_of(self, source: str) -> Mapping[str, AxisEstimate]:
-        if source == "station":
-            with self._lock:
-                return dict(self._station)
-        return self.mirror.latest()
+        return getattr(self.snapshot(), source)
+
+    def _verdicts_of(self, source: str) -> Mapping[str, Verdict]:
+        return self.snapshot().verdicts.get(source, {})
 
     def _record_operator(self, event: OperatorEvent) -> None:
         self._operator_log.append(event)

@@ -279,13 +279,15 @@ def estimate_table(axis_model: Any, station: AxisEstimate | None,
     return "\n".join(lines)
 
 
-def diff_table(rows: Sequence[Any]) -> str:
-    """Markdown table of a planned push (``DiffRow``: name, before, after, change)."""
-    lines = ["| parameter | now | after push | change |", "|---|---|---|---|"]
+def plan_table(rows: Sequence[Any]) -> str:
+    """Markdown table of a push plan's rows (``PlanRow``): now, after ± 2σ, change, and
+    whether the row is sent (left out: why)."""
+    lines = ["| parameter | now | after push ± 2σ | change | sent |", "|---|---|---|---|---|"]
     for r in rows:
         before = "?" if r.before is None else f"{r.before:.4g}"
         change = "—" if r.relative_change is None else f"{100 * r.relative_change:+.1f} %"
-        lines.append(f"| {r.name} | {before} | {r.after:.4g} | {change} |")
+        sent = "yes" if r.included else "no: " + ", ".join(r.flags)
+        lines.append(f"| {r.name} | {before} | {_pm(r.after, r.sigma)} | {change} | {sent} |")
     return "\n".join(lines)
 
 
@@ -433,13 +435,13 @@ class OperatorPanel:
         if not self._check_unlocked():
             return
         try:
-            rows = self.session.plan_push(source)
+            plan = self.session.plan_push(source)
         except ValueError as exc:
             self._show_result(False, f"push: {exc}")
             return
-        self._ask(_Pending("push", source),
-                  f"**confirm: push the {source} model?** Review:\n\n{diff_table(rows)}",
-                  f"Confirm: push {source} model")
+        self._ask(_Pending("push", plan.id),
+                  f"**confirm: push plan {plan.id} ({source})?** Review:\n\n"
+                  f"{plan_table(plan.rows)}", f"Confirm: push plan {plan.id}")
 
     def confirm_pending(self) -> None:
         if not self._check_unlocked():
@@ -456,7 +458,7 @@ class OperatorPanel:
         elif pending.action == "adaptive":
             self._run("adaptive", lambda: session.set_adaptive(True, who, confirm=True))
         else:
-            self._run("push", lambda: session.push_model(pending.arg, who, confirm=True))
+            self._run("push", lambda: session.push_plan(pending.arg, who, confirm=True))
 
     def cancel_pending(self) -> None:
         with self._lock:
