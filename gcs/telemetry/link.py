@@ -43,11 +43,10 @@ What health means (``LinkHealth``)
 - ``messages_received``: decoded vehicle messages; ``other_messages`` from other systems;
 - ``bad_packets`` / ``bad_bytes``: stretches of bytes that did not decode, and their
   length; ``signature_rejected``: packets refused by signing;
-- ``lost_packets``: gaps in the MAVLink sequence numbers, per source (system,
-  component): a jump from s to s + k + 1 (mod 256) counts k lost; a repeated number
-  counts nothing. ``loss_percent`` = lost / (lost + received in sequence). A gap of
-  more than 255 cannot be seen in an 8-bit sequence number: after a long silence,
-  ``heartbeat_age_s`` tells the story;
+- ``lost_packets``, ``late_packets``, ``duplicate_packets``: from the vehicle's MAVLink
+  sequence numbers, per component (``gcs.telemetry.sequence``): a number jumped over
+  is lost until it arrives late; ``loss_percent`` = lost / (lost + received). After a
+  silence the 8-bit number cannot say how many were lost: ``heartbeat_age_s`` tells;
 - ``rates_hz``: per message type, the vehicle's arrival rate over the last
   ``rate_window_s`` (2 s);
 - ``callback_errors``: subscriber exceptions; ``io_errors``: errors reading or writing
@@ -78,6 +77,7 @@ from gcs.contract.dialect import (
     receive,
 )
 from gcs.telemetry.samples import AssemblerStats, Sample, SampleAssembler
+from gcs.telemetry.sequence import SequenceCounter
 from gcs.telemetry.subscribers import Subscribers
 
 DEFAULT_CONNECTION = "udpin:127.0.0.1:14550"
@@ -121,6 +121,8 @@ class LinkHealth:
     callback_errors: int
     io_errors: int
     rates_hz: dict[str, float] = field(default_factory=dict)
+    late_packets: int = 0
+    duplicate_packets: int = 0
 
     def describe(self) -> str:
         """A few words for an operator: ``link up, 100 Hz IMU, 0.3 % lost``."""
@@ -178,9 +180,8 @@ class Link:
         self._last_message: float | None = None
         self._counts = dict.fromkeys(
             ("messages_received", "other_messages", "bad_packets", "bad_bytes",
-             "signature_rejected", "lost_packets", "in_sequence",
-             "io_errors"), 0)
-        self._last_seq: dict[tuple[int, int], int] = {}
+             "signature_rejected", "io_errors"), 0)
+        self._sequence = SequenceCounter()
         self._arrivals: dict[str, deque[float]] = {}
 
     # -- lifecycle ---------------------------------------------------------------------
@@ -276,7 +277,7 @@ class Link:
                     rates[kind] = (len(arrivals) - 1) / max(now - arrivals[0], 1e-9)
                 elif arrivals:
                     rates[kind] = 1.0 / self.rate_window_s
-            sequenced = c["lost_packets"] + c["in_sequence"]
+            seq = self._sequence.stats
             return LinkHealth(
                 connected=hb_age is not None and hb_age <= self.heartbeat_timeout_s,
                 vehicle=self._vehicle,
@@ -287,8 +288,10 @@ class Link:
                 bad_packets=c["bad_packets"],
                 bad_bytes=c["bad_bytes"],
                 signature_rejected=c["signature_rejected"],
-                lost_packets=c["lost_packets"],
-                loss_percent=100.0 * c["lost_packets"] / sequenced if sequenced else 0.0,
+                lost_packets=seq.lost,
+                loss_percent=seq.loss_percent,
+                late_packets=seq.late,
+                duplicate_packets=seq.duplicates,
                 callback_errors=self._subscribers.errors,
                 io_errors=c["io_errors"],
                 rates_hz=rates,
@@ -341,14 +344,13 @@ class Link:
                     c["bad_bytes"] += len(msg.data)
                 return
             source = (msg.get_srcSystem(), msg.get_srcComponent())
-            if msg.get_msgId() >= 0:  # known message ids only, as pymavlink does
-                self._count_sequence(source, msg.get_seq())
             if not self._vehicle_learnt and is_vehicle_heartbeat(msg):
                 self._vehicle = source
                 self._vehicle_learnt = True
             if source[0] != self._vehicle[0]:
                 c["other_messages"] += 1
                 return
+            self._sequence.add(source, msg.get_seq(), now)
             c["messages_received"] += 1
             self._last_message = now
             if is_vehicle_heartbeat(msg):
@@ -357,18 +359,6 @@ class Link:
             arrivals.append(now)
             self._prune(arrivals, now)
         self._subscribers.notify(msg)
-
-    def _count_sequence(self, source: tuple[int, int], seq: int) -> None:
-        last = self._last_seq.get(source)
-        self._last_seq[source] = seq
-        if last is None:
-            self._counts["in_sequence"] += 1
-            return
-        gap = (seq - last - 1) % _SEQ_MODULUS
-        if gap == _SEQ_MODULUS - 1:  # the same number again: a repeat, not a loss
-            return
-        self._counts["lost_packets"] += gap
-        self._counts["in_sequence"] += 1
 
     def _prune(self, arrivals: deque[float], now: float) -> None:
         while arrivals and now - arrivals[0] > self.rate_window_s:
