@@ -508,6 +508,9 @@ def _add_sim_command(sub: argparse._SubParsersAction) -> None:
                      help="allow MAV_CMD_INJECT_FAILURE from the start (SYS_FAILURE_EN=1)")
     sim.add_argument("--excite", action="store_true",
                      help="start with the multisine excitation on (EXC_ENABLE=1)")
+    sim.add_argument("--no-onboard-estimation", dest="onboard", action="store_false",
+                     help="do not run the onboard FTR (by default it runs from the start "
+                          "and streams its estimates, as NAMED_VALUE_FLOAT, to the station)")
 
     def run(args: argparse.Namespace) -> int:
         import math
@@ -539,13 +542,16 @@ def _add_sim_command(sub: argparse._SubParsersAction) -> None:
         if args.excite:
             overrides[P.EXC_ENABLE] = 1.0
         vehicle = SimulatedVehicle(seed=args.seed, param_overrides=overrides)
+        if args.onboard:
+            vehicle.firmware.start_estimation()
         try:
             endpoint = VehicleEndpoint(vehicle, args.connect, signing_key=key)
         except (ValueError, OSError) as exc:  # a bad connection string, an unusable address
             return fail(f"cannot open {args.connect!r}: {exc}")
         until = "until Ctrl-C" if math.isinf(duration) else f"for {duration:g} s"
         print(f"gcs sim: vehicle sysid 1 on {args.connect} "
-              f"(signing {'on' if key else 'off'}), {until}", flush=True)
+              f"(signing {'on' if key else 'off'}, onboard FTR {'on' if args.onboard else 'off'}"
+              f"), {until}", flush=True)
         try:
             run_endpoint(vehicle, endpoint, duration)
         except KeyboardInterrupt:

@@ -572,7 +572,17 @@ def test_cli_sim_runs_for_its_duration_and_exits_zero(capsys):
         kinds = set()
         while (msg := station.recv_msg()) is not None:
             kinds.add(msg.get_type())
-        assert {"HEARTBEAT", "HIGHRES_IMU", "SERVO_OUTPUT_RAW", "ATTITUDE"} <= kinds
+        # the onboard FTR runs as the help says, and its estimates are mirrored
+        assert {"HEARTBEAT", "HIGHRES_IMU", "SERVO_OUTPUT_RAW", "ATTITUDE",
+                "NAMED_VALUE_FLOAT"} <= kinds
+        assert "onboard FTR on" in out[0]
+        code = cli.main(["sim", "--duration", "0.5", "--connect", f"udpout:127.0.0.1:{port}",
+                         "--no-onboard-estimation"])
+        assert code == 0 and "onboard FTR off" in capsys.readouterr().out
+        kinds = set()
+        while (msg := station.recv_msg()) is not None:
+            kinds.add(msg.get_type())
+        assert "HIGHRES_IMU" in kinds and "NAMED_VALUE_FLOAT" not in kinds
     finally:
         station.close()
 
