@@ -115,7 +115,8 @@ def _add_estimate_command(sub: argparse._SubParsersAction) -> None:
         ),
     )
     estimate.add_argument("log", metavar="LOG",
-                          help="the flight log to read (.tlog, .bin or .csv)")
+                          help="the flight log to read (.tlog, .bin or .csv), or a station "
+                               "session folder (its telemetry.tlog, estimated as it was live)")
     model = estimate.add_argument_group("model")
     model.add_argument("--frame", choices=("plus", "x"),
                        help="frame type (default: the log's, else plus)")
@@ -143,10 +144,15 @@ def _add_estimate_command(sub: argparse._SubParsersAction) -> None:
     est.add_argument("--sidpac", action="store_true",
                      help="SIDPAC-compatible preset: no forgetting, jw, first_sample, eq25 "
                           "(explicit options still apply)")
-    est.add_argument("--input-delay", dest="input_delay_s", type=float, default=0.0,
-                     metavar="S", help="known command-to-motor delay, s (default 0)")
-    est.add_argument("--input-lag", dest="input_lag_s", type=float, default=0.0,
-                     metavar="S", help="known first-order motor time constant, s (default 0)")
+    est.add_argument("--input-delay", dest="input_delay_s", type=float,
+                     metavar="S", help="known command-to-motor delay, s (default: the "
+                                       "session's, else 0)")
+    est.add_argument("--input-lag", dest="input_lag_s", type=float,
+                     metavar="S", help="known first-order motor time constant, s (default: "
+                                       "the session's, else 0)")
+    est.add_argument("--no-session-settings", dest="session_settings", action="store_false",
+                     help="ignore the settings.json of a station session folder (by "
+                          "default its bins, forgetting and actuator are used)")
     est.add_argument("--publish-rate", dest="publish_rate_hz", type=float, default=50.0,
                      metavar="HZ", help="estimates per second of log (default 50)")
     output = estimate.add_argument_group("output")
@@ -434,22 +440,24 @@ def _vehicle_connection(station_connection: str) -> str | None:
 def _run_station_beside(source, close, settings, args: argparse.Namespace, command: str,
                         vehicle: str) -> int:
     """The station, with ``source(stop_event)`` (the simulated vehicle, a replay)
-    feeding it on a thread of its own; the source is stopped and ``close()``d after."""
+    feeding it on a thread of its own once the station listens (nothing the source
+    sends first is lost); the source is stopped and ``close()``d after."""
     import threading
 
     stop = threading.Event()
     feeding = threading.Thread(target=source, args=(stop,), daemon=True)
-    feeding.start()
     try:
-        return _run_station(settings, args, command, not args.no_dashboard, vehicle)
+        return _run_station(settings, args, command, not args.no_dashboard, vehicle,
+                            on_started=feeding.start)
     finally:
         stop.set()
-        feeding.join(timeout=5.0)
+        if feeding.is_alive():
+            feeding.join(timeout=5.0)
         close()
 
 
 def _run_station(settings, args: argparse.Namespace, command: str, dashboard: bool,
-                 vehicle: str) -> int:
+                 vehicle: str, on_started=None) -> int:
     from gcs.server.station import Station
 
     duration = args.duration
@@ -462,6 +470,8 @@ def _run_station(settings, args: argparse.Namespace, command: str, dashboard: bo
     except (RuntimeError, OSError, ValueError) as exc:
         print(f"gcs {command}: error: cannot start the station: {exc}", file=sys.stderr)
         return 2
+    if on_started is not None:
+        on_started()
     try:
         urls = station.urls()
         print(f"gcs {command}: {vehicle}; recording to {station.record_dir}")

@@ -101,3 +101,17 @@ def test_missing_parameters_take_the_contracts_defaults():
     amps = excitation.excitation_amplitudes_us(
         {parameters.EXC_AXES: 4.0}, np.array([[0, -1, 0, 1], [1, 0, -1, 0], [1, -1, 1, -1]]))
     np.testing.assert_array_equal(amps, [60.0] * 4)
+
+
+def test_the_station_picks_the_vehicles_harmonics_from_float32_parameters():
+    """The vehicle designs from its own (float64) parameters, the station from what the
+    wire carried (float32): the bins must be the same harmonics."""
+    for period, f_min, f_max in ((10.0, 0.1, 1.5), (60.0, 0.1, 1.5), (7.0, 0.3, 2.2),
+                                 (60.0, 0.05, 10.0)):
+        vehicle = {parameters.EXC_PERIOD: period, parameters.EXC_FMIN: f_min,
+                   parameters.EXC_FMAX: f_max}
+        wire = {k: float(np.float32(v)) for k, v in vehicle.items()}
+        assert (excitation.excitation_frequencies_hz(vehicle)
+                == pytest.approx(excitation.excitation_frequencies_hz(wire), rel=1e-6))
+        assert len(excitation.excitation_frequencies_hz(vehicle)) == len(
+            excitation.excitation_frequencies_hz(wire))

@@ -33,6 +33,7 @@ from gcs.estimate.output import write_history_csv as write_history_csv
 from gcs.estimate.pipeline import EstimateResult as EstimateResult
 from gcs.estimate.pipeline import estimate as estimate
 from gcs.progress import progress_bar
+from gcs.server.recording import TLOG, read_settings
 from gcs.telemetry.logs import LogFormatError, read_log
 
 
@@ -57,8 +58,12 @@ def run(options: EstimateOptions, out: TextIO | None = None, err: TextIO | None 
         check_options(options)
         if options.csv_path:
             _check_output_path(options.csv_path)
-        log = read_log(options.log_path)
-        settings, notes = resolve_settings(options, log)
+        log_path = Path(options.log_path)
+        if log_path.is_dir():  # a station's session folder: its telemetry
+            log_path = log_path / TLOG
+        log = read_log(log_path)
+        recorded = read_settings(log_path.parent) if options.session_settings else None
+        settings, notes = resolve_settings(options, log, recorded)
         with progress_bar("gcs estimate", stream=err) as progress:
             result = estimate(log, settings, progress)
         result = replace(result, notes=(*notes, *result.notes))

@@ -64,9 +64,10 @@ class EstimateOptions:
     bias: str | None = None
     bounds: str | None = None
     sidpac: bool = False
-    input_delay_s: float = 0.0
-    input_lag_s: float = 0.0
+    input_delay_s: float | None = None
+    input_lag_s: float | None = None
     publish_rate_hz: float = DEFAULT_PUBLISH_RATE_HZ
+    session_settings: bool = True
     json: bool = False
     csv_path: str | None = None
 
@@ -188,6 +189,8 @@ class EstimateSettings:
     bias: str
     ftr: FtrConfig | None = None
     rls_options: dict[str, Any] = field(default_factory=dict)
+    start_after_t: float | None = None
+    """Only samples after this time are used (a session's live estimator started then)."""
 
     @property
     def frame(self) -> str:
@@ -241,12 +244,18 @@ def median_sample_interval(log: FlightLog) -> float:
     return float(np.median(np.diff(log.t)))
 
 
-def resolve_settings(options: EstimateOptions,
-                     log: FlightLog) -> tuple[EstimateSettings, list[str]]:
+def resolve_settings(options: EstimateOptions, log: FlightLog,
+                     recorded: dict | None = None) -> tuple[EstimateSettings, list[str]]:
     """Complete the options from the log; returns the settings and notes on what was
-    assumed. Raises ``EstimateError`` for settings the estimators refuse."""
+    assumed. ``recorded``: a station session's ``settings.json`` (how the live station
+    estimated), which fills in what the options do not say, so the offline numbers are
+    the live ones. Raises ``EstimateError`` for settings the estimators refuse."""
     check_options(options)
     notes: list[str] = []
+    live = (recorded or {}).get("estimator") or {}
+    if recorded and options.estimator == "ftr" and not options.sidpac:
+        notes.append("the estimator's settings come from the session's settings.json "
+                     "(options given still win)")
     if options.frame is not None:
         frame, frame_from = options.frame, "option"
         if log.frame is not None and log.frame != options.frame:
@@ -254,6 +263,8 @@ def resolve_settings(options: EstimateOptions,
                          f"{options.frame} as asked")
     elif log.frame is not None:
         frame, frame_from = log.frame, "log"
+    elif recorded and recorded.get("frame") in FRAMES:
+        frame, frame_from = recorded["frame"], "session"
     else:
         frame, frame_from = "plus", "default"
         notes.append("the log does not say its frame; assuming plus (use --frame)")
@@ -263,8 +274,13 @@ def resolve_settings(options: EstimateOptions,
 
     if options.sample_period_s is not None:
         sample_period, period_from = float(options.sample_period_s), "option"
+    elif "sample_period_s" in live:
+        sample_period, period_from = float(live["sample_period_s"]), "session"
     else:
         sample_period, period_from = median_sample_interval(log), "log"
+    delay, lag = options.input_delay_s, options.input_lag_s
+    delay = float(live.get("input_delay_s", 0.0) if delay is None else delay)
+    lag = float(live.get("input_lag_s", 0.0) if lag is None else lag)
 
     common = dict(
         estimator=options.estimator,
@@ -273,8 +289,8 @@ def resolve_settings(options: EstimateOptions,
         sample_period_s=sample_period,
         sample_period_from=period_from,
         publish_rate_hz=float(options.publish_rate_hz),
-        input_delay_s=float(options.input_delay_s),
-        input_lag_s=float(options.input_lag_s),
+        input_delay_s=delay,
+        input_lag_s=lag,
         sidpac=options.sidpac,
         drag=options.drag,
     )
@@ -291,12 +307,11 @@ def resolve_settings(options: EstimateOptions,
         return EstimateSettings(forgetting=forgetting, bias=bias, rls_options=rls_options,
                         **common), notes
 
-    overrides: dict[str, Any] = dict(
-        sample_period_s=sample_period,
-        input_delay_s=float(options.input_delay_s),
-        input_lag_s=float(options.input_lag_s),
-        max_gap_s=MAX_GAP_S,
-    )
+    overrides: dict[str, Any] = {} if options.sidpac else {
+        k: live[k] for k in ("forgetting", "derivative", "bias", "bounds", "max_condition",
+                             "min_samples") if k in live}
+    overrides.update(sample_period_s=sample_period, input_delay_s=delay, input_lag_s=lag,
+                     max_gap_s=float(live.get("max_gap_s", MAX_GAP_S)))
     # Explicit options win over the SIDPAC preset, so a preset can be varied one knob
     # at a time.
     for key, value in (
@@ -307,7 +322,12 @@ def resolve_settings(options: EstimateOptions,
     ):
         if value is not None:
             overrides[key] = value
-    bins = parse_bins(options.bins if options.bins is not None else DEFAULT_BINS)
+    if options.bins is not None:
+        bins = parse_bins(options.bins)
+    elif live.get("frequencies_hz") and not options.sidpac:
+        bins = tuple(float(f) for f in live["frequencies_hz"])
+    else:
+        bins = parse_bins(DEFAULT_BINS)
     try:
         if options.sidpac:
             config = sidpac_config(bins, **overrides)
@@ -319,8 +339,13 @@ def resolve_settings(options: EstimateOptions,
         if "Nyquist" in str(exc):
             hint = f" (sample period {sample_period:g} s from the {period_from}; see --bins)"
         raise EstimateError(f"FTR settings: {exc}{hint}") from None
+    start = (recorded or {}).get("station", {}).get("samples_after_t") if live else None
+    if isinstance(start, int | float) and not options.sidpac and options.bins is None:
+        notes.append(f"samples from t = {start:.2f} s on, as the live estimator took them")
+    else:
+        start = None
     settings = EstimateSettings(forgetting=config.forgetting, bias=config.bias, ftr=config,
-                                **common)
+                                start_after_t=start, **common)
     return settings, notes
 
 

@@ -50,16 +50,20 @@ def estimate(log: FlightLog, settings: EstimateSettings,
     """Run the chosen estimator over the whole log (raises ``EstimateError`` if the log
     is too short to publish a single estimate)."""
     publish_period = 1.0 / settings.publish_rate_hz
+    t, signals = log.t, log.signals
+    if settings.start_after_t is not None:
+        keep = t > settings.start_after_t
+        t, signals = t[keep], signals[keep]
     if settings.ftr is not None:
         history: FtrHistory | RlsHistory = ftr_batch(
-            settings.model, settings.ftr, log.t, log.signals,
+            settings.model, settings.ftr, t, signals,
             publish_period_s=publish_period, progress=progress,
         )
     else:
         actuator = (settings.input_delay_s, settings.input_lag_s, MAX_GAP_S)
-        settled = settled_mask(log.t, *actuator)
-        signals = actuator_batch(log.t, log.signals, *actuator)[settled]
-        tau, aligned, accel, _ = slope6_batch(log.t[settled], signals, MAX_GAP_S)
+        settled = settled_mask(t, *actuator)
+        filtered = actuator_batch(t, signals, *actuator)[settled]
+        tau, aligned, accel, _ = slope6_batch(t[settled], filtered, MAX_GAP_S)
         estimator = RecursiveLeastSquares(settings.model, **settings.rls_options)
         history = estimator.update_batch(tau, aligned, accel, publish_period, progress)
     if history.t.size == 0:

@@ -99,8 +99,13 @@ __all__ = [
     "schroeder_phases",
 ]
 
-_HARMONIC_TOL = 1e-9
-"""Tolerance on f*T when picking harmonics (f_max = 1.5 Hz, T = 10 s gives k = 15)."""
+_HARMONIC_TOL = 1e-4
+"""Tolerance on f*T when picking harmonics (f_max = 1.5 Hz, T = 10 s gives k = 15).
+
+Wide enough for settings that crossed the MAVLink wire as float32 (0.1 Hz becomes
+0.100000001 Hz, relative error up to 6e-8 on f*T up to ~600): the station, designing
+from the float32 parameters it heard, picks the harmonics the vehicle picked from
+its own."""
 
 _WHOLE_SAMPLES_TOL = 1e-6
 """Relative tolerance on T / dt being a whole number of samples."""

@@ -10,7 +10,11 @@ The folder holds:
 - ``events.jsonl``: one JSON object a line, ``{"wall_time_s": ..., "change": {...}}``
   or ``{"wall_time_s": ..., "operator": {...}}``;
 - ``params_before.json`` / ``params_after.json``: the vehicle's parameters when first
-  known and at the end.
+  known and at the end;
+- ``settings.json``: how the station estimated (the frame, the estimator's settings:
+  bins, forgetting, actuator compensation, ...; the vehicle's excitation parameters;
+  ``station.samples_after_t``, the vehicle time after which the live estimator took
+  its samples), so ``gcs estimate`` on the folder or its tlog repeats the live numbers.
 
 The threads that produce records (the link's receive thread, the publisher, the
 operator's requests) only put them on a queue; the writer thread does the file work
@@ -21,6 +25,7 @@ and nobody that the REST API or the dashboard waits on ever waits for a disk.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import queue
 import threading
@@ -36,6 +41,8 @@ ESTIMATES = "estimates.csv"
 EVENTS = "events.jsonl"
 PARAMS_BEFORE = "params_before.json"
 PARAMS_AFTER = "params_after.json"
+SETTINGS = "settings.json"
+SETTINGS_FORMAT = 1
 
 _STOP = object()
 
@@ -72,6 +79,14 @@ class SessionRecorder:
     def params(self, name: str, values: dict[str, float]) -> None:
         """``params_before.json`` or ``params_after.json`` (replaced whole)."""
         self._queue.put(("params", (name, dict(values))))
+
+    def settings(self, frame: str, estimator: Any, excitation: dict[str, float],
+                 station: dict[str, Any]) -> None:
+        """``settings.json``: ``estimator`` is the station's ``FtrConfig``."""
+        self._queue.put(("params", (SETTINGS, {
+            "format": SETTINGS_FORMAT, "frame": frame,
+            "estimator": dataclasses.asdict(estimator),
+            "excitation": dict(excitation), "station": dict(station)})))
 
     def flush(self, timeout_s: float = 5.0) -> None:
         """Wait until everything queued so far is on disk."""
@@ -140,3 +155,16 @@ class SessionRecorder:
                     f.flush()
         except Exception:
             self.write_errors += 1
+
+
+def read_settings(folder: str | Path) -> dict | None:
+    """A session folder's ``settings.json`` (None if it has none, or it is unreadable
+    or of another format)."""
+    path = Path(folder) / SETTINGS
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(doc, dict) or doc.get("format") != SETTINGS_FORMAT:
+        return None
+    return doc

@@ -59,6 +59,9 @@ from gcs.telemetry.params import ParamClient, ParamError
 from gcs.telemetry.samples import Sample
 from gcs.telemetry.subscribers import Subscribers
 
+EXCITATION_PREFIXES = ("EXC_", "FTR_")
+"""The vehicle parameters that say how it was excited and estimated onboard."""
+
 
 class StationSession:
     """One vehicle's session (see the module docstring)."""
@@ -318,15 +321,23 @@ class StationSession:
             with self._lock:
                 if self._estimator is not None:
                     return
-            estimator = AdaptiveEstimator(self.model, estimator_config(params, *self._actuator))
+            config = estimator_config(params, *self._actuator)
+            estimator = AdaptiveEstimator(self.model, config)
             with self._lock:
                 self._params = dict(params)
                 self._estimator = estimator
+                after_t = self._last_sample.t_s if self._last_sample is not None else None
                 first = self._params_before is None
                 if first:
                     self._params_before = dict(params)
         if first and self.recorder is not None:
             self.recorder.params(PARAMS_BEFORE, params)
+            self.recorder.settings(
+                self.model.frame, config,
+                {k: v for k, v in params.items() if k.startswith(EXCITATION_PREFIXES)},
+                {"publish_rate_hz": self.publish_rate_hz,
+                 "estimate_rate_hz": self.estimate_rate_hz,
+                 "samples_after_t": after_t})
 
     # -- the publisher ----------------------------------------------------------------
     def _publish_loop(self) -> None:

@@ -1,0 +1,96 @@
+"""A station recording says how it was estimated: ``gcs estimate`` on the session
+folder, and ``gcs replay`` of its tlog into a new station, give the live numbers."""
+
+from __future__ import annotations
+
+import io
+import json
+import time
+from pathlib import Path
+
+import pytest
+from flying import FlyingVehicle, free_udp_port, wait_for
+
+from gcs import cli
+from gcs.estimate import EstimateOptions, run
+from gcs.server import recording
+from gcs.server.report import read_estimates
+from gcs.server.session import StationSession
+from gcs.telemetry.link import Link
+from gcs.telemetry.replay import TlogReplay
+
+TERMS = ("Br", "Cr", "Bp", "Cp")
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory):
+    """A 40 s excited flight recorded live; its final station estimates."""
+    folder = tmp_path_factory.mktemp("live")
+    with FlyingVehicle(speed=4.0, seed=6, max_wall_s=30.0) as flying:
+        link = Link(flying.station_connection).start()
+        session = StationSession(link, record_dir=folder).start()
+        try:
+            wait_for(lambda: flying.t > 40.0, 25.0, "40 simulated seconds")
+        finally:
+            flying._stop.set()
+    time.sleep(0.5)  # the station solves once more after the last sample
+    snap = session.snapshot()
+    session.stop()
+    link.stop()
+    final = {n: v for axis in ("roll", "pitch") for n, v in snap.station[axis].named().items()}
+    return folder, final
+
+
+def test_the_session_folder_says_how_it_was_estimated(live):
+    folder, _ = live
+    settings = recording.read_settings(folder)
+    assert settings["frame"] == "plus"
+    est = settings["estimator"]
+    assert est["input_delay_s"] == 0.005 and est["input_lag_s"] == 0.03
+    assert est["forgetting"] == pytest.approx(0.999)  # FTR_LAMBDA, as the wire carries it
+    assert len(est["frequencies_hz"]) == 15
+    assert settings["excitation"]["EXC_ENABLE"] == 1.0
+    assert settings["station"]["samples_after_t"] > 0
+
+
+@pytest.mark.parametrize("target", ["folder", "tlog"])
+def test_gcs_estimate_on_the_recording_gives_the_live_numbers(live, target):
+    folder, final = live
+    path = folder if target == "folder" else folder / recording.TLOG
+    out, err = io.StringIO(), io.StringIO()
+    assert run(EstimateOptions(log_path=str(path), json=True), out, err) == 0, err.getvalue()
+    doc = json.loads(out.getvalue())
+    assert doc["settings"]["input_delay_s"] == 0.005 and doc["settings"]["frame"] == "plus"
+    for name in TERMS:
+        axis = "roll" if name.endswith("r") else "pitch"
+        offline = doc["axes"][axis]["parameters"][name]["value"]
+        assert offline == pytest.approx(final[name], rel=0.01), name
+    assert doc["axes"]["roll"]["parameters"]["Ar"]["value"] < 0  # damping, not a bias
+
+
+def test_without_the_session_settings_the_numbers_are_other(live):
+    folder, final = live
+    out = io.StringIO()
+    options = EstimateOptions(log_path=str(folder), json=True, session_settings=False)
+    assert run(options, out, io.StringIO()) == 0
+    doc = json.loads(out.getvalue())
+    assert doc["settings"]["input_delay_s"] == 0.0
+
+
+def test_gcs_replay_of_the_recording_gives_the_live_numbers(live, tmp_path):
+    folder, final = live
+    port = free_udp_port()
+    probe = TlogReplay(folder / recording.TLOG, f"udpout:127.0.0.1:{free_udp_port()}")
+    recorded_s = probe.recorded_s
+    probe.close()
+    code = cli.main(["replay", str(folder / recording.TLOG), "--speed", "1",
+                     "--duration", f"{recorded_s + 4:.0f}", "--no-dashboard",
+                     "--rest-port", "0", "--connect", f"udpin:127.0.0.1:{port}",
+                     "--record-dir", str(tmp_path)])
+    assert code == 0
+    [again] = [p for p in Path(tmp_path).iterdir() if p.is_dir()]
+    assert recording.read_settings(again) is not None  # every PARAM_VALUE was heard
+    columns = read_estimates(again)
+    for name in TERMS:
+        replayed = columns[f"station.{name}"]
+        assert replayed[-1] == pytest.approx(final[name], rel=0.01), name
