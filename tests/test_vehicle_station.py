@@ -129,9 +129,13 @@ def test_a_pushed_model_lands_whole_and_reads_back(session):
     proposed = PAPER_TRUTH.scaled_effectiveness(0.95)
     result = session.params.push_model(push_values(model, proposed), model=model)
     assert result.commits_after == result.commits_before + 1
-    flown = session.vehicle.firmware.ndi.params
-    for name in MOTOR_TERMS:
-        assert flown.value(model, name) == pytest.approx(proposed.value(model, name), rel=1e-6)
+    ndi = session.vehicle.firmware.ndi
+
+    def flown() -> bool:  # the NDI takes a commit on its next tick
+        return all(ndi.params.value(model, name) == pytest.approx(
+            proposed.value(model, name), rel=1e-6) for name in MOTOR_TERMS)
+
+    wait_for(flown, 2.0, "the NDI to fly the pushed model")
 
 
 def test_an_injected_fault_is_reported_back_with_its_motor(session):
