@@ -354,8 +354,8 @@ def _add_replay_command(sub: argparse._SubParsersAction) -> None:
             return 2
         import threading
 
+        from gcs.logs import LogFormatError
         from gcs.progress import progress_bar
-        from gcs.telemetry.logs import LogFormatError
         from gcs.telemetry.replay import TlogReplay
 
         try:

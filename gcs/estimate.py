@@ -1,6 +1,6 @@
 """Offline estimation over a recorded flight log: the logic of ``gcs estimate LOG``.
 
-A log (any format ``gcs.telemetry.logs.read_log`` knows) is run through one of the
+A log (any format ``gcs.logs.read_log`` knows) is run through one of the
 two estimators of the paper's comparison, on the log's real sample times:
 
 - ``ftr``: recursive Fourier Transform Regression (eqs. 19-25, ``gcs.estimator.ftr``,
@@ -63,8 +63,8 @@ from gcs.estimator.model import (
     model_for,
 )
 from gcs.estimator.rls import RecursiveLeastSquares, RlsHistory
+from gcs.logs import FlightLog, LogFormatError, read_log
 from gcs.progress import Progress, progress_bar, quiet
-from gcs.telemetry.logs import FlightLog, LogFormatError, read_log
 
 ESTIMATORS = ("ftr", "rls")
 DEFAULT_BINS = "0.1:0.04:1.5"

@@ -19,8 +19,8 @@ from axis_data import TRUTH, roll_record
 from gcs.cli import main
 from gcs.estimate import parse_bins
 from gcs.estimator.ftr import default_bins_hz
+from gcs.logs import build_log, write_csv_log
 from gcs.progress import ProgressBar, progress_bar
-from gcs.telemetry.logs import build_log, write_csv_log
 
 ZOH_DELAY = ["--input-delay", "0.005"]  # half of the 10 ms hold (see tests/test_ftr.py)
 

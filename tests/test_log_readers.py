@@ -28,7 +28,7 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
 from gcs.cli import main  # noqa: E402
-from gcs.telemetry.logs import (  # noqa: E402
+from gcs.logs import (  # noqa: E402
     FlightLog,
     LogFormatError,
     build_log,

@@ -1,4 +1,4 @@
-"""Flight-log readers (gcs.telemetry.logs): round trip, cleaning, clear errors."""
+"""Flight-log readers (gcs.logs): round trip, cleaning, clear errors."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from gcs.estimator.model import SIGNALS
-from gcs.telemetry.logs import (
+from gcs.logs import (
     CSV_COLUMNS,
     FlightLog,
     LogFormatError,
@@ -187,9 +187,9 @@ def test_registry_dispatches_on_the_longest_suffix(tmp_path):
         # A plain .csv is still read as CSV.
         assert read_log(write_csv_log(log, tmp_path / "x.csv")).frame is None
     finally:
-        from gcs.telemetry import logs
+        from gcs.logs import flightlog
 
-        logs._READERS.pop(".test.tlog", None)
+        flightlog._READERS.pop(".test.tlog", None)
 
 
 def test_read_csv_log_directly_and_build_log_screens_any_source(tmp_path):

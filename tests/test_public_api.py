@@ -3,6 +3,8 @@ no I/O (it imports nothing from the edges nor any transport library)."""
 
 import ast
 import importlib
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -38,3 +40,27 @@ def test_core_imports_no_edge_and_no_io(package):
             for name in names:
                 assert not name.startswith(EDGES), f"{path.name} imports {name}"
                 assert name.split(".")[0] not in FORBIDDEN, f"{path.name} imports {name}"
+
+
+def test_the_log_readers_import_no_edge_and_pymavlink_only_when_reading():
+    """``gcs.logs`` sits beside the core: it reads files, never the link, the vehicle or
+    the station, and pymavlink (needed for .tlog and .bin) is imported on first use."""
+    module = importlib.import_module("gcs.logs")
+    for name in module.__dict__:
+        obj = getattr(module, name)
+        if not name.startswith("_") and callable(obj) and not isinstance(obj, type(module)):
+            assert (obj.__doc__ or "").strip(), f"gcs.logs.{name} has no docstring"
+    for path in Path(module.__file__).parent.glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            for name in names:
+                assert not name.startswith(EDGES), f"{path.name} imports {name}"
+                assert name.split(".")[0] not in FORBIDDEN, f"{path.name} imports {name}"
+    done = subprocess.run([sys.executable, "-c", "import sys, gcs.logs; "
+                           "print('pymavlink' in sys.modules)"],
+                          capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "False"

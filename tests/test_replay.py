@@ -8,9 +8,9 @@ import pytest
 from flying import FlyingVehicle, free_udp_port, wait_for
 
 from gcs.cli import main
+from gcs.logs import LogFormatError, read_tlog, tlog_packets
 from gcs.server.session import StationSession
 from gcs.telemetry.link import Link
-from gcs.telemetry.logs import LogFormatError, read_tlog, tlog_packets
 from gcs.telemetry.replay import TlogReplay
 
 RECORDED_AT = 3.0  # the recorded vehicle flew this many times faster than real time

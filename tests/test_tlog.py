@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gcs.telemetry.logs import read_tlog
+from gcs.logs import read_tlog
 from gcs.telemetry.mav import mavlink, mavutil
 from gcs.telemetry.tlog import TlogRecorder
 

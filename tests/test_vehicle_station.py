@@ -18,10 +18,10 @@ from flying import FlyingVehicle, wait_for
 
 from gcs.estimator.ftr import FourierRegression
 from gcs.estimator.model import PAPER_TRUTH
+from gcs.logs import read_tlog
 from gcs.sim.vehicle import SimulatedVehicle
 from gcs.telemetry.commands import CommandClient, MavResult
 from gcs.telemetry.link import Link, SampleFeed
-from gcs.telemetry.logs import read_tlog
 from gcs.telemetry.mirror import OnboardMirror
 from gcs.telemetry.params import ParamClient, push_values
 from gcs.telemetry.tlog import TlogRecorder

@@ -48,8 +48,8 @@ def write_report(result: ScenarioResult, out_dir: Path, figures: bool = True) ->
 
 
 def write_telemetry_csv(result: ScenarioResult, path: Path) -> Path:
-    """The flight as a ``t,p,q,r,u1..u4`` log (``gcs.telemetry.logs``)."""
-    from gcs.telemetry.logs import FlightLog, write_csv_log
+    """The flight as a ``t,p,q,r,u1..u4`` log (``gcs.logs``)."""
+    from gcs.logs import FlightLog, write_csv_log
 
     a = result.record.arrays()
     log = FlightLog(a["t"], np.column_stack([a["gyro"], a["motors"]]),

@@ -1,1 +1,1 @@
-"""MAVLink link, decoding to samples, parameter and command clients, log readers."""
+"""MAVLink link, decoding to samples, parameter and command clients, tlog record and replay."""

@@ -16,8 +16,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from gcs.logs import LogFormatError, tlog_packets
 from gcs.progress import Progress, quiet
-from gcs.telemetry.logs import LogFormatError, tlog_packets
 from gcs.telemetry.mav import VEHICLE_COMPONENT_ID, VEHICLE_SYSTEM_ID, connect
 
 

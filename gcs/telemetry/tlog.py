@@ -1,10 +1,10 @@
 """Recording MAVLink traffic as a telemetry log (``.tlog``), as it happens.
 
-The format is MAVProxy's and QGroundControl's: each packet, exactly as it crossed the
-link, after an 8-byte big-endian count of microseconds since the Unix epoch (the
-station's wall clock when the packet was handled). Everything that reads tlogs
-(``mavlogdump.py``, MAVProxy, pymavlink's ``mavlink_connection``, and our own
-``gcs.telemetry.logs.read_tlog`` / ``gcs estimate``) reads what this writes.
+The format is MAVProxy's and QGroundControl's (``gcs.logs.tlogformat``): each packet,
+exactly as it crossed the link, after an 8-byte big-endian count of microseconds since
+the Unix epoch (the station's wall clock when the packet was handled). Everything that
+reads tlogs (``mavlogdump.py``, MAVProxy, pymavlink's ``mavlink_connection``, and our
+own ``gcs.logs.read_tlog`` / ``gcs estimate``) reads what this writes.
 
 ``TlogRecorder`` is called from the link's receive thread (and from whoever sends),
 so it takes a lock per record; it writes through a file buffer and flushes at least
@@ -15,7 +15,6 @@ raised into the link.
 
 from __future__ import annotations
 
-import struct
 import threading
 import time
 from collections.abc import Callable
@@ -23,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
-_STAMP = struct.Struct(">Q")
+from gcs.logs.tlogformat import encode_record
 
 
 class _Message(Protocol):
@@ -66,7 +65,7 @@ class TlogRecorder:
                 self._unserializable += 1
             return
         stamp = self._clock() if wall_time_s is None else wall_time_s
-        data = _STAMP.pack(max(0, round(stamp * 1e6))) + packet
+        data = encode_record(stamp, packet)
         with self._lock:
             if self._file.closed:
                 return

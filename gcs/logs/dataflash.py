@@ -1,0 +1,280 @@
+"""ArduPilot DataFlash logs (``.bin``), as the autopilot writes them to its SD card.
+
+The format, as pymavlink's ``DFReader`` reads it: a sequence of messages, each
+``A3 95 <type>`` then a fixed-length little-endian body; the layout of each type
+(struct codes, column names, multipliers) is defined in the log itself by FMT messages
+(type 0x80), which may come at any point before their first use and may redefine a
+type. There is no length field and no checksum. What is read:
+
+- rates from the primary IMU: the ``IMU`` message (``I`` = 0 in newer logs, where all
+  IMUs share it; IMU2, IMU3 of older logs are not used), GyrX, GyrY, GyrZ in rad/s;
+- motors from RCOU C1..C4 (Ch1..Ch4 or Chan1..Chan4 in older logs), us;
+- t from TimeUS (TimeMS in older logs), the autopilot's time since boot;
+- frame from PARM FRAME_CLASS (1 = quad) / FRAME_TYPE, or FRAME in older logs (0 =
+  plus, 1 = X, numbered as ArduCopter), else None. Other layouts (H, V, BetaFlight X...)
+  number or spin their motors differently and give None, with a note.
+
+The file is walked message by message, the FMT definitions parsed as they come (into
+pymavlink ``DFFormat`` objects: its struct codes and multipliers); a corrupt stretch
+is skipped to the next message start and counted (pymavlink's own index stops at the
+first message of an undefined type, and prints a line per skipped byte). The wanted
+messages are then unpacked vectorized at their offsets.
+"""
+
+from __future__ import annotations
+
+import re
+import struct
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from gcs.logs.binary import (
+    finish,
+    frame_from_params,
+    hold_notes,
+    import_pymavlink,
+    read_bytes,
+    zero_order_hold,
+)
+from gcs.logs.flightlog import FlightLog, LogFormatError, register_reader
+
+_DF_HEAD = b"\xa3\x95"  # every message: A3 95 <type>, then its body
+_DF_FMT_TYPE = 0x80  # FMT: the message that defines the others
+_DF_NUMPY = {
+    "b": "i1", "B": "u1", "e": "f2", "h": "i2", "H": "u2", "i": "i4", "I": "u4",
+    "f": "f4", "d": "f8", "q": "i8", "Q": "u8", "4s": "S4", "16s": "S16", "64s": "S64",
+}
+"""pymavlink's DataFlash struct codes (``DFReader.FORMAT_TO_STRUCT``) as numpy types."""
+_DF_RCOU_NAMES = ("C{}", "Ch{}", "Chan{}")  # RCOU channel columns: 3.5+, 3.3-3.4, older
+_DF_CHUNK = 65536
+
+
+@dataclass
+class _DataflashIndex:
+    """Where each message is: ``offsets[fmt]`` lists the start of every message of one
+    format (pymavlink ``DFFormat``), in file order; ``formats`` every format by name."""
+
+    formats: dict[str, list]
+    offsets: dict[int, list[int]]
+    messages: int = 0
+    skipped_bytes: int = 0
+    skipped_stretches: int = 0
+    bad_formats: int = 0
+
+
+def _index_dataflash(data: bytes, dfreader) -> _DataflashIndex:
+    """Walk the messages, reading the FMT definitions (as pymavlink ``DFFormat``) as
+    they come. A byte that does not start a known message is skipped up to the next
+    ``A3 95`` and counted: unlike pymavlink's own index, which stops at the first
+    message of an undefined type, a corrupt stretch costs only itself."""
+    size = len(data)
+    raw = np.frombuffer(data, dtype=np.uint8)
+    heads = np.flatnonzero((raw[:-2] == 0xA3) & (raw[1:-1] == 0x95)).tolist()
+    fmt_fmt = dfreader.DFFormat(_DF_FMT_TYPE, "FMT", 89, "BBnNZ",
+                                "Type,Length,Name,Format,Columns")
+    fmt_unpack = struct.Struct(fmt_fmt.msg_struct).unpack_from
+    by_type = {_DF_FMT_TYPE: fmt_fmt}
+    index = _DataflashIndex(formats={"FMT": [fmt_fmt]}, offsets={id(fmt_fmt): []})
+    pos = k = 0
+    in_gap = False
+    n_heads = len(heads)
+    while True:
+        while k < n_heads and heads[k] < pos:  # heads inside bodies are not messages
+            k += 1
+        start = heads[k] if k < n_heads else size
+        if start > pos:
+            index.skipped_bytes += start - pos
+            index.skipped_stretches += not in_gap
+            in_gap = True
+            pos = start
+        if k >= n_heads:
+            break
+        fmt = by_type.get(data[pos + 2])
+        if fmt is None or pos + fmt.len > size:  # an undefined type, or cut short
+            k += 1
+            continue  # counted as skipped when the next head is found
+        if fmt is fmt_fmt:
+            new = _dataflash_format(dfreader, fmt_unpack(data, pos + 3), by_type)
+            if new is None:
+                index.bad_formats += 1
+                k += 1
+                continue
+            if new is not by_type.get(new.type):
+                by_type[new.type] = new
+                index.formats.setdefault(new.name, []).append(new)
+                index.offsets[id(new)] = []
+        index.offsets[id(fmt)].append(pos)
+        index.messages += 1
+        in_gap = False
+        pos += fmt.len
+    return index
+
+
+def _dataflash_format(dfreader, fields: tuple, by_type: dict):
+    """An FMT message's fields -> a pymavlink ``DFFormat``, the one already defined if
+    it is the same again, or None if it is corrupt (bad characters, wrong length)."""
+    type_id, length, name, fmt, columns = fields
+    try:
+        name, fmt, columns = (dfreader.null_term(v) for v in (name, fmt, columns))
+        old = by_type.get(type_id)
+        if old is not None and (old.name, old.len, old.format, ",".join(old.columns)) == (
+                name, length, fmt, columns):
+            return old
+        new = dfreader.DFFormat(type_id, name, length, fmt, columns)
+        if type_id == _DF_FMT_TYPE or struct.calcsize(new.msg_struct) + 3 != length:
+            return None
+        if len(new.columns) != len(new.msg_fmts) or not name.isprintable():
+            return None
+    except Exception:  # DFFormat raises a bare Exception for an unknown format character
+        return None
+    return new
+
+
+def _dataflash_columns(
+    path: Path, data: bytes, index: _DataflashIndex, name: str, columns: Iterable[str]
+) -> dict[str, np.ndarray] | None:
+    """``columns`` of every ``name`` message, in file order, as float64 (strings as
+    bytes), unpacked vectorized at the indexed offsets with the format's multipliers
+    applied as pymavlink applies them. None if the log has no such message or a column
+    is missing from its format."""
+    raw = np.frombuffer(data, dtype=np.uint8)
+    columns = tuple(columns)
+    parts: list[tuple[np.ndarray, dict[str, np.ndarray]]] = []
+    for fmt in index.formats.get(name, []):
+        offsets = np.asarray(index.offsets[id(fmt)], dtype=np.int64)
+        if not offsets.size or not all(c in fmt.columns for c in columns):
+            continue
+        codes = re.findall(r"\d*[a-zA-Z?]", fmt.msg_struct.lstrip("<"))
+        try:
+            dtype = np.dtype({"names": fmt.columns,
+                              "formats": ["<" + _DF_NUMPY[c] for c in codes]})
+        except (KeyError, ValueError) as exc:
+            raise LogFormatError(f"{path}: unsupported {name} format {fmt.format!r} "
+                                 f"({','.join(fmt.columns)}): {exc}") from None
+        body = np.empty((offsets.size, fmt.len - 3), dtype=np.uint8)
+        span = np.arange(3, fmt.len)  # the body, after the A3 95 <type> header
+        for i in range(0, offsets.size, _DF_CHUNK):  # chunks bound the index array
+            chunk = offsets[i:i + _DF_CHUNK]
+            body[i:i + chunk.size] = raw[chunk[:, None] + span]
+        table = body.view(dtype).reshape(-1)
+        out = {}
+        for c in columns:
+            values = table[c]
+            mult = fmt.msg_mults[fmt.colhash[c]]
+            if values.dtype.kind != "S":
+                values = values.astype(np.float64)
+                if mult is not None:  # as pymavlink: 1e2 and 1e7 are exact, 1e-2 is not
+                    values = values / (1.0 / mult) if 0.0 < mult < 1.0 else values * mult
+            out[c] = values
+        parts.append((offsets, out))
+    if not parts:
+        return None
+    if len(parts) == 1:
+        return parts[0][1]
+    order = np.argsort(np.concatenate([p[0] for p in parts]), kind="stable")
+    return {c: np.concatenate([p[1][c] for p in parts])[order] for c in columns}
+
+
+def _dataflash_time_column(path: Path, index: _DataflashIndex, name: str) -> str:
+    fmts = index.formats.get(name, [])
+    if any("TimeUS" in f.columns for f in fmts):
+        return "TimeUS"
+    if any("TimeMS" in f.columns for f in fmts):
+        return "TimeMS"
+    raise LogFormatError(f"{path}: {name} has no TimeUS or TimeMS column "
+                         f"({', '.join(fmts[0].columns) if fmts else 'no format'})")
+
+
+def read_dataflash_log(path: str | Path, frame: str | None = None) -> FlightLog:
+    """Read an ArduPilot DataFlash log (``.bin``).
+
+    Body rates from the primary IMU (the ``IMU`` message; instance ``I`` = 0 where
+    logged; IMU2, IMU3 are not used): GyrX, GyrY, GyrZ in rad/s. Motor commands u1..u4
+    from RCOU C1..C4 (Ch1..Ch4, Chan1..Chan4 in older logs), us, held from the latest at
+    or before each IMU sample. Times from TimeUS (TimeMS in older logs). Frame from
+    PARM FRAME_CLASS / FRAME_TYPE, or FRAME in older logs (0 = plus, 1 = X), else
+    ``frame``. Corrupt bytes are skipped and counted in the notes.
+    """
+    path = Path(path)
+    data = read_bytes(path, "an ArduPilot DataFlash log")
+    dfreader = import_pymavlink(path, "pymavlink.DFReader")
+    index = _index_dataflash(data, dfreader)
+    if len(index.formats) == 1:  # only the built-in FMT
+        raise LogFormatError(
+            f"{path}: not an ArduPilot DataFlash log (no FMT message in {len(data)} bytes)"
+        )
+    notes = []
+    if index.skipped_bytes:
+        plural = "es" if index.skipped_stretches > 1 else ""
+        notes.append(f"skipped {index.skipped_bytes} bytes that are not DataFlash messages "
+                     f"({index.skipped_stretches} stretch{plural})")
+    if index.bad_formats:
+        notes.append(f"ignored {index.bad_formats} corrupt FMT message(s); the messages "
+                     f"they define are skipped")
+    corrupt = (f"; {index.bad_formats} corrupt FMT message(s) were ignored"
+               if index.bad_formats else "")
+    if "IMU" not in index.formats:
+        raise LogFormatError(
+            f"{path}: no IMU messages; an ArduPilot DataFlash log without gyro data "
+            f"({len(index.formats)} message types, {index.messages} messages{corrupt})"
+        )
+    imu_time = _dataflash_time_column(path, index, "IMU")
+    instanced = all("I" in f.columns for f in index.formats["IMU"])
+    imu = _dataflash_columns(path, data, index, "IMU",
+                             (imu_time, "GyrX", "GyrY", "GyrZ", *("I",) * instanced))
+    if imu is None or not imu[imu_time].size:
+        raise LogFormatError(f"{path}: no IMU messages with {imu_time}, GyrX, GyrY, GyrZ")
+    if "RCOU" not in index.formats:
+        raise LogFormatError(f"{path}: no RCOU messages (motor outputs) in the log{corrupt}")
+    rcou_columns = index.formats["RCOU"][0].columns
+    pattern = next((p for p in _DF_RCOU_NAMES
+                    if all(p.format(i) in rcou_columns for i in range(1, 5))), None)
+    if pattern is None:
+        raise LogFormatError(f"{path}: RCOU has no channel columns C1..C4 "
+                             f"({', '.join(rcou_columns)})")
+    rcou_time = _dataflash_time_column(path, index, "RCOU")
+    channels = tuple(pattern.format(i) for i in range(1, 5))
+    rcou = _dataflash_columns(path, data, index, "RCOU", (rcou_time, *channels))
+    if rcou is None or not rcou[rcou_time].size:
+        raise LogFormatError(f"{path}: no RCOU messages with {rcou_time}, "
+                             f"{', '.join(channels)}")
+
+    if instanced:  # newer logs: every IMU in one message, instance I
+        primary = imu["I"].min()
+        count = np.unique(imu["I"]).size
+        if count > 1:
+            notes.append(f"used IMU instance {int(primary)} only (the primary; the log has "
+                         f"{count})")
+        keep = imu["I"] == primary
+        imu = {c: v[keep] for c, v in imu.items()}
+    secondary = sorted(n for n in index.formats
+                       if re.fullmatch(r"IMU\d", n)
+                       and any(index.offsets[id(f)] for f in index.formats[n]))
+    if secondary:
+        notes.append(f"used the primary IMU only ({', '.join(secondary)} not used)")
+    unit = 1e-6 if imu_time == "TimeUS" else 1e-3
+    rate_t = imu[imu_time] * unit
+    gyro = np.column_stack([imu["GyrX"], imu["GyrY"], imu["GyrZ"]])
+    motor_t = rcou[rcou_time] * (1e-6 if rcou_time == "TimeUS" else 1e-3)
+    motors = np.column_stack([rcou[c] for c in channels])
+
+    held, values, age = zero_order_hold(rate_t, motor_t, motors)
+    notes += hold_notes(held, age, motor_t, "IMU", "RCOU")
+    signals = np.column_stack([gyro[held], values])
+
+    params = {}
+    parm = _dataflash_columns(path, data, index, "PARM", ("Name", "Value"))
+    if parm is not None:
+        for name, value in zip(parm["Name"].tolist(), parm["Value"].tolist(), strict=True):
+            params[name.split(b"\0", 1)[0].decode("ascii", "replace")] = float(value)
+    file_frame, frame_note = frame_from_params(params, "PARM")
+    if frame_note:
+        notes.append(frame_note)
+    return finish(path, rate_t[held], signals, file_frame=file_frame, frame=frame,
+                   rejected_rows=int((~held).sum()), notes=notes)
+
+
+register_reader((".bin",), read_dataflash_log)
