@@ -25,6 +25,7 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python bench/estimator.py
+	$(BIN)/python bench/readers.py
 	$(BIN)/python bench/scenarios.py
 	$(BIN)/python bench/link.py
 	$(BIN)/python bench/dashboard.py
