@@ -30,8 +30,9 @@ def zero_order_hold(
     logged in the same tick as the rate counts); of commands sharing one time, the last
     in file order holds.
     """
-    order = np.argsort(motor_t, kind="stable")
-    motor_t, motors = motor_t[order], motors[order]
+    if not _nondecreasing(motor_t):
+        order = np.argsort(motor_t, kind="stable")
+        motor_t, motors = motor_t[order], motors[order]
     index = np.searchsorted(motor_t, rate_t, side="right") - 1
     held = index >= 0
     index = index[held]
@@ -47,7 +48,8 @@ def hold_notes(
     if before:
         notes.append(f"dropped {rows_text(before)} of {rate_name} before the first "
                      f"{motor_name} (no motor command to pair with)")
-    interval = float(np.median(np.diff(np.sort(motor_t)))) if motor_t.size > 1 else 0.0
+    in_order = motor_t if _nondecreasing(motor_t) else np.sort(motor_t)
+    interval = float(np.median(np.diff(in_order))) if motor_t.size > 1 else 0.0
     limit = max(0.1, 5.0 * interval)
     stale = age_s > limit
     if stale.any():
@@ -56,6 +58,10 @@ def hold_notes(
             f"{limit:.3g} s (longest {float(age_s.max()):.3g} s): gaps in the motor commands"
         )
     return notes
+
+
+def _nondecreasing(values: np.ndarray) -> bool:
+    return bool(values.size < 2 or np.all(values[1:] >= values[:-1]))
 
 
 _FRAME_TYPES = {0: "plus", 1: "x"}
@@ -121,6 +127,25 @@ def finish(
             f"{path}: no usable samples; all {t.size} were rejected ({'; '.join(log.notes)})"
         )
     return log
+
+
+def rows_at(raw: np.ndarray, offsets: np.ndarray, width: int) -> np.ndarray:
+    """The ``width`` bytes at each offset, as an (n, width) uint8 matrix; zeros past the
+    end of ``raw``. (Gathered as one ``width``-byte item per offset: a view of the file
+    with an item starting at every byte.)"""
+    inside = offsets + width <= raw.size
+    if not (width and offsets.size):
+        return np.zeros((offsets.size, width), dtype=np.uint8)
+    if inside.all():
+        items = np.ndarray((raw.size - width + 1,), dtype=f"V{width}", buffer=raw,
+                           strides=(1,))
+        return items[offsets].view(np.uint8).reshape(offsets.size, width)
+    out = np.zeros((offsets.size, width), dtype=np.uint8)
+    out[inside] = rows_at(raw, offsets[inside], width)
+    for i in np.flatnonzero(~inside).tolist():
+        tail = raw[offsets[i]:offsets[i] + width]
+        out[i, :tail.size] = tail
+    return out
 
 
 def import_pymavlink(path: Path, module: str):

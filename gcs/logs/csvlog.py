@@ -7,11 +7,21 @@ columns ignored; units s, rad/s, us), then one sample per line. Lines starting w
 parse (wrong field count, text where a number belongs) is dropped and counted.
 ``write_csv_log`` writes every value with ``repr``, so a log read back is the log
 written, bit for bit.
+
+Two paths read the same files to the same ``FlightLog``. Turning decimal text into
+doubles is what costs: CPython's correctly rounded ``float()`` (which ``csv`` and
+``np.loadtxt`` both end in) takes about 160 ns per 17-digit number here, 0.5 s for an
+hour at 100 Hz. So a plain file (ASCII, no quotes, no comment after the header, every
+row whole and numeric) is parsed by pyarrow's CSV reader, multi-threaded and also
+correctly rounded (fast_float), about 0.07 s for that hour. Anything else, or a value
+pyarrow reads differently from ``float()`` (it takes ``nan(123)`` for NaN), goes the
+row-by-row way with the ``csv`` module, which counts and notes every bad row.
 """
 
 from __future__ import annotations
 
 import csv
+import re
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +42,77 @@ CSV_COLUMNS = (TIME_COLUMN, *SIGNALS)
 def read_csv_log(path: str | Path, frame: str | None = None) -> FlightLog:
     """Read a CSV with columns ``t,p,q,r,u1,u2,u3,u4`` (see the module docstring)."""
     path = Path(path)
+    plain = _read_plain(path, path.read_bytes())
+    if plain is not None:
+        return build_log(*plain, source=str(path), frame=frame)
+    return _read_rows(path, frame)
+
+
+_BOM = b"\xef\xbb\xbf"
+_LINE_END = re.compile(rb"\r\n|\r|\n")
+_PLAIN_MIN_BYTES = 1 << 16  # smaller files: the row-by-row path is as quick (no import)
+
+
+def _read_plain(
+    path: Path, data: bytes, min_bytes: int = _PLAIN_MIN_BYTES
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """A plain CSV's t (N,) and signals (N, 7), float64, parsed by pyarrow; None if the
+    file is not plain (see the module docstring), is smaller than ``min_bytes`` or
+    pyarrow is missing: then ``_read_rows`` reads it. Raises the same ``LogFormatError``
+    as ``_read_rows`` for a header without the columns."""
+    if len(data) < min_bytes:
+        return None
+    if data.startswith(_BOM):
+        data = data[len(_BOM):]
+    # ASCII is valid UTF-8 (as _read_rows decodes it); NUL and quotes are the csv
+    # module's to judge. Lines end in \n, \r\n or \r for both.
+    if not data.isascii() or b"\0" in data or b'"' in data:
+        return None
+    pos = 0  # the header: the first line neither blank nor a comment
+    while True:
+        found = _LINE_END.search(data, pos)
+        if found is None:
+            return None  # no data rows: _read_rows says so
+        line, pos = data[pos:found.start()].decode("ascii"), found.end()
+        if line.strip() and not line.lstrip().startswith("#"):
+            break
+    header = line.split(",")
+    columns = _csv_columns(path, header)
+    if data.find(b"#", pos) >= 0:
+        return None
+    body = memoryview(data)[pos:]
+    try:
+        import pyarrow as pa
+        import pyarrow.csv as pacsv
+    except ImportError:
+        return None
+    names = [f"c{i}" for i in range(len(header))]  # the header's own may repeat
+    wanted = [names[c] for c in columns]
+    try:
+        table = pacsv.read_csv(
+            pa.py_buffer(body),
+            read_options=pacsv.ReadOptions(column_names=names),
+            parse_options=pacsv.ParseOptions(quote_char=False, escape_char=False,
+                                             ignore_empty_lines=True),
+            convert_options=pacsv.ConvertOptions(
+                column_types={n: pa.float64() for n in wanted}, include_columns=wanted,
+                null_values=[], strings_can_be_null=False, quoted_strings_can_be_null=False),
+        )
+    except (pa.ArrowInvalid, pa.ArrowTypeError):  # a row that is not whole or numeric
+        return None
+    if not table.num_rows:
+        return None
+    t = table.column(wanted[0]).to_numpy()
+    signals = np.empty((table.num_rows, len(wanted) - 1))
+    for k, name in enumerate(wanted[1:]):
+        signals[:, k] = table.column(name).to_numpy()
+    if np.isnan(t).any() or np.isnan(signals).any():  # pyarrow takes "nan(1)", float() not
+        return None
+    return t, signals
+
+
+def _read_rows(path: Path, frame: str | None) -> FlightLog:
+    """Row by row with the ``csv`` module: every quirk of a hand-made file."""
     try:
         with path.open(newline="", encoding="utf-8-sig") as f:  # -sig: tolerate a BOM
             lines = (line for line in f if line.strip() and not line.lstrip().startswith("#"))

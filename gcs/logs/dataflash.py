@@ -17,8 +17,11 @@ type. There is no length field and no checksum. What is read:
 The file is walked message by message, the FMT definitions parsed as they come (into
 pymavlink ``DFFormat`` objects: its struct codes and multipliers); a corrupt stretch
 is skipped to the next message start and counted (pymavlink's own index stops at the
-first message of an undefined type, and prints a line per skipped byte). The wanted
-messages are then unpacked vectorized at their offsets.
+first message of an undefined type, and prints a line per skipped byte). Between two
+FMT messages the layout of every type is fixed, so there the walk checks every
+``A3 95`` head at once with numpy and takes runs of back-to-back messages in one step,
+going message by message only where a run breaks. The wanted messages are then
+unpacked vectorized at their offsets.
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ from gcs.logs.binary import (
     hold_notes,
     import_pymavlink,
     read_bytes,
+    rows_at,
     zero_order_hold,
 )
 from gcs.logs.flightlog import FlightLog, LogFormatError, register_reader
@@ -49,68 +53,156 @@ _DF_NUMPY = {
 }
 """pymavlink's DataFlash struct codes (``DFReader.FORMAT_TO_STRUCT``) as numpy types."""
 _DF_RCOU_NAMES = ("C{}", "Ch{}", "Chan{}")  # RCOU channel columns: 3.5+, 3.3-3.4, older
-_DF_CHUNK = 65536
 
 
 @dataclass
 class _DataflashIndex:
-    """Where each message is: ``offsets[fmt]`` lists the start of every message of one
-    format (pymavlink ``DFFormat``), in file order; ``formats`` every format by name."""
+    """Where each message is: ``offsets[id(fmt)]`` the start of every message of one
+    format (pymavlink ``DFFormat``), in file order (int64); ``formats`` every format by
+    name; and what the walk skipped."""
 
     formats: dict[str, list]
-    offsets: dict[int, list[int]]
+    offsets: dict[int, np.ndarray]
     messages: int = 0
     skipped_bytes: int = 0
     skipped_stretches: int = 0
     bad_formats: int = 0
 
 
-def _index_dataflash(data: bytes, dfreader) -> _DataflashIndex:
-    """Walk the messages, reading the FMT definitions (as pymavlink ``DFFormat``) as
-    they come. A byte that does not start a known message is skipped up to the next
-    ``A3 95`` and counted: unlike pymavlink's own index, which stops at the first
-    message of an undefined type, a corrupt stretch costs only itself."""
-    size = len(data)
-    raw = np.frombuffer(data, dtype=np.uint8)
-    heads = np.flatnonzero((raw[:-2] == 0xA3) & (raw[1:-1] == 0x95)).tolist()
-    fmt_fmt = dfreader.DFFormat(_DF_FMT_TYPE, "FMT", 89, "BBnNZ",
-                                "Type,Length,Name,Format,Columns")
-    fmt_unpack = struct.Struct(fmt_fmt.msg_struct).unpack_from
-    by_type = {_DF_FMT_TYPE: fmt_fmt}
-    index = _DataflashIndex(formats={"FMT": [fmt_fmt]}, offsets={id(fmt_fmt): []})
-    pos = k = 0
-    in_gap = False
-    n_heads = len(heads)
-    while True:
-        while k < n_heads and heads[k] < pos:  # heads inside bodies are not messages
-            k += 1
-        start = heads[k] if k < n_heads else size
-        if start > pos:
-            index.skipped_bytes += start - pos
-            index.skipped_stretches += not in_gap
-            in_gap = True
-            pos = start
-        if k >= n_heads:
-            break
-        fmt = by_type.get(data[pos + 2])
-        if fmt is None or pos + fmt.len > size:  # an undefined type, or cut short
-            k += 1
-            continue  # counted as skipped when the next head is found
-        if fmt is fmt_fmt:
-            new = _dataflash_format(dfreader, fmt_unpack(data, pos + 3), by_type)
-            if new is None:
-                index.bad_formats += 1
-                k += 1
-                continue
-            if new is not by_type.get(new.type):
-                by_type[new.type] = new
-                index.formats.setdefault(new.name, []).append(new)
-                index.offsets[id(new)] = []
-        index.offsets[id(fmt)].append(pos)
-        index.messages += 1
-        in_gap = False
-        pos += fmt.len
-    return index
+class _Walk:
+    """The walk through a DataFlash file, message by message, the FMT definitions read
+    (as pymavlink ``DFFormat``) as they come.
+
+    ``step`` is the sequential walk: from ``pos``, the first ``A3 95`` head that starts
+    a message of a defined type that fits in the file (an FMT: one that parses) is the
+    next message; the bytes before it are skipped and counted. ``run`` goes faster
+    through what lies between two FMT heads (where the layout of every type is fixed):
+    it checks all the heads there at once and takes the messages that follow each other
+    back to back, from ``pos``; where that chain breaks (an undefined type, a corrupt
+    stretch, an FMT), ``step`` takes over. Both give the same index.
+    """
+
+    def __init__(self, data: bytes, dfreader) -> None:
+        self.data, self.dfreader = data, dfreader
+        self.size = len(data)
+        raw = np.frombuffer(data, dtype=np.uint8)
+        self.raw = raw
+        self.heads = np.flatnonzero((raw[:-2] == 0xA3) & (raw[1:-1] == 0x95))
+        self.fmt_heads = self.heads[raw[self.heads + 2] == _DF_FMT_TYPE]
+        fmt_fmt = dfreader.DFFormat(_DF_FMT_TYPE, "FMT", 89, "BBnNZ",
+                                    "Type,Length,Name,Format,Columns")
+        self.fmt_fmt = fmt_fmt
+        self.fmt_unpack = struct.Struct(fmt_fmt.msg_struct).unpack_from
+        self.by_type = {_DF_FMT_TYPE: fmt_fmt}
+        self.slots = [fmt_fmt]  # every format defined so far; a message's slot is its format
+        self.length = np.zeros(256, dtype=np.int64)  # by type, for run(); 0: undefined
+        self.slot = np.zeros(256, dtype=np.int64)
+        self.formats: dict[str, list] = {"FMT": [fmt_fmt]}
+        self.found: list[tuple[np.ndarray, np.ndarray]] = []  # (starts, slots), in order
+        self.pos = 0
+        self.in_gap = False
+        self.messages = self.skipped_bytes = self.skipped_stretches = self.bad_formats = 0
+        self._stretch: tuple | None = None  # run()'s checked heads, until pos passes them
+
+    def _skip_to(self, start: int) -> None:
+        if start > self.pos:
+            self.skipped_bytes += start - self.pos
+            self.skipped_stretches += not self.in_gap
+            self.in_gap = True
+            self.pos = start
+
+    def _take(self, start: int, slot: int, length: int) -> None:
+        self.found.append((np.array([start]), np.array([slot])))
+        self.messages += 1
+        self.in_gap = False
+        self.pos = start + length
+
+    def step(self) -> bool:
+        """The next message at or after ``pos`` (False at the end of the file)."""
+        heads, data = self.heads, self.data
+        k = int(np.searchsorted(heads, self.pos))
+        while k < heads.size:  # heads inside bodies are not messages
+            head = int(heads[k])
+            fmt = self.by_type.get(data[head + 2])
+            if fmt is not None and head + fmt.len <= self.size:
+                if fmt is not self.fmt_fmt:
+                    self._skip_to(head)
+                    self._take(head, int(self.slot[fmt.type]), fmt.len)
+                    return True
+                new = _dataflash_format(self.dfreader, self.fmt_unpack(data, head + 3),
+                                        self.by_type)
+                if new is not None:
+                    self._skip_to(head)
+                    self._define(new)
+                    self._take(head, 0, fmt.len)
+                    return True
+                self.bad_formats += 1
+            k += 1  # an undefined type, cut short, or a corrupt FMT: skipped
+        self._skip_to(self.size)
+        return False
+
+    def _define(self, new) -> None:
+        if new is self.by_type.get(new.type):
+            return  # the same definition again
+        self.by_type[new.type] = new
+        self.formats.setdefault(new.name, []).append(new)
+        self.slots.append(new)
+        self.length[new.type] = new.len
+        self.slot[new.type] = len(self.slots) - 1
+        self._stretch = None  # the layouts changed
+
+    def run(self) -> bool:
+        """Messages back to back from ``pos``, before the next FMT head, all at once
+        (False if ``pos`` does not start one)."""
+        stretch = self._stretch
+        if stretch is None or not stretch[0] <= self.pos < stretch[1]:
+            stretch = self._stretch = self._check_stretch()
+        _, _, starts, ends, slots, last = stretch
+        i = int(np.searchsorted(starts, self.pos))
+        if i >= starts.size or starts[i] != self.pos:
+            return False
+        j = int(last[np.searchsorted(last, i)])  # the end of this run of messages
+        self.found.append((starts[i:j + 1], slots[i:j + 1]))
+        self.messages += j + 1 - i
+        self.in_gap = False
+        self.pos = int(ends[j])
+        return True
+
+    def _check_stretch(self) -> tuple:
+        """From ``pos`` to the next FMT head: the heads that start a defined message that
+        fits in the file, their ends and slots, and where each run of them ends."""
+        lo = self.pos
+        hi = self.fmt_heads[np.searchsorted(self.fmt_heads, lo):][:1]
+        hi = int(hi[0]) if hi.size else self.size
+        heads = self.heads[np.searchsorted(self.heads, lo):np.searchsorted(self.heads, hi)]
+        types = self.raw[heads + 2]
+        length = self.length[types]
+        ok = (length > 0) & (heads + length <= self.size)
+        starts, ends = heads[ok], heads[ok] + length[ok]
+        last = np.flatnonzero(np.append(ends[:-1] != starts[1:], True))
+        return lo, hi, starts, ends, self.slot[types[ok]], last
+
+    def index(self) -> _DataflashIndex:
+        starts = np.concatenate([f[0] for f in self.found]) if self.found else np.zeros(0, int)
+        slots = np.concatenate([f[1] for f in self.found]) if self.found else np.zeros(0, int)
+        order = np.argsort(slots.astype(np.uint32), kind="stable")  # by format (radix)
+        bounds = np.searchsorted(slots[order], np.arange(len(self.slots) + 1))
+        offsets = {id(fmt): starts[order[bounds[k]:bounds[k + 1]]].astype(np.int64)
+                   for k, fmt in enumerate(self.slots)}
+        return _DataflashIndex(self.formats, offsets, self.messages, self.skipped_bytes,
+                               self.skipped_stretches, self.bad_formats)
+
+
+def _index_dataflash(data: bytes, dfreader, *, vectorized: bool = True) -> _DataflashIndex:
+    """Walk the messages (``_Walk``): a byte that does not start a known message is
+    skipped up to the next ``A3 95`` and counted. Unlike pymavlink's own index, which
+    stops at the first message of an undefined type, a corrupt stretch costs only
+    itself. ``vectorized=False`` takes the sequential walk all the way (the same index,
+    slowly)."""
+    walk = _Walk(data, dfreader)
+    while (vectorized and walk.run()) or walk.step():
+        pass
+    return walk.index()
 
 
 def _dataflash_format(dfreader, fields: tuple, by_type: dict):
@@ -154,11 +246,7 @@ def _dataflash_columns(
         except (KeyError, ValueError) as exc:
             raise LogFormatError(f"{path}: unsupported {name} format {fmt.format!r} "
                                  f"({','.join(fmt.columns)}): {exc}") from None
-        body = np.empty((offsets.size, fmt.len - 3), dtype=np.uint8)
-        span = np.arange(3, fmt.len)  # the body, after the A3 95 <type> header
-        for i in range(0, offsets.size, _DF_CHUNK):  # chunks bound the index array
-            chunk = offsets[i:i + _DF_CHUNK]
-            body[i:i + chunk.size] = raw[chunk[:, None] + span]
+        body = rows_at(raw, offsets + 3, fmt.len - 3)  # after the A3 95 <type> header
         table = body.view(dtype).reshape(-1)
         out = {}
         for c in columns:
@@ -252,7 +340,7 @@ def read_dataflash_log(path: str | Path, frame: str | None = None) -> FlightLog:
         imu = {c: v[keep] for c, v in imu.items()}
     secondary = sorted(n for n in index.formats
                        if re.fullmatch(r"IMU\d", n)
-                       and any(index.offsets[id(f)] for f in index.formats[n]))
+                       and any(index.offsets[id(f)].size for f in index.formats[n]))
     if secondary:
         notes.append(f"used the primary IMU only ({', '.join(secondary)} not used)")
     unit = 1e-6 if imu_time == "TimeUS" else 1e-3

@@ -111,7 +111,39 @@ def build_log(
     signals = np.asarray(signals, dtype=np.float64).reshape(t.size, len(SIGNALS))
     notes = list(notes)
     rejected = int(rejected_rows)
+    if not _all_clean(t, signals):
+        t, signals, rejected = _screen_rows(t, signals, rejected, notes)
 
+    if t.size > 1 and np.any(np.diff(t) < 0):
+        order = np.argsort(t, kind="stable")  # stable: equal times keep file order
+        t, signals = t[order], signals[order]
+        notes.append("rows were out of time order; sorted by t")
+    if t.size > 1:
+        repeated = np.concatenate(([False], np.diff(t) == 0))
+        if repeated.any():
+            count = int(repeated.sum())
+            notes.append(f"dropped {rows_text(count)} repeating an earlier timestamp "
+                         f"(kept the first)")
+            rejected += count
+            t, signals = t[~repeated], signals[~repeated]
+    return FlightLog(t, signals, frame, source, rejected, tuple(notes))
+
+
+def _all_clean(t: np.ndarray, signals: np.ndarray) -> bool:
+    """Every value finite and in range (whole-array checks: the usual case, cheaply)."""
+    if not t.size:
+        return True
+    with np.errstate(invalid="ignore"):
+        motors = signals[:, _N_RATES:]
+        return bool(np.isfinite(t).all() and np.isfinite(signals).all()
+                    and np.abs(signals[:, :_N_RATES]).max() <= MAX_RATE_RAD_S
+                    and motors.min() >= PWM_RANGE_US[0] and motors.max() <= PWM_RANGE_US[1])
+
+
+def _screen_rows(
+    t: np.ndarray, signals: np.ndarray, rejected: int, notes: list[str]
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Drop the rows with a non-finite or out-of-range value, counted and noted."""
     finite = np.isfinite(t) & np.all(np.isfinite(signals), axis=1)
     if not finite.all():
         count = int((~finite).sum())
@@ -130,21 +162,7 @@ def build_log(
             f"PWM outside {PWM_RANGE_US[0]:g}-{PWM_RANGE_US[1]:g} us)"
         )
         rejected += count
-    t, signals = t[in_range], signals[in_range]
-
-    if t.size > 1 and np.any(np.diff(t) < 0):
-        order = np.argsort(t, kind="stable")  # stable: equal times keep file order
-        t, signals = t[order], signals[order]
-        notes.append("rows were out of time order; sorted by t")
-    if t.size > 1:
-        repeated = np.concatenate(([False], np.diff(t) == 0))
-        if repeated.any():
-            count = int(repeated.sum())
-            notes.append(f"dropped {rows_text(count)} repeating an earlier timestamp "
-                         f"(kept the first)")
-            rejected += count
-            t, signals = t[~repeated], signals[~repeated]
-    return FlightLog(t, signals, frame, source, rejected, tuple(notes))
+    return t[in_range], signals[in_range], rejected
 
 
 def rows_text(count: int) -> str:

@@ -18,10 +18,16 @@ The file format (a stamp before each packet) is ``gcs.logs.tlogformat``. What is
 The reader frames the file itself rather than through pymavlink's ``mavlogfile``,
 which can lose good packets after a corrupt one (and ``mavutil.mavlink_connection``
 runs a file whose path contains ``/bin/`` and takes a path with ``:`` for a network
-address). Every packet is checked by its CRC with the ``all`` dialect's CRC_EXTRA, so
-bytes that are not a valid packet are skipped up to the next packet start and counted
-in the notes, never mistaken for data; unknown messages are stepped over. Only the few
-messages above are unpacked, with the dialect's own wire layout.
+address). The framing is a sequential walk: from the start of the file, each record's
+packet if its CRC (with the ``all`` dialect's CRC_EXTRA) is right, else the bytes up to
+the next marker byte are skipped and counted in the notes, never mistaken for data (a
+message id the dialect does not know cannot be checked, and is skipped so). Walking a
+long log one packet at a time in Python is slow, so the valid packets are found all at
+once with numpy (every marker byte a candidate; the CRCs computed down the columns of
+a byte matrix, two bytes per table lookup), the walk takes whole runs of back-to-back
+packets in one step, and it goes packet by packet only where a run breaks. Messages
+the reader does not need are stepped over; the few above are unpacked with the
+dialect's own wire layout, as a numpy structured type.
 """
 
 from __future__ import annotations
@@ -38,10 +44,11 @@ from gcs.logs.binary import (
     hold_notes,
     import_pymavlink,
     read_bytes,
+    rows_at,
     zero_order_hold,
 )
 from gcs.logs.flightlog import FlightLog, LogFormatError, register_reader, rows_text
-from gcs.logs.tlogformat import STAMP_BYTES, decode_stamp
+from gcs.logs.tlogformat import STAMP_BYTES, decode_stamps
 
 TLOG_RATE_MESSAGES = ("HIGHRES_IMU", "SCALED_IMU", "RAW_IMU")
 """Body-rate sources in order of preference: HIGHRES_IMU (rad/s, what the vehicle of
@@ -60,104 +67,328 @@ _MAVLINK_MARKERS = re.compile(rb"[\xfd\xfe]")
 _HIGHRES_GYRO_BITS = 0b111000  # HIGHRES_IMU fields_updated: xgyro, ygyro, zgyro
 _WRAP_32 = 2**32
 _MAV_TYPE_QUADROTOR = 2
+_MIN_PACKET = 8  # the shortest packet: MAVLink 1, empty payload
+_V1_HEADER, _V2_HEADER = 6, 10  # bytes from the marker to the payload
+_SIGNATURE = 13  # MAVLink 2 signature, after the CRC when incompat_flags bit 0 is set
+_CRC_CHUNK = 16384  # packets per vectorized CRC pass (keeps its bytes in cache)
+_SMALL_GROUP = 32  # fewer packets of one length than this: checked one by one
+_STRUCT_TO_NUMPY = {"b": "i1", "B": "u1", "h": "i2", "H": "u2", "i": "i4", "I": "u4",
+                    "q": "i8", "Q": "u8", "f": "f4", "d": "f8", "c": "S1"}
 
 
-@dataclass
-class _TlogScan:
-    """What one pass over a tlog found: the wanted messages' fields, one row per message
-    ``(file_index, stamp_s, sysid, compid, *fields)``, and how much was not MAVLink."""
+# -- framing ------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _Frames:
+    """Every valid packet of a tlog, in file order: where its record and packet start
+    (the stamp, then the marker), where it ends, its message id, header and payload
+    lengths (int64 arrays); and the bytes skipped as not MAVLink, in how many stretches."""
 
-    rows: dict[str, list[tuple]]
-    messages: int = 0
-    skipped_bytes: int = 0
-    skipped_stretches: int = 0
+    record: np.ndarray
+    start: np.ndarray
+    end: np.ndarray
+    msgid: np.ndarray
+    header: np.ndarray
+    payload_len: np.ndarray
+    skipped_bytes: int
+    skipped_stretches: int
+
+    def __len__(self) -> int:
+        return int(self.record.size)
 
 
-def _walk_tlog(data: bytes, dialect, scan: _TlogScan):
-    """Walk the tlog's records (8-byte stamp, then a MAVLink 1 or 2 packet), yielding
-    ``(record_start, packet_start, packet_end, msgid, header_len, payload_len)`` for each
-    valid packet.
+class _Wire:
+    """What framing needs of pymavlink's dialect: each message id's class and CRC_EXTRA
+    (also as a table by id, for the vectorized check) and the CRC-16/MCRF4XX tables."""
 
-    Every packet is checked by its CRC (with the message's CRC_EXTRA from pymavlink's
-    dialect), so bytes that are not a valid packet are skipped up to the next packet
-    start and counted in ``scan``, never mistaken for data.
+    def __init__(self, dialect) -> None:
+        self.dialect = dialect
+        self.classes = dialect.mavlink_map
+        ids = np.array(sorted(self.classes), dtype=np.int64)
+        self.unknown = int(ids.max()) + 1  # table index of every id the dialect lacks
+        self.known = np.zeros(self.unknown + 1, dtype=bool)
+        self.known[ids] = True
+        self.extras = np.zeros(self.unknown + 1, dtype=np.uint8)
+        self.extras[ids] = [self.classes[i].crc_extra for i in ids.tolist()]
+        self.crc8, self.crc16 = _crc_tables()
+
+
+def _crc_tables() -> tuple[np.ndarray, np.ndarray]:
+    """CRC-16/MCRF4XX (MAVLink's X.25 CRC: reflected polynomial 0x8408, initial 0xFFFF)
+    as tables: ``crc8[b]`` for one byte, crc' = (crc >> 8) ^ crc8[(crc ^ b) & 0xFF], and
+    ``crc16[w]`` for two, crc' = crc16[crc ^ w] with w = b0 | b1 << 8 (16 input bits
+    fill the 16-bit register, so two byte steps depend on crc ^ w alone)."""
+    b = np.arange(256, dtype=np.uint32)
+    tmp = (b ^ (b << 4)) & 0xFF  # pymavlink's x25crc, per byte, with crc & 0xFF = 0
+    crc8 = ((tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    x = np.arange(65536, dtype=np.uint32)
+    for _ in range(2):
+        x = (x >> 8) ^ crc8[x & 0xFF]
+    return crc8.astype(np.uint16), x.astype(np.uint16)
+
+
+def _crc_ok(raw: np.ndarray, wire: _Wire, start: np.ndarray, header: np.ndarray,
+            payload_len: np.ndarray, extra: np.ndarray) -> np.ndarray:
+    """Vectorized CRC check of packets (marker at ``start``): CRC-16/MCRF4XX over the
+    bytes after the marker up to the CRC, then the message's CRC_EXTRA, then the two
+    CRC bytes as sent (little-endian), which leaves 0 exactly when they match (the
+    two-byte step is a bijection, and takes crc ^ sent). Packets are grouped by length,
+    each group one matrix of 16-bit words, stepped through a column at a time."""
+    ok = np.zeros(start.size, dtype=bool)
+    covered = header - 1 + payload_len  # bytes after the marker, before the CRC
+    order = np.argsort(covered.astype(np.uint16), kind="stable")  # a radix sort
+    in_order = covered[order]
+    firsts = np.flatnonzero(np.diff(in_order, prepend=-1))
+    lengths, bounds = in_order[firsts], np.append(firsts, order.size)
+    crc8, crc16 = wire.crc8, wire.crc16
+    for length, lo, hi in zip(lengths.tolist(), bounds[:-1].tolist(), bounds[1:].tolist(),
+                              strict=True):
+        group = order[lo:hi]
+        if group.size < _SMALL_GROUP:  # a few stray lengths: not worth a matrix each
+            x25 = wire.dialect.x25crc
+            for i in group.tolist():
+                crc = x25(raw[start[i] + 1:start[i] + 1 + length].tobytes())
+                crc.accumulate(bytes((int(extra[i]),)))
+                at = int(start[i]) + 1 + length
+                ok[i] = crc.crc == int(raw[at]) | int(raw[at + 1]) << 8
+            continue
+        pairs = length // 2  # whole 16-bit words of data
+        for c in range(0, group.size, _CRC_CHUNK):
+            rows = group[c:c + _CRC_CHUNK]
+            packet = rows_at(raw, start[rows] + 1, length + 2)  # the data, then the CRC
+            words = np.empty((pairs + 1 + (length & 1), rows.size), dtype=np.uint16)
+            words[:pairs] = packet[:, :2 * pairs].view("<u2").T
+            tail = packet[:, 2 * pairs:].astype(np.uint16)
+            if length & 1:  # the last data byte pairs with CRC_EXTRA
+                words[pairs] = tail[:, 0] | extra[rows].astype(np.uint16) << 8
+                words[pairs + 1] = tail[:, 1] | tail[:, 2] << 8
+            else:
+                words[pairs] = tail[:, 0] | tail[:, 1] << 8
+            crc = np.full(rows.size, 0xFFFF, dtype=np.uint16)
+            mixed = np.empty_like(crc)
+            for k, word in enumerate(words):
+                if k == pairs and not length & 1:  # CRC_EXTRA alone, before the CRC
+                    crc = (crc >> 8) ^ crc8.take((crc ^ extra[rows]) & 0xFF, mode="wrap")
+                np.bitwise_xor(crc, word, out=mixed)
+                np.take(crc16, mixed, out=crc, mode="wrap")  # (in range: "wrap" is quickest)
+            ok[rows] = crc == 0
+    return ok
+
+
+def _at_least(raw: np.ndarray, value: int, chunk: int = 1 << 20) -> np.ndarray:
+    """``np.flatnonzero(raw >= value)``, a cache-sized piece at a time (twice as fast)."""
+    found = []
+    above = np.empty(min(chunk, raw.size), dtype=bool)
+    for lo in range(0, raw.size, chunk):
+        piece = raw[lo:lo + chunk]
+        mask = above[:piece.size]
+        np.greater_equal(piece, value, out=mask)
+        at = np.flatnonzero(mask)
+        at += lo
+        found.append(at)
+    return np.concatenate(found) if found else np.zeros(0, dtype=np.int64)
+
+
+def _prevalidated(raw: np.ndarray, wire: _Wire) -> tuple[np.ndarray, ...]:
+    """Records that hold a valid packet, found all at once: every marker byte (0xFD,
+    0xFE) 8 bytes into the file or more is a possible packet; those whose message id is
+    known, that fit in the file and whose end is another possible record start (or the
+    end of the file) are checked by CRC. Returns (record, start, end, msgid, header,
+    payload_len) of the valid ones, sorted. A valid packet followed by bytes that are
+    not a record is left out: the sequential walk finds it."""
+    size = raw.size
+    start = _at_least(raw, 0xFD)  # 0xFD, 0xFE and 0xFF (dropped below)
+    start = start[np.searchsorted(start, STAMP_BYTES):
+                  np.searchsorted(start, size - _MIN_PACKET, side="right")]
+    head = rows_at(raw, start, _V2_HEADER)  # zeros past the end of the file
+    marker = head[:, 0]
+    v2 = marker == 0xFD
+    fits = (marker != 0xFF) & (~v2 | (start + _V2_HEADER + 2 <= size))
+    # MAVLink 2: a 24-bit id in bytes 7-9 (the top three of the little-endian word at
+    # byte 6); MAVLink 1: byte 5.
+    msgid = np.where(v2, np.ascontiguousarray(head[:, 6:10]).view("<u4")[:, 0] >> 8,
+                     head[:, 5]).astype(np.int64)
+    np.minimum(msgid, wire.unknown, out=msgid)
+    header = np.where(v2, _V2_HEADER, _V1_HEADER)
+    payload_len = head[:, 1].astype(np.int64)
+    end = start + header + payload_len + 2 + _SIGNATURE * (v2 & (head[:, 2] & 1 == 1))
+    keep = np.flatnonzero(fits & wire.known[msgid] & (end <= size))
+    start, end, msgid, header, payload_len = (
+        a[keep] for a in (start, end, msgid, header, payload_len))
+    record = start - STAMP_BYTES
+    # Where a packet ends, the next record starts: in a clean stretch that is the very
+    # next possible record, so only the rest need looking up.
+    follows = np.zeros(record.size, dtype=bool)
+    follows[:-1] = end[:-1] == record[1:]
+    rest = np.flatnonzero(~follows)
+    at = np.minimum(np.searchsorted(record, end[rest]), record.size - 1)
+    follows[rest] = (record[at] == end[rest]) | (end[rest] == size)
+    keep = np.flatnonzero(follows)
+    keep = keep[_crc_ok(raw, wire, start[keep], header[keep], payload_len[keep],
+                        wire.extras[msgid[keep]])]
+    return tuple(a[keep] for a in (record, start, end, msgid, header, payload_len))
+
+
+def _next_packet(data: bytes, wire: _Wire, pos: int) -> tuple[tuple | None, int]:
+    """The sequential walk, one record at a time, from ``pos``: (the first valid packet
+    at or after it as ``(record, start, end, msgid, header, payload_len)``, or None at the
+    end of the file; the bytes skipped before it).
+
+    Each packet is checked by its CRC (pymavlink's x25crc and the message's CRC_EXTRA);
+    after bytes that are not a valid packet the walk resynchronizes on the next marker
+    byte (its stamp precedes it), so nothing that is not a packet is mistaken for one.
     """
-    known = dialect.mavlink_map
-    crc16 = dialect.x25crc
+    classes = wire.classes
     size = len(data)
-    pos = 0
-    in_gap = False
-    while pos + STAMP_BYTES + 8 <= size:  # 8: the shortest packet (MAVLink 1, empty)
+    first = pos
+    while pos + STAMP_BYTES + _MIN_PACKET <= size:
         start = pos + STAMP_BYTES
         marker = data[start]
         ok = False
-        if marker == 0xFD and start + 12 <= size:
-            payload_len, header = data[start + 1], 10
+        if marker == 0xFD and start + _V2_HEADER + 2 <= size:
+            payload_len, header = data[start + 1], _V2_HEADER
             msgid = data[start + 7] | data[start + 8] << 8 | data[start + 9] << 16
-            end = start + header + payload_len + 2 + (13 if data[start + 2] & 1 else 0)
+            end = start + header + payload_len + 2 + (_SIGNATURE if data[start + 2] & 1 else 0)
             ok = True
         elif marker == 0xFE:
-            payload_len, header = data[start + 1], 6
+            payload_len, header = data[start + 1], _V1_HEADER
             msgid = data[start + 5]
             end = start + header + payload_len + 2
             ok = True
         if ok:
-            cls = known.get(msgid)
+            cls = classes.get(msgid)
             crc_at = start + header + payload_len
             if cls is None or end > size:
                 ok = False
             else:
                 # CRC-16/MCRF4XX over the packet after the marker, then CRC_EXTRA
-                crc = crc16(data[start + 1:crc_at])
+                crc = wire.dialect.x25crc(data[start + 1:crc_at])
                 crc.accumulate(bytes((cls.crc_extra,)))
                 ok = crc.crc == data[crc_at] | data[crc_at + 1] << 8
-        if not ok:
-            # Resynchronize on the next possible packet start (its stamp precedes it).
-            found = _MAVLINK_MARKERS.search(data, start + 1)
-            new_pos = found.start() - STAMP_BYTES if found else size
-            new_pos = max(new_pos, pos + 1)
-            scan.skipped_bytes += new_pos - pos
-            scan.skipped_stretches += not in_gap
-            in_gap = True
-            pos = new_pos
+        if ok:
+            return (pos, start, end, msgid, header, payload_len), pos - first
+        found = _MAVLINK_MARKERS.search(data, start + 1)
+        pos = max(found.start() - STAMP_BYTES if found else size, pos + 1)
+    return None, size - first
+
+
+def _frame_tlog(data: bytes, dialect, *, vectorized: bool = True) -> _Frames:
+    """Every valid packet of the tlog, in file order.
+
+    The walk is the sequential one of ``_next_packet``: from the start of the file,
+    each record's packet if it is valid, else the bytes up to the next valid packet,
+    skipped and counted. ``vectorized`` (the default) gives the same frames, fast: the
+    walk goes through runs of back-to-back packets that ``_prevalidated`` found and
+    checked all at once, and takes the sequential path only where a run breaks (bytes
+    that are not MAVLink, a bad CRC, a truncated record).
+    """
+    wire = _Wire(dialect)
+    raw = np.frombuffer(data, dtype=np.uint8)
+    size = raw.size
+    empty = np.zeros(0, dtype=np.int64)
+    found = _prevalidated(raw, wire) if vectorized else (empty,) * 6
+    record, end = found[0], found[2]
+    # The last packet of each run of back-to-back ones.
+    breaks = np.flatnonzero(np.append(end[:-1] != record[1:], True))
+    parts: list[tuple[np.ndarray, ...]] = []
+    skipped = stretches = 0
+    pos = 0
+    while pos + STAMP_BYTES + _MIN_PACKET <= size:
+        i = int(np.searchsorted(record, pos))
+        if i < record.size and record[i] == pos:
+            last = int(breaks[np.searchsorted(breaks, i)])
+            parts.append(tuple(a[i:last + 1] for a in found))
+            pos = int(end[last])
             continue
-        in_gap = False
-        yield pos, start, end, msgid, header, payload_len
-        scan.messages += 1
-        pos = end
+        packet, gap = _next_packet(data, wire, pos)
+        if gap:
+            skipped += gap
+            stretches += 1
+        if packet is None:
+            pos = size
+            break
+        parts.append(tuple(np.array([v], dtype=np.int64) for v in packet))
+        pos = packet[2]
     if pos < size:  # a truncated last record
-        scan.skipped_bytes += size - pos
-        scan.skipped_stretches += not in_gap
+        skipped += size - pos
+        stretches += 1
+    columns = [np.concatenate([p[k] for p in parts]) if parts else empty for k in range(6)]
+    return _Frames(*columns, skipped_bytes=skipped, skipped_stretches=stretches)
+
+
+# -- unpacking ----------------------------------------------------------------------------
+def _wire_dtype(cls) -> np.dtype:
+    """A message's payload layout (pymavlink's ``unpacker`` format, fields in wire
+    order) as a numpy structured type."""
+    codes = re.findall(r"(\d*)([a-zA-Z])", cls.unpacker.format.lstrip("<"))
+    formats = []
+    for count, code in codes:
+        if code == "s":
+            formats.append(f"S{count or 1}")
+        elif count and int(count) > 1:
+            formats.append((f"<{_STRUCT_TO_NUMPY[code]}", (int(count),)))
+        else:
+            formats.append(f"<{_STRUCT_TO_NUMPY[code]}")
+    dtype = np.dtype({"names": list(cls.ordered_fieldnames), "formats": formats})
+    if dtype.itemsize != cls.unpacker.size:  # a pymavlink whose layouts we misread
+        raise RuntimeError(f"{cls.msgname}: numpy layout {dtype.itemsize} bytes, "
+                           f"pymavlink's {cls.unpacker.size}")
+    return dtype
+
+
+def _unpack(raw: np.ndarray, frames: _Frames, which: np.ndarray, cls) -> np.ndarray:
+    """The payloads of ``frames[which]`` (all one message) unpacked with the message's
+    wire layout; MAVLink 2 trims trailing zero bytes, so short payloads are zero-filled."""
+    dtype = _wire_dtype(cls)
+    width = dtype.itemsize
+    payload_len = frames.payload_len[which]
+    payload = rows_at(raw, frames.start[which] + frames.header[which], width)
+    for length in np.flatnonzero(np.bincount(payload_len, minlength=width)[:width]).tolist():
+        rows = payload_len == length
+        if rows.all():
+            payload[:, length:] = 0
+        else:
+            payload[rows, length:] = 0
+    return payload.view(dtype).reshape(-1)
+
+
+@dataclass
+class _TlogScan:
+    """The wanted messages of a tlog: per message name, one row per message
+    ``(file_index, stamp_s, sysid, compid, *fields)`` (float64; PARAM_VALUE's name as
+    bytes, in a list), and the framing's counts."""
+
+    rows: dict[str, np.ndarray | list[tuple]]
+    messages: int = 0
+    skipped_bytes: int = 0
+    skipped_stretches: int = 0
 
 
 def _scan_tlog(data: bytes, dialect) -> _TlogScan:
-    """One pass over a tlog (``_walk_tlog``) unpacking only the wanted messages, with
-    the dialect's own wire layout (``unpacker``, ``ordered_fieldnames``); the rest are
-    stepped over, which keeps a long log fast."""
-    known = dialect.mavlink_map
-    wanted: dict[int, tuple[str, object, int, list[int]]] = {}
+    """Frame the tlog (``_frame_tlog``) and unpack only the wanted messages, with the
+    dialect's own wire layout (``unpacker``, ``ordered_fieldnames``); the rest are
+    stepped over."""
+    frames = _frame_tlog(data, dialect)
+    raw = np.frombuffer(data, dtype=np.uint8)
+    scan = _TlogScan(rows={}, messages=len(frames), skipped_bytes=frames.skipped_bytes,
+                     skipped_stretches=frames.skipped_stretches)
     for name, fields in _TLOG_FIELDS.items():
-        cls = known[getattr(dialect, f"MAVLINK_MSG_ID_{name}")]
-        wire = list(cls.ordered_fieldnames)
-        wanted[cls.id] = (name, cls.unpacker, cls.unpacker.size, [wire.index(f) for f in fields])
-    scan = _TlogScan(rows={name: [] for name in _TLOG_FIELDS})
-    for pos, start, _end, msgid, header, payload_len in _walk_tlog(data, dialect, scan):
-        target = wanted.get(msgid)
-        if target is None:
+        cls = dialect.mavlink_map[getattr(dialect, f"MAVLINK_MSG_ID_{name}")]
+        which = np.flatnonzero(frames.msgid == cls.id)
+        values = _unpack(raw, frames, which, cls)
+        # system and component ids: bytes 5, 6 of a MAVLink 2 header, 3, 4 of MAVLink 1
+        at = frames.start[which] + frames.header[which] // 2
+        sysid, compid = raw[at], raw[at + 1]
+        stamp_s = decode_stamps(raw, frames.record[which])
+        if name == "PARAM_VALUE":
+            scan.rows[name] = list(zip(which.tolist(), stamp_s.tolist(), sysid.tolist(),
+                                       compid.tolist(), values["param_id"].tolist(),
+                                       values["param_value"].tolist(), strict=True))
             continue
-        name, unpacker, unpacked_size, picks = target
-        payload = data[start + header:start + header + payload_len]
-        if len(payload) < unpacked_size:  # MAVLink 2 trims trailing zeros
-            payload = payload + bytes(unpacked_size - len(payload))
-        values = unpacker.unpack(payload[:unpacked_size])
-        if data[start] == 0xFD:
-            sysid, compid = data[start + 5], data[start + 6]
-        else:
-            sysid, compid = data[start + 3], data[start + 4]
-        stamp_s = decode_stamp(data, pos)
-        scan.rows[name].append(
-            (scan.messages, stamp_s, sysid, compid, *(values[i] for i in picks))
-        )
+        table = np.empty((4 + len(fields), which.size))  # filled by column, used so
+        for k, column in enumerate((which, stamp_s, sysid, compid,
+                                    *(values[f] for f in fields))):
+            table[k] = column
+        scan.rows[name] = table.T
     return scan
 
 
@@ -167,10 +398,11 @@ def tlog_packets(path: str | Path) -> tuple[list[tuple[float, bytes]], int]:
     path = Path(path)
     data = read_bytes(path, "a MAVLink telemetry log")
     dialect = import_pymavlink(path, "pymavlink.dialects.v20.all")
-    scan = _TlogScan(rows={})
-    packets = [(decode_stamp(data, pos), data[start:end])
-               for pos, start, end, *_ in _walk_tlog(data, dialect, scan)]
-    return packets, scan.skipped_bytes
+    frames = _frame_tlog(data, dialect)
+    stamps = decode_stamps(np.frombuffer(data, dtype=np.uint8), frames.record).tolist()
+    packets = [(stamp, data[start:end]) for stamp, start, end
+               in zip(stamps, frames.start.tolist(), frames.end.tolist(), strict=True)]
+    return packets, frames.skipped_bytes
 
 
 def _unwrap(raw: np.ndarray, modulus: float) -> np.ndarray:
@@ -210,18 +442,19 @@ def read_tlog(path: str | Path, frame: str | None = None) -> FlightLog:
             f"skipped {scan.skipped_bytes} bytes that are not valid MAVLink "
             f"({scan.skipped_stretches} stretch{'es' if scan.skipped_stretches > 1 else ''})"
         )
-    rate_name = next((n for n in TLOG_RATE_MESSAGES if scan.rows[n]), None)
+    rate_name = next((n for n in TLOG_RATE_MESSAGES if len(scan.rows[n])), None)
     if rate_name is None:
         raise LogFormatError(
             f"{path}: no body rates: none of {', '.join(TLOG_RATE_MESSAGES)} among its "
             f"{scan.messages} MAVLink messages"
         )
-    rates = np.array(scan.rows[rate_name], dtype=np.float64)
+    rates = scan.rows[rate_name]
     index, stamp, sysid, compid = rates[:, 0], rates[:, 1], rates[:, 2], rates[:, 3]
 
     # The vehicle: the source of most rate messages; then its primary IMU.
-    sources, counts = np.unique(sysid * 256 + compid, return_counts=True)
-    vehicle = sources[np.argmax(counts)]
+    counts = np.bincount((sysid * 256 + compid).astype(np.int64))
+    sources = np.flatnonzero(counts)
+    vehicle = np.argmax(counts)  # the first of the most frequent, as np.unique's order
     vehicle_sys, vehicle_comp = int(vehicle // 256), int(vehicle % 256)
     if sources.size > 1:
         notes.append(f"{rate_name} from {sources.size} sources; used system {vehicle_sys} "
@@ -236,7 +469,8 @@ def read_tlog(path: str | Path, frame: str | None = None) -> FlightLog:
                          f"{', '.join(str(int(i)) for i in np.unique(imu_id[others]))} "
                          f"(used the primary, id {int(primary)})")
         keep &= imu_id == primary
-    rates, index, stamp = rates[keep], index[keep], stamp[keep]
+    if not keep.all():
+        rates, index, stamp = rates[keep], index[keep], stamp[keep]
     rejected = 0
     if rate_name == "HIGHRES_IMU":
         updated = rates[:, 8].astype(np.int64)
@@ -254,10 +488,13 @@ def read_tlog(path: str | Path, frame: str | None = None) -> FlightLog:
         rate_clock_us = rates[:, 4]  # time_usec, uint64
 
     # Its motor commands: SERVO_OUTPUT_RAW port 0 (servos 1-8) from the same system.
-    servo = np.array(scan.rows["SERVO_OUTPUT_RAW"], dtype=np.float64).reshape(-1, 10)
-    servo = servo[(servo[:, 2] == vehicle_sys) & (servo[:, 5] == 0)]
-    if servo.size and np.any(servo[:, 3] == vehicle_comp):
-        servo = servo[servo[:, 3] == vehicle_comp]
+    servo = scan.rows["SERVO_OUTPUT_RAW"]
+    ours = (servo[:, 2] == vehicle_sys) & (servo[:, 5] == 0)
+    if not ours.all():
+        servo = servo[ours]
+    component = servo[:, 3] == vehicle_comp
+    if component.any() and not component.all():
+        servo = servo[component]
     if not servo.size:
         raise LogFormatError(
             f"{path}: no motor commands: no SERVO_OUTPUT_RAW (port 0) from system "
@@ -298,8 +535,9 @@ def read_tlog(path: str | Path, frame: str | None = None) -> FlightLog:
     file_frame, frame_note = frame_from_params(params, "parameter")
     if frame_note:
         notes.append(frame_note)
-    types = {int(r[4]) for r in scan.rows["HEARTBEAT"] if (r[2], r[3]) == (vehicle_sys,
-                                                                           vehicle_comp)}
+    beats = scan.rows["HEARTBEAT"]
+    types = {int(t) for t in np.unique(beats[(beats[:, 2] == vehicle_sys)
+                                             & (beats[:, 3] == vehicle_comp), 4])}
     if types and _MAV_TYPE_QUADROTOR not in types:
         names = ", ".join(
             dialect.enums["MAV_TYPE"][t].name if t in dialect.enums["MAV_TYPE"] else str(t)

@@ -18,8 +18,11 @@ from __future__ import annotations
 
 import struct
 
+import numpy as np
+
 STAMP = struct.Struct(">Q")
 STAMP_BYTES = STAMP.size  # 8
+STAMP_DTYPE = np.dtype(STAMP.format)  # the same, for numpy
 
 
 def encode_record(stamp_s: float, packet: bytes) -> bytes:
@@ -31,3 +34,13 @@ def encode_record(stamp_s: float, packet: bytes) -> bytes:
 def decode_stamp(data: bytes, record_start: int) -> float:
     """The stamp of the record starting at ``record_start``, seconds since the epoch."""
     return STAMP.unpack_from(data, record_start)[0] * 1e-6
+
+
+def decode_stamps(raw: np.ndarray, record_starts: np.ndarray) -> np.ndarray:
+    """``decode_stamp`` of many records at once: ``raw`` is the file as uint8, the
+    result float64 seconds since the epoch."""
+    if not record_starts.size:
+        return np.zeros(0)
+    stamps = np.ndarray((raw.size - STAMP_BYTES + 1,), dtype=f"V{STAMP_BYTES}", buffer=raw,
+                        strides=(1,))  # an 8-byte item starting at every byte
+    return stamps[record_starts].view(STAMP_DTYPE).astype(np.float64) * 1e-6
