@@ -4,7 +4,9 @@ cleaned ``FlightLog`` out (``read_log`` picks the reader by the file's suffix).
 - ``flightlog``:  ``FlightLog``, the cleaning every reader ends in, the registry;
 - ``csvlog``:     CSV ``t,p,q,r,u1,u2,u3,u4`` (``.csv``);
 - ``tlog``:       MAVLink telemetry logs (``.tlog``), file format in ``tlogformat``;
-- ``dataflash``:  ArduPilot DataFlash logs (``.bin``).
+- ``dataflash``:  ArduPilot DataFlash logs (``.bin``);
+- ``binary``:     what the two binary readers share (pairing rates with motor
+  commands, ArduPilot's frame parameters).
 
 A reader's ``frame`` argument applies only when the file does not say its frame.
 """

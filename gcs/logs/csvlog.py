@@ -9,13 +9,13 @@ parse (wrong field count, text where a number belongs) is dropped and counted.
 written, bit for bit.
 
 Two paths read the same files to the same ``FlightLog``. Turning decimal text into
-doubles is what costs: CPython's correctly rounded ``float()`` (which ``csv`` and
-``np.loadtxt`` both end in) takes about 160 ns per 17-digit number here, 0.5 s for an
-hour at 100 Hz. So a plain file (ASCII, no quotes, no comment after the header, every
-row whole and numeric) is parsed by pyarrow's CSV reader, multi-threaded and also
-correctly rounded (fast_float), about 0.07 s for that hour. Anything else, or a value
-pyarrow reads differently from ``float()`` (it takes ``nan(123)`` for NaN), goes the
-row-by-row way with the ``csv`` module, which counts and notes every bad row.
+doubles is what costs: CPython's correctly rounded ``float()``, which ``csv`` and
+``np.loadtxt`` both end in, is too slow for a long log (some 160 ns per 17-digit
+number). So a plain file (ASCII, no quotes, no comment after the header, every row
+whole and numeric) is parsed by pyarrow's CSV reader, multi-threaded and also correctly
+rounded. Anything else, or a value pyarrow reads differently from ``float()`` (it takes
+``nan(123)`` for NaN), goes row by row through the ``csv`` module, which counts and
+notes every bad row.
 """
 
 from __future__ import annotations
