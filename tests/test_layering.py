@@ -61,3 +61,19 @@ def test_the_checks_see_imports():
     """The scan itself works: the contract does import pymavlink through its dialect."""
     assert any(m.startswith("pymavlink") for _, m in _imports("contract"))
     assert any(m.startswith("gcs.contract") for _, m in _imports("telemetry"))
+
+
+def test_the_log_readers_read_files_only():
+    """``gcs.logs`` sits beside the core: it reads files, never the link, the vehicle or
+    the station; pymavlink (for .tlog and .bin) and pyarrow (for large CSVs) are
+    imported on first use, so importing the readers stays cheap."""
+    import subprocess
+
+    allowed = (STDLIB - IO) | {"numpy", "pymavlink", "pyarrow"}
+    ours = ("gcs.logs", "gcs.estimator", "gcs.controller", "gcs.contract")
+    bad = [(f, m) for f, m in _imports("logs") if not (_top(m) in allowed or m.startswith(ours))]
+    assert not bad, f"the log readers must not import {bad}"
+    done = subprocess.run([sys.executable, "-c", "import sys, gcs.logs; "
+                           "print('pymavlink' in sys.modules, 'pyarrow' in sys.modules)"],
+                          capture_output=True, text=True, check=True)
+    assert done.stdout.split() == ["False", "False"]

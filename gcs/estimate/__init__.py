@@ -1,6 +1,6 @@
 """Offline estimation over a recorded flight log: ``gcs estimate LOG``.
 
-A log (any format ``gcs.telemetry.logs.read_log`` knows) is run through one of the
+A log (any format ``gcs.logs.read_log`` knows) is run through one of the
 two estimators of the paper's comparison on the log's real sample times: FTR
 (``ftr``, eqs. 19-25, vectorized ``ftr_batch``; ``sidpac`` for SIDPAC-compatible
 settings) or the time-domain RLS baseline (``rls``). The parts:
@@ -32,9 +32,9 @@ from gcs.estimate.output import result_to_dict as result_to_dict
 from gcs.estimate.output import write_history_csv as write_history_csv
 from gcs.estimate.pipeline import EstimateResult as EstimateResult
 from gcs.estimate.pipeline import estimate as estimate
+from gcs.logs import LogFormatError, read_log
 from gcs.progress import progress_bar
 from gcs.server.recording import TLOG, read_settings
-from gcs.telemetry.logs import LogFormatError, read_log
 
 
 def _check_output_path(path: str) -> None:

@@ -23,7 +23,7 @@ from gcs.estimator.ftr import (
 )
 from gcs.estimator.model import AXES, FRAMES, RegressionModel, model_for
 from gcs.estimator.rls import RecursiveLeastSquares
-from gcs.telemetry.logs import FlightLog
+from gcs.logs import FlightLog
 
 ESTIMATORS = ("ftr", "rls")
 DEFAULT_BINS = "0.1:0.04:1.5"

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from gcs.contract.dialect import VEHICLE_COMPONENT_ID, VEHICLE_SYSTEM_ID, connect
+from gcs.logs import LogFormatError, tlog_packets
 from gcs.progress import Progress, quiet
-from gcs.telemetry.logs import LogFormatError, tlog_packets
 
 
 @dataclass(frozen=True)
