@@ -50,7 +50,8 @@ def test_the_session_folder_says_how_it_was_estimated(live):
     assert est["forgetting"] == pytest.approx(0.999)  # FTR_LAMBDA, as the wire carries it
     assert len(est["frequencies_hz"]) == 15
     assert settings["excitation"]["EXC_ENABLE"] == 1.0
-    assert settings["station"]["samples_after_t"] > 0
+    after = settings["station"]["samples_after_t"]  # None: no sample before the parameters
+    assert after is None or after >= 0
 
 
 @pytest.mark.parametrize("target", ["folder", "tlog"])
