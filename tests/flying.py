@@ -29,11 +29,12 @@ def wait_for(condition, timeout_s: float, what: str) -> None:
 class FlyingVehicle:
     """``with FlyingVehicle(speed=3) as fv:`` the vehicle flies (excited hover, onboard
     estimation on, fault injection allowed) ``speed`` times faster than the wall clock,
-    sending to ``udpout:127.0.0.1:<fv.port>``; at most ``max_wall_s``."""
+    sending to ``udpout:127.0.0.1:<fv.port>`` (a free port unless ``port`` is given);
+    at most ``max_wall_s``."""
 
     def __init__(self, speed: float = 3.0, seed: int = 1, max_wall_s: float = 60.0,
-                 params: dict[str, float] | None = None) -> None:
-        self.port = free_udp_port()
+                 params: dict[str, float] | None = None, port: int | None = None) -> None:
+        self.port = free_udp_port() if port is None else port
         self.vehicle = SimulatedVehicle(seed=seed, param_overrides={
             "EXC_ENABLE": 1, "SYS_FAILURE_EN": 1, **(params or {})})
         self.vehicle.firmware.start_estimation()

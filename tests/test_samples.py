@@ -335,3 +335,22 @@ def test_memory_stays_bounded_on_one_sided_streams():
         servo_only.add_servo(t % SERVO_TIME_MODULUS, s)
     assert servo_only.pending <= 6
     assert servo_only.stats.dropped_unpaired >= 994
+
+
+def test_one_spoofed_far_future_packet_moves_nothing():
+    ticks = truth(60)
+    m = messages(ticks)
+    spoof = messages(truth(1, t0_us=2**63 - 1_000_000))
+    asm = SampleAssembler()
+    out = feed(asm, m[:60] + spoof + m[60:])
+    assert_equal_truth(out, ticks)
+    assert asm.stats.resets == 0 and asm.stats.rejected_jumps == 2
+
+
+def test_a_lasting_clock_jump_forward_is_followed():
+    before = truth(30, t0_us=1_000_000)
+    after = truth(30, t0_us=3_600_000_000, seed=2)  # the vehicle's clock jumped an hour
+    asm = SampleAssembler()
+    out = feed(asm, messages(before) + messages(after))
+    assert_equal_truth(out, before + after)
+    assert asm.stats.resets == 1 and asm.stats.rejected_jumps == 0

@@ -95,6 +95,8 @@ class StationSession:
         self._clock = clock
         self._lock = threading.Lock()  # estimator and latest telemetry: short work only
         self._estimator: AdaptiveEstimator | None = None
+        self._estimator_config = None
+        self._epoch = 0  # counts the vehicle's clock restarts (a reboot, a jump)
         self._params: dict[str, float] = {}
         self._params_before: dict[str, float] | None = None
         self._heard: dict[int, tuple[str, float]] = {}  # PARAM_VALUEs by index, unasked
@@ -247,9 +249,10 @@ class StationSession:
     def _record_change(self, report: ChangeReport) -> None:
         self._log_event({"change": asdict(report)})
 
-    def _report_station_events(self, events: list) -> None:
+    def _report_station_events(self, events: list, epoch: int) -> None:
         for index, e in enumerate(events):
-            self.events.report("station", index, e.axis, e.onset_t, e.motor, e.relative_change)
+            self.events.report("station", (epoch, index), e.axis, e.onset_t, e.motor,
+                               e.relative_change)
 
     # -- data in (the link's receive thread) ------------------------------------------
     def _on_message(self, msg: Any) -> None:
@@ -287,14 +290,21 @@ class StationSession:
     def _on_sample(self, sample: Sample) -> None:
         with self._lock:
             self._samples += 1
-            self._last_sample = sample
+            previous, self._last_sample = self._last_sample, sample
             self._last_sample_wall = time.monotonic()
             if self._estimator is None:
                 return
+            if previous is not None and sample.t_s <= previous.t_s:
+                # The vehicle's clock started again (a reboot, a confirmed jump): its old
+                # window describes another flight; estimate afresh from here.
+                self._estimator = AdaptiveEstimator(self.model, self._estimator_config)
+                self._station = {}
+                self._epoch += 1
             event = self._estimator.update(sample.t_s, sample.signals)
             events = list(self._estimator.events) if event is not None else None
+            epoch = self._epoch
         if events is not None:
-            self._report_station_events(events)
+            self._report_station_events(events, epoch)
 
     def _on_mirror(self, update: Any) -> None:
         if isinstance(update, RemoteChangeEvent):
@@ -326,6 +336,7 @@ class StationSession:
             with self._lock:
                 self._params = dict(params)
                 self._estimator = estimator
+                self._estimator_config = config
                 after_t = self._last_sample.t_s if self._last_sample is not None else None
                 first = self._params_before is None
                 if first:
@@ -357,9 +368,9 @@ class StationSession:
                     next_estimate += estimate_period
                     if self._estimator is not None and self._last_sample is not None:
                         self._station = {e.axis: e for e in self._estimator.estimates()}
-                        station_events = list(self._estimator.events)
+                        station_events, epoch = list(self._estimator.events), self._epoch
             if station_events:
-                self._report_station_events(station_events)  # revisions since the last
+                self._report_station_events(station_events, epoch)  # revisions since
             with self._lock:
                 snapshot = self._make_snapshot()
             self._snapshot = snapshot

@@ -36,6 +36,9 @@ from gcs.telemetry.subscribers import Subscribers
 PENDING_PER_AXIS = 8
 """Publishes of one axis kept open at once; older unfinished ones are dropped."""
 MAX_EVENTS = 1000
+REBOOT_S = 1.0
+"""An estimate this much older than the one held is from a restarted vehicle clock,
+not a late packet: it starts the axis afresh."""
 
 
 @dataclass(frozen=True)
@@ -218,9 +221,10 @@ class OnboardMirror:
                 return None
             previous = self._latest.get(axis)
             t = t_ms / 1000.0
-            if previous is not None and t < previous.t:
-                self._counts["stale"] += 1
+            if previous is not None and previous.t - REBOOT_S <= t < previous.t:
+                self._counts["stale"] += 1  # late: older than the estimate held
                 return None
+            # (more than REBOOT_S older: the vehicle's clock started again)
             estimate = AxisEstimate(
                 axis=axis,
                 t=t,

@@ -28,10 +28,14 @@ increasing time order, robust to what a UDP link does to packets:
   (``dropped_late``);
 - a non-finite value, a rate beyond ``MAX_RATE_RAD_S``, a motor command outside
   ``PWM_RANGE_US`` or a negative time is refused (``rejected_values``);
-- a vehicle time more than ``reboot_jump_s`` (1 s) behind the newest one is a vehicle
-  reboot: completed pairs are emitted, waiting halves dropped as unpaired, the state
-  cleared (``resets``) and the message taken as the first of a new stream. Samples are
-  strictly increasing between resets; after one, time starts again.
+- a vehicle time more than ``reboot_jump_s`` (1 s) behind the newest one (a vehicle
+  reboot) or more than ``max_jump_s`` (5 s) ahead of it (a clock jump) is not believed
+  at once: one corrupt or spoofed packet must not move the clock for good. Such halves
+  are held until ``jump_confirm`` of them in a row agree on the new time (within
+  ``reboot_jump_s`` of each other); then completed pairs are emitted, waiting halves
+  dropped as unpaired, the state cleared (``resets``) and the held halves taken as the
+  start of a new stream. A normal half before that discards them (``rejected_jumps``).
+  Samples are strictly increasing between resets; after one, time starts again.
 
 Drop and reject counters count messages (halves); ``emitted`` counts samples.
 Bad input is counted, never raised: the live loop must not stop on a bad packet.
@@ -102,12 +106,13 @@ class AssemblerStats:
     dropped_duplicate: int = 0
     rejected_values: int = 0
     resets: int = 0
+    rejected_jumps: int = 0
 
     @property
     def dropped(self) -> int:
         """Every message that did not make it into a sample."""
         return (self.dropped_unpaired + self.dropped_late + self.dropped_duplicate
-                + self.rejected_values)
+                + self.rejected_values + self.rejected_jumps)
 
 
 class SampleAssembler:
@@ -119,13 +124,20 @@ class SampleAssembler:
     """
 
     def __init__(self, max_wait_s: float = 0.05, max_reorder_s: float = 0.02,
-                 *, reboot_jump_s: float = 1.0) -> None:
+                 *, reboot_jump_s: float = 1.0, max_jump_s: float = 5.0,
+                 jump_confirm: int = 10) -> None:
         for name, value in (("max_wait_s", max_wait_s), ("max_reorder_s", max_reorder_s),
                             ("reboot_jump_s", reboot_jump_s)):
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
         if reboot_jump_s <= max(max_wait_s, max_reorder_s):
             raise ValueError("reboot_jump_s must exceed max_wait_s and max_reorder_s")
+        if not (math.isfinite(max_jump_s) and max_jump_s > reboot_jump_s):
+            raise ValueError("max_jump_s must be finite and exceed reboot_jump_s")
+        if not (isinstance(jump_confirm, int) and jump_confirm >= 1):
+            raise ValueError("jump_confirm is a count of halves, at least 1")
+        self._jump_us = round(max_jump_s * _US_PER_S)
+        self._jump_confirm = jump_confirm
         self.max_wait_s = float(max_wait_s)
         self.max_reorder_s = float(max_reorder_s)
         self.reboot_jump_s = float(reboot_jump_s)
@@ -141,6 +153,7 @@ class SampleAssembler:
         self._unresolved: list[tuple[int, np.ndarray]] = []  # servo halves before any IMU
         self._ready: dict[int, np.ndarray] = {}  # time_us -> (7,) completed, held back
         self._newest_us: int | None = None
+        self._jumped: list[tuple[int, tuple]] = []  # halves off the clock, held
         self._latest_imu_us: int | None = None
         self._last_emitted_us: int | None = None
 
@@ -164,7 +177,9 @@ class SampleAssembler:
             self._counts["rejected_values"] += 1
             return []
         t_us = int(time_usec)
-        out = self._check_reboot(t_us)
+        out, held = self._check_clock(t_us, ("imu", time_usec, rates))
+        if held:
+            return out
         if self._admit(t_us, self._imu):
             self._latest_imu_us = t_us if self._latest_imu_us is None else max(
                 self._latest_imu_us, t_us)
@@ -192,9 +207,8 @@ class SampleAssembler:
             self._hold_unresolved(t32, motors)
             return []
         t_us = self._unwrap(t32)
-        out = self._check_reboot(t_us)
-        if self._latest_imu_us is None:  # that was a reboot: wait for the new IMU clock
-            self._hold_unresolved(t32, motors)
+        out, held = self._check_clock(t_us, ("servo", t32, motors))
+        if held:
             return out
         self._place_servo(t_us, motors)
         return out + self._release()
@@ -245,15 +259,31 @@ class SampleAssembler:
         candidates = (base - SERVO_TIME_MODULUS, base, base + SERVO_TIME_MODULUS)
         return min((c for c in candidates if c >= 0), key=lambda c: abs(c - ref))
 
-    def _check_reboot(self, t_us: int) -> list[Sample]:
-        if self._newest_us is None or self._newest_us - t_us <= self._reboot_us:
-            return []
+    def _check_clock(self, t_us: int, half: tuple) -> tuple[list[Sample], bool]:
+        """(samples, held): whether the half at ``t_us`` jumps the clock (see the module
+        docstring); a confirmed jump resets and replays the held halves."""
+        newest = self._newest_us
+        if newest is None or -self._reboot_us <= t_us - newest <= self._jump_us:
+            if self._jumped:
+                self._counts["rejected_jumps"] += len(self._jumped)
+                self._jumped = []
+            return [], False
+        if self._jumped and abs(t_us - self._jumped[0][0]) > self._reboot_us:
+            self._counts["rejected_jumps"] += len(self._jumped)  # they disagree
+            self._jumped = []
+        self._jumped.append((t_us, half))
+        if len(self._jumped) < self._jump_confirm:
+            return [], True
+        held, self._jumped = self._jumped, []
         out = self._emit(sorted(self._ready))
         self._counts["dropped_unpaired"] += (len(self._imu) + len(self._servo)
                                              + len(self._unresolved))
         self._counts["resets"] += 1
         self._clear()
-        return out
+        for _, (kind, stamp, values) in held:
+            out += (self.add_imu(stamp, values) if kind == "imu"
+                    else self.add_servo(stamp, values))
+        return out, True
 
     def _admit(self, t_us: int, halves: dict[int, np.ndarray]) -> bool:
         """Duplicate / late checks for a half at ``t_us``; True if it may be stored."""
