@@ -166,6 +166,7 @@ def served(tmp_path_factory):
 @pytest.fixture
 def session(served) -> FakeSession:
     served[0].reset()
+    served[1].config.app.state.guard.reset()  # each test starts without wrong tokens
     return served[0]
 
 

@@ -32,11 +32,16 @@ Operator actions (``Authorization: Bearer <token>``, see ``gcs.server.auth``):
 - ``POST /api/events/{id}/acknowledge``: mark a change event seen
 - ``POST /api/export``: the session archive (.zip) as a download
 
-Status codes of an action: 200 done (the ``ActionResult``); 401 no or wrong token;
-422 a malformed body (FastAPI's detail); 428 a dangerous action without
+Status codes of an action: 200 done (the ``ActionResult``); 401 no or wrong token
+(checked before the body is read); 429 locked out after repeated wrong tokens
+(``Retry-After``); 413 a body over 16 KiB; 415 a body that is not application/json;
+422 a malformed body: not strict JSON (a syntax error, a duplicate key, NaN) or not the
+schema (FastAPI's detail without the input); 428 a dangerous action without
 ``"confirm": true`` (nothing is sent to the vehicle); 409 the action was refused or
 failed (the vehicle denied it, timed out, a read-back disagreed: the ``ActionResult``
 says which); 503 the session raised (``{"detail": ...}``; the server keeps serving).
+Every route: 400 for a ``Host`` other than 127.0.0.1, localhost, [::1] or the configured
+REST host (DNS rebinding). The guards are ``gcs.server.http_guard``.
 
 Every body is strict JSON: NaN and infinities (an unknown sigma is ``inf``) are sent
 as ``null``, so any JSON parser, not only Python's, reads them.
@@ -50,20 +55,19 @@ import shutil
 import tempfile
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar
 
 import uvicorn
 from fastapi import APIRouter, Depends, FastAPI, HTTPException, Query, Request
 from fastapi import Path as PathParam
-from fastapi.encoders import jsonable_encoder
-from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 from starlette.background import BackgroundTask
 
 import gcs
+from gcs.server import http_guard
 from gcs.server.auth import operator_dependency
 from gcs.server.state import Refusal
 from gcs.server.strict_json import finite_or_none, strict_json
@@ -205,12 +209,14 @@ class AdaptiveRequest(_Body):
     confirm: bool = Field(False, description="must be true to turn adaptation on")
 
 
+_SESSION_FAILED: dict[int | str, dict[str, Any]] = {
+    503: {"description": "the session failed; the server carries on"}}
 _ACTION_RESPONSES: dict[int | str, dict[str, Any]] = {
-    401: {"description": "no or wrong operator token"},
     409: {"description": "the action was refused or failed; the ActionResult says why"},
-    428: {"description": "a dangerous action without \"confirm\": true; nothing was sent"},
-    503: {"description": "the session failed; the server carries on"},
+    **_SESSION_FAILED,
 }
+_NEEDS_CONFIRM: dict[int | str, dict[str, Any]] = {
+    428: {"description": "a dangerous action without \"confirm\": true; nothing was sent"}}
 
 
 # -- calling the session -------------------------------------------------------------------
@@ -261,39 +267,41 @@ def _needs_confirmation(action: str, why: str, record: Callable[[], Any]) -> Str
 
 
 # -- the app -------------------------------------------------------------------------------
-def create_app(session: StationSession, operator_token: str) -> FastAPI:
+def create_app(session: StationSession, operator_token: str, *, hosts: Iterable[str] = (),
+               limits: http_guard.GuardLimits | None = None) -> FastAPI:
     """The REST app over ``session``; ``operator_token`` unlocks the action routes.
 
-    Raises ValueError for a weak token (``gcs.server.auth.check_token_strength``).
+    ``hosts``: names the server answers to besides the loopback ones (the configured REST
+    host); ``limits``: the guards' thresholds (``gcs.server.http_guard``). Raises
+    ValueError for a weak token (``gcs.server.auth.check_token_strength``).
     """
     require_operator = operator_dependency(operator_token)
     app = FastAPI(title="gcs station", version=gcs.__version__,
                   default_response_class=StrictJSONResponse,
+                  responses=http_guard.open_responses(limits),
                   description=(__doc__ or "").split("Routes", 1)[0].strip())
     app.state.session = session
 
-    @app.exception_handler(RequestValidationError)
-    async def invalid_request(_request: Request, exc: RequestValidationError) -> JSONResponse:
-        # FastAPI's own 422 body, but strict: a body such as {"motor": NaN} (Python's
-        # parser accepts it) must give a 422, not a 500 from rendering the NaN back
-        return StrictJSONResponse({"detail": jsonable_encoder(exc.errors())}, status_code=422)
-
     # -- open, read-only views -----------------------------------------------------------
-    @app.get("/api/health", summary="Is the station up, and how is the link?")
+    @app.get("/api/health", summary="Is the station up, and how is the link?",
+             responses=_SESSION_FAILED)
     def health() -> dict[str, Any]:
         snap = _call("snapshot", session.snapshot)
         return {"status": "ok", "link": link_json(snap.link)}
 
-    @app.get("/api/state", summary="The live snapshot: attitude, estimates, events")
+    @app.get("/api/state", summary="The live snapshot: attitude, estimates, events",
+             responses=_SESSION_FAILED)
     def state() -> dict[str, Any]:
         return snapshot_json(_call("snapshot", session.snapshot))
 
-    @app.get("/api/history", summary="Estimate histories over the last seconds")
+    @app.get("/api/history", summary="Estimate histories over the last seconds",
+             responses=_SESSION_FAILED)
     def history(seconds: Annotated[float, Query(gt=0, le=24 * 3600)] = 60.0) -> Any:
         """Bounded: the session keeps a window, older history is on disk (DESIGN 7)."""
         return strict_json(_call("history", session.history, seconds))
 
-    @app.get("/api/events", summary="Change events and the operator log")
+    @app.get("/api/events", summary="Change events and the operator log",
+             responses=_SESSION_FAILED)
     def events() -> dict[str, Any]:
         snap = _call("snapshot", session.snapshot)
         operator = _call("operator_log", session.operator_log)
@@ -301,7 +309,8 @@ def create_app(session: StationSession, operator_token: str) -> FastAPI:
                 "operator": strict_json(list(operator))}
 
     @app.get("/api/push/plan", summary="A push plan to review (id, rows with ±2σ, flags)",
-             responses={409: {"description": "that source has no estimate yet"}})
+             responses={409: {"description": "that source has no estimate yet"},
+                        **_SESSION_FAILED})
     def push_plan(source: Source = "station") -> dict[str, Any]:
         try:
             plan = session.plan_push(source)
@@ -319,14 +328,18 @@ def create_app(session: StationSession, operator_token: str) -> FastAPI:
 
     # -- operator actions ----------------------------------------------------------------
     actions = APIRouter(prefix="/api", dependencies=[Depends(require_operator)],
-                        responses=_ACTION_RESPONSES, tags=["operator actions"])
+                        responses={**http_guard.operator_responses(limits),
+                                   **_ACTION_RESPONSES}, tags=["operator actions"])
+    app.state.guard = http_guard.install(app, operator_token, hosts, protected=actions.routes,
+                                         limits=limits)
 
     @actions.post("/excitation", summary="Switch the multisine excitation on or off")
     def excitation(body: ExcitationRequest, request: Request) -> StrictJSONResponse:
         return _action_response(
             _call("set_excitation", session.set_excitation, body.on, who=_who(request)))
 
-    @actions.post("/fault", summary="Inject a test fault: cut one motor (dangerous)")
+    @actions.post("/fault", summary="Inject a test fault: cut one motor (dangerous)",
+                  responses=_NEEDS_CONFIRM)
     def fault(body: FaultRequest, request: Request) -> StrictJSONResponse:
         if not body.confirm:
             return _needs_confirmation("fault", f"cutting motor {body.motor}", lambda: (
@@ -338,7 +351,8 @@ def create_app(session: StationSession, operator_token: str) -> FastAPI:
     def fault_clear(request: Request) -> StrictJSONResponse:
         return _action_response(_call("clear_fault", session.clear_fault, who=_who(request)))
 
-    @actions.post("/push", summary="Push a reviewed plan to the onboard NDI (dangerous)")
+    @actions.post("/push", summary="Push a reviewed plan to the onboard NDI (dangerous)",
+                  responses=_NEEDS_CONFIRM)
     def push(body: PushRequest, request: Request) -> StrictJSONResponse:
         if not body.confirm:
             return _needs_confirmation(
@@ -349,7 +363,8 @@ def create_app(session: StationSession, operator_token: str) -> FastAPI:
                                       who=_who(request), confirm=True,
                                       include=tuple(body.include)))
 
-    @actions.post("/adaptive", summary="Onboard estimates into the NDI on/off (FTR_ADAPT)")
+    @actions.post("/adaptive", summary="Onboard estimates into the NDI on/off (FTR_ADAPT)",
+                  responses=_NEEDS_CONFIRM)
     def adaptive(body: AdaptiveRequest, request: Request) -> StrictJSONResponse:
         if body.on and not body.confirm:
             return _needs_confirmation("adaptive", "turning adaptive mode on", lambda: (

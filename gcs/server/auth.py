@@ -7,7 +7,10 @@ and prints it to the operator's terminal; the dashboard asks for the same token.
 
 The comparison is constant-time (``hmac.compare_digest``) so the token cannot be
 guessed a character at a time from response timings, and a weak token is refused at
-start-up (``check_token_strength``) rather than accepted silently.
+start-up (``check_token_strength``) rather than accepted silently. The REST server checks
+the token before it reads a request's body, and locks out an address that keeps
+guessing (``gcs.server.http_guard``); the dependency below checks it again on every
+action route and puts the scheme in the OpenAPI document.
 """
 
 from __future__ import annotations
@@ -50,6 +53,19 @@ def check_token_strength(token: str) -> str:
     return token
 
 
+UNAUTHORIZED_DETAIL = "operator token required: send 'Authorization: Bearer <token>'"
+"""The one 401 message, whatever was wrong (no header, another scheme, a wrong token)."""
+
+
+def bearer_matches(authorization: str | None, expected: bytes) -> bool:
+    """True when the ``Authorization`` header value is ``Bearer <expected>`` (the scheme in
+    any case, as RFC 7235 allows); compared in constant time."""
+    scheme, _, presented = (authorization or "").partition(" ")
+    if scheme.lower() != "bearer":
+        presented = ""
+    return hmac.compare_digest(presented.strip().encode(), expected)
+
+
 _bearer = HTTPBearer(
     auto_error=False,  # we answer 401 ourselves, with one message for every failure
     scheme_name="operator token",
@@ -73,7 +89,7 @@ def operator_dependency(token: str) -> Callable[..., None]:
         if not hmac.compare_digest(presented, expected):
             raise HTTPException(
                 status_code=status.HTTP_401_UNAUTHORIZED,
-                detail="operator token required: send 'Authorization: Bearer <token>'",
+                detail=UNAUTHORIZED_DETAIL,
                 headers={"WWW-Authenticate": "Bearer"},
             )
 

@@ -47,7 +47,8 @@ class Station:
                 action_timeout_s=s.action_timeout_s, input_delay_s=s.input_delay_s,
                 motor_lag_s=s.motor_lag_s,
             ).start()
-            self._rest = serve(create_app(self.session, self.token), s.rest_host, s.rest_port)
+            app = create_app(self.session, self.token, hosts=(s.rest_host,))
+            self._rest = serve(app, s.rest_host, s.rest_port)
             if self._with_dashboard:
                 from gcs.ui.dashboard import Dashboard
 
