@@ -418,13 +418,18 @@ def add_settings_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _settings_or_exit(args: argparse.Namespace, command: str):
-    from gcs.settings import SettingsError, load
+    """The settings, the operator token file read and checked; None after printing
+    the one-line error. Warnings about exposed secrets go to stderr."""
+    from gcs.settings import SettingsError, load, secret_warnings
 
     try:
         settings, args.origin = load(args)
+        settings.read_operator_token()
     except SettingsError as exc:
         print(f"gcs {command}: error: {exc}", file=sys.stderr)
         return None
+    for warning in secret_warnings(settings, args.origin):
+        print(f"gcs {command}: warning: {warning}", file=sys.stderr)
     return settings
 
 

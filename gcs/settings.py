@@ -9,13 +9,17 @@ that value came from and what it does; ``gcs settings --toml`` prints a complete
 commented file to start from.
 
 Servers bind 127.0.0.1 unless told otherwise. The operator token is never printed;
-without one, ``gcs serve`` makes a fresh token and prints it once.
+without one, ``gcs serve`` makes a fresh token and prints it once. Give it in a file
+(``operator_token_file``, readable by its owner only) or in ``GCS_OPERATOR_TOKEN``:
+``--operator-token`` works but shows the token to every user of the machine (the
+process list), and ``secret_warnings`` says so.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import stat
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
@@ -62,7 +66,12 @@ class Settings:
     dashboard_port: int = _setting(8080, "dashboard (viser) port")
     operator_token: str = _setting(
         "", "token for operator actions (REST: Authorization: Bearer; dashboard: typed "
-        "in); at least 16 characters; empty: a fresh one is made and printed", secret=True)
+        "in); at least 16 characters; empty: a fresh one is made and printed (prefer "
+        "operator_token_file or the environment: a flag is visible in the process list)",
+        secret=True)
+    operator_token_file: str = _setting(
+        "", "file holding the operator token (surrounding whitespace stripped; keep it "
+        "readable by its owner only: chmod 600); instead of operator_token")
     record_dir: str = _setting(
         "sessions", "where sessions are recorded (one folder per session: tlog, "
         "estimates, events, parameters)")
@@ -100,6 +109,8 @@ class Settings:
             raise SettingsError("estimate_rate_hz must not exceed publish_rate_hz")
         if self.operator_token and len(self.operator_token) < 16:
             raise SettingsError("operator_token must be at least 16 characters")
+        if self.operator_token and self.operator_token_file:
+            raise SettingsError("give operator_token or operator_token_file, not both")
         if self.signing_key:
             try:
                 parse_signing_key(self.signing_key)
@@ -109,6 +120,23 @@ class Settings:
     @property
     def signing_key_bytes(self) -> bytes | None:
         return parse_signing_key(self.signing_key) if self.signing_key else None
+
+    def read_operator_token(self) -> str:
+        """The operator token: ``operator_token``, else the contents of
+        ``operator_token_file`` (stripped), else "" (the station makes one).
+        SettingsError for a file that cannot be read or holds a short token."""
+        if not self.operator_token_file:
+            return self.operator_token
+        path = Path(self.operator_token_file).expanduser()
+        try:
+            token = path.read_text(encoding="utf-8").strip()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise SettingsError(f"operator_token_file {path}: cannot read it "
+                                f"({type(exc).__name__})") from None
+        if len(token) < 16:
+            raise SettingsError(f"operator_token_file {path}: the token must be at least "
+                                "16 characters")
+        return token
 
 
 _KINDS = {"str": str, "int": int, "float": float}
@@ -184,13 +212,43 @@ def _read_file(path: Path) -> dict[str, object]:
     return data
 
 
+def secret_warnings(settings: Settings, origin: dict[str, str]) -> list[str]:
+    """What an operator should hear about where the secrets came from: a token or key on
+    the command line (every user sees it in the process list), a token file or a
+    settings file holding secrets that others can read."""
+    out = []
+    for s in SETTINGS:
+        if s.secret and getattr(settings, s.name) and origin.get(s.name) == "command line":
+            flag = "--" + s.name.replace("_", "-")
+            better = ("operator_token_file or " if s.name == "operator_token" else "")
+            out.append(f"{flag} on the command line is visible to every user of this "
+                       f"machine (ps); use {better}{ENV_PREFIX}{s.name.upper()}")
+    readable = []
+    if settings.operator_token_file:
+        readable.append(("operator_token_file", Path(settings.operator_token_file).expanduser()))
+    for s in SETTINGS:
+        where = origin.get(s.name, "default")
+        if s.secret and getattr(settings, s.name) and where not in (
+                "default", "command line") and not where.startswith(ENV_PREFIX):
+            readable.append((f"the settings file holding {s.name}", Path(where)))
+    for what, path in dict.fromkeys(readable):
+        try:
+            mode = path.stat().st_mode
+        except OSError:
+            continue
+        if mode & (stat.S_IRGRP | stat.S_IROTH):
+            out.append(f"{what} {path} is readable by other users (mode "
+                       f"{stat.S_IMODE(mode):03o}): chmod 600 {path}")
+    return out
+
+
 def describe(settings: Settings, origin: dict[str, str]) -> str:
     """Every setting, its value (secrets masked), its origin and its meaning."""
     lines = []
     for s in SETTINGS:
         value = getattr(settings, s.name)
         shown = ("(set)" if value else "(empty)") if s.secret else repr(value)
-        lines.append(f"{s.name:<17} {shown:<26} [{origin[s.name]}]  {s.help}")
+        lines.append(f"{s.name:<19} {shown:<26} [{origin[s.name]}]  {s.help}")
     return "\n".join(lines)
 
 

@@ -13,7 +13,9 @@ The identities, field sizes and rates of DESIGN.md section 5 live here too, and
 
 from __future__ import annotations
 
+import ipaddress
 import os
+import socket
 
 os.environ["MAVLINK20"] = "1"
 
@@ -51,11 +53,24 @@ def connect(connection: str, source_system: int, source_component: int, **kwargs
     ``connection`` is pymavlink's string: ``udpin:127.0.0.1:14550`` binds and replies
     to whoever spoke, ``udpout:127.0.0.1:14550`` sends to a fixed address, ``tcp:``,
     a serial device path, ...
+
+    pymavlink leaves a ``udpout:`` socket unbound until its first send, when the system
+    binds it to 0.0.0.0, so anyone on the network could send to it (commands, to a
+    vehicle). Sending to a loopback address, it is bound to 127.0.0.1 here instead.
     """
-    return mavutil.mavlink_connection(
+    conn = mavutil.mavlink_connection(
         connection, source_system=source_system, source_component=source_component,
         dialect=DIALECT, **kwargs,
     )
+    if isinstance(conn, mavutil.mavudp) and not conn.udp_server and not conn.broadcast:
+        try:
+            loopback = ipaddress.ip_address(
+                socket.gethostbyname(conn.destination_addr[0])).is_loopback
+        except (OSError, ValueError):
+            loopback = False  # an unresolvable name: pymavlink reports it on sending
+        if loopback:
+            conn.port.bind(("127.0.0.1", 0))
+    return conn
 
 
 def parse_signing_key(text: str) -> bytes:

@@ -2,8 +2,9 @@
 started and stopped together (``gcs serve``; ``gcs demo`` adds the simulated vehicle).
 
 Each session records into its own folder under ``record_dir`` (named by its UTC start
-time). The operator token comes from the settings; without one a fresh token is made
-for this run and shown once to whoever started the station.
+time). The operator token comes from the settings (``operator_token``, its file or
+the environment); without one a fresh token is made for this run and shown once to
+whoever started the station.
 """
 
 from __future__ import annotations
@@ -25,8 +26,9 @@ class Station:
 
     def __init__(self, settings: Settings, dashboard: bool = True) -> None:
         self.settings = settings
-        self.token = settings.operator_token or new_token()
-        self.token_generated = not settings.operator_token
+        given = settings.read_operator_token()
+        self.token = given or new_token()
+        self.token_generated = not given
         self._with_dashboard = dashboard
         self.link: Link | None = None
         self.session: StationSession | None = None
