@@ -15,6 +15,7 @@ from gcs.settings import (
     describe,
     example_toml,
     load,
+    secret_warnings,
 )
 
 TOKEN = "a-long-enough-operator-token"
@@ -107,3 +108,67 @@ def test_the_example_file_is_complete_and_loads_as_the_defaults(tmp_path):
     path.write_text(text)
     settings, _ = load(_args("--config", str(path)), {})
     assert settings == Settings()
+
+
+# -- where the operator token comes from -------------------------------------------------------
+def _token_file(tmp_path, text: str, mode: int) -> str:
+    path = tmp_path / "operator.token"
+    path.write_text(text)
+    path.chmod(mode)
+    return str(path)
+
+
+def test_the_token_from_a_private_file_is_stripped_and_quiet(tmp_path):
+    path = _token_file(tmp_path, f"  {TOKEN}\n\n", 0o600)
+    settings, origin = load(_args("--operator-token-file", path), {})
+    assert settings.read_operator_token() == TOKEN
+    assert secret_warnings(settings, origin) == []
+    assert path in describe(settings, origin) and TOKEN not in describe(settings, origin)
+
+
+@pytest.mark.parametrize("mode", [0o640, 0o604, 0o644])
+def test_a_token_file_others_can_read_is_a_warning(tmp_path, mode):
+    path = _token_file(tmp_path, TOKEN, mode)
+    settings, origin = load(_args(), {"GCS_OPERATOR_TOKEN_FILE": path})
+    assert settings.read_operator_token() == TOKEN
+    [warning] = secret_warnings(settings, origin)
+    assert "readable by other users" in warning and f"chmod 600 {path}" in warning
+
+
+@pytest.mark.parametrize("text, message", [("short\n", "at least 16"), ("", "at least 16")])
+def test_a_bad_token_file_is_one_clear_error(tmp_path, text, message):
+    settings = Settings(operator_token_file=_token_file(tmp_path, text, 0o600))
+    with pytest.raises(SettingsError, match=message):
+        settings.read_operator_token()
+    with pytest.raises(SettingsError, match="cannot read it"):
+        Settings(operator_token_file=str(tmp_path / "missing")).read_operator_token()
+    with pytest.raises(SettingsError, match="not both"):
+        Settings(operator_token=TOKEN, operator_token_file=str(tmp_path / "x"))
+
+
+def test_the_token_from_the_environment_is_quiet(tmp_path):
+    settings, origin = load(_args(), {"GCS_OPERATOR_TOKEN": TOKEN})
+    assert settings.read_operator_token() == TOKEN and origin["operator_token"] == (
+        "GCS_OPERATOR_TOKEN")
+    assert secret_warnings(settings, origin) == []
+
+
+def test_secrets_on_the_command_line_are_a_warning(tmp_path):
+    settings, origin = load(_args("--operator-token", TOKEN, "--signing-key", "ab" * 32), {})
+    assert settings.read_operator_token() == TOKEN
+    token, key = secret_warnings(settings, origin)
+    assert token.startswith("--operator-token on the command line is visible to every user")
+    assert "operator_token_file" in token and "GCS_OPERATOR_TOKEN" in token
+    assert key.startswith("--signing-key") and "GCS_SIGNING_KEY" in key
+    assert TOKEN not in token + key
+
+
+def test_a_settings_file_holding_the_token_should_be_private(tmp_path):
+    path = tmp_path / "gcs.toml"
+    path.write_text(f'operator_token = "{TOKEN}"\n')
+    path.chmod(0o644)
+    settings, origin = load(_args("--config", str(path)), {})
+    [warning] = secret_warnings(settings, origin)
+    assert "settings file holding operator_token" in warning
+    path.chmod(0o600)
+    assert secret_warnings(settings, origin) == []

@@ -73,9 +73,12 @@ def test_demo_flies_the_vehicle_and_serves_the_station(tmp_path, capsys):
     assert status == 428, body
     thread.join(timeout=15.0)
     assert not thread.is_alive() and code == [0]
-    out = capsys.readouterr().out
+    captured = capsys.readouterr()
+    out = captured.out
     assert "REST API   http://127.0.0.1:" in out and "operator token: from the settings" in out
     assert TOKEN not in out
+    assert "gcs demo: warning: --operator-token on the command line is visible" in captured.err
+    assert TOKEN not in captured.err
     (session_dir,) = [p for p in Path(tmp_path).iterdir() if p.is_dir()]
     names = {p.name for p in session_dir.iterdir()}
     assert {"telemetry.tlog", "events.jsonl", "params_before.json",
@@ -97,10 +100,41 @@ def test_serve_attaches_to_a_vehicle_and_prints_a_fresh_token(tmp_path, capsys):
     assert "operator token (this run only): " in out
 
 
+def test_serve_takes_the_token_from_a_file(tmp_path, capsys):
+    """``--operator-token-file``: the file's token unlocks the actions; a file only its
+    owner can read draws no warning, and the token is printed nowhere."""
+    token_file = tmp_path / "operator.token"
+    token_file.write_text(TOKEN + "\n")
+    token_file.chmod(0o600)
+    rest = _free_tcp_port()
+    argv = ["serve", "--no-dashboard", "--duration", "3", "--rest-port", str(rest),
+            "--connect", f"udpin:127.0.0.1:{free_udp_port()}", "--record-dir",
+            str(tmp_path / "sessions"), "--operator-token-file", str(token_file)]
+    thread, code = _run_in_thread(argv)
+    base = f"http://127.0.0.1:{rest}"
+
+    def up() -> bool:
+        try:
+            return _get(base + "/api/health")["status"] == "ok"
+        except (urllib.error.URLError, ConnectionError, TimeoutError):
+            return False
+
+    wait_for(up, 8.0, "the station's REST API")
+    acknowledge = base + "/api/events/0/acknowledge"
+    assert _post(acknowledge, {}, None)[0] == 401
+    assert _post(acknowledge, {}, TOKEN)[0] == 409  # past the token: no such event
+    thread.join(timeout=10.0)
+    assert code == [0]
+    captured = capsys.readouterr()
+    assert "operator token: from the settings" in captured.out
+    assert "warning" not in captured.err and TOKEN not in captured.out + captured.err
+
+
 @pytest.mark.parametrize("argv, message", [
     (["demo", "--connect", "udpout:10.0.0.1:14550"], "must be udpin:127.0.0.1:PORT"),
     (["serve", "--rest-port", "99999"], "port number"),
     (["serve", "--operator-token", "short"], "at least 16"),
+    (["serve", "--operator-token-file", "/nonexistent/token"], "cannot read it"),
     (["serve", "--duration", "-1", "--no-dashboard"], "--duration must be positive"),
 ])
 def test_bad_station_arguments_exit_2_with_one_line(capsys, argv, message, tmp_path):
