@@ -157,6 +157,7 @@ def run_phase(seconds: float, params: dict[str, float], pollers: int, rate_hz: f
         session.feed.flush()  # the samples the reorder window still holds
         time.sleep(0.2)  # one more published snapshot
         samples = session.snapshot().samples
+        missing, assembler = link.health().lost_packets, session.feed.stats
     finally:
         go.set()
         done.set()
@@ -167,8 +168,30 @@ def run_phase(seconds: float, params: dict[str, float], pollers: int, rate_hz: f
         session.stop()
         link.stop()
     return {"ticks": flown["ticks"], "samples": samples, "requests": np.array(requests),
+            "missing": missing, "late": assembler.dropped_late,
+            "unpaired": assembler.dropped_unpaired,
             "flying_at": flown["flying_at"], "design_s": design_s,
             "params_at": params_at[0] if params_at else None}
+
+
+def _samples(m: dict) -> str:
+    return (f"  samples      {m['samples']} taken of {m['ticks']} ticks sent: "
+            f"{m['ticks'] - m['samples']} lost (link: {m['missing']} MAVLink packets "
+            f"missing by sequence; {m['late']} too late, {m['unpaired']} unpaired)")
+
+
+def _arrival(m: dict, what: str) -> str:
+    """The latency from the vehicle's first tick to 1 s after its parameters arrived,
+    and after that."""
+    if m["params_at"] is None:
+        return f"  the station did not receive {what} in time"
+    ok = m["requests"][m["requests"][:, 2] == 200]
+    during = ok[(ok[:, 0] >= m["flying_at"]) & (ok[:, 0] <= m["params_at"] + 1.0)]
+    after = ok[ok[:, 0] > m["params_at"] + 1.0]
+    return (f"  parameters   {what} at the station {m['params_at'] - m['flying_at']:.2f} s "
+            f"after the first tick\n"
+            f"  arrival      {_figures(during[:, 1])} (first tick to 1 s after)\n"
+            f"  after        {_figures(after[:, 1])}")
 
 
 def _figures(latency_s: np.ndarray) -> str:
@@ -202,27 +225,15 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  latency      {_figures(ok[:, 1])}")
     print(f"  served       {len(ok)} of {len(flying)} requests while flying "
           f"({len(ok) / span_s:.0f}/s; asked {args.pollers * args.rate:g}/s)")
-    print(f"  samples      {m['samples']} taken of {m['ticks']} ticks sent: "
-          f"{m['ticks'] - m['samples']} lost")
+    print(_samples(m))
+    print(_arrival(m, "the default EXC_PERIOD (10 s)"))
     sys.stdout.flush()
 
     print("== /api/state while the vehicle's parameters arrive (EXC_PERIOD = 60 s) ==")
     m = run_phase(arrival_s, {"EXC_PERIOD": 60.0}, args.pollers, args.rate)
-    requests = m["requests"]
-    ok = requests[requests[:, 2] == 200]
     print(f"  the vehicle's own multisine design: {m['design_s']:.1f} s (before it flew)")
-    if m["params_at"] is None:
-        print("  the station did not receive EXC_PERIOD in time")
-    else:
-        arrived = m["params_at"] - m["flying_at"]
-        during = ok[(ok[:, 0] >= m["flying_at"]) & (ok[:, 0] <= m["params_at"] + 1.0)]
-        after = ok[ok[:, 0] > m["params_at"] + 1.0]
-        print(f"  parameters   EXC_PERIOD = 60 at the station {arrived:.2f} s after the "
-              "vehicle started")
-        print(f"  arrival      {_figures(during[:, 1])} (first tick to 1 s after)")
-        print(f"  after        {_figures(after[:, 1])}")
-    print(f"  samples      {m['samples']} taken of {m['ticks']} ticks sent: "
-          f"{m['ticks'] - m['samples']} lost")
+    print(_arrival(m, "EXC_PERIOD = 60"))
+    print(_samples(m))
     print(f"  multisine designs made by the station: {counter.calls}")
     return 0
 
