@@ -388,7 +388,7 @@ def test_a_foreign_host_is_400(srv, host, method, path):
     status, _, reply = raw(srv.port, method, path, host=host, body=body,
                            headers={"Content-Type": "application/json"} if body else None)
     assert status == 400, reply
-    assert b"answers only to" in reply
+    assert json.loads(reply) == {"detail": "the Host header names no host this server answers to"}
     assert srv.session.calls == []
 
 

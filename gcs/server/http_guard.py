@@ -321,8 +321,8 @@ class HttpGuard:
             if scope["type"] == "websocket":
                 await send({"type": "websocket.close", "code": 1008})
                 return
-            await self._refuse(send, 400, "this server answers only to "
-                               + ", ".join(sorted(self.allowed)), close=True)
+            await self._refuse(send, 400, "the Host header names no host this server "
+                               "answers to", close=True)
             return
         if scope["type"] == "websocket":
             await self.app(scope, receive, send)
