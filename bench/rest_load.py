@@ -153,7 +153,7 @@ def run_phase(seconds: float, params: dict[str, float], pollers: int, rate_hz: f
         flown = vehicle_rx.recv()
         done.set()
         requests = poll_rx.recv()
-        time.sleep(0.2)  # the last datagrams
+        _settle(link)  # the datagrams still queued for a busy station
         session.feed.flush()  # the samples the reorder window still holds
         time.sleep(0.2)  # one more published snapshot
         samples = session.snapshot().samples
@@ -172,6 +172,17 @@ def run_phase(seconds: float, params: dict[str, float], pollers: int, rate_hz: f
             "unpaired": assembler.dropped_unpaired,
             "flying_at": flown["flying_at"], "design_s": design_s,
             "params_at": params_at[0] if params_at else None}
+
+
+def _settle(link, quiet_s: float = 0.3, limit_s: float = 5.0) -> None:
+    """Wait until the link has taken no message for ``quiet_s`` (at most ``limit_s``)."""
+    deadline = time.monotonic() + limit_s
+    seen, since = link.health().messages_received, time.monotonic()
+    while time.monotonic() < deadline and time.monotonic() - since < quiet_s:
+        time.sleep(0.05)
+        now = link.health().messages_received
+        if now != seen:
+            seen, since = now, time.monotonic()
 
 
 def _samples(m: dict) -> str:
