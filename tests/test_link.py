@@ -137,7 +137,8 @@ def test_heartbeat_connects_learns_the_vehicle_and_is_answered(link, vehicle):
     assert hb.type == mavlink.MAV_TYPE_GCS and hb.autopilot == mavlink.MAV_AUTOPILOT_INVALID
     vehicle.heartbeat()  # (the fixture's heartbeat timeout is short)
     assert wait_for(lambda: link.health().heartbeat_age_s < 0.3)
-    assert link.health().describe() == "link up, no IMU, 0.0 % lost"
+    assert link.health().describe() == "link degraded: no IMU (nominal 100 Hz)"
+    assert link.health().status == "degraded"
 
 
 def test_vehicle_id_is_learnt_from_a_vehicle_heartbeat(port, link):
@@ -148,6 +149,10 @@ def test_vehicle_id_is_learnt_from_a_vehicle_heartbeat(port, link):
         link.subscribe(got)
         station.heartbeat(mavlink.MAV_TYPE_GCS)  # not a vehicle: ignored for the id
         vehicle.heartbeat()
+        time.sleep(0.2)
+        assert link.vehicle == (1, 1)  # a heartbeat alone from another system: not yet
+        for k in range(10):  # it streams telemetry: it is the vehicle
+            vehicle.tick(0.01 * k, (0.0, 0.0, 0.0), (1500,) * 4)
         assert wait_for(lambda: link.vehicle == (42, 1))
         vehicle.named("x", 1.0)
         station.named("y", 2.0)

@@ -354,3 +354,15 @@ def test_a_lasting_clock_jump_forward_is_followed():
     out = feed(asm, messages(before) + messages(after))
     assert_equal_truth(out, before + after)
     assert asm.stats.resets == 1 and asm.stats.rejected_jumps == 0
+
+
+def test_a_spoofed_first_packet_cannot_hold_the_real_stream():
+    """The very first sample is a spoof from far in the future; the vehicle's real
+    stream follows. The IMU halves' whole times decide: the stream is taken within a
+    few ticks, every real sample from then on comes out."""
+    spoof = truth(1, t0_us=9_000_000_000_000_000_000)  # about 2**63 us
+    real = truth(50, t0_us=10_000)
+    asm = SampleAssembler()
+    out = feed(asm, messages(spoof) + messages(real))
+    assert_equal_truth(out, real)  # the spoof never comes out; every real sample does
+    assert asm.stats.resets == 1 and asm.stats.rejected_jumps == 1

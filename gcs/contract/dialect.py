@@ -13,7 +13,9 @@ The identities, field sizes and rates of DESIGN.md section 5 live here too, and
 
 from __future__ import annotations
 
+import errno
 import os
+import time
 
 os.environ["MAVLINK20"] = "1"
 
@@ -116,3 +118,34 @@ def mode_name(heartbeat) -> str:
     if heartbeat.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
         return VEHICLE_MODES.get(heartbeat.custom_mode, f"custom {heartbeat.custom_mode}")
     return "no custom mode"
+
+
+def track_senders(conn) -> None:
+    """Make a UDP ``conn`` note who sent each datagram, as ``conn.last_sender``.
+
+    pymavlink's UDP receive keeps the sender only in its set of clients; the station
+    needs it per datagram to see two senders claiming one system id. This is
+    pymavlink's own ``mavudp.recv`` with the address kept. Other transports have one
+    peer and are left alone (``last_sender`` stays None).
+    """
+    conn.last_sender = None
+    if not isinstance(conn, mavutil.mavudp):
+        return
+    port = conn.port
+
+    def recv(n=None):
+        try:
+            data, sender = port.recvfrom(mavutil.UDP_MAX_PACKET_LEN)
+        except OSError as exc:
+            if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK, errno.ECONNREFUSED):
+                return ""
+            raise
+        if conn.udp_server:
+            conn.clients.add(sender)
+            conn.clients_last_alive[sender] = time.time()
+        elif conn.broadcast:
+            conn.last_address = sender
+        conn.last_sender = sender
+        return data
+
+    conn.recv = recv

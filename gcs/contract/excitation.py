@@ -44,6 +44,8 @@ MOTOR_LAG_S = 0.03
 AXIS_BITS = {"roll": 1, "pitch": 2, "yaw": 4}
 """``EXC_AXES`` bits."""
 N_MOTORS = 4
+MAX_BINS = 200
+"""More harmonics than this make an estimator too slow for a live station: refused."""
 
 
 def _settings(params: Mapping[str, float]) -> tuple[float, float, float]:
@@ -94,9 +96,14 @@ def estimator_config(params: Mapping[str, float], input_delay_s: float = INPUT_D
                      motor_lag_s: float = MOTOR_LAG_S,
                      control_rate_hz: float = CONTROL_RATE_HZ) -> FtrConfig:
     """The FTR settings for a vehicle with ``params``: the multisine's harmonics as
-    bins, ``FTR_LAMBDA`` per control tick, and the known actuator."""
+    bins, ``FTR_LAMBDA`` per control tick, and the known actuator (ValueError for an
+    excitation with more than ``MAX_BINS`` harmonics, or settings FTR refuses)."""
+    bins = excitation_frequencies_hz(params)
+    if len(bins) > MAX_BINS:
+        raise ValueError(f"the excitation has {len(bins)} harmonics; the station estimates "
+                         f"with at most {MAX_BINS} (shorten EXC_PERIOD or the band)")
     return FtrConfig(
-        frequencies_hz=excitation_frequencies_hz(params),
+        frequencies_hz=bins,
         forgetting=value_or_default(params, FTR_LAMBDA),
         sample_period_s=1.0 / control_rate_hz,
         input_delay_s=input_delay_s,

@@ -139,3 +139,39 @@ def value_or_default(params: dict[str, float], name: str) -> float:
     """``params[name]`` if the vehicle told it, else the contract's default."""
     value = params.get(name)
     return default(name) if value is None else float(value)
+
+
+ESTIMATOR_PARAMETERS = (EXC_PERIOD, EXC_FMIN, EXC_FMAX, FTR_LAMBDA)
+"""What the station needs to know before it can estimate as the vehicle does."""
+
+
+def check_param_name(name: object) -> str | None:
+    """Why ``name`` cannot be a parameter's name (None: it can)."""
+    if not isinstance(name, str) or not 0 < len(name) <= PARAM_ID_MAX_CHARS:
+        return f"a parameter name is 1..{PARAM_ID_MAX_CHARS} characters"
+    if not all(33 <= ord(c) <= 126 for c in name):
+        return "a parameter name is printable ASCII"
+    return None
+
+
+def check_heard_value(name: str, value: float) -> str | None:
+    """Why a parameter value heard from a vehicle cannot be taken (None: it can): a bad
+    name, a value that is not finite, or, for the contract's own parameters, one out of
+    its range or not whole where it must be (model terms within their range)."""
+    problem = check_param_name(name)
+    if problem is not None:
+        return problem
+    if not (isinstance(value, int | float) and value == value
+            and abs(value) != float("inf")):
+        return f"{name}: not a finite number"
+    known = _FIXED.get(name)
+    if known is not None:
+        if not known.accepts(value):
+            return f"{name} = {value:g} outside [{known.minimum:g}, {known.maximum:g}]"
+        if known.integer and value != round(value):
+            return f"{name} = {value:g} is not a whole number"
+    elif name.startswith(MODEL_PREFIX):
+        low, high = MODEL_PARAM_RANGE
+        if not low <= value <= high:
+            return f"{name} = {value:g} outside the model's range [{low:g}, {high:g}]"
+    return None

@@ -252,7 +252,7 @@ class OperatorActions:
     # -- internals --------------------------------------------------------------------
     def _done(self, who: str, action: str, request: dict, result: ActionResult) -> ActionResult:
         self._record(OperatorEvent(self._clock(), who, action, request, result.ok,
-                                   result.message))
+                                   result.message, result.refusal))
         return result
 
     def _unconfirmed(self, action: str, who: str, request: dict,

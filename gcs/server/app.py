@@ -10,7 +10,9 @@ Routes (OpenAPI at ``/docs``, ``/openapi.json``)
 -----------------------------------------------
 Open (read-only; the server binds 127.0.0.1):
 
-- ``GET /api/health``: ``{"status": "ok", "link": {...LinkHealth..., "describe"}}``
+- ``GET /api/health``: ``{"status": "ok" | "degraded" | "lost", "link": {...LinkHealth...,
+  "describe"}, "problems": [...]}``: degraded says why (a slow or lossy link, signing,
+  two senders with the vehicle's id, input refused, the vehicle not answering)
 - ``GET /api/state``: the session's snapshot (attitude in rad and deg, rates, motors,
   station and onboard estimates with sigma and two_sigma per parameter and the axis's
   verdict, change events with their state, the vehicle's status and parameters, whether
@@ -172,6 +174,9 @@ def snapshot_json(snap: Any) -> dict[str, Any]:
         "stale": bool(snap.stale),
         "sample_age_s": finite_or_none(snap.sample_age_s),
         "recording": snap.recording,
+        "health": snap.health,
+        "problems": list(snap.problems),
+        "rejected_inputs": dict(snap.rejected_inputs),
     }
 
 
@@ -282,7 +287,8 @@ def create_app(session: StationSession, operator_token: str) -> FastAPI:
     @app.get("/api/health", summary="Is the station up, and how is the link?")
     def health() -> dict[str, Any]:
         snap = _call("snapshot", session.snapshot)
-        return {"status": "ok", "link": link_json(snap.link)}
+        return {"status": snap.health, "link": link_json(snap.link),
+                "problems": [*snap.link.problems, *snap.problems]}
 
     @app.get("/api/state", summary="The live snapshot: attitude, estimates, events")
     def state() -> dict[str, Any]:

@@ -24,6 +24,7 @@ which records who asked for what and what came of it.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections import deque
@@ -49,18 +50,39 @@ from gcs.server.state import (
     ActionResult,
     ChangeReport,
     OperatorEvent,
+    Refusal,
     Snapshot,
     VehicleStatus,
 )
 from gcs.server.strict_json import finite_or_none
 from gcs.telemetry.link import Link, SampleFeed
 from gcs.telemetry.mirror import OnboardMirror, RemoteChangeEvent
-from gcs.telemetry.params import ParamClient, ParamError
+from gcs.telemetry.params import ParamClient
 from gcs.telemetry.samples import Sample
 from gcs.telemetry.subscribers import Subscribers
 
 EXCITATION_PREFIXES = ("EXC_", "FTR_")
 """The vehicle parameters that say how it was excited and estimated onboard."""
+MAX_PARAMETERS = 1024
+"""Parameters kept at most (a vehicle's list, whatever arrives)."""
+ANGLE_LIMIT_RAD = 2 * math.pi
+"""An attitude angle beyond this is not an angle."""
+FOREIGN_LIST_MIN = 50
+"""A parameter list this long without the contract's names is a real autopilot's."""
+UNANSWERED_WINDOW_S = 60.0
+"""Requests the vehicle did not confirm within this window make the health degraded."""
+EVENT_LEAD_S = 5.0
+"""A change's onset may lead the newest sample by this much (the vehicle's clock
+runs ahead of the telemetry that reached us); later is not plausible."""
+
+
+def _a_whole_parameter_list(params: Mapping[str, float]) -> bool:
+    """Whether ``params`` can be a vehicle's whole list: one that speaks the contract
+    (it has what the estimator needs), or a real autopilot's long list (its own names;
+    the estimator then takes the contract's defaults). A list of one or two spoofed
+    values is neither."""
+    return (all(n in params for n in P.ESTIMATOR_PARAMETERS)
+            or len(params) >= FOREIGN_LIST_MIN)
 
 
 class StationSession:
@@ -100,6 +122,8 @@ class StationSession:
         self._params: dict[str, float] = {}
         self._params_before: dict[str, float] | None = None
         self._heard: dict[int, tuple[str, float]] = {}  # PARAM_VALUEs by index, unasked
+        self._rejected = dict.fromkeys(("parameter", "attitude", "event"), 0)
+        self._config_problem: str | None = None
         self._heard_count = 0
         self._adopting = threading.Lock()  # one estimator build at a time
         self._station: dict[str, AxisEstimate] = {}
@@ -258,8 +282,12 @@ class StationSession:
     def _on_message(self, msg: Any) -> None:
         kind = msg.get_type()
         if kind == "ATTITUDE":
+            attitude = (float(msg.roll), float(msg.pitch), float(msg.yaw))
+            if not all(abs(a) <= ANGLE_LIMIT_RAD for a in attitude):  # NaN fails too
+                self._reject("attitude")
+                return
             with self._lock:
-                self._attitude = (float(msg.roll), float(msg.pitch), float(msg.yaw))
+                self._attitude = attitude
         elif kind == "HEARTBEAT":
             self._heartbeat = (is_armed(msg), mode_name(msg))
         elif kind == "PARAM_VALUE":
@@ -267,25 +295,41 @@ class StationSession:
 
     def _heard_parameter(self, msg: Any) -> None:
         """Every PARAM_VALUE the vehicle sends keeps the known values current (a value
-        another station set, a replayed session's parameters): once a whole list has
-        been heard, the parameters are known even if nobody asked."""
-        name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
+        another station set, a replayed session's parameters): once a whole list that
+        holds what the estimator needs has been heard, the parameters are known even if
+        nobody asked. A value the contract refuses (a bad name, not finite, out of its
+        range) is counted in ``rejected_inputs`` and never stored."""
+        name = msg.param_id if isinstance(msg.param_id, str) else str(msg.param_id)
         value = float(msg.param_value)
-        if value != value or value in (float("inf"), float("-inf")):
+        if P.check_heard_value(name, value) is not None:
+            self._reject("parameter")
             return
         complete = None
         with self._lock:
             if self._estimator is not None:
-                self._params[name] = value
+                if name in self._params or len(self._params) < MAX_PARAMETERS:
+                    self._params[name] = value
                 return
-            if msg.param_count != self._heard_count:
-                self._heard, self._heard_count = {}, int(msg.param_count)
-            if 0 <= msg.param_index < msg.param_count:
-                self._heard[int(msg.param_index)] = (name, value)
-            if self._heard_count and len(self._heard) == self._heard_count:
-                complete = dict(self._heard[i] for i in sorted(self._heard))
+            count, index = int(msg.param_count), int(msg.param_index)
+            if not 0 < count <= MAX_PARAMETERS or not 0 <= index < count:
+                self._rejected["parameter"] += 1
+                return
+            if count != self._heard_count:
+                self._heard, self._heard_count = {}, count
+            self._heard[index] = (name, value)
+            if len(self._heard) == self._heard_count:
+                heard = dict(self._heard[i] for i in sorted(self._heard))
+                if _a_whole_parameter_list(heard):
+                    complete = heard
         if complete is not None:
-            self._adopt_parameters(complete)
+            try:
+                self._adopt_parameters(complete)
+            except ValueError:
+                pass  # said in the snapshot's problems; the fetch thread asks again
+
+    def _reject(self, what: str) -> None:
+        with self._lock:
+            self._rejected[what] += 1
 
     def _on_sample(self, sample: Sample) -> None:
         with self._lock:
@@ -307,9 +351,16 @@ class StationSession:
             self._report_station_events(events, epoch)
 
     def _on_mirror(self, update: Any) -> None:
-        if isinstance(update, RemoteChangeEvent):
-            self.events.report("onboard", update.key, update.axis, update.onset_t,
-                               update.motor, update.relative_change)
+        if not isinstance(update, RemoteChangeEvent):
+            return
+        sample = self._last_sample
+        now_t = sample.t_s if sample is not None else 0.0
+        if not 0.0 <= update.onset_t <= now_t + EVENT_LEAD_S or (
+                update.relative_change is not None and abs(update.relative_change) > 10.0):
+            self._reject("event")  # an onset before boot or in the future: not a change
+            return
+        self.events.report("onboard", update.key, update.axis, update.onset_t,
+                           update.motor, update.relative_change)
 
     def _fetch_parameters(self) -> None:
         while not self._stop.is_set():
@@ -317,11 +368,26 @@ class StationSession:
                 if self._estimator is not None:  # heard them all already
                     return
             try:
-                params = self._params_client.fetch_all()
-            except ParamError:
+                fetched = self._params_client.fetch_all()
+            except Exception:  # no answer, a bad answer: ask again; this thread never dies
                 self._stop.wait(1.0)
                 continue
-            self._adopt_parameters(params)
+            params = {n: v for n, v in fetched.items() if P.check_heard_value(n, v) is None}
+            if len(params) < len(fetched):
+                with self._lock:
+                    self._rejected["parameter"] += len(fetched) - len(params)
+            if not _a_whole_parameter_list(params):
+                with self._lock:
+                    self._config_problem = (
+                        f"the vehicle's parameter list ({len(params)} usable of "
+                        f"{len(fetched)}) lacks {', '.join(P.ESTIMATOR_PARAMETERS)}: asking again")
+                self._stop.wait(1.0)
+                continue
+            try:
+                self._adopt_parameters(params)
+            except ValueError:  # an estimator the parameters cannot configure
+                self._stop.wait(1.0)
+                continue
             return
 
     def _adopt_parameters(self, params: dict[str, float]) -> None:
@@ -331,12 +397,18 @@ class StationSession:
             with self._lock:
                 if self._estimator is not None:
                     return
-            config = estimator_config(params, *self._actuator)
+            try:
+                config = estimator_config(params, *self._actuator)
+            except ValueError as exc:
+                with self._lock:
+                    self._config_problem = f"cannot estimate: {exc}"
+                raise
             estimator = AdaptiveEstimator(self.model, config)
             with self._lock:
                 self._params = dict(params)
                 self._estimator = estimator
                 self._estimator_config = config
+                self._config_problem = None
                 after_t = self._last_sample.t_s if self._last_sample is not None else None
                 first = self._params_before is None
                 if first:
@@ -413,7 +485,30 @@ class StationSession:
             stale=stale_s is not None,
             sample_age_s=age,
             recording=str(self.record_dir) if self.record_dir is not None else None,
+            problems=self._problems(),
+            rejected_inputs=dict(self._rejected),
         )
+
+    def _problems(self) -> tuple[str, ...]:
+        """The session's problems now (caller holds the lock): see ``Snapshot.problems``."""
+        problems = []
+        if self._config_problem:
+            problems.append(self._config_problem)
+        refused = {k: n for k, n in self._rejected.items() if n}
+        if refused:
+            problems.append("refused from the link: " + ", ".join(
+                f"{n} {k} value{'s' if n > 1 else ''}" for k, n in refused.items()))
+        cutoff = self._clock() - UNANSWERED_WINDOW_S
+        unanswered = [e for e in self._operator_log if e.wall_time_s >= cutoff
+                      and not e.ok and e.refusal == Refusal.FAILED]
+        if unanswered:
+            problems.append(f"the vehicle did not confirm {len(unanswered)} request(s) in "
+                            f"the last {UNANSWERED_WINDOW_S:.0f} s (last: "
+                            f"{unanswered[-1].action}: {unanswered[-1].message})")
+        if self.recorder is not None and self.recorder.write_errors:
+            problems.append(f"the recording failed to write {self.recorder.write_errors} "
+                            "time(s)")
+        return tuple(problems)
 
     # -- history and recording --------------------------------------------------------
     def _history_keys(self) -> list[str]:

@@ -71,6 +71,16 @@ class VehicleStatus:
     injected_faults: tuple[int, ...] = ()
 
 
+class Refusal(StrEnum):
+    """Why an action did not happen. The REST API answers 428 for ``UNCONFIRMED``
+    (nothing was sent) and 409 for the others."""
+
+    UNCONFIRMED = "unconfirmed"  # a dangerous action without its confirmation
+    INVALID = "invalid"  # the request cannot be carried out as asked (nothing sent)
+    REFUSED = "refused"  # the vehicle answered no
+    FAILED = "failed"  # the vehicle did not answer, or a read-back disagreed
+
+
 @dataclass(frozen=True)
 class OperatorEvent:
     """Who asked for what, and what came of it (the operator log)."""
@@ -81,16 +91,7 @@ class OperatorEvent:
     request: dict
     ok: bool
     message: str
-
-
-class Refusal(StrEnum):
-    """Why an action did not happen. The REST API answers 428 for ``UNCONFIRMED``
-    (nothing was sent) and 409 for the others."""
-
-    UNCONFIRMED = "unconfirmed"  # a dangerous action without its confirmation
-    INVALID = "invalid"  # the request cannot be carried out as asked (nothing sent)
-    REFUSED = "refused"  # the vehicle answered no
-    FAILED = "failed"  # the vehicle did not answer, or a read-back disagreed
+    refusal: Refusal | None = None
 
 
 @dataclass(frozen=True)
@@ -132,6 +133,19 @@ class Snapshot:
     """Seconds since the last telemetry sample arrived (None: never)."""
     recording: str | None = None
     """The session's folder, when recorded."""
+    problems: tuple[str, ...] = ()
+    """What is wrong besides the link (``link.problems``), in words: input refused,
+    the vehicle not answering, an estimator that cannot be configured, the recording
+    failing to write."""
+    rejected_inputs: dict[str, int] = field(default_factory=dict)
+    """Values from the link the contract refused, by kind (never stored as state)."""
+
+    @property
+    def health(self) -> str:
+        """``lost``, ``degraded`` or ``ok``: the link's state and the session's."""
+        if not self.link.connected:
+            return "lost"
+        return "degraded" if self.link.problems or self.problems else "ok"
 
     def verdict(self, source: str, axis: str) -> Verdict | None:
         return self.verdicts.get(source, {}).get(axis)

@@ -27,12 +27,25 @@ an event, joins both (each wakes within ~50 ms) and closes the connection.
 
 Which messages are the vehicle's
 --------------------------------
-The vehicle is the (system, component) of the first HEARTBEAT whose MAV_TYPE is a
-vehicle (not a GCS, gimbal, camera, companion computer, ...) and whose autopilot is
-not MAV_AUTOPILOT_INVALID; until one arrives it is the contract's (1, 1). Subscribers
-get every decoded message whose source system is the vehicle's. Packets that do not
-decode (bad prefix, bad CRC, bad length: pymavlink's BAD_DATA), and with a signing key
-every unsigned or wrongly signed packet, are counted and never delivered.
+With ``vehicle_system`` given (``--vehicle SYSID``) the vehicle is that system. Else
+it is chosen by what it says, never by one packet: a system whose HEARTBEAT is a
+vehicle's (not a GCS, gimbal, camera, companion computer, ...; autopilot not
+MAV_AUTOPILOT_INVALID) and that streams telemetry (``TELEMETRY_TO_ADOPT`` rate or
+attitude messages), or the contract's system 1 at its first vehicle HEARTBEAT. Until
+then the vehicle is the contract's (1, 1). A stray heartbeat from another system
+therefore locks nobody out; if the chosen vehicle falls silent for
+``REELECT_AFTER_S`` and another system qualifies, that one is chosen. Other systems
+are listed (``systems``: what each is and how much it sent), never delivered.
+
+Subscribers get every decoded message whose source system is the vehicle's. Packets
+that do not decode (bad prefix, bad CRC, bad length: pymavlink's BAD_DATA), messages
+with ids the dialect does not know, and with a signing key every unsigned or wrongly
+signed packet, are counted and never delivered; nothing is kept per unknown id, so
+memory stays bounded whatever arrives.
+
+Two senders with the vehicle's id (two UDP addresses speaking as the same system
+within ``CONFLICT_WINDOW_S``) are flagged in ``conflict``: the station cannot tell
+whose telemetry it reads, and its answers go to whichever spoke last.
 
 What health means (``LinkHealth``)
 ----------------------------------
@@ -50,7 +63,12 @@ What health means (``LinkHealth``)
 - ``rates_hz``: per message type, the vehicle's arrival rate over the last
   ``rate_window_s`` (2 s);
 - ``callback_errors``: subscriber exceptions; ``io_errors``: errors reading or writing
-  the connection (the loop carries on).
+  the connection (the loop carries on); ``unknown_messages``: ids the dialect lacks;
+- ``signing``: ``off`` (no key, nothing signed), ``on`` (key set, the vehicle's
+  signatures good), ``no key: the vehicle signs`` (it will refuse what the station
+  sends), ``wrong key`` (signed with another key), ``vehicle unsigned`` (key set, the
+  vehicle's packets unsigned and refused);
+- ``problems``: what makes the link degraded, in words (empty when healthy).
 
 ``describe()`` says it in a few words: ``link up, 100 Hz IMU, 0.3 % lost`` or
 ``no heartbeat for 4.2 s``.
@@ -75,6 +93,7 @@ from gcs.contract.dialect import (
     connect,
     mavlink,
     receive,
+    track_senders,
 )
 from gcs.telemetry.samples import AssemblerStats, Sample, SampleAssembler
 from gcs.telemetry.sequence import SequenceCounter
@@ -89,13 +108,30 @@ _NOT_VEHICLE_TYPES = frozenset(
                  "OSD", "IMU", "GPS", "WINCH", "ILLUMINATOR", "GRIPPER")
     if hasattr(mavlink, f"MAV_TYPE_{name}")
 )
-_SEQ_MODULUS = 256
+TELEMETRY_TO_ADOPT = 10
+"""Rate or attitude messages a system must stream to be taken for the vehicle."""
+TELEMETRY_TYPES = frozenset(("HIGHRES_IMU", "SERVO_OUTPUT_RAW", "ATTITUDE", "RAW_IMU",
+                             "SCALED_IMU", "SCALED_IMU2", "ACTUATOR_OUTPUT_STATUS"))
+IMU_TYPES = ("HIGHRES_IMU", "SCALED_IMU", "RAW_IMU")
+REELECT_AFTER_S = 10.0
+CONFLICT_WINDOW_S = 2.0
+MAX_SYSTEMS = 16
+"""Other systems listed at most; more are counted, not listed."""
+NOMINAL_IMU_HZ = 100.0
+DEGRADED_RATE = 0.8
+"""An IMU stream below this fraction of nominal is a degraded link."""
+DEGRADED_LOSS_PERCENT = 5.0
 
 
 def is_vehicle_heartbeat(msg) -> bool:
     """A HEARTBEAT from a vehicle, not from a station, gimbal, camera or companion."""
     return (msg.get_type() == "HEARTBEAT" and msg.type not in _NOT_VEHICLE_TYPES
             and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID)
+
+
+def _enum_name(enum: str, value: int) -> str:
+    entry = mavlink.enums.get(enum, {}).get(value)
+    return entry.name if entry is not None else str(value)
 
 
 def _refuse_unsigned(_mav, _msg_id: int) -> bool:
@@ -123,6 +159,18 @@ class LinkHealth:
     rates_hz: dict[str, float] = field(default_factory=dict)
     late_packets: int = 0
     duplicate_packets: int = 0
+    unknown_messages: int = 0
+    signing: str = "off"
+    systems: dict[int, dict] = field(default_factory=dict)
+    conflict: str | None = None
+    problems: tuple[str, ...] = ()
+
+    @property
+    def status(self) -> str:
+        """``lost`` (no heartbeat), ``degraded`` (``problems``) or ``up``."""
+        if not self.connected:
+            return "lost"
+        return "degraded" if self.problems else "up"
 
     def describe(self) -> str:
         """A few words for an operator: ``link up, 100 Hz IMU, 0.3 % lost``."""
@@ -132,11 +180,13 @@ class LinkHealth:
                 text += f" ({self.messages_received} messages)"
         elif not self.connected:
             text = f"no heartbeat for {self.heartbeat_age_s:.1f} s"
+        elif self.problems:
+            text = "link degraded: " + "; ".join(self.problems)
         else:
-            imu_hz = self.rates_hz.get("HIGHRES_IMU", 0.0)
-            imu = f"{imu_hz:.0f} Hz IMU" if imu_hz > 0 else "no IMU"
-            text = f"link up, {imu}, {self.loss_percent:.1f} % lost"
-        extras = [(self.bad_packets, "bad packets"), (self.signature_rejected, "unsigned"),
+            imu_hz = max((self.rates_hz.get(k, 0.0) for k in IMU_TYPES), default=0.0)
+            text = f"link up, {imu_hz:.0f} Hz IMU, {self.loss_percent:.1f} % lost"
+        extras = [(self.bad_packets, "bad packets"),
+                  (self.signature_rejected, "refused by signing"),
                   (self.callback_errors, "callback errors"), (self.io_errors, "I/O errors")]
         return text + "".join(f", {n} {what}" for n, what in extras if n)
 
@@ -148,7 +198,8 @@ class Link:
                  signing_key: bytes | None = None, heartbeat_timeout_s: float = 3.0,
                  clock: Callable[[], float] = time.monotonic,
                  heartbeat_period_s: float = 1.0, rate_window_s: float = 2.0,
-                 poll_s: float = 0.05) -> None:
+                 poll_s: float = 0.05, vehicle_system: int | None = None,
+                 nominal_imu_hz: float = NOMINAL_IMU_HZ) -> None:
         if not isinstance(connection, str) or not connection.strip():
             raise ValueError(f"connection must be a pymavlink connection string, "
                              f"got {connection!r}")
@@ -159,6 +210,9 @@ class Link:
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
         if not callable(clock):
             raise ValueError("clock must be a callable returning seconds")
+        if vehicle_system is not None and not (
+                isinstance(vehicle_system, int) and 1 <= vehicle_system <= 255):
+            raise ValueError(f"vehicle_system must be a system id 1..255, got {vehicle_system!r}")
         self.connection = connection
         self.heartbeat_timeout_s = float(heartbeat_timeout_s)
         self.heartbeat_period_s = float(heartbeat_period_s)
@@ -174,15 +228,22 @@ class Link:
         self._threads: list[threading.Thread] = []
         self._subscribers: Subscribers[object] = Subscribers()
 
-        self._vehicle = (VEHICLE_SYSTEM_ID, VEHICLE_COMPONENT_ID)
+        self._pinned = vehicle_system
+        self._vehicle = (vehicle_system or VEHICLE_SYSTEM_ID, VEHICLE_COMPONENT_ID)
         self._vehicle_learnt = False
+        self._nominal_imu_hz = float(nominal_imu_hz)
+        self._systems: dict[int, dict] = {}  # what each system sent (bounded)
+        self._addresses: dict[object, float] = {}  # the vehicle's senders, last heard
         self._last_heartbeat: float | None = None
         self._last_message: float | None = None
         self._counts = dict.fromkeys(
             ("messages_received", "other_messages", "bad_packets", "bad_bytes",
-             "signature_rejected", "io_errors"), 0)
+             "signature_rejected", "io_errors", "unknown_messages", "other_systems"), 0)
         self._sequence = SequenceCounter()
+        self._recent_loss: deque[tuple[float, int, int]] = deque()  # (t, received, lost)
         self._arrivals: dict[str, deque[float]] = {}
+        self._signatures = {"good": None, "bad": None, "unsigned": None, "signed": None}
+        self._signature_counts = (0, 0, 0, 0)
 
     # -- lifecycle ---------------------------------------------------------------------
 
@@ -192,6 +253,7 @@ class Link:
             raise RuntimeError("a Link is started once")
         conn = connect(self.connection, STATION_SYSTEM_ID, STATION_COMPONENT_ID)
         conn.mav.robust_parsing = True  # bad bytes come back as BAD_DATA, never raise
+        track_senders(conn)
         if self._signing_key is not None:
             conn.setup_signing(self._signing_key, sign_outgoing=True,
                                allow_unsigned_callback=_refuse_unsigned)
@@ -278,8 +340,12 @@ class Link:
                 elif arrivals:
                     rates[kind] = 1.0 / self.rate_window_s
             seq = self._sequence.stats
+            connected = hb_age is not None and hb_age <= self.heartbeat_timeout_s
+            signing = self._signing_state(now)
+            conflict = self._conflict(now)
+            problems = self._problems(now, rates, seq, signing, conflict) if connected else ()
             return LinkHealth(
-                connected=hb_age is not None and hb_age <= self.heartbeat_timeout_s,
+                connected=connected,
                 vehicle=self._vehicle,
                 heartbeat_age_s=hb_age,
                 message_age_s=msg_age,
@@ -295,7 +361,61 @@ class Link:
                 callback_errors=self._subscribers.errors,
                 io_errors=c["io_errors"],
                 rates_hz=rates,
+                unknown_messages=c["unknown_messages"],
+                signing=signing,
+                systems={k: dict(v) for k, v in self._systems.items()
+                         if k != self._vehicle[0]},
+                conflict=conflict,
+                problems=problems,
             )
+
+    def _signing_state(self, now: float) -> str:
+        """The signing word of ``LinkHealth`` from what was seen in the last 5 s."""
+        def recent(what: str) -> bool:
+            t = self._signatures[what]
+            return t is not None and now - t <= 5.0
+
+        if self._signing_key is None:
+            return "no key: the vehicle signs" if recent("signed") else "off"
+        if recent("good"):
+            return "on"
+        if recent("bad"):
+            return "wrong key"
+        if recent("unsigned"):
+            return "vehicle unsigned"
+        return "on"
+
+    def _conflict(self, now: float) -> str | None:
+        active = sorted(str(a) for a, t in self._addresses.items()
+                        if now - t <= CONFLICT_WINDOW_S)
+        if len(active) < 2:
+            return None
+        return (f"two senders claim system {self._vehicle[0]} ({', '.join(active[:4])}): "
+                "whose telemetry this is cannot be told")
+
+    def _problems(self, now, rates, seq, signing, conflict) -> tuple[str, ...]:
+        """What makes a connected link degraded, in words."""
+        problems = []
+        imu_hz = max((rates.get(k, 0.0) for k in IMU_TYPES), default=0.0)
+        if imu_hz == 0.0:
+            problems.append(f"no IMU (nominal {self._nominal_imu_hz:.0f} Hz)")
+        elif imu_hz < DEGRADED_RATE * self._nominal_imu_hz:
+            problems.append(f"IMU at {imu_hz:.0f} Hz (nominal {self._nominal_imu_hz:.0f})")
+        # loss over the last few seconds, not since the start
+        recent = self._recent_loss
+        if not recent or now - recent[-1][0] >= 0.5:
+            recent.append((now, seq.received, seq.lost))
+        while len(recent) > 2 and now - recent[1][0] >= 5.0:
+            recent.popleft()
+        _, received0, lost0 = recent[0]
+        lost, received = seq.lost - lost0, seq.received - received0
+        if lost + received > 0 and 100.0 * lost / (lost + received) > DEGRADED_LOSS_PERCENT:
+            problems.append(f"{100.0 * lost / (lost + received):.0f} % lost lately")
+        if signing not in ("off", "on"):
+            problems.append(f"signing: {signing}")
+        if conflict:
+            problems.append(conflict)
+        return tuple(problems)
 
     # -- threads -----------------------------------------------------------------------
 
@@ -312,7 +432,8 @@ class Link:
                 if msg is None:
                     conn.select(self.poll_s)  # wakes as soon as bytes arrive
                     continue
-                self._handle(msg)
+                self._note_signatures(conn.mav.signing)
+                self._handle(msg, conn.last_sender)
             except Exception:  # a socket error, a pymavlink surprise: count, carry on
                 with self._state_lock:
                     self._counts["io_errors"] += 1
@@ -331,7 +452,23 @@ class Link:
                     self._counts["io_errors"] += 1
             self._stop.wait(self.heartbeat_period_s)
 
-    def _handle(self, msg) -> None:
+    def _note_signatures(self, signing) -> None:
+        """When signed, well signed, wrongly signed and unsigned packets were last seen."""
+        counts = (signing.sig_count, signing.goodsig_count, signing.badsig_count,
+                  signing.reject_count)
+        if counts == self._signature_counts:
+            return
+        now = self._clock()
+        signed, good, bad, rejected = (a - b for a, b in zip(counts, self._signature_counts,
+                                                             strict=True))
+        self._signature_counts = counts
+        with self._state_lock:
+            for what, n in (("signed", signed), ("good", good), ("bad", bad),
+                            ("unsigned", rejected - bad)):
+                if n > 0:
+                    self._signatures[what] = now
+
+    def _handle(self, msg, address=None) -> None:
         now = self._clock()
         kind = msg.get_type()
         with self._state_lock:
@@ -343,22 +480,72 @@ class Link:
                     c["bad_packets"] += 1
                     c["bad_bytes"] += len(msg.data)
                 return
+            if kind.startswith("UNKNOWN_"):
+                c["unknown_messages"] += 1
+                if self._conn is not None:  # pymavlink keeps the last message of each type
+                    self._conn.messages.pop(kind, None)
+                return
             source = (msg.get_srcSystem(), msg.get_srcComponent())
-            if not self._vehicle_learnt and is_vehicle_heartbeat(msg):
-                self._vehicle = source
-                self._vehicle_learnt = True
+            self._note_system(msg, kind, source, now)
+            if self._pinned is None:
+                self._elect(source, now)
             if source[0] != self._vehicle[0]:
                 c["other_messages"] += 1
                 return
             self._sequence.add(source, msg.get_seq(), now)
+            if address is not None:
+                self._addresses[address] = now
+                if len(self._addresses) > 8:
+                    oldest = min(self._addresses, key=self._addresses.get)
+                    del self._addresses[oldest]
             c["messages_received"] += 1
             self._last_message = now
             if is_vehicle_heartbeat(msg):
                 self._last_heartbeat = now
+                self._vehicle = (self._vehicle[0], source[1])
             arrivals = self._arrivals.setdefault(kind, deque())
             arrivals.append(now)
             self._prune(arrivals, now)
         self._subscribers.notify(msg)
+
+    def _note_system(self, msg, kind: str, source: tuple[int, int], now: float) -> None:
+        """What each system on the link sent (bounded: ``MAX_SYSTEMS``)."""
+        entry = self._systems.get(source[0])
+        if entry is None:
+            if len(self._systems) >= MAX_SYSTEMS:
+                self._counts["other_systems"] += 1
+                return
+            entry = self._systems[source[0]] = {
+                "component": source[1], "type": None, "autopilot": None, "vehicle": False,
+                "heartbeats": 0, "messages": 0, "telemetry": 0, "last_seen": now}
+        entry["messages"] += 1
+        entry["last_seen"] = now
+        if kind == "HEARTBEAT":
+            entry["heartbeats"] += 1
+            entry["type"] = _enum_name("MAV_TYPE", msg.type)
+            entry["autopilot"] = _enum_name("MAV_AUTOPILOT", msg.autopilot)
+            entry["vehicle"] = is_vehicle_heartbeat(msg)
+            if entry["vehicle"]:
+                entry["component"] = source[1]
+        elif kind in TELEMETRY_TYPES:
+            entry["telemetry"] += 1
+
+    def _elect(self, source: tuple[int, int], now: float) -> None:
+        """Choose the vehicle by what it says (module docstring)."""
+        system = source[0]
+        if self._vehicle_learnt and (system == self._vehicle[0] or (
+                self._last_heartbeat is not None
+                and now - self._last_heartbeat <= REELECT_AFTER_S)):
+            return
+        entry = self._systems.get(system)
+        if entry is None or not entry["vehicle"]:
+            return
+        if system == VEHICLE_SYSTEM_ID or entry["telemetry"] >= TELEMETRY_TO_ADOPT:
+            if self._vehicle_learnt and system != self._vehicle[0]:
+                self._last_heartbeat = None  # another vehicle: its own heartbeat counts
+                self._addresses.clear()
+            self._vehicle = (system, entry["component"])
+            self._vehicle_learnt = True
 
     def _prune(self, arrivals: deque[float], now: float) -> None:
         while arrivals and now - arrivals[0] > self.rate_window_s:

@@ -31,10 +31,11 @@ increasing time order, robust to what a UDP link does to packets:
 - a vehicle time more than ``reboot_jump_s`` (1 s) behind the newest one (a vehicle
   reboot) or more than ``max_jump_s`` (5 s) ahead of it (a clock jump) is not believed
   at once: one corrupt or spoofed packet must not move the clock for good. Such halves
-  are held until ``jump_confirm`` of them in a row agree on the new time (within
+  are held until ``jump_confirm`` IMU halves in a row agree on the new time (within
   ``reboot_jump_s`` of each other); then completed pairs are emitted, waiting halves
   dropped as unpaired, the state cleared (``resets``) and the held halves taken as the
-  start of a new stream. A normal half before that discards them (``rejected_jumps``).
+  start of a new stream. An IMU half on the old clock before that refutes the jump:
+  the IMU halves that claimed it are dropped (``rejected_jumps``).
   Samples are strictly increasing between resets; after one, time starts again.
 
 Drop and reject counters count messages (halves); ``emitted`` counts samples.
@@ -125,7 +126,7 @@ class SampleAssembler:
 
     def __init__(self, max_wait_s: float = 0.05, max_reorder_s: float = 0.02,
                  *, reboot_jump_s: float = 1.0, max_jump_s: float = 5.0,
-                 jump_confirm: int = 10) -> None:
+                 jump_confirm: int = 5) -> None:
         for name, value in (("max_wait_s", max_wait_s), ("max_reorder_s", max_reorder_s),
                             ("reboot_jump_s", reboot_jump_s)):
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
@@ -153,7 +154,7 @@ class SampleAssembler:
         self._unresolved: list[tuple[int, np.ndarray]] = []  # servo halves before any IMU
         self._ready: dict[int, np.ndarray] = {}  # time_us -> (7,) completed, held back
         self._newest_us: int | None = None
-        self._jumped: list[tuple[int, tuple]] = []  # halves off the clock, held
+        self._jumped: list[tuple[int, tuple, bool]] = []  # held: time, half, on the clock
         self._latest_imu_us: int | None = None
         self._last_emitted_us: int | None = None
 
@@ -260,27 +261,43 @@ class SampleAssembler:
         return min((c for c in candidates if c >= 0), key=lambda c: abs(c - ref))
 
     def _check_clock(self, t_us: int, half: tuple) -> tuple[list[Sample], bool]:
-        """(samples, held): whether the half at ``t_us`` jumps the clock (see the module
-        docstring); a confirmed jump resets and replays the held halves."""
+        """(samples, held): whether the half at ``t_us`` jumps the clock (module
+        docstring). Only IMU halves, whose time is whole, decide a jump; a servo half's
+        time is unwrapped against the IMU's, so while a jump is pending it waits with
+        it. A confirmed jump resets and replays the held halves; a refuted one drops the
+        IMU halves that claimed it and replays the servo halves as they are."""
+        is_imu = half[0] == "imu"
         newest = self._newest_us
-        if newest is None or -self._reboot_us <= t_us - newest <= self._jump_us:
-            if self._jumped:
-                self._counts["rejected_jumps"] += len(self._jumped)
-                self._jumped = []
+        on_clock = newest is None or -self._reboot_us <= t_us - newest <= self._jump_us
+        if on_clock and not self._jumped:
             return [], False
-        if self._jumped and abs(t_us - self._jumped[0][0]) > self._reboot_us:
-            self._counts["rejected_jumps"] += len(self._jumped)  # they disagree
-            self._jumped = []
-        self._jumped.append((t_us, half))
-        if len(self._jumped) < self._jump_confirm:
+        if on_clock and is_imu:  # the clock holds: the jump was a stray
+            refuted, self._jumped = self._jumped, []
+            out = []
+            for _, (kind, stamp, values), waited_on_clock in refuted:
+                if kind == "servo" and waited_on_clock:
+                    out += self.add_servo(stamp, values)  # it only waited with the claim
+                else:
+                    self._counts["rejected_jumps"] += 1
+            return out, False
+        claims = [t for t, h, _ in self._jumped if h[0] == "imu"]
+        if is_imu and claims and abs(t_us - claims[0]) > self._reboot_us:
+            self._counts["rejected_jumps"] += len(claims)  # the claims disagree
+            self._jumped = [j for j in self._jumped if j[1][0] != "imu"]
+        self._jumped.append((t_us, half, on_clock))
+        if sum(h[0] == "imu" for _, h, _ in self._jumped) < self._jump_confirm:
             return [], True
         held, self._jumped = self._jumped, []
-        out = self._emit(sorted(self._ready))
+        if self._last_emitted_us is None:  # an old "stream" that never emitted a sample
+            self._counts["rejected_jumps"] += len(self._ready)  # was no stream: drop it
+            out = []
+        else:
+            out = self._emit(sorted(self._ready))
         self._counts["dropped_unpaired"] += (len(self._imu) + len(self._servo)
                                              + len(self._unresolved))
         self._counts["resets"] += 1
         self._clear()
-        for _, (kind, stamp, values) in held:
+        for _, (kind, stamp, values), _ in held:
             out += (self.add_imu(stamp, values) if kind == "imu"
                     else self.add_servo(stamp, values))
         return out, True
