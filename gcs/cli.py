@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 from pathlib import Path
 
@@ -21,6 +22,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_replay_command(sub)
     _add_settings_command(sub)
     _add_sim_command(sub)
+    _add_export_command(sub)
     return parser
 
 
@@ -472,6 +474,7 @@ def _run_station(settings, args: argparse.Namespace, command: str, dashboard: bo
         return 2
     if on_started is not None:
         on_started()
+    why = "failed"
     try:
         urls = station.urls()
         print(f"gcs {command}: {vehicle}; recording to {station.record_dir}")
@@ -484,14 +487,40 @@ def _run_station(settings, args: argparse.Namespace, command: str, dashboard: bo
             print("  operator token: from the settings")
         print("  Ctrl-C to stop" if duration is None else f"  running for {duration:g} s",
               flush=True)
-        try:
-            station.wait(duration)
-        except KeyboardInterrupt:
-            pass
+        with _stop_on_terminate(station) as terminated:
+            try:
+                station.wait(duration)
+                why = "terminated (SIGTERM)" if terminated() else "its duration ran out"
+            except KeyboardInterrupt:
+                why = "interrupted (SIGINT)"
     finally:
-        station.stop()
-    print(f"gcs {command}: stopped; session in {station.record_dir}", flush=True)
+        station.stop(reason=why)
+    print(f"gcs {command}: stopped ({why}); session in {station.record_dir}", flush=True)
     return 0
+
+
+@contextlib.contextmanager
+def _stop_on_terminate(station):
+    """SIGTERM (a service manager, ``kill``) ends ``station.wait`` as Ctrl-C does, so
+    the session closes its recording (parameters after, a closing event) instead of
+    the process dying mid-write. Yields whether SIGTERM came."""
+    import signal
+    import threading
+
+    came = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield came.is_set
+        return
+
+    def terminate(_signum, _frame) -> None:
+        came.set()
+        station.request_stop()
+
+    previous = signal.signal(signal.SIGTERM, terminate)
+    try:
+        yield came.is_set
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _add_sim_command(sub: argparse._SubParsersAction) -> None:
@@ -575,6 +604,35 @@ def _add_sim_command(sub: argparse._SubParsersAction) -> None:
         return 0
 
     sim.set_defaults(handler=run)
+
+
+def _add_export_command(sub: argparse._SubParsersAction) -> None:
+    """``gcs export SESSION_DIR``: the archive of a recorded session, after the fact."""
+    export = sub.add_parser(
+        "export",
+        help="make the archive of a recorded session (finished, stopped or killed)",
+        description=(
+            "Zips a session folder (telemetry.tlog, estimates.csv, events.jsonl, the "
+            "parameters and settings) with its report and figures, made from the "
+            "recorded files alone: it works for a session that ended normally, was "
+            "stopped, or was killed."),
+    )
+    export.add_argument("session", type=Path, help="the session folder (under sessions/)")
+    export.add_argument("--out", type=Path, metavar="FILE",
+                        help="the archive to write (default: SESSION_DIR.zip beside it)")
+
+    def run(args: argparse.Namespace) -> int:
+        from gcs.server.report import export_session
+
+        try:
+            path = export_session(args.session, args.out)
+        except (OSError, ValueError) as exc:
+            print(f"gcs export: error: {exc}", file=sys.stderr)
+            return 2
+        print(f"gcs export: wrote {path}")
+        return 0
+
+    export.set_defaults(handler=run)
 
 
 def _version() -> str:

@@ -22,8 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from gcs.estimator.model import RegressionModel
-from gcs.server.recording import ESTIMATES, EVENTS
+from gcs.estimator.model import FRAMES, RegressionModel, model_for
+from gcs.server.recording import ESTIMATES, EVENTS, TLOG, read_settings
 from gcs.server.state import SOURCES
 
 REPORT = "report.md"
@@ -157,3 +157,19 @@ def write_archive(folder: str | Path, path: str | Path, model: RegressionModel,
         if figure is not None:
             archive.writestr(FIGURE, figure)
     return path
+
+
+def export_session(folder: str | Path, out: str | Path | None = None) -> Path:
+    """The archive of a recorded session folder (``gcs export``), whatever state the
+    session ended in; ``out`` defaults to ``<folder>.zip`` beside it. ValueError when
+    ``folder`` is not a session folder."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise ValueError(f"{folder}: not a folder")
+    if not any((folder / name).is_file() for name in (TLOG, ESTIMATES, EVENTS)):
+        raise ValueError(f"{folder}: no recorded session here (no {TLOG}, {ESTIMATES} "
+                         f"or {EVENTS})")
+    settings = read_settings(folder) or {}
+    frame = settings.get("frame") if settings.get("frame") in FRAMES else "plus"
+    out = Path(out) if out is not None else folder.parent / f"{folder.name}.zip"
+    return write_archive(folder, out, model_for(frame))

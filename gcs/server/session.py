@@ -165,9 +165,14 @@ class StationSession:
             thread = threading.Thread(target=target, daemon=True, name=f"session-{target.__name__}")
             thread.start()
             self._threads.append(thread)
+        self._log_event({"session": {"state": "started", "link": self.link.connection}})
         return self
 
-    def stop(self) -> None:
+    def stop(self, reason: str = "stopped") -> None:
+        """Stop the threads and close the recording: the parameters after, a closing
+        event saying why, every file flushed (idempotent)."""
+        if self._stop.is_set():
+            return
         self._stop.set()
         for thread in self._threads:
             thread.join(timeout=3.0)
@@ -176,6 +181,11 @@ class StationSession:
         self._unsubscribe_link()
         if self.recorder is not None:
             self.recorder.params(PARAMS_AFTER, self._known_params())
+            snap = self._snapshot
+            self._log_event({"session": {
+                "state": "stopped", "reason": reason,
+                "samples": snap.samples if snap is not None else self._samples,
+                "vehicle_time_s": snap.vehicle_time_s if snap is not None else None}})
             self.recorder.close()
 
     def __enter__(self) -> StationSession:

@@ -70,10 +70,15 @@ class Station:
         return out
 
     def wait(self, duration_s: float | None = None) -> None:
-        """Block until ``stop()`` or ``duration_s`` (Ctrl-C raises KeyboardInterrupt)."""
+        """Block until ``stop()``, ``request_stop()`` or ``duration_s`` (Ctrl-C raises
+        KeyboardInterrupt)."""
         self._stopped.wait(duration_s)
 
-    def stop(self) -> None:
+    def request_stop(self) -> None:
+        """End ``wait`` (safe from a signal handler); the caller then calls ``stop``."""
+        self._stopped.set()
+
+    def stop(self, reason: str = "stopped") -> None:
         self._stopped.set()
         if self.dashboard is not None:
             self.dashboard.stop()
@@ -82,7 +87,7 @@ class Station:
             stop_rest(*self._rest)
             self._rest = None
         if self.session is not None:
-            self.session.stop()
+            self.session.stop(reason)
             self.session = None
         if self.link is not None:
             self.link.stop()
