@@ -31,3 +31,13 @@ def test_quick_bench_runs_and_prints_its_headings():
         assert heading in done.stdout, f"missing {heading!r} in:\n{done.stdout}"
     assert "samples/s" in done.stdout and "numpy" in done.stdout
     assert "Traceback" not in done.stderr
+
+
+def test_the_fuzz_bench_runs_and_the_station_survives():
+    done = subprocess.run(
+        [sys.executable, str(BENCH.parent / "fuzz.py"), "--quick"],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "station survived      yes" in done.stdout, done.stdout
+    assert "estimates usable" in done.stdout
