@@ -334,7 +334,7 @@ def mirrored_sets(msgs) -> list[list]:
     """NAMED_VALUE_FLOAT grouped into per-axis sets, each closed by ``<axis>.st``."""
     sets, current = [], []
     for m in msgs:
-        if m.get_type() != "NAMED_VALUE_FLOAT":
+        if m.get_type() != "NAMED_VALUE_FLOAT" or m.name == "exc":  # not an estimate
             continue
         current.append(m)
         if m.name.endswith(".st"):
@@ -380,7 +380,8 @@ def test_estimates_mirror_the_onboard_estimator():
     link = Link(vehicle)
     try:
         link.tick(50)
-        assert not any(m.get_type() == "NAMED_VALUE_FLOAT" for m in link.received)  # off
+        named = {m.name for m in link.received if m.get_type() == "NAMED_VALUE_FLOAT"}
+        assert named == {"exc"}  # no estimates while the estimator is off; the excitation
         vehicle.firmware.start_estimation()
         published = {}  # (axis, time_boot_ms) -> the firmware's estimate at that tick
         for _ in range(1000):
@@ -427,7 +428,8 @@ def test_estimates_mirror_the_onboard_estimator():
         # stopped: the last estimate is mirrored (once), then nothing
         vehicle.firmware.stop_estimation()
         link.tick(15)
-        assert not any(m.get_type() == "NAMED_VALUE_FLOAT" for m in link.tick(50))
+        assert not any(m.get_type() == "NAMED_VALUE_FLOAT" and m.name != "exc"
+                       for m in link.tick(50))
     finally:
         link.close()
 
@@ -579,10 +581,12 @@ def test_cli_sim_runs_for_its_duration_and_exits_zero(capsys):
         code = cli.main(["sim", "--duration", "0.5", "--connect", f"udpout:127.0.0.1:{port}",
                          "--no-onboard-estimation"])
         assert code == 0 and "onboard FTR off" in capsys.readouterr().out
-        kinds = set()
+        kinds, names = set(), set()
         while (msg := station.recv_msg()) is not None:
             kinds.add(msg.get_type())
-        assert "HIGHRES_IMU" in kinds and "NAMED_VALUE_FLOAT" not in kinds
+            if msg.get_type() == "NAMED_VALUE_FLOAT":
+                names.add(msg.name)
+        assert "HIGHRES_IMU" in kinds and names <= {"exc"}  # the excitation's state only
     finally:
         station.close()
 
@@ -597,3 +601,37 @@ def test_cli_sim_bad_arguments_exit_2_with_one_line(argv, capsys):
     assert cli.main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("gcs sim: error:")
+
+
+def test_the_excitation_is_announced_with_its_phase_zero():
+    """``exc`` NAMED_VALUE_FLOAT: 1 with the time the multisine's phase zero is in the
+    reported commands, at once when it starts and with every heartbeat; 0 when off."""
+    vehicle = SimulatedVehicle(seed=3, start_altitude_m=1.0)
+    link = Link(vehicle)
+    try:
+        link.tick(10)
+        vehicle.firmware.params.set("EXC_ENABLE", 1)
+        got = link.tick(3)
+        [on] = [m for m in got if m.get_type() == "NAMED_VALUE_FLOAT" and m.name == "exc"]
+        assert on.value == 1.0
+        reference_t = vehicle.firmware.excitation_reference_t
+        assert on.time_boot_ms == round(reference_t * 1000)
+        # started on the 12th tick (t = 0.11 s); its commands are reported a tick later
+        assert reference_t == pytest.approx(0.12, abs=1e-9)
+        later = link.tick(150)
+        # each tick's excitation is the design at (its report time - the announced time)
+        design = vehicle.firmware.excitation_design
+        amps = vehicle.firmware.excitation_amplitudes_us()
+        for record in link.records[-150:]:
+            reported_t = record.out.t + 0.01
+            np.testing.assert_allclose(record.out.excitation_us,
+                                       design.signals(reported_t - reference_t)[0] * amps,
+                                       atol=1e-9)
+        sent = [m for m in later if m.get_type() == "NAMED_VALUE_FLOAT" and m.name == "exc"]
+        assert sent and all(m.value == 1.0 for m in sent)  # repeated at 1 Hz
+        vehicle.firmware.params.set("EXC_ENABLE", 0)
+        off = [m for m in link.tick(3) if m.get_type() == "NAMED_VALUE_FLOAT"
+               and m.name == "exc"]
+        assert [m.value for m in off] == [0.0]
+    finally:
+        link.close()

@@ -18,6 +18,12 @@ Change events (STATUSTEXT, WARNING):
 sent when an event appears and again whenever its report changes (the motor named
 once isolation is done); a later text with the same axis and onset refines the event.
 
+The excitation (NAMED_VALUE_FLOAT ``exc``): value 1 while the multisine runs, with
+``time_boot_ms`` the vehicle time (ms) at which its phase zero is in the reported
+motor commands; value 0 once it stopped, with the time it stopped. Sent at 1 Hz and at
+once on a change, so the station knows, to the millisecond, which signal was added to
+the commands it reads (the multisine itself follows from the EXC_* parameters).
+
 This module holds both halves, encoding (``estimate_values``, ``change_text``) and
 decoding (``parse_estimate_name``, ``parse_change``), so the vehicle and the
 station cannot drift apart.
@@ -35,6 +41,7 @@ from gcs.estimator.model import AXES, ESTIMATE_STATUSES, AxisEstimate
 SIGMA_SUFFIX = ".sd"
 STATUS_SUFFIX = ".st"
 CHANGE_PREFIX = "CHANGE"
+EXCITATION_NAME = "exc"
 STATUS_NAMES = dict(enumerate(ESTIMATE_STATUSES))
 """Wire code -> status name."""
 STATUS_CODES = {name: code for code, name in STATUS_NAMES.items()}

@@ -62,7 +62,7 @@ from gcs.contract.dialect import (
     mavlink,
     receive,
 )
-from gcs.contract.estimates import change_text, estimate_values
+from gcs.contract.estimates import EXCITATION_NAME, change_text, estimate_values
 from gcs.contract.parameters import PARAM_REASON_PREFIX
 from gcs.sim.clock import RealTimeRunner
 from gcs.sim.vehicle import SimulatedVehicle, TickRecord
@@ -149,6 +149,7 @@ class VehicleEndpoint:
         self._next_param_check_s: float | None = None
         self._announced: dict[str, float] = vehicle.firmware.params.snapshot()
         self._estimates_key: tuple | None = None
+        self._excitation_sent: float | None = None
         self._event_texts: list[str] = []
         self._half_tick_s = 0.5 * vehicle.dt
 
@@ -183,9 +184,15 @@ class VehicleEndpoint:
     def _on_tick(self, record: TickRecord) -> None:
         mav = self.conn.mav
         t_s = float(record.imu.t_s)
+        excitation = self.vehicle.firmware.excitation_reference_t
+        changed = (excitation is None) != (self._excitation_sent is None) or (
+            excitation is not None and excitation != self._excitation_sent)
         if self._due(t_s, self._next_heartbeat_s):
             self._next_heartbeat_s = t_s + HEARTBEAT_PERIOD_S
             self.send_heartbeat()
+            changed = True  # the excitation's state goes with every heartbeat too
+        if changed:
+            self._send_excitation(excitation, t_s)
         t_us = round(t_s * 1e6)
         out = record.out
         gyro = [float(g) for g in out.gyro_rad_s]
@@ -227,6 +234,14 @@ class VehicleEndpoint:
             return False
         self._last_sent_us[msg_id] = t_us
         return True
+
+    def _send_excitation(self, reference_t: float | None, t_s: float) -> None:
+        """NAMED_VALUE_FLOAT ``exc`` (``gcs.contract.estimates``): 1 with the phase-zero
+        time while the multisine runs, 0 with the time now once it is off."""
+        self._excitation_sent = reference_t
+        when = t_s if reference_t is None else reference_t
+        self._send(self.conn.mav.named_value_float_send, round(when * 1000) % _UINT32,
+                   EXCITATION_NAME.encode("ascii"), 0.0 if reference_t is None else 1.0)
 
     def send_heartbeat(self) -> None:
         self._send(self.conn.mav.heartbeat_send, mavlink.MAV_TYPE_QUADROTOR,

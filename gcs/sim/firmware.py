@@ -304,6 +304,16 @@ class Firmware:
         assert self._design is not None
         return self._design
 
+    @property
+    def excitation_reference_t(self) -> float | None:
+        """While the excitation runs: the time at which the multisine's phase zero is in
+        the reported motor commands (telemetry reports a tick's commands one tick after
+        they were computed); None while it is off. The station rebuilds the excitation
+        from this and the EXC_* parameters (``gcs.contract.excitation``)."""
+        if self._excitation_start is None:
+            return None
+        return self._excitation_start + 1.0 / self.config.control_rate_hz
+
     def excitation_amplitudes_us(self) -> np.ndarray:
         """(4,) multisine amplitude per motor from EXC_AXES, EXC_AMP_RP, EXC_AMP_Y."""
         return excitation_amplitudes_us(self.params.snapshot(),

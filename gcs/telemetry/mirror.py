@@ -26,6 +26,7 @@ import numpy as np
 
 from gcs.contract.estimates import (
     CHANGE_PREFIX,
+    EXCITATION_NAME,
     parse_estimate_name,
     status_name,
 )
@@ -114,7 +115,16 @@ class MirrorStats:
     subscriber_errors: int
 
 
-Update = AxisEstimate | RemoteChangeEvent
+@dataclass(frozen=True)
+class ExcitationReport:
+    """The vehicle's excitation: ``on``, and ``t`` (s, vehicle time) the phase zero of
+    the multisine in the reported motor commands (on) or when it stopped (off)."""
+
+    on: bool
+    t: float
+
+
+Update = AxisEstimate | RemoteChangeEvent | ExcitationReport
 
 
 class OnboardMirror:
@@ -142,6 +152,7 @@ class OnboardMirror:
         self._subscribers: Subscribers[Update] = Subscribers()
         self._counts = dict.fromkeys(
             ("received", "estimates", "incomplete", "stale", "garbage", "events"), 0)
+        self._excitation: ExcitationReport | None = None
         self._unsubscribe: Callable[[], Any] | None = None
         if link is not None:
             self.attach(link)
@@ -191,8 +202,17 @@ class OnboardMirror:
             self._count("garbage")
 
     # -- the core --------------------------------------------------------------------------
+    @property
+    def excitation(self) -> ExcitationReport | None:
+        """What the vehicle last said of its excitation (None: nothing yet)."""
+        with self._lock:
+            return self._excitation
+
     def add(self, name: Any, value: Any, time_boot_ms: Any) -> AxisEstimate | None:
         """One NAMED_VALUE_FLOAT. Returns the estimate it completed, if it was a ``.st``."""
+        if _ascii(name) == EXCITATION_NAME:
+            self._add_excitation(value, time_boot_ms)
+            return None
         parsed = self._parse(name, value, time_boot_ms)
         if parsed is None:
             self._count("garbage")
@@ -244,8 +264,7 @@ class OnboardMirror:
         self, name: Any, value: Any, time_boot_ms: Any
     ) -> tuple[str, str, int, float, int] | None:
         """(kind, axis, parameter index, number, time) of a valid name/value, else None."""
-        if isinstance(name, bytes | bytearray):
-            name = bytes(name).split(b"\x00", 1)[0].decode("ascii", errors="replace")
+        name = _ascii(name)
         if not isinstance(name, str) or isinstance(value, bool):
             return None
         try:
@@ -294,9 +313,32 @@ class OnboardMirror:
         self._notify(event)
         return event
 
+    def _add_excitation(self, value: Any, time_boot_ms: Any) -> None:
+        try:
+            on, t_ms = float(value), int(time_boot_ms)
+        except (TypeError, ValueError, OverflowError):
+            self._count("garbage")
+            return
+        if on not in (0.0, 1.0) or t_ms < 0:
+            self._count("garbage")
+            return
+        report = ExcitationReport(on == 1.0, t_ms / 1000.0)
+        with self._lock:
+            if report == self._excitation:
+                return
+            self._excitation = report
+        self._notify(report)
+
     def _count(self, what: str) -> None:
         with self._lock:
             self._counts[what] += 1
 
     def _notify(self, update: Update) -> None:
         self._subscribers.notify(update)
+
+
+def _ascii(name: Any) -> Any:
+    """A NAMED_VALUE_FLOAT name as text (its bytes cut at the first NUL)."""
+    if isinstance(name, bytes | bytearray):
+        return bytes(name).split(b"\x00", 1)[0].decode("ascii", errors="replace")
+    return name.split("\x00", 1)[0] if isinstance(name, str) else name
