@@ -115,7 +115,7 @@ def test_serve_takes_the_token_from_a_file(tmp_path, capsys):
 
     def up() -> bool:
         try:
-            return _get(base + "/api/health")["status"] == "ok"
+            return "status" in _get(base + "/api/health")  # up, with no vehicle yet
         except (urllib.error.URLError, ConnectionError, TimeoutError):
             return False
 
