@@ -62,18 +62,49 @@ angular acceleration, x the regressors (rate, motor commands) and D a bias.
    the time with this form; eq. 25 is kept for comparison and SIDPAC compatibility.
    ``fit_error`` reports sigma, the time-domain equation-error RMS in rad/s^2.
 
-Two paths compute the same numbers: ``FourierRegression`` (per sample, live) and
-``ftr_batch`` (vectorized, replay); tests hold them together to 1e-9.
+5. Two paths, one set of numbers. ``FourierRegression`` (per sample, live) keeps the
+   spectra X(w) and the kernel K(v) and solves from them as written above: bias
+   removal on the bins, ``Re(X^H X)``, the explicit residual, the m x m kernel
+   matrices P and Q. ``ftr_batch`` (a whole record) cannot afford an m x m product
+   at each of 180,000 publish instants an hour, so it carries, recursively per
+   sample, the moments the solve needs. In the real form ``Y = [Re X; Im X]`` (2m x
+   columns, One and the signals among them) with ``g_i = [cos(w t_i); -sin(w t_i)]``,
+   ``G = sum_i c_i^2 g_i g_i^T`` (so ``1/2 Re(X^H P X + X^H Q conj X) = Y^T G Y``) and
+   ``k_a = K(w_a)``::
+
+       Gamma = Y^T Y = Re(X^H X),    T = Y^T G Y,    R = Re(X^H k).
+
+   With the state decayed to sample i (superscript -), the sample's values y and
+   ``u = Y^-^T g_i``, ``v = Y^-^T G^- g_i``, ``s2 = g_i^T G^- g_i``, ``s_k = g_i^T k^-``
+   (real form), exactly::
+
+       Gamma = Gamma^- + u y^T + y u^T + m y y^T
+       T     = T^- + u u^T + w y^T + y w^T + (s2 + m^2) y y^T,     w = v + m u
+       R     = R^- + u + (s_k + m) y
+
+   The only m x m quantity is ``G^- g_i``; in the frame of the new sample its bin a
+   is ``1/2 sum_b [K(w_a - w_b) + K(w_a + w_b)] exp(+j (w_a -+ w_b) t_i)``, and on
+   equally spaced bins (the defaults, a multisine's harmonics) those are Toeplitz and
+   Hankel sums in the bin index: window sums of prefix sums, O(m) a sample. The bias
+   removal ``X~ = X - One xbar^T`` then acts on Gamma, T, R by congruence at the
+   publish instants (the data are shifted by their first values first, so the
+   cancellation is of the excitation's size, not the trim's), and eq. 24-25 and the
+   sandwich need s x s algebra only. Tests hold the two paths together to 1e-9 on
+   jittered, gapped, dropped-sample records, in every bounds, derivative and bias mode.
+
+Both paths run compiled kernels (``gcs.estimator.kernels``, numba): the live update
+and solve must cost microseconds, and an hour of log must replay in under a second.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from gcs.estimator.actuator import ActuatorModel, actuator_batch, check_actuator, settled_mask
-from gcs.estimator.derivative import N_SIGNALS, AlignedSample, Slope6, slope6_batch
+from gcs.estimator.actuator import ActuatorModel, check_actuator, settling_time_s
+from gcs.estimator.derivative import N_SIGNALS, AlignedSample, Slope6
 from gcs.estimator.model import (
     ESTIMATE_STATUSES,
     MAX_RATE_RAD_S,
@@ -87,7 +118,6 @@ from gcs.estimator.model import (
     EstimateHistory,
     ModelParams,
     RegressionModel,
-    latest_estimates,
 )
 
 DERIVATIVES = ("slope6", "jw")
@@ -194,14 +224,22 @@ def sidpac_config(frequencies_hz: tuple[float, ...] | None = None, **overrides) 
     return FtrConfig(**settings)
 
 
+def _kernels():
+    """The compiled kernels, imported (and numba with them) on first use."""
+    from gcs.estimator import kernels
+
+    return kernels
+
+
 def sample_is_usable(t: float, signals: np.ndarray, last_t: float) -> bool:
     """Finite, in physical range, and later than the last accepted sample."""
-    if not (np.isfinite(t) and t > last_t and np.all(np.isfinite(signals))):
+    if not (math.isfinite(t) and t > last_t):
         return False
-    if np.any(np.abs(signals[:3]) > MAX_RATE_RAD_S):
-        return False
-    motors = signals[3:]
-    return bool(np.all((motors >= PWM_RANGE_US[0]) & (motors <= PWM_RANGE_US[1])))
+    values = signals.tolist()
+    low, high = PWM_RANGE_US
+    # abs(x) <= limit and low <= x <= high are False for NaN and inf alike.
+    return (all(abs(x) <= MAX_RATE_RAD_S for x in values[:3])
+            and all(low <= x <= high for x in values[3:]))
 
 
 def usable_mask(t: np.ndarray, signals: np.ndarray) -> np.ndarray:
@@ -212,15 +250,12 @@ def usable_mask(t: np.ndarray, signals: np.ndarray) -> np.ndarray:
             (signals[:, 3:] >= PWM_RANGE_US[0]) & (signals[:, 3:] <= PWM_RANGE_US[1]), axis=1
         )
     ok = finite & in_range
-    # Monotonic screening is sequential: accept a sample only if later than the
-    # latest accepted one.
-    keep = np.zeros(len(t), dtype=bool)
-    last = -np.inf
-    for i in np.nonzero(ok)[0]:
-        if t[i] > last:
-            keep[i] = True
-            last = t[i]
-    return keep
+    # Monotonic screening: a sample is kept if later than the latest kept one, which is
+    # the latest of all earlier usable ones (an earlier one that was not kept is no
+    # later than a kept one).
+    earlier = np.maximum.accumulate(np.where(ok, t, -np.inf))
+    latest_before = np.concatenate(([-np.inf], earlier[:-1]))
+    return ok & (t > latest_before)
 
 
 # ---------------------------------------------------------------------------------------
@@ -232,32 +267,100 @@ def usable_mask(t: np.ndarray, signals: np.ndarray) -> np.ndarray:
 ONE = 0
 SIGNAL_COL = {name: 1 + i for name, i in SIGNAL_INDEX.items()}
 ACCEL_COL0 = 1 + N_SIGNALS
+KERNEL_TOLERANCE = 1e-12
+"""rad/s: kernel frequencies closer than this are one (equal differences of equally
+spaced bins differ by rounding only, ~1e-15)."""
+GRID_TOLERANCE = 1e-13
+"""rad/s: bins within this of an equally spaced grid take the batch path's O(M) kernel
+sums (a phase error of at most 4e-10 rad after an hour)."""
+BIAS_CODES = {"window_mean": 0, "first_sample": 1, "none": 2}
+
+
+@dataclass(frozen=True)
+class _KernelLayout:
+    """The noise kernel K(v) at the frequencies the bounds need, v in {0, w_a - w_b,
+    w_a + w_b, w_a}, each stored once for v >= 0 (K(-v) = conj K(v), the weights being
+    real). Frequency k is ``w[a[k]] + w[b[k]]`` or, where ``conj[k]``, ``w[a[k]] -
+    w[b[k]]`` (index M: w = 0), so its phasor is a product of the bins' phasors.
+
+    idx_d[a, b] (conjugated where conj_d): K(w_a - w_b); idx_s: K(w_a + w_b);
+    idx_b: K(w_a); index 0 is K(0).
+    """
+
+    a: np.ndarray
+    b: np.ndarray
+    conj: np.ndarray
+    idx_d: np.ndarray
+    conj_d: np.ndarray
+    idx_s: np.ndarray
+    idx_b: np.ndarray
+
+    @property
+    def size(self) -> int:
+        return int(self.a.size)
+
+
+def _general_kernel(w: np.ndarray) -> _KernelLayout:
+    """Every distinct kernel frequency of the bins w (rad/s), zero first."""
+    m = w.size
+    rows, cols = np.meshgrid(np.arange(m), np.arange(m), indexing="ij")
+    hi = np.where(w[rows] >= w[cols], rows, cols).ravel()
+    lo = np.where(w[rows] >= w[cols], cols, rows).ravel()
+    value = np.concatenate([[0.0], (w[hi] - w[lo]), (w[rows] + w[cols]).ravel(), w])
+    ka = np.concatenate([[m], hi, rows.ravel(), np.arange(m)])
+    kb = np.concatenate([[m], lo, cols.ravel(), np.full(m, m)])
+    kc = np.concatenate([[False], hi != lo, np.zeros(m * m, bool), np.zeros(m, bool)])
+    order = np.argsort(value, kind="stable")
+    new_group = np.concatenate([[True], np.diff(value[order]) > KERNEL_TOLERANCE])
+    group_sorted = np.cumsum(new_group) - 1
+    group = np.empty(value.size, dtype=np.int64)
+    group[order] = group_sorted
+    first = order[new_group]  # the representative of each group, in group order
+    mm = m * m
+    diffs = w[:, None] - w[None, :]
+    return _KernelLayout(
+        a=ka[first].astype(np.int64), b=kb[first].astype(np.int64), conj=kc[first],
+        idx_d=group[1 : 1 + mm].reshape(m, m), conj_d=diffs < 0,
+        idx_s=group[1 + mm : 1 + 2 * mm].reshape(m, m), idx_b=group[1 + 2 * mm :],
+    )
+
+
+def _grid_kernel(m: int) -> _KernelLayout:
+    """Sorted, equally spaced bins w_a = w_0 + a dw: K(d dw) for d = 0..M-1, then
+    K(2 w_0 + s dw) for s = 0..2M-2, then K(w_a): the layout ``kernels._moments_step``
+    takes its window sums over."""
+    d = np.arange(m)
+    s = np.arange(2 * m - 1)
+    first = np.minimum(s, m - 1)
+    a = np.concatenate([np.where(d == 0, m, d), first, d])
+    b = np.concatenate([np.where(d == 0, m, 0), s - first, np.full(m, m)])
+    conj = np.concatenate([d > 0, np.zeros(2 * m - 1, bool), np.zeros(m, bool)])
+    unused = np.zeros((m, m), dtype=np.int64)
+    return _KernelLayout(a.astype(np.int64), b.astype(np.int64), conj, unused,
+                         np.zeros((m, m), bool), unused, unused[0])
+
+
+def _is_grid(w_sorted: np.ndarray) -> bool:
+    m = w_sorted.size
+    if m == 1:
+        return True
+    step = (w_sorted[-1] - w_sorted[0]) / (m - 1)
+    grid = w_sorted[0] + step * np.arange(m)
+    return bool(step > 0 and np.max(np.abs(w_sorted - grid)) <= GRID_TOLERANCE)
 
 
 class _Layout:
-    """Frequencies, kernel frequencies and column maps for a model + config."""
+    """Frequencies, kernel layout and column maps for a model + config."""
 
     def __init__(self, model: RegressionModel, config: FtrConfig) -> None:
         self.model = model
         self.config = config
         self.w = 2 * np.pi * np.array((0.0, *config.frequencies_hz))  # (M+1,)
+        self.w_bins = np.ascontiguousarray(self.w[1:])
         self.m = len(config.frequencies_hz)
-        self.n_cols = ACCEL_COL0 + (len(RATE_SIGNALS) if config.derivative == "slope6" else 0)
-        wb = self.w[1:]
-        # Kernel frequencies K(v): v in {w_a - w_b, w_a + w_b, w_a, 0}, stored for v >= 0
-        # (K(-v) = conj K(v), the weights being real).
-        diffs = wb[:, None] - wb[None, :]
-        sums = wb[:, None] + wb[None, :]
-        candidates = np.concatenate([np.abs(diffs).ravel(), sums.ravel(), wb, [0.0]])
-        keys = np.round(candidates, 9)
-        self.kernel_w, inverse = np.unique(keys, return_inverse=True)
-        mm = self.m * self.m
-        k_diff = inverse[:mm].reshape(self.m, self.m)
-        # index into [K(v), conj K(v)]: negative differences take the conjugate
-        self.k_diff_full = np.where(diffs < 0, k_diff + self.kernel_w.size, k_diff)
-        self.k_sum = inverse[mm : 2 * mm].reshape(self.m, self.m)
-        self.k_bin = inverse[2 * mm : 2 * mm + self.m]
-        self.k_zero = int(inverse[-1])
+        self.slope6 = config.derivative == "slope6"
+        self.n_cols = ACCEL_COL0 + (len(RATE_SIGNALS) if self.slope6 else 0)
+        self.kernel = _general_kernel(self.w_bins)
         self.axis_regressor_cols = [
             np.array([SIGNAL_COL[r] for r in a.regressors]) for a in model.axes
         ]
@@ -268,181 +371,26 @@ class _Layout:
             [int(np.searchsorted(self.columns, c)) for c in cols]
             for cols in self.axis_regressor_cols
         ]
-
-
-@dataclass(frozen=True)
-class _Solution:
-    """Per-axis fits at K instants (leading dimension K)."""
-
-    values: list[np.ndarray]  # per axis (K, s)
-    sigmas: list[np.ndarray]  # per axis (K, s), inf where unknown
-    condition: list[np.ndarray]  # per axis (K,)
-    fit_error: list[np.ndarray]  # per axis (K,)
-    status: list[np.ndarray]  # per axis (K,) int codes into STATUS_CODES
+        n_axes = len(model.axes)
+        self.n_params = [len(a.parameters) for a in model.axes]
+        self.par_off = np.concatenate([[0], np.cumsum(self.n_params)[:-1]]).astype(np.int64)
+        s_max = max(self.n_params)
+        self.ax_n = np.array(self.n_params, dtype=np.int64)
+        self.ax_pos = np.zeros((n_axes, s_max), dtype=np.int64)
+        self.ax_reg = np.zeros((n_axes, s_max), dtype=np.int64)  # y columns
+        for i, (pos, cols) in enumerate(zip(self.axis_positions, self.axis_regressor_cols,
+                                            strict=True)):
+            self.ax_pos[i, : len(pos)] = pos
+            self.ax_reg[i, : len(cols)] = cols
+        self.ax_out = np.array(self.axis_output, dtype=np.int64)
+        # the data column (y column - 1) each axis's Z comes from
+        self.ax_z = np.array([(N_SIGNALS + r) if self.slope6 else r for r in self.axis_output],
+                             dtype=np.int64)
+        self.union_data_cols = (self.columns - 1).astype(np.int64)
 
 
 STATUS_CODES = ESTIMATE_STATUSES
 _WARMING, _UNEXCITED, _OK = WARMING_UP, UNEXCITED, OK
-
-
-def _debiased(layout: _Layout, spectra: np.ndarray, first: np.ndarray | None) -> np.ndarray:
-    """Bin transforms with the bias removed: (K, M, C-1), columns without ONE."""
-    bins = spectra[:, 1:, :]
-    mode = layout.config.bias
-    if mode == "none":
-        return bins[:, :, 1:]
-    if mode == "first_sample":
-        offset = np.zeros((spectra.shape[0], layout.n_cols - 1)) if first is None else first
-        return bins[:, :, 1:] - bins[:, :, ONE : ONE + 1] * offset[:, None, :]
-    # window_mean: X~(w) = X(w) - One(w) * X(0) / One(0)
-    weight = spectra[:, 0, ONE].real
-    mean = spectra[:, 0, 1:].real / np.where(weight > 0, weight, 1.0)[:, None]
-    return bins[:, :, 1:] - bins[:, :, ONE : ONE + 1] * mean[:, None, :]
-
-
-class _NoiseProjection:
-    """The corrected bounds' ingredients at K instants.
-
-    With P = E[E E^H]/sigma^2 and Q = E[E E^T]/sigma^2 over the bins (module doc), the
-    sandwich needs ``X^H P X`` and ``X^H Q conj(X)`` for each axis's X and
-    ``tr(Omega) = tr(P)``. The mean removal makes them ``P~ = P - k g^H - g k^H +
-    k0 g g^H`` (and likewise Q~ with transposes), g_a = One(w_a)/One(0), k_a = K(w_a),
-    k0 = K(0); those rank-one terms are applied after projecting onto X, so no M x M
-    correction is ever formed, and P X, Q conj(X) are computed once for the columns of
-    all axes together.
-    """
-
-    def __init__(self, layout: _Layout, spectra: np.ndarray, kernel: np.ndarray,
-                 columns: np.ndarray) -> None:
-        full = np.concatenate([kernel, np.conj(kernel)], axis=1)  # K(v), then K(-v)
-        P = full[:, layout.k_diff_full]
-        Q = kernel[:, layout.k_sum]
-        self.PX = P @ columns
-        self.QX = Q @ np.conj(columns)
-        self.trace = layout.m * kernel[:, layout.k_zero].real
-        self.mean_removed = layout.config.bias == "window_mean"
-        if self.mean_removed:
-            weight = spectra[:, 0, ONE].real
-            self.g = spectra[:, 1:, ONE] / np.where(weight > 0, weight, 1.0)[:, None]
-            self.k = kernel[:, layout.k_bin]
-            self.k0 = kernel[:, layout.k_zero].real
-            self.trace = (self.trace
-                          - 2 * np.einsum("ka,ka->k", self.k, np.conj(self.g)).real
-                          + self.k0 * np.einsum("ka,ka->k", self.g, np.conj(self.g)).real)
-
-    def middle(self, X: np.ndarray, select: list[int]) -> np.ndarray:
-        """M = 1/2 Re(X^H P~ X + X^H Q~ conj(X)) for the columns ``select``: (K, s, s)."""
-        XH = np.conj(np.swapaxes(X, 1, 2))
-        xpx = XH @ self.PX[:, :, select]
-        xqx = XH @ self.QX[:, :, select]
-        if self.mean_removed:
-            h = XH @ self.g[:, :, None]  # X^H g      (K, s, 1)
-            kx = XH @ self.k[:, :, None]  # X^H k
-            h_row = np.swapaxes(h, 1, 2)
-            kx_row = np.swapaxes(kx, 1, 2)
-            k0 = self.k0[:, None, None]
-            xpx = xpx - kx @ np.conj(h_row) - h @ np.conj(kx_row) + k0 * (h @ np.conj(h_row))
-            xqx = xqx - kx @ h_row - h @ kx_row + k0 * (h @ h_row)
-        return 0.5 * (xpx + xqx).real
-
-
-def _solve(
-    layout: _Layout,
-    spectra: np.ndarray,
-    kernel: np.ndarray,
-    first: np.ndarray | None,
-    fixed: list[dict[int, tuple[float, float]]] | None = None,
-) -> _Solution:
-    """Eqs. 24-25 (and the corrected bounds) at K instants at once.
-
-    ``fixed[axis]`` maps a parameter's index to a known (value, sigma): that term is
-    moved to the output side (``Z - X_j * value``) and not estimated.
-    """
-    config = layout.config
-    k = spectra.shape[0]
-    data = _debiased(layout, spectra, first)  # (K, M, C-1)
-    n_eff = spectra[:, 0, ONE].real
-    columns = data[:, :, layout.columns - 1]  # (K, M, c)
-    need_kernel = config.bounds == "corrected"
-    if need_kernel:
-        noise = _NoiseProjection(layout, spectra, kernel, columns)
-    values, sigmas, conds, fits, statuses = [], [], [], [], []
-    for axis_index, (positions, out) in enumerate(
-        zip(layout.axis_positions, layout.axis_output, strict=True)
-    ):
-        s_all = len(positions)
-        X = columns[:, :, positions]  # (K, M, s)
-        if config.derivative == "slope6":
-            Z = data[:, :, ACCEL_COL0 + out - 1]
-        else:
-            Z = 1j * layout.w[None, 1:] * data[:, :, SIGNAL_COL[RATE_SIGNALS[out]] - 1]
-        known = fixed[axis_index] if fixed else {}
-        free = [j for j in range(s_all) if j not in known]
-        free_positions = [positions[j] for j in free]
-        if known:
-            idx = list(known)
-            Z = Z - X[:, :, idx] @ np.array([known[j][0] for j in idx])
-            X = X[:, :, free]
-        s = len(free)
-        XH = np.conj(np.swapaxes(X, 1, 2))
-        A = (XH @ X).real  # Re(X^H X)         (K, s, s)
-        b = np.einsum("ksm,km->ks", XH, Z).real  # Re(X^H Z)
-
-        # Column normalization: the condition number then measures collinearity, not units.
-        diag = np.einsum("kii->ki", A)
-        scale_ok = np.all(diag > 1e-300, axis=1) & np.all(np.isfinite(diag), axis=1)
-        inv_norm = 1.0 / np.sqrt(np.where(scale_ok[:, None], diag, 1.0))
-        An = A * inv_norm[:, :, None] * inv_norm[:, None, :]
-        eig = np.linalg.eigvalsh(An)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            cond = np.where(eig[:, 0] > 0, eig[:, -1] / eig[:, 0], np.inf)
-        cond = np.where(scale_ok, cond, np.inf)
-        solvable = np.isfinite(cond) & (cond < 1e12)
-
-        An_safe = np.where(solvable[:, None, None], An, np.eye(s))
-        An_inv = np.linalg.inv(An_safe)
-        A_inv = An_inv * inv_norm[:, :, None] * inv_norm[:, None, :]
-        gamma = np.einsum("kij,kj->ki", A_inv, b)  # eq. 24
-        resid = Z - np.einsum("kms,ks->km", X, gamma)
-        rss = np.einsum("km,km->k", np.conj(resid), resid).real
-
-        if need_kernel:
-            Mmat = noise.middle(X, free_positions)  # 1/2 Re(X^H P X + X^H Q conj(X))
-            dof = noise.trace - np.einsum("kij,kji->k", A_inv, Mmat)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                sigma2 = np.where(dof > 0, rss / dof, np.inf)
-                cov_diag = sigma2[:, None] * np.einsum("kij,kjl,kli->ki", A_inv, Mmat, A_inv)
-        else:
-            dof_eq25 = layout.m - s
-            sigma2_eq25 = rss / dof_eq25 if dof_eq25 > 0 else np.full(k, np.inf)
-            with np.errstate(invalid="ignore"):
-                cov_diag = sigma2_eq25[:, None] * np.einsum("kii->ki", A_inv)
-            # Time-domain RMS for display: independent-bin approximation of Omega.
-            k0 = np.maximum(kernel[:, layout.k_zero].real, 1e-300)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                sigma2 = rss / ((2 * layout.m - s) * k0 / 2)
-
-        status = np.full(k, _OK)
-        status[cond > config.max_condition] = _UNEXCITED
-        status[~solvable] = _UNEXCITED
-        status[(n_eff < config.required_samples) | (2 * layout.m <= s)] = _WARMING
-        good = status == _OK
-        finite_cov = np.all(np.isfinite(cov_diag) & (cov_diag >= 0), axis=1)
-        with np.errstate(invalid="ignore"):
-            sig = np.where((good & finite_cov)[:, None], np.sqrt(np.abs(cov_diag)), np.inf)
-        gamma_all = np.zeros((k, s_all))
-        sig_all = np.zeros((k, s_all))
-        gamma_all[:, free] = np.where(np.isfinite(gamma), gamma, 0.0)
-        sig_all[:, free] = sig
-        for j, (value, sigma) in known.items():
-            gamma_all[:, j] = value
-            sig_all[:, j] = sigma
-        values.append(gamma_all)
-        sigmas.append(sig_all)
-        conds.append(cond)
-        fits.append(np.where(np.isfinite(sigma2), np.sqrt(np.abs(sigma2)), np.inf))
-        statuses.append(status)
-    return _Solution(values, sigmas, conds, fits, statuses)
 
 
 def _prior_values(model: RegressionModel, prior: ModelParams | None) -> list[np.ndarray]:
@@ -466,7 +414,19 @@ class FourierRegression:
         self.model = model
         self.config = config or FtrConfig()
         self._layout = _Layout(model, self.config)
+        self._k = _kernels()
         self._prior = prior
+        n_par = int(sum(self._layout.n_params))
+        n_axes = len(model.axes)
+        # solve outputs, reused
+        self._out = (np.zeros(n_par), np.zeros(n_par), np.zeros(n_axes, dtype=np.int64),
+                     np.zeros(n_axes), np.zeros(n_axes))
+        self._phasor = np.zeros(self._layout.m + 1, dtype=complex)
+        self._no_accel = np.zeros(0)
+        self._bounds_corrected = self.config.bounds == "corrected"
+        self._bias_code = BIAS_CODES[self.config.bias]
+        self._decay_base = self.config.forgetting
+        self._period = self.config.sample_period_s
         self.reset()
 
     def reset(self, hold: list[np.ndarray] | None = None) -> None:
@@ -475,17 +435,23 @@ class FourierRegression:
         held = [np.array(v, dtype=float) for v in hold] if hold is not None else None
         layout = self._layout
         self._spectra = np.zeros((layout.w.size, layout.n_cols), dtype=complex)
-        self._kernel = np.zeros(layout.kernel_w.size, dtype=complex)
+        self._kernel = np.zeros(layout.kernel.size, dtype=complex)
         self._slope = Slope6(self.config.max_gap_s)
         self._actuator = ActuatorModel(self.config.input_delay_s, self.config.input_lag_s,
                                        self.config.max_gap_s)
-        self._first: np.ndarray | None = None
+        self._first = np.zeros(layout.n_cols - 1)
+        self._has_first = False
         self._last_raw_t = -np.inf
         self._last_t: float | None = None
         self._held = held if held is not None else _prior_values(self.model, self._prior)
         self.accepted_samples = 0
         self.rejected_samples = 0
         self._fixed: list[dict[int, tuple[float, float]]] | None = None
+        self._fixed_flat = self._no_fixed()
+
+    def _no_fixed(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        n_par = int(sum(self._layout.n_params))
+        return np.zeros(n_par, dtype=np.bool_), np.zeros(n_par), np.zeros(n_par)
 
     @property
     def effective_samples(self) -> float:
@@ -504,9 +470,18 @@ class FourierRegression:
             fixed.append({axis.parameters.index(n): (float(v), float(sd))
                           for n, (v, sd) in known.items() if n in axis.parameters})
         self._fixed = fixed if any(fixed) else None
+        mask, values, sigmas = self._no_fixed()
+        if self._fixed is not None:
+            for off, known_axis in zip(self._layout.par_off, self._fixed, strict=True):
+                for j, (value, sigma) in known_axis.items():
+                    mask[off + j] = True
+                    values[off + j] = value
+                    sigmas[off + j] = sigma
+        self._fixed_flat = (mask, values, sigmas)
 
     def release_parameters(self) -> None:
         self._fixed = None
+        self._fixed_flat = self._no_fixed()
 
     def window_means(self) -> tuple[np.ndarray, np.ndarray]:
         """Forgetting-weighted means of the 7 signals and (slope6) the 3 accelerations.
@@ -551,12 +526,12 @@ class FourierRegression:
         signals = self._actuator.update(t, signals)
         if not self._actuator.settled:
             return True  # accepted, but the motors' state is still a guess
-        if self.config.derivative == "slope6":
+        if self._layout.slope6:
             aligned = self._slope.update(t, signals)
             if aligned is not None:
-                self.add_aligned(aligned)
+                self._transform(aligned.t, aligned.signals, aligned.accel)
             return True
-        self._transform(t, np.concatenate(([1.0], signals)))
+        self._transform(float(t), signals, self._no_accel)
         return True
 
     def add_aligned(self, aligned: AlignedSample) -> None:
@@ -566,76 +541,180 @@ class FourierRegression:
         Several estimators fed from one ``Slope6`` (one per axis, restarted separately
         after a change) then share the derivative work instead of repeating it.
         """
-        self._transform(aligned.t, np.concatenate(([1.0], aligned.signals, aligned.accel)))
+        self._transform(aligned.t, aligned.signals, aligned.accel)
 
-    def _transform(self, tau: float, y: np.ndarray) -> None:
-        layout = self._layout
+    def _transform(self, tau: float, signals: np.ndarray, accel: np.ndarray) -> None:
         if self._last_t is None:
             decay = 0.0
-            self._first = y[1:].copy()
+            self._first = np.concatenate((signals, accel))
+            self._has_first = True
         else:
-            decay = self.config.forgetting ** ((tau - self._last_t) / self.config.sample_period_s)
+            decay = self._decay_base ** ((tau - self._last_t) / self._period)
         self._last_t = tau
-        # eq. 20: X_i(w) = d_i X_{i-1}(w) + x(i) exp(-j w t_i)
-        phasor = np.exp(-1j * layout.w * tau)
-        self._spectra *= decay
-        self._spectra += phasor[:, None] * y[None, :]
-        # K(v) = d_i^2 K(v) + exp(-j v t_i): the weights' own transform, for the bounds
-        self._kernel *= decay * decay
-        self._kernel += np.exp(-1j * layout.kernel_w * tau)
+        layout = self._layout
+        kernel = layout.kernel
+        # eq. 20: X_i(w) = d_i X_{i-1}(w) + x(i) exp(-j w t_i); K(v) likewise with d_i^2
+        self._k.transform_step(self._spectra, self._kernel, layout.w_bins, kernel.a, kernel.b,
+                               kernel.conj, tau, signals, accel, decay, self._phasor)
 
     def estimates(self) -> list[AxisEstimate]:
         t = self._last_t if self._last_t is not None else 0.0
-        first = None if self._first is None else self._first[None, :]
-        solution = _solve(
-            self._layout, self._spectra[None], self._kernel[None], first, self._fixed
+        layout = self._layout
+        kernel = layout.kernel
+        config = self.config
+        values, sigmas, status, condition, fit = self._out
+        mask, fixed_values, fixed_sigmas = self._fixed_flat
+        self._k.solve_direct(
+            self._spectra, self._kernel, self._first, self._has_first, layout.w_bins,
+            kernel.idx_d, kernel.conj_d, kernel.idx_s, kernel.idx_b, 0,
+            self._bias_code, self._bounds_corrected, layout.slope6,
+            config.required_samples, config.max_condition,
+            layout.union_data_cols, layout.ax_n, layout.ax_pos, layout.ax_z, layout.par_off,
+            mask, fixed_values, fixed_sigmas, values, sigmas, status, condition, fit,
         )
-        return latest_estimates(self.model, t, solution, self._held)
+        out = []
+        for i, axis in enumerate(self.model.axes):
+            off, n = int(layout.par_off[i]), layout.n_params[i]
+            code = int(status[i])
+            if code == _OK:
+                self._held[i] = values[off : off + n].copy()
+            out.append(AxisEstimate(
+                axis=axis.axis, t=float(t), parameters=axis.parameters,
+                values=self._held[i], sigmas=sigmas[off : off + n],
+                status=ESTIMATE_STATUSES[code], condition=float(condition[i]),
+                fit_error=float(fit[i]),
+            ))
+        return out
 
 
 FtrHistory = EstimateHistory
 """The batch result (``gcs.estimator.model.EstimateHistory``)."""
 
-
-def _chunk_spectra(
-    w: np.ndarray,
-    tau: np.ndarray,
-    y: np.ndarray,
-    log_decay: np.ndarray,
-    start: np.ndarray,
-    pick: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """eq. 20 over one chunk in closed form.
-
-    With L_n = sum_{k<=n} log d_k inside the chunk,
-    ``S_n = e^{L_n} (S_start + sum_{k<=n} e^{-L_k} y_k exp(-j w tau_k))``; the chunk is
-    short enough that e^{-L} stays within a few e-folds, so the cumulative sum is as
-    precise as the recursion. Returns (spectra at the picked rows, end state).
-    """
-    # The first sample's decay applies to the start state alone, so a long gap before
-    # the chunk (a lost link) never enters exp(-L).
-    start = np.exp(log_decay[0]) * start
-    L = np.cumsum(log_decay) - log_decay[0]
-    phasor = np.exp(-1j * np.outer(tau, w))  # (n, W)
-    terms = (np.exp(-L)[:, None, None] * phasor[:, :, None]) * y[:, None, :]
-    partial = np.cumsum(terms, axis=0)
-    scale = np.exp(L)[:, None, None]
-    picked = scale[pick] * (start[None] + partial[pick])
-    end = scale[-1] * (start + partial[-1])
-    return picked, end
+BATCH_CHUNK = 65_536
+"""Raw samples per compiled call of ``ftr_batch`` (progress is reported between)."""
 
 
-def _chunks(log_decay: np.ndarray, max_len: int = 1024, max_efolds: float = 3.0):
-    """Split indices into chunks of bounded length and bounded total decay."""
-    n = log_decay.size
-    i = 0
-    cum = np.cumsum(-log_decay)
-    while i < n:
-        base = cum[i]  # the chunk's first decay is applied to its start state
-        j = int(np.searchsorted(cum, base + max_efolds, side="right"))
-        j = max(i + 1, min(j, i + max_len, n))
-        yield i, j
-        i = j
+class _BatchRun:
+    """``ftr_batch``'s state between compiled chunks: settings, layout, the streaming
+    front end's and the moments' state, and the history rows so far."""
+
+    def __init__(self, model: RegressionModel, config: FtrConfig, publish_period_s: float,
+                 prior: ModelParams | None) -> None:
+        k = _kernels()
+        self.k = k
+        layout = _Layout(model, config)
+        self.layout = layout
+        order = np.argsort(layout.w_bins, kind="stable")
+        self.w = np.ascontiguousarray(layout.w_bins[order])  # the batch's own bin order
+        grid = _is_grid(self.w)
+        self.kernel = _grid_kernel(layout.m) if grid else _general_kernel(self.w)
+        ci = np.zeros(k.CI_SIZE, dtype=np.int64)
+        ci[k.CI_SLOPE6] = int(layout.slope6)
+        ci[k.CI_BIAS] = BIAS_CODES[config.bias]
+        ci[k.CI_CORRECTED] = int(config.bounds == "corrected")
+        ci[k.CI_GRID] = int(grid)
+        cf = np.zeros(k.CF_SIZE)
+        cf[k.CF_LAMBDA] = config.forgetting
+        cf[k.CF_TS] = config.sample_period_s
+        cf[k.CF_MAX_GAP] = config.max_gap_s
+        cf[k.CF_DELAY] = config.input_delay_s
+        cf[k.CF_LAG] = config.input_lag_s
+        cf[k.CF_SETTLING] = settling_time_s(config.input_delay_s, config.input_lag_s)
+        cf[k.CF_PERIOD] = publish_period_s
+        cf[k.CF_MAX_COND] = config.max_condition
+        cf[k.CF_REQUIRED] = config.required_samples
+        cf[k.CF_MAX_RATE] = MAX_RATE_RAD_S
+        cf[k.CF_PWM_LO], cf[k.CF_PWM_HI] = PWM_RANGE_US
+        self.ci, self.cf = ci, cf
+        n_cols = layout.n_cols
+        self.fs = np.zeros(k.FS_SIZE)
+        self.fs[k.FS_LAST_RAW_T] = -np.inf
+        self.ist = np.zeros(k.IS_SIZE, dtype=np.int64)
+        self.act_v, self.act_x = np.zeros(4), np.zeros(4)
+        self.hist_t, self.hist_u = np.zeros(16), np.zeros((16, 4))
+        self.slope_t, self.slope_y = np.zeros(6), np.zeros((6, N_SIGNALS))
+        self.ref = np.zeros(n_cols - 1)
+        self.Xr = np.zeros((layout.m + 1, n_cols))  # spectra, real and imaginary parts
+        self.Xi = np.zeros((layout.m + 1, n_cols))
+        self.Kr = np.zeros(self.kernel.size)  # noise kernel, likewise
+        self.Ki = np.zeros(self.kernel.size)
+        self.G = np.zeros((n_cols, n_cols))
+        self.T = np.zeros((k.T_COLS, k.T_COLS))
+        self.R = np.zeros(k.T_COLS)
+        self.Gw = np.zeros((k.T_COLS, k.T_COLS))
+        self.Gw2 = np.zeros((k.T_COLS, k.T_COLS))
+        self.held = np.concatenate(_prior_values(model, prior))
+        self.n_par = self.held.size
+        self.n_axes = len(model.axes)
+        self.parts: list[tuple[np.ndarray, ...]] = []
+
+    def run(self, t: np.ndarray, signals: np.ndarray, i0: int, i1: int) -> None:
+        k, lay, ker = self.k, self.layout, self.kernel
+        rows = i1 - i0
+        out = (np.empty(rows), np.empty(rows, dtype=np.int64), np.empty(rows, dtype=np.int64),
+               np.empty((rows, self.n_par)), np.empty((rows, self.n_par)),
+               np.empty((rows, self.n_axes), dtype=np.int64), np.empty((rows, self.n_axes)),
+               np.empty((rows, self.n_axes)))
+        written = 0
+        i = i0
+        while i < i1:
+            views = tuple(a[written:] for a in out)
+            n, i = k.batch_run(
+                t, signals, i, i1, self.ci, self.cf, self.w, ker.a, ker.b, ker.conj,
+                ker.idx_d, ker.conj_d, ker.idx_s, ker.idx_b, lay.ax_n, lay.ax_reg, lay.ax_out,
+                lay.par_off, self.fs, self.ist, self.act_v, self.act_x, self.hist_t,
+                self.hist_u, self.slope_t, self.slope_y, self.ref, self.Xr, self.Xi, self.Kr,
+                self.Ki, self.G,
+                self.T, self.R, self.Gw, self.Gw2, self.held, *views,
+            )
+            written += n
+            if i < i1:
+                self._grow_history()
+        self.parts.append(tuple(a[:written].copy() for a in out))
+
+    def _grow_history(self) -> None:
+        """The actuator's delay history is full: double it, oldest first."""
+        k = self.k
+        head, count, cap = int(self.ist[k.IS_HIST_HEAD]), int(self.ist[k.IS_HIST_N]), \
+            self.hist_t.size
+        order = (head + np.arange(count)) % cap
+        hist_t, hist_u = np.zeros(2 * cap), np.zeros((2 * cap, 4))
+        hist_t[:count], hist_u[:count] = self.hist_t[order], self.hist_u[order]
+        self.hist_t, self.hist_u = hist_t, hist_u
+        self.ist[k.IS_HIST_HEAD] = 0
+
+    def history(self) -> FtrHistory:
+        k = self.k
+        model = self.layout.model
+        accepted, rejected = int(self.ist[k.IS_ACCEPTED]), int(self.ist[k.IS_REJECTED])
+        parts = list(zip(*self.parts, strict=True)) if self.parts else [[] for _ in range(8)]
+        t, raw, grid_k, values, sigmas, status, cond, fit = (
+            np.concatenate(p) if len(p) else None for p in parts
+        )
+        if t is None or t.size == 0:
+            empty = [np.zeros((0, len(a.parameters))) for a in model.axes]
+            z = [np.zeros(0)] * len(model.axes)
+            return FtrHistory(model, np.zeros(0), np.zeros(0, int), empty, empty,
+                              [np.zeros(0, dtype="<U10")] * len(model.axes), z, z,
+                              accepted, rejected)
+        # The grid runs to the last transformed sample: a grid time past it (within the
+        # 1e-12 s tolerance) publishes nothing.
+        last_k = np.floor((self.fs[k.FS_LAST_TAU] - self.fs[k.FS_TAU0]) / self.cf[k.CF_PERIOD])
+        keep = grid_k <= last_k
+        names = np.array(STATUS_CODES)
+        values_axes, sigmas_axes, status_axes, cond_axes, fit_axes = [], [], [], [], []
+        for i, off in enumerate(self.layout.par_off):
+            n = self.layout.n_params[i]
+            values_axes.append(values[keep, off : off + n])
+            sigmas_axes.append(sigmas[keep, off : off + n])
+            status_axes.append(names[status[keep, i]])
+            cond_axes.append(cond[keep, i])
+            fit_axes.append(fit[keep, i])
+        return FtrHistory(
+            model=model, t=t[keep], raw_index=raw[keep], values=values_axes,
+            sigmas=sigmas_axes, status=status_axes, condition=cond_axes, fit_error=fit_axes,
+            accepted_samples=accepted, rejected_samples=rejected,
+        )
 
 
 def ftr_batch(
@@ -647,100 +726,26 @@ def ftr_batch(
     prior: ModelParams | None = None,
     progress=None,
 ) -> FtrHistory:
-    """Vectorized FTR over a whole record; the same numbers as ``FourierRegression``.
+    """FTR over a whole record; the same numbers as ``FourierRegression``.
 
     Estimates are published after the first processed sample at or beyond each
     multiple of ``publish_period_s`` from the first one (50 Hz by default, the
-    paper's rate). ``progress(done, total)`` is called between chunks if given.
+    paper's rate). ``progress(done, total)`` (raw samples) is called between chunks
+    if given. Memory beyond the returned history does not grow with the record: the
+    record streams through the compiled pipeline in chunks (section 5 of the module
+    doc).
     """
-    layout = _Layout(model, config)
-    t = np.asarray(t, dtype=float)
-    signals = np.asarray(signals, dtype=float)
+    t = np.ascontiguousarray(t, dtype=float)
+    signals = np.ascontiguousarray(signals, dtype=float)
     if signals.ndim != 2 or signals.shape != (t.size, N_SIGNALS):
         raise ValueError(f"signals must be (N, {N_SIGNALS}) matching t")
-    keep = usable_mask(t, signals)
-    raw_index = np.nonzero(keep)[0]
-    tk = t[keep]
-    actuator = (config.input_delay_s, config.input_lag_s, config.max_gap_s)
-    yk = actuator_batch(tk, signals[keep], *actuator)
-    settled = settled_mask(tk, *actuator)
-    raw_index, tk, yk = raw_index[settled], tk[settled], yk[settled]
-    if config.derivative == "slope6":
-        tau, x, accel, done_by = slope6_batch(tk, yk, config.max_gap_s)
-        y = np.column_stack([np.ones(tau.size), x, accel])
-        done_by = raw_index[done_by] if done_by.size else done_by
-    else:
-        tau = tk
-        y = np.column_stack([np.ones(tau.size), yk])
-        done_by = raw_index
-    n = tau.size
-    empty = [np.zeros((0, len(a.parameters))) for a in model.axes]
-    if n == 0:
-        z = [np.zeros(0)] * len(model.axes)
-        return FtrHistory(model, np.zeros(0), np.zeros(0, int), empty, empty,
-                          [np.zeros(0, dtype="<U10")] * len(model.axes), z, z,
-                          int(keep.sum()), int((~keep).sum()))
-
-    # Publish instants: first sample at or after each grid time.
-    grid = tau[0] + publish_period_s * np.arange(
-        int(np.floor((tau[-1] - tau[0]) / publish_period_s)) + 1
-    )
-    publish = np.unique(np.searchsorted(tau, grid - 1e-12, side="left"))
-    publish = publish[publish < n]
-
-    log_decay = np.empty(n)
-    log_decay[0] = 0.0  # state is zero before the first sample, so its decay is moot
-    log_decay[1:] = np.log(config.forgetting) * np.diff(tau) / config.sample_period_s
-    first = y[0:1, 1:]
-
-    spectra_state = np.zeros((layout.w.size, layout.n_cols), dtype=complex)
-    kernel_state = np.zeros((layout.kernel_w.size, 1), dtype=complex)
-    held = _prior_values(model, prior)
-    out_vals, out_sig, out_stat, out_cond, out_fit = ([] for _ in range(5))
-    ones = np.ones((n, 1))
-    for i0, i1 in _chunks(log_decay):
-        sel = publish[(publish >= i0) & (publish < i1)] - i0
-        spectra, spectra_state = _chunk_spectra(
-            layout.w, tau[i0:i1], y[i0:i1], log_decay[i0:i1], spectra_state, sel
-        )
-        kernel, kernel_state = _chunk_spectra(
-            layout.kernel_w, tau[i0:i1], ones[i0:i1], 2 * log_decay[i0:i1], kernel_state, sel
-        )
-        if sel.size:
-            sol = _solve(layout, spectra, kernel[:, :, 0], np.repeat(first, sel.size, axis=0))
-            out_vals.append(sol.values)
-            out_sig.append(sol.sigmas)
-            out_stat.append(sol.status)
-            out_cond.append(sol.condition)
-            out_fit.append(sol.fit_error)
+    if not publish_period_s > 0:
+        raise ValueError("publish_period_s must be positive")
+    run = _BatchRun(model, config, float(publish_period_s), prior)
+    n = t.size
+    for i0 in range(0, n, BATCH_CHUNK):
+        i1 = min(n, i0 + BATCH_CHUNK)
+        run.run(t, signals, i0, i1)
         if progress is not None:
             progress(i1, n)
-
-    n_axes = len(model.axes)
-    values, sigmas, status, condition, fit_error = [], [], [], [], []
-    for i in range(n_axes):
-        v = np.concatenate([c[i] for c in out_vals])
-        st = np.concatenate([c[i] for c in out_stat])
-        # Hold the last good estimate (or the prior) wherever the fit is not trusted.
-        good = st == _OK
-        last_good = np.maximum.accumulate(np.where(good, np.arange(st.size), -1))
-        held_v = np.where((last_good >= 0)[:, None], v[np.maximum(last_good, 0)], held[i])
-        values.append(held_v)
-        sigmas.append(np.concatenate([c[i] for c in out_sig]))
-        status.append(np.array(STATUS_CODES)[st])
-        condition.append(np.concatenate([c[i] for c in out_cond]))
-        fit_error.append(np.concatenate([c[i] for c in out_fit]))
-    return FtrHistory(
-        model=model,
-        t=tau[publish],
-        raw_index=done_by[publish],
-        values=values,
-        sigmas=sigmas,
-        status=status,
-        condition=condition,
-        fit_error=fit_error,
-        accepted_samples=int(keep.sum()),
-        rejected_samples=int((~keep).sum()),
-    )
-
-
+    return run.history()
