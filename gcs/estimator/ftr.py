@@ -590,8 +590,9 @@ class FourierRegression:
 FtrHistory = EstimateHistory
 """The batch result (``gcs.estimator.model.EstimateHistory``)."""
 
-BATCH_CHUNK = 65_536
-"""Raw samples per compiled call of ``ftr_batch`` (progress is reported between)."""
+BATCH_CHUNK = 16_384
+"""Raw samples per compiled call of ``ftr_batch`` (progress is reported between; the
+chunk's transformed samples are buffered, 1.5 MB)."""
 
 
 class _BatchRun:
@@ -634,43 +635,53 @@ class _BatchRun:
         self.hist_t, self.hist_u = np.zeros(16), np.zeros((16, 4))
         self.slope_t, self.slope_y = np.zeros(6), np.zeros((6, N_SIGNALS))
         self.ref = np.zeros(n_cols - 1)
-        self.Xr = np.zeros((layout.m + 1, n_cols))  # spectra, real and imaginary parts
-        self.Xi = np.zeros((layout.m + 1, n_cols))
-        self.Kr = np.zeros(self.kernel.size)  # noise kernel, likewise
-        self.Ki = np.zeros(self.kernel.size)
-        self.G = np.zeros((n_cols, n_cols))
-        self.T = np.zeros((k.T_COLS, k.T_COLS))
-        self.R = np.zeros(k.T_COLS)
-        self.Gw = np.zeros((k.T_COLS, k.T_COLS))
-        self.Gw2 = np.zeros((k.T_COLS, k.T_COLS))
+        # spectra (real, imaginary; a row per column, w = 0 then the bins), noise kernel
+        # (real, imaginary), and the moments Gamma, T, Re X^H diag(jw) X, Re X^H
+        # diag(w^2) X, R (kernels.MOM_*)
+        self.X2 = np.zeros((2, n_cols, layout.m + 1))
+        self.K2 = np.zeros((2, self.kernel.size))
+        self.mom = np.zeros((k.MOM_PLANES, n_cols, n_cols))
+        ker = self.kernel
+        self.klay = np.ascontiguousarray(np.stack([ker.a, ker.b, ker.conj.astype(np.int64)]))
+        kidx = np.zeros((4, layout.m, layout.m), dtype=np.int64)
+        kidx[0], kidx[1], kidx[2] = ker.idx_d, ker.conj_d, ker.idx_s
+        kidx[3, 0] = ker.idx_b
+        self.kidx = kidx
+        # per axis: parameters, output rate, parameter offset, regressor columns of y
+        axl = np.zeros((len(model.axes), 3 + layout.ax_reg.shape[1]), dtype=np.int64)
+        axl[:, 0], axl[:, 1], axl[:, 2], axl[:, 3:] = (layout.ax_n, layout.ax_out,
+                                                      layout.par_off, layout.ax_reg)
+        self.axl = axl
+        # the transformed samples of one chunk
+        self.buf = (np.empty(BATCH_CHUNK), np.empty((BATCH_CHUNK, n_cols)),
+                    np.empty(BATCH_CHUNK), np.empty(BATCH_CHUNK, dtype=np.int64),
+                    np.empty(BATCH_CHUNK, dtype=np.int64))
         self.held = np.concatenate(_prior_values(model, prior))
         self.n_par = self.held.size
         self.n_axes = len(model.axes)
-        self.parts: list[tuple[np.ndarray, ...]] = []
+
+    def allocate(self, rows: int) -> None:
+        """The history's arrays, ``rows`` at most, written in place chunk by chunk."""
+        self.out = (np.empty(rows), np.empty(rows, dtype=np.int64),
+                    np.empty(rows, dtype=np.int64), np.empty((rows, self.n_par)),
+                    np.empty((rows, self.n_par)), np.empty((rows, self.n_axes), dtype=np.int64),
+                    np.empty((rows, self.n_axes)), np.empty((rows, self.n_axes)))
+        self.written = 0
 
     def run(self, t: np.ndarray, signals: np.ndarray, i0: int, i1: int) -> None:
-        k, lay, ker = self.k, self.layout, self.kernel
-        rows = i1 - i0
-        out = (np.empty(rows), np.empty(rows, dtype=np.int64), np.empty(rows, dtype=np.int64),
-               np.empty((rows, self.n_par)), np.empty((rows, self.n_par)),
-               np.empty((rows, self.n_axes), dtype=np.int64), np.empty((rows, self.n_axes)),
-               np.empty((rows, self.n_axes)))
-        written = 0
+        k = self.k
         i = i0
         while i < i1:
-            views = tuple(a[written:] for a in out)
+            views = tuple(a[self.written :] for a in self.out)
             n, i = k.batch_run(
-                t, signals, i, i1, self.ci, self.cf, self.w, ker.a, ker.b, ker.conj,
-                ker.idx_d, ker.conj_d, ker.idx_s, ker.idx_b, lay.ax_n, lay.ax_reg, lay.ax_out,
-                lay.par_off, self.fs, self.ist, self.act_v, self.act_x, self.hist_t,
-                self.hist_u, self.slope_t, self.slope_y, self.ref, self.Xr, self.Xi, self.Kr,
-                self.Ki, self.G,
-                self.T, self.R, self.Gw, self.Gw2, self.held, *views,
+                t, signals, i, i1, self.ci, self.cf, self.w, self.klay, self.kidx, self.axl,
+                self.fs, self.ist, self.act_v, self.act_x, self.hist_t, self.hist_u,
+                self.slope_t, self.slope_y, self.ref, self.X2, self.K2, self.mom, self.held,
+                *self.buf, *views,
             )
-            written += n
+            self.written += n
             if i < i1:
                 self._grow_history()
-        self.parts.append(tuple(a[:written].copy() for a in out))
 
     def _grow_history(self) -> None:
         """The actuator's delay history is full: double it, oldest first."""
@@ -687,11 +698,9 @@ class _BatchRun:
         k = self.k
         model = self.layout.model
         accepted, rejected = int(self.ist[k.IS_ACCEPTED]), int(self.ist[k.IS_REJECTED])
-        parts = list(zip(*self.parts, strict=True)) if self.parts else [[] for _ in range(8)]
-        t, raw, grid_k, values, sigmas, status, cond, fit = (
-            np.concatenate(p) if len(p) else None for p in parts
-        )
-        if t is None or t.size == 0:
+        t, raw, grid_k, values, sigmas, status, cond, fit = self.out
+        n = self.written
+        if n == 0:
             empty = [np.zeros((0, len(a.parameters))) for a in model.axes]
             z = [np.zeros(0)] * len(model.axes)
             return FtrHistory(model, np.zeros(0), np.zeros(0, int), empty, empty,
@@ -700,18 +709,18 @@ class _BatchRun:
         # The grid runs to the last transformed sample: a grid time past it (within the
         # 1e-12 s tolerance) publishes nothing.
         last_k = np.floor((self.fs[k.FS_LAST_TAU] - self.fs[k.FS_TAU0]) / self.cf[k.CF_PERIOD])
-        keep = grid_k <= last_k
+        n = int(np.searchsorted(grid_k[:n], last_k, side="right"))
         names = np.array(STATUS_CODES)
         values_axes, sigmas_axes, status_axes, cond_axes, fit_axes = [], [], [], [], []
         for i, off in enumerate(self.layout.par_off):
-            n = self.layout.n_params[i]
-            values_axes.append(values[keep, off : off + n])
-            sigmas_axes.append(sigmas[keep, off : off + n])
-            status_axes.append(names[status[keep, i]])
-            cond_axes.append(cond[keep, i])
-            fit_axes.append(fit[keep, i])
+            cols = slice(off, off + self.layout.n_params[i])
+            values_axes.append(values[:n, cols])
+            sigmas_axes.append(sigmas[:n, cols])
+            status_axes.append(names[status[:n, i]])
+            cond_axes.append(cond[:n, i])
+            fit_axes.append(fit[:n, i])
         return FtrHistory(
-            model=model, t=t[keep], raw_index=raw[keep], values=values_axes,
+            model=model, t=t[:n], raw_index=raw[:n], values=values_axes,
             sigmas=sigmas_axes, status=status_axes, condition=cond_axes, fit_error=fit_axes,
             accepted_samples=accepted, rejected_samples=rejected,
         )
@@ -743,6 +752,10 @@ def ftr_batch(
         raise ValueError("publish_period_s must be positive")
     run = _BatchRun(model, config, float(publish_period_s), prior)
     n = t.size
+    # At most one row per publish period of the record's span (and per sample).
+    finite = t[np.isfinite(t)]
+    span = float(finite.max() - finite.min()) if finite.size else 0.0
+    run.allocate(int(min(n, span / publish_period_s + 2)))
     for i0 in range(0, n, BATCH_CHUNK):
         i1 = min(n, i0 + BATCH_CHUNK)
         run.run(t, signals, i0, i1)

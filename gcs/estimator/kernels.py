@@ -12,8 +12,9 @@ what a compiler does well.
 
 What is here (the algebra is in ``gcs.estimator.ftr``'s module docstring, section 5):
 
-- small dense linear algebra for the per-axis solves: eigenvalue extremes by cyclic
-  Jacobi (the condition number), Gauss-Jordan inverse;
+- small dense linear algebra for the per-axis solves: eigenvalue extremes
+  (Householder + implicit QL, or Jacobi across a block of instants), Cholesky and
+  Gauss-Jordan inverses, all on planes of one scratch array;
 - ``fit_axis`` and ``bounds_axis``: eqs. 24-25 and the corrected bounds of one axis
   from its normal equations, shared by both paths;
 - ``transform_step`` and ``solve_direct``: the live ``FourierRegression``'s eq. 20
@@ -25,8 +26,14 @@ What is here (the algebra is in ``gcs.estimator.ftr``'s module docstring, sectio
   separate implementation from the live path's so that the tests cross-check them.
 
 Arrays in, arrays out: no Python object crosses the boundary. Everything is compiled
-on first use and cached on disk (numba ``cache=True``); ``error_model="numpy"`` gives
-IEEE results (inf, nan) where numpy would, instead of exceptions.
+on first use (about a minute) and cached on disk (numba ``cache=True``; ``make``
+compiles it at install, ``python -m gcs.estimator.kernels``); ``error_model="numpy"``
+gives IEEE results (inf, nan) where numpy would, instead of exceptions.
+
+Cost model (measured): passing an array to a compiled call, or making a view of one,
+costs an atomic reference-count update (~10 ns a pair); at 540,000 calls an hour the
+hot paths therefore take few, packed arrays, and small matrices live on planes of one
+scratch array (``M[P_A]``, ``V[V_GAMMA]``) instead of being passed or sliced.
 """
 
 from __future__ import annotations
@@ -40,98 +47,205 @@ from numba import njit
 WARMING_UP, UNEXCITED, OK = 0, 1, 2
 
 _JIT = dict(cache=True, error_model="numpy", nogil=True)
+# Small helpers are inlined into their callers: a call passing arrays costs an atomic
+# reference-count update per array, which dominated the loops before.
+_INLINE = dict(_JIT, inline="always")
 
 
-# -- small dense linear algebra ----------------------------------------------------------
-@njit(**_JIT)
-def eig_extremes(a, n):
-    """(smallest, largest) eigenvalue of the symmetric leading n x n block of ``a``
-    (overwritten), by cyclic Jacobi rotations to machine precision."""
-    for _sweep in range(64):
-        off = 0.0
-        diag = 0.0
-        for p in range(n):
-            diag += a[p, p] * a[p, p]
-            for q in range(p + 1, n):
-                off += a[p, q] * a[p, q]
-        if off <= 1e-34 * diag or off == 0.0:
-            break
-        for p in range(n - 1):
-            for q in range(p + 1, n):
-                apq = a[p, q]
-                if apq == 0.0:
-                    continue
-                app = a[p, p]
-                aqq = a[q, q]
-                theta = (aqq - app) / (2.0 * apq)
-                if abs(theta) > 1e150:
-                    t = 0.5 / theta
-                else:
-                    t = 1.0 / (abs(theta) + math.sqrt(theta * theta + 1.0))
-                    if theta < 0.0:
-                        t = -t
-                c = 1.0 / math.sqrt(t * t + 1.0)
-                s = t * c
-                tau = s / (1.0 + c)
-                a[p, p] = app - t * apq
-                a[q, q] = aqq + t * apq
-                a[p, q] = 0.0
-                a[q, p] = 0.0
-                for r in range(n):
-                    if r != p and r != q:
-                        arp = a[r, p]
-                        arq = a[r, q]
-                        a[r, p] = arp - s * (arq + tau * arp)
-                        a[r, q] = arq + s * (arp - tau * arq)
-                        a[p, r] = a[r, p]
-                        a[q, r] = a[r, q]
-    lo = a[0, 0]
-    hi = a[0, 0]
-    for p in range(1, n):
-        lo = min(lo, a[p, p])
-        hi = max(hi, a[p, p])
+# -- small dense linear algebra on scratch planes ----------------------------------------
+# Planes of the matrix scratch M (each at least s x 2s) and rows of the vector scratch V.
+P_A, P_AINV, P_AN, P_MS, P_WORK, P_EIG, P_GD, P_MD = range(8)
+M_PLANES = 8
+V_B, V_GAMMA, V_SIG, V_NORM, V_COV, V_MBAR, V_BETA, V_RK = range(8)
+V_ROWS = 8
+
+
+@njit(**_INLINE)
+def eig_extremes(M, p, n):
+    """(smallest, largest) eigenvalue of the symmetric n x n matrix ``M[p]`` (overwritten):
+    Householder reduction to tridiagonal form, then implicit QL with shifts, eigenvalues
+    only (EISPACK tred2/tql1, as LAPACK's dsytrd/dsterf)."""
+    d = np.empty(n)
+    e = np.empty(n)
+    # -- tridiagonalize (lower triangle used)
+    for i in range(n - 1, 0, -1):
+        l = i - 1
+        h = 0.0
+        if l > 0:
+            scale = 0.0
+            for k in range(l + 1):
+                scale += abs(M[p, i, k])
+            if scale == 0.0:
+                e[i] = M[p, i, l]
+            else:
+                for k in range(l + 1):
+                    M[p, i, k] /= scale
+                    h += M[p, i, k] * M[p, i, k]
+                f = M[p, i, l]
+                g = -math.sqrt(h) if f >= 0.0 else math.sqrt(h)
+                e[i] = scale * g
+                h -= f * g
+                M[p, i, l] = f - g
+                f = 0.0
+                for j in range(l + 1):
+                    g = 0.0
+                    for k in range(j + 1):
+                        g += M[p, j, k] * M[p, i, k]
+                    for k in range(j + 1, l + 1):
+                        g += M[p, k, j] * M[p, i, k]
+                    e[j] = g / h
+                    f += e[j] * M[p, i, j]
+                hh = f / (h + h)
+                for j in range(l + 1):
+                    f = M[p, i, j]
+                    g = e[j] - hh * f
+                    e[j] = g
+                    for k in range(j + 1):
+                        M[p, j, k] -= f * e[k] + g * M[p, i, k]
+        else:
+            e[i] = M[p, i, l]
+        d[i] = h
+    for i in range(n):
+        d[i] = M[p, i, i]
+    # -- implicit QL on the tridiagonal (d, e)
+    for i in range(1, n):
+        e[i - 1] = e[i]
+    e[n - 1] = 0.0
+    for l in range(n):
+        for _iteration in range(60):
+            m = l
+            while m < n - 1:
+                dd = abs(d[m]) + abs(d[m + 1])
+                if abs(e[m]) <= 1e-16 * dd:
+                    break
+                m += 1
+            if m == l:
+                break
+            g = (d[l + 1] - d[l]) / (2.0 * e[l])
+            r = math.hypot(g, 1.0)
+            g = d[m] - d[l] + e[l] / (g + (r if g >= 0.0 else -r))
+            s = 1.0
+            c = 1.0
+            q = 0.0
+            i = m - 1
+            underflow = False
+            while i >= l:
+                f = s * e[i]
+                b = c * e[i]
+                r = math.hypot(f, g)
+                e[i + 1] = r
+                if r == 0.0:
+                    d[i + 1] -= q
+                    e[m] = 0.0
+                    underflow = True
+                    break
+                s = f / r
+                c = g / r
+                g = d[i + 1] - q
+                r = (d[i] - g) * s + 2.0 * c * b
+                q = s * r
+                d[i + 1] = g + q
+                g = c * r - b
+                i -= 1
+            if underflow:
+                continue
+            d[l] -= q
+            e[l] = g
+            e[m] = 0.0
+    lo = d[0]
+    hi = d[0]
+    for i in range(1, n):
+        lo = min(lo, d[i])
+        hi = max(hi, d[i])
     return lo, hi
 
 
-@njit(**_JIT)
-def invert(a, n, out, work):
-    """``out[:n, :n] = inverse(a[:n, :n])`` by Gauss-Jordan elimination with partial
-    pivoting (``work``: n x 2n scratch)."""
+@njit(**_INLINE)
+def spd_inverse(M, src, dst, wk, n):
+    """``M[dst] = inverse(M[src])`` for a symmetric positive definite n x n matrix, by
+    Cholesky (``M[wk]`` scratch); False (``M[dst]`` undefined) if a pivot is not
+    positive."""
+    for j in range(n):
+        acc = M[src, j, j]
+        for k in range(j):
+            acc -= M[wk, j, k] * M[wk, j, k]
+        if not acc > 0.0:
+            return False
+        M[wk, j, j] = math.sqrt(acc)
+        for i in range(j + 1, n):
+            acc = M[src, i, j]
+            for k in range(j):
+                acc -= M[wk, i, k] * M[wk, j, k]
+            M[wk, i, j] = acc / M[wk, j, j]
+    # W = L^-1 (lower), kept transposed in columns n.. of the scratch: W[i, j] at (j, n + i)
+    for j in range(n):
+        M[wk, j, n + j] = 1.0 / M[wk, j, j]
+        for i in range(j + 1, n):
+            acc = 0.0
+            for k in range(j, i):
+                acc -= M[wk, i, k] * M[wk, j, n + k]
+            M[wk, j, n + i] = acc / M[wk, i, i]
+    # inverse = W^T W
+    for i in range(n):
+        for j in range(i, n):
+            acc = 0.0
+            for k in range(j, n):
+                acc += M[wk, i, n + k] * M[wk, j, n + k]
+            M[dst, i, j] = acc
+            M[dst, j, i] = acc
+    return True
+
+
+@njit(**_INLINE)
+def invert(M, src, dst, wk, n):
+    """``M[dst] = inverse(M[src])`` by Gauss-Jordan elimination with partial pivoting
+    (``M[wk]``: n x 2n scratch)."""
     for i in range(n):
         for j in range(n):
-            work[i, j] = a[i, j]
-            work[i, n + j] = 1.0 if i == j else 0.0
+            M[wk, i, j] = M[src, i, j]
+            M[wk, i, n + j] = 1.0 if i == j else 0.0
     for col in range(n):
         piv = col
-        best = abs(work[col, col])
+        best = abs(M[wk, col, col])
         for r in range(col + 1, n):
-            if abs(work[r, col]) > best:
-                best = abs(work[r, col])
+            if abs(M[wk, r, col]) > best:
+                best = abs(M[wk, r, col])
                 piv = r
         if piv != col:
             for j in range(2 * n):
-                tmp = work[col, j]
-                work[col, j] = work[piv, j]
-                work[piv, j] = tmp
-        inv_p = 1.0 / work[col, col]
+                tmp = M[wk, col, j]
+                M[wk, col, j] = M[wk, piv, j]
+                M[wk, piv, j] = tmp
+        inv_p = 1.0 / M[wk, col, col]
         for j in range(2 * n):
-            work[col, j] *= inv_p
+            M[wk, col, j] *= inv_p
         for r in range(n):
             if r != col:
-                f = work[r, col]
+                f = M[wk, r, col]
                 if f != 0.0:
                     for j in range(2 * n):
-                        work[r, j] -= f * work[col, j]
+                        M[wk, r, j] -= f * M[wk, col, j]
     for i in range(n):
         for j in range(n):
-            out[i, j] = work[i, n + j]
+            M[dst, i, j] = M[wk, i, n + j]
+
+
+@njit(**_INLINE)
+def _trace_product(M, pa, pb, n):
+    """tr(M[pa] M[pb]) for n x n planes."""
+    tr = 0.0
+    for p in range(n):
+        for q in range(n):
+            tr += M[pa, p, q] * M[pb, q, p]
+    return tr
 
 
 # -- eqs. 24-25 for one axis -------------------------------------------------------------
 @njit(**_JIT)
-def fit_axis(A, b, n, a_inv, gamma, an, work, work2):
-    """eq. 24 on column-normalized normal equations: fills ``a_inv`` ([Re X^H X]^-1) and
-    ``gamma``; returns (condition number, solvable).
+def fit_axis(M, V, n):
+    """eq. 24 on column-normalized normal equations ``M[P_A] gamma = V[V_B]``: fills
+    ``M[P_AINV]`` ([Re X^H X]^-1), ``M[P_AN]`` (the normalized matrix) and ``V[V_GAMMA]``;
+    returns (condition number, solvable).
 
     The condition number is that of the normalized information matrix (collinearity,
     not units); above 1e12 the system is not solved (the identity stands in, so nothing
@@ -139,21 +253,21 @@ def fit_axis(A, b, n, a_inv, gamma, an, work, work2):
     """
     scale_ok = True
     for i in range(n):
-        d = A[i, i]
+        d = M[P_A, i, i]
         if not (d > 1e-300 and math.isfinite(d)):
             scale_ok = False
-    norm = work2[0]
     for i in range(n):
-        norm[i] = 1.0 / math.sqrt(A[i, i]) if scale_ok else 1.0
+        V[V_NORM, i] = 1.0 / math.sqrt(M[P_A, i, i]) if scale_ok else 1.0
     finite = True
     for i in range(n):
         for j in range(n):
-            an[i, j] = A[i, j] * norm[i] * norm[j]
-            work[i, j] = an[i, j]
-            if not math.isfinite(an[i, j]):
+            v = M[P_A, i, j] * V[V_NORM, i] * V[V_NORM, j]
+            M[P_AN, i, j] = v
+            M[P_EIG, i, j] = v
+            if not math.isfinite(v):
                 finite = False
     if finite:
-        lo, hi = eig_extremes(work, n)
+        lo, hi = eig_extremes(M, P_EIG, n)
         cond = hi / lo if lo > 0.0 else np.inf
     else:
         cond = np.inf
@@ -163,46 +277,43 @@ def fit_axis(A, b, n, a_inv, gamma, an, work, work2):
     if not solvable:
         for i in range(n):
             for j in range(n):
-                an[i, j] = 1.0 if i == j else 0.0
-    invert(an, n, a_inv, work)
+                M[P_EIG, i, j] = 1.0 if i == j else 0.0
+        invert(M, P_EIG, P_AINV, P_WORK, n)
+    elif not spd_inverse(M, P_AN, P_AINV, P_WORK, n):
+        invert(M, P_AN, P_AINV, P_WORK, n)
     for i in range(n):
         for j in range(n):
-            a_inv[i, j] *= norm[i] * norm[j]
+            M[P_AINV, i, j] *= V[V_NORM, i] * V[V_NORM, j]
     for i in range(n):
         g = 0.0
         for j in range(n):
-            g += a_inv[i, j] * b[j]
-        gamma[i] = g
+            g += M[P_AINV, i, j] * V[V_B, j]
+        V[V_GAMMA, i] = g
     return cond, solvable
 
 
-@njit(**_JIT)
-def bounds_axis(a_inv, n, rss, ms, trace, k0, m_bins, corrected, cond, solvable, n_eff,
-                required, max_condition, sig_out, work):
-    """Status, sigmas (``sig_out``) and fit error of one axis (module doc of ftr, items
-    3-4): the sandwich ``sigma^2 A^-1 M A^-1`` with ``sigma^2 = RSS / (tr(Omega) -
-    tr(A^-1 M))``, or eq. 25. Returns (status, fit_error)."""
-    cov = work[0]
+@njit(**_INLINE)
+def bounds_axis(M, V, n, rss, trace, k0, m_bins, corrected, cond, solvable, n_eff,
+                required, max_condition):
+    """Status, sigmas (``V[V_SIG]``) and fit error of one axis (ftr module doc, items
+    3-4) from ``M[P_AINV]`` and the sandwich's middle ``M[P_MS]``: ``sigma^2 A^-1 M A^-1``
+    with ``sigma^2 = RSS / (tr(Omega) - tr(A^-1 M))``, or eq. 25. Returns (status, fit)."""
     if corrected:
-        tr = 0.0
-        for i in range(n):
-            for j in range(n):
-                tr += a_inv[i, j] * ms[j, i]
-        dof = trace - tr
+        dof = trace - _trace_product(M, P_AINV, P_MS, n)
         sigma2 = rss / dof if dof > 0 else np.inf
         for i in range(n):
             acc = 0.0
             for j in range(n):
                 row = 0.0
                 for l in range(n):
-                    row += ms[j, l] * a_inv[l, i]
-                acc += a_inv[i, j] * row
-            cov[i] = sigma2 * acc
+                    row += M[P_MS, j, l] * M[P_AINV, l, i]
+                acc += M[P_AINV, i, j] * row
+            V[V_COV, i] = sigma2 * acc
     else:
         dof25 = m_bins - n
         sigma2_25 = rss / dof25 if dof25 > 0 else np.inf
         for i in range(n):
-            cov[i] = sigma2_25 * a_inv[i, i]
+            V[V_COV, i] = sigma2_25 * M[P_AINV, i, i]
         sigma2 = rss / ((2 * m_bins - n) * max(k0, 1e-300) / 2)
     status = OK
     if cond > max_condition or not solvable:
@@ -211,10 +322,11 @@ def bounds_axis(a_inv, n, rss, ms, trace, k0, m_bins, corrected, cond, solvable,
         status = WARMING_UP
     finite_cov = True
     for i in range(n):
-        if not (math.isfinite(cov[i]) and cov[i] >= 0):
+        if not (math.isfinite(V[V_COV, i]) and V[V_COV, i] >= 0):
             finite_cov = False
     for i in range(n):
-        sig_out[i] = math.sqrt(abs(cov[i])) if (status == OK and finite_cov) else np.inf
+        good = status == OK and finite_cov
+        V[V_SIG, i] = math.sqrt(abs(V[V_COV, i])) if good else np.inf
     fit = math.sqrt(abs(sigma2)) if math.isfinite(sigma2) else np.inf
     return status, fit
 
@@ -257,8 +369,8 @@ def transform_step(spectra, kernel, w, k_a, k_b, k_conj, tau, signals, accel, de
 
 
 @njit(**_JIT)
-def sandwich(X, s, px, qx, g, kb, k0, mean_removed, ms):
-    """``ms = 1/2 Re(X^H P~ X + X^H Q~ conj(X))`` for the s columns of X (m x s) given
+def sandwich(X, s, px, qx, g, kb, k0, mean_removed, M):
+    """``M[P_MS] = 1/2 Re(X^H P~ X + X^H Q~ conj(X))`` for the s columns of X (m x s) given
     ``px = P X`` and ``qx = Q conj(X)``; with the mean removal the rank-one terms of
     ``P~ = P - k g^H - g k^H + k0 g g^H`` (Q~ likewise with transposes) are applied
     after the projection, so no m x m correction is formed."""
@@ -283,7 +395,7 @@ def sandwich(X, s, px, qx, g, kb, k0, mean_removed, ms):
                     kq += X[a, q].conjugate() * kb[a]
                 xpx = xpx - kp * hq.conjugate() - hp * kq.conjugate() + k0 * hp * hq.conjugate()
                 xqx = xqx - kp * hq - hp * kq + k0 * hp * hq
-            ms[p, q] = 0.5 * (xpx + xqx).real
+            M[P_MS, p, q] = 0.5 * (xpx + xqx).real
 
 
 @njit(**_JIT)
@@ -351,15 +463,8 @@ def solve_direct(spectra, kernel, first, has_first, w, idx_d, conj_d, idx_s, idx
     s_max = ax_pos.shape[1]
     X = np.empty((m, s_max), dtype=np.complex128)
     Z = np.empty(m, dtype=np.complex128)
-    A = np.empty((s_max, s_max))
-    bvec = np.empty(s_max)
-    a_inv = np.empty((s_max, s_max))
-    an = np.empty((s_max, s_max))
-    gamma = np.empty(s_max)
-    work = np.empty((s_max, 2 * s_max))
-    work2 = np.empty((1, s_max))
-    ms = np.zeros((s_max, s_max))
-    sig = np.empty(s_max)
+    Mx = np.zeros((M_PLANES, s_max, 2 * s_max))
+    V = np.zeros((V_ROWS, s_max))
     free = np.empty(s_max, dtype=np.int64)
     px_sel = np.empty((m, s_max), dtype=np.complex128)
     qx_sel = np.empty((m, s_max), dtype=np.complex128)
@@ -389,18 +494,18 @@ def solve_direct(spectra, kernel, first, has_first, w, idx_d, conj_d, idx_s, idx
             acc_b = 0.0
             for a in range(m):
                 acc_b += (X[a, p].conjugate() * Z[a]).real
-            bvec[p] = acc_b
+            V[V_B, p] = acc_b
             for q in range(s):
                 acc = 0.0
                 for a in range(m):
                     acc += (X[a, p].conjugate() * X[a, q]).real
-                A[p, q] = acc
-        cond, solvable = fit_axis(A, bvec, s, a_inv, gamma, an, work, work2)
+                Mx[P_A, p, q] = acc
+        cond, solvable = fit_axis(Mx, V, s)
         rss = 0.0
         for a in range(m):
             r = Z[a]
             for p in range(s):
-                r -= X[a, p] * gamma[p]
+                r -= X[a, p] * V[V_GAMMA, p]
             rss += (r * r.conjugate()).real
         if corrected:
             for q in range(s):
@@ -408,23 +513,24 @@ def solve_direct(spectra, kernel, first, has_first, w, idx_d, conj_d, idx_s, idx
                 for a in range(m):
                     px_sel[a, q] = px[a, pq]
                     qx_sel[a, q] = qx[a, pq]
-            sandwich(X, s, px_sel, qx_sel, g, kb, k0, mean_removed, ms)
-        status, fit = bounds_axis(a_inv, s, rss, ms, trace, k0, m, corrected, cond,
-                                  solvable, weight, required, max_condition, sig, work2)
+            sandwich(X, s, px_sel, qx_sel, g, kb, k0, mean_removed, Mx)
+        status, fit = bounds_axis(Mx, V, s, rss, trace, k0, m, corrected, cond, solvable,
+                                  weight, required, max_condition)
         for j in range(ax_n[i]):
             if fixed[off + j]:
                 out_val[off + j] = fixed_val[off + j]
                 out_sig[off + j] = fixed_sig[off + j]
         for jj in range(s):
             j = free[jj]
-            out_val[off + j] = gamma[jj] if math.isfinite(gamma[jj]) else 0.0
-            out_sig[off + j] = sig[jj]
+            gj = V[V_GAMMA, jj]
+            out_val[off + j] = gj if math.isfinite(gj) else 0.0
+            out_sig[off + j] = V[V_SIG, jj]
         out_status[i] = status
         out_cond[i] = cond
         out_fit[i] = fit
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def slope_window(t_win, y_win, t_new, n_rates, signals_out, accel_out):
     """eq. 19 on one window (slot order does not matter), centred on the newest time:
     fills the moment-matched window means and the slopes; returns the aligned time.
@@ -499,8 +605,12 @@ CI_SLOPE6, CI_BIAS, CI_CORRECTED, CI_GRID = range(4)
 CI_SIZE = 4
 T_COLS = 8  # One and the 7 signals: the columns the sandwich can involve
 SEED_EVERY = 8  # bin phasors are computed directly every this many bins (grid layout)
-
-
+BLOCK = 256
+"""Publish instants whose condition numbers are computed together (vectorized)."""
+DEFER_BELOW = 1e10
+"""An axis whose condition number is surely below this (``s tr(An^-1)``, an upper
+bound) is solved at once and its condition number (hence its status) settled with its
+block; otherwise at once, exactly (it may be unsolvable, > 1e12)."""
 DIRECT_ABOVE = 1e4
 """Where ``cond * tr(Omega) / dof`` exceeds this (a window of a fraction of a second:
 the fit absorbs nearly all the noise dimensions), an axis is solved from the spectra
@@ -509,13 +619,23 @@ RSS_FROM_MOMENTS = 1e-4
 """Below this fraction of Z^H Z the residual is formed from the spectra instead of
 ``Z^H Z - 2 gamma^T b + gamma^T A gamma`` (which then cancels to more than ~4 digits:
 a nearly exact fit, as right after warm-up)."""
+_FAST = dict(_JIT, fastmath={"reassoc", "contract"})  # sums over bins may reassociate
 
 
-@njit(**_JIT)
-def _bin_phasors(w, tau, grid, pr, pi):
-    """exp(-j w tau) for the bins (pr + j pi); on an equally spaced grid only every
-    SEED_EVERY-th directly and the rest by steps of exp(-j dw tau) from it (phase error
-    a few 1e-13 rad, the size of the rounding of w*tau itself after an hour)."""
+# Scratch rows of ``_moments_step`` (one 2-D array, so one argument).
+(SC_PR, SC_PI, SC_KPR, SC_KPI, SC_KRR, SC_KRI, SC_HRR, SC_HRI, SC_U, SC_V, SC_UW, SC_UW2,
+ SC_PDR, SC_PDI, SC_PSR, SC_PSI) = range(16)
+SC_ROWS = 16
+# Planes of the moments array ``mom`` (C x C each; T, Gw, Gw2 use T_COLS x T_COLS, R a row).
+MOM_G, MOM_T, MOM_GW, MOM_GW2, MOM_R = range(5)
+MOM_PLANES = 5
+
+
+@njit(**_INLINE)
+def _bin_phasors(w, tau, grid, sc):
+    """exp(-j w tau) for the bins (sc rows SC_PR + j SC_PI); on an equally spaced grid
+    only every SEED_EVERY-th directly and the rest by steps of exp(-j dw tau) from it
+    (phase error a few 1e-13 rad, the size of the rounding of w*tau itself after an hour)."""
     m = w.size
     if grid and m > 1:
         dw = (w[m - 1] - w[0]) / (m - 1)
@@ -525,59 +645,65 @@ def _bin_phasors(w, tau, grid, pr, pi):
         for a in range(m):
             if a % SEED_EVERY == 0:
                 ph = w[a] * tau
-                pr[a] = math.cos(ph)
-                pi[a] = -math.sin(ph)
+                sc[SC_PR, a] = math.cos(ph)
+                sc[SC_PI, a] = -math.sin(ph)
             else:
-                pr[a] = pr[a - 1] * sr - pi[a - 1] * si
-                pi[a] = pr[a - 1] * si + pi[a - 1] * sr
+                pr = sc[SC_PR, a - 1]
+                pi = sc[SC_PI, a - 1]
+                sc[SC_PR, a] = pr * sr - pi * si
+                sc[SC_PI, a] = pr * si + pi * sr
     else:
         for a in range(m):
             ph = w[a] * tau
-            pr[a] = math.cos(ph)
-            pi[a] = -math.sin(ph)
-    pr[m] = 1.0
-    pi[m] = 0.0
+            sc[SC_PR, a] = math.cos(ph)
+            sc[SC_PI, a] = -math.sin(ph)
+    sc[SC_PR, m] = 1.0
+    sc[SC_PI, m] = 0.0
 
 
-@njit(**_JIT)
-def _kernel_phasors(grid, m, k_a, k_b, k_conj, pr, pi, kpr, kpi):
-    """The kernel frequencies' phasors from the bins' (``kernels`` module doc)."""
+@njit(**_INLINE)
+def _kernel_phasors(grid, m, klay, sc):
+    """The kernel frequencies' phasors from the bins' (``ftr._KernelLayout``; ``klay``
+    rows: a, b, conj)."""
     if grid:
         # K(d dw): phi_d conj(phi_0); K(2 w0 + s dw): phi_s phi_0, then phi_{m-1}
-        # phi_{s-m+1}; K(w_a): phi_a (layout of ftr._grid_kernel)
-        r0 = pr[0]
-        i0 = pi[0]
-        kpr[0] = 1.0
-        kpi[0] = 0.0
+        # phi_{s-m+1}; K(w_a): phi_a (the layout of ftr._grid_kernel)
+        r0 = sc[SC_PR, 0]
+        i0 = sc[SC_PI, 0]
+        sc[SC_KPR, 0] = 1.0
+        sc[SC_KPI, 0] = 0.0
         for d in range(1, m):
-            kpr[d] = pr[d] * r0 + pi[d] * i0
-            kpi[d] = pi[d] * r0 - pr[d] * i0
+            pr = sc[SC_PR, d]
+            pi = sc[SC_PI, d]
+            sc[SC_KPR, d] = pr * r0 + pi * i0
+            sc[SC_KPI, d] = pi * r0 - pr * i0
         for s in range(m):
-            kpr[m + s] = pr[s] * r0 - pi[s] * i0
-            kpi[m + s] = pr[s] * i0 + pi[s] * r0
-        rl = pr[m - 1]
-        il = pi[m - 1]
+            pr = sc[SC_PR, s]
+            pi = sc[SC_PI, s]
+            sc[SC_KPR, m + s] = pr * r0 - pi * i0
+            sc[SC_KPI, m + s] = pr * i0 + pi * r0
+        rl = sc[SC_PR, m - 1]
+        il = sc[SC_PI, m - 1]
         for s in range(m, 2 * m - 1):
-            j = s - m + 1
-            kpr[m + s] = pr[j] * rl - pi[j] * il
-            kpi[m + s] = pr[j] * il + pi[j] * rl
+            pr = sc[SC_PR, s - m + 1]
+            pi = sc[SC_PI, s - m + 1]
+            sc[SC_KPR, m + s] = pr * rl - pi * il
+            sc[SC_KPI, m + s] = pr * il + pi * rl
         for a in range(m):
-            kpr[3 * m - 1 + a] = pr[a]
-            kpi[3 * m - 1 + a] = pi[a]
+            sc[SC_KPR, 3 * m - 1 + a] = sc[SC_PR, a]
+            sc[SC_KPI, 3 * m - 1 + a] = sc[SC_PI, a]
     else:
-        for k in range(k_a.size):
-            ar = pr[k_a[k]]
-            ai = pi[k_a[k]]
-            br = pr[k_b[k]]
-            bi = -pi[k_b[k]] if k_conj[k] else pi[k_b[k]]
-            kpr[k] = ar * br - ai * bi
-            kpi[k] = ar * bi + ai * br
+        for k in range(klay.shape[1]):
+            ar = sc[SC_PR, klay[0, k]]
+            ai = sc[SC_PI, klay[0, k]]
+            br = sc[SC_PR, klay[1, k]]
+            bi = -sc[SC_PI, klay[1, k]] if klay[2, k] else sc[SC_PI, klay[1, k]]
+            sc[SC_KPR, k] = ar * br - ai * bi
+            sc[SC_KPI, k] = ar * bi + ai * br
 
 
-@njit(**_JIT)
-def _moments_step(tau, y, decay, w, grid, slope6, k_a, k_b, k_conj, idx_d, conj_d, idx_s,
-                  idx_b, Xr, Xi, Kr, Ki, G, T, R, Gw, Gw2, pr, pi, kpr, kpi, krr, kri, hrr,
-                  hri, u, v, uw, uw2, pdr, pdi, psr, psi):
+@njit(**_INLINE)
+def _moments_step(tau, y, decay, w, grid, slope6, klay, kidx, X2, K2, mom, sc):
     """eq. 20 and the recursive moments for one transformed sample (ftr module doc,
     section 5): with the state decayed to this sample (X^-, K^-), the new sample's
     real-form phasor g and the noise kernel's G^- g (``hr``, in the sample's frame),
@@ -588,22 +714,27 @@ def _moments_step(tau, y, decay, w, grid, slope6, k_a, k_b, k_conj, idx_d, conj_
 
     u = Re(X^-^H phi), v = Re(X^-^H G^- g), w = v + m u, s2 = g^T G^- g, s_k = Re(phi^H k^-);
     with the jw derivative also the weighted Grams Re(X^H diag(j w) X), Re(X^H diag(w^2) X).
-    Spectra and kernel are held as real and imaginary parts (the loops vectorize).
+    Spectra ``X2`` (real, imaginary; a row per column, w = 0 then the bins) and kernel
+    ``K2`` are held as real numbers so the loops over bins vectorize (inlined into
+    ``_moments_run``, whose flags let the sums over bins reassociate); ``kidx`` holds
+    the kernel's index matrices (idx_d, conj_d, idx_s, idx_b in [3, 0]) for unequal bins.
     """
     m = w.size
     n_cols = y.size
-    nk = Kr.size
+    nk = K2.shape[1]
     d2 = decay * decay
-    _bin_phasors(w, tau, grid, pr, pi)
-    _kernel_phasors(grid, m, k_a, k_b, k_conj, pr, pi, kpr, kpi)
-    # the decayed kernel, and seen from this sample: K(v) exp(+j v tau)
+    _bin_phasors(w, tau, grid, sc)
+    _kernel_phasors(grid, m, klay, sc)
+    # the decayed kernel seen from this sample, K(v) exp(+j v tau); then the sample added
     for k in range(nk):
-        a_r = Kr[k] * d2
-        a_i = Ki[k] * d2
-        krr[k] = a_r * kpr[k] + a_i * kpi[k]
-        kri[k] = a_i * kpr[k] - a_r * kpi[k]
-        Kr[k] = a_r + kpr[k]  # and the sample added (eq. 20 for the weights)
-        Ki[k] = a_i + kpi[k]
+        a_r = K2[0, k] * d2
+        a_i = K2[1, k] * d2
+        pr = sc[SC_KPR, k]
+        pi = sc[SC_KPI, k]
+        sc[SC_KRR, k] = a_r * pr + a_i * pi
+        sc[SC_KRI, k] = a_i * pr - a_r * pi
+        K2[0, k] = a_r + pr
+        K2[1, k] = a_i + pi
     # hr_a = 1/2 sum_b [Kr(w_a - w_b) + Kr(w_a + w_b)]: G^- g at bin a, in this frame
     s_k = 0.0
     if grid:
@@ -611,302 +742,579 @@ def _moments_step(tau, y, decay, w, grid, slope6, k_a, k_b, k_conj, idx_d, conj_
         acc_r = 0.0
         acc_i = 0.0
         for d in range(m):
-            acc_r += krr[d]
-            acc_i += kri[d]
-            pdr[d] = acc_r
-            pdi[d] = acc_i
+            acc_r += sc[SC_KRR, d]
+            acc_i += sc[SC_KRI, d]
+            sc[SC_PDR, d] = acc_r
+            sc[SC_PDI, d] = acc_i
         acc_r = 0.0
         acc_i = 0.0
         for s in range(2 * m - 1):
-            acc_r += krr[m + s]
-            acc_i += kri[m + s]
-            psr[s] = acc_r
-            psi[s] = acc_i
+            acc_r += sc[SC_KRR, m + s]
+            acc_i += sc[SC_KRI, m + s]
+            sc[SC_PSR, s] = acc_r
+            sc[SC_PSI, s] = acc_i
+        k0r = sc[SC_KRR, 0]
+        k0i = sc[SC_KRI, 0]
         for a in range(m):
             # sum over b of K(w_a - w_b): d >= 0 up to a, and conj of d = 1..m-1-a
-            dr = pdr[a] + (pdr[m - 1 - a] - krr[0])
-            di = pdi[a] - (pdi[m - 1 - a] - kri[0])
-            sr = psr[a + m - 1]
-            si = psi[a + m - 1]
+            dr = sc[SC_PDR, a] + (sc[SC_PDR, m - 1 - a] - k0r)
+            di = sc[SC_PDI, a] - (sc[SC_PDI, m - 1 - a] - k0i)
+            sr = sc[SC_PSR, a + m - 1]
+            si = sc[SC_PSI, a + m - 1]
             if a > 0:
-                sr -= psr[a - 1]
-                si -= psi[a - 1]
-            hrr[a] = 0.5 * (dr + sr)
-            hri[a] = 0.5 * (di + si)
-            s_k += krr[3 * m - 1 + a]
+                sr -= sc[SC_PSR, a - 1]
+                si -= sc[SC_PSI, a - 1]
+            sc[SC_HRR, a] = 0.5 * (dr + sr)
+            sc[SC_HRI, a] = 0.5 * (di + si)
+            s_k += sc[SC_KRR, 3 * m - 1 + a]
     else:
         for a in range(m):
             acc_r = 0.0
             acc_i = 0.0
             for b in range(m):
-                kd = idx_d[a, b]
-                ks = idx_s[a, b]
-                acc_r += krr[kd] + krr[ks]
-                acc_i += (-kri[kd] if conj_d[a, b] else kri[kd]) + kri[ks]
-            hrr[a] = 0.5 * acc_r
-            hri[a] = 0.5 * acc_i
-            s_k += krr[idx_b[a]]
+                kd = kidx[0, a, b]
+                ks = kidx[2, a, b]
+                acc_r += sc[SC_KRR, kd] + sc[SC_KRR, ks]
+                kdi = sc[SC_KRI, kd]
+                acc_i += (-kdi if kidx[1, a, b] else kdi) + sc[SC_KRI, ks]
+            sc[SC_HRR, a] = 0.5 * acc_r
+            sc[SC_HRI, a] = 0.5 * acc_i
+            s_k += sc[SC_KRR, kidx[3, 0, a]]
     s2 = 0.0
     for a in range(m):
-        s2 += hrr[a]
-    # one pass over the spectra: decay, project on the new phasor, add the sample
+        s2 += sc[SC_HRR, a]
+    # one pass over each column's spectrum: decay, project on the new phasor, add
     for c in range(n_cols):
-        u[c] = 0.0
-        Xr[0, c] = Xr[0, c] * decay + y[c]
-    for c in range(T_COLS):
-        v[c] = 0.0
-        uw[c] = 0.0
-        uw2[c] = 0.0
-    for a in range(m):
-        p_r = pr[a]
-        p_i = pi[a]
-        h_r = hrr[a]
-        h_i = hri[a]
-        wa = w[a]
-        row_r = Xr[a + 1]
-        row_i = Xi[a + 1]
-        for c in range(T_COLS):
-            xr = row_r[c] * decay
-            xi = row_i[c] * decay
-            qr = xr * p_r + xi * p_i  # conj(X) phi
-            qi = xr * p_i - xi * p_r
-            u[c] += qr
-            v[c] += qr * h_r - qi * h_i
-            uw[c] -= qi * wa  # Re(conj(X) j w phi)
-            uw2[c] += qr * (wa * wa)  # Re(conj(X) w^2 phi)
-            row_r[c] = xr + p_r * y[c]
-            row_i[c] = xi + p_i * y[c]
-        for c in range(T_COLS, n_cols):
-            xr = row_r[c] * decay
-            xi = row_i[c] * decay
-            u[c] += xr * p_r + xi * p_i
-            row_r[c] = xr + p_r * y[c]
-            row_i[c] = xi + p_i * y[c]
+        yc = y[c]
+        X2[0, c, 0] = X2[0, c, 0] * decay + yc  # w = 0 (real)
+        su = 0.0
+        if c >= T_COLS:
+            for a in range(m):
+                xr = X2[0, c, a + 1] * decay
+                xi = X2[1, c, a + 1] * decay
+                pr = sc[SC_PR, a]
+                pi = sc[SC_PI, a]
+                su += xr * pr + xi * pi  # Re(conj(X) phi)
+                X2[0, c, a + 1] = xr + pr * yc
+                X2[1, c, a + 1] = xi + pi * yc
+            sc[SC_U, c] = su
+        elif slope6:
+            sv = 0.0
+            for a in range(m):
+                xr = X2[0, c, a + 1] * decay
+                xi = X2[1, c, a + 1] * decay
+                pr = sc[SC_PR, a]
+                pi = sc[SC_PI, a]
+                qr = xr * pr + xi * pi
+                qi = xr * pi - xi * pr
+                su += qr
+                sv += qr * sc[SC_HRR, a] - qi * sc[SC_HRI, a]  # Re(conj(X) phi hr)
+                X2[0, c, a + 1] = xr + pr * yc
+                X2[1, c, a + 1] = xi + pi * yc
+            sc[SC_U, c] = su
+            sc[SC_V, c] = sv
+        else:
+            sv = 0.0
+            suw = 0.0
+            suw2 = 0.0
+            for a in range(m):
+                xr = X2[0, c, a + 1] * decay
+                xi = X2[1, c, a + 1] * decay
+                pr = sc[SC_PR, a]
+                pi = sc[SC_PI, a]
+                qr = xr * pr + xi * pi
+                qi = xr * pi - xi * pr
+                su += qr
+                sv += qr * sc[SC_HRR, a] - qi * sc[SC_HRI, a]
+                suw -= qi * w[a]  # Re(conj(X) j w phi)
+                suw2 += qr * (w[a] * w[a])  # Re(conj(X) w^2 phi)
+                X2[0, c, a + 1] = xr + pr * yc
+                X2[1, c, a + 1] = xi + pi * yc
+            sc[SC_U, c] = su
+            sc[SC_V, c] = sv
+            sc[SC_UW, c] = suw
+            sc[SC_UW2, c] = suw2
     mf = float(m)
     for c in range(n_cols):
+        uc = sc[SC_U, c]
         for d in range(c, n_cols):
-            g = G[c, d] * d2 + u[c] * y[d] + y[c] * u[d] + mf * y[c] * y[d]
-            G[c, d] = g
-            G[d, c] = g
+            g = (mom[MOM_G, c, d] * d2 + uc * y[d] + y[c] * sc[SC_U, d]
+                 + mf * y[c] * y[d])
+            mom[MOM_G, c, d] = g
+            mom[MOM_G, d, c] = g
     d4 = d2 * d2
     d3 = d2 * decay
     c_yy = s2 + mf * mf
     for c in range(T_COLS):
-        wc = v[c] + mf * u[c]
+        uc = sc[SC_U, c]
+        wc = sc[SC_V, c] + mf * uc
         for d in range(c, T_COLS):
-            wd = v[d] + mf * u[d]
-            tt = T[c, d] * d4 + u[c] * u[d] + wc * y[d] + y[c] * wd + c_yy * y[c] * y[d]
-            T[c, d] = tt
-            T[d, c] = tt
-        R[c] = R[c] * d3 + u[c] + (s_k + mf) * y[c]
+            ud = sc[SC_U, d]
+            wd = sc[SC_V, d] + mf * ud
+            tt = (mom[MOM_T, c, d] * d4 + uc * ud + wc * y[d] + y[c] * wd
+                  + c_yy * y[c] * y[d])
+            mom[MOM_T, c, d] = tt
+            mom[MOM_T, d, c] = tt
+        mom[MOM_R, 0, c] = mom[MOM_R, 0, c] * d3 + uc + (s_k + mf) * y[c]
     if not slope6:
         sw2 = 0.0
         for a in range(m):
             sw2 += w[a] * w[a]
         for c in range(T_COLS):
             for d in range(T_COLS):
-                Gw[c, d] = Gw[c, d] * d2 + uw[c] * y[d] - y[c] * uw[d]
-                Gw2[c, d] = Gw2[c, d] * d2 + uw2[c] * y[d] + y[c] * uw2[d] + sw2 * y[c] * y[d]
+                mom[MOM_GW, c, d] = (mom[MOM_GW, c, d] * d2 + sc[SC_UW, c] * y[d]
+                                     - y[c] * sc[SC_UW, d])
+                mom[MOM_GW2, c, d] = (mom[MOM_GW2, c, d] * d2 + sc[SC_UW2, c] * y[d]
+                                      + y[c] * sc[SC_UW2, d] + sw2 * y[c] * y[d])
 
 
 @njit(**_JIT)
-def _solve_moments(slope6, bias, corrected, required, max_condition, w, grid, idx_d, conj_d,
-                   idx_s, idx_b, Xr, Xi, Kr, Ki, G, T, R, Gw, Gw2, ref, ax_n, ax_reg, ax_out,
-                   par_off, held, row, out_val, out_sig, out_status, out_cond, out_fit, mbar,
-                   Gd, Md, beta, rk, A, bvec, a_inv, an, gamma, ms, sig, work, work2):
-    """Eqs. 24-25 and the corrected bounds of every axis from the moments (ftr module
-    doc, section 5): the bias removal ``X~ = X - One mbar^T`` applied to Gamma, T, R by
-    congruence, then ``fit_axis`` and ``bounds_axis``; the held values updated."""
+def _cond_block(ab, s, count, cond):
+    """Condition numbers of ``count`` symmetric s x s matrices ``ab[:s, :s, r]`` (r
+    contiguous): cyclic Jacobi with each rotation applied to every matrix of the block at
+    once (the loops over r vectorize), to machine precision. Works on a packed copy of
+    the upper triangles, so no two writes of a loop can alias."""
+    n_tri = s * (s + 1) // 2
+    slot = np.empty((s, s), dtype=np.int64)
+    j = 0
+    for p in range(s):
+        for q in range(p, s):
+            slot[p, q] = j
+            slot[q, p] = j
+            j += 1
+    u = np.empty((n_tri, count))
+    for p in range(s):
+        for q in range(p, s):
+            for r in range(count):
+                u[slot[p, q], r] = ab[p, q, r]
+    s_ = np.empty(count)
+    t_ = np.empty(count)
+    tau_ = np.empty(count)
+    for sweep in range(30):
+        if sweep >= 2:
+            done = True
+            for r in range(count):
+                off = 0.0
+                diag = 0.0
+                for p in range(s):
+                    diag += u[slot[p, p], r] * u[slot[p, p], r]
+                    for q in range(p + 1, s):
+                        off += u[slot[p, q], r] * u[slot[p, q], r]
+                if off > 1e-34 * diag:
+                    done = False
+                    break
+            if done:
+                break
+        for p in range(s - 1):
+            for q in range(p + 1, s):
+                pp = slot[p, p]
+                qq = slot[q, q]
+                pq = slot[p, q]
+                for r in range(count):
+                    apq = u[pq, r]
+                    theta = (u[qq, r] - u[pp, r]) / (2.0 * apq)
+                    t = 1.0 / (abs(theta) + math.sqrt(theta * theta + 1.0))
+                    t = math.copysign(t, theta)
+                    t = t if (apq != 0.0 and math.isfinite(t)) else 0.0
+                    c = 1.0 / math.sqrt(t * t + 1.0)
+                    sn = t * c
+                    t_[r] = t
+                    s_[r] = sn
+                    tau_[r] = sn / (1.0 + c)
+                    u[pp, r] -= t * apq
+                    u[qq, r] += t * apq
+                    u[pq, r] = 0.0
+                for k in range(s):
+                    if k != p and k != q:
+                        kp = slot[k, p]
+                        kq = slot[k, q]
+                        for r in range(count):
+                            akp = u[kp, r]
+                            akq = u[kq, r]
+                            u[kp, r] = akp - s_[r] * (akq + tau_[r] * akp)
+                            u[kq, r] = akq + s_[r] * (akp - tau_[r] * akq)
+    for r in range(count):
+        lo = u[slot[0, 0], r]
+        hi = lo
+        for p in range(1, s):
+            lo = min(lo, u[slot[p, p], r])
+            hi = max(hi, u[slot[p, p], r])
+        cond[r] = hi / lo if lo > 0.0 else np.inf
+
+
+@njit(**_JIT)
+def _finalize(r0, r1, ax_n, par_off, max_condition, held, pending, abuf, out_val, out_sig,
+              out_status, out_cond):
+    """Settle rows r0..r1-1: the condition numbers left to the block (``pending``), the
+    statuses they decide (over ``max_condition``: unexcited, bounds infinite), then the
+    held values in row order (an untrusted axis reports its last trusted fit)."""
+    count = r1 - r0
+    if count <= 0:
+        return
+    cond = np.empty(count)
+    for i in range(ax_n.size):
+        s = ax_n[i]
+        any_pending = False
+        for r in range(count):
+            if pending[r, i]:
+                any_pending = True
+            else:
+                for p in range(s):  # a harmless stand-in for a settled row
+                    for q in range(s):
+                        abuf[i, p, q, r] = 1.0 if p == q else 0.0
+        if not any_pending:
+            continue
+        _cond_block(abuf[i], s, count, cond)
+        off = par_off[i]
+        for r in range(count):
+            if pending[r, i]:
+                row = r0 + r
+                out_cond[row, i] = cond[r]
+                if out_status[row, i] == OK and cond[r] > max_condition:
+                    out_status[row, i] = UNEXCITED
+                    for p in range(s):
+                        out_sig[row, off + p] = np.inf
+    for row in range(r0, r1):
+        for i in range(ax_n.size):
+            off = par_off[i]
+            if out_status[row, i] == OK:
+                for p in range(ax_n[i]):
+                    held[off + p] = out_val[row, off + p]
+            else:
+                for p in range(ax_n[i]):
+                    out_val[row, off + p] = held[off + p]
+
+
+@njit(**_INLINE)
+def _solve_moments(slope6, bias, corrected, grid, required, max_condition, w, ref, kidx,
+                   axl, X2, K2, mom, rowf, rowi, V, M):
+    """Eqs. 24-25 and the corrected bounds of every axis at one publish instant, from
+    the moments (ftr module doc, section 5): the bias removal ``X~ = X - One mbar^T``
+    applied to Gamma, T, R by congruence, the Cholesky solve, the bounds.
+
+    Writes one history row into ``rowf`` (values, sigmas, condition numbers, fit errors,
+    then each axis's normalized information matrix) and ``rowi`` (statuses, then
+    whether the condition number is left to the block: when an upper bound shows the
+    axis solvable). Values are the raw fits (the held ones come with the block).
+    ``axl`` rows: s, output, parameter offset, regressor columns of y; ``V`` and ``M``
+    are the scratch (planes ``V_*``, ``P_*``). Inlined into ``_moments_run``; no array
+    view is made on the common path.
+    """
+    n_axes = axl.shape[0]
+    n_par = 0
+    for i in range(n_axes):
+        n_par += axl[i, 0]
+    s_max = axl.shape[1] - 3
     m = w.size
-    n_cols = G.shape[0]
-    one0 = Xr[0, 0]
+    n_cols = mom.shape[1]
+    one0 = X2[0, 0, 0]
     w_safe = one0 if one0 > 0 else 1.0
-    k0 = Kr[0]
-    mbar[0] = 0.0  # bias offsets per column, in the shifted coordinates
+    k0 = K2[0, 0]
+    V[V_MBAR, 0] = 0.0  # bias offsets per column, in the shifted coordinates
     for c in range(1, n_cols):
         if bias == 0:
-            mbar[c] = Xr[0, c] / w_safe
+            V[V_MBAR, c] = X2[0, c, 0] / w_safe
         elif bias == 2:
-            mbar[c] = -ref[c - 1]
+            V[V_MBAR, c] = -ref[c - 1]
         else:
-            mbar[c] = 0.0  # first_sample: the shift is the first sample
+            V[V_MBAR, c] = 0.0  # first_sample: the shift is the first sample
     for c in range(1, n_cols):
-        for d in range(1, n_cols):
-            Gd[c, d] = (G[c, d] - mbar[c] * G[0, d] - G[c, 0] * mbar[d]
-                        + mbar[c] * mbar[d] * G[0, 0])
+        mc = V[V_MBAR, c]
+        for d in range(c, n_cols):
+            md = V[V_MBAR, d]
+            gd = (mom[MOM_G, c, d] - mc * mom[MOM_G, 0, d] - mom[MOM_G, c, 0] * md
+                  + mc * md * mom[MOM_G, 0, 0])
+            M[P_GD, c, d] = gd
+            M[P_GD, d, c] = gd
     trace = m * k0
     if corrected:
         for c in range(1, T_COLS):
-            for d in range(1, T_COLS):
-                Md[c, d] = (T[c, d] - mbar[c] * T[0, d] - T[c, 0] * mbar[d]
-                            + mbar[c] * mbar[d] * T[0, 0])
+            mc = V[V_MBAR, c]
+            for d in range(c, T_COLS):
+                md = V[V_MBAR, d]
+                t = (mom[MOM_T, c, d] - mc * mom[MOM_T, 0, d] - mom[MOM_T, c, 0] * md
+                     + mc * md * mom[MOM_T, 0, 0])
+                M[P_MD, c, d] = t
+                M[P_MD, d, c] = t
         if bias == 0:
+            g00 = mom[MOM_G, 0, 0]
+            r0 = mom[MOM_R, 0, 0]
             for c in range(1, T_COLS):
-                beta[c] = (G[c, 0] - mbar[c] * G[0, 0]) / w_safe  # Re(X~^H g)
-                rk[c] = R[c] - mbar[c] * R[0]  # Re(X~^H k)
+                mc = V[V_MBAR, c]
+                V[V_BETA, c] = (mom[MOM_G, c, 0] - mc * g00) / w_safe  # Re(X~^H g)
+                V[V_RK, c] = mom[MOM_R, 0, c] - mc * r0  # Re(X~^H k)
             for c in range(1, T_COLS):
                 for d in range(1, T_COLS):
-                    Md[c, d] += -rk[c] * beta[d] - beta[c] * rk[d] + k0 * beta[c] * beta[d]
-            trace = trace - 2 * R[0] / w_safe + k0 * G[0, 0] / (w_safe * w_safe)
-    for i in range(ax_n.size):
-        s = ax_n[i]
-        rc = 1 + ax_out[i]  # the rate's column
-        zc = 1 + 7 + ax_out[i]  # slope6: the acceleration's column
+                    M[P_MD, c, d] += (-V[V_RK, c] * V[V_BETA, d] - V[V_BETA, c] * V[V_RK, d]
+                                      + k0 * V[V_BETA, c] * V[V_BETA, d])
+            trace = trace - 2 * r0 / w_safe + k0 * g00 / (w_safe * w_safe)
+    an_at = 2 * n_par + 2 * n_axes  # where the normalized matrices go in rowf
+    for i in range(n_axes):
+        s = axl[i, 0]
+        rc = 1 + axl[i, 1]  # the rate's column
+        zc = 1 + 7 + axl[i, 1]  # slope6: the acceleration's column
         for p in range(s):
-            cp = ax_reg[i, p]
+            cp = axl[i, 3 + p]
             for q in range(s):
-                A[p, q] = Gd[cp, ax_reg[i, q]]
-                ms[p, q] = Md[cp, ax_reg[i, q]] if corrected else 0.0
+                M[P_A, p, q] = M[P_GD, cp, axl[i, 3 + q]]
+                M[P_MS, p, q] = M[P_MD, cp, axl[i, 3 + q]] if corrected else 0.0
         if slope6:
             for p in range(s):
-                bvec[p] = Gd[ax_reg[i, p], zc]
-            zz = Gd[zc, zc]
+                V[V_B, p] = M[P_GD, axl[i, 3 + p], zc]
+            zz = M[P_GD, zc, zc]
         else:
             # Z = j w X~_rate: b = Re(X~^H diag(j w) X~_r), Z^H Z = Re(X~_r^H diag(w^2) X~_r)
-            mr = mbar[rc]
+            mr = V[V_MBAR, rc]
             for p in range(s):
-                c = ax_reg[i, p]
-                mc = mbar[c]
-                bvec[p] = Gw[c, rc] - mr * Gw[c, 0] - mc * Gw[0, rc] + mc * mr * Gw[0, 0]
-            zz = Gw2[rc, rc] - 2 * mr * Gw2[0, rc] + mr * mr * Gw2[0, 0]
-        cond, solvable = fit_axis(A, bvec, s, a_inv, gamma, an, work, work2)
-        trusted = (solvable and cond <= max_condition and one0 >= required and 2 * m > s)
-        direct = False
-        if corrected and trusted:
-            # dof = tr(Omega) - tr(A^-1 M) cancels while the window is short (just after a
-            # start): then A's last digits, amplified by the condition number, would show
-            tr = 0.0
+                c = axl[i, 3 + p]
+                mc = V[V_MBAR, c]
+                V[V_B, p] = (mom[MOM_GW, c, rc] - mr * mom[MOM_GW, c, 0]
+                             - mc * mom[MOM_GW, 0, rc] + mc * mr * mom[MOM_GW, 0, 0])
+            zz = (mom[MOM_GW2, rc, rc] - 2 * mr * mom[MOM_GW2, 0, rc]
+                  + mr * mr * mom[MOM_GW2, 0, 0])
+        warming = one0 < required or 2 * m <= s
+        # eq. 24 on the column-normalized equations; cond <= s tr(An^-1) (unit diagonal)
+        scale_ok = True
+        for p in range(s):
+            if not (M[P_A, p, p] > 1e-300 and math.isfinite(M[P_A, p, p])):
+                scale_ok = False
+        cond_bound = np.inf
+        if scale_ok:
+            for p in range(s):
+                V[V_NORM, p] = 1.0 / math.sqrt(M[P_A, p, p])
             for p in range(s):
                 for q in range(s):
-                    tr += a_inv[p, q] * ms[q, p]
-            dof = trace - tr
-            direct = not (dof > 0 and cond * trace < DIRECT_ABOVE * dof)
+                    M[P_AN, p, q] = M[P_A, p, q] * V[V_NORM, p] * V[V_NORM, q]
+            if spd_inverse(M, P_AN, P_AINV, P_WORK, s):
+                tr_inv = 0.0
+                for p in range(s):
+                    tr_inv += M[P_AINV, p, p]
+                cond_bound = s * tr_inv
+        deferred = cond_bound < DEFER_BELOW
+        cond = 1.0  # a stand-in while deferred: the block settles it
+        solvable = True
+        if deferred:
+            for p in range(s):
+                for q in range(s):
+                    rowf[an_at + (i * s_max + p) * s_max + q] = M[P_AN, p, q]
+                    M[P_AINV, p, q] *= V[V_NORM, p] * V[V_NORM, q]
+            for p in range(s):
+                acc = 0.0
+                for q in range(s):
+                    acc += M[P_AINV, p, q] * V[V_B, q]
+                V[V_GAMMA, p] = acc
+        direct = False
+        if corrected and not warming:
+            if deferred:
+                dof = trace - _trace_product(M, P_AINV, P_MS, s)
+                if not (dof > 0 and cond_bound * trace < DIRECT_ABOVE * dof):
+                    deferred = False  # look closer: is it trusted, and does it cancel?
+            if not deferred:
+                cond, solvable = fit_axis(M, V, s)
+                if solvable and cond <= max_condition:
+                    dof = trace - _trace_product(M, P_AINV, P_MS, s)
+                    direct = not (dof > 0 and cond * trace < DIRECT_ABOVE * dof)
+        elif not deferred:
+            cond, solvable = fit_axis(M, V, s)
         if direct:
-            _direct_axis(slope6, bias == 0, w, grid, idx_d, conj_d, idx_s, idx_b, Xr, Xi, Kr,
-                         Ki, mbar, ax_reg, i, s, rc, zc, A, bvec, ms)
-            cond, solvable = fit_axis(A, bvec, s, a_inv, gamma, an, work, work2)
-            rss = _explicit_rss(slope6, w, Xr, Xi, mbar, ax_reg, i, s, rc, zc, gamma)
+            _direct_axis(slope6, bias == 0, w, grid, kidx, X2, K2, axl, i, M, V)
+            cond, solvable = fit_axis(M, V, s)
+            rss = _explicit_rss(slope6, w, X2, axl, i, V)
         else:
             # |Z - X gamma|^2 = Z^H Z - 2 gamma^T b + gamma^T A gamma, unless that cancels
             rss = zz
             for p in range(s):
-                rss -= 2 * gamma[p] * bvec[p]
+                gp = V[V_GAMMA, p]
+                rss -= 2 * gp * V[V_B, p]
                 for q in range(s):
-                    rss += gamma[p] * A[p, q] * gamma[q]
+                    rss += gp * M[P_A, p, q] * V[V_GAMMA, q]
             if not rss > RSS_FROM_MOMENTS * zz:
-                rss = _explicit_rss(slope6, w, Xr, Xi, mbar, ax_reg, i, s, rc, zc, gamma)
-        status, fit = bounds_axis(a_inv, s, rss, ms, trace, k0, m, corrected, cond,
-                                  solvable, one0, required, max_condition, sig, work2)
-        off = par_off[i]
-        if status == OK:
-            for p in range(s):
-                held[off + p] = gamma[p] if math.isfinite(gamma[p]) else 0.0
+                rss = _explicit_rss(slope6, w, X2, axl, i, V)
+        status, fit = bounds_axis(M, V, s, rss, trace, k0, m, corrected, cond, solvable, one0,
+                                  required, max_condition)
+        off = axl[i, 2]
         for p in range(s):
-            out_val[row, off + p] = held[off + p]
-            out_sig[row, off + p] = sig[p]
-        out_status[row, i] = status
-        out_cond[row, i] = cond
-        out_fit[row, i] = fit
+            gp = V[V_GAMMA, p]
+            rowf[off + p] = gp if math.isfinite(gp) else 0.0
+            rowf[n_par + off + p] = V[V_SIG, p]
+        rowf[2 * n_par + i] = cond
+        rowf[2 * n_par + n_axes + i] = fit
+        rowi[i] = status
+        rowi[n_axes + i] = deferred
 
 
 @njit(**_JIT)
-def _direct_axis(slope6, mean_removed, w, grid, idx_d, conj_d, idx_s, idx_b, Xr, Xi, Kr, Ki,
-                 mbar, ax_reg, i, s, rc, zc, A, bvec, ms):
-    """A, b and the sandwich of axis i formed from the debiased spectra and the m x m
-    kernel matrices (the live path's way; used where the moments cancel)."""
+def _direct_axis(slope6, mean_removed, w, grid, kidx, X2, K2, axl, i, M, V):
+    """``M[P_A]``, ``V[V_B]`` and the sandwich ``M[P_MS]`` of axis i formed from the
+    debiased spectra and the m x m kernel matrices (the live path's way; used where the
+    moments cancel)."""
     m = w.size
-    one0 = Xr[0, 0]
+    s = axl[i, 0]
+    rc = 1 + axl[i, 1]
+    zc = 1 + 7 + axl[i, 1]
+    one0 = X2[0, 0, 0]
     w_safe = one0 if one0 > 0 else 1.0
     X = np.empty((m, s), dtype=np.complex128)
     Z = np.empty(m, dtype=np.complex128)
     for a in range(m):
-        one = complex(Xr[a + 1, 0], Xi[a + 1, 0])
+        one = complex(X2[0, 0, a + 1], X2[1, 0, a + 1])
         for p in range(s):
-            c = ax_reg[i, p]
-            X[a, p] = complex(Xr[a + 1, c], Xi[a + 1, c]) - one * mbar[c]
+            c = axl[i, 3 + p]
+            X[a, p] = complex(X2[0, c, a + 1], X2[1, c, a + 1]) - one * V[V_MBAR, c]
         if slope6:
-            Z[a] = complex(Xr[a + 1, zc], Xi[a + 1, zc]) - one * mbar[zc]
+            Z[a] = complex(X2[0, zc, a + 1], X2[1, zc, a + 1]) - one * V[V_MBAR, zc]
         else:
-            Z[a] = 1j * w[a] * (complex(Xr[a + 1, rc], Xi[a + 1, rc]) - one * mbar[rc])
+            Z[a] = 1j * w[a] * (complex(X2[0, rc, a + 1], X2[1, rc, a + 1])
+                                - one * V[V_MBAR, rc])
     for p in range(s):
         acc_b = 0.0
         for a in range(m):
             acc_b += (X[a, p].conjugate() * Z[a]).real
-        bvec[p] = acc_b
+        V[V_B, p] = acc_b
         for q in range(s):
             acc = 0.0
             for a in range(m):
                 acc += (X[a, p].conjugate() * X[a, q]).real
-            A[p, q] = acc
-    K = np.empty(Kr.size, dtype=np.complex128)
-    for k in range(Kr.size):
-        K[k] = complex(Kr[k], Ki[k])
+            M[P_A, p, q] = acc
+    K = np.empty(K2.shape[1], dtype=np.complex128)
+    for k in range(K2.shape[1]):
+        K[k] = complex(K2[0, k], K2[1, k])
     g = np.empty(m, dtype=np.complex128)
     kb = np.empty(m, dtype=np.complex128)
     px = np.zeros((m, s), dtype=np.complex128)
     qx = np.zeros((m, s), dtype=np.complex128)
     for a in range(m):
-        g[a] = complex(Xr[a + 1, 0], Xi[a + 1, 0]) / w_safe
-        kb[a] = K[3 * m - 1 + a] if grid else K[idx_b[a]]
+        g[a] = complex(X2[0, 0, a + 1], X2[1, 0, a + 1]) / w_safe
+        kb[a] = K[3 * m - 1 + a] if grid else K[kidx[3, 0, a]]
         for b in range(m):
             if grid:
                 pab = K[a - b] if a >= b else K[b - a].conjugate()
                 qab = K[m + a + b]
             else:
-                pab = K[idx_d[a, b]].conjugate() if conj_d[a, b] else K[idx_d[a, b]]
-                qab = K[idx_s[a, b]]
+                kd = K[kidx[0, a, b]]
+                pab = kd.conjugate() if kidx[1, a, b] else kd
+                qab = K[kidx[2, a, b]]
             for p in range(s):
                 px[a, p] += pab * X[b, p]
                 qx[a, p] += qab * X[b, p].conjugate()
-    sandwich(X, s, px, qx, g, kb, K[0].real, mean_removed, ms)
+    sandwich(X, s, px, qx, g, kb, K[0].real, mean_removed, M)
 
 
 @njit(**_JIT)
-def _explicit_rss(slope6, w, Xr, Xi, mbar, ax_reg, i, s, rc, zc, gamma):
+def _explicit_rss(slope6, w, X2, axl, i, V):
     """``sum_a |Z_a - X~_a gamma|^2`` from the debiased spectra (X~ = X - One mbar^T)."""
     m = w.size
-    # Z - X~ gamma = Z_raw - X gamma - One (mbar_z - mbar^T gamma), per bin
+    s = axl[i, 0]
+    rc = 1 + axl[i, 1]
+    zc = 1 + 7 + axl[i, 1]
     rss = 0.0
     for a in range(m):
-        one_r = Xr[a + 1, 0]
-        one_i = Xi[a + 1, 0]
+        one_r = X2[0, 0, a + 1]
+        one_i = X2[1, 0, a + 1]
         if slope6:
-            zr = Xr[a + 1, zc] - one_r * mbar[zc]
-            zi = Xi[a + 1, zc] - one_i * mbar[zc]
+            zr = X2[0, zc, a + 1] - one_r * V[V_MBAR, zc]
+            zi = X2[1, zc, a + 1] - one_i * V[V_MBAR, zc]
         else:
-            xr = Xr[a + 1, rc] - one_r * mbar[rc]
-            xi = Xi[a + 1, rc] - one_i * mbar[rc]
+            xr = X2[0, rc, a + 1] - one_r * V[V_MBAR, rc]
+            xi = X2[1, rc, a + 1] - one_i * V[V_MBAR, rc]
             zr = -w[a] * xi  # j w X~
             zi = w[a] * xr
         for p in range(s):
-            c = ax_reg[i, p]
-            zr -= (Xr[a + 1, c] - one_r * mbar[c]) * gamma[p]
-            zi -= (Xi[a + 1, c] - one_i * mbar[c]) * gamma[p]
+            c = axl[i, 3 + p]
+            g = V[V_GAMMA, p]
+            zr -= (X2[0, c, a + 1] - one_r * V[V_MBAR, c]) * g
+            zi -= (X2[1, c, a + 1] - one_i * V[V_MBAR, c]) * g
         rss += zr * zr + zi * zi
     return rss
 
 
+@njit(**_FAST)
+def _moments_run(n, buf_tau, buf_y, buf_decay, buf_raw, buf_k, ci, cf, w, klay, kidx, axl,
+                 X2, K2, mom, ref, held, out_t, out_raw, out_k, out_val, out_sig, out_status,
+                 out_cond, out_fit):
+    """eq. 20, the moments and the publish instants' solves for ``n`` transformed
+    samples (``buf_*``: time, shifted values, decay, raw index, grid index or -1),
+    writing history rows from the first; returns the rows written. One call per chunk,
+    the per-sample step and the solve inlined: no per-sample call, no reference-count
+    traffic, and the sums over bins may reassociate (they vectorize)."""
+    slope6 = ci[CI_SLOPE6] == 1
+    bias = ci[CI_BIAS]
+    corrected = ci[CI_CORRECTED] == 1
+    grid = ci[CI_GRID] == 1
+    required = cf[CF_REQUIRED]
+    max_condition = cf[CF_MAX_COND]
+    m = w.size
+    n_cols = X2.shape[1]
+    nk = K2.shape[1]
+    n_axes = axl.shape[0]
+    s_max = axl.shape[1] - 3
+    n_par = out_val.shape[1]
+    sc = np.zeros((SC_ROWS, max(nk, 2 * m + 1, n_cols)))
+    side = max(n_cols, 2 * s_max)
+    V = np.zeros((V_ROWS, side))
+    M = np.zeros((M_PLANES, side, side))
+    rowf = np.zeros(2 * n_par + 2 * n_axes + n_axes * s_max * s_max)
+    rowi = np.zeros(2 * n_axes, dtype=np.int64)
+    pending = np.zeros((BLOCK, n_axes), dtype=np.bool_)
+    abuf = np.empty((n_axes, s_max, s_max, BLOCK))
+    ax_n = axl[:, 0]
+    par_off = axl[:, 2]
+    an_at = 2 * n_par + 2 * n_axes
+    rows = 0
+    settled_rows = 0
+    for j in range(n):
+        tau = buf_tau[j]
+        y = buf_y[j]
+        _moments_step(tau, y, buf_decay[j], w, grid, slope6, klay, kidx, X2, K2, mom, sc)
+        if buf_k[j] < 0:
+            continue
+        _solve_moments(slope6, bias, corrected, grid, required, max_condition, w, ref, kidx,
+                       axl, X2, K2, mom, rowf, rowi, V, M)
+        brow = rows - settled_rows
+        for q in range(n_par):
+            out_val[rows, q] = rowf[q]
+            out_sig[rows, q] = rowf[n_par + q]
+        for ia in range(n_axes):
+            out_cond[rows, ia] = rowf[2 * n_par + ia]
+            out_fit[rows, ia] = rowf[2 * n_par + n_axes + ia]
+            out_status[rows, ia] = rowi[ia]
+            pending[brow, ia] = rowi[n_axes + ia] == 1
+            if pending[brow, ia]:
+                for p in range(ax_n[ia]):
+                    for q in range(ax_n[ia]):
+                        abuf[ia, p, q, brow] = rowf[an_at + (ia * s_max + p) * s_max + q]
+        out_t[rows] = tau
+        out_raw[rows] = buf_raw[j]
+        out_k[rows] = buf_k[j]
+        rows += 1
+        if rows - settled_rows == BLOCK:
+            _finalize(settled_rows, rows, ax_n, par_off, max_condition, held, pending, abuf,
+                      out_val, out_sig, out_status, out_cond)
+            settled_rows = rows
+    _finalize(settled_rows, rows, ax_n, par_off, max_condition, held, pending, abuf, out_val,
+              out_sig, out_status, out_cond)
+    return rows
+
+
 @njit(**_JIT)
-def batch_run(t, signals, i0, i1, ci, cf, w, k_a, k_b, k_conj, idx_d, conj_d, idx_s, idx_b,
-              ax_n, ax_reg, ax_out, par_off, fs, ist, act_v, act_x, hist_t, hist_u,
-              slope_t, slope_y, ref, Xr, Xi, Kr, Ki, G, T, R, Gw, Gw2, held,
-              out_t, out_raw, out_k, out_val, out_sig, out_status, out_cond, out_fit):
+def batch_run(t, signals, i0, i1, ci, cf, w, klay, kidx, axl, fs, ist, act_v, act_x, hist_t,
+              hist_u, slope_t, slope_y, ref, X2, K2, mom, held, buf_tau, buf_y, buf_decay,
+              buf_raw, buf_k, out_t, out_raw, out_k, out_val, out_sig, out_status, out_cond,
+              out_fit):
     """``ftr_batch`` over raw samples i0..i1-1, state carried in the arrays between calls.
 
     Per sample, as ``FourierRegression.update`` does it: screening (finite, in range,
     later than the last accepted), the actuator (delay by interpolation, first-order
-    lag, restart after a gap, settling), the six-point slope (restart after a gap),
-    then eq. 20 and the recursive moments; at each publish instant (the first
-    transformed sample at or after each multiple of the publish period from the first
-    one) every axis is solved and a history row written.
+    lag, restart after a gap, settling), the six-point slope (restart after a gap);
+    the transformed samples (``buf_*``, at least i1 - i0 long) then go through eq. 20,
+    the recursive moments and, at each publish instant (the first transformed sample at
+    or after each multiple of the publish period from the first one), the solve of
+    every axis (``_moments_run``); statuses and held values are settled block by block.
 
     Returns (rows written, index reached): the index is i1 unless the actuator's delay
     history is full, when the caller grows it and calls again from there.
     """
     slope6 = ci[CI_SLOPE6] == 1
-    bias = ci[CI_BIAS]
-    corrected = ci[CI_CORRECTED] == 1
-    grid = ci[CI_GRID] == 1
     lam = cf[CF_LAMBDA]
     ts = cf[CF_TS]
     max_gap = cf[CF_MAX_GAP]
@@ -917,55 +1325,21 @@ def batch_run(t, signals, i0, i1, ci, cf, w, k_a, k_b, k_conj, idx_d, conj_d, id
     max_rate = cf[CF_MAX_RATE]
     pwm_lo = cf[CF_PWM_LO]
     pwm_hi = cf[CF_PWM_HI]
-    required = cf[CF_REQUIRED]
-    max_condition = cf[CF_MAX_COND]
     identity = delay == 0.0 and lag == 0.0
-    m = w.size
     n_sig = signals.shape[1]
-    n_cols = Xr.shape[1]
-    nk = Kr.size
+    n_rates = accel_rows = 3
+    n_cols = X2.shape[1]
     cap = hist_t.size
-    # scratch, allocated once per call
     sig = np.empty(n_sig)
-    y = np.empty(n_cols)
     xs = np.empty(n_sig)
-    accel = np.empty(3)
+    accel = np.empty(accel_rows)
     vnew = np.empty(4)
-    pr = np.empty(m + 1)
-    pi = np.empty(m + 1)
-    kpr = np.empty(nk)
-    kpi = np.empty(nk)
-    krr = np.empty(nk)
-    kri = np.empty(nk)
-    hrr = np.empty(m)
-    hri = np.empty(m)
-    u = np.empty(n_cols)
-    v = np.empty(T_COLS)
-    uw = np.empty(T_COLS)
-    uw2 = np.empty(T_COLS)
-    pdr = np.empty(m)
-    pdi = np.empty(m)
-    psr = np.empty(2 * m)
-    psi = np.empty(2 * m)
-    s_max = ax_reg.shape[1]
-    mbar = np.empty(n_cols)
-    Gd = np.empty((n_cols, n_cols))
-    Md = np.empty((T_COLS, T_COLS))
-    beta = np.empty(T_COLS)
-    rk = np.empty(T_COLS)
-    A = np.empty((s_max, s_max))
-    bvec = np.empty(s_max)
-    a_inv = np.empty((s_max, s_max))
-    an = np.empty((s_max, s_max))
-    gamma = np.empty(s_max)
-    ms = np.empty((s_max, s_max))
-    sigv = np.empty(s_max)
-    work = np.empty((s_max, 2 * s_max))
-    work2 = np.empty((1, s_max))
-    rows = 0
+    nb = 0
+    reached = i1
     for i in range(i0, i1):
         if delay > 0 and ist[IS_HIST_N] >= cap:
-            return rows, i
+            reached = i
+            break
         ti = t[i]
         # -- screening (sample_is_usable)
         ok = math.isfinite(ti) and ti > fs[FS_LAST_RAW_T]
@@ -1039,6 +1413,7 @@ def batch_run(t, signals, i0, i1, ci, cf, w, k_a, k_b, k_conj, idx_d, conj_d, id
         if not settled:
             continue
         # -- slope (Slope6.update) or the samples themselves (jw)
+        y = buf_y[nb]
         y[0] = 1.0
         if slope6:
             count = ist[IS_SLOPE_COUNT]
@@ -1055,7 +1430,7 @@ def batch_run(t, signals, i0, i1, ci, cf, w, k_a, k_b, k_conj, idx_d, conj_d, id
             ist[IS_SLOPE_HEAD] = head
             if count < 6:
                 continue
-            tau = slope_window(slope_t, slope_y, ti, 3, xs, accel)
+            tau = slope_window(slope_t, slope_y, ti, n_rates, xs, accel)
             for c in range(n_sig):
                 y[1 + c] = xs[c]
             for c in range(3):
@@ -1077,24 +1452,21 @@ def batch_run(t, signals, i0, i1, ci, cf, w, k_a, k_b, k_conj, idx_d, conj_d, id
         ist[IS_TRANSFORMED] += 1
         for c in range(n_cols - 1):
             y[1 + c] -= ref[c]
-        _moments_step(tau, y, decay, w, grid, slope6, k_a, k_b, k_conj, idx_d, conj_d, idx_s,
-                      idx_b, Xr, Xi, Kr, Ki, G, T, R, Gw, Gw2, pr, pi, kpr, kpi, krr, kri,
-                      hrr, hri, u, v, uw, uw2, pdr, pdi, psr, psi)
         # -- publish: the first sample at or after each grid time tau0 + k * period
         k = ist[IS_PUBLISH_K]
+        buf_tau[nb] = tau
+        buf_decay[nb] = decay
+        buf_raw[nb] = i
+        buf_k[nb] = -1
         if tau >= fs[FS_TAU0] + period * k - 1e-12:
-            _solve_moments(slope6, bias, corrected, required, max_condition, w, grid, idx_d,
-                           conj_d, idx_s, idx_b, Xr, Xi, Kr, Ki, G, T, R, Gw, Gw2, ref, ax_n,
-                           ax_reg, ax_out, par_off, held, rows, out_val, out_sig, out_status,
-                           out_cond, out_fit, mbar, Gd, Md, beta, rk, A, bvec, a_inv, an, gamma,
-                           ms, sigv, work, work2)
-            out_t[rows] = tau
-            out_raw[rows] = i
-            out_k[rows] = k
-            rows += 1
+            buf_k[nb] = k
             jump = int((tau - fs[FS_TAU0]) / period) - 1
             k = jump if jump > k + 1 else k + 1
             while fs[FS_TAU0] + period * k - 1e-12 <= tau:
                 k += 1
             ist[IS_PUBLISH_K] = k
-    return rows, i1
+        nb += 1
+    rows = _moments_run(nb, buf_tau, buf_y, buf_decay, buf_raw, buf_k, ci, cf, w, klay, kidx,
+                        axl, X2, K2, mom, ref, held, out_t, out_raw, out_k, out_val,
+                        out_sig, out_status, out_cond, out_fit)
+    return rows, reached
