@@ -11,6 +11,8 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[test]'
+	@echo "compiling the estimator kernels (once; cached on disk)"
+	$(BIN)/python -c 'from gcs.estimator.ftr import compile_kernels; compile_kernels()'
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -138,6 +138,93 @@ def test_per_sample_and_batch_agree():
                                    rtol=1e-9)
 
 
+def _rough_log(seed: int, duration_s: float = 16.0):
+    """A jittered record with dropped samples, gaps longer than max_gap_s (the slope
+    and the actuator restart; the transform decays across them) and bad samples."""
+    rec = roll_record(seed=seed, duration_s=duration_s, jitter=0.35, drop=0.15)
+    t, signals = rec.t.copy(), rec.signals.copy()
+    keep = ~(((t > 4.0) & (t < 4.35)) | ((t > 9.0) & (t < 11.5)))  # 0.35 s and 2.5 s gaps
+    t, signals = t[keep], signals[keep]
+    signals[50, 1] = np.inf
+    signals[400, 5] = 700.0  # not PWM
+    t[700] = t[698]  # not later than the last accepted
+    return t, signals
+
+
+def _live_at_publishes(model, config, t, signals, history):
+    """The per-sample path's estimates after the samples the batch published at."""
+    live = FourierRegression(model, config)
+    wanted = set(history.raw_index.tolist())
+    rows = []
+    for i in range(t.size):
+        live.update(t[i], signals[i])
+        if i in wanted:
+            rows.append(live.estimates())
+    return live, rows
+
+
+def _assert_paths_agree(model, config, t, signals):
+    history = ftr_batch(model, config, t, signals)
+    live, rows = _live_at_publishes(model, config, t, signals, history)
+    assert len(rows) == history.t.size > 0
+    assert live.rejected_samples == history.rejected_samples == 3
+    assert live.accepted_samples == history.accepted_samples
+    for i in range(len(model.axes)):
+        status = np.array([r[i].status for r in rows])
+        assert np.array_equal(status, history.status[i])
+        values = np.array([r[i].values for r in rows])
+        sigmas = np.array([r[i].sigmas for r in rows])
+        np.testing.assert_allclose(values, history.values[i], rtol=1e-9, atol=1e-12)
+        finite = np.isfinite(history.sigmas[i])
+        assert np.array_equal(np.isfinite(sigmas), finite)
+        np.testing.assert_allclose(sigmas[finite], history.sigmas[i][finite], rtol=1e-9)
+    return history
+
+
+@pytest.mark.parametrize("derivative", ["slope6", "jw"])
+@pytest.mark.parametrize("bias", ["window_mean", "first_sample", "none"])
+@pytest.mark.parametrize("bounds", ["corrected", "eq25"])
+def test_paths_agree_on_a_jittered_gapped_log_with_drops(derivative, bias, bounds):
+    """Every derivative, bias and bounds mode: the batch path's recursive moments and
+    the live path's direct solve give the same numbers at every publish instant."""
+    t, signals = _rough_log(seed=31)
+    config = FtrConfig(frequencies_hz=HARMONIC_BINS, derivative=derivative, bias=bias,
+                       bounds=bounds, input_delay_s=0.005, input_lag_s=0.03)
+    history = _assert_paths_agree(ROLL, config, t, signals)
+    if bias != "none":  # the raw trim ruins "none": nothing there to trust
+        assert np.mean(history.status[0] == "ok") > 0.5
+
+
+@pytest.mark.parametrize("config", [
+    FtrConfig(forgetting=0.99),  # the default 36 bins, a short window
+    FtrConfig(frequencies_hz=(0.13, 0.31, 0.5, 0.77, 1.1)),  # bins on no common grid
+    FtrConfig(frequencies_hz=(0.5, 0.3, 0.1, 0.7, 0.9), derivative="jw"),  # unsorted grid
+    FtrConfig(forgetting=1.0, bias="first_sample", bounds="eq25", derivative="jw"),  # SIDPAC
+], ids=["lambda-0.99", "irregular-bins", "unsorted-grid", "sidpac"])
+def test_paths_agree_on_every_axis_and_bin_layout(config):
+    t, signals = _rough_log(seed=32, duration_s=12.0)
+    _assert_paths_agree(plus_model(), config, t, signals)
+
+
+def test_batch_memory_does_not_grow_with_the_record_beyond_its_history():
+    import tracemalloc
+
+    def peak(duration_s):
+        rec = roll_record(seed=33, duration_s=duration_s)
+        ftr_batch(ROLL, CONFIG, rec.t[:100], rec.signals[:100])  # compiled, warm
+        tracemalloc.start()
+        history = ftr_batch(ROLL, CONFIG, rec.t, rec.signals)
+        _, top = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+        kept = sum(a.nbytes for a in (history.t, history.raw_index, *history.values,
+                                      *history.sigmas, *history.status, *history.condition,
+                                      *history.fit_error))
+        return top - kept
+
+    short, long = peak(20.0), peak(80.0)
+    assert long < short + 256 * 1024, (short, long)  # a quarter MiB of slack
+
+
 def test_bad_samples_are_counted_and_never_raise():
     live = FourierRegression(ROLL, CONFIG)
     good = np.array([0.0, 0, 0, 1500, 1500, 1500, 1500])

@@ -42,6 +42,7 @@ for a whole record. Rates are untouched. Pure numpy.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 
 import numpy as np
@@ -117,11 +118,10 @@ def _segment_response(t: np.ndarray, u: np.ndarray, delay_s: float,
         drive = one_minus_a[:, None] * u[:-1] + gain_new[:, None] * np.diff(u, axis=0)
         x = np.empty_like(u)
         x[0] = u[0]
-        # A recursion with time-varying coefficients: a plain loop over rows of 4.
-        prev = x[0].copy()
-        for k in range(a.size):
-            prev = a[k] * prev + drive[k]
-            x[k + 1] = prev
+        # A recursion with time-varying coefficients: a compiled loop over rows of 4.
+        from gcs.estimator.kernels import lag_recursion
+
+        lag_recursion(np.ascontiguousarray(a), np.ascontiguousarray(drive), x)
         u = x
     return u
 
@@ -149,8 +149,8 @@ class ActuatorModel:
 
     def reset(self) -> None:
         # (t, motors) back to the last sample at or before t - delay, for the interpolation
-        self._history: deque[tuple[float, np.ndarray]] = deque()
-        self._last: tuple[float, np.ndarray, np.ndarray] | None = None  # t, v, x
+        self._history: deque[tuple[float, list[float]]] = deque()
+        self._last: tuple[float, list[float], list[float]] | None = None  # t, v, x
         self._start_t: float | None = None
         self.settled = False
 
@@ -164,28 +164,33 @@ class ActuatorModel:
         self.settled = t - self._start_t >= self._settling_s
         if self.identity:
             return out
-        cols = MOTOR_COLUMNS
-        v = self._delayed(t, out[cols])
+        # Four motors: plain floats beat numpy's per-call overhead here (the live path).
+        v = self._delayed(t, out[MOTOR_COLUMNS].tolist())
         if self.lag_s > 0 and self._last is not None:
             t_prev, v_prev, x_prev = self._last
-            a, one_minus_a, gain_new = _lag_coefficients(t - t_prev, self.lag_s)
-            x = a * x_prev + (one_minus_a * v_prev + gain_new * (v - v_prev))
+            h = t - t_prev
+            a = math.exp(-h / self.lag_s)
+            one_minus_a = 1.0 - a
+            gain_new = 1.0 - self.lag_s * one_minus_a / h
+            x = [a * xp + (one_minus_a * vp + gain_new * (vn - vp))
+                 for xp, vp, vn in zip(x_prev, v_prev, v, strict=True)]
         else:
             x = v
         self._last = (t, v, x)
-        out[cols] = x
+        out[MOTOR_COLUMNS] = x
         return out
 
-    def _delayed(self, t: float, motors: np.ndarray) -> np.ndarray:
+    def _delayed(self, t: float, motors: list[float]) -> list[float]:
         if self.delay_s == 0:
-            return motors.copy()
+            return motors
         history = self._history
-        history.append((t, motors.copy()))
+        history.append((t, motors))
         target = t - self.delay_s
         while len(history) > 1 and history[1][0] <= target:
             history.popleft()
         t0, u0 = history[0]
         if target <= t0:  # before the record starts, or exactly on a sample
-            return u0.copy()
+            return u0
         t1, u1 = history[1]
-        return u0 + (target - t0) / (t1 - t0) * (u1 - u0)
+        frac = (target - t0) / (t1 - t0)
+        return [a + frac * (b - a) for a, b in zip(u0, u1, strict=True)]

@@ -324,11 +324,18 @@ class _AxisTracker:
         self.isolation: Isolation | None = None
         self.regressors = list(axis.regressor_indices)
         self.output = axis.output_index
+        self._dense_of: np.ndarray | None = None  # the gamma self._dense spreads
+        self._dense = np.zeros(len(SIGNAL_INDEX))
 
     def innovation(self, accel, signals, gamma, x_bar, z_bar) -> float:
         """eps = (z - z_bar) - (x - x_bar)^T gamma."""
-        r, o = self.regressors, self.output
-        return float((accel[o] - z_bar[o]) - (signals[r] - x_bar[r]) @ gamma)
+        o = self.output
+        # gamma spread over all 7 signals (zeros elsewhere): one dot, no fancy indexing
+        if gamma is not self._dense_of:
+            self._dense = np.zeros(len(SIGNAL_INDEX))
+            self._dense[self.regressors] = gamma
+            self._dense_of = gamma
+        return float((accel[o] - z_bar[o]) - (signals - x_bar) @ self._dense)
 
 
 class AdaptiveEstimator:

@@ -34,7 +34,8 @@ samples, a phase error.)
 A gap longer than ``max_gap_s`` between two samples (a lost link) restarts the
 window, so no slope is ever taken across it.
 
-Both a streaming form (``Slope6``, for the live loop) and a vectorized form
+Both a streaming form (``Slope6``, for the live loop; its window's arithmetic is
+compiled, ``gcs.estimator.kernels.slope_window``) and a vectorized form
 (``slope6_batch``, for replay) are given; they produce the same numbers.
 """
 
@@ -70,11 +71,15 @@ class Slope6:
     def __init__(self, max_gap_s: float = 0.1) -> None:
         if not max_gap_s > 0:
             raise ValueError("max_gap_s must be positive")
+        from gcs.estimator.kernels import slope_window  # compiled: the live hot spot
+
+        self._window = slope_window
         self.max_gap_s = float(max_gap_s)
         self._t = np.zeros(WINDOW)
         self._y = np.zeros((WINDOW, N_SIGNALS))
         self._count = 0  # samples in the window since the last restart
         self._head = 0  # ring-buffer slot of the next sample
+        self._last_t = -np.inf
         self.restarts = 0
 
     def reset(self) -> None:
@@ -87,26 +92,24 @@ class Slope6:
         The caller guarantees finite values and increasing ``t`` (the estimator
         screens samples before they get here).
         """
-        if self._count:
-            last = self._t[(self._head - 1) % WINDOW]
-            if t - last > self.max_gap_s:
-                self.restarts += 1
-                self.reset()
-        self._t[self._head] = t
-        self._y[self._head] = signals
-        self._head = (self._head + 1) % WINDOW
+        if self._count and t - self._last_t > self.max_gap_s:
+            self.restarts += 1
+            self.reset()
+        head = self._head
+        self._t[head] = t
+        self._y[head] = signals
+        self._head = (head + 1) % WINDOW
+        self._last_t = t
         self._count += 1
         if self._count < WINDOW:
             return None
-        # Centre on the newest sample first: differences of nearby times stay exact.
-        tc = self._t - t
-        t_bar = tc.mean()
-        s = tc - t_bar
-        # eq. 19, centred form: slope = sum(s * (w - w_bar)) / sum(s^2)
-        rates = self._y[:, :N_RATES]
-        accel = s @ (rates - rates.mean(axis=0)) / (s @ s)
-        weights = _matched_weights_one(s.tolist())
-        return AlignedSample(t + t_bar, weights @ self._y, accel)
+        # eq. 19 in the centred form, on times centred on the newest sample first
+        # (differences of nearby times stay exact), and the matched weights
+        # (``gcs.estimator.kernels.slope_window``; the same algebra as below).
+        signals_out = np.empty(N_SIGNALS)
+        accel = np.empty(N_RATES)
+        t_aligned = self._window(self._t, self._y, float(t), N_RATES, signals_out, accel)
+        return AlignedSample(t_aligned, signals_out, accel)
 
 
 def slope6_batch(
@@ -153,41 +156,18 @@ def matched_weights(s: np.ndarray) -> np.ndarray:
     """Minimum-norm window weights that match the slope's filter (see module doc).
 
     s: (K, 6) sample times relative to each window's centroid. Returns (K, 6) weights
-    a with sum(a) = 1, sum(a*s) = S3/(2*S2), sum(a*s^2) = S4/(3*S2).
+    a with sum(a) = 1, sum(a*s) = S3/(2*S2), sum(a*s^2) = S4/(3*S2): a = V^T (V V^T)^-1 c
+    with V rows 1, s, s^2, the 3 x 3 system solved by Cramer's rule elementwise (as
+    ``gcs.estimator.kernels.slope_window`` does for one window).
     """
-    s2 = np.einsum("kw,kw->k", s, s)
-    V = np.stack([np.ones_like(s), s, s * s], axis=1)  # (K, 3, 6)
-    c = np.stack([np.ones_like(s2), (s**3).sum(axis=1) / (2 * s2), (s**4).sum(axis=1) / (3 * s2)],
-                 axis=1)
-    # a = V^T (V V^T)^-1 c
-    gram = V @ np.swapaxes(V, 1, 2)
-    return np.einsum("kiw,ki->kw", V, np.linalg.solve(gram, c[:, :, None])[:, :, 0])
-
-
-def _matched_weights_one(s: list[float]) -> np.ndarray:
-    """``matched_weights`` for one window in plain floats (the live path's hot spot:
-    numpy's per-call overhead on 3 x 3 systems dominates there). Same algebra:
-    ``a = V^T (V V^T)^-1 c`` with V rows 1, s, s^2, solved by Cramer's rule."""
-    s1 = sum(s)
-    s2 = sum(x * x for x in s)
-    s3 = sum(x * x * x for x in s)
-    s4 = sum(x**4 for x in s)
-    n = float(len(s))
-    # gram = [[n, S1, S2], [S1, S2, S3], [S2, S3, S4]]; rhs c
-    c0, c1, c2 = 1.0, s3 / (2.0 * s2), s4 / (3.0 * s2)
-    g = ((n, s1, s2), (s1, s2, s3), (s2, s3, s4))
-
-    def det(m) -> float:
-        return (m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
-                - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
-                + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]))
-
-    d = det(g)
-    rhs = (c0, c1, c2)
-    lam = []
-    for col in range(3):
-        m = [list(row) for row in g]
-        for r in range(3):
-            m[r][col] = rhs[r]
-        lam.append(det(m) / d)
-    return np.array([lam[0] + lam[1] * x + lam[2] * x * x for x in s])
+    n = float(s.shape[1])
+    s1, s2 = s.sum(axis=1), np.einsum("kw,kw->k", s, s)
+    s3, s4 = (s**3).sum(axis=1), (s**4).sum(axis=1)
+    c1, c2 = s3 / (2 * s2), s4 / (3 * s2)
+    # gram = [[n, s1, s2], [s1, s2, s3], [s2, s3, s4]], right-hand side (1, c1, c2)
+    minor = s2 * s4 - s3 * s3
+    det = n * minor - s1 * (s1 * s4 - s3 * s2) + s2 * (s1 * s3 - s2 * s2)
+    l0 = (minor - s1 * (c1 * s4 - s3 * c2) + s2 * (c1 * s3 - s2 * c2)) / det
+    l1 = (n * (c1 * s4 - c2 * s3) - (s1 * s4 - s3 * s2) + s2 * (s1 * c2 - c1 * s2)) / det
+    l2 = (n * (s2 * c2 - s3 * c1) - s1 * (s1 * c2 - c1 * s2) + (s1 * s3 - s2 * s2)) / det
+    return l0[:, None] + l1[:, None] * s + l2[:, None] * s * s

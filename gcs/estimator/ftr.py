@@ -762,3 +762,24 @@ def ftr_batch(
         if progress is not None:
             progress(i1, n)
     return run.history()
+
+
+def compile_kernels() -> None:
+    """Compile (or load from the disk cache) every kernel both paths use, on a tiny
+    synthetic record: the first real call then starts at once (``make`` runs this at
+    install; compiling from scratch takes about a minute)."""
+    from gcs.estimator.actuator import actuator_batch
+    from gcs.estimator.model import plus_model
+
+    t = np.arange(0.0, 1.5, 0.01)
+    signals = np.column_stack([0.1 * np.sin(3 * t), 0.05 * np.cos(2 * t), 0 * t,
+                               *(1500 + 20 * np.sin((k + 2) * t) for k in range(4))])
+    model = plus_model()
+    config = FtrConfig(frequencies_hz=(0.5, 1.0, 1.5), input_delay_s=0.005,
+                       input_lag_s=0.03)
+    ftr_batch(model, config, t, signals)
+    live = FourierRegression(model, config)
+    for ti, si in zip(t, signals, strict=True):
+        live.update(ti, si)
+    live.estimates()
+    actuator_batch(t, signals, 0.005, 0.03)

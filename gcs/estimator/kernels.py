@@ -370,11 +370,19 @@ def transform_step(spectra, kernel, w, k_a, k_b, k_conj, tau, signals, accel, de
 
 @njit(**_JIT)
 def sandwich(X, s, px, qx, g, kb, k0, mean_removed, M):
-    """``M[P_MS] = 1/2 Re(X^H P~ X + X^H Q~ conj(X))`` for the s columns of X (m x s) given
-    ``px = P X`` and ``qx = Q conj(X)``; with the mean removal the rank-one terms of
-    ``P~ = P - k g^H - g k^H + k0 g g^H`` (Q~ likewise with transposes) are applied
-    after the projection, so no m x m correction is formed."""
+    """``M[P_MS] = 1/2 Re(X^H P~ X + X^H Q~ conj(X))`` for the s columns of X (m x s)
+    given ``px = P X`` and ``qx = Q conj(X)``; with the mean removal the rank-one terms
+    of ``P~ = P - k g^H - g k^H + k0 g g^H`` (Q~ likewise with transposes) are applied
+    after the projection (h = X^H g, kx = X^H k), so no m x m correction is formed."""
     m = X.shape[0]
+    h = np.zeros(s, dtype=np.complex128)
+    kx = np.zeros(s, dtype=np.complex128)
+    if mean_removed:
+        for p in range(s):
+            for a in range(m):
+                xc = X[a, p].conjugate()
+                h[p] += xc * g[a]
+                kx[p] += xc * kb[a]
     for p in range(s):
         for q in range(s):
             xpx = 0.0j
@@ -384,17 +392,9 @@ def sandwich(X, s, px, qx, g, kb, k0, mean_removed, M):
                 xpx += xc * px[a, q]
                 xqx += xc * qx[a, q]
             if mean_removed:
-                hp = 0.0j
-                hq = 0.0j
-                kp = 0.0j
-                kq = 0.0j
-                for a in range(m):
-                    hp += X[a, p].conjugate() * g[a]
-                    hq += X[a, q].conjugate() * g[a]
-                    kp += X[a, p].conjugate() * kb[a]
-                    kq += X[a, q].conjugate() * kb[a]
-                xpx = xpx - kp * hq.conjugate() - hp * kq.conjugate() + k0 * hp * hq.conjugate()
-                xqx = xqx - kp * hq - hp * kq + k0 * hp * hq
+                xpx = (xpx - kx[p] * h[q].conjugate() - h[p] * kx[q].conjugate()
+                       + k0 * h[p] * h[q].conjugate())
+                xqx = xqx - kx[p] * h[q] - h[p] * kx[q] + k0 * h[p] * h[q]
             M[P_MS, p, q] = 0.5 * (xpx + xqx).real
 
 

@@ -22,6 +22,7 @@ as the paper does in its later tests.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -264,7 +265,9 @@ class AxisEstimate:
         sigmas = np.array(self.sigmas, dtype=float).reshape(-1)
         if values.shape != (len(self.parameters),) or sigmas.shape != values.shape:
             raise ValueError("values and sigmas need one entry per parameter")
-        if not np.all(np.isfinite(values)) or np.any(np.isnan(sigmas)):
+        # on Python floats: a handful of numbers, checked 150 times a second live
+        if not all(map(math.isfinite, values.tolist())) or any(map(math.isnan,
+                                                                   sigmas.tolist())):
             raise ValueError("an estimate is never NaN")
         if self.status not in ESTIMATE_STATUSES:
             raise ValueError(f"status must be one of {ESTIMATE_STATUSES}")
