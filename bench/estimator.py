@@ -20,6 +20,14 @@ with +-20 % timing jitter and 10 % of them dropped. The plant is integrated exac
 sampled by interpolation; the reported command is the one applied at the sample
 instant, so no actuator delay needs compensating. Nothing is cached on disk.
 
+The figures DESIGN.md section 7 asks for are printed in one run: the one-hour log
+through ``ftr_batch`` (corrected bounds, actuator compensation on, 50 Hz publish) and
+its ratio to the 15.6 s it took before the compiled kernels, the per-sample path
+(``FourierRegression`` and ``AdaptiveEstimator``) on a sample scaled to the hour, RLS
+on the same hour, the agreement of the two FTR paths, and the batch path's peak
+memory for a 10- and a 60-minute log. The log readers' figures come from
+``bench/readers.py`` when it is there.
+
 Usage: ``python bench/estimator.py [--seconds S] [--quick]``.
 """
 
@@ -34,8 +42,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gcs.estimator.change import AdaptiveEstimator
 from gcs.estimator.derivative import Slope6, slope6_batch
-from gcs.estimator.ftr import FourierRegression, FtrConfig, ftr_batch
+from gcs.estimator.ftr import FourierRegression, FtrConfig, compile_kernels, ftr_batch
 from gcs.estimator.model import (
     MOTOR_SIGNALS,
     PAPER_TRUTH,
@@ -57,6 +66,11 @@ GYRO_BIAS_RAD_S = np.array([0.01, -0.008, 0.004])
 HOUR_SAMPLES = 360_000
 HOUR_BUDGET_S = 30.0  # run the real one-hour record only if projected under this
 PUBLISH_PERIOD_S = 0.02  # 50 Hz, the paper's rate
+HOUR_BEFORE_S = 15.6  # the hour through ftr_batch before the compiled kernels
+# The measurement setting: telemetry's zero-order hold and a 30 ms motor. (This plant has
+# no motor lag, so accuracy is shown without the compensation.)
+ACTUATOR = dict(input_delay_s=0.005, input_lag_s=0.03)
+AGREEMENT_S = 600.0  # the per-sample path is run this long for the agreement figures
 
 MODEL = plus_model()
 
@@ -197,41 +211,64 @@ def machine() -> None:
           f"({usable} usable by this process)")
 
 
-def ftr_batch_section(rec: Record, run_hour: bool) -> list[AxisEstimate]:
+def ftr_batch_section(rec: Record, hour: Record | None) -> list[AxisEstimate]:
     print("== FTR batch (ftr_batch: plus model, 3 axes, 36 default bins, 50 Hz publish) ==")
     n = rec.t.size
     hist, elapsed, median = _best_of(
-        lambda: ftr_batch(MODEL, _config(), rec.t, rec.signals, PUBLISH_PERIOD_S)
+        lambda: ftr_batch(MODEL, _config(**ACTUATOR), rec.t, rec.signals, PUBLISH_PERIOD_S)
     )
     rate = n / elapsed
     print(f"  {n} samples in {elapsed:.3f} s (best of {REPEATS}; median {median:.3f} s): "
           f"{rate:,.0f} samples/s ({rate * DT_S:,.0f}x real time), "
           f"{hist.t.size} estimates published")
-    projected = HOUR_SAMPLES / rate
-    print(f"  projected one-hour 100 Hz log ({HOUR_SAMPLES:,} samples): {projected:.1f} s")
-    _, elapsed_eq25, _ = _best_of(
-        lambda: ftr_batch(MODEL, _config(bounds="eq25"), rec.t, rec.signals, PUBLISH_PERIOD_S)
-    )
-    print(f"  same with --bounds eq25 (no noise-kernel sandwich): {n / elapsed_eq25:,.0f} "
-          f"samples/s; the corrected bounds cost {elapsed / elapsed_eq25:.1f}x")
-    if run_hour and projected < HOUR_BUDGET_S:
-        hour, gen_s = _time(lambda: simulate(HOUR_SAMPLES * DT_S / 0.9, seed=1))
-        t, s = hour.t[:HOUR_SAMPLES], hour.signals[:HOUR_SAMPLES]
-        hour_hist, hour_s = _time(lambda: ftr_batch(MODEL, _config(), t, s, PUBLISH_PERIOD_S))
-        print(f"  real one-hour run: {t.size:,} samples ({t[-1] - t[0]:.0f} s of flight) in "
-              f"{hour_s:.1f} s ({t.size / hour_s:,.0f} samples/s); simulating it took "
-              f"{gen_s:.1f} s")
-        print(_accuracy_line("one-hour record, final", hour_hist.final()))
-    elif run_hour:
-        print(f"  real one-hour run skipped: projected over {HOUR_BUDGET_S:g} s")
-    else:
+    print(f"  projected one-hour 100 Hz log ({HOUR_SAMPLES:,} samples): "
+          f"{HOUR_SAMPLES / rate:.2f} s")
+    # accuracy is shown without the actuator model: this plant has no motor lag
+    final = ftr_batch(MODEL, _config(), rec.t, rec.signals, PUBLISH_PERIOD_S).final()
+    if hour is None:
         print("  real one-hour run skipped (--quick)")
-    return hist.final()
+        return final
+    t, s = hour.t, hour.signals
+    for label, config in (("corrected bounds, actuator compensated", _config(**ACTUATOR)),
+                          ("eq. 25 bounds, actuator compensated",
+                           _config(bounds="eq25", **ACTUATOR))):
+        hour_hist, best, median = _best_of(
+            lambda config=config: ftr_batch(MODEL, config, t, s, PUBLISH_PERIOD_S)
+        )
+        print(f"  one hour, {label}: {t.size:,} samples ({t[-1] - t[0]:.0f} s of flight, "
+              f"{hour_hist.t.size:,} estimates) in {best:.2f} s (median {median:.2f} s), "
+              f"{HOUR_BEFORE_S / best:.0f}x faster than the {HOUR_BEFORE_S:g} s before")
+    plain = ftr_batch(MODEL, _config(), t, s, PUBLISH_PERIOD_S)
+    print(_accuracy_line("one-hour record, final", plain.final()))
+    return final
 
 
 def ftr_live_section(rec: Record, n_samples: int) -> list[AxisEstimate]:
     print(f"== FTR per sample (FourierRegression, {n_samples} samples, estimates() at 50 Hz) ==")
-    est = FourierRegression(MODEL, _config())
+    final = None
+    for label, config in (("no actuator model", _config()),
+                          ("actuator compensated", _config(**ACTUATOR))):
+        est = FourierRegression(MODEL, config)
+        update_ns, solve_ns, last = _live_run(est, rec, n_samples)
+        final = last if final is None else final
+        print(f"  {label}:")
+        print(f"    update():    {_us(update_ns)}")
+        print(f"    estimates(): {_us(solve_ns)}   ({solve_ns.size} calls)")
+        hour_s = (update_ns.mean() * HOUR_SAMPLES + solve_ns.mean() * HOUR_SAMPLES / 2) / 1e9
+        per_second = (update_ns.mean() / DT_S + solve_ns.mean() / PUBLISH_PERIOD_S) / 1e9
+        print(f"    scaled to the hour: {hour_s:.1f} s; live load at 100 Hz in, 50 Hz out: "
+              f"{per_second * 100:.2f} % of one core")
+    adaptive = AdaptiveEstimator(MODEL, _config(**ACTUATOR))
+    update_ns, solve_ns, _ = _live_run(adaptive, rec, n_samples)
+    print("  AdaptiveEstimator (change detection, one FTR per axis), actuator compensated:")
+    print(f"    update():    {_us(update_ns)}")
+    print(f"    estimates(): {_us(solve_ns)}   ({solve_ns.size} calls)")
+    return final
+
+
+def _live_run(est, rec: Record, n_samples: int):
+    """(update ns, estimates ns, final estimates) over the first n_samples, estimates
+    at 50 Hz."""
     update_ns = np.empty(n_samples, dtype=np.int64)
     solve_ns = []
     clock = time.perf_counter_ns
@@ -247,26 +284,27 @@ def ftr_live_section(rec: Record, n_samples: int) -> list[AxisEstimate]:
             start = clock()
             final = est.estimates()
             solve_ns.append(clock() - start)
-    solve = np.array(solve_ns)
-    print(f"  update():    {_us(update_ns)}")
-    print(f"  estimates(): {_us(solve)}   ({solve.size} calls)")
-    per_second = (update_ns.mean() / DT_S + solve.mean() / PUBLISH_PERIOD_S) / 1e9
-    print(f"  live load at 100 Hz in, 50 Hz out: {per_second * 100:.2f} % of one core")
-    return final
+    return update_ns, np.array(solve_ns), final
 
 
-def rls_section(rec: Record, n_samples: int) -> tuple[list[AxisEstimate], list[AxisEstimate]]:
+def rls_section(rec: Record, n_samples: int,
+                hour: Record | None) -> tuple[list[AxisEstimate], list[AxisEstimate]]:
     print("== RLS (time-domain baseline, same model and forgetting, slope6 accelerations) ==")
     n = rec.t.size
 
-    def batch():
-        tau, x, accel, _ = slope6_batch(rec.t, rec.signals)
+    def batch(data: Record):
+        tau, x, accel, _ = slope6_batch(data.t, data.signals)
         return rls_batch(MODEL, tau, x, accel, PUBLISH_PERIOD_S, sample_period_s=DT_S)
 
-    hist, elapsed, median = _best_of(batch)
+    hist, elapsed, median = _best_of(lambda: batch(rec))
     print(f"  batch (slope6_batch + rls_batch): {n} samples in {elapsed:.3f} s (best of "
           f"{REPEATS}; median {median:.3f} s): {n / elapsed:,.0f} samples/s; projected "
           f"one-hour log {HOUR_SAMPLES * elapsed / n:.1f} s")
+    if hour is not None:
+        hour_hist, hour_s = _time(lambda: batch(hour))
+        print(f"  the same hour as FTR above: {hour_s:.2f} s "
+              f"({hour.t.size / hour_s:,.0f} samples/s)")
+        print(_accuracy_line("RLS one-hour record, final", hour_hist.final()))
 
     rls = RecursiveLeastSquares(MODEL, sample_period_s=DT_S)
     slope = Slope6()
@@ -293,6 +331,74 @@ def rls_section(rec: Record, n_samples: int) -> tuple[list[AxisEstimate], list[A
     print(f"              RLS update()    {_us(np.array(update_ns))}")
     print(f"              estimates()     {_us(np.array(solve_ns))}")
     return hist.final(), live_final
+
+
+def agreement_section(data: Record, seconds: float) -> None:
+    """Batch vs per-sample FTR at every publish instant of the first ``seconds``."""
+    n = int(np.searchsorted(data.t, data.t[0] + seconds))
+    print(f"== agreement (ftr_batch vs FourierRegression, {data.t[n - 1] - data.t[0]:.0f} s, "
+          f"every publish instant, actuator compensated) ==")
+    config = _config(**ACTUATOR)
+    t, signals = data.t[:n], data.signals[:n]
+    hist = ftr_batch(MODEL, config, t, signals, PUBLISH_PERIOD_S)
+    live = FourierRegression(MODEL, config)
+    wanted = np.zeros(n, dtype=bool)
+    wanted[hist.raw_index] = True
+    rows = []
+    for i in range(n):
+        live.update(float(t[i]), signals[i])
+        if wanted[i]:
+            rows.append(live.estimates())
+    dv = ds = rv = rs = 0.0
+    status_differ = 0
+    for a in range(len(MODEL.axes)):
+        values = np.array([r[a].values for r in rows])
+        sigmas = np.array([r[a].sigmas for r in rows])
+        status_differ += int(np.sum(np.array([r[a].status for r in rows]) != hist.status[a]))
+        dv = max(dv, float(np.max(np.abs(values - hist.values[a]))))
+        rv = max(rv, float(np.max(np.abs(values - hist.values[a])
+                                  / np.maximum(np.abs(hist.values[a]), 1e-12))))
+        finite = np.isfinite(hist.sigmas[a]) & np.isfinite(sigmas)
+        if finite.any():
+            diff = np.abs(sigmas[finite] - hist.sigmas[a][finite])
+            ds = max(ds, float(np.max(diff)))
+            rs = max(rs, float(np.max(diff / hist.sigmas[a][finite])))
+    print(f"  {hist.t.size:,} publish instants x {len(MODEL.axes)} axes: values max |diff| "
+          f"{dv:.2e} (relative {rv:.2e}), sigmas max |diff| {ds:.2e} (relative {rs:.2e}), "
+          f"{status_differ} statuses differ")
+
+
+def memory_section(data: Record, minutes: tuple[float, float]) -> None:
+    """tracemalloc peak of ftr_batch for two log lengths, less the history it returns."""
+    import tracemalloc
+
+    print("== memory (ftr_batch peak, tracemalloc; the history returned counted apart) ==")
+    config = _config(**ACTUATOR)
+    for length in minutes:
+        n = int(np.searchsorted(data.t, data.t[0] + 60.0 * length))
+        t, signals = data.t[:n], data.signals[:n]
+        tracemalloc.start()
+        hist = ftr_batch(MODEL, config, t, signals, PUBLISH_PERIOD_S)
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+        kept = sum(a.nbytes for a in (hist.t, hist.raw_index, *hist.values, *hist.sigmas,
+                                      *hist.status, *hist.condition, *hist.fit_error))
+        print(f"  {length:g}-minute log ({n:,} samples): peak {peak / 2**20:6.1f} MiB, of "
+              f"which the history {kept / 2**20:6.1f} MiB: {(peak - kept) / 2**20:5.2f} MiB "
+              f"besides")
+    print("  (the compiled kernels' own scratch is fixed by the settings and not traced)")
+
+
+def readers_section(quick: bool) -> None:
+    """Log-reader figures, measured by bench/readers.py (kept beside this file)."""
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    try:
+        from readers import reader_figures  # bench/readers.py
+    except ImportError:
+        print("== readers ==")
+        print("  readers: not measured (bench/readers.py is not here)")
+        return
+    reader_figures(quick)
 
 
 def state_section(rec60: Record) -> None:
@@ -345,9 +451,23 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  multisine 0.1-1.5 Hz, T 10 s, {AMPLITUDE_US:g} us per motor; equation noise "
           f"{EQUATION_NOISE.tolist()} rad/s^2; lambda 0.999 (10 s window); 36 bins")
 
-    ftr_final = ftr_batch_section(rec, run_hour=not args.quick)
+    compile_kernels()  # compiled (or loaded from the disk cache) before any timing
+    hour = None
+    if not args.quick:
+        hour, gen_s = _time(lambda: simulate(HOUR_SAMPLES * DT_S / 0.9, seed=1))
+        hour = Record(hour.t[:HOUR_SAMPLES], hour.signals[:HOUR_SAMPLES])
+        print(f"  one-hour record: {hour.t.size:,} samples ({hour.t[-1] - hour.t[0]:.0f} s of "
+              f"flight), simulated in {gen_s:.1f} s")
+    ftr_final = ftr_batch_section(rec, hour)
     ftr_live = ftr_live_section(rec, live_samples)
-    rls_final, rls_live = rls_section(rec, live_samples)
+    rls_final, rls_live = rls_section(rec, live_samples, hour)
+    agreement_section(hour if hour is not None else rec,
+                      AGREEMENT_S if hour is not None else seconds)
+    if hour is not None:
+        memory_section(hour, (10.0, 60.0))
+    else:
+        memory_section(rec60, (0.25, 1.0))
+    readers_section(args.quick)
     print("== accuracy (final estimates; relative error of the motor terms vs truth) ==")
     print(_accuracy_line(f"FTR batch, {seconds:g} s", ftr_final))
     print(_detail_line(ftr_final))

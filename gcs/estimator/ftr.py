@@ -661,24 +661,36 @@ class _BatchRun:
         self.n_axes = len(model.axes)
 
     def allocate(self, rows: int) -> None:
-        """The history's arrays, ``rows`` at most, written in place chunk by chunk."""
+        """The history's arrays, ``rows`` at most, written in place chunk by chunk; grid
+        indices and status codes are per chunk (the statuses become the history's
+        strings as each chunk ends)."""
         self.out = (np.empty(rows), np.empty(rows, dtype=np.int64),
-                    np.empty(rows, dtype=np.int64), np.empty((rows, self.n_par)),
-                    np.empty((rows, self.n_par)), np.empty((rows, self.n_axes), dtype=np.int64),
+                    np.empty((rows, self.n_par)), np.empty((rows, self.n_par)),
                     np.empty((rows, self.n_axes)), np.empty((rows, self.n_axes)))
+        self.status = [np.empty(rows, dtype="<U10") for _ in range(self.n_axes)]
+        self.chunk_k = np.empty(BATCH_CHUNK, dtype=np.int64)
+        self.chunk_status = np.empty((BATCH_CHUNK, self.n_axes), dtype=np.int64)
         self.written = 0
+        self.last_row_k = -1
 
     def run(self, t: np.ndarray, signals: np.ndarray, i0: int, i1: int) -> None:
         k = self.k
+        names = np.array(STATUS_CODES)
         i = i0
         while i < i1:
-            views = tuple(a[self.written :] for a in self.out)
+            w = self.written
+            out_t, out_raw, out_val, out_sig, out_cond, out_fit = (a[w:] for a in self.out)
             n, i = k.batch_run(
                 t, signals, i, i1, self.ci, self.cf, self.w, self.klay, self.kidx, self.axl,
                 self.fs, self.ist, self.act_v, self.act_x, self.hist_t, self.hist_u,
                 self.slope_t, self.slope_y, self.ref, self.X2, self.K2, self.mom, self.held,
-                *self.buf, *views,
+                *self.buf, out_t, out_raw, self.chunk_k, out_val, out_sig, self.chunk_status,
+                out_cond, out_fit,
             )
+            if n:
+                for a, status in enumerate(self.status):
+                    status[w : w + n] = names[self.chunk_status[:n, a]]
+                self.last_row_k = int(self.chunk_k[n - 1])
             self.written += n
             if i < i1:
                 self._grow_history()
@@ -698,32 +710,43 @@ class _BatchRun:
         k = self.k
         model = self.layout.model
         accepted, rejected = int(self.ist[k.IS_ACCEPTED]), int(self.ist[k.IS_REJECTED])
-        t, raw, grid_k, values, sigmas, status, cond, fit = self.out
+        t, raw, values, sigmas, cond, fit = self.out
         n = self.written
+        # The grid runs to the last transformed sample: a grid time past it (within the
+        # 1e-12 s tolerance; only the last row can be one) publishes nothing.
+        if n and self.last_row_k > np.floor(
+            (self.fs[k.FS_LAST_TAU] - self.fs[k.FS_TAU0]) / self.cf[k.CF_PERIOD]
+        ):
+            n -= 1
         if n == 0:
             empty = [np.zeros((0, len(a.parameters))) for a in model.axes]
             z = [np.zeros(0)] * len(model.axes)
             return FtrHistory(model, np.zeros(0), np.zeros(0, int), empty, empty,
                               [np.zeros(0, dtype="<U10")] * len(model.axes), z, z,
                               accepted, rejected)
-        # The grid runs to the last transformed sample: a grid time past it (within the
-        # 1e-12 s tolerance) publishes nothing.
-        last_k = np.floor((self.fs[k.FS_LAST_TAU] - self.fs[k.FS_TAU0]) / self.cf[k.CF_PERIOD])
-        n = int(np.searchsorted(grid_k[:n], last_k, side="right"))
-        names = np.array(STATUS_CODES)
-        values_axes, sigmas_axes, status_axes, cond_axes, fit_axes = [], [], [], [], []
+        values_axes, sigmas_axes, cond_axes, fit_axes = [], [], [], []
         for i, off in enumerate(self.layout.par_off):
             cols = slice(off, off + self.layout.n_params[i])
             values_axes.append(values[:n, cols])
             sigmas_axes.append(sigmas[:n, cols])
-            status_axes.append(names[status[:n, i]])
             cond_axes.append(cond[:n, i])
             fit_axes.append(fit[:n, i])
         return FtrHistory(
             model=model, t=t[:n], raw_index=raw[:n], values=values_axes,
-            sigmas=sigmas_axes, status=status_axes, condition=cond_axes, fit_error=fit_axes,
-            accepted_samples=accepted, rejected_samples=rejected,
+            sigmas=sigmas_axes, status=[s[:n] for s in self.status], condition=cond_axes,
+            fit_error=fit_axes, accepted_samples=accepted, rejected_samples=rejected,
         )
+
+
+def _finite_span(t: np.ndarray) -> float:
+    """max - min of the finite times, in chunks (no temporary as long as the record)."""
+    lo, hi = np.inf, -np.inf
+    for i0 in range(0, t.size, BATCH_CHUNK):
+        chunk = t[i0 : i0 + BATCH_CHUNK]
+        chunk = chunk[np.isfinite(chunk)]
+        if chunk.size:
+            lo, hi = min(lo, float(chunk.min())), max(hi, float(chunk.max()))
+    return hi - lo if hi >= lo else 0.0
 
 
 def ftr_batch(
@@ -753,9 +776,7 @@ def ftr_batch(
     run = _BatchRun(model, config, float(publish_period_s), prior)
     n = t.size
     # At most one row per publish period of the record's span (and per sample).
-    finite = t[np.isfinite(t)]
-    span = float(finite.max() - finite.min()) if finite.size else 0.0
-    run.allocate(int(min(n, span / publish_period_s + 2)))
+    run.allocate(int(min(n, _finite_span(t) / publish_period_s + 2)))
     for i0 in range(0, n, BATCH_CHUNK):
         i1 = min(n, i0 + BATCH_CHUNK)
         run.run(t, signals, i0, i1)
