@@ -21,14 +21,17 @@ What is here (the algebra is in ``gcs.estimator.ftr``'s module docstring, sectio
   update and its direct solve (spectra, kernel matrices, residuals, as written);
 - ``slope_window``: the six-point slope (eq. 19) of one window, for ``Slope6``;
 - ``lag_recursion``: the actuator's first-order lag over a record;
-- ``batch_run``: ``ftr_batch``'s whole pipeline over a chunk of raw samples
-  (screening, actuator, slope, eq. 20 and the recursive moments, publishing), a
-  separate implementation from the live path's so that the tests cross-check them.
+- ``batch_run``: ``ftr_batch``'s whole pipeline over a chunk of raw samples: the
+  front end (screening, actuator, slope) in strict arithmetic, then ``_moments_run``
+  (eq. 20, the recursive moments, the publish instants' solves) whose sums over bins
+  may reassociate; a separate implementation from the live path's, so that the tests
+  cross-check the two.
 
 Arrays in, arrays out: no Python object crosses the boundary. Everything is compiled
 on first use (about a minute) and cached on disk (numba ``cache=True``; ``make``
-compiles it at install, ``python -m gcs.estimator.kernels``); ``error_model="numpy"``
-gives IEEE results (inf, nan) where numpy would, instead of exceptions.
+compiles it at install with ``gcs.estimator.ftr.compile_kernels``);
+``error_model="numpy"`` gives IEEE results (inf, nan) where numpy would, instead of
+exceptions.
 
 Cost model (measured): passing an array to a compiled call, or making a view of one,
 costs an atomic reference-count update (~10 ns a pair); at 540,000 calls an hour the
@@ -43,8 +46,7 @@ import math
 import numpy as np
 from numba import njit
 
-# Status codes, as gcs.estimator.model.ESTIMATE_STATUSES (checked there at import).
-WARMING_UP, UNEXCITED, OK = 0, 1, 2
+from gcs.estimator.model import OK, UNEXCITED, WARMING_UP  # status codes (constants here)
 
 _JIT = dict(cache=True, error_model="numpy", nogil=True)
 # Small helpers are inlined into their callers: a call passing arrays costs an atomic
