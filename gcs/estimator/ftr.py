@@ -108,12 +108,9 @@ from gcs.estimator.derivative import N_SIGNALS, AlignedSample, Slope6
 from gcs.estimator.model import (
     ESTIMATE_STATUSES,
     MAX_RATE_RAD_S,
-    OK,
     PWM_RANGE_US,
     RATE_SIGNALS,
     SIGNAL_INDEX,
-    UNEXCITED,
-    WARMING_UP,
     AxisEstimate,
     EstimateHistory,
     ModelParams,
@@ -228,6 +225,7 @@ def _kernels():
     """The compiled kernels, imported (and numba with them) on first use."""
     from gcs.estimator import kernels
 
+    assert set(kernels.STATUS_NAMES) == set(ESTIMATE_STATUSES)
     return kernels
 
 
@@ -389,8 +387,6 @@ class _Layout:
         self.union_data_cols = (self.columns - 1).astype(np.int64)
 
 
-STATUS_CODES = ESTIMATE_STATUSES
-_WARMING, _UNEXCITED, _OK = WARMING_UP, UNEXCITED, OK
 
 
 def _prior_values(model: RegressionModel, prior: ModelParams | None) -> list[np.ndarray]:
@@ -576,12 +572,12 @@ class FourierRegression:
         for i, axis in enumerate(self.model.axes):
             off, n = int(layout.par_off[i]), layout.n_params[i]
             code = int(status[i])
-            if code == _OK:
+            if code == self._k.OK:
                 self._held[i] = values[off : off + n].copy()
             out.append(AxisEstimate(
                 axis=axis.axis, t=float(t), parameters=axis.parameters,
                 values=self._held[i], sigmas=sigmas[off : off + n],
-                status=ESTIMATE_STATUSES[code], condition=float(condition[i]),
+                status=self._k.STATUS_NAMES[code], condition=float(condition[i]),
                 fit_error=float(fit[i]),
             ))
         return out
@@ -675,7 +671,7 @@ class _BatchRun:
 
     def run(self, t: np.ndarray, signals: np.ndarray, i0: int, i1: int) -> None:
         k = self.k
-        names = np.array(STATUS_CODES)
+        names = np.array(k.STATUS_NAMES)
         i = i0
         while i < i1:
             w = self.written

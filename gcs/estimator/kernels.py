@@ -46,7 +46,11 @@ import math
 import numpy as np
 from numba import njit
 
-from gcs.estimator.model import OK, UNEXCITED, WARMING_UP  # status codes (constants here)
+# Status codes of the kernels' outputs and their names (``STATUS_NAMES[code]``), kept
+# here: compiled code is cached per source file, so it must not depend on constants
+# defined in another module (a change there would not invalidate the cache).
+WARMING_UP, UNEXCITED, OK = 0, 1, 2
+STATUS_NAMES = ("warming_up", "unexcited", "ok")
 
 _JIT = dict(cache=True, error_model="numpy", nogil=True)
 # Small helpers are inlined into their callers: a call passing arrays costs an atomic
