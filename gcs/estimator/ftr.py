@@ -229,6 +229,25 @@ def _kernels():
     return kernels
 
 
+_live_loaded = False
+
+
+def _load_live_kernels() -> None:
+    """Run the live path once on a tiny record, the first time an estimator is made:
+    numba loads each kernel's compiled code from its disk cache on first call (~0.1 s
+    each), which belongs here and not in a real-time loop's first update."""
+    global _live_loaded
+    if _live_loaded:
+        return
+    _live_loaded = True
+    from gcs.estimator.model import plus_model
+
+    est = FourierRegression(plus_model(), FtrConfig(frequencies_hz=(0.5, 1.0)))
+    for i in range(8):
+        est.update(0.01 * i, np.array([0.01 * i, 0.0, 0.0, 1500.0, 1510.0, 1490.0, 1500.0]))
+    est.estimates()
+
+
 def sample_is_usable(t: float, signals: np.ndarray, last_t: float) -> bool:
     """Finite, in physical range, and later than the last accepted sample."""
     if not (math.isfinite(t) and t > last_t):
@@ -411,6 +430,7 @@ class FourierRegression:
         self.config = config or FtrConfig()
         self._layout = _Layout(model, self.config)
         self._k = _kernels()
+        _load_live_kernels()
         self._prior = prior
         n_par = int(sum(self._layout.n_params))
         n_axes = len(model.axes)
