@@ -232,10 +232,12 @@ def _kernels():
 _live_loaded = False
 
 
-def _load_live_kernels() -> None:
-    """Run the live path once on a tiny record, the first time an estimator is made:
-    numba loads each kernel's compiled code from its disk cache on first call (~0.1 s
-    each), which belongs here and not in a real-time loop's first update."""
+def load_live_kernels() -> None:
+    """Import numba and load the live path's compiled kernels now (idempotent, ~1 s the
+    first time in a process): numba loads each kernel's code from its disk cache on
+    first call, which belongs at start-up, not in a real-time loop or under a lock.
+    The first ``FourierRegression`` made calls it; the station and the simulated
+    vehicle call it as they start."""
     global _live_loaded
     if _live_loaded:
         return
@@ -430,7 +432,7 @@ class FourierRegression:
         self.config = config or FtrConfig()
         self._layout = _Layout(model, self.config)
         self._k = _kernels()
-        _load_live_kernels()
+        load_live_kernels()
         self._prior = prior
         n_par = int(sum(self._layout.n_params))
         n_axes = len(model.axes)

@@ -42,7 +42,7 @@ import numpy as np
 
 from gcs.estimator.actuator import check_actuator
 from gcs.estimator.change import AdaptiveEstimator, ChangeEvent
-from gcs.estimator.ftr import FtrConfig
+from gcs.estimator.ftr import FtrConfig, load_live_kernels
 from gcs.estimator.model import AxisEstimate, RegressionModel, model_for
 from gcs.estimator.multisine import design_multisine
 from gcs.server.strict_json import finite_or_none, strict_json
@@ -217,6 +217,7 @@ class StationSession:
     def start(self) -> StationSession:
         """Start the publisher and the parameter fetch (retried until the vehicle
         answers); returns immediately."""
+        load_live_kernels()  # now, not under the lock when the parameters arrive
         for target in (self._fetch_parameters, self._publish_loop):
             thread = threading.Thread(target=target, daemon=True, name=f"session-{target.__name__}")
             thread.start()

@@ -46,7 +46,7 @@ from gcs.controller.frames import geometry
 from gcs.controller.mixer import check_model
 from gcs.controller.ndi import NdiController, NdiGains, NdiOutput, Setpoint
 from gcs.estimator.change import AdaptiveEstimator, ChangeDetectorConfig, ChangeEvent
-from gcs.estimator.ftr import FtrConfig
+from gcs.estimator.ftr import FtrConfig, load_live_kernels
 from gcs.estimator.model import (
     AXES,
     AxisEstimate,
@@ -217,6 +217,7 @@ class Firmware:
         rng: np.random.Generator | None = None,
     ) -> None:
         self.config = config or FirmwareConfig()
+        load_live_kernels()  # now, not in the control loop when estimation starts
         self.model: RegressionModel = model_for(self.config.frame)
         self.geometry = geometry(self.config.frame)
         self._rng = rng or np.random.default_rng(0)
