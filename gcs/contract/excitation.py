@@ -109,3 +109,34 @@ def estimator_config(params: Mapping[str, float], input_delay_s: float = INPUT_D
         input_delay_s=input_delay_s,
         input_lag_s=motor_lag_s,
     )
+
+
+class ExcitationReference:
+    """The multisine as it appears in the reported motor commands: ``at(t)`` is the
+    (4,) excitation, in us, in the commands reported at vehicle time ``t``, from the
+    vehicle's announced phase-zero time (``gcs.contract.estimates``: ``exc``), its
+    EXC_* parameters and its frame (which motors serve which excited axis).
+
+    ``design`` is the unit-amplitude multisine (``excitation_design``: building a new
+    one optimises phases and takes seconds, so a station builds it off its hot paths).
+    Before the phase zero the excitation is zero.
+    """
+
+    def __init__(self, design: MultisineDesign, amplitudes_us: np.ndarray,
+                 reference_t: float) -> None:
+        self.design = design
+        self.amplitudes_us = np.asarray(amplitudes_us, dtype=float).copy()
+        self.reference_t = float(reference_t)
+
+    def at(self, t: float) -> np.ndarray:
+        s = t - self.reference_t
+        if s < 0.0:
+            return np.zeros(N_MOTORS)
+        return self.design.signals(s)[0] * self.amplitudes_us
+
+    def batch(self, t: np.ndarray) -> np.ndarray:
+        """(N, 4) for the times ``t`` (N,)."""
+        t = np.asarray(t, dtype=float)
+        out = self.design.signals(t - self.reference_t) * self.amplitudes_us
+        out[t < self.reference_t] = 0.0
+        return out

@@ -38,6 +38,7 @@ from gcs.contract.dialect import is_armed, mode_name
 from gcs.contract.excitation import INPUT_DELAY_S, MOTOR_LAG_S, estimator_config
 from gcs.estimator.actuator import check_actuator
 from gcs.estimator.change import AdaptiveEstimator
+from gcs.estimator.ftr import load_live_kernels
 from gcs.estimator.model import AxisEstimate, RegressionModel, model_for
 from gcs.estimator.verdict import Verdict, axis_verdict
 from gcs.server import report
@@ -161,6 +162,7 @@ class StationSession:
     def start(self) -> StationSession:
         """Start the publisher and the parameter fetch (retried until the vehicle
         answers); returns immediately."""
+        load_live_kernels()  # now, not under the lock when the parameters arrive
         for target in (self._fetch_parameters, self._publish_loop):
             thread = threading.Thread(target=target, daemon=True, name=f"session-{target.__name__}")
             thread.start()
