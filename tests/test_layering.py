@@ -1,5 +1,6 @@
 """The layers of DESIGN.md section 2, checked on the source: the core (estimator,
-controller) imports only numpy, scipy and the standard library; the MAVLink contract
+controller) imports only numpy, scipy, numba (its compiled inner loops) and the
+standard library, no I/O; the MAVLink contract
 imports only pymavlink and the core; the station (telemetry, server, ui) never
 imports the simulated vehicle."""
 
@@ -34,7 +35,7 @@ def _top(module: str) -> str:
 
 @pytest.mark.parametrize("package", ["estimator", "controller"])
 def test_the_core_imports_only_numpy_scipy_and_itself(package):
-    allowed = (STDLIB - IO) | {"numpy", "scipy"}
+    allowed = (STDLIB - IO) | {"numpy", "scipy", "numba"}  # numba: compiled inner loops
     core = ("gcs.estimator", "gcs.controller")
     bad = [(f, m) for f, m in _imports(package)
            if not (_top(m) in allowed or m.startswith(core))]
