@@ -152,6 +152,9 @@ def _add_estimate_command(sub: argparse._SubParsersAction) -> None:
     est.add_argument("--input-lag", dest="input_lag_s", type=float,
                      metavar="S", help="known first-order motor time constant, s (default: "
                                        "the session's, else 0)")
+    est.add_argument("--excited", action="store_true",
+                     help="the log was flown with an excitation it holds no record of: "
+                          "trust fits without the check against it (noted in the output)")
     est.add_argument("--no-session-settings", dest="session_settings", action="store_false",
                      help="ignore the settings.json of a station session folder (by "
                           "default its bins, forgetting and actuator are used)")
@@ -189,7 +192,7 @@ def _add_scenario_command(sub: argparse._SubParsersAction) -> None:
             "(estimate, 2-sigma band, truth, 90 %% convergence) as PNG."
         ),
     )
-    scenario.add_argument("name", choices=("normal", "failure", "learning"))
+    scenario.add_argument("name", choices=("normal", "failure", "learning", "recovery"))
     scenario.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     scenario.add_argument("--runs", type=int, default=1,
                           help="Monte Carlo: run seeds seed..seed+N-1 and print the spread")
@@ -199,8 +202,9 @@ def _add_scenario_command(sub: argparse._SubParsersAction) -> None:
     scenario.add_argument("--json", action="store_true", help="print the metrics as JSON")
     scenario.add_argument("--lambda", dest="lam", type=float, default=0.999,
                           help="FTR forgetting factor (FTR_LAMBDA, default 0.999)")
-    scenario.add_argument("--motor", type=int, choices=(1, 2, 3, 4), default=2,
-                          help="failure: the motor to cut (2: roll, as the paper; 1 or 3: pitch)")
+    scenario.add_argument("--motor", type=int, choices=(1, 2, 3, 4),
+                          help="failure, recovery: the motor to cut (failure: 2, roll, as "
+                               "the paper; recovery: 1, pitch)")
     scenario.add_argument("--duration", type=float, default=30.0,
                           help="normal: seconds of estimation after take-off (default 30)")
     scenario.add_argument("--serial-delay", type=float, default=0.0, metavar="S",
@@ -228,17 +232,17 @@ def _add_scenario_command(sub: argparse._SubParsersAction) -> None:
                       file=sys.stderr)
                 return 2
         options: dict = {"lam": args.lam, "params": params}
-        if args.name == "failure":
+        if args.name in ("failure", "recovery") and args.motor is not None:
             options["motor"] = args.motor
-            if args.serial_delay or args.serial_drop:
-                from gcs.sim.firmware import SerialLinkConfig
+        if args.name == "failure" and (args.serial_delay or args.serial_drop):
+            from gcs.sim.firmware import SerialLinkConfig
 
-                options["serial"] = SerialLinkConfig(
-                    delay_s=args.serial_delay, drop_probability=args.serial_drop
-                )
+            options["serial"] = SerialLinkConfig(
+                delay_s=args.serial_delay, drop_probability=args.serial_drop
+            )
         elif args.name == "normal":
             options["duration_s"] = args.duration
-        else:
+        elif args.name == "learning":
             options["initial_scale"] = args.initial_scale
         if args.runs < 1:
             print("gcs scenario: error: --runs must be at least 1", file=sys.stderr)

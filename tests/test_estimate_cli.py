@@ -42,7 +42,8 @@ def unexcited(tmp_path_factory):
 
 
 def _json(capsys, *argv):
-    code = main(["estimate", *map(str, argv), "--json"])
+    # the simulated logs were flown with the multisine, which a CSV has no record of
+    code = main(["estimate", *map(str, argv), "--json", "--excited"])
     out, err = capsys.readouterr()
     assert code == 0, err
     return json.loads(out)
@@ -129,7 +130,7 @@ def test_unexcited_data_is_flagged_with_null_sigmas(capsys, unexcited):
     assert "not trust" in roll["warning"] and "unexcited" in roll["warning"]
     assert doc["all_ok"] is False and "null" in doc["null_means"]
     # The text output says so plainly.
-    assert main(["estimate", str(unexcited), "--axes", "roll"]) == 0
+    assert main(["estimate", str(unexcited), "--axes", "roll", "--excited"]) == 0
     out, _ = capsys.readouterr()
     assert "roll: unexcited" in out
     assert "WARNING: roll: do not trust these numbers" in out
@@ -145,7 +146,7 @@ def test_rls_flags_unexcited_data_too(capsys, unexcited):
 
 
 def test_text_output_is_a_table_per_axis_and_a_summary(capsys, excited):
-    assert main(["estimate", str(excited), *ZOH_DELAY]) == 0
+    assert main(["estimate", str(excited), *ZOH_DELAY, "--excited"]) == 0
     out, err = capsys.readouterr()
     assert err == ""  # no progress bar when stderr is not a terminal
     for axis in ("roll", "pitch", "yaw"):
@@ -166,7 +167,7 @@ def test_x_frame_and_no_drag(capsys, excited):
 
 
 def test_json_is_strict(capsys, unexcited):
-    main(["estimate", str(unexcited), "--json"])
+    main(["estimate", str(unexcited), "--json", "--excited"])
     out, _ = capsys.readouterr()
 
     def refuse(token):
@@ -263,6 +264,6 @@ def test_a_faintly_excited_log_is_flagged_poorly_determined(capsys, tmp_path):
     for name, rel in poor.items():
         p = roll["parameters"][name]
         assert rel == pytest.approx(2 * p["sigma"] / abs(p["value"]))
-    assert main(["estimate", str(path), "--axes", "roll", *ZOH_DELAY]) == 0
+    assert main(["estimate", str(path), "--axes", "roll", *ZOH_DELAY, "--excited"]) == 0
     out = capsys.readouterr().out
     assert "note: poorly determined" in out and "poorly determined: roll" in out.splitlines()[-1]

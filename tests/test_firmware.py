@@ -305,7 +305,7 @@ def test_estimator_sees_the_written_command_not_the_cut():
     class Recorder:
         events: list = []
 
-        def update(self, t, sample):
+        def update(self, t, sample, reference=None):
             seen.append((t, np.array(sample)))
 
         def estimates(self):

@@ -625,8 +625,19 @@ def test_a_format_redefined_mid_log_reads_both_layouts(tmp_path):
 @needs_log171
 def test_gcs_estimate_on_log171_reports_low_confidence(capsys):
     """Unexcited real flight: the run completes, says where the frame came from, and no
-    motor effectiveness is claimed to a tight bound (unexcited, or wide sigmas)."""
-    code = main(["estimate", str(LOG171), "--json"])
+    axis is trusted: the log holds no record of an excitation, so every fit is "not
+    excited"; told it was excited anyway (--excited), no motor effectiveness is
+    claimed to a tight bound (unexcited, or wide sigmas)."""
+    assert main(["estimate", str(LOG171), "--json"]) == 0
+    plain = json.loads(capsys.readouterr()[0])
+    assert not plain["all_usable"]
+    for axis, result in plain["axes"].items():
+        assert not result["trusted"], axis
+        assert result["verdict"] in ("not excited", "unexcited/collinear", "warming up")
+        if result["verdict"] == "not excited":
+            assert "no record of an excitation" in result["warning"]
+    assert any("no record of an excitation" in n for n in plain["notes"])
+    code = main(["estimate", str(LOG171), "--json", "--excited"])
     out, err = capsys.readouterr()
     assert code == 0, err
     doc = json.loads(out)
@@ -657,7 +668,7 @@ def test_gcs_estimate_on_log171_reports_low_confidence(capsys):
                          f"{k} {v['value']:.4g} ± {2 * (v['sigma'] or np.inf):.2g}"
                          for k, v in motor.items()))
     # The text report says what was read.
-    assert main(["estimate", str(LOG171), "--axes", "roll"]) == 0
+    assert main(["estimate", str(LOG171), "--axes", "roll", "--excited"]) == 0
     text, _ = capsys.readouterr()
     assert "frame x (log)" in text and "note: frame x from PARM FRAME = 1" in text
     assert "note: poorly determined (Br1 ±" in text and "poorly determined: roll" in text
@@ -682,7 +693,7 @@ def test_gcs_estimate_reads_a_tlog_as_it_reads_the_same_csv(capsys, tmp_path):
     docs = []
     for path in (tlog, csv_path):
         assert main(["estimate", str(path), "--axes", "roll", "--input-delay", "0.005",
-                     "--json"]) == 0
+                     "--json", "--excited"]) == 0
         docs.append(json.loads(capsys.readouterr().out))
     assert docs[0]["axes"] == docs[1]["axes"]
     roll = docs[0]["axes"]["roll"]

@@ -140,3 +140,45 @@ class ExcitationReference:
         out = self.design.signals(t - self.reference_t) * self.amplitudes_us
         out[t < self.reference_t] = 0.0
         return out
+
+
+def excitation_segments(announcements) -> list[tuple[float, float]]:
+    """The spans ``[start, stop)`` (vehicle time, s) during which the excitation ran,
+    from the vehicle's announcements ``(t, on)`` (``gcs.contract.estimates``: an ``on``
+    carries the phase-zero time and repeats; an ``off`` carries when it stopped). A
+    span still open at the end has ``stop`` = inf."""
+    spans: list[tuple[float, float]] = []
+    start = None
+    for t, on in sorted(announcements, key=lambda a: a[0]):
+        if on and start is None:
+            start = t
+        elif on and start is not None and t != start:
+            spans.append((start, t))  # a new phase zero: the old excitation stopped
+            start = t
+        elif not on and start is not None and t >= start:
+            spans.append((start, t))
+            start = None
+    if start is not None:
+        spans.append((start, float("inf")))
+    return spans
+
+
+def reference_signal(params: Mapping[str, float], torque_directions: np.ndarray,
+                     announcements, t: np.ndarray,
+                     control_rate_hz: float = CONTROL_RATE_HZ) -> np.ndarray:
+    """(N, 4) the excitation in the commands reported at the times ``t``, NaN rows where
+    none ran: the multisine of ``params`` (designed here: seconds for a new design),
+    the amplitudes of their EXC_AXES on the frame's motors, phased by the
+    announcements."""
+    t = np.asarray(t, dtype=float)
+    out = np.full((t.size, N_MOTORS), np.nan)
+    spans = excitation_segments(announcements)
+    if not spans:
+        return out
+    design = excitation_design(params, control_rate_hz)
+    amplitudes = excitation_amplitudes_us(params, torque_directions)
+    for start, stop in spans:
+        inside = (t >= start) & (t < stop)
+        if inside.any():
+            out[inside] = ExcitationReference(design, amplitudes, start).batch(t[inside])
+    return out

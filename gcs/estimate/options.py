@@ -68,6 +68,7 @@ class EstimateOptions:
     input_lag_s: float | None = None
     publish_rate_hz: float = DEFAULT_PUBLISH_RATE_HZ
     session_settings: bool = True
+    excited: bool = False
     json: bool = False
     csv_path: str | None = None
 
@@ -191,6 +192,8 @@ class EstimateSettings:
     rls_options: dict[str, Any] = field(default_factory=dict)
     start_after_t: float | None = None
     """Only samples after this time are used (a session's live estimator started then)."""
+    excited_asserted: bool = False
+    """The user says the log was flown with excitation (no check is made)."""
 
     @property
     def frame(self) -> str:
@@ -293,6 +296,7 @@ def resolve_settings(options: EstimateOptions, log: FlightLog,
         input_lag_s=lag,
         sidpac=options.sidpac,
         drag=options.drag,
+        excited_asserted=options.excited,
     )
     if options.estimator == "rls":
         forgetting = DEFAULT_FORGETTING if options.forgetting is None else options.forgetting

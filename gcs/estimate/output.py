@@ -84,6 +84,7 @@ def result_to_dict(result: EstimateResult) -> dict[str, Any]:
         "samples_rejected": result.samples_rejected,
         "estimates_published": int(result.history.t.size),
         "all_ok": result.all_ok,
+        "all_usable": all(verdict_of(result, i).usable for i in range(len(result.final))),
         "axes": axes,
         "notes": list(result.notes),
         "null_means": NULL_MEANS,

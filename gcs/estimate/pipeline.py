@@ -4,16 +4,29 @@ Both estimators publish at ``publish_rate_hz`` (the paper's 50 Hz) on the log's 
 sample times, so the history is what the live station would have shown, and the
 final estimate what it would show at the end of the flight. The motor columns pass
 through the known actuator first (``gcs.estimator.actuator``).
+
+The final estimate is then checked against the excitation as the live station checks
+it (``gcs.estimator.instrument``): a station recording holds the vehicle's excitation
+announcements and parameters, so the multisine in its commands is rebuilt and the
+same rule says not excited, feedback-dominated or ok. A log without such a record
+(another vehicle's flight, a CSV) cannot be checked and is not excited unless the user
+says it was (``excited``), which is then noted.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
+import numpy as np
+
+from gcs.contract.excitation import excitation_frequencies_hz, reference_signal
+from gcs.controller.frames import geometry
 from gcs.estimate.options import MAX_GAP_S, EstimateError, EstimateSettings
 from gcs.estimator.actuator import actuator_batch, settled_mask
 from gcs.estimator.derivative import slope6_batch
 from gcs.estimator.ftr import FtrHistory, ftr_batch
+from gcs.estimator.instrument import ExcitationMonitor
 from gcs.estimator.model import AxisEstimate
 from gcs.estimator.rls import RecursiveLeastSquares, RlsHistory
 from gcs.logs import FlightLog
@@ -73,6 +86,18 @@ def estimate(log: FlightLog, settings: EstimateSettings,
             f"over {MAX_GAP_S:g} s)"
         )
     notes = []
+    final = history.final()
+    if settings.excited_asserted:
+        notes.append("the log was flown with excitation, as the user says (--excited): "
+                     "the check against it was not made")
+    else:
+        checks = excitation_checks(log, settings, t, signals)
+        final = [est if not est.ok else dataclasses.replace(
+            est, status="not_excited" if check is None else check.judge()[0],
+            excitation=check) for est, check in zip(final, checks, strict=True)]
+        if checks[0] is None:
+            notes.append("the log holds no record of an excitation: the fits cannot be told "
+                         "from the feedback's (pass --excited if it was flown with one)")
     # FTR publishes on its grid only, so a slow publish rate can end well before the log.
     unseen_s = log.t[-1] - history.t[-1]
     if unseen_s > 0.1:  # more than the slope lag and a 50 Hz publish step
@@ -82,10 +107,25 @@ def estimate(log: FlightLog, settings: EstimateSettings,
         log=log,
         settings=settings,
         history=history,
-        final=history.final(),
+        final=final,
         samples_used=int(history.accepted_samples),
         samples_rejected=int(history.rejected_samples),
         notes=tuple(notes),
     )
 
 
+
+
+def excitation_checks(log: FlightLog, settings: EstimateSettings, t: np.ndarray,
+                      signals: np.ndarray) -> list:
+    """The check against the excitation per axis at the end of the log, as live (None
+    per axis when the log has no record of one)."""
+    if not log.excitation or not log.params:
+        return [None] * len(settings.model.axes)
+    bins = (settings.ftr.frequencies_hz if settings.ftr is not None
+            else excitation_frequencies_hz(log.params))
+    torque = geometry(settings.frame).torque_directions()
+    reference = reference_signal(log.params, torque, log.excitation, t)
+    monitor = ExcitationMonitor(bins, settings.forgetting, settings.sample_period_s)
+    monitor.run(t, signals[:, -reference.shape[1]:], reference)
+    return [monitor.check(axis) for axis in settings.model.axes]

@@ -65,6 +65,7 @@ are tight.
 
 from __future__ import annotations
 
+import dataclasses
 from collections import deque
 from dataclasses import dataclass
 
@@ -73,6 +74,7 @@ import numpy as np
 from gcs.estimator.actuator import ActuatorModel, settling_time_s
 from gcs.estimator.derivative import Slope6
 from gcs.estimator.ftr import FourierRegression, FtrConfig, sample_is_usable
+from gcs.estimator.instrument import ExcitationMonitor
 from gcs.estimator.model import (
     MOTOR_SIGNALS,
     RATE_SIGNALS,
@@ -137,6 +139,7 @@ class ChangeEvent:
     parameter: that motor's parameter on this axis (e.g. ``"Br"``), or None.
     value, sigma: the isolation's new value of ``parameter`` and its standard error.
     explained: fraction of the innovation energy the isolated motor explains.
+    recovery:  the motor had lost effectiveness earlier on this axis and is coming back.
     """
 
     axis: str
@@ -148,6 +151,7 @@ class ChangeEvent:
     value: float | None = None
     sigma: float | None = None
     explained: float = 0.0
+    recovery: bool = False
 
     @property
     def relative_change(self) -> float | None:
@@ -162,7 +166,8 @@ class ChangeEvent:
         change = self.relative_change
         if self.motor is None or change is None:
             return when + " (no single motor explains it)"
-        return f"{when}: motor {self.motor} effectiveness {change:+.0%}"
+        text = f"{when}: motor {self.motor} effectiveness {change:+.0%}"
+        return text + " (recovering from an earlier loss)" if self.recovery else text
 
 
 class _BlockCusum:
@@ -237,6 +242,7 @@ def isolate_motor(
     zero_thrust_us: float,
     min_explained: float,
     max_gain: float = 0.05,
+    recoverable: dict[int, float] | None = None,
 ) -> Isolation | None:
     """Single-motor hypotheses ``eps = dB_i (u_i - u0)``; the best one if it explains at
     least ``min_explained`` of the innovation energy (see module doc).
@@ -244,7 +250,11 @@ def isolate_motor(
     eps: (n,) innovations since the onset against the pre-change model; signals: (n, 7)
     the aligned signals they came with; x_bar: (7,) the pre-change window means;
     max_gain: the largest relative gain of effectiveness a hypothesis may claim
-    (motors fail weaker; a little slack for noise).
+    (motors fail weaker; a little slack for noise); recoverable: for motors that lost
+    effectiveness earlier, their parameter index -> the value before the loss: such a
+    motor may come back up to it (and a little more), and when its recovery explains
+    the change about as well as another motor's loss, the recovery is taken (a motor
+    known to be down is far likelier to come back than another to fail just then).
 
     The standard error has two parts: the equation error of the innovations, and the
     pre-change model's own uncertainty, which enters every innovation through
@@ -255,6 +265,7 @@ def isolate_motor(
         return None
     energy = float(eps @ eps)
     best: Isolation | None = None
+    best_recovery: Isolation | None = None
     for index, regressor in enumerate(axis.regressors):
         if regressor not in MOTOR_SIGNALS:
             continue
@@ -264,7 +275,10 @@ def isolate_motor(
             continue
         delta = float(eps @ lever) / norm
         old = float(before.values[index])
-        if old != 0.0 and delta / old > max_gain:
+        ceiling = max_gain
+        if recoverable and index in recoverable and old != 0.0:
+            ceiling = max(max_gain, recoverable[index] / old - 1.0 + RECOVERY_SLACK)
+        if old != 0.0 and delta / old > ceiling:
             # A failing motor only gets weaker. At hover the motors' levers are all
             # ~480 us, so a loss on one is nearly as well fitted by a gain on another;
             # physics settles what the data cannot.
@@ -281,11 +295,25 @@ def isolate_motor(
         sensitivity[index] += 1.0
         model_var = float(np.sum((sensitivity * before.sigmas) ** 2))
         sigma = float(np.sqrt(noise_var + model_var))
+        found = Isolation(index, float(before.values[index]) + delta, sigma, explained, n)
+        recovering = bool(recoverable) and index in recoverable and old != 0.0 and delta / old > 0
+        if recovering:
+            best_recovery = found if (best_recovery is None
+                                      or explained > best_recovery.explained) else best_recovery
         if best is None or explained > best.explained:
-            best = Isolation(index, float(before.values[index]) + delta, sigma, explained, n)
+            best = found
+    if (best is not None and best_recovery is not None and best_recovery is not best
+            and best_recovery.explained >= best.explained - RECOVERY_PREFERENCE):
+        best = best_recovery
     if best is None or best.explained < min_explained:
         return None
     return best
+
+
+RECOVERY_SLACK = 0.15
+"""A recovering motor may come back this much (relative) above its pre-loss value."""
+RECOVERY_PREFERENCE = 0.1
+"""A recovery within this much explained energy of the best other hypothesis wins."""
 
 
 class _Reference:
@@ -322,6 +350,10 @@ class _AxisTracker:
         self.history: deque[tuple[float, AxisEstimate, np.ndarray, np.ndarray]] = deque()
         self.collect_until = -np.inf
         self.isolation: Isolation | None = None
+        self.restarting = False  # re-identifying after a change, not yet on its own
+        # motors that lost effectiveness: parameter index -> the value before the loss
+        self.losses: dict[int, float] = {}
+        self.monitor: ExcitationMonitor | None = None  # the check against the excitation
         self.regressors = list(axis.regressor_indices)
         self.output = axis.output_index
         self._dense_of: np.ndarray | None = None  # the gamma self._dense spreads
@@ -341,9 +373,15 @@ class _AxisTracker:
 class AdaptiveEstimator:
     """FTR per axis with change detection, motor isolation and restart-from-onset.
 
-    ``update(t, signals)`` takes raw samples like ``FourierRegression.update`` and
-    returns a ``ChangeEvent`` on the sample that raised an alarm (else None).
-    ``estimates()`` returns the current ``AxisEstimate`` of every axis.
+    ``update(t, signals, reference)`` takes raw samples like ``FourierRegression.update``
+    and returns a ``ChangeEvent`` on the sample that raised an alarm (else None).
+    ``estimates()`` returns the current ``AxisEstimate`` of every axis; an axis
+    re-identifying after a change is ``restarting`` until its restarted fit stands on
+    its own.
+
+    With ``check_excitation`` each axis is checked against the known excitation
+    (``reference``, ``gcs.estimator.instrument``), and the fit starts afresh when the
+    excitation starts, so that its window holds excited data only.
     """
 
     def __init__(
@@ -352,28 +390,39 @@ class AdaptiveEstimator:
         config: FtrConfig | None = None,
         detector: ChangeDetectorConfig | None = None,
         prior: ModelParams | None = None,
+        check_excitation: bool = False,
     ) -> None:
         self.model = model
         self.config = config or FtrConfig()
         if self.config.derivative != "slope6":
             raise ValueError("change detection needs the slope6 derivative (time-domain z)")
         self.detector = detector or ChangeDetectorConfig()
+        self.check_excitation = bool(check_excitation)
         self._axes = [
             _AxisTracker(a, FourierRegression(model.select((a.axis,)), self.config, prior),
                          self.detector)
             for a in model.axes
         ]
-        self._buffer: deque[tuple[float, np.ndarray]] = deque()
+        if self.check_excitation:
+            for tracker in self._axes:
+                tracker.monitor = ExcitationMonitor(
+                    self.config.frequencies_hz, self.config.forgetting,
+                    self.config.sample_period_s)
+        self._buffer: deque[tuple[float, np.ndarray]] = deque()  # signals as the actuator made them
         self._slope = Slope6(self.config.max_gap_s)
         # One actuator model for every axis and for the innovations: the buffer keeps
         # its output, so a restart replays what the motors did.
         self._actuator = ActuatorModel(self.config.input_delay_s, self.config.input_lag_s,
                                        self.config.max_gap_s)
+        self._excited = False
         self._last_t = -np.inf
         self.events: list[ChangeEvent] = []
         self.rejected_samples = 0
 
-    def update(self, t: float, signals: np.ndarray) -> ChangeEvent | None:
+    def update(self, t: float, signals: np.ndarray,
+               reference: np.ndarray | None = None) -> ChangeEvent | None:
+        """One raw sample; ``reference``: the (4,) excitation in its motor commands (us),
+        None while there is none (used with ``check_excitation``)."""
         signals = np.asarray(signals, dtype=float)
         if signals.shape != (len(SIGNAL_INDEX),) or not sample_is_usable(
             t, signals, self._last_t
@@ -381,7 +430,16 @@ class AdaptiveEstimator:
             self.rejected_samples += 1
             return None
         self._last_t = t
+        motors = signals[-len(MOTOR_SIGNALS):]
         signals = self._actuator.update(t, signals)
+        if self.check_excitation:
+            reference = None if reference is None else np.asarray(reference, dtype=float)
+            excited = reference is not None
+            if excited and not self._excited:
+                self._start_afresh(float(t))  # the excitation starts: a window of its own
+            self._excited = excited
+            for tracker in self._axes:
+                tracker.monitor.add(float(t), motors, reference)
         if not self._actuator.settled:
             return None
         self._buffer.append((float(t), signals))
@@ -436,6 +494,7 @@ class AdaptiveEstimator:
         if ref is None:
             return
         if t > tracker.collect_until:
+            self._settle(tracker)
             tracker.reference = None
             return
         ref.eps.append(tracker.innovation(accel, signals, ref.before.values, ref.x_bar,
@@ -461,7 +520,24 @@ class AdaptiveEstimator:
         return isolate_motor(
             tracker.axis, ref.before, np.array(ref.eps), np.array(ref.signals), ref.x_bar,
             self.detector.zero_thrust_us, self.detector.min_explained,
+            recoverable=tracker.losses,
         )
+
+    @staticmethod
+    def _settle(tracker: _AxisTracker) -> None:
+        """The isolation window closed: remember a motor's loss (its pre-loss value),
+        forget it once the motor is back within two standard errors of that value."""
+        found, ref = tracker.isolation, tracker.reference
+        if found is None or ref is None:
+            return
+        old = float(ref.before.values[found.index])
+        if found.index in tracker.losses:
+            before_loss = tracker.losses[found.index]
+            if (found.value / before_loss >= 1.0
+                    or abs(found.value - before_loss) <= 2.0 * found.sigma):
+                del tracker.losses[found.index]
+        elif abs(found.value) < abs(old):
+            tracker.losses[found.index] = old
 
     @staticmethod
     def _held_terms(axis: AxisModel, before: AxisEstimate,
@@ -495,7 +571,26 @@ class AdaptiveEstimator:
             motor=MOTOR_SIGNALS.index(axis.regressors[found.index]) + 1,
             parameter=axis.parameters[found.index],
             value=found.value, sigma=found.sigma, explained=found.explained,
+            recovery=found.index in tracker.losses
+            and abs(found.value) > abs(float(before.values[found.index])),
         )
+
+    def _start_afresh(self, t: float) -> None:
+        """Every axis's fit from ``t`` on (the excitation started); the values held
+        until the new fit stands are the last trusted ones."""
+        for tracker in self._axes:
+            before = tracker.trusted
+            tracker.est.reset(hold=[before.values] if before is not None else None)
+            tracker.fit_from = t
+            tracker.cusum.reset()
+            tracker.trusted = None
+            tracker.trusted_since = None
+            tracker.history.clear()
+            tracker.reference = None
+            tracker.isolation = None
+            tracker.release_at = None
+            tracker.restarting = False
+            tracker.monitor.reset()
 
     def _restart(self, tracker: _AxisTracker, onset_t: float,
                  isolation: Isolation | None) -> None:
@@ -509,10 +604,13 @@ class AdaptiveEstimator:
         # the motors' state after the step is as unknown as at a start
         tracker.fit_from = onset_t + settling_time_s(self.config.input_delay_s,
                                                      self.config.input_lag_s)
+        # (the excitation monitor runs on: a changed motor changes the fit, not how much
+        # of the commands the excitation is)
         for t, s in self._buffer:
             aligned = replay.update(t, s)
             if aligned is not None and aligned.t >= tracker.fit_from:
                 est.add_aligned(aligned)
+        tracker.restarting = True
         tracker.cusum.reset()
         tracker.trusted = None
         tracker.trusted_since = None
@@ -522,10 +620,18 @@ class AdaptiveEstimator:
         tracker.release_at = onset_t + self.detector.release_s
 
     def estimates(self) -> list[AxisEstimate]:
-        """Solve every axis now (eq. 24); call at the publish rate (50 Hz)."""
+        """Solve every axis now (eq. 24); call at the publish rate (50 Hz).
+
+        The detector trusts the fit as it stands (with the isolated term while a
+        change is recent); what is published says more: ``restarting`` until the
+        restarted fit stands on its own, and, with ``check_excitation``, whether the
+        fit is the excitation's (``gcs.estimator.instrument``)."""
         out = []
         for tracker in self._axes:
-            estimate = self._with_isolation(tracker, tracker.est.estimates()[0])
+            fit = tracker.est.estimates()[0]
+            if tracker.restarting and fit.ok:
+                tracker.restarting = False  # the restarted fit stands on its own
+            estimate = self._with_isolation(tracker, fit)
             if estimate.ok:
                 tracker.trusted = estimate
                 if tracker.trusted_since is None:
@@ -535,6 +641,12 @@ class AdaptiveEstimator:
                     tracker.history[0][0] < estimate.t - self.detector.buffer_s
                 ):
                     tracker.history.popleft()
+            if tracker.monitor is not None:
+                check = tracker.monitor.check(tracker.axis)
+                status = check.judge()[0] if estimate.ok else estimate.status
+                estimate = dataclasses.replace(estimate, status=status, excitation=check)
+            if tracker.restarting:
+                estimate = dataclasses.replace(estimate, status="restarting")
             out.append(estimate)
         return out
 
@@ -561,7 +673,7 @@ class AdaptiveEstimator:
             values[j], sigmas[j] = found.value, found.sigma
         return AxisEstimate(
             axis=estimate.axis, t=estimate.t, parameters=estimate.parameters,
-            values=values, sigmas=sigmas, status="ok",
+            values=values, sigmas=sigmas, status="ok", excitation=estimate.excitation,
             condition=estimate.condition if np.isfinite(estimate.condition) else 1.0,
             fit_error=estimate.fit_error if np.isfinite(estimate.fit_error) else 0.0,
         )

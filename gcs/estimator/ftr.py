@@ -225,7 +225,7 @@ def _kernels():
     """The compiled kernels, imported (and numba with them) on first use."""
     from gcs.estimator import kernels
 
-    assert set(kernels.STATUS_NAMES) == set(ESTIMATE_STATUSES)
+    assert set(kernels.STATUS_NAMES) <= set(ESTIMATE_STATUSES)  # the fit's own statuses
     return kernels
 
 

@@ -260,10 +260,14 @@ PAPER_TRUTH = ModelParams(
 """The paper's identified plus-frame model: the simulated vehicle's default truth."""
 
 
-ESTIMATE_STATUSES = ("ok", "warming_up", "unexcited")
+ESTIMATE_STATUSES = ("ok", "warming_up", "unexcited", "not_excited", "feedback_dominated",
+                     "restarting")
 """Status names. Estimators carry them as integer codes into this tuple, and the
-onboard-estimate wire format sends the same codes (``gcs.contract.estimates``)."""
-OK, WARMING_UP, UNEXCITED = 0, 1, 2
+onboard-estimate wire format sends the same codes (``gcs.contract.estimates``).
+The last three come from the closed-loop check against the known excitation
+(``gcs.estimator.instrument``) and from a restart after a change
+(``gcs.estimator.change``)."""
+OK, WARMING_UP, UNEXCITED, NOT_EXCITED, FEEDBACK_DOMINATED, RESTARTING = range(6)
 
 
 @dataclass(frozen=True)
@@ -276,7 +280,10 @@ class AxisEstimate:
                 are the last good estimate (or the prior) and must not be trusted.
     sigmas:     (s,) one-sigma standard errors; ``inf`` where the data cannot tell.
     status:     ``"warming_up"`` (too little data), ``"unexcited"`` (regressors not
-                independent enough: the condition number is over the limit) or ``"ok"``.
+                independent enough: the condition number is over the limit),
+                ``"not_excited"`` / ``"feedback_dominated"`` (the check against the known
+                excitation, when one is made), ``"restarting"`` (re-identifying after a
+                change) or ``"ok"``.
     condition:  condition number of the column-normalized information matrix.
     fit_error:  RMS equation error of the fit, rad/s^2 (time-domain equivalent).
     """
@@ -289,6 +296,8 @@ class AxisEstimate:
     status: str
     condition: float
     fit_error: float
+    excitation: object | None = None
+    """The check against the known excitation (``gcs.estimator.instrument``), if made."""
 
     def __post_init__(self) -> None:
         values = np.array(self.values, dtype=float).reshape(-1)

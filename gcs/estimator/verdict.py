@@ -1,20 +1,27 @@
 """An axis's verdict: may its estimates be used, and if not, why, in words.
 
 One rule for every surface (REST, dashboard, recording, ``gcs estimate``, the onboard
-mirror): the estimator's status says whether a fit exists; the verdict says whether
-the operator may act on it.
+mirror): the estimator's status says what it knows of the fit; the verdict says
+whether the operator may act on it, and why not.
 
 - ``warming up``: too little data for a fit (effective samples under the minimum);
 - ``unexcited/collinear``: the condition number of the normalized information matrix
-  is over the limit: no excitation, or regressors that move together;
+  is over the limit: the regressors move together;
+- ``not excited``: the known excitation is off, ran for too little of the window, or
+  the data hold no record of one (a log of another vehicle's flight): closed-loop
+  data without excitation bias the fit whatever its bounds say
+  (``gcs.estimator.instrument``);
+- ``feedback-dominated``: excited, but too weakly against the feedback's answer to
+  the turbulence at the excitation's frequencies: the loop biases the fit;
+- ``restarting``: re-identifying after a change, not yet a fit of its own;
 - ``stale``: no telemetry for a while (the caller knows): the estimate describes
   the past, whatever its fit;
 - ``ok``: usable. A usable axis may still have *poorly determined* terms: motor terms
-  whose 2-sigma bound exceeds ``POOR_RELATIVE_BOUND`` of their magnitude (a log with
-  little excitation); they are named, and a push leaves them out unless asked.
+  whose 2-sigma bound exceeds ``POOR_RELATIVE_BOUND`` of their magnitude; they are
+  named, and a push leaves them out unless asked.
 
-An unusable axis's values are the last good estimate (or the prior) and must not be
-used; its sigmas say how little is known.
+An unusable axis's values are the last fit (or the prior) and must not be used; its
+sigmas say how little is known.
 """
 
 from __future__ import annotations
@@ -22,25 +29,22 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from gcs.estimator.model import (
-    ESTIMATE_STATUSES,
-    OK,
-    UNEXCITED,
-    WARMING_UP,
-    AxisEstimate,
-    RegressionModel,
-)
+from gcs.estimator.model import AxisEstimate, RegressionModel
 
 POOR_RELATIVE_BOUND = 0.25
 """A motor term whose 2 sigma exceeds this fraction of its magnitude is poorly determined."""
 DEFAULT_MAX_CONDITION = 1e3
 
 WORDS = {
-    ESTIMATE_STATUSES[OK]: "ok",
-    ESTIMATE_STATUSES[WARMING_UP]: "warming up",
-    ESTIMATE_STATUSES[UNEXCITED]: "unexcited/collinear",
+    "ok": "ok",
+    "warming_up": "warming up",
+    "unexcited": "unexcited/collinear",
+    "not_excited": "not excited",
+    "feedback_dominated": "feedback-dominated",
+    "restarting": "restarting",
 }
-"""The word each estimator status is shown as."""
+"""The word each estimator status is shown as (and ``stale``, which the caller knows)."""
+NO_RECORD = "no record of an excitation (the check against it could not be made)"
 
 
 @dataclass(frozen=True)
@@ -57,7 +61,7 @@ class Verdict:
     poorly_determined: dict[str, float] = field(default_factory=dict)
 
     def describe(self) -> str:
-        """One line: ``roll: unexcited/collinear (condition number 4.1e+03 ...)``."""
+        """One line: ``roll: not excited (no excitation now)``."""
         why = f" ({'; '.join(self.reasons)})" if self.reasons else ""
         return f"{self.axis}: {self.word}{why}"
 
@@ -77,6 +81,23 @@ def poorly_determined(est: AxisEstimate, model: RegressionModel) -> dict[str, fl
     return out
 
 
+def _why(est: AxisEstimate, max_condition: float) -> str:
+    status = est.status
+    if status == "warming_up":
+        return "too little data for a fit"
+    if status == "unexcited":
+        cond = "infinite" if not math.isfinite(est.condition) else f"{est.condition:.3g}"
+        return (f"condition number {cond} over the limit {max_condition:g}: the regressors "
+                "move together")
+    if status in ("not_excited", "feedback_dominated"):
+        check = est.excitation
+        reason = check.judge()[1] if check is not None else ""
+        return reason or (NO_RECORD if status == "not_excited" else "")
+    if status == "restarting":
+        return "re-identifying after a change; the values lean on the change's isolation fit"
+    return ""
+
+
 def axis_verdict(est: AxisEstimate, model: RegressionModel,
                  max_condition: float = DEFAULT_MAX_CONDITION, *,
                  stale_s: float | None = None) -> Verdict:
@@ -86,13 +107,9 @@ def axis_verdict(est: AxisEstimate, model: RegressionModel,
         return Verdict(est.axis, False, "stale", (
             f"no telemetry for {stale_s:.1f} s: the estimate describes the past",))
     word = WORDS[est.status]
-    if est.status == ESTIMATE_STATUSES[WARMING_UP]:
-        return Verdict(est.axis, False, word, ("too little data for a fit",))
-    if est.status == ESTIMATE_STATUSES[UNEXCITED]:
-        cond = "infinite" if not math.isfinite(est.condition) else f"{est.condition:.3g}"
-        return Verdict(est.axis, False, word, (
-            f"condition number {cond} over the limit {max_condition:g}: no excitation, "
-            "or the regressors move together",))
+    if not est.ok:
+        why = _why(est, max_condition)
+        return Verdict(est.axis, False, word, (why,) if why else ())
     poor = poorly_determined(est, model)
     reasons = ()
     if poor:

@@ -22,7 +22,7 @@ with a ``LogFormatError`` that says why.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -48,6 +48,10 @@ class FlightLog:
     source:        where it was read from.
     rejected_rows: input rows not in the log, for any reason (see ``notes``).
     notes:         what was cleaned, in words.
+    params:        the vehicle's parameters the log holds (last value of each), if any.
+    excitation:    the vehicle's excitation announcements, ``(t, on)`` in vehicle time
+                   (``gcs.contract.estimates``: the phase zero when on, the stop when
+                   off), if the log has them; empty when it does not say.
     """
 
     t: np.ndarray
@@ -56,6 +60,8 @@ class FlightLog:
     source: str
     rejected_rows: int = 0
     notes: tuple[str, ...] = ()
+    params: dict[str, float] = field(default_factory=dict)
+    excitation: tuple[tuple[float, bool], ...] = ()
 
     def __post_init__(self) -> None:
         t = np.array(self.t, dtype=np.float64).reshape(-1)
@@ -78,6 +84,9 @@ class FlightLog:
         object.__setattr__(self, "t", t)
         object.__setattr__(self, "signals", signals)
         object.__setattr__(self, "notes", tuple(self.notes))
+        object.__setattr__(self, "params", dict(self.params))
+        object.__setattr__(self, "excitation", tuple(
+            (float(t), bool(on)) for t, on in self.excitation))
 
     def __len__(self) -> int:
         return int(self.t.size)

@@ -32,6 +32,7 @@ dialect's own wire layout, as a numpy structured type.
 
 from __future__ import annotations
 
+import dataclasses
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -62,6 +63,7 @@ _TLOG_FIELDS = {
                          "servo4_raw"),
     "HEARTBEAT": ("type",),
     "PARAM_VALUE": ("param_id", "param_value"),
+    "NAMED_VALUE_FLOAT": ("time_boot_ms", "name", "value"),
 }
 _MAVLINK_MARKERS = re.compile(rb"[\xfd\xfe]")
 _HIGHRES_GYRO_BITS = 0b111000  # HIGHRES_IMU fields_updated: xgyro, ygyro, zgyro
@@ -384,6 +386,12 @@ def _scan_tlog(data: bytes, dialect) -> _TlogScan:
                                        compid.tolist(), values["param_id"].tolist(),
                                        values["param_value"].tolist(), strict=True))
             continue
+        if name == "NAMED_VALUE_FLOAT":
+            scan.rows[name] = list(zip(which.tolist(), stamp_s.tolist(), sysid.tolist(),
+                                       values["time_boot_ms"].tolist(),
+                                       values["name"].tolist(), values["value"].tolist(),
+                                       strict=True))
+            continue
         table = np.empty((4 + len(fields), which.size))  # filled by column, used so
         for k, column in enumerate((which, stamp_s, sysid, compid,
                                     *(values[f] for f in fields))):
@@ -543,8 +551,15 @@ def read_tlog(path: str | Path, frame: str | None = None) -> FlightLog:
             dialect.enums["MAV_TYPE"][t].name if t in dialect.enums["MAV_TYPE"] else str(t)
             for t in sorted(types))
         notes.append(f"the vehicle's HEARTBEAT type is {names}, not MAV_TYPE_QUADROTOR")
-    return finish(path, rate_t[held], signals, file_frame=file_frame, frame=frame,
-                   rejected_rows=rejected, notes=notes)
+    from gcs.contract.estimates import EXCITATION_NAME  # (pymavlink is loaded by now)
+
+    excitation = [(ms / 1000.0, value == 1.0)
+                  for _, _, sys_, ms, key, value in scan.rows["NAMED_VALUE_FLOAT"]
+                  if sys_ == vehicle_sys and key.split(b"\0", 1)[0] == EXCITATION_NAME.encode()
+                  and value in (0.0, 1.0)]
+    log = finish(path, rate_t[held], signals, file_frame=file_frame, frame=frame,
+                 rejected_rows=rejected, notes=notes)
+    return dataclasses.replace(log, params=params, excitation=tuple(excitation))
 
 
 register_reader((".tlog",), read_tlog)

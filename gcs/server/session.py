@@ -25,6 +25,7 @@ which records who asked for what and what came of it.
 from __future__ import annotations
 
 import math
+import queue
 import threading
 import time
 from collections import deque
@@ -35,7 +36,15 @@ from typing import Any
 
 from gcs.contract import parameters as P
 from gcs.contract.dialect import is_armed, mode_name
-from gcs.contract.excitation import INPUT_DELAY_S, MOTOR_LAG_S, estimator_config
+from gcs.contract.excitation import (
+    INPUT_DELAY_S,
+    MOTOR_LAG_S,
+    ExcitationReference,
+    estimator_config,
+    excitation_amplitudes_us,
+    excitation_design,
+)
+from gcs.controller.frames import geometry
 from gcs.estimator.actuator import check_actuator
 from gcs.estimator.change import AdaptiveEstimator
 from gcs.estimator.ftr import load_live_kernels
@@ -57,7 +66,7 @@ from gcs.server.state import (
 )
 from gcs.server.strict_json import finite_or_none
 from gcs.telemetry.link import Link, SampleFeed
-from gcs.telemetry.mirror import OnboardMirror, RemoteChangeEvent
+from gcs.telemetry.mirror import ExcitationReport, OnboardMirror, RemoteChangeEvent
 from gcs.telemetry.params import ParamClient
 from gcs.telemetry.samples import Sample
 from gcs.telemetry.subscribers import Subscribers
@@ -125,6 +134,10 @@ class StationSession:
         self._heard: dict[int, tuple[str, float]] = {}  # PARAM_VALUEs by index, unasked
         self._rejected = dict.fromkeys(("parameter", "attitude", "event"), 0)
         self._config_problem: str | None = None
+        self._excitation_report: ExcitationReport | None = None
+        self._reference: ExcitationReference | None = None
+        self._designs: queue.Queue = queue.Queue()
+        self._torque_directions = geometry(frame).torque_directions()
         self._heard_count = 0
         self._adopting = threading.Lock()  # one estimator build at a time
         self._station: dict[str, AxisEstimate] = {}
@@ -163,7 +176,7 @@ class StationSession:
         """Start the publisher and the parameter fetch (retried until the vehicle
         answers); returns immediately."""
         load_live_kernels()  # now, not under the lock when the parameters arrive
-        for target in (self._fetch_parameters, self._publish_loop):
+        for target in (self._fetch_parameters, self._publish_loop, self._design_loop):
             thread = threading.Thread(target=target, daemon=True, name=f"session-{target.__name__}")
             thread.start()
             self._threads.append(thread)
@@ -320,7 +333,11 @@ class StationSession:
         with self._lock:
             if self._estimator is not None:
                 if name in self._params or len(self._params) < MAX_PARAMETERS:
+                    changed = self._params.get(name) != value
                     self._params[name] = value
+                    report = self._excitation_report
+                    if changed and name.startswith("EXC_") and report is not None:
+                        self._designs.put(report)  # another excitation: another reference
                 return
             count, index = int(msg.param_count), int(msg.param_index)
             if not 0 < count <= MAX_PARAMETERS or not 0 <= index < count:
@@ -353,16 +370,23 @@ class StationSession:
             if previous is not None and sample.t_s <= previous.t_s:
                 # The vehicle's clock started again (a reboot, a confirmed jump): its old
                 # window describes another flight; estimate afresh from here.
-                self._estimator = AdaptiveEstimator(self.model, self._estimator_config)
+                self._estimator = AdaptiveEstimator(self.model, self._estimator_config,
+                                                    check_excitation=True)
                 self._station = {}
                 self._epoch += 1
-            event = self._estimator.update(sample.t_s, sample.signals)
+            reference = self._reference
+            excitation = (reference.at(sample.t_s) if reference is not None
+                          and sample.t_s >= reference.reference_t else None)
+            event = self._estimator.update(sample.t_s, sample.signals, excitation)
             events = list(self._estimator.events) if event is not None else None
             epoch = self._epoch
         if events is not None:
             self._report_station_events(events, epoch)
 
     def _on_mirror(self, update: Any) -> None:
+        if isinstance(update, ExcitationReport):
+            self._excitation_heard(update)
+            return
         if not isinstance(update, RemoteChangeEvent):
             return
         sample = self._last_sample
@@ -373,6 +397,39 @@ class StationSession:
             return
         self.events.report("onboard", update.key, update.axis, update.onset_t,
                            update.motor, update.relative_change)
+
+    # -- the excitation in the commands (the check against it) ------------------------
+    def _excitation_heard(self, report: ExcitationReport) -> None:
+        """The vehicle said its excitation is on (with its phase zero) or off: rebuild
+        the reference (the design, on the designer's thread: seconds for a new one)."""
+        with self._lock:
+            self._excitation_report = report
+            if not report.on:
+                self._reference = None
+                return
+        self._designs.put(report)
+
+    def _design_loop(self) -> None:
+        """Builds the multisine designs the reference needs, off every hot path (the
+        link's receive thread, the publisher, the REST API never wait for one)."""
+        excitation_design({})  # the default design, ready before the vehicle asks
+        while not self._stop.is_set():
+            try:
+                report = self._designs.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            with self._lock:
+                params = dict(self._params)
+            if not params or not report.on:
+                continue
+            try:
+                design = excitation_design(params)
+            except ValueError:
+                continue  # an excitation the station cannot rebuild: not checked, not excited
+            amplitudes = excitation_amplitudes_us(params, self._torque_directions)
+            with self._lock:
+                if self._excitation_report == report:
+                    self._reference = ExcitationReference(design, amplitudes, report.t)
 
     def _fetch_parameters(self) -> None:
         while not self._stop.is_set():
@@ -415,7 +472,7 @@ class StationSession:
                 with self._lock:
                     self._config_problem = f"cannot estimate: {exc}"
                 raise
-            estimator = AdaptiveEstimator(self.model, config)
+            estimator = AdaptiveEstimator(self.model, config, check_excitation=True)
             with self._lock:
                 self._params = dict(params)
                 self._estimator = estimator
@@ -425,6 +482,9 @@ class StationSession:
                 first = self._params_before is None
                 if first:
                     self._params_before = dict(params)
+        report = self._excitation_report
+        if report is not None and report.on:
+            self._designs.put(report)  # heard before the parameters: build it now
         if first and self.recorder is not None:
             self.recorder.params(PARAMS_BEFORE, params)
             self.recorder.settings(

@@ -19,7 +19,9 @@ from the parameter store (``NDI_K*``), its hover trim and altitude loop from the
 ``NdiGains`` it was built with.
 
 Adaptation gate. With ``FTR_ADAPT = 1`` an axis's estimates replace the NDI's model
-only when the estimator trusts the fit (status ok), every motor term of that axis is
+only when the estimator trusts the fit (status ok, which includes the check against
+the firmware's own excitation: never a fit the feedback biased; or restarting after a
+change, on the isolation fit, see ``ADAPTABLE``), every motor term of that axis is
 tight (2 sigma under ``adapt_rel_bound`` of its value) and the resulting model passes
 ``check_model``: an estimate restarting after a fault is adopted as soon as it is
 good, never before, and never one motor of an axis without the others.
@@ -72,6 +74,16 @@ from gcs.estimator.model import (
 from gcs.estimator.multisine import MultisineDesign
 from gcs.sim.params import ParameterStore
 from gcs.sim.plant import ImuReading
+
+ADAPTABLE = ("ok", "restarting", "feedback_dominated")
+"""Statuses whose estimates the adaptation gate considers (never one not excited: a
+fit of the controller's answer to turbulence is biased whatever its bounds say). A
+restarting axis's isolated term (the trim step after a change, with its honest
+bound) is what recovers the vehicle from a motor fault fastest; and an over-gained
+NDI ringing in a limit cycle is feedback the excitation check cannot tell from the
+turbulence's, while its fit is good (the actuator model makes the ringing satisfy the
+regression) and adopting it is what ends the ringing. The operator's verdict
+(``gcs.estimator.verdict``) waits for both; the vehicle's tightness gate does not."""
 
 # The NDI gains the parameters set, and the NdiGains fields they set.
 GAIN_PARAMS = (P.KP_RP, P.KD_RP, P.KP_Y, P.KD_Y, P.KI_RP, P.KI_Y)
@@ -240,6 +252,7 @@ class Firmware:
         self._commits_seen = 0
         self._output_scale = np.ones(4)
         self._pending: np.ndarray | None = None
+        self._pending_excitation: np.ndarray | None = None
         self._gyro_filter = LowPass2(self.config.gyro_lpf_hz, self.config.control_rate_hz)
         # (attitude, filtered gyro) of the last ticks; the controller uses the oldest
         self._sensed: deque[tuple[np.ndarray, np.ndarray]] = deque(
@@ -349,14 +362,18 @@ class Firmware:
         # One-tick pipeline: this tick writes what the last tick computed. Telemetry and
         # the estimator report what is written, when it is written.
         motors = self._pending if self._pending is not None else computed
+        # the excitation in what is written now: the one computed with it, a tick ago
+        reference = self._pending_excitation if self._pending is not None else (
+            excitation if self._excitation_start is not None else None)
         self._pending = computed
+        self._pending_excitation = excitation if self._excitation_start is not None else None
 
         if self._estimation_on:
             sample = np.concatenate([imu.gyro_rad_s, motors])
-            self._link.send(t, (t, sample))
+            self._link.send(t, (t, sample, reference))
             assert self._estimator is not None
-            for ts, s in self._link.receive(t):
-                self._estimator.update(ts, s)
+            for ts, s, ref in self._link.receive(t):
+                self._estimator.update(ts, s, ref)
             self._ticks += 1
             if self._ticks % self._publish_every == 0:
                 self.estimates = self._estimator.estimates()
@@ -377,6 +394,7 @@ class Firmware:
             self.estimator_config(),
             self.config.detector,
             prior=self.ndi.params,
+            check_excitation=True,  # it knows its own excitation exactly
         )
 
     def _gain_values(self) -> tuple[float, ...]:
@@ -427,7 +445,7 @@ class Firmware:
         damping term if that is tight in absolute terms."""
         values: dict[str, float] = {}
         for est in estimates:
-            if not est.ok:
+            if est.status not in ADAPTABLE:
                 continue
             motors, damping = {}, {}
             rejected = False

@@ -18,7 +18,7 @@ from gcs.estimator.model import AXES
 from gcs.sim.scenarios import CONVERGENCE_BAND, ScenarioResult
 
 _REFERENCE_MARK = {"normal": "estimation start", "failure": "failure",
-                   "learning": "estimation start"}
+                   "learning": "estimation start", "recovery": "failure"}
 
 
 def _pyplot():
@@ -42,7 +42,7 @@ def write_report(result: ScenarioResult, out_dir: Path, figures: bool = True) ->
     written.append(write_telemetry_csv(result, out_dir / "telemetry.csv"))
     if figures:
         written += _parameter_figures(result, out_dir)
-        if result.name in ("failure", "learning"):
+        if result.name in ("failure", "learning", "recovery"):
             written.append(_rate_figure(result, out_dir))
     return written
 
@@ -128,7 +128,7 @@ def _rate_figure(result: ScenarioResult, out_dir: Path) -> Path:
     rec = result.record
     a = rec.arrays()
     t_ref = rec.marks.get(_REFERENCE_MARK[result.name], 0.0)
-    axis = result.metrics["axis"] if result.name == "failure" else "pitch"
+    axis = result.metrics["axis"] if result.name in ("failure", "recovery") else "pitch"
     t = a["t"] - t_ref
     sel = (t >= -2.0) & (t <= 8.0)
     fig, ax = plt.subplots(figsize=(7.5, 2.8))
@@ -194,6 +194,18 @@ def summary_lines(result: ScenarioResult) -> list[str]:
                      f"{r['first_2s_after']:.3f}, 4-8 s after {r['4_to_8s_after']:.3f}; "
                      f"largest excursion {m['max_attitude_excursion_deg']:.1f} deg")
         lines.append(f"  false alarms before the cut: {m['false_alarms_before_cut']}")
+    elif result.name == "recovery":
+        lines.append(f"  cut then cleared: motor {m['motor']} ({m['axis']})")
+        lines += [f"  event: {e}" for e in m["events"]] or ["  no event"]
+        lines.append(f"  recovery named as motor {m['motor']}'s: "
+                     f"{'yes' if m['recovery_named'] else 'NO'}"
+                     + (f", known {_secs(m['recovery_alarm_delay_s'])} after the clear"
+                        if m["recovery_named"] else ""))
+        others = m["other_motor_named"]
+        lines.append(f"  another motor named: {', '.join(map(str, others)) if others else 'none'}")
+        lines.append("  unchanged terms outside their 2-sigma band after the cut: " + "  ".join(
+            f"{p} {100 * v:.1f} % of the time" for p, v in m["unchanged_outside_2sigma"].items()
+            if v is not None))
     else:
         lines.append(f"  NDI started at {m['initial_scale']:g} x B")
         lines.append("  90 % convergence after estimation start: " + "  ".join(

@@ -21,16 +21,12 @@ import numpy as np
 from scipy.signal import butter, sosfiltfilt
 
 from gcs.contract import parameters as P
+from gcs.contract.commands import FAILURE_TYPE_OK, FAILURE_TYPE_WRONG, FAILURE_UNIT_SYSTEM_MOTOR
 from gcs.estimator.model import AXES, PAPER_TRUTH, ModelParams, RegressionModel
-from gcs.sim.firmware import (
-    FAILURE_TYPE_WRONG,
-    FAILURE_UNIT_SYSTEM_MOTOR,
-    FirmwareConfig,
-    SerialLinkConfig,
-)
+from gcs.sim.firmware import FirmwareConfig, SerialLinkConfig
 from gcs.sim.vehicle import SimulatedVehicle
 
-SCENARIOS = ("normal", "failure", "learning")
+SCENARIOS = ("normal", "failure", "learning", "recovery")
 PAPER = {
     "roll_std_deg_excited": 7.08,
     "roll_std_deg_unexcited": 3.25,
@@ -81,6 +77,10 @@ class ScenarioResult:
     events: tuple[str, ...]
 
 
+FITTED = ("ok", "feedback_dominated", "restarting")
+"""Statuses with a fit behind them (the values are the estimator's, not held)."""
+
+
 class _Flight:
     """A vehicle flown tick by tick, recording as it goes."""
 
@@ -129,9 +129,12 @@ class _Flight:
             values = {}
             sigmas = {}
             for e in estimates:
-                # an untrusted axis reports held values (the prior, at first): not an
-                # estimate, so it is recorded as missing
-                values.update(e.named() if e.ok else dict.fromkeys(e.parameters, np.nan))
+                # an axis without a fit reports held values (the prior, at first): not an
+                # estimate, so it is recorded as missing. The paper's figures measure the
+                # estimator, so a fit the excitation check calls feedback-dominated (an
+                # over-gained NDI's ringing) is recorded; the verdict is measured apart.
+                fitted = e.status in FITTED
+                values.update(e.named() if fitted else dict.fromkeys(e.parameters, np.nan))
                 sigmas.update(e.named_sigmas())
             names = self.model.parameter_names
             # when the estimate is available onboard (what the NDI and the operator
@@ -355,6 +358,61 @@ def run_failure(seed: int = 0, motor: int = 2, before_s: float = 10.0,
     return ScenarioResult("failure", seed, metrics, rec, _describe(flight))
 
 
+def run_recovery(seed: int = 0, motor: int = 1, before_s: float = 10.0,
+                 fault_s: float = 10.0, after_s: float = 10.0, lam: float = 0.999,
+                 params: dict[str, float] | None = None) -> ScenarioResult:
+    """A 30 % output cut on ``motor``, 10 s into estimation, cleared 10 s later; the
+    estimates do not drive the NDI. The recovery must be named as that motor's, and
+    never as another motor's loss; the terms that did not change must stay within
+    their 2-sigma bands throughout."""
+    flight = _Flight(seed, params={P.FTR_LAMBDA: lam, **(params or {})})
+    liftoff = flight.fly_until_liftoff()
+    flight.set(P.EXC_ENABLE, 1)
+    flight.firmware.start_estimation()
+    flight.record.marks["estimation start"] = liftoff
+    flight.fly(before_s)
+    cut = flight.vehicle.t
+    for failure in (FAILURE_TYPE_WRONG, FAILURE_TYPE_OK):
+        result = flight.firmware.inject_failure(FAILURE_UNIT_SYSTEM_MOTOR, failure, motor)
+        if result != 0:
+            raise RuntimeError(f"failure injection refused (MAV_RESULT {result})")
+        if failure == FAILURE_TYPE_WRONG:
+            flight.record.marks["failure"] = cut
+            flight.fly(fault_s)
+            cleared = flight.vehicle.t
+            flight.record.marks["cleared"] = cleared
+    flight.fly(after_s)
+    rec = flight.record
+    model = rec.model
+    axis = "roll" if motor in _motors_serving(model, "roll") else "pitch"
+    failed = _parameter_of(model, axis, motor)
+    unchanged = [p for p in _motor_terms(model, (axis,)) if p != failed]
+    events = flight.firmware.events
+    named = [e for e in events if e.motor is not None]
+    recoveries = [e for e in named if e.onset_t >= cleared - 0.1 and e.motor == motor
+                  and (e.relative_change or 0) > 0]
+    outside = {}
+    for p in unchanged:
+        t, v, sd, truth = _series(rec, p)
+        window = (t >= cut) & np.isfinite(v)
+        miss = np.abs(v[window] - truth[window]) > 2 * sd[window]
+        outside[p] = float(miss.mean()) if miss.size else None
+    t, v, _, truth = _series(rec, failed)
+    metrics = {
+        "axis": axis,
+        "motor": motor,
+        "events": [e.describe() for e in events],
+        "other_motor_named": sorted({e.motor for e in named if e.motor != motor}),
+        "recovery_named": bool(recoveries),
+        "recovery": recoveries[0].describe() if recoveries else None,
+        "recovery_alarm_delay_s": (recoveries[0].detected_t - cleared) if recoveries else None,
+        "recovered_10pct_s": convergence_time(t, v, truth, cleared),
+        "unchanged_outside_2sigma": outside,
+        "false_alarms_before_cut": len([e for e in events if e.onset_t < cut - 0.1]),
+    }
+    return ScenarioResult("recovery", seed, metrics, rec, _describe(flight))
+
+
 def run_learning(seed: int = 0, initial_scale: float = 0.5, hover_s: float = 8.0,
                  adapt_after_s: float = 1.0, after_s: float = 10.0,
                  lam: float = 0.999, params: dict[str, float] | None = None) -> ScenarioResult:
@@ -439,7 +497,8 @@ def _describe(flight: _Flight) -> tuple[str, ...]:
     return tuple(e.describe() for e in flight.firmware.events)
 
 
-RUNNERS = {"normal": run_normal, "failure": run_failure, "learning": run_learning}
+RUNNERS = {"normal": run_normal, "failure": run_failure, "learning": run_learning,
+           "recovery": run_recovery}
 
 
 def run(name: str, seed: int = 0, **options) -> ScenarioResult:

@@ -1,0 +1,176 @@
+"""The check of a fit against the known excitation (gcs.estimator.instrument).
+
+Known truth: motor commands built from an excitation at known harmonics plus a
+"feedback" of sinusoids at the same harmonics with a known amplitude ratio, so the
+excitation-to-feedback energy share at the excitation's own bins is that ratio
+squared; and excitation records whose on-time in the window is known exactly.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gcs.estimator.instrument import (
+    MIN_SHARE,
+    ExcitationCheck,
+    ExcitationMonitor,
+    check_axis,
+)
+from gcs.estimator.model import plus_model
+
+DT = 0.01
+BINS = np.round(np.arange(0.1, 1.55, 0.1), 10)
+LAMBDA = 0.999
+ROLL = plus_model().axis("roll")  # motors 2 and 4 serve roll on the plus frame
+# each motor's own harmonics: every fourth bin, offset per motor (orthogonal inputs)
+OWN = {j: BINS[j::4] for j in range(4)}
+
+
+def _signals(seconds: float, excitation_us: float, feedback_us: float,
+             seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """t (N,), motors (N, 4), excitation (N, 4): each motor's excitation of
+    ``excitation_us`` per harmonic, and feedback of ``feedback_us`` per harmonic at the
+    same frequencies with other phases, on a 1500 us hover."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, seconds, DT)
+    excitation = np.zeros((t.size, 4))
+    feedback = np.zeros((t.size, 4))
+    for j, freqs in OWN.items():
+        for f in freqs:
+            phase_e, phase_f = rng.uniform(0, 2 * np.pi, 2)
+            excitation[:, j] += excitation_us * np.sin(2 * np.pi * f * t + phase_e)
+            feedback[:, j] += feedback_us * np.sin(2 * np.pi * f * t + phase_f)
+    return t, 1500.0 + excitation + feedback, excitation
+
+
+def _monitor() -> ExcitationMonitor:
+    return ExcitationMonitor(BINS, LAMBDA, DT)
+
+
+@pytest.mark.parametrize("ratio", [0.25, 0.5, 1.0, 2.0, 4.0])
+def test_the_share_is_the_excitation_to_feedback_energy_ratio(ratio):
+    """Feedback at the excitation's harmonics with amplitude 1/ratio of the
+    excitation's: the pooled share is ratio**2 (within the window's leakage)."""
+    t, motors, excitation = _signals(40.0, 10.0, 10.0 / ratio)
+    monitor = _monitor()
+    monitor.run(t, motors, excitation)
+    check = monitor.check(ROLL)
+    assert check.excited_fraction == pytest.approx(1.0)
+    assert check.share == pytest.approx(ratio ** 2, rel=0.3)
+    assert set(check.shares) == {"Br", "Cr"}  # only the roll motors' terms
+    expected = "ok" if ratio ** 2 >= MIN_SHARE else "feedback_dominated"
+    assert check.judge()[0] == expected
+
+
+def test_commands_that_are_all_excitation_have_an_unbounded_share():
+    t, motors, excitation = _signals(30.0, 10.0, 0.0)
+    monitor = _monitor()
+    monitor.run(t, motors, excitation)
+    check = monitor.check(ROLL)
+    assert check.share > 1e3
+    assert check.judge() == ("ok", "")
+
+
+def test_feedback_dominated_says_how_much_and_why():
+    t, motors, excitation = _signals(30.0, 2.0, 20.0)  # share 0.01
+    monitor = _monitor()
+    monitor.run(t, motors, excitation)
+    status, reason = monitor.check(ROLL).judge()
+    assert status == "feedback_dominated"
+    assert "biases the fit" in reason and f"{MIN_SHARE:g}" in reason
+
+
+def test_no_excitation_is_not_excited_whatever_the_commands_do():
+    """Rich commands without any excitation: nothing tells the vehicle from the loop."""
+    t, motors, _ = _signals(30.0, 10.0, 10.0)
+    monitor = _monitor()
+    monitor.run(t, motors, np.full_like(motors, np.nan))
+    check = monitor.check(ROLL)
+    assert check == ExcitationCheck(0.0)
+    assert check.judge() == ("not_excited", "no excitation now")
+
+
+def test_an_excitation_that_stopped_makes_the_axis_not_excited_at_once():
+    t, motors, excitation = _signals(30.0, 10.0, 1.0)
+    excitation[t >= 29.0] = np.nan
+    monitor = _monitor()
+    monitor.run(t, motors, excitation)
+    assert monitor.check(ROLL).judge()[0] == "not_excited"
+
+
+def test_the_excited_fraction_is_the_forgetting_weighted_on_time():
+    """Excitation on for the window's last 2 s only (sample by sample, no restart):
+    the fraction is (1 - l^200) / (1 - l^N), and too little to call the axis excited."""
+    t, motors, excitation = _signals(20.0, 10.0, 1.0)
+    monitor = _monitor()
+    for k in range(t.size):
+        on = t[k] >= 18.0 - 1e-9
+        monitor.add(float(t[k]), motors[k], excitation[k] if on else None)
+    n_on = int(np.sum(t >= 18.0 - 1e-9))
+    expected = (1 - LAMBDA ** n_on) / (1 - LAMBDA ** t.size)
+    check = monitor.check(ROLL)
+    assert check.excited_fraction == pytest.approx(expected, rel=1e-9)
+    status, reason = check.judge()
+    assert status == "not_excited" and f"{100 * expected:.0f} %" in reason
+
+
+def test_a_batch_run_is_the_sample_by_sample_monitor():
+    """``run`` over a record (with an excitation start inside it) gives the numbers
+    ``add`` gives one sample at a time, after the same restart at the start."""
+    t, motors, excitation = _signals(25.0, 8.0, 6.0, seed=3)
+    excitation[t < 5.0] = np.nan
+    batch = _monitor()
+    batch.run(t, motors, excitation)
+    live = _monitor()
+    for k in range(t.size):
+        on = not np.isnan(excitation[k]).any()
+        if on and (k == 0 or np.isnan(excitation[k - 1]).any()):
+            live.reset()  # as the adaptive estimator does when the excitation starts
+        live.add(float(t[k]), motors[k], excitation[k] if on else None)
+    U_b, E_b = batch.transforms()
+    U_l, E_l = live.transforms()
+    scale = np.abs(U_l).max()
+    assert np.abs(U_b - U_l).max() < 1e-9 * scale
+    assert np.abs(E_b - E_l).max() < 1e-9 * scale
+    assert batch.check(ROLL).share == pytest.approx(live.check(ROLL).share, rel=1e-9)
+
+
+def test_content_above_the_band_does_not_count_as_feedback():
+    """A limit cycle at twice the top bin, large against the excitation, is cut by the
+    band filter: the share stays what the in-band feedback makes it."""
+    t, motors, excitation = _signals(30.0, 10.0, 5.0)
+    clean = _monitor()
+    clean.run(t, motors, excitation)
+    ringing = motors + 40.0 * np.sin(2 * np.pi * 2 * BINS[-1] * t)[:, None]
+    cycled = _monitor()
+    cycled.run(t, ringing, excitation)
+    assert cycled.check(ROLL).share == pytest.approx(clean.check(ROLL).share, rel=0.15)
+
+
+def test_an_axis_the_excitation_does_not_reach_cannot_be_checked():
+    """Excitation only on the pitch motors (1, 3): roll's own bins are empty."""
+    t, motors, excitation = _signals(20.0, 10.0, 1.0)
+    excitation[:, [1, 3]] = 0.0
+    monitor = _monitor()
+    monitor.run(t, motors, excitation)
+    check = monitor.check(ROLL)
+    assert check.share is None
+    assert check.judge()[0] == "not_excited"
+
+
+def test_check_axis_pools_its_motors_energies():
+    """The axis's share is total excitation over total feedback, not the mean of the
+    motors' shares."""
+    m = BINS.size
+    E = np.zeros((m, 4), dtype=complex)
+    U = np.zeros((m, 4), dtype=complex)
+    E[1::4, 1] = 1.0  # motor 2: energy 4 bins x 1
+    U[1::4, 1] = 1.0 + 1.0  # feedback 1 per bin: share 1
+    E[3::4, 3] = 1.0  # motor 4: 3 bins
+    U[3::4, 3] = 1.0 + 3.0  # feedback 9 per bin: share 1/9
+    check = check_axis(ROLL, U, E, 1.0)
+    assert check.shares["Br"] == pytest.approx(1.0)
+    assert check.shares["Cr"] == pytest.approx(1 / 9)
+    n2, n4 = len(range(1, m, 4)), len(range(3, m, 4))
+    assert check.share == pytest.approx((n2 + n4) / (n2 + 9 * n4))
