@@ -10,12 +10,12 @@ wait is bounded by a deadline of a few seconds.
 from __future__ import annotations
 
 import math
-import socket
 import threading
 import time
 
 import numpy as np
 import pytest
+from endpoint_link import DEADLINE_S, IMU, SERVO, Link, f32, free_port, param_value
 
 from gcs import cli
 from gcs.contract.commands import FAILURE_TYPE_WRONG, FAILURE_UNIT_SYSTEM_MOTOR
@@ -32,89 +32,6 @@ from gcs.sim.vehicle import SimulatedVehicle
 from gcs.telemetry.mirror import OnboardMirror
 
 KEY = bytes(range(32))
-DEADLINE_S = 3.0
-IMU = mavlink.MAVLINK_MSG_ID_HIGHRES_IMU
-SERVO = mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def f32(x: float) -> float:
-    return float(np.float32(x))
-
-
-class Link:
-    """A station (udpin, sysid 255) and a vehicle endpoint (udpout) flown by hand."""
-
-    def __init__(self, vehicle: SimulatedVehicle | None = None, **endpoint_kwargs) -> None:
-        self.port = free_port()
-        self.station = connect(f"udpin:127.0.0.1:{self.port}", STATION_SYSTEM_ID,
-                               STATION_COMPONENT_ID)
-        self.vehicle = vehicle or SimulatedVehicle(seed=0, start_altitude_m=1.0)
-        self.endpoint = VehicleEndpoint(self.vehicle, f"udpout:127.0.0.1:{self.port}",
-                                        **endpoint_kwargs)
-        self.received: list = []
-        self.records: list = []
-        # The station learns the vehicle's address from its first datagram.
-        self.tick()
-        deadline = time.monotonic() + DEADLINE_S
-        while not self.station.clients and time.monotonic() < deadline:
-            self.drain()
-        assert self.station.clients, "the vehicle's first heartbeat never arrived"
-
-    def drain(self) -> list:
-        """Everything the station has received so far (non-blocking)."""
-        new = []
-        while (msg := self.station.recv_msg()) is not None:
-            if msg.get_type() != "BAD_DATA":
-                new.append(msg)
-        self.received += new
-        return new
-
-    def tick(self, n: int = 1) -> list:
-        """Fly n ticks (send, then answer), draining the station as we go (a UDP
-        receive buffer holds only a few hundred datagrams); returns what arrived."""
-        new = []
-        for _ in range(n):
-            record = self.vehicle.step()
-            self.records.append(record)
-            self.endpoint.on_tick(record)
-            self.endpoint.poll()
-            new += self.drain()
-        return new
-
-    def wait_for(self, kind: str, condition=lambda m: True, max_ticks: int = 100) -> list:
-        """Tick until a ``kind`` message meeting ``condition`` arrives; all of them."""
-        deadline = time.monotonic() + DEADLINE_S
-        found: list = []
-        for _ in range(max_ticks):
-            found += [m for m in self.tick() if m.get_type() == kind and condition(m)]
-            if found or time.monotonic() > deadline:
-                break
-        # allow for the last datagrams still in flight
-        end = time.monotonic() + 0.05
-        while time.monotonic() < end:
-            found += [m for m in self.drain() if m.get_type() == kind and condition(m)]
-        return found
-
-    def param_set(self, name: str, value: float, target: int = 1) -> list:
-        self.station.mav.param_set_send(target, 1, name.encode(), value,
-                                        mavlink.MAV_PARAM_TYPE_REAL32)
-        return self.wait_for("PARAM_VALUE", lambda m: m.param_id == name, max_ticks=20)
-
-    def command(self, command: int, *params: float) -> int | None:
-        p = list(params) + [0.0] * (7 - len(params))
-        self.station.mav.command_long_send(1, 1, command, 0, *p)
-        acks = self.wait_for("COMMAND_ACK", lambda m: m.command == command, max_ticks=20)
-        return acks[0].result if acks else None
-
-    def close(self) -> None:
-        self.endpoint.close()
-        self.station.close()
 
 
 @pytest.fixture
@@ -191,9 +108,15 @@ def test_param_request_list_returns_every_parameter_once(link):
     assert [m.param_id for m in values] == names  # store order
     assert all(m.param_count == len(names) for m in values)
     assert [m.param_index for m in values] == list(range(len(names)))
-    assert all(m.param_type == mavlink.MAV_PARAM_TYPE_REAL32 for m in values)
     store = link.vehicle.firmware.params
-    assert all(m.param_value == f32(store.get(m.param_id)) for m in values)
+    types = {m.param_id: m.param_type for m in values}
+    for name, spec in store.specs.items():  # the contract's types: integers as INT32
+        assert types[name] == (mavlink.MAV_PARAM_TYPE_INT32 if spec.integer
+                               else mavlink.MAV_PARAM_TYPE_REAL32), name
+    assert all(param_value(m) == f32(store.get(m.param_id)) for m in values)
+    # bytewise: the integer's bytes in the float field (1 is the float with bits 0x1)
+    (axes,) = [m for m in values if m.param_id == "EXC_AXES"]
+    assert np.float32(axes.param_value).view(np.int32) == 3
 
 
 def test_param_request_read_by_id_and_index_and_unknown_is_silent(link):
@@ -269,12 +192,12 @@ def test_ndi_model_is_staged_until_the_commit(link):
     assert [f32(m.param_value) for m in link.param_set("NDI_BR", new)] == [f32(new)]
     link.tick(5)
     assert fw.ndi.params.value(fw.model, "Br") == br  # staged, not flown
-    assert [m.param_value for m in link.param_set("NDI_COMMIT", 1)] == [1.0]  # commit count
+    assert [param_value(m) for m in link.param_set("NDI_COMMIT", 1)] == [1.0]  # applied
     link.tick(2)
     assert fw.ndi.params.value(fw.model, "Br") == pytest.approx(f32(new), rel=1e-6)
-    # a model the check refuses: read-back -1, the NDI keeps flying the last commit
+    # a model the check refuses: read-back 0, the NDI keeps flying the last commit
     link.param_set("NDI_BR", 0.0)
-    assert [m.param_value for m in link.param_set("NDI_COMMIT", 1)] == [-1.0]
+    assert [param_value(m) for m in link.param_set("NDI_COMMIT", 1)] == [0.0]
     link.tick(2)
     assert fw.ndi.params.value(fw.model, "Br") == pytest.approx(f32(new), rel=1e-6)
 
@@ -298,7 +221,10 @@ def test_request_message_autopilot_version(link):
     assert len(versions) == 1
     caps = versions[0].capabilities
     assert caps & mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-    assert caps & mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    assert caps & mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    assert caps & mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    # PARAM_FLOAT is C_CAST's old name (the same bit): not what this vehicle does
+    assert not caps & mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
     assert versions[0].uid == 0 and versions[0].flight_sw_version != 0
     assert link.command(512, mavlink.MAVLINK_MSG_ID_HEARTBEAT) == mavlink.MAV_RESULT_UNSUPPORTED
     assert link.command(512, math.nan) == mavlink.MAV_RESULT_DENIED
@@ -326,7 +252,7 @@ def test_message_interval_reduces_the_rate_and_minus_one_disables(link):
 
 
 def test_unknown_command_is_unsupported(link):
-    assert link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 3
+    assert link.command(mavlink.MAV_CMD_DO_SET_HOME) == 3
     assert link.command(mavlink.MAV_CMD_NAV_TAKEOFF) == mavlink.MAV_RESULT_UNSUPPORTED
 
 

@@ -225,7 +225,7 @@ def test_committed_model_reaches_the_ndi_on_the_next_tick():
 def test_refused_commit_leaves_the_ndi_alone():
     """A refused commit (wrong-sign Br) changes nothing the NDI flies, including a model
     adopted since the last commit (regression: a refused commit used to re-apply the
-    last committed model over the adopted one, because NDI_COMMIT reads -1)."""
+    last committed model over the adopted one)."""
     fw = firmware()
     fw.tick(imu(0.0))
     fw.params.set("NDI_CR", 0.080)
@@ -235,14 +235,14 @@ def test_refused_commit_leaves_the_ndi_alone():
     adopted = fw.ndi.params.with_values(MODEL, {"Br": -0.070})  # as FTR_ADAPT would
     assert fw.ndi.adopt_model(adopted)
     fw.params.set("NDI_BR", 0.095)
-    assert fw.params.set("NDI_COMMIT", 1).value == -1.0
+    assert fw.params.set("NDI_COMMIT", 1).value == 0.0
     for k in range(2, 5):
         fw.tick(imu(k * DT))
     assert fw.ndi.params.value(MODEL, "Br") == -0.070
     assert fw.ndi.params.value(MODEL, "Cr") == 0.080
     # a good commit afterwards still lands
     fw.params.set("NDI_BR", -0.090)
-    assert fw.params.set("NDI_COMMIT", 1).value == 2.0
+    assert fw.params.set("NDI_COMMIT", 1).accepted and fw.params.commits == 2
     fw.tick(imu(5 * DT))
     assert fw.ndi.params.value(MODEL, "Br") == -0.090
 

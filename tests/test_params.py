@@ -2,7 +2,9 @@
 
 Contract (DESIGN 5): every parameter of the MAVLink contract exists with a default
 and a range; a refused set leaves the value unchanged and answers with it; the NDI_*
-model is staged and lands all-or-nothing on ``NDI_COMMIT = 1``.
+model is staged and lands all-or-nothing on ``NDI_COMMIT = 1``, an idempotent trigger
+whose read-back (0 or 1) says whether the staged model is the one flown, with
+``NDI_COMMITS`` (read-only) counting the commits applied.
 """
 
 from __future__ import annotations
@@ -13,9 +15,10 @@ import threading
 import numpy as np
 import pytest
 
+from gcs.contract.parameters import COMMIT, COMMITS, model_param_name
 from gcs.controller.mixer import check_model
 from gcs.estimator.model import PAPER_TRUTH, plus_model
-from gcs.sim.params import COMMIT, ParameterStore, model_param_name
+from gcs.sim.params import ParameterStore
 
 MODEL = plus_model()
 
@@ -31,7 +34,8 @@ CONTRACT_DEFAULTS = {
     "FTR_LAMBDA": 0.999,
     "SYS_FAILURE_EN": 0.0,
     "FAIL_MOT_SCALE": 0.7,
-    "NDI_COMMIT": 0.0,
+    "NDI_COMMIT": 1.0,  # nothing staged: the staged model is the one flown
+    "NDI_COMMITS": 0.0,
     "NDI_KP_RP": 64.0,
     "NDI_KD_RP": 14.4,
     "NDI_KP_Y": 4.0,
@@ -152,16 +156,33 @@ def test_unknown_name_is_refused_with_nan():
 
 
 @pytest.mark.parametrize(
-    ("name", "value", "stored"),
-    [("EXC_AXES", 2.4, 2.0), ("EXC_AXES", 2.6, 3.0), ("EXC_AXES", 6.9, 7.0),
-     ("EXC_ENABLE", 0.6, 1.0), ("SYS_FAILURE_EN", 0.4, 0.0), ("FTR_ADAPT", 1.0, 1.0)],
+    ("name", "value"),
+    [("EXC_AXES", 2.4), ("EXC_AXES", 2.6), ("EXC_AXES", 6.9), ("EXC_ENABLE", 0.6),
+     ("SYS_FAILURE_EN", 0.4), ("NDI_COMMIT", 0.4)],
 )
-def test_integer_parameters_are_rounded(name, value, stored):
-    """Integer parameters store (and answer with) the nearest integer."""
+def test_integer_parameters_refuse_a_fraction(name, value):
+    """An integer parameter refuses a value that is not whole (rounding it would set
+    something nobody asked for), keeps its value and says why."""
+    s = store()
+    before = s.get(name)
+    result = s.set(name, value)
+    assert not result.accepted and result.value == before == s.get(name)
+    assert result.message == f"{name}={value} is not a whole number (an integer parameter)"
+
+
+@pytest.mark.parametrize(("name", "value"), [("EXC_AXES", 2.0), ("EXC_AXES", 7),
+                                             ("EXC_ENABLE", 1.0), ("FTR_ADAPT", 1)])
+def test_integer_parameters_take_whole_numbers(name, value):
     s = store()
     result = s.set(name, value)
-    assert result.accepted and result.value == stored
-    assert s.get(name) == stored
+    assert result.accepted and result.value == value == s.get(name)
+
+
+def test_the_commit_counter_is_read_only():
+    s = store()
+    result = s.set(COMMITS, 3)
+    assert not result.accepted and result.value == 0.0
+    assert result.message == "NDI_COMMITS=3 is read-only"
 
 
 def test_real_parameters_are_not_rounded():
@@ -173,10 +194,12 @@ def test_real_parameters_are_not_rounded():
 
 def test_overrides_apply_and_bad_overrides_refuse_construction():
     """Overrides go through the same checks as a PARAM_SET; a bad one is a ValueError."""
-    s = store(EXC_AMP_RP=55.0, EXC_AXES=4.4)
+    s = store(EXC_AMP_RP=55.0, EXC_AXES=4)
     assert s.get("EXC_AMP_RP") == 55.0 and s.get("EXC_AXES") == 4.0
     with pytest.raises(ValueError, match="EXC_AMP_RP"):
         store(EXC_AMP_RP=500.0)
+    with pytest.raises(ValueError, match="whole number"):
+        store(EXC_AXES=4.4)
     with pytest.raises(ValueError, match="unknown"):
         store(NOT_A_PARAM=1.0)
 
@@ -193,11 +216,14 @@ def test_model_write_is_staged_not_committed():
     assert s.staged_model().value(MODEL, "Br") == -0.080
     assert committed_named(s)["Br"] == -0.095
     assert s.committed_model is not s.staged_model()
-    assert s.get(COMMIT) == 0.0
+    assert s.get(COMMIT) == 0.0  # staged and not flown
+    assert s.set("NDI_BR", -0.095).accepted  # staged back to what is flown
+    assert s.get(COMMIT) == 1.0
 
 
 def test_commit_applies_every_staged_value_at_once_and_counts():
-    """NDI_COMMIT = 1 applies all staged values together; it then reads the commit count."""
+    """NDI_COMMIT = 1 applies all staged values together; it then reads 1 (the staged
+    model is flown) and NDI_COMMITS counts the commit."""
     s = store()
     new = {"Br": -0.080, "Cr": 0.070, "Bp": -0.060, "Cp": 0.065, "Ar": -0.5}
     for p, v in new.items():
@@ -205,7 +231,7 @@ def test_commit_applies_every_staged_value_at_once_and_counts():
     assert committed_named(s)["Br"] == -0.095  # nothing applied yet
     result = s.set(COMMIT, 1)
     assert result.accepted and result.value == 1.0
-    assert s.get(COMMIT) == 1.0
+    assert (s.get(COMMIT), s.get(COMMITS), s.commits) == (1.0, 1.0, 1)
     committed = committed_named(s)
     for p, v in new.items():
         assert committed[p] == v, p
@@ -213,39 +239,51 @@ def test_commit_applies_every_staged_value_at_once_and_counts():
     assert committed["By1"] == -0.0014 and committed["Ap"] == -0.36
     # a second commit is counted
     assert s.set("NDI_CR", 0.075).accepted
-    assert s.set(COMMIT, 1.0).value == 2.0
-    assert s.get(COMMIT) == 2.0
+    assert s.get(COMMIT) == 0.0
+    assert s.set(COMMIT, 1.0).value == 1.0
+    assert (s.get(COMMIT), s.get(COMMITS)) == (1.0, 2.0)
     assert committed_named(s)["Cr"] == 0.075
 
 
-def test_commit_of_an_unchanged_model_is_still_counted():
-    """A commit with nothing staged is valid and counted (a station's verify can rely on
-    the count, not on a change)."""
+def test_a_repeated_commit_commits_once():
+    """Writing 1 while it reads 1 (a client's retry, or nothing staged) applies nothing
+    and is not counted; the write is still answered 1, as asked."""
     s = store()
-    assert s.set(COMMIT, 1).value == 1.0
-    np.testing.assert_array_equal(s.committed_model.effectiveness, PAPER_TRUTH.effectiveness)
+    assert s.set(COMMIT, 1).value == 1.0  # nothing staged
+    assert s.commits == 0
+    s.set("NDI_BR", -0.08)
+    for _ in range(3):
+        result = s.set(COMMIT, 1)
+        assert result.accepted and result.value == 1.0
+    assert s.commits == 1 and s.get(COMMITS) == 1.0
+    np.testing.assert_array_equal(s.committed_model.effectiveness[0],
+                                  s.staged_model().effectiveness[0])
 
 
 def test_commit_with_an_invalid_model_is_refused_as_a_whole():
     """A staged model that fails check_model (NDI_BR with the wrong sign) is refused as a
-    whole: NDI_COMMIT reads -1, the committed model is unchanged, even in the terms
-    that were fine (Cr), and the staged values stay readable for the operator to fix."""
+    whole: NDI_COMMIT keeps reading 0, the committed model is unchanged, even in the
+    terms that were fine (Cr), and the staged values stay readable for the operator to
+    fix."""
     s = store()
+    s.set("NDI_AR", -0.35)
     assert s.set(COMMIT, 1).value == 1.0  # one good commit first
     before = s.committed_model
     assert s.set("NDI_CR", 0.070).accepted  # a valid change ...
     assert s.set("NDI_BR", +0.095).accepted  # ... and a wrong-sign one (geometry: Br < 0)
     result = s.set(COMMIT, 1)
     assert not result.accepted
-    assert result.value == -1.0
-    assert "refused" in result.message and "sign" in result.message
-    assert s.get(COMMIT) == -1.0
+    assert result.value == 0.0
+    assert result.message.startswith("NDI_COMMIT=1 model refused: ")
+    assert "sign" in result.message
+    assert s.get(COMMIT) == 0.0 and s.commits == 1
     assert s.committed_model is before
     assert committed_named(s)["Cr"] == 0.087 and committed_named(s)["Br"] == -0.095
     assert s.get("NDI_BR") == 0.095 and s.get("NDI_CR") == 0.070
-    # fixed and recommitted: the count continues from the last good commit
+    # fixed and recommitted: counted
     assert s.set("NDI_BR", -0.090).accepted
-    assert s.set(COMMIT, 1).value == 2.0
+    assert s.set(COMMIT, 1).value == 1.0
+    assert s.commits == 2
     assert committed_named(s)["Br"] == -0.090 and committed_named(s)["Cr"] == 0.070
 
 
@@ -254,26 +292,34 @@ def test_too_small_effectiveness_is_refused():
     s = store()
     assert s.set("NDI_BP", -0.001).accepted
     assert not s.set(COMMIT, 1).accepted
-    assert s.get(COMMIT) == -1.0
+    assert s.get(COMMIT) == 0.0
     assert committed_named(s)["Bp"] == -0.075
 
 
 @pytest.mark.parametrize("value", [0.0, -1.0, 0.4])
 def test_commit_only_on_one(value):
-    """Writing anything but 1 to NDI_COMMIT applies nothing (0.4 rounds to 0)."""
+    """Writing anything but 1 to NDI_COMMIT applies nothing: 0 is what it reads while
+    something is staged (accepted, nothing done); -1 and 0.4 are not values it has."""
     s = store()
     s.set("NDI_BR", -0.08)
     result = s.set(COMMIT, value)
-    assert not result.accepted
+    assert result.accepted == (value == 0.0)
     assert committed_named(s)["Br"] == -0.095
-    assert s.get(COMMIT) == 0.0
+    assert s.get(COMMIT) == 0.0 and s.commits == 0
+
+
+def test_writing_zero_when_nothing_is_staged_is_refused():
+    s = store()
+    result = s.set(COMMIT, 0)
+    assert not result.accepted and result.value == 1.0
+    assert "changes nothing" in result.message
 
 
 def test_without_a_check_everything_in_range_commits():
     """The check is the caller's (the firmware passes check_model); none: no veto."""
     s = ParameterStore(MODEL, PAPER_TRUTH)
     s.set("NDI_BR", 0.095)
-    assert s.set(COMMIT, 1).value == 1.0
+    assert s.set(COMMIT, 1).accepted and s.commits == 1
     assert s.committed_model.value(MODEL, "Br") == 0.095
 
 
@@ -316,17 +362,28 @@ def test_concurrent_sets_smoke():
 
 
 def test_concurrent_commits_are_counted_once_each():
-    """Commits from two threads: each is applied whole and counted exactly once."""
+    """Two threads each staging their own term and committing: a commit applies the
+    whole staged model or nothing, is counted once, and in the end what is staged is
+    flown (NDI_COMMIT reads 1)."""
     s = store()
-    per_thread = 500
+    per_thread = 300
+    applied = [0, 0]
 
-    def committer() -> None:
-        for _ in range(per_thread):
-            s.set(COMMIT, 1)
+    def committer(k: int, name: str, values: np.ndarray) -> None:
+        for v in values:
+            s.set(name, float(v))
+            before = s.commits
+            if s.set(COMMIT, 1).accepted and s.commits > before:
+                applied[k] += 1
 
-    threads = [threading.Thread(target=committer) for _ in range(2)]
+    threads = [
+        threading.Thread(target=committer, args=(0, "NDI_BR", -np.linspace(0.08, 0.1, 300))),
+        threading.Thread(target=committer, args=(1, "NDI_CR", np.linspace(0.08, 0.1, 300))),
+    ]
     for th in threads:
         th.start()
     for th in threads:
         th.join(timeout=30)
-    assert s.get(COMMIT) == 2 * per_thread
+    assert 0 < s.commits <= 2 * per_thread
+    assert s.get(COMMIT) == 1.0 and s.get(COMMITS) == s.commits
+    assert committed_named(s)["Br"] == -0.1 and committed_named(s)["Cr"] == 0.1

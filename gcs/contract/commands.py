@@ -1,7 +1,8 @@
 """The commands of the MAVLink contract and their results (DESIGN.md section 5).
 
 COMMAND_LONG(command, confirmation, param1..7) is always answered with
-COMMAND_ACK(command, result). The commands the vehicle knows:
+COMMAND_ACK(command, result), and so is COMMAND_INT (param1..4, x, y, z: the same
+commands, x and y standing for param5 and param6). The commands the vehicle knows:
 
     MAV_CMD_INJECT_FAILURE (420)        param1 unit (101 = motor), param2 failure type,
                                         param3 motor 1..4 (0 = all); DENIED while
@@ -9,9 +10,15 @@ COMMAND_ACK(command, result). The commands the vehicle knows:
     MAV_CMD_SET_MESSAGE_INTERVAL (511)  param1 message id, param2 interval, us
                                         (-1 stops the message, 0 restores the default)
     MAV_CMD_REQUEST_MESSAGE (512)       param1 message id (e.g. AUTOPILOT_VERSION)
+    MAV_CMD_COMPONENT_ARM_DISARM (400)  param1 1 arm, 0 disarm; a disarm is DENIED in
+                                        the air unless param2 = ARM_DISARM_FORCE (21196)
+    MAV_CMD_DO_SET_MODE (176)           param1 base mode (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+                                        set), param2 custom mode (``VEHICLE_MODES``)
 
 The failure types: FAILURE_TYPE_WRONG (4) scales the motor's output by
 FAIL_MOT_SCALE, FAILURE_TYPE_OFF (1) cuts it, FAILURE_TYPE_OK (0) clears the failure.
+A command addressed to another component of the vehicle's system (a camera, say) is
+that component's to answer: the autopilot stays silent.
 """
 
 from __future__ import annotations
@@ -23,6 +30,10 @@ from gcs.contract.dialect import mavlink
 MAV_CMD_INJECT_FAILURE = mavlink.MAV_CMD_INJECT_FAILURE  # 420
 MAV_CMD_SET_MESSAGE_INTERVAL = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL  # 511
 MAV_CMD_REQUEST_MESSAGE = mavlink.MAV_CMD_REQUEST_MESSAGE  # 512
+MAV_CMD_COMPONENT_ARM_DISARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM  # 400
+MAV_CMD_DO_SET_MODE = mavlink.MAV_CMD_DO_SET_MODE  # 176
+ARM_DISARM_FORCE = 21196
+"""MAV_CMD_COMPONENT_ARM_DISARM param2 that forces a disarm in the air (motors stop)."""
 
 FAILURE_UNIT_SYSTEM_MOTOR = mavlink.FAILURE_UNIT_SYSTEM_MOTOR  # 101
 FAILURE_TYPE_OK = mavlink.FAILURE_TYPE_OK  # 0: clears the failure
@@ -57,6 +68,9 @@ _EXPLANATIONS = {
     (MAV_CMD_REQUEST_MESSAGE, MavResult.UNSUPPORTED): "the vehicle cannot send that message",
     (MAV_CMD_SET_MESSAGE_INTERVAL, MavResult.UNSUPPORTED):
         "the vehicle does not stream that message",
+    (MAV_CMD_COMPONENT_ARM_DISARM, MavResult.DENIED):
+        "the vehicle disarms on the ground only (force: param2 = 21196)",
+    (MAV_CMD_DO_SET_MODE, MavResult.DENIED): "the vehicle has no such mode",
 }
 
 

@@ -43,6 +43,8 @@ SIGNING_KEY_BYTES = 32
 
 STATUSTEXT_CHARS = 50
 """STATUSTEXT carries char[50]; longer texts come in chunks (same id, chunk_seq 0, 1...)."""
+STATUSTEXT_MAX_CHUNKS = 256
+"""chunk_seq is a uint8: a text is at most this many chunks long."""
 NAMED_VALUE_CHARS = 10
 """NAMED_VALUE_FLOAT carries its name in a char[10]."""
 CONTROL_RATE_HZ = 100.0
@@ -117,8 +119,13 @@ def receive(conn) -> tuple[object | None, bool]:
     return conn.recv_msg(), False
 
 
-VEHICLE_MODES = {0: "ATTITUDE"}
-"""The contract's custom modes (HEARTBEAT.custom_mode with MAV_AUTOPILOT_GENERIC)."""
+MODE_ATTITUDE = 0
+"""Level attitude and altitude hold at the firmware's setpoint: the flight-test mode."""
+MODE_LAND = 1
+"""Descend at the landing speed, and disarm once on the ground."""
+VEHICLE_MODES = {MODE_ATTITUDE: "ATTITUDE", MODE_LAND: "LAND"}
+"""The contract's custom modes (HEARTBEAT.custom_mode with MAV_AUTOPILOT_GENERIC and
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), set with MAV_CMD_DO_SET_MODE or SET_MODE."""
 
 
 def is_armed(heartbeat) -> bool:
@@ -164,3 +171,24 @@ def track_senders(conn) -> None:
         return data
 
     conn.recv = recv
+
+
+def statustext_chunks(text: str, text_id: int) -> list[tuple[bytes, int, int]]:
+    """``text`` as STATUSTEXT fields ``(text, id, chunk_seq)``, the MAVLink 2 way.
+
+    A text of at most ``STATUSTEXT_CHARS`` bytes is one message with id 0. A longer one
+    is split into chunks of ``STATUSTEXT_CHARS`` bytes sharing ``text_id`` (1..65535),
+    ``chunk_seq`` 0, 1, ...; the last chunk is the short one, so a text whose length is
+    a multiple of 50 ends with an empty chunk. Beyond ``STATUSTEXT_MAX_CHUNKS`` chunks
+    the text is cut. Non-ASCII characters become ``?``.
+    """
+    data = text.encode("ascii", "replace")
+    if len(data) <= STATUSTEXT_CHARS:
+        return [(data, 0, 0)]
+    if not 0 < text_id < 2**16:
+        raise ValueError(f"a chunked STATUSTEXT's id is 1..65535, got {text_id!r}")
+    data = data[:STATUSTEXT_CHARS * STATUSTEXT_MAX_CHUNKS - 1]
+    chunks = [data[i:i + STATUSTEXT_CHARS] for i in range(0, len(data), STATUSTEXT_CHARS)]
+    if len(chunks[-1]) == STATUSTEXT_CHARS:
+        chunks.append(b"")
+    return [(chunk, text_id, seq) for seq, chunk in enumerate(chunks)]

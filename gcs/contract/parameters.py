@@ -1,26 +1,53 @@
 """The vehicle's parameters as the MAVLink contract names them (DESIGN.md section 5).
 
 Every parameter has a name (at most 16 ASCII characters, the PARAM_* ``param_id``),
-a default, a range and a description; integer parameters hold whole numbers. The
-vehicle refuses a set outside the range and answers with the value it keeps, then a
-STATUSTEXT that starts with ``PARAM_REASON_PREFIX`` and says why.
+a default, a range and a description. Integer parameters hold whole numbers and
+cross the wire as ``MAV_PARAM_TYPE_INT32``, the others as ``MAV_PARAM_TYPE_REAL32``
+(``ParamSpec.param_type``). The vehicle refuses a set that is out of range, not a
+number, not whole for an integer parameter, or of a read-only parameter; it answers
+with the value it keeps, then a STATUSTEXT ``PARAM <name>=<value> <why>``
+(``refusal_text``), so a station can tell a refusal of *its* request from another
+client's.
+
+Wire encoding. PARAM_VALUE and PARAM_SET carry every value in one float field. An
+integer is put there *bytewise* (its int32 bytes reinterpreted as the float: 1
+travels as the float whose bits are 0x00000001), the MAVLink default, which
+QGroundControl and MAVSDK apply to every autopilot but ArduPilot, and which the
+vehicle declares in AUTOPILOT_VERSION (``MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE``).
+ArduPilot casts instead (1 travels as 1.0): ``bytewise_encoding(autopilot)`` says
+which a vehicle uses, ``encode_value`` / ``decode_value`` convert. A PARAM_SET is
+read by the type it declares, so a client that sends an integer parameter as REAL32
+1.0 (MAVProxy with any autopilot but PX4) still sets 1.
 
 The model parameters are one per identified term of the frame's regression model,
 ``model_param_name("Br") == "NDI_BR"``; they are *staged*: writing them changes what
-is read back, not what the NDI flies, until ``NDI_COMMIT`` is written 1, which checks
-the staged model and applies all of it at once or none of it. ``NDI_COMMIT`` then
-reads back the number of commits applied so far (a station can verify that its commit
-landed), or -1 if the last commit was refused.
+is read back, not what the NDI flies, until ``NDI_COMMIT`` is written 1.
+
+``NDI_COMMIT`` is an idempotent trigger whose read-back says whether the staged
+model is the one flown: it reads 1 while the staged ``NDI_*`` values are the model
+the NDI flies, 0 while some differ (staged and not committed yet, or refused).
+Writing 1 checks the staged model and applies all of it at once (it then reads 1),
+or none of it (it keeps reading 0, and the STATUSTEXT says why); writing 1 while it
+reads 1 applies nothing, so a client that sets and verifies (retrying while the echo
+is not what it wrote) sees 1 echoed and never commits twice. Writing 0 changes
+nothing (it reads what it reads). ``NDI_COMMITS`` (read-only) counts the commits
+applied since boot. A station's push therefore verifies its model landed by reading
+the staged values back and ``NDI_COMMIT`` = 1 (``gcs.telemetry.params``).
 
 Both ends import this table: the simulated vehicle's parameter store is built from
-it, the station reads names, ranges and defaults from it. Nothing else spells a
-parameter name.
+it, the station reads names, ranges, types and defaults from it. Nothing else spells
+a parameter name.
 """
 
 from __future__ import annotations
 
+import math
+import struct
 from dataclasses import dataclass
 
+import numpy as np
+
+from gcs.contract.dialect import mavlink
 from gcs.estimator.model import DAMPING_UNIT, EFFECTIVENESS_UNIT, ModelParams, RegressionModel
 
 PARAM_ID_MAX_CHARS = 16
@@ -29,8 +56,21 @@ PARAM_REASON_PREFIX = "PARAM "
 """How the vehicle's STATUSTEXT about a refused PARAM_SET starts."""
 MODEL_PREFIX = "NDI_"
 
+REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
+INT32 = mavlink.MAV_PARAM_TYPE_INT32
+_INTEGER_FORMATS = {
+    mavlink.MAV_PARAM_TYPE_UINT8: "B", mavlink.MAV_PARAM_TYPE_INT8: "b",
+    mavlink.MAV_PARAM_TYPE_UINT16: "H", mavlink.MAV_PARAM_TYPE_INT16: "h",
+    mavlink.MAV_PARAM_TYPE_UINT32: "I", mavlink.MAV_PARAM_TYPE_INT32: "i",
+}
+"""The MAV_PARAM_TYPEs that fit the 4-byte field bytewise, with their struct formats."""
+ENCODING_CAPABILITY = mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+"""What the contract's vehicle declares in AUTOPILOT_VERSION.capabilities."""
+COUNTER_MAX = float(2**31 - 1)
+
 # -- names -------------------------------------------------------------------------------
 COMMIT = "NDI_COMMIT"
+COMMITS = "NDI_COMMITS"
 KP_RP, KD_RP, KP_Y, KD_Y = "NDI_KP_RP", "NDI_KD_RP", "NDI_KP_Y", "NDI_KD_Y"
 KI_RP, KI_Y = "NDI_KI_RP", "NDI_KI_Y"
 EXC_ENABLE = "EXC_ENABLE"
@@ -48,6 +88,15 @@ FAIL_MOT_SCALE = "FAIL_MOT_SCALE"
 MODEL_PARAM_RANGE = (-10.0, 10.0)
 
 
+def value_text(value: float, integer: bool = False) -> str:
+    """A parameter value as the vehicle's refusal texts write it: the shortest text that
+    reads back as the same float32 (``2.6``, ``900.0``), an integer without a point."""
+    if integer and math.isfinite(value) and value == round(value):
+        return str(int(value))
+    with np.errstate(over="ignore"):
+        return str(np.float32(value))
+
+
 @dataclass(frozen=True)
 class ParamSpec:
     name: str
@@ -56,16 +105,59 @@ class ParamSpec:
     maximum: float
     description: str
     integer: bool = False
+    read_only: bool = False
 
     def __post_init__(self) -> None:
         if not (0 < len(self.name) <= PARAM_ID_MAX_CHARS and self.name.isascii()):
             raise ValueError(f"parameter name {self.name!r}: 1..{PARAM_ID_MAX_CHARS} ASCII")
         if not self.minimum <= self.default <= self.maximum:
             raise ValueError(f"{self.name}: default {self.default} outside its range")
+        if self.integer and not all(float(v).is_integer() and abs(v) <= COUNTER_MAX
+                                    for v in (self.default, self.minimum, self.maximum)):
+            raise ValueError(f"{self.name}: an integer parameter has int32 default and range")
+
+    @property
+    def param_type(self) -> int:
+        """Its MAV_PARAM_TYPE on the wire: INT32 for an integer (what MAVSDK reads as an
+        int, PX4's one integer type), REAL32 otherwise."""
+        return INT32 if self.integer else REAL32
 
     def accepts(self, value: float) -> bool:
-        """Whether the vehicle keeps ``value`` (finite, in range)."""
-        return value == value and self.minimum <= value <= self.maximum
+        """Whether ``value`` is one this parameter can hold (finite, in range, whole
+        for an integer); read-only or not."""
+        return self.problem(value) is None
+
+    def problem(self, value: float) -> str | None:
+        """Why this parameter cannot hold ``value`` (None: it can), in the words of the
+        vehicle's refusal (after ``<name>=<value> ``)."""
+        if not (value == value and self.minimum <= value <= self.maximum):
+            if value != value or abs(value) == math.inf:
+                return "is not a finite number"
+            return f"outside [{self.minimum}, {self.maximum}]"
+        if self.integer and value != round(value):
+            return "is not a whole number (an integer parameter)"
+        return None
+
+    def refusal(self, value: float) -> str | None:
+        """Why the vehicle refuses to set this parameter to ``value`` (None: it keeps it)."""
+        if self.read_only:
+            return "is read-only"
+        return self.problem(value)
+
+    def text(self, value: float) -> str:
+        return value_text(value, self.integer)
+
+
+def refusal_text(name: str, value_shown: str, why: str) -> str:
+    """The vehicle's STATUSTEXT for a refused PARAM_SET (after it, the old value comes
+    back in PARAM_VALUE): ``PARAM EXC_AXES=2.6 is not a whole number ...``."""
+    return f"{PARAM_REASON_PREFIX}{name}={value_shown} {why}"
+
+
+def refusal_head(name: str, value_shown: str) -> str:
+    """How the refusal of setting ``name`` to the value shown starts (a station matches
+    it to its own request: another client's refusal names another value)."""
+    return f"{PARAM_REASON_PREFIX}{name}={value_shown} "
 
 
 FIXED_SPECS = (
@@ -80,8 +172,10 @@ FIXED_SPECS = (
     ParamSpec(KD_Y, 3.6, 0.1, 30.0, "yaw rate gain Kd, 1/s (eq. 10)"),
     ParamSpec(KI_RP, 40.0, 0.0, 300.0, "roll/pitch attitude integral gain, 1/s^3"),
     ParamSpec(KI_Y, 2.0, 0.0, 50.0, "yaw attitude integral gain, 1/s^3"),
-    ParamSpec(COMMIT, 0.0, -1.0, 1.0, "write 1: apply the staged NDI_* model atomically",
-              integer=True),
+    ParamSpec(COMMIT, 1.0, 0.0, 1.0, "write 1: apply the staged NDI_* model atomically; "
+              "reads 1 while the staged model is the one flown", integer=True),
+    ParamSpec(COMMITS, 0.0, 0.0, COUNTER_MAX, "NDI_* model commits applied since boot",
+              integer=True, read_only=True),
     ParamSpec(EXC_ENABLE, 0.0, 0.0, 1.0, "1: add the orthogonal multisine to the motors",
               integer=True),
     ParamSpec(EXC_AMP_RP, 40.0, 0.0, 200.0, "multisine amplitude on roll/pitch motors, us"),
@@ -135,6 +229,20 @@ def spec(name: str) -> ParamSpec:
     return _FIXED[name]
 
 
+def is_fixed(name: str) -> bool:
+    """Whether ``name`` is one of the parameters every vehicle has (not a model term)."""
+    return name in _FIXED
+
+
+def param_type(name: str) -> int | None:
+    """The MAV_PARAM_TYPE the contract gives ``name``: its spec's, REAL32 for a model
+    term (``NDI_`` and not a fixed name), None for a name the contract does not know."""
+    known = _FIXED.get(name)
+    if known is not None:
+        return known.param_type
+    return REAL32 if name.startswith(MODEL_PREFIX) else None
+
+
 def value_or_default(params: dict[str, float], name: str) -> float:
     """``params[name]`` if the vehicle told it, else the contract's default."""
     value = params.get(name)
@@ -143,6 +251,50 @@ def value_or_default(params: dict[str, float], name: str) -> float:
 
 ESTIMATOR_PARAMETERS = (EXC_PERIOD, EXC_FMIN, EXC_FMAX, FTR_LAMBDA)
 """What the station needs to know before it can estimate as the vehicle does."""
+
+
+# -- the wire's float field ------------------------------------------------------------------
+def is_integer_type(param_type: int) -> bool:
+    return int(param_type) in _INTEGER_FORMATS
+
+
+def bytewise_encoding(autopilot: int | None) -> bool:
+    """Whether a vehicle whose HEARTBEAT names ``autopilot`` packs integers bytewise:
+    every autopilot but ArduPilot (which casts), as QGroundControl and MAVSDK assume;
+    None (not heard yet): the contract's vehicle, bytewise."""
+    return autopilot != mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+
+
+def encode_value(value: float, param_type: int, bytewise: bool = True) -> float:
+    """The float that carries ``value`` of ``param_type`` in PARAM_VALUE / PARAM_SET.
+
+    Bytewise, an integer type puts the integer's bytes (little-endian, as MAVLink
+    packs) in the float's; ``value`` must then be whole and fit the type (ValueError).
+    Otherwise (REAL32, a cast, an unknown type) the value itself. (A few negative
+    integers and ones near 2**31 pack to signalling-NaN patterns, which a float may
+    not carry unchanged; the contract's integers are small and non-negative.)
+    """
+    fmt = _INTEGER_FORMATS.get(int(param_type))
+    if fmt is None or not bytewise:
+        return float(value)
+    if not (math.isfinite(value) and value == round(value)):
+        raise ValueError(f"{value!r} is not a whole number: it cannot travel as an integer")
+    try:
+        raw = struct.pack("<" + fmt, int(value))
+    except struct.error:
+        raise ValueError(f"{value:g} does not fit MAV_PARAM_TYPE {param_type}") from None
+    return struct.unpack("<f", raw.ljust(4, b"\0"))[0]
+
+
+def decode_value(raw: float, param_type: int, bytewise: bool = True) -> float:
+    """The value a PARAM_VALUE / PARAM_SET float field carries (``encode_value``'s
+    inverse). Cast integers are read as the float they are (a PARAM_SET of 2.6 for an
+    integer parameter must be refused, not truncated)."""
+    fmt = _INTEGER_FORMATS.get(int(param_type))
+    if fmt is None or not bytewise:
+        return float(raw)
+    data = struct.pack("<f", raw)
+    return float(struct.unpack("<" + fmt, data[:struct.calcsize(fmt)])[0])
 
 
 def check_param_name(name: object) -> str | None:
@@ -166,10 +318,9 @@ def check_heard_value(name: str, value: float) -> str | None:
         return f"{name}: not a finite number"
     known = _FIXED.get(name)
     if known is not None:
-        if not known.accepts(value):
-            return f"{name} = {value:g} outside [{known.minimum:g}, {known.maximum:g}]"
-        if known.integer and value != round(value):
-            return f"{name} = {value:g} is not a whole number"
+        why = known.problem(value)
+        if why is not None:
+            return f"{name} = {value:g} {why}"
     elif name.startswith(MODEL_PREFIX):
         low, high = MODEL_PARAM_RANGE
         if not low <= value <= high:

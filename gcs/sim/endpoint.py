@@ -3,8 +3,15 @@ would speak to the ground station (DESIGN.md section 5).
 
 Contract, in brief (common.xml only, MAVLink 2; sysid 1, compid 1):
 
-- HEARTBEAT at 1 Hz of simulated time (and on the first tick): MAV_TYPE_QUADROTOR,
-  MAV_AUTOPILOT_GENERIC, custom mode enabled + armed, MAV_STATE_ACTIVE.
+- HEARTBEAT at 1 Hz of simulated time (and on the first tick, and at once when the
+  vehicle arms, disarms or changes mode): MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_GENERIC,
+  base mode custom-mode-enabled (+ armed when armed), custom mode the firmware's
+  (``VEHICLE_MODES``), MAV_STATE_ACTIVE armed, MAV_STATE_STANDBY disarmed.
+- SYS_STATUS with every heartbeat: gyro and accelerometer present, enabled and
+  healthy, the rate, attitude and altitude control and motor outputs present and
+  enabled while armed; ``load`` the share of the real-time loop's time spent working
+  (0 when nothing paces it); battery unknown (voltage UINT16_MAX, current and
+  remaining -1); ``errors_comm`` the bad packets received.
 - Per control tick (default every tick): HIGHRES_IMU (raw gyro, ``time_usec``),
   SERVO_OUTPUT_RAW (the controller's *nominal* commands, the same ``time_usec``
   modulo 2**32; an injected fault acts downstream of them) and ATTITUDE.
@@ -16,17 +23,36 @@ Contract, in brief (common.xml only, MAVLink 2; sysid 1, compid 1):
 - Change events: STATUSTEXT (WARNING) ``CHANGE <axis> t=<onset> motor=<m|?>
   change=<+pct%|?>`` when an event appears or its report changes (events are refined
   in place as motor isolation gathers evidence, so they are compared by index).
-- PARAM protocol over the firmware's ``ParameterStore`` (all REAL32): a parameter that
-  changed by any means (a model adopted onboard by FTR_ADAPT, say) is announced with
-  a PARAM_VALUE within 0.5 s; a PARAM_SET is
-  always answered with PARAM_VALUE holding the store's resulting value, plus a
-  ``PARAM ...`` STATUSTEXT when refused. Writing NDI_COMMIT = 1 applies the staged
-  model atomically (the store does that). Unknown names get no PARAM_VALUE (there
-  is no index or value to report); a PARAM_SET of one gets the refusal STATUSTEXT.
-- COMMAND_LONG, always answered with COMMAND_ACK: INJECT_FAILURE (420),
-  REQUEST_MESSAGE (512) for AUTOPILOT_VERSION, SET_MESSAGE_INTERVAL (511); anything
-  else UNSUPPORTED; non-finite parameters DENIED. Messages addressed to another
-  system (target_system not 0 or 1) are ignored.
+  A STATUSTEXT longer than 50 characters goes out in MAVLink 2 chunks (one id,
+  ``chunk_seq`` 0, 1, ...; ``gcs.contract.dialect.statustext_chunks``).
+- PARAM protocol over the firmware's ``ParameterStore``, each value with the type the
+  contract gives it (INT32 bytewise for integer parameters, REAL32 otherwise;
+  ``gcs.contract.parameters``): a parameter that changed by any means (a model
+  adopted onboard by FTR_ADAPT, say) is announced with a PARAM_VALUE within 0.5 s; a
+  PARAM_SET (read by the type it declares) is always answered with PARAM_VALUE
+  holding the store's resulting value, after a ``PARAM <name>=<value> <why>``
+  STATUSTEXT when refused (out of range, not whole for an integer, read-only).
+  Writing NDI_COMMIT = 1 applies the staged model atomically (the store does that).
+  Unknown names get no PARAM_VALUE (there is no index or value to report); a
+  PARAM_SET of one gets the refusal STATUSTEXT.
+- COMMAND_LONG and COMMAND_INT (param5, param6 = x, y), always answered with
+  COMMAND_ACK to the sender: INJECT_FAILURE (420), REQUEST_MESSAGE (512) for
+  AUTOPILOT_VERSION, SET_MESSAGE_INTERVAL (511), COMPONENT_ARM_DISARM (400),
+  DO_SET_MODE (176); anything else UNSUPPORTED; non-finite parameters DENIED. SET_MODE
+  (the message) sets a mode too, answered by the heartbeat.
+- Missions: the vehicle flies none, and says so as the mission protocol expects:
+  MISSION_REQUEST_LIST is answered MISSION_COUNT 0 for the mission, fence and rally
+  types; an upload of MISSION_COUNT 0 and MISSION_CLEAR_ALL are acked
+  MAV_MISSION_ACCEPTED, a longer upload MAV_MISSION_NO_SPACE; a request for an item,
+  MAV_MISSION_INVALID_SEQUENCE.
+- TIMESYNC requests (tc1 = 0) are answered with tc1 = the vehicle's clock in ns and
+  ts1 echoed; PING requests with the same time and seq, targeted at the sender.
+- No MAVLink FTP: every FILE_TRANSFER_PROTOCOL request is answered at once with a NAK
+  (ERR_UnknownCommand), so a client that tries FTP first (MAVProxy's parameter
+  download) falls back to the PARAM protocol without waiting for a timeout.
+- Addressing: messages for another system (target_system not 0 or 1), or for another
+  component of this one (target_component not 0 or 1: a camera, a gimbal), are
+  ignored: that component answers them, not the autopilot.
 - Signing (off by default): with a 32-byte key everything sent is signed and only
   HEARTBEAT may arrive unsigned.
 
@@ -41,11 +67,15 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
 from gcs.contract.commands import (
+    COMMAND_PARAMS,
+    MAV_CMD_COMPONENT_ARM_DISARM,
+    MAV_CMD_DO_SET_MODE,
     MAV_CMD_INJECT_FAILURE,
     MAV_CMD_REQUEST_MESSAGE,
     MAV_CMD_SET_MESSAGE_INTERVAL,
@@ -61,9 +91,16 @@ from gcs.contract.dialect import (
     connect,
     mavlink,
     receive,
+    statustext_chunks,
 )
 from gcs.contract.estimates import EXCITATION_NAME, change_text, estimate_values
-from gcs.contract.parameters import PARAM_REASON_PREFIX
+from gcs.contract.parameters import (
+    ENCODING_CAPABILITY,
+    PARAM_REASON_PREFIX,
+    decode_value,
+    encode_value,
+    is_integer_type,
+)
 from gcs.sim.clock import RealTimeRunner
 from gcs.sim.vehicle import SimulatedVehicle, TickRecord
 
@@ -73,10 +110,21 @@ MAX_MESSAGES_PER_POLL = 1000  # a flood must not starve the control loop
 _UINT16_MAX = 2**16 - 1
 _UINT32 = 2**32
 
-_BASE_MODE = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-_CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-                 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT)
-_TARGETED = ("PARAM_SET", "PARAM_REQUEST_READ", "PARAM_REQUEST_LIST", "COMMAND_LONG")
+_CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | ENCODING_CAPABILITY
+                 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
+_MISSION_TYPES = (mavlink.MAV_MISSION_TYPE_MISSION, mavlink.MAV_MISSION_TYPE_FENCE,
+                  mavlink.MAV_MISSION_TYPE_RALLY)
+# What SYS_STATUS reports: the sensors always, the control loops while armed.
+_SENSORS = mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+_CONTROL = (mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+            | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+            | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+            | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
+# MAVLink FTP (FILE_TRANSFER_PROTOCOL payload): header fields and the NAK we answer with.
+_FTP_HEADER = struct.Struct("<HBBBBBBI")  # seq, session, opcode, size, req_opcode, ...
+_FTP_NAK = 129
+_FTP_ERR_UNKNOWN_COMMAND = 7
+_FTP_PAYLOAD_BYTES = 251
 
 
 @dataclass
@@ -152,6 +200,11 @@ class VehicleEndpoint:
         self._excitation_sent: float | None = None
         self._event_texts: list[str] = []
         self._half_tick_s = 0.5 * vehicle.dt
+        self._text_id = 0  # the last chunked STATUSTEXT's id (1..65535, then round)
+        self._state_sent: tuple[bool, int] | None = None  # (armed, mode) in a heartbeat
+        self._idle_s = 0.0  # time ``run`` slept since the last SYS_STATUS
+        self._paced = False
+        self._load_since: float | None = None
 
     # -- signing -------------------------------------------------------------------
     def _allow_unsigned(self, mav, msg_id: int) -> bool:
@@ -190,7 +243,10 @@ class VehicleEndpoint:
         if self._due(t_s, self._next_heartbeat_s):
             self._next_heartbeat_s = t_s + HEARTBEAT_PERIOD_S
             self.send_heartbeat()
+            self.send_sys_status()
             changed = True  # the excitation's state goes with every heartbeat too
+        elif self._state() != self._state_sent:
+            self.send_heartbeat()  # armed, disarmed (a landing, say) or a new mode: now
         if changed:
             self._send_excitation(excitation, t_s)
         t_us = round(t_s * 1e6)
@@ -243,9 +299,40 @@ class VehicleEndpoint:
         self._send(self.conn.mav.named_value_float_send, round(when * 1000) % _UINT32,
                    EXCITATION_NAME.encode("ascii"), 0.0 if reference_t is None else 1.0)
 
+    def _state(self) -> tuple[bool, int]:
+        fw = self.vehicle.firmware
+        return fw.armed, fw.mode
+
     def send_heartbeat(self) -> None:
+        armed, mode = self._state_sent = self._state()
+        base_mode = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if armed:
+            base_mode |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        status = mavlink.MAV_STATE_ACTIVE if armed else mavlink.MAV_STATE_STANDBY
         self._send(self.conn.mav.heartbeat_send, mavlink.MAV_TYPE_QUADROTOR,
-                   mavlink.MAV_AUTOPILOT_GENERIC, _BASE_MODE, 0, mavlink.MAV_STATE_ACTIVE)
+                   mavlink.MAV_AUTOPILOT_GENERIC, base_mode, mode, status)
+
+    def note_idle(self, seconds: float) -> None:
+        """``run`` slept this long waiting for the next tick (SYS_STATUS ``load``)."""
+        self._idle_s += seconds
+        self._paced = True
+
+    def _load_permille(self) -> int:
+        """The share of wall time the real-time loop spent working since the last
+        SYS_STATUS, 0..1000 (0 when nothing paces the endpoint: stepped by hand)."""
+        now = self.clock()
+        since, self._load_since = self._load_since, now
+        idle, self._idle_s = self._idle_s, 0.0
+        if not self._paced or since is None or now <= since:
+            return 0
+        return min(max(round(1000.0 * (1.0 - idle / (now - since))), 0), 1000)
+
+    def send_sys_status(self) -> None:
+        control = _CONTROL if self.vehicle.firmware.armed else 0
+        present = _SENSORS | _CONTROL
+        self._send(self.conn.mav.sys_status_send, present, _SENSORS | control, present,
+                   self._load_permille(), _UINT16_MAX, -1, -1, 0,
+                   min(self.stats.bad_packets, _UINT16_MAX), 0, 0, 0, 0)
 
     def _send_estimates(self) -> None:
         """Mirror the onboard estimates, only when the firmware published new ones
@@ -276,7 +363,11 @@ class VehicleEndpoint:
 
     def send_statustext(self, text: str,
                         severity: int = mavlink.MAV_SEVERITY_WARNING) -> None:
-        self._send(self.conn.mav.statustext_send, severity, _ascii(text, STATUSTEXT_CHARS))
+        """``text`` whole: one STATUSTEXT, or MAVLink 2 chunks when it is longer."""
+        if len(text.encode("ascii", "replace")) > STATUSTEXT_CHARS:
+            self._text_id = self._text_id % _UINT16_MAX + 1
+        for chunk, text_id, seq in statustext_chunks(text, self._text_id or 1):
+            self._send(self.conn.mav.statustext_send, severity, chunk, text_id, seq)
 
     # -- receiving -----------------------------------------------------------------
     def poll(self) -> int:
@@ -321,20 +412,17 @@ class VehicleEndpoint:
 
     def _handle(self, msg) -> None:
         kind = msg.get_type()
-        if kind in _TARGETED and msg.target_system not in (0, VEHICLE_SYSTEM_ID):
-            self.stats.ignored += 1
-        elif kind == "PARAM_REQUEST_LIST":
-            params = self.vehicle.firmware.params
-            for index, name in enumerate(params.names()):
-                self._send_param(name, index)
-        elif kind == "PARAM_REQUEST_READ":
-            self._param_read(msg)
-        elif kind == "PARAM_SET":
-            self._param_set(msg)
-        elif kind == "COMMAND_LONG":
-            self._command(msg)
-        elif kind != "HEARTBEAT":  # a station's heartbeat needs nothing from us
-            self.stats.ignored += 1
+        handler = self._handlers.get(kind)
+        if handler is None or not _for_us(msg):
+            if kind != "HEARTBEAT":  # a station's heartbeat needs nothing from us
+                self.stats.ignored += 1
+            return
+        handler(self, msg)
+
+    def _param_list(self, msg) -> None:
+        params = self.vehicle.firmware.params
+        for index, name in enumerate(params.names()):
+            self._send_param(name, index)
 
     # -- parameters ----------------------------------------------------------------
     def _send_param(self, name: str, index: int | None = None) -> None:
@@ -343,8 +431,9 @@ class VehicleEndpoint:
         if index is None:
             index = names.index(name)
         value = params.get(name)
-        self._send(self.conn.mav.param_value_send, name.encode("ascii"), value,
-                   mavlink.MAV_PARAM_TYPE_REAL32, len(names), index)
+        param_type = params.specs[name].param_type
+        self._send(self.conn.mav.param_value_send, name.encode("ascii"),
+                   encode_value(value, param_type), param_type, len(names), index)
         self._announced[name] = value  # a reply announces the value as well
 
     def _param_read(self, msg) -> None:
@@ -357,9 +446,13 @@ class VehicleEndpoint:
         # unknown: no reply (the PARAM protocol's way of saying "no such parameter")
 
     def _param_set(self, msg) -> None:
+        """Apply a PARAM_SET, its value read by the type it declares (an integer type
+        bytewise, REAL32 or an unknown type as the float it is), and answer it."""
         params = self.vehicle.firmware.params
         name = msg.param_id
-        result = params.set(name, msg.param_value)
+        value = (decode_value(msg.param_value, msg.param_type)
+                 if is_integer_type(msg.param_type) else float(msg.param_value))
+        result = params.set(name, value)
         if not result.accepted:
             self.send_statustext(PARAM_REASON_PREFIX + result.message)
         if name in params.names():
@@ -367,31 +460,59 @@ class VehicleEndpoint:
 
     # -- commands ------------------------------------------------------------------
     def _command(self, msg) -> None:
+        """COMMAND_LONG, or COMMAND_INT with x and y as param5 and param6: acted on and
+        acked to the sender."""
+        if msg.get_type() == "COMMAND_INT":
+            params = (msg.param1, msg.param2, msg.param3, msg.param4,
+                      float(msg.x), float(msg.y), msg.z)
+        else:
+            params = tuple(getattr(msg, f"param{i}") for i in range(1, COMMAND_PARAMS + 1))
         try:
-            result = self._command_result(msg)
+            result = self._command_result(msg.command, params)
         except Exception:
             self.stats.errors += 1
             result = mavlink.MAV_RESULT_FAILED
         self._send(self.conn.mav.command_ack_send, msg.command, result, 0, 0,
                    msg.get_srcSystem(), msg.get_srcComponent())
 
-    def _command_result(self, msg) -> int:
-        command = msg.command
+    def _command_result(self, command: int, params: tuple[float, ...]) -> int:
+        fw = self.vehicle.firmware
         if command == MAV_CMD_INJECT_FAILURE:
-            args = (msg.param1, msg.param2, msg.param3)
+            args = params[:3]
             if not all(math.isfinite(a) for a in args):
                 return mavlink.MAV_RESULT_DENIED
-            return self.vehicle.firmware.inject_failure(*(int(a) for a in args))
+            return fw.inject_failure(*(int(a) for a in args))
         if command == MAV_CMD_SET_MESSAGE_INTERVAL:
-            return self._set_interval(msg.param1, msg.param2)
+            return self._set_interval(params[0], params[1])
         if command == MAV_CMD_REQUEST_MESSAGE:
-            if not math.isfinite(msg.param1):
+            if not math.isfinite(params[0]):
                 return mavlink.MAV_RESULT_DENIED
-            if int(msg.param1) != mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            if int(params[0]) != mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
                 return mavlink.MAV_RESULT_UNSUPPORTED
             self.send_autopilot_version()
             return mavlink.MAV_RESULT_ACCEPTED
+        if command == MAV_CMD_COMPONENT_ARM_DISARM:
+            if params[0] not in (0.0, 1.0) or not math.isfinite(params[1]):
+                return mavlink.MAV_RESULT_DENIED
+            return fw.arm(params[0] == 1.0, params[1])
+        if command == MAV_CMD_DO_SET_MODE:
+            return self._set_mode(params[0], params[1])
         return mavlink.MAV_RESULT_UNSUPPORTED
+
+    def _set_mode(self, base_mode: float, custom_mode: float) -> int:
+        """A custom mode of the contract (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED set in the
+        base mode; its other flags, armed included, are not changed by a mode)."""
+        if not (math.isfinite(base_mode) and math.isfinite(custom_mode)
+                and custom_mode == round(custom_mode)):
+            return mavlink.MAV_RESULT_DENIED
+        if not int(base_mode) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return mavlink.MAV_RESULT_DENIED  # the standard MAV_MODEs: none flown here
+        return self.vehicle.firmware.set_mode(int(custom_mode))
+
+    def _set_mode_message(self, msg) -> None:
+        """SET_MODE (the message, deprecated in favour of DO_SET_MODE): no ack; the
+        heartbeat that follows says whether it took."""
+        self._set_mode(float(msg.base_mode), float(msg.custom_mode))
 
     def _set_interval(self, msg_id: float, interval_us: float) -> int:
         if not (math.isfinite(msg_id) and math.isfinite(interval_us)):
@@ -404,6 +525,80 @@ class VehicleEndpoint:
         self._last_sent_us.pop(int(msg_id), None)
         return mavlink.MAV_RESULT_ACCEPTED
 
+    # -- missions, time, ping, FTP ---------------------------------------------------
+    def _mission_ack(self, msg, result: int, mission_type: int | None = None) -> None:
+        kind = msg.mission_type if mission_type is None else mission_type
+        self._send(self.conn.mav.mission_ack_send, msg.get_srcSystem(),
+                   msg.get_srcComponent(), result, kind)
+
+    def _mission_request_list(self, msg) -> None:
+        """No mission, no fence, no rally points: a count of 0 for each."""
+        if msg.mission_type not in _MISSION_TYPES:
+            self._mission_ack(msg, mavlink.MAV_MISSION_UNSUPPORTED)
+            return
+        self._send(self.conn.mav.mission_count_send, msg.get_srcSystem(),
+                   msg.get_srcComponent(), 0, msg.mission_type)
+
+    def _mission_count(self, msg) -> None:
+        """An upload: of nothing, accepted (a client clearing the plan); of anything,
+        no room (the vehicle flies no missions)."""
+        if msg.mission_type not in _MISSION_TYPES:
+            self._mission_ack(msg, mavlink.MAV_MISSION_UNSUPPORTED)
+        elif msg.count == 0:
+            self._mission_ack(msg, mavlink.MAV_MISSION_ACCEPTED)
+        else:
+            self._mission_ack(msg, mavlink.MAV_MISSION_NO_SPACE)
+
+    def _mission_clear_all(self, msg) -> None:
+        ok = msg.mission_type in _MISSION_TYPES + (mavlink.MAV_MISSION_TYPE_ALL,)
+        self._mission_ack(msg, mavlink.MAV_MISSION_ACCEPTED if ok
+                          else mavlink.MAV_MISSION_UNSUPPORTED)
+
+    def _mission_request(self, msg) -> None:
+        self._mission_ack(msg, mavlink.MAV_MISSION_INVALID_SEQUENCE)  # there is no item
+
+    def _timesync(self, msg) -> None:
+        """A request (tc1 = 0): tc1 = the vehicle's clock (time since boot, ns; never 0,
+        which would read as another request), ts1 = the request's."""
+        if msg.tc1 != 0:
+            return  # an answer to someone's request, not a request
+        tc1 = max(1, round(self.vehicle.t * 1e9))
+        self._send(self.conn.mav.timesync_send, tc1, msg.ts1)
+
+    def _ping(self, msg) -> None:
+        self._send(self.conn.mav.ping_send, msg.time_usec, msg.seq, msg.get_srcSystem(),
+                   msg.get_srcComponent())
+
+    def _ftp(self, msg) -> None:
+        """No MAVLink FTP here: each request gets a NAK (ERR_UnknownCommand) at once."""
+        payload = bytes(msg.payload)
+        if len(payload) < _FTP_HEADER.size:
+            return
+        seq, session, opcode = _FTP_HEADER.unpack_from(payload)[:3]
+        if opcode >= _FTP_NAK - 1:  # an ACK (128) or NAK (129): a reply, not a request
+            return
+        nak = _FTP_HEADER.pack((seq + 1) % 2**16, session, _FTP_NAK, 1, opcode, 0, 0, 0)
+        data = (nak + bytes([_FTP_ERR_UNKNOWN_COMMAND])).ljust(_FTP_PAYLOAD_BYTES, b"\0")
+        self._send(self.conn.mav.file_transfer_protocol_send, 0, msg.get_srcSystem(),
+                   msg.get_srcComponent(), list(data))
+
+    _handlers = {
+        "PARAM_REQUEST_LIST": _param_list,
+        "PARAM_REQUEST_READ": _param_read,
+        "PARAM_SET": _param_set,
+        "COMMAND_LONG": _command,
+        "COMMAND_INT": _command,
+        "SET_MODE": _set_mode_message,
+        "MISSION_REQUEST_LIST": _mission_request_list,
+        "MISSION_COUNT": _mission_count,
+        "MISSION_CLEAR_ALL": _mission_clear_all,
+        "MISSION_REQUEST_INT": _mission_request,
+        "MISSION_REQUEST": _mission_request,
+        "TIMESYNC": _timesync,
+        "PING": _ping,
+        "FILE_TRANSFER_PROTOCOL": _ftp,
+    }
+
     def send_autopilot_version(self) -> None:
         self._send(self.conn.mav.autopilot_version_send, _CAPABILITIES,
                    _flight_sw_version(), 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0)
@@ -414,6 +609,14 @@ class VehicleEndpoint:
             self.conn.close()
         except Exception:
             self.stats.errors += 1
+
+
+def _for_us(msg) -> bool:
+    """Whether ``msg`` is addressed to this vehicle's autopilot: its system (or every
+    system, 0) and, where the message names one, its component (or every one, 0)."""
+    system = getattr(msg, "target_system", 0)
+    component = getattr(msg, "target_component", 0)
+    return system in (0, VEHICLE_SYSTEM_ID) and component in (0, VEHICLE_COMPONENT_ID)
 
 
 def run(
@@ -435,7 +638,11 @@ def run(
         endpoint.on_tick(record)
         endpoint.poll()
 
-    runner = RealTimeRunner(vehicle, clock=lambda: speed * endpoint.clock(),
-                            sleep=lambda s: time.sleep(s / speed))
+    def sleep(simulated_s: float) -> None:
+        start = endpoint.clock()
+        time.sleep(simulated_s / speed)
+        endpoint.note_idle(endpoint.clock() - start)
+
+    runner = RealTimeRunner(vehicle, clock=lambda: speed * endpoint.clock(), sleep=sleep)
     runner.run(duration_s * speed, on_tick=on_tick, should_stop=should_stop)
     return dataclasses.replace(endpoint.stats)

@@ -13,6 +13,16 @@ zero-thrust command). With thrust quadratic in the command, the vehicle re-trims
 that motor higher and its effectiveness at the new trim is exactly ``scale`` times
 the old one: a 30 % cut of the output is a 30 % cut of B.
 
+Arming and modes. Armed (the default at power-up, so ``gcs sim``, ``gcs demo`` and
+the scenarios fly at once), the loop above runs and the vehicle takes off to and holds
+``altitude_setpoint_m``. Disarmed, the motors get the zero-thrust command (idle: no
+thrust, the vehicle stays on the ground), there is no excitation and the NDI's memory
+(integrals) is cleared, so arming starts it afresh. A disarm is refused in the air
+unless forced (the motors stop and the vehicle falls). Modes (``VEHICLE_MODES``):
+ATTITUDE holds level attitude and the altitude setpoint; LAND descends at
+``land_speed_m_s`` and disarms once the vehicle has been on the ground for
+``land_disarm_s``.
+
 The firmware does not know how it is clocked: ``tick(imu)`` is called by a headless
 runner (faster than real time) or by a real-time loop alike. The NDI's gains come
 from the parameter store (``NDI_K*``), its hover trim and altitude loop from the
@@ -44,12 +54,14 @@ import numpy as np
 
 from gcs.contract import parameters as P
 from gcs.contract.commands import (
+    ARM_DISARM_FORCE,
     FAILURE_TYPE_OFF,
     FAILURE_TYPE_OK,
     FAILURE_TYPE_WRONG,
     FAILURE_UNIT_SYSTEM_MOTOR,
     MavResult,
 )
+from gcs.contract.dialect import MODE_ATTITUDE, MODE_LAND, VEHICLE_MODES
 from gcs.contract.excitation import (
     INPUT_DELAY_S,
     MOTOR_LAG_S,
@@ -169,6 +181,11 @@ class FirmwareConfig:
     adapt_rel_bound:  FTR_ADAPT adopts a motor term only when 2 sigma < this x |value|,
     adapt_reject_bound: or < this x |value| when the flown model is rejected (above).
     adapt_damping_bound: ... and a damping term only when 2 sigma < this (1/s).
+    altitude_setpoint_m: the altitude ATTITUDE mode holds (takes off to), m.
+    armed:            armed at power-up (True: flies at once, as the scenarios need).
+    land_speed_m_s / land_disarm_s: LAND's descent rate, and how long it waits on the
+                      ground before it disarms.
+    landed_altitude_m: below this altitude the vehicle is on the ground (disarm allowed).
     """
 
     frame: str = "plus"
@@ -185,10 +202,18 @@ class FirmwareConfig:
     serial: SerialLinkConfig = field(default_factory=SerialLinkConfig)
     detector: ChangeDetectorConfig = field(default_factory=ChangeDetectorConfig)
     altitude_setpoint_m: float = 1.0
+    armed: bool = True
+    land_speed_m_s: float = 0.5
+    land_disarm_s: float = 1.0
+    landed_altitude_m: float = 0.05
 
     def __post_init__(self) -> None:
         if not (isinstance(self.sensor_delay_ticks, int) and self.sensor_delay_ticks >= 0):
             raise ValueError("sensor_delay_ticks must be a whole number of ticks >= 0")
+        if not (self.land_speed_m_s > 0 and self.land_disarm_s >= 0
+                and self.landed_altitude_m > 0):
+            raise ValueError("land_speed_m_s and landed_altitude_m must be positive, "
+                             "land_disarm_s >= 0")
 
 
 @dataclass(frozen=True)
@@ -258,6 +283,11 @@ class Firmware:
         self._past_events: list[ChangeEvent] = []
         self.adoptions = 0
         self.t = 0.0
+        self.armed = bool(self.config.armed)
+        self.mode = MODE_ATTITUDE
+        self._altitude_m = 0.0  # the last sensed altitude (is it on the ground?)
+        self._land_setpoint_m: float | None = None
+        self._landed_since: float | None = None
 
     # -- operator-facing actions (the MAVLink endpoint maps commands to these) --------
     def inject_failure(self, unit: int, failure_type: int, motor: int) -> int:
@@ -278,6 +308,38 @@ class Firmware:
         motors = range(4) if motor == 0 else [motor - 1]
         for m in motors:
             self._output_scale[m] = scale
+        return MavResult.ACCEPTED
+
+    @property
+    def landed(self) -> bool:
+        """On the ground (below ``landed_altitude_m``), as the firmware last sensed it."""
+        return self._altitude_m < self.config.landed_altitude_m
+
+    def arm(self, arm: bool, force: float = 0.0) -> int:
+        """MAV_CMD_COMPONENT_ARM_DISARM: returns a MAV_RESULT. Arming an armed vehicle
+        (or disarming a disarmed one) is accepted and changes nothing; a disarm in the
+        air is DENIED unless ``force`` is ARM_DISARM_FORCE (then the motors stop)."""
+        if arm:
+            if not self.armed:
+                self.armed = True
+                self.ndi.reset()
+                self._yaw_hold = None  # hold the heading it has now
+                self._landed_since = None
+            return MavResult.ACCEPTED
+        if self.armed and not self.landed and force != ARM_DISARM_FORCE:
+            return MavResult.DENIED
+        self.armed = False
+        return MavResult.ACCEPTED
+
+    def set_mode(self, custom_mode: int) -> int:
+        """MAV_CMD_DO_SET_MODE / SET_MODE: ACCEPTED for a mode of ``VEHICLE_MODES``
+        (again: no change), DENIED for another."""
+        if custom_mode not in VEHICLE_MODES:
+            return MavResult.DENIED
+        if custom_mode != self.mode:
+            self.mode = custom_mode
+            self._land_setpoint_m = None
+            self._landed_since = None
         return MavResult.ACCEPTED
 
     def start_estimation(self) -> None:
@@ -330,11 +392,13 @@ class Firmware:
         self.t = t
         self._apply_parameters()
         attitude = np.array([imu.roll_rad, imu.pitch_rad, imu.yaw_rad])
+        if np.isfinite(imu.altitude_m):
+            self._altitude_m = float(imu.altitude_m)
         if self._yaw_hold is None and np.isfinite(imu.yaw_rad):
             self._yaw_hold = float(imu.yaw_rad)
         setpoint = Setpoint(
             attitude_rad=[0.0, 0.0, self._yaw_hold or 0.0],
-            altitude_m=self.config.altitude_setpoint_m,
+            altitude_m=self._altitude_setpoint(t),
         )
         self._sensed.append((attitude, self._gyro_filter.update(imu.gyro_rad_s)))
         sensed_attitude, sensed_gyro = self._sensed[0]
@@ -342,9 +406,15 @@ class Firmware:
             t, sensed_attitude, sensed_gyro, setpoint,
             z_ned_m=-imu.altitude_m, vz_ned_m_s=-imu.vertical_speed_m_s,
         )
-        excitation = self._excitation(t)
         limits = self.ndi.gains.limits
-        computed = np.clip(out.motor_us + excitation, limits.min_us, limits.max_us)
+        if self.armed:
+            excitation = self._excitation(t)
+            computed = np.clip(out.motor_us + excitation, limits.min_us, limits.max_us)
+        else:  # idle: no thrust, no excitation, and no memory for the NDI to wake with
+            self.ndi.reset()
+            self._excitation_start = None
+            excitation = np.zeros(4)
+            computed = np.full(4, self.ndi.gains.zero_thrust_us)
         # One-tick pipeline: this tick writes what the last tick computed. Telemetry and
         # the estimator report what is written, when it is written.
         motors = self._pending if self._pending is not None else computed
@@ -367,6 +437,24 @@ class Firmware:
                           np.asarray(imu.gyro_rad_s, dtype=float).copy(), attitude)
 
     # -- internals ------------------------------------------------------------------
+    def _altitude_setpoint(self, t: float) -> float:
+        """ATTITUDE: the configured altitude. LAND: a setpoint descending from where
+        the vehicle is at ``land_speed_m_s`` (to below the ground, so it settles on
+        it), and a disarm after ``land_disarm_s`` on the ground."""
+        if self.mode != MODE_LAND:
+            return self.config.altitude_setpoint_m
+        dt = 1.0 / self.config.control_rate_hz
+        start = self._altitude_m if self._land_setpoint_m is None else self._land_setpoint_m
+        self._land_setpoint_m = max(start - self.config.land_speed_m_s * dt, -0.5)
+        if self.armed and self.landed:
+            if self._landed_since is None:
+                self._landed_since = t
+            elif t - self._landed_since >= self.config.land_disarm_s - 1e-9:
+                self.armed = False
+        else:
+            self._landed_since = None
+        return self._land_setpoint_m
+
     def _new_estimator(self) -> AdaptiveEstimator:
         if self._estimator is not None:
             self._past_events += self._estimator.events

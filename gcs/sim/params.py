@@ -1,10 +1,17 @@
 """The vehicle's parameter store over the contract's table (``gcs.contract.parameters``).
 
-A set outside a parameter's range is refused and the old value kept (the PARAM
+A set the contract refuses (out of range, not a number, not whole for an integer
+parameter, a read-only parameter) is refused and the old value kept (the PARAM
 protocol answers with it). Model parameters are staged; ``NDI_COMMIT = 1`` checks the
 staged model (``commit_check``, ``gcs.controller.mixer.check_model`` in the firmware)
 and applies all of it at once, or none of it: the NDI never runs half an old model
 and half a new one.
+
+``NDI_COMMIT`` is derived, not stored: it reads 1 while the staged model is the one
+committed (nothing to apply), 0 while they differ. A commit with nothing to apply is
+no commit (the write is answered 1 and ``NDI_COMMITS`` does not move), which makes
+``NDI_COMMIT = 1`` idempotent: a client that repeats the write because it missed the
+answer cannot commit twice.
 """
 
 from __future__ import annotations
@@ -12,12 +19,21 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass
 
-from gcs.contract.parameters import COMMIT, model_param_name, parameter_table
+from gcs.contract.parameters import (
+    COMMIT,
+    COMMITS,
+    model_param_name,
+    parameter_table,
+    value_text,
+)
 from gcs.estimator.model import ModelParams, RegressionModel
 
 
 @dataclass(frozen=True)
 class SetResult:
+    """What a set did: ``accepted``, the value the parameter now holds, and, refused,
+    why (``message``: ``<name>=<value> <why>``, the STATUSTEXT after ``PARAM ``)."""
+
     accepted: bool
     value: float
     message: str = ""
@@ -37,8 +53,10 @@ class ParameterStore:
         self._lock = threading.Lock()
         self._commit_check = commit_check
         self.specs = parameter_table(model, initial_model)
+        self._model_names = [model_param_name(p) for p in model.parameter_names]
         self._values = {s.name: float(s.default) for s in self.specs.values()}
         self._committed_model = initial_model
+        self._committed = self._staged_values()
         self._commits = 0
         for name, value in (overrides or {}).items():
             result = self.set(name, value)
@@ -51,10 +69,12 @@ class ParameterStore:
 
     def get(self, name: str) -> float:
         with self._lock:
+            self._derive()
             return self._values[name]
 
     def snapshot(self) -> dict[str, float]:
         with self._lock:
+            self._derive()
             return dict(self._values)
 
     @property
@@ -65,8 +85,7 @@ class ParameterStore:
 
     @property
     def commits(self) -> int:
-        """Commits applied so far. Unlike the ``NDI_COMMIT`` read-back (-1 after a
-        refused commit) it only ever counts up, so a refused commit is not a change."""
+        """Commits applied so far (``NDI_COMMITS``); only ever counts up."""
         with self._lock:
             return self._commits
 
@@ -84,15 +103,17 @@ class ParameterStore:
             value = float(value)
         except (TypeError, ValueError):
             return SetResult(False, self.get(name), f"{name}: not a number")
-        if not spec.accepts(value):
-            return SetResult(
-                False, self.get(name), f"{name}={value} outside [{spec.minimum}, {spec.maximum}]"
-            )
-        if spec.integer:
-            value = float(round(value))
+        why = spec.refusal(value)
+        if why is not None:
+            return SetResult(False, self.get(name), f"{name}={spec.text(value)} {why}")
         if name == COMMIT:
-            return self._commit() if value == 1.0 else SetResult(False, self.get(name),
-                                                                  "write 1 to commit")
+            if value == 1.0:
+                return self._commit()
+            now = self.get(COMMIT)
+            if now == value:
+                return SetResult(True, now)  # 0 while something is staged: nothing to do
+            return SetResult(False, now, f"{COMMIT}=0 changes nothing: the staged model is "
+                                         "the one flown (write 1 to commit)")
         with self._lock:
             self._values[name] = value
         return SetResult(True, value)
@@ -106,15 +127,37 @@ class ParameterStore:
             for p in self.model.parameter_names:
                 self._values[model_param_name(p)] = flown.value(self.model, p)
             self._committed_model = flown
+            self._committed = self._staged_values()
+
+    # -- internals (with the lock held) ------------------------------------------------
+    def _staged_values(self) -> tuple[float, ...]:
+        return tuple(self._values[n] for n in self._model_names)
+
+    def _derive(self) -> None:
+        """The read-only read-backs: NDI_COMMIT (staged = committed) and NDI_COMMITS."""
+        self._values[COMMIT] = 1.0 if self._staged_values() == self._committed else 0.0
+        self._values[COMMITS] = float(self._commits)
 
     def _commit(self) -> SetResult:
         staged = self.staged_model()
+        with self._lock:
+            values = self._staged_values()
+            if values == self._committed:
+                return SetResult(True, 1.0)  # nothing to apply: no second commit
         problems = self._commit_check(staged) if self._commit_check else []
         with self._lock:
             if problems:
-                self._values[COMMIT] = -1.0
-                return SetResult(False, -1.0, "model refused: " + "; ".join(problems))
+                return SetResult(False, self._read(COMMIT), f"{COMMIT}={value_text(1.0, True)} "
+                                 "model refused: " + "; ".join(problems))
+            if self._staged_values() != values:  # restaged meanwhile: check that one
+                return SetResult(False, self._read(COMMIT),
+                                 f"{COMMIT}=1 refused: the staged model changed while "
+                                 "it was checked; commit again")
             self._committed_model = staged
+            self._committed = values
             self._commits += 1
-            self._values[COMMIT] = float(self._commits)
-            return SetResult(True, float(self._commits))
+            return SetResult(True, 1.0)
+
+    def _read(self, name: str) -> float:
+        self._derive()
+        return self._values[name]
