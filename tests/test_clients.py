@@ -33,7 +33,14 @@ from gcs.contract.dialect import (
     VEHICLE_SYSTEM_ID,
     mavlink,
 )
-from gcs.contract.parameters import COMMIT, model_param_name
+from gcs.contract.parameters import (
+    COMMIT,
+    COMMITS,
+    decode_value,
+    encode_value,
+    is_integer_type,
+    model_param_name,
+)
 from gcs.controller.mixer import check_model
 from gcs.estimator.model import PAPER_TRUTH, AxisEstimate, plus_model
 from gcs.sim.params import ParameterStore
@@ -72,6 +79,8 @@ class FakeLink:
     statustext_first: send a refusal's STATUSTEXT before (True) or after its PARAM_VALUE.
     command_script: ``{command: [[results of 1st send], [of 2nd], ...]}``; a result
                  may be a (command, result) pair: an ACK of another command.
+    chatter:     ``chatter(request)``: messages delivered before the request's answer, as
+                 another client's traffic would be (a PARAM_REQUEST_LIST's answers...).
     """
 
     def __init__(self) -> None:
@@ -96,6 +105,7 @@ class FakeLink:
         self.after_commit: dict[str, float] = {}
         self.statustext_first = False
         self.command_script: dict[int, list[list[int]]] = {}
+        self.chatter = None  # request -> messages another client's traffic puts first
 
     # -- the link interface ----------------------------------------------------------
     def subscribe(self, callback):
@@ -113,7 +123,10 @@ class FakeLink:
             (request,) = self._uplink.parse_buffer(msg.pack(self.mav))
             self.sent.append(request)
         kind = request.get_type()
+        before = self.chatter(request) if self.chatter is not None else []
         replies = self._answer(request)
+        if before:
+            self.emit(before)
         name = getattr(request, "param_id", None)
         if kind in self.ignore or not replies:
             return
@@ -156,10 +169,13 @@ class FakeLink:
             return [m for m in self.sent if m.get_type() == kind]
 
     def param_value(self, name: str, value: float | None = None):
+        """PARAM_VALUE as the vehicle sends it: the contract's type, integers bytewise."""
         names = self.store.names()
         value = self.store.get(name) if value is None else value
+        param_type = self.store.specs[name].param_type
         return self._vehicle_mav.param_value_encode(
-            name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32, len(names), names.index(name))
+            name.encode(), encode_value(value, param_type), param_type, len(names),
+            names.index(name))
 
     def statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_WARNING) -> list:
         """``text`` as STATUSTEXT chunks (MAVLink 2: one id, chunk_seq 0, 1, ...)."""
@@ -191,7 +207,9 @@ class FakeLink:
             name = request.param_id
             if name in self.wrong_value:
                 return [self.param_value(name, self.wrong_value[name])]
-            result = self.store.set(name, request.param_value)
+            declared = request.param_type
+            result = self.store.set(name, decode_value(request.param_value, declared)
+                                    if is_integer_type(declared) else request.param_value)
             if math.isnan(result.value):
                 return self.statustext(f"PARAM {result.message}")
             value = [self.param_value(name, result.value)]
@@ -321,6 +339,64 @@ def test_set_answered_with_a_wrong_value_is_refused_without_reason(link, params)
     assert (info.value.actual, info.value.reason) == (61.0, "")
 
 
+def test_set_is_not_fooled_by_another_clients_traffic(link, params):
+    """Another ground station asks for the list, and another's set of the same
+    parameter is refused, just before our answer: neither is an answer to our set."""
+    def chatter(request):
+        if request.get_type() != "PARAM_SET":
+            return []
+        name = request.param_id
+        return ([link.param_value(name)] * 3  # the old value, from a list request
+                + link.statustext(f"PARAM {name}=900.0 outside [0.0, 200.0]"))
+
+    link.chatter = chatter
+    assert params.set("EXC_AMP_RP", 55.0) == 55.0
+    assert params.set("EXC_ENABLE", 1) == 1.0
+    assert len(link.sent_of("PARAM_SET")) == 2  # each answered the first time
+
+
+def test_set_answered_late_among_stale_values_is_retried_not_refused(link):
+    """The answer to the first send is lost while stale values keep coming: the set is
+    sent again (not refused) and the second answer confirms it."""
+    link.drop["PARAM_SET"] = 1
+    link.chatter = lambda r: [link.param_value("EXC_PERIOD")] if r.get_type() == (
+        "PARAM_SET") else []
+    client = ParamClient(link, timeout_s=0.1, retries=3)
+    assert client.set("EXC_PERIOD", 12.0) == 12.0
+    assert len(link.sent_of("PARAM_SET")) == 2
+
+
+def test_integer_parameters_travel_with_their_type_bytewise(link, params):
+    assert params.set("EXC_AXES", 5) == 5.0
+    (sent,) = link.sent_of("PARAM_SET")
+    assert sent.param_type == mavlink.MAV_PARAM_TYPE_INT32
+    assert np.float32(sent.param_value).view(np.int32) == 5  # the int's bytes
+    assert params.read("EXC_AXES") == 5.0
+    values = params.fetch_all()
+    assert values["EXC_AXES"] == 5.0 and values[COMMITS] == 0.0 and values[COMMIT] == 1.0
+    assert params.wire_type("EXC_AXES") == mavlink.MAV_PARAM_TYPE_INT32
+    assert params.wire_type("FTR_LAMBDA") == mavlink.MAV_PARAM_TYPE_REAL32
+
+
+def test_a_fraction_for_an_integer_parameter_is_refused_before_sending(link, params):
+    with pytest.raises(ValueError, match="EXC_AXES is an integer parameter: 2.6 is not a "
+                                         "whole number"):
+        params.set("EXC_AXES", 2.6)
+    assert link.sent == []
+
+
+def test_an_ardupilot_vehicle_casts_its_integers(link):
+    """ArduPilot puts an integer in the float field as the number itself (a cast)."""
+    link.autopilot = mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+    client = ParamClient(link, timeout_s=FAST)
+    link.store.set("EXC_AXES", 6)
+    names = link.store.names()
+    cast = link._vehicle_mav.param_value_encode(b"EXC_AXES", 6.0, mavlink.MAV_PARAM_TYPE_INT32,
+                                                len(names), names.index("EXC_AXES"))
+    link._answer = lambda request: [cast]
+    assert client.read("EXC_AXES") == 6.0
+
+
 def test_set_retries_after_lost_replies(link, params):
     link.drop["PARAM_SET"] = 2
     assert params.set("EXC_PERIOD", 12.0) == 12.0
@@ -381,12 +457,15 @@ def test_push_model_refused_by_the_vehicle_leaves_the_flown_model(link, params):
     proposed["NDI_AR"] = -0.5
     with pytest.raises(ParamRefused, match="wrong sign") as info:
         params.push_model(proposed)
-    assert info.value.name == COMMIT and info.value.actual == -1.0
+    assert info.value.name == COMMIT and info.value.actual == 0.0  # not flown
     assert committed(link.store) == PAPER_TRUTH.named(MODEL)
     assert link.store.commits == 0
-    # the refused values do not stay staged for someone else's commit
+    # the refused values do not stay staged for someone else's commit, and it says so
     assert link.store.get("NDI_BR") == f32(-0.095)
     assert link.store.get("NDI_AR") == f32(-0.36)
+    assert link.store.get(COMMIT) == 1.0
+    assert str(info.value).endswith("; the staged values were put back (11)")
+    assert info.value.restored is True
 
 
 def test_push_model_fails_when_a_value_reads_back_otherwise_after_the_commit(link, params):
@@ -406,25 +485,46 @@ def test_push_model_after_a_refused_commit_counts_from_the_vehicle(link, params)
     bad = {"NDI_BR": 0.095}
     with pytest.raises(ParamRefused, match="refused NDI_COMMIT=1: model refused: roll: motor 2"):
         params.push_model(bad)
-    assert link.store.get(COMMIT) == -1.0
+    assert link.store.commits == 0
     result = params.push_model({"NDI_BR": -0.1})
-    assert (result.commits_before, result.commits_after) == (-1, 1)
+    assert (result.commits_before, result.commits_after) == (0, 1)
     assert committed(link.store)["Br"] == f32(-0.1)
 
 
+def test_push_model_of_the_flown_model_changes_nothing_and_is_verified(link, params):
+    """Nothing to apply: the commit is answered 1 without committing (the counter stays)
+    and the push is verified by the read-back and NDI_COMMIT = 1."""
+    result = params.push_model(push_values(MODEL, PAPER_TRUTH), model=MODEL)
+    assert (result.commits_before, result.commits_after) == (0, 0)
+    assert link.store.commits == 0
+    assert dict(result.after) == {n: f32(v) for n, v in push_values(MODEL, PAPER_TRUTH).items()}
+
+
 def test_push_model_with_a_lost_commit_answer_commits_once(link, params):
+    """The commit's answer is lost: the write is sent again, and a second NDI_COMMIT = 1
+    applies nothing (the trigger is idempotent)."""
     link.drop[("PARAM_SET", COMMIT)] = 1
     result = params.push_model({"NDI_CR": 0.08})
     assert link.store.commits == 1 and result.commits_after == 1
-    assert len([m for m in link.sent_of("PARAM_SET") if m.param_id == COMMIT]) == 1
+    assert len([m for m in link.sent_of("PARAM_SET") if m.param_id == COMMIT]) == 2
 
 
 def test_push_model_refused_with_a_lost_commit_answer_is_still_refused(link, params):
-    link.drop[("PARAM_SET", COMMIT)] = 1  # PARAM_VALUE -1 and its STATUSTEXT both lost
-    with pytest.raises(ParamRefused, match="refused the staged model"):
+    link.drop[("PARAM_SET", COMMIT)] = 1  # PARAM_VALUE 0 and its STATUSTEXT both lost
+    with pytest.raises(ParamRefused, match="refused NDI_COMMIT=1: model refused: pitch"):
         params.push_model({"NDI_BP": 0.075})
     assert link.store.commits == 0
-    assert len([m for m in link.sent_of("PARAM_SET") if m.param_id == COMMIT]) == 1
+    assert len([m for m in link.sent_of("PARAM_SET") if m.param_id == COMMIT]) == 2
+
+
+def test_push_model_verifies_the_staged_values_are_flown(link, params):
+    """Read back as pushed but NDI_COMMIT reads 0 (someone staged after our commit): the
+    values read back are not what the NDI flies, so the push is not verified."""
+    link.after_commit = {COMMIT: 0.0}
+    with pytest.raises(ParamError, match="NDI_COMMIT reads 0: the values read back are "
+                                         "staged, not flown"):
+        params.push_model({"NDI_CR": 0.08})
+    assert link.store.commits == 1
 
 
 def test_push_model_refused_while_staging_never_commits(link, params):
@@ -433,6 +533,27 @@ def test_push_model_refused_while_staging_never_commits(link, params):
     assert not [m for m in link.sent_of("PARAM_SET") if m.param_id == COMMIT]
     assert link.store.commits == 0
     assert link.store.get("NDI_AR") == f32(-0.36)  # restored
+    assert link.store.get(COMMIT) == 1.0
+
+
+def test_a_failed_restore_is_said_in_the_error(link, params):
+    """The staged NDI_AR cannot be put back (the vehicle stops answering its sets): the
+    push's error says so, not only a log line."""
+    original = link._answer
+
+    def answer(request):
+        if (request.get_type() == "PARAM_SET" and request.param_id == "NDI_AR"
+                and request.param_value == f32(-0.36)):
+            link.store.set("NDI_AR", request.param_value)
+            return []  # applied but never answered: the restore cannot verify it
+        return original(request)
+
+    link._answer = answer
+    client = ParamClient(link, timeout_s=0.05, retries=2)
+    with pytest.raises(ParamRefused, match="NDI_BR=20") as info:
+        client.push_model({"NDI_AR": -0.3, "NDI_BR": 20.0})
+    assert "staged values NOT all put back (NDI_AR=-0.36: no PARAM_VALUE" in str(info.value)
+    assert info.value.restored is False
 
 
 @pytest.mark.parametrize("values, message", [

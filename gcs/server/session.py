@@ -310,7 +310,12 @@ class StationSession:
         nobody asked. A value the contract refuses (a bad name, not finite, out of its
         range) is counted in ``rejected_inputs`` and never stored."""
         name = msg.param_id if isinstance(msg.param_id, str) else str(msg.param_id)
-        value = float(msg.param_value)
+        try:
+            value = P.decode_value(float(msg.param_value), int(msg.param_type),
+                                   P.bytewise_encoding(getattr(self.link, "autopilot", None)))
+        except (TypeError, ValueError, OverflowError):
+            self._reject("parameter")
+            return
         if P.check_heard_value(name, value) is not None:
             self._reject("parameter")
             return

@@ -19,6 +19,8 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass
 
+import numpy as np
+
 from gcs.contract.parameters import (
     COMMIT,
     COMMITS,
@@ -131,7 +133,9 @@ class ParameterStore:
 
     # -- internals (with the lock held) ------------------------------------------------
     def _staged_values(self) -> tuple[float, ...]:
-        return tuple(self._values[n] for n in self._model_names)
+        """The staged model as the wire carries it (float32): a value read and written
+        back unchanged is the same value, whatever float64 it started as."""
+        return tuple(np.float32([self._values[n] for n in self._model_names]).tolist())
 
     def _derive(self) -> None:
         """The read-only read-backs: NDI_COMMIT (staged = committed) and NDI_COMMITS."""

@@ -68,9 +68,13 @@ class CommandClient:
         self._lock = threading.Lock()  # one command at a time: ACKs name only the command
 
     def _for_us(self, ack: Any) -> bool:
-        ours = int(getattr(self.link.mav, "srcSystem", 0) or 0)
-        target = int(getattr(ack, "target_system", 0) or 0)
-        return not (target and ours and target != ours)
+        """An ACK for this station: addressed to our system and component (or to all).
+        Another ground station on the link often shares our system id (255), so the
+        component tells its ACKs from ours."""
+        mav = self.link.mav
+        pairs = ((getattr(mav, "srcSystem", 0), getattr(ack, "target_system", 0)),
+                 (getattr(mav, "srcComponent", 0), getattr(ack, "target_component", 0)))
+        return all(not (mine and target and int(mine) != int(target)) for mine, target in pairs)
 
     def command_long(self, command: int, *params: float) -> int:
         """Send ``command`` with up to seven params (the rest 0); return its MAV_RESULT
@@ -86,7 +90,7 @@ class CommandClient:
             values.append(float(p))  # NaN allowed: MAVLink's "no value" for some commands
         values += [0.0] * (COMMAND_PARAMS - len(values))
         ts, tc = self.link.vehicle if getattr(self.link, "vehicle", None) else (1, 1)
-        with self._lock, Inbox(self.link, {"COMMAND_ACK"}) as inbox:
+        with self._lock, Inbox(self.link, {"COMMAND_ACK"}, component=True) as inbox:
             progress: int | None = None
             for confirmation in range(self.retries):
                 self.link.send(self.link.mav.command_long_encode(

@@ -236,6 +236,7 @@ class Link:
         self._addresses: dict[object, float] = {}  # the vehicle's senders, last heard
         self._last_heartbeat: float | None = None
         self._last_message: float | None = None
+        self._autopilot: int | None = None  # the vehicle's HEARTBEAT.autopilot
         self._counts = dict.fromkeys(
             ("messages_received", "other_messages", "bad_packets", "bad_bytes",
              "signature_rejected", "io_errors", "unknown_messages", "other_systems"), 0)
@@ -324,6 +325,13 @@ class Link:
         """(system, component) of the vehicle: learnt from its first HEARTBEAT."""
         with self._state_lock:
             return self._vehicle
+
+    @property
+    def autopilot(self) -> int | None:
+        """The vehicle's MAV_AUTOPILOT, from its HEARTBEAT (None until one arrived): how
+        it encodes integer parameters (``gcs.contract.parameters.bytewise_encoding``)."""
+        with self._state_lock:
+            return self._autopilot
 
     def health(self) -> LinkHealth:
         """A snapshot of the link's state, now."""
@@ -503,6 +511,7 @@ class Link:
             if is_vehicle_heartbeat(msg):
                 self._last_heartbeat = now
                 self._vehicle = (self._vehicle[0], source[1])
+                self._autopilot = int(msg.autopilot)
             arrivals = self._arrivals.setdefault(kind, deque())
             arrivals.append(now)
             self._prune(arrivals, now)

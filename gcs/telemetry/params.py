@@ -4,29 +4,46 @@ Protocol (DESIGN.md section 5, MAVLink PARAM_* microservice):
 
     PARAM_REQUEST_LIST            -> one PARAM_VALUE per parameter (param_index, param_count)
     PARAM_REQUEST_READ(id | index) -> PARAM_VALUE
-    PARAM_SET(id, value)          -> PARAM_VALUE with the value the vehicle now holds
-                                     (unchanged if refused, then also STATUSTEXT "PARAM why")
+    PARAM_SET(id, value, type)    -> PARAM_VALUE with the value the vehicle now holds
+                                     (unchanged if refused, then also a STATUSTEXT
+                                     "PARAM <name>=<value> <why>")
 
-Every value crosses the wire as a float32 (MAV_PARAM_TYPE_REAL32), so "the vehicle
-confirmed what we asked for" is an equality at float32 precision, never at float64.
+Values and types. A REAL32 crosses the wire as a float32, so "the vehicle confirmed
+what we asked for" is an equality at float32 precision, never at float64. An integer
+parameter (INT32 in the contract, whatever type a vehicle declares otherwise) is put
+in the float field bytewise, or cast for ArduPilot (``gcs.contract.parameters``:
+``bytewise_encoding`` of the autopilot the link heard, ``encode_value`` /
+``decode_value``), and must be whole: a fraction is a ValueError before anything is
+sent.
+
+Other clients on the link. Every PARAM_VALUE is broadcast: another ground station's
+PARAM_REQUEST_LIST, a value announced after someone else's set, all arrive in the
+middle of our set. So, as QGroundControl and MAVProxy do, a PARAM_VALUE answers our
+set only when it carries the value we set; one with another value is noted and the
+wait goes on, and the set is sent again when the answer window closes. It is a
+refusal when the vehicle's refusal STATUSTEXT names our name *and value* (another
+client's refusal names its own), or when every retry has passed with another value
+heard; a set with no PARAM_VALUE of its name at all times out.
 
 Model push (DESIGN.md sections 5 and 6). The vehicle stages ``NDI_*`` model values
-and applies them together when ``NDI_COMMIT`` is written 1; its read-back is then the
-number of commits so far, or -1 if the staged model was refused. A push therefore:
+and applies them together when ``NDI_COMMIT`` is written 1. ``NDI_COMMIT`` is an
+idempotent trigger: it reads 1 while the staged model is the one flown and 0 while
+staged values wait (or were refused); writing 1 again applies nothing, so the write
+is retried like any other set. ``NDI_COMMITS`` (read-only) counts the commits. A push:
 
     1. validates every name and value (nothing is sent if one is bad),
-    2. reads ``NDI_COMMIT`` (the commit count n before) and the values being replaced,
+    2. reads ``NDI_COMMITS`` and the values being replaced,
     3. stages each value with a verified ``set``,
-    4. writes ``NDI_COMMIT = 1`` and requires the read-back n + 1 (-1: refused),
-    5. reads every staged value back once more.
+    4. writes ``NDI_COMMIT = 1`` with a verified ``set`` (echo 1: applied; a refusal
+       comes back as 0 and a STATUSTEXT naming the model's problems),
+    5. reads every staged value back, then ``NDI_COMMIT`` (1: those values are the
+       ones flown) and ``NDI_COMMITS`` (for the record: one more, unless the push
+       changed nothing flown).
 
 The NDI never flies half a model: if anything fails before step 4 nothing was
-applied, and the staged values are put back (best effort) so that a later commit by
-anyone does not apply our half-staged model either.
-
-Retries re-send a request whose answer did not come within ``timeout_s``; the commit
-is the one write that is not idempotent (a second ``NDI_COMMIT = 1`` counts twice),
-so a lost commit answer is resolved by reading ``NDI_COMMIT`` before writing again.
+applied, and the staged values are put back (with the same verified ``set``) so that
+a later commit by anyone does not apply our half-staged model either; how the
+putting back went is part of the error's message.
 """
 
 from __future__ import annotations
@@ -44,13 +61,23 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from gcs.contract.dialect import STATUSTEXT_CHARS, mavlink
+from gcs.contract.dialect import STATUSTEXT_CHARS
 from gcs.contract.parameters import (
     COMMIT,
+    COMMITS,
     MODEL_PREFIX,
     PARAM_ID_MAX_CHARS,
     PARAM_REASON_PREFIX,
+    REAL32,
+    bytewise_encoding,
+    decode_value,
+    encode_value,
+    is_fixed,
+    is_integer_type,
     model_param_name,
+    param_type,
+    refusal_head,
+    value_text,
 )
 from gcs.estimator.model import ModelParams, RegressionModel
 
@@ -58,7 +85,13 @@ log = logging.getLogger(__name__)
 
 
 class ParamError(RuntimeError):
-    """A parameter operation did not complete as asked."""
+    """A parameter operation did not complete as asked.
+
+    ``restored``: after a failed push, whether the staged values were put back (None:
+    not tried; the message says the same in words).
+    """
+
+    restored: bool | None = None
 
 
 class ParamTimeout(ParamError):
@@ -124,10 +157,13 @@ class Inbox:
     calls ``_on_message`` on its receive thread; the requester waits in ``get``.
     """
 
-    def __init__(self, link: Any, types: Iterable[str]) -> None:
+    def __init__(self, link: Any, types: Iterable[str], component: bool = False) -> None:
+        """``component``: only messages from the vehicle's own component (the
+        autopilot's answers, not a camera's on the same system)."""
         self._types = frozenset(types)
         self._queue: queue.Queue[Any] = queue.Queue()
-        self._system = _vehicle(link)[0]
+        self._system, vehicle_component = _vehicle(link)
+        self._component = vehicle_component if component else 0
         self._unsubscribe: Callable[[], Any] | None = link.subscribe(self._on_message)
 
     def _on_message(self, msg: Any) -> None:
@@ -137,6 +173,8 @@ class Inbox:
             source = msg.get_srcSystem()
             if source and self._system and source != self._system:
                 return  # another vehicle or station on the same link
+            if self._component and msg.get_srcComponent() != self._component:
+                return  # another component of the vehicle's system
         except AttributeError:
             return
         self._queue.put(msg)
@@ -192,18 +230,25 @@ class _StatusTexts:
         """Whether a chunked text is still missing its last chunk."""
         return bool(self._chunks)
 
+    def _all(self, pending: bool) -> list[str]:
+        unfinished = ["".join(c[k] for k in sorted(c)) for c in self._chunks.values()]
+        return self.texts + (unfinished if pending else [])
+
+    def refusal(self, head: str, pending: bool = False) -> str | None:
+        """The reason of the refusal that starts with ``head`` (``refusal_head``: our
+        name and value), without the head; None if none came (whole, unless
+        ``pending``: a text still missing chunks counts too)."""
+        for text in reversed(self._all(pending)):
+            if text.startswith(head):
+                return text[len(head):].strip()
+        return None
+
     def param_reason(self, name: str) -> str:
-        """The vehicle's reason for refusing ``name``: a "PARAM ..." text naming it if
-        there is one, else the last "PARAM ..." text (a refused commit names the
-        model's problems, not NDI_COMMIT)."""
-        pending = ["".join(c[k] for k in sorted(c)) for c in self._chunks.values()]
-        reasons = [
-            t[len(PARAM_REASON_PREFIX):].strip()
-            for t in self.texts + pending
-            if t.startswith(PARAM_REASON_PREFIX)
-        ]
-        naming = [r for r in reasons if name in r]
-        return (naming or reasons or [""])[-1]
+        """The vehicle's last "PARAM ..." text that names ``name`` (a vehicle that words
+        its refusals otherwise), "" if none."""
+        reasons = [t[len(PARAM_REASON_PREFIX):].strip() for t in self._all(pending=True)
+                   if t.startswith(PARAM_REASON_PREFIX) and name in t]
+        return (reasons or [""])[-1]
 
 
 # -- the push's plan and result ------------------------------------------------------------
@@ -232,9 +277,10 @@ def _row(name: str, before: float | None, after: float) -> DiffRow:
 def validate_push(
     values: Mapping[str, float], model: RegressionModel | None = None
 ) -> dict[str, float]:
-    """The push's ``{name: value}``, checked: ``NDI_*`` names (not ``NDI_COMMIT``),
-    finite values, and with ``model`` exactly that model's parameter names. Raises
-    ValueError naming the first problem, before anything is sent."""
+    """The push's ``{name: value}``, checked: ``NDI_*`` model terms (not ``NDI_COMMIT``,
+    a gain or the commit counter), finite values, and with ``model`` exactly that
+    model's parameter names. Raises ValueError naming the first problem, before
+    anything is sent."""
     if not isinstance(values, Mapping) or not values:
         raise ValueError("a model push needs at least one NDI_* value")
     allowed = (
@@ -251,6 +297,9 @@ def validate_push(
         if allowed is not None and name not in allowed:
             raise ValueError(f"{name!r} is not a parameter of the {model.frame} model "
                              f"({sorted(allowed)})")
+        if is_fixed(name):  # a gain, the commit counter: not a model term
+            raise ValueError(f"{name!r} is not a model parameter (a model term is staged "
+                             f"until {COMMIT}; {name} is not)")
         checked[name] = _check_value(name, value)
     return checked
 
@@ -286,7 +335,9 @@ class PushResult:
     before:         the ``NDI_*`` values read before staging (the staged values, which
                     equal the flown model unless someone staged without committing).
     after:          every pushed name read back after the commit.
-    commits_before, commits_after: the ``NDI_COMMIT`` read-backs around the commit.
+    commits_before, commits_after: ``NDI_COMMITS`` around the push: one more when the
+                    push changed the flown model, the same when it did not (its values
+                    were flown already), more if another station committed meanwhile.
     """
 
     requested: Mapping[str, float]
@@ -305,15 +356,19 @@ class PushResult:
 
 
 # -- the client ------------------------------------------------------------------------------
+MAX_TYPES_KEPT = 4096
+"""Parameter types learnt from PARAM_VALUEs, at most (a vehicle has a few hundred)."""
+
+
 class ParamClient:
     """Reads, writes and pushes the vehicle's parameters over ``link``.
 
     ``link`` needs ``mav`` (a pymavlink ``MAVLink`` used to encode), ``send(msg)``,
-    ``subscribe(callback) -> unsubscribe`` and ``vehicle`` (target system, component).
+    ``subscribe(callback) -> unsubscribe`` and ``vehicle`` (target system, component);
+    ``autopilot`` (the vehicle's MAV_AUTOPILOT, None until heard) if it has it.
     ``timeout_s`` is the wait for each answer; ``retries`` is how many times a request
-    is sent before giving up (3: the first send and two more). A refusal is an answer
-    and is never retried. ``reason_wait_s`` is how long a refusal waits for its
-    STATUSTEXT when the PARAM_VALUE came first.
+    is sent before giving up (3: the first send and two more). ``reason_wait_s`` is how
+    long a refusal concluded from the retries waits for its STATUSTEXT.
     """
 
     def __init__(
@@ -330,42 +385,60 @@ class ParamClient:
         self.retries = retries
         self.reason_wait_s = float(reason_wait_s)
         self._lock = threading.RLock()  # one operation at a time: a push is not interleaved
+        self._types: dict[str, int] = {}  # name -> MAV_PARAM_TYPE the vehicle declared
 
     # -- encoding ----------------------------------------------------------------------
+    def _bytewise(self) -> bool:
+        return bytewise_encoding(getattr(self.link, "autopilot", None))
+
+    def wire_type(self, name: str) -> int:
+        """The MAV_PARAM_TYPE a set of ``name`` declares: the contract's for its own
+        names, else the type the vehicle declared for it, else REAL32."""
+        known = param_type(name)
+        return known if known is not None else self._types.get(name, REAL32)
+
+    def _value(self, msg: Any) -> tuple[str, float]:
+        """(name, value) of a PARAM_VALUE, decoded by the type it declares."""
+        name = _text(msg.param_id)
+        declared = int(msg.param_type)
+        if name in self._types or len(self._types) < MAX_TYPES_KEPT:
+            self._types[name] = declared
+        return name, decode_value(float(msg.param_value), declared, self._bytewise())
+
+    def _inbox(self, types: Iterable[str]) -> Inbox:
+        return Inbox(self.link, types, component=True)
+
     def _send_read(self, name: str = "", index: int = -1) -> None:
         ts, tc = _vehicle(self.link)
         self.link.send(self.link.mav.param_request_read_encode(ts, tc, name.encode(), index))
 
-    def _send_set(self, name: str, value: float) -> None:
+    def _send_set(self, name: str, raw: float, declared: int) -> None:
         ts, tc = _vehicle(self.link)
-        self.link.send(self.link.mav.param_set_encode(
-            ts, tc, name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32))
+        self.link.send(self.link.mav.param_set_encode(ts, tc, name.encode(), raw, declared))
 
-    def _wait_value(
-        self, inbox: Inbox, name: str, texts: _StatusTexts, ignore: Callable[[float], bool]
-        | None = None,
-    ) -> float | None:
+    def _wait_value(self, inbox: Inbox, name: str, texts: _StatusTexts) -> float | None:
         """The next PARAM_VALUE of ``name`` within ``timeout_s`` (None if none came)."""
         deadline = time.monotonic() + self.timeout_s
         while (msg := inbox.get(deadline)) is not None:
             if msg.get_type() == "STATUSTEXT":
                 texts.add(msg)
-            elif _text(msg.param_id) == name:
-                value = float(msg.param_value)
-                if ignore is None or not ignore(value):
-                    return value
+                continue
+            heard, value = self._value(msg)
+            if heard == name:
+                return value
         return None
 
-    def _reason(self, inbox: Inbox, name: str, texts: _StatusTexts) -> str:
-        """The refusal's STATUSTEXT, waiting briefly if it follows the PARAM_VALUE."""
+    def _reason(self, inbox: Inbox, name: str, head: str, texts: _StatusTexts) -> str:
+        """The refusal's STATUSTEXT, waiting briefly for it (or its last chunks)."""
         deadline = time.monotonic() + self.reason_wait_s
-        while not texts.param_reason(name) or texts.unfinished:
+        while texts.refusal(head) is None or texts.unfinished:
             msg = inbox.get(deadline)
             if msg is None:
                 break
             if msg.get_type() == "STATUSTEXT":
                 texts.add(msg)
-        return texts.param_reason(name)
+        found = texts.refusal(head, pending=True)
+        return found if found is not None else texts.param_reason(name)
 
     def _timeout(self, what: str, name: str, texts: _StatusTexts) -> ParamTimeout:
         said = texts.param_reason(name)
@@ -384,7 +457,7 @@ class ParamClient:
         by PARAM_REQUEST_READ. Raises ParamTimeout if the list is never answered and
         ParamError naming the missing indices if some stay missing.
         """
-        with self._lock, Inbox(self.link, {"PARAM_VALUE"}) as inbox:
+        with self._lock, self._inbox({"PARAM_VALUE"}) as inbox:
             received: dict[int, tuple[str, float]] = {}
             state: dict[str, int | None] = {"count": None}
 
@@ -398,7 +471,7 @@ class ParamClient:
                     if count > 0:
                         state["count"] = count
                     if 0 <= index < count:
-                        received[index] = (_text(msg.param_id), float(msg.param_value))
+                        received[index] = self._value(msg)
 
             def missing() -> list[int]:
                 count = state["count"]
@@ -433,9 +506,10 @@ class ParamClient:
             return {name: value for _, (name, value) in sorted(received.items())}
 
     def read(self, name: str) -> float:
-        """One parameter's value (PARAM_REQUEST_READ by name)."""
+        """One parameter's value (PARAM_REQUEST_READ by name): any PARAM_VALUE of it
+        answers, whoever asked, since each says what the vehicle holds now."""
         check_param_name(name)
-        with self._lock, Inbox(self.link, {"PARAM_VALUE", "STATUSTEXT"}) as inbox:
+        with self._lock, self._inbox({"PARAM_VALUE", "STATUSTEXT"}) as inbox:
             texts = _StatusTexts()
             for _ in range(self.retries):
                 self._send_read(name)
@@ -448,23 +522,48 @@ class ParamClient:
     def set(self, name: str, value: float) -> float:
         """Write one parameter and return the value the vehicle confirmed.
 
-        Raises ParamRefused (with the vehicle's STATUSTEXT reason if one came) when the
-        confirmed value differs from ``value`` at float32 precision, ParamTimeout when
-        no PARAM_VALUE of ``name`` came after every retry, ValueError for a name or
-        value the protocol cannot carry.
+        Set-and-verify (module docstring): only a PARAM_VALUE carrying ``value`` (at
+        float32 precision; exactly, for an integer) answers; the set is sent again
+        when none came within ``timeout_s``. Raises ParamRefused when the vehicle's
+        STATUSTEXT refuses this very value (at once, with its reason), or when every
+        retry saw the parameter hold another value; ParamTimeout when no PARAM_VALUE
+        of ``name`` came at all; ValueError for a name or value the protocol cannot
+        carry (a fraction for an integer parameter), before anything is sent.
         """
         check_param_name(name)
         value = _check_value(name, value)
-        with self._lock, Inbox(self.link, {"PARAM_VALUE", "STATUSTEXT"}) as inbox:
+        declared = self.wire_type(name)
+        integer = is_integer_type(declared)
+        if integer and value != round(value):
+            raise ValueError(f"{name} is an integer parameter: {value:g} is not a whole "
+                             "number")
+        raw = encode_value(value, declared, self._bytewise())  # ValueError: does not fit
+        head = refusal_head(name, value_text(value, integer))
+
+        def ours(actual: float) -> bool:
+            return actual == value if integer else same_at_f32(actual, value)
+
+        with self._lock, self._inbox({"PARAM_VALUE", "STATUSTEXT"}) as inbox:
             texts = _StatusTexts()
+            other: float | None = None  # the last other value heard
             for _ in range(self.retries):
-                self._send_set(name, value)
-                actual = self._wait_value(inbox, name, texts)
-                if actual is None:
-                    continue
-                if same_at_f32(actual, value):
-                    return actual
-                raise ParamRefused(name, value, actual, self._reason(inbox, name, texts))
+                self._send_set(name, raw, declared)
+                deadline = time.monotonic() + self.timeout_s
+                while (msg := inbox.get(deadline)) is not None:
+                    if msg.get_type() == "STATUSTEXT":
+                        texts.add(msg)
+                    else:
+                        heard, actual = self._value(msg)
+                        if heard != name:
+                            continue
+                        if ours(actual):
+                            return actual
+                        other = actual
+                    reason = texts.refusal(head)
+                    if other is not None and reason is not None:
+                        raise ParamRefused(name, value, other, reason)
+            if other is not None:
+                raise ParamRefused(name, value, other, self._reason(inbox, name, head, texts))
             raise self._timeout("sets", name, texts)
 
     # -- the model push ----------------------------------------------------------------
@@ -479,80 +578,64 @@ class ParamClient:
         Raises ValueError before sending anything if a name or value is bad (see
         ``validate_push``); ParamRefused if a value or the commit is refused;
         ParamTimeout / ParamError if the vehicle stops answering or reads back other
-        values. On a failure before the commit landed, the NDI still flies its old
-        model; with ``restore_on_failure`` the staged values are also put back.
+        values. On a failure before the commit was applied, the NDI still flies its
+        old model; with ``restore_on_failure`` the staged values are also put back, and
+        the error's message says how that went. (A commit whose answer never came may
+        or may not have been applied: the staged values are then left as they are.)
         """
         checked = validate_push(values, model)
         with self._lock:
-            commits_before = self._commit_count(self.read(COMMIT))
+            commits_before = self._commit_count(self.read(COMMITS))
             before = {name: self.read(name) for name in checked}
             staged: list[str] = []
             try:
                 for name, value in checked.items():
                     staged.append(name)
                     self.set(name, value)
-                commits_after = self._commit(commits_before)
-            except ParamError:
-                if restore_on_failure:
-                    self._restore({n: before[n] for n in staged})
+                self.set(COMMIT, 1.0)  # idempotent: a retry cannot commit twice
+            except ParamError as exc:
+                unknown = isinstance(exc, ParamTimeout) and len(staged) == len(checked)
+                if restore_on_failure and not unknown:
+                    self._restore({n: before[n] for n in staged}, exc)
                 raise
             after = {name: self.read(name) for name in checked}
+            in_effect = self.read(COMMIT)
+            commits_after = self._commit_count(self.read(COMMITS))
             wrong = [n for n in checked if not same_at_f32(after[n], checked[n])]
             if wrong:
                 raise ParamError(
                     "after the commit the vehicle reads "
                     + ", ".join(f"{n}={after[n]:g} (pushed {checked[n]:g})" for n in wrong)
                 )
+            if in_effect != 1.0:
+                raise ParamError(
+                    f"after the commit {COMMIT} reads {in_effect:g}: the values read back "
+                    "are staged, not flown (did another station stage values meanwhile?)"
+                )
             return PushResult(checked, before, after, commits_before, commits_after)
 
     @staticmethod
     def _commit_count(value: float) -> int:
-        if not math.isfinite(value) or value != round(value) or value < -1:
-            raise ParamError(f"{COMMIT} reads {value:g}: not a commit count")
+        if not math.isfinite(value) or value != round(value) or value < 0:
+            raise ParamError(f"{COMMITS} reads {value:g}: not a commit count")
         return int(value)
 
-    def _commit(self, before: int) -> int:
-        """Write ``NDI_COMMIT = 1`` once and return the new commit count (``before`` + 1).
-
-        A commit answer that did not come is resolved by reading ``NDI_COMMIT`` before
-        writing again: re-sending a commit that landed would commit twice.
-        """
-
-        def landed(value: float) -> bool:
-            return value == before + 1 if before >= 0 else value >= 1
-
-        def stale(value: float) -> bool:
-            # the count before our commit (e.g. the answer to our own read): not an answer
-            return before >= 0 and value == before
-
-        with Inbox(self.link, {"PARAM_VALUE", "STATUSTEXT"}) as inbox:
-            texts = _StatusTexts()
-            for _ in range(self.retries):
-                self._send_set(COMMIT, 1.0)
-                value = self._wait_value(inbox, COMMIT, texts, ignore=stale)
-                if value is None:
-                    try:
-                        value = self.read(COMMIT)
-                    except ParamTimeout:
-                        continue
-                    if stale(value) or (before < 0 and value == -1):
-                        continue  # the commit never arrived (or, refused again, harmlessly)
-                if landed(value):
-                    return int(value)
-                if value == -1:
-                    raise ParamRefused(COMMIT, 1.0, -1.0, self._reason(inbox, COMMIT, texts)
-                                       or "the vehicle refused the staged model")
-                raise ParamError(
-                    f"{COMMIT} went from {before} to {value:g}, expected {before + 1}: "
-                    "did another station commit at the same time?"
-                )
-            raise self._timeout("commit writes", COMMIT, texts)
-
-    def _restore(self, values: dict[str, float]) -> None:
-        """Put staged values back after a failed push; best effort, never raises."""
+    def _restore(self, values: dict[str, float], failure: ParamError) -> None:
+        """Put staged values back after a failed push (verified sets); what became of
+        it is added to ``failure``'s message (and logged), never raised."""
+        problems = []
         for name, value in values.items():
             try:
                 self.set(name, value)
             except (ParamError, ValueError) as exc:
+                problems.append(f"{name}={value:g}: {exc}")
                 log.warning("could not restore staged %s=%g after a failed push: %s",
                             name, value, exc)
+        if not values:
+            return
+        if problems:
+            said = f"; staged values NOT all put back ({'; '.join(problems)})"
+        else:
+            said = f"; the staged values were put back ({len(values)})"
+        failure.restored = not problems
+        failure.args = (str(failure) + said,)
