@@ -538,7 +538,10 @@ def _add_sim_command(sub: argparse._SubParsersAction) -> None:
             "in real time and speaks the vehicle side of the MAVLink contract: heartbeat, "
             "per-tick HIGHRES_IMU / SERVO_OUTPUT_RAW / ATTITUDE, onboard estimates as "
             "NAMED_VALUE_FLOAT, change events as STATUSTEXT, the PARAM protocol and "
-            "COMMAND_LONG (failure injection, message intervals, AUTOPILOT_VERSION)."
+            "COMMAND_LONG / COMMAND_INT (failure injection, message intervals, "
+            "AUTOPILOT_VERSION, arm/disarm, modes), and what any ground station expects: "
+            "SYS_STATUS, empty mission/fence/rally lists, TIMESYNC, PING. It powers up "
+            "armed and takes off to hover at 1 m (--disarmed: on the ground until armed)."
         ),
     )
     sim.add_argument("--connect", default="udpout:127.0.0.1:14550", metavar="CONN",
@@ -552,6 +555,9 @@ def _add_sim_command(sub: argparse._SubParsersAction) -> None:
                      help="allow MAV_CMD_INJECT_FAILURE from the start (SYS_FAILURE_EN=1)")
     sim.add_argument("--excite", action="store_true",
                      help="start with the multisine excitation on (EXC_ENABLE=1)")
+    sim.add_argument("--disarmed", action="store_true",
+                     help="power up disarmed on the ground (arm with "
+                          "MAV_CMD_COMPONENT_ARM_DISARM; by default it is armed and flies)")
     sim.add_argument("--no-onboard-estimation", dest="onboard", action="store_false",
                      help="do not run the onboard FTR (by default it runs from the start "
                           "and streams its estimates, as NAMED_VALUE_FLOAT, to the station)")
@@ -585,7 +591,10 @@ def _add_sim_command(sub: argparse._SubParsersAction) -> None:
             overrides[P.SYS_FAILURE_EN] = 1.0
         if args.excite:
             overrides[P.EXC_ENABLE] = 1.0
-        vehicle = SimulatedVehicle(seed=args.seed, param_overrides=overrides)
+        from gcs.sim.firmware import FirmwareConfig
+
+        vehicle = SimulatedVehicle(seed=args.seed, param_overrides=overrides,
+                                   firmware_config=FirmwareConfig(armed=not args.disarmed))
         if args.onboard:
             vehicle.firmware.start_estimation()
         try:
@@ -595,7 +604,7 @@ def _add_sim_command(sub: argparse._SubParsersAction) -> None:
         until = "until Ctrl-C" if math.isinf(duration) else f"for {duration:g} s"
         print(f"gcs sim: vehicle sysid 1 on {args.connect} "
               f"(signing {'on' if key else 'off'}, onboard FTR {'on' if args.onboard else 'off'}"
-              f"), {until}", flush=True)
+              f", {'disarmed' if args.disarmed else 'armed'}), {until}", flush=True)
         try:
             run_endpoint(vehicle, endpoint, duration)
         except KeyboardInterrupt:

@@ -9,6 +9,7 @@ bounded.
 
 from __future__ import annotations
 
+import math
 import struct
 
 import numpy as np
@@ -77,14 +78,16 @@ def test_sys_status_at_one_hertz_with_its_sensors_and_an_unknown_battery(link):
     statuses = of(link.received, "SYS_STATUS")
     assert len(statuses) == 3  # with each heartbeat: t = 0, 1, 2 s
     status = statuses[-1]
-    sensors = mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    sensors = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+               | mavlink.MAV_SYS_STATUS_PREARM_CHECK)  # it may arm: MAVSDK's is_armable
     control = (mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
                | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
                | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
                | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
     assert status.onboard_control_sensors_present == sensors | control
     assert status.onboard_control_sensors_enabled == sensors | control  # armed: all on
-    assert status.onboard_control_sensors_health == sensors | control
+    assert status.onboard_control_sensors_health == (
+        sensors | control | mavlink.MAV_SYS_STATUS_GEOFENCE)  # no fence: none breached
     assert (status.voltage_battery, status.current_battery, status.battery_remaining) == (
         65535, -1, -1)  # no battery model: unknown, as MAVLink spells it
     assert status.load == 0  # stepped by hand: nothing paces the loop
@@ -113,7 +116,8 @@ def test_heartbeat_and_sys_status_of_a_disarmed_vehicle(grounded):
     assert beat.system_status == mavlink.MAV_STATE_STANDBY
     (status,) = of(grounded.received, "SYS_STATUS")
     assert status.onboard_control_sensors_enabled == (
-        mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL)
+        mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+        | mavlink.MAV_SYS_STATUS_PREARM_CHECK)
 
 
 # -- arm, disarm and modes ---------------------------------------------------------------------
@@ -137,6 +141,7 @@ def test_a_disarm_in_the_air_is_refused_unless_forced(link):
     link.tick(300)  # 3 s: up at about 1 m
     assert link.records[-1].imu.altitude_m > 0.5
     assert link.command(ARM, 0) == mavlink.MAV_RESULT_DENIED
+    assert link.command(ARM, 0, math.nan) == mavlink.MAV_RESULT_DENIED  # NaN: not forced
     assert link.vehicle.firmware.armed
     assert link.command(ARM, 0, ARM_DISARM_FORCE) == mavlink.MAV_RESULT_ACCEPTED
     link.tick(3)
@@ -159,6 +164,14 @@ def test_land_mode_comes_down_and_disarms_on_the_ground(link):
     link.station.mav.set_mode_send(1, CUSTOM, MODE_ATTITUDE)
     assert link.wait_for("HEARTBEAT", lambda m: m.custom_mode == MODE_ATTITUDE,
                          max_ticks=5)
+
+
+def test_nav_land_lands_a_flying_vehicle_and_is_refused_on_the_ground(grounded):
+    assert grounded.command(mavlink.MAV_CMD_NAV_LAND) == mavlink.MAV_RESULT_DENIED
+    assert grounded.command(ARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+    grounded.tick(200)
+    assert grounded.command(mavlink.MAV_CMD_NAV_LAND) == mavlink.MAV_RESULT_ACCEPTED
+    assert grounded.vehicle.firmware.mode == MODE_LAND
 
 
 def test_set_mode_refuses_modes_the_vehicle_has_not(link):

@@ -14,6 +14,7 @@ commands, x and y standing for param5 and param6). The commands the vehicle know
                                         the air unless param2 = ARM_DISARM_FORCE (21196)
     MAV_CMD_DO_SET_MODE (176)           param1 base mode (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
                                         set), param2 custom mode (``VEHICLE_MODES``)
+    MAV_CMD_NAV_LAND (21)               land where it is (the LAND mode); DENIED disarmed
 
 The failure types: FAILURE_TYPE_WRONG (4) scales the motor's output by
 FAIL_MOT_SCALE, FAILURE_TYPE_OFF (1) cuts it, FAILURE_TYPE_OK (0) clears the failure.
@@ -32,6 +33,7 @@ MAV_CMD_SET_MESSAGE_INTERVAL = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL  # 511
 MAV_CMD_REQUEST_MESSAGE = mavlink.MAV_CMD_REQUEST_MESSAGE  # 512
 MAV_CMD_COMPONENT_ARM_DISARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM  # 400
 MAV_CMD_DO_SET_MODE = mavlink.MAV_CMD_DO_SET_MODE  # 176
+MAV_CMD_NAV_LAND = mavlink.MAV_CMD_NAV_LAND  # 21
 ARM_DISARM_FORCE = 21196
 """MAV_CMD_COMPONENT_ARM_DISARM param2 that forces a disarm in the air (motors stop)."""
 
@@ -71,6 +73,7 @@ _EXPLANATIONS = {
     (MAV_CMD_COMPONENT_ARM_DISARM, MavResult.DENIED):
         "the vehicle disarms on the ground only (force: param2 = 21196)",
     (MAV_CMD_DO_SET_MODE, MavResult.DENIED): "the vehicle has no such mode",
+    (MAV_CMD_NAV_LAND, MavResult.DENIED): "the vehicle is not flying (disarmed)",
 }
 
 

@@ -7,11 +7,13 @@ Contract, in brief (common.xml only, MAVLink 2; sysid 1, compid 1):
   vehicle arms, disarms or changes mode): MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_GENERIC,
   base mode custom-mode-enabled (+ armed when armed), custom mode the firmware's
   (``VEHICLE_MODES``), MAV_STATE_ACTIVE armed, MAV_STATE_STANDBY disarmed.
-- SYS_STATUS with every heartbeat: gyro and accelerometer present, enabled and
-  healthy, the rate, attitude and altitude control and motor outputs present and
-  enabled while armed; ``load`` the share of the real-time loop's time spent working
-  (0 when nothing paces it); battery unknown (voltage UINT16_MAX, current and
-  remaining -1); ``errors_comm`` the bad packets received.
+- SYS_STATUS with every heartbeat: gyro and accelerometer (and the pre-arm check:
+  it may always arm) present, enabled and healthy, the rate, attitude and altitude
+  control and motor outputs present and enabled while armed (no geofence, hence none
+  breached: its health bit set);
+  ``load`` the share of the real-time loop's time spent working (0 when nothing
+  paces it); battery unknown (voltage UINT16_MAX, current and remaining -1);
+  ``errors_comm`` the bad packets received.
 - Per control tick (default every tick): HIGHRES_IMU (raw gyro, ``time_usec``),
   SERVO_OUTPUT_RAW (the controller's *nominal* commands, the same ``time_usec``
   modulo 2**32; an injected fault acts downstream of them) and ATTITUDE.
@@ -38,8 +40,9 @@ Contract, in brief (common.xml only, MAVLink 2; sysid 1, compid 1):
 - COMMAND_LONG and COMMAND_INT (param5, param6 = x, y), always answered with
   COMMAND_ACK to the sender: INJECT_FAILURE (420), REQUEST_MESSAGE (512) for
   AUTOPILOT_VERSION, SET_MESSAGE_INTERVAL (511), COMPONENT_ARM_DISARM (400),
-  DO_SET_MODE (176); anything else UNSUPPORTED; non-finite parameters DENIED. SET_MODE
-  (the message) sets a mode too, answered by the heartbeat.
+  DO_SET_MODE (176), NAV_LAND (21: the LAND mode); anything else UNSUPPORTED;
+  non-finite parameters DENIED. SET_MODE (the message) sets a mode too, answered by
+  the heartbeat.
 - Missions: the vehicle flies none, and says so as the mission protocol expects:
   MISSION_REQUEST_LIST is answered MISSION_COUNT 0 for the mission, fence and rally
   types; an upload of MISSION_COUNT 0 and MISSION_CLEAR_ALL are acked
@@ -77,11 +80,13 @@ from gcs.contract.commands import (
     MAV_CMD_COMPONENT_ARM_DISARM,
     MAV_CMD_DO_SET_MODE,
     MAV_CMD_INJECT_FAILURE,
+    MAV_CMD_NAV_LAND,
     MAV_CMD_REQUEST_MESSAGE,
     MAV_CMD_SET_MESSAGE_INTERVAL,
 )
 from gcs.contract.dialect import (
     HIGHRES_IMU_GYRO_FIELDS,
+    MODE_LAND,
     NAMED_VALUE_CHARS,
     STATUSTEXT_CHARS,
     TELEMETRY_MESSAGE_IDS,
@@ -110,12 +115,19 @@ MAX_MESSAGES_PER_POLL = 1000  # a flood must not starve the control loop
 _UINT16_MAX = 2**16 - 1
 _UINT32 = 2**32
 
+# The mission protocol with the INT messages, for missions, fences and rally points
+# (all empty here: the vehicle answers the protocol, it flies no plan).
 _CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | ENCODING_CAPABILITY
-                 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
+                 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                 | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+                 | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+                 | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY)
 _MISSION_TYPES = (mavlink.MAV_MISSION_TYPE_MISSION, mavlink.MAV_MISSION_TYPE_FENCE,
                   mavlink.MAV_MISSION_TYPE_RALLY)
-# What SYS_STATUS reports: the sensors always, the control loops while armed.
-_SENSORS = mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+# What SYS_STATUS reports: the sensors (and the pre-arm check, which always passes:
+# it may arm whenever asked) always, the control loops while armed.
+_SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            | mavlink.MAV_SYS_STATUS_PREARM_CHECK)
 _CONTROL = (mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
             | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
             | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
@@ -330,7 +342,10 @@ class VehicleEndpoint:
     def send_sys_status(self) -> None:
         control = _CONTROL if self.vehicle.firmware.armed else 0
         present = _SENSORS | _CONTROL
-        self._send(self.conn.mav.sys_status_send, present, _SENSORS | control, present,
+        # healthy: what is present, and the geofence (there is none, so no breach:
+        # a cleared bit reads as "fence breached" to MAVProxy)
+        healthy = present | mavlink.MAV_SYS_STATUS_GEOFENCE
+        self._send(self.conn.mav.sys_status_send, present, _SENSORS | control, healthy,
                    self._load_permille(), _UINT16_MAX, -1, -1, 0,
                    min(self.stats.bad_packets, _UINT16_MAX), 0, 0, 0, 0)
 
@@ -492,11 +507,14 @@ class VehicleEndpoint:
             self.send_autopilot_version()
             return mavlink.MAV_RESULT_ACCEPTED
         if command == MAV_CMD_COMPONENT_ARM_DISARM:
-            if params[0] not in (0.0, 1.0) or not math.isfinite(params[1]):
+            if params[0] not in (0.0, 1.0):
                 return mavlink.MAV_RESULT_DENIED
-            return fw.arm(params[0] == 1.0, params[1])
+            # param2 unset is NaN for some clients (MAVSDK): not forced
+            return fw.arm(params[0] == 1.0, params[1] if math.isfinite(params[1]) else 0.0)
         if command == MAV_CMD_DO_SET_MODE:
             return self._set_mode(params[0], params[1])
+        if command == MAV_CMD_NAV_LAND:  # "land here": the LAND mode, if flying
+            return fw.set_mode(MODE_LAND) if fw.armed else mavlink.MAV_RESULT_DENIED
         return mavlink.MAV_RESULT_UNSUPPORTED
 
     def _set_mode(self, base_mode: float, custom_mode: float) -> int:
