@@ -62,3 +62,38 @@ class FlyingVehicle:
         self._thread.join(timeout=5.0)
         self.endpoint.close()
         assert not self._thread.is_alive(), "the vehicle thread did not stop"
+
+
+class ServedVehicle:
+    """``with ServedVehicle(speed=2) as sv:`` the vehicle flies ``speed`` times faster
+    than the wall clock behind ``udpin:127.0.0.1:<sv.port>``: it answers whoever
+    speaks to it, so several ground stations can share it (each connects with
+    ``sv.client_connection``: pymavlink ``udpout:``, MAVSDK ``udpout://``). Armed and
+    hovering unless ``armed=False``; at most ``max_wall_s``."""
+
+    def __init__(self, speed: float = 1.0, seed: int = 0, max_wall_s: float = 60.0,
+                 params: dict[str, float] | None = None, armed: bool = True) -> None:
+        from gcs.sim.firmware import FirmwareConfig
+
+        self.port = free_udp_port()
+        self.vehicle = SimulatedVehicle(seed=seed, param_overrides=params,
+                                        firmware_config=FirmwareConfig(armed=armed))
+        self.endpoint = VehicleEndpoint(self.vehicle, f"udpin:127.0.0.1:{self.port}")
+        self._stop = threading.Event()
+        self._thread = threading.Thread(
+            target=run, args=(self.vehicle, self.endpoint, max_wall_s),
+            kwargs={"should_stop": self._stop.is_set, "speed": speed}, daemon=True)
+
+    @property
+    def client_connection(self) -> str:
+        return f"udpout:127.0.0.1:{self.port}"
+
+    def __enter__(self) -> ServedVehicle:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        self.endpoint.close()
+        assert not self._thread.is_alive(), "the vehicle thread did not stop"
