@@ -115,3 +115,73 @@ def test_the_station_picks_the_vehicles_harmonics_from_float32_parameters():
                 == pytest.approx(excitation.excitation_frequencies_hz(wire), rel=1e-6))
         assert len(excitation.excitation_frequencies_hz(vehicle)) == len(
             excitation.excitation_frequencies_hz(wire))
+
+
+# -- parameter values on the wire ------------------------------------------------------------
+INTEGER_TYPES = {"UINT8": (0, 255), "INT8": (-128, 127), "UINT16": (0, 65535),
+                 "INT16": (-32768, 32767), "UINT32": (0, 2**32 - 1), "INT32": (-1, 2**31 - 1)}
+
+
+@pytest.mark.parametrize("type_name", sorted(INTEGER_TYPES))
+def test_integers_travel_bytewise_and_come_back_exactly(type_name):
+    from gcs.contract.dialect import mavlink
+
+    param_type = getattr(mavlink, f"MAV_PARAM_TYPE_{type_name}")
+    low, high = INTEGER_TYPES[type_name]
+    for value in sorted({0, 1, 3, low, high, 127}):
+        if not low <= value <= high:
+            continue
+        raw = parameters.encode_value(value, param_type)
+        # the float carries the integer's little-endian bytes, then zeros
+        packed = np.float32(raw).tobytes()
+        size = int(type_name.lstrip("UINT")) // 8
+        assert int.from_bytes(packed[:size], "little", signed=low < 0) == value
+        assert packed[size:] == bytes(4 - size)
+        assert parameters.decode_value(raw, param_type) == value
+    with pytest.raises(ValueError, match="does not fit"):
+        parameters.encode_value(high + 1, param_type)
+    with pytest.raises(ValueError, match="not a whole number"):
+        parameters.encode_value(2.5, param_type)
+
+
+def test_reals_and_cast_integers_travel_as_themselves():
+    real, int32 = parameters.REAL32, parameters.INT32
+    assert parameters.encode_value(0.999, real) == 0.999
+    assert parameters.encode_value(3, int32, bytewise=False) == 3.0  # ArduPilot
+    assert parameters.decode_value(3.0, int32, bytewise=False) == 3.0
+    assert parameters.decode_value(2.6, int32, bytewise=False) == 2.6  # not truncated
+    assert parameters.encode_value(1, int32) == pytest.approx(1.4e-45)  # bits 0x00000001
+
+
+def test_who_encodes_bytewise():
+    from gcs.contract.dialect import mavlink
+
+    assert not parameters.bytewise_encoding(mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)
+    for autopilot in (mavlink.MAV_AUTOPILOT_GENERIC, mavlink.MAV_AUTOPILOT_PX4, None):
+        assert parameters.bytewise_encoding(autopilot)
+
+
+def test_every_parameter_has_its_wire_type():
+    table = parameters.parameter_table(plus_model(), PAPER_TRUTH)
+    for name, spec in table.items():
+        expected = parameters.INT32 if spec.integer else parameters.REAL32
+        assert spec.param_type == expected
+        assert parameters.param_type(name) == expected, name
+    assert parameters.param_type("SOME_OTHER") is None  # not the contract's
+    assert table[parameters.COMMITS].read_only and table[parameters.COMMITS].integer
+    assert (table[parameters.COMMIT].minimum, table[parameters.COMMIT].maximum) == (0, 1)
+
+
+def test_refusals_name_the_parameter_and_the_value_as_the_wire_carries_it():
+    axes = parameters.spec(parameters.EXC_AXES)
+    assert axes.refusal(2.6) == "is not a whole number (an integer parameter)"
+    assert axes.refusal(9) == "outside [1.0, 7.0]"
+    assert axes.refusal(math.nan) == "is not a finite number"
+    assert axes.refusal(5) is None
+    assert parameters.spec(parameters.COMMITS).refusal(0) == "is read-only"
+    assert parameters.value_text(float(np.float32(2.6))) == "2.6"  # shortest float32
+    assert parameters.value_text(1.0, integer=True) == "1"
+    assert parameters.refusal_text("EXC_AXES", "2.6", axes.refusal(2.6)).startswith(
+        parameters.refusal_head("EXC_AXES", "2.6"))
+    with pytest.raises(ValueError, match="int32"):
+        parameters.ParamSpec("X", 0.5, 0.0, 1.0, "bad", integer=True)

@@ -584,3 +584,29 @@ def test_the_controller_sees_a_gyro_step_after_the_sensor_delay(delay_ticks):
 def test_a_bad_sensor_delay_is_refused(bad):
     with pytest.raises(ValueError, match="sensor_delay_ticks"):
         FirmwareConfig(sensor_delay_ticks=bad)
+
+
+# -- arming -----------------------------------------------------------------------------
+def test_disarmed_the_motors_idle_without_excitation_and_arming_starts_afresh():
+    """Disarmed: every motor at the zero-thrust command, no multisine even with
+    EXC_ENABLE = 1, and the NDI's integrals cleared; armed again, it flies."""
+    fw = Firmware(initial_model=PAPER_TRUTH, config=FirmwareConfig(armed=False),
+                  param_overrides={"EXC_ENABLE": 1})
+    for k in range(20):
+        out = fw.tick(imu(k * DT, roll=0.1))
+    np.testing.assert_array_equal(out.motor_us, [1000.0] * 4)
+    np.testing.assert_array_equal(out.excitation_us, 0.0)
+    assert fw.excitation_reference_t is None
+    assert fw.arm(True) == 0 and fw.armed
+    fw.tick(imu(20 * DT, roll=0.1))
+    out = fw.tick(imu(21 * DT, roll=0.1))
+    assert out.motor_us.min() > 1200.0  # lifting, correcting the roll
+    assert fw.arm(False) == 2  # at 1 m: refused
+    assert fw.arm(False, 21196) == 0 and not fw.armed  # forced
+
+
+def test_set_mode_knows_the_contracts_modes_only():
+    fw = firmware()
+    assert fw.set_mode(1) == 0 and fw.mode == 1
+    assert fw.set_mode(7) == 2 and fw.mode == 1
+    assert fw.set_mode(0) == 0 and fw.mode == 0

@@ -30,9 +30,11 @@ Writing 1 checks the staged model and applies all of it at once (it then reads 1
 or none of it (it keeps reading 0, and the STATUSTEXT says why); writing 1 while it
 reads 1 applies nothing, so a client that sets and verifies (retrying while the echo
 is not what it wrote) sees 1 echoed and never commits twice. Writing 0 changes
-nothing (it reads what it reads). ``NDI_COMMITS`` (read-only) counts the commits
-applied since boot. A station's push therefore verifies its model landed by reading
-the staged values back and ``NDI_COMMIT`` = 1 (``gcs.telemetry.params``).
+nothing: accepted while it reads 0, refused (with a reason) while it reads 1.
+"Equal" is at float32, the precision the wire carries. ``NDI_COMMITS`` (read-only)
+counts the commits applied since boot. A station's push therefore verifies its model
+landed by reading the staged values back and ``NDI_COMMIT`` = 1
+(``gcs.telemetry.params``).
 
 Both ends import this table: the simulated vehicle's parameter store is built from
 it, the station reads names, ranges, types and defaults from it. Nothing else spells
