@@ -536,6 +536,39 @@ def test_push_model_refused_while_staging_never_commits(link, params):
     assert link.store.get(COMMIT) == 1.0
 
 
+def test_a_staged_value_never_answered_puts_the_others_back(link):
+    """NDI_CR's sets are never answered: nothing is committed, NDI_AR is put back, and
+    the error says NDI_CR could not be (whether its set landed is not known)."""
+    original = link._answer
+    link._answer = lambda r: [] if (r.get_type() == "PARAM_SET"
+                                    and r.param_id == "NDI_CR") else original(r)
+    client = ParamClient(link, timeout_s=0.05, retries=2)
+    with pytest.raises(ParamTimeout, match="no PARAM_VALUE for NDI_CR") as info:
+        client.push_model({"NDI_AR": -0.3, "NDI_CR": 0.08})
+    assert link.store.get("NDI_AR") == f32(-0.36)
+    assert info.value.restored is False
+    assert "staged values NOT all put back (NDI_CR=0.087: no PARAM_VALUE" in str(info.value)
+    assert not [m for m in link.sent_of("PARAM_SET") if m.param_id == COMMIT]
+
+
+def test_a_commit_never_answered_leaves_the_staged_values(link):
+    original = link._answer
+
+    def answer(request):
+        replies = original(request)  # applied ...
+        if request.get_type() == "PARAM_SET" and request.param_id == COMMIT:
+            return []  # ... but never answered
+        return replies
+
+    link._answer = answer
+    client = ParamClient(link, timeout_s=0.05, retries=2)
+    with pytest.raises(ParamTimeout, match="may or may not have been applied") as info:
+        client.push_model({"NDI_AR": -0.3})
+    assert info.value.restored is None
+    assert link.store.commits == 1  # it was applied: putting NDI_AR back would be wrong
+    assert link.store.get("NDI_AR") == f32(-0.3)
+
+
 def test_a_failed_restore_is_said_in_the_error(link, params):
     """The staged NDI_AR cannot be put back (the vehicle stops answering its sets): the
     push's error says so, not only a log line."""

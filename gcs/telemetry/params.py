@@ -588,14 +588,20 @@ class ParamClient:
             commits_before = self._commit_count(self.read(COMMITS))
             before = {name: self.read(name) for name in checked}
             staged: list[str] = []
+            committing = False
             try:
                 for name, value in checked.items():
                     staged.append(name)
                     self.set(name, value)
+                committing = True
                 self.set(COMMIT, 1.0)  # idempotent: a retry cannot commit twice
             except ParamError as exc:
-                unknown = isinstance(exc, ParamTimeout) and len(staged) == len(checked)
-                if restore_on_failure and not unknown:
+                # a commit never answered may have been applied: leave what it applied
+                unknown = committing and isinstance(exc, ParamTimeout)
+                if unknown:
+                    exc.args = (f"{exc}; the commit may or may not have been applied: the "
+                                "staged values are left as they are",)
+                elif restore_on_failure:
                     self._restore({n: before[n] for n in staged}, exc)
                 raise
             after = {name: self.read(name) for name in checked}
