@@ -97,7 +97,7 @@ def test_mavsdk_sees_sys_status_and_empty_mission_fence_and_rally(mavsdk_vehicle
     assert sdk["mission"].download_rallypoints() == []
 
 
-def test_mavsdk_reads_a_refused_commits_long_statustext_whole(mavsdk_vehicle):
+def test_mavsdk_commits_once_and_reads_a_refused_commits_long_statustext(mavsdk_vehicle):
     from mavsdk.plugins.param import ParamError
 
     served, sdk = mavsdk_vehicle
@@ -112,6 +112,10 @@ def test_mavsdk_reads_a_refused_commits_long_statustext_whole(mavsdk_vehicle):
     sdk["param"].set_param_float("NDI_BR", -0.095)  # staged back: nothing left to commit
     sdk["param"].set_param_int(P.COMMIT, 1)
     assert served.vehicle.firmware.params.commits == 0
+    sdk["param"].set_param_float("NDI_CR", 0.08)  # a change to commit: once, echoed 1
+    sdk["param"].set_param_int(P.COMMIT, 1)
+    assert served.vehicle.firmware.params.commits == 1
+    assert sdk["param"].get_param_int(P.COMMITS) == 1
 
 
 def test_mavsdk_arms_is_refused_a_disarm_in_the_air_and_lands(mavsdk_vehicle):
