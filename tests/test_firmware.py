@@ -225,7 +225,7 @@ def test_committed_model_reaches_the_ndi_on_the_next_tick():
 def test_refused_commit_leaves_the_ndi_alone():
     """A refused commit (wrong-sign Br) changes nothing the NDI flies, including a model
     adopted since the last commit (regression: a refused commit used to re-apply the
-    last committed model over the adopted one, because NDI_COMMIT reads -1)."""
+    last committed model over the adopted one)."""
     fw = firmware()
     fw.tick(imu(0.0))
     fw.params.set("NDI_CR", 0.080)
@@ -235,14 +235,14 @@ def test_refused_commit_leaves_the_ndi_alone():
     adopted = fw.ndi.params.with_values(MODEL, {"Br": -0.070})  # as FTR_ADAPT would
     assert fw.ndi.adopt_model(adopted)
     fw.params.set("NDI_BR", 0.095)
-    assert fw.params.set("NDI_COMMIT", 1).value == -1.0
+    assert fw.params.set("NDI_COMMIT", 1).value == 0.0
     for k in range(2, 5):
         fw.tick(imu(k * DT))
     assert fw.ndi.params.value(MODEL, "Br") == -0.070
     assert fw.ndi.params.value(MODEL, "Cr") == 0.080
     # a good commit afterwards still lands
     fw.params.set("NDI_BR", -0.090)
-    assert fw.params.set("NDI_COMMIT", 1).value == 2.0
+    assert fw.params.set("NDI_COMMIT", 1).accepted and fw.params.commits == 2
     fw.tick(imu(5 * DT))
     assert fw.ndi.params.value(MODEL, "Br") == -0.090
 
@@ -584,3 +584,29 @@ def test_the_controller_sees_a_gyro_step_after_the_sensor_delay(delay_ticks):
 def test_a_bad_sensor_delay_is_refused(bad):
     with pytest.raises(ValueError, match="sensor_delay_ticks"):
         FirmwareConfig(sensor_delay_ticks=bad)
+
+
+# -- arming -----------------------------------------------------------------------------
+def test_disarmed_the_motors_idle_without_excitation_and_arming_starts_afresh():
+    """Disarmed: every motor at the zero-thrust command, no multisine even with
+    EXC_ENABLE = 1, and the NDI's integrals cleared; armed again, it flies."""
+    fw = Firmware(initial_model=PAPER_TRUTH, config=FirmwareConfig(armed=False),
+                  param_overrides={"EXC_ENABLE": 1})
+    for k in range(20):
+        out = fw.tick(imu(k * DT, roll=0.1))
+    np.testing.assert_array_equal(out.motor_us, [1000.0] * 4)
+    np.testing.assert_array_equal(out.excitation_us, 0.0)
+    assert fw.excitation_reference_t is None
+    assert fw.arm(True) == 0 and fw.armed
+    fw.tick(imu(20 * DT, roll=0.1))
+    out = fw.tick(imu(21 * DT, roll=0.1))
+    assert out.motor_us.min() > 1200.0  # lifting, correcting the roll
+    assert fw.arm(False) == 2  # at 1 m: refused
+    assert fw.arm(False, 21196) == 0 and not fw.armed  # forced
+
+
+def test_set_mode_knows_the_contracts_modes_only():
+    fw = firmware()
+    assert fw.set_mode(1) == 0 and fw.mode == 1
+    assert fw.set_mode(7) == 2 and fw.mode == 1
+    assert fw.set_mode(0) == 0 and fw.mode == 0

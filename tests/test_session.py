@@ -113,6 +113,8 @@ def test_the_push_sends_the_reviewed_plan_not_the_live_estimate(flight):
     model = session.model
     firmware = flying.vehicle.firmware
     for _ in range(20):
+        wait_for(lambda: session.snapshot().verdict("station", "roll").usable, 20.0,
+                 "usable roll")  # (a plan of nothing trustworthy is refused, rightly)
         plan = session.plan_push("station")
         t_plan = session.snapshot().vehicle_time_s
         wait_for(lambda t=t_plan: session.snapshot().vehicle_time_s > t + 0.3, 5.0,
