@@ -1,8 +1,7 @@
-"""The viser dashboard: its pure pieces, its per-client token gate and confirmations
-against a real viser server on 127.0.0.1, and one real headless-Chromium run.
-
-The session is a fake (canned snapshots and results, calls recorded) that implements
-the interface of ``gcs.server.session.StationSession`` the dashboard uses.
+"""The dashboard's panels without a browser: their pure pieces (formatting, the link
+rule, the strip, alarms, plot data, the token gate, hold-to-confirm) and the
+per-client controls against a real viser server on 127.0.0.1 (clients on raw
+websockets). The browser runs are in test_dashboard_browser.py.
 """
 
 from __future__ import annotations
@@ -11,149 +10,37 @@ import math
 import threading
 import time
 import urllib.request
-from pathlib import Path
+from dataclasses import replace
 
 import numpy as np
 import pytest
+from dashboard_fakes import MODEL, FakeSession, estimates, flown_params, link, make_history, \
+    make_snapshot
 
-from gcs.estimator.model import AxisEstimate, model_for
-from gcs.server.actions import PlanRow, PushPlan
-from gcs.server.state import ActionResult, ChangeReport, Snapshot
-from gcs.telemetry.link import LinkHealth
-from gcs.ui.dashboard import (
-    Confirmation,
-    Dashboard,
-    active_events,
-    attitude_wxyz,
-    estimate_table,
-    event_text,
-    failed_motors,
-    motor_color,
+from gcs.estimator.verdict import axis_verdict
+from gcs.server.state import ChangeReport, VehicleStatus
+from gcs.ui import format as fmt
+from gcs.ui.alarms import alarm_rows, alarms_html, unacknowledged
+from gcs.ui.controls import HoldToConfirm, TokenGate, plan_table, readback_table, token_matches
+from gcs.ui.dashboard import Dashboard, choose_layout
+from gcs.ui.plots import (
+    SERIES_PER_TERM,
+    FlownModel,
+    hold,
+    plot_axes,
     plot_data,
     plot_range,
     plot_series,
-    status_html,
-    token_matches,
+    readout_html,
+    sample_times,
 )
+from gcs.ui.scene import attitude_wxyz, failed_motors, motor_color
+from gcs.ui.status import LinkAssessor, LinkRule, not_live, status_view, stopped_html
 
 TOKEN = "correct horse battery"
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--headless=new", "--no-sandbox", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run",
-                 "--disable-quic"]
-MODEL = model_for("plus")
 
 
-# -- the fake session ---------------------------------------------------------------------
-def _link(connected: bool = True) -> LinkHealth:
-    return LinkHealth(connected=connected, vehicle=(1, 1), heartbeat_age_s=0.2,
-                      message_age_s=0.01, messages_received=5000, other_messages=0,
-                      bad_packets=0, bad_bytes=0, signature_rejected=0, lost_packets=0,
-                      loss_percent=0.0, callback_errors=0, io_errors=0,
-                      rates_hz={"HIGHRES_IMU": 100.0})
-
-
-def _estimates(scale: float = 1.0, status: str = "ok") -> dict[str, AxisEstimate]:
-    truth = {"Ar": -0.36, "Br": -0.095 * scale, "Cr": 0.087, "Ap": -0.36, "Bp": -0.075,
-             "Cp": 0.079, "Ay": -0.1, "By1": 0.0012, "By2": -0.0011, "By3": 0.0013,
-             "By4": -0.0010}
-    out = {}
-    for axis in MODEL.axes:
-        values = [truth[p] for p in axis.parameters]
-        out[axis.axis] = AxisEstimate(axis.axis, 30.0, axis.parameters, values,
-                                      [abs(v) * 0.02 for v in values], status, 5.0, 0.1)
-    return out
-
-
-def make_snapshot(t: float = 30.0, events: tuple = ()) -> Snapshot:
-    return Snapshot(wall_time_s=time.time(), vehicle_time_s=t, link=_link(),
-                    attitude_rad=(0.1, -0.05, 1.2), rates_rad_s=(0.0, 0.0, 0.0),
-                    motors_us=(1400.0, 1500.0, 1600.0, 1450.0), station=_estimates(),
-                    onboard=_estimates(0.71, "warming_up"), events=events,
-                    params={"FAIL_MOT_SCALE": 0.7, "EXC_ENABLE": 0.0}, samples=3000)
-
-
-def make_history(n: int, t0: float = 0.0, rate_hz: float = 10.0) -> dict[str, list]:
-    t = [t0 + i / rate_hz for i in range(n)]
-    out: dict[str, list] = {"t": t}
-    for src in ("station", "onboard"):
-        for p in MODEL.parameter_names:
-            out[f"{src}.{p}"] = [-0.095 + 1e-4 * i if src == "station" or i > n // 2 else None
-                                 for i in range(n)]
-            out[f"{src}.{p}.sd"] = [0.002 if i % 7 else None for i in range(n)]
-    return out
-
-
-class FakeSession:
-    """The part of ``StationSession`` the dashboard uses: canned data, recorded calls."""
-
-    model = MODEL
-
-    def __init__(self) -> None:
-        self.calls: list[tuple] = []
-        self.subscribers: list = []
-        self.snap = make_snapshot(events=(ChangeReport("onboard", "roll", 25.0, 2, -0.29,
-                                                       "CHANGE roll"),))
-        self._lock = threading.Lock()
-
-    def subscribe(self, callback):
-        self.subscribers.append(callback)
-        return lambda: self.subscribers.remove(callback)
-
-    def publish(self, snap: Snapshot) -> None:
-        self.snap = snap
-        for cb in list(self.subscribers):
-            cb(snap)
-
-    def snapshot(self) -> Snapshot:
-        return self.snap
-
-    def history(self, seconds: float = 60.0) -> dict[str, list]:
-        return make_history(int(seconds * 10), t0=max(0.0, 30.0 - seconds))
-
-    def operator_log(self) -> list:
-        return []
-
-    def _record(self, *call) -> None:
-        with self._lock:
-            self.calls.append(call)
-
-    def set_excitation(self, on, who):
-        self._record("set_excitation", on, who)
-        return ActionResult(True, "excitation", f"EXC_ENABLE = {int(on)} (confirmed)")
-
-    def inject_fault(self, motor, who, confirm=False):
-        self._record("inject_fault", motor, who, confirm)
-        return ActionResult(confirm, "fault", "accepted" if confirm else "confirmation required")
-
-    def clear_fault(self, who):
-        self._record("clear_fault", who)
-        return ActionResult(True, "clear fault", "accepted")
-
-    def plan_push(self, source="station"):
-        self._record("plan_push", source)
-        if source == "onboard":
-            raise ValueError("no trusted onboard estimate to push yet")
-        return PushPlan("plan1", source, 0.0, (
-            PlanRow("NDI_BR", "Br", "roll", -0.095, -0.067, 0.001, -0.2947, (), True),
-            PlanRow("NDI_CR", "Cr", "roll", 0.087, 0.087, 0.03, 0.0, ("poorly determined",),
-                    False)))
-
-    def push_plan(self, plan_id, who, confirm=False, include=()):
-        self._record("push_plan", plan_id, who, confirm)
-        return ActionResult(True, "push", "2 parameters pushed and read back",
-                            {"after": {"NDI_BR": -0.067, "NDI_CR": 0.087}, "before": {}})
-
-    def set_adaptive(self, on, who, confirm=False):
-        self._record("set_adaptive", on, who, confirm)
-        return ActionResult(True, "adaptive", f"FTR_ADAPT = {int(on)} (confirmed)")
-
-    def of(self, name: str) -> list[tuple]:
-        with self._lock:
-            return [c for c in self.calls if c[0] == name]
-
-
-# -- pure pieces ----------------------------------------------------------------------------
+# -- the 3D view's rotation ---------------------------------------------------------------
 def _rx(a):
     c, s = math.cos(a), math.sin(a)
     return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
@@ -207,72 +94,251 @@ def test_attitude_quaternion_matches_the_rotation_matrices_and_the_physics():
     assert (_matrix(attitude_wxyz((0.5, 0, 0))) @ left)[2] > 0.4  # roll right: left side up
 
 
-def test_token_check():
-    assert token_matches(TOKEN, TOKEN)
-    assert not token_matches(TOKEN[:-1], TOKEN)
-    assert not token_matches("", TOKEN)
-    assert not token_matches("", "")  # an empty token never unlocks
-    with pytest.raises(ValueError, match="non-empty operator token"):
-        Dashboard(FakeSession(), "")
-
-
-def test_confirmation_is_one_shot_and_lapses():
-    c = Confirmation(timeout_s=10.0)
-    assert c.confirm(0.0) is None
-    c.arm(("fault", 2), now=0.0)
-    assert c.pending(9.9) == ("fault", 2)
-    assert c.confirm(9.9) == ("fault", 2)
-    assert c.confirm(9.9) is None  # once only
-    c.arm(("fault", 3), now=20.0)
-    assert c.confirm(30.1) is None  # lapsed
-    c.arm(("fault", 4), now=40.0)
-    c.cancel()
-    assert c.confirm(40.1) is None
-
-
-def test_event_words_and_failed_motors():
-    cut = ChangeReport("onboard", "roll", 25.0, 2, -0.29, "CHANGE ...")
-    vague = ChangeReport("station", "yaw", 26.0, None, None, "...")
-    assert event_text(cut) == "roll: motor 2 effectiveness -29 % (onboard)"
-    assert event_text(vague) == "yaw: model changed at t = 26.0 s, no single motor (station)"
+def test_failed_motors_follow_the_events_in_force():
+    cut = ChangeReport("onboard", "roll", 25.0, 2, -0.29, "", id=1, kind="loss")
+    vague = ChangeReport("station", "yaw", 26.0, None, None, "", id=2)
     assert failed_motors([cut, vague]) == {2}
-    recovered = ChangeReport("onboard", "roll", 40.0, 2, +0.41, "CHANGE ...")
-    assert active_events([cut, recovered]) == [recovered]
-    assert failed_motors([cut, recovered]) == set()
+    recovered = ChangeReport("onboard", "roll", 40.0, 2, +0.41, "", id=3, kind="recovery")
+    assert failed_motors([replace(cut, active=False, cleared_by=3), recovered]) == set()
     assert motor_color(1500.0, failed=True) == (230, 30, 30)
     assert motor_color(1000.0) != motor_color(2000.0)
-    text = status_html(make_snapshot(events=(cut,)))
-    assert "link up, 100 Hz IMU" in text and "motor 2 effectiveness -29 %" in text
-    assert "30.0 s" in text and "3000 samples" in text
 
 
-def test_plot_data_is_bounded_and_carries_the_bands():
+# -- formatting ---------------------------------------------------------------------------
+def test_numbers_keep_their_sign_and_say_unknown():
+    assert fmt.value(-0.0012) == "-0.0012" and fmt.value(None) == "—"
+    assert fmt.pm(-0.095, 0.0019) == "-0.095 ± 0.0038"
+    assert fmt.pm(1.0, math.inf) == "1 ± ∞"
+    assert fmt.percent(-0.294) == "-29 %" and fmt.percent(0.0, 1) == "+0.0 %"
+    assert fmt.duration(4.23) == "4.2 s" and fmt.duration(185) == "3 min 05 s"
+    assert fmt.attitude((0.1, -0.05, math.pi)) == "roll +5.7° pitch -2.9° yaw +180.0°"
+
+
+# -- the link rule and the strip ---------------------------------------------------------
+def test_link_rule_up_degraded_lost_and_waiting():
+    rule = LinkRule()
+    assert "90 Hz" in rule.describe() and "2 %" in rule.describe()
+    a = LinkAssessor(rule)
+    assert a.assess(link(), 0.0).word == "up"
+    state = a.assess(link(imu_hz=72.0, received=5100), 1.0)
+    assert state.word == "degraded" and state.level == "warn"
+    assert "IMU 72 Hz < 90 Hz" in state.reasons
+    # Loss counts over the last 5 s only: a bad burst ends, the link turns green again.
+    a = LinkAssessor(rule)
+    a.assess(link(lost=0, received=1000), 0.0)
+    burst = a.assess(link(lost=40, received=1460), 4.0)
+    assert burst.word == "degraded" and burst.recent_loss_percent == pytest.approx(8.0)
+    for k in range(1, 12):
+        later = a.assess(link(lost=40, received=1460 + 100 * k), 4.0 + k)
+    assert later.word == "up" and later.recent_loss_percent == pytest.approx(0.0)
+    lost = a.assess(link(connected=False, heartbeat_age_s=4.2, message_age_s=4.2), 20.0)
+    assert lost.word == "lost" and lost.age_s == pytest.approx(4.2)
+    assert a.assess(link(heartbeat_age_s=None), 21.0).word == "waiting"
+    with pytest.raises(ValueError, match="imu_fraction in"):
+        LinkRule(imu_fraction=1.5)
+
+
+def _strip(snap, now=None, **link_state):
+    state = LinkAssessor().assess(snap.link, snap.wall_time_s)
+    return status_view(snap, state, snap.wall_time_s if now is None else now)
+
+
+def test_status_strip_says_every_state():
+    faulted = VehicleStatus(armed=True, mode="STABILIZE", excitation=True, adaptive=True,
+                            failure_injection=True, injected_faults=(2,))
+    view = _strip(make_snapshot(vehicle=faulted))
+    for words in ("UP 100 Hz", "ARMED · STABILIZE", "EXCITATION", "ADAPTIVE",
+                  "MOTOR 2 CUT", "SIGNING", "n/a", "20261214-101500", "roll +5.7°"):
+        assert words in view.html, words
+    assert view.banner is None and not view.frozen
+    assert 'data-t="30.000"' in view.html and "gcs-watchdog" in view.html
+    idle = _strip(make_snapshot(vehicle=VehicleStatus(armed=False, excitation=False),
+                                recording=None))
+    assert "DISARMED" in idle.html and "NOT RECORDED" in idle.html
+    # Signing: the link's own words when it has them (another engineer adds the field).
+    signed = _strip(make_snapshot(link_health=link()))
+    assert "n/a" in signed.html
+    degraded = _strip(make_snapshot(link_health=link(imu_hz=64.0)))
+    assert "DEGRADED 64 Hz" in degraded.html and degraded.banner.level == "warn"
+    assert not degraded.frozen
+
+
+def test_link_lost_and_stale_banners_grey_the_estimates():
+    lost = make_snapshot(link_health=link(connected=False, heartbeat_age_s=4.2,
+                                          message_age_s=4.2), stale=True, sample_age_s=4.2)
+    view = _strip(lost)
+    assert view.banner.text.startswith("LINK LOST 4.2 s") and view.frozen
+    assert ".uplot-container{opacity" in view.html and "link up" not in view.html.lower()
+    assert not_live(lost, view.link, lost.wall_time_s) == "LINK LOST 4.2 s"
+    stale = make_snapshot(stale=True, sample_age_s=0.8)
+    view = _strip(stale)
+    assert view.banner.text.startswith("NO TELEMETRY 0.8 s") and view.frozen
+    assert not_live(stale, view.link, stale.wall_time_s) == "NO TELEMETRY 0.8 s"
+    old = make_snapshot()
+    view = _strip(old, now=old.wall_time_s + 5.0)
+    assert view.banner.text.startswith("STATION NOT UPDATING")
+    assert "STATION STOPPED" in stopped_html() and "link up" not in stopped_html().lower()
+    live = make_snapshot()
+    assert not_live(live, _strip(live).link, live.wall_time_s) is None
+
+
+def test_signing_words_from_the_link_when_it_has_them():
+    class Signed:
+        def __getattr__(self, name):
+            return getattr(link(), name)
+        signing = "signed (key 3f2a)"
+    view = _strip(replace(make_snapshot(), link=Signed()))
+    assert "SIGNED (KEY 3F2A)" in view.html and "gcs-ok" in view.html
+
+
+# -- alarms ------------------------------------------------------------------------------
+def test_alarm_rows_carry_the_life_of_each_event():
+    now = time.time()
+    cut = ChangeReport("station", "roll", 21.03, 2, -0.29, "roll: motor 2 effectiveness -29 %",
+                       id=1, kind="loss", detected_wall_s=now - 10)
+    seen = ChangeReport("onboard", "roll", 21.1, 2, -0.28, "roll: motor 2 ...", id=2,
+                        kind="loss", detected_wall_s=now - 9, acknowledged_by="dashboard:3")
+    gone = ChangeReport("station", "pitch", 5.0, 1, -0.1, "pitch ...", id=3, kind="loss",
+                        detected_wall_s=now - 60, active=False, cleared_by=4)
+    rows, more = alarm_rows([gone, seen, cut])
+    assert [r.id for r in rows] == [1, 2, 3] and more == 0
+    first = rows[0]
+    assert (first.state, first.state_text, first.motor, first.change, first.kind) == (
+        "active", "ACTIVE", "2", "-29 %", "loss")
+    assert first.vehicle_t == "21.03 s" and first.wall == fmt.wall_clock(now - 10)
+    assert rows[1].state_text == "acknowledged by dashboard:3"
+    assert rows[2].state_text == "cleared by #4"
+    html = alarms_html(rows)
+    assert 'gcs-alarm-active" data-id="1"' in html and "cleared by #4" in html
+    assert [e.id for e in unacknowledged([gone, seen, cut])] == [1]
+    many = [replace(gone, id=10 + k) for k in range(20)]
+    rows, more = alarm_rows([cut, *many])
+    assert len(rows) == 12 and more == 9 and rows[0].id == 1
+
+
+# -- plots -------------------------------------------------------------------------------
+def test_plot_data_spans_the_window_from_the_start_and_is_bounded():
     params = ("Br", "Cr")
-    history = make_history(5000)  # far more than a plot window
-    data = plot_data(history, params, max_points=300)
     series, bands = plot_series(params)
-    assert len(data) == len(series) == 1 + 2 * len(params) * 3
-    assert all(len(a) == 300 and a.dtype == np.float64 for a in data)
-    assert data[0][-1] == history["t"][-1]  # the newest sample is kept
-    assert len(bands) == 2 * len(params)
+    empty = plot_data({}, params, 0.0, 60.0, 120)  # before any telemetry
+    assert len(empty) == len(series) == 1 + SERIES_PER_TERM * len(params)
+    assert list(empty[0]) == [-60.0, 0.0] and all(len(a) == 2 for a in empty)
+    history = make_history(5000, t0=100.0)  # far more than a window
+    t_end = history["t"][-1] + 0.3
+    data = plot_data(history, params, t_end, 60.0, 120, params=flown_params())
+    x = data[0]
+    assert x[0] == -60.0 and x[-1] == 0.0 and len(x) <= 120 and np.all(np.diff(x) > 0)
+    assert all(len(a) == len(x) and a.dtype == np.float64 for a in data)
+    # The same rows are picked at the next update (buckets on vehicle time).
+    later = plot_data(history, params, t_end + 0.1, 60.0, 120)
+    assert np.intersect1d(x[1:-1] + t_end, later[0][1:-1] + t_end + 0.1).size > 100
     for band in bands:
         hi, lo = band["series"]
         value = data[hi - 2]
-        both = np.isfinite(data[hi]) & np.isfinite(data[lo])
-        assert both.any()
-        assert np.all(data[hi][both] > value[both]) and np.all(data[lo][both] < value[both])
-        assert np.allclose(data[hi][both] - data[lo][both], 4 * 0.002)
-    # Missing values are gaps (NaN), never zeros.
-    assert np.isnan(data[1 + 2 * 3][0])  # onboard Br before it was trusted
+        ok = np.isfinite(data[hi])
+        assert ok.all() and np.all(data[hi][ok] > value[ok]) and np.all(data[lo] < value)
+    # The flown model is the vehicle's NDI_* value, as a line.
+    assert np.all(data[SERIES_PER_TERM] == -0.095)
     lo, hi = plot_range(data)
-    finite = np.concatenate(data[1:])
-    finite = finite[np.isfinite(finite)]
-    assert lo < finite.min() and finite.max() < hi and math.isfinite(lo + hi)
-    assert plot_range(data, (lo - 0.01, hi + 0.01)) == (lo - 0.01, hi + 0.01)  # kept
-    assert plot_range(data, (-10.0, 10.0)) == (lo, hi)  # too loose: tightened
-    assert plot_range(tuple(np.full(3, np.nan) for _ in range(4))) == (-1.0, 1.0)
-    table = estimate_table(MODEL.axis("roll"), _estimates()["roll"], None)
-    assert "| Br | -0.095 ± 0.0038 | — |" in table and "| verdict | ok | — |" in table
+    assert lo < -0.1 and hi > 0.09
+
+
+def test_a_missing_value_holds_the_last_one_and_nothing_before_the_first():
+    assert np.array_equal(hold(np.array([np.nan, 1.0, np.nan, 3.0, np.nan])),
+                          [np.nan, 1.0, 1.0, 3.0, 3.0], equal_nan=True)
+    history = make_history(600, t0=0.0)  # onboard only from its second half
+    data = plot_data(history, ("Br",), 60.0, 60.0, 120)
+    onboard = data[4]
+    assert np.isnan(onboard[:10]).all() and np.isfinite(onboard[-50:]).all()
+    assert np.isfinite(data[1][1:]).all()  # station: every sd gap held
+
+
+def test_flown_model_steps_where_a_push_landed():
+    flown = FlownModel()
+    flown.note(10.0, flown_params(), ("Br",))
+    flown.note(20.0, flown_params(NDI_BR=-0.067), ("Br",))
+    flown.note(21.0, flown_params(NDI_BR=-0.067), ("Br",))  # unchanged: not a new row
+    x = np.array([0.0, 15.0, 19.9, 20.0, 30.0])
+    assert list(flown.at("Br", x)) == [-0.095, -0.095, -0.095, -0.067, -0.067]
+
+
+def test_axes_are_titled_and_wide_enough_for_negative_ticks():
+    x_axis, y_axis = plot_axes("yaw")
+    assert "vehicle time" in x_axis["label"] and "rad/s²/µs" in y_axis["label"]
+    assert y_axis["size"] >= 60
+    assert "label" not in plot_axes("roll", time_title=False)[0]
+    assert plot_range((np.zeros(2), np.array([-0.0012, 0.0011])))[0] < -0.0012
+
+
+def test_readout_gives_value_two_sigma_and_verdict_in_words():
+    station = estimates()["roll"]
+    onboard = estimates(0.7, "warming_up")["roll"]
+    verdicts = (axis_verdict(station, MODEL), axis_verdict(onboard, MODEL))
+    html = readout_html(MODEL.axis("roll"), station, onboard, verdicts, flown_params(), 30.0)
+    assert "-0.095 ± 0.0038" in html and "station <b" in html
+    assert "gcs-verdict-usable" in html and "warming up ✗" in html
+    assert "onboard: too little data" in html and "30.0 s" in html
+    assert ">-0.095</td>" in html  # the flown value
+
+
+def test_layout_for_a_laptop_and_a_tablet():
+    laptop, tablet = choose_layout(1280, 720), choose_layout(820, 1180)
+    assert laptop.name == "wide" and laptop.plots_width_px >= 400
+    assert 3 * laptop.plot_height_px < 720 - 300  # three plots and their readouts fit
+    assert tablet.name == "stacked" and tablet.plots_width_px is None
+    assert 820 - tablet.control_width_px >= 360  # room for the 3D view
+
+
+# -- the token gate and hold-to-confirm ----------------------------------------------------
+def test_token_gate_counts_wrong_tries_and_locks_out():
+    assert token_matches(TOKEN, TOKEN) and not token_matches(TOKEN[:-1], TOKEN)
+    assert not token_matches("", "")
+    with pytest.raises(ValueError, match="non-empty operator token"):
+        TokenGate("")
+    gate = TokenGate(TOKEN, max_tries=3, window_s=60.0, lockout_s=30.0)
+    assert "enter the operator token" in gate.check("", 0.0).message
+    assert gate.check("nope", 1.0).message.startswith("wrong token (1 of 3 tries")
+    assert gate.check("nope", 2.0).message.startswith("wrong token (2 of 3 tries")
+    third = gate.check("nope", 3.0)
+    assert "locked out for 30 s" in third.message and third.locked_out_s == 30.0
+    refused = gate.check(TOKEN, 10.0)  # even the right token, during the lockout
+    assert not refused.ok and "try again in 23 s" in refused.message
+    assert gate.locked_out(32.9) is not None and gate.locked_out(33.1) is None
+    assert gate.check(TOKEN, 33.1).ok
+    # Old wrong tries fall out of the window.
+    gate.check("nope", 100.0)
+    gate.check("nope", 101.0)
+    assert gate.check("nope", 200.0).message.startswith("wrong token (1 of 3")
+
+
+def test_hold_to_confirm_arms_counts_down_and_lapses():
+    c = HoldToConfirm(arm_s=3.0, window_s=10.0)
+    assert c.view(0.0).state == "idle"
+    assert c.confirm(0.0).payload is None
+    c.request("fault 2", 0.0)
+    v = c.view(1.0)
+    assert v.state == "arming" and v.seconds_left == pytest.approx(2.0)
+    early = c.confirm(1.0)  # a double-click never confirms
+    assert early.payload is None and "not yet" in early.message
+    assert c.view(3.5).state == "ready" and c.view(3.5).seconds_left == pytest.approx(9.5)
+    assert c.confirm(3.5).payload == "fault 2"
+    assert c.confirm(3.6).payload is None  # once only
+    c.request("push p1", 20.0)
+    assert c.view(33.1).state == "idle" and c.take_lapsed() == "push p1"
+    assert c.take_lapsed() is None
+    c.request("adaptive", 40.0)
+    assert c.cancel() == "adaptive" and c.view(44.0).state == "idle"
+
+
+def test_plan_and_readback_tables():
+    session = FakeSession()
+    plan = session.plan_push("station")
+    table = plan_table(plan.rows)
+    assert "| NDI_BR | -0.095 | -0.067 ± 0.002 | -29.5 % | yes |" in table
+    assert "| NDI_CR | 0.087 | 0.087 ± 0.06 | +0.0 % | no: poorly determined |" in table
+    rb = readback_table([{"name": "NDI_BR", "expected": -0.067, "read": -0.0669,
+                          "match": False}])
+    assert "| NDI_BR | -0.067 | -0.0669 | **NO** |" in rb
 
 
 # -- a real viser server, clients on raw websockets -------------------------------------------
@@ -281,7 +347,7 @@ class _Client:
     (viser counts a client as connected from its first camera message, and only then
     builds its per-client GUI), and drains what the server sends."""
 
-    def __init__(self, url: str) -> None:
+    def __init__(self, url: str, width: int = 1280, height: int = 720) -> None:
         import msgspec
         import viser
         from websockets.sync.client import connect
@@ -291,7 +357,7 @@ class _Client:
         self.ws.send(msgspec.msgpack.encode({
             "type": "ViewerCameraMessage", "wxyz": (1.0, 0.0, 0.0, 0.0),
             "position": (0.0, 0.0, 1.0), "fov": 1.0, "near": 0.01, "far": 100.0,
-            "image_height": 480, "image_width": 640, "look_at": (0.0, 0.0, 0.0),
+            "image_height": height, "image_width": width, "look_at": (0.0, 0.0, 0.0),
             "up_direction": (0.0, 0.0, 1.0)}))
         self._thread = threading.Thread(target=self._drain, daemon=True)
         self._thread.start()
@@ -307,24 +373,31 @@ class _Client:
         self.ws.close()
 
 
+def wait_for(predicate, timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        time.sleep(0.02)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
 @pytest.fixture
-def served():
-    session = FakeSession()
+def served(tmp_path):
+    from dashboard_fakes import write_session_folder
+
+    session = FakeSession(write_session_folder(tmp_path / "session"))
     now = [0.0]
     dashboard = Dashboard(session, TOKEN, port=0, clock=lambda: now[0]).start()
     clients: list[_Client] = []
 
-    def connect():
-        before = set(dashboard._panels)
-        client = _Client(dashboard.url)
-        clients.append(client)
-        deadline = time.monotonic() + 5.0
-        while time.monotonic() < deadline:
-            new = set(dashboard._panels) - before
-            if new:
-                return dashboard.panel(new.pop())
-            time.sleep(0.02)
-        raise AssertionError("the server built no panel for a new client within 5 s")
+    def connect(width: int = 1280, height: int = 720):
+        before = {v.client_id for v in dashboard.views()}
+        clients.append(_Client(dashboard.url, width, height))
+        wait_for(lambda: {v.client_id for v in dashboard.views()} - before, 5.0,
+                 "the server to build a new client's panels")
+        new = ({v.client_id for v in dashboard.views()} - before).pop()
+        return dashboard.view(new)
 
     yield session, dashboard, connect, now
     for c in clients:
@@ -332,32 +405,33 @@ def served():
     dashboard.stop()
 
 
-def test_server_binds_loopback_and_serves_the_page(served):
-    session, dashboard, _connect, _now = served
+def test_server_binds_loopback_serves_the_page_and_lays_out_per_window(served):
+    session, dashboard, connect, _now = served
     assert dashboard.server.get_host() == "127.0.0.1"
-    assert dashboard.url.startswith("http://127.0.0.1:")
     with urllib.request.urlopen(dashboard.url, timeout=5) as response:
         assert response.status == 200 and b"<html" in response.read().lower()
-    assert session.subscribers  # subscribed to the session
-    deadline = time.monotonic() + 3.0
-    while dashboard.updates == 0 and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert dashboard.updates > 0 and dashboard.update_errors == 0
-    assert "motor 2 effectiveness -29 % (onboard)" in dashboard.status.content
-    assert dashboard._rotor_rgb[1] == (230, 30, 30)  # motor 2 red
-    assert all(len(a) <= dashboard.max_plot_points for a in dashboard.plots["yaw"].data)
+    assert session.subscribers
+    laptop, tablet = connect(1280, 720), connect(820, 1180)
+    assert laptop.layout.name == "wide" and tablet.layout.name == "stacked"
+    session.publish()
+    wait_for(lambda: dashboard.updates > 0 and dashboard.plot_updates > 0, 5.0, "an update")
+    assert dashboard.update_errors == 0
+    assert "ALARMS" in laptop.status.content and "1 ACTIVE" in laptop.status.content
+    assert dashboard.scene.rotor_rgb[1] == (230, 30, 30)  # motor 2 red
+    x = laptop.plots.handles["yaw"].data[0]
+    assert x[0] == -60.0 and x[-1] == 0.0 and len(x) <= dashboard.max_plot_points
 
 
-def test_token_unlocks_only_that_client(served):
+def test_token_unlocks_only_that_client_and_wrong_tokens_say_so(served):
     session, _dashboard, connect, _now = served
-    a, b = connect(), connect()
+    a, b = connect().controls, connect().controls
     assert a.who != b.who and a.who.startswith("dashboard:")
     assert all(h.disabled for h in a.controls + b.controls)
     assert not a.enter_token("wrong")
-    assert all(h.disabled for h in a.controls) and not a.unlocked
+    assert "wrong token (1 of 5" in a.gate_text.content and a.token.value == ""
     a.set_excitation(True)  # a click on a locked control (viser does not refuse it)
     assert session.of("set_excitation") == []
-    assert a.enter_token(TOKEN) and a.unlocked
+    assert a.enter_token(TOKEN) and a.unlocked and a.token.value == ""
     assert not any(h.disabled for h in a.controls)
     assert all(h.disabled for h in b.controls) and not b.unlocked
     b.set_excitation(True)
@@ -371,101 +445,88 @@ def test_token_unlocks_only_that_client(served):
     assert all(h.disabled for h in a.controls)
 
 
-def test_fault_needs_the_confirm_step(served):
+def test_toggles_follow_the_vehicle(served):
+    session, dashboard, connect, _now = served
+    view = connect()
+    on = replace(session.snap.vehicle, excitation=True, adaptive=True, injected_faults=(3,))
+    session.publish(vehicle=on)
+    wait_for(lambda: view.controls.excitation.value and view.controls.adaptive.value, 5.0,
+             "the toggles to show the vehicle's state")
+    assert view.controls.clear.label == "Clear fault (motor 3)"
+    session.publish(vehicle=replace(on, excitation=False, adaptive=None, injected_faults=()))
+    wait_for(lambda: not view.controls.excitation.value, 5.0, "excitation off")
+    assert view.controls.adaptive.label == "Adaptive NDI ?" and not view.controls.adaptive.value
+    assert session.calls == []  # showing the vehicle's state asks it nothing
+
+
+def test_fault_needs_the_countdown_then_a_second_press(served):
     session, _dashboard, connect, now = served
-    panel = connect()
+    panel = connect().controls
     panel.enter_token(TOKEN)
     panel.request_fault(2)
-    assert session.of("inject_fault") == []
-    assert panel.prompt.visible and "confirm: cut motor 2 to 70 %?" in panel.prompt.content
+    panel.tick()
+    assert panel.prompt.visible and "Cut motor 2 to 70 %" in panel.prompt.content
+    assert panel.confirm_button.disabled and "wait 3" in panel.confirm_button.label
+    panel.confirm_pending()  # the double-click
+    assert session.of("inject_fault") == [] and "not yet" in panel.result.content
+    now[0] += 3.2
+    panel.tick()
+    assert not panel.confirm_button.disabled
+    assert panel.confirm_button.label == "CONFIRM CUT MOTOR 2 (10 s)"
     panel.confirm_pending()
     assert session.of("inject_fault") == [("inject_fault", 2, panel.who, True)]
     assert not panel.prompt.visible
-    panel.confirm_pending()  # a second click confirms nothing more
+    panel.confirm_pending()  # a second press confirms nothing more
     panel.request_fault(3)
     panel.cancel_pending()
-    panel.confirm_pending()
+    assert "cut motor 3: cancelled" in panel.result.content
     panel.request_fault(4)
-    now[0] += 10.5  # no confirmation within the timeout
+    now[0] += 13.5  # no confirmation within the window
     panel.tick()
-    assert not panel.prompt.visible and "cancelled" in panel.result.content
+    assert not panel.prompt.visible and "not confirmed in time" in panel.result.content
     panel.confirm_pending()
     assert session.of("inject_fault") == [("inject_fault", 2, panel.who, True)]
 
 
-def test_push_shows_the_diff_then_the_verified_result(served):
-    session, _dashboard, connect, _now = served
-    panel = connect()
+def test_push_shows_the_plan_then_the_read_back(served):
+    session, _dashboard, connect, now = served
+    panel = connect().controls
     panel.enter_token(TOKEN)
     panel.request_push("onboard")
     assert "no trusted onboard estimate" in panel.result.content and not panel.prompt.visible
     panel.request_push("station")
     assert "| NDI_BR | -0.095 | -0.067 ± 0.002 | -29.5 % | yes |" in panel.prompt.content
-    assert "| NDI_CR | 0.087 | 0.087 ± 0.06 | +0.0 % | no: poorly determined |" in (
-        panel.prompt.content)
-    assert session.of("push_plan") == []
+    now[0] += 3.5
     panel.confirm_pending()
     assert session.of("push_plan") == [("push_plan", "plan1", panel.who, True)]
-    assert "read back" in panel.result.content and "| NDI_BR | -0.067 |" in panel.result.content
+    assert "| NDI_BR | -0.067 | -0.067 | yes |" in panel.result.content
     panel.set_adaptive_off()
     panel.request_adaptive()
     assert session.of("set_adaptive") == [("set_adaptive", False, panel.who, False)]
+    now[0] += 3.5
     panel.confirm_pending()
     assert session.of("set_adaptive")[-1] == ("set_adaptive", True, panel.who, True)
 
 
-# -- one real browser -----------------------------------------------------------------------
-def token_field(page):
-    # viser's label points at the element's uuid, not at the input's id: take the input
-    # in the row of the label.
-    return page.locator("xpath=//label[normalize-space()='Operator token']"
-                        "/ancestor::div[.//input][1]//input")
+def test_acknowledge_and_export_need_the_token(served, tmp_path):
+    import io
+    import zipfile
 
-
-def test_browser_page_status_and_token_gated_controls():
-    """Two tabs load the page; one enters the token: only its controls unlock, and its
-    click reaches the session. (The second tab closes once it has shown it stays
-    locked: two tabs of software WebGL on a small CI machine are slow.)"""
-    if not Path(CHROMIUM).exists():
-        pytest.fail(f"{CHROMIUM} is missing: install Debian's chromium "
-                    "(apt-get install -y chromium; .ci/run does this on CI)")
-    from playwright.sync_api import expect, sync_playwright
-
-    session = FakeSession()
-    dashboard = Dashboard(session, TOKEN, port=0).start()
-    try:
-        with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=CHROMIUM, headless=True,
-                                        args=CHROMIUM_ARGS, timeout=20_000)
-            try:
-                expect.set_options(timeout=15_000)
-                pages = []
-                for _ in range(2):  # separate contexts: two operators' browsers
-                    context = browser.new_context(viewport={"width": 1000, "height": 720})
-                    context.set_default_timeout(15_000)
-                    pages.append(context.new_page())
-                mine, other = pages
-                for page in pages:
-                    page.goto(dashboard.url, timeout=15_000)
-                for page in pages:
-                    expect(page.get_by_text("link up, 100 Hz IMU").first).to_be_visible()
-                    expect(page.get_by_text("motor 2 effectiveness -29 % (onboard)")
-                           .first).to_be_visible()
-                    expect(page.get_by_role("button", name="Excitation on")).to_be_disabled()
-                token_field(mine).fill("not it")
-                mine.wait_for_timeout(300)
-                expect(mine.get_by_role("button", name="Excitation on")).to_be_disabled()
-                token_field(mine).fill(TOKEN)
-                expect(mine.get_by_role("button", name="Excitation on")).to_be_enabled()
-                other.wait_for_timeout(300)
-                expect(other.get_by_role("button", name="Excitation on")).to_be_disabled()
-                assert sorted(p.unlocked for p in dashboard._panels.values()) == [False, True]
-                other.context.close()
-                mine.get_by_role("button", name="Excitation on").click()
-                expect(mine.get_by_text("EXC_ENABLE = 1").first).to_be_visible()
-            finally:
-                browser.close()
-    finally:
-        dashboard.stop()
-    calls = session.of("set_excitation")
-    assert len(calls) == 1 and calls[0][1] is True and calls[0][2].startswith("dashboard:")
+    session, dashboard, connect, _now = served
+    view = connect()
+    session.publish()
+    wait_for(lambda: dashboard.plot_updates > 0 and view.alarms._choices, 5.0, "the alarms")
+    view.alarms.acknowledge_selected()
+    assert session.of("acknowledge_event") == [] and "locked" in view.controls.result.content
+    sent = []
+    view.export._send = lambda name, content: sent.append((name, content))
+    assert not view.export.download() and not sent
+    view.controls.enter_token(TOKEN)
+    view.alarms.acknowledge_selected()
+    assert session.of("acknowledge_event") == [("acknowledge_event", 1, view.controls.who)]
+    assert session.events.events()[0].acknowledged_by == view.controls.who
+    assert view.export.download()
+    name, content = sent[0]
+    assert name.startswith("gcs-session-") and name.endswith(".zip")
+    with zipfile.ZipFile(io.BytesIO(content)) as archive:
+        assert {"report.html", "report.md", "estimates.csv"} <= set(archive.namelist())

@@ -1,0 +1,179 @@
+"""The alarm list: every change event with its life, and acknowledgement.
+
+One row per change event (``gcs.server.state.ChangeReport``): when it was detected
+(the station's wall clock) and when the change began (vehicle time), which estimator
+saw it (``station`` or ``onboard``), the axis, the motor, the change, its kind
+(``loss``, ``recovery``, ``gain``, ``change``) and its state: ``active`` (red until
+acknowledged), ``acknowledged`` (by whom: still in force, seen), ``cleared`` (by which
+later event, e.g. the motor's recovery). Active alarms come first, newest first,
+then acknowledged, then cleared; at most ``MAX_ROWS`` are listed (the rest counted).
+
+Acknowledging is an operator action: it needs this tab unlocked (the token), goes
+through ``session.acknowledge_event(id, who)`` (recorded with who did it) and clears
+nothing.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from gcs.ui import format as fmt
+
+MAX_ROWS = 12
+STATE_ORDER = {"active": 0, "acknowledged": 1, "cleared": 2}
+STATE_LEVEL = {"active": "alarm", "acknowledged": "warn", "cleared": "off"}
+
+
+@dataclass(frozen=True)
+class AlarmRow:
+    id: int
+    wall: str
+    vehicle_t: str
+    source: str
+    axis: str
+    motor: str
+    change: str
+    kind: str
+    state: str
+    state_text: str
+    text: str
+
+
+def alarm_row(event: Any) -> AlarmRow:
+    state = event.state
+    if state == "acknowledged":
+        state_text = f"acknowledged by {event.acknowledged_by}"
+    elif state == "cleared":
+        state_text = "cleared" + (f" by #{event.cleared_by}" if event.cleared_by else "")
+        if event.acknowledged_by:
+            state_text += f" (ack. {event.acknowledged_by})"
+    else:
+        state_text = "ACTIVE"
+    return AlarmRow(
+        id=int(event.id), wall=fmt.wall_clock(event.detected_wall_s),
+        vehicle_t=fmt.vehicle_time(event.onset_t, 2), source=event.source, axis=event.axis,
+        motor="—" if event.motor is None else str(event.motor),
+        change=fmt.percent(event.relative_change), kind=event.kind, state=state,
+        state_text=state_text, text=event.text)
+
+
+def alarm_rows(events: Iterable[Any], limit: int = MAX_ROWS) -> tuple[list[AlarmRow], int]:
+    """The rows to list, in order, and how many more were left out."""
+    ordered = sorted(events, key=lambda e: (STATE_ORDER.get(e.state, 3),
+                                            -(e.detected_wall_s or 0.0), -e.id))
+    shown = ordered[:max(limit, sum(1 for e in ordered if e.state == "active"))]
+    return [alarm_row(e) for e in shown], len(ordered) - len(shown)
+
+
+def unacknowledged(events: Iterable[Any]) -> list[Any]:
+    """Active events nobody has acknowledged yet, newest first."""
+    return sorted((e for e in events if e.state == "active"),
+                  key=lambda e: -(e.detected_wall_s or 0.0))
+
+
+def alarms_html(rows: Sequence[AlarmRow], more: int = 0) -> str:
+    """The list as a compact HTML table."""
+    if not rows:
+        return '<div class="gcs-alarms" style="color:#868e96">no change alarms</div>'
+    head = ("<tr>" + "".join(f'<th style="text-align:left;padding:0 4px 0 0">{h}</th>' for h in
+                             ("#", "time", "t", "src", "axis", "m", "change", "kind",
+                              "state")) + "</tr>")
+    body = []
+    for r in rows:
+        color = fmt.LEVEL_COLORS[STATE_LEVEL.get(r.state, "off")]
+        weight = "700" if r.state == "active" else "400"
+        cells = (f"#{r.id}", r.wall, r.vehicle_t, r.source, r.axis, r.motor, r.change, r.kind)
+        body.append(f'<tr class="gcs-alarm gcs-alarm-{r.state}" data-id="{r.id}" '
+                    f'title="{fmt.esc(r.text)}" style="color:{color};font-weight:{weight}">'
+                    + "".join(f'<td style="padding:0 4px 0 0">{fmt.esc(c)}</td>' for c in cells)
+                    + f'<td class="gcs-alarm-state">{fmt.esc(r.state_text)}</td></tr>')
+    tail = (f'<div style="color:#868e96">{more} older alarms not listed (all are in the '
+            "session's events)</div>" if more else "")
+    return ('<div class="gcs-alarms" style="font-size:0.72em;overflow-x:auto">'
+            '<table style="border-collapse:collapse;white-space:nowrap">'
+            + head + "".join(body) + "</table>" + tail + "</div>")
+
+
+def choice_label(event: Any) -> str:
+    return f"#{event.id} {event.text} ({event.source})"
+
+
+class AlarmPanel:
+    """One browser tab's alarm list and acknowledge controls.
+
+    ``who()`` is the operator this tab acts as, or None while it is locked;
+    ``report(ok, text)`` shows an action's outcome to the operator.
+    """
+
+    NONE = "(no unacknowledged alarm)"
+
+    def __init__(self, gui: Any, session: Any, who: Callable[[], str | None],
+                 report: Callable[[bool, str], None], order: float = 5.0) -> None:
+        self.session = session
+        self._who = who
+        self._report = report
+        self._lock = threading.Lock()
+        self._shown_html: str | None = None
+        self._choices: dict[str, int] = {}
+        with gui.add_folder("Alarms", order=order):
+            self.table = gui.add_html(alarms_html([]))
+            self.choice = gui.add_dropdown("Alarm", (self.NONE,), initial_value=self.NONE)
+            self.acknowledge = gui.add_button("Acknowledge", color="yellow")
+            self.acknowledge_all = gui.add_button("Acknowledge all active")
+        self.acknowledge.on_click(lambda _e: self.acknowledge_selected())
+        self.acknowledge_all.on_click(lambda _e: self.acknowledge_every())
+
+    def show(self, events: Sequence[Any], table_html: str) -> None:
+        """Refresh from the snapshot's events (``table_html`` made once for all tabs)."""
+        if table_html != self._shown_html:
+            self.table.content = table_html
+            self._shown_html = table_html
+        pending = unacknowledged(events)
+        choices = {choice_label(e): e.id for e in pending}
+        with self._lock:
+            if choices == self._choices:
+                return
+            self._choices = choices
+        options = tuple(choices) or (self.NONE,)
+        current = self.choice.value
+        self.choice.options = options
+        self.choice.value = current if current in choices else options[0]
+
+    def acknowledge_selected(self) -> None:
+        with self._lock:
+            event_id = self._choices.get(str(self.choice.value))
+        if event_id is None:
+            self._report(False, "acknowledge: no unacknowledged alarm selected")
+            return
+        self._acknowledge([event_id])
+
+    def acknowledge_every(self) -> None:
+        with self._lock:
+            ids = list(self._choices.values())
+        if not ids:
+            self._report(False, "acknowledge: no unacknowledged alarm")
+            return
+        self._acknowledge(ids)
+
+    def _acknowledge(self, ids: Sequence[int]) -> None:
+        who = self._who()
+        if who is None:
+            self._report(False, "locked: enter the operator token to acknowledge alarms")
+            return
+        done, failed = [], []
+        for event_id in ids:
+            try:
+                result = self.session.acknowledge_event(event_id, who)
+            except Exception as exc:  # a session bug must not kill the panel
+                failed.append(f"#{event_id}: {exc}")
+                continue
+            (done if result.ok else failed).append(
+                f"#{event_id}" if result.ok else f"#{event_id}: {result.message}")
+        if done:
+            self._report(not failed, "acknowledged " + ", ".join(done)
+                         + (f"; refused {', '.join(failed)}" if failed else ""))
+        else:
+            self._report(False, "acknowledge refused: " + "; ".join(failed))

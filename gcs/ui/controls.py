@@ -1,0 +1,545 @@
+"""The operator's controls, per browser tab: the token gate, toggles that show the
+vehicle's state, and hold-to-confirm for the dangerous actions.
+
+Token gate (``TokenGate``, one per dashboard, shared by its tabs): a tab's controls
+stay locked until it unlocks with the operator token (field + "Unlock"). A wrong token
+says so with the count of tries left; ``max_tries`` wrong tries within ``window_s``
+lock every tab out for ``lockout_s``, with the time left shown. The token field is
+masked: viser's text input has no password mode (viser 1.1: ``add_text`` takes label,
+value, multiline, disabled, visible, hint), so the panel's own HTML carries a style
+that draws the field's characters as dots (``-webkit-text-security: disc``, Chromium
+and WebKit), and the field is cleared after every try in any browser. Every callback
+re-checks the lock: a disabled control is only a display, viser does not refuse
+events from it.
+
+Toggles: "Excitation" and "Adaptive NDI" are checkboxes that show the vehicle's
+``EXC_ENABLE`` / ``FTR_ADAPT`` as the station last read them (``Snapshot.vehicle``),
+not what was last clicked: a click asks the vehicle, and the box follows the
+vehicle's answer.
+
+Hold-to-confirm (``HoldToConfirm``) for a fault, a push and adaptive mode on. viser's
+widgets report clicks, not a held button, so "hold" is a second, deliberate press:
+the first press shows what will happen and arms a countdown (``arm_s``, 3-2-1, the
+Confirm button disabled and counting); then Confirm is live for ``window_s``, its
+label counting down; a press then sends, a press during the countdown is refused (a
+double-click never confirms), and after the window it lapses. Cancel withdraws.
+"""
+
+from __future__ import annotations
+
+import hmac
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from gcs.contract import parameters as P
+from gcs.ui import format as fmt
+
+MOTORS = (1, 2, 3, 4)
+SOURCES = ("station", "onboard")
+
+
+def token_matches(entered: str, token: str) -> bool:
+    """Whether ``entered`` is the operator token (constant-time; an empty token never
+    matches)."""
+    if not token or not isinstance(entered, str):
+        return False
+    return hmac.compare_digest(entered.encode("utf-8"), token.encode("utf-8"))
+
+
+# -- the token gate (pure, clock passed in) ---------------------------------------------
+@dataclass(frozen=True)
+class GateAnswer:
+    ok: bool
+    message: str
+    locked_out_s: float | None = None
+
+
+class TokenGate:
+    """Checks tokens, counts wrong ones, locks out after too many (module docstring)."""
+
+    def __init__(self, token: str, *, max_tries: int = 5, window_s: float = 60.0,
+                 lockout_s: float = 30.0) -> None:
+        if not isinstance(token, str) or not token:
+            raise ValueError("the dashboard needs a non-empty operator token")
+        if max_tries < 1 or not window_s > 0 or not lockout_s > 0:
+            raise ValueError("max_tries >= 1, window_s > 0 and lockout_s > 0")
+        self.max_tries = int(max_tries)
+        self.window_s = float(window_s)
+        self.lockout_s = float(lockout_s)
+        self._token = token
+        self._lock = threading.Lock()
+        self._wrong: deque[float] = deque()
+        self._locked_until = -math.inf
+
+    def locked_out(self, now: float) -> float | None:
+        """Seconds of lockout left (None: not locked out)."""
+        with self._lock:
+            left = self._locked_until - now
+        return left if left > 0 else None
+
+    def check(self, entered: str, now: float) -> GateAnswer:
+        with self._lock:
+            left = self._locked_until - now
+            if left > 0:
+                return GateAnswer(False, f"too many wrong tokens: locked out, try again in "
+                                         f"{math.ceil(left):.0f} s", left)
+            if not entered:
+                return GateAnswer(False, "enter the operator token, then press Unlock")
+            if token_matches(entered, self._token):
+                self._wrong.clear()
+                return GateAnswer(True, "unlocked")
+            while self._wrong and self._wrong[0] <= now - self.window_s:
+                self._wrong.popleft()
+            self._wrong.append(now)
+            if len(self._wrong) >= self.max_tries:
+                self._wrong.clear()
+                self._locked_until = now + self.lockout_s
+                return GateAnswer(False, f"wrong token: {self.max_tries} wrong tries, locked "
+                                         f"out for {self.lockout_s:.0f} s", self.lockout_s)
+            return GateAnswer(False, f"wrong token ({len(self._wrong)} of {self.max_tries} "
+                                     f"tries; then locked out for {self.lockout_s:.0f} s)")
+
+
+# -- hold-to-confirm (pure, clock passed in) ---------------------------------------------
+@dataclass(frozen=True)
+class ConfirmView:
+    """What the confirm area shows: ``state`` idle / arming / ready, what for, the
+    seconds left in that state, and the bar's fill (0..1)."""
+
+    state: str
+    payload: Any
+    seconds_left: float
+    fill: float
+
+
+@dataclass(frozen=True)
+class ConfirmOutcome:
+    payload: Any
+    message: str
+
+
+class HoldToConfirm:
+    """idle -> (request) arming -> after ``arm_s`` ready -> (confirm) idle with the
+    payload; ready -> after ``window_s`` idle (lapsed); any -> (cancel) idle. A
+    confirm while arming is refused and changes nothing."""
+
+    def __init__(self, arm_s: float = 3.0, window_s: float = 10.0) -> None:
+        if not arm_s >= 0 or not window_s > 0:
+            raise ValueError("arm_s >= 0 and window_s > 0")
+        self.arm_s = float(arm_s)
+        self.window_s = float(window_s)
+        self._payload: Any = None
+        self._since = -math.inf
+        self.lapsed: Any = None
+        """The payload of the last request that lapsed unconfirmed (taken by ``take_lapsed``)."""
+
+    def request(self, payload: Any, now: float) -> None:
+        if payload is None:
+            raise ValueError("a confirmation needs a payload")
+        self._payload = payload
+        self._since = now
+        self.lapsed = None
+
+    def view(self, now: float) -> ConfirmView:
+        if self._payload is None:
+            return ConfirmView("idle", None, 0.0, 0.0)
+        elapsed = now - self._since
+        if elapsed < self.arm_s:
+            return ConfirmView("arming", self._payload, self.arm_s - elapsed,
+                               elapsed / self.arm_s if self.arm_s else 1.0)
+        left = self.arm_s + self.window_s - elapsed
+        if left <= 0:
+            self.lapsed, self._payload = self._payload, None
+            return ConfirmView("idle", None, 0.0, 0.0)
+        return ConfirmView("ready", self._payload, left, left / self.window_s)
+
+    def confirm(self, now: float) -> ConfirmOutcome:
+        v = self.view(now)
+        if v.state == "arming":
+            return ConfirmOutcome(None, f"not yet: hold on, Confirm is live in "
+                                        f"{math.ceil(v.seconds_left):.0f} s")
+        if v.state == "idle":
+            return ConfirmOutcome(None, "nothing to confirm (cancelled or timed out)")
+        self._payload = None
+        return ConfirmOutcome(v.payload, "confirmed")
+
+    def cancel(self) -> Any:
+        """Withdraw; returns what was pending (None if nothing)."""
+        payload, self._payload = self._payload, None
+        return payload
+
+    def take_lapsed(self) -> Any:
+        lapsed, self.lapsed = self.lapsed, None
+        return lapsed
+
+
+# -- words -------------------------------------------------------------------------------
+def plan_table(rows: Any) -> str:
+    """Markdown table of a push plan's rows (``PlanRow``): now, after ± 2σ, change, and
+    whether the row is sent (left out: why)."""
+    lines = ["| parameter | now | after push ± 2σ | change | sent |", "|---|---|---|---|---|"]
+    for r in rows:
+        before = "?" if r.before is None else fmt.value(r.before)
+        change = fmt.percent(r.relative_change, 1)
+        sent = "yes" if r.included else "no: " + ", ".join(r.flags)
+        lines.append(f"| {r.name} | {before} | {fmt.pm(r.after, r.sigma)} | {change} | {sent} |")
+    return "\n".join(lines)
+
+
+def readback_table(readback: Any) -> str:
+    """Markdown table of a push's read-back: expected, read, match, in the plan's order."""
+    lines = ["| parameter | expected | read back | match |", "|---|---|---|---|"]
+    for row in readback:
+        read = row.get("read")
+        match = "yes" if row.get("match") else "**NO**"
+        lines.append(f"| {row.get('name')} | {fmt.value(row.get('expected'), 6)} | "
+                     f"{fmt.value(read, 6) if read is not None else 'no answer'} | {match} |")
+    return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class _Pending:
+    action: str  # "fault" | "push" | "adaptive"
+    arg: Any
+    what: str  # in words, for the confirm button
+
+
+def _flag_label(name: str, param: str, value: bool | None) -> str:
+    """The toggle's label (``?`` while the vehicle's ``param`` is not known)."""
+    return f"{name} ?" if value is None else name
+
+
+TOKEN_MASK_HTML = (
+    '<span class="gcs-token-mask"></span><style>'
+    "div:has(> .gcs-token-mask) + div input{-webkit-text-security:disc;"
+    "text-security:disc;font-family:monospace}</style>")
+"""Draws the token field's characters as dots (the field follows this element)."""
+
+
+class OperatorControls:
+    """One browser tab's operator controls (module docstring)."""
+
+    def __init__(self, gui: Any, session: Any, who: str, gate: TokenGate, *,
+                 clock: Callable[[], float] = time.monotonic,
+                 confirm: HoldToConfirm | None = None,
+                 notify: Callable[[str, bool], None] | None = None,
+                 order: float = 1.0) -> None:
+        self.session = session
+        self.who = who
+        self.gate = gate
+        self._clock = clock
+        self._notify = notify
+        self._lock = threading.Lock()
+        self._unlocked = False
+        self._busy: str | None = None
+        self._confirm = confirm or HoldToConfirm()
+        self._vehicle: Any = None
+        self._fault_scale = P.default(P.FAIL_MOT_SCALE)
+        self._shown_confirm: tuple | None = None
+
+        with gui.add_folder("Operator", order=order):
+            self.lock_text = gui.add_markdown("**LOCKED**: enter the operator token.")
+            gui.add_html(TOKEN_MASK_HTML)
+            self.token = gui.add_text("Operator token", "",
+                                      hint="shown as dots; cleared after every try")
+            self.unlock = gui.add_button("Unlock", color="blue")
+            self.gate_text = gui.add_html("")
+            self.lock_button = gui.add_button("Lock controls", visible=False)
+            self.excitation = gui.add_checkbox(
+                _flag_label("Excitation", P.EXC_ENABLE, None), False, disabled=True,
+                hint="shows the vehicle's EXC_ENABLE; a click asks it")
+            self.adaptive = gui.add_checkbox(
+                _flag_label("Adaptive NDI", P.FTR_ADAPT, None), False, disabled=True,
+                hint="shows the vehicle's FTR_ADAPT; on needs a confirm")
+            self.fault_motor = gui.add_dropdown("Fault motor", tuple(str(m) for m in MOTORS),
+                                                initial_value="1", disabled=True)
+            self.fault = gui.add_button("Inject fault…", color="orange", disabled=True)
+            self.clear = gui.add_button("Clear fault", disabled=True)
+            self.push_source = gui.add_dropdown("Push source", SOURCES,
+                                                initial_value="station", disabled=True)
+            self.review_push = gui.add_button("Review push…", disabled=True)
+            self.prompt = gui.add_markdown("", visible=False)
+            self.countdown = gui.add_progress_bar(0.0, visible=False, color="orange")
+            self.confirm_button = gui.add_button("Confirm", color="red", visible=False,
+                                                 disabled=True)
+            self.cancel = gui.add_button("Cancel", visible=False, disabled=True)
+            self.result = gui.add_markdown("")
+        self.controls = (self.excitation, self.adaptive, self.fault_motor, self.fault,
+                         self.clear, self.push_source, self.review_push, self.cancel)
+
+        self.unlock.on_click(lambda _e: self.enter_token(str(self.token.value)))
+        self.lock_button.on_click(lambda _e: self.lock())
+        self.excitation.on_update(self._excitation_clicked)
+        self.adaptive.on_update(self._adaptive_clicked)
+        self.fault.on_click(lambda _e: self.request_fault(int(self.fault_motor.value)))
+        self.clear.on_click(lambda _e: self.clear_fault())
+        self.review_push.on_click(lambda _e: self.request_push(str(self.push_source.value)))
+        self.confirm_button.on_click(lambda _e: self.confirm_pending())
+        self.cancel.on_click(lambda _e: self.cancel_pending())
+
+    # -- the token gate ----------------------------------------------------------------
+    @property
+    def unlocked(self) -> bool:
+        with self._lock:
+            return self._unlocked
+
+    def acting_as(self) -> str | None:
+        """Who this tab acts as, or None while locked."""
+        return self.who if self.unlocked else None
+
+    def enter_token(self, entered: str) -> bool:
+        """Try ``entered``: unlock, or say why not (a wrong token, a lockout)."""
+        answer = self.gate.check(entered, self._clock())
+        self.token.value = ""  # never leave a token on screen
+        if not answer.ok:
+            self.gate_text.content = (
+                f'<b class="gcs-gate-refused" style="color:{fmt.LEVEL_COLORS["alarm"]}">'
+                f"{fmt.esc(answer.message)}</b>")
+            return False
+        with self._lock:
+            self._unlocked = True
+            self._set_enabled(True)
+            self.lock_text.content = f"**UNLOCKED**: actions are recorded as `{self.who}`."
+            self.token.visible = False
+            self.unlock.visible = False
+            self.gate_text.content = ""
+            self.lock_button.visible = True
+        return True
+
+    def lock(self) -> None:
+        with self._lock:
+            self._unlocked = False
+            self._confirm.cancel()
+            self._set_enabled(False)
+            self.lock_text.content = "**LOCKED**: enter the operator token."
+            self.token.visible = True
+            self.unlock.visible = True
+            self.lock_button.visible = False
+        self._show_confirm(force=True)
+
+    def _set_enabled(self, on: bool) -> None:
+        for handle in self.controls:
+            handle.disabled = not on
+
+    def _check_unlocked(self) -> bool:
+        if self.unlocked:
+            return True
+        self._show_result(False, "locked: enter the operator token first")
+        return False
+
+    # -- the vehicle's state in, at each snapshot ----------------------------------------
+    def show(self, snap: Any) -> None:
+        """Toggles and labels from the vehicle's state."""
+        vehicle = snap.vehicle
+        self._fault_scale = P.value_or_default(snap.params, P.FAIL_MOT_SCALE)
+        with self._lock:
+            busy = self._busy
+            self._vehicle = vehicle
+        if busy != "excitation":
+            self._set_box(self.excitation, vehicle.excitation,
+                          _flag_label("Excitation", P.EXC_ENABLE, vehicle.excitation))
+        if busy != "adaptive":
+            self._set_box(self.adaptive, vehicle.adaptive,
+                          _flag_label("Adaptive NDI", P.FTR_ADAPT, vehicle.adaptive))
+        faults = tuple(vehicle.injected_faults)
+        label = ("Clear fault (motor " + ", ".join(map(str, faults)) + ")") if faults \
+            else "Clear fault"
+        if self.clear.label != label:
+            self.clear.label = label
+
+    @staticmethod
+    def _set_box(box: Any, value: bool | None, label: str) -> None:
+        want = bool(value)
+        if box.value != want:
+            box.value = want  # server-side: its callback sees no client and ignores it
+        if box.label != label:
+            box.label = label
+
+    def _vehicle_flag(self, name: str) -> bool:
+        with self._lock:
+            vehicle = self._vehicle
+        return bool(getattr(vehicle, name, None)) if vehicle is not None else False
+
+    def _excitation_clicked(self, event: Any) -> None:
+        if event.client is None:
+            return  # the dashboard set it from the vehicle's state
+        wanted = bool(self.excitation.value)
+        if not self._check_unlocked():
+            self.excitation.value = self._vehicle_flag("excitation")
+            return
+        result = self._run("excitation", lambda: self.session.set_excitation(wanted, self.who))
+        if result is None or not result.ok:  # refused: back to what the vehicle has
+            self.excitation.value = self._vehicle_flag("excitation")
+
+    def _adaptive_clicked(self, event: Any) -> None:
+        if event.client is None:
+            return
+        wanted = bool(self.adaptive.value)
+        self.adaptive.value = self._vehicle_flag("adaptive")
+        if not self._check_unlocked():
+            return
+        if wanted:
+            self.request_adaptive()
+        else:
+            self.set_adaptive_off()
+
+    # -- actions -------------------------------------------------------------------------
+    def set_excitation(self, on: bool) -> None:
+        if self._check_unlocked():
+            self._run("excitation", lambda: self.session.set_excitation(on, self.who))
+
+    def clear_fault(self) -> None:
+        if self._check_unlocked():
+            self._run("clear fault", lambda: self.session.clear_fault(self.who))
+
+    def set_adaptive_off(self) -> None:
+        if self._check_unlocked():
+            self._run("adaptive", lambda: self.session.set_adaptive(False, self.who))
+
+    def request_fault(self, motor: int) -> None:
+        if motor not in MOTORS:
+            self._show_result(False, f"motor must be 1..4, got {motor!r}")
+            return
+        self._ask(_Pending("fault", motor, f"cut motor {motor}"),
+                  f"**Cut motor {motor} to {100 * self._fault_scale:.0f} % of its "
+                  "effectiveness?** The vehicle flies with the fault until it is cleared.")
+
+    def request_adaptive(self) -> None:
+        self._ask(_Pending("adaptive", True, "adaptive on"),
+                  "**Adaptive mode ON (FTR_ADAPT = 1)?** The onboard estimates will drive "
+                  "the NDI.")
+
+    def request_push(self, source: str) -> None:
+        if not self._check_unlocked():
+            return
+        try:
+            plan = self.session.plan_push(source)
+        except ValueError as exc:
+            self._show_result(False, f"push: {exc}")
+            return
+        problems = "".join(f"\n\n⚠ {p}" for p in plan.problems)
+        self._ask(_Pending("push", plan.id, f"push plan {plan.id}"),
+                  f"**Push plan {plan.id} ({source}) to the NDI?** The rows marked *sent* "
+                  f"go, staged and committed together, then read back.\n\n"
+                  f"{plan_table(plan.rows)}{problems}")
+
+    def confirm_pending(self) -> None:
+        if not self._check_unlocked():
+            return
+        with self._lock:
+            outcome = self._confirm.confirm(self._clock())
+        self._show_confirm(force=True)
+        pending = outcome.payload
+        if pending is None:
+            self._show_result(False, outcome.message)
+            return
+        who, session = self.who, self.session
+        if pending.action == "fault":
+            self._run("fault", lambda: session.inject_fault(pending.arg, who, confirm=True))
+        elif pending.action == "adaptive":
+            self._run("adaptive", lambda: session.set_adaptive(True, who, confirm=True))
+        else:
+            self._run("push", lambda: session.push_plan(pending.arg, who, confirm=True))
+
+    def cancel_pending(self) -> None:
+        with self._lock:
+            was = self._confirm.cancel()
+        self._show_confirm(force=True)
+        if was is not None:
+            self._show_result(False, f"{was.what}: cancelled")
+
+    def tick(self) -> None:
+        """Run the confirm countdown (the dashboard's update thread, about 10 Hz)."""
+        self._show_confirm()
+        with self._lock:
+            lapsed = self._confirm.take_lapsed()
+        if lapsed is not None:
+            self._show_result(False, f"{lapsed.what}: not confirmed in time, cancelled")
+
+    def pending_view(self) -> ConfirmView:
+        with self._lock:
+            return self._confirm.view(self._clock())
+
+    # -- internals -------------------------------------------------------------------------
+    def _ask(self, pending: _Pending, prompt: str) -> None:
+        if not self._check_unlocked():
+            return
+        with self._lock:
+            self._confirm.request(pending, self._clock())
+            self.prompt.content = (
+                f"{prompt}\n\nConfirm goes live after a {self._confirm.arm_s:.0f} s countdown "
+                f"and stays live for {self._confirm.window_s:.0f} s.")
+        self._show_confirm(force=True)
+
+    def _show_confirm(self, force: bool = False) -> None:
+        view = self.pending_view()
+        key = (view.state, math.ceil(view.seconds_left), round(view.fill, 1))
+        if not force and key == self._shown_confirm:
+            return
+        self._shown_confirm = key
+        shown = view.state != "idle"
+        if not shown:
+            self.prompt.visible = self.countdown.visible = False
+            self.confirm_button.visible = self.cancel.visible = False
+            return
+        what = view.payload.what
+        if view.state == "arming":
+            label = f"Confirm {what}: wait {math.ceil(view.seconds_left):.0f}…"
+            disabled = True
+            self.countdown.color = "gray"
+        else:
+            label = f"CONFIRM {what.upper()} ({math.ceil(view.seconds_left):.0f} s)"
+            disabled = False
+            self.countdown.color = "red"
+        self.countdown.value = 100.0 * view.fill
+        self.confirm_button.label = label
+        self.confirm_button.disabled = disabled
+        self.prompt.visible = self.countdown.visible = True
+        self.confirm_button.visible = self.cancel.visible = True
+
+    def _run(self, action: str, call: Callable[[], Any]) -> Any:
+        """Make one session call (one at a time per tab); show and return its result
+        (None if it did not run)."""
+        with self._lock:
+            if self._busy is not None:
+                busy = True
+            else:
+                busy, self._busy = False, action
+        if busy:
+            self._show_result(False, f"{action}: another action is still in progress")
+            return None
+        self.result.content = f"{action}: sending…"
+        try:
+            result = call()
+        except Exception as exc:  # a session bug must not kill the panel
+            self._show_result(False, f"{action}: failed ({exc})")
+            return None
+        finally:
+            with self._lock:
+                self._busy = None
+        text = f"{result.action}: {result.message}"
+        detail = result.detail if isinstance(result.detail, dict) else {}
+        readback = detail.get("readback")
+        after = detail.get("after")
+        if readback:
+            text += "\n\nread back from the vehicle:\n\n" + readback_table(readback)
+        elif result.ok and isinstance(after, dict) and after:
+            text += "\n\nread back from the vehicle:\n\n" + readback_table(
+                [{"name": k, "expected": v, "read": v, "match": True}
+                 for k, v in sorted(after.items())])
+        self._show_result(result.ok, text)
+        return result
+
+    def _show_result(self, ok: bool, text: str) -> None:
+        self.result.content = ("**OK** " if ok else "**REFUSED** ") + text
+        if self._notify is not None:
+            self._notify(text.split("\n", 1)[0], ok)
+
+    def report(self, ok: bool, text: str) -> None:
+        """Show another panel's outcome (the alarms', the export's) here."""
+        self._show_result(ok, text)

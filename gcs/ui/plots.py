@@ -1,0 +1,335 @@
+"""The estimate plots: per axis, each motor-effectiveness term over the last
+``window_s`` of vehicle time, and a readout of every term (value ± 2σ) with the
+axis's verdict.
+
+What a plot draws, per term of the axis (one colour per term, ``format.PARAMETER_COLORS``):
+
+- the station's estimate, solid, with its ±2σ band;
+- the vehicle's onboard estimate, dashed, with its (lighter) ±2σ band;
+- the model the vehicle flies (its ``NDI_*`` parameters, as the station last read
+  them), dotted: where an estimate leaves it, the NDI flies a model the data no
+  longer supports.
+
+The x axis is vehicle time in seconds before the newest sample (-60 ... 0; the
+readout gives the newest vehicle time), so its extent is the same at every update;
+the y axis is titled with the units and locked to a rounded range that moves only
+when the data leave it or fill less than 40 % of it (``plot_range``).
+
+Why (the plots that went blank in a tab left open): viser's uPlot component keeps the
+x range as a *fraction* of the data's x extent, to keep a user's zoom across data
+updates, and re-reads that fraction from the chart whenever the data's x extent
+changes. With absolute vehicle time the extent changed at every update, so whatever
+put the chart's x scale off the data's extent once was carried forward for good, as
+if it were a zoom: an empty first window (extent +inf..-inf, so NaN: a tab opened
+before telemetry never showed a trace), the chart rebuilt when the dashboard
+replaced ``scales`` to move its locked y range in the same update as new data (the
+fraction then read from the destroyed chart), an accidental drag-zoom. A constant
+extent never re-reads the fraction; the window always has its two ends (also before
+any data); drag-zoom is off (the exported report has the whole session). The y range
+stays locked because uPlot's own auto range is NaN as soon as any series starts the
+window with NaN (an estimate not trusted yet, a source not running).
+
+Data: uPlot takes float64 arrays, so a missing value is NaN, which uPlot does not
+draw as a gap (it joins the points either side). A term without a trusted value
+holds its last one (as the estimators do: "the last good values held"); before its
+first value it is not drawn; the readout's verdict says whether it may be used. A
+band's half-width is at most the term's magnitude (``BAND_CLAMP``) so one poorly
+determined term cannot flatten the others; the readout gives the real bound. At most
+``max_points`` rows per window, picked by buckets aligned to vehicle time, so
+consecutive updates pick the same rows and the traces do not shimmer.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from gcs.contract import parameters as P
+from gcs.ui import format as fmt
+
+SOURCES = ("station", "onboard")
+SERIES_PER_TERM = 7  # station value, -2σ, +2σ; onboard value, -2σ, +2σ; flown
+BAND_CLAMP = 1.0
+UNITS = "rad/s²/µs"
+TIME_TITLE = "vehicle time, s before the newest sample"
+
+
+# -- pure: data ------------------------------------------------------------------------
+def _column(values: Sequence[float | None] | None, n: int) -> np.ndarray:
+    if values is None:
+        return np.full(n, np.nan)
+    return np.array([np.nan if v is None else float(v) for v in values], dtype=float)
+
+
+def hold(values: np.ndarray) -> np.ndarray:
+    """Forward-fill NaN with the last finite value (leading NaN stay NaN)."""
+    values = np.asarray(values, dtype=float)
+    ok = np.isfinite(values)
+    if ok.all() or not ok.any():
+        return values.copy()
+    index = np.where(ok, np.arange(len(values)), -1)
+    np.maximum.accumulate(index, out=index)
+    out = np.full(len(values), np.nan)
+    has = index >= 0
+    out[has] = values[index[has]]
+    return out
+
+
+def sample_times(t: np.ndarray, t_end: float, window_s: float, max_points: int) -> np.ndarray:
+    """The x values of a plot: the window's two ends, and between them at most
+    ``max_points - 2`` of the rows' times, the newest of each vehicle-time bucket of
+    ``window_s / (max_points - 2)``."""
+    if max_points < 3:
+        raise ValueError("max_points must be at least 3")
+    start = t_end - window_s
+    inside = t[(t > start) & (t < t_end)]
+    if inside.size:
+        bucket = window_s / (max_points - 2)
+        cell = np.floor(inside / bucket)
+        inside = inside[np.r_[cell[1:] != cell[:-1], True]]
+        inside = inside[-(max_points - 2):]
+    return np.concatenate(([start], inside, [t_end]))
+
+
+def sampled(t: np.ndarray, values: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``values`` (already held) as they stood at each ``x`` (the last row at or before
+    it; NaN before the first row)."""
+    if t.size == 0:
+        return np.full(len(x), np.nan)
+    j = np.searchsorted(t, x, side="right") - 1
+    out = np.full(len(x), np.nan)
+    ok = j >= 0
+    out[ok] = values[j[ok]]
+    return out
+
+
+class FlownModel:
+    """The flown model's terms (the vehicle's ``NDI_*`` parameters) over vehicle time,
+    as successive snapshots reported them (a bounded window)."""
+
+    def __init__(self, keep_s: float = 600.0) -> None:
+        self.keep_s = float(keep_s)
+        self._rows: deque[tuple[float, dict[str, float]]] = deque()
+
+    def note(self, t: float | None, params: Mapping[str, float], names: Sequence[str]) -> None:
+        if t is None or not math.isfinite(t):
+            return
+        row = {p: float(params[P.model_param_name(p)]) for p in names
+               if P.model_param_name(p) in params}
+        if self._rows and t < self._rows[-1][0]:
+            self._rows.clear()  # the vehicle restarted
+        if self._rows and self._rows[-1][1] == row:
+            return
+        self._rows.append((t, row))
+        while len(self._rows) > 1 and self._rows[1][0] < t - self.keep_s:
+            self._rows.popleft()
+
+    def at(self, name: str, x: np.ndarray, fallback: float | None = None) -> np.ndarray:
+        """The flown value of ``name`` at each ``x`` (``fallback`` before the first)."""
+        rows = [(t, r[name]) for t, r in self._rows if name in r]
+        if not rows:
+            return np.full(len(x), np.nan if fallback is None else float(fallback))
+        t = np.array([r[0] for r in rows])
+        v = np.array([r[1] for r in rows])
+        out = sampled(t, v, x)
+        out[np.isnan(out)] = v[0]
+        return out
+
+
+def plot_data(history: Mapping[str, Sequence], parameters: Sequence[str], t_end: float,
+              window_s: float, max_points: int = 120,
+              flown: FlownModel | None = None,
+              params: Mapping[str, float] | None = None) -> tuple[np.ndarray, ...]:
+    """uPlot data for ``parameters`` (``plot_series``'s order): x, then per term its
+    ``SERIES_PER_TERM`` series, from ``StationSession.history`` (module docstring)."""
+    t = np.asarray(history.get("t", []), dtype=float)
+    order = np.argsort(t, kind="stable")
+    t = t[order]
+    x = sample_times(t, t_end, window_s, max_points)
+    out: list[np.ndarray] = [x - t_end]
+    for p in parameters:
+        for source in SOURCES:
+            raw = _column(history.get(f"{source}.{p}"), len(order))[order]
+            sd = _column(history.get(f"{source}.{p}.sd"), len(order))[order]
+            sd[~np.isfinite(sd) | (sd < 0)] = np.nan
+            v = sampled(t, hold(raw), x)
+            s = sampled(t, hold(sd), x)
+            half = np.minimum(2 * s, BAND_CLAMP * np.abs(v))
+            out += [v, v - half, v + half]
+        current = None if params is None else params.get(P.model_param_name(p))
+        if flown is not None:
+            out.append(flown.at(p, x, current))
+        else:
+            out.append(np.full(len(x), np.nan if current is None else float(current)))
+    return tuple(out)
+
+
+def plot_range(data: Sequence[np.ndarray], current: tuple[float, float] | None = None,
+               margin: float = 0.1) -> tuple[float, float]:
+    """The y range of a plot: the finite values of ``data[1:]`` plus ``margin``, rounded
+    out to a round step; ``current`` is kept while the values fit in it and fill at
+    least 40 % of it (so the axis does not jump with every update)."""
+    ys = (np.concatenate([np.asarray(a, dtype=float) for a in data[1:]]) if len(data) > 1
+          else np.empty(0))
+    ys = ys[np.isfinite(ys)]
+    if ys.size == 0:
+        return current if current is not None else (-1.0, 1.0)
+    lo, hi = float(ys.min()), float(ys.max())
+    if current is not None:
+        c_lo, c_hi = current
+        if c_lo <= lo and hi <= c_hi and (hi - lo) >= 0.4 * (c_hi - c_lo):
+            return current
+    span = max(hi - lo, 1e-3 * max(abs(lo), abs(hi)), 1e-12)
+    step = 10.0 ** math.floor(math.log10(span)) / 2
+    return (math.floor((lo - margin * span) / step) * step,
+            math.ceil((hi + margin * span) / step) * step)
+
+
+def plot_scales(y_range: tuple[float, float]) -> dict:
+    """x: seconds, not Unix time; y locked to ``y_range`` (module docstring)."""
+    return {"x": {"time": False}, "y": {"auto": False, "range": (float(y_range[0]),
+                                                                 float(y_range[1]))}}
+
+
+# -- pure: chart options (set once) -----------------------------------------------------
+def plot_series(parameters: Sequence[str]) -> tuple[tuple[dict, ...], tuple[dict, ...]]:
+    """uPlot ``series`` and ``bands`` matching ``plot_data``."""
+    hidden = {"stroke": "rgba(0,0,0,0)", "width": 0, "points": {"show": False}}
+    series: list[dict] = [{"label": TIME_TITLE}]
+    bands: list[dict] = []
+    for k, p in enumerate(parameters):
+        color = fmt.PARAMETER_COLORS[k % len(fmt.PARAMETER_COLORS)]
+        for source in SOURCES:
+            onboard = source == "onboard"
+            value = {"label": f"{p} {source}", "stroke": fmt.rgb(color),
+                     "width": 1.5 if onboard else 2.0, "points": {"show": False}}
+            if onboard:
+                value["dash"] = (6.0, 4.0)
+            at = len(series)
+            series += [value, {"label": f"{p} {source} -2σ", **hidden},
+                       {"label": f"{p} {source} +2σ", **hidden}]
+            bands.append({"series": (at + 2, at + 1),
+                          "fill": fmt.rgb(color, 0.08 if onboard else 0.18)})
+        series.append({"label": f"{p} flown", "stroke": fmt.rgb(color, 0.9), "width": 1.25,
+                       "dash": (1.5, 3.0), "points": {"show": False}})
+    return tuple(series), tuple(bands)
+
+
+def plot_axes(axis: str, time_title: bool = True) -> tuple[dict, dict]:
+    """Titled axes; the y axis wide enough for ``-0.0012`` (uPlot clips what does not
+    fit on the left: the minus sign went first)."""
+    x = {"size": 28, "space": 50}
+    if time_title:
+        x.update(label=TIME_TITLE, labelSize=14, labelGap=0)
+    return (x, {"label": f"{axis} [{UNITS}]", "size": 62, "labelSize": 14, "labelGap": 0,
+                "space": 22})
+
+
+PLOT_CURSOR = {"drag": {"x": False, "y": False, "setScale": False}}
+
+
+# -- pure: readout -------------------------------------------------------------------
+def legend_html() -> str:
+    return ('<div style="font-size:0.75em;color:#495057">station <b>solid</b>, onboard '
+            "<b>dashed</b>, flown model <b>dotted</b>, bands ±2σ; each term's colour as in "
+            "its table</div>")
+
+
+def _verdict(source: str, verdict: Any, estimate: Any) -> str:
+    if verdict is None:
+        word = "—" if estimate is None else estimate.status.replace("_", " ")
+        return f'{source} <span style="color:#868e96">{fmt.esc(word)}</span>'
+    level = "ok" if verdict.usable else ("off" if verdict.word == "stale" else "warn")
+    why = list(verdict.reasons)
+    if verdict.poorly_determined:
+        level = "warn" if verdict.usable else level
+        why.append(f"poorly determined: {', '.join(verdict.poorly_determined)}")
+    title = f' title="{fmt.esc("; ".join(why))}"' if why else ""
+    word = verdict.word + ("" if verdict.usable else " ✗")
+    state = "usable" if verdict.usable else "unusable"
+    return (f'{source} <b class="gcs-verdict gcs-verdict-{state}"{title} '
+            f'style="color:{fmt.LEVEL_COLORS[level]}">{fmt.esc(word)}</b>')
+
+
+def readout_html(axis_model: Any, station: Any, onboard: Any, verdicts: Sequence[Any],
+                 params: Mapping[str, float], t_s: float | None = None) -> str:
+    """One axis's terms: station and onboard value ± 2σ and the flown value, under the
+    verdict of each source (its reasons on hover, and in words when not usable);
+    ``t_s``: the newest vehicle time (the plot's 0)."""
+    axis = axis_model.axis
+    motor = axis_model.motor_parameters
+    colors = {p: fmt.PARAMETER_COLORS[k % len(fmt.PARAMETER_COLORS)]
+              for k, p in enumerate(motor)}
+    when = "" if t_s is None else f' <span style="font-weight:400">{fmt.vehicle_time(t_s)}</span>'
+    pad = 'style="text-align:left;padding-left:6px"'
+    rows = [f'<tr><th style="text-align:left">{fmt.esc(axis)}{when}</th>'
+            f"<th {pad}>{_verdict('station', verdicts[0], station)}</th>"
+            f"<th {pad}>{_verdict('onboard', verdicts[1], onboard)}</th>"
+            f"<th {pad}>flown</th></tr>"]
+    others = [p for p in axis_model.parameters if p not in motor]
+    for p in (*motor, *others):
+        cells = []
+        for est in (station, onboard):
+            if est is None or p not in est.parameters:
+                cells.append("—")
+            else:
+                cells.append(fmt.pm(est.named()[p], est.named_sigmas()[p]))
+        flown = params.get(P.model_param_name(p))
+        name = (f'<b style="color:{fmt.rgb(colors[p])}">{fmt.esc(p)}</b>' if p in colors
+                else fmt.esc(p))
+        style = "" if p in colors else ' style="color:#868e96"'
+        rows.append(f"<tr{style}><td>{name}</td>" + "".join(
+            f'<td style="padding-left:6px">{fmt.esc(c)}</td>'
+            for c in (*cells, fmt.value(flown))) + "</tr>")
+    why = [f"{src}: {'; '.join(v.reasons)}" for src, v in zip(SOURCES, verdicts, strict=True)
+           if v is not None and not v.usable and v.reasons]
+    note = (f'<div style="color:#e67700">{fmt.esc(" · ".join(why))}</div>' if why else "")
+    return (f'<div class="gcs-readout" data-axis="{fmt.esc(axis)}" '
+            'style="font-size:0.72em;line-height:1.2;font-variant-numeric:tabular-nums;'
+            'margin:2px 0 6px 0">'
+            '<table style="border-collapse:collapse;white-space:nowrap">' + "".join(rows)
+            + "</table>" + note + "</div>")
+
+
+# -- the panel (viser) ---------------------------------------------------------------
+class PlotsPanel:
+    """One browser tab's plots and readouts, the axes one under the other."""
+
+    def __init__(self, gui: Any, model: Any, window_s: float, max_points: int,
+                 height_px: int = 150, order: float = 10.0) -> None:
+        self.handles: dict[str, Any] = {}
+        self.readouts: dict[str, Any] = {}
+        self.ranges: dict[str, tuple[float, float]] = {}
+        self._shown: dict[str, str] = {}
+        gui.add_html(legend_html(), order=order)
+        last = len(model.axes) - 1
+        for k, axis_model in enumerate(model.axes):
+            axis = axis_model.axis
+            params = axis_model.motor_parameters
+            series, bands = plot_series(params)
+            empty = plot_data({}, params, 0.0, window_s, max_points)
+            self.ranges[axis] = plot_range(())
+            self.handles[axis] = gui.add_uplot(
+                empty, series, bands=bands, scales=plot_scales(self.ranges[axis]),
+                axes=plot_axes(axis, time_title=k == last), cursor=PLOT_CURSOR,
+                legend={"show": False}, height=height_px + (14 if k == last else 0),
+                padding=(6, 10, 0, 0), order=order + 1 + 2 * k)
+            self.readouts[axis] = gui.add_html(
+                readout_html(axis_model, None, None, (None, None), {}), order=order + 2 + 2 * k)
+
+    def show(self, data: Mapping[str, tuple[np.ndarray, ...]],
+             readouts: Mapping[str, str]) -> None:
+        for axis, d in data.items():
+            y_range = plot_range(d, self.ranges[axis])
+            if y_range != self.ranges[axis]:  # rebuilds the chart: rarely (hysteresis)
+                self.ranges[axis] = y_range
+                self.handles[axis].scales = plot_scales(y_range)
+            self.handles[axis].data = d
+        for axis, text in readouts.items():
+            if self._shown.get(axis) != text:
+                self.readouts[axis].content = text
+                self._shown[axis] = text

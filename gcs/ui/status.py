@@ -1,0 +1,327 @@
+"""The status strip: what state the link, the vehicle and the station are in, always
+at the top of the control panel, and a banner when what is shown is not live.
+
+The link in one word, by a stated rule (``LinkRule``):
+
+- ``waiting``: no vehicle heartbeat yet;
+- ``lost``: no vehicle heartbeat for the link's timeout (3 s: ``LinkHealth.connected``
+  is False);
+- ``degraded``: heartbeats arrive, but the IMU (HIGHRES_IMU) rate is below
+  ``imu_fraction`` (90 %) of the nominal ``nominal_imu_hz`` (100 Hz, the vehicle's
+  control rate), or more than ``loss_percent`` (2 %) of the vehicle's packets were
+  lost over the last ``loss_window_s`` (5 s; counted from the link's sequence
+  numbers, so a bad minute long ago does not keep it amber);
+- ``up``: otherwise.
+
+The strip's indicators: link (with IMU rate and recent loss), vehicle armed and
+mode, excitation (EXC_ENABLE), adaptive mode (FTR_ADAPT), the fault this station
+injected (which motor), the change alarms (active, not yet acknowledged), signing,
+recording, and the vehicle time with the attitude in degrees.
+
+The banner, and what greys: with the link lost, or no telemetry sample for 0.5 s
+(``Snapshot.stale``), the banner says so with its age (``LINK LOST 4.2 s``), and the
+estimates (plots and readouts) grey out; the 3D view marks itself (``gcs.ui.scene``).
+When the session stops publishing, the banner says the station is not updating; when
+the station stops, the page says ``STATION STOPPED``. Should the page stop hearing
+from the station at all (the station killed, the network gone), a watchdog in the
+strip's own HTML (a CSS animation restarted by every update) covers it after
+``WATCHDOG_S`` with "no update from the station": a page never keeps saying "link
+up" on its own.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections import deque
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import PurePath
+from typing import Any
+
+from gcs.contract.dialect import CONTROL_RATE_HZ
+from gcs.ui import format as fmt
+
+WATCHDOG_S = 2.5
+"""Without an update for this long, the page covers the strip with a warning."""
+SNAPSHOT_LATE_S = 1.5
+"""A session snapshot older than this: the station is not updating."""
+
+_GREY_ESTIMATES = (".uplot-container{opacity:0.45;filter:grayscale(1)}"
+                   ".gcs-readout{opacity:0.5;filter:grayscale(1)}")
+
+
+@dataclass(frozen=True)
+class LinkRule:
+    """When the link is degraded (module docstring)."""
+
+    nominal_imu_hz: float = CONTROL_RATE_HZ
+    imu_fraction: float = 0.9
+    loss_percent: float = 2.0
+    loss_window_s: float = 5.0
+
+    def __post_init__(self) -> None:
+        if not (self.nominal_imu_hz > 0 and 0 < self.imu_fraction <= 1
+                and self.loss_percent >= 0 and self.loss_window_s > 0):
+            raise ValueError("LinkRule: nominal_imu_hz > 0, imu_fraction in (0, 1], "
+                             "loss_percent >= 0, loss_window_s > 0")
+
+    def describe(self) -> str:
+        return (f"degraded: IMU below {self.imu_fraction * self.nominal_imu_hz:.0f} Hz "
+                f"or more than {self.loss_percent:g} % lost over {self.loss_window_s:g} s")
+
+
+@dataclass(frozen=True)
+class LinkState:
+    """The link in one word (``waiting``, ``up``, ``degraded``, ``lost``), why, and
+    the figures behind it."""
+
+    word: str
+    level: str
+    imu_hz: float
+    recent_loss_percent: float | None
+    age_s: float | None
+    reasons: tuple[str, ...] = ()
+
+    @property
+    def live(self) -> bool:
+        return self.word in ("up", "degraded")
+
+
+class LinkAssessor:
+    """Applies a ``LinkRule`` to successive snapshots: keeps the last
+    ``loss_window_s`` of the link's packet counters for the recent loss."""
+
+    def __init__(self, rule: LinkRule | None = None) -> None:
+        self.rule = rule or LinkRule()
+        self._counts: deque[tuple[float, int, int]] = deque()
+
+    def assess(self, link: Any, now_s: float) -> LinkState:
+        rule = self.rule
+        lost, received = int(link.lost_packets), int(link.messages_received)
+        counts = self._counts
+        if counts and (now_s < counts[-1][0] or received < counts[-1][2]):
+            counts.clear()  # a new link, or a clock that went back
+        counts.append((now_s, lost, received))
+        while len(counts) > 2 and counts[1][0] <= now_s - rule.loss_window_s:
+            counts.popleft()
+        recent = None
+        t0, lost0, received0 = counts[0]
+        if now_s - t0 >= 0.5:
+            d_lost, d_received = lost - lost0, received - received0
+            if d_lost + d_received > 0:
+                recent = 100.0 * d_lost / (d_lost + d_received)
+        imu = float(link.rates_hz.get("HIGHRES_IMU", 0.0))
+        age = link.message_age_s if link.message_age_s is not None else link.heartbeat_age_s
+        if link.heartbeat_age_s is None:
+            return LinkState("waiting", "off", imu, recent, age, ("no vehicle heartbeat yet",))
+        if not link.connected:
+            return LinkState("lost", "alarm", imu, recent, age,
+                             (f"no heartbeat for {fmt.duration(link.heartbeat_age_s)}",))
+        reasons = []
+        floor = rule.imu_fraction * rule.nominal_imu_hz
+        if imu < floor:
+            reasons.append(f"IMU {imu:.0f} Hz < {floor:.0f} Hz")
+        loss = recent if recent is not None else float(link.loss_percent)
+        if loss > rule.loss_percent:
+            reasons.append(f"{loss:.1f} % lost > {rule.loss_percent:g} %")
+        if reasons:
+            return LinkState("degraded", "warn", imu, recent, age, tuple(reasons))
+        return LinkState("up", "ok", imu, recent, age)
+
+
+@dataclass(frozen=True)
+class Banner:
+    level: str
+    text: str
+
+
+@dataclass(frozen=True)
+class StatusView:
+    """What the strip shows for one snapshot: its indicators (HTML), the banner, and
+    whether the estimates are to be greyed (not live)."""
+
+    html: str
+    banner: Banner | None
+    frozen: bool
+    link: LinkState | None
+
+
+def _flag(value: bool | None, on: str = "ON", off: str = "OFF") -> tuple[str, str]:
+    if value is None:
+        return "?", "off"
+    return (on, "info") if value else (off, "off")
+
+
+def signing_chip(link: Any) -> tuple[str, str, str]:
+    """(text, level, tooltip) of the signing indicator: the link's ``signing`` words
+    when it has them, else what its counters show."""
+    words = getattr(link, "signing", None)
+    rejected = int(getattr(link, "signature_rejected", 0) or 0)
+    tip = f"{rejected} unsigned or badly signed packets refused" if rejected else ""
+    if isinstance(words, str) and words.strip():
+        w = words.strip()
+        low = w.lower()
+        if low.startswith(("off", "unsigned", "disabled", "none", "no")):
+            level = "warn"
+        elif low.startswith(("on", "signed", "enabled", "yes", "ok")):
+            level = "ok"
+        else:
+            level = "info"
+        return w.upper(), level, tip or w
+    if rejected:
+        return f"REJECTING ({rejected})", "warn", tip
+    return "n/a", "off", "the link does not say whether it is signed"
+
+
+def alarm_counts(events: Iterable[Any]) -> tuple[int, int]:
+    """(active, of which not acknowledged) change events."""
+    active = [e for e in events if e.state != "cleared"]
+    return len(active), sum(1 for e in active if e.state == "active")
+
+
+def _banner(snap: Any, link: LinkState, now_s: float) -> Banner | None:
+    late = now_s - snap.wall_time_s
+    if late > SNAPSHOT_LATE_S:
+        return Banner("alarm", f"STATION NOT UPDATING for {fmt.duration(late)}: "
+                               "everything shown is old")
+    t = fmt.vehicle_time(snap.vehicle_time_s)
+    if link.word == "lost":
+        return Banner("alarm", f"LINK LOST {fmt.duration(link.age_s)}: no heartbeat; "
+                               f"estimates and the 3D view show the last data (t = {t})")
+    if link.word == "waiting":
+        return Banner("off", "WAITING FOR THE VEHICLE: no heartbeat yet")
+    if snap.stale:
+        return Banner("alarm", f"NO TELEMETRY {fmt.duration(snap.sample_age_s)}: "
+                               f"estimates stale, the 3D view frozen (t = {t})")
+    if link.word == "degraded":
+        return Banner("warn", "LINK DEGRADED: " + "; ".join(link.reasons))
+    return None
+
+
+def not_live(snap: Any, link: LinkState, now_s: float) -> str | None:
+    """What the 3D view's label says when it is not live (None: live):
+    ``STATION NOT UPDATING``, ``LINK LOST 4.2 s``, ``WAITING FOR THE VEHICLE``,
+    ``NO TELEMETRY 0.8 s``."""
+    if now_s - snap.wall_time_s > SNAPSHOT_LATE_S:
+        return "STATION NOT UPDATING"
+    if link.word == "lost":
+        return f"LINK LOST {fmt.duration(link.age_s)}"
+    if link.word == "waiting":
+        return "WAITING FOR THE VEHICLE"
+    if snap.stale:
+        return f"NO TELEMETRY {fmt.duration(snap.sample_age_s)}"
+    return None
+
+
+_SEQ = itertools.count(1)
+
+
+def status_view(snap: Any | None, link: LinkState | None, now_s: float) -> StatusView:
+    """The strip for ``snap`` (None: nothing from the session yet)."""
+    seq = next(_SEQ)
+    if snap is None or link is None:
+        banner = Banner("off", "WAITING FOR THE STATION: no snapshot yet")
+        return StatusView(_strip(seq, None, [], banner, True), banner, True, link)
+    vehicle = snap.vehicle
+    chips = []
+    if link.word == "up":
+        loss = link.recent_loss_percent if link.recent_loss_percent is not None \
+            else snap.link.loss_percent
+        chips.append(fmt.chip("LINK", f"UP {link.imu_hz:.0f} Hz · {loss:.1f} % lost", "ok",
+                              snap.link.describe()))
+    elif link.word == "degraded":
+        chips.append(fmt.chip("LINK", f"DEGRADED {link.imu_hz:.0f} Hz", "warn",
+                              "; ".join(link.reasons)))
+    elif link.word == "lost":
+        chips.append(fmt.chip("LINK", f"LOST {fmt.duration(link.age_s)}", "alarm",
+                              snap.link.describe()))
+    else:
+        chips.append(fmt.chip("LINK", "WAITING", "off", snap.link.describe()))
+    if vehicle.armed is None:
+        chips.append(fmt.chip("VEHICLE", "?" if vehicle.mode is None else vehicle.mode, "off"))
+    else:
+        armed = "ARMED" if vehicle.armed else "DISARMED"
+        mode = f" · {vehicle.mode}" if vehicle.mode else ""
+        chips.append(fmt.chip("VEHICLE", armed + mode, "warn" if vehicle.armed else "off"))
+    text, level = _flag(vehicle.excitation)
+    chips.append(fmt.chip("EXCITATION", text, level, "EXC_ENABLE"))
+    text, level = _flag(vehicle.adaptive)
+    chips.append(fmt.chip("ADAPTIVE", text, "warn" if vehicle.adaptive else level,
+                          "FTR_ADAPT: onboard estimates drive the NDI"))
+    faults = tuple(vehicle.injected_faults)
+    if faults:
+        chips.append(fmt.chip("FAULT", "MOTOR " + ", ".join(map(str, faults)) + " CUT",
+                              "alarm", "injected by this station, not cleared"))
+    else:
+        chips.append(fmt.chip("FAULT", "none", "ok" if vehicle.failure_injection is not None
+                              else "off"))
+    active, new = alarm_counts(snap.events)
+    if active:
+        chips.append(fmt.chip("ALARMS", f"{active} ACTIVE" + (f" · {new} NEW" if new else ""),
+                              "alarm" if new else "warn"))
+    else:
+        chips.append(fmt.chip("ALARMS", "none", "ok"))
+    text, level, tip = signing_chip(snap.link)
+    chips.append(fmt.chip("SIGNING", text, level, tip))
+    if snap.recording:
+        chips.append(fmt.chip("REC", PurePath(snap.recording).name, "ok", snap.recording))
+    else:
+        chips.append(fmt.chip("REC", "NOT RECORDED", "warn"))
+    banner = _banner(snap, link, now_s)
+    frozen = banner is not None and banner.level == "alarm"
+    return StatusView(_strip(seq, snap, chips, banner, frozen), banner, frozen, link)
+
+
+def _strip(seq: int, snap: Any | None, chips: list[str], banner: Banner | None,
+           frozen: bool) -> str:
+    t = None if snap is None else snap.vehicle_time_s
+    data_t = f"{t:.3f}" if t is not None and math.isfinite(t) else ""
+    parts = [f'<div class="gcs-strip" data-seq="{seq}" data-t="{data_t}" '
+             'style="position:relative;font-size:0.92em">',
+             "<style>@keyframes gcs-watchdog{to{visibility:visible}}"
+             + (_GREY_ESTIMATES if frozen else "") + "</style>"]
+    if banner is not None:
+        color = fmt.LEVEL_COLORS[banner.level]
+        parts.append(f'<div class="gcs-banner gcs-{banner.level}" style="background:{color};'
+                     'color:white;font-weight:700;padding:4px 6px;margin-bottom:4px;'
+                     f'border-radius:4px">{fmt.esc(banner.text)}</div>')
+    parts.append("".join(chips))
+    if snap is not None:
+        parts.append('<div style="font-size:0.85em;color:#343a40">'
+                     f"t {fmt.esc(fmt.vehicle_time(snap.vehicle_time_s))} · "
+                     f"{fmt.esc(fmt.attitude(snap.attitude_rad))} · {snap.samples} samples"
+                     "</div>")
+    # The watchdog: hidden now, shown if this HTML is not replaced within WATCHDOG_S.
+    parts.append('<div class="gcs-watchdog" style="visibility:hidden;position:absolute;'
+                 'inset:0;background:rgba(73,80,87,0.93);color:white;font-weight:700;'
+                 'display:flex;align-items:center;justify-content:center;text-align:center;'
+                 f'animation:gcs-watchdog 0s linear {WATCHDOG_S}s forwards;border-radius:4px">'
+                 "NO UPDATE FROM THE STATION: what this page shows is old</div>")
+    parts.append("</div>")
+    return "".join(parts)
+
+
+def stopped_html() -> str:
+    """The strip's last words when the station stops."""
+    return ('<div class="gcs-strip" data-seq="stopped"><style>' + _GREY_ESTIMATES
+            + '</style><div class="gcs-banner gcs-off" style="background:#495057;color:white;'
+            'font-weight:700;padding:6px;border-radius:4px">STATION STOPPED: this page no '
+            "longer updates; the link, vehicle and estimates shown are not live</div></div>")
+
+
+class StatusPanel:
+    """One browser tab's strip (an HTML element at the top of the control panel)."""
+
+    def __init__(self, gui: Any, order: float = 0.0) -> None:
+        self.html = gui.add_html(status_view(None, None, 0.0).html, order=order)
+        self._shown: str | None = None
+
+    def show(self, html: str) -> None:
+        if html != self._shown:
+            self.html.content = html
+            self._shown = html
+
+    @property
+    def content(self) -> str:
+        return self.html.content
