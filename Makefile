@@ -1,11 +1,15 @@
 # Everything a fresh machine needs: `make demo` and `make test` create the
-# virtual environment and install the project before they run.
-PYTHON ?= python3
-VENV   ?= .venv
-BIN    := $(VENV)/bin
-STAMP  := $(VENV)/.installed
+# virtual environment and install the project before they run; `make test` also
+# installs the browser the dashboard's tests drive (Debian's chromium, through
+# playwright) when it is missing.
+PYTHON   ?= python3
+VENV     ?= .venv
+BIN      := $(VENV)/bin
+STAMP    := $(VENV)/.installed
+CHROMIUM ?= /usr/bin/chromium
+SUDO     := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test lint bench browser clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -16,9 +20,15 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/gcs demo
 
-test: $(STAMP)
+test: $(STAMP) browser
 	$(BIN)/ruff check gcs tests bench
 	$(BIN)/python -m pytest
+
+browser:
+	@if [ ! -x $(CHROMIUM) ]; then \
+		echo "$(CHROMIUM) is missing: installing Debian's chromium for the browser tests"; \
+		$(SUDO) apt-get update && $(SUDO) apt-get install -y chromium; \
+	fi
 
 lint: $(STAMP)
 	$(BIN)/ruff check gcs tests bench

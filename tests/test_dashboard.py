@@ -14,8 +14,15 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from dashboard_fakes import MODEL, FakeSession, estimates, flown_params, link, make_history, \
-    make_snapshot
+from dashboard_fakes import (
+    MODEL,
+    FakeSession,
+    estimates,
+    flown_params,
+    link,
+    make_history,
+    make_snapshot,
+)
 
 from gcs.estimator.verdict import axis_verdict
 from gcs.server.state import ChangeReport, VehicleStatus
@@ -32,7 +39,6 @@ from gcs.ui.plots import (
     plot_range,
     plot_series,
     readout_html,
-    sample_times,
 )
 from gcs.ui.scene import attitude_wxyz, failed_motors, motor_color
 from gcs.ui.status import LinkAssessor, LinkRule, not_live, status_view, stopped_html

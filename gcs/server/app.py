@@ -65,6 +65,7 @@ from starlette.background import BackgroundTask
 
 import gcs
 from gcs.server.auth import operator_dependency
+from gcs.server.docs import serve_docs_offline
 from gcs.server.state import Refusal
 from gcs.server.strict_json import finite_or_none, strict_json
 
@@ -271,6 +272,7 @@ def create_app(session: StationSession, operator_token: str) -> FastAPI:
                   default_response_class=StrictJSONResponse,
                   description=(__doc__ or "").split("Routes", 1)[0].strip())
     app.state.session = session
+    serve_docs_offline(app)
 
     @app.exception_handler(RequestValidationError)
     async def invalid_request(_request: Request, exc: RequestValidationError) -> JSONResponse:

@@ -1,38 +1,81 @@
-"""A session's report and archive, made from its recorded folder.
+"""A session's report and archive, made from its recorded folder only.
 
-Everything comes from the files the recording wrote (``gcs.server.recording``), so
-the same archive can be made while the session runs, after it stopped, or after it
-was killed: the report lists the final estimates (the last row of ``estimates.csv``),
-the change events and the operator's actions (``events.jsonl``); the figure draws
-every motor-effectiveness estimate over the whole session. A live session adds what
-only it knows (the link, the sample count) as ``live``.
+Everything comes from the files the recording wrote (``gcs.server.recording``), so the
+same archive is made while the session runs, after it stopped, or after it was killed
+(``gcs export SESSION_DIR``):
+
+- ``estimates.csv``: every estimate with its sigma over the whole session;
+- ``events.jsonl``: change events (every revision; the last one of each id is its
+  final state) and the operator's actions;
+- ``params_before.json`` / ``params_after.json``: the vehicle's parameters when first
+  known and at the end;
+- ``settings.json`` (when present): how the station estimated;
+- ``telemetry.tlog``: read for two things only: the wall-clock time of the vehicle's
+  HIGHRES_IMU samples (to place the operator's actions, stamped in wall time, on the
+  vehicle-time axis) and the vehicle's ``NDI_*`` PARAM_VALUE answers (the flown
+  model over time: what a push or the adaptive mode changed, and when).
+
+The archive holds the folder's files and:
+
+- ``report.html``: the report a flight-test engineer sends a colleague, one
+  self-contained file (figures embedded): the session in numbers, final estimates
+  ±2σ against the model flown before and after, per axis a figure of every term over
+  the whole session (station and onboard with their ±2σ bands, the flown model as
+  reference, change events and operator actions marked), the change events with
+  their final state, the operator log, the parameters changed, the settings used;
+- ``roll.png``, ``pitch.png``, ``yaw.png``: those figures; ``estimates.png``: an
+  overview of the motor terms of every axis;
+- ``report.md``: the same in short, as text.
+
+A live session adds what only it knows (the link, the sample count) as ``live``.
 """
 
 from __future__ import annotations
 
+import base64
 import csv
+import html
 import io
 import json
 import math
+import struct
 import time
 import zipfile
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from gcs.contract import parameters as P
 from gcs.estimator.model import RegressionModel
-from gcs.server.recording import ESTIMATES, EVENTS
+from gcs.server.recording import (
+    ESTIMATES,
+    EVENTS,
+    PARAMS_AFTER,
+    PARAMS_BEFORE,
+    SETTINGS,
+    TLOG,
+)
 from gcs.server.state import SOURCES
 
 REPORT = "report.md"
+REPORT_HTML = "report.html"
 FIGURE = "estimates.png"
+MSG_HIGHRES_IMU = 105
+MSG_PARAM_VALUE = 22
+VEHICLE_SYSTEM = 1
+TERM_COLORS = ("#1c7ed6", "#f08c00", "#37b24d", "#ae3ec9")
+"""One colour per term of an axis (the dashboard's), distinct within a figure."""
+ACTION_COLORS = {"fault": "#c92a2a", "clear fault": "#2b8a3e", "push": "#5f3dc4",
+                 "adaptive": "#e8590c", "excitation": "#1098ad"}
 
 
+# -- reading the folder ------------------------------------------------------------------
 def read_estimates(folder: Path) -> dict[str, np.ndarray]:
     """``estimates.csv`` as columns (NaN where a source had no trusted value)."""
-    path = folder / ESTIMATES
+    path = Path(folder) / ESTIMATES
     if not path.is_file():
         return {}
     with path.open(newline="", encoding="utf-8") as f:
@@ -54,106 +97,541 @@ def read_estimates(folder: Path) -> dict[str, np.ndarray]:
 
 def read_events(folder: Path) -> list[dict]:
     """``events.jsonl`` (a last line cut short by a crash is skipped)."""
-    path = folder / EVENTS
+    path = Path(folder) / EVENTS
     if not path.is_file():
         return []
     out = []
     for line in path.read_text(encoding="utf-8").splitlines():
         try:
-            out.append(json.loads(line))
+            record = json.loads(line)
         except json.JSONDecodeError:
             continue
+        if isinstance(record, dict):
+            out.append(record)
     return out
 
 
-def _final_estimates(columns: Mapping[str, np.ndarray], model: RegressionModel) -> list[str]:
-    lines = []
-    for source in SOURCES:
-        for axis in model.axes:
-            terms = []
-            for name in axis.parameters:
-                values = columns.get(f"{source}.{name}")
-                sigmas = columns.get(f"{source}.{name}.sd")
-                if values is None or not np.isfinite(values).any():
-                    continue
-                last = int(np.nonzero(np.isfinite(values))[0][-1])
-                sd = float(sigmas[last]) if sigmas is not None else math.nan
-                bound = f"{2 * sd:.2g}" if math.isfinite(sd) else "?"
-                terms.append(f"{name} {values[last]:.4g} ± {bound}")
-            if terms:
-                lines.append(f"- {source} {axis.axis}: {', '.join(terms)}")
-    return lines
+def read_json(folder: Path, name: str) -> dict | None:
+    try:
+        doc = json.loads((Path(folder) / name).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return doc if isinstance(doc, dict) else None
 
 
-def report_markdown(folder: Path, model: RegressionModel,
-                    live: Mapping[str, Any] | None = None) -> str:
-    """The session's report (markdown) from its folder."""
-    columns = read_estimates(folder)
+@dataclass
+class TlogFacts:
+    """What the report takes from the tlog: (wall s, vehicle s) pairs, one a second
+    at most, and the vehicle's NDI_* PARAM_VALUE answers as (wall s, name, value)."""
+
+    clock: list[tuple[float, float]] = field(default_factory=list)
+    params: list[tuple[float, str, float]] = field(default_factory=list)
+
+    def vehicle_time(self, wall_s: float | None) -> float | None:
+        """The vehicle time at a wall-clock instant (None outside the recording)."""
+        if wall_s is None or len(self.clock) < 2:
+            return None
+        walls = np.array([w for w, _ in self.clock])
+        if not walls[0] - 1.0 <= wall_s <= walls[-1] + 1.0:
+            return None
+        return float(np.interp(wall_s, walls, np.array([t for _, t in self.clock])))
+
+
+_PARAM_VALUE = struct.Struct("<fHH16sB")
+
+
+def scan_tlog(path: Path) -> TlogFacts:
+    """Walk the tlog's records (8-byte big-endian µs stamp, then one MAVLink 1 or 2
+    frame); stops at the first record that is not one (a tail cut by a crash)."""
+    facts = TlogFacts()
+    try:
+        data = Path(path).read_bytes()
+    except OSError:
+        return facts
+    i, n, last = 0, len(data), -math.inf
+    while i + 8 + 8 <= n:
+        magic = data[i + 8]
+        if magic == 0xFD:
+            length, flags = data[i + 9], data[i + 10]
+            system = data[i + 13]
+            msgid = data[i + 15] | data[i + 16] << 8 | data[i + 17] << 16
+            start, size = i + 18, 10 + length + 2 + (13 if flags & 1 else 0)
+        elif magic == 0xFE:
+            length, system, msgid = data[i + 9], data[i + 11], data[i + 13]
+            start, size = i + 14, 6 + length + 2
+        else:
+            break
+        if i + 8 + size > n:
+            break
+        if system == VEHICLE_SYSTEM and msgid in (MSG_HIGHRES_IMU, MSG_PARAM_VALUE):
+            wall = int.from_bytes(data[i:i + 8], "big") / 1e6
+            payload = data[start:start + length]
+            if msgid == MSG_HIGHRES_IMU and wall - last >= 1.0:
+                usec = int.from_bytes(payload[:8].ljust(8, b"\0"), "little")
+                facts.clock.append((wall, usec / 1e6))
+                last = wall
+            elif msgid == MSG_PARAM_VALUE:
+                value, _count, _index, name, _type = _PARAM_VALUE.unpack(
+                    payload.ljust(_PARAM_VALUE.size, b"\0")[:_PARAM_VALUE.size])
+                name = name.split(b"\0", 1)[0].decode("ascii", "replace")
+                if name.startswith(P.MODEL_PREFIX) and name != P.COMMIT and math.isfinite(value):
+                    facts.params.append((wall, name, float(value)))
+        i += 8 + size
+    return facts
+
+
+@dataclass
+class SessionRecord:
+    """A session folder, read once for the report."""
+
+    folder: Path
+    columns: dict[str, np.ndarray]
+    events: list[dict]
+    changes: list[dict]
+    """The final revision of each change event, in order of id."""
+    operator: list[dict]
+    """The operator log: each action with its wall time (and vehicle time if known)."""
+    before: dict[str, float]
+    after: dict[str, float]
+    settings: dict | None
+    tlog: TlogFacts
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.columns.get("t", np.empty(0))
+
+
+def read_session(folder: str | Path) -> SessionRecord:
+    folder = Path(folder)
     events = read_events(folder)
-    t = columns.get("t")
-    lines = ["# Session report", ""]
-    if live:
-        lines += [f"- {k}: {v}" for k, v in live.items()]
-    if t is not None and t.size:
-        lines.append(f"- estimates recorded: {t.size} rows, vehicle time "
-                     f"{t[0]:.1f}-{t[-1]:.1f} s")
-    lines += ["", "## Final estimates (±2σ)", ""]
-    lines += _final_estimates(columns, model) or ["- none trusted"]
-    lines += ["", "## Change events", ""]
-    changes = [e["change"] for e in events if "change" in e]
-    lines += [f"- {c.get('source')}: {c.get('text')}" for c in changes] or ["- none"]
-    lines += ["", "## Operator actions", ""]
-    actions = [(e.get("wall_time_s"), e["operator"]) for e in events if "operator" in e]
-    lines += [f"- {time.strftime('%H:%M:%S', time.gmtime(w or 0))} {a.get('who')} "
-              f"{a.get('action')} {a.get('request')}: "
-              f"{'ok' if a.get('ok') else 'refused'}, {a.get('message')}"
-              for w, a in actions] or ["- none"]
-    return "\n".join(lines) + "\n"
+    tlog = scan_tlog(folder / TLOG)
+    last: dict[Any, dict] = {}
+    for e in events:
+        change = e.get("change")
+        if isinstance(change, dict):
+            key = change.get("id") or (change.get("source"), change.get("axis"),
+                                       change.get("onset_t"))
+            last[key] = change
+    changes = sorted(last.values(), key=lambda c: (c.get("id") or 0, c.get("onset_t") or 0))
+    operator = []
+    for e in events:
+        action = e.get("operator")
+        if isinstance(action, dict):
+            wall = action.get("wall_time_s", e.get("wall_time_s"))
+            operator.append({**action, "wall_time_s": wall,
+                             "vehicle_t": tlog.vehicle_time(wall)})
+    return SessionRecord(folder, read_estimates(folder), events, changes, operator,
+                         read_json(folder, PARAMS_BEFORE) or {},
+                         read_json(folder, PARAMS_AFTER) or {}, read_json(folder, SETTINGS),
+                         tlog)
 
 
-def figure_png(folder: Path, model: RegressionModel) -> bytes | None:
-    """Every motor-effectiveness estimate over the session (None: nothing trusted)."""
-    columns = read_estimates(folder)
-    t = columns.get("t")
-    if t is None or not t.size:
-        return None
-    curves = []
-    for p in model.motor_parameters:
-        for source, style in (("station", "-"), ("onboard", "--")):
-            y = columns.get(f"{source}.{p}")
-            if y is not None and np.isfinite(y).any():
-                curves.append((y, style, f"{source} {p}"))
-    if not curves:
-        return None
+def flown_steps(record: SessionRecord, term: str) -> tuple[np.ndarray, np.ndarray]:
+    """The flown value of a model term over vehicle time, as steps: the value before,
+    then each NDI_* answer the vehicle gave (placed by the tlog's clock); the value
+    after closes the line."""
+    name = P.model_param_name(term)
+    t = record.t
+    if not t.size:
+        return np.empty(0), np.empty(0)
+    xs, ys = [], []
+    if name in record.before:
+        xs.append(float(t[0]))
+        ys.append(float(record.before[name]))
+    for wall, param, value in record.tlog.params:
+        if param == name:
+            vt = record.tlog.vehicle_time(wall)
+            if vt is not None and (not ys or value != ys[-1]):
+                xs.append(max(vt, float(t[0])))
+                ys.append(value)
+    if name in record.after and (not ys or record.after[name] != ys[-1]):
+        xs.append(float(t[-1]))
+        ys.append(float(record.after[name]))
+    if ys:
+        xs.append(float(t[-1]))
+        ys.append(ys[-1])
+    return np.array(xs), np.array(ys)
+
+
+# -- figures -------------------------------------------------------------------------------
+def _plt():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(9, 4))
-    for y, style, label in curves:
-        ax.plot(t, y, style, label=label)
-    ax.set_xlabel("vehicle time [s]")
-    ax.set_ylabel("effectiveness [rad/s² per µs]")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=6, ncol=4)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100, bbox_inches="tight")
+    return plt
+
+
+def _series(record: SessionRecord, source: str, term: str) -> tuple[np.ndarray, np.ndarray]:
+    n = record.t.size
+    v = record.columns.get(f"{source}.{term}", np.full(n, np.nan))
+    sd = record.columns.get(f"{source}.{term}.sd", np.full(n, np.nan))
+    sd = np.where(np.isfinite(sd) & (sd >= 0), sd, np.nan)
+    # A value without its sigma (not written that row) keeps the last sigma known.
+    ok = np.isfinite(sd)
+    if ok.any() and not ok.all():
+        index = np.where(ok, np.arange(n), -1)
+        np.maximum.accumulate(index, out=index)
+        held = np.where(index >= 0, sd[np.maximum(index, 0)], np.nan)
+        sd = np.where(np.isfinite(v), held, np.nan)
+    return v, sd
+
+
+def _draw_term(ax: Any, record: SessionRecord, term: str, color: str, label: bool) -> bool:
+    t = record.t
+    drawn = False
+    for source, style, alpha in (("station", "-", 0.22), ("onboard", "--", 0.12)):
+        v, sd = _series(record, source, term)
+        if not np.isfinite(v).any():
+            continue
+        drawn = True
+        ax.plot(t, v, style, color=color, lw=1.3 if source == "station" else 1.0,
+                label=f"{term} {source}" if label else None)
+        ok = np.isfinite(v) & np.isfinite(sd)
+        ax.fill_between(t, v - 2 * sd, v + 2 * sd, where=ok, color=color, alpha=alpha, lw=0)
+    fx, fy = flown_steps(record, term)
+    if fy.size:
+        ax.step(fx, fy, where="post", color="black", lw=1.0, ls=":",
+                label="flown model" if label else None)
+        drawn = True
+    return drawn
+
+
+def _mark_events(ax: Any, record: SessionRecord, axis: str | None, labels: bool) -> None:
+    seen = set()
+    for c in record.changes:
+        if axis is not None and c.get("axis") != axis:
+            continue
+        onset = c.get("onset_t")
+        if onset is None:
+            continue
+        kind = c.get("kind", "change")
+        color = "#2b8a3e" if kind == "recovery" else "#c92a2a"
+        lab = f"change ({kind})" if labels and kind not in seen else None
+        seen.add(kind)
+        ax.axvline(onset, color=color, lw=0.9, alpha=0.8, label=lab)
+    for a in record.operator:
+        vt = a.get("vehicle_t")
+        if vt is None or not a.get("ok"):
+            continue
+        action = str(a.get("action"))
+        color = ACTION_COLORS.get(action, "#495057")
+        lab = f"operator: {action}" if labels and action not in seen else None
+        seen.add(action)
+        ax.axvline(vt, color=color, lw=0.9, ls="-.", alpha=0.7, label=lab)
+
+
+def axis_figure(record: SessionRecord, model: RegressionModel, axis: str) -> bytes | None:
+    """One axis: a panel per term over the whole session (None: nothing recorded)."""
+    axis_model = model.axis(axis)
+    terms = (*axis_model.motor_parameters,
+             *(p for p in axis_model.parameters if p not in axis_model.motor_parameters))
+    if not record.t.size:
+        return None
+    plt = _plt()
+    fig, axes = plt.subplots(len(terms), 1, figsize=(9, 1.9 * len(terms) + 0.6), sharex=True,
+                             squeeze=False)
+    any_drawn = False
+    for k, (ax, term) in enumerate(zip(axes[:, 0], terms, strict=True)):
+        color = TERM_COLORS[k % len(TERM_COLORS)] if term in axis_model.motor_parameters \
+            else "#495057"
+        any_drawn |= _draw_term(ax, record, term, color, label=True)
+        _mark_events(ax, record, axis, labels=k == 0)
+        ax.set_ylabel(f"{term}\n[{'rad/s²/µs' if term in axis_model.motor_parameters else '1/s'}]",
+                      fontsize=8)
+        ax.grid(alpha=0.3)
+        ax.tick_params(labelsize=7)
+        handles, labels = ax.get_legend_handles_labels()
+        if handles:
+            ax.legend(fontsize=6, ncol=4, loc="upper right", framealpha=0.7)
+    axes[-1, 0].set_xlabel("vehicle time [s]")
+    fig.suptitle(f"{axis}: estimates ±2σ (station solid, onboard dashed), flown model dotted",
+                 fontsize=9)
+    fig.tight_layout()
+    out = _png(fig) if any_drawn else None
     plt.close(fig)
+    return out
+
+
+def overview_figure(record: SessionRecord, model: RegressionModel) -> bytes | None:
+    """The motor terms of every axis, one row per axis (``estimates.png``)."""
+    if not record.t.size:
+        return None
+    plt = _plt()
+    fig, axes = plt.subplots(len(model.axes), 1, figsize=(9, 2.3 * len(model.axes) + 0.5),
+                             sharex=True, squeeze=False)
+    any_drawn = False
+    for ax, axis_model in zip(axes[:, 0], model.axes, strict=True):
+        for k, term in enumerate(axis_model.motor_parameters):
+            color = TERM_COLORS[k % len(TERM_COLORS)]
+            v, sd = _series(record, "station", term)
+            if np.isfinite(v).any():
+                any_drawn = True
+                ax.plot(record.t, v, color=color, lw=1.2, label=term)
+                ok = np.isfinite(v) & np.isfinite(sd)
+                ax.fill_between(record.t, v - 2 * sd, v + 2 * sd, where=ok, color=color,
+                                alpha=0.2, lw=0)
+            ov, _ = _series(record, "onboard", term)
+            if np.isfinite(ov).any():
+                any_drawn = True
+                ax.plot(record.t, ov, "--", color=color, lw=0.9)
+            fx, fy = flown_steps(record, term)
+            if fy.size:
+                ax.step(fx, fy, where="post", color=color, lw=0.9, ls=":")
+        _mark_events(ax, record, axis_model.axis, labels=False)
+        ax.set_ylabel(f"{axis_model.axis}\n[rad/s²/µs]", fontsize=8)
+        ax.grid(alpha=0.3)
+        ax.tick_params(labelsize=7)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7, ncol=4, loc="upper right", framealpha=0.7)
+    axes[-1, 0].set_xlabel("vehicle time [s]")
+    fig.suptitle("motor effectiveness over the session: station solid ±2σ, onboard dashed, "
+                 "flown dotted; lines: change events (red loss, green recovery) and "
+                 "operator actions (dash-dot)", fontsize=8)
+    fig.tight_layout()
+    out = _png(fig) if any_drawn else None
+    plt.close(fig)
+    return out
+
+
+def _png(fig: Any) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90)
     return buf.getvalue()
+
+
+# -- the report ----------------------------------------------------------------------------
+def _fmt(v: Any, digits: int = 4) -> str:
+    if isinstance(v, bool) or v is None:
+        return "—" if v is None else str(v)
+    if isinstance(v, int | float):
+        return f"{v:.{digits}g}" if math.isfinite(v) else "—"
+    return str(v)
+
+
+def _wall(wall_s: Any) -> str:
+    if not isinstance(wall_s, int | float):
+        return "—"
+    return time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(wall_s))
+
+
+def _last_finite(values: np.ndarray | None) -> int | None:
+    if values is None or not np.isfinite(values).any():
+        return None
+    return int(np.nonzero(np.isfinite(values))[0][-1])
+
+
+def final_estimates(record: SessionRecord, model: RegressionModel) -> list[dict]:
+    """Per term: the last trusted value ± 2σ of each source, and the flown value
+    before and after."""
+    rows = []
+    for axis in model.axes:
+        for term in axis.parameters:
+            row = {"axis": axis.axis, "term": term}
+            for source in SOURCES:
+                v, sd = _series(record, source, term)
+                last = _last_finite(v)
+                row[source] = None if last is None else (float(v[last]), float(sd[last]))
+            name = P.model_param_name(term)
+            row["before"] = record.before.get(name)
+            row["after"] = record.after.get(name)
+            rows.append(row)
+    return rows
+
+
+def _pm(pair: tuple[float, float] | None) -> str:
+    if pair is None:
+        return "—"
+    v, sd = pair
+    bound = f"{2 * sd:.2g}" if math.isfinite(sd) else "?"
+    return f"{v:.4g} ± {bound}"
+
+
+def _summary(record: SessionRecord, live: Mapping[str, Any] | None) -> list[tuple[str, str]]:
+    t = record.t
+    items = [("session", record.folder.name)]
+    if t.size:
+        items.append(("vehicle time", f"{t[0]:.1f} to {t[-1]:.1f} s ({t[-1] - t[0]:.0f} s, "
+                                      f"{t.size} estimate rows)"))
+    walls = [e.get("wall_time_s") for e in record.events if e.get("wall_time_s")]
+    if record.tlog.clock:
+        walls += [record.tlog.clock[0][0], record.tlog.clock[-1][0]]
+    if walls:
+        items.append(("wall clock", f"{_wall(min(walls))} to {_wall(max(walls))}"))
+    if record.settings:
+        items.append(("frame", str(record.settings.get("frame", "—"))))
+    items.append(("change events", str(len(record.changes))))
+    items.append(("operator actions", f"{len(record.operator)} "
+                                      f"({sum(1 for a in record.operator if a.get('ok'))} done)"))
+    for k, v in (live or {}).items():
+        items.append((str(k), _fmt(v)))
+    return items
+
+
+def _table(head: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    e = html.escape
+    return ("<table><tr>" + "".join(f"<th>{e(str(h))}</th>" for h in head) + "</tr>"
+            + "".join("<tr>" + "".join(f"<td>{e(str(c))}</td>" for c in r) + "</tr>"
+                      for r in rows) + "</table>")
+
+
+def _change_rows(record: SessionRecord) -> list[list[str]]:
+    rows = []
+    for c in record.changes:
+        if not c.get("active", True):
+            state = "cleared" + (f" by #{c['cleared_by']}" if c.get("cleared_by") else "")
+        elif c.get("acknowledged_by"):
+            state = f"acknowledged by {c['acknowledged_by']}"
+        else:
+            state = "active"
+        rel = c.get("relative_change")
+        rows.append([f"#{c.get('id', '?')}", _wall(c.get("detected_wall_s")),
+                     _fmt(c.get("onset_t")), c.get("source", "?"), c.get("axis", "?"),
+                     c.get("motor") or "—",
+                     "—" if rel is None else f"{100 * rel:+.1f} %", c.get("kind", "change"),
+                     state, c.get("revision", 0)])
+    return rows
+
+
+def _operator_rows(record: SessionRecord) -> list[list[str]]:
+    return [[_wall(a.get("wall_time_s")), _fmt(a.get("vehicle_t"), 5), a.get("who", "?"),
+             a.get("action", "?"), json.dumps(a.get("request", {}), sort_keys=True),
+             "ok" if a.get("ok") else "refused", a.get("message", "")]
+            for a in record.operator]
+
+
+def _param_changes(record: SessionRecord) -> list[list[str]]:
+    names = sorted(set(record.before) | set(record.after))
+    return [[n, _fmt(record.before.get(n), 6), _fmt(record.after.get(n), 6)] for n in names
+            if record.before.get(n) != record.after.get(n)]
+
+
+def _settings_rows(settings: Mapping[str, Any], prefix: str = "") -> list[list[str]]:
+    rows = []
+    for k, v in settings.items():
+        name = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            rows += _settings_rows(v, name + ".")
+        else:
+            rows.append([name, _fmt(v, 6) if isinstance(v, int | float) else json.dumps(v)])
+    return rows
+
+
+_CSS = """
+body{font-family:system-ui,-apple-system,'Segoe UI',Roboto,Arial,sans-serif;margin:24px;
+color:#212529;max-width:1000px}
+h1{font-size:1.5em;margin-bottom:0}h2{font-size:1.15em;margin-top:1.6em;border-bottom:1px solid
+#dee2e6}table{border-collapse:collapse;font-size:0.85em;margin:6px 0}
+td,th{border:1px solid #dee2e6;padding:2px 6px;text-align:left;vertical-align:top}
+th{background:#f1f3f5}.note{color:#495057;font-size:0.85em}img{max-width:100%}
+"""
+
+
+def report_html(record: SessionRecord, model: RegressionModel,
+                live: Mapping[str, Any] | None = None,
+                figures: Mapping[str, bytes] | None = None) -> str:
+    """The report as one self-contained HTML page (figures embedded)."""
+    e = html.escape
+    figures = figures or {}
+    parts = ["<!doctype html><html lang='en'><head><meta charset='utf-8'>",
+             f"<title>Session report {e(record.folder.name)}</title><style>{_CSS}</style>",
+             "</head><body>", f"<h1>Flight-test session report: {e(record.folder.name)}</h1>",
+             f"<p class='note'>made {e(_wall(time.time()))} from the session's recorded files "
+             "by the gcs ground station</p>", "<h2>Session</h2>",
+             _table(("", ""), _summary(record, live))]
+    parts += ["<h2>Final estimates (±2σ) and the model flown</h2>",
+              "<p class='note'>The last trusted value of each source; 'before' and 'after' "
+              "are the vehicle's NDI_* parameters when the session began and ended.</p>"]
+    rows = []
+    for r in final_estimates(record, model):
+        change = ""
+        if r["before"] not in (None, 0) and r["after"] is not None:
+            change = f"{100 * (r['after'] / r['before'] - 1):+.1f} %"
+        rows.append([r["axis"], r["term"], _pm(r["station"]), _pm(r["onboard"]),
+                     _fmt(r["before"]), _fmt(r["after"]), change])
+    parts.append(_table(("axis", "term", "station", "onboard", "flown before", "flown after",
+                         "change"), rows))
+    parts.append("<h2>Estimates over the session</h2>")
+    parts.append("<p class='note'>Station solid, onboard dashed, each with its ±2σ band; the "
+                 "flown model dotted (black); vertical lines: change events (red: loss, green: "
+                 "recovery) and operator actions (dash-dot).</p>")
+    for name in (*(a.axis for a in model.axes), "overview"):
+        png = figures.get(name)
+        if png is not None:
+            data = base64.b64encode(png).decode("ascii")
+            parts.append(f"<h3>{e(name)}</h3><img alt='{e(name)} estimates' "
+                         f"src='data:image/png;base64,{data}'>")
+    if not figures:
+        parts.append("<p>No estimates were recorded.</p>")
+    parts += ["<h2>Change events</h2>", _table(
+        ("#", "detected", "onset t [s]", "source", "axis", "motor", "change", "kind",
+         "final state", "revisions"), _change_rows(record)) if record.changes else
+        "<p>none</p>"]
+    parts += ["<h2>Operator log</h2>", _table(
+        ("time", "vehicle t [s]", "who", "action", "request", "result", "message"),
+        _operator_rows(record)) if record.operator else "<p>none</p>"]
+    changed = _param_changes(record)
+    parts += ["<h2>Parameters changed (before → after)</h2>",
+              _table(("parameter", "before", "after"), changed) if changed else "<p>none</p>"]
+    parts.append("<h2>Settings used</h2>")
+    if record.settings:
+        parts.append(_table(("setting", "value"), _settings_rows(record.settings)))
+    else:
+        parts.append("<p>The recording has no settings.json.</p>")
+    parts.append("<h2>Files</h2><p class='note'>" + e(", ".join(
+        sorted(p.name for p in record.folder.iterdir() if p.is_file()))) + "</p>")
+    parts.append("</body></html>")
+    return "\n".join(parts)
+
+
+def report_markdown(folder: Path, model: RegressionModel,
+                    live: Mapping[str, Any] | None = None,
+                    record: SessionRecord | None = None) -> str:
+    """The session's report in short, as markdown."""
+    record = record or read_session(folder)
+    lines = ["# Session report", ""]
+    lines += [f"- {k}: {v}" for k, v in _summary(record, live)]
+    lines += ["", "## Final estimates (±2σ)", ""]
+    finals = [r for r in final_estimates(record, model) if r["station"] or r["onboard"]]
+    lines += [f"- {r['axis']} {r['term']}: station {_pm(r['station'])}, onboard "
+              f"{_pm(r['onboard'])}, flown {_fmt(r['before'])} -> {_fmt(r['after'])}"
+              for r in finals] or ["- none trusted"]
+    lines += ["", "## Change events", ""]
+    lines += [f"- #{c.get('id', '?')} {c.get('source')}: {c.get('text')}" for c in
+              record.changes] or ["- none"]
+    lines += ["", "## Operator actions", ""]
+    lines += [f"- {time.strftime('%H:%M:%S', time.gmtime(a.get('wall_time_s') or 0))} "
+              f"{a.get('who')} {a.get('action')} {a.get('request')}: "
+              f"{'ok' if a.get('ok') else 'refused'}, {a.get('message')}"
+              for a in record.operator] or ["- none"]
+    return "\n".join(lines) + "\n"
+
+
+def figure_png(folder: Path, model: RegressionModel) -> bytes | None:
+    """The overview figure of a session folder (None: nothing trusted)."""
+    return overview_figure(read_session(folder), model)
 
 
 def write_archive(folder: str | Path, path: str | Path, model: RegressionModel,
                   live: Mapping[str, Any] | None = None) -> Path:
-    """Zip the session folder with its report and figure; returns the archive's path."""
+    """Zip the session folder with its report and figures; returns the archive's path."""
     folder, path = Path(folder), Path(path)
-    report = report_markdown(folder, model, live)
-    figure = figure_png(folder, model)
+    record = read_session(folder)
+    figures: dict[str, bytes] = {}
+    for axis in model.axes:
+        png = axis_figure(record, model, axis.axis)
+        if png is not None:
+            figures[axis.axis] = png
+    overview = overview_figure(record, model)
+    if overview is not None:
+        figures["overview"] = overview
     with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as archive:
         for item in sorted(folder.iterdir()):
             if item.is_file() and item.resolve() != path.resolve():
                 archive.write(item, item.name)
-        archive.writestr(REPORT, report)
-        if figure is not None:
-            archive.writestr(FIGURE, figure)
+        archive.writestr(REPORT, report_markdown(folder, model, live, record))
+        archive.writestr(REPORT_HTML, report_html(record, model, live, figures))
+        for name, png in figures.items():
+            archive.writestr(FIGURE if name == "overview" else f"{name}.png", png)
     return path

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import threading
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -217,10 +218,12 @@ class Dashboard:
         self._threads = []
         if self.server is not None:
             try:  # the last word to every tab: not "link up"
-                for view in self.views():
-                    view.status.show(stopped_html())
-                if self.scene is not None:
-                    self.scene.mark("STATION STOPPED")
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")  # a tab that left cannot hear it
+                    for view in self.views():
+                        view.status.show(stopped_html())
+                    if self.scene is not None:
+                        self.scene.mark("STATION STOPPED")
                 self.server.flush()
                 time.sleep(0.2)
             except Exception:
