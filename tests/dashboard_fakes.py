@@ -225,3 +225,43 @@ class FakeSession:
         if self.record_dir is None:
             raise ValueError("this session is not recorded (no record_dir)")
         return report.write_archive(self.record_dir, path, MODEL, {"link": "link up"})
+
+
+class Feeder:
+    """Publishes the fake session's snapshot at ``rate_hz`` with the vehicle time
+    running from ``t0_s`` (history included), until ``stop()``. ``options`` (keywords of
+    ``make_snapshot``) alter what is published, e.g. a lost link."""
+
+    def __init__(self, session: FakeSession, t0_s: float = 40.0, rate_hz: float = 25.0) -> None:
+        self.session = session
+        self.options: dict = {}
+        self.frozen_t: float | None = None
+        self._start = time.monotonic() - t0_s
+        self._period = 1.0 / rate_hz
+        self._stop = threading.Event()
+        session.history_fn = self.history
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def t(self) -> float:
+        return self.frozen_t if self.frozen_t is not None else time.monotonic() - self._start
+
+    def history(self, seconds: float) -> dict[str, list]:
+        t = self.t()
+        n = int(min(seconds, t) * 10)
+        return make_history(n, t0=t - n / 10)
+
+    def start(self) -> Feeder:
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        while not self._stop.wait(self._period):
+            t = self.t()
+            options = {"station": estimates(t=t), "onboard": estimates(0.71, "ok", t=t),
+                       **self.options}
+            self.session.publish(make_snapshot(t=t, **options))
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)

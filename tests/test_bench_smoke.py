@@ -1,4 +1,5 @@
-"""``bench/estimator.py --quick`` runs to the end and prints every section.
+"""``bench/estimator.py --quick`` and ``bench/dashboard.py --quick`` run to the end and
+print every section.
 
 Figures only, no timing assertions: a slow or busy machine must not fail the tests.
 """
@@ -30,4 +31,16 @@ def test_quick_bench_runs_and_prints_its_headings():
     for heading in HEADINGS:
         assert heading in done.stdout, f"missing {heading!r} in:\n{done.stdout}"
     assert "samples/s" in done.stdout and "numpy" in done.stdout
+    assert "Traceback" not in done.stderr
+
+
+def test_quick_dashboard_bench_measures_in_the_browser():
+    """``bench/dashboard.py --quick``: 15 s in Chromium with software WebGL, figures only."""
+    bench = BENCH.parent / "dashboard.py"
+    done = subprocess.run([sys.executable, str(bench), "--quick"], capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    for words in ("browser-visible updates:", "vehicle tick -> browser-visible update",
+                  "SwiftShader", "dashboard errors 0"):
+        assert words in done.stdout, f"missing {words!r} in:\n{done.stdout}"
     assert "Traceback" not in done.stderr

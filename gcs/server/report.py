@@ -490,7 +490,7 @@ def _change_rows(record: SessionRecord) -> list[list[str]]:
                      _fmt(c.get("onset_t")), c.get("source", "?"), c.get("axis", "?"),
                      c.get("motor") or "—",
                      "—" if rel is None else f"{100 * rel:+.1f} %", c.get("kind", "change"),
-                     state, c.get("revision", 0)])
+                     state, c.get("revision", 0), c.get("text", "")])
     return rows
 
 
@@ -566,7 +566,7 @@ def report_html(record: SessionRecord, model: RegressionModel,
         parts.append("<p>No estimates were recorded.</p>")
     parts += ["<h2>Change events</h2>", _table(
         ("#", "detected", "onset t [s]", "source", "axis", "motor", "change", "kind",
-         "final state", "revisions"), _change_rows(record)) if record.changes else
+         "final state", "revisions", "in words"), _change_rows(record)) if record.changes else
         "<p>none</p>"]
     parts += ["<h2>Operator log</h2>", _table(
         ("time", "vehicle t [s]", "who", "action", "request", "result", "message"),

@@ -1,0 +1,224 @@
+"""The dashboard in a real browser: Debian's headless Chromium through playwright,
+launched as shared/NOTES.md says (WebGL on SwiftShader), against a dashboard over a
+fake session (tests/dashboard_fakes.py).
+
+Three pages, kept few because software WebGL on two shared cores is slow: a laptop
+(1280 x 720) watching the station's states (waiting, live, degraded, link lost,
+stopped; the plots of a tab opened before telemetry; wrong tokens and the lockout;
+viser's share and settings menus gone; the token field masked), a laptop operating
+(unlock, hold-to-confirm, acknowledge, export and the archive's contents), and a
+tablet (820 x 1180) for the layout.
+"""
+
+from __future__ import annotations
+
+import io
+import time
+import zipfile
+from pathlib import Path
+
+import pytest
+from dashboard_fakes import FakeSession, Feeder, link, make_snapshot, write_session_folder
+
+from gcs.ui.dashboard import Dashboard
+
+TOKEN = "correct horse battery staple"
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--headless=new", "--no-sandbox", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run",
+                 "--disable-quic"]
+WAIT_MS = 20_000
+CHARTS = """() => Object.values((window.__viserTestpoints || {}).uplots || {}).map(e => {
+  const c = e.chart, r = c.root.getBoundingClientRect();
+  return {x: [c.scales.x.min, c.scales.x.max], y: [c.scales.y.min, c.scales.y.max],
+          top: r.top, bottom: r.bottom, left: r.left, right: r.right}; })"""
+
+
+@pytest.fixture(scope="module")
+def browser():
+    if not Path(CHROMIUM).exists():
+        pytest.fail(f"{CHROMIUM} is missing: `make test` installs Debian's chromium "
+                    "(apt-get install -y chromium)")
+    from playwright.sync_api import expect, sync_playwright
+
+    expect.set_options(timeout=WAIT_MS)
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS,
+                              timeout=30_000)
+        yield b
+        b.close()
+
+
+def _page(browser, dashboard, width, height):
+    context = browser.new_context(viewport={"width": width, "height": height},
+                                  accept_downloads=True)
+    context.set_default_timeout(WAIT_MS)
+    page = context.new_page()
+    page.goto(dashboard.url, timeout=30_000)
+    page.wait_for_selector(".gcs-strip")
+    return page
+
+
+def _wait(predicate, timeout_s: float, what: str):
+    deadline = time.monotonic() + timeout_s
+    value = None
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.2)
+    raise AssertionError(f"timed out waiting for {what} (last: {value!r})")
+
+
+def _charts_settled(page):
+    charts = page.evaluate(CHARTS)
+    ok = len(charts) == 3 and all(c["x"] == [-60, 0] and all(
+        isinstance(v, int | float) and v == v for v in c["y"]) and c["y"][0] < c["y"][1]
+        for c in charts)
+    return charts if ok else None
+
+
+def test_laptop_shows_every_state_of_the_station(browser):
+    from playwright.sync_api import expect
+
+    session = FakeSession()
+    feeder = Feeder(session)
+    feeder.frozen_t = 0.0
+    feeder.options = {"link_health": link(heartbeat_age_s=None, message_age_s=None,
+                                          received=0)}
+    session.history_fn = lambda seconds: {"t": []}  # a tab opened before any telemetry
+    session.snap = make_snapshot(t=0.0, **feeder.options)
+    dashboard = Dashboard(session, TOKEN, port=0).start()
+    feeder.start()
+    try:
+        page = _page(browser, dashboard, 1280, 720)
+        expect(page.locator(".gcs-banner").first).to_contain_text("WAITING FOR THE VEHICLE")
+        # viser's share button and its configuration & diagnostics menu are gone; the
+        # token field draws dots.
+        assert page.locator("svg.tabler-icon-share, svg.tabler-icon-share-2").count() == 0
+        for display in page.evaluate("""() => [...document.querySelectorAll(
+                'svg.tabler-icon-adjustments')].map(s => getComputedStyle(s.closest('button'))
+                .display)"""):
+            assert display == "none"
+        masked = page.evaluate("""() => [...document.querySelectorAll('input')].filter(i =>
+            getComputedStyle(i).webkitTextSecurity === 'disc').length""")
+        assert masked == 1
+
+        # Telemetry arrives: the plots of this old tab must follow it.
+        feeder.frozen_t, feeder.options = None, {}
+        session.history_fn = feeder.history
+        strip = page.locator(".gcs-strip").first
+        expect(strip).to_contain_text("UP 100 Hz")
+        expect(strip).to_contain_text("ARMED · STABILIZE")
+        charts = _wait(lambda: _charts_settled(page), 20.0, "three plots over the window")
+        assert all(c["bottom"] <= 720 and c["top"] >= 0 for c in charts)  # no scrolling
+        assert all(c["right"] <= 520 for c in charts)  # their own column, left of the 3D view
+
+        feeder.options = {"link_health": link(imu_hz=64.0)}
+        expect(strip).to_contain_text("DEGRADED 64 Hz")
+        expect(page.locator(".gcs-banner").first).to_contain_text("LINK DEGRADED")
+
+        feeder.frozen_t = feeder.t()
+        feeder.options = {"link_health": link(connected=False, heartbeat_age_s=4.2,
+                                               message_age_s=4.2),
+                          "stale": True, "sample_age_s": 4.2}
+        expect(page.locator(".gcs-banner").first).to_contain_text("LINK LOST 4.2 s")
+        grey = page.evaluate("""() => getComputedStyle(document.querySelector(
+            '.uplot-container')).opacity""")
+        assert float(grey) < 0.6  # the estimates greyed
+        _wait(lambda: dashboard.scene.frozen_text == "LINK LOST 4.2 s", 5.0, "the 3D mark")
+
+        # Wrong tokens: said so, counted, then a lockout with its time.
+        field = page.locator("xpath=//label[normalize-space()='Operator token']"
+                             "/ancestor::div[.//input][1]//input")
+        unlock = page.get_by_role("button", name="Unlock")
+        for k in range(1, 6):
+            field.fill("not the token")
+            unlock.click()
+            words = f"wrong token ({k} of 5" if k < 5 else "locked out for 30 s"
+            expect(page.locator(".gcs-gate-refused")).to_contain_text(words)
+        expect(field).to_have_value("")
+        field.fill(TOKEN)
+        unlock.click()
+        expect(page.locator(".gcs-gate-refused")).to_contain_text("try again in")
+
+        feeder.stop()
+        dashboard.stop()  # a stopped station leaves no page saying "link up"
+        expect(page.locator(".gcs-strip").first).to_contain_text("STATION STOPPED")
+        assert "link up" not in page.locator(".gcs-strip").first.inner_text().lower()
+    finally:
+        feeder.stop()
+        dashboard.stop()
+
+
+def test_laptop_operator_confirms_acknowledges_and_exports(browser, tmp_path):
+    from playwright.sync_api import expect
+
+    session = FakeSession(write_session_folder(tmp_path / "session"))
+    dashboard = Dashboard(session, TOKEN, port=0).start()
+    feeder = Feeder(session).start()
+    try:
+        page = _page(browser, dashboard, 1280, 720)
+        page.locator("xpath=//label[normalize-space()='Operator token']"
+                     "/ancestor::div[.//input][1]//input").fill(TOKEN)
+        page.get_by_role("button", name="Unlock").click()
+        expect(page.get_by_text("UNLOCKED").first).to_be_visible()
+
+        # Hold-to-confirm: the first press shows a countdown and a disabled Confirm.
+        page.get_by_role("button", name="Inject fault…").click()
+        waiting = page.get_by_role("button", name="Confirm cut motor 1: wait")
+        expect(waiting).to_be_disabled()
+        assert session.of("inject_fault") == []
+        live = page.get_by_role("button", name="CONFIRM CUT MOTOR 1")
+        expect(live).to_be_enabled()
+        live.click()
+        _wait(lambda: session.of("inject_fault"), 10.0, "the confirmed fault")
+        assert session.of("inject_fault")[0][1:] == (1, session.of("inject_fault")[0][2], True)
+
+        # Acknowledge the alarm: its row says who.
+        expect(page.locator(".gcs-alarm-active").first).to_be_visible()
+        page.get_by_role("button", name="Acknowledge", exact=True).click()
+        expect(page.locator(".gcs-alarm-acknowledged").first).to_contain_text(
+            "acknowledged by dashboard:")
+        assert [c[1] for c in session.of("acknowledge_event")] == [1]
+
+        # Export: the browser downloads the archive; it holds the report and the files.
+        with page.expect_download(timeout=60_000) as download:
+            page.get_by_role("button", name="Download session archive (.zip)").click()
+        path = tmp_path / download.value.suggested_filename
+        download.value.save_as(path)
+        with zipfile.ZipFile(path) as archive:
+            names = set(archive.namelist())
+            report = archive.read("report.html").decode()
+            figure = archive.read("roll.png")
+        assert {"estimates.csv", "events.jsonl", "params_before.json", "params_after.json",
+                "settings.json", "report.html", "report.md", "estimates.png", "roll.png",
+                "pitch.png", "yaw.png"} <= names
+        for words in ("Flight-test session report", "Operator log", "Settings used",
+                      "roll: motor 2 effectiveness -29 %", "NDI_BR", "data:image/png;base64"):
+            assert words in report, words
+        assert figure.startswith(b"\x89PNG") and len(io.BytesIO(figure).getvalue()) > 10_000
+    finally:
+        feeder.stop()
+        dashboard.stop()
+
+
+def test_tablet_keeps_the_3d_view_clear_and_the_plots_under_the_controls(browser):
+    session = FakeSession()
+    dashboard = Dashboard(session, TOKEN, port=0).start()
+    feeder = Feeder(session).start()
+    try:
+        page = _page(browser, dashboard, 820, 1180)
+        assert [v.layout.name for v in dashboard.views()] == ["stacked"]
+        charts = _wait(lambda: _charts_settled(page), 20.0, "three plots over the window")
+        canvas = page.evaluate("""() => { const r = document.querySelector('canvas')
+            .getBoundingClientRect(); return [r.left, r.right, r.top, r.bottom]; }""")
+        left, right = canvas[0], canvas[1]
+        assert right - left >= 360  # the 3D view keeps a usable width, not covered
+        assert all(c["left"] >= right - 5 for c in charts)  # the plots beside it, not over it
+        strip = page.evaluate("""() => { const r = document.querySelector('.gcs-strip')
+            .getBoundingClientRect(); return [r.left, r.top]; }""")  # replaced 12 times a second
+        assert strip[0] >= right - 5 and all(c["top"] > strip[1] for c in charts)
+    finally:
+        feeder.stop()
+        dashboard.stop()
