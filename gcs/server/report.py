@@ -38,6 +38,7 @@ import html
 import io
 import json
 import math
+import re
 import struct
 import time
 import zipfile
@@ -138,45 +139,55 @@ class TlogFacts:
 
 
 _PARAM_VALUE = struct.Struct("<fHH16sB")
+_DAY_US = 86_400 * 10**6
+
+
+def _frames(data: bytes, msgid: int):
+    """(wall s, payload) of the vehicle's frames of ``msgid``: MAVLink 2 headers
+    (0xFD len flags compat seq sys comp id24) and 1 (0xFE len seq sys comp id8) found by
+    pattern, each kept only if the 8 bytes before it are a plausible tlog stamp (within
+    a day of the first record's), so a pattern inside a payload is not taken."""
+    if len(data) < 8:
+        return
+    first = int.from_bytes(data[:8], "big")
+    system = bytes([VEHICLE_SYSTEM])
+    v2 = re.compile(b"\xfd(.)(.).." + re.escape(system) + b"." + re.escape(
+        msgid.to_bytes(3, "little")), re.S)
+    v1 = re.compile(b"\xfe(.)." + re.escape(system) + b"." + re.escape(bytes([msgid])),
+                    re.S) if msgid < 256 else None
+    for pattern, header in ((v2, 10), (v1, 6)):
+        if pattern is None:
+            continue
+        for m in pattern.finditer(data):
+            at = m.start()
+            if at < 8:
+                continue
+            stamp = int.from_bytes(data[at - 8:at], "big")
+            if abs(stamp - first) > _DAY_US:
+                continue
+            length = m.group(1)[0]
+            yield stamp / 1e6, data[at + header:at + header + length]
 
 
 def scan_tlog(path: Path) -> TlogFacts:
-    """Walk the tlog's records (8-byte big-endian µs stamp, then one MAVLink 1 or 2
-    frame); stops at the first record that is not one (a tail cut by a crash)."""
+    """The tlog's clock (HIGHRES_IMU time against the record's wall stamp, one pair a
+    second at most) and the vehicle's NDI_* PARAM_VALUE answers, in wall-time order."""
     facts = TlogFacts()
     try:
         data = Path(path).read_bytes()
     except OSError:
         return facts
-    i, n, last = 0, len(data), -math.inf
-    while i + 8 + 8 <= n:
-        magic = data[i + 8]
-        if magic == 0xFD:
-            length, flags = data[i + 9], data[i + 10]
-            system = data[i + 13]
-            msgid = data[i + 15] | data[i + 16] << 8 | data[i + 17] << 16
-            start, size = i + 18, 10 + length + 2 + (13 if flags & 1 else 0)
-        elif magic == 0xFE:
-            length, system, msgid = data[i + 9], data[i + 11], data[i + 13]
-            start, size = i + 14, 6 + length + 2
-        else:
-            break
-        if i + 8 + size > n:
-            break
-        if system == VEHICLE_SYSTEM and msgid in (MSG_HIGHRES_IMU, MSG_PARAM_VALUE):
-            wall = int.from_bytes(data[i:i + 8], "big") / 1e6
-            payload = data[start:start + length]
-            if msgid == MSG_HIGHRES_IMU and wall - last >= 1.0:
-                usec = int.from_bytes(payload[:8].ljust(8, b"\0"), "little")
-                facts.clock.append((wall, usec / 1e6))
-                last = wall
-            elif msgid == MSG_PARAM_VALUE:
-                value, _count, _index, name, _type = _PARAM_VALUE.unpack(
-                    payload.ljust(_PARAM_VALUE.size, b"\0")[:_PARAM_VALUE.size])
-                name = name.split(b"\0", 1)[0].decode("ascii", "replace")
-                if name.startswith(P.MODEL_PREFIX) and name != P.COMMIT and math.isfinite(value):
-                    facts.params.append((wall, name, float(value)))
-        i += 8 + size
+    last = -math.inf
+    for wall, payload in sorted(_frames(data, MSG_HIGHRES_IMU), key=lambda x: x[0]):
+        if wall - last >= 1.0 and len(payload) >= 8:
+            facts.clock.append((wall, int.from_bytes(payload[:8], "little") / 1e6))
+            last = wall
+    for wall, payload in sorted(_frames(data, MSG_PARAM_VALUE), key=lambda x: x[0]):
+        value, _count, _index, name, _type = _PARAM_VALUE.unpack(
+            payload.ljust(_PARAM_VALUE.size, b"\0")[:_PARAM_VALUE.size])
+        name = name.split(b"\0", 1)[0].decode("ascii", "replace")
+        if name.startswith(P.MODEL_PREFIX) and name != P.COMMIT and math.isfinite(value):
+            facts.params.append((wall, name, float(value)))
     return facts
 
 
@@ -226,6 +237,11 @@ def read_session(folder: str | Path) -> SessionRecord:
                          tlog)
 
 
+def _same_f32(a: float, b: float) -> bool:
+    """Equal as the wire carries them (parameters are float32)."""
+    return bool(np.float32(a) == np.float32(b))
+
+
 def flown_steps(record: SessionRecord, term: str) -> tuple[np.ndarray, np.ndarray]:
     """The flown value of a model term over vehicle time, as steps: the value before,
     then each NDI_* answer the vehicle gave (placed by the tlog's clock); the value
@@ -241,10 +257,10 @@ def flown_steps(record: SessionRecord, term: str) -> tuple[np.ndarray, np.ndarra
     for wall, param, value in record.tlog.params:
         if param == name:
             vt = record.tlog.vehicle_time(wall)
-            if vt is not None and (not ys or value != ys[-1]):
+            if vt is not None and (not ys or not _same_f32(value, ys[-1])):
                 xs.append(max(vt, float(t[0])))
                 ys.append(value)
-    if name in record.after and (not ys or record.after[name] != ys[-1]):
+    if name in record.after and (not ys or not _same_f32(record.after[name], ys[-1])):
         xs.append(float(t[-1]))
         ys.append(float(record.after[name]))
     if ys:
@@ -465,13 +481,15 @@ def _summary(record: SessionRecord, live: Mapping[str, Any] | None) -> list[tupl
     items.append(("operator actions", f"{len(record.operator)} "
                                       f"({sum(1 for a in record.operator if a.get('ok'))} done)"))
     for k, v in (live or {}).items():
-        items.append((str(k), _fmt(v)))
+        items.append((f"at export: {k}", _fmt(v)))
     return items
 
 
-def _table(head: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+def _table(head: Sequence[str] | None, rows: Sequence[Sequence[Any]]) -> str:
     e = html.escape
-    return ("<table><tr>" + "".join(f"<th>{e(str(h))}</th>" for h in head) + "</tr>"
+    top = "" if head is None else ("<tr>" + "".join(f"<th>{e(str(h))}</th>" for h in head)
+                                   + "</tr>")
+    return ("<table>" + top
             + "".join("<tr>" + "".join(f"<td>{e(str(c))}</td>" for c in r) + "</tr>"
                       for r in rows) + "</table>")
 
@@ -539,7 +557,7 @@ def report_html(record: SessionRecord, model: RegressionModel,
              "</head><body>", f"<h1>Flight-test session report: {e(record.folder.name)}</h1>",
              f"<p class='note'>made {e(_wall(time.time()))} from the session's recorded files "
              "by the gcs ground station</p>", "<h2>Session</h2>",
-             _table(("", ""), _summary(record, live))]
+             _table(None, _summary(record, live))]
     parts += ["<h2>Final estimates (±2σ) and the model flown</h2>",
               "<p class='note'>The last trusted value of each source; 'before' and 'after' "
               "are the vehicle's NDI_* parameters when the session began and ended.</p>"]

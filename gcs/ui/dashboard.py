@@ -186,6 +186,9 @@ class Dashboard:
 
     # -- lifecycle -------------------------------------------------------------------------
     def start(self) -> Dashboard:
+        # A tab that just left still gets the update in flight: nothing to warn about.
+        warnings.filterwarnings("ignore", message="Queued a GuiUpdateMessage on a closed",
+                                category=UserWarning)
         self.server = viser.ViserServer(host=self.host, port=self.port, verbose=self._verbose)
         self.server.gui.configure_theme(control_width="medium", show_logo=False,
                                         show_share_button=False)
@@ -218,12 +221,10 @@ class Dashboard:
         self._threads = []
         if self.server is not None:
             try:  # the last word to every tab: not "link up"
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore")  # a tab that left cannot hear it
-                    for view in self.views():
-                        view.status.show(stopped_html())
-                    if self.scene is not None:
-                        self.scene.mark("STATION STOPPED")
+                for view in self.views():
+                    view.status.show(stopped_html())
+                if self.scene is not None:
+                    self.scene.mark("STATION STOPPED")
                 self.server.flush()
                 time.sleep(0.2)
             except Exception:
