@@ -115,6 +115,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     from playwright.sync_api import sync_playwright
 
+    load_before = os.getloadavg()[0]
     port = free_port()
     vehicle = SimulatedVehicle(seed=0, param_overrides={"EXC_ENABLE": 1})
     vehicle.firmware.start_estimation()
@@ -173,7 +174,8 @@ def main(argv: list[str] | None = None) -> int:
     server = 1e3 * np.array([w - endpoint.sent_wall[ms] for ms, w in dashboard.shown
                              if ms in endpoint.sent_wall])
     print(f"== dashboard in the browser: {seconds / 60:.1f} min at 1280 x 720, WebGL "
-          f"renderer {renderer!r}, {os.cpu_count()} cores ==")
+          f"renderer {renderer!r}, {os.cpu_count()} cores, load average "
+          f"{load_before:.1f} before, {os.getloadavg()[0]:.1f} after ==")
     print(f"  browser-visible updates: {rate:.1f}/s over {span:.0f} s; per 10 s: slowest "
           f"{per10.min() if per10.size else 0:.1f}/s, median "
           f"{np.median(per10) if per10.size else 0:.1f}/s (goal >= 5/s)")

@@ -49,6 +49,13 @@ def browser():
         b.close()
 
 
+TICKS = """() => Object.values(window.__viserTestpoints.uplots).map(e => {
+  const a = e.chart.axes[1], ctx = document.createElement('canvas').getContext('2d');
+  ctx.font = a.font[0];
+  return a._values.map(v => [v, ctx.measureText(v).width,
+                             a._size - a.ticks.size - a.gap - a.labelSize]); })"""
+
+
 def _page(browser, dashboard, width, height):
     context = browser.new_context(viewport={"width": width, "height": height},
                                   accept_downloads=True)
@@ -112,6 +119,10 @@ def test_laptop_shows_every_state_of_the_station(browser):
         expect(strip).to_contain_text("ARMED · STABILIZE")
         charts = _wait(lambda: _charts_settled(page), 20.0, "three plots over the window")
         assert all(c["bottom"] <= 720 and c["top"] >= 0 for c in charts)  # no scrolling
+        # Every y tick label fits its axis, the minus sign included (it used to be cut).
+        labels = page.evaluate(TICKS)
+        assert any(text.startswith("-") for chart in labels for text, _w, _room in chart)
+        assert all(width <= room for chart in labels for _t, width, room in chart), labels
         assert all(c["right"] <= 520 for c in charts)  # their own column, left of the 3D view
 
         feeder.options = {"link_health": link(imu_hz=64.0)}

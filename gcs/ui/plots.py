@@ -220,12 +220,13 @@ def plot_series(parameters: Sequence[str]) -> tuple[tuple[dict, ...], tuple[dict
 
 
 def plot_axes(axis: str, time_title: bool = True) -> tuple[dict, dict]:
-    """Titled axes; the y axis wide enough for ``-0.0012`` (uPlot clips what does not
-    fit on the left: the minus sign went first)."""
+    """Titled axes; the y axis wide enough for ``-0.0015`` beside its title (uPlot
+    draws what does not fit over the title or off the canvas: the minus sign went
+    first)."""
     x = {"size": 28, "space": 50}
     if time_title:
         x.update(label=TIME_TITLE, labelSize=14, labelGap=0)
-    return (x, {"label": f"{axis} [{UNITS}]", "size": 62, "labelSize": 14, "labelGap": 0,
+    return (x, {"label": f"{axis} [{UNITS}]", "size": 78, "labelSize": 14, "labelGap": 0,
                 "space": 22})
 
 
