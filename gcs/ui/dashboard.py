@@ -24,10 +24,15 @@ menu (server URL, dev settings, scene tree) has no switch in viser 1.1, so a
 page-wide style hides its header button (``HIDE_VISER_MENU_CSS``).
 
 Threads: ``StationSession`` calls ``_on_snapshot`` on its publisher thread; it only
-stores the latest snapshot and wakes the update thread. That thread pushes the status
-strip of every new snapshot at once, the 3D view at most at ``scene_rate_hz`` and the
-plots, readouts and alarms at most at ``plot_rate_hz`` (repeated updates collapse to
-the latest, STYLE 8), and runs the confirm countdowns. viser runs GUI callbacks in its
+stores the latest snapshot and wakes the update thread. That thread pushes the newest
+snapshot's status strip at most at ``status_rate_hz`` (8/s) and the 3D view at most at
+``scene_rate_hz`` (4/s), and runs the confirm countdowns; a second thread pushes the
+plots, readouts and alarms at ``plot_rate_hz`` (2/s). Repeated updates collapse to the
+latest (STYLE 8). The rates are set for a browser drawing WebGL in software on two
+shared cores (measured with ``bench/dashboard.py``): each 3D frame costs it most, and
+viser's page delays a message that follows the previous one by less than 100 ms to
+pace them, so a strip every 125 ms reaches the screen soonest. With a GPU the 3D view
+can go faster (``scene_rate_hz``). viser runs GUI callbacks in its
 thread pool; session calls (which wait for the vehicle) are made there, outside any
 dashboard lock. Memory stays flat: plots are a bounded window of the session's
 bounded history.
@@ -141,8 +146,8 @@ class Dashboard:
     """
 
     def __init__(self, session: Any, operator_token: str, host: str = "127.0.0.1",
-                 port: int = 8080, *, plot_rate_hz: float = 2.0, status_rate_hz: float = 12.5,
-                 scene_rate_hz: float = 12.5,
+                 port: int = 8080, *, plot_rate_hz: float = 2.0, status_rate_hz: float = 8.0,
+                 scene_rate_hz: float = 4.0,
                  plot_window_s: float = 60.0, max_plot_points: int = 120,
                  confirm_arm_s: float = 3.0, confirm_window_s: float = 10.0,
                  link_rule: LinkRule | None = None,
