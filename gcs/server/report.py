@@ -403,8 +403,8 @@ def overview_figure(record: SessionRecord, model: RegressionModel) -> bytes | No
             ax.legend(fontsize=7, ncol=4, loc="upper right", framealpha=0.7)
     axes[-1, 0].set_xlabel("vehicle time [s]")
     fig.suptitle("motor effectiveness over the session: station solid ±2σ, onboard dashed, "
-                 "flown dotted; lines: change events (red loss, green recovery) and "
-                 "operator actions (dash-dot)", fontsize=8)
+                 "flown dotted\nlines: change events (red loss, green recovery), operator "
+                 "actions (dash-dot)", fontsize=8)
     fig.tight_layout()
     out = _png(fig) if any_drawn else None
     plt.close(fig)
