@@ -279,6 +279,16 @@ def _plt():
     return plt
 
 
+MAX_DRAWN = 3000
+"""Rows drawn per curve at most: a long session's rows are strided for the figures
+(the estimates move slowly; a step survives a stride of a second)."""
+
+
+def _drawn(record: SessionRecord) -> np.ndarray:
+    n = record.t.size
+    return np.arange(n)[::max(1, math.ceil(n / MAX_DRAWN))]
+
+
 def _series(record: SessionRecord, source: str, term: str) -> tuple[np.ndarray, np.ndarray]:
     n = record.t.size
     v = record.columns.get(f"{source}.{term}", np.full(n, np.nan))
@@ -295,10 +305,12 @@ def _series(record: SessionRecord, source: str, term: str) -> tuple[np.ndarray, 
 
 
 def _draw_term(ax: Any, record: SessionRecord, term: str, color: str, label: bool) -> bool:
-    t = record.t
+    k = _drawn(record)
+    t = record.t[k]
     drawn = False
     for source, style, alpha in (("station", "-", 0.22), ("onboard", "--", 0.12)):
         v, sd = _series(record, source, term)
+        v, sd = v[k], sd[k]
         if not np.isfinite(v).any():
             continue
         drawn = True
@@ -339,10 +351,9 @@ def _mark_events(ax: Any, record: SessionRecord, axis: str | None, labels: bool)
 
 
 def axis_figure(record: SessionRecord, model: RegressionModel, axis: str) -> bytes | None:
-    """One axis: a panel per term over the whole session (None: nothing recorded)."""
+    """One axis: a panel per motor term over the whole session (None: nothing recorded)."""
     axis_model = model.axis(axis)
-    terms = (*axis_model.motor_parameters,
-             *(p for p in axis_model.parameters if p not in axis_model.motor_parameters))
+    terms = axis_model.motor_parameters  # the damping is in the table
     if not record.t.size:
         return None
     plt = _plt()
@@ -350,12 +361,10 @@ def axis_figure(record: SessionRecord, model: RegressionModel, axis: str) -> byt
                              squeeze=False)
     any_drawn = False
     for k, (ax, term) in enumerate(zip(axes[:, 0], terms, strict=True)):
-        color = TERM_COLORS[k % len(TERM_COLORS)] if term in axis_model.motor_parameters \
-            else "#495057"
-        any_drawn |= _draw_term(ax, record, term, color, label=True)
+        any_drawn |= _draw_term(ax, record, term, TERM_COLORS[k % len(TERM_COLORS)],
+                                label=True)
         _mark_events(ax, record, axis, labels=k == 0)
-        ax.set_ylabel(f"{term}\n[{'rad/s²/µs' if term in axis_model.motor_parameters else '1/s'}]",
-                      fontsize=8)
+        ax.set_ylabel(f"{term}\n[rad/s²/µs]", fontsize=8)
         ax.grid(alpha=0.3)
         ax.tick_params(labelsize=7)
         handles, labels = ax.get_legend_handles_labels()
@@ -364,7 +373,7 @@ def axis_figure(record: SessionRecord, model: RegressionModel, axis: str) -> byt
     axes[-1, 0].set_xlabel("vehicle time [s]")
     fig.suptitle(f"{axis}: estimates ±2σ (station solid, onboard dashed), flown model dotted",
                  fontsize=9)
-    fig.tight_layout()
+    _margins(fig, len(terms))
     out = _png(fig) if any_drawn else None
     plt.close(fig)
     return out
@@ -378,20 +387,22 @@ def overview_figure(record: SessionRecord, model: RegressionModel) -> bytes | No
     fig, axes = plt.subplots(len(model.axes), 1, figsize=(9, 2.3 * len(model.axes) + 0.5),
                              sharex=True, squeeze=False)
     any_drawn = False
+    rows = _drawn(record)
+    t = record.t[rows]
     for ax, axis_model in zip(axes[:, 0], model.axes, strict=True):
         for k, term in enumerate(axis_model.motor_parameters):
             color = TERM_COLORS[k % len(TERM_COLORS)]
-            v, sd = _series(record, "station", term)
+            v, sd = (a[rows] for a in _series(record, "station", term))
             if np.isfinite(v).any():
                 any_drawn = True
-                ax.plot(record.t, v, color=color, lw=1.2, label=term)
+                ax.plot(t, v, color=color, lw=1.2, label=term)
                 ok = np.isfinite(v) & np.isfinite(sd)
-                ax.fill_between(record.t, v - 2 * sd, v + 2 * sd, where=ok, color=color,
-                                alpha=0.2, lw=0)
-            ov, _ = _series(record, "onboard", term)
+                ax.fill_between(t, v - 2 * sd, v + 2 * sd, where=ok, color=color, alpha=0.2,
+                                lw=0)
+            ov = _series(record, "onboard", term)[0][rows]
             if np.isfinite(ov).any():
                 any_drawn = True
-                ax.plot(record.t, ov, "--", color=color, lw=0.9)
+                ax.plot(t, ov, "--", color=color, lw=0.9)
             fx, fy = flown_steps(record, term)
             if fy.size:
                 ax.step(fx, fy, where="post", color=color, lw=0.9, ls=":")
@@ -405,15 +416,23 @@ def overview_figure(record: SessionRecord, model: RegressionModel) -> bytes | No
     fig.suptitle("motor effectiveness over the session: station solid ±2σ, onboard dashed, "
                  "flown dotted\nlines: change events (red loss, green recovery), operator "
                  "actions (dash-dot)", fontsize=8)
-    fig.tight_layout()
+    _margins(fig, len(model.axes))
     out = _png(fig) if any_drawn else None
     plt.close(fig)
     return out
 
 
+def _margins(fig: Any, rows: int) -> None:
+    # Fixed margins: matplotlib's tight layout measured every label and cost more than
+    # the drawing (an export is made while the operator waits for it).
+    top = 1.0 - 0.55 / fig.get_figheight()
+    fig.subplots_adjust(left=0.1, right=0.98, bottom=0.45 / fig.get_figheight(), top=top,
+                        hspace=0.12 if rows > 1 else 0.0)
+
+
 def _png(fig: Any) -> bytes:
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90)
+    fig.savefig(buf, format="png", dpi=80)
     return buf.getvalue()
 
 
