@@ -44,3 +44,13 @@ def test_quick_dashboard_bench_measures_in_the_browser():
                   "SwiftShader", "dashboard errors 0"):
         assert words in done.stdout, f"missing {words!r} in:\n{done.stdout}"
     assert "Traceback" not in done.stderr
+
+
+def test_the_fuzz_bench_runs_and_the_station_survives():
+    done = subprocess.run(
+        [sys.executable, str(BENCH.parent / "fuzz.py"), "--quick"],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "station survived      yes" in done.stdout, done.stdout
+    assert "estimates usable" in done.stdout

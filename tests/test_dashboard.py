@@ -154,19 +154,21 @@ def test_status_strip_says_every_state():
                             failure_injection=True, injected_faults=(2,))
     view = _strip(make_snapshot(vehicle=faulted))
     for words in ("UP 100 Hz", "ARMED · STABILIZE", "EXCITATION", "ADAPTIVE",
-                  "MOTOR 2 CUT", "SIGNING", "n/a", "20261214-101500", "roll +5.7°"):
+                  "MOTOR 2 CUT", "SIGNING", "OFF", "20261214-101500", "roll +5.7°"):
         assert words in view.html, words
     assert view.banner is None and not view.frozen
     assert 'data-t="30.000"' in view.html and "gcs-watchdog" in view.html
     idle = _strip(make_snapshot(vehicle=VehicleStatus(armed=False, excitation=False),
                                 recording=None))
     assert "DISARMED" in idle.html and "NOT RECORDED" in idle.html
-    # Signing: the link's own words when it has them (another engineer adds the field).
-    signed = _strip(make_snapshot(link_health=link()))
-    assert "n/a" in signed.html
     degraded = _strip(make_snapshot(link_health=link(imu_hz=64.0)))
     assert "DEGRADED 64 Hz" in degraded.html and degraded.banner.level == "warn"
     assert not degraded.frozen
+    # The link's own problems count, and are not said twice.
+    stated = _strip(make_snapshot(link_health=link(
+        imu_hz=70.0, problems=("IMU at 70 Hz (nominal 100)", "signing: wrong key"))))
+    assert stated.banner.text == ("LINK DEGRADED: IMU at 70 Hz (nominal 100); "
+                                  "signing: wrong key")
 
 
 def test_link_lost_and_stale_banners_grey_the_estimates():
@@ -189,12 +191,20 @@ def test_link_lost_and_stale_banners_grey_the_estimates():
 
 
 def test_signing_words_from_the_link_when_it_has_them():
-    class Signed:
-        def __getattr__(self, name):
-            return getattr(link(), name)
-        signing = "signed (key 3f2a)"
-    view = _strip(replace(make_snapshot(), link=Signed()))
-    assert "SIGNED (KEY 3F2A)" in view.html and "gcs-ok" in view.html
+    from types import SimpleNamespace
+
+    from gcs.ui.status import signing_chip
+
+    assert signing_chip(link(signing="on"))[:2] == ("ON", "ok")
+    assert signing_chip(link(signing="off"))[:2] == ("OFF", "off")
+    assert signing_chip(link(signing="wrong key"))[:2] == ("WRONG KEY", "alarm")
+    assert signing_chip(link(signing="vehicle unsigned"))[:2] == ("VEHICLE UNSIGNED", "alarm")
+    older = SimpleNamespace(**{k: v for k, v in vars(link()).items() if k != "signing"})
+    assert signing_chip(older)[:2] == ("n/a", "off")  # a link that does not say
+    older.signature_rejected = 3
+    assert signing_chip(older)[:2] == ("REJECTING (3)", "warn")
+    view = _strip(make_snapshot(link_health=link(signing="on")))
+    assert "gcs-chip gcs-ok" in view.html and ">ON<" in view.html
 
 
 # -- alarms ------------------------------------------------------------------------------

@@ -1,5 +1,6 @@
 """The layers of DESIGN.md section 2, checked on the source: the core (estimator,
-controller) imports only numpy, scipy and the standard library; the MAVLink contract
+controller) imports only numpy, scipy, numba (its compiled inner loops) and the
+standard library, no I/O; the MAVLink contract
 imports only pymavlink and the core; the station (telemetry, server, ui) never
 imports the simulated vehicle."""
 
@@ -34,7 +35,7 @@ def _top(module: str) -> str:
 
 @pytest.mark.parametrize("package", ["estimator", "controller"])
 def test_the_core_imports_only_numpy_scipy_and_itself(package):
-    allowed = (STDLIB - IO) | {"numpy", "scipy"}
+    allowed = (STDLIB - IO) | {"numpy", "scipy", "numba"}  # numba: compiled inner loops
     core = ("gcs.estimator", "gcs.controller")
     bad = [(f, m) for f, m in _imports(package)
            if not (_top(m) in allowed or m.startswith(core))]
@@ -61,3 +62,19 @@ def test_the_checks_see_imports():
     """The scan itself works: the contract does import pymavlink through its dialect."""
     assert any(m.startswith("pymavlink") for _, m in _imports("contract"))
     assert any(m.startswith("gcs.contract") for _, m in _imports("telemetry"))
+
+
+def test_the_log_readers_read_files_only():
+    """``gcs.logs`` sits beside the core: it reads files, never the link, the vehicle or
+    the station; pymavlink (for .tlog and .bin) and pyarrow (for large CSVs) are
+    imported on first use, so importing the readers stays cheap."""
+    import subprocess
+
+    allowed = (STDLIB - IO) | {"numpy", "pymavlink", "pyarrow"}
+    ours = ("gcs.logs", "gcs.estimator", "gcs.controller", "gcs.contract")
+    bad = [(f, m) for f, m in _imports("logs") if not (_top(m) in allowed or m.startswith(ours))]
+    assert not bad, f"the log readers must not import {bad}"
+    done = subprocess.run([sys.executable, "-c", "import sys, gcs.logs; "
+                           "print('pymavlink' in sys.modules, 'pyarrow' in sys.modules)"],
+                          capture_output=True, text=True, check=True)
+    assert done.stdout.split() == ["False", "False"]

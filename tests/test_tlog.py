@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from gcs.contract.dialect import mavlink, mavutil
-from gcs.telemetry.logs import read_tlog
+from gcs.logs import read_tlog
 from gcs.telemetry.tlog import TlogRecorder
 
 START_S = 1_765_000_000.0  # a wall-clock time, s since the epoch

@@ -13,7 +13,11 @@ The identities, field sizes and rates of DESIGN.md section 5 live here too, and
 
 from __future__ import annotations
 
+import errno
+import ipaddress
 import os
+import socket
+import time
 
 os.environ["MAVLINK20"] = "1"
 
@@ -51,11 +55,24 @@ def connect(connection: str, source_system: int, source_component: int, **kwargs
     ``connection`` is pymavlink's string: ``udpin:127.0.0.1:14550`` binds and replies
     to whoever spoke, ``udpout:127.0.0.1:14550`` sends to a fixed address, ``tcp:``,
     a serial device path, ...
+
+    pymavlink leaves a ``udpout:`` socket unbound until its first send, when the system
+    binds it to 0.0.0.0, so anyone on the network could send to it (commands, to a
+    vehicle). Sending to a loopback address, it is bound to 127.0.0.1 here instead.
     """
-    return mavutil.mavlink_connection(
+    conn = mavutil.mavlink_connection(
         connection, source_system=source_system, source_component=source_component,
         dialect=DIALECT, **kwargs,
     )
+    if isinstance(conn, mavutil.mavudp) and not conn.udp_server and not conn.broadcast:
+        try:
+            loopback = ipaddress.ip_address(
+                socket.gethostbyname(conn.destination_addr[0])).is_loopback
+        except (OSError, ValueError):
+            loopback = False  # an unresolvable name: pymavlink reports it on sending
+        if loopback:
+            conn.port.bind(("127.0.0.1", 0))
+    return conn
 
 
 def parse_signing_key(text: str) -> bytes:
@@ -116,3 +133,34 @@ def mode_name(heartbeat) -> str:
     if heartbeat.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
         return VEHICLE_MODES.get(heartbeat.custom_mode, f"custom {heartbeat.custom_mode}")
     return "no custom mode"
+
+
+def track_senders(conn) -> None:
+    """Make a UDP ``conn`` note who sent each datagram, as ``conn.last_sender``.
+
+    pymavlink's UDP receive keeps the sender only in its set of clients; the station
+    needs it per datagram to see two senders claiming one system id. This is
+    pymavlink's own ``mavudp.recv`` with the address kept. Other transports have one
+    peer and are left alone (``last_sender`` stays None).
+    """
+    conn.last_sender = None
+    if not isinstance(conn, mavutil.mavudp):
+        return
+    port = conn.port
+
+    def recv(n=None):
+        try:
+            data, sender = port.recvfrom(mavutil.UDP_MAX_PACKET_LEN)
+        except OSError as exc:
+            if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK, errno.ECONNREFUSED):
+                return ""
+            raise
+        if conn.udp_server:
+            conn.clients.add(sender)
+            conn.clients_last_alive[sender] = time.time()
+        elif conn.broadcast:
+            conn.last_address = sender
+        conn.last_sender = sender
+        return data
+
+    conn.recv = recv

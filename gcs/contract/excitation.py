@@ -44,6 +44,8 @@ MOTOR_LAG_S = 0.03
 AXIS_BITS = {"roll": 1, "pitch": 2, "yaw": 4}
 """``EXC_AXES`` bits."""
 N_MOTORS = 4
+MAX_BINS = 200
+"""More harmonics than this make an estimator too slow for a live station: refused."""
 
 
 def _settings(params: Mapping[str, float]) -> tuple[float, float, float]:
@@ -94,11 +96,47 @@ def estimator_config(params: Mapping[str, float], input_delay_s: float = INPUT_D
                      motor_lag_s: float = MOTOR_LAG_S,
                      control_rate_hz: float = CONTROL_RATE_HZ) -> FtrConfig:
     """The FTR settings for a vehicle with ``params``: the multisine's harmonics as
-    bins, ``FTR_LAMBDA`` per control tick, and the known actuator."""
+    bins, ``FTR_LAMBDA`` per control tick, and the known actuator (ValueError for an
+    excitation with more than ``MAX_BINS`` harmonics, or settings FTR refuses)."""
+    bins = excitation_frequencies_hz(params)
+    if len(bins) > MAX_BINS:
+        raise ValueError(f"the excitation has {len(bins)} harmonics; the station estimates "
+                         f"with at most {MAX_BINS} (shorten EXC_PERIOD or the band)")
     return FtrConfig(
-        frequencies_hz=excitation_frequencies_hz(params),
+        frequencies_hz=bins,
         forgetting=value_or_default(params, FTR_LAMBDA),
         sample_period_s=1.0 / control_rate_hz,
         input_delay_s=input_delay_s,
         input_lag_s=motor_lag_s,
     )
+
+
+class ExcitationReference:
+    """The multisine as it appears in the reported motor commands: ``at(t)`` is the
+    (4,) excitation, in us, in the commands reported at vehicle time ``t``, from the
+    vehicle's announced phase-zero time (``gcs.contract.estimates``: ``exc``), its
+    EXC_* parameters and its frame (which motors serve which excited axis).
+
+    ``design`` is the unit-amplitude multisine (``excitation_design``: building a new
+    one optimises phases and takes seconds, so a station builds it off its hot paths).
+    Before the phase zero the excitation is zero.
+    """
+
+    def __init__(self, design: MultisineDesign, amplitudes_us: np.ndarray,
+                 reference_t: float) -> None:
+        self.design = design
+        self.amplitudes_us = np.asarray(amplitudes_us, dtype=float).copy()
+        self.reference_t = float(reference_t)
+
+    def at(self, t: float) -> np.ndarray:
+        s = t - self.reference_t
+        if s < 0.0:
+            return np.zeros(N_MOTORS)
+        return self.design.signals(s)[0] * self.amplitudes_us
+
+    def batch(self, t: np.ndarray) -> np.ndarray:
+        """(N, 4) for the times ``t`` (N,)."""
+        t = np.asarray(t, dtype=float)
+        out = self.design.signals(t - self.reference_t) * self.amplitudes_us
+        out[t < self.reference_t] = 0.0
+        return out

@@ -16,8 +16,8 @@ from gcs.estimator.derivative import slope6_batch
 from gcs.estimator.ftr import FtrHistory, ftr_batch
 from gcs.estimator.model import AxisEstimate
 from gcs.estimator.rls import RecursiveLeastSquares, RlsHistory
+from gcs.logs import FlightLog
 from gcs.progress import Progress, quiet
-from gcs.telemetry.logs import FlightLog
 
 
 @dataclass(frozen=True)

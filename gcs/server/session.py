@@ -24,6 +24,7 @@ which records who asked for what and what came of it.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections import deque
@@ -37,6 +38,7 @@ from gcs.contract.dialect import is_armed, mode_name
 from gcs.contract.excitation import INPUT_DELAY_S, MOTOR_LAG_S, estimator_config
 from gcs.estimator.actuator import check_actuator
 from gcs.estimator.change import AdaptiveEstimator
+from gcs.estimator.ftr import load_live_kernels
 from gcs.estimator.model import AxisEstimate, RegressionModel, model_for
 from gcs.estimator.verdict import Verdict, axis_verdict
 from gcs.server import report
@@ -49,18 +51,39 @@ from gcs.server.state import (
     ActionResult,
     ChangeReport,
     OperatorEvent,
+    Refusal,
     Snapshot,
     VehicleStatus,
 )
 from gcs.server.strict_json import finite_or_none
 from gcs.telemetry.link import Link, SampleFeed
 from gcs.telemetry.mirror import OnboardMirror, RemoteChangeEvent
-from gcs.telemetry.params import ParamClient, ParamError
+from gcs.telemetry.params import ParamClient
 from gcs.telemetry.samples import Sample
 from gcs.telemetry.subscribers import Subscribers
 
 EXCITATION_PREFIXES = ("EXC_", "FTR_")
 """The vehicle parameters that say how it was excited and estimated onboard."""
+MAX_PARAMETERS = 1024
+"""Parameters kept at most (a vehicle's list, whatever arrives)."""
+ANGLE_LIMIT_RAD = 2 * math.pi
+"""An attitude angle beyond this is not an angle."""
+FOREIGN_LIST_MIN = 50
+"""A parameter list this long without the contract's names is a real autopilot's."""
+UNANSWERED_WINDOW_S = 60.0
+"""Requests the vehicle did not confirm within this window make the health degraded."""
+EVENT_LEAD_S = 5.0
+"""A change's onset may lead the newest sample by this much (the vehicle's clock
+runs ahead of the telemetry that reached us); later is not plausible."""
+
+
+def _a_whole_parameter_list(params: Mapping[str, float]) -> bool:
+    """Whether ``params`` can be a vehicle's whole list: one that speaks the contract
+    (it has what the estimator needs), or a real autopilot's long list (its own names;
+    the estimator then takes the contract's defaults). A list of one or two spoofed
+    values is neither."""
+    return (all(n in params for n in P.ESTIMATOR_PARAMETERS)
+            or len(params) >= FOREIGN_LIST_MIN)
 
 
 class StationSession:
@@ -95,9 +118,13 @@ class StationSession:
         self._clock = clock
         self._lock = threading.Lock()  # estimator and latest telemetry: short work only
         self._estimator: AdaptiveEstimator | None = None
+        self._estimator_config = None
+        self._epoch = 0  # counts the vehicle's clock restarts (a reboot, a jump)
         self._params: dict[str, float] = {}
         self._params_before: dict[str, float] | None = None
         self._heard: dict[int, tuple[str, float]] = {}  # PARAM_VALUEs by index, unasked
+        self._rejected = dict.fromkeys(("parameter", "attitude", "event"), 0)
+        self._config_problem: str | None = None
         self._heard_count = 0
         self._adopting = threading.Lock()  # one estimator build at a time
         self._station: dict[str, AxisEstimate] = {}
@@ -135,13 +162,19 @@ class StationSession:
     def start(self) -> StationSession:
         """Start the publisher and the parameter fetch (retried until the vehicle
         answers); returns immediately."""
+        load_live_kernels()  # now, not under the lock when the parameters arrive
         for target in (self._fetch_parameters, self._publish_loop):
             thread = threading.Thread(target=target, daemon=True, name=f"session-{target.__name__}")
             thread.start()
             self._threads.append(thread)
+        self._log_event({"session": {"state": "started", "link": self.link.connection}})
         return self
 
-    def stop(self) -> None:
+    def stop(self, reason: str = "stopped") -> None:
+        """Stop the threads and close the recording: the parameters after, a closing
+        event saying why, every file flushed (idempotent)."""
+        if self._stop.is_set():
+            return
         self._stop.set()
         for thread in self._threads:
             thread.join(timeout=3.0)
@@ -150,6 +183,11 @@ class StationSession:
         self._unsubscribe_link()
         if self.recorder is not None:
             self.recorder.params(PARAMS_AFTER, self._known_params())
+            snap = self._snapshot
+            self._log_event({"session": {
+                "state": "stopped", "reason": reason,
+                "samples": snap.samples if snap is not None else self._samples,
+                "vehicle_time_s": snap.vehicle_time_s if snap is not None else None}})
             self.recorder.close()
 
     def __enter__(self) -> StationSession:
@@ -247,16 +285,21 @@ class StationSession:
     def _record_change(self, report: ChangeReport) -> None:
         self._log_event({"change": asdict(report)})
 
-    def _report_station_events(self, events: list) -> None:
+    def _report_station_events(self, events: list, epoch: int) -> None:
         for index, e in enumerate(events):
-            self.events.report("station", index, e.axis, e.onset_t, e.motor, e.relative_change)
+            self.events.report("station", (epoch, index), e.axis, e.onset_t, e.motor,
+                               e.relative_change)
 
     # -- data in (the link's receive thread) ------------------------------------------
     def _on_message(self, msg: Any) -> None:
         kind = msg.get_type()
         if kind == "ATTITUDE":
+            attitude = (float(msg.roll), float(msg.pitch), float(msg.yaw))
+            if not all(abs(a) <= ANGLE_LIMIT_RAD for a in attitude):  # NaN fails too
+                self._reject("attitude")
+                return
             with self._lock:
-                self._attitude = (float(msg.roll), float(msg.pitch), float(msg.yaw))
+                self._attitude = attitude
         elif kind == "HEARTBEAT":
             self._heartbeat = (is_armed(msg), mode_name(msg))
         elif kind == "PARAM_VALUE":
@@ -264,42 +307,72 @@ class StationSession:
 
     def _heard_parameter(self, msg: Any) -> None:
         """Every PARAM_VALUE the vehicle sends keeps the known values current (a value
-        another station set, a replayed session's parameters): once a whole list has
-        been heard, the parameters are known even if nobody asked."""
-        name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
+        another station set, a replayed session's parameters): once a whole list that
+        holds what the estimator needs has been heard, the parameters are known even if
+        nobody asked. A value the contract refuses (a bad name, not finite, out of its
+        range) is counted in ``rejected_inputs`` and never stored."""
+        name = msg.param_id if isinstance(msg.param_id, str) else str(msg.param_id)
         value = float(msg.param_value)
-        if value != value or value in (float("inf"), float("-inf")):
+        if P.check_heard_value(name, value) is not None:
+            self._reject("parameter")
             return
         complete = None
         with self._lock:
             if self._estimator is not None:
-                self._params[name] = value
+                if name in self._params or len(self._params) < MAX_PARAMETERS:
+                    self._params[name] = value
                 return
-            if msg.param_count != self._heard_count:
-                self._heard, self._heard_count = {}, int(msg.param_count)
-            if 0 <= msg.param_index < msg.param_count:
-                self._heard[int(msg.param_index)] = (name, value)
-            if self._heard_count and len(self._heard) == self._heard_count:
-                complete = dict(self._heard[i] for i in sorted(self._heard))
+            count, index = int(msg.param_count), int(msg.param_index)
+            if not 0 < count <= MAX_PARAMETERS or not 0 <= index < count:
+                self._rejected["parameter"] += 1
+                return
+            if count != self._heard_count:
+                self._heard, self._heard_count = {}, count
+            self._heard[index] = (name, value)
+            if len(self._heard) == self._heard_count:
+                heard = dict(self._heard[i] for i in sorted(self._heard))
+                if _a_whole_parameter_list(heard):
+                    complete = heard
         if complete is not None:
-            self._adopt_parameters(complete)
+            try:
+                self._adopt_parameters(complete)
+            except ValueError:
+                pass  # said in the snapshot's problems; the fetch thread asks again
+
+    def _reject(self, what: str) -> None:
+        with self._lock:
+            self._rejected[what] += 1
 
     def _on_sample(self, sample: Sample) -> None:
         with self._lock:
             self._samples += 1
-            self._last_sample = sample
+            previous, self._last_sample = self._last_sample, sample
             self._last_sample_wall = time.monotonic()
             if self._estimator is None:
                 return
+            if previous is not None and sample.t_s <= previous.t_s:
+                # The vehicle's clock started again (a reboot, a confirmed jump): its old
+                # window describes another flight; estimate afresh from here.
+                self._estimator = AdaptiveEstimator(self.model, self._estimator_config)
+                self._station = {}
+                self._epoch += 1
             event = self._estimator.update(sample.t_s, sample.signals)
             events = list(self._estimator.events) if event is not None else None
+            epoch = self._epoch
         if events is not None:
-            self._report_station_events(events)
+            self._report_station_events(events, epoch)
 
     def _on_mirror(self, update: Any) -> None:
-        if isinstance(update, RemoteChangeEvent):
-            self.events.report("onboard", update.key, update.axis, update.onset_t,
-                               update.motor, update.relative_change)
+        if not isinstance(update, RemoteChangeEvent):
+            return
+        sample = self._last_sample
+        now_t = sample.t_s if sample is not None else 0.0
+        if not 0.0 <= update.onset_t <= now_t + EVENT_LEAD_S or (
+                update.relative_change is not None and abs(update.relative_change) > 10.0):
+            self._reject("event")  # an onset before boot or in the future: not a change
+            return
+        self.events.report("onboard", update.key, update.axis, update.onset_t,
+                           update.motor, update.relative_change)
 
     def _fetch_parameters(self) -> None:
         while not self._stop.is_set():
@@ -307,11 +380,26 @@ class StationSession:
                 if self._estimator is not None:  # heard them all already
                     return
             try:
-                params = self._params_client.fetch_all()
-            except ParamError:
+                fetched = self._params_client.fetch_all()
+            except Exception:  # no answer, a bad answer: ask again; this thread never dies
                 self._stop.wait(1.0)
                 continue
-            self._adopt_parameters(params)
+            params = {n: v for n, v in fetched.items() if P.check_heard_value(n, v) is None}
+            if len(params) < len(fetched):
+                with self._lock:
+                    self._rejected["parameter"] += len(fetched) - len(params)
+            if not _a_whole_parameter_list(params):
+                with self._lock:
+                    self._config_problem = (
+                        f"the vehicle's parameter list ({len(params)} usable of "
+                        f"{len(fetched)}) lacks {', '.join(P.ESTIMATOR_PARAMETERS)}: asking again")
+                self._stop.wait(1.0)
+                continue
+            try:
+                self._adopt_parameters(params)
+            except ValueError:  # an estimator the parameters cannot configure
+                self._stop.wait(1.0)
+                continue
             return
 
     def _adopt_parameters(self, params: dict[str, float]) -> None:
@@ -321,11 +409,18 @@ class StationSession:
             with self._lock:
                 if self._estimator is not None:
                     return
-            config = estimator_config(params, *self._actuator)
+            try:
+                config = estimator_config(params, *self._actuator)
+            except ValueError as exc:
+                with self._lock:
+                    self._config_problem = f"cannot estimate: {exc}"
+                raise
             estimator = AdaptiveEstimator(self.model, config)
             with self._lock:
                 self._params = dict(params)
                 self._estimator = estimator
+                self._estimator_config = config
+                self._config_problem = None
                 after_t = self._last_sample.t_s if self._last_sample is not None else None
                 first = self._params_before is None
                 if first:
@@ -357,9 +452,9 @@ class StationSession:
                     next_estimate += estimate_period
                     if self._estimator is not None and self._last_sample is not None:
                         self._station = {e.axis: e for e in self._estimator.estimates()}
-                        station_events = list(self._estimator.events)
+                        station_events, epoch = list(self._estimator.events), self._epoch
             if station_events:
-                self._report_station_events(station_events)  # revisions since the last
+                self._report_station_events(station_events, epoch)  # revisions since
             with self._lock:
                 snapshot = self._make_snapshot()
             self._snapshot = snapshot
@@ -402,7 +497,30 @@ class StationSession:
             stale=stale_s is not None,
             sample_age_s=age,
             recording=str(self.record_dir) if self.record_dir is not None else None,
+            problems=self._problems(),
+            rejected_inputs=dict(self._rejected),
         )
+
+    def _problems(self) -> tuple[str, ...]:
+        """The session's problems now (caller holds the lock): see ``Snapshot.problems``."""
+        problems = []
+        if self._config_problem:
+            problems.append(self._config_problem)
+        refused = {k: n for k, n in self._rejected.items() if n}
+        if refused:
+            problems.append("refused from the link: " + ", ".join(
+                f"{n} {k} value{'s' if n > 1 else ''}" for k, n in refused.items()))
+        cutoff = self._clock() - UNANSWERED_WINDOW_S
+        unanswered = [e for e in self._operator_log if e.wall_time_s >= cutoff
+                      and not e.ok and e.refusal == Refusal.FAILED]
+        if unanswered:
+            problems.append(f"the vehicle did not confirm {len(unanswered)} request(s) in "
+                            f"the last {UNANSWERED_WINDOW_S:.0f} s (last: "
+                            f"{unanswered[-1].action}: {unanswered[-1].message})")
+        if self.recorder is not None and self.recorder.write_errors:
+            problems.append(f"the recording failed to write {self.recorder.write_errors} "
+                            "time(s)")
+        return tuple(problems)
 
     # -- history and recording --------------------------------------------------------
     def _history_keys(self) -> list[str]:

@@ -2,8 +2,9 @@
 started and stopped together (``gcs serve``; ``gcs demo`` adds the simulated vehicle).
 
 Each session records into its own folder under ``record_dir`` (named by its UTC start
-time). The operator token comes from the settings; without one a fresh token is made
-for this run and shown once to whoever started the station.
+time). The operator token comes from the settings (``operator_token``, its file or
+the environment); without one a fresh token is made for this run and shown once to
+whoever started the station.
 """
 
 from __future__ import annotations
@@ -25,8 +26,9 @@ class Station:
 
     def __init__(self, settings: Settings, dashboard: bool = True) -> None:
         self.settings = settings
-        self.token = settings.operator_token or new_token()
-        self.token_generated = not settings.operator_token
+        given = settings.read_operator_token()
+        self.token = given or new_token()
+        self.token_generated = not given
         self._with_dashboard = dashboard
         self.link: Link | None = None
         self.session: StationSession | None = None
@@ -47,7 +49,8 @@ class Station:
                 action_timeout_s=s.action_timeout_s, input_delay_s=s.input_delay_s,
                 motor_lag_s=s.motor_lag_s,
             ).start()
-            self._rest = serve(create_app(self.session, self.token), s.rest_host, s.rest_port)
+            app = create_app(self.session, self.token, hosts=(s.rest_host,))
+            self._rest = serve(app, s.rest_host, s.rest_port)
             if self._with_dashboard:
                 from gcs.ui.dashboard import Dashboard
 
@@ -70,10 +73,15 @@ class Station:
         return out
 
     def wait(self, duration_s: float | None = None) -> None:
-        """Block until ``stop()`` or ``duration_s`` (Ctrl-C raises KeyboardInterrupt)."""
+        """Block until ``stop()``, ``request_stop()`` or ``duration_s`` (Ctrl-C raises
+        KeyboardInterrupt)."""
         self._stopped.wait(duration_s)
 
-    def stop(self) -> None:
+    def request_stop(self) -> None:
+        """End ``wait`` (safe from a signal handler); the caller then calls ``stop``."""
+        self._stopped.set()
+
+    def stop(self, reason: str = "stopped") -> None:
         self._stopped.set()
         if self.dashboard is not None:
             self.dashboard.stop()
@@ -82,7 +90,7 @@ class Station:
             stop_rest(*self._rest)
             self._rest = None
         if self.session is not None:
-            self.session.stop()
+            self.session.stop(reason)
             self.session = None
         if self.link is not None:
             self.link.stop()

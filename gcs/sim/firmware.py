@@ -62,7 +62,7 @@ from gcs.controller.frames import geometry
 from gcs.controller.mixer import check_model
 from gcs.controller.ndi import NdiController, NdiGains, NdiOutput, Setpoint
 from gcs.estimator.change import AdaptiveEstimator, ChangeDetectorConfig, ChangeEvent
-from gcs.estimator.ftr import FtrConfig
+from gcs.estimator.ftr import FtrConfig, load_live_kernels
 from gcs.estimator.model import (
     AxisEstimate,
     ModelParams,
@@ -224,6 +224,7 @@ class Firmware:
         rng: np.random.Generator | None = None,
     ) -> None:
         self.config = config or FirmwareConfig()
+        load_live_kernels()  # now, not in the control loop when estimation starts
         self.model: RegressionModel = model_for(self.config.frame)
         self.geometry = geometry(self.config.frame)
         self._rng = rng or np.random.default_rng(0)
@@ -303,6 +304,16 @@ class Firmware:
         self._refresh_design()
         assert self._design is not None
         return self._design
+
+    @property
+    def excitation_reference_t(self) -> float | None:
+        """While the excitation runs: the time at which the multisine's phase zero is in
+        the reported motor commands (telemetry reports a tick's commands one tick after
+        they were computed); None while it is off. The station rebuilds the excitation
+        from this and the EXC_* parameters (``gcs.contract.excitation``)."""
+        if self._excitation_start is None:
+            return None
+        return self._excitation_start + 1.0 / self.config.control_rate_hz
 
     def excitation_amplitudes_us(self) -> np.ndarray:
         """(4,) multisine amplitude per motor from EXC_AXES, EXC_AMP_RP, EXC_AMP_Y."""

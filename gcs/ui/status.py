@@ -6,11 +6,13 @@ The link in one word, by a stated rule (``LinkRule``):
 - ``waiting``: no vehicle heartbeat yet;
 - ``lost``: no vehicle heartbeat for the link's timeout (3 s: ``LinkHealth.connected``
   is False);
-- ``degraded``: heartbeats arrive, but the IMU (HIGHRES_IMU) rate is below
-  ``imu_fraction`` (90 %) of the nominal ``nominal_imu_hz`` (100 Hz, the vehicle's
-  control rate), or more than ``loss_percent`` (2 %) of the vehicle's packets were
-  lost over the last ``loss_window_s`` (5 s; counted from the link's sequence
-  numbers, so a bad minute long ago does not keep it amber);
+- ``degraded``: heartbeats arrive, but the link names a problem (``LinkHealth.problems``,
+  ``gcs.telemetry.link``: IMU below 80 % of nominal, more than 5 % lost lately, signing
+  trouble, a second sender with the vehicle's id), or, stricter for the operator's eye,
+  the IMU rate is below ``imu_fraction`` (90 %) of the nominal ``nominal_imu_hz``
+  (100 Hz, the vehicle's control rate), or more than ``loss_percent`` (2 %) of the
+  vehicle's packets were lost over the last ``loss_window_s`` (5 s; counted from the
+  link's sequence numbers, so a bad minute long ago does not keep it amber);
 - ``up``: otherwise.
 
 The strip's indicators: link (with IMU rate and recent loss), vehicle armed and
@@ -42,6 +44,8 @@ from typing import Any
 from gcs.contract.dialect import CONTROL_RATE_HZ
 from gcs.ui import format as fmt
 
+IMU_TYPES = ("HIGHRES_IMU", "SCALED_IMU", "RAW_IMU")
+"""The messages whose rate is the IMU rate (the fastest of them), as the link counts it."""
 WATCHDOG_S = 2.5
 """Without an update for this long, the page covers the strip with a warning."""
 SNAPSHOT_LATE_S = 1.5
@@ -111,19 +115,20 @@ class LinkAssessor:
             d_lost, d_received = lost - lost0, received - received0
             if d_lost + d_received > 0:
                 recent = 100.0 * d_lost / (d_lost + d_received)
-        imu = float(link.rates_hz.get("HIGHRES_IMU", 0.0))
+        imu = max((float(link.rates_hz.get(k, 0.0)) for k in IMU_TYPES), default=0.0)
         age = link.message_age_s if link.message_age_s is not None else link.heartbeat_age_s
         if link.heartbeat_age_s is None:
             return LinkState("waiting", "off", imu, recent, age, ("no vehicle heartbeat yet",))
         if not link.connected:
             return LinkState("lost", "alarm", imu, recent, age,
                              (f"no heartbeat for {fmt.duration(link.heartbeat_age_s)}",))
-        reasons = []
+        stated = tuple(str(p) for p in (getattr(link, "problems", ()) or ()))
+        reasons = list(stated)
         floor = rule.imu_fraction * rule.nominal_imu_hz
-        if imu < floor:
+        if imu < floor and not any("IMU" in p for p in stated):
             reasons.append(f"IMU {imu:.0f} Hz < {floor:.0f} Hz")
         loss = recent if recent is not None else float(link.loss_percent)
-        if loss > rule.loss_percent:
+        if loss > rule.loss_percent and not any("lost" in p for p in stated):
             reasons.append(f"{loss:.1f} % lost > {rule.loss_percent:g} %")
         if reasons:
             return LinkState("degraded", "warn", imu, recent, age, tuple(reasons))
@@ -155,20 +160,22 @@ def _flag(value: bool | None, on: str = "ON", off: str = "OFF") -> tuple[str, st
 
 def signing_chip(link: Any) -> tuple[str, str, str]:
     """(text, level, tooltip) of the signing indicator: the link's ``signing`` words
-    when it has them, else what its counters show."""
+    when it has them (``on`` green, ``off`` grey: no key configured, anything else red:
+    ``wrong key``, ``vehicle unsigned``, ``no key: the vehicle signs``), else what its
+    counters show."""
     words = getattr(link, "signing", None)
     rejected = int(getattr(link, "signature_rejected", 0) or 0)
     tip = f"{rejected} unsigned or badly signed packets refused" if rejected else ""
     if isinstance(words, str) and words.strip():
         w = words.strip()
         low = w.lower()
-        if low.startswith(("off", "unsigned", "disabled", "none", "no")):
-            level = "warn"
-        elif low.startswith(("on", "signed", "enabled", "yes", "ok")):
+        if low in ("on", "signed"):
             level = "ok"
+        elif low in ("off", "disabled"):
+            level = "off"
         else:
-            level = "info"
-        return w.upper(), level, tip or w
+            level = "alarm"
+        return w.upper(), level, tip or f"MAVLink signing: {w}"
     if rejected:
         return f"REJECTING ({rejected})", "warn", tip
     return "n/a", "off", "the link does not say whether it is signed"
