@@ -564,7 +564,12 @@ def test_the_real_session_over_rest(tmp_path):
                 roll = request(base, "GET", "/api/state").json()["estimates"]["station"]
                 return bool(roll.get("roll", {}).get("ok"))
 
-            wait_for(station_roll_trusted, 15.0, "a trusted station roll estimate")
+            # without the excitation no fit is trusted (it cannot be told from the
+            # feedback's): back on, and the station's fit starts afresh
+            roll = request(base, "GET", "/api/state").json()["estimates"]["station"].get("roll")
+            assert roll is None or not (roll["ok"] or roll["verdict"]["usable"])
+            assert request(base, "POST", "/api/excitation", {"on": True}).status == 200
+            wait_for(station_roll_trusted, 20.0, "a trusted station roll estimate")
             roll = request(base, "GET", "/api/state").json()["estimates"]["station"]["roll"]
             assert roll["verdict"]["usable"] and roll["verdict"]["word"] == "ok"
             plan = request(base, "GET", "/api/push/plan")

@@ -71,6 +71,7 @@ from starlette.background import BackgroundTask
 import gcs
 from gcs.server import http_guard
 from gcs.server.auth import operator_dependency
+from gcs.server.docs import serve_docs_offline
 from gcs.server.state import Refusal
 from gcs.server.strict_json import finite_or_none, strict_json
 
@@ -286,6 +287,7 @@ def create_app(session: StationSession, operator_token: str, *, hosts: Iterable[
                   responses=http_guard.open_responses(limits),
                   description=(__doc__ or "").split("Routes", 1)[0].strip())
     app.state.session = session
+    serve_docs_offline(app)
 
     # -- open, read-only views -----------------------------------------------------------
     @app.get("/api/health", summary="Is the station up, and how is the link?",
