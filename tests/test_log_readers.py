@@ -660,7 +660,7 @@ def test_gcs_estimate_on_log171_reports_low_confidence(capsys):
                 assert p["sigma"] is not None and np.isfinite(p["sigma"])
                 assert 2 * p["sigma"] > 0.25 * abs(p["value"]), (axis, name, p)
             # ... and the report says so, term by term
-            assert set(result["poorly_determined"]) == set(motor), result["poorly_determined"]
+            assert set(motor) <= set(result["poorly_determined"]), result["poorly_determined"]
             # and the model leaves most of the angular acceleration unexplained
             assert result["fit_error"] > 1.0
         lines.append(f"{axis}: {result['status']}, condition {result['condition']}, fit error "
@@ -671,7 +671,7 @@ def test_gcs_estimate_on_log171_reports_low_confidence(capsys):
     assert main(["estimate", str(LOG171), "--axes", "roll", "--excited"]) == 0
     text, _ = capsys.readouterr()
     assert "frame x (log)" in text and "note: frame x from PARM FRAME = 1" in text
-    assert "note: poorly determined (Br1 ±" in text and "poorly determined: roll" in text
+    assert "note: poorly determined (" in text and "Br1 ±" in text and "poorly determined: roll" in text
     print("\n" + "\n".join(lines))  # the figures, shown if the test fails
 
 

@@ -16,9 +16,11 @@ whether the operator may act on it, and why not.
 - ``restarting``: re-identifying after a change, not yet a fit of its own;
 - ``stale``: no telemetry for a while (the caller knows): the estimate describes
   the past, whatever its fit;
-- ``ok``: usable. A usable axis may still have *poorly determined* terms: motor terms
-  whose 2-sigma bound exceeds ``POOR_RELATIVE_BOUND`` of their magnitude; they are
-  named, and a push leaves them out unless asked.
+- ``ok``: usable. A usable axis may still have *poorly determined* terms: terms
+  (damping or motor) whose 2-sigma bound exceeds ``POOR_RELATIVE_BOUND`` of their
+  magnitude; they are named, and a push leaves them out unless asked. (The damping is
+  judged as the motors are: a damping whose bound spans zero would be pushed with an
+  unknown sign.)
 
 An unusable axis's values are the last fit (or the prior) and must not be used; its
 sigmas say how little is known.
@@ -32,7 +34,7 @@ from dataclasses import dataclass, field
 from gcs.estimator.model import AxisEstimate, RegressionModel
 
 POOR_RELATIVE_BOUND = 0.25
-"""A motor term whose 2 sigma exceeds this fraction of its magnitude is poorly determined."""
+"""A term whose 2 sigma exceeds this fraction of its magnitude is poorly determined."""
 DEFAULT_MAX_CONDITION = 1e3
 
 WORDS = {
@@ -51,7 +53,7 @@ NO_RECORD = "no record of an excitation (the check against it could not be made)
 class Verdict:
     """usable: the estimates may be acted on. word: the verdict in a word or two.
     reasons: sentences saying why (empty when usable and nothing to note).
-    poorly_determined: motor terms of a usable axis with wide bounds, as
+    poorly_determined: terms of a usable axis with wide bounds, as
     ``{name: 2 sigma / |value|}``."""
 
     axis: str
@@ -67,17 +69,15 @@ class Verdict:
 
 
 def poorly_determined(est: AxisEstimate, model: RegressionModel) -> dict[str, float]:
-    """Motor terms of a usable axis whose 2-sigma bound exceeds ``POOR_RELATIVE_BOUND``
-    of their magnitude, as {name: 2 sigma / |value|}."""
+    """Terms of a usable axis whose 2-sigma bound exceeds ``POOR_RELATIVE_BOUND`` of
+    their magnitude, as {name: 2 sigma / |value|}, in the axis's order."""
     if not est.ok:
         return {}
-    motors = model.axis(est.axis).motor_parameters
     out = {}
     for name, v, sd in zip(est.parameters, est.values, est.sigmas, strict=True):
-        if name in motors:
-            rel = 2 * sd / abs(v) if v != 0 else math.inf
-            if not rel <= POOR_RELATIVE_BOUND:
-                out[name] = float(rel)
+        rel = 2 * sd / abs(v) if v != 0 else math.inf
+        if not rel <= POOR_RELATIVE_BOUND:
+            out[name] = float(rel)
     return out
 
 
