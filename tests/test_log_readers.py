@@ -671,7 +671,8 @@ def test_gcs_estimate_on_log171_reports_low_confidence(capsys):
     assert main(["estimate", str(LOG171), "--axes", "roll", "--excited"]) == 0
     text, _ = capsys.readouterr()
     assert "frame x (log)" in text and "note: frame x from PARM FRAME = 1" in text
-    assert "note: poorly determined (" in text and "Br1 ±" in text and "poorly determined: roll" in text
+    assert "note: poorly determined (" in text and "Br1 ±" in text
+    assert "poorly determined: roll" in text
     print("\n" + "\n".join(lines))  # the figures, shown if the test fails
 
 
