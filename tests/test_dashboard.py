@@ -41,7 +41,7 @@ from gcs.ui.plots import (
     readout_html,
 )
 from gcs.ui.scene import attitude_wxyz, failed_motors, motor_color
-from gcs.ui.status import LinkAssessor, LinkRule, not_live, status_view, stopped_html
+from gcs.ui.status import LinkAssessor, not_live, status_view, stopped_html
 
 TOKEN = "correct horse battery"
 
@@ -121,27 +121,29 @@ def test_numbers_keep_their_sign_and_say_unknown():
 
 
 # -- the link rule and the strip ---------------------------------------------------------
-def test_link_rule_up_degraded_lost_and_waiting():
-    rule = LinkRule()
-    assert "90 Hz" in rule.describe() and "2 %" in rule.describe()
-    a = LinkAssessor(rule)
+def test_link_word_is_the_links_own_rule():
+    """One rule on every surface: degraded exactly when the link names a problem
+    (``LinkHealth.problems``, as REST /api/health says), whatever the figures."""
+    a = LinkAssessor()
     assert a.assess(link(), 0.0).word == "up"
-    state = a.assess(link(imu_hz=72.0, received=5100), 1.0)
-    assert state.word == "degraded" and state.level == "warn"
-    assert "IMU 72 Hz < 90 Hz" in state.reasons
-    # Loss counts over the last 5 s only: a bad burst ends, the link turns green again.
-    a = LinkAssessor(rule)
-    a.assess(link(lost=0, received=1000), 0.0)
-    burst = a.assess(link(lost=40, received=1460), 4.0)
-    assert burst.word == "degraded" and burst.recent_loss_percent == pytest.approx(8.0)
-    for k in range(1, 12):
-        later = a.assess(link(lost=40, received=1460 + 100 * k), 4.0 + k)
-    assert later.word == "up" and later.recent_loss_percent == pytest.approx(0.0)
+    assert a.assess(link(imu_hz=85.0, received=5100), 1.0).word == "up"  # above the floor
+    problem = "IMU at 72 Hz (nominal 100)"
+    state = a.assess(link(imu_hz=72.0, received=5200, problems=(problem,)), 2.0)
+    assert state.word == "degraded" and state.level == "warn" and state.reasons == (problem,)
     lost = a.assess(link(connected=False, heartbeat_age_s=4.2, message_age_s=4.2), 20.0)
     assert lost.word == "lost" and lost.age_s == pytest.approx(4.2)
     assert a.assess(link(heartbeat_age_s=None), 21.0).word == "waiting"
-    with pytest.raises(ValueError, match="imu_fraction in"):
-        LinkRule(imu_fraction=1.5)
+
+
+def test_the_strip_shows_the_loss_of_the_last_five_seconds():
+    """A burst's loss shows while it lasts, then the figure goes back to 0."""
+    a = LinkAssessor()
+    a.assess(link(lost=0, received=1000), 0.0)
+    burst = a.assess(link(lost=40, received=1460), 4.0)
+    assert burst.recent_loss_percent == pytest.approx(8.0)
+    for k in range(1, 12):
+        later = a.assess(link(lost=40, received=1460 + 100 * k), 4.0 + k)
+    assert later.recent_loss_percent == pytest.approx(0.0)
 
 
 def _strip(snap, now=None, **link_state):
@@ -161,7 +163,8 @@ def test_status_strip_says_every_state():
     idle = _strip(make_snapshot(vehicle=VehicleStatus(armed=False, excitation=False),
                                 recording=None))
     assert "DISARMED" in idle.html and "NOT RECORDED" in idle.html
-    degraded = _strip(make_snapshot(link_health=link(imu_hz=64.0)))
+    degraded = _strip(make_snapshot(link_health=link(
+        imu_hz=64.0, problems=("IMU at 64 Hz (nominal 100)",))))
     assert "DEGRADED 64 Hz" in degraded.html and degraded.banner.level == "warn"
     assert not degraded.frozen
     # The link's own problems count, and are not said twice.
@@ -546,3 +549,34 @@ def test_acknowledge_and_export_need_the_token(served, tmp_path):
     assert name.startswith("gcs-session-") and name.endswith(".zip")
     with zipfile.ZipFile(io.BytesIO(content)) as archive:
         assert {"report.html", "report.md", "estimates.csv"} <= set(archive.namelist())
+
+
+def test_a_page_served_elsewhere_cannot_open_the_dashboards_websocket(served):
+    """Origin check (gcs.ui.origin) on viser's real server: a websocket from a page at
+    another origin is refused with 403, from the dashboard's own page or from a script
+    (no Origin) it opens; a rebound Host name is refused for the page too."""
+    import urllib.error
+
+    import viser
+    from websockets.exceptions import InvalidStatus
+    from websockets.sync.client import connect
+
+    _session, dashboard, _connect, _now = served
+    ws_url = dashboard.url.replace("http", "ws", 1)
+    protocol = [f"viser-v{viser.__version__}"]
+    port = dashboard.server.get_port()
+    for evil in ("http://evil.example", f"http://evil.example:{port}", "null",
+                 "file://", f"http://127.0.0.1.evil.example:{port}"):
+        with pytest.raises(InvalidStatus) as refused:
+            connect(ws_url, subprotocols=protocol, origin=evil, open_timeout=5)
+        assert refused.value.response.status_code == 403, evil
+    for good in (f"http://127.0.0.1:{port}", f"http://localhost:{port}", None):
+        ws = connect(ws_url, subprotocols=protocol, origin=good, open_timeout=5)
+        assert ws.subprotocol == protocol[0]
+        ws.close()
+    rebound = urllib.request.Request(dashboard.url, headers={"Host": f"evil.example:{port}"})
+    with pytest.raises(urllib.error.HTTPError) as refused_page:
+        urllib.request.urlopen(rebound, timeout=5)
+    assert refused_page.value.code == 403
+    with urllib.request.urlopen(dashboard.url, timeout=5) as page:
+        assert page.status == 200

@@ -125,7 +125,8 @@ def test_laptop_shows_every_state_of_the_station(browser):
         assert all(width <= room for chart in labels for _t, width, room in chart), labels
         assert all(c["right"] <= 520 for c in charts)  # their own column, left of the 3D view
 
-        feeder.options = {"link_health": link(imu_hz=64.0)}
+        feeder.options = {"link_health": link(imu_hz=64.0,
+                                              problems=("IMU at 64 Hz (nominal 100)",))}
         expect(strip).to_contain_text("DEGRADED 64 Hz")
         expect(page.locator(".gcs-banner").first).to_contain_text("LINK DEGRADED")
 

@@ -50,13 +50,14 @@ from typing import Any
 import viser
 
 from gcs.estimator.model import RegressionModel, model_for
+from gcs.ui import origin
 from gcs.ui import status as status_mod
 from gcs.ui.alarms import AlarmPanel, alarm_rows, alarms_html
 from gcs.ui.controls import HoldToConfirm, OperatorControls, TokenGate
 from gcs.ui.export import ExportPanel
 from gcs.ui.plots import FlownModel, PlotsPanel, plot_data, readout_html
 from gcs.ui.scene import SceneView
-from gcs.ui.status import LinkAssessor, LinkRule, StatusPanel, status_view, stopped_html
+from gcs.ui.status import LinkAssessor, StatusPanel, status_view, stopped_html
 
 WIDE_PX = 1100
 HIDE_VISER_MENU_CSS = (
@@ -150,7 +151,6 @@ class Dashboard:
                  scene_rate_hz: float = 4.0,
                  plot_window_s: float = 60.0, max_plot_points: int = 120,
                  confirm_arm_s: float = 3.0, confirm_window_s: float = 10.0,
-                 link_rule: LinkRule | None = None,
                  clock: Callable[[], float] = time.monotonic, verbose: bool = False) -> None:
         if not (0 < plot_rate_hz <= 10):
             raise ValueError("plot_rate_hz must be in (0, 10]")
@@ -172,7 +172,7 @@ class Dashboard:
         self.model: RegressionModel = getattr(session, "model", None) or model_for("plus")
         self.clock = clock
         self._verbose = verbose
-        self._assessor = LinkAssessor(link_rule)
+        self._assessor = LinkAssessor()
         self._flown = FlownModel()
         self._motor_terms = tuple(p for a in self.model.axes for p in a.motor_parameters)
         self._lock = threading.Lock()
@@ -194,6 +194,7 @@ class Dashboard:
         # A tab that just left still gets the update in flight: nothing to warn about.
         warnings.filterwarnings("ignore", message="Queued a GuiUpdateMessage on a closed",
                                 category=UserWarning)
+        origin.install()  # Host and Origin checks in front of viser's server
         self.server = viser.ViserServer(host=self.host, port=self.port, verbose=self._verbose)
         self.server.gui.configure_theme(control_width="medium", show_logo=False,
                                         show_share_button=False)

@@ -1,19 +1,19 @@
 """The status strip: what state the link, the vehicle and the station are in, always
 at the top of the control panel, and a banner when what is shown is not live.
 
-The link in one word, by a stated rule (``LinkRule``):
+The link in one word, by the link's own rule (one rule for the strip, REST
+``/api/health`` and the recording):
 
 - ``waiting``: no vehicle heartbeat yet;
 - ``lost``: no vehicle heartbeat for the link's timeout (3 s: ``LinkHealth.connected``
   is False);
 - ``degraded``: heartbeats arrive, but the link names a problem (``LinkHealth.problems``,
-  ``gcs.telemetry.link``: IMU below 80 % of nominal, more than 5 % lost lately, signing
-  trouble, a second sender with the vehicle's id), or, stricter for the operator's eye,
-  the IMU rate is below ``imu_fraction`` (90 %) of the nominal ``nominal_imu_hz``
-  (100 Hz, the vehicle's control rate), or more than ``loss_percent`` (2 %) of the
-  vehicle's packets were lost over the last ``loss_window_s`` (5 s; counted from the
-  link's sequence numbers, so a bad minute long ago does not keep it amber);
+  ``gcs.telemetry.link``: IMU below 80 % of nominal, more than 5 % lost over the last
+  5 s, signing trouble, a second sender with the vehicle's id);
 - ``up``: otherwise.
+
+The strip shows the loss over the last ``LOSS_WINDOW_S`` (counted from the link's
+sequence numbers, so a bad minute long ago does not colour today's figure).
 
 The strip's indicators: link (with IMU rate and recent loss), vehicle armed and
 mode, excitation (EXC_ENABLE), adaptive mode (FTR_ADAPT), the fault this station
@@ -41,38 +41,19 @@ from dataclasses import dataclass
 from pathlib import PurePath
 from typing import Any
 
-from gcs.contract.dialect import CONTROL_RATE_HZ
 from gcs.ui import format as fmt
 
 IMU_TYPES = ("HIGHRES_IMU", "SCALED_IMU", "RAW_IMU")
 """The messages whose rate is the IMU rate (the fastest of them), as the link counts it."""
 WATCHDOG_S = 2.5
 """Without an update for this long, the page covers the strip with a warning."""
+LOSS_WINDOW_S = 5.0
+"""The window of the loss figure the strip shows."""
 SNAPSHOT_LATE_S = 1.5
 """A session snapshot older than this: the station is not updating."""
 
 _GREY_ESTIMATES = (".uplot-container{opacity:0.45;filter:grayscale(1)}"
                    ".gcs-readout{opacity:0.5;filter:grayscale(1)}")
-
-
-@dataclass(frozen=True)
-class LinkRule:
-    """When the link is degraded (module docstring)."""
-
-    nominal_imu_hz: float = CONTROL_RATE_HZ
-    imu_fraction: float = 0.9
-    loss_percent: float = 2.0
-    loss_window_s: float = 5.0
-
-    def __post_init__(self) -> None:
-        if not (self.nominal_imu_hz > 0 and 0 < self.imu_fraction <= 1
-                and self.loss_percent >= 0 and self.loss_window_s > 0):
-            raise ValueError("LinkRule: nominal_imu_hz > 0, imu_fraction in (0, 1], "
-                             "loss_percent >= 0, loss_window_s > 0")
-
-    def describe(self) -> str:
-        return (f"degraded: IMU below {self.imu_fraction * self.nominal_imu_hz:.0f} Hz "
-                f"or more than {self.loss_percent:g} % lost over {self.loss_window_s:g} s")
 
 
 @dataclass(frozen=True)
@@ -93,21 +74,19 @@ class LinkState:
 
 
 class LinkAssessor:
-    """Applies a ``LinkRule`` to successive snapshots: keeps the last
-    ``loss_window_s`` of the link's packet counters for the recent loss."""
+    """The link's word for successive snapshots, with the loss over the last
+    ``LOSS_WINDOW_S`` of its packet counters (module docstring)."""
 
-    def __init__(self, rule: LinkRule | None = None) -> None:
-        self.rule = rule or LinkRule()
+    def __init__(self) -> None:
         self._counts: deque[tuple[float, int, int]] = deque()
 
     def assess(self, link: Any, now_s: float) -> LinkState:
-        rule = self.rule
         lost, received = int(link.lost_packets), int(link.messages_received)
         counts = self._counts
         if counts and (now_s < counts[-1][0] or received < counts[-1][2]):
             counts.clear()  # a new link, or a clock that went back
         counts.append((now_s, lost, received))
-        while len(counts) > 2 and counts[1][0] <= now_s - rule.loss_window_s:
+        while len(counts) > 2 and counts[1][0] <= now_s - LOSS_WINDOW_S:
             counts.popleft()
         recent = None
         t0, lost0, received0 = counts[0]
@@ -122,16 +101,9 @@ class LinkAssessor:
         if not link.connected:
             return LinkState("lost", "alarm", imu, recent, age,
                              (f"no heartbeat for {fmt.duration(link.heartbeat_age_s)}",))
-        stated = tuple(str(p) for p in (getattr(link, "problems", ()) or ()))
-        reasons = list(stated)
-        floor = rule.imu_fraction * rule.nominal_imu_hz
-        if imu < floor and not any("IMU" in p for p in stated):
-            reasons.append(f"IMU {imu:.0f} Hz < {floor:.0f} Hz")
-        loss = recent if recent is not None else float(link.loss_percent)
-        if loss > rule.loss_percent and not any("lost" in p for p in stated):
-            reasons.append(f"{loss:.1f} % lost > {rule.loss_percent:g} %")
-        if reasons:
-            return LinkState("degraded", "warn", imu, recent, age, tuple(reasons))
+        problems = tuple(str(p) for p in (getattr(link, "problems", ()) or ()))
+        if problems:
+            return LinkState("degraded", "warn", imu, recent, age, problems)
         return LinkState("up", "ok", imu, recent, age)
 
 
