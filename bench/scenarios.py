@@ -32,6 +32,9 @@ HEADLINES = {
                 "max_attitude_excursion_deg", "rate_std_rad_s.4_to_8s_after"],
     "failure_pitch": ["detection_delay_s", "isolated_motor", "convergence_10pct_s",
                       "error_at_0.5s", "nominal_undershoot.Bp", "false_alarms_before_cut"],
+    "recovery": ["recoveries_named", "other_motor_events", "recovery_alarm_delay_s",
+                 "recovered_10pct_s", "unchanged_outside_2sigma.Cp",
+                 "unchanged_worst_error.Cp", "false_alarms_before_cut"],
     "learning": ["max_convergence_90_s", "max_settled_10pct_s", "convergence_90_s.Br",
                  "convergence_90_s.Cr",
                  "convergence_90_s.Bp", "convergence_90_s.Cp",
@@ -66,6 +69,7 @@ def main(argv: list[str] | None = None) -> int:
         ("normal flight", "normal", {}),
         ("failure flight, roll motor 2", "failure", {"motor": 2}),
         ("failure flight, pitch motor 1", "failure", {"motor": 1}),
+        ("fault and recovery, pitch motor 1 (cut 10 s, cleared)", "recovery", {"motor": 1}),
         # the simulated vehicle rings below ~0.52 B: a limit cycle, as the paper's did
         ("learning flight, NDI at 0.5 B (ringing)", "learning", {}),
     ):

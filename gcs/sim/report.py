@@ -206,6 +206,9 @@ def summary_lines(result: ScenarioResult) -> list[str]:
         lines.append("  unchanged terms outside their 2-sigma band after the cut: " + "  ".join(
             f"{p} {100 * v:.1f} % of the time" for p, v in m["unchanged_outside_2sigma"].items()
             if v is not None))
+        lines.append("  their worst error after the cut: " + "  ".join(
+            f"{p} {100 * v:.1f} %" for p, v in m["unchanged_worst_error"].items()
+            if v is not None))
     else:
         lines.append(f"  NDI started at {m['initial_scale']:g} x B")
         lines.append("  90 % convergence after estimation start: " + "  ".join(

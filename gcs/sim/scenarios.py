@@ -391,23 +391,29 @@ def run_recovery(seed: int = 0, motor: int = 1, before_s: float = 10.0,
     named = [e for e in events if e.motor is not None]
     recoveries = [e for e in named if e.onset_t >= cleared - 0.1 and e.motor == motor
                   and (e.relative_change or 0) > 0]
-    outside = {}
+    outside, worst_error = {}, {}
     for p in unchanged:
         t, v, sd, truth = _series(rec, p)
         window = (t >= cut) & np.isfinite(v)
         miss = np.abs(v[window] - truth[window]) > 2 * sd[window]
         outside[p] = float(miss.mean()) if miss.size else None
+        # a dip of a term that did not change, as a restarted fit can make
+        errors = np.abs(v[window] / truth[window] - 1.0)
+        worst_error[p] = float(errors.max()) if errors.size else None
     t, v, _, truth = _series(rec, failed)
     metrics = {
         "axis": axis,
         "motor": motor,
         "events": [e.describe() for e in events],
         "other_motor_named": sorted({e.motor for e in named if e.motor != motor}),
+        "other_motor_events": sum(e.motor != motor for e in named),
         "recovery_named": bool(recoveries),
+        "recoveries_named": len(recoveries),
         "recovery": recoveries[0].describe() if recoveries else None,
         "recovery_alarm_delay_s": (recoveries[0].detected_t - cleared) if recoveries else None,
         "recovered_10pct_s": convergence_time(t, v, truth, cleared),
         "unchanged_outside_2sigma": outside,
+        "unchanged_worst_error": worst_error,
         "false_alarms_before_cut": len([e for e in events if e.onset_t < cut - 0.1]),
     }
     return ScenarioResult("recovery", seed, metrics, rec, _describe(flight))
