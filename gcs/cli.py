@@ -562,6 +562,9 @@ def _add_sim_command(sub: argparse._SubParsersAction) -> None:
     sim.add_argument("--disarmed", action="store_true",
                      help="power up disarmed on the ground (arm with "
                           "MAV_CMD_COMPONENT_ARM_DISARM; by default it is armed and flies)")
+    sim.add_argument("--speed", type=float, default=1.0, metavar="X",
+                     help="fly simulated time X times faster than the wall clock (tests and "
+                          "benches; default 1: real time)")
     sim.add_argument("--no-onboard-estimation", dest="onboard", action="store_false",
                      help="do not run the onboard FTR (by default it runs from the start "
                           "and streams its estimates, as NAMED_VALUE_FLOAT, to the station)")
@@ -576,6 +579,8 @@ def _add_sim_command(sub: argparse._SubParsersAction) -> None:
         duration = math.inf if args.duration is None else args.duration
         if not duration > 0 or math.isnan(duration):
             return fail("--duration must be a positive number of seconds")
+        if not (math.isfinite(args.speed) and args.speed > 0):
+            return fail("--speed must be a positive number")
         key = None
         if args.signing_key is not None:
             from gcs.contract.dialect import parse_signing_key
@@ -608,9 +613,11 @@ def _add_sim_command(sub: argparse._SubParsersAction) -> None:
         until = "until Ctrl-C" if math.isinf(duration) else f"for {duration:g} s"
         print(f"gcs sim: vehicle sysid 1 on {args.connect} "
               f"(signing {'on' if key else 'off'}, onboard FTR {'on' if args.onboard else 'off'}"
-              f", {'disarmed' if args.disarmed else 'armed'}), {until}", flush=True)
+              f", {'disarmed' if args.disarmed else 'armed'}"
+              + (f", {args.speed:g}x real time" if args.speed != 1.0 else "")
+              + f"), {until}", flush=True)
         try:
-            run_endpoint(vehicle, endpoint, duration)
+            run_endpoint(vehicle, endpoint, duration, speed=args.speed)
         except KeyboardInterrupt:
             pass  # Ctrl-C is how an open-ended run ends
         finally:

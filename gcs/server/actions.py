@@ -104,7 +104,8 @@ class OperatorActions:
     ``params()`` is what the station knows of the vehicle's parameters and
     ``params_changed(values)`` tells it of confirmed new values; ``estimates(source)``
     are that source's latest estimates and ``verdicts(source)`` the verdicts on them;
-    ``record(event)`` writes the operator log.
+    ``record(event)`` writes the operator log; ``clock()`` is the wall clock and
+    ``vehicle_clock()`` the vehicle's (None before telemetry).
     """
 
     def __init__(self, link: Any, model: RegressionModel, *, timeout_s: float,
@@ -113,7 +114,8 @@ class OperatorActions:
                  estimates: Callable[[str], Mapping[str, AxisEstimate]],
                  verdicts: Callable[[str], Mapping[str, Verdict]],
                  record: Callable[[OperatorEvent], None],
-                 clock: Callable[[], float]) -> None:
+                 clock: Callable[[], float],
+                 vehicle_clock: Callable[[], float | None] = lambda: None) -> None:
         self.model = model
         self._param_client = ParamClient(link, timeout_s=timeout_s)
         self._commands = CommandClient(link, timeout_s=timeout_s)
@@ -124,6 +126,7 @@ class OperatorActions:
         self._record = record
         self._plans: OrderedDict[str, PushPlan] = OrderedDict()
         self._clock = clock
+        self._vehicle_clock = vehicle_clock
         self._injected: set[int] = set()
 
     @property
@@ -252,7 +255,7 @@ class OperatorActions:
     # -- internals --------------------------------------------------------------------
     def _done(self, who: str, action: str, request: dict, result: ActionResult) -> ActionResult:
         self._record(OperatorEvent(self._clock(), who, action, request, result.ok,
-                                   result.message, result.refusal))
+                                   result.message, result.refusal, self._vehicle_clock()))
         return result
 
     def _unconfirmed(self, action: str, who: str, request: dict,

@@ -157,7 +157,8 @@ class StationSession:
         self.actions = OperatorActions(
             link, self.model, timeout_s=action_timeout_s, params=self._known_params,
             params_changed=self._params_confirmed, estimates=self._estimates_of,
-            verdicts=self._verdicts_of, record=self._record_operator, clock=clock)
+            verdicts=self._verdicts_of, record=self._record_operator, clock=clock,
+            vehicle_clock=self._vehicle_time)
 
         self.events = EventLog(self._record_change, clock)
         self.mirror = OnboardMirror(self.model)
@@ -527,6 +528,10 @@ class StationSession:
                 self._append_history(snapshot)
             self._subscribers.notify(snapshot)  # a consumer's bug never stops the station
             self._stop.wait(max(0.0, next_t - time.monotonic()))
+
+    def _vehicle_time(self) -> float | None:
+        sample = self._last_sample  # (one reference read: no lock needed)
+        return sample.t_s if sample is not None else None
 
     def _make_snapshot(self) -> Snapshot:
         """The state now (caller holds the lock)."""

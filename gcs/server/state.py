@@ -83,7 +83,9 @@ class Refusal(StrEnum):
 
 @dataclass(frozen=True)
 class OperatorEvent:
-    """Who asked for what, and what came of it (the operator log)."""
+    """Who asked for what, and what came of it (the operator log); ``vehicle_time_s``:
+    the vehicle's clock (its latest sample) when the outcome was known, None before
+    any telemetry."""
 
     wall_time_s: float
     who: str
@@ -92,6 +94,7 @@ class OperatorEvent:
     ok: bool
     message: str
     refusal: Refusal | None = None
+    vehicle_time_s: float | None = None
 
 
 @dataclass(frozen=True)
