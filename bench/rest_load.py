@@ -7,9 +7,11 @@ dashboard); and 10 pollers, each a keep-alive HTTP client asking ``GET /api/stat
 times a second. For each request: its latency (sent to last byte read). For the
 station: the samples it took against the ticks the vehicle sent (the difference is
 lost). Then the same with a vehicle whose ``EXC_PERIOD`` is 60 s: the station receives
-the parameters and reconfigures its estimator to the multisine's 85 harmonics, which
-needs no multisine design (phase optimisation takes the vehicle seconds); the latency
-while the parameters arrive, and how many multisines the station designed (0).
+the parameters and reconfigures its estimator to the multisine's 85 harmonics; it
+builds the multisine itself (the reference its excitation check needs; phase
+optimisation takes seconds) in a process of its own, so that neither the receive
+thread, the publisher nor a request waits for it: the latency while the parameters
+arrive, and how many multisines the station built.
 
     python bench/rest_load.py [--seconds 30] [--pollers 10] [--rate 20] [--quick]
 """
@@ -94,24 +96,6 @@ def poll(port: int, pollers: int, rate_hz: float, done, out) -> None:
 
 
 # -- the station (this process) --------------------------------------------------------------
-class DesignCounter:
-    """Counts multisine designs made in this process (the station's)."""
-
-    def __init__(self) -> None:
-        import gcs.contract.excitation as excitation
-        import gcs.estimator.multisine as multisine
-
-        self.calls = 0
-        original = multisine.design_multisine
-
-        def counted(*args, **kwargs):
-            self.calls += 1
-            return original(*args, **kwargs)
-
-        multisine.design_multisine = counted
-        excitation.design_multisine = counted
-
-
 def run_phase(seconds: float, params: dict[str, float], pollers: int, rate_hz: float) -> dict:
     """The station with ``pollers`` polling it, then the vehicle (``params``) flying
     ``seconds``; the requests, the samples against the ticks, when EXC_PERIOD arrived."""
@@ -157,6 +141,7 @@ def run_phase(seconds: float, params: dict[str, float], pollers: int, rate_hz: f
         session.feed.flush()  # the samples the reorder window still holds
         time.sleep(0.2)  # one more published snapshot
         samples = session.snapshot().samples
+        built = session.multisines_built
         missing, assembler = link.health().lost_packets, session.feed.stats
     finally:
         go.set()
@@ -171,7 +156,7 @@ def run_phase(seconds: float, params: dict[str, float], pollers: int, rate_hz: f
             "missing": missing, "late": assembler.dropped_late,
             "unpaired": assembler.dropped_unpaired,
             "flying_at": flown["flying_at"], "design_s": design_s,
-            "params_at": params_at[0] if params_at else None}
+            "params_at": params_at[0] if params_at else None, "built": built}
 
 
 def _settle(link, quiet_s: float = 0.3, limit_s: float = 5.0) -> None:
@@ -224,7 +209,6 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     seconds = 3.0 if args.quick else args.seconds
     arrival_s = 5.0 if args.quick else 15.0
-    counter = DesignCounter()
 
     print(f"== /api/state under load: {args.pollers} pollers x {args.rate:g} Hz beside a "
           f"100 Hz vehicle, {seconds:g} s ==")
@@ -245,7 +229,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  the vehicle's own multisine design: {m['design_s']:.1f} s (before it flew)")
     print(_arrival(m, "EXC_PERIOD = 60"))
     print(_samples(m))
-    print(f"  multisine designs made by the station: {counter.calls}")
+    print(f"  multisines built by the station: {m['built']} (in its designer process)")
     return 0
 
 

@@ -7,12 +7,15 @@ from __future__ import annotations
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
+import urllib.request
 import zipfile
 from pathlib import Path
 
+import numpy as np
 import pytest
 from flying import free_udp_port, wait_for
 
@@ -20,13 +23,38 @@ from gcs.logs import read_tlog
 from gcs.server.report import read_estimates
 
 
-def _demo(record_dir: Path) -> subprocess.Popen:
+TOKEN = "crash-test-operator-token-0123456789"
+
+
+def _free_tcp_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def _demo(record_dir: Path, rest_port: int = 0) -> subprocess.Popen:
     port = free_udp_port()
+    token_file = record_dir / "token"
+    token_file.write_text(TOKEN)
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     return subprocess.Popen(
-        [sys.executable, "-m", "gcs.cli", "demo", "--no-dashboard", "--rest-port", "0",
+        [sys.executable, "-m", "gcs.cli", "demo", "--no-dashboard", "--rest-port",
+         str(rest_port), "--operator-token-file", str(token_file),
          "--connect", f"udpin:127.0.0.1:{port}", "--record-dir", str(record_dir)],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+
+
+def _excitation_on(rest_port: int) -> bool:
+    """The operator switches the excitation on (the demo flies without it, and an
+    unexcited flight gives nothing to trust)."""
+    request = urllib.request.Request(
+        f"http://127.0.0.1:{rest_port}/api/excitation", data=b'{"on": true}', method="POST",
+        headers={"Authorization": f"Bearer {TOKEN}", "Content-Type": "application/json"})
+    try:
+        with urllib.request.urlopen(request, timeout=10.0) as answer:
+            return answer.status == 200
+    except OSError:
+        return False  # not serving yet, or the vehicle did not confirm: ask again
 
 
 def _session_folder(record_dir: Path) -> Path:
@@ -39,6 +67,14 @@ def _last_tlog_stamp(folder: Path) -> float:
 
     packets, _ = tlog_packets(folder / "telemetry.tlog")
     return packets[-1][0]
+
+
+def _a_trusted_term(folder: Path) -> bool:
+    """estimates.csv holds a term the station trusted (what the archive's
+    figure draws; until then the figure is honestly left out)."""
+    columns = read_estimates(folder)
+    return any(name.startswith("station.") and not name.endswith(".sd")
+               and np.isfinite(values).any() for name, values in columns.items())
 
 
 def test_sigterm_stops_cleanly_within_2_s(tmp_path):
@@ -64,11 +100,14 @@ def test_sigterm_stops_cleanly_within_2_s(tmp_path):
 
 
 def test_sigkill_loses_at_most_a_second_and_the_session_exports(tmp_path):
-    demo = _demo(tmp_path)
+    rest_port = _free_tcp_port()
+    demo = _demo(tmp_path, rest_port)
     try:
         folder = _session_folder(tmp_path)
         wait_for(lambda: (folder / "params_before.json").is_file(), 20.0, "parameters")
-        time.sleep(4.0)
+        wait_for(lambda: _excitation_on(rest_port), 30.0, "the excitation on")
+        wait_for(lambda: _a_trusted_term(folder), 60.0, "a trusted estimate")
+        time.sleep(2.0)
         killed_at = time.time()
         demo.send_signal(signal.SIGKILL)
         demo.communicate(timeout=10.0)

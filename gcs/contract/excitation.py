@@ -48,14 +48,15 @@ MAX_BINS = 200
 """More harmonics than this make an estimator too slow for a live station: refused."""
 
 
-def _settings(params: Mapping[str, float]) -> tuple[float, float, float]:
+def excitation_settings(params: Mapping[str, float]) -> tuple[float, float, float]:
+    """(period s, lowest Hz, highest Hz): all that makes the multisine's shape."""
     return (value_or_default(params, EXC_PERIOD), value_or_default(params, EXC_FMIN),
             value_or_default(params, EXC_FMAX))
 
 
 def excitation_frequencies_hz(params: Mapping[str, float]) -> tuple[float, ...]:
     """Every harmonic the multisine of ``params`` uses, sorted (the estimator's bins)."""
-    period, f_min, f_max = _settings(params)
+    period, f_min, f_max = excitation_settings(params)
     return tuple((harmonic_indices(period, f_min, f_max) / period).tolist())
 
 
@@ -63,7 +64,7 @@ def excitation_design(params: Mapping[str, float],
                       control_rate_hz: float = CONTROL_RATE_HZ) -> MultisineDesign:
     """The unit-amplitude multisine of ``params``, one input per motor (cached by its
     settings; the first build of a new one optimises phases and takes seconds)."""
-    period, f_min, f_max = _settings(params)
+    period, f_min, f_max = excitation_settings(params)
     return design_multisine(N_MOTORS, period_s=period, f_min_hz=f_min, f_max_hz=f_max,
                             sample_period_s=1.0 / control_rate_hz, amplitude=1.0)
 

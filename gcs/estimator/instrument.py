@@ -183,6 +183,13 @@ class ExcitationMonitor:
         return data[:, :n], data[:, n:]
 
 
+def load_filters() -> None:
+    """Import the filters now: scipy.signal is tens of MB and most of a second, which a
+    station pays at its start rather than when the vehicle's parameters arrive (an
+    offline estimate that never checks excitation never pays it)."""
+    import scipy.signal  # noqa: F401
+
+
 def band_filter(top_bin_hz: float, sample_period_s: float) -> np.ndarray:
     """Second-order sections of the monitor's low-pass: 6th-order Butterworth at 1.2
     times the top bin (its gain at the bins cancels out of the ratio; a limit cycle

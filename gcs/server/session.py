@@ -42,16 +42,17 @@ from gcs.contract.excitation import (
     ExcitationReference,
     estimator_config,
     excitation_amplitudes_us,
-    excitation_design,
 )
 from gcs.controller.frames import geometry
 from gcs.estimator.actuator import check_actuator
 from gcs.estimator.change import AdaptiveEstimator
 from gcs.estimator.ftr import load_live_kernels
+from gcs.estimator.instrument import load_filters
 from gcs.estimator.model import AxisEstimate, RegressionModel, model_for
 from gcs.estimator.verdict import Verdict, axis_verdict
 from gcs.server import report
 from gcs.server.actions import OperatorActions, PushPlan
+from gcs.server.designer import MultisineDesigner
 from gcs.server.events import EventLog
 from gcs.server.recording import PARAMS_AFTER, PARAMS_BEFORE, SessionRecorder
 from gcs.server.state import (
@@ -137,6 +138,7 @@ class StationSession:
         self._excitation_report: ExcitationReport | None = None
         self._reference: ExcitationReference | None = None
         self._designs: queue.Queue = queue.Queue()
+        self._designer = MultisineDesigner()
         self._torque_directions = geometry(frame).torque_directions()
         self._heard_count = 0
         self._adopting = threading.Lock()  # one estimator build at a time
@@ -177,6 +179,7 @@ class StationSession:
         """Start the publisher and the parameter fetch (retried until the vehicle
         answers); returns immediately."""
         load_live_kernels()  # now, not under the lock when the parameters arrive
+        load_filters()  # the excitation check's, as well
         for target in (self._fetch_parameters, self._publish_loop, self._design_loop):
             thread = threading.Thread(target=target, daemon=True, name=f"session-{target.__name__}")
             thread.start()
@@ -190,6 +193,7 @@ class StationSession:
         if self._stop.is_set():
             return
         self._stop.set()
+        self._designer.close()
         for thread in self._threads:
             thread.join(timeout=3.0)
         self.feed.close()
@@ -211,6 +215,11 @@ class StationSession:
         self.stop()
 
     # -- reading ----------------------------------------------------------------------
+    @property
+    def multisines_built(self) -> int:
+        """The vehicle's multisines the station has built (in its designer process)."""
+        return self._designer.builds
+
     def snapshot(self) -> Snapshot:
         """The latest published state (never waits on the estimator)."""
         snap = self._snapshot
@@ -418,7 +427,7 @@ class StationSession:
     def _design_loop(self) -> None:
         """Builds the multisine designs the reference needs, off every hot path (the
         link's receive thread, the publisher, the REST API never wait for one)."""
-        excitation_design({})  # the default design, ready before the vehicle asks
+        self._designer.design({}, self._stop.is_set)  # the default, before the vehicle asks
         while not self._stop.is_set():
             try:
                 report = self._designs.get(timeout=0.2)
@@ -429,9 +438,11 @@ class StationSession:
             if not params or not report.on:
                 continue
             try:
-                design = excitation_design(params)
+                design = self._designer.design(params, self._stop.is_set)
             except ValueError:
                 continue  # an excitation the station cannot rebuild: not checked, not excited
+            if design is None:
+                continue
             amplitudes = excitation_amplitudes_us(params, self._torque_directions)
             with self._lock:
                 if self._excitation_report == report:
