@@ -194,12 +194,22 @@ def main(argv: list[str] | None = None) -> int:
                         help="vehicle seconds per unexcited flight (default 45)")
     parser.add_argument("--speed", type=float, default=3.0)
     parser.add_argument("--quick", action="store_true", help="one seed each, short flights")
+    parser.add_argument("--only", choices=("unexcited", "excited"),
+                        help="one of the two parts")
     args = parser.parse_args(argv)
     seeds = range(1 if args.quick else args.seeds)
     seconds = 15.0 if args.quick else args.unexcited_s
 
-    print(f"== unexcited flights: {len(seeds)} seeds x {seconds:g} s at {args.speed:g}x ==")
-    runs = [unexcited(seed, seconds, args.speed) for seed in seeds]
+    if args.only != "excited":
+        _unexcited_part(seeds, seconds, args.speed)
+    if args.only != "unexcited":
+        _excited_part(seeds, args.speed)
+    return 0
+
+
+def _unexcited_part(seeds: range, seconds: float, speed: float) -> None:
+    print(f"== unexcited flights: {len(seeds)} seeds x {seconds:g} s at {speed:g}x ==")
+    runs = [unexcited(seed, seconds, speed) for seed in seeds]
     for r in runs:
         words = ", ".join(f"{k} {v}" for k, v in sorted(r["words"].items()))
         print(f"  seed {r['seed']}: {r['vehicle_s']:.0f} s, {r['reports']} axis-reports "
@@ -210,9 +220,12 @@ def main(argv: list[str] | None = None) -> int:
           f"{sum(r['usable_missing'] for r in runs)} ok while a B or C band missed the truth "
           f"(goal 0); plan rows ready {sum(r['plan_ready'] for r in runs)} (goal 0)")
 
+
+
+def _excited_part(seeds: range, speed: float) -> None:
     print(f"== excited flights: excitation on through REST after a 5 s hover, {len(seeds)} "
-          f"seeds at {args.speed:g}x ==")
-    runs = [excited(seed, args.speed) for seed in seeds]
+          f"seeds at {speed:g}x ==")
+    runs = [excited(seed, speed) for seed in seeds]
     for r in runs:
         ok = ", ".join(f"{a} {v:.2f} s" for a, v in r["ok_after_s"].items()) or "never"
         conv = ", ".join(f"{k} {'-' if v is None else f'{v:.2f}'}"
@@ -225,7 +238,6 @@ def main(argv: list[str] | None = None) -> int:
     worst = [max((v for v in r["converged_s"].values() if v is not None), default=None)
              if None not in r["converged_s"].values() else None for r in runs]
     print("  every B, C term converged (90 %, 1 s dwell): " + _fmt(worst) + " (goal < 2 s)")
-    return 0
 
 
 if __name__ == "__main__":

@@ -229,7 +229,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  the vehicle's own multisine design: {m['design_s']:.1f} s (before it flew)")
     print(_arrival(m, "EXC_PERIOD = 60"))
     print(_samples(m))
-    print(f"  multisines built by the station: {m['built']} (in its designer process)")
+    print(f"  multisines built by the station: {m['built']} (the default at its start, "
+          f"any other in its designer process)")
     return 0
 
 

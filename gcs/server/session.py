@@ -217,7 +217,8 @@ class StationSession:
     # -- reading ----------------------------------------------------------------------
     @property
     def multisines_built(self) -> int:
-        """The vehicle's multisines the station has built (in its designer process)."""
+        """The multisines the station has built (the default at its start, others in its
+        designer process)."""
         return self._designer.builds
 
     def snapshot(self) -> Snapshot:
@@ -427,7 +428,7 @@ class StationSession:
     def _design_loop(self) -> None:
         """Builds the multisine designs the reference needs, off every hot path (the
         link's receive thread, the publisher, the REST API never wait for one)."""
-        self._designer.design({}, self._stop.is_set)  # the default, before the vehicle asks
+        self._designer.design({}, self._stop.is_set, here=True)  # the default, before any ask
         while not self._stop.is_set():
             try:
                 report = self._designs.get(timeout=0.2)
