@@ -24,9 +24,10 @@ motor commands; value 0 once it stopped, with the time it stopped. Sent at 1 Hz 
 once on a change, so the station knows, to the millisecond, which signal was added to
 the commands it reads (the multisine itself follows from the EXC_* parameters).
 
-This module holds both halves, encoding (``estimate_values``, ``change_text``) and
-decoding (``parse_estimate_name``, ``parse_change``), so the vehicle and the
-station cannot drift apart.
+This module holds both halves, encoding (``estimate_values``, ``change_text``, and
+``EstimatePublisher``, which decides what is new to send) and decoding
+(``parse_estimate_name``, ``parse_change``), so the vehicle and the station cannot
+drift apart.
 """
 
 from __future__ import annotations
@@ -46,6 +47,7 @@ STATUS_NAMES = dict(enumerate(ESTIMATE_STATUSES))
 """Wire code -> status name."""
 STATUS_CODES = {name: code for code, name in STATUS_NAMES.items()}
 """Status name -> wire code."""
+_UINT32 = 2**32
 
 _CHANGE = re.compile(
     r"^CHANGE (?P<axis>[a-z]+) t=(?P<t>[-+]?\d+(?:\.\d*)?) motor=(?P<motor>\d+|\?)"
@@ -112,3 +114,66 @@ def parse_change(text: str) -> ChangeText | None:
     if not math.isfinite(onset):
         return None
     return ChangeText(match["axis"], onset, motor, change)
+
+
+class EstimatePublisher:
+    """What a vehicle-side estimator sends, publish after publish: the one encoder of
+    this wire format (the simulated vehicle's endpoint and ``gcs onboard`` both use it).
+
+    ``estimate_messages(estimates)`` gives the NAMED_VALUE_FLOAT fields
+    ``(time_boot_ms, name, value)`` of every axis in ``estimates``, or nothing when
+    they are the ones already sent (a stopped estimator keeps its last list: resending
+    it would look live). ``event_texts(events)`` gives the CHANGE texts of the events
+    that are new or whose report changed (events are refined in place as isolation
+    gathers evidence, so they are compared by index), each ``repeats`` times: on a
+    lossy link a second copy makes a lost alarm unlikely, and the station takes an
+    unchanged repeat for what it is. ``excitation_message`` is the ``exc`` value.
+
+    Events need ``axis``, ``onset_t``, ``motor`` and ``relative_change``
+    (``gcs.estimator.change.ChangeEvent``). Pure: numbers in, fields out.
+    """
+
+    def __init__(self, repeats: int = 1) -> None:
+        if isinstance(repeats, bool) or not isinstance(repeats, int) or not 1 <= repeats <= 5:
+            raise ValueError(f"repeats must be a whole number 1..5, got {repeats!r}")
+        self.repeats = repeats
+        self._estimates_key: tuple | None = None
+        self._event_texts: list[str] = []
+
+    def estimate_messages(self, estimates) -> list[tuple[int, bytes, float]]:
+        estimates = list(estimates)
+        key = tuple((e.axis, e.t) for e in estimates)
+        if not estimates or key == self._estimates_key:
+            return []
+        self._estimates_key = key
+        out = []
+        for est in estimates:
+            time_boot_ms = round(est.t * 1000) % _UINT32
+            out += [(time_boot_ms, name.encode("ascii", "replace")[:NAMED_VALUE_CHARS], value)
+                    for name, value in estimate_values(est)]
+        return out
+
+    def event_texts(self, events) -> list[str]:
+        out = []
+        for i, event in enumerate(events):
+            text = change_text(event.axis, event.onset_t, event.motor, event.relative_change)
+            if i < len(self._event_texts):
+                if self._event_texts[i] == text:
+                    continue
+                self._event_texts[i] = text
+            else:
+                self._event_texts.append(text)
+            out += [text] * self.repeats
+        return out
+
+    def forget_events(self) -> None:
+        """The events list started afresh (a new estimator): compare from its start."""
+        self._event_texts = []
+
+
+def excitation_message(reference_t: float | None, t_s: float) -> tuple[int, bytes, float]:
+    """The ``exc`` NAMED_VALUE_FLOAT fields: 1 with the phase-zero time while the
+    multisine runs (``reference_t``), 0 with the time now (``t_s``) once it is off."""
+    when = t_s if reference_t is None else reference_t
+    return (round(when * 1000) % _UINT32, EXCITATION_NAME.encode("ascii"),
+            0.0 if reference_t is None else 1.0)

@@ -87,7 +87,6 @@ from gcs.contract.commands import (
 from gcs.contract.dialect import (
     HIGHRES_IMU_GYRO_FIELDS,
     MODE_LAND,
-    NAMED_VALUE_CHARS,
     STATUSTEXT_CHARS,
     TELEMETRY_MESSAGE_IDS,
     VEHICLE_COMPONENT_ID,
@@ -98,7 +97,7 @@ from gcs.contract.dialect import (
     receive,
     statustext_chunks,
 )
-from gcs.contract.estimates import EXCITATION_NAME, change_text, estimate_values
+from gcs.contract.estimates import EstimatePublisher, excitation_message
 from gcs.contract.parameters import (
     ENCODING_CAPABILITY,
     PARAM_REASON_PREFIX,
@@ -208,9 +207,8 @@ class VehicleEndpoint:
         self._next_estimates_s: float | None = None
         self._next_param_check_s: float | None = None
         self._announced: dict[str, float] = vehicle.firmware.params.snapshot()
-        self._estimates_key: tuple | None = None
+        self._publisher = EstimatePublisher()
         self._excitation_sent: float | None = None
-        self._event_texts: list[str] = []
         self._half_tick_s = 0.5 * vehicle.dt
         self._text_id = 0  # the last chunked STATUSTEXT's id (1..65535, then round)
         self._state_sent: tuple[bool, int] | None = None  # (armed, mode) in a heartbeat
@@ -307,9 +305,7 @@ class VehicleEndpoint:
         """NAMED_VALUE_FLOAT ``exc`` (``gcs.contract.estimates``): 1 with the phase-zero
         time while the multisine runs, 0 with the time now once it is off."""
         self._excitation_sent = reference_t
-        when = t_s if reference_t is None else reference_t
-        self._send(self.conn.mav.named_value_float_send, round(when * 1000) % _UINT32,
-                   EXCITATION_NAME.encode("ascii"), 0.0 if reference_t is None else 1.0)
+        self._send(self.conn.mav.named_value_float_send, *excitation_message(reference_t, t_s))
 
     def _state(self) -> tuple[bool, int]:
         fw = self.vehicle.firmware
@@ -351,29 +347,13 @@ class VehicleEndpoint:
 
     def _send_estimates(self) -> None:
         """Mirror the onboard estimates, only when the firmware published new ones
-        (a stopped estimator keeps its last list: resending it would look live)."""
-        estimates = list(self.vehicle.firmware.estimates)
-        key = tuple((e.axis, e.t) for e in estimates)
-        if not estimates or key == self._estimates_key:
-            return
-        self._estimates_key = key
-        for est in estimates:
-            time_boot_ms = round(est.t * 1000) % _UINT32
-            for name, value in estimate_values(est):
-                self._send(self.conn.mav.named_value_float_send, time_boot_ms,
-                           _ascii(name, NAMED_VALUE_CHARS), value)
+        (``gcs.contract.estimates.EstimatePublisher``)."""
+        for fields in self._publisher.estimate_messages(self.vehicle.firmware.estimates):
+            self._send(self.conn.mav.named_value_float_send, *fields)
 
     def _send_events(self) -> None:
-        """A STATUSTEXT per new event, and again whenever an event's report changes
-        (same rendered text twice says nothing new, so it is not repeated)."""
-        for i, event in enumerate(self.vehicle.firmware.events):
-            text = change_text(event.axis, event.onset_t, event.motor, event.relative_change)
-            if i < len(self._event_texts) and self._event_texts[i] == text:
-                continue
-            if i < len(self._event_texts):
-                self._event_texts[i] = text
-            else:
-                self._event_texts.append(text)
+        """A STATUSTEXT per new event, and again whenever an event's report changes."""
+        for text in self._publisher.event_texts(self.vehicle.firmware.events):
             self.send_statustext(text)
 
     def send_statustext(self, text: str,
