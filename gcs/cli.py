@@ -23,6 +23,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_settings_command(sub)
     _add_sim_command(sub)
     _add_export_command(sub)
+    _add_onboard_command(sub)
     return parser
 
 
@@ -658,6 +659,25 @@ def _add_export_command(sub: argparse._SubParsersAction) -> None:
         return 0
 
     export.set_defaults(handler=run)
+
+
+def _add_onboard_command(sub: argparse._SubParsersAction) -> None:
+    """``gcs onboard``: the estimator on a companion computer next to the autopilot."""
+    from gcs.onboard import command
+
+    onboard = sub.add_parser(
+        "onboard",
+        help="run the estimator on a companion computer, between autopilot and ground",
+        description=(
+            "Runs on a companion computer next to the autopilot (serial or UDP): "
+            "estimates the model on the autopilot's full-rate stream, sends its estimates "
+            "and change events to the ground as the station's mirror expects (its own "
+            "component id, 191), forwards the autopilot's traffic to the ground (at a "
+            "reduced telemetry rate if asked) and the ground's commands to the autopilot."
+        ),
+    )
+    command.add_arguments(onboard)
+    onboard.set_defaults(handler=command.run)
 
 
 def _version() -> str:

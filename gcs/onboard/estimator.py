@@ -1,0 +1,272 @@
+"""The companion computer's estimator: the autopilot's full-rate stream in, the
+contract's onboard estimates and change events out.
+
+Messages from the autopilot go in (``add``), in the order they arrived:
+
+- HIGHRES_IMU + SERVO_OUTPUT_RAW become ``Sample`` s (``gcs.telemetry.samples``) that
+  feed FTR with change detection (``gcs.estimator.change.AdaptiveEstimator``), the
+  estimator the simulated vehicle's firmware runs onboard;
+- PARAM_VALUE: the autopilot's parameters. Once a whole list has been heard (one that
+  speaks the contract, or a real autopilot's long list: the contract's defaults then
+  apply) the estimator is configured from it (``gcs.contract.excitation``: the
+  multisine's harmonics as bins, FTR_LAMBDA), as the station configures its own; a
+  new FTR_LAMBDA starts it afresh, as the firmware does;
+- NAMED_VALUE_FLOAT ``exc``: the autopilot's excitation (``gcs.contract.estimates``),
+  so each axis is checked against the multisine in the commands it reads (a fit of
+  the controller's answer to turbulence is never called usable).
+
+What goes out (``take``) is what the ground's mirror expects, encoded by the
+contract's one encoder (``EstimatePublisher``): per axis the NAMED_VALUE_FLOAT set at
+``estimate_rate_hz`` of vehicle time, and a CHANGE STATUSTEXT as soon as an event
+appears or its report changes, sent ``alarm_repeats`` times (the ground link drops
+packets; the mirror takes a repeat for what it is).
+
+Building a multisine design optimises its phases and takes seconds for a new one, so
+``wanted_design`` hands that work to the caller (a worker thread), which returns the
+result with ``set_reference``; everything else is single-threaded (the caller's loop).
+Bad input is counted (``stats``), never raised.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass
+from typing import Any
+
+from gcs.contract import parameters as P
+from gcs.contract.dialect import mavlink
+from gcs.contract.estimates import EXCITATION_NAME, EstimatePublisher
+from gcs.contract.excitation import (
+    INPUT_DELAY_S,
+    MOTOR_LAG_S,
+    ExcitationReference,
+    estimator_config,
+    excitation_amplitudes_us,
+    excitation_design,
+)
+from gcs.controller.frames import geometry
+from gcs.estimator.change import AdaptiveEstimator, ChangeDetectorConfig
+from gcs.estimator.model import RegressionModel, model_for
+from gcs.telemetry.samples import SampleAssembler
+
+FOREIGN_LIST_MIN = 50
+"""A parameter list this long without the contract's names is a real autopilot's."""
+MAX_PARAMETERS = 1024
+
+
+@dataclass(frozen=True)
+class OnboardStats:
+    """samples: samples estimated from; estimates: axis estimates sent; events: change
+    texts sent (repeats included); restarts: estimators started afresh (a new
+    FTR_LAMBDA, the autopilot's clock starting again); rejected: parameter values or
+    ``exc`` reports that could not be taken."""
+
+    samples: int
+    estimates: int
+    events: int
+    restarts: int
+    rejected: int
+    configured: bool
+    excitation_checked: bool
+
+
+class OnboardEstimator:
+    """The estimator of ``gcs onboard`` (see the module docstring)."""
+
+    def __init__(self, frame: str = "plus", *, estimate_rate_hz: float = 10.0,
+                 alarm_repeats: int = 2, input_delay_s: float = INPUT_DELAY_S,
+                 motor_lag_s: float = MOTOR_LAG_S,
+                 detector: ChangeDetectorConfig | None = None) -> None:
+        if not (math.isfinite(estimate_rate_hz) and 0 < estimate_rate_hz <= 100):
+            raise ValueError("estimate_rate_hz must be in (0, 100]")
+        self.model: RegressionModel = model_for(frame)
+        self._torque_directions = geometry(frame).torque_directions()
+        self._period_s = 1.0 / estimate_rate_hz
+        self._actuator = (float(input_delay_s), float(motor_lag_s))
+        self._detector = detector
+        self._publisher = EstimatePublisher(repeats=alarm_repeats)
+        self._assembler = SampleAssembler()
+        self._lock = threading.Lock()  # the reference (set by the design worker)
+        self._params: dict[str, float] = {}
+        self._heard: dict[int, tuple[str, float]] = {}
+        self._heard_count = 0
+        self._autopilot: int | None = None
+        self._estimator: AdaptiveEstimator | None = None
+        self._lambda: float | None = None
+        self._report: tuple[bool, float] | None = None  # (on, t) of the last ``exc``
+        self._reference: ExcitationReference | None = None
+        self._wanted: tuple[dict[str, float], float] | None = None
+        self._next_publish_t: float | None = None
+        self._last_t: float | None = None
+        self._out: list[tuple[str, Any]] = []
+        self._counts = dict.fromkeys(("samples", "estimates", "events", "restarts",
+                                      "rejected"), 0)
+
+    # -- reading ------------------------------------------------------------------------
+    @property
+    def configured(self) -> bool:
+        """Whether the parameters are known and the estimator runs."""
+        return self._estimator is not None
+
+    @property
+    def stats(self) -> OnboardStats:
+        with self._lock:
+            checked = self._reference is not None
+        return OnboardStats(**self._counts, configured=self.configured,
+                            excitation_checked=checked)
+
+    def take(self) -> list[tuple[str, Any]]:
+        """What to send now, in order: ``("value", (time_boot_ms, name, value))`` for a
+        NAMED_VALUE_FLOAT, ``("text", text)`` for a STATUSTEXT."""
+        out, self._out = self._out, []
+        return out
+
+    # -- input --------------------------------------------------------------------------
+    def add(self, msg: Any) -> None:
+        """One message from the autopilot (anything else is ignored)."""
+        kind = msg.get_type()
+        if kind in ("HIGHRES_IMU", "SERVO_OUTPUT_RAW"):
+            if kind == "HIGHRES_IMU" and getattr(msg, "id", 0) != 0:
+                return  # the primary IMU only
+            if kind == "SERVO_OUTPUT_RAW" and getattr(msg, "port", 0) != 0:
+                return
+            for sample in self._assembler.add_message(msg):
+                self._sample(sample.t_s, sample.signals)
+        elif kind == "PARAM_VALUE":
+            self._parameter(msg)
+        elif kind == "NAMED_VALUE_FLOAT":
+            if _text(msg.name) == EXCITATION_NAME:
+                self._excitation(msg.value, msg.time_boot_ms)
+        elif kind == "HEARTBEAT" and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
+            self._autopilot = int(msg.autopilot)
+
+    def use_defaults(self) -> None:
+        """Estimate with the contract's defaults (an autopilot that gives no list)."""
+        if self._estimator is None:
+            self._configure(dict(self._params))
+
+    def _parameter(self, msg: Any) -> None:
+        name = _text(msg.param_id)
+        try:
+            value = P.decode_value(float(msg.param_value), int(msg.param_type),
+                                   P.bytewise_encoding(self._autopilot))
+        except (TypeError, ValueError, OverflowError):
+            self._counts["rejected"] += 1
+            return
+        if P.check_heard_value(name, value) is not None:
+            self._counts["rejected"] += 1
+            return
+        if self._estimator is not None:
+            if name in self._params or len(self._params) < MAX_PARAMETERS:
+                changed = self._params.get(name) != value
+                self._params[name] = value
+                if changed and name == P.FTR_LAMBDA:
+                    self._configure(self._params)
+                elif changed and name.startswith("EXC_") and self._report is not None:
+                    self._want_design()
+            return
+        count, index = int(msg.param_count), int(msg.param_index)
+        if not 0 < count <= MAX_PARAMETERS or not 0 <= index < count:
+            self._counts["rejected"] += 1
+            return
+        if count != self._heard_count:
+            self._heard, self._heard_count = {}, count
+        self._heard[index] = (name, value)
+        if len(self._heard) == count:
+            heard = dict(self._heard[i] for i in sorted(self._heard))
+            if all(n in heard for n in P.ESTIMATOR_PARAMETERS) or count >= FOREIGN_LIST_MIN:
+                self._configure(heard)
+
+    def _configure(self, params: dict[str, float]) -> None:
+        try:
+            config = estimator_config(params, *self._actuator)
+        except ValueError:
+            self._counts["rejected"] += 1
+            return
+        self._params = dict(params)
+        self._lambda = config.forgetting
+        if self._estimator is not None:
+            self._counts["restarts"] += 1
+        self._estimator = AdaptiveEstimator(self.model, config, self._detector,
+                                            check_excitation=True)
+        self._publisher.forget_events()
+        if self._report is not None and self._report[0]:
+            self._want_design()
+
+    def _excitation(self, value: Any, time_boot_ms: Any) -> None:
+        try:
+            on, t = float(value), int(time_boot_ms) / 1000.0
+        except (TypeError, ValueError, OverflowError):
+            self._counts["rejected"] += 1
+            return
+        if on not in (0.0, 1.0) or t < 0:
+            self._counts["rejected"] += 1
+            return
+        report = (on == 1.0, t)
+        if report == self._report:
+            return
+        self._report = report
+        if not report[0]:
+            with self._lock:
+                self._reference = None
+        elif self._estimator is not None:
+            self._want_design()
+
+    # -- the excitation's design (built by the caller's worker) -----------------------
+    def _want_design(self) -> None:
+        assert self._report is not None
+        self._wanted = (dict(self._params), self._report[1])
+
+    def wanted_design(self) -> tuple[dict[str, float], float] | None:
+        """(parameters, phase-zero time) of a reference to build, once; None: none."""
+        wanted, self._wanted = self._wanted, None
+        return wanted
+
+    def build_reference(self, params: dict[str, float], reference_t: float) -> None:
+        """Build the excitation reference (seconds for a new design: call it off the
+        loop) and take it, unless the autopilot has said something newer since."""
+        try:
+            design = excitation_design(params)
+        except ValueError:
+            return  # an excitation that cannot be rebuilt: not checked, not excited
+        amplitudes = excitation_amplitudes_us(params, self._torque_directions)
+        reference = ExcitationReference(design, amplitudes, reference_t)
+        with self._lock:
+            if self._report == (True, reference_t):
+                self._reference = reference
+
+    # -- the estimator --------------------------------------------------------------------
+    def _sample(self, t: float, signals: Any) -> None:
+        estimator = self._estimator
+        if estimator is None:
+            return
+        if self._last_t is not None and t <= self._last_t:
+            self._configure(self._params)  # the autopilot's clock started again
+            self._next_publish_t = None
+            estimator = self._estimator
+            assert estimator is not None
+        self._last_t = t
+        with self._lock:
+            reference = self._reference
+        excitation = (reference.at(t) if reference is not None
+                      and t >= reference.reference_t else None)
+        self._counts["samples"] += 1
+        estimator.update(t, signals, excitation)
+        if estimator.events:  # new, or refined as isolation gathers evidence
+            for text in self._publisher.event_texts(estimator.events):
+                self._out.append(("text", text))
+                self._counts["events"] += 1
+        if self._next_publish_t is None or t >= self._next_publish_t - 1e-6:
+            self._next_publish_t = t + self._period_s
+            estimates = estimator.estimates()
+            for fields in self._publisher.estimate_messages(estimates):
+                self._out.append(("value", fields))
+            self._counts["estimates"] += len(estimates)
+
+
+def _text(value: Any) -> str:
+    """A MAVLink char[] field as text (bytes cut at the first NUL)."""
+    if isinstance(value, bytes | bytearray):
+        value = bytes(value).split(b"\x00", 1)[0].decode("ascii", errors="replace")
+    return str(value).split("\x00", 1)[0]
