@@ -201,7 +201,9 @@ def _measure(base: str, watch: Watch, link: SlowLink, limit_s: float, log) -> di
     with watch.lock:
         marks = dict(watch.marks)
     cut = marks.get("ack in")
+    time.sleep(2.0)  # the isolation refines the change as evidence gathers
     station = _get(base + "/api/state") or {}
+    later = [e for e in station.get("events", []) if event and e["id"] == event["id"]]
 
     def after(wall: float | None) -> float | None:
         return None if wall is None or cut is None else wall - cut
@@ -214,6 +216,7 @@ def _measure(base: str, watch: Watch, link: SlowLink, limit_s: float, log) -> di
         "alarm_at_station_s": after(event["detected_wall_s"]) if event else None,
         "named_delivered_s": after(marks.get("named out")),
         "event": event,
+        "change_2s_later": later[0]["relative_change"] if later else None,
         "onboard_estimates": sorted((station.get("estimates") or {}).get("onboard", {})),
         "link": dict(link.counts),
     }
@@ -245,7 +248,9 @@ def main(argv: list[str] | None = None) -> int:
               f"  onboard detect {_fmt(r['onboard_detect_s'])}  alarm delivered "
               f"{_fmt(r['alarm_delivered_s'])}  alarm at station "
               f"{_fmt(r['alarm_at_station_s'])}  motor named {_fmt(r['named_delivered_s'])}")
-        print(f"  station event: {event.get('text')!r} (motor {event.get('motor')}); "
+        later = r["change_2s_later"]
+        print(f"  station event: {event.get('text')!r} (motor {event.get('motor')}; "
+              f"2 s later: {'-' if later is None else f'{100 * later:+.0f} %'}); "
               f"onboard axes shown {r['onboard_estimates']}; link {r['link']}", flush=True)
     alarms = [r["alarm_at_station_s"] for r in rows if r["alarm_at_station_s"] is not None]
     if alarms:

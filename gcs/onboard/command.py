@@ -19,6 +19,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--ground", default="udpout:127.0.0.1:14550", metavar="CONN",
                         help="the link to the ground station: pymavlink string or serial "
                              "device (default udpout:127.0.0.1:14550)")
+    parser.add_argument("--ground-baud", type=int, default=57600,
+                        help="serial speed of a ground link that is a radio (default 57600)")
     parser.add_argument("--frame", choices=("plus", "x"), default="plus",
                         help="vehicle frame (default plus)")
     parser.add_argument("--estimate-rate", type=float, default=10.0, metavar="HZ",
@@ -50,7 +52,8 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         companion = Companion(
-            args.autopilot, args.ground, baud=args.baud, frame=args.frame,
+            args.autopilot, args.ground, baud=args.baud, ground_baud=args.ground_baud,
+            frame=args.frame,
             estimate_rate_hz=args.estimate_rate, telemetry_rate_hz=args.telemetry_rate,
             alarm_repeats=args.alarm_repeats, parameter_wait_s=args.parameter_wait)
     except (ValueError, OSError) as exc:  # a bad setting, an unusable address or device

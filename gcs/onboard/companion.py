@@ -163,6 +163,7 @@ class Companion:
         ground: str,
         *,
         baud: int = 921600,
+        ground_baud: int = 57600,
         frame: str = "plus",
         estimate_rate_hz: float = 10.0,
         telemetry_rate_hz: float | None = None,
@@ -181,7 +182,8 @@ class Companion:
         self.system_id = VEHICLE_SYSTEM_ID
         self.autopilot = connect(autopilot, self.system_id, ONBOARD_COMPONENT_ID, baud=baud)
         try:
-            self.ground = connect(ground, self.system_id, ONBOARD_COMPONENT_ID, baud=baud)
+            self.ground = connect(ground, self.system_id, ONBOARD_COMPONENT_ID,
+                                  baud=ground_baud)
         except Exception:
             self.autopilot.close()
             raise
