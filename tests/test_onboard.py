@@ -256,3 +256,84 @@ def test_the_station_shows_the_onboard_alarm_through_a_slow_lossy_link(bench_onb
     assert result["alarm_at_station_s"] is not None
     assert 1.0 <= result["alarm_delivered_s"] < 6.0  # it crossed the link's 1 s delay
     assert result["link"]["dropped"] > 0  # the link did lose packets
+
+
+def test_the_companion_asks_for_the_stream_and_signs_what_it_sends():
+    """A signed vehicle: the companion sets its telemetry rate, forwards its signed
+    packets untouched and signs its own; the ground, with the key, accepts both."""
+    from gcs.sim.endpoint import VehicleEndpoint, run
+
+    key = bytes(range(32))
+    autopilot_port, ground_port = free_udp_port(), free_udp_port()
+    vehicle = SimulatedVehicle(seed=0)
+    endpoint = VehicleEndpoint(vehicle, f"udpout:127.0.0.1:{autopilot_port}", signing_key=key)
+    ground = connect(f"udpin:127.0.0.1:{ground_port}", 255, 190)
+    ground.setup_signing(key, sign_outgoing=True)
+    companion = Companion(f"udpin:127.0.0.1:{autopilot_port}",
+                          f"udpout:127.0.0.1:{ground_port}", stream_rate_hz=50.0,
+                          signing_key=key)
+    stop = threading.Event()
+    threads = [threading.Thread(target=run, args=(vehicle, endpoint, 20.0),
+                                kwargs={"should_stop": stop.is_set}, daemon=True),
+               threading.Thread(target=companion.run, args=(20.0,),
+                                kwargs={"should_stop": stop.is_set}, daemon=True)]
+    for thread in threads:
+        thread.start()
+    heard: list = []
+    try:
+        def done() -> bool:
+            while (msg := receive(ground)[0]) is not None:
+                heard.append(msg)
+            return len(companion.stream_results) == 2 and any(
+                m.get_type() == "HEARTBEAT" and m.get_srcComponent() == ONBOARD_COMPONENT_ID
+                for m in heard)
+
+        deadline = time.monotonic() + 15
+        while not done() and time.monotonic() < deadline:
+            time.sleep(0.02)
+    finally:
+        stop.set()
+        for thread in threads:
+            thread.join(timeout=5)
+        companion.close()
+        endpoint.close()
+        ground.close()
+    ok = mavlink.MAV_RESULT_ACCEPTED
+    assert companion.stream_results == {mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: ok,
+                                        mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: ok}
+    assert endpoint.intervals_us[mavlink.MAVLINK_MSG_ID_HIGHRES_IMU] == 20_000
+    assert endpoint.stats.refused_unsigned == 0  # the companion's requests were signed
+    good = [m for m in heard if m.get_type() != "BAD_DATA"]
+    assert any(m.get_type() == "HIGHRES_IMU" and m.get_srcComponent() == 1 for m in good)
+    own = [m for m in good if m.get_srcComponent() == ONBOARD_COMPONENT_ID]
+    assert own and all(m._signed for m in own)
+    assert ground.mav.signing.badsig_count == 0 and ground.mav.signing.unsigned_count == 0
+
+
+def test_gcs_onboard_stops_on_sigterm_and_refuses_bad_settings(tmp_path):
+    import signal
+    import subprocess
+
+    argv = [sys.executable, "-m", "gcs.cli", "onboard", "--autopilot",
+            f"udpin:127.0.0.1:{free_udp_port()}", "--ground",
+            f"udpout:127.0.0.1:{free_udp_port()}", "--duration", "60"]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert proc.stdout is not None
+        assert proc.stdout.readline().startswith("gcs onboard: autopilot")
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0 and "stopped (terminated (SIGTERM))" in out, out
+
+    from gcs.cli import main
+
+    assert main(["onboard", "--autopilot", str(tmp_path / "no-such-device"),
+                 "--duration", "1"]) == 2
+    assert main(["onboard", "--telemetry-rate", "0", "--duration", "1"]) == 2
+    (tmp_path / "key").write_text("not hex")
+    assert main(["onboard", "--signing-key-file", str(tmp_path / "key"),
+                 "--duration", "1"]) == 2

@@ -33,6 +33,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--parameter-wait", type=float, default=10.0, metavar="S",
                         help="estimate with the contract's defaults if the autopilot's "
                              "parameter list is not whole after this long (default 10)")
+    parser.add_argument("--stream-rate", type=float, metavar="HZ",
+                        help="ask the autopilot for HIGHRES_IMU and SERVO_OUTPUT_RAW at this "
+                             "rate (MAV_CMD_SET_MESSAGE_INTERVAL; default: as it streams)")
+    parser.add_argument("--signing-key-file", metavar="FILE",
+                        help="MAVLink 2 signing secret, 64 hex characters in a file "
+                             "(readable by its owner only; default: no signing)")
     parser.add_argument("--duration", type=float, metavar="S",
                         help="seconds to run (default: until Ctrl-C or SIGTERM)")
 
@@ -48,6 +54,16 @@ def run(args: argparse.Namespace) -> int:
     if args.telemetry_rate is not None and not (
             math.isfinite(args.telemetry_rate) and args.telemetry_rate > 0):
         return fail("--telemetry-rate must be a positive number")
+    key = None
+    if args.signing_key_file is not None:
+        from pathlib import Path
+
+        from gcs.contract.dialect import parse_signing_key
+
+        try:
+            key = parse_signing_key(Path(args.signing_key_file).read_text().strip())
+        except (OSError, UnicodeDecodeError, ValueError) as exc:
+            return fail(f"--signing-key-file {args.signing_key_file}: {exc}")
     from gcs.onboard.companion import Companion
 
     try:
@@ -55,19 +71,23 @@ def run(args: argparse.Namespace) -> int:
             args.autopilot, args.ground, baud=args.baud, ground_baud=args.ground_baud,
             frame=args.frame,
             estimate_rate_hz=args.estimate_rate, telemetry_rate_hz=args.telemetry_rate,
-            alarm_repeats=args.alarm_repeats, parameter_wait_s=args.parameter_wait)
+            alarm_repeats=args.alarm_repeats, parameter_wait_s=args.parameter_wait,
+            stream_rate_hz=args.stream_rate, signing_key=key)
     except (ValueError, OSError) as exc:  # a bad setting, an unusable address or device
         return fail(str(exc))
-    until = "until Ctrl-C" if math.isinf(duration) else f"for {duration:g} s"
-    thin = ("all telemetry" if args.telemetry_rate is None
-            else f"telemetry at {args.telemetry_rate:g} Hz")
-    print(f"gcs onboard: autopilot {args.autopilot} -> ground {args.ground} ({thin}, "
-          f"estimates at {args.estimate_rate:g} Hz, component {companion_id()}), {until}",
-          flush=True)
+    # SIGTERM (a service manager) ends the run as Ctrl-C does; set before anything says
+    # the companion runs, so a stop that follows at once is not lost
     stop = threading.Event()
     previous = None
     if threading.current_thread() is threading.main_thread():
         previous = signal.signal(signal.SIGTERM, lambda _s, _f: stop.set())
+    until = "until Ctrl-C" if math.isinf(duration) else f"for {duration:g} s"
+    thin = ("all telemetry" if args.telemetry_rate is None
+            else f"telemetry at {args.telemetry_rate:g} Hz")
+    print(f"gcs onboard: autopilot {args.autopilot} -> ground {args.ground} ({thin}, "
+          f"estimates at {args.estimate_rate:g} Hz, component {companion_id()}, signing "
+          f"{'on' if key else 'off'}), {until}",
+          flush=True)
     why = "its duration ran out"
     try:
         companion.run(duration, should_stop=stop.is_set)

@@ -28,7 +28,14 @@ The companion speaks as the autopilot's system (learnt from its HEARTBEAT; the
 contract's 1 until then) with component MAV_COMP_ID_ONBOARD_COMPUTER (191): a
 HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID) at 1 Hz to both
 sides, and a PARAM_REQUEST_LIST to the autopilot every few seconds until it has the
-parameters (the answers go to the ground too: a station takes a list it hears).
+parameters (the answers go to the ground too: a station takes a list it hears). With
+``stream_rate_hz`` it asks the autopilot for HIGHRES_IMU and SERVO_OUTPUT_RAW at that
+rate (MAV_CMD_SET_MESSAGE_INTERVAL, one at a time, again until answered); answers
+addressed to the companion are its own, not forwarded.
+
+Signing (a 32-byte key): everything the companion sends itself is signed, and only a
+HEARTBEAT may arrive unsigned, from either side; what it forwards keeps its sender's
+signature (the station and the autopilot check it with the same key).
 
 One thread runs the loop (``run``): it reads both links without blocking, waits in
 ``select`` when both are quiet, and stops after ``duration_s`` or when
@@ -49,8 +56,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from gcs.contract.commands import MAV_CMD_SET_MESSAGE_INTERVAL
 from gcs.contract.dialect import (
+    VEHICLE_COMPONENT_ID,
     VEHICLE_SYSTEM_ID,
+    check_signing_key,
     connect,
     mavlink,
     receive,
@@ -76,6 +86,9 @@ TIMED_TELEMETRY = {
     "ATTITUDE": ("time_boot_ms", 1e-3),
 }
 """The per-tick telemetry ``telemetry_rate_hz`` thins, with its time field and unit."""
+STREAMED = (mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW)
+"""What ``stream_rate_hz`` asks the autopilot for (MAV_CMD_SET_MESSAGE_INTERVAL)."""
+STREAM_REQUEST_PERIOD_S = 2.0
 _UINT32 = 2**32
 
 
@@ -169,10 +182,16 @@ class Companion:
         telemetry_rate_hz: float | None = None,
         alarm_repeats: int = 2,
         parameter_wait_s: float = 10.0,
+        stream_rate_hz: float | None = None,
+        signing_key: bytes | None = None,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         if not (math.isfinite(parameter_wait_s) and parameter_wait_s > 0):
             raise ValueError("parameter_wait_s must be a positive number")
+        if stream_rate_hz is not None and not (math.isfinite(stream_rate_hz)
+                                               and 0 < stream_rate_hz <= 1000):
+            raise ValueError("stream_rate_hz must be in (0, 1000]")
+        key = check_signing_key(signing_key) if signing_key is not None else None
         self.estimator = OnboardEstimator(frame, estimate_rate_hz=estimate_rate_hz,
                                           alarm_repeats=alarm_repeats)
         self.thinner = TelemetryThinner(telemetry_rate_hz)
@@ -187,7 +206,18 @@ class Companion:
         except Exception:
             self.autopilot.close()
             raise
+        if key is not None:
+            for conn in (self.autopilot, self.ground):
+                conn.setup_signing(key, sign_outgoing=True,
+                                   allow_unsigned_callback=_heartbeat_only)
+        self.signed = key is not None
         self.autopilot_heard = False
+        # (message id, interval, us) still to ask of the autopilot, one at a time
+        self._stream_wanted: list[tuple[int, int]] = [] if stream_rate_hz is None else [
+            (m, round(1e6 / stream_rate_hz)) for m in STREAMED]
+        self.stream_results: dict[int, int] = {}
+        """message id -> the autopilot's MAV_RESULT for its interval."""
+        self._next_stream_request_s: float | None = None
         self._designs: queue.Queue = queue.Queue()
         self._stop = threading.Event()
         self._worker = threading.Thread(target=self._design_loop, daemon=True,
@@ -263,12 +293,24 @@ class Companion:
                 self.system_id = msg.get_srcSystem()
                 self.autopilot.mav.srcSystem = self.ground.mav.srcSystem = self.system_id
         self.estimator.add(msg)
+        if getattr(msg, "target_component", None) == ONBOARD_COMPONENT_ID:
+            self._answer_for_us(msg)
+            return
         if is_autopilot_estimate(msg, self.estimator.model):
             self.stats.withheld += 1
         elif not self.thinner.keep(msg):
             self.stats.thinned += 1
         elif self._write(self.ground, msg.get_msgbuf()):
             self.stats.to_ground += 1
+
+    def _answer_for_us(self, msg: Any) -> None:
+        """An autopilot message for the companion: the answers to its requests."""
+        self.stats.for_companion += 1
+        if (msg.get_type() == "COMMAND_ACK" and msg.command == MAV_CMD_SET_MESSAGE_INTERVAL
+                and msg.result != mavlink.MAV_RESULT_IN_PROGRESS and self._stream_wanted):
+            msg_id, _ = self._stream_wanted.pop(0)  # asked one at a time: this one's
+            self.stream_results[msg_id] = int(msg.result)
+            self._next_stream_request_s = None  # the next one at once
 
     # -- ground -> autopilot ------------------------------------------------------------
     def _from_ground(self, msg: Any) -> None:
@@ -300,6 +342,13 @@ class Companion:
             for conn in (self.ground, self.autopilot):
                 self._own(conn.mav.heartbeat_send, mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
                           mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE)
+        if self.autopilot_heard and self._stream_wanted and (
+                self._next_stream_request_s is None or now >= self._next_stream_request_s):
+            self._next_stream_request_s = now + STREAM_REQUEST_PERIOD_S
+            msg_id, interval_us = self._stream_wanted[0]
+            self._own(self.autopilot.mav.command_long_send, self.system_id,
+                      VEHICLE_COMPONENT_ID, MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id,
+                      interval_us, 0, 0, 0, 0, 0)
         if self.estimator.configured:
             return
         if self._started_s is not None and now - self._started_s >= self.parameter_wait_s:
@@ -309,7 +358,7 @@ class Companion:
                                      or now >= self._next_param_request_s):
             self._next_param_request_s = now + PARAM_REQUEST_PERIOD_S
             self._own(self.autopilot.mav.param_request_list_send, self.system_id,
-                      mavlink.MAV_COMP_ID_AUTOPILOT1)
+                      VEHICLE_COMPONENT_ID)
 
     def _send_estimates(self) -> None:
         wanted = self.estimator.wanted_design()
@@ -362,6 +411,11 @@ class Companion:
                 conn.close()
             except Exception:
                 self.stats.errors += 1
+
+
+def _heartbeat_only(_mav: Any, msg_id: int) -> bool:
+    """With signing: only a HEARTBEAT may arrive unsigned (it commands nothing)."""
+    return msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT
 
 
 def _fileno(conn: Any) -> int | None:

@@ -9,8 +9,9 @@ Messages from the autopilot go in (``add``), in the order they arrived:
 - PARAM_VALUE: the autopilot's parameters. Once a whole list has been heard (one that
   speaks the contract, or a real autopilot's long list: the contract's defaults then
   apply) the estimator is configured from it (``gcs.contract.excitation``: the
-  multisine's harmonics as bins, FTR_LAMBDA), as the station configures its own; a
-  new FTR_LAMBDA starts it afresh, as the firmware does;
+  multisine's harmonics as bins, FTR_LAMBDA; the NDI_* model as the prior the
+  estimates fall back to), as the station configures its own; a new FTR_LAMBDA
+  starts it afresh, as the firmware does;
 - NAMED_VALUE_FLOAT ``exc``: the autopilot's excitation (``gcs.contract.estimates``),
   so each axis is checked against the multisine in the commands it reads (a fit of
   the controller's answer to turbulence is never called usable).
@@ -47,7 +48,7 @@ from gcs.contract.excitation import (
 )
 from gcs.controller.frames import geometry
 from gcs.estimator.change import AdaptiveEstimator, ChangeDetectorConfig
-from gcs.estimator.model import RegressionModel, model_for
+from gcs.estimator.model import ModelParams, RegressionModel, model_for
 from gcs.telemetry.samples import SampleAssembler
 
 FOREIGN_LIST_MIN = 50
@@ -189,10 +190,23 @@ class OnboardEstimator:
         if self._estimator is not None:
             self._counts["restarts"] += 1
         self._estimator = AdaptiveEstimator(self.model, config, self._detector,
+                                            prior=self._flown_model(params),
                                             check_excitation=True)
         self._publisher.forget_events()
         if self._report is not None and self._report[0]:
             self._want_design()
+
+    def _flown_model(self, params: dict[str, float]) -> ModelParams | None:
+        """The model the autopilot's NDI flies (its NDI_* parameters), what the
+        estimates fall back to until the data tell (as onboard the vehicle); None
+        (the paper's model) for an autopilot without them."""
+        names = {p: P.model_param_name(p) for p in self.model.parameter_names}
+        if not all(n in params for n in names.values()):
+            return None
+        try:
+            return ModelParams().with_values(self.model, {p: params[n] for p, n in names.items()})
+        except ValueError:
+            return None
 
     def _excitation(self, value: Any, time_boot_ms: Any) -> None:
         try:
