@@ -298,3 +298,21 @@ def test_the_container_file_refers_to_what_exists():
                                   "systemd/gcs-onboard.service"])
 def test_the_deploy_readme_names_every_file(name):
     assert name in (DEPLOY / "README.md").read_text() or name == "README.md"
+
+
+@pytest.mark.parametrize("name", ["gcs-station.service", "gcs-onboard.service"])
+def test_systemd_knows_every_directive_of_the_units(name, tmp_path):
+    """``systemd-analyze verify``, the unit's binary pointed at this installation: no
+    unknown key, no bad value (it says nothing)."""
+    import shutil
+
+    analyze = shutil.which("systemd-analyze")
+    if analyze is None:
+        pytest.skip("systemd-analyze is not installed")
+    gcs = Path(sys.executable).parent / "gcs"
+    text = (DEPLOY / "systemd" / name).read_text().replace(INSTALLED_GCS, str(gcs))
+    (tmp_path / name).write_text(text)
+    done = subprocess.run([analyze, "verify", str(tmp_path / name)], capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode == 0 and not (done.stdout + done.stderr).strip(), (
+        done.stdout + done.stderr)
