@@ -218,6 +218,11 @@ def _measure(base: str, watch: Watch, link: SlowLink, limit_s: float, log) -> di
         "event": event,
         "change_2s_later": later[0]["relative_change"] if later else None,
         "onboard_estimates": sorted((station.get("estimates") or {}).get("onboard", {})),
+        "station_estimates": sorted((station.get("estimates") or {}).get("station", {})),
+        "verdicts": {source: {axis: (e.get("verdict") or {}).get("word")
+                              for axis, e in (station.get("estimates") or {}).get(
+                                  source, {}).items()}
+                     for source in ("station", "onboard")},
         "link": dict(link.counts),
     }
 
@@ -251,7 +256,8 @@ def main(argv: list[str] | None = None) -> int:
         later = r["change_2s_later"]
         print(f"  station event: {event.get('text')!r} (motor {event.get('motor')}; "
               f"2 s later: {'-' if later is None else f'{100 * later:+.0f} %'}); "
-              f"onboard axes shown {r['onboard_estimates']}; link {r['link']}", flush=True)
+              f"link {r['link']}")
+        print(f"  verdicts at the station: {r['verdicts']}", flush=True)
     alarms = [r["alarm_at_station_s"] for r in rows if r["alarm_at_station_s"] is not None]
     if alarms:
         print(f"alarm at the station after the cut: min {min(alarms):.3f} s, max "

@@ -249,6 +249,7 @@ def test_the_station_shows_the_onboard_alarm_through_a_slow_lossy_link(bench_onb
     seconds) guards against an alarm that comes by some other way, much later."""
     result = bench_onboard.fly(delay_s=1.0, drop=0.02, seed=0, limit_s=150.0)
     assert result["onboard_estimates"] == ["pitch", "roll", "yaw"]
+    assert result["station_estimates"]  # its own, beside them, from the thinned telemetry
     event = result["event"]
     assert event is not None, result
     assert event["source"] == "onboard" and event["axis"] == "roll" and event["motor"] == 2
