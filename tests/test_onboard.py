@@ -111,6 +111,16 @@ def test_the_onboard_estimator_names_the_cut_motor_and_the_mirror_reads_it():
     assert {e.axis for e in events} <= {"roll", "yaw"}  # motor 2 serves roll (and yaw)
 
 
+def test_without_a_whole_list_the_estimator_takes_what_it_heard_and_the_defaults():
+    onboard = OnboardEstimator()
+    for name, value in ((P.FTR_LAMBDA, 0.995), ("SOMETHING_ELSE", 3.0)):
+        onboard.add(mavlink.MAVLink_param_value_message(
+            name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32, 40, 0 if name[0] == "F" else 1))
+    assert not onboard.configured
+    onboard.use_defaults()
+    assert onboard.configured and onboard.config.forgetting == 0.995
+
+
 def test_the_publisher_sends_a_set_once_and_a_changed_report_again():
     publisher = EstimatePublisher(repeats=3)
     est = AxisEstimate(axis="roll", t=1.0, parameters=("Ar", "Br", "Cr"),

@@ -48,6 +48,7 @@ from gcs.contract.excitation import (
 )
 from gcs.controller.frames import geometry
 from gcs.estimator.change import AdaptiveEstimator, ChangeDetectorConfig
+from gcs.estimator.ftr import FtrConfig
 from gcs.estimator.model import ModelParams, RegressionModel, model_for
 from gcs.telemetry.samples import SampleAssembler
 
@@ -94,7 +95,8 @@ class OnboardEstimator:
         self._heard_count = 0
         self._autopilot: int | None = None
         self._estimator: AdaptiveEstimator | None = None
-        self._lambda: float | None = None
+        self.config: FtrConfig | None = None
+        """The estimator's FTR settings once configured."""
         self._report: tuple[bool, float] | None = None  # (on, t) of the last ``exc``
         self._reference: ExcitationReference | None = None
         self._wanted: tuple[dict[str, float], float] | None = None
@@ -145,7 +147,7 @@ class OnboardEstimator:
     def use_defaults(self) -> None:
         """Estimate with the contract's defaults (an autopilot that gives no list)."""
         if self._estimator is None:
-            self._configure(dict(self._params))
+            self._configure(dict(self._heard.values()))  # what was heard of a list
 
     def _parameter(self, msg: Any) -> None:
         name = _text(msg.param_id)
@@ -186,7 +188,7 @@ class OnboardEstimator:
             self._counts["rejected"] += 1
             return
         self._params = dict(params)
-        self._lambda = config.forgetting
+        self.config = config
         if self._estimator is not None:
             self._counts["restarts"] += 1
         self._estimator = AdaptiveEstimator(self.model, config, self._detector,
