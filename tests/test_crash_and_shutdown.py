@@ -22,7 +22,6 @@ from flying import free_udp_port, wait_for
 from gcs.logs import read_tlog
 from gcs.server.report import read_estimates
 
-
 TOKEN = "crash-test-operator-token-0123456789"
 
 

@@ -39,7 +39,8 @@ signature (the station and the autopilot check it with the same key).
 
 One thread runs the loop (``run``): it reads both links without blocking, waits in
 ``select`` when both are quiet, and stops after ``duration_s`` or when
-``should_stop()`` says so. A worker thread builds multisine designs (seconds each).
+``should_stop()`` says so. A worker thread builds the excitation references, their
+multisines (seconds of phase optimisation for a new one) in a process of its own.
 Nothing in the loop raises: bad packets and failed sends are counted
 (``CompanionStats``).
 """
@@ -67,9 +68,9 @@ from gcs.contract.dialect import (
     statustext_chunks,
 )
 from gcs.contract.estimates import CHANGE_PREFIX, parse_estimate_name
-from gcs.contract.excitation import excitation_design
 from gcs.estimator.model import RegressionModel
 from gcs.onboard.estimator import OnboardEstimator
+from gcs.server.designer import MultisineDesigner
 
 ONBOARD_COMPONENT_ID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 HEARTBEAT_PERIOD_S = 1.0
@@ -219,6 +220,7 @@ class Companion:
         """message id -> the autopilot's MAV_RESULT for its interval."""
         self._next_stream_request_s: float | None = None
         self._designs: queue.Queue = queue.Queue()
+        self._designer = MultisineDesigner()
         self._stop = threading.Event()
         self._worker = threading.Thread(target=self._design_loop, daemon=True,
                                         name="onboard-designs")
@@ -390,14 +392,23 @@ class Companion:
 
     # -- designs (the worker) -------------------------------------------------------------
     def _design_loop(self) -> None:
-        excitation_design({})  # the default design, ready before the autopilot asks
+        """Builds the excitation references the estimator asks for; the multisine
+        itself in the designer's process, so the phase optimisation never holds the
+        interpreter against the routing loop (seconds, for a new design)."""
+        def design(params):
+            return self._designer.design(params, self._stop.is_set)
+
+        try:
+            design({})  # the default, ready before the autopilot asks
+        except Exception:
+            self.stats.errors += 1
         while not self._stop.is_set():
             try:
                 params, reference_t = self._designs.get(timeout=0.2)
             except queue.Empty:
                 continue
             try:
-                self.estimator.build_reference(params, reference_t)
+                self.estimator.build_reference(params, reference_t, design)
             except Exception:
                 self.stats.errors += 1
 
@@ -406,6 +417,7 @@ class Companion:
         self._stop.set()
         if self._worker.is_alive():
             self._worker.join(timeout=2.0)
+        self._designer.close()
         for conn in (self.autopilot, self.ground):
             try:
                 conn.close()

@@ -23,8 +23,9 @@ appears or its report changes, sent ``alarm_repeats`` times (the ground link dro
 packets; the mirror takes a repeat for what it is).
 
 Building a multisine design optimises its phases and takes seconds for a new one, so
-``wanted_design`` hands that work to the caller (a worker thread), which returns the
-result with ``set_reference``; everything else is single-threaded (the caller's loop).
+``wanted_design`` hands that work to the caller (``build_reference`` on a worker
+thread, the design itself in a process of its own: ``gcs.server.designer``);
+everything else is single-threaded (the caller's loop).
 Bad input is counted (``stats``), never raised.
 """
 
@@ -32,6 +33,7 @@ from __future__ import annotations
 
 import math
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -50,6 +52,7 @@ from gcs.controller.frames import geometry
 from gcs.estimator.change import AdaptiveEstimator, ChangeDetectorConfig
 from gcs.estimator.ftr import FtrConfig
 from gcs.estimator.model import ModelParams, RegressionModel, model_for
+from gcs.estimator.multisine import MultisineDesign
 from gcs.telemetry.samples import SampleAssembler
 
 FOREIGN_LIST_MIN = 50
@@ -239,15 +242,20 @@ class OnboardEstimator:
         wanted, self._wanted = self._wanted, None
         return wanted
 
-    def build_reference(self, params: dict[str, float], reference_t: float) -> None:
+    def build_reference(self, params: dict[str, float], reference_t: float,
+                        design: Callable[[dict[str, float]], MultisineDesign | None]
+                        = excitation_design) -> None:
         """Build the excitation reference (seconds for a new design: call it off the
-        loop) and take it, unless the autopilot has said something newer since."""
+        loop; ``design`` may build it in another process, None: given up) and take it,
+        unless the autopilot has said something newer since."""
         try:
-            design = excitation_design(params)
+            multisine = design(params)
         except ValueError:
             return  # an excitation that cannot be rebuilt: not checked, not excited
+        if multisine is None:
+            return
         amplitudes = excitation_amplitudes_us(params, self._torque_directions)
-        reference = ExcitationReference(design, amplitudes, reference_t)
+        reference = ExcitationReference(multisine, amplitudes, reference_t)
         with self._lock:
             if self._report == (True, reference_t):
                 self._reference = reference
