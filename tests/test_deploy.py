@@ -63,14 +63,22 @@ def unit(name: str) -> dict[str, dict[str, list[str]]]:
 
 
 def expand(command: str, variables: dict[str, str]) -> list[str]:
-    """ExecStart as systemd runs it: ``${NAME}`` is one word (unknown names: an error)."""
-    argv = shlex.split(command)
+    """ExecStart as systemd runs it: ``${NAME}`` is one word, a word ``$NAME`` becomes
+    the words of its value (none when empty); unknown names are an error."""
+    argv: list[str] = []
 
     def sub(match: re.Match) -> str:
         assert match[1] in variables, f"ExecStart uses ${{{match[1]}}}, not defined"
         return variables[match[1]]
 
-    return [re.sub(r"\$\{([A-Za-z_][A-Za-z0-9_]*)\}", sub, a) for a in argv]
+    for word in shlex.split(command):
+        whole = re.fullmatch(r"\$([A-Za-z_][A-Za-z0-9_]*)", word)
+        if whole:
+            assert whole[1] in variables, f"ExecStart uses ${whole[1]}, not defined"
+            argv += variables[whole[1]].split()
+        else:
+            argv.append(re.sub(r"\$\{([A-Za-z_][A-Za-z0-9_]*)\}", sub, word))
+    return argv
 
 
 def free_tcp_port() -> int:
@@ -148,6 +156,7 @@ def test_the_onboard_unit_routes_a_serial_autopilot_to_the_ground(tmp_path):
     assert (args.autopilot, args.baud) == ("/dev/serial0", 921600)
     assert (args.ground, args.ground_baud) == ("/dev/ttyUSB0", 57600)
     assert args.telemetry_rate == 10 and args.estimate_rate == 2
+    assert variables["ONBOARD_OPTIONS"] == "" and argv[-1] == "plus"  # no options by default
 
     # /etc/gcs/onboard.env on this machine: the autopilot on a pseudo-terminal (a
     # serial line), the ground on loopback.
@@ -155,7 +164,8 @@ def test_the_onboard_unit_routes_a_serial_autopilot_to_the_ground(tmp_path):
     tty.setraw(slave)
     ground_port = free_udp_port()
     site = {**variables, "ONBOARD_AUTOPILOT": os.ttyname(slave),
-            "ONBOARD_GROUND": f"udpout:127.0.0.1:{ground_port}"}
+            "ONBOARD_GROUND": f"udpout:127.0.0.1:{ground_port}",
+            "ONBOARD_OPTIONS": "--alarm-repeats 3 --parameter-wait 30"}
     argv = expand(command, site)[1:] + ["--duration", "6"]
 
     from gcs.contract.dialect import connect, mavlink, receive
