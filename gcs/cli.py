@@ -7,8 +7,17 @@ import contextlib
 import sys
 from pathlib import Path
 
+_SETTINGS_FOR: set[str] | None = None
+"""The subcommands whose station-settings options are built (None: all)."""
 
-def build_parser() -> argparse.ArgumentParser:
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The whole command line; with ``command`` (the subcommand about to run) the other
+    subcommands' station-settings options are left out: importing the station's
+    settings (pymavlink with them) costs a tenth of a second that ``gcs estimate`` on
+    a CSV log need not pay."""
+    global _SETTINGS_FOR
+    _SETTINGS_FOR = None if command is None else {command}
     parser = argparse.ArgumentParser(
         prog="gcs", description="Ground control station for NDI + FTR quadrotors."
     )
@@ -418,6 +427,8 @@ def _add_settings_command(sub: argparse._SubParsersAction) -> None:
 
 
 def add_settings_arguments(parser: argparse.ArgumentParser) -> None:
+    if _SETTINGS_FOR is not None and parser.prog.split()[-1] not in _SETTINGS_FOR:
+        return  # another subcommand runs (see build_parser)
     from gcs.settings import add_arguments
 
     add_arguments(parser)
@@ -660,7 +671,9 @@ def _version() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    # The top level has no option taking a value: the first word is the subcommand.
+    parser = build_parser(next((a for a in argv if not a.startswith("-")), None))
     args = parser.parse_args(argv)
     try:
         return int(args.handler(args) or 0)

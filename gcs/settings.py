@@ -25,7 +25,6 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
-from gcs.contract.dialect import parse_signing_key
 from gcs.contract.excitation import INPUT_DELAY_S, MOTOR_LAG_S
 
 ENV_PREFIX = "GCS_"
@@ -112,6 +111,8 @@ class Settings:
         if self.operator_token and self.operator_token_file:
             raise SettingsError("give operator_token or operator_token_file, not both")
         if self.signing_key:
+            from gcs.contract.dialect import parse_signing_key  # pymavlink: when needed
+
             try:
                 parse_signing_key(self.signing_key)
             except ValueError as exc:
@@ -119,7 +120,11 @@ class Settings:
 
     @property
     def signing_key_bytes(self) -> bytes | None:
-        return parse_signing_key(self.signing_key) if self.signing_key else None
+        if not self.signing_key:
+            return None
+        from gcs.contract.dialect import parse_signing_key
+
+        return parse_signing_key(self.signing_key)
 
     def read_operator_token(self) -> str:
         """The operator token: ``operator_token``, else the contents of

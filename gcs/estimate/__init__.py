@@ -12,9 +12,11 @@ settings) or the time-domain RLS baseline (``rls``). The parts:
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import sys
+import threading
 from dataclasses import replace
 from pathlib import Path
 from typing import TextIO
@@ -32,6 +34,7 @@ from gcs.estimate.output import result_to_dict as result_to_dict
 from gcs.estimate.output import write_history_csv as write_history_csv
 from gcs.estimate.pipeline import EstimateResult as EstimateResult
 from gcs.estimate.pipeline import estimate as estimate
+from gcs.estimator.ftr import load_batch_kernels
 from gcs.logs import LogFormatError, read_log
 from gcs.progress import progress_bar
 from gcs.server.recording import TLOG, read_settings
@@ -49,6 +52,20 @@ def _check_output_path(path: str) -> None:
         raise EstimateError(f"--csv {path}: not writable")
 
 
+def load_kernels_meanwhile() -> threading.Thread:
+    """Load the batch kernels (numba's start-up, half a second) on a thread while the
+    log is read: both mostly wait on other things than the interpreter (the CSV reader
+    and the file system release it). A failure there is the estimate's to report."""
+
+    def load() -> None:
+        with contextlib.suppress(Exception):
+            load_batch_kernels()
+
+    thread = threading.Thread(target=load, name="gcs-load-kernels", daemon=True)
+    thread.start()
+    return thread
+
+
 def run(options: EstimateOptions, out: TextIO | None = None, err: TextIO | None = None) -> int:
     """``gcs estimate``: 0 when the run completed (whatever the axes' status; the output
     says which to trust), 2 on a user error (one line on ``err``), 130 if interrupted."""
@@ -58,6 +75,8 @@ def run(options: EstimateOptions, out: TextIO | None = None, err: TextIO | None 
         check_options(options)
         if options.csv_path:
             _check_output_path(options.csv_path)
+        if options.estimator == "ftr":
+            load_kernels_meanwhile()
         log_path = Path(options.log_path)
         if log_path.is_dir():  # a station's session folder: its telemetry
             log_path = log_path / TLOG

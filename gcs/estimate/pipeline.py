@@ -20,7 +20,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gcs.contract.excitation import excitation_frequencies_hz, reference_signal
 from gcs.controller.frames import geometry
 from gcs.estimate.options import MAX_GAP_S, EstimateError, EstimateSettings
 from gcs.estimator.actuator import actuator_batch, settled_mask
@@ -122,6 +121,9 @@ def excitation_checks(log: FlightLog, settings: EstimateSettings, t: np.ndarray,
     per axis when the log has no record of one)."""
     if not log.excitation or not log.params:
         return [None] * len(settings.model.axes)
+    # the contract (pymavlink with it) only for a log that holds the vehicle's record
+    from gcs.contract.excitation import excitation_frequencies_hz, reference_signal
+
     bins = (settings.ftr.frequencies_hz if settings.ftr is not None
             else excitation_frequencies_hz(log.params))
     torque = geometry(settings.frame).torque_directions()

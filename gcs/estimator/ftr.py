@@ -250,6 +250,25 @@ def load_live_kernels() -> None:
     est.estimates()
 
 
+_batch_loaded = False
+
+
+def load_batch_kernels() -> None:
+    """Import numba and load ``ftr_batch``'s compiled kernels now (idempotent; about
+    half a second in a fresh process, nearly all of it numba's own start-up), so that
+    a caller can do it while something else runs: ``gcs estimate`` does it on a
+    thread while the log is read. Thread-safe: numba serializes the loading."""
+    global _batch_loaded
+    if _batch_loaded:
+        return
+    from gcs.estimator.model import plus_model
+
+    t = np.arange(8) * 0.01
+    signals = np.column_stack([0.01 * t, 0 * t, 0 * t, *(1500 + 0 * t,) * 4])
+    ftr_batch(plus_model(), FtrConfig(frequencies_hz=(0.5, 1.0)), t, signals)
+    _batch_loaded = True
+
+
 def sample_is_usable(t: float, signals: np.ndarray, last_t: float) -> bool:
     """Finite, in physical range, and later than the last accepted sample."""
     if not (math.isfinite(t) and t > last_t):

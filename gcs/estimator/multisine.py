@@ -89,7 +89,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import brentq, minimize, minimize_scalar
 
 __all__ = [
     "MultisineDesign",
@@ -192,6 +191,8 @@ def _extrema(k: np.ndarray, phi: np.ndarray) -> tuple[float, float]:
     parabola through its three points (error a few 1e-6 of the peak); those within
     1e-3 of the best are then refined by a bounded scalar search on u itself.
     """
+    from scipy.optimize import minimize_scalar  # scipy.optimize: imported when designing
+
     n = _grid_size(int(k.max()), 64, 4096)
     h = 1.0 / n
     u = _shape_on_grid(k, phi, n)
@@ -230,6 +231,7 @@ def _soft_range_descent(k: np.ndarray, phi0: np.ndarray, n: int) -> np.ndarray:
     d/dphi_k [LSE_b(u) + LSE_b(-u)] = sum_n (w+_n - w-_n) cos(2 pi k n/N + phi_k),
     w+- = softmax(+-b u): evaluated as Re(e^{j phi_k} conj(G_k)), G = FFT(w+ - w-).
     """
+    from scipy.optimize import minimize
 
     phi = np.array(phi0, dtype=float)
     for beta in _BETAS:
@@ -254,6 +256,8 @@ def _soft_range_descent(k: np.ndarray, phi0: np.ndarray, n: int) -> np.ndarray:
 
 def _minimax_polish(k: np.ndarray, phi0: np.ndarray) -> np.ndarray:
     """Epigraph form on a grid: min hi + lo  s.t.  u_n <= hi, -u_n <= lo (SLSQP)."""
+    from scipy.optimize import minimize
+
     n = _grid_size(int(k.max()), 32, 1024)
     s = np.arange(n) / n
     arg0 = 2.0 * np.pi * np.outer(s, k)
@@ -299,6 +303,8 @@ def _zero_crossing_shift(k: np.ndarray, phi: np.ndarray) -> np.ndarray:
     have several crossings of equal |slope|; the tie (within _TIE) goes to a rising
     crossing, then to the earliest, so round-off never decides between them.
     """
+    from scipy.optimize import brentq
+
     n = _grid_size(int(k.max()), 64, 4096)
     u = _shape_on_grid(k, phi, n)
     u_next = np.roll(u, -1)
