@@ -36,7 +36,7 @@ from gcs.estimate.pipeline import EstimateResult as EstimateResult
 from gcs.estimate.pipeline import estimate as estimate
 from gcs.estimator.ftr import load_batch_kernels
 from gcs.logs import LogFormatError, read_log
-from gcs.progress import progress_bar
+from gcs.progress import Progress, progress_bar, quiet
 from gcs.server.recording import TLOG, read_settings
 
 
@@ -66,6 +66,23 @@ def load_kernels_meanwhile() -> threading.Thread:
     return thread
 
 
+def estimate_file(options: EstimateOptions, progress: Progress = quiet) -> EstimateResult:
+    """One log through the estimator as ``gcs estimate`` runs it: the options checked,
+    the log read, the settings completed (a session folder's recorded ones too), the
+    run, its notes. Raises ``EstimateError``, ``LogFormatError`` or ``OSError``."""
+    check_options(options)
+    if options.estimator == "ftr":
+        load_kernels_meanwhile()
+    log_path = Path(options.log_path)
+    if log_path.is_dir():  # a station's session folder: its telemetry
+        log_path = log_path / TLOG
+    log = read_log(log_path)
+    recorded = read_settings(log_path.parent) if options.session_settings else None
+    settings, notes = resolve_settings(options, log, recorded)
+    result = estimate(log, settings, progress)
+    return replace(result, notes=(*notes, *result.notes))
+
+
 def run(options: EstimateOptions, out: TextIO | None = None, err: TextIO | None = None) -> int:
     """``gcs estimate``: 0 when the run completed (whatever the axes' status; the output
     says which to trust), 2 on a user error (one line on ``err``), 130 if interrupted."""
@@ -75,17 +92,8 @@ def run(options: EstimateOptions, out: TextIO | None = None, err: TextIO | None 
         check_options(options)
         if options.csv_path:
             _check_output_path(options.csv_path)
-        if options.estimator == "ftr":
-            load_kernels_meanwhile()
-        log_path = Path(options.log_path)
-        if log_path.is_dir():  # a station's session folder: its telemetry
-            log_path = log_path / TLOG
-        log = read_log(log_path)
-        recorded = read_settings(log_path.parent) if options.session_settings else None
-        settings, notes = resolve_settings(options, log, recorded)
         with progress_bar("gcs estimate", stream=err) as progress:
-            result = estimate(log, settings, progress)
-        result = replace(result, notes=(*notes, *result.notes))
+            result = estimate_file(options, progress)
         if options.csv_path:
             write_history_csv(result, options.csv_path)
     except (EstimateError, LogFormatError, FileNotFoundError) as exc:
