@@ -32,6 +32,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     _add_settings_command(sub)
     _add_sim_command(sub)
     _add_export_command(sub)
+    _add_fleet_command(sub)
     return parser
 
 
@@ -669,6 +670,67 @@ def _add_export_command(sub: argparse._SubParsersAction) -> None:
         return 0
 
     export.set_defaults(handler=run)
+
+
+def _add_fleet_command(sub: argparse._SubParsersAction) -> None:
+    """``gcs fleet LOGS_OR_DIRS... --out fleet.parquet``: every log through ``gcs
+    estimate`` in parallel on Dask, one table, a summary of dropped motors."""
+    fleet = sub.add_parser(
+        "fleet",
+        help="estimate every log of a fleet in parallel (Dask) into one Parquet table",
+        description=(
+            "Runs every flight log found (.tlog, .bin, .csv; folders searched "
+            "recursively, DIR/<vehicle>/... naming the vehicle) through the same code as "
+            "gcs estimate, in parallel on a Dask cluster: a local one on 127.0.0.1 by "
+            "default, or an existing one with --scheduler. Writes one row per log and "
+            "axis (vehicle, date, duration, frame, estimates and 2-sigma bounds, verdict, "
+            "excitation found) as Parquet and CSV, and prints a summary naming every "
+            "vehicle whose latest log shows a motor's effectiveness dropped against its "
+            "own earlier logs or the fleet's median by more than its 2 sigma. A log that "
+            "fails is recorded with its error; the run goes on."),
+    )
+    fleet.add_argument("paths", nargs="+", metavar="LOGS_OR_DIRS",
+                       help="flight logs, or folders to search for them")
+    fleet.add_argument("--out", required=True, metavar="FILE.parquet",
+                       help="the Parquet table to write")
+    fleet.add_argument("--csv", metavar="FILE",
+                       help="the same table as CSV (default: --out with .csv)")
+    fleet.add_argument("--scheduler", metavar="ADDRESS",
+                       help="an existing Dask scheduler (e.g. tcp://127.0.0.1:8786); its "
+                            "workers need gcs installed (default: a local cluster)")
+    fleet.add_argument("--workers", type=int, default=2,
+                       help="worker processes of the local cluster (default 2)")
+    fleet.add_argument("--min-drop", type=float, default=0.10, metavar="FRACTION",
+                       help="a flagged drop also exceeds this fraction of the reference "
+                            "(default 0.10)")
+    fleet.add_argument("--json", action="store_true", help="print the summary as JSON")
+    est = fleet.add_argument_group("estimation (as gcs estimate)")
+    est.add_argument("--frame", choices=("plus", "x"),
+                     help="frame type (default: each log's, else plus)")
+    est.add_argument("--estimator", choices=("ftr", "rls"), default="ftr",
+                     help="ftr (default) or the time-domain rls baseline")
+    est.add_argument("--lambda", dest="forgetting", type=float, metavar="LAM",
+                     help="forgetting factor per sample period (default 0.999)")
+    est.add_argument("--bins", metavar="HZ",
+                     help="FTR bins: fmin:step:fmax or a comma list, Hz")
+    est.add_argument("--input-delay", dest="input_delay_s", type=float, metavar="S",
+                     help="known command-to-motor delay, s")
+    est.add_argument("--input-lag", dest="input_lag_s", type=float, metavar="S",
+                     help="known first-order motor time constant, s")
+    est.add_argument("--excited", action="store_true",
+                     help="the logs were flown with an excitation they hold no record of")
+
+    def run(args: argparse.Namespace) -> int:
+        from gcs.fleet import run as run_fleet
+
+        options = {k: v for k, v in vars(args).items()
+                   if k in ("frame", "estimator", "forgetting", "bins", "input_delay_s",
+                            "input_lag_s", "excited") and v is not None}
+        return run_fleet(args.paths, args.out, csv=args.csv, scheduler=args.scheduler,
+                         workers=args.workers, min_drop=args.min_drop,
+                         json_summary=args.json, options=options)
+
+    fleet.set_defaults(handler=run)
 
 
 def _version() -> str:
