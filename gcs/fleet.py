@@ -350,14 +350,17 @@ def check_output(path: Path, what: str) -> None:
 
 # -- the run --------------------------------------------------------------------------
 def local_cluster(workers: int = DEFAULT_WORKERS, processes: bool = True):
-    """A Dask cluster on this machine: ``workers`` single-threaded workers on 127.0.0.1,
-    no dashboard, quiet logs."""
+    """A Dask cluster on this machine: ``workers`` single-threaded workers (processes, or
+    threads of this process), every socket on 127.0.0.1 (TCP, so other clients can reach
+    its scheduler), no dashboard (the scheduler's health and metrics endpoint listens on
+    127.0.0.1 too), quiet logs."""
     import logging
 
     from distributed import LocalCluster
 
     return LocalCluster(n_workers=workers, threads_per_worker=1, processes=processes,
-                        host="127.0.0.1", dashboard_address=None,
+                        host="127.0.0.1", protocol="tcp://", dashboard_address=None,
+                        scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
                         silence_logs=logging.ERROR)
 
 
