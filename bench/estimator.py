@@ -20,13 +20,16 @@ with +-20 % timing jitter and 10 % of them dropped. The plant is integrated exac
 sampled by interpolation; the reported command is the one applied at the sample
 instant, so no actuator delay needs compensating. Nothing is cached on disk.
 
-The figures DESIGN.md section 7 asks for are printed in one run: the one-hour log
-through ``ftr_batch`` (corrected bounds, actuator compensation on, 50 Hz publish) and
-its ratio to the 15.6 s it took before the compiled kernels, the per-sample path
+The figures DESIGN.md section 7 and issue 12 ask for are printed in one run, each with
+its ratio to issue 12's "today" (the hour through the whole ``gcs estimate`` process:
+21.5 s with the defaults, 9.0 s with ``--sidpac``, 6.0 s with ``--estimator rls``;
+pymavlink's parser about 120k messages/s): the one-hour log through ``ftr_batch``
+(corrected bounds, actuator compensation on, 50 Hz publish), the per-sample path
 (``FourierRegression`` and ``AdaptiveEstimator``) on a sample scaled to the hour, RLS
-on the same hour, the agreement of the two FTR paths, and the batch path's peak
-memory for a 10- and a 60-minute log. The log readers' figures come from
-``bench/readers.py`` when it is there.
+on the same hour, the agreement of the two FTR paths, the batch path's peak memory for
+a 10- and a 60-minute log, the hour written as CSV and run through a new ``gcs
+estimate`` process end to end (the goal: 1 s), and the log readers (``bench/readers.py``).
+The machine may be shared: figures are medians of repeats, and move with its load.
 
 Usage: ``python bench/estimator.py [--seconds S] [--quick]``.
 """
@@ -66,7 +69,11 @@ GYRO_BIAS_RAD_S = np.array([0.01, -0.008, 0.004])
 HOUR_SAMPLES = 360_000
 HOUR_BUDGET_S = 30.0  # run the real one-hour record only if projected under this
 PUBLISH_PERIOD_S = 0.02  # 50 Hz, the paper's rate
-HOUR_BEFORE_S = 15.6  # the hour through ftr_batch before the compiled kernels
+# The one-hour log through the whole ``gcs estimate`` process as issue 12 measured it
+# before this work ("today"), and pymavlink's own parser on this machine.
+TODAY_S = {"ftr": 21.5, "sidpac": 9.0, "rls": 6.0}
+PYMAVLINK_TODAY_PER_S = 120_000.0
+GOAL_HOUR_S = 1.0  # DESIGN section 7: the hour end to end, bounds included
 # The measurement setting: telemetry's zero-order hold and a 30 ms motor. (This plant has
 # no motor lag, so accuracy is shown without the compensation.)
 ACTUATOR = dict(input_delay_s=0.005, input_lag_s=0.03)
@@ -237,7 +244,8 @@ def ftr_batch_section(rec: Record, hour: Record | None) -> list[AxisEstimate]:
         )
         print(f"  one hour, {label}: {t.size:,} samples ({t[-1] - t[0]:.0f} s of flight, "
               f"{hour_hist.t.size:,} estimates) in {best:.2f} s (median {median:.2f} s), "
-              f"{HOUR_BEFORE_S / best:.0f}x faster than the {HOUR_BEFORE_S:g} s before")
+              f"{TODAY_S['ftr'] / median:.0f}x faster than today's whole process "
+              f"({TODAY_S['ftr']:g} s)")
     plain = ftr_batch(MODEL, _config(), t, s, PUBLISH_PERIOD_S)
     print(_accuracy_line("one-hour record, final", plain.final()))
     return final
@@ -256,7 +264,8 @@ def ftr_live_section(rec: Record, n_samples: int) -> list[AxisEstimate]:
         print(f"    estimates(): {_us(solve_ns)}   ({solve_ns.size} calls)")
         hour_s = (update_ns.mean() * HOUR_SAMPLES + solve_ns.mean() * HOUR_SAMPLES / 2) / 1e9
         per_second = (update_ns.mean() / DT_S + solve_ns.mean() / PUBLISH_PERIOD_S) / 1e9
-        print(f"    scaled to the hour: {hour_s:.1f} s; live load at 100 Hz in, 50 Hz out: "
+        print(f"    scaled to the hour: {hour_s:.1f} s ({TODAY_S['ftr'] / hour_s:.2f}x today's "
+              f"{TODAY_S['ftr']:g} s); live load at 100 Hz in, 50 Hz out: "
               f"{per_second * 100:.2f} % of one core")
     adaptive = AdaptiveEstimator(MODEL, _config(**ACTUATOR))
     update_ns, solve_ns, _ = _live_run(adaptive, rec, n_samples)
@@ -303,7 +312,8 @@ def rls_section(rec: Record, n_samples: int,
     if hour is not None:
         hour_hist, hour_s = _time(lambda: batch(hour))
         print(f"  the same hour as FTR above: {hour_s:.2f} s "
-              f"({hour.t.size / hour_s:,.0f} samples/s)")
+              f"({hour.t.size / hour_s:,.0f} samples/s; {TODAY_S['rls'] / hour_s:.2f}x today's "
+              f"whole process, {TODAY_S['rls']:g} s)")
         print(_accuracy_line("RLS one-hour record, final", hour_hist.final()))
 
     rls = RecursiveLeastSquares(MODEL, sample_period_s=DT_S)
@@ -392,13 +402,50 @@ def memory_section(data: Record, minutes: tuple[float, float]) -> None:
 def readers_section(quick: bool) -> None:
     """Log-reader figures, measured by bench/readers.py (kept beside this file)."""
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    print("== readers (bench/readers.py: a 100 Hz flight in each format, best of 3) ==")
     try:
         from readers import reader_figures  # bench/readers.py
     except ImportError:
-        print("== readers ==")
         print("  readers: not measured (bench/readers.py is not here)")
         return
-    reader_figures(quick)
+    for f in reader_figures(quick, minutes=60.0):
+        print(f"  .{f['format']:<4} {f['records']:>9,} records ({f['bytes'] / 1e6:6.1f} MB) in "
+              f"{f['seconds']:6.3f} s: {f['records_per_s']:>11,.0f} records/s, "
+              f"{f['records_per_s'] / PYMAVLINK_TODAY_PER_S:5.1f}x pymavlink's "
+              f"~{PYMAVLINK_TODAY_PER_S:,.0f}/s (measured now: "
+              f"{f['pymavlink_records_per_s']:,.0f}/s"
+              f"{', tlog parser' if f['format'] == 'csv' else ''})")
+
+
+def process_section(hour: Record, repeats: int) -> None:
+    """The hour as a CSV log through the whole ``gcs estimate`` process, as issue 12
+    measured it: ``gcs estimate h1.csv --frame plus --json`` (interpreter start, imports,
+    reading, the estimator's kernels loaded, the run with its bounds, the JSON), and the
+    same with ``--sidpac`` and ``--estimator rls``."""
+    import subprocess
+    import tempfile
+
+    from gcs.logs import build_log, write_csv_log
+
+    print(f"== the hour end to end (a new gcs estimate process, {hour.t.size:,} samples as "
+          f"CSV; median of {repeats}) ==")
+    with tempfile.TemporaryDirectory(prefix="gcs-bench-hour-") as tmp:
+        path = os.path.join(tmp, "h1.csv")
+        write_csv_log(build_log(hour.t, hour.signals, source="sim"), path)
+        gcs = [sys.executable, "-m", "gcs.cli", "estimate", path, "--frame", "plus", "--json"]
+        for name, extra in (("ftr", []), ("sidpac", ["--sidpac"]),
+                            ("rls", ["--estimator", "rls"])):
+            times = []
+            for _ in range(repeats + 1):  # the first run warms the file cache
+                start = time.perf_counter()
+                done = subprocess.run(gcs + extra, capture_output=True, text=True, check=False)
+                times.append(time.perf_counter() - start)
+            median = float(np.median(times[1:]))
+            runs = ", ".join(f"{t:.2f}" for t in times[1:])
+            goal = f", goal {GOAL_HOUR_S:g} s" if name == "ftr" else ""
+            print(f"  gcs estimate{' ' + ' '.join(extra) if extra else '':<18} {median:5.2f} s "
+                  f"(runs {runs}; exit {done.returncode}): {TODAY_S[name] / median:5.1f}x "
+                  f"today's {TODAY_S[name]:g} s{goal}")
 
 
 def state_section(rec60: Record) -> None:
@@ -467,6 +514,8 @@ def main(argv: list[str] | None = None) -> int:
         memory_section(hour, (10.0, 60.0))
     else:
         memory_section(rec60, (0.25, 1.0))
+    if hour is not None:
+        process_section(hour, REPEATS)
     readers_section(args.quick)
     print("== accuracy (final estimates; relative error of the motor terms vs truth) ==")
     print(_accuracy_line(f"FTR batch, {seconds:g} s", ftr_final))
