@@ -59,6 +59,7 @@ SIGMA_SUFFIX = "_2sigma"
 DEFAULT_MIN_DROP = 0.10
 """A drop must exceed this fraction of the reference too (and the term's 2 sigma)."""
 DEFAULT_WORKERS = 2
+CONNECT_TIMEOUT_S = 15  # to reach a scheduler given by address
 _DATE_IN_NAME = re.compile(r"(?<!\d)(20\d\d)-?(0[1-9]|1[0-2])-?(0[1-9]|[12]\d|3[01])(?!\d)")
 _PLAUSIBLE_STAMP_S = (946_684_800.0, 4_102_444_800.0)  # 2000-01-01 .. 2100-01-01
 
@@ -83,18 +84,24 @@ class FleetLog:
 
 
 def find_logs(paths: Iterable[str | Path]) -> list[FleetLog]:
-    """The logs named or found (recursively, by the readers' suffixes) under ``paths``,
-    each with its vehicle and date; sorted by vehicle, date and path. A path that does
-    not exist is kept, so that its run records the error."""
+    """The logs named or found (recursively, by the readers' suffixes; a station's
+    session folder by its telemetry.tlog alone) under ``paths``, each with its vehicle
+    and date; sorted by vehicle, date and path. A path that does not exist is kept, so
+    that its run records the error."""
     from gcs.logs import supported_suffixes
+    from gcs.server.recording import TLOG
 
     suffixes = supported_suffixes()
     found: dict[str, FleetLog] = {}
     for given in paths:
         root = Path(given)
         if root.is_dir():
-            for path in sorted(p for p in root.rglob("*") if p.is_file()
-                               and p.name.lower().endswith(suffixes)):
+            files = sorted(p for p in root.rglob("*") if p.is_file()
+                           and p.name.lower().endswith(suffixes))
+            # a station's session folder is one log, its telemetry (its estimates.csv is
+            # the live history, not a flight log)
+            sessions = {p.parent for p in files if p.name == TLOG}
+            for path in (p for p in files if p.parent not in sessions or p.name == TLOG):
                 relative = path.relative_to(root).parts
                 vehicle = relative[0] if len(relative) > 1 else (root.resolve().name or "-")
                 found.setdefault(str(path), _fleet_log(path, vehicle))
@@ -436,7 +443,7 @@ def run(paths: Sequence[str], out: str, *, csv: str | None = None,
     try:
         if not scheduler:
             cluster = local_cluster(workers)
-        with Client(scheduler or cluster) as client:
+        with Client(scheduler or cluster, timeout=CONNECT_TIMEOUT_S) as client:
             with progress_bar(f"gcs fleet ({len(logs)} logs)", stream=stderr) as progress:
                 rows = run_fleet(logs, options, client, progress)
     except KeyboardInterrupt:

@@ -13,6 +13,7 @@ else.
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pyarrow.csv
 import pyarrow.parquet
@@ -77,6 +78,18 @@ def test_logs_are_found_with_vehicle_and_date(fleet):
             ] == [("v0", "2026-05-28", "tlog"), ("v1", "2026-05-28", "tlog")]
     assert len(logs) == len(FLIGHTS) + 1
     assert {f.vehicle for f in logs} == {"v0", "v1", "v2"}
+
+
+def test_a_session_folder_is_its_telemetry_alone(tmp_path):
+    session = tmp_path / "v7" / "session-1"
+    session.mkdir(parents=True)
+    for name in ("telemetry.tlog", "estimates.csv"):
+        (session / name).write_bytes(b"")
+    (tmp_path / "v7" / "flight_2026-03-04.csv").write_bytes(b"")
+    logs = find_logs([tmp_path])
+    assert [(Path(f.path).name, f.vehicle, f.date_from) for f in logs] == [
+        ("flight_2026-03-04.csv", "v7", "name"), ("telemetry.tlog", "v7", "mtime")]
+    assert logs[0].date == "2026-03-04"
 
 
 def test_one_row_per_log_and_axis_with_the_truth_inside_the_bounds(table, fleet):
