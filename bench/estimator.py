@@ -422,6 +422,7 @@ def process_section(hour: Record, repeats: int) -> None:
     measured it: ``gcs estimate h1.csv --frame plus --json`` (interpreter start, imports,
     reading, the estimator's kernels loaded, the run with its bounds, the JSON), and the
     same with ``--sidpac`` and ``--estimator rls``."""
+    import resource
     import subprocess
     import tempfile
 
@@ -435,17 +436,23 @@ def process_section(hour: Record, repeats: int) -> None:
         gcs = [sys.executable, "-m", "gcs.cli", "estimate", path, "--frame", "plus", "--json"]
         for name, extra in (("ftr", []), ("sidpac", ["--sidpac"]),
                             ("rls", ["--estimator", "rls"])):
-            times = []
+            times, cpu = [], []
             for _ in range(repeats + 1):  # the first run warms the file cache
+                before = resource.getrusage(resource.RUSAGE_CHILDREN)
                 start = time.perf_counter()
                 done = subprocess.run(gcs + extra, capture_output=True, text=True, check=False)
                 times.append(time.perf_counter() - start)
+                after = resource.getrusage(resource.RUSAGE_CHILDREN)
+                cpu.append(after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime)
             median = float(np.median(times[1:]))
             runs = ", ".join(f"{t:.2f}" for t in times[1:])
             goal = f", goal {GOAL_HOUR_S:g} s" if name == "ftr" else ""
             print(f"  gcs estimate{' ' + ' '.join(extra) if extra else '':<18} {median:5.2f} s "
                   f"(runs {runs}; exit {done.returncode}): {TODAY_S[name] / median:5.1f}x "
-                  f"today's {TODAY_S[name]:g} s{goal}")
+                  f"today's {TODAY_S[name]:g} s{goal}; CPU {np.median(cpu[1:]):.2f} s "
+                  f"(user + sys, all threads)")
+        print(f"  load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores at the end: "
+              f"wall time stretches with the machine's other work, CPU time less")
 
 
 def state_section(rec60: Record) -> None:

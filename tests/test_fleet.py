@@ -197,3 +197,22 @@ def test_a_drop_must_exceed_two_sigma_and_the_minimum():
     # an untrusted row is never judged
     bad = {**row("w", 1, -0.05), "trusted": False}
     assert summarize([*fleet, bad]).flagged == ()
+
+
+def test_progress_is_reported_per_log_and_a_missing_log_is_an_error_row(fleet, scheduler):
+    from distributed import Client
+
+    from gcs.fleet import run_fleet
+
+    root, _ = fleet
+    logs = find_logs([root / "v0" / "flight-0.tlog", root / "v0" / "gone.tlog"])
+    calls = []
+    with Client(scheduler) as client:
+        rows = run_fleet(logs, {"axes": "roll"}, client, lambda done, total:
+                         calls.append((done, total)))
+    assert calls == [(1, 2), (2, 2)]
+    by_name = {Path(r["log"]).name: r for r in rows}
+    assert len(rows) == 2 and by_name["flight-0.tlog"]["axis"] == "roll"
+    assert by_name["gone.tlog"]["axis"] is None
+    assert "FileNotFoundError" in by_name["gone.tlog"]["error"]
+    assert by_name["gone.tlog"]["date_from"] == "unknown"
