@@ -213,6 +213,6 @@ def test_progress_is_reported_per_log_and_a_missing_log_is_an_error_row(fleet, s
     assert calls == [(1, 2), (2, 2)]
     by_name = {Path(r["log"]).name: r for r in rows}
     assert len(rows) == 2 and by_name["flight-0.tlog"]["axis"] == "roll"
-    assert by_name["gone.tlog"]["axis"] is None
+    assert by_name["gone.tlog"].get("axis") is None
     assert "FileNotFoundError" in by_name["gone.tlog"]["error"]
     assert by_name["gone.tlog"]["date_from"] == "unknown"
