@@ -20,7 +20,7 @@ loop of ``gcs estimate LOG --json`` (10 logs, scaled to 50). Then the summary:
 which vehicles were flagged against which were degraded, and the degraded motors'
 estimates against their truth.
 
-    python bench/fleet.py [--logs DIR] [--repeats 3]
+    python bench/fleet.py [--logs DIR] [--repeats 5] [--quick]
 
 ``--logs DIR`` keeps the flown logs there and reuses them on the next run (flying them
 takes a minute or two).
@@ -53,6 +53,8 @@ DEGRADED = {  # vehicle -> (motor, flights from this index on)
 }
 WORKERS = 2
 SHELL_LOOP_LOGS = 10  # gcs estimate processes timed for the shell loop's figure
+QUICK = {"VEHICLES": 4, "FLIGHTS": 3, "FLIGHT_S": 15.0, "SHELL_LOOP_LOGS": 2,
+         "DEGRADED": {"v01": (2, 2), "v03": (1, 0)}}  # --quick: a smoke run
 MODEL = plus_model()
 MANIFEST = "fleet.json"
 
@@ -68,13 +70,14 @@ def plan() -> list[tuple[str, int, int, int | None]]:
     return flights
 
 
-def fly_one(root: str, vehicle: str, flight: int, seed: int, motor: int | None) -> dict:
+def fly_one(root: str, duration_s: float, vehicle: str, flight: int, seed: int,
+            motor: int | None) -> dict:
     """One flight written to ``root/vehicle/flight-K.tlog``; its truth as a dict."""
     from gcs.sim.logbook import fly_tlog
 
     path = Path(root) / vehicle / f"flight-{flight}.tlog"
     path.parent.mkdir(parents=True, exist_ok=True)
-    flown = fly_tlog(path, seed=seed, duration_s=FLIGHT_S, degraded_motor=motor,
+    flown = fly_tlog(path, seed=seed, duration_s=duration_s, degraded_motor=motor,
                      wall_start_s=START_S + flight * DAY_S + 600.0 * int(vehicle[1:]))
     return {"path": str(path), "motor": motor,
             "effectiveness": flown.truth.effectiveness.tolist()}
@@ -91,7 +94,8 @@ def fly_fleet(root: Path, client) -> dict[str, dict]:
             print(f"  reusing the {len(known)} logs in {root}")
             return known
     start = time.perf_counter()
-    futures = [client.submit(fly_one, str(root), *flight, pure=False) for flight in wanted]
+    futures = [client.submit(fly_one, str(root), FLIGHT_S, *flight, pure=False)
+               for flight in wanted]
     truth = {r["path"]: r for r in client.gather(futures)}
     manifest.write_text(json.dumps(truth))
     print(f"  flew {len(truth)} flights of {FLIGHT_S:g} s on {WORKERS} workers in "
@@ -105,6 +109,25 @@ def _timed(fn) -> tuple[object, float]:
     return value, time.perf_counter() - start
 
 
+def _compare(rows: list[dict], serial: list[dict]) -> str:
+    """Which fields differ between two runs' rows, and by how much (the workers run
+    numpy's BLAS on one thread, as Dask sets them up, this process on several: sums in
+    another order may differ in the last bits)."""
+    worst: dict[str, float] = {}
+    for a, b in zip(rows, serial, strict=True):
+        for key in set(a) | set(b):
+            x, y = a.get(key), b.get(key)
+            if x == y:
+                continue
+            if isinstance(x, float) and isinstance(y, float):
+                worst[key] = max(worst.get(key, 0.0), abs(x - y) / max(abs(y), 1e-300))
+            else:
+                worst[key] = float("inf")
+    if not worst:
+        return "identical"
+    return "identical but " + ", ".join(f"{k} (relative {v:.1e})" for k, v in worst.items())
+
+
 def _fmt(times: list[float]) -> str:
     return (f"median {statistics.median(times):6.2f} s (runs: "
             f"{', '.join(f'{t:.2f}' for t in times)})")
@@ -114,7 +137,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--logs", type=Path, help="keep (and reuse) the flown logs here")
     parser.add_argument("--repeats", type=int, default=5, help="timed runs of each (5)")
+    parser.add_argument("--quick", action="store_true",
+                        help="12 short flights, one run of each (smoke test)")
     args = parser.parse_args(argv)
+    if args.quick:
+        globals().update(QUICK)
+        args.repeats = 1
     from distributed import Client
 
     print(f"== gcs fleet: {VEHICLES * FLIGHTS} logs, {VEHICLES} vehicles, local Dask "
@@ -152,9 +180,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  serial / Dask, run by run: {', '.join(f'{r:.2f}' for r in ratios)} "
               f"(median {statistics.median(ratios):.2f}x; at most {WORKERS}x on {WORKERS} "
               f"free cores)")
-        same = all(a.get(k) == b.get(k) for a, b in zip(rows, serial, strict=True)
-                   for k in set(a) | set(b))
-        print(f"  Dask rows identical to the serial loop's: {same}")
+        print(f"  Dask rows against the serial loop's: {_compare(rows, serial)}")
         out = Path(tmp) / "fleet.parquet"
         command = [sys.executable, "-m", "gcs.cli", "fleet", str(root), "--out", str(out),
                    "--workers", str(WORKERS), "--json"]
