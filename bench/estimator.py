@@ -451,6 +451,21 @@ def process_section(hour: Record, repeats: int) -> None:
                   f"(runs {runs}; exit {done.returncode}): {TODAY_S[name] / median:5.1f}x "
                   f"today's {TODAY_S[name]:g} s{goal}; CPU {np.median(cpu[1:]):.2f} s "
                   f"(user + sys, all threads)")
+        # The same in a process that has run one before (a gcs fleet worker): no
+        # interpreter start, imports or kernel loading, the log read and estimated.
+        import json
+
+        from gcs.estimate import EstimateOptions, estimate_file, result_to_dict
+
+        def warm() -> str:
+            result = estimate_file(EstimateOptions(path, frame="plus", json=True))
+            return json.dumps(result_to_dict(result), allow_nan=False)
+
+        _, best, median = _best_of(warm)
+        print(f"  the same in a warm process (as a gcs fleet worker runs each log: read, "
+              f"estimate, JSON): {median:.2f} s (best {best:.2f} s), "
+              f"{TODAY_S['ftr'] / median:.1f}x today's {TODAY_S['ftr']:g} s, goal "
+              f"{GOAL_HOUR_S:g} s")
         print(f"  load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores at the end: "
               f"wall time stretches with the machine's other work, CPU time less")
 
