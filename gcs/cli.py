@@ -7,8 +7,17 @@ import contextlib
 import sys
 from pathlib import Path
 
+_SETTINGS_FOR: set[str] | None = None
+"""The subcommands whose station-settings options are built (None: all)."""
 
-def build_parser() -> argparse.ArgumentParser:
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The whole command line; with ``command`` (the subcommand about to run) the other
+    subcommands' station-settings options are left out: importing the station's
+    settings (pymavlink with them) costs a tenth of a second that ``gcs estimate`` on
+    a CSV log need not pay."""
+    global _SETTINGS_FOR
+    _SETTINGS_FOR = None if command is None else {command}
     parser = argparse.ArgumentParser(
         prog="gcs", description="Ground control station for NDI + FTR quadrotors."
     )
@@ -24,6 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_sim_command(sub)
     _add_export_command(sub)
     _add_onboard_command(sub)
+    _add_fleet_command(sub)
     return parser
 
 
@@ -419,6 +429,8 @@ def _add_settings_command(sub: argparse._SubParsersAction) -> None:
 
 
 def add_settings_arguments(parser: argparse.ArgumentParser) -> None:
+    if _SETTINGS_FOR is not None and parser.prog.split()[-1] not in _SETTINGS_FOR:
+        return  # another subcommand runs (see build_parser)
     from gcs.settings import add_arguments
 
     add_arguments(parser)
@@ -680,6 +692,67 @@ def _add_onboard_command(sub: argparse._SubParsersAction) -> None:
     onboard.set_defaults(handler=command.run)
 
 
+def _add_fleet_command(sub: argparse._SubParsersAction) -> None:
+    """``gcs fleet LOGS_OR_DIRS... --out fleet.parquet``: every log through ``gcs
+    estimate`` in parallel on Dask, one table, a summary of dropped motors."""
+    fleet = sub.add_parser(
+        "fleet",
+        help="estimate every log of a fleet in parallel (Dask) into one Parquet table",
+        description=(
+            "Runs every flight log found (.tlog, .bin, .csv; folders searched "
+            "recursively, DIR/<vehicle>/... naming the vehicle) through the same code as "
+            "gcs estimate, in parallel on a Dask cluster: a local one on 127.0.0.1 by "
+            "default, or an existing one with --scheduler. Writes one row per log and "
+            "axis (vehicle, date, duration, frame, estimates and 2-sigma bounds, verdict, "
+            "excitation found) as Parquet and CSV, and prints a summary naming every "
+            "vehicle whose latest log shows a motor's effectiveness dropped against its "
+            "own earlier logs or the fleet's median by more than its 2 sigma. A log that "
+            "fails is recorded with its error; the run goes on."),
+    )
+    fleet.add_argument("paths", nargs="+", metavar="LOGS_OR_DIRS",
+                       help="flight logs, or folders to search for them")
+    fleet.add_argument("--out", required=True, metavar="FILE.parquet",
+                       help="the Parquet table to write")
+    fleet.add_argument("--csv", metavar="FILE",
+                       help="the same table as CSV (default: --out with .csv)")
+    fleet.add_argument("--scheduler", metavar="ADDRESS",
+                       help="an existing Dask scheduler (e.g. tcp://127.0.0.1:8786); its "
+                            "workers need gcs installed (default: a local cluster)")
+    fleet.add_argument("--workers", type=int, default=2,
+                       help="worker processes of the local cluster (default 2)")
+    fleet.add_argument("--min-drop", type=float, default=0.10, metavar="FRACTION",
+                       help="a flagged drop also exceeds this fraction of the reference "
+                            "(default 0.10)")
+    fleet.add_argument("--json", action="store_true", help="print the summary as JSON")
+    est = fleet.add_argument_group("estimation (as gcs estimate)")
+    est.add_argument("--frame", choices=("plus", "x"),
+                     help="frame type (default: each log's, else plus)")
+    est.add_argument("--estimator", choices=("ftr", "rls"), default="ftr",
+                     help="ftr (default) or the time-domain rls baseline")
+    est.add_argument("--lambda", dest="forgetting", type=float, metavar="LAM",
+                     help="forgetting factor per sample period (default 0.999)")
+    est.add_argument("--bins", metavar="HZ",
+                     help="FTR bins: fmin:step:fmax or a comma list, Hz")
+    est.add_argument("--input-delay", dest="input_delay_s", type=float, metavar="S",
+                     help="known command-to-motor delay, s")
+    est.add_argument("--input-lag", dest="input_lag_s", type=float, metavar="S",
+                     help="known first-order motor time constant, s")
+    est.add_argument("--excited", action="store_true",
+                     help="the logs were flown with an excitation they hold no record of")
+
+    def run(args: argparse.Namespace) -> int:
+        from gcs.fleet import run as run_fleet
+
+        options = {k: v for k, v in vars(args).items()
+                   if k in ("frame", "estimator", "forgetting", "bins", "input_delay_s",
+                            "input_lag_s", "excited") and v is not None}
+        return run_fleet(args.paths, args.out, csv=args.csv, scheduler=args.scheduler,
+                         workers=args.workers, min_drop=args.min_drop,
+                         json_summary=args.json, options=options)
+
+    fleet.set_defaults(handler=run)
+
+
 def _version() -> str:
     from gcs import __version__
 
@@ -687,7 +760,9 @@ def _version() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    # The top level has no option taking a value: the first word is the subcommand.
+    parser = build_parser(next((a for a in argv if not a.startswith("-")), None))
     args = parser.parse_args(argv)
     try:
         return int(args.handler(args) or 0)
