@@ -25,7 +25,7 @@ its ratio to issue 12's "today" (the hour through the whole ``gcs estimate`` pro
 21.5 s with the defaults, 9.0 s with ``--sidpac``, 6.0 s with ``--estimator rls``;
 pymavlink's parser about 120k messages/s): the one-hour log through ``ftr_batch``
 (corrected bounds, actuator compensation on, 50 Hz publish), the per-sample path
-(``FourierRegression`` and ``AdaptiveEstimator``) on a sample scaled to the hour, RLS
+(``FourierRegression`` and ``ChangeDetectingEstimator``) on a sample scaled to the hour, RLS
 on the same hour, the agreement of the two FTR paths, the batch path's peak memory for
 a 10- and a 60-minute log, the hour written as CSV and run through a new ``gcs
 estimate`` process end to end (the goal: 1 s), and the log readers (``bench/readers.py``).
@@ -45,7 +45,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gcs.estimator.change import AdaptiveEstimator
+from gcs.estimator.change import ChangeDetectingEstimator
 from gcs.estimator.derivative import Slope6, slope6_batch
 from gcs.estimator.ftr import FourierRegression, FtrConfig, compile_kernels, ftr_batch
 from gcs.estimator.model import (
@@ -267,9 +267,9 @@ def ftr_live_section(rec: Record, n_samples: int) -> list[AxisEstimate]:
         print(f"    scaled to the hour: {hour_s:.1f} s ({TODAY_S['ftr'] / hour_s:.2f}x today's "
               f"{TODAY_S['ftr']:g} s); live load at 100 Hz in, 50 Hz out: "
               f"{per_second * 100:.2f} % of one core")
-    adaptive = AdaptiveEstimator(MODEL, _config(**ACTUATOR))
+    adaptive = ChangeDetectingEstimator(MODEL, _config(**ACTUATOR))
     update_ns, solve_ns, _ = _live_run(adaptive, rec, n_samples)
-    print("  AdaptiveEstimator (change detection, one FTR per axis), actuator compensated:")
+    print("  ChangeDetectingEstimator (change detection, one FTR per axis), actuator compensated:")
     print(f"    update():    {_us(update_ns)}")
     print(f"    estimates(): {_us(solve_ns)}   ({solve_ns.size} calls)")
     return final

@@ -1,7 +1,7 @@
 """Pure-numpy estimation core (no I/O): FTR, derivatives, multisine design, RLS, change
 detection. The names below are the public API; modules hold the details."""
 
-from gcs.estimator.change import AdaptiveEstimator as AdaptiveEstimator
+from gcs.estimator.change import ChangeDetectingEstimator as ChangeDetectingEstimator
 from gcs.estimator.change import ChangeDetectorConfig as ChangeDetectorConfig
 from gcs.estimator.change import ChangeEvent as ChangeEvent
 from gcs.estimator.derivative import AlignedSample as AlignedSample

@@ -370,7 +370,7 @@ class _AxisTracker:
         return float((accel[o] - z_bar[o]) - (signals - x_bar) @ self._dense)
 
 
-class AdaptiveEstimator:
+class ChangeDetectingEstimator:
     """FTR per axis with change detection, motor isolation and restart-from-onset.
 
     ``update(t, signals, reference)`` takes raw samples like ``FourierRegression.update``

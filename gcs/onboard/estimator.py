@@ -4,7 +4,7 @@ contract's onboard estimates and change events out.
 Messages from the autopilot go in (``add``), in the order they arrived:
 
 - HIGHRES_IMU + SERVO_OUTPUT_RAW become ``Sample`` s (``gcs.telemetry.samples``) that
-  feed FTR with change detection (``gcs.estimator.change.AdaptiveEstimator``), the
+  feed FTR with change detection (``gcs.estimator.change.ChangeDetectingEstimator``), the
   estimator the simulated vehicle's firmware runs onboard;
 - PARAM_VALUE: the autopilot's parameters. Once a whole list has been heard (one that
   speaks the contract, or a real autopilot's long list: the contract's defaults then
@@ -49,7 +49,7 @@ from gcs.contract.excitation import (
     excitation_design,
 )
 from gcs.controller.frames import geometry
-from gcs.estimator.change import AdaptiveEstimator, ChangeDetectorConfig
+from gcs.estimator.change import ChangeDetectingEstimator, ChangeDetectorConfig
 from gcs.estimator.ftr import FtrConfig
 from gcs.estimator.model import ModelParams, RegressionModel, model_for
 from gcs.estimator.multisine import MultisineDesign
@@ -97,7 +97,7 @@ class OnboardEstimator:
         self._heard: dict[int, tuple[str, float]] = {}
         self._heard_count = 0
         self._autopilot: int | None = None
-        self._estimator: AdaptiveEstimator | None = None
+        self._estimator: ChangeDetectingEstimator | None = None
         self.config: FtrConfig | None = None
         """The estimator's FTR settings once configured."""
         self._report: tuple[bool, float] | None = None  # (on, t) of the last ``exc``
@@ -194,7 +194,7 @@ class OnboardEstimator:
         self.config = config
         if self._estimator is not None:
             self._counts["restarts"] += 1
-        self._estimator = AdaptiveEstimator(self.model, config, self._detector,
+        self._estimator = ChangeDetectingEstimator(self.model, config, self._detector,
                                             prior=self._flown_model(params),
                                             check_excitation=True)
         self._publisher.forget_events()

@@ -3,7 +3,7 @@
 Data flows one way (DESIGN.md section 2). The link's receive thread decodes the
 vehicle's telemetry; ``SampleFeed`` turns HIGHRES_IMU + SERVO_OUTPUT_RAW into
 time-ordered samples, which feed the station's own estimator (FTR with change
-detection, ``gcs.estimator.change.AdaptiveEstimator``), configured from the vehicle's
+detection, ``gcs.estimator.change.ChangeDetectingEstimator``), configured from the vehicle's
 excitation parameters so its bins are the multisine's harmonics
 (``gcs.contract.excitation``); ``OnboardMirror`` collects the estimates the vehicle
 computes itself.
@@ -45,7 +45,7 @@ from gcs.contract.excitation import (
 )
 from gcs.controller.frames import geometry
 from gcs.estimator.actuator import check_actuator
-from gcs.estimator.change import AdaptiveEstimator
+from gcs.estimator.change import ChangeDetectingEstimator
 from gcs.estimator.ftr import load_live_kernels
 from gcs.estimator.instrument import load_filters
 from gcs.estimator.model import AxisEstimate, RegressionModel, model_for
@@ -127,7 +127,7 @@ class StationSession:
         self.estimate_rate_hz = float(estimate_rate_hz)
         self._clock = clock
         self._lock = threading.Lock()  # estimator and latest telemetry: short work only
-        self._estimator: AdaptiveEstimator | None = None
+        self._estimator: ChangeDetectingEstimator | None = None
         self._estimator_config = None
         self._epoch = 0  # counts the vehicle's clock restarts (a reboot, a jump)
         self._params: dict[str, float] = {}
@@ -386,7 +386,7 @@ class StationSession:
             if previous is not None and sample.t_s <= previous.t_s:
                 # The vehicle's clock started again (a reboot, a confirmed jump): its old
                 # window describes another flight; estimate afresh from here.
-                self._estimator = AdaptiveEstimator(self.model, self._estimator_config,
+                self._estimator = ChangeDetectingEstimator(self.model, self._estimator_config,
                                                     check_excitation=True)
                 self._station = {}
                 self._epoch += 1
@@ -490,7 +490,7 @@ class StationSession:
                 with self._lock:
                     self._config_problem = f"cannot estimate: {exc}"
                 raise
-            estimator = AdaptiveEstimator(self.model, config, check_excitation=True)
+            estimator = ChangeDetectingEstimator(self.model, config, check_excitation=True)
             with self._lock:
                 self._params = dict(params)
                 self._estimator = estimator

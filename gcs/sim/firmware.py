@@ -75,7 +75,7 @@ from gcs.contract.excitation import (
 from gcs.controller.frames import geometry
 from gcs.controller.mixer import check_model
 from gcs.controller.ndi import NdiController, NdiGains, NdiOutput, Setpoint
-from gcs.estimator.change import AdaptiveEstimator, ChangeDetectorConfig, ChangeEvent
+from gcs.estimator.change import ChangeDetectingEstimator, ChangeDetectorConfig, ChangeEvent
 from gcs.estimator.ftr import FtrConfig, load_live_kernels
 from gcs.estimator.model import (
     AxisEstimate,
@@ -287,7 +287,7 @@ class Firmware:
         self._design: MultisineDesign | None = None
         self._yaw_hold: float | None = None
         self._estimation_on = False
-        self._estimator: AdaptiveEstimator | None = None
+        self._estimator: ChangeDetectingEstimator | None = None
         self._lambda_in_use: float | None = None
         self._link = SerialLink(self.config.serial, self._rng)
         self._ticks = 0
@@ -473,11 +473,11 @@ class Firmware:
             self._landed_since = None
         return self._land_setpoint_m
 
-    def _new_estimator(self) -> AdaptiveEstimator:
+    def _new_estimator(self) -> ChangeDetectingEstimator:
         if self._estimator is not None:
             self._past_events += self._estimator.events
         self._lambda_in_use = self.params.get(P.FTR_LAMBDA)
-        return AdaptiveEstimator(
+        return ChangeDetectingEstimator(
             self.model.select(self.config.estimated_axes),
             self.estimator_config(),
             self.config.detector,
