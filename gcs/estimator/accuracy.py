@@ -1,0 +1,325 @@
+"""Time to accuracy: when will each term's 2-sigma bound reach its target?
+
+The FTR bounds (Alabsi & Fields eq. 25, in the corrected form of ``gcs.estimator.ftr``)
+factor into a noise level and a design part::
+
+    Cov(gamma) = s^2 * A^-1 M A^-1,      A = Re(X^H X)  (eq. 24's normal matrix)
+
+with s the time-domain equation-error RMS (``AxisEstimate.fit_error``) and M the
+noise kernel's image of the spectra. The design information of term k,
+
+    I_k = 1 / [A^-1 M A^-1]_kk = s^2 / sigma_k^2,
+
+depends only on what the excitation has put into the regressors' transforms (eq. 20)
+and on the forgetting factor lam, not on the turbulence of the moment.
+
+Growth with forgetting. Under a steady periodic excitation the bins of X grow
+coherently, ``|X_n(w)| ~ a (1 - lam^n) / (1 - lam)`` (eq. 20 summed), while the noise
+kernel grows incoherently, ``K_n(0) = (1 - lam^2n) / (1 - lam^2)``; their ratio is the
+information after n samples,
+
+    J(n) = (1+lam)/(1-lam) * (1 - lam^n)/(1 + lam^n) = N_inf * tanh(n * kappa / 2),
+    kappa = -ln(lam),   N_inf = (1 + lam) / (1 - lam)  samples,
+
+which is n while n << 1/(1-lam) and saturates at N_inf ~ 2 / (1 - lam): with
+forgetting, information arrives at a rate and leaks at a rate, so it can never exceed
+rate / (1 - lam) (up to the factor 1 + lam). In time, with T_s the sample period and
+tau = T_s / kappa the forgetting time constant (``FtrConfig.forgetting_time_s``),
+``J(t) = N_inf tanh(t / (2 tau))`` for the data since the fit started.
+
+So ``I_k(t) = rho_k * J(t)``: rho_k, the information one sample brings to term k, is
+what the excitation (its amplitude A: rho ~ A^2) and the loop deliver. The predictor
+estimates rho_k as the mean of ``I_k / J`` over the last ``rate_window_s`` (in
+simulated flight the ratio is flat to a few percent from about 4 s after the
+excitation starts: bench/card_prediction.py), and the noise level s^2 as the mean
+of ``fit_error^2`` since the fit started (the future bound is an average over the
+window, so the long-run mean is the best guess of it). Then
+
+    2 sigma_k(t) / |gamma_k| = 2 sqrt(s^2 / (rho_k J(t))) / |gamma_k|,
+
+the target q (2 sigma as a fraction of |gamma_k|) needs ``J* = s^2 (2 / (q |gamma_k|))^2
+/ rho_k``, reached at ``t* = 2 tau atanh(J* / N_inf)``; if ``J*`` is beyond
+``REACHABLE`` of the ceiling N_inf the target cannot be reached with this lam and this
+amplitude (the best this window can give is ``2 sqrt(s^2 / (rho_k N_inf)) / |gamma_k|``),
+and the predictor says what would: a longer window (lam with
+``N_inf' = J* / ADVICE_FILL``) or a larger amplitude (``A' = A sqrt(J* / (ADVICE_FILL
+N_inf))``, judged against the amplitude the attitude limit allows).
+
+Honesty: a prediction is only made from ``min_data_s`` of excited data with a trusted
+fit; before that, and for a term whose axis is not usable, it says so and predicts
+nothing. A prediction is a forecast: the converge criterion is the bound itself.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+REACHABLE = 0.9
+"""A target needing more than this fraction of the ceiling N_inf is called out of
+reach: the last tenth of the approach to the ceiling takes ever longer
+(atanh(0.9) = 1.47, i.e. 2.9 tau)."""
+ADVICE_FILL = 0.75
+"""Advice sizes the window or the amplitude so the target needs this fraction of
+the new ceiling (reached in about 2 tau)."""
+NO_FORGETTING = 0.99999
+"""Advice beyond this lam says: no forgetting."""
+
+
+def saturation_samples(forgetting: float) -> float:
+    """N_inf = (1 + lam) / (1 - lam): the information ceiling, in samples (inf at lam = 1)."""
+    if forgetting >= 1.0:
+        return math.inf
+    return (1.0 + forgetting) / (1.0 - forgetting)
+
+
+def forgetting_time_s(forgetting: float, sample_period_s: float) -> float:
+    """tau = T_s / (-ln lam) (inf at lam = 1)."""
+    if forgetting >= 1.0:
+        return math.inf
+    return -sample_period_s / math.log(forgetting)
+
+
+def information_samples(elapsed_s: np.ndarray | float, forgetting: float,
+                        sample_period_s: float) -> np.ndarray:
+    """J(t) = N_inf tanh(t / (2 tau)), in samples (t / T_s at lam = 1), for ``elapsed_s``
+    of data since the fit started (negative: none)."""
+    t = np.maximum(np.asarray(elapsed_s, dtype=float), 0.0)
+    if forgetting >= 1.0:
+        return t / sample_period_s
+    tau = forgetting_time_s(forgetting, sample_period_s)
+    return saturation_samples(forgetting) * np.tanh(t / (2.0 * tau))
+
+
+def elapsed_for_information(samples: float, forgetting: float,
+                            sample_period_s: float) -> float:
+    """The inverse of ``information_samples``: the data time that holds ``samples`` of
+    information (inf when at or beyond the ceiling)."""
+    if samples <= 0:
+        return 0.0
+    if forgetting >= 1.0:
+        return samples * sample_period_s
+    ceiling = saturation_samples(forgetting)
+    if samples >= ceiling:
+        return math.inf
+    return 2.0 * forgetting_time_s(forgetting, sample_period_s) * math.atanh(samples / ceiling)
+
+
+def forgetting_for_ceiling(samples: float) -> float:
+    """The lam whose ceiling N_inf is ``samples``: (N - 1) / (N + 1)."""
+    return (samples - 1.0) / (samples + 1.0)
+
+
+@dataclass(frozen=True)
+class TermPrediction:
+    """The forecast for one term.
+
+    term, axis: the model's term and its axis. state: ``reached`` (2 sigma at or below
+    the target now), ``predicted`` (``seconds_left`` until it is), ``unreachable``
+    (not with this lam and amplitude: ``reason`` and ``advice`` say what would), or
+    ``waiting`` (no forecast yet: ``reason`` says why). two_sigma_rel, target_rel:
+    2 sigma / |value| now and its target. best_rel: the best this window and amplitude
+    can give (the ceiling's bound), None before a forecast. data_s: seconds of
+    excited data behind the fit.
+    """
+
+    term: str
+    axis: str
+    state: str
+    two_sigma_rel: float | None
+    target_rel: float
+    seconds_left: float | None = None
+    best_rel: float | None = None
+    reason: str = ""
+    advice: tuple[str, ...] = ()
+    data_s: float = 0.0
+
+    def describe(self) -> str:
+        """``Cp: 2σ 4.1 % → 3 % in ~6 s`` (or why not)."""
+        now = "?" if self.two_sigma_rel is None else f"{100 * self.two_sigma_rel:.1f} %"
+        target = f"{100 * self.target_rel:g} %"
+        head = f"{self.term}: 2σ {now} → {target}"
+        if self.state == "reached":
+            return f"{self.term}: 2σ {now} ≤ {target} (reached)"
+        if self.state == "predicted":
+            return f"{head} in ~{_seconds(self.seconds_left)}"
+        if self.state == "unreachable":
+            return f"{head}: cannot be reached ({self.reason})"
+        return f"{head}: {self.reason}"
+
+
+def _seconds(s: float | None) -> str:
+    if s is None or not math.isfinite(s):
+        return "?"
+    return f"{s:.0f} s" if s >= 1.5 else f"{s:.1f} s"
+
+
+@dataclass
+class _TermState:
+    ratios: deque  # (t, I / J) over the rate window
+    value: float = 0.0
+    two_sigma_rel: float | None = None
+
+
+class AccuracyPredictor:
+    """Forecasts per term (module docstring), fed the estimates as they are published.
+
+    terms: ``{term: (axis, target_rel)}``, the target as 2 sigma / |value| (0.03: 3 %).
+    forgetting, sample_period_s: the estimator's lam and T_s. amplitude_us: the
+    excitation amplitude now (for the advice); max_amplitude_us: the largest the
+    attitude limit (and the vehicle's range) allows, None if not known.
+
+    ``start(t)``: the fit starts afresh (the excitation started, the estimator
+    restarted). ``update(t, axis, values, sigmas, fit_error, usable)``: one axis's
+    published estimate (names as in ``terms``; ``values``/``sigmas`` map term to
+    number). ``predictions(t)``: the forecasts now. Memory is bounded (the rate window
+    only); nothing raises on bad numbers (they are skipped).
+    """
+
+    def __init__(self, terms: dict[str, tuple[str, float]], forgetting: float,
+                 sample_period_s: float, *, amplitude_us: float | None = None,
+                 max_amplitude_us: float | None = None, min_data_s: float = 3.0,
+                 rate_window_s: float = 1.0) -> None:
+        if not terms:
+            raise ValueError("name at least one term")
+        for term, (_axis, target) in terms.items():
+            if not (math.isfinite(target) and 0 < target < 1):
+                raise ValueError(f"{term}: target must be a fraction in (0, 1), got {target}")
+        if not 0.5 < forgetting <= 1.0:
+            raise ValueError(f"forgetting factor must be in (0.5, 1], got {forgetting}")
+        if not sample_period_s > 0 or not min_data_s >= 0 or not rate_window_s > 0:
+            raise ValueError("sample_period_s and rate_window_s positive, min_data_s >= 0")
+        self.terms = dict(terms)
+        self.forgetting = float(forgetting)
+        self.sample_period_s = float(sample_period_s)
+        self.amplitude_us = amplitude_us
+        self.max_amplitude_us = max_amplitude_us
+        self.min_data_s = float(min_data_s)
+        self.rate_window_s = float(rate_window_s)
+        self._start: float | None = None
+        self._noise_sum: dict[str, float] = {}
+        self._noise_n: dict[str, int] = {}
+        self._usable: dict[str, bool] = {}
+        self._state = {term: _TermState(deque()) for term in self.terms}
+        self._last_t: float | None = None
+
+    # -- data in --------------------------------------------------------------------
+    def start(self, t: float) -> None:
+        """The fit starts afresh at ``t``: forget everything gathered before."""
+        self._start = float(t)
+        self._noise_sum.clear()
+        self._noise_n.clear()
+        self._usable.clear()
+        for state in self._state.values():
+            state.ratios.clear()
+            state.two_sigma_rel = None
+
+    def stop(self) -> None:
+        """No fit to forecast (the excitation is off)."""
+        self.start(0.0)
+        self._start = None
+
+    @property
+    def started(self) -> float | None:
+        return self._start
+
+    def update(self, t: float, axis: str, values: dict[str, float],
+               sigmas: dict[str, float], fit_error: float, usable: bool) -> None:
+        self._last_t = float(t)
+        self._usable[axis] = bool(usable)
+        if self._start is None or not usable or not (math.isfinite(fit_error)
+                                                    and fit_error > 0):
+            for term, (term_axis, _target) in self.terms.items():
+                if term_axis == axis:
+                    self._state[term].ratios.clear()
+            return
+        elapsed = t - self._start
+        info_j = float(information_samples(elapsed, self.forgetting, self.sample_period_s))
+        if not info_j > 0:
+            return
+        self._noise_sum[axis] = self._noise_sum.get(axis, 0.0) + fit_error ** 2
+        self._noise_n[axis] = self._noise_n.get(axis, 0) + 1
+        for term, (term_axis, _target) in self.terms.items():
+            if term_axis != axis or term not in values or term not in sigmas:
+                continue
+            value, sigma = float(values[term]), float(sigmas[term])
+            state = self._state[term]
+            if not (math.isfinite(value) and value != 0 and math.isfinite(sigma)
+                    and sigma > 0):
+                state.ratios.clear()
+                continue
+            state.value = value
+            state.two_sigma_rel = 2.0 * sigma / abs(value)
+            # I_k = s^2 / sigma_k^2 (the design information), per sample of J
+            state.ratios.append((float(t), (fit_error / sigma) ** 2 / info_j))
+            while state.ratios and state.ratios[0][0] < t - self.rate_window_s:
+                state.ratios.popleft()
+
+    # -- forecasts ------------------------------------------------------------------
+    def predictions(self, t: float | None = None) -> dict[str, TermPrediction]:
+        t = self._last_t if t is None else float(t)
+        return {term: self._predict(term, t) for term in self.terms}
+
+    def _predict(self, term: str, t: float | None) -> TermPrediction:
+        axis, target = self.terms[term]
+        state = self._state[term]
+        data_s = 0.0 if self._start is None or t is None else max(0.0, t - self._start)
+        base = dict(term=term, axis=axis, two_sigma_rel=state.two_sigma_rel,
+                    target_rel=target, data_s=data_s)
+        if self._start is None:
+            return TermPrediction(state="waiting", reason="no excitation: no forecast", **base)
+        if not self._usable.get(axis, False):
+            return TermPrediction(state="waiting",
+                                  reason=f"{axis} has no usable fit yet", **base)
+        if state.two_sigma_rel is not None and state.two_sigma_rel <= target:
+            return TermPrediction(state="reached", seconds_left=0.0, **base)
+        if data_s < self.min_data_s or not state.ratios or not self._noise_n.get(axis):
+            return TermPrediction(state="waiting", reason=(
+                f"forecast after {self.min_data_s:g} s of excited data "
+                f"({data_s:.1f} s so far)"), **base)
+        rho = float(np.mean([r for _t, r in state.ratios]))
+        noise = self._noise_sum[axis] / self._noise_n[axis]  # s^2
+        # J* = s^2 (2 / (q |gamma|))^2 / rho: the information the target needs
+        needed = noise * (2.0 / (target * abs(state.value))) ** 2 / rho
+        ceiling = saturation_samples(self.forgetting)
+        best = 2.0 * math.sqrt(noise / (rho * ceiling)) / abs(state.value)
+        if needed > REACHABLE * ceiling:
+            reason, advice = self._out_of_reach(needed, best, target)
+            return TermPrediction(state="unreachable", best_rel=best, reason=reason,
+                                  advice=advice, **base)
+        at = elapsed_for_information(needed, self.forgetting, self.sample_period_s)
+        return TermPrediction(state="predicted", seconds_left=max(0.0, at - data_s),
+                              best_rel=best, **base)
+
+    def _out_of_reach(self, needed: float, best: float,
+                      target: float) -> tuple[str, tuple[str, ...]]:
+        lam = self.forgetting
+        tau = forgetting_time_s(lam, self.sample_period_s)
+        reason = (f"with λ = {lam:g} (a {tau:.1f} s window) and this excitation the "
+                  f"best 2σ is ~{100 * best:.2g} %")
+        advice = []
+        new_ceiling = needed / ADVICE_FILL
+        new_lam = forgetting_for_ceiling(new_ceiling)
+        if new_lam > NO_FORGETTING:
+            took = elapsed_for_information(needed, 1.0, self.sample_period_s)
+            advice.append(f"no forgetting (λ = 1) reaches it in ~{_seconds(took)}")
+        else:
+            took = elapsed_for_information(needed, new_lam, self.sample_period_s)
+            new_tau = forgetting_time_s(new_lam, self.sample_period_s)
+            advice.append(f"a longer window: λ ≥ {new_lam:.6g} (τ {new_tau:.0f} s) reaches "
+                          f"it in ~{_seconds(took)}")
+        if self.amplitude_us is not None and self.amplitude_us > 0:
+            # rho ~ A^2: A' = A sqrt(J* / (fill * N_inf))
+            amp = self.amplitude_us * math.sqrt(needed / (ADVICE_FILL * saturation_samples(
+                lam)))
+            limit = self.max_amplitude_us
+            if limit is not None and amp > limit:
+                advice.append(f"a larger amplitude would need ~{amp:.0f} us, beyond the "
+                              f"{limit:.0f} us the attitude limit allows")
+            else:
+                advice.append(f"a larger amplitude: ~{amp:.0f} us (now "
+                              f"{self.amplitude_us:.0f} us)")
+        return reason, tuple(advice)
