@@ -139,6 +139,26 @@ class OperatorActions:
         return self._set_param("excitation", who, {"on": bool(on)}, P.EXC_ENABLE,
                                1.0 if on else 0.0)
 
+    def set_excitation_settings(self, who: str, amplitude_us: float | None = None,
+                                amplitude_yaw_us: float | None = None,
+                                axes: int | None = None) -> ActionResult:
+        """The multisine's amplitudes and axes (EXC_AMP_RP, EXC_AMP_Y, EXC_AXES), each
+        set and confirmed by the vehicle's answer, in that order; the first refusal
+        stops (and is the result)."""
+        confirmed: dict[str, float] = {}
+        for name, value in ((P.EXC_AMP_RP, amplitude_us), (P.EXC_AMP_Y, amplitude_yaw_us),
+                            (P.EXC_AXES, axes)):
+            if value is None:
+                continue
+            result = self._set_param("excitation settings", who, {name: value}, name,
+                                     float(value))
+            if not result.ok:
+                return result
+            confirmed.update(result.detail)
+        words = ", ".join(f"{k} = {v:g}" for k, v in confirmed.items()) or "nothing to set"
+        return ActionResult(True, "excitation settings",
+                            f"{words} (confirmed by the vehicle)", confirmed)
+
     def set_adaptive(self, on: bool, who: str, confirm: bool = False) -> ActionResult:
         request = {"on": bool(on), "confirm": bool(confirm)}
         if on and not confirm:

@@ -274,11 +274,14 @@ def _needs_confirmation(action: str, why: str, record: Callable[[], Any]) -> Str
 
 # -- the app -------------------------------------------------------------------------------
 def create_app(session: StationSession, operator_token: str, *, hosts: Iterable[str] = (),
-               limits: http_guard.GuardLimits | None = None) -> FastAPI:
+               limits: http_guard.GuardLimits | None = None,
+               extensions: Iterable[Callable[[FastAPI, APIRouter], None]] = ()) -> FastAPI:
     """The REST app over ``session``; ``operator_token`` unlocks the action routes.
 
     ``hosts``: names the server answers to besides the loopback ones (the configured REST
-    host); ``limits``: the guards' thresholds (``gcs.server.http_guard``). Raises
+    host); ``limits``: the guards' thresholds (``gcs.server.http_guard``);
+    ``extensions``: each called with the app and the operator router (routes added to
+    the router need the token, as the actions do: the test card's). Raises
     ValueError for a weak token (``gcs.server.auth.check_token_strength``).
     """
     require_operator = operator_dependency(operator_token)
@@ -407,6 +410,8 @@ def create_app(session: StationSession, operator_token: str, *, hosts: Iterable[
         return FileResponse(path, media_type="application/zip", filename=path.name,
                             background=cleanup)
 
+    for extend in extensions:
+        extend(app, actions)
     app.include_router(actions)
     return app
 

@@ -1,0 +1,82 @@
+"""The test cards of one station: at most one run at a time, and the live forecast.
+
+``CardService(session)`` keeps the default card (``gcs/card/default.toml``) and a
+live time-to-accuracy forecast for its converge step's terms, so the countdown shows
+whenever the excitation runs, card or not; while a run is on, its own converge step's
+terms and target are the forecast. The dashboard's card panel and the REST routes
+(``gcs.card.rest``) both act through it.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from typing import Any
+
+from gcs.card.card import Card, Step, load_card
+from gcs.card.runner import CardRun
+from gcs.card.tracker import AccuracyTracker, prediction_json
+
+
+class CardService:
+    def __init__(self, session: Any, default_card: Card | None = None) -> None:
+        self.session = session
+        self.default_card = default_card or load_card(
+            model_terms=tuple(session.model.parameter_names))
+        self._lock = threading.Lock()
+        self.run: CardRun | None = None
+        converge = next((s for s in self.default_card.steps if s.kind == "converge"), None)
+        self._tracker = None if converge is None else AccuracyTracker(
+            session, converge.settings["terms"], converge.settings["target"],
+            converge.settings["attitude_limit_deg"])
+
+    def start(self, who: str, card: Card | None = None,
+              auto_confirm: Callable[[Step, str], bool] | None = None) -> CardRun:
+        """Start ``card`` (default: the default card) as ``who``; ValueError while
+        another run is on."""
+        with self._lock:
+            if self.run is not None and not self.run.finished:
+                raise ValueError(f"card {self.run.card.name!r} is still running: abort it "
+                                 "first")
+            if self.run is not None:
+                self.run.close()
+            self.run = CardRun(self.session, card or self.default_card, who,
+                               auto_confirm=auto_confirm).start()
+            return self.run
+
+    def _current(self) -> CardRun:
+        run = self.run
+        if run is None:
+            raise ValueError("no card has been started")
+        return run
+
+    def confirm(self, who: str) -> str:
+        return self._current().confirm(who)
+
+    def skip(self, who: str) -> str:
+        return self._current().skip(who)
+
+    def abort(self, who: str) -> str:
+        return self._current().abort(who)
+
+    def predictions(self) -> list[dict[str, Any]]:
+        run = self.run
+        if run is not None and not run.finished and run.predictions():
+            return run.predictions()
+        if self._tracker is None:
+            return []
+        return [prediction_json(p) for p in self._tracker.predictions().values()]
+
+    def status(self) -> dict[str, Any]:
+        run = self.run
+        return {"run": run.status() if run is not None else None,
+                "prediction": self.predictions(),
+                "default_card": {"name": self.default_card.name,
+                                 "steps": self.default_card.describe()}}
+
+    def close(self) -> None:
+        run = self.run
+        if run is not None:
+            run.close()
+        if self._tracker is not None:
+            self._tracker.close()

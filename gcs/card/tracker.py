@@ -1,0 +1,146 @@
+"""The live time-to-accuracy forecast of one session: the station's published estimates
+fed into ``gcs.estimator.accuracy.AccuracyPredictor``.
+
+The tracker subscribes to the session's snapshots (the publisher thread) and to the
+onboard mirror's excitation reports (the link's thread). The excitation's phase-zero
+time (``ExcitationReport``) starts every axis's fit, as the station's estimator
+starts its fit afresh when the excitation starts; an axis that goes ``restarting``
+(a change) starts its own again; the excitation off stops the forecast. The
+amplitude a larger excitation could use is bounded by the attitude limit: the
+excursion grows with the amplitude, so at most ``A * limit / peak`` with the peak
+roll or pitch of the last ``PEAK_WINDOW_S`` excited seconds (and the vehicle's
+EXC_AMP_RP range).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+from gcs.card.card import MAX_AMPLITUDE_US
+from gcs.contract import parameters as P
+from gcs.contract.dialect import CONTROL_RATE_HZ
+from gcs.estimator.accuracy import AccuracyPredictor, TermPrediction
+from gcs.telemetry.mirror import ExcitationReport
+
+PEAK_WINDOW_S = 10.0
+RESTARTED = ("restarting",)
+
+
+class AccuracyTracker:
+    """``AccuracyTracker(session, terms, target)``; ``predictions()``; ``close()``.
+
+    terms: model terms (``Br`` ...), each with the same ``target`` (2σ / |value|);
+    attitude_limit_deg: the roll/pitch excursion a larger amplitude may reach.
+    """
+
+    def __init__(self, session: Any, terms: tuple[str, ...] | list[str], target: float,
+                 attitude_limit_deg: float = 15.0) -> None:
+        axis_of = {p: a.axis for a in session.model.axes for p in a.parameters}
+        unknown = [t for t in terms if t not in axis_of]
+        if unknown:
+            raise ValueError(f"{unknown} are not terms of the model")
+        if not attitude_limit_deg > 0:
+            raise ValueError("attitude_limit_deg must be positive")
+        self.session = session
+        self.target = float(target)
+        self.terms = {t: (axis_of[t], self.target) for t in terms}
+        self.attitude_limit_rad = math.radians(attitude_limit_deg)
+        self._lock = threading.Lock()
+        self._predictor: AccuracyPredictor | None = None
+        self._pending_start: float | None = None
+        self._excited: bool | None = None
+        self._last_t: dict[str, float] = {}
+        self._last_status: dict[str, str] = {}
+        self._peaks: deque[tuple[float, float]] = deque(maxlen=int(PEAK_WINDOW_S * 30))
+        self._vehicle_t: float | None = None
+        self._unsubscribe = [session.subscribe(self._on_snapshot),
+                             session.mirror.subscribe(self._on_mirror)]
+
+    def close(self) -> None:
+        for unsubscribe in self._unsubscribe:
+            unsubscribe()
+        self._unsubscribe = []
+
+    # -- data in ------------------------------------------------------------------------
+    def _on_mirror(self, update: Any) -> None:
+        if not isinstance(update, ExcitationReport):
+            return
+        with self._lock:
+            if update.on:
+                self._pending_start = update.t
+                if self._predictor is not None:
+                    self._predictor.start(update.t)
+                    self._last_status.clear()
+            else:
+                self._pending_start = None
+                if self._predictor is not None:
+                    self._predictor.stop()
+                self._peaks.clear()
+            self._excited = update.on
+
+    def _on_snapshot(self, snap: Any) -> None:
+        with self._lock:
+            self._vehicle_t = snap.vehicle_time_s
+            if self._predictor is None:
+                if P.FTR_LAMBDA not in snap.params:
+                    return  # the vehicle's forgetting factor is not known yet
+                self._predictor = AccuracyPredictor(
+                    self.terms, P.value_or_default(snap.params, P.FTR_LAMBDA),
+                    1.0 / CONTROL_RATE_HZ)
+                if self._pending_start is not None:
+                    self._predictor.start(self._pending_start)
+            predictor = self._predictor
+            amplitude = snap.params.get(P.EXC_AMP_RP)
+            predictor.amplitude_us = amplitude
+            if self._excited and snap.attitude_rad is not None and snap.vehicle_time_s:
+                tilt = max(abs(snap.attitude_rad[0]), abs(snap.attitude_rad[1]))
+                self._peaks.append((snap.vehicle_time_s, tilt))
+                while self._peaks and self._peaks[0][0] < snap.vehicle_time_s - PEAK_WINDOW_S:
+                    self._peaks.popleft()
+            peak = max((tilt for _t, tilt in self._peaks), default=0.0)
+            limit = MAX_AMPLITUDE_US
+            if amplitude and peak > 0:
+                limit = min(limit, amplitude * self.attitude_limit_rad / peak)
+            predictor.max_amplitude_us = limit
+            for axis, est in snap.station.items():
+                if est.t <= self._last_t.get(axis, -math.inf):
+                    continue
+                self._last_t[axis] = est.t
+                previous = self._last_status.get(axis)
+                self._last_status[axis] = est.status
+                if est.status in RESTARTED and previous not in RESTARTED and \
+                        predictor.started(axis) is not None:
+                    predictor.start(est.t, (axis,))  # a change: this axis fits afresh
+                verdict = snap.verdict("station", axis)
+                usable = verdict is not None and verdict.usable
+                predictor.update(est.t, axis, est.named(), est.named_sigmas(), est.fit_error,
+                                 usable)
+
+    # -- forecasts ------------------------------------------------------------------------
+    def predictions(self) -> dict[str, TermPrediction]:
+        """The forecast of every term now (``waiting`` ones before the parameters)."""
+        with self._lock:
+            if self._predictor is None:
+                return {t: TermPrediction(t, axis, "waiting", None, target,
+                                          reason="the vehicle's parameters are not read yet")
+                        for t, (axis, target) in self.terms.items()}
+            return self._predictor.predictions(self._vehicle_t)
+
+
+def prediction_json(p: TermPrediction) -> dict[str, Any]:
+    """One forecast as JSON (numbers finite or None; ``text`` the countdown line)."""
+    def num(x: float | None) -> float | None:
+        return None if x is None or not math.isfinite(x) else float(x)
+
+    return {"term": p.term, "axis": p.axis, "state": p.state,
+            "two_sigma_rel": num(p.two_sigma_rel), "target_rel": p.target_rel,
+            "seconds_left": num(p.seconds_left), "best_rel": num(p.best_rel),
+            "data_s": num(p.data_s), "reason": p.reason, "advice": list(p.advice),
+            "text": p.describe()}
+
+
+PredictionSource = Callable[[], dict[str, TermPrediction]]
