@@ -23,6 +23,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_settings_command(sub)
     _add_sim_command(sub)
     _add_export_command(sub)
+    _add_card_command(sub)
     return parser
 
 
@@ -658,6 +659,35 @@ def _add_export_command(sub: argparse._SubParsersAction) -> None:
         return 0
 
     export.set_defaults(handler=run)
+
+
+def _add_card_command(sub: argparse._SubParsersAction) -> None:
+    """``gcs card run [CARD.toml]``: a flight-test card, headless (``gcs.card.headless``)."""
+    card = sub.add_parser("card", help="flight-test cards: run one headless",
+                          description="Flight-test cards (steps with pass criteria).")
+    actions = card.add_subparsers(dest="card_command", required=True, metavar="ACTION")
+    run_card = actions.add_parser(
+        "run", help="run a card against a vehicle (default: the default card)",
+        description=("Starts the station for the vehicle (--connect) and runs the card's "
+                     "steps as the operator: pre-flight checks, excitation, converge to "
+                     "the target accuracy (with a time-to-accuracy forecast), push and "
+                     "verify, an optional fault test, excitation off, export. The "
+                     "operator token comes from operator_token_file or "
+                     "GCS_OPERATOR_TOKEN."))
+    from gcs.card.headless import add_arguments as add_card_arguments
+
+    add_card_arguments(run_card)
+    add_settings_arguments(run_card)
+
+    def run(args: argparse.Namespace) -> int:
+        from gcs.card.headless import run as run_headless
+
+        settings = _settings_or_exit(args, "card run")
+        if settings is None:
+            return 2
+        return run_headless(args, settings)
+
+    run_card.set_defaults(handler=run)
 
 
 def _version() -> str:

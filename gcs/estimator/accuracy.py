@@ -38,10 +38,11 @@ window, so the long-run mean is the best guess of it). Then
     2 sigma_k(t) / |gamma_k| = 2 sqrt(s^2 / (rho_k J(t))) / |gamma_k|,
 
 the target q (2 sigma as a fraction of |gamma_k|) needs ``J* = s^2 (2 / (q |gamma_k|))^2
-/ rho_k``, reached at ``t* = 2 tau atanh(J* / N_inf)``; if ``J*`` is beyond
-``REACHABLE`` of the ceiling N_inf the target cannot be reached with this lam and this
-amplitude (the best this window can give is ``2 sqrt(s^2 / (rho_k N_inf)) / |gamma_k|``),
-and the predictor says what would: a longer window (lam with
+/ rho_k``, reached at ``t* = 2 tau atanh(J* / N_inf)``. The best this window can give
+is ``2 sqrt(s^2 / (rho_k N_inf)) / |gamma_k|``: a target below it by more than
+``OUT_OF_REACH`` cannot be reached with this lam and this amplitude; one that needs
+more than ``REACHABLE`` of the ceiling is ``marginal``; for both the predictor says
+what would reach it: a longer window (lam with
 ``N_inf' = J* / ADVICE_FILL``) or a larger amplitude (``A' = A sqrt(J* / (ADVICE_FILL
 N_inf))``, judged against the amplitude the attitude limit allows).
 
@@ -62,6 +63,10 @@ REACHABLE = 0.9
 """A target needing more than this fraction of the ceiling N_inf is called out of
 reach: the last tenth of the approach to the ceiling takes ever longer
 (atanh(0.9) = 1.47, i.e. 2.9 tau)."""
+OUT_OF_REACH = 1.25
+"""A target is called out of reach only when the best bound this window can give is
+above it by more than this factor; between, the forecast is ``marginal`` (the ceiling
+is near the target: whether it is reached depends on the noise to come)."""
 ADVICE_FILL = 0.75
 """Advice sizes the window or the amplitude so the target needs this fraction of
 the new ceiling (reached in about 2 tau)."""
@@ -118,8 +123,9 @@ class TermPrediction:
     """The forecast for one term.
 
     term, axis: the model's term and its axis. state: ``reached`` (2 sigma at or below
-    the target now), ``predicted`` (``seconds_left`` until it is), ``unreachable``
-    (not with this lam and amplitude: ``reason`` and ``advice`` say what would), or
+    the target now), ``predicted`` (``seconds_left`` until it is), ``marginal`` (the
+    target is near the best this window gives: ``reason``), ``unreachable`` (not with
+    this lam and amplitude: ``reason`` and ``advice`` say what would), or
     ``waiting`` (no forecast yet: ``reason`` says why). two_sigma_rel, target_rel:
     2 sigma / |value| now and its target. best_rel: the best this window and amplitude
     can give (the ceiling's bound), None before a forecast. data_s: seconds of
@@ -148,6 +154,8 @@ class TermPrediction:
             return f"{head} in ~{_seconds(self.seconds_left)}"
         if self.state == "unreachable":
             return f"{head}: cannot be reached ({self.reason})"
+        if self.state == "marginal":
+            return f"{head}: marginal ({self.reason})"
         return f"{head}: {self.reason}"
 
 
@@ -199,7 +207,8 @@ class AccuracyPredictor:
         self.max_amplitude_us = max_amplitude_us
         self.min_data_s = float(min_data_s)
         self.rate_window_s = float(rate_window_s)
-        self._start: float | None = None
+        self._axes = tuple(dict.fromkeys(axis for axis, _target in self.terms.values()))
+        self._starts: dict[str, float] = {}
         self._noise_sum: dict[str, float] = {}
         self._noise_n: dict[str, int] = {}
         self._usable: dict[str, bool] = {}
@@ -207,36 +216,39 @@ class AccuracyPredictor:
         self._last_t: float | None = None
 
     # -- data in --------------------------------------------------------------------
-    def start(self, t: float) -> None:
-        """The fit starts afresh at ``t``: forget everything gathered before."""
-        self._start = float(t)
-        self._noise_sum.clear()
-        self._noise_n.clear()
-        self._usable.clear()
-        for state in self._state.values():
-            state.ratios.clear()
-            state.two_sigma_rel = None
+    def start(self, t: float, axes: tuple[str, ...] | None = None) -> None:
+        """The fit of ``axes`` (None: every axis) starts afresh at ``t`` (the excitation
+        started; a change restarted that axis): forget what was gathered before."""
+        for axis in self._axes if axes is None else axes:
+            self._starts[axis] = float(t)
+            self._noise_sum.pop(axis, None)
+            self._noise_n.pop(axis, None)
+            self._usable.pop(axis, None)
+        for term, (axis, _target) in self.terms.items():
+            if axes is None or axis in axes:
+                self._state[term].ratios.clear()
+                self._state[term].two_sigma_rel = None
 
     def stop(self) -> None:
         """No fit to forecast (the excitation is off)."""
         self.start(0.0)
-        self._start = None
+        self._starts.clear()
 
-    @property
-    def started(self) -> float | None:
-        return self._start
+    def started(self, axis: str) -> float | None:
+        """When ``axis``'s fit started (None: no excitation)."""
+        return self._starts.get(axis)
 
     def update(self, t: float, axis: str, values: dict[str, float],
                sigmas: dict[str, float], fit_error: float, usable: bool) -> None:
         self._last_t = float(t)
         self._usable[axis] = bool(usable)
-        if self._start is None or not usable or not (math.isfinite(fit_error)
-                                                    and fit_error > 0):
+        start = self._starts.get(axis)
+        if start is None or not usable or not (math.isfinite(fit_error) and fit_error > 0):
             for term, (term_axis, _target) in self.terms.items():
                 if term_axis == axis:
                     self._state[term].ratios.clear()
             return
-        elapsed = t - self._start
+        elapsed = t - start
         info_j = float(information_samples(elapsed, self.forgetting, self.sample_period_s))
         if not info_j > 0:
             return
@@ -266,10 +278,11 @@ class AccuracyPredictor:
     def _predict(self, term: str, t: float | None) -> TermPrediction:
         axis, target = self.terms[term]
         state = self._state[term]
-        data_s = 0.0 if self._start is None or t is None else max(0.0, t - self._start)
+        start = self._starts.get(axis)
+        data_s = 0.0 if start is None or t is None else max(0.0, t - start)
         base = dict(term=term, axis=axis, two_sigma_rel=state.two_sigma_rel,
                     target_rel=target, data_s=data_s)
-        if self._start is None:
+        if start is None:
             return TermPrediction(state="waiting", reason="no excitation: no forecast", **base)
         if not self._usable.get(axis, False):
             return TermPrediction(state="waiting",
@@ -286,10 +299,15 @@ class AccuracyPredictor:
         needed = noise * (2.0 / (target * abs(state.value))) ** 2 / rho
         ceiling = saturation_samples(self.forgetting)
         best = 2.0 * math.sqrt(noise / (rho * ceiling)) / abs(state.value)
-        if needed > REACHABLE * ceiling:
+        if best > OUT_OF_REACH * target:
             reason, advice = self._out_of_reach(needed, best, target)
             return TermPrediction(state="unreachable", best_rel=best, reason=reason,
                                   advice=advice, **base)
+        if needed > REACHABLE * ceiling:
+            _reason, advice = self._out_of_reach(needed, best, target)
+            return TermPrediction(state="marginal", best_rel=best, advice=advice, reason=(
+                f"the best 2σ this window gives is ~{100 * best:.2g} %: reached only if "
+                "the noise allows"), **base)
         at = elapsed_for_information(needed, self.forgetting, self.sample_period_s)
         return TermPrediction(state="predicted", seconds_left=max(0.0, at - data_s),
                               best_rel=best, **base)

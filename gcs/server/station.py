@@ -32,6 +32,7 @@ class Station:
         self._with_dashboard = dashboard
         self.link: Link | None = None
         self.session: StationSession | None = None
+        self.cards = None  # the test cards (gcs.card.service.CardService)
         self.dashboard = None
         self._rest = None
         self.record_dir: Path | None = None
@@ -49,13 +50,18 @@ class Station:
                 action_timeout_s=s.action_timeout_s, input_delay_s=s.input_delay_s,
                 motor_lag_s=s.motor_lag_s,
             ).start()
-            app = create_app(self.session, self.token, hosts=(s.rest_host,))
+            from gcs.card.rest import card_routes
+            from gcs.card.service import CardService
+
+            self.cards = CardService(self.session)
+            app = create_app(self.session, self.token, hosts=(s.rest_host,),
+                             extensions=(card_routes(self.cards),))
             self._rest = serve(app, s.rest_host, s.rest_port)
             if self._with_dashboard:
                 from gcs.ui.dashboard import Dashboard
 
                 self.dashboard = Dashboard(self.session, self.token, host=s.dashboard_host,
-                                           port=s.dashboard_port)
+                                           port=s.dashboard_port, cards=self.cards)
                 self.dashboard.start()
         except BaseException:
             self.stop()
@@ -89,6 +95,9 @@ class Station:
         if self._rest is not None:
             stop_rest(*self._rest)
             self._rest = None
+        if self.cards is not None:
+            self.cards.close()
+            self.cards = None
         if self.session is not None:
             self.session.stop(reason)
             self.session = None

@@ -10,7 +10,8 @@ widgets (STYLE 13):
 - ``alarms``: the change events with their life, and acknowledgement;
 - ``plots``: per axis the estimates with ±2σ bands and the flown model, and a readout;
 - ``scene``: the 3D attitude view, marked when not live;
-- ``export``: the session archive as a download.
+- ``export``: the session archive as a download;
+- ``card``: the test card (with a ``CardService``): step, criterion, countdown, confirm.
 
 Layout (per tab, chosen from the size of its window when it connects): the control
 panel (status, operator, alarms, export) docks on the right; on a window at least
@@ -120,6 +121,14 @@ class ClientView:
             lambda name, content: client.send_file_download(name, content,
                                                             save_immediately=True),
             self.controls.acting_as, self.controls.report, order=6.0)
+        self.card = None
+        if dashboard.cards is not None:
+            from gcs.ui.card import CardPanel
+
+            self.card = CardPanel(
+                gui, dashboard.cards, self.controls.acting_as, self.controls.report,
+                confirm=HoldToConfirm(dashboard.confirm_arm_s, dashboard.confirm_window_s),
+                clock=dashboard.clock, order=1.5)
         self.estimates = gui.add_panel(order=2.0)
         with self.estimates.add_tab("Estimates"):
             self.plots = PlotsPanel(gui, dashboard.model, dashboard.plot_window_s,
@@ -151,7 +160,8 @@ class Dashboard:
                  scene_rate_hz: float = 4.0,
                  plot_window_s: float = 60.0, max_plot_points: int = 120,
                  confirm_arm_s: float = 3.0, confirm_window_s: float = 10.0,
-                 clock: Callable[[], float] = time.monotonic, verbose: bool = False) -> None:
+                 clock: Callable[[], float] = time.monotonic, verbose: bool = False,
+                 cards: Any = None) -> None:
         if not (0 < plot_rate_hz <= 10):
             raise ValueError("plot_rate_hz must be in (0, 10]")
         if not (0 < scene_rate_hz <= 60 and 0 < status_rate_hz <= 60):
@@ -160,6 +170,7 @@ class Dashboard:
             raise ValueError("plot_window_s must be positive and max_plot_points >= 3")
         self.gate = TokenGate(operator_token)
         self.session = session
+        self.cards = cards  # the test cards (gcs.card.service.CardService), or None
         self.host = host
         self.port = int(port)
         self.plot_rate_hz = float(plot_rate_hz)
@@ -312,6 +323,8 @@ class Dashboard:
                     snap = self._latest
                 for view in self.views():
                     view.controls.tick()
+                    if view.card is not None:
+                        view.card.show()
                 if snap is None:
                     continue
                 now = time.monotonic()
@@ -364,6 +377,8 @@ class Dashboard:
         for v in self.views() if views is None else views:
             v.plots.show(data, readouts)
             v.alarms.show(snap.events, alarms)
+            if v.card is not None:
+                v.card.show()
         self.plot_updates += 1
 
     def _frames(self, snap: Any) -> tuple[dict, dict, str]:

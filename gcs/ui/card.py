@@ -1,0 +1,169 @@
+"""The test card panel: the card's current step, its criterion, the time-to-accuracy
+countdown per term, the next action waiting for the operator's confirmation, every
+step's outcome; start, confirm, skip, abort.
+
+It reads the card service's status (``gcs.card.service.CardService.status``), not the
+snapshot: the card's own state machine is the source. Acting needs the tab unlocked
+(``acting_as()`` of the operator controls); the confirmation of a push or a fault
+is the dashboard's hold-to-confirm (a first press arms a countdown, a second press
+while live confirms), as for the operator controls' own dangerous actions.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Callable
+from typing import Any
+
+from gcs.ui import format as fmt
+from gcs.ui.controls import HoldToConfirm
+
+STATE_COLORS = {"passed": "ok", "failed": "alarm", "aborted": "alarm", "skipped": "warn",
+                "running": "info", "awaiting confirmation": "warn"}
+
+
+def _color(state: str) -> str:
+    return fmt.LEVEL_COLORS.get(STATE_COLORS.get(state, ""), "#495057")
+
+
+def _duration(seconds: float | None) -> str:
+    return "" if seconds is None else f"{seconds:.1f} s"
+
+
+def card_html(status: dict[str, Any]) -> str:
+    """The panel's text: run, current step and criterion, forecast, steps."""
+    e = fmt.esc
+    run = status.get("run")
+    parts = []
+    if run is None:
+        card = status.get("default_card") or {}
+        parts.append(f'<div class="gcs-card-state">No card running. Default card: '
+                     f'<b>{e(card.get("name", "?"))}</b> '
+                     f'({len(card.get("steps", []))} steps)</div>')
+    else:
+        parts.append(f'<div class="gcs-card-state">Card <b>{e(run["card"])}</b>: '
+                     f'<b style="color:{_color(run["state"])}">{e(run["state"].upper())}</b>'
+                     '</div>')
+        step = run.get("current_step")
+        if step is not None and run["state"] == "running":
+            parts.append(f'<div class="gcs-card-step">Step {step["index"] + 1} of '
+                         f'{len(run["steps"])}: <b>{e(step["name"])}</b> '
+                         f'({e(step["state"])})<br><span class="gcs-card-criterion">'
+                         f'{e(step["criterion"])}</span></div>')
+        if run.get("awaiting_confirmation"):
+            color = _color("awaiting confirmation")
+            parts.append(f'<div class="gcs-card-pending" style="color:{color}">'
+                         f'<b>Needs your confirmation:</b> {e(run["awaiting_confirmation"])}'
+                         '</div>')
+    lines = [p for p in status.get("prediction", []) if p.get("text")]
+    if lines:
+        parts.append('<div class="gcs-card-forecast"><b>Time to accuracy</b><br>' + "<br>".join(
+            f'<span class="gcs-card-term">{e(p["text"])}</span>' for p in lines) + "</div>")
+        advice = {a for p in lines if p.get("state") == "unreachable" for a in p["advice"]}
+        if advice:
+            parts.append("<div>Would reach it: " + "; ".join(e(a) for a in sorted(advice))
+                         + "</div>")
+    if run is not None:
+        rows = "".join(
+            f'<tr class="gcs-card-row"><td>{r["index"] + 1}</td><td>{e(r["name"])}</td>'
+            f'<td style="color:{_color(r["state"])}">{e(r["state"])}</td>'
+            f'<td>{_duration(r["duration_s"])}</td>'
+            f'<td>{e(r["message"][:160])}</td></tr>' for r in run["steps"])
+        parts.append('<table class="gcs-card-steps" style="font-size:0.8em">'
+                     "<tr><th>#</th><th>step</th><th>state</th><th>time</th><th>outcome</th>"
+                     f"</tr>{rows}</table>")
+    return '<div class="gcs-card">' + "".join(parts) + "</div>"
+
+
+class CardPanel:
+    """One tab's card panel over ``cards`` (a ``CardService``)."""
+
+    def __init__(self, gui: Any, cards: Any, acting_as: Callable[[], str | None],
+                 report: Callable[[bool, str], None], *, confirm: HoldToConfirm,
+                 clock: Callable[[], float], order: float = 1.5) -> None:
+        self.cards = cards
+        self._acting_as = acting_as
+        self._report = report
+        self._confirm = confirm
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._shown: tuple | None = None
+        with gui.add_folder("Test card", order=order):
+            self.text = gui.add_html(card_html(cards.status()))
+            self.start = gui.add_button("Start default card", color="blue")
+            self.confirm = gui.add_button("Confirm…", color="red", visible=False)
+            self.skip = gui.add_button("Skip step", visible=False)
+            self.abort = gui.add_button("Abort card", color="orange", visible=False)
+        self.start.on_click(lambda _e: self._act("start", lambda who: self.cards.start(
+            who).card.name and f"card started by {who}"))
+        self.confirm.on_click(lambda _e: self.press_confirm())
+        self.skip.on_click(lambda _e: self._act("skip", self.cards.skip))
+        self.abort.on_click(lambda _e: self._act("abort", self.cards.abort))
+
+    def _act(self, what: str, call: Callable[[str], str]) -> None:
+        who = self._acting_as()
+        if who is None:
+            self._report(False, f"card {what}: locked: enter the operator token first")
+            return
+        try:
+            message = call(who)
+        except ValueError as exc:
+            self._report(False, f"card {what}: {exc}")
+            return
+        self._report(True, message)
+        self.show()
+
+    def press_confirm(self) -> None:
+        """First press: arm the countdown; a press while live: confirm."""
+        who = self._acting_as()
+        if who is None:
+            self._report(False, "card confirm: locked: enter the operator token first")
+            return
+        run = self.cards.status().get("run") or {}
+        pending = run.get("awaiting_confirmation")
+        with self._lock:
+            view = self._confirm.view(self._clock())
+            if view.state == "idle":
+                if pending is None:
+                    self._report(False, "card confirm: nothing waits for a confirmation")
+                    return
+                self._confirm.request(pending, self._clock())
+                outcome = None
+            else:
+                outcome = self._confirm.confirm(self._clock())
+        if outcome is not None:
+            if outcome.payload is None:
+                self._report(False, f"card confirm: {outcome.message}")
+            else:
+                self._act("confirm", self.cards.confirm)
+        self.show()
+
+    def show(self) -> None:
+        """Refresh from the card service (the dashboard's plot thread, and each action)."""
+        status = self.cards.status()
+        run = status.get("run")
+        running = run is not None and run["state"] == "running"
+        pending = run.get("awaiting_confirmation") if run else None
+        with self._lock:
+            view = self._confirm.view(self._clock())
+            if pending is None and view.state != "idle":
+                self._confirm.cancel()
+                view = self._confirm.view(self._clock())
+        if view.state == "arming":
+            label = f"Confirm {view.payload}: wait {math.ceil(view.seconds_left):.0f}…"
+        elif view.state == "ready":
+            label = f"CONFIRM ({math.ceil(view.seconds_left):.0f} s)"
+        else:
+            label = "Confirm…"
+        html = card_html(status)
+        key = (html, running, pending is not None, label, view.state)
+        if key == self._shown:
+            return
+        self._shown = key
+        self.text.content = html
+        self.start.visible = not running
+        self.skip.visible = self.abort.visible = running
+        self.confirm.visible = pending is not None
+        self.confirm.label = label
+        self.confirm.disabled = view.state == "arming"
