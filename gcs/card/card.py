@@ -88,6 +88,8 @@ STEP_KINDS: dict[str, dict[str, tuple]] = {
         "target": (float, 0.03, _FRACTION, "2σ / |value| each term must reach"),
         "hold_s": (float, 1.0, (lambda v: v >= 0, "must be >= 0"),
                    "the bounds must stay under target this long"),
+        "min_data_s": (float, 3.0, (lambda v: v >= 0, "must be >= 0"),
+                       "the bounds count once the fit stands on this much excited data"),
         "give_up_s": (float, 2.0, _POSITIVE,
                       "fail when a term is forecast out of reach for this long"),
         "attitude_limit_deg": (float, 15.0, _POSITIVE,
@@ -165,7 +167,8 @@ class Step:
                     f"= {'+'.join(s['axes'])} and EXC_ENABLE = 1")
         if self.kind == "converge":
             return (f"2σ ≤ {100 * s['target']:g} % of |value| for {', '.join(s['terms'])}, "
-                    f"held {s['hold_s']:g} s, axes usable (fails if out of reach for "
+                    f"held {s['hold_s']:g} s after {s['min_data_s']:g} s of excited data, axes "
+                    f"usable (fails if out of reach for "
                     f"{s['give_up_s']:g} s or after {s['timeout_s']:g} s)")
         if self.kind == "push":
             return (f"the {s['source']} plan pushed on the operator's confirmation and read "

@@ -391,7 +391,10 @@ class CardRun:
                 "two_sigma_rel": bounds, "target_rel": target,
                 "forecast": {t: p.describe() for t, p in forecasts.items()},
                 "first_forecast": dict(first_forecast)}
-            met = usable and all(b is not None and b <= target for b in bounds.values())
+            enough = all(p.data_s >= s["min_data_s"] for p in forecasts.values()) \
+                if forecasts else now - started >= s["min_data_s"]
+            met = enough and usable and all(b is not None and b <= target
+                                            for b in bounds.values())
             if met:
                 below_since = now if below_since is None else below_since
                 if now - below_since >= s["hold_s"]:
@@ -505,7 +508,9 @@ class CardRun:
         words = (f"tracking error roll {before['rate_rms_deg_s']['roll']:g} -> "
                  f"{after['rate_rms_deg_s']['roll']:g} deg/s, pitch "
                  f"{before['rate_rms_deg_s']['pitch']:g} -> "
-                 f"{after['rate_rms_deg_s']['pitch']:g} deg/s")
+                 f"{after['rate_rms_deg_s']['pitch']:g} deg/s; residual " + ", ".join(
+                     f"{axis} {b:g} -> {after['residual_rad_s2'].get(axis, float('nan')):g}"
+                     for axis, b in before["residual_rad_s2"].items()) + " rad/s²")
         if worse:
             return False, "worse after the push: " + "; ".join(worse), figures
         return True, words, figures
@@ -583,6 +588,8 @@ class CardRun:
             row["figures"] = {"archive": str(path)}
             row["state"] = "passed"
             row["message"] = f"archive {path}"
+            row["ended_wall_s"] = self._clock()
+            row["duration_s"] = round(row["ended_wall_s"] - row["started_wall_s"], 3)
         record = self.result()
         rest = record["steps"][row["index"] + 1:]
         if not rest and all(r["state"] in ("passed", "skipped") for r in record["steps"]):

@@ -46,8 +46,9 @@ what would reach it: a longer window (lam with
 ``N_inf' = J* / ADVICE_FILL``) or a larger amplitude (``A' = A sqrt(J* / (ADVICE_FILL
 N_inf))``, judged against the amplitude the attitude limit allows).
 
-Honesty: a prediction is only made from ``min_data_s`` of excited data with a trusted
-fit; before that, and for a term whose axis is not usable, it says so and predicts
+Honesty: a prediction (and a ``reached``) is only made from ``min_data_s`` of excited
+data with a trusted fit (the first fits' bounds stand on too few samples to mean
+much); before that, and for a term whose axis is not usable, it says so and predicts
 nothing. A prediction is a forecast: the converge criterion is the bound itself.
 """
 
@@ -162,6 +163,8 @@ class TermPrediction:
 def _seconds(s: float | None) -> str:
     if s is None or not math.isfinite(s):
         return "?"
+    if s < 0.5:
+        return "0 s (now)"
     return f"{s:.0f} s" if s >= 1.5 else f"{s:.1f} s"
 
 
@@ -287,12 +290,12 @@ class AccuracyPredictor:
         if not self._usable.get(axis, False):
             return TermPrediction(state="waiting",
                                   reason=f"{axis} has no usable fit yet", **base)
-        if state.two_sigma_rel is not None and state.two_sigma_rel <= target:
-            return TermPrediction(state="reached", seconds_left=0.0, **base)
         if data_s < self.min_data_s or not state.ratios or not self._noise_n.get(axis):
             return TermPrediction(state="waiting", reason=(
                 f"forecast after {self.min_data_s:g} s of excited data "
                 f"({data_s:.1f} s so far)"), **base)
+        if state.two_sigma_rel is not None and state.two_sigma_rel <= target:
+            return TermPrediction(state="reached", seconds_left=0.0, **base)
         rho = float(np.mean([r for _t, r in state.ratios]))
         noise = self._noise_sum[axis] / self._noise_n[axis]  # s^2
         # J* = s^2 (2 / (q |gamma|))^2 / rho: the information the target needs

@@ -6,7 +6,8 @@ same archive is made while the session runs, after it stopped, or after it was k
 
 - ``estimates.csv``: every estimate with its sigma over the whole session;
 - ``events.jsonl``: change events (every revision; the last one of each id is its
-  final state) and the operator's actions;
+  final state), the operator's actions and the test cards run (``card``: each run's
+  record as each step ended; the last one of each run id is its outcome);
 - ``params_before.json`` / ``params_after.json``: the vehicle's parameters when first
   known and at the end;
 - ``settings.json`` (when present): how the station estimated;
@@ -207,6 +208,8 @@ class SessionRecord:
     after: dict[str, float]
     settings: dict | None
     tlog: TlogFacts
+    cards: list[dict] = field(default_factory=list)
+    """The test cards run: the last record of each run, in order."""
 
     @property
     def t(self) -> np.ndarray:
@@ -232,10 +235,15 @@ def read_session(folder: str | Path) -> SessionRecord:
             wall = action.get("wall_time_s", e.get("wall_time_s"))
             operator.append({**action, "wall_time_s": wall,
                              "vehicle_t": tlog.vehicle_time(wall)})
+    cards: dict[Any, dict] = {}
+    for e in events:
+        card = e.get("card")
+        if isinstance(card, dict) and isinstance(card.get("steps"), list):
+            cards[card.get("id")] = card  # the latest record of each run
     return SessionRecord(folder, read_estimates(folder), events, changes, operator,
                          read_json(folder, PARAMS_BEFORE) or {},
                          read_json(folder, PARAMS_AFTER) or {}, read_json(folder, SETTINGS),
-                         tlog)
+                         tlog, list(cards.values()))
 
 
 def _same_f32(a: float, b: float) -> bool:
@@ -545,6 +553,42 @@ def _param_changes(record: SessionRecord) -> list[list[str]]:
             if record.before.get(n) != record.after.get(n)]
 
 
+def _figures_text(figures: Any, limit: int = 600) -> str:
+    """A step's figures in one line (JSON, shortened)."""
+    text = json.dumps(figures, default=str, ensure_ascii=False)
+    return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
+def _card_rows(card: Mapping[str, Any]) -> list[list[str]]:
+    rows = []
+    for step in card.get("steps", []):
+        if not isinstance(step, dict):
+            continue
+        took = step.get("duration_s")
+        rows.append([str(int(step.get("index", 0)) + 1), str(step.get("name")),
+                     str(step.get("state")).upper(), _wall(step.get("started_wall_s")),
+                     "" if took is None else f"{took:.1f} s", str(step.get("criterion", "")),
+                     str(step.get("message", "")), _figures_text(step.get("figures", {}))])
+    return rows
+
+
+def card_sections_html(record: SessionRecord) -> list[str]:
+    """The report's "Test card" section: each run, each step with its time, its
+    figures and its outcome."""
+    e = html.escape
+    if not record.cards:
+        return ["<h2>Test card</h2>", "<p>No test card was run.</p>"]
+    parts = ["<h2>Test card</h2>"]
+    for card in record.cards:
+        state = str(card.get("state", "?"))
+        parts.append(f"<h3 class='card-run'>{e(str(card.get('card')))}: {e(state.upper())}</h3>"
+                     f"<p class='note'>run by {e(str(card.get('operator')))}, started "
+                     f"{e(_wall(card.get('started_wall_s')))}</p>")
+        parts.append(_table(("#", "step", "result", "started", "took", "criterion",
+                             "outcome", "figures"), _card_rows(card)))
+    return parts
+
+
 def _settings_rows(settings: Mapping[str, Any], prefix: str = "") -> list[list[str]]:
     rows = []
     for k, v in settings.items():
@@ -609,6 +653,7 @@ def report_html(record: SessionRecord, model: RegressionModel,
     parts += ["<h2>Operator log</h2>", _table(
         ("time", "vehicle t [s]", "who", "action", "request", "result", "message"),
         _operator_rows(record)) if record.operator else "<p>none</p>"]
+    parts += card_sections_html(record)
     changed = _param_changes(record)
     parts += ["<h2>Parameters changed (before → after)</h2>",
               _table(("parameter", "before", "after"), changed) if changed else "<p>none</p>"]
@@ -638,6 +683,13 @@ def report_markdown(folder: Path, model: RegressionModel,
     lines += ["", "## Change events", ""]
     lines += [f"- #{c.get('id', '?')} {c.get('source')}: {c.get('text')}" for c in
               record.changes] or ["- none"]
+    lines += ["", "## Test card", ""]
+    for card in record.cards:
+        lines.append(f"- {card.get('card')}: {str(card.get('state')).upper()}")
+        lines += [f"  - {row[0]}. {row[1]}: {row[2]} ({row[4]}): {row[6]}"
+                  for row in _card_rows(card)]
+    if not record.cards:
+        lines.append("- none run")
     lines += ["", "## Operator actions", ""]
     lines += [f"- {time.strftime('%H:%M:%S', time.gmtime(a.get('wall_time_s') or 0))} "
               f"{a.get('who')} {a.get('action')} {a.get('request')}: "
