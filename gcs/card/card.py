@@ -102,11 +102,13 @@ STEP_KINDS: dict[str, dict[str, tuple]] = {
         "timeout_s": (float, 120.0, _POSITIVE, "the operator must confirm within this"),
     },
     "verify": {
-        "window_s": (float, 5.0, _POSITIVE, "the window before and after the push"),
+        "window_s": (float, 10.0, _POSITIVE, "the window before and after the push "
+                                              "(rounded to whole excitation periods)"),
         "settle_s": (float, 1.0, (lambda v: v >= 0, "must be >= 0"),
                      "after the push, wait this long before measuring"),
         "tolerance": (float, 0.25, _POSITIVE,
-                      "after may exceed before by this fraction and still pass"),
+                      "after may exceed before by this fraction (or by twice the noise "
+                      "of the difference, if more) and still pass"),
         "timeout_s": (float, 60.0, _POSITIVE, "for the window after the push"),
     },
     "fault": {
@@ -175,7 +177,8 @@ class Step:
                     "back equal")
         if self.kind == "verify":
             return (f"rate-tracking error and residual over {s['window_s']:g} s after the push "
-                    f"no worse than before by more than {100 * s['tolerance']:g} %")
+                    f"no worse than before by more than {100 * s['tolerance']:g} % (and "
+                    "more than twice the windows' noise)")
         if self.kind == "fault":
             return (f"motor {s['motor']} cut on confirmation; its loss named within "
                     f"{s['detect_within_s']:g} s; cleared after {s['hold_s']:g} s; its "

@@ -16,13 +16,16 @@ ends with its figures (what was measured) and its message; the whole result is
 written to the session's recording (``{"card": ...}`` in events.jsonl) at every
 step's end, so the exported report shows the card as it ran.
 
-Verify: the rate-tracking error is the RMS roll and pitch rate (deg/s) over the
-window: the card flies a level hover, so the demanded rate is zero and every deg/s
-of rate is tracking error (the excitation's share is the same before and after,
-since it runs throughout); the residual is the mean equation-error RMS of the
-station's fit (``AxisEstimate.fit_error``, rad/s^2) per axis. Before: the window
-that ended when the push was confirmed; after: the window that starts ``settle_s``
-after the push was read back.
+Verify: both windows are ``window_s`` rounded to whole periods of the multisine
+(EXC_PERIOD), so they hold the same excitation whatever its phase, and the push
+waits until a whole window of excited flight lies behind it. The rate-tracking
+error is the RMS roll and pitch rate (deg/s) over the window: the card flies a
+level hover, so the demanded rate is zero and every deg/s of rate is tracking
+error (the excitation's share is the same before and after, since it runs
+throughout); the residual is the mean equation-error RMS of the station's fit
+(``AxisEstimate.fit_error``, rad/s^2) per axis. Before: the window that ended
+when the push was confirmed; after: the window that starts ``settle_s`` after
+the push was read back.
 """
 
 from __future__ import annotations
@@ -44,8 +47,17 @@ from gcs.contract import parameters as P
 RUN_STATES = ("ready", "running", "passed", "failed", "aborted")
 STEP_STATES = ("pending", "running", "awaiting confirmation", "passed", "failed", "skipped",
                "aborted", "not run")
+BLOCK_S = 1.0
+"""Block length of the verify windows' standard errors."""
 HISTORY_S = 60.0
 """Rates and residuals kept for the verify windows (bounded)."""
+
+
+def _se(values: list[float]) -> float:
+    """Standard error of the mean of ``values`` (0 for fewer than two)."""
+    if len(values) < 2:
+        return 0.0
+    return float(np.std(values, ddof=1) / math.sqrt(len(values)))
 
 
 class _Interrupted(Exception):
@@ -88,6 +100,7 @@ class CardRun:
         self._confirmed = False
         self._pending: str | None = None
         self._excitation_ours = False
+        self._excited_t: float | None = None  # vehicle time the excitation was confirmed
         self._push_t: float | None = None  # vehicle time of the confirmed push
         self._verified_t: float | None = None  # and of its read-back
         self._tracker: AccuracyTracker | None = None
@@ -363,6 +376,7 @@ class CardRun:
         if not on.ok:
             return False, f"excitation: {on.message}", dict(result.detail)
         self._excitation_ours = True
+        self._excited_t = self._vehicle_t()
         figures = {**result.detail, **on.detail}
         ok = self._until(lambda snap: snap.vehicle.excitation is True, s["timeout_s"])
         return ok, ("excitation on: " + result.message if ok else
@@ -453,6 +467,13 @@ class CardRun:
         sent = [r["name"] for r in rows if r["included"]]
         if not sent:
             return False, f"plan {plan.id} has no trustworthy row", row["figures"]
+        window = self._verify_window()
+        if window is not None and self._excited_t is not None:
+            # the verify step's "before" is a whole window of excited flight
+            ready_t = self._excited_t + window
+            row["figures"]["before_window_from_t"] = round(ready_t - window, 2)
+            self._until(lambda snap: (snap.vehicle_time_s or 0.0) >= ready_t,
+                        step.timeout_s)
         what = f"push plan {plan.id} ({len(sent)} parameters: {', '.join(sent)})"
         if not self._await_confirmation(step, what, row):
             return False, f"{what}: not confirmed within {step.timeout_s:g} s", row["figures"]
@@ -468,43 +489,78 @@ class CardRun:
         self._verified_t = figures["verified_t"]
         return True, f"{result.message}; read back equal", figures
 
+    def _verify_window(self) -> float | None:
+        """The verify step's window (None: no verify step): ``window_s`` rounded to
+        whole periods of the multisine (EXC_PERIOD), so that before and after hold the
+        same excitation whatever its phase."""
+        verify = next((s for s in self.card.steps if s.kind == "verify"), None)
+        if verify is None:
+            return None
+        window = float(verify.settings["window_s"])
+        period = P.value_or_default(self.session.snapshot().params, P.EXC_PERIOD)
+        if period > 0:
+            window = max(1, round(window / period)) * period
+        return window
+
     def _window(self, t0: float, t1: float) -> dict[str, Any]:
+        """The window's figures: RMS roll and pitch rate (deg/s) and mean fit residual
+        (rad/s^2) per axis, each with the standard error of its ``BLOCK_S`` blocks
+        (turbulence is correlated over about half a second: blocks of a second are
+        nearly independent), so a change can be judged against the window's own
+        noise."""
         rows = [r for r in list(self._history) if t0 <= r[0] <= t1]
+        out: dict[str, Any] = {"samples": len(rows), "from_t": round(t0, 2),
+                               "to_t": round(t1, 2), "rate_rms_deg_s": {},
+                               "rate_rms_se_deg_s": {}, "residual_rad_s2": {},
+                               "residual_se_rad_s2": {}}
         if len(rows) < 3:
-            return {"samples": len(rows)}
-        p = np.array([r[1] for r in rows])
-        q = np.array([r[2] for r in rows])
-        residual = {axis: round(float(np.mean([r[3][axis] for r in rows if axis in r[3]])), 4)
-                    for axis in ("roll", "pitch") if any(axis in r[3] for r in rows)}
-        return {"samples": len(rows), "from_t": round(t0, 2), "to_t": round(t1, 2),
-                "rate_rms_deg_s": {"roll": round(math.degrees(float(np.sqrt(np.mean(p ** 2)))),
-                                                 3),
-                                   "pitch": round(math.degrees(float(np.sqrt(np.mean(q ** 2)))),
-                                                  3)},
-                "residual_rad_s2": residual}
+            return out
+        t = np.array([r[0] for r in rows])
+        block = np.floor((t - t0) / BLOCK_S).astype(int)
+        rates = {"roll": np.array([r[1] for r in rows]), "pitch": np.array([r[2] for r in rows])}
+        for axis, x in rates.items():
+            per_block = [float(np.sqrt(np.mean(x[block == k] ** 2)))
+                         for k in np.unique(block)]
+            out["rate_rms_deg_s"][axis] = round(math.degrees(float(np.sqrt(np.mean(x ** 2)))),
+                                                3)
+            out["rate_rms_se_deg_s"][axis] = round(math.degrees(_se(per_block)), 3)
+            values = [(k, r[3][axis]) for k, r in zip(block, rows, strict=True) if axis in r[3]]
+            if values:
+                res = np.array([v for _k, v in values])
+                keys = np.array([k for k, _v in values])
+                per_block = [float(np.mean(res[keys == k])) for k in np.unique(keys)]
+                out["residual_rad_s2"][axis] = round(float(np.mean(res)), 4)
+                out["residual_se_rad_s2"][axis] = round(_se(per_block), 4)
+        return out
 
     def _step_verify(self, step: Step, row: dict) -> tuple[bool, str, dict]:
         s = step.settings
         pushed, verified = self._push_t, self._verified_t
         if pushed is None or verified is None:
             return False, "no verified push earlier in this card to compare with", {}
-        before = self._window(pushed - s["window_s"], pushed)
-        start, end = verified + s["settle_s"], verified + s["settle_s"] + s["window_s"]
+        window = self._verify_window() or s["window_s"]
+        before = self._window(pushed - window, pushed)
+        start, end = verified + s["settle_s"], verified + s["settle_s"] + window
         if not self._until(lambda snap: (snap.vehicle_time_s or 0.0) >= end, s["timeout_s"]):
             return False, "the window after the push did not fill (no telemetry)", {
                 "before": before}
         after = self._window(start, end)
-        figures = {"before": before, "after": after, "tolerance": s["tolerance"]}
+        figures = {"before": before, "after": after, "tolerance": s["tolerance"],
+                   "window_s": window}
         if before.get("samples", 0) < 3 or after.get("samples", 0) < 3:
             return False, "too few samples in a window to compare", figures
         worse = []
-        for kind in ("rate_rms_deg_s", "residual_rad_s2"):
+        for kind, se in (("rate_rms_deg_s", "rate_rms_se_deg_s"),
+                         ("residual_rad_s2", "residual_se_rad_s2")):
             for axis, b in before[kind].items():
                 a = after[kind].get(axis)
                 if a is None or b <= 0:
                     continue
-                if a > b * (1 + s["tolerance"]):
-                    worse.append(f"{axis} {kind}: {b:g} -> {a:g}")
+                # worse: by more than the tolerance and than twice the noise of the
+                # difference (the windows' own block-to-block spread)
+                noise = 2.0 * math.hypot(before[se][axis], after[se].get(axis, 0.0))
+                if a - b > max(s["tolerance"] * b, noise):
+                    worse.append(f"{axis} {kind}: {b:g} -> {a:g} (noise ±{noise:.2g})")
         words = (f"tracking error roll {before['rate_rms_deg_s']['roll']:g} -> "
                  f"{after['rate_rms_deg_s']['roll']:g} deg/s, pitch "
                  f"{before['rate_rms_deg_s']['pitch']:g} -> "
