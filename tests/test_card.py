@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 import zipfile
@@ -156,3 +157,62 @@ kind = "excitation_off"
     assert set(converge["figures"]["unreachable"]) == {"Br", "Cr", "Bp", "Cp"}
     off = next(s for s in result["steps"] if s["kind"] == "excitation_off")
     assert off["state"] == "not run"
+
+
+def _rest(base: str, path: str, token: str | None = None, body: dict | None = None):
+    import urllib.error
+    import urllib.request
+
+    headers = {"Content-Type": "application/json"}
+    if token:
+        headers["Authorization"] = f"Bearer {token}"
+    request = urllib.request.Request(base + path, headers=headers, method="POST" if
+                                     body is not None else "GET",
+                                     data=None if body is None else json.dumps(body).encode())
+    try:
+        with urllib.request.urlopen(request, timeout=10) as reply:
+            return reply.status, json.loads(reply.read())
+    except urllib.error.HTTPError as exc:
+        return exc.code, json.loads(exc.read() or b"{}")
+
+
+@pytest.mark.slow
+def test_the_countdown_and_the_card_over_rest(tmp_path):
+    """The live forecast per term on ``/api/card/prediction``; the card's routes need
+    the operator token; start, confirm with nothing pending (409), abort."""
+    from flying import wait_for
+
+    from gcs.server.station import Station
+    from gcs.settings import Settings
+
+    params = {"EXC_ENABLE": 0, "SYS_FAILURE_EN": 0}
+    with FlyingVehicle(speed=1.0, seed=5, max_wall_s=90, params=params) as fv:
+        settings = Settings(connect=fv.station_connection, rest_port=0,
+                            record_dir=str(tmp_path), operator_token=TOKEN)
+        with Station(settings, dashboard=False) as station:
+            base = station.urls()["rest"].removesuffix("/api/state")
+            status, body = _rest(base, "/api/card/prediction")
+            assert status == 200 and {t["term"] for t in body["terms"]} == {
+                "Br", "Cr", "Bp", "Cp"}
+            assert _rest(base, "/api/card/start", body={})[0] == 401  # no token
+            assert _rest(base, "/api/card/start", "not-the-token-at-all", {})[0] == 401
+            status, body = _rest(base, "/api/card/start", TOKEN, {})
+            assert status == 200 and body["run"]["state"] == "running", body
+
+            def counting_down() -> bool:
+                terms = _rest(base, "/api/card/prediction")[1]["terms"]
+                return any(t["state"] in ("predicted", "reached", "marginal")
+                           for t in terms)
+            wait_for(counting_down, 45.0, "a forecast per term")
+            terms = _rest(base, "/api/card/prediction")[1]["terms"]
+            for t in terms:
+                assert t["text"].startswith(f"{t['term']}: 2σ")
+                if t["state"] == "predicted":
+                    assert re.search(r"→ 5 % in ~[\d.]+ s", t["text"]), t["text"]
+                    assert t["seconds_left"] >= 0 and t["data_s"] >= 3.0
+            card = _rest(base, "/api/card")[1]
+            assert card["run"]["current_step"]["kind"] in ("converge", "push")
+            assert _rest(base, "/api/card/abort", TOKEN, {})[0] == 200
+            wait_for(lambda: _rest(base, "/api/card")[1]["run"]["state"] == "aborted", 20.0,
+                     "the aborted card")
+            assert _rest(base, "/api/card/confirm", TOKEN, {})[0] == 409
