@@ -216,3 +216,37 @@ def test_the_countdown_and_the_card_over_rest(tmp_path):
             wait_for(lambda: _rest(base, "/api/card")[1]["run"]["state"] == "aborted", 20.0,
                      "the aborted card")
             assert _rest(base, "/api/card/confirm", TOKEN, {})[0] == 409
+
+
+@pytest.mark.slow
+def test_the_fault_step_cuts_detects_clears_and_names_the_recovery(tmp_path):
+    card = tmp_path / "fault.toml"
+    card.write_text("""
+name = "Fault test"
+[[step]]
+kind = "preflight"
+failure_injection = true
+[[step]]
+kind = "excitation"
+[[step]]
+kind = "converge"
+terms = ["Br", "Cr"]
+target = 0.08
+[[step]]
+kind = "fault"
+motor = 2
+[[step]]
+kind = "excitation_off"
+""")
+    params = {"EXC_ENABLE": 0, "SYS_FAILURE_EN": 1}
+    with FlyingVehicle(speed=1.0, seed=1, max_wall_s=150, params=params) as fv:
+        done = _card_run(fv.port, tmp_path / "sessions", str(card), "--yes")
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    result = json.loads(done.stdout)
+    fault = next(s for s in result["steps"] if s["kind"] == "fault")
+    assert fault["state"] == "passed", fault
+    figures = fault["figures"]
+    assert figures["motor"] == 2 and figures["cleared"] is True
+    assert 0 < figures["detection_s"] <= 3.0
+    assert figures["losses"] and all(e["motor"] == 2 for e in figures["losses"])
+    assert figures["recoveries"] and all(e["motor"] == 2 for e in figures["recoveries"])

@@ -113,6 +113,9 @@ STEP_KINDS: dict[str, dict[str, tuple]] = {
     },
     "fault": {
         "motor": (int, 2, (lambda v: v in (1, 2, 3, 4), "must be 1..4"), "the motor cut"),
+        "after_excited_s": (float, 12.0, (lambda v: v >= 0, "must be >= 0"),
+                            "cut no sooner than this after the excitation went on (the "
+                            "change detector learns the excited flight first)"),
         "detect_within_s": (float, 3.0, _POSITIVE, "the loss must be named within this"),
         "hold_s": (float, 3.0, _POSITIVE, "fly with the fault this long, then clear"),
         "recover_within_s": (float, 8.0, _POSITIVE,

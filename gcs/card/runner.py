@@ -574,6 +574,10 @@ class CardRun:
     def _step_fault(self, step: Step, row: dict) -> tuple[bool, str, dict]:
         s = step.settings
         motor = s["motor"]
+        if self._excited_t is not None:
+            # the change detector learns the excited flight's equation error first
+            ready_t = self._excited_t + s["after_excited_s"]
+            self._until(lambda snap: (snap.vehicle_time_s or 0.0) >= ready_t, step.timeout_s)
         scale = P.value_or_default(self.session.snapshot().params, P.FAIL_MOT_SCALE)
         what = f"cut motor {motor} to {100 * scale:.0f} % of its output"
         if not self._await_confirmation(step, what, row):
@@ -594,6 +598,10 @@ class CardRun:
             losses = new_events(self.session.snapshot(), "loss")
             figures["losses"] = [{"source": e.source, "motor": e.motor, "text": e.text}
                                  for e in losses]
+            figures["other_events"] = [
+                {"source": e.source, "kind": e.kind, "motor": e.motor, "text": e.text}
+                for e in self.session.snapshot().events if e.id not in known
+                and e.kind != "loss"]
             named = [e for e in losses if e.motor == motor]
             if detected and named:
                 figures["detection_s"] = round(
