@@ -12,6 +12,11 @@ actual; the goal is within ±20 %. The ratio of the remaining times (forecast an
 actual, both from the instant of the forecast) is printed beside it: it is the harder
 figure, since the time already flown counts in neither.
 
+For scale, an oracle: the same law with the information rate and the noise level
+measured afterwards over 8-20 s of the same flight (what no forecast can know at
+3 s). Its spread is the part of the error no forecast of the mean bound can remove:
+the bound first dips under the target when the turbulence of the moment allows.
+
     python bench/card_prediction.py [--seeds 10] [--target 0.03] [--at 3] [--quick]
 """
 
@@ -25,7 +30,11 @@ import time
 import numpy as np
 
 from gcs.contract import parameters as P
-from gcs.estimator.accuracy import AccuracyPredictor
+from gcs.estimator.accuracy import (
+    AccuracyPredictor,
+    elapsed_for_information,
+    information_samples,
+)
 from gcs.estimator.model import plus_model
 from gcs.estimator.verdict import axis_verdict
 from gcs.sim.vehicle import SimulatedVehicle
@@ -36,10 +45,13 @@ AXIS_OF = {p: a.axis for a in MODEL.axes for p in a.parameters}
 PUBLISH_EVERY = 10  # ticks: 10 Hz, the station's estimate rate
 
 
+ORACLE_S = (8.0, 20.0)
+
+
 def fly(seed: int, target: float, at_s: float, hold_s: float, seconds: float,
-        lam: float) -> dict[str, tuple[float, float]]:
-    """One flight: per term, (forecast, actual) in seconds from the excitation's start
-    (nan where there is none)."""
+        lam: float) -> dict[str, tuple[float, float, float]]:
+    """One flight: per term, (forecast, actual, oracle) in seconds from the
+    excitation's start (nan where there is none)."""
     vehicle = SimulatedVehicle(seed=seed, param_overrides={P.EXC_ENABLE: 0.0,
                                                           P.FTR_LAMBDA: lam})
     firmware = vehicle.firmware
@@ -55,6 +67,7 @@ def fly(seed: int, target: float, at_s: float, hold_s: float, seconds: float,
     forecast = dict.fromkeys(TERMS, math.nan)
     below_since: dict[str, float | None] = dict.fromkeys(TERMS)
     actual = dict.fromkeys(TERMS, math.nan)
+    seen: dict[str, list[tuple[float, float, float, float]]] = {term: [] for term in TERMS}
     for tick in range(int(round(seconds / vehicle.dt))):
         vehicle.step()
         if tick % PUBLISH_EVERY or not firmware.estimates:
@@ -65,7 +78,15 @@ def fly(seed: int, target: float, at_s: float, hold_s: float, seconds: float,
             predictor.update(t, est.axis, est.named(), est.named_sigmas(), est.fit_error,
                              usable)
             for term in TERMS:
-                if AXIS_OF[term] != est.axis or not math.isnan(actual[term]):
+                if AXIS_OF[term] != est.axis:
+                    continue
+                sigma, value = est.named_sigmas()[term], est.named()[term]
+                if usable and ORACLE_S[0] <= t - t0 <= ORACLE_S[1] and sigma > 0:
+                    j = float(information_samples(t - t0, config.forgetting,
+                                                  config.sample_period_s))
+                    seen[term].append(((est.fit_error / sigma) ** 2 / j, est.fit_error ** 2,
+                                       abs(value), t))
+                if not math.isnan(actual[term]):
                     continue
                 two_sigma = 2 * est.named_sigmas()[term] / abs(est.named()[term])
                 if usable and t - t0 >= at_s and two_sigma <= target:
@@ -84,9 +105,18 @@ def fly(seed: int, target: float, at_s: float, hold_s: float, seconds: float,
                     forecast[term] = p.data_s
                 elif p.state == "unreachable":
                     forecast[term] = math.inf
-        if all(not math.isnan(a) for a in actual.values()):
+        if all(not math.isnan(a) for a in actual.values()) and t - t0 > ORACLE_S[1]:
             break
-    return {term: (forecast[term], actual[term]) for term in TERMS}
+    oracle = {}
+    for term, rows in seen.items():
+        if not rows:
+            oracle[term] = math.nan
+            continue
+        rho, noise, value = (float(np.mean([r[i] for r in rows])) for i in range(3))
+        needed = noise * (2.0 / (target * value)) ** 2 / rho
+        oracle[term] = elapsed_for_information(needed, config.forgetting,
+                                               config.sample_period_s)
+    return {term: (forecast[term], actual[term], oracle[term]) for term in TERMS}
 
 
 def main() -> int:
@@ -107,18 +137,21 @@ def main() -> int:
     start = time.perf_counter()
     rows = []
     print(f"{'seed':>4} {'term':>4} {'forecast s':>10} {'actual s':>9} {'ratio':>6} "
-          f"{'remaining ratio':>15}")
+          f"{'remaining ratio':>15} {'oracle ratio':>12}")
     for seed in range(seeds):
-        for term, (f, a) in fly(seed, args.target, args.at, args.hold, args.seconds,
-                                args.lam).items():
+        for term, (f, a, o) in fly(seed, args.target, args.at, args.hold, args.seconds,
+                                   args.lam).items():
             ratio = f / a if a > 0 else math.nan
             rest = (f - args.at) / (a - args.at) if a > args.at else math.nan
-            rows.append((seed, term, f, a, ratio, rest))
-            print(f"{seed:>4} {term:>4} {f:>10.1f} {a:>9.1f} {ratio:>6.2f} {rest:>15.2f}",
-                  flush=True)
+            oracle = o / a if a > 0 else math.nan
+            rows.append((seed, term, f, a, ratio, rest, oracle))
+            print(f"{seed:>4} {term:>4} {f:>10.1f} {a:>9.1f} {ratio:>6.2f} {rest:>15.2f} "
+                  f"{oracle:>12.2f}", flush=True)
     ratios = np.array([r[4] for r in rows])
     rests = np.array([r[5] for r in rows])
-    for name, values in (("total time", ratios), ("remaining time", rests)):
+    oracles = np.array([r[6] for r in rows])
+    for name, values in (("total time", ratios), ("remaining time", rests),
+                         ("oracle (8-20 s known)", oracles)):
         ok = values[np.isfinite(values)]
         missing = len(values) - len(ok)
         if not len(ok):

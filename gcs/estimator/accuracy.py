@@ -165,6 +165,10 @@ def _seconds(s: float | None) -> str:
         return "?"
     if s < 0.5:
         return "0 s (now)"
+    if s >= 7200:
+        return f"{s / 3600:.0f} h"
+    if s >= 300:
+        return f"{s / 60:.0f} min"
     return f"{s:.0f} s" if s >= 1.5 else f"{s:.1f} s"
 
 
