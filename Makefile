@@ -39,6 +39,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/estimator.py
 	$(BIN)/python bench/readers.py
 	$(BIN)/python bench/scenarios.py
+	$(BIN)/python bench/card_prediction.py
 	$(BIN)/python bench/link.py
 	$(BIN)/python bench/dashboard.py
 	$(BIN)/python bench/memory.py
