@@ -91,7 +91,8 @@ class CardRun:
         self.state = "ready"
         self.current: int | None = None
         self._steps = [{"index": i, "kind": s.kind, "name": s.name,
-                        "criterion": s.criterion(), "state": "pending",
+                        "criterion": s.criterion(),
+                        "needs_confirmation": s.needs_confirmation, "state": "pending",
                         "started_wall_s": None, "ended_wall_s": None, "started_t": None,
                         "ended_t": None, "duration_s": None, "figures": {}, "message": ""}
                        for i, s in enumerate(card.steps)]
@@ -372,10 +373,11 @@ class CardRun:
         if not result.ok:
             return False, f"excitation settings: {result.message}", {}
         self._check()
+        was_on = self.session.snapshot().vehicle.excitation is True
         on = self.session.set_excitation(True, self.who)
         if not on.ok:
             return False, f"excitation: {on.message}", dict(result.detail)
-        self._excitation_ours = True
+        self._excitation_ours = not was_on  # an abort switches off only what it switched on
         self._excited_t = self._vehicle_t()
         figures = {**result.detail, **on.detail}
         ok = self._until(lambda snap: snap.vehicle.excitation is True, s["timeout_s"])

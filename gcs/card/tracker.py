@@ -59,6 +59,9 @@ class AccuracyTracker:
         self._vehicle_t: float | None = None
         self._unsubscribe = [session.subscribe(self._on_snapshot),
                              session.mirror.subscribe(self._on_mirror)]
+        heard = session.mirror.excitation  # an excitation already on when made
+        if heard is not None:
+            self._on_mirror(heard)
 
     def close(self) -> None:
         for unsubscribe in self._unsubscribe:

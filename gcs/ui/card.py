@@ -56,6 +56,13 @@ def card_html(status: dict[str, Any]) -> str:
             parts.append(f'<div class="gcs-card-pending" style="color:{color}">'
                          f'<b>Needs your confirmation:</b> {e(run["awaiting_confirmation"])}'
                          '</div>')
+        elif run["state"] == "running":
+            upcoming = [r for r in run["steps"][(run.get("current") or 0):]
+                        if r.get("needs_confirmation") and r["state"] in ("pending", "running")]
+            if upcoming:
+                r = upcoming[0]
+                parts.append(f'<div class="gcs-card-next">Next to confirm: step '
+                             f'{r["index"] + 1} ({e(r["name"])})</div>')
     lines = [p for p in status.get("prediction", []) if p.get("text")]
     if lines:
         parts.append('<div class="gcs-card-forecast"><b>Time to accuracy</b><br>' + "<br>".join(
