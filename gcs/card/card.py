@@ -113,11 +113,13 @@ STEP_KINDS: dict[str, dict[str, tuple]] = {
     },
     "fault": {
         "motor": (int, 2, (lambda v: v in (1, 2, 3, 4), "must be 1..4"), "the motor cut"),
-        "after_excited_s": (float, 12.0, (lambda v: v >= 0, "must be >= 0"),
+        "after_excited_s": (float, 10.0, (lambda v: v >= 0, "must be >= 0"),
                             "cut no sooner than this after the excitation went on (the "
                             "change detector learns the excited flight first)"),
         "detect_within_s": (float, 3.0, _POSITIVE, "the loss must be named within this"),
-        "hold_s": (float, 3.0, _POSITIVE, "fly with the fault this long, then clear"),
+        "hold_s": (float, 10.0, _POSITIVE,
+                   "fly with the fault this long, then clear (the detector re-learns the "
+                   "faulted flight before it can name the recovery)"),
         "recover_within_s": (float, 8.0, _POSITIVE,
                              "the recovery must be named within this of the clear"),
         "timeout_s": (float, 120.0, _POSITIVE, "the operator must confirm within this"),
@@ -179,9 +181,9 @@ class Step:
             return (f"the {s['source']} plan pushed on the operator's confirmation and read "
                     "back equal")
         if self.kind == "verify":
-            return (f"rate-tracking error and residual over {s['window_s']:g} s after the push "
-                    f"no worse than before by more than {100 * s['tolerance']:g} % (and "
-                    "more than twice the windows' noise)")
+            return (f"rate-tracking error over {s['window_s']:g} s after the push no worse "
+                    f"than before by more than {100 * s['tolerance']:g} % (and twice the "
+                    "windows' noise); the residual before and after reported")
         if self.kind == "fault":
             return (f"motor {s['motor']} cut on confirmation; its loss named within "
                     f"{s['detect_within_s']:g} s; cleared after {s['hold_s']:g} s; its "

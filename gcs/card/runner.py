@@ -22,10 +22,16 @@ waits until a whole window of excited flight lies behind it. The rate-tracking
 error is the RMS roll and pitch rate (deg/s) over the window: the card flies a
 level hover, so the demanded rate is zero and every deg/s of rate is tracking
 error (the excitation's share is the same before and after, since it runs
-throughout); the residual is the mean equation-error RMS of the station's fit
-(``AxisEstimate.fit_error``, rad/s^2) per axis. Before: the window that ended
-when the push was confirmed; after: the window that starts ``settle_s`` after
-the push was read back.
+throughout); it must not be worse after, by more than ``tolerance`` and than
+twice the noise of the difference (the windows' one-second blocks). The residual
+is the mean equation-error RMS of the station's fit (``AxisEstimate.fit_error``,
+rad/s^2) per axis, reported before and after but not judged: it measures how well
+the station's model fits the vehicle, which a push does not change (a change of
+the vehicle is the change detector's to name), and the turbulence of the moment
+moves it by tens of percent from one window to the next (each value is itself a
+forgetting-window average, so its blocks are not independent either). Before: the
+window that ended when the push was confirmed; after: the window that starts
+``settle_s`` after the push was read back.
 """
 
 from __future__ import annotations
@@ -552,8 +558,7 @@ class CardRun:
         if before.get("samples", 0) < 3 or after.get("samples", 0) < 3:
             return False, "too few samples in a window to compare", figures
         worse = []
-        for kind, se in (("rate_rms_deg_s", "rate_rms_se_deg_s"),
-                         ("residual_rad_s2", "residual_se_rad_s2")):
+        for kind, se in (("rate_rms_deg_s", "rate_rms_se_deg_s"),):
             for axis, b in before[kind].items():
                 a = after[kind].get(axis)
                 if a is None or b <= 0:
