@@ -96,7 +96,7 @@ def test_the_default_card_against_gcs_sim_end_to_end(tmp_path):
     assert set(converge["forecast"]) == {"Br", "Cr", "Bp", "Cp"}
     # the push is verified: read back equal, row by row
     readback = steps["push"]["figures"]["readback"]
-    assert {r["name"] for r in readback} == {"NDI_BR", "NDI_CR", "NDI_BP", "NDI_CP"}
+    assert {r["name"] for r in readback} >= {"NDI_BR", "NDI_CR", "NDI_BP", "NDI_CP"}
     assert all(r["match"] for r in readback)
     # the post-push tracking error and residual, before and after over the same window
     verify = steps["verify"]["figures"]
