@@ -1,6 +1,9 @@
 """Pure-numpy estimation core (no I/O): FTR, derivatives, multisine design, RLS, change
-detection. The names below are the public API; modules hold the details."""
+detection, time-to-accuracy forecasts. The names below are the public API; modules hold
+the details."""
 
+from gcs.estimator.accuracy import AccuracyPredictor as AccuracyPredictor
+from gcs.estimator.accuracy import TermPrediction as TermPrediction
 from gcs.estimator.change import AdaptiveEstimator as AdaptiveEstimator
 from gcs.estimator.change import ChangeDetectorConfig as ChangeDetectorConfig
 from gcs.estimator.change import ChangeEvent as ChangeEvent

@@ -187,8 +187,9 @@ class AccuracyPredictor:
     excitation amplitude now (for the advice); max_amplitude_us: the largest the
     attitude limit (and the vehicle's range) allows, None if not known.
 
-    ``start(t)``: the fit starts afresh (the excitation started, the estimator
-    restarted). ``update(t, axis, values, sigmas, fit_error, usable)``: one axis's
+    ``start(t, axes=None)``: the fit of those axes (None: all) starts afresh (the
+    excitation started; a change restarted an axis); ``stop()``: no excitation.
+    ``update(t, axis, values, sigmas, fit_error, usable)``: one axis's
     published estimate (names as in ``terms``; ``values``/``sigmas`` map term to
     number). ``predictions(t)``: the forecasts now. Memory is bounded (the rate window
     only); nothing raises on bad numbers (they are skipped).
