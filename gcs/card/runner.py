@@ -393,6 +393,14 @@ class CardRun:
     def _step_converge(self, step: Step, row: dict) -> tuple[bool, str, dict]:
         s = step.settings
         terms, target = s["terms"], s["target"]
+        tracker = self._tracker
+        if tracker is None or set(tracker.terms) != set(terms) or tracker.target != target:
+            # another converge step of this card: its own forecast (from the
+            # excitation's start, if it runs)
+            if tracker is not None:
+                tracker.close()
+            self._tracker = AccuracyTracker(self.session, terms, target,
+                                            s["attitude_limit_deg"])
         started = time.monotonic()
         below_since: float | None = None
         out_of_reach_since: float | None = None

@@ -80,7 +80,8 @@ def card_html(status: dict[str, Any]) -> str:
         parts.append('<table class="gcs-card-steps" style="font-size:0.8em">'
                      "<tr><th>#</th><th>step</th><th>state</th><th>time</th><th>outcome</th>"
                      f"</tr>{rows}</table>")
-    return '<div class="gcs-card">' + "".join(parts) + "</div>"
+    return ('<div class="gcs-card" style="font-size:0.85em;line-height:1.35">'
+            + "".join(parts) + "</div>")
 
 
 class CardPanel:
