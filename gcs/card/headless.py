@@ -119,8 +119,10 @@ def _follow(run_: Any, timeout_s: float, say) -> dict[str, Any]:
 
 def _report_steps(status: dict[str, Any], reported: int, say) -> int:
     steps = status["steps"]
+    running = status["state"] == "running"
     while reported < len(steps) and steps[reported]["state"] in (
-            "passed", "failed", "skipped", "aborted", "not run"):
+            "passed", "failed", "skipped", "aborted", "not run") and not (
+            running and status["current"] == reported):  # (export: said before it writes)
         s = steps[reported]
         took = "" if s["duration_s"] is None else f" ({s['duration_s']:.1f} s)"
         say(f"  {reported + 1}. {s['name']}: {s['state'].upper()}{took}: {s['message']}")
