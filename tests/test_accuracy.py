@@ -102,3 +102,18 @@ def test_a_restart_forgets_and_bad_numbers_are_skipped():
     assert p.started("pitch") is None
     with pytest.raises(ValueError):
         AccuracyPredictor({"Cp": ("pitch", 3.0)}, 0.999, TS)
+
+
+def test_the_forecast_bench_runs_and_prints_its_figures():
+    """``bench/card_prediction.py --quick``: forecasts against the time taken, figures
+    only (the ten-seed figures are ``make bench``'s)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    bench = Path(__file__).resolve().parents[1] / "bench" / "card_prediction.py"
+    done = subprocess.run([sys.executable, str(bench), "--quick", "--seconds", "25"],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "total time ratio (forecast / actual): median" in done.stdout
+    assert "oracle (8-20 s known) ratio" in done.stdout
