@@ -3,8 +3,8 @@ tests/test_dashboard_browser.py launches it), over the real station: the simulat
 vehicle flying on loopback UDP, the station's session and card service, the
 dashboard. One page: locked until the token; a short card started from the panel
 advances step by step with its forecast, waits at the push for the hold-to-confirm,
-and passes; a second run is skipped a step and then aborted (the excitation it
-switched on goes off)."""
+and passes; a second card is skipped past its pre-flight and then aborted (the
+excitation it switched on goes off)."""
 
 from __future__ import annotations
 
@@ -33,6 +33,20 @@ hold_s = 0.5
 kind = "push"
 [[step]]
 kind = "excitation_off"
+"""
+SLOW_CARD = """
+name = "Slow card"
+[[step]]
+kind = "preflight"
+signing = "on"
+timeout_s = 60
+[[step]]
+kind = "excitation"
+[[step]]
+kind = "converge"
+target = 0.2
+min_data_s = 100
+timeout_s = 120
 """
 
 
@@ -87,17 +101,19 @@ def test_card_panel_advances_confirms_and_aborts(browser):  # noqa: F811
             assert any(e.who.startswith("card (dashboard:") and e.action == "push" and e.ok
                        for e in session.operator_log())
 
-            # Skip and abort: a second run, a step skipped, then the card aborted.
+            # Skip and abort: a card whose pre-flight waits for signing (off here) is
+            # skipped past it, then aborted while it converges.
+            cards.default_card = loads_card(SLOW_CARD, "slow",
+                                            tuple(session.model.parameter_names))
             start.click()
-            expect(panel).to_contain_text("Step 3 of 5: Converge", timeout=60_000)
+            expect(panel).to_contain_text("Step 1 of 3: Pre-flight checks", timeout=30_000)
             page.get_by_role("button", name="Skip step").click()
-            expect(panel.locator(".gcs-card-row").nth(2)).to_contain_text("skipped")
-            expect(panel).to_contain_text("Step 4 of 5", timeout=30_000)
+            expect(panel.locator(".gcs-card-row").nth(0)).to_contain_text("skipped")
+            expect(panel).to_contain_text("Step 3 of 3: Converge", timeout=30_000)
             page.get_by_role("button", name="Abort card").click()
-            expect(panel).to_contain_text("Card Quick card: ABORTED", timeout=30_000)
+            expect(panel).to_contain_text("Card Slow card: ABORTED", timeout=30_000)
             states = [s["state"] for s in cards.run.result()["steps"]]
-            assert states[2] == "skipped" and states[3] == "aborted"
-            assert states[4] == "not run"
+            assert states == ["skipped", "passed", "aborted"]
             wait_for(lambda: session.snapshot().vehicle.excitation is False, 10.0,
                      "the aborted card's excitation switched off")
         finally:
