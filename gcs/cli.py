@@ -430,7 +430,8 @@ def _add_settings_command(sub: argparse._SubParsersAction) -> None:
 
 
 def add_settings_arguments(parser: argparse.ArgumentParser) -> None:
-    if _SETTINGS_FOR is not None and parser.prog.split()[-1] not in _SETTINGS_FOR:
+    # prog is "gcs COMMAND [ACTION]": the settings belong to the command being run
+    if _SETTINGS_FOR is not None and parser.prog.split()[1] not in _SETTINGS_FOR:
         return  # another subcommand runs (see build_parser)
     from gcs.settings import add_arguments
 
