@@ -594,8 +594,10 @@ def test_newer_dataflash_format(tmp_path):
     assert len(back) == n - 1 and back.rejected_rows == 1
     np.testing.assert_array_equal(back.t, (start_us + 2500 * np.arange(1, n)) * 1e-6)
     np.testing.assert_array_equal(back.signals[:, :3], gyro[1:].astype(np.float64))
-    held = [pwm[start_us + 2500 * (1 + (i - 1) // 4 * 4)] for i in range(1, n)]
-    np.testing.assert_array_equal(back.signals[:, 3:], held)
+    held = np.array([pwm[start_us + 2500 * (1 + (i - 1) // 4 * 4)] for i in range(1, n)])
+    # ArduCopter's plus motors 1 right, 2 left, 3 front, 4 rear are the paper's P2, P4,
+    # P3, P1: u1..u4 are C4, C1, C3, C2
+    np.testing.assert_array_equal(back.signals[:, 3:], held[:, [3, 0, 2, 1]])
     text = " | ".join(back.notes)
     assert "used IMU instance 0 only" in text
     assert "frame plus from PARM FRAME_TYPE = 0" in text

@@ -73,3 +73,58 @@ def geometry(frame: str) -> FrameGeometry:
     except KeyError:
         raise ValueError(f"unknown frame {frame!r}; expected one of {tuple(FRAME_GEOMETRY)}")\
             from None
+
+
+MATCH_TOLERANCE_RAD = np.radians(30.0)
+"""A rotor matches one of a frame's motors when its direction from the centre is within
+this angle of the motor's: airframes differ in arm length and in how wide their X is
+(a wide X puts its front motors some 60 deg off the nose), not in which motor sits in
+which quadrant. Under 45 deg, so no rotor can be near two motors of one frame."""
+
+
+@dataclass(frozen=True)
+class RotorMatch:
+    """An autopilot's rotor layout matched to one of ours.
+
+    frame: ``"plus"`` or ``"x"``. order: for each of our motors 1..4 (as ``geometry``
+    numbers them), the autopilot's motor number (1-based) at that place with that spin.
+    """
+
+    frame: str
+    order: tuple[int, int, int, int]
+
+
+def match_rotors(rotors_xy: np.ndarray, ccw: np.ndarray) -> RotorMatch | None:
+    """Which of our frames a quadrotor's rotors form, and in what order.
+
+    ``rotors_xy`` (4, 2): each rotor's body x, y (FRD, any unit: only directions count),
+    in the autopilot's motor order; ``ccw`` (4,): whether it spins counter-clockwise
+    seen from above (so that its reaction torque is positive about z-down, the
+    ``yaw_sign`` of +1 in this module's convention). Returns the frame whose every
+    motor has exactly one rotor within ``MATCH_TOLERANCE_RAD`` of its direction with
+    the same spin, and the order; None when no frame matches (another layout, or the
+    same layout with the propellers turning the other way: the model's yaw signs
+    would be wrong).
+    """
+    xy = np.asarray(rotors_xy, dtype=float)
+    spins = np.asarray(ccw, dtype=bool)
+    if xy.shape != (4, 2) or spins.shape != (4,) or not np.all(np.isfinite(xy)):
+        return None
+    if np.any(np.hypot(xy[:, 0], xy[:, 1]) == 0.0):
+        return None  # a rotor at the centre has no direction
+    theirs = np.arctan2(xy[:, 1], xy[:, 0])
+    matches = []
+    for frame in FRAME_GEOMETRY.values():
+        ours = np.arctan2(frame.motor_xy[:, 1], frame.motor_xy[:, 0])
+        order = []
+        for k in range(4):
+            gap = np.abs(np.angle(np.exp(1j * (theirs - ours[k]))))
+            same_spin = spins == (frame.yaw_sign[k] > 0)
+            found = np.flatnonzero((gap <= MATCH_TOLERANCE_RAD) & same_spin)
+            if found.size != 1:
+                break
+            order.append(int(found[0]) + 1)
+        if len(order) == 4 and len(set(order)) == 4:
+            matches.append(RotorMatch(frame.name, tuple(order)))
+    # a layout halfway between plus and X (rotated 22.5 deg) is neither
+    return matches[0] if len(matches) == 1 else None

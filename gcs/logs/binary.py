@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gcs.contract.autopilots import ARDUPILOT, PX4, VehicleFrame, ardupilot_frame, px4_frame
 from gcs.logs.flightlog import FlightLog, LogFormatError, build_log, rows_text
 
 
@@ -64,47 +65,29 @@ def _nondecreasing(values: np.ndarray) -> bool:
     return bool(values.size < 2 or np.all(values[1:] >= values[:-1]))
 
 
-_FRAME_TYPES = {0: "plus", 1: "x"}
-"""ArduCopter FRAME (<= 3.4) and FRAME_TYPE (3.5+) values that are this project's frames
-(X numbered as ArduCopter: 1 front-right, 2 rear-left, 3 front-left, 4 rear-right)."""
-_OTHER_FRAME_TYPES = {
-    2: "V", 3: "H", 4: "V-tail", 5: "A-tail", 10: "Y6B", 11: "Y6F", 12: "BetaFlight X",
-    13: "DJI X", 14: "clockwise X", 15: "I", 18: "BetaFlight X reversed", 19: "Y4",
-}
-_FRAME_CLASSES = {
-    0: "undefined", 1: "quad", 2: "hexa", 3: "octa", 4: "octaquad", 5: "Y6", 6: "heli",
-    7: "tri", 8: "single copter", 9: "coax copter", 10: "bicopter", 11: "dual heli",
-    12: "dodecahexa", 13: "heli quad", 14: "deca",
-}
+def frame_from_params(params: dict[str, float], where: str,
+                      autopilot: str = ARDUPILOT) -> VehicleFrame | None:
+    """The frame the log's parameters say (``gcs.contract.autopilots``): ArduPilot's
+    FRAME_CLASS / FRAME_TYPE (FRAME in older firmware) with SERVOn_FUNCTION, or PX4's
+    rotor geometry / SYS_AUTOSTART with PWM_MAIN_FUNCn. None when they say nothing of
+    it; a ``VehicleFrame`` whose ``frame`` is None (and ``problem`` says why) for a
+    layout that is not ours (hexa, H, BetaFlight X...): those number or spin their
+    motors differently. ``channels`` puts the outputs in our motor order (an
+    ArduCopter plus frame's motors 4, 1, 3, 2 are the paper's P1..P4)."""
+    if autopilot == PX4:
+        if not any(k in params for k in ("CA_AIRFRAME", "SYS_AUTOSTART")):
+            return None
+        return px4_frame(params, where)
+    if not any(k in params for k in ("FRAME_CLASS", "FRAME_TYPE", "FRAME")):
+        return None
+    return ardupilot_frame(params, where)
 
 
-def frame_from_params(params: dict[str, float], where: str) -> tuple[str | None, str | None]:
-    """ArduPilot's frame parameters -> (``"plus"``, ``"x"`` or None, a note or None).
-
-    FRAME_CLASS (1 = quad) with FRAME_TYPE in newer firmware, FRAME in older; both use
-    0 = plus, 1 = X. Other layouts (H, V, BetaFlight X...) number or spin their motors
-    differently from this project's frames, so they give None and say why.
-    """
-    if "FRAME_CLASS" in params:
-        frame_class = int(params["FRAME_CLASS"])
-        if frame_class != 1:
-            name = _FRAME_CLASSES.get(frame_class, "unknown")
-            return None, (f"{where} FRAME_CLASS = {frame_class} ({name}) is not a quadrotor; "
-                          f"frame unknown")
-        if "FRAME_TYPE" not in params:
-            return None, f"{where} FRAME_CLASS = 1 (quad) but no FRAME_TYPE; frame unknown"
-        key = "FRAME_TYPE"
-    elif "FRAME" in params:
-        key = "FRAME"
-    else:
-        return None, None
-    value = int(params[key])
-    frame = _FRAME_TYPES.get(value)
-    if frame is None:
-        name = _OTHER_FRAME_TYPES.get(value, "unknown")
-        return None, (f"{where} {key} = {value} ({name}) is neither plus nor X as numbered "
-                      f"here; frame unknown (give it with --frame)")
-    return frame, f"frame {frame} from {where} {key} = {value}"
+def frame_note(found: VehicleFrame | None) -> str | None:
+    """What a reader notes of the frame its parameters gave."""
+    if found is None:
+        return None
+    return found.source if found.frame is not None else found.problem
 
 
 def finish(

@@ -8,11 +8,12 @@ type. There is no length field and no checksum. What is read:
 
 - rates from the primary IMU: the ``IMU`` message (``I`` = 0 in newer logs, where all
   IMUs share it; IMU2, IMU3 of older logs are not used), GyrX, GyrY, GyrZ in rad/s;
-- motors from RCOU C1..C4 (Ch1..Ch4 or Chan1..Chan4 in older logs), us;
+- motors from the RCOU channels (C1.., Ch1.. or Chan1.. in older logs) that drive
+  motors 1..4 (SERVOn_FUNCTION 33..36, else the first four), put in our motor order, us;
 - t from TimeUS (TimeMS in older logs), the autopilot's time since boot;
 - frame from PARM FRAME_CLASS (1 = quad) / FRAME_TYPE, or FRAME in older logs (0 =
-  plus, 1 = X, numbered as ArduCopter), else None. Other layouts (H, V, BetaFlight X...)
-  number or spin their motors differently and give None, with a note.
+  plus, 1 = X; ``gcs.contract.autopilots``), else None. Other layouts (H, V,
+  BetaFlight X...) number or spin their motors differently and give None, with a note.
 
 The file is walked message by message, the FMT definitions parsed as they come (into
 pymavlink ``DFFormat`` objects: its struct codes and multipliers); a corrupt stretch
@@ -37,6 +38,7 @@ import numpy as np
 from gcs.logs.binary import (
     finish,
     frame_from_params,
+    frame_note,
     hold_notes,
     import_pymavlink,
     read_bytes,
@@ -276,24 +278,87 @@ def _dataflash_time_column(path: Path, index: _DataflashIndex, name: str) -> str
                          f"({', '.join(fmts[0].columns) if fmts else 'no format'})")
 
 
+class DataflashMessages:
+    """An ArduPilot DataFlash log's messages, indexed once: ``columns(name, cols)``
+    unpacks one message type's columns (float64, strings as bytes, in file order, the
+    format's multipliers applied), ``params()`` the PARM values (the last of each),
+    ``texts()`` the MSG texts. What ``read_dataflash_log`` and ``gcs replay`` (the log
+    streamed as ArduPilot streams it, ``gcs.telemetry.logstream``) read from."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.data = read_bytes(self.path, "an ArduPilot DataFlash log")
+        dfreader = import_pymavlink(self.path, "pymavlink.DFReader")
+        self.index = _index_dataflash(self.data, dfreader)
+        if len(self.index.formats) == 1:  # only the built-in FMT
+            raise LogFormatError(f"{self.path}: not an ArduPilot DataFlash log (no FMT "
+                                 f"message in {len(self.data)} bytes)")
+
+    def has(self, name: str) -> bool:
+        return name in self.index.formats
+
+    def column_names(self, name: str) -> tuple[str, ...]:
+        """The columns of ``name`` (its first format), or () if the log has none."""
+        fmts = self.index.formats.get(name)
+        return tuple(fmts[0].columns) if fmts else ()
+
+    def columns(self, name: str, columns: Iterable[str]) -> dict[str, np.ndarray] | None:
+        return _dataflash_columns(self.path, self.data, self.index, name, columns)
+
+    def time_column(self, name: str) -> str:
+        """``TimeUS`` (newer logs) or ``TimeMS``; LogFormatError for neither."""
+        return _dataflash_time_column(self.path, self.index, name)
+
+    def times_s(self, name: str, table: dict[str, np.ndarray]) -> np.ndarray:
+        """A table's times in seconds since boot."""
+        column = self.time_column(name)
+        return table[column] * (1e-6 if column == "TimeUS" else 1e-3)
+
+    def params(self) -> dict[str, float]:
+        params = {}
+        parm = self.columns("PARM", ("Name", "Value"))
+        if parm is not None:
+            for name, value in zip(parm["Name"].tolist(), parm["Value"].tolist(),
+                                   strict=True):
+                params[name.split(b"\0", 1)[0].decode("ascii", "replace")] = float(value)
+        return params
+
+    def texts(self) -> list[str]:
+        msg = self.columns("MSG", ("Message",))
+        if msg is None:
+            return []
+        return [m.split(b"\0", 1)[0].decode("ascii", "replace") for m in msg["Message"]]
+
+    def rcou_pattern(self) -> str:
+        """The RCOU channel column pattern (``C{}``, ``Ch{}`` or ``Chan{}``)."""
+        rcou_columns = self.column_names("RCOU")
+        pattern = next((p for p in _DF_RCOU_NAMES
+                        if all(p.format(i) in rcou_columns for i in range(1, 5))), None)
+        if pattern is None:
+            raise LogFormatError(f"{self.path}: RCOU has no channel columns C1..C4 "
+                                 f"({', '.join(rcou_columns)})")
+        return pattern
+
+    def rcou_channels(self) -> int:
+        """How many RCOU channels the log has (at least 4)."""
+        pattern, names = self.rcou_pattern(), self.column_names("RCOU")
+        return max(n for n in range(1, 33) if n <= 4 or pattern.format(n) in names)
+
+
 def read_dataflash_log(path: str | Path, frame: str | None = None) -> FlightLog:
     """Read an ArduPilot DataFlash log (``.bin``).
 
     Body rates from the primary IMU (the ``IMU`` message; instance ``I`` = 0 where
     logged; IMU2, IMU3 are not used): GyrX, GyrY, GyrZ in rad/s. Motor commands u1..u4
-    from RCOU C1..C4 (Ch1..Ch4, Chan1..Chan4 in older logs), us, held from the latest at
-    or before each IMU sample. Times from TimeUS (TimeMS in older logs). Frame from
-    PARM FRAME_CLASS / FRAME_TYPE, or FRAME in older logs (0 = plus, 1 = X), else
+    from the RCOU channels (C1.., Ch1.. or Chan1.. in older logs) that drive motors
+    1..4 (SERVOn_FUNCTION, else the first four), in our motor order (a plus frame's
+    motors 4, 1, 3, 2 are the paper's P1..P4), us, held from the latest at or before
+    each IMU sample. Times from TimeUS (TimeMS in older logs). Frame from PARM
+    FRAME_CLASS / FRAME_TYPE, or FRAME in older logs (0 = plus, 1 = X), else
     ``frame``. Corrupt bytes are skipped and counted in the notes.
     """
-    path = Path(path)
-    data = read_bytes(path, "an ArduPilot DataFlash log")
-    dfreader = import_pymavlink(path, "pymavlink.DFReader")
-    index = _index_dataflash(data, dfreader)
-    if len(index.formats) == 1:  # only the built-in FMT
-        raise LogFormatError(
-            f"{path}: not an ArduPilot DataFlash log (no FMT message in {len(data)} bytes)"
-        )
+    log = DataflashMessages(path)
+    path, index = log.path, log.index
     notes = []
     if index.skipped_bytes:
         plural = "es" if index.skipped_stretches > 1 else ""
@@ -304,28 +369,31 @@ def read_dataflash_log(path: str | Path, frame: str | None = None) -> FlightLog:
                      f"they define are skipped")
     corrupt = (f"; {index.bad_formats} corrupt FMT message(s) were ignored"
                if index.bad_formats else "")
-    if "IMU" not in index.formats:
+    if not log.has("IMU"):
         raise LogFormatError(
             f"{path}: no IMU messages; an ArduPilot DataFlash log without gyro data "
             f"({len(index.formats)} message types, {index.messages} messages{corrupt})"
         )
-    imu_time = _dataflash_time_column(path, index, "IMU")
+    imu_time = log.time_column("IMU")
     instanced = all("I" in f.columns for f in index.formats["IMU"])
-    imu = _dataflash_columns(path, data, index, "IMU",
-                             (imu_time, "GyrX", "GyrY", "GyrZ", *("I",) * instanced))
+    imu = log.columns("IMU", (imu_time, "GyrX", "GyrY", "GyrZ", *("I",) * instanced))
     if imu is None or not imu[imu_time].size:
         raise LogFormatError(f"{path}: no IMU messages with {imu_time}, GyrX, GyrY, GyrZ")
-    if "RCOU" not in index.formats:
+    if not log.has("RCOU"):
         raise LogFormatError(f"{path}: no RCOU messages (motor outputs) in the log{corrupt}")
-    rcou_columns = index.formats["RCOU"][0].columns
-    pattern = next((p for p in _DF_RCOU_NAMES
-                    if all(p.format(i) in rcou_columns for i in range(1, 5))), None)
-    if pattern is None:
-        raise LogFormatError(f"{path}: RCOU has no channel columns C1..C4 "
-                             f"({', '.join(rcou_columns)})")
-    rcou_time = _dataflash_time_column(path, index, "RCOU")
-    channels = tuple(pattern.format(i) for i in range(1, 5))
-    rcou = _dataflash_columns(path, data, index, "RCOU", (rcou_time, *channels))
+    pattern = log.rcou_pattern()
+    params = log.params()
+    found = frame_from_params(params, "PARM")
+    note = frame_note(found)
+    if note:
+        notes.append(note)
+    outputs = (1, 2, 3, 4) if found is None or found.frame is None else found.channels
+    if max(outputs) > log.rcou_channels():
+        notes.append(f"RCOU has no channel {max(outputs)}, where a motor is: frame unknown")
+        found, outputs = None, (1, 2, 3, 4)
+    rcou_time = log.time_column("RCOU")
+    channels = tuple(pattern.format(i) for i in outputs)
+    rcou = log.columns("RCOU", (rcou_time, *channels))
     if rcou is None or not rcou[rcou_time].size:
         raise LogFormatError(f"{path}: no RCOU messages with {rcou_time}, "
                              f"{', '.join(channels)}")
@@ -343,24 +411,15 @@ def read_dataflash_log(path: str | Path, frame: str | None = None) -> FlightLog:
                        and any(index.offsets[id(f)].size for f in index.formats[n]))
     if secondary:
         notes.append(f"used the primary IMU only ({', '.join(secondary)} not used)")
-    unit = 1e-6 if imu_time == "TimeUS" else 1e-3
-    rate_t = imu[imu_time] * unit
+    rate_t = log.times_s("IMU", imu)
     gyro = np.column_stack([imu["GyrX"], imu["GyrY"], imu["GyrZ"]])
-    motor_t = rcou[rcou_time] * (1e-6 if rcou_time == "TimeUS" else 1e-3)
+    motor_t = log.times_s("RCOU", rcou)
     motors = np.column_stack([rcou[c] for c in channels])
 
     held, values, age = zero_order_hold(rate_t, motor_t, motors)
     notes += hold_notes(held, age, motor_t, "IMU", "RCOU")
     signals = np.column_stack([gyro[held], values])
-
-    params = {}
-    parm = _dataflash_columns(path, data, index, "PARM", ("Name", "Value"))
-    if parm is not None:
-        for name, value in zip(parm["Name"].tolist(), parm["Value"].tolist(), strict=True):
-            params[name.split(b"\0", 1)[0].decode("ascii", "replace")] = float(value)
-    file_frame, frame_note = frame_from_params(params, "PARM")
-    if frame_note:
-        notes.append(frame_note)
+    file_frame = found.frame if found is not None else None
     return finish(path, rate_t[held], signals, file_frame=file_frame, frame=frame,
                    rejected_rows=int((~held).sum()), notes=notes)
 

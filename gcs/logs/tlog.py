@@ -6,14 +6,16 @@ The file format (a stamp before each packet) is ``gcs.logs.tlogformat``. What is
 - rates from HIGHRES_IMU xgyro, ygyro, zgyro (rad/s; what the vehicle streams, DESIGN
   section 5), else SCALED_IMU, else RAW_IMU (mrad/s, as ArduPilot sends them), from the
   system and component that send most of them, primary IMU only (lowest ``id``);
-- motors from the same system's SERVO_OUTPUT_RAW servo1_raw..servo4_raw (us, port 0);
+- motors from the same system's SERVO_OUTPUT_RAW (us, port 0): servo1_raw..servo4_raw,
+  or the outputs the autopilot's parameters say drive motors 1..4, in our motor order;
 - t from the vehicle's own clock (``time_usec``, ``time_boot_ms``), not the receive
   stamp; SERVO_OUTPUT_RAW's 32-bit ``time_usec`` wraps every 71.6 min and is unwrapped
   onto the rate message's clock. If the vehicle's times are missing (zero) or on
   different clocks, the receive stamps are used instead, with a note;
 - frame from ArduPilot's FRAME_CLASS / FRAME_TYPE or FRAME parameter (PARAM_VALUE;
-  0 = plus, 1 = X), else None (the HEARTBEAT's MAV_TYPE_QUADROTOR does not tell plus
-  from X; another MAV_TYPE is noted).
+  0 = plus, 1 = X), or PX4's rotor geometry / SYS_AUTOSTART when its HEARTBEAT is
+  PX4's (``gcs.contract.autopilots``), else None (the HEARTBEAT's MAV_TYPE_QUADROTOR
+  does not tell plus from X; another MAV_TYPE is noted).
 
 The reader frames the file itself rather than through pymavlink's ``mavlogfile``,
 which can lose good packets after a corrupt one (and ``mavutil.mavlink_connection``
@@ -39,9 +41,11 @@ from pathlib import Path
 
 import numpy as np
 
+from gcs.contract.autopilots import ARDUPILOT, MAV_AUTOPILOT_PX4, PX4
 from gcs.logs.binary import (
     finish,
     frame_from_params,
+    frame_note,
     hold_notes,
     import_pymavlink,
     read_bytes,
@@ -59,9 +63,8 @@ _TLOG_FIELDS = {
     "HIGHRES_IMU": ("time_usec", "xgyro", "ygyro", "zgyro", "fields_updated", "id"),
     "SCALED_IMU": ("time_boot_ms", "xgyro", "ygyro", "zgyro"),
     "RAW_IMU": ("time_usec", "xgyro", "ygyro", "zgyro", "id"),
-    "SERVO_OUTPUT_RAW": ("time_usec", "port", "servo1_raw", "servo2_raw", "servo3_raw",
-                         "servo4_raw"),
-    "HEARTBEAT": ("type",),
+    "SERVO_OUTPUT_RAW": ("time_usec", "port", *(f"servo{n}_raw" for n in range(1, 17))),
+    "HEARTBEAT": ("type", "autopilot"),
     "PARAM_VALUE": ("param_id", "param_value"),
     "NAMED_VALUE_FLOAT": ("time_boot_ms", "name", "value"),
 }
@@ -508,7 +511,22 @@ def read_tlog(path: str | Path, frame: str | None = None) -> FlightLog:
             f"{path}: no motor commands: no SERVO_OUTPUT_RAW (port 0) from system "
             f"{vehicle_sys}, which sends the {rate_name}"
         )
-    servo_index, servo_stamp, motors = servo[:, 0], servo[:, 1], servo[:, 6:10]
+    # The frame and the motors' outputs: the autopilot's parameters (the HEARTBEAT says
+    # only "quadrotor", and which autopilot reads them).
+    params = {}
+    for _, _, sys_, _, name, value in scan.rows["PARAM_VALUE"]:
+        if sys_ == vehicle_sys:
+            params[name.split(b"\0", 1)[0].decode("ascii", "replace")] = value
+    beats = scan.rows["HEARTBEAT"]
+    beats = beats[(beats[:, 2] == vehicle_sys) & (beats[:, 3] == vehicle_comp)]
+    autopilot = PX4 if np.any(beats[:, 5] == MAV_AUTOPILOT_PX4) else ARDUPILOT
+    found = frame_from_params(params, "parameter", autopilot)
+    note = frame_note(found)
+    if note:
+        notes.append(note)
+    outputs = (1, 2, 3, 4) if found is None or found.frame is None else found.channels
+    servo_index, servo_stamp = servo[:, 0], servo[:, 1]
+    motors = servo[:, [5 + n for n in outputs]]
 
     rate_t, motor_t = None, None
     if np.any(rate_clock_us != 0) and np.any(servo[:, 4] != 0):
@@ -535,17 +553,8 @@ def read_tlog(path: str | Path, frame: str | None = None) -> FlightLog:
     rejected += int((~held).sum())
     signals = np.column_stack([gyro[held], values])
 
-    # The frame: ArduPilot's frame parameters; the HEARTBEAT says only "quadrotor".
-    params = {}
-    for _, _, sys_, _, name, value in scan.rows["PARAM_VALUE"]:
-        if sys_ == vehicle_sys:
-            params[name.split(b"\0", 1)[0].decode("ascii", "replace")] = value
-    file_frame, frame_note = frame_from_params(params, "parameter")
-    if frame_note:
-        notes.append(frame_note)
-    beats = scan.rows["HEARTBEAT"]
-    types = {int(t) for t in np.unique(beats[(beats[:, 2] == vehicle_sys)
-                                             & (beats[:, 3] == vehicle_comp), 4])}
+    file_frame = found.frame if found is not None else None
+    types = {int(t) for t in np.unique(beats[:, 4])}
     if types and _MAV_TYPE_QUADROTOR not in types:
         names = ", ".join(
             dialect.enums["MAV_TYPE"][t].name if t in dialect.enums["MAV_TYPE"] else str(t)
