@@ -34,7 +34,7 @@ rear, P2 right, P3 front, P4 left), so an autopilot's plus motors 4, 1, 3, 2 are
 spin (``gcs.controller.frames.match_rotors``), so a PX4 airframe's own rotor
 positions decide.
 
-Pure data and functions (no pymavlink): the log readers use the same knowledge.
+Pure data and functions (no I/O, no pymavlink): the log readers use the same knowledge.
 """
 
 from __future__ import annotations
@@ -55,6 +55,11 @@ CONTRACT, ARDUPILOT, PX4, UNKNOWN = "contract", "ardupilot", "px4", "unknown"
 ACTIONS = ("excitation", "adaptive", "fault", "push")
 """The operator's actions, as ``OperatorActions`` names them."""
 N_MOTORS = 4
+FAILURE_TYPE_OFF = 1
+FAILURE_TYPE_WRONG = 4
+"""MAVLink's FAILURE_TYPE (MAV_CMD_INJECT_FAILURE param2) as numbers: the log readers
+import this module, and they do not load pymavlink (``gcs.contract.commands`` has the
+same values from the dialect)."""
 
 
 # -- messages ----------------------------------------------------------------------------
@@ -161,6 +166,13 @@ def autopilot_of(mav_autopilot: int | None, params: Mapping[str, float] = ()) ->
     if mav_autopilot in (None, MAV_AUTOPILOT_GENERIC) and not params:
         return AUTOPILOTS[CONTRACT]  # the contract's vehicle until it says otherwise
     return AUTOPILOTS[UNKNOWN]
+
+
+def heartbeat_dialect(mav_autopilot: int | None) -> Autopilot | None:
+    """ArduPilot's or PX4's dialect by the HEARTBEAT's autopilot field alone (None for
+    any other: the parameters decide, ``autopilot_of``)."""
+    return {MAV_AUTOPILOT_ARDUPILOTMEGA: AUTOPILOTS[ARDUPILOT],
+            MAV_AUTOPILOT_PX4: AUTOPILOTS[PX4]}.get(mav_autopilot)
 
 
 # -- the frame -----------------------------------------------------------------------------
@@ -326,6 +338,8 @@ class Capabilities:
 
     actions: dict[str, ActionState] = field(default_factory=dict)
     fault_note: str = ""
+    fault_type: int = FAILURE_TYPE_WRONG
+    """The MAV_CMD_INJECT_FAILURE failure type a fault sends (param2)."""
 
     def action(self, name: str) -> ActionState:
         return self.actions.get(name, ActionState(False, f"unknown action {name!r}"))
@@ -350,7 +364,7 @@ def capabilities(autopilot: Autopilot, params: Mapping[str, float],
     no_push = ActionState(False, f"no NDI to push into: {name} flies its own controller "
                                  f"(no NDI_* parameters)")
     actions = {"excitation": no_excitation, "adaptive": no_adaptive, "push": no_push}
-    note = ""
+    note, fault_type = "", FAILURE_TYPE_WRONG
     if autopilot.key == PX4:
         if "SYS_FAILURE_EN" not in params:
             actions["fault"] = ActionState(False, "this PX4 has no SYS_FAILURE_EN: no "
@@ -361,11 +375,17 @@ def capabilities(autopilot: Autopilot, params: Mapping[str, float],
                        f"{params['SYS_FAILURE_EN']:g} (PX4 documents it for simulation)")
         else:
             actions["fault"] = ActionState(True)
+            fault_type = FAILURE_TYPE_OFF
             note = ("PX4's own failure injection (MAV_CMD_INJECT_FAILURE, SYS_FAILURE_EN "
-                    "= 1): what a motor failure does is PX4's, in simulation")
+                    "= 1): the motor is switched off (FAILURE_TYPE_OFF), not scaled")
     elif autopilot.key == ARDUPILOT:
         actions["fault"] = ActionState(False, "ArduPilot does not implement "
                                               "MAV_CMD_INJECT_FAILURE")
     else:
         actions["fault"] = ActionState(False, f"{name}: no known failure injection")
-    return Capabilities(actions, note)
+    return Capabilities(actions, note, fault_type)
+
+
+def capabilities_of_contract() -> Capabilities:
+    """The contract's vehicle: every action."""
+    return capabilities(AUTOPILOTS[CONTRACT], {}, True)

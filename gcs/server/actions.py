@@ -18,6 +18,13 @@ dashboard) has checked the operator token; ``who`` names the caller.
   of the vehicle's range) are left out unless the operator includes them by name; a
   plan whose review no longer holds (the vehicle's values changed since, or it is
   older than ``PLAN_LIFETIME_S``) or that is unknown is refused.
+
+What the vehicle offers decides first (``capabilities()``, ``gcs.contract.autopilots``):
+an action it lacks (no NDI to push into on ArduPilot, no multisine of ours on PX4...)
+is refused as ``INVALID`` with the reason, and nothing is sent; the contract's
+parameters are never assumed on another autopilot. A fault on PX4 is PX4's own
+MAV_CMD_INJECT_FAILURE with FAILURE_TYPE_OFF (the motor stops: PX4 has no "scaled"
+motor failure); on the contract's vehicle FAILURE_TYPE_WRONG (scaled by FAIL_MOT_SCALE).
 """
 
 from __future__ import annotations
@@ -30,6 +37,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from gcs.contract import parameters as P
+from gcs.contract.autopilots import Capabilities, capabilities_of_contract
 from gcs.contract.commands import MAV_CMD_INJECT_FAILURE, MavResult, describe_result
 from gcs.controller.mixer import check_model
 from gcs.estimator.model import AxisEstimate, ModelParams, RegressionModel
@@ -115,7 +123,9 @@ class OperatorActions:
                  verdicts: Callable[[str], Mapping[str, Verdict]],
                  record: Callable[[OperatorEvent], None],
                  clock: Callable[[], float],
-                 vehicle_clock: Callable[[], float | None] = lambda: None) -> None:
+                 vehicle_clock: Callable[[], float | None] = lambda: None,
+                 capabilities: Callable[[], Capabilities] = capabilities_of_contract,
+                 ) -> None:
         self.model = model
         self._param_client = ParamClient(link, timeout_s=timeout_s)
         self._commands = CommandClient(link, timeout_s=timeout_s)
@@ -127,6 +137,7 @@ class OperatorActions:
         self._plans: OrderedDict[str, PushPlan] = OrderedDict()
         self._clock = clock
         self._vehicle_clock = vehicle_clock
+        self._capabilities = capabilities
         self._injected: set[int] = set()
 
     @property
@@ -136,11 +147,17 @@ class OperatorActions:
 
     # -- the actions ------------------------------------------------------------------
     def set_excitation(self, on: bool, who: str) -> ActionResult:
+        lacking = self._lacking("excitation", who, {"on": bool(on)})
+        if lacking is not None:
+            return lacking
         return self._set_param("excitation", who, {"on": bool(on)}, P.EXC_ENABLE,
                                1.0 if on else 0.0)
 
     def set_adaptive(self, on: bool, who: str, confirm: bool = False) -> ActionResult:
         request = {"on": bool(on), "confirm": bool(confirm)}
+        lacking = self._lacking("adaptive", who, request)
+        if lacking is not None:
+            return lacking
         if on and not confirm:
             return self._unconfirmed("adaptive", who, request,
                                      "onboard estimates will drive the NDI")
@@ -151,16 +168,24 @@ class OperatorActions:
         if motor not in MOTORS:
             return self._done(who, "fault", request, _refused(
                 "fault", f"motor must be 1..4, got {motor!r}", Refusal.INVALID))
+        lacking = self._lacking("fault", who, request)
+        if lacking is not None:
+            return lacking
+        caps = self._capabilities()
         if not confirm:
             return self._unconfirmed("fault", who, request,
-                                     f"motor {motor} output cut to {P.FAIL_MOT_SCALE}")
+                                     f"motor {motor}: {caps.fault_note}" if caps.fault_note
+                                     else f"motor {motor} output cut to {P.FAIL_MOT_SCALE}")
         result = self._command("fault", who, request,
-                               lambda: self._commands.inject_failure(motor))
+                               lambda: self._commands.inject_failure(motor, caps.fault_type))
         if result.ok:
             self._injected.add(motor)
         return result
 
     def clear_fault(self, who: str) -> ActionResult:
+        lacking = self._lacking("fault", who, {}, "clear fault")
+        if lacking is not None:
+            return lacking
         result = self._command("clear fault", who, {}, lambda: self._commands.clear_failure(0))
         if result.ok:
             self._injected.clear()
@@ -184,6 +209,9 @@ class OperatorActions:
         that source has no estimate or the vehicle's parameters are not known yet)."""
         if source not in SOURCES:
             raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
+        offered = self._capabilities().action("push")
+        if not offered.available:
+            raise ValueError(f"push: {offered.reason}")
         current = dict(self._params())
         if not current:
             raise ValueError("the vehicle's parameters are not known yet")
@@ -225,6 +253,9 @@ class OperatorActions:
         named in ``include``), commit them together, read them back."""
         include = tuple(include)
         request = {"plan": plan_id, "confirm": bool(confirm), "include": list(include)}
+        lacking = self._lacking("push", who, request)
+        if lacking is not None:
+            return lacking
         plan = self._plans.get(plan_id)
         problem = self._plan_problem(plan, plan_id, include)
         if problem is not None:
@@ -253,6 +284,16 @@ class OperatorActions:
             detail))
 
     # -- internals --------------------------------------------------------------------
+    def _lacking(self, action: str, who: str, request: dict,
+                 label: str | None = None) -> ActionResult | None:
+        """The refusal of an action this vehicle does not offer (None: it does)."""
+        offered = self._capabilities().action(action)
+        if offered.available:
+            return None
+        label = label or action
+        return self._done(who, label, request, _refused(
+            label, f"not on this vehicle: {offered.reason}", Refusal.INVALID))
+
     def _done(self, who: str, action: str, request: dict, result: ActionResult) -> ActionResult:
         self._record(OperatorEvent(self._clock(), who, action, request, result.ok,
                                    result.message, result.refusal, self._vehicle_clock()))

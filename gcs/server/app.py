@@ -175,6 +175,7 @@ def snapshot_json(snap: Any) -> dict[str, Any]:
         "events": [event_json(e) for e in snap.events],
         "params": strict_json(dict(snap.params)),
         "samples": int(snap.samples),
+        "sample_rate_hz": finite_or_none(snap.sample_rate_hz),
         "vehicle": strict_json(snap.vehicle),
         "stale": bool(snap.stale),
         "sample_age_s": finite_or_none(snap.sample_age_s),

@@ -67,6 +67,13 @@ class SessionRecorder:
                                         daemon=True)
         self._thread.start()
 
+    def set_columns(self, estimate_columns: Sequence[str]) -> None:
+        """Other estimate columns (the vehicle's frame became known); only before the
+        first row, so one file holds one model's columns."""
+        if self._estimates_writer is not None:
+            raise RuntimeError("estimates.csv is already written with its columns")
+        self._columns = list(estimate_columns)
+
     # -- producers (any thread) --------------------------------------------------------
     def event(self, record: dict) -> None:
         """One line of ``events.jsonl`` (strict JSON: NaN and infinities become null)."""

@@ -20,6 +20,18 @@ files are written by the recorder's own thread (``gcs.server.recording``).
 
 Operator actions go the other way only through the session (``gcs.server.actions``),
 which records who asked for what and what came of it.
+
+Third-party autopilots (``gcs.contract.autopilots``): when the vehicle's HEARTBEAT
+names ArduPilot or PX4 and its parameter list is not the contract's, the session
+reads the frame from that list (FRAME_CLASS / FRAME_TYPE, PX4's rotor geometry) and
+estimates in that frame's model, configures the feed for the autopilot's rate and
+motor messages in our motor order, asks it to stream them
+(MAV_CMD_SET_MESSAGE_INTERVAL) and for its AUTOPILOT_VERSION, and estimates on the
+default bins (0.1-1.5 Hz in 0.04 Hz steps): such a vehicle flies no multisine of ours,
+so every fit is checked against no excitation and says "not excited" unless the data
+prove otherwise. What the vehicle lets the operator do (``Capabilities``) is in
+``Snapshot.vehicle.actions``, each with the reason when it is not offered; the
+actions refuse what the vehicle lacks before sending anything.
 """
 
 from __future__ import annotations
@@ -35,7 +47,18 @@ from pathlib import Path
 from typing import Any
 
 from gcs.contract import parameters as P
-from gcs.contract.dialect import is_armed, mode_name
+from gcs.contract.autopilots import (
+    CONTRACT,
+    Autopilot,
+    Capabilities,
+    VehicleFrame,
+    autopilot_of,
+    capabilities,
+    heartbeat_dialect,
+    vehicle_frame,
+)
+from gcs.contract.commands import result_name
+from gcs.contract.dialect import is_armed, mavlink, mode_name
 from gcs.contract.excitation import (
     INPUT_DELAY_S,
     MOTOR_LAG_S,
@@ -47,7 +70,7 @@ from gcs.contract.excitation import (
 from gcs.controller.frames import geometry
 from gcs.estimator.actuator import check_actuator
 from gcs.estimator.change import AdaptiveEstimator
-from gcs.estimator.ftr import load_live_kernels
+from gcs.estimator.ftr import FtrConfig, load_live_kernels
 from gcs.estimator.model import AxisEstimate, RegressionModel, model_for
 from gcs.estimator.verdict import Verdict, axis_verdict
 from gcs.server import report
@@ -65,6 +88,7 @@ from gcs.server.state import (
     VehicleStatus,
 )
 from gcs.server.strict_json import finite_or_none
+from gcs.telemetry.commands import CommandClient, CommandError
 from gcs.telemetry.link import Link, SampleFeed
 from gcs.telemetry.mirror import ExcitationReport, OnboardMirror, RemoteChangeEvent
 from gcs.telemetry.params import ParamClient
@@ -81,9 +105,20 @@ FOREIGN_LIST_MIN = 50
 """A parameter list this long without the contract's names is a real autopilot's."""
 UNANSWERED_WINDOW_S = 60.0
 """Requests the vehicle did not confirm within this window make the health degraded."""
+SAMPLE_RATE_WINDOW_S = 2.0
+"""The sample rate is measured over this much of the vehicle's time."""
 EVENT_LEAD_S = 5.0
 """A change's onset may lead the newest sample by this much (the vehicle's clock
 runs ahead of the telemetry that reached us); later is not plausible."""
+
+
+def _third_party_config(params: Mapping[str, float], dialect: Autopilot) -> FtrConfig:
+    """The FTR settings for a vehicle that is not the contract's: the default bins (it
+    flies no multisine of ours), the default forgetting per the sample period the
+    station asks it for, and no actuator model (its motors' delay and lag are not
+    known here: none is assumed)."""
+    rate_hz = dialect.telemetry_rate_hz or 50.0
+    return FtrConfig(sample_period_s=1.0 / rate_hz)
 
 
 def _a_whole_parameter_list(params: Mapping[str, float]) -> bool:
@@ -139,6 +174,12 @@ class StationSession:
         self._designs: queue.Queue = queue.Queue()
         self._torque_directions = geometry(frame).torque_directions()
         self._heard_count = 0
+        self._dialect: Autopilot | None = None  # known with the parameters
+        self._vehicle_frame: VehicleFrame | None = None
+        self._capabilities: Capabilities | None = None
+        self._version: dict[str, Any] | None = None  # AUTOPILOT_VERSION, when heard
+        self._stream_requests: dict[str, str] = {}  # message -> the vehicle's answer
+        self._sample_times: deque[float] = deque(maxlen=8192)
         self._adopting = threading.Lock()  # one estimator build at a time
         self._station: dict[str, AxisEstimate] = {}
         self._attitude: tuple[float, float, float] | None = None
@@ -158,7 +199,7 @@ class StationSession:
             link, self.model, timeout_s=action_timeout_s, params=self._known_params,
             params_changed=self._params_confirmed, estimates=self._estimates_of,
             verdicts=self._verdicts_of, record=self._record_operator, clock=clock,
-            vehicle_clock=self._vehicle_time)
+            vehicle_clock=self._vehicle_time, capabilities=self.capabilities)
 
         self.events = EventLog(self._record_change, clock)
         self.mirror = OnboardMirror(self.model)
@@ -278,6 +319,19 @@ class StationSession:
         return report.write_archive(self.record_dir, path, self.model, live)
 
     # -- what the actions see ---------------------------------------------------------
+    def capabilities(self) -> Capabilities:
+        """What the vehicle lets the operator do now. Until its parameters are known: a
+        vehicle whose HEARTBEAT names ArduPilot or PX4 offers nothing yet (they say
+        what it has); any other is taken for the contract's vehicle."""
+        with self._lock:
+            known = self._capabilities
+        if known is not None:
+            return known
+        dialect = heartbeat_dialect(getattr(self.link, "autopilot", None))
+        if dialect is None:
+            return capabilities(autopilot_of(None), {}, True)
+        return capabilities(dialect, {}, False)
+
     def _known_params(self) -> dict[str, float]:
         with self._lock:
             return dict(self._params)
@@ -318,6 +372,19 @@ class StationSession:
             self._heartbeat = (is_armed(msg), mode_name(msg))
         elif kind == "PARAM_VALUE":
             self._heard_parameter(msg)
+        elif kind == "AUTOPILOT_VERSION":
+            self._heard_version(msg)
+
+    def _heard_version(self, msg: Any) -> None:
+        """AUTOPILOT_VERSION: the firmware's version (major.minor.patch, its release
+        type) and its MAV_PROTOCOL_CAPABILITY bits, for the operator."""
+        sw = int(msg.flight_sw_version)
+        kinds = {0: "dev", 64: "alpha", 128: "beta", 192: "rc", 255: "official"}
+        version = {"flight_sw": f"{sw >> 24 & 0xFF}.{sw >> 16 & 0xFF}.{sw >> 8 & 0xFF}",
+                   "release": kinds.get(sw & 0xFF, str(sw & 0xFF)),
+                   "capabilities": int(msg.capabilities)}
+        with self._lock:
+            self._version = version
 
     def _heard_parameter(self, msg: Any) -> None:
         """Every PARAM_VALUE the vehicle sends keeps the known values current (a value
@@ -371,6 +438,12 @@ class StationSession:
             self._samples += 1
             previous, self._last_sample = self._last_sample, sample
             self._last_sample_wall = time.monotonic()
+            times = self._sample_times
+            if times and sample.t_s <= times[-1]:
+                times.clear()
+            times.append(sample.t_s)
+            while sample.t_s - times[0] > SAMPLE_RATE_WINDOW_S:
+                times.popleft()
             if self._estimator is None:
                 return
             if previous is not None and sample.t_s <= previous.t_s:
@@ -472,13 +545,30 @@ class StationSession:
             with self._lock:
                 if self._estimator is not None:
                     return
+            dialect = autopilot_of(getattr(self.link, "autopilot", None), params)
+            frame = vehicle_frame(dialect, params, self.model.frame)
+            caps = capabilities(dialect, params, True)
+            with self._lock:
+                self._dialect, self._vehicle_frame, self._capabilities = dialect, frame, caps
+            if frame.frame is None:
+                with self._lock:
+                    self._config_problem = f"cannot estimate: {frame.problem}"
+                raise ValueError(frame.problem)
             try:
-                config = estimator_config(params, *self._actuator)
+                if dialect.key == CONTRACT:
+                    config = estimator_config(params, *self._actuator)
+                else:
+                    config = _third_party_config(params, dialect)
+                    self._use_frame(frame.frame)
+                    self.feed.configure(dialect, frame)
             except ValueError as exc:
                 with self._lock:
                     self._config_problem = f"cannot estimate: {exc}"
                 raise
             estimator = AdaptiveEstimator(self.model, config, check_excitation=True)
+            if dialect.key != CONTRACT and dialect.telemetry_rate_hz is not None:
+                threading.Thread(target=self._ask_streams, args=(dialect,), daemon=True,
+                                 name="session-streams").start()
             with self._lock:
                 self._params = dict(params)
                 self._estimator = estimator
@@ -499,6 +589,38 @@ class StationSession:
                 {"publish_rate_hz": self.publish_rate_hz,
                  "estimate_rate_hz": self.estimate_rate_hz,
                  "samples_after_t": after_t})
+
+    def _use_frame(self, frame: str) -> None:
+        """Estimate in ``frame``'s model (a third-party vehicle's parameters said it);
+        before any estimate exists, so nothing recorded is in the other model."""
+        if frame == self.model.frame:
+            return
+        self.model = model_for(frame)
+        self.actions.model = self.model
+        self._torque_directions = geometry(frame).torque_directions()
+        if self.recorder is not None:
+            self.recorder.set_columns(self._history_keys())
+
+    def _ask_streams(self, dialect: Autopilot) -> None:
+        """Ask a third-party autopilot to stream its rate, motor and attitude messages
+        at the dialect's rate (MAV_CMD_SET_MESSAGE_INTERVAL), and for its
+        AUTOPILOT_VERSION (MAV_CMD_REQUEST_MESSAGE); each answer kept for the state."""
+        client = CommandClient(self.link, timeout_s=self._params_client.timeout_s)
+        interval_us = 1e6 / dialect.telemetry_rate_hz
+        wanted = (dialect.rate_messages[0], dialect.motor_messages[0], "ATTITUDE")
+        asks = [(name, lambda n=name: client.set_message_interval(
+            getattr(mavlink, f"MAVLINK_MSG_ID_{n}"), interval_us)) for name in wanted]
+        asks.append(("AUTOPILOT_VERSION", lambda: client.request_message(
+            mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)))
+        for name, ask in asks:
+            if self._stop.is_set():
+                return
+            try:
+                answer = result_name(ask())
+            except (CommandError, RuntimeError, ValueError) as exc:
+                answer = f"no answer ({exc})"
+            with self._lock:
+                self._stream_requests[name] = answer
 
     # -- the publisher ----------------------------------------------------------------
     def _publish_loop(self) -> None:
@@ -546,10 +668,31 @@ class StationSession:
         armed, mode = self._heartbeat or (None, None)
         flag = {name: (None if name not in self._params else self._params[name] == 1.0)
                 for name in (P.EXC_ENABLE, P.FTR_ADAPT, P.SYS_FAILURE_EN)}
-        vehicle = VehicleStatus(armed=armed, mode=mode, excitation=flag[P.EXC_ENABLE],
-                                adaptive=flag[P.FTR_ADAPT],
-                                failure_injection=flag[P.SYS_FAILURE_EN],
-                                injected_faults=self.actions.injected_faults)
+        dialect = self._dialect
+        frame = self._vehicle_frame
+        caps = self._capabilities
+        if caps is None:
+            beat = heartbeat_dialect(getattr(self.link, "autopilot", None))
+            caps = capabilities(beat or autopilot_of(None), {}, beat is None)
+        rate_message, motor_message = self.feed.streams
+        vehicle = VehicleStatus(
+            armed=armed, mode=mode, excitation=flag[P.EXC_ENABLE],
+            adaptive=flag[P.FTR_ADAPT], failure_injection=flag[P.SYS_FAILURE_EN],
+            injected_faults=self.actions.injected_faults,
+            autopilot=dialect.key if dialect is not None else None,
+            autopilot_name=dialect.name if dialect is not None else None,
+            frame=frame.frame if frame is not None else None,
+            frame_source=(frame.source or frame.problem) if frame is not None else None,
+            motor_outputs=frame.channels if frame is not None and frame.frame else None,
+            version=dict(self._version) if self._version is not None else None,
+            actions={name: {"available": state.available, "reason": state.reason}
+                     for name, state in caps.actions.items()},
+            fault_note=caps.fault_note or None,
+            telemetry={"rates": rate_message, "motors": motor_message},
+            stream_requests=dict(self._stream_requests))
+        times = self._sample_times
+        sample_rate = ((len(times) - 1) / (times[-1] - times[0])
+                       if len(times) >= 2 and times[-1] > times[0] else None)
         return Snapshot(
             wall_time_s=self._clock(),
             vehicle_time_s=sample.t_s if sample is not None else None,
@@ -562,6 +705,7 @@ class StationSession:
             events=self.events.events(),
             params=dict(self._params),
             samples=self._samples,
+            sample_rate_hz=sample_rate,
             verdicts=verdicts,
             vehicle=vehicle,
             stale=stale_s is not None,

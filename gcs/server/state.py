@@ -61,6 +61,16 @@ class VehicleStatus:
     armed, mode: from its HEARTBEAT; excitation, adaptive, failure_injection: its
     EXC_ENABLE, FTR_ADAPT and SYS_FAILURE_EN parameters; injected_faults: motors this
     station cut (accepted by the vehicle) and has not cleared since.
+
+    What kind of vehicle it is (``gcs.contract.autopilots``): autopilot (``contract``,
+    ``ardupilot``, ``px4``, ``unknown``; None until its parameters are known) and its
+    name; frame (``plus``, ``x``, None: unknown) and where that came from (or why it is
+    unknown); motor_outputs: the output channel of each of our motors 1..4; version:
+    its AUTOPILOT_VERSION (flight software, release type, capability bits); actions:
+    per operator action, ``{"available": bool, "reason": str}`` (why not, in words);
+    fault_note: what a fault injection means on this vehicle; telemetry: the messages
+    the samples come from (``rates``, ``motors``); stream_requests: per message the
+    vehicle was asked to stream (and AUTOPILOT_VERSION), its answer.
     """
 
     armed: bool | None = None
@@ -69,6 +79,16 @@ class VehicleStatus:
     adaptive: bool | None = None
     failure_injection: bool | None = None
     injected_faults: tuple[int, ...] = ()
+    autopilot: str | None = None
+    autopilot_name: str | None = None
+    frame: str | None = None
+    frame_source: str | None = None
+    motor_outputs: tuple[int, ...] | None = None
+    version: dict | None = None
+    actions: dict[str, dict] = field(default_factory=dict)
+    fault_note: str | None = None
+    telemetry: dict[str, str | None] = field(default_factory=dict)
+    stream_requests: dict[str, str] = field(default_factory=dict)
 
 
 class Refusal(StrEnum):
@@ -127,6 +147,9 @@ class Snapshot:
     events: tuple[ChangeReport, ...]
     params: dict[str, float]
     samples: int
+    sample_rate_hz: float | None = None
+    """Samples per second of the vehicle's time, over the last couple of seconds (None:
+    fewer than two): the telemetry's own rate, whatever the link's pace."""
     verdicts: dict[str, dict[str, Verdict]] = field(default_factory=dict)
     """Per source and axis, the verdict on its estimate (``gcs.estimator.verdict``)."""
     vehicle: VehicleStatus = field(default_factory=VehicleStatus)

@@ -83,6 +83,13 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from gcs.contract.autopilots import (
+    MAV_AUTOPILOT_ARDUPILOTMEGA,
+    MAV_AUTOPILOT_PX4,
+    Autopilot,
+    VehicleFrame,
+    heartbeat_dialect,
+)
 from gcs.contract.dialect import (
     HIGHRES_IMU_GYRO_FIELDS,
     STATION_COMPONENT_ID,
@@ -95,6 +102,7 @@ from gcs.contract.dialect import (
     receive,
     track_senders,
 )
+from gcs.telemetry.held_samples import HeldSampleAssembler
 from gcs.telemetry.samples import AssemblerStats, Sample, SampleAssembler
 from gcs.telemetry.sequence import SequenceCounter
 from gcs.telemetry.subscribers import Subscribers
@@ -113,6 +121,8 @@ TELEMETRY_TO_ADOPT = 10
 TELEMETRY_TYPES = frozenset(("HIGHRES_IMU", "SERVO_OUTPUT_RAW", "ATTITUDE", "RAW_IMU",
                              "SCALED_IMU", "SCALED_IMU2", "ACTUATOR_OUTPUT_STATUS"))
 IMU_TYPES = ("HIGHRES_IMU", "SCALED_IMU", "RAW_IMU")
+FOREIGN = (MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4)
+"""Autopilots whose telemetry is not the contract's (``gcs.contract.autopilots``)."""
 REELECT_AFTER_S = 10.0
 CONFLICT_WINDOW_S = 2.0
 MAX_SYSTEMS = 16
@@ -405,10 +415,14 @@ class Link:
         """What makes a connected link degraded, in words."""
         problems = []
         imu_hz = max((rates.get(k, 0.0) for k in IMU_TYPES), default=0.0)
+        # a third-party autopilot's nominal rate is what the station asks it for
+        dialect = heartbeat_dialect(self._autopilot)
+        nominal = (dialect.telemetry_rate_hz if dialect is not None
+                   and dialect.telemetry_rate_hz else self._nominal_imu_hz)
         if imu_hz == 0.0:
-            problems.append(f"no IMU (nominal {self._nominal_imu_hz:.0f} Hz)")
-        elif imu_hz < DEGRADED_RATE * self._nominal_imu_hz:
-            problems.append(f"IMU at {imu_hz:.0f} Hz (nominal {self._nominal_imu_hz:.0f})")
+            problems.append(f"no IMU (nominal {nominal:.0f} Hz)")
+        elif imu_hz < DEGRADED_RATE * nominal:
+            problems.append(f"IMU at {imu_hz:.0f} Hz (nominal {nominal:.0f})")
         # loss over the last few seconds, not since the start
         recent = self._recent_loss
         if not recent or now - recent[-1][0] >= 0.5:
@@ -562,18 +576,27 @@ class Link:
 
 
 class SampleFeed:
-    """Samples from a link: HIGHRES_IMU + SERVO_OUTPUT_RAW through a ``SampleAssembler``.
+    """Samples from a link: HIGHRES_IMU + SERVO_OUTPUT_RAW through a ``SampleAssembler``
+    (the contract's vehicle), or, once ``configure``d for a third-party autopilot, its
+    rate and motor messages through a ``HeldSampleAssembler``
+    (``gcs.telemetry.held_samples``).
 
     Subscribes on construction; ``close()`` (or the ``with`` block's end) unsubscribes.
     Subscribers get each ``Sample`` on the link's receive thread, in time order; a
     subscriber that raises is counted (``callback_errors``) and the others still run.
     Only the primary IMU (``id`` 0) with gyro fields set and servo port 0 are used; other
-    HIGHRES_IMU / SERVO_OUTPUT_RAW messages are counted in ``ignored_messages``.
+    HIGHRES_IMU / SERVO_OUTPUT_RAW messages are counted in ``ignored_messages``. A
+    vehicle whose HEARTBEAT names ArduPilot or PX4 gives no samples until the feed is
+    configured with its frame (its motor order is not ours): its telemetry until then
+    is counted in ``waiting_messages``.
     """
 
     def __init__(self, link: Link, *, max_wait_s: float = 0.05,
                  max_reorder_s: float = 0.02) -> None:
+        self._link = link
         self._assembler = SampleAssembler(max_wait_s=max_wait_s, max_reorder_s=max_reorder_s)
+        self._held: HeldSampleAssembler | None = None
+        self.waiting_messages = 0
         self._lock = threading.RLock()  # the assembler and in-order delivery
         self._subscribers: Subscribers[Sample] = Subscribers()
         self.ignored_messages = 0
@@ -591,12 +614,30 @@ class SampleFeed:
     def stats(self) -> AssemblerStats:
         """The assembler's counters (a snapshot)."""
         with self._lock:
-            return self._assembler.stats
+            return (self._held or self._assembler).stats
+
+    def configure(self, autopilot: Autopilot, frame: VehicleFrame) -> None:
+        """Take samples from ``autopilot``'s rate and motor messages, its motors in our
+        order by ``frame`` (ValueError for an unknown frame). The contract's vehicle
+        needs no configuring."""
+        held = HeldSampleAssembler(autopilot, frame)
+        with self._lock:
+            self._held = held
+
+    @property
+    def streams(self) -> tuple[str | None, str | None]:
+        """The rate and motor messages samples come from (None: not heard yet). Reads
+        without the feed's lock (one reference, two strings): a caller may hold its
+        own lock while the receive thread delivers a sample into it."""
+        held = self._held
+        if held is None:
+            return ("HIGHRES_IMU", "SERVO_OUTPUT_RAW")
+        return (held.rate_message, held.motor_message)
 
     def flush(self) -> None:
         """Deliver every completed pair now (end of a stream); drop waiting halves."""
         with self._lock:
-            self._deliver(self._assembler.flush())
+            self._deliver((self._held or self._assembler).flush())
 
     def close(self) -> None:
         """Stop listening to the link (idempotent)."""
@@ -609,7 +650,16 @@ class SampleFeed:
         self.close()
 
     def _on_message(self, msg) -> None:
+        held = self._held
+        if held is not None:
+            with self._lock:
+                self._deliver(held.add_message(msg))
+            return
         kind = msg.get_type()
+        if kind in TELEMETRY_TYPES and getattr(self._link, "autopilot", None) in FOREIGN:
+            with self._lock:
+                self.waiting_messages += 1
+            return
         if kind == "HIGHRES_IMU":
             usable = (msg.fields_updated & HIGHRES_IMU_GYRO_FIELDS == HIGHRES_IMU_GYRO_FIELDS
                       and getattr(msg, "id", 0) == 0)
