@@ -338,16 +338,20 @@ def _add_replay_command(sub: argparse._SubParsersAction) -> None:
     """``gcs replay LOG``: a recorded session through the station, at a chosen speed."""
     replay = sub.add_parser(
         "replay",
-        help="replay a recorded session (.tlog) through the station",
+        help="replay a recorded session (.tlog) or a flight log (.bin, .ulg) through the "
+             "station",
         description=(
             "Sends a recorded telemetry log's packets (a session's telemetry.tlog, or any "
             "tlog of a vehicle that speaks the contract) to the station at the recorded "
             "pace times --speed, and runs the station on it: estimates, mirror, "
-            "dashboard, REST API and a new recording, as for a live vehicle. The "
-            "station stays up after the replay ends, until Ctrl-C or --duration."
+            "dashboard, REST API and a new recording, as for a live vehicle. An "
+            "ArduPilot DataFlash log (.bin) or a PX4 ULog (.ulg) is streamed as that "
+            "autopilot streams it (its HEARTBEAT, AUTOPILOT_VERSION, parameters, rate and "
+            "motor messages at their logged times). The station stays up after the "
+            "replay ends, until Ctrl-C or --duration."
         ),
     )
-    replay.add_argument("log", type=Path, help="the .tlog to replay")
+    replay.add_argument("log", type=Path, help="the .tlog, .bin or .ulg to replay")
     replay.add_argument("--speed", type=float, default=1.0,
                         help="times the recorded pace (default 1)")
     replay.add_argument("--duration", type=float, metavar="S",
@@ -372,7 +376,12 @@ def _add_replay_command(sub: argparse._SubParsersAction) -> None:
         from gcs.telemetry.replay import TlogReplay
 
         try:
-            replay = TlogReplay(args.log, target, speed=args.speed)
+            if args.log.suffix.lower() in (".bin", ".ulg"):
+                from gcs.telemetry.logstream import LogReplay
+
+                replay = LogReplay(args.log, target, speed=args.speed)
+            else:
+                replay = TlogReplay(args.log, target, speed=args.speed)
         except (LogFormatError, OSError, ValueError) as exc:
             print(f"gcs replay: error: {exc}", file=sys.stderr)
             return 2

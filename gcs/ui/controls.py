@@ -17,6 +17,10 @@ Toggles: "Excitation" and "Adaptive NDI" are checkboxes that show the vehicle's
 not what was last clicked: a click asks the vehicle, and the box follows the
 vehicle's answer.
 
+What the vehicle offers: an action the vehicle lacks (``Snapshot.vehicle.actions``:
+no NDI to push into on ArduPilot, no multisine of ours on PX4...) stays disabled even
+when unlocked, and the panel says why under "Not on this vehicle".
+
 Hold-to-confirm (``HoldToConfirm``) for a fault, a push and adaptive mode on. viser's
 widgets report clicks, not a held button, so "hold" is a second, deliberate press:
 the first press shows what will happen and arms a countdown (``arm_s``, 3-2-1, the
@@ -240,7 +244,9 @@ class OperatorControls:
         self._confirm = confirm or HoldToConfirm()
         self._vehicle: Any = None
         self._fault_scale = P.default(P.FAIL_MOT_SCALE)
+        self._fault_note: str | None = None
         self._shown_confirm: tuple | None = None
+        self._offered: dict[str, dict] = {}  # action -> {"available", "reason"}
 
         with gui.add_folder("Operator", order=order):
             self.lock_text = gui.add_markdown("**LOCKED**: enter the operator token.")
@@ -269,8 +275,13 @@ class OperatorControls:
                                                  disabled=True)
             self.cancel = gui.add_button("Cancel", visible=False, disabled=True)
             self.result = gui.add_markdown("")
+            self.not_offered = gui.add_markdown("", visible=False)
         self.controls = (self.excitation, self.adaptive, self.fault_motor, self.fault,
                          self.clear, self.push_source, self.review_push, self.cancel)
+        self._action_of = {id(self.excitation): "excitation", id(self.adaptive): "adaptive",
+                           id(self.fault_motor): "fault", id(self.fault): "fault",
+                           id(self.clear): "fault", id(self.push_source): "push",
+                           id(self.review_push): "push"}
 
         self.unlock.on_click(lambda _e: self.enter_token(str(self.token.value)))
         self.lock_button.on_click(lambda _e: self.lock())
@@ -323,8 +334,13 @@ class OperatorControls:
         self._show_confirm(force=True)
 
     def _set_enabled(self, on: bool) -> None:
+        """Controls live when unlocked, except the actions the vehicle lacks."""
         for handle in self.controls:
-            handle.disabled = not on
+            action = self._action_of.get(id(handle))
+            offered = action is None or self._offered.get(action, {}).get("available", True)
+            want = not (on and offered)
+            if handle.disabled != want:
+                handle.disabled = want
 
     def _check_unlocked(self) -> bool:
         if self.unlocked:
@@ -337,9 +353,20 @@ class OperatorControls:
         """Toggles and labels from the vehicle's state."""
         vehicle = snap.vehicle
         self._fault_scale = P.value_or_default(snap.params, P.FAIL_MOT_SCALE)
+        offered = dict(getattr(vehicle, "actions", None) or {})
         with self._lock:
             busy = self._busy
             self._vehicle = vehicle
+            foreign = getattr(vehicle, "autopilot", None) not in (None, "contract")
+            self._fault_note = getattr(vehicle, "fault_note", None) if foreign else None
+            if offered != self._offered:
+                self._offered = offered
+                self._set_enabled(self._unlocked)
+                lacking = [(a, o.get("reason", "")) for a, o in offered.items()
+                           if not o.get("available", True)]
+                self.not_offered.content = "**Not on this vehicle**\n\n" + "\n".join(
+                    f"- *{fmt.esc(a)}*: {fmt.esc(why)}" for a, why in lacking)
+                self.not_offered.visible = bool(lacking)
         if busy != "excitation":
             self._set_box(self.excitation, vehicle.excitation,
                           _flag_label("Excitation", P.EXC_ENABLE, vehicle.excitation))
@@ -405,9 +432,11 @@ class OperatorControls:
         if motor not in MOTORS:
             self._show_result(False, f"motor must be 1..4, got {motor!r}")
             return
+        what = (f"**Fault on motor {motor}?** {self._fault_note}." if self._fault_note else
+                f"**Cut motor {motor} to {100 * self._fault_scale:.0f} % of its "
+                "effectiveness?**")
         self._ask(_Pending("fault", motor, f"cut motor {motor}"),
-                  f"**Cut motor {motor} to {100 * self._fault_scale:.0f} % of its "
-                  "effectiveness?** The vehicle flies with the fault until it is cleared.")
+                  f"{what} The vehicle flies with the fault until it is cleared.")
 
     def request_adaptive(self) -> None:
         self._ask(_Pending("adaptive", True, "adaptive on"),
