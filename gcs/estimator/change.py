@@ -381,7 +381,11 @@ class AdaptiveEstimator:
 
     With ``check_excitation`` each axis is checked against the known excitation
     (``reference``, ``gcs.estimator.instrument``), and the fit starts afresh when the
-    excitation starts, so that its window holds excited data only.
+    excitation starts, so that its window holds excited data only. With
+    ``detect_unexcited=False`` as well, the detector trusts only a fit the check judges
+    excited: a vehicle flying no known excitation (a third-party autopilot) then raises
+    no change from a fit the data do not support (on a real unexcited flight such
+    fits gave "motor 3 effectiveness -65 %" out of trim drift).
     """
 
     def __init__(
@@ -391,6 +395,7 @@ class AdaptiveEstimator:
         detector: ChangeDetectorConfig | None = None,
         prior: ModelParams | None = None,
         check_excitation: bool = False,
+        detect_unexcited: bool = True,
     ) -> None:
         self.model = model
         self.config = config or FtrConfig()
@@ -398,6 +403,7 @@ class AdaptiveEstimator:
             raise ValueError("change detection needs the slope6 derivative (time-domain z)")
         self.detector = detector or ChangeDetectorConfig()
         self.check_excitation = bool(check_excitation)
+        self.detect_unexcited = bool(detect_unexcited) or not self.check_excitation
         self._axes = [
             _AxisTracker(a, FourierRegression(model.select((a.axis,)), self.config, prior),
                          self.detector)
@@ -632,7 +638,10 @@ class AdaptiveEstimator:
             if tracker.restarting and fit.ok:
                 tracker.restarting = False  # the restarted fit stands on its own
             estimate = self._with_isolation(tracker, fit)
-            if estimate.ok:
+            check = tracker.monitor.check(tracker.axis) if tracker.monitor is not None else None
+            trust = estimate.ok and (self.detect_unexcited or check is None
+                                     or check.judge()[0] == "ok")
+            if trust:
                 tracker.trusted = estimate
                 if tracker.trusted_since is None:
                     tracker.trusted_since = estimate.t
@@ -641,8 +650,7 @@ class AdaptiveEstimator:
                     tracker.history[0][0] < estimate.t - self.detector.buffer_s
                 ):
                     tracker.history.popleft()
-            if tracker.monitor is not None:
-                check = tracker.monitor.check(tracker.axis)
+            if check is not None:
                 status = check.judge()[0] if estimate.ok else estimate.status
                 estimate = dataclasses.replace(estimate, status=status, excitation=check)
             if tracker.restarting:

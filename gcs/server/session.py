@@ -424,10 +424,17 @@ class StationSession:
                 if _a_whole_parameter_list(heard):
                     complete = heard
         if complete is not None:
-            try:
-                self._adopt_parameters(complete)
-            except ValueError:
-                pass  # said in the snapshot's problems; the fetch thread asks again
+            # built on a thread of its own: the first estimator takes about a second
+            # (its kernels), and the link's receive thread must not stop that long
+            # (at 1000 messages a second its socket would overflow)
+            threading.Thread(target=self._adopt_heard, args=(complete,), daemon=True,
+                             name="session-adopt").start()
+
+    def _adopt_heard(self, params: dict[str, float]) -> None:
+        try:
+            self._adopt_parameters(params)
+        except ValueError:
+            pass  # said in the snapshot's problems; the fetch thread asks again
 
     def _reject(self, what: str) -> None:
         with self._lock:
@@ -449,8 +456,9 @@ class StationSession:
             if previous is not None and sample.t_s <= previous.t_s:
                 # The vehicle's clock started again (a reboot, a confirmed jump): its old
                 # window describes another flight; estimate afresh from here.
-                self._estimator = AdaptiveEstimator(self.model, self._estimator_config,
-                                                    check_excitation=True)
+                self._estimator = AdaptiveEstimator(
+                    self.model, self._estimator_config, check_excitation=True,
+                    detect_unexcited=self._estimator.detect_unexcited)
                 self._station = {}
                 self._epoch += 1
             reference = self._reference
@@ -565,7 +573,8 @@ class StationSession:
                 with self._lock:
                     self._config_problem = f"cannot estimate: {exc}"
                 raise
-            estimator = AdaptiveEstimator(self.model, config, check_excitation=True)
+            estimator = AdaptiveEstimator(self.model, config, check_excitation=True,
+                                          detect_unexcited=dialect.key == CONTRACT)
             if dialect.key != CONTRACT and dialect.telemetry_rate_hz is not None:
                 threading.Thread(target=self._ask_streams, args=(dialect,), daemon=True,
                                  name="session-streams").start()
@@ -675,6 +684,11 @@ class StationSession:
             beat = heartbeat_dialect(getattr(self.link, "autopilot", None))
             caps = capabilities(beat or autopilot_of(None), {}, beat is None)
         rate_message, motor_message = self.feed.streams
+        waiting, held = self.feed.held_counts()
+        telemetry = {"rates": rate_message, "motors": motor_message}
+        if held is not None:
+            telemetry.update(unused_before_frame=waiting, dropped=held.dropped,
+                             dropped_unpaired=held.dropped_unpaired)
         vehicle = VehicleStatus(
             armed=armed, mode=mode, excitation=flag[P.EXC_ENABLE],
             adaptive=flag[P.FTR_ADAPT], failure_injection=flag[P.SYS_FAILURE_EN],
@@ -688,7 +702,7 @@ class StationSession:
             actions={name: {"available": state.available, "reason": state.reason}
                      for name, state in caps.actions.items()},
             fault_note=caps.fault_note or None,
-            telemetry={"rates": rate_message, "motors": motor_message},
+            telemetry=telemetry,
             stream_requests=dict(self._stream_requests))
         times = self._sample_times
         sample_rate = ((len(times) - 1) / (times[-1] - times[0])

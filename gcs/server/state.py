@@ -69,7 +69,10 @@ class VehicleStatus:
     its AUTOPILOT_VERSION (flight software, release type, capability bits); actions:
     per operator action, ``{"available": bool, "reason": str}`` (why not, in words);
     fault_note: what a fault injection means on this vehicle; telemetry: the messages
-    the samples come from (``rates``, ``motors``); stream_requests: per message the
+    the samples come from (``rates``, ``motors``) and, for a third-party autopilot,
+    ``unused_before_frame`` (its rate and motor messages before its parameters said
+    the frame), ``dropped`` and ``dropped_unpaired`` (rate samples with no motor command
+    held, ``gcs.telemetry.held_samples``); stream_requests: per message the
     vehicle was asked to stream (and AUTOPILOT_VERSION), its answer.
     """
 
@@ -87,7 +90,7 @@ class VehicleStatus:
     version: dict | None = None
     actions: dict[str, dict] = field(default_factory=dict)
     fault_note: str | None = None
-    telemetry: dict[str, str | None] = field(default_factory=dict)
+    telemetry: dict[str, str | int | None] = field(default_factory=dict)
     stream_requests: dict[str, str] = field(default_factory=dict)
 
 

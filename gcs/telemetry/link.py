@@ -624,6 +624,12 @@ class SampleFeed:
         with self._lock:
             self._held = held
 
+    def held_counts(self) -> tuple[int, AssemblerStats | None]:
+        """Lock-free, as ``streams``: telemetry not used while the frame was unknown,
+        and the held assembler's counters (None for the contract's vehicle)."""
+        held = self._held
+        return self.waiting_messages, (held.stats if held is not None else None)
+
     @property
     def streams(self) -> tuple[str | None, str | None]:
         """The rate and motor messages samples come from (None: not heard yet). Reads

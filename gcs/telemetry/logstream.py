@@ -408,7 +408,10 @@ class LogReplay:
                 return
             kind = msg.get_type()
             if kind == "PARAM_REQUEST_LIST":
-                self._params_due = list(range(len(self.stream.params)))
+                # the whole list once more; one already going out carries on first
+                due = set(self._params_due)
+                self._params_due += [i for i in range(len(self.stream.params))
+                                     if i not in due]
             elif kind == "PARAM_REQUEST_READ":
                 index = self._param_index(msg)
                 if index is not None:

@@ -1,0 +1,216 @@
+"""Real flights of ArduPilot and PX4 through the live station: each log streamed as its
+autopilot streams it (``gcs.telemetry.logstream``: real pymavlink encoding, real UDP on
+loopback) into ``gcs serve`` / ``gcs replay``, read back over the REST API.
+
+- ArduPilot: ``shared/data/log171.bin`` (ArduCopter V3.3-dev, X frame, IMU and RCOU at
+  about 49 Hz, flown without excitation);
+- PX4: ``tests/data/px4_sitl_flight.ulg`` (PX4 1.15 in simulation, a quad X of rotor
+  geometry CA_ROTOR0..3, SYS_FAILURE_EN = 1; gyro at 250 Hz, motors at 10 Hz;
+  ``tests/data/README.md``).
+
+What the station must show for each: samples at the log's rate, estimates per axis
+with a verdict the data support (neither flight was excited: no axis may be usable),
+the vehicle's kind, frame and the actions it lacks, each with its reason.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+from flying import free_udp_port, wait_for
+
+from gcs.cli import main
+from gcs.logs import read_dataflash_log
+from gcs.telemetry.logstream import LogReplay, open_log_stream
+
+LOG171 = Path(__file__).resolve().parents[2] / "shared" / "data" / "log171.bin"
+PX4_LOG = Path(__file__).resolve().parent / "data" / "px4_sitl_flight.ulg"
+TOKEN = "live-autopilot-token-0123456789"
+needs_log171 = pytest.mark.skipif(not LOG171.exists(), reason=f"{LOG171} is not here")
+
+
+def _free_tcp_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _get(url: str) -> dict:
+    with urllib.request.urlopen(url, timeout=5) as response:
+        return json.loads(response.read())
+
+
+def _post(url: str, body: dict) -> tuple[int, dict]:
+    request = urllib.request.Request(url, data=json.dumps(body).encode(), method="POST",
+                                     headers={"Content-Type": "application/json",
+                                              "Authorization": f"Bearer {TOKEN}"})
+    try:
+        with urllib.request.urlopen(request, timeout=10) as response:
+            return response.status, json.loads(response.read())
+    except urllib.error.HTTPError as exc:
+        return exc.code, json.loads(exc.read() or b"{}")
+
+
+def _state(base: str) -> dict | None:
+    try:
+        return _get(base + "/api/state")
+    except (urllib.error.URLError, ConnectionError, TimeoutError):
+        return None
+
+
+def _station(argv: list[str]) -> tuple[threading.Thread, list[int]]:
+    code: list[int] = []
+    thread = threading.Thread(target=lambda: code.append(main(argv)), daemon=True)
+    thread.start()
+    return thread, code
+
+
+def _state_near(base: str, vehicle_t: float, timeout_s: float) -> dict:
+    """The REST state once the station's vehicle time has reached ``vehicle_t`` (read
+    while the log still streams: the estimates are live, not stale)."""
+    seen: list[dict] = []
+
+    def reached() -> bool:
+        state = _state(base)
+        if state is None or state["vehicle_time_s"] is None:
+            return False
+        seen[:] = [state]
+        return state["vehicle_time_s"] >= vehicle_t
+
+    wait_for(reached, timeout_s, f"vehicle time {vehicle_t:.1f} s in the state "
+                                 f"(last: {seen[0]['vehicle_time_s'] if seen else None})")
+    return seen[0]
+
+
+def _not_offered(state: dict) -> dict[str, str]:
+    return {a: o["reason"] for a, o in state["vehicle"]["actions"].items()
+            if not o["available"]}
+
+
+@needs_log171
+def test_an_ardupilot_flight_streamed_into_gcs_serve(tmp_path, capsys):
+    start_s, end_s, speed = 60.0, 120.0, 10.0
+    flight = read_dataflash_log(LOG171)
+    log_rate_hz = (len(flight.t) - 1) / (flight.t[-1] - flight.t[0])
+    port, rest = free_udp_port(), _free_tcp_port()
+    thread, code = _station(["serve", "--no-dashboard", "--duration", "40", "--rest-port",
+                             str(rest), "--connect", f"udpin:127.0.0.1:{port}",
+                             "--record-dir", str(tmp_path), "--operator-token", TOKEN])
+    base = f"http://127.0.0.1:{rest}"
+    wait_for(lambda: _state(base) is not None, 15.0, "gcs serve's REST API")
+    replay = LogReplay(LOG171, f"udpout:127.0.0.1:{port}", speed=speed, start_s=start_s,
+                       end_s=end_s)
+    streaming = threading.Thread(target=replay.run, daemon=True)
+    streaming.start()
+    t0 = float(replay.stream.t_s[0])
+    try:
+        state = _state_near(base, t0 + 0.9 * (end_s - start_s), 30.0)
+        lacking = _not_offered(state)
+        fault = _post(base + "/api/fault", {"motor": 1, "confirm": True})
+        excitation = _post(base + "/api/excitation", {"on": True})
+        plan = _get_status(base + "/api/push/plan")
+    finally:
+        streaming.join(timeout=30.0)
+        replay.close()
+        thread.join(timeout=60.0)
+    assert code == [0]
+    vehicle = state["vehicle"]
+    # the kind of vehicle, its frame and telemetry, as ArduPilot says them
+    assert vehicle["autopilot"] == "ardupilot" and vehicle["frame"] == "x"
+    assert "FRAME = 1" in vehicle["frame_source"]
+    assert vehicle["motor_outputs"] == [1, 2, 3, 4]
+    telemetry = vehicle["telemetry"]
+    assert (telemetry["rates"], telemetry["motors"]) == ("RAW_IMU", "SERVO_OUTPUT_RAW")
+    assert vehicle["version"]["flight_sw"] == "3.3.0" and vehicle["version"]["release"] == "dev"
+    assert vehicle["stream_requests"] == dict.fromkeys(
+        ("RAW_IMU", "SERVO_OUTPUT_RAW", "ATTITUDE", "AUTOPILOT_VERSION"), "ACCEPTED")
+    # samples at the log's rate (49 Hz of the vehicle's time, whatever the replay's pace)
+    assert state["sample_rate_hz"] == pytest.approx(log_rate_hz, rel=0.05)
+    # every rate sample since the frame was known made a sample (the messages before
+    # it, while the parameter list came, are counted, not used)
+    assert telemetry["dropped"] <= 0.01 * state["samples"], telemetry
+    logged = replay.stream.t_s[replay.stream.kinds == 1]  # RAW_IMU's times
+    streamed = int(np.sum(logged <= state["vehicle_time_s"]))
+    link = {k: state["link"][k] for k in ("lost_packets", "loss_percent", "rates_hz")}
+    assert state["samples"] >= 0.95 * streamed, (state["samples"], streamed, link)
+    # an estimate per axis, none usable: the flight was not excited
+    estimates = state["estimates"]["station"]
+    assert set(estimates) == {"roll", "pitch", "yaw"}
+    for axis, est in estimates.items():
+        assert not est["ok"] and not est["verdict"]["usable"], (axis, est["verdict"])
+        assert est["verdict"]["word"] == "not excited", (axis, est["verdict"])
+        assert est["verdict"]["reasons"], axis
+    # every action this station has is one ArduPilot lacks, each with its reason
+    assert set(lacking) == {"excitation", "adaptive", "fault", "push"}
+    assert "no NDI to push into" in lacking["push"]
+    assert "MAV_CMD_INJECT_FAILURE" in lacking["fault"]
+    assert "multisine" in lacking["excitation"]
+    # and the actions refuse, sending nothing
+    assert fault[0] == 409 and "not on this vehicle" in fault[1]["message"], fault
+    assert excitation[0] == 409 and "not on this vehicle" in excitation[1]["message"]
+    assert plan[0] == 409 and "no NDI to push into" in plan[1]["detail"]
+    assert state["health"] == "ok", state["problems"]
+    capsys.readouterr()
+
+
+def _get_status(url: str) -> tuple[int, dict]:
+    try:
+        with urllib.request.urlopen(url, timeout=5) as response:
+            return response.status, json.loads(response.read())
+    except urllib.error.HTTPError as exc:
+        return exc.code, json.loads(exc.read() or b"{}")
+
+
+def test_a_px4_flight_through_gcs_replay(tmp_path, capsys):
+    speed = 4.0
+    stream = open_log_stream(PX4_LOG)
+    imu_t = stream.t_s[stream.kinds == 1]  # HIGHRES_IMU, the first table after HEARTBEAT
+    log_rate_hz = (imu_t.size - 1) / (imu_t[-1] - imu_t[0])
+    port, rest = free_udp_port(), _free_tcp_port()
+    thread, code = _station(["replay", str(PX4_LOG), "--speed", str(speed), "--no-dashboard",
+                             "--duration", "25", "--rest-port", str(rest), "--connect",
+                             f"udpin:127.0.0.1:{port}", "--record-dir", str(tmp_path),
+                             "--operator-token", TOKEN])
+    base = f"http://127.0.0.1:{rest}"
+    try:
+        state = _state_near(base, float(stream.t_s[0]) + 0.9 * (stream.t_s[-1]
+                                                                - stream.t_s[0]), 30.0)
+        adaptive = _post(base + "/api/adaptive", {"on": True, "confirm": True})
+    finally:
+        thread.join(timeout=60.0)
+    assert code == [0]
+    out = capsys.readouterr().out
+    assert "replay finished" in out
+    vehicle = state["vehicle"]
+    assert vehicle["autopilot"] == "px4" and vehicle["frame"] == "x"
+    assert "CA_ROTOR0..3 geometry" in vehicle["frame_source"]
+    telemetry = vehicle["telemetry"]
+    assert (telemetry["rates"], telemetry["motors"]) == ("HIGHRES_IMU", "ACTUATOR_OUTPUT_STATUS")
+    assert telemetry["dropped"] <= 0.01 * state["samples"], telemetry
+    assert vehicle["version"]["flight_sw"] == "1.15.0"
+    assert vehicle["failure_injection"] is True  # SYS_FAILURE_EN = 1, read as PX4 packs it
+    # samples at the log's gyro rate
+    assert log_rate_hz == pytest.approx(250.0, rel=0.01)
+    assert state["sample_rate_hz"] == pytest.approx(log_rate_hz, rel=0.05)
+    # estimates per axis, none usable: motors that move together in a hover
+    for axis, est in state["estimates"]["station"].items():
+        assert not est["verdict"]["usable"], (axis, est["verdict"])
+        assert est["verdict"]["word"] in ("unexcited/collinear", "not excited"), axis
+    words = {e["verdict"]["word"] for e in state["estimates"]["station"].values()}
+    assert len(state["estimates"]["station"]) == 3, words
+    # PX4 offers its own failure injection; ours are not its
+    actions = vehicle["actions"]
+    assert actions["fault"]["available"] and "FAILURE_TYPE_OFF" in vehicle["fault_note"]
+    lacking = _not_offered(state)
+    assert set(lacking) == {"excitation", "adaptive", "push"}
+    assert "no NDI to push into: PX4" in lacking["push"]
+    assert adaptive[0] == 409 and "FTR_ADAPT" in adaptive[1]["message"], adaptive
+    assert np.isfinite(state["sample_rate_hz"])
