@@ -15,7 +15,8 @@ a rate sample at vehicle time t takes the latest motor command at or before t
   ATTITUDE), and keeps to it: two rate streams interleaved would be two sensors.
 - motors: the dialect's motor message (``MotorMessage``), port 0, the channels the
   vehicle's frame parameters name (``VehicleFrame.channels``) in our motor order. A
-  32-bit ``time_usec`` (SERVO_OUTPUT_RAW) is unwrapped against the latest rate time.
+  32-bit ``time_usec`` (SERVO_OUTPUT_RAW) is unwrapped against the latest rate time
+  (commands before the first rate sample wait for it, the last ``MOTOR_HISTORY``);
 - reordering: a rate sample waits until the newest vehicle time is ``max_reorder_s``
   past it, so a motor command sent just after it (same instant) is still seen;
 - a rate sample with no motor command at or before it, or only one older than
@@ -84,6 +85,7 @@ class HeldSampleAssembler:
         self._pending: dict[int, np.ndarray] = {}  # rate time us -> (3,) rates
         self._motor_t: deque[int] = deque(maxlen=MOTOR_HISTORY)
         self._motor_u: deque[np.ndarray] = deque(maxlen=MOTOR_HISTORY)
+        self._unresolved: deque[tuple[int, np.ndarray]] = deque(maxlen=MOTOR_HISTORY)
         self._newest_us: int | None = None
         self._last_emitted_us: int | None = None
 
@@ -129,7 +131,12 @@ class HeldSampleAssembler:
             out = self._release(final=True)  # the vehicle's clock started again
             self._counts["dropped_unpaired"] += len(self._pending)
             self._counts["resets"] += 1
+            # commands already on the new clock (just before this sample) are kept
+            kept = [(t, u) for t, u in zip(self._motor_t, self._motor_u, strict=True)
+                    if 0 <= t_us - t <= self._hold_us]
             self._clear()
+            for t, u in kept:
+                self._hold(t, u)
         last = self._last_emitted_us
         if t_us in self._pending or t_us == last:
             self._counts["dropped_duplicate"] += 1
@@ -138,7 +145,12 @@ class HeldSampleAssembler:
             self._counts["dropped_late"] += 1
             return out
         self._pending[t_us] = rates
-        self._newest_us = t_us if self._newest_us is None else max(self._newest_us, t_us)
+        first = self._newest_us is None
+        self._newest_us = t_us if first else max(self._newest_us, t_us)
+        if first and self._unresolved:  # commands that came before any rate time
+            waiting, self._unresolved = list(self._unresolved), deque(maxlen=MOTOR_HISTORY)
+            for raw_t, u in waiting:
+                self._hold(self._unwrap(raw_t), u)
         return out + self._release(final=False)
 
     def _add_motor(self, motor, msg) -> None:
@@ -158,10 +170,13 @@ class HeldSampleAssembler:
                 or np.any(u > PWM_RANGE_US[1])):
             self._counts["rejected_values"] += 1
             return
-        t_us = self._unwrap(raw_t) if motor.time_bits == 32 else raw_t
-        if t_us is None:
-            self._counts["dropped_unpaired"] += 1  # no rate time to unwrap against yet
+        if motor.time_bits == 32 and self._newest_us is None:
+            self._unresolved.append((raw_t, u))  # no rate time to unwrap against yet
             return
+        self._hold(self._unwrap(raw_t) if motor.time_bits == 32 else raw_t, u)
+
+    def _hold(self, t_us: int, u: np.ndarray) -> None:
+        """Keep a motor command, in time order."""
         if self._motor_t and t_us <= self._motor_t[-1]:
             if t_us == self._motor_t[-1]:
                 self._counts["dropped_duplicate"] += 1
@@ -177,11 +192,10 @@ class HeldSampleAssembler:
         self._motor_t.append(t_us)
         self._motor_u.append(u)
 
-    def _unwrap(self, t32: int) -> int | None:
+    def _unwrap(self, t32: int) -> int:
         """The time ``k * 2**32 + t32`` nearest the newest rate time."""
         ref = self._newest_us
-        if ref is None:
-            return None
+        assert ref is not None
         base = ref - ref % SERVO_TIME_MODULUS + t32 % SERVO_TIME_MODULUS
         candidates = (base - SERVO_TIME_MODULUS, base, base + SERVO_TIME_MODULUS)
         return min((c for c in candidates if c >= 0), key=lambda c: abs(c - ref))
