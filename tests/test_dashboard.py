@@ -464,6 +464,36 @@ def test_token_unlocks_only_that_client_and_wrong_tokens_say_so(served):
     assert all(h.disabled for h in a.controls)
 
 
+def test_actions_the_vehicle_lacks_stay_disabled_with_the_reason(served):
+    session, _dashboard, connect, _now = served
+    view = connect()
+    controls = view.controls
+    assert controls.enter_token(TOKEN) and not any(h.disabled for h in controls.controls)
+    why = "no NDI to push into: ArduPilot flies its own controller (no NDI_* parameters)"
+    offered = {"excitation": {"available": False, "reason": "ArduPilot flies no multisine"},
+               "adaptive": {"available": False, "reason": "ArduPilot has no FTR_ADAPT"},
+               "fault": {"available": False, "reason": "ArduPilot: no INJECT_FAILURE"},
+               "push": {"available": False, "reason": why}}
+    session.publish(vehicle=replace(session.snap.vehicle, autopilot="ardupilot",
+                                    actions=offered))
+    wait_for(lambda: controls.review_push.disabled, 5.0, "push disabled for ArduPilot")
+    lacking = (controls.excitation, controls.adaptive, controls.fault_motor, controls.fault,
+               controls.clear, controls.push_source, controls.review_push)
+    assert all(h.disabled for h in lacking) and not controls.cancel.disabled
+    assert controls.not_offered.visible and fmt.esc(why) in controls.not_offered.content
+    # PX4 with SYS_FAILURE_EN = 1: its own fault injection comes back, ours stay off
+    offered = {**offered, "fault": {"available": True, "reason": ""}}
+    session.publish(vehicle=replace(session.snap.vehicle, autopilot="px4", actions=offered,
+                                    fault_note="PX4's own failure injection"))
+    wait_for(lambda: not controls.fault.disabled, 5.0, "fault enabled for PX4")
+    assert controls.review_push.disabled and controls.excitation.disabled
+    controls.request_fault(2)
+    assert "PX4's own failure injection" in controls.prompt.content
+    controls.cancel_pending()
+    controls.lock()
+    assert all(h.disabled for h in controls.controls)
+
+
 def test_toggles_follow_the_vehicle(served):
     session, dashboard, connect, _now = served
     view = connect()
