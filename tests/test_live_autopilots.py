@@ -197,6 +197,7 @@ def test_a_px4_flight_through_gcs_replay(tmp_path, capsys):
     assert telemetry["dropped"] <= 0.01 * state["samples"], telemetry
     assert vehicle["version"]["flight_sw"] == "1.15.0"
     assert vehicle["failure_injection"] is True  # SYS_FAILURE_EN = 1, read as PX4 packs it
+    assert vehicle["armed"] is True  # 28 s in: armed from 15 s to 30 s (vehicle_status)
     # samples at the log's gyro rate
     assert log_rate_hz == pytest.approx(250.0, rel=0.01)
     assert state["sample_rate_hz"] == pytest.approx(log_rate_hz, rel=0.05)

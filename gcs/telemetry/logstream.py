@@ -17,7 +17,8 @@ autopilots``), as system 1, component 1, at their logged times:
   instance 0 (its outputs, ``active`` = the first ``noutputs``), ATTITUDE from
   vehicle_attitude (quaternion to Euler angles, rates held from sensor_combined);
   PARAM_VALUE for every initial parameter (integers as INT32, packed bytewise as PX4
-  does); AUTOPILOT_VERSION from the log's ``ver_sw_release``.
+  does); AUTOPILOT_VERSION from the log's ``ver_sw_release``; the HEARTBEAT armed as
+  vehicle_status says.
 
 Rates and motors go out at the rate the log holds them (the autopilot logged what it
 flew): a replay cannot stream faster than its log. The vehicle side answers what a
@@ -126,9 +127,11 @@ def open_log_stream(path: str | Path, start_s: float = 0.0,
 
 
 def _timeline(path: Path, mav_type: int, autopilot: int, params, capabilities: int,
-              sw_version: int, tables: list[tuple[np.ndarray, Callable]]) -> LogStream:
+              sw_version: int, tables: list[tuple[np.ndarray, Callable]],
+              armed: tuple[np.ndarray, np.ndarray] | None = None) -> LogStream:
     """Merge the tables' times (each: times in s, an encoder of its rows) and add a
-    HEARTBEAT every second of the log."""
+    HEARTBEAT every second of the log, armed as the log says (``armed``: times and
+    states; None: the log does not say, and the HEARTBEAT says disarmed)."""
     starts = [t[0] for t, _ in tables if t.size]
     ends = [t[-1] for t, _ in tables if t.size]
     if not starts:
@@ -136,9 +139,13 @@ def _timeline(path: Path, mav_type: int, autopilot: int, params, capabilities: i
     beats = np.arange(min(starts), max(ends) + 1e-9, HEARTBEAT_PERIOD_S)
     base_mode = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 
-    def heartbeat(mav, _row):
-        return mav.heartbeat_encode(mav_type, autopilot, base_mode, 0,
-                                    mavlink.MAV_STATE_ACTIVE)
+    def heartbeat(mav, row):
+        mode = base_mode
+        if armed is not None:
+            at = np.searchsorted(armed[0], beats[row], side="right") - 1
+            if at >= 0 and armed[1][at]:
+                mode |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        return mav.heartbeat_encode(mav_type, autopilot, mode, 0, mavlink.MAV_STATE_ACTIVE)
 
     tables = [(beats, heartbeat), *tables]
     t = np.concatenate([t for t, _ in tables])
@@ -228,7 +235,8 @@ def _ulog_stream(path: Path) -> LogStream:
     except ImportError as exc:  # pragma: no cover - a dependency
         raise LogFormatError(f"{path}: reading a PX4 log needs pyulog ({exc})") from None
     try:
-        ulog = ULog(str(path), ["sensor_combined", "actuator_outputs", "vehicle_attitude"])
+        ulog = ULog(str(path), ["sensor_combined", "actuator_outputs", "vehicle_attitude",
+                                "vehicle_status"])
     except Exception as exc:  # pyulog raises what it meets
         raise LogFormatError(f"{path}: not a readable PX4 ULog ({exc})") from None
     sets = {(d.name, d.multi_id): d.data for d in ulog.data_list}
@@ -281,9 +289,14 @@ def _ulog_stream(path: Path) -> LogStream:
         else:
             params.append((name, float(value), mavlink.MAV_PARAM_TYPE_REAL32))
     mav_type = int(ulog.initial_parameters.get("MAV_TYPE", mavlink.MAV_TYPE_QUADROTOR))
+    status = sets.get(("vehicle_status", 0))
+    armed = None
+    if status is not None and "arming_state" in status:
+        # vehicle_status.arming_state: 2 is ARMING_STATE_ARMED
+        armed = (status["timestamp"] * 1e-6, status["arming_state"] == 2)
     version = int(ulog.msg_info_dict.get("ver_sw_release", 0)) & 0xFFFFFFFF
     return _timeline(path, mav_type, MAV_AUTOPILOT_PX4, params, PX4_CAPABILITIES, version,
-                     tables)
+                     tables, armed)
 
 
 def _euler_from_wxyz(q: np.ndarray) -> np.ndarray:
