@@ -215,3 +215,42 @@ def test_a_px4_flight_through_gcs_replay(tmp_path, capsys):
     assert "no NDI to push into: PX4" in lacking["push"]
     assert adaptive[0] == 409 and "FTR_ADAPT" in adaptive[1]["message"], adaptive
     assert np.isfinite(state["sample_rate_hz"])
+
+
+def test_a_frame_not_ours_is_said_and_not_estimated(tmp_path):
+    """An ArduPilot hexacopter: its parameter list heard over UDP, the frame refused with
+    the reason, no samples made from its telemetry, nothing offered."""
+    from gcs.contract.dialect import VEHICLE_COMPONENT_ID, VEHICLE_SYSTEM_ID, connect, mavlink
+    from gcs.server.session import StationSession
+    from gcs.telemetry.link import Link
+
+    port = free_udp_port()
+    link = Link(f"udpin:127.0.0.1:{port}").start()
+    session = StationSession(link, record_dir=tmp_path).start()
+    vehicle = connect(f"udpout:127.0.0.1:{port}", VEHICLE_SYSTEM_ID, VEHICLE_COMPONENT_ID)
+    params = {"FRAME_CLASS": 2.0, "FRAME_TYPE": 1.0,
+              **{f"SERVO{n}_FUNCTION": 32.0 + n for n in range(1, 7)},
+              **{f"ATC_RAT_RLL_P{n}": 0.1 for n in range(50)}}
+    try:
+        mav = vehicle.mav
+        mav.heartbeat_send(mavlink.MAV_TYPE_HEXAROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                           0, 0, mavlink.MAV_STATE_ACTIVE)
+        for i, (name, value) in enumerate(params.items()):
+            mav.param_value_send(name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32,
+                                 len(params), i)
+        wait_for(lambda: session.snapshot().vehicle.autopilot == "ardupilot", 10.0,
+                 "the parameter list heard")
+        for k in range(20):
+            t_us = 1_000_000 + 20_000 * k
+            mav.raw_imu_send(t_us, 0, 0, -1000, 10, 20, 30, 0, 0, 0)
+            mav.servo_output_raw_send(t_us, 0, *([1500] * 8))
+        wait_for(lambda: link.health().rates_hz.get("RAW_IMU", 0) > 0, 5.0, "telemetry")
+        snap = session.snapshot()
+    finally:
+        session.stop()
+        link.stop()
+        vehicle.close()
+    assert snap.vehicle.frame is None and "FRAME_CLASS = 2 (hexa)" in snap.vehicle.frame_source
+    assert any("cannot estimate" in p and "hexa" in p for p in snap.problems), snap.problems
+    assert snap.samples == 0 and snap.station == {}
+    assert not any(a["available"] for a in snap.vehicle.actions.values())

@@ -424,11 +424,14 @@ class StationSession:
                 if _a_whole_parameter_list(heard):
                     complete = heard
         if complete is not None:
-            # built on a thread of its own: the first estimator takes about a second
-            # (its kernels), and the link's receive thread must not stop that long
-            # (at 1000 messages a second its socket would overflow)
-            threading.Thread(target=self._adopt_heard, args=(complete,), daemon=True,
-                             name="session-adopt").start()
+            if heartbeat_dialect(getattr(self.link, "autopilot", None)) is None:
+                self._adopt_heard(complete)  # the samples that follow are estimated
+            else:
+                # a third-party autopilot's feed waits for its frame anyway, and its
+                # receive thread must not stop while an estimator is built (at 1000
+                # messages a second its socket would overflow)
+                threading.Thread(target=self._adopt_heard, args=(complete,), daemon=True,
+                                 name="session-adopt").start()
 
     def _adopt_heard(self, params: dict[str, float]) -> None:
         try:
@@ -500,6 +503,9 @@ class StationSession:
         """Builds the multisine designs the reference needs, off every hot path (the
         link's receive thread, the publisher, the REST API never wait for one)."""
         excitation_design({})  # the default design, ready before the vehicle asks
+        # the first estimator built in a process takes about a second (its compiled
+        # kernels): built once here, the vehicle's is built in milliseconds
+        AdaptiveEstimator(self.model, FtrConfig(), check_excitation=True)
         while not self._stop.is_set():
             try:
                 report = self._designs.get(timeout=0.2)
@@ -523,6 +529,9 @@ class StationSession:
             with self._lock:
                 if self._estimator is not None:  # heard them all already
                     return
+                frame = self._vehicle_frame
+                if frame is not None and frame.frame is None:
+                    return  # a frame not ours: asking again would only load its link
             try:
                 fetched = self._params_client.fetch_all()
             except Exception:  # no answer, a bad answer: ask again; this thread never dies
@@ -558,10 +567,11 @@ class StationSession:
             caps = capabilities(dialect, params, True)
             with self._lock:
                 self._dialect, self._vehicle_frame, self._capabilities = dialect, frame, caps
-            if frame.frame is None:
+            if frame.frame is None:  # known, but not estimated: no samples are made
                 with self._lock:
+                    self._params = dict(params)
                     self._config_problem = f"cannot estimate: {frame.problem}"
-                raise ValueError(frame.problem)
+                return
             try:
                 if dialect.key == CONTRACT:
                     config = estimator_config(params, *self._actuator)
