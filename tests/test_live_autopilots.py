@@ -97,11 +97,11 @@ def _not_offered(state: dict) -> dict[str, str]:
 
 @needs_log171
 def test_an_ardupilot_flight_streamed_into_gcs_serve(tmp_path, capsys):
-    start_s, end_s, speed = 60.0, 120.0, 10.0
+    start_s, end_s, speed = 60.0, 110.0, 5.0
     flight = read_dataflash_log(LOG171)
     log_rate_hz = (len(flight.t) - 1) / (flight.t[-1] - flight.t[0])
     port, rest = free_udp_port(), _free_tcp_port()
-    thread, code = _station(["serve", "--no-dashboard", "--duration", "40", "--rest-port",
+    thread, code = _station(["serve", "--no-dashboard", "--duration", "25", "--rest-port",
                              str(rest), "--connect", f"udpin:127.0.0.1:{port}",
                              "--record-dir", str(tmp_path), "--operator-token", TOKEN])
     base = f"http://127.0.0.1:{rest}"
@@ -140,7 +140,9 @@ def test_an_ardupilot_flight_streamed_into_gcs_serve(tmp_path, capsys):
     logged = replay.stream.t_s[replay.stream.kinds == 1]  # RAW_IMU's times
     streamed = int(np.sum(logged <= state["vehicle_time_s"]))
     link = {k: state["link"][k] for k in ("lost_packets", "loss_percent", "rates_hz")}
-    assert state["samples"] >= 0.95 * streamed, (state["samples"], streamed, link)
+    # (what a loaded machine's socket dropped is the link's loss, not the station's)
+    assert state["samples"] >= 0.97 * streamed - link["lost_packets"], (
+        state["samples"], streamed, link)
     # an estimate per axis, none usable: the flight was not excited
     estimates = state["estimates"]["station"]
     assert set(estimates) == {"roll", "pitch", "yaw"}

@@ -3,7 +3,7 @@
 Data flows one way (DESIGN.md section 2). The link's receive thread decodes the
 vehicle's telemetry; ``SampleFeed`` turns HIGHRES_IMU + SERVO_OUTPUT_RAW into
 time-ordered samples, which feed the station's own estimator (FTR with change
-detection, ``gcs.estimator.change.AdaptiveEstimator``), configured from the vehicle's
+detection, ``gcs.estimator.change.ChangeDetectingEstimator``), configured from the vehicle's
 excitation parameters so its bins are the multisine's harmonics
 (``gcs.contract.excitation``); ``OnboardMirror`` collects the estimates the vehicle
 computes itself.
@@ -65,16 +65,17 @@ from gcs.contract.excitation import (
     ExcitationReference,
     estimator_config,
     excitation_amplitudes_us,
-    excitation_design,
 )
 from gcs.controller.frames import geometry
 from gcs.estimator.actuator import check_actuator
-from gcs.estimator.change import AdaptiveEstimator
+from gcs.estimator.change import ChangeDetectingEstimator
 from gcs.estimator.ftr import FtrConfig, load_live_kernels
+from gcs.estimator.instrument import load_filters
 from gcs.estimator.model import AxisEstimate, RegressionModel, model_for
 from gcs.estimator.verdict import Verdict, axis_verdict
 from gcs.server import report
 from gcs.server.actions import OperatorActions, PushPlan
+from gcs.server.designer import MultisineDesigner
 from gcs.server.events import EventLog
 from gcs.server.recording import PARAMS_AFTER, PARAMS_BEFORE, SessionRecorder
 from gcs.server.state import (
@@ -161,7 +162,7 @@ class StationSession:
         self.estimate_rate_hz = float(estimate_rate_hz)
         self._clock = clock
         self._lock = threading.Lock()  # estimator and latest telemetry: short work only
-        self._estimator: AdaptiveEstimator | None = None
+        self._estimator: ChangeDetectingEstimator | None = None
         self._estimator_config = None
         self._epoch = 0  # counts the vehicle's clock restarts (a reboot, a jump)
         self._params: dict[str, float] = {}
@@ -172,6 +173,7 @@ class StationSession:
         self._excitation_report: ExcitationReport | None = None
         self._reference: ExcitationReference | None = None
         self._designs: queue.Queue = queue.Queue()
+        self._designer = MultisineDesigner()
         self._torque_directions = geometry(frame).torque_directions()
         self._heard_count = 0
         self._dialect: Autopilot | None = None  # known with the parameters
@@ -218,6 +220,7 @@ class StationSession:
         """Start the publisher and the parameter fetch (retried until the vehicle
         answers); returns immediately."""
         load_live_kernels()  # now, not under the lock when the parameters arrive
+        load_filters()  # the excitation check's, as well
         for target in (self._fetch_parameters, self._publish_loop, self._design_loop):
             thread = threading.Thread(target=target, daemon=True, name=f"session-{target.__name__}")
             thread.start()
@@ -231,6 +234,7 @@ class StationSession:
         if self._stop.is_set():
             return
         self._stop.set()
+        self._designer.close()
         for thread in self._threads:
             thread.join(timeout=3.0)
         self.feed.close()
@@ -252,6 +256,12 @@ class StationSession:
         self.stop()
 
     # -- reading ----------------------------------------------------------------------
+    @property
+    def multisines_built(self) -> int:
+        """The multisines the station has built (the default at its start, others in its
+        designer process)."""
+        return self._designer.builds
+
     def snapshot(self) -> Snapshot:
         """The latest published state (never waits on the estimator)."""
         snap = self._snapshot
@@ -459,7 +469,7 @@ class StationSession:
             if previous is not None and sample.t_s <= previous.t_s:
                 # The vehicle's clock started again (a reboot, a confirmed jump): its old
                 # window describes another flight; estimate afresh from here.
-                self._estimator = AdaptiveEstimator(
+                self._estimator = ChangeDetectingEstimator(
                     self.model, self._estimator_config, check_excitation=True,
                     detect_unexcited=self._estimator.detect_unexcited)
                 self._station = {}
@@ -502,10 +512,10 @@ class StationSession:
     def _design_loop(self) -> None:
         """Builds the multisine designs the reference needs, off every hot path (the
         link's receive thread, the publisher, the REST API never wait for one)."""
-        excitation_design({})  # the default design, ready before the vehicle asks
+        self._designer.design({}, self._stop.is_set, here=True)  # the default, before any ask
         # the first estimator built in a process takes about a second (its compiled
         # kernels): built once here, the vehicle's is built in milliseconds
-        AdaptiveEstimator(self.model, FtrConfig(), check_excitation=True)
+        ChangeDetectingEstimator(self.model, FtrConfig(), check_excitation=True)
         while not self._stop.is_set():
             try:
                 report = self._designs.get(timeout=0.2)
@@ -516,9 +526,11 @@ class StationSession:
             if not params or not report.on:
                 continue
             try:
-                design = excitation_design(params)
+                design = self._designer.design(params, self._stop.is_set)
             except ValueError:
                 continue  # an excitation the station cannot rebuild: not checked, not excited
+            if design is None:
+                continue
             amplitudes = excitation_amplitudes_us(params, self._torque_directions)
             with self._lock:
                 if self._excitation_report == report:
@@ -583,8 +595,8 @@ class StationSession:
                 with self._lock:
                     self._config_problem = f"cannot estimate: {exc}"
                 raise
-            estimator = AdaptiveEstimator(self.model, config, check_excitation=True,
-                                          detect_unexcited=dialect.key == CONTRACT)
+            estimator = ChangeDetectingEstimator(self.model, config, check_excitation=True,
+                                                 detect_unexcited=dialect.key == CONTRACT)
             if dialect.key != CONTRACT and dialect.telemetry_rate_hz is not None:
                 threading.Thread(target=self._ask_streams, args=(dialect,), daemon=True,
                                  name="session-streams").start()
