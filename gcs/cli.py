@@ -318,13 +318,16 @@ def _add_demo_command(sub: argparse._SubParsersAction) -> None:
 
 
 def _add_serve_command(sub: argparse._SubParsersAction) -> None:
-    """``gcs serve``: the station for any vehicle that speaks the MAVLink contract."""
+    """``gcs serve``: the station for a vehicle that speaks the MAVLink contract, or an
+    ArduPilot or PX4 vehicle monitored over the telemetry it streams."""
     serve = sub.add_parser(
         "serve",
         help="run the station: MAVLink link, live estimation, dashboard and REST API",
         description=(
             "Connects to a vehicle over MAVLink (--connect, default udpin:127.0.0.1:14550), "
-            "estimates its model live and mirrors its onboard estimates, records the "
+            "estimates its model live and mirrors its onboard estimates (an ArduPilot or "
+            "PX4 vehicle: from the rates and motors it streams, in the frame its "
+            "parameters say, offering only the actions it has), records the "
             "session, and serves the dashboard and the REST API on 127.0.0.1 unless told "
             "otherwise. Settings: a TOML file, GCS_* variables or these flags."
         ),

@@ -16,7 +16,12 @@ Open (read-only; the server binds 127.0.0.1):
 - ``GET /api/state``: the session's snapshot (attitude in rad and deg, rates, motors,
   station and onboard estimates with sigma and two_sigma per parameter and the axis's
   verdict, change events with their state, the vehicle's status and parameters, whether
-  the telemetry is stale, sample count)
+  the telemetry is stale, sample count and ``sample_rate_hz`` in the vehicle's time).
+  ``vehicle`` says what kind of vehicle it is (``autopilot``: contract, ardupilot, px4),
+  its frame and where that came from, its AUTOPILOT_VERSION, the messages the samples
+  come from, the answers to the stream-rate requests, and per operator action
+  ``{"available", "reason"}``: an action the vehicle lacks is refused (409) with that
+  reason
 - ``GET /api/history?seconds=60``: estimate histories for plotting
 - ``GET /api/events``: change events (active, acknowledged, cleared) and the operator log
 - ``GET /api/push/plan?source=station``: a push plan to review: its id, and per row the
