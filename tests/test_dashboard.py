@@ -464,6 +464,18 @@ def test_token_unlocks_only_that_client_and_wrong_tokens_say_so(served):
     assert all(h.disabled for h in a.controls)
 
 
+def test_the_strip_says_which_autopilot_and_frame():
+    snap = make_snapshot()
+    assert "AUTOPILOT" not in _strip(snap).html  # the contract's vehicle: nothing to say
+    ardupilot = replace(snap.vehicle, autopilot="ardupilot", autopilot_name="ArduPilot",
+                        frame="x", frame_source="frame x from parameter FRAME = 1",
+                        version={"flight_sw": "3.3.0"})
+    html = _strip(replace(snap, vehicle=ardupilot)).html
+    assert "ARDUPILOT 3.3.0 · X" in html and "FRAME = 1" in html
+    hexa = replace(ardupilot, frame=None, frame_source="FRAME_CLASS = 2 (hexa)")
+    assert "FRAME UNKNOWN" in _strip(replace(snap, vehicle=hexa)).html
+
+
 def test_actions_the_vehicle_lacks_stay_disabled_with_the_reason(served):
     session, _dashboard, connect, _now = served
     view = connect()

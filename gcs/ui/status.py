@@ -223,6 +223,14 @@ def status_view(snap: Any | None, link: LinkState | None, now_s: float) -> Statu
         armed = "ARMED" if vehicle.armed else "DISARMED"
         mode = f" · {vehicle.mode}" if vehicle.mode else ""
         chips.append(fmt.chip("VEHICLE", armed + mode, "warn" if vehicle.armed else "off"))
+    autopilot = getattr(vehicle, "autopilot", None)
+    if autopilot not in (None, "contract"):  # a third-party autopilot: what it is, its frame
+        version = (getattr(vehicle, "version", None) or {}).get("flight_sw")
+        frame = getattr(vehicle, "frame", None)
+        text = " ".join(filter(None, ((vehicle.autopilot_name or autopilot).upper(), version)))
+        text += f" · {frame.upper()}" if frame else " · FRAME UNKNOWN"
+        chips.append(fmt.chip("AUTOPILOT", text, "off" if frame else "alarm",
+                              vehicle.frame_source))
     text, level = _flag(vehicle.excitation)
     chips.append(fmt.chip("EXCITATION", text, level, "EXC_ENABLE"))
     text, level = _flag(vehicle.adaptive)
