@@ -53,6 +53,10 @@ def test_an_ardupilot_log_streams_what_the_reader_reads():
     assert {(b.type, b.autopilot) for b in beats} == {
         (mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)}
     assert len(beats) == pytest.approx(stream.t_s[-1] - stream.t_s[0], abs=1.5)
+    from gcs.contract.dialect import mode_name
+
+    modes = [mode_name(b) for b in beats]  # MODE: 5 (LOITER) at 11.5 s, 1 (ACRO) at 217 s
+    assert modes[0] == "LOITER" and modes[-1] == "ACRO" and modes.count("ACRO") == 37
     params = dict((n, v) for n, v, _ in stream.params)
     assert params["FRAME"] == 1.0 and len(params) == 491
     assert stream.flight_sw_version == 3 << 24 | 3 << 16  # V3.3-dev: 3.3.0, type dev (0)

@@ -10,7 +10,8 @@ autopilots``), as system 1, component 1, at their logged times:
   from RCOU (channels 1..16, port 0, ``time_usec`` modulo 2**32), ATTITUDE from ATT
   (degrees to rad, the body rates held from the latest IMU sample); PARAM_VALUE for
   every PARM (REAL32: a DataFlash log keeps no parameter types); AUTOPILOT_VERSION
-  with the version the log's MSG text names (``ArduCopter V3.3-dev``).
+  with the version the log's MSG text names (``ArduCopter V3.3-dev``); the HEARTBEAT in
+  the mode MODE says and armed as ARM (or timed EV events) say.
 - PX4 ULog (``.ulg``, pyulog): HEARTBEAT (MAV_AUTOPILOT_PX4, MAV_TYPE from the
   MAV_TYPE parameter); HIGHRES_IMU from sensor_combined (gyro_rad, accelerometer_m_s2,
   ``fields_updated`` for those six), ACTUATOR_OUTPUT_STATUS from actuator_outputs
@@ -128,10 +129,12 @@ def open_log_stream(path: str | Path, start_s: float = 0.0,
 
 def _timeline(path: Path, mav_type: int, autopilot: int, params, capabilities: int,
               sw_version: int, tables: list[tuple[np.ndarray, Callable]],
-              armed: tuple[np.ndarray, np.ndarray] | None = None) -> LogStream:
+              armed: tuple[np.ndarray, np.ndarray] | None = None,
+              mode: tuple[np.ndarray, np.ndarray] | None = None) -> LogStream:
     """Merge the tables' times (each: times in s, an encoder of its rows) and add a
-    HEARTBEAT every second of the log, armed as the log says (``armed``: times and
-    states; None: the log does not say, and the HEARTBEAT says disarmed)."""
+    HEARTBEAT every second of the log, armed and in the mode the log says (``armed``,
+    ``mode``: times and states, ``custom_mode`` numbers; None: the log does not say,
+    and the HEARTBEAT says disarmed, mode 0)."""
     starts = [t[0] for t, _ in tables if t.size]
     ends = [t[-1] for t, _ in tables if t.size]
     if not starts:
@@ -139,13 +142,19 @@ def _timeline(path: Path, mav_type: int, autopilot: int, params, capabilities: i
     beats = np.arange(min(starts), max(ends) + 1e-9, HEARTBEAT_PERIOD_S)
     base_mode = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 
+    def state_at(table, t, default):
+        if table is None:
+            return default
+        at = np.searchsorted(table[0], t, side="right") - 1
+        return table[1][at] if at >= 0 else default
+
     def heartbeat(mav, row):
-        mode = base_mode
-        if armed is not None:
-            at = np.searchsorted(armed[0], beats[row], side="right") - 1
-            if at >= 0 and armed[1][at]:
-                mode |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        return mav.heartbeat_encode(mav_type, autopilot, mode, 0, mavlink.MAV_STATE_ACTIVE)
+        flags = base_mode
+        if state_at(armed, beats[row], False):
+            flags |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        custom = int(state_at(mode, beats[row], 0))
+        return mav.heartbeat_encode(mav_type, autopilot, flags, custom,
+                                    mavlink.MAV_STATE_ACTIVE)
 
     tables = [(beats, heartbeat), *tables]
     t = np.concatenate([t for t, _ in tables])
@@ -225,7 +234,35 @@ def _dataflash_stream(path: Path) -> LogStream:
     params = [(name, float(value), mavlink.MAV_PARAM_TYPE_REAL32)
               for name, value in log.params().items() if P.check_param_name(name) is None]
     return _timeline(path, mavlink.MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_ARDUPILOTMEGA, params,
-                     ARDUPILOT_CAPABILITIES, _ardupilot_version(log.texts()), tables)
+                     ARDUPILOT_CAPABILITIES, _ardupilot_version(log.texts()), tables,
+                     _dataflash_armed(log), _dataflash_table(log, "MODE", "ModeNum"))
+
+
+def _dataflash_table(log, name: str, column: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """A timed column of the log (times s, values), or None when it has none."""
+    if not log.has(name) or column not in log.column_names(name):
+        return None
+    try:
+        time_column = log.time_column(name)
+    except LogFormatError:
+        return None  # untimed in older logs (EV of ArduCopter 3.3)
+    table = log.columns(name, (time_column, column))
+    if table is None or not table[column].size:
+        return None
+    return log.times_s(name, table), table[column]
+
+
+def _dataflash_armed(log) -> tuple[np.ndarray, np.ndarray] | None:
+    """Armed or not over the log: ARM's ArmState, else the timed EV events 10 (armed)
+    and 11 (disarmed); None when the log does not say (older logs' EV has no time)."""
+    arm = _dataflash_table(log, "ARM", "ArmState")
+    if arm is not None:
+        return arm[0], arm[1] != 0
+    events = _dataflash_table(log, "EV", "Id")
+    if events is None:
+        return None
+    keep = np.isin(events[1], (10, 11))
+    return (events[0][keep], events[1][keep] == 10) if np.any(keep) else None
 
 
 # -- PX4 ULog ------------------------------------------------------------------------------
