@@ -319,13 +319,16 @@ def _add_demo_command(sub: argparse._SubParsersAction) -> None:
 
 
 def _add_serve_command(sub: argparse._SubParsersAction) -> None:
-    """``gcs serve``: the station for any vehicle that speaks the MAVLink contract."""
+    """``gcs serve``: the station for a vehicle that speaks the MAVLink contract, or an
+    ArduPilot or PX4 vehicle monitored over the telemetry it streams."""
     serve = sub.add_parser(
         "serve",
         help="run the station: MAVLink link, live estimation, dashboard and REST API",
         description=(
             "Connects to a vehicle over MAVLink (--connect, default udpin:127.0.0.1:14550), "
-            "estimates its model live and mirrors its onboard estimates, records the "
+            "estimates its model live and mirrors its onboard estimates (an ArduPilot or "
+            "PX4 vehicle: from the rates and motors it streams, in the frame its "
+            "parameters say, offering only the actions it has), records the "
             "session, and serves the dashboard and the REST API on 127.0.0.1 unless told "
             "otherwise. Settings: a TOML file, GCS_* variables or these flags."
         ),
@@ -350,16 +353,20 @@ def _add_replay_command(sub: argparse._SubParsersAction) -> None:
     """``gcs replay LOG``: a recorded session through the station, at a chosen speed."""
     replay = sub.add_parser(
         "replay",
-        help="replay a recorded session (.tlog) through the station",
+        help="replay a recorded session (.tlog) or a flight log (.bin, .ulg) through the "
+             "station",
         description=(
             "Sends a recorded telemetry log's packets (a session's telemetry.tlog, or any "
             "tlog of a vehicle that speaks the contract) to the station at the recorded "
             "pace times --speed, and runs the station on it: estimates, mirror, "
-            "dashboard, REST API and a new recording, as for a live vehicle. The "
-            "station stays up after the replay ends, until Ctrl-C or --duration."
+            "dashboard, REST API and a new recording, as for a live vehicle. An "
+            "ArduPilot DataFlash log (.bin) or a PX4 ULog (.ulg) is streamed as that "
+            "autopilot streams it (its HEARTBEAT, AUTOPILOT_VERSION, parameters, rate and "
+            "motor messages at their logged times). The station stays up after the "
+            "replay ends, until Ctrl-C or --duration."
         ),
     )
-    replay.add_argument("log", type=Path, help="the .tlog to replay")
+    replay.add_argument("log", type=Path, help="the .tlog, .bin or .ulg to replay")
     replay.add_argument("--speed", type=float, default=1.0,
                         help="times the recorded pace (default 1)")
     replay.add_argument("--duration", type=float, metavar="S",
@@ -384,7 +391,12 @@ def _add_replay_command(sub: argparse._SubParsersAction) -> None:
         from gcs.telemetry.replay import TlogReplay
 
         try:
-            replay = TlogReplay(args.log, target, speed=args.speed)
+            if args.log.suffix.lower() in (".bin", ".ulg"):
+                from gcs.telemetry.logstream import LogReplay
+
+                replay = LogReplay(args.log, target, speed=args.speed)
+            else:
+                replay = TlogReplay(args.log, target, speed=args.speed)
         except (LogFormatError, OSError, ValueError) as exc:
             print(f"gcs replay: error: {exc}", file=sys.stderr)
             return 2

@@ -464,6 +464,48 @@ def test_token_unlocks_only_that_client_and_wrong_tokens_say_so(served):
     assert all(h.disabled for h in a.controls)
 
 
+def test_the_strip_says_which_autopilot_and_frame():
+    snap = make_snapshot()
+    assert "AUTOPILOT" not in _strip(snap).html  # the contract's vehicle: nothing to say
+    ardupilot = replace(snap.vehicle, autopilot="ardupilot", autopilot_name="ArduPilot",
+                        frame="x", frame_source="frame x from parameter FRAME = 1",
+                        version={"flight_sw": "3.3.0"})
+    html = _strip(replace(snap, vehicle=ardupilot)).html
+    assert "ARDUPILOT 3.3.0 · X" in html and "FRAME = 1" in html
+    hexa = replace(ardupilot, frame=None, frame_source="FRAME_CLASS = 2 (hexa)")
+    assert "FRAME UNKNOWN" in _strip(replace(snap, vehicle=hexa)).html
+
+
+def test_actions_the_vehicle_lacks_stay_disabled_with_the_reason(served):
+    session, _dashboard, connect, _now = served
+    view = connect()
+    controls = view.controls
+    assert controls.enter_token(TOKEN) and not any(h.disabled for h in controls.controls)
+    why = "no NDI to push into: ArduPilot flies its own controller (no NDI_* parameters)"
+    offered = {"excitation": {"available": False, "reason": "ArduPilot flies no multisine"},
+               "adaptive": {"available": False, "reason": "ArduPilot has no FTR_ADAPT"},
+               "fault": {"available": False, "reason": "ArduPilot: no INJECT_FAILURE"},
+               "push": {"available": False, "reason": why}}
+    session.publish(vehicle=replace(session.snap.vehicle, autopilot="ardupilot",
+                                    actions=offered))
+    wait_for(lambda: controls.review_push.disabled, 5.0, "push disabled for ArduPilot")
+    lacking = (controls.excitation, controls.adaptive, controls.fault_motor, controls.fault,
+               controls.clear, controls.push_source, controls.review_push)
+    assert all(h.disabled for h in lacking) and not controls.cancel.disabled
+    assert controls.not_offered.visible and fmt.esc(why) in controls.not_offered.content
+    # PX4 with SYS_FAILURE_EN = 1: its own fault injection comes back, ours stay off
+    offered = {**offered, "fault": {"available": True, "reason": ""}}
+    session.publish(vehicle=replace(session.snap.vehicle, autopilot="px4", actions=offered,
+                                    fault_note="PX4's own failure injection"))
+    wait_for(lambda: not controls.fault.disabled, 5.0, "fault enabled for PX4")
+    assert controls.review_push.disabled and controls.excitation.disabled
+    controls.request_fault(2)
+    assert "PX4's own failure injection" in controls.prompt.content
+    controls.cancel_pending()
+    controls.lock()
+    assert all(h.disabled for h in controls.controls)
+
+
 def test_toggles_follow_the_vehicle(served):
     session, dashboard, connect, _now = served
     view = connect()

@@ -20,6 +20,18 @@ files are written by the recorder's own thread (``gcs.server.recording``).
 
 Operator actions go the other way only through the session (``gcs.server.actions``),
 which records who asked for what and what came of it.
+
+Third-party autopilots (``gcs.contract.autopilots``): when the vehicle's HEARTBEAT
+names ArduPilot or PX4 and its parameter list is not the contract's, the session
+reads the frame from that list (FRAME_CLASS / FRAME_TYPE, PX4's rotor geometry) and
+estimates in that frame's model, configures the feed for the autopilot's rate and
+motor messages in our motor order, asks it to stream them
+(MAV_CMD_SET_MESSAGE_INTERVAL) and for its AUTOPILOT_VERSION, and estimates on the
+default bins (0.1-1.5 Hz in 0.04 Hz steps): such a vehicle flies no multisine of ours,
+so every fit is checked against no excitation and says "not excited" unless the data
+prove otherwise. What the vehicle lets the operator do (``Capabilities``) is in
+``Snapshot.vehicle.actions``, each with the reason when it is not offered; the
+actions refuse what the vehicle lacks before sending anything.
 """
 
 from __future__ import annotations
@@ -35,7 +47,18 @@ from pathlib import Path
 from typing import Any
 
 from gcs.contract import parameters as P
-from gcs.contract.dialect import is_armed, mode_name
+from gcs.contract.autopilots import (
+    CONTRACT,
+    Autopilot,
+    Capabilities,
+    VehicleFrame,
+    autopilot_of,
+    capabilities,
+    heartbeat_dialect,
+    vehicle_frame,
+)
+from gcs.contract.commands import result_name
+from gcs.contract.dialect import is_armed, mavlink, mode_name
 from gcs.contract.excitation import (
     INPUT_DELAY_S,
     MOTOR_LAG_S,
@@ -46,7 +69,7 @@ from gcs.contract.excitation import (
 from gcs.controller.frames import geometry
 from gcs.estimator.actuator import check_actuator
 from gcs.estimator.change import ChangeDetectingEstimator
-from gcs.estimator.ftr import load_live_kernels
+from gcs.estimator.ftr import FtrConfig, load_live_kernels
 from gcs.estimator.instrument import load_filters
 from gcs.estimator.model import AxisEstimate, RegressionModel, model_for
 from gcs.estimator.verdict import Verdict, axis_verdict
@@ -66,6 +89,7 @@ from gcs.server.state import (
     VehicleStatus,
 )
 from gcs.server.strict_json import finite_or_none
+from gcs.telemetry.commands import CommandClient, CommandError
 from gcs.telemetry.link import Link, SampleFeed
 from gcs.telemetry.mirror import ExcitationReport, OnboardMirror, RemoteChangeEvent
 from gcs.telemetry.params import ParamClient
@@ -82,9 +106,20 @@ FOREIGN_LIST_MIN = 50
 """A parameter list this long without the contract's names is a real autopilot's."""
 UNANSWERED_WINDOW_S = 60.0
 """Requests the vehicle did not confirm within this window make the health degraded."""
+SAMPLE_RATE_WINDOW_S = 2.0
+"""The sample rate is measured over this much of the vehicle's time."""
 EVENT_LEAD_S = 5.0
 """A change's onset may lead the newest sample by this much (the vehicle's clock
 runs ahead of the telemetry that reached us); later is not plausible."""
+
+
+def _third_party_config(params: Mapping[str, float], dialect: Autopilot) -> FtrConfig:
+    """The FTR settings for a vehicle that is not the contract's: the default bins (it
+    flies no multisine of ours), the default forgetting per the sample period the
+    station asks it for, and no actuator model (its motors' delay and lag are not
+    known here: none is assumed)."""
+    rate_hz = dialect.telemetry_rate_hz or 50.0
+    return FtrConfig(sample_period_s=1.0 / rate_hz)
 
 
 def _a_whole_parameter_list(params: Mapping[str, float]) -> bool:
@@ -141,6 +176,12 @@ class StationSession:
         self._designer = MultisineDesigner()
         self._torque_directions = geometry(frame).torque_directions()
         self._heard_count = 0
+        self._dialect: Autopilot | None = None  # known with the parameters
+        self._vehicle_frame: VehicleFrame | None = None
+        self._capabilities: Capabilities | None = None
+        self._version: dict[str, Any] | None = None  # AUTOPILOT_VERSION, when heard
+        self._stream_requests: dict[str, str] = {}  # message -> the vehicle's answer
+        self._sample_times: deque[float] = deque(maxlen=8192)
         self._adopting = threading.Lock()  # one estimator build at a time
         self._station: dict[str, AxisEstimate] = {}
         self._attitude: tuple[float, float, float] | None = None
@@ -160,7 +201,7 @@ class StationSession:
             link, self.model, timeout_s=action_timeout_s, params=self._known_params,
             params_changed=self._params_confirmed, estimates=self._estimates_of,
             verdicts=self._verdicts_of, record=self._record_operator, clock=clock,
-            vehicle_clock=self._vehicle_time)
+            vehicle_clock=self._vehicle_time, capabilities=self.capabilities)
 
         self.events = EventLog(self._record_change, clock)
         self.mirror = OnboardMirror(self.model)
@@ -288,6 +329,19 @@ class StationSession:
         return report.write_archive(self.record_dir, path, self.model, live)
 
     # -- what the actions see ---------------------------------------------------------
+    def capabilities(self) -> Capabilities:
+        """What the vehicle lets the operator do now. Until its parameters are known: a
+        vehicle whose HEARTBEAT names ArduPilot or PX4 offers nothing yet (they say
+        what it has); any other is taken for the contract's vehicle."""
+        with self._lock:
+            known = self._capabilities
+        if known is not None:
+            return known
+        dialect = heartbeat_dialect(getattr(self.link, "autopilot", None))
+        if dialect is None:
+            return capabilities(autopilot_of(None), {}, True)
+        return capabilities(dialect, {}, False)
+
     def _known_params(self) -> dict[str, float]:
         with self._lock:
             return dict(self._params)
@@ -328,6 +382,19 @@ class StationSession:
             self._heartbeat = (is_armed(msg), mode_name(msg))
         elif kind == "PARAM_VALUE":
             self._heard_parameter(msg)
+        elif kind == "AUTOPILOT_VERSION":
+            self._heard_version(msg)
+
+    def _heard_version(self, msg: Any) -> None:
+        """AUTOPILOT_VERSION: the firmware's version (major.minor.patch, its release
+        type) and its MAV_PROTOCOL_CAPABILITY bits, for the operator."""
+        sw = int(msg.flight_sw_version)
+        kinds = {0: "dev", 64: "alpha", 128: "beta", 192: "rc", 255: "official"}
+        version = {"flight_sw": f"{sw >> 24 & 0xFF}.{sw >> 16 & 0xFF}.{sw >> 8 & 0xFF}",
+                   "release": kinds.get(sw & 0xFF, str(sw & 0xFF)),
+                   "capabilities": int(msg.capabilities)}
+        with self._lock:
+            self._version = version
 
     def _heard_parameter(self, msg: Any) -> None:
         """Every PARAM_VALUE the vehicle sends keeps the known values current (a value
@@ -367,10 +434,20 @@ class StationSession:
                 if _a_whole_parameter_list(heard):
                     complete = heard
         if complete is not None:
-            try:
-                self._adopt_parameters(complete)
-            except ValueError:
-                pass  # said in the snapshot's problems; the fetch thread asks again
+            if heartbeat_dialect(getattr(self.link, "autopilot", None)) is None:
+                self._adopt_heard(complete)  # the samples that follow are estimated
+            else:
+                # a third-party autopilot's feed waits for its frame anyway, and its
+                # receive thread must not stop while an estimator is built (at 1000
+                # messages a second its socket would overflow)
+                threading.Thread(target=self._adopt_heard, args=(complete,), daemon=True,
+                                 name="session-adopt").start()
+
+    def _adopt_heard(self, params: dict[str, float]) -> None:
+        try:
+            self._adopt_parameters(params)
+        except ValueError:
+            pass  # said in the snapshot's problems; the fetch thread asks again
 
     def _reject(self, what: str) -> None:
         with self._lock:
@@ -381,13 +458,20 @@ class StationSession:
             self._samples += 1
             previous, self._last_sample = self._last_sample, sample
             self._last_sample_wall = time.monotonic()
+            times = self._sample_times
+            if times and sample.t_s <= times[-1]:
+                times.clear()
+            times.append(sample.t_s)
+            while sample.t_s - times[0] > SAMPLE_RATE_WINDOW_S:
+                times.popleft()
             if self._estimator is None:
                 return
             if previous is not None and sample.t_s <= previous.t_s:
                 # The vehicle's clock started again (a reboot, a confirmed jump): its old
                 # window describes another flight; estimate afresh from here.
-                self._estimator = ChangeDetectingEstimator(self.model, self._estimator_config,
-                                                    check_excitation=True)
+                self._estimator = ChangeDetectingEstimator(
+                    self.model, self._estimator_config, check_excitation=True,
+                    detect_unexcited=self._estimator.detect_unexcited)
                 self._station = {}
                 self._epoch += 1
             reference = self._reference
@@ -429,6 +513,9 @@ class StationSession:
         """Builds the multisine designs the reference needs, off every hot path (the
         link's receive thread, the publisher, the REST API never wait for one)."""
         self._designer.design({}, self._stop.is_set, here=True)  # the default, before any ask
+        # the first estimator built in a process takes about a second (its compiled
+        # kernels): built once here, the vehicle's is built in milliseconds
+        ChangeDetectingEstimator(self.model, FtrConfig(), check_excitation=True)
         while not self._stop.is_set():
             try:
                 report = self._designs.get(timeout=0.2)
@@ -454,6 +541,9 @@ class StationSession:
             with self._lock:
                 if self._estimator is not None:  # heard them all already
                     return
+                frame = self._vehicle_frame
+                if frame is not None and frame.frame is None:
+                    return  # a frame not ours: asking again would only load its link
             try:
                 fetched = self._params_client.fetch_all()
             except Exception:  # no answer, a bad answer: ask again; this thread never dies
@@ -484,13 +574,32 @@ class StationSession:
             with self._lock:
                 if self._estimator is not None:
                     return
+            dialect = autopilot_of(getattr(self.link, "autopilot", None), params)
+            frame = vehicle_frame(dialect, params, self.model.frame)
+            caps = capabilities(dialect, params, True)
+            with self._lock:
+                self._dialect, self._vehicle_frame, self._capabilities = dialect, frame, caps
+            if frame.frame is None:  # known, but not estimated: no samples are made
+                with self._lock:
+                    self._params = dict(params)
+                    self._config_problem = f"cannot estimate: {frame.problem}"
+                return
             try:
-                config = estimator_config(params, *self._actuator)
+                if dialect.key == CONTRACT:
+                    config = estimator_config(params, *self._actuator)
+                else:
+                    config = _third_party_config(params, dialect)
+                    self._use_frame(frame.frame)
+                    self.feed.configure(dialect, frame)
             except ValueError as exc:
                 with self._lock:
                     self._config_problem = f"cannot estimate: {exc}"
                 raise
-            estimator = ChangeDetectingEstimator(self.model, config, check_excitation=True)
+            estimator = ChangeDetectingEstimator(self.model, config, check_excitation=True,
+                                                 detect_unexcited=dialect.key == CONTRACT)
+            if dialect.key != CONTRACT and dialect.telemetry_rate_hz is not None:
+                threading.Thread(target=self._ask_streams, args=(dialect,), daemon=True,
+                                 name="session-streams").start()
             with self._lock:
                 self._params = dict(params)
                 self._estimator = estimator
@@ -511,6 +620,38 @@ class StationSession:
                 {"publish_rate_hz": self.publish_rate_hz,
                  "estimate_rate_hz": self.estimate_rate_hz,
                  "samples_after_t": after_t})
+
+    def _use_frame(self, frame: str) -> None:
+        """Estimate in ``frame``'s model (a third-party vehicle's parameters said it);
+        before any estimate exists, so nothing recorded is in the other model."""
+        if frame == self.model.frame:
+            return
+        self.model = model_for(frame)
+        self.actions.model = self.model
+        self._torque_directions = geometry(frame).torque_directions()
+        if self.recorder is not None:
+            self.recorder.set_columns(self._history_keys())
+
+    def _ask_streams(self, dialect: Autopilot) -> None:
+        """Ask a third-party autopilot to stream its rate, motor and attitude messages
+        at the dialect's rate (MAV_CMD_SET_MESSAGE_INTERVAL), and for its
+        AUTOPILOT_VERSION (MAV_CMD_REQUEST_MESSAGE); each answer kept for the state."""
+        client = CommandClient(self.link, timeout_s=self._params_client.timeout_s)
+        interval_us = 1e6 / dialect.telemetry_rate_hz
+        wanted = (dialect.rate_messages[0], dialect.motor_messages[0], "ATTITUDE")
+        asks = [(name, lambda n=name: client.set_message_interval(
+            getattr(mavlink, f"MAVLINK_MSG_ID_{n}"), interval_us)) for name in wanted]
+        asks.append(("AUTOPILOT_VERSION", lambda: client.request_message(
+            mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)))
+        for name, ask in asks:
+            if self._stop.is_set():
+                return
+            try:
+                answer = result_name(ask())
+            except (CommandError, RuntimeError, ValueError) as exc:
+                answer = f"no answer ({exc})"
+            with self._lock:
+                self._stream_requests[name] = answer
 
     # -- the publisher ----------------------------------------------------------------
     def _publish_loop(self) -> None:
@@ -558,10 +699,36 @@ class StationSession:
         armed, mode = self._heartbeat or (None, None)
         flag = {name: (None if name not in self._params else self._params[name] == 1.0)
                 for name in (P.EXC_ENABLE, P.FTR_ADAPT, P.SYS_FAILURE_EN)}
-        vehicle = VehicleStatus(armed=armed, mode=mode, excitation=flag[P.EXC_ENABLE],
-                                adaptive=flag[P.FTR_ADAPT],
-                                failure_injection=flag[P.SYS_FAILURE_EN],
-                                injected_faults=self.actions.injected_faults)
+        dialect = self._dialect
+        frame = self._vehicle_frame
+        caps = self._capabilities
+        if caps is None:
+            beat = heartbeat_dialect(getattr(self.link, "autopilot", None))
+            caps = capabilities(beat or autopilot_of(None), {}, beat is None)
+        rate_message, motor_message = self.feed.streams
+        waiting, held = self.feed.held_counts()
+        telemetry = {"rates": rate_message, "motors": motor_message}
+        if held is not None:
+            telemetry.update(unused_before_frame=waiting, dropped=held.dropped,
+                             dropped_unpaired=held.dropped_unpaired)
+        vehicle = VehicleStatus(
+            armed=armed, mode=mode, excitation=flag[P.EXC_ENABLE],
+            adaptive=flag[P.FTR_ADAPT], failure_injection=flag[P.SYS_FAILURE_EN],
+            injected_faults=self.actions.injected_faults,
+            autopilot=dialect.key if dialect is not None else None,
+            autopilot_name=dialect.name if dialect is not None else None,
+            frame=frame.frame if frame is not None else None,
+            frame_source=(frame.source or frame.problem) if frame is not None else None,
+            motor_outputs=frame.channels if frame is not None and frame.frame else None,
+            version=dict(self._version) if self._version is not None else None,
+            actions={name: {"available": state.available, "reason": state.reason}
+                     for name, state in caps.actions.items()},
+            fault_note=caps.fault_note or None,
+            telemetry=telemetry,
+            stream_requests=dict(self._stream_requests))
+        times = self._sample_times
+        sample_rate = ((len(times) - 1) / (times[-1] - times[0])
+                       if len(times) >= 2 and times[-1] > times[0] else None)
         return Snapshot(
             wall_time_s=self._clock(),
             vehicle_time_s=sample.t_s if sample is not None else None,
@@ -574,6 +741,7 @@ class StationSession:
             events=self.events.events(),
             params=dict(self._params),
             samples=self._samples,
+            sample_rate_hz=sample_rate,
             verdicts=verdicts,
             vehicle=vehicle,
             stale=stale_s is not None,
