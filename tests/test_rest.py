@@ -7,6 +7,7 @@ auth, confirmation, strict JSON) without a vehicle and without the real session.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import socket
@@ -81,6 +82,7 @@ class FakeSession:
         self.results: dict[str, ActionResult] = {}
         self.raises: dict[str, Exception] = {}
         self.delay_s: dict[str, float] = {}
+        self.published: Snapshot | None = None  # the one published now (else a new one)
 
     def _record(self, method: str, *args: Any, **kwargs: Any) -> None:
         self.calls.append(Call(method, args, kwargs))
@@ -101,7 +103,7 @@ class FakeSession:
     # -- reads
     def snapshot(self) -> Snapshot:
         self._record("snapshot")
-        return _snapshot()
+        return self.published if self.published is not None else _snapshot()
 
     def history(self, seconds: float = 60.0) -> dict[str, list]:
         self._record("history", seconds)
@@ -268,6 +270,17 @@ def test_state_is_strict_json_and_unknowns_are_null(base, session):
     assert doc["params"] == {"NDI_BR": -0.095, "FTR_ADAPT": 0.0}
     assert doc["vehicle"]["armed"] is None and doc["vehicle"]["injected_faults"] == []
     assert doc["stale"] is False and doc["recording"] is None
+
+
+def test_state_is_encoded_once_per_published_snapshot_and_never_stale(base, session):
+    """Pollers between two publications get the same document; the next publication
+    shows at once."""
+    session.published = _snapshot()
+    first = request(base, "GET", "/api/state", token=None)
+    again = request(base, "GET", "/api/state", token=None)
+    assert first.status == again.status == 200 and first.body == again.body
+    session.published = dataclasses.replace(session.published, samples=99)
+    assert request(base, "GET", "/api/state", token=None).json()["samples"] == 99
 
 
 def test_history_passes_seconds_and_is_strict(base, session):

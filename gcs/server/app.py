@@ -69,7 +69,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar
 import uvicorn
 from fastapi import APIRouter, Depends, FastAPI, HTTPException, Query, Request
 from fastapi import Path as PathParam
-from fastapi.responses import FileResponse, JSONResponse
+from fastapi.responses import FileResponse, JSONResponse, Response
 from pydantic import BaseModel, ConfigDict, Field
 from starlette.background import BackgroundTask
 
@@ -306,10 +306,20 @@ def create_app(session: StationSession, operator_token: str, *, hosts: Iterable[
         return {"status": snap.health, "link": link_json(snap.link),
                 "problems": [*snap.link.problems, *snap.problems]}
 
+    published: list[tuple[Any, bytes]] = [(None, b"")]
+
     @app.get("/api/state", summary="The live snapshot: attitude, estimates, events",
-             responses=_SESSION_FAILED)
-    def state() -> dict[str, Any]:
-        return snapshot_json(_call("snapshot", session.snapshot))
+             response_model=dict[str, Any], responses=_SESSION_FAILED)
+    async def state() -> Response:
+        # One encoding per published snapshot (25 a second), however many clients poll:
+        # building and encoding the document was most of a request's time. Taking the
+        # published snapshot never waits, so this runs on the event loop, not a thread.
+        snap = _call("snapshot", session.snapshot)
+        last, body = published[0]
+        if last is not snap:
+            body = JSONResponse(snapshot_json(snap)).body
+            published[0] = (snap, body)
+        return Response(body, media_type="application/json")
 
     @app.get("/api/history", summary="Estimate histories over the last seconds",
              responses=_SESSION_FAILED)
