@@ -11,6 +11,7 @@ headless Chromium (software WebGL, as shared/NOTES.md says) takes the pictures:
 - ``dashboard-link-lost.png``: the vehicle silent: the banner, greyed estimates and
   the marked 3D view;
 - ``dashboard-tablet.png``: the same station on a tablet, 820 x 1180;
+- ``dashboard-card.png``: the default test card at its push, waiting for the operator;
 - ``report.png``: the top of the exported session's HTML report.
 
 The pictures are quantized to 256 colours to keep them small.
@@ -21,6 +22,7 @@ The pictures are quantized to 256 colours to keep them small.
 from __future__ import annotations
 
 import argparse
+from importlib import resources
 import sys
 import tempfile
 import threading
@@ -31,6 +33,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 
 from stamped import StampedEndpoint, free_port  # noqa: E402
 
+from gcs.card.card import DEFAULT_CARD, loads_card  # noqa: E402
+from gcs.card.service import CardService  # noqa: E402
 from gcs.server.session import StationSession  # noqa: E402
 from gcs.sim.endpoint import run  # noqa: E402
 from gcs.sim.vehicle import SimulatedVehicle  # noqa: E402
@@ -88,7 +92,12 @@ def main(argv: list[str] | None = None) -> int:
     endpoint = StampedEndpoint(vehicle, f"udpout:127.0.0.1:{port}")
     link = Link(f"udpin:127.0.0.1:{port}").start()
     session = StationSession(link, record_dir=record).start()
-    dashboard = Dashboard(session, TOKEN, port=0).start()
+    # the default card with the fault test's gate open, as this vehicle has it
+    card_text = resources.files("gcs.card").joinpath(DEFAULT_CARD).read_text().replace(
+        "failure_injection = false", "failure_injection = true")
+    cards = CardService(session, default_card=loads_card(
+        card_text, "default", tuple(session.model.parameter_names)))
+    dashboard = Dashboard(session, TOKEN, port=0, cards=cards).start()
     silent = threading.Event()
     flying = threading.Thread(target=run, args=(vehicle, endpoint, 3600.0, silent.is_set),
                               daemon=True)
@@ -117,6 +126,16 @@ def main(argv: list[str] | None = None) -> int:
             _close_notices(tablet)
             _shot(tablet, out / "dashboard-tablet.png")
             tablet.close()
+
+            page.get_by_role("button", name="Start default card").click()
+            card = page.locator(".gcs-card").first
+            card.locator(".gcs-card-pending").wait_for(timeout=120_000)
+            page.wait_for_timeout(1_000)
+            page.evaluate("() => document.querySelector('.gcs-card').scrollIntoView()")
+            page.wait_for_timeout(300)
+            _shot(page, out / "dashboard-card.png", top=False)
+            page.get_by_role("button", name="Abort card").click()
+            page.wait_for_timeout(2_000)
 
             result = session.inject_fault(2, "dashboard:screenshots", confirm=True)
             print(f"  fault: {result.message}")
@@ -149,6 +168,7 @@ def main(argv: list[str] | None = None) -> int:
         silent.set()
         flying.join(timeout=10)
         dashboard.stop()
+        cards.close()
         session.stop()
         link.stop()
         endpoint.close()
