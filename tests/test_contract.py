@@ -185,3 +185,17 @@ def test_refusals_name_the_parameter_and_the_value_as_the_wire_carries_it():
         parameters.refusal_head("EXC_AXES", "2.6"))
     with pytest.raises(ValueError, match="int32"):
         parameters.ParamSpec("X", 0.5, 0.0, 1.0, "bad", integer=True)
+
+
+def test_a_heard_list_is_whole_only_when_every_index_is_in_and_a_new_count_starts_anew():
+    from gcs.contract.parameters import MAX_PARAMETERS, HeardList
+
+    heard = HeardList()
+    assert heard.add("B", 2.0, 2, 1) is None
+    assert heard.partial() == {"B": 2.0}
+    assert heard.add("A", 1.0, 2, 0) == {"A": 1.0, "B": 2.0}  # in index order
+    assert list(heard.add("A", 1.5, 2, 0)) == ["A", "B"]  # a value heard again
+    assert heard.add("X", 0.0, 3, 2) is None and heard.partial() == {"X": 0.0}
+    for count, index in ((0, 0), (2, 2), (2, -1), (MAX_PARAMETERS + 1, 0)):
+        with pytest.raises(ValueError, match="no such list"):
+            heard.add("Y", 0.0, count, index)

@@ -51,6 +51,14 @@ CONTROL_RATE_HZ = 100.0
 """The vehicle's control tick and default telemetry rate."""
 
 
+def text_field(raw: object) -> str:
+    """A MAVLink char[] field as text, cut at the first NUL (pymavlink gives str; bytes
+    are read as ASCII)."""
+    if isinstance(raw, bytes | bytearray):
+        raw = bytes(raw).split(b"\x00", 1)[0].decode("ascii", errors="replace")
+    return str(raw).split("\x00", 1)[0]
+
+
 def connect(connection: str, source_system: int, source_component: int, **kwargs):
     """``mavutil.mavlink_connection`` with MAVLink 2, the common dialect and our ids.
 

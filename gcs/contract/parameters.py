@@ -49,7 +49,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gcs.contract.dialect import mavlink
+from gcs.contract.dialect import mavlink, text_field
 from gcs.estimator.model import DAMPING_UNIT, EFFECTIVENESS_UNIT, ModelParams, RegressionModel
 
 PARAM_ID_MAX_CHARS = 16
@@ -306,6 +306,48 @@ def check_param_name(name: object) -> str | None:
     if not all(33 <= ord(c) <= 126 for c in name):
         return "a parameter name is printable ASCII"
     return None
+
+
+MAX_PARAMETERS = 1024
+"""A list longer than this is no vehicle's: refused (and a bound on what is kept)."""
+
+
+def heard_value(msg: object, autopilot: int | None) -> tuple[str, float] | None:
+    """A PARAM_VALUE's name and value as the contract reads them (integers decoded as
+    ``autopilot`` packs them, ``bytewise_encoding``); None when the contract refuses
+    it (a bad name, not finite, out of its range: ``check_heard_value``)."""
+    name = text_field(getattr(msg, "param_id", ""))
+    try:
+        value = decode_value(float(msg.param_value), int(msg.param_type),
+                             bytewise_encoding(autopilot))
+    except (AttributeError, TypeError, ValueError, OverflowError):
+        return None
+    return None if check_heard_value(name, value) is not None else (name, value)
+
+
+class HeardList:
+    """PARAM_VALUEs heard by index (asked for or not) until a whole list is in: a new
+    ``count`` starts another list."""
+
+    def __init__(self) -> None:
+        self._values: dict[int, tuple[str, float]] = {}
+        self._count = 0
+
+    def add(self, name: str, value: float, count: int, index: int) -> dict[str, float] | None:
+        """The whole list, in index order, once its last value is in (else None).
+        ValueError for a count or an index that no list has."""
+        if not 0 < count <= MAX_PARAMETERS or not 0 <= index < count:
+            raise ValueError(f"parameter {index} of {count}: no such list")
+        if count != self._count:
+            self._values, self._count = {}, count
+        self._values[index] = (name, value)
+        if len(self._values) < count:
+            return None
+        return dict(self._values[i] for i in sorted(self._values))
+
+    def partial(self) -> dict[str, float]:
+        """What has been heard of the current list."""
+        return dict(self._values.values())
 
 
 def check_heard_value(name: str, value: float) -> str | None:

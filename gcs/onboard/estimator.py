@@ -38,7 +38,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from gcs.contract import parameters as P
-from gcs.contract.dialect import mavlink
+from gcs.contract.dialect import mavlink, text_field
 from gcs.contract.estimates import EXCITATION_NAME, EstimatePublisher
 from gcs.contract.excitation import (
     INPUT_DELAY_S,
@@ -57,7 +57,6 @@ from gcs.telemetry.samples import SampleAssembler
 
 FOREIGN_LIST_MIN = 50
 """A parameter list this long without the contract's names is a real autopilot's."""
-MAX_PARAMETERS = 1024
 
 
 @dataclass(frozen=True)
@@ -94,8 +93,7 @@ class OnboardEstimator:
         self._assembler = SampleAssembler()
         self._lock = threading.Lock()  # the reference (set by the design worker)
         self._params: dict[str, float] = {}
-        self._heard: dict[int, tuple[str, float]] = {}
-        self._heard_count = 0
+        self._heard = P.HeardList()
         self._autopilot: int | None = None
         self._estimator: ChangeDetectingEstimator | None = None
         self.config: FtrConfig | None = None
@@ -142,7 +140,7 @@ class OnboardEstimator:
         elif kind == "PARAM_VALUE":
             self._parameter(msg)
         elif kind == "NAMED_VALUE_FLOAT":
-            if _text(msg.name) == EXCITATION_NAME:
+            if text_field(msg.name) == EXCITATION_NAME:
                 self._excitation(msg.value, msg.time_boot_ms)
         elif kind == "HEARTBEAT" and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
             self._autopilot = int(msg.autopilot)
@@ -150,21 +148,16 @@ class OnboardEstimator:
     def use_defaults(self) -> None:
         """Estimate with the contract's defaults (an autopilot that gives no list)."""
         if self._estimator is None:
-            self._configure(dict(self._heard.values()))  # what was heard of a list
+            self._configure(self._heard.partial())  # what was heard of a list
 
     def _parameter(self, msg: Any) -> None:
-        name = _text(msg.param_id)
-        try:
-            value = P.decode_value(float(msg.param_value), int(msg.param_type),
-                                   P.bytewise_encoding(self._autopilot))
-        except (TypeError, ValueError, OverflowError):
+        heard = P.heard_value(msg, self._autopilot)
+        if heard is None:
             self._counts["rejected"] += 1
             return
-        if P.check_heard_value(name, value) is not None:
-            self._counts["rejected"] += 1
-            return
+        name, value = heard
         if self._estimator is not None:
-            if name in self._params or len(self._params) < MAX_PARAMETERS:
+            if name in self._params or len(self._params) < P.MAX_PARAMETERS:
                 changed = self._params.get(name) != value
                 self._params[name] = value
                 if changed and name == P.FTR_LAMBDA:
@@ -172,17 +165,14 @@ class OnboardEstimator:
                 elif changed and name.startswith("EXC_") and self._report is not None:
                     self._want_design()
             return
-        count, index = int(msg.param_count), int(msg.param_index)
-        if not 0 < count <= MAX_PARAMETERS or not 0 <= index < count:
+        try:
+            whole = self._heard.add(name, value, int(msg.param_count), int(msg.param_index))
+        except ValueError:
             self._counts["rejected"] += 1
             return
-        if count != self._heard_count:
-            self._heard, self._heard_count = {}, count
-        self._heard[index] = (name, value)
-        if len(self._heard) == count:
-            heard = dict(self._heard[i] for i in sorted(self._heard))
-            if all(n in heard for n in P.ESTIMATOR_PARAMETERS) or count >= FOREIGN_LIST_MIN:
-                self._configure(heard)
+        if whole is not None and (all(n in whole for n in P.ESTIMATOR_PARAMETERS)
+                                  or len(whole) >= FOREIGN_LIST_MIN):
+            self._configure(whole)
 
     def _configure(self, params: dict[str, float]) -> None:
         try:
@@ -289,8 +279,3 @@ class OnboardEstimator:
             self._counts["estimates"] += len(estimates)
 
 
-def _text(value: Any) -> str:
-    """A MAVLink char[] field as text (bytes cut at the first NUL)."""
-    if isinstance(value, bytes | bytearray):
-        value = bytes(value).split(b"\x00", 1)[0].decode("ascii", errors="replace")
-    return str(value).split("\x00", 1)[0]

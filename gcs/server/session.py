@@ -98,8 +98,6 @@ from gcs.telemetry.subscribers import Subscribers
 
 EXCITATION_PREFIXES = ("EXC_", "FTR_")
 """The vehicle parameters that say how it was excited and estimated onboard."""
-MAX_PARAMETERS = 1024
-"""Parameters kept at most (a vehicle's list, whatever arrives)."""
 ANGLE_LIMIT_RAD = 2 * math.pi
 """An attitude angle beyond this is not an angle."""
 FOREIGN_LIST_MIN = 50
@@ -167,7 +165,7 @@ class StationSession:
         self._epoch = 0  # counts the vehicle's clock restarts (a reboot, a jump)
         self._params: dict[str, float] = {}
         self._params_before: dict[str, float] | None = None
-        self._heard: dict[int, tuple[str, float]] = {}  # PARAM_VALUEs by index, unasked
+        self._heard = P.HeardList()  # PARAM_VALUEs by index, asked for or not
         self._rejected = dict.fromkeys(("parameter", "attitude", "event"), 0)
         self._config_problem: str | None = None
         self._excitation_report: ExcitationReport | None = None
@@ -175,7 +173,6 @@ class StationSession:
         self._designs: queue.Queue = queue.Queue()
         self._designer = MultisineDesigner()
         self._torque_directions = geometry(frame).torque_directions()
-        self._heard_count = 0
         self._dialect: Autopilot | None = None  # known with the parameters
         self._vehicle_frame: VehicleFrame | None = None
         self._capabilities: Capabilities | None = None
@@ -402,37 +399,29 @@ class StationSession:
         holds what the estimator needs has been heard, the parameters are known even if
         nobody asked. A value the contract refuses (a bad name, not finite, out of its
         range) is counted in ``rejected_inputs`` and never stored."""
-        name = msg.param_id if isinstance(msg.param_id, str) else str(msg.param_id)
-        try:
-            value = P.decode_value(float(msg.param_value), int(msg.param_type),
-                                   P.bytewise_encoding(getattr(self.link, "autopilot", None)))
-        except (TypeError, ValueError, OverflowError):
+        heard = P.heard_value(msg, getattr(self.link, "autopilot", None))
+        if heard is None:
             self._reject("parameter")
             return
-        if P.check_heard_value(name, value) is not None:
-            self._reject("parameter")
-            return
+        name, value = heard
         complete = None
         with self._lock:
             if self._estimator is not None:
-                if name in self._params or len(self._params) < MAX_PARAMETERS:
+                if name in self._params or len(self._params) < P.MAX_PARAMETERS:
                     changed = self._params.get(name) != value
                     self._params[name] = value
                     report = self._excitation_report
                     if changed and name.startswith("EXC_") and report is not None:
                         self._designs.put(report)  # another excitation: another reference
                 return
-            count, index = int(msg.param_count), int(msg.param_index)
-            if not 0 < count <= MAX_PARAMETERS or not 0 <= index < count:
+            try:
+                heard_list = self._heard.add(name, value, int(msg.param_count),
+                                             int(msg.param_index))
+            except ValueError:
                 self._rejected["parameter"] += 1
                 return
-            if count != self._heard_count:
-                self._heard, self._heard_count = {}, count
-            self._heard[index] = (name, value)
-            if len(self._heard) == self._heard_count:
-                heard = dict(self._heard[i] for i in sorted(self._heard))
-                if _a_whole_parameter_list(heard):
-                    complete = heard
+            if heard_list is not None and _a_whole_parameter_list(heard_list):
+                complete = heard_list
         if complete is not None:
             if heartbeat_dialect(getattr(self.link, "autopilot", None)) is None:
                 self._adopt_heard(complete)  # the samples that follow are estimated

@@ -61,7 +61,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from gcs.contract.dialect import STATUSTEXT_CHARS
+from gcs.contract.dialect import STATUSTEXT_CHARS, text_field
 from gcs.contract.parameters import (
     COMMIT,
     COMMITS,
@@ -123,11 +123,6 @@ def same_at_f32(a: float, b: float) -> bool:
     return f32(a) == f32(b)
 
 
-def _text(raw: Any) -> str:
-    """A char[] field as str (pymavlink gives str; be lenient with bytes)."""
-    if isinstance(raw, bytes | bytearray):
-        raw = bytes(raw).split(b"\x00", 1)[0].decode("ascii", errors="replace")
-    return str(raw).split("\x00", 1)[0]
 
 
 def check_param_name(name: str) -> str:
@@ -214,7 +209,7 @@ class _StatusTexts:
         self._chunks: dict[int, dict[int, str]] = {}
 
     def add(self, msg: Any) -> None:
-        text = _text(getattr(msg, "text", ""))
+        text = text_field(getattr(msg, "text", ""))
         text_id = int(getattr(msg, "id", 0) or 0)
         if text_id == 0:
             self.texts.append(text)
@@ -399,7 +394,7 @@ class ParamClient:
 
     def _value(self, msg: Any) -> tuple[str, float]:
         """(name, value) of a PARAM_VALUE, decoded by the type it declares."""
-        name = _text(msg.param_id)
+        name = text_field(msg.param_id)
         declared = int(msg.param_type)
         if name in self._types or len(self._types) < MAX_TYPES_KEPT:
             self._types[name] = declared
