@@ -247,6 +247,22 @@ def _trace_product(M, pa, pb, n):
 
 
 # -- eqs. 24-25 for one axis -------------------------------------------------------------
+@njit(**_INLINE)
+def normal_equations(X, Z, s, m, V, M):
+    """Eq. 24's normal equations of the first ``s`` columns of X (m bins) against Z:
+    ``M[P_A] = Re(X^H X)``, ``V[V_B] = Re(X^H Z)``."""
+    for p in range(s):
+        acc_b = 0.0
+        for a in range(m):
+            acc_b += (X[a, p].conjugate() * Z[a]).real
+        V[V_B, p] = acc_b
+        for q in range(s):
+            acc = 0.0
+            for a in range(m):
+                acc += (X[a, p].conjugate() * X[a, q]).real
+            M[P_A, p, q] = acc
+
+
 @njit(**_JIT)
 def fit_axis(M, V, n):
     """eq. 24 on column-normalized normal equations ``M[P_A] gamma = V[V_B]``: fills
@@ -496,16 +512,7 @@ def solve_direct(spectra, kernel, first, has_first, w, idx_d, conj_d, idx_s, idx
             pos = ax_pos[i, free[jj]]
             for a in range(m):
                 X[a, jj] = cols[a, pos]
-        for p in range(s):
-            acc_b = 0.0
-            for a in range(m):
-                acc_b += (X[a, p].conjugate() * Z[a]).real
-            V[V_B, p] = acc_b
-            for q in range(s):
-                acc = 0.0
-                for a in range(m):
-                    acc += (X[a, p].conjugate() * X[a, q]).real
-                Mx[P_A, p, q] = acc
+        normal_equations(X, Z, s, m, V, Mx)
         cond, solvable = fit_axis(Mx, V, s)
         rss = 0.0
         for a in range(m):
@@ -1172,16 +1179,7 @@ def _direct_axis(slope6, mean_removed, w, grid, kidx, X2, K2, axl, i, M, V):
         else:
             Z[a] = 1j * w[a] * (complex(X2[0, rc, a + 1], X2[1, rc, a + 1])
                                 - one * V[V_MBAR, rc])
-    for p in range(s):
-        acc_b = 0.0
-        for a in range(m):
-            acc_b += (X[a, p].conjugate() * Z[a]).real
-        V[V_B, p] = acc_b
-        for q in range(s):
-            acc = 0.0
-            for a in range(m):
-                acc += (X[a, p].conjugate() * X[a, q]).real
-            M[P_A, p, q] = acc
+    normal_equations(X, Z, s, m, V, M)
     K = np.empty(K2.shape[1], dtype=np.complex128)
     for k in range(K2.shape[1]):
         K[k] = complex(K2[0, k], K2[1, k])
