@@ -26,7 +26,28 @@ def wait_for(condition, timeout_s: float, what: str) -> None:
         time.sleep(0.02)
 
 
-class FlyingVehicle:
+class _VehicleThread:
+    """The vehicle behind ``self.endpoint`` flown on a thread of its own, ``with``-scoped
+    (the subclass builds ``vehicle`` and ``endpoint``, then calls ``_fly``)."""
+
+    def _fly(self, speed: float, max_wall_s: float) -> None:
+        self._stop = threading.Event()
+        self._thread = threading.Thread(
+            target=run, args=(self.vehicle, self.endpoint, max_wall_s),
+            kwargs={"should_stop": self._stop.is_set, "speed": speed}, daemon=True)
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        self.endpoint.close()
+        assert not self._thread.is_alive(), "the vehicle thread did not stop"
+
+
+class FlyingVehicle(_VehicleThread):
     """``with FlyingVehicle(speed=3) as fv:`` the vehicle flies (excited hover, onboard
     estimation on, fault injection allowed) ``speed`` times faster than the wall clock,
     sending to ``udpout:127.0.0.1:<fv.port>`` (a free port unless ``port`` is given);
@@ -40,10 +61,7 @@ class FlyingVehicle:
         self.vehicle.firmware.start_estimation()
         self.endpoint = VehicleEndpoint(self.vehicle, f"udpout:127.0.0.1:{self.port}",
                                         estimate_rate_hz=10.0)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(
-            target=run, args=(self.vehicle, self.endpoint, max_wall_s),
-            kwargs={"should_stop": self._stop.is_set, "speed": speed}, daemon=True)
+        self._fly(speed, max_wall_s)
 
     @property
     def station_connection(self) -> str:
@@ -53,18 +71,8 @@ class FlyingVehicle:
     def t(self) -> float:
         return self.vehicle.t
 
-    def __enter__(self) -> FlyingVehicle:
-        self._thread.start()
-        return self
 
-    def __exit__(self, *exc) -> None:
-        self._stop.set()
-        self._thread.join(timeout=5.0)
-        self.endpoint.close()
-        assert not self._thread.is_alive(), "the vehicle thread did not stop"
-
-
-class ServedVehicle:
+class ServedVehicle(_VehicleThread):
     """``with ServedVehicle(speed=2) as sv:`` the vehicle flies ``speed`` times faster
     than the wall clock behind ``udpin:127.0.0.1:<sv.port>``: it answers whoever
     speaks to it, so several ground stations can share it (each connects with
@@ -79,21 +87,9 @@ class ServedVehicle:
         self.vehicle = SimulatedVehicle(seed=seed, param_overrides=params,
                                         firmware_config=FirmwareConfig(armed=armed))
         self.endpoint = VehicleEndpoint(self.vehicle, f"udpin:127.0.0.1:{self.port}")
-        self._stop = threading.Event()
-        self._thread = threading.Thread(
-            target=run, args=(self.vehicle, self.endpoint, max_wall_s),
-            kwargs={"should_stop": self._stop.is_set, "speed": speed}, daemon=True)
+        self._fly(speed, max_wall_s)
 
     @property
     def client_connection(self) -> str:
         return f"udpout:127.0.0.1:{self.port}"
 
-    def __enter__(self) -> ServedVehicle:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self._stop.set()
-        self._thread.join(timeout=5.0)
-        self.endpoint.close()
-        assert not self._thread.is_alive(), "the vehicle thread did not stop"
