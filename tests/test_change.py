@@ -188,6 +188,21 @@ def test_pitch_motor_cut_isolated_on_another_seed():
     _check_cut(cut_flight(3, seed=4, start_after_s=1.0), 3)
 
 
+def test_a_recovery_is_named_even_when_the_loss_came_early():
+    """Motor 2 cut 6 s into estimation, while the detector still learns its reference
+    level: the alarm comes 0.7 s late, against a fit the faulted data have already
+    pulled (Br -0.017 for -0.095), so the loss it names is right as a fraction (-27 %)
+    but not as a value. The motor's way back is remembered as that fraction, and the
+    recovery 10 s later is motor 2's (with the pulled value remembered, it was read as
+    motor 4 losing 29 %)."""
+    from gcs.sim.scenarios import run_recovery
+
+    metrics = run_recovery(seed=0, motor=2, before_s=6.0, after_s=4.0).metrics
+    assert metrics["other_motor_named"] == [], metrics["events"]
+    assert metrics["recovery_named"], metrics["events"]
+    assert metrics["recovery_alarm_delay_s"] < 0.3
+
+
 # -- isolate_motor on synthetic innovations --------------------------------------
 
 

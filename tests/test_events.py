@@ -43,6 +43,19 @@ def test_a_recovery_clears_that_motors_loss_only_from_its_source(log):
     assert recovery.state == "active"
 
 
+def test_a_recovery_stays_a_recovery_as_it_is_refined(log):
+    events, recorded = log
+    loss = events.report("onboard", ("roll", 10.0), "roll", 10.0, 2, -0.29)
+    first = events.report("onboard", ("roll", 20.0), "roll", 20.0, 2, 0.26)
+    refined = events.report("onboard", ("roll", 20.0), "roll", 20.0, 2, 0.38)
+    assert first.kind == refined.kind == "recovery" and refined.revision == 1
+    assert refined.text == "roll: motor 2 recovered (+38 %)"
+    assert {e.id: e for e in events.events()}[loss.id].cleared_by == first.id
+    # a later change of the same motor with no loss left to come back from is a gain
+    assert events.report("onboard", ("roll", 30.0), "roll", 30.0, 2, 0.2).kind == "gain"
+    assert [r.kind for r in recorded if r.id == first.id] == ["recovery", "recovery"]
+
+
 def test_a_gain_without_a_loss_is_a_gain_not_a_recovery(log):
     events, _ = log
     assert events.report("station", 0, "roll", 5.0, 4, 0.2).kind == "gain"

@@ -314,6 +314,9 @@ RECOVERY_SLACK = 0.15
 """A recovering motor may come back this much (relative) above its pre-loss value."""
 RECOVERY_PREFERENCE = 0.1
 """A recovery within this much explained energy of the best other hypothesis wins."""
+MIN_KEPT = 0.05
+"""The least fraction of its effectiveness a motor is remembered to keep (a total loss,
+or noise across zero, would make its way back unbounded)."""
 
 
 class _Reference:
@@ -351,7 +354,9 @@ class _AxisTracker:
         self.collect_until = -np.inf
         self.isolation: Isolation | None = None
         self.restarting = False  # re-identifying after a change, not yet on its own
-        # motors that lost effectiveness: parameter index -> the value before the loss
+        # motors that lost effectiveness: parameter index -> the fraction they kept (the
+        # ratio, not the value before the loss: that value was only as good as the fit
+        # then, and a fault soon after the start leaves a poor one)
         self.losses: dict[int, float] = {}
         self.monitor: ExcitationMonitor | None = None  # the check against the excitation
         self.regressors = list(axis.regressor_indices)
@@ -526,8 +531,14 @@ class ChangeDetectingEstimator:
         return isolate_motor(
             tracker.axis, ref.before, np.array(ref.eps), np.array(ref.signals), ref.x_bar,
             self.detector.zero_thrust_us, self.detector.min_explained,
-            recoverable=tracker.losses,
+            recoverable=ChangeDetectingEstimator._back_at(tracker, ref.before),
         )
+
+    @staticmethod
+    def _back_at(tracker: _AxisTracker, before: AxisEstimate) -> dict[int, float]:
+        """For each motor down on this axis, the value it comes back to from the
+        reference ``before``: the reference value over the fraction it kept."""
+        return {i: float(before.values[i]) / kept for i, kept in tracker.losses.items()}
 
     @staticmethod
     def _settle(tracker: _AxisTracker) -> None:
@@ -537,13 +548,18 @@ class ChangeDetectingEstimator:
         if found is None or ref is None:
             return
         old = float(ref.before.values[found.index])
+        if old == 0.0:
+            return
         if found.index in tracker.losses:
-            before_loss = tracker.losses[found.index]
+            before_loss = ChangeDetectingEstimator._back_at(tracker, ref.before)[found.index]
             if (found.value / before_loss >= 1.0
                     or abs(found.value - before_loss) <= 2.0 * found.sigma):
                 del tracker.losses[found.index]
+            else:  # partly back: it now keeps more of what it had
+                tracker.losses[found.index] = max(
+                    tracker.losses[found.index] * found.value / old, MIN_KEPT)
         elif abs(found.value) < abs(old):
-            tracker.losses[found.index] = old
+            tracker.losses[found.index] = max(found.value / old, MIN_KEPT)
 
     @staticmethod
     def _held_terms(axis: AxisModel, before: AxisEstimate,

@@ -75,9 +75,12 @@ class EventLog:
             old = self._events.get(event_id) if event_id is not None else None
             if old is not None and (old.motor, old.relative_change) == (motor, relative_change):
                 return None
+            # a recovery stays one as it is refined, although the loss it cleared is
+            # no longer active (read as a gain, it vanished between two polls)
             recovering = motor is not None and any(
-                e.active and e.kind == "loss" and e.source == source and e.motor == motor
-                and e.id != event_id for e in self._events.values())
+                e.kind == "loss" and e.source == source and e.motor == motor
+                and e.id != event_id and (e.active or e.cleared_by == event_id)
+                for e in self._events.values())
             kind = _kind(motor, relative_change, recovering)
             if old is None:
                 event_id = self._next_id
