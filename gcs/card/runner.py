@@ -631,11 +631,16 @@ class CardRun:
             return False, f"motor {motor}'s loss not named within {s['detect_within_s']:g} s", \
                 figures
         known |= {e.id for e in losses}
+        at_clear = {e.id for e in self.session.snapshot().events}
         recovered = self._until(lambda snap: any(e.motor == motor for e in new_events(
             snap, "recovery")), s["recover_within_s"])
-        recoveries = new_events(self.session.snapshot(), "recovery")
+        after_clear = [e for e in self.session.snapshot().events if e.id not in known]
+        recoveries = [e for e in after_clear if e.kind == "recovery"]
         figures["recoveries"] = [{"source": e.source, "motor": e.motor, "text": e.text}
                                  for e in recoveries]
+        figures["other_events_after_clear"] = [
+            {"source": e.source, "kind": e.kind, "motor": e.motor, "text": e.text}
+            for e in after_clear if e.kind != "recovery" and e.id not in at_clear]
         wrong = [e for e in recoveries + losses if e.motor not in (None, motor)]
         if not recovered:
             return False, f"motor {motor}'s recovery not named within " \
