@@ -266,6 +266,10 @@ def load_batch_kernels() -> None:
     t = np.arange(8) * 0.01
     signals = np.column_stack([0.01 * t, 0 * t, 0 * t, *(1500 + 0 * t,) * 4])
     ftr_batch(plus_model(), FtrConfig(frequencies_hz=(0.5, 1.0)), t, signals)
+    # numba compiles (or loads) a kernel per argument type, and read-only is a type of
+    # its own: the log readers hand out read-only arrays
+    t.flags.writeable = signals.flags.writeable = False
+    ftr_batch(plus_model(), FtrConfig(frequencies_hz=(0.5, 1.0)), t, signals)
     _batch_loaded = True
 
 
@@ -835,9 +839,11 @@ def compile_kernels() -> None:
     model = plus_model()
     config = FtrConfig(frequencies_hz=(0.5, 1.0, 1.5), input_delay_s=0.005,
                        input_lag_s=0.03)
-    ftr_batch(model, config, t, signals)
     live = FourierRegression(model, config)
     for ti, si in zip(t, signals, strict=True):
         live.update(ti, si)
     live.estimates()
-    actuator_batch(t, signals, 0.005, 0.03)
+    for writeable in (True, False):  # read-only is a type of its own: the log readers'
+        t.flags.writeable = signals.flags.writeable = writeable
+        ftr_batch(model, config, t, signals)
+        actuator_batch(t, signals, 0.005, 0.03)
