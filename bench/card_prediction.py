@@ -49,9 +49,10 @@ ORACLE_S = (8.0, 20.0)
 
 
 def fly(seed: int, target: float, at_s: float, hold_s: float, seconds: float,
-        lam: float) -> dict[str, tuple[float, float, float]]:
-    """One flight: per term, (forecast, actual, oracle) in seconds from the
-    excitation's start (nan where there is none)."""
+        lam: float) -> dict[str, tuple[float, float, float, tuple[float, float] | None]]:
+    """One flight: per term, (forecast, actual, oracle, the forecast's range) in seconds
+    from the excitation's start (nan where there is none; the range None unless the
+    forecast was a countdown)."""
     vehicle = SimulatedVehicle(seed=seed, param_overrides={P.EXC_ENABLE: 0.0,
                                                           P.FTR_LAMBDA: lam})
     firmware = vehicle.firmware
@@ -65,6 +66,7 @@ def fly(seed: int, target: float, at_s: float, hold_s: float, seconds: float,
                                   config.forgetting, config.sample_period_s)
     predictor.start(t0)
     forecast = dict.fromkeys(TERMS, math.nan)
+    ranges: dict[str, tuple[float, float] | None] = dict.fromkeys(TERMS)
     below_since: dict[str, float | None] = dict.fromkeys(TERMS)
     actual = dict.fromkeys(TERMS, math.nan)
     seen: dict[str, list[tuple[float, float, float, float]]] = {term: [] for term in TERMS}
@@ -101,6 +103,8 @@ def fly(seed: int, target: float, at_s: float, hold_s: float, seconds: float,
             for term, p in predictor.predictions(t).items():
                 if p.state == "predicted":
                     forecast[term] = p.data_s + p.seconds_left
+                    low, high = p.seconds_range
+                    ranges[term] = (p.data_s + low, p.data_s + high)
                 elif p.state == "reached":
                     forecast[term] = p.data_s
                 elif p.state == "unreachable":
@@ -116,7 +120,8 @@ def fly(seed: int, target: float, at_s: float, hold_s: float, seconds: float,
         needed = noise * (2.0 / (target * value)) ** 2 / rho
         oracle[term] = elapsed_for_information(needed, config.forgetting,
                                                config.sample_period_s)
-    return {term: (forecast[term], actual[term], oracle[term]) for term in TERMS}
+    return {term: (forecast[term], actual[term], oracle[term], ranges[term])
+            for term in TERMS}
 
 
 def main() -> int:
@@ -136,17 +141,21 @@ def main() -> int:
           f"data vs actual (held {args.hold:g} s), λ = {args.lam:g}, {seeds} seeds")
     start = time.perf_counter()
     rows = []
-    print(f"{'seed':>4} {'term':>4} {'forecast s':>10} {'actual s':>9} {'ratio':>6} "
-          f"{'remaining ratio':>15} {'oracle ratio':>12}")
+    print(f"{'seed':>4} {'term':>4} {'forecast s':>10} {'range s':>11} {'actual s':>9} "
+          f"{'ratio':>6} {'remaining ratio':>15} {'oracle ratio':>12}")
+    covered = []
     for seed in range(seeds):
-        for term, (f, a, o) in fly(seed, args.target, args.at, args.hold, args.seconds,
-                                   args.lam).items():
+        for term, (f, a, o, span) in fly(seed, args.target, args.at, args.hold,
+                                         args.seconds, args.lam).items():
             ratio = f / a if a > 0 else math.nan
             rest = (f - args.at) / (a - args.at) if a > args.at else math.nan
             oracle = o / a if a > 0 else math.nan
             rows.append((seed, term, f, a, ratio, rest, oracle))
-            print(f"{seed:>4} {term:>4} {f:>10.1f} {a:>9.1f} {ratio:>6.2f} {rest:>15.2f} "
-                  f"{oracle:>12.2f}", flush=True)
+            shown = "-" if span is None else f"{span[0]:.1f}-{span[1]:.1f}"
+            if span is not None and a > 0:
+                covered.append(span[0] - 0.05 <= a <= span[1] + 0.05)
+            print(f"{seed:>4} {term:>4} {f:>10.1f} {shown:>11} {a:>9.1f} {ratio:>6.2f} "
+                  f"{rest:>15.2f} {oracle:>12.2f}", flush=True)
     ratios = np.array([r[4] for r in rows])
     rests = np.array([r[5] for r in rows])
     oracles = np.array([r[6] for r in rows])
@@ -162,6 +171,9 @@ def main() -> int:
         print(f"{name} ratio (forecast / actual): median {np.median(ok):.2f}, worst "
               f"{worst:.2f}, within ±20 %: {100 * within:.0f} % of {len(ok)} "
               f"({missing} without a pair: forecast out of reach or target not held)")
+    if covered:
+        print(f"actual time within the forecast's range: {100 * np.mean(covered):.0f} % "
+              f"of {len(covered)} countdowns (the range is meant to hold 80 %)")
     for term in TERMS:
         ok = np.array([r[4] for r in rows if r[1] == term and math.isfinite(r[4])])
         if len(ok):

@@ -3,6 +3,7 @@ against the transform's own sums, the forecast on a record that follows the law,
 the ceiling with forgetting, and the honesty rules."""
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -61,6 +62,41 @@ def test_a_record_that_follows_the_law_is_forecast_to_the_sample():
     truth = elapsed_for_information(needed, lam, TS)
     assert forecast.data_s + forecast.seconds_left == pytest.approx(truth, rel=1e-6)
     assert "Cp: 2σ" in forecast.describe() and "→ 3 % in ~" in forecast.describe()
+
+
+def test_the_forecast_comes_with_the_range_the_bounds_wander_gives():
+    """Bounds on the law: the range is the least one (MIN_SCATTER either side); bounds
+    that wander by 30 % (ln-normal): the range widens to that wander and holds the
+    law's time."""
+    from gcs.estimator.accuracy import MIN_SCATTER, RANGE_Z
+
+    lam, rho, noise, value, target = 0.999, 3000.0, 2.0, 0.079, 0.03
+    needed = noise**2 * (2 / (target * value)) ** 2 / rho
+    truth = elapsed_for_information(needed, lam, TS)
+    steady = AccuracyPredictor({"Cp": ("pitch", target)}, lam, TS)
+    steady.start(0.0)
+    _feed(steady, lam, rho, noise, value, 3.0)
+    forecast = steady.predictions(3.0)["Cp"]
+    low, high = forecast.seconds_range
+    spread = math.exp(2 * RANGE_Z * MIN_SCATTER)
+    assert 3.0 + low == pytest.approx(elapsed_for_information(needed / spread, lam, TS))
+    assert 3.0 + high == pytest.approx(elapsed_for_information(needed * spread, lam, TS))
+    assert low < forecast.seconds_left < high
+    assert re.search(r"in ~[\d.]+ s \([\d.]+–[\d.]+ s\)$", forecast.describe()), \
+        forecast.describe()
+
+    rng = np.random.default_rng(3)
+    wandering = AccuracyPredictor({"Cp": ("pitch", target)}, lam, TS)
+    wandering.start(0.0)
+    for t in np.arange(0.1, 3.0 + 1e-9, 0.1):
+        sigma = noise / math.sqrt(rho * float(information_samples(t, lam, TS)))
+        wandering.update(float(t), "pitch", {"Cp": value},
+                         {"Cp": sigma * math.exp(0.3 * rng.standard_normal())}, noise, True)
+    forecast = wandering.predictions(3.0)["Cp"]
+    low, high = forecast.seconds_range
+    assert (high - low) > 1.5 * (steady.predictions(3.0)["Cp"].seconds_range[1]
+                                 - steady.predictions(3.0)["Cp"].seconds_range[0])
+    assert 3.0 + low <= truth <= 3.0 + high
 
 
 def test_before_three_seconds_of_excitation_nothing_is_claimed():

@@ -46,6 +46,18 @@ what would reach it: a longer window (lam with
 ``N_inf' = J* / ADVICE_FILL``) or a larger amplitude (``A' = A sqrt(J* / (ADVICE_FILL
 N_inf))``, judged against the amplitude the attitude limit allows).
 
+The range. The bound does not follow the law exactly: the corrected bounds carry the
+equation error's spectrum of the moment, so y = ln(2 sigma_k / |gamma_k|) + ln(J) / 2,
+constant under the law, wanders (in simulated flight its standard deviation is 0.1-0.3
+over a flight, from seed to seed). Since the time to a target grows as the square of
+the bound, a 20 % wander of the bound is some 40 % in time, and the first instant the
+bound holds under the target is set by the turbulence of that moment: no forecast of
+the mean bound is good to 20 % in time (bench/card_prediction.py). So each forecast
+comes with the range of times ``RANGE_Z`` standard deviations of y either side give,
+the deviation measured on this fit's own bounds since ``min_data_s / 2`` (at least
+``MIN_SCATTER``), with the open end said as such when the far side is beyond the
+window's ceiling.
+
 Honesty: a prediction (and a ``reached``) is only made from ``min_data_s`` of excited
 data with a trusted fit (the first fits' bounds stand on too few samples to mean
 much); before that, and for a term whose axis is not usable, it says so and predicts
@@ -73,6 +85,15 @@ ADVICE_FILL = 0.75
 the new ceiling (reached in about 2 tau)."""
 NO_FORGETTING = 0.99999
 """Advice beyond this lam says: no forgetting."""
+RANGE_Z = 1.28
+"""The forecast's range: this many standard deviations of the bound's wander either
+side (the central 80 % of a normal spread)."""
+MIN_SCATTER = 0.15
+"""The least standard deviation of ln(2 sigma) assumed for the range: a few seconds of
+bounds that happen to lie on the law say little about the wander to come (over whole
+simulated flights it was 0.1-0.3)."""
+SCATTER_WINDOW_S = 20.0
+"""The bound's wander is measured over at most this much of the fit's recent history."""
 
 
 def saturation_samples(forgetting: float) -> float:
@@ -143,6 +164,7 @@ class TermPrediction:
     reason: str = ""
     advice: tuple[str, ...] = ()
     data_s: float = 0.0
+    seconds_range: tuple[float, float] | None = None
 
     def describe(self) -> str:
         """``Cp: 2σ 4.1 % → 3 % in ~6 s`` (or why not)."""
@@ -152,12 +174,23 @@ class TermPrediction:
         if self.state == "reached":
             return f"{self.term}: 2σ {now} ≤ {target} (reached)"
         if self.state == "predicted":
-            return f"{head} in ~{_seconds(self.seconds_left)}"
+            return f"{head} in ~{_seconds(self.seconds_left)}{self._range_text()}"
         if self.state == "unreachable":
             return f"{head}: cannot be reached ({self.reason})"
         if self.state == "marginal":
             return f"{head}: marginal ({self.reason})"
         return f"{head}: {self.reason}"
+
+
+    def _range_text(self) -> str:
+        if self.seconds_range is None:
+            return ""
+        low, high = self.seconds_range
+        if not math.isfinite(high):
+            return f" ({_seconds(low)} or more: the window may not get there)"
+        first, last = _seconds(low).removesuffix(" (now)"), _seconds(high)
+        unit = last.rsplit(" ", 1)[-1]
+        return f" ({first.removesuffix(' ' + unit)}–{last})"
 
 
 def _seconds(s: float | None) -> str:
@@ -175,6 +208,7 @@ def _seconds(s: float | None) -> str:
 @dataclass
 class _TermState:
     ratios: deque  # (t, I / J) over the rate window
+    wander: deque  # (t, ln(2 sigma / |value|) + ln(J) / 2) over the scatter window
     value: float = 0.0
     two_sigma_rel: float | None = None
 
@@ -220,7 +254,7 @@ class AccuracyPredictor:
         self._noise_sum: dict[str, float] = {}
         self._noise_n: dict[str, int] = {}
         self._usable: dict[str, bool] = {}
-        self._state = {term: _TermState(deque()) for term in self.terms}
+        self._state = {term: _TermState(deque(), deque()) for term in self.terms}
         self._last_t: float | None = None
 
     # -- data in --------------------------------------------------------------------
@@ -235,6 +269,7 @@ class AccuracyPredictor:
         for term, (axis, _target) in self.terms.items():
             if axes is None or axis in axes:
                 self._state[term].ratios.clear()
+                self._state[term].wander.clear()
                 self._state[term].two_sigma_rel = None
 
     def stop(self) -> None:
@@ -277,6 +312,11 @@ class AccuracyPredictor:
             state.ratios.append((float(t), (fit_error / sigma) ** 2 / info_j))
             while state.ratios and state.ratios[0][0] < t - self.rate_window_s:
                 state.ratios.popleft()
+            if elapsed >= self.min_data_s / 2:  # the first fits' bounds: see the range
+                state.wander.append((float(t), math.log(state.two_sigma_rel)
+                                     + 0.5 * math.log(info_j)))
+                while state.wander and state.wander[0][0] < t - SCATTER_WINDOW_S:
+                    state.wander.popleft()
 
     # -- forecasts ------------------------------------------------------------------
     def predictions(self, t: float | None = None) -> dict[str, TermPrediction]:
@@ -307,7 +347,11 @@ class AccuracyPredictor:
         needed = noise * (2.0 / (target * abs(state.value))) ** 2 / rho
         ceiling = saturation_samples(self.forgetting)
         best = 2.0 * math.sqrt(noise / (rho * ceiling)) / abs(state.value)
-        if best > OUT_OF_REACH * target:
+        # the bound's wander (module doc): J* scales as exp(2 y), the best bound as exp(y)
+        wander = [y for _t, y in state.wander]
+        scatter = max(float(np.std(wander)) if len(wander) > 2 else 0.0, MIN_SCATTER)
+        if best * math.exp(-RANGE_Z * scatter) > OUT_OF_REACH * target:
+            # out of reach even at the lucky end of the wander
             reason, advice = self._out_of_reach(needed, best, target)
             return TermPrediction(state="unreachable", best_rel=best, reason=reason,
                                   advice=advice, **base)
@@ -317,8 +361,12 @@ class AccuracyPredictor:
                 f"the best 2σ this window gives is ~{100 * best:.2g} %: reached only if "
                 "the noise allows"), **base)
         at = elapsed_for_information(needed, self.forgetting, self.sample_period_s)
+        spread = math.exp(2.0 * RANGE_Z * scatter)
+        low, high = (max(0.0, elapsed_for_information(j, self.forgetting,
+                                                      self.sample_period_s) - data_s)
+                     for j in (needed / spread, needed * spread))
         return TermPrediction(state="predicted", seconds_left=max(0.0, at - data_s),
-                              best_rel=best, **base)
+                              best_rel=best, seconds_range=(low, high), **base)
 
     def _out_of_reach(self, needed: float, best: float,
                       target: float) -> tuple[str, tuple[str, ...]]:
