@@ -63,6 +63,35 @@ def _card_run(port: int, folder: Path, *args: str, timeout_s: float = 240.0):
     return done
 
 
+def test_the_forecast_follows_a_new_forgetting_factor():
+    """The forecast's law takes the vehicle's FTR_LAMBDA; when it changes mid-flight the
+    station estimates afresh, and so does the forecast, with the new window."""
+    from types import SimpleNamespace
+
+    from gcs.card.tracker import AccuracyTracker
+    from gcs.telemetry.mirror import ExcitationReport
+
+    listeners = []
+    mirror = SimpleNamespace(excitation=None, subscribe=lambda f: listeners.append(f)
+                             or (lambda: None))
+    session = SimpleNamespace(model=plus_model(), mirror=mirror,
+                              subscribe=lambda f: listeners.append(f) or (lambda: None))
+    tracker = AccuracyTracker(session, ("Br",), 0.03)
+    snapshot, excitation = listeners
+
+    def snap(t, lam):
+        return SimpleNamespace(vehicle_time_s=t, params={"FTR_LAMBDA": lam},
+                               attitude_rad=None, station={})
+    snapshot(snap(1.0, 0.999))
+    excitation(ExcitationReport(on=True, t=2.0))
+    assert tracker._predictor.forgetting == 0.999
+    assert tracker._predictor.started("roll") == 2.0
+    snapshot(snap(9.0, 0.995))
+    assert tracker._predictor.forgetting == 0.995
+    assert tracker._predictor.started("roll") == 9.0  # the new fit's start, not the old
+    tracker.close()
+
+
 def test_without_the_operator_token_the_card_does_not_fly(tmp_path):
     env = {k: v for k, v in os.environ.items() if not k.startswith("GCS_")}
     done = subprocess.run([sys.executable, "-m", "gcs.cli", "card", "run", "--connect",

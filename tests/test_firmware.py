@@ -610,3 +610,43 @@ def test_set_mode_knows_the_contracts_modes_only():
     assert fw.set_mode(1) == 0 and fw.mode == 1
     assert fw.set_mode(7) == 2 and fw.mode == 1
     assert fw.set_mode(0) == 0 and fw.mode == 0
+
+
+def test_an_excitation_that_cannot_be_flown_is_refused_and_the_vehicle_flies_on():
+    """Each shape parameter in its range, together too few harmonics for the four
+    motors (before: accepted, and the next tick raised out of the flight loop) or more
+    than the estimators take: refused with the reason, the excitation unchanged."""
+    vehicle = SimulatedVehicle(seed=0, param_overrides={"EXC_ENABLE": 1})
+    params = vehicle.firmware.params
+    for _ in range(50):
+        vehicle.step()
+    narrow = params.set("EXC_FMIN", 1.45)
+    assert not narrow.accepted and "fewer than the 4 inputs" in narrow.message
+    assert params.set("EXC_PERIOD", 60.0).accepted
+    wide = params.set("EXC_FMAX", 10.0)
+    assert not wide.accepted and "at most 200" in wide.message
+    assert (params.get("EXC_FMIN"), params.get("EXC_FMAX")) == (0.1, 1.5)
+    assert params.set("EXC_PERIOD", 10.0).accepted  # (a 60 s design takes seconds)
+    for _ in range(50):
+        vehicle.step()
+
+
+def test_a_new_period_or_forgetting_factor_rebuilds_the_onboard_estimator():
+    """The onboard fit's bins are the multisine's harmonics and its window FTR_LAMBDA:
+    a new period gives new bins, a new FTR_LAMBDA a new window (each a fresh fit)."""
+    vehicle = SimulatedVehicle(seed=0, param_overrides={"EXC_ENABLE": 1})
+    firmware = vehicle.firmware
+    firmware.start_estimation()
+    for _ in range(20):
+        vehicle.step()
+    first = firmware._estimator
+    assert len(first.config.frequencies_hz) == 15  # 0.1-1.5 Hz over 10 s
+    assert firmware.params.set("EXC_PERIOD", 20.0).accepted
+    vehicle.step()
+    assert firmware._estimator is not first
+    assert firmware._estimator.config.frequencies_hz == firmware.estimator_config().frequencies_hz
+    assert len(firmware._estimator.config.frequencies_hz) == 29
+    second = firmware._estimator
+    assert firmware.params.set("FTR_LAMBDA", 0.995).accepted
+    vehicle.step()
+    assert firmware._estimator is not second and firmware._estimator.config.forgetting == 0.995

@@ -178,3 +178,29 @@ def test_reads_never_wait_on_the_estimator(flight):
         assert not reader.is_alive(), "a read waited on the estimator's lock"
     snap, history, _ = answers[0]
     assert snap.samples > 0 and "t" in history
+
+
+def test_a_new_forgetting_factor_restarts_the_station_estimator(flight, tmp_path):
+    """FTR_LAMBDA set on the vehicle (through the station's parameter client, as another
+    ground station would set it): the vehicle estimates afresh with it, and so does the
+    station, which records that it did (before, it went on with the old window while
+    the vehicle used the new one). Last in this module: it restarts the estimator."""
+    flying, session = flight
+    wait_for(lambda: session.snapshot().station.get("roll") is not None, 20.0,
+             "a station estimate")
+    assert session._params_client.set("FTR_LAMBDA", 0.995) == pytest.approx(0.995)
+    assert flying.vehicle.firmware.params.get("FTR_LAMBDA") == pytest.approx(0.995)
+
+    def restarted() -> list[dict]:
+        path = session.export(tmp_path / "session.zip")
+        with zipfile.ZipFile(path) as archive:
+            lines = archive.read("events.jsonl").splitlines()
+        return [json.loads(line)["estimator"] for line in lines
+                if "estimator" in json.loads(line)]
+    wait_for(lambda: restarted(), 10.0, "the estimator's restart in the recording")
+    record = restarted()[-1]
+    assert record["cause"] == "FTR_LAMBDA" and record["forgetting"] == pytest.approx(0.995)
+    assert session._estimator_config.forgetting == pytest.approx(0.995)
+    # the new fit stands on its own again
+    wait_for(lambda: (e := session.snapshot().station.get("roll")) is not None and e.ok,
+             30.0, "a trusted estimate from the new estimator")

@@ -88,13 +88,16 @@ class AccuracyTracker:
     def _on_snapshot(self, snap: Any) -> None:
         with self._lock:
             self._vehicle_t = snap.vehicle_time_s
-            if self._predictor is None:
-                if P.FTR_LAMBDA not in snap.params:
-                    return  # the vehicle's forgetting factor is not known yet
-                self._predictor = AccuracyPredictor(
-                    self.terms, P.value_or_default(snap.params, P.FTR_LAMBDA),
-                    1.0 / CONTROL_RATE_HZ)
-                if self._pending_start is not None:
+            if P.FTR_LAMBDA not in snap.params:
+                return  # the vehicle's forgetting factor is not known yet
+            lam = P.value_or_default(snap.params, P.FTR_LAMBDA)
+            if self._predictor is None or self._predictor.forgetting != lam:
+                again = self._predictor is not None  # the station estimates afresh with it
+                self._predictor = AccuracyPredictor(self.terms, lam, 1.0 / CONTROL_RATE_HZ)
+                self._last_status.clear()
+                if again and self._excited and snap.vehicle_time_s is not None:
+                    self._predictor.start(snap.vehicle_time_s)
+                elif self._pending_start is not None:
                     self._predictor.start(self._pending_start)
             predictor = self._predictor
             amplitude = snap.params.get(P.EXC_AMP_RP)

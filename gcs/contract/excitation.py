@@ -35,7 +35,12 @@ from gcs.contract.parameters import (
 )
 from gcs.estimator.ftr import FtrConfig
 from gcs.estimator.model import AXES
-from gcs.estimator.multisine import MultisineDesign, design_multisine, harmonic_indices
+from gcs.estimator.multisine import (
+    MultisineDesign,
+    check_design,
+    design_multisine,
+    harmonic_indices,
+)
 
 INPUT_DELAY_S = 0.5 / CONTROL_RATE_HZ
 """Half a control tick: the zero-order hold of a reported command."""
@@ -67,6 +72,27 @@ def excitation_design(params: Mapping[str, float],
     period, f_min, f_max = excitation_settings(params)
     return design_multisine(N_MOTORS, period_s=period, f_min_hz=f_min, f_max_hz=f_max,
                             sample_period_s=1.0 / control_rate_hz, amplitude=1.0)
+
+
+SHAPE_PARAMETERS = (EXC_PERIOD, EXC_FMIN, EXC_FMAX)
+"""The parameters that make the multisine's shape (its harmonics)."""
+
+
+def excitation_refusal(params: Mapping[str, float],
+                       control_rate_hz: float = CONTROL_RATE_HZ) -> str | None:
+    """Why the multisine of ``params`` cannot be flown and estimated (None if it can):
+    each shape parameter may be in its range while together they leave fewer harmonics
+    than motors, or more than the estimators take (``MAX_BINS``)."""
+    period, f_min, f_max = excitation_settings(params)
+    try:
+        check_design(N_MOTORS, period, f_min, f_max, 1.0 / control_rate_hz)
+    except ValueError as exc:
+        return str(exc)
+    count = harmonic_indices(period, f_min, f_max).size
+    if count > MAX_BINS:
+        return (f"{f_min:g}-{f_max:g} Hz over a {period:g} s period makes {count} harmonics; "
+                f"the estimators take at most {MAX_BINS} (shorten EXC_PERIOD or the band)")
+    return None
 
 
 def excitation_on(params: Mapping[str, float]) -> bool:

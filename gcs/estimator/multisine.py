@@ -491,6 +491,13 @@ class MultisineDesign:
         }
 
 
+def check_design(n_inputs: int, period_s: float, f_min_hz: float, f_max_hz: float,
+                 sample_period_s: float) -> None:
+    """Raise the ValueError ``design_multisine`` would raise for these settings (without
+    designing anything: a parameter store checks a value with it before taking it)."""
+    _check_settings(n_inputs, period_s, f_min_hz, f_max_hz, sample_period_s, 1.0)
+
+
 def _check_settings(
     n_inputs: int,
     period_s: float,

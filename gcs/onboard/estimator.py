@@ -10,8 +10,9 @@ Messages from the autopilot go in (``add``), in the order they arrived:
   speaks the contract, or a real autopilot's long list: the contract's defaults then
   apply) the estimator is configured from it (``gcs.contract.excitation``: the
   multisine's harmonics as bins, FTR_LAMBDA; the NDI_* model as the prior the
-  estimates fall back to), as the station configures its own; a new FTR_LAMBDA
-  starts it afresh, as the firmware does;
+  estimates fall back to), as the station configures its own; a new FTR_LAMBDA or
+  a new period or band of the multisine (new bins) starts it afresh, as the
+  firmware does;
 - NAMED_VALUE_FLOAT ``exc``: the autopilot's excitation (``gcs.contract.estimates``),
   so each axis is checked against the multisine in the commands it reads (a fit of
   the controller's answer to turbulence is never called usable).
@@ -63,8 +64,8 @@ FOREIGN_LIST_MIN = 50
 class OnboardStats:
     """samples: samples estimated from; estimates: axis estimates sent; events: change
     texts sent (repeats included); restarts: estimators started afresh (a new
-    FTR_LAMBDA, the autopilot's clock starting again); rejected: parameter values or
-    ``exc`` reports that could not be taken."""
+    FTR_LAMBDA or multisine shape, the autopilot's clock starting again); rejected:
+    parameter values or ``exc`` reports that could not be taken."""
 
     samples: int
     estimates: int
@@ -160,7 +161,7 @@ class OnboardEstimator:
             if name in self._params or len(self._params) < P.MAX_PARAMETERS:
                 changed = self._params.get(name) != value
                 self._params[name] = value
-                if changed and name == P.FTR_LAMBDA:
+                if changed and name in P.ESTIMATOR_PARAMETERS:  # its window or its bins
                     self._configure(self._params)
                 elif changed and name.startswith("EXC_") and self._report is not None:
                     self._want_design()

@@ -345,7 +345,11 @@ class StationSession:
 
     def _params_confirmed(self, values: Mapping[str, float]) -> None:
         with self._lock:
+            changed = [n for n, v in values.items() if self._params.get(n) != v]
             self._params.update(values)
+        relevant = [n for n in changed if n in P.ESTIMATOR_PARAMETERS]
+        if relevant:
+            self._reconfigure(", ".join(relevant))
 
     def _estimates_of(self, source: str) -> Mapping[str, AxisEstimate]:
         return getattr(self.snapshot(), source)
@@ -405,15 +409,21 @@ class StationSession:
             return
         name, value = heard
         complete = None
+        changed = False
         with self._lock:
-            if self._estimator is not None:
+            known = self._estimator is not None
+            if known:
                 if name in self._params or len(self._params) < P.MAX_PARAMETERS:
                     changed = self._params.get(name) != value
                     self._params[name] = value
                     report = self._excitation_report
                     if changed and name.startswith("EXC_") and report is not None:
                         self._designs.put(report)  # another excitation: another reference
-                return
+        if known:
+            if changed and name in P.ESTIMATOR_PARAMETERS:
+                self._reconfigure(name)
+            return
+        with self._lock:
             try:
                 heard_list = self._heard.add(name, value, int(msg.param_count),
                                              int(msg.param_index))
@@ -431,6 +441,38 @@ class StationSession:
                 # messages a second its socket would overflow)
                 threading.Thread(target=self._adopt_heard, args=(complete,), daemon=True,
                                  name="session-adopt").start()
+
+    def _reconfigure(self, cause: str) -> None:
+        """A parameter the station's estimator is built from changed (``FTR_LAMBDA``, the
+        multisine's period and band: ``ESTIMATOR_PARAMETERS``): estimate afresh with the
+        settings they now give, as the vehicle does, rather than go on with a window or
+        bins the vehicle no longer flies. Built off the lock; the change goes into the
+        recording's events."""
+        with self._adopting:
+            with self._lock:
+                if self._estimator is None or self._dialect is None \
+                        or self._dialect.key != CONTRACT:
+                    return
+                params, old = dict(self._params), self._estimator_config
+            try:
+                config = estimator_config(params, *self._actuator)
+            except ValueError as exc:
+                with self._lock:
+                    self._config_problem = f"cannot estimate with the new {cause}: {exc}"
+                return
+            if config == old:
+                return
+            estimator = ChangeDetectingEstimator(self.model, config, check_excitation=True)
+            with self._lock:
+                self._estimator, self._estimator_config = estimator, config
+                self._station = {}
+                self._epoch += 1  # the new estimator's events are new events
+                self._config_problem = None
+                at_t = self._last_sample.t_s if self._last_sample is not None else None
+        self._log_event({"estimator": {
+            "restarted": True, "cause": cause, "vehicle_time_s": at_t,
+            "forgetting": config.forgetting, "bins": len(config.frequencies_hz),
+            "frequencies_hz": list(config.frequencies_hz)}})
 
     def _adopt_heard(self, params: dict[str, float]) -> None:
         try:

@@ -288,7 +288,9 @@ class Firmware:
         self._yaw_hold: float | None = None
         self._estimation_on = False
         self._estimator: ChangeDetectingEstimator | None = None
-        self._lambda_in_use: float | None = None
+        # what the onboard estimator was built from: the forgetting factor and the
+        # excitation's harmonics (its bins); either changing builds it afresh
+        self._estimator_key: tuple[float, ...] | None = None
         self._link = SerialLink(self.config.serial, self._rng)
         self._ticks = 0
         self._publish_every = max(1, round(self.config.control_rate_hz
@@ -476,7 +478,7 @@ class Firmware:
     def _new_estimator(self) -> ChangeDetectingEstimator:
         if self._estimator is not None:
             self._past_events += self._estimator.events
-        self._lambda_in_use = self.params.get(P.FTR_LAMBDA)
+        self._estimator_key = self._estimator_settings()
         return ChangeDetectingEstimator(
             self.model.select(self.config.estimated_axes),
             self.estimator_config(),
@@ -504,10 +506,13 @@ class Firmware:
             self.ndi.adopt_model(self.params.committed_model)
         if (
             self._estimation_on
-            and self._lambda_in_use is not None
-            and self.params.get(P.FTR_LAMBDA) != self._lambda_in_use
+            and self._estimator_key is not None
+            and self._estimator_settings() != self._estimator_key
         ):
             self._estimator = self._new_estimator()
+
+    def _estimator_settings(self) -> tuple[float, ...]:
+        return tuple(self.params.get(n) for n in P.ESTIMATOR_PARAMETERS)
 
     def _refresh_design(self) -> None:
         key = tuple(self.params.get(n) for n in (P.EXC_PERIOD, P.EXC_FMIN, P.EXC_FMAX))

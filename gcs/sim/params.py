@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gcs.contract.excitation import SHAPE_PARAMETERS, excitation_refusal
 from gcs.contract.parameters import (
     COMMIT,
     COMMITS,
@@ -116,6 +117,12 @@ class ParameterStore:
                 return SetResult(True, now)  # 0 while something is staged: nothing to do
             return SetResult(False, now, f"{COMMIT}=0 changes nothing: the staged model is "
                                          "the one flown (write 1 to commit)")
+        if name in SHAPE_PARAMETERS:
+            with self._lock:
+                trial = {**self._values, name: value}
+            why = excitation_refusal(trial)
+            if why is not None:
+                return SetResult(False, self.get(name), f"{name}={spec.text(value)}: {why}")
         with self._lock:
             self._values[name] = value
         return SetResult(True, value)
