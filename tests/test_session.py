@@ -86,8 +86,9 @@ def test_excitation_switch_is_confirmed_by_the_vehicle(flight):
 
 def test_a_confirmed_push_lands_whole(flight):
     flying, session = flight
-    wait_for(lambda: session.snapshot().station.get("roll") is not None
-             and session.snapshot().station["roll"].ok, 20.0, "a trusted station estimate")
+    # both axes: the excitation switched off and on just before restarts both fits
+    wait_for(lambda: all((e := session.snapshot().station.get(axis)) is not None and e.ok
+                         for axis in ("roll", "pitch")), 20.0, "trusted station estimates")
     plan = session.plan_push("station")
     sent = {r.name for r in plan.rows if r.included}
     assert sent >= {"NDI_BR", "NDI_CR", "NDI_BP", "NDI_CP"}
