@@ -85,18 +85,25 @@ def test_the_forecast_comes_with_the_range_the_bounds_wander_gives():
     assert re.search(r"in ~[\d.]+ s \([\d.]+–[\d.]+ s\)$", forecast.describe()), \
         forecast.describe()
 
-    rng = np.random.default_rng(3)
-    wandering = AccuracyPredictor({"Cp": ("pitch", target)}, lam, TS)
-    wandering.start(0.0)
-    for t in np.arange(0.1, 3.0 + 1e-9, 0.1):
-        sigma = noise / math.sqrt(rho * float(information_samples(t, lam, TS)))
-        wandering.update(float(t), "pitch", {"Cp": value},
-                         {"Cp": sigma * math.exp(0.3 * rng.standard_normal())}, noise, True)
-    forecast = wandering.predictions(3.0)["Cp"]
-    low, high = forecast.seconds_range
-    assert (high - low) > 1.5 * (steady.predictions(3.0)["Cp"].seconds_range[1]
-                                 - steady.predictions(3.0)["Cp"].seconds_range[0])
-    assert 3.0 + low <= truth <= 3.0 + high
+    steady_width = forecast.seconds_range[1] - forecast.seconds_range[0]
+    held, widths = [], []
+    for seed in range(40):
+        rng = np.random.default_rng(seed)
+        wandering = AccuracyPredictor({"Cp": ("pitch", target)}, lam, TS)
+        wandering.start(0.0)
+        for t in np.arange(0.1, 3.0 + 1e-9, 0.1):
+            sigma = noise / math.sqrt(rho * float(information_samples(t, lam, TS)))
+            wandering.update(float(t), "pitch", {"Cp": value},
+                             {"Cp": sigma * math.exp(0.3 * rng.standard_normal())}, noise, True)
+        forecast = wandering.predictions(3.0)["Cp"]
+        if forecast.state != "predicted":  # the wobble took the bound under the target
+            continue
+        low, high = forecast.seconds_range
+        held.append(3.0 + low <= truth <= 3.0 + high)
+        widths.append(high - low)
+    # an 80 % range, its deviation estimated from 15 bounds: about 80 % hold the law's time
+    assert len(held) >= 30 and 0.65 <= np.mean(held) <= 0.95, (len(held), np.mean(held))
+    assert np.median(widths) > 1.5 * steady_width
 
 
 def test_before_three_seconds_of_excitation_nothing_is_claimed():

@@ -28,23 +28,24 @@ tau = T_s / kappa the forgetting time constant (``FtrConfig.forgetting_time_s``)
 ``J(t) = N_inf tanh(t / (2 tau))`` for the data since the fit started.
 
 So ``I_k(t) = rho_k * J(t)``: rho_k, the information one sample brings to term k, is
-what the excitation (its amplitude A: rho ~ A^2) and the loop deliver. The predictor
-estimates rho_k as the mean of ``I_k / J`` over the last ``rate_window_s`` (in
-simulated flight the ratio is flat to a few percent from about 4 s after the
-excitation starts: bench/card_prediction.py), and the noise level s^2 as the mean
-of ``fit_error^2`` since the fit started (the future bound is an average over the
-window, so the long-run mean is the best guess of it). Then
+what the excitation (its amplitude A: rho ~ A^2) and the loop deliver, and with the
+noise level steady the bound follows the law
 
-    2 sigma_k(t) / |gamma_k| = 2 sqrt(s^2 / (rho_k J(t))) / |gamma_k|,
+    2 sigma_k(t) / |gamma_k| = (2 sigma_k(t0) / |gamma_k|) * sqrt(J(t0) / J(t)):
 
-the target q (2 sigma as a fraction of |gamma_k|) needs ``J* = s^2 (2 / (q |gamma_k|))^2
-/ rho_k``, reached at ``t* = 2 tau atanh(J* / N_inf)``. The best this window can give
-is ``2 sqrt(s^2 / (rho_k N_inf)) / |gamma_k|``: a target below it by more than
-``OUT_OF_REACH`` cannot be reached with this lam and this amplitude; one that needs
-more than ``REACHABLE`` of the ceiling is ``marginal``; for both the predictor says
-what would reach it: a longer window (lam with
-``N_inf' = J* / ADVICE_FILL``) or a larger amplitude (``A' = A sqrt(J* / (ADVICE_FILL
-N_inf))``, judged against the amplitude the attitude limit allows).
+the forecast takes the bound as it is now (t0) along it. The target q (2 sigma as a
+fraction of |gamma_k|) needs ``J* = J(t0) (2 sigma_k(t0) / (q |gamma_k|))^2``, reached at
+``t* = 2 tau atanh(J* / N_inf)``; the best this window can give is the bound at the
+ceiling, ``2 sigma_k(t0) / |gamma_k| * sqrt(J(t0) / N_inf)``. (Estimating rho and the
+noise level apart, rho as the mean of ``I_k / J`` over the last second and s^2 as the
+mean since the start, forecast worse in simulated flight: median 0.79 of the actual
+time and 22 % within ±20 % over 20 seeds, against 0.92 and 34 % from the bound now;
+the bound's recent past smoothed in made it worse too: it drifts, and now is the best
+guess of it.) A target below the best by more than ``OUT_OF_REACH`` cannot be reached
+with this lam and this amplitude; one that needs more than ``REACHABLE`` of the
+ceiling is ``marginal``; for both the predictor says what would reach it: a longer
+window (lam with ``N_inf' = J* / ADVICE_FILL``) or a larger amplitude (``A' = A sqrt(J*
+/ (ADVICE_FILL N_inf))``, judged against the amplitude the attitude limit allows).
 
 The range. The bound does not follow the law exactly: the corrected bounds carry the
 equation error's spectrum of the moment, so y = ln(2 sigma_k / |gamma_k|) + ln(J) / 2,
@@ -207,10 +208,9 @@ def _seconds(s: float | None) -> str:
 
 @dataclass
 class _TermState:
-    ratios: deque  # (t, I / J) over the rate window
     wander: deque  # (t, ln(2 sigma / |value|) + ln(J) / 2) over the scatter window
-    value: float = 0.0
-    two_sigma_rel: float | None = None
+    two_sigma_rel: float | None = None  # the bound now, as a fraction of the value
+    info_j: float = 0.0  # J when it was published
 
 
 class AccuracyPredictor:
@@ -225,14 +225,14 @@ class AccuracyPredictor:
     excitation started; a change restarted an axis); ``stop()``: no excitation.
     ``update(t, axis, values, sigmas, fit_error, usable)``: one axis's
     published estimate (names as in ``terms``; ``values``/``sigmas`` map term to
-    number). ``predictions(t)``: the forecasts now. Memory is bounded (the rate window
-    only); nothing raises on bad numbers (they are skipped).
+    number; a fit without a positive, finite ``fit_error`` has no bound to go by).
+    ``predictions(t)``: the forecasts now. Memory is bounded (``SCATTER_WINDOW_S`` of
+    history per term); nothing raises on bad numbers (they are skipped).
     """
 
     def __init__(self, terms: dict[str, tuple[str, float]], forgetting: float,
                  sample_period_s: float, *, amplitude_us: float | None = None,
-                 max_amplitude_us: float | None = None, min_data_s: float = 3.0,
-                 rate_window_s: float = 1.0) -> None:
+                 max_amplitude_us: float | None = None, min_data_s: float = 3.0) -> None:
         if not terms:
             raise ValueError("name at least one term")
         for term, (_axis, target) in terms.items():
@@ -240,21 +240,18 @@ class AccuracyPredictor:
                 raise ValueError(f"{term}: target must be a fraction in (0, 1), got {target}")
         if not 0.5 < forgetting <= 1.0:
             raise ValueError(f"forgetting factor must be in (0.5, 1], got {forgetting}")
-        if not sample_period_s > 0 or not min_data_s >= 0 or not rate_window_s > 0:
-            raise ValueError("sample_period_s and rate_window_s positive, min_data_s >= 0")
+        if not sample_period_s > 0 or not min_data_s >= 0:
+            raise ValueError("sample_period_s must be positive and min_data_s >= 0")
         self.terms = dict(terms)
         self.forgetting = float(forgetting)
         self.sample_period_s = float(sample_period_s)
         self.amplitude_us = amplitude_us
         self.max_amplitude_us = max_amplitude_us
         self.min_data_s = float(min_data_s)
-        self.rate_window_s = float(rate_window_s)
         self._axes = tuple(dict.fromkeys(axis for axis, _target in self.terms.values()))
         self._starts: dict[str, float] = {}
-        self._noise_sum: dict[str, float] = {}
-        self._noise_n: dict[str, int] = {}
         self._usable: dict[str, bool] = {}
-        self._state = {term: _TermState(deque(), deque()) for term in self.terms}
+        self._state = {term: _TermState(deque()) for term in self.terms}
         self._last_t: float | None = None
 
     # -- data in --------------------------------------------------------------------
@@ -263,14 +260,10 @@ class AccuracyPredictor:
         started; a change restarted that axis): forget what was gathered before."""
         for axis in self._axes if axes is None else axes:
             self._starts[axis] = float(t)
-            self._noise_sum.pop(axis, None)
-            self._noise_n.pop(axis, None)
             self._usable.pop(axis, None)
         for term, (axis, _target) in self.terms.items():
             if axes is None or axis in axes:
-                self._state[term].ratios.clear()
-                self._state[term].wander.clear()
-                self._state[term].two_sigma_rel = None
+                self._state[term] = _TermState(deque())
 
     def stop(self) -> None:
         """No fit to forecast (the excitation is off)."""
@@ -289,14 +282,12 @@ class AccuracyPredictor:
         if start is None or not usable or not (math.isfinite(fit_error) and fit_error > 0):
             for term, (term_axis, _target) in self.terms.items():
                 if term_axis == axis:
-                    self._state[term].ratios.clear()
+                    self._state[term].two_sigma_rel = None  # no bound to go by now
             return
         elapsed = t - start
         info_j = float(information_samples(elapsed, self.forgetting, self.sample_period_s))
         if not info_j > 0:
             return
-        self._noise_sum[axis] = self._noise_sum.get(axis, 0.0) + fit_error ** 2
-        self._noise_n[axis] = self._noise_n.get(axis, 0) + 1
         for term, (term_axis, _target) in self.terms.items():
             if term_axis != axis or term not in values or term not in sigmas:
                 continue
@@ -304,14 +295,10 @@ class AccuracyPredictor:
             state = self._state[term]
             if not (math.isfinite(value) and value != 0 and math.isfinite(sigma)
                     and sigma > 0):
-                state.ratios.clear()
+                state.two_sigma_rel = None
                 continue
-            state.value = value
             state.two_sigma_rel = 2.0 * sigma / abs(value)
-            # I_k = s^2 / sigma_k^2 (the design information), per sample of J
-            state.ratios.append((float(t), (fit_error / sigma) ** 2 / info_j))
-            while state.ratios and state.ratios[0][0] < t - self.rate_window_s:
-                state.ratios.popleft()
+            state.info_j = info_j
             if elapsed >= self.min_data_s / 2:  # the first fits' bounds: see the range
                 state.wander.append((float(t), math.log(state.two_sigma_rel)
                                      + 0.5 * math.log(info_j)))
@@ -335,18 +322,17 @@ class AccuracyPredictor:
         if not self._usable.get(axis, False):
             return TermPrediction(state="waiting",
                                   reason=f"{axis} has no usable fit yet", **base)
-        if data_s < self.min_data_s or not state.ratios or not self._noise_n.get(axis):
+        if data_s < self.min_data_s or state.two_sigma_rel is None:
             return TermPrediction(state="waiting", reason=(
                 f"forecast after {self.min_data_s:g} s of excited data "
                 f"({data_s:.1f} s so far)"), **base)
         if state.two_sigma_rel is not None and state.two_sigma_rel <= target:
             return TermPrediction(state="reached", seconds_left=0.0, **base)
-        rho = float(np.mean([r for _t, r in state.ratios]))
-        noise = self._noise_sum[axis] / self._noise_n[axis]  # s^2
-        # J* = s^2 (2 / (q |gamma|))^2 / rho: the information the target needs
-        needed = noise * (2.0 / (target * abs(state.value))) ** 2 / rho
+        # J* = J(t0) (2 sigma(t0) / (q |gamma|))^2: the information the target needs
+        now = state.two_sigma_rel
+        needed = state.info_j * (now / target) ** 2
         ceiling = saturation_samples(self.forgetting)
-        best = 2.0 * math.sqrt(noise / (rho * ceiling)) / abs(state.value)
+        best = now * math.sqrt(state.info_j / ceiling)
         # the bound's wander (module doc): J* scales as exp(2 y), the best bound as exp(y)
         wander = [y for _t, y in state.wander]
         scatter = max(float(np.std(wander)) if len(wander) > 2 else 0.0, MIN_SCATTER)
