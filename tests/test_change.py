@@ -203,6 +203,36 @@ def test_a_recovery_is_named_even_when_the_loss_came_early():
     assert metrics["recovery_alarm_delay_s"] < 0.3
 
 
+def test_a_motor_down_stays_known_across_a_new_forgetting_factor():
+    """Motor 2 cut, then FTR_LAMBDA changed (the onboard estimator is made afresh),
+    then the cut cleared: the new estimator knows motor 2 is down, so its return is
+    named as motor 2's recovery (made afresh without that, it was read as motor 4
+    losing 29 %)."""
+    from gcs.contract import parameters as P
+    from gcs.contract.commands import FAILURE_TYPE_OK
+    from gcs.sim.scenarios import _Flight
+
+    flight = _Flight(0)
+    flight.fly_until_liftoff()
+    flight.set(P.EXC_ENABLE, 1)
+    flight.firmware.start_estimation()
+    flight.fly(10.0)
+    firmware = flight.firmware
+    assert firmware.inject_failure(FAILURE_UNIT_SYSTEM_MOTOR, FAILURE_TYPE_WRONG, 2) == 0
+    flight.fly(3.0)
+    before = firmware._estimator
+    assert before.motor_losses() == {"roll": {1: pytest.approx(0.7, abs=0.05)}}
+    flight.set(P.FTR_LAMBDA, 0.998)
+    flight.fly(7.0)
+    assert firmware._estimator is not before
+    cleared = flight.vehicle.t
+    assert firmware.inject_failure(FAILURE_UNIT_SYSTEM_MOTOR, FAILURE_TYPE_OK, 2) == 0
+    flight.fly(4.0)
+    after = [e for e in firmware.events if e.onset_t >= cleared - 0.1]
+    assert [e.motor for e in after] == [2], [e.describe() for e in firmware.events]
+    assert after[0].recovery and after[0].relative_change > 0.2, after[0].describe()
+
+
 # -- isolate_motor on synthetic innovations --------------------------------------
 
 

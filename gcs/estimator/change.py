@@ -390,7 +390,8 @@ class ChangeDetectingEstimator:
     ``detect_unexcited=False`` as well, the detector trusts only a fit the check judges
     excited: a vehicle flying no known excitation (a third-party autopilot) then raises
     no change from a fit the data do not support (on a real unexcited flight such
-    fits gave "motor 3 effectiveness -65 %" out of trim drift).
+    fits gave "motor 3 effectiveness -65 %" out of trim drift). ``losses``: the motors
+    known to be down, ``motor_losses()`` of the estimator this one replaces.
     """
 
     def __init__(
@@ -401,6 +402,7 @@ class ChangeDetectingEstimator:
         prior: ModelParams | None = None,
         check_excitation: bool = False,
         detect_unexcited: bool = True,
+        losses: dict[str, dict[int, float]] | None = None,
     ) -> None:
         self.model = model
         self.config = config or FtrConfig()
@@ -429,6 +431,8 @@ class ChangeDetectingEstimator:
         self._last_t = -np.inf
         self.events: list[ChangeEvent] = []
         self.rejected_samples = 0
+        for tracker in self._axes:  # motors known to be down (``motor_losses``)
+            tracker.losses = dict((losses or {}).get(tracker.axis.axis, {}))
 
     def update(self, t: float, signals: np.ndarray,
                reference: np.ndarray | None = None) -> ChangeEvent | None:
@@ -640,6 +644,13 @@ class ChangeDetectingEstimator:
         tracker.isolation = isolation
         tracker.hold_until = onset_t + self.detector.hold_off_s
         tracker.release_at = onset_t + self.detector.release_s
+
+    def motor_losses(self) -> dict[str, dict[int, float]]:
+        """The motors known to be down, per axis: parameter index -> the fraction of its
+        effectiveness the motor kept. An estimator made afresh (a new forgetting factor,
+        new bins) takes them as ``losses``, so that a motor down before it can still be
+        named coming back (else its return reads as another motor's loss)."""
+        return {t.axis.axis: dict(t.losses) for t in self._axes if t.losses}
 
     def estimates(self) -> list[AxisEstimate]:
         """Solve every axis now (eq. 24); call at the publish rate (50 Hz).

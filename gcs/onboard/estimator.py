@@ -175,7 +175,7 @@ class OnboardEstimator:
                                   or len(whole) >= FOREIGN_LIST_MIN):
             self._configure(whole)
 
-    def _configure(self, params: dict[str, float]) -> None:
+    def _configure(self, params: dict[str, float], keep_losses: bool = True) -> None:
         try:
             config = estimator_config(params, *self._actuator)
         except ValueError:
@@ -183,11 +183,14 @@ class OnboardEstimator:
             return
         self._params = dict(params)
         self.config = config
+        losses = None
         if self._estimator is not None:
             self._counts["restarts"] += 1
+            if keep_losses:  # a motor down stays known to be
+                losses = self._estimator.motor_losses()
         self._estimator = ChangeDetectingEstimator(self.model, config, self._detector,
                                             prior=self._flown_model(params),
-                                            check_excitation=True)
+                                            check_excitation=True, losses=losses)
         self._publisher.forget_events()
         if self._report is not None and self._report[0]:
             self._want_design()
@@ -257,7 +260,8 @@ class OnboardEstimator:
         if estimator is None:
             return
         if self._last_t is not None and t <= self._last_t:
-            self._configure(self._params)  # the autopilot's clock started again
+            # the autopilot's clock started again: another flight, its motors as they are
+            self._configure(self._params, keep_losses=False)
             self._next_publish_t = None
             estimator = self._estimator
             assert estimator is not None

@@ -462,7 +462,10 @@ class StationSession:
                 return
             if config == old:
                 return
-            estimator = ChangeDetectingEstimator(self.model, config, check_excitation=True)
+            with self._lock:
+                losses = self._estimator.motor_losses()  # a motor down stays known to be
+            estimator = ChangeDetectingEstimator(self.model, config, check_excitation=True,
+                                                 losses=losses)
             with self._lock:
                 self._estimator, self._estimator_config = estimator, config
                 self._station = {}

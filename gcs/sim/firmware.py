@@ -476,8 +476,10 @@ class Firmware:
         return self._land_setpoint_m
 
     def _new_estimator(self) -> ChangeDetectingEstimator:
+        losses = None
         if self._estimator is not None:
             self._past_events += self._estimator.events
+            losses = self._estimator.motor_losses()  # a motor down stays known to be
         self._estimator_key = self._estimator_settings()
         return ChangeDetectingEstimator(
             self.model.select(self.config.estimated_axes),
@@ -485,6 +487,7 @@ class Firmware:
             self.config.detector,
             prior=self.ndi.params,
             check_excitation=True,  # it knows its own excitation exactly
+            losses=losses,
         )
 
     def _gain_values(self) -> tuple[float, ...]:
