@@ -515,8 +515,11 @@ def test_toggles_follow_the_vehicle(served):
              "the toggles to show the vehicle's state")
     assert view.controls.clear.label == "Clear fault (motor 3)"
     session.publish(vehicle=replace(on, excitation=False, adaptive=None, injected_faults=()))
-    wait_for(lambda: not view.controls.excitation.value, 5.0, "excitation off")
-    assert view.controls.adaptive.label == "Adaptive NDI ?" and not view.controls.adaptive.value
+    # each control is its own message to the browser: wait for both, not the first
+    wait_for(lambda: not view.controls.excitation.value
+             and view.controls.adaptive.label == "Adaptive NDI ?", 5.0,
+             "excitation off, adaptive unknown")
+    assert not view.controls.adaptive.value
     assert session.calls == []  # showing the vehicle's state asks it nothing
 
 
