@@ -488,17 +488,19 @@ def test_actions_the_vehicle_lacks_stay_disabled_with_the_reason(served):
                "push": {"available": False, "reason": why}}
     session.publish(vehicle=replace(session.snap.vehicle, autopilot="ardupilot",
                                     actions=offered))
-    wait_for(lambda: controls.review_push.disabled, 5.0, "push disabled for ArduPilot")
     lacking = (controls.excitation, controls.adaptive, controls.fault_motor, controls.fault,
                controls.clear, controls.push_source, controls.review_push)
-    assert all(h.disabled for h in lacking) and not controls.cancel.disabled
-    assert controls.not_offered.visible and fmt.esc(why) in controls.not_offered.content
+    # the update sets the controls one by one: wait for them all, not the first
+    wait_for(lambda: all(h.disabled for h in lacking) and controls.not_offered.visible,
+             5.0, "every action off for ArduPilot, and why")
+    assert not controls.cancel.disabled
+    assert fmt.esc(why) in controls.not_offered.content
     # PX4 with SYS_FAILURE_EN = 1: its own fault injection comes back, ours stay off
     offered = {**offered, "fault": {"available": True, "reason": ""}}
     session.publish(vehicle=replace(session.snap.vehicle, autopilot="px4", actions=offered,
                                     fault_note="PX4's own failure injection"))
-    wait_for(lambda: not controls.fault.disabled, 5.0, "fault enabled for PX4")
-    assert controls.review_push.disabled and controls.excitation.disabled
+    wait_for(lambda: not controls.fault.disabled and controls.review_push.disabled
+             and controls.excitation.disabled, 5.0, "only the fault enabled for PX4")
     controls.request_fault(2)
     assert "PX4's own failure injection" in controls.prompt.content
     controls.cancel_pending()
@@ -515,7 +517,7 @@ def test_toggles_follow_the_vehicle(served):
              "the toggles to show the vehicle's state")
     assert view.controls.clear.label == "Clear fault (motor 3)"
     session.publish(vehicle=replace(on, excitation=False, adaptive=None, injected_faults=()))
-    # each control is its own message to the browser: wait for both, not the first
+    # the update sets the controls one by one: wait for both, not the first
     wait_for(lambda: not view.controls.excitation.value
              and view.controls.adaptive.label == "Adaptive NDI ?", 5.0,
              "excitation off, adaptive unknown")
