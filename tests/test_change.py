@@ -203,6 +203,21 @@ def test_a_recovery_is_named_even_when_the_loss_came_early():
     assert metrics["recovery_alarm_delay_s"] < 0.3
 
 
+def test_a_cut_four_seconds_into_estimation_is_seen():
+    """The detector learns its reference level during the warm-up's last two seconds, so
+    it tests from 3 s after the first trusted fit (before, from 5 s: a cut 4 s into
+    estimation went unseen, and its clearing later read as motor 4 losing 16 %)."""
+    from gcs.sim.scenarios import run_recovery
+
+    result = run_recovery(seed=0, motor=2, before_s=4.0, after_s=4.0)
+    metrics, cut = result.metrics, result.record.marks["failure"]
+    assert metrics["other_motor_named"] == [] and metrics["recovery_named"], metrics["events"]
+    first = metrics["events"][0]
+    assert "motor 2 effectiveness -" in first, metrics["events"]
+    onset = float(re.search(r"t = ([\d.]+) s", first).group(1))
+    assert onset - cut < 1.0, (onset, cut)
+
+
 def test_a_motor_down_stays_known_across_a_new_forgetting_factor():
     """Motor 2 cut, then FTR_LAMBDA changed (the onboard estimator is made afresh),
     then the cut cleared: the new estimator knows motor 2 is down, so its return is

@@ -91,7 +91,8 @@ class ChangeDetectorConfig:
     """The block CUSUM (see module doc).
 
     block_s:         block length.
-    reference_blocks: blocks that set the reference variance before testing starts.
+    reference_blocks: blocks that set the reference variance before testing starts (the
+                     warm-up's last ones: testing starts when the warm-up ends).
     drift:           k, in units of the reference variance per block.
     threshold:       h.
     variance_time_s: time constant of the reference variance.
@@ -482,7 +483,11 @@ class ChangeDetectingEstimator:
         trusted = tracker.trusted
         if trusted is None or t < tracker.hold_until:
             return None
-        if tracker.trusted_since is None or t - tracker.trusted_since < self.detector.warmup_s:
+        # the reference level is learnt over the warm-up's last seconds, so that testing
+        # starts when the warm-up ends (a fault then is seen, not learnt as normal)
+        learn_s = self.detector.reference_blocks * self.detector.block_s
+        if tracker.trusted_since is None or (
+                t - tracker.trusted_since < self.detector.warmup_s - learn_s):
             return None
         x_bar, z_bar = tracker.est.window_means()
         eps = tracker.innovation(accel, signals, trusted.values, x_bar, z_bar)
