@@ -74,10 +74,6 @@ def excitation_design(params: Mapping[str, float],
                             sample_period_s=1.0 / control_rate_hz, amplitude=1.0)
 
 
-SHAPE_PARAMETERS = (EXC_PERIOD, EXC_FMIN, EXC_FMAX)
-"""The parameters that make the multisine's shape (its harmonics)."""
-
-
 def excitation_refusal(params: Mapping[str, float],
                        control_rate_hz: float = CONTROL_RATE_HZ) -> str | None:
     """Why the multisine of ``params`` cannot be flown and estimated (None if it can):

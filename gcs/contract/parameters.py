@@ -251,7 +251,9 @@ def value_or_default(params: dict[str, float], name: str) -> float:
     return default(name) if value is None else float(value)
 
 
-ESTIMATOR_PARAMETERS = (EXC_PERIOD, EXC_FMIN, EXC_FMAX, FTR_LAMBDA)
+EXCITATION_SHAPE = (EXC_PERIOD, EXC_FMIN, EXC_FMAX)
+"""What makes the multisine's shape: its harmonics, the estimators' bins."""
+ESTIMATOR_PARAMETERS = (*EXCITATION_SHAPE, FTR_LAMBDA)
 """What the station needs to know before it can estimate as the vehicle does."""
 
 

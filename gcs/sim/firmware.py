@@ -518,7 +518,7 @@ class Firmware:
         return tuple(self.params.get(n) for n in P.ESTIMATOR_PARAMETERS)
 
     def _refresh_design(self) -> None:
-        key = tuple(self.params.get(n) for n in (P.EXC_PERIOD, P.EXC_FMIN, P.EXC_FMAX))
+        key = tuple(self.params.get(n) for n in P.EXCITATION_SHAPE)
         if key != self._design_key:
             self._design_key = key
             self._design = excitation_design(self.params.snapshot(),

@@ -21,10 +21,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gcs.contract.excitation import SHAPE_PARAMETERS, excitation_refusal
+from gcs.contract.excitation import excitation_refusal
 from gcs.contract.parameters import (
     COMMIT,
     COMMITS,
+    EXCITATION_SHAPE,
     model_param_name,
     parameter_table,
     value_text,
@@ -117,7 +118,7 @@ class ParameterStore:
                 return SetResult(True, now)  # 0 while something is staged: nothing to do
             return SetResult(False, now, f"{COMMIT}=0 changes nothing: the staged model is "
                                          "the one flown (write 1 to commit)")
-        if name in SHAPE_PARAMETERS:
+        if name in EXCITATION_SHAPE:
             with self._lock:
                 trial = {**self._values, name: value}
             why = excitation_refusal(trial)
