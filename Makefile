@@ -6,6 +6,7 @@ PYTHON   ?= python3
 VENV     ?= .venv
 BIN      := $(VENV)/bin
 STAMP    := $(VENV)/.installed
+KERNELS  := $(VENV)/.kernels
 CHROMIUM ?= /usr/bin/chromium
 SUDO     := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
@@ -15,14 +16,21 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[test]'
-	@echo "compiling the estimator kernels (once; cached on disk)"
-	$(BIN)/python -c 'from gcs.estimator.ftr import compile_kernels; compile_kernels()'
 	touch $(STAMP)
 
-demo: $(STAMP)
+# The estimator's kernels: numba's, cached on disk, and ftr_batch's compiled ahead of
+# time (gcs/estimator/ahead.py: a new gcs estimate then needs no numba start-up), again
+# whenever the kernels change; and the bytecode, so a new process imports at once.
+$(KERNELS): $(STAMP) gcs/estimator/kernels.py gcs/estimator/ahead.py
+	@echo "compiling the estimator kernels (once per change; cached on disk)"
+	$(BIN)/python -c 'from gcs.estimator.ftr import compile_kernels; compile_kernels()'
+	$(BIN)/python -m compileall -q gcs
+	touch $(KERNELS)
+
+demo: $(KERNELS)
 	$(BIN)/gcs demo
 
-test: $(STAMP) browser
+test: $(KERNELS) browser
 	$(BIN)/ruff check gcs tests bench
 	$(BIN)/python -m pytest
 
@@ -35,7 +43,7 @@ browser:
 lint: $(STAMP)
 	$(BIN)/ruff check gcs tests bench
 
-bench: $(STAMP)
+bench: $(KERNELS)
 	$(BIN)/python bench/estimator.py
 	$(BIN)/python bench/readers.py
 	$(BIN)/python bench/scenarios.py

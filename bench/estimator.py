@@ -434,7 +434,14 @@ def process_section(hour: Record, repeats: int) -> None:
         path = os.path.join(tmp, "h1.csv")
         write_csv_log(build_log(hour.t, hour.signals, source="sim"), path)
         gcs = [sys.executable, "-m", "gcs.cli", "estimate", path, "--frame", "plus", "--json"]
-        for name, extra in (("ftr", []), ("sidpac", ["--sidpac"]),
+        from gcs.estimate.options import available_cores
+        from gcs.estimator import ahead
+
+        kernel = ("compiled ahead of time (no numba start-up)" if ahead.load() is not None
+                  else "just-in-time (none was compiled ahead here: numba starts in each "
+                       "process)")
+        print(f"  ftr_batch's kernel: {kernel}; threads by default: {available_cores()}")
+        for name, extra in (("ftr", []), ("ftr", ["--threads", "1"]), ("sidpac", ["--sidpac"]),
                             ("rls", ["--estimator", "rls"])):
             times, cpu = [], []
             for _ in range(repeats + 1):  # the first run warms the file cache

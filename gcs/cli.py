@@ -172,6 +172,9 @@ def _add_estimate_command(sub: argparse._SubParsersAction) -> None:
                           "default its bins, forgetting and actuator are used)")
     est.add_argument("--publish-rate", dest="publish_rate_hz", type=float, default=50.0,
                      metavar="HZ", help="estimates per second of log (default 50)")
+    est.add_argument("--threads", type=int, metavar="N",
+                     help="threads for a long FTR run: the log is cut into N segments run "
+                          "side by side, with the same numbers (default: one per core)")
     output = estimate.add_argument_group("output")
     output.add_argument("--json", action="store_true",
                         help="print the final estimates, settings and log facts as JSON")

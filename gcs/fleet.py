@@ -421,6 +421,7 @@ def run(paths: Sequence[str], out: str, *, csv: str | None = None,
     stdout = sys.stdout if stdout is None else stdout
     stderr = sys.stderr if stderr is None else stderr
     options = dict(options or {})
+    options.setdefault("threads", 1)  # the fleet runs logs side by side, one thread each
     parquet_path = Path(out)
     csv_path = Path(csv) if csv else parquet_path.with_suffix(".csv")
     try:

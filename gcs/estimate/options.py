@@ -9,6 +9,7 @@ with notes on what was assumed.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -71,6 +72,8 @@ class EstimateOptions:
     excited: bool = False
     json: bool = False
     csv_path: str | None = None
+    threads: int | None = None
+    """Threads for a long FTR run (None: one per core; ``ftr_batch``'s segments)."""
 
 
 def parse_bins(text: str) -> tuple[float, ...]:
@@ -138,6 +141,10 @@ def check_options(options: EstimateOptions) -> None:
     _check_number("--publish-rate", options.publish_rate_hz, positive=True)
     _check_number("--input-delay", options.input_delay_s, positive=False)
     _check_number("--input-lag", options.input_lag_s, positive=False)
+    if options.threads is not None and not (isinstance(options.threads, int)
+                                            and options.threads >= 1):
+        raise EstimateError(f"--threads must be a whole number of at least 1, "
+                            f"got {options.threads!r}")
     for name, value, allowed in (
         ("--derivative", options.derivative, DERIVATIVES),
         ("--bias", options.bias, BIAS_MODES),
@@ -194,6 +201,8 @@ class EstimateSettings:
     """Only samples after this time are used (a session's live estimator started then)."""
     excited_asserted: bool = False
     """The user says the log was flown with excitation (no check is made)."""
+    threads: int = 1
+    """Threads for the FTR run (the numbers do not depend on it)."""
 
     @property
     def frame(self) -> str:
@@ -238,6 +247,20 @@ class EstimateSettings:
             "input_lag_s": self.input_lag_s,
             "max_condition": self.max_condition,
         }
+
+
+MAX_DEFAULT_THREADS = 8
+"""Threads used by default at most (each segment of a split log adds its lead's work)."""
+
+
+def available_cores() -> int:
+    """The cores this process may run on (its affinity where the system says), at most
+    ``MAX_DEFAULT_THREADS``."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cores = os.cpu_count() or 1
+    return max(1, min(cores, MAX_DEFAULT_THREADS))
 
 
 def median_sample_interval(log: FlightLog) -> float:
@@ -297,6 +320,7 @@ def resolve_settings(options: EstimateOptions, log: FlightLog,
         sidpac=options.sidpac,
         drag=options.drag,
         excited_asserted=options.excited,
+        threads=options.threads or available_cores(),
     )
     if options.estimator == "rls":
         forgetting = DEFAULT_FORGETTING if options.forgetting is None else options.forgetting

@@ -16,6 +16,7 @@ says it was (``excited``), which is then noted.
 from __future__ import annotations
 
 import dataclasses
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -67,10 +68,15 @@ def estimate(log: FlightLog, settings: EstimateSettings,
         keep = t > settings.start_after_t
         t, signals = t[keep], signals[keep]
     if settings.ftr is not None:
-        history: FtrHistory | RlsHistory = ftr_batch(
-            settings.model, settings.ftr, t, signals,
-            publish_period_s=publish_period, progress=progress,
-        )
+        # A long log is cut into a segment per thread (``ftr_batch``: the same numbers);
+        # the compiled kernel releases the GIL, so they run side by side.
+        with ThreadPoolExecutor(max(1, settings.threads - 1),
+                                thread_name_prefix="gcs-ftr-segment") as pool:
+            history: FtrHistory | RlsHistory = ftr_batch(
+                settings.model, settings.ftr, t, signals,
+                publish_period_s=publish_period, progress=progress,
+                segments=settings.threads, submit=pool.submit,
+            )
     else:
         actuator = (settings.input_delay_s, settings.input_lag_s, MAX_GAP_S)
         settled = settled_mask(t, *actuator)

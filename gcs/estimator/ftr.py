@@ -99,6 +99,7 @@ and solve must cost microseconds, and an hour of log must replay in under a seco
 from __future__ import annotations
 
 import math
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -229,6 +230,48 @@ def _kernels():
     return kernels
 
 
+_batch_namespace = None
+
+
+def _batch_kernels():
+    """``ftr_batch``'s kernel: the one compiled ahead of time at install if it was built
+    from the present kernels (``gcs.estimator.ahead``: no numba start-up), else the
+    just-in-time one. Both give the same numbers bit for bit."""
+    global _batch_namespace
+    if _batch_namespace is None:
+        from gcs.estimator import ahead
+
+        namespace = ahead.load()
+        if namespace is None:
+            namespace = _kernels()
+        assert set(namespace.STATUS_NAMES) <= set(ESTIMATE_STATUSES)
+        _batch_namespace = namespace
+    return _batch_namespace
+
+
+@contextmanager
+def batch_kernel(kind: str):
+    """Within, ``ftr_batch`` runs the ``"jit"`` kernel or the ``"ahead"`` one (raises
+    LookupError if none was built for the present kernels): for the install, which
+    compiles both, and for the tests, which hold them equal. Not thread-safe."""
+    global _batch_namespace
+    if kind == "jit":
+        namespace = _kernels()
+    elif kind == "ahead":
+        from gcs.estimator import ahead
+
+        namespace = ahead.load()
+        if namespace is None:
+            raise LookupError("no ahead-of-time kernel was built for these kernels")
+    else:
+        raise ValueError(f"kind must be 'jit' or 'ahead', got {kind!r}")
+    saved, _batch_namespace = _batch_namespace, namespace
+    try:
+        yield namespace
+    finally:
+        _batch_namespace = saved
+
+
 _live_loaded = False
 
 
@@ -254,23 +297,29 @@ _batch_loaded = False
 
 
 def load_batch_kernels() -> None:
-    """Import numba and load ``ftr_batch``'s compiled kernels now (idempotent; about
-    half a second in a fresh process, nearly all of it numba's own start-up), so that
-    a caller can do it while something else runs: ``gcs estimate`` does it on a
-    thread while the log is read. Thread-safe: numba serializes the loading."""
+    """Load ``ftr_batch``'s compiled kernel now (idempotent): milliseconds if it was
+    compiled ahead of time, else about half a second in a fresh process, nearly all of
+    it numba's own start-up; so that a caller can do it while something else runs:
+    ``gcs estimate`` does it on a thread while the log is read. Thread-safe: numba
+    serializes the loading."""
     global _batch_loaded
     if _batch_loaded:
         return
+    _exercise_batch()
+    _batch_loaded = True
+
+
+def _exercise_batch() -> None:
+    """``ftr_batch`` on a tiny record, with writable and with read-only arrays: numba
+    compiles (or loads) a kernel per argument type, and read-only is a type of its own
+    (the log readers hand out read-only arrays)."""
     from gcs.estimator.model import plus_model
 
     t = np.arange(8) * 0.01
     signals = np.column_stack([0.01 * t, 0 * t, 0 * t, *(1500 + 0 * t,) * 4])
-    ftr_batch(plus_model(), FtrConfig(frequencies_hz=(0.5, 1.0)), t, signals)
-    # numba compiles (or loads) a kernel per argument type, and read-only is a type of
-    # its own: the log readers hand out read-only arrays
-    t.flags.writeable = signals.flags.writeable = False
-    ftr_batch(plus_model(), FtrConfig(frequencies_hz=(0.5, 1.0)), t, signals)
-    _batch_loaded = True
+    for writeable in (True, False):
+        t.flags.writeable = signals.flags.writeable = writeable
+        ftr_batch(plus_model(), FtrConfig(frequencies_hz=(0.5, 1.0)), t, signals)
 
 
 def sample_is_usable(t: float, signals: np.ndarray, last_t: float) -> bool:
@@ -642,7 +691,7 @@ class _BatchRun:
 
     def __init__(self, model: RegressionModel, config: FtrConfig, publish_period_s: float,
                  prior: ModelParams | None) -> None:
-        k = _kernels()
+        k = _batch_kernels()
         self.k = k
         layout = _Layout(model, config)
         self.layout = layout
@@ -747,6 +796,37 @@ class _BatchRun:
         self.hist_t, self.hist_u = hist_t, hist_u
         self.ist[k.IS_HIST_HEAD] = 0
 
+    def absorb(self, later: _BatchRun, first_row: int, lead_accepted: int,
+               lead_rejected: int) -> None:
+        """Append the rows of a later segment (``ftr_batch``'s split) from its own first
+        row on, as if this run had gone on through it: its first rows of an axis not yet
+        trusted there hold this run's last trusted values (as one run would have), and
+        its end state (held values, counters, last sample) becomes this run's."""
+        k = self.k
+        count = later.written - first_row
+        w = self.written
+        if w + count > self.out[0].size:
+            raise RuntimeError("the joined history exceeds its allocation")
+        for mine, theirs in zip(self.out, later.out, strict=True):
+            mine[w : w + count] = theirs[first_row : later.written]
+        for a, status in enumerate(self.status):
+            status[w : w + count] = later.status[a][first_row : later.written]
+        values = self.out[2]
+        ok = k.STATUS_NAMES[k.OK]
+        for a, off in enumerate(self.layout.par_off):
+            cols = slice(off, off + self.layout.n_params[a])
+            trusted = np.flatnonzero(self.status[a][w : w + count] == ok)
+            untrusted_to = int(trusted[0]) if trusted.size else count
+            values[w : w + untrusted_to, cols] = self.held[cols]
+            if trusted.size:
+                self.held[cols] = later.held[cols]
+        self.written = w + count
+        if count:
+            self.last_row_k = later.last_row_k
+        self.fs[k.FS_LAST_TAU] = later.fs[k.FS_LAST_TAU]
+        self.ist[k.IS_ACCEPTED] += int(later.ist[k.IS_ACCEPTED]) - lead_accepted
+        self.ist[k.IS_REJECTED] += int(later.ist[k.IS_REJECTED]) - lead_rejected
+
     def history(self) -> FtrHistory:
         k = self.k
         model = self.layout.model
@@ -790,6 +870,74 @@ def _finite_span(t: np.ndarray) -> float:
     return hi - lo if hi >= lo else 0.0
 
 
+SEGMENT_FORGOTTEN = 1e-16
+"""A segment of a split record starts early enough that what it did not see (the
+record before it) weighs at most this in its state when its own rows begin: a double's
+rounding (the joined history of an hour differs from the unsplit one by 1e-13 in the
+values and 1e-11 in the bounds, relative; measured)."""
+SEGMENT_MIN_SAMPLES = BATCH_CHUNK
+"""Records shorter than this are not split."""
+
+
+def segment_lead_s(config: FtrConfig) -> float:
+    """Seconds a segment runs before its own rows begin, so that its state equals the
+    whole record's to ``SEGMENT_FORGOTTEN``: the spectra's decay over a time tau is
+    ``lam ** (tau / T_s)`` (eq. 20, whatever the jitter and the gaps), the actuator's
+    lag decays as exp(-t / lag), its delay and settling are exact after their time, and
+    the six-point slope after six samples (inf without forgetting: never split)."""
+    if not config.forgetting < 1.0:
+        return math.inf
+    forgotten = math.log(SEGMENT_FORGOTTEN)
+    decay_s = config.sample_period_s * forgotten / math.log(config.forgetting)
+    actuator_s = (-forgotten * config.input_lag_s + config.input_delay_s
+                  + settling_time_s(config.input_delay_s, config.input_lag_s))
+    return decay_s + actuator_s + 6 * config.sample_period_s
+
+
+def _segment_plan(t: np.ndarray, config: FtrConfig, segments: int) -> list[tuple[int, int, int]]:
+    """(start, own rows from, end) raw indices of each segment, equal work each: one
+    segment if the record is short, without forgetting, or shorter than the leads. The
+    lead is found on the times where they increase throughout (a log reader's), else
+    estimated in samples with a margin; either way checked on the run's own times."""
+    n = t.size
+    lead_s = segment_lead_s(config)
+    if segments <= 1 or n < SEGMENT_MIN_SAMPLES or not math.isfinite(lead_s):
+        return [(0, 0, n)]
+    step = max(1, n // 4096)
+    dt = np.diff(t[::step]) / step
+    dt = dt[np.isfinite(dt) & (dt > 0)]
+    if not dt.size:
+        return [(0, 0, n)]
+    increasing = bool(np.isfinite(t[0]) and np.all(t[1:] > t[:-1]))
+    margin = 1.01 if increasing else 1.25  # room for jitter and drops, in samples
+    lead = int(math.ceil(margin * lead_s / float(np.median(dt)))) + 16
+    for count in range(segments, 1, -1):
+        work = -(-(n + (count - 1) * lead) // count)
+        if work < 2 * lead:  # each segment keeps at least as much as it leads in
+            continue
+        bounds = [0] + [work + j * (work - lead) for j in range(count - 1)] + [n]
+        plan = [(0, 0, bounds[1])]
+        for b0, b1 in zip(bounds[1:], bounds[2:], strict=False):
+            start = b0 - lead
+            if increasing:  # just long enough, on the real times
+                start = int(np.searchsorted(t, t[b0] - margin * lead_s)) - 8
+            plan.append((max(0, start), b0, b1))
+        return plan
+    return [(0, 0, n)]
+
+
+def _latest_usable_before(t: np.ndarray, signals: np.ndarray, i: int) -> float:
+    """The screening's state at raw index i: the latest usable sample time before it
+    (``usable_mask``'s rule), -inf if none; in chunks."""
+    latest = -np.inf
+    for i0 in range(0, i, BATCH_CHUNK):
+        i1 = min(i, i0 + BATCH_CHUNK)
+        ok = usable_mask(t[i0:i1], signals[i0:i1])
+        if ok.any():
+            latest = max(latest, float(t[i0:i1][ok].max()))
+    return latest
+
+
 def ftr_batch(
     model: RegressionModel,
     config: FtrConfig,
@@ -798,15 +946,28 @@ def ftr_batch(
     publish_period_s: float = 0.02,
     prior: ModelParams | None = None,
     progress=None,
+    segments: int = 1,
+    submit=None,
 ) -> FtrHistory:
     """FTR over a whole record; the same numbers as ``FourierRegression``.
 
     Estimates are published after the first processed sample at or beyond each
     multiple of ``publish_period_s`` from the first one (50 Hz by default, the
     paper's rate). ``progress(done, total)`` (raw samples) is called between chunks
-    if given. Memory beyond the returned history does not grow with the record: the
-    record streams through the compiled pipeline in chunks (section 5 of the module
-    doc).
+    if given, always from the calling thread. Memory beyond the returned history does
+    not grow with the record: the record streams through the compiled pipeline in
+    chunks (section 5 of the module doc).
+
+    ``segments`` > 1 splits a long record into that many segments of equal work, each
+    started ``segment_lead_s`` early on a state of its own (the forgetting makes the
+    record before it weigh less than ``SEGMENT_FORGOTTEN``), the publish grid and the
+    data shift those of the whole record; the rows are joined and the held values
+    carried across the joins, so the history is the unsplit one's to rounding.
+    ``submit(fn)`` starts ``fn()`` elsewhere and returns an object whose ``result()``
+    waits for it (a ``concurrent.futures`` executor's ``submit``: the compiled kernel
+    releases the GIL, so threads run the segments in parallel); without it the
+    segments run in turn. A record whose real times leave a segment's lead too short
+    (a gap where the lead should be) is run unsplit.
     """
     t = np.ascontiguousarray(t, dtype=float)
     signals = np.ascontiguousarray(signals, dtype=float)
@@ -814,16 +975,94 @@ def ftr_batch(
         raise ValueError(f"signals must be (N, {N_SIGNALS}) matching t")
     if not publish_period_s > 0:
         raise ValueError("publish_period_s must be positive")
-    run = _BatchRun(model, config, float(publish_period_s), prior)
+    period = float(publish_period_s)
     n = t.size
+    plan = _segment_plan(t, config, segments)
+    if len(plan) > 1:
+        joined = _run_segments(model, config, t, signals, period, prior, progress, plan,
+                               submit)
+        if joined is not None:
+            return joined
+    run = _BatchRun(model, config, period, prior)
     # At most one row per publish period of the record's span (and per sample).
-    run.allocate(int(min(n, _finite_span(t) / publish_period_s + 2)))
+    run.allocate(int(min(n, _finite_span(t) / period + 2)))
     for i0 in range(0, n, BATCH_CHUNK):
         i1 = min(n, i0 + BATCH_CHUNK)
         run.run(t, signals, i0, i1)
         if progress is not None:
             progress(i1, n)
     return run.history()
+
+
+def _run_segments(model, config, t, signals, period, prior, progress, plan, submit):
+    """``ftr_batch`` split as ``plan`` says; None if a segment's lead proved too short
+    on the record's real times (then the caller runs it unsplit)."""
+    n = t.size
+    first = _BatchRun(model, config, period, prior)
+    first.allocate(int(min(n, _finite_span(t) / period + 2)))
+    k = first.k
+    # The first segment runs until it has transformed a sample: the publish grid and the
+    # data shift start there, and every segment uses them.
+    own_end = plan[1][1]
+    i = 0
+    while i < own_end and first.ist[k.IS_TRANSFORMED] == 0:
+        i1 = min(own_end, i + BATCH_CHUNK)
+        first.run(t, signals, i, i1)
+        i = i1
+    if first.ist[k.IS_TRANSFORMED] == 0:
+        return None
+    total = sum(end - start for start, _, end in plan)
+    done = [i] + [0] * (len(plan) - 1)
+    abandoned = []  # set when this call leaves early: the other segments stop too
+    lead_s = segment_lead_s(config)
+
+    def run_segment(j: int):
+        start, own, end = plan[j]
+        seg = _BatchRun(model, config, period, prior)
+        seg.allocate(int(min(end - start, _finite_span(t[start:end]) / period + 2)))
+        seg.fs[k.FS_LAST_RAW_T] = _latest_usable_before(t, signals, start)
+        seg.fs[k.FS_TAU0] = first.fs[k.FS_TAU0]
+        seg.fs[k.FS_LAST_TAU] = -np.inf  # its first sample starts from zero state
+        seg.ref[:] = first.ref
+        seg.ist[k.IS_TRANSFORMED] = 1
+        seg.ist[k.IS_PUBLISH_K] = 0  # the first sample publishes, and finds its grid slot
+        lead_rows = lead_accepted = lead_rejected = 0
+        lead_span = 0.0
+        i0 = start
+        while i0 < end and not abandoned:
+            i1 = min(end, i0 + BATCH_CHUNK)
+            if i0 < own < i1:
+                i1 = own  # a call ends where the segment's own rows begin
+            seg.run(t, signals, i0, i1)
+            if i1 == own:
+                lead_rows = seg.written
+                lead_accepted = int(seg.ist[k.IS_ACCEPTED])
+                lead_rejected = int(seg.ist[k.IS_REJECTED])
+                if lead_rows:
+                    lead_span = float(seg.fs[k.FS_LAST_TAU] - seg.out[0][0])
+            done[j] = i1 - start
+            i0 = i1
+        return seg, lead_rows, lead_accepted, lead_rejected, lead_span
+
+    pending = [submit(lambda j=j: run_segment(j)) if submit else None
+               for j in range(1, len(plan))]
+    report = progress if progress is not None else (lambda done_, total_: None)
+    try:
+        while i < own_end:
+            i1 = min(own_end, i + BATCH_CHUNK)
+            first.run(t, signals, i, i1)
+            i = done[0] = i1
+            report(int(n * sum(done) / total), n)
+        for j, job in enumerate(pending, start=1):
+            seg, lead_rows, lead_accepted, lead_rejected, lead_span = (
+                job.result() if job is not None else run_segment(j))
+            if not lead_span >= lead_s:
+                return None
+            first.absorb(seg, lead_rows, lead_accepted, lead_rejected)
+            report(int(n * sum(done) / total), n)
+    finally:
+        abandoned.append(True)
+    return first.history()
 
 
 def compile_kernels() -> None:
@@ -843,7 +1082,11 @@ def compile_kernels() -> None:
     for ti, si in zip(t, signals, strict=True):
         live.update(ti, si)
     live.estimates()
-    for writeable in (True, False):  # read-only is a type of its own: the log readers'
-        t.flags.writeable = signals.flags.writeable = writeable
-        ftr_batch(model, config, t, signals)
-        actuator_batch(t, signals, 0.005, 0.03)
+    with batch_kernel("jit"):  # cached too: it runs where no kernel was built ahead
+        for writeable in (True, False):  # read-only is a type of its own (the readers')
+            t.flags.writeable = signals.flags.writeable = writeable
+            ftr_batch(model, config, t, signals)
+            actuator_batch(t, signals, 0.005, 0.03)
+    from gcs.estimator import ahead
+
+    ahead.build()
