@@ -751,35 +751,32 @@ class _BatchRun:
         self.n_axes = len(model.axes)
 
     def allocate(self, rows: int) -> None:
-        """The history's arrays, ``rows`` at most, written in place chunk by chunk; grid
-        indices and status codes are per chunk (the statuses become the history's
-        strings as each chunk ends)."""
+        """The history's arrays, ``rows`` at most, written in place chunk by chunk, the
+        statuses as codes (the history's strings are made once, at the end); grid
+        indices are per chunk."""
         self.out = (np.empty(rows), np.empty(rows, dtype=np.int64),
                     np.empty((rows, self.n_par)), np.empty((rows, self.n_par)),
+                    np.empty((rows, self.n_axes), dtype=np.int64),
                     np.empty((rows, self.n_axes)), np.empty((rows, self.n_axes)))
-        self.status = [np.empty(rows, dtype="<U10") for _ in range(self.n_axes)]
         self.chunk_k = np.empty(BATCH_CHUNK, dtype=np.int64)
-        self.chunk_status = np.empty((BATCH_CHUNK, self.n_axes), dtype=np.int64)
         self.written = 0
         self.last_row_k = -1
 
     def run(self, t: np.ndarray, signals: np.ndarray, i0: int, i1: int) -> None:
         k = self.k
-        names = np.array(k.STATUS_NAMES)
         i = i0
         while i < i1:
             w = self.written
-            out_t, out_raw, out_val, out_sig, out_cond, out_fit = (a[w:] for a in self.out)
+            out_t, out_raw, out_val, out_sig, out_status, out_cond, out_fit = (
+                a[w:] for a in self.out)
             n, i = k.batch_run(
                 t, signals, i, i1, self.ci, self.cf, self.w, self.klay, self.kidx, self.axl,
                 self.fs, self.ist, self.act_v, self.act_x, self.hist_t, self.hist_u,
                 self.slope_t, self.slope_y, self.ref, self.X2, self.K2, self.mom, self.held,
-                *self.buf, out_t, out_raw, self.chunk_k, out_val, out_sig, self.chunk_status,
+                *self.buf, out_t, out_raw, self.chunk_k, out_val, out_sig, out_status,
                 out_cond, out_fit,
             )
             if n:
-                for a, status in enumerate(self.status):
-                    status[w : w + n] = names[self.chunk_status[:n, a]]
                 self.last_row_k = int(self.chunk_k[n - 1])
             self.written += n
             if i < i1:
@@ -809,13 +806,10 @@ class _BatchRun:
             raise RuntimeError("the joined history exceeds its allocation")
         for mine, theirs in zip(self.out, later.out, strict=True):
             mine[w : w + count] = theirs[first_row : later.written]
-        for a, status in enumerate(self.status):
-            status[w : w + count] = later.status[a][first_row : later.written]
-        values = self.out[2]
-        ok = k.STATUS_NAMES[k.OK]
+        values, status = self.out[2], self.out[4]
         for a, off in enumerate(self.layout.par_off):
             cols = slice(off, off + self.layout.n_params[a])
-            trusted = np.flatnonzero(self.status[a][w : w + count] == ok)
+            trusted = np.flatnonzero(status[w : w + count, a] == k.OK)
             untrusted_to = int(trusted[0]) if trusted.size else count
             values[w : w + untrusted_to, cols] = self.held[cols]
             if trusted.size:
@@ -831,7 +825,7 @@ class _BatchRun:
         k = self.k
         model = self.layout.model
         accepted, rejected = int(self.ist[k.IS_ACCEPTED]), int(self.ist[k.IS_REJECTED])
-        t, raw, values, sigmas, cond, fit = self.out
+        t, raw, values, sigmas, codes, cond, fit = self.out
         n = self.written
         # The grid runs to the last transformed sample: a grid time past it (within the
         # 1e-12 s tolerance; only the last row can be one) publishes nothing.
@@ -845,16 +839,18 @@ class _BatchRun:
             return FtrHistory(model, np.zeros(0), np.zeros(0, int), empty, empty,
                               [np.zeros(0, dtype="<U10")] * len(model.axes), z, z,
                               accepted, rejected)
-        values_axes, sigmas_axes, cond_axes, fit_axes = [], [], [], []
+        names = np.array(k.STATUS_NAMES, dtype="<U10")
+        values_axes, sigmas_axes, status_axes, cond_axes, fit_axes = [], [], [], [], []
         for i, off in enumerate(self.layout.par_off):
             cols = slice(off, off + self.layout.n_params[i])
             values_axes.append(values[:n, cols])
             sigmas_axes.append(sigmas[:n, cols])
+            status_axes.append(names[codes[:n, i]])
             cond_axes.append(cond[:n, i])
             fit_axes.append(fit[:n, i])
         return FtrHistory(
             model=model, t=t[:n], raw_index=raw[:n], values=values_axes,
-            sigmas=sigmas_axes, status=[s[:n] for s in self.status], condition=cond_axes,
+            sigmas=sigmas_axes, status=status_axes, condition=cond_axes,
             fit_error=fit_axes, accepted_samples=accepted, rejected_samples=rejected,
         )
 
