@@ -4,8 +4,18 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import sys
 from pathlib import Path
+
+# Set before numpy is imported; a setting of the user's own wins. Every matrix here is
+# a few by a few, and the commands run threads of their own (the estimator's segments,
+# the station's loops): OpenBLAS's threads, started with numpy, would only spin beside
+# them. And the large arrays here (a log, its history) are written once and read once:
+# numpy's transparent huge pages only make the kernel zero 2 MB at a time. Measured on
+# gcs estimate of an hour: 0.05-0.1 s each of its ~1 s.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
 
 _SETTINGS_FOR: set[str] | None = None
 """The subcommands whose station-settings options are built (None: all)."""

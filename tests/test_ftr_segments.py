@@ -12,6 +12,7 @@ from axis_data import roll_record
 
 from gcs.estimator import ahead
 from gcs.estimator.ftr import (
+    LEAD_COST,
     FourierRegression,
     FtrConfig,
     _segment_plan,
@@ -65,8 +66,9 @@ def test_the_plan_cuts_equal_work_with_leads_long_enough():
     for (_, _, end), (start, own, _) in zip(plan, plan[1:], strict=False):
         assert own == end  # own rows tile the record
         assert t[own] - t[start] >= lead_s  # the lead, on the real times
-    work = [end - start for start, _, end in plan]
-    assert max(work) - min(work) < 0.05 * max(work)
+    # equal cost: a lead sample costs LEAD_COST of an own one (no solves)
+    cost = [end - own + LEAD_COST * (own - start) for start, own, end in plan]
+    assert max(cost) - min(cost) < 0.05 * max(cost)
     # without forgetting nothing is ever forgotten: never split
     assert _segment_plan(t, FtrConfig(forgetting=1.0), 3) == [(0, 0, t.size)]
     assert _segment_plan(t[:2000], CONFIG, 3) == [(0, 0, 2000)]  # short: not worth it

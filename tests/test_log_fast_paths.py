@@ -312,12 +312,11 @@ def test_log171_corrupt_both_ways(tmp_path, monkeypatch):
 def csv_both_ways(path: Path, monkeypatch, *, plain: bool) -> FlightLog:
     """``read_log`` with the pyarrow path allowed and with the row-by-row path only:
     identical logs; ``plain`` says whether the pyarrow path took the file."""
-    data = path.read_bytes()
-    assert len(data) >= csvlog._PLAIN_MIN_BYTES
-    assert (csvlog._read_plain(path, data) is not None) == plain
+    assert path.stat().st_size >= csvlog._PLAIN_MIN_BYTES
+    assert (csvlog._read_plain(path) is not None) == plain
     log = read_log(path)
     with monkeypatch.context() as m:
-        m.setattr(csvlog, "_read_plain", lambda path, data: None)
+        m.setattr(csvlog, "_read_plain", lambda path: None)
         assert_same_log(log, read_log(path))
     return log
 
@@ -377,6 +376,23 @@ def test_csv_bad_row_takes_the_row_path(tmp_path, monkeypatch, bad, rejected):
     assert log.rejected_rows == rejected and len(log) == data_rows - rejected
 
 
+@pytest.mark.parametrize("block", [4096, 4097, 65536])
+def test_csv_is_judged_block_by_block_as_a_whole(tmp_path, monkeypatch, block):
+    """The file is scanned in blocks (a flight-hour is never held whole): what makes a
+    file not plain is seen in any block, the header after a long preamble of comments
+    and blank lines is found across blocks, and a CR LF split by a block boundary is
+    one line end."""
+    monkeypatch.setattr(csvlog, "_SCAN_BLOCK", block)
+    lines = csv_lines()
+    preamble = ["# " + "x" * 60] * 120 + [""] * 10  # longer than a small block
+    for end in ("\n", "\r\n"):
+        csv_both_ways(write_text(tmp_path / "long.csv", preamble + lines, end), monkeypatch,
+                      plain=True)
+    for bad in ("# late", '1,"2"', "\x00", "\u00e9"):
+        late = lines[:2900] + [bad] + lines[2900:]  # far past the first blocks
+        csv_both_ways(write_text(tmp_path / "late.csv", late), monkeypatch, plain=False)
+
+
 def test_csv_fast_path_is_exact_on_any_double(tmp_path):
     """pyarrow's numbers against float(): doubles of every magnitude, subnormals, the
     shortest and the longest repr, integers, signs, exponents."""
@@ -394,7 +410,7 @@ def test_csv_fast_path_is_exact_on_any_double(tmp_path):
     texts[1::89] = [f"+{float(abs(v)):.6g}" for v in grid.ravel()[1::89]]
     lines = [",".join(CSV_COLUMNS)] + [",".join(texts[i:i + 8]) for i in range(0, n, 8)]
     path = write_text(tmp_path / "doubles.csv", lines)
-    t, signals = csvlog._read_plain(path, path.read_bytes())
+    t, signals = csvlog._read_plain(path)
     expected = np.array([float(x) for x in texts]).reshape(-1, 8)
     np.testing.assert_array_equal(t.view(np.uint64), expected[:, 0].view(np.uint64))
     np.testing.assert_array_equal(signals.view(np.uint64), expected[:, 1:].view(np.uint64))

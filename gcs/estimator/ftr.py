@@ -873,6 +873,12 @@ rounding (the joined history of an hour differs from the unsplit one by 1e-13 in
 values and 1e-11 in the bounds, relative; measured)."""
 SEGMENT_MIN_SAMPLES = BATCH_CHUNK
 """Records shorter than this are not split."""
+LEAD_PERIOD_S = 1e12
+"""A segment's lead publishes at its first sample only (the next grid time is never
+reached)."""
+LEAD_COST = 0.5
+"""A lead sample's cost against one of a segment's own: the transform and the moments,
+no solves (measured: the solves at 50 Hz are half of the work)."""
 
 
 def segment_lead_s(config: FtrConfig) -> float:
@@ -908,10 +914,12 @@ def _segment_plan(t: np.ndarray, config: FtrConfig, segments: int) -> list[tuple
     margin = 1.01 if increasing else 1.25  # room for jitter and drops, in samples
     lead = int(math.ceil(margin * lead_s / float(np.median(dt)))) + 16
     for count in range(segments, 1, -1):
-        work = -(-(n + (count - 1) * lead) // count)
-        if work < 2 * lead:  # each segment keeps at least as much as it leads in
+        # equal cost: the first segment's own rows, each other's own plus its lead
+        cost = (n + (count - 1) * LEAD_COST * lead) / count
+        own = int(cost - LEAD_COST * lead)
+        if own < lead:  # each segment keeps at least as much as it leads in
             continue
-        bounds = [0] + [work + j * (work - lead) for j in range(count - 1)] + [n]
+        bounds = [0] + [int(cost) + j * own for j in range(count - 1)] + [n]
         plan = [(0, 0, bounds[1])]
         for b0, b1 in zip(bounds[1:], bounds[2:], strict=False):
             start = b0 - lead
@@ -1014,14 +1022,16 @@ def _run_segments(model, config, t, signals, period, prior, progress, plan, subm
 
     def run_segment(j: int):
         start, own, end = plan[j]
-        seg = _BatchRun(model, config, period, prior)
-        seg.allocate(int(min(end - start, _finite_span(t[start:end]) / period + 2)))
+        # The lead publishes once, at its first sample (where it starts, for the check
+        # below); its state is what it is for, not its solves.
+        seg = _BatchRun(model, config, LEAD_PERIOD_S, prior)
+        seg.allocate(int(min(end - start, _finite_span(t[own:end]) / period + 3)))
         seg.fs[k.FS_LAST_RAW_T] = _latest_usable_before(t, signals, start)
         seg.fs[k.FS_TAU0] = first.fs[k.FS_TAU0]
         seg.fs[k.FS_LAST_TAU] = -np.inf  # its first sample starts from zero state
         seg.ref[:] = first.ref
         seg.ist[k.IS_TRANSFORMED] = 1
-        seg.ist[k.IS_PUBLISH_K] = 0  # the first sample publishes, and finds its grid slot
+        seg.ist[k.IS_PUBLISH_K] = 0
         lead_rows = lead_accepted = lead_rejected = 0
         lead_span = 0.0
         i0 = start
@@ -1034,8 +1044,17 @@ def _run_segments(model, config, t, signals, period, prior, progress, plan, subm
                 lead_rows = seg.written
                 lead_accepted = int(seg.ist[k.IS_ACCEPTED])
                 lead_rejected = int(seg.ist[k.IS_REJECTED])
+                last_tau = float(seg.fs[k.FS_LAST_TAU])
                 if lead_rows:
-                    lead_span = float(seg.fs[k.FS_LAST_TAU] - seg.out[0][0])
+                    lead_span = last_tau - float(seg.out[0][0])
+                # the record's publish grid from here: its first slot after the last
+                # sample, as one run would be waiting for it
+                seg.cf[k.CF_PERIOD] = period
+                tau0 = float(seg.fs[k.FS_TAU0])
+                slot = max(0, int((last_tau - tau0) / period) - 1)
+                while tau0 + period * slot - 1e-12 <= last_tau:
+                    slot += 1
+                seg.ist[k.IS_PUBLISH_K] = slot
             done[j] = i1 - start
             i0 = i1
         return seg, lead_rows, lead_accepted, lead_rejected, lead_span

@@ -21,6 +21,7 @@ notes every bad row.
 from __future__ import annotations
 
 import csv
+import os
 import re
 from pathlib import Path
 
@@ -42,45 +43,76 @@ CSV_COLUMNS = (TIME_COLUMN, *SIGNALS)
 def read_csv_log(path: str | Path, frame: str | None = None) -> FlightLog:
     """Read a CSV with columns ``t,p,q,r,u1,u2,u3,u4`` (see the module docstring)."""
     path = Path(path)
-    plain = _read_plain(path, path.read_bytes())
+    plain = _read_plain(path)
     if plain is not None:
-        return build_log(*plain, source=str(path), frame=frame)
+        return build_log(*plain, source=str(path), frame=frame, handed_over=True)
     return _read_rows(path, frame)
 
 
 _BOM = b"\xef\xbb\xbf"
 _LINE_END = re.compile(rb"\r\n|\r|\n")
 _PLAIN_MIN_BYTES = 1 << 16  # smaller files: the row-by-row path is as quick (no import)
+_SCAN_BLOCK = 1 << 20
+"""Bytes read at a time to judge a file plain: a flight-hour (50 MB) is never held whole
+(pyarrow reads the file itself, in blocks of its own)."""
+
+
+def _plain_body(path: Path, min_bytes: int) -> tuple[int, list[str]] | None:
+    """Where a plain file's data rows start and its header, or None if the file is not
+    plain or is smaller than ``min_bytes``. Raises ``LogFormatError`` for a header
+    without the columns."""
+    with path.open("rb") as f:
+        if os.fstat(f.fileno()).st_size < min_bytes:
+            return None
+        block = bytearray(_SCAN_BLOCK)
+        view = memoryview(block)
+        offset = 0  # of the block in the file
+        body = header = None
+        tail = b""  # an unfinished line before the header, carried into the next block
+        while count := f.readinto(block):
+            skip = len(_BOM) if offset == 0 and block[: len(_BOM)] == _BOM else 0
+            whole = skip == 0 and count == len(block)
+            # ASCII is valid UTF-8 (as _read_rows decodes it); NUL and quotes are the csv
+            # module's to judge. Lines end in \n, \r\n or \r for both.
+            if (not (block if whole else bytes(view[skip:count])).isascii()
+                    or block.find(b"\0", skip, count) >= 0
+                    or block.find(b'"', skip, count) >= 0):
+                return None
+            if body is None:
+                text = tail + bytes(view[skip:count])
+                pos = 0  # the header: the first line neither blank nor a comment
+                while (found := _LINE_END.search(text, pos)) is not None:
+                    line, pos = text[pos:found.start()].decode("ascii"), found.end()
+                    if line.strip() and not line.lstrip().startswith("#"):
+                        header = line.split(",")
+                        body = offset + count - (len(text) - pos)
+                        break
+                else:
+                    tail = text[pos:]
+                    if len(tail) > _SCAN_BLOCK:
+                        return None  # a line a megabyte long: not a plain log
+                if body is not None and text.find(b"#", pos) >= 0:
+                    return None
+            elif block.find(b"#", 0, count) >= 0:
+                return None
+            offset += count
+    if body is None:
+        return None  # no data rows: _read_rows says so
+    return body, header
 
 
 def _read_plain(
-    path: Path, data: bytes, min_bytes: int = _PLAIN_MIN_BYTES
+    path: Path, min_bytes: int = _PLAIN_MIN_BYTES
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """A plain CSV's t (N,) and signals (N, 7), float64, parsed by pyarrow; None if the
     file is not plain (see the module docstring), is smaller than ``min_bytes`` or
     pyarrow is missing: then ``_read_rows`` reads it. Raises the same ``LogFormatError``
     as ``_read_rows`` for a header without the columns."""
-    if len(data) < min_bytes:
+    found = _plain_body(path, min_bytes)
+    if found is None:
         return None
-    if data.startswith(_BOM):
-        data = data[len(_BOM):]
-    # ASCII is valid UTF-8 (as _read_rows decodes it); NUL and quotes are the csv
-    # module's to judge. Lines end in \n, \r\n or \r for both.
-    if not data.isascii() or b"\0" in data or b'"' in data:
-        return None
-    pos = 0  # the header: the first line neither blank nor a comment
-    while True:
-        found = _LINE_END.search(data, pos)
-        if found is None:
-            return None  # no data rows: _read_rows says so
-        line, pos = data[pos:found.start()].decode("ascii"), found.end()
-        if line.strip() and not line.lstrip().startswith("#"):
-            break
-    header = line.split(",")
+    body, header = found
     columns = _csv_columns(path, header)
-    if data.find(b"#", pos) >= 0:
-        return None
-    body = memoryview(data)[pos:]
     try:
         import pyarrow as pa
         import pyarrow.csv as pacsv
@@ -89,15 +121,21 @@ def _read_plain(
     names = [f"c{i}" for i in range(len(header))]  # the header's own may repeat
     wanted = [names[c] for c in columns]
     try:
-        table = pacsv.read_csv(
-            pa.py_buffer(body),
-            read_options=pacsv.ReadOptions(column_names=names),
-            parse_options=pacsv.ParseOptions(quote_char=False, escape_char=False,
-                                             ignore_empty_lines=True),
-            convert_options=pacsv.ConvertOptions(
-                column_types={n: pa.float64() for n in wanted}, include_columns=wanted,
-                null_values=[], strings_can_be_null=False, quoted_strings_can_be_null=False),
-        )
+        with pa.OSFile(str(path)) as source:
+            source.seek(body)
+            table = pacsv.read_csv(
+                source,
+                read_options=pacsv.ReadOptions(column_names=names),
+                parse_options=pacsv.ParseOptions(quote_char=False, escape_char=False,
+                                                 ignore_empty_lines=True),
+                convert_options=pacsv.ConvertOptions(
+                    column_types={n: pa.float64() for n in wanted}, include_columns=wanted,
+                    null_values=[], strings_can_be_null=False,
+                    quoted_strings_can_be_null=False),
+                # the C library's allocator: pyarrow's default (mimalloc) takes fresh
+                # pages for every parse, a fifth of a second of page zeroing for an hour
+                memory_pool=pa.system_memory_pool(),
+            )
     except (pa.ArrowInvalid, pa.ArrowTypeError):  # a row that is not whole or numeric
         return None
     if not table.num_rows:

@@ -88,6 +88,23 @@ class FlightLog:
         object.__setattr__(self, "excitation", tuple(
             (float(t), bool(on)) for t, on in self.excitation))
 
+    @classmethod
+    def _adopt(cls, t: np.ndarray, signals: np.ndarray, frame: str | None, source: str,
+               rejected_rows: int, notes: tuple[str, ...]) -> FlightLog:
+        """From ``build_log`` only: arrays it screened (finite, in range, strictly
+        increasing t), float64 and handed over by their reader, frozen in place instead
+        of copied and checked again (a flight-hour's are 23 MB)."""
+        if frame is not None and frame not in FRAMES:
+            raise ValueError(f"frame must be one of {FRAMES} or None, got {frame!r}")
+        log = object.__new__(cls)
+        t.setflags(write=False)
+        signals.setflags(write=False)
+        for name, value in (("t", t), ("signals", signals), ("frame", frame),
+                            ("source", source), ("rejected_rows", rejected_rows),
+                            ("notes", notes), ("params", {}), ("excitation", ())):
+            object.__setattr__(log, name, value)
+        return log
+
     def __len__(self) -> int:
         return int(self.t.size)
 
@@ -110,11 +127,14 @@ def build_log(
     frame: str | None = None,
     rejected_rows: int = 0,
     notes: Iterable[str] = (),
+    handed_over: bool = False,
 ) -> FlightLog:
     """Clean raw samples into a ``FlightLog`` (the shared last step of every reader).
 
     ``rejected_rows`` and ``notes`` carry what the reader itself already dropped
     (e.g. unparseable rows); this adds the range, order and duplicate screening.
+    ``handed_over``: the arrays are the reader's own, fresh, and nobody else will
+    write them: the log keeps them rather than a copy.
     """
     t = np.asarray(t, dtype=np.float64).reshape(-1)
     signals = np.asarray(signals, dtype=np.float64).reshape(t.size, len(SIGNALS))
@@ -135,6 +155,9 @@ def build_log(
                          f"(kept the first)")
             rejected += count
             t, signals = t[~repeated], signals[~repeated]
+    if (handed_over and t.dtype == signals.dtype == np.float64 and t.ndim == 1
+            and signals.shape == (t.size, len(SIGNALS))):
+        return FlightLog._adopt(t, signals, frame, source, rejected, tuple(notes))
     return FlightLog(t, signals, frame, source, rejected, tuple(notes))
 
 
