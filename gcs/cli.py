@@ -8,13 +8,11 @@ import os
 import sys
 from pathlib import Path
 
-# Set before numpy is imported; a setting of the user's own wins. Every matrix here is
-# a few by a few, and the commands run threads of their own (the estimator's segments,
-# the station's loops): OpenBLAS's threads, started with numpy, would only spin beside
-# them. And the large arrays here (a log, its history) are written once and read once:
-# numpy's transparent huge pages only make the kernel zero 2 MB at a time. Measured on
-# gcs estimate of an hour: 0.05-0.1 s each of its ~1 s.
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# Set before numpy is imported; a setting of the user's own wins. The large arrays here
+# (a log, its history) are written once and read once: numpy's transparent huge pages
+# would only make the kernel zero 2 MB at a time (gcs estimate of an hour: 0.05-0.1 s
+# of its ~1 s). OpenBLAS keeps its threads: the multisine design's optimum is robust to
+# round-off with them (tests/test_multisine.py), not with one.
 os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
 
 _SETTINGS_FOR: set[str] | None = None

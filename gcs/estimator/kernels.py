@@ -29,7 +29,9 @@ What is here (the algebra is in ``gcs.estimator.ftr``'s module docstring, sectio
 
 Arrays in, arrays out: no Python object crosses the boundary. Everything is compiled
 on first use (about a minute) and cached on disk (numba ``cache=True``; ``make``
-compiles it at install with ``gcs.estimator.ftr.compile_kernels``);
+compiles it at install with ``gcs.estimator.ftr.compile_kernels``, which also compiles
+``batch_run`` ahead of time, ``gcs.estimator.ahead``, so a new ``gcs estimate`` process
+need not start numba);
 ``error_model="numpy"`` gives IEEE results (inf, nan) where numpy would, instead of
 exceptions.
 
