@@ -1008,11 +1008,11 @@ def _run_segments(model, config, t, signals, period, prior, progress, plan, subm
     # The first segment runs until it has transformed a sample: the publish grid and the
     # data shift start there, and every segment uses them.
     own_end = plan[1][1]
-    i = 0
+    i, step = 0, 64  # a few samples at a time, so the others start at once
     while i < own_end and first.ist[k.IS_TRANSFORMED] == 0:
-        i1 = min(own_end, i + BATCH_CHUNK)
+        i1 = min(own_end, i + step)
         first.run(t, signals, i, i1)
-        i = i1
+        i, step = i1, min(2 * step, BATCH_CHUNK)
     if first.ist[k.IS_TRANSFORMED] == 0:
         return None
     total = sum(end - start for start, _, end in plan)
