@@ -246,6 +246,23 @@ def ftr_batch_section(rec: Record, hour: Record | None) -> list[AxisEstimate]:
               f"{hour_hist.t.size:,} estimates) in {best:.2f} s (median {median:.2f} s), "
               f"{TODAY_S['ftr'] / median:.0f}x faster than today's whole process "
               f"({TODAY_S['ftr']:g} s)")
+    # the same hour cut into a segment per core, side by side (gcs estimate's default)
+    from concurrent.futures import ThreadPoolExecutor
+
+    from gcs.estimate.options import available_cores
+
+    cores = available_cores()
+    with ThreadPoolExecutor(max(1, cores - 1)) as pool:
+        split, best, median = _best_of(lambda: ftr_batch(
+            MODEL, _config(**ACTUATOR), t, s, PUBLISH_PERIOD_S, segments=cores,
+            submit=pool.submit))
+    whole = ftr_batch(MODEL, _config(**ACTUATOR), t, s, PUBLISH_PERIOD_S)
+    worst = max(float(np.max(np.abs(a - b) / np.maximum(np.abs(b), 1e-12)))
+                for a, b in zip(split.values, whole.values, strict=True))
+    same = all(np.array_equal(a, b) for a, b in zip(split.status, whole.status, strict=True))
+    print(f"  one hour, corrected bounds, actuator compensated, {cores} segments on {cores} "
+          f"threads: {best:.2f} s (median {median:.2f} s); the unsplit values to "
+          f"{worst:.1e} relative, statuses {'equal' if same else 'DIFFER'}")
     plain = ftr_batch(MODEL, _config(), t, s, PUBLISH_PERIOD_S)
     print(_accuracy_line("one-hour record, final", plain.final()))
     return final
@@ -444,7 +461,9 @@ def process_section(hour: Record, repeats: int) -> None:
         for name, extra in (("ftr", []), ("ftr", ["--threads", "1"]), ("sidpac", ["--sidpac"]),
                             ("rls", ["--estimator", "rls"])):
             times, cpu = [], []
-            for _ in range(repeats + 1):  # the first run warms the file cache
+            # the first run warms the file cache; the machine's speed wanders by tens of
+            # per cent over seconds, so the goal's runs are more
+            for _ in range((3 * repeats if name == "ftr" else repeats) + 1):
                 before = resource.getrusage(resource.RUSAGE_CHILDREN)
                 start = time.perf_counter()
                 done = subprocess.run(gcs + extra, capture_output=True, text=True, check=False)
@@ -452,7 +471,7 @@ def process_section(hour: Record, repeats: int) -> None:
                 after = resource.getrusage(resource.RUSAGE_CHILDREN)
                 cpu.append(after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime)
             median = float(np.median(times[1:]))
-            runs = ", ".join(f"{t:.2f}" for t in times[1:])
+            runs = ", ".join(f"{t:.2f}" for t in sorted(times[1:]))
             goal = f", goal {GOAL_HOUR_S:g} s" if name == "ftr" else ""
             print(f"  gcs estimate{' ' + ' '.join(extra) if extra else '':<18} {median:5.2f} s "
                   f"(runs {runs}; exit {done.returncode}): {TODAY_S[name] / median:5.1f}x "
