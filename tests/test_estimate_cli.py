@@ -187,6 +187,7 @@ def test_json_is_strict(capsys, unexcited):
         (["{good}", "--lambda", "2"], "--lambda must be in (0.5, 1]"),
         (["{good}", "--axes", "roll,heave"], "--axes"),
         (["{good}", "--publish-rate", "0"], "--publish-rate"),
+        (["{good}", "--threads", "0"], "--threads must be a whole number of at least 1"),
         (["{good}", "--input-delay", "-0.01"], "--input-delay"),
         (["{good}", "--bins", "0.5,60"], "Nyquist"),
         (["{good}", "--estimator", "rls", "--bins", "0.5,1"], "not for --estimator rls"),
