@@ -101,7 +101,8 @@ def test_an_ardupilot_flight_streamed_into_gcs_serve(tmp_path, capsys):
     flight = read_dataflash_log(LOG171)
     log_rate_hz = (len(flight.t) - 1) / (flight.t[-1] - flight.t[0])
     port, rest = free_udp_port(), _free_tcp_port()
-    thread, code = _station(["serve", "--no-dashboard", "--duration", "25", "--rest-port",
+    # the stream lasts (end_s - start_s) / speed = 10 s; the station, a margin more
+    thread, code = _station(["serve", "--no-dashboard", "--duration", "18", "--rest-port",
                              str(rest), "--connect", f"udpin:127.0.0.1:{port}",
                              "--record-dir", str(tmp_path), "--operator-token", TOKEN])
     base = f"http://127.0.0.1:{rest}"
@@ -177,8 +178,9 @@ def test_a_px4_flight_through_gcs_replay(tmp_path, capsys):
     imu_t = stream.t_s[stream.kinds == 1]  # HIGHRES_IMU, the first table after HEARTBEAT
     log_rate_hz = (imu_t.size - 1) / (imu_t[-1] - imu_t[0])
     port, rest = free_udp_port(), _free_tcp_port()
+    # the log lasts 31 s, 8 s at this speed; the station, a margin more
     thread, code = _station(["replay", str(PX4_LOG), "--speed", str(speed), "--no-dashboard",
-                             "--duration", "25", "--rest-port", str(rest), "--connect",
+                             "--duration", "15", "--rest-port", str(rest), "--connect",
                              f"udpin:127.0.0.1:{port}", "--record-dir", str(tmp_path),
                              "--operator-token", TOKEN])
     base = f"http://127.0.0.1:{rest}"
