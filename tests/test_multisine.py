@@ -8,6 +8,10 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -251,6 +255,18 @@ def test_deterministic(paper_design):
     assert design_multisine(4, amplitude=AMPLITUDE_US) is design_multisine(
         4, 10, 0.1, 1.5, 0.01, [AMPLITUDE_US] * 4
     )
+
+
+def test_design_does_not_hinge_on_round_off_with_one_blas_thread():
+    """The same with OpenBLAS on one thread (as Dask's workers and many containers run
+    it): another summation order, and an input's mirror -u(-t) was what round-off found
+    there until a fixed rule chose between the two."""
+    test = f"{Path(__file__).resolve()}::test_design_does_not_hinge_on_round_off"
+    done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                           test], capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "OPENBLAS_NUM_THREADS": "1"},
+                          cwd=Path(__file__).resolve().parent.parent)
+    assert done.returncode == 0, done.stdout[-2000:]
 
 
 def test_design_does_not_hinge_on_round_off(paper_design, monkeypatch):

@@ -54,7 +54,8 @@ parameters): the vehicle and the station build the same signals independently,
 and the station can use ``frequencies_hz()`` as its estimator bins. Designs are
 cached by their settings; the optimized shape is cached by its harmonic set.
 Choices between equivalent candidates (equal RPFs from different starts, equal
-slopes at the crossings of a symmetric signal) follow fixed rules, not round-off,
+slopes at the crossings of a symmetric signal, an input and its negated time-reversal
+-u(-t), whose phases are -phi) follow fixed rules, not round-off,
 so round-off differences (another numpy/scipy build) move the signals by far less
 than a microsecond instead of onto another, equivalent design (tested with 1e-13
 noise on every evaluation: 1e-7 us).
@@ -295,6 +296,23 @@ def _n_starts(n_components: int) -> int:
     return 2
 
 
+_MIRROR_TIE = 1e-6
+"""rad: a phase this close to its mirror's (0 or pi) does not decide ``_mirror_rule``."""
+
+
+def _mirror_rule(phi: np.ndarray) -> np.ndarray:
+    """phi or -phi, by a fixed rule: -phi is the input negated and run backwards,
+    -u(-t), with the same range, the same crossings and slopes (u(0) = 0 on the same
+    gentlest rising one), so the descent lands on either by round-off (seen: harmonics
+    {3, 7, 11, 15} with one OpenBLAS thread and 1e-13 noise, 80 us apart). The first
+    phase that is not its own mirror decides: the positive one is kept."""
+    mirrored = _wrap(-phi)
+    for mine, theirs in zip(phi, mirrored, strict=True):
+        if abs(mine - theirs) > _MIRROR_TIE:
+            return phi if mine > theirs else mirrored
+    return phi
+
+
 def _zero_crossing_shift(k: np.ndarray, phi: np.ndarray) -> np.ndarray:
     """Phases moved so that u(0) = 0 at the zero crossing of smallest |slope|.
 
@@ -353,7 +371,7 @@ def _optimized_shape(harmonics: tuple[int, ...]) -> tuple[np.ndarray, float, flo
             if _shape_rpf(k, phi) < best_rpf - _TIE:
                 best_phi = phi
         phi = best_phi
-    phi = _zero_crossing_shift(k, phi)
+    phi = _mirror_rule(_zero_crossing_shift(k, phi))
     hi, lo = _extrema(k, phi)
     rms = math.sqrt(m / 2.0)
     phi.setflags(write=False)
