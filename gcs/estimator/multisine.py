@@ -305,11 +305,14 @@ def _mirror_rule(phi: np.ndarray) -> np.ndarray:
     -u(-t), with the same range, the same crossings and slopes (u(0) = 0 on the same
     gentlest rising one), so the descent lands on either by round-off (seen: harmonics
     {3, 7, 11, 15} with one OpenBLAS thread and 1e-13 noise, 80 us apart). The first
-    phase that is not its own mirror decides: the positive one is kept."""
+    phase that is not its own mirror decides, the second component's first, then the
+    rest, then the first's: the positive one is kept (the order keeps the designs flown
+    before the rule: their second phases were positive)."""
     mirrored = _wrap(-phi)
-    for mine, theirs in zip(phi, mirrored, strict=True):
-        if abs(mine - theirs) > _MIRROR_TIE:
-            return phi if mine > theirs else mirrored
+    order = [*range(1, phi.size), 0]
+    for c in order:
+        if abs(phi[c] - mirrored[c]) > _MIRROR_TIE:
+            return phi if phi[c] > mirrored[c] else mirrored
     return phi
 
 
