@@ -11,8 +11,7 @@ from pathlib import Path
 # Set before numpy is imported; a setting of the user's own wins. The large arrays here
 # (a log, its history) are written once and read once: numpy's transparent huge pages
 # would only make the kernel zero 2 MB at a time (gcs estimate of an hour: 0.05-0.1 s
-# of its ~1 s). OpenBLAS keeps its threads: the multisine design's optimum is robust to
-# round-off with them (tests/test_multisine.py), not with one.
+# of its ~1 s).
 os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
 
 _SETTINGS_FOR: set[str] | None = None

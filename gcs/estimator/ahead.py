@@ -76,8 +76,8 @@ def fingerprint() -> str:
     return digest.hexdigest()[:16]
 
 
-def module_name(print_: str | None = None) -> str:
-    return f"ftr_batch_{print_ or fingerprint()}"
+def module_name() -> str:
+    return f"ftr_batch_{fingerprint()}"
 
 
 def _paths(name: str) -> tuple[Path, Path]:
@@ -173,11 +173,17 @@ def _remove_stale(keep: str) -> None:
             path.unlink(missing_ok=True)
 
 
+_loaded: dict[str, SimpleNamespace] = {}
+"""The namespaces made, by module name: an extension module is initialized once."""
+
+
 def load() -> SimpleNamespace | None:
     """The compiled kernel and the constants it was built with, as a namespace like the
     ``kernels`` module (``batch_run`` and the slot constants), or None if no module of
     this fingerprint was built."""
     name = module_name()
+    if name in _loaded:
+        return _loaded[name]
     so_path, layout_path = _paths(name)
     if not so_path.exists():
         return None
@@ -209,4 +215,6 @@ def load() -> SimpleNamespace | None:
                                 f" {dtype} array of rank {ndim} expected")
         return compiled(*args)
 
-    return SimpleNamespace(**constants, batch_run=batch_run, compiled_ahead=True)
+    namespace = SimpleNamespace(**constants, batch_run=batch_run, compiled_ahead=True)
+    _loaded[name] = namespace
+    return namespace

@@ -155,8 +155,7 @@ def build_log(
                          f"(kept the first)")
             rejected += count
             t, signals = t[~repeated], signals[~repeated]
-    if (handed_over and t.dtype == signals.dtype == np.float64 and t.ndim == 1
-            and signals.shape == (t.size, len(SIGNALS))):
+    if handed_over:  # float64, (N,) and (N, 7) since the asarray above
         return FlightLog._adopt(t, signals, frame, source, rejected, tuple(notes))
     return FlightLog(t, signals, frame, source, rejected, tuple(notes))
 
