@@ -1,12 +1,12 @@
 """The dashboard as the operator sees it, in a real browser with software WebGL
-(``make bench``; DESIGN.md section 7: telemetry to dashboard p95 under 100 ms on the
+(``make bench``; docs/architecture.md §7: telemetry to dashboard p95 under 100 ms on the
 server; in the browser the goals are at least 5 updates a second and p95 at most
 150 ms).
 
 Prints figures, asserts nothing. The simulated vehicle flies in real time (excitation
 on) behind its MAVLink endpoint on loopback UDP; the station (link, session, viser
 dashboard) runs in this process; headless Chromium (Debian's, launched as
-shared/NOTES.md says, WebGL on SwiftShader) shows the dashboard at 1280 x 720 for the
+docs/testing.md says, WebGL on SwiftShader) shows the dashboard at 1280 x 720 for the
 whole flight. In the page, a MutationObserver notes every change of the status
 strip (its ``data-t`` is the vehicle time of the snapshot shown) and the next
 animation frame's time, when the browser paints it. Measured:

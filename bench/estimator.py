@@ -1,6 +1,6 @@
 """Estimator speed, accuracy and memory, FTR and RLS side by side (``make bench``).
 
-Prints figures, asserts nothing: DESIGN.md section 7 says what "fast" means here (a
+Prints figures, asserts nothing: docs/architecture.md §7 says what "fast" means here (a
 one-hour 100 Hz log replayed in seconds, a live update in tens of microseconds, state
 that does not grow with flight length), and speed is never printed without the
 accuracy reached on the same data.
@@ -20,7 +20,7 @@ with +-20 % timing jitter and 10 % of them dropped. The plant is integrated exac
 sampled by interpolation; the reported command is the one applied at the sample
 instant, so no actuator delay needs compensating. Nothing is cached on disk.
 
-The figures DESIGN.md section 7 and issue 12 ask for are printed in one run, each with
+The figures docs/architecture.md §7 and issue 12 ask for are printed in one run, each with
 its ratio to issue 12's "today" (the hour through the whole ``gcs estimate`` process:
 21.5 s with the defaults, 9.0 s with ``--sidpac``, 6.0 s with ``--estimator rls``;
 pymavlink's parser about 120k messages/s): the one-hour log through ``ftr_batch``
@@ -73,7 +73,7 @@ PUBLISH_PERIOD_S = 0.02  # 50 Hz, the paper's rate
 # before this work ("today"), and pymavlink's own parser on this machine.
 TODAY_S = {"ftr": 21.5, "sidpac": 9.0, "rls": 6.0}
 PYMAVLINK_TODAY_PER_S = 120_000.0
-GOAL_HOUR_S = 1.0  # DESIGN section 7: the hour end to end, bounds included
+GOAL_HOUR_S = 1.0  # docs/architecture.md §7: the hour end to end, bounds included
 # The measurement setting: telemetry's zero-order hold and a 30 ms motor. (This plant has
 # no motor lag, so accuracy is shown without the compensation.)
 ACTUATOR = dict(input_delay_s=0.005, input_lag_s=0.03)

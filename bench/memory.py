@@ -1,4 +1,4 @@
-"""The station's memory over a long session (``make bench``; DESIGN.md section 7: flat
+"""The station's memory over a long session (``make bench``; docs/architecture.md §7: flat
 over a one-hour session).
 
 Prints figures, asserts nothing. The simulated vehicle flies an excited hover with

@@ -1,11 +1,11 @@
-"""Flight-log reader speed (``make bench``; DESIGN.md section 7: at least 1 million
+"""Flight-log reader speed (``make bench``; docs/architecture.md §7: at least 1 million
 records per second), each format against pymavlink's own parser.
 
 Prints figures, asserts nothing. One flight (gyro sinusoids with noise, motor commands
 around hover, 100 Hz) is written in each format by the project's own writers or in
 the format's own layout, in a temporary directory that is removed afterwards:
 
-- ``.tlog``: ``TlogRecorder``, the vehicle's stream of DESIGN section 5 (HIGHRES_IMU,
+- ``.tlog``: ``TlogRecorder``, the vehicle's stream of docs/architecture.md §5 (HIGHRES_IMU,
   SERVO_OUTPUT_RAW, ATTITUDE every tick, HEARTBEAT and SYS_STATUS at 1 Hz), packed by
   pymavlink (MAVLink 2);
 - ``.bin``: ArduPilot DataFlash as pymavlink's ``DFReader`` reads it (FMT, PARM, then

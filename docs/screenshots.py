@@ -2,7 +2,7 @@
 
 The simulated vehicle flies in real time (excitation on, onboard estimation) behind its
 MAVLink endpoint; the whole station runs in this process with a recording; Debian's
-headless Chromium (software WebGL, as shared/NOTES.md says) takes the pictures:
+headless Chromium (software WebGL, as docs/testing.md says) takes the pictures:
 
 - ``dashboard-normal.png``: the estimates converged, 1280 x 720;
 - ``dashboard-fault.png``: motor 2 cut by 30 %: the alarm, the red rotor, the change

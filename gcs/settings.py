@@ -1,5 +1,5 @@
 """The station's settings: one TOML file, each setting also an environment variable and a
-command-line flag (DESIGN.md section 6).
+command-line flag (docs/architecture.md §6).
 
 Precedence, lowest first: the defaults below, the TOML file (``--config FILE``, else
 ``$GCS_CONFIG``, else ``./gcs.toml`` if present), environment variables

@@ -1,5 +1,5 @@
 """The dashboard in a real browser: Debian's headless Chromium through playwright,
-launched as shared/NOTES.md says (WebGL on SwiftShader), against a dashboard over a
+launched as docs/testing.md says (WebGL on SwiftShader), against a dashboard over a
 fake session (tests/dashboard_fakes.py).
 
 Three pages, kept few because software WebGL on two shared cores is slow: a laptop

@@ -1,4 +1,4 @@
-"""The simulated vehicle's MAVLink endpoint (gcs.sim.endpoint) against DESIGN.md
+"""The simulated vehicle's MAVLink endpoint (gcs.sim.endpoint) against docs/architecture.md
 section 5, over real UDP on 127.0.0.1 with pymavlink encoding and decoding both ends.
 
 Most tests step the vehicle in the test thread (``vehicle.step()``, ``on_tick``,
@@ -270,7 +270,7 @@ def mirrored_sets(msgs) -> list[list]:
     return sets
 
 
-# The onboard-estimate wire format of DESIGN.md section 5, written out by hand: per axis,
+# The onboard-estimate wire format of docs/architecture.md §5, written out by hand: per axis,
 # each parameter then its sigma, and the status code last (it closes the set).
 WIRE_NAMES = {
     "roll": ("Ar", "Ar.sd", "Br", "Br.sd", "Cr", "Cr.sd", "roll.st"),

@@ -298,7 +298,7 @@ def test_command_written_is_the_one_computed_the_tick_before():
 
 def test_estimator_sees_the_written_command_not_the_cut():
     """The onboard estimator's samples carry the nominal command written this tick
-    (the fault acts downstream, DESIGN 5)."""
+    (the fault acts downstream, docs/architecture.md §5)."""
     fw = firmware(SYS_FAILURE_EN=1)
     seen = []
 

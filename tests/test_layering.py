@@ -1,4 +1,4 @@
-"""The layers of DESIGN.md section 2, checked on the source: the core (estimator,
+"""The layers of docs/architecture.md §2, checked on the source: the core (estimator,
 controller) imports only numpy, scipy, numba (its compiled inner loops) and the
 standard library, no I/O; the MAVLink contract
 imports only pymavlink and the core; the station (telemetry, server, ui) never

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported (NOTES.md)
+os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported (docs/testing.md)
 
 from pymavlink import DFReader  # noqa: E402
 from pymavlink.dialects.v20 import all as dialect  # noqa: E402

@@ -2,7 +2,7 @@
 (.bin), through ``read_log`` and ``gcs estimate``.
 
 The tlogs are written here, packet by packet, with pymavlink's own encoder (the
-``common`` dialect, as the vehicle of DESIGN section 5 sends it) from a flight with
+``common`` dialect, as the vehicle of docs/architecture.md §5 sends it) from a flight with
 known sinusoids, so every number read back can be checked exactly (gyro to float32,
 PWM and microseconds exactly). The reader is also cross-checked against pymavlink's
 own tlog reader (``mavutil.mavlogfile``) and DataFlash message objects. The DataFlash
@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 from axis_data import TRUTH, roll_record
 
-os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported (NOTES.md)
+os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported (docs/testing.md)
 
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402

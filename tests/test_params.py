@@ -1,6 +1,6 @@
 """The vehicle's parameter store (gcs.sim.params): names, ranges, staged NDI model.
 
-Contract (DESIGN 5): every parameter of the MAVLink contract exists with a default
+Contract (docs/architecture.md §5): every parameter of the MAVLink contract exists with a default
 and a range; a refused set leaves the value unchanged and answers with it; the NDI_*
 model is staged and lands all-or-nothing on ``NDI_COMMIT = 1``, an idempotent trigger
 whose read-back (0 or 1) says whether the staged model is the one flown, with
@@ -23,7 +23,7 @@ from gcs.sim.params import ParameterStore
 MODEL = plus_model()
 
 CONTRACT_DEFAULTS = {
-    # DESIGN 5 names the parameters; the defaults are the paper's (A = 40 / 60 us,
+    # docs/architecture.md §5 names the parameters; the defaults are the paper's (A = 40 / 60 us,
     # lambda = 0.999) and the safe ones (fault injection off, no adaptation).
     "EXC_ENABLE": 0.0,
     "EXC_AMP_RP": 40.0,
@@ -58,7 +58,7 @@ def committed_named(s: ParameterStore) -> dict[str, float]:
 
 
 def test_every_contract_parameter_exists_with_its_default():
-    """Each name of DESIGN 5 is present and reads its documented default."""
+    """Each name of docs/architecture.md §5 is present and reads its documented default."""
     s = store()
     for name, default in CONTRACT_DEFAULTS.items():
         assert s.get(name) == pytest.approx(default), name

@@ -1,7 +1,7 @@
 """The paper's three flights (gcs.sim.scenarios) against the simulated truth, their
 metric helpers, and the report files (gcs.sim.report).
 
-Targets are DESIGN 7's: B/C within 2 % after 20 s of normal flight; a 30 % motor cut
+Targets are docs/architecture.md §7's: B/C within 2 % after 20 s of normal flight; a 30 % motor cut
 re-identified within 10 % in 0.5 s without false alarms; learning from half the
 model in under 2 s. Each scenario is flown once per module (2-4 s each).
 """
@@ -52,7 +52,7 @@ def learning() -> ScenarioResult:
 
 def test_normal_flight_estimates_near_2_percent_at_20s(normal):
     """Roll/pitch motor terms (Br, Cr, Bp, Cp) near the truth 20 s after estimation
-    starts. DESIGN 7 asks for 2 %; with the simulated turbulence one sigma is ~1 % at
+    starts. docs/architecture.md §7 asks for 2 %; with the simulated turbulence one sigma is ~1 % at
     20 s, so 2 % is met by the median seed, not by every seed (bench/scenarios.py
     measures the spread over ten: median 1.4 %, p90 2.0 %, worst 2.5 %). One seed
     here: every term within 2.5 %, three of four within 2 %."""
@@ -82,7 +82,7 @@ def test_normal_flight_excitation_shows_in_the_attitude(normal):
 
 def test_normal_flight_bounds_are_mostly_honest(normal):
     """The 2-sigma band holds the truth of the roll/pitch motor terms most of the time
-    after 10 s (DESIGN 3 asks ~95 %). One seed's 20 s of estimates from a 10 s window
+    after 10 s (docs/architecture.md §3 asks ~95 %). One seed's 20 s of estimates from a 10 s window
     are only a few independent draws per term, so the four terms are pooled (>= 90 %)
     and none may fall below 75 %; the spread over seeds is bench/scenarios.py's."""
     coverage = normal.metrics["coverage_2sigma_after_10s"]

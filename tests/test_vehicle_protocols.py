@@ -1,5 +1,5 @@
 """What standard ground stations (QGroundControl, MAVSDK, MAVProxy) expect of any
-vehicle, asked of the simulated one over loopback UDP with pymavlink (DESIGN.md
+vehicle, asked of the simulated one over loopback UDP with pymavlink (docs/architecture.md
 section 5): SYS_STATUS, armed state and modes, arm/disarm, the mission protocol's
 empty answers, COMMAND_INT, TIMESYNC and PING, component addressing, integer
 parameters with their types, an idempotent commit, chunked STATUSTEXT and a prompt

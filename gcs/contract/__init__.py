@@ -1,4 +1,4 @@
-"""The MAVLink contract between the vehicle and the station (DESIGN.md section 5).
+"""The MAVLink contract between the vehicle and the station (docs/architecture.md §5).
 
 What both ends must agree on, in one package that both import (the station never
 imports the simulated vehicle, and the vehicle never imports the station):

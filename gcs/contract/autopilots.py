@@ -1,4 +1,4 @@
-"""How each autopilot speaks the same MAVLink (DESIGN.md section 5, last paragraph):
+"""How each autopilot speaks the same MAVLink (docs/architecture.md §5, last paragraph):
 which messages carry its body rates and motor commands, in which units; how its
 parameters say the frame and number the motors; and what it lets a ground station do.
 

@@ -1,4 +1,4 @@
-"""The commands of the MAVLink contract and their results (DESIGN.md section 5).
+"""The commands of the MAVLink contract and their results (docs/architecture.md §5).
 
 COMMAND_LONG(command, confirmation, param1..7) is always answered with
 COMMAND_ACK(command, result), and so is COMMAND_INT (param1..4, x, y, z: the same

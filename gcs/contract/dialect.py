@@ -7,7 +7,7 @@ before that import; every module that speaks MAVLink imports ``mavutil`` and
 constants) from this one. Only common.xml messages are used, so other tools
 (MAVProxy, QGroundControl, ``mavlogdump.py``) read everything we send.
 
-The identities, field sizes and rates of DESIGN.md section 5 live here too, and
+The identities, field sizes and rates of docs/architecture.md §5 live here too, and
 ``receive``, which both ends use to read UDP without losing datagram boundaries.
 """
 
@@ -31,7 +31,7 @@ VEHICLE_COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1  # 1
 STATION_SYSTEM_ID = 255
 STATION_COMPONENT_ID = mavlink.MAV_COMP_ID_MISSIONPLANNER  # 190
 
-# Per-tick telemetry the station's estimators need (DESIGN.md section 5).
+# Per-tick telemetry the station's estimators need (docs/architecture.md §5).
 TELEMETRY_MESSAGE_IDS = (
     mavlink.MAVLINK_MSG_ID_HIGHRES_IMU,
     mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,

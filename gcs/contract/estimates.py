@@ -1,6 +1,6 @@
 """How the vehicle tells the station its onboard estimates and change events.
 
-Estimates (NAMED_VALUE_FLOAT, DESIGN.md section 5). Each publish, for each axis:
+Estimates (NAMED_VALUE_FLOAT, docs/architecture.md §5). Each publish, for each axis:
 
     NAMED_VALUE_FLOAT(time_boot_ms, "Br",      value)   one per parameter of the axis
     NAMED_VALUE_FLOAT(time_boot_ms, "Br.sd",   sigma)   its one-sigma standard error

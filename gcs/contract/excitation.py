@@ -1,5 +1,5 @@
 """What the excitation parameters mean to both ends: the multisine, which motors it
-drives, and the FTR estimator whose bins are its harmonics (DESIGN.md section 3).
+drives, and the FTR estimator whose bins are its harmonics (docs/architecture.md §3).
 
 The orthogonal multisine is a pure function of ``EXC_PERIOD``, ``EXC_FMIN`` and
 ``EXC_FMAX`` (``gcs.estimator.multisine``): the vehicle flies it, and the station,

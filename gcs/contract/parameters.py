@@ -1,4 +1,4 @@
-"""The vehicle's parameters as the MAVLink contract names them (DESIGN.md section 5).
+"""The vehicle's parameters as the MAVLink contract names them (docs/architecture.md §5).
 
 Every parameter has a name (at most 16 ASCII characters, the PARAM_* ``param_id``),
 a default, a range and a description. Integer parameters hold whole numbers and

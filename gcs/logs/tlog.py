@@ -3,9 +3,9 @@ QGroundControl's.
 
 The file format (a stamp before each packet) is ``gcs.logs.tlogformat``. What is read:
 
-- rates from HIGHRES_IMU xgyro, ygyro, zgyro (rad/s; what the vehicle streams, DESIGN
-  section 5), else SCALED_IMU, else RAW_IMU (mrad/s, as ArduPilot sends them), from the
-  system and component that send most of them, primary IMU only (lowest ``id``);
+- rates from HIGHRES_IMU xgyro, ygyro, zgyro (rad/s; what the vehicle streams,
+  docs/architecture.md §5), else SCALED_IMU, else RAW_IMU (mrad/s, as ArduPilot sends them),
+  from the system and component that send most of them, primary IMU only (lowest ``id``);
 - motors from the same system's SERVO_OUTPUT_RAW (us, port 0): servo1_raw..servo4_raw,
   or the outputs the autopilot's parameters say drive motors 1..4, in our motor order;
 - t from the vehicle's own clock (``time_usec``, ``time_boot_ms``), not the receive
@@ -57,7 +57,7 @@ from gcs.logs.tlogformat import STAMP_BYTES, decode_stamps
 
 TLOG_RATE_MESSAGES = ("HIGHRES_IMU", "SCALED_IMU", "RAW_IMU")
 """Body-rate sources in order of preference: HIGHRES_IMU (rad/s, what the vehicle of
-DESIGN section 5 streams), then SCALED_IMU and RAW_IMU (mrad/s, what ArduPilot streams)."""
+docs/architecture.md §5 streams), then SCALED_IMU and RAW_IMU (mrad/s, what ArduPilot streams)."""
 
 _TLOG_FIELDS = {
     "HIGHRES_IMU": ("time_usec", "xgyro", "ygyro", "zgyro", "fields_updated", "id"),

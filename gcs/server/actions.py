@@ -386,7 +386,7 @@ class OperatorActions:
     def _model_problems(self, values: Mapping[str, float],
                         current: Mapping[str, float]) -> list[str]:
         """What the vehicle's model check would say of its current model with
-        ``values`` written in (it refuses an unflyable commit, DESIGN 5)."""
+        ``values`` written in (it refuses an unflyable commit, docs/architecture.md §5)."""
         if not values:
             return []
         named = {}

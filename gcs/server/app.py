@@ -4,7 +4,7 @@
 (``gcs.server.session``; any object with the same methods will do, which is how the
 tests drive it). The app holds no state of its own: every view reads the session and
 every action goes through it, so the session stays the one place that turns operator
-actions into MAVLink commands and records who did what (DESIGN 2, 6).
+actions into MAVLink commands and records who did what (docs/architecture.md §2, 6).
 
 Routes (OpenAPI at ``/docs``, ``/openapi.json``)
 -----------------------------------------------
@@ -324,7 +324,8 @@ def create_app(session: StationSession, operator_token: str, *, hosts: Iterable[
     @app.get("/api/history", summary="Estimate histories over the last seconds",
              responses=_SESSION_FAILED)
     def history(seconds: Annotated[float, Query(gt=0, le=24 * 3600)] = 60.0) -> Any:
-        """Bounded: the session keeps a window, older history is on disk (DESIGN 7)."""
+        """Bounded: the session keeps a window, older history is on disk
+        (docs/architecture.md §7)."""
         return strict_json(_call("history", session.history, seconds))
 
     @app.get("/api/events", summary="Change events and the operator log",
@@ -438,8 +439,9 @@ def serve(app: FastAPI, host: str = "127.0.0.1", port: int = 8000,
     """Run ``app`` with uvicorn on a daemon thread; return once it accepts connections.
 
     The station's main thread stays free for the link, the session and the dashboard.
-    Binds 127.0.0.1 unless told otherwise (DESIGN 6). Raises RuntimeError if the server
-    does not start (the port is taken, say) within ``start_timeout_s``.
+    Binds 127.0.0.1 unless told otherwise (docs/architecture.md §6).
+    Raises RuntimeError if the server does not start (the port is taken, say) within
+    ``start_timeout_s``.
     """
     config = uvicorn.Config(app, host=host, port=port, log_level="warning")
     server = uvicorn.Server(config)

@@ -1,6 +1,6 @@
 """The station's session: link -> samples -> estimators -> published state.
 
-Data flows one way (DESIGN.md section 2). The link's receive thread decodes the
+Data flows one way (docs/architecture.md §2). The link's receive thread decodes the
 vehicle's telemetry; ``SampleFeed`` turns HIGHRES_IMU + SERVO_OUTPUT_RAW into
 time-ordered samples, which feed the station's own estimator (FTR with change
 detection, ``gcs.estimator.change.ChangeDetectingEstimator``), configured from the vehicle's

@@ -1,5 +1,5 @@
 """The simulated vehicle's MAVLink endpoint: what a real vehicle's companion computer
-would speak to the ground station (DESIGN.md section 5).
+would speak to the ground station (docs/architecture.md §5).
 
 Contract, in brief (common.xml only, MAVLink 2; sysid 1, compid 1):
 

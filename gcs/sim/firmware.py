@@ -398,7 +398,8 @@ class Firmware:
                                         self.geometry.torque_directions())
 
     def estimator_config(self) -> FtrConfig:
-        """The onboard FTR settings: the excitation's harmonics as bins (DESIGN 3)."""
+        """The onboard FTR settings: the excitation's harmonics as bins
+        (docs/architecture.md §3)."""
         return estimator_config(self.params.snapshot(), self.config.input_delay_s,
                                 self.config.input_lag_s, self.config.control_rate_hz)
 

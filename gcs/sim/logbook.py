@@ -10,7 +10,7 @@ socket carries the packets: the endpoint's connection writes to the file.
 
 A degraded motor is the firmware's fault injection (MAV_CMD_INJECT_FAILURE, "wrong"
 output, scaled by FAIL_MOT_SCALE: 0.7 by default, a 30 % loss) from the first tick;
-the commands in the log stay the controller's nominal ones (DESIGN section 5), and the
+the commands in the log stay the controller's nominal ones (docs/architecture.md §5), and the
 flight's truth is the vehicle's model with that motor's effectiveness scaled.
 """
 
@@ -72,7 +72,7 @@ def fly_tlog(
     wall_start_s:   the station's clock at the first packet, s since the Unix epoch (the
                     log's date).
     degraded_motor: 1..4 to fly with that motor's output scaled by ``motor_scale``
-                    (DESIGN section 5's fault injection), None for a healthy vehicle.
+                    (docs/architecture.md §5's fault injection), None for a healthy vehicle.
     truth:          the vehicle's linearized model before any degradation.
     """
     if not duration_s > 0:

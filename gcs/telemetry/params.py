@@ -1,6 +1,6 @@
 """The station's side of the MAVLink parameter protocol, and the all-or-nothing model push.
 
-Protocol (DESIGN.md section 5, MAVLink PARAM_* microservice):
+Protocol (docs/architecture.md §5, MAVLink PARAM_* microservice):
 
     PARAM_REQUEST_LIST            -> one PARAM_VALUE per parameter (param_index, param_count)
     PARAM_REQUEST_READ(id | index) -> PARAM_VALUE
@@ -25,7 +25,7 @@ refusal when the vehicle's refusal STATUSTEXT names our name *and value* (anothe
 client's refusal names its own), or when every retry has passed with another value
 heard; a set with no PARAM_VALUE of its name at all times out.
 
-Model push (DESIGN.md sections 5 and 6). The vehicle stages ``NDI_*`` model values
+Model push (docs/architecture.md §5 and §6). The vehicle stages ``NDI_*`` model values
 and applies them together when ``NDI_COMMIT`` is written 1. ``NDI_COMMIT`` is an
 idempotent trigger: it reads 1 while the staged model is the one flown and 0 while
 staged values wait (or were refused); writing 1 again applies nothing, so the write

@@ -2,7 +2,7 @@
 
 Pure (no sockets, no threads, no clock): numbers in, ``Sample`` s out.
 
-Each control tick the vehicle sends (DESIGN.md section 5)
+Each control tick the vehicle sends (docs/architecture.md §5)
 
 - HIGHRES_IMU: ``time_usec`` (uint64, us since boot) and the gyro p, q, r (rad/s, FRD);
 - SERVO_OUTPUT_RAW: the same tick's time modulo 2**32 (its ``time_usec`` is uint32 and
