@@ -45,8 +45,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gcs.estimator.actuator import NO_ACTUATOR, Actuator
 from gcs.estimator.change import ChangeDetectingEstimator
-from gcs.estimator.derivative import Slope6, slope6_batch
 from gcs.estimator.ftr import FourierRegression, FtrConfig, compile_kernels, ftr_batch
 from gcs.estimator.model import (
     MOTOR_SIGNALS,
@@ -56,6 +56,7 @@ from gcs.estimator.model import (
     plus_model,
 )
 from gcs.estimator.multisine import design_multisine
+from gcs.estimator.preprocess import Preprocessor, preprocess_record
 from gcs.estimator.rls import RecursiveLeastSquares, rls_batch
 
 DT_S = 0.01  # 100 Hz telemetry
@@ -76,7 +77,7 @@ PYMAVLINK_TODAY_PER_S = 120_000.0
 GOAL_HOUR_S = 1.0  # docs/architecture.md §7: the hour end to end, bounds included
 # The measurement setting: telemetry's zero-order hold and a 30 ms motor. (This plant has
 # no motor lag, so accuracy is shown without the compensation.)
-ACTUATOR = dict(input_delay_s=0.005, input_lag_s=0.03)
+ACTUATOR = dict(actuator=Actuator(delay_s=0.005, lag_s=0.03))
 AGREEMENT_S = 600.0  # the per-sample path is run this long for the agreement figures
 
 MODEL = plus_model()
@@ -319,11 +320,11 @@ def rls_section(rec: Record, n_samples: int,
     n = rec.t.size
 
     def batch(data: Record):
-        tau, x, accel, _ = slope6_batch(data.t, data.signals)
+        tau, x, accel, _, _, _ = preprocess_record(data.t, data.signals, NO_ACTUATOR, 0.1)
         return rls_batch(MODEL, tau, x, accel, PUBLISH_PERIOD_S, sample_period_s=DT_S)
 
     hist, elapsed, median = _best_of(lambda: batch(rec))
-    print(f"  batch (slope6_batch + rls_batch): {n} samples in {elapsed:.3f} s (best of "
+    print(f"  batch (preprocess_record + rls_batch): {n} samples in {elapsed:.3f} s (best of "
           f"{REPEATS}; median {median:.3f} s): {n / elapsed:,.0f} samples/s; projected "
           f"one-hour log {HOUR_SAMPLES * elapsed / n:.1f} s")
     if hour is not None:
@@ -334,7 +335,7 @@ def rls_section(rec: Record, n_samples: int,
         print(_accuracy_line("RLS one-hour record, final", hour_hist.final()))
 
     rls = RecursiveLeastSquares(MODEL, sample_period_s=DT_S)
-    slope = Slope6()
+    slope = Preprocessor(NO_ACTUATOR, 0.1)
     clock = time.perf_counter_ns
     slope_ns, update_ns, solve_ns = [], [], []
     last_publish = -np.inf
@@ -354,9 +355,9 @@ def rls_section(rec: Record, n_samples: int,
             start = clock()
             live_final = rls.estimates()
             solve_ns.append(clock() - start)
-    print(f"  per sample: Slope6.update() {_us(np.array(slope_ns))}")
-    print(f"              RLS update()    {_us(np.array(update_ns))}")
-    print(f"              estimates()     {_us(np.array(solve_ns))}")
+    print(f"  per sample: Preprocessor.update() {_us(np.array(slope_ns))}")
+    print(f"              RLS update()          {_us(np.array(update_ns))}")
+    print(f"              estimates()           {_us(np.array(solve_ns))}")
     return hist.final(), live_final
 
 

@@ -165,11 +165,11 @@ def _add_estimate_command(sub: argparse._SubParsersAction) -> None:
     est.add_argument("--sidpac", action="store_true",
                      help="SIDPAC-compatible preset: no forgetting, jw, first_sample, eq25 "
                           "(explicit options still apply)")
-    est.add_argument("--input-delay", dest="input_delay_s", type=float,
-                     metavar="S", help="known command-to-motor delay, s (default: the "
-                                       "session's, else 0)")
-    est.add_argument("--input-lag", dest="input_lag_s", type=float,
-                     metavar="S", help="known first-order motor time constant, s (default: "
+    est.add_argument("--motor-delay", dest="motor_delay_s", type=float,
+                     metavar="S", help="delay from a reported motor command to its effect, "
+                                       "s (default: the session's, else 0)")
+    est.add_argument("--motor-lag", dest="motor_lag_s", type=float,
+                     metavar="S", help="the motors' first-order time constant, s (default: "
                                        "the session's, else 0)")
     est.add_argument("--excited", action="store_true",
                      help="the log was flown with an excitation it holds no record of: "
@@ -512,7 +512,7 @@ def _run_station(settings, args: argparse.Namespace, command: str, dashboard: bo
     if duration is not None and not duration > 0:
         print(f"gcs {command}: error: --duration must be positive", file=sys.stderr)
         return 2
-    station = Station(settings, dashboard=dashboard)
+    station = Station(settings, dashboard=dashboard, origin=getattr(args, "origin", None))
     try:
         station.start()
     except (RuntimeError, OSError, ValueError) as exc:
@@ -757,10 +757,10 @@ def _add_fleet_command(sub: argparse._SubParsersAction) -> None:
                      help="forgetting factor per sample period (default 0.999)")
     est.add_argument("--bins", metavar="HZ",
                      help="FTR bins: fmin:step:fmax or a comma list, Hz")
-    est.add_argument("--input-delay", dest="input_delay_s", type=float, metavar="S",
-                     help="known command-to-motor delay, s")
-    est.add_argument("--input-lag", dest="input_lag_s", type=float, metavar="S",
-                     help="known first-order motor time constant, s")
+    est.add_argument("--motor-delay", dest="motor_delay_s", type=float, metavar="S",
+                     help="delay from a reported motor command to its effect, s")
+    est.add_argument("--motor-lag", dest="motor_lag_s", type=float, metavar="S",
+                     help="the motors' first-order time constant, s")
     est.add_argument("--excited", action="store_true",
                      help="the logs were flown with an excitation they hold no record of")
 
@@ -768,8 +768,8 @@ def _add_fleet_command(sub: argparse._SubParsersAction) -> None:
         from gcs.fleet import run as run_fleet
 
         options = {k: v for k, v in vars(args).items()
-                   if k in ("frame", "estimator", "forgetting", "bins", "input_delay_s",
-                            "input_lag_s", "excited") and v is not None}
+                   if k in ("frame", "estimator", "forgetting", "bins", "motor_delay_s",
+                            "motor_lag_s", "excited") and v is not None}
         return run_fleet(args.paths, args.out, csv=args.csv, scheduler=args.scheduler,
                          workers=args.workers, min_drop=args.min_drop,
                          json_summary=args.json, options=options)

@@ -25,7 +25,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
-from gcs.contract.excitation import INPUT_DELAY_S, MOTOR_LAG_S
+from gcs.contract.excitation import VEHICLE_ACTUATOR
+from gcs.estimator.actuator import Actuator
 
 ENV_PREFIX = "GCS_"
 DEFAULT_FILE = Path("gcs.toml")
@@ -80,13 +81,15 @@ class Settings:
         10.0, "station estimates solved, plotted and recorded per second")
     action_timeout_s: float = _setting(
         1.0, "how long the station waits for the vehicle to confirm each step of an action")
-    input_delay_s: float = _setting(
-        INPUT_DELAY_S, "the vehicle's delay from a reported motor command to its effect, s (half "
-        "a 100 Hz tick of zero-order hold, plus any latency); the station's FTR "
-        "compensates it")
+    motor_delay_s: float = _setting(
+        VEHICLE_ACTUATOR.delay_s, "the vehicle's delay from a reported motor command to its "
+        "effect, s (zero-order hold plus any latency); the station's FTR compensates it. "
+        "Left at its default: the simulated vehicle's half a 100 Hz tick for a vehicle that "
+        "speaks the contract, none for another autopilot")
     motor_lag_s: float = _setting(
-        MOTOR_LAG_S, "the motors' first-order time constant, s (the simulated vehicle's 30 ms; "
-        "measure a real vehicle's); the station's FTR compensates it")
+        VEHICLE_ACTUATOR.lag_s, "the motors' first-order time constant, s; the station's FTR "
+        "compensates it. Left at its default: the simulated vehicle's 30 ms for a vehicle "
+        "that speaks the contract, none for another autopilot")
     signing_key: str = _setting(
         "", "MAVLink 2 signing secret, 64 hex characters; empty: signing off", secret=True)
 
@@ -100,7 +103,7 @@ class Settings:
         for name in ("publish_rate_hz", "estimate_rate_hz", "action_timeout_s"):
             if not getattr(self, name) > 0:
                 raise SettingsError(f"{name} must be positive, got {getattr(self, name)}")
-        for name in ("input_delay_s", "motor_lag_s"):
+        for name in ("motor_delay_s", "motor_lag_s"):
             if not 0 <= getattr(self, name) <= 1.0:
                 raise SettingsError(f"{name} must be between 0 and 1 s, got "
                                     f"{getattr(self, name)}")
@@ -117,6 +120,22 @@ class Settings:
                 parse_signing_key(self.signing_key)
             except ValueError as exc:
                 raise SettingsError(f"signing_key: {exc}") from None
+
+    def actuator(self, origin: Mapping[str, str] | None = None) -> Actuator | None:
+        """The actuator the operator configured (``motor_delay_s``, ``motor_lag_s``; a
+        value left at its default is said to be the default), or None when neither was
+        set: each vehicle then gets its own default (the contract's for ours, none for
+        another autopilot). ``origin``: where each value came from (``load``); without
+        it, a value is configured when it is not the default."""
+        defaults = Settings()
+        given = {name: (origin.get(name, "default") != "default" if origin is not None
+                        else getattr(self, name) != getattr(defaults, name))
+                 for name in ("motor_delay_s", "motor_lag_s")}
+        if not any(given.values()):
+            return None
+        return Actuator(self.motor_delay_s, self.motor_lag_s,
+                        "configured" if given["motor_delay_s"] else "default",
+                        "configured" if given["motor_lag_s"] else "default")
 
     @property
     def signing_key_bytes(self) -> bytes | None:

@@ -86,8 +86,7 @@ def test_estimator_bins_are_the_designs_harmonics_without_designing(monkeypatch)
     config = excitation.estimator_config(params)
     np.testing.assert_allclose(config.frequencies_hz, design.frequencies_hz())
     assert config.forgetting == 0.998
-    assert config.input_delay_s == excitation.INPUT_DELAY_S
-    assert config.input_lag_s == excitation.MOTOR_LAG_S
+    assert config.actuator == excitation.VEHICLE_ACTUATOR
 
 
 def test_a_long_period_is_cheap_for_the_station():

@@ -22,7 +22,7 @@ from gcs.estimator.ftr import default_bins_hz
 from gcs.logs import build_log, write_csv_log
 from gcs.progress import ProgressBar, progress_bar
 
-ZOH_DELAY = ["--input-delay", "0.005"]  # half of the 10 ms hold (see tests/test_ftr.py)
+ZOH_DELAY = ["--motor-delay", "0.005"]  # half of the 10 ms hold (see tests/test_ftr.py)
 
 
 def _write(path, **record_options):
@@ -68,7 +68,8 @@ def test_recovers_the_truth_within_two_percent(capsys, excited, estimator):
         assert p["sigma"] is not None and 0 < p["sigma"] < 0.01
         assert abs(p["value"] - TRUTH[name]) < 3 * p["sigma"]
     assert doc["settings"]["estimator"] == estimator
-    assert doc["settings"]["input_delay_s"] == 0.005
+    assert doc["settings"]["actuator"]["delay_s"] == 0.005
+    assert doc["settings"]["actuator"]["delay_from"] == "configured"
     assert doc["log"]["samples"] > 2500 and doc["log"]["rejected_rows"] == 0
     assert doc["samples_used"] > 2500
     assert doc["all_ok"] is True
@@ -188,7 +189,7 @@ def test_json_is_strict(capsys, unexcited):
         (["{good}", "--axes", "roll,heave"], "--axes"),
         (["{good}", "--publish-rate", "0"], "--publish-rate"),
         (["{good}", "--threads", "0"], "--threads must be a whole number of at least 1"),
-        (["{good}", "--input-delay", "-0.01"], "--input-delay"),
+        (["{good}", "--motor-delay", "-0.01"], "--motor-delay"),
         (["{good}", "--bins", "0.5,60"], "Nyquist"),
         (["{good}", "--estimator", "rls", "--bins", "0.5,1"], "not for --estimator rls"),
         (["{good}", "--estimator", "rls", "--bias", "first_sample"], "ftr only"),

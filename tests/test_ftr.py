@@ -7,6 +7,8 @@ import numpy as np
 import pytest
 from axis_data import TRUTH, roll_record
 
+from gcs.estimator.actuator import Actuator
+from gcs.estimator.change import ChangeDetectingEstimator, ChangeDetectorConfig
 from gcs.estimator.ftr import (
     FourierRegression,
     FtrConfig,
@@ -20,7 +22,7 @@ ROLL = plus_model().select(("roll",))
 HARMONIC_BINS = tuple(np.round(np.arange(1, 16) * 0.1, 6).tolist())  # the excitation's
 # Telemetry reports the command computed at each sample; a zero-order hold applies it
 # for the next period, i.e. half a period late on average.
-CONFIG = FtrConfig(frequencies_hz=HARMONIC_BINS, input_delay_s=0.005)
+CONFIG = FtrConfig(frequencies_hz=HARMONIC_BINS, actuator=Actuator(delay_s=0.005))
 
 
 def _errors(est):
@@ -192,10 +194,39 @@ def test_paths_agree_on_a_jittered_gapped_log_with_drops(derivative, bias, bound
     the live path's direct solve give the same numbers at every publish instant."""
     t, signals = _rough_log(seed=31)
     config = FtrConfig(frequencies_hz=HARMONIC_BINS, derivative=derivative, bias=bias,
-                       bounds=bounds, input_delay_s=0.005, input_lag_s=0.03)
+                       bounds=bounds, actuator=Actuator(delay_s=0.005, lag_s=0.03))
     history = _assert_paths_agree(ROLL, config, t, signals)
     if bias != "none":  # the raw trim ruins "none": nothing there to trust
         assert np.mean(history.status[0] == "ok") > 0.5
+
+
+def test_the_change_detecting_estimator_sees_what_the_batch_sees():
+    """The live station's estimator (one front end for every axis, each axis its own
+    FTR fed the aligned samples) gives ``ftr_batch``'s numbers at every publish instant
+    of a rough record while no change is raised: the front end is one implementation."""
+    t, signals = _rough_log(seed=33)
+    config = FtrConfig(frequencies_hz=HARMONIC_BINS,
+                       actuator=Actuator(delay_s=0.005, lag_s=0.03))
+    model = plus_model()
+    history = ftr_batch(model, config, t, signals)
+    quiet = ChangeDetectorConfig(threshold=1e12)  # no alarm: nothing restarts
+    live = ChangeDetectingEstimator(model, config, quiet)
+    wanted = set(history.raw_index.tolist())
+    rows = []
+    for i in range(t.size):
+        assert live.update(t[i], signals[i]) is None
+        if i in wanted:
+            rows.append(live.estimates())
+    assert len(rows) == history.t.size > 100
+    assert live.rejected_samples == history.rejected_samples == 3
+    for i in range(len(model.axes)):
+        assert [r[i].status for r in rows] == history.status[i].tolist()
+        np.testing.assert_allclose([r[i].values for r in rows], history.values[i],
+                                   rtol=1e-9, atol=1e-12)
+        sigmas = np.array([r[i].sigmas for r in rows])
+        finite = np.isfinite(history.sigmas[i])
+        np.testing.assert_allclose(sigmas[finite], history.sigmas[i][finite], rtol=1e-9)
+    assert np.mean(history.status[0] == "ok") > 0.5
 
 
 @pytest.mark.parametrize("config", [
@@ -282,7 +313,7 @@ def test_state_does_not_grow_with_flight_length():
 @pytest.mark.slow
 def test_two_sigma_bounds_hold_the_truth_about_95_percent():
     """Monte Carlo: the corrected bound is honest; eq. 25's is reported beside it."""
-    eq25 = FtrConfig(frequencies_hz=HARMONIC_BINS, input_delay_s=0.005, bounds="eq25")
+    eq25 = FtrConfig(frequencies_hz=HARMONIC_BINS, actuator=Actuator(delay_s=0.005), bounds="eq25")
     hits, hits_eq25, n = 0, 0, 0
     for seed in range(120):
         rec = roll_record(seed=1000 + seed, duration_s=20.0)
@@ -330,7 +361,7 @@ def test_model_without_drag():
         (dict(derivative="euler"), "derivative must be one of"),
         (dict(bias="median"), "bias must be one of"),
         (dict(bounds="loose"), "bounds must be one of"),
-        (dict(input_lag_s=-1.0), "actuator delay and lag must be finite and >= 0"),
+        (dict(max_gap_s=0.0), "max_gap_s must be positive"),
     ],
 )
 def test_bad_configuration_is_refused_at_construction(kwargs, message):
@@ -343,7 +374,8 @@ def test_a_long_lost_link_does_not_overflow_the_batch_path():
     b = roll_record(seed=15, duration_s=10.0)
     t = np.concatenate([a.t, b.t + 4000.0])
     signals = np.vstack([a.signals, b.signals])
-    config = FtrConfig(frequencies_hz=HARMONIC_BINS, input_delay_s=0.005, forgetting=0.99)
+    config = FtrConfig(frequencies_hz=HARMONIC_BINS, actuator=Actuator(delay_s=0.005),
+                       forgetting=0.99)
     with np.errstate(over="raise", invalid="raise"):
         history = ftr_batch(ROLL, config, t, signals)
     live = FourierRegression(ROLL, config)

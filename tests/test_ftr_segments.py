@@ -11,6 +11,7 @@ import pytest
 from axis_data import roll_record
 
 from gcs.estimator import ahead
+from gcs.estimator.actuator import Actuator
 from gcs.estimator.ftr import (
     LEAD_COST,
     FourierRegression,
@@ -25,8 +26,8 @@ from gcs.estimator.model import plus_model
 ROLL = plus_model().select(("roll",))
 HARMONIC_BINS = tuple(np.round(np.arange(1, 16) * 0.1, 6).tolist())
 # a short window (lead ~38 s), so a few minutes of record make several segments
-CONFIG = FtrConfig(frequencies_hz=HARMONIC_BINS, forgetting=0.99, input_delay_s=0.005,
-                   input_lag_s=0.03)
+CONFIG = FtrConfig(frequencies_hz=HARMONIC_BINS, forgetting=0.99,
+                   actuator=Actuator(delay_s=0.005, lag_s=0.03))
 
 
 @functools.lru_cache(maxsize=2)

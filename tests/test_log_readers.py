@@ -695,7 +695,7 @@ def test_gcs_estimate_reads_a_tlog_as_it_reads_the_same_csv(capsys, tmp_path):
 
     docs = []
     for path in (tlog, csv_path):
-        assert main(["estimate", str(path), "--axes", "roll", "--input-delay", "0.005",
+        assert main(["estimate", str(path), "--axes", "roll", "--motor-delay", "0.005",
                      "--json", "--excited"]) == 0
         docs.append(json.loads(capsys.readouterr().out))
     assert docs[0]["axes"] == docs[1]["axes"]

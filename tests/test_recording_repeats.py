@@ -46,7 +46,8 @@ def test_the_session_folder_says_how_it_was_estimated(live):
     settings = recording.read_settings(folder)
     assert settings["frame"] == "plus"
     est = settings["estimator"]
-    assert est["input_delay_s"] == 0.005 and est["input_lag_s"] == 0.03
+    assert est["actuator"] == {"delay_s": 0.005, "lag_s": 0.03, "delay_from": "default",
+                               "lag_from": "default", "delay_sd_s": None, "lag_sd_s": None}
     assert est["forgetting"] == pytest.approx(0.999)  # FTR_LAMBDA, as the wire carries it
     assert len(est["frequencies_hz"]) == 15
     assert settings["excitation"]["EXC_ENABLE"] == 1.0
@@ -61,7 +62,10 @@ def test_gcs_estimate_on_the_recording_gives_the_live_numbers(live, target):
     out, err = io.StringIO(), io.StringIO()
     assert run(EstimateOptions(log_path=str(path), json=True), out, err) == 0, err.getvalue()
     doc = json.loads(out.getvalue())
-    assert doc["settings"]["input_delay_s"] == 0.005 and doc["settings"]["frame"] == "plus"
+    actuator = doc["settings"]["actuator"]
+    assert (actuator["delay_s"], actuator["lag_s"]) == (0.005, 0.03)
+    assert actuator["delay_from"] == actuator["lag_from"] == "session"
+    assert doc["settings"]["frame"] == "plus"
     for name in TERMS:
         axis = "roll" if name.endswith("r") else "pitch"
         offline = doc["axes"][axis]["parameters"][name]["value"]
@@ -75,7 +79,7 @@ def test_without_the_session_settings_the_numbers_are_other(live):
     options = EstimateOptions(log_path=str(folder), json=True, session_settings=False)
     assert run(options, out, io.StringIO()) == 0
     doc = json.loads(out.getvalue())
-    assert doc["settings"]["input_delay_s"] == 0.0
+    assert doc["settings"]["actuator"]["delay_s"] == 0.0
 
 
 def test_gcs_replay_of_the_recording_gives_the_live_numbers(live, tmp_path):

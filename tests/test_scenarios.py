@@ -385,7 +385,7 @@ def test_the_flight_telemetry_estimates_offline_like_onboard(normal, tmp_path, c
 
     write_report(normal, tmp_path, figures=False)
     code = main(["estimate", str(tmp_path / "telemetry.csv"), "--axes", "roll,pitch",
-                 "--bins", "0.1:0.1:1.5", "--input-delay", "0.005", "--input-lag", "0.03",
+                 "--bins", "0.1:0.1:1.5", "--motor-delay", "0.005", "--motor-lag", "0.03",
                  "--sample-period", "0.01", "--excited", "--json"])
     # (a CSV holds no record of the excitation: the flight had one, and says so)
     assert code == 0

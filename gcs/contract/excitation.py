@@ -8,11 +8,12 @@ told them. The harmonics need no phase optimisation (``harmonic_indices``), so t
 station's estimator configuration is cheap to build; only the vehicle needs the
 optimised phases, for the signal itself.
 
-The known actuator: telemetry reports the command computed at a tick, which a
-zero-order hold applies until the next one (half a tick late on average), and the
-motors follow it with a first-order lag. Both ends compensate the same response,
-``exp(-s*delay) / (1 + s*lag)``, in their estimators; the defaults are the simulated
-vehicle's (a real vehicle's motor lag should be measured).
+The contract vehicle's actuator: telemetry reports the command computed at a tick,
+which a zero-order hold applies until the next one (half a tick late on average), and
+the motors follow it with a first-order lag. Both ends compensate the same response,
+``exp(-s*delay) / (1 + s*lag)`` (``gcs.estimator.actuator``), in their estimators;
+``VEHICLE_ACTUATOR`` is the simulated vehicle's, the default for a vehicle that speaks
+the contract (another vehicle's motors are not assumed to be these).
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from gcs.contract.parameters import (
     FTR_LAMBDA,
     value_or_default,
 )
+from gcs.estimator.actuator import Actuator
 from gcs.estimator.ftr import FtrConfig
 from gcs.estimator.model import AXES
 from gcs.estimator.multisine import (
@@ -42,10 +44,9 @@ from gcs.estimator.multisine import (
     harmonic_indices,
 )
 
-INPUT_DELAY_S = 0.5 / CONTROL_RATE_HZ
-"""Half a control tick: the zero-order hold of a reported command."""
-MOTOR_LAG_S = 0.03
-"""The simulated vehicle's motor time constant."""
+VEHICLE_ACTUATOR = Actuator(delay_s=0.5 / CONTROL_RATE_HZ, lag_s=0.03)
+"""The simulated vehicle's actuator: half a control tick of zero-order hold, and its
+motors' 30 ms time constant."""
 AXIS_BITS = {"roll": 1, "pitch": 2, "yaw": 4}
 """``EXC_AXES`` bits."""
 N_MOTORS = 4
@@ -115,11 +116,10 @@ def excitation_amplitudes_us(params: Mapping[str, float],
     return amps
 
 
-def estimator_config(params: Mapping[str, float], input_delay_s: float = INPUT_DELAY_S,
-                     motor_lag_s: float = MOTOR_LAG_S,
+def estimator_config(params: Mapping[str, float], actuator: Actuator = VEHICLE_ACTUATOR,
                      control_rate_hz: float = CONTROL_RATE_HZ) -> FtrConfig:
     """The FTR settings for a vehicle with ``params``: the multisine's harmonics as
-    bins, ``FTR_LAMBDA`` per control tick, and the known actuator (ValueError for an
+    bins, ``FTR_LAMBDA`` per control tick, and the actuator (ValueError for an
     excitation with more than ``MAX_BINS`` harmonics, or settings FTR refuses)."""
     bins = excitation_frequencies_hz(params)
     if len(bins) > MAX_BINS:
@@ -129,8 +129,7 @@ def estimator_config(params: Mapping[str, float], input_delay_s: float = INPUT_D
         frequencies_hz=bins,
         forgetting=value_or_default(params, FTR_LAMBDA),
         sample_period_s=1.0 / control_rate_hz,
-        input_delay_s=input_delay_s,
-        input_lag_s=motor_lag_s,
+        actuator=actuator,
     )
 
 

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from gcs.estimator.actuator import NO_ACTUATOR, Actuator
 from gcs.estimator.ftr import (
     BIAS_MODES,
     BOUNDS,
@@ -65,8 +66,8 @@ class EstimateOptions:
     bias: str | None = None
     bounds: str | None = None
     sidpac: bool = False
-    input_delay_s: float | None = None
-    input_lag_s: float | None = None
+    motor_delay_s: float | None = None
+    motor_lag_s: float | None = None
     publish_rate_hz: float = DEFAULT_PUBLISH_RATE_HZ
     session_settings: bool = True
     excited: bool = False
@@ -139,8 +140,8 @@ def check_options(options: EstimateOptions) -> None:
         )
     _check_number("--sample-period", options.sample_period_s, positive=True)
     _check_number("--publish-rate", options.publish_rate_hz, positive=True)
-    _check_number("--input-delay", options.input_delay_s, positive=False)
-    _check_number("--input-lag", options.input_lag_s, positive=False)
+    _check_number("--motor-delay", options.motor_delay_s, positive=False)
+    _check_number("--motor-lag", options.motor_lag_s, positive=False)
     if options.threads is not None and not (isinstance(options.threads, int)
                                             and options.threads >= 1):
         raise EstimateError(f"--threads must be a whole number of at least 1, "
@@ -190,8 +191,7 @@ class EstimateSettings:
     sample_period_s: float
     sample_period_from: str
     publish_rate_hz: float
-    input_delay_s: float
-    input_lag_s: float
+    actuator: Actuator
     sidpac: bool
     drag: bool
     bias: str
@@ -243,10 +243,32 @@ class EstimateSettings:
             "bias": self.bias,
             "bounds": ftr.bounds if ftr else RLS_BOUNDS,
             "sidpac": self.sidpac,
-            "input_delay_s": self.input_delay_s,
-            "input_lag_s": self.input_lag_s,
+            "actuator": self.actuator.to_dict(),
             "max_condition": self.max_condition,
         }
+
+
+def _actuator(options: EstimateOptions, live: dict) -> Actuator:
+    """The actuator to compensate: each value from its option, else the session's
+    recorded one (``settings.json``: its ``actuator``; sessions recorded before it had
+    one carry ``input_delay_s`` / ``input_lag_s``), else none."""
+    recorded = NO_ACTUATOR
+    if isinstance(live.get("actuator"), dict):
+        try:
+            recorded = Actuator.from_dict(live["actuator"]).from_source("session")
+        except ValueError as exc:
+            raise EstimateError(f"the session's settings.json: {exc}") from None
+    elif "input_delay_s" in live or "input_lag_s" in live:
+        try:
+            recorded = Actuator(float(live.get("input_delay_s", 0.0)),
+                                float(live.get("input_lag_s", 0.0)), "session", "session")
+        except (TypeError, ValueError) as exc:
+            raise EstimateError(f"the session's settings.json: {exc}") from None
+    delay, lag = options.motor_delay_s, options.motor_lag_s
+    return Actuator(
+        recorded.delay_s if delay is None else delay, recorded.lag_s if lag is None else lag,
+        recorded.delay_from if delay is None else "configured",
+        recorded.lag_from if lag is None else "configured")
 
 
 MAX_DEFAULT_THREADS = 8
@@ -304,9 +326,7 @@ def resolve_settings(options: EstimateOptions, log: FlightLog,
         sample_period, period_from = float(live["sample_period_s"]), "session"
     else:
         sample_period, period_from = median_sample_interval(log), "log"
-    delay, lag = options.input_delay_s, options.input_lag_s
-    delay = float(live.get("input_delay_s", 0.0) if delay is None else delay)
-    lag = float(live.get("input_lag_s", 0.0) if lag is None else lag)
+    actuator = _actuator(options, live)
 
     common = dict(
         estimator=options.estimator,
@@ -315,8 +335,7 @@ def resolve_settings(options: EstimateOptions, log: FlightLog,
         sample_period_s=sample_period,
         sample_period_from=period_from,
         publish_rate_hz=float(options.publish_rate_hz),
-        input_delay_s=delay,
-        input_lag_s=lag,
+        actuator=actuator,
         sidpac=options.sidpac,
         drag=options.drag,
         excited_asserted=options.excited,
@@ -338,7 +357,7 @@ def resolve_settings(options: EstimateOptions, log: FlightLog,
     overrides: dict[str, Any] = {} if options.sidpac else {
         k: live[k] for k in ("forgetting", "derivative", "bias", "bounds", "max_condition",
                              "min_samples") if k in live}
-    overrides.update(sample_period_s=sample_period, input_delay_s=delay, input_lag_s=lag,
+    overrides.update(sample_period_s=sample_period, actuator=actuator,
                      max_gap_s=float(live.get("max_gap_s", MAX_GAP_S)))
     # Explicit options win over the SIDPAC preset, so a preset can be varied one knob
     # at a time.

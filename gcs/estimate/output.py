@@ -146,8 +146,7 @@ def format_report(result: EstimateResult) -> str:
     else:
         how = (f"RLS: lambda {s.forgetting:g} ({window}), {period}, slope6, "
                f"bias {s.bias}, {RLS_BOUNDS} bounds")
-    if s.input_delay_s or s.input_lag_s:
-        how += f", actuator delay {s.input_delay_s:g} s lag {s.input_lag_s:g} s"
+    how += f", actuator {s.actuator.describe()}"
     lines.append(how)
     warnings, vague = [], []
     for i, est in enumerate(result.final):

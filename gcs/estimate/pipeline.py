@@ -23,11 +23,10 @@ import numpy as np
 
 from gcs.controller.frames import geometry
 from gcs.estimate.options import MAX_GAP_S, EstimateError, EstimateSettings
-from gcs.estimator.actuator import actuator_batch, settled_mask
-from gcs.estimator.derivative import slope6_batch
 from gcs.estimator.ftr import FtrHistory, ftr_batch
 from gcs.estimator.instrument import ExcitationMonitor
 from gcs.estimator.model import AxisEstimate
+from gcs.estimator.preprocess import preprocess_record
 from gcs.estimator.rls import RecursiveLeastSquares, RlsHistory
 from gcs.logs import FlightLog
 from gcs.progress import Progress, quiet
@@ -67,6 +66,7 @@ def estimate(log: FlightLog, settings: EstimateSettings,
     if settings.start_after_t is not None:
         keep = t > settings.start_after_t
         t, signals = t[keep], signals[keep]
+    front_rejected = 0  # FTR's front end counts in its history; RLS's runs first, here
     if settings.ftr is not None:
         # A long log is cut into a segment per thread (``ftr_batch``: the same numbers);
         # the compiled kernel releases the GIL, so they run side by side.
@@ -78,10 +78,8 @@ def estimate(log: FlightLog, settings: EstimateSettings,
                 segments=settings.threads, submit=pool.submit,
             )
     else:
-        actuator = (settings.input_delay_s, settings.input_lag_s, MAX_GAP_S)
-        settled = settled_mask(t, *actuator)
-        filtered = actuator_batch(t, signals, *actuator)[settled]
-        tau, aligned, accel, _ = slope6_batch(t[settled], filtered, MAX_GAP_S)
+        tau, aligned, accel, _, _, front_rejected = preprocess_record(
+            t, signals, settings.actuator, MAX_GAP_S)
         estimator = RecursiveLeastSquares(settings.model, **settings.rls_options)
         history = estimator.update_batch(tau, aligned, accel, publish_period, progress)
     if history.t.size == 0:
@@ -114,7 +112,7 @@ def estimate(log: FlightLog, settings: EstimateSettings,
         history=history,
         final=final,
         samples_used=int(history.accepted_samples),
-        samples_rejected=int(history.rejected_samples),
+        samples_rejected=int(history.rejected_samples) + front_rejected,
         notes=tuple(notes),
     )
 

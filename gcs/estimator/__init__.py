@@ -4,12 +4,11 @@ the details."""
 
 from gcs.estimator.accuracy import AccuracyPredictor as AccuracyPredictor
 from gcs.estimator.accuracy import TermPrediction as TermPrediction
+from gcs.estimator.actuator import Actuator as Actuator
 from gcs.estimator.change import ChangeDetectingEstimator as ChangeDetectingEstimator
 from gcs.estimator.change import ChangeDetectorConfig as ChangeDetectorConfig
 from gcs.estimator.change import ChangeEvent as ChangeEvent
 from gcs.estimator.derivative import AlignedSample as AlignedSample
-from gcs.estimator.derivative import Slope6 as Slope6
-from gcs.estimator.derivative import slope6_batch as slope6_batch
 from gcs.estimator.ftr import FourierRegression as FourierRegression
 from gcs.estimator.ftr import FtrConfig as FtrConfig
 from gcs.estimator.ftr import FtrHistory as FtrHistory
@@ -26,5 +25,7 @@ from gcs.estimator.model import plus_model as plus_model
 from gcs.estimator.model import x_model as x_model
 from gcs.estimator.multisine import MultisineDesign as MultisineDesign
 from gcs.estimator.multisine import design_multisine as design_multisine
+from gcs.estimator.preprocess import Preprocessor as Preprocessor
+from gcs.estimator.preprocess import preprocess_record as preprocess_record
 from gcs.estimator.rls import RecursiveLeastSquares as RecursiveLeastSquares
 from gcs.estimator.rls import rls_batch as rls_batch

@@ -36,26 +36,25 @@ bin's phase lag instead of its own (48 vs 17 degrees for a 50 ms motor at 3.5 an
 learning flight ringing at 0.8 rad/s: Br scattered between -0.04 and -0.14 with the
 per-bin factor, within 10 % of -0.095 from 6 s on with this one.
 
-``ActuatorModel`` is the streaming form; ``actuator_batch`` gives the same numbers
-for a whole record. Rates are untouched. Pure numpy.
+One description, ``Actuator`` (delay, lag, and where each value came from), travels
+from the settings through the contract and the estimators' configuration to a session's
+``settings.json`` and ``gcs estimate``. The response itself is applied once, by the
+sample front end every estimator shares (``gcs.estimator.preprocess``). Rates are
+untouched. Pure numpy.
 """
 
 from __future__ import annotations
 
-import math
-from collections import deque
+from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 
-from gcs.estimator.model import MOTOR_SIGNALS, SIGNAL_INDEX
-
-_FIRST_MOTOR = SIGNAL_INDEX[MOTOR_SIGNALS[0]]
-MOTOR_COLUMNS = slice(_FIRST_MOTOR, _FIRST_MOTOR + len(MOTOR_SIGNALS))  # u1..u4, adjacent
-assert [SIGNAL_INDEX[m] for m in MOTOR_SIGNALS] == list(range(MOTOR_COLUMNS.start,
-                                                              MOTOR_COLUMNS.stop))
-
-
 SETTLING_LAGS = 5.0  # exp(-5) = 0.7 % of the start's error left
+SOURCES = ("default", "configured", "session", "identified")
+"""Where an actuator value came from: the built-in default (the contract's simulated
+vehicle, or none offline), the operator's setting or flag, a recorded session's
+settings, or the data (with its standard error)."""
 
 
 def settling_time_s(delay_s: float, lag_s: float) -> float:
@@ -70,127 +69,71 @@ def check_actuator(delay_s: float, lag_s: float) -> None:
                          f"{delay_s}, {lag_s}")
 
 
-def _lag_coefficients(h: np.ndarray | float, lag_s: float):
-    a = np.exp(-h / lag_s)
-    return a, 1.0 - a, 1.0 - lag_s * (1.0 - a) / h
+@dataclass(frozen=True)
+class Actuator:
+    """The response ``exp(-s * delay_s) / (1 + s * lag_s)`` from a reported motor command
+    to the PWM the motors deliver (module docstring), and where each value came from
+    (``SOURCES``); ``delay_sd_s`` / ``lag_sd_s`` are the standard errors of identified
+    values (None otherwise)."""
 
+    delay_s: float = 0.0
+    lag_s: float = 0.0
+    delay_from: str = "default"
+    lag_from: str = "default"
+    delay_sd_s: float | None = None
+    lag_sd_s: float | None = None
 
-def _segment_starts(t: np.ndarray, max_gap_s: float) -> np.ndarray:
-    """Index of the first sample of each run without a gap over ``max_gap_s``."""
-    return np.concatenate(([0], np.nonzero(np.diff(t) > max_gap_s)[0] + 1)) if t.size else \
-        np.zeros(0, dtype=int)
-
-
-def actuator_batch(t: np.ndarray, signals: np.ndarray, delay_s: float,
-                   lag_s: float, max_gap_s: float = np.inf) -> np.ndarray:
-    """The motor columns of ``signals`` (N, 7) through the actuator response, on the
-    strictly increasing times ``t``, restarting after each gap over ``max_gap_s``;
-    a new array (``settled_mask`` tells which rows are usable)."""
-    check_actuator(delay_s, lag_s)
-    t = np.asarray(t, dtype=float)
-    out = np.array(signals, dtype=float)
-    starts = _segment_starts(t, max_gap_s)
-    for i0, i1 in zip(starts, np.append(starts[1:], t.size), strict=True):
-        out[i0:i1, MOTOR_COLUMNS] = _segment_response(t[i0:i1], out[i0:i1, MOTOR_COLUMNS],
-                                                      delay_s, lag_s)
-    return out
-
-
-def settled_mask(t: np.ndarray, delay_s: float, lag_s: float,
-                 max_gap_s: float = np.inf) -> np.ndarray:
-    """Rows of ``actuator_batch`` at least ``settling_time_s`` after their start."""
-    t = np.asarray(t, dtype=float)
-    starts = _segment_starts(t, max_gap_s)
-    if t.size == 0:
-        return np.zeros(0, dtype=bool)
-    start_of = t[starts][np.searchsorted(starts, np.arange(t.size), side="right") - 1]
-    return t - start_of >= settling_time_s(delay_s, lag_s)
-
-
-def _segment_response(t: np.ndarray, u: np.ndarray, delay_s: float,
-                      lag_s: float) -> np.ndarray:
-    u = np.array(u, dtype=float)
-    if delay_s > 0 and t.size:
-        for c in range(u.shape[1]):
-            u[:, c] = np.interp(t - delay_s, t, u[:, c])
-    if lag_s > 0 and t.size > 1:
-        a, one_minus_a, gain_new = _lag_coefficients(np.diff(t), lag_s)
-        drive = one_minus_a[:, None] * u[:-1] + gain_new[:, None] * np.diff(u, axis=0)
-        x = np.empty_like(u)
-        x[0] = u[0]
-        # A recursion with time-varying coefficients: a compiled loop over rows of 4.
-        from gcs.estimator.kernels import lag_recursion
-
-        lag_recursion(np.ascontiguousarray(a), np.ascontiguousarray(drive), x)
-        u = x
-    return u
-
-
-class ActuatorModel:
-    """``actuator_batch`` one sample at a time (the same numbers, to rounding).
-
-    ``update(t, signals)`` takes samples in increasing time order (the caller rejects
-    the rest) and returns a compensated copy; ``settled`` then tells whether that copy
-    is usable (``settled_mask``).
-    """
-
-    def __init__(self, delay_s: float = 0.0, lag_s: float = 0.0,
-                 max_gap_s: float = np.inf) -> None:
-        check_actuator(delay_s, lag_s)
-        self.delay_s = float(delay_s)
-        self.lag_s = float(lag_s)
-        self.max_gap_s = float(max_gap_s)
-        self._settling_s = settling_time_s(self.delay_s, self.lag_s)
-        self.reset()
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "delay_s", float(self.delay_s))
+        object.__setattr__(self, "lag_s", float(self.lag_s))
+        check_actuator(self.delay_s, self.lag_s)
+        for name in ("delay_from", "lag_from"):
+            if getattr(self, name) not in SOURCES:
+                raise ValueError(f"{name} must be one of {SOURCES}, got {getattr(self, name)!r}")
+        for name in ("delay_sd_s", "lag_sd_s"):
+            sd = getattr(self, name)
+            if sd is not None and not (np.isfinite(sd) and sd >= 0):
+                raise ValueError(f"{name} must be a finite standard error >= 0, got {sd}")
 
     @property
     def identity(self) -> bool:
-        return self.delay_s == 0 and self.lag_s == 0
+        """No compensation: the commands are taken as delivered."""
+        return self.delay_s == 0.0 and self.lag_s == 0.0
 
-    def reset(self) -> None:
-        # (t, motors) back to the last sample at or before t - delay, for the interpolation
-        self._history: deque[tuple[float, list[float]]] = deque()
-        self._last: tuple[float, list[float], list[float]] | None = None  # t, v, x
-        self._start_t: float | None = None
-        self.settled = False
+    @property
+    def settling_time_s(self) -> float:
+        return settling_time_s(self.delay_s, self.lag_s)
 
-    def update(self, t: float, signals: np.ndarray) -> np.ndarray:
-        out = np.array(signals, dtype=float)
-        t = float(t)
-        if self._last is not None and t - self._last[0] > self.max_gap_s:
-            self.reset()
-        if self._start_t is None:
-            self._start_t = t
-        self.settled = t - self._start_t >= self._settling_s
-        if self.identity:
-            return out
-        # Four motors: plain floats beat numpy's per-call overhead here (the live path).
-        v = self._delayed(t, out[MOTOR_COLUMNS].tolist())
-        if self.lag_s > 0 and self._last is not None:
-            t_prev, v_prev, x_prev = self._last
-            h = t - t_prev
-            a = math.exp(-h / self.lag_s)
-            one_minus_a = 1.0 - a
-            gain_new = 1.0 - self.lag_s * one_minus_a / h
-            x = [a * xp + (one_minus_a * vp + gain_new * (vn - vp))
-                 for xp, vp, vn in zip(x_prev, v_prev, v, strict=True)]
-        else:
-            x = v
-        self._last = (t, v, x)
-        out[MOTOR_COLUMNS] = x
-        return out
+    def from_source(self, source: str) -> Actuator:
+        """The same values, both said to come from ``source`` (a session's recorded
+        actuator read back is ``"session"``)."""
+        return Actuator(self.delay_s, self.lag_s, source, source, self.delay_sd_s,
+                        self.lag_sd_s)
 
-    def _delayed(self, t: float, motors: list[float]) -> list[float]:
-        if self.delay_s == 0:
-            return motors
-        history = self._history
-        history.append((t, motors))
-        target = t - self.delay_s
-        while len(history) > 1 and history[1][0] <= target:
-            history.popleft()
-        t0, u0 = history[0]
-        if target <= t0:  # before the record starts, or exactly on a sample
-            return u0
-        t1, u1 = history[1]
-        frac = (target - t0) / (t1 - t0)
-        return [a + frac * (b - a) for a, b in zip(u0, u1, strict=True)]
+    def describe(self) -> str:
+        """``lag 30 ms (configured), delay 5.0 ms (default)``; identified values with
+        their 2-sigma bound."""
+        def part(name: str, value: float, source: str, sd: float | None) -> str:
+            bound = f" ±{2e3 * sd:.1f}" if sd is not None else ""
+            return f"{name} {1e3 * value:.1f}{bound} ms ({source})"
+
+        return ", ".join((part("lag", self.lag_s, self.lag_from, self.lag_sd_s),
+                          part("delay", self.delay_s, self.delay_from, self.delay_sd_s)))
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Actuator:
+        """The inverse of ``to_dict`` (ValueError for a record that is not one)."""
+        if not isinstance(data, dict):
+            raise ValueError(f"an actuator record must be an object, got {data!r}")
+        known = {k: data[k] for k in cls.__dataclass_fields__ if k in data}
+        try:
+            return cls(**known)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"not an actuator record: {exc}") from None
+
+
+NO_ACTUATOR = Actuator()
+"""Commands taken as delivered (a log of unknown origin, before identification)."""

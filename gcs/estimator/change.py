@@ -71,9 +71,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gcs.estimator.actuator import ActuatorModel, settling_time_s
-from gcs.estimator.derivative import Slope6
-from gcs.estimator.ftr import FourierRegression, FtrConfig, sample_is_usable
+from gcs.estimator.derivative import AlignedSample
+from gcs.estimator.ftr import FourierRegression, FtrConfig
 from gcs.estimator.instrument import ExcitationMonitor
 from gcs.estimator.model import (
     MOTOR_SIGNALS,
@@ -84,6 +83,7 @@ from gcs.estimator.model import (
     ModelParams,
     RegressionModel,
 )
+from gcs.estimator.preprocess import Preprocessor
 
 
 @dataclass(frozen=True)
@@ -422,16 +422,12 @@ class ChangeDetectingEstimator:
                 tracker.monitor = ExcitationMonitor(
                     self.config.frequencies_hz, self.config.forgetting,
                     self.config.sample_period_s)
-        self._buffer: deque[tuple[float, np.ndarray]] = deque()  # signals as the actuator made them
-        self._slope = Slope6(self.config.max_gap_s)
-        # One actuator model for every axis and for the innovations: the buffer keeps
-        # its output, so a restart replays what the motors did.
-        self._actuator = ActuatorModel(self.config.input_delay_s, self.config.input_lag_s,
-                                       self.config.max_gap_s)
+        # One front end for every axis and for the innovations; the buffer keeps its
+        # aligned samples, so a restart replays what the motors did.
+        self._front = Preprocessor(self.config.actuator, self.config.max_gap_s)
+        self._buffer: deque[AlignedSample] = deque()
         self._excited = False
-        self._last_t = -np.inf
         self.events: list[ChangeEvent] = []
-        self.rejected_samples = 0
         for tracker in self._axes:  # motors known to be down (``motor_losses``)
             tracker.losses = dict((losses or {}).get(tracker.axis.axis, {}))
 
@@ -439,16 +435,11 @@ class ChangeDetectingEstimator:
                reference: np.ndarray | None = None) -> ChangeEvent | None:
         """One raw sample; ``reference``: the (4,) excitation in its motor commands (us),
         None while there is none (used with ``check_excitation``)."""
-        signals = np.asarray(signals, dtype=float)
-        if signals.shape != (len(SIGNAL_INDEX),) or not sample_is_usable(
-            t, signals, self._last_t
-        ):
-            self.rejected_samples += 1
+        aligned = self._front.update(t, signals)
+        if not self._front.accepted:
             return None
-        self._last_t = t
-        motors = signals[-len(MOTOR_SIGNALS):]
-        signals = self._actuator.update(t, signals)
         if self.check_excitation:
+            motors = np.asarray(signals, dtype=float)[-len(MOTOR_SIGNALS):]  # as reported
             reference = None if reference is None else np.asarray(reference, dtype=float)
             excited = reference is not None
             if excited and not self._excited:
@@ -456,14 +447,11 @@ class ChangeDetectingEstimator:
             self._excited = excited
             for tracker in self._axes:
                 tracker.monitor.add(float(t), motors, reference)
-        if not self._actuator.settled:
-            return None
-        self._buffer.append((float(t), signals))
-        while self._buffer and self._buffer[0][0] < t - self.detector.buffer_s:
-            self._buffer.popleft()
-        aligned = self._slope.update(t, signals)
         if aligned is None:
             return None
+        self._buffer.append(aligned)
+        while self._buffer and self._buffer[0].t < aligned.t - self.detector.buffer_s:
+            self._buffer.popleft()
         event = None
         for tracker in self._axes:
             if aligned.t >= tracker.fit_from:
@@ -631,15 +619,12 @@ class ChangeDetectingEstimator:
         est.reset(hold=[before.values] if before is not None else None)
         if before is not None:
             est.fix_parameters(self._held_terms(tracker.axis, before, isolation))
-        replay = Slope6(self.config.max_gap_s)
         # the motors' state after the step is as unknown as at a start
-        tracker.fit_from = onset_t + settling_time_s(self.config.input_delay_s,
-                                                     self.config.input_lag_s)
+        tracker.fit_from = onset_t + self.config.actuator.settling_time_s
         # (the excitation monitor runs on: a changed motor changes the fit, not how much
         # of the commands the excitation is)
-        for t, s in self._buffer:
-            aligned = replay.update(t, s)
-            if aligned is not None and aligned.t >= tracker.fit_from:
+        for aligned in self._buffer:
+            if aligned.t >= tracker.fit_from:
                 est.add_aligned(aligned)
         tracker.restarting = True
         tracker.cusum.reset()
@@ -649,6 +634,11 @@ class ChangeDetectingEstimator:
         tracker.isolation = isolation
         tracker.hold_until = onset_t + self.detector.hold_off_s
         tracker.release_at = onset_t + self.detector.release_s
+
+    @property
+    def rejected_samples(self) -> int:
+        """Raw samples the front end refused (non-finite, out of range, out of order)."""
+        return self._front.rejected_samples
 
     def motor_losses(self) -> dict[str, dict[int, float]]:
         """The motors known to be down, per axis: parameter index -> the fraction of its

@@ -104,18 +104,22 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gcs.estimator.actuator import ActuatorModel, check_actuator, settling_time_s
-from gcs.estimator.derivative import N_SIGNALS, AlignedSample, Slope6
+from gcs.estimator.actuator import NO_ACTUATOR, Actuator
+from gcs.estimator.derivative import N_SIGNALS, AlignedSample
 from gcs.estimator.model import (
     ESTIMATE_STATUSES,
-    MAX_RATE_RAD_S,
-    PWM_RANGE_US,
     RATE_SIGNALS,
     SIGNAL_INDEX,
     AxisEstimate,
     EstimateHistory,
     ModelParams,
     RegressionModel,
+)
+from gcs.estimator.preprocess import (
+    FrontState,
+    Preprocessor,
+    front_settings,
+    latest_accepted_before,
 )
 
 DERIVATIVES = ("slope6", "jw")
@@ -144,15 +148,14 @@ class FtrConfig:
     bounds:          ``"corrected"`` or ``"eq25"``.
     max_condition:   above this condition number the axis is reported ``unexcited``.
     min_samples:     effective (forgetting-weighted) sample count before trusting a fit.
-    max_gap_s:       a gap longer than this restarts the slope window.
-    input_delay_s:   known pure delay from a reported motor command to its effect
-                     (half a control period for a zero-order hold, plus any latency).
-    input_lag_s:     known first-order time constant of the motors (about 30 ms).
-                     The motor columns go through ``exp(-s*delay) / (1 + s*lag)`` in the
-                     time domain before the slope stage (``gcs.estimator.actuator``),
-                     so B keeps its meaning as the steady-state effectiveness, the
-                     actuator's phase lag is not mistaken for damping, and the
-                     equation holds for content outside the bins too.
+    max_gap_s:       a gap longer than this restarts the actuator and the slope window.
+    actuator:        the response from a reported motor command to the PWM delivered,
+                     ``exp(-s*delay) / (1 + s*lag)`` (``gcs.estimator.actuator``): the
+                     motor columns go through it in the time domain before the slope
+                     stage (``gcs.estimator.preprocess``), so B keeps its meaning as the
+                     steady-state effectiveness, the actuator's phase lag is not
+                     mistaken for damping, and the equation holds for content outside
+                     the bins too.
     """
 
     frequencies_hz: tuple[float, ...] = field(default_factory=default_bins_hz)
@@ -164,8 +167,7 @@ class FtrConfig:
     max_condition: float = 1e3
     min_samples: float = 25.0
     max_gap_s: float = 0.1
-    input_delay_s: float = 0.0
-    input_lag_s: float = 0.0
+    actuator: Actuator = NO_ACTUATOR
 
     def __post_init__(self) -> None:
         bins = tuple(float(f) for f in self.frequencies_hz)
@@ -189,7 +191,10 @@ class FtrConfig:
             raise ValueError(f"bounds must be one of {BOUNDS}")
         if not self.max_condition > 1:
             raise ValueError("max_condition must exceed 1")
-        check_actuator(self.input_delay_s, self.input_lag_s)
+        if not self.max_gap_s > 0:
+            raise ValueError("max_gap_s must be positive")
+        if not isinstance(self.actuator, Actuator):
+            raise TypeError(f"actuator must be an Actuator, got {self.actuator!r}")
 
     @property
     def required_samples(self) -> float:
@@ -320,33 +325,6 @@ def _exercise_batch() -> None:
     for writeable in (True, False):
         t.flags.writeable = signals.flags.writeable = writeable
         ftr_batch(plus_model(), FtrConfig(frequencies_hz=(0.5, 1.0)), t, signals)
-
-
-def sample_is_usable(t: float, signals: np.ndarray, last_t: float) -> bool:
-    """Finite, in physical range, and later than the last accepted sample."""
-    if not (math.isfinite(t) and t > last_t):
-        return False
-    values = signals.tolist()
-    low, high = PWM_RANGE_US
-    # abs(x) <= limit and low <= x <= high are False for NaN and inf alike.
-    return (all(abs(x) <= MAX_RATE_RAD_S for x in values[:3])
-            and all(low <= x <= high for x in values[3:]))
-
-
-def usable_mask(t: np.ndarray, signals: np.ndarray) -> np.ndarray:
-    """Vectorized ``sample_is_usable``: the samples the streaming path would accept."""
-    finite = np.isfinite(t) & np.all(np.isfinite(signals), axis=1)
-    with np.errstate(invalid="ignore"):
-        in_range = np.all(np.abs(signals[:, :3]) <= MAX_RATE_RAD_S, axis=1) & np.all(
-            (signals[:, 3:] >= PWM_RANGE_US[0]) & (signals[:, 3:] <= PWM_RANGE_US[1]), axis=1
-        )
-    ok = finite & in_range
-    # Monotonic screening: a sample is kept if later than the latest kept one, which is
-    # the latest of all earlier usable ones (an earlier one that was not kept is no
-    # later than a kept one).
-    earlier = np.maximum.accumulate(np.where(ok, t, -np.inf))
-    latest_before = np.concatenate(([-np.inf], earlier[:-1]))
-    return ok & (t > latest_before)
 
 
 # ---------------------------------------------------------------------------------------
@@ -526,22 +504,28 @@ class FourierRegression:
         layout = self._layout
         self._spectra = np.zeros((layout.w.size, layout.n_cols), dtype=complex)
         self._kernel = np.zeros(layout.kernel.size, dtype=complex)
-        self._slope = Slope6(self.config.max_gap_s)
-        self._actuator = ActuatorModel(self.config.input_delay_s, self.config.input_lag_s,
-                                       self.config.max_gap_s)
+        self._front = Preprocessor(self.config.actuator, self.config.max_gap_s,
+                                   slope6=layout.slope6)
         self._first = np.zeros(layout.n_cols - 1)
         self._has_first = False
-        self._last_raw_t = -np.inf
         self._last_t: float | None = None
         self._held = held if held is not None else _prior_values(self.model, self._prior)
-        self.accepted_samples = 0
-        self.rejected_samples = 0
         self._fixed: list[dict[int, tuple[float, float]]] | None = None
         self._fixed_flat = self._no_fixed()
 
     def _no_fixed(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         n_par = int(sum(self._layout.n_params))
         return np.zeros(n_par, dtype=np.bool_), np.zeros(n_par), np.zeros(n_par)
+
+    @property
+    def accepted_samples(self) -> int:
+        """Raw samples the front end accepted since the last reset."""
+        return self._front.accepted_samples
+
+    @property
+    def rejected_samples(self) -> int:
+        """Raw samples the front end refused (non-finite, out of range, out of order)."""
+        return self._front.rejected_samples
 
     @property
     def effective_samples(self) -> float:
@@ -606,31 +590,18 @@ class FourierRegression:
         return self._spectra[1:, col].copy()
 
     def update(self, t: float, signals: np.ndarray) -> bool:
-        """Add one raw sample; False if it was rejected."""
-        signals = np.asarray(signals, dtype=float)
-        if signals.shape != (N_SIGNALS,) or not sample_is_usable(t, signals, self._last_raw_t):
-            self.rejected_samples += 1
-            return False
-        self._last_raw_t = t
-        self.accepted_samples += 1
-        signals = self._actuator.update(t, signals)
-        if not self._actuator.settled:
-            return True  # accepted, but the motors' state is still a guess
-        if self._layout.slope6:
-            aligned = self._slope.update(t, signals)
-            if aligned is not None:
-                self._transform(aligned.t, aligned.signals, aligned.accel)
-            return True
-        self._transform(float(t), signals, self._no_accel)
-        return True
+        """Add one raw sample through the front end (``gcs.estimator.preprocess``);
+        False if it was rejected."""
+        aligned = self._front.update(t, signals)
+        if aligned is not None:
+            self._transform(aligned.t, aligned.signals,
+                            aligned.accel if self._layout.slope6 else self._no_accel)
+        return self._front.accepted
 
     def add_aligned(self, aligned: AlignedSample) -> None:
-        """Add a sample already through the actuator model and the slope stage
-        (slope6 only).
-
-        Several estimators fed from one ``Slope6`` (one per axis, restarted separately
-        after a change) then share the derivative work instead of repeating it.
-        """
+        """Add a sample already through the front end (slope6 only): several estimators
+        fed from one ``Preprocessor`` (one per axis, restarted separately after a
+        change) share its work instead of repeating it."""
         self._transform(aligned.t, aligned.signals, aligned.accel)
 
     def _transform(self, tau: float, signals: np.ndarray, accel: np.ndarray) -> None:
@@ -704,26 +675,16 @@ class _BatchRun:
         ci[k.CI_BIAS] = BIAS_CODES[config.bias]
         ci[k.CI_CORRECTED] = int(config.bounds == "corrected")
         ci[k.CI_GRID] = int(grid)
-        cf = np.zeros(k.CF_SIZE)
+        cf = front_settings(config.actuator, config.max_gap_s, k)
         cf[k.CF_LAMBDA] = config.forgetting
         cf[k.CF_TS] = config.sample_period_s
-        cf[k.CF_MAX_GAP] = config.max_gap_s
-        cf[k.CF_DELAY] = config.input_delay_s
-        cf[k.CF_LAG] = config.input_lag_s
-        cf[k.CF_SETTLING] = settling_time_s(config.input_delay_s, config.input_lag_s)
         cf[k.CF_PERIOD] = publish_period_s
         cf[k.CF_MAX_COND] = config.max_condition
         cf[k.CF_REQUIRED] = config.required_samples
-        cf[k.CF_MAX_RATE] = MAX_RATE_RAD_S
-        cf[k.CF_PWM_LO], cf[k.CF_PWM_HI] = PWM_RANGE_US
         self.ci, self.cf = ci, cf
         n_cols = layout.n_cols
-        self.fs = np.zeros(k.FS_SIZE)
-        self.fs[k.FS_LAST_RAW_T] = -np.inf
-        self.ist = np.zeros(k.IS_SIZE, dtype=np.int64)
-        self.act_v, self.act_x = np.zeros(4), np.zeros(4)
-        self.hist_t, self.hist_u = np.zeros(16), np.zeros((16, 4))
-        self.slope_t, self.slope_y = np.zeros(6), np.zeros((6, N_SIGNALS))
+        self.front = FrontState(k)
+        self.fs, self.ist = self.front.fs, self.front.ist  # the pipeline's slots too
         self.ref = np.zeros(n_cols - 1)
         # spectra (real, imaginary; a row per column, w = 0 then the bins), noise kernel
         # (real, imaginary), and the moments Gamma, T, Re X^H diag(jw) X, Re X^H
@@ -771,8 +732,7 @@ class _BatchRun:
                 a[w:] for a in self.out)
             n, i = k.batch_run(
                 t, signals, i, i1, self.ci, self.cf, self.w, self.klay, self.kidx, self.axl,
-                self.fs, self.ist, self.act_v, self.act_x, self.hist_t, self.hist_u,
-                self.slope_t, self.slope_y, self.ref, self.X2, self.K2, self.mom, self.held,
+                *self.front.arrays(), self.ref, self.X2, self.K2, self.mom, self.held,
                 *self.buf, out_t, out_raw, self.chunk_k, out_val, out_sig, out_status,
                 out_cond, out_fit,
             )
@@ -780,18 +740,7 @@ class _BatchRun:
                 self.last_row_k = int(self.chunk_k[n - 1])
             self.written += n
             if i < i1:
-                self._grow_history()
-
-    def _grow_history(self) -> None:
-        """The actuator's delay history is full: double it, oldest first."""
-        k = self.k
-        head, count, cap = int(self.ist[k.IS_HIST_HEAD]), int(self.ist[k.IS_HIST_N]), \
-            self.hist_t.size
-        order = (head + np.arange(count)) % cap
-        hist_t, hist_u = np.zeros(2 * cap), np.zeros((2 * cap, 4))
-        hist_t[:count], hist_u[:count] = self.hist_t[order], self.hist_u[order]
-        self.hist_t, self.hist_u = hist_t, hist_u
-        self.ist[k.IS_HIST_HEAD] = 0
+                self.front.grow_history()
 
     def absorb(self, later: _BatchRun, first_row: int, lead_accepted: int,
                lead_rejected: int) -> None:
@@ -891,8 +840,8 @@ def segment_lead_s(config: FtrConfig) -> float:
         return math.inf
     forgotten = math.log(SEGMENT_FORGOTTEN)
     decay_s = config.sample_period_s * forgotten / math.log(config.forgetting)
-    actuator_s = (-forgotten * config.input_lag_s + config.input_delay_s
-                  + settling_time_s(config.input_delay_s, config.input_lag_s))
+    actuator = config.actuator
+    actuator_s = -forgotten * actuator.lag_s + actuator.delay_s + actuator.settling_time_s
     return decay_s + actuator_s + 6 * config.sample_period_s
 
 
@@ -928,18 +877,6 @@ def _segment_plan(t: np.ndarray, config: FtrConfig, segments: int) -> list[tuple
             plan.append((max(0, start), b0, b1))
         return plan
     return [(0, 0, n)]
-
-
-def _latest_usable_before(t: np.ndarray, signals: np.ndarray, i: int) -> float:
-    """The screening's state at raw index i: the latest usable sample time before it
-    (``usable_mask``'s rule), -inf if none; in chunks."""
-    latest = -np.inf
-    for i0 in range(0, i, BATCH_CHUNK):
-        i1 = min(i, i0 + BATCH_CHUNK)
-        ok = usable_mask(t[i0:i1], signals[i0:i1])
-        if ok.any():
-            latest = max(latest, float(t[i0:i1][ok].max()))
-    return latest
 
 
 def ftr_batch(
@@ -1026,7 +963,7 @@ def _run_segments(model, config, t, signals, period, prior, progress, plan, subm
         # below); its state is what it is for, not its solves.
         seg = _BatchRun(model, config, LEAD_PERIOD_S, prior)
         seg.allocate(int(min(end - start, _finite_span(t[own:end]) / period + 3)))
-        seg.fs[k.FS_LAST_RAW_T] = _latest_usable_before(t, signals, start)
+        seg.fs[k.FS_LAST_RAW_T] = latest_accepted_before(t, signals, start)
         seg.fs[k.FS_TAU0] = first.fs[k.FS_TAU0]
         seg.fs[k.FS_LAST_TAU] = -np.inf  # its first sample starts from zero state
         seg.ref[:] = first.ref
@@ -1084,15 +1021,15 @@ def compile_kernels() -> None:
     """Compile (or load from the disk cache) every kernel both paths use, on a tiny
     synthetic record: the first real call then starts at once (``make`` runs this at
     install; compiling from scratch takes about a minute)."""
-    from gcs.estimator.actuator import actuator_batch
     from gcs.estimator.model import plus_model
+    from gcs.estimator.preprocess import preprocess_record
 
     t = np.arange(0.0, 1.5, 0.01)
     signals = np.column_stack([0.1 * np.sin(3 * t), 0.05 * np.cos(2 * t), 0 * t,
                                *(1500 + 20 * np.sin((k + 2) * t) for k in range(4))])
     model = plus_model()
-    config = FtrConfig(frequencies_hz=(0.5, 1.0, 1.5), input_delay_s=0.005,
-                       input_lag_s=0.03)
+    actuator = Actuator(delay_s=0.005, lag_s=0.03)
+    config = FtrConfig(frequencies_hz=(0.5, 1.0, 1.5), actuator=actuator)
     live = FourierRegression(model, config)
     for ti, si in zip(t, signals, strict=True):
         live.update(ti, si)
@@ -1101,7 +1038,8 @@ def compile_kernels() -> None:
         for writeable in (True, False):  # read-only is a type of its own (the readers')
             t.flags.writeable = signals.flags.writeable = writeable
             ftr_batch(model, config, t, signals)
-            actuator_batch(t, signals, 0.005, 0.03)
+            for slope6 in (True, False):
+                preprocess_record(t, signals, actuator, config.max_gap_s, slope6)
     from gcs.estimator import ahead
 
     ahead.build()

@@ -19,13 +19,15 @@ What is here (the algebra is in ``gcs.estimator.ftr``'s module docstring, sectio
   from its normal equations, shared by both paths;
 - ``transform_step`` and ``solve_direct``: the live ``FourierRegression``'s eq. 20
   update and its direct solve (spectra, kernel matrices, residuals, as written);
-- ``slope_window``: the six-point slope (eq. 19) of one window, for ``Slope6``;
-- ``lag_recursion``: the actuator's first-order lag over a record;
+- ``slope_window``: the six-point slope (eq. 19) of one window;
+- ``front_step``: the sample front end every estimator shares (screening, actuator,
+  settling, slope; ``gcs.estimator.preprocess``), in strict arithmetic, inlined into its
+  three drivers: ``front_sample`` (the live estimators, a sample a call), ``front_run``
+  (a record into arrays) and ``batch_run``;
 - ``batch_run``: ``ftr_batch``'s whole pipeline over a chunk of raw samples: the
-  front end (screening, actuator, slope) in strict arithmetic, then ``_moments_run``
-  (eq. 20, the recursive moments, the publish instants' solves) whose sums over bins
-  may reassociate; a separate implementation from the live path's, so that the tests
-  cross-check the two.
+  front end, then ``_moments_run`` (eq. 20, the recursive moments, the publish
+  instants' solves) whose sums over bins may reassociate; a separate implementation of
+  eqs. 20-25 from the live path's, so that the tests cross-check the two.
 
 Arrays in, arrays out: no Python object crosses the boundary. Everything is compiled
 on first use (about a minute) and cached on disk (numba ``cache=True``; ``make``
@@ -597,14 +599,6 @@ def slope_window(t_win, y_win, t_new, n_rates, signals_out, accel_out):
     return t_new + tc_mean
 
 
-@njit(**_JIT)
-def lag_recursion(a, drive, x):
-    """``x[k + 1] = a[k] x[k] + drive[k]`` in place over the rows of x (x[0] given)."""
-    for k in range(a.size):
-        for c in range(x.shape[1]):
-            x[k + 1, c] = a[k] * x[k, c] + drive[k, c]
-
-
 # -- the batch path ----------------------------------------------------------------------
 # Float state (fs) and integer state (ist) slots of ``batch_run``.
 FS_LAST_RAW_T, FS_ACT_LAST_T, FS_ACT_START_T, FS_LAST_TAU, FS_TAU0 = 0, 1, 2, 3, 4
@@ -635,6 +629,165 @@ RSS_FROM_MOMENTS = 1e-4
 ``Z^H Z - 2 gamma^T b + gamma^T A gamma`` (which then cancels to more than ~4 digits:
 a nearly exact fit, as right after warm-up)."""
 _FAST = dict(_JIT, fastmath={"reassoc", "contract"})  # sums over bins may reassociate
+
+
+# -- the sample front end, one implementation for every driver -----------------------------
+# What every estimator does to a raw sample before eq. 20 (``gcs.estimator.preprocess``):
+# screening, the actuator, settling, the six-point slope (eq. 19). ``front_step`` is inlined
+# into ``batch_run`` (``ftr_batch``), ``front_sample`` (the live estimators, a sample a
+# call) and ``front_run`` (a whole record, for RLS and the actuator's identification), so
+# the three drivers cannot disagree. What came of a sample:
+FRONT_REJECTED, FRONT_FULL, FRONT_UNSETTLED, FRONT_FILLING, FRONT_READY = range(5)
+"""Refused by the screening; not taken (the delay history is full: grow it and call
+again); accepted while the motors' state is still a guess (within the actuator's settling
+time of a start or a gap); settled, filling the slope window; an aligned sample out."""
+
+
+@njit(**_INLINE)
+def front_step(ti, signals, i, slope6, cf, fs, ist, act_v, act_x, hist_t, hist_u, slope_t,
+               slope_y, sig, xs, accel):
+    """One raw sample (``signals[i]`` at time ``ti``) through the front end, its state in
+    the arrays (slots ``FS_*`` / ``IS_*``; settings ``CF_*``). Returns (code, tau): with
+    ``FRONT_READY`` the aligned sample is ``tau``, ``xs`` (the moment-matched signals) and
+    ``accel`` (the slopes; with the jw derivative tau is ti and xs the signals); from
+    ``FRONT_UNSETTLED`` on, ``sig`` holds the sample through the actuator."""
+    max_gap = cf[CF_MAX_GAP]
+    delay = cf[CF_DELAY]
+    lag = cf[CF_LAG]
+    n_sig = signals.shape[1]
+    cap = hist_t.size
+    if delay > 0 and ist[IS_HIST_N] >= cap:
+        return FRONT_FULL, ti
+    # -- screening: finite, in physical range, later than the last accepted sample
+    ok = math.isfinite(ti) and ti > fs[FS_LAST_RAW_T]
+    if ok:
+        max_rate = cf[CF_MAX_RATE]
+        for c in range(3):
+            if not abs(signals[i, c]) <= max_rate:  # False for NaN too
+                ok = False
+        pwm_lo = cf[CF_PWM_LO]
+        pwm_hi = cf[CF_PWM_HI]
+        for c in range(3, n_sig):
+            x = signals[i, c]
+            if not (x >= pwm_lo and x <= pwm_hi):
+                ok = False
+    if not ok:
+        ist[IS_REJECTED] += 1
+        return FRONT_REJECTED, ti
+    fs[FS_LAST_RAW_T] = ti
+    ist[IS_ACCEPTED] += 1
+    for c in range(n_sig):
+        sig[c] = signals[i, c]
+    # -- the actuator exp(-s delay) / (1 + s lag) on the motor columns
+    # (``gcs.estimator.actuator``), restarted after a gap
+    if ist[IS_ACT_HAS_LAST] == 1 and ti - fs[FS_ACT_LAST_T] > max_gap:
+        ist[IS_ACT_HAS_LAST] = 0
+        ist[IS_ACT_STARTED] = 0
+        ist[IS_HIST_N] = 0
+        ist[IS_HIST_HEAD] = 0
+    if ist[IS_ACT_STARTED] == 0:
+        fs[FS_ACT_START_T] = ti
+        ist[IS_ACT_STARTED] = 1
+    settled = ti - fs[FS_ACT_START_T] >= cf[CF_SETTLING]
+    if not (delay == 0.0 and lag == 0.0):
+        if delay > 0.0:
+            # append, then drop what is older than the last sample at or before t - delay,
+            # and interpolate at t - delay (held at the first value before the start)
+            slot = (ist[IS_HIST_HEAD] + ist[IS_HIST_N]) % cap
+            hist_t[slot] = ti
+            for c in range(4):
+                hist_u[slot, c] = sig[3 + c]
+            ist[IS_HIST_N] += 1
+            target = ti - delay
+            while ist[IS_HIST_N] > 1 and hist_t[(ist[IS_HIST_HEAD] + 1) % cap] <= target:
+                ist[IS_HIST_HEAD] = (ist[IS_HIST_HEAD] + 1) % cap
+                ist[IS_HIST_N] -= 1
+            h0 = ist[IS_HIST_HEAD]
+            t0 = hist_t[h0]
+            if target > t0:
+                h1 = (h0 + 1) % cap
+                frac = (target - t0) / (hist_t[h1] - t0)
+                for c in range(4):
+                    sig[3 + c] = hist_u[h0, c] + frac * (hist_u[h1, c] - hist_u[h0, c])
+            else:
+                for c in range(4):
+                    sig[3 + c] = hist_u[h0, c]
+        if lag > 0 and ist[IS_ACT_HAS_LAST] == 1:
+            # exact for an input linear between samples:
+            # x_k = a x_{k-1} + (1 - a) v_{k-1} + (v_k - v_{k-1}) (1 - lag (1 - a) / h)
+            h = ti - fs[FS_ACT_LAST_T]
+            a = math.exp(-h / lag)
+            one_minus_a = 1.0 - a
+            gain_new = 1.0 - lag * one_minus_a / h
+            for c in range(4):
+                v = sig[3 + c]
+                act_x[c] = a * act_x[c] + (one_minus_a * act_v[c] + gain_new * (v - act_v[c]))
+                act_v[c] = v
+        else:
+            for c in range(4):
+                act_x[c] = sig[3 + c]
+                act_v[c] = sig[3 + c]
+        fs[FS_ACT_LAST_T] = ti
+        ist[IS_ACT_HAS_LAST] = 1
+        for c in range(4):
+            sig[3 + c] = act_x[c]
+    if not settled:
+        return FRONT_UNSETTLED, ti
+    if not slope6:
+        for c in range(n_sig):
+            xs[c] = sig[c]
+        return FRONT_READY, ti
+    # -- the six-point slope (eq. 19), restarted after a gap
+    count = ist[IS_SLOPE_COUNT]
+    head = ist[IS_SLOPE_HEAD]
+    if count > 0 and ti - slope_t[(head + 5) % 6] > max_gap:
+        count = 0
+        head = 0
+    slope_t[head] = ti
+    for c in range(n_sig):
+        slope_y[head, c] = sig[c]
+    ist[IS_SLOPE_HEAD] = (head + 1) % 6
+    ist[IS_SLOPE_COUNT] = count + 1
+    if count + 1 < 6:
+        return FRONT_FILLING, ti
+    return FRONT_READY, slope_window(slope_t, slope_y, ti, 3, xs, accel)
+
+
+@njit(**_JIT)
+def front_sample(ti, signals, slope6, cf, fs, ist, act_v, act_x, hist_t, hist_u, slope_t,
+                 slope_y, sig, xs, accel):
+    """``front_step`` of the sample ``signals[0]``: the live estimators' driver."""
+    return front_step(ti, signals, 0, slope6, cf, fs, ist, act_v, act_x, hist_t, hist_u,
+                      slope_t, slope_y, sig, xs, accel)
+
+
+@njit(**_JIT)
+def front_run(t, signals, i0, i1, slope6, cf, fs, ist, act_v, act_x, hist_t, hist_u,
+              slope_t, slope_y, out_tau, out_xs, out_accel, out_raw):
+    """``front_step`` over raw samples i0..i1-1 (a record's driver): the aligned samples
+    into ``out_*`` (at least i1 - i0 rows; ``out_raw`` the index of the raw sample that
+    completed each). Returns (aligned samples written, index reached): the index is i1
+    unless the delay history is full (grow it and call again from there)."""
+    n_sig = signals.shape[1]
+    sig = np.empty(n_sig)
+    xs = np.empty(n_sig)
+    accel = np.empty(3)
+    n = 0
+    for i in range(i0, i1):
+        code, tau = front_step(t[i], signals, i, slope6, cf, fs, ist, act_v, act_x, hist_t,
+                               hist_u, slope_t, slope_y, sig, xs, accel)
+        if code == FRONT_FULL:
+            return n, i
+        if code != FRONT_READY:
+            continue
+        out_tau[n] = tau
+        for c in range(n_sig):
+            out_xs[n, c] = xs[c]
+        for c in range(3):
+            out_accel[n, c] = accel[c] if slope6 else 0.0
+        out_raw[n] = i
+        n += 1
+    return n, i1
 
 
 # Scratch rows of ``_moments_step`` (one 2-D array, so one argument).
@@ -1309,13 +1462,12 @@ def batch_run(t, signals, i0, i1, ci, cf, w, klay, kidx, axl, fs, ist, act_v, ac
               out_fit):
     """``ftr_batch`` over raw samples i0..i1-1, state carried in the arrays between calls.
 
-    Per sample, as ``FourierRegression.update`` does it: screening (finite, in range,
-    later than the last accepted), the actuator (delay by interpolation, first-order
-    lag, restart after a gap, settling), the six-point slope (restart after a gap);
-    the transformed samples (``buf_*``, at least i1 - i0 long) then go through eq. 20,
-    the recursive moments and, at each publish instant (the first transformed sample at
-    or after each multiple of the publish period from the first one), the solve of
-    every axis (``_moments_run``); statuses and held values are settled block by block.
+    Per sample, the front end every estimator shares (``front_step``: screening, the
+    actuator, settling, the six-point slope); the transformed samples (``buf_*``, at
+    least i1 - i0 long) then go through eq. 20, the recursive moments and, at each
+    publish instant (the first transformed sample at or after each multiple of the
+    publish period from the first one), the solve of every axis (``_moments_run``);
+    statuses and held values are settled block by block.
 
     Returns (rows written, index reached): the index is i1 unless the actuator's delay
     history is full, when the caller grows it and calls again from there.
@@ -1323,128 +1475,29 @@ def batch_run(t, signals, i0, i1, ci, cf, w, klay, kidx, axl, fs, ist, act_v, ac
     slope6 = ci[CI_SLOPE6] == 1
     lam = cf[CF_LAMBDA]
     ts = cf[CF_TS]
-    max_gap = cf[CF_MAX_GAP]
-    delay = cf[CF_DELAY]
-    lag = cf[CF_LAG]
-    settling = cf[CF_SETTLING]
     period = cf[CF_PERIOD]
-    max_rate = cf[CF_MAX_RATE]
-    pwm_lo = cf[CF_PWM_LO]
-    pwm_hi = cf[CF_PWM_HI]
-    identity = delay == 0.0 and lag == 0.0
     n_sig = signals.shape[1]
-    n_rates = accel_rows = 3
     n_cols = X2.shape[1]
-    cap = hist_t.size
     sig = np.empty(n_sig)
     xs = np.empty(n_sig)
-    accel = np.empty(accel_rows)
-    vnew = np.empty(4)
+    accel = np.empty(3)
     nb = 0
     reached = i1
     for i in range(i0, i1):
-        if delay > 0 and ist[IS_HIST_N] >= cap:
+        code, tau = front_step(t[i], signals, i, slope6, cf, fs, ist, act_v, act_x, hist_t,
+                               hist_u, slope_t, slope_y, sig, xs, accel)
+        if code == FRONT_FULL:
             reached = i
             break
-        ti = t[i]
-        # -- screening (sample_is_usable)
-        ok = math.isfinite(ti) and ti > fs[FS_LAST_RAW_T]
-        if ok:
-            for c in range(3):
-                if not abs(signals[i, c]) <= max_rate:
-                    ok = False
-            for c in range(3, n_sig):
-                x = signals[i, c]
-                if not (x >= pwm_lo and x <= pwm_hi):
-                    ok = False
-        if not ok:
-            ist[IS_REJECTED] += 1
+        if code != FRONT_READY:
             continue
-        fs[FS_LAST_RAW_T] = ti
-        ist[IS_ACCEPTED] += 1
-        for c in range(n_sig):
-            sig[c] = signals[i, c]
-        # -- actuator (ActuatorModel.update)
-        if ist[IS_ACT_HAS_LAST] == 1 and ti - fs[FS_ACT_LAST_T] > max_gap:
-            ist[IS_ACT_HAS_LAST] = 0
-            ist[IS_ACT_STARTED] = 0
-            ist[IS_HIST_N] = 0
-            ist[IS_HIST_HEAD] = 0
-        if ist[IS_ACT_STARTED] == 0:
-            fs[FS_ACT_START_T] = ti
-            ist[IS_ACT_STARTED] = 1
-        settled = ti - fs[FS_ACT_START_T] >= settling
-        if not identity:
-            if delay == 0.0:
-                for c in range(4):
-                    vnew[c] = sig[3 + c]
-            else:
-                # append, then drop what is older than the last sample at or before t - delay
-                slot = (ist[IS_HIST_HEAD] + ist[IS_HIST_N]) % cap
-                hist_t[slot] = ti
-                for c in range(4):
-                    hist_u[slot, c] = sig[3 + c]
-                ist[IS_HIST_N] += 1
-                target = ti - delay
-                while ist[IS_HIST_N] > 1 and hist_t[(ist[IS_HIST_HEAD] + 1) % cap] <= target:
-                    ist[IS_HIST_HEAD] = (ist[IS_HIST_HEAD] + 1) % cap
-                    ist[IS_HIST_N] -= 1
-                h0 = ist[IS_HIST_HEAD]
-                t0 = hist_t[h0]
-                if target <= t0:
-                    for c in range(4):
-                        vnew[c] = hist_u[h0, c]
-                else:
-                    h1 = (h0 + 1) % cap
-                    frac = (target - t0) / (hist_t[h1] - t0)
-                    for c in range(4):
-                        vnew[c] = hist_u[h0, c] + frac * (hist_u[h1, c] - hist_u[h0, c])
-            if lag > 0 and ist[IS_ACT_HAS_LAST] == 1:
-                h = ti - fs[FS_ACT_LAST_T]
-                a = math.exp(-h / lag)
-                one_minus_a = 1.0 - a
-                gain_new = 1.0 - lag * one_minus_a / h
-                for c in range(4):
-                    act_x[c] = a * act_x[c] + (one_minus_a * act_v[c]
-                                               + gain_new * (vnew[c] - act_v[c]))
-                    act_v[c] = vnew[c]
-            else:
-                for c in range(4):
-                    act_x[c] = vnew[c]
-                    act_v[c] = vnew[c]
-            fs[FS_ACT_LAST_T] = ti
-            ist[IS_ACT_HAS_LAST] = 1
-            for c in range(4):
-                sig[3 + c] = act_x[c]
-        if not settled:
-            continue
-        # -- slope (Slope6.update) or the samples themselves (jw)
         y = buf_y[nb]
         y[0] = 1.0
+        for c in range(n_sig):
+            y[1 + c] = xs[c]
         if slope6:
-            count = ist[IS_SLOPE_COUNT]
-            head = ist[IS_SLOPE_HEAD]
-            if count > 0 and ti - slope_t[(head + 5) % 6] > max_gap:
-                count = 0
-                head = 0
-            slope_t[head] = ti
-            for c in range(n_sig):
-                slope_y[head, c] = sig[c]
-            head = (head + 1) % 6
-            count += 1
-            ist[IS_SLOPE_COUNT] = count
-            ist[IS_SLOPE_HEAD] = head
-            if count < 6:
-                continue
-            tau = slope_window(slope_t, slope_y, ti, n_rates, xs, accel)
-            for c in range(n_sig):
-                y[1 + c] = xs[c]
             for c in range(3):
                 y[1 + n_sig + c] = accel[c]
-        else:
-            tau = ti
-            for c in range(n_sig):
-                y[1 + c] = sig[c]
         # -- eq. 20 and the moments, on data shifted by the first transformed sample
         if ist[IS_TRANSFORMED] == 0:
             decay = 0.0

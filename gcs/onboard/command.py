@@ -39,6 +39,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--signing-key-file", metavar="FILE",
                         help="MAVLink 2 signing secret, 64 hex characters in a file "
                              "(readable by its owner only; default: no signing)")
+    parser.add_argument("--motor-lag", dest="motor_lag_s", type=float, metavar="S",
+                        help="the motors' first-order time constant the estimator "
+                             "compensates, s (default: the simulated vehicle's 0.03)")
+    parser.add_argument("--motor-delay", dest="motor_delay_s", type=float, metavar="S",
+                        help="the delay from a reported motor command to its effect, s "
+                             "(default: the simulated vehicle's 0.005, half a 100 Hz tick)")
     parser.add_argument("--duration", type=float, metavar="S",
                         help="seconds to run (default: until Ctrl-C or SIGTERM)")
 
@@ -64,15 +70,26 @@ def run(args: argparse.Namespace) -> int:
             key = parse_signing_key(Path(args.signing_key_file).read_text().strip())
         except (OSError, UnicodeDecodeError, ValueError) as exc:
             return fail(f"--signing-key-file {args.signing_key_file}: {exc}")
+    from gcs.contract.excitation import VEHICLE_ACTUATOR
+    from gcs.estimator.actuator import Actuator
     from gcs.onboard.companion import Companion
 
+    try:
+        default = VEHICLE_ACTUATOR
+        actuator = Actuator(
+            default.delay_s if args.motor_delay_s is None else args.motor_delay_s,
+            default.lag_s if args.motor_lag_s is None else args.motor_lag_s,
+            "default" if args.motor_delay_s is None else "configured",
+            "default" if args.motor_lag_s is None else "configured")
+    except ValueError as exc:
+        return fail(f"--motor-lag / --motor-delay: {exc}")
     try:
         companion = Companion(
             args.autopilot, args.ground, baud=args.baud, ground_baud=args.ground_baud,
             frame=args.frame,
             estimate_rate_hz=args.estimate_rate, telemetry_rate_hz=args.telemetry_rate,
             alarm_repeats=args.alarm_repeats, parameter_wait_s=args.parameter_wait,
-            stream_rate_hz=args.stream_rate, signing_key=key)
+            stream_rate_hz=args.stream_rate, signing_key=key, actuator=actuator)
     except (ValueError, OSError) as exc:  # a bad setting, an unusable address or device
         return fail(str(exc))
     # SIGTERM (a service manager) ends the run as Ctrl-C does; set before anything says
@@ -85,7 +102,8 @@ def run(args: argparse.Namespace) -> int:
     thin = ("all telemetry" if args.telemetry_rate is None
             else f"telemetry at {args.telemetry_rate:g} Hz")
     print(f"gcs onboard: autopilot {args.autopilot} -> ground {args.ground} ({thin}, "
-          f"estimates at {args.estimate_rate:g} Hz, component {companion_id()}, signing "
+          f"estimates at {args.estimate_rate:g} Hz, actuator {actuator.describe()}, "
+          f"component {companion_id()}, signing "
           f"{'on' if key else 'off'}), {until}",
           flush=True)
     why = "its duration ran out"

@@ -68,6 +68,8 @@ from gcs.contract.dialect import (
     statustext_chunks,
 )
 from gcs.contract.estimates import CHANGE_PREFIX, parse_estimate_name
+from gcs.contract.excitation import VEHICLE_ACTUATOR
+from gcs.estimator.actuator import Actuator
 from gcs.estimator.model import RegressionModel
 from gcs.onboard.estimator import OnboardEstimator
 from gcs.server.designer import MultisineDesigner
@@ -185,6 +187,7 @@ class Companion:
         parameter_wait_s: float = 10.0,
         stream_rate_hz: float | None = None,
         signing_key: bytes | None = None,
+        actuator: Actuator = VEHICLE_ACTUATOR,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         if not (math.isfinite(parameter_wait_s) and parameter_wait_s > 0):
@@ -194,7 +197,7 @@ class Companion:
             raise ValueError("stream_rate_hz must be in (0, 1000]")
         key = check_signing_key(signing_key) if signing_key is not None else None
         self.estimator = OnboardEstimator(frame, estimate_rate_hz=estimate_rate_hz,
-                                          alarm_repeats=alarm_repeats)
+                                          alarm_repeats=alarm_repeats, actuator=actuator)
         self.thinner = TelemetryThinner(telemetry_rate_hz)
         self.parameter_wait_s = float(parameter_wait_s)
         self.clock = clock

@@ -42,14 +42,14 @@ from gcs.contract import parameters as P
 from gcs.contract.dialect import mavlink, text_field
 from gcs.contract.estimates import EXCITATION_NAME, EstimatePublisher
 from gcs.contract.excitation import (
-    INPUT_DELAY_S,
-    MOTOR_LAG_S,
+    VEHICLE_ACTUATOR,
     ExcitationReference,
     estimator_config,
     excitation_amplitudes_us,
     excitation_design,
 )
 from gcs.controller.frames import geometry
+from gcs.estimator.actuator import Actuator
 from gcs.estimator.change import ChangeDetectingEstimator, ChangeDetectorConfig
 from gcs.estimator.ftr import FtrConfig
 from gcs.estimator.model import ModelParams, RegressionModel, model_for
@@ -80,15 +80,14 @@ class OnboardEstimator:
     """The estimator of ``gcs onboard`` (see the module docstring)."""
 
     def __init__(self, frame: str = "plus", *, estimate_rate_hz: float = 10.0,
-                 alarm_repeats: int = 2, input_delay_s: float = INPUT_DELAY_S,
-                 motor_lag_s: float = MOTOR_LAG_S,
+                 alarm_repeats: int = 2, actuator: Actuator = VEHICLE_ACTUATOR,
                  detector: ChangeDetectorConfig | None = None) -> None:
         if not (math.isfinite(estimate_rate_hz) and 0 < estimate_rate_hz <= 100):
             raise ValueError("estimate_rate_hz must be in (0, 100]")
         self.model: RegressionModel = model_for(frame)
         self._torque_directions = geometry(frame).torque_directions()
         self._period_s = 1.0 / estimate_rate_hz
-        self._actuator = (float(input_delay_s), float(motor_lag_s))
+        self.actuator = actuator  # what the estimator compensates
         self._detector = detector
         self._publisher = EstimatePublisher(repeats=alarm_repeats)
         self._assembler = SampleAssembler()
@@ -177,7 +176,7 @@ class OnboardEstimator:
 
     def _configure(self, params: dict[str, float], keep_losses: bool = True) -> None:
         try:
-            config = estimator_config(params, *self._actuator)
+            config = estimator_config(params, self.actuator)
         except ValueError:
             self._counts["rejected"] += 1
             return

@@ -60,14 +60,13 @@ from gcs.contract.autopilots import (
 from gcs.contract.commands import result_name
 from gcs.contract.dialect import is_armed, mavlink, mode_name
 from gcs.contract.excitation import (
-    INPUT_DELAY_S,
-    MOTOR_LAG_S,
+    VEHICLE_ACTUATOR,
     ExcitationReference,
     estimator_config,
     excitation_amplitudes_us,
 )
 from gcs.controller.frames import geometry
-from gcs.estimator.actuator import check_actuator
+from gcs.estimator.actuator import NO_ACTUATOR, Actuator
 from gcs.estimator.change import ChangeDetectingEstimator
 from gcs.estimator.ftr import FtrConfig, load_live_kernels
 from gcs.estimator.instrument import load_filters
@@ -111,13 +110,14 @@ EVENT_LEAD_S = 5.0
 runs ahead of the telemetry that reached us); later is not plausible."""
 
 
-def _third_party_config(params: Mapping[str, float], dialect: Autopilot) -> FtrConfig:
+def _third_party_config(params: Mapping[str, float], dialect: Autopilot,
+                        actuator: Actuator) -> FtrConfig:
     """The FTR settings for a vehicle that is not the contract's: the default bins (it
     flies no multisine of ours), the default forgetting per the sample period the
-    station asks it for, and no actuator model (its motors' delay and lag are not
-    known here: none is assumed)."""
+    station asks it for, and ``actuator`` (the operator's, or none: its motors' delay
+    and lag are not the contract vehicle's)."""
     rate_hz = dialect.telemetry_rate_hz or 50.0
-    return FtrConfig(sample_period_s=1.0 / rate_hz)
+    return FtrConfig(sample_period_s=1.0 / rate_hz, actuator=actuator)
 
 
 def _a_whole_parameter_list(params: Mapping[str, float]) -> bool:
@@ -142,8 +142,7 @@ class StationSession:
         estimate_rate_hz: float = 10.0,
         history_s: float = 120.0,
         action_timeout_s: float = 1.0,
-        input_delay_s: float = INPUT_DELAY_S,
-        motor_lag_s: float = MOTOR_LAG_S,
+        actuator: Actuator | None = None,
         clock: Callable[[], float] = time.time,
     ) -> None:
         if not (0 < publish_rate_hz <= 100):
@@ -154,8 +153,9 @@ class StationSession:
             raise ValueError("history_s must be positive")
         self.link = link
         self.model: RegressionModel = model_for(frame)
-        check_actuator(input_delay_s, motor_lag_s)
-        self._actuator = (float(input_delay_s), float(motor_lag_s))
+        if actuator is not None and not isinstance(actuator, Actuator):
+            raise TypeError(f"actuator must be an Actuator, got {actuator!r}")
+        self._configured_actuator = actuator  # None: each vehicle's own default
         self.publish_rate_hz = float(publish_rate_hz)
         self.estimate_rate_hz = float(estimate_rate_hz)
         self._clock = clock
@@ -455,7 +455,7 @@ class StationSession:
                     return
                 params, old = dict(self._params), self._estimator_config
             try:
-                config = estimator_config(params, *self._actuator)
+                config = estimator_config(params, self._actuator_for(CONTRACT))
             except ValueError as exc:
                 with self._lock:
                     self._config_problem = f"cannot estimate with the new {cause}: {exc}"
@@ -619,10 +619,11 @@ class StationSession:
                     self._config_problem = f"cannot estimate: {frame.problem}"
                 return
             try:
+                actuator = self._actuator_for(dialect.key)
                 if dialect.key == CONTRACT:
-                    config = estimator_config(params, *self._actuator)
+                    config = estimator_config(params, actuator)
                 else:
-                    config = _third_party_config(params, dialect)
+                    config = _third_party_config(params, dialect, actuator)
                     self._use_frame(frame.frame)
                     self.feed.configure(dialect, frame)
             except ValueError as exc:
@@ -654,6 +655,13 @@ class StationSession:
                 {"publish_rate_hz": self.publish_rate_hz,
                  "estimate_rate_hz": self.estimate_rate_hz,
                  "samples_after_t": after_t})
+
+    def _actuator_for(self, dialect_key: str) -> Actuator:
+        """The actuator the station's estimator compensates: the operator's, else the
+        contract vehicle's for a vehicle that speaks the contract, else none."""
+        if self._configured_actuator is not None:
+            return self._configured_actuator
+        return VEHICLE_ACTUATOR if dialect_key == CONTRACT else NO_ACTUATOR
 
     def _use_frame(self, frame: str) -> None:
         """Estimate in ``frame``'s model (a third-party vehicle's parameters said it);

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Mapping
 from pathlib import Path
 
 from gcs.server.app import bound_address, create_app, serve
@@ -24,8 +25,10 @@ from gcs.telemetry.link import Link
 class Station:
     """``Station(settings).start()``; ``urls()``; ``stop()`` (idempotent)."""
 
-    def __init__(self, settings: Settings, dashboard: bool = True) -> None:
+    def __init__(self, settings: Settings, dashboard: bool = True,
+                 origin: Mapping[str, str] | None = None) -> None:
         self.settings = settings
+        self.origin = origin  # where each setting came from (``gcs.settings.load``)
         given = settings.read_operator_token()
         self.token = given or new_token()
         self.token_generated = not given
@@ -47,8 +50,7 @@ class Station:
             self.session = StationSession(
                 self.link, frame=s.frame, record_dir=self.record_dir,
                 publish_rate_hz=s.publish_rate_hz, estimate_rate_hz=s.estimate_rate_hz,
-                action_timeout_s=s.action_timeout_s, input_delay_s=s.input_delay_s,
-                motor_lag_s=s.motor_lag_s,
+                action_timeout_s=s.action_timeout_s, actuator=s.actuator(self.origin),
             ).start()
             from gcs.card.rest import card_routes
             from gcs.card.service import CardService

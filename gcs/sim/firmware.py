@@ -65,8 +65,7 @@ from gcs.contract.commands import (
 )
 from gcs.contract.dialect import MODE_ATTITUDE, MODE_LAND, VEHICLE_MODES
 from gcs.contract.excitation import (
-    INPUT_DELAY_S,
-    MOTOR_LAG_S,
+    VEHICLE_ACTUATOR,
     estimator_config,
     excitation_amplitudes_us,
     excitation_design,
@@ -75,6 +74,7 @@ from gcs.contract.excitation import (
 from gcs.controller.frames import geometry
 from gcs.controller.mixer import check_model
 from gcs.controller.ndi import NdiController, NdiGains, NdiOutput, Setpoint
+from gcs.estimator.actuator import Actuator
 from gcs.estimator.change import ChangeDetectingEstimator, ChangeDetectorConfig, ChangeEvent
 from gcs.estimator.ftr import FtrConfig, load_live_kernels
 from gcs.estimator.model import (
@@ -188,8 +188,8 @@ class FirmwareConfig:
                       in its learning flight; the estimator is not affected (it sees
                       the raw gyro at its own time stamp).
     publish_rate_hz:  onboard estimates per second (the paper: 50 Hz).
-    input_delay_s / input_lag_s: the actuator the estimator compensates (zero-order
-                      hold of the command = half a tick; motor time constant).
+    actuator:         the actuator the onboard estimator compensates (zero-order hold
+                      of the command = half a tick; motor time constant).
     adapt_rel_bound:  FTR_ADAPT adopts a motor term only when 2 sigma < this x |value|,
     adapt_reject_bound: or < this x |value| when the flown model is rejected (above).
     adapt_damping_bound: ... and a damping term only when 2 sigma < this (1/s).
@@ -205,8 +205,7 @@ class FirmwareConfig:
     gyro_lpf_hz: float = 20.0
     sensor_delay_ticks: int = 1
     publish_rate_hz: float = 50.0
-    input_delay_s: float = INPUT_DELAY_S
-    input_lag_s: float = MOTOR_LAG_S
+    actuator: Actuator = VEHICLE_ACTUATOR
     adapt_rel_bound: float = 0.1
     adapt_reject_bound: float = 0.3
     adapt_damping_bound: float = 0.3
@@ -400,8 +399,8 @@ class Firmware:
     def estimator_config(self) -> FtrConfig:
         """The onboard FTR settings: the excitation's harmonics as bins
         (docs/architecture.md §3)."""
-        return estimator_config(self.params.snapshot(), self.config.input_delay_s,
-                                self.config.input_lag_s, self.config.control_rate_hz)
+        return estimator_config(self.params.snapshot(), self.config.actuator,
+                                self.config.control_rate_hz)
 
     # -- the loop -------------------------------------------------------------------
     def tick(self, imu: ImuReading) -> TickOutput:
