@@ -148,11 +148,14 @@ def _add_estimate_command(sub: argparse._SubParsersAction) -> None:
     est = estimate.add_argument_group("estimator")
     est.add_argument("--estimator", choices=("ftr", "rls"), default="ftr",
                      help="ftr (default) or the time-domain rls baseline")
+    est.add_argument("--window", dest="window_s", type=float, metavar="S",
+                     help="the forgetting's time window, s, the same at any log rate "
+                          "(default 10; inf with --sidpac: none)")
     est.add_argument("--lambda", dest="forgetting", type=float, metavar="LAM",
-                     help="forgetting factor per sample period, (0.5, 1] (default 0.999; "
-                          "1 with --sidpac)")
+                     help="the forgetting as the paper's factor per sample period, (0.5, 1] "
+                          "(0.999 is 10 s at 100 Hz, 1 s at 1 kHz; instead of --window)")
     est.add_argument("--sample-period", dest="sample_period_s", type=float, metavar="S",
-                     help="nominal sample period the forgetting refers to, s "
+                     help="nominal sample period a --lambda refers to, s "
                           "(default: the log's median sample interval)")
     est.add_argument("--bins", metavar="HZ",
                      help="FTR bins: fmin:step:fmax or a comma list, Hz (default 0.1:0.04:1.5)")
@@ -753,8 +756,10 @@ def _add_fleet_command(sub: argparse._SubParsersAction) -> None:
                      help="frame type (default: each log's, else plus)")
     est.add_argument("--estimator", choices=("ftr", "rls"), default="ftr",
                      help="ftr (default) or the time-domain rls baseline")
+    est.add_argument("--window", dest="window_s", type=float, metavar="S",
+                     help="the forgetting's time window, s (default 10)")
     est.add_argument("--lambda", dest="forgetting", type=float, metavar="LAM",
-                     help="forgetting factor per sample period (default 0.999)")
+                     help="the forgetting per sample period, instead of --window")
     est.add_argument("--bins", metavar="HZ",
                      help="FTR bins: fmin:step:fmax or a comma list, Hz")
     est.add_argument("--motor-delay", dest="motor_delay_s", type=float, metavar="S",
@@ -768,8 +773,8 @@ def _add_fleet_command(sub: argparse._SubParsersAction) -> None:
         from gcs.fleet import run as run_fleet
 
         options = {k: v for k, v in vars(args).items()
-                   if k in ("frame", "estimator", "forgetting", "bins", "motor_delay_s",
-                            "motor_lag_s", "excited") and v is not None}
+                   if k in ("frame", "estimator", "window_s", "forgetting", "bins",
+                            "motor_delay_s", "motor_lag_s", "excited") and v is not None}
         return run_fleet(args.paths, args.out, csv=args.csv, scheduler=args.scheduler,
                          workers=args.workers, min_drop=args.min_drop,
                          json_summary=args.json, options=options)

@@ -133,7 +133,7 @@ def test_a_record_starting_in_a_limit_cycle_is_fitted_without_bias():
     signals[:, 3:] = trim
     signals[:, 4], signals[:, 6] = rec[:, 2], rec[:, 3]
     model = plus_model().select(("roll",))
-    config = FtrConfig(frequencies_hz=tuple(0.1 * np.arange(1, 15)), forgetting=0.999,
+    config = FtrConfig(frequencies_hz=tuple(0.1 * np.arange(1, 15)),
                        actuator=Actuator(delay_s=0.5 * dt, lag_s=lag))
     history = ftr_batch(model, config, rec[:, 0], signals)
     for when in (3.0, 6.0, 11.0):

@@ -85,7 +85,7 @@ def test_estimator_bins_are_the_designs_harmonics_without_designing(monkeypatch)
         "the station's estimator needs only the harmonics, not a design"))
     config = excitation.estimator_config(params)
     np.testing.assert_allclose(config.frequencies_hz, design.frequencies_hz())
-    assert config.forgetting == 0.998
+    assert config.forgetting == pytest.approx(0.998, rel=1e-12)
     assert config.actuator == excitation.VEHICLE_ACTUATOR
 
 

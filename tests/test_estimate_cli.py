@@ -13,6 +13,7 @@ import csv
 import io
 import json
 
+import numpy as np
 import pytest
 from axis_data import TRUTH, roll_record
 
@@ -79,7 +80,9 @@ def test_defaults_are_reported(capsys, excited):
     doc = _json(capsys, excited, "--axes", "roll")
     s = doc["settings"]
     assert s["frame"] == "plus" and s["frame_from"] == "default"
-    assert s["forgetting"] == 0.999 and s["publish_rate_hz"] == 50.0
+    assert s["window_s"] == pytest.approx(10.0, abs=0.01) and s["publish_rate_hz"] == 50.0
+    # the same window whatever the rate: lambda per sample from the log's interval
+    assert s["forgetting"] == pytest.approx(np.exp(-s["sample_period_s"] / s["window_s"]))
     assert tuple(s["bins_hz"]) == default_bins_hz()
     assert (s["derivative"], s["bias"], s["bounds"]) == ("slope6", "window_mean", "corrected")
     # the nominal period defaults to the log's median interval
@@ -95,7 +98,7 @@ def test_sidpac_preset_reports_eq25_bounds(capsys, excited):
     assert s["sidpac"] is True
     assert (s["bounds"], s["derivative"], s["bias"], s["forgetting"]) == (
         "eq25", "jw", "first_sample", 1.0)
-    assert s["forgetting_time_s"] is None  # infinite window, encoded as null
+    assert s["window_s"] is None  # infinite window, encoded as null
     assert doc["axes"]["roll"]["status"] == "ok"
     # An explicit option still wins over the preset.
     doc = _json(capsys, excited, "--axes", "roll", "--sidpac", "--bounds", "corrected")

@@ -649,4 +649,5 @@ def test_a_new_period_or_forgetting_factor_rebuilds_the_onboard_estimator():
     second = firmware._estimator
     assert firmware.params.set("FTR_LAMBDA", 0.995).accepted
     vehicle.step()
-    assert firmware._estimator is not second and firmware._estimator.config.forgetting == 0.995
+    assert firmware._estimator is not second
+    assert firmware._estimator.config.forgetting == pytest.approx(0.995, rel=1e-12)

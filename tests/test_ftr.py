@@ -38,7 +38,7 @@ def test_default_bins_are_sidpacs():
 
 def test_recursive_transform_equals_direct_dft_on_real_timestamps():
     rec = roll_record(seed=4, duration_s=8.0)
-    config = FtrConfig(frequencies_hz=HARMONIC_BINS, derivative="jw", forgetting=0.995)
+    config = FtrConfig(frequencies_hz=HARMONIC_BINS, derivative="jw", window_s=2.0)
     est = FourierRegression(ROLL, config)
     for t, s in zip(rec.t, rec.signals, strict=True):
         est.update(t, s)
@@ -124,7 +124,7 @@ def test_per_sample_and_batch_agree():
     signals[200, 4] = 5000.0
     t[300] = t[299] - 0.5  # out of order
     for config in (CONFIG, FtrConfig(frequencies_hz=HARMONIC_BINS, derivative="jw"),
-                   FtrConfig(bounds="eq25", forgetting=0.99)):
+                   FtrConfig(bounds="eq25", window_s=1.0)):
         history = ftr_batch(ROLL, config, t, signals)
         live = FourierRegression(ROLL, config)
         wanted = set(history.raw_index.tolist())
@@ -230,10 +230,10 @@ def test_the_change_detecting_estimator_sees_what_the_batch_sees():
 
 
 @pytest.mark.parametrize("config", [
-    FtrConfig(forgetting=0.99),  # the default 36 bins, a short window
+    FtrConfig(window_s=1.0),  # the default 36 bins, a short window
     FtrConfig(frequencies_hz=(0.13, 0.31, 0.5, 0.77, 1.1)),  # bins on no common grid
     FtrConfig(frequencies_hz=(0.5, 0.3, 0.1, 0.7, 0.9), derivative="jw"),  # unsorted grid
-    FtrConfig(forgetting=1.0, bias="first_sample", bounds="eq25", derivative="jw"),  # SIDPAC
+    FtrConfig(window_s=np.inf, bias="first_sample", bounds="eq25", derivative="jw"),  # SIDPAC
 ], ids=["lambda-0.99", "irregular-bins", "unsorted-grid", "sidpac"])
 def test_paths_agree_on_every_axis_and_bin_layout(config):
     t, signals = _rough_log(seed=32, duration_s=12.0)
@@ -357,7 +357,7 @@ def test_model_without_drag():
         (dict(frequencies_hz=(0.0, 1.0)), "frequency bins must be positive and finite"),
         (dict(frequencies_hz=(1.0, 1.0)), "frequency bins must be distinct"),
         (dict(frequencies_hz=(60.0,)), "bin 60.0 Hz is at or above Nyquist"),
-        (dict(forgetting=1.5), "forgetting factor must be in .*got 1.5"),
+        (dict(window_s=0.001), "the forgetting window must be .*got 0.001"),
         (dict(derivative="euler"), "derivative must be one of"),
         (dict(bias="median"), "bias must be one of"),
         (dict(bounds="loose"), "bounds must be one of"),
@@ -375,7 +375,7 @@ def test_a_long_lost_link_does_not_overflow_the_batch_path():
     t = np.concatenate([a.t, b.t + 4000.0])
     signals = np.vstack([a.signals, b.signals])
     config = FtrConfig(frequencies_hz=HARMONIC_BINS, actuator=Actuator(delay_s=0.005),
-                       forgetting=0.99)
+                       window_s=1.0)
     with np.errstate(over="raise", invalid="raise"):
         history = ftr_batch(ROLL, config, t, signals)
     live = FourierRegression(ROLL, config)

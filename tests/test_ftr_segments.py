@@ -26,7 +26,7 @@ from gcs.estimator.model import plus_model
 ROLL = plus_model().select(("roll",))
 HARMONIC_BINS = tuple(np.round(np.arange(1, 16) * 0.1, 6).tolist())
 # a short window (lead ~38 s), so a few minutes of record make several segments
-CONFIG = FtrConfig(frequencies_hz=HARMONIC_BINS, forgetting=0.99,
+CONFIG = FtrConfig(frequencies_hz=HARMONIC_BINS, window_s=1.0,
                    actuator=Actuator(delay_s=0.005, lag_s=0.03))
 
 
@@ -71,7 +71,7 @@ def test_the_plan_cuts_equal_work_with_leads_long_enough():
     cost = [end - own + LEAD_COST * (own - start) for start, own, end in plan]
     assert max(cost) - min(cost) < 0.05 * max(cost)
     # without forgetting nothing is ever forgotten: never split
-    assert _segment_plan(t, FtrConfig(forgetting=1.0), 3) == [(0, 0, t.size)]
+    assert _segment_plan(t, FtrConfig(window_s=np.inf), 3) == [(0, 0, t.size)]
     assert _segment_plan(t[:2000], CONFIG, 3) == [(0, 0, 2000)]  # short: not worth it
 
 

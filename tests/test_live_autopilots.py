@@ -2,7 +2,7 @@
 autopilot streams it (``gcs.telemetry.logstream``: real pymavlink encoding, real UDP on
 loopback) into ``gcs serve`` / ``gcs replay``, read back over the REST API.
 
-- ArduPilot: ``shared/data/log171.bin`` (ArduCopter V3.3-dev, X frame, IMU and RCOU at
+- ArduPilot: ``tests/data/log171.bin`` (ArduCopter V3.3-dev, X frame, IMU and RCOU at
   about 49 Hz, flown without excitation);
 - PX4: ``tests/data/px4_sitl_flight.ulg`` (PX4 1.15 in simulation, a quad X of rotor
   geometry CA_ROTOR0..3, SYS_FAILURE_EN = 1; gyro at 250 Hz, motors at 10 Hz;
@@ -29,7 +29,7 @@ from gcs.cli import main
 from gcs.logs import read_dataflash_log
 from gcs.telemetry.logstream import LogReplay, open_log_stream
 
-LOG171 = Path(__file__).resolve().parents[2] / "shared" / "data" / "log171.bin"
+LOG171 = Path(__file__).resolve().parent / "data" / "log171.bin"
 PX4_LOG = Path(__file__).resolve().parent / "data" / "px4_sitl_flight.ulg"
 TOKEN = "live-autopilot-token-0123456789"
 needs_log171 = pytest.mark.skipif(not LOG171.exists(), reason=f"{LOG171} is not here")

@@ -6,7 +6,7 @@ The tlogs are written here, packet by packet, with pymavlink's own encoder (the
 known sinusoids, so every number read back can be checked exactly (gyro to float32,
 PWM and microseconds exactly). The reader is also cross-checked against pymavlink's
 own tlog reader (``mavutil.mavlogfile``) and DataFlash message objects. The DataFlash
-tests use the real ArduCopter log in ``shared/data`` and small logs written here in the
+tests use the real ArduCopter log in ``tests/data`` and small logs written here in the
 newer format (TimeUS, instanced IMU, FRAME_CLASS / FRAME_TYPE).
 """
 
@@ -39,7 +39,7 @@ from gcs.logs import (  # noqa: E402
     write_csv_log,
 )
 
-LOG171 = Path(__file__).resolve().parents[2] / "shared" / "data" / "log171.bin"
+LOG171 = Path(__file__).resolve().parent / "data" / "log171.bin"
 needs_log171 = pytest.mark.skipif(not LOG171.is_file(), reason=f"{LOG171} is not here")
 WALL_CLOCK_S = 1.7e9  # the tlog's own stamps: receive time, Unix seconds
 LINK_DELAY_S = 0.0123

@@ -14,7 +14,7 @@ from gcs.contract.dialect import mavlink
 from gcs.logs import LogFormatError, read_dataflash_log
 from gcs.telemetry.logstream import _ardupilot_version, open_log_stream
 
-LOG171 = Path(__file__).resolve().parents[2] / "shared" / "data" / "log171.bin"
+LOG171 = Path(__file__).resolve().parent / "data" / "log171.bin"
 PX4_LOG = Path(__file__).resolve().parent / "data" / "px4_sitl_flight.ulg"
 needs_log171 = pytest.mark.skipif(not LOG171.exists(), reason=f"{LOG171} is not here")
 

@@ -118,7 +118,7 @@ def test_without_a_whole_list_the_estimator_takes_what_it_heard_and_the_defaults
             name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32, 40, 0 if name[0] == "F" else 1))
     assert not onboard.configured
     onboard.use_defaults()
-    assert onboard.configured and onboard.config.forgetting == 0.995
+    assert onboard.configured and onboard.config.forgetting == pytest.approx(0.995, rel=1e-12)
 
 
 def test_the_publisher_sends_a_set_once_and_a_changed_report_again():

@@ -49,6 +49,7 @@ def test_the_session_folder_says_how_it_was_estimated(live):
     assert est["actuator"] == {"delay_s": 0.005, "lag_s": 0.03, "delay_from": "default",
                                "lag_from": "default", "delay_sd_s": None, "lag_sd_s": None}
     assert est["forgetting"] == pytest.approx(0.999)  # FTR_LAMBDA, as the wire carries it
+    assert est["window_s"] == pytest.approx(9.995, abs=1e-3)  # at the vehicle's 100 Hz
     assert len(est["frequencies_hz"]) == 15
     assert settings["excitation"]["EXC_ENABLE"] == 1.0
     after = settings["station"]["samples_after_t"]  # None: no sample before the parameters

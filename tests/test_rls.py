@@ -173,10 +173,10 @@ def test_a_long_gap_forgets_everything_without_overflow(record):
     t, signals, accel = record
     t2 = np.concatenate([t[:2000], t[2000:4000] + 3 * 3600.0])
     s2, a2 = signals[:4000], accel[:4000]
-    batch = RecursiveLeastSquares(ROLL, forgetting=0.99)
+    batch = RecursiveLeastSquares(ROLL, window_s=1.0)
     hist = batch.update_batch(t2, s2, a2)
     assert np.all(np.isfinite(hist.values[0])) and not np.any(np.isnan(hist.sigmas[0]))
-    live = RecursiveLeastSquares(ROLL, forgetting=0.99)
+    live = RecursiveLeastSquares(ROLL, window_s=1.0)
     for i in range(t2.size):
         live.update(t2[i], s2[i], a2[i])
     a, b = live.estimates()[0], batch.estimates()[0]
@@ -184,7 +184,7 @@ def test_a_long_gap_forgets_everything_without_overflow(record):
     np.testing.assert_allclose(a.sigmas, b.sigmas, rtol=1e-9)
     # Only the second flight remains: same as starting afresh at it (up to the offsets'
     # reference sample, which cancels exactly).
-    fresh = rls_batch(ROLL, t2[2000:], s2[2000:], a2[2000:], forgetting=0.99).final()[0]
+    fresh = rls_batch(ROLL, t2[2000:], s2[2000:], a2[2000:], window_s=1.0).final()[0]
     np.testing.assert_allclose(b.values, fresh.values, rtol=1e-6)
     assert live.effective_samples == pytest.approx(batch.effective_samples, rel=1e-12)
     assert batch.effective_samples < 1 / (1 - 0.99) + 1
@@ -284,7 +284,7 @@ def test_monte_carlo_two_sigma_band_holds_the_truth_95_percent():
 
 def test_forgetting_is_by_elapsed_time():
     est = RecursiveLeastSquares(ROLL)
-    assert est.forgetting_time_s == pytest.approx(9.995, abs=1e-3)
+    assert est.window_s == pytest.approx(9.995, abs=1e-3)
     x = np.array([0.0, 0, 0, 1500, 1500, 1500, 1500])
     for i in range(20000):
         est.update(0.02 * i, x, np.zeros(3))
@@ -356,8 +356,8 @@ def test_full_models_run_on_roll_only_data(record):
 @pytest.mark.parametrize(
     ("options", "message"),
     [
-        (dict(forgetting=0.0), "forgetting factor must be in .*got 0.0"),
-        (dict(forgetting=1.01), "forgetting factor must be in .*got 1.01"),
+        (dict(window_s=0.0), "the forgetting window must be .*got 0.0"),
+        (dict(window_s=float("nan")), "the forgetting window must be .*got nan"),
         (dict(sample_period_s=0.0), "sample_period_s must be positive and finite"),
         (dict(sample_period_s=math.inf), "sample_period_s must be positive and finite"),
         (dict(max_condition=1.0), "max_condition must exceed 1"),

@@ -35,7 +35,7 @@ from gcs.contract.parameters import (
     value_or_default,
 )
 from gcs.estimator.actuator import Actuator
-from gcs.estimator.ftr import FtrConfig
+from gcs.estimator.ftr import FtrConfig, window_of
 from gcs.estimator.model import AXES
 from gcs.estimator.multisine import (
     MultisineDesign,
@@ -127,7 +127,7 @@ def estimator_config(params: Mapping[str, float], actuator: Actuator = VEHICLE_A
                          f"with at most {MAX_BINS} (shorten EXC_PERIOD or the band)")
     return FtrConfig(
         frequencies_hz=bins,
-        forgetting=value_or_default(params, FTR_LAMBDA),
+        window_s=window_of(value_or_default(params, FTR_LAMBDA), 1.0 / control_rate_hz),
         sample_period_s=1.0 / control_rate_hz,
         actuator=actuator,
     )

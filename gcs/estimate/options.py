@@ -19,9 +19,12 @@ from gcs.estimator.actuator import NO_ACTUATOR, Actuator
 from gcs.estimator.ftr import (
     BIAS_MODES,
     BOUNDS,
+    DEFAULT_WINDOW_S,
     DERIVATIVES,
     FtrConfig,
+    forgetting_per_sample,
     sidpac_config,
+    window_of,
 )
 from gcs.estimator.model import AXES, FRAMES, RegressionModel, model_for
 from gcs.estimator.rls import RecursiveLeastSquares
@@ -30,7 +33,6 @@ from gcs.logs import FlightLog
 ESTIMATORS = ("ftr", "rls")
 DEFAULT_BINS = "0.1:0.04:1.5"
 """SIDPAC's default estimation bins, Hz (``fmin:step:fmax``)."""
-DEFAULT_FORGETTING = 0.999
 DEFAULT_PUBLISH_RATE_HZ = 50.0
 MAX_GAP_S = FtrConfig().max_gap_s  # the slope window restarts across longer gaps
 RLS_BOUNDS = "sandwich"  # the RLS's own weighted-least-squares bounds (gcs.estimator.rls)
@@ -59,7 +61,10 @@ class EstimateOptions:
     axes: str | None = None
     drag: bool = True
     estimator: str = "ftr"
+    window_s: float | None = None
+    """The forgetting's time window, s (``--window``; inf: none)."""
     forgetting: float | None = None
+    """The same as a lam per sample period (``--lambda``, the paper's form)."""
     sample_period_s: float | None = None
     bins: str | None = None
     derivative: str | None = None
@@ -138,6 +143,12 @@ def check_options(options: EstimateOptions) -> None:
             f"--lambda must be in (0.5, 1] (forgetting per sample period; 1: none), "
             f"got {options.forgetting:g}"
         )
+    if options.window_s is not None and not options.window_s > 0:
+        raise EstimateError(f"--window must be a positive number of seconds (inf: no "
+                            f"forgetting), got {options.window_s:g}")
+    if options.window_s is not None and options.forgetting is not None:
+        raise EstimateError("give the forgetting as --window (seconds) or --lambda (per "
+                            "sample period), not both")
     _check_number("--sample-period", options.sample_period_s, positive=True)
     _check_number("--publish-rate", options.publish_rate_hz, positive=True)
     _check_number("--motor-delay", options.motor_delay_s, positive=False)
@@ -187,7 +198,7 @@ class EstimateSettings:
     estimator: str
     model: RegressionModel
     frame_from: str
-    forgetting: float
+    window_s: float
     sample_period_s: float
     sample_period_from: str
     publish_rate_hz: float
@@ -219,10 +230,9 @@ class EstimateSettings:
         return float(self.rls_options.get("max_condition", 1e3))
 
     @property
-    def forgetting_time_s(self) -> float:
-        if self.forgetting >= 1.0:
-            return math.inf
-        return -self.sample_period_s / math.log(self.forgetting)
+    def forgetting(self) -> float:
+        """The window as a lam per nominal sample period."""
+        return forgetting_per_sample(self.window_s, self.sample_period_s)
 
     def to_dict(self) -> dict[str, Any]:
         ftr = self.ftr
@@ -233,8 +243,8 @@ class EstimateSettings:
             "axes": list(self.axes),
             "drag": self.drag,
             "parameters": list(self.model.parameter_names),
+            "window_s": json_float(self.window_s),
             "forgetting": self.forgetting,
-            "forgetting_time_s": json_float(self.forgetting_time_s),
             "sample_period_s": self.sample_period_s,
             "sample_period_from": self.sample_period_from,
             "publish_rate_hz": self.publish_rate_hz,
@@ -269,6 +279,20 @@ def _actuator(options: EstimateOptions, live: dict) -> Actuator:
         recorded.delay_s if delay is None else delay, recorded.lag_s if lag is None else lag,
         recorded.delay_from if delay is None else "configured",
         recorded.lag_from if lag is None else "configured")
+
+
+def _recorded_window(live: dict) -> float | None:
+    """The live estimator's forgetting window from a session's ``settings.json``: its
+    ``window_s`` (None in JSON: infinite), or, in sessions recorded before it had one, its
+    ``forgetting`` per its ``sample_period_s``."""
+    try:
+        if "window_s" in live:
+            return math.inf if live["window_s"] is None else float(live["window_s"])
+        if "forgetting" in live:
+            return window_of(float(live["forgetting"]), float(live.get("sample_period_s", 0.01)))
+    except (TypeError, ValueError) as exc:
+        raise EstimateError(f"the session's settings.json: forgetting: {exc}") from None
+    return None
 
 
 MAX_DEFAULT_THREADS = 8
@@ -341,28 +365,34 @@ def resolve_settings(options: EstimateOptions, log: FlightLog,
         excited_asserted=options.excited,
         threads=options.threads or available_cores(),
     )
+    asked_window = (options.window_s if options.forgetting is None
+                    else window_of(options.forgetting, sample_period))
     if options.estimator == "rls":
-        forgetting = DEFAULT_FORGETTING if options.forgetting is None else options.forgetting
+        window = DEFAULT_WINDOW_S if asked_window is None else asked_window
         bias = options.bias or "window_mean"
         rls_options = dict(
-            forgetting=forgetting, sample_period_s=sample_period, bias=bias == "window_mean"
+            window_s=window, sample_period_s=sample_period, bias=bias == "window_mean"
         )
         try:
             RecursiveLeastSquares(model, **rls_options)  # refuse bad settings now
         except ValueError as exc:
             raise EstimateError(f"RLS settings: {exc}") from None
-        return EstimateSettings(forgetting=forgetting, bias=bias, rls_options=rls_options,
-                        **common), notes
+        return EstimateSettings(window_s=window, bias=bias, rls_options=rls_options,
+                                **common), notes
 
     overrides: dict[str, Any] = {} if options.sidpac else {
-        k: live[k] for k in ("forgetting", "derivative", "bias", "bounds", "max_condition",
+        k: live[k] for k in ("derivative", "bias", "bounds", "max_condition",
                              "min_samples") if k in live}
+    if not options.sidpac:
+        recorded_window = _recorded_window(live)
+        if recorded_window is not None:
+            overrides["window_s"] = recorded_window
     overrides.update(sample_period_s=sample_period, actuator=actuator,
                      max_gap_s=float(live.get("max_gap_s", MAX_GAP_S)))
     # Explicit options win over the SIDPAC preset, so a preset can be varied one knob
     # at a time.
     for key, value in (
-        ("forgetting", options.forgetting),
+        ("window_s", asked_window),
         ("derivative", options.derivative),
         ("bias", options.bias),
         ("bounds", options.bounds),
@@ -379,7 +409,7 @@ def resolve_settings(options: EstimateOptions, log: FlightLog,
         if options.sidpac:
             config = sidpac_config(bins, **overrides)
         else:
-            overrides.setdefault("forgetting", DEFAULT_FORGETTING)
+            overrides.setdefault("window_s", DEFAULT_WINDOW_S)
             config = FtrConfig(frequencies_hz=bins, **overrides)
     except ValueError as exc:
         hint = ""
@@ -391,7 +421,7 @@ def resolve_settings(options: EstimateOptions, log: FlightLog,
         notes.append(f"samples from t = {start:.2f} s on, as the live estimator took them")
     else:
         start = None
-    settings = EstimateSettings(forgetting=config.forgetting, bias=config.bias, ftr=config,
+    settings = EstimateSettings(window_s=config.window_s, bias=config.bias, ftr=config,
                                 start_after_t=start, **common)
     return settings, notes
 

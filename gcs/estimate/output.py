@@ -135,16 +135,16 @@ def format_report(result: EstimateResult) -> str:
         f"({log.rejected_rows} rows rejected), frame {s.frame} ({s.frame_from})"
     ]
     lines += [f"  note: {n}" for n in (*log.notes, *result.notes)]
-    window = ("no forgetting" if not math.isfinite(s.forgetting_time_s)
-              else f"{s.forgetting_time_s:.3g} s window")
+    window = ("no forgetting" if not math.isfinite(s.window_s)
+              else f"{s.window_s:.3g} s window, lambda {s.forgetting:.6g} per sample")
     period = f"T_s {s.sample_period_s:.4g} s ({s.sample_period_from})"
     if s.ftr is not None:
         bins = s.ftr.frequencies_hz
-        how = (f"FTR{' (SIDPAC preset)' if s.sidpac else ''}: lambda {s.forgetting:g} "
-               f"({window}), {period}, {len(bins)} bins {min(bins):g}-{max(bins):g} Hz, "
+        how = (f"FTR{' (SIDPAC preset)' if s.sidpac else ''}: {window}, {period}, "
+               f"{len(bins)} bins {min(bins):g}-{max(bins):g} Hz, "
                f"{s.ftr.derivative}, bias {s.ftr.bias}, {s.ftr.bounds} bounds")
     else:
-        how = (f"RLS: lambda {s.forgetting:g} ({window}), {period}, slope6, "
+        how = (f"RLS: {window}, {period}, slope6, "
                f"bias {s.bias}, {RLS_BOUNDS} bounds")
     how += f", actuator {s.actuator.describe()}"
     lines.append(how)

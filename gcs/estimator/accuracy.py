@@ -24,7 +24,7 @@ information after n samples,
 which is n while n << 1/(1-lam) and saturates at N_inf ~ 2 / (1 - lam): with
 forgetting, information arrives at a rate and leaks at a rate, so it can never exceed
 rate / (1 - lam) (up to the factor 1 + lam). In time, with T_s the sample period and
-tau = T_s / kappa the forgetting time constant (``FtrConfig.forgetting_time_s``),
+tau = T_s / kappa the forgetting time constant (``FtrConfig.window_s``),
 ``J(t) = N_inf tanh(t / (2 tau))`` for the data since the fit started.
 
 So ``I_k(t) = rho_k * J(t)``: rho_k, the information one sample brings to term k, is
@@ -73,6 +73,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gcs.estimator.ftr import window_of
+
 REACHABLE = 0.9
 """A target needing more than this fraction of the ceiling N_inf is called out of
 reach: the last tenth of the approach to the ceiling takes ever longer
@@ -104,13 +106,6 @@ def saturation_samples(forgetting: float) -> float:
     return (1.0 + forgetting) / (1.0 - forgetting)
 
 
-def forgetting_time_s(forgetting: float, sample_period_s: float) -> float:
-    """tau = T_s / (-ln lam) (inf at lam = 1)."""
-    if forgetting >= 1.0:
-        return math.inf
-    return -sample_period_s / math.log(forgetting)
-
-
 def information_samples(elapsed_s: np.ndarray | float, forgetting: float,
                         sample_period_s: float) -> np.ndarray:
     """J(t) = N_inf tanh(t / (2 tau)), in samples (t / T_s at lam = 1), for ``elapsed_s``
@@ -118,7 +113,7 @@ def information_samples(elapsed_s: np.ndarray | float, forgetting: float,
     t = np.maximum(np.asarray(elapsed_s, dtype=float), 0.0)
     if forgetting >= 1.0:
         return t / sample_period_s
-    tau = forgetting_time_s(forgetting, sample_period_s)
+    tau = window_of(forgetting, sample_period_s)
     return saturation_samples(forgetting) * np.tanh(t / (2.0 * tau))
 
 
@@ -133,7 +128,7 @@ def elapsed_for_information(samples: float, forgetting: float,
     ceiling = saturation_samples(forgetting)
     if samples >= ceiling:
         return math.inf
-    return 2.0 * forgetting_time_s(forgetting, sample_period_s) * math.atanh(samples / ceiling)
+    return 2.0 * window_of(forgetting, sample_period_s) * math.atanh(samples / ceiling)
 
 
 def forgetting_for_ceiling(samples: float) -> float:
@@ -357,7 +352,7 @@ class AccuracyPredictor:
     def _out_of_reach(self, needed: float, best: float,
                       target: float) -> tuple[str, tuple[str, ...]]:
         lam = self.forgetting
-        tau = forgetting_time_s(lam, self.sample_period_s)
+        tau = window_of(lam, self.sample_period_s)
         reason = (f"with λ = {lam:g} (a {tau:.1f} s window) and this excitation the "
                   f"best 2σ is ~{100 * best:.2g} %")
         advice = []
@@ -368,7 +363,7 @@ class AccuracyPredictor:
             advice.append(f"no forgetting (λ = 1) reaches it in ~{_seconds(took)}")
         else:
             took = elapsed_for_information(needed, new_lam, self.sample_period_s)
-            new_tau = forgetting_time_s(new_lam, self.sample_period_s)
+            new_tau = window_of(new_lam, self.sample_period_s)
             advice.append(f"a longer window: λ ≥ {new_lam:.6g} (τ {new_tau:.0f} s) reaches "
                           f"it in ~{_seconds(took)}")
         if self.amplitude_us is not None and self.amplitude_us > 0:

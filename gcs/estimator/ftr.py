@@ -10,13 +10,15 @@ angular acceleration, x the regressors (rate, motor commands) and D a bias.
 1. Recursive Fourier transform with exponential forgetting on the samples' real
    timestamps t_i (eq. 20)::
 
-       X_i(w) = d_i * X_{i-1}(w) + x(i) * exp(-j*w*t_i),   d_i = lam ** ((t_i - t_{i-1}) / T_s)
+       X_i(w) = d_i * X_{i-1}(w) + x(i) * exp(-j*w*t_i),   d_i = exp(-(t_i - t_{i-1}) / W)
 
    The paper writes ``exp(-j*w*i*dt)`` and a fixed lam per sample; with dropped and
    jittered packets (the paper lost 2 % of its data) that puts samples at the wrong
    phase and forgets by packet count, not by time. Here the phase uses the real time
-   and the decay the real elapsed time, so lam keeps its meaning per nominal sample
-   period T_s.
+   and the decay the real elapsed time: the forgetting is a time window W (s), the
+   same at 50 Hz and 1 kHz. The paper's lam per sample period T_s is
+   ``lam = exp(-T_s / W)``: 0.999 is W = 10 s at the simulated vehicle's 100 Hz (the
+   default), 20 s at 50 Hz and 1 s at 1 kHz.
 
 2. Bias and trim. D is a zero-frequency term (the paper's "D terms") and cannot be
    estimated by FTR; worse, a constant offset c (hover PWM ~1500 us, gyro bias) leaks
@@ -128,6 +130,26 @@ BOUNDS = ("corrected", "eq25")
 
 
 
+DEFAULT_WINDOW_S = -0.01 / math.log(0.999)
+"""The forgetting's default time window, 9.995 s: the paper's lam = 0.999 at the
+simulated vehicle's 100 Hz, what the scenarios are tuned for."""
+
+
+def window_of(forgetting: float, sample_period_s: float) -> float:
+    """The time window W (s) of a lam per sample period: ``-T_s / ln(lam)`` (inf for
+    lam = 1; ValueError outside (0.5, 1])."""
+    if not 0.5 < forgetting <= 1.0:
+        raise ValueError(f"forgetting factor must be in (0.5, 1], got {forgetting}")
+    if not sample_period_s > 0:
+        raise ValueError("sample_period_s must be positive")
+    return math.inf if forgetting == 1.0 else -sample_period_s / math.log(forgetting)
+
+
+def forgetting_per_sample(window_s: float, sample_period_s: float) -> float:
+    """The lam per sample period of a time window W: ``exp(-T_s / W)``."""
+    return 1.0 if math.isinf(window_s) else math.exp(-sample_period_s / window_s)
+
+
 def default_bins_hz() -> tuple[float, ...]:
     """SIDPAC's default estimation bins, 0.1:0.04:1.5 Hz (36 bins)."""
     return tuple(np.round(np.arange(0.1, 1.5 + 1e-9, 0.04), 6).tolist())
@@ -139,8 +161,11 @@ class FtrConfig:
 
     frequencies_hz:  estimation bins (by default the excitation's harmonics, else
                      0.1-1.5 Hz in 0.04 Hz steps).
-    forgetting:      lam of eq. 20, per nominal sample period ``sample_period_s``
-                     (1.0: no forgetting, SIDPAC's batch-equivalent recursion).
+    window_s:        the forgetting's time window W of eq. 20, s (inf: no forgetting,
+                     SIDPAC's batch-equivalent recursion); ``forgetting`` is the lam it
+                     makes per nominal sample period ``sample_period_s``.
+    sample_period_s: the nominal sample period (the bins must lie below its Nyquist
+                     frequency).
     derivative:      ``"slope6"`` (eq. 19, aligned) or ``"jw"`` (Z = jw X_rate, SIDPAC
                      ``rtpid``; accurate for long records, i.e. little forgetting, since
                      it drops the window's boundary terms).
@@ -159,7 +184,7 @@ class FtrConfig:
     """
 
     frequencies_hz: tuple[float, ...] = field(default_factory=default_bins_hz)
-    forgetting: float = 0.999
+    window_s: float = DEFAULT_WINDOW_S
     sample_period_s: float = 0.01
     derivative: str = "slope6"
     bias: str = "window_mean"
@@ -176,10 +201,12 @@ class FtrConfig:
             raise ValueError("frequency bins must be positive and finite (0 Hz is the bias)")
         if len(set(bins)) != len(bins):
             raise ValueError("frequency bins must be distinct")
-        if not 0.5 < self.forgetting <= 1.0:
-            raise ValueError(f"forgetting factor must be in (0.5, 1], got {self.forgetting}")
         if not self.sample_period_s > 0:
             raise ValueError("sample_period_s must be positive")
+        if not self.window_s > self.sample_period_s / math.log(2.0):
+            raise ValueError(f"the forgetting window must be positive and longer than "
+                             f"{self.sample_period_s / math.log(2.0):.3g} s (a lam per "
+                             f"sample over 0.5), got {self.window_s}")
         nyquist = 0.5 / self.sample_period_s
         if max(bins) >= nyquist:
             raise ValueError(f"bin {max(bins)} Hz is at or above Nyquist ({nyquist} Hz)")
@@ -205,11 +232,9 @@ class FtrConfig:
         return min(self.min_samples, 0.5 / (1.0 - self.forgetting))
 
     @property
-    def forgetting_time_s(self) -> float:
-        """Time constant of the data window (inf without forgetting)."""
-        if self.forgetting >= 1.0:
-            return float("inf")
-        return -self.sample_period_s / float(np.log(self.forgetting))
+    def forgetting(self) -> float:
+        """The lam of eq. 20 per nominal sample period (1.0: no forgetting)."""
+        return forgetting_per_sample(self.window_s, self.sample_period_s)
 
 
 def sidpac_config(frequencies_hz: tuple[float, ...] | None = None, **overrides) -> FtrConfig:
@@ -218,7 +243,7 @@ def sidpac_config(frequencies_hz: tuple[float, ...] | None = None, **overrides) 
     NASA's reference toolbox (``rtpid`` + ``lesq``)."""
     settings = dict(
         frequencies_hz=frequencies_hz or default_bins_hz(),
-        forgetting=1.0,
+        window_s=math.inf,
         derivative="jw",
         bias="first_sample",
         bounds="eq25",

@@ -93,6 +93,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gcs.estimator.ftr import DEFAULT_WINDOW_S, forgetting_per_sample
 from gcs.estimator.model import (
     ESTIMATE_STATUSES,
     MAX_RATE_RAD_S,
@@ -188,7 +189,9 @@ class _Solution:
 class RecursiveLeastSquares:
     """Per-sample (live) RLS with time-honest forgetting over every axis of a model.
 
-    forgetting:      lam, per nominal sample period ``sample_period_s`` (1: none).
+    window_s:        the forgetting's time window W, s (inf: none): each step decays by
+                     ``exp(-dt / W)``, so lam per nominal sample period
+                     ``sample_period_s`` is ``forgetting = exp(-T_s / W)``.
     bias:            estimate a constant per axis (absorbs trim and offsets; not
                      reported). Without it, offsets on the signals bias the estimates.
     max_condition:   above this condition number the axis is ``unexcited``.
@@ -208,7 +211,7 @@ class RecursiveLeastSquares:
     def __init__(
         self,
         model: RegressionModel,
-        forgetting: float = 0.999,
+        window_s: float = DEFAULT_WINDOW_S,
         sample_period_s: float = 0.01,
         bias: bool = True,
         *,
@@ -217,10 +220,12 @@ class RecursiveLeastSquares:
         regularization: float = 1e-6,
         prior: ModelParams | None = None,
     ) -> None:
-        if not 0.5 < forgetting <= 1.0:
-            raise ValueError(f"forgetting factor must be in (0.5, 1], got {forgetting}")
         if not (sample_period_s > 0 and math.isfinite(sample_period_s)):
             raise ValueError("sample_period_s must be positive and finite")
+        if not window_s > sample_period_s / math.log(2.0):
+            raise ValueError(f"the forgetting window must be positive and longer than "
+                             f"{sample_period_s / math.log(2.0):.3g} s (a lam per sample "
+                             f"over 0.5), got {window_s}")
         if not max_condition > 1:
             raise ValueError("max_condition must exceed 1")
         if not (min_samples >= 0 and math.isfinite(min_samples)):
@@ -228,8 +233,9 @@ class RecursiveLeastSquares:
         if not (regularization > 0 and math.isfinite(regularization)):
             raise ValueError("regularization must be positive and finite (it bounds P)")
         self.model = model
-        self.forgetting = float(forgetting)
+        self.window_s = float(window_s)
         self.sample_period_s = float(sample_period_s)
+        self.forgetting = forgetting_per_sample(self.window_s, self.sample_period_s)
         self.bias = bool(bias)
         self.max_condition = float(max_condition)
         self.min_samples = float(min_samples)
@@ -268,12 +274,6 @@ class RecursiveLeastSquares:
         """sum of the forgetting weights, W (saturates at 1/(1 - lam) at the nominal rate)."""
         return float(self._s1[-1])
 
-    @property
-    def forgetting_time_s(self) -> float:
-        """Time constant of the data window (inf without forgetting)."""
-        if self.forgetting >= 1.0:
-            return math.inf
-        return -self.sample_period_s / self._log_lam
 
     # -- per-sample path -----------------------------------------------------------------
     def update(self, t: float, signals: np.ndarray, accel: np.ndarray) -> bool:
@@ -639,7 +639,7 @@ def rls_batch(
 ) -> RlsHistory:
     """RLS over a whole record of aligned samples, vectorized over time.
 
-    ``options`` are those of ``RecursiveLeastSquares`` (forgetting, sample_period_s,
+    ``options`` are those of ``RecursiveLeastSquares`` (window_s, sample_period_s,
     bias, max_condition, min_samples, regularization, prior).
     """
     estimator = RecursiveLeastSquares(model, **options)

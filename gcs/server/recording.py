@@ -92,7 +92,9 @@ class SessionRecorder:
         """``settings.json``: ``estimator`` is the station's ``FtrConfig``."""
         self._queue.put(("params", (SETTINGS, {
             "format": SETTINGS_FORMAT, "frame": frame,
-            "estimator": dataclasses.asdict(estimator),
+            # the window in seconds as the estimator takes it, and as the lam per
+            # sample period the vehicle's FTR_LAMBDA gives
+            "estimator": {**dataclasses.asdict(estimator), "forgetting": estimator.forgetting},
             "excitation": dict(excitation), "station": dict(station)})))
 
     def flush(self, timeout_s: float = 5.0) -> None:
