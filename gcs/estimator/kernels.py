@@ -24,6 +24,8 @@ What is here (the algebra is in ``gcs.estimator.ftr``'s module docstring, sectio
   settling, slope; ``gcs.estimator.preprocess``), in strict arithmetic, inlined into its
   three drivers: ``front_sample`` (the live estimators, a sample a call), ``front_run``
   (a record into arrays) and ``batch_run``;
+- ``block_transforms``: eq. 20 without forgetting over blocks of a record, on a dense
+  grid of bins, for the identification of a vehicle that is not ours;
 - ``batch_run``: ``ftr_batch``'s whole pipeline over a chunk of raw samples: the
   front end, then ``_moments_run`` (eq. 20, the recursive moments, the publish
   instants' solves) whose sums over bins may reassociate; a separate implementation of
@@ -597,6 +599,27 @@ def slope_window(t_win, y_win, t_new, n_rates, signals_out, accel_out):
             acc += s[k] * (y_win[k, c] - mean)
         accel_out[c] = acc / s2
     return t_new + tc_mean
+
+
+@njit(**_JIT)
+def block_transforms(t, y, t_ref, w0, dw, m, block, out):
+    """eq. 20 without forgetting, per block of samples, on equally spaced bins
+    ``w_a = w0 + a dw`` (a < m): ``out[b, a, c] += y[i, c] exp(-j w_a (t_i - t_ref))`` for
+    each sample i of block ``block[i]`` (-1: none). The bin phasors are rotated from the
+    first one (two trigonometric calls a sample, not m): the identification's dense grids
+    over whole records (``gcs.estimator.identify``)."""
+    n_cols = y.shape[1]
+    for i in range(t.size):
+        b = block[i]
+        if b < 0:
+            continue
+        tau = t[i] - t_ref
+        p = complex(math.cos(w0 * tau), -math.sin(w0 * tau))
+        step = complex(math.cos(dw * tau), -math.sin(dw * tau))
+        for a in range(m):
+            for c in range(n_cols):
+                out[b, a, c] += p * y[i, c]
+            p *= step
 
 
 # -- the batch path ----------------------------------------------------------------------

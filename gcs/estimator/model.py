@@ -261,13 +261,15 @@ PAPER_TRUTH = ModelParams(
 
 
 ESTIMATE_STATUSES = ("ok", "warming_up", "unexcited", "not_excited", "feedback_dominated",
-                     "restarting")
+                     "restarting", "unexplained")
 """Status names. Estimators carry them as integer codes into this tuple, and the
 onboard-estimate wire format sends the same codes (``gcs.contract.estimates``).
-The last three come from the closed-loop check against the known excitation
-(``gcs.estimator.instrument``) and from a restart after a change
-(``gcs.estimator.change``)."""
-OK, WARMING_UP, UNEXCITED, NOT_EXCITED, FEEDBACK_DOMINATED, RESTARTING = range(6)
+``not_excited`` and ``feedback_dominated`` come from the closed-loop check against the
+known excitation (``gcs.estimator.instrument``) or from what the data show
+(``gcs.estimator.identify``), ``restarting`` from a restart after a change
+(``gcs.estimator.change``), ``unexplained`` from a fit that does not explain held-out
+data (``gcs.estimator.identify``)."""
+OK, WARMING_UP, UNEXCITED, NOT_EXCITED, FEEDBACK_DOMINATED, RESTARTING, UNEXPLAINED = range(7)
 
 
 @dataclass(frozen=True)
@@ -298,6 +300,9 @@ class AxisEstimate:
     fit_error: float
     excitation: object | None = None
     """The check against the known excitation (``gcs.estimator.instrument``), if made."""
+    identification: object | None = None
+    """What the identification of a vehicle that is not ours found of this axis
+    (``gcs.estimator.identify.AxisIdentification``), when the estimate is its fit."""
 
     def __post_init__(self) -> None:
         values = np.array(self.values, dtype=float).reshape(-1)

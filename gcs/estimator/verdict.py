@@ -6,7 +6,8 @@ whether the operator may act on it, and why not.
 
 - ``warming up``: too little data for a fit (effective samples under the minimum);
 - ``unexcited/collinear``: the condition number of the normalized information matrix
-  is over the limit: the regressors move together;
+  is over the limit: the regressors move together; for a vehicle identified from its
+  data, the data do not determine the axis's own torque combination;
 - ``not excited``: the known excitation is off, ran for too little of the window, or
   the data hold no record of one (a log of another vehicle's flight): closed-loop
   data without excitation bias the fit whatever its bounds say
@@ -16,6 +17,9 @@ whether the operator may act on it, and why not.
 - ``restarting``: re-identifying after a change, not yet a fit of its own;
 - ``stale``: no telemetry for a while (the caller knows): the estimate describes
   the past, whatever its fit;
+- ``model does not explain``: the fit of a vehicle identified from its data
+  (``gcs.estimator.identify``) explains too little of the angular acceleration it did not
+  see, or its torque comes out against the frame's;
 - ``ok``: usable. A usable axis may still have *poorly determined* terms: terms
   (damping or motor) whose 2-sigma bound exceeds ``POOR_RELATIVE_BOUND`` of their
   magnitude; they are named, and a push leaves them out unless asked. (The damping is
@@ -44,6 +48,7 @@ WORDS = {
     "not_excited": "not excited",
     "feedback_dominated": "feedback-dominated",
     "restarting": "restarting",
+    "unexplained": "model does not explain",
 }
 """The word each estimator status is shown as (and ``stale``, which the caller knows)."""
 NO_RECORD = "no record of an excitation (the check against it could not be made)"
@@ -83,6 +88,9 @@ def poorly_determined(est: AxisEstimate, model: RegressionModel) -> dict[str, fl
 
 def _why(est: AxisEstimate, max_condition: float) -> str:
     status = est.status
+    identification = est.identification
+    if identification is not None:  # the data's own account (gcs.estimator.identify)
+        return identification.judge()[1]
     if status == "warming_up":
         return "too little data for a fit"
     if status == "unexcited":
@@ -111,9 +119,11 @@ def axis_verdict(est: AxisEstimate, model: RegressionModel,
         why = _why(est, max_condition)
         return Verdict(est.axis, False, word, (why,) if why else ())
     poor = poorly_determined(est, model)
-    reasons = ()
+    reasons: tuple[str, ...] = ()
     if poor:
         terms = ", ".join(f"{k} ±{100 * v:.0f} %" for k, v in poor.items())
         reasons = (f"poorly determined: {terms} at 2σ, over "
                    f"{100 * POOR_RELATIVE_BOUND:.0f} %",)
+    if est.identification is not None:  # undetermined combinations, damping, fit quality
+        reasons += est.identification.notes()
     return Verdict(est.axis, True, word, reasons, poor)
