@@ -120,6 +120,10 @@ class VehicleConfig:
     motor_xy_m:            (4, 2) motor positions (x, y) in the body frame, m. ``None``:
                            the frame's nominal layout times ``arm_length_m``.
     motor_time_constant_s: first-order lag of each motor's applied PWM (30 ms).
+    motor_delay_s:         pure delay between a command reaching the motors' ESCs and the
+                           motors starting to follow it (0: none; a real ESC's protocol,
+                           filtering and the rotor's spin-up make 0-20 ms). The plant
+                           applies each command ``motor_delay_s`` after it is given.
     pwm_min_us, pwm_max_us: command range; ``T = 0`` at the minimum, ``kT`` at the max.
     gyro_noise_std_rad_s:  (3,) white noise std per reading. From a noise density n
                            (rad/s/sqrt(Hz)) read at f Hz: ``std = n sqrt(f / 2)``; the
@@ -147,6 +151,7 @@ class VehicleConfig:
     damping_nm_s: np.ndarray = field(default_factory=lambda: np.array([0.011, 0.011, 0.018]))
     motor_xy_m: np.ndarray | None = None
     motor_time_constant_s: float = 0.03
+    motor_delay_s: float = 0.0
     pwm_min_us: float = 1000.0
     pwm_max_us: float = 2000.0
     gyro_noise_std_rad_s: np.ndarray = field(default_factory=lambda: np.full(3, 0.01))
@@ -185,6 +190,7 @@ class VehicleConfig:
             (np.all(self.kq_m >= 0), "kq_m must be >= 0 (the sign is the frame's yaw_sign)"),
             (np.all(self.damping_nm_s >= 0), "damping_nm_s must be >= 0"),
             (self.motor_time_constant_s > 0, "motor_time_constant_s must be > 0"),
+            (0.0 <= self.motor_delay_s <= 1.0, "motor_delay_s must be in [0, 1] s"),
             (self.pwm_max_us > self.pwm_min_us, "pwm_max_us must exceed pwm_min_us"),
             (np.all(self.gyro_noise_std_rad_s >= 0), "gyro noise std must be >= 0"),
             (np.all(self.turbulence_std_nm >= 0), "turbulence_std_nm must be >= 0"),

@@ -14,16 +14,18 @@ Model (SI units; motors i = 1..4 at body position ``(x_i, y_i)`` m):
     q_dot = 1/2 q (x) (0, omega)                             quaternion kinematics
     m v_dot = R_ned_body (f_drag - T e_z) + m g e_z           Newton, NED
     f_drag  = -c * (R_ned_body^T v)                           linear drag, body axes, N
-    tau_m u_eff_dot = sat(u_cmd) - u_eff                       motor lag on the PWM
+    tau_m u_eff_dot = sat(u_cmd(t - t_d)) - u_eff              motor delay and lag on the PWM
 
 with ``u`` the PWM pulse width in microseconds, ``s_i`` the normalized lagged command
 and ``f`` the thrust curve (``gcs.sim.airframe``), ``I = diag(Ixx, Iyy, Izz)`` kg m^2,
 ``b`` the aerodynamic rotational damping N m s/rad per axis, ``d`` a turbulence
 torque (first-order Gauss-Markov per axis: ``d_k+1 = phi d_k + sigma sqrt(1-phi^2) w_k``,
 ``phi = exp(-dt / T_c)``, held constant over a physics step), ``tau_m`` the motor time
-constant, ``sat`` the clamp to ``[u_min, u_max]``. The lag acts on the PWM because it
-stands for the rotor speed; the thrust therefore saturates at ``kT_i`` at ``u_max``.
-Rotor gyroscopic and inflow effects are not modelled.
+constant, ``t_d`` the motors' pure delay (``motor_delay_s``, 0 by default: a command
+given at ``t`` takes effect at ``t + t_d``, which may fall inside a control period: the
+physics steps are split there), ``sat`` the clamp to ``[u_min, u_max]``. The lag acts
+on the PWM because it stands for the rotor speed; the thrust therefore saturates at
+``kT_i`` at ``u_max``. Rotor gyroscopic and inflow effects are not modelled.
 
 Linearized about a level hover at rest, the rotational dynamics are exactly the
 identified model of ``gcs.estimator.model`` (eqs. 4-6 of Alabsi & Fields): the airframe
@@ -40,6 +42,7 @@ levelled, yaw kept).
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -47,6 +50,9 @@ import numpy as np
 from gcs.controller.rotations import euler_from_quaternion, quaternion_from_euler
 from gcs.estimator.model import ModelParams
 from gcs.sim.airframe import VehicleConfig, finite_vector
+
+_TIME_SLACK_S = 1e-9
+"""Instants closer than this are the same instant (simulated time is a float sum)."""
 
 # -- state and readings ----------------------------------------------------------------
 
@@ -245,6 +251,12 @@ class Plant:
         self.bad_commands = 0
         """Count of non-finite motor commands received (each treated as motor off)."""
         self.set_state(initial_state if initial_state is not None else PlantState())
+        self._delay_s = float(config.motor_delay_s)
+        # Commands given but not yet in effect: (time they take effect, command). Until
+        # the first takes effect the motors hold what they were doing at the start.
+        self._in_flight: deque[tuple[float, tuple[float, float, float, float]]] = deque()
+        self._held = tuple(min(max(float(v), self._u_min), self._u_max)
+                           for v in self._x[13:17])
 
     # -- state access ------------------------------------------------------------------
     def set_state(self, state: PlantState) -> None:
@@ -332,10 +344,14 @@ class Plant:
 
         Commands (4,) us are saturated to ``[pwm_min_us, pwm_max_us]`` and held over the
         step, as is the turbulence torque. Use ``dt`` of a few milliseconds (``advance``
-        sub-steps for you).
+        sub-steps for you). With a motor delay the commands take effect ``motor_delay_s``
+        later, and the step is split where they do.
         """
         if not dt > 0:
             raise ValueError(f"dt must be > 0, got {dt}")
+        if self._delay_s > 0:
+            self._advance_delayed(dt, self._commands(motor_commands_us), dt)
+            return
         self._step(dt, self._commands(motor_commands_us))
 
     def _step(self, dt: float, u: tuple[float, float, float, float]) -> None:
@@ -382,11 +398,35 @@ class Plant:
         """Hold ``motor_commands_us`` for ``duration_s``, in equal steps <= ``physics_dt``."""
         if not duration_s > 0 or not physics_dt > 0:
             raise ValueError("duration_s and physics_dt must be > 0")
+        u = self._commands(motor_commands_us)  # validate once, not n times
+        if self._delay_s > 0:
+            self._advance_delayed(duration_s, u, physics_dt)
+            return
         n = max(1, math.ceil(duration_s / physics_dt - 1e-9))
         dt = duration_s / n
-        u = self._commands(motor_commands_us)  # validate once, not n times
         for _ in range(n):
             self._step(dt, u)
+
+    def _advance_delayed(self, duration_s: float, u: tuple[float, float, float, float],
+                         physics_dt: float) -> None:
+        """Give ``u`` now, to take effect ``motor_delay_s`` later, and integrate
+        ``duration_s`` in pieces between the instants at which given commands take
+        effect (each piece in equal steps <= ``physics_dt``)."""
+        start = self.t_s
+        self._in_flight.append((start + self._delay_s, u))
+        end = start + duration_s
+        t = start
+        while t < end - _TIME_SLACK_S:
+            while self._in_flight and self._in_flight[0][0] <= t + _TIME_SLACK_S:
+                self._held = self._in_flight.popleft()[1]
+            switch = self._in_flight[0][0] if self._in_flight else math.inf
+            piece_end = end if switch >= end - _TIME_SLACK_S else switch
+            n = max(1, math.ceil((piece_end - t) / physics_dt - 1e-9))
+            dt = (piece_end - t) / n
+            for _ in range(n):
+                self._step(dt, self._held)
+            t = piece_end
+        self.t_s = end  # the pieces' float sums, not a drift of their own
 
     # -- sensing -----------------------------------------------------------------------
     def sense(self) -> ImuReading:
