@@ -84,6 +84,7 @@ from gcs.estimator.model import (
     model_for,
 )
 from gcs.estimator.multisine import MultisineDesign
+from gcs.sim.inputs import MIXER_FULL_SCALE_US, InputPlayer, TestInput
 from gcs.sim.params import ParameterStore
 from gcs.sim.plant import ImuReading
 
@@ -198,6 +199,13 @@ class FirmwareConfig:
     land_speed_m_s / land_disarm_s: LAND's descent rate, and how long it waits on the
                       ground before it disarms.
     landed_altitude_m: below this altitude the vehicle is on the ground (disarm allowed).
+    test_input:       a pilot's sweeps or doublets, or the autopilot's SYSTEMID chirp
+                      (``gcs.sim.inputs``), flown through the NDI's setpoints (or its
+                      mixer) in ATTITUDE mode, from ``test_input_lead_s`` after the
+                      vehicle first reaches its hover altitude; None: the setpoints are
+                      the hover's alone.
+    test_input_repeat: fly the test input again (a new realisation) after each flight of
+                      it; False: once.
     """
 
     frame: str = "plus"
@@ -218,6 +226,9 @@ class FirmwareConfig:
     land_speed_m_s: float = 0.5
     land_disarm_s: float = 1.0
     landed_altitude_m: float = 0.05
+    test_input: TestInput | None = None
+    test_input_lead_s: float = 3.0
+    test_input_repeat: bool = True
 
     def __post_init__(self) -> None:
         if not (isinstance(self.sensor_delay_ticks, int) and self.sensor_delay_ticks >= 0):
@@ -226,6 +237,8 @@ class FirmwareConfig:
                 and self.landed_altitude_m > 0):
             raise ValueError("land_speed_m_s and landed_altitude_m must be positive, "
                              "land_disarm_s >= 0")
+        if not self.test_input_lead_s >= 0:
+            raise ValueError("test_input_lead_s must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -237,6 +250,8 @@ class TickOutput:
     output_scale:   (4,) each motor's output scale (1 healthy; FAIL_MOT_SCALE when cut).
     ndi:            the controller's output (before excitation).
     excitation_us:  (4,) the multisine added this tick.
+    test_input:     (3,) the test input's signal per axis this tick (``gcs.sim.inputs``:
+                    rad, rad/s or a mixer fraction, by its injection), zeros without one.
     """
 
     t: float
@@ -247,6 +262,7 @@ class TickOutput:
     excitation_us: np.ndarray
     gyro_rad_s: np.ndarray
     attitude_rad: np.ndarray
+    test_input: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
 class Firmware:
@@ -304,6 +320,14 @@ class Firmware:
         self._altitude_m = 0.0  # the last sensed altitude (is it on the ground?)
         self._land_setpoint_m: float | None = None
         self._landed_since: float | None = None
+        # the test input: its own random stream (spawning draws nothing from the serial
+        # link's), started once the vehicle reaches its hover altitude
+        self.test_input: InputPlayer | None = None
+        if self.config.test_input is not None:
+            self.test_input = InputPlayer(self.config.test_input, self._rng.spawn(1)[0],
+                                          repeat=self.config.test_input_repeat)
+        self._hover_reached_t: float | None = None
+        self._mixer_directions = self._unit_rows(self.geometry.torque_directions())
 
     # -- operator-facing actions (the MAVLink endpoint maps commands to these) --------
     def inject_failure(self, unit: int, failure_type: int, motor: int) -> int:
@@ -413,10 +437,18 @@ class Firmware:
             self._altitude_m = float(imu.altitude_m)
         if self._yaw_hold is None and np.isfinite(imu.yaw_rad):
             self._yaw_hold = float(imu.yaw_rad)
-        setpoint = Setpoint(
-            attitude_rad=[0.0, 0.0, self._yaw_hold or 0.0],
-            altitude_m=self._altitude_setpoint(t),
-        )
+        offsets = self._test_input_offsets(t)
+        if offsets is None:
+            setpoint = Setpoint(
+                attitude_rad=[0.0, 0.0, self._yaw_hold or 0.0],
+                altitude_m=self._altitude_setpoint(t),
+            )
+        else:
+            setpoint = Setpoint(
+                attitude_rad=offsets.attitude_rad + [0.0, 0.0, self._yaw_hold or 0.0],
+                rates_rad_s=offsets.rates_rad_s,
+                altitude_m=self._altitude_setpoint(t),
+            )
         self._sensed.append((attitude, self._gyro_filter.update(imu.gyro_rad_s)))
         sensed_attitude, sensed_gyro = self._sensed[0]
         out = self.ndi.update(
@@ -426,7 +458,11 @@ class Firmware:
         limits = self.ndi.gains.limits
         if self.armed:
             excitation = self._excitation(t)
-            computed = np.clip(out.motor_us + excitation, limits.min_us, limits.max_us)
+            commands = out.motor_us + excitation
+            if offsets is not None and np.any(offsets.mixer):
+                commands = commands + MIXER_FULL_SCALE_US * (offsets.mixer
+                                                             @ self._mixer_directions)
+            computed = np.clip(commands, limits.min_us, limits.max_us)
         else:  # idle: no thrust, no excitation, and no memory for the NDI to wake with
             self.ndi.reset()
             self._excitation_start = None
@@ -455,9 +491,40 @@ class Firmware:
         scale = self._output_scale
         applied = limits.min_us + scale * (motors - limits.min_us)
         return TickOutput(t, motors, applied, scale.copy(), out, excitation,
-                          np.asarray(imu.gyro_rad_s, dtype=float).copy(), attitude)
+                          np.asarray(imu.gyro_rad_s, dtype=float).copy(), attitude,
+                          offsets.signal if offsets is not None else np.zeros(3))
 
     # -- internals ------------------------------------------------------------------
+    @staticmethod
+    def _unit_rows(directions: np.ndarray) -> np.ndarray:
+        """(3, 4) torque directions scaled so each axis's largest entry is 1: a mixer
+        input of 1 moves that axis's busiest motor by ``MIXER_FULL_SCALE_US``."""
+        return directions / np.max(np.abs(directions), axis=1, keepdims=True)
+
+    def _test_input_offsets(self, t: float):
+        """The test input's setpoint offsets this tick (None: none flying). It starts
+        ``test_input_lead_s`` after the vehicle first comes within 10 % of its hover
+        altitude in ATTITUDE mode, flies only there, armed, and starts afresh after a
+        disarm."""
+        player = self.test_input
+        if player is None:
+            return None
+        if not self.armed or self.mode != MODE_ATTITUDE:
+            player.reset()
+            if not self.armed:
+                self._hover_reached_t = None
+                player.programs.clear()
+            return None
+        if not player.started:
+            if self._hover_reached_t is None:
+                if self._altitude_m >= 0.9 * self.config.altitude_setpoint_m:
+                    self._hover_reached_t = t
+                return None
+            if t - self._hover_reached_t < self.config.test_input_lead_s - 1e-9:
+                return None
+            player.start(t)
+        return player.offsets(t)
+
     def _altitude_setpoint(self, t: float) -> float:
         """ATTITUDE: the configured altitude. LAND: a setpoint descending from where
         the vehicle is at ``land_speed_m_s`` (to below the ground, so it settles on
