@@ -6,7 +6,8 @@ NDI and multisine excitation) hovers and flies with the excitation on, and every
 its MAVLink endpoint sends (HEARTBEAT, SYS_STATUS, HIGHRES_IMU, SERVO_OUTPUT_RAW,
 ATTITUDE, the parameters and the excitation's announcements) is written with a stamp,
 in the tlog format of ``gcs.logs.tlogformat``, as a station's recorder would have. No
-socket carries the packets: the endpoint's connection writes to the file.
+socket carries the packets: the endpoint's connection writes to the file
+(``TlogRecorder``, which ``gcs.sim.vehicles`` uses for any vehicle's flight).
 
 A degraded motor is the firmware's fault injection (MAV_CMD_INJECT_FAILURE, "wrong"
 output, scaled by FAIL_MOT_SCALE: 0.7 by default, a 30 % loss) from the first tick;
@@ -24,7 +25,7 @@ from gcs.contract.commands import FAILURE_TYPE_WRONG, FAILURE_UNIT_SYSTEM_MOTOR
 from gcs.estimator.model import PAPER_TRUTH, ModelParams
 from gcs.logs.tlogformat import encode_record
 from gcs.sim.endpoint import VehicleEndpoint
-from gcs.sim.vehicle import SimulatedVehicle
+from gcs.sim.vehicle import SimulatedVehicle, TickRecord
 
 ALL_AXES = 7.0  # EXC_AXES bitmask: roll, pitch and yaw
 
@@ -40,19 +41,40 @@ class LoggedFlight:
     motor_scale: float
 
 
-class _FileLink:
-    """Stands in for the endpoint connection's ``write``: each packet as a tlog record,
-    stamped ``wall_start_s`` + the vehicle's time."""
+class TlogRecorder:
+    """A vehicle's MAVLink endpoint writing to a ``.tlog`` instead of a socket: every
+    packet it sends, stamped ``wall_start_s`` + the vehicle's time, as a station's
+    recorder writes them. ``on_tick(record)`` after each ``vehicle.step()``; close it
+    (or use it as a context manager) to finish the file."""
 
-    def __init__(self, file, vehicle: SimulatedVehicle, wall_start_s: float) -> None:
-        self.file = file
+    def __init__(self, vehicle: SimulatedVehicle, path: str | Path,
+                 wall_start_s: float = 1.78e9) -> None:
         self.vehicle = vehicle
+        self.path = Path(path)
         self.wall_start_s = wall_start_s
         self.packets = 0
+        # the endpoint's socket is never used: its connection's writes go to the file
+        self.endpoint = VehicleEndpoint(vehicle, "udpout:127.0.0.1:9")
+        self._file = self.path.open("wb")
+        self.endpoint.conn.write = self._write
 
-    def write(self, packet: bytes) -> None:
-        self.file.write(encode_record(self.wall_start_s + self.vehicle.t, bytes(packet)))
+    def _write(self, packet: bytes) -> None:
+        self._file.write(encode_record(self.wall_start_s + self.vehicle.t, bytes(packet)))
         self.packets += 1
+
+    def on_tick(self, record: TickRecord) -> None:
+        self.endpoint.on_tick(record)
+
+    def close(self) -> None:
+        if not self._file.closed:
+            self._file.close()
+            self.endpoint.conn.close()
+
+    def __enter__(self) -> TlogRecorder:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 def fly_tlog(
@@ -79,25 +101,18 @@ def fly_tlog(
         raise ValueError("duration_s must be positive")
     if degraded_motor is not None and degraded_motor not in (1, 2, 3, 4):
         raise ValueError("degraded_motor must be 1..4 or None")
-    path = Path(path)
     overrides = {P.SYS_FAILURE_EN: 1.0, P.EXC_AXES: excited_axes,
                  P.FAIL_MOT_SCALE: motor_scale}
     vehicle = SimulatedVehicle(truth=truth, seed=seed, start_altitude_m=1.0,
                                param_overrides=overrides)
-    # the endpoint's socket is never used: its connection's writes go to the file
-    endpoint = VehicleEndpoint(vehicle, "udpout:127.0.0.1:9")
-    with path.open("wb") as file:
-        link = _FileLink(file, vehicle, wall_start_s)
-        endpoint.conn.write = link.write
-        try:
-            if degraded_motor is not None:
-                vehicle.firmware.inject_failure(FAILURE_UNIT_SYSTEM_MOTOR, FAILURE_TYPE_WRONG,
-                                                degraded_motor)
-            result = vehicle.firmware.params.set(P.EXC_ENABLE, 1.0)
-            if not result.accepted:
-                raise ValueError(result.message)
-            for _ in range(int(round(duration_s / vehicle.dt))):
-                endpoint.on_tick(vehicle.step())
-        finally:
-            endpoint.conn.close()
-    return LoggedFlight(path, link.packets, vehicle.true_model(), degraded_motor, motor_scale)
+    with TlogRecorder(vehicle, path, wall_start_s) as recorder:
+        if degraded_motor is not None:
+            vehicle.firmware.inject_failure(FAILURE_UNIT_SYSTEM_MOTOR, FAILURE_TYPE_WRONG,
+                                            degraded_motor)
+        result = vehicle.firmware.params.set(P.EXC_ENABLE, 1.0)
+        if not result.accepted:
+            raise ValueError(result.message)
+        for _ in range(int(round(duration_s / vehicle.dt))):
+            recorder.on_tick(vehicle.step())
+    return LoggedFlight(Path(path), recorder.packets, vehicle.true_model(), degraded_motor,
+                        motor_scale)

@@ -15,6 +15,7 @@ fault is the cut model) and the record needed for the paper-style figures.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -24,7 +25,7 @@ from gcs.contract import parameters as P
 from gcs.contract.commands import FAILURE_TYPE_OK, FAILURE_TYPE_WRONG, FAILURE_UNIT_SYSTEM_MOTOR
 from gcs.estimator.model import AXES, PAPER_TRUTH, ModelParams, RegressionModel
 from gcs.sim.firmware import FirmwareConfig, SerialLinkConfig
-from gcs.sim.vehicle import SimulatedVehicle
+from gcs.sim.vehicle import SimulatedVehicle, TickRecord
 
 SCENARIOS = ("normal", "failure", "learning", "recovery")
 PAPER = {
@@ -67,6 +68,15 @@ class FlightRecord:
                          "est_sigmas", "truth", "ndi_values")
         }
 
+    def flight_log(self, source: str):
+        """The flight as the vehicle reported it, a ``gcs.logs.FlightLog`` (gyro and
+        the nominal motor commands, each tick, on the vehicle's clock)."""
+        from gcs.logs import FlightLog
+
+        a = self.arrays()
+        return FlightLog(a["t"], np.column_stack([a["gyro"], a["motors"]]),
+                         frame=self.model.frame, source=source)
+
 
 @dataclass(frozen=True)
 class ScenarioResult:
@@ -82,20 +92,27 @@ FITTED = ("ok", "feedback_dominated", "restarting")
 
 
 class _Flight:
-    """A vehicle flown tick by tick, recording as it goes."""
+    """A vehicle flown tick by tick, recording as it goes (the scenarios' own vehicle
+    from ``seed``, or ``vehicle`` as given); ``on_tick`` sees each tick as well (a log
+    recorder, say)."""
 
     def __init__(self, seed: int, initial_model: ModelParams | None = None,
                  params: dict[str, float] | None = None,
-                 firmware: FirmwareConfig | None = None) -> None:
-        overrides = {P.EXC_ENABLE: 0.0, P.SYS_FAILURE_EN: 1.0, **(params or {})}
-        self.vehicle = SimulatedVehicle(
-            seed=seed, initial_model=initial_model, param_overrides=overrides,
-            firmware_config=firmware,
-        )
+                 firmware: FirmwareConfig | None = None,
+                 vehicle: SimulatedVehicle | None = None,
+                 on_tick: Callable[[TickRecord], None] | None = None) -> None:
+        if vehicle is None:
+            overrides = {P.EXC_ENABLE: 0.0, P.SYS_FAILURE_EN: 1.0, **(params or {})}
+            vehicle = SimulatedVehicle(
+                seed=seed, initial_model=initial_model, param_overrides=overrides,
+                firmware_config=firmware,
+            )
+        self.vehicle = vehicle
         self.firmware = self.vehicle.firmware
         self.model = self.firmware.model
         self.record = FlightRecord(self.model)
         self._publish_seen: int | None = None
+        self._on_tick = on_tick
 
     def set(self, name: str, value: float) -> None:
         result = self.firmware.params.set(name, value)
@@ -115,6 +132,8 @@ class _Flight:
 
     def tick(self) -> None:
         rec = self.vehicle.step()
+        if self._on_tick is not None:
+            self._on_tick(rec)
         r = self.record
         r.t.append(rec.imu.t_s)
         r.rates.append(rec.true_rates)
