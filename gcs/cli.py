@@ -214,7 +214,14 @@ def _add_scenario_command(sub: argparse._SubParsersAction) -> None:
             "(estimate, 2-sigma band, truth, 90 %% convergence) as PNG."
         ),
     )
-    scenario.add_argument("name", choices=("normal", "failure", "learning", "recovery"))
+    scenario.add_argument("name", choices=("normal", "failure", "learning", "recovery",
+                                           "unknown"),
+                          help="the paper's normal, failure, learning flights, a motor cut "
+                               "and its recovery, or unknown: a vehicle drawn at random "
+                               "(motor lag 30-90 ms, delay 0-20 ms, 100-1000 Hz, plus or X, "
+                               "B scaled, a pilot's 0.5-8 Hz sweeps through its rate loop) "
+                               "flown into flight.csv, flight.tlog and truth.json, its truth "
+                               "printed (--runs N: N vehicles)")
     scenario.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     scenario.add_argument("--runs", type=int, default=1,
                           help="Monte Carlo: run seeds seed..seed+N-1 and print the spread")
@@ -227,8 +234,9 @@ def _add_scenario_command(sub: argparse._SubParsersAction) -> None:
     scenario.add_argument("--motor", type=int, choices=(1, 2, 3, 4),
                           help="failure, recovery: the motor to cut (failure: 2, roll, as "
                                "the paper; recovery: 1, pitch)")
-    scenario.add_argument("--duration", type=float, default=30.0,
-                          help="normal: seconds of estimation after take-off (default 30)")
+    scenario.add_argument("--duration", type=float,
+                          help="normal: seconds of estimation after take-off (default 30); "
+                               "unknown: seconds logged (default: one flight of its sweeps)")
     scenario.add_argument("--serial-delay", type=float, default=0.0, metavar="S",
                           help="failure: delay of the link to the onboard estimator, s "
                                "(the paper's serial buffer: about 1)")
@@ -263,7 +271,9 @@ def _add_scenario_command(sub: argparse._SubParsersAction) -> None:
                 delay_s=args.serial_delay, drop_probability=args.serial_drop
             )
         elif args.name == "normal":
-            options["duration_s"] = args.duration
+            options["duration_s"] = 30.0 if args.duration is None else args.duration
+        elif args.name == "unknown":
+            options = {"duration_s": args.duration}
         elif args.name == "learning":
             options["initial_scale"] = args.initial_scale
         if args.runs < 1:
@@ -582,7 +592,11 @@ def _add_sim_command(sub: argparse._SubParsersAction) -> None:
             "COMMAND_LONG / COMMAND_INT (failure injection, message intervals, "
             "AUTOPILOT_VERSION, arm/disarm, modes), and what any ground station expects: "
             "SYS_STATUS, empty mission/fence/rally lists, TIMESYNC, PING. It powers up "
-            "armed and takes off to hover at 1 m (--disarmed: on the ground until armed)."
+            "armed and takes off to hover at 1 m (--disarmed: on the ground until armed). "
+            "By default it is the paper's vehicle; the vehicle options make it another "
+            "one (motor lag and delay, loop and telemetry rate, frame, B, and a pilot's "
+            "sweeps or doublets or an autopilot's chirp through its setpoints), which "
+            "the station then has to identify as it would a real one."
         ),
     )
     sim.add_argument("--connect", default="udpout:127.0.0.1:14550", metavar="CONN",
@@ -605,6 +619,10 @@ def _add_sim_command(sub: argparse._SubParsersAction) -> None:
     sim.add_argument("--no-onboard-estimation", dest="onboard", action="store_false",
                      help="do not run the onboard FTR (by default it runs from the start "
                           "and streams its estimates, as NAMED_VALUE_FLOAT, to the station)")
+    if _SETTINGS_FOR is None or "sim" in _SETTINGS_FOR:  # the simulator's own imports
+        from gcs.sim.command import add_vehicle_arguments
+
+        add_vehicle_arguments(sim)
 
     def run(args: argparse.Namespace) -> int:
         import math
@@ -628,19 +646,25 @@ def _add_sim_command(sub: argparse._SubParsersAction) -> None:
                 return fail(f"--signing-key: {exc}")
 
         from gcs.contract import parameters as P
+        from gcs.sim.command import description_from_arguments
         from gcs.sim.endpoint import VehicleEndpoint
         from gcs.sim.endpoint import run as run_endpoint
-        from gcs.sim.vehicle import SimulatedVehicle
 
-        overrides = {}
-        if args.failure_enable:
-            overrides[P.SYS_FAILURE_EN] = 1.0
-        if args.excite:
-            overrides[P.EXC_ENABLE] = 1.0
-        from gcs.sim.firmware import FirmwareConfig
+        try:
+            description = description_from_arguments(args)
+        except ValueError as exc:
+            return fail(str(exc))
+        overrides = {P.SYS_FAILURE_EN: 1.0} if args.failure_enable else {}
+        vehicle = description.build(args.seed, armed=not args.disarmed,
+                                    repeat=not args.once, param_overrides=overrides)
+        if args.truth_json:
+            import json
 
-        vehicle = SimulatedVehicle(seed=args.seed, param_overrides=overrides,
-                                   firmware_config=FirmwareConfig(armed=not args.disarmed))
+            try:
+                Path(args.truth_json).write_text(
+                    json.dumps(description.truth_dict(), indent=2) + "\n")
+            except OSError as exc:
+                return fail(f"--truth-json: {exc}")
         if args.onboard:
             vehicle.firmware.start_estimation()
         try:
@@ -653,6 +677,9 @@ def _add_sim_command(sub: argparse._SubParsersAction) -> None:
               f", {'disarmed' if args.disarmed else 'armed'}"
               + (f", {args.speed:g}x real time" if args.speed != 1.0 else "")
               + f"), {until}", flush=True)
+        if description.name != "paper" or description.excitation.kind not in ("none",
+                                                                              "multisine"):
+            print(f"gcs sim: {_vehicle_line(description)}", flush=True)
         try:
             run_endpoint(vehicle, endpoint, duration, speed=args.speed)
         except KeyboardInterrupt:
@@ -666,6 +693,18 @@ def _add_sim_command(sub: argparse._SubParsersAction) -> None:
         return 0
 
     sim.set_defaults(handler=run)
+
+
+def _vehicle_line(description) -> str:
+    """What the simulated vehicle is, in one line."""
+    gains = description.ndi_gains()
+    tune = ("contract gains" if not gains else
+            "tuned Kp " + f"{gains['NDI_KP_RP']:g} Kd {gains['NDI_KD_RP']:g} "
+            f"Ki {gains['NDI_KI_RP']:g}")
+    return (f"{description.name} {description.frame} vehicle, {description.rate_hz:g} Hz, "
+            f"motors {1e3 * description.motor_lag_s:g} ms lag + "
+            f"{1e3 * description.motor_delay_s:g} ms delay, excitation "
+            f"{description.excitation.kind}, {tune}")
 
 
 def _add_export_command(sub: argparse._SubParsersAction) -> None:

@@ -49,12 +49,9 @@ def write_report(result: ScenarioResult, out_dir: Path, figures: bool = True) ->
 
 def write_telemetry_csv(result: ScenarioResult, path: Path) -> Path:
     """The flight as a ``t,p,q,r,u1..u4`` log (``gcs.logs``)."""
-    from gcs.logs import FlightLog, write_csv_log
+    from gcs.logs import write_csv_log
 
-    a = result.record.arrays()
-    log = FlightLog(a["t"], np.column_stack([a["gyro"], a["motors"]]),
-                    frame=result.record.model.frame,
-                    source=f"scenario {result.name}, seed {result.seed}")
+    log = result.record.flight_log(f"scenario {result.name}, seed {result.seed}")
     return write_csv_log(log, path)
 
 
@@ -245,6 +242,69 @@ def spread_table(summary: dict, keys: list[str] | None = None) -> list[str]:
     return rows
 
 
+def unknown_vehicle_lines(truth: dict, out_dir: Path) -> list[str]:
+    """What ``gcs scenario unknown`` says of one drawn vehicle: its truth (what an
+    estimate of it is scored against) and its flight."""
+    exc = truth["excitation"]
+    if exc["kind"] == "sweep":
+        band = exc["band_hz"]
+        excitation = f"pilot sweeps {band[0]:g}-{band[1]:g} Hz on the {exc['injection']} setpoint"
+    elif exc["kind"] == "chirp":
+        excitation = (f"SYSTEMID chirp {exc['sid_f_start_hz']:g}-{exc['sid_f_stop_hz']:g} Hz, "
+                      f"SID_AXIS {exc['sid_axis']}")
+    else:
+        excitation = exc["kind"]
+    gains = truth["gains"]
+    tune = gains if isinstance(gains, str) else (
+        f"Kp {gains['NDI_KP_RP']:g}, Kd {gains['NDI_KD_RP']:g}, Ki {gains['NDI_KI_RP']:g}")
+    flight = truth["flight"]
+    rms = flight["command_rms_us"]
+    lines = [
+        f"vehicle {truth['name']} (seed {flight['seed']})",
+        f"  {truth['frame']} frame, loop/IMU/log {truth['rate_hz']:g} Hz; motors "
+        f"{1e3 * truth['motor_lag_s']:.1f} ms lag, {1e3 * truth['motor_delay_s']:.1f} ms "
+        f"delay ({1e3 * truth['effective_delay_s']:.1f} ms from a logged command, with the "
+        "hold's half tick)",
+        "  truth: " + "  ".join(f"{p} {v:.5g}" for p, v in truth["parameters"].items()),
+        f"  excitation: {excitation}; rate loop {tune}",
+        f"  flight: {flight['duration_s']:.1f} s, {flight['samples']} samples; command RMS "
+        "in band " + ", ".join(f"{a} {v['in_band']:.1f} us" for a, v in rms.items())
+        + f"; motors at a limit {100 * flight['saturated_fraction']:.1f} % of the time",
+        f"  logs in {out_dir}/: " + ", ".join(
+            f for f in (flight["files"]["csv"], flight["files"]["tlog"], "truth.json") if f),
+    ]
+    return lines
+
+
+def run_unknown_command(seed: int, runs: int, out: Path | None, as_json: bool,
+                        duration_s: float | None = None) -> int:
+    """``gcs scenario unknown``: vehicles drawn at random (``draw_unknown_vehicle``,
+    seeds ``seed`` ..), each flown headless into its logs, its truth printed."""
+    import numpy as np
+
+    from gcs.progress import progress_bar
+    from gcs.sim.vehicles import draw_unknown_vehicle, fly_vehicle
+
+    out = out or Path("runs") / (f"unknown-seed{seed}" if runs == 1
+                                 else f"unknown-{runs}x-seed{seed}")
+    truths, lines = [], []
+    with progress_bar(f"unknown x{runs}") as progress:
+        for k, s in enumerate(range(seed, seed + runs)):
+            description = draw_unknown_vehicle(np.random.default_rng(s),
+                                               name=f"unknown-{s}")
+            where = out if runs == 1 else out / f"vehicle-{s}"
+            flight = fly_vehicle(description, where, seed=s, duration_s=duration_s)
+            truths.append(flight.truth)
+            lines += unknown_vehicle_lines(flight.truth, where)
+            if progress:
+                progress(k + 1, runs)
+    if as_json:
+        print(json.dumps(truths[0] if runs == 1 else truths, indent=2))
+    else:
+        print("\n".join(lines))
+    return 0
+
+
 def run_command(name: str, seed: int, runs: int, out: Path | None, figures: bool,
                 as_json: bool, options: dict) -> int:
     """``gcs scenario``: one run (figures + metrics) or a Monte Carlo over seeds."""
@@ -253,6 +313,8 @@ def run_command(name: str, seed: int, runs: int, out: Path | None, figures: bool
     from gcs.progress import progress_bar
     from gcs.sim.scenarios import monte_carlo, run
 
+    if name == "unknown":
+        return run_unknown_command(seed, runs, out, as_json, options.get("duration_s"))
     if runs > 1:
         out = out or Path("runs") / f"montecarlo-{name}-{runs}x-seed{seed}"
         with progress_bar(f"{name} x{runs}") as progress:
