@@ -93,6 +93,16 @@ def _check_injection(injection: str) -> None:
         raise ValueError(f"injection must be one of {INJECTIONS}, got {injection!r}")
 
 
+def _check_pilot_input(settings) -> None:
+    """What a pilot's input (a sweep, doublets) has in common, checked and normalised
+    in place: its axes, amplitude per axis, injection, irregularity and pauses."""
+    object.__setattr__(settings, "axes", _check_axes(settings.axes))
+    object.__setattr__(settings, "amplitude", _per_axis(settings.amplitude, "amplitude"))
+    _check_injection(settings.injection)
+    if not (0 <= settings.irregularity <= 0.5 and settings.pause_s >= 0):
+        raise ValueError("irregularity must be in [0, 0.5] and pause_s >= 0")
+
+
 # -- a realised program --------------------------------------------------------------
 
 
@@ -232,9 +242,7 @@ class PilotSweep:
     kind = "sweep"
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "axes", _check_axes(self.axes))
-        object.__setattr__(self, "amplitude", _per_axis(self.amplitude, "amplitude"))
-        _check_injection(self.injection)
+        _check_pilot_input(self)
         lo, hi = (float(v) for v in self.band_hz)
         object.__setattr__(self, "band_hz", (lo, hi))
         if not (0 < lo <= hi and math.isfinite(hi)):
@@ -242,9 +250,8 @@ class PilotSweep:
         if not (isinstance(self.frequencies, int) and self.frequencies >= 1
                 and isinstance(self.cycles, int) and self.cycles >= 1):
             raise ValueError("frequencies and cycles must be whole numbers >= 1")
-        if not (0 <= self.irregularity <= 0.5 and self.pause_s >= 0
-                and self.max_angle_rad > 0):
-            raise ValueError("irregularity in [0, 0.5], pause_s >= 0, max_angle_rad > 0")
+        if not self.max_angle_rad > 0:
+            raise ValueError("max_angle_rad must be > 0")
         if lo == hi and self.frequencies > 1:
             raise ValueError("a band of one frequency takes frequencies=1")
 
@@ -303,17 +310,13 @@ class Doublets:
     kind = "doublet"
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "axes", _check_axes(self.axes))
-        object.__setattr__(self, "amplitude", _per_axis(self.amplitude, "amplitude"))
-        _check_injection(self.injection)
+        _check_pilot_input(self)
         if self.shape not in DOUBLET_SHAPES:
             raise ValueError(f"shape must be one of {tuple(DOUBLET_SHAPES)}")
         if not (self.pulse_s > 0 and 0 <= self.edge_s < self.pulse_s):
             raise ValueError("pulse_s > 0 and 0 <= edge_s < pulse_s")
         if not (isinstance(self.repeats, int) and self.repeats >= 1):
             raise ValueError("repeats must be a whole number >= 1")
-        if not (0 <= self.irregularity <= 0.5 and self.pause_s >= 0):
-            raise ValueError("irregularity in [0, 0.5] and pause_s >= 0")
 
     def program(self, rng: np.random.Generator) -> InputProgram:
         widths = np.array(DOUBLET_SHAPES[self.shape], dtype=float)
