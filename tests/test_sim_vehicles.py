@@ -55,7 +55,7 @@ def _step_response(lag_s: float, delay_s: float, tick_s: float, ticks: int,
                    step_tick: int) -> tuple[np.ndarray, np.ndarray]:
     """Motor 1's applied PWM after each tick of a quiet plant in hover, its command
     stepped by STEP_US at ``step_tick``; (times, motor 1 - its hover command)."""
-    config = VehicleConfig.paper(motor_time_constant_s=lag_s,
+    config = VehicleConfig.paper(motor_lag_s=lag_s,
                                  motor_delay_s=delay_s).without_disturbances()
     plant = Plant(config, np.random.default_rng(0), PlantState.hover(config, 10.0))
     hover = config.hover_commands_us()
@@ -111,10 +111,10 @@ def test_the_onboard_software_keeps_its_configured_actuator():
     the configured 30 ms and half a tick, and no parameter tells the station."""
     d = VehicleDescription(motor_lag_s=0.072, motor_delay_s=0.015, rate_hz=400.0)
     vehicle = d.build(seed=1)
-    assert vehicle.plant.config.motor_time_constant_s == 0.072
+    assert vehicle.plant.config.motor_lag_s == 0.072
     assert vehicle.plant.config.motor_delay_s == 0.015
-    assert vehicle.firmware.config.input_lag_s == 0.03
-    assert vehicle.firmware.config.input_delay_s == pytest.approx(0.5 / 400.0)
+    assert vehicle.firmware.config.actuator.lag_s == 0.03
+    assert vehicle.firmware.config.actuator.delay_s == pytest.approx(0.5 / 400.0)
     assert not [n for n in vehicle.firmware.params.names() if "LAG" in n or "DELAY" in n]
     assert d.truth_dict()["effective_delay_s"] == pytest.approx(0.015 + 0.00125)
 

@@ -119,7 +119,7 @@ class VehicleConfig:
     damping_nm_s:          (3,) rotational damping b, N m per rad/s: torque ``-b omega``.
     motor_xy_m:            (4, 2) motor positions (x, y) in the body frame, m. ``None``:
                            the frame's nominal layout times ``arm_length_m``.
-    motor_time_constant_s: first-order lag of each motor's applied PWM (30 ms).
+    motor_lag_s:           first-order lag of each motor's applied PWM (30 ms).
     motor_delay_s:         pure delay between a command reaching the motors' ESCs and the
                            motors starting to follow it (0: none; a real ESC's protocol,
                            filtering and the rotor's spin-up make 0-20 ms). The plant
@@ -150,7 +150,7 @@ class VehicleConfig:
     kq_m: np.ndarray = field(default_factory=lambda: np.full(4, 0.006))
     damping_nm_s: np.ndarray = field(default_factory=lambda: np.array([0.011, 0.011, 0.018]))
     motor_xy_m: np.ndarray | None = None
-    motor_time_constant_s: float = 0.03
+    motor_lag_s: float = 0.03
     motor_delay_s: float = 0.0
     pwm_min_us: float = 1000.0
     pwm_max_us: float = 2000.0
@@ -189,7 +189,7 @@ class VehicleConfig:
             (0.0 <= self.thrust_expo <= 1.0, "thrust_expo must be in [0, 1]"),
             (np.all(self.kq_m >= 0), "kq_m must be >= 0 (the sign is the frame's yaw_sign)"),
             (np.all(self.damping_nm_s >= 0), "damping_nm_s must be >= 0"),
-            (self.motor_time_constant_s > 0, "motor_time_constant_s must be > 0"),
+            (self.motor_lag_s > 0, "motor_lag_s must be > 0"),
             (0.0 <= self.motor_delay_s <= 1.0, "motor_delay_s must be in [0, 1] s"),
             (self.pwm_max_us > self.pwm_min_us, "pwm_max_us must exceed pwm_min_us"),
             (np.all(self.gyro_noise_std_rad_s >= 0), "gyro noise std must be >= 0"),

@@ -148,7 +148,7 @@ def _make_rhs(config: VehicleConfig):
     cx, cy, cz = (float(v) for v in config.drag_n_s_m)
     inv_m = 1.0 / float(config.mass_kg)
     grav = float(config.gravity_m_s2)
-    inv_tau = 1.0 / float(config.motor_time_constant_s)
+    inv_tau = 1.0 / float(config.motor_lag_s)
     inv_ixx, inv_iyy, inv_izz = 1.0 / ixx, 1.0 / iyy, 1.0 / izz
 
     def rhs(x, u_cmd, d, scale):
@@ -234,7 +234,7 @@ class Plant:
         self._turb_rng, self._gyro_rng = rng.spawn(2)
         self._u_min = float(config.pwm_min_us)
         self._u_max = float(config.pwm_max_us)
-        self._tau_m = float(config.motor_time_constant_s)
+        self._tau_m = float(config.motor_lag_s)
         self._weight = float(config.mass_kg * config.gravity_m_s2)
         self._kt = [float(v) for v in config.kt_n]
         self._turb_std = config.turbulence_std_nm.copy()

@@ -42,8 +42,9 @@ from pathlib import Path
 import numpy as np
 
 from gcs.contract import parameters as P
-from gcs.contract.excitation import MOTOR_LAG_S
+from gcs.contract.excitation import VEHICLE_ACTUATOR
 from gcs.controller.frames import geometry
+from gcs.estimator.actuator import Actuator
 from gcs.estimator.model import AXES, FRAMES, PAPER_TRUTH, ModelParams, model_for
 from gcs.sim.airframe import VehicleConfig
 from gcs.sim.firmware import FirmwareConfig
@@ -242,12 +243,12 @@ class VehicleDescription:
     damping: np.ndarray = field(default_factory=lambda: PAPER_TRUTH.damping.copy())
     effectiveness: np.ndarray = field(
         default_factory=lambda: PAPER_TRUTH.effectiveness.copy())
-    motor_lag_s: float = MOTOR_LAG_S
+    motor_lag_s: float = VEHICLE_ACTUATOR.lag_s
     motor_delay_s: float = 0.0
     rate_hz: float = 100.0
     excitation: Excitation = field(default_factory=Hover)
     gains: Mapping[str, float] | None = None
-    onboard_motor_lag_s: float = MOTOR_LAG_S
+    onboard_motor_lag_s: float = VEHICLE_ACTUATOR.lag_s
     gyro_noise_std_rad_s: float | None = None
     name: str = "paper"
 
@@ -301,7 +302,7 @@ class VehicleDescription:
 
     @property
     def is_paper_actuator(self) -> bool:
-        return (self.motor_lag_s == MOTOR_LAG_S and self.motor_delay_s == 0.0
+        return (self.motor_lag_s == VEHICLE_ACTUATOR.lag_s and self.motor_delay_s == 0.0
                 and self.rate_hz == 100.0)
 
     def ndi_gains(self) -> dict[str, float]:
@@ -333,8 +334,15 @@ class VehicleDescription:
     # -- the vehicle ---------------------------------------------------------------
     def vehicle_config(self) -> VehicleConfig:
         return VehicleConfig.from_linear_model(
-            self.truth, self.frame, motor_time_constant_s=self.motor_lag_s,
+            self.truth, self.frame, motor_lag_s=self.motor_lag_s,
             motor_delay_s=self.motor_delay_s, gyro_noise_std_rad_s=self.gyro_noise())
+
+    @property
+    def onboard_actuator(self) -> Actuator:
+        """What its onboard estimator compensates, as configured: the hold's half tick
+        and ``onboard_motor_lag_s`` (never the truth)."""
+        return Actuator(self.hold_delay_s, self.onboard_motor_lag_s, "configured",
+                        "configured")
 
     def firmware_config(self, armed: bool = True, repeat: bool = True,
                         test_input_lead_s: float = 3.0) -> FirmwareConfig:
@@ -344,8 +352,7 @@ class VehicleDescription:
         test_input = self.excitation if isinstance(
             self.excitation, PilotSweep | Doublets | SystemIdChirp) else None
         return FirmwareConfig(frame=self.frame, control_rate_hz=self.rate_hz,
-                              input_delay_s=self.hold_delay_s,
-                              input_lag_s=self.onboard_motor_lag_s, armed=armed,
+                              actuator=self.onboard_actuator, armed=armed,
                               test_input=test_input, test_input_repeat=repeat,
                               test_input_lead_s=test_input_lead_s)
 
@@ -387,8 +394,7 @@ class VehicleDescription:
             "parameters": {k: float(v) for k, v in self.truth.named(model).items()},
             "excitation": excitation,
             "gains": self.ndi_gains() or "contract defaults",
-            "onboard": {"input_delay_s": self.hold_delay_s,
-                        "input_lag_s": self.onboard_motor_lag_s},
+            "onboard": {"actuator": self.onboard_actuator.to_dict()},
             "gyro_noise_std_rad_s": self.gyro_noise(),
         }
 
