@@ -512,7 +512,8 @@ def _run_station(settings, args: argparse.Namespace, command: str, dashboard: bo
     if duration is not None and not duration > 0:
         print(f"gcs {command}: error: --duration must be positive", file=sys.stderr)
         return 2
-    station = Station(settings, dashboard=dashboard)
+    station = Station(settings, dashboard=dashboard,
+                      say=lambda text: print(f"gcs {command}: {text}", flush=True))
     try:
         station.start()
     except (RuntimeError, OSError, ValueError) as exc:

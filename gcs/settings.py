@@ -74,6 +74,10 @@ class Settings:
     record_dir: str = _setting(
         "sessions", "where sessions are recorded (one folder per session: tlog, "
         "estimates, events, parameters)")
+    record_min_free_mb: float = _setting(
+        500.0, "warn (strip, REST, console) when the disk holding the recording has less free "
+        "space than this, MB (it warns too within 10 min of full at the current write rate); "
+        "0: only the time left")
     publish_rate_hz: float = _setting(
         25.0, "live state snapshots per second (dashboard attitude and status, REST state)")
     estimate_rate_hz: float = _setting(
@@ -104,6 +108,9 @@ class Settings:
             if not 0 <= getattr(self, name) <= 1.0:
                 raise SettingsError(f"{name} must be between 0 and 1 s, got "
                                     f"{getattr(self, name)}")
+        if not self.record_min_free_mb >= 0:
+            raise SettingsError(f"record_min_free_mb must be 0 or more, got "
+                                f"{self.record_min_free_mb}")
         if self.estimate_rate_hz > self.publish_rate_hz:
             raise SettingsError("estimate_rate_hz must not exceed publish_rate_hz")
         if self.operator_token and len(self.operator_token) < 16:

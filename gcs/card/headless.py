@@ -51,7 +51,7 @@ def run(args: argparse.Namespace, settings: Any) -> int:
     if not (math.isfinite(args.timeout) and args.timeout > 0):
         print("gcs card run: error: --timeout must be positive", file=sys.stderr)
         return 2
-    station = Station(settings, dashboard=False)
+    station = Station(settings, dashboard=False, say=lambda text: say(f"  {text}"))
     try:
         station.start()
     except (RuntimeError, OSError, ValueError) as exc:

@@ -11,19 +11,26 @@ Routes (OpenAPI at ``/docs``, ``/openapi.json``)
 Open (read-only; the server binds 127.0.0.1):
 
 - ``GET /api/health``: ``{"status": "ok" | "degraded" | "lost", "link": {...LinkHealth...,
-  "describe"}, "problems": [...]}``: degraded says why (a slow or lossy link, signing,
-  two senders with the vehicle's id, input refused, the vehicle not answering)
+  "describe"}, "recording": {...RecordingStatus..., "text", "level"} | null,
+  "problems": [...]}``: degraded says why (a slow or lossy link, signing, two senders
+  with the vehicle's id, input refused, the vehicle not answering, not recording:
+  ``not recording: disk full (0.0 MB free) since 12:03:10``, the disk low); a serial
+  link's ``device`` and ``device_problem`` say which device and why it is not open
 - ``GET /api/state``: the session's snapshot (attitude in rad and deg, rates, motors,
   station and onboard estimates with sigma and two_sigma per parameter and the axis's
   verdict, change events with their state, the vehicle's status and parameters, whether
-  the telemetry is stale, sample count and ``sample_rate_hz`` in the vehicle's time).
+  the telemetry is stale, sample count and ``sample_rate_hz`` in the vehicle's time,
+  ``recording_status`` as in ``/api/health``, the latest ``notices``: the link lost,
+  restored, its device reopened, the recording stopped or resumed, each with its
+  ``wall_time_s``, ``source``, ``level`` and ``text``).
   ``vehicle`` says what kind of vehicle it is (``autopilot``: contract, ardupilot, px4),
   its frame and where that came from, its AUTOPILOT_VERSION, the messages the samples
   come from, the answers to the stream-rate requests, and per operator action
   ``{"available", "reason"}``: an action the vehicle lacks is refused (409) with that
   reason
 - ``GET /api/history?seconds=60``: estimate histories for plotting
-- ``GET /api/events``: change events (active, acknowledged, cleared) and the operator log
+- ``GET /api/events``: change events (active, acknowledged, cleared), the operator log and
+  the latest notices
 - ``GET /api/push/plan?source=station``: a push plan to review: its id, and per row the
   value now, the value it would send, ±2σ, the change and why a row is left out (409
   when that source has no estimate yet)
@@ -103,6 +110,15 @@ def link_json(link: Any) -> dict[str, Any]:
     """A ``LinkHealth`` as a dict, with its one-line ``describe()`` for an operator."""
     out = strict_json(link)
     out["describe"] = link.describe()
+    return out
+
+
+def recording_json(status: Any) -> dict[str, Any] | None:
+    """A ``RecordingStatus`` with its one-line ``text`` and ``level`` (None: not recorded)."""
+    if status is None:
+        return None
+    out = strict_json(status)
+    out["text"], out["level"] = status.text, status.level
     return out
 
 
@@ -188,6 +204,8 @@ def snapshot_json(snap: Any) -> dict[str, Any]:
         "health": snap.health,
         "problems": list(snap.problems),
         "rejected_inputs": dict(snap.rejected_inputs),
+        "recording_status": recording_json(snap.recording_status),
+        "notices": strict_json(list(snap.notices)),
     }
 
 
@@ -304,6 +322,7 @@ def create_app(session: StationSession, operator_token: str, *, hosts: Iterable[
     def health() -> dict[str, Any]:
         snap = _call("snapshot", session.snapshot)
         return {"status": snap.health, "link": link_json(snap.link),
+                "recording": recording_json(snap.recording_status),
                 "problems": [*snap.link.problems, *snap.problems]}
 
     published: list[tuple[Any, bytes]] = [(None, b"")]
@@ -334,7 +353,8 @@ def create_app(session: StationSession, operator_token: str, *, hosts: Iterable[
         snap = _call("snapshot", session.snapshot)
         operator = _call("operator_log", session.operator_log)
         return {"changes": [event_json(e) for e in snap.events],
-                "operator": strict_json(list(operator))}
+                "operator": strict_json(list(operator)),
+                "notices": strict_json(list(snap.notices))}
 
     @app.get("/api/push/plan", summary="A push plan to review (id, rows with ±2σ, flags)",
              responses={409: {"description": "that source has no estimate yet"},

@@ -6,8 +6,10 @@ same archive is made while the session runs, after it stopped, or after it was k
 
 - ``estimates.csv``: every estimate with its sigma over the whole session;
 - ``events.jsonl``: change events (every revision; the last one of each id is its
-  final state), the operator's actions and the test cards run (``card``: each run's
-  record as each step ended; the last one of each run id is its outcome);
+  final state), the operator's actions, the test cards run (``card``: each run's
+  record as each step ended; the last one of each run id is its outcome), the link
+  lost and restored, and the recording's gaps (``recording``: where the disk refused
+  it, ``gcs.server.recording``);
 - ``params_before.json`` / ``params_after.json``: the vehicle's parameters when first
   known and at the end;
 - ``settings.json`` (when present): how the station estimated;
@@ -28,22 +30,32 @@ The archive holds the folder's files and:
   overview of the motor terms of every axis;
 - ``report.md``: the same in short, as text.
 
-A live session adds what only it knows (the link, the sample count) as ``live``.
+A gap in the recording (the disk full, an I/O error) is shown for what it is, never
+bridged: the numbers say ``not recorded 12:03:10-12:03:46, 36 s, disk full`` with
+what was lost, every figure shades it and no curve is drawn across it. A recording
+without the session's closing record (killed, or stopped while the disk refused it)
+is said to be so.
+
+A live session adds what only it knows (the link, the sample count, that it is not
+recording now) as ``live``. The archive is written under a temporary name and renamed
+when whole: a full disk leaves no half archive, and says so (``OSError``).
 """
 
 from __future__ import annotations
 
 import base64
+import contextlib
 import csv
 import html
 import io
 import json
 import math
+import os
 import re
 import struct
 import time
 import zipfile
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -62,6 +74,7 @@ from gcs.server.recording import (
     read_settings,
 )
 from gcs.server.state import SOURCES
+from gcs.storage import failure_reason, free_bytes, size_text
 
 REPORT = "report.md"
 REPORT_HTML = "report.html"
@@ -210,10 +223,77 @@ class SessionRecord:
     tlog: TlogFacts
     cards: list[dict] = field(default_factory=list)
     """The test cards run: the last record of each run, in order."""
+    gaps: list[dict] = field(default_factory=list)
+    """Stretches the disk refused (``gcs.server.recording``'s gap records; one not
+    closed has ``to_wall_s`` None: the recording ends in it)."""
+    closed: bool = True
+    """Whether the session's closing record is there (False: killed, or stopped while
+    it could not write)."""
 
     @property
     def t(self) -> np.ndarray:
         return self.columns.get("t", np.empty(0))
+
+
+def read_gaps(events: Sequence[dict]) -> list[dict]:
+    """The recording's gaps from its events: each ``recording again`` record's gap,
+    and a last ``not recording`` without one (still open when the files end)."""
+    gaps: list[dict] = []
+    open_gap = None
+    for e in events:
+        rec = e.get("recording")
+        if not isinstance(rec, dict):
+            continue
+        if rec.get("state") == "not recording":
+            open_gap = {"from_wall_s": e.get("wall_time_s"), "to_wall_s": None,
+                        "reason": rec.get("reason"), "error": rec.get("error")}
+        elif rec.get("state") == "recording again" and isinstance(rec.get("gap"), dict):
+            gaps.append(rec["gap"])
+            open_gap = None
+    if open_gap is not None:
+        gaps.append(open_gap)
+    return gaps
+
+
+def gap_text(gap: Mapping[str, Any]) -> str:
+    """``not recorded 12:03:10-12:03:46, 36 s, disk full`` (and what was lost)."""
+    start = _clock(gap.get("from_wall_s"))
+    reason = gap.get("reason") or "?"
+    if gap.get("to_wall_s") is None:
+        return f"not recorded from {start} to the end of the recording, {reason}"
+    seconds = gap.get("seconds")
+    took = (f"{seconds:.0f} s" if seconds >= 10 else f"{seconds:.1f} s") \
+        if isinstance(seconds, int | float) else "? s"
+    text = f"not recorded {start}-{_clock(gap.get('to_wall_s'))}, {took}, {reason}"
+    dropped = {k: n for k, n in (gap.get("dropped") or {}).items() if n}
+    if dropped:
+        text += " (lost: " + ", ".join(f"{n} {k}" for k, n in dropped.items()) + ")"
+    if gap.get("files_restarted"):
+        text += (f"; {', '.join(gap['files_restarted'])} were removed and begin again "
+                 "after it")
+    return text
+
+
+def gap_spans(record: SessionRecord) -> list[tuple[float, float]]:
+    """Each gap on the vehicle-time axis: from the last estimate row before it to the
+    first after it (the rows dropped say where it was; else the tlog's clock)."""
+    t = record.t
+    spans = []
+    for gap in record.gaps:
+        rows = gap.get("vehicle_time_s")
+        if isinstance(rows, list | tuple) and len(rows) == 2 and None not in rows:
+            lo, hi = float(rows[0]), float(rows[1])
+        else:
+            lo = record.tlog.vehicle_time(gap.get("from_wall_s"))
+            hi = record.tlog.vehicle_time(gap.get("to_wall_s"))
+            if lo is None:
+                continue
+            if hi is None:
+                hi = float(t[-1]) if t.size and gap.get("to_wall_s") is None else lo
+        before, after = t[t < lo], t[t > hi]
+        spans.append((float(before.max()) if before.size else lo,
+                      float(after.min()) if after.size else hi))
+    return spans
 
 
 def read_session(folder: str | Path) -> SessionRecord:
@@ -240,10 +320,13 @@ def read_session(folder: str | Path) -> SessionRecord:
         card = e.get("card")
         if isinstance(card, dict) and isinstance(card.get("steps"), list):
             cards[card.get("id")] = card  # the latest record of each run
+    started = any(isinstance(e.get("session"), dict) for e in events)
+    closed = not started or any(isinstance(e.get("session"), dict)
+                                and e["session"].get("state") == "stopped" for e in events)
     return SessionRecord(folder, read_estimates(folder), events, changes, operator,
                          read_json(folder, PARAMS_BEFORE) or {},
                          read_json(folder, PARAMS_AFTER) or {}, read_json(folder, SETTINGS),
-                         tlog, list(cards.values()))
+                         tlog, list(cards.values()), read_gaps(events), closed)
 
 
 def _same_f32(a: float, b: float) -> bool:
@@ -298,6 +381,27 @@ def _drawn(record: SessionRecord) -> np.ndarray:
     return np.arange(n)[::max(1, math.ceil(n / MAX_DRAWN))]
 
 
+def plotted_rows(record: SessionRecord) -> tuple[np.ndarray, np.ndarray, Callable]:
+    """The rows drawn (``_drawn``), their times with a break at each gap, and how to
+    put the same breaks into a column: a curve never bridges what was not recorded."""
+    k = _drawn(record)
+    t = record.t[k]
+    cuts = np.zeros(max(t.size - 1, 0), dtype=bool)
+    for lo, hi in gap_spans(record):
+        cuts |= (t[:-1] <= lo) & (t[1:] >= hi)
+    at = np.flatnonzero(cuts) + 1
+    if not at.size:
+        return k, t, lambda column: column[k]
+    times = np.insert(t, at, (t[at - 1] + t[at]) / 2)
+    return k, times, lambda column: np.insert(column[k].astype(float), at, np.nan)
+
+
+def _mark_gaps(ax: Any, record: SessionRecord, label: bool) -> None:
+    for n, (lo, hi) in enumerate(gap_spans(record)):
+        ax.axvspan(lo, max(hi, lo), color="#868e96", alpha=0.3, lw=0,
+                   label="not recorded" if label and n == 0 else None)
+
+
 def _series(record: SessionRecord, source: str, term: str) -> tuple[np.ndarray, np.ndarray]:
     n = record.t.size
     v = record.columns.get(f"{source}.{term}", np.full(n, np.nan))
@@ -314,12 +418,10 @@ def _series(record: SessionRecord, source: str, term: str) -> tuple[np.ndarray, 
 
 
 def _draw_term(ax: Any, record: SessionRecord, term: str, color: str, label: bool) -> bool:
-    k = _drawn(record)
-    t = record.t[k]
+    _, t, drawn_rows = plotted_rows(record)
     drawn = False
     for source, style, alpha in (("station", "-", 0.22), ("onboard", "--", 0.12)):
-        v, sd = _series(record, source, term)
-        v, sd = v[k], sd[k]
+        v, sd = (drawn_rows(a) for a in _series(record, source, term))
         if not np.isfinite(v).any():
             continue
         drawn = True
@@ -373,6 +475,7 @@ def axis_figure(record: SessionRecord, model: RegressionModel, axis: str) -> byt
         any_drawn |= _draw_term(ax, record, term, TERM_COLORS[k % len(TERM_COLORS)],
                                 label=True)
         _mark_events(ax, record, axis, labels=k == 0)
+        _mark_gaps(ax, record, label=k == 0)
         ax.set_ylabel(f"{term}\n[rad/s²/µs]", fontsize=8)
         ax.grid(alpha=0.3)
         ax.tick_params(labelsize=7)
@@ -396,19 +499,18 @@ def overview_figure(record: SessionRecord, model: RegressionModel) -> bytes | No
     fig, axes = plt.subplots(len(model.axes), 1, figsize=(9, 2.3 * len(model.axes) + 0.5),
                              sharex=True, squeeze=False)
     any_drawn = False
-    rows = _drawn(record)
-    t = record.t[rows]
+    _, t, drawn_rows = plotted_rows(record)
     for ax, axis_model in zip(axes[:, 0], model.axes, strict=True):
         for k, term in enumerate(axis_model.motor_parameters):
             color = TERM_COLORS[k % len(TERM_COLORS)]
-            v, sd = (a[rows] for a in _series(record, "station", term))
+            v, sd = (drawn_rows(a) for a in _series(record, "station", term))
             if np.isfinite(v).any():
                 any_drawn = True
                 ax.plot(t, v, color=color, lw=1.2, label=term)
                 ok = np.isfinite(v) & np.isfinite(sd)
                 ax.fill_between(t, v - 2 * sd, v + 2 * sd, where=ok, color=color, alpha=0.2,
                                 lw=0)
-            ov = _series(record, "onboard", term)[0][rows]
+            ov = drawn_rows(_series(record, "onboard", term)[0])
             if np.isfinite(ov).any():
                 any_drawn = True
                 ax.plot(t, ov, "--", color=color, lw=0.9)
@@ -416,6 +518,7 @@ def overview_figure(record: SessionRecord, model: RegressionModel) -> bytes | No
             if fy.size:
                 ax.step(fx, fy, where="post", color=color, lw=0.9, ls=":")
         _mark_events(ax, record, axis_model.axis, labels=False)
+        _mark_gaps(ax, record, label=ax is axes[0, 0])
         ax.set_ylabel(f"{axis_model.axis}\n[rad/s²/µs]", fontsize=8)
         ax.grid(alpha=0.3)
         ax.tick_params(labelsize=7)
@@ -424,7 +527,7 @@ def overview_figure(record: SessionRecord, model: RegressionModel) -> bytes | No
     axes[-1, 0].set_xlabel("vehicle time [s]")
     fig.suptitle("motor effectiveness over the session: station solid ±2σ, onboard dashed, "
                  "flown dotted\nlines: change events (red loss, green recovery), operator "
-                 "actions (dash-dot)", fontsize=8)
+                 "actions (dash-dot); grey: not recorded", fontsize=8)
     _margins(fig, len(model.axes))
     out = _png(fig) if any_drawn else None
     plt.close(fig)
@@ -458,6 +561,12 @@ def _wall(wall_s: Any) -> str:
     if not isinstance(wall_s, int | float):
         return "—"
     return time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(wall_s))
+
+
+def _clock(wall_s: Any) -> str:
+    if not isinstance(wall_s, int | float):
+        return "?"
+    return time.strftime("%H:%M:%S", time.localtime(wall_s))
 
 
 def _last_finite(values: np.ndarray | None) -> int | None:
@@ -508,6 +617,16 @@ def _summary(record: SessionRecord, live: Mapping[str, Any] | None) -> list[tupl
     items.append(("change events", str(len(record.changes))))
     items.append(("operator actions", f"{len(record.operator)} "
                                       f"({sum(1 for a in record.operator if a.get('ok'))} done)"))
+    for gap in record.gaps:
+        items.append(("recording gap", gap_text(gap)))
+    if record.gaps:
+        closed = [g for g in record.gaps if g.get("to_wall_s") is not None]
+        items.append(("not recorded in all", f"{sum(g.get('seconds') or 0 for g in closed):.0f} "
+                                             f"s in {len(record.gaps)} gap(s)"))
+    if not record.closed:
+        last = max(walls) if walls else None
+        items.append(("end", f"the recording ends at {_clock(last)} without the session's "
+                             "closing record (killed, or stopped while it could not write)"))
     for k, v in (live or {}).items():
         items.append((f"at export: {k}", _fmt(v)))
     return items
@@ -637,7 +756,10 @@ def report_html(record: SessionRecord, model: RegressionModel,
     parts.append("<h2>Estimates over the session</h2>")
     parts.append("<p class='note'>Station solid, onboard dashed, each with its ±2σ band; the "
                  "flown model dotted (black); vertical lines: change events (red: loss, green: "
-                 "recovery) and operator actions (dash-dot).</p>")
+                 "recovery) and operator actions (dash-dot); grey bands: not recorded.</p>")
+    if record.gaps:
+        parts.append("<p class='gaps'><b>" + "<br>".join(
+            e(gap_text(g)) for g in record.gaps) + "</b></p>")
     for name in (*(a.axis for a in model.axes), "overview"):
         png = figures.get(name)
         if png is not None:
@@ -680,6 +802,8 @@ def report_markdown(folder: Path, model: RegressionModel,
     lines += [f"- {r['axis']} {r['term']}: station {_pm(r['station'])}, onboard "
               f"{_pm(r['onboard'])}, flown {_fmt(r['before'])} -> {_fmt(r['after'])}"
               for r in finals] or ["- none trusted"]
+    lines += ["", "## Recording gaps", ""]
+    lines += [f"- {gap_text(g)}" for g in record.gaps] or ["- none"]
     lines += ["", "## Change events", ""]
     lines += [f"- #{c.get('id', '?')} {c.get('source')}: {c.get('text')}" for c in
               record.changes] or ["- none"]
@@ -716,14 +840,22 @@ def write_archive(folder: str | Path, path: str | Path, model: RegressionModel,
     overview = overview_figure(record, model)
     if overview is not None:
         figures["overview"] = overview
-    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as archive:
-        for item in sorted(folder.iterdir()):
-            if item.is_file() and item.resolve() != path.resolve():
-                archive.write(item, item.name)
-        archive.writestr(REPORT, report_markdown(folder, model, live, record))
-        archive.writestr(REPORT_HTML, report_html(record, model, live, figures))
-        for name, png in figures.items():
-            archive.writestr(FIGURE if name == "overview" else f"{name}.png", png)
+    part = path.with_name(f".{path.name}.part")
+    try:
+        with zipfile.ZipFile(part, "w", compression=zipfile.ZIP_DEFLATED) as archive:
+            for item in sorted(folder.iterdir()):
+                if item.is_file() and item.resolve() not in (path.resolve(), part.resolve()):
+                    archive.write(item, item.name)
+            archive.writestr(REPORT, report_markdown(folder, model, live, record))
+            archive.writestr(REPORT_HTML, report_html(record, model, live, figures))
+            for name, png in figures.items():
+                archive.writestr(FIGURE if name == "overview" else f"{name}.png", png)
+        os.replace(part, path)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            part.unlink(missing_ok=True)
+        raise OSError(exc.errno, f"cannot write the archive {path}: {failure_reason(exc)} "
+                                 f"({size_text(free_bytes(path.parent))} free)") from exc
     return path
 
 

@@ -21,6 +21,13 @@ files are written by the recorder's own thread (``gcs.server.recording``).
 Operator actions go the other way only through the session (``gcs.server.actions``),
 which records who asked for what and what came of it.
 
+Notices (``Notice``): what the operator must hear about as it happens, from the link
+(lost, restored, its serial device gone or reopened: ``LinkEvent``) and from the
+recording (stopped, resumed, the disk low: ``gcs.server.recording``). Each is written
+into ``events.jsonl`` (a link event as ``{"link": {...}}``; the recording writes its
+own), kept among the latest few in the snapshot (REST, the strip), and handed to
+``subscribe_notices`` callbacks (the console: ``gcs.server.station``).
+
 Third-party autopilots (``gcs.contract.autopilots``): when the vehicle's HEARTBEAT
 names ArduPilot or PX4 and its parameter list is not the contract's, the session
 reads the frame from that list (FRAME_CLASS / FRAME_TYPE, PX4's rotor geometry) and
@@ -77,12 +84,18 @@ from gcs.server import report
 from gcs.server.actions import OperatorActions, PushPlan
 from gcs.server.designer import MultisineDesigner
 from gcs.server.events import EventLog
-from gcs.server.recording import PARAMS_AFTER, PARAMS_BEFORE, SessionRecorder
+from gcs.server.recording import (
+    DEFAULT_MIN_FREE_BYTES,
+    PARAMS_AFTER,
+    PARAMS_BEFORE,
+    SessionRecorder,
+)
 from gcs.server.state import (
     SOURCES,
     STALE_AFTER_S,
     ActionResult,
     ChangeReport,
+    Notice,
     OperatorEvent,
     Refusal,
     Snapshot,
@@ -90,7 +103,7 @@ from gcs.server.state import (
 )
 from gcs.server.strict_json import finite_or_none
 from gcs.telemetry.commands import CommandClient, CommandError
-from gcs.telemetry.link import Link, SampleFeed
+from gcs.telemetry.link import Link, LinkEvent, SampleFeed
 from gcs.telemetry.mirror import ExcitationReport, OnboardMirror, RemoteChangeEvent
 from gcs.telemetry.params import ParamClient
 from gcs.telemetry.samples import Sample
@@ -109,6 +122,9 @@ SAMPLE_RATE_WINDOW_S = 2.0
 EVENT_LEAD_S = 5.0
 """A change's onset may lead the newest sample by this much (the vehicle's clock
 runs ahead of the telemetry that reached us); later is not plausible."""
+NOTICES_KEPT = 20
+"""The latest notices the snapshot carries."""
+_LINK_EVENT_LEVELS = {"lost": "alarm", "device lost": "alarm"}
 
 
 def _third_party_config(params: Mapping[str, float], dialect: Autopilot) -> FtrConfig:
@@ -144,6 +160,7 @@ class StationSession:
         action_timeout_s: float = 1.0,
         input_delay_s: float = INPUT_DELAY_S,
         motor_lag_s: float = MOTOR_LAG_S,
+        record_min_free_mb: float = DEFAULT_MIN_FREE_BYTES / 1e6,
         clock: Callable[[], float] = time.time,
     ) -> None:
         if not (0 < publish_rate_hz <= 100):
@@ -189,6 +206,8 @@ class StationSession:
         self._history: deque[tuple[float, dict[str, float | None]]] = deque(
             maxlen=max(1, round(history_s * estimate_rate_hz)))
         self._operator_log: deque[OperatorEvent] = deque(maxlen=10_000)
+        self._notices: deque[Notice] = deque(maxlen=NOTICES_KEPT)
+        self._notice_subscribers: Subscribers[Notice] = Subscribers()
         self._subscribers: Subscribers[Snapshot] = Subscribers()
         self._snapshot: Snapshot | None = None
         self._stop = threading.Event()
@@ -205,10 +224,15 @@ class StationSession:
         self.feed = SampleFeed(link)
         self.feed.subscribe(self._on_sample)
         self._unsubscribe_link = link.subscribe(self._on_message)
+        link_events = getattr(link, "subscribe_events", None)
+        self._unsubscribe_link_events = (link_events(self._on_link_event)
+                                         if link_events is not None else lambda: None)
         self.record_dir = Path(record_dir) if record_dir is not None else None
         self.recorder: SessionRecorder | None = None
         if self.record_dir is not None:
-            self.recorder = SessionRecorder(self.record_dir, link, self._history_keys())
+            self.recorder = SessionRecorder(self.record_dir, link, self._history_keys(),
+                                            min_free_bytes=record_min_free_mb * 1e6,
+                                            notify=self._tell, clock=clock)
         self.mirror.attach(link)
         self.mirror.subscribe(self._on_mirror)
 
@@ -237,6 +261,7 @@ class StationSession:
         self.feed.close()
         self.mirror.detach()
         self._unsubscribe_link()
+        self._unsubscribe_link_events()
         if self.recorder is not None:
             self.recorder.params(PARAMS_AFTER, self._known_params())
             snap = self._snapshot
@@ -291,6 +316,15 @@ class StationSession:
     def operator_log(self) -> list[OperatorEvent]:
         return list(self._operator_log)
 
+    def notices(self) -> list[Notice]:
+        """The latest notices, oldest first (``NOTICES_KEPT``)."""
+        return list(self._notices)
+
+    def subscribe_notices(self, callback: Callable[[Notice], None]) -> Callable[[], None]:
+        """``callback(notice)`` as each notice comes (on the link's receive thread or
+        the recorder's writer thread: be quick); returns the unsubscribe function."""
+        return self._notice_subscribers.subscribe(callback)
+
     # -- operator actions (gcs.server.actions) ----------------------------------------
     def set_excitation(self, on: bool, who: str) -> ActionResult:
         return self.actions.set_excitation(on, who)
@@ -322,7 +356,7 @@ class StationSession:
         self.recorder.flush()
         snap = self.snapshot()
         live = {"vehicle time": snap.vehicle_time_s, "samples": snap.samples,
-                "link": snap.link.describe()}
+                "link": snap.link.describe(), "recording": self.recorder.status.text}
         return report.write_archive(self.record_dir, path, self.model, live)
 
     # -- what the actions see ---------------------------------------------------------
@@ -363,6 +397,20 @@ class StationSession:
 
     def _record_change(self, report: ChangeReport) -> None:
         self._log_event({"change": asdict(report)})
+
+    def _on_link_event(self, event: LinkEvent) -> None:
+        """The link lost, restored, its device gone or reopened: recorded and told."""
+        self._log_event({"link": {"event": event.kind, "text": event.text,
+                                  "device": event.device, "seconds": event.seconds,
+                                  "detail": event.detail}})
+        self._tell(Notice(self._clock(), "link", _LINK_EVENT_LEVELS.get(event.kind, "info"),
+                          event.text))
+
+    def _tell(self, notice: Notice) -> None:
+        """A notice for the snapshot and the listeners (the recording writes its own
+        into events.jsonl; the link's are written by ``_on_link_event``)."""
+        self._notices.append(notice)
+        self._notice_subscribers.notify(notice)
 
     def _report_station_events(self, events: list, epoch: int) -> None:
         for index, e in enumerate(events):
@@ -783,6 +831,8 @@ class StationSession:
             recording=str(self.record_dir) if self.record_dir is not None else None,
             problems=self._problems(),
             rejected_inputs=dict(self._rejected),
+            recording_status=self.recorder.status if self.recorder is not None else None,
+            notices=tuple(self._notices),
         )
 
     def _problems(self) -> tuple[str, ...]:
@@ -801,9 +851,9 @@ class StationSession:
             problems.append(f"the vehicle did not confirm {len(unanswered)} request(s) in "
                             f"the last {UNANSWERED_WINDOW_S:.0f} s (last: "
                             f"{unanswered[-1].action}: {unanswered[-1].message})")
-        if self.recorder is not None and self.recorder.write_errors:
-            problems.append(f"the recording failed to write {self.recorder.write_errors} "
-                            "time(s)")
+        recording = self.recorder.status if self.recorder is not None else None
+        if recording is not None and recording.level != "ok":
+            problems.append(recording.text)  # not recording, or the disk is low
         return tuple(problems)
 
     # -- history and recording --------------------------------------------------------

@@ -7,11 +7,13 @@ session builds the next one.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from enum import StrEnum
 
 from gcs.estimator.model import AxisEstimate
 from gcs.estimator.verdict import Verdict
+from gcs.storage import size_text, time_left_text
 from gcs.telemetry.link import LinkHealth
 
 SOURCES = ("station", "onboard")
@@ -135,6 +137,84 @@ class ActionResult:
             object.__setattr__(self, "refusal", None if self.ok else Refusal.FAILED)
 
 
+NOTICE_LEVELS = ("info", "warn", "alarm")
+
+
+@dataclass(frozen=True)
+class Notice:
+    """Something the operator must hear about once, as it happens (the link lost or
+    its device reopened, the recording stopped or resumed, the disk running low): said
+    on the console, listed in REST ``/api/state`` and ``/api/events``, shown a while on
+    the status strip, and written into the recording's events."""
+
+    wall_time_s: float
+    source: str
+    level: str
+    text: str
+
+    def __post_init__(self) -> None:
+        if self.level not in NOTICE_LEVELS:
+            raise ValueError(f"a notice's level is one of {NOTICE_LEVELS}, got {self.level!r}")
+
+
+def clock_text(wall_s: float | None) -> str:
+    """``12:03:10`` (the station's local time)."""
+    return "?" if wall_s is None else time.strftime("%H:%M:%S", time.localtime(wall_s))
+
+
+@dataclass(frozen=True)
+class RecordingStatus:
+    """Whether the session's files are being written (``gcs.server.recording``).
+
+    ``recording`` False: nothing is saved since ``since_wall_s``, because of ``reason``
+    (``disk full``, ``I/O error``, ``read-only file system``, ``file or folder
+    removed``...; ``error``: the system's words and the file). ``free_bytes``: space
+    left on the recording's filesystem; ``write_rate_bytes_s``: what the recording
+    writes per second lately, and ``time_left_s`` the time until the disk is full at
+    that rate (None: not known yet); ``warning``: the disk is low (under the station's
+    threshold or minutes from full). ``gaps``: stretches not recorded so far, and
+    ``not_recorded_s`` their total; ``dropped``: records not saved, by file.
+    """
+
+    folder: str
+    recording: bool = True
+    reason: str | None = None
+    error: str | None = None
+    since_wall_s: float | None = None
+    free_bytes: int | None = None
+    write_rate_bytes_s: float | None = None
+    time_left_s: float | None = None
+    warning: str | None = None
+    bytes_written: int = 0
+    gaps: int = 0
+    not_recorded_s: float = 0.0
+    dropped: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def level(self) -> str:
+        """``alarm`` (not recording), ``warn`` (the disk is low) or ``ok``."""
+        if not self.recording:
+            return "alarm"
+        return "warn" if self.warning else "ok"
+
+    @property
+    def text(self) -> str:
+        """``not recording: disk full (0.0 MB free) since 12:03:10``, the warning, or
+        ``recording, 12.3 MB written, 1.2 GB free (about 14 h at 23 kB/s)``."""
+        if not self.recording:
+            return (f"not recording: {self.reason} ({size_text(self.free_bytes)} free) "
+                    f"since {clock_text(self.since_wall_s)}")
+        if self.warning:
+            return self.warning
+        text = f"recording, {size_text(self.bytes_written)} written"
+        if self.free_bytes is not None:
+            text += f", {size_text(self.free_bytes)} free"
+            if self.time_left_s is not None and self.write_rate_bytes_s:
+                text += (f" (about {time_left_text(self.time_left_s)} at "
+                         f"{size_text(self.write_rate_bytes_s)}/s)")
+        return text
+
+
 @dataclass(frozen=True)
 class Snapshot:
     """The station's state at one instant."""
@@ -168,6 +248,10 @@ class Snapshot:
     failing to write."""
     rejected_inputs: dict[str, int] = field(default_factory=dict)
     """Values from the link the contract refused, by kind (never stored as state)."""
+    recording_status: RecordingStatus | None = None
+    """Whether the recording is written now, and the disk's room (None: not recorded)."""
+    notices: tuple[Notice, ...] = ()
+    """The latest notices, oldest first (a bounded few)."""
 
     @property
     def health(self) -> str:

@@ -4,19 +4,24 @@ started and stopped together (``gcs serve``; ``gcs demo`` adds the simulated veh
 Each session records into its own folder under ``record_dir`` (named by its UTC start
 time). The operator token comes from the settings (``operator_token``, its file or
 the environment); without one a fresh token is made for this run and shown once to
-whoever started the station.
+whoever started the station. ``say`` (the console's print, for ``gcs serve``) hears
+the session's notices as they come: ``12:03:10 link lost: no vehicle heartbeat for
+3 s``, ``12:03:12 serial device /dev/ttyUSB0 reopened after 2.1 s``, ``12:04:40 not
+recording: disk full (0.0 MB free) ...``.
 """
 
 from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from gcs.server.app import bound_address, create_app, serve
 from gcs.server.app import stop as stop_rest
 from gcs.server.auth import new_token
 from gcs.server.session import StationSession
+from gcs.server.state import Notice, clock_text
 from gcs.settings import Settings
 from gcs.telemetry.link import Link
 
@@ -24,8 +29,10 @@ from gcs.telemetry.link import Link
 class Station:
     """``Station(settings).start()``; ``urls()``; ``stop()`` (idempotent)."""
 
-    def __init__(self, settings: Settings, dashboard: bool = True) -> None:
+    def __init__(self, settings: Settings, dashboard: bool = True,
+                 say: Callable[[str], None] | None = None) -> None:
         self.settings = settings
+        self._say = say
         given = settings.read_operator_token()
         self.token = given or new_token()
         self.token_generated = not given
@@ -48,8 +55,11 @@ class Station:
                 self.link, frame=s.frame, record_dir=self.record_dir,
                 publish_rate_hz=s.publish_rate_hz, estimate_rate_hz=s.estimate_rate_hz,
                 action_timeout_s=s.action_timeout_s, input_delay_s=s.input_delay_s,
-                motor_lag_s=s.motor_lag_s,
-            ).start()
+                motor_lag_s=s.motor_lag_s, record_min_free_mb=s.record_min_free_mb,
+            )
+            if self._say is not None:
+                self.session.subscribe_notices(self._tell)
+            self.session.start()
             from gcs.card.rest import card_routes
             from gcs.card.service import CardService
 
@@ -67,6 +77,9 @@ class Station:
             self.stop()
             raise
         return self
+
+    def _tell(self, notice: Notice) -> None:
+        self._say(f"{clock_text(notice.wall_time_s)} {notice.text}")
 
     def urls(self) -> dict[str, str]:
         out = {}

@@ -23,7 +23,24 @@ an event, joins both (each wakes within ~50 ms) and closes the connection.
   pymavlink connection (encoding with its sequence number and signing timestamp,
   writing, and parsing), so the receive thread never blocks a sender for longer than
   one message's decoding. ``health()`` and ``vehicle`` read a snapshot under a second
-  lock and may also be called from any thread.
+  lock and may also be called from any thread. ``subscribe_sent`` callbacks get each
+  message the station sent, on the sender's thread, after it went out (the tlog
+  records both directions).
+
+What happens on the link (``LinkEvent``)
+----------------------------------------
+``subscribe_events`` callbacks get, on the receive thread: ``lost`` (no vehicle
+heartbeat for ``heartbeat_timeout_s``), ``restored`` (a heartbeat again, with how long
+there was none), and on a serial link ``device lost`` and ``device reopened``.
+
+A serial device that was pulled (``gcs.telemetry.serial_device``: one device, a glob
+pattern or a list of candidates in the connection string) is seen at once: reading
+or writing it fails, or its path no longer names the device that was opened (checked
+every second while nothing arrives). The receive thread closes it and looks for the
+candidates every ``reopen_period_s`` (0.5 s): the first that exists is opened (the
+same name or a new one), and the link goes on with its counters, its signing key and
+its sequence number. While the device is gone nothing is sent: ``send`` counts the
+message in ``not_sent`` instead of failing on a dead port, and the heartbeat waits.
 
 Which messages are the vehicle's
 --------------------------------
@@ -64,6 +81,10 @@ What health means (``LinkHealth``)
   ``rate_window_s`` (2 s);
 - ``callback_errors``: subscriber exceptions; ``io_errors``: errors reading or writing
   the connection (the loop carries on); ``unknown_messages``: ids the dialect lacks;
+- ``device``: a serial link's device (the one open, or the one lost);
+  ``device_problem``: in words, why it is not open now (None while it is);
+  ``reopens``: how many times it was opened again; ``not_sent``: messages not sent
+  because the device was gone;
 - ``signing``: ``off`` (no key, nothing signed), ``on`` (key set, the vehicle's
   signatures good), ``no key: the vehicle signs`` (it will refuse what the station
   sends), ``wrong key`` (signed with another key), ``vehicle unsigned`` (key set, the
@@ -77,6 +98,7 @@ What health means (``LinkHealth``)
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 from collections import deque
@@ -105,6 +127,7 @@ from gcs.contract.dialect import (
 from gcs.telemetry.held_samples import HeldSampleAssembler
 from gcs.telemetry.samples import AssemblerStats, Sample, SampleAssembler
 from gcs.telemetry.sequence import SequenceCounter
+from gcs.telemetry.serial_device import device_error, raise_on_write_failure, serial_target
 from gcs.telemetry.subscribers import Subscribers
 
 DEFAULT_CONNECTION = "udpin:127.0.0.1:14550"
@@ -131,6 +154,9 @@ NOMINAL_IMU_HZ = 100.0
 DEGRADED_RATE = 0.8
 """An IMU stream below this fraction of nominal is a degraded link."""
 DEGRADED_LOSS_PERCENT = 5.0
+LINK_EVENT_KINDS = ("lost", "restored", "device lost", "device reopened")
+DEVICE_CHECK_S = 1.0
+"""While nothing arrives, a serial link checks this often that its device is still there."""
 
 
 def is_vehicle_heartbeat(msg) -> bool:
@@ -147,6 +173,24 @@ def _enum_name(enum: str, value: int) -> str:
 def _refuse_unsigned(_mav, _msg_id: int) -> bool:
     """Signing's allow_unsigned_callback: with a key set, nothing unsigned is accepted."""
     return False
+
+
+@dataclass(frozen=True)
+class LinkEvent:
+    """What happened on the link (module docstring): ``kind`` (``LINK_EVENT_KINDS``),
+    ``text`` in an operator's words, the serial ``device`` concerned, ``seconds`` the
+    link or device was down (``restored``, ``device reopened``), ``detail`` (the
+    system's words for a lost device)."""
+
+    kind: str
+    text: str
+    device: str | None = None
+    seconds: float | None = None
+    detail: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in LINK_EVENT_KINDS:
+            raise ValueError(f"a link event is one of {LINK_EVENT_KINDS}, got {self.kind!r}")
 
 
 @dataclass(frozen=True)
@@ -174,6 +218,10 @@ class LinkHealth:
     systems: dict[int, dict] = field(default_factory=dict)
     conflict: str | None = None
     problems: tuple[str, ...] = ()
+    device: str | None = None
+    device_problem: str | None = None
+    reopens: int = 0
+    not_sent: int = 0
 
     @property
     def status(self) -> str:
@@ -195,9 +243,12 @@ class LinkHealth:
         else:
             imu_hz = max((self.rates_hz.get(k, 0.0) for k in IMU_TYPES), default=0.0)
             text = f"link up, {imu_hz:.0f} Hz IMU, {self.loss_percent:.1f} % lost"
+        if self.device_problem and self.device_problem not in self.problems:
+            text += f"; {self.device_problem}"
         extras = [(self.bad_packets, "bad packets"),
                   (self.signature_rejected, "refused by signing"),
-                  (self.callback_errors, "callback errors"), (self.io_errors, "I/O errors")]
+                  (self.callback_errors, "callback errors"), (self.io_errors, "I/O errors"),
+                  (self.not_sent, "not sent"), (self.reopens, "device reopened")]
         return text + "".join(f", {n} {what}" for n, what in extras if n)
 
 
@@ -209,13 +260,14 @@ class Link:
                  clock: Callable[[], float] = time.monotonic,
                  heartbeat_period_s: float = 1.0, rate_window_s: float = 2.0,
                  poll_s: float = 0.05, vehicle_system: int | None = None,
-                 nominal_imu_hz: float = NOMINAL_IMU_HZ) -> None:
+                 nominal_imu_hz: float = NOMINAL_IMU_HZ, reopen_period_s: float = 0.5) -> None:
         if not isinstance(connection, str) or not connection.strip():
             raise ValueError(f"connection must be a pymavlink connection string, "
                              f"got {connection!r}")
         for name, value in (("heartbeat_timeout_s", heartbeat_timeout_s),
                             ("heartbeat_period_s", heartbeat_period_s),
-                            ("rate_window_s", rate_window_s), ("poll_s", poll_s)):
+                            ("rate_window_s", rate_window_s), ("poll_s", poll_s),
+                            ("reopen_period_s", reopen_period_s)):
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
         if not callable(clock):
@@ -224,6 +276,8 @@ class Link:
                 isinstance(vehicle_system, int) and 1 <= vehicle_system <= 255):
             raise ValueError(f"vehicle_system must be a system id 1..255, got {vehicle_system!r}")
         self.connection = connection
+        self.serial = serial_target(connection)  # None: not a serial link
+        self.reopen_period_s = float(reopen_period_s)
         self.heartbeat_timeout_s = float(heartbeat_timeout_s)
         self.heartbeat_period_s = float(heartbeat_period_s)
         self.rate_window_s = float(rate_window_s)
@@ -237,6 +291,20 @@ class Link:
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._subscribers: Subscribers[object] = Subscribers()
+        self._sent_subscribers: Subscribers[object] = Subscribers()
+        self._event_subscribers: Subscribers[LinkEvent] = Subscribers()
+        self._device: str | None = None  # the serial device open (or lost)
+        self._device_id: tuple[int, int] | None = None  # its (st_dev, st_ino, ...) at opening
+        self._device_lost: tuple[float, str] | None = None  # (when, why): not open now
+        self._device_failed: str | None = None  # a sender saw it fail: the receiver acts
+        self._reopen_error: str | None = None
+        self._reopens = 0
+        self._not_sent = 0
+        self._was_connected = False
+        self._lost_heartbeat_at: float | None = None  # the last heartbeat before a loss
+        self._next_watch = -math.inf
+        self._last_device_check = -math.inf
+        self._last_reopen_try = -math.inf  # time.monotonic() of the last try
 
         self._pinned = vehicle_system
         self._vehicle = (vehicle_system or VEHICLE_SYSTEM_ID, VEHICLE_COMPONENT_ID)
@@ -262,13 +330,14 @@ class Link:
         """Open the connection and start the receive and heartbeat threads."""
         if self._conn is not None or self._stop.is_set():
             raise RuntimeError("a Link is started once")
-        conn = connect(self.connection, STATION_SYSTEM_ID, STATION_COMPONENT_ID)
-        conn.mav.robust_parsing = True  # bad bytes come back as BAD_DATA, never raise
-        track_senders(conn)
-        if self._signing_key is not None:
-            conn.setup_signing(self._signing_key, sign_outgoing=True,
-                               allow_unsigned_callback=_refuse_unsigned)
-        self._conn = conn
+        if self.serial is not None:
+            device = self.serial.find()
+            if device is None:
+                raise OSError(f"no serial device: nothing at {self.serial.describe()}")
+            self._conn = self._open(device)
+            self._device = device
+        else:
+            self._conn = self._open(self.connection)
         self._threads = [
             threading.Thread(target=self._receive_loop, name="mavlink-rx", daemon=True),
             threading.Thread(target=self._heartbeat_loop, name="mavlink-hb", daemon=True),
@@ -276,6 +345,24 @@ class Link:
         for thread in self._threads:
             thread.start()
         return self
+
+    def _open(self, where: str):
+        """A pymavlink connection to ``where`` (a connection string, or a serial
+        device at the target's baud) as the station, set up as the link reads it."""
+        if self.serial is not None:
+            conn = connect(where, STATION_SYSTEM_ID, STATION_COMPONENT_ID,
+                           baud=self.serial.baud)
+            raise_on_write_failure(conn)
+            st = os.stat(where)
+            self._device_id = (st.st_dev, st.st_ino, st.st_rdev)
+        else:
+            conn = connect(where, STATION_SYSTEM_ID, STATION_COMPONENT_ID)
+        conn.mav.robust_parsing = True  # bad bytes come back as BAD_DATA, never raise
+        track_senders(conn)
+        if self._signing_key is not None:
+            conn.setup_signing(self._signing_key, sign_outgoing=True,
+                               allow_unsigned_callback=_refuse_unsigned)
+        return conn
 
     def stop(self) -> None:
         """Stop both threads and close the connection (idempotent)."""
@@ -319,7 +406,28 @@ class Link:
         if not self.running:
             raise RuntimeError("the link is not running")
         with self._io_lock:
-            self._conn.mav.send(msg)
+            if self._device_lost is not None or self._device_failed is not None:
+                self._not_sent += 1  # the device is gone: the station says so, not send
+                return
+            if self.serial is None:
+                self._conn.mav.send(msg)
+            else:
+                try:
+                    self._conn.mav.send(msg)
+                except Exception as exc:  # the device went: the receive thread reopens it
+                    self._device_failed = f"write failed: {device_error(exc)}"
+                    self._not_sent += 1
+                    return
+        self._sent_subscribers.notify(msg)
+
+    def subscribe_sent(self, callback: Callable[[object], None]) -> Callable[[], None]:
+        """Call ``callback(msg)`` for each message the station sent, on the sender's
+        thread, after it went out. Returns the unsubscribe function."""
+        return self._sent_subscribers.subscribe(callback)
+
+    def subscribe_events(self, callback: Callable[[LinkEvent], None]) -> Callable[[], None]:
+        """Call ``callback(event)`` on the receive thread for each ``LinkEvent``."""
+        return self._event_subscribers.subscribe(callback)
 
     # -- receiving ---------------------------------------------------------------------
 
@@ -362,6 +470,9 @@ class Link:
             signing = self._signing_state(now)
             conflict = self._conflict(now)
             problems = self._problems(now, rates, seq, signing, conflict) if connected else ()
+            device_problem = self._device_words(now)
+            if connected and device_problem:  # heard lately, but nothing more can come
+                problems = (*problems, device_problem)
             return LinkHealth(
                 connected=connected,
                 vehicle=self._vehicle,
@@ -385,7 +496,23 @@ class Link:
                          if k != self._vehicle[0]},
                 conflict=conflict,
                 problems=problems,
+                device=self._device,
+                device_problem=device_problem,
+                reopens=self._reopens,
+                not_sent=self._not_sent,
             )
+
+    def _device_words(self, now: float) -> str | None:
+        """Why the serial device is not open, in words (None: it is, or no serial)."""
+        lost = self._device_lost
+        if lost is None:
+            return None
+        since, why = lost
+        text = (f"{self._device} gone for {now - since:.1f} s ({why}); looking for "
+                f"{self.serial.describe()} every {self.reopen_period_s:g} s")
+        if self._reopen_error:
+            text += f" (last try: {self._reopen_error})"
+        return text
 
     def _signing_state(self, now: float) -> str:
         """The signing word of ``LinkHealth`` from what was seen in the last 5 s."""
@@ -442,27 +569,138 @@ class Link:
     # -- threads -----------------------------------------------------------------------
 
     def _receive_loop(self) -> None:
-        conn = self._conn
         while not self._stop.is_set():
+            if self.serial is not None and (self._device_lost is not None
+                                            or self._device_failed is not None):
+                self._reopen_device()
+                self._watch()
+                continue
+            conn = self._conn
             try:
                 with self._io_lock:
                     msg, truncated = receive(conn)
+                if msg is None and not truncated:
+                    conn.select(self.poll_s)  # wakes as soon as bytes arrive
+            except Exception as exc:  # a socket error, a device gone, a pymavlink surprise
+                self._transport_failed(exc)
+                continue
+            try:
                 if truncated:  # a datagram ended inside a packet: its tail is dropped
                     with self._state_lock:
                         self._counts["bad_packets"] += 1
-                    continue
-                if msg is None:
-                    conn.select(self.poll_s)  # wakes as soon as bytes arrive
-                    continue
-                self._note_signatures(conn.mav.signing)
-                self._handle(msg, conn.last_sender)
-            except Exception:  # a socket error, a pymavlink surprise: count, carry on
+                elif msg is not None:
+                    self._note_signatures(conn.mav.signing)
+                    self._handle(msg, conn.last_sender)
+                self._watch()
+            except Exception:  # a pymavlink surprise: count, carry on
                 with self._state_lock:
                     self._counts["io_errors"] += 1
                 self._stop.wait(self.poll_s)
 
+    def _transport_failed(self, exc: Exception) -> None:
+        """Reading failed: a serial device is gone; anything else is counted."""
+        if self.serial is not None:
+            self._lose_device(f"read failed: {device_error(exc)}")
+            return
+        with self._state_lock:
+            self._counts["io_errors"] += 1
+        self._stop.wait(self.poll_s)
+
+    def _watch(self) -> None:
+        """Heartbeat lost and restored (as ``LinkEvent`` s), and, while nothing comes,
+        whether a serial device is still there; at most every ``poll_s``."""
+        now = self._clock()
+        if now < self._next_watch:
+            return
+        self._next_watch = now + self.poll_s
+        with self._state_lock:
+            last = self._last_heartbeat
+            quiet = self._last_message is None or now - self._last_message >= DEVICE_CHECK_S
+        if self.serial is not None and self._device_lost is None and quiet:
+            self._check_device(now)
+        connected = last is not None and now - last <= self.heartbeat_timeout_s
+        if connected == self._was_connected:
+            return
+        self._was_connected = connected
+        if not connected:
+            self._lost_heartbeat_at = last
+            self._emit(LinkEvent("lost", f"link lost: no vehicle heartbeat for "
+                                         f"{self.heartbeat_timeout_s:g} s", self._device))
+        elif self._lost_heartbeat_at is not None:
+            down = last - self._lost_heartbeat_at
+            self._emit(LinkEvent("restored", f"link restored: vehicle heartbeat again after "
+                                             f"{down:.1f} s", self._device, down))
+
+    def _check_device(self, now: float) -> None:
+        if now - self._last_device_check < DEVICE_CHECK_S:
+            return
+        self._last_device_check = now
+        try:
+            st = os.stat(self._device)
+            same = (st.st_dev, st.st_ino, st.st_rdev) == self._device_id
+        except OSError:
+            same = False
+        if not same:
+            self._lose_device(f"{self._device} no longer names the device opened")
+
+    def _lose_device(self, why: str) -> None:
+        """The serial device is gone: close it; the receive loop looks for it again."""
+        now = self._clock()
+        with self._state_lock:
+            self._device_lost = (now, why)
+            self._device_failed = None
+            self._reopen_error = None
+        with self._io_lock:
+            try:
+                self._conn.close()
+            except Exception:  # a dead port may not close cleanly: it is gone either way
+                pass
+        self._emit(LinkEvent("device lost", f"serial device {self._device} gone ({why}); "
+                                            f"looking for {self.serial.describe()} every "
+                                            f"{self.reopen_period_s:g} s",
+                             self._device, detail=why))
+
+    def _reopen_device(self) -> None:
+        """One try at the serial candidates, ``reopen_period_s`` after the last one (a
+        device that opens and fails at once is not hammered)."""
+        if self._device_lost is None:  # a sender saw it fail first
+            self._lose_device(self._device_failed or "write failed")
+        wait = self._last_reopen_try + self.reopen_period_s - time.monotonic()
+        if wait > 0 and self._stop.wait(wait):
+            return
+        self._last_reopen_try = time.monotonic()
+        device = self.serial.find()
+        if device is not None:
+            try:
+                conn = self._open(device)
+            except Exception as exc:  # there, not openable yet (permissions, busy)
+                with self._state_lock:
+                    self._reopen_error = f"{device}: {exc}"
+            else:
+                old = self._conn
+                conn.mav.seq = old.mav.seq  # the station's packets keep their numbering
+                now = self._clock()
+                with self._io_lock, self._state_lock:
+                    self._conn = conn
+                    since = self._device_lost[0]
+                    previous, self._device = self._device, device
+                    self._device_lost = None
+                    self._device_failed = None
+                    self._reopen_error = None
+                    self._reopens += 1
+                moved = "" if device == previous else f" (was {previous})"
+                self._emit(LinkEvent("device reopened",
+                                     f"serial device {device} reopened{moved} after "
+                                     f"{now - since:.1f} s", device, now - since))
+
+    def _emit(self, event: LinkEvent) -> None:
+        self._event_subscribers.notify(event)
+
     def _heartbeat_loop(self) -> None:
         while not self._stop.is_set():
+            if self._device_lost is not None:  # nothing to send it on
+                self._stop.wait(self.heartbeat_period_s)
+                continue
             try:
                 self.send(self._conn.mav.heartbeat_encode(
                     mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,

@@ -17,6 +17,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from gcs.storage import size_text
 from gcs.ui import format as fmt
 
 
@@ -24,12 +25,6 @@ def archive_name(wall_s: float | None = None) -> str:
     """``gcs-session-20261213-231906.zip`` (the station's local time)."""
     return time.strftime("gcs-session-%Y%m%d-%H%M%S.zip",
                          time.localtime(time.time() if wall_s is None else wall_s))
-
-
-def size_text(n: int) -> str:
-    if n < 1024 * 1024:
-        return f"{n / 1024:.0f} kB"
-    return f"{n / (1024 * 1024):.1f} MB"
 
 
 class ExportPanel:

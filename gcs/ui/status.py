@@ -18,13 +18,20 @@ sequence numbers, so a bad minute long ago does not colour today's figure).
 The strip's indicators: link (with IMU rate and recent loss), vehicle armed and
 mode, excitation (EXC_ENABLE), adaptive mode (FTR_ADAPT), the fault this station
 injected (which motor), the change alarms (active, not yet acknowledged), signing,
-recording, and the vehicle time with the attitude in degrees.
+recording (green while written; amber ``DISK LOW`` when the disk is under the
+station's threshold or minutes from full; red ``NOT RECORDING: disk full (0.0 MB
+free)`` when the disk refuses it, ``gcs.server.recording``), and the vehicle time
+with the attitude in degrees. Under them, the notices of the last ``NOTICE_SHOW_S``
+(the link lost or restored, its serial device reopened, the recording stopped or
+resumed), each with its time.
 
 The banner, and what greys: with the link lost, or no telemetry sample for 0.5 s
-(``Snapshot.stale``), the banner says so with its age (``LINK LOST 4.2 s``), and the
-estimates (plots and readouts) grey out; the 3D view marks itself (``gcs.ui.scene``).
+(``Snapshot.stale``), the banner says so with its age (``LINK LOST 4.2 s``) and, on a
+serial link whose device is gone, which device and that the station looks for it;
+the estimates (plots and readouts) grey out; the 3D view marks itself (``gcs.ui.scene``).
 When the session stops publishing, the banner says the station is not updating; when
-the station stops, the page says ``STATION STOPPED``. Should the page stop hearing
+the station stops, the page says ``STATION STOPPED``. With the link fine and the
+recording stopped, an amber banner says ``NOT RECORDING``. Should the page stop hearing
 from the station at all (the station killed, the network gone), a watchdog in the
 strip's own HTML (a CSS animation restarted by every update) covers it after
 ``WATCHDOG_S`` with "no update from the station": a page never keeps saying "link
@@ -41,6 +48,7 @@ from dataclasses import dataclass
 from pathlib import PurePath
 from typing import Any
 
+from gcs.storage import size_text
 from gcs.ui import format as fmt
 
 IMU_TYPES = ("HIGHRES_IMU", "SCALED_IMU", "RAW_IMU")
@@ -51,6 +59,9 @@ LOSS_WINDOW_S = 5.0
 """The window of the loss figure the strip shows."""
 SNAPSHOT_LATE_S = 1.5
 """A session snapshot older than this: the station is not updating."""
+NOTICE_SHOW_S = 30.0
+"""A notice stays on the strip this long."""
+NOTICES_SHOWN = 3
 
 _GREY_ESTIMATES = (".uplot-container{opacity:0.45;filter:grayscale(1)}"
                    ".gcs-readout{opacity:0.5;filter:grayscale(1)}")
@@ -99,8 +110,10 @@ class LinkAssessor:
         if link.heartbeat_age_s is None:
             return LinkState("waiting", "off", imu, recent, age, ("no vehicle heartbeat yet",))
         if not link.connected:
+            device = getattr(link, "device_problem", None)
             return LinkState("lost", "alarm", imu, recent, age,
-                             (f"no heartbeat for {fmt.duration(link.heartbeat_age_s)}",))
+                             (f"no heartbeat for {fmt.duration(link.heartbeat_age_s)}",
+                              *((device,) if device else ())))
         problems = tuple(str(p) for p in (getattr(link, "problems", ()) or ()))
         if problems:
             return LinkState("degraded", "warn", imu, recent, age, problems)
@@ -166,7 +179,8 @@ def _banner(snap: Any, link: LinkState, now_s: float) -> Banner | None:
                                "everything shown is old")
     t = fmt.vehicle_time(snap.vehicle_time_s)
     if link.word == "lost":
-        return Banner("alarm", f"LINK LOST {fmt.duration(link.age_s)}: no heartbeat; "
+        device = "".join(f"; {r}" for r in link.reasons[1:])
+        return Banner("alarm", f"LINK LOST {fmt.duration(link.age_s)}: no heartbeat{device}; "
                                f"estimates and the 3D view show the last data (t = {t})")
     if link.word == "waiting":
         return Banner("off", "WAITING FOR THE VEHICLE: no heartbeat yet")
@@ -175,7 +189,43 @@ def _banner(snap: Any, link: LinkState, now_s: float) -> Banner | None:
                                f"estimates stale, the 3D view frozen (t = {t})")
     if link.word == "degraded":
         return Banner("warn", "LINK DEGRADED: " + "; ".join(link.reasons))
+    recording = getattr(snap, "recording_status", None)
+    if recording is not None and not recording.recording:
+        return Banner("warn", f"NOT RECORDING: {recording.reason} "
+                              f"({size_text(recording.free_bytes)} free) since "
+                              f"{fmt.wall_clock(recording.since_wall_s)}: the flight goes on; "
+                              "telemetry and estimates are not saved until the disk takes "
+                              "them again")
     return None
+
+
+def rec_chip(snap: Any) -> str:
+    """The REC indicator: the folder's name while written, ``DISK LOW`` when the disk is
+    low, ``NOT RECORDING`` with the reason and the free space when it is not written."""
+    recording = getattr(snap, "recording_status", None)
+    if not snap.recording:
+        return fmt.chip("REC", "NOT RECORDED", "warn")
+    name = PurePath(snap.recording).name
+    if recording is None:
+        return fmt.chip("REC", name, "ok", snap.recording)
+    if not recording.recording:
+        return fmt.chip("REC", f"NOT RECORDING: {recording.reason} "
+                               f"({size_text(recording.free_bytes)} free)", "alarm",
+                        f"{recording.text}; {recording.error}")
+    if recording.warning:
+        return fmt.chip("REC", f"{name} · DISK LOW {size_text(recording.free_bytes)}", "warn",
+                        recording.warning)
+    return fmt.chip("REC", name, "ok", f"{snap.recording}: {recording.text}")
+
+
+def notices_html(snap: Any) -> str:
+    """The notices of the last ``NOTICE_SHOW_S``, newest last (empty: none)."""
+    recent = [n for n in getattr(snap, "notices", ())
+              if 0.0 <= snap.wall_time_s - n.wall_time_s <= NOTICE_SHOW_S][-NOTICES_SHOWN:]
+    return "".join(
+        f'<div class="gcs-notice gcs-{n.level}" style="font-size:0.8em;'
+        f'color:{fmt.LEVEL_COLORS[n.level]}">{fmt.esc(fmt.wall_clock(n.wall_time_s))} '
+        f"{fmt.esc(n.text)}</div>" for n in recent)
 
 
 def not_live(snap: Any, link: LinkState, now_s: float) -> str | None:
@@ -251,10 +301,7 @@ def status_view(snap: Any | None, link: LinkState | None, now_s: float) -> Statu
         chips.append(fmt.chip("ALARMS", "none", "ok"))
     text, level, tip = signing_chip(snap.link)
     chips.append(fmt.chip("SIGNING", text, level, tip))
-    if snap.recording:
-        chips.append(fmt.chip("REC", PurePath(snap.recording).name, "ok", snap.recording))
-    else:
-        chips.append(fmt.chip("REC", "NOT RECORDED", "warn"))
+    chips.append(rec_chip(snap))
     banner = _banner(snap, link, now_s)
     frozen = banner is not None and banner.level == "alarm"
     return StatusView(_strip(seq, snap, chips, banner, frozen), banner, frozen, link)
@@ -275,6 +322,7 @@ def _strip(seq: int, snap: Any | None, chips: list[str], banner: Banner | None,
                      f'border-radius:4px">{fmt.esc(banner.text)}</div>')
     parts.append("".join(chips))
     if snap is not None:
+        parts.append(notices_html(snap))
         parts.append('<div style="font-size:0.85em;color:#343a40">'
                      f"t {fmt.esc(fmt.vehicle_time(snap.vehicle_time_s))} · "
                      f"{fmt.esc(fmt.attitude(snap.attitude_rad))} · {snap.samples} samples"
