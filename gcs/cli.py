@@ -420,7 +420,9 @@ def _add_replay_command(sub: argparse._SubParsersAction) -> None:
         return _run_station_beside(
             send, replay.close, settings, args, "replay",
             f"replaying {args.log} ({len(replay.packets)} packets, "
-            f"{replay.recorded_s:.1f} s) at {args.speed:g}x")
+            f"{replay.recorded_s:.1f} s) at {args.speed:g}x"
+            + (f"; left out {replay.station_packets} the recording station sent"
+               if getattr(replay, "station_packets", 0) else ""))
 
     replay.set_defaults(handler=run)
 

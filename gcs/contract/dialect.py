@@ -127,6 +127,15 @@ def receive(conn) -> tuple[object | None, bool]:
     return conn.recv_msg(), False
 
 
+def packet_source(packet: bytes | bytearray) -> tuple[int, int] | None:
+    """(system, component) in a MAVLink 1 or 2 packet's header (None: not a packet)."""
+    if len(packet) >= 10 and packet[0] == mavlink.PROTOCOL_MARKER_V2:
+        return packet[5], packet[6]
+    if len(packet) >= 6 and packet[0] == mavlink.PROTOCOL_MARKER_V1:
+        return packet[3], packet[4]
+    return None
+
+
 MODE_ATTITUDE = 0
 """Level attitude and altitude hold at the firmware's setpoint: the flight-test mode."""
 MODE_LAND = 1

@@ -3,8 +3,11 @@ they were recorded (or ``speed`` times faster), so the station (``gcs replay``, 
 ground station listening) sees the flight as it happened.
 
 The packets go out exactly as recorded (bytes, sequence numbers, signatures): the
-station's link, estimators, mirror and dashboard treat them as a live vehicle. The
-pace comes from the tlog's wall-clock stamps; ``progress(done, total)`` is called as
+station's link, estimators, mirror and dashboard treat them as a live vehicle. A
+station's tlog holds what that station sent too (its heartbeats, PARAM_SET,
+COMMAND_LONG, from its system id 255): those are left out (``station_packets``), or
+the station listening would hear another ground station's old commands. The pace
+comes from the tlog's wall-clock stamps; ``progress(done, total)`` is called as
 packets go out (a terminal progress bar, ``gcs.progress``).
 """
 
@@ -16,7 +19,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from gcs.contract.dialect import VEHICLE_COMPONENT_ID, VEHICLE_SYSTEM_ID, connect
+from gcs.contract.dialect import (
+    STATION_SYSTEM_ID,
+    VEHICLE_COMPONENT_ID,
+    VEHICLE_SYSTEM_ID,
+    connect,
+    packet_source,
+)
 from gcs.logs import LogFormatError, tlog_packets
 from gcs.progress import Progress, quiet
 
@@ -40,7 +49,10 @@ class TlogReplay:
         if not (math.isfinite(speed) and speed > 0):
             raise ValueError("speed must be a positive number")
         self.path = Path(path)
-        self.packets, self.skipped_bytes = tlog_packets(self.path)
+        packets, self.skipped_bytes = tlog_packets(self.path)
+        self.packets = [(stamp, packet) for stamp, packet in packets
+                        if (packet_source(packet) or (0,))[0] != STATION_SYSTEM_ID]
+        self.station_packets = len(packets) - len(self.packets)
         if not self.packets:
             raise LogFormatError(f"{self.path}: no MAVLink packets to replay")
         self.speed = float(speed)
