@@ -433,7 +433,7 @@ def test_a_3_mb_disk_fills_under_a_flight_and_the_recording_comes_back(tmp_path)
     _mount_tmpfs(disk_dir, "3m")
     try:
         filler = disk_dir / "filler"
-        filler.write_bytes(b"\0" * 2_400_000)  # the rest fills in seconds of a 4x flight
+        filler.write_bytes(b"\0" * 2_750_000)  # the rest fills in seconds of a 4x flight
         folder = disk_dir / "session"
         with FlyingVehicle(speed=4.0, seed=3, max_wall_s=60.0) as flying:
             link = Link(flying.station_connection).start()
@@ -460,13 +460,13 @@ def test_a_3_mb_disk_fills_under_a_flight_and_the_recording_comes_back(tmp_path)
                 assert "NOT RECORDING: disk full" in view.html
                 assert snap.link.connected and snap.link.callback_errors == 0
                 assert snap.link.io_errors == 0
-                time.sleep(2.0)  # flying on, not recorded
+                time.sleep(1.5)  # flying on, not recorded
                 filler.unlink()
                 freed = time.monotonic()
                 wait_for(lambda: session.snapshot().recording_status.recording, 10.0,
                          "the recording to resume")
                 resumed_s = time.monotonic() - freed
-                time.sleep(2.0)
+                time.sleep(1.0)
                 assert session.snapshot().link.callback_errors == 0
                 archive = Path(session.export(tmp_path / "session.zip"))
             finally:
@@ -475,7 +475,7 @@ def test_a_3_mb_disk_fills_under_a_flight_and_the_recording_comes_back(tmp_path)
                 link.stop()
         body, events, packets = _whole_files_of_a_session(folder)
         gap = _gap(events)
-        assert gap["reason"] == "disk full" and gap["seconds"] > 2.0
+        assert gap["reason"] == "disk full" and gap["seconds"] > 1.5
         with zipfile.ZipFile(archive) as z:
             html = z.read("report.html").decode()
         assert report.gap_text(gap) in html

@@ -191,7 +191,7 @@ def test_a_new_name_through_a_pattern_and_the_console_of_gcs_serve(cable, tmp_pa
     def serve() -> None:
         with contextlib.redirect_stdout(out):
             cli.main(["serve", "--connect", f"{cable.folder}/ttyUSB*,115200", "--duration",
-                      "14", "--no-dashboard", "--rest-port", "0", "--record-dir", str(record)])
+                      "12", "--no-dashboard", "--rest-port", "0", "--record-dir", str(record)])
 
     station = threading.Thread(target=serve, daemon=True)
     with SerialVehicle(cable.vehicle_path, max_wall_s=30.0):
