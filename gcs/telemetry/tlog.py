@@ -14,7 +14,7 @@ station's system id, 255, which is how a reader tells them from the vehicle's).
 ``record`` is called on the link's receive thread and on whichever thread sends, so it
 does no file work: it encodes the record and appends it to a bounded buffer in
 memory, under a lock held for microseconds. The buffer goes to the disk in
-``write_pending``: on the caller's thread every ``flush_interval_s`` when
+``write_pending``: on the caller's thread every ``flush_interval_s`` (or megabyte) when
 ``autoflush`` (a recorder on its own), or on a session recorder's writer thread
 (``gcs.server.recording``, ``autoflush=False``), so a slow or failing disk never stops
 the link. Writes go through ``gcs.storage.RecordFile``: a failed write leaves the file
@@ -36,6 +36,9 @@ from typing import Protocol
 from gcs.logs.tlogformat import encode_record
 from gcs.storage import RecordFile
 
+AUTOFLUSH_BYTES = 1024 * 1024
+"""On its own (``autoflush``), a recorder writes at least this often, whatever the
+interval (a long log written at once stays a megabyte in memory)."""
 MAX_PENDING_BYTES = 16 * 1024 * 1024
 """Packets held in memory for the disk at most (minutes of a 100 Hz stream): beyond it
 they are dropped and counted, so a stalled disk cannot grow the station's memory."""
@@ -109,7 +112,9 @@ class TlogRecorder:
             self._pending += data
             self._pending_records += 1
             self._records += 1
-            due = self._autoflush and self._clock() - self._last_flush >= self._flush_interval_s
+            due = self._autoflush and (
+                len(self._pending) >= AUTOFLUSH_BYTES
+                or self._clock() - self._last_flush >= self._flush_interval_s)
         if due:
             self.flush()
 
