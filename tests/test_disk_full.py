@@ -538,3 +538,19 @@ def test_a_read_only_disk_at_the_start_is_a_clear_error(tmp_path):
             SessionRecorder(disk_dir / "session", FakeLink(), COLUMNS)
     finally:
         subprocess.run(["umount", str(disk_dir)], check=False)
+
+
+def test_a_standalone_recorder_written_at_once_loses_nothing(tmp_path):
+    """Its buffer is written every megabyte whatever the interval (bench/readers.py
+    writes an hour's log with the clock stopped)."""
+    vehicle = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    path = tmp_path / "hour.tlog"
+    with TlogRecorder(path, flush_interval_s=3600.0, clock=lambda: 0.0,
+                      max_pending_bytes=2 * 1024 * 1024) as recorder:
+        for k in range(40_000):  # 3 MB of records
+            msg = mavlink.MAVLink_highres_imu_message(k, 0, 0, 0, 0.1, 0.2, 0.3, 0, 0, 0, 0,
+                                                      0, 0, 0, 0b111000, 0)
+            msg.pack(vehicle)
+            recorder.record(msg, 1.0)
+    assert recorder.stats.dropped == 0 and recorder.stats.records == 40_000
+    assert len(tlog_packets(path)[0]) == 40_000
