@@ -433,7 +433,9 @@ def _add_replay_command(sub: argparse._SubParsersAction) -> None:
         return _run_station_beside(
             send, replay.close, settings, args, "replay",
             f"replaying {args.log} ({len(replay.packets)} packets, "
-            f"{replay.recorded_s:.1f} s) at {args.speed:g}x")
+            f"{replay.recorded_s:.1f} s) at {args.speed:g}x"
+            + (f"; left out {replay.station_packets} the recording station sent"
+               if getattr(replay, "station_packets", 0) else ""))
 
     replay.set_defaults(handler=run)
 
@@ -525,7 +527,8 @@ def _run_station(settings, args: argparse.Namespace, command: str, dashboard: bo
     if duration is not None and not duration > 0:
         print(f"gcs {command}: error: --duration must be positive", file=sys.stderr)
         return 2
-    station = Station(settings, dashboard=dashboard, origin=getattr(args, "origin", None))
+    station = Station(settings, dashboard=dashboard, origin=getattr(args, "origin", None),
+                      say=lambda text: print(f"gcs {command}: {text}", flush=True))
     try:
         station.start()
     except (RuntimeError, OSError, ValueError) as exc:
