@@ -24,7 +24,7 @@ def test_a_new_design_from_the_worker_equals_one_built_here_and_is_built_once():
     try:
         params = {EXC_PERIOD: 12.0}
         design = designer.design(params)
-        assert designer._process is not None and designer._process.is_alive()
+        assert designer._worker.alive
         _same(design, excitation_design(params))
         assert not design.phases_rad[0].flags.writeable  # shared: read-only as the cache's
         assert designer.design({EXC_PERIOD: 12.0}) is design
@@ -33,7 +33,7 @@ def test_a_new_design_from_the_worker_equals_one_built_here_and_is_built_once():
         assert designer.builds == 1
     finally:
         designer.close()
-    assert designer._process is None
+    assert not designer._worker.alive
 
 
 def test_settings_that_make_no_design_are_refused_with_the_reason():
@@ -55,7 +55,7 @@ def test_a_design_asked_to_stop_is_abandoned_and_the_worker_stopped():
 
     try:
         assert designer.design({EXC_PERIOD: 300.0}, stop_soon) is None
-        assert designer._process is None and designer.builds == 0
+        assert not designer._worker.alive and designer.builds == 0
     finally:
         designer.close()
     assert designer.design({EXC_PERIOD: 12.0}) is None  # closed: nothing more is built

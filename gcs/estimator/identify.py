@@ -610,13 +610,19 @@ class AxisIdentification:
                      if not 2 * c.sigma <= limit)
 
     def judge(self) -> tuple[str, str]:
-        """(status, reason): ``not_excited``, ``unexcited`` (the axis's own combination
-        undetermined), ``unexplained`` or ``ok``."""
+        """(status, reason): ``not_excited``, ``unexplained`` (the held-out fit, or the
+        torque against the frame's), ``unexcited`` (the axis's own combination
+        undetermined) or ``ok``."""
         if not self.excitation.excited:
             return "not_excited", self.excitation.reason
         own = self.own
         if self.fit is None or own is None:
             return "not_excited", "no fit could be made"
+        # a model that does not explain what it did not see: its bounds are a symptom
+        if self.quality is not None and not self.quality.explains:
+            return "unexplained", (f"the model does not explain this axis: "
+                                   f"{self.quality.describe()} (at least "
+                                   f"{100 * MIN_EXPLAINED:.0f} % needed)")
         if not 2 * own.sigma <= POOR_COMBINATION * abs(own.value):
             return "unexcited", (
                 f"the data determine the {self.axis} torque of the motors only to "
@@ -624,10 +630,6 @@ class AxisIdentification:
         if own.value <= 0:
             return "unexplained", (f"the motors' {self.axis} effectiveness comes out "
                                    f"against the frame's torque direction")
-        if self.quality is not None and not self.quality.explains:
-            return "unexplained", (f"the model does not explain this axis: "
-                                   f"{self.quality.describe()} (at least "
-                                   f"{100 * MIN_EXPLAINED:.0f} % needed)")
         return "ok", ""
 
     def notes(self) -> tuple[str, ...]:
