@@ -117,9 +117,10 @@ def test_every_cited_document_and_section_exists():
 
 
 def test_the_architecture_keeps_its_numbered_sections():
-    """The code cites §1-§8 by number: they stay, in order, each once."""
+    """The code cites §1-§8 by number: they stay, in order, each once (a lettered
+    section such as §3b belongs to its number's)."""
     top = [s for s in sections_of((ROOT / "docs" / "architecture.md").read_text())
-           if "." not in s]
+           if s.isdigit()]
     assert top == ARCHITECTURE_SECTIONS, top
 
 
