@@ -104,6 +104,9 @@ QUIET_QUANTILE = 10.0
 """The quiet level: this percentile of the flying blocks' command power."""
 MIN_STRETCH_S = 4.0
 """An excited run shorter than this is a gust or a stick blip, not a test input."""
+BRIDGE_S = 4.0
+"""Excited runs closer than this are one stretch (a pilot's doublets with their pauses);
+each run also keeps the block after it (the response outlasts the input)."""
 BAND_RATIO = 10.0
 """A bin is in the band where the stretches' command power is this many times the
 feedback's (the quiet blocks') there."""
@@ -120,6 +123,10 @@ FLYING_MIN_US = 1100.0
 POOR_COMBINATION = 0.25
 """A motor combination whose 2-sigma bound exceeds this fraction of the axis's own is
 undetermined."""
+ASYMMETRY_PRIOR = 0.05
+"""A combination of an axis's motors that no input drove is taken at 0 (the symmetric
+frame's: the motors' effectiveness alike) with this standard deviation, as a fraction of
+the axis's own combination: motors of one type differ by a few per cent."""
 FOLDS = 5
 MIN_EXPLAINED = 0.6
 """An axis whose held-out share of the angular acceleration explained is below this is
@@ -207,6 +214,20 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)]
 
 
+def _stretches(excited: np.ndarray, flying: np.ndarray) -> list[tuple[int, int]]:
+    """Runs of excited blocks, each extended by the block after it (within the flight)
+    and merged with the next when the pause between them is under ``BRIDGE_S``."""
+    bridge = int(round(BRIDGE_S / BLOCK_S))
+    merged: list[list[int]] = []
+    for a, b in _runs(excited):
+        b = min(b + 1, excited.size) if b < excited.size and flying[b] else b
+        if merged and a - merged[-1][1] < bridge and flying[merged[-1][1]:a].all():
+            merged[-1][1] = b
+        else:
+            merged.append([a, b])
+    return [(a, b) for a, b in merged]
+
+
 def unit_direction(directions: np.ndarray, axis: str) -> np.ndarray:
     """(4,) the frame's torque direction of ``axis`` over the four motors, unit length."""
     row = np.asarray(directions, dtype=float)[AXES.index(axis)]
@@ -235,36 +256,74 @@ class AxisExcitation:
         return (min(self.band_hz), max(self.band_hz)) if self.band_hz else None
 
 
-def axis_excitation(blocks: Blocks, axis: str, directions: np.ndarray) -> AxisExcitation:
-    """Stretches and band of ``axis`` (module docstring, steps 2 and 3)."""
-    direction = unit_direction(directions, axis)
+@dataclass(frozen=True)
+class _Activity:
+    """One motor combination's command per block and bin (B, M), its power per block
+    over its quiet level, the excited blocks and stretches, or why there are none."""
+
+    command: np.ndarray
+    ratio: np.ndarray
+    chosen: np.ndarray
+    stretches: tuple[tuple[float, float], ...]
+    top: float
+    reason: str = ""
+
+
+def _activity(blocks: Blocks, direction: np.ndarray) -> _Activity:
+    """Module docstring, step 2, for the motor commands along ``direction`` (4,)."""
     counts = np.maximum(blocks.counts, 1.0)
     centred = blocks.X - blocks.X[:, :, ONE : ONE + 1] * (blocks.sums / counts[:, None])[
         :, None, :]
     motor_cols = [SIGNAL0 + SIGNAL_INDEX[m] for m in MOTOR_SIGNALS]
     command = centred[:, :, motor_cols] @ direction  # (B, M)
-    per_bin = np.abs(command) ** 2
-    power = per_bin.sum(axis=1) / counts
+    power = (np.abs(command) ** 2).sum(axis=1) / counts
     flying = blocks.flying
+    none = np.zeros(flying.size, dtype=bool)
     if flying.sum() < 3:
-        return AxisExcitation(axis, reason="too little of the record in the air to judge")
+        return _Activity(command, power, none, (), 0.0,
+                         "too little of the record in the air to judge")
     quiet_level = float(np.percentile(power[flying], QUIET_QUANTILE))
     if not quiet_level > 0:
-        return AxisExcitation(axis, reason="the commands did not move at all")
+        return _Activity(command, power, none, (), 0.0, "the commands did not move at all")
     ratio = power / quiet_level
     top = float(ratio[flying].max())
-    runs = [(a, b) for a, b in _runs(flying & (ratio >= EXCITED_RATIO))
+    runs = [(a, b) for a, b in _stretches(flying & (ratio >= EXCITED_RATIO), flying)
             if (b - a) * BLOCK_S >= MIN_STRETCH_S - 1e-9]
     if not runs:
-        return AxisExcitation(axis, ratio=top, reason=(
+        return _Activity(command, ratio, none, (), top, (
             f"no input from outside the loop: the commands' activity rose at most "
             f"{top:.1f}x above their quiet level (a test input makes {EXCITED_RATIO:g}x "
             f"for {MIN_STRETCH_S:g} s)"))
-    chosen = np.zeros(flying.size, dtype=bool)
+    chosen = none.copy()
     for a, b in runs:
         chosen[a:b] = True
     stretches = tuple((float(blocks.start_s[a]), float(blocks.start_s[b - 1] + BLOCK_S))
                       for a, b in runs)
+    return _Activity(command, ratio, chosen, stretches, top)
+
+
+def collective_stretches(blocks: Blocks, axes_chosen: np.ndarray
+                         ) -> tuple[tuple[float, float], ...]:
+    """Where every motor together was driven from outside the loop (a heave input) while
+    no axis was (``axes_chosen``: the axes' excited blocks): the collective's own
+    stretches, which determine an axis's collective part. Collective activity during an
+    axis's input is the altitude hold's answer to it, feedback like any other."""
+    activity = _activity(blocks, np.full(4, 0.5))
+    own = activity.chosen & ~axes_chosen
+    return tuple((float(blocks.start_s[a]), float(blocks.start_s[b - 1] + BLOCK_S))
+                 for a, b in _runs(own) if (b - a) * BLOCK_S >= MIN_STRETCH_S - 1e-9)
+
+
+def axis_excitation(blocks: Blocks, axis: str, directions: np.ndarray) -> AxisExcitation:
+    """Stretches and band of ``axis`` (module docstring, steps 2 and 3)."""
+    activity = _activity(blocks, unit_direction(directions, axis))
+    if activity.reason:
+        return AxisExcitation(axis, ratio=activity.top, reason=activity.reason)
+    command, ratio, chosen = activity.command, activity.ratio, activity.chosen
+    stretches, top, flying = activity.stretches, activity.top, blocks.flying
+    motor_cols = [SIGNAL0 + SIGNAL_INDEX[m] for m in MOTOR_SIGNALS]
+    direction = unit_direction(directions, axis)
+    per_bin = np.abs(command) ** 2
     quiet = flying & ~chosen & (ratio <= np.percentile(ratio[flying], 50))
     excited_power = _smooth(per_bin[chosen].mean(axis=0))
     X = blocks.union(chosen)
@@ -426,23 +485,71 @@ def _cluster_bins(blocks: Blocks, chosen: np.ndarray) -> int:
     return max(1, int(math.ceil(2.0 / (shortest * GRID_STEP_HZ))))
 
 
-def fit_axis(reg: Regression, actuator: Actuator, cluster: int,
-             actuator_cov: np.ndarray | None = None, samples: float = 0.0) -> AxisFit:
-    """eq. 24 with a cluster sandwich for the bounds (module docstring, step 5)."""
-    response = actuator_response(reg.w, actuator.lag_s, actuator.delay_s)
-    phi = reg.design(response)[0]
-    gamma, rss, a_n, scale = (v[0] for v in _solve(phi[None], reg.accel))
-    residual = reg.accel - phi @ gamma
-    # the sandwich, in the real form (Re, Im rows), summed over clusters of bins
-    a = a_n * np.outer(scale, scale)
-    a_inv = np.linalg.inv(a)
+def _sandwich(phi: np.ndarray, residual: np.ndarray, a_inv: np.ndarray,
+              cluster: int) -> np.ndarray:
+    """The cluster sandwich ``A^-1 (sum_g s_g s_g^T) A^-1`` in the real form, s_g the
+    scores ``Re(phi^H e)`` summed over each cluster of neighbouring bins."""
     scores = (phi.conj() * residual[:, None]).real  # (M, s): each bin's score
-    groups = np.arange(reg.w.size) // cluster
+    groups = np.arange(phi.shape[0]) // cluster
     summed = np.zeros((groups.max() + 1 if groups.size else 0, phi.shape[1]))
     np.add.at(summed, groups, scores)
-    dof = max(2 * reg.w.size - phi.shape[1], 1)
-    meat = summed.T @ summed * (2 * reg.w.size / dof)
-    cov = a_inv @ meat @ a_inv
+    dof = max(2 * phi.shape[0] - phi.shape[1], 1)
+    return a_inv @ (summed.T @ summed * (2 * phi.shape[0] / dof)) @ a_inv
+
+
+@dataclass(frozen=True)
+class KnownCombination:
+    """A combination ``direction . gamma`` of an axis's parameters (``direction`` unit
+    length, orthogonal to any other known one) taken from other data (its own sweeps) or
+    from the frame (a symmetric vehicle's 0), with its variance: the fit determines the
+    rest."""
+
+    direction: np.ndarray
+    value: float
+    variance: float
+
+
+def _fit(reg: Regression, response: np.ndarray, cluster: int,
+         known: tuple[KnownCombination, ...] = ()) -> tuple[np.ndarray, np.ndarray, float]:
+    """(gamma, covariance, rss) for one actuator response (M,): eq. 24 with the cluster
+    sandwich; with ``known`` combinations (D, their values g, variances G),
+    gamma = D g + Q theta, theta fitted to what they leave, and its covariance grown by
+    theirs through its sensitivity S = d theta / d g."""
+    phi = reg.design(response[None])[0]
+    z = reg.accel
+    if not known:
+        gamma, rss, a_n, scale = (v[0] for v in _solve(phi[None], z))
+        a_inv = np.linalg.inv(a_n * np.outer(scale, scale))
+        return gamma, _sandwich(phi, z - phi @ gamma, a_inv, cluster), float(rss)
+    d = np.column_stack([k.direction for k in known])
+    g = np.array([k.value for k in known])
+    g_cov = np.diag([k.variance for k in known])
+    size = d.shape[0]
+    q = np.linalg.svd(np.eye(size) - d @ d.T)[0][:, : size - d.shape[1]]
+    along, rest = phi @ d, phi @ q
+    left = z - along @ g
+    theta, rss, a_n, scale = (v[0] for v in _solve(rest[None], left))
+    a_inv = np.linalg.inv(a_n * np.outer(scale, scale))
+    cov_theta = _sandwich(rest, left - rest @ theta, a_inv, cluster)
+    sens = -a_inv @ (rest.conj().T @ along).real  # d theta / d g
+    k = d.shape[1]
+    joint = np.zeros((size, size))
+    joint[:k, :k] = g_cov
+    joint[k:, :k] = sens @ g_cov
+    joint[:k, k:] = joint[k:, :k].T
+    joint[k:, k:] = cov_theta + sens @ g_cov @ sens.T
+    basis = np.column_stack([d, q])
+    return d @ g + q @ theta, basis @ joint @ basis.T, float(rss)
+
+
+def fit_axis(reg: Regression, actuator: Actuator, cluster: int,
+             actuator_cov: np.ndarray | None = None, samples: float = 0.0,
+             known: tuple[KnownCombination, ...] = ()) -> AxisFit:
+    """eq. 24 on the bins with the cluster sandwich for the bounds and the actuator's
+    uncertainty carried in (module docstring, step 5); ``known``: combinations taken
+    from other data or from the frame (``KnownCombination``)."""
+    response = actuator_response(reg.w, actuator.lag_s, actuator.delay_s)[0]
+    gamma, cov, rss = _fit(reg, response, cluster, known)
     if actuator_cov is not None:  # d gamma / d(lag, delay), by central differences
         jac = np.zeros((gamma.size, 2))
         for k, h in enumerate((1e-3, 5e-4)):
@@ -450,14 +557,14 @@ def fit_axis(reg: Regression, actuator: Actuator, cluster: int,
             for sign in (1.0, -1.0):
                 lag = actuator.lag_s + sign * h * (k == 0)
                 delay = max(actuator.delay_s + sign * h * (k == 1), 0.0)
-                r = actuator_response(reg.w, lag, delay)
-                values.append(_solve(reg.design(r), reg.accel)[0][0])
+                values.append(_fit(reg, actuator_response(reg.w, lag, delay)[0], cluster,
+                                   known)[0])
             jac[:, k] = (values[0] - values[1]) / (2 * h)
         cov = cov + jac @ actuator_cov @ jac.T
     energy = float(np.sum(np.abs(reg.accel) ** 2))
-    fit_error = math.sqrt(float(rss) / max(samples, 1.0)) if samples else math.nan
+    fit_error = math.sqrt(rss / max(samples, 1.0)) if samples else math.nan
     return AxisFit(reg.axis.parameters, gamma, cov, fit_error, reg.w.size,
-                   1.0 - float(rss) / energy if energy > 0 else 0.0)
+                   1.0 - rss / energy if energy > 0 else 0.0)
 
 
 # -- 6. combinations ----------------------------------------------------------------------
@@ -593,6 +700,8 @@ class AxisIdentification:
     damping: DampingCheck | None = None
     quality: FitQuality | None = None
     sign_problems: tuple[str, ...] = ()
+    assumed: tuple[str, ...] = ()
+    """Combinations no input drove, taken at the symmetric frame's 0 (``ASYMMETRY_PRIOR``)."""
 
     @property
     def own(self) -> Combination | None:
@@ -638,6 +747,10 @@ class AxisIdentification:
         out = []
         if self.undetermined:
             out.append("undetermined: " + ", ".join(self.undetermined))
+        if self.assumed:
+            out.append(f"assumed as the symmetric frame's (no input drove it; within "
+                       f"±{100 * ASYMMETRY_PRIOR:.0f} % of the {self.axis} part): "
+                       + ", ".join(COMBINATION_WORDS.get(c, c) for c in self.assumed))
         if self.damping is not None and self.damping.describe():
             out.append(self.damping.describe())
         if self.sign_problems:
@@ -710,7 +823,54 @@ def _without_damping(axis: AxisModel) -> AxisModel:
                      tuple(axis.parameters[i] for i in keep))
 
 
-def _damping_check(blocks, chosen, band, axis, actuator, cluster, actuator_cov, samples,
+@dataclass(frozen=True)
+class _Data:
+    """What an axis is fitted on: the blocks, its own stretches, every excited axis's
+    stretches, its band, the actuator (and its covariance), the frame's directions."""
+
+    blocks: Blocks
+    own: np.ndarray
+    union: np.ndarray
+    band: tuple[float, ...]
+    actuator: Actuator
+    actuator_cov: np.ndarray | None
+    directions: np.ndarray
+    driven: frozenset[str]
+    """The combinations some input from outside the loop drove: the axes with stretches,
+    and ``"collective"`` if every motor together was."""
+
+    def fit(self, axis: AxisModel) -> tuple[AxisFit, tuple[str, ...]]:
+        """Two stages (module docstring, step 5): the axis's own torque combination from
+        its own stretches, where its input drove it; the rest (damping, the other
+        combinations, which the other axes' inputs drive) over every stretch with that
+        combination held, its uncertainty carried. A combination no input drove is known
+        only through the feedback, which biases it: it is taken at the symmetric frame's
+        0, within ``ASYMMETRY_PRIOR`` of the axis's own; returns the fit and those
+        assumed."""
+        blocks, samples = self.blocks, float(self.blocks.counts[self.union].sum())
+        own_fit = fit_axis(regression(blocks, self.own, self.band, axis), self.actuator,
+                           _cluster_bins(blocks, self.own), self.actuator_cov,
+                           float(blocks.counts[self.own].sum()))
+        motors = np.array([r in MOTOR_SIGNALS for r in axis.regressors])
+        known, assumed = [], []
+        for k, (name, vector) in enumerate(combinations(axis, self.directions)):
+            direction = np.zeros(len(axis.parameters))
+            direction[motors] = vector
+            if k == 0:
+                value = float(direction @ own_fit.values)
+                known.append(KnownCombination(
+                    direction, value, float(direction @ own_fit.covariance @ direction)))
+            elif name not in self.driven:
+                known.append(KnownCombination(direction, 0.0,
+                                              (ASYMMETRY_PRIOR * known[0].value) ** 2))
+                assumed.append(name)
+        fit = fit_axis(regression(blocks, self.union, self.band, axis), self.actuator,
+                       _cluster_bins(blocks, self.union), self.actuator_cov, samples,
+                       tuple(known))
+        return fit, tuple(assumed)
+
+
+def _damping_check(data: _Data, axis: AxisModel,
                    fit: AxisFit) -> tuple[AxisFit, DampingCheck | None]:
     """Step 7: the damping as fitted, and the fit without it where it is unphysical or
     undetermined; returns the fit to report and the check."""
@@ -724,8 +884,7 @@ def _damping_check(blocks, chosen, band, axis, actuator, cluster, actuator_cov, 
     if not (unphysical or undetermined):
         return fit, DampingCheck(axis.parameters[i], value, sigma, False, False)
     bare = _without_damping(axis)
-    without = fit_axis(regression(blocks, chosen, band, bare), actuator, cluster,
-                       actuator_cov, samples)
+    without, _ = data.fit(bare)
     with_motors = dict(zip(axis.parameters, fit.values, strict=True))
     effect = {n: (v - with_motors[n]) / abs(with_motors[n]) if with_motors[n] else math.nan
               for n, v in zip(bare.parameters, without.values, strict=True)}
@@ -757,13 +916,18 @@ def identify(tau: np.ndarray, xs: np.ndarray, accel: np.ndarray, sample_period_s
     notes = []
     excitation = {a.axis: axis_excitation(blocks, a.axis, directions) for a in model.axes}
     stretches = sorted({s for e in excitation.values() if e.stretches for s in e.stretches})
-    chosen = blocks.covering(stretches)
+    union = blocks.covering(stretches)
     excited = [a for a in model.axes if excitation[a.axis].excited]
-    regressions = [regression(blocks, chosen, excitation[a.axis].band_hz, a) for a in excited]
+    heave = collective_stretches(blocks, union)
+    driven = frozenset([a for a, e in excitation.items() if e.stretches]
+                       + (["collective"] if heave else []))
     fit_act = None
     if fixed is not None:
         actuator, actuator_cov = fixed, None
     else:
+        # each axis where its own input drove it: feedback elsewhere would bias the phase
+        regressions = [regression(blocks, blocks.covering(excitation[a.axis].stretches),
+                                  excitation[a.axis].band_hz, a) for a in excited]
         fit_act = identify_actuator(regressions, prior)
         if fit_act is not None:
             actuator, actuator_cov = fit_act.actuator, fit_act.covariance
@@ -771,21 +935,19 @@ def identify(tau: np.ndarray, xs: np.ndarray, accel: np.ndarray, sample_period_s
             actuator, actuator_cov = prior, None
             notes.append("nothing excited: the actuator could not be identified"
                          + (" (the configured one is used)" if prior is not None else ""))
-    cluster = _cluster_bins(blocks, chosen)
-    samples = float(blocks.counts[chosen].sum())
     axes = {}
     for axis in model.axes:
         ex = excitation[axis.axis]
         if not ex.excited or actuator is None:
             axes[axis.axis] = AxisIdentification(axis.axis, ex, actuator)
             continue
-        reg = regression(blocks, chosen, ex.band_hz, axis)
-        fit = fit_axis(reg, actuator, cluster, actuator_cov, samples)
-        fit, damping = _damping_check(blocks, chosen, ex.band_hz, axis, actuator, cluster,
-                                      actuator_cov, samples, fit)
+        data = _Data(blocks, blocks.covering(ex.stretches), union, ex.band_hz, actuator,
+                     actuator_cov, directions, driven)
+        fit, assumed = data.fit(axis)
+        fit, damping = _damping_check(data, axis, fit)
         axes[axis.axis] = AxisIdentification(
             axis.axis, ex, actuator, fit, tuple(combination_estimates(axis, fit, directions)),
-            damping, fit_quality(blocks, chosen, ex.band_hz, axis, actuator),
-            _signs(axis, fit, directions))
+            damping, fit_quality(blocks, union, ex.band_hz, axis, actuator),
+            _signs(axis, fit, directions), assumed)
     t_end = float(tau[-1]) if tau.size else 0.0
     return Identification(actuator, fit_act, axes, tuple(stretches), t_end, tuple(notes))
