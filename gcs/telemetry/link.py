@@ -68,10 +68,23 @@ What health means (``LinkHealth``)
   signatures good), ``no key: the vehicle signs`` (it will refuse what the station
   sends), ``wrong key`` (signed with another key), ``vehicle unsigned`` (key set, the
   vehicle's packets unsigned and refused);
-- ``problems``: what makes the link degraded, in words (empty when healthy).
+- ``problems``: what makes the link degraded, in words (empty when healthy);
+- ``reboots``, ``last_reboot``: the vehicle's reboots seen (below), the latest one;
+  ``clock_restarts``: its clock went back and carried on with no silence before it
+  (a log replayed again), which is not a reboot.
 
 ``describe()`` says it in a few words: ``link up, 100 Hz IMU, 0.3 % lost`` or
 ``no heartbeat for 4.2 s``.
+
+Reboots
+-------
+The vehicle's time since boot, in every message that carries it, goes through a
+``RebootDetector`` (``gcs.telemetry.reboot``: what counts as evidence, and what does
+not). A confirmed reboot is counted (``LinkHealth.reboots``, ``last_reboot``) and
+handed to ``subscribe_reboots`` callbacks on the receive thread *before* the message
+that confirmed it is delivered, so a subscriber has forgotten what the vehicle held
+before any message of the new boot reaches the others. Another vehicle elected starts
+the clock afresh.
 """
 
 from __future__ import annotations
@@ -103,6 +116,7 @@ from gcs.contract.dialect import (
     track_senders,
 )
 from gcs.telemetry.held_samples import HeldSampleAssembler
+from gcs.telemetry.reboot import BOOT_CLOCKS, Reboot, RebootDetector, boot_time_s
 from gcs.telemetry.samples import AssemblerStats, Sample, SampleAssembler
 from gcs.telemetry.sequence import SequenceCounter
 from gcs.telemetry.subscribers import Subscribers
@@ -174,6 +188,9 @@ class LinkHealth:
     systems: dict[int, dict] = field(default_factory=dict)
     conflict: str | None = None
     problems: tuple[str, ...] = ()
+    reboots: int = 0
+    last_reboot: Reboot | None = None
+    clock_restarts: int = 0
 
     @property
     def status(self) -> str:
@@ -237,6 +254,9 @@ class Link:
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._subscribers: Subscribers[object] = Subscribers()
+        self._reboot_subscribers: Subscribers[Reboot] = Subscribers()
+        self._boot = RebootDetector()
+        self._last_reboot: Reboot | None = None
 
         self._pinned = vehicle_system
         self._vehicle = (vehicle_system or VEHICLE_SYSTEM_ID, VEHICLE_COMPONENT_ID)
@@ -330,6 +350,31 @@ class Link:
         """
         return self._subscribers.subscribe(callback)
 
+    def subscribe_reboots(self, callback: Callable[[Reboot], None]) -> Callable[[], None]:
+        """Call ``callback(reboot)`` on the receive thread when the vehicle is seen to
+        have rebooted, before the message that showed it is delivered (module
+        docstring); returns the unsubscribe function."""
+        return self._reboot_subscribers.subscribe(callback)
+
+    @property
+    def reboots(self) -> int:
+        """Reboots of the vehicle seen on this link so far."""
+        with self._state_lock:
+            return self._boot.reboots
+
+    @property
+    def last_reboot(self) -> Reboot | None:
+        with self._state_lock:
+            return self._last_reboot
+
+    @property
+    def boot_clock_age_s(self) -> float | None:
+        """Seconds since the vehicle's boot clock was last read going on as before
+        (``RebootDetector.clock_heard_s``); None before any reading."""
+        with self._state_lock:
+            heard = self._boot.clock_heard_s
+        return None if heard is None else self._clock() - heard
+
     @property
     def vehicle(self) -> tuple[int, int]:
         """(system, component) of the vehicle: learnt from its first HEARTBEAT."""
@@ -376,7 +421,7 @@ class Link:
                 loss_percent=seq.loss_percent,
                 late_packets=seq.late,
                 duplicate_packets=seq.duplicates,
-                callback_errors=self._subscribers.errors,
+                callback_errors=self._subscribers.errors + self._reboot_subscribers.errors,
                 io_errors=c["io_errors"],
                 rates_hz=rates,
                 unknown_messages=c["unknown_messages"],
@@ -385,6 +430,9 @@ class Link:
                          if k != self._vehicle[0]},
                 conflict=conflict,
                 problems=problems,
+                reboots=self._boot.reboots,
+                last_reboot=self._last_reboot,
+                clock_restarts=self._boot.clock_restarts,
             )
 
     def _signing_state(self, now: float) -> str:
@@ -529,6 +577,15 @@ class Link:
             arrivals = self._arrivals.setdefault(kind, deque())
             arrivals.append(now)
             self._prune(arrivals, now)
+            reboot = None
+            if kind in BOOT_CLOCKS and source[1] == self._vehicle[1]:  # the autopilot's
+                t_boot = boot_time_s(msg)
+                if t_boot is not None:
+                    reboot = self._boot.add(kind, t_boot, now)
+                    if reboot is not None:
+                        self._last_reboot = reboot
+        if reboot is not None:
+            self._reboot_subscribers.notify(reboot)  # before the new boot's messages
         self._subscribers.notify(msg)
 
     def _note_system(self, msg, kind: str, source: tuple[int, int], now: float) -> None:
@@ -567,6 +624,7 @@ class Link:
             if self._vehicle_learnt and system != self._vehicle[0]:
                 self._last_heartbeat = None  # another vehicle: its own heartbeat counts
                 self._addresses.clear()
+                self._boot.reset()  # and its own clock
             self._vehicle = (system, entry["component"])
             self._vehicle_learnt = True
 
