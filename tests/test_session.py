@@ -102,7 +102,7 @@ def test_a_confirmed_push_lands_whole(flight):
         if row.included:
             assert firmware.params.get(row.name) == np.float32(row.after)
     again = session.push_plan(plan.id, who="test", confirm=True)
-    assert not again.ok and "unknown or already pushed" in again.message
+    assert not again.ok and "already pushed" in again.message
 
 
 def test_the_push_sends_the_reviewed_plan_not_the_live_estimate(flight):

@@ -17,16 +17,12 @@ from pydantic import BaseModel, Field
 
 from gcs.card.card import loads_card
 from gcs.card.service import CardService
+from gcs.server.app import who_of
 
 
 class StartRequest(BaseModel):
     toml: str | None = Field(default=None, max_length=20_000,
                              description="a card as TOML (default: the default card)")
-
-
-def _who(request: Request) -> str:
-    host = request.client.host if request.client is not None else "unknown"
-    return f"rest:{host}"
 
 
 def card_routes(service: CardService):
@@ -52,7 +48,7 @@ def card_routes(service: CardService):
         @actions.post("/card/start", summary="Start a test card (the default, or TOML)",
                       responses={409: {"description": "a card is running, or a bad card"}})
         def start(body: StartRequest, request: Request) -> dict[str, Any]:
-            who = _who(request)
+            who = who_of(request)
 
             def go() -> str:
                 card = None if body.toml is None else loads_card(
@@ -64,16 +60,16 @@ def card_routes(service: CardService):
         @actions.post("/card/confirm", summary="Confirm the action the card waits for",
                       responses={409: {"description": "nothing waits for a confirmation"}})
         def confirm(request: Request) -> dict[str, Any]:
-            return act(service.confirm, _who(request))
+            return act(service.confirm, who_of(request))
 
         @actions.post("/card/skip", summary="Skip the card's current step",
                       responses={409: {"description": "no step is running"}})
         def skip(request: Request) -> dict[str, Any]:
-            return act(service.skip, _who(request))
+            return act(service.skip, who_of(request))
 
         @actions.post("/card/abort", summary="Abort the card",
                       responses={409: {"description": "no card is running"}})
         def abort(request: Request) -> dict[str, Any]:
-            return act(service.abort, _who(request))
+            return act(service.abort, who_of(request))
 
     return extend

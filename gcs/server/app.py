@@ -21,14 +21,28 @@ Open (read-only; the server binds 127.0.0.1):
   its frame and where that came from, its AUTOPILOT_VERSION, the messages the samples
   come from, the answers to the stream-rate requests, and per operator action
   ``{"available", "reason"}``: an action the vehicle lacks is refused (409) with that
-  reason
+  reason. ``vehicle.reboot`` is its latest reboot (null: none seen): ``number``,
+  ``wall_time_s``, ``evidence``, ``rereading`` (true: every value it holds is unknown,
+  ``params`` is empty and the flags null, until re-read), ``reread_wall_s``, ``changed``
+  (per parameter [before, after]), ``lost`` (what the reboot undid) and
+  ``interrupted``; ``vehicle.model`` is the model this station last pushed (``plan``,
+  ``who``, ``pushed_wall_s``, ``state``: ``flown`` or ``replaced``, ``replaced_by``);
+  ``notices`` are what operators were told besides their answers (``to``, ``text``:
+  "your push of plan X ... was replaced by ...")
 - ``GET /api/history?seconds=60``: estimate histories for plotting
 - ``GET /api/events``: change events (active, acknowledged, cleared) and the operator log
 - ``GET /api/push/plan?source=station``: a push plan to review: its id, and per row the
   value now, the value it would send, ±2σ, the change and why a row is left out (409
   when that source has no estimate yet)
 
-Operator actions (``Authorization: Bearer <token>``, see ``gcs.server.auth``):
+Operator actions (``Authorization: Bearer <token>``, see ``gcs.server.auth``). The
+operator log names the caller ``rest:<address>``, or ``rest:<name>@<address>`` with an
+``X-Operator: <name>`` header (1-32 letters, digits, ``.``, ``_``, ``-``): how two
+operators on one machine are told apart, and how a notice finds its operator.
+One action at a time goes to the vehicle (``gcs.server.actions``): another waits for
+it, at most 10 s (then 409 ``busy``). A plan is pushed once: a request for a plan whose
+push is under way gets that push's outcome (``detail.already_pushed``), one for a plan
+pushed already or made stale by another push is refused (409 ``invalid`` / ``stale``).
 
 - ``POST /api/excitation {"on": bool}``
 - ``POST /api/fault {"motor": 1..4, "confirm": bool}``, ``POST /api/fault/clear``
@@ -45,8 +59,10 @@ Status codes of an action: 200 done (the ``ActionResult``); 401 no or wrong toke
 422 a malformed body: not strict JSON (a syntax error, a duplicate key, NaN) or not the
 schema (FastAPI's detail without the input); 428 a dangerous action without
 ``"confirm": true`` (nothing is sent to the vehicle); 409 the action was refused or
-failed (the vehicle denied it, timed out, a read-back disagreed: the ``ActionResult``
-says which); 503 the session raised (``{"detail": ...}``; the server keeps serving).
+failed (``refusal``: ``invalid``, ``stale``, ``busy`` with nothing sent; ``refused`` the
+vehicle denied it; ``failed`` it timed out or a read-back disagreed; ``interrupted``
+the vehicle rebooted during it); 503 the session raised (``{"detail": ...}``; the
+server keeps serving).
 Every route: 400 for a ``Host`` other than 127.0.0.1, localhost, [::1] or the configured
 REST host (DNS rebinding). The guards are ``gcs.server.http_guard``.
 
@@ -67,7 +83,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar
 
 import uvicorn
-from fastapi import APIRouter, Depends, FastAPI, HTTPException, Query, Request
+from fastapi import APIRouter, Depends, FastAPI, Header, HTTPException, Query, Request
 from fastapi import Path as PathParam
 from fastapi.responses import FileResponse, JSONResponse, Response
 from pydantic import BaseModel, ConfigDict, Field
@@ -188,6 +204,7 @@ def snapshot_json(snap: Any) -> dict[str, Any]:
         "health": snap.health,
         "problems": list(snap.problems),
         "rejected_inputs": dict(snap.rejected_inputs),
+        "notices": strict_json(list(getattr(snap, "notices", ()))),
     }
 
 
@@ -244,10 +261,24 @@ def _call(what: str, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
                             detail=f"{what} failed: {type(exc).__name__}: {exc}") from exc
 
 
-def _who(request: Request) -> str:
-    """The operator event's ``who``: the REST client's address."""
+OPERATOR_HEADER = "x-operator"
+OPERATOR_NAME = r"^[A-Za-z0-9._-]{1,32}$"
+
+
+def who_of(request: Request) -> str:
+    """The operator event's ``who``: ``rest:<address>``, or ``rest:<name>@<address>``
+    when the client names itself (``X-Operator``, checked by ``operator_name``: a name
+    that is not 1-32 of ``[A-Za-z0-9._-]`` is a 422 before anything runs)."""
     host = request.client.host if request.client is not None else "unknown"
-    return f"rest:{host}"
+    name = request.headers.get(OPERATOR_HEADER)
+    return f"rest:{name}@{host}" if name else f"rest:{host}"
+
+
+def operator_name(x_operator: Annotated[str | None, Header(
+        pattern=OPERATOR_NAME, description="who is acting (1-32 of A-Z a-z 0-9 . _ -): the "
+        "operator log says rest:<name>@<address>, and notices meant for this operator name "
+        "it")] = None) -> None:
+    """Declares (and so checks) the optional ``X-Operator`` header of an action."""
 
 
 def _action_response(result: Any) -> StrictJSONResponse:
@@ -355,7 +386,8 @@ def create_app(session: StationSession, operator_token: str, *, hosts: Iterable[
         return doc
 
     # -- operator actions ----------------------------------------------------------------
-    actions = APIRouter(prefix="/api", dependencies=[Depends(require_operator)],
+    actions = APIRouter(prefix="/api", dependencies=[Depends(require_operator),
+                                                     Depends(operator_name)],
                         responses={**http_guard.operator_responses(limits),
                                    **_ACTION_RESPONSES}, tags=["operator actions"])
     app.state.guard = http_guard.install(app, operator_token, hosts, protected=actions.routes,
@@ -364,20 +396,20 @@ def create_app(session: StationSession, operator_token: str, *, hosts: Iterable[
     @actions.post("/excitation", summary="Switch the multisine excitation on or off")
     def excitation(body: ExcitationRequest, request: Request) -> StrictJSONResponse:
         return _action_response(
-            _call("set_excitation", session.set_excitation, body.on, who=_who(request)))
+            _call("set_excitation", session.set_excitation, body.on, who=who_of(request)))
 
     @actions.post("/fault", summary="Inject a test fault: cut one motor (dangerous)",
                   responses=_NEEDS_CONFIRM)
     def fault(body: FaultRequest, request: Request) -> StrictJSONResponse:
         if not body.confirm:
             return _needs_confirmation("fault", f"cutting motor {body.motor}", lambda: (
-                session.inject_fault(body.motor, who=_who(request), confirm=False)))
+                session.inject_fault(body.motor, who=who_of(request), confirm=False)))
         return _action_response(_call("inject_fault", session.inject_fault, body.motor,
-                                      who=_who(request), confirm=True))
+                                      who=who_of(request), confirm=True))
 
     @actions.post("/fault/clear", summary="Clear an injected fault")
     def fault_clear(request: Request) -> StrictJSONResponse:
-        return _action_response(_call("clear_fault", session.clear_fault, who=_who(request)))
+        return _action_response(_call("clear_fault", session.clear_fault, who=who_of(request)))
 
     @actions.post("/push", summary="Push a reviewed plan to the onboard NDI (dangerous)",
                   responses=_NEEDS_CONFIRM)
@@ -385,10 +417,10 @@ def create_app(session: StationSession, operator_token: str, *, hosts: Iterable[
         if not body.confirm:
             return _needs_confirmation(
                 "push", f"pushing plan {body.plan} to the NDI", lambda: (
-                    session.push_plan(body.plan, who=_who(request), confirm=False,
+                    session.push_plan(body.plan, who=who_of(request), confirm=False,
                                       include=tuple(body.include))))
         return _action_response(_call("push_plan", session.push_plan, body.plan,
-                                      who=_who(request), confirm=True,
+                                      who=who_of(request), confirm=True,
                                       include=tuple(body.include)))
 
     @actions.post("/adaptive", summary="Onboard estimates into the NDI on/off (FTR_ADAPT)",
@@ -396,16 +428,16 @@ def create_app(session: StationSession, operator_token: str, *, hosts: Iterable[
     def adaptive(body: AdaptiveRequest, request: Request) -> StrictJSONResponse:
         if body.on and not body.confirm:
             return _needs_confirmation("adaptive", "turning adaptive mode on", lambda: (
-                session.set_adaptive(True, who=_who(request), confirm=False)))
+                session.set_adaptive(True, who=who_of(request), confirm=False)))
         return _action_response(_call("set_adaptive", session.set_adaptive, body.on,
-                                      who=_who(request), confirm=body.confirm))
+                                      who=who_of(request), confirm=body.confirm))
 
     @actions.post("/events/{event_id}/acknowledge", summary="Acknowledge a change event",
                   responses={409: {"description": "no change event with that id"}})
     def acknowledge(event_id: Annotated[int, PathParam(ge=0)], request: Request
                     ) -> StrictJSONResponse:
         return _action_response(_call("acknowledge_event", session.acknowledge_event,
-                                      event_id, who=_who(request)))
+                                      event_id, who=who_of(request)))
 
     @actions.post("/export", summary="Download the session archive (.zip)",
                   response_class=FileResponse,

@@ -7,6 +7,8 @@ session builds the next one.
 
 from __future__ import annotations
 
+import math
+import time
 from dataclasses import dataclass, field
 from enum import StrEnum
 
@@ -18,6 +20,14 @@ SOURCES = ("station", "onboard")
 """Whose estimates: the station's own FTR, or the vehicle's onboard FTR (mirrored)."""
 STALE_AFTER_S = 0.5
 """Without a telemetry sample for this long, the estimates are stale."""
+
+
+def wall_clock(wall_s: float | None) -> str:
+    """The station's local time of day, ``14:03:27`` (``?`` when unknown): how every
+    message of the station names a moment."""
+    if wall_s is None or not math.isfinite(wall_s):
+        return "?"
+    return time.strftime("%H:%M:%S", time.localtime(wall_s))
 
 
 EVENT_KINDS = ("loss", "recovery", "gain", "change")
@@ -55,6 +65,70 @@ class ChangeReport:
 
 
 @dataclass(frozen=True)
+class RebootStatus:
+    """The vehicle's latest reboot, as the station saw it (``gcs.telemetry.reboot``).
+
+    number: 1 for the first reboot this session saw; wall_time_s: when the station saw
+    it; evidence: what showed it, in words; vehicle_time_before_s / after_s: its time
+    since boot before and after; rereading: True until its parameters are read again
+    (until then every value it holds is unknown: parameters, excitation, adaptive mode,
+    the flown model, the faults); reread_wall_s: when they were; changed: per
+    parameter, what the station showed before the reboot and what the vehicle holds
+    now, where they differ (known once re-read); lost: what the station had set on the
+    vehicle that the reboot undid (a pushed model, an injected fault, ...), in words;
+    interrupted: the operator actions it interrupted, in words.
+    """
+
+    number: int
+    wall_time_s: float
+    evidence: str
+    vehicle_time_before_s: float
+    vehicle_time_after_s: float
+    rereading: bool = True
+    reread_wall_s: float | None = None
+    changed: dict[str, tuple[float | None, float | None]] = field(default_factory=dict)
+    lost: tuple[str, ...] = ()
+    interrupted: tuple[str, ...] = ()
+
+    def describe(self) -> str:
+        """``the vehicle rebooted at 14:03:27 (time since boot went back ...)``."""
+        return f"the vehicle rebooted at {wall_clock(self.wall_time_s)} ({self.evidence})"
+
+
+@dataclass(frozen=True)
+class PushedModel:
+    """The model this station last pushed, and whether the vehicle still flies it.
+
+    plan, source, who, pushed_wall_s: the plan, whose estimates, who pushed it, when;
+    values: the NDI_* values it sent (float32); commits: NDI_COMMITS after it;
+    state: ``flown`` (nothing since says otherwise) or ``replaced``; replaced_by,
+    replaced_wall_s: by what (another operator's plan, a commit this station did not
+    make, the vehicle's adaptive mode, a reboot), in words, and when.
+    """
+
+    plan: str
+    source: str
+    who: str
+    pushed_wall_s: float
+    values: dict[str, float]
+    commits: int
+    state: str = "flown"
+    replaced_by: str | None = None
+    replaced_wall_s: float | None = None
+
+
+@dataclass(frozen=True)
+class Notice:
+    """Something an operator must be told that was not the answer to their request:
+    ``to`` (the operator, a ``who``), ``text``, when, and the plan it is about."""
+
+    wall_time_s: float
+    to: str
+    text: str
+    plan: str | None = None
+
+
+@dataclass(frozen=True)
 class VehicleStatus:
     """What the station knows of the vehicle's state (None: not heard yet).
 
@@ -74,6 +148,11 @@ class VehicleStatus:
     the frame), ``dropped`` and ``dropped_unpaired`` (rate samples with no motor command
     held, ``gcs.telemetry.held_samples``); stream_requests: per message the
     vehicle was asked to stream (and AUTOPILOT_VERSION), its answer.
+
+    reboot: its latest reboot (None: none seen; while ``reboot.rereading`` every value
+    above that comes from its parameters is None, unknown); model: the model this
+    station last pushed and whether it still flies (None: no push yet); boots: reboots
+    seen in this session.
     """
 
     armed: bool | None = None
@@ -92,6 +171,9 @@ class VehicleStatus:
     fault_note: str | None = None
     telemetry: dict[str, str | int | None] = field(default_factory=dict)
     stream_requests: dict[str, str] = field(default_factory=dict)
+    reboot: RebootStatus | None = None
+    model: PushedModel | None = None
+    boots: int = 0
 
 
 class Refusal(StrEnum):
@@ -100,15 +182,20 @@ class Refusal(StrEnum):
 
     UNCONFIRMED = "unconfirmed"  # a dangerous action without its confirmation
     INVALID = "invalid"  # the request cannot be carried out as asked (nothing sent)
+    STALE = "stale"  # the plan no longer describes the vehicle (nothing sent): review again
+    BUSY = "busy"  # another action held the vehicle for too long (nothing sent)
     REFUSED = "refused"  # the vehicle answered no
     FAILED = "failed"  # the vehicle did not answer, or a read-back disagreed
+    INTERRUPTED = "interrupted"  # the vehicle rebooted during it: what it holds is re-read
 
 
 @dataclass(frozen=True)
 class OperatorEvent:
     """Who asked for what, and what came of it (the operator log); ``vehicle_time_s``:
     the vehicle's clock (its latest sample) when the outcome was known, None before
-    any telemetry."""
+    any telemetry. A notice (nobody asked: the vehicle rebooted, ``who`` "vehicle"; a
+    pushed model was replaced, ``who`` the operator told) is neither ok nor refused:
+    ``ok`` False with no ``refusal``."""
 
     wall_time_s: float
     who: str
@@ -168,6 +255,9 @@ class Snapshot:
     failing to write."""
     rejected_inputs: dict[str, int] = field(default_factory=dict)
     """Values from the link the contract refused, by kind (never stored as state)."""
+    notices: tuple[Notice, ...] = ()
+    """What operators were told besides their answers (a pushed model replaced), newest
+    last (bounded)."""
 
     @property
     def health(self) -> str:

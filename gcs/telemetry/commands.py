@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable
 from numbers import Real
 from typing import Any
 
@@ -41,6 +42,10 @@ class CommandTimeout(CommandError):
     """No final COMMAND_ACK came, after every retry."""
 
 
+class CommandInterrupted(CommandError):
+    """Not sent (again): the client's ``gate()`` said why not (the vehicle rebooted)."""
+
+
 def _check_int(name: str, value: Any, allowed: range | tuple[int, ...]) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value not in allowed:
         shown = f"{allowed.start}..{allowed.stop - 1}" if isinstance(allowed, range) else allowed
@@ -54,10 +59,13 @@ class CommandClient:
     ``link`` needs ``mav`` (a pymavlink ``MAVLink`` used to encode), ``send(msg)``,
     ``subscribe(callback) -> unsubscribe`` and ``vehicle`` (target system, component).
     ``timeout_s`` is the wait for each ACK; ``retries`` is how many times a command is
-    sent (confirmation 0 .. retries - 1) before CommandTimeout.
+    sent (confirmation 0 .. retries - 1) before CommandTimeout. ``gate()`` is asked
+    before each send: None to send, or why not (CommandInterrupted; it may hold the
+    send while the vehicle's boot is in doubt, as ``gcs.telemetry.params`` says).
     """
 
-    def __init__(self, link: Any, timeout_s: float = 1.0, retries: int = 3) -> None:
+    def __init__(self, link: Any, timeout_s: float = 1.0, retries: int = 3,
+                 gate: Callable[[], str | None] | None = None) -> None:
         if not (isinstance(timeout_s, Real) and 0.0 < timeout_s < math.inf):
             raise ValueError(f"timeout_s must be positive and finite, got {timeout_s!r}")
         if isinstance(retries, bool) or not isinstance(retries, int) or not 1 <= retries <= 256:
@@ -65,6 +73,7 @@ class CommandClient:
         self.link = link
         self.timeout_s = float(timeout_s)
         self.retries = retries
+        self.gate = gate
         self._lock = threading.Lock()  # one command at a time: ACKs name only the command
 
     def _for_us(self, ack: Any) -> bool:
@@ -93,6 +102,10 @@ class CommandClient:
         with self._lock, Inbox(self.link, {"COMMAND_ACK"}, component=True) as inbox:
             progress: int | None = None
             for confirmation in range(self.retries):
+                why = self.gate() if self.gate is not None else None
+                if why:
+                    raise CommandInterrupted(f"{why}: {command_name(command)} not sent"
+                                             + (" again" if confirmation else ""))
                 self.link.send(self.link.mav.command_long_encode(
                     ts, tc, command, confirmation, *values))
                 deadline = time.monotonic() + self.timeout_s

@@ -44,6 +44,18 @@ The NDI never flies half a model: if anything fails before step 4 nothing was
 applied, and the staged values are put back (with the same verified ``set``) so that
 a later commit by anyone does not apply our half-staged model either; how the
 putting back went is part of the error's message.
+
+A vehicle that reboots in the middle of a push has lost what was staged (and booted
+with its own model): staging on, then committing, would fly a model that is half
+what it booted with and half ours. The client's ``gate()`` (given by the caller, who
+sees the reboot: ``gcs.telemetry.reboot``) is asked before every send of a set,
+retries included, and before the commit: it may hold the send while the vehicle's
+boot is in doubt (it fell silent), and once it says why not (it rebooted), the set
+or push stops with ``ParamInterrupted``, before the commit, and puts nothing back
+(the values to put back were the old boot's). What is left: a set sent just before
+the vehicle fell silent may still reach it after its reboot (a radio that buffered
+it); the re-read shows such a value staged, and ``NDI_COMMIT`` reads 0 while it
+waits.
 """
 
 from __future__ import annotations
@@ -96,6 +108,11 @@ class ParamError(RuntimeError):
 
 class ParamTimeout(ParamError):
     """The vehicle did not answer, after every retry."""
+
+
+class ParamInterrupted(ParamError):
+    """The push stopped before its commit because the vehicle rebooted meanwhile
+    (``push_model``'s ``interrupted``): nothing was committed."""
 
 
 class ParamRefused(ParamError):
@@ -363,11 +380,13 @@ class ParamClient:
     ``autopilot`` (the vehicle's MAV_AUTOPILOT, None until heard) if it has it.
     ``timeout_s`` is the wait for each answer; ``retries`` is how many times a request
     is sent before giving up (3: the first send and two more). ``reason_wait_s`` is how
-    long a refusal concluded from the retries waits for its STATUSTEXT.
+    long a refusal concluded from the retries waits for its STATUSTEXT. ``gate()``:
+    asked before each send of a set (module docstring): None to send, or why not.
     """
 
     def __init__(
-        self, link: Any, timeout_s: float = 1.0, retries: int = 3, reason_wait_s: float = 0.1
+        self, link: Any, timeout_s: float = 1.0, retries: int = 3, reason_wait_s: float = 0.1,
+        gate: Callable[[], str | None] | None = None,
     ) -> None:
         if not (isinstance(timeout_s, Real) and 0.0 < timeout_s < math.inf):
             raise ValueError(f"timeout_s must be positive and finite, got {timeout_s!r}")
@@ -379,8 +398,12 @@ class ParamClient:
         self.timeout_s = float(timeout_s)
         self.retries = retries
         self.reason_wait_s = float(reason_wait_s)
+        self.gate = gate
         self._lock = threading.RLock()  # one operation at a time: a push is not interleaved
         self._types: dict[str, int] = {}  # name -> MAV_PARAM_TYPE the vehicle declared
+
+    def _gate(self) -> str | None:
+        return self.gate() if self.gate is not None else None
 
     # -- encoding ----------------------------------------------------------------------
     def _bytewise(self) -> bool:
@@ -524,6 +547,8 @@ class ParamClient:
         retry saw the parameter hold another value; ParamTimeout when no PARAM_VALUE
         of ``name`` came at all; ValueError for a name or value the protocol cannot
         carry (a fraction for an integer parameter), before anything is sent.
+        ``gate()`` is asked before each send (module docstring): once it says why not,
+        ParamInterrupted, and nothing more is sent.
         """
         check_param_name(name)
         value = _check_value(name, value)
@@ -542,6 +567,9 @@ class ParamClient:
             texts = _StatusTexts()
             other: float | None = None  # the last other value heard
             for _ in range(self.retries):
+                why = self._gate()
+                if why:  # a retry would land in the rebooted vehicle: not sent
+                    raise ParamInterrupted(f"{why}, while setting {name}")
                 self._send_set(name, raw, declared)
                 deadline = time.monotonic() + self.timeout_s
                 while (msg := inbox.get(deadline)) is not None:
@@ -577,8 +605,16 @@ class ParamClient:
         old model; with ``restore_on_failure`` the staged values are also put back, and
         the error's message says how that went. (A commit whose answer never came may
         or may not have been applied: the staged values are then left as they are.)
+        A reboot (``gate()``, module docstring) stops it with ParamInterrupted.
         """
         checked = validate_push(values, model)
+
+        def go_on(step: str) -> None:
+            why = self._gate()
+            if why:
+                raise ParamInterrupted(f"{why}, before {step}: {COMMIT} was not written, "
+                                       "nothing of this push is flown")
+
         with self._lock:
             commits_before = self._commit_count(self.read(COMMITS))
             before = {name: self.read(name) for name in checked}
@@ -586,18 +622,32 @@ class ParamClient:
             committing = False
             try:
                 for name, value in checked.items():
+                    go_on(f"staging {name}")
                     staged.append(name)
                     self.set(name, value)
+                go_on(f"writing {COMMIT}")
                 committing = True
                 self.set(COMMIT, 1.0)  # idempotent: a retry cannot commit twice
             except ParamError as exc:
+                why = None if isinstance(exc, ParamInterrupted) else self._gate()
+                if why:  # the vehicle rebooted while this step waited for it
+                    step = COMMIT if committing else f"staging {staged[-1]}"
+                    raise ParamInterrupted(
+                        f"{why}, during {step} ({exc}): nothing was put back (what was "
+                        "staged went with the old boot)") from exc
                 # a commit never answered may have been applied: leave what it applied
                 unknown = committing and isinstance(exc, ParamTimeout)
-                if unknown:
+                if isinstance(exc, ParamInterrupted):
+                    pass  # what was staged went with the old boot: nothing to put back
+                elif unknown:
                     exc.args = (f"{exc}; the commit may or may not have been applied: the "
                                 "staged values are left as they are",)
                 elif restore_on_failure:
                     self._restore({n: before[n] for n in staged}, exc)
+                    why = self._gate()
+                    if why:  # it rebooted while the values were put back
+                        raise ParamInterrupted(f"{why}, after the push failed ({exc})") \
+                            from exc
                 raise
             after = {name: self.read(name) for name in checked}
             in_effect = self.read(COMMIT)
@@ -623,9 +673,13 @@ class ParamClient:
 
     def _restore(self, values: dict[str, float], failure: ParamError) -> None:
         """Put staged values back after a failed push (verified sets); what became of
-        it is added to ``failure``'s message (and logged), never raised."""
+        it is added to ``failure``'s message (and logged), never raised. Stops once
+        ``gate()`` says the vehicle rebooted (the values were the old boot's)."""
         problems = []
         for name, value in values.items():
+            if why := self._gate():
+                problems.append(f"{name} and after: not put back ({why})")
+                break
             try:
                 self.set(name, value)
             except (ParamError, ValueError) as exc:
