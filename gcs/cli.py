@@ -605,6 +605,10 @@ def _add_sim_command(sub: argparse._SubParsersAction) -> None:
     sim.add_argument("--no-onboard-estimation", dest="onboard", action="store_false",
                      help="do not run the onboard FTR (by default it runs from the start "
                           "and streams its estimates, as NAMED_VALUE_FLOAT, to the station)")
+    sim.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                     help="boot with this parameter value (repeatable; e.g. "
+                          "--param EXC_AMP_RP=30; a model term such as NDI_BR=-0.09 is "
+                          "the model the NDI boots with)")
 
     def run(args: argparse.Namespace) -> int:
         import math
@@ -637,10 +641,27 @@ def _add_sim_command(sub: argparse._SubParsersAction) -> None:
             overrides[P.SYS_FAILURE_EN] = 1.0
         if args.excite:
             overrides[P.EXC_ENABLE] = 1.0
+        for given in args.param:
+            name, equals, value = given.partition("=")
+            try:
+                overrides[name.strip()] = float(value)
+            except ValueError:
+                equals = ""
+            if not equals or not name.strip():
+                return fail(f"--param {given!r}: expected NAME=VALUE with a number")
+        from gcs.estimator.model import PAPER_TRUTH, model_for
         from gcs.sim.firmware import FirmwareConfig
 
-        vehicle = SimulatedVehicle(seed=args.seed, param_overrides=overrides,
-                                   firmware_config=FirmwareConfig(armed=not args.disarmed))
+        model = model_for("plus")
+        terms = {P.model_param_name(p): p for p in model.parameter_names}
+        booted = {terms[n]: overrides.pop(n) for n in list(overrides) if n in terms}
+        try:
+            initial = PAPER_TRUTH.with_values(model, booted) if booted else None
+            vehicle = SimulatedVehicle(seed=args.seed, param_overrides=overrides,
+                                       initial_model=initial,
+                                       firmware_config=FirmwareConfig(armed=not args.disarmed))
+        except ValueError as exc:  # a parameter the vehicle refuses
+            return fail(f"--param: {exc}")
         if args.onboard:
             vehicle.firmware.start_estimation()
         try:

@@ -10,6 +10,11 @@ the excitation off if this run switched it on. The push and the fault wait for t
 operator's confirmation (``confirm()``: the dashboard's or the REST API's button,
 or the headless runner's ``--yes``), for at most the step's ``timeout_s``.
 
+A reboot of the vehicle during a run (``Snapshot.vehicle.boots`` moves) fails the
+step it interrupts, naming it, and so ends the run: what the card set up on the
+vehicle (the excitation, a pushed model, a fault) went with the reboot, and the steps
+after it would judge a vehicle that no longer holds it.
+
 Every wait is bounded: a step polls the session's snapshot every ``poll_s`` until
 its criterion holds, its time runs out, or the operator skips or aborts. Each step
 ends with its figures (what was measured) and its message; the whole result is
@@ -70,6 +75,14 @@ class _Interrupted(Exception):
     """The operator skipped the step or aborted the run."""
 
 
+class _Rebooted(Exception):
+    """The vehicle rebooted during the step (the message says when and how it showed)."""
+
+
+def _boots(snap: Any) -> int:
+    return int(getattr(snap.vehicle, "boots", 0) or 0)
+
+
 class CardRun:
     """One run of ``card`` on ``session`` (module docstring).
 
@@ -114,6 +127,7 @@ class CardRun:
         self._history: deque[tuple[float, float, float, dict[str, float]]] = deque(
             maxlen=int(HISTORY_S * 30))
         self._unsubscribe = session.subscribe(self._on_snapshot)
+        self._boots = _boots(session.snapshot())  # the vehicle's reboots before the run
         self._thread: threading.Thread | None = None
         self.started_wall_s: float | None = None
         self.ended_wall_s: float | None = None
@@ -236,6 +250,10 @@ class CardRun:
                     state, message = "aborted", f"aborted by {self._abort}"
                 else:
                     state, message = "skipped", "skipped by the operator"
+            except _Rebooted as exc:
+                ok, state, figures = False, "failed", dict(row["figures"])
+                message = (f"interrupted: {exc}; what the card set up on the vehicle went "
+                           "with the reboot, so the card stops here")
             except Exception as exc:  # a bug in a step must end the card, not hang it
                 ok, state, message, figures = False, "failed", f"error: {exc!r}", {}
             with self._lock:
@@ -279,10 +297,15 @@ class CardRun:
                               float(snap.rates_rad_s[1]), residual))
 
     def _check(self) -> None:
-        """Raise ``_Interrupted`` if the operator skipped or aborted."""
+        """Raise ``_Interrupted`` if the operator skipped or aborted, ``_Rebooted`` if the
+        vehicle rebooted since the run started."""
         with self._lock:
             if self._abort is not None or self._skip:
                 raise _Interrupted
+        snap = self.session.snapshot()
+        if _boots(snap) != self._boots:
+            reboot = getattr(snap.vehicle, "reboot", None)
+            raise _Rebooted(reboot.describe() if reboot is not None else "the vehicle rebooted")
 
     def _sleep(self, seconds: float) -> None:
         deadline = time.monotonic() + seconds

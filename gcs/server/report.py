@@ -6,8 +6,11 @@ same archive is made while the session runs, after it stopped, or after it was k
 
 - ``estimates.csv``: every estimate with its sigma over the whole session;
 - ``events.jsonl``: change events (every revision; the last one of each id is its
-  final state), the operator's actions and the test cards run (``card``: each run's
-  record as each step ended; the last one of each run id is its outcome);
+  final state), the operator's actions (and the notices the station gave: a reboot, a
+  pushed model replaced), the vehicle's reboots (``reboot``: when and why the station
+  saw one, what it undid, then what the re-read found) and the test cards run
+  (``card``: each run's record as each step ended; the last one of each run id is its
+  outcome);
 - ``params_before.json`` / ``params_after.json``: the vehicle's parameters when first
   known and at the end;
 - ``settings.json`` (when present): how the station estimated;
@@ -22,8 +25,9 @@ The archive holds the folder's files and:
   self-contained file (figures embedded): the session in numbers, final estimates
   ±2σ against the model flown before and after, per axis a figure of every term over
   the whole session (station and onboard with their ±2σ bands, the flown model as
-  reference, change events and operator actions marked), the change events with
-  their final state, the operator log, the parameters changed, the settings used;
+  reference, change events and operator actions marked), the vehicle's reboots, the
+  change events with their final state, the operator log, the parameters changed,
+  the settings used;
 - ``roll.png``, ``pitch.png``, ``yaw.png``: those figures; ``estimates.png``: an
   overview of the motor terms of every axis;
 - ``report.md``: the same in short, as text.
@@ -210,6 +214,9 @@ class SessionRecord:
     tlog: TlogFacts
     cards: list[dict] = field(default_factory=list)
     """The test cards run: the last record of each run, in order."""
+    reboots: list[dict] = field(default_factory=list)
+    """The vehicle's reboots: per reboot its record, with ``reread`` merged in once its
+    parameters were read again."""
 
     @property
     def t(self) -> np.ndarray:
@@ -240,10 +247,21 @@ def read_session(folder: str | Path) -> SessionRecord:
         card = e.get("card")
         if isinstance(card, dict) and isinstance(card.get("steps"), list):
             cards[card.get("id")] = card  # the latest record of each run
+    reboots: dict[Any, dict] = {}
+    for e in events:
+        reboot = e.get("reboot")
+        if isinstance(reboot, dict):
+            number = reboot.get("number")
+            if reboot.get("reread"):
+                reboots.setdefault(number, {"number": number})["reread"] = reboot
+            else:
+                reboots[number] = {**reboot, "wall_time_s": e.get("wall_time_s"),
+                                   **({"reread": reboots[number]["reread"]}
+                                      if "reread" in reboots.get(number, {}) else {})}
     return SessionRecord(folder, read_estimates(folder), events, changes, operator,
                          read_json(folder, PARAMS_BEFORE) or {},
                          read_json(folder, PARAMS_AFTER) or {}, read_json(folder, SETTINGS),
-                         tlog, list(cards.values()))
+                         tlog, list(cards.values()), list(reboots.values()))
 
 
 def _same_f32(a: float, b: float) -> bool:
@@ -506,8 +524,11 @@ def _summary(record: SessionRecord, live: Mapping[str, Any] | None) -> list[tupl
     if record.settings:
         items.append(("frame", str(record.settings.get("frame", "—"))))
     items.append(("change events", str(len(record.changes))))
-    items.append(("operator actions", f"{len(record.operator)} "
-                                      f"({sum(1 for a in record.operator if a.get('ok'))} done)"))
+    if record.reboots:
+        items.append(("vehicle reboots", str(len(record.reboots))))
+    actions = [a for a in record.operator if not _is_notice(a)]
+    items.append(("operator actions", f"{len(actions)} "
+                                      f"({sum(1 for a in actions if a.get('ok'))} done)"))
     for k, v in (live or {}).items():
         items.append((f"at export: {k}", _fmt(v)))
     return items
@@ -540,11 +561,39 @@ def _change_rows(record: SessionRecord) -> list[list[str]]:
     return rows
 
 
+def _is_notice(action: Mapping[str, Any]) -> bool:
+    """An operator-log line that was no request: a reboot, a pushed model replaced
+    (neither done nor refused)."""
+    return not action.get("ok") and not action.get("refusal")
+
+
+def _result_word(action: Mapping[str, Any]) -> str:
+    if action.get("ok"):
+        return "ok"
+    return "notice" if _is_notice(action) else "refused"
+
+
 def _operator_rows(record: SessionRecord) -> list[list[str]]:
     return [[_wall(a.get("wall_time_s")), _fmt(a.get("vehicle_t"), 5), a.get("who", "?"),
              a.get("action", "?"), json.dumps(a.get("request", {}), sort_keys=True),
-             "ok" if a.get("ok") else "refused", a.get("message", "")]
+             _result_word(a), a.get("message", "")]
             for a in record.operator]
+
+
+def _reboot_rows(record: SessionRecord) -> list[list[str]]:
+    rows = []
+    for r in record.reboots:
+        reread = r.get("reread") or {}
+        took = reread.get("reread_after_s")
+        changed = reread.get("changed") or {}
+        rows.append([f"#{r.get('number', '?')}", _wall(r.get("wall_time_s")),
+                     r.get("evidence", "—"), "; ".join(r.get("lost") or []) or "—",
+                     "; ".join(r.get("interrupted") or []) or "—",
+                     "not re-read" if not reread else f"{took:.1f} s" if isinstance(
+                         took, int | float) else "re-read",
+                     ", ".join(f"{n} {_fmt(v[0], 6)} → {_fmt(v[1], 6)}"
+                               for n, v in changed.items()) or "—"])
+    return rows
 
 
 def _param_changes(record: SessionRecord) -> list[list[str]]:
@@ -646,6 +695,14 @@ def report_html(record: SessionRecord, model: RegressionModel,
                          f"src='data:image/png;base64,{data}'>")
     if not figures:
         parts.append("<p>No estimates were recorded.</p>")
+    if record.reboots:
+        parts += ["<h2>Vehicle reboots</h2>",
+                  "<p class='note'>What the vehicle held in memory was unknown from each "
+                  "reboot until its parameters were re-read; its time since boot starts "
+                  "again at each, so the figures' vehicle time does too.</p>",
+                  _table(("#", "seen", "evidence", "undone by it", "interrupted",
+                          "re-read after", "differs after (before → after)"),
+                         _reboot_rows(record))]
     parts += ["<h2>Change events</h2>", _table(
         ("#", "detected", "onset t [s]", "source", "axis", "motor", "change", "kind",
          "final state", "revisions", "in words"), _change_rows(record)) if record.changes else
@@ -680,6 +737,11 @@ def report_markdown(folder: Path, model: RegressionModel,
     lines += [f"- {r['axis']} {r['term']}: station {_pm(r['station'])}, onboard "
               f"{_pm(r['onboard'])}, flown {_fmt(r['before'])} -> {_fmt(r['after'])}"
               for r in finals] or ["- none trusted"]
+    if record.reboots:
+        lines += ["", "## Vehicle reboots", ""]
+        lines += [f"- {row[0]} {row[1]}: {row[2]}; undone: {row[3]}; interrupted: "
+                  f"{row[4]}; re-read after {row[5]}; differs: {row[6]}"
+                  for row in _reboot_rows(record)]
     lines += ["", "## Change events", ""]
     lines += [f"- #{c.get('id', '?')} {c.get('source')}: {c.get('text')}" for c in
               record.changes] or ["- none"]
@@ -693,7 +755,7 @@ def report_markdown(folder: Path, model: RegressionModel,
     lines += ["", "## Operator actions", ""]
     lines += [f"- {time.strftime('%H:%M:%S', time.gmtime(a.get('wall_time_s') or 0))} "
               f"{a.get('who')} {a.get('action')} {a.get('request')}: "
-              f"{'ok' if a.get('ok') else 'refused'}, {a.get('message')}"
+              f"{_result_word(a)}, {a.get('message')}"
               for a in record.operator] or ["- none"]
     return "\n".join(lines) + "\n"
 

@@ -21,6 +21,20 @@ files are written by the recorder's own thread (``gcs.server.recording``).
 Operator actions go the other way only through the session (``gcs.server.actions``),
 which records who asked for what and what came of it.
 
+A reboot of the vehicle (the link sees it: ``gcs.telemetry.reboot``) makes everything
+the vehicle held in memory unknown: the session forgets its parameters (so the
+excitation, adaptive and failure-injection flags, the flown model read None, not the
+old values), the faults this station injected, the onboard mirror's estimates and
+events, the excitation reference and the station's estimator (the vehicle's
+excitation and estimator settings may be other ones now), and asks for the whole
+parameter list again at once. Until the list is in, ``Snapshot.vehicle.reboot``
+says ``rereading`` and the problems say why nothing is shown; then the estimator is
+built afresh from the new list, and what differs from before is recorded. The reboot
+is an event (``events.jsonl``: ``{"reboot": ...}``, and again when re-read), an
+operator log line, and names itself in any action it interrupted. A parameter list
+of another length than the one known is re-read the same way (the vehicle's list
+changed), without calling it a reboot.
+
 Third-party autopilots (``gcs.contract.autopilots``): when the vehicle's HEARTBEAT
 names ArduPilot or PX4 and its parameter list is not the contract's, the session
 reads the frame from that list (FRAME_CLASS / FRAME_TYPE, PX4's rotor geometry) and
@@ -42,7 +56,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Mapping
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
@@ -74,7 +88,7 @@ from gcs.estimator.instrument import load_filters
 from gcs.estimator.model import AxisEstimate, RegressionModel, model_for
 from gcs.estimator.verdict import Verdict, axis_verdict
 from gcs.server import report
-from gcs.server.actions import OperatorActions, PushPlan
+from gcs.server.actions import OperatorActions, PushPlan, VehicleEpoch
 from gcs.server.designer import MultisineDesigner
 from gcs.server.events import EventLog
 from gcs.server.recording import PARAMS_AFTER, PARAMS_BEFORE, SessionRecorder
@@ -84,15 +98,18 @@ from gcs.server.state import (
     ActionResult,
     ChangeReport,
     OperatorEvent,
+    RebootStatus,
     Refusal,
     Snapshot,
     VehicleStatus,
+    wall_clock,
 )
 from gcs.server.strict_json import finite_or_none
 from gcs.telemetry.commands import CommandClient, CommandError
 from gcs.telemetry.link import Link, SampleFeed
 from gcs.telemetry.mirror import ExcitationReport, OnboardMirror, RemoteChangeEvent
 from gcs.telemetry.params import ParamClient
+from gcs.telemetry.reboot import Reboot
 from gcs.telemetry.samples import Sample
 from gcs.telemetry.subscribers import Subscribers
 
@@ -109,6 +126,15 @@ SAMPLE_RATE_WINDOW_S = 2.0
 EVENT_LEAD_S = 5.0
 """A change's onset may lead the newest sample by this much (the vehicle's clock
 runs ahead of the telemetry that reached us); later is not plausible."""
+REBOOT_PROBLEM_S = 60.0
+"""A reboot stays among the problems this long after its parameters were re-read."""
+NEW_CLOCK_S = 1.0
+"""Vehicle time this far behind the history's newest row is a new clock (a reboot, a
+log replayed again): the live history starts again."""
+
+
+def _text(value: float | None) -> str:
+    return "?" if value is None else f"{value:g}"
 
 
 def _third_party_config(params: Mapping[str, float], dialect: Autopilot) -> FtrConfig:
@@ -163,6 +189,11 @@ class StationSession:
         self._estimator: ChangeDetectingEstimator | None = None
         self._estimator_config = None
         self._epoch = 0  # counts the vehicle's clock restarts (a reboot, a jump)
+        self._boots = 0  # the vehicle's reboots seen
+        self._reboot: RebootStatus | None = None
+        self._held_before_reboot: dict[str, float] = {}
+        self._refetch = threading.Event()  # the parameters are to be read again
+        self._param_count: int | None = None  # the vehicle's list's length, once known
         self._params: dict[str, float] = {}
         self._params_before: dict[str, float] | None = None
         self._heard = P.HeardList()  # PARAM_VALUEs by index, asked for or not
@@ -198,7 +229,8 @@ class StationSession:
             link, self.model, timeout_s=action_timeout_s, params=self._known_params,
             params_changed=self._params_confirmed, estimates=self._estimates_of,
             verdicts=self._verdicts_of, record=self._record_operator, clock=clock,
-            vehicle_clock=self._vehicle_time, capabilities=self.capabilities)
+            vehicle_clock=self._vehicle_time, capabilities=self.capabilities,
+            epoch=self._vehicle_epoch)
 
         self.events = EventLog(self._record_change, clock)
         self.mirror = OnboardMirror(self.model)
@@ -211,6 +243,9 @@ class StationSession:
             self.recorder = SessionRecorder(self.record_dir, link, self._history_keys())
         self.mirror.attach(link)
         self.mirror.subscribe(self._on_mirror)
+        subscribe_reboots = getattr(link, "subscribe_reboots", None)
+        self._unsubscribe_reboots = (subscribe_reboots(self._on_reboot)
+                                     if subscribe_reboots is not None else lambda: None)
 
     # -- lifecycle --------------------------------------------------------------------
     def start(self) -> StationSession:
@@ -237,6 +272,7 @@ class StationSession:
         self.feed.close()
         self.mirror.detach()
         self._unsubscribe_link()
+        self._unsubscribe_reboots()
         if self.recorder is not None:
             self.recorder.params(PARAMS_AFTER, self._known_params())
             snap = self._snapshot
@@ -410,9 +446,13 @@ class StationSession:
         name, value = heard
         complete = None
         changed = False
+        count = int(msg.param_count)
+        relist = None
         with self._lock:
             known = self._estimator is not None
             if known:
+                if self._param_count is not None and count > 0 and count != self._param_count:
+                    relist, self._param_count = self._param_count, count
                 if name in self._params or len(self._params) < P.MAX_PARAMETERS:
                     changed = self._params.get(name) != value
                     self._params[name] = value
@@ -420,6 +460,11 @@ class StationSession:
                     if changed and name.startswith("EXC_") and report is not None:
                         self._designs.put(report)  # another excitation: another reference
         if known:
+            if relist is not None:
+                self._relist(relist, count)
+                return
+            if changed:
+                self.actions.vehicle_value(name, value)
             if changed and name in P.ESTIMATOR_PARAMETERS:
                 self._reconfigure(name)
             return
@@ -432,15 +477,23 @@ class StationSession:
                 return
             if heard_list is not None and _a_whole_parameter_list(heard_list):
                 complete = heard_list
+            boot = self._boots
         if complete is not None:
             if heartbeat_dialect(getattr(self.link, "autopilot", None)) is None:
-                self._adopt_heard(complete)  # the samples that follow are estimated
+                self._adopt_heard(complete, boot, count)  # the samples that follow are estimated
             else:
                 # a third-party autopilot's feed waits for its frame anyway, and its
                 # receive thread must not stop while an estimator is built (at 1000
                 # messages a second its socket would overflow)
-                threading.Thread(target=self._adopt_heard, args=(complete,), daemon=True,
-                                 name="session-adopt").start()
+                threading.Thread(target=self._adopt_heard, args=(complete, boot, count),
+                                 daemon=True, name="session-adopt").start()
+
+    def _relist(self, before: int, count: int) -> None:
+        """The vehicle's parameter list is another length than it was: what it holds is
+        read again whole (not called a reboot: the boot clock says whether it was)."""
+        self._log_event({"parameters": {"relisted": True, "count_before": before,
+                                        "count": count}})
+        self._refetch.set()
 
     def _reconfigure(self, cause: str) -> None:
         """A parameter the station's estimator is built from changed (``FTR_LAMBDA``, the
@@ -477,9 +530,10 @@ class StationSession:
             "forgetting": config.forgetting, "bins": len(config.frequencies_hz),
             "frequencies_hz": list(config.frequencies_hz)}})
 
-    def _adopt_heard(self, params: dict[str, float]) -> None:
+    def _adopt_heard(self, params: dict[str, float], boot: int | None = None,
+                     count: int | None = None) -> None:
         try:
-            self._adopt_parameters(params)
+            self._adopt_parameters(params, boot, count)
         except ValueError:
             pass  # said in the snapshot's problems; the fetch thread asks again
 
@@ -529,8 +583,9 @@ class StationSession:
                 update.relative_change is not None and abs(update.relative_change) > 10.0):
             self._reject("event")  # an onset before boot or in the future: not a change
             return
-        self.events.report("onboard", update.key, update.axis, update.onset_t,
-                           update.motor, update.relative_change)
+        # keyed by boot too: a rebooted vehicle's events may repeat an axis and onset
+        self.events.report("onboard", (self._boots, update.key), update.axis,
+                           update.onset_t, update.motor, update.relative_change)
 
     # -- the excitation in the commands (the check against it) ------------------------
     def _excitation_heard(self, report: ExcitationReport) -> None:
@@ -571,6 +626,44 @@ class StationSession:
                     self._reference = ExcitationReference(design, amplitudes, report.t)
 
     def _fetch_parameters(self) -> None:
+        """Reads the vehicle's parameters until they are known; then waits until they
+        are to be read again (a reboot, a list of another length) and reads again."""
+        while not self._stop.is_set():
+            self._fetch_until_known()
+            while not self._stop.is_set() and not self._refetch.wait(0.2):
+                pass
+            self._refetch.clear()
+            with self._lock:
+                relisted = self._estimator is not None
+            if relisted:
+                self._read_list_again()
+
+    def _read_list_again(self) -> None:
+        """A PARAM_VALUE gave another length for the vehicle's list: read it whole and
+        take it (names gone are gone; its length is the one the fetch found), the
+        estimator reconfigured if its parameters changed. A fetch that fails changes
+        nothing."""
+        with self._lock:
+            boot = self._boots
+        try:
+            fetched = self._params_client.fetch_all()
+        except Exception:
+            return
+        params = {n: v for n, v in fetched.items() if P.check_heard_value(n, v) is None}
+        if not _a_whole_parameter_list(params):
+            return
+        with self._lock:
+            if boot != self._boots or self._estimator is None:
+                return
+            changed = [n for n in P.ESTIMATOR_PARAMETERS
+                       if self._params.get(n) != params.get(n)]
+            self._params = params
+            self._param_count = len(fetched)
+        self._log_event({"parameters": {"reread": True, "count": len(fetched)}})
+        if changed:
+            self._reconfigure(", ".join(changed))
+
+    def _fetch_until_known(self) -> None:
         while not self._stop.is_set():
             with self._lock:
                 if self._estimator is not None:  # heard them all already
@@ -578,6 +671,7 @@ class StationSession:
                 frame = self._vehicle_frame
                 if frame is not None and frame.frame is None:
                     return  # a frame not ours: asking again would only load its link
+                boot = self._boots
             try:
                 fetched = self._params_client.fetch_all()
             except Exception:  # no answer, a bad answer: ask again; this thread never dies
@@ -595,19 +689,24 @@ class StationSession:
                 self._stop.wait(1.0)
                 continue
             try:
-                self._adopt_parameters(params)
+                self._adopt_parameters(params, boot, len(fetched))
             except ValueError:  # an estimator the parameters cannot configure
                 self._stop.wait(1.0)
                 continue
             return
 
-    def _adopt_parameters(self, params: dict[str, float]) -> None:
+    def _adopt_parameters(self, params: dict[str, float], boot: int | None = None,
+                          count: int | None = None) -> None:
         """The vehicle's parameters are known: build the station's estimator for the
-        excitation they describe (outside the lock) and start it."""
+        excitation they describe (outside the lock) and start it. ``boot``: the reboots
+        seen when they were asked for (a list read across a reboot is not adopted:
+        part of it may be the old boot's); ``count``: the list's length."""
         with self._adopting:
             with self._lock:
-                if self._estimator is not None:
+                if self._estimator is not None or (boot is not None and boot != self._boots):
                     return
+                if count is not None:
+                    self._param_count = count
             dialect = autopilot_of(getattr(self.link, "autopilot", None), params)
             frame = vehicle_frame(dialect, params, self.model.frame)
             caps = capabilities(dialect, params, True)
@@ -617,6 +716,9 @@ class StationSession:
                 with self._lock:
                     self._params = dict(params)
                     self._config_problem = f"cannot estimate: {frame.problem}"
+                    reread = self._reread(params)
+                if reread is not None:
+                    self._log_reread(reread, params, None, None)
                 return
             try:
                 if dialect.key == CONTRACT:
@@ -635,6 +737,8 @@ class StationSession:
                 threading.Thread(target=self._ask_streams, args=(dialect,), daemon=True,
                                  name="session-streams").start()
             with self._lock:
+                if boot is not None and boot != self._boots:
+                    return  # rebooted while the estimator was built: read again
                 self._params = dict(params)
                 self._estimator = estimator
                 self._estimator_config = config
@@ -643,6 +747,9 @@ class StationSession:
                 first = self._params_before is None
                 if first:
                     self._params_before = dict(params)
+                reread = self._reread(params)
+        if reread is not None:
+            self._log_reread(reread, params, config, after_t)
         report = self._excitation_report
         if report is not None and report.on:
             self._designs.put(report)  # heard before the parameters: build it now
@@ -654,6 +761,113 @@ class StationSession:
                 {"publish_rate_hz": self.publish_rate_hz,
                  "estimate_rate_hz": self.estimate_rate_hz,
                  "samples_after_t": after_t})
+
+    def _reread(self, params: Mapping[str, float]) -> RebootStatus | None:
+        """The parameters re-read after a reboot (caller holds the lock): the reboot's
+        record completed with what differs from before (None: no re-read pending)."""
+        reboot = self._reboot
+        if reboot is None or not reboot.rereading:
+            return None
+        held = self._held_before_reboot
+        changed = {n: (held.get(n), params.get(n)) for n in sorted(set(held) | set(params))
+                   if held.get(n) != params.get(n)}
+        self._reboot = replace(reboot, rereading=False, reread_wall_s=self._clock(),
+                               changed=changed)
+        return self._reboot
+
+    def _log_reread(self, reboot: RebootStatus, params: Mapping[str, float],
+                    config: Any, after_t: float | None) -> None:
+        """The re-read in the recording (an event, the list as a file), the operator log
+        and, with a new estimator, how it estimates now."""
+        took = (reboot.reread_wall_s or reboot.wall_time_s) - reboot.wall_time_s
+        shown = [f"{n} {_text(a)} -> {_text(b)}" for n, (a, b) in reboot.changed.items()]
+        words = (f"the vehicle's {len(params)} parameters re-read {took:.1f} s after its "
+                 f"reboot at {wall_clock(reboot.wall_time_s)}: "
+                 + ("; ".join(shown[:8]) + (f" (and {len(shown) - 8} more)"
+                                            if len(shown) > 8 else "")
+                    if shown else "the same values as before"))
+        self._log_event({"reboot": {"number": reboot.number, "reread": True,
+                                    "reread_after_s": took, "parameters": len(params),
+                                    "changed": {n: list(v) for n, v in reboot.changed.items()},
+                                    "text": words}})
+        if self.recorder is not None:
+            self.recorder.params(f"params_after_reboot_{reboot.number}.json", dict(params))
+        self._record_operator(OperatorEvent(self._clock(), "vehicle", "reboot re-read",
+                                            {"reboot": reboot.number}, False, words, None,
+                                            self._vehicle_time()))
+        if config is not None:
+            self._log_event({"estimator": {
+                "restarted": True, "cause": f"reboot {reboot.number}",
+                "vehicle_time_s": after_t, "forgetting": config.forgetting,
+                "bins": len(config.frequencies_hz),
+                "frequencies_hz": list(config.frequencies_hz)}})
+
+    # -- a reboot (the link's receive thread) -------------------------------------------
+    def _on_reboot(self, reboot: Reboot) -> None:
+        """The vehicle rebooted: forget what it held, read it again (module docstring).
+        Runs before any message of the new boot reaches the session."""
+        wall = self._clock()
+        with self._lock:
+            self._boots += 1
+            held = dict(self._params) or self._held_before_reboot
+            self._held_before_reboot = held
+            self._params = {}
+            self._param_count = None
+            self._heard = P.HeardList()
+            self._estimator = None
+            self._estimator_config = None
+            self._station = {}
+            self._epoch += 1  # the next estimator's events are new events
+            self._reference = None
+            self._excitation_report = None
+            self._dialect = self._vehicle_frame = self._capabilities = None
+            self._version = None
+            self._stream_requests = {}
+            self._heartbeat = None
+            self._last_sample = None
+            self._sample_times.clear()
+            self._config_problem = None
+            interrupted = self.actions.busy
+            status = RebootStatus(
+                self._boots, wall, reboot.describe(), reboot.before_s, reboot.after_s,
+                interrupted=(interrupted,) if interrupted else ())
+            self._reboot = status
+        self.mirror.reset()
+        lost = self.actions.vehicle_rebooted(status.describe())
+        flags = [f"{name} was {held[name]:g}" for name in (P.EXC_ENABLE, P.FTR_ADAPT)
+                 if held.get(name) == 1.0]
+        lost = [*lost, *(f"{f} (the excitation)" if f.startswith(P.EXC_ENABLE)
+                         else f"{f} (adaptive mode)" for f in flags)]
+        with self._lock:
+            if self._reboot is status:
+                self._reboot = status = replace(status, lost=tuple(lost))
+        self._refetch.set()
+        self._log_event({"reboot": {
+            "number": status.number, "evidence": status.evidence,
+            "vehicle_time_before_s": reboot.before_s, "vehicle_time_after_s": reboot.after_s,
+            "silence_s": reboot.silence_s, "lost": list(status.lost),
+            "interrupted": list(status.interrupted), "params_before": held}})
+        words = status.describe() + ": every value it held is unknown until re-read"
+        if status.lost:
+            words += "; lost with it: " + "; ".join(status.lost)
+        if status.interrupted:
+            words += "; it interrupted " + "; ".join(status.interrupted)
+        self._record_operator(OperatorEvent(wall, "vehicle", "reboot",
+                                            {"reboot": status.number}, False, words, None,
+                                            reboot.after_s))
+
+    def _vehicle_epoch(self) -> VehicleEpoch:
+        """What the actions know of the vehicle's reboots (``VehicleEpoch``)."""
+        with self._lock:
+            boots, reboot = self._boots, self._reboot
+        health = self.link.health()
+        rereading = None
+        if reboot is not None and reboot.rereading:
+            rereading = (f"the vehicle's parameters are being re-read after its reboot at "
+                         f"{wall_clock(reboot.wall_time_s)}")
+        return VehicleEpoch(boots, reboot.describe() if reboot is not None else None,
+                            rereading, health.message_age_s,
+                            getattr(self.link, "boot_clock_age_s", None))
 
     def _use_frame(self, frame: str) -> None:
         """Estimate in ``frame``'s model (a third-party vehicle's parameters said it);
@@ -759,7 +973,8 @@ class StationSession:
                      for name, state in caps.actions.items()},
             fault_note=caps.fault_note or None,
             telemetry=telemetry,
-            stream_requests=dict(self._stream_requests))
+            stream_requests=dict(self._stream_requests),
+            reboot=self._reboot, model=self.actions.pushes.flown, boots=self._boots)
         times = self._sample_times
         sample_rate = ((len(times) - 1) / (times[-1] - times[0])
                        if len(times) >= 2 and times[-1] > times[0] else None)
@@ -783,11 +998,22 @@ class StationSession:
             recording=str(self.record_dir) if self.record_dir is not None else None,
             problems=self._problems(),
             rejected_inputs=dict(self._rejected),
+            notices=self.actions.pushes.notices(),
         )
 
     def _problems(self) -> tuple[str, ...]:
         """The session's problems now (caller holds the lock): see ``Snapshot.problems``."""
         problems = []
+        reboot = self._reboot
+        if reboot is not None and reboot.rereading:
+            problems.append(f"{reboot.describe()}: what it holds is unknown until re-read "
+                            f"(being read for {self._clock() - reboot.wall_time_s:.1f} s)")
+        elif reboot is not None and reboot.reread_wall_s is not None \
+                and self._clock() - reboot.reread_wall_s <= REBOOT_PROBLEM_S:
+            changed = ", ".join(reboot.changed)
+            problems.append(f"{reboot.describe()}: re-read at "
+                            f"{wall_clock(reboot.reread_wall_s)}, it flies what it booted "
+                            "with" + (f" ({changed} differ from before)" if changed else ""))
         if self._config_problem:
             problems.append(self._config_problem)
         refused = {k: n for k, n in self._rejected.items() if n}
@@ -814,6 +1040,8 @@ class StationSession:
     def _append_history(self, snap: Snapshot) -> None:
         if snap.vehicle_time_s is None:
             return
+        if self._history and self._history[-1][0] > snap.vehicle_time_s + NEW_CLOCK_S:
+            self._history.clear()  # a new clock (a reboot): the old one's rows are on disk
         if self._history and self._history[-1][0] >= snap.vehicle_time_s:
             return  # no new telemetry since the last publish
         row: dict[str, float | None] = {}

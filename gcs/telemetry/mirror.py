@@ -179,6 +179,16 @@ class OnboardMirror:
         Callbacks run on the thread that fed the mirror (the link's receive thread)."""
         return self._subscribers.subscribe(callback)
 
+    def reset(self) -> None:
+        """Forget everything the vehicle said (it rebooted: its onboard estimator starts
+        again, and its events are numbered and timed afresh); the counters stay."""
+        with self._lock:
+            for pending in self._pending.values():
+                pending.clear()
+            self._latest.clear()
+            self._events.clear()
+            self._excitation = None
+
     # -- the link --------------------------------------------------------------------------
     def attach(self, link: Any) -> None:
         """Feed the mirror from ``link`` (``link.subscribe(callback) -> unsubscribe``)."""

@@ -5,7 +5,9 @@ Every panel reads the same immutable ``Snapshot`` (``gcs.server.state``) and own
 widgets (STYLE 13):
 
 - ``status``: the status strip and banners (link up / degraded / lost by a stated rule,
-  vehicle armed and mode, excitation, adaptive, fault, alarms, signing, recording);
+  vehicle armed and mode, its reboot, excitation, adaptive, fault, the pushed model,
+  alarms, signing, recording); a notice for this tab's operator (their pushed model
+  replaced by another's) pops up as a notification;
 - ``controls``: token gate, toggles showing the vehicle's state, hold-to-confirm;
 - ``alarms``: the change events with their life, and acknowledgement;
 - ``plots``: per axis the estimates with ±2σ bands and the flown model, and a readout;
@@ -109,6 +111,9 @@ class ClientView:
             except Exception:
                 pass  # the tab left
 
+        self.who = who
+        self.notify = notify
+        self._told: set | None = None  # the notices this tab has seen (None: none yet)
         self.status = StatusPanel(gui, order=0.0)
         self.controls = OperatorControls(
             gui, dashboard.session, who, dashboard.gate, clock=dashboard.clock,
@@ -144,6 +149,20 @@ class ClientView:
             self.estimates.set_width(self.layout.plots_width_px)
         else:
             self.estimates.dock_below(main)
+
+
+    def tell(self, notices: tuple) -> None:
+        """Pop up, once, each notice addressed to this tab's operator (``Notice.to``):
+        their pushed model replaced. Those before the tab connected are not shown."""
+        if self._told is None:
+            self._told = set(notices)
+            return
+        for notice in notices:
+            if notice not in self._told:
+                self._told.add(notice)
+                if notice.to == self.who:
+                    self.notify(notice.text, False)
+        self._told &= set(notices)  # bounded: the session keeps the last few
 
 
 class Dashboard:
@@ -367,8 +386,10 @@ class Dashboard:
         if scene and self.scene is not None:
             self.scene.show(snap, status_mod.not_live(snap, link, now))
         self._flown.note(snap.vehicle_time_s, snap.params, self._motor_terms)
+        notices = tuple(getattr(snap, "notices", ()))
         for v in views:
             v.controls.show(snap)
+            v.tell(notices)
         self.updates += 1
 
     def refresh_plots(self, snap: Any, views: list[ClientView] | None = None) -> None:

@@ -16,9 +16,13 @@ The strip shows the loss over the last ``LOSS_WINDOW_S`` (counted from the link'
 sequence numbers, so a bad minute long ago does not colour today's figure).
 
 The strip's indicators: link (with IMU rate and recent loss), vehicle armed and
-mode, excitation (EXC_ENABLE), adaptive mode (FTR_ADAPT), the fault this station
-injected (which motor), the change alarms (active, not yet acknowledged), signing,
-recording, and the vehicle time with the attitude in degrees.
+mode, its reboot (once one is seen: ``REBOOTED 14:03:27 · RE-READING`` in red while
+what it holds is unknown, then amber for a minute, then grey), excitation
+(EXC_ENABLE), adaptive mode (FTR_ADAPT), the fault this station injected (which
+motor), the model this station pushed (``PLAN <id>``, amber ``REPLACED`` once
+something replaced it), the change alarms (active, not yet acknowledged), signing,
+recording, and the vehicle time with the attitude in degrees. A value the station
+does not know (none read yet, or not since a reboot) shows ``?``.
 
 The banner, and what greys: with the link lost, or no telemetry sample for 0.5 s
 (``Snapshot.stale``), the banner says so with its age (``LINK LOST 4.2 s``), and the
@@ -173,6 +177,11 @@ def _banner(snap: Any, link: LinkState, now_s: float) -> Banner | None:
     if snap.stale:
         return Banner("alarm", f"NO TELEMETRY {fmt.duration(snap.sample_age_s)}: "
                                f"estimates stale, the 3D view frozen (t = {t})")
+    reboot = getattr(snap.vehicle, "reboot", None)
+    if reboot is not None and reboot.rereading:
+        return Banner("warn", f"VEHICLE REBOOTED at {fmt.wall_clock(reboot.wall_time_s)}: "
+                              "re-reading its parameters; its excitation, adaptive mode, "
+                              "flown model and faults are unknown until then")
     if link.word == "degraded":
         return Banner("warn", "LINK DEGRADED: " + "; ".join(link.reasons))
     return None
@@ -223,6 +232,9 @@ def status_view(snap: Any | None, link: LinkState | None, now_s: float) -> Statu
         armed = "ARMED" if vehicle.armed else "DISARMED"
         mode = f" · {vehicle.mode}" if vehicle.mode else ""
         chips.append(fmt.chip("VEHICLE", armed + mode, "warn" if vehicle.armed else "off"))
+    reboot = getattr(vehicle, "reboot", None)
+    if reboot is not None:
+        chips.append(_reboot_chip(reboot, snap.wall_time_s))
     autopilot = getattr(vehicle, "autopilot", None)
     if autopilot not in (None, "contract"):  # a third-party autopilot: what it is, its frame
         version = (getattr(vehicle, "version", None) or {}).get("flight_sw")
@@ -243,6 +255,16 @@ def status_view(snap: Any | None, link: LinkState | None, now_s: float) -> Statu
     else:
         chips.append(fmt.chip("FAULT", "none", "ok" if vehicle.failure_injection is not None
                               else "off"))
+    pushed = getattr(vehicle, "model", None)
+    if pushed is not None:
+        if pushed.state == "flown":
+            chips.append(fmt.chip("MODEL", f"PLAN {pushed.plan}", "ok",
+                                  f"pushed by {pushed.who} at "
+                                  f"{fmt.wall_clock(pushed.pushed_wall_s)}"))
+        else:
+            chips.append(fmt.chip("MODEL", f"PLAN {pushed.plan} REPLACED", "warn",
+                                  f"pushed by {pushed.who}, replaced by {pushed.replaced_by} "
+                                  f"at {fmt.wall_clock(pushed.replaced_wall_s)}"))
     active, new = alarm_counts(snap.events)
     if active:
         chips.append(fmt.chip("ALARMS", f"{active} ACTIVE" + (f" · {new} NEW" if new else ""),
@@ -258,6 +280,24 @@ def status_view(snap: Any | None, link: LinkState | None, now_s: float) -> Statu
     banner = _banner(snap, link, now_s)
     frozen = banner is not None and banner.level == "alarm"
     return StatusView(_strip(seq, snap, chips, banner, frozen), banner, frozen, link)
+
+
+REBOOT_WARN_S = 60.0
+"""After the re-read, the reboot chip stays amber this long, then turns grey."""
+
+
+def _reboot_chip(reboot: Any, now_s: float) -> str:
+    """The reboot indicator (module docstring), its evidence in the tooltip."""
+    at = fmt.wall_clock(reboot.wall_time_s)
+    tip = reboot.evidence
+    if reboot.lost:
+        tip += "; lost with it: " + "; ".join(reboot.lost)
+    if reboot.rereading:
+        return fmt.chip("REBOOT", f"REBOOTED {at} · RE-READING", "alarm", tip)
+    recent = reboot.reread_wall_s is not None and now_s - reboot.reread_wall_s <= REBOOT_WARN_S
+    if reboot.changed:
+        tip += "; now differs: " + ", ".join(reboot.changed)
+    return fmt.chip("REBOOT", f"REBOOTED {at}", "warn" if recent else "off", tip)
 
 
 def _strip(seq: int, snap: Any | None, chips: list[str], banner: Banner | None,
