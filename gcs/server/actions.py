@@ -332,7 +332,7 @@ class OperatorActions:
         def run() -> ActionResult:
             result = self._command("fault", lambda: self._commands.inject_failure(
                 motor, caps.fault_type))
-            if result.ok:
+            if result.ok and self._same_boot():  # (a reboot since cleared it)
                 self._injected.add(motor)
             return result
 
@@ -345,7 +345,7 @@ class OperatorActions:
 
         def run() -> ActionResult:
             result = self._command("clear fault", lambda: self._commands.clear_failure(0))
-            if result.ok:
+            if result.ok and self._same_boot():
                 self._injected.clear()
             return result
 
@@ -585,8 +585,12 @@ class OperatorActions:
     def _confirmed(self, values: Mapping[str, float]) -> None:
         """Tell the session of values the vehicle confirmed, unless it rebooted since
         the action began (then the answer may be the old boot's: the re-read says)."""
-        if self._epoch().boot == self._action_boot:
+        if self._same_boot():
             self._params_changed(values)
+
+    def _same_boot(self) -> bool:
+        """Whether the vehicle has not rebooted since the action holding it began."""
+        return self._epoch().boot == self._action_boot
 
     def _tell(self, notice: Notice) -> None:
         """A notice in the operator log, addressed to its operator."""
