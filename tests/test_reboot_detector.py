@@ -45,6 +45,16 @@ def test_a_reboot_after_a_silence_is_found_on_its_second_message():
     assert d.reboots == 2 and d.clock_restarts == 0
 
 
+def test_a_vehicle_rebooted_a_moment_after_its_boot_is_found_too():
+    """Up for 0.05 s, off for a second: back by less than a reordered packet could be,
+    but after a silence in which its clock would have moved on."""
+    d = RebootDetector()
+    assert stream(d, 0.0, 0.0, 6) == []
+    assert d.add("HIGHRES_IMU", 0.0, 1.05) is None
+    reboot = d.add("HIGHRES_IMU", 0.01, 1.06)
+    assert reboot is not None and reboot.before_s == pytest.approx(0.05)
+
+
 def test_reordered_and_late_packets_are_not_reboots():
     rng = np.random.default_rng(4)
     d = RebootDetector()

@@ -537,15 +537,15 @@ class OperatorActions:
                       result: ActionResult) -> ActionResult:
         """``result`` naming a reboot during the action, or the vehicle's silence."""
         now = self._epoch()
-        spoke = before.silent_s is not None and before.silent_s <= SPOKE_S
+        spoke = _quiet_s(before) is not None and _quiet_s(before) <= SPOKE_S
         if now.boot == before.boot and not result.ok and spoke and (
-                now.silent_s is not None and now.silent_s > self.timeout_s):
-            # it fell silent during the action: a reboot, or the link? wait to tell
+                _quiet_s(now) or 0.0) > self.timeout_s:
+            # it fell silent during the action: a reboot, or the link? wait to tell (its
+            # clock heard going on again, or the reboot confirmed: not its first packet)
             deadline = time.monotonic() + self.reboot_wait_s
             while time.monotonic() < deadline:
                 now = self._epoch()
-                if now.boot != before.boot or (now.silent_s is not None
-                                               and now.silent_s <= SPOKE_S):
+                if now.boot != before.boot or (_quiet_s(now) or 0.0) <= SPOKE_S:
                     break
                 time.sleep(0.05)
         if now.boot != before.boot:
@@ -562,9 +562,9 @@ class OperatorActions:
             return ActionResult(False, action, message,
                                 {**result.detail, "reboot": now.reboot},
                                 Refusal.INTERRUPTED)
-        if not result.ok and now.silent_s is not None and now.silent_s > self.timeout_s:
+        if not result.ok and (_quiet_s(now) or 0.0) > self.timeout_s:
             return replace(result, message=(
-                f"{result.message}; the vehicle has been silent for {now.silent_s:.1f} s: "
+                f"{result.message}; the vehicle has been silent for {_quiet_s(now):.1f} s: "
                 "a lost link or a reboot (the station says which once it speaks again)"))
         return result
 
@@ -577,7 +577,7 @@ class OperatorActions:
             now = self._epoch()
             if now.boot != self._action_boot:
                 return now.reboot or "the vehicle rebooted"
-            age = now.clock_s if now.clock_s is not None else now.silent_s
+            age = _quiet_s(now)
             if age is None or age <= CLOCK_HEARD_S or time.monotonic() >= deadline:
                 return None
             time.sleep(0.02)
@@ -707,6 +707,13 @@ class OperatorActions:
         except ValueError as exc:
             return [str(exc)]
         return check_model(flown, self.model.frame)
+
+
+def _quiet_s(epoch: VehicleEpoch) -> float | None:
+    """How long the vehicle has not been heard going on as before: since its boot clock
+    was last read on course (a rebooted vehicle's first packets do not count until its
+    reboot is confirmed), or its last message for a vehicle that sends no boot clock."""
+    return epoch.clock_s if epoch.clock_s is not None else epoch.silent_s
 
 
 def _words(values: Mapping[str, float]) -> str:

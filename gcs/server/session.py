@@ -839,8 +839,10 @@ class StationSession:
         lost = [*lost, *(f"{f} (the excitation)" if f.startswith(P.EXC_ENABLE)
                          else f"{f} (adaptive mode)" for f in flags)]
         with self._lock:
-            if self._reboot is status:
-                self._reboot = status = replace(status, lost=tuple(lost))
+            status = replace(status, lost=tuple(lost))
+            now = self._reboot  # (re-read meanwhile, perhaps: keep what it found)
+            if now is not None and now.number == status.number:
+                self._reboot = replace(now, lost=status.lost)
         self._refetch.set()
         self._log_event({"reboot": {
             "number": status.number, "evidence": status.evidence,

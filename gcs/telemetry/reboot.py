@@ -17,7 +17,9 @@ not a boot clock, and is not read. SERVO_OUTPUT_RAW's uint32 ``time_usec`` wraps
 A reboot is then, all three together:
 
 1. the boot clock goes back by more than ``reorder_s`` (a packet overtaken on the
-   way is a few milliseconds old, never a quarter of a second);
+   way is a few milliseconds old, never a quarter of a second), or by any amount after
+   a silence (in a silence the clock moves on: one behind it is no packet overtaken,
+   and a vehicle rebooted a moment after its boot is back by less than that);
 2. confirmed: the next boot-clock message (of any type) carries on from the new time,
    not from the old one. One packet (corrupt, spoofed, delayed in a radio's buffer)
    cannot restart the clock: the next reading on the old clock refutes it;
@@ -156,7 +158,11 @@ class RebootDetector:
         if newest is None:
             self._newest = (t_s, arrival_s)
             return None
-        if self._on_clock(t_s, arrival_s, *newest):
+        # behind the clock after a silence: whatever its size, not the clock going on
+        # (in a silence the clock moves ahead; a vehicle rebooted a moment after its
+        # boot is back by less than ``reorder_s``)
+        restarted = t_s < newest[0] and arrival_s - newest[1] >= self.min_silence_s
+        if not restarted and self._on_clock(t_s, arrival_s, *newest):
             if self._pending is not None:  # a stray reading: the clock went on
                 self.refuted += 1
                 self._pending = None
