@@ -80,3 +80,34 @@ def test_a_recorded_session_replayed_twice_back_to_back_is_no_reboot(flight):
     finally:
         session.stop()
         link.stop()
+
+
+def test_a_parameter_list_of_another_length_is_read_again_not_called_a_reboot(flight):
+    """One PARAM_VALUE saying the list is 31 long (it is 30): the station reads the
+    whole list again and keeps what the vehicle answers; nothing is called a reboot.
+    Last: it speaks as the vehicle from a second address."""
+    import json
+
+    from gcs.contract.dialect import connect, mavlink
+
+    flying, relay, link, session, folder = flight
+    count = len(flying.vehicle.firmware.params.names())
+    port = int(link.connection.rsplit(":", 1)[1])
+    spoof = connect(f"udpout:127.0.0.1:{port}", 1, 1)
+    try:
+        spoof.mav.param_value_send(b"EXC_AMP_RP", 40.0, mavlink.MAV_PARAM_TYPE_REAL32,
+                                   count + 1, count)
+    finally:
+        spoof.close()
+
+    def records() -> list[dict]:
+        session.recorder.flush()
+        return [json.loads(line).get("parameters") for line in
+                (folder / "events.jsonl").read_text().splitlines()
+                if "parameters" in json.loads(line)]
+
+    wait_for(lambda: any(r.get("reread") for r in records()), 10.0, "the list read again")
+    assert records()[0] == {"relisted": True, "count_before": count, "count": count + 1}
+    assert [r for r in records() if r.get("reread")][-1]["count"] == count
+    snap = session.snapshot()
+    assert len(snap.params) == count and link.reboots == 0 and snap.vehicle.reboot is None
