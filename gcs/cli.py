@@ -626,6 +626,10 @@ def _add_sim_command(sub: argparse._SubParsersAction) -> None:
         from gcs.sim.command import add_vehicle_arguments
 
         add_vehicle_arguments(sim)
+    sim.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                     help="boot with this parameter value (repeatable; e.g. "
+                          "--param EXC_AMP_RP=30; a model term such as NDI_BR=-0.09 is "
+                          "the model the NDI boots with)")
 
     def run(args: argparse.Namespace) -> int:
         import math
@@ -658,8 +662,26 @@ def _add_sim_command(sub: argparse._SubParsersAction) -> None:
         except ValueError as exc:
             return fail(str(exc))
         overrides = {P.SYS_FAILURE_EN: 1.0} if args.failure_enable else {}
-        vehicle = description.build(args.seed, armed=not args.disarmed,
-                                    repeat=not args.once, param_overrides=overrides)
+        for given in args.param:
+            name, equals, value = given.partition("=")
+            try:
+                overrides[name.strip()] = float(value)
+            except ValueError:
+                equals = ""
+            if not equals or not name.strip():
+                return fail(f"--param {given!r}: expected NAME=VALUE with a number")
+        from gcs.estimator.model import model_for
+
+        model = model_for(description.frame)
+        terms = {P.model_param_name(p): p for p in model.parameter_names}
+        booted = {terms[n]: overrides.pop(n) for n in list(overrides) if n in terms}
+        try:
+            initial = description.truth.with_values(model, booted) if booted else None
+            vehicle = description.build(args.seed, armed=not args.disarmed,
+                                        repeat=not args.once, param_overrides=overrides,
+                                        initial_model=initial)
+        except ValueError as exc:  # a parameter the vehicle refuses
+            return fail(f"--param: {exc}")
         if args.truth_json:
             import json
 
