@@ -68,12 +68,16 @@ def test_a_tab_is_told_once_of_notices_for_its_operator():
     told: list = []
     tab = SimpleNamespace(who="dashboard:7", notify=lambda text, ok: told.append((text, ok)),
                           _told=None)
-    before = Notice(NOW - 9, "dashboard:7", "an old one, from before the tab connected")
+    before = Notice(NOW - 9, "push", "warn", "an old one, from before the tab connected",
+                    to="dashboard:7")
     ClientView.tell(tab, (before,))
-    mine = Notice(NOW, "dashboard:7", "your push of plan a1 was replaced by ...", "a1")
-    theirs = Notice(NOW, "rest:bob@127.0.0.1", "your push of plan b2 was replaced", "b2")
-    ClientView.tell(tab, (before, mine, theirs))
-    ClientView.tell(tab, (before, mine, theirs))
+    mine = Notice(NOW, "push", "warn", "your push of plan a1 was replaced by ...",
+                  to="dashboard:7", plan="a1")
+    theirs = Notice(NOW, "push", "warn", "your push of plan b2 was replaced",
+                    to="rest:bob@127.0.0.1", plan="b2")
+    everyone = Notice(NOW, "link", "alarm", "link lost")  # for the strip, not a pop-up
+    ClientView.tell(tab, (before, mine, theirs, everyone))
+    ClientView.tell(tab, (before, mine, theirs, everyone))
     assert told == [(mine.text, False)]
 
 
