@@ -314,17 +314,31 @@ MAX_PARAMETERS = 1024
 """A list longer than this is no vehicle's: refused (and a bound on what is kept)."""
 
 
-def heard_value(msg: object, autopilot: int | None) -> tuple[str, float] | None:
-    """A PARAM_VALUE's name and value as the contract reads them (integers decoded as
-    ``autopilot`` packs them, ``bytewise_encoding``); None when the contract refuses
-    it (a bad name, not finite, out of its range: ``check_heard_value``)."""
-    name = text_field(getattr(msg, "param_id", ""))
+def read_param_value(param_id: object, param_value: object, param_type: object,
+                     autopilot: int | None) -> tuple[str, float] | None:
+    """A PARAM_VALUE's fields as the contract reads them, heard live or read back from a
+    recording: the name (a char[16], str or bytes), the value decoded by the type it
+    declares as ``autopilot`` packs integers (``bytewise_encoding``: the MAV_AUTOPILOT
+    of the sender's HEARTBEAT, None if none was heard); None when the contract refuses
+    it (a bad name, not finite, out of its range: ``check_heard_value``). The one
+    reader of a PARAM_VALUE: ``heard_value`` on the link, ``gcs.logs.tlog`` on a tlog."""
+    name = text_field(param_id)
     try:
-        value = decode_value(float(msg.param_value), int(msg.param_type),
+        value = decode_value(float(param_value), int(param_type),
                              bytewise_encoding(autopilot))
-    except (AttributeError, TypeError, ValueError, OverflowError):
+    except (TypeError, ValueError, OverflowError):
         return None
     return None if check_heard_value(name, value) is not None else (name, value)
+
+
+def heard_value(msg: object, autopilot: int | None) -> tuple[str, float] | None:
+    """A PARAM_VALUE message's name and value (``read_param_value``); None for one the
+    contract refuses."""
+    try:
+        fields = (msg.param_value, msg.param_type)
+    except AttributeError:
+        return None
+    return read_param_value(getattr(msg, "param_id", ""), *fields, autopilot)
 
 
 class HeardList:

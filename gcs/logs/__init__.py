@@ -22,5 +22,7 @@ from gcs.logs.flightlog import read_log as read_log
 from gcs.logs.flightlog import register_reader as register_reader
 from gcs.logs.flightlog import supported_suffixes as supported_suffixes
 from gcs.logs.tlog import TLOG_RATE_MESSAGES as TLOG_RATE_MESSAGES
+from gcs.logs.tlog import TlogParameter as TlogParameter
 from gcs.logs.tlog import read_tlog as read_tlog
 from gcs.logs.tlog import tlog_packets as tlog_packets
+from gcs.logs.tlog import tlog_parameters as tlog_parameters

@@ -15,7 +15,13 @@ The file format (a stamp before each packet) is ``gcs.logs.tlogformat``. What is
 - frame from ArduPilot's FRAME_CLASS / FRAME_TYPE or FRAME parameter (PARAM_VALUE;
   0 = plus, 1 = X), or PX4's rotor geometry / SYS_AUTOSTART when its HEARTBEAT is
   PX4's (``gcs.contract.autopilots``), else None (the HEARTBEAT's MAV_TYPE_QUADROTOR
-  does not tell plus from X; another MAV_TYPE is noted).
+  does not tell plus from X; another MAV_TYPE is noted);
+- parameters from PARAM_VALUE, read as the live station reads them
+  (``gcs.contract.parameters.read_param_value``): by the MAV_PARAM_TYPE each declares,
+  an integer unpacked bytewise or taken as cast as the sender's HEARTBEAT autopilot
+  packs them (the contract's vehicle and PX4 bytewise: EXC_ENABLE = 1 travels as the
+  float whose bits are 0x00000001; ArduPilot casts). ``tlog_parameters`` gives every
+  one with its stamp, ``read_tlog`` the vehicle's last value of each.
 
 The reader frames the file itself rather than through pymavlink's ``mavlogfile``,
 which can lose good packets after a corrupt one (and ``mavutil.mavlink_connection``
@@ -65,7 +71,7 @@ _TLOG_FIELDS = {
     "RAW_IMU": ("time_usec", "xgyro", "ygyro", "zgyro", "id"),
     "SERVO_OUTPUT_RAW": ("time_usec", "port", *(f"servo{n}_raw" for n in range(1, 17))),
     "HEARTBEAT": ("type", "autopilot"),
-    "PARAM_VALUE": ("param_id", "param_value"),
+    "PARAM_VALUE": ("param_id", "param_value", "param_type"),
     "NAMED_VALUE_FLOAT": ("time_boot_ms", "name", "value"),
 }
 _MAVLINK_MARKERS = re.compile(rb"[\xfd\xfe]")
@@ -359,8 +365,9 @@ def _unpack(raw: np.ndarray, frames: _Frames, which: np.ndarray, cls) -> np.ndar
 @dataclass
 class _TlogScan:
     """The wanted messages of a tlog: per message name, one row per message
-    ``(file_index, stamp_s, sysid, compid, *fields)`` (float64; PARAM_VALUE's name as
-    bytes, in a list), and the framing's counts."""
+    ``(file_index, stamp_s, sysid, compid, *fields)`` (float64; PARAM_VALUE's and
+    NAMED_VALUE_FLOAT's rows, with their names as bytes, in a list), and the framing's
+    counts."""
 
     rows: dict[str, np.ndarray | list[tuple]]
     messages: int = 0
@@ -387,7 +394,8 @@ def _scan_tlog(data: bytes, dialect) -> _TlogScan:
         if name == "PARAM_VALUE":
             scan.rows[name] = list(zip(which.tolist(), stamp_s.tolist(), sysid.tolist(),
                                        compid.tolist(), values["param_id"].tolist(),
-                                       values["param_value"].tolist(), strict=True))
+                                       values["param_value"].tolist(),
+                                       values["param_type"].tolist(), strict=True))
             continue
         if name == "NAMED_VALUE_FLOAT":
             scan.rows[name] = list(zip(which.tolist(), stamp_s.tolist(), sysid.tolist(),
@@ -401,6 +409,58 @@ def _scan_tlog(data: bytes, dialect) -> _TlogScan:
             table[k] = column
         scan.rows[name] = table.T
     return scan
+
+
+@dataclass(frozen=True)
+class TlogParameter:
+    """One PARAM_VALUE of a tlog as the contract reads it: the record's wall-clock stamp
+    (s), the sender, the parameter's name and its value, decoded by its type."""
+
+    stamp_s: float
+    system: int
+    component: int
+    name: str
+    value: float
+
+
+def _sender_autopilots(beats: np.ndarray) -> dict[tuple[int, int], int]:
+    """(system, component) -> the MAV_AUTOPILOT of its first HEARTBEAT (the live link
+    takes the first too), from ``_scan_tlog``'s HEARTBEAT rows."""
+    found: dict[tuple[int, int], int] = {}
+    for sys_, comp, autopilot in beats[:, [2, 3, 5]].astype(np.int64).tolist():
+        found.setdefault((sys_, comp), autopilot)
+    return found
+
+
+def _parameters(scan: _TlogScan) -> list[TlogParameter]:
+    """Every PARAM_VALUE of the scan that the contract takes, in file order, decoded by
+    its declared type as its sender packs integers (the autopilot of the sender's
+    HEARTBEAT, else of another component of its system, else the contract's bytewise)."""
+    from gcs.contract.parameters import read_param_value  # (pymavlink is loaded by now)
+
+    autopilots = _sender_autopilots(scan.rows["HEARTBEAT"])
+    of_system: dict[int, int] = {}
+    for (sys_, _), autopilot in autopilots.items():
+        of_system.setdefault(sys_, autopilot)
+    found = []
+    for _, stamp, sys_, comp, name, raw, kind in scan.rows["PARAM_VALUE"]:
+        autopilot = autopilots.get((sys_, comp), of_system.get(sys_))
+        heard = read_param_value(name, raw, kind, autopilot)
+        if heard is not None:
+            found.append(TlogParameter(stamp, sys_, comp, *heard))
+    return found
+
+
+def tlog_parameters(path: str | Path, data: bytes | None = None) -> list[TlogParameter]:
+    """Every PARAM_VALUE of a tlog that the contract takes, in file order, each decoded
+    by the type it declares (see the module docstring); refused ones (a bad name, not
+    finite, out of the contract's range) are left out, as the live station leaves them.
+    ``data``: the file's bytes, if the caller has read them already."""
+    path = Path(path)
+    if data is None:
+        data = read_bytes(path, "a MAVLink telemetry log")
+    dialect = import_pymavlink(path, "pymavlink.dialects.v20.all")
+    return _parameters(_scan_tlog(data, dialect))
 
 
 def tlog_packets(path: str | Path) -> tuple[list[tuple[float, bytes]], int]:
@@ -513,10 +573,7 @@ def read_tlog(path: str | Path, frame: str | None = None) -> FlightLog:
         )
     # The frame and the motors' outputs: the autopilot's parameters (the HEARTBEAT says
     # only "quadrotor", and which autopilot reads them).
-    params = {}
-    for _, _, sys_, _, name, value in scan.rows["PARAM_VALUE"]:
-        if sys_ == vehicle_sys:
-            params[name.split(b"\0", 1)[0].decode("ascii", "replace")] = value
+    params = {p.name: p.value for p in _parameters(scan) if p.system == vehicle_sys}
     beats = scan.rows["HEARTBEAT"]
     beats = beats[(beats[:, 2] == vehicle_sys) & (beats[:, 3] == vehicle_comp)]
     autopilot = PX4 if np.any(beats[:, 5] == MAV_AUTOPILOT_PX4) else ARDUPILOT

@@ -175,3 +175,19 @@ def read_settings(folder: str | Path) -> dict | None:
     if not isinstance(doc, dict) or doc.get("format") != SETTINGS_FORMAT:
         return None
     return doc
+
+
+def read_events(folder: str | Path) -> list[dict]:
+    """A session folder's ``events.jsonl`` (a last line cut short by a crash is skipped)."""
+    path = Path(folder) / EVENTS
+    if not path.is_file():
+        return []
+    out = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(record, dict):
+            out.append(record)
+    return out

@@ -13,8 +13,9 @@ same archive is made while the session runs, after it stopped, or after it was k
 - ``settings.json`` (when present): how the station estimated;
 - ``telemetry.tlog``: read for two things only: the wall-clock time of the vehicle's
   HIGHRES_IMU samples (to place the operator's actions, stamped in wall time, on the
-  vehicle-time axis) and the vehicle's ``NDI_*`` PARAM_VALUE answers (the flown
-  model over time: what a push or the adaptive mode changed, and when).
+  vehicle-time axis) and the vehicle's ``NDI_*`` model-term PARAM_VALUE answers (the
+  flown model over time: what a push or the adaptive mode changed, and when), read as
+  every PARAM_VALUE is read back (``gcs.logs.tlog_parameters``: by its declared type).
 
 The archive holds the folder's files and:
 
@@ -40,7 +41,6 @@ import io
 import json
 import math
 import re
-import struct
 import time
 import zipfile
 from collections.abc import Mapping, Sequence
@@ -52,6 +52,7 @@ import numpy as np
 
 from gcs.contract import parameters as P
 from gcs.estimator.model import FRAMES, RegressionModel, model_for
+from gcs.logs import LogFormatError, tlog_parameters
 from gcs.server.recording import (
     ESTIMATES,
     EVENTS,
@@ -59,6 +60,7 @@ from gcs.server.recording import (
     PARAMS_BEFORE,
     SETTINGS,
     TLOG,
+    read_events,
     read_settings,
 )
 from gcs.server.state import SOURCES
@@ -67,7 +69,6 @@ REPORT = "report.md"
 REPORT_HTML = "report.html"
 FIGURE = "estimates.png"
 MSG_HIGHRES_IMU = 105
-MSG_PARAM_VALUE = 22
 VEHICLE_SYSTEM = 1
 TERM_COLORS = ("#1c7ed6", "#f08c00", "#37b24d", "#ae3ec9")
 """One colour per term of an axis (the dashboard's), distinct within a figure."""
@@ -98,22 +99,6 @@ def read_estimates(folder: Path) -> dict[str, np.ndarray]:
     return {name: np.array(values) for name, values in columns.items()}
 
 
-def read_events(folder: Path) -> list[dict]:
-    """``events.jsonl`` (a last line cut short by a crash is skipped)."""
-    path = Path(folder) / EVENTS
-    if not path.is_file():
-        return []
-    out = []
-    for line in path.read_text(encoding="utf-8").splitlines():
-        try:
-            record = json.loads(line)
-        except json.JSONDecodeError:
-            continue
-        if isinstance(record, dict):
-            out.append(record)
-    return out
-
-
 def read_json(folder: Path, name: str) -> dict | None:
     try:
         doc = json.loads((Path(folder) / name).read_text(encoding="utf-8"))
@@ -140,7 +125,6 @@ class TlogFacts:
         return float(np.interp(wall_s, walls, np.array([t for _, t in self.clock])))
 
 
-_PARAM_VALUE = struct.Struct("<fHH16sB")
 _DAY_US = 86_400 * 10**6
 
 
@@ -173,7 +157,7 @@ def _frames(data: bytes, msgid: int):
 
 def scan_tlog(path: Path) -> TlogFacts:
     """The tlog's clock (HIGHRES_IMU time against the record's wall stamp, one pair a
-    second at most) and the vehicle's NDI_* PARAM_VALUE answers, in wall-time order."""
+    second at most) and the vehicle's NDI_* model-term answers, in wall-time order."""
     facts = TlogFacts()
     try:
         data = Path(path).read_bytes()
@@ -184,12 +168,14 @@ def scan_tlog(path: Path) -> TlogFacts:
         if wall - last >= 1.0 and len(payload) >= 8:
             facts.clock.append((wall, int.from_bytes(payload[:8], "little") / 1e6))
             last = wall
-    for wall, payload in sorted(_frames(data, MSG_PARAM_VALUE), key=lambda x: x[0]):
-        value, _count, _index, name, _type = _PARAM_VALUE.unpack(
-            payload.ljust(_PARAM_VALUE.size, b"\0")[:_PARAM_VALUE.size])
-        name = name.split(b"\0", 1)[0].decode("ascii", "replace")
-        if name.startswith(P.MODEL_PREFIX) and name != P.COMMIT and math.isfinite(value):
-            facts.params.append((wall, name, float(value)))
+    try:
+        heard = tlog_parameters(path, data)
+    except LogFormatError:  # nothing of MAVLink in it: no answers
+        heard = []
+    facts.params = sorted(
+        ((p.stamp_s, p.name, p.value) for p in heard if p.system == VEHICLE_SYSTEM
+         and p.name.startswith(P.MODEL_PREFIX) and not P.is_fixed(p.name)),
+        key=lambda x: x[0])
     return facts
 
 

@@ -415,6 +415,10 @@ class VehicleEndpoint:
         handler(self, msg)
 
     def _param_list(self, msg) -> None:
+        self.send_parameter_list()
+
+    def send_parameter_list(self) -> None:
+        """Every parameter, in index order, as a PARAM_REQUEST_LIST is answered."""
         params = self.vehicle.firmware.params
         for index, name in enumerate(params.names()):
             self._send_param(name, index)

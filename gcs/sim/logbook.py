@@ -5,8 +5,10 @@ such log with known truth: the simulated vehicle (``SimulatedVehicle``, its firm
 NDI and multisine excitation) hovers and flies with the excitation on, and every packet
 its MAVLink endpoint sends (HEARTBEAT, SYS_STATUS, HIGHRES_IMU, SERVO_OUTPUT_RAW,
 ATTITUDE, the parameters and the excitation's announcements) is written with a stamp,
-in the tlog format of ``gcs.logs.tlogformat``, as a station's recorder would have. No
-socket carries the packets: the endpoint's connection writes to the file.
+in the tlog format of ``gcs.logs.tlogformat``, as a station's recorder would have: the
+whole parameter list first (the station asks for it when it connects), integers with
+their MAVLink types, packed bytewise as the vehicle sends them. No socket carries the
+packets: the endpoint's connection writes to the file.
 
 A degraded motor is the firmware's fault injection (MAV_CMD_INJECT_FAILURE, "wrong"
 output, scaled by FAIL_MOT_SCALE: 0.7 by default, a 30 % loss) from the first tick;
@@ -96,6 +98,7 @@ def fly_tlog(
             result = vehicle.firmware.params.set(P.EXC_ENABLE, 1.0)
             if not result.accepted:
                 raise ValueError(result.message)
+            endpoint.send_parameter_list()  # what a station's PARAM_REQUEST_LIST gets
             for _ in range(int(round(duration_s / vehicle.dt))):
                 endpoint.on_tick(vehicle.step())
         finally:
