@@ -167,16 +167,20 @@ def _add_estimate_command(sub: argparse._SubParsersAction) -> None:
                           "(explicit options still apply)")
     est.add_argument("--input-delay", dest="input_delay_s", type=float,
                      metavar="S", help="known command-to-motor delay, s (default: the "
-                                       "session's, else 0)")
+                                       "session's; the station's default for a tlog of the "
+                                       "contract's vehicle; else 0)")
     est.add_argument("--input-lag", dest="input_lag_s", type=float,
                      metavar="S", help="known first-order motor time constant, s (default: "
-                                       "the session's, else 0)")
+                                       "the session's; the station's default for a tlog of "
+                                       "the contract's vehicle; else 0)")
     est.add_argument("--excited", action="store_true",
                      help="the log was flown with an excitation it holds no record of: "
                           "trust fits without the check against it (noted in the output)")
     est.add_argument("--no-session-settings", dest="session_settings", action="store_false",
-                     help="ignore the settings.json of a station session folder (by "
-                          "default its bins, forgetting and actuator are used)")
+                     help="ignore how the live station estimated (by default a session "
+                          "folder's settings.json and events.jsonl give the bins, "
+                          "forgetting, actuator and samples; a tlog of the contract's "
+                          "vehicle without them, the settings its parameters give)")
     est.add_argument("--publish-rate", dest="publish_rate_hz", type=float, default=50.0,
                      metavar="HZ", help="estimates per second of log (default 50)")
     est.add_argument("--threads", type=int, metavar="N",

@@ -1,5 +1,7 @@
 """A station recording says how it was estimated: ``gcs estimate`` on the session
-folder, and ``gcs replay`` of its tlog into a new station, give the live numbers."""
+folder, and ``gcs replay`` of its tlog into a new station, give the live numbers and
+verdicts, also when the station rebuilt its estimator mid-flight (a parameter it is
+built from changed) and its fit started afresh when the excitation started."""
 
 from __future__ import annotations
 
@@ -17,6 +19,7 @@ from gcs.server import recording
 from gcs.server.report import read_estimates
 from gcs.server.session import StationSession
 from gcs.telemetry.link import Link
+from gcs.telemetry.params import ParamClient
 from gcs.telemetry.replay import TlogReplay
 
 TERMS = ("Br", "Cr", "Bp", "Cp")
@@ -64,6 +67,7 @@ def test_gcs_estimate_on_the_recording_gives_the_live_numbers(live, target):
     assert doc["settings"]["input_delay_s"] == 0.005 and doc["settings"]["frame"] == "plus"
     for name in TERMS:
         axis = "roll" if name.endswith("r") else "pitch"
+        assert doc["axes"][axis]["trusted"], doc["axes"][axis]["warning"]
         offline = doc["axes"][axis]["parameters"][name]["value"]
         assert offline == pytest.approx(final[name], rel=0.01), name
     assert doc["axes"]["roll"]["parameters"]["Ar"]["value"] < 0  # damping, not a bias
@@ -95,3 +99,52 @@ def test_gcs_replay_of_the_recording_gives_the_live_numbers(live, tmp_path):
     for name in TERMS:
         replayed = columns[f"station.{name}"]
         assert replayed[-1] == pytest.approx(final[name], rel=0.01), name
+
+
+@pytest.fixture(scope="module")
+def rebuilt(tmp_path_factory):
+    """A flight whose station rebuilt its estimator (another client set FTR_LAMBDA to
+    0.9998, a 50 s window, at 6 s) before the excitation was switched on (at 16 s),
+    then 28 s of excited flight; the live station's final (value, sigma) per term."""
+    folder = tmp_path_factory.mktemp("rebuilt")
+    with FlyingVehicle(speed=4.0, seed=6, max_wall_s=40.0,
+                       params={"EXC_ENABLE": 0}) as flying:
+        link = Link(flying.station_connection).start()
+        session = StationSession(link, record_dir=folder).start()
+        try:
+            wait_for(lambda: flying.t > 6.0, 20.0, "6 simulated seconds")
+            assert ParamClient(link).set("FTR_LAMBDA", 0.9998) == pytest.approx(0.9998)
+            wait_for(lambda: flying.t > 16.0, 20.0, "16 simulated seconds")
+            assert session.actions.set_excitation(True, "test").ok
+            wait_for(lambda: flying.t > 44.0, 30.0, "44 simulated seconds")
+        finally:
+            flying._stop.set()
+    time.sleep(0.5)  # the station solves once more after the last sample
+    snap = session.snapshot()
+    session.stop()
+    link.stop()
+    final = {n: (v, s) for axis in ("roll", "pitch") for n, v, s in zip(
+        snap.station[axis].parameters, snap.station[axis].values,
+        snap.station[axis].sigmas, strict=True)}
+    return folder, final
+
+
+def test_a_rebuilt_estimator_and_a_late_excitation_are_repeated(rebuilt):
+    """Offline, the last estimator (its forgetting and the samples after it, from
+    events.jsonl) and the fit from the excitation's start: every roll and pitch term
+    within 0.2 sigma of the live one and its sigma within 3 % (measured: 0.1 sigma and
+    1 %; with settings.json's first estimator, sigmas 17-60 % wider; with the fit over
+    the hover before the excitation, terms up to 0.47 sigma off and sigmas 5-9 % wider)."""
+    folder, final = rebuilt
+    out, err = io.StringIO(), io.StringIO()
+    assert run(EstimateOptions(log_path=str(folder), json=True), out, err) == 0, err.getvalue()
+    doc = json.loads(out.getvalue())
+    assert doc["settings"]["forgetting"] == pytest.approx(0.9998)
+    assert 5.5 < doc["settings"]["samples_after_t"] < 7.0
+    assert 15.5 < doc["settings"]["fit_from_t"] < 17.0
+    for axis in ("roll", "pitch"):
+        assert doc["axes"][axis]["trusted"], doc["axes"][axis]["warning"]
+        for name, p in doc["axes"][axis]["parameters"].items():
+            value, sigma = final[name]
+            assert abs(p["value"] - value) < 0.2 * sigma, (name, p["value"], value, sigma)
+            assert p["sigma"] == pytest.approx(sigma, rel=0.03), name

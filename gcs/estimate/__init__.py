@@ -6,6 +6,8 @@ two estimators of the paper's comparison on the log's real sample times: FTR
 settings) or the time-domain RLS baseline (``rls``). The parts:
 
 - ``options``: the options, checked and completed from the log into the settings;
+- ``recorded``: how the live station estimated a recorded session (its settings file,
+  its estimator's restarts, the excitation's start), so the offline run repeats it;
 - ``pipeline``: the run itself;
 - ``output``: the report, ``--json`` and ``--csv``, each axis with its verdict.
 """
@@ -34,10 +36,11 @@ from gcs.estimate.output import result_to_dict as result_to_dict
 from gcs.estimate.output import write_history_csv as write_history_csv
 from gcs.estimate.pipeline import EstimateResult as EstimateResult
 from gcs.estimate.pipeline import estimate as estimate
+from gcs.estimate.recorded import recorded_for
 from gcs.estimator.ftr import load_batch_kernels
 from gcs.logs import LogFormatError, read_log
 from gcs.progress import Progress, progress_bar, quiet
-from gcs.server.recording import TLOG, read_settings
+from gcs.server.recording import TLOG
 
 
 def _check_output_path(path: str) -> None:
@@ -77,7 +80,7 @@ def estimate_file(options: EstimateOptions, progress: Progress = quiet) -> Estim
     if log_path.is_dir():  # a station's session folder: its telemetry
         log_path = log_path / TLOG
     log = read_log(log_path)
-    recorded = read_settings(log_path.parent) if options.session_settings else None
+    recorded = recorded_for(log_path, log) if options.session_settings else None
     settings, notes = resolve_settings(options, log, recorded)
     result = estimate(log, settings, progress)
     return replace(result, notes=(*notes, *result.notes))

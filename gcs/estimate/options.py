@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from gcs.estimate.recorded import SETTINGS_FILE, Recorded, excitation_restart
 from gcs.estimator.ftr import (
     BIAS_MODES,
     BOUNDS,
@@ -34,6 +35,8 @@ DEFAULT_PUBLISH_RATE_HZ = 50.0
 MAX_GAP_S = FtrConfig().max_gap_s  # the slope window restarts across longer gaps
 RLS_BOUNDS = "sandwich"  # the RLS's own weighted-least-squares bounds (gcs.estimator.rls)
 MAX_BINS = 2000  # beyond this a typo in the step is likelier than intent
+RESTART_NOTED_S = 1.0
+"""A fit that starts afresh later than this after the first sample is noted."""
 
 
 
@@ -199,6 +202,9 @@ class EstimateSettings:
     rls_options: dict[str, Any] = field(default_factory=dict)
     start_after_t: float | None = None
     """Only samples after this time are used (a session's live estimator started then)."""
+    fit_from_t: float | None = None
+    """The fit takes samples from this time on (the live fit started afresh then, when
+    the excitation started); the check against the excitation takes every sample."""
     excited_asserted: bool = False
     """The user says the log was flown with excitation (no check is made)."""
     threads: int = 1
@@ -246,6 +252,8 @@ class EstimateSettings:
             "input_delay_s": self.input_delay_s,
             "input_lag_s": self.input_lag_s,
             "max_condition": self.max_condition,
+            "samples_after_t": self.start_after_t,
+            "fit_from_t": self.fit_from_t,
         }
 
 
@@ -271,17 +279,21 @@ def median_sample_interval(log: FlightLog) -> float:
 
 
 def resolve_settings(options: EstimateOptions, log: FlightLog,
-                     recorded: dict | None = None) -> tuple[EstimateSettings, list[str]]:
+                     recorded: Recorded | None = None) -> tuple[EstimateSettings, list[str]]:
     """Complete the options from the log; returns the settings and notes on what was
-    assumed. ``recorded``: a station session's ``settings.json`` (how the live station
-    estimated), which fills in what the options do not say, so the offline numbers are
-    the live ones. Raises ``EstimateError`` for settings the estimators refuse."""
+    assumed. ``recorded``: how the live station estimated (``gcs.estimate.recorded``: a
+    session's ``settings.json``, or what the vehicle's parameters give), which fills in
+    what the options do not say, so the offline numbers are the live ones. Raises
+    ``EstimateError`` for settings the estimators refuse."""
     check_options(options)
     notes: list[str] = []
-    live = (recorded or {}).get("estimator") or {}
-    if recorded and options.estimator == "ftr" and not options.sidpac:
-        notes.append("the estimator's settings come from the session's settings.json "
-                     "(options given still win)")
+    live = recorded.estimator if recorded is not None else {}
+    repeats_live = (recorded is not None and options.estimator == "ftr"
+                    and not options.sidpac)
+    if repeats_live:
+        notes.append(f"the estimator's settings come from {recorded.source} "
+                     f"(options given still win)")
+        notes.extend(recorded.notes)
     if options.frame is not None:
         frame, frame_from = options.frame, "option"
         if log.frame is not None and log.frame != options.frame:
@@ -289,8 +301,9 @@ def resolve_settings(options: EstimateOptions, log: FlightLog,
                          f"{options.frame} as asked")
     elif log.frame is not None:
         frame, frame_from = log.frame, "log"
-    elif recorded and recorded.get("frame") in FRAMES:
-        frame, frame_from = recorded["frame"], "session"
+    elif recorded is not None and recorded.frame in FRAMES:
+        frame = recorded.frame
+        frame_from = "session" if recorded.source == SETTINGS_FILE else "vehicle"
     else:
         frame, frame_from = "plus", "default"
         notes.append("the log does not say its frame; assuming plus (use --frame)")
@@ -301,7 +314,8 @@ def resolve_settings(options: EstimateOptions, log: FlightLog,
     if options.sample_period_s is not None:
         sample_period, period_from = float(options.sample_period_s), "option"
     elif "sample_period_s" in live:
-        sample_period, period_from = float(live["sample_period_s"]), "session"
+        sample_period = float(live["sample_period_s"])
+        period_from = "session" if recorded.source == SETTINGS_FILE else "vehicle"
     else:
         sample_period, period_from = median_sample_interval(log), "log"
     delay, lag = options.input_delay_s, options.input_lag_s
@@ -367,13 +381,19 @@ def resolve_settings(options: EstimateOptions, log: FlightLog,
         if "Nyquist" in str(exc):
             hint = f" (sample period {sample_period:g} s from the {period_from}; see --bins)"
         raise EstimateError(f"FTR settings: {exc}{hint}") from None
-    start = (recorded or {}).get("station", {}).get("samples_after_t") if live else None
-    if isinstance(start, int | float) and not options.sidpac and options.bins is None:
-        notes.append(f"samples from t = {start:.2f} s on, as the live estimator took them")
-    else:
-        start = None
+    start = fit_from = None
+    if repeats_live and options.bins is None:
+        start = recorded.samples_after_t
+        if start is not None:
+            notes.append(f"samples from t = {start:.2f} s on, as the live estimator took "
+                         f"them")
+        fit_from = excitation_restart(log, start)
+        first = float(log.t[0]) if start is None else start
+        if fit_from is not None and fit_from - first > RESTART_NOTED_S:
+            notes.append(f"the fit from t = {fit_from:.2f} s on, where the excitation "
+                         f"started and the live fit started afresh")
     settings = EstimateSettings(forgetting=config.forgetting, bias=config.bias, ftr=config,
-                                start_after_t=start, **common)
+                                start_after_t=start, fit_from_t=fit_from, **common)
     return settings, notes
 
 

@@ -67,13 +67,17 @@ def estimate(log: FlightLog, settings: EstimateSettings,
     if settings.start_after_t is not None:
         keep = t > settings.start_after_t
         t, signals = t[keep], signals[keep]
+    fit_t, fit_signals = t, signals
+    if settings.fit_from_t is not None:  # the live fit started afresh there
+        keep = t >= settings.fit_from_t
+        fit_t, fit_signals = t[keep], signals[keep]
     if settings.ftr is not None:
         # A long log is cut into a segment per thread (``ftr_batch``: the same numbers);
         # the compiled kernel releases the GIL, so they run side by side.
         with ThreadPoolExecutor(max(1, settings.threads - 1),
                                 thread_name_prefix="gcs-ftr-segment") as pool:
             history: FtrHistory | RlsHistory = ftr_batch(
-                settings.model, settings.ftr, t, signals,
+                settings.model, settings.ftr, fit_t, fit_signals,
                 publish_period_s=publish_period, progress=progress,
                 segments=settings.threads, submit=pool.submit,
             )
