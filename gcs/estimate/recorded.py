@@ -119,6 +119,8 @@ def from_vehicle(log: FlightLog) -> Recorded | None:
     """For a log of the contract's vehicle (its parameters hold what the station's
     estimator is built from): the settings a station with its default settings builds
     from them, the actuator assumed (None for any other log)."""
+    if not log.params:  # a CSV: no contract (nor pymavlink) to import
+        return None
     from gcs.contract import parameters as P  # (pymavlink: loaded by the tlog's reader)
 
     if not all(name in log.params for name in P.ESTIMATOR_PARAMETERS):
