@@ -319,6 +319,11 @@ def resolve_settings(options: EstimateOptions, log: FlightLog,
     else:
         sample_period, period_from = median_sample_interval(log), "log"
     delay, lag = options.input_delay_s, options.input_lag_s
+    if not repeats_live and recorded is not None and (delay is None or lag is None) and (
+            "input_delay_s" in live or "input_lag_s" in live):
+        how = (f"from {recorded.source}" if recorded.source == SETTINGS_FILE
+               else "assumed the station's default (no settings.json beside the log)")
+        notes.append(f"the actuator {how}; give --input-delay and --input-lag for another")
     delay = float(live.get("input_delay_s", 0.0) if delay is None else delay)
     lag = float(live.get("input_lag_s", 0.0) if lag is None else lag)
 
