@@ -170,16 +170,20 @@ def _add_estimate_command(sub: argparse._SubParsersAction) -> None:
                           "(explicit options still apply)")
     est.add_argument("--motor-delay", dest="motor_delay_s", type=float,
                      metavar="S", help="delay from a reported motor command to its effect, "
-                                       "s (default: the session's, else 0)")
+                                       "s (default: the session's; the station's default for "
+                                       "a tlog of the contract's vehicle; else 0)")
     est.add_argument("--motor-lag", dest="motor_lag_s", type=float,
                      metavar="S", help="the motors' first-order time constant, s (default: "
-                                       "the session's, else 0)")
+                                       "the session's; the station's default for a tlog of "
+                                       "the contract's vehicle; else 0)")
     est.add_argument("--excited", action="store_true",
                      help="the log was flown with an excitation it holds no record of: "
                           "trust fits without the check against it (noted in the output)")
     est.add_argument("--no-session-settings", dest="session_settings", action="store_false",
-                     help="ignore the settings.json of a station session folder (by "
-                          "default its bins, forgetting and actuator are used)")
+                     help="ignore how the live station estimated (by default a session "
+                          "folder's settings.json and events.jsonl give the bins, "
+                          "forgetting, actuator and samples; a tlog of the contract's "
+                          "vehicle without them, the settings its parameters give)")
     est.add_argument("--publish-rate", dest="publish_rate_hz", type=float, default=50.0,
                      metavar="HZ", help="estimates per second of log (default 50)")
     est.add_argument("--threads", type=int, metavar="N",
@@ -629,6 +633,10 @@ def _add_sim_command(sub: argparse._SubParsersAction) -> None:
         from gcs.sim.command import add_vehicle_arguments
 
         add_vehicle_arguments(sim)
+    sim.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                     help="boot with this parameter value (repeatable; e.g. "
+                          "--param EXC_AMP_RP=30; a model term such as NDI_BR=-0.09 is "
+                          "the model the NDI boots with)")
 
     def run(args: argparse.Namespace) -> int:
         import math
@@ -661,8 +669,26 @@ def _add_sim_command(sub: argparse._SubParsersAction) -> None:
         except ValueError as exc:
             return fail(str(exc))
         overrides = {P.SYS_FAILURE_EN: 1.0} if args.failure_enable else {}
-        vehicle = description.build(args.seed, armed=not args.disarmed,
-                                    repeat=not args.once, param_overrides=overrides)
+        for given in args.param:
+            name, equals, value = given.partition("=")
+            try:
+                overrides[name.strip()] = float(value)
+            except ValueError:
+                equals = ""
+            if not equals or not name.strip():
+                return fail(f"--param {given!r}: expected NAME=VALUE with a number")
+        from gcs.estimator.model import model_for
+
+        model = model_for(description.frame)
+        terms = {P.model_param_name(p): p for p in model.parameter_names}
+        booted = {terms[n]: overrides.pop(n) for n in list(overrides) if n in terms}
+        try:
+            initial = description.truth.with_values(model, booted) if booted else None
+            vehicle = description.build(args.seed, armed=not args.disarmed,
+                                        repeat=not args.once, param_overrides=overrides,
+                                        initial_model=initial)
+        except ValueError as exc:  # a parameter the vehicle refuses
+            return fail(f"--param: {exc}")
         if args.truth_json:
             import json
 

@@ -6,17 +6,20 @@ same archive is made while the session runs, after it stopped, or after it was k
 
 - ``estimates.csv``: every estimate with its sigma over the whole session;
 - ``events.jsonl``: change events (every revision; the last one of each id is its
-  final state), the operator's actions, the test cards run (``card``: each run's
-  record as each step ended; the last one of each run id is its outcome), the link
-  lost and restored, and the recording's gaps (``recording``: where the disk refused
-  it, ``gcs.server.recording``);
+  final state), the operator's actions (and the notices the station gave: a reboot, a
+  pushed model replaced), the vehicle's reboots (``reboot``: when and why the station
+  saw one, what it undid, then what the re-read found), the test cards run (``card``:
+  each run's record as each step ended; the last one of each run id is its outcome),
+  the link lost and restored, and the recording's gaps (``recording``: where the disk
+  refused it, ``gcs.server.recording``);
 - ``params_before.json`` / ``params_after.json``: the vehicle's parameters when first
   known and at the end;
 - ``settings.json`` (when present): how the station estimated;
 - ``telemetry.tlog``: read for two things only: the wall-clock time of the vehicle's
   HIGHRES_IMU samples (to place the operator's actions, stamped in wall time, on the
-  vehicle-time axis) and the vehicle's ``NDI_*`` PARAM_VALUE answers (the flown
-  model over time: what a push or the adaptive mode changed, and when).
+  vehicle-time axis) and the vehicle's ``NDI_*`` model-term PARAM_VALUE answers (the
+  flown model over time: what a push or the adaptive mode changed, and when), read as
+  every PARAM_VALUE is read back (``gcs.logs.tlog_parameters``: by its declared type).
 
 The archive holds the folder's files and:
 
@@ -24,8 +27,9 @@ The archive holds the folder's files and:
   self-contained file (figures embedded): the session in numbers, final estimates
   ±2σ against the model flown before and after, per axis a figure of every term over
   the whole session (station and onboard with their ±2σ bands, the flown model as
-  reference, change events and operator actions marked), the change events with
-  their final state, the operator log, the parameters changed, the settings used;
+  reference, change events and operator actions marked), the vehicle's reboots, the
+  change events with their final state, the operator log, the parameters changed,
+  the settings used;
 - ``roll.png``, ``pitch.png``, ``yaw.png``: those figures; ``estimates.png``: an
   overview of the motor terms of every axis;
 - ``report.md``: the same in short, as text.
@@ -52,7 +56,6 @@ import json
 import math
 import os
 import re
-import struct
 import time
 import zipfile
 from collections.abc import Callable, Mapping, Sequence
@@ -64,6 +67,7 @@ import numpy as np
 
 from gcs.contract import parameters as P
 from gcs.estimator.model import FRAMES, RegressionModel, model_for
+from gcs.logs import LogFormatError, tlog_parameters
 from gcs.server.recording import (
     ESTIMATES,
     EVENTS,
@@ -71,6 +75,7 @@ from gcs.server.recording import (
     PARAMS_BEFORE,
     SETTINGS,
     TLOG,
+    read_events,
     read_settings,
 )
 from gcs.server.state import SOURCES
@@ -80,7 +85,6 @@ REPORT = "report.md"
 REPORT_HTML = "report.html"
 FIGURE = "estimates.png"
 MSG_HIGHRES_IMU = 105
-MSG_PARAM_VALUE = 22
 VEHICLE_SYSTEM = 1
 TERM_COLORS = ("#1c7ed6", "#f08c00", "#37b24d", "#ae3ec9")
 """One colour per term of an axis (the dashboard's), distinct within a figure."""
@@ -111,22 +115,6 @@ def read_estimates(folder: Path) -> dict[str, np.ndarray]:
     return {name: np.array(values) for name, values in columns.items()}
 
 
-def read_events(folder: Path) -> list[dict]:
-    """``events.jsonl`` (a last line cut short by a crash is skipped)."""
-    path = Path(folder) / EVENTS
-    if not path.is_file():
-        return []
-    out = []
-    for line in path.read_text(encoding="utf-8").splitlines():
-        try:
-            record = json.loads(line)
-        except json.JSONDecodeError:
-            continue
-        if isinstance(record, dict):
-            out.append(record)
-    return out
-
-
 def read_json(folder: Path, name: str) -> dict | None:
     try:
         doc = json.loads((Path(folder) / name).read_text(encoding="utf-8"))
@@ -153,7 +141,6 @@ class TlogFacts:
         return float(np.interp(wall_s, walls, np.array([t for _, t in self.clock])))
 
 
-_PARAM_VALUE = struct.Struct("<fHH16sB")
 _DAY_US = 86_400 * 10**6
 
 
@@ -186,7 +173,7 @@ def _frames(data: bytes, msgid: int):
 
 def scan_tlog(path: Path) -> TlogFacts:
     """The tlog's clock (HIGHRES_IMU time against the record's wall stamp, one pair a
-    second at most) and the vehicle's NDI_* PARAM_VALUE answers, in wall-time order."""
+    second at most) and the vehicle's NDI_* model-term answers, in wall-time order."""
     facts = TlogFacts()
     try:
         data = Path(path).read_bytes()
@@ -197,12 +184,14 @@ def scan_tlog(path: Path) -> TlogFacts:
         if wall - last >= 1.0 and len(payload) >= 8:
             facts.clock.append((wall, int.from_bytes(payload[:8], "little") / 1e6))
             last = wall
-    for wall, payload in sorted(_frames(data, MSG_PARAM_VALUE), key=lambda x: x[0]):
-        value, _count, _index, name, _type = _PARAM_VALUE.unpack(
-            payload.ljust(_PARAM_VALUE.size, b"\0")[:_PARAM_VALUE.size])
-        name = name.split(b"\0", 1)[0].decode("ascii", "replace")
-        if name.startswith(P.MODEL_PREFIX) and name != P.COMMIT and math.isfinite(value):
-            facts.params.append((wall, name, float(value)))
+    try:
+        heard = tlog_parameters(path, data)
+    except LogFormatError:  # nothing of MAVLink in it: no answers
+        heard = []
+    facts.params = sorted(
+        ((p.stamp_s, p.name, p.value) for p in heard if p.system == VEHICLE_SYSTEM
+         and p.name.startswith(P.MODEL_PREFIX) and not P.is_fixed(p.name)),
+        key=lambda x: x[0])
     return facts
 
 
@@ -229,6 +218,9 @@ class SessionRecord:
     closed: bool = True
     """Whether the session's closing record is there (False: killed, or stopped while
     it could not write)."""
+    reboots: list[dict] = field(default_factory=list)
+    """The vehicle's reboots: per reboot its record, with ``reread`` merged in once its
+    parameters were read again."""
 
     @property
     def t(self) -> np.ndarray:
@@ -323,10 +315,22 @@ def read_session(folder: str | Path) -> SessionRecord:
     started = any(isinstance(e.get("session"), dict) for e in events)
     closed = not started or any(isinstance(e.get("session"), dict)
                                 and e["session"].get("state") == "stopped" for e in events)
+    reboots: dict[Any, dict] = {}
+    for e in events:
+        reboot = e.get("reboot")
+        if isinstance(reboot, dict):
+            number = reboot.get("number")
+            if reboot.get("reread"):
+                reboots.setdefault(number, {"number": number})["reread"] = reboot
+            else:
+                reboots[number] = {**reboot, "wall_time_s": e.get("wall_time_s"),
+                                   **({"reread": reboots[number]["reread"]}
+                                      if "reread" in reboots.get(number, {}) else {})}
     return SessionRecord(folder, read_estimates(folder), events, changes, operator,
                          read_json(folder, PARAMS_BEFORE) or {},
                          read_json(folder, PARAMS_AFTER) or {}, read_json(folder, SETTINGS),
-                         tlog, list(cards.values()), read_gaps(events), closed)
+                         tlog, list(cards.values()), read_gaps(events), closed,
+                         list(reboots.values()))
 
 
 def _same_f32(a: float, b: float) -> bool:
@@ -615,8 +619,11 @@ def _summary(record: SessionRecord, live: Mapping[str, Any] | None) -> list[tupl
     if record.settings:
         items.append(("frame", str(record.settings.get("frame", "—"))))
     items.append(("change events", str(len(record.changes))))
-    items.append(("operator actions", f"{len(record.operator)} "
-                                      f"({sum(1 for a in record.operator if a.get('ok'))} done)"))
+    if record.reboots:
+        items.append(("vehicle reboots", str(len(record.reboots))))
+    actions = [a for a in record.operator if not _is_notice(a)]
+    items.append(("operator actions", f"{len(actions)} "
+                                      f"({sum(1 for a in actions if a.get('ok'))} done)"))
     for gap in record.gaps:
         items.append(("recording gap", gap_text(gap)))
     if record.gaps:
@@ -659,11 +666,39 @@ def _change_rows(record: SessionRecord) -> list[list[str]]:
     return rows
 
 
+def _is_notice(action: Mapping[str, Any]) -> bool:
+    """An operator-log line that was no request: a reboot, a pushed model replaced
+    (neither done nor refused)."""
+    return not action.get("ok") and not action.get("refusal")
+
+
+def _result_word(action: Mapping[str, Any]) -> str:
+    if action.get("ok"):
+        return "ok"
+    return "notice" if _is_notice(action) else "refused"
+
+
 def _operator_rows(record: SessionRecord) -> list[list[str]]:
     return [[_wall(a.get("wall_time_s")), _fmt(a.get("vehicle_t"), 5), a.get("who", "?"),
              a.get("action", "?"), json.dumps(a.get("request", {}), sort_keys=True),
-             "ok" if a.get("ok") else "refused", a.get("message", "")]
+             _result_word(a), a.get("message", "")]
             for a in record.operator]
+
+
+def _reboot_rows(record: SessionRecord) -> list[list[str]]:
+    rows = []
+    for r in record.reboots:
+        reread = r.get("reread") or {}
+        took = reread.get("reread_after_s")
+        changed = reread.get("changed") or {}
+        rows.append([f"#{r.get('number', '?')}", _wall(r.get("wall_time_s")),
+                     r.get("evidence", "—"), "; ".join(r.get("lost") or []) or "—",
+                     "; ".join(r.get("interrupted") or []) or "—",
+                     "not re-read" if not reread else f"{took:.1f} s" if isinstance(
+                         took, int | float) else "re-read",
+                     ", ".join(f"{n} {_fmt(v[0], 6)} → {_fmt(v[1], 6)}"
+                               for n, v in changed.items()) or "—"])
+    return rows
 
 
 def _param_changes(record: SessionRecord) -> list[list[str]]:
@@ -768,6 +803,14 @@ def report_html(record: SessionRecord, model: RegressionModel,
                          f"src='data:image/png;base64,{data}'>")
     if not figures:
         parts.append("<p>No estimates were recorded.</p>")
+    if record.reboots:
+        parts += ["<h2>Vehicle reboots</h2>",
+                  "<p class='note'>What the vehicle held in memory was unknown from each "
+                  "reboot until its parameters were re-read; its time since boot starts "
+                  "again at each, so the figures' vehicle time does too.</p>",
+                  _table(("#", "seen", "evidence", "undone by it", "interrupted",
+                          "re-read after", "differs after (before → after)"),
+                         _reboot_rows(record))]
     parts += ["<h2>Change events</h2>", _table(
         ("#", "detected", "onset t [s]", "source", "axis", "motor", "change", "kind",
          "final state", "revisions", "in words"), _change_rows(record)) if record.changes else
@@ -804,6 +847,11 @@ def report_markdown(folder: Path, model: RegressionModel,
               for r in finals] or ["- none trusted"]
     lines += ["", "## Recording gaps", ""]
     lines += [f"- {gap_text(g)}" for g in record.gaps] or ["- none"]
+    if record.reboots:
+        lines += ["", "## Vehicle reboots", ""]
+        lines += [f"- {row[0]} {row[1]}: {row[2]}; undone: {row[3]}; interrupted: "
+                  f"{row[4]}; re-read after {row[5]}; differs: {row[6]}"
+                  for row in _reboot_rows(record)]
     lines += ["", "## Change events", ""]
     lines += [f"- #{c.get('id', '?')} {c.get('source')}: {c.get('text')}" for c in
               record.changes] or ["- none"]
@@ -817,7 +865,7 @@ def report_markdown(folder: Path, model: RegressionModel,
     lines += ["", "## Operator actions", ""]
     lines += [f"- {time.strftime('%H:%M:%S', time.gmtime(a.get('wall_time_s') or 0))} "
               f"{a.get('who')} {a.get('action')} {a.get('request')}: "
-              f"{'ok' if a.get('ok') else 'refused'}, {a.get('message')}"
+              f"{_result_word(a)}, {a.get('message')}"
               for a in record.operator] or ["- none"]
     return "\n".join(lines) + "\n"
 

@@ -364,15 +364,17 @@ class VehicleDescription:
 
     def build(self, seed: int = 0, *, start_altitude_m: float = 0.0, armed: bool = True,
               repeat: bool = True, test_input_lead_s: float = 3.0,
-              param_overrides: Mapping[str, float] | None = None) -> SimulatedVehicle:
+              param_overrides: Mapping[str, float] | None = None,
+              initial_model: ModelParams | None = None) -> SimulatedVehicle:
         """The simulated vehicle (plant, firmware) this describes, seeded; a test input
-        starts ``test_input_lead_s`` after it first reaches its hover altitude."""
+        starts ``test_input_lead_s`` after it first reaches its hover altitude.
+        ``initial_model``: the model its NDI boots with (None: its truth)."""
         return SimulatedVehicle(
             truth=self.truth, vehicle_config=self.vehicle_config(),
             firmware_config=self.firmware_config(armed=armed, repeat=repeat,
                                                  test_input_lead_s=test_input_lead_s),
             param_overrides={**self.parameters(), **(param_overrides or {})},
-            seed=seed, start_altitude_m=start_altitude_m)
+            seed=seed, start_altitude_m=start_altitude_m, initial_model=initial_model)
 
     # -- as JSON -------------------------------------------------------------------
     def truth_dict(self) -> dict:
