@@ -176,6 +176,11 @@ def _add_estimate_command(sub: argparse._SubParsersAction) -> None:
                      metavar="S", help="the motors' first-order time constant, s (default: "
                                        "the session's; the station's default for a tlog of "
                                        "the contract's vehicle; else 0)")
+    est.add_argument("--actuator", choices=("identify", "fixed"),
+                     help="identify: the motors' lag and delay from the data (--motor-lag "
+                          "and --motor-delay, if given, as a prior); fixed: as given or "
+                          "recorded (default: fixed for a session of ours, which repeats "
+                          "the live numbers; identify otherwise)")
     est.add_argument("--excited", action="store_true",
                      help="the log was flown with an excitation it holds no record of: "
                           "trust fits without the check against it (noted in the output)")

@@ -23,7 +23,7 @@ from gcs.estimator.ftr import default_bins_hz
 from gcs.logs import build_log, write_csv_log
 from gcs.progress import ProgressBar, progress_bar
 
-ZOH_DELAY = ["--motor-delay", "0.005"]  # half of the 10 ms hold (see tests/test_ftr.py)
+ZOH_DELAY = ["--motor-delay", "0.005", "--actuator", "fixed"]  # the known hold (tests/test_ftr.py)
 
 
 def _write(path, **record_options):
@@ -83,7 +83,12 @@ def test_defaults_are_reported(capsys, excited):
     assert s["window_s"] == pytest.approx(10.0, abs=0.01) and s["publish_rate_hz"] == 50.0
     # the same window whatever the rate: lambda per sample from the log's interval
     assert s["forgetting"] == pytest.approx(np.exp(-s["sample_period_s"] / s["window_s"]))
-    assert tuple(s["bins_hz"]) == default_bins_hz()
+    # the bins where the data show the excitation (the log's multisine: 0.1-1.5 Hz), not
+    # the paper's fixed 0.1-1.5 Hz
+    bins = np.array(s["bins_hz"])
+    assert s["bins_from"] == "identified" and tuple(bins) != default_bins_hz()
+    assert 0.1 <= bins[0] <= 0.4 and 1.2 <= bins[-1] <= 3.5
+    assert np.allclose(np.diff(bins), np.diff(bins)[0])  # equally spaced: ftr_batch's O(M)
     assert (s["derivative"], s["bias"], s["bounds"]) == ("slope6", "window_mean", "corrected")
     # the nominal period defaults to the log's median interval
     assert s["sample_period_s"] == doc["log"]["median_sample_interval_s"]
@@ -112,7 +117,9 @@ def test_csv_history_ends_at_the_json_final_values(capsys, excited, tmp_path):
         rows = list(csv.DictReader(f))
     assert len(rows) == doc["estimates_published"] > 1000
     last = rows[-1]
-    roll = doc["axes"]["roll"]
+    # the final estimate is the identification's fit over the excited record; the
+    # history is the FTR's with its window, and its last row is the JSON's history_final
+    roll = doc["axes"]["roll"]["history_final"]
     assert float(last["t"]) == roll["t"]
     for name, p in roll["parameters"].items():
         assert float(last[name]) == p["value"]
@@ -125,20 +132,24 @@ def test_csv_history_ends_at_the_json_final_values(capsys, excited, tmp_path):
     assert rows[0]["roll_status"] == "warming_up" and rows[0]["Br_sigma"] == "inf"
 
 
-def test_unexcited_data_is_flagged_with_null_sigmas(capsys, unexcited):
+def test_unexcited_data_is_flagged_even_when_said_excited(capsys, unexcited):
+    """A hover held by feedback, which the user says was excited: the feedback fits the
+    controller's inverse, which explains little of the data it did not see."""
     doc = _json(capsys, unexcited, "--axes", "roll", *ZOH_DELAY)
     roll = doc["axes"]["roll"]
-    assert roll["status"] == "unexcited" and roll["trusted"] is False
-    assert all(p["sigma"] is None for p in roll["parameters"].values())
-    assert roll["condition"] is None or roll["condition"] > 1e3
-    assert "not trust" in roll["warning"] and "unexcited" in roll["warning"]
+    assert roll["status"] in ("unexplained", "unexcited", "not_excited")
+    assert roll["trusted"] is False and roll["usable"] is False
+    assert "not trust" in roll["warning"] and roll["verdict"] in roll["warning"]
     assert doc["all_ok"] is False and "null" in doc["null_means"]
+    # The history's window says so too: sigmas unbounded there, written as null.
+    last = doc["axes"]["roll"]["history_final"]
+    assert last["status"] == "unexcited"
+    assert all(p["sigma"] is None for p in last["parameters"].values())
     # The text output says so plainly.
     assert main(["estimate", str(unexcited), "--axes", "roll", "--excited"]) == 0
     out, _ = capsys.readouterr()
-    assert "roll: unexcited" in out
+    assert f"roll: {roll['status']}" in out
     assert "WARNING: roll: do not trust these numbers" in out
-    assert "condition number" in out
     assert "NOT trustworthy: roll" in out.splitlines()[-1]
 
 
@@ -265,9 +276,12 @@ def test_a_faintly_excited_log_is_flagged_poorly_determined(capsys, tmp_path):
     roll = doc["axes"]["roll"]
     assert roll["status"] == "ok", roll
     poor = roll["poorly_determined"]
-    assert poor and all(v > 0.25 for v in poor.values()), roll
+    assert poor and all(v is None or v > 0.25 for v in poor.values()), roll  # None: unbounded
     for name, rel in poor.items():
         p = roll["parameters"][name]
+        if rel is None:  # unbounded: a damping dropped as unphysical, not estimated
+            assert p["sigma"] is None and roll["identification"]["damping"]["unphysical"]
+            continue
         assert rel == pytest.approx(2 * p["sigma"] / abs(p["value"]))
     assert main(["estimate", str(path), "--axes", "roll", *ZOH_DELAY, "--excited"]) == 0
     out = capsys.readouterr().out

@@ -129,9 +129,14 @@ def test_an_x_frame_is_usable_on_what_its_data_determine(flights):
     assert history.condition[0][-1] > config.max_condition  # the old rule: "unexcited"
     roll = ident.estimates(model)[0]
     assert axis_verdict(roll, model).usable
-    sigmas = roll.named_sigmas()
-    assert all(2 * sigmas[p] < 0.06 * abs(truth["parameters"][p]) for p in
-               ("Br1", "Br2", "Br3", "Br4"))
+    report = ident.axes["roll"]
+    own = report.own
+    assert own.name == "roll" and 2 * own.sigma < 0.03 * own.value
+    assert report.undetermined == ()
+    # no input drove every motor together: that part is the symmetric frame's, and says so
+    assert report.assumed == ("collective",)
+    for p in ("Br1", "Br2", "Br3", "Br4"):
+        assert abs(roll.named()[p] / truth["parameters"][p] - 1) < 0.03
 
 
 def test_a_hover_held_by_feedback_is_never_usable(flights):

@@ -32,6 +32,9 @@ from gcs.estimator.rls import RecursiveLeastSquares
 from gcs.logs import FlightLog
 
 ESTIMATORS = ("ftr", "rls")
+ACTUATOR_MODES = ("identify", "fixed")
+"""``identify``: the actuator from the data, configured values a prior; ``fixed``: the
+configured (or recorded) values as they are."""
 DEFAULT_BINS = "0.1:0.04:1.5"
 """SIDPAC's default estimation bins, Hz (``fmin:step:fmax``)."""
 DEFAULT_PUBLISH_RATE_HZ = 50.0
@@ -76,6 +79,9 @@ class EstimateOptions:
     sidpac: bool = False
     motor_delay_s: float | None = None
     motor_lag_s: float | None = None
+    actuator: str | None = None
+    """``ACTUATOR_MODES``; None: fixed for a session of ours (repeat the live numbers),
+    else identify."""
     publish_rate_hz: float = DEFAULT_PUBLISH_RATE_HZ
     session_settings: bool = True
     excited: bool = False
@@ -139,6 +145,8 @@ def check_options(options: EstimateOptions) -> None:
     """Refuse bad option values before any work (raises ``EstimateError``)."""
     if options.estimator not in ESTIMATORS:
         raise EstimateError(f"--estimator must be one of {', '.join(ESTIMATORS)}")
+    if options.actuator is not None and options.actuator not in ACTUATOR_MODES:
+        raise EstimateError(f"--actuator must be one of {', '.join(ACTUATOR_MODES)}")
     if options.frame is not None and options.frame not in FRAMES:
         raise EstimateError(f"--frame must be one of {', '.join(FRAMES)}")
     if options.forgetting is not None and not 0.5 < options.forgetting <= 1.0:
@@ -220,6 +228,15 @@ class EstimateSettings:
     """The user says the log was flown with excitation (no check is made)."""
     threads: int = 1
     """Threads for the FTR run (the numbers do not depend on it)."""
+    identify: bool = False
+    """The log is not our session flying our multisine: its excitation, band, actuator
+    and model are identified from its data (``gcs.estimator.identify``), and the final
+    estimate is that identification's fit."""
+    actuator_mode: str = "fixed"
+    """``ACTUATOR_MODES``: the actuator identified (``actuator`` its prior) or fixed."""
+    bins_from: str = "default"
+    """Where the FTR's bins came from: ``option``, ``session``, ``default`` or, once the
+    data have said, ``identified``."""
 
     @property
     def frame(self) -> str:
@@ -255,11 +272,14 @@ class EstimateSettings:
             "sample_period_from": self.sample_period_from,
             "publish_rate_hz": self.publish_rate_hz,
             "bins_hz": list(ftr.frequencies_hz) if ftr else None,
+            "bins_from": self.bins_from if ftr else None,
             "derivative": ftr.derivative if ftr else "slope6",
             "bias": self.bias,
             "bounds": ftr.bounds if ftr else RLS_BOUNDS,
             "sidpac": self.sidpac,
             "actuator": self.actuator.to_dict(),
+            "actuator_mode": self.actuator_mode,
+            "identified": self.identify,
             "max_condition": self.max_condition,
             "samples_after_t": self.start_after_t,
             "fit_from_t": self.fit_from_t,
@@ -376,7 +396,12 @@ def resolve_settings(options: EstimateOptions, log: FlightLog,
                else "assumed the station's default (no settings.json beside the log)")
         notes.append(f"the actuator {how}; give --motor-delay and --motor-lag for another")
 
+    # a log that is not our session flying our multisine: identified from its data
+    identifying = not options.sidpac and not repeats_live
+    mode = options.actuator or ("identify" if identifying else "fixed")
     common = dict(
+        identify=identifying,
+        actuator_mode=mode,
         estimator=options.estimator,
         model=model,
         frame_from=frame_from,
@@ -424,11 +449,11 @@ def resolve_settings(options: EstimateOptions, log: FlightLog,
         if value is not None:
             overrides[key] = value
     if options.bins is not None:
-        bins = parse_bins(options.bins)
+        bins, bins_from = parse_bins(options.bins), "option"
     elif live.get("frequencies_hz") and not options.sidpac:
-        bins = tuple(float(f) for f in live["frequencies_hz"])
+        bins, bins_from = tuple(float(f) for f in live["frequencies_hz"]), "session"
     else:
-        bins = parse_bins(DEFAULT_BINS)
+        bins, bins_from = parse_bins(DEFAULT_BINS), "default"
     try:
         if options.sidpac:
             config = sidpac_config(bins, **overrides)
@@ -452,7 +477,8 @@ def resolve_settings(options: EstimateOptions, log: FlightLog,
             notes.append(f"the fit from t = {fit_from:.2f} s on, where the excitation "
                          f"started and the live fit started afresh")
     settings = EstimateSettings(window_s=config.window_s, bias=config.bias, ftr=config,
-                                start_after_t=start, fit_from_t=fit_from, **common)
+                                start_after_t=start, fit_from_t=fit_from, bins_from=bins_from,
+                                **common)
     return settings, notes
 
 

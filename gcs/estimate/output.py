@@ -46,6 +46,73 @@ def axis_warning(result: EstimateResult, axis_index: int) -> str | None:
             f"{'; '.join(verdict.reasons)}; {_held_note(result, axis_index)}")
 
 
+def identification_to_dict(report: Any) -> dict[str, Any]:
+    """One axis's identification (``gcs.estimator.identify.AxisIdentification``) as
+    JSON: its excitation (stretches, band), fit quality, what the data left undetermined
+    or assumed, the damping's check, the motor combinations."""
+    ex = report.excitation
+    band = ex.band_range_hz
+    quality = report.quality
+    damping = report.damping
+    return {
+        "excited": ex.excited,
+        "reason": ex.reason or None,
+        "stretches_s": [list(s) for s in ex.stretches],
+        "activity_ratio": json_float(ex.ratio),
+        "band_hz": list(band) if band else None,
+        "band_bins": len(ex.band_hz),
+        "explained_held_out": (json_float(quality.explained) if quality is not None
+                               and quality.explained is not None else None),
+        "folds": quality.folds if quality is not None else 0,
+        "residual_flatness": (json_float(quality.flatness) if quality is not None
+                              and quality.flatness is not None else None),
+        "undetermined": list(report.undetermined),
+        "assumed_symmetric": list(report.assumed),
+        "against_frame": list(report.sign_problems),
+        "damping": None if damping is None else {
+            "name": damping.name, "value": json_float(damping.value),
+            "sigma": json_float(damping.sigma), "unphysical": damping.unphysical,
+            "undetermined": damping.undetermined,
+            "without_it": ({n: {"value": json_float(v), "sigma": json_float(sd)}
+                            for n, v, sd in zip(damping.without.parameters,
+                                                damping.without.values,
+                                                damping.without.sigmas, strict=True)}
+                           if damping.without is not None else None),
+            "effect_on_motors": {k: json_float(v)
+                                 for k, v in damping.effect_on_motors.items()}},
+        "combinations": [{"name": c.name, "value": json_float(c.value),
+                          "sigma": json_float(c.sigma)} for c in report.combinations],
+    }
+
+
+def actuator_to_dict(result: EstimateResult) -> dict[str, Any] | None:
+    """The identified actuator's fit (None when not identified): the axes it pooled and
+    the correlation of lag and delay."""
+    ident = result.identification
+    fit = ident.actuator_fit if ident is not None else None
+    if fit is None:
+        return None
+    return {"axes": list(fit.axes), "lag_s": fit.actuator.lag_s,
+            "lag_sd_s": fit.actuator.lag_sd_s, "delay_s": fit.actuator.delay_s,
+            "delay_sd_s": fit.actuator.delay_sd_s, "correlation": json_float(fit.correlation),
+            "used": ident.actuator == fit.actuator}
+
+
+def _history_final(result: EstimateResult, axis_index: int) -> dict[str, Any] | None:
+    """The history's last estimate of an axis (the FTR's or RLS's, with its window: what
+    a live station would show at the log's end), where the final estimate is another's
+    (an identified log's); None when they are the same."""
+    if result.identification is None or result.history.t.size == 0:
+        return None
+    h = result.history
+    est = result.final[axis_index]
+    return {"t": float(h.t[-1]), "status": str(h.status[axis_index][-1]),
+            "condition": json_float(h.condition[axis_index][-1]),
+            "parameters": {name: {"value": float(v), "sigma": json_float(sd)}
+                           for name, v, sd in zip(est.parameters, h.values[axis_index][-1],
+                                                  h.sigmas[axis_index][-1], strict=True)}}
+
+
 def result_to_dict(result: EstimateResult) -> dict[str, Any]:
     """The ``--json`` document: strict JSON (infinities as null, see ``null_means``)."""
     log = result.log
@@ -54,6 +121,7 @@ def result_to_dict(result: EstimateResult) -> dict[str, Any]:
         verdict = verdict_of(result, i)
         axes[est.axis] = {
             "status": est.status,
+            "usable": verdict.usable,
             "trusted": verdict.usable,
             "verdict": verdict.word,
             "reasons": list(verdict.reasons),
@@ -67,6 +135,9 @@ def result_to_dict(result: EstimateResult) -> dict[str, Any]:
                 name: {"value": float(v), "sigma": json_float(s)}
                 for name, v, s in zip(est.parameters, est.values, est.sigmas, strict=True)
             },
+            "identification": (identification_to_dict(est.identification)
+                               if est.identification is not None else None),
+            "history_final": _history_final(result, i),
         }
     return {
         "log": {
@@ -80,6 +151,7 @@ def result_to_dict(result: EstimateResult) -> dict[str, Any]:
             "notes": list(log.notes),
         },
         "settings": result.settings.to_dict(),
+        "actuator_identification": actuator_to_dict(result),
         "samples_used": result.samples_used,
         "samples_rejected": result.samples_rejected,
         "estimates_published": int(result.history.t.size),
@@ -148,6 +220,12 @@ def format_report(result: EstimateResult) -> str:
                f"bias {s.bias}, {RLS_BOUNDS} bounds")
     how += f", actuator {s.actuator.describe()}"
     lines.append(how)
+    fit = result.identification.actuator_fit if result.identification is not None else None
+    if fit is not None:
+        lines.append(f"  actuator identified from {', '.join(fit.axes)}: "
+                     f"{fit.actuator.describe()}, lag and delay correlated "
+                     f"{fit.correlation:+.2f}" + ("" if result.identification.actuator
+                                                   == fit.actuator else " (not used: see notes)"))
     warnings, vague = [], []
     for i, est in enumerate(result.final):
         cond = "inf" if not math.isfinite(est.condition) else f"{est.condition:.3g}"
@@ -160,6 +238,16 @@ def format_report(result: EstimateResult) -> str:
         ]
         for name, v, sd in zip(est.parameters, est.values, est.sigmas, strict=True):
             lines.append(f"  {name:<10} {v:>12.5g} {_fmt(2 * sd):>12}")
+        report = est.identification
+        if report is not None:
+            ex = report.excitation
+            if ex.stretches:
+                spans = ", ".join(f"{a:.1f}-{b:.1f} s" for a, b in ex.stretches)
+                band = ex.band_range_hz
+                lines.append(f"  excited {spans}" + (
+                    f"; band {band[0]:g}-{band[1]:g} Hz ({len(ex.band_hz)} bins)" if band
+                    else ""))
+            lines += [f"  note: {n}" for n in report.notes()]
         warning = axis_warning(result, i)
         if warning:
             lines.append(f"  WARNING: {warning}")

@@ -23,7 +23,9 @@ import numpy as np
 
 from gcs.controller.frames import geometry
 from gcs.estimate.options import MAX_GAP_S, EstimateError, EstimateSettings
+from gcs.estimator.actuator import NO_ACTUATOR
 from gcs.estimator.ftr import FtrHistory, ftr_batch
+from gcs.estimator.identify import Identification, identify
 from gcs.estimator.instrument import ExcitationMonitor
 from gcs.estimator.model import AxisEstimate
 from gcs.estimator.preprocess import preprocess_record
@@ -51,6 +53,9 @@ class EstimateResult:
     samples_used: int
     samples_rejected: int
     notes: tuple[str, ...] = ()
+    identification: Identification | None = None
+    """What the data said of a vehicle that is not ours (``gcs.estimator.identify``):
+    the actuator, each axis's excitation, band, fit and quality; ``final`` is its fit."""
 
     @property
     def all_ok(self) -> bool:
@@ -67,6 +72,9 @@ def estimate(log: FlightLog, settings: EstimateSettings,
         keep = t > settings.start_after_t
         t, signals = t[keep], signals[keep]
     front_rejected = 0  # FTR's front end counts in its history; RLS's runs first, here
+    identification = None
+    if settings.identify:
+        identification, settings = identify_log(t, signals, settings)
     fit_t, fit_signals = t, signals
     if settings.fit_from_t is not None:  # the live fit started afresh there
         keep = t >= settings.fit_from_t
@@ -94,7 +102,10 @@ def estimate(log: FlightLog, settings: EstimateSettings,
         )
     notes = []
     final = history.final()
-    if settings.excited_asserted:
+    if identification is not None:
+        final, more = _identified_final(identification, settings, final)
+        notes += more
+    elif settings.excited_asserted:
         notes.append("the log was flown with excitation, as the user says (--excited): "
                      "the check against it was not made")
     else:
@@ -118,7 +129,74 @@ def estimate(log: FlightLog, settings: EstimateSettings,
         samples_used=int(history.accepted_samples),
         samples_rejected=int(history.rejected_samples) + front_rejected,
         notes=tuple(notes),
+        identification=identification,
     )
+
+
+MIN_IDENTIFY_S = 4.0
+"""A record shorter than this holds no stretch to identify from."""
+HISTORY_BINS = 100
+"""At most this many bins for the history's FTR on an identified band (equally spaced,
+so ``ftr_batch`` keeps its O(M) path)."""
+HISTORY_STEP_HZ = 0.1
+
+
+def history_bins(band_hz: tuple[float, ...]) -> tuple[float, ...]:
+    """The history's bins over an identified band: equally spaced from its lowest to its
+    highest bin, at least ``HISTORY_STEP_HZ`` apart and at most ``HISTORY_BINS``."""
+    lo, hi = min(band_hz), max(band_hz)
+    step = max(HISTORY_STEP_HZ, (hi - lo) / (HISTORY_BINS - 1))
+    count = int(np.floor((hi - lo) / step + 1e-9)) + 1
+    return tuple(np.round(lo + step * np.arange(count), 9).tolist())
+
+
+def identify_log(t: np.ndarray, signals: np.ndarray, settings: EstimateSettings
+                 ) -> tuple[Identification | None, EstimateSettings]:
+    """The identification of the log (``gcs.estimator.identify``) and the settings it
+    completes: the identified actuator (a configured or recorded one as its prior, or
+    used as it is when fixed) and, unless bins were asked for, the identified band as
+    the history's bins. (None, settings) for a record too short to identify anything
+    (the estimate then says it is too short)."""
+    tau, xs, accel, _, _, _ = preprocess_record(t, signals, NO_ACTUATOR, MAX_GAP_S)
+    if tau.size < 2 or tau[-1] - tau[0] < MIN_IDENTIFY_S:
+        return None, settings
+    given = settings.actuator
+    fixed = given if settings.actuator_mode == "fixed" else None
+    prior = None if fixed is not None or "default" in (given.lag_from, given.delay_from) \
+        else given
+    ident = identify(tau, xs, accel, settings.sample_period_s, settings.model,
+                     geometry(settings.frame).torque_directions(), prior=prior, fixed=fixed,
+                     assume_excited=settings.excited_asserted)
+    actuator = ident.actuator if ident.actuator is not None else given
+    changes: dict = {"actuator": actuator}
+    if settings.ftr is not None:
+        ftr_changes: dict = {"actuator": actuator}
+        if settings.bins_from != "option" and ident.bins_hz:
+            bins = history_bins(ident.bins_hz)
+            if max(bins) < 0.5 / settings.ftr.sample_period_s:
+                ftr_changes["frequencies_hz"] = bins
+                changes["bins_from"] = "identified"
+        changes["ftr"] = dataclasses.replace(settings.ftr, **ftr_changes)
+    return ident, dataclasses.replace(settings, **changes)
+
+
+def _identified_final(ident: Identification, settings: EstimateSettings,
+                      history_final: list[AxisEstimate]) -> tuple[list[AxisEstimate], list]:
+    """The final estimates of an identified log: the identification's fit over the
+    excited stretches (FTR), or the RLS's last with the identification's verdict."""
+    notes = list(ident.notes)
+    identified = ident.estimates(settings.model)
+    if settings.ftr is not None:
+        notes.append("the final estimate is the identification's fit over the excited "
+                     "stretches (no forgetting); the history is the FTR's with its window")
+        return identified, notes
+    out = []
+    for rls, found in zip(history_final, identified, strict=True):
+        if found.status != "ok" and rls.ok:
+            rls = dataclasses.replace(rls, status=found.status,
+                                      identification=found.identification)
+        out.append(rls)
+    return out, notes
 
 
 

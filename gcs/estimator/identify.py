@@ -94,7 +94,7 @@ BLOCK_S = 2.0
 """Length of the blocks the record is cut into (activity, stretches, folds)."""
 GRID_STEP_HZ = 0.05
 """The dense grid's spacing: a twentieth of a hertz resolves a 20 s stretch."""
-MIN_HZ = 0.2
+MIN_HZ = 0.1
 MAX_BAND_HZ = 20.0
 MAX_BAND_FRACTION = 0.1
 """Of the sample rate: the highest bin taken."""
@@ -111,6 +111,9 @@ BAND_RATIO = 10.0
 """A bin is in the band where the stretches' command power is this many times the
 feedback's (the quiet blocks') there."""
 COHERENCE_MIN = 0.6
+FLOOR_QUANTILE = 20.0
+"""Without quiet blocks (an input said to run throughout), the feedback's level is this
+percentile of the stretches' command power over the bins."""
 SMOOTH_BINS = 3
 """Half-width of the smoothing over neighbouring bins (a Daniell window of 7 bins)."""
 MIN_BAND_BINS = 8
@@ -118,6 +121,10 @@ LAG_GRID_S = np.round(np.arange(0.0, 0.2001, 0.005), 6)
 DELAY_GRID_S = np.round(np.arange(0.0, 0.0401, 0.002), 6)
 PRIOR_SD_S = 0.02
 """A configured actuator value taken as a prior: its standard deviation."""
+DETERMINED_SD_S = (0.015, 0.008)
+"""(lag, delay): an identified actuator whose standard errors exceed these is not
+determined by the data (a band too low to see the motors' roll-off): the prior, or
+none, is used, its uncertainty carried as ``PRIOR_SD_S``."""
 FLYING_MIN_US = 1100.0
 """Blocks whose mean motor command is below this are on the ground (idle or off)."""
 POOR_COMBINATION = 0.25
@@ -269,8 +276,10 @@ class _Activity:
     reason: str = ""
 
 
-def _activity(blocks: Blocks, direction: np.ndarray) -> _Activity:
-    """Module docstring, step 2, for the motor commands along ``direction`` (4,)."""
+def _activity(blocks: Blocks, direction: np.ndarray, assume_excited: bool = False
+              ) -> _Activity:
+    """Module docstring, step 2, for the motor commands along ``direction`` (4,);
+    ``assume_excited``: every flying block is excited (the user says an input ran)."""
     counts = np.maximum(blocks.counts, 1.0)
     centred = blocks.X - blocks.X[:, :, ONE : ONE + 1] * (blocks.sums / counts[:, None])[
         :, None, :]
@@ -287,7 +296,8 @@ def _activity(blocks: Blocks, direction: np.ndarray) -> _Activity:
         return _Activity(command, power, none, (), 0.0, "the commands did not move at all")
     ratio = power / quiet_level
     top = float(ratio[flying].max())
-    runs = [(a, b) for a, b in _stretches(flying & (ratio >= EXCITED_RATIO), flying)
+    excited = flying if assume_excited else flying & (ratio >= EXCITED_RATIO)
+    runs = [(a, b) for a, b in _stretches(excited, flying)
             if (b - a) * BLOCK_S >= MIN_STRETCH_S - 1e-9]
     if not runs:
         return _Activity(command, ratio, none, (), top, (
@@ -314,9 +324,12 @@ def collective_stretches(blocks: Blocks, axes_chosen: np.ndarray
                  for a, b in _runs(own) if (b - a) * BLOCK_S >= MIN_STRETCH_S - 1e-9)
 
 
-def axis_excitation(blocks: Blocks, axis: str, directions: np.ndarray) -> AxisExcitation:
-    """Stretches and band of ``axis`` (module docstring, steps 2 and 3)."""
-    activity = _activity(blocks, unit_direction(directions, axis))
+def axis_excitation(blocks: Blocks, axis: str, directions: np.ndarray,
+                    assume_excited: bool = False) -> AxisExcitation:
+    """Stretches and band of ``axis`` (module docstring, steps 2 and 3);
+    ``assume_excited``: the whole flight is a stretch (the band still has to stand above
+    the quietest blocks and be coherent)."""
+    activity = _activity(blocks, unit_direction(directions, axis), assume_excited)
     if activity.reason:
         return AxisExcitation(axis, ratio=activity.top, reason=activity.reason)
     command, ratio, chosen = activity.command, activity.ratio, activity.chosen
@@ -325,6 +338,8 @@ def axis_excitation(blocks: Blocks, axis: str, directions: np.ndarray) -> AxisEx
     direction = unit_direction(directions, axis)
     per_bin = np.abs(command) ** 2
     quiet = flying & ~chosen & (ratio <= np.percentile(ratio[flying], 50))
+    if assume_excited:  # no quiet stretch to stand above: the spectrum's own floor
+        quiet = np.zeros_like(flying)
     excited_power = _smooth(per_bin[chosen].mean(axis=0))
     X = blocks.union(chosen)
     cmd = X[:, motor_cols] @ direction
@@ -332,8 +347,12 @@ def axis_excitation(blocks: Blocks, axis: str, directions: np.ndarray) -> AxisEx
     coherence = np.abs(_smooth(cmd * np.conj(acc))) ** 2 / np.maximum(
         _smooth(np.abs(cmd) ** 2) * _smooth(np.abs(acc) ** 2), 1e-300)
     in_band = coherence >= COHERENCE_MIN
-    if quiet.any():  # else no feedback level to stand above: coherence alone
-        in_band &= excited_power >= BAND_RATIO * _smooth(per_bin[quiet].mean(axis=0))
+    if quiet.any():
+        floor = _smooth(per_bin[quiet].mean(axis=0))
+    else:  # no quiet blocks: what stands above the spectrum's own floor (a multisine's
+        # harmonics, a sweep's band) over what the feedback spreads everywhere
+        floor = np.full(excited_power.shape, np.percentile(excited_power, FLOOR_QUANTILE))
+    in_band &= excited_power >= BAND_RATIO * floor
     band = tuple(float(f) for f in blocks.f_hz[in_band])
     if len(band) < MIN_BAND_BINS:
         return AxisExcitation(axis, stretches, top, band, (
@@ -905,22 +924,27 @@ def _damping_check(data: _Data, axis: AxisModel,
 
 def identify(tau: np.ndarray, xs: np.ndarray, accel: np.ndarray, sample_period_s: float,
              model: RegressionModel, directions: np.ndarray, *,
-             prior: Actuator | None = None, fixed: Actuator | None = None) -> Identification:
+             prior: Actuator | None = None, fixed: Actuator | None = None,
+             assume_excited: bool = False) -> Identification:
     """Identify a record's actuator and model (module docstring) from its aligned
     samples (``gcs.estimator.preprocess.preprocess_record`` without an actuator).
 
     directions: the frame's (3, 4) torque directions (``gcs.controller.frames``).
     prior: a configured actuator, each value a prior; fixed: an actuator to use as it
-    is (no identification)."""
+    is (no identification); assume_excited: the user says an input ran throughout
+    (the whole flight is each axis's stretch)."""
     blocks = block_transforms(tau, xs, accel, sample_period_s)
     notes = []
-    excitation = {a.axis: axis_excitation(blocks, a.axis, directions) for a in model.axes}
+    excitation = {a.axis: axis_excitation(blocks, a.axis, directions, assume_excited)
+                  for a in model.axes}
     stretches = sorted({s for e in excitation.values() if e.stretches for s in e.stretches})
     union = blocks.covering(stretches)
     excited = [a for a in model.axes if excitation[a.axis].excited]
     heave = collective_stretches(blocks, union)
     driven = frozenset([a for a, e in excitation.items() if e.stretches]
                        + (["collective"] if heave else []))
+    if assume_excited:  # the user says an input drove the motors: every combination
+        driven = frozenset((*AXES, "collective"))
     fit_act = None
     if fixed is not None:
         actuator, actuator_cov = fixed, None
@@ -929,8 +953,21 @@ def identify(tau: np.ndarray, xs: np.ndarray, accel: np.ndarray, sample_period_s
         regressions = [regression(blocks, blocks.covering(excitation[a.axis].stretches),
                                   excitation[a.axis].band_hz, a) for a in excited]
         fit_act = identify_actuator(regressions, prior)
-        if fit_act is not None:
+        determined = fit_act is not None and (
+            fit_act.actuator.lag_sd_s <= DETERMINED_SD_S[0]
+            and fit_act.actuator.delay_sd_s <= DETERMINED_SD_S[1])
+        if determined:
             actuator, actuator_cov = fit_act.actuator, fit_act.covariance
+        elif fit_act is not None:
+            actuator = prior if prior is not None else Actuator()
+            actuator_cov = np.diag([PRIOR_SD_S**2, PRIOR_SD_S**2])
+            notes.append(f"the data do not determine the actuator (lag ±"
+                         f"{2e3 * fit_act.actuator.lag_sd_s:.0f} ms, delay ±"
+                         f"{2e3 * fit_act.actuator.delay_sd_s:.0f} ms at 2σ: a band too low to "
+                         f"see the motors' roll-off); "
+                         + ("the configured one is used" if prior is not None
+                            else "none is compensated")
+                         + f", its uncertainty ({1e3 * PRIOR_SD_S:g} ms) carried into the terms")
         else:
             actuator, actuator_cov = prior, None
             notes.append("nothing excited: the actuator could not be identified"

@@ -44,6 +44,10 @@ JOBS: dict[str, Callable[[Any], Any]] = {"design": _design, "identify": _identif
 
 def _serve(requests: Connection) -> None:
     """The worker: one job per request, until the station hangs up."""
+    # the jobs' modules loaded as the station loads them, before any job: numpy and
+    # scipy then set up as in the station, so a design comes out bit for bit the same
+    import gcs.contract.excitation  # noqa: F401
+
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     parent = os.getppid()
 
