@@ -94,10 +94,17 @@ class Settings:
         VEHICLE_ACTUATOR.lag_s, "the motors' first-order time constant, s; the station's FTR "
         "compensates it. Left at its default: the simulated vehicle's 30 ms for a vehicle "
         "that speaks the contract, none for another autopilot")
+    actuator_mode: str = _setting(
+        "identify", "identify: the motors' lag and delay from the vehicle's data, once they "
+        "determine them (motor_lag_s and motor_delay_s, if set, a prior); fixed: "
+        "motor_lag_s and motor_delay_s as they are")
     signing_key: str = _setting(
         "", "MAVLink 2 signing secret, 64 hex characters; empty: signing off", secret=True)
 
     def __post_init__(self) -> None:
+        if self.actuator_mode not in ("identify", "fixed"):
+            raise SettingsError(f"actuator_mode must be identify or fixed, got "
+                                f"{self.actuator_mode!r}")
         if self.frame not in ("plus", "x"):
             raise SettingsError(f"frame must be plus or x, got {self.frame!r}")
         for name in ("rest_port", "dashboard_port"):

@@ -198,9 +198,11 @@ def test_a_new_forgetting_factor_restarts_the_station_estimator(flight, tmp_path
             lines = archive.read("events.jsonl").splitlines()
         return [json.loads(line)["estimator"] for line in lines
                 if "estimator" in json.loads(line)]
-    wait_for(lambda: restarted(), 10.0, "the estimator's restart in the recording")
-    record = restarted()[-1]
-    assert record["cause"] == "FTR_LAMBDA" and record["forgetting"] == pytest.approx(0.995)
+    def for_lambda() -> list[dict]:  # (an identified actuator may rebuild it too)
+        return [r for r in restarted() if r["cause"] == "FTR_LAMBDA"]
+    wait_for(lambda: for_lambda(), 10.0, "the estimator's restart in the recording")
+    record = for_lambda()[-1]
+    assert record["forgetting"] == pytest.approx(0.995)
     assert session._estimator_config.forgetting == pytest.approx(0.995)
     # the new fit stands on its own again
     wait_for(lambda: (e := session.snapshot().station.get("roll")) is not None and e.ok,

@@ -95,7 +95,7 @@ def actuator_to_dict(result: EstimateResult) -> dict[str, Any] | None:
     return {"axes": list(fit.axes), "lag_s": fit.actuator.lag_s,
             "lag_sd_s": fit.actuator.lag_sd_s, "delay_s": fit.actuator.delay_s,
             "delay_sd_s": fit.actuator.delay_sd_s, "correlation": json_float(fit.correlation),
-            "used": ident.actuator == fit.actuator}
+            "determined": fit.determined, "used": ident.actuator == fit.actuator}
 
 
 def _history_final(result: EstimateResult, axis_index: int) -> dict[str, Any] | None:

@@ -25,7 +25,7 @@ from gcs.controller.frames import geometry
 from gcs.estimate.options import MAX_GAP_S, EstimateError, EstimateSettings
 from gcs.estimator.actuator import NO_ACTUATOR
 from gcs.estimator.ftr import FtrHistory, ftr_batch
-from gcs.estimator.identify import Identification, identify
+from gcs.estimator.identify import Identification, band_bins, identify
 from gcs.estimator.instrument import ExcitationMonitor
 from gcs.estimator.model import AxisEstimate
 from gcs.estimator.preprocess import preprocess_record
@@ -135,21 +135,6 @@ def estimate(log: FlightLog, settings: EstimateSettings,
 
 MIN_IDENTIFY_S = 4.0
 """A record shorter than this holds no stretch to identify from."""
-HISTORY_BINS = 100
-"""At most this many bins for the history's FTR on an identified band (equally spaced,
-so ``ftr_batch`` keeps its O(M) path)."""
-HISTORY_STEP_HZ = 0.1
-
-
-def history_bins(band_hz: tuple[float, ...]) -> tuple[float, ...]:
-    """The history's bins over an identified band: equally spaced from its lowest to its
-    highest bin, at least ``HISTORY_STEP_HZ`` apart and at most ``HISTORY_BINS``."""
-    lo, hi = min(band_hz), max(band_hz)
-    step = max(HISTORY_STEP_HZ, (hi - lo) / (HISTORY_BINS - 1))
-    count = int(np.floor((hi - lo) / step + 1e-9)) + 1
-    return tuple(np.round(lo + step * np.arange(count), 9).tolist())
-
-
 def identify_log(t: np.ndarray, signals: np.ndarray, settings: EstimateSettings
                  ) -> tuple[Identification | None, EstimateSettings]:
     """The identification of the log (``gcs.estimator.identify``) and the settings it
@@ -172,7 +157,7 @@ def identify_log(t: np.ndarray, signals: np.ndarray, settings: EstimateSettings
     if settings.ftr is not None:
         ftr_changes: dict = {"actuator": actuator}
         if settings.bins_from != "option" and ident.bins_hz:
-            bins = history_bins(ident.bins_hz)
+            bins = band_bins(ident.bins_hz)
             if max(bins) < 0.5 / settings.ftr.sample_period_s:
                 ftr_changes["frequencies_hz"] = bins
                 changes["bins_from"] = "identified"

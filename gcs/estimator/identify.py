@@ -121,10 +121,13 @@ LAG_GRID_S = np.round(np.arange(0.0, 0.2001, 0.005), 6)
 DELAY_GRID_S = np.round(np.arange(0.0, 0.0401, 0.002), 6)
 PRIOR_SD_S = 0.02
 """A configured actuator value taken as a prior: its standard deviation."""
-DETERMINED_SD_S = (0.015, 0.008)
+DETERMINED_SD_S = (0.008, 0.005)
 """(lag, delay): an identified actuator whose standard errors exceed these is not
 determined by the data (a band too low to see the motors' roll-off): the prior, or
 none, is used, its uncertainty carried as ``PRIOR_SD_S``."""
+DETERMINED_CORRELATION = 0.9
+"""Nor is one whose lag and delay the data cannot tell apart (below the motors' corner
+frequency both are only a phase: their sum is known, not each)."""
 FLYING_MIN_US = 1100.0
 """Blocks whose mean motor command is below this are on the ground (idle or off)."""
 POOR_COMBINATION = 0.25
@@ -361,6 +364,22 @@ def axis_excitation(blocks: Blocks, axis: str, directions: np.ndarray,
     return AxisExcitation(axis, stretches, top, band)
 
 
+BAND_BINS = 100
+"""At most this many bins for a recursive FTR on an identified band (the history of
+``gcs estimate``, the live station's estimator), equally spaced so that ``ftr_batch``
+keeps its O(M) path."""
+BAND_STEP_HZ = 0.1
+
+
+def band_bins(band_hz) -> tuple[float, ...]:
+    """Equally spaced bins over an identified band, from its lowest to its highest bin,
+    at least ``BAND_STEP_HZ`` apart and at most ``BAND_BINS`` of them."""
+    lo, hi = min(band_hz), max(band_hz)
+    step = max(BAND_STEP_HZ, (hi - lo) / (BAND_BINS - 1))
+    count = int(np.floor((hi - lo) / step + 1e-9)) + 1
+    return tuple(np.round(lo + step * np.arange(count), 9).tolist())
+
+
 # -- the regression on the bins -----------------------------------------------------------
 def actuator_response(w: np.ndarray, lag_s, delay_s) -> np.ndarray:
     """(G, M) ``exp(-j w delay) / (1 + j w lag)`` for G candidates at M frequencies."""
@@ -426,6 +445,14 @@ class ActuatorFit:
     axes: tuple[str, ...]
     profile: np.ndarray = field(repr=False)
     covariance: np.ndarray = field(repr=False)
+
+    @property
+    def determined(self) -> bool:
+        """The data determine lag and delay each (``DETERMINED_SD_S``,
+        ``DETERMINED_CORRELATION``), not just a phase along their ridge."""
+        a = self.actuator
+        return (a.lag_sd_s <= DETERMINED_SD_S[0] and a.delay_sd_s <= DETERMINED_SD_S[1]
+                and abs(self.correlation) < DETERMINED_CORRELATION)
 
 
 def _profile(regressions: list[Regression], lags, delays, prior: Actuator | None):
@@ -953,9 +980,7 @@ def identify(tau: np.ndarray, xs: np.ndarray, accel: np.ndarray, sample_period_s
         regressions = [regression(blocks, blocks.covering(excitation[a.axis].stretches),
                                   excitation[a.axis].band_hz, a) for a in excited]
         fit_act = identify_actuator(regressions, prior)
-        determined = fit_act is not None and (
-            fit_act.actuator.lag_sd_s <= DETERMINED_SD_S[0]
-            and fit_act.actuator.delay_sd_s <= DETERMINED_SD_S[1])
+        determined = fit_act is not None and fit_act.determined
         if determined:
             actuator, actuator_cov = fit_act.actuator, fit_act.covariance
         elif fit_act is not None:

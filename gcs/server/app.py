@@ -221,6 +221,7 @@ def snapshot_json(snap: Any) -> dict[str, Any]:
         "problems": list(snap.problems),
         "rejected_inputs": dict(snap.rejected_inputs),
         "recording_status": recording_json(snap.recording_status),
+        "identification": strict_json(getattr(snap, "identification", None)),
         "notices": strict_json(list(snap.notices)),
     }
 

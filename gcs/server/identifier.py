@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from gcs.estimator.actuator import NO_ACTUATOR, Actuator
-from gcs.estimator.identify import Identification, identify
+from gcs.estimator.identify import Identification, band_bins, identify
 
 BUFFER_S = 120.0
 """Seconds of samples the identification sees (a pilot's sweeps of every axis)."""
@@ -129,6 +129,11 @@ class LiveIdentifier:
     def add(self, t: float, signals) -> None:
         self.ring.add(t, signals)
 
+    def set_actuator(self, prior: Actuator | None, fixed: Actuator | None = None) -> None:
+        """What the identification takes as its prior (the vehicle's configured or default
+        actuator, once the vehicle is known) or uses as it is."""
+        self._prior, self._fixed = prior, fixed
+
     def restart(self, frame: str | None = None) -> None:
         """Forget the samples and the answer (a new vehicle, a reboot, another frame)."""
         if frame is not None:
@@ -177,3 +182,105 @@ class LiveIdentifier:
             except Exception as exc:  # noqa: BLE001 - the station carries on, and says so
                 self.failures += 1
                 self.last_problem = f"identification failed: {exc}"
+
+
+# -- what the session does with an identification -----------------------------------------
+ACTUATOR_CHANGE_S = 0.003
+"""A newly identified lag or delay this far (and beyond 2 sigma) from the one the live
+estimator compensates rebuilds it."""
+BAND_CHANGE = 0.25
+"""A band whose ends moved by this fraction of its width rebuilds the live estimator."""
+
+
+def _moved(old: float, new: float, sd: float | None) -> bool:
+    return abs(new - old) > max(ACTUATOR_CHANGE_S, 2.0 * (sd or 0.0))
+
+
+def rebuilt_config(config: Any, ident: Identification, own_bins: bool) -> tuple[Any, str]:
+    """The live estimator's settings the identification asks for, and why (None, "" when
+    they stand): its identified actuator (when the data determined it) and, for a vehicle
+    that flies no multisine of ours (``own_bins``: the bins are its harmonics otherwise),
+    the identified band as equally spaced bins (``gcs.estimator.identify.band_bins``)."""
+    import dataclasses
+
+    changes, why = {}, []
+    fit = ident.actuator_fit
+    actuator = ident.actuator
+    if fit is not None and fit.determined and actuator == fit.actuator:
+        old = config.actuator
+        if (_moved(old.lag_s, actuator.lag_s, actuator.lag_sd_s)
+                or _moved(old.delay_s, actuator.delay_s, actuator.delay_sd_s)
+                or old.lag_from != "identified"):
+            changes["actuator"] = actuator
+            why.append(f"actuator identified: {actuator.describe()}")
+    if not own_bins and ident.bins_hz:
+        bins = band_bins(ident.bins_hz)
+        lo, hi = min(config.frequencies_hz), max(config.frequencies_hz)
+        width = max(hi - lo, 1e-9)
+        if (abs(bins[0] - lo) > BAND_CHANGE * width or abs(bins[-1] - hi) > BAND_CHANGE * width
+                ) and max(bins) < 0.5 / config.sample_period_s:
+            changes["frequencies_hz"] = bins
+            why.append(f"band identified: {bins[0]:g}-{bins[-1]:g} Hz ({len(bins)} bins)")
+    if not changes:
+        return None, ""
+    return dataclasses.replace(config, **changes), "; ".join(why)
+
+
+def judged(estimates: list, ident: Identification | None, now_t: float | None,
+           window_s: float) -> list:
+    """The live estimates of a vehicle that flies no multisine of ours, judged by what its
+    data hold (the identification) instead of by a multisine it does not fly: a fit the
+    live estimator trusts is usable when the identification found the axis excited and
+    explained and its window still holds that input (its last stretch ended within the
+    window); otherwise the identification's reason, or the input's end, says why not."""
+    import dataclasses
+
+    if ident is None or now_t is None:
+        return estimates
+    out = []
+    for est in estimates:
+        report = ident.axes.get(est.axis)
+        check = est.excitation
+        fit_ok = est.status == "not_excited" and check is not None and \
+            check.excited_fraction == 0.0  # the fit was ok; only the multisine is missing
+        if report is None or not (fit_ok or est.ok):
+            out.append(est)
+            continue
+        status, _ = report.judge()
+        stretches = report.excitation.stretches
+        ended = now_t - stretches[-1][1] if stretches else None
+        if status == "ok" and ended is not None and ended <= window_s:
+            out.append(dataclasses.replace(est, status="ok", identification=report))
+        elif status == "ok":
+            out.append(dataclasses.replace(est, status="not_excited"))  # "no excitation now"
+        else:
+            out.append(dataclasses.replace(est, status=status, identification=report))
+    return out
+
+
+def identification_summary(ident: Identification) -> dict:
+    """The identification in a few JSON-able facts (the recording's event, REST's
+    ``identification``): the actuator and, per axis, its verdict, stretches, band, the
+    held-out share explained, what it left undetermined or assumed, and its terms."""
+    axes = {}
+    for axis, report in ident.axes.items():
+        status, reason = report.judge()
+        ex = report.excitation
+        fit = report.fit
+        quality = report.quality
+        axes[axis] = {
+            "status": status, "reason": reason or None,
+            "stretches_s": [[round(a, 2), round(b, 2)] for a, b in ex.stretches],
+            "band_hz": list(ex.band_range_hz) if ex.band_range_hz else None,
+            "explained_held_out": (round(quality.explained, 4) if quality is not None
+                                   and quality.explained is not None else None),
+            "notes": list(report.notes()),
+            "parameters": ({n: [float(v), float(sd) if np.isfinite(sd) else None]
+                            for n, v, sd in zip(fit.parameters, fit.values, fit.sigmas,
+                                                strict=True)} if fit is not None else {}),
+        }
+    actuator = ident.actuator
+    return {"actuator": actuator.to_dict() if actuator is not None else None,
+            "actuator_identified": ident.actuator_fit is not None
+            and ident.actuator_fit.determined and actuator == ident.actuator_fit.actuator,
+            "t": round(ident.t, 3), "axes": axes, "notes": list(ident.notes)}

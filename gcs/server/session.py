@@ -85,11 +85,13 @@ from gcs.contract.excitation import (
     ExcitationReference,
     estimator_config,
     excitation_amplitudes_us,
+    excitation_frequencies_hz,
 )
 from gcs.controller.frames import geometry
 from gcs.estimator.actuator import NO_ACTUATOR, Actuator
 from gcs.estimator.change import ChangeDetectingEstimator
 from gcs.estimator.ftr import FtrConfig, load_live_kernels
+from gcs.estimator.identify import Identification
 from gcs.estimator.instrument import load_filters
 from gcs.estimator.model import AxisEstimate, RegressionModel, model_for
 from gcs.estimator.verdict import Verdict, axis_verdict
@@ -97,6 +99,12 @@ from gcs.server import report
 from gcs.server.actions import OperatorActions, PushPlan, VehicleEpoch
 from gcs.server.designer import MultisineDesigner
 from gcs.server.events import EventLog
+from gcs.server.identifier import (
+    LiveIdentifier,
+    identification_summary,
+    judged,
+    rebuilt_config,
+)
 from gcs.server.recording import (
     DEFAULT_MIN_FREE_BYTES,
     PARAMS_AFTER,
@@ -108,6 +116,7 @@ from gcs.server.state import (
     STALE_AFTER_S,
     ActionResult,
     ChangeReport,
+    IdentificationStatus,
     Notice,
     OperatorEvent,
     RebootStatus,
@@ -117,6 +126,7 @@ from gcs.server.state import (
     wall_clock,
 )
 from gcs.server.strict_json import finite_or_none
+from gcs.server.worker import Worker
 from gcs.telemetry.commands import CommandClient, CommandError
 from gcs.telemetry.link import Link, LinkEvent, SampleFeed
 from gcs.telemetry.mirror import ExcitationReport, OnboardMirror, RemoteChangeEvent
@@ -185,6 +195,7 @@ class StationSession:
         history_s: float = 120.0,
         action_timeout_s: float = 1.0,
         actuator: Actuator | None = None,
+        actuator_mode: str = "identify",
         record_min_free_mb: float = DEFAULT_MIN_FREE_BYTES / 1e6,
         clock: Callable[[], float] = time.time,
     ) -> None:
@@ -198,7 +209,18 @@ class StationSession:
         self.model: RegressionModel = model_for(frame)
         if actuator is not None and not isinstance(actuator, Actuator):
             raise TypeError(f"actuator must be an Actuator, got {actuator!r}")
+        if actuator_mode not in ("identify", "fixed"):
+            raise ValueError(f"actuator_mode must be identify or fixed, got {actuator_mode!r}")
         self._configured_actuator = actuator  # None: each vehicle's own default
+        self._worker = Worker("gcs-station-worker")  # designs and identifications
+        self.actuator_mode = actuator_mode
+        self._identification: Identification | None = None
+        self._identification_logged: tuple | None = None
+        self._identification_summary: dict | None = None
+        self._identifier = LiveIdentifier(
+            frame, self._worker, self._identified,
+            prior=actuator if actuator_mode == "identify" else None,
+            fixed=actuator if actuator_mode == "fixed" and actuator is not None else None)
         self.publish_rate_hz = float(publish_rate_hz)
         self.estimate_rate_hz = float(estimate_rate_hz)
         self._clock = clock
@@ -219,7 +241,7 @@ class StationSession:
         self._excitation_report: ExcitationReport | None = None
         self._reference: ExcitationReference | None = None
         self._designs: queue.Queue = queue.Queue()
-        self._designer = MultisineDesigner()
+        self._designer = MultisineDesigner(self._worker)
         self._torque_directions = geometry(frame).torque_directions()
         self._dialect: Autopilot | None = None  # known with the parameters
         self._vehicle_frame: VehicleFrame | None = None
@@ -281,6 +303,7 @@ class StationSession:
             thread = threading.Thread(target=target, daemon=True, name=f"session-{target.__name__}")
             thread.start()
             self._threads.append(thread)
+        self._identifier.start()
         self._log_event({"session": {"state": "started", "link": self.link.connection}})
         return self
 
@@ -290,7 +313,9 @@ class StationSession:
         if self._stop.is_set():
             return
         self._stop.set()
+        self._identifier.stop()
         self._designer.close()
+        self._worker.close()
         for thread in self._threads:
             thread.join(timeout=3.0)
         self.feed.close()
@@ -561,23 +586,86 @@ class StationSession:
                 with self._lock:
                     self._config_problem = f"cannot estimate with the new {cause}: {exc}"
                 return
-            if config == old:
+            if config != old:
+                self._rebuild(config, cause, replay=False)
+
+    def _rebuild(self, config: FtrConfig, cause: str, replay: bool = True) -> None:
+        """The station's estimator made afresh with ``config`` (caller holds
+        ``_adopting``), a motor known to be down still known; with ``replay``, fed the
+        samples the identifier keeps (the last three windows' worth) first, so the new
+        settings (an identified actuator or band) start with the data the old had. Built
+        off the lock; the change goes into the recording's events."""
+        with self._lock:
+            current = self._estimator
+            if current is None:
                 return
-            with self._lock:
-                losses = self._estimator.motor_losses()  # a motor down stays known to be
-            estimator = ChangeDetectingEstimator(self.model, config, check_excitation=True,
-                                                 losses=losses)
-            with self._lock:
-                self._estimator, self._estimator_config = estimator, config
-                self._station = {}
-                self._epoch += 1  # the new estimator's events are new events
-                self._config_problem = None
-                at_t = self._last_sample.t_s if self._last_sample is not None else None
+            losses = current.motor_losses()  # a motor down stays known to be
+            detect = current.detect_unexcited
+        estimator = ChangeDetectingEstimator(self.model, config, check_excitation=True,
+                                             detect_unexcited=detect, losses=losses)
+        replayed = 0.0
+        if replay and math.isfinite(config.window_s):
+            t, signals = self._identifier.ring.latest()
+            keep = t >= (t[-1] - 3 * config.window_s) if t.size else t.astype(bool)
+            for ti, si in zip(t[keep], signals[keep], strict=True):
+                estimator.update(float(ti), si)  # no reference: only where none is flown
+            replayed = float(t[keep][-1] - t[keep][0]) if keep.any() else 0.0
+        with self._lock:
+            self._estimator, self._estimator_config = estimator, config
+            self._station = {}
+            self._epoch += 1  # the new estimator's events are new events
+            self._config_problem = None
+            at_t = self._last_sample.t_s if self._last_sample is not None else None
         self._log_event({"estimator": {
             "restarted": True, "cause": cause, "vehicle_time_s": at_t,
             "forgetting": config.forgetting, "window_s": config.window_s,
             "bins": len(config.frequencies_hz),
-            "frequencies_hz": list(config.frequencies_hz)}})
+            "frequencies_hz": list(config.frequencies_hz),
+            "actuator": config.actuator.to_dict(), "replayed_s": replayed}})
+
+    @staticmethod
+    def _bins_are_harmonics(config: FtrConfig, params: Mapping[str, float]) -> bool:
+        try:
+            return tuple(config.frequencies_hz) == excitation_frequencies_hz(params)
+        except ValueError:
+            return True  # no multisine the station can rebuild: nothing to go back to
+
+    # -- the identification (the identifier's thread) -----------------------------------
+    def _identified(self, ident: Identification) -> None:
+        """A new identification of the recent data (``gcs.server.identifier``): kept for
+        the verdicts and the snapshot; the station's estimator rebuilt with the actuator
+        it determined and, for a vehicle that flies no multisine of ours now, its band;
+        the recording told when the actuator or a verdict changed."""
+        with self._lock:
+            self._identification = ident
+            config, flying_ours = self._estimator_config, self._reference is not None
+        if config is not None and not self._stop.is_set():
+            new, why = rebuilt_config(config, ident, own_bins=flying_ours)
+            if new is not None and self.actuator_mode == "fixed" and "actuator" in why:
+                new = replace(new, actuator=config.actuator)
+                why = "; ".join(w for w in why.split("; ") if not w.startswith("actuator"))
+                if new == config:
+                    new = None
+            if new is not None:
+                with self._adopting:
+                    self._rebuild(new, why)
+        summary = identification_summary(ident)
+        with self._lock:
+            self._identification_summary = summary
+        # recorded when what it says changes (the actuator, a verdict), not every run
+        said = (summary["actuator"], summary["actuator_identified"],
+                tuple((a, v["status"]) for a, v in summary["axes"].items()))
+        if said != self._identification_logged:
+            self._identification_logged = said
+            self._log_event({"identification": summary})
+
+    def _judged(self, estimates: list[AxisEstimate]) -> list[AxisEstimate]:
+        """The station's estimates judged by the identification where the vehicle flies
+        no multisine of ours (caller holds the lock: ``gcs.server.identifier.judged``)."""
+        if self._reference is not None or self._estimator_config is None:
+            return estimates
+        now = self._last_sample.t_s if self._last_sample is not None else None
+        return judged(estimates, self._identification, now, self._estimator_config.window_s)
 
     def _adopt_heard(self, params: dict[str, float], boot: int | None = None,
                      count: int | None = None) -> None:
@@ -591,6 +679,7 @@ class StationSession:
             self._rejected[what] += 1
 
     def _on_sample(self, sample: Sample) -> None:
+        self._identifier.add(sample.t_s, sample.signals)
         with self._lock:
             self._samples += 1
             previous, self._last_sample = self._last_sample, sample
@@ -673,6 +762,9 @@ class StationSession:
             with self._lock:
                 if self._excitation_report == report:
                     self._reference = ExcitationReference(design, amplitudes, report.t)
+                config = self._estimator_config
+            if config is not None and not self._bins_are_harmonics(config, params):
+                self._reconfigure("our multisine started: its harmonics as bins")
 
     def _fetch_parameters(self) -> None:
         """Reads the vehicle's parameters until they are known; then waits until they
@@ -771,6 +863,13 @@ class StationSession:
                 return
             try:
                 actuator = self._actuator_for(dialect.key)
+                # the vehicle's own (configured or default) actuator is the
+                # identification's prior, or, fixed, its actuator
+                default = self._configured_actuator or (
+                    VEHICLE_ACTUATOR if dialect.key == CONTRACT else None)
+                self._identifier.set_actuator(
+                    default if self.actuator_mode == "identify" else None,
+                    (default or NO_ACTUATOR) if self.actuator_mode == "fixed" else None)
                 if dialect.key == CONTRACT:
                     config = estimator_config(params, actuator)
                 else:
@@ -813,8 +912,14 @@ class StationSession:
                  "samples_after_t": after_t})
 
     def _actuator_for(self, dialect_key: str) -> Actuator:
-        """The actuator the station's estimator compensates: the operator's, else the
-        contract vehicle's for a vehicle that speaks the contract, else none."""
+        """The actuator the station's estimator compensates: the one the data determined
+        (unless the operator fixed theirs), else the operator's, else the contract
+        vehicle's for a vehicle that speaks the contract, else none."""
+        ident = self._identification
+        if (self.actuator_mode == "identify" and ident is not None
+                and ident.actuator_fit is not None and ident.actuator_fit.determined
+                and ident.actuator == ident.actuator_fit.actuator):
+            return ident.actuator
         if self._configured_actuator is not None:
             return self._configured_actuator
         return VEHICLE_ACTUATOR if dialect_key == CONTRACT else NO_ACTUATOR
@@ -891,6 +996,9 @@ class StationSession:
                 interrupted=(interrupted,) if interrupted else ())
             self._reboot = status
         self.mirror.reset()
+        self._identifier.restart()  # another boot: its samples and its answer are the past
+        with self._lock:
+            self._identification = self._identification_summary = None
         lost = self.actions.vehicle_rebooted(status.describe())
         flags = [f"{name} was {held[name]:g}" for name in (P.EXC_ENABLE, P.FTR_ADAPT)
                  if held.get(name) == 1.0]
@@ -937,6 +1045,7 @@ class StationSession:
         self.model = model_for(frame)
         self.actions.model = self.model
         self._torque_directions = geometry(frame).torque_directions()
+        self._identifier.restart(frame)
         if self.recorder is not None:
             self.recorder.set_columns(self._history_keys())
 
@@ -978,7 +1087,8 @@ class StationSession:
                 if solve:
                     next_estimate += estimate_period
                     if self._estimator is not None and self._last_sample is not None:
-                        self._station = {e.axis: e for e in self._estimator.estimates()}
+                        self._station = {e.axis: e for e in self._judged(
+                            self._estimator.estimates())}
                         station_events, epoch = list(self._estimator.events), self._epoch
             if station_events:
                 self._report_station_events(station_events, epoch)  # revisions since
@@ -993,6 +1103,16 @@ class StationSession:
     def _vehicle_time(self) -> float | None:
         sample = self._last_sample  # (one reference read: no lock needed)
         return sample.t_s if sample is not None else None
+
+    def _identification_status(self) -> IdentificationStatus:
+        """What the live identification says now (caller holds the lock)."""
+        identifier = self._identifier
+        config = self._estimator_config
+        return IdentificationStatus(
+            latest=self._identification_summary, runs=identifier.runs,
+            problem=identifier.last_problem, mode=self.actuator_mode,
+            compensated=config.actuator.to_dict() if config is not None else None,
+            samples_s=identifier.ring.span_s)
 
     def _make_snapshot(self) -> Snapshot:
         """The state now (caller holds the lock)."""
@@ -1053,6 +1173,7 @@ class StationSession:
             sample_rate_hz=sample_rate,
             verdicts=verdicts,
             vehicle=vehicle,
+            identification=self._identification_status(),
             stale=stale_s is not None,
             sample_age_s=age,
             recording=str(self.record_dir) if self.record_dir is not None else None,

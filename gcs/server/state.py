@@ -296,6 +296,22 @@ class RecordingStatus:
 
 
 @dataclass(frozen=True)
+class IdentificationStatus:
+    """The live identification of the vehicle from its recent data
+    (``gcs.server.identifier``): its latest answer as ``identification_summary`` gives it
+    (None: none yet), how many it made, why the last failed (None: it did not), the
+    actuator mode (``identify`` or ``fixed``), the actuator the station's estimator
+    compensates now, and the seconds of samples it holds."""
+
+    latest: dict | None = None
+    runs: int = 0
+    problem: str | None = None
+    mode: str = "identify"
+    compensated: dict | None = None
+    samples_s: float = 0.0
+
+
+@dataclass(frozen=True)
 class Snapshot:
     """The station's state at one instant."""
 
@@ -333,6 +349,8 @@ class Snapshot:
     notices: tuple[Notice, ...] = ()
     """The latest notices, oldest first (a bounded few): the link's and the recording's
     for everyone, an operator's own (``to``: a pushed model replaced)."""
+    identification: IdentificationStatus | None = None
+    """What the vehicle's recent data say of its actuator, band and model."""
 
     @property
     def health(self) -> str:

@@ -57,6 +57,7 @@ class Station:
                 self.link, frame=s.frame, record_dir=self.record_dir,
                 publish_rate_hz=s.publish_rate_hz, estimate_rate_hz=s.estimate_rate_hz,
                 action_timeout_s=s.action_timeout_s, actuator=s.actuator(self.origin),
+                actuator_mode=s.actuator_mode,
                 record_min_free_mb=s.record_min_free_mb,
             )
             if self._say is not None:
