@@ -59,8 +59,7 @@ def estimate(path: Path, frame: str, old: bool) -> dict:
     options = EstimateOptions(log_path=str(path), frame=frame, json=True, threads=1)
     if old:
         options = EstimateOptions(log_path=str(path), frame=frame, json=True, threads=1,
-                                  forgetting=0.999, bins="0.1:0.04:1.5", actuator="fixed",
-                                  motor_lag_s=0.0, motor_delay_s=0.0)
+                                  forgetting=0.999, bins="0.1:0.04:1.5", identify=False)
     out, err = io.StringIO(), io.StringIO()
     code = run(options, out, err)
     if code != 0:

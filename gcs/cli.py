@@ -176,6 +176,10 @@ def _add_estimate_command(sub: argparse._SubParsersAction) -> None:
                      metavar="S", help="the motors' first-order time constant, s (default: "
                                        "the session's; the station's default for a tlog of "
                                        "the contract's vehicle; else 0)")
+    est.add_argument("--no-identify", dest="identify", action="store_false",
+                     help="estimate with the settings as given (bins, forgetting, actuator) "
+                          "instead of identifying a log that is not our session from its "
+                          "data")
     est.add_argument("--actuator", choices=("identify", "fixed"),
                      help="identify: the motors' lag and delay from the data (--motor-lag "
                           "and --motor-delay, if given, as a prior); fixed: as given or "

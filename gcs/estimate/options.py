@@ -82,6 +82,9 @@ class EstimateOptions:
     actuator: str | None = None
     """``ACTUATOR_MODES``; None: fixed for a session of ours (repeat the live numbers),
     else identify."""
+    identify: bool = True
+    """Identify a log that is not our session flying our multisine from its data (its
+    excitation, band, actuator, model); False: estimate with the settings as given."""
     publish_rate_hz: float = DEFAULT_PUBLISH_RATE_HZ
     session_settings: bool = True
     excited: bool = False
@@ -397,7 +400,7 @@ def resolve_settings(options: EstimateOptions, log: FlightLog,
         notes.append(f"the actuator {how}; give --motor-delay and --motor-lag for another")
 
     # a log that is not our session flying our multisine: identified from its data
-    identifying = not options.sidpac and not repeats_live
+    identifying = options.identify and not options.sidpac and not repeats_live
     mode = options.actuator or ("identify" if identifying else "fixed")
     common = dict(
         identify=identifying,
