@@ -158,6 +158,28 @@ def test_the_kernel_compiled_ahead_gives_the_just_in_time_numbers_bit_for_bit():
     _assert_same(compiled, jit, rtol=0.0)
 
 
+def test_the_record_front_end_and_block_transforms_compiled_ahead_are_the_jit_ones():
+    """The identification's kernels (the front end over a record, the dense block
+    transforms) compiled ahead give the just-in-time numbers bit for bit."""
+    _built()
+    from gcs.estimator.identify import block_transforms
+    from gcs.estimator.preprocess import preprocess_record
+
+    t, signals = _long_rough_log(duration_s=120.0)
+    t.flags.writeable = signals.flags.writeable = False  # as the log readers give them
+    runs = {}
+    for kind in ("jit", "ahead"):
+        with batch_kernel(kind):
+            front = preprocess_record(t, signals, CONFIG.actuator, CONFIG.max_gap_s)
+            runs[kind] = front, block_transforms(*front[:3], 0.01)
+    (front_jit, blocks_jit), (front_ahead, blocks_ahead) = runs["jit"], runs["ahead"]
+    for a, b in zip(front_ahead, front_jit, strict=True):
+        assert np.array_equal(a, b)
+    assert front_jit[0].size > 5_000
+    assert np.array_equal(blocks_ahead.X, blocks_jit.X) and np.abs(blocks_jit.X).max() > 0
+    assert np.array_equal(blocks_ahead.sums, blocks_jit.sums)
+
+
 def test_a_wrong_argument_is_refused_not_run():
     """The compiled wrapper trusts its arguments (a wrong dtype would crash the
     process): the loader checks each against the exported signature."""

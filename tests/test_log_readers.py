@@ -627,17 +627,20 @@ def test_a_format_redefined_mid_log_reads_both_layouts(tmp_path):
 @needs_log171
 def test_gcs_estimate_on_log171_reports_low_confidence(capsys):
     """Unexcited real flight: the run completes, says where the frame came from, and no
-    axis is trusted: the log holds no record of an excitation, so every fit is "not
-    excited"; told it was excited anyway (--excited), no motor effectiveness is
-    claimed to a tight bound (unexcited, or wide sigmas)."""
+    axis is trusted: the log holds no record of an excitation and its pilot inputs stand
+    too little above the feedback, so every axis is "not excited" (or, where a stretch
+    qualified, its model explains too little of the held-out data); told it was excited
+    anyway (--excited), no motor effectiveness is claimed to a tight bound (unexcited,
+    unexplained, or wide sigmas)."""
     assert main(["estimate", str(LOG171), "--json"]) == 0
     plain = json.loads(capsys.readouterr()[0])
     assert not plain["all_usable"]
     for axis, result in plain["axes"].items():
         assert not result["trusted"], axis
-        assert result["verdict"] in ("not excited", "unexcited/collinear", "warming up")
-        if result["verdict"] == "not excited":
-            assert "no record of an excitation" in result["warning"]
+        assert result["verdict"] in ("not excited", "unexcited/collinear", "warming up",
+                                     "model does not explain")
+        if result["verdict"] == "model does not explain":
+            assert "explained on held-out data" in result["warning"]
     assert any("no record of an excitation" in n for n in plain["notes"])
     code = main(["estimate", str(LOG171), "--json", "--excited"])
     out, err = capsys.readouterr()
@@ -673,8 +676,11 @@ def test_gcs_estimate_on_log171_reports_low_confidence(capsys):
     assert main(["estimate", str(LOG171), "--axes", "roll", "--excited"]) == 0
     text, _ = capsys.readouterr()
     assert "frame x (log)" in text and "note: frame x from PARM FRAME = 1" in text
-    assert "note: poorly determined (" in text and "Br1 ±" in text
-    assert "poorly determined: roll" in text
+    # the pilot's inputs in roll qualify as a stretch, but the model explains too little
+    # of what it did not see (else: the terms poorly determined)
+    assert ("model does not explain" in text and "explained on held-out data" in text
+            or "note: poorly determined (" in text and "Br1 ±" in text)
+    assert "NOT trustworthy: roll" in text
     print("\n" + "\n".join(lines))  # the figures, shown if the test fails
 
 

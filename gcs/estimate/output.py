@@ -25,7 +25,11 @@ NULL_MEANS = (
 
 
 def _held_note(result: EstimateResult, axis_index: int) -> str:
-    """What the values of an untrusted axis are: a held estimate or the prior."""
+    """What the values of an untrusted axis are: the identification's fit, a held
+    estimate or the prior."""
+    final = result.final[axis_index]
+    if final.identification is not None and final.identification.fit is not None:
+        return "values are the identification's fit over the excited stretches, unbounded"
     status = result.history.status[axis_index]
     good = np.nonzero(status == "ok")[0]
     if good.size:

@@ -104,6 +104,9 @@ def estimate(log: FlightLog, settings: EstimateSettings,
     final = history.final()
     if identification is not None:
         final, more = _identified_final(identification, settings, final)
+        if not log.excitation:
+            notes.append("the log holds no record of an excitation: its excited stretches "
+                         "are those where the inputs stand above the feedback")
         notes += more
     elif settings.excited_asserted:
         notes.append("the log was flown with excitation, as the user says (--excited): "

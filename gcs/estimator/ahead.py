@@ -1,13 +1,15 @@
-"""``ftr_batch``'s kernel compiled ahead of time, so a new process need not start numba.
+"""The record-level kernels compiled ahead of time, so a new process need not start numba.
 
 Why. A fresh ``gcs estimate`` spent about 0.8 s in numba before its first sample was
 estimated: 0.2-0.3 s importing numba, then ~0.5 s building its target context to load
 the cached code (every lowering registry imported, scipy.linalg among them for the
-BLAS check), against a one-second budget for a flight-hour. The same kernel
-(``kernels.batch_run`` and everything it inlines, unchanged) is therefore also
-compiled at install into a small extension module with numba's ``pycc``: importing it
-takes milliseconds and needs neither numba nor LLVM at run time. It is built for the
-host CPU, so its numbers equal the just-in-time kernel's bit for bit.
+BLAS check), against a one-second budget for a flight-hour. The kernels a whole record
+runs through (``EXPORTED``: ``ftr_batch``'s pipeline, the front end over a record, the
+identification's block transforms; each with everything it inlines, unchanged) are
+therefore also compiled at install into a small extension module with numba's
+``pycc``: importing it takes milliseconds and needs neither numba nor LLVM at run time.
+It is built for the host CPU, so its numbers equal the just-in-time kernels' bit for
+bit. ``record_kernels()`` is the one place that chooses between the two.
 
 Safety. The module's name carries a fingerprint of everything its code depends on:
 the source of ``kernels.py``, this recipe, numpy's version, the interpreter and the
@@ -36,6 +38,7 @@ import platform
 import sys
 import tempfile
 import warnings
+from contextlib import contextmanager
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -47,10 +50,15 @@ CACHE_DIR = (Path(os.environ["NUMBA_CACHE_DIR"]) / "gcs-ahead" if os.environ.get
              else HERE / "__pycache__")
 """Beside numba's own cache: where it is told to write (an install it cannot write to,
 as in deploy/Containerfile), else beside the source."""
-EXPORTED = "batch_run"
-"""The one function exported: ``ftr_batch``'s whole compiled pipeline."""
+EXPORTED = ("batch_run", "front_run", "block_transforms")
+"""The functions exported: ``ftr_batch``'s whole pipeline, the front end over a record
+(``preprocess.preprocess_record``), the identification's block transforms."""
+MODULE_PREFIX = "gcs_record_kernels_"
 
-_DTYPES = {"float64": np.dtype(np.float64), "int64": np.dtype(np.int64)}
+_DTYPES = {"float64": np.dtype(np.float64), "int64": np.dtype(np.int64),
+           "complex128": np.dtype(np.complex128), "bool": np.dtype(np.bool_)}
+_SCALARS = {"int64": (int, np.integer), "float64": (int, float, np.integer, np.floating),
+            "bool": (bool, np.bool_)}
 
 
 def _cpu_flags() -> str:
@@ -77,7 +85,7 @@ def fingerprint() -> str:
 
 
 def module_name() -> str:
-    return f"ftr_batch_{fingerprint()}"
+    return f"{MODULE_PREFIX}{fingerprint()}"
 
 
 def _paths(name: str) -> tuple[Path, Path]:
@@ -99,10 +107,19 @@ def _layout_constants(kernels) -> dict:
     return out
 
 
+def _signature(function):
+    """The just-in-time kernel's signature to export: the read-only one where the first
+    argument was seen read-only (the log readers' arrays; a writable array passes for a
+    read-only one, not the other way round), else the one seen."""
+    signatures = function.nopython_signatures
+    return next((s for s in signatures if getattr(s.args[0], "mutable", True) is False),
+                signatures[0])
+
+
 def build(quiet: bool = True) -> Path | None:
-    """Compile ``kernels.batch_run`` into this fingerprint's module (about 10 s), unless
-    it is there already; returns its path, or None if it could not be built (no C
-    compiler, a read-only install: the reason is warned)."""
+    """Compile ``EXPORTED`` into this fingerprint's module (about 20 s), unless it is
+    there already; returns its path, or None if it could not be built (no C compiler, a
+    read-only install: the reason is warned)."""
     name = module_name()
     so_path, layout_path = _paths(name)
     if so_path.exists() and layout_path.exists():
@@ -114,12 +131,10 @@ def build(quiet: bool = True) -> Path | None:
             from numba.pycc import CC
         from gcs.estimator import ftr, kernels
 
-        with ftr.batch_kernel("jit"):
+        with record_kernel("jit"):
             ftr._exercise_batch()
-        # the just-in-time kernel's read-only signature (the log readers' arrays; a
-        # writable array passes for a read-only one, not the other way round)
-        signature = next(s for s in kernels.batch_run.nopython_signatures
-                         if not s.args[0].mutable)
+        signatures = {function: _signature(getattr(kernels, function))
+                      for function in EXPORTED}
 
         class _Flags(pycc_compiler.Flags):
             """The just-in-time kernel's options (``kernels._JIT``): IEEE results instead
@@ -139,22 +154,24 @@ def build(quiet: bool = True) -> Path | None:
                 cc.output_dir = tmp
                 cc.target_cpu = "host"
                 cc.verbose = not quiet
-                cc.export(EXPORTED, signature)(kernels.batch_run.py_func)
+                for function, signature in signatures.items():
+                    cc.export(function, signature)(getattr(kernels, function).py_func)
                 cc.compile()
             finally:
                 pycc_compiler.Flags = original
             built = Path(tmp) / so_path.name
             layout = {
                 "constants": _layout_constants(kernels),
-                "arguments": [_argument_spec(a) for a in signature.args],
+                "arguments": {function: [_argument_spec(a) for a in signature.args]
+                              for function, signature in signatures.items()},
             }
             (Path(tmp) / layout_path.name).write_text(json.dumps(layout))
             # layout first, module last: a module present always has its layout
             os.replace(Path(tmp) / layout_path.name, layout_path)
             os.replace(built, so_path)
     except Exception as exc:  # noqa: BLE001 - any failure leaves the just-in-time kernel
-        warnings.warn(f"ftr_batch's kernel was not compiled ahead of time ({exc}); "
-                      f"gcs estimate uses the just-in-time kernel", stacklevel=2)
+        warnings.warn(f"the record kernels were not compiled ahead of time ({exc}); "
+                      f"gcs estimate uses the just-in-time ones", stacklevel=2)
         return None
     _remove_stale(name)
     return so_path
@@ -168,7 +185,8 @@ def _argument_spec(arg) -> list:
 
 
 def _remove_stale(keep: str) -> None:
-    for path in CACHE_DIR.glob("ftr_batch_*"):
+    stale = [*CACHE_DIR.glob(f"{MODULE_PREFIX}*"), *CACHE_DIR.glob("ftr_batch_*")]
+    for path in stale:  # ftr_batch_*: the earlier name, of batch_run alone
         if not path.name.startswith(keep):
             path.unlink(missing_ok=True)
 
@@ -177,10 +195,34 @@ _loaded: dict[str, SimpleNamespace] = {}
 """The namespaces made, by module name: an extension module is initialized once."""
 
 
+def _checked(name: str, compiled, specs: list):
+    """``compiled`` behind a check of every argument against its exported signature: the
+    compiled wrapper trusts them (a wrong dtype would crash the process)."""
+
+    def call(*args):
+        if len(args) != len(specs):
+            raise TypeError(f"{name} takes {len(specs)} arguments, got {len(args)}")
+        for k, (arg, (dtype, ndim, written)) in enumerate(zip(args, specs, strict=True)):
+            if ndim == 0:
+                if not isinstance(arg, _SCALARS[str(dtype)]):
+                    kind = {"int64": "an integer", "bool": "a bool"}.get(str(dtype), "a number")
+                    raise TypeError(f"{name} argument {k}: {kind} expected")
+            elif not (isinstance(arg, np.ndarray) and arg.dtype == dtype and arg.ndim == ndim
+                      and arg.flags.c_contiguous and arg.flags.aligned
+                      and (arg.flags.writeable or not written)):
+                raise TypeError(f"{name} argument {k}: a C-contiguous{' writable' * written}"
+                                f" {dtype} array of rank {ndim} expected")
+        return compiled(*args)
+
+    call.__name__ = call.__qualname__ = name
+    call.__doc__ = f"``kernels.{name}``, compiled ahead of time; every argument checked first."
+    return call
+
+
 def load() -> SimpleNamespace | None:
-    """The compiled kernel and the constants it was built with, as a namespace like the
-    ``kernels`` module (``batch_run`` and the slot constants), or None if no module of
-    this fingerprint was built."""
+    """The compiled kernels and the constants they were built with, as a namespace like
+    the ``kernels`` module (``EXPORTED`` and the slot constants), or None if no module
+    of this fingerprint was built."""
     name = module_name()
     if name in _loaded:
         return _loaded[name]
@@ -196,25 +238,51 @@ def load() -> SimpleNamespace | None:
         return None
     constants = {k: tuple(v) if isinstance(v, list) else v
                  for k, v in layout["constants"].items()}
-    compiled = getattr(module, EXPORTED)
-    specs = [(_DTYPES.get(dtype), ndim, written)
-             for dtype, ndim, written in layout["arguments"]]
-
-    def batch_run(*args):
-        """``kernels.batch_run``, compiled ahead of time; every argument checked first."""
-        if len(args) != len(specs):
-            raise TypeError(f"batch_run takes {len(specs)} arguments, got {len(args)}")
-        for k, (arg, (dtype, ndim, written)) in enumerate(zip(args, specs, strict=True)):
-            if ndim == 0:
-                if not isinstance(arg, int | np.integer):
-                    raise TypeError(f"batch_run argument {k}: an integer expected")
-            elif not (isinstance(arg, np.ndarray) and arg.dtype == dtype and arg.ndim == ndim
-                      and arg.flags.c_contiguous and arg.flags.aligned
-                      and (arg.flags.writeable or not written)):
-                raise TypeError(f"batch_run argument {k}: a C-contiguous{' writable' * written}"
-                                f" {dtype} array of rank {ndim} expected")
-        return compiled(*args)
-
-    namespace = SimpleNamespace(**constants, batch_run=batch_run, compiled_ahead=True)
+    functions = {}
+    for function, arguments in layout["arguments"].items():
+        specs = [(_DTYPES[dtype], ndim, written) for dtype, ndim, written in arguments]
+        functions[function] = _checked(function, getattr(module, function), specs)
+    namespace = SimpleNamespace(**constants, **functions, compiled_ahead=True)
     _loaded[name] = namespace
     return namespace
+
+
+_chosen: SimpleNamespace | None = None
+"""The kernels ``record_kernels`` hands out, once chosen (or as ``record_kernel`` set)."""
+
+
+def _just_in_time():
+    from gcs.estimator import kernels  # numba, imported on first use
+
+    return kernels
+
+
+def record_kernels():
+    """The kernels a whole record runs through: those compiled ahead of time at install
+    if they were built from the present kernels (no numba start-up), else the
+    just-in-time ones (numba imported). Both give the same numbers bit for bit."""
+    global _chosen
+    if _chosen is None:
+        _chosen = load() or _just_in_time()
+    return _chosen
+
+
+@contextmanager
+def record_kernel(kind: str):
+    """Within, ``record_kernels()`` is the ``"jit"`` kernels or the ``"ahead"`` ones
+    (raises LookupError if none were built for the present kernels): for the install,
+    which compiles both, and for the tests, which hold them equal. Not thread-safe."""
+    global _chosen
+    if kind == "jit":
+        namespace = _just_in_time()
+    elif kind == "ahead":
+        namespace = load()
+        if namespace is None:
+            raise LookupError("no ahead-of-time kernels were built for these kernels")
+    else:
+        raise ValueError(f"kind must be 'jit' or 'ahead', got {kind!r}")
+    saved, _chosen = _chosen, namespace
+    try:
+        yield namespace
+    finally:
+        _chosen = saved

@@ -101,7 +101,6 @@ and solve must cost microseconds, and an hour of log must replay in under a seco
 from __future__ import annotations
 
 import math
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -260,46 +259,22 @@ def _kernels():
     return kernels
 
 
-_batch_namespace = None
-
-
 def _batch_kernels():
-    """``ftr_batch``'s kernel: the one compiled ahead of time at install if it was built
-    from the present kernels (``gcs.estimator.ahead``: no numba start-up), else the
-    just-in-time one. Both give the same numbers bit for bit."""
-    global _batch_namespace
-    if _batch_namespace is None:
-        from gcs.estimator import ahead
+    """``ftr_batch``'s kernel: ``ahead.record_kernels()`` (compiled ahead of time if it
+    was built from the present kernels, else just in time)."""
+    from gcs.estimator import ahead
 
-        namespace = ahead.load()
-        if namespace is None:
-            namespace = _kernels()
-        assert set(namespace.STATUS_NAMES) <= set(ESTIMATE_STATUSES)
-        _batch_namespace = namespace
-    return _batch_namespace
+    namespace = ahead.record_kernels()
+    assert set(namespace.STATUS_NAMES) <= set(ESTIMATE_STATUSES)
+    return namespace
 
 
-@contextmanager
 def batch_kernel(kind: str):
-    """Within, ``ftr_batch`` runs the ``"jit"`` kernel or the ``"ahead"`` one (raises
-    LookupError if none was built for the present kernels): for the install, which
-    compiles both, and for the tests, which hold them equal. Not thread-safe."""
-    global _batch_namespace
-    if kind == "jit":
-        namespace = _kernels()
-    elif kind == "ahead":
-        from gcs.estimator import ahead
+    """``ahead.record_kernel``: within, ``ftr_batch`` (and every record-level kernel)
+    runs the ``"jit"`` kernels or the ``"ahead"`` ones."""
+    from gcs.estimator import ahead
 
-        namespace = ahead.load()
-        if namespace is None:
-            raise LookupError("no ahead-of-time kernel was built for these kernels")
-    else:
-        raise ValueError(f"kind must be 'jit' or 'ahead', got {kind!r}")
-    saved, _batch_namespace = _batch_namespace, namespace
-    try:
-        yield namespace
-    finally:
-        _batch_namespace = saved
+    return ahead.record_kernel(kind)
 
 
 _live_loaded = False
@@ -343,13 +318,26 @@ def _exercise_batch() -> None:
     """``ftr_batch`` on a tiny record, with writable and with read-only arrays: numba
     compiles (or loads) a kernel per argument type, and read-only is a type of its own
     (the log readers hand out read-only arrays)."""
+    from gcs.estimator.identify import block_transforms
     from gcs.estimator.model import plus_model
+    from gcs.estimator.preprocess import preprocess_record
 
     t = np.arange(8) * 0.01
     signals = np.column_stack([0.01 * t, 0 * t, 0 * t, *(1500 + 0 * t,) * 4])
     for writeable in (True, False):
         t.flags.writeable = signals.flags.writeable = writeable
         ftr_batch(plus_model(), FtrConfig(frequencies_hz=(0.5, 1.0)), t, signals)
+    # the front end and the identification's transforms over a record long enough to
+    # settle the actuator
+    t = np.arange(200) * 0.01
+    signals = np.column_stack([0.01 * t, 0 * t, 0 * t, *(1500 + 10 * np.sin(5 * t),) * 4])
+    for writeable in (True, False):
+        t.flags.writeable = signals.flags.writeable = writeable
+        for slope6 in (True, False):
+            aligned = preprocess_record(t, signals, Actuator(delay_s=0.005, lag_s=0.03),
+                                        1.0, slope6)
+    assert aligned[0].size > 100
+    block_transforms(*aligned[:3], 0.01)
 
 
 # ---------------------------------------------------------------------------------------
@@ -1047,7 +1035,6 @@ def compile_kernels() -> None:
     synthetic record: the first real call then starts at once (``make`` runs this at
     install; compiling from scratch takes about a minute)."""
     from gcs.estimator.model import plus_model
-    from gcs.estimator.preprocess import preprocess_record
 
     t = np.arange(0.0, 1.5, 0.01)
     signals = np.column_stack([0.1 * np.sin(3 * t), 0.05 * np.cos(2 * t), 0 * t,
@@ -1060,11 +1047,10 @@ def compile_kernels() -> None:
         live.update(ti, si)
     live.estimates()
     with batch_kernel("jit"):  # cached too: it runs where no kernel was built ahead
+        _exercise_batch()
         for writeable in (True, False):  # read-only is a type of its own (the readers')
             t.flags.writeable = signals.flags.writeable = writeable
             ftr_batch(model, config, t, signals)
-            for slope6 in (True, False):
-                preprocess_record(t, signals, actuator, config.max_gap_s, slope6)
     from gcs.estimator import ahead
 
     ahead.build()

@@ -191,7 +191,9 @@ def block_transforms(tau: np.ndarray, xs: np.ndarray, accel: np.ndarray,
                      sample_period_s: float) -> Blocks:
     """Aligned samples (tau, signals, accel) cut into blocks, each transformed on the
     dense grid from ``MIN_HZ`` to the safe top for ``sample_period_s``."""
-    from gcs.estimator import kernels  # numba, on first use
+    from gcs.estimator import ahead
+
+    kernels = ahead.record_kernels()  # compiled ahead of time if built, else numba's
 
     top = min(MAX_BAND_HZ, MAX_BAND_FRACTION / sample_period_s)
     f = np.round(np.arange(MIN_HZ, top + 1e-9, GRID_STEP_HZ), 9)
@@ -775,8 +777,7 @@ class AxisIdentification:
             return "not_excited", "no fit could be made"
         # a model that does not explain what it did not see: its bounds are a symptom
         if self.quality is not None and not self.quality.explains:
-            return "unexplained", (f"the model does not explain this axis: "
-                                   f"{self.quality.describe()} (at least "
+            return "unexplained", (f"{self.quality.describe()} (at least "
                                    f"{100 * MIN_EXPLAINED:.0f} % needed)")
         if not 2 * own.sigma <= POOR_COMBINATION * abs(own.value):
             return "unexcited", (
@@ -828,8 +829,10 @@ class Identification:
         return tuple(sorted(bins))
 
     def estimates(self, model: RegressionModel) -> list[AxisEstimate]:
-        """One ``AxisEstimate`` per axis of ``model``: the identification's fit (values
-        and sigmas; inf where there is none) with its status and report."""
+        """One ``AxisEstimate`` per axis of ``model``: the identification's fit with its
+        status and report; its sigmas only where the status is ok (a fit the verdict
+        does not trust claims no bound, as the live estimators' do not: the report keeps
+        them for the analyst)."""
         out = []
         for axis in model.axes:
             report = self.axes[axis.axis]
@@ -841,6 +844,8 @@ class Identification:
                 fit_error = math.nan
             else:
                 values, sigmas, fit_error = fit.values, fit.sigmas, fit.fit_error
+                if status != "ok":
+                    sigmas = np.full(len(axis.parameters), np.inf)
             out.append(AxisEstimate(
                 axis=axis.axis, t=self.t, parameters=axis.parameters, values=values,
                 sigmas=sigmas, status=status, condition=math.nan,

@@ -37,9 +37,18 @@ rate needs more)."""
 
 
 def _kernels():
-    from gcs.estimator import kernels  # numba: imported on first use
+    """The just-in-time kernels (numba imported on first use): the live path's."""
+    from gcs.estimator import kernels
 
     return kernels
+
+
+def _record_kernels():
+    """The kernels over a whole record: compiled ahead of time if built, so a new
+    ``gcs estimate`` need not start numba (``ahead.record_kernels``)."""
+    from gcs.estimator import ahead
+
+    return ahead.record_kernels()
 
 
 def front_settings(actuator: Actuator, max_gap_s: float, k=None) -> np.ndarray:
@@ -181,7 +190,7 @@ def preprocess_record(t: np.ndarray, signals: np.ndarray, actuator: Actuator,
     """The front end over a whole record: ``(tau (K,), signals (K, 7), accel (K, 3),
     raw_index (K,), accepted, rejected)``, the aligned samples ``Preprocessor`` would
     give one by one (``raw_index[k]``: the raw sample that completed the k-th)."""
-    k = _kernels()
+    k = _record_kernels()
     t = np.ascontiguousarray(t, dtype=float)
     signals = np.ascontiguousarray(signals, dtype=float)
     if signals.ndim != 2 or signals.shape != (t.size, N_SIGNALS):
@@ -206,7 +215,7 @@ def latest_accepted_before(t: np.ndarray, signals: np.ndarray, i: int,
                            chunk: int = 16_384) -> float:
     """The screening's state at raw index ``i``: the time of the latest sample before it
     that the front end accepts (-inf if none); in chunks."""
-    k = _kernels()
+    k = _record_kernels()
     cf = front_settings(Actuator(), 1.0, k)
     state = FrontState(k)
     t = np.ascontiguousarray(t, dtype=float)

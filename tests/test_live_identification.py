@@ -1,0 +1,146 @@
+"""A vehicle that is not ours, live: ``gcs sim`` flying a vehicle with 60 ms motors, a
+12 ms delay and a 200 Hz loop, excited by a pilot's sweeps through its rate loop (no
+multisine of ours), into ``gcs serve`` (real processes, loopback UDP, REST over HTTP).
+
+What must show: the station identifies the actuator from the data (within 10 ms of the
+truth, said to be identified, compensated by its estimator) and the roll and pitch
+estimates become usable, within 30 s of each axis's sweep starting (the sweeps' start is
+where the identification itself found the axis's first excited stretch, in vehicle
+time), the terms within a few per cent of the vehicle's truth. Figures are printed
+(``-s`` shows them).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import urllib.request
+
+import pytest
+from flying import free_udp_port
+
+LAG_S, DELAY_S, RATE_HZ = 0.06, 0.012, 200.0
+WITHIN_S = 30.0
+WALL_LIMIT_S = 110.0
+
+
+def _free_tcp_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _state(rest: str) -> dict | None:
+    try:
+        with urllib.request.urlopen(rest + "/api/state", timeout=5) as answer:
+            return json.loads(answer.read())
+    except (OSError, ValueError):
+        return None
+
+
+@pytest.fixture(scope="module")
+def flown(tmp_path_factory):
+    """Poll the station's REST state while the vehicle flies its sweeps; the states."""
+    folder = tmp_path_factory.mktemp("live-unknown")
+    port, rest_port = free_udp_port(), _free_tcp_port()
+    rest = f"http://127.0.0.1:{rest_port}"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    serve = subprocess.Popen(
+        [sys.executable, "-m", "gcs.cli", "serve", "--no-dashboard", "--rest-port",
+         str(rest_port), "--connect", f"udpin:127.0.0.1:{port}", "--record-dir",
+         str(folder / "sessions"), "--operator-token", "live-identification-token-01"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    sim = subprocess.Popen(
+        [sys.executable, "-m", "gcs.cli", "sim", "--connect", f"udpout:127.0.0.1:{port}",
+         "--excitation", "sweep", "--sweep-axes", "roll,pitch", "--motor-lag-ms",
+         str(1e3 * LAG_S), "--input-delay-ms", str(1e3 * DELAY_S), "--imu-rate-hz",
+         str(RATE_HZ), "--once", "--duration", "100", "--truth-json",
+         str(folder / "truth.json")],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    states = []
+    try:
+        start = time.monotonic()
+        while time.monotonic() - start < WALL_LIMIT_S:
+            state = _state(rest)
+            if state is not None and state.get("vehicle_time_s") is not None:
+                states.append(state)
+                if _done(state):
+                    break
+            time.sleep(0.5)
+    finally:
+        for process in (sim, serve):
+            process.send_signal(signal.SIGTERM)
+        for process in (sim, serve):
+            try:
+                process.communicate(timeout=20)
+            except subprocess.TimeoutExpired:
+                process.kill()
+    truth = json.loads((folder / "truth.json").read_text())
+    return states, truth
+
+
+def _first_stretch(state: dict, axis: str) -> float | None:
+    latest = (state.get("identification") or {}).get("latest") or {}
+    stretches = ((latest.get("axes") or {}).get(axis) or {}).get("stretches_s") or []
+    return stretches[0][0] if stretches else None
+
+
+def _station(state: dict, axis: str) -> dict | None:
+    return ((state.get("estimates") or {}).get("station") or {}).get(axis)
+
+
+def _usable(state: dict, axis: str) -> bool:
+    estimate = _station(state, axis)
+    return bool(estimate and (estimate.get("verdict") or {}).get("usable"))
+
+
+def _done(state: dict) -> bool:
+    identified = ((state.get("identification") or {}).get("latest") or {}).get(
+        "actuator_identified")
+    return bool(identified) and all(_usable(state, a) for a in ("roll", "pitch")) and \
+        _first_stretch(state, "pitch") is not None
+
+
+def test_the_actuator_is_identified_and_roll_and_pitch_usable_within_30_s(flown):
+    states, truth = flown
+    assert states, "no state from the station"
+    sweep = {a: next((s for s in (_first_stretch(x, a) for x in states) if s is not None),
+                     None) for a in ("roll", "pitch")}
+    assert sweep["roll"] is not None and sweep["pitch"] is not None, "no sweep found"
+    identified = next((x for x in states if ((x.get("identification") or {}).get(
+        "latest") or {}).get("actuator_identified")), None)
+    assert identified is not None, "the actuator was never identified"
+    compensated = identified["identification"]["compensated"]
+    actuator = identified["identification"]["latest"]["actuator"]
+    lag_truth, delay_truth = truth["motor_lag_s"], truth["effective_delay_s"]
+    took_actuator = identified["vehicle_time_s"] - sweep["roll"]
+    print(f"\nactuator identified {took_actuator:.1f} s into the sweeps: lag "
+          f"{1e3 * actuator['lag_s']:.1f} ±{2e3 * actuator['lag_sd_s']:.1f} ms (truth "
+          f"{1e3 * lag_truth:.1f}), delay {1e3 * actuator['delay_s']:.1f} "
+          f"±{2e3 * actuator['delay_sd_s']:.1f} ms (truth {1e3 * delay_truth:.1f})")
+    assert abs(actuator["lag_s"] - lag_truth) < 0.010
+    assert abs(actuator["delay_s"] - delay_truth) < 0.010
+    assert took_actuator <= WITHIN_S
+    # the estimator compensates it once known
+    later = [x for x in states if x["vehicle_time_s"] >= identified["vehicle_time_s"] + 1.0]
+    assert any((x["identification"]["compensated"] or {}).get("lag_from") == "identified"
+               for x in later[:40]), compensated
+    parameters = truth["parameters"]
+    for axis in ("roll", "pitch"):
+        first = next((x for x in states if _usable(x, axis)
+                      and x["vehicle_time_s"] >= sweep[axis]), None)
+        assert first is not None, f"{axis} never usable"
+        took = first["vehicle_time_s"] - sweep[axis]
+        estimate = _station(first, axis)
+        errors = {name: p["value"] / parameters[name] - 1
+                  for name, p in estimate["parameters"].items() if not name.startswith("A")}
+        print(f"{axis} usable {took:.1f} s after its sweep started: "
+              + ", ".join(f"{n} {100 * e:+.1f} %" for n, e in errors.items()))
+        assert took <= WITHIN_S
+        assert all(abs(e) < 0.08 for e in errors.values()), errors
