@@ -40,8 +40,13 @@ without an actuator: the actuator is what is sought), in the regression of eqs. 
    without forgetting the leakage that makes the time-domain form necessary for a short
    window is negligible). Searched on a grid, refined by a quadratic fit around the
    minimum, whose curvature is the covariance (the Fisher information is half the
-   Hessian of -2 ln L); n_a counts two real equations a bin. A configured actuator is
-   a prior (a Gaussian term ``PRIOR_SD_S`` wide) or, fixed, used as it is.
+   Hessian of -2 ln L); n_a counts two real equations a bin, divided by the bins a
+   cluster of correlated neighbours holds (``_cluster_bins``, as the fit's sandwich:
+   bins closer than the stretches resolve are not independent equations, and counting
+   them so would make the actuator's bounds too narrow). The data alone decide whether
+   they determine the actuator: a configured one (``prior``) is used where they do not,
+   never mixed into the likelihood, so that a default cannot make the data look
+   decisive; fixed, it is used as it is.
 5. Fit. Each axis's regression over the stretches of every axis (an X frame's four
    motors serve every axis, and the combinations that one axis's sweep leaves unexcited
    are excited by another's) in its band, with the identified actuator: eq. 24 on the
@@ -120,7 +125,8 @@ MIN_BAND_BINS = 8
 LAG_GRID_S = np.round(np.arange(0.0, 0.2001, 0.005), 6)
 DELAY_GRID_S = np.round(np.arange(0.0, 0.0401, 0.002), 6)
 PRIOR_SD_S = 0.02
-"""A configured actuator value taken as a prior: its standard deviation."""
+"""The uncertainty carried into the terms for an actuator the data do not determine (the
+configured one, or none), per value."""
 DETERMINED_SD_S = (0.008, 0.005)
 """(lag, delay): an identified actuator whose standard errors exceed these is not
 determined by the data (a band too low to see the motors' roll-off): the prior, or
@@ -399,6 +405,9 @@ class Regression:
     columns: np.ndarray
     accel: np.ndarray
     motor: np.ndarray
+    cluster: int = 1
+    """Neighbouring bins that are correlated (``_cluster_bins``): the independent
+    equations are about ``2 * w.size / cluster``."""
 
     def design(self, response: np.ndarray) -> np.ndarray:
         """(G, M, s) the regressors with the motor columns through each response."""
@@ -408,7 +417,7 @@ class Regression:
 
     def restricted(self, keep: np.ndarray) -> Regression:
         return Regression(self.axis, self.w[keep], self.columns[keep], self.accel[keep],
-                          self.motor)
+                          self.motor, self.cluster)
 
 
 def regression(blocks: Blocks, chosen: np.ndarray, band_hz, axis: AxisModel) -> Regression:
@@ -417,7 +426,8 @@ def regression(blocks: Blocks, chosen: np.ndarray, band_hz, axis: AxisModel) -> 
     cols = [SIGNAL0 + SIGNAL_INDEX[r] for r in axis.regressors]
     motor = np.array([r in MOTOR_SIGNALS for r in axis.regressors])
     return Regression(axis, 2 * np.pi * blocks.f_hz[band], X[band][:, cols],
-                      X[band, ACCEL0 + RATE_SIGNALS.index(axis.output)], motor)
+                      X[band, ACCEL0 + RATE_SIGNALS.index(axis.output)], motor,
+                      _cluster_bins(blocks, chosen))
 
 
 def _solve(phi: np.ndarray, z: np.ndarray):
@@ -457,28 +467,25 @@ class ActuatorFit:
                 and abs(self.correlation) < DETERMINED_CORRELATION)
 
 
-def _profile(regressions: list[Regression], lags, delays, prior: Actuator | None):
+def _profile(regressions: list[Regression], lags, delays) -> np.ndarray:
+    """-2 ln L at each (lag, delay): every axis's independent equations times the log
+    of its residual."""
     total = np.zeros(np.size(lags))
     for r in regressions:
         _, rss, _, _ = _solve(r.design(actuator_response(r.w, lags, delays)), r.accel)
-        total += 2.0 * r.w.size * np.log(rss)
-    if prior is not None:
-        total += ((np.asarray(lags) - prior.lag_s) / PRIOR_SD_S) ** 2
-        total += ((np.asarray(delays) - prior.delay_s) / PRIOR_SD_S) ** 2
+        total += 2.0 * r.w.size / r.cluster * np.log(rss)
     return total
 
 
-def identify_actuator(regressions: list[Regression], prior: Actuator | None = None
-                      ) -> ActuatorFit | None:
+def identify_actuator(regressions: list[Regression]) -> ActuatorFit | None:
     """The actuator under which every excited axis's regression fits best (module
-    docstring, step 4); None without one. ``prior``: configured values, each a Gaussian
-    prior ``PRIOR_SD_S`` wide."""
+    docstring, step 4), from the data alone; None without one."""
     if not regressions:
         return None
     lags, delays = np.meshgrid(LAG_GRID_S, DELAY_GRID_S, indexing="ij")
-    profile = _profile(regressions, lags.ravel(), delays.ravel(), prior).reshape(lags.shape)
+    profile = _profile(regressions, lags.ravel(), delays.ravel()).reshape(lags.shape)
     i, j = np.unravel_index(int(np.argmin(profile)), profile.shape)
-    lag, delay, cov = _refine(regressions, prior, float(LAG_GRID_S[i]), float(DELAY_GRID_S[j]))
+    lag, delay, cov = _refine(regressions, float(LAG_GRID_S[i]), float(DELAY_GRID_S[j]))
     sd_lag, sd_delay = math.sqrt(cov[0, 0]), math.sqrt(cov[1, 1])
     corr = float(cov[0, 1] / (sd_lag * sd_delay)) if sd_lag > 0 and sd_delay > 0 else 0.0
     actuator = Actuator(delay, lag, "identified", "identified", sd_delay, sd_lag)
@@ -486,14 +493,14 @@ def identify_actuator(regressions: list[Regression], prior: Actuator | None = No
                        profile - profile.min(), cov)
 
 
-def _refine(regressions, prior, lag0: float, delay0: float):
+def _refine(regressions, lag0: float, delay0: float):
     """A quadratic fit of -2 ln L over a 5 x 5 patch around the grid's best point: its
     minimum (within the patch) and the covariance 2 H^-1."""
     h_lag, h_delay = 0.004, 0.002
     dl, dd = np.meshgrid(np.arange(-2, 3) * h_lag, np.arange(-2, 3) * h_delay, indexing="ij")
     lags, delays = (lag0 + dl).ravel(), (delay0 + dd).ravel()
     ok = (lags >= 0) & (delays >= 0)
-    values = _profile(regressions, lags[ok], delays[ok], prior)
+    values = _profile(regressions, lags[ok], delays[ok])
     x, y = lags[ok] - lag0, delays[ok] - delay0
     design = np.column_stack([np.ones_like(x), x, y, x * x, x * y, y * y])
     c = np.linalg.lstsq(design, values - values.min(), rcond=None)[0]
@@ -962,9 +969,9 @@ def identify(tau: np.ndarray, xs: np.ndarray, accel: np.ndarray, sample_period_s
     samples (``gcs.estimator.preprocess.preprocess_record`` without an actuator).
 
     directions: the frame's (3, 4) torque directions (``gcs.controller.frames``).
-    prior: a configured actuator, each value a prior; fixed: an actuator to use as it
-    is (no identification); assume_excited: the user says an input ran throughout
-    (the whole flight is each axis's stretch)."""
+    prior: a configured actuator, used where the data do not determine one; fixed: an
+    actuator to use as it is (no identification); assume_excited: the user says an
+    input ran throughout (the whole flight is each axis's stretch)."""
     blocks = block_transforms(tau, xs, accel, sample_period_s)
     notes = []
     excitation = {a.axis: axis_excitation(blocks, a.axis, directions, assume_excited)
@@ -984,7 +991,7 @@ def identify(tau: np.ndarray, xs: np.ndarray, accel: np.ndarray, sample_period_s
         # each axis where its own input drove it: feedback elsewhere would bias the phase
         regressions = [regression(blocks, blocks.covering(excitation[a.axis].stretches),
                                   excitation[a.axis].band_hz, a) for a in excited]
-        fit_act = identify_actuator(regressions, prior)
+        fit_act = identify_actuator(regressions)
         determined = fit_act is not None and fit_act.determined
         if determined:
             actuator, actuator_cov = fit_act.actuator, fit_act.covariance
