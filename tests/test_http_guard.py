@@ -198,10 +198,10 @@ def test_no_token_is_401_whatever_the_body(srv, path, _body, content_type, raw_b
     assert srv.session.action_calls == []
 
 
-def test_a_wrong_token_with_a_big_body_is_401_not_413(srv):
-    status, _, _ = raw(srv.port, "POST", "/api/fault", token="x" * 32, body=b"{" * (2 * LIMIT),
-                       headers={"Content-Type": "application/json"})
-    assert status == 401
+def test_a_wrong_token_with_a_big_body_is_403_not_413(srv):
+    status, headers, _ = raw(srv.port, "POST", "/api/fault", token="x" * 32,
+                             body=b"{" * (2 * LIMIT), headers={"Content-Type": "application/json"})
+    assert status == 403 and "www-authenticate" not in headers
 
 
 # -- 3. the lockout ----------------------------------------------------------------------------
@@ -213,7 +213,7 @@ def test_wrong_tokens_lock_the_address_for_a_growing_time(tmp_path, caplog):
         with caplog.at_level(logging.WARNING, logger="gcs.server.http_guard"):
             for _ in range(10):
                 assert request(s.base, "POST", "/api/excitation", {"on": True},
-                               auth=wrong).status == 401
+                               auth=wrong).status == 403
             locked = request(s.base, "POST", "/api/excitation", {"on": True}, auth=wrong)
         assert locked.status == 429 and locked.headers["retry-after"] == "1"
         assert "try again in 1 s" in locked.json()["detail"]

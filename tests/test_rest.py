@@ -83,6 +83,7 @@ class FakeSession:
         self.raises: dict[str, Exception] = {}
         self.delay_s: dict[str, float] = {}
         self.published: Snapshot | None = None  # the one published now (else a new one)
+        self.noted: list[tuple[str, str, str]] = []  # note_operator: (who, action, message)
 
     def _record(self, method: str, *args: Any, **kwargs: Any) -> None:
         self.calls.append(Call(method, args, kwargs))
@@ -120,6 +121,10 @@ class FakeSession:
             PlanRow("NDI_BR", "Br", "roll", -0.1, -0.095, 0.001, -0.05, (), True),
             PlanRow("NDI_CR", "Cr", "roll", None, 0.087, np.inf, None, ("roll: warming up",),
                     False)))
+
+    def note_operator(self, who: str, action: str, message: str, request=None,
+                      refusal=None) -> None:
+        self.noted.append((who, action, message))
 
     # -- actions
     def set_excitation(self, on: bool, who: str) -> ActionResult:
@@ -334,14 +339,26 @@ def test_docs_and_openapi_are_served(base, session):
 
 # -- auth ----------------------------------------------------------------------------------
 @pytest.mark.parametrize(("path", "body"), ACTIONS)
-@pytest.mark.parametrize("auth", [None, "Bearer wrong-token-but-long-enough", f"Basic {TOKEN}",
-                                  f"Bearer {TOKEN}x", "Bearer "])
-def test_actions_need_the_operator_token(base, session, path, body, auth):
+@pytest.mark.parametrize("auth", [None, f"Basic {TOKEN}", "Bearer "])
+def test_actions_without_a_token_are_401_with_the_scheme_to_use(base, session, path, body,
+                                                               auth):
     reply = request(base, "POST", path, body, token=None, auth=auth)
     assert reply.status == 401
     assert reply.headers["www-authenticate"] == "Bearer"
-    assert "operator token" in reply.json()["detail"]
+    assert "operator token required" in reply.json()["detail"]
     assert session.action_calls == []
+
+
+@pytest.mark.parametrize(("path", "body"), ACTIONS)
+@pytest.mark.parametrize("auth", ["Bearer wrong-token-but-long-enough", f"Bearer {TOKEN}x"])
+def test_actions_with_a_wrong_token_are_403_and_on_the_operator_log(base, session, path, body,
+                                                                   auth):
+    reply = request(base, "POST", path, body, token=None, auth=auth)
+    assert reply.status == 403 and "www-authenticate" not in reply.headers
+    assert "wrong operator token" in reply.json()["detail"]
+    assert session.action_calls == []
+    assert session.noted and session.noted[-1][:2] == ("rest:loopback", "operator token")
+    assert path in session.noted[-1][2]
 
 
 def test_token_helpers():

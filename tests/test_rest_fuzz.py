@@ -94,9 +94,9 @@ def _fuzz(operation, mode: GenerationMode, session: FakeSession, base: str,
                     f"{label}: {call} confirmed by {response.request.body!r}")
         if action:  # the same request without the token, and with a wrong one
             before = len(session.action_calls)
-            for headers in ({}, {"Authorization": WRONG}):
+            for headers in ({}, {"Authorization": WRONG}):  # no token 401, a wrong one 403
                 again = case.call(base_url=base, headers=headers)
-                assert again.status_code == 401, (label, headers, again.status_code)
+                assert again.status_code in (401, 403), (label, headers, again.status_code)
             assert session.action_calls[before:] == [], f"{label}: reached unauthorized"
 
     one_case()

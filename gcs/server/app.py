@@ -46,8 +46,9 @@ Operator actions (``Authorization: Bearer <token>``, see ``gcs.server.auth``):
 - ``POST /api/events/{id}/acknowledge``: mark a change event seen
 - ``POST /api/export``: the session archive (.zip) as a download
 
-Status codes of an action: 200 done (the ``ActionResult``); 401 no or wrong token
-(checked before the body is read); 429 locked out after repeated wrong tokens
+Status codes of an action: 200 done (the ``ActionResult``); 401 no token (with
+``WWW-Authenticate: Bearer``), 403 a wrong token (counted towards the lockout, and on
+the operator log), both checked before the body is read; 429 locked out after repeated wrong tokens
 (``Retry-After``); 413 a body over 16 KiB; 415 a body that is not application/json;
 422 a malformed body: not strict JSON (a syntax error, a duplicate key, NaN) or not the
 schema (FastAPI's detail without the input); 428 a dangerous action without
@@ -58,7 +59,10 @@ Every route: 400 for a ``Host`` other than 127.0.0.1, localhost, [::1] or the co
 REST host (DNS rebinding). The guards are ``gcs.server.http_guard``.
 
 Every body is strict JSON: NaN and infinities (an unknown sigma is ``inf``) are sent
-as ``null``, so any JSON parser, not only Python's, reads them.
+as ``null``, so any JSON parser, not only Python's, reads them. Every answer has its
+schema in the OpenAPI document (``gcs.server.schemas``); ``/docs`` opens with
+``API_NOTES``, written for an operator or an integrator, not for the station's
+developers.
 """
 
 from __future__ import annotations
@@ -86,6 +90,10 @@ from gcs.server.auth import operator_dependency
 from gcs.server.docs import serve_docs_offline
 from gcs.server.state import Refusal
 from gcs.server.strict_json import finite_or_none, strict_json
+from gcs.server import schemas
+from gcs.server.schemas import ok
+from gcs.ui.alarms import event_level, is_alarm
+from gcs.ui.verdicts import verdict_style_json
 
 if TYPE_CHECKING:
     from gcs.server.session import StationSession
@@ -95,6 +103,37 @@ log = logging.getLogger(__name__)
 T = TypeVar("T")
 Source = Literal["station", "onboard"]
 CONFIRMATION_REQUIRED = "confirmation required"
+
+API_NOTES = """\
+The ground station's live state and its operator actions, for a script, a second
+screen or another tool. The dashboard shows the same state and offers the same actions.
+
+**Reading** needs nothing: `GET /api/state` (the live snapshot: attitude, each axis's
+estimates with ±2σ and its verdict, the change alarms, the vehicle's state),
+`/api/health` (up, degraded or lost, and why), `/api/history`, `/api/events` (alarms,
+the operator log, notices), `/api/push/plan`. Poll at a few per second; the state
+changes 25 times a second.
+
+**Acting** needs the operator token the station printed when it started:
+`Authorization: Bearer <token>` (press *Authorize* above to try it here). No token is
+401; a wrong one is 403 and is written to the operator log; 5 wrong tokens within
+60 s lock this address out for 30 s (429 with `Retry-After`), longer each time; the
+dashboard's token field follows the same rule.
+
+**Dangerous actions** (cut a motor, push a model, adaptive mode on) need
+`"confirm": true` in the body, else 428 and nothing is sent. A push sends a plan you
+reviewed: `GET /api/push/plan`, read its rows, then `POST /api/push` with its `id`
+within 60 s.
+
+**Verdicts**: act on an axis only when its `verdict.usable` is true. `verdict.state`
+is the word the dashboard shows and `verdict.color` its colour: `ok` green,
+`poorly determined` amber (usable; the terms named are left out of a push), the
+unusable states amber, blue or grey.
+
+Unknown numbers (an infinite sigma) are `null`. Times: `wall_time_s` is Unix time,
+`vehicle_time_s` the vehicle's seconds since boot.
+"""
+"""What ``/docs`` opens with: for whoever operates or integrates the station."""
 
 
 # -- strict JSON (gcs.server.strict_json) ------------------------------------------
@@ -123,12 +162,15 @@ def recording_json(status: Any) -> dict[str, Any] | None:
 
 
 def verdict_json(verdict: Any) -> dict[str, Any] | None:
-    """A ``Verdict``: usable or not, in a word, and why."""
+    """A ``Verdict``: usable or not, in a word, and why; ``state``, ``level`` and
+    ``color``: how every surface shows it (``gcs.ui.verdicts``: ``poorly determined``
+    for a usable axis with wide terms)."""
     if verdict is None:
         return None
     return {"usable": bool(verdict.usable), "word": verdict.word,
             "reasons": list(verdict.reasons),
-            "poorly_determined": strict_json(verdict.poorly_determined)}
+            "poorly_determined": strict_json(verdict.poorly_determined),
+            **verdict_style_json(verdict)}
 
 
 def estimate_json(est: Any, verdict: Any = None) -> dict[str, Any]:
@@ -167,9 +209,13 @@ def _angles(values: Any, names: tuple[str, str, str], unit: str) -> dict[str, An
 
 
 def event_json(event: Any) -> dict[str, Any]:
-    """A ``ChangeReport`` with its state word (``active``, ``acknowledged``, ``cleared``)."""
+    """A ``ChangeReport`` with its state word (``active``, ``acknowledged``, ``cleared``),
+    whether it is an alarm (a recovery is information) and the level it is shown at
+    (``gcs.ui.alarms``: one rule for the dashboard's list, its strip and REST)."""
     out = strict_json(event)
     out["state"] = event.state
+    out["alarm"] = is_alarm(event)
+    out["level"] = event_level(event)
     return out
 
 
@@ -299,11 +345,13 @@ def _needs_confirmation(action: str, why: str, record: Callable[[], Any]) -> Str
 # -- the app -------------------------------------------------------------------------------
 def create_app(session: StationSession, operator_token: str, *, hosts: Iterable[str] = (),
                limits: http_guard.GuardLimits | None = None,
+               limiter: http_guard.FailureLimiter | None = None,
                extensions: Iterable[Callable[[FastAPI, APIRouter], None]] = ()) -> FastAPI:
     """The REST app over ``session``; ``operator_token`` unlocks the action routes.
 
     ``hosts``: names the server answers to besides the loopback ones (the configured REST
-    host); ``limits``: the guards' thresholds (``gcs.server.http_guard``);
+    host); ``limits``: the guards' thresholds (``gcs.server.http_guard``); ``limiter``:
+    the wrong-token lockout shared with the dashboard (else one of ``limits``);
     ``extensions``: each called with the app and the operator router (routes added to
     the router need the token, as the actions do: the test card's). Raises
     ValueError for a weak token (``gcs.server.auth.check_token_strength``).
@@ -312,13 +360,15 @@ def create_app(session: StationSession, operator_token: str, *, hosts: Iterable[
     app = FastAPI(title="gcs station", version=gcs.__version__,
                   default_response_class=StrictJSONResponse,
                   responses=http_guard.open_responses(limits),
-                  description=(__doc__ or "").split("Routes", 1)[0].strip())
+                  description=API_NOTES)
     app.state.session = session
     serve_docs_offline(app)
 
     # -- open, read-only views -----------------------------------------------------------
     @app.get("/api/health", summary="Is the station up, and how is the link?",
-             responses=_SESSION_FAILED)
+             response_model=None,
+             responses={**ok(schemas.HealthDoc, "up, degraded or lost, and why"),
+                        **_SESSION_FAILED})
     def health() -> dict[str, Any]:
         snap = _call("snapshot", session.snapshot)
         return {"status": snap.health, "link": link_json(snap.link),
@@ -328,7 +378,8 @@ def create_app(session: StationSession, operator_token: str, *, hosts: Iterable[
     published: list[tuple[Any, bytes]] = [(None, b"")]
 
     @app.get("/api/state", summary="The live snapshot: attitude, estimates, events",
-             response_model=dict[str, Any], responses=_SESSION_FAILED)
+             response_model=None,
+             responses={**ok(schemas.StateDoc, "the live snapshot"), **_SESSION_FAILED})
     async def state() -> Response:
         # One encoding per published snapshot (25 a second), however many clients poll:
         # building and encoding the document was most of a request's time. Taking the
@@ -341,14 +392,18 @@ def create_app(session: StationSession, operator_token: str, *, hosts: Iterable[
         return Response(body, media_type="application/json")
 
     @app.get("/api/history", summary="Estimate histories over the last seconds",
-             responses=_SESSION_FAILED)
+             response_model=None,
+             responses={**ok(schemas.HistoryDoc, "t and each source's terms and sigmas"),
+                        **_SESSION_FAILED})
     def history(seconds: Annotated[float, Query(gt=0, le=24 * 3600)] = 60.0) -> Any:
         """Bounded: the session keeps a window, older history is on disk
         (docs/architecture.md §7)."""
         return strict_json(_call("history", session.history, seconds))
 
     @app.get("/api/events", summary="Change events and the operator log",
-             responses=_SESSION_FAILED)
+             response_model=None,
+             responses={**ok(schemas.EventsDoc, "alarms, operator log, notices"),
+                        **_SESSION_FAILED})
     def events() -> dict[str, Any]:
         snap = _call("snapshot", session.snapshot)
         operator = _call("operator_log", session.operator_log)
@@ -357,7 +412,9 @@ def create_app(session: StationSession, operator_token: str, *, hosts: Iterable[
                 "notices": strict_json(list(snap.notices))}
 
     @app.get("/api/push/plan", summary="A push plan to review (id, rows with ±2σ, flags)",
-             responses={409: {"description": "that source has no estimate yet"},
+             response_model=None,
+             responses={**ok(schemas.PlanDoc, "the plan: review it, then push its id"),
+                        409: {"description": "that source has no estimate yet"},
                         **_SESSION_FAILED})
     def push_plan(source: Source = "station") -> dict[str, Any]:
         try:
@@ -378,16 +435,25 @@ def create_app(session: StationSession, operator_token: str, *, hosts: Iterable[
     actions = APIRouter(prefix="/api", dependencies=[Depends(require_operator)],
                         responses={**http_guard.operator_responses(limits),
                                    **_ACTION_RESPONSES}, tags=["operator actions"])
-    app.state.guard = http_guard.install(app, operator_token, hosts, protected=actions.routes,
-                                         limits=limits)
+    def wrong_token(address: str, what: str, lock_s: float) -> None:
+        note = getattr(session, "note_operator", None)
+        if note is not None:
+            locked = f"; address locked out for {lock_s:.0f} s" if lock_s else ""
+            note(f"rest:{address}", "operator token", f"wrong operator token ({what}){locked}",
+                 {"request": what})
 
-    @actions.post("/excitation", summary="Switch the multisine excitation on or off")
+    app.state.guard = http_guard.install(app, operator_token, hosts, protected=actions.routes,
+                                         limits=limits, limiter=limiter,
+                                         on_wrong_token=wrong_token)
+    done = ok(schemas.ActionResultDoc, "done: what the vehicle confirmed")
+
+    @actions.post("/excitation", summary="Switch the multisine excitation on or off", responses=done)
     def excitation(body: ExcitationRequest, request: Request) -> StrictJSONResponse:
         return _action_response(
             _call("set_excitation", session.set_excitation, body.on, who=_who(request)))
 
     @actions.post("/fault", summary="Inject a test fault: cut one motor (dangerous)",
-                  responses=_NEEDS_CONFIRM)
+                  responses={**done, **_NEEDS_CONFIRM})
     def fault(body: FaultRequest, request: Request) -> StrictJSONResponse:
         if not body.confirm:
             return _needs_confirmation("fault", f"cutting motor {body.motor}", lambda: (
@@ -395,12 +461,12 @@ def create_app(session: StationSession, operator_token: str, *, hosts: Iterable[
         return _action_response(_call("inject_fault", session.inject_fault, body.motor,
                                       who=_who(request), confirm=True))
 
-    @actions.post("/fault/clear", summary="Clear an injected fault")
+    @actions.post("/fault/clear", summary="Clear an injected fault", responses=done)
     def fault_clear(request: Request) -> StrictJSONResponse:
         return _action_response(_call("clear_fault", session.clear_fault, who=_who(request)))
 
     @actions.post("/push", summary="Push a reviewed plan to the onboard NDI (dangerous)",
-                  responses=_NEEDS_CONFIRM)
+                  responses={**done, **_NEEDS_CONFIRM})
     def push(body: PushRequest, request: Request) -> StrictJSONResponse:
         if not body.confirm:
             return _needs_confirmation(
@@ -412,7 +478,7 @@ def create_app(session: StationSession, operator_token: str, *, hosts: Iterable[
                                       include=tuple(body.include)))
 
     @actions.post("/adaptive", summary="Onboard estimates into the NDI on/off (FTR_ADAPT)",
-                  responses=_NEEDS_CONFIRM)
+                  responses={**done, **_NEEDS_CONFIRM})
     def adaptive(body: AdaptiveRequest, request: Request) -> StrictJSONResponse:
         if body.on and not body.confirm:
             return _needs_confirmation("adaptive", "turning adaptive mode on", lambda: (
@@ -421,7 +487,7 @@ def create_app(session: StationSession, operator_token: str, *, hosts: Iterable[
                                       who=_who(request), confirm=body.confirm))
 
     @actions.post("/events/{event_id}/acknowledge", summary="Acknowledge a change event",
-                  responses={409: {"description": "no change event with that id"}})
+                  responses={**done, 409: {"description": "no change event with that id"}})
     def acknowledge(event_id: Annotated[int, PathParam(ge=0)], request: Request
                     ) -> StrictJSONResponse:
         return _action_response(_call("acknowledge_event", session.acknowledge_event,

@@ -54,7 +54,16 @@ def check_token_strength(token: str) -> str:
 
 
 UNAUTHORIZED_DETAIL = "operator token required: send 'Authorization: Bearer <token>'"
-"""The one 401 message, whatever was wrong (no header, another scheme, a wrong token)."""
+"""The 401 message: no token was presented (no header, or another scheme)."""
+FORBIDDEN_DETAIL = ("wrong operator token: this one is refused (wrong tokens count towards a "
+                    "lockout); the token is printed where the station was started")
+"""The 403 message: a Bearer token was presented, and it is not the operator token."""
+
+
+def presents_bearer(authorization: str | None) -> bool:
+    """Whether an ``Authorization`` header presents a Bearer token at all."""
+    scheme, _, presented = (authorization or "").partition(" ")
+    return scheme.lower() == "bearer" and bool(presented.strip())
 
 
 def bearer_matches(authorization: str | None, expected: bytes) -> bool:
@@ -67,7 +76,7 @@ def bearer_matches(authorization: str | None, expected: bytes) -> bool:
 
 
 _bearer = HTTPBearer(
-    auto_error=False,  # we answer 401 ourselves, with one message for every failure
+    auto_error=False,  # we answer 401 (no token) and 403 (a wrong one) ourselves
     scheme_name="operator token",
     description="The station's operator token, printed when the station starts.",
 )
@@ -77,20 +86,23 @@ def operator_dependency(token: str) -> Callable[..., None]:
     """A FastAPI dependency that lets a request through only with ``Bearer <token>``.
 
     Use it as ``dependencies=[Depends(operator_dependency(token))]`` on the action
-    routes. Missing header, another scheme and a wrong token all give the same 401, so
-    a client learns nothing about which part was wrong.
+    routes. No token (a missing header, another scheme) is 401 with
+    ``WWW-Authenticate: Bearer``; a wrong Bearer token is 403 (RFC 6750: the client
+    authenticated and is refused). A client learns only which of the two it sent,
+    which it knows already; never anything of the token.
     """
     expected = check_token_strength(token).encode()
 
     def require_operator(
         credentials: HTTPAuthorizationCredentials | None = Depends(_bearer),  # noqa: B008
     ) -> None:
-        presented = b"" if credentials is None else credentials.credentials.encode()
-        if not hmac.compare_digest(presented, expected):
+        if credentials is None or not credentials.credentials:
             raise HTTPException(
                 status_code=status.HTTP_401_UNAUTHORIZED,
                 detail=UNAUTHORIZED_DETAIL,
                 headers={"WWW-Authenticate": "Bearer"},
             )
+        if not hmac.compare_digest(credentials.credentials.encode(), expected):
+            raise HTTPException(status_code=status.HTTP_403_FORBIDDEN, detail=FORBIDDEN_DETAIL)
 
     return require_operator

@@ -9,13 +9,19 @@ order they are applied (thresholds in ``GuardLimits``):
 1. **Host allow-list** (every request): the ``Host`` header must name 127.0.0.1,
    localhost, [::1] or the configured REST host, else 400. A rebound DNS name (a page at
    ``http://evil.example:8000`` resolving to 127.0.0.1) is refused before any route.
-2. **Lockout** (operator routes): an address that sent ``failures`` (10) wrong tokens
+2. **Lockout** (operator routes): an address that sent ``failures`` (5) wrong tokens
    within ``window_s`` (60 s) is locked for ``lock_s`` (30 s), twice as long for each
    lock that follows (up to ``max_lock_s``, 15 min); while locked every operator request
    from it is 429 with ``Retry-After``, the right token too. All of 127.0.0.0/8 counts
-   as one address (a local process can pick any source address in it).
-3. **Token before body** (operator routes): no ``Authorization: Bearer <token>`` or a
-   wrong one is 401, whatever the body, before a byte of it is read or parsed.
+   as one address (a local process can pick any source address in it). The dashboard's
+   token gate applies the same ``GuardLimits`` through the same ``FailureLimiter``
+   (``gcs.ui.controls.TokenGate``; the station shares one limiter between them): one
+   lockout policy for the operator token wherever it is typed.
+3. **Token before body** (operator routes): no ``Authorization`` header (or another
+   scheme) is 401 with ``WWW-Authenticate: Bearer`` (the client has to authenticate);
+   a Bearer token that is wrong is 403 (it did, and is refused) and counts towards the
+   lockout; both before a byte of the body is read or parsed. Every wrong token is
+   put on the session's operator log (``on_wrong_token``).
 4. **Body limit** (every request): more than ``max_body_bytes`` (16 KiB) is 413, from
    ``Content-Length`` before reading, and for a chunked body as soon as the limit is
    passed (the rest is not read; the connection is closed).
@@ -53,7 +59,13 @@ from pydantic import BaseModel
 from starlette.datastructures import Headers
 from starlette.routing import BaseRoute, Match
 
-from gcs.server.auth import UNAUTHORIZED_DETAIL, bearer_matches, check_token_strength
+from gcs.server.auth import (
+    FORBIDDEN_DETAIL,
+    UNAUTHORIZED_DETAIL,
+    bearer_matches,
+    check_token_strength,
+    presents_bearer,
+)
 from gcs.server.strict_json import StrictJSONError, loads_strict
 
 log = logging.getLogger(__name__)
@@ -133,7 +145,7 @@ class GuardLimits:
     """The guards' thresholds (see the module docstring)."""
 
     max_body_bytes: int = 16 * 1024
-    failures: int = 10
+    failures: int = 5
     window_s: float = 60.0
     lock_s: float = 30.0
     max_lock_s: float = 900.0
@@ -211,6 +223,14 @@ class FailureLimiter:
             client.locked_until = now + lock_s
             return lock_s
 
+    def failures(self, key: str) -> int:
+        """Wrong tokens from ``key`` within the window that have not earned a lock yet."""
+        with self._lock:
+            client = self._clients.get(key)
+            now = self._clock()
+            return 0 if client is None else sum(
+                1 for t in client.failures if now - t < self.limits.window_s)
+
     def succeeded(self, key: str) -> None:
         """The right token from ``key`` (not locked): its record is cleared."""
         with self._lock:
@@ -260,7 +280,9 @@ def _describe(limits: GuardLimits) -> dict[str, str]:
     return {
         "host": "the Host header names no allowed host (127.0.0.1, localhost, [::1], the "
                 "configured REST host)",
-        "401": "no or wrong operator token (checked before the body is read)",
+        "401": "no operator token: send 'Authorization: Bearer <token>' (checked before "
+               "the body is read)",
+        "403": "a wrong operator token (counts towards the lockout)",
         "413": f"the body is over {limits.max_body_bytes} bytes",
         "415": "a body that is not application/json",
         "422": "a malformed body or parameter: not strict JSON (syntax, a duplicate key, "
@@ -286,6 +308,7 @@ def operator_responses(limits: GuardLimits | None = None) -> dict[int | str, dic
         **open_responses(limits),
         401: {"model": ErrorBody, "description": text["401"],
               "headers": {"WWW-Authenticate": {"schema": {"type": "string"}}}},
+        403: {"model": ErrorBody, "description": text["403"]},
         415: {"model": ErrorBody, "description": text["415"]},
         422: {"model": ValidationErrorBody, "description": text["422"]},
         429: {"model": ErrorBody, "description": text["429"], "headers": retry},
@@ -302,8 +325,10 @@ class HttpGuard:
 
     def __init__(self, app: Callable[..., Awaitable[None]], *, token: str,
                  allowed_hosts: Iterable[str], is_protected: Callable[[Scope], bool],
-                 limiter: FailureLimiter) -> None:
+                 limiter: FailureLimiter,
+                 on_wrong_token: Callable[[str, str, float], None] | None = None) -> None:
         self.app = app
+        self.on_wrong_token = on_wrong_token
         self.token = check_token_strength(token).encode()
         self.allowed = frozenset(allowed_hosts)
         self.is_protected = is_protected
@@ -359,9 +384,11 @@ class HttpGuard:
                 return
             authorization = headers.get("authorization")
             if not bearer_matches(authorization, self.token):
-                if authorization is not None:  # a guess; a missing header guesses nothing
-                    self._count_failure(key)
-                await refuse(401, UNAUTHORIZED_DETAIL, {"www-authenticate": "Bearer"})
+                if not presents_bearer(authorization):  # nothing guessed: authenticate
+                    await refuse(401, UNAUTHORIZED_DETAIL, {"www-authenticate": "Bearer"})
+                    return
+                self._count_failure(key, f"{scope.get('method', '?')} {scope.get('path', '')}")
+                await refuse(403, FORBIDDEN_DETAIL)
                 return
             self.limiter.succeeded(key)
 
@@ -403,13 +430,18 @@ class HttpGuard:
 
         await self.app(scope, replay, send)
 
-    def _count_failure(self, key: str) -> None:
+    def _count_failure(self, key: str, what: str) -> None:
         lock_s = self.limiter.failed(key)
         if lock_s:
             log.warning("operator token: %d wrong tokens from %s within %g s; locked for %g s",
                         self.limits.failures, key, self.limits.window_s, lock_s)
         else:
             log.info("operator token: a wrong token from %s", key)
+        if self.on_wrong_token is not None:
+            try:
+                self.on_wrong_token(key, what, lock_s)
+            except Exception:  # the audit trail failed; the refusal stands regardless
+                log.exception("recording a wrong operator token failed")
 
     def _log_host(self, host: str | None) -> None:
         name = (host or "")[:MAX_LOC_CHARS]
@@ -454,19 +486,24 @@ def _is_json(content_type: str | None) -> bool:
 
 # -- wiring ------------------------------------------------------------------------------------
 def install(app: FastAPI, token: str, hosts: Iterable[str] = (), *,
-            protected: Sequence[BaseRoute], limits: GuardLimits | None = None
+            protected: Sequence[BaseRoute], limits: GuardLimits | None = None,
+            limiter: FailureLimiter | None = None,
+            on_wrong_token: Callable[[str, str, float], None] | None = None
             ) -> FailureLimiter:
     """Put ``HttpGuard`` in front of ``app``: allowed hosts are the loopback names and
     ``hosts``; operator routes are ``protected`` (a router's ``routes`` list, read at each
     request, so routes added to it later count). Validation errors are answered without
-    echoing the input. Returns the lockout's limiter."""
-    limiter = FailureLimiter(limits)
+    echoing the input. ``limiter``: the lockout's (shared with the dashboard), else a new
+    one with ``limits``; ``on_wrong_token(address, request, lock_s)`` hears each wrong
+    token. Returns the lockout's limiter."""
+    limiter = limiter if limiter is not None else FailureLimiter(limits)
 
     def is_protected(scope: Scope) -> bool:
         return any(route.matches(scope)[0] is Match.FULL for route in protected)
 
     app.add_middleware(HttpGuard, token=token, allowed_hosts=allowed_host_names(*hosts),
-                       is_protected=is_protected, limiter=limiter)
+                       is_protected=is_protected, limiter=limiter,
+                       on_wrong_token=on_wrong_token)
 
     async def invalid_request(_request: Request, exc: RequestValidationError) -> JSONResponse:
         return JSONResponse({"detail": sanitize_errors(exc.errors())}, status_code=422)

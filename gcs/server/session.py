@@ -348,6 +348,15 @@ class StationSession:
     def acknowledge_event(self, event_id: int, who: str) -> ActionResult:
         return self.actions.acknowledge(event_id, who, self.events.acknowledge)
 
+    def note_operator(self, who: str, action: str, message: str, request: dict | None = None,
+                      refusal: Refusal = Refusal.INVALID) -> None:
+        """Put an attempt that sent nothing on the operator log (and the recording):
+        a wrong operator token, a push plan left to expire unconfirmed."""
+        snap = self._snapshot
+        self._record_operator(OperatorEvent(
+            self._clock(), who, action, dict(request or {}), False, message, refusal,
+            None if snap is None else snap.vehicle_time_s))
+
     def export(self, path: str | Path) -> Path:
         """Zip the recording with a report and a figure; returns the archive's path."""
         if self.recorder is None or self.record_dir is None:

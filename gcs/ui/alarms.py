@@ -4,9 +4,17 @@ One row per change event (``gcs.server.state.ChangeReport``): when it was detect
 (the station's wall clock) and when the change began (vehicle time), which estimator
 saw it (``station`` or ``onboard``), the axis, the motor, the change, its kind
 (``loss``, ``recovery``, ``gain``, ``change``) and its state: ``active`` (red until
-acknowledged), ``acknowledged`` (by whom: still in force, seen), ``cleared`` (by which
-later event, e.g. the motor's recovery). Active alarms come first, newest first,
-then acknowledged, then cleared; at most ``MAX_ROWS`` are listed (the rest counted).
+acknowledged), ``acknowledged`` (by whom: still in force, seen: amber), ``cleared`` (by
+which later event, e.g. the motor's recovery: grey). A recovery is good news, not an
+alarm: its row is blue information (``recovered``), it needs no acknowledgement and the
+strip does not count it (``event_level``, ``is_alarm``: one rule for the list, the
+strip and the REST API). Rows are newest first and keep their place when their state
+changes (an acknowledge does not reorder the list); every unacknowledged alarm is
+listed, and at most ``MAX_ROWS`` in all (the rest counted).
+
+Under the list, the axes whose changes the list may not name (``watch_notes``): an
+axis the station cannot use, or whose motor terms are poorly determined, would see a
+motor's change there go unnamed, so the list says so instead of staying silent.
 
 Acknowledging is an operator action: it needs this tab unlocked (the token), goes
 through ``session.acknowledge_event(id, who)`` (recorded with who did it) and clears
@@ -21,10 +29,35 @@ from dataclasses import dataclass
 from typing import Any
 
 from gcs.ui import format as fmt
+from gcs.ui.verdicts import style_of
 
 MAX_ROWS = 12
-STATE_ORDER = {"active": 0, "acknowledged": 1, "cleared": 2}
-STATE_LEVEL = {"active": "alarm", "acknowledged": "warn", "cleared": "off"}
+STATE_LEVEL = {"active": "alarm", "acknowledged": "warn", "cleared": "off",
+               "recovered": "info"}
+
+
+def is_alarm(event: Any) -> bool:
+    """Whether ``event`` is an alarm (a recovery is information)."""
+    return event.kind != "recovery"
+
+
+def event_state(event: Any) -> str:
+    """``active``, ``acknowledged``, ``cleared``, or ``recovered`` for a recovery."""
+    return "recovered" if not is_alarm(event) else event.state
+
+
+def event_level(event: Any) -> str:
+    """The level (``format.LEVELS``) an event is shown at, on every surface."""
+    return STATE_LEVEL.get(event_state(event), "off")
+
+
+def alarm_counts(events: Iterable[Any]) -> tuple[int, int, int]:
+    """(alarms in force, of which not acknowledged, recoveries): a cleared loss is not
+    in force, an acknowledged one is not new, a recovery is not an alarm."""
+    events = list(events)
+    force = [e for e in events if is_alarm(e) and e.state != "cleared"]
+    return (len(force), sum(1 for e in force if e.state == "active"),
+            sum(1 for e in events if not is_alarm(e)))
 
 
 @dataclass(frozen=True)
@@ -43,8 +76,10 @@ class AlarmRow:
 
 
 def alarm_row(event: Any) -> AlarmRow:
-    state = event.state
-    if state == "acknowledged":
+    state = event_state(event)
+    if state == "recovered":
+        state_text = "recovered (information)"
+    elif state == "acknowledged":
         state_text = f"acknowledged by {event.acknowledged_by}"
     elif state == "cleared":
         state_text = "cleared" + (f" by #{event.cleared_by}" if event.cleared_by else "")
@@ -61,40 +96,70 @@ def alarm_row(event: Any) -> AlarmRow:
 
 
 def alarm_rows(events: Iterable[Any], limit: int = MAX_ROWS) -> tuple[list[AlarmRow], int]:
-    """The rows to list, in order, and how many more were left out."""
-    ordered = sorted(events, key=lambda e: (STATE_ORDER.get(e.state, 3),
-                                            -(e.detected_wall_s or 0.0), -e.id))
-    shown = ordered[:max(limit, sum(1 for e in ordered if e.state == "active"))]
+    """The rows to list, newest first (a row keeps its place as its state changes),
+    and how many more were left out (never an unacknowledged alarm)."""
+    ordered = sorted(events, key=lambda e: -e.id)
+    keep = max(limit, 0)
+    shown = [e for k, e in enumerate(ordered) if k < keep or e.state == "active" and is_alarm(e)]
     return [alarm_row(e) for e in shown], len(ordered) - len(shown)
 
 
 def unacknowledged(events: Iterable[Any]) -> list[Any]:
-    """Active events nobody has acknowledged yet, newest first."""
-    return sorted((e for e in events if e.state == "active"),
+    """Alarms in force nobody has acknowledged yet, newest first (not recoveries)."""
+    return sorted((e for e in events if e.state == "active" and is_alarm(e)),
                   key=lambda e: -(e.detected_wall_s or 0.0))
 
 
-def alarms_html(rows: Sequence[AlarmRow], more: int = 0) -> str:
-    """The list as a compact HTML table."""
+def watch_notes(model: Any, verdicts: Callable[[str], Any]) -> list[str]:
+    """Per axis whose motor changes the station may not name: why (``verdicts(axis)``:
+    the station's verdict on it)."""
+    notes = []
+    for axis_model in model.axes:
+        verdict = verdicts(axis_model.axis)
+        if verdict is None:
+            continue
+        style = style_of(verdict)
+        motor = [p for p in axis_model.motor_parameters if p in verdict.poorly_determined]
+        if not style.usable:
+            notes.append(f"{axis_model.axis}: {style.word}: a motor's change there is not "
+                         "judged until the estimates are usable")
+        elif motor:
+            terms = ", ".join(f"{p} ±{100 * verdict.poorly_determined[p]:.0f} %"
+                              if verdict.poorly_determined[p] < 1e6 else f"{p} ±∞"
+                              for p in motor)
+            notes.append(f"{axis_model.axis}: motor terms poorly determined ({terms} at "
+                         "2σ): a change of these may go unnamed")
+    return notes
+
+
+def alarms_html(rows: Sequence[AlarmRow], more: int = 0, notes: Sequence[str] = ()) -> str:
+    """The list as a compact HTML table (its columns fit the control panel: the vehicle
+    time and the full text are on hover), with ``notes`` (``watch_notes``) under it."""
+    foot = "".join(f'<div class="gcs-alarm-watch" style="color:{fmt.LEVEL_COLORS["warn"]}">'
+                   f"{fmt.esc(n)}</div>" for n in notes)
     if not rows:
-        return '<div class="gcs-alarms" style="color:#868e96">no change alarms</div>'
+        return ('<div class="gcs-alarms" style="font-size:0.72em"><div style="color:#868e96">'
+                f"no change alarms</div>{foot}</div>")
     head = ("<tr>" + "".join(f'<th style="text-align:left;padding:0 4px 0 0">{h}</th>' for h in
-                             ("#", "time", "t", "src", "axis", "m", "change", "kind",
+                             ("#", "time", "src", "axis", "m", "change", "kind",
                               "state")) + "</tr>")
     body = []
     for r in rows:
         color = fmt.LEVEL_COLORS[STATE_LEVEL.get(r.state, "off")]
         weight = "700" if r.state == "active" else "400"
-        cells = (f"#{r.id}", r.wall, r.vehicle_t, r.source, r.axis, r.motor, r.change, r.kind)
+        cells = (f"#{r.id}", r.wall, r.source, r.axis, r.motor, r.change, r.kind)
         body.append(f'<tr class="gcs-alarm gcs-alarm-{r.state}" data-id="{r.id}" '
-                    f'title="{fmt.esc(r.text)}" style="color:{color};font-weight:{weight}">'
-                    + "".join(f'<td style="padding:0 4px 0 0">{fmt.esc(c)}</td>' for c in cells)
-                    + f'<td class="gcs-alarm-state">{fmt.esc(r.state_text)}</td></tr>')
+                    f'title="{fmt.esc(r.text)}; change began at t = {fmt.esc(r.vehicle_t)}" '
+                    f'style="color:{color};font-weight:{weight}">'
+                    + "".join(f'<td style="padding:0 4px 0 0;white-space:nowrap">{fmt.esc(c)}'
+                              "</td>" for c in cells)
+                    + '<td class="gcs-alarm-state" style="white-space:normal;'
+                      f'overflow-wrap:anywhere">{fmt.esc(r.state_text)}</td></tr>')
     tail = (f'<div style="color:#868e96">{more} older alarms not listed (all are in the '
             "session's events)</div>" if more else "")
-    return ('<div class="gcs-alarms" style="font-size:0.72em;overflow-x:auto">'
-            '<table style="border-collapse:collapse;white-space:nowrap">'
-            + head + "".join(body) + "</table>" + tail + "</div>")
+    return ('<div class="gcs-alarms" style="font-size:0.72em">'
+            '<table style="border-collapse:collapse;width:100%">'
+            + head + "".join(body) + "</table>" + tail + foot + "</div>")
 
 
 def choice_label(event: Any) -> str:

@@ -1,0 +1,177 @@
+"""The REST API's answers as schemas, for its OpenAPI document (``/docs``,
+``/openapi.json``): what a client integrating with the station can rely on.
+
+Each model is the shape ``gcs.server.app`` writes (``snapshot_json``, ``estimate_json``,
+``event_json`` ...). They document; they do not filter: extra keys are allowed, so a
+field added to a record reaches clients before its schema is written, and a number the
+station cannot know (NaN, an infinite sigma) is ``null``, so every float is nullable.
+``tests/test_rest_fuzz.py`` checks every answer against these schemas.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Num = float | None
+
+
+class _Doc(BaseModel):
+    model_config = ConfigDict(extra="allow")
+
+
+class VerdictDoc(_Doc):
+    """May the axis's estimates be used, in a word, and why; ``state``, ``level`` and
+    ``color``: how the dashboard shows it (one colour per state)."""
+
+    usable: bool
+    word: str = Field(description="the estimator's word: ok, not excited, warming up, ...")
+    reasons: list[str]
+    poorly_determined: dict[str, Num] = Field(
+        description="terms of a usable axis whose 2σ exceeds 25 % of their value: 2σ/|value|")
+    state: str = Field(description="the state shown: the word, or 'poorly determined'")
+    level: Literal["ok", "warn", "alarm", "off", "info"]
+    color: str
+
+
+class ParameterDoc(_Doc):
+    value: Num
+    sigma: Num = Field(description="one standard error (null: unknown)")
+    two_sigma: Num = Field(description="half-width of the ±2σ band (null: unknown)")
+
+
+class EstimateDoc(_Doc):
+    """One axis's estimate (rad/s² per µs for the motor terms)."""
+
+    verdict: VerdictDoc | None
+    axis: str
+    status: str
+    ok: bool
+    t: Num
+    condition: Num
+    fit_error: Num
+    parameters: dict[str, ParameterDoc]
+
+
+class EventDoc(_Doc):
+    """A change event with its life."""
+
+    id: int
+    source: str
+    axis: str
+    onset_t: Num
+    motor: int | None
+    relative_change: Num
+    text: str
+    kind: Literal["loss", "recovery", "gain", "change"]
+    state: Literal["active", "acknowledged", "cleared"]
+    alarm: bool = Field(description="false for a recovery: information, not an alarm")
+    level: Literal["ok", "warn", "alarm", "off", "info"]
+    acknowledged_by: str | None
+    cleared_by: int | None
+    revision: int
+    detected_wall_s: Num
+
+
+class NoticeDoc(_Doc):
+    wall_time_s: Num
+    source: str
+    level: Literal["info", "warn", "alarm"]
+    text: str
+
+
+class OperatorEventDoc(_Doc):
+    """One entry of the operator log: who asked for what, and what came of it."""
+
+    wall_time_s: Num
+    who: str
+    action: str
+    request: dict[str, Any]
+    ok: bool
+    message: str
+    refusal: str | None
+    vehicle_time_s: Num
+
+
+class HealthDoc(_Doc):
+    status: Literal["ok", "degraded", "lost"]
+    link: dict[str, Any] = Field(description="the link's health, with 'describe' in words")
+    recording: dict[str, Any] | None
+    problems: list[str]
+
+
+class StateDoc(_Doc):
+    """The live snapshot."""
+
+    wall_time_s: Num
+    vehicle_time_s: Num
+    link: dict[str, Any]
+    attitude_rad: dict[str, Num] | None
+    attitude_deg: dict[str, Num] | None
+    rates_rad_s: dict[str, Num] | None
+    rates_deg_s: dict[str, Num] | None
+    motors_us: dict[str, Num] | None
+    estimates: dict[str, dict[str, EstimateDoc]] = Field(
+        description="per source (station, onboard) and axis")
+    events: list[EventDoc]
+    params: dict[str, Num]
+    samples: int
+    sample_rate_hz: Num
+    vehicle: dict[str, Any]
+    stale: bool
+    sample_age_s: Num
+    recording: str | None
+    health: Literal["ok", "degraded", "lost"]
+    problems: list[str]
+    rejected_inputs: dict[str, int]
+    recording_status: dict[str, Any] | None
+    notices: list[NoticeDoc]
+
+
+class EventsDoc(_Doc):
+    changes: list[EventDoc]
+    operator: list[OperatorEventDoc]
+    notices: list[NoticeDoc]
+
+
+class PlanRowDoc(_Doc):
+    name: str
+    parameter: str
+    axis: str
+    before: Num
+    after: Num
+    sigma: Num
+    two_sigma: Num
+    relative_change: Num
+    flags: list[str] = Field(description="why the row is left out (empty: it is sent)")
+    included: bool
+
+
+class PlanDoc(_Doc):
+    """A push plan to review, then send by its id."""
+
+    id: str
+    source: Literal["station", "onboard"]
+    created_wall_s: Num
+    rows: list[PlanRowDoc]
+    problems: list[str]
+
+
+class ActionResultDoc(_Doc):
+    """What came of an operator action."""
+
+    ok: bool
+    action: str
+    message: str
+    detail: dict[str, Any]
+    refusal: Literal["unconfirmed", "invalid", "refused", "failed"] | None
+
+
+HistoryDoc = dict[str, list[Num]]
+"""``t`` and ``<source>.<parameter>`` / ``<source>.<parameter>.sd`` lists."""
+
+
+def ok(model: Any, description: str) -> dict[int | str, dict[str, Any]]:
+    """An OpenAPI ``responses`` entry for a 200 of ``model``."""
+    return {200: {"model": model, "description": description}}
