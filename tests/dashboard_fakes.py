@@ -172,6 +172,9 @@ class FakeSession:
     def operator_log(self) -> list:
         return []
 
+    def note_operator(self, who, action, message, request=None, refusal=None):
+        self._record("note_operator", who, action, message)
+
     # -- actions ------------------------------------------------------------------------
     def _record(self, *call) -> None:
         with self._lock:

@@ -25,9 +25,10 @@ from dashboard_fakes import (
 )
 
 from gcs.estimator.verdict import axis_verdict
+from gcs.server.http_guard import GuardLimits
 from gcs.server.state import ChangeReport, VehicleStatus
 from gcs.ui import format as fmt
-from gcs.ui.alarms import alarm_rows, alarms_html, unacknowledged
+from gcs.ui.alarms import alarm_row, alarm_rows, alarms_html, unacknowledged
 from gcs.ui.controls import HoldToConfirm, TokenGate, plan_table, readback_table, token_matches
 from gcs.ui.dashboard import Dashboard, choose_layout
 from gcs.ui.plots import (
@@ -220,19 +221,47 @@ def test_alarm_rows_carry_the_life_of_each_event():
     gone = ChangeReport("station", "pitch", 5.0, 1, -0.1, "pitch ...", id=3, kind="loss",
                         detected_wall_s=now - 60, active=False, cleared_by=4)
     rows, more = alarm_rows([gone, seen, cut])
-    assert [r.id for r in rows] == [1, 2, 3] and more == 0
-    first = rows[0]
+    assert [r.id for r in rows] == [3, 2, 1] and more == 0  # newest first, whatever the state
+    first = rows[2]
     assert (first.state, first.state_text, first.motor, first.change, first.kind) == (
         "active", "ACTIVE", "2", "-29 %", "loss")
     assert first.vehicle_t == "21.03 s" and first.wall == fmt.wall_clock(now - 10)
     assert rows[1].state_text == "acknowledged by dashboard:3"
-    assert rows[2].state_text == "cleared by #4"
+    assert rows[0].state_text == "cleared by #4"
     html = alarms_html(rows)
     assert 'gcs-alarm-active" data-id="1"' in html and "cleared by #4" in html
     assert [e.id for e in unacknowledged([gone, seen, cut])] == [1]
+    # An acknowledge changes a row's state, not its place.
+    acked = replace(cut, acknowledged_by="dashboard:3")
+    assert [r.id for r in alarm_rows([gone, seen, acked])[0]] == [3, 2, 1]
     many = [replace(gone, id=10 + k) for k in range(20)]
-    rows, more = alarm_rows([cut, *many])
-    assert len(rows) == 12 and more == 9 and rows[0].id == 1
+    rows, more = alarm_rows([cut, *many])  # the unacknowledged alarm is always listed
+    assert len(rows) == 13 and more == 8 and rows[-1].id == 1
+
+
+def test_a_recovery_is_information_and_acknowledged_alarms_are_not_new():
+    """Issue 20, finding 3: after a motor's recovery the strip read "2 ACTIVE · 2 NEW"
+    (the recoveries counted as alarms) and, after both were acknowledged, "2 ACTIVE"
+    for the rest of the session."""
+    from gcs.ui.alarms import alarm_counts, event_level
+
+    loss = ChangeReport("station", "roll", 21.0, 2, -0.29, "roll: motor 2 -29 %", id=1,
+                        kind="loss", active=False, cleared_by=2)
+    back = ChangeReport("station", "roll", 40.0, 2, 0.41, "roll: motor 2 recovered", id=2,
+                        kind="recovery")
+    assert alarm_counts([loss, back]) == (0, 0, 1)
+    assert event_level(back) == "info" and event_level(loss) == "off"
+    assert unacknowledged([loss, back]) == []  # nothing to acknowledge
+    row = alarm_row(back)
+    assert row.state == "recovered" and "information" in row.state_text
+    strip = status_view(make_snapshot(events=(loss, back)), LinkAssessor().assess(
+        link(), time.time()), time.time()).html
+    assert "none · 1 RECOVERED" in strip and "ACTIVE" not in strip
+    seen = replace(loss, active=True, cleared_by=None, acknowledged_by="dashboard:1")
+    assert alarm_counts([seen]) == (1, 0, 0)
+    strip = status_view(make_snapshot(events=(seen,)), LinkAssessor().assess(
+        link(), time.time()), time.time()).html
+    assert "1 ACKNOWLEDGED" in strip and "NEW" not in strip
 
 
 # -- plots -------------------------------------------------------------------------------
@@ -257,7 +286,7 @@ def test_plot_data_spans_the_window_from_the_start_and_is_bounded():
         ok = np.isfinite(data[hi])
         assert ok.all() and np.all(data[hi][ok] > value[ok]) and np.all(data[lo] < value)
     # The flown model is the vehicle's NDI_* value, as a line.
-    assert np.all(data[SERIES_PER_TERM] == -0.095)
+    assert np.all(data[7] == -0.095)  # the first term's seventh series
     lo, hi = plot_range(data)
     assert lo < -0.1 and hi > 0.09
 
@@ -296,8 +325,31 @@ def test_readout_gives_value_two_sigma_and_verdict_in_words():
     html = readout_html(MODEL.axis("roll"), station, onboard, verdicts, flown_params(), 30.0)
     assert "-0.095 ± 0.0038" in html and "station <b" in html
     assert "gcs-verdict-usable" in html and "warming up ✗" in html
-    assert "onboard: too little data" in html and "30.0 s" in html
+    assert "onboard warming up: too little data" in html and "30.0 s" in html
     assert ">-0.095</td>" in html  # the flown value
+
+
+def test_one_word_one_colour_and_poorly_determined_said_in_the_readout():
+    """Issue 20, finding 2: the station's "ok" was amber (poorly determined, said only
+    on hover) beside the onboard's green "ok"."""
+    from gcs.estimator.verdict import WORDS
+    from gcs.ui.verdicts import POORLY_DETERMINED, STYLES, style_of
+
+    assert set(WORDS.values()) | {"stale"} <= set(STYLES)  # every word has one style
+    station = estimates()["yaw"]
+    wide = replace(station, sigmas=tuple(
+        abs(v) * (0.58 if p == "By3" else 0.02) for p, v in zip(station.parameters,
+                                                             station.values, strict=True)))
+    poor, fine = axis_verdict(wide, MODEL), axis_verdict(station, MODEL)
+    assert poor.usable and fine.usable and poor.word == fine.word == "ok"
+    assert style_of(poor).word == POORLY_DETERMINED and style_of(fine).word == "ok"
+    html = readout_html(MODEL.axis("yaw"), wide, station, (poor, fine), flown_params(), 30.0)
+    ok_color, poor_color = STYLES["ok"].color, STYLES[POORLY_DETERMINED].color
+    assert f'style="color:{ok_color}">ok</b>' in html  # the onboard: green ok
+    assert f'style="color:{poor_color}">poorly determined</b>' in html
+    assert f'style="color:{poor_color}">ok</b>' not in html  # never an amber "ok"
+    assert "(±116 % poor)" in html  # in the row of the term itself, not only on hover
+    assert "station poorly determined: By3 ±116 %" in html
 
 
 def test_layout_for_a_laptop_and_a_tablet():
@@ -314,7 +366,7 @@ def test_token_gate_counts_wrong_tries_and_locks_out():
     assert not token_matches("", "")
     with pytest.raises(ValueError, match="non-empty operator token"):
         TokenGate("")
-    gate = TokenGate(TOKEN, max_tries=3, window_s=60.0, lockout_s=30.0)
+    gate = TokenGate(TOKEN, limits=GuardLimits(failures=3, window_s=60.0, lock_s=30.0))
     assert "enter the operator token" in gate.check("", 0.0).message
     assert gate.check("nope", 1.0).message.startswith("wrong token (1 of 3 tries")
     assert gate.check("nope", 2.0).message.startswith("wrong token (2 of 3 tries")
@@ -328,6 +380,13 @@ def test_token_gate_counts_wrong_tries_and_locks_out():
     gate.check("nope", 100.0)
     gate.check("nope", 101.0)
     assert gate.check("nope", 200.0).message.startswith("wrong token (1 of 3")
+    # The REST API's policy, by default: 5 tries, then 30 s, doubled the next time.
+    assert TokenGate(TOKEN).limits == GuardLimits() and GuardLimits().failures == 5
+    gate.check("nope", 201.0)
+    assert gate.check("nope", 202.0).locked_out_s == 30.0  # (the right token reset its count)
+    gate.check("nope", 240.0)
+    gate.check("nope", 241.0)
+    assert gate.check("nope", 242.0).locked_out_s == 60.0  # doubled: no right token between
 
 
 def test_hold_to_confirm_arms_counts_down_and_lapses():
@@ -456,7 +515,8 @@ def test_token_unlocks_only_that_client_and_wrong_tokens_say_so(served):
     b.set_excitation(True)
     b.request_fault(1)
     b.confirm_pending()
-    assert session.calls == []
+    # nothing reached the vehicle; the wrong token is on the operator log
+    assert [c[:3] for c in session.calls] == [("note_operator", a.who, "operator token")]
     a.set_excitation(True)
     assert session.of("set_excitation") == [("set_excitation", True, a.who)]
     assert "EXC_ENABLE = 1" in a.result.content and "EXC_ENABLE" not in b.result.content
@@ -549,7 +609,9 @@ def test_fault_needs_the_countdown_then_a_second_press(served):
     panel.request_fault(4)
     now[0] += 13.5  # no confirmation within the window
     panel.tick()
-    assert not panel.prompt.visible and "not confirmed in time" in panel.result.content
+    assert not panel.prompt.visible and "TIMED OUT" in panel.result.content
+    assert "not confirmed within" in panel.result.content
+    assert "nothing was sent" in panel.result.content
     panel.confirm_pending()
     assert session.of("inject_fault") == [("inject_fault", 2, panel.who, True)]
 

@@ -85,13 +85,12 @@ from pydantic import BaseModel, ConfigDict, Field
 from starlette.background import BackgroundTask
 
 import gcs
-from gcs.server import http_guard
+from gcs.server import http_guard, schemas
 from gcs.server.auth import operator_dependency
 from gcs.server.docs import serve_docs_offline
+from gcs.server.schemas import ok
 from gcs.server.state import Refusal
 from gcs.server.strict_json import finite_or_none, strict_json
-from gcs.server import schemas
-from gcs.server.schemas import ok
 from gcs.ui.alarms import event_level, is_alarm
 from gcs.ui.verdicts import verdict_style_json
 
@@ -447,7 +446,8 @@ def create_app(session: StationSession, operator_token: str, *, hosts: Iterable[
                                          on_wrong_token=wrong_token)
     done = ok(schemas.ActionResultDoc, "done: what the vehicle confirmed")
 
-    @actions.post("/excitation", summary="Switch the multisine excitation on or off", responses=done)
+    @actions.post("/excitation", summary="Switch the multisine excitation on or off",
+                  responses=done)
     def excitation(body: ExcitationRequest, request: Request) -> StrictJSONResponse:
         return _action_response(
             _call("set_excitation", session.set_excitation, body.on, who=_who(request)))

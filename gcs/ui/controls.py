@@ -3,8 +3,10 @@ vehicle's state, and hold-to-confirm for the dangerous actions.
 
 Token gate (``TokenGate``, one per dashboard, shared by its tabs): a tab's controls
 stay locked until it unlocks with the operator token (field + "Unlock"). A wrong token
-says so with the count of tries left; ``max_tries`` wrong tries within ``window_s``
-lock every tab out for ``lockout_s``, with the time left shown. The token field is
+says so with the count of tries left, and goes on the operator log; the lockout is the
+REST API's (``gcs.server.http_guard.GuardLimits``: 5 wrong tries within 60 s lock every
+tab out for 30 s, twice as long each time after), through a ``FailureLimiter`` the
+station shares with the REST server, with the time left shown. The token field is
 masked: viser's text input has no password mode (viser 1.1: ``add_text`` takes label,
 value, multiline, disabled, visible, hint), so the panel's own HTML carries a style
 that draws the field's characters as dots (``-webkit-text-security: disc``, Chromium
@@ -26,7 +28,15 @@ widgets report clicks, not a held button, so "hold" is a second, deliberate pres
 the first press shows what will happen and arms a countdown (``arm_s``, 3-2-1, the
 Confirm button disabled and counting); then Confirm is live for ``window_s``, its
 label counting down; a press then sends, a press during the countdown is refused (a
-double-click never confirms), and after the window it lapses. Cancel withdraws.
+double-click never confirms), and after the window it lapses (``TIMED OUT``: nothing
+was sent; on the operator log). Cancel withdraws. Confirm and Cancel sit above what
+they confirm (a push plan's table is long), so the button is on screen while it is live.
+
+Words: an outcome says what happened (``motor 2 cut to 70 %: the vehicle confirmed``),
+``REFUSED`` only when something refused, ``TIMED OUT`` when nobody confirmed in time; a
+new request clears the last outcome, so an old word never sits under a live Confirm.
+No control carries a hover hint: a tooltip opens over the control above it (it covered
+"Lock controls"); what the boxes mean is written beside them.
 """
 
 from __future__ import annotations
@@ -35,12 +45,13 @@ import hmac
 import math
 import threading
 import time
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 from gcs.contract import parameters as P
+from gcs.server.http_guard import FailureLimiter, GuardLimits
+from gcs.server.state import Refusal
 from gcs.ui import format as fmt
 
 MOTORS = (1, 2, 3, 4)
@@ -64,49 +75,55 @@ class GateAnswer:
 
 
 class TokenGate:
-    """Checks tokens, counts wrong ones, locks out after too many (module docstring)."""
+    """Checks tokens, counts wrong ones, locks out after too many (module docstring).
 
-    def __init__(self, token: str, *, max_tries: int = 5, window_s: float = 60.0,
-                 lockout_s: float = 30.0) -> None:
+    ``limiter``: the station's wrong-token lockout, shared with the REST API (else one
+    of ``limits``, on the clock that ``check`` is given); the dashboard's tabs count as
+    one client, ``key``."""
+
+    def __init__(self, token: str, limiter: FailureLimiter | None = None, *,
+                 limits: GuardLimits | None = None, key: str = "dashboard") -> None:
         if not isinstance(token, str) or not token:
             raise ValueError("the dashboard needs a non-empty operator token")
-        if max_tries < 1 or not window_s > 0 or not lockout_s > 0:
-            raise ValueError("max_tries >= 1, window_s > 0 and lockout_s > 0")
-        self.max_tries = int(max_tries)
-        self.window_s = float(window_s)
-        self.lockout_s = float(lockout_s)
+        self._now = 0.0
+        self.limiter = limiter if limiter is not None else FailureLimiter(
+            limits, clock=lambda: self._now)
+        self.limits = self.limiter.limits
+        self.key = key
         self._token = token
         self._lock = threading.Lock()
-        self._wrong: deque[float] = deque()
-        self._locked_until = -math.inf
+
+    @property
+    def max_tries(self) -> int:
+        return self.limits.failures
 
     def locked_out(self, now: float) -> float | None:
         """Seconds of lockout left (None: not locked out)."""
         with self._lock:
-            left = self._locked_until - now
+            self._now = now
+            left = self.limiter.retry_after_s(self.key)
         return left if left > 0 else None
 
     def check(self, entered: str, now: float) -> GateAnswer:
         with self._lock:
-            left = self._locked_until - now
+            self._now = now
+            left = self.limiter.retry_after_s(self.key)
             if left > 0:
                 return GateAnswer(False, f"too many wrong tokens: locked out, try again in "
                                          f"{math.ceil(left):.0f} s", left)
             if not entered:
                 return GateAnswer(False, "enter the operator token, then press Unlock")
             if token_matches(entered, self._token):
-                self._wrong.clear()
+                self.limiter.succeeded(self.key)
                 return GateAnswer(True, "unlocked")
-            while self._wrong and self._wrong[0] <= now - self.window_s:
-                self._wrong.popleft()
-            self._wrong.append(now)
-            if len(self._wrong) >= self.max_tries:
-                self._wrong.clear()
-                self._locked_until = now + self.lockout_s
+            lock_s = self.limiter.failed(self.key)
+            if lock_s:
                 return GateAnswer(False, f"wrong token: {self.max_tries} wrong tries, locked "
-                                         f"out for {self.lockout_s:.0f} s", self.lockout_s)
-            return GateAnswer(False, f"wrong token ({len(self._wrong)} of {self.max_tries} "
-                                     f"tries; then locked out for {self.lockout_s:.0f} s)")
+                                         f"out for {lock_s:.0f} s", lock_s)
+            tries = self.limiter.failures(self.key)
+            return GateAnswer(False, f"wrong token ({tries} of {self.max_tries} tries within "
+                                     f"{self.limits.window_s:.0f} s; then locked out for "
+                                     f"{self.limits.lock_s:.0f} s)")
 
 
 # -- hold-to-confirm (pure, clock passed in) ---------------------------------------------
@@ -231,7 +248,7 @@ class OperatorControls:
     def __init__(self, gui: Any, session: Any, who: str, gate: TokenGate, *,
                  clock: Callable[[], float] = time.monotonic,
                  confirm: HoldToConfirm | None = None,
-                 notify: Callable[[str, bool], None] | None = None,
+                 notify: Callable[[str, str], None] | None = None,
                  order: float = 1.0) -> None:
         self.session = session
         self.who = who
@@ -245,23 +262,25 @@ class OperatorControls:
         self._vehicle: Any = None
         self._fault_scale = P.default(P.FAIL_MOT_SCALE)
         self._fault_note: str | None = None
+        self._fault_motor: int | None = None
         self._shown_confirm: tuple | None = None
         self._offered: dict[str, dict] = {}  # action -> {"available", "reason"}
 
         with gui.add_folder("Operator", order=order):
             self.lock_text = gui.add_markdown("**LOCKED**: enter the operator token.")
             gui.add_html(TOKEN_MASK_HTML)
-            self.token = gui.add_text("Operator token", "",
-                                      hint="shown as dots; cleared after every try")
+            self.token = gui.add_text("Operator token", "")
             self.unlock = gui.add_button("Unlock", color="blue")
             self.gate_text = gui.add_html("")
             self.lock_button = gui.add_button("Lock controls", visible=False)
+            self.boxes_note = gui.add_html(
+                '<div style="font-size:0.75em;color:#495057">The boxes show the vehicle\'s '
+                "EXC_ENABLE and FTR_ADAPT; a click asks the vehicle (adaptive on needs a "
+                "confirm).</div>")
             self.excitation = gui.add_checkbox(
-                _flag_label("Excitation", P.EXC_ENABLE, None), False, disabled=True,
-                hint="shows the vehicle's EXC_ENABLE; a click asks it")
+                _flag_label("Excitation", P.EXC_ENABLE, None), False, disabled=True)
             self.adaptive = gui.add_checkbox(
-                _flag_label("Adaptive NDI", P.FTR_ADAPT, None), False, disabled=True,
-                hint="shows the vehicle's FTR_ADAPT; on needs a confirm")
+                _flag_label("Adaptive NDI", P.FTR_ADAPT, None), False, disabled=True)
             self.fault_motor = gui.add_dropdown("Fault motor", tuple(str(m) for m in MOTORS),
                                                 initial_value="1", disabled=True)
             self.fault = gui.add_button("Inject fault…", color="orange", disabled=True)
@@ -269,11 +288,11 @@ class OperatorControls:
             self.push_source = gui.add_dropdown("Push source", SOURCES,
                                                 initial_value="station", disabled=True)
             self.review_push = gui.add_button("Review push…", disabled=True)
-            self.prompt = gui.add_markdown("", visible=False)
             self.countdown = gui.add_progress_bar(0.0, visible=False, color="orange")
             self.confirm_button = gui.add_button("Confirm", color="red", visible=False,
                                                  disabled=True)
             self.cancel = gui.add_button("Cancel", visible=False, disabled=True)
+            self.prompt = gui.add_markdown("", visible=False)
             self.result = gui.add_markdown("")
             self.not_offered = gui.add_markdown("", visible=False)
         self.controls = (self.excitation, self.adaptive, self.fault_motor, self.fault,
@@ -307,6 +326,13 @@ class OperatorControls:
         """Try ``entered``: unlock, or say why not (a wrong token, a lockout)."""
         answer = self.gate.check(entered, self._clock())
         self.token.value = ""  # never leave a token on screen
+        if not answer.ok and entered:
+            note = getattr(self.session, "note_operator", None)
+            if note is not None:
+                try:
+                    note(self.who, "operator token", answer.message)
+                except Exception:  # the log failed: the refusal stands
+                    pass
         if not answer.ok:
             self.gate_text.content = (
                 f'<b class="gcs-gate-refused" style="color:{fmt.LEVEL_COLORS["alarm"]}">'
@@ -469,6 +495,7 @@ class OperatorControls:
             return
         who, session = self.who, self.session
         if pending.action == "fault":
+            self._fault_motor = pending.arg
             self._run("fault", lambda: session.inject_fault(pending.arg, who, confirm=True))
         elif pending.action == "adaptive":
             self._run("adaptive", lambda: session.set_adaptive(True, who, confirm=True))
@@ -488,7 +515,16 @@ class OperatorControls:
         with self._lock:
             lapsed = self._confirm.take_lapsed()
         if lapsed is not None:
-            self._show_result(False, f"{lapsed.what}: not confirmed in time, cancelled")
+            text = (f"{lapsed.what}: not confirmed within {self._confirm.window_s:.0f} s, "
+                    "withdrawn; nothing was sent")
+            self._show_outcome("timeout", text)
+            note = getattr(self.session, "note_operator", None)
+            if note is not None:
+                try:
+                    note(self.who, lapsed.action, text, {"what": lapsed.what},
+                         Refusal.UNCONFIRMED)
+                except Exception:
+                    pass
 
     def pending_view(self) -> ConfirmView:
         with self._lock:
@@ -498,6 +534,7 @@ class OperatorControls:
     def _ask(self, pending: _Pending, prompt: str) -> None:
         if not self._check_unlocked():
             return
+        self.result.content = ""  # the last outcome is not this request's
         with self._lock:
             self._confirm.request(pending, self._clock())
             self.prompt.content = (
@@ -553,6 +590,12 @@ class OperatorControls:
                 self._busy = None
         text = f"{result.action}: {result.message}"
         detail = result.detail if isinstance(result.detail, dict) else {}
+        if result.ok and action == "fault":
+            text = (f"fault: motor {self._fault_motor} cut to "
+                    f"{100 * self._fault_scale:.0f} % of its effectiveness; the vehicle "
+                    "confirmed")
+        elif result.ok and action == "clear fault":
+            text = "clear fault: every motor back to full effectiveness; the vehicle confirmed"
         readback = detail.get("readback")
         after = detail.get("after")
         if readback:
@@ -565,9 +608,15 @@ class OperatorControls:
         return result
 
     def _show_result(self, ok: bool, text: str) -> None:
-        self.result.content = ("**OK** " if ok else "**REFUSED** ") + text
+        self._show_outcome("ok" if ok else "refused", text)
+
+    OUTCOME_WORDS = {"ok": "DONE", "refused": "REFUSED", "timeout": "TIMED OUT"}
+
+    def _show_outcome(self, kind: str, text: str) -> None:
+        """``kind``: ``ok`` (it happened), ``refused`` or ``timeout`` (nobody confirmed)."""
+        self.result.content = f"**{self.OUTCOME_WORDS[kind]}** {text}"
         if self._notify is not None:
-            self._notify(text.split("\n", 1)[0], ok)
+            self._notify(text.split("\n", 1)[0], kind)
 
     def report(self, ok: bool, text: str) -> None:
         """Show another panel's outcome (the alarms', the export's) here."""

@@ -22,7 +22,9 @@ so the vehicle stays centred in what is left, and each docked column can be
 collapsed to a strip from its header. viser's share button is switched off
 (``configure_theme(show_share_button=False)``); its "configuration & diagnostics"
 menu (server URL, dev settings, scene tree) has no switch in viser 1.1, so a
-page-wide style hides its header button (``HIDE_VISER_MENU_CSS``).
+page-wide style hides its header button; the same element keeps the status strip on
+screen while the panel scrolls and gives viser's text inputs the ids their labels
+name (``gcs.ui.page``).
 
 Threads: ``StationSession`` calls ``_on_snapshot`` on its publisher thread; it only
 stores the latest snapshot and wakes the update thread. That thread pushes the newest
@@ -53,18 +55,27 @@ import viser
 from gcs.estimator.model import RegressionModel, model_for
 from gcs.ui import origin
 from gcs.ui import status as status_mod
-from gcs.ui.alarms import AlarmPanel, alarm_rows, alarms_html
+from gcs.ui.alarms import AlarmPanel, alarm_rows, alarms_html, is_alarm, watch_notes
 from gcs.ui.controls import HoldToConfirm, OperatorControls, TokenGate
 from gcs.ui.export import ExportPanel
-from gcs.ui.plots import FlownModel, PlotsPanel, plot_data, readout_html
+from gcs.ui.page import PAGE_HTML
+from gcs.ui.plots import (
+    FlownModel,
+    PlotsPanel,
+    UnusedEstimates,
+    plot_data,
+    readout_html,
+    unused_reason,
+)
 from gcs.ui.scene import SceneView
 from gcs.ui.status import LinkAssessor, StatusPanel, status_view, stopped_html
 
 WIDE_PX = 1100
-HIDE_VISER_MENU_CSS = (
-    "<style>button:has(svg.tabler-icon-adjustments),"
-    "button:has(svg.tabler-icon-arrow-back){display:none!important}</style>")
-"""Hides viser's "configuration & diagnostics" toggle (a tabler "adjustments" icon)."""
+NOTIFICATIONS = {"ok": ("Done", "green", 6.0), "refused": ("Refused", "red", 6.0),
+                 "timeout": ("Timed out", "orange", 8.0), "alarm": ("Alarm", "red", 20.0),
+                 "info": ("Information", "blue", 10.0)}
+"""A pop-up's title, colour and seconds shown, by kind: an action's outcome (done,
+refused, timed out), a new change alarm, information (a motor's recovery)."""
 
 
 @dataclass(frozen=True)
@@ -101,14 +112,14 @@ class ClientView:
         gui = client.gui
         who = f"dashboard:{client.client_id}"
 
-        def notify(text: str, ok: bool) -> None:
+        def notify(text: str, kind: str) -> None:
+            title, color, seconds = NOTIFICATIONS.get(kind, NOTIFICATIONS["info"])
             try:
-                client.add_notification("OK" if ok else "Refused", text,
-                                        auto_close_seconds=6.0,
-                                        color="green" if ok else "red")
+                client.add_notification(title, text, auto_close_seconds=seconds, color=color)
             except Exception:
                 pass  # the tab left
 
+        self.notify = notify
         self.status = StatusPanel(gui, order=0.0)
         self.controls = OperatorControls(
             gui, dashboard.session, who, dashboard.gate, clock=dashboard.clock,
@@ -161,14 +172,14 @@ class Dashboard:
                  plot_window_s: float = 60.0, max_plot_points: int = 120,
                  confirm_arm_s: float = 3.0, confirm_window_s: float = 10.0,
                  clock: Callable[[], float] = time.monotonic, verbose: bool = False,
-                 cards: Any = None) -> None:
+                 cards: Any = None, limiter: Any = None) -> None:
         if not (0 < plot_rate_hz <= 10):
             raise ValueError("plot_rate_hz must be in (0, 10]")
         if not (0 < scene_rate_hz <= 60 and 0 < status_rate_hz <= 60):
             raise ValueError("scene_rate_hz and status_rate_hz must be in (0, 60]")
         if not plot_window_s > 0 or max_plot_points < 3:
             raise ValueError("plot_window_s must be positive and max_plot_points >= 3")
-        self.gate = TokenGate(operator_token)
+        self.gate = TokenGate(operator_token, limiter)  # the REST API's lockout, if shared
         self.session = session
         self.cards = cards  # the test cards (gcs.card.service.CardService), or None
         self.host = host
@@ -199,6 +210,8 @@ class Dashboard:
         self.updates = 0
         self.plot_updates = 0
         self.last_status: status_mod.StatusView | None = None
+        self._announced: set[int] | None = None  # change events already popped up
+        self._unused = UnusedEstimates(plot_window_s + 5.0)
 
     # -- lifecycle -------------------------------------------------------------------------
     def start(self) -> Dashboard:
@@ -210,7 +223,7 @@ class Dashboard:
         self.server.gui.configure_theme(control_width="medium", show_logo=False,
                                         show_share_button=False)
         self.server.gui.set_panel_label("gcs station")
-        self.server.gui.add_html(HIDE_VISER_MENU_CSS, order=-1.0)
+        self.server.gui.add_html(PAGE_HTML, order=-1.0)
         self.scene = SceneView(self.server, self.model.frame)
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
@@ -282,6 +295,7 @@ class Dashboard:
     def _on_snapshot(self, snapshot: Any) -> None:
         with self._lock:
             self._latest = snapshot
+        self._unused.note(snapshot)
         self._fresh.set()
 
     # -- clients ---------------------------------------------------------------------------
@@ -373,28 +387,49 @@ class Dashboard:
 
     def refresh_plots(self, snap: Any, views: list[ClientView] | None = None) -> None:
         """Push the plots, readouts and alarm list of ``snap`` (to ``views``, or all)."""
-        data, readouts, alarms = self._frames(snap)
+        data, readouts, alarms, reasons = self._frames(snap)
         for v in self.views() if views is None else views:
-            v.plots.show(data, readouts)
+            v.plots.show(data, readouts, reasons)
             v.alarms.show(snap.events, alarms)
             if v.card is not None:
                 v.card.show()
+        if views is None:
+            self._announce(snap.events)
         self.plot_updates += 1
 
-    def _frames(self, snap: Any) -> tuple[dict, dict, str]:
+    def _announce(self, events: Any) -> None:
+        """A pop-up on every tab for each change event new since the last look: an
+        alarm in red, a recovery as information (the strip and the list say it too,
+        but the list may be scrolled out of sight)."""
+        ids = {e.id for e in events}
+        if self._announced is None:  # what was there before this dashboard: no pop-up
+            self._announced = ids
+            return
+        for event in events:
+            if event.id in self._announced:
+                continue
+            self._announced.add(event.id)
+            kind = "alarm" if is_alarm(event) else "info"
+            for v in self.views():
+                v.notify(f"{event.text} ({event.source}, #{event.id})", kind)
+
+    def _frames(self, snap: Any) -> tuple[dict, dict, str, dict]:
         history = self.session.history(self.plot_window_s + 5.0)
         t = history.get("t") or []
         t_end = snap.vehicle_time_s if snap.vehicle_time_s is not None else (
             float(t[-1]) if t else 0.0)
-        data, readouts = {}, {}
+        data, readouts, reasons = {}, {}, {}
         for axis_model in self.model.axes:
             axis = axis_model.axis
             data[axis] = plot_data(history, axis_model.motor_parameters, t_end,
                                    self.plot_window_s, self.max_plot_points, self._flown,
-                                   snap.params)
+                                   snap.params, self._unused)
+            reasons[axis] = unused_reason(
+                axis, (snap.verdict("station", axis), snap.verdict("onboard", axis)))
             readouts[axis] = readout_html(
                 axis_model, snap.station.get(axis), snap.onboard.get(axis),
                 (snap.verdict("station", axis), snap.verdict("onboard", axis)), snap.params,
                 t_end)
         rows, more = alarm_rows(snap.events)
-        return data, readouts, alarms_html(rows, more)
+        notes = watch_notes(self.model, lambda axis: snap.verdict("station", axis))
+        return data, readouts, alarms_html(rows, more, notes), reasons

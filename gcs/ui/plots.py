@@ -8,7 +8,14 @@ What a plot draws, per term of the axis (one colour per term, ``format.PARAMETER
 - the vehicle's onboard estimate, dashed, with its (lighter) ±2σ band;
 - the model the vehicle flies (its ``NDI_*`` parameters, as the station last read
   them), dotted: where an estimate leaves it, the NDI flies a model the data no
-  longer supports.
+  longer supports;
+- while a source's estimate is not usable (not excited, warming up, collinear...):
+  what it holds all the same, in grey (``UNUSED_COLOR``, thin and dashed), with the
+  reason written on the plot (``unused_reason``), so an unexcited hover of a minute
+  does not leave the plots showing the flown model alone while the readout gives
+  numbers. The session's history keeps only usable values (the recording's estimates
+  are the trusted ones); the dashboard keeps the rest itself, for its window
+  (``UnusedEstimates``).
 
 The x axis is vehicle time in seconds before the newest sample (-60 ... 0; the
 readout gives the newest vehicle time), so its extent is the same at every update;
@@ -50,9 +57,14 @@ import numpy as np
 
 from gcs.contract import parameters as P
 from gcs.ui import format as fmt
+from gcs.ui.verdicts import POORLY_DETERMINED, STYLES, poor_terms_text, style_of
 
 SOURCES = ("station", "onboard")
-SERIES_PER_TERM = 7  # station value, -2σ, +2σ; onboard value, -2σ, +2σ; flown
+SERIES_PER_TERM = 9  # station value, -2σ, +2σ; onboard value, -2σ, +2σ; flown;
+# station and onboard values while not usable (grey)
+UNUSED_COLOR = (134, 142, 150)
+UNUSED_GAP_S = 1.5
+"""A grey value is drawn at a point when an unusable estimate was seen this recently."""
 BAND_CLAMP = 1.0
 UNITS = "rad/s²/µs"
 TIME_TITLE = "vehicle time, s before the newest sample"
@@ -140,12 +152,73 @@ class FlownModel:
         return out
 
 
+class UnusedEstimates:
+    """The values of estimates that are not usable, as successive snapshots held them
+    (what the session's history leaves out), over the last ``keep_s`` of vehicle time."""
+
+    def __init__(self, keep_s: float = 65.0) -> None:
+        self.keep_s = float(keep_s)
+        self._rows: deque[tuple[float, dict[str, float]]] = deque()
+
+    def note(self, snap: Any) -> None:
+        t = snap.vehicle_time_s
+        if t is None or not math.isfinite(t):
+            return
+        if self._rows and t < self._rows[-1][0]:
+            self._rows.clear()  # the vehicle restarted
+        if self._rows and t == self._rows[-1][0]:
+            return
+        row = {}
+        for source in SOURCES:
+            for est in getattr(snap, source, {}).values():
+                if est.ok:
+                    continue
+                for name, v in zip(est.parameters, est.values, strict=True):
+                    if math.isfinite(v):
+                        row[f"{source}.{name}"] = float(v)
+        self._rows.append((float(t), row))
+        while len(self._rows) > 1 and self._rows[0][0] < t - self.keep_s:
+            self._rows.popleft()
+
+    def at(self, key: str, x: np.ndarray) -> np.ndarray:
+        """``key``'s unusable value at each ``x`` (NaN where none was seen within
+        ``UNUSED_GAP_S`` before it)."""
+        rows = list(self._rows)
+        if not rows:
+            return np.full(len(x), np.nan)
+        t = np.array([r[0] for r in rows])
+        v = np.array([r[1].get(key, np.nan) for r in rows])
+        j = np.searchsorted(t, x, side="right") - 1
+        out = np.full(len(x), np.nan)
+        ok = (j >= 0) & (x - t[np.maximum(j, 0)] <= UNUSED_GAP_S)
+        out[ok] = v[j[ok]]
+        return out
+
+
+def unused_reason(axis: str, verdicts: Sequence[Any]) -> str:
+    """What the plot of ``axis`` says while a source's estimate is not usable (empty:
+    both usable): ``station: not excited: grey, not to be used``."""
+    parts = []
+    for source, verdict in zip(SOURCES, verdicts, strict=True):
+        if verdict is None:
+            continue
+        style = style_of(verdict)
+        if not style.usable:
+            why = f" ({verdict.reasons[0]})" if verdict.reasons else ""
+            parts.append(f"{source} {style.word}{why}")
+    if not parts:
+        return ""
+    return f"{axis}: " + "; ".join(parts) + ": drawn grey, not to be used"
+
+
 def plot_data(history: Mapping[str, Sequence], parameters: Sequence[str], t_end: float,
               window_s: float, max_points: int = 120,
               flown: FlownModel | None = None,
-              params: Mapping[str, float] | None = None) -> tuple[np.ndarray, ...]:
+              params: Mapping[str, float] | None = None,
+              unused: UnusedEstimates | None = None) -> tuple[np.ndarray, ...]:
     """uPlot data for ``parameters`` (``plot_series``'s order): x, then per term its
-    ``SERIES_PER_TERM`` series, from ``StationSession.history`` (module docstring)."""
+    ``SERIES_PER_TERM`` series, from ``StationSession.history`` and, for the grey
+    values of unusable estimates, ``unused`` (module docstring)."""
     t = np.asarray(history.get("t", []), dtype=float)
     order = np.argsort(t, kind="stable")
     t = t[order]
@@ -165,6 +238,9 @@ def plot_data(history: Mapping[str, Sequence], parameters: Sequence[str], t_end:
             out.append(flown.at(p, x, current))
         else:
             out.append(np.full(len(x), np.nan if current is None else float(current)))
+        for source in SOURCES:
+            out.append(unused.at(f"{source}.{p}", x + t_end) if unused is not None
+                       else np.full(len(x), np.nan))
     return tuple(out)
 
 
@@ -216,6 +292,12 @@ def plot_series(parameters: Sequence[str]) -> tuple[tuple[dict, ...], tuple[dict
                           "fill": fmt.rgb(color, 0.08 if onboard else 0.18)})
         series.append({"label": f"{p} flown", "stroke": fmt.rgb(color, 0.9), "width": 1.25,
                        "dash": (1.5, 3.0), "points": {"show": False}})
+        for source in SOURCES:
+            series.append({"label": f"{p} {source} not usable",
+                           "stroke": fmt.rgb(UNUSED_COLOR, 0.9),
+                           "width": 1.25 if source == "onboard" else 1.75,
+                           "dash": (4.0, 3.0) if source == "onboard" else (8.0, 3.0),
+                           "points": {"show": False}})
     return tuple(series), tuple(bands)
 
 
@@ -237,23 +319,44 @@ PLOT_CURSOR = {"drag": {"x": False, "y": False, "setScale": False}}
 def legend_html() -> str:
     return ('<div style="font-size:0.75em;color:#495057">station <b>solid</b>, onboard '
             "<b>dashed</b>, flown model <b>dotted</b>, bands ±2σ; each term's colour as in "
-            "its table</div>")
+            'its table; <b style="color:#868e96">grey</b>: not usable (why: on the plot)'
+            "</div>")
+
+
+def reason_html(text: str) -> str:
+    """The line over a plot saying why some of it is grey (an empty line when not)."""
+    return (f'<div class="gcs-plot-reason" style="font-size:0.72em;min-height:1.1em;'
+            f'color:{fmt.LEVEL_COLORS["warn"]};line-height:1.1">{fmt.esc(text)}</div>')
 
 
 def _verdict(source: str, verdict: Any, estimate: Any) -> str:
+    """``station ok`` in the verdict's one colour (``gcs.ui.verdicts``), ``✗`` when not
+    usable; its reasons on hover, and in the readout's note."""
     if verdict is None:
         word = "—" if estimate is None else estimate.status.replace("_", " ")
         return f'{source} <span style="color:#868e96">{fmt.esc(word)}</span>'
-    level = "ok" if verdict.usable else ("off" if verdict.word == "stale" else "warn")
-    why = list(verdict.reasons)
-    if verdict.poorly_determined:
-        level = "warn" if verdict.usable else level
-        why.append(f"poorly determined: {', '.join(verdict.poorly_determined)}")
-    title = f' title="{fmt.esc("; ".join(why))}"' if why else ""
-    word = verdict.word + ("" if verdict.usable else " ✗")
-    state = "usable" if verdict.usable else "unusable"
-    return (f'{source} <b class="gcs-verdict gcs-verdict-{state}"{title} '
-            f'style="color:{fmt.LEVEL_COLORS[level]}">{fmt.esc(word)}</b>')
+    style = style_of(verdict)
+    title = f' title="{fmt.esc("; ".join(verdict.reasons))}"' if verdict.reasons else ""
+    word = style.word + ("" if style.usable else " ✗")
+    state = "usable" if style.usable else "unusable"
+    return (f'{source} <b class="gcs-verdict gcs-verdict-{state} {style.css}"{title} '
+            f'style="color:{style.color}">{fmt.esc(word)}</b>')
+
+
+def _cell(est: Any, p: str, verdict: Any) -> str:
+    """A term's ``value ± 2σ`` (HTML), marked in amber with its relative bound when
+    the verdict names it poorly determined."""
+    if est is None or p not in est.parameters:
+        return "—"
+    text = fmt.esc(fmt.pm(est.named()[p], est.named_sigmas()[p]))
+    poor = {} if verdict is None or not verdict.usable else verdict.poorly_determined
+    if p not in poor:
+        return text
+    rel = poor[p]
+    bound = f"±{100 * rel:.0f} %" if math.isfinite(rel) else "±∞"
+    color = STYLES[POORLY_DETERMINED].color
+    return (f'{text} <span class="gcs-poor" style="color:{color};font-weight:700">'
+            f"({bound} poor)</span>")
 
 
 def readout_html(axis_model: Any, station: Any, onboard: Any, verdicts: Sequence[Any],
@@ -273,22 +376,26 @@ def readout_html(axis_model: Any, station: Any, onboard: Any, verdicts: Sequence
             f"<th {pad}>flown</th></tr>"]
     others = [p for p in axis_model.parameters if p not in motor]
     for p in (*motor, *others):
-        cells = []
-        for est in (station, onboard):
-            if est is None or p not in est.parameters:
-                cells.append("—")
-            else:
-                cells.append(fmt.pm(est.named()[p], est.named_sigmas()[p]))
+        cells = [_cell(est, p, v) for est, v in zip((station, onboard), verdicts, strict=True)]
         flown = params.get(P.model_param_name(p))
         name = (f'<b style="color:{fmt.rgb(colors[p])}">{fmt.esc(p)}</b>' if p in colors
                 else fmt.esc(p))
         style = "" if p in colors else ' style="color:#868e96"'
         rows.append(f"<tr{style}><td>{name}</td>" + "".join(
-            f'<td style="padding-left:6px">{fmt.esc(c)}</td>'
-            for c in (*cells, fmt.value(flown))) + "</tr>")
-    why = [f"{src}: {'; '.join(v.reasons)}" for src, v in zip(SOURCES, verdicts, strict=True)
-           if v is not None and not v.usable and v.reasons]
-    note = (f'<div style="color:#e67700">{fmt.esc(" · ".join(why))}</div>' if why else "")
+            f'<td style="padding-left:6px">{c}</td>'
+            for c in (*cells, fmt.esc(fmt.value(flown)))) + "</tr>")
+    notes = []
+    for src, v in zip(SOURCES, verdicts, strict=True):
+        if v is None:
+            continue
+        style = style_of(v)
+        if not style.usable and v.reasons:
+            notes.append((style, f"{src} {style.word}: {'; '.join(v.reasons)}"))
+        elif poor_terms_text(v):
+            notes.append((style, f"{src} {style.word}: {poor_terms_text(v)} at 2σ "
+                                 "(left out of a push unless named)"))
+    note = "".join(f'<div class="gcs-readout-note" style="color:{s.color};white-space:normal">'
+                   f"{fmt.esc(text)}</div>" for s, text in notes)
     return (f'<div class="gcs-readout" data-axis="{fmt.esc(axis)}" '
             'style="font-size:0.72em;line-height:1.2;font-variant-numeric:tabular-nums;'
             'margin:2px 0 6px 0">'
@@ -305,6 +412,7 @@ class PlotsPanel:
         self.handles: dict[str, Any] = {}
         self.readouts: dict[str, Any] = {}
         self.ranges: dict[str, tuple[float, float]] = {}
+        self.reasons: dict[str, Any] = {}
         self._shown: dict[str, str] = {}
         gui.add_html(legend_html(), order=order)
         last = len(model.axes) - 1
@@ -314,6 +422,7 @@ class PlotsPanel:
             series, bands = plot_series(params)
             empty = plot_data({}, params, 0.0, window_s, max_points)
             self.ranges[axis] = plot_range(())
+            self.reasons[axis] = gui.add_html(reason_html(""), order=order + 0.5 + 2 * k)
             self.handles[axis] = gui.add_uplot(
                 empty, series, bands=bands, scales=plot_scales(self.ranges[axis]),
                 axes=plot_axes(axis, time_title=k == last), cursor=PLOT_CURSOR,
@@ -323,7 +432,12 @@ class PlotsPanel:
                 readout_html(axis_model, None, None, (None, None), {}), order=order + 2 + 2 * k)
 
     def show(self, data: Mapping[str, tuple[np.ndarray, ...]],
-             readouts: Mapping[str, str]) -> None:
+             readouts: Mapping[str, str], reasons: Mapping[str, str] | None = None) -> None:
+        for axis, text in (reasons or {}).items():
+            html = reason_html(text)
+            if self._shown.get(f"reason.{axis}") != html:
+                self.reasons[axis].content = html
+                self._shown[f"reason.{axis}"] = html
         for axis, d in data.items():
             y_range = plot_range(d, self.ranges[axis])
             if y_range != self.ranges[axis]:  # rebuilds the chart: rarely (hysteresis)

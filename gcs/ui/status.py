@@ -43,13 +43,13 @@ from __future__ import annotations
 import itertools
 import math
 from collections import deque
-from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import PurePath
 from typing import Any
 
 from gcs.storage import size_text
 from gcs.ui import format as fmt
+from gcs.ui.alarms import alarm_counts
 
 IMU_TYPES = ("HIGHRES_IMU", "SCALED_IMU", "RAW_IMU")
 """The messages whose rate is the IMU rate (the fastest of them), as the link counts it."""
@@ -164,12 +164,6 @@ def signing_chip(link: Any) -> tuple[str, str, str]:
     if rejected:
         return f"REJECTING ({rejected})", "warn", tip
     return "n/a", "off", "the link does not say whether it is signed"
-
-
-def alarm_counts(events: Iterable[Any]) -> tuple[int, int]:
-    """(active, of which not acknowledged) change events."""
-    active = [e for e in events if e.state != "cleared"]
-    return len(active), sum(1 for e in active if e.state == "active")
 
 
 def _banner(snap: Any, link: LinkState, now_s: float) -> Banner | None:
@@ -293,12 +287,18 @@ def status_view(snap: Any | None, link: LinkState | None, now_s: float) -> Statu
     else:
         chips.append(fmt.chip("FAULT", "none", "ok" if vehicle.failure_injection is not None
                               else "off"))
-    active, new = alarm_counts(snap.events)
-    if active:
-        chips.append(fmt.chip("ALARMS", f"{active} ACTIVE" + (f" · {new} NEW" if new else ""),
-                              "alarm" if new else "warn"))
+    force, new, recovered = alarm_counts(snap.events)
+    if new:
+        chips.append(fmt.chip("ALARMS", f"{force} ACTIVE · {new} NEW", "alarm",
+                              "change alarms in force; NEW: not acknowledged yet"))
+    elif force:
+        chips.append(fmt.chip("ALARMS", f"{force} ACKNOWLEDGED", "warn",
+                              "change alarms in force, every one acknowledged"))
     else:
-        chips.append(fmt.chip("ALARMS", "none", "ok"))
+        chips.append(fmt.chip("ALARMS", "none" + (f" · {recovered} RECOVERED" if recovered
+                                                  else ""), "ok",
+                              "no change alarm in force" + (
+                                  "; recoveries are information" if recovered else "")))
     text, level, tip = signing_chip(snap.link)
     chips.append(fmt.chip("SIGNING", text, level, tip))
     chips.append(rec_chip(snap))
