@@ -330,10 +330,12 @@ def _add_demo_command(sub: argparse._SubParsersAction) -> None:
         vehicle.firmware.start_estimation()
         endpoint = VehicleEndpoint(vehicle, vehicle_side,
                                    signing_key=settings.signing_key_bytes)
+        from gcs.card.card import DEMO_CARD
+
         return _run_station_beside(
             lambda stop: run_endpoint(vehicle, endpoint, math.inf, should_stop=stop.is_set),
             endpoint.close, settings, args, "demo",
-            f"simulated vehicle (seed {args.seed}) on {vehicle_side}")
+            f"simulated vehicle (seed {args.seed}) on {vehicle_side}", card=DEMO_CARD)
 
     demo.set_defaults(handler=run)
 
@@ -498,7 +500,7 @@ def _vehicle_connection(station_connection: str) -> str | None:
 
 
 def _run_station_beside(source, close, settings, args: argparse.Namespace, command: str,
-                        vehicle: str) -> int:
+                        vehicle: str, card: str | None = None) -> int:
     """The station, with ``source(stop_event)`` (the simulated vehicle, a replay)
     feeding it on a thread of its own once the station listens (nothing the source
     sends first is lost); the source is stopped and ``close()``d after."""
@@ -508,7 +510,7 @@ def _run_station_beside(source, close, settings, args: argparse.Namespace, comma
     feeding = threading.Thread(target=source, args=(stop,), daemon=True)
     try:
         return _run_station(settings, args, command, not args.no_dashboard, vehicle,
-                            on_started=feeding.start)
+                            on_started=feeding.start, card=card)
     finally:
         stop.set()
         if feeding.is_alive():
@@ -516,8 +518,30 @@ def _run_station_beside(source, close, settings, args: argparse.Namespace, comma
         close()
 
 
+def token_origin_text(origin: dict[str, str] | None) -> str:
+    """Where the operator token came from, in words (never the token): ``given on the
+    command line``, ``read from the file given on the command line``, ``from the
+    environment (GCS_OPERATOR_TOKEN)``, ``read from the file named in the settings file
+    gcs.toml``."""
+    origin = origin or {}
+    for name in ("operator_token_file", "operator_token"):
+        where = origin.get(name, "default")
+        if where == "default":
+            continue
+        file = name == "operator_token_file"
+        if where == "command line":
+            return ("read from the file given on the command line" if file
+                    else "given on the command line")
+        if where.startswith("GCS_"):
+            return (f"read from the file named in the environment ({where})" if file
+                    else f"from the environment ({where})")
+        return (f"read from the file named in the settings file {where}" if file
+                else f"from the settings file {where}")
+    return "from the settings"
+
+
 def _run_station(settings, args: argparse.Namespace, command: str, dashboard: bool,
-                 vehicle: str, on_started=None) -> int:
+                 vehicle: str, on_started=None, card: str | None = None) -> int:
     from gcs.server.station import Station
 
     duration = args.duration
@@ -525,7 +549,7 @@ def _run_station(settings, args: argparse.Namespace, command: str, dashboard: bo
         print(f"gcs {command}: error: --duration must be positive", file=sys.stderr)
         return 2
     station = Station(settings, dashboard=dashboard,
-                      say=lambda text: print(f"gcs {command}: {text}", flush=True))
+                      say=lambda text: print(f"gcs {command}: {text}", flush=True), card=card)
     try:
         station.start()
     except (RuntimeError, OSError, ValueError) as exc:
@@ -543,7 +567,7 @@ def _run_station(settings, args: argparse.Namespace, command: str, dashboard: bo
         if station.token_generated:
             print(f"  operator token (this run only): {station.token}")
         else:
-            print("  operator token: from the settings")
+            print(f"  operator token: {token_origin_text(getattr(args, 'origin', None))}")
         print("  Ctrl-C to stop" if duration is None else f"  running for {duration:g} s",
               flush=True)
         with _stop_on_terminate(station) as terminated:

@@ -224,7 +224,7 @@ def test_the_countdown_and_the_card_over_rest(tmp_path):
             assert status == 200 and {t["term"] for t in body["terms"]} == {
                 "Br", "Cr", "Bp", "Cp"}
             assert _rest(base, "/api/card/start", body={})[0] == 401  # no token
-            assert _rest(base, "/api/card/start", "not-the-token-at-all", {})[0] == 401
+            assert _rest(base, "/api/card/start", "not-the-token-at-all", {})[0] == 403
             status, body = _rest(base, "/api/card/start", TOKEN, {})
             assert status == 200 and body["run"]["state"] == "running", body
 

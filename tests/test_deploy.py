@@ -130,7 +130,7 @@ def test_the_station_unit_starts_the_station_on_loopback_with_the_credential(tmp
             proc.wait()
     assert proc.returncode == 0, out
     assert health is not None and "link" in health, out
-    assert "operator token: from the settings" in out and TOKEN not in out
+    assert "operator token: read from the file" in out and TOKEN not in out
     assert f"REST API   http://127.0.0.1:{rest}" in out
     assert list((state / "sessions").iterdir()), "no session recorded"
 

@@ -123,3 +123,39 @@ def test_a_killed_session_still_gives_a_report(tmp_path):
     path = report.write_archive(empty, tmp_path / "empty.zip", MODEL)
     with zipfile.ZipFile(path) as archive:
         assert "No estimates were recorded." in archive.read("report.html").decode()
+
+
+def test_legends_sit_beside_the_data_and_the_log_keeps_what_sent_nothing(tmp_path,
+                                                                        monkeypatch):
+    """Issue 20, finding 6: the roll figure's legend hid the fault step, and the
+    operator log left out the expired push plans and the wrong tokens."""
+    folder = _session(tmp_path)
+    with (folder / "events.jsonl").open("a") as f:
+        for who, action, message, refusal in (
+                ("dashboard:1", "push", "push plan ab12: not confirmed within 10 s, "
+                                        "withdrawn; nothing was sent", "unconfirmed"),
+                ("rest:loopback", "operator token", "wrong operator token "
+                                                    "(POST /api/fault)", "invalid")):
+            f.write(json.dumps({"wall_time_s": START_S + 30, "operator": {
+                "wall_time_s": START_S + 30, "who": who, "action": action, "request": {},
+                "ok": False, "message": message, "refusal": refusal}}) + "\n")
+    boxes = []  # (legend, data, figure) extents of every panel with a legend
+    real_png = report._png
+
+    def measured(fig):
+        png = real_png(fig)  # drawn: the extents are known
+        renderer = fig.canvas.get_renderer()
+        boxes.extend((ax.get_legend().get_window_extent(renderer),
+                      ax.get_window_extent(renderer), fig.bbox)
+                     for ax in fig.axes if ax.get_legend() is not None)
+        return png
+
+    monkeypatch.setattr(report, "_png", measured)
+    path = report.write_archive(folder, tmp_path / "session.zip", MODEL, {})
+    page = zipfile.ZipFile(path).read("report.html").decode()
+    assert "not confirmed within 10 s" in page and "<td>not confirmed</td>" in page
+    assert "wrong operator token (POST /api/fault)" in page and "<td>not sent</td>" in page
+    assert len(boxes) >= 3
+    for legend, data, figure in boxes:
+        assert legend.x0 >= data.x1, "a legend over the data"  # beside it, to the right
+        assert legend.x1 <= figure.x1 + 1, "a legend cut off the figure"

@@ -71,11 +71,16 @@ def test_demo_flies_the_vehicle_and_serves_the_station(tmp_path, capsys):
     assert status == 200 and body["ok"], body
     status, body = _post(base + "/api/fault", {"motor": 2, "confirm": False}, TOKEN)
     assert status == 428, body
+    # The demo's own card: its pre-flight expects the fault injection the demo allows
+    # (issue 20: the default card's demanded it refused, so a first card could not pass).
+    card = _get(base + "/api/card")["default_card"]
+    assert card["name"].startswith("Demo") and any(s["kind"] == "fault" for s in card["steps"])
     thread.join(timeout=15.0)
     assert not thread.is_alive() and code == [0]
     captured = capsys.readouterr()
     out = captured.out
-    assert "REST API   http://127.0.0.1:" in out and "operator token: from the settings" in out
+    assert "REST API   http://127.0.0.1:" in out
+    assert "operator token: given on the command line" in out  # not "from the settings"
     assert TOKEN not in out
     assert "gcs demo: warning: --operator-token on the command line is visible" in captured.err
     assert TOKEN not in captured.err
@@ -126,7 +131,7 @@ def test_serve_takes_the_token_from_a_file(tmp_path, capsys):
     thread.join(timeout=10.0)
     assert code == [0]
     captured = capsys.readouterr()
-    assert "operator token: from the settings" in captured.out
+    assert "operator token: read from the file given on the command line" in captured.out
     assert "warning" not in captured.err and TOKEN not in captured.out + captured.err
 
 

@@ -59,6 +59,9 @@ from gcs.contract import parameters as P
 AXIS_BITS = {"roll": 1, "pitch": 2, "yaw": 4}
 SIGNING = ("off", "on", "any")
 DEFAULT_CARD = "default.toml"
+DEMO_CARD = "demo.toml"
+"""``gcs demo``'s card: the default card for a vehicle that allows fault injection
+(the demo's), with its fault test."""
 
 # kind -> {setting: (type, default, check or None, words)}
 _POSITIVE = (lambda v: v > 0, "must be positive")
@@ -264,11 +267,13 @@ def parse_card(data: dict[str, Any], source: str = "", model_terms: tuple[str, .
     return Card(name, tuple(steps), source)
 
 
-def load_card(path: str | Path | None = None, model_terms: tuple[str, ...] = ()) -> Card:
-    """The card in ``path`` (None: the default card shipped with the station)."""
+def load_card(path: str | Path | None = None, model_terms: tuple[str, ...] = (), *,
+              shipped: str = DEFAULT_CARD) -> Card:
+    """The card in ``path`` (None: the card ``shipped`` with the station: the default
+    card, or ``DEMO_CARD``)."""
     if path is None:
-        text = resources.files("gcs.card").joinpath(DEFAULT_CARD).read_text(encoding="utf-8")
-        source = f"default card ({DEFAULT_CARD})"
+        text = resources.files("gcs.card").joinpath(shipped).read_text(encoding="utf-8")
+        source = f"{'default' if shipped == DEFAULT_CARD else 'shipped'} card ({shipped})"
     else:
         text = Path(path).read_text(encoding="utf-8")
         source = str(path)

@@ -189,7 +189,8 @@ class CardRun:
     def predictions(self) -> list[dict[str, Any]]:
         if self._tracker is None:
             return []
-        return [prediction_json(p) for p in self._tracker.predictions().values()]
+        snap = self.session.snapshot()
+        return [prediction_json(p, snap) for p in self._tracker.predictions().values()]
 
     def status(self) -> dict[str, Any]:
         """The run as JSON: state, the current step with its criterion, the pending
@@ -354,19 +355,34 @@ class CardRun:
                              "no attitude yet" if tilt is None else f"tilt {tilt:.1f}°"),
             }
 
+        want_gate = bool(s["failure_injection"])
+        fixes = {  # what would make each check pass, for the operator to change
+            "link": "wait for the vehicle's heartbeat, or check the radio and the link",
+            "signing": (f"set the station's signing to {s['signing']}, or signing = \"any\" "
+                        "in the card"),
+            "parameters": "wait: the station is reading the vehicle's parameters",
+            "failure_gate": (f"set the vehicle's SYS_FAILURE_EN to {int(want_gate)}, or "
+                             f"failure_injection = {str(not want_gate).lower()} in the card"),
+            "armed": "arm the vehicle",
+            "hovering": f"bring the vehicle level (tilt under {s['max_tilt_deg']:g}°)",
+        }
         seen: dict[str, tuple[bool, str]] = {}
+
+        def figures_of() -> dict[str, dict[str, Any]]:
+            return {k: {"ok": ok, "seen": words, **({} if ok else {"fix": fixes[k]})}
+                    for k, (ok, words) in seen.items()}
 
         def all_pass(snap: Any) -> bool:
             seen.clear()
             seen.update(checks(snap))
-            row["figures"] = {k: {"ok": ok, "seen": words} for k, (ok, words) in seen.items()}
+            row["figures"] = figures_of()  # the running step names what fails, at once
             return all(ok for ok, _w in seen.values())
 
         ok = self._until(all_pass, s["timeout_s"])
-        figures = {k: {"ok": v[0], "seen": v[1]} for k, v in seen.items()}
+        figures = figures_of()
         if ok:
             return True, "all pre-flight checks pass", figures
-        failing = [f"{k}: {v[1]}" for k, v in seen.items() if not v[0]]
+        failing = [f"{k}: {v[1]} (to pass: {fixes[k]})" for k, v in seen.items() if not v[0]]
         return False, f"not within {s['timeout_s']:g} s: " + "; ".join(failing), figures
 
     def _step_excitation(self, step: Step, row: dict) -> tuple[bool, str, dict]:

@@ -65,7 +65,8 @@ class CardService:
             return run.predictions()
         if self._tracker is None:
             return []
-        return [prediction_json(p) for p in self._tracker.predictions().values()]
+        snap = self.session.snapshot()
+        return [prediction_json(p, snap) for p in self._tracker.predictions().values()]
 
     def status(self) -> dict[str, Any]:
         run = self.run

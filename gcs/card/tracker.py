@@ -137,16 +137,53 @@ class AccuracyTracker:
             return self._predictor.predictions(self._vehicle_t)
 
 
-def prediction_json(p: TermPrediction) -> dict[str, Any]:
-    """One forecast as JSON (numbers finite or None; ``text`` the countdown line)."""
+def now_rel(snapshot: Any, term: str, axis: str) -> float | None:
+    """The station's 2σ / |value| of ``term`` in ``snapshot`` as the readout shows it
+    (None: unknown, infinite, or the axis not usable)."""
+    if snapshot is None:
+        return None
+    est = snapshot.station.get(axis)
+    verdict = snapshot.verdict("station", axis)
+    if est is None or verdict is None or not verdict.usable or term not in est.parameters:
+        return None
+    value, sigma = est.named()[term], est.named_sigmas()[term]
+    if not value or not math.isfinite(sigma):
+        return None
+    return 2 * sigma / abs(value)
+
+
+def forecast_text(p: TermPrediction, live: Any = "unknown") -> str:
+    """The countdown line, in words that agree with the readout beside it: a bound the
+    readout gives as ±∞ (the axis not usable now) is not quoted as a number; a bound
+    already under its target says so rather than forecast its way there; an unknown
+    bound says it is not known rather than ``?``. ``live``: ``now_rel`` of the latest
+    snapshot (``"unknown"``: not checked)."""
+    target = f"{100 * p.target_rel:g} %"
+    if live is None:
+        return f"{p.term}: 2σ not known now (the estimate is not usable): no forecast " \
+               f"for the {target} target yet"
+    rel = p.two_sigma_rel
+    if rel is None:
+        why = f" ({p.reason})" if p.reason else ""
+        return f"{p.term}: 2σ not known yet{why}; target {target}"
+    if p.state != "reached" and rel <= p.target_rel:
+        why = f"; {p.reason}" if p.reason else ""
+        return f"{p.term}: 2σ {100 * rel:.1f} % ≤ {target}: under the target now{why}"
+    return p.describe()
+
+
+def prediction_json(p: TermPrediction, snapshot: Any = None) -> dict[str, Any]:
+    """One forecast as JSON (numbers finite or None; ``text`` the countdown line, made
+    to agree with ``snapshot``'s readout when given)."""
     def num(x: float | None) -> float | None:
         return None if x is None or not math.isfinite(x) else float(x)
 
+    live = "unknown" if snapshot is None else now_rel(snapshot, p.term, p.axis)
     return {"term": p.term, "axis": p.axis, "state": p.state,
             "two_sigma_rel": num(p.two_sigma_rel), "target_rel": p.target_rel,
             "seconds_left": num(p.seconds_left), "best_rel": num(p.best_rel),
             "data_s": num(p.data_s), "reason": p.reason, "advice": list(p.advice),
-            "text": p.describe()}
+            "text": forecast_text(p, live)}
 
 
 PredictionSource = Callable[[], dict[str, TermPrediction]]

@@ -92,6 +92,7 @@ from gcs.server.schemas import ok
 from gcs.server.state import Refusal
 from gcs.server.strict_json import finite_or_none, strict_json
 from gcs.ui.alarms import event_level, is_alarm
+from gcs.ui.export import archive_name
 from gcs.ui.verdicts import verdict_style_json
 
 if TYPE_CHECKING:
@@ -499,7 +500,7 @@ def create_app(session: StationSession, operator_token: str, *, hosts: Iterable[
     def export() -> FileResponse:
         folder = Path(tempfile.mkdtemp(prefix="gcs-export-"))
         cleanup = BackgroundTask(shutil.rmtree, folder, ignore_errors=True)
-        name = time.strftime("gcs-session-%Y%m%d-%H%M%S.zip")
+        name = archive_name(session=session)  # after the session, as the dashboard names it
         try:
             path = Path(_call("export", session.export, folder / name))
             if not path.is_file():

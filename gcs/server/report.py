@@ -479,9 +479,7 @@ def axis_figure(record: SessionRecord, model: RegressionModel, axis: str) -> byt
         ax.set_ylabel(f"{term}\n[rad/s²/µs]", fontsize=8)
         ax.grid(alpha=0.3)
         ax.tick_params(labelsize=7)
-        handles, labels = ax.get_legend_handles_labels()
-        if handles:
-            ax.legend(fontsize=6, ncol=4, loc="upper right", framealpha=0.7)
+        _legend_outside(ax, 6)
     axes[-1, 0].set_xlabel("vehicle time [s]")
     fig.suptitle(f"{axis}: estimates ±2σ (station solid, onboard dashed), flown model dotted",
                  fontsize=9)
@@ -522,8 +520,7 @@ def overview_figure(record: SessionRecord, model: RegressionModel) -> bytes | No
         ax.set_ylabel(f"{axis_model.axis}\n[rad/s²/µs]", fontsize=8)
         ax.grid(alpha=0.3)
         ax.tick_params(labelsize=7)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=7, ncol=4, loc="upper right", framealpha=0.7)
+        _legend_outside(ax, 7)
     axes[-1, 0].set_xlabel("vehicle time [s]")
     fig.suptitle("motor effectiveness over the session: station solid ±2σ, onboard dashed, "
                  "flown dotted\nlines: change events (red loss, green recovery), operator "
@@ -534,12 +531,24 @@ def overview_figure(record: SessionRecord, model: RegressionModel) -> bytes | No
     return out
 
 
+LEGEND_RIGHT = 0.79
+"""The axes end here; the legends sit in the margin to their right, off the data."""
+
+
+def _legend_outside(ax: Any, fontsize: int) -> None:
+    """The panel's legend in the right margin, beside the data rather than over it (a
+    legend inside hid the fault step of a roll figure)."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=fontsize, ncol=1, loc="upper left", bbox_to_anchor=(1.01, 1.0),
+                  borderaxespad=0.0, frameon=False)
+
+
 def _margins(fig: Any, rows: int) -> None:
     # Fixed margins: matplotlib's tight layout measured every label and cost more than
     # the drawing (an export is made while the operator waits for it).
     top = 1.0 - 0.55 / fig.get_figheight()
-    fig.subplots_adjust(left=0.1, right=0.98, bottom=0.45 / fig.get_figheight(), top=top,
-                        hspace=0.12 if rows > 1 else 0.0)
+    fig.subplots_adjust(left=0.1, right=LEGEND_RIGHT, bottom=0.45 / fig.get_figheight(),
+                        top=top, hspace=0.12 if rows > 1 else 0.0)
 
 
 def _png(fig: Any) -> bytes:
@@ -659,10 +668,17 @@ def _change_rows(record: SessionRecord) -> list[list[str]]:
     return rows
 
 
+OUTCOMES = {"unconfirmed": "not confirmed", "invalid": "not sent", "refused": "refused",
+            "failed": "failed"}
+"""The operator log's outcome of an entry that did not happen, by its refusal: a push
+plan left to expire or a wrong token is not a refusal by the vehicle."""
+
+
 def _operator_rows(record: SessionRecord) -> list[list[str]]:
     return [[_wall(a.get("wall_time_s")), _fmt(a.get("vehicle_t"), 5), a.get("who", "?"),
              a.get("action", "?"), json.dumps(a.get("request", {}), sort_keys=True),
-             "ok" if a.get("ok") else "refused", a.get("message", "")]
+             "ok" if a.get("ok") else OUTCOMES.get(a.get("refusal"), "refused"),
+             a.get("message", "")]
             for a in record.operator]
 
 

@@ -4,7 +4,10 @@ started and stopped together (``gcs serve``; ``gcs demo`` adds the simulated veh
 Each session records into its own folder under ``record_dir`` (named by its UTC start
 time). The operator token comes from the settings (``operator_token``, its file or
 the environment); without one a fresh token is made for this run and shown once to
-whoever started the station. ``say`` (the console's print, for ``gcs serve``) hears
+whoever started the station. The REST API and the dashboard share one wrong-token
+lockout (``gcs.server.http_guard.FailureLimiter``). The test cards' default is the card
+shipped as ``card`` (``gcs demo``: ``demo.toml``, for its vehicle that allows fault
+injection), else the default card. ``say`` (the console's print, for ``gcs serve``) hears
 the session's notices as they come: ``12:03:10 link lost: no vehicle heartbeat for
 3 s``, ``12:03:12 serial device /dev/ttyUSB0 reopened after 2.1 s``, ``12:04:40 not
 recording: disk full (0.0 MB free) ...``.
@@ -30,8 +33,9 @@ class Station:
     """``Station(settings).start()``; ``urls()``; ``stop()`` (idempotent)."""
 
     def __init__(self, settings: Settings, dashboard: bool = True,
-                 say: Callable[[str], None] | None = None) -> None:
+                 say: Callable[[str], None] | None = None, card: str | None = None) -> None:
         self.settings = settings
+        self._card = card  # a card shipped with the station (gcs.card.card), else the default
         self._say = say
         given = settings.read_operator_token()
         self.token = given or new_token()
@@ -60,18 +64,25 @@ class Station:
             if self._say is not None:
                 self.session.subscribe_notices(self._tell)
             self.session.start()
+            from gcs.card.card import DEFAULT_CARD, load_card
             from gcs.card.rest import card_routes
             from gcs.card.service import CardService
+            from gcs.server.http_guard import FailureLimiter
 
-            self.cards = CardService(self.session)
+            default_card = load_card(model_terms=tuple(self.session.model.parameter_names),
+                                     shipped=self._card or DEFAULT_CARD)
+            self.cards = CardService(self.session, default_card=default_card)
+            # one wrong-token lockout for the REST API and the dashboard
+            self.limiter = FailureLimiter()
             app = create_app(self.session, self.token, hosts=(s.rest_host,),
-                             extensions=(card_routes(self.cards),))
+                             limiter=self.limiter, extensions=(card_routes(self.cards),))
             self._rest = serve(app, s.rest_host, s.rest_port)
             if self._with_dashboard:
                 from gcs.ui.dashboard import Dashboard
 
                 self.dashboard = Dashboard(self.session, self.token, host=s.dashboard_host,
-                                           port=s.dashboard_port, cards=self.cards)
+                                           port=s.dashboard_port, cards=self.cards,
+                                           limiter=self.limiter)
                 self.dashboard.start()
         except BaseException:
             self.stop()

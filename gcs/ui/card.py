@@ -31,6 +31,14 @@ def _duration(seconds: float | None) -> str:
     return "" if seconds is None else f"{seconds:.1f} s"
 
 
+def failing_checks(step: dict[str, Any]) -> list[tuple[str, str, str]]:
+    """The running step's checks that fail now, as (name, what is seen, what would make
+    it pass): the pre-flight's, from its live figures."""
+    figures = step.get("figures") or {}
+    return [(name, str(f.get("seen", "")), str(f["fix"])) for name, f in figures.items()
+            if isinstance(f, dict) and f.get("ok") is False and f.get("fix")]
+
+
 def card_html(status: dict[str, Any]) -> str:
     """The panel's text: run, current step and criterion, forecast, steps."""
     e = fmt.esc
@@ -51,6 +59,12 @@ def card_html(status: dict[str, Any]) -> str:
                          f'{len(run["steps"])}: <b>{e(step["name"])}</b> '
                          f'({e(step["state"])})<br><span class="gcs-card-criterion">'
                          f'{e(step["criterion"])}</span></div>')
+            failing = failing_checks(step)
+            if failing:
+                parts.append(f'<div class="gcs-card-failing" style="color:{_color("failed")}">'
+                             "<b>Not passing yet:</b><br>" + "<br>".join(
+                                 f"{e(name)}: {e(seen)}. To pass: {e(fix)}"
+                                 for name, seen, fix in failing) + "</div>")
         if run.get("awaiting_confirmation"):
             color = _color("awaiting confirmation")
             parts.append(f'<div class="gcs-card-pending" style="color:{color}">'

@@ -21,8 +21,14 @@ from gcs.storage import size_text
 from gcs.ui import format as fmt
 
 
-def archive_name(wall_s: float | None = None) -> str:
-    """``gcs-session-20261213-231906.zip`` (the station's local time)."""
+def archive_name(wall_s: float | None = None, session: Any = None) -> str:
+    """The archive's name after its session: ``gcs-session-20261213-231906.zip`` from
+    the session's recording folder (named by its start, UTC), so every export of one
+    session has one name whenever it is made; a session without a folder: the time
+    ``wall_s`` (now), local."""
+    folder = getattr(session, "record_dir", None)
+    if folder:
+        return f"gcs-session-{Path(folder).name}.zip"
     return time.strftime("gcs-session-%Y%m%d-%H%M%S.zip",
                          time.localtime(time.time() if wall_s is None else wall_s))
 
@@ -58,7 +64,7 @@ class ExportPanel:
             self._say(None, "preparing the archive (report and figures of the whole "
                             "session)…")
             started = time.monotonic()
-            path = Path(self.session.export(folder / archive_name()))
+            path = Path(self.session.export(folder / archive_name(session=self.session)))
             content = path.read_bytes()
             self._send(path.name, content)
             self._say(True, f"{path.name}: {size_text(len(content))}, made in "
