@@ -41,7 +41,10 @@ def link(connected: bool = True, imu_hz: float = 100.0, lost: int = 0, received:
 
 
 def estimates(scale: float = 1.0, status: str = "ok", t: float = 30.0,
-              motor2: float = 1.0) -> dict[str, AxisEstimate]:
+              motor2: float = 1.0, statuses: dict[str, str] | None = None,
+              relative_sd: dict[str, float] | None = None) -> dict[str, AxisEstimate]:
+    """Estimates near the truth, each sigma 2 % of its value (``relative_sd``: others,
+    by term); ``statuses``: an axis's status other than ``status``."""
     out = {}
     for axis in MODEL.axes:
         values = []
@@ -50,8 +53,11 @@ def estimates(scale: float = 1.0, status: str = "ok", t: float = 30.0,
             if p in ("Br", "By2"):
                 v *= motor2
             values.append(v)
-        out[axis.axis] = AxisEstimate(axis.axis, t, axis.parameters, values,
-                                      [abs(v) * 0.02 for v in values], status, 5.0, 0.1)
+        rel = relative_sd or {}
+        out[axis.axis] = AxisEstimate(
+            axis.axis, t, axis.parameters, values,
+            [abs(v) * rel.get(p, 0.02) for p, v in zip(axis.parameters, values, strict=True)],
+            (statuses or {}).get(axis.axis, status), 5.0, 0.1)
     return out
 
 
@@ -200,10 +206,15 @@ class FakeSession:
         self._record("plan_push", source)
         if source == "onboard":
             raise ValueError("no trusted onboard estimate to push yet")
-        return PushPlan("plan1", source, 0.0, (
-            PlanRow("NDI_BR", "Br", "roll", -0.095, -0.067, 0.001, -0.2947, (), True),
-            PlanRow("NDI_CR", "Cr", "roll", 0.087, 0.087, 0.03, 0.0, ("poorly determined",),
-                    False)))
+        rows = [PlanRow("NDI_BR", "Br", "roll", -0.095, -0.067, 0.001, -0.2947, (), True),
+                PlanRow("NDI_CR", "Cr", "roll", 0.087, 0.087, 0.03, 0.0,
+                        ("poorly determined",), False)]
+        for axis in MODEL.axes:  # a whole model's plan, as the station makes it
+            for p in axis.parameters:
+                if p not in ("Br", "Cr"):
+                    rows.append(PlanRow(P.model_param_name(p), p, axis.axis, TRUTH[p],
+                                        TRUTH[p], abs(TRUTH[p]) * 0.01, 0.0, (), True))
+        return PushPlan("plan1", source, 0.0, tuple(rows))
 
     def push_plan(self, plan_id, who, confirm=False, include=()):
         self._record("push_plan", plan_id, who, confirm)
@@ -239,6 +250,8 @@ class Feeder:
         self.session = session
         self.options: dict = {}
         self.frozen_t: float | None = None
+        self.station_statuses: dict[str, str] = {}  # axis -> status other than ok
+        self.station_sd: dict[str, float] = {}  # term -> sigma relative to its value
         self._start = time.monotonic() - t0_s
         self._period = 1.0 / rate_hz
         self._stop = threading.Event()
@@ -249,9 +262,16 @@ class Feeder:
         return self.frozen_t if self.frozen_t is not None else time.monotonic() - self._start
 
     def history(self, seconds: float) -> dict[str, list]:
+        """As the session keeps it: no value where a station axis is not ok."""
         t = self.t()
         n = int(min(seconds, t) * 10)
-        return make_history(n, t0=t - n / 10)
+        out = make_history(n, t0=t - n / 10)
+        for axis in MODEL.axes:
+            if self.station_statuses.get(axis.axis, "ok") != "ok":
+                for p in axis.parameters:
+                    out[f"station.{p}"] = [None] * n
+                    out[f"station.{p}.sd"] = [None] * n
+        return out
 
     def start(self) -> Feeder:
         self._thread.start()
@@ -260,8 +280,9 @@ class Feeder:
     def _run(self) -> None:
         while not self._stop.wait(self._period):
             t = self.t()
-            options = {"station": estimates(t=t), "onboard": estimates(0.71, "ok", t=t),
-                       **self.options}
+            options = {"station": estimates(t=t, statuses=self.station_statuses,
+                                            relative_sd=self.station_sd),
+                       "onboard": estimates(0.71, "ok", t=t), **self.options}
             self.session.publish(make_snapshot(t=t, **options))
 
     def stop(self) -> None:

@@ -234,3 +234,140 @@ def test_tablet_keeps_the_3d_view_clear_and_the_plots_under_the_controls(browser
     finally:
         feeder.stop()
         dashboard.stop()
+
+
+OK_RGB, AMBER_RGB, BLUE_RGB = "rgb(43, 138, 62)", "rgb(230, 119, 0)", "rgb(28, 126, 214)"
+SCROLL_PANEL = """(to) => { for (const v of document.querySelectorAll(
+    '.mantine-ScrollArea-viewport')) v.scrollTop = to; }"""
+IN_VIEW = """(sel) => [...document.querySelectorAll(sel)].map(e => {
+  const r = e.getBoundingClientRect(), x = (r.left + r.right) / 2, y = (r.top + r.bottom) / 2;
+  const hit = document.elementFromPoint(x, y);
+  return {top: r.top, bottom: r.bottom, left: r.left, right: r.right,
+          visible: !!hit && (e.contains(hit) || hit.contains(e))}; })"""
+UNCOVERED = """(e) => { const r = e.getBoundingClientRect();
+  const hit = document.elementFromPoint((r.left + r.right) / 2, (r.top + r.bottom) / 2);
+  return !!hit && (e.contains(hit) || hit.contains(e)); }"""
+UNUSABLE_DRAWN = """(label) => Object.values(window.__viserTestpoints.uplots).map(e => {
+  const i = e.chart.series.findIndex(s => s.label === label);
+  return i < 0 ? 0 : e.chart.data[i].filter(v => v !== null && Number.isFinite(v)).length;
+}).reduce((a, b) => a + b, 0)"""
+
+
+@pytest.mark.parametrize("size", [(1400, 900), (820, 1180)], ids=["1400x900", "820x1180"])
+def test_a_new_operator_reads_one_meaning_per_colour_and_reaches_everything(browser, size):
+    """Issue 20 as a new operator found it, one page per window size: one word and one
+    colour per verdict, poorly determined said in the readout (2); a recovery as
+    information, acknowledged alarms not new (3); the strip on screen after a scroll,
+    and a pop-up for a new alarm (4); unusable estimates drawn grey with the reason on
+    the plot (5); outcomes in words, TIMED OUT not REFUSED (7); Confirm on screen while
+    live, the alarm table and the strip not cut, no tooltip over "Lock controls", the
+    token label focusing its field (8); the axes whose changes may go unnamed (10)."""
+    from playwright.sync_api import expect
+
+    width, height = size
+    session = FakeSession()
+    feeder = Feeder(session)
+    feeder.station_statuses = {"roll": "not_excited"}  # the demo's first 100 s
+    feeder.station_sd = {"By3": 0.58}  # 2σ ±116 %: poorly determined
+    dashboard = Dashboard(session, TOKEN, port=0, confirm_arm_s=0.5,
+                          confirm_window_s=4.0).start()
+    feeder.start()
+    try:
+        page = _page(browser, dashboard, width, height)
+        strip = page.locator(".gcs-strip").first
+
+        # 8: the label focuses its field (its `for` names the input).
+        page.locator("label", has_text="Operator token").click()
+        focused = page.evaluate("""() => { const a = document.activeElement, l = [...document
+            .querySelectorAll('label')].find(l => l.textContent === 'Operator token');
+            return [a.tagName, a.id === l.htmlFor]; }""")
+        assert focused == ["INPUT", True]
+        page.keyboard.type(TOKEN)
+        page.get_by_role("button", name="Unlock").click()
+        lock = page.get_by_role("button", name="Lock controls")
+        expect(lock).to_be_visible()
+        page.get_by_text("Excitation", exact=True).hover()  # a hint would open over Lock
+        time.sleep(1.0)
+        assert lock.evaluate(UNCOVERED), "something covers Lock controls"
+
+        # 2: one word, one colour; the poorly determined term said in its row.
+        yaw = page.locator(".gcs-readout[data-axis=yaw]")
+        expect(yaw).to_contain_text("poorly determined")
+        expect(yaw).to_contain_text("(±116 % poor)")
+        expect(yaw).to_contain_text("station poorly determined: By3 ±116 %")
+        colours = page.evaluate("""() => [...document.querySelectorAll('.gcs-verdict')]
+            .map(e => [e.textContent, getComputedStyle(e).color])""")
+        assert {c for w, c in colours if w == "ok"} == {OK_RGB}, colours
+        assert {c for w, c in colours if w == "poorly determined"} == {AMBER_RGB}, colours
+        expect(page.locator(".gcs-readout[data-axis=roll]")).to_contain_text("not excited ✗")
+
+        # 5: the unexcited roll drawn grey, with the reason on the plot.
+        expect(page.locator(".gcs-plot-reason").first).to_contain_text(
+            "roll: station not excited")
+        _wait(lambda: page.evaluate(UNUSABLE_DRAWN, "Br station not usable") > 10, 20.0,
+              "the unusable roll estimate drawn")
+        # 10: the alarm list says which changes may go unnamed.
+        expect(page.locator(".gcs-alarm-watch", has_text="yaw:")).to_contain_text(
+            "yaw: motor terms poorly determined (By3 ±116 %")
+        expect(page.locator(".gcs-alarm-watch", has_text="roll:")).to_contain_text(
+            "not judged until the estimates are usable")
+
+        # 3 and 4: acknowledged is not new; a new alarm pops up; a recovery is news.
+        expect(strip).to_contain_text("1 ACTIVE · 1 NEW")
+        page.get_by_role("button", name="Acknowledge", exact=True).click()
+        expect(strip).to_contain_text("1 ACKNOWLEDGED")
+        session.events.report("station", "cut3", "pitch", 41.0, 3, -0.31)
+        expect(page.get_by_text("pitch: motor 3 effectiveness -31 % (station, #2)")
+               ).to_be_visible()
+        expect(strip).to_contain_text("2 ACTIVE · 1 NEW")
+        assert page.evaluate("""() => [...document.querySelectorAll('tr.gcs-alarm')]
+            .map(r => r.dataset.id)""") == ["2", "1"]  # newest first; #1 kept its place
+        session.events.report("onboard", "back2", "roll", 45.0, 2, 0.40)  # clears #1
+        expect(page.locator(".gcs-alarm-recovered")).to_contain_text("recovered")
+        expect(page.get_by_text("roll: motor 2 recovered (+40 %) (onboard, #3)")).to_be_visible()
+        expect(strip).to_contain_text("1 ACTIVE · 1 NEW")  # the recovery is not an alarm
+        page.get_by_role("button", name="Acknowledge all active").click()
+        expect(strip).to_contain_text("1 ACKNOWLEDGED")
+        recovered = page.locator(".gcs-alarm-recovered").first
+        assert recovered.evaluate("e => getComputedStyle(e).color") == BLUE_RGB
+        # 8: the alarm table and the strip's tiles fit their panel.
+        fits = page.evaluate("""() => { const t = document.querySelector('.gcs-alarms');
+            const s = document.querySelector('.gcs-strip').getBoundingClientRect();
+            return [t.scrollWidth <= t.clientWidth + 1, [...document.querySelectorAll(
+              '.gcs-strip .gcs-chip')].every(c => { const r = c.getBoundingClientRect();
+              return r.left >= s.left - 1 && r.right <= s.right + 1; })]; }""")
+        assert fits == [True, True]
+
+        # 8: the push plan's Confirm is on screen while live, without a scroll.
+        page.evaluate(SCROLL_PANEL, 0)
+        page.get_by_role("button", name="Review push…").click()
+        live = page.get_by_role("button", name="CONFIRM PUSH PLAN PLAN1")
+        expect(live).to_be_enabled()
+        box = live.bounding_box()
+        assert box is not None and 0 <= box["y"] and box["y"] + box["height"] <= height, box
+        # 4: scrolled to the bottom of the panel, the strip is still on screen.
+        page.evaluate(SCROLL_PANEL, 10_000)
+        time.sleep(0.5)
+        chips = page.evaluate(IN_VIEW, ".gcs-strip .gcs-chip")
+        assert chips and all(c["visible"] and 0 <= c["top"] and c["bottom"] <= height
+                             for c in chips), chips
+        # 7: a plan nobody confirmed timed out (not "refused"), and the next one's
+        # Confirm does not sit over that old word.
+        outcome = page.locator("p", has_text="push plan plan1: not confirmed within 4 s")
+        expect(outcome).to_contain_text("TIMED OUT", timeout=15_000)
+        expect(outcome).to_contain_text("nothing was sent")
+        expect(page.locator("p", has_text="REFUSED")).to_have_count(0)
+        assert session.of("note_operator")[-1][2] == "push"  # on the operator log
+        page.evaluate(SCROLL_PANEL, 0)
+        page.get_by_role("button", name="Review push…").click()
+        expect(live).to_be_enabled()
+        expect(outcome).to_have_count(0)  # not under the next plan's live Confirm
+        # 7: what a fault did, in words.
+        page.get_by_role("button", name="Cancel").click()
+        page.get_by_role("button", name="Inject fault…").click()
+        page.get_by_role("button", name="CONFIRM CUT MOTOR 1").click()
+        expect(page.get_by_text("motor 1 cut to 70 % of its effectiveness; the vehicle "
+                                "confirmed").first).to_be_visible()
+    finally:
+        feeder.stop()
+        dashboard.stop()

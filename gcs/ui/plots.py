@@ -239,7 +239,7 @@ def plot_data(history: Mapping[str, Sequence], parameters: Sequence[str], t_end:
         else:
             out.append(np.full(len(x), np.nan if current is None else float(current)))
         for source in SOURCES:
-            out.append(unused.at(f"{source}.{p}", x + t_end) if unused is not None
+            out.append(unused.at(f"{source}.{p}", x) if unused is not None
                        else np.full(len(x), np.nan))
     return tuple(out)
 
@@ -324,9 +324,14 @@ def legend_html() -> str:
 
 
 def reason_html(text: str) -> str:
-    """The line over a plot saying why some of it is grey (an empty line when not)."""
-    return (f'<div class="gcs-plot-reason" style="font-size:0.72em;min-height:1.1em;'
-            f'color:{fmt.LEVEL_COLORS["warn"]};line-height:1.1">{fmt.esc(text)}</div>')
+    """Why some of the plot below is grey, written over the top of that plot (it takes
+    no room of its own, so the three plots still fit a laptop's screen)."""
+    if not text:
+        return '<div class="gcs-plot-reason" style="display:none"></div>'
+    return ('<div style="position:relative;height:0;overflow:visible;z-index:5">'
+            '<div class="gcs-plot-reason" style="position:absolute;top:4px;left:84px;right:8px;'
+            f'font-size:0.72em;line-height:1.15;color:{fmt.LEVEL_COLORS["warn"]};'
+            f'background:rgba(255,255,255,0.85);padding:0 3px">{fmt.esc(text)}</div></div>')
 
 
 def _verdict(source: str, verdict: Any, estimate: Any) -> str:
