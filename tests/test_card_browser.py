@@ -1,10 +1,13 @@
 """The test card panel in a real browser (Debian's headless Chromium, as
 tests/test_dashboard_browser.py launches it), over the real station: the simulated
 vehicle flying on loopback UDP, the station's session and card service, the
-dashboard. One page: locked until the token; a short card started from the panel
-advances step by step with its forecast, waits at the push for the hold-to-confirm,
-and passes; a second card is skipped past its pre-flight and then aborted (the
-excitation it switched on goes off)."""
+dashboard. The vehicle is set up as ``gcs demo`` sets it up (fault injection allowed).
+One page: locked until the token; the default card's pre-flight, which wants fault
+injection refused, says at once which check fails and what would make it pass (issue
+20: it waited 30 s and failed without saying); a short card with the demo card's
+pre-flight, started from the panel, advances step by step with its forecast, waits at
+the push for the hold-to-confirm, and passes; a second card is skipped past its
+pre-flight and then aborted (the excitation it switched on goes off)."""
 
 from __future__ import annotations
 
@@ -13,7 +16,7 @@ import re
 from flying import FlyingVehicle, wait_for
 from test_dashboard_browser import TOKEN, _page, browser  # noqa: F401 (the fixture)
 
-from gcs.card.card import loads_card
+from gcs.card.card import load_card, loads_card
 from gcs.card.service import CardService
 from gcs.server.session import StationSession
 from gcs.telemetry.link import Link
@@ -23,6 +26,7 @@ QUICK_CARD = """
 name = "Quick card"
 [[step]]
 kind = "preflight"
+failure_injection = true  # as the demo card's: the demo's vehicle allows fault injection
 [[step]]
 kind = "excitation"
 [[step]]
@@ -53,7 +57,7 @@ timeout_s = 120
 def test_card_panel_advances_confirms_and_aborts(browser):  # noqa: F811
     from playwright.sync_api import expect
 
-    params = {"EXC_ENABLE": 0, "SYS_FAILURE_EN": 0}
+    params = {"EXC_ENABLE": 0, "SYS_FAILURE_EN": 1}  # as gcs demo flies it
     with FlyingVehicle(speed=1.0, seed=4, max_wall_s=150, params=params) as fv:
         link = Link(fv.station_connection).start()
         session = StationSession(link).start()
@@ -74,6 +78,20 @@ def test_card_panel_advances_confirms_and_aborts(browser):  # noqa: F811
                          "/ancestor::div[.//input][1]//input").fill(TOKEN)
             page.get_by_role("button", name="Unlock").click()
             expect(page.get_by_text("UNLOCKED").first).to_be_visible()
+
+            # The default card in the demo's setup: its pre-flight names the failing
+            # check and the fix at once, not after its 30 s.
+            cards.default_card = load_card(model_terms=tuple(session.model.parameter_names))
+            start.click()
+            failing = panel.locator(".gcs-card-failing")
+            expect(failing).to_contain_text("failure_gate: SYS_FAILURE_EN 1 (card: 0)",
+                                            timeout=10_000)
+            expect(failing).to_contain_text("To pass: set the vehicle's SYS_FAILURE_EN to 0, "
+                                            "or failure_injection = true in the card")
+            assert cards.run.status()["steps"][0]["state"] == "running"
+            page.get_by_role("button", name="Abort card").click()
+            expect(panel).to_contain_text("ABORTED")
+            cards.default_card = card
 
             # Step advance: the card runs from the panel, its steps and forecast shown.
             start.click()
