@@ -328,6 +328,28 @@ def test_push_plan_without_trusted_estimate_is_409(base, session):
     assert "no trusted station estimate" in reply.json()["detail"]
 
 
+def test_docs_open_with_notes_for_an_operator_and_every_200_has_a_schema(base, session):
+    """Issue 20, finding 9: /docs opened with notes for the station's developers and
+    the 200 answers had empty schemas."""
+    spec = request(base, "GET", "/openapi.json", token=None).json()
+    notes = " ".join(spec["info"]["description"].split())
+    for words in ("operator token", "No token is 401", "wrong one is 403",
+                  "5 wrong tokens within 60 s", '"confirm": true', "verdict.usable"):
+        assert words in notes, words
+    assert "docs/architecture.md" not in notes and "StationSession" not in notes
+    for path, operations in spec["paths"].items():
+        for method, op in operations.items():
+            ok = op["responses"]["200"]["content"]
+            media, body = next(iter(ok.items()))
+            if media == "application/json":
+                assert body.get("schema", {}).get("$ref") or body["schema"].get(
+                    "additionalProperties"), (method, path, body)
+    schemas = spec["components"]["schemas"]
+    assert {"usable", "word", "state", "level", "color"} <= set(
+        schemas["VerdictDoc"]["properties"])
+    assert {"alarm", "level", "state"} <= set(schemas["EventDoc"]["properties"])
+
+
 def test_docs_and_openapi_are_served(base, session):
     docs = request(base, "GET", "/docs", token=None)
     assert docs.status == 200 and b"swagger" in docs.body.lower()

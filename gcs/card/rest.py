@@ -17,6 +17,8 @@ from pydantic import BaseModel, Field
 
 from gcs.card.card import loads_card
 from gcs.card.service import CardService
+from gcs.server import schemas
+from gcs.server.schemas import ok
 
 
 class StartRequest(BaseModel):
@@ -32,14 +34,18 @@ def _who(request: Request) -> str:
 def card_routes(service: CardService):
     """The extension for ``create_app``: ``(app, operator_router) -> None``."""
 
+    done = ok(schemas.CardActionDoc, "done: what the card did")
+
     def extend(app: FastAPI, actions: APIRouter) -> None:
         @app.get("/api/card", summary="The test card: its run, steps and the forecast",
-                 tags=["test card"])
+                 tags=["test card"], response_model=None,
+                 responses=ok(schemas.CardStatusDoc, "the card's run and forecast"))
         def card() -> dict[str, Any]:
             return service.status()
 
         @app.get("/api/card/prediction", summary="Time to accuracy, per term",
-                 tags=["test card"])
+                 tags=["test card"], response_model=None,
+                 responses=ok(schemas.CardPredictionDoc, "the forecast per term"))
         def prediction() -> dict[str, Any]:
             return {"terms": service.predictions()}
 
@@ -50,7 +56,8 @@ def card_routes(service: CardService):
                 raise HTTPException(status_code=409, detail=str(exc)) from None
 
         @actions.post("/card/start", summary="Start a test card (the default, or TOML)",
-                      responses={409: {"description": "a card is running, or a bad card"}})
+                      response_model=None,
+                      responses={**done, 409: {"description": "a card is running, or a bad card"}})
         def start(body: StartRequest, request: Request) -> dict[str, Any]:
             who = _who(request)
 
@@ -62,17 +69,20 @@ def card_routes(service: CardService):
             return act(go)
 
         @actions.post("/card/confirm", summary="Confirm the action the card waits for",
-                      responses={409: {"description": "nothing waits for a confirmation"}})
+                      response_model=None,
+                      responses={**done, 409: {"description": "nothing waits for a confirmation"}})
         def confirm(request: Request) -> dict[str, Any]:
             return act(service.confirm, _who(request))
 
         @actions.post("/card/skip", summary="Skip the card's current step",
-                      responses={409: {"description": "no step is running"}})
+                      response_model=None,
+                      responses={**done, 409: {"description": "no step is running"}})
         def skip(request: Request) -> dict[str, Any]:
             return act(service.skip, _who(request))
 
         @actions.post("/card/abort", summary="Abort the card",
-                      responses={409: {"description": "no card is running"}})
+                      response_model=None,
+                      responses={**done, 409: {"description": "no card is running"}})
         def abort(request: Request) -> dict[str, Any]:
             return act(service.abort, _who(request))
 

@@ -175,3 +175,22 @@ HistoryDoc = dict[str, list[Num]]
 def ok(model: Any, description: str) -> dict[int | str, dict[str, Any]]:
     """An OpenAPI ``responses`` entry for a 200 of ``model``."""
     return {200: {"model": model, "description": description}}
+
+
+class CardStatusDoc(_Doc):
+    """The test card: its run (null: none yet) with each step's state, figures and
+    outcome, the live time-to-accuracy forecast, and the default card's steps."""
+
+    run: dict[str, Any] | None
+    prediction: list[dict[str, Any]]
+    default_card: dict[str, Any]
+
+
+class CardPredictionDoc(_Doc):
+    terms: list[dict[str, Any]] = Field(description="per term: state, 2σ now, time left, text")
+
+
+class CardActionDoc(_Doc):
+    ok: bool
+    message: str
+    run: dict[str, Any] | None
