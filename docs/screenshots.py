@@ -11,7 +11,7 @@ headless Chromium (software WebGL, as docs/testing.md says) takes the pictures:
 - ``dashboard-link-lost.png``: the vehicle silent: the banner, greyed estimates and
   the marked 3D view;
 - ``dashboard-tablet.png``: the same station on a tablet, 820 x 1180;
-- ``dashboard-card.png``: the default test card at its push, waiting for the operator;
+- ``dashboard-card.png``: ``gcs demo``'s test card at its push, waiting for the operator;
 - ``report.png``: the top of the exported session's HTML report.
 
 The pictures are quantized to 256 colours to keep them small.
@@ -22,7 +22,6 @@ The pictures are quantized to 256 colours to keep them small.
 from __future__ import annotations
 
 import argparse
-from importlib import resources
 import sys
 import tempfile
 import threading
@@ -33,7 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 
 from stamped import StampedEndpoint, free_port  # noqa: E402
 
-from gcs.card.card import DEFAULT_CARD, loads_card  # noqa: E402
+from gcs.card.card import DEMO_CARD, load_card  # noqa: E402
 from gcs.card.service import CardService  # noqa: E402
 from gcs.server.session import StationSession  # noqa: E402
 from gcs.sim.endpoint import run  # noqa: E402
@@ -92,11 +91,9 @@ def main(argv: list[str] | None = None) -> int:
     endpoint = StampedEndpoint(vehicle, f"udpout:127.0.0.1:{port}")
     link = Link(f"udpin:127.0.0.1:{port}").start()
     session = StationSession(link, record_dir=record).start()
-    # the default card with the fault test's gate open, as this vehicle has it
-    card_text = resources.files("gcs.card").joinpath(DEFAULT_CARD).read_text().replace(
-        "failure_injection = false", "failure_injection = true")
-    cards = CardService(session, default_card=loads_card(
-        card_text, "default", tuple(session.model.parameter_names)))
+    # gcs demo's card, for a vehicle that allows fault injection as this one does
+    cards = CardService(session, default_card=load_card(
+        model_terms=tuple(session.model.parameter_names), shipped=DEMO_CARD))
     dashboard = Dashboard(session, TOKEN, port=0, cards=cards).start()
     silent = threading.Event()
     flying = threading.Thread(target=run, args=(vehicle, endpoint, 3600.0, silent.is_set),

@@ -279,3 +279,20 @@ kind = "excitation_off"
     assert 0 < figures["detection_s"] <= 3.0
     assert figures["losses"] and all(e["motor"] == 2 for e in figures["losses"])
     assert figures["recoveries"] and all(e["motor"] == 2 for e in figures["recoveries"])
+
+
+def test_forecast_words_agree_with_the_readout():
+    """Issue 20, finding 7: "2σ 1.1 % → 5 %: forecast after 3 s" when 1.1 % was already
+    under 5 %; "2σ 9.8 %" beside a readout of ±∞; "2σ ? → 5 %"."""
+    from gcs.card.tracker import forecast_text
+    from gcs.estimator.accuracy import TermPrediction
+
+    under = TermPrediction("Br", "roll", "waiting", 0.011, 0.05, reason="forecast after 3 s")
+    assert forecast_text(under) == ("Br: 2σ 1.1 % ≤ 5 %: under the target now; forecast "
+                                    "after 3 s")
+    unknown = TermPrediction("Br", "roll", "waiting", None, 0.05, reason="warming up")
+    assert forecast_text(unknown) == "Br: 2σ not known yet (warming up); target 5 %"
+    stale = TermPrediction("Br", "roll", "predicted", 0.098, 0.05, seconds_left=12.0)
+    assert "9.8 %" not in forecast_text(stale, None)  # the readout says ±∞ now
+    assert forecast_text(stale, None).startswith("Br: 2σ not known now")
+    assert forecast_text(stale, 0.098) == stale.describe() == "Br: 2σ 9.8 % → 5 % in ~12 s"

@@ -2,12 +2,13 @@
 launched as docs/testing.md says (WebGL on SwiftShader), against a dashboard over a
 fake session (tests/dashboard_fakes.py).
 
-Three pages, kept few because software WebGL on two shared cores is slow: a laptop
+Five pages, kept few because software WebGL on two shared cores is slow: a laptop
 (1280 x 720) watching the station's states (waiting, live, degraded, link lost,
 stopped; the plots of a tab opened before telemetry; wrong tokens and the lockout;
 viser's share and settings menus gone; the token field masked), a laptop operating
-(unlock, hold-to-confirm, acknowledge, export and the archive's contents), and a
-tablet (820 x 1180) for the layout.
+(unlock, hold-to-confirm, acknowledge, export and the archive's contents), a tablet
+(820 x 1180) for the layout, and issue 20's new operator at 1400 x 900 and 820 x 1180
+(one page each: verdict words and colours, alarms and recoveries, what stays in reach).
 """
 
 from __future__ import annotations

@@ -123,7 +123,8 @@ dashboard's token field follows the same rule.
 **Dangerous actions** (cut a motor, push a model, adaptive mode on) need
 `"confirm": true` in the body, else 428 and nothing is sent. A push sends a plan you
 reviewed: `GET /api/push/plan`, read its rows, then `POST /api/push` with its `id`
-within 60 s.
+within 5 minutes (an older plan, or one whose vehicle values changed, is refused: review
+it again).
 
 **Verdicts**: act on an axis only when its `verdict.usable` is true. `verdict.state`
 is the word the dashboard shows and `verdict.color` its colour: `ok` green,

@@ -3,9 +3,9 @@
 The estimator says whether an axis's estimates may be used and why not
 (``gcs.estimator.verdict``); this table says how each verdict is *shown*: its word,
 its level (``format.LEVEL_COLORS``: ok green, warn amber, alarm red, off grey, info
-blue) and whether it is usable. The dashboard's readouts, the REST API's verdicts
-(``state``, ``level``, ``color``) and the report read it, so a word means one colour
-everywhere and a new verdict word needs one entry here (``tests/test_verdict_style.py``
+blue) and whether it is usable. The dashboard's readouts, plots and alarm notes and the
+REST API's verdicts (``state``, ``level``, ``color``) read it, so a word means one
+colour everywhere and a new verdict word needs one entry here (``tests/test_dashboard.py``
 checks every word of ``gcs.estimator.verdict.WORDS`` has one).
 
 One state is derived rather than worded by the estimator: a usable axis with poorly
