@@ -270,7 +270,7 @@ def test_a_new_operator_reads_one_meaning_per_colour_and_reaches_everything(brow
     feeder.station_statuses = {"roll": "not_excited"}  # the demo's first 100 s
     feeder.station_sd = {"By3": 0.58}  # 2σ ±116 %: poorly determined
     dashboard = Dashboard(session, TOKEN, port=0, confirm_arm_s=0.5,
-                          confirm_window_s=4.0).start()
+                          confirm_window_s=6.0).start()
     feeder.start()
     try:
         page = _page(browser, dashboard, width, height)
@@ -349,7 +349,7 @@ def test_a_new_operator_reads_one_meaning_per_colour_and_reaches_everything(brow
                              for c in chips), chips
         # 7: a plan nobody confirmed timed out (not "refused"), and the next one's
         # Confirm does not sit over that old word.
-        outcome = page.locator("p", has_text="push plan plan1: not confirmed within 4 s")
+        outcome = page.locator("p", has_text="push plan plan1: not confirmed within 6 s")
         expect(outcome).to_contain_text("TIMED OUT", timeout=15_000)
         expect(outcome).to_contain_text("nothing was sent")
         expect(page.locator("p", has_text="REFUSED")).to_have_count(0)
@@ -358,10 +358,11 @@ def test_a_new_operator_reads_one_meaning_per_colour_and_reaches_everything(brow
         page.get_by_role("button", name="Review push…").click()
         expect(live).to_be_enabled()
         expect(outcome).to_have_count(0)  # not under the next plan's live Confirm
-        # 7: what a fault did, in words.
-        page.get_by_role("button", name="Cancel").click()
+        # 7: what a fault did, in words (its request replaces the plan's).
         page.get_by_role("button", name="Inject fault…").click()
-        page.get_by_role("button", name="CONFIRM CUT MOTOR 1").click()
+        fault = page.get_by_role("button", name="CONFIRM CUT MOTOR 1")
+        expect(fault).to_be_enabled()
+        fault.click()
         expect(page.get_by_text("motor 1 cut to 70 % of its effectiveness; the vehicle "
                                 "confirmed").first).to_be_visible()
     finally:
