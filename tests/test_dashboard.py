@@ -11,6 +11,7 @@ import threading
 import time
 import urllib.request
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -655,7 +656,8 @@ def test_acknowledge_and_export_need_the_token(served, tmp_path):
     assert session.events.events()[0].acknowledged_by == view.controls.who
     assert view.export.download()
     name, content = sent[0]
-    assert name.startswith("gcs-session-") and name.endswith(".zip")
+    # named after its session (issue 20: it was named by the time of the export)
+    assert name == f"gcs-session-{Path(session.record_dir).name}.zip"
     with zipfile.ZipFile(io.BytesIO(content)) as archive:
         assert {"report.html", "report.md", "estimates.csv"} <= set(archive.namelist())
 
