@@ -51,7 +51,9 @@ zero-thrust command ``u0``, with ``hover_us`` holding the weight in level flight
 (dividing by the tilt cosine keeps the vertical thrust component; the clamp at
 ``c_min`` stops the demand growing without bound at large tilt). The integral ``I``
 learns the hover trim: the trim estimate is ``u0 + (hover_us - u0) (1 + I / g)``.
-Without an altitude setpoint the loop holds thrust: ``a_up = I`` (frozen).
+Without an altitude setpoint the loop holds thrust: ``a_up = I`` (frozen). A pilot's
+throttle (``Setpoint.collective_us``, us) is added to this collective as it is; the loop
+answers the altitude it moves.
 
 Failures never raise in ``update``: non-finite attitude, rates or attitude setpoint
 give the safe output (hover trim on every motor, no increments) and a flag; a
@@ -216,6 +218,10 @@ class Setpoint:
     accel_ff_rad_s2:  (3,) desired angular acceleration (``theta_ddot_des``).
     altitude_m:       altitude above the NED origin (``-z``); ``None`` holds thrust.
     climb_rate_m_s:   desired climb rate (up positive), feed-forward of the D term.
+    collective_us:    added to the collective the thrust loop computes, us: a pilot's
+                      throttle on top of the altitude hold, which still answers what it
+                      does to the altitude (the torque it makes is cancelled with the
+                      rest of the collective's, eq. 7's ``row_sums`` term).
 
     Shapes are checked on creation; NaN is allowed here and handled by
     ``NdiController.update`` (which flags it rather than raising in the loop).
@@ -226,6 +232,7 @@ class Setpoint:
     accel_ff_rad_s2: np.ndarray = field(default_factory=lambda: np.zeros(3))
     altitude_m: float | None = None
     climb_rate_m_s: float = 0.0
+    collective_us: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("attitude_rad", "rates_rad_s", "accel_ff_rad_s2"):
@@ -233,6 +240,7 @@ class Setpoint:
         if self.altitude_m is not None:
             object.__setattr__(self, "altitude_m", float(self.altitude_m))
         object.__setattr__(self, "climb_rate_m_s", float(self.climb_rate_m_s))
+        object.__setattr__(self, "collective_us", float(self.collective_us))
 
 
 @dataclass(frozen=True)
@@ -242,8 +250,9 @@ class NdiOutput:
     motor_us:        (4,) commands sent to the motors, always finite, within limits.
     virtual_input:   (3,) ``v`` of eqs. 8-10, rad/s^2.
     accel_demand:    (3,) ``a`` given to the allocation (``v - A*omega - ...``), rad/s^2.
-    collective_us:   collective the thrust loop asked for, before saturation (the
-                     applied one is this plus ``saturation.collective_shift_us``).
+    collective_us:   collective the thrust loop asked for with the setpoint's
+                     ``collective_us`` added, before saturation (the applied one is this
+                     plus ``saturation.collective_shift_us``).
     hover_trim_us:   current hover trim estimate (``hover_us`` plus the integral).
     saturation:      what the mixer gave up (``mixer.SaturationReport``).
     altitude_hold:   the altitude loop ran this tick (else thrust hold).
@@ -397,7 +406,8 @@ class NdiController:
         if rates is None or not _finite(rates):
             invalid.append("rates")
         if not isinstance(setpoint, Setpoint) or not _finite(
-            setpoint.attitude_rad, setpoint.rates_rad_s, setpoint.accel_ff_rad_s2
+            setpoint.attitude_rad, setpoint.rates_rad_s, setpoint.accel_ff_rad_s2,
+            setpoint.collective_us,
         ):
             invalid.append("setpoint")
         t = float(t) if _finite(t) else float("nan")
@@ -514,7 +524,7 @@ class NdiController:
         collective = (
             gains.zero_thrust_us
             + (gains.hover_us - gains.zero_thrust_us) * (1.0 + a_up / GRAVITY_M_S2) / tilt_cos
-        )
+        ) + setpoint.collective_us
         return float(collective), trim, altitude_hold, altitude_ok
 
     def _safe_output(self, t: float, invalid: tuple[str, ...]) -> NdiOutput:

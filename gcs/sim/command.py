@@ -13,11 +13,13 @@ import argparse
 import dataclasses
 import math
 
-from gcs.estimator.model import AXES
 from gcs.sim.inputs import (
     DOUBLET_SHAPES,
+    HEAVE_AMPLITUDE_US,
     INJECTIONS,
+    INPUT_AXES,
     SID_AXES,
+    SID_DEFAULT_MAGNITUDE,
     Doublets,
     PilotSweep,
     SystemIdChirp,
@@ -71,18 +73,21 @@ def add_vehicle_arguments(parser: argparse.ArgumentParser) -> None:
     v.add_argument("--once", action="store_true",
                    help="fly the sweep, doublets or chirp once, then hover")
     v.add_argument("--sweep-axes", default="roll,pitch,yaw", metavar="LIST",
-                   help="sweep, doublet: the axes flown, one after the other "
-                        "(default roll,pitch,yaw)")
+                   help="sweep, doublet: the axes flown, one after the other, out of "
+                        "roll,pitch,yaw,heave (heave: the throttle, added to the "
+                        "collective the altitude hold computes; default roll,pitch,yaw)")
     v.add_argument("--sweep-band", default="0.5,8", metavar="LO,HI",
                    help="sweep: the band, Hz (default 0.5,8)")
     v.add_argument("--sweep-input", choices=INJECTIONS, default="rate",
                    help="sweep, doublet: where the stick enters: rate (a rate/acro mode, "
                         "default), attitude (a stabilized mode, with feed-forward), "
                         "attitude_no_ff, rate_no_ff, rate_target (the rate loop's target "
-                        "only), mixer")
-    v.add_argument("--sweep-amplitude", metavar="R,P,Y",
+                        "only), mixer (heave too: the mixer's thrust)")
+    v.add_argument("--sweep-amplitude", metavar="R,P,Y[,H]",
                    help="sweep: peak target rate per axis, rad/s (default 0.5,0.5,0.08); "
-                        "doublet: the level in the input's units (default 0.4,0.4,0.08)")
+                        "doublet: the level in the input's units (default 0.4,0.4,0.08); "
+                        f"heave: us of collective (default {HEAVE_AMPLITUDE_US:g}), a "
+                        "fraction of the thrust range with --sweep-input mixer")
     v.add_argument("--doublet-shape", choices=tuple(DOUBLET_SHAPES), default="3211",
                    help="doublet: 3211 (default) or doublet")
     v.add_argument("--doublet-pulse-ms", type=float, default=150.0, metavar="MS",
@@ -90,12 +95,14 @@ def add_vehicle_arguments(parser: argparse.ArgumentParser) -> None:
     chirp = SystemIdChirp()
     v.add_argument("--sid-axis", default=",".join(map(str, chirp.sid_axis)), metavar="LIST",
                    help="chirp: SID_AXIS of each run, flown in order (1-3 attitude input, "
-                        "4-6 without feed-forward, 7-9 rate, 10-12 mixer; default "
+                        "4-6 without feed-forward, 7-9 rate, 10-12 mixer, 13 mixer thrust; "
+                        "default "
                         f"{','.join(map(str, chirp.sid_axis))})")
     v.add_argument("--sid-magnitude", metavar="LIST",
-                   default=",".join(f"{m:g}" for m in chirp.sid_magnitude),
                    help="chirp: SID_MAGNITUDE, one or one per run: deg, deg/s or 0-1 "
-                        f"(default {','.join(f'{m:g}' for m in chirp.sid_magnitude)})")
+                        "(13: of the thrust range, 0.03 is 30 us on every motor); default "
+                        "per SID_AXIS " + ", ".join(f"{a}: {m:g}" for a, m
+                                                    in SID_DEFAULT_MAGNITUDE.items()))
     v.add_argument("--sid-f-start-hz", type=float, default=chirp.sid_f_start_hz, metavar="HZ",
                    help=f"chirp: SID_F_START_HZ (default {chirp.sid_f_start_hz:g})")
     v.add_argument("--sid-f-stop-hz", type=float, default=chirp.sid_f_stop_hz, metavar="HZ",
@@ -126,19 +133,21 @@ def _excitation(args: argparse.Namespace):
         codes = _floats(args.sid_axis, "--sid-axis", tuple(range(1, 13)))
         if any(c != int(c) or int(c) not in SID_AXES for c in codes):
             raise ValueError(f"--sid-axis takes values among {sorted(SID_AXES)}")
-        magnitudes = _floats(args.sid_magnitude, "--sid-magnitude", (1, len(codes)))
+        magnitudes = None if args.sid_magnitude is None else _floats(
+            args.sid_magnitude, "--sid-magnitude", (1, len(codes)))
         return SystemIdChirp(
             sid_axis=tuple(int(c) for c in codes), sid_magnitude=magnitudes,
             sid_f_start_hz=args.sid_f_start_hz, sid_f_stop_hz=args.sid_f_stop_hz,
             sid_t_fade_in=args.sid_t_fade_in, sid_t_rec=args.sid_t_rec,
             sid_t_fade_out=args.sid_t_fade_out)
     axes = tuple(a.strip() for a in args.sweep_axes.split(",") if a.strip())
-    if not axes or any(a not in AXES for a in axes):
-        raise ValueError(f"--sweep-axes takes names out of {','.join(AXES)}, "
+    if not axes or any(a not in INPUT_AXES for a in axes) or len(set(axes)) != len(axes):
+        raise ValueError(f"--sweep-axes takes distinct names out of {','.join(INPUT_AXES)}, "
                          f"got {args.sweep_axes!r}")
     options = {"axes": axes, "injection": args.sweep_input}
     if args.sweep_amplitude is not None:
-        options["amplitude"] = _floats(args.sweep_amplitude, "--sweep-amplitude", (1, 3))
+        options["amplitude"] = _floats(args.sweep_amplitude, "--sweep-amplitude",
+                                       (1, 3, 4))
     if kind == "sweep":
         return PilotSweep(band_hz=_floats(args.sweep_band, "--sweep-band", (2,)), **options)
     return Doublets(shape=args.doublet_shape, pulse_s=args.doublet_pulse_ms / 1e3, **options)

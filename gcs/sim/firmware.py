@@ -84,7 +84,13 @@ from gcs.estimator.model import (
     model_for,
 )
 from gcs.estimator.multisine import MultisineDesign
-from gcs.sim.inputs import MIXER_FULL_SCALE_US, InputPlayer, TestInput
+from gcs.sim.inputs import (
+    INPUT_AXES,
+    MIXER_FULL_SCALE_US,
+    MIXER_THRUST_FULL_SCALE_US,
+    InputPlayer,
+    TestInput,
+)
 from gcs.sim.params import ParameterStore
 from gcs.sim.plant import ImuReading
 
@@ -201,7 +207,8 @@ class FirmwareConfig:
     landed_altitude_m: below this altitude the vehicle is on the ground (disarm allowed).
     test_input:       a pilot's sweeps or doublets, or the autopilot's SYSTEMID chirp
                       (``gcs.sim.inputs``), flown through the NDI's setpoints (or its
-                      mixer) in ATTITUDE mode, from ``test_input_lead_s`` after the
+                      mixer; heave through the collective the altitude hold computes, or
+                      the mixer's thrust) in ATTITUDE mode, from ``test_input_lead_s`` after the
                       vehicle first reaches its hover altitude; None: the setpoints are
                       the hover's alone.
     test_input_repeat: fly the test input again (a new realisation) after each flight of
@@ -250,8 +257,9 @@ class TickOutput:
     output_scale:   (4,) each motor's output scale (1 healthy; FAIL_MOT_SCALE when cut).
     ndi:            the controller's output (before excitation).
     excitation_us:  (4,) the multisine added this tick.
-    test_input:     (3,) the test input's signal per axis this tick (``gcs.sim.inputs``:
-                    rad, rad/s or a mixer fraction, by its injection), zeros without one.
+    test_input:     (4,) the test input's signal per input axis this tick (roll, pitch,
+                    yaw, heave: ``gcs.sim.inputs.INPUT_AXES``; rad, rad/s, us of
+                    collective or a mixer fraction, by its injection), zeros without one.
     """
 
     t: float
@@ -262,7 +270,7 @@ class TickOutput:
     excitation_us: np.ndarray
     gyro_rad_s: np.ndarray
     attitude_rad: np.ndarray
-    test_input: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    test_input: np.ndarray = field(default_factory=lambda: np.zeros(len(INPUT_AXES)))
 
 
 class Firmware:
@@ -444,10 +452,11 @@ class Firmware:
                 altitude_m=self._altitude_setpoint(t),
             )
         else:
-            setpoint = Setpoint(
+            setpoint = Setpoint(  # a pilot's throttle on heave: on the collective
                 attitude_rad=offsets.attitude_rad + [0.0, 0.0, self._yaw_hold or 0.0],
                 rates_rad_s=offsets.rates_rad_s,
                 altitude_m=self._altitude_setpoint(t),
+                collective_us=offsets.collective_us,
             )
         self._sensed.append((attitude, self._gyro_filter.update(imu.gyro_rad_s)))
         sensed_attitude, sensed_gyro = self._sensed[0]
@@ -462,6 +471,8 @@ class Firmware:
             if offsets is not None and np.any(offsets.mixer):
                 commands = commands + MIXER_FULL_SCALE_US * (offsets.mixer
                                                              @ self._mixer_directions)
+            if offsets is not None and offsets.mixer_thrust:  # SYSTEMID 13: every motor
+                commands = commands + MIXER_THRUST_FULL_SCALE_US * offsets.mixer_thrust
             computed = np.clip(commands, limits.min_us, limits.max_us)
         else:  # idle: no thrust, no excitation, and no memory for the NDI to wake with
             self.ndi.reset()
@@ -492,7 +503,8 @@ class Firmware:
         applied = limits.min_us + scale * (motors - limits.min_us)
         return TickOutput(t, motors, applied, scale.copy(), out, excitation,
                           np.asarray(imu.gyro_rad_s, dtype=float).copy(), attitude,
-                          offsets.signal if offsets is not None else np.zeros(3))
+                          offsets.signal if offsets is not None
+                          else np.zeros(len(INPUT_AXES)))
 
     # -- internals ------------------------------------------------------------------
     @staticmethod

@@ -8,8 +8,9 @@ Identification*, ch. 5), or the autopilot adds a chirp to one of its loops' targ
 input then reaches the motors through the controller, shaped by it, and the feedback
 answers the vehicle's response as well: the data are closed-loop.
 
-Each input is a signal ``s(t)`` on one axis at a time, entering at an injection point
-(``INJECTIONS``) of the NDI (``gcs.controller.ndi``, eqs. 8-10), whose virtual input is
+Each input is a signal ``s(t)`` on one axis at a time (``INPUT_AXES``: roll, pitch, yaw,
+and heave, all four motors together), entering at an injection point (``INJECTIONS``)
+of the NDI (``gcs.controller.ndi``, eqs. 8-10), whose virtual input is
 ``v = Kd (rate target - rate) + Kp (attitude target - attitude) + ...``:
 
 =================  =====================================  ==============================
@@ -31,6 +32,25 @@ injection          attitude target, rate target           as flown by
 Units of ``s``: rad for the attitude injections, rad/s for the rate ones, a fraction of
 ``MIXER_FULL_SCALE_US`` for the mixer.
 
+Heave has no attitude to target; its injections (``HEAVE_INJECTIONS``):
+
+=================  =====================================  ==============================
+``collective``     ``s`` (us) added to the collective     a pilot's throttle stick, on
+                   the altitude hold computes, before     top of the altitude hold,
+                   the NDI's mixer and its limits         which answers the climb it
+                                                          makes (closed loop)
+``mixer``          ``s`` (a fraction of the thrust        SYSTEMID axis 13, mixer
+                   range, ``MIXER_THRUST_FULL_SCALE_US``) thrust: ArduCopter adds it to
+                   added to every motor                   the throttle (0-1) it mixes
+=================  =====================================  ==============================
+
+A pilot's sweep or doublets on heave enter at ``collective`` whatever the sticks'
+injection, except ``mixer``, where heave is the mixer's thrust too
+(``heave_injection``). For an X frame every motor serves every axis, and each
+axis's effectiveness per motor is only pinned down when all four combinations of the
+motors (roll, pitch, yaw and the collective) are driven from outside the loop: heave
+is the fourth.
+
 The kinds (frozen settings; ``program(rng)`` realises one flight of them, seeded):
 
 - ``PilotSweep``: a frequency sweep as a pilot flies it, axis by axis with pauses: a few
@@ -38,12 +58,15 @@ The kinds (frozen settings; ``program(rng)`` realises one flight of them, seeded
   cycle's period and amplitude a little off (a hand is not a signal generator). The
   amplitude is the target's peak *rate* (rad/s): a pilot keeps the motion about as brisk
   at every frequency, so on an attitude injection the angle shrinks as ``1 / (2 pi f)``
-  (capped at ``max_angle_rad``).
+  (capped at ``max_angle_rad``). On heave it is the throttle's travel (us of
+  collective), the same at every frequency: a few tens of us, as a pilot's throttle
+  sweep moves the vehicle some centimetres up and down.
 - ``Doublets``: 3-2-1-1 (pulses of 3, 2, 1, 1 widths, alternating sign) or plain
   doublets, repeated on each axis with pauses, alternately starting up and down, with
   the stick's travel time as ramps and the same irregularity.
 - ``SystemIdChirp``: ArduCopter's SYSTEMID waveform, parameter for parameter (SID_AXIS,
-  SID_MAGNITUDE in deg, deg/s or 0-1, SID_F_START_HZ, SID_F_STOP_HZ, SID_T_FADE_IN,
+  SID_MAGNITUDE in deg, deg/s or 0-1 (mixer axes 10-12: of full authority; 13: of the
+  thrust range), SID_F_START_HZ, SID_F_STOP_HZ, SID_T_FADE_IN,
   SID_T_REC, SID_T_FADE_OUT): after a 1 s delay, two cycles at the start frequency,
   then an exponential sweep to the stop frequency, under a raised-cosine fade in and out
   over the recording time ``SID_T_REC``. One run per SID_AXIS listed, with pauses.
@@ -59,12 +82,27 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from gcs.controller.mixer import DEFAULT_LIMITS
 from gcs.estimator.model import AXES
 
+HEAVE = "heave"
+INPUT_AXES = (*AXES, HEAVE)
+"""The axes a test input flies: the three rotations, and heave (the collective: all
+four motors together)."""
 INJECTIONS = ("attitude", "attitude_no_ff", "rate", "rate_no_ff", "rate_target", "mixer")
+"""Where a rotation's input enters (a stick's, or SYSTEMID's)."""
+HEAVE_INJECTIONS = ("collective", "mixer")
+"""Where a heave input enters: the collective the altitude hold computes (a pilot's
+throttle, us) or the mixer's thrust (SYSTEMID axis 13, a fraction of the thrust range)."""
 MIXER_FULL_SCALE_US = 500.0
 """A mixer input of 1 moves the axis's motors by this much (half the command range),
 each by its share of the frame's torque direction."""
+MIXER_THRUST_FULL_SCALE_US = DEFAULT_LIMITS.span_us
+"""A mixer thrust of 1 moves every motor by this much: the whole command range, as
+ArduCopter's throttle 0-1 spans its motors' (without its thrust linearisation)."""
+HEAVE_AMPLITUDE_US = 30.0
+"""A pilot's throttle travel on heave when none is given: us of collective (a sweep's
+peak, a doublet's level); at the mixer, the same as a fraction of the thrust range."""
 DERIVATIVE_STEP_S = 1e-4
 """Half-width of the central difference giving the rate feed-forward ``ds/dt``."""
 
@@ -73,32 +111,54 @@ _ATTITUDE_LIKE = ("attitude", "attitude_no_ff")
 
 def _check_axes(axes: tuple[str, ...]) -> tuple[str, ...]:
     axes = tuple(axes)
-    if not axes or any(a not in AXES for a in axes) or len(set(axes)) != len(axes):
-        raise ValueError(f"axes must be distinct names out of {AXES}, got {axes}")
+    if not axes or any(a not in INPUT_AXES for a in axes) or len(set(axes)) != len(axes):
+        raise ValueError(f"axes must be distinct names out of {INPUT_AXES}, got {axes}")
     return axes
 
 
-def _per_axis(value, name: str) -> tuple[float, float, float]:
-    """One value per axis (roll, pitch, yaw): a scalar for all, or three."""
+def heave_injection(injection: str) -> str:
+    """Where a pilot's heave enters when the sticks enter at ``injection``: the mixer's
+    thrust with the mixer, else the collective (the throttle stick)."""
+    return "mixer" if injection == "mixer" else "collective"
+
+
+def _heave_unit(injection: str) -> float:
+    """``HEAVE_AMPLITUDE_US`` in the heave injection's units (us, or a fraction)."""
+    if heave_injection(injection) == "mixer":
+        return HEAVE_AMPLITUDE_US / MIXER_THRUST_FULL_SCALE_US
+    return HEAVE_AMPLITUDE_US
+
+
+def _per_axis(value, name: str, injection: str) -> tuple[float, float, float, float]:
+    """One value per input axis (roll, pitch, yaw, heave): one for the three rotations,
+    three (roll, pitch, yaw) or four. Heave's, when not given, is a pilot's throttle
+    (``HEAVE_AMPLITUDE_US``), never a rotation's value in other units."""
     a = np.array(value, dtype=float).reshape(-1)
     if a.size == 1:
         a = np.repeat(a, 3)
-    if a.shape != (3,) or not np.all(np.isfinite(a)) or np.any(a < 0):
-        raise ValueError(f"{name} must be one value >= 0 or three (roll, pitch, yaw)")
+    if a.size == 3:
+        a = np.append(a, _heave_unit(injection))
+    if a.shape != (4,) or not np.all(np.isfinite(a)) or np.any(a < 0):
+        raise ValueError(f"{name} must be one value >= 0 (roll, pitch, yaw), three "
+                         "(roll, pitch, yaw) or four (roll, pitch, yaw, heave)")
     return tuple(float(v) for v in a)  # type: ignore[return-value]
 
 
-def _check_injection(injection: str) -> None:
-    if injection not in INJECTIONS:
-        raise ValueError(f"injection must be one of {INJECTIONS}, got {injection!r}")
+def _check_injection(injection: str, axis: str | None = None) -> None:
+    """A rotation's injection (``INJECTIONS``), or heave's (``HEAVE_INJECTIONS``)."""
+    allowed = HEAVE_INJECTIONS if axis == HEAVE else INJECTIONS
+    if injection not in allowed:
+        which = "heave's" if axis == HEAVE else "injection"
+        raise ValueError(f"{which} must be one of {allowed}, got {injection!r}")
 
 
 def _check_pilot_input(settings) -> None:
     """What a pilot's input (a sweep, doublets) has in common, checked and normalised
     in place: its axes, amplitude per axis, injection, irregularity and pauses."""
     object.__setattr__(settings, "axes", _check_axes(settings.axes))
-    object.__setattr__(settings, "amplitude", _per_axis(settings.amplitude, "amplitude"))
     _check_injection(settings.injection)
+    object.__setattr__(settings, "amplitude", _per_axis(settings.amplitude, "amplitude",
+                                                        settings.injection))
     if not (0 <= settings.irregularity <= 0.5 and settings.pause_s >= 0):
         raise ValueError("irregularity must be in [0, 0.5] and pause_s >= 0")
 
@@ -108,7 +168,8 @@ def _check_pilot_input(settings) -> None:
 
 @dataclass(frozen=True)
 class Segment:
-    """One axis's input from ``start_s`` (program time) for ``duration_s``.
+    """One axis's input from ``start_s`` (program time) for ``duration_s``, in its
+    injection's units (``unit``).
 
     The signal is ``amplitude * sin(2 pi (t - t0) / period)`` over whole cycles
     (``cycles``: rows (t0, period, amplitude), program time), or the piecewise-linear
@@ -126,9 +187,9 @@ class Segment:
     chirp: SystemIdWaveform | None = None
 
     def __post_init__(self) -> None:
-        if self.axis not in AXES:
-            raise ValueError(f"axis must be one of {AXES}")
-        _check_injection(self.injection)
+        if self.axis not in INPUT_AXES:
+            raise ValueError(f"axis must be one of {INPUT_AXES}")
+        _check_injection(self.injection, self.axis)
         if not (self.duration_s > 0 and math.isfinite(self.start_s)):
             raise ValueError("a segment needs a finite start and a positive duration")
         if sum(x is not None for x in (self.cycles, self.knots, self.chirp)) != 1:
@@ -137,6 +198,15 @@ class Segment:
     @property
     def end_s(self) -> float:
         return self.start_s + self.duration_s
+
+    @property
+    def unit(self) -> str:
+        """The signal's unit: rad, rad/s, us (of collective) or a mixer fraction."""
+        if self.injection == "mixer":
+            return "thrust range fraction" if self.axis == HEAVE else "mixer fraction"
+        if self.injection == "collective":
+            return "us"
+        return "rad" if self.injection in _ATTITUDE_LIKE else "rad/s"
 
     def value(self, t: float) -> float:
         """The signal at program time ``t``."""
@@ -158,7 +228,7 @@ class Segment:
     def describe(self) -> dict:
         """The segment as JSON (for a flight's truth file)."""
         out = {"axis": self.axis, "injection": self.injection, "label": self.label,
-               "start_s": self.start_s, "duration_s": self.duration_s}
+               "start_s": self.start_s, "duration_s": self.duration_s, "unit": self.unit}
         if self.cycles is not None:
             freqs = 1.0 / self.cycles[:, 1]
             out.update(cycles=int(self.cycles.shape[0]), f_min_hz=float(freqs.min()),
@@ -216,13 +286,17 @@ def _irregular(rng: np.random.Generator, spread: float, n: int) -> np.ndarray:
 class PilotSweep:
     """A pilot's frequency sweep, axis by axis (see the module docstring).
 
-    axes:             flown in this order, one at a time.
+    axes:             flown in this order, one at a time, out of ``INPUT_AXES``
+                      (``(*AXES, "heave")`` for the four combinations of the motors).
     band_hz:          (lowest, highest) frequency, Hz.
     frequencies:      how many log-spaced frequencies across the band.
     cycles:           whole cycles flown at each frequency.
-    amplitude:        peak rate of the target, rad/s, per axis (roll, pitch, yaw), or the
-                      mixer fraction for the mixer injection.
-    injection:        where the stick enters (``INJECTIONS``): ``rate`` (acro) by default.
+    amplitude:        per axis (roll, pitch, yaw[, heave]): the target's peak rate, rad/s,
+                      or the mixer fraction for the mixer injection; heave's is the
+                      throttle's peak, us of collective (``HEAVE_AMPLITUDE_US`` when only
+                      three are given), a fraction of the thrust range at the mixer.
+    injection:        where the stick enters (``INJECTIONS``): ``rate`` (acro) by default;
+                      heave enters at ``heave_injection(injection)``.
     irregularity:     the pilot's spread: each cycle's amplitude varies by about this
                       fraction (lognormal), its period by half as much.
     pause_s:          hover between axes (and before the first).
@@ -265,17 +339,19 @@ class PilotSweep:
         t = self.pause_s
         spread = self.irregularity
         for axis in self.axes:
-            rate_amp = self.amplitude[AXES.index(axis)]
+            rate_amp = self.amplitude[INPUT_AXES.index(axis)]
             if rate_amp == 0:
                 continue
             freqs = np.repeat(self.frequencies_hz(), self.cycles)
             periods = 1.0 / freqs * _irregular(rng, 0.5 * spread, freqs.size)
             amps = rate_amp * _irregular(rng, spread, freqs.size)
-            if self.injection in _ATTITUDE_LIKE:  # the same briskness: angle = rate / w
+            heave = axis == HEAVE
+            if self.injection in _ATTITUDE_LIKE and not heave:  # as brisk: angle = rate / w
                 amps = np.minimum(amps * periods / (2.0 * math.pi), self.max_angle_rad)
             starts = t + np.concatenate(([0.0], np.cumsum(periods)[:-1]))
             duration = float(periods.sum())
-            segments.append(Segment(axis, self.injection, t, duration, "sweep",
+            injection = heave_injection(self.injection) if heave else self.injection
+            segments.append(Segment(axis, injection, t, duration, "sweep",
                                     cycles=np.column_stack([starts, periods, amps])))
             t += duration + self.pause_s
         return InputProgram(tuple(segments), self.kind)
@@ -292,7 +368,10 @@ class Doublets:
                  signs alternate pulse to pulse.
     pulse_s:     the unit width, s (a 3-2-1-1 of 0.15 s lasts 1.05 s and puts its power
                  at about 0.3-3 Hz; halve it to reach twice as high).
-    amplitude:   per axis, in the injection's units (rad, rad/s or mixer fraction).
+    amplitude:   per axis (roll, pitch, yaw[, heave]), in the injection's units (rad,
+                 rad/s or mixer fraction); heave's in us of collective
+                 (``HEAVE_AMPLITUDE_US`` when only three are given) or, at the mixer, a
+                 fraction of the thrust range.
     repeats:     per axis, alternately starting up and down.
     edge_s:      the stick's travel time from one level to the next.
     """
@@ -324,9 +403,10 @@ class Doublets:
         segments = []
         t = self.pause_s
         for axis in self.axes:
-            amp = self.amplitude[AXES.index(axis)]
+            amp = self.amplitude[INPUT_AXES.index(axis)]
             if amp == 0:
                 continue
+            injection = heave_injection(self.injection) if axis == HEAVE else self.injection
             for k in range(self.repeats):
                 pulses = widths * self.pulse_s * _irregular(rng, 0.5 * self.irregularity,
                                                             widths.size)
@@ -342,7 +422,7 @@ class Doublets:
                 rows = np.array(knots)
                 rows[:, 0] += t
                 duration = at + edge
-                segments.append(Segment(axis, self.injection, t, duration, self.shape,
+                segments.append(Segment(axis, injection, t, duration, self.shape,
                                         knots=rows))
                 t += duration + self.pause_s
         return InputProgram(tuple(segments), self.kind)
@@ -357,13 +437,23 @@ SID_AXES = {
     4: ("roll", "attitude_no_ff"), 5: ("pitch", "attitude_no_ff"), 6: ("yaw", "rate_no_ff"),
     7: ("roll", "rate_target"), 8: ("pitch", "rate_target"), 9: ("yaw", "rate_target"),
     10: ("roll", "mixer"), 11: ("pitch", "mixer"), 12: ("yaw", "mixer"),
+    13: (HEAVE, "mixer"),
 }
-"""SID_AXIS values and where SYSTEMID adds its waveform (13, mixer thrust, is not flown
-here: it does not excite the rotational axes)."""
+"""SID_AXIS values and where SYSTEMID adds its waveform. 13 is "mixer thrust": ArduCopter
+adds the waveform (0-1) to the throttle it hands its mixer, here a fraction of
+``MIXER_THRUST_FULL_SCALE_US`` on every motor, past the controller (the altitude hold
+still answers the climb it makes). The position axes 14-19 are not flown here."""
+SID_DEFAULT_MAGNITUDE = {1: 2.0, 2: 2.0, 3: 4.0, 4: 2.0, 5: 2.0, 6: 4.0, 7: 25.0, 8: 25.0,
+                         9: 4.0, 10: 0.04, 11: 0.04, 12: 0.1, 13: 0.03}
+"""SID_MAGNITUDE per SID_AXIS when none is given (ArduCopter's one default, 15, does not
+suit every axis's units): each flies the paper's vehicle through the 0.5-8 Hz chirp
+without a motor at its limit, tilting it 2-6 deg (attitude, rate, roll and pitch mixer
+axes) or moving it +-5 cm (13: 30 us on every motor)."""
 _SID_UNIT = {"attitude": math.radians(1.0), "attitude_no_ff": math.radians(1.0),
              "rate": math.radians(1.0), "rate_no_ff": math.radians(1.0),
              "rate_target": math.radians(1.0), "mixer": 1.0}
-"""SID_MAGNITUDE's units (deg, deg/s, 0-1) in the injection's (rad, rad/s, 0-1)."""
+"""SID_MAGNITUDE's units (deg, deg/s, 0-1) in the injection's (rad, rad/s, 0-1); by the
+injection alone, so the mixer's thrust (13) is 0-1 as its torques are."""
 
 
 @dataclass(frozen=True)
@@ -454,12 +544,14 @@ class SystemIdChirp:
 
     sid_axis:       SID_AXIS of each run, flown in order (``SID_AXES``).
     sid_magnitude:  SID_MAGNITUDE of each run (one for all, or one per run): deg for the
-                    attitude axes, deg/s for the rate axes, 0-1 for the mixer axes.
+                    attitude axes, deg/s for the rate axes, 0-1 for the mixer axes (of
+                    full authority for 10-12, of the thrust range for 13: 0.03 is 30 us
+                    on every motor); None: ``SID_DEFAULT_MAGNITUDE`` of each run's axis.
     pause_s:        hover between runs (and before the first).
     """
 
     sid_axis: tuple[int, ...] = (7, 8, 9)
-    sid_magnitude: tuple[float, ...] = (25.0, 25.0, 4.0)
+    sid_magnitude: tuple[float, ...] | None = None
     sid_f_start_hz: float = 0.5
     sid_f_stop_hz: float = 8.0
     sid_t_fade_in: float = 3.0
@@ -474,7 +566,8 @@ class SystemIdChirp:
         if not axes or any(a not in SID_AXES for a in axes):
             raise ValueError(f"SID_AXIS must be among {sorted(SID_AXES)}, got {axes}")
         object.__setattr__(self, "sid_axis", axes)
-        mags = tuple(float(m) for m in np.atleast_1d(self.sid_magnitude))
+        mags = (tuple(SID_DEFAULT_MAGNITUDE[a] for a in axes) if self.sid_magnitude is None
+                else tuple(float(m) for m in np.atleast_1d(self.sid_magnitude)))
         if len(mags) == 1:
             mags *= len(axes)
         if len(mags) != len(axes):
@@ -513,12 +606,16 @@ TestInput = PilotSweep | Doublets | SystemIdChirp
 class SetpointOffsets:
     """What a test input adds this tick, per axis (roll, pitch, yaw): to the attitude
     target (rad), to the rate target (rad/s), and to the mixer (a fraction of full
-    authority); ``signal`` is ``s`` itself, in its injection's units."""
+    authority); for heave, to the collective (us) or the mixer's thrust (a fraction of
+    the thrust range). ``signal`` is ``s`` itself per input axis (roll, pitch, yaw,
+    heave), in its injection's units."""
 
     attitude_rad: np.ndarray = field(default_factory=lambda: np.zeros(3))
     rates_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(3))
     mixer: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    signal: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    collective_us: float = 0.0
+    mixer_thrust: float = 0.0
+    signal: np.ndarray = field(default_factory=lambda: np.zeros(len(INPUT_AXES)))
 
 
 class InputPlayer:
@@ -578,7 +675,14 @@ class InputPlayer:
         segment, tau = self._segment_at(t)
         out = SetpointOffsets()
         rate_stick = np.zeros(3)
-        if segment is not None:
+        if segment is not None and segment.axis == HEAVE:
+            s = segment.value(tau)
+            out.signal[INPUT_AXES.index(HEAVE)] = s
+            if segment.injection == "collective":
+                out.collective_us = s
+            else:
+                out.mixer_thrust = s
+        elif segment is not None:
             k = AXES.index(segment.axis)
             s = segment.value(tau)
             out.signal[k] = s

@@ -16,7 +16,8 @@ one simulated vehicle:
   airframe is built (``gcs.sim.airframe``): ``scaled`` scales B per axis and per motor;
 - the excitation (``EXCITATION_KINDS``): our multisine on the motor commands, a pilot's
   sweeps or doublets or the SYSTEMID chirp through the setpoints (``gcs.sim.inputs``),
-  or none (a hover held by feedback);
+  heave (the throttle, all four motors together) among their axes or not, or none (a
+  hover held by feedback);
 - the NDI's gains: a vehicle whose motors are slower than the paper's is tuned by its
   team for them (``tuned_gains``: a rate loop with 40 deg phase and 8 dB gain margin);
   the paper's vehicle keeps the contract's defaults.
@@ -47,7 +48,13 @@ from gcs.controller.frames import geometry
 from gcs.estimator.model import AXES, FRAMES, PAPER_TRUTH, ModelParams, model_for
 from gcs.sim.airframe import VehicleConfig
 from gcs.sim.firmware import FirmwareConfig
-from gcs.sim.inputs import Doublets, PilotSweep, SystemIdChirp
+from gcs.sim.inputs import (
+    INPUT_AXES,
+    MIXER_THRUST_FULL_SCALE_US,
+    Doublets,
+    PilotSweep,
+    SystemIdChirp,
+)
 from gcs.sim.vehicle import SimulatedVehicle
 
 RATE_RANGE_HZ = (50.0, 1000.0)
@@ -427,6 +434,15 @@ class UnknownVehicleRanges:
     sweep_band_hz:    the pilot's band.
     sweep_rate_rad_s: the pilot's rate amplitude on roll and pitch; yaw takes
                       ``YAW_SHARE`` of it (its authority is some 40x weaker).
+    heave:            the sweeps and doublets fly heave after yaw (the throttle on the
+                      collective), the chirp SID_AXIS 13 (mixer thrust) after 7, 8, 9:
+                      the fourth combination of the motors, which the altitude hold
+                      alone drives only by feedback. False: the rotations alone, drawn
+                      exactly as before heave was flown.
+    heave_amplitude_us: the throttle's travel on heave, us of collective (the chirp's
+                      SID_MAGNITUDE is it over ``MIXER_THRUST_FULL_SCALE_US``); drawn
+                      last, so a vehicle drawn with heave is the one drawn without it
+                      plus its heave.
     """
 
     motor_lag_s: tuple[float, float] = (0.030, 0.090)
@@ -439,10 +455,13 @@ class UnknownVehicleRanges:
     excitations: tuple[str, ...] = ("sweep",)
     sweep_band_hz: tuple[float, float] = (0.5, 8.0)
     sweep_rate_rad_s: tuple[float, float] = (0.3, 0.6)
+    heave: bool = True
+    heave_amplitude_us: tuple[float, float] = (20.0, 40.0)
 
     def __post_init__(self) -> None:
         for name in ("motor_lag_s", "motor_delay_s", "rate_hz", "axis_scale", "motor_scale",
-                     "damping_scale", "sweep_band_hz", "sweep_rate_rad_s"):
+                     "damping_scale", "sweep_band_hz", "sweep_rate_rad_s",
+                     "heave_amplitude_us"):
             lo, hi = getattr(self, name)
             if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo <= hi):
                 raise ValueError(f"{name} must be a range 0 <= low <= high")
@@ -468,7 +487,9 @@ def draw_unknown_vehicle(rng: np.random.Generator,
     """A vehicle drawn over ``ranges`` (default ``UnknownVehicleRanges()``), the same
     for the same generator state. Its gains are tuned for its actuator and rate
     (``tuned_gains``); its excitation is drawn as a kind's defaults with the pilot's
-    band and amplitude drawn too (a sweep), through a rate loop."""
+    band and amplitude drawn too (a sweep), through a rate loop: roll, pitch, yaw and
+    (``ranges.heave``) heave, one at a time with pauses; the chirp on SID_AXIS 7, 8, 9
+    (rate) and 13 (mixer thrust)."""
     r = ranges or UnknownVehicleRanges()
     frame = str(r.frames[int(rng.integers(len(r.frames)))])
     lag = float(rng.uniform(*r.motor_lag_s))
@@ -480,15 +501,21 @@ def draw_unknown_vehicle(rng: np.random.Generator,
     kind = str(r.excitations[int(rng.integers(len(r.excitations)))])
     amplitude = float(rng.uniform(*r.sweep_rate_rad_s))
     amplitudes = (amplitude, amplitude, YAW_SHARE * amplitude)
+    axes, deg = AXES, math.degrees(amplitude)
+    sid_axis, magnitudes = (7, 8, 9), (deg, deg, YAW_SHARE * deg)
+    if r.heave:  # drawn last: the rest of the vehicle is the one drawn without heave
+        heave_us = float(rng.uniform(*r.heave_amplitude_us))
+        axes, amplitudes = INPUT_AXES, (*amplitudes, heave_us)
+        sid_axis = (*sid_axis, 13)
+        magnitudes = (*magnitudes, heave_us / MIXER_THRUST_FULL_SCALE_US)
     if kind == "sweep":
-        excitation = PilotSweep(band_hz=r.sweep_band_hz, amplitude=amplitudes)
+        excitation = PilotSweep(axes=axes, band_hz=r.sweep_band_hz, amplitude=amplitudes)
     elif kind == "doublet":
-        excitation = Doublets(amplitude=amplitudes)
+        excitation = Doublets(axes=axes, amplitude=amplitudes)
     elif kind == "chirp":
         lo, hi = r.sweep_band_hz
-        deg = math.degrees(amplitude)
-        excitation = SystemIdChirp(sid_f_start_hz=lo, sid_f_stop_hz=hi,
-                                   sid_magnitude=(deg, deg, YAW_SHARE * deg))
+        excitation = SystemIdChirp(sid_axis=sid_axis, sid_f_start_hz=lo, sid_f_stop_hz=hi,
+                                   sid_magnitude=magnitudes)
     else:
         excitation = default_excitation(kind)
     base = VehicleDescription(
@@ -640,23 +667,32 @@ def _band_of(excitation: Excitation) -> tuple[float, float]:
     return (0.5, 8.0)
 
 
+def combinations(frame: str) -> np.ndarray:
+    """(4, 4) the combinations of the motors each input axis drives (roll, pitch, yaw,
+    heave: ``INPUT_AXES``): the frame's torque directions, and all four together. For
+    both frames the rows are orthogonal, so a command splits into them uniquely."""
+    return np.vstack([geometry(frame).torque_directions(), np.ones(4)])
+
+
 def axis_commands(motors_us: np.ndarray, frame: str) -> np.ndarray:
-    """(N, 3) the motor commands resolved onto each axis's torque direction, us: the
-    differential an axis's motors fly (``u @ d / |d|^2`` with the frame's d)."""
-    d = geometry(frame).torque_directions()
+    """(N, 4) the motor commands resolved onto each input axis's combination, us: the
+    differential an axis's motors fly (``u @ d / |d|^2`` with the frame's d), and for
+    heave the collective (the four motors' mean)."""
+    d = combinations(frame)
     return np.asarray(motors_us, dtype=float) @ (d / np.sum(d * d, axis=1,
                                                             keepdims=True)).T
 
 
 def command_rms_us(t: np.ndarray, motors_us: np.ndarray, frame: str,
                    band_hz: tuple[float, float]) -> dict[str, dict[str, float]]:
-    """Per axis, the RMS of its command (``axis_commands``, mean removed) inside and
-    outside ``band_hz``, from the periodogram of the record (uniform ``t`` assumed)."""
+    """Per input axis (roll, pitch, yaw, heave), the RMS of its command
+    (``axis_commands``, mean removed) inside and outside ``band_hz``, from the
+    periodogram of the record (uniform ``t`` assumed)."""
     x = axis_commands(motors_us, frame)
     x = x - x.mean(axis=0)
     n = x.shape[0]
     if n < 4:
-        return {a: {"in_band": 0.0, "out_of_band": 0.0} for a in AXES}
+        return {a: {"in_band": 0.0, "out_of_band": 0.0} for a in INPUT_AXES}
     dt = float(np.median(np.diff(t)))
     f = np.fft.rfftfreq(n, dt)
     power = np.abs(np.fft.rfft(x, axis=0)) ** 2
@@ -667,4 +703,4 @@ def command_rms_us(t: np.ndarray, motors_us: np.ndarray, frame: str,
     inside = (f >= band_hz[0]) & (f <= band_hz[1])
     return {a: {"in_band": float(math.sqrt(power[inside, k].sum())),
                 "out_of_band": float(math.sqrt(power[~inside, k].sum()))}
-            for k, a in enumerate(AXES)}
+            for k, a in enumerate(INPUT_AXES)}
