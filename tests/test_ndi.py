@@ -256,6 +256,31 @@ def test_altitude_hold_learns_the_hover_trim() -> None:
     assert out.hover_trim_us == pytest.approx(true_hover, abs=0.5)
 
 
+def test_a_pilots_throttle_is_added_to_the_collective() -> None:
+    """``Setpoint.collective_us``: the thrust loop's collective plus the throttle, spread
+    over the four motors (the thrust-neutral allocation adds nothing to their mean);
+    the torque the model predicts from it is cancelled with the rest (eq. 7's row-sum
+    term: the paper's plus frame has ``Br != -Cr``), and the altitude loop runs on."""
+    assert np.any(PAPER_TRUTH.effectiveness.sum(axis=1) != 0)
+    state = (0.0, [0.01, -0.02, 0.3], [0.05, 0.0, -0.02])
+    outs = []
+    for throttle in (0.0, 30.0):
+        controller = NdiController(PAPER_TRUTH, "plus")
+        setpoint = Setpoint(attitude_rad=[0.0, 0.0, 0.3], altitude_m=1.0,
+                            collective_us=throttle)
+        outs.append(controller.update(*state, setpoint, z_ned_m=-0.98, vz_ned_m_s=0.1))
+    still, pushed = outs
+    assert pushed.altitude_hold and not pushed.saturation.saturated
+    assert pushed.collective_us - still.collective_us == pytest.approx(30.0, abs=1e-9)
+    assert np.mean(pushed.motor_us) - np.mean(still.motor_us) == pytest.approx(30.0, abs=1e-9)
+    np.testing.assert_allclose(
+        pushed.accel_demand - still.accel_demand,
+        -PAPER_TRUTH.effectiveness.sum(axis=1) * 30.0, atol=1e-9)
+    np.testing.assert_allclose(
+        PAPER_TRUTH.effectiveness @ (pushed.motor_us - still.motor_us), 0.0, atol=1e-9)
+    assert Setpoint().collective_us == 0.0
+
+
 # -- bad inputs and bad models ----------------------------------------------------------
 
 
@@ -265,6 +290,7 @@ def test_altitude_hold_learns_the_hover_trim() -> None:
         ([np.nan, 0.0, 0.0], [0.0, 0.0, 0.0], Setpoint(), "attitude"),
         ([0.0, 0.0, 0.0], [0.0, np.inf, 0.0], Setpoint(), "rates"),
         ([0.0, 0.0, 0.0], [0.0, 0.0, 0.0], Setpoint([np.nan, 0, 0]), "setpoint"),
+        ([0.0, 0.0, 0.0], [0.0, 0.0, 0.0], Setpoint(collective_us=np.inf), "setpoint"),
         ([0.0, 0.0], [0.0, 0.0, 0.0], Setpoint(), "attitude"),
         (None, [0.0, 0.0, 0.0], None, "attitude"),
     ],
