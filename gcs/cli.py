@@ -223,7 +223,8 @@ def _add_scenario_command(sub: argparse._SubParsersAction) -> None:
                           help="the paper's normal, failure, learning flights, a motor cut "
                                "and its recovery, or unknown: a vehicle drawn at random "
                                "(motor lag 30-90 ms, delay 0-20 ms, 100-1000 Hz, plus or X, "
-                               "B scaled, a pilot's 0.5-8 Hz sweeps through its rate loop) "
+                               "B scaled, a pilot's 0.5-8 Hz sweeps through its rate loop "
+                               "on roll, pitch, yaw and heave) "
                                "flown into flight.csv, flight.tlog and truth.json, its truth "
                                "printed (--runs N: N vehicles)")
     scenario.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
