@@ -207,10 +207,10 @@ class FirmwareConfig:
     landed_altitude_m: below this altitude the vehicle is on the ground (disarm allowed).
     test_input:       a pilot's sweeps or doublets, or the autopilot's SYSTEMID chirp
                       (``gcs.sim.inputs``), flown through the NDI's setpoints (or its
-                      mixer; heave through the collective the altitude hold computes, or
-                      the mixer's thrust) in ATTITUDE mode, from ``test_input_lead_s`` after the
-                      vehicle first reaches its hover altitude; None: the setpoints are
-                      the hover's alone.
+                      mixer; heave through the collective the altitude hold computes,
+                      or the mixer's thrust) in ATTITUDE mode, from ``test_input_lead_s``
+                      after the vehicle first reaches its hover altitude; None: the
+                      setpoints are the hover's alone.
     test_input_repeat: fly the test input again (a new realisation) after each flight of
                       it; False: once.
     """
