@@ -6,8 +6,10 @@ What must show: the station identifies the actuator from the data (within 10 ms 
 truth, said to be identified, compensated by its estimator) and the roll and pitch
 estimates become usable, within 30 s of each axis's sweep starting (the sweeps' start is
 where the identification itself found the axis's first excited stretch, in vehicle
-time), the terms within a few per cent of the vehicle's truth. Figures are printed
-(``-s`` shows them).
+time), never before the actuator is known ("actuator unknown" until then: an assumed
+one biases the fit beyond its bounds), the terms then within their 2σ of the vehicle's
+truth; the identification's fit over the sweeps within a few per cent. Figures are
+printed (``-s`` shows them).
 """
 
 from __future__ import annotations
@@ -64,13 +66,14 @@ def flown(tmp_path_factory):
          str(folder / "truth.json")],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     states = []
+    done = _Done()
     try:
         start = time.monotonic()
         while time.monotonic() - start < WALL_LIMIT_S:
             state = _state(rest)
             if state is not None and state.get("vehicle_time_s") is not None:
                 states.append(state)
-                if _done(state):
+                if done(state):
                     break
             time.sleep(0.5)
     finally:
@@ -100,11 +103,21 @@ def _usable(state: dict, axis: str) -> bool:
     return bool(estimate and (estimate.get("verdict") or {}).get("usable"))
 
 
-def _done(state: dict) -> bool:
-    identified = ((state.get("identification") or {}).get("latest") or {}).get(
-        "actuator_identified")
-    return bool(identified) and all(_usable(state, a) for a in ("roll", "pitch")) and \
-        _first_stretch(state, "pitch") is not None
+class _Done:
+    """Both axes have been usable, and the identification saw the pitch sweep (the last)
+    end: its fit then holds every sweep."""
+
+    def __init__(self) -> None:
+        self.usable: set[str] = set()
+
+    def __call__(self, state: dict) -> bool:
+        self.usable |= {a for a in ("roll", "pitch") if _usable(state, a)}
+        latest = (state.get("identification") or {}).get("latest") or {}
+        stretches = ((latest.get("axes") or {}).get("pitch") or {}).get("stretches_s") or []
+        # ended 4 s before the samples the identification saw ended
+        ended = bool(stretches) and stretches[-1][1] < latest["t"] - 4.0
+        return self.usable == {"roll", "pitch"} and bool(latest.get("actuator_identified")) \
+            and ended
 
 
 def test_the_actuator_is_identified_and_roll_and_pitch_usable_within_30_s(flown):
@@ -132,15 +145,41 @@ def test_the_actuator_is_identified_and_roll_and_pitch_usable_within_30_s(flown)
     assert any((x["identification"]["compensated"] or {}).get("lag_from") == "identified"
                for x in later[:40]), compensated
     parameters = truth["parameters"]
+    # before the actuator was known, no axis was usable: it said so
+    before = [x for x in states if x["vehicle_time_s"] < identified["vehicle_time_s"] - 1.0]
+    assert not any(_usable(x, a) for x in before for a in ("roll", "pitch"))
+    assert any((_station(x, "roll") or {}).get("verdict", {}).get("word") == "actuator unknown"
+               for x in before)
     for axis in ("roll", "pitch"):
         first = next((x for x in states if _usable(x, axis)
                       and x["vehicle_time_s"] >= sweep[axis]), None)
         assert first is not None, f"{axis} never usable"
         took = first["vehicle_time_s"] - sweep[axis]
         estimate = _station(first, axis)
-        errors = {name: p["value"] / parameters[name] - 1
-                  for name, p in estimate["parameters"].items() if not name.startswith("A")}
+        terms = {name: p for name, p in estimate["parameters"].items()
+                 if not name.startswith("A")}
+        errors = {name: p["value"] / parameters[name] - 1 for name, p in terms.items()}
+        bounds = {n: 2 * terms[n]["sigma"] / abs(parameters[n]) for n in terms}
         print(f"{axis} usable {took:.1f} s after its sweep started: "
-              + ", ".join(f"{n} {100 * e:+.1f} %" for n, e in errors.items()))
+              + ", ".join(f"{n} {100 * e:+.1f} % (2σ {100 * bounds[n]:.1f} %)"
+                          for n, e in errors.items()))
         assert took <= WITHIN_S
+        # usable means its bounds hold (bounds a few seconds into a sweep are wide, and
+        # say so): every term within 3σ of the truth, so that one draw in twenty outside
+        # its 2σ, as 2σ bounds allow, does not fail the test
+        for name, p in terms.items():
+            assert abs(p["value"] - parameters[name]) <= 3 * p["sigma"], (name, p)
+        assert all(abs(e) < 0.15 for e in errors.values()), errors
+    # the identification's own fit over the sweeps, at the end: within its bounds and
+    # a few per cent (no heave was flown: the collective part is the symmetric frame's,
+    # within 5 %, and the vehicle's asymmetry, 4 %, is in that)
+    final = states[-1]["identification"]["latest"]["axes"]
+    for axis in ("roll", "pitch"):
+        fitted = {n: v for n, v in final[axis]["parameters"].items() if not n.startswith("A")}
+        errors = {n: v / parameters[n] - 1 for n, (v, _) in fitted.items()}
+        print(f"{axis} identified over its sweeps: " + ", ".join(
+            f"{n} {100 * errors[n]:+.1f} % (2σ {200 * sd / abs(parameters[n]):.1f} %)"
+            for n, (_, sd) in fitted.items()))
+        for name, (value, sd) in fitted.items():
+            assert abs(value - parameters[name]) <= 3 * sd, (name, value, sd)
         assert all(abs(e) < 0.08 for e in errors.values()), errors

@@ -64,8 +64,11 @@ without an actuator: the actuator is what is sought), in the regression of eqs. 
    (unphysical) or its bound spans its value (undetermined), the fit without it is
    also made (the paper drops it in its later tests) and its effect on the motor terms
    given; an unphysical damping is dropped.
-8. Fit quality. On data the fit did not see: the stretches cut into ``FOLDS`` folds in
-   time, each predicted from a fit of the others; the share of the angular
+8. Fit quality. On data the fit did not see: the axis's own stretches (where its input
+   drove it: elsewhere its acceleration is the feedback's small answer, no test of the
+   model) cut into ``FOLDS`` folds in time, each predicted from a fit of every other
+   stretch; too short an own stretch for two folds leaves the quality unknown, not
+   failed. The share of the angular
    acceleration explained in the band (1 - RSS / energy, pooled over the folds), and
    the held-out residual's spectral flatness (geometric over arithmetic mean of its
    smoothed power: 1 for a white residual, near 0 for a structured one). An axis whose
@@ -79,7 +82,7 @@ Everything is in ``Identification``; ``estimates()`` gives one ``AxisEstimate`` 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -136,6 +139,11 @@ DETERMINED_CORRELATION = 0.9
 frequency both are only a phase: their sum is known, not each)."""
 FLYING_MIN_US = 1100.0
 """Blocks whose mean motor command is below this are on the ground (idle or off)."""
+SETTLING_BLOCKS = 1
+"""The first block of each flight (the record's start, a take-off) is not taken: it
+holds the transients of getting into the air (ground effect, the integrators taking up
+the trim, a simulated vehicle's start), which feedback made and no input did, and which
+the excitation's test would otherwise take for a stretch."""
 POOR_COMBINATION = 0.25
 """A motor combination whose 2-sigma bound exceeds this fraction of the axis's own is
 undetermined."""
@@ -216,6 +224,8 @@ def block_transforms(tau: np.ndarray, xs: np.ndarray, accel: np.ndarray,
     motor_cols = [SIGNAL0 + SIGNAL_INDEX[m] for m in MOTOR_SIGNALS]
     mean_motor = sums[:, motor_cols].mean(axis=1) / np.maximum(sums[:, ONE], 1.0)
     flying = (sums[:, ONE] > 0) & (mean_motor > FLYING_MIN_US)
+    for start, _ in _runs(flying):  # each flight's first block: getting there, no input
+        flying[start : start + SETTLING_BLOCKS] = False
     return Blocks(f, X, sums, t0 + BLOCK_S * np.arange(n_blocks), flying,
                   float(sample_period_s))
 
@@ -526,6 +536,10 @@ class AxisFit:
     fit_error: float
     bins: int
     explained: float
+    carried: np.ndarray | None = None
+    """The part of ``covariance`` the actuator's uncertainty makes, through both stages
+    (``actuator_part``; None: not computed, or no actuator uncertainty): what a live fit
+    with the same actuator compensated must add to its own bounds."""
 
     @property
     def sigmas(self) -> np.ndarray:
@@ -689,10 +703,11 @@ class FitQuality:
                 f"held-out data ({self.folds} folds){flat}")
 
 
-def fit_quality(blocks: Blocks, chosen: np.ndarray, band_hz, axis: AxisModel,
-                actuator: Actuator) -> FitQuality:
-    """Module docstring, step 8."""
-    order = np.flatnonzero(chosen)
+def fit_quality(blocks: Blocks, own: np.ndarray, chosen: np.ndarray, band_hz,
+                axis: AxisModel, actuator: Actuator) -> FitQuality:
+    """Module docstring, step 8: folds of the axis's ``own`` blocks held out in turn,
+    each predicted from a fit over the rest of ``chosen`` (every stretch)."""
+    order = np.flatnonzero(own)
     folds = min(FOLDS, order.size // 2)
     if folds < 2:
         return FitQuality(None, 0, None)
@@ -700,7 +715,7 @@ def fit_quality(blocks: Blocks, chosen: np.ndarray, band_hz, axis: AxisModel,
     rss = energy = 0.0
     powers = []
     for held in parts:
-        train = chosen.copy()
+        train = chosen | own
         train[held] = False
         test = np.zeros_like(chosen)
         test[held] = True
@@ -961,6 +976,30 @@ def _damping_check(data: _Data, axis: AxisModel,
                    without.explained), check
 
 
+def actuator_part(data: _Data, axis: AxisModel, fit: AxisFit,
+                  damping: DampingCheck | None) -> np.ndarray | None:
+    """The covariance the actuator's uncertainty makes in the reported fit, through both
+    stages (the own combination held in the second moves with the actuator too): the
+    two-stage fit's derivative with respect to lag and delay, by central differences,
+    through the actuator's covariance. None without an actuator covariance."""
+    if data.actuator_cov is None:
+        return None
+    dropped = damping is not None and damping.unphysical
+    model = _without_damping(axis) if dropped else axis
+    keep = [axis.parameters.index(n) for n in model.parameters]
+    jac = np.zeros((len(axis.parameters), 2))
+    a = data.actuator
+    for k, h in enumerate((1e-3, 5e-4)):
+        values = []
+        for sign in (1.0, -1.0):
+            moved = Actuator(max(a.delay_s + sign * h * (k == 1), 0.0),
+                             a.lag_s + sign * h * (k == 0))
+            values.append(replace(data, actuator=moved, actuator_cov=None)
+                          .fit(model)[0].values)
+        jac[keep, k] = (values[0] - values[1]) / (2 * h)
+    return jac @ data.actuator_cov @ jac.T
+
+
 def identify(tau: np.ndarray, xs: np.ndarray, accel: np.ndarray, sample_period_s: float,
              model: RegressionModel, directions: np.ndarray, *,
              prior: Actuator | None = None, fixed: Actuator | None = None,
@@ -1019,9 +1058,11 @@ def identify(tau: np.ndarray, xs: np.ndarray, accel: np.ndarray, sample_period_s
                      actuator_cov, directions, driven)
         fit, assumed = data.fit(axis)
         fit, damping = _damping_check(data, axis, fit)
+        fit = replace(fit, carried=actuator_part(data, axis, fit, damping))
         axes[axis.axis] = AxisIdentification(
             axis.axis, ex, actuator, fit, tuple(combination_estimates(axis, fit, directions)),
-            damping, fit_quality(blocks, union, ex.band_hz, axis, actuator),
+            damping, fit_quality(blocks, blocks.covering(ex.stretches), union, ex.band_hz,
+                                 axis, actuator),
             _signs(axis, fit, directions), assumed)
     t_end = float(tau[-1]) if tau.size else 0.0
     return Identification(actuator, fit_act, axes, tuple(stretches), t_end, tuple(notes))

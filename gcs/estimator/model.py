@@ -261,15 +261,18 @@ PAPER_TRUTH = ModelParams(
 
 
 ESTIMATE_STATUSES = ("ok", "warming_up", "unexcited", "not_excited", "feedback_dominated",
-                     "restarting", "unexplained")
+                     "restarting", "unexplained", "actuator_unknown")
 """Status names. Estimators carry them as integer codes into this tuple, and the
 onboard-estimate wire format sends the same codes (``gcs.contract.estimates``).
 ``not_excited`` and ``feedback_dominated`` come from the closed-loop check against the
 known excitation (``gcs.estimator.instrument``) or from what the data show
 (``gcs.estimator.identify``), ``restarting`` from a restart after a change
 (``gcs.estimator.change``), ``unexplained`` from a fit that does not explain held-out
-data (``gcs.estimator.identify``)."""
-OK, WARMING_UP, UNEXCITED, NOT_EXCITED, FEEDBACK_DOMINATED, RESTARTING, UNEXPLAINED = range(7)
+data (``gcs.estimator.identify``), ``actuator_unknown`` from a live fit of a vehicle
+being identified whose motors' lag and delay nobody gave and its data do not determine
+yet (``gcs.server.identifier.judged``)."""
+(OK, WARMING_UP, UNEXCITED, NOT_EXCITED, FEEDBACK_DOMINATED, RESTARTING, UNEXPLAINED,
+ ACTUATOR_UNKNOWN) = range(8)
 
 
 @dataclass(frozen=True)

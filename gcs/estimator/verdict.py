@@ -17,6 +17,9 @@ whether the operator may act on it, and why not.
 - ``restarting``: re-identifying after a change, not yet a fit of its own;
 - ``stale``: no telemetry for a while (the caller knows): the estimate describes
   the past, whatever its fit;
+- ``actuator unknown``: a live fit of a vehicle identified from its data while its
+  motors' lag and delay are neither given nor determined by the data yet: the fit's
+  bounds assume an actuator nobody knows, so they would not hold;
 - ``model does not explain``: the fit of a vehicle identified from its data
   (``gcs.estimator.identify``) explains too little of the angular acceleration it did not
   see, or its torque comes out against the frame's;
@@ -49,9 +52,14 @@ WORDS = {
     "feedback_dominated": "feedback-dominated",
     "restarting": "restarting",
     "unexplained": "model does not explain",
+    "actuator_unknown": "actuator unknown",
 }
 """The word each estimator status is shown as (and ``stale``, which the caller knows)."""
 NO_RECORD = "no record of an excitation (the check against it could not be made)"
+ACTUATOR_UNKNOWN = (
+    "the motors' lag and delay are not identified yet (the data do not determine them): "
+    "the fit's bounds would not hold; sweep on to higher frequencies, or give "
+    "motor_lag_s and motor_delay_s")
 
 
 @dataclass(frozen=True)
@@ -89,6 +97,8 @@ def poorly_determined(est: AxisEstimate, model: RegressionModel) -> dict[str, fl
 def _why(est: AxisEstimate, max_condition: float) -> str:
     status = est.status
     identification = est.identification
+    if status == "actuator_unknown":
+        return ACTUATOR_UNKNOWN
     if identification is not None:  # the data's own account (gcs.estimator.identify)
         return identification.judge()[1]
     if status == "warming_up":

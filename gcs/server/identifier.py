@@ -17,6 +17,7 @@ find the same actuator on the same data.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -226,17 +227,43 @@ def rebuilt_config(config: Any, ident: Identification, own_bins: bool) -> tuple[
     return dataclasses.replace(config, **changes), "; ".join(why)
 
 
+def actuator_known(actuator: Actuator | None) -> bool:
+    """The live estimator's actuator is one somebody gave or the data determined (not a
+    default assumed for every vehicle)."""
+    return actuator is not None and actuator.lag_from != "default" \
+        and actuator.delay_from != "default"
+
+
+def _with_actuator_uncertainty(est: Any, report: Any, compensated: Actuator) -> Any:
+    """The live estimate with the identified actuator's uncertainty added to its bounds
+    (the identification's fit's carried part, term by term): the live fit compensates
+    that actuator as if it were exact. A given actuator adds nothing (its uncertainty is
+    whoever gave it's)."""
+    import dataclasses
+
+    fit = report.fit
+    if (compensated.lag_from != "identified" or fit is None or fit.carried is None):
+        return est
+    carried = dict(zip(fit.parameters, np.diag(fit.carried), strict=True))
+    sigmas = np.array([math.sqrt(s * s + max(carried.get(n, 0.0), 0.0))
+                       for n, s in zip(est.parameters, est.sigmas, strict=True)])
+    return dataclasses.replace(est, sigmas=sigmas)
+
+
 def judged(estimates: list, ident: Identification | None, now_t: float | None,
-           window_s: float) -> list:
+           window_s: float, compensated: Actuator | None = None) -> list:
     """The live estimates of a vehicle that flies no multisine of ours, judged by what its
     data hold (the identification) instead of by a multisine it does not fly: a fit the
     live estimator trusts is usable when the identification found the axis excited and
-    explained and its window still holds that input (its last stretch ended within the
-    window); otherwise the identification's reason, or the input's end, says why not."""
+    explained, its window still holds that input (its last stretch ended within the
+    window) and the actuator it compensates (``compensated``) is known: given, or
+    determined by the data; otherwise the identification's reason, the input's end or
+    the unknown actuator says why not."""
     import dataclasses
 
     if ident is None or now_t is None:
         return estimates
+    known = actuator_known(compensated)
     out = []
     for est in estimates:
         report = ident.axes.get(est.axis)
@@ -250,7 +277,12 @@ def judged(estimates: list, ident: Identification | None, now_t: float | None,
         stretches = report.excitation.stretches
         ended = now_t - stretches[-1][1] if stretches else None
         if status == "ok" and ended is not None and ended <= window_s:
-            out.append(dataclasses.replace(est, status="ok", identification=report))
+            if known:
+                out.append(dataclasses.replace(_with_actuator_uncertainty(
+                    est, report, compensated), status="ok", identification=report))
+            else:
+                out.append(dataclasses.replace(est, status="actuator_unknown",
+                                               identification=report))
         elif status == "ok":
             out.append(dataclasses.replace(est, status="not_excited"))  # "no excitation now"
         else:

@@ -674,7 +674,8 @@ class StationSession:
         if self._reference is not None or self._estimator_config is None:
             return estimates
         now = self._last_sample.t_s if self._last_sample is not None else None
-        return judged(estimates, self._identification, now, self._estimator_config.window_s)
+        config = self._estimator_config
+        return judged(estimates, self._identification, now, config.window_s, config.actuator)
 
     def _adopt_heard(self, params: dict[str, float], boot: int | None = None,
                      count: int | None = None) -> None:

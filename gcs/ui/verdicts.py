@@ -55,6 +55,8 @@ STYLES: Mapping[str, VerdictStyle] = {s.word: s for s in (
                  "usable, but some terms' 2σ bounds are wide: a push leaves them out"),
     VerdictStyle("warming up", "info", False, "too little data for a fit yet"),
     VerdictStyle("restarting", "info", False, "re-identifying after a change"),
+    VerdictStyle("actuator unknown", "info", False,
+                 "the motors' lag and delay are not identified yet: the bounds would not hold"),
     VerdictStyle("not excited", "warn", False,
                  "no excitation: closed-loop data bias the fit; values are not to be used"),
     VerdictStyle("unexcited/collinear", "warn", False,
