@@ -267,8 +267,12 @@ def check_never_stale(watch: Watch, number: int, holds: dict[str, float]) -> int
             assert state["params"] == {} and vehicle["excitation"] is None, state["params"]
             assert vehicle["adaptive"] is None and vehicle["failure_injection"] is None
             assert vehicle["injected_faults"] == []
-            old = vehicle["reboot"]["vehicle_time_before_s"]  # the new boot's, if any
-            assert all(e["t"] < old - 1.0 for e in state["estimates"]["onboard"].values())
+            # an onboard estimate shown is the new boot's: never ahead of the new boot's
+            # clock (one from before the reboot is, once the new boot is younger than
+            # the old one was; a young old boot's cannot be told by time at all)
+            now = state["vehicle_time_s"]
+            assert all(e["t"] <= now + 0.5 for e in state["estimates"]["onboard"].values()
+                       ), (now, vehicle["reboot"], state["estimates"]["onboard"])
             assert any("rebooted" in p and "unknown until re-read" in p
                        for p in state["problems"]), state["problems"]
             assert state["health"] == "degraded"

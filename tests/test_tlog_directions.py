@@ -37,7 +37,9 @@ def recorded(tmp_path_factory):
             assert session.set_excitation(False, who="test").ok
             assert session.inject_fault(2, who="test", confirm=True).ok
             assert session.clear_fault(who="test").ok
-            time.sleep(0.5)
+            # the station's heartbeat goes at 1 Hz from the link's start, before the
+            # recording: a fast flight may end before the next one without this wait
+            time.sleep(1.2 * link.heartbeat_period_s)
         finally:
             session.stop()
             link.stop()

@@ -37,14 +37,16 @@ import re
 from dataclasses import dataclass
 
 from gcs.contract.dialect import NAMED_VALUE_CHARS, STATUSTEXT_CHARS
-from gcs.estimator.model import AXES, ESTIMATE_STATUSES, AxisEstimate
+from gcs.estimator.model import AXES, ESTIMATE_STATUSES, STATION_ONLY_STATUSES, AxisEstimate
 
 SIGMA_SUFFIX = ".sd"
 STATUS_SUFFIX = ".st"
 CHANGE_PREFIX = "CHANGE"
 EXCITATION_NAME = "exc"
-STATUS_NAMES = dict(enumerate(ESTIMATE_STATUSES))
-"""Wire code -> status name."""
+STATUS_NAMES = {code: name for code, name in enumerate(ESTIMATE_STATUSES)
+                if name not in STATION_ONLY_STATUSES}
+"""Wire code -> status name: every status an onboard estimator can have (the station's
+own judgements, such as an actuator it has not identified, never come over the link)."""
 STATUS_CODES = {name: code for code, name in STATUS_NAMES.items()}
 """Status name -> wire code."""
 _UINT32 = 2**32

@@ -72,7 +72,10 @@ without an actuator: the actuator is what is sought), in the regression of eqs. 
    acceleration explained in the band (1 - RSS / energy, pooled over the folds), and
    the held-out residual's spectral flatness (geometric over arithmetic mean of its
    smoothed power: 1 for a white residual, near 0 for a structured one). An axis whose
-   held-out share is under ``MIN_EXPLAINED`` is not explained by the model.
+   held-out share is under ``MIN_EXPLAINED`` is not explained by the model, unless
+   its residual is white (``WHITE_FLATNESS``) and the share positive: a faint input in
+   turbulence, whose bounds already say how little is known (a wrong model leaves a
+   structured residual; a share below 0 predicts worse than nothing at all).
 
 Everything is in ``Identification``; ``estimates()`` gives one ``AxisEstimate`` per axis
 (``status`` ``ok``, ``not_excited`` or ``unexplained``) carrying its
@@ -82,6 +85,7 @@ Everything is in ``Identification``; ``estimates()`` gives one ``AxisEstimate`` 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -154,7 +158,12 @@ the axis's own combination: motors of one type differ by a few per cent."""
 FOLDS = 5
 MIN_EXPLAINED = 0.6
 """An axis whose held-out share of the angular acceleration explained is below this is
-not explained by the model."""
+not explained by the model, unless its held-out residual is white (``WHITE_FLATNESS``)
+and the share positive: then the input is faint against the turbulence, not the model
+wrong, and the terms' bounds carry it."""
+WHITE_FLATNESS = 0.8
+"""A held-out residual at least this flat is noise (a wrong model's, such as commands
+logged late, leaves a structured one: 0.2-0.6)."""
 
 ONE = 0
 SIGNAL0 = 1
@@ -611,6 +620,20 @@ def _fit(reg: Regression, response: np.ndarray, cluster: int,
     return d @ g + q @ theta, basis @ joint @ basis.T, float(rss)
 
 
+def actuator_jacobian(values_at: Callable[[float, float], np.ndarray],
+                      actuator: Actuator) -> np.ndarray:
+    """(n, 2) the derivative of a fit's values with respect to the actuator's lag and
+    delay: central differences (one-sided at 0), ``values_at(lag, delay)`` the fit."""
+    jac = []
+    for k, h in enumerate((1e-3, 5e-4)):
+        at = (actuator.lag_s, actuator.delay_s)[k]
+        ends = (at + h, max(at - h, 0.0))
+        values = [values_at(*((end, actuator.delay_s) if k == 0 else (actuator.lag_s, end)))
+                  for end in ends]
+        jac.append((values[0] - values[1]) / (ends[0] - ends[1]))
+    return np.column_stack(jac)
+
+
 def fit_axis(reg: Regression, actuator: Actuator, cluster: int,
              actuator_cov: np.ndarray | None = None, samples: float = 0.0,
              known: tuple[KnownCombination, ...] = ()) -> AxisFit:
@@ -619,16 +642,9 @@ def fit_axis(reg: Regression, actuator: Actuator, cluster: int,
     from other data or from the frame (``KnownCombination``)."""
     response = actuator_response(reg.w, actuator.lag_s, actuator.delay_s)[0]
     gamma, cov, rss = _fit(reg, response, cluster, known)
-    if actuator_cov is not None:  # d gamma / d(lag, delay), by central differences
-        jac = np.zeros((gamma.size, 2))
-        for k, h in enumerate((1e-3, 5e-4)):
-            values = []
-            for sign in (1.0, -1.0):
-                lag = actuator.lag_s + sign * h * (k == 0)
-                delay = max(actuator.delay_s + sign * h * (k == 1), 0.0)
-                values.append(_fit(reg, actuator_response(reg.w, lag, delay)[0], cluster,
-                                   known)[0])
-            jac[:, k] = (values[0] - values[1]) / (2 * h)
+    if actuator_cov is not None:
+        jac = actuator_jacobian(lambda lag, delay: _fit(
+            reg, actuator_response(reg.w, lag, delay)[0], cluster, known)[0], actuator)
         cov = cov + jac @ actuator_cov @ jac.T
     energy = float(np.sum(np.abs(reg.accel) ** 2))
     fit_error = math.sqrt(rss / max(samples, 1.0)) if samples else math.nan
@@ -693,7 +709,10 @@ class FitQuality:
 
     @property
     def explains(self) -> bool:
-        return self.explained is None or self.explained >= MIN_EXPLAINED
+        if self.explained is None or self.explained >= MIN_EXPLAINED:
+            return True
+        return self.explained > 0 and self.flatness is not None \
+            and self.flatness >= WHITE_FLATNESS
 
     def describe(self) -> str:
         if self.explained is None:
@@ -800,7 +819,7 @@ class AxisIdentification:
         # a model that does not explain what it did not see: its bounds are a symptom
         if self.quality is not None and not self.quality.explains:
             return "unexplained", (f"{self.quality.describe()} (at least "
-                                   f"{100 * MIN_EXPLAINED:.0f} % needed)")
+                                   f"{100 * MIN_EXPLAINED:.0f} % needed, or a white residual)")
         if not 2 * own.sigma <= POOR_COMBINATION * abs(own.value):
             return "unexcited", (
                 f"the data determine the {self.axis} torque of the motors only to "
@@ -988,15 +1007,9 @@ def actuator_part(data: _Data, axis: AxisModel, fit: AxisFit,
     model = _without_damping(axis) if dropped else axis
     keep = [axis.parameters.index(n) for n in model.parameters]
     jac = np.zeros((len(axis.parameters), 2))
-    a = data.actuator
-    for k, h in enumerate((1e-3, 5e-4)):
-        values = []
-        for sign in (1.0, -1.0):
-            moved = Actuator(max(a.delay_s + sign * h * (k == 1), 0.0),
-                             a.lag_s + sign * h * (k == 0))
-            values.append(replace(data, actuator=moved, actuator_cov=None)
-                          .fit(model)[0].values)
-        jac[keep, k] = (values[0] - values[1]) / (2 * h)
+    jac[keep] = actuator_jacobian(lambda lag, delay: replace(
+        data, actuator=Actuator(delay, lag), actuator_cov=None).fit(model)[0].values,
+        data.actuator)
     return jac @ data.actuator_cov @ jac.T
 
 

@@ -273,6 +273,9 @@ being identified whose motors' lag and delay nobody gave and its data do not det
 yet (``gcs.server.identifier.judged``)."""
 (OK, WARMING_UP, UNEXCITED, NOT_EXCITED, FEEDBACK_DOMINATED, RESTARTING, UNEXPLAINED,
  ACTUATOR_UNKNOWN) = range(8)
+STATION_ONLY_STATUSES = ("actuator_unknown",)
+"""Statuses only the station gives (its judgement of a live fit), never an onboard
+estimator: not codes of the onboard-estimate wire format."""
 
 
 @dataclass(frozen=True)
