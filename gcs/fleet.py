@@ -52,7 +52,10 @@ FIXED_COLUMNS = (
     ("status", "string"), ("verdict", "string"), ("trusted", "bool"),
     ("reasons", "string"), ("excitation", "string"), ("excitation_fraction", "float64"),
     ("excitation_share", "float64"), ("condition", "float64"), ("fit_error", "float64"),
-    ("poorly_determined", "string"),
+    ("poorly_determined", "string"), ("band_hz", "string"), ("explained_held_out", "float64"),
+    ("undetermined", "string"), ("actuator_lag_ms", "float64"),
+    ("actuator_lag_2sigma_ms", "float64"), ("actuator_delay_ms", "float64"),
+    ("actuator_delay_2sigma_ms", "float64"), ("actuator_from", "string"),
 )
 ERROR_COLUMN = "error"
 SIGMA_SUFFIX = "_2sigma"
@@ -156,15 +159,33 @@ def estimate_log(log: FleetLog, options: dict[str, Any]) -> list[dict[str, Any]]
     except Exception as exc:  # recorded, never raised: one log must not stop the fleet
         return [{**base, ERROR_COLUMN: f"{type(exc).__name__}: {exc}"}]
     rows = []
+    ident = result.identification
+    actuator = ident.actuator if ident is not None and ident.actuator is not None \
+        else result.settings.actuator
+    determined = ident is not None and ident.actuator_fit is not None \
+        and ident.actuator_fit.determined and ident.actuator == ident.actuator_fit.actuator
+    actuator_columns = {
+        "actuator_lag_ms": 1e3 * actuator.lag_s,
+        "actuator_lag_2sigma_ms": 2e3 * actuator.lag_sd_s if determined else None,
+        "actuator_delay_ms": 1e3 * actuator.delay_s,
+        "actuator_delay_2sigma_ms": 2e3 * actuator.delay_sd_s if determined else None,
+        "actuator_from": actuator.lag_from if actuator.lag_from == actuator.delay_from
+        else f"lag {actuator.lag_from}, delay {actuator.delay_from}",
+    }
     for est in result.final:
         axis = doc["axes"][est.axis]
         check = est.excitation
+        found = est.identification
         if result.settings.excited_asserted:
             excitation = "asserted"
+        elif found is not None:  # told from the data: where inputs stood above the feedback
+            excitation = "identified" if found.excitation.excited else "not found"
         elif check is None:
             excitation = "no record"
         else:
             excitation = "not found" if check.judge()[0] == "not_excited" else "found"
+        band = found.excitation.band_range_hz if found is not None else None
+        quality = found.quality if found is not None else None
         row = {
             **base,
             "duration_s": doc["log"]["duration_s"],
@@ -183,6 +204,11 @@ def estimate_log(log: FleetLog, options: dict[str, Any]) -> list[dict[str, Any]]
             "condition": axis["condition"],
             "fit_error": axis["fit_error"],
             "poorly_determined": ",".join(axis["poorly_determined"]),
+            "band_hz": f"{band[0]:g}-{band[1]:g}" if band else None,
+            "explained_held_out": None if quality is None or quality.explained is None
+            else float(quality.explained),
+            "undetermined": ",".join(found.undetermined) if found is not None else None,
+            **actuator_columns,
             ERROR_COLUMN: None,
         }
         for name, p in axis["parameters"].items():

@@ -691,3 +691,44 @@ def test_a_page_served_elsewhere_cannot_open_the_dashboards_websocket(served):
     assert refused_page.value.code == 403
     with urllib.request.urlopen(dashboard.url, timeout=5) as page:
         assert page.status == 200
+
+
+def test_the_actuator_chip_says_what_is_compensated_and_where_it_came_from():
+    """Identified: the lag and delay with their 2σ, green; given: GIVEN, green; a
+    default standing because nothing determined the vehicle's own: ASSUMED, blue, its
+    tooltip giving how little the data hold."""
+    from gcs.estimator.actuator import Actuator
+    from gcs.server.state import IdentificationStatus
+    from gcs.ui.status import actuator_chip
+
+    identified = Actuator(0.0136, 0.0619, "identified", "identified", 0.0017, 0.0026)
+    chip = actuator_chip(IdentificationStatus(compensated=identified.to_dict()))
+    assert "62 ±5 · 14 ±3 ms" in chip and "gcs-ok" in chip
+    given = Actuator(0.005, 0.03, "configured", "configured")
+    assert "GIVEN 30 · 5 ms" in actuator_chip(IdentificationStatus(compensated=given.to_dict()))
+    default = Actuator(0.005, 0.03)
+    found = Actuator(0.01, 0.04, "identified", "identified", 0.02, 0.05)
+    chip = actuator_chip(IdentificationStatus(
+        latest={"actuator": found.to_dict(), "actuator_identified": False, "axes": {}},
+        compensated=default.to_dict()))
+    assert "ASSUMED 30 · 5 ms" in chip and "gcs-info" in chip and "±100 ms" in chip
+    assert actuator_chip(IdentificationStatus()) is None
+    # and the strip shows it
+    snap = replace(make_snapshot(), identification=IdentificationStatus(
+        compensated=identified.to_dict()))
+    now = time.time()
+    assert "ACTUATOR" in status_view(snap, LinkAssessor().assess(snap.link, now), now).html
+
+
+def test_each_readout_says_what_the_identification_found_on_its_axis():
+    from gcs.ui.plots import identified_text
+
+    found = {"status": "ok", "stretches_s": [[6.01, 30.01]], "band_hz": [0.2, 19.95],
+             "explained_held_out": 0.977}
+    line = identified_text(found)
+    assert line == ("identified from the data: excited 6-30 s · band 0.2-19.95 Hz · "
+                    "98 % explained held out")
+    html = readout_html(MODEL.axes[0], None, None, (None, None), {}, 30.0, found)
+    assert "gcs-readout-identified" in html and "98 % explained held out" in html
+    assert "no input from outside the loop" in identified_text({"stretches_s": []})
+    assert identified_text(None) == ""

@@ -25,6 +25,8 @@ from gcs.sim.inputs import PilotSweep
 from gcs.sim.vehicles import Hover, VehicleDescription, base_truth, fly_vehicle, tuned_gains
 
 SWEEP = PilotSweep(axes=("roll", "pitch", "yaw"), frequencies=7, cycles=2, pause_s=2.0)
+WITH_HEAVE = PilotSweep(axes=("roll", "pitch", "yaw", "heave"), frequencies=7, cycles=2,
+                        pause_s=2.0)
 
 
 def _vehicle(frame: str, lag_s: float, delay_s: float, rate_hz: float,
@@ -38,12 +40,14 @@ def _vehicle(frame: str, lag_s: float, delay_s: float, rate_hz: float,
 
 @pytest.fixture(scope="module")
 def flights(tmp_path_factory):
-    """Flown once for the module: an X frame with slow motors at 250 Hz, a plus frame
-    at 125 Hz, and a hover held by feedback alone."""
+    """Flown once for the module: an X frame with slow motors at 250 Hz (and the same
+    with a heave sweep too), a plus frame at 125 Hz, and a hover held by feedback
+    alone."""
     root = tmp_path_factory.mktemp("unknown")
     out = {}
     for name, description in (
         ("x", _vehicle("x", 0.065, 0.012, 250.0)),
+        ("x heave", _vehicle("x", 0.065, 0.012, 250.0, WITH_HEAVE)),
         ("plus", _vehicle("plus", 0.045, 0.004, 125.0)),
         ("hover", _vehicle("x", 0.05, 0.01, 200.0, Hover())),
     ):
@@ -139,6 +143,29 @@ def test_an_x_frame_is_usable_on_what_its_data_determine(flights):
         assert abs(roll.named()[p] / truth["parameters"][p] - 1) < 0.03
 
 
+def test_a_heave_sweep_determines_the_collective_part_and_every_motor(flights):
+    """With every motor driven together too (a pilot's throttle sweep), nothing is
+    assumed: each axis's collective part comes from the heave stretches, and every
+    motor's roll and pitch term is within 2 % of the truth and its 2σ."""
+    log, truth = flights["x heave"]
+    ident, model = _identify(log, "x")
+    errors = []
+    for est in ident.estimates(model)[:2]:
+        report = ident.axes[est.axis]
+        assert report.assumed == () and report.undetermined == (), est.axis
+        assert axis_verdict(est, model).usable
+        for p in est.parameters:
+            if p.startswith("A"):
+                continue
+            true, value, sigma = truth["parameters"][p], est.named()[p], est.named_sigmas()[p]
+            errors.append(abs(value / true - 1))
+            assert abs(value - true) <= 3 * sigma, (p, value, true, sigma)
+            assert 2 * sigma < 0.06 * abs(true), (p, sigma)
+    print(f"\nx frame with heave: motor terms within {100 * max(errors):.1f} % "
+          f"(median {100 * np.median(errors):.1f} %)")
+    assert max(errors) < 0.02
+
+
 def test_a_hover_held_by_feedback_is_never_usable(flights):
     log, truth = flights["hover"]
     ident, model = _identify(log, "x")
@@ -197,3 +224,29 @@ def test_the_forgetting_window_is_the_same_at_50_hz_and_1_khz():
     per_sample_slow = spectrum(50.0, window_s=window_of(0.999, 0.02))
     per_sample_fast = spectrum(1000.0, window_s=window_of(0.999, 0.001))
     assert abs(per_sample_slow - per_sample_fast) > 0.2 * abs(per_sample_fast)
+
+
+def test_the_fleet_table_carries_the_identification(flights, tmp_path):
+    """``gcs fleet``'s row of a log that is not ours: the excitation identified from the
+    data, the band, the held-out share explained, what is undetermined, and the
+    actuator with its 2σ and where it came from."""
+    from gcs.fleet import FIXED_COLUMNS, FleetLog, estimate_log, table
+    from gcs.logs import build_log, write_csv_log
+
+    log, truth = flights["x"]
+    path = tmp_path / "x.csv"
+    write_csv_log(build_log(log.t, log.signals, source="sim"), path)
+    rows = estimate_log(FleetLog(str(path), "quad-x", "2026-12-24T10:00:00", "test"),
+                        {"frame": "x"})
+    assert [r["axis"] for r in rows] == ["roll", "pitch", "yaw"] and rows[0]["error"] is None
+    roll = rows[0]
+    assert roll["excitation"] == "identified" and roll["trusted"]
+    lo, hi = (float(v) for v in roll["band_hz"].split("-"))
+    assert lo < 1.0 and hi > 6.0
+    assert roll["explained_held_out"] > 0.9 and roll["undetermined"] == ""
+    assert roll["actuator_from"] == "identified"
+    assert abs(roll["actuator_lag_ms"] - 1e3 * truth["motor_lag_s"]) < 10.0
+    assert 0 < roll["actuator_lag_2sigma_ms"] < 20.0
+    assert abs(roll["actuator_delay_ms"] - 1e3 * truth["effective_delay_s"]) < 10.0
+    assert {name for name, _ in FIXED_COLUMNS} <= set(roll)
+    assert table(rows).num_rows == 3  # the Parquet schema takes the new columns

@@ -50,12 +50,12 @@ def _state(rest: str) -> dict | None:
 def flown(tmp_path_factory):
     """Poll the station's REST state while the vehicle flies its sweeps; the states."""
     folder = tmp_path_factory.mktemp("live-unknown")
-    port, rest_port = free_udp_port(), _free_tcp_port()
+    port, rest_port, dashboard_port = free_udp_port(), _free_tcp_port(), _free_tcp_port()
     rest = f"http://127.0.0.1:{rest_port}"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     serve = subprocess.Popen(
-        [sys.executable, "-m", "gcs.cli", "serve", "--no-dashboard", "--rest-port",
-         str(rest_port), "--connect", f"udpin:127.0.0.1:{port}", "--record-dir",
+        [sys.executable, "-m", "gcs.cli", "serve", "--dashboard-port", str(dashboard_port),
+         "--rest-port", str(rest_port), "--connect", f"udpin:127.0.0.1:{port}", "--record-dir",
          str(folder / "sessions"), "--operator-token", "live-identification-token-01"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     sim = subprocess.Popen(
@@ -65,7 +65,7 @@ def flown(tmp_path_factory):
          str(RATE_HZ), "--once", "--duration", "100", "--truth-json",
          str(folder / "truth.json")],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
-    states = []
+    states, shown = [], {}
     done = _Done()
     try:
         start = time.monotonic()
@@ -76,6 +76,8 @@ def flown(tmp_path_factory):
                 if done(state):
                     break
             time.sleep(0.5)
+        if done.usable:  # the vehicle hovers on: what the dashboard shows of it now
+            shown = _dashboard_texts(f"http://127.0.0.1:{dashboard_port}")
     finally:
         for process in (sim, serve):
             process.send_signal(signal.SIGTERM)
@@ -85,7 +87,29 @@ def flown(tmp_path_factory):
             except subprocess.TimeoutExpired:
                 process.kill()
     truth = json.loads((folder / "truth.json").read_text())
-    return states, truth
+    (session,) = (folder / "sessions").iterdir()
+    return states, truth, shown, session
+
+
+def _dashboard_texts(url: str) -> dict[str, str]:
+    """The status strip's ACTUATOR chip and each axis readout's identification line, as
+    headless Chromium shows them (the dashboard tests' launch)."""
+    from playwright.sync_api import sync_playwright
+    from test_dashboard_browser import CHROMIUM, CHROMIUM_ARGS
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True,
+                                    args=CHROMIUM_ARGS, timeout=30_000)
+        try:
+            page = browser.new_page(viewport={"width": 1400, "height": 900})
+            page.goto(url, timeout=30_000)
+            page.wait_for_selector(".gcs-strip", timeout=30_000)
+            page.wait_for_selector(".gcs-readout-identified", timeout=30_000)
+            chip = page.locator(".gcs-chip", has_text="ACTUATOR").first.inner_text()
+            lines = page.locator(".gcs-readout-identified").all_inner_texts()
+            return {"actuator": chip, "identified": "\n".join(lines)}
+        finally:
+            browser.close()
 
 
 def _first_stretch(state: dict, axis: str) -> float | None:
@@ -121,7 +145,7 @@ class _Done:
 
 
 def test_the_actuator_is_identified_and_roll_and_pitch_usable_within_30_s(flown):
-    states, truth = flown
+    states, truth, _, _ = flown
     assert states, "no state from the station"
     sweep = {a: next((s for s in (_first_stretch(x, a) for x in states) if s is not None),
                      None) for a in ("roll", "pitch")}
@@ -183,3 +207,23 @@ def test_the_actuator_is_identified_and_roll_and_pitch_usable_within_30_s(flown)
         for name, (value, sd) in fitted.items():
             assert abs(value - parameters[name]) <= 3 * sd, (name, value, sd)
         assert all(abs(e) < 0.08 for e in errors.values()), errors
+
+
+def test_the_dashboard_and_the_report_show_the_identified_actuator(flown):
+    """What the operator reads: the strip's ACTUATOR chip with the identified lag and
+    delay (±2σ), each axis's identification line (stretches, band, share explained);
+    and the session's report its identification section."""
+    states, truth, shown, session = flown
+    assert shown, "the dashboard was not read (the axes never became usable)"
+    print(f"\ndashboard: {shown['actuator']!r}; {shown['identified']!r}")
+    chip = shown["actuator"].replace("\n", " ")
+    assert "ACTUATOR" in chip and "±" in chip and "ms" in chip, chip
+    lag_shown = float(chip.split("ACTUATOR")[1].split("±")[0])
+    assert abs(lag_shown - 1e3 * truth["motor_lag_s"]) < 10.0, chip
+    assert "identified from the data: excited" in shown["identified"]
+    assert "explained held out" in shown["identified"] and "band" in shown["identified"]
+    from gcs.estimator.model import plus_model
+    from gcs.server.report import read_session, report_html
+
+    page = report_html(read_session(session), plus_model())
+    assert "Vehicle identification" in page and "(identified)" in page

@@ -67,6 +67,7 @@ import numpy as np
 
 from gcs.contract import parameters as P
 from gcs.estimator.model import FRAMES, RegressionModel, model_for
+from gcs.estimator.verdict import WORDS
 from gcs.logs import LogFormatError, tlog_parameters
 from gcs.server.recording import (
     ESTIMATES,
@@ -221,6 +222,9 @@ class SessionRecord:
     reboots: list[dict] = field(default_factory=list)
     """The vehicle's reboots: per reboot its record, with ``reread`` merged in once its
     parameters were read again."""
+    identifications: list[dict] = field(default_factory=list)
+    """The live identification each time what it said changed (its actuator, a verdict:
+    ``gcs.server.identifier.identification_summary``), with its wall time."""
 
     @property
     def t(self) -> np.ndarray:
@@ -326,11 +330,13 @@ def read_session(folder: str | Path) -> SessionRecord:
                 reboots[number] = {**reboot, "wall_time_s": e.get("wall_time_s"),
                                    **({"reread": reboots[number]["reread"]}
                                       if "reread" in reboots.get(number, {}) else {})}
+    identifications = [{**e["identification"], "wall_time_s": e.get("wall_time_s")}
+                       for e in events if isinstance(e.get("identification"), dict)]
     return SessionRecord(folder, read_estimates(folder), events, changes, operator,
                          read_json(folder, PARAMS_BEFORE) or {},
                          read_json(folder, PARAMS_AFTER) or {}, read_json(folder, SETTINGS),
                          tlog, list(cards.values()), read_gaps(events), closed,
-                         list(reboots.values()))
+                         list(reboots.values()), identifications)
 
 
 def _same_f32(a: float, b: float) -> bool:
@@ -718,6 +724,38 @@ def _reboot_rows(record: SessionRecord) -> list[list[str]]:
     return rows
 
 
+def actuator_text(actuator: Mapping[str, Any] | None, identified: bool) -> str:
+    """``lag 62 ±5 ms, delay 14 ±3 ms (identified)``, or the values with "not
+    determined" (an identification's record: ``Actuator.to_dict``)."""
+    if not actuator:
+        return "none"
+    lag, delay = 1e3 * (actuator.get("lag_s") or 0.0), 1e3 * (actuator.get("delay_s") or 0.0)
+    lag_sd, delay_sd = actuator.get("lag_sd_s"), actuator.get("delay_sd_s")
+    if identified:
+        return (f"lag {lag:.0f} ±{2e3 * (lag_sd or 0):.0f} ms, delay {delay:.0f} "
+                f"±{2e3 * (delay_sd or 0):.0f} ms (identified)")
+    return f"lag {lag:.0f} ms, delay {delay:.0f} ms ({actuator.get('lag_from', 'default')})"
+
+
+def _identification_rows(record: SessionRecord) -> list[list[str]]:
+    """Each change of what the live identification said: when, the actuator, and per
+    axis its verdict with its stretches, band and held-out share explained."""
+    rows = []
+    for ident in record.identifications:
+        for axis, a in (ident.get("axes") or {}).items():
+            stretches = ", ".join(f"{x:.0f}-{y:.0f}" for x, y in a.get("stretches_s") or [])
+            band = a.get("band_hz")
+            explained = a.get("explained_held_out")
+            rows.append([_clock(ident.get("wall_time_s")), _fmt(ident.get("t"), 5),
+                         actuator_text(ident.get("actuator"),
+                                       bool(ident.get("actuator_identified"))),
+                         axis, WORDS.get(a.get("status"), a.get("status") or "?"),
+                         stretches or "—", f"{band[0]:g}-{band[1]:g}" if band else "—",
+                         "—" if explained is None else f"{100 * explained:.0f} %",
+                         "; ".join(filter(None, [a.get("reason"), *(a.get("notes") or [])]))])
+    return rows
+
+
 def _param_changes(record: SessionRecord) -> list[list[str]]:
     names = sorted(set(record.before) | set(record.after))
     return [[n, _fmt(record.before.get(n), 6), _fmt(record.after.get(n), 6)] for n in names
@@ -828,6 +866,16 @@ def report_html(record: SessionRecord, model: RegressionModel,
                   _table(("#", "seen", "evidence", "undone by it", "interrupted",
                           "re-read after", "differs after (before → after)"),
                          _reboot_rows(record))]
+    if record.identifications:
+        parts += ["<h2>Vehicle identification</h2>",
+                  "<p class='note'>What the station identified from the vehicle's recent "
+                  "data (its last 120 s), each time its actuator or a verdict changed: "
+                  "the motors' lag and delay (±2σ when the data determine them), and per "
+                  "axis where an input from outside the loop drove it, its band and the "
+                  "share of the angular acceleration explained on held-out data.</p>",
+                  _table(("time", "vehicle t [s]", "actuator", "axis", "verdict",
+                          "excited [s]", "band [Hz]", "explained held out", "notes"),
+                         _identification_rows(record))]
     parts += ["<h2>Change events</h2>", _table(
         ("#", "detected", "onset t [s]", "source", "axis", "motor", "change", "kind",
          "final state", "revisions", "in words"), _change_rows(record)) if record.changes else
@@ -869,6 +917,13 @@ def report_markdown(folder: Path, model: RegressionModel,
         lines += [f"- {row[0]} {row[1]}: {row[2]}; undone: {row[3]}; interrupted: "
                   f"{row[4]}; re-read after {row[5]}; differs: {row[6]}"
                   for row in _reboot_rows(record)]
+    if record.identifications:
+        last = record.identifications[-1]
+        actuator = actuator_text(last.get("actuator"), bool(last.get("actuator_identified")))
+        lines += ["", "## Vehicle identification", "", f"- actuator: {actuator}"]
+        lines += [f"- {row[3]}: {row[4]}, excited {row[5]} s, band {row[6]} Hz, "
+                  f"{row[7]} explained held out" for row in _identification_rows(record)
+                  if row[0] == _clock(last.get("wall_time_s"))]
     lines += ["", "## Change events", ""]
     lines += [f"- #{c.get('id', '?')} {c.get('source')}: {c.get('text')}" for c in
               record.changes] or ["- none"]

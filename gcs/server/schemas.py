@@ -101,6 +101,23 @@ class HealthDoc(_Doc):
     problems: list[str]
 
 
+class IdentificationDoc(_Doc):
+    """The live identification of the vehicle from its recent data: its latest answer
+    (the actuator with its standard errors and whether the data determine it, and per
+    axis its verdict, excited stretches, band, held-out share explained, notes and terms;
+    null: none yet), how many it made, why the last failed, the actuator mode, the
+    actuator the station's estimator compensates now, and the seconds of samples held."""
+
+    latest: dict[str, Any] | None
+    runs: int
+    problem: str | None
+    mode: Literal["identify", "fixed"]
+    compensated: dict[str, Any] | None = Field(
+        description="lag_s, delay_s, their standard errors and where each came from "
+                    "(default, configured, session, identified)")
+    samples_s: Num
+
+
 class StateDoc(_Doc):
     """The live snapshot."""
 
@@ -127,6 +144,7 @@ class StateDoc(_Doc):
     rejected_inputs: dict[str, int]
     recording_status: dict[str, Any] | None
     notices: list[NoticeDoc]
+    identification: IdentificationDoc | None
 
 
 class EventsDoc(_Doc):

@@ -439,6 +439,8 @@ class Dashboard:
         t_end = snap.vehicle_time_s if snap.vehicle_time_s is not None else (
             float(t[-1]) if t else 0.0)
         data, readouts, reasons = {}, {}, {}
+        ident = getattr(snap, "identification", None)
+        identified = ((getattr(ident, "latest", None) or {}).get("axes") or {})
         for axis_model in self.model.axes:
             axis = axis_model.axis
             data[axis] = plot_data(history, axis_model.motor_parameters, t_end,
@@ -449,7 +451,7 @@ class Dashboard:
             readouts[axis] = readout_html(
                 axis_model, snap.station.get(axis), snap.onboard.get(axis),
                 (snap.verdict("station", axis), snap.verdict("onboard", axis)), snap.params,
-                t_end)
+                t_end, identified.get(axis))
         rows, more = alarm_rows(snap.events)
         notes = watch_notes(self.model, lambda axis: snap.verdict("station", axis))
         return data, readouts, alarms_html(rows, more, notes), reasons

@@ -364,11 +364,32 @@ def _cell(est: Any, p: str, verdict: Any) -> str:
             f"({bound} poor)</span>")
 
 
+def identified_text(summary: Mapping[str, Any] | None) -> str:
+    """One axis's live identification in a line (``gcs.server.identifier``'s summary):
+    where an input from outside the loop drove it, its band, the share of the angular
+    acceleration explained on held-out data; "" when there is none."""
+    if not summary:
+        return ""
+    stretches = summary.get("stretches_s") or []
+    if not stretches:
+        return "identified from the data: no input from outside the loop found"
+    parts = ["excited " + ", ".join(f"{a:.0f}-{b:.0f} s" for a, b in stretches[-3:])]
+    band = summary.get("band_hz")
+    if band:
+        parts.append(f"band {band[0]:g}-{band[1]:g} Hz")
+    explained = summary.get("explained_held_out")
+    if explained is not None:
+        parts.append(f"{100 * explained:.0f} % explained held out")
+    return "identified from the data: " + " · ".join(parts)
+
+
 def readout_html(axis_model: Any, station: Any, onboard: Any, verdicts: Sequence[Any],
-                 params: Mapping[str, float], t_s: float | None = None) -> str:
+                 params: Mapping[str, float], t_s: float | None = None,
+                 identified: Mapping[str, Any] | None = None) -> str:
     """One axis's terms: station and onboard value ± 2σ and the flown value, under the
     verdict of each source (its reasons on hover, and in words when not usable);
-    ``t_s``: the newest vehicle time (the plot's 0)."""
+    ``t_s``: the newest vehicle time (the plot's 0); ``identified``: the axis's live
+    identification (``identified_text``), a grey line under the notes."""
     axis = axis_model.axis
     motor = axis_model.motor_parameters
     colors = {p: fmt.PARAMETER_COLORS[k % len(fmt.PARAMETER_COLORS)]
@@ -401,6 +422,10 @@ def readout_html(axis_model: Any, station: Any, onboard: Any, verdicts: Sequence
                                  "(left out of a push unless named)"))
     note = "".join(f'<div class="gcs-readout-note" style="color:{s.color};white-space:normal">'
                    f"{fmt.esc(text)}</div>" for s, text in notes)
+    line = identified_text(identified)
+    if line:
+        note += ('<div class="gcs-readout-identified" style="color:#495057;'
+                 f'white-space:normal">{fmt.esc(line)}</div>')
     return (f'<div class="gcs-readout" data-axis="{fmt.esc(axis)}" '
             'style="font-size:0.72em;line-height:1.2;font-variant-numeric:tabular-nums;'
             'margin:2px 0 6px 0">'

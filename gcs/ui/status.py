@@ -202,6 +202,41 @@ def _banner(snap: Any, link: LinkState, now_s: float) -> Banner | None:
     return None
 
 
+def actuator_chip(ident: Any) -> str | None:
+    """The ACTUATOR indicator: the motors' lag and delay the station's estimator
+    compensates (ms) and where they came from: ``62 ±5 · 14 ±3`` green when identified
+    from the data (±2σ), ``GIVEN`` when configured, ``ASSUMED`` (blue) when a default
+    stands because nobody gave one and the data have not determined the vehicle's own.
+    None before the station estimates."""
+    compensated = getattr(ident, "compensated", None)
+    if not compensated:
+        return None
+    lag, delay = 1e3 * compensated["lag_s"], 1e3 * compensated["delay_s"]
+    origins = {compensated.get("lag_from"), compensated.get("delay_from")}
+    mode = getattr(ident, "mode", "identify")
+    if origins == {"identified"}:
+        text = (f"{lag:.0f} ±{2e3 * (compensated.get('lag_sd_s') or 0):.0f} · "
+                f"{delay:.0f} ±{2e3 * (compensated.get('delay_sd_s') or 0):.0f} ms")
+        return fmt.chip("ACTUATOR", text, "ok", "the motors' lag · delay identified from "
+                        "the data (±2σ), compensated by the station's estimator")
+    plain = f"{lag:.0f} · {delay:.0f} ms"
+    if "default" not in origins:
+        return fmt.chip("ACTUATOR", f"GIVEN {plain}", "ok",
+                        "the motors' lag · delay as configured"
+                        + (" (fixed: not identified)" if mode == "fixed" else ""))
+    latest = getattr(ident, "latest", None) or {}
+    found = latest.get("actuator") if latest else None
+    if mode == "fixed":
+        tip = "fixed: the station's default, not identified (give motor_lag_s, motor_delay_s)"
+    elif found and not latest.get("actuator_identified"):
+        tip = (f"the station's default: the data do not determine the vehicle's own yet "
+               f"(lag ±{2e3 * (found.get('lag_sd_s') or 0):.0f} ms, delay "
+               f"±{2e3 * (found.get('delay_sd_s') or 0):.0f} ms at 2σ)")
+    else:
+        tip = "the station's default until the data determine the vehicle's own"
+    return fmt.chip("ACTUATOR", f"ASSUMED {plain}", "info", tip)
+
+
 def rec_chip(snap: Any) -> str:
     """The REC indicator: the folder's name while written, ``DISK LOW`` when the disk is
     low, ``NOT RECORDING`` with the reason and the free space when it is not written."""
@@ -321,6 +356,9 @@ def status_view(snap: Any | None, link: LinkState | None, now_s: float) -> Statu
                                                   else ""), "ok",
                               "no change alarm in force" + (
                                   "; recoveries are information" if recovered else "")))
+    actuator = actuator_chip(getattr(snap, "identification", None))
+    if actuator is not None:
+        chips.append(actuator)
     text, level, tip = signing_chip(snap.link)
     chips.append(fmt.chip("SIGNING", text, level, tip))
     chips.append(rec_chip(snap))
