@@ -23,6 +23,11 @@ without an actuator: the actuator is what is sought), in the regression of eqs. 
    in each block over the axis's quiet level, a low quantile of the flying blocks'. Runs
    of blocks ``EXCITED_RATIO`` above it and at least ``MIN_STRETCH_S`` long are the
    axis's excited stretches; a record with none is not excited, whatever its fit says.
+   Every motor together (the collective) is an input too: a heave input's. A block
+   where several stand that high is the one's that stands highest (``input_owners``):
+   a roll sweep makes the altitude hold answer on the collective, a heave input moves
+   the roll combination of unequal motors through the mixer, each the other's
+   by-product.
 3. Band. Per axis, the bins where, over its stretches, its command carries power
    ``BAND_RATIO`` above the feedback's (the quiet blocks' at that bin) and command and
    angular acceleration are coherent (``COHERENCE_MIN``, CIFER's 0.6; spectra smoothed
@@ -306,10 +311,11 @@ class _Activity:
     reason: str = ""
 
 
-def _activity(blocks: Blocks, direction: np.ndarray, assume_excited: bool = False
-              ) -> _Activity:
+def _activity(blocks: Blocks, direction: np.ndarray, assume_excited: bool = False,
+              taken: np.ndarray | None = None) -> _Activity:
     """Module docstring, step 2, for the motor commands along ``direction`` (4,);
-    ``assume_excited``: every flying block is excited (the user says an input ran)."""
+    ``assume_excited``: every flying block is excited (the user says an input ran);
+    ``taken``: blocks another input owns (``input_owners``), never this one's."""
     counts = np.maximum(blocks.counts, 1.0)
     centred = blocks.X - blocks.X[:, :, ONE : ONE + 1] * (blocks.sums / counts[:, None])[
         :, None, :]
@@ -327,6 +333,8 @@ def _activity(blocks: Blocks, direction: np.ndarray, assume_excited: bool = Fals
     ratio = power / quiet_level
     top = float(ratio[flying].max())
     excited = flying if assume_excited else flying & (ratio >= EXCITED_RATIO)
+    if taken is not None and not assume_excited:
+        excited &= ~taken
     runs = [(a, b) for a, b in _stretches(excited, flying)
             if (b - a) * BLOCK_S >= MIN_STRETCH_S - 1e-9]
     if not runs:
@@ -342,24 +350,57 @@ def _activity(blocks: Blocks, direction: np.ndarray, assume_excited: bool = Fals
     return _Activity(command, ratio, chosen, stretches, top)
 
 
-def collective_stretches(blocks: Blocks, axes_chosen: np.ndarray
+COLLECTIVE = "collective"
+"""Every motor together: what a heave input drives."""
+
+
+DOMINANCE = 30.0
+"""A block where another input's command power is this many times an input's is the
+other's (``input_owners``)."""
+
+
+def input_owners(blocks: Blocks, directions: np.ndarray) -> dict[str, np.ndarray]:
+    """Per input (each axis, and ``COLLECTIVE``), the blocks that are another input's.
+    A heave input moves the roll combination of unequal motors too, through the
+    mixer's inverse, at a few per cent of the collective's amplitude: a block where an
+    excited input's command power is ``DOMINANCE`` times this one's is the other's. And
+    an axis's input makes the altitude hold answer on the collective (feedback, at up to
+    a few times the axis's own power at a sweep's lowest frequencies): the collective's
+    own blocks are those where no axis is excited, unless it dominates that axis."""
+    names = (*AXES, COLLECTIVE)
+    activities = [_activity(blocks, np.full(4, 0.5) if n == COLLECTIVE
+                            else unit_direction(directions, n)) for n in names]
+    counts = np.maximum(blocks.counts, 1.0)
+    power = np.array([(np.abs(a.command) ** 2).sum(axis=1) / counts for a in activities])
+    excited = np.array([a.ratio >= EXCITED_RATIO for a in activities]).reshape(power.shape)
+    out = {}
+    for k, name in enumerate(names):
+        others = [j for j in range(len(names)) if j != k]
+        dominated = np.zeros(power.shape[1], dtype=bool)
+        for j in others:
+            dominated |= excited[j] & (power[j] >= DOMINANCE * power[k])
+        if name == COLLECTIVE:
+            for j in others:
+                dominated |= excited[j] & ~(power[k] >= DOMINANCE * power[j])
+        out[name] = dominated
+    return out
+
+
+def collective_stretches(blocks: Blocks, taken: np.ndarray
                          ) -> tuple[tuple[float, float], ...]:
-    """Where every motor together was driven from outside the loop (a heave input) while
-    no axis was (``axes_chosen``: the axes' excited blocks): the collective's own
-    stretches, which determine an axis's collective part. Collective activity during an
-    axis's input is the altitude hold's answer to it, feedback like any other."""
-    activity = _activity(blocks, np.full(4, 0.5))
-    own = activity.chosen & ~axes_chosen
-    return tuple((float(blocks.start_s[a]), float(blocks.start_s[b - 1] + BLOCK_S))
-                 for a, b in _runs(own) if (b - a) * BLOCK_S >= MIN_STRETCH_S - 1e-9)
+    """Where every motor together was driven from outside the loop (a heave input) and
+    no axis's input stood higher (``taken``: ``input_owners``): the collective's own
+    stretches, which determine an axis's collective part."""
+    return _activity(blocks, np.full(4, 0.5), taken=taken).stretches
 
 
 def axis_excitation(blocks: Blocks, axis: str, directions: np.ndarray,
-                    assume_excited: bool = False) -> AxisExcitation:
+                    assume_excited: bool = False, taken: np.ndarray | None = None
+                    ) -> AxisExcitation:
     """Stretches and band of ``axis`` (module docstring, steps 2 and 3);
     ``assume_excited``: the whole flight is a stretch (the band still has to stand above
-    the quietest blocks and be coherent)."""
-    activity = _activity(blocks, unit_direction(directions, axis), assume_excited)
+    the quietest blocks and be coherent); ``taken``: blocks another input owns."""
+    activity = _activity(blocks, unit_direction(directions, axis), assume_excited, taken)
     if activity.reason:
         return AxisExcitation(axis, ratio=activity.top, reason=activity.reason)
     command, ratio, chosen = activity.command, activity.ratio, activity.chosen
@@ -671,7 +712,7 @@ def combinations(axis: AxisModel, directions: np.ndarray) -> list[tuple[str, np.
     motors = [MOTOR_SIGNALS.index(r) for r in axis.regressors if r in MOTOR_SIGNALS]
     rows = [(axis.axis, np.asarray(directions)[AXES.index(axis.axis), motors])]
     rows += [(a, np.asarray(directions)[AXES.index(a), motors]) for a in AXES if a != axis.axis]
-    rows.append(("collective", np.ones(len(motors))))
+    rows.append((COLLECTIVE, np.ones(len(motors))))
     basis: list[tuple[str, np.ndarray]] = []
     for name, v in rows:
         v = v.astype(float)
@@ -1026,16 +1067,19 @@ def identify(tau: np.ndarray, xs: np.ndarray, accel: np.ndarray, sample_period_s
     input ran throughout (the whole flight is each axis's stretch)."""
     blocks = block_transforms(tau, xs, accel, sample_period_s)
     notes = []
-    excitation = {a.axis: axis_excitation(blocks, a.axis, directions, assume_excited)
-                  for a in model.axes}
-    stretches = sorted({s for e in excitation.values() if e.stretches for s in e.stretches})
+    taken = input_owners(blocks, directions)
+    excitation = {a.axis: axis_excitation(blocks, a.axis, directions, assume_excited,
+                                          taken[a.axis]) for a in model.axes}
+    heave = collective_stretches(blocks, taken[COLLECTIVE])
+    # every stretch of an input from outside the loop, a heave input's among them
+    stretches = sorted({s for e in excitation.values() if e.stretches for s in e.stretches}
+                       | set(heave))
     union = blocks.covering(stretches)
     excited = [a for a in model.axes if excitation[a.axis].excited]
-    heave = collective_stretches(blocks, union)
     driven = frozenset([a for a, e in excitation.items() if e.stretches]
-                       + (["collective"] if heave else []))
+                       + ([COLLECTIVE] if heave else []))
     if assume_excited:  # the user says an input drove the motors: every combination
-        driven = frozenset((*AXES, "collective"))
+        driven = frozenset((*AXES, COLLECTIVE))
     fit_act = None
     if fixed is not None:
         actuator, actuator_cov = fixed, None
