@@ -143,9 +143,11 @@ DETERMINED_SD_S = (0.008, 0.005)
 """(lag, delay): an identified actuator whose standard errors exceed these is not
 determined by the data (a band too low to see the motors' roll-off): the prior, or
 none, is used, its uncertainty carried as ``PRIOR_SD_S``."""
-DETERMINED_CORRELATION = 0.9
-"""Nor is one whose lag and delay the data cannot tell apart (below the motors' corner
-frequency both are only a phase: their sum is known, not each)."""
+DETERMINED_CORRELATION = 0.98
+"""Nor is one whose lag and delay lie on so narrow a ridge (below the motors' corner
+frequency both are only a phase: their sum is known, not each) that the quadratic fit
+around the minimum cannot be trusted to give its width; below that, the standard errors
+already carry the correlation."""
 FLYING_MIN_US = 1100.0
 """Blocks whose mean motor command is below this are on the ground (idle or off)."""
 SETTLING_BLOCKS = 1
