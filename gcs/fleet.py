@@ -92,7 +92,7 @@ def find_logs(paths: Iterable[str | Path]) -> list[FleetLog]:
     and date; sorted by vehicle, date and path. A path that does not exist is kept, so
     that its run records the error."""
     from gcs.logs import supported_suffixes
-    from gcs.server.recording import TLOG
+    from gcs.session_folder import TLOG
 
     suffixes = supported_suffixes()
     found: dict[str, FleetLog] = {}

@@ -40,7 +40,7 @@ from gcs.estimate.recorded import recorded_for
 from gcs.estimator.ftr import load_batch_kernels
 from gcs.logs import LogFormatError, read_log
 from gcs.progress import Progress, progress_bar, quiet
-from gcs.server.recording import TLOG
+from gcs.session_folder import TLOG
 
 
 def _check_output_path(path: str) -> None:

@@ -1,7 +1,7 @@
 """How the live station estimated a recorded flight, from what the recording holds, so
 ``gcs estimate`` on a session repeats the live numbers (docs/architecture.md §6).
 
-- A session folder's ``settings.json`` (``gcs.server.recording``): the station's
+- A session folder's ``settings.json`` (``gcs.session_folder``): the station's
   estimator settings (bins, forgetting, sample period, actuator delay and lag, bias,
   bounds, ...) as it first built its estimator, and ``station.samples_after_t``, the
   vehicle time after which it took samples. Its ``events.jsonl`` says when the station
@@ -34,7 +34,7 @@ from typing import Any
 
 from gcs.estimator.model import FRAMES, model_for
 from gcs.logs import FlightLog
-from gcs.server.recording import read_events, read_settings
+from gcs.session_folder import read_events, read_settings
 
 SETTINGS_FILE = "the session's settings.json"
 VEHICLE_PARAMETERS = "the vehicle's parameters in the log"

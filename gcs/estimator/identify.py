@@ -90,7 +90,9 @@ Everything is in ``Identification``; ``estimates()`` gives one ``AxisEstimate`` 
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -109,6 +111,9 @@ from gcs.estimator.model import (
 
 BLOCK_S = 2.0
 """Length of the blocks the record is cut into (activity, stretches, folds)."""
+TRANSFORM_THREADS = 4
+"""At most this many threads transform a long record's blocks (100,000 samples each at
+least)."""
 GRID_STEP_HZ = 0.05
 """The dense grid's spacing: a twentieth of a hertz resolves a 20 s stretch."""
 MIN_HZ = 0.1
@@ -233,8 +238,22 @@ def block_transforms(tau: np.ndarray, xs: np.ndarray, accel: np.ndarray,
     n_blocks = int(block.max()) + 1 if tau.size else 0
     X = np.zeros((n_blocks, f.size, y.shape[1]), dtype=complex)
     if n_blocks and f.size:
-        kernels.block_transforms(np.ascontiguousarray(tau, dtype=float), y, t0,
-                                 2 * np.pi * f[0], 2 * np.pi * GRID_STEP_HZ, f.size, block, X)
+        tau = np.ascontiguousarray(tau, dtype=float)
+
+        def transform(part: slice) -> None:
+            kernels.block_transforms(tau[part], y[part], t0, 2 * np.pi * f[0],
+                                     2 * np.pi * GRID_STEP_HZ, f.size, block[part], X)
+
+        # a long record in parts on threads (the kernel releases the GIL), cut at block
+        # boundaries so that each block is summed by one of them, in the same order
+        parts = min(TRANSFORM_THREADS, os.cpu_count() or 1, max(1, tau.size // 100_000))
+        cuts = np.searchsorted(block, np.linspace(0, n_blocks, parts + 1).astype(np.int64))
+        slices = [slice(int(a), int(b)) for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
+        if len(slices) == 1:
+            transform(slices[0])
+        else:
+            with ThreadPoolExecutor(len(slices)) as pool:
+                list(pool.map(transform, slices))
     sums = np.zeros((n_blocks, y.shape[1]))
     np.add.at(sums, block, y)
     motor_cols = [SIGNAL0 + SIGNAL_INDEX[m] for m in MOTOR_SIGNALS]
@@ -319,10 +338,12 @@ def _activity(blocks: Blocks, direction: np.ndarray, assume_excited: bool = Fals
     ``assume_excited``: every flying block is excited (the user says an input ran);
     ``taken``: blocks another input owns (``input_owners``), never this one's."""
     counts = np.maximum(blocks.counts, 1.0)
-    centred = blocks.X - blocks.X[:, :, ONE : ONE + 1] * (blocks.sums / counts[:, None])[
-        :, None, :]
-    motor_cols = [SIGNAL0 + SIGNAL_INDEX[m] for m in MOTOR_SIGNALS]
-    command = centred[:, :, motor_cols] @ direction  # (B, M)
+    # the command along direction, each block's own mean removed (the motors only: the
+    # other columns are not needed here)
+    motors = slice(SIGNAL0 + SIGNAL_INDEX[MOTOR_SIGNALS[0]],
+                   SIGNAL0 + SIGNAL_INDEX[MOTOR_SIGNALS[-1]] + 1)
+    mean = (blocks.sums[:, motors] / counts[:, None]) @ direction
+    command = blocks.X[:, :, motors] @ direction - blocks.X[:, :, ONE] * mean[:, None]
     power = (np.abs(command) ** 2).sum(axis=1) / counts
     flying = blocks.flying
     none = np.zeros(flying.size, dtype=bool)

@@ -76,6 +76,17 @@ from typing import Any
 
 from gcs.server.state import Notice, RecordingStatus, clock_text
 from gcs.server.strict_json import strict_json
+from gcs.session_folder import (  # noqa: F401 - the folder's names, read where it is written
+    ESTIMATES,
+    EVENTS,
+    PARAMS_AFTER,
+    PARAMS_BEFORE,
+    SETTINGS,
+    SETTINGS_FORMAT,
+    TLOG,
+    read_events,
+    read_settings,
+)
 from gcs.storage import (
     SPACE_ERRNOS,
     RecordFile,
@@ -86,14 +97,6 @@ from gcs.storage import (
     time_left_text,
 )
 from gcs.telemetry.tlog import TlogRecorder
-
-TLOG = "telemetry.tlog"
-ESTIMATES = "estimates.csv"
-EVENTS = "events.jsonl"
-PARAMS_BEFORE = "params_before.json"
-PARAMS_AFTER = "params_after.json"
-SETTINGS = "settings.json"
-SETTINGS_FORMAT = 1
 
 CHECK_PERIOD_S = 1.0
 """The free space, the write rate and the files' presence are checked this often."""
@@ -517,30 +520,3 @@ _GONE = frozenset((errno.ENOENT, errno.ESTALE))
 """The file is no longer where it was (removed, or its folder)."""
 
 
-def read_settings(folder: str | Path) -> dict | None:
-    """A session folder's ``settings.json`` (None if it has none, or it is unreadable
-    or of another format)."""
-    path = Path(folder) / SETTINGS
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None
-    if not isinstance(doc, dict) or doc.get("format") != SETTINGS_FORMAT:
-        return None
-    return doc
-
-
-def read_events(folder: str | Path) -> list[dict]:
-    """A session folder's ``events.jsonl`` (a last line cut short by a crash is skipped)."""
-    path = Path(folder) / EVENTS
-    if not path.is_file():
-        return []
-    out = []
-    for line in path.read_text(encoding="utf-8").splitlines():
-        try:
-            record = json.loads(line)
-        except json.JSONDecodeError:
-            continue
-        if isinstance(record, dict):
-            out.append(record)
-    return out
