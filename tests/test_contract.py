@@ -17,14 +17,25 @@ from gcs.contract.estimates import (
     status_name,
 )
 from gcs.estimator import multisine
-from gcs.estimator.model import ESTIMATE_STATUSES, PAPER_TRUTH, AxisEstimate, plus_model
+from gcs.estimator.model import (
+    ESTIMATE_STATUSES,
+    PAPER_TRUTH,
+    STATION_ONLY_STATUSES,
+    AxisEstimate,
+    plus_model,
+)
 from gcs.sim.params import ParameterStore
 
 
 def test_status_codes_are_the_estimators_numbering():
-    assert [STATUS_CODES[s] for s in ESTIMATE_STATUSES] == list(range(len(ESTIMATE_STATUSES)))
+    """The wire's codes are the estimators' own numbering, for every status an onboard
+    estimator can have; the station's own judgements have no code."""
+    onboard = [s for s in ESTIMATE_STATUSES if s not in STATION_ONLY_STATUSES]
+    assert [STATUS_CODES[s] for s in onboard] == [ESTIMATE_STATUSES.index(s) for s in onboard]
     assert STATUS_CODES["ok"] == 0
-    assert [status_name(c) for c in range(len(ESTIMATE_STATUSES))] == list(ESTIMATE_STATUSES)
+    assert [status_name(STATUS_CODES[s]) for s in onboard] == onboard
+    assert all(s not in STATUS_CODES for s in STATION_ONLY_STATUSES)
+    assert all(status_name(ESTIMATE_STATUSES.index(s)) is None for s in STATION_ONLY_STATUSES)
     assert status_name(0.5) is None and status_name(float("nan")) is None
     assert status_name(len(ESTIMATE_STATUSES)) is None
 

@@ -40,14 +40,13 @@ def _vehicle(frame: str, lag_s: float, delay_s: float, rate_hz: float,
 
 @pytest.fixture(scope="module")
 def flights(tmp_path_factory):
-    """Flown once for the module: an X frame with slow motors at 250 Hz (and the same
-    with a heave sweep too), a plus frame at 125 Hz, and a hover held by feedback
-    alone."""
+    """Flown once for the module: an X frame with slow motors at 250 Hz swept on every
+    axis and on heave, a plus frame at 125 Hz swept without heave, and a hover held by
+    feedback alone."""
     root = tmp_path_factory.mktemp("unknown")
     out = {}
     for name, description in (
-        ("x", _vehicle("x", 0.065, 0.012, 250.0)),
-        ("x heave", _vehicle("x", 0.065, 0.012, 250.0, WITH_HEAVE)),
+        ("x", _vehicle("x", 0.065, 0.012, 250.0, WITH_HEAVE)),
         ("plus", _vehicle("plus", 0.045, 0.004, 125.0)),
         ("hover", _vehicle("x", 0.05, 0.01, 200.0, Hover())),
     ):
@@ -137,17 +136,24 @@ def test_an_x_frame_is_usable_on_what_its_data_determine(flights):
     own = report.own
     assert own.name == "roll" and 2 * own.sigma < 0.03 * own.value
     assert report.undetermined == ()
-    # no input drove every motor together: that part is the symmetric frame's, and says so
-    assert report.assumed == ("collective",)
     for p in ("Br1", "Br2", "Br3", "Br4"):
         assert abs(roll.named()[p] / truth["parameters"][p] - 1) < 0.03
+    assert report.assumed == ()  # the heave sweep drove every motor together
+    # the same flight cut before its heave sweep: nothing drove every motor together,
+    # and that part is taken as the symmetric frame's, saying so
+    heave = min(s["start_s"] for s in truth["flight"]["segments"] if s["axis"] == "heave")
+    before = log.t < heave
+    cut = type(log)(**{**vars(log), "t": log.t[before], "signals": log.signals[before]})
+    ident, _ = _identify(cut, "x")
+    assert ident.axes["roll"].assumed == ("collective",)
+    assert "assumed as the symmetric frame's" in " ".join(ident.axes["roll"].notes())
 
 
 def test_a_heave_sweep_determines_the_collective_part_and_every_motor(flights):
     """With every motor driven together too (a pilot's throttle sweep), nothing is
     assumed: each axis's collective part comes from the heave stretches, and every
     motor's roll and pitch term is within 2 % of the truth and its 2σ."""
-    log, truth = flights["x heave"]
+    log, truth = flights["x"]
     ident, model = _identify(log, "x")
     errors = []
     for est in ident.estimates(model)[:2]:

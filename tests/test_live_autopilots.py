@@ -144,12 +144,17 @@ def test_an_ardupilot_flight_streamed_into_gcs_serve(tmp_path, capsys):
     # (what a loaded machine's socket dropped is the link's loss, not the station's)
     assert state["samples"] >= 0.97 * streamed - link["lost_packets"], (
         state["samples"], streamed, link)
-    # an estimate per axis, none usable: the flight was not excited
+    # an estimate per axis, none usable, each saying why: the pilot's flying stands above
+    # the feedback in places, but 50 s of it determine no axis (the identification's
+    # words: not excited, its own combination undetermined, or, until the data determine
+    # the motors' lag and delay, the actuator unknown)
     estimates = state["estimates"]["station"]
     assert set(estimates) == {"roll", "pitch", "yaw"}
     for axis, est in estimates.items():
         assert not est["ok"] and not est["verdict"]["usable"], (axis, est["verdict"])
-        assert est["verdict"]["word"] == "not excited", (axis, est["verdict"])
+        assert est["verdict"]["word"] in ("not excited", "unexcited/collinear",
+                                          "actuator unknown", "model does not explain"), (
+            axis, est["verdict"])
         assert est["verdict"]["reasons"], axis
     # every action this station has is one ArduPilot lacks, each with its reason
     assert set(lacking) == {"excitation", "adaptive", "fault", "push"}

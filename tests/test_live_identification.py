@@ -26,6 +26,9 @@ import pytest
 from flying import free_udp_port
 
 LAG_S, DELAY_S, RATE_HZ = 0.06, 0.012, 200.0
+SPEED = 2.0
+"""Simulated time flown per wall second: the test takes half as long; the 30 s are the
+vehicle's."""
 WITHIN_S = 30.0
 WALL_LIMIT_S = 110.0
 
@@ -62,7 +65,7 @@ def flown(tmp_path_factory):
         [sys.executable, "-m", "gcs.cli", "sim", "--connect", f"udpout:127.0.0.1:{port}",
          "--excitation", "sweep", "--sweep-axes", "roll,pitch", "--motor-lag-ms",
          str(1e3 * LAG_S), "--input-delay-ms", str(1e3 * DELAY_S), "--imu-rate-hz",
-         str(RATE_HZ), "--once", "--duration", "100", "--truth-json",
+         str(RATE_HZ), "--once", "--speed", str(SPEED), "--duration", "100", "--truth-json",
          str(folder / "truth.json")],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     states, shown = [], {}

@@ -1,11 +1,13 @@
 """The live identification of a vehicle from its recent telemetry.
 
 The station keeps the last ``BUFFER_S`` of samples (a ring of arrays, so keeping them
-costs the receive thread one row copy a sample) and every ``PERIOD_S``, once it has
-``MIN_S`` of them, runs the identification of ``gcs.estimator.identify`` on them in
-the station's worker process (``gcs.server.worker``): the excitation found in the data,
-each axis's band, the actuator with its uncertainty, each axis's fit, what it leaves
-undetermined and how well it explains data it did not see. The session takes the
+costs the receive thread one row copy a sample) and every ``PERIOD_S`` of the vehicle's
+time (so that a replay at any pace is identified as the flight was; polled every
+``POLL_S``), once it has ``MIN_S`` of them, runs the identification of
+``gcs.estimator.identify`` on them in the station's worker process
+(``gcs.server.worker``): the excitation found in the data, each axis's band, the
+actuator with its uncertainty, each axis's fit, what it leaves undetermined and how
+well it explains data it did not see. The session takes the
 answer (``on_result``) to compensate the identified actuator in its live estimator,
 to place its bins, and to judge a vehicle that flies no multisine of ours by what its
 data hold.
@@ -19,7 +21,6 @@ from __future__ import annotations
 
 import math
 import threading
-import time
 from collections.abc import Callable
 from typing import Any
 
@@ -31,6 +32,9 @@ from gcs.estimator.identify import Identification, band_bins, identify
 BUFFER_S = 120.0
 """Seconds of samples the identification sees (a pilot's sweeps of every axis)."""
 PERIOD_S = 5.0
+"""Seconds of the vehicle's time between identifications."""
+POLL_S = 0.5
+"""Wall seconds between looks at how far the vehicle's time has come."""
 MIN_S = 15.0
 """Samples needed before the first identification."""
 MAX_RATE_HZ = 1000.0
@@ -94,6 +98,12 @@ class SampleRing:
         return t, signals
 
     @property
+    def newest_t(self) -> float | None:
+        """The newest sample's time (None: none)."""
+        with self._lock:
+            return float(self._t[(self._next - 1) % self._t.size]) if self._count else None
+
+    @property
     def span_s(self) -> float:
         with self._lock:
             if self._count < 2:
@@ -111,18 +121,19 @@ class LiveIdentifier:
 
     def __init__(self, frame: str, worker: Any, on_result: Callable[[Identification], None],
                  prior: Actuator | None = None, fixed: Actuator | None = None,
-                 period_s: float = PERIOD_S, min_s: float = MIN_S,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 period_s: float = PERIOD_S, min_s: float = MIN_S) -> None:
         self.frame = frame
         self.ring = SampleRing()
         self._worker = worker
         self._on_result = on_result
         self._prior, self._fixed = prior, fixed
         self.period_s, self.min_s = float(period_s), float(min_s)
-        self._clock = clock
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.latest: Identification | None = None
+        self._last_run_t: float | None = None
+        """The newest sample's time at the last identification (None: none since a
+        restart)."""
         self.runs = 0
         self.failures = 0
         self.last_problem: str | None = None
@@ -141,6 +152,7 @@ class LiveIdentifier:
             self.frame = frame
         self.ring.clear()
         self.latest = None
+        self._last_run_t = None
 
     def start(self) -> LiveIdentifier:
         self._thread = threading.Thread(target=self._loop, daemon=True,
@@ -176,8 +188,20 @@ class LiveIdentifier:
         self._on_result(result)
         return result
 
+    def due(self) -> bool:
+        """``period_s`` of the vehicle's time have come since the last identification
+        (or its time went back: a new boot's samples)."""
+        newest = self.ring.newest_t
+        if newest is None:
+            return False
+        last = self._last_run_t
+        return last is None or newest < last or newest - last >= self.period_s
+
     def _loop(self) -> None:
-        while not self._stop.wait(self.period_s):
+        while not self._stop.wait(POLL_S):
+            if not self.due():
+                continue
+            self._last_run_t = self.ring.newest_t
             try:
                 self.run_once()
             except Exception as exc:  # noqa: BLE001 - the station carries on, and says so
