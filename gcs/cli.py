@@ -148,11 +148,14 @@ def _add_estimate_command(sub: argparse._SubParsersAction) -> None:
     est = estimate.add_argument_group("estimator")
     est.add_argument("--estimator", choices=("ftr", "rls"), default="ftr",
                      help="ftr (default) or the time-domain rls baseline")
+    est.add_argument("--window", dest="window_s", type=float, metavar="S",
+                     help="the forgetting's time window, s, the same at any log rate "
+                          "(default 10; inf with --sidpac: none)")
     est.add_argument("--lambda", dest="forgetting", type=float, metavar="LAM",
-                     help="forgetting factor per sample period, (0.5, 1] (default 0.999; "
-                          "1 with --sidpac)")
+                     help="the forgetting as the paper's factor per sample period, (0.5, 1] "
+                          "(0.999 is 10 s at 100 Hz, 1 s at 1 kHz; instead of --window)")
     est.add_argument("--sample-period", dest="sample_period_s", type=float, metavar="S",
-                     help="nominal sample period the forgetting refers to, s "
+                     help="nominal sample period a --lambda refers to, s "
                           "(default: the log's median sample interval)")
     est.add_argument("--bins", metavar="HZ",
                      help="FTR bins: fmin:step:fmax or a comma list, Hz (default 0.1:0.04:1.5)")
@@ -165,14 +168,23 @@ def _add_estimate_command(sub: argparse._SubParsersAction) -> None:
     est.add_argument("--sidpac", action="store_true",
                      help="SIDPAC-compatible preset: no forgetting, jw, first_sample, eq25 "
                           "(explicit options still apply)")
-    est.add_argument("--input-delay", dest="input_delay_s", type=float,
-                     metavar="S", help="known command-to-motor delay, s (default: the "
-                                       "session's; the station's default for a tlog of the "
-                                       "contract's vehicle; else 0)")
-    est.add_argument("--input-lag", dest="input_lag_s", type=float,
-                     metavar="S", help="known first-order motor time constant, s (default: "
+    est.add_argument("--motor-delay", dest="motor_delay_s", type=float,
+                     metavar="S", help="delay from a reported motor command to its effect, "
+                                       "s (default: the session's; the station's default for "
+                                       "a tlog of the contract's vehicle; else 0)")
+    est.add_argument("--motor-lag", dest="motor_lag_s", type=float,
+                     metavar="S", help="the motors' first-order time constant, s (default: "
                                        "the session's; the station's default for a tlog of "
                                        "the contract's vehicle; else 0)")
+    est.add_argument("--no-identify", dest="identify", action="store_false",
+                     help="estimate with the settings as given (bins, forgetting, actuator) "
+                          "instead of identifying a log that is not our session from its "
+                          "data")
+    est.add_argument("--actuator", choices=("identify", "fixed"),
+                     help="identify: the motors' lag and delay from the data (--motor-lag "
+                          "and --motor-delay, if given, as a prior); fixed: as given or "
+                          "recorded (default: fixed for a session of ours, which repeats "
+                          "the live numbers; identify otherwise)")
     est.add_argument("--excited", action="store_true",
                      help="the log was flown with an excitation it holds no record of: "
                           "trust fits without the check against it (noted in the output)")
@@ -553,7 +565,7 @@ def _run_station(settings, args: argparse.Namespace, command: str, dashboard: bo
     if duration is not None and not duration > 0:
         print(f"gcs {command}: error: --duration must be positive", file=sys.stderr)
         return 2
-    station = Station(settings, dashboard=dashboard,
+    station = Station(settings, dashboard=dashboard, origin=getattr(args, "origin", None),
                       say=lambda text: print(f"gcs {command}: {text}", flush=True), card=card)
     try:
         station.start()
@@ -846,14 +858,16 @@ def _add_fleet_command(sub: argparse._SubParsersAction) -> None:
                      help="frame type (default: each log's, else plus)")
     est.add_argument("--estimator", choices=("ftr", "rls"), default="ftr",
                      help="ftr (default) or the time-domain rls baseline")
+    est.add_argument("--window", dest="window_s", type=float, metavar="S",
+                     help="the forgetting's time window, s (default 10)")
     est.add_argument("--lambda", dest="forgetting", type=float, metavar="LAM",
-                     help="forgetting factor per sample period (default 0.999)")
+                     help="the forgetting per sample period, instead of --window")
     est.add_argument("--bins", metavar="HZ",
                      help="FTR bins: fmin:step:fmax or a comma list, Hz")
-    est.add_argument("--input-delay", dest="input_delay_s", type=float, metavar="S",
-                     help="known command-to-motor delay, s")
-    est.add_argument("--input-lag", dest="input_lag_s", type=float, metavar="S",
-                     help="known first-order motor time constant, s")
+    est.add_argument("--motor-delay", dest="motor_delay_s", type=float, metavar="S",
+                     help="delay from a reported motor command to its effect, s")
+    est.add_argument("--motor-lag", dest="motor_lag_s", type=float, metavar="S",
+                     help="the motors' first-order time constant, s")
     est.add_argument("--excited", action="store_true",
                      help="the logs were flown with an excitation they hold no record of")
 
@@ -861,8 +875,8 @@ def _add_fleet_command(sub: argparse._SubParsersAction) -> None:
         from gcs.fleet import run as run_fleet
 
         options = {k: v for k, v in vars(args).items()
-                   if k in ("frame", "estimator", "forgetting", "bins", "input_delay_s",
-                            "input_lag_s", "excited") and v is not None}
+                   if k in ("frame", "estimator", "window_s", "forgetting", "bins",
+                            "motor_delay_s", "motor_lag_s", "excited") and v is not None}
         return run_fleet(args.paths, args.out, csv=args.csv, scheduler=args.scheduler,
                          workers=args.workers, min_drop=args.min_drop,
                          json_summary=args.json, options=options)

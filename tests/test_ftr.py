@@ -7,6 +7,8 @@ import numpy as np
 import pytest
 from axis_data import TRUTH, roll_record
 
+from gcs.estimator.actuator import Actuator
+from gcs.estimator.change import ChangeDetectingEstimator, ChangeDetectorConfig
 from gcs.estimator.ftr import (
     FourierRegression,
     FtrConfig,
@@ -20,7 +22,7 @@ ROLL = plus_model().select(("roll",))
 HARMONIC_BINS = tuple(np.round(np.arange(1, 16) * 0.1, 6).tolist())  # the excitation's
 # Telemetry reports the command computed at each sample; a zero-order hold applies it
 # for the next period, i.e. half a period late on average.
-CONFIG = FtrConfig(frequencies_hz=HARMONIC_BINS, input_delay_s=0.005)
+CONFIG = FtrConfig(frequencies_hz=HARMONIC_BINS, actuator=Actuator(delay_s=0.005))
 
 
 def _errors(est):
@@ -36,7 +38,7 @@ def test_default_bins_are_sidpacs():
 
 def test_recursive_transform_equals_direct_dft_on_real_timestamps():
     rec = roll_record(seed=4, duration_s=8.0)
-    config = FtrConfig(frequencies_hz=HARMONIC_BINS, derivative="jw", forgetting=0.995)
+    config = FtrConfig(frequencies_hz=HARMONIC_BINS, derivative="jw", window_s=2.0)
     est = FourierRegression(ROLL, config)
     for t, s in zip(rec.t, rec.signals, strict=True):
         est.update(t, s)
@@ -122,7 +124,7 @@ def test_per_sample_and_batch_agree():
     signals[200, 4] = 5000.0
     t[300] = t[299] - 0.5  # out of order
     for config in (CONFIG, FtrConfig(frequencies_hz=HARMONIC_BINS, derivative="jw"),
-                   FtrConfig(bounds="eq25", forgetting=0.99)):
+                   FtrConfig(bounds="eq25", window_s=1.0)):
         history = ftr_batch(ROLL, config, t, signals)
         live = FourierRegression(ROLL, config)
         wanted = set(history.raw_index.tolist())
@@ -192,17 +194,46 @@ def test_paths_agree_on_a_jittered_gapped_log_with_drops(derivative, bias, bound
     the live path's direct solve give the same numbers at every publish instant."""
     t, signals = _rough_log(seed=31)
     config = FtrConfig(frequencies_hz=HARMONIC_BINS, derivative=derivative, bias=bias,
-                       bounds=bounds, input_delay_s=0.005, input_lag_s=0.03)
+                       bounds=bounds, actuator=Actuator(delay_s=0.005, lag_s=0.03))
     history = _assert_paths_agree(ROLL, config, t, signals)
     if bias != "none":  # the raw trim ruins "none": nothing there to trust
         assert np.mean(history.status[0] == "ok") > 0.5
 
 
+def test_the_change_detecting_estimator_sees_what_the_batch_sees():
+    """The live station's estimator (one front end for every axis, each axis its own
+    FTR fed the aligned samples) gives ``ftr_batch``'s numbers at every publish instant
+    of a rough record while no change is raised: the front end is one implementation."""
+    t, signals = _rough_log(seed=33)
+    config = FtrConfig(frequencies_hz=HARMONIC_BINS,
+                       actuator=Actuator(delay_s=0.005, lag_s=0.03))
+    model = plus_model()
+    history = ftr_batch(model, config, t, signals)
+    quiet = ChangeDetectorConfig(threshold=1e12)  # no alarm: nothing restarts
+    live = ChangeDetectingEstimator(model, config, quiet)
+    wanted = set(history.raw_index.tolist())
+    rows = []
+    for i in range(t.size):
+        assert live.update(t[i], signals[i]) is None
+        if i in wanted:
+            rows.append(live.estimates())
+    assert len(rows) == history.t.size > 100
+    assert live.rejected_samples == history.rejected_samples == 3
+    for i in range(len(model.axes)):
+        assert [r[i].status for r in rows] == history.status[i].tolist()
+        np.testing.assert_allclose([r[i].values for r in rows], history.values[i],
+                                   rtol=1e-9, atol=1e-12)
+        sigmas = np.array([r[i].sigmas for r in rows])
+        finite = np.isfinite(history.sigmas[i])
+        np.testing.assert_allclose(sigmas[finite], history.sigmas[i][finite], rtol=1e-9)
+    assert np.mean(history.status[0] == "ok") > 0.5
+
+
 @pytest.mark.parametrize("config", [
-    FtrConfig(forgetting=0.99),  # the default 36 bins, a short window
+    FtrConfig(window_s=1.0),  # the default 36 bins, a short window
     FtrConfig(frequencies_hz=(0.13, 0.31, 0.5, 0.77, 1.1)),  # bins on no common grid
     FtrConfig(frequencies_hz=(0.5, 0.3, 0.1, 0.7, 0.9), derivative="jw"),  # unsorted grid
-    FtrConfig(forgetting=1.0, bias="first_sample", bounds="eq25", derivative="jw"),  # SIDPAC
+    FtrConfig(window_s=np.inf, bias="first_sample", bounds="eq25", derivative="jw"),  # SIDPAC
 ], ids=["lambda-0.99", "irregular-bins", "unsorted-grid", "sidpac"])
 def test_paths_agree_on_every_axis_and_bin_layout(config):
     t, signals = _rough_log(seed=32, duration_s=12.0)
@@ -282,7 +313,7 @@ def test_state_does_not_grow_with_flight_length():
 @pytest.mark.slow
 def test_two_sigma_bounds_hold_the_truth_about_95_percent():
     """Monte Carlo: the corrected bound is honest; eq. 25's is reported beside it."""
-    eq25 = FtrConfig(frequencies_hz=HARMONIC_BINS, input_delay_s=0.005, bounds="eq25")
+    eq25 = FtrConfig(frequencies_hz=HARMONIC_BINS, actuator=Actuator(delay_s=0.005), bounds="eq25")
     hits, hits_eq25, n = 0, 0, 0
     for seed in range(120):
         rec = roll_record(seed=1000 + seed, duration_s=20.0)
@@ -326,11 +357,11 @@ def test_model_without_drag():
         (dict(frequencies_hz=(0.0, 1.0)), "frequency bins must be positive and finite"),
         (dict(frequencies_hz=(1.0, 1.0)), "frequency bins must be distinct"),
         (dict(frequencies_hz=(60.0,)), "bin 60.0 Hz is at or above Nyquist"),
-        (dict(forgetting=1.5), "forgetting factor must be in .*got 1.5"),
+        (dict(window_s=0.001), "the forgetting window must be .*got 0.001"),
         (dict(derivative="euler"), "derivative must be one of"),
         (dict(bias="median"), "bias must be one of"),
         (dict(bounds="loose"), "bounds must be one of"),
-        (dict(input_lag_s=-1.0), "actuator delay and lag must be finite and >= 0"),
+        (dict(max_gap_s=0.0), "max_gap_s must be positive"),
     ],
 )
 def test_bad_configuration_is_refused_at_construction(kwargs, message):
@@ -343,7 +374,8 @@ def test_a_long_lost_link_does_not_overflow_the_batch_path():
     b = roll_record(seed=15, duration_s=10.0)
     t = np.concatenate([a.t, b.t + 4000.0])
     signals = np.vstack([a.signals, b.signals])
-    config = FtrConfig(frequencies_hz=HARMONIC_BINS, input_delay_s=0.005, forgetting=0.99)
+    config = FtrConfig(frequencies_hz=HARMONIC_BINS, actuator=Actuator(delay_s=0.005),
+                       window_s=1.0)
     with np.errstate(over="raise", invalid="raise"):
         history = ftr_batch(ROLL, config, t, signals)
     live = FourierRegression(ROLL, config)

@@ -11,6 +11,7 @@ import pytest
 from axis_data import roll_record
 
 from gcs.estimator import ahead
+from gcs.estimator.actuator import Actuator
 from gcs.estimator.ftr import (
     LEAD_COST,
     FourierRegression,
@@ -25,8 +26,8 @@ from gcs.estimator.model import plus_model
 ROLL = plus_model().select(("roll",))
 HARMONIC_BINS = tuple(np.round(np.arange(1, 16) * 0.1, 6).tolist())
 # a short window (lead ~38 s), so a few minutes of record make several segments
-CONFIG = FtrConfig(frequencies_hz=HARMONIC_BINS, forgetting=0.99, input_delay_s=0.005,
-                   input_lag_s=0.03)
+CONFIG = FtrConfig(frequencies_hz=HARMONIC_BINS, window_s=1.0,
+                   actuator=Actuator(delay_s=0.005, lag_s=0.03))
 
 
 @functools.lru_cache(maxsize=2)
@@ -70,7 +71,7 @@ def test_the_plan_cuts_equal_work_with_leads_long_enough():
     cost = [end - own + LEAD_COST * (own - start) for start, own, end in plan]
     assert max(cost) - min(cost) < 0.05 * max(cost)
     # without forgetting nothing is ever forgotten: never split
-    assert _segment_plan(t, FtrConfig(forgetting=1.0), 3) == [(0, 0, t.size)]
+    assert _segment_plan(t, FtrConfig(window_s=np.inf), 3) == [(0, 0, t.size)]
     assert _segment_plan(t[:2000], CONFIG, 3) == [(0, 0, 2000)]  # short: not worth it
 
 
@@ -155,6 +156,28 @@ def test_the_kernel_compiled_ahead_gives_the_just_in_time_numbers_bit_for_bit():
         assert kernels.compiled_ahead
         compiled = ftr_batch(ROLL, CONFIG, t, signals)
     _assert_same(compiled, jit, rtol=0.0)
+
+
+def test_the_record_front_end_and_block_transforms_compiled_ahead_are_the_jit_ones():
+    """The identification's kernels (the front end over a record, the dense block
+    transforms) compiled ahead give the just-in-time numbers bit for bit."""
+    _built()
+    from gcs.estimator.identify import block_transforms
+    from gcs.estimator.preprocess import preprocess_record
+
+    t, signals = _long_rough_log(duration_s=120.0)
+    t.flags.writeable = signals.flags.writeable = False  # as the log readers give them
+    runs = {}
+    for kind in ("jit", "ahead"):
+        with batch_kernel(kind):
+            front = preprocess_record(t, signals, CONFIG.actuator, CONFIG.max_gap_s)
+            runs[kind] = front, block_transforms(*front[:3], 0.01)
+    (front_jit, blocks_jit), (front_ahead, blocks_ahead) = runs["jit"], runs["ahead"]
+    for a, b in zip(front_ahead, front_jit, strict=True):
+        assert np.array_equal(a, b)
+    assert front_jit[0].size > 5_000
+    assert np.array_equal(blocks_ahead.X, blocks_jit.X) and np.abs(blocks_jit.X).max() > 0
+    assert np.array_equal(blocks_ahead.sums, blocks_jit.sums)
 
 
 def test_a_wrong_argument_is_refused_not_run():

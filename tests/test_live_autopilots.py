@@ -2,7 +2,7 @@
 autopilot streams it (``gcs.telemetry.logstream``: real pymavlink encoding, real UDP on
 loopback) into ``gcs serve`` / ``gcs replay``, read back over the REST API.
 
-- ArduPilot: ``shared/data/log171.bin`` (ArduCopter V3.3-dev, X frame, IMU and RCOU at
+- ArduPilot: ``tests/data/log171.bin`` (ArduCopter V3.3-dev, X frame, IMU and RCOU at
   about 49 Hz, flown without excitation);
 - PX4: ``tests/data/px4_sitl_flight.ulg`` (PX4 1.15 in simulation, a quad X of rotor
   geometry CA_ROTOR0..3, SYS_FAILURE_EN = 1; gyro at 250 Hz, motors at 10 Hz;
@@ -29,7 +29,7 @@ from gcs.cli import main
 from gcs.logs import read_dataflash_log
 from gcs.telemetry.logstream import LogReplay, open_log_stream
 
-LOG171 = Path(__file__).resolve().parents[2] / "shared" / "data" / "log171.bin"
+LOG171 = Path(__file__).resolve().parent / "data" / "log171.bin"
 PX4_LOG = Path(__file__).resolve().parent / "data" / "px4_sitl_flight.ulg"
 TOKEN = "live-autopilot-token-0123456789"
 needs_log171 = pytest.mark.skipif(not LOG171.exists(), reason=f"{LOG171} is not here")
@@ -144,12 +144,17 @@ def test_an_ardupilot_flight_streamed_into_gcs_serve(tmp_path, capsys):
     # (what a loaded machine's socket dropped is the link's loss, not the station's)
     assert state["samples"] >= 0.97 * streamed - link["lost_packets"], (
         state["samples"], streamed, link)
-    # an estimate per axis, none usable: the flight was not excited
+    # an estimate per axis, none usable, each saying why: the pilot's flying stands above
+    # the feedback in places, but 50 s of it determine no axis (the identification's
+    # words: not excited, its own combination undetermined, or, until the data determine
+    # the motors' lag and delay, the actuator unknown)
     estimates = state["estimates"]["station"]
     assert set(estimates) == {"roll", "pitch", "yaw"}
     for axis, est in estimates.items():
         assert not est["ok"] and not est["verdict"]["usable"], (axis, est["verdict"])
-        assert est["verdict"]["word"] == "not excited", (axis, est["verdict"])
+        assert est["verdict"]["word"] in ("not excited", "unexcited/collinear",
+                                          "actuator unknown", "model does not explain"), (
+            axis, est["verdict"])
         assert est["verdict"]["reasons"], axis
     # every action this station has is one ArduPilot lacks, each with its reason
     assert set(lacking) == {"excitation", "adaptive", "fault", "push"}

@@ -92,7 +92,7 @@ def test_the_session_folder_holds_the_vehicles_integers(session):
 def test_gcs_estimate_on_the_session_folder_says_what_the_live_station_said(session):
     live = _live_final(session)
     doc = _estimate(session)
-    assert doc["settings"]["input_lag_s"] == 0.03 and doc["settings"]["bins_hz"][0] == 0.1
+    assert doc["settings"]["actuator"]["lag_s"] == 0.03 and doc["settings"]["bins_hz"][0] == 0.1
     assert doc["log"]["duration_s"] > 35.0  # a flight long enough for a clear answer
     _check_against_live(doc, live)
 

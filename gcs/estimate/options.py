@@ -16,21 +16,27 @@ from typing import Any
 import numpy as np
 
 from gcs.estimate.recorded import SETTINGS_FILE, Recorded, excitation_restart
+from gcs.estimator.actuator import NO_ACTUATOR, Actuator
 from gcs.estimator.ftr import (
     BIAS_MODES,
     BOUNDS,
+    DEFAULT_WINDOW_S,
     DERIVATIVES,
     FtrConfig,
+    forgetting_per_sample,
     sidpac_config,
+    window_of,
 )
 from gcs.estimator.model import AXES, FRAMES, RegressionModel, model_for
 from gcs.estimator.rls import RecursiveLeastSquares
 from gcs.logs import FlightLog
 
 ESTIMATORS = ("ftr", "rls")
+ACTUATOR_MODES = ("identify", "fixed")
+"""``identify``: the actuator from the data, configured values a prior; ``fixed``: the
+configured (or recorded) values as they are."""
 DEFAULT_BINS = "0.1:0.04:1.5"
 """SIDPAC's default estimation bins, Hz (``fmin:step:fmax``)."""
-DEFAULT_FORGETTING = 0.999
 DEFAULT_PUBLISH_RATE_HZ = 50.0
 MAX_GAP_S = FtrConfig().max_gap_s  # the slope window restarts across longer gaps
 RLS_BOUNDS = "sandwich"  # the RLS's own weighted-least-squares bounds (gcs.estimator.rls)
@@ -61,15 +67,24 @@ class EstimateOptions:
     axes: str | None = None
     drag: bool = True
     estimator: str = "ftr"
+    window_s: float | None = None
+    """The forgetting's time window, s (``--window``; inf: none)."""
     forgetting: float | None = None
+    """The same as a lam per sample period (``--lambda``, the paper's form)."""
     sample_period_s: float | None = None
     bins: str | None = None
     derivative: str | None = None
     bias: str | None = None
     bounds: str | None = None
     sidpac: bool = False
-    input_delay_s: float | None = None
-    input_lag_s: float | None = None
+    motor_delay_s: float | None = None
+    motor_lag_s: float | None = None
+    actuator: str | None = None
+    """``ACTUATOR_MODES``; None: fixed for a session of ours (repeat the live numbers),
+    else identify."""
+    identify: bool = True
+    """Identify a log that is not our session flying our multisine from its data (its
+    excitation, band, actuator, model); False: estimate with the settings as given."""
     publish_rate_hz: float = DEFAULT_PUBLISH_RATE_HZ
     session_settings: bool = True
     excited: bool = False
@@ -133,6 +148,8 @@ def check_options(options: EstimateOptions) -> None:
     """Refuse bad option values before any work (raises ``EstimateError``)."""
     if options.estimator not in ESTIMATORS:
         raise EstimateError(f"--estimator must be one of {', '.join(ESTIMATORS)}")
+    if options.actuator is not None and options.actuator not in ACTUATOR_MODES:
+        raise EstimateError(f"--actuator must be one of {', '.join(ACTUATOR_MODES)}")
     if options.frame is not None and options.frame not in FRAMES:
         raise EstimateError(f"--frame must be one of {', '.join(FRAMES)}")
     if options.forgetting is not None and not 0.5 < options.forgetting <= 1.0:
@@ -140,10 +157,16 @@ def check_options(options: EstimateOptions) -> None:
             f"--lambda must be in (0.5, 1] (forgetting per sample period; 1: none), "
             f"got {options.forgetting:g}"
         )
+    if options.window_s is not None and not options.window_s > 0:
+        raise EstimateError(f"--window must be a positive number of seconds (inf: no "
+                            f"forgetting), got {options.window_s:g}")
+    if options.window_s is not None and options.forgetting is not None:
+        raise EstimateError("give the forgetting as --window (seconds) or --lambda (per "
+                            "sample period), not both")
     _check_number("--sample-period", options.sample_period_s, positive=True)
     _check_number("--publish-rate", options.publish_rate_hz, positive=True)
-    _check_number("--input-delay", options.input_delay_s, positive=False)
-    _check_number("--input-lag", options.input_lag_s, positive=False)
+    _check_number("--motor-delay", options.motor_delay_s, positive=False)
+    _check_number("--motor-lag", options.motor_lag_s, positive=False)
     if options.threads is not None and not (isinstance(options.threads, int)
                                             and options.threads >= 1):
         raise EstimateError(f"--threads must be a whole number of at least 1, "
@@ -189,12 +212,11 @@ class EstimateSettings:
     estimator: str
     model: RegressionModel
     frame_from: str
-    forgetting: float
+    window_s: float
     sample_period_s: float
     sample_period_from: str
     publish_rate_hz: float
-    input_delay_s: float
-    input_lag_s: float
+    actuator: Actuator
     sidpac: bool
     drag: bool
     bias: str
@@ -209,6 +231,15 @@ class EstimateSettings:
     """The user says the log was flown with excitation (no check is made)."""
     threads: int = 1
     """Threads for the FTR run (the numbers do not depend on it)."""
+    identify: bool = False
+    """The log is not our session flying our multisine: its excitation, band, actuator
+    and model are identified from its data (``gcs.estimator.identify``), and the final
+    estimate is that identification's fit."""
+    actuator_mode: str = "fixed"
+    """``ACTUATOR_MODES``: the actuator identified (``actuator`` its prior) or fixed."""
+    bins_from: str = "default"
+    """Where the FTR's bins came from: ``option``, ``session``, ``default`` or, once the
+    data have said, ``identified``."""
 
     @property
     def frame(self) -> str:
@@ -225,10 +256,9 @@ class EstimateSettings:
         return float(self.rls_options.get("max_condition", 1e3))
 
     @property
-    def forgetting_time_s(self) -> float:
-        if self.forgetting >= 1.0:
-            return math.inf
-        return -self.sample_period_s / math.log(self.forgetting)
+    def forgetting(self) -> float:
+        """The window as a lam per nominal sample period."""
+        return forgetting_per_sample(self.window_s, self.sample_period_s)
 
     def to_dict(self) -> dict[str, Any]:
         ftr = self.ftr
@@ -239,22 +269,65 @@ class EstimateSettings:
             "axes": list(self.axes),
             "drag": self.drag,
             "parameters": list(self.model.parameter_names),
+            "window_s": json_float(self.window_s),
             "forgetting": self.forgetting,
-            "forgetting_time_s": json_float(self.forgetting_time_s),
             "sample_period_s": self.sample_period_s,
             "sample_period_from": self.sample_period_from,
             "publish_rate_hz": self.publish_rate_hz,
             "bins_hz": list(ftr.frequencies_hz) if ftr else None,
+            "bins_from": self.bins_from if ftr else None,
             "derivative": ftr.derivative if ftr else "slope6",
             "bias": self.bias,
             "bounds": ftr.bounds if ftr else RLS_BOUNDS,
             "sidpac": self.sidpac,
-            "input_delay_s": self.input_delay_s,
-            "input_lag_s": self.input_lag_s,
+            "actuator": self.actuator.to_dict(),
+            "actuator_mode": self.actuator_mode,
+            "identified": self.identify,
             "max_condition": self.max_condition,
             "samples_after_t": self.start_after_t,
             "fit_from_t": self.fit_from_t,
         }
+
+
+def _actuator(options: EstimateOptions, live: dict, source: Recorded | None) -> Actuator:
+    """The actuator to compensate: each value from its option, else the recorded one
+    (a session's ``settings.json``: its ``actuator``, said to be the session's; sessions
+    recorded before it had one carry ``input_delay_s`` / ``input_lag_s``; for a tlog
+    alone, the station's default, said to be the default), else none."""
+    recorded = NO_ACTUATOR
+    from_session = source is not None and source.source == SETTINGS_FILE
+    if isinstance(live.get("actuator"), dict):
+        try:
+            recorded = Actuator.from_dict(live["actuator"])
+        except ValueError as exc:
+            raise EstimateError(f"the session's settings.json: {exc}") from None
+        if from_session:
+            recorded = recorded.from_source("session")
+    elif "input_delay_s" in live or "input_lag_s" in live:
+        try:
+            recorded = Actuator(float(live.get("input_delay_s", 0.0)),
+                                float(live.get("input_lag_s", 0.0)), "session", "session")
+        except (TypeError, ValueError) as exc:
+            raise EstimateError(f"the session's settings.json: {exc}") from None
+    delay, lag = options.motor_delay_s, options.motor_lag_s
+    return Actuator(
+        recorded.delay_s if delay is None else delay, recorded.lag_s if lag is None else lag,
+        recorded.delay_from if delay is None else "configured",
+        recorded.lag_from if lag is None else "configured")
+
+
+def _recorded_window(live: dict) -> float | None:
+    """The live estimator's forgetting window from a session's ``settings.json``: its
+    ``window_s`` (None in JSON: infinite), or, in sessions recorded before it had one, its
+    ``forgetting`` per its ``sample_period_s``."""
+    try:
+        if "window_s" in live:
+            return math.inf if live["window_s"] is None else float(live["window_s"])
+        if "forgetting" in live:
+            return window_of(float(live["forgetting"]), float(live.get("sample_period_s", 0.01)))
+    except (TypeError, ValueError) as exc:
+        raise EstimateError(f"the session's settings.json: forgetting: {exc}") from None
+    return None
 
 
 MAX_DEFAULT_THREADS = 8
@@ -318,51 +391,60 @@ def resolve_settings(options: EstimateOptions, log: FlightLog,
         period_from = "session" if recorded.source == SETTINGS_FILE else "vehicle"
     else:
         sample_period, period_from = median_sample_interval(log), "log"
-    delay, lag = options.input_delay_s, options.input_lag_s
-    if not repeats_live and recorded is not None and (delay is None or lag is None) and (
-            "input_delay_s" in live or "input_lag_s" in live):
+    actuator = _actuator(options, live, recorded)
+    if not repeats_live and recorded is not None and (
+            options.motor_delay_s is None or options.motor_lag_s is None) and (
+            "actuator" in live or "input_delay_s" in live or "input_lag_s" in live):
         how = (f"from {recorded.source}" if recorded.source == SETTINGS_FILE
                else "assumed the station's default (no settings.json beside the log)")
-        notes.append(f"the actuator {how}; give --input-delay and --input-lag for another")
-    delay = float(live.get("input_delay_s", 0.0) if delay is None else delay)
-    lag = float(live.get("input_lag_s", 0.0) if lag is None else lag)
+        notes.append(f"the actuator {how}; give --motor-delay and --motor-lag for another")
 
+    # a log that is not our session flying our multisine: identified from its data
+    identifying = options.identify and not options.sidpac and not repeats_live
+    mode = options.actuator or ("identify" if identifying else "fixed")
     common = dict(
+        identify=identifying,
+        actuator_mode=mode,
         estimator=options.estimator,
         model=model,
         frame_from=frame_from,
         sample_period_s=sample_period,
         sample_period_from=period_from,
         publish_rate_hz=float(options.publish_rate_hz),
-        input_delay_s=delay,
-        input_lag_s=lag,
+        actuator=actuator,
         sidpac=options.sidpac,
         drag=options.drag,
         excited_asserted=options.excited,
         threads=options.threads or available_cores(),
     )
+    asked_window = (options.window_s if options.forgetting is None
+                    else window_of(options.forgetting, sample_period))
     if options.estimator == "rls":
-        forgetting = DEFAULT_FORGETTING if options.forgetting is None else options.forgetting
+        window = DEFAULT_WINDOW_S if asked_window is None else asked_window
         bias = options.bias or "window_mean"
         rls_options = dict(
-            forgetting=forgetting, sample_period_s=sample_period, bias=bias == "window_mean"
+            window_s=window, sample_period_s=sample_period, bias=bias == "window_mean"
         )
         try:
             RecursiveLeastSquares(model, **rls_options)  # refuse bad settings now
         except ValueError as exc:
             raise EstimateError(f"RLS settings: {exc}") from None
-        return EstimateSettings(forgetting=forgetting, bias=bias, rls_options=rls_options,
-                        **common), notes
+        return EstimateSettings(window_s=window, bias=bias, rls_options=rls_options,
+                                **common), notes
 
     overrides: dict[str, Any] = {} if options.sidpac else {
-        k: live[k] for k in ("forgetting", "derivative", "bias", "bounds", "max_condition",
+        k: live[k] for k in ("derivative", "bias", "bounds", "max_condition",
                              "min_samples") if k in live}
-    overrides.update(sample_period_s=sample_period, input_delay_s=delay, input_lag_s=lag,
+    if not options.sidpac:
+        recorded_window = _recorded_window(live)
+        if recorded_window is not None:
+            overrides["window_s"] = recorded_window
+    overrides.update(sample_period_s=sample_period, actuator=actuator,
                      max_gap_s=float(live.get("max_gap_s", MAX_GAP_S)))
     # Explicit options win over the SIDPAC preset, so a preset can be varied one knob
     # at a time.
     for key, value in (
-        ("forgetting", options.forgetting),
+        ("window_s", asked_window),
         ("derivative", options.derivative),
         ("bias", options.bias),
         ("bounds", options.bounds),
@@ -370,16 +452,16 @@ def resolve_settings(options: EstimateOptions, log: FlightLog,
         if value is not None:
             overrides[key] = value
     if options.bins is not None:
-        bins = parse_bins(options.bins)
+        bins, bins_from = parse_bins(options.bins), "option"
     elif live.get("frequencies_hz") and not options.sidpac:
-        bins = tuple(float(f) for f in live["frequencies_hz"])
+        bins, bins_from = tuple(float(f) for f in live["frequencies_hz"]), "session"
     else:
-        bins = parse_bins(DEFAULT_BINS)
+        bins, bins_from = parse_bins(DEFAULT_BINS), "default"
     try:
         if options.sidpac:
             config = sidpac_config(bins, **overrides)
         else:
-            overrides.setdefault("forgetting", DEFAULT_FORGETTING)
+            overrides.setdefault("window_s", DEFAULT_WINDOW_S)
             config = FtrConfig(frequencies_hz=bins, **overrides)
     except ValueError as exc:
         hint = ""
@@ -397,8 +479,9 @@ def resolve_settings(options: EstimateOptions, log: FlightLog,
         if fit_from is not None and fit_from - first > RESTART_NOTED_S:
             notes.append(f"the fit from t = {fit_from:.2f} s on, where the excitation "
                          f"started and the live fit started afresh")
-    settings = EstimateSettings(forgetting=config.forgetting, bias=config.bias, ftr=config,
-                                start_after_t=start, fit_from_t=fit_from, **common)
+    settings = EstimateSettings(window_s=config.window_s, bias=config.bias, ftr=config,
+                                start_after_t=start, fit_from_t=fit_from, bins_from=bins_from,
+                                **common)
     return settings, notes
 
 

@@ -1,7 +1,7 @@
 """How the live station estimated a recorded flight, from what the recording holds, so
 ``gcs estimate`` on a session repeats the live numbers (docs/architecture.md §6).
 
-- A session folder's ``settings.json`` (``gcs.server.recording``): the station's
+- A session folder's ``settings.json`` (``gcs.session_folder``): the station's
   estimator settings (bins, forgetting, sample period, actuator delay and lag, bias,
   bounds, ...) as it first built its estimator, and ``station.samples_after_t``, the
   vehicle time after which it took samples. Its ``events.jsonl`` says when the station
@@ -34,7 +34,7 @@ from typing import Any
 
 from gcs.estimator.model import FRAMES, model_for
 from gcs.logs import FlightLog
-from gcs.server.recording import read_events, read_settings
+from gcs.session_folder import read_events, read_settings
 
 SETTINGS_FILE = "the session's settings.json"
 VEHICLE_PARAMETERS = "the vehicle's parameters in the log"
@@ -102,6 +102,9 @@ def from_session(folder: Path) -> Recorded | None:
     if restart is not None:
         estimator.update(forgetting=float(restart["forgetting"]),
                          frequencies_hz=[float(f) for f in restart["frequencies_hz"]])
+        estimator.pop("window_s", None)  # the window is the restart's (its lam per tick)
+        if _number(restart.get("window_s")) is not None:
+            estimator["window_s"] = float(restart["window_s"])
         after = float(restart["vehicle_time_s"])
         notes.append(f"the station rebuilt its estimator at t = {after:.2f} s "
                      f"({restart.get('cause', 'its parameters changed')}): its bins and "
@@ -138,9 +141,9 @@ def from_vehicle(log: FlightLog) -> Recorded | None:
             f"settings would from the vehicle's parameters ({len(config.frequencies_hz)} "
             f"multisine harmonics {config.frequencies_hz[0]:g}-{config.frequencies_hz[-1]:g} "
             f"Hz as bins, FTR_LAMBDA {config.forgetting:.6g} per {config.sample_period_s:g} s "
-            f"tick); the actuator is assumed the station's default (delay "
-            f"{config.input_delay_s:g} s, lag {config.input_lag_s:g} s): give --input-delay "
-            f"and --input-lag if the vehicle's differ")
+            f"tick); the actuator is assumed the station's default "
+            f"({config.actuator.describe()}): give --motor-delay and --motor-lag if the "
+            f"vehicle's differ")
     notes = [note]
     if frame is not None and log.frame is None:
         notes.append(f"frame {frame}: the model the vehicle's NDI_* parameters stage")

@@ -261,13 +261,21 @@ PAPER_TRUTH = ModelParams(
 
 
 ESTIMATE_STATUSES = ("ok", "warming_up", "unexcited", "not_excited", "feedback_dominated",
-                     "restarting")
+                     "restarting", "unexplained", "actuator_unknown")
 """Status names. Estimators carry them as integer codes into this tuple, and the
 onboard-estimate wire format sends the same codes (``gcs.contract.estimates``).
-The last three come from the closed-loop check against the known excitation
-(``gcs.estimator.instrument``) and from a restart after a change
-(``gcs.estimator.change``)."""
-OK, WARMING_UP, UNEXCITED, NOT_EXCITED, FEEDBACK_DOMINATED, RESTARTING = range(6)
+``not_excited`` and ``feedback_dominated`` come from the closed-loop check against the
+known excitation (``gcs.estimator.instrument``) or from what the data show
+(``gcs.estimator.identify``), ``restarting`` from a restart after a change
+(``gcs.estimator.change``), ``unexplained`` from a fit that does not explain held-out
+data (``gcs.estimator.identify``), ``actuator_unknown`` from a live fit of a vehicle
+being identified whose motors' lag and delay nobody gave and its data do not determine
+yet (``gcs.server.identifier.judged``)."""
+(OK, WARMING_UP, UNEXCITED, NOT_EXCITED, FEEDBACK_DOMINATED, RESTARTING, UNEXPLAINED,
+ ACTUATOR_UNKNOWN) = range(8)
+STATION_ONLY_STATUSES = ("actuator_unknown",)
+"""Statuses only the station gives (its judgement of a live fit), never an onboard
+estimator: not codes of the onboard-estimate wire format."""
 
 
 @dataclass(frozen=True)
@@ -298,6 +306,9 @@ class AxisEstimate:
     fit_error: float
     excitation: object | None = None
     """The check against the known excitation (``gcs.estimator.instrument``), if made."""
+    identification: object | None = None
+    """What the identification of a vehicle that is not ours found of this axis
+    (``gcs.estimator.identify.AxisIdentification``), when the estimate is its fit."""
 
     def __post_init__(self) -> None:
         values = np.array(self.values, dtype=float).reshape(-1)

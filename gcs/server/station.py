@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 from gcs.server.app import bound_address, create_app, serve
@@ -33,8 +33,10 @@ class Station:
     """``Station(settings).start()``; ``urls()``; ``stop()`` (idempotent)."""
 
     def __init__(self, settings: Settings, dashboard: bool = True,
+                 origin: Mapping[str, str] | None = None,
                  say: Callable[[str], None] | None = None, card: str | None = None) -> None:
         self.settings = settings
+        self.origin = origin  # where each setting came from (``gcs.settings.load``)
         self._card = card  # a card shipped with the station (gcs.card.card), else the default
         self._say = say
         given = settings.read_operator_token()
@@ -58,8 +60,9 @@ class Station:
             self.session = StationSession(
                 self.link, frame=s.frame, record_dir=self.record_dir,
                 publish_rate_hz=s.publish_rate_hz, estimate_rate_hz=s.estimate_rate_hz,
-                action_timeout_s=s.action_timeout_s, input_delay_s=s.input_delay_s,
-                motor_lag_s=s.motor_lag_s, record_min_free_mb=s.record_min_free_mb,
+                action_timeout_s=s.action_timeout_s, actuator=s.actuator(self.origin),
+                actuator_mode=s.actuator_mode,
+                record_min_free_mb=s.record_min_free_mb,
             )
             if self._say is not None:
                 self.session.subscribe_notices(self._tell)
