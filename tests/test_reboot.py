@@ -271,6 +271,8 @@ def check_never_stale(watch: Watch, number: int, holds: dict[str, float]) -> int
             # clock (one from before the reboot is, once the new boot is younger than
             # the old one was; a young old boot's cannot be told by time at all)
             now = state["vehicle_time_s"]
+            if now is None:  # no sample of the new boot yet: its clock as the reboot saw it
+                now = vehicle["reboot"]["vehicle_time_after_s"]
             assert all(e["t"] <= now + 0.5 for e in state["estimates"]["onboard"].values()
                        ), (now, vehicle["reboot"], state["estimates"]["onboard"])
             assert any("rebooted" in p and "unknown until re-read" in p

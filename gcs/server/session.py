@@ -1005,7 +1005,9 @@ class StationSession:
                 self._boots, wall, reboot.describe(), reboot.before_s, reboot.after_s,
                 interrupted=(interrupted,) if interrupted else ())
             self._reboot = status
-        self.mirror.reset()
+            # inside the lock: no snapshot may pair the old boot's onboard estimates
+            # with the new boot's (still unknown) clock
+            self.mirror.reset()
         self._identifier.restart()  # another boot: its samples and its answer are the past
         with self._lock:
             self._identification = self._identification_summary = None
