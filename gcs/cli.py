@@ -42,6 +42,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     _add_onboard_command(sub)
     _add_fleet_command(sub)
     _add_card_command(sub)
+    _add_users_command(sub)
     return parser
 
 
@@ -585,6 +586,9 @@ def _run_station(settings, args: argparse.Namespace, command: str, dashboard: bo
             print(f"  operator token (this run only): {station.token}")
         else:
             print(f"  operator token: {token_origin_text(getattr(args, 'origin', None))}")
+        if station.tls_identity is not None:
+            for line in _network_lines(station):
+                print(f"  {line}")
         print("  Ctrl-C to stop" if duration is None else f"  running for {duration:g} s",
               flush=True)
         with _stop_on_terminate(station) as terminated:
@@ -597,6 +601,22 @@ def _run_station(settings, args: argparse.Namespace, command: str, dashboard: bo
         station.stop(reason=why)
     print(f"gcs {command}: stopped ({why}); session in {station.record_dir}", flush=True)
     return 0
+
+
+def _network_lines(station) -> list[str]:
+    """What the operator tells observers: the certificate to check, the run's viewer
+    token, who the users file names."""
+    identity = station.tls_identity
+    people = station.credentials.people()
+    lines = [f"TLS        {identity.describe()}",
+             "           observers check this fingerprint against their browser's "
+             "certificate viewer",
+             f"viewer token (this run only): {station.viewer_token}",
+             f"observers  open {station.urls().get('dashboard', '(no dashboard)')}"
+             "?token=<their token>",
+             f"users      {len(people)} in {station.settings.users_path()} "
+             "(gcs users add NAME --role viewer|operator)"]
+    return lines
 
 
 @contextlib.contextmanager
@@ -909,6 +929,95 @@ def _add_card_command(sub: argparse._SubParsersAction) -> None:
         return run_headless(args, settings)
 
     run_card.set_defaults(handler=run)
+
+
+def _add_users_command(sub: argparse._SubParsersAction) -> None:
+    """``gcs users add|list|remove``: the people who may watch or act (``gcs.server.users``)."""
+    users = sub.add_parser(
+        "users", help="the people who may watch (viewer) or act (operator), with their tokens",
+        description=("The station's users file (users_file, default state_dir/users.toml): "
+                     "each person's name, role and the SHA-256 of their token. A running "
+                     "station reads it again when it changes."))
+    actions = users.add_subparsers(dest="users_command", required=True, metavar="ACTION")
+    add = actions.add_parser(
+        "add", help="add a person and print their token (once: only its hash is kept)",
+        description=("Adds NAME with a new random token and prints it once, with the "
+                     "dashboard's address for that person when the station serves the "
+                     "network and the certificate's fingerprint to check it by."))
+    add.add_argument("name", help="1-32 of A-Z a-z 0-9 . _ - (the operator log's name)")
+    add.add_argument("--role", choices=("viewer", "operator"), default="viewer",
+                     help="viewer: reads only (default); operator: also acts")
+    listing = actions.add_parser("list", help="the people in the users file")
+    remove = actions.add_parser("remove", help="remove a person (their token stops working)")
+    remove.add_argument("name")
+    for parser in (add, listing, remove):
+        add_settings_arguments(parser)
+
+    def run(args: argparse.Namespace) -> int:
+        from gcs.server.users import NAME_PATTERN, UsersError, add_user, read_users, remove_user
+
+        command = f"users {args.users_command}"
+        settings = _settings_or_exit(args, command)
+        if settings is None:
+            return 2
+        path = settings.users_path()
+        try:
+            if args.users_command == "list":
+                people = read_users(path)
+                for r in people:
+                    print(f"{r.name:<32} {r.role:<8} added {r.added or '?'}")
+                print(f"{len(people)} in {path}")
+                return 0
+            if args.users_command == "remove":
+                if not remove_user(path, args.name):
+                    print(f"gcs {command}: error: {args.name} is not in {path}",
+                          file=sys.stderr)
+                    return 2
+                print(f"removed {args.name} from {path}: their token no longer works")
+                return 0
+            if not NAME_PATTERN.match(args.name):
+                raise UsersError(f"a name is 1-32 of A-Z a-z 0-9 . _ -, got {args.name!r}")
+            token = add_user(path, args.name, args.role)
+        except (UsersError, OSError) as exc:
+            print(f"gcs {command}: error: {exc}", file=sys.stderr)
+            return 2
+        print(f"added {args.name} ({args.role}) to {path}")
+        print(f"  token (shown this once): {token}")
+        for line in _observer_lines(settings, token):
+            print(f"  {line}")
+        return 0
+
+    for parser in (add, listing, remove):
+        parser.set_defaults(handler=run)
+
+
+def _observer_lines(settings, token: str) -> list[str]:
+    """How a person reaches this station's dashboard with ``token``, and the certificate
+    to check, when it serves the network (nothing when it serves loopback only)."""
+    import socket
+
+    from gcs.server.tls import CERT_NAME, TlsError, identity_of
+
+    host = settings.dashboard_host
+    if not settings.serves_tls(host):
+        return ["the dashboard serves loopback only (dashboard_host "
+                f"{host}): set it to this machine's address to serve observers"]
+    if host in ("0.0.0.0", "::", ""):
+        host = socket.gethostname()
+    out = [f"dashboard: https://{host}:{settings.dashboard_port}/?token={token}"]
+    if settings.tls_cert_file:
+        cert, key = settings.tls_cert_file, settings.tls_key_file
+    else:
+        folder = settings.state_path() / "tls"
+        cert, key = folder / CERT_NAME, folder / "station.key"
+    try:
+        identity = identity_of(Path(cert), Path(key), "operator")
+    except (TlsError, OSError):
+        out.append("certificate: made at the station's first start on the network; its "
+                   "fingerprint is printed then")
+    else:
+        out.append(f"certificate SHA-256 fingerprint: {identity.fingerprint}")
+    return out
 
 
 def _version() -> str:

@@ -47,6 +47,19 @@ class SettingsError(ValueError):
     """A bad settings file, variable or value (one clear line)."""
 
 
+def is_loopback_host(host: str) -> bool:
+    """Whether a bind address is on loopback only (127.0.0.0/8, ::1, localhost)."""
+    import ipaddress
+
+    name = host.strip().strip("[]").lower()
+    if name == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(name).is_loopback
+    except ValueError:
+        return False  # a name: it may resolve to anything
+
+
 def _setting(default: object, help: str, secret: bool = False):
     return field(default=default, metadata={"help": help, "secret": secret})
 
@@ -100,6 +113,21 @@ class Settings:
         "motor_lag_s and motor_delay_s as they are")
     signing_key: str = _setting(
         "", "MAVLink 2 signing secret, 64 hex characters; empty: signing off", secret=True)
+    tls: str = _setting(
+        "auto", "auto: a server bound beyond loopback (rest_host, dashboard_host) speaks "
+        "https only and asks every request for a token (viewer to read, operator to act); "
+        "on loopback as always. always: the same on loopback too (a machine others log in "
+        "to). off: never; a server bound beyond loopback is then refused at start-up")
+    tls_cert_file: str = _setting(
+        "", "the operator's TLS certificate (PEM, chain leaf first) for the network; empty: "
+        "a self-signed one made at the first start and kept in state_dir/tls")
+    tls_key_file: str = _setting("", "the key of tls_cert_file (PEM; chmod 600)")
+    state_dir: str = _setting(
+        "", "where the station keeps what outlives a run (its TLS certificate, the cookie "
+        "key, the users file); empty: $XDG_STATE_HOME/gcs, else ~/.local/state/gcs")
+    users_file: str = _setting(
+        "", "the people who may watch or act, with their roles and hashed tokens (gcs users "
+        "add NAME); empty: state_dir/users.toml")
 
     def __post_init__(self) -> None:
         if self.actuator_mode not in ("identify", "fixed"):
@@ -127,6 +155,19 @@ class Settings:
             raise SettingsError("operator_token must be at least 16 characters")
         if self.operator_token and self.operator_token_file:
             raise SettingsError("give operator_token or operator_token_file, not both")
+        if self.tls not in ("auto", "always", "off"):
+            raise SettingsError(f"tls must be auto, always or off, got {self.tls!r}")
+        if bool(self.tls_cert_file) != bool(self.tls_key_file):
+            raise SettingsError("give both tls_cert_file and tls_key_file, or neither (the "
+                                "station then makes a self-signed certificate)")
+        for name in ("rest_host", "dashboard_host"):
+            host = getattr(self, name)
+            if self.tls == "off" and not is_loopback_host(host):
+                raise SettingsError(
+                    f"{name} {host} is beyond loopback and tls is off: the tokens and the "
+                    "telemetry would cross the network in clear. Set tls = auto (https with "
+                    "the operator's or a self-signed certificate), or bind 127.0.0.1 behind "
+                    "a TLS proxy of your own")
         if self.signing_key:
             from gcs.contract.dialect import parse_signing_key  # pymavlink: when needed
 
@@ -134,6 +175,23 @@ class Settings:
                 parse_signing_key(self.signing_key)
             except ValueError as exc:
                 raise SettingsError(f"signing_key: {exc}") from None
+
+    def serves_tls(self, host: str) -> bool:
+        """Whether a server bound to ``host`` is served over TLS with a token on every
+        request (``tls``): beyond loopback, or anywhere when ``tls`` is always."""
+        return self.tls == "always" or (self.tls == "auto" and not is_loopback_host(host))
+
+    def state_path(self) -> Path:
+        """``state_dir``, or the user's state folder for the station."""
+        if self.state_dir:
+            return Path(self.state_dir).expanduser()
+        base = os.environ.get("XDG_STATE_HOME") or str(Path.home() / ".local" / "state")
+        return Path(base) / "gcs"
+
+    def users_path(self) -> Path:
+        """``users_file``, or ``users.toml`` in the state folder."""
+        return (Path(self.users_file).expanduser() if self.users_file
+                else self.state_path() / "users.toml")
 
     def actuator(self, origin: Mapping[str, str] | None = None) -> Actuator | None:
         """The actuator the operator configured (``motor_delay_s``, ``motor_lag_s``; a

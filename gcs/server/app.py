@@ -107,6 +107,7 @@ from gcs.server.docs import serve_docs_offline
 from gcs.server.schemas import ok
 from gcs.server.state import Refusal
 from gcs.server.strict_json import finite_or_none, strict_json
+from gcs.server.users import Credentials
 from gcs.ui.alarms import event_level, is_alarm
 from gcs.ui.export import archive_name
 from gcs.ui.verdicts import verdict_style_json
@@ -332,10 +333,20 @@ OPERATOR_NAME = r"^[A-Za-z0-9._-]{1,32}$"
 
 def who_of(request: Request) -> str:
     """The operator event's ``who``: ``rest:<address>``, or ``rest:<name>@<address>``
-    when the client names itself (``X-Operator``, checked by ``operator_name``: a name
-    that is not 1-32 of ``[A-Za-z0-9._-]`` is a 422 before anything runs)."""
-    host = request.client.host if request.client is not None else "unknown"
-    name = request.headers.get(OPERATOR_HEADER)
+    when the token names a person (the users file: ``gcs.server.users``), else when the
+    client names itself (``X-Operator``, checked by ``operator_name``: a name that is not
+    1-32 of ``[A-Za-z0-9._-]`` is a 422 before anything runs). Through the TLS front
+    the address is the network client's (``gcs.server.front``)."""
+    peer = request.scope.get("gcs.peer")
+    if peer is not None:
+        host = peer.address
+    else:
+        host = request.client.host if request.client is not None else "unknown"
+    person = request.scope.get("gcs.person")
+    name = (person.name if person is not None else None) or request.headers.get(
+        OPERATOR_HEADER)
+    if name is None and peer is not None and person is not None:
+        name = person.label
     return f"rest:{name}@{host}" if name else f"rest:{host}"
 
 
@@ -378,17 +389,22 @@ def _needs_confirmation(action: str, why: str, record: Callable[[], Any]) -> Str
 def create_app(session: StationSession, operator_token: str, *, hosts: Iterable[str] = (),
                limits: http_guard.GuardLimits | None = None,
                limiter: http_guard.FailureLimiter | None = None,
-               extensions: Iterable[Callable[[FastAPI, APIRouter], None]] = ()) -> FastAPI:
+               extensions: Iterable[Callable[[FastAPI, APIRouter], None]] = (),
+               credentials: Credentials | None = None) -> FastAPI:
     """The REST app over ``session``; ``operator_token`` unlocks the action routes.
 
     ``hosts``: names the server answers to besides the loopback ones (the configured REST
     host); ``limits``: the guards' thresholds (``gcs.server.http_guard``); ``limiter``:
     the wrong-token lockout shared with the dashboard (else one of ``limits``);
     ``extensions``: each called with the app and the operator router (routes added to
-    the router need the token, as the actions do: the test card's). Raises
-    ValueError for a weak token (``gcs.server.auth.check_token_strength``).
+    the router need the token, as the actions do: the test card's); ``credentials``:
+    every token accepted and whose (``gcs.server.users``: viewers, named people; else
+    the operator token alone). Raises ValueError for a weak token
+    (``gcs.server.auth.check_token_strength``).
     """
-    require_operator = operator_dependency(operator_token)
+    if credentials is None:
+        credentials = Credentials(operator_token)
+    require_operator = operator_dependency(credentials)
     app = FastAPI(title="gcs station", version=gcs.__version__,
                   default_response_class=StrictJSONResponse,
                   responses=http_guard.open_responses(limits),
@@ -477,7 +493,7 @@ def create_app(session: StationSession, operator_token: str, *, hosts: Iterable[
 
     app.state.guard = http_guard.install(app, operator_token, hosts, protected=actions.routes,
                                          limits=limits, limiter=limiter,
-                                         on_wrong_token=wrong_token)
+                                         on_wrong_token=wrong_token, credentials=credentials)
     done = ok(schemas.ActionResultDoc, "done: what the vehicle confirmed")
 
     @actions.post("/excitation", summary="Switch the multisine excitation on or off",
@@ -561,8 +577,15 @@ def serve(app: FastAPI, host: str = "127.0.0.1", port: int = 8000,
     The station's main thread stays free for the link, the session and the dashboard.
     Binds 127.0.0.1 unless told otherwise (docs/architecture.md §6).
     Raises RuntimeError if the server does not start (the port is taken, say) within
-    ``start_timeout_s``.
+    ``start_timeout_s``; ValueError for an address beyond loopback: the network is served
+    over TLS only, through a front on loopback's server (``gcs.server.front``).
     """
+    from gcs.settings import is_loopback_host
+
+    if not is_loopback_host(host):
+        raise ValueError(f"the REST server binds {host}, beyond loopback, without TLS: bind "
+                         "127.0.0.1 and serve the network through a TLS front "
+                         "(gcs.server.front; gcs serve does it)")
     config = uvicorn.Config(app, host=host, port=port, log_level="warning")
     server = uvicorn.Server(config)
     thread = threading.Thread(target=_run, args=(server,), name=f"rest-{host}:{port}",

@@ -1,6 +1,7 @@
 """The operator token: who may command the vehicle over REST.
 
-Read-only views (state, history, events, the push plan) are open on 127.0.0.1; every
+Read-only views (state, history, events, the push plan) are open on 127.0.0.1 (from
+the network they need a viewer or operator token: ``gcs.server.users``); every
 operator action (excitation, fault, push, adaptive mode, export) needs
 ``Authorization: Bearer <token>``. The station makes one token per run (``new_token``)
 and prints it to the operator's terminal; the dashboard asks for the same token.
@@ -15,12 +16,15 @@ action route and puts the scheme in the OpenAPI document.
 
 from __future__ import annotations
 
-import hmac
 import secrets
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 from fastapi import Depends, HTTPException, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+
+if TYPE_CHECKING:
+    from gcs.server.users import Credentials
 
 MIN_TOKEN_CHARS = 16
 """Shorter tokens are refused: 16 URL-safe characters carry about 96 bits."""
@@ -58,6 +62,12 @@ UNAUTHORIZED_DETAIL = "operator token required: send 'Authorization: Bearer <tok
 FORBIDDEN_DETAIL = ("wrong operator token: this one is refused (wrong tokens count towards a "
                     "lockout); the token is printed where the station was started")
 """The 403 message: a Bearer token was presented, and it is not the operator token."""
+VIEWER_CANNOT_ACT = ("{who} reads but cannot act: actions need an operator token (this "
+                     "refusal does not count towards the lockout)")
+"""The 403 message for a valid viewer token on an action route (``.format(who=...)``)."""
+TOKEN_REQUIRED = ("a token is required from the network: send 'Authorization: Bearer "
+                  "<token>' (a viewer token to read, an operator token to act)")
+"""The 401 message for a read from the network without a token."""
 
 
 def presents_bearer(authorization: str | None) -> bool:
@@ -66,13 +76,13 @@ def presents_bearer(authorization: str | None) -> bool:
     return scheme.lower() == "bearer" and bool(presented.strip())
 
 
-def bearer_matches(authorization: str | None, expected: bytes) -> bool:
-    """True when the ``Authorization`` header value is ``Bearer <expected>`` (the scheme in
-    any case, as RFC 7235 allows); compared in constant time."""
+def bearer_token(authorization: str | None) -> str | None:
+    """The token of an ``Authorization: Bearer <token>`` header (the scheme in any case,
+    as RFC 7235 allows); None for no header or another scheme."""
     scheme, _, presented = (authorization or "").partition(" ")
-    if scheme.lower() != "bearer":
-        presented = ""
-    return hmac.compare_digest(presented.strip().encode(), expected)
+    if scheme.lower() != "bearer" or not presented.strip():
+        return None
+    return presented.strip()
 
 
 _bearer = HTTPBearer(
@@ -82,8 +92,9 @@ _bearer = HTTPBearer(
 )
 
 
-def operator_dependency(token: str) -> Callable[..., None]:
-    """A FastAPI dependency that lets a request through only with ``Bearer <token>``.
+def operator_dependency(token: str | Credentials) -> Callable[..., None]:
+    """A FastAPI dependency that lets a request through only with ``Bearer <token>``
+    (with ``Credentials``: any operator's token; a viewer's is 403, it cannot act).
 
     Use it as ``dependencies=[Depends(operator_dependency(token))]`` on the action
     routes. No token (a missing header, another scheme) is 401 with
@@ -91,7 +102,11 @@ def operator_dependency(token: str) -> Callable[..., None]:
     authenticated and is refused). A client learns only which of the two it sent,
     which it knows already; never anything of the token.
     """
-    expected = check_token_strength(token).encode()
+    if isinstance(token, str):
+        from gcs.server.users import Credentials
+
+        token = Credentials(token)
+    known = token
 
     def require_operator(
         credentials: HTTPAuthorizationCredentials | None = Depends(_bearer),  # noqa: B008
@@ -102,7 +117,11 @@ def operator_dependency(token: str) -> Callable[..., None]:
                 detail=UNAUTHORIZED_DETAIL,
                 headers={"WWW-Authenticate": "Bearer"},
             )
-        if not hmac.compare_digest(credentials.credentials.encode(), expected):
+        person = known.identify(credentials.credentials)
+        if person is None:
             raise HTTPException(status_code=status.HTTP_403_FORBIDDEN, detail=FORBIDDEN_DETAIL)
+        if not person.can_act:
+            raise HTTPException(status_code=status.HTTP_403_FORBIDDEN,
+                                detail=VIEWER_CANNOT_ACT.format(who=person.describe()))
 
     return require_operator

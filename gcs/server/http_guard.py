@@ -49,7 +49,7 @@ import time
 from collections import OrderedDict
 from collections.abc import Awaitable, Callable, Iterable, Mapping, MutableMapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 from urllib.parse import urlsplit
 
 from fastapi import FastAPI, Request
@@ -61,12 +61,18 @@ from starlette.routing import BaseRoute, Match
 
 from gcs.server.auth import (
     FORBIDDEN_DETAIL,
+    TOKEN_REQUIRED,
     UNAUTHORIZED_DETAIL,
-    bearer_matches,
+    VIEWER_CANNOT_ACT,
+    bearer_token,
     check_token_strength,
     presents_bearer,
 )
+from gcs.server.peers import peer_of
 from gcs.server.strict_json import StrictJSONError, loads_strict
+
+if TYPE_CHECKING:
+    from gcs.server.users import Credentials
 
 log = logging.getLogger(__name__)
 
@@ -123,6 +129,19 @@ def is_allowed_host(authority: str | None, allowed: Iterable[str]) -> bool:
     """True when a ``Host`` header names one of ``allowed`` (any port)."""
     name = host_name(authority)
     return name is not None and name in set(allowed)
+
+
+def is_ip_literal(authority: str | None) -> bool:
+    """True when a ``Host`` header names an IP address (a DNS rebinding attack needs a
+    name: a client that typed an address is not one)."""
+    name = host_name(authority)
+    if name is None:
+        return False
+    try:
+        ipaddress.ip_address(name)
+    except ValueError:
+        return False
+    return True
 
 
 def is_allowed_origin(origin: str | None, allowed: Iterable[str]) -> bool:
@@ -321,15 +340,21 @@ _TOO_LARGE = object()
 
 class HttpGuard:
     """ASGI middleware applying the rules of the module docstring. ``is_protected(scope)``
-    says whether a request is for an operator route."""
+    says whether a request is for an operator route; ``credentials`` (``gcs.server.users``)
+    which tokens are whose, else ``token`` is the one operator token."""
 
     def __init__(self, app: Callable[..., Awaitable[None]], *, token: str,
                  allowed_hosts: Iterable[str], is_protected: Callable[[Scope], bool],
                  limiter: FailureLimiter,
-                 on_wrong_token: Callable[[str, str, float], None] | None = None) -> None:
+                 on_wrong_token: Callable[[str, str, float], None] | None = None,
+                 credentials: Credentials | None = None) -> None:
         self.app = app
         self.on_wrong_token = on_wrong_token
-        self.token = check_token_strength(token).encode()
+        if credentials is None:
+            from gcs.server.users import Credentials
+
+            credentials = Credentials(check_token_strength(token))
+        self.credentials = credentials
         self.allowed = frozenset(allowed_hosts)
         self.is_protected = is_protected
         self.limiter = limiter
@@ -341,7 +366,9 @@ class HttpGuard:
             await self.app(scope, receive, send)
             return
         headers = Headers(scope=scope)
-        if not is_allowed_host(headers.get("host"), self.allowed):
+        peer = peer_of(scope.get("client"))  # through the TLS front: from the network
+        if not (is_allowed_host(headers.get("host"), self.allowed)
+                or (peer is not None and is_ip_literal(headers.get("host")))):
             self._log_host(headers.get("host"))
             if scope["type"] == "websocket":
                 await send({"type": "websocket.close", "code": 1008})
@@ -350,8 +377,13 @@ class HttpGuard:
                                "answers to", close=True)
             return
         if scope["type"] == "websocket":
+            if peer is not None:  # no route takes one; from the network, none is opened
+                await send({"type": "websocket.close", "code": 1008})
+                return
             await self.app(scope, receive, send)
             return
+        if peer is not None:
+            scope["gcs.peer"] = peer
 
         try:
             length = int(headers.get("content-length", "0"))
@@ -374,8 +406,10 @@ class HttpGuard:
             await self._refuse(send, status, detail, extra, close=close)
 
         protected = self.is_protected(scope)
-        if protected:
-            key = client_key(scope["client"][0] if scope.get("client") else None)
+        if protected or peer is not None:  # an action; or any request from the network
+            address = peer.address if peer is not None else (
+                scope["client"][0] if scope.get("client") else None)
+            key = client_key(address)
             wait_s = self.limiter.retry_after_s(key)
             if wait_s > 0:
                 seconds = math.ceil(wait_s)
@@ -383,14 +417,20 @@ class HttpGuard:
                                   f"again in {seconds} s", {"retry-after": str(seconds)})
                 return
             authorization = headers.get("authorization")
-            if not bearer_matches(authorization, self.token):
+            person = self.credentials.identify(bearer_token(authorization))
+            if person is None:
                 if not presents_bearer(authorization):  # nothing guessed: authenticate
-                    await refuse(401, UNAUTHORIZED_DETAIL, {"www-authenticate": "Bearer"})
+                    await refuse(401, UNAUTHORIZED_DETAIL if protected else TOKEN_REQUIRED,
+                                 {"www-authenticate": "Bearer"})
                     return
                 self._count_failure(key, f"{scope.get('method', '?')} {scope.get('path', '')}")
                 await refuse(403, FORBIDDEN_DETAIL)
                 return
+            if protected and not person.can_act:  # a valid token, not a guess: not counted
+                await refuse(403, VIEWER_CANNOT_ACT.format(who=person.describe()))
+                return
             self.limiter.succeeded(key)
+            scope["gcs.person"] = person
 
         if length < 0:
             await self._refuse(send, 400, "a malformed Content-Length", close=True)
@@ -488,14 +528,15 @@ def _is_json(content_type: str | None) -> bool:
 def install(app: FastAPI, token: str, hosts: Iterable[str] = (), *,
             protected: Sequence[BaseRoute], limits: GuardLimits | None = None,
             limiter: FailureLimiter | None = None,
-            on_wrong_token: Callable[[str, str, float], None] | None = None
-            ) -> FailureLimiter:
+            on_wrong_token: Callable[[str, str, float], None] | None = None,
+            credentials: Credentials | None = None) -> FailureLimiter:
     """Put ``HttpGuard`` in front of ``app``: allowed hosts are the loopback names and
     ``hosts``; operator routes are ``protected`` (a router's ``routes`` list, read at each
     request, so routes added to it later count). Validation errors are answered without
     echoing the input. ``limiter``: the lockout's (shared with the dashboard), else a new
     one with ``limits``; ``on_wrong_token(address, request, lock_s)`` hears each wrong
-    token. Returns the lockout's limiter."""
+    token; ``credentials``: whose tokens are accepted (``gcs.server.users``; else
+    ``token`` alone, an operator's). Returns the lockout's limiter."""
     limiter = limiter if limiter is not None else FailureLimiter(limits)
 
     def is_protected(scope: Scope) -> bool:
@@ -503,7 +544,7 @@ def install(app: FastAPI, token: str, hosts: Iterable[str] = (), *,
 
     app.add_middleware(HttpGuard, token=token, allowed_hosts=allowed_host_names(*hosts),
                        is_protected=is_protected, limiter=limiter,
-                       on_wrong_token=on_wrong_token)
+                       on_wrong_token=on_wrong_token, credentials=credentials)
 
     async def invalid_request(_request: Request, exc: RequestValidationError) -> JSONResponse:
         return JSONResponse({"detail": sanitize_errors(exc.errors())}, status_code=422)

@@ -11,6 +11,14 @@ injection), else the default card. ``say`` (the console's print, for ``gcs serve
 the session's notices as they come: ``12:03:10 link lost: no vehicle heartbeat for
 3 s``, ``12:03:12 serial device /dev/ttyUSB0 reopened after 2.1 s``, ``12:04:40 not
 recording: disk full (0.0 MB free) ...``.
+
+Serving the network (``tls``: a server bound beyond loopback, or ``always``): that
+server listens on 127.0.0.1 on a free port and a TLS front (``gcs.server.front``) serves
+its address, with the operator's certificate or the station's self-signed one
+(``gcs.server.tls``, in ``state_dir``); ``tls_identity`` says which and its fingerprint.
+Every token the station accepts is in ``credentials`` (``gcs.server.users``): the
+operator token, a viewer token made for the run when serving the network
+(``viewer_token``), and the people of the users file.
 """
 
 from __future__ import annotations
@@ -23,8 +31,11 @@ from pathlib import Path
 from gcs.server.app import bound_address, create_app, serve
 from gcs.server.app import stop as stop_rest
 from gcs.server.auth import new_token
+from gcs.server.front import BrowserAdmission, TlsFront, cookie_key
 from gcs.server.session import StationSession
 from gcs.server.state import Notice, clock_text
+from gcs.server.tls import TlsIdentity, station_identity
+from gcs.server.users import Credentials
 from gcs.settings import Settings
 from gcs.telemetry.link import Link
 
@@ -48,11 +59,45 @@ class Station:
         self.cards = None  # the test cards (gcs.card.service.CardService)
         self.dashboard = None
         self._rest = None
+        self._fronts: dict[str, TlsFront] = {}
+        self.tls_identity: TlsIdentity | None = None
+        self.credentials: Credentials | None = None
+        self.viewer_token: str | None = None
         self.record_dir: Path | None = None
         self._stopped = threading.Event()
 
+    def _network(self) -> list[tuple[str, str, int]]:
+        """(server, host, port) of each server this station serves over TLS."""
+        s = self.settings
+        wanted = [("rest", s.rest_host, s.rest_port)]
+        if self._with_dashboard:
+            wanted.append(("dashboard", s.dashboard_host, s.dashboard_port))
+        return [w for w in wanted if s.serves_tls(w[1])]
+
+    def _prepare_tls(self) -> None:
+        """The credentials, and the certificate when serving the network (before the
+        link opens: a bad certificate or users file is refused with nothing started)."""
+        s = self.settings
+        network = self._network()
+        if network:
+            self.viewer_token = new_token()
+            self.tls_identity = station_identity(s.state_path(), [h for _, h, _ in network],
+                                                 s.tls_cert_file, s.tls_key_file)
+        self.credentials = Credentials(self.token, self.viewer_token, s.users_path())
+
+    def _front(self, name: str, target_port: int, admit=None) -> TlsFront:
+        s = self.settings
+        host, port = ((s.rest_host, s.rest_port) if name == "rest"
+                      else (s.dashboard_host, s.dashboard_port))
+        front = TlsFront(host, port, target_port, self.tls_identity.context(), admit=admit,
+                         name=name).start()
+        self._fronts[name] = front
+        return front
+
     def start(self) -> Station:
         s = self.settings
+        self._prepare_tls()
+        network = {name for name, _, _ in self._network()}
         stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
         self.record_dir = Path(s.record_dir) / stamp
         self.link = Link(s.connect, signing_key=s.signing_key_bytes).start()
@@ -78,30 +123,55 @@ class Station:
             # one wrong-token lockout for the REST API and the dashboard
             self.limiter = FailureLimiter()
             app = create_app(self.session, self.token, hosts=(s.rest_host,),
-                             limiter=self.limiter, extensions=(card_routes(self.cards),))
-            self._rest = serve(app, s.rest_host, s.rest_port)
+                             limiter=self.limiter, extensions=(card_routes(self.cards),),
+                             credentials=self.credentials)
+            if "rest" in network:
+                self._rest = serve(app, "127.0.0.1", 0)
+                self._front("rest", bound_address(self._rest[0])[1])
+            else:
+                self._rest = serve(app, s.rest_host, s.rest_port)
             if self._with_dashboard:
                 from gcs.ui.dashboard import Dashboard
 
-                self.dashboard = Dashboard(self.session, self.token, host=s.dashboard_host,
-                                           port=s.dashboard_port, cards=self.cards,
-                                           limiter=self.limiter)
+                behind = "dashboard" in network
+                self.dashboard = Dashboard(
+                    self.session, self.token,
+                    host="127.0.0.1" if behind else s.dashboard_host,
+                    port=0 if behind else s.dashboard_port, cards=self.cards,
+                    limiter=self.limiter, credentials=self.credentials)
                 self.dashboard.start()
+                if behind:
+                    admission = BrowserAdmission(
+                        self.credentials, self.limiter,
+                        cookie_key(s.state_path() / "cookie.key"),
+                        on_wrong_token=self._wrong_dashboard_token)
+                    self._front("dashboard", self.dashboard.server.get_port(), admission)
         except BaseException:
             self.stop()
             raise
         return self
+
+    def _wrong_dashboard_token(self, address: str, what: str, lock_s: float) -> None:
+        if self.session is not None:
+            locked = f"; address locked out for {lock_s:.0f} s" if lock_s else ""
+            self.session.note_operator(f"dashboard:{address}", "operator token",
+                                       f"wrong token ({what}){locked}", {"request": what})
 
     def _tell(self, notice: Notice) -> None:
         self._say(f"{clock_text(notice.wall_time_s)} {notice.text}")
 
     def urls(self) -> dict[str, str]:
         out = {}
-        if self._rest is not None:
+        if "rest" in self._fronts:
+            base = self._fronts["rest"].url()
+            out["rest"], out["docs"] = f"{base}/api/state", f"{base}/docs"
+        elif self._rest is not None:
             host, port = bound_address(self._rest[0])
             out["rest"] = f"http://{host}:{port}/api/state"
             out["docs"] = f"http://{host}:{port}/docs"
-        if self.dashboard is not None:
+        if "dashboard" in self._fronts:
+            out["dashboard"] = self._fronts["dashboard"].url() + "/"
+        elif self.dashboard is not None:
             out["dashboard"] = self.dashboard.url
         return out
 
@@ -116,6 +186,9 @@ class Station:
 
     def stop(self, reason: str = "stopped") -> None:
         self._stopped.set()
+        for front in self._fronts.values():
+            front.stop()
+        self._fronts = {}
         if self.dashboard is not None:
             self.dashboard.stop()
             self.dashboard = None

@@ -52,6 +52,7 @@ from typing import Any
 from gcs.contract import parameters as P
 from gcs.server.http_guard import FailureLimiter, GuardLimits
 from gcs.server.state import Refusal
+from gcs.server.users import OPERATOR, Credentials, Person
 from gcs.ui import format as fmt
 
 MOTORS = (1, 2, 3, 4)
@@ -72,55 +73,73 @@ class GateAnswer:
     ok: bool
     message: str
     locked_out_s: float | None = None
+    person: Person | None = None  # whose operator token unlocked (ok only)
 
 
 class TokenGate:
     """Checks tokens, counts wrong ones, locks out after too many (module docstring).
 
-    ``limiter``: the station's wrong-token lockout, shared with the REST API (else one
-    of ``limits``, on the clock that ``check`` is given); the dashboard's tabs count as
-    one client, ``key``."""
+    ``token``: the operator token, or the station's ``Credentials`` (any operator's
+    token unlocks; a viewer's is refused without counting as a guess). ``limiter``: the
+    station's wrong-token lockout, shared with the REST API (else one of ``limits``, on
+    the clock that ``check`` is given); the dashboard's loopback tabs count as one
+    client, ``key``; a tab from the network counts as its address (``check``'s key)."""
 
-    def __init__(self, token: str, limiter: FailureLimiter | None = None, *,
+    def __init__(self, token: str | Credentials, limiter: FailureLimiter | None = None, *,
                  limits: GuardLimits | None = None, key: str = "dashboard") -> None:
-        if not isinstance(token, str) or not token:
-            raise ValueError("the dashboard needs a non-empty operator token")
+        if isinstance(token, str):
+            if not token:
+                raise ValueError("the dashboard needs a non-empty operator token")
+            self._token = token
+            self.credentials = None
+        else:
+            self._token = ""
+            self.credentials = token
         self._now = 0.0
         self.limiter = limiter if limiter is not None else FailureLimiter(
             limits, clock=lambda: self._now)
         self.limits = self.limiter.limits
         self.key = key
-        self._token = token
         self._lock = threading.Lock()
 
     @property
     def max_tries(self) -> int:
         return self.limits.failures
 
-    def locked_out(self, now: float) -> float | None:
+    def locked_out(self, now: float, key: str | None = None) -> float | None:
         """Seconds of lockout left (None: not locked out)."""
         with self._lock:
             self._now = now
-            left = self.limiter.retry_after_s(self.key)
+            left = self.limiter.retry_after_s(key or self.key)
         return left if left > 0 else None
 
-    def check(self, entered: str, now: float) -> GateAnswer:
+    def _whose(self, entered: str) -> Person | None:
+        if self.credentials is not None:
+            return self.credentials.identify(entered)
+        return Person(None, OPERATOR) if token_matches(entered, self._token) else None
+
+    def check(self, entered: str, now: float, key: str | None = None) -> GateAnswer:
+        key = key or self.key
         with self._lock:
             self._now = now
-            left = self.limiter.retry_after_s(self.key)
+            left = self.limiter.retry_after_s(key)
             if left > 0:
                 return GateAnswer(False, f"too many wrong tokens: locked out, try again in "
                                          f"{math.ceil(left):.0f} s", left)
             if not entered:
                 return GateAnswer(False, "enter the operator token, then press Unlock")
-            if token_matches(entered, self._token):
-                self.limiter.succeeded(self.key)
-                return GateAnswer(True, "unlocked")
-            lock_s = self.limiter.failed(self.key)
+            person = self._whose(entered)
+            if person is not None and not person.can_act:  # not a guess: not counted
+                return GateAnswer(False, f"{person.describe()} opens the views, not the "
+                                         "controls: they need an operator token")
+            if person is not None:
+                self.limiter.succeeded(key)
+                return GateAnswer(True, "unlocked", person=person)
+            lock_s = self.limiter.failed(key)
             if lock_s:
                 return GateAnswer(False, f"wrong token: {self.max_tries} wrong tries, locked "
                                          f"out for {lock_s:.0f} s", lock_s)
-            tries = self.limiter.failures(self.key)
+            tries = self.limiter.failures(key)
             return GateAnswer(False, f"wrong token ({tries} of {self.max_tries} tries within "
                                      f"{self.limits.window_s:.0f} s; then locked out for "
                                      f"{self.limits.lock_s:.0f} s)")
@@ -249,9 +268,18 @@ class OperatorControls:
                  clock: Callable[[], float] = time.monotonic,
                  confirm: HoldToConfirm | None = None,
                  notify: Callable[[str, str], None] | None = None,
-                 order: float = 1.0) -> None:
+                 order: float = 1.0, gate_key: str | None = None,
+                 who_for: Callable[[Person | None], str] | None = None,
+                 viewer: Person | None = None) -> None:
         self.session = session
         self.who = who
+        self._who_locked = who
+        self._who_for = who_for  # who acts once a person's token unlocked the tab
+        self._gate_key = gate_key  # the lockout's client: this tab's address
+        self._locked_text = (
+            f"**VIEWING** as {fmt.esc(viewer.describe())}: the controls need an operator "
+            "token." if viewer is not None and not viewer.can_act
+            else "**LOCKED**: enter the operator token.")
         self.gate = gate
         self._clock = clock
         self._notify = notify
@@ -267,7 +295,7 @@ class OperatorControls:
         self._offered: dict[str, dict] = {}  # action -> {"available", "reason"}
 
         with gui.add_folder("Operator", order=order):
-            self.lock_text = gui.add_markdown("**LOCKED**: enter the operator token.")
+            self.lock_text = gui.add_markdown(self._locked_text)
             gui.add_html(TOKEN_MASK_HTML)
             self.token = gui.add_text("Operator token", "")
             self.unlock = gui.add_button("Unlock", color="blue")
@@ -324,7 +352,7 @@ class OperatorControls:
 
     def enter_token(self, entered: str) -> bool:
         """Try ``entered``: unlock, or say why not (a wrong token, a lockout)."""
-        answer = self.gate.check(entered, self._clock())
+        answer = self.gate.check(entered, self._clock(), self._gate_key)
         self.token.value = ""  # never leave a token on screen
         if not answer.ok and entered:
             note = getattr(self.session, "note_operator", None)
@@ -339,6 +367,8 @@ class OperatorControls:
                 f"{fmt.esc(answer.message)}</b>")
             return False
         with self._lock:
+            if self._who_for is not None:
+                self.who = self._who_for(answer.person)
             self._unlocked = True
             self._set_enabled(True)
             self.lock_text.content = f"**UNLOCKED**: actions are recorded as `{self.who}`."
@@ -353,7 +383,8 @@ class OperatorControls:
             self._unlocked = False
             self._confirm.cancel()
             self._set_enabled(False)
-            self.lock_text.content = "**LOCKED**: enter the operator token."
+            self.who = self._who_locked
+            self.lock_text.content = self._locked_text
             self.token.visible = True
             self.unlock.visible = True
             self.lock_button.visible = False

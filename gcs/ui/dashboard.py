@@ -55,6 +55,9 @@ from typing import Any
 import viser
 
 from gcs.estimator.model import RegressionModel, model_for
+from gcs.server.http_guard import client_key
+from gcs.server.users import Person
+from gcs.settings import is_loopback_host
 from gcs.ui import origin
 from gcs.ui import status as status_mod
 from gcs.ui.alarms import AlarmPanel, alarm_rows, alarms_html, is_alarm, watch_notes
@@ -102,17 +105,30 @@ def choose_layout(width_px: int, height_px: int) -> Layout:
     return Layout("stacked", control, None, 150)
 
 
+def tab_who(client_id: int, person: Person | None = None, address: str | None = None) -> str:
+    """A tab's name on the operator log: ``dashboard:<tab>`` on loopback with the
+    operator token; ``dashboard:<name>@<address>#<tab>`` for a person (a users file's
+    name, else the role) or from the network (the address the TLS front saw)."""
+    if address is None and (person is None or person.name is None):
+        return f"dashboard:{client_id}"
+    name = person.label if person is not None else "unknown"
+    return f"dashboard:{name}{'' if address is None else '@' + address}#{client_id}"
+
+
 class ClientView:
     """One browser tab: its panels, laid out for its window."""
 
-    def __init__(self, dashboard: Dashboard, client: Any) -> None:
+    def __init__(self, dashboard: Dashboard, client: Any, peer: Any = None) -> None:
         self.client = client
         self.client_id = client.client_id
         camera = getattr(client, "camera", None)
         self.layout = choose_layout(int(getattr(camera, "image_width", 0) or 0),
                                     int(getattr(camera, "image_height", 0) or 0))
         gui = client.gui
-        who = f"dashboard:{client.client_id}"
+        # through the TLS front (gcs.server.peers.Peer): who, from where; None: loopback
+        address = None if peer is None else peer.address
+        tab_person = None if peer is None else peer.person
+        who = tab_who(client.client_id, tab_person, address)
 
         def notify(text: str, kind: str) -> None:
             title, color, seconds = NOTIFICATIONS.get(kind, NOTIFICATIONS["info"])
@@ -121,14 +137,16 @@ class ClientView:
             except Exception:
                 pass  # the tab left
 
-        self.who = who
         self.notify = notify
         self._told: set | None = None  # the notices this tab has seen (None: none yet)
         self.status = StatusPanel(gui, order=0.0)
         self.controls = OperatorControls(
             gui, dashboard.session, who, dashboard.gate, clock=dashboard.clock,
             confirm=HoldToConfirm(dashboard.confirm_arm_s, dashboard.confirm_window_s),
-            notify=notify, order=1.0)
+            notify=notify, order=1.0,
+            gate_key=None if address is None else client_key(address),
+            who_for=lambda person: tab_who(client.client_id, person, address),
+            viewer=tab_person)
         self.alarms = AlarmPanel(gui, dashboard.session, self.controls.acting_as,
                                  self.controls.report, order=5.0)
         self.export = ExportPanel(
@@ -161,6 +179,11 @@ class ClientView:
             self.estimates.dock_below(main)
 
 
+    @property
+    def who(self) -> str:
+        """Who this tab acts as: its operator log name (``tab_who``)."""
+        return self.controls.who
+
     def tell(self, notices: tuple) -> None:
         """Pop up, once, each notice addressed to this tab's operator (``Notice.to``):
         their pushed model replaced. Those before the tab connected are not shown."""
@@ -190,14 +213,16 @@ class Dashboard:
                  plot_window_s: float = 60.0, max_plot_points: int = 120,
                  confirm_arm_s: float = 3.0, confirm_window_s: float = 10.0,
                  clock: Callable[[], float] = time.monotonic, verbose: bool = False,
-                 cards: Any = None, limiter: Any = None) -> None:
+                 cards: Any = None, limiter: Any = None, credentials: Any = None) -> None:
         if not (0 < plot_rate_hz <= 10):
             raise ValueError("plot_rate_hz must be in (0, 10]")
         if not (0 < scene_rate_hz <= 60 and 0 < status_rate_hz <= 60):
             raise ValueError("scene_rate_hz and status_rate_hz must be in (0, 60]")
         if not plot_window_s > 0 or max_plot_points < 3:
             raise ValueError("plot_window_s must be positive and max_plot_points >= 3")
-        self.gate = TokenGate(operator_token, limiter)  # the REST API's lockout, if shared
+        # the REST API's lockout, if shared; every operator's token, with credentials
+        self.gate = TokenGate(credentials if credentials is not None else operator_token,
+                              limiter)
         self.session = session
         self.cards = cards  # the test cards (gcs.card.service.CardService), or None
         self.host = host
@@ -218,6 +243,7 @@ class Dashboard:
         self._lock = threading.Lock()
         self._latest: Any = None
         self._views: dict[int, ClientView] = {}
+        self._peers: dict[int, Any] = {}  # a tab's peer between its two connect callbacks
         self._stop = threading.Event()
         self._fresh = threading.Event()  # a snapshot arrived that is not shown yet
         self._threads: list[threading.Thread] = []
@@ -236,6 +262,10 @@ class Dashboard:
         # A tab that just left still gets the update in flight: nothing to warn about.
         warnings.filterwarnings("ignore", message="Queued a GuiUpdateMessage on a closed",
                                 category=UserWarning)
+        if not is_loopback_host(self.host):
+            raise ValueError(f"the dashboard binds {self.host}, beyond loopback, and has no "
+                             "TLS of its own: bind 127.0.0.1 and serve the network through "
+                             "a TLS front (gcs.server.front; gcs serve does it)")
         origin.install()  # Host and Origin checks in front of viser's server
         self.server = viser.ViserServer(host=self.host, port=self.port, verbose=self._verbose)
         self.server.gui.configure_theme(control_width="medium", show_logo=False,
@@ -243,6 +273,7 @@ class Dashboard:
         self.server.gui.set_panel_label("gcs station")
         self.server.gui.add_html(PAGE_HTML, order=-1.0)
         self.scene = SceneView(self.server, self.model.frame)
+        self.server.on_client_connect(self._note_peer)  # awaited first, in the handler
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
         try:
@@ -317,8 +348,17 @@ class Dashboard:
         self._fresh.set()
 
     # -- clients ---------------------------------------------------------------------------
+    async def _note_peer(self, client: viser.ClientHandle) -> None:
+        """Who is behind a new tab (``origin.current_peer``), read in the connection's
+        own handler: viser runs async connect callbacks there, in order, before it hands
+        the sync ones (``_on_connect``) to its thread pool."""
+        with self._lock:
+            self._peers[client.client_id] = origin.current_peer()
+
     def _on_connect(self, client: viser.ClientHandle) -> None:
-        view = ClientView(self, client)
+        with self._lock:
+            peer = self._peers.pop(client.client_id, None)
+        view = ClientView(self, client, peer)
         with self._lock:
             self._views[client.client_id] = view
             snap = self._latest
@@ -334,6 +374,7 @@ class Dashboard:
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:
             self._views.pop(client.client_id, None)
+            self._peers.pop(client.client_id, None)
 
     # -- the threads ---------------------------------------------------------------------
     def _update_loop(self) -> None:

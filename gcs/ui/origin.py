@@ -9,6 +9,12 @@ host (``Host``: the loopback names and the configured bind address, as the REST 
 (``Origin``); a request without ``Origin`` is not from a page (a script on this
 machine, which the token still gates) and passes. Refusals are 403 and logged.
 
+A connection that a TLS front made (``gcs.server.front``: a browser on the network)
+was admitted there, with its own checks (a token or the session cookie, and a
+websocket's ``Origin`` the page's own), and passes. Who it is (``current_peer()``) is
+known to viser's connect callbacks, which run in the connection's handler: the
+dashboard names each tab after the person and the address behind it.
+
 viser 1.1 has no hook for this: it calls ``websockets.asyncio.server.serve`` with its
 own ``process_request``. ``install`` gives viser's server module a view of the
 websockets package whose ``serve`` puts the check in front of viser's, for viser's
@@ -17,17 +23,25 @@ server alone; everything else in the package is the package itself.
 
 from __future__ import annotations
 
+import contextvars
 import http
 import logging
 import threading
 from typing import Any
 
 from gcs.server.http_guard import allowed_host_names, is_allowed_host, is_allowed_origin
+from gcs.server.peers import Peer, peer_of
 
 log = logging.getLogger(__name__)
 
 _installed = threading.Lock()
 _done = False
+_peer: contextvars.ContextVar[Peer | None] = contextvars.ContextVar("gcs_peer", default=None)
+
+
+def current_peer() -> Peer | None:
+    """The network client of the connection being handled (None: a loopback one)."""
+    return _peer.get()
 
 
 class _View:
@@ -62,6 +76,9 @@ def guarded_serve(serve: Any) -> Any:
         allowed = allowed_host_names(str(host or "127.0.0.1"))
 
         def check(connection: Any, request: Any) -> Any:
+            if peer_of(connection.remote_address) is not None:  # admitted by its front
+                return None if process_request is None else process_request(connection,
+                                                                            request)
             why = refusal(request.headers, allowed)
             if why is not None:
                 log.warning("dashboard: refused a request (%s): Host %r, Origin %r", why,
@@ -69,7 +86,14 @@ def guarded_serve(serve: Any) -> Any:
                 return connection.respond(http.HTTPStatus.FORBIDDEN, f"forbidden: {why}\n")
             return None if process_request is None else process_request(connection, request)
 
-        return serve(handler, host, port, *args, process_request=check, **kwargs)
+        async def identified(connection: Any) -> Any:
+            token = _peer.set(peer_of(connection.remote_address))
+            try:
+                return await handler(connection)
+            finally:
+                _peer.reset(token)
+
+        return serve(identified, host, port, *args, process_request=check, **kwargs)
 
     return wrapped
 
