@@ -611,6 +611,8 @@ def _network_lines(station) -> list[str]:
     lines = [f"TLS        {identity.describe()}",
              "           observers check this fingerprint against their browser's "
              "certificate viewer",
+             f"           (a script can pin its key: curl --pinnedpubkey "
+             f"sha256//{identity.spki_sha256})",
              f"viewer token (this run only): {station.viewer_token}",
              f"observers  open {station.urls().get('dashboard', '(no dashboard)')}"
              "?token=<their token>",

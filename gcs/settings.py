@@ -8,7 +8,9 @@ Precedence, lowest first: the defaults below, the TOML file (``--config FILE``, 
 that value came from and what it does; ``gcs settings --toml`` prints a complete,
 commented file to start from.
 
-Servers bind 127.0.0.1 unless told otherwise. The operator token is never printed;
+Servers bind 127.0.0.1 unless told otherwise; a server bound beyond loopback speaks
+https only and asks every request for a token (``tls``, ``gcs.server.front``), and
+``tls = "off"`` with such an address is refused here. The operator token is never printed;
 without one, ``gcs serve`` makes a fresh token and prints it once. Give it in a file
 (``operator_token_file``, readable by its owner only) or in ``GCS_OPERATOR_TOKEN``:
 ``--operator-token`` works but shows the token to every user of the machine (the

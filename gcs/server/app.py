@@ -8,7 +8,8 @@ actions into MAVLink commands and records who did what (docs/architecture.md §2
 
 Routes (OpenAPI at ``/docs``, ``/openapi.json``)
 -----------------------------------------------
-Open (read-only; the server binds 127.0.0.1):
+Open (read-only; the server binds 127.0.0.1; served to the network, through the TLS
+front, every route needs a viewer's or an operator's token: ``gcs.server.http_guard``):
 
 - ``GET /api/health``: ``{"status": "ok" | "degraded" | "lost", "link": {...LinkHealth...,
   "describe"}, "recording": {...RecordingStatus..., "text", "level"} | null,
@@ -125,14 +126,17 @@ API_NOTES = """\
 The ground station's live state and its operator actions, for a script, a second
 screen or another tool. The dashboard shows the same state and offers the same actions.
 
-**Reading** needs nothing: `GET /api/state` (the live snapshot: attitude, each axis's
+**Reading** needs nothing on the station's own machine; from the network (https only)
+it needs a viewer or operator token, `Authorization: Bearer <token>`:
+`GET /api/state` (the live snapshot: attitude, each axis's
 estimates with ±2σ and its verdict, the change alarms, the vehicle's state),
 `/api/health` (up, degraded or lost, and why), `/api/history`, `/api/events` (alarms,
 the operator log, notices), `/api/push/plan`. Poll at a few per second; the state
 changes 25 times a second.
 
-**Acting** needs the operator token the station printed when it started:
-`Authorization: Bearer <token>` (press *Authorize* above to try it here). No token is
+**Acting** needs the operator token the station printed when it started, or an
+operator's own (`gcs users add NAME --role operator`): `Authorization: Bearer <token>`
+(press *Authorize* above to try it here); a viewer's token is 403. No token is
 401; a wrong one is 403 and is written to the operator log; 5 wrong tokens within
 60 s lock this address out for 30 s (429 with `Retry-After`), longer each time; the
 dashboard's token field follows the same rule.

@@ -2,9 +2,13 @@
 any route, any body parser or the session sees it.
 
 The REST API listens on 127.0.0.1, so its attackers are other users and programs on
-this machine, and web pages in the operator's browser (DNS rebinding). ``HttpGuard``
-is an ASGI middleware; ``install`` puts it in front of a FastAPI app. Its rules, in the
-order they are applied (thresholds in ``GuardLimits``):
+this machine, and web pages in the operator's browser (DNS rebinding). Serving the
+network, it stays there behind a TLS front (``gcs.server.front``); a request that came
+through the front (``gcs.server.peers.peer_of``) is from the network, and rules 1-3
+read "any route" for "operator routes": every request needs a viewer's or an
+operator's token, and its lockout is counted by the network client's address.
+``HttpGuard`` is an ASGI middleware; ``install`` puts it in front of a FastAPI app. Its
+rules, in the order they are applied (thresholds in ``GuardLimits``):
 
 1. **Host allow-list** (every request): the ``Host`` header must name 127.0.0.1,
    localhost, [::1] or the configured REST host, else 400. A rebound DNS name (a page at
@@ -21,7 +25,10 @@ order they are applied (thresholds in ``GuardLimits``):
    scheme) is 401 with ``WWW-Authenticate: Bearer`` (the client has to authenticate);
    a Bearer token that is wrong is 403 (it did, and is refused) and counts towards the
    lockout; both before a byte of the body is read or parsed. Every wrong token is
-   put on the session's operator log (``on_wrong_token``).
+   put on the session's operator log (``on_wrong_token``). A viewer's token on an
+   operator route is 403 with that reason and counts for nothing (it is not a guess).
+   Whose token it was (``gcs.server.users.Person``) and the network client are left in
+   the scope (``gcs.person``, ``gcs.peer``) for the operator log.
 4. **Body limit** (every request): more than ``max_body_bytes`` (16 KiB) is 413, from
    ``Content-Length`` before reading, and for a chunked body as soon as the limit is
    passed (the rest is not read; the connection is closed).

@@ -2,7 +2,10 @@
 vehicle's state, and hold-to-confirm for the dangerous actions.
 
 Token gate (``TokenGate``, one per dashboard, shared by its tabs): a tab's controls
-stay locked until it unlocks with the operator token (field + "Unlock"). A wrong token
+stay locked until it unlocks with the operator token, or any operator's token of the
+users file (field + "Unlock"; its actions are then on record by that person's name).
+A viewer's token does not unlock and is not counted as a guess; a tab a viewer opened
+from the network says so ("VIEWING as anna (viewer)"). A wrong token
 says so with the count of tries left, and goes on the operator log; the lockout is the
 REST API's (``gcs.server.http_guard.GuardLimits``: 5 wrong tries within 60 s lock every
 tab out for 30 s, twice as long each time after), through a ``FailureLimiter`` the

@@ -28,6 +28,12 @@ page-wide style hides its header button; the same element keeps the status strip
 screen while the panel scrolls and gives viser's text inputs the ids their labels
 name (``gcs.ui.page``).
 
+Serving the network, the dashboard stays on 127.0.0.1 (``start`` refuses an address
+beyond loopback: viser has no TLS) behind the station's TLS front, which admits a
+browser by its token, then its cookie (``gcs.server.front.BrowserAdmission``); each
+tab learns who and where it is from its connection (``gcs.ui.origin.current_peer``)
+and is named after them on the operator log (``tab_who``).
+
 Threads: ``StationSession`` calls ``_on_snapshot`` on its publisher thread; it only
 stores the latest snapshot and wakes the update thread. That thread pushes the newest
 snapshot's status strip at most at ``status_rate_hz`` (8/s) and the 3D view at most at
