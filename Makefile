@@ -53,6 +53,7 @@ bench: $(KERNELS)
 	$(BIN)/python bench/memory.py
 	$(BIN)/python bench/fuzz.py
 	$(BIN)/python bench/rest_load.py
+	$(BIN)/python bench/tls.py
 	$(BIN)/python bench/onboard.py
 	$(BIN)/python bench/fleet.py
 

@@ -242,6 +242,9 @@ class TlsFront:
                 conn.close()
                 continue
             conn.setblocking(False)
+            # asyncio sets TCP_NODELAY only on sockets it made itself: without it the
+            # response's second small write waits for the client's delayed ACK (40 ms)
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             task = loop.create_task(self._serve(conn, (addr[0], addr[1])))
             self._tasks.add(task)
             task.add_done_callback(self._tasks.discard)
