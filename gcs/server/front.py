@@ -26,8 +26,9 @@ on the network address instead, one per server, in its own thread and event loop
 Why a front and not uvicorn's own ``ssl_certfile``: one TLS implementation for both
 servers; a plain-http request answered with a clear 400 on both (uvicorn's TLS
 listener can only drop it); and the dashboard, which has no TLS of its own, needs the
-front anyway. The cost is one loopback hop per connection (measured in
-``tests/test_tls_roles.py``).
+front anyway. The cost is one loopback hop per connection: a keep-alive ``GET
+/api/state`` through the front takes what it takes through uvicorn's own TLS
+(``bench/tls.py``).
 """
 
 from __future__ import annotations
