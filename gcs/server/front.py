@@ -428,7 +428,10 @@ class BrowserAdmission:
       ``COOKIE_LIFETIME_S``;
     - ``Authorization: Bearer <token>`` instead (a script's websocket client).
 
-    Anything else is a 401 page with a token field. A websocket upgrade's ``Origin``,
+    Anything else is a 401 page with a token field. The front reads a connection's
+    first request only; viser's server answers one request per connection and closes
+    it (or upgrades it to the websocket), so every request of the dashboard is one
+    that this policy admitted. A websocket upgrade's ``Origin``,
     when sent, must be the page's own (``https://`` and the same ``Host``), so no other
     site's page can open it even with the cookie."""
 
