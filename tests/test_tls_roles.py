@@ -277,12 +277,11 @@ def test_the_users_file_keeps_hashes_and_is_read_again_when_it_changes(tmp_path)
     assert path.stat().st_mode & 0o777 == 0o600
     with pytest.raises(UsersError, match="already"):
         add_user(path, "anna", "operator")
-    credentials = Credentials(OPERATOR_TOKEN, users_file=path)
+    credentials = Credentials(OPERATOR_TOKEN, users_file=path, reload_s=0.0)
     assert credentials.identify(token).describe() == "anna (viewer)"
     assert credentials.identify(OPERATOR_TOKEN).can_act
     assert credentials.identify("x" * 32) is None and credentials.identify("") is None
     assert remove_user(path, "anna") and read_users(path) == []
-    time.sleep(1.05)  # the station looks at the file at most once a second
     assert credentials.identify(token) is None  # removed: the token stops working
     path.write_text('[[user]]\nname = "a b"\nrole = "viewer"\ntoken_sha256 = "00"\n')
     with pytest.raises(UsersError, match="name"):
@@ -293,7 +292,7 @@ def test_the_cookie_names_its_person_until_it_expires_or_they_go(tmp_path):
     path = tmp_path / "users.toml"
     token = add_user(path, "anna", "viewer")
     now = [1_000_000.0]
-    admission = BrowserAdmission(Credentials(OPERATOR_TOKEN, users_file=path),
+    admission = BrowserAdmission(Credentials(OPERATOR_TOKEN, users_file=path, reload_s=0.0),
                                  FailureLimiter(), b"k" * 32, clock=lambda: now[0])
     page = admission(RequestHead("GET", f"/?token={token}&tab=2", (("Host", "h:1"),)),
                      ("10.0.0.5", 5000))
@@ -312,7 +311,6 @@ def test_the_cookie_names_its_person_until_it_expires_or_they_go(tmp_path):
     assert admission(RequestHead("GET", "/", ws), ("10.0.0.5", 5003)).status == 401
     now[0] -= 25 * 3600
     remove_user(path, "anna")
-    time.sleep(1.05)
     assert admission(RequestHead("GET", "/", ws), ("10.0.0.5", 5004)).status == 401
 
 

@@ -183,7 +183,7 @@ class Credentials:
     (``gcs.server.front.BrowserAdmission``)."""
 
     def __init__(self, operator_token: str, viewer_token: str | None = None,
-                 users_file: Path | None = None) -> None:
+                 users_file: Path | None = None, reload_s: float = RELOAD_EVERY_S) -> None:
         from gcs.server.auth import check_token_strength
 
         builtin = [(Person(None, OPERATOR), token_digest(check_token_strength(operator_token)))]
@@ -192,6 +192,7 @@ class Credentials:
                 viewer_token))))
         self._builtin = builtin
         self.users_file = Path(users_file) if users_file is not None else None
+        self.reload_s = float(reload_s)  # how often the file's stamp is looked at
         self._lock = threading.Lock()
         self._people: list[tuple[Person, str]] = []
         self._stamp: tuple[float, int] | None = None
@@ -212,7 +213,7 @@ class Credentials:
     def _refresh(self) -> list[tuple[Person, str]]:
         with self._lock:
             now = time.monotonic()
-            if self.users_file is not None and now - self._checked >= RELOAD_EVERY_S:
+            if self.users_file is not None and now - self._checked >= self.reload_s:
                 self._checked = now
                 try:
                     st = self.users_file.stat()
