@@ -16,6 +16,7 @@ from __future__ import annotations
 import errno
 import ipaddress
 import os
+import re
 import socket
 import time
 
@@ -49,6 +50,33 @@ NAMED_VALUE_CHARS = 10
 """NAMED_VALUE_FLOAT carries its name in a char[10]."""
 CONTROL_RATE_HZ = 100.0
 """The vehicle's control tick and default telemetry rate."""
+
+VEHICLE_NAME_PREFIX = "NAME "
+"""A vehicle says its name in a STATUSTEXT (INFO) ``NAME <name>``: MAVLink has no field
+for it. The contract's vehicle says it at boot and whenever a ground station it had
+not heard from (or not for ``NAME_REPEAT_SILENCE_S``) speaks to it, as an autopilot
+sends its banner to a station that connects. The station shows what a vehicle says;
+which vehicle is which is the operator's list (docs/architecture.md §5, §6)."""
+VEHICLE_NAME_PATTERN = re.compile(r"[A-Za-z0-9._-]{1,32}")
+"""A vehicle's name: 1-32 letters, digits, ``.``, ``_``, ``-`` (it fits a STATUSTEXT)."""
+NAME_REPEAT_SILENCE_S = 5.0
+"""A ground station silent this long is a new one: the vehicle says its name again."""
+
+
+def check_vehicle_name(name: str) -> str:
+    """``name`` if it is a vehicle's name (``VEHICLE_NAME_PATTERN``), else ValueError."""
+    if not isinstance(name, str) or not VEHICLE_NAME_PATTERN.fullmatch(name):
+        raise ValueError(f"a vehicle's name is 1-32 of A-Z a-z 0-9 . _ -, got {name!r}")
+    return name
+
+
+def said_name(text: object) -> str | None:
+    """The name a STATUSTEXT ``NAME <name>`` says (None: not such a text, or not a name)."""
+    text = text_field(text)
+    if not text.startswith(VEHICLE_NAME_PREFIX):
+        return None
+    name = text[len(VEHICLE_NAME_PREFIX):].strip()
+    return name if VEHICLE_NAME_PATTERN.fullmatch(name) else None
 
 
 def text_field(raw: object) -> str:
@@ -188,6 +216,32 @@ def track_senders(conn) -> None:
         return data
 
     conn.recv = recv
+
+
+def address_sends(conn) -> None:
+    """Let a UDP server ``conn`` (``udpin:``) write to one address: while
+    ``conn.send_to`` is set, a write goes to that address only.
+
+    pymavlink's UDP server writes every packet to every client that ever spoke to the
+    port; with several vehicles on one port a command for one would reach them all.
+    The station sets ``send_to`` to the vehicle's own address around each send (under
+    its I/O lock) and leaves it None for what is for everyone (its HEARTBEAT). Other
+    transports have one peer: ``send_to`` stays None and is not looked at.
+    """
+    conn.send_to = None
+    if not (isinstance(conn, mavutil.mavudp) and conn.udp_server):
+        return
+    write_to_all = conn.write
+
+    def write(buf):
+        if conn.send_to is None:
+            return write_to_all(buf)
+        try:
+            conn.port.sendto(buf, conn.send_to)
+        except OSError:  # as pymavlink's own write: a datagram that cannot go is lost
+            pass
+
+    conn.write = write
 
 
 def statustext_chunks(text: str, text_id: int) -> list[tuple[bytes, int, int]]:

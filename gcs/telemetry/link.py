@@ -115,7 +115,7 @@ import os
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 from gcs.contract.autopilots import (
@@ -131,10 +131,12 @@ from gcs.contract.dialect import (
     STATION_SYSTEM_ID,
     VEHICLE_COMPONENT_ID,
     VEHICLE_SYSTEM_ID,
+    address_sends,
     check_signing_key,
     connect,
     mavlink,
     receive,
+    said_name,
     track_senders,
 )
 from gcs.telemetry.held_samples import HeldSampleAssembler
@@ -269,84 +271,63 @@ class LinkHealth:
         return text + "".join(f", {n} {what}" for n, what in extras if n)
 
 
-class Link:
-    """The station's MAVLink connection to one vehicle (threads: module docstring)."""
+def _check_periods(**values: float) -> None:
+    for name, value in values.items():
+        if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+            raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+
+
+class Transport:
+    """One MAVLink connection (a UDP port, a serial device, a TCP socket) and its two
+    threads, shared by the ``Link`` of each vehicle on it (module docstring: threads,
+    serial devices, sharing). A ``Link`` made from a connection string owns one."""
 
     def __init__(self, connection: str = DEFAULT_CONNECTION, *,
-                 signing_key: bytes | None = None, heartbeat_timeout_s: float = 3.0,
+                 signing_key: bytes | None = None,
                  clock: Callable[[], float] = time.monotonic,
-                 heartbeat_period_s: float = 1.0, rate_window_s: float = 2.0,
-                 poll_s: float = 0.05, vehicle_system: int | None = None,
-                 nominal_imu_hz: float = NOMINAL_IMU_HZ, reopen_period_s: float = 0.5) -> None:
+                 heartbeat_period_s: float = 1.0, poll_s: float = 0.05,
+                 reopen_period_s: float = 0.5) -> None:
         if not isinstance(connection, str) or not connection.strip():
             raise ValueError(f"connection must be a pymavlink connection string, "
                              f"got {connection!r}")
-        for name, value in (("heartbeat_timeout_s", heartbeat_timeout_s),
-                            ("heartbeat_period_s", heartbeat_period_s),
-                            ("rate_window_s", rate_window_s), ("poll_s", poll_s),
-                            ("reopen_period_s", reopen_period_s)):
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        _check_periods(heartbeat_period_s=heartbeat_period_s, poll_s=poll_s,
+                       reopen_period_s=reopen_period_s)
         if not callable(clock):
             raise ValueError("clock must be a callable returning seconds")
-        if vehicle_system is not None and not (
-                isinstance(vehicle_system, int) and 1 <= vehicle_system <= 255):
-            raise ValueError(f"vehicle_system must be a system id 1..255, got {vehicle_system!r}")
         self.connection = connection
         self.serial = serial_target(connection)  # None: not a serial link
         self.reopen_period_s = float(reopen_period_s)
-        self.heartbeat_timeout_s = float(heartbeat_timeout_s)
         self.heartbeat_period_s = float(heartbeat_period_s)
-        self.rate_window_s = float(rate_window_s)
         self.poll_s = float(poll_s)
         self._signing_key = None if signing_key is None else check_signing_key(signing_key)
-        self._clock = clock
+        self.clock = clock
 
         self._conn = None
         self._io_lock = threading.Lock()  # every use of the pymavlink connection
-        self._state_lock = threading.Lock()  # counters, vehicle id, subscribers
+        self._state_lock = threading.Lock()  # counters, systems, devices
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
-        self._subscribers: Subscribers[object] = Subscribers()
-        self._sent_subscribers: Subscribers[object] = Subscribers()
-        self._event_subscribers: Subscribers[LinkEvent] = Subscribers()
+        self._links: tuple[Link, ...] = ()  # the vehicles' links on it (copy on write)
         self._device: str | None = None  # the serial device open (or lost)
         self._device_id: tuple[int, int] | None = None  # its (st_dev, st_ino, ...) at opening
         self._device_lost: tuple[float, str] | None = None  # (when, why): not open now
         self._device_failed: str | None = None  # a sender saw it fail: the receiver acts
         self._reopen_error: str | None = None
         self._reopens = 0
-        self._not_sent = 0
-        self._was_connected = False
-        self._lost_heartbeat_at: float | None = None  # the last heartbeat before a loss
         self._next_watch = -math.inf
         self._last_device_check = -math.inf
         self._last_reopen_try = -math.inf  # time.monotonic() of the last try
-        self._reboot_subscribers: Subscribers[Reboot] = Subscribers()
-        self._boot = RebootDetector()
-        self._last_reboot: Reboot | None = None
-
-        self._pinned = vehicle_system
-        self._vehicle = (vehicle_system or VEHICLE_SYSTEM_ID, VEHICLE_COMPONENT_ID)
-        self._vehicle_learnt = False
-        self._nominal_imu_hz = float(nominal_imu_hz)
+        self._last_message: float | None = None  # anything decoded, from anyone
         self._systems: dict[int, dict] = {}  # what each system sent (bounded)
-        self._addresses: dict[object, float] = {}  # the vehicle's senders, last heard
-        self._last_heartbeat: float | None = None
-        self._last_message: float | None = None
-        self._autopilot: int | None = None  # the vehicle's HEARTBEAT.autopilot
         self._counts = dict.fromkeys(
-            ("messages_received", "other_messages", "bad_packets", "bad_bytes",
-             "signature_rejected", "io_errors", "unknown_messages", "other_systems"), 0)
-        self._sequence = SequenceCounter()
-        self._recent_loss: deque[tuple[float, int, int]] = deque()  # (t, received, lost)
-        self._arrivals: dict[str, deque[float]] = {}
+            ("bad_packets", "bad_bytes", "signature_rejected", "io_errors",
+             "unknown_messages", "other_systems"), 0)
         self._signatures = {"good": None, "bad": None, "unsigned": None, "signed": None}
         self._signature_counts = (0, 0, 0, 0)
 
     # -- lifecycle ---------------------------------------------------------------------
 
-    def start(self) -> Link:
+    def start(self) -> Transport:
         """Open the connection and start the receive and heartbeat threads."""
         if self._conn is not None or self._stop.is_set():
             raise RuntimeError("a Link is started once")
@@ -379,6 +360,7 @@ class Link:
             conn = connect(where, STATION_SYSTEM_ID, STATION_COMPONENT_ID)
         conn.mav.robust_parsing = True  # bad bytes come back as BAD_DATA, never raise
         track_senders(conn)
+        address_sends(conn)
         if self._signing_key is not None:
             conn.setup_signing(self._signing_key, sign_outgoing=True,
                                allow_unsigned_callback=_refuse_unsigned)
@@ -403,11 +385,492 @@ class Link:
     def running(self) -> bool:
         return self._conn is not None and not self._stop.is_set()
 
+    def __enter__(self) -> Transport:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    @property
+    def shared_by_senders(self) -> bool:
+        """Whether several peers may speak on it (a UDP port bound with ``udpin``): a
+        vehicle's messages must then be sent to its own address."""
+        return bool(getattr(self._conn, "udp_server", False))
+
+    # -- the links on it ---------------------------------------------------------------
+
+    def attach(self, link: Link) -> None:
+        with self._state_lock:
+            if link not in self._links:
+                self._links = (*self._links, link)
+
+    def detach(self, link: Link) -> None:
+        with self._state_lock:
+            self._links = tuple(k for k in self._links if k is not link)
+
+    def claimed(self, asking: Link) -> frozenset[int]:
+        """The systems the other links on it are the links of (pinned, or elected)."""
+        return frozenset(s for s in (k.claim for k in self._links if k is not asking)
+                         if s is not None)
+
+    def systems(self) -> dict[int, dict]:
+        """What each system heard on it sent (a copy): ``component``, ``type``,
+        ``autopilot``, ``vehicle`` (its HEARTBEAT is a vehicle's), ``heartbeats``,
+        ``messages``, ``telemetry``, ``last_seen`` (on the clock), ``address`` (the
+        latest it spoke from), ``name`` (what it says it is called: None until said)."""
+        with self._state_lock:
+            return {k: dict(v) for k, v in self._systems.items()}
+
+    # -- sending -----------------------------------------------------------------------
+
+    @property
+    def mav(self):
+        if self._conn is None:
+            raise RuntimeError("the link is not started")
+        return self._conn.mav
+
+    def send(self, msg, address=None) -> bool:
+        """Send one pymavlink message (from any thread; signed if a key is set), to
+        ``address`` alone on a UDP port several peers share (None: to every peer).
+        False when it could not go because the serial device is gone."""
+        if not self.running:
+            raise RuntimeError("the link is not running")
+        with self._io_lock:
+            if self._device_lost is not None or self._device_failed is not None:
+                return False  # the device is gone: the station says so, not send
+            if self.serial is None:
+                self._conn.send_to = address
+                try:
+                    self._conn.mav.send(msg)
+                finally:
+                    self._conn.send_to = None
+            else:
+                try:
+                    self._conn.mav.send(msg)
+                except Exception as exc:  # the device went: the receive thread reopens it
+                    self._device_failed = f"write failed: {device_error(exc)}"
+                    return False
+        return True
+
+    def _heartbeat_loop(self) -> None:
+        while not self._stop.is_set():
+            if self._device_lost is not None:  # nothing to send it on
+                self._stop.wait(self.heartbeat_period_s)
+                continue
+            try:
+                msg = self._conn.mav.heartbeat_encode(
+                    mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                    mavlink.MAV_STATE_ACTIVE)
+                sent = self.send(msg)  # for every peer
+                for link in self._links:
+                    link._sent_heartbeat(self, msg, sent)
+            except Exception:
+                if self._stop.is_set():
+                    break
+                with self._state_lock:
+                    self._counts["io_errors"] += 1
+            self._stop.wait(self.heartbeat_period_s)
+
+    # -- what the links read -----------------------------------------------------------
+
+    def counts(self) -> dict[str, int]:
+        """The connection's counters (a copy) and ``reopens``."""
+        with self._state_lock:
+            return {**self._counts, "reopens": self._reopens}
+
+    @property
+    def device(self) -> str | None:
+        return self._device
+
+    @property
+    def device_gone(self) -> bool:
+        return self._device_lost is not None or self._device_failed is not None
+
+    def device_words(self, now: float) -> str | None:
+        """Why the serial device is not open, in words (None: it is, or no serial)."""
+        with self._state_lock:
+            lost, error = self._device_lost, self._reopen_error
+        if lost is None:
+            return None
+        since, why = lost
+        text = (f"{self._device} gone for {now - since:.1f} s ({why}); looking for "
+                f"{self.serial.describe()} every {self.reopen_period_s:g} s")
+        if error:
+            text += f" (last try: {error})"
+        return text
+
+    def signing_state(self, now: float) -> str:
+        """The signing word of ``LinkHealth`` from what was seen in the last 5 s."""
+        with self._state_lock:
+            seen = dict(self._signatures)
+
+        def recent(what: str) -> bool:
+            t = seen[what]
+            return t is not None and now - t <= 5.0
+
+        if self._signing_key is None:
+            return "no key: the vehicle signs" if recent("signed") else "off"
+        if recent("good"):
+            return "on"
+        if recent("bad"):
+            return "wrong key"
+        if recent("unsigned"):
+            return "vehicle unsigned"
+        return "on"
+
+    # -- threads -----------------------------------------------------------------------
+
+    def _receive_loop(self) -> None:
+        while not self._stop.is_set():
+            if self.serial is not None and (self._device_lost is not None
+                                            or self._device_failed is not None):
+                self._reopen_device()
+                self._watch()
+                continue
+            conn = self._conn
+            try:
+                with self._io_lock:
+                    msg, truncated = receive(conn)
+                if msg is None and not truncated:
+                    conn.select(self.poll_s)  # wakes as soon as bytes arrive
+            except Exception as exc:  # a socket error, a device gone, a pymavlink surprise
+                self._transport_failed(exc)
+                continue
+            try:
+                if truncated:  # a datagram ended inside a packet: its tail is dropped
+                    with self._state_lock:
+                        self._counts["bad_packets"] += 1
+                elif msg is not None:
+                    self._note_signatures(conn.mav.signing)
+                    self._handle(msg, conn.last_sender)
+                self._watch()
+            except Exception:  # a pymavlink surprise: count, carry on
+                with self._state_lock:
+                    self._counts["io_errors"] += 1
+                self._stop.wait(self.poll_s)
+
+    def _transport_failed(self, exc: Exception) -> None:
+        """Reading failed: a serial device is gone; anything else is counted."""
+        if self.serial is not None:
+            self._lose_device(f"read failed: {device_error(exc)}")
+            return
+        with self._state_lock:
+            self._counts["io_errors"] += 1
+        self._stop.wait(self.poll_s)
+
+    def _watch(self) -> None:
+        """Each link's heartbeat lost and restored, and, while nothing comes, whether
+        a serial device is still there; at most every ``poll_s``."""
+        now = self.clock()
+        if now < self._next_watch:
+            return
+        self._next_watch = now + self.poll_s
+        quiet = self._last_message is None or now - self._last_message >= DEVICE_CHECK_S
+        if self.serial is not None and self._device_lost is None and quiet:
+            self._check_device(now)
+        for link in self._links:
+            link._watch(self, now)
+
+    def _check_device(self, now: float) -> None:
+        if now - self._last_device_check < DEVICE_CHECK_S:
+            return
+        self._last_device_check = now
+        try:
+            st = os.stat(self._device)
+            same = (st.st_dev, st.st_ino, st.st_rdev) == self._device_id
+        except OSError:
+            same = False
+        if not same:
+            self._lose_device(f"{self._device} no longer names the device opened")
+
+    def _lose_device(self, why: str) -> None:
+        """The serial device is gone: close it; the receive loop looks for it again."""
+        now = self.clock()
+        with self._state_lock:
+            self._device_lost = (now, why)
+            self._device_failed = None
+            self._reopen_error = None
+        with self._io_lock:
+            try:
+                self._conn.close()
+            except Exception:  # a dead port may not close cleanly: it is gone either way
+                pass
+        self._emit(LinkEvent("device lost", f"serial device {self._device} gone ({why}); "
+                                            f"looking for {self.serial.describe()} every "
+                                            f"{self.reopen_period_s:g} s",
+                             self._device, detail=why))
+
+    def _reopen_device(self) -> None:
+        """One try at the serial candidates, ``reopen_period_s`` after the last one (a
+        device that opens and fails at once is not hammered)."""
+        if self._device_lost is None:  # a sender saw it fail first
+            self._lose_device(self._device_failed or "write failed")
+        wait = self._last_reopen_try + self.reopen_period_s - time.monotonic()
+        if wait > 0 and self._stop.wait(wait):
+            return
+        self._last_reopen_try = time.monotonic()
+        device = self.serial.find()
+        if device is not None:
+            try:
+                conn = self._open(device)
+            except Exception as exc:  # there, not openable yet (permissions, busy)
+                with self._state_lock:
+                    self._reopen_error = f"{device}: {exc}"
+            else:
+                old = self._conn
+                conn.mav.seq = old.mav.seq  # the station's packets keep their numbering
+                now = self.clock()
+                with self._io_lock, self._state_lock:
+                    self._conn = conn
+                    since = self._device_lost[0]
+                    previous, self._device = self._device, device
+                    self._device_lost = None
+                    self._device_failed = None
+                    self._reopen_error = None
+                    self._reopens += 1
+                moved = "" if device == previous else f" (was {previous})"
+                self._emit(LinkEvent("device reopened",
+                                     f"serial device {device} reopened{moved} after "
+                                     f"{now - since:.1f} s", device, now - since))
+
+    def _emit(self, event: LinkEvent) -> None:
+        """A device event is every link's on it."""
+        for link in self._links:
+            link._emit(event)
+
+    def _note_signatures(self, signing) -> None:
+        """When signed, well signed, wrongly signed and unsigned packets were last seen."""
+        counts = (signing.sig_count, signing.goodsig_count, signing.badsig_count,
+                  signing.reject_count)
+        if counts == self._signature_counts:
+            return
+        now = self.clock()
+        signed, good, bad, rejected = (a - b for a, b in zip(counts, self._signature_counts,
+                                                             strict=True))
+        self._signature_counts = counts
+        with self._state_lock:
+            for what, n in (("signed", signed), ("good", good), ("bad", bad),
+                            ("unsigned", rejected - bad)):
+                if n > 0:
+                    self._signatures[what] = now
+
+    def _handle(self, msg, address=None) -> None:
+        now = self.clock()
+        kind = msg.get_type()
+        with self._state_lock:
+            c = self._counts
+            if kind == "BAD_DATA":
+                if "signature" in str(getattr(msg, "reason", "")).lower():
+                    c["signature_rejected"] += 1
+                else:
+                    c["bad_packets"] += 1
+                    c["bad_bytes"] += len(msg.data)
+                return
+            if kind.startswith("UNKNOWN_"):
+                c["unknown_messages"] += 1
+                if self._conn is not None:  # pymavlink keeps the last message of each type
+                    self._conn.messages.pop(kind, None)
+                return
+            source = (msg.get_srcSystem(), msg.get_srcComponent())
+            entry = self._note_system(msg, kind, source, address, now)
+            self._last_message = now
+        for link in self._links:
+            link._take(self, msg, kind, source, entry, address, now)
+
+    def _note_system(self, msg, kind: str, source: tuple[int, int], address,
+                     now: float) -> dict | None:
+        """What each system on the link sent (bounded: ``MAX_SYSTEMS``)."""
+        entry = self._systems.get(source[0])
+        if entry is None:
+            if len(self._systems) >= MAX_SYSTEMS:
+                self._counts["other_systems"] += 1
+                return None
+            entry = self._systems[source[0]] = {
+                "component": source[1], "type": None, "autopilot": None, "vehicle": False,
+                "heartbeats": 0, "messages": 0, "telemetry": 0, "last_seen": now,
+                "address": None, "name": None}
+        entry["messages"] += 1
+        entry["last_seen"] = now
+        if address is not None:
+            entry["address"] = address_text(address)
+        if kind == "HEARTBEAT":
+            entry["heartbeats"] += 1
+            entry["type"] = _enum_name("MAV_TYPE", msg.type)
+            entry["autopilot"] = _enum_name("MAV_AUTOPILOT", msg.autopilot)
+            entry["vehicle"] = is_vehicle_heartbeat(msg)
+            if entry["vehicle"]:
+                entry["component"] = source[1]
+        elif kind in TELEMETRY_TYPES:
+            entry["telemetry"] += 1
+        elif kind == "STATUSTEXT":
+            name = said_name(msg.text)
+            if name is not None:
+                entry["name"] = name
+        return entry
+
+
+def address_text(address) -> str:
+    """A UDP sender ``(host, port)`` as ``host:port``."""
+    if isinstance(address, tuple) and len(address) >= 2:
+        return f"{address[0]}:{address[1]}"
+    return str(address)
+
+
+class Link:
+    """The station's MAVLink link to one vehicle (threads: module docstring).
+
+    ``Link("udpin:127.0.0.1:14550")`` opens its own connection (``start``, ``stop``).
+    ``Link(transport, vehicle_system=2)`` is vehicle 2's link on a ``Transport`` that
+    other vehicles' links share (started and stopped by its owner; ``start``, ``stop``
+    attach and detach the link); with several transports (a sequence) it is bound to
+    the first on which its vehicle speaks. Without ``vehicle_system`` the vehicle is
+    elected (module docstring) among the systems no other link on it claims.
+    """
+
+    def __init__(self, connection: str | Transport | Sequence[Transport] = DEFAULT_CONNECTION,
+                 *, signing_key: bytes | None = None, heartbeat_timeout_s: float = 3.0,
+                 clock: Callable[[], float] | None = None,
+                 heartbeat_period_s: float = 1.0, rate_window_s: float = 2.0,
+                 poll_s: float = 0.05, vehicle_system: int | None = None,
+                 nominal_imu_hz: float = NOMINAL_IMU_HZ, reopen_period_s: float = 0.5) -> None:
+        _check_periods(heartbeat_timeout_s=heartbeat_timeout_s,
+                       rate_window_s=rate_window_s)
+        if vehicle_system is not None and not (
+                isinstance(vehicle_system, int) and 1 <= vehicle_system <= 255):
+            raise ValueError(f"vehicle_system must be a system id 1..255, got {vehicle_system!r}")
+        if isinstance(connection, Transport | list | tuple):
+            transports = (connection,) if isinstance(connection, Transport) else tuple(
+                connection)
+            if not transports or not all(isinstance(t, Transport) for t in transports):
+                raise ValueError("a shared link needs one or more Transports")
+            if signing_key is not None:
+                raise ValueError("a shared link signs as its transport does")
+            self._own = None
+            clock = transports[0].clock if clock is None else clock
+        else:
+            self._own = Transport(connection, signing_key=signing_key,
+                                  clock=time.monotonic if clock is None else clock,
+                                  heartbeat_period_s=heartbeat_period_s, poll_s=poll_s,
+                                  reopen_period_s=reopen_period_s)
+            transports = (self._own,)
+            clock = self._own.clock
+        if not callable(clock):
+            raise ValueError("clock must be a callable returning seconds")
+        self._transports = transports
+        # the one its vehicle speaks on (one transport: that one, from the start)
+        self._bound: Transport | None = transports[0] if len(transports) == 1 else None
+        self.heartbeat_timeout_s = float(heartbeat_timeout_s)
+        self.rate_window_s = float(rate_window_s)
+        self._clock = clock
+
+        self._state_lock = threading.Lock()  # counters, vehicle id, subscribers
+        self._started = False
+        self._stopped = False
+        self._subscribers: Subscribers[object] = Subscribers()
+        self._sent_subscribers: Subscribers[object] = Subscribers()
+        self._event_subscribers: Subscribers[LinkEvent] = Subscribers()
+        self._not_sent = 0
+        self._was_connected = False
+        self._lost_heartbeat_at: float | None = None  # the last heartbeat before a loss
+        self._reboot_subscribers: Subscribers[Reboot] = Subscribers()
+        self._boot = RebootDetector()
+        self._last_reboot: Reboot | None = None
+
+        self._pinned = vehicle_system
+        self._vehicle = (vehicle_system or VEHICLE_SYSTEM_ID, VEHICLE_COMPONENT_ID)
+        self._vehicle_learnt = False
+        self._nominal_imu_hz = float(nominal_imu_hz)
+        self._addresses: dict[object, float] = {}  # the vehicle's senders, last heard
+        self._last_heartbeat: float | None = None
+        self._last_message: float | None = None
+        self._autopilot: int | None = None  # the vehicle's HEARTBEAT.autopilot
+        self._counts = dict.fromkeys(("messages_received", "other_messages"), 0)
+        self._elsewhere: tuple[str, float] | None = None  # (connection, when) it was heard
+        self._sequence = SequenceCounter()
+        self._recent_loss: deque[tuple[float, int, int]] = deque()  # (t, received, lost)
+        self._arrivals: dict[str, deque[float]] = {}
+
+    # -- lifecycle ---------------------------------------------------------------------
+
+    def start(self) -> Link:
+        """Open the connection and start its threads (a shared one: listen on it)."""
+        if self._started:
+            raise RuntimeError("a Link is started once")
+        if self._own is None and not all(t.running for t in self._transports):
+            raise RuntimeError("a shared link's transports are started by their owner")
+        for transport in self._transports:
+            transport.attach(self)
+        self._started = True
+        if self._own is not None:
+            try:
+                self._own.start()
+            except BaseException:
+                self._own.detach(self)
+                raise
+        return self
+
+    def stop(self) -> None:
+        """Stop listening; a link's own connection is stopped and closed (idempotent)."""
+        self._stopped = True
+        for transport in self._transports:
+            transport.detach(self)
+        if self._own is not None:
+            self._own.stop()
+
+    @property
+    def running(self) -> bool:
+        return self._started and not self._stopped and all(
+            t.running for t in self._transports)
+
     def __enter__(self) -> Link:
         return self.start()
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+    @property
+    def connection(self) -> str:
+        """The connection string its vehicle is on (before it spoke on one of several:
+        all of them, separated by spaces)."""
+        bound = self._bound
+        if bound is not None:
+            return bound.connection
+        return " ".join(t.connection for t in self._transports)
+
+    @property
+    def transport(self) -> Transport | None:
+        """The transport its vehicle speaks on (None: not heard yet on one of several)."""
+        return self._bound
+
+    @property
+    def heartbeat_period_s(self) -> float:
+        """How often the station's HEARTBEAT goes out on its connection."""
+        return (self._bound or self._transports[0]).heartbeat_period_s
+
+    @property
+    def _conn(self):
+        """The pymavlink connection its vehicle is on (what it keeps: tests look)."""
+        return (self._bound or self._transports[0])._conn
+
+    @property
+    def claim(self) -> int | None:
+        """The system this link is the link of: pinned, or elected (None: not yet)."""
+        if self._pinned is not None:
+            return self._pinned
+        return self._vehicle[0] if self._vehicle_learnt else None
+
+    @property
+    def pinned(self) -> int | None:
+        return self._pinned
+
+    def pin(self) -> int | None:
+        """Keep the vehicle elected from now on (another vehicle is served beside it:
+        this link must never move to another system). Returns the system pinned (None:
+        none elected yet, the link still elects, among the systems nobody claims)."""
+        with self._state_lock:
+            if self._pinned is None and self._vehicle_learnt:
+                self._pinned = self._vehicle[0]
+            return self._pinned
 
     # -- sending -----------------------------------------------------------------------
 
@@ -417,28 +880,50 @@ class Link:
 
         Encode only; send them with ``link.send`` (which holds the lock).
         """
-        if self._conn is None:
+        transport = self._bound or self._transports[0]
+        if not self._started or transport._conn is None:
             raise RuntimeError("the link is not started")
-        return self._conn.mav
+        return transport.mav
 
     def send(self, msg) -> None:
-        """Send one pymavlink message (from any thread; signed if a key is set)."""
+        """Send one pymavlink message to the vehicle (from any thread; signed if a key
+        is set): on a UDP port several peers share, to the vehicle's own address only
+        (before it spoke there is nobody to send it to, and it is not sent)."""
         if not self.running:
             raise RuntimeError("the link is not running")
-        with self._io_lock:
-            if self._device_lost is not None or self._device_failed is not None:
-                self._not_sent += 1  # the device is gone: the station says so, not send
-                return
-            if self.serial is None:
-                self._conn.mav.send(msg)
-            else:
-                try:
-                    self._conn.mav.send(msg)
-                except Exception as exc:  # the device went: the receive thread reopens it
-                    self._device_failed = f"write failed: {device_error(exc)}"
-                    self._not_sent += 1
-                    return
+        transport = self._bound
+        if transport is None:  # not heard yet on any of its connections
+            with self._state_lock:
+                self._not_sent += 1
+            return
+        address = None
+        if transport.shared_by_senders:
+            address = self.address
+            if address is None:
+                return  # nobody to send it to yet (pymavlink's UDP server would drop it)
+        if not transport.send(msg, address):
+            with self._state_lock:
+                self._not_sent += 1  # the device is gone: counted, not failed
+            return
         self._sent_subscribers.notify(msg)
+
+    @property
+    def address(self):
+        """The address the vehicle last spoke from (UDP; None: not heard, or one peer)."""
+        with self._state_lock:
+            if not self._addresses:
+                return None
+            return max(self._addresses, key=self._addresses.get)
+
+    def _sent_heartbeat(self, transport: Transport, msg, sent: bool) -> None:
+        """The transport sent the station's HEARTBEAT to every peer: this link's too."""
+        if transport is not self._bound:
+            return
+        if sent:
+            self._sent_subscribers.notify(msg)
+        else:
+            with self._state_lock:
+                self._not_sent += 1
 
     def subscribe_sent(self, callback: Callable[[object], None]) -> Callable[[], None]:
         """Call ``callback(msg)`` for each message the station sent, on the sender's
@@ -496,9 +981,35 @@ class Link:
         with self._state_lock:
             return self._autopilot
 
+    def systems(self) -> dict[int, dict]:
+        """Every system heard on its transports (``Transport.systems``), this vehicle
+        included; a system heard on several: the latest heard."""
+        out: dict[int, dict] = {}
+        for transport in self._transports:
+            for system, entry in transport.systems().items():
+                entry["connection"] = transport.connection
+                if system not in out or entry["last_seen"] > out[system]["last_seen"]:
+                    out[system] = entry
+        return out
+
+    @property
+    def said_name(self) -> str | None:
+        """The name the vehicle says it has (``gcs.contract.dialect.VEHICLE_NAME_PREFIX``;
+        None until it said one)."""
+        transport = self._bound
+        if transport is None:
+            return None
+        entry = transport.systems().get(self.vehicle[0])
+        return None if entry is None else entry.get("name")
+
     def health(self) -> LinkHealth:
         """A snapshot of the link's state, now."""
         now = self._clock()
+        transport = self._bound or self._transports[0]
+        counts = transport.counts()
+        signing = transport.signing_state(now)
+        device_problem = transport.device_words(now)
+        systems = self.systems()
         with self._state_lock:
             c = self._counts
             hb_age = None if self._last_heartbeat is None else now - self._last_heartbeat
@@ -512,79 +1023,53 @@ class Link:
                     rates[kind] = 1.0 / self.rate_window_s
             seq = self._sequence.stats
             connected = hb_age is not None and hb_age <= self.heartbeat_timeout_s
-            signing = self._signing_state(now)
             conflict = self._conflict(now)
             problems = self._problems(now, rates, seq, signing, conflict) if connected else ()
-            device_problem = self._device_words(now)
             if connected and device_problem:  # heard lately, but nothing more can come
                 problems = (*problems, device_problem)
+            vehicle = self._vehicle
+            systems.pop(vehicle[0], None)
             return LinkHealth(
                 connected=connected,
-                vehicle=self._vehicle,
+                vehicle=vehicle,
                 heartbeat_age_s=hb_age,
                 message_age_s=msg_age,
                 messages_received=c["messages_received"],
                 other_messages=c["other_messages"],
-                bad_packets=c["bad_packets"],
-                bad_bytes=c["bad_bytes"],
-                signature_rejected=c["signature_rejected"],
+                bad_packets=counts["bad_packets"],
+                bad_bytes=counts["bad_bytes"],
+                signature_rejected=counts["signature_rejected"],
                 lost_packets=seq.lost,
                 loss_percent=seq.loss_percent,
                 late_packets=seq.late,
                 duplicate_packets=seq.duplicates,
                 callback_errors=self._subscribers.errors + self._reboot_subscribers.errors,
-                io_errors=c["io_errors"],
+                io_errors=counts["io_errors"],
                 rates_hz=rates,
-                unknown_messages=c["unknown_messages"],
+                unknown_messages=counts["unknown_messages"],
                 signing=signing,
-                systems={k: dict(v) for k, v in self._systems.items()
-                         if k != self._vehicle[0]},
+                systems=systems,
                 conflict=conflict,
                 problems=problems,
-                device=self._device,
+                device=transport.device,
                 device_problem=device_problem,
-                reopens=self._reopens,
+                reopens=counts["reopens"],
                 not_sent=self._not_sent,
                 reboots=self._boot.reboots,
                 last_reboot=self._last_reboot,
                 clock_restarts=self._boot.clock_restarts,
             )
 
-    def _device_words(self, now: float) -> str | None:
-        """Why the serial device is not open, in words (None: it is, or no serial)."""
-        lost = self._device_lost
-        if lost is None:
-            return None
-        since, why = lost
-        text = (f"{self._device} gone for {now - since:.1f} s ({why}); looking for "
-                f"{self.serial.describe()} every {self.reopen_period_s:g} s")
-        if self._reopen_error:
-            text += f" (last try: {self._reopen_error})"
-        return text
-
-    def _signing_state(self, now: float) -> str:
-        """The signing word of ``LinkHealth`` from what was seen in the last 5 s."""
-        def recent(what: str) -> bool:
-            t = self._signatures[what]
-            return t is not None and now - t <= 5.0
-
-        if self._signing_key is None:
-            return "no key: the vehicle signs" if recent("signed") else "off"
-        if recent("good"):
-            return "on"
-        if recent("bad"):
-            return "wrong key"
-        if recent("unsigned"):
-            return "vehicle unsigned"
-        return "on"
-
     def _conflict(self, now: float) -> str | None:
         active = sorted(str(a) for a, t in self._addresses.items()
                         if now - t <= CONFLICT_WINDOW_S)
-        if len(active) < 2:
-            return None
-        return (f"two senders claim system {self._vehicle[0]} ({', '.join(active[:4])}): "
-                "whose telemetry this is cannot be told")
+        if len(active) >= 2:
+            return (f"two senders claim system {self._vehicle[0]} ({', '.join(active[:4])}): "
+                    "whose telemetry this is cannot be told")
+        if self._elsewhere is not None and now - self._elsewhere[1] <= CONFLICT_WINDOW_S:
+            return (f"system {self._vehicle[0]} is heard on {self._elsewhere[0]} as well as "
+                    f"{self.connection}: whose telemetry this is cannot be told")
+        return None
 
     def _problems(self, now, rates, seq, signing, conflict) -> tuple[str, ...]:
         """What makes a connected link degraded, in words."""
@@ -614,58 +1099,14 @@ class Link:
             problems.append(conflict)
         return tuple(problems)
 
-    # -- threads -----------------------------------------------------------------------
+    # -- on the transport's receive thread ---------------------------------------------
 
-    def _receive_loop(self) -> None:
-        while not self._stop.is_set():
-            if self.serial is not None and (self._device_lost is not None
-                                            or self._device_failed is not None):
-                self._reopen_device()
-                self._watch()
-                continue
-            conn = self._conn
-            try:
-                with self._io_lock:
-                    msg, truncated = receive(conn)
-                if msg is None and not truncated:
-                    conn.select(self.poll_s)  # wakes as soon as bytes arrive
-            except Exception as exc:  # a socket error, a device gone, a pymavlink surprise
-                self._transport_failed(exc)
-                continue
-            try:
-                if truncated:  # a datagram ended inside a packet: its tail is dropped
-                    with self._state_lock:
-                        self._counts["bad_packets"] += 1
-                elif msg is not None:
-                    self._note_signatures(conn.mav.signing)
-                    self._handle(msg, conn.last_sender)
-                self._watch()
-            except Exception:  # a pymavlink surprise: count, carry on
-                with self._state_lock:
-                    self._counts["io_errors"] += 1
-                self._stop.wait(self.poll_s)
-
-    def _transport_failed(self, exc: Exception) -> None:
-        """Reading failed: a serial device is gone; anything else is counted."""
-        if self.serial is not None:
-            self._lose_device(f"read failed: {device_error(exc)}")
+    def _watch(self, transport: Transport, now: float) -> None:
+        """Heartbeat lost and restored (as ``LinkEvent`` s), at most every ``poll_s``."""
+        if transport is not (self._bound or self._transports[0]):
             return
-        with self._state_lock:
-            self._counts["io_errors"] += 1
-        self._stop.wait(self.poll_s)
-
-    def _watch(self) -> None:
-        """Heartbeat lost and restored (as ``LinkEvent`` s), and, while nothing comes,
-        whether a serial device is still there; at most every ``poll_s``."""
-        now = self._clock()
-        if now < self._next_watch:
-            return
-        self._next_watch = now + self.poll_s
         with self._state_lock:
             last = self._last_heartbeat
-            quiet = self._last_message is None or now - self._last_message >= DEVICE_CHECK_S
-        if self.serial is not None and self._device_lost is None and quiet:
-            self._check_device(now)
         connected = last is not None and now - last <= self.heartbeat_timeout_s
         if connected == self._was_connected:
             return
@@ -673,132 +1114,30 @@ class Link:
         if not connected:
             self._lost_heartbeat_at = last
             self._emit(LinkEvent("lost", f"link lost: no vehicle heartbeat for "
-                                         f"{self.heartbeat_timeout_s:g} s", self._device))
+                                         f"{self.heartbeat_timeout_s:g} s", transport.device))
         elif self._lost_heartbeat_at is not None:
             down = last - self._lost_heartbeat_at
             self._emit(LinkEvent("restored", f"link restored: vehicle heartbeat again after "
-                                             f"{down:.1f} s", self._device, down))
-
-    def _check_device(self, now: float) -> None:
-        if now - self._last_device_check < DEVICE_CHECK_S:
-            return
-        self._last_device_check = now
-        try:
-            st = os.stat(self._device)
-            same = (st.st_dev, st.st_ino, st.st_rdev) == self._device_id
-        except OSError:
-            same = False
-        if not same:
-            self._lose_device(f"{self._device} no longer names the device opened")
-
-    def _lose_device(self, why: str) -> None:
-        """The serial device is gone: close it; the receive loop looks for it again."""
-        now = self._clock()
-        with self._state_lock:
-            self._device_lost = (now, why)
-            self._device_failed = None
-            self._reopen_error = None
-        with self._io_lock:
-            try:
-                self._conn.close()
-            except Exception:  # a dead port may not close cleanly: it is gone either way
-                pass
-        self._emit(LinkEvent("device lost", f"serial device {self._device} gone ({why}); "
-                                            f"looking for {self.serial.describe()} every "
-                                            f"{self.reopen_period_s:g} s",
-                             self._device, detail=why))
-
-    def _reopen_device(self) -> None:
-        """One try at the serial candidates, ``reopen_period_s`` after the last one (a
-        device that opens and fails at once is not hammered)."""
-        if self._device_lost is None:  # a sender saw it fail first
-            self._lose_device(self._device_failed or "write failed")
-        wait = self._last_reopen_try + self.reopen_period_s - time.monotonic()
-        if wait > 0 and self._stop.wait(wait):
-            return
-        self._last_reopen_try = time.monotonic()
-        device = self.serial.find()
-        if device is not None:
-            try:
-                conn = self._open(device)
-            except Exception as exc:  # there, not openable yet (permissions, busy)
-                with self._state_lock:
-                    self._reopen_error = f"{device}: {exc}"
-            else:
-                old = self._conn
-                conn.mav.seq = old.mav.seq  # the station's packets keep their numbering
-                now = self._clock()
-                with self._io_lock, self._state_lock:
-                    self._conn = conn
-                    since = self._device_lost[0]
-                    previous, self._device = self._device, device
-                    self._device_lost = None
-                    self._device_failed = None
-                    self._reopen_error = None
-                    self._reopens += 1
-                moved = "" if device == previous else f" (was {previous})"
-                self._emit(LinkEvent("device reopened",
-                                     f"serial device {device} reopened{moved} after "
-                                     f"{now - since:.1f} s", device, now - since))
+                                             f"{down:.1f} s", transport.device, down))
 
     def _emit(self, event: LinkEvent) -> None:
         self._event_subscribers.notify(event)
 
-    def _heartbeat_loop(self) -> None:
-        while not self._stop.is_set():
-            if self._device_lost is not None:  # nothing to send it on
-                self._stop.wait(self.heartbeat_period_s)
-                continue
-            try:
-                self.send(self._conn.mav.heartbeat_encode(
-                    mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                    mavlink.MAV_STATE_ACTIVE))
-            except Exception:
-                if self._stop.is_set():
-                    break
-                with self._state_lock:
-                    self._counts["io_errors"] += 1
-            self._stop.wait(self.heartbeat_period_s)
-
-    def _note_signatures(self, signing) -> None:
-        """When signed, well signed, wrongly signed and unsigned packets were last seen."""
-        counts = (signing.sig_count, signing.goodsig_count, signing.badsig_count,
-                  signing.reject_count)
-        if counts == self._signature_counts:
-            return
-        now = self._clock()
-        signed, good, bad, rejected = (a - b for a, b in zip(counts, self._signature_counts,
-                                                             strict=True))
-        self._signature_counts = counts
-        with self._state_lock:
-            for what, n in (("signed", signed), ("good", good), ("bad", bad),
-                            ("unsigned", rejected - bad)):
-                if n > 0:
-                    self._signatures[what] = now
-
-    def _handle(self, msg, address=None) -> None:
-        now = self._clock()
-        kind = msg.get_type()
+    def _take(self, transport: Transport, msg, kind: str, source: tuple[int, int],
+              entry: dict | None, address, now: float) -> None:
+        """One decoded message from ``transport``: this vehicle's is delivered."""
         with self._state_lock:
             c = self._counts
-            if kind == "BAD_DATA":
-                if "signature" in str(getattr(msg, "reason", "")).lower():
-                    c["signature_rejected"] += 1
-                else:
-                    c["bad_packets"] += 1
-                    c["bad_bytes"] += len(msg.data)
-                return
-            if kind.startswith("UNKNOWN_"):
-                c["unknown_messages"] += 1
-                if self._conn is not None:  # pymavlink keeps the last message of each type
-                    self._conn.messages.pop(kind, None)
-                return
-            source = (msg.get_srcSystem(), msg.get_srcComponent())
-            self._note_system(msg, kind, source, now)
             if self._pinned is None:
-                self._elect(source, now)
+                self._elect(transport, source, entry, now)
             if source[0] != self._vehicle[0]:
                 c["other_messages"] += 1
+                return
+            if self._bound is None:
+                self._bound = transport  # its vehicle speaks here: here it is answered
+            elif transport is not self._bound:  # the same system on another connection
+                c["other_messages"] += 1
+                self._elsewhere = (transport.connection, now)
                 return
             self._sequence.add(source, msg.get_seq(), now)
             if address is not None:
@@ -826,37 +1165,16 @@ class Link:
             self._reboot_subscribers.notify(reboot)  # before the new boot's messages
         self._subscribers.notify(msg)
 
-    def _note_system(self, msg, kind: str, source: tuple[int, int], now: float) -> None:
-        """What each system on the link sent (bounded: ``MAX_SYSTEMS``)."""
-        entry = self._systems.get(source[0])
-        if entry is None:
-            if len(self._systems) >= MAX_SYSTEMS:
-                self._counts["other_systems"] += 1
-                return
-            entry = self._systems[source[0]] = {
-                "component": source[1], "type": None, "autopilot": None, "vehicle": False,
-                "heartbeats": 0, "messages": 0, "telemetry": 0, "last_seen": now}
-        entry["messages"] += 1
-        entry["last_seen"] = now
-        if kind == "HEARTBEAT":
-            entry["heartbeats"] += 1
-            entry["type"] = _enum_name("MAV_TYPE", msg.type)
-            entry["autopilot"] = _enum_name("MAV_AUTOPILOT", msg.autopilot)
-            entry["vehicle"] = is_vehicle_heartbeat(msg)
-            if entry["vehicle"]:
-                entry["component"] = source[1]
-        elif kind in TELEMETRY_TYPES:
-            entry["telemetry"] += 1
-
-    def _elect(self, source: tuple[int, int], now: float) -> None:
-        """Choose the vehicle by what it says (module docstring)."""
+    def _elect(self, transport: Transport, source: tuple[int, int], entry: dict | None,
+               now: float) -> None:
+        """Choose the vehicle by what it says (module docstring), never a system
+        another link on the transport claims."""
         system = source[0]
         if self._vehicle_learnt and (system == self._vehicle[0] or (
                 self._last_heartbeat is not None
                 and now - self._last_heartbeat <= REELECT_AFTER_S)):
             return
-        entry = self._systems.get(system)
-        if entry is None or not entry["vehicle"]:
+        if entry is None or not entry["vehicle"] or system in transport.claimed(self):
             return
         if system == VEHICLE_SYSTEM_ID or entry["telemetry"] >= TELEMETRY_TO_ADOPT:
             if self._vehicle_learnt and system != self._vehicle[0]:
@@ -865,6 +1183,7 @@ class Link:
                 self._boot.reset()  # and its own clock
             self._vehicle = (system, entry["component"])
             self._vehicle_learnt = True
+            self._bound = transport
 
     def _prune(self, arrivals: deque[float], now: float) -> None:
         while arrivals and now - arrivals[0] > self.rate_window_s:
