@@ -645,6 +645,13 @@ def _add_sim_command(sub: argparse._SubParsersAction) -> None:
     )
     sim.add_argument("--connect", default="udpout:127.0.0.1:14550", metavar="CONN",
                      help="pymavlink connection string (default udpout:127.0.0.1:14550)")
+    sim.add_argument("--sysid", type=int, default=1, metavar="N",
+                     help="the vehicle's MAVLink system id, 1..254 (default 1, the "
+                          "contract's): several vehicles on one station are told apart by it")
+    sim.add_argument("--name", metavar="NAME",
+                     help="the vehicle's name (1-32 of A-Z a-z 0-9 . _ -), said in a "
+                          "STATUSTEXT 'NAME <name>' at boot and to each ground station that "
+                          "starts listening (default: none)")
     sim.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     sim.add_argument("--duration", type=float, metavar="S",
                      help="seconds of wall time to fly (default: until Ctrl-C)")
@@ -684,6 +691,15 @@ def _add_sim_command(sub: argparse._SubParsersAction) -> None:
             return fail("--duration must be a positive number of seconds")
         if not (math.isfinite(args.speed) and args.speed > 0):
             return fail("--speed must be a positive number")
+        if not 1 <= args.sysid <= 254:
+            return fail(f"--sysid must be 1..254 (255 is the station's), got {args.sysid}")
+        if args.name is not None:
+            from gcs.contract.dialect import check_vehicle_name
+
+            try:
+                check_vehicle_name(args.name)
+            except ValueError as exc:
+                return fail(f"--name: {exc}")
         key = None
         if args.signing_key is not None:
             from gcs.contract.dialect import parse_signing_key
@@ -734,11 +750,13 @@ def _add_sim_command(sub: argparse._SubParsersAction) -> None:
         if args.onboard:
             vehicle.firmware.start_estimation()
         try:
-            endpoint = VehicleEndpoint(vehicle, args.connect, signing_key=key)
+            endpoint = VehicleEndpoint(vehicle, args.connect, signing_key=key,
+                                       system_id=args.sysid, name=args.name)
         except (ValueError, OSError) as exc:  # a bad connection string, an unusable address
             return fail(f"cannot open {args.connect!r}: {exc}")
         until = "until Ctrl-C" if math.isinf(duration) else f"for {duration:g} s"
-        print(f"gcs sim: vehicle sysid 1 on {args.connect} "
+        named = f" ({args.name})" if args.name else ""
+        print(f"gcs sim: vehicle sysid {args.sysid}{named} on {args.connect} "
               f"(signing {'on' if key else 'off'}, onboard FTR {'on' if args.onboard else 'off'}"
               f", {'disarmed' if args.disarmed else 'armed'}"
               + (f", {args.speed:g}x real time" if args.speed != 1.0 else "")
@@ -754,8 +772,8 @@ def _add_sim_command(sub: argparse._SubParsersAction) -> None:
             endpoint.close()
         s = endpoint.stats
         print(f"gcs sim: {vehicle.ticks} ticks, {s.messages_out} sent, {s.messages_in} "
-              f"received, {s.bad_packets} bad, {s.refused_unsigned} refused unsigned",
-              file=sys.stderr)
+              f"received, {s.bad_packets} bad, {s.refused_unsigned} refused unsigned, "
+              f"{s.for_others} for another system", file=sys.stderr)
         return 0
 
     sim.set_defaults(handler=run)

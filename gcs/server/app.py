@@ -347,14 +347,18 @@ def operator_name(x_operator: Annotated[str | None, Header(
 
 
 def _action_response(result: Any) -> StrictJSONResponse:
-    """200 for a done action, 428 for a missing confirmation, 409 for a refusal."""
+    """200 for a done action, 428 for a missing confirmation, 409 for a refusal; the
+    answer names its vehicle (``vehicle``: ``{"sysid", "name"}``) when the session did."""
     if result.ok:
         code = 200
     elif result.refusal == Refusal.UNCONFIRMED:
         code = 428
     else:
         code = 409
-    return StrictJSONResponse(strict_json(result), status_code=code)
+    doc = strict_json(result)
+    if doc.get("vehicle") is None:
+        doc.pop("vehicle", None)
+    return StrictJSONResponse(doc, status_code=code)
 
 
 def _needs_confirmation(action: str, why: str, record: Callable[[], Any]) -> StrictJSONResponse:

@@ -79,7 +79,7 @@ from gcs.contract.autopilots import (
     vehicle_frame,
 )
 from gcs.contract.commands import result_name
-from gcs.contract.dialect import is_armed, mavlink, mode_name
+from gcs.contract.dialect import VEHICLE_SYSTEM_ID, is_armed, mavlink, mode_name
 from gcs.contract.excitation import (
     VEHICLE_ACTUATOR,
     ExcitationReference,
@@ -198,6 +198,7 @@ class StationSession:
         actuator_mode: str = "identify",
         record_min_free_mb: float = DEFAULT_MIN_FREE_BYTES / 1e6,
         clock: Callable[[], float] = time.time,
+        vehicle_name: str | None = None,
     ) -> None:
         if not (0 < publish_rate_hz <= 100):
             raise ValueError("publish_rate_hz must be in (0, 100]")
@@ -206,6 +207,7 @@ class StationSession:
         if not history_s > 0:
             raise ValueError("history_s must be positive")
         self.link = link
+        self.vehicle_name = vehicle_name  # the operator's name for it (None: unnamed)
         self.model: RegressionModel = model_for(frame)
         if actuator is not None and not isinstance(actuator, Actuator):
             raise TypeError(f"actuator must be an Actuator, got {actuator!r}")
@@ -386,28 +388,45 @@ class StationSession:
         the recorder's writer thread: be quick); returns the unsubscribe function."""
         return self._notice_subscribers.subscribe(callback)
 
+    # -- which vehicle ----------------------------------------------------------------
+    @property
+    def sysid(self) -> int:
+        """The vehicle's MAVLink system id (the link's: elected, or the one it is for)."""
+        return (getattr(self.link, "vehicle", None) or (VEHICLE_SYSTEM_ID, 1))[0]
+
+    def identity(self) -> dict[str, Any]:
+        """Which vehicle this session is: ``{"sysid", "name"}`` (the operator's name for
+        it, else the name it says it has, else None), named in every action's answer
+        and operator log entry."""
+        return {"sysid": self.sysid,
+                "name": self.vehicle_name or getattr(self.link, "said_name", None)}
+
+    def _named(self, result: ActionResult) -> ActionResult:
+        return result if result.vehicle is not None else replace(
+            result, vehicle=self.identity())
+
     # -- operator actions (gcs.server.actions) ----------------------------------------
     def set_excitation(self, on: bool, who: str) -> ActionResult:
-        return self.actions.set_excitation(on, who)
+        return self._named(self.actions.set_excitation(on, who))
 
     def set_adaptive(self, on: bool, who: str, confirm: bool = False) -> ActionResult:
-        return self.actions.set_adaptive(on, who, confirm)
+        return self._named(self.actions.set_adaptive(on, who, confirm))
 
     def inject_fault(self, motor: int, who: str, confirm: bool = False) -> ActionResult:
-        return self.actions.inject_fault(motor, who, confirm)
+        return self._named(self.actions.inject_fault(motor, who, confirm))
 
     def clear_fault(self, who: str) -> ActionResult:
-        return self.actions.clear_fault(who)
+        return self._named(self.actions.clear_fault(who))
 
     def plan_push(self, source: str = "station") -> PushPlan:
         return self.actions.plan_push(source)
 
     def push_plan(self, plan_id: str, who: str, confirm: bool = False,
                   include: tuple[str, ...] = ()) -> ActionResult:
-        return self.actions.push_plan(plan_id, who, confirm, include)
+        return self._named(self.actions.push_plan(plan_id, who, confirm, include))
 
     def acknowledge_event(self, event_id: int, who: str) -> ActionResult:
-        return self.actions.acknowledge(event_id, who, self.events.acknowledge)
+        return self._named(self.actions.acknowledge(event_id, who, self.events.acknowledge))
 
     def note_operator(self, who: str, action: str, message: str, request: dict | None = None,
                       refusal: Refusal = Refusal.INVALID) -> None:
@@ -462,6 +481,8 @@ class StationSession:
         return self.snapshot().verdicts.get(source, {})
 
     def _record_operator(self, event: OperatorEvent) -> None:
+        if event.vehicle is None:
+            event = replace(event, vehicle=self.identity())
         self._operator_log.append(event)
         self._log_event({"operator": asdict(event)})
 

@@ -185,7 +185,8 @@ class OperatorEvent:
     the vehicle's clock (its latest sample) when the outcome was known, None before
     any telemetry. A notice (nobody asked: the vehicle rebooted, ``who`` "vehicle"; a
     pushed model was replaced, ``who`` the operator told) is neither ok nor refused:
-    ``ok`` False with no ``refusal``."""
+    ``ok`` False with no ``refusal``. ``vehicle``: which vehicle it was about
+    (``{"sysid", "name"}``: the session stamps it)."""
 
     wall_time_s: float
     who: str
@@ -195,17 +196,20 @@ class OperatorEvent:
     message: str
     refusal: Refusal | None = None
     vehicle_time_s: float | None = None
+    vehicle: dict | None = None
 
 
 @dataclass(frozen=True)
 class ActionResult:
-    """The outcome of one operator action; ``refusal`` is None exactly when ``ok``."""
+    """The outcome of one operator action; ``refusal`` is None exactly when ``ok``;
+    ``vehicle``: the vehicle it was for (``{"sysid", "name"}``: the session stamps it)."""
 
     ok: bool
     action: str
     message: str
     detail: dict = field(default_factory=dict)
     refusal: Refusal | None = None
+    vehicle: dict | None = None
 
     def __post_init__(self) -> None:
         if self.ok != (self.refusal is None):

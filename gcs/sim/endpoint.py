@@ -1,7 +1,7 @@
 """The simulated vehicle's MAVLink endpoint: what a real vehicle's companion computer
 would speak to the ground station (docs/architecture.md §5).
 
-Contract, in brief (common.xml only, MAVLink 2; sysid 1, compid 1):
+Contract, in brief (common.xml only, MAVLink 2; sysid 1 unless given another, compid 1):
 
 - HEARTBEAT at 1 Hz of simulated time (and on the first tick, and at once when the
   vehicle arms, disarms or changes mode): MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_GENERIC,
@@ -53,9 +53,15 @@ Contract, in brief (common.xml only, MAVLink 2; sysid 1, compid 1):
 - No MAVLink FTP: every FILE_TRANSFER_PROTOCOL request is answered at once with a NAK
   (ERR_UnknownCommand), so a client that tries FTP first (MAVProxy's parameter
   download) falls back to the PARAM protocol without waiting for a timeout.
-- Addressing: messages for another system (target_system not 0 or 1), or for another
-  component of this one (target_component not 0 or 1: a camera, a gimbal), are
-  ignored: that component answers them, not the autopilot.
+- Addressing: messages for another system (target_system not 0 or this vehicle's
+  system id), or for another component of this one (target_component not 0 or 1: a
+  camera, a gimbal), are ignored: that component answers them, not the autopilot.
+  Those for another system are counted apart (``EndpointStats.for_others``): on a
+  port several vehicles share, nothing meant for another vehicle should arrive.
+- Its name, when it has one: STATUSTEXT (INFO) ``NAME <name>``
+  (``gcs.contract.dialect.VEHICLE_NAME_PREFIX``) with its first heartbeat, and
+  whenever a ground station it had not heard from (or not for
+  ``NAME_REPEAT_SILENCE_S``) sends its HEARTBEAT, as an autopilot's banner.
 - Signing (off by default): with a 32-byte key everything sent is signed and only
   HEARTBEAT may arrive unsigned.
 
@@ -87,11 +93,14 @@ from gcs.contract.commands import (
 from gcs.contract.dialect import (
     HIGHRES_IMU_GYRO_FIELDS,
     MODE_LAND,
+    NAME_REPEAT_SILENCE_S,
     STATUSTEXT_CHARS,
     TELEMETRY_MESSAGE_IDS,
     VEHICLE_COMPONENT_ID,
+    VEHICLE_NAME_PREFIX,
     VEHICLE_SYSTEM_ID,
     check_signing_key,
+    check_vehicle_name,
     connect,
     mavlink,
     receive,
@@ -146,6 +155,7 @@ class EndpointStats:
     messages_out:     messages handed to the link.
     bad_packets:      undecodable input: garbage, bad CRC, truncated, unknown ids.
     ignored:          decoded but not for us (other target) or of a type we do not act on.
+    for_others:       of those, addressed to another system (another vehicle's).
     refused_unsigned: dropped by signing (unsigned or wrongly signed, not HEARTBEAT).
     errors:           exceptions while handling a message or sending (should stay 0).
     """
@@ -154,6 +164,7 @@ class EndpointStats:
     messages_out: int = 0
     bad_packets: int = 0
     ignored: int = 0
+    for_others: int = 0
     refused_unsigned: int = 0
     errors: int = 0
 
@@ -186,16 +197,24 @@ class VehicleEndpoint:
         signing_key: bytes | None = None,
         estimate_rate_hz: float = 10.0,
         clock: Callable[[], float] = time.monotonic,
+        system_id: int = VEHICLE_SYSTEM_ID,
+        name: str | None = None,
     ) -> None:
         if not (math.isfinite(estimate_rate_hz) and estimate_rate_hz > 0):
             raise ValueError("estimate_rate_hz must be a positive number")
+        if not (isinstance(system_id, int) and 1 <= system_id <= 254):
+            raise ValueError(f"a vehicle's system id is 1..254 (255 is the station's), "
+                             f"got {system_id!r}")
         key = check_signing_key(signing_key) if signing_key is not None else None
         self.vehicle = vehicle
         self.connection = connection
+        self.system_id = system_id
+        self.name = None if name is None else check_vehicle_name(name)
         self.estimate_period_s = 1.0 / estimate_rate_hz
         self.clock = clock  # wall time: what ``run`` paces the vehicle against
         self.stats = EndpointStats()
-        self.conn = connect(connection, VEHICLE_SYSTEM_ID, VEHICLE_COMPONENT_ID)
+        self._stations: dict[tuple[int, int], float] = {}  # a station's heartbeat, heard
+        self.conn = connect(connection, system_id, VEHICLE_COMPONENT_ID)
         self.signed = key is not None
         if key is not None:
             self.conn.setup_signing(key, sign_outgoing=True,
@@ -251,6 +270,8 @@ class VehicleEndpoint:
         changed = (excitation is None) != (self._excitation_sent is None) or (
             excitation is not None and excitation != self._excitation_sent)
         if self._due(t_s, self._next_heartbeat_s):
+            if self._next_heartbeat_s is None:
+                self.send_name()  # at boot, with the first heartbeat
             self._next_heartbeat_s = t_s + HEARTBEAT_PERIOD_S
             self.send_heartbeat()
             self.send_sys_status()
@@ -319,6 +340,24 @@ class VehicleEndpoint:
         status = mavlink.MAV_STATE_ACTIVE if armed else mavlink.MAV_STATE_STANDBY
         self._send(self.conn.mav.heartbeat_send, mavlink.MAV_TYPE_QUADROTOR,
                    mavlink.MAV_AUTOPILOT_GENERIC, base_mode, mode, status)
+
+    def send_name(self) -> None:
+        """STATUSTEXT (INFO) ``NAME <name>``, when the vehicle has a name."""
+        if self.name is not None:
+            self.send_statustext(VEHICLE_NAME_PREFIX + self.name, mavlink.MAV_SEVERITY_INFO)
+
+    def _station_heard(self, msg) -> None:
+        """A ground station's HEARTBEAT: one not heard lately hears the vehicle's name."""
+        if msg.type != mavlink.MAV_TYPE_GCS:
+            return
+        source = (msg.get_srcSystem(), msg.get_srcComponent())
+        now = self.clock()
+        last = self._stations.get(source)
+        self._stations[source] = now
+        if len(self._stations) > 16:  # bounded, whoever speaks
+            del self._stations[min(self._stations, key=self._stations.get)]
+        if last is None or now - last > NAME_REPEAT_SILENCE_S:
+            self.send_name()
 
     def note_idle(self, seconds: float) -> None:
         """``run`` slept this long waiting for the next tick (SYS_STATUS ``load``)."""
@@ -407,10 +446,15 @@ class VehicleEndpoint:
 
     def _handle(self, msg) -> None:
         kind = msg.get_type()
+        if kind == "HEARTBEAT":  # a station's heartbeat needs nothing but perhaps our name
+            self._station_heard(msg)
+            return
         handler = self._handlers.get(kind)
-        if handler is None or not _for_us(msg):
-            if kind != "HEARTBEAT":  # a station's heartbeat needs nothing from us
-                self.stats.ignored += 1
+        system = getattr(msg, "target_system", 0)
+        if system not in (0, self.system_id):
+            self.stats.for_others += 1
+        if handler is None or not _for_us(msg, self.system_id):
+            self.stats.ignored += 1
             return
         handler(self, msg)
 
@@ -613,12 +657,12 @@ class VehicleEndpoint:
             self.stats.errors += 1
 
 
-def _for_us(msg) -> bool:
+def _for_us(msg, system_id: int = VEHICLE_SYSTEM_ID) -> bool:
     """Whether ``msg`` is addressed to this vehicle's autopilot: its system (or every
     system, 0) and, where the message names one, its component (or every one, 0)."""
     system = getattr(msg, "target_system", 0)
     component = getattr(msg, "target_component", 0)
-    return system in (0, VEHICLE_SYSTEM_ID) and component in (0, VEHICLE_COMPONENT_ID)
+    return system in (0, system_id) and component in (0, VEHICLE_COMPONENT_ID)
 
 
 def run(
