@@ -8,6 +8,12 @@ Precedence, lowest first: the defaults below, the TOML file (``--config FILE``, 
 that value came from and what it does; ``gcs settings --toml`` prints a complete,
 commented file to start from.
 
+Two settings take several values: ``connect`` (the MAVLink connections) and
+``vehicles`` (the vehicles served, by system id, each optionally named). On the command
+line the flag is given once per value (``--connect A --connect B``, ``--vehicle 1=alpha
+--vehicle 2``), in the file as a TOML list (or one string), in the environment as one
+string with the values separated by spaces.
+
 Servers bind 127.0.0.1 unless told otherwise. The operator token is never printed;
 without one, ``gcs serve`` makes a fresh token and prints it once. Give it in a file
 (``operator_token_file``, readable by its owner only) or in ``GCS_OPERATOR_TOKEN``:
@@ -41,14 +47,51 @@ class Setting:
     kind: type
     help: str
     secret: bool = False
+    repeated: bool = False  # several values, kept separated by spaces
+    flag: str = ""  # the command-line flag, when not the name's
+
+    @property
+    def option(self) -> str:
+        return "--" + (self.flag or self.name.replace("_", "-"))
 
 
 class SettingsError(ValueError):
     """A bad settings file, variable or value (one clear line)."""
 
 
-def _setting(default: object, help: str, secret: bool = False):
-    return field(default=default, metadata={"help": help, "secret": secret})
+def _setting(default: object, help: str, secret: bool = False, repeated: bool = False,
+             flag: str = ""):
+    return field(default=default, metadata={"help": help, "secret": secret,
+                                            "repeated": repeated, "flag": flag})
+
+
+MAX_VEHICLES = 8
+"""The vehicles one station serves at most (each has its estimators and threads)."""
+
+
+def parse_vehicles(text: str) -> tuple[tuple[int, str | None], ...]:
+    """``"1=alpha 2 3=charlie"`` as ``((1, "alpha"), (2, None), (3, "charlie"))``;
+    SettingsError for a system id outside 1..254, a bad name, or one given twice."""
+    from gcs.contract.dialect import VEHICLE_NAME_PATTERN  # pymavlink: when needed
+
+    out: list[tuple[int, str | None]] = []
+    for item in text.split():
+        sysid_text, equals, name = item.partition("=")
+        try:
+            sysid = int(sysid_text)
+        except ValueError:
+            sysid = 0
+        if not 1 <= sysid <= 254:
+            raise SettingsError(f"vehicles: {item!r} is not SYSID or SYSID=NAME with a "
+                                "system id 1..254")
+        if equals and not VEHICLE_NAME_PATTERN.fullmatch(name):
+            raise SettingsError(f"vehicles: {item!r}: a name is 1-32 of A-Z a-z 0-9 . _ -")
+        if any(sysid == known for known, _ in out):
+            raise SettingsError(f"vehicles: system {sysid} is named twice")
+        out.append((sysid, name if equals else None))
+    if len(out) > MAX_VEHICLES:
+        raise SettingsError(f"vehicles: at most {MAX_VEHICLES} vehicles, got {len(out)}")
+    return tuple(out)
 
 
 @dataclass(frozen=True)
@@ -58,7 +101,13 @@ class Settings:
     connect: str = _setting(
         "udpin:127.0.0.1:14550",
         "MAVLink connection to the vehicle (pymavlink string: udpin:HOST:PORT, "
-        "udpout:HOST:PORT, tcp:HOST:PORT or a serial device)")
+        "udpout:HOST:PORT, tcp:HOST:PORT or a serial device); several (vehicles on "
+        "several radios or ports): one after another", repeated=True)
+    vehicles: str = _setting(
+        "", "the vehicles served, by MAVLink system id, each optionally named: 1=alpha "
+        "2=bravo (they may be on any of the connections); empty: the first vehicle heard "
+        "is served, as with one vehicle, and any other waits until an operator accepts it",
+        repeated=True, flag="vehicle")
     frame: str = _setting("plus", "vehicle frame: plus (the paper's) or x")
     rest_host: str = _setting("127.0.0.1", "address the REST API binds to")
     rest_port: int = _setting(8000, "REST API port (OpenAPI at /docs)")
@@ -102,6 +151,10 @@ class Settings:
         "", "MAVLink 2 signing secret, 64 hex characters; empty: signing off", secret=True)
 
     def __post_init__(self) -> None:
+        if not self.connect.split():
+            raise SettingsError("connect must name at least one MAVLink connection")
+        if self.vehicles:
+            parse_vehicles(self.vehicles)
         if self.actuator_mode not in ("identify", "fixed"):
             raise SettingsError(f"actuator_mode must be identify or fixed, got "
                                 f"{self.actuator_mode!r}")
@@ -152,6 +205,16 @@ class Settings:
                         "configured" if given["motor_lag_s"] else "default")
 
     @property
+    def connections(self) -> tuple[str, ...]:
+        """Every MAVLink connection given, in order (the first: the single vehicle's)."""
+        return tuple(self.connect.split())
+
+    @property
+    def vehicle_list(self) -> tuple[tuple[int, str | None], ...]:
+        """The vehicles named (``parse_vehicles``); empty: the first heard is served."""
+        return parse_vehicles(self.vehicles)
+
+    @property
     def signing_key_bytes(self) -> bytes | None:
         if not self.signing_key:
             return None
@@ -179,12 +242,18 @@ class Settings:
 
 _KINDS = {"str": str, "int": int, "float": float}
 SETTINGS: tuple[Setting, ...] = tuple(
-    Setting(f.name, f.default, _KINDS[f.type], f.metadata["help"], f.metadata["secret"])
+    Setting(f.name, f.default, _KINDS[f.type], f.metadata["help"], f.metadata["secret"],
+            f.metadata["repeated"], f.metadata["flag"])
     for f in fields(Settings))
 _BY_NAME = {s.name: s for s in SETTINGS}
 
 
 def _convert(setting: Setting, value: object, where: str) -> object:
+    if setting.repeated and isinstance(value, list):  # a TOML list, repeated flags
+        if not all(isinstance(v, str | int) and not isinstance(v, bool) for v in value):
+            raise SettingsError(f"{where}: {setting.name} must be a list of strings, "
+                                f"got {value!r}")
+        value = " ".join(str(v).strip() for v in value)
     try:
         if setting.kind is int and isinstance(value, bool):
             raise ValueError
@@ -203,9 +272,11 @@ def add_arguments(parser: argparse.ArgumentParser, names: tuple[str, ...] | None
                         help=f"settings file (TOML; default ${ENV_PREFIX}CONFIG or ./gcs.toml)")
     for s in SETTINGS:
         if names is None or s.name in names:
-            parser.add_argument("--" + s.name.replace("_", "-"), dest=s.name, default=None,
+            again = "; given once per value" if s.repeated else ""
+            parser.add_argument(s.option, dest=s.name, default=None,
+                                action="append" if s.repeated else "store",
                                 help=f"{s.help} (default {s.default!r}; env "
-                                     f"{ENV_PREFIX}{s.name.upper()})")
+                                     f"{ENV_PREFIX}{s.name.upper()}{again})")
 
 
 def load(args: argparse.Namespace | None = None,
@@ -231,7 +302,7 @@ def load(args: argparse.Namespace | None = None,
         for s in SETTINGS:
             given = getattr(args, s.name, None)
             if given is not None:
-                values[s.name] = _convert(s, given, "--" + s.name.replace("_", "-"))
+                values[s.name] = _convert(s, given, s.option)
                 origin[s.name] = "command line"
     return replace(Settings(), **values), origin
 
@@ -257,7 +328,7 @@ def secret_warnings(settings: Settings, origin: dict[str, str]) -> list[str]:
     out = []
     for s in SETTINGS:
         if s.secret and getattr(settings, s.name) and origin.get(s.name) == "command line":
-            flag = "--" + s.name.replace("_", "-")
+            flag = s.option
             better = ("operator_token_file or " if s.name == "operator_token" else "")
             out.append(f"{flag} on the command line is visible to every user of this "
                        f"machine (ps); use {better}{ENV_PREFIX}{s.name.upper()}")
@@ -295,7 +366,8 @@ def example_toml() -> str:
     out = ["# gcs station settings (every key optional; see `gcs settings`)", ""]
     for s in SETTINGS:
         out.append(f"# {s.help}")
-        out.append(f"# env {ENV_PREFIX}{s.name.upper()}, flag --{s.name.replace('_', '-')}")
+        out.append(f"# env {ENV_PREFIX}{s.name.upper()}, flag {s.option}"
+                   + (" (once per value; in this file, a list of strings)" if s.repeated else ""))
         value = s.default
         literal = f'"{value}"' if isinstance(value, str) else repr(value)
         out.append(f"{s.name} = {literal}")

@@ -105,13 +105,14 @@ from gcs.server import http_guard, schemas
 from gcs.server.auth import operator_dependency
 from gcs.server.docs import serve_docs_offline
 from gcs.server.schemas import ok
-from gcs.server.state import Refusal
+from gcs.server.state import ActionResult, Refusal
 from gcs.server.strict_json import finite_or_none, strict_json
 from gcs.ui.alarms import event_level, is_alarm
 from gcs.ui.export import archive_name
 from gcs.ui.verdicts import verdict_style_json
 
 if TYPE_CHECKING:
+    from gcs.server.roster import Roster
     from gcs.server.session import StationSession
 
 log = logging.getLogger(__name__)
@@ -361,35 +362,41 @@ def _action_response(result: Any) -> StrictJSONResponse:
     return StrictJSONResponse(doc, status_code=code)
 
 
-def _needs_confirmation(action: str, why: str, record: Callable[[], Any]) -> StrictJSONResponse:
-    """428 with an ActionResult-shaped body. ``record()`` hands the unconfirmed request
-    to the session (``confirm=False``), which refuses it too and writes it to the
-    operator log, so every attempt is on record; whatever it answers, nothing was
-    confirmed and the answer stays 428."""
+def _needs_confirmation(action: str, why: str, record: Callable[[], Any],
+                        session: Any = None) -> StrictJSONResponse:
+    """428 with an ActionResult-shaped body (naming the session's vehicle, when it
+    says). ``record()`` hands the unconfirmed request to the session
+    (``confirm=False``), which refuses it too and writes it to the operator log, so
+    every attempt is on record; whatever it answers, nothing was confirmed and the
+    answer stays 428."""
     try:
         record()
     except Exception:  # the audit trail failed; the refusal stands regardless
         log.exception("recording an unconfirmed %s failed", action)
-    return StrictJSONResponse(
-        {"ok": False, "action": action,
-         "message": f"{CONFIRMATION_REQUIRED}: {why}; resend with \"confirm\": true",
-         "detail": {}, "refusal": Refusal.UNCONFIRMED.value},
-        status_code=428,
-    )
+    doc = {"ok": False, "action": action,
+           "message": f"{CONFIRMATION_REQUIRED}: {why}; resend with \"confirm\": true",
+           "detail": {}, "refusal": Refusal.UNCONFIRMED.value}
+    identity = getattr(session, "identity", None)
+    if callable(identity):
+        doc["vehicle"] = strict_json(identity())
+    return StrictJSONResponse(doc, status_code=428)
 
 
 # -- the app -------------------------------------------------------------------------------
 def create_app(session: StationSession, operator_token: str, *, hosts: Iterable[str] = (),
                limits: http_guard.GuardLimits | None = None,
                limiter: http_guard.FailureLimiter | None = None,
-               extensions: Iterable[Callable[[FastAPI, APIRouter], None]] = ()) -> FastAPI:
+               extensions: Iterable[Callable[[FastAPI, APIRouter], None]] = (),
+               roster: Roster | None = None) -> FastAPI:
     """The REST app over ``session``; ``operator_token`` unlocks the action routes.
 
     ``hosts``: names the server answers to besides the loopback ones (the configured REST
     host); ``limits``: the guards' thresholds (``gcs.server.http_guard``); ``limiter``:
     the wrong-token lockout shared with the dashboard (else one of ``limits``);
     ``extensions``: each called with the app and the operator router (routes added to
-    the router need the token, as the actions do: the test card's). Raises
+    the router need the token, as the actions do: the test card's); ``roster``: the
+    vehicles the station serves (``gcs.server.roster``): ``/api/vehicles`` and each
+    one's routes under ``/api/vehicles/{sysid}``, ``session`` being its primary. Raises
     ValueError for a weak token (``gcs.server.auth.check_token_strength``).
     """
     require_operator = operator_dependency(operator_token)
@@ -398,61 +405,198 @@ def create_app(session: StationSession, operator_token: str, *, hosts: Iterable[
                   responses=http_guard.open_responses(limits),
                   description=API_NOTES)
     app.state.session = session
+    app.state.roster = roster
     serve_docs_offline(app)
 
-    # -- open, read-only views -----------------------------------------------------------
-    @app.get("/api/health", summary="Is the station up, and how is the link?",
-             response_model=None,
+    async def primary() -> Any:
+        """The session the routes without a vehicle mean."""
+        return session
+
+    async def primary_to_act(request: Request) -> Any:
+        """The same, for an action: refused (and on the primary's log) while several
+        vehicles are served: an action names its vehicle (``/api/vehicles/{sysid}/...``)."""
+        served = roster.served() if roster is not None else ()
+        if len(served) > 1:
+            action = request.url.path.partition("/api/")[2]
+            refused = NotServed(409, "several", ActionResult(
+                False, action, f"{len(served)} vehicles are served ("
+                + ", ".join(v.label() for v in served) + f"): name the vehicle, POST "
+                f"/api/vehicles/{{sysid}}/{action}; nothing was sent", {}, Refusal.INVALID))
+            session.note_operator(who_of(request), action, refused.result.message,
+                                  {"path": request.url.path}, vehicle={"sysid": None, "name": None})
+            raise refused
+        return session
+
+    _add_views(app, "/api", primary)
+    actions = APIRouter(prefix="/api", dependencies=[Depends(require_operator),
+                                                     Depends(operator_name)],
+                        responses={**http_guard.operator_responses(limits),
+                                   **_ACTION_RESPONSES}, tags=["operator actions"])
+
+    def wrong_token(address: str, what: str, lock_s: float) -> None:
+        note = getattr(session, "note_operator", None)
+        if note is not None:
+            locked = f"; address locked out for {lock_s:.0f} s" if lock_s else ""
+            note(f"rest:{address}", "operator token", f"wrong operator token ({what}){locked}",
+                 {"request": what})
+
+    app.state.guard = http_guard.install(app, operator_token, hosts, protected=actions.routes,
+                                         limits=limits, limiter=limiter,
+                                         on_wrong_token=wrong_token)
+    _add_actions(actions, "", primary_to_act)
+    app.add_exception_handler(NotServed, _not_served)
+    if roster is not None:
+        _add_vehicles(app, actions, roster, session)
+    for extend in extensions:
+        extend(app, actions)
+    app.include_router(actions)
+    return app
+
+
+# -- several vehicles (gcs.server.roster) --------------------------------------------------
+class NotServed(Exception):
+    """A request for a vehicle the station does not serve: 404 (never heard) or 409
+    (waiting for acceptance; several served and none named), with an ActionResult-shaped
+    body naming the vehicle; a view's body says it in ``detail``."""
+
+    def __init__(self, status: int, why: str, result: ActionResult) -> None:
+        super().__init__(result.message)
+        self.status, self.why, self.result = status, why, result
+
+
+async def _not_served(_request: Request, exc: Exception) -> StrictJSONResponse:
+    assert isinstance(exc, NotServed)
+    doc = strict_json(exc.result)
+    doc["detail"] = {"vehicle": exc.why, "text": exc.result.message}
+    if doc.get("vehicle") is None:
+        doc.pop("vehicle", None)
+    return StrictJSONResponse(doc, status_code=exc.status)
+
+
+class AcceptRequest(_Body):
+    confirm: bool = Field(False, description="must be true: the vehicle gets a session and "
+                                             "the operator's actions")
+    name: str | None = Field(None, pattern=r"^[A-Za-z0-9._-]{1,32}$",
+                             description="the operator's name for it (default: the name it "
+                                         "says it has, if any)")
+
+
+def _add_vehicles(app: FastAPI, actions: APIRouter, roster: Roster, session: Any) -> None:
+    """``GET /api/vehicles``, each vehicle's views and actions under
+    ``/api/vehicles/{sysid}`` (the same routes as the primary's), and accepting one."""
+
+    def vehicle(sysid: int, action: str = "") -> Any:
+        """The session of system ``sysid``; NotServed for one not served."""
+        served = roster.find(sysid)
+        if served is not None:
+            return served.session
+        waiting, others = roster.waiting()
+        heard = next((w for w in (*waiting, *others) if w["sysid"] == sysid), None)
+        if heard is None:
+            raise NotServed(404, "unknown", ActionResult(
+                False, action, f"system {sysid} is not served and has not been heard on "
+                "any connection; nothing was sent", {}, Refusal.INVALID,
+                {"sysid": sysid, "name": None}))
+        raise NotServed(409, "waiting", ActionResult(
+            False, action, f"system {sysid} is waiting for acceptance: it has no session "
+            f"and gets no action until an operator accepts it (POST /api/vehicles/{sysid}/"
+            "accept); nothing was sent", {}, Refusal.INVALID,
+            {"sysid": sysid, "name": heard["says"]["name"]}))
+
+    async def to_view(sysid: Annotated[int, PathParam(ge=1, le=255)]) -> Any:
+        return vehicle(sysid)
+
+    async def to_act(sysid: Annotated[int, PathParam(ge=1, le=255)],
+                     request: Request) -> Any:
+        action = request.url.path.partition(f"/vehicles/{sysid}/")[2]
+        try:
+            return vehicle(sysid, action)
+        except NotServed as refused:  # on record (the primary's log), then refused
+            primary = roster.primary
+            if primary is not None:
+                primary.session.note_operator(who_of(request), action,
+                                              refused.result.message,
+                                              {"path": request.url.path},
+                                              vehicle=refused.result.vehicle)
+            raise
+
+    @app.get("/api/vehicles", summary="Every vehicle's status at a glance, and those waiting",
+             tags=["vehicles"], response_model=None,
+             responses={**ok(schemas.VehiclesDoc, "served, waiting, other systems"),
+                        **_SESSION_FAILED})
+    def vehicles() -> dict[str, Any]:
+        return strict_json(_call("vehicles", roster.status))
+
+    _add_views(app, "/api/vehicles/{sysid}", to_view, tags=["vehicles"])
+    _add_actions(actions, "/vehicles/{sysid}", to_act, tags=["vehicles"])
+
+    @actions.post("/vehicles/{sysid}/accept", tags=["vehicles"],
+                  summary="Accept a waiting vehicle: its own session and actions (confirm)",
+                  responses={**ok(schemas.ActionResultDoc, "accepted"), **_NEEDS_CONFIRM})
+    def accept(sysid: Annotated[int, PathParam(ge=1, le=255)], body: AcceptRequest,
+               request: Request) -> StrictJSONResponse:
+        return _action_response(_call("accept", roster.accept, sysid, who_of(request),
+                                      body.confirm, body.name))
+
+
+# -- the routes of one vehicle, mounted for the primary and for each vehicle ---------------
+def _add_views(app: FastAPI, prefix: str, resolve: Callable[..., Any],
+               tags: list[str] | None = None) -> None:
+    """The open, read-only views of the session ``resolve`` gives (a dependency)."""
+    session_of = Depends(resolve)  # (a default: the annotations are strings here)
+    published: dict[int, tuple[Any, bytes]] = {}  # per session: the snapshot encoded
+
+    @app.get(f"{prefix}/health", summary="Is the station up, and how is the link?",
+             response_model=None, tags=tags,
              responses={**ok(schemas.HealthDoc, "up, degraded or lost, and why"),
                         **_SESSION_FAILED})
-    def health() -> dict[str, Any]:
+    def health(session: Any = session_of) -> dict[str, Any]:
         snap = _call("snapshot", session.snapshot)
         return {"status": snap.health, "link": link_json(snap.link),
                 "recording": recording_json(snap.recording_status),
                 "problems": [*snap.link.problems, *snap.problems]}
 
-    published: list[tuple[Any, bytes]] = [(None, b"")]
-
-    @app.get("/api/state", summary="The live snapshot: attitude, estimates, events",
-             response_model=None,
+    @app.get(f"{prefix}/state", summary="The live snapshot: attitude, estimates, events",
+             response_model=None, tags=tags,
              responses={**ok(schemas.StateDoc, "the live snapshot"), **_SESSION_FAILED})
-    async def state() -> Response:
+    async def state(session: Any = session_of) -> Response:
         # One encoding per published snapshot (25 a second), however many clients poll:
         # building and encoding the document was most of a request's time. Taking the
         # published snapshot never waits, so this runs on the event loop, not a thread.
         snap = _call("snapshot", session.snapshot)
-        last, body = published[0]
+        last, body = published.get(id(session), (None, b""))
         if last is not snap:
             body = JSONResponse(snapshot_json(snap)).body
-            published[0] = (snap, body)
+            published[id(session)] = (snap, body)
         return Response(body, media_type="application/json")
 
-    @app.get("/api/history", summary="Estimate histories over the last seconds",
-             response_model=None,
+    @app.get(f"{prefix}/history", summary="Estimate histories over the last seconds",
+             response_model=None, tags=tags,
              responses={**ok(schemas.HistoryDoc, "t and each source's terms and sigmas"),
                         **_SESSION_FAILED})
-    def history(seconds: Annotated[float, Query(gt=0, le=24 * 3600)] = 60.0) -> Any:
+    def history(seconds: Annotated[float, Query(gt=0, le=24 * 3600)] = 60.0,
+                session: Any = session_of) -> Any:
         """Bounded: the session keeps a window, older history is on disk
         (docs/architecture.md §7)."""
         return strict_json(_call("history", session.history, seconds))
 
-    @app.get("/api/events", summary="Change events and the operator log",
-             response_model=None,
+    @app.get(f"{prefix}/events", summary="Change events and the operator log",
+             response_model=None, tags=tags,
              responses={**ok(schemas.EventsDoc, "alarms, operator log, notices"),
                         **_SESSION_FAILED})
-    def events() -> dict[str, Any]:
+    def events(session: Any = session_of) -> dict[str, Any]:
         snap = _call("snapshot", session.snapshot)
         operator = _call("operator_log", session.operator_log)
         return {"changes": [event_json(e) for e in snap.events],
                 "operator": strict_json(list(operator)),
                 "notices": strict_json(list(snap.notices))}
 
-    @app.get("/api/push/plan", summary="A push plan to review (id, rows with ±2σ, flags)",
-             response_model=None,
+    @app.get(f"{prefix}/push/plan", summary="A push plan to review (id, rows with ±2σ, flags)",
+             response_model=None, tags=tags,
              responses={**ok(schemas.PlanDoc, "the plan: review it, then push its id"),
                         409: {"description": "that source has no estimate yet"},
                         **_SESSION_FAILED})
-    def push_plan(source: Source = "station") -> dict[str, Any]:
+    def push_plan(source: Source = "station", session: Any = session_of) -> dict[str, Any]:
         try:
             plan = session.plan_push(source)
         except ValueError as exc:  # no trusted estimate from that source: not a failure
@@ -467,74 +611,75 @@ def create_app(session: StationSession, operator_token: str, *, hosts: Iterable[
             out["two_sigma"] = finite_or_none(2.0 * row.sigma)
         return doc
 
-    # -- operator actions ----------------------------------------------------------------
-    actions = APIRouter(prefix="/api", dependencies=[Depends(require_operator),
-                                                     Depends(operator_name)],
-                        responses={**http_guard.operator_responses(limits),
-                                   **_ACTION_RESPONSES}, tags=["operator actions"])
-    def wrong_token(address: str, what: str, lock_s: float) -> None:
-        note = getattr(session, "note_operator", None)
-        if note is not None:
-            locked = f"; address locked out for {lock_s:.0f} s" if lock_s else ""
-            note(f"rest:{address}", "operator token", f"wrong operator token ({what}){locked}",
-                 {"request": what})
 
-    app.state.guard = http_guard.install(app, operator_token, hosts, protected=actions.routes,
-                                         limits=limits, limiter=limiter,
-                                         on_wrong_token=wrong_token)
+def _add_actions(actions: APIRouter, prefix: str, resolve: Callable[..., Any],
+                 tags: list[str] | None = None) -> None:
+    """The operator actions on the session ``resolve`` gives (a dependency that refuses
+    a vehicle not served), on the operator router."""
+    session_of = Depends(resolve)  # (a default: the annotations are strings here)
     done = ok(schemas.ActionResultDoc, "done: what the vehicle confirmed")
+    extra = {"tags": tags} if tags else {}
 
-    @actions.post("/excitation", summary="Switch the multisine excitation on or off",
-                  responses=done)
-    def excitation(body: ExcitationRequest, request: Request) -> StrictJSONResponse:
+    @actions.post(f"{prefix}/excitation", summary="Switch the multisine excitation on or off",
+                  responses=done, **extra)
+    def excitation(body: ExcitationRequest, request: Request,
+                   session: Any = session_of) -> StrictJSONResponse:
         return _action_response(
             _call("set_excitation", session.set_excitation, body.on, who=who_of(request)))
 
-    @actions.post("/fault", summary="Inject a test fault: cut one motor (dangerous)",
-                  responses={**done, **_NEEDS_CONFIRM})
-    def fault(body: FaultRequest, request: Request) -> StrictJSONResponse:
+    @actions.post(f"{prefix}/fault", summary="Inject a test fault: cut one motor (dangerous)",
+                  responses={**done, **_NEEDS_CONFIRM}, **extra)
+    def fault(body: FaultRequest, request: Request,
+              session: Any = session_of) -> StrictJSONResponse:
         if not body.confirm:
             return _needs_confirmation("fault", f"cutting motor {body.motor}", lambda: (
-                session.inject_fault(body.motor, who=who_of(request), confirm=False)))
+                session.inject_fault(body.motor, who=who_of(request), confirm=False)),
+                session)
         return _action_response(_call("inject_fault", session.inject_fault, body.motor,
                                       who=who_of(request), confirm=True))
 
-    @actions.post("/fault/clear", summary="Clear an injected fault", responses=done)
-    def fault_clear(request: Request) -> StrictJSONResponse:
+    @actions.post(f"{prefix}/fault/clear", summary="Clear an injected fault", responses=done,
+                  **extra)
+    def fault_clear(request: Request, session: Any = session_of) -> StrictJSONResponse:
         return _action_response(_call("clear_fault", session.clear_fault, who=who_of(request)))
 
-    @actions.post("/push", summary="Push a reviewed plan to the onboard NDI (dangerous)",
-                  responses={**done, **_NEEDS_CONFIRM})
-    def push(body: PushRequest, request: Request) -> StrictJSONResponse:
+    @actions.post(f"{prefix}/push", summary="Push a reviewed plan to the onboard NDI (dangerous)",
+                  responses={**done, **_NEEDS_CONFIRM}, **extra)
+    def push(body: PushRequest, request: Request,
+             session: Any = session_of) -> StrictJSONResponse:
         if not body.confirm:
             return _needs_confirmation(
                 "push", f"pushing plan {body.plan} to the NDI", lambda: (
                     session.push_plan(body.plan, who=who_of(request), confirm=False,
-                                      include=tuple(body.include))))
+                                      include=tuple(body.include))), session)
         return _action_response(_call("push_plan", session.push_plan, body.plan,
                                       who=who_of(request), confirm=True,
                                       include=tuple(body.include)))
 
-    @actions.post("/adaptive", summary="Onboard estimates into the NDI on/off (FTR_ADAPT)",
-                  responses={**done, **_NEEDS_CONFIRM})
-    def adaptive(body: AdaptiveRequest, request: Request) -> StrictJSONResponse:
+    @actions.post(f"{prefix}/adaptive",
+                  summary="Onboard estimates into the NDI on/off (FTR_ADAPT)",
+                  responses={**done, **_NEEDS_CONFIRM}, **extra)
+    def adaptive(body: AdaptiveRequest, request: Request,
+                 session: Any = session_of) -> StrictJSONResponse:
         if body.on and not body.confirm:
             return _needs_confirmation("adaptive", "turning adaptive mode on", lambda: (
-                session.set_adaptive(True, who=who_of(request), confirm=False)))
+                session.set_adaptive(True, who=who_of(request), confirm=False)), session)
         return _action_response(_call("set_adaptive", session.set_adaptive, body.on,
                                       who=who_of(request), confirm=body.confirm))
 
-    @actions.post("/events/{event_id}/acknowledge", summary="Acknowledge a change event",
-                  responses={**done, 409: {"description": "no change event with that id"}})
-    def acknowledge(event_id: Annotated[int, PathParam(ge=0)], request: Request
-                    ) -> StrictJSONResponse:
+    @actions.post(f"{prefix}/events/{{event_id}}/acknowledge",
+                  summary="Acknowledge a change event",
+                  responses={**done, 409: {"description": "no change event with that id"}},
+                  **extra)
+    def acknowledge(event_id: Annotated[int, PathParam(ge=0)], request: Request,
+                    session: Any = session_of) -> StrictJSONResponse:
         return _action_response(_call("acknowledge_event", session.acknowledge_event,
                                       event_id, who=who_of(request)))
 
-    @actions.post("/export", summary="Download the session archive (.zip)",
+    @actions.post(f"{prefix}/export", summary="Download the session archive (.zip)",
                   response_class=FileResponse,
-                  responses={200: {"content": {"application/zip": {}}}})
-    def export() -> FileResponse:
+                  responses={200: {"content": {"application/zip": {}}}}, **extra)
+    def export(session: Any = session_of) -> FileResponse:
         folder = Path(tempfile.mkdtemp(prefix="gcs-export-"))
         cleanup = BackgroundTask(shutil.rmtree, folder, ignore_errors=True)
         name = archive_name(session=session)  # after the session, as the dashboard names it
@@ -550,11 +695,6 @@ def create_app(session: StationSession, operator_token: str, *, hosts: Iterable[
         # chose to keep elsewhere stays where it is
         return FileResponse(path, media_type="application/zip", filename=path.name,
                             background=cleanup)
-
-    for extend in extensions:
-        extend(app, actions)
-    app.include_router(actions)
-    return app
 
 
 # -- serving -------------------------------------------------------------------------------

@@ -176,14 +176,74 @@ class PlanDoc(_Doc):
     problems: list[str]
 
 
+class VehicleIdDoc(_Doc):
+    """Which vehicle: its MAVLink system id and name (the operator's, else what it says)."""
+
+    sysid: int
+    name: str | None
+
+
 class ActionResultDoc(_Doc):
-    """What came of an operator action."""
+    """What came of an operator action, and which vehicle it was for."""
 
     ok: bool
     action: str
     message: str
     detail: dict[str, Any]
     refusal: Literal["unconfirmed", "invalid", "refused", "failed"] | None
+    vehicle: VehicleIdDoc | None = None
+
+
+class VehicleDoc(_Doc):
+    """One served vehicle at a glance."""
+
+    sysid: int
+    name: str | None
+    said_name: str | None = Field(description="the name the vehicle says it has")
+    primary: bool = Field(description="the one the routes without a vehicle mean, and "
+                                      "the dashboard shows")
+    served: str = Field(description="elected, listed, or accepted by whom and when")
+    connection: str
+    address: str | None
+    link: Literal["up", "degraded", "lost"]
+    link_text: str
+    health: str
+    armed: bool | None
+    mode: str | None
+    vehicle_time_s: Num
+    samples: int
+    verdicts: dict[str, dict[str, str | None]] = Field(
+        description="per source (station, onboard), per axis: the verdict's word")
+    usable_axes: str
+    problems: list[str]
+    recording: str | None
+    recording_text: str | None
+
+
+class WaitingDoc(_Doc):
+    """A system heard and not served: what it says it is, where it is, what it sent."""
+
+    sysid: int
+    component: int
+    says: dict[str, str | None] = Field(description="type, autopilot, name")
+    address: str | None
+    connection: str
+    messages: int
+    heartbeats: int
+    telemetry: int
+    last_heard_s: Num
+
+
+class VehiclesDoc(_Doc):
+    """Every vehicle served, those waiting for an operator to accept them, and the
+    other systems heard (not vehicles)."""
+
+    vehicles: list[VehicleDoc]
+    waiting: list[WaitingDoc]
+    other_systems: list[WaitingDoc]
+    connections: list[str]
+    listed: bool = Field(description="whether the settings list the vehicles served")
+    max_vehicles: int
 
 
 HistoryDoc = dict[str, list[Num]]

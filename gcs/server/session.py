@@ -429,13 +429,16 @@ class StationSession:
         return self._named(self.actions.acknowledge(event_id, who, self.events.acknowledge))
 
     def note_operator(self, who: str, action: str, message: str, request: dict | None = None,
-                      refusal: Refusal = Refusal.INVALID) -> None:
+                      refusal: Refusal | None = Refusal.INVALID,
+                      vehicle: dict | None = None) -> None:
         """Put an attempt that sent nothing on the operator log (and the recording):
-        a wrong operator token, a push plan left to expire unconfirmed."""
+        a wrong operator token, a push plan left to expire unconfirmed; with no
+        ``refusal``, what an operator did at the station that sent nothing (accepted
+        this vehicle). ``vehicle``: another vehicle it was about (default this one)."""
         snap = self._snapshot
         self._record_operator(OperatorEvent(
-            self._clock(), who, action, dict(request or {}), False, message, refusal,
-            None if snap is None else snap.vehicle_time_s))
+            self._clock(), who, action, dict(request or {}), refusal is None, message,
+            refusal, None if snap is None else snap.vehicle_time_s, vehicle))
 
     def export(self, path: str | Path) -> Path:
         """Zip the recording with a report and a figure; returns the archive's path."""

@@ -1,8 +1,17 @@
-"""The whole station for one vehicle: MAVLink link, session, REST API and dashboard,
-started and stopped together (``gcs serve``; ``gcs demo`` adds the simulated vehicle).
+"""The whole station: MAVLink connections, one session per vehicle served, REST API and
+dashboard, started and stopped together (``gcs serve``; ``gcs demo`` adds the simulated
+vehicle).
 
-Each session records into its own folder under ``record_dir`` (named by its UTC start
-time). The operator token comes from the settings (``operator_token``, its file or
+Each connection given (``connect``) is one ``Transport``; the vehicles served on them
+are the ``Roster``'s (``gcs.server.roster``: the first heard, as for a single vehicle,
+or those the settings list, and any an operator accepts). ``link`` and ``session`` are
+the primary vehicle's: the one the dashboard shows, the test cards fly and the REST
+routes without a vehicle mean. The REST API serves every vehicle
+(``/api/vehicles/{sysid}/...``).
+
+Each station run records into its own folder under ``record_dir`` (named by its UTC
+start time): the primary's session, and each other vehicle's in ``vehicle-<sysid>/``
+inside it. The operator token comes from the settings (``operator_token``, its file or
 the environment); without one a fresh token is made for this run and shown once to
 whoever started the station. The REST API and the dashboard share one wrong-token
 lockout (``gcs.server.http_guard.FailureLimiter``). The test cards' default is the card
@@ -23,10 +32,11 @@ from pathlib import Path
 from gcs.server.app import bound_address, create_app, serve
 from gcs.server.app import stop as stop_rest
 from gcs.server.auth import new_token
+from gcs.server.roster import Roster
 from gcs.server.session import StationSession
 from gcs.server.state import Notice, clock_text
 from gcs.settings import Settings
-from gcs.telemetry.link import Link
+from gcs.telemetry.link import Link, Transport
 
 
 class Station:
@@ -43,8 +53,10 @@ class Station:
         self.token = given or new_token()
         self.token_generated = not given
         self._with_dashboard = dashboard
-        self.link: Link | None = None
-        self.session: StationSession | None = None
+        self.transports: list[Transport] = []
+        self.roster: Roster | None = None
+        self.link: Link | None = None  # the primary vehicle's
+        self.session: StationSession | None = None  # the primary vehicle's
         self.cards = None  # the test cards (gcs.card.service.CardService)
         self.dashboard = None
         self._rest = None
@@ -55,18 +67,14 @@ class Station:
         s = self.settings
         stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
         self.record_dir = Path(s.record_dir) / stamp
-        self.link = Link(s.connect, signing_key=s.signing_key_bytes).start()
         try:
-            self.session = StationSession(
-                self.link, frame=s.frame, record_dir=self.record_dir,
-                publish_rate_hz=s.publish_rate_hz, estimate_rate_hz=s.estimate_rate_hz,
-                action_timeout_s=s.action_timeout_s, actuator=s.actuator(self.origin),
-                actuator_mode=s.actuator_mode,
-                record_min_free_mb=s.record_min_free_mb,
-            )
-            if self._say is not None:
-                self.session.subscribe_notices(self._tell)
-            self.session.start()
+            for connection in s.connections:
+                self.transports.append(
+                    Transport(connection, signing_key=s.signing_key_bytes).start())
+            self.roster = Roster(self.transports, self._make_session,
+                                 vehicles=s.vehicle_list, record_dir=self.record_dir).start()
+            primary = self.roster.primary
+            self.link, self.session = primary.link, primary.session
             from gcs.card.card import DEFAULT_CARD, load_card
             from gcs.card.rest import card_routes
             from gcs.card.service import CardService
@@ -78,7 +86,8 @@ class Station:
             # one wrong-token lockout for the REST API and the dashboard
             self.limiter = FailureLimiter()
             app = create_app(self.session, self.token, hosts=(s.rest_host,),
-                             limiter=self.limiter, extensions=(card_routes(self.cards),))
+                             limiter=self.limiter, extensions=(card_routes(self.cards),),
+                             roster=self.roster)
             self._rest = serve(app, s.rest_host, s.rest_port)
             if self._with_dashboard:
                 from gcs.ui.dashboard import Dashboard
@@ -92,8 +101,29 @@ class Station:
             raise
         return self
 
-    def _tell(self, notice: Notice) -> None:
-        self._say(f"{clock_text(notice.wall_time_s)} {notice.text}")
+    def _make_session(self, link: Link, record_dir: Path | None, name: str | None,
+                      primary: bool) -> StationSession:
+        """A started session for one vehicle, with the station's settings. Its notices
+        on the console name the vehicle, but for a single one elected as always."""
+        s = self.settings
+        session = StationSession(
+            link, frame=s.frame, record_dir=record_dir,
+            publish_rate_hz=s.publish_rate_hz, estimate_rate_hz=s.estimate_rate_hz,
+            action_timeout_s=s.action_timeout_s, actuator=s.actuator(self.origin),
+            actuator_mode=s.actuator_mode, record_min_free_mb=s.record_min_free_mb,
+            vehicle_name=name)
+        if self._say is not None:
+            named = not primary or bool(s.vehicles)
+            session.subscribe_notices(lambda notice: self._tell(
+                notice, session.identity() if named else None))
+        return session.start()
+
+    def _tell(self, notice: Notice, vehicle: dict | None = None) -> None:
+        who = ""
+        if vehicle is not None:
+            who = f"vehicle {vehicle['sysid']}" + (
+                f" ({vehicle['name']})" if vehicle["name"] else "") + ": "
+        self._say(f"{clock_text(notice.wall_time_s)} {who}{notice.text}")
 
     def urls(self) -> dict[str, str]:
         out = {}
@@ -125,12 +155,13 @@ class Station:
         if self.cards is not None:
             self.cards.close()
             self.cards = None
-        if self.session is not None:
-            self.session.stop(reason)
-            self.session = None
-        if self.link is not None:
-            self.link.stop()
-            self.link = None
+        if self.roster is not None:
+            self.roster.stop(reason)
+            self.roster = None
+        self.session = self.link = None
+        for transport in self.transports:
+            transport.stop()
+        self.transports = []
 
     def __enter__(self) -> Station:
         return self.start()

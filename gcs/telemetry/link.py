@@ -112,6 +112,7 @@ from __future__ import annotations
 
 import math
 import os
+import socket
 import threading
 import time
 from collections import deque
@@ -171,6 +172,10 @@ DEGRADED_RATE = 0.8
 """An IMU stream below this fraction of nominal is a degraded link."""
 DEGRADED_LOSS_PERCENT = 5.0
 LINK_EVENT_KINDS = ("lost", "restored", "device lost", "device reopened")
+UDP_RECEIVE_BYTES = 4 << 20
+"""The receive buffer asked for on a UDP connection (the kernel caps it at
+``net.core.rmem_max``): the default 208 kB holds ~0.2 s of three vehicles' telemetry
+at 2x real time, the time a busy interpreter may leave the receive thread waiting."""
 DEVICE_CHECK_S = 1.0
 """While nothing arrives, a serial link checks this often that its device is still there."""
 
@@ -361,6 +366,11 @@ class Transport:
         conn.mav.robust_parsing = True  # bad bytes come back as BAD_DATA, never raise
         track_senders(conn)
         address_sends(conn)
+        if isinstance(getattr(conn, "port", None), socket.socket) and self.serial is None:
+            try:  # room for a few seconds of several vehicles while this thread waits
+                conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BYTES)
+            except OSError:  # the system's limit: its default then
+                pass
         if self._signing_key is not None:
             conn.setup_signing(self._signing_key, sign_outgoing=True,
                                allow_unsigned_callback=_refuse_unsigned)
