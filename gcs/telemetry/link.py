@@ -5,10 +5,29 @@ reply to whoever spoke) as the station (sysid 255, compid 190), and hands every 
 the vehicle sends to its subscribers. ``SampleFeed`` is one such subscriber: it turns
 HIGHRES_IMU + SERVO_OUTPUT_RAW into time-ordered ``Sample`` s for the estimators.
 
+One connection, several vehicles
+--------------------------------
+The connection itself is a ``Transport``: the pymavlink connection, its two threads,
+what cannot be told per vehicle (bad packets, signing, a serial device) and the table of
+every system heard on it (``systems``: what each says it is and is called, where it
+speaks from, how much it sent). A ``Link`` made from a connection string owns its
+transport, as a single vehicle's link always has. Several vehicles on one connection
+(one UDP port, one radio) are several ``Link`` s on one shared ``Transport``, each
+pinned to its vehicle's system id (``Link(transport, vehicle_system=2)``); a link on
+several transports (a vehicle that may be on any of the station's radios) is bound to
+the first on which its vehicle speaks. Each link keeps everything of its own vehicle:
+subscribers, heartbeat and link events, sequence numbers and loss, rates, reboots,
+senders. On a UDP port several vehicles share (``udpin``), a link sends to its
+vehicle's own address only (pymavlink would write to every sender: a command for one
+vehicle would reach them all); before its vehicle spoke there is nobody to send to and
+nothing goes. The station's HEARTBEAT goes to every peer of a connection and is in
+every link's sent messages (each vehicle's tlog records it).
+
 Threading model
 ---------------
-``start()`` starts two daemon threads; ``stop()`` (or leaving the ``with`` block) sets
-an event, joins both (each wakes within ~50 ms) and closes the connection.
+``start()`` starts two daemon threads (a shared link: its transport's, started by its
+owner); ``stop()`` (or leaving the ``with`` block) sets an event, joins both (each
+wakes within ~50 ms) and closes the connection.
 
 - The receive thread reads and decodes one message at a time (non-blocking
   ``recv_msg``), and waits in ``select`` (at most ``poll_s``) when there is none. For
@@ -51,8 +70,10 @@ MAV_AUTOPILOT_INVALID) and that streams telemetry (``TELEMETRY_TO_ADOPT`` rate o
 attitude messages), or the contract's system 1 at its first vehicle HEARTBEAT. Until
 then the vehicle is the contract's (1, 1). A stray heartbeat from another system
 therefore locks nobody out; if the chosen vehicle falls silent for
-``REELECT_AFTER_S`` and another system qualifies, that one is chosen. Other systems
-are listed (``systems``: what each is and how much it sent), never delivered.
+``REELECT_AFTER_S`` and another system qualifies, that one is chosen; a system another
+link on the transport claims is never chosen, and ``pin()`` keeps the one chosen (a
+second vehicle is served beside it). Other systems are listed (``systems``: what each
+is and how much it sent), never delivered.
 
 Subscribers get every decoded message whose source system is the vehicle's. Packets
 that do not decode (bad prefix, bad CRC, bad length: pymavlink's BAD_DATA), messages
@@ -62,7 +83,9 @@ memory stays bounded whatever arrives.
 
 Two senders with the vehicle's id (two UDP addresses speaking as the same system
 within ``CONFLICT_WINDOW_S``) are flagged in ``conflict``: the station cannot tell
-whose telemetry it reads, and its answers go to whichever spoke last.
+whose telemetry it reads, and its answers go to whichever spoke last. So is the
+vehicle's id heard on another of the link's transports than the one it is bound to
+(those messages are not delivered).
 
 What health means (``LinkHealth``)
 ----------------------------------
@@ -902,9 +925,7 @@ class Link:
         if not self.running:
             raise RuntimeError("the link is not running")
         transport = self._bound
-        if transport is None:  # not heard yet on any of its connections
-            with self._state_lock:
-                self._not_sent += 1
+        if transport is None:  # not heard yet on any of its connections: nobody to send to
             return
         address = None
         if transport.shared_by_senders:
