@@ -383,9 +383,20 @@ def _add_serve_command(sub: argparse._SubParsersAction) -> None:
         if settings is None:
             return 2
         return _run_station(settings, args, "serve", not args.no_dashboard,
-                            f"vehicle on {settings.connect}")
+                            _vehicles_text(settings))
 
     serve.set_defaults(handler=run)
+
+
+def _vehicles_text(settings) -> str:
+    """``vehicle on udpin:...`` (as always, for one), else which vehicles on which."""
+    listed = settings.vehicle_list
+    where = ", ".join(settings.connections)
+    if not listed:
+        more = "; any other waits until accepted" if len(settings.connections) > 1 else ""
+        return f"vehicle on {where}{more}"
+    names = ", ".join(f"{sysid}" + (f" ({name})" if name else "") for sysid, name in listed)
+    return f"vehicle{'s' if len(listed) > 1 else ''} {names} on {where}"
 
 
 def _add_replay_command(sub: argparse._SubParsersAction) -> None:
@@ -508,7 +519,10 @@ def _settings_or_exit(args: argparse.Namespace, command: str):
 
 
 def _vehicle_connection(station_connection: str) -> str | None:
-    """The simulated vehicle's side of a station listening on udpin:HOST:PORT."""
+    """The simulated vehicle's side of a station listening on udpin:HOST:PORT (one
+    connection: None for several)."""
+    if len(station_connection.split()) != 1:
+        return None
     kind, _, address = station_connection.partition(":")
     host, _, port = address.rpartition(":")
     if kind != "udpin" or not port.isdigit() or not host.startswith("127."):

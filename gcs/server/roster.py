@@ -81,7 +81,8 @@ class Roster:
     def __init__(self, transports: Sequence[Transport], make_session: SessionFactory, *,
                  vehicles: Sequence[tuple[int, str | None]] = (),
                  record_dir: Path | None = None, max_vehicles: int = MAX_VEHICLES,
-                 clock: Callable[[], float] = time.time) -> None:
+                 clock: Callable[[], float] = time.time,
+                 say: Callable[[str], None] | None = None) -> None:
         if not transports:
             raise ValueError("a station needs at least one connection")
         self.transports = tuple(transports)
@@ -90,6 +91,7 @@ class Roster:
         self.record_dir = record_dir
         self.max_vehicles = int(max_vehicles)
         self._clock = clock
+        self._say = say  # the console: who accepted which vehicle
         self._lock = threading.Lock()  # one change of the list at a time
         self._served: tuple[ServedVehicle, ...] = ()
 
@@ -210,6 +212,8 @@ class Roster:
                                       {"record_dir": str(vehicle.record_dir)
                                        if vehicle.record_dir is not None else None},
                                       None, vehicle.identity())
+        if result.ok and self._say is not None:
+            self._say(f"{clock_text(self._clock())} {result.message} ({who})")
         log = self.find(sysid) if result.ok else self.primary
         if log is not None:
             log.session.note_operator(who, "accept", result.message, request,

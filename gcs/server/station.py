@@ -72,7 +72,8 @@ class Station:
                 self.transports.append(
                     Transport(connection, signing_key=s.signing_key_bytes).start())
             self.roster = Roster(self.transports, self._make_session,
-                                 vehicles=s.vehicle_list, record_dir=self.record_dir).start()
+                                 vehicles=s.vehicle_list, record_dir=self.record_dir,
+                                 say=self._say).start()
             primary = self.roster.primary
             self.link, self.session = primary.link, primary.session
             from gcs.card.card import DEFAULT_CARD, load_card

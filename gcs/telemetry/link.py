@@ -1161,9 +1161,10 @@ class Link:
             c = self._counts
             if self._pinned is None:
                 self._elect(transport, source, entry, now)
-            if source[0] != self._vehicle[0]:
-                c["other_messages"] += 1
-                return
+            if source[0] != self._vehicle[0] or (
+                    self.claim is None and source[0] in transport.claimed(self)):
+                c["other_messages"] += 1  # (the contract's system 1, before an election,
+                return  # only while no other link is its link)
             if self._bound is None:
                 self._bound = transport  # its vehicle speaks here: here it is answered
             elif transport is not self._bound:  # the same system on another connection
