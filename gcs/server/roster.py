@@ -25,7 +25,10 @@ always has (``gcs estimate SESSION_DIR`` reads it); every other vehicle into its
 complete session folder inside it, ``vehicle-<sysid>/``.
 
 Threads: ``accept`` may be called from any thread (the REST server's); the list of
-vehicles is replaced whole under a lock, so readers take it without waiting.
+vehicles is replaced whole under a lock, so readers take it without waiting. With a
+console (``say``), a thread of its own looks once a second for vehicles that started
+waiting and says each once: ``system 3 (MAV_TYPE_QUADROTOR, says 'charlie') heard on
+udpin:...: waiting until an operator accepts it``.
 """
 
 from __future__ import annotations
@@ -41,6 +44,8 @@ from gcs.server.state import ActionResult, Refusal, clock_text, wall_clock
 from gcs.settings import MAX_VEHICLES
 from gcs.telemetry.link import Link, Transport, address_text
 
+WATCH_PERIOD_S = 1.0
+"""How often the console is told of vehicles that started waiting."""
 VEHICLE_FOLDER = "vehicle-{sysid}"
 """A vehicle's session folder inside the station's, for every vehicle but the primary."""
 
@@ -94,6 +99,9 @@ class Roster:
         self._say = say  # the console: who accepted which vehicle
         self._lock = threading.Lock()  # one change of the list at a time
         self._served: tuple[ServedVehicle, ...] = ()
+        self._stop = threading.Event()
+        self._told: set[int] = set()  # the waiting vehicles the console was told of
+        self._watcher: threading.Thread | None = None
 
     @property
     def listed(self) -> bool:
@@ -108,10 +116,39 @@ class Roster:
         for index, (sysid, name) in enumerate(self._listed):
             link = Link(self.transports, vehicle_system=sysid).start()
             self._serve(link, name, primary=index == 0, how="listed")
+        if self._say is not None:
+            self._watcher = threading.Thread(target=self._watch, name="roster-watch",
+                                             daemon=True)
+            self._watcher.start()
         return self
+
+    def _watch(self) -> None:
+        """Tell the console of each vehicle that starts waiting, once (seen waiting at
+        two looks running: a first vehicle is elected within a moment of speaking)."""
+        before: set[int] = set()
+        while not self._stop.wait(WATCH_PERIOD_S):
+            try:
+                waiting, _ = self.waiting()
+            except Exception:  # a table read mid-change: the next look sees it
+                continue
+            now = {entry["sysid"] for entry in waiting}
+            for entry in waiting:
+                if entry["sysid"] in self._told or entry["sysid"] not in before:
+                    continue
+                self._told.add(entry["sysid"])
+                says = entry["says"]
+                named = f", says '{says['name']}'" if says["name"] else ""
+                self._say(f"{clock_text(self._clock())} system {entry['sysid']} "
+                          f"({says['type']}{named}) heard on {entry['connection']} from "
+                          f"{entry['address']}: waiting until an operator accepts it "
+                          f"(POST /api/vehicles/{entry['sysid']}/accept)")
+            before = now
 
     def stop(self, reason: str = "stopped") -> None:
         """Stop every session and link (the transports are their owner's)."""
+        self._stop.set()
+        if self._watcher is not None:
+            self._watcher.join(timeout=2.0)
         with self._lock:
             served, self._served = self._served, ()
         for vehicle in served:
