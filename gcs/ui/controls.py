@@ -267,6 +267,9 @@ class OperatorControls:
         self._offered: dict[str, dict] = {}  # action -> {"available", "reason"}
 
         with gui.add_folder("Operator", order=order):
+            # which vehicle every action here goes to (the station's primary vehicle)
+            self.vehicle_text = gui.add_markdown("", visible=False)
+            self._vehicle_label = ""
             self.lock_text = gui.add_markdown("**LOCKED**: enter the operator token.")
             gui.add_html(TOKEN_MASK_HTML)
             self.token = gui.add_text("Operator token", "")
@@ -376,7 +379,15 @@ class OperatorControls:
 
     # -- the vehicle's state in, at each snapshot ----------------------------------------
     def show(self, snap: Any) -> None:
-        """Toggles and labels from the vehicle's state."""
+        """Toggles and labels from the vehicle's state, and which vehicle it is."""
+        identity = getattr(self.session, "identity", None)
+        if callable(identity):
+            which = identity()
+            label = f"Acting on **vehicle {which['sysid']}**" + (
+                f" ({fmt.esc(which['name'])})" if which.get("name") else "")
+            if label != self._vehicle_label:
+                self._vehicle_label = self.vehicle_text.content = label
+                self.vehicle_text.visible = True
         vehicle = snap.vehicle
         self._fault_scale = P.value_or_default(snap.params, P.FAIL_MOT_SCALE)
         offered = dict(getattr(vehicle, "actions", None) or {})
