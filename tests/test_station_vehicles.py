@@ -12,7 +12,7 @@ never reach bravo (the simulated vehicles count what arrives for another system)
 
 The flight runs once per module, in phases that each test asks for (``Fleet``): started
 (charlie waiting, then accepted), converged, bravo's fault detected, alpha's push, all
-stopped. At 1.5x real time it takes about 40 s.
+stopped. In real time it takes about 45 s.
 """
 
 from __future__ import annotations
@@ -40,7 +40,8 @@ from gcs.server.station import Station
 from gcs.settings import Settings, SettingsError, load, parse_vehicles
 
 TOKEN = "fleet-operator-token-0123456789"
-SPEED = 1.5
+SPEED = 1.0  # five processes on two cores: faster starves them (each station costs ~12 %
+# of a core per vehicle at real time, each simulated vehicle ~20 %)
 SEED = 4
 MOTOR_TERMS = ("Br", "Cr", "Bp", "Cp")
 CONVERGED_S = 16.0  # vehicle time the accuracy is compared at
@@ -80,7 +81,7 @@ def wait_for(condition, timeout_s: float, what: str) -> None:
     while not condition():
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(0.1)
+        time.sleep(0.25)
 
 
 class Rest:
