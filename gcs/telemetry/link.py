@@ -195,10 +195,12 @@ DEGRADED_RATE = 0.8
 """An IMU stream below this fraction of nominal is a degraded link."""
 DEGRADED_LOSS_PERCENT = 5.0
 LINK_EVENT_KINDS = ("lost", "restored", "device lost", "device reopened")
-UDP_RECEIVE_BYTES = 4 << 20
+UDP_RECEIVE_BYTES = 1 << 20
 """The receive buffer asked for on a UDP connection (the kernel caps it at
-``net.core.rmem_max``): the default 208 kB holds ~0.2 s of three vehicles' telemetry
-at 2x real time, the time a busy interpreter may leave the receive thread waiting."""
+``net.core.rmem_max``): about a second of three vehicles' telemetry at 100 Hz (a
+datagram takes ~1 kB of it), where the default 208 kB holds ~0.2 s, the time a busy
+interpreter may leave the receive thread waiting. Not more: a station that cannot keep
+up should lose packets and say so ("% lost"), not show telemetry seconds old."""
 DEVICE_CHECK_S = 1.0
 """While nothing arrives, a serial link checks this often that its device is still there."""
 
