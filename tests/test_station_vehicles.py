@@ -510,7 +510,13 @@ def test_a_push_to_alpha_never_reaches_bravo(fleet):
     sent = {r["name"]: r["after"] for r in pushed["plan"]["rows"] if r["included"]}
     assert sent and all(pushed["alpha params"][k] == pytest.approx(v, rel=1e-6)
                         for k, v in sent.items())
-    # no packet for another system reached any vehicle (their own count, at exit)
+
+
+def test_nothing_for_one_vehicle_reaches_another(fleet):
+    """Each simulated vehicle counts what arrived addressed to another system: on a port
+    two vehicles share, a station that wrote to every sender would fail this (bravo
+    would hear alpha's parameter requests and push, alpha bravo's fault)."""
+    assert fleet.pushed
     for name, err in fleet.exits.items():
         assert "0 for another system" in err.strip().splitlines()[-1], (name, err)
 
