@@ -18,6 +18,7 @@ stopped. In real time it takes about 45 s.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import os
@@ -351,6 +352,12 @@ class Fleet:
     @phase
     def pushed(self) -> dict:
         assert self.faulted
+        try:
+            return self._push()
+        finally:
+            self.stop()  # whatever came of it: the vehicles' counts, the recordings
+
+    def _push(self) -> dict:
         bravo_before = self.rest.state("/api/vehicles/2/state")["params"]
         status, plan = self.rest.get("/api/vehicles/1/push/plan")
         assert status == 200, plan
@@ -366,7 +373,6 @@ class Fleet:
                         self.rest.get("/api/vehicles/42/state"))
         out["vehicles"] = self.rest.state("/api/vehicles")
         out["primary log"] = self.rest.state("/api/vehicles/1/events")["operator"]
-        self.stop()
         return out
 
     def stop(self) -> None:
@@ -516,7 +522,10 @@ def test_nothing_for_one_vehicle_reaches_another(fleet):
     """Each simulated vehicle counts what arrived addressed to another system: on a port
     two vehicles share, a station that wrote to every sender would fail this (bravo
     would hear alpha's parameter requests and push, alpha bravo's fault)."""
-    assert fleet.pushed
+    with contextlib.suppress(Exception):
+        _ = fleet.pushed  # (its own test says whether the push went)
+    fleet.stop()
+    assert set(fleet.exits) == {"alone", "alpha", "bravo", "charlie"}
     for name, err in fleet.exits.items():
         assert "0 for another system" in err.strip().splitlines()[-1], (name, err)
 
