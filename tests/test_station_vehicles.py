@@ -594,18 +594,3 @@ def test_the_vehicles_and_connections_settings(tmp_path):
     with pytest.raises(SettingsError, match="at least one"):
         Settings(connect=" ")
 
-
-def test_zz_print_figures(fleet):
-    print("\nFIGURES", json.dumps({"waited": fleet.started["waited_s"],
-                                   "cpu": fleet.converged["cpu"],
-                                   "alone": fleet.converged["alone"],
-                                   "errors": fleet.converged["errors"],
-                                   "tracking": fleet.converged["tracking"],
-                                   "alpha tracking": fleet.faulted["alpha tracking"],
-                                   "alarm after": fleet.faulted["alarm after"],
-                                   "since": fleet.faulted["since"],
-                                   "alarms": [(c["onset_t"], c["motor"], c["relative_change"])
-                                              for c in fleet.faulted["events"][2]["changes"]],
-                                   "wall": time.monotonic() - fleet.t0,
-                                   "links": [v["link_text"] for v in
-                                             fleet.converged["vehicles"]["vehicles"]]}))
