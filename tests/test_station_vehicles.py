@@ -277,7 +277,6 @@ class Fleet:
         self.processes = {"alone": sim(1, "alone", self.ports["alone"]),
                           "alpha": sim(1, "alpha", a), "bravo": sim(2, "bravo", a),
                           "charlie": sim(3, "charlie", b)}
-        self.t0 = time.monotonic()
         out: dict = {}
 
         def charlie_waits() -> bool:
@@ -288,7 +287,6 @@ class Fleet:
                     and all(v["vehicle_time_s"] for v in doc["vehicles"]))
 
         wait_for(charlie_waits, WAIT_S, "alpha and bravo flying, charlie and the stray waiting")
-        out["waited_s"] = time.monotonic() - self.t0
         out["charlie refused"] = self.rest.post("/api/vehicles/3/excitation", {"on": True})
         out["charlie view"] = self.rest.get("/api/vehicles/3/state")
         out["accept unconfirmed"] = self.rest.post("/api/vehicles/3/accept", {})
@@ -339,7 +337,6 @@ class Fleet:
                        for c in changes)
 
         wait_for(bravo_alarm, WAIT_S, "bravo's roll alarm")
-        out["alarm after"] = self.rest.state("/api/vehicles/2/state")["vehicle_time_s"] - since
         time.sleep(2.0)  # alpha compared over the fault's first seconds and more
         alone = self.alone.state("/api/history?seconds=30")
         alpha = self.rest.state("/api/vehicles/1/history?seconds=30")
@@ -478,6 +475,8 @@ def test_each_vehicle_is_as_accurate_as_flown_alone(fleet):
 
 
 def test_no_sample_is_lost_with_three_vehicles(fleet):
+    # the station's whole process, three vehicles at 100 Hz: about 20-35 % of a core here
+    assert fleet.converged["cpu"] < 0.8, fleet.converged["cpu"]
     for n, state in fleet.converged["states"].items():
         link = state["link"]
         assert link["lost_packets"] == 0, (n, link["describe"])
