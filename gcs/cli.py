@@ -364,7 +364,9 @@ def _add_serve_command(sub: argparse._SubParsersAction) -> None:
         "serve",
         help="run the station: MAVLink link, live estimation, dashboard and REST API",
         description=(
-            "Connects to a vehicle over MAVLink (--connect, default udpin:127.0.0.1:14550), "
+            "Connects to a vehicle over MAVLink (--connect, default udpin:127.0.0.1:14550; "
+            "several vehicles: by system id, on one connection or several, --vehicle "
+            "naming those served, any other waiting until an operator accepts it), "
             "estimates its model live and mirrors its onboard estimates (an ArduPilot or "
             "PX4 vehicle: from the rates and motors it streams, in the frame its "
             "parameters say, offering only the actions it has), records the "

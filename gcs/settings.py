@@ -274,6 +274,7 @@ def add_arguments(parser: argparse.ArgumentParser, names: tuple[str, ...] | None
         if names is None or s.name in names:
             again = "; given once per value" if s.repeated else ""
             parser.add_argument(s.option, dest=s.name, default=None,
+                                metavar=(s.flag or s.name).upper(),
                                 action="append" if s.repeated else "store",
                                 help=f"{s.help} (default {s.default!r}; env "
                                      f"{ENV_PREFIX}{s.name.upper()}{again})")
