@@ -207,3 +207,37 @@ def test_a_shared_link_needs_its_transport_started():
         Link(transport, signing_key=bytes(32))
     with pytest.raises(ValueError, match="one or more Transports"):
         Link(())
+
+
+def test_the_simulated_vehicle_speaks_as_its_system_and_says_its_name():
+    """``gcs sim --sysid 7 --name alpha``'s endpoint: system 7 in every packet, its name
+    at boot and to a station it had not heard, not to one it hears; what is addressed to
+    another system is counted, not acted on."""
+    from endpoint_link import Link as Bench
+
+    bench = Bench(system_id=7, name="alpha")
+    try:
+        booted = bench.received + bench.tick(2)
+        assert {m.get_srcSystem() for m in booted} == {7}
+        names = [m for m in booted if m.get_type() == "STATUSTEXT" and m.text == "NAME alpha"]
+        assert len(names) == 1 and names[0].severity == mavlink.MAV_SEVERITY_INFO
+
+        def named_after_a_station_heartbeat() -> int:
+            bench.station.mav.heartbeat_send(mavlink.MAV_TYPE_GCS,
+                                             mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            time.sleep(0.02)
+            return sum(m.get_type() == "STATUSTEXT" and m.text == "NAME alpha"
+                       for m in bench.tick(3))
+
+        assert named_after_a_station_heartbeat() == 1  # a station not heard before
+        assert named_after_a_station_heartbeat() == 0  # heard a moment ago
+        assert bench.param_set("EXC_ENABLE", 0.0, target=1) == []  # vehicle 1's
+        assert bench.endpoint.stats.for_others == 1
+        assert bench.param_set("EXC_ENABLE", 0.0, target=7)  # its own: answered
+        assert bench.endpoint.stats.for_others == 1
+    finally:
+        bench.close()
+    with pytest.raises(ValueError, match="1..254"):
+        Bench(system_id=255)
+    with pytest.raises(ValueError, match="a vehicle's name"):
+        Bench(name="two words")
