@@ -365,7 +365,9 @@ def _add_serve_command(sub: argparse._SubParsersAction) -> None:
         "serve",
         help="run the station: MAVLink link, live estimation, dashboard and REST API",
         description=(
-            "Connects to a vehicle over MAVLink (--connect, default udpin:127.0.0.1:14550), "
+            "Connects to a vehicle over MAVLink (--connect, default udpin:127.0.0.1:14550; "
+            "several vehicles: by system id, on one connection or several, --vehicle "
+            "naming those served, any other waiting until an operator accepts it), "
             "estimates its model live and mirrors its onboard estimates (an ArduPilot or "
             "PX4 vehicle: from the rates and motors it streams, in the frame its "
             "parameters say, offering only the actions it has), records the "
@@ -384,9 +386,20 @@ def _add_serve_command(sub: argparse._SubParsersAction) -> None:
         if settings is None:
             return 2
         return _run_station(settings, args, "serve", not args.no_dashboard,
-                            f"vehicle on {settings.connect}")
+                            _vehicles_text(settings))
 
     serve.set_defaults(handler=run)
+
+
+def _vehicles_text(settings) -> str:
+    """``vehicle on udpin:...`` (as always, for one), else which vehicles on which."""
+    listed = settings.vehicle_list
+    where = ", ".join(settings.connections)
+    if not listed:
+        more = "; any other waits until accepted" if len(settings.connections) > 1 else ""
+        return f"vehicle on {where}{more}"
+    names = ", ".join(f"{sysid}" + (f" ({name})" if name else "") for sysid, name in listed)
+    return f"vehicle{'s' if len(listed) > 1 else ''} {names} on {where}"
 
 
 def _add_replay_command(sub: argparse._SubParsersAction) -> None:
@@ -509,7 +522,10 @@ def _settings_or_exit(args: argparse.Namespace, command: str):
 
 
 def _vehicle_connection(station_connection: str) -> str | None:
-    """The simulated vehicle's side of a station listening on udpin:HOST:PORT."""
+    """The simulated vehicle's side of a station listening on udpin:HOST:PORT (one
+    connection: None for several)."""
+    if len(station_connection.split()) != 1:
+        return None
     kind, _, address = station_connection.partition(":")
     host, _, port = address.rpartition(":")
     if kind != "udpin" or not port.isdigit() or not host.startswith("127."):
@@ -667,6 +683,13 @@ def _add_sim_command(sub: argparse._SubParsersAction) -> None:
     )
     sim.add_argument("--connect", default="udpout:127.0.0.1:14550", metavar="CONN",
                      help="pymavlink connection string (default udpout:127.0.0.1:14550)")
+    sim.add_argument("--sysid", type=int, default=1, metavar="N",
+                     help="the vehicle's MAVLink system id, 1..254 (default 1, the "
+                          "contract's): several vehicles on one station are told apart by it")
+    sim.add_argument("--name", metavar="NAME",
+                     help="the vehicle's name (1-32 of A-Z a-z 0-9 . _ -), said in a "
+                          "STATUSTEXT 'NAME <name>' at boot and to each ground station that "
+                          "starts listening (default: none)")
     sim.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     sim.add_argument("--duration", type=float, metavar="S",
                      help="seconds of wall time to fly (default: until Ctrl-C)")
@@ -706,6 +729,15 @@ def _add_sim_command(sub: argparse._SubParsersAction) -> None:
             return fail("--duration must be a positive number of seconds")
         if not (math.isfinite(args.speed) and args.speed > 0):
             return fail("--speed must be a positive number")
+        if not 1 <= args.sysid <= 254:
+            return fail(f"--sysid must be 1..254 (255 is the station's), got {args.sysid}")
+        if args.name is not None:
+            from gcs.contract.dialect import check_vehicle_name
+
+            try:
+                check_vehicle_name(args.name)
+            except ValueError as exc:
+                return fail(f"--name: {exc}")
         key = None
         if args.signing_key is not None:
             from gcs.contract.dialect import parse_signing_key
@@ -756,11 +788,13 @@ def _add_sim_command(sub: argparse._SubParsersAction) -> None:
         if args.onboard:
             vehicle.firmware.start_estimation()
         try:
-            endpoint = VehicleEndpoint(vehicle, args.connect, signing_key=key)
+            endpoint = VehicleEndpoint(vehicle, args.connect, signing_key=key,
+                                       system_id=args.sysid, name=args.name)
         except (ValueError, OSError) as exc:  # a bad connection string, an unusable address
             return fail(f"cannot open {args.connect!r}: {exc}")
         until = "until Ctrl-C" if math.isinf(duration) else f"for {duration:g} s"
-        print(f"gcs sim: vehicle sysid 1 on {args.connect} "
+        named = f" ({args.name})" if args.name else ""
+        print(f"gcs sim: vehicle sysid {args.sysid}{named} on {args.connect} "
               f"(signing {'on' if key else 'off'}, onboard FTR {'on' if args.onboard else 'off'}"
               f", {'disarmed' if args.disarmed else 'armed'}"
               + (f", {args.speed:g}x real time" if args.speed != 1.0 else "")
@@ -776,8 +810,8 @@ def _add_sim_command(sub: argparse._SubParsersAction) -> None:
             endpoint.close()
         s = endpoint.stats
         print(f"gcs sim: {vehicle.ticks} ticks, {s.messages_out} sent, {s.messages_in} "
-              f"received, {s.bad_packets} bad, {s.refused_unsigned} refused unsigned",
-              file=sys.stderr)
+              f"received, {s.bad_packets} bad, {s.refused_unsigned} refused unsigned, "
+              f"{s.for_others} for another system", file=sys.stderr)
         return 0
 
     sim.set_defaults(handler=run)
