@@ -17,13 +17,14 @@ def free_udp_port() -> int:
         return s.getsockname()[1]
 
 
-def wait_for(condition, timeout_s: float, what: str) -> None:
-    """Poll ``condition`` until true; AssertionError naming ``what`` after the timeout."""
+def wait_for(condition, timeout_s: float, what: str, poll_s: float = 0.02) -> None:
+    """Poll ``condition`` every ``poll_s`` until true; AssertionError naming ``what`` after
+    the timeout."""
     deadline = time.monotonic() + timeout_s
     while not condition():
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(0.02)
+        time.sleep(poll_s)
 
 
 class _VehicleThread:

@@ -34,6 +34,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from flying import free_udp_port
+from flying import wait_for as _wait_for
 
 from gcs.contract.dialect import connect, mavlink
 from gcs.estimator.model import PAPER_TRUTH, model_for
@@ -71,18 +73,9 @@ def phase(method):
     return property(run)
 
 
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def wait_for(condition, timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(0.25)
+    """``flying.wait_for`` at a REST client's pace (the station's processes share 2 cores)."""
+    _wait_for(condition, timeout_s, what, poll_s=0.25)
 
 
 def free_tcp_port() -> int:
