@@ -38,13 +38,14 @@ def wait_for(condition, timeout_s: float = 10.0, what: str = "") -> None:
 
 
 class Fake:
-    """A system on the station's port: heartbeats (a quadrotor, or ``mav_type``) and
+    """A system on the station's port: heartbeats (a quadrotor, or ``mav_type``; armed
+    with ``base_mode`` MAV_MODE_FLAG_SAFETY_ARMED) and
     ATTITUDE at 20 Hz on a thread, for at most 60 s; keeps what reaches it."""
 
     def __init__(self, port: int, system: int, mav_type: int = mavlink.MAV_TYPE_QUADROTOR,
-                 name: str | None = None) -> None:
+                 name: str | None = None, base_mode: int = 0) -> None:
         self.conn = connect(f"udpout:127.0.0.1:{port}", system, 1)
-        self.mav_type, self.name = mav_type, name
+        self.mav_type, self.name, self.base_mode = mav_type, name, base_mode
         self.received: list = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -58,7 +59,8 @@ class Fake:
             if k % 10 == 0:
                 autopilot = (mavlink.MAV_AUTOPILOT_INVALID if self.mav_type == mavlink.MAV_TYPE_GCS
                              else mavlink.MAV_AUTOPILOT_GENERIC)
-                mav.heartbeat_send(self.mav_type, autopilot, 0, 0, mavlink.MAV_STATE_ACTIVE)
+                mav.heartbeat_send(self.mav_type, autopilot, self.base_mode, 0,
+                                   mavlink.MAV_STATE_ACTIVE)
                 if self.name:
                     mav.statustext_send(mavlink.MAV_SEVERITY_INFO, f"NAME {self.name}".encode())
             mav.attitude_send(k, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)

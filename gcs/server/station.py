@@ -5,9 +5,10 @@ vehicle).
 Each connection given (``connect``) is one ``Transport``; the vehicles served on them
 are the ``Roster``'s (``gcs.server.roster``: the first heard, as for a single vehicle,
 or those the settings list, and any an operator accepts). ``link`` and ``session`` are
-the primary vehicle's: the one the dashboard shows, the test cards fly and the REST
+the primary vehicle's: the one a dashboard tab shows first, the test cards fly and the REST
 routes without a vehicle mean. The REST API serves every vehicle
-(``/api/vehicles/{sysid}/...``).
+(``/api/vehicles/{sysid}/...``); the dashboard shows them all at a glance and each tab
+the vehicle it picked (``gcs.ui.dashboard``).
 
 Each station run records into its own folder under ``record_dir`` (named by its UTC
 start time): the primary's session, and each other vehicle's in ``vehicle-<sysid>/``
@@ -147,7 +148,8 @@ class Station:
                     self.session, self.token,
                     host="127.0.0.1" if behind else s.dashboard_host,
                     port=0 if behind else s.dashboard_port, cards=self.cards,
-                    limiter=self.limiter, credentials=self.credentials)
+                    limiter=self.limiter, credentials=self.credentials,
+                    roster=self.roster)
                 self.dashboard.start()
                 if behind:
                     admission = BrowserAdmission(

@@ -191,6 +191,14 @@ class AlarmPanel:
         self.acknowledge.on_click(lambda _e: self.acknowledge_selected())
         self.acknowledge_all.on_click(lambda _e: self.acknowledge_every())
 
+    def follow(self, session: Any) -> None:
+        """Acknowledge on ``session`` from now on (the tab looks at another vehicle);
+        its list is redrawn from that vehicle's events at the next ``show``."""
+        with self._lock:
+            self.session = session
+            self._choices = {}
+            self._shown_html = None
+
     def show(self, events: Sequence[Any], table_html: str) -> None:
         """Refresh from the snapshot's events (``table_html`` made once for all tabs)."""
         if table_html != self._shown_html:
@@ -210,20 +218,22 @@ class AlarmPanel:
     def acknowledge_selected(self) -> None:
         with self._lock:
             event_id = self._choices.get(str(self.choice.value))
+            session = self.session  # the vehicle whose list the id came from
         if event_id is None:
             self._report(False, "acknowledge: no unacknowledged alarm selected")
             return
-        self._acknowledge([event_id])
+        self._acknowledge([event_id], session)
 
     def acknowledge_every(self) -> None:
         with self._lock:
             ids = list(self._choices.values())
+            session = self.session
         if not ids:
             self._report(False, "acknowledge: no unacknowledged alarm")
             return
-        self._acknowledge(ids)
+        self._acknowledge(ids, session)
 
-    def _acknowledge(self, ids: Sequence[int]) -> None:
+    def _acknowledge(self, ids: Sequence[int], session: Any) -> None:
         who = self._who()
         if who is None:
             self._report(False, "locked: enter the operator token to acknowledge alarms")
@@ -231,7 +241,7 @@ class AlarmPanel:
         done, failed = [], []
         for event_id in ids:
             try:
-                result = self.session.acknowledge_event(event_id, who)
+                result = session.acknowledge_event(event_id, who)
             except Exception as exc:  # a session bug must not kill the panel
                 failed.append(f"#{event_id}: {exc}")
                 continue

@@ -38,6 +38,13 @@ they confirm (a push plan's table is long), so the button is on screen while it 
 Words: an outcome says what happened (``motor 2 cut to 70 %: the vehicle confirmed``),
 ``REFUSED`` only when something refused, ``TIMED OUT`` when nobody confirmed in time; a
 new request clears the last outcome, so an old word never sits under a live Confirm.
+Several vehicles (``several``, set by the dashboard while the station serves more than
+one): the panel acts on the vehicle its tab looks at (``follow``), named above the
+controls; a confirm names it too, and carries the session it was offered for: confirming
+it after the tab turned to another vehicle is refused (nothing sent, on the offered
+vehicle's operator log), so an action never lands on a vehicle the operator is not
+looking at.
+
 No control carries a hover hint: a tooltip opens over the control above it (it covered
 "Lock controls"); what the boxes mean is written beside them.
 """
@@ -49,7 +56,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from gcs.contract import parameters as P
@@ -250,6 +257,7 @@ class _Pending:
     action: str  # "fault" | "push" | "adaptive"
     arg: Any
     what: str  # in words, for the confirm button
+    session: Any = None  # the vehicle's session it was offered for
 
 
 def _flag_label(name: str, param: str, value: bool | None) -> str:
@@ -296,9 +304,10 @@ class OperatorControls:
         self._fault_motor: int | None = None
         self._shown_confirm: tuple | None = None
         self._offered: dict[str, dict] = {}  # action -> {"available", "reason"}
+        self.several = False  # the station serves several vehicles: name it in confirms
 
         with gui.add_folder("Operator", order=order):
-            # which vehicle every action here goes to (the station's primary vehicle)
+            # which vehicle every action here goes to (the one this tab looks at)
             self.vehicle_text = gui.add_markdown("", visible=False)
             self._vehicle_label = ""
             self.lock_text = gui.add_markdown(self._locked_text)
@@ -410,6 +419,27 @@ class OperatorControls:
             return True
         self._show_result(False, "locked: enter the operator token first")
         return False
+
+    # -- which vehicle -------------------------------------------------------------------
+    def follow(self, session: Any) -> None:
+        """Act on ``session`` from now on (the tab turned to another vehicle). A confirm
+        still open stays on screen and is refused if pressed (``confirm_pending``)."""
+        with self._lock:
+            self.session = session
+            self._offered = {}  # the next snapshot says what this vehicle offers
+            self._vehicle = None
+        self._vehicle_label = ""
+
+    def vehicle_words(self, session: Any = None) -> str | None:
+        """``vehicle 2 (bravo)``: the vehicle of ``session`` (default this panel's), or
+        None for a session that cannot say."""
+        identity = getattr(session if session is not None else self.session, "identity",
+                           None)
+        if not callable(identity):
+            return None
+        which = identity()
+        return f"vehicle {which['sysid']}" + (f" ({which['name']})" if which.get("name")
+                                              else "")
 
     # -- the vehicle's state in, at each snapshot ----------------------------------------
     def show(self, snap: Any) -> None:
@@ -539,6 +569,9 @@ class OperatorControls:
             self._show_result(False, outcome.message)
             return
         who, session = self.who, self.session
+        if pending.session is not None and pending.session is not session:
+            self._refuse_elsewhere(pending, who)
+            return
         if pending.action == "fault":
             self._fault_motor = pending.arg
             self._run("fault", lambda: session.inject_fault(pending.arg, who, confirm=True))
@@ -546,6 +579,22 @@ class OperatorControls:
             self._run("adaptive", lambda: session.set_adaptive(True, who, confirm=True))
         else:
             self._run("push", lambda: session.push_plan(pending.arg, who, confirm=True))
+
+    def _refuse_elsewhere(self, pending: _Pending, who: str) -> None:
+        """Refuse a confirm offered for another vehicle than the one the tab now looks
+        at: said here, and on the operator log of the vehicle it was offered for."""
+        offered = self.vehicle_words(pending.session) or "another vehicle"
+        now = self.vehicle_words() or "another vehicle"
+        text = (f"{pending.what}: offered for {offered}, but this tab now looks at {now}; "
+                f"nothing was sent (ask again on the vehicle you mean)")
+        self._show_result(False, text)
+        note = getattr(pending.session, "note_operator", None)
+        if note is not None:
+            try:
+                note(who, pending.action, text, {"what": pending.what, "confirm": True},
+                     Refusal.INVALID)
+            except Exception:  # the log failed: the refusal stands
+                pass
 
     def cancel_pending(self) -> None:
         with self._lock:
@@ -563,7 +612,7 @@ class OperatorControls:
             text = (f"{lapsed.what}: not confirmed within {self._confirm.window_s:.0f} s, "
                     "withdrawn; nothing was sent")
             self._show_outcome("timeout", text)
-            note = getattr(self.session, "note_operator", None)
+            note = getattr(lapsed.session or self.session, "note_operator", None)
             if note is not None:
                 try:
                     note(self.who, lapsed.action, text, {"what": lapsed.what},
@@ -580,6 +629,13 @@ class OperatorControls:
         if not self._check_unlocked():
             return
         self.result.content = ""  # the last outcome is not this request's
+        with self._lock:
+            session = self.session
+        pending = replace(pending, session=session)
+        words = self.vehicle_words(session) if self.several else None
+        if words is not None:
+            pending = replace(pending, what=f"{pending.what} on {words}")
+            prompt = f"**On {fmt.esc(words)}:** {prompt}"
         with self._lock:
             self._confirm.request(pending, self._clock())
             self.prompt.content = (

@@ -28,6 +28,19 @@ page-wide style hides its header button; the same element keeps the status strip
 screen while the panel scrolls and gives viser's text inputs the ids their labels
 name (``gcs.ui.page``).
 
+Several vehicles (with the station's ``Roster``, ``gcs.server.roster``): each vehicle
+served has its own feed (``VehicleFeed``: its latest snapshot, link assessment, flown
+model, announced events). Each tab looks at one vehicle at a time, the primary when it
+connects: its status strip, operator controls, alarms, export, plots and readouts follow
+that vehicle's session; a "Vehicle" selector turns the tab to another, and a fleet strip
+(``gcs.ui.fleet``) shows every served vehicle at a glance (id, name, link, health,
+usable verdicts) and those waiting for an operator to accept them. Both stay hidden while
+the station serves one vehicle and none waits, so a single vehicle's dashboard is as it
+always was. Every action names the tab's vehicle and a confirm offered for one vehicle is
+refused once the tab looks at another (``gcs.ui.controls``). The 3D view is the
+server's one scene, shared by every tab: it shows the primary vehicle, and says so on a
+tab looking at another.
+
 Serving the network, the dashboard stays on 127.0.0.1 (``start`` refuses an address
 beyond loopback: viser has no TLS) behind the station's TLS front, which admits a
 browser by its token, then its cookie (``gcs.server.front.BrowserAdmission``); each
@@ -69,6 +82,7 @@ from gcs.ui import status as status_mod
 from gcs.ui.alarms import AlarmPanel, alarm_rows, alarms_html, is_alarm, watch_notes
 from gcs.ui.controls import HoldToConfirm, OperatorControls, TokenGate
 from gcs.ui.export import ExportPanel
+from gcs.ui.fleet import fleet_html
 from gcs.ui.page import PAGE_HTML
 from gcs.ui.plots import (
     FlownModel,
@@ -121,16 +135,58 @@ def tab_who(client_id: int, person: Person | None = None, address: str | None = 
     return f"dashboard:{name}{'' if address is None else '@' + address}#{client_id}"
 
 
-class ClientView:
-    """One browser tab: its panels, laid out for its window."""
+class VehicleFeed:
+    """What the dashboard keeps of one vehicle's session: its latest snapshot and what is
+    derived from the run of them (link assessment, flown model, unused estimates, the
+    events already popped up, the last status strip)."""
 
-    def __init__(self, dashboard: Dashboard, client: Any, peer: Any = None) -> None:
+    def __init__(self, session: Any, served: Any, model: RegressionModel,
+                 plot_window_s: float) -> None:
+        self.session = session
+        self.served = served  # the roster's ServedVehicle (None: a lone session)
+        self.latest: Any = None
+        self.assessor = LinkAssessor()
+        self.flown = FlownModel()
+        self.motor_terms = tuple(p for a in model.axes for p in a.motor_parameters)
+        self.unused = UnusedEstimates(plot_window_s + 5.0)
+        self.announced: set[int] | None = None
+        self.last_status: status_mod.StatusView | None = None
+        self.unsubscribe: Callable[[], None] | None = None
+        self.fresh = False  # a snapshot arrived that is not shown yet
+        self.shown: Any = None
+        self.status_at = self.scene_at = -1e9
+
+    @property
+    def primary(self) -> bool:
+        return self.served is None or bool(self.served.primary)
+
+    def label(self) -> str:
+        """``vehicle 2 (bravo)``: how the selector and the fleet strip name it."""
+        if self.served is not None:
+            return self.served.label()
+        identity = getattr(self.session, "identity", None)
+        if not callable(identity):
+            return "vehicle"
+        which = identity()
+        return f"vehicle {which['sysid']}" + (f" ({which['name']})" if which.get("name")
+                                              else "")
+
+
+class ClientView:
+    """One browser tab: its panels, laid out for its window, looking at one vehicle
+    (``feed``)."""
+
+    def __init__(self, dashboard: Dashboard, client: Any, peer: Any = None,
+                 feed: VehicleFeed | None = None) -> None:
+        self.dashboard = dashboard
+        self.feed = feed
         self.client = client
         self.client_id = client.client_id
         camera = getattr(client, "camera", None)
         self.layout = choose_layout(int(getattr(camera, "image_width", 0) or 0),
                                     int(getattr(camera, "image_height", 0) or 0))
         gui = client.gui
+        session = feed.session if feed is not None else dashboard.session
         # through the TLS front (gcs.server.peers.Peer): who, from where; None: loopback
         address = None if peer is None else peer.address
         tab_person = None if peer is None else peer.person
@@ -146,17 +202,24 @@ class ClientView:
         self.notify = notify
         self._told: set | None = None  # the notices this tab has seen (None: none yet)
         self.status = StatusPanel(gui, order=0.0)
+        self.fleet = self.picker = None
+        self._picks: dict[str, VehicleFeed] = {}
+        if dashboard.roster is not None:  # hidden until a second vehicle is served or waits
+            self.fleet = gui.add_html("", order=0.5, visible=False)
+            self.picker = gui.add_dropdown("Vehicle", ("-",), initial_value="-", order=0.6,
+                                           visible=False)
+            self.picker.on_update(self._picked)
         self.controls = OperatorControls(
-            gui, dashboard.session, who, dashboard.gate, clock=dashboard.clock,
+            gui, session, who, dashboard.gate, clock=dashboard.clock,
             confirm=HoldToConfirm(dashboard.confirm_arm_s, dashboard.confirm_window_s),
             notify=notify, order=1.0,
             gate_key=None if address is None else client_key(address),
             who_for=lambda person: tab_who(client.client_id, person, address),
             viewer=tab_person)
-        self.alarms = AlarmPanel(gui, dashboard.session, self.controls.acting_as,
+        self.alarms = AlarmPanel(gui, session, self.controls.acting_as,
                                  self.controls.report, order=5.0)
         self.export = ExportPanel(
-            gui, dashboard.session,
+            gui, session,
             lambda name, content: client.send_file_download(name, content,
                                                             save_immediately=True),
             self.controls.acting_as, self.controls.report, order=6.0)
@@ -184,6 +247,40 @@ class ClientView:
         else:
             self.estimates.dock_below(main)
 
+    # -- which vehicle ---------------------------------------------------------------
+    def show_fleet(self, html: str, feeds: list[VehicleFeed], several: bool) -> None:
+        """The fleet strip and the selector's choices (``several``: shown at all)."""
+        if self.fleet is None or self.picker is None:
+            return
+        if self.fleet.content != html:
+            self.fleet.content = html
+        picks = {feed.label(): feed for feed in feeds}
+        if set(picks) != set(self._picks):
+            self._picks = picks
+            self.picker.options = tuple(picks)
+        current = next((label for label, feed in picks.items() if feed is self.feed), None)
+        if current is not None and self.picker.value != current:
+            self.picker.value = current
+        show_picker = several and len(picks) > 1
+        if self.picker.visible != show_picker:
+            self.picker.visible = show_picker
+        if self.fleet.visible != several:
+            self.fleet.visible = several
+        self.controls.several = len(picks) > 1
+
+    def _picked(self, event: Any) -> None:
+        if getattr(event, "client", None) is None:
+            return  # the dashboard set it
+        feed = self._picks.get(str(self.picker.value))
+        if feed is not None and feed is not self.feed:
+            self.dashboard.watch(self, feed)
+
+    def follow(self, feed: VehicleFeed) -> None:
+        """Look at ``feed``'s vehicle: the panels act on its session from now on."""
+        self.feed = feed
+        self.controls.follow(feed.session)
+        self.alarms.follow(feed.session)
+        self.export.session = feed.session
 
     @property
     def who(self) -> str:
@@ -219,7 +316,8 @@ class Dashboard:
                  plot_window_s: float = 60.0, max_plot_points: int = 120,
                  confirm_arm_s: float = 3.0, confirm_window_s: float = 10.0,
                  clock: Callable[[], float] = time.monotonic, verbose: bool = False,
-                 cards: Any = None, limiter: Any = None, credentials: Any = None) -> None:
+                 cards: Any = None, limiter: Any = None, credentials: Any = None,
+                 roster: Any = None) -> None:
         if not (0 < plot_rate_hz <= 10):
             raise ValueError("plot_rate_hz must be in (0, 10]")
         if not (0 < scene_rate_hz <= 60 and 0 < status_rate_hz <= 60):
@@ -230,6 +328,7 @@ class Dashboard:
         self.gate = TokenGate(credentials if credentials is not None else operator_token,
                               limiter)
         self.session = session
+        self.roster = roster  # the station's vehicles (gcs.server.roster.Roster), or None
         self.cards = cards  # the test cards (gcs.card.service.CardService), or None
         self.host = host
         self.port = int(port)
@@ -243,25 +342,20 @@ class Dashboard:
         self.model: RegressionModel = getattr(session, "model", None) or model_for("plus")
         self.clock = clock
         self._verbose = verbose
-        self._assessor = LinkAssessor()
-        self._flown = FlownModel()
-        self._motor_terms = tuple(p for a in self.model.axes for p in a.motor_parameters)
         self._lock = threading.Lock()
-        self._latest: Any = None
+        self._feeds: list[VehicleFeed] = []  # the primary first
+        self._served: Any = None  # the roster's list the feeds were made from
         self._views: dict[int, ClientView] = {}
         self._peers: dict[int, Any] = {}  # a tab's peer between its two connect callbacks
         self._stop = threading.Event()
         self._fresh = threading.Event()  # a snapshot arrived that is not shown yet
         self._threads: list[threading.Thread] = []
-        self._unsubscribe: Callable[[], None] | None = None
         self.server: viser.ViserServer | None = None
         self.scene: SceneView | None = None
         self.update_errors = 0
         self.updates = 0
         self.plot_updates = 0
-        self.last_status: status_mod.StatusView | None = None
-        self._announced: set[int] | None = None  # change events already popped up
-        self._unused = UnusedEstimates(plot_window_s + 5.0)
+        self._fleet_html = ""
 
     # -- lifecycle -------------------------------------------------------------------------
     def start(self) -> Dashboard:
@@ -282,12 +376,8 @@ class Dashboard:
         self.server.on_client_connect(self._note_peer)  # awaited first, in the handler
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
-        try:
-            self._latest = self.session.snapshot()
-        except Exception:
-            self._latest = None
-        self._unsubscribe = self.session.subscribe(self._on_snapshot)
         self._stop.clear()
+        self._sync_feeds()
         self._threads = [threading.Thread(target=target, daemon=True, name=name)
                          for target, name in ((self._update_loop, "dashboard-update"),
                                               (self._plot_loop, "dashboard-plots"))]
@@ -298,9 +388,11 @@ class Dashboard:
     def stop(self) -> None:
         self._stop.set()
         self._fresh.set()  # wake the update thread now
-        if self._unsubscribe is not None:
-            self._unsubscribe()
-            self._unsubscribe = None
+        with self._lock:
+            feeds, self._feeds, self._served = self._feeds, [], None
+        for feed in feeds:
+            if feed.unsubscribe is not None:
+                feed.unsubscribe()
         for thread in self._threads:
             thread.join(timeout=3.0)
         self._threads = []
@@ -346,11 +438,55 @@ class Dashboard:
         view = self.view(client_id)
         return None if view is None else view.controls
 
-    # -- data in (publisher thread: store only) --------------------------------------------
-    def _on_snapshot(self, snapshot: Any) -> None:
+    @property
+    def last_status(self) -> status_mod.StatusView | None:
+        """The primary vehicle's last status strip."""
+        feed = self._primary()
+        return None if feed is None else feed.last_status
+
+    def feeds(self) -> list[VehicleFeed]:
         with self._lock:
-            self._latest = snapshot
-        self._unused.note(snapshot)
+            return list(self._feeds)
+
+    def _primary(self) -> VehicleFeed | None:
+        with self._lock:
+            return self._feeds[0] if self._feeds else None
+
+    def _sync_feeds(self) -> None:
+        """A feed for every vehicle served (the roster's list changes when an operator
+        accepts one); without a roster, the one session's."""
+        served = self.roster.served() if self.roster is not None else None
+        with self._lock:
+            if self._feeds and served is self._served:
+                return
+            have = {id(f.session): f for f in self._feeds}
+        pairs = ([(v.session, v) for v in served] if served is not None
+                 else [(self.session, None)])
+        feeds, new = [], []
+        for session, vehicle in pairs:
+            feed = have.get(id(session))
+            if feed is None:
+                feed = VehicleFeed(session, vehicle, self.model, self.plot_window_s)
+                new.append(feed)
+            feed.served = vehicle
+            feeds.append(feed)
+        feeds.sort(key=lambda f: not f.primary)
+        for feed in new:
+            try:
+                feed.latest = feed.session.snapshot()
+            except Exception:
+                feed.latest = None
+            feed.unsubscribe = feed.session.subscribe(
+                lambda snap, feed=feed: self._on_snapshot(feed, snap))
+        with self._lock:
+            self._feeds, self._served = feeds, served
+
+    # -- data in (publisher thread: store only) --------------------------------------------
+    def _on_snapshot(self, feed: VehicleFeed, snapshot: Any) -> None:
+        with self._lock:
+            feed.latest = snapshot
+            feed.fresh = True
+        feed.unused.note(snapshot)
         self._fresh.set()
 
     # -- clients ---------------------------------------------------------------------------
@@ -364,18 +500,33 @@ class Dashboard:
     def _on_connect(self, client: viser.ClientHandle) -> None:
         with self._lock:
             peer = self._peers.pop(client.client_id, None)
-        view = ClientView(self, client, peer)
+        feed = self._primary()
+        view = ClientView(self, client, peer, feed)
         with self._lock:
             self._views[client.client_id] = view
-            snap = self._latest
-        if snap is not None:  # show at once what the others see
-            try:
-                if self.last_status is not None:
-                    view.status.show(self.last_status.html)
-                view.controls.show(snap)
-                self.refresh_plots(snap, [view])
-            except Exception:
-                self.update_errors += 1
+        self._show_fleet([view])
+        self._show_now(view)
+
+    def _show_now(self, view: ClientView) -> None:
+        """Show a tab at once what its vehicle's other tabs see."""
+        feed = view.feed
+        snap = None if feed is None else feed.latest
+        if snap is None:
+            return
+        try:
+            if feed.last_status is not None:
+                view.status.show(feed.last_status.html)
+            view.controls.show(snap)
+            self.refresh_plots(snap, [view], feed)
+        except Exception:
+            self.update_errors += 1
+
+    def watch(self, view: ClientView, feed: VehicleFeed) -> None:
+        """Turn ``view``'s tab to ``feed``'s vehicle (its selector), and show it at once."""
+        with self._lock:
+            view.follow(feed)
+        self._show_fleet([view])
+        self._show_now(view)
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:
@@ -390,33 +541,33 @@ class Dashboard:
         # with jitter, and one arriving a little early must not wait a whole period.
         status_gap = 0.75 / self.status_rate_hz
         scene_gap = 0.75 / self.scene_rate_hz
-        last_status = last_scene = -1e9
-        shown = None
         while not self._stop.is_set():
             self._fresh.wait(0.1)
             self._fresh.clear()
             if self._stop.is_set():
                 break
             try:
-                with self._lock:
-                    snap = self._latest
+                self._sync_feeds()
                 for view in self.views():
                     view.controls.tick()
                     if view.card is not None:
                         view.card.show()
-                if snap is None:
-                    continue
-                now = time.monotonic()
-                # Without new snapshots the strip still refreshes twice a second, so
-                # its banner ages and its watchdog stays quiet.
-                since = now - last_status
-                if (snap is not shown and since >= status_gap) or since >= 0.5:
-                    scene = now - last_scene >= scene_gap
-                    self.refresh(snap, scene=scene)
-                    last_status = now
-                    if scene:
-                        last_scene = now
-                    shown = snap
+                for feed in self.feeds():
+                    with self._lock:
+                        snap = feed.latest
+                    if snap is None:
+                        continue
+                    now = time.monotonic()
+                    # Without new snapshots the strip still refreshes twice a second, so
+                    # its banner ages and its watchdog stays quiet.
+                    since = now - feed.status_at
+                    if (snap is not feed.shown and since >= status_gap) or since >= 0.5:
+                        scene = feed.primary and now - feed.scene_at >= scene_gap
+                        self.refresh(snap, scene=scene, feed=feed)
+                        feed.status_at = now
+                        if scene:
+                            feed.scene_at = now
+                        feed.shown = snap
             except Exception:  # a display bug must not stop the dashboard
                 self.update_errors += 1
 
@@ -426,62 +577,102 @@ class Dashboard:
         period = 1.0 / self.plot_rate_hz
         while not self._stop.wait(period):
             try:
-                with self._lock:
-                    snap = self._latest
-                if snap is not None:
-                    self.refresh_plots(snap)
+                self._sync_feeds()
+                for feed in self.feeds():
+                    with self._lock:
+                        snap = feed.latest
+                    if snap is not None:
+                        self.refresh_plots(snap, feed=feed)
+                self._show_fleet()
             except Exception:
                 self.update_errors += 1
 
-    def refresh(self, snap: Any, scene: bool = True) -> None:
-        """Push one snapshot's live view to every tab: the strip, the toggles, and the
-        3D view when ``scene``."""
+    def _watching(self, feed: VehicleFeed) -> list[ClientView]:
+        """The tabs looking at ``feed``'s vehicle."""
+        with self._lock:
+            return [v for v in self._views.values() if v.feed is feed]
+
+    def refresh(self, snap: Any, scene: bool = True, feed: VehicleFeed | None = None) -> None:
+        """Push one snapshot of ``feed``'s vehicle (default the primary) to the tabs
+        looking at it: the strip, the toggles, and the 3D view when ``scene``."""
+        feed = feed or self._primary()
+        if feed is None:
+            return
         now = time.time()
-        link = self._assessor.assess(snap.link, snap.wall_time_s)
+        link = feed.assessor.assess(snap.link, snap.wall_time_s)
         view_ = status_view(snap, link, now)
-        self.last_status = view_
-        views = self.views()
+        feed.last_status = view_
+        views = self._watching(feed)
         for v in views:  # first what the operator watches
             v.status.show(view_.html)
         if scene and self.scene is not None:
             self.scene.show(snap, status_mod.not_live(snap, link, now))
-        self._flown.note(snap.vehicle_time_s, snap.params, self._motor_terms)
+        feed.flown.note(snap.vehicle_time_s, snap.params, feed.motor_terms)
         notices = tuple(getattr(snap, "notices", ()))
         for v in views:
-            v.controls.show(snap)
-            v.tell(notices)
+            if v.feed is feed:  # not turned to another vehicle meanwhile
+                v.controls.show(snap)
+                v.tell(notices)
         self.updates += 1
 
-    def refresh_plots(self, snap: Any, views: list[ClientView] | None = None) -> None:
-        """Push the plots, readouts and alarm list of ``snap`` (to ``views``, or all)."""
-        data, readouts, alarms, reasons = self._frames(snap)
-        for v in self.views() if views is None else views:
-            v.plots.show(data, readouts, reasons)
-            v.alarms.show(snap.events, alarms)
-            if v.card is not None:
-                v.card.show()
+    def refresh_plots(self, snap: Any, views: list[ClientView] | None = None,
+                      feed: VehicleFeed | None = None) -> None:
+        """Push the plots, readouts and alarm list of ``snap``, ``feed``'s vehicle
+        (default the primary), to ``views`` (or every tab looking at it)."""
+        feed = feed or self._primary()
+        if feed is None:
+            return
+        targets = self._watching(feed) if views is None else views
+        if targets:
+            data, readouts, alarms, reasons = self._frames(snap, feed)
+            for v in targets:
+                if v.feed is not feed:
+                    continue
+                v.plots.show(data, readouts, reasons)
+                v.alarms.show(snap.events, alarms)
+                if v.card is not None:
+                    v.card.show()
         if views is None:
-            self._announce(snap.events)
+            self._announce(snap.events, feed)
         self.plot_updates += 1
 
-    def _announce(self, events: Any) -> None:
+    def _announce(self, events: Any, feed: VehicleFeed) -> None:
         """A pop-up on every tab for each change event new since the last look: an
         alarm in red, a recovery as information (the strip and the list say it too,
-        but the list may be scrolled out of sight)."""
+        but the list may be scrolled out of sight). With several vehicles it names the
+        vehicle: a tab looking at another hears of it too."""
         ids = {e.id for e in events}
-        if self._announced is None:  # what was there before this dashboard: no pop-up
-            self._announced = ids
+        if feed.announced is None:  # what was there before this dashboard: no pop-up
+            feed.announced = ids
             return
+        several = len(self.feeds()) > 1
         for event in events:
-            if event.id in self._announced:
+            if event.id in feed.announced:
                 continue
-            self._announced.add(event.id)
+            feed.announced.add(event.id)
             kind = "alarm" if is_alarm(event) else "info"
+            where = f"{feed.label()}: " if several else ""
             for v in self.views():
-                v.notify(f"{event.text} ({event.source}, #{event.id})", kind)
+                v.notify(f"{where}{event.text} ({event.source}, #{event.id})", kind)
 
-    def _frames(self, snap: Any) -> tuple[dict, dict, str, dict]:
-        history = self.session.history(self.plot_window_s + 5.0)
+    def _show_fleet(self, views: list[ClientView] | None = None) -> None:
+        """The fleet strip and selector on ``views`` (default every tab)."""
+        if self.roster is None:
+            return
+        feeds = self.feeds()
+        try:
+            status = self.roster.status()
+        except Exception:  # a vehicle's snapshot mid-change: the next look shows it
+            return
+        waiting = status.get("waiting") or []
+        several = len(feeds) > 1 or bool(waiting)
+        for v in self.views() if views is None else views:
+            html = fleet_html(status["vehicles"], waiting,
+                              None if v.feed is None else v.feed.session.identity()["sysid"])
+            v.show_fleet(html, feeds, several)
+
+    def _frames(self, snap: Any, feed: VehicleFeed) -> tuple[dict, dict, str, dict]:
+        history = feed.session.history(self.plot_window_s + 5.0)
         t = history.get("t") or []
         t_end = snap.vehicle_time_s if snap.vehicle_time_s is not None else (
             float(t[-1]) if t else 0.0)
@@ -491,8 +682,8 @@ class Dashboard:
         for axis_model in self.model.axes:
             axis = axis_model.axis
             data[axis] = plot_data(history, axis_model.motor_parameters, t_end,
-                                   self.plot_window_s, self.max_plot_points, self._flown,
-                                   snap.params, self._unused)
+                                   self.plot_window_s, self.max_plot_points, feed.flown,
+                                   snap.params, feed.unused)
             reasons[axis] = unused_reason(
                 axis, (snap.verdict("station", axis), snap.verdict("onboard", axis)))
             readouts[axis] = readout_html(
