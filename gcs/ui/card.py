@@ -103,8 +103,12 @@ class CardPanel:
 
     def __init__(self, gui: Any, cards: Any, acting_as: Callable[[], str | None],
                  report: Callable[[bool, str], None], *, confirm: HoldToConfirm,
-                 clock: Callable[[], float], order: float = 1.5) -> None:
+                 clock: Callable[[], float], order: float = 1.5,
+                 elsewhere: Callable[[], str | None] | None = None) -> None:
         self.cards = cards
+        # why this tab may not act on the card now (it looks at another vehicle than
+        # the one the card flies), or None
+        self._elsewhere = elsewhere or (lambda: None)
         self._acting_as = acting_as
         self._report = report
         self._confirm = confirm
@@ -125,6 +129,9 @@ class CardPanel:
 
     def _act(self, what: str, call: Callable[[str], str]) -> None:
         who = self._acting_as()
+        if (why := self._elsewhere()) is not None:
+            self._report(False, f"card {what}: {why}")
+            return
         if who is None:
             self._report(False, f"card {what}: locked: enter the operator token first")
             return
@@ -139,6 +146,9 @@ class CardPanel:
     def press_confirm(self) -> None:
         """First press: arm the countdown; a press while live: confirm."""
         who = self._acting_as()
+        if (why := self._elsewhere()) is not None:
+            self._report(False, f"card confirm: {why}")
+            return
         if who is None:
             self._report(False, "card confirm: locked: enter the operator token first")
             return

@@ -230,7 +230,7 @@ class ClientView:
             self.card = CardPanel(
                 gui, dashboard.cards, self.controls.acting_as, self.controls.report,
                 confirm=HoldToConfirm(dashboard.confirm_arm_s, dashboard.confirm_window_s),
-                clock=dashboard.clock, order=1.5)
+                clock=dashboard.clock, order=1.5, elsewhere=self._card_elsewhere)
         self.estimates = gui.add_panel(order=2.0)
         with self.estimates.add_tab("Estimates"):
             self.plots = PlotsPanel(gui, dashboard.model, dashboard.plot_window_s,
@@ -267,6 +267,16 @@ class ClientView:
         if self.fleet.visible != several:
             self.fleet.visible = several
         self.controls.several = len(picks) > 1
+
+    def _card_elsewhere(self) -> str | None:
+        """Why this tab may not act on the test card: it flies the primary vehicle."""
+        feed = self.feed
+        if feed is None or feed.primary:
+            return None
+        primary = self.dashboard._primary()
+        flies = primary.label() if primary is not None else "the primary vehicle"
+        return (f"the test card flies {flies} and this tab looks at {feed.label()}: "
+                "turn the tab to it first")
 
     def _picked(self, event: Any) -> None:
         if getattr(event, "client", None) is None:
@@ -666,9 +676,13 @@ class Dashboard:
             return
         waiting = status.get("waiting") or []
         several = len(feeds) > 1 or bool(waiting)
+        primary = feeds[0] if feeds else None
         for v in self.views() if views is None else views:
+            shared = None if v.feed is None or v.feed.primary or primary is None \
+                else primary.label()
             html = fleet_html(status["vehicles"], waiting,
-                              None if v.feed is None else v.feed.session.identity()["sysid"])
+                              None if v.feed is None else v.feed.session.identity()["sysid"],
+                              scene_of=shared)
             v.show_fleet(html, feeds, several)
 
     def _frames(self, snap: Any, feed: VehicleFeed) -> tuple[dict, dict, str, dict]:
