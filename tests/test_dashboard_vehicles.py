@@ -7,8 +7,9 @@ One page: the fleet strip shows both served vehicles and the waiting one; the ta
 to vehicle 2 and its strip and operator panel are vehicle 2's; a fault offered for
 vehicle 1, confirmed after the tab turned to vehicle 2, is refused (on vehicle 1's
 operator log, nothing sent), and so is the test card, which flies vehicle 1; an action
-then goes to vehicle 2 only. Every wait is
-bounded."""
+then goes to vehicle 2 only. Without a browser (fast): with one vehicle the strip and
+the selector stay hidden and the confirm reads as always; a second vehicle brings them.
+Every wait is bounded."""
 
 from __future__ import annotations
 
@@ -16,6 +17,8 @@ import re
 import time
 
 import pytest
+from dashboard_fakes import FakeSession
+from test_dashboard import _Client
 from test_dashboard_browser import _page, browser  # noqa: F401 (the fixture)
 from test_rest_vehicles import TOKEN, Api, Fake, free_port, wait_for
 
@@ -119,3 +122,83 @@ def test_a_tab_looks_at_one_vehicle_and_acts_on_it_only(browser, fleet):  # noqa
     assert _log(api, 1, "excitation") == []
     [asked] = _log(api, 2, "excitation")
     assert asked["who"].startswith("dashboard:") and asked["vehicle"]["sysid"] == 2
+
+
+# -- the same rules without a browser (fast): fake sessions in a fake roster --------------
+class _Named(FakeSession):
+    """A fake session that says which vehicle it is."""
+
+    def __init__(self, sysid: int, name: str) -> None:
+        super().__init__()
+        self.sysid, self.name = sysid, name
+
+    def identity(self) -> dict:
+        return {"sysid": self.sysid, "name": self.name}
+
+
+class _Served:
+    def __init__(self, session: _Named, primary: bool) -> None:
+        self.session, self.primary = session, primary
+
+    def label(self) -> str:
+        return f"vehicle {self.session.sysid} ({self.session.name})"
+
+
+class _Roster:
+    def __init__(self, *sessions: _Named) -> None:
+        self.list = tuple(_Served(s, i == 0) for i, s in enumerate(sessions))
+
+    def served(self) -> tuple:
+        return self.list
+
+    def status(self) -> dict:
+        return {"vehicles": [{"sysid": v.session.sysid, "name": v.session.name, "link": "up",
+                              "health": "ok", "usable_axes": "6 of 6"} for v in self.list],
+                "waiting": []}
+
+
+def test_one_vehicle_looks_as_always_and_a_second_brings_the_picker():
+    one, two = _Named(1, "alpha"), _Named(2, "bravo")
+    roster = _Roster(one)
+    now = [0.0]
+    dashboard = Dashboard(one, TOKEN, port=0, roster=roster, clock=lambda: now[0]).start()
+    client = None
+    try:
+        client = _Client(dashboard.url)
+        wait_for(lambda: dashboard.views(), 5.0, "the tab's panels")
+        [view] = dashboard.views()
+        panel = view.controls
+        time.sleep(0.7)  # a plot period: the fleet strip's look
+        assert not view.fleet.visible and not view.picker.visible and not panel.several
+        panel.enter_token(TOKEN)
+        panel.request_fault(2)
+        now[0] += 3.2
+        panel.tick()
+        assert panel.confirm_button.label == "CONFIRM CUT MOTOR 2 (10 s)"  # as always
+        panel.cancel_pending()
+
+        roster.list = (*roster.list, _Served(two, False))  # an operator accepted bravo
+        wait_for(lambda: view.picker.visible, 5.0, "the selector")
+        assert view.fleet.visible and panel.several
+        assert view.picker.options == ("vehicle 1 (alpha)", "vehicle 2 (bravo)")
+        panel.request_fault(2)
+        now[0] += 3.2
+        panel.tick()
+        assert panel.confirm_button.label == "CONFIRM CUT MOTOR 2 ON VEHICLE 1 (ALPHA) (10 s)"
+        [feed_two] = [f for f in dashboard.feeds() if f.session is two]
+        dashboard.watch(view, feed_two)
+        assert panel.session is two and view.alarms.session is two
+        panel.confirm_pending()
+        assert one.of("inject_fault") == two.of("inject_fault") == []
+        assert "offered for vehicle 1 (alpha), but this tab now looks at vehicle 2 (bravo)" \
+            in panel.result.content
+        [(_, who, action, message)] = one.of("note_operator")
+        assert action == "fault" and "nothing was sent" in message and two.of(
+            "note_operator") == []
+        panel.set_excitation(True)  # now vehicle 2's
+        assert two.of("set_excitation") == [("set_excitation", True, panel.who)]
+        assert one.of("set_excitation") == []
+    finally:
+        if client is not None:
+            client.close()
+        dashboard.stop()
