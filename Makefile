@@ -54,6 +54,7 @@ bench: $(KERNELS)
 	$(BIN)/python bench/fuzz.py
 	$(BIN)/python bench/rest_load.py
 	$(BIN)/python bench/tls.py
+	$(BIN)/python bench/team.py
 	$(BIN)/python bench/onboard.py
 	$(BIN)/python bench/fleet.py
 

@@ -1,0 +1,441 @@
+"""The station for a team: twenty viewers, the operator's browser and four vehicles, against
+today's one vehicle and one browser (``make bench``; issue 21, part 3).
+
+Prints figures, asserts nothing. Each phase is real processes on loopback (plain http and
+ws: the station binds 127.0.0.1, where it serves without TLS as it always has):
+
+- ``gcs serve`` (dashboard and REST API) with the vehicles listed by system id;
+- the vehicles at 100 Hz in real time, excitation on, onboard FTR on: alpha, the one the
+  operator watches and acts on, is the simulated vehicle and endpoint ``gcs sim`` runs,
+  in a process of this bench that also notes the wall time of each tick it sends (the
+  browser latency needs it); every other vehicle is a ``gcs sim`` process;
+- the REST pollers of ``bench/rest_load.py`` (``GET /api/state``, keep-alive, 20 Hz each);
+- the viewers: websocket clients on the dashboard (viser's protocol), each reading every
+  message as a browser tab does, in one process;
+- the operator's headless Chromium on the dashboard (``bench/dashboard.py``'s page
+  observer: the status strip's vehicle time, painted), and the operator switching alpha's
+  excitation off and on again over REST half way through.
+
+Phase A is today: one vehicle, one browser, no viewers. Phase B is the team: four
+vehicles (alpha and bravo on one UDP port, charlie and delta on another, so both kinds of
+sharing are in it), twenty viewers and the browser. Figures, side by side: the browser's
+update rate and its tick-to-paint latency, the REST latency, the operator's action, each
+vehicle's samples taken by the station against the ticks it sent, the station's CPU.
+
+    python bench/team.py [--seconds 60] [--viewers 20] [--vehicles 4] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import multiprocessing as mp
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+from dashboard import CHROMIUM, CHROMIUM_ARGS, OBSERVER
+from rest_load import poll
+from stamped import free_port
+
+TOKEN = "bench-team-operator-token-0123456789"
+NAMES = ("alpha", "bravo", "charlie", "delta", "echo", "foxtrot")
+SEED = 0
+
+
+# -- alpha: the watched vehicle, stamped (its own process) -----------------------------------
+def fly_stamped(port: int, sysid: int, name: str, done, out) -> None:
+    """The simulated vehicle as ``gcs sim --excite`` flies it, sending to ``port`` until
+    ``done``; sends back the wall time (``time.time()``) of each tick by vehicle ms."""
+    from gcs.sim.endpoint import VehicleEndpoint, run
+    from gcs.sim.vehicle import SimulatedVehicle
+
+    sent_wall: dict[int, float] = {}
+
+    class Stamped(VehicleEndpoint):
+        def on_tick(self, record) -> None:
+            sent_wall[round(record.imu.t_s * 1e3)] = time.time()
+            super().on_tick(record)
+
+    vehicle = SimulatedVehicle(seed=SEED, param_overrides={"EXC_ENABLE": 1})
+    vehicle.firmware.start_estimation()
+    endpoint = Stamped(vehicle, f"udpout:127.0.0.1:{port}", system_id=sysid, name=name)
+    try:
+        run(vehicle, endpoint, 3600.0, done.is_set)
+    finally:
+        endpoint.close()
+    out.send({"ticks": vehicle.ticks, "sent_wall": sent_wall})
+
+
+def gcs_sim(port: int, sysid: int, name: str) -> subprocess.Popen:
+    """``gcs sim`` as system ``sysid`` named ``name`` to ``port``, until SIGINT."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "gcs.cli", "sim", "--sysid", str(sysid), "--name", name,
+         "--seed", str(SEED), "--connect", f"udpout:127.0.0.1:{port}", "--excite",
+         "--duration", "3600"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+
+def sim_ticks(processes: dict[int, subprocess.Popen]) -> dict[int, int | None]:
+    """Stop each ``gcs sim`` (SIGINT, as Ctrl-C; all at once) and read the ticks each
+    says it sent."""
+    for process in processes.values():
+        process.send_signal(signal.SIGINT)
+    out: dict[int, int | None] = {}
+    for sysid, process in processes.items():
+        try:
+            _, err = process.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            _, err = process.communicate()
+        said = [line for line in err.splitlines()
+                if line.startswith("gcs sim:") and " ticks," in line]
+        out[sysid] = int(said[-1].split()[2]) if said else None
+    return out
+
+
+# -- the viewers (their own process) ---------------------------------------------------------
+def watch(url: str, viewers: int, done, out) -> None:
+    """``viewers`` websocket clients on the dashboard at ``url``, each reading every
+    message until ``done``; sends "watching" once all are connected, then per client
+    (messages, bytes, how it ended)."""
+    import viser
+    from websockets.asyncio.client import connect
+
+    protocol = f"viser-v{viser.__version__}"
+    ws_url = url.replace("http://", "ws://", 1)
+
+    async def one(counts: list) -> None:
+        try:
+            async with connect(ws_url, subprotocols=[protocol], max_size=None,
+                               compression=None, open_timeout=30) as ws:
+                counts[2] = "open"
+                while not done.is_set():
+                    try:
+                        message = await asyncio.wait_for(ws.recv(), 0.5)
+                    except TimeoutError:
+                        continue
+                    counts[0] += 1
+                    counts[1] += len(message)
+                counts[2] = "stayed to the end"
+        except Exception as exc:  # counted and told: the figures say how many dropped
+            counts[2] = f"ended: {type(exc).__name__}: {exc}"
+
+    async def main() -> list:
+        counts = [[0, 0, "connecting"] for _ in range(viewers)]
+        tasks = [asyncio.create_task(one(c)) for c in counts]
+        while any(c[2] == "connecting" for c in counts):
+            await asyncio.sleep(0.1)
+        out.send("watching")
+        await asyncio.gather(*tasks)
+        return counts
+
+    out.send(asyncio.run(main()))
+
+
+# -- the station (its own process) -----------------------------------------------------------
+class Serve:
+    """``gcs serve`` with the dashboard, ``vehicles`` listed, on the UDP ``ports``."""
+
+    def __init__(self, root: Path, ports: list[int], vehicles: list[tuple[int, str]]) -> None:
+        self.rest_port = free_port(socket.SOCK_STREAM)
+        self.dashboard_port = free_port(socket.SOCK_STREAM)
+        args = [a for p in ports for a in ("--connect", f"udpin:127.0.0.1:{p}")]
+        args += [a for sysid, name in vehicles for a in ("--vehicle", f"{sysid}={name}")]
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "gcs.cli", "serve", "--rest-port", str(self.rest_port),
+             "--dashboard-port", str(self.dashboard_port), "--record-dir", str(root),
+             "--duration", "3600", *args],
+            env={**os.environ, "GCS_OPERATOR_TOKEN": TOKEN}, stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT, text=True)
+        self.lines: list[str] = []
+        self.dashboard_url: str | None = None
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        for line in self.process.stdout:
+            self.lines.append(line.rstrip("\n"))
+            if line.strip().startswith("dashboard "):
+                self.dashboard_url = line.split()[1]
+
+    def wait_up(self, timeout_s: float = 60.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.process.poll() is not None:
+                raise RuntimeError("gcs serve ended:\n" + "\n".join(self.lines))
+            if self.dashboard_url is not None:
+                try:
+                    self.get("/api/vehicles")
+                    return
+                except OSError:
+                    pass
+            time.sleep(0.2)
+        raise RuntimeError("gcs serve did not come up:\n" + "\n".join(self.lines))
+
+    def get(self, path: str) -> dict:
+        with urllib.request.urlopen(f"http://127.0.0.1:{self.rest_port}{path}",
+                                    timeout=10) as reply:
+            return json.load(reply)
+
+    def post(self, path: str, body: dict) -> tuple[float, bool, str]:
+        """(seconds taken, ok, message) of an operator action."""
+        request = urllib.request.Request(
+            f"http://127.0.0.1:{self.rest_port}{path}", json.dumps(body).encode(),
+            method="POST", headers={"Authorization": f"Bearer {TOKEN}",
+                                    "X-Operator": "bench", "Content-Type": "application/json"})
+        started = time.monotonic()
+        try:
+            with urllib.request.urlopen(request, timeout=30) as reply:
+                doc = json.load(reply)
+        except urllib.error.HTTPError as exc:
+            doc = json.load(exc)
+        return time.monotonic() - started, bool(doc.get("ok")), str(doc.get("message"))
+
+    def cpu_s(self) -> float:
+        """The process's CPU seconds so far (user + system)."""
+        fields = Path(f"/proc/{self.process.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+    def stop(self) -> None:
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGTERM)
+        try:
+            self.process.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            self.process.wait()
+        self._reader.join(timeout=5.0)
+
+
+def settled_counts(station: Serve, sysids: list[int], limit_s: float = 15.0) -> dict:
+    """Per vehicle (samples taken, MAVLink packets missing by sequence), once the
+    station's counts have stopped moving (the datagrams a busy station still had queued
+    when the vehicles stopped; at most ``limit_s``)."""
+    deadline, last = time.monotonic() + limit_s, None
+    while True:
+        counts = {}
+        for sysid in sysids:
+            state = station.get(f"/api/vehicles/{sysid}/state")
+            counts[sysid] = (state["samples"], state["link"]["lost_packets"])
+        if counts == last or time.monotonic() > deadline:
+            return counts
+        last = counts
+        time.sleep(0.5)
+
+
+def act(station: Serve, n_vehicles: int, out: dict) -> None:
+    """The operator switches alpha's excitation off, then on again (its own thread, so
+    the browser is measured meanwhile)."""
+    prefix = "/api/vehicles/1" if n_vehicles > 1 else "/api"
+    out["action"] = [station.post(f"{prefix}/excitation", {"on": on}) for on in (False, True)]
+
+
+# -- one phase -------------------------------------------------------------------------------
+def _trace(what: str) -> None:
+    if os.environ.get("GCS_BENCH_DEBUG"):
+        print(f"  [{time.strftime('%H:%M:%S')}] {what}", file=sys.stderr, flush=True)
+
+
+def run_phase(n_vehicles: int, viewers: int, pollers: int, rate_hz: float, seconds: float,
+              settle_s: float) -> dict:
+    """The station, its vehicles, pollers, viewers and the browser for ``seconds`` after
+    ``settle_s`` of the page loading; every figure of the phase."""
+    from playwright.sync_api import sync_playwright
+
+    ctx = mp.get_context("spawn")
+    ports = [free_port()] if n_vehicles <= 2 else [free_port(), free_port()]
+    vehicles = [(k + 1, NAMES[k]) for k in range(n_vehicles)]
+    port_of = {sysid: ports[min(k // 2, len(ports) - 1)]
+               for k, (sysid, _) in enumerate(vehicles)}
+    station = Serve(Path(tempfile.mkdtemp(prefix="gcs-bench-team-")), ports, vehicles)
+    done_flying, done_load = ctx.Event(), ctx.Event()
+    alpha_rx, alpha_tx = ctx.Pipe(duplex=False)
+    poll_rx, poll_tx = ctx.Pipe(duplex=False)
+    watch_rx, watch_tx = ctx.Pipe(duplex=False)
+    alpha = sims = poller = watcher = None
+    out: dict = {"vehicles": vehicles, "ports": ports, "port_of": port_of}
+    try:
+        station.wait_up()
+        _trace("station up")
+        alpha = ctx.Process(target=fly_stamped,
+                            args=(port_of[1], 1, vehicles[0][1], done_flying, alpha_tx))
+        alpha.start()
+        sims = {sysid: gcs_sim(port_of[sysid], sysid, name) for sysid, name in vehicles[1:]}
+        poller = ctx.Process(target=poll, args=(station.rest_port, pollers, rate_hz,
+                                                done_load, poll_tx))
+        poller.start()
+        if viewers:
+            watcher = ctx.Process(target=watch, args=(station.dashboard_url, viewers,
+                                                      done_load, watch_tx))
+            watcher.start()
+        seen: list = []
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, headless=True,
+                                        args=CHROMIUM_ARGS, timeout=60_000)
+            page = browser.new_page(viewport={"width": 1280, "height": 720})
+            page.add_init_script(OBSERVER)
+            page.goto(station.dashboard_url, timeout=60_000)
+            page.wait_for_selector(".gcs-strip", timeout=60_000)
+            _trace("page shown")
+            poll_rx.recv()  # every poller answered
+            if watcher is not None:
+                watch_rx.recv()  # every viewer connected
+            page.wait_for_timeout(1e3 * settle_s)  # the page and the first plots settle
+            page.evaluate("window.__gcsBench.drain()")
+            _trace("measuring")
+            started, cpu0, from_mono = time.time(), station.cpu_s(), time.monotonic()
+            load_before = os.getloadavg()[0]
+            operator = threading.Thread(target=act, args=(station, n_vehicles, out),
+                                        daemon=True)
+            while time.time() - started < seconds:
+                page.wait_for_timeout(min(2_000, max(100, 1e3 * (seconds - (time.time()
+                                                                          - started)))))
+                seen += page.evaluate("window.__gcsBench.drain()")
+                if operator.ident is None and time.time() - started >= seconds / 2:
+                    operator.start()  # the operator acts on alpha, half way through
+            out["cpu"] = (station.cpu_s() - cpu0) / (time.time() - started)
+            operator.join(60.0)
+            to_mono = time.monotonic()
+            out["load"] = (load_before, os.getloadavg()[0])
+            browser.close()
+        done_load.set()
+        out["requests"] = np.array(poll_rx.recv())
+        out["viewers"] = watch_rx.recv() if watcher is not None else []
+        done_flying.set()
+        flown = alpha_rx.recv()
+        out["ticks"] = {1: flown["ticks"]}
+        out["ticks"].update(sim_ticks(sims))
+        sims = None
+        _trace("counting samples")
+        out["taken"] = settled_counts(station, [sysid for sysid, _ in vehicles])
+    finally:
+        done_load.set()
+        done_flying.set()
+        for process in (sims or {}).values():
+            process.kill()
+            process.wait()
+        for process in (alpha, poller, watcher):
+            if process is not None:
+                process.join(10.0)
+        station.stop()
+        _trace("stopped")
+    sent_wall = flown["sent_wall"]
+    seen = [(w / 1e3, t) for w, t in seen if w / 1e3 >= started]
+    walls = np.array([w for w, _ in seen])
+    span = walls[-1] - walls[0] if walls.size > 1 else 0.0
+    out["rate"] = (walls.size - 1) / span if span > 0 else 0.0
+    out["latency"] = 1e3 * np.array([w - sent_wall[round(t * 1e3)] for w, t in seen
+                                     if t is not None and round(t * 1e3) in sent_wall])
+    requests = out["requests"].reshape(-1, 3)  # (monotonic sent, latency s, status)
+    measured = requests[(requests[:, 0] >= from_mono) & (requests[:, 0] <= to_mono)]
+    out["rest"] = 1e3 * measured[measured[:, 2] == 200, 1]
+    out["refused"] = int((measured[:, 2] != 200).sum())
+    return out
+
+
+# -- the figures -----------------------------------------------------------------------------
+def _p(values: np.ndarray, q: float) -> str:
+    return f"{np.percentile(values, q):.0f}" if values.size else "-"
+
+
+def _p1(values: np.ndarray, q: float) -> str:
+    return f"{np.percentile(values, q):.1f}" if values.size else "-"
+
+
+def _row(label: str, a: str, b: str) -> str:
+    return f"  {label:<38} {a:>22} {b:>22}"
+
+
+def _samples(m: dict, sysid: int) -> str:
+    ticks = m["ticks"].get(sysid)
+    taken, missing = m["taken"].get(sysid, (None, None))
+    if ticks is None or taken is None:
+        return "-"
+    return f"{taken}/{ticks} ({ticks - taken} lost, {missing} seq)"
+
+
+def _viewers(m: dict) -> str:
+    if not m["viewers"]:
+        return "-"
+    stayed = sum(1 for c in m["viewers"] if c[2] == "stayed to the end")
+    messages = np.array([c[0] for c in m["viewers"]])
+    return f"{stayed}/{len(m['viewers'])} stayed, {np.median(messages):.0f} msgs"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=60.0,
+                        help="seconds measured per phase (default 60)")
+    parser.add_argument("--viewers", type=int, default=20,
+                        help="websocket viewers in the team phase (default 20)")
+    parser.add_argument("--vehicles", type=int, default=4, choices=range(1, len(NAMES) + 1),
+                        metavar="N", help="vehicles in the team phase (default 4)")
+    parser.add_argument("--pollers", type=int, default=10, help="REST clients (default 10)")
+    parser.add_argument("--rate", type=float, default=20.0,
+                        help="requests per second per REST client (default 20)")
+    parser.add_argument("--quick", action="store_true",
+                        help="3 s per phase, 2 vehicles and 3 viewers (the smoke test)")
+    args = parser.parse_args(argv)
+    if not os.path.exists(CHROMIUM):
+        print(f"{CHROMIUM} is missing (apt-get install -y chromium; make test does it)")
+        return 1
+    seconds = 3.0 if args.quick else args.seconds
+    settle_s = 1.0 if args.quick else 10.0
+    n_team = 2 if args.quick else args.vehicles
+    viewers = 3 if args.quick else args.viewers
+
+    print(f"== the team against today: {seconds:g} s measured per phase, {os.cpu_count()} "
+          f"cores, plain http/ws on loopback ==", flush=True)
+    a = run_phase(1, 0, args.pollers, args.rate, seconds, settle_s)
+    b = run_phase(n_team, viewers, args.pollers, args.rate, seconds, settle_s)
+    ports_b = " + ".join(
+        str(sum(1 for s in b["port_of"].values() if s == port)) for port in b["ports"])
+    print(_row("", "A: today", "B: the team"))
+    print(_row("vehicles at 100 Hz (per UDP port)", "1 (1)", f"{n_team} ({ports_b})"))
+    print(_row("websocket viewers + browsers", "0 + 1", f"{viewers} + 1"))
+    print(_row("REST pollers", f"{args.pollers} x {args.rate:g} Hz",
+               f"{args.pollers} x {args.rate:g} Hz"))
+    print("browser (alpha's status strip, tick to paint, ms)")
+    print(_row("updates per second (goal >= 5)", f"{a['rate']:.1f}", f"{b['rate']:.1f}"))
+    for q, goal in ((50, ""), (95, " (goal <= 150)")):
+        print(_row(f"p{q}{goal}", _p(a["latency"], q), _p(b["latency"], q)))
+    print(_row("max", _p(a["latency"], 100), _p(b["latency"], 100)))
+    print(_row("updates measured", str(a["latency"].size), str(b["latency"].size)))
+    print("REST GET /api/state (ms)")
+    for q, goal in ((50, ""), (95, " (goal <= 50)")):
+        print(_row(f"p{q}{goal}", _p1(a["rest"], q), _p1(b["rest"], q)))
+    print(_row("max", _p1(a["rest"], 100), _p1(b["rest"], 100)))
+    print(_row("requests answered (not 200)", f"{a['rest'].size} ({a['refused']})",
+               f"{b['rest'].size} ({b['refused']})"))
+    print("operator: alpha's excitation off, then on (s, ok)")
+    for k, what in enumerate(("off", "on")):
+        fa, fb = a.get("action", [None, None])[k], b.get("action", [None, None])[k]
+        text = [f"{f[0]:.2f} {'ok' if f[1] else 'refused: ' + f[2][:30]}" if f else "-"
+                for f in (fa, fb)]
+        print(_row(f"excitation {what}", *text))
+    print("samples taken by the station / ticks sent (lost; missing by MAVLink sequence)")
+    for sysid, name in b["vehicles"]:
+        print(_row(f"{sysid} {name}", _samples(a, sysid) if sysid == 1 else "",
+                   _samples(b, sysid)))
+    print("station")
+    print(_row("CPU of one core (gcs serve)", f"{100 * a['cpu']:.0f} %",
+               f"{100 * b['cpu']:.0f} %"))
+    print(_row("load average before, after", "{:.1f}, {:.1f}".format(*a["load"]),
+               "{:.1f}, {:.1f}".format(*b["load"])))
+    print(_row("viewers", "-", _viewers(b)))
+    sys.stdout.flush()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
