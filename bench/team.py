@@ -20,7 +20,10 @@ Phase A is today: one vehicle, one browser, no viewers. Phase B is the team: fou
 vehicles (alpha and bravo on one UDP port, charlie and delta on another, so both kinds of
 sharing are in it), twenty viewers and the browser. Figures, side by side: the browser's
 update rate and its tick-to-paint latency, the REST latency, the operator's action, each
-vehicle's samples taken by the station against the ticks it sent, the station's CPU.
+vehicle's samples taken by the station against the ticks it sent (a vehicle that stops
+leaves its last two or three ticks in the station's reorder window,
+``gcs.telemetry.samples``: they count as lost here), the station's CPU and the machine's
+load (the vehicles are real time only if the machine keeps up: the ticks sent say so).
 
     python bench/team.py [--seconds 60] [--viewers 20] [--vehicles 4] [--quick]
 """
@@ -217,17 +220,18 @@ class Serve:
         self._reader.join(timeout=5.0)
 
 
-def settled_counts(station: Serve, sysids: list[int], limit_s: float = 15.0) -> dict:
+def settled_counts(station: Serve, sysids: list[int], limit_s: float = 20.0) -> dict:
     """Per vehicle (samples taken, MAVLink packets missing by sequence), once the
-    station's counts have stopped moving (the datagrams a busy station still had queued
-    when the vehicles stopped; at most ``limit_s``)."""
-    deadline, last = time.monotonic() + limit_s, None
+    station's counts have not moved for 1.5 s (a busy station still has datagrams queued
+    when the vehicles stop, and its snapshot can lag; at most ``limit_s``)."""
+    deadline, last, still = time.monotonic() + limit_s, None, 0
     while True:
         counts = {}
         for sysid in sysids:
             state = station.get(f"/api/vehicles/{sysid}/state")
             counts[sysid] = (state["samples"], state["link"]["lost_packets"])
-        if counts == last or time.monotonic() > deadline:
+        still = still + 1 if counts == last else 0
+        if still >= 3 or time.monotonic() > deadline:
             return counts
         last = counts
         time.sleep(0.5)
