@@ -427,7 +427,8 @@ def main(argv: list[str] | None = None) -> int:
         text = [f"{f[0]:.2f} {'ok' if f[1] else 'refused: ' + f[2][:30]}" if f else "-"
                 for f in (fa, fb)]
         print(_row(f"excitation {what}", *text))
-    print("samples taken by the station / ticks sent (lost; missing by MAVLink sequence)")
+    print("samples taken by the station / ticks sent (lost; MAVLink packets missing by "
+          "sequence, which counts a gap modulo 256: a long overflow undercounts)")
     for sysid, name in b["vehicles"]:
         print(_row(f"{sysid} {name}", _samples(a, sysid) if sysid == 1 else "",
                    _samples(b, sysid)))
