@@ -334,6 +334,9 @@ def run_phase(n_vehicles: int, viewers: int, pollers: int, rate_hz: float, secon
         station.stop()
         _trace("stopped")
     sent_wall = flown["sent_wall"]
+    walls_sent = np.array(list(sent_wall.values()))
+    out["alpha_hz"] = ((walls_sent.size - 1) / (walls_sent.max() - walls_sent.min())
+                       if walls_sent.size > 1 else 0.0)
     seen = [(w / 1e3, t) for w, t in seen if w / 1e3 >= started]
     walls = np.array([w for w, _ in seen])
     span = walls[-1] - walls[0] if walls.size > 1 else 0.0
@@ -432,6 +435,8 @@ def main(argv: list[str] | None = None) -> int:
     for sysid, name in b["vehicles"]:
         print(_row(f"{sysid} {name}", _samples(a, sysid) if sysid == 1 else "",
                    _samples(b, sysid)))
+    print(_row("alpha's ticks per second (100: real time)", f"{a['alpha_hz']:.0f}",
+               f"{b['alpha_hz']:.0f}"))
     print("station")
     print(_row("CPU of one core (gcs serve)", f"{100 * a['cpu']:.0f} %",
                f"{100 * b['cpu']:.0f} %"))
