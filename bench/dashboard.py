@@ -85,8 +85,8 @@ class _TimedDashboard(Dashboard):
         super().__init__(*args, **kwargs)
         self.shown: list[tuple[int, float]] = []
 
-    def refresh(self, snap, scene: bool = True) -> None:
-        super().refresh(snap, scene)
+    def refresh(self, snap, scene: bool = True, **kwargs) -> None:
+        super().refresh(snap, scene, **kwargs)
         if snap.vehicle_time_s is not None:
             self.shown.append((round(snap.vehicle_time_s * 1e3), time.time()))
 
