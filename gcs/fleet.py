@@ -20,7 +20,9 @@ and a failing log one row with its ``error`` and no axis. It is written as Parqu
 Where a log's vehicle and date come from:
 
 - vehicle: the first folder under the directory given on the command line that holds
-  the log (``DIR/<vehicle>/.../flight.tlog``), else the folder the log is in;
+  the log (``DIR/<vehicle>/.../flight.tlog``), else the folder the log is in (a log
+  directly in DIR, or a station's session folder directly in DIR: a station's record
+  folder, ``sessions/<session>/``, holds one vehicle's sessions, not one vehicle each);
 - date: the station's clock at the tlog's first packet (``tlog``), else a date in the
   file name (``2026-12-14`` or ``20261214``: ``name``), else the file's modification
   time (``mtime``); UTC.
@@ -106,7 +108,11 @@ def find_logs(paths: Iterable[str | Path]) -> list[FleetLog]:
             sessions = {p.parent for p in files if p.name == TLOG}
             for path in (p for p in files if p.parent not in sessions or p.name == TLOG):
                 relative = path.relative_to(root).parts
-                vehicle = relative[0] if len(relative) > 1 else (root.resolve().name or "-")
+                # a station's own record folder (DIR/<session>/telemetry.tlog) is one
+                # vehicle's, as a log directly in DIR is: not one vehicle per session
+                top_level = len(relative) == 1 or (len(relative) == 2
+                                                   and path.parent in sessions)
+                vehicle = (root.resolve().name or "-") if top_level else relative[0]
                 found.setdefault(str(path), _fleet_log(path, vehicle))
         else:
             found.setdefault(str(root), _fleet_log(root, root.resolve().parent.name or "-"))
@@ -146,18 +152,35 @@ def _log_start(path: Path) -> tuple[datetime, str]:
 
 
 # -- one log (runs on a worker) --------------------------------------------------------
+def log_columns(log: FleetLog) -> dict[str, Any]:
+    """The columns every row of ``log`` starts with."""
+    return {"log": log.path, "vehicle": log.vehicle, "date": log.date,
+            "start_utc": log.start_utc, "date_from": log.date_from}
+
+
+def error_rows(log: FleetLog, exc: BaseException) -> list[dict[str, Any]]:
+    """The one row of a log that failed, with its error."""
+    return [{**log_columns(log), ERROR_COLUMN: f"{type(exc).__name__}: {exc}"}]
+
+
 def estimate_log(log: FleetLog, options: dict[str, Any]) -> list[dict[str, Any]]:
     """One log through ``gcs estimate``'s code path: its rows (one per axis), or one row
     with the error. ``options``: ``gcs.estimate.EstimateOptions`` fields."""
+    return estimate_log_result(log, options)[0]
+
+
+def estimate_log_result(log: FleetLog, options: dict[str, Any]) -> tuple[list[dict[str, Any]],
+                                                                        Any]:
+    """``estimate_log``'s rows and the ``EstimateResult`` they came from (None when the
+    log failed), for a caller that wants more of the run than its rows."""
     from gcs.estimate import EstimateOptions, estimate_file, result_to_dict
 
-    base = {"log": log.path, "vehicle": log.vehicle, "date": log.date,
-            "start_utc": log.start_utc, "date_from": log.date_from}
+    base = log_columns(log)
     try:
         result = estimate_file(EstimateOptions(log_path=log.path, **options))
         doc = result_to_dict(result)
     except Exception as exc:  # recorded, never raised: one log must not stop the fleet
-        return [{**base, ERROR_COLUMN: f"{type(exc).__name__}: {exc}"}]
+        return error_rows(log, exc), None
     rows = []
     ident = result.identification
     actuator = ident.actuator if ident is not None and ident.actuator is not None \
@@ -215,7 +238,7 @@ def estimate_log(log: FleetLog, options: dict[str, Any]) -> list[dict[str, Any]]
             row[name] = p["value"]
             row[name + SIGMA_SUFFIX] = None if p["sigma"] is None else 2.0 * p["sigma"]
         rows.append(row)
-    return rows
+    return rows, result
 
 
 def motor_terms(frame: str) -> dict[str, int]:
@@ -382,11 +405,14 @@ def check_output(path: Path, what: str) -> None:
 
 
 # -- the run --------------------------------------------------------------------------
-def local_cluster(workers: int = DEFAULT_WORKERS, processes: bool = True):
+def local_cluster(workers: int = DEFAULT_WORKERS, processes: bool = True,
+                  memory_limit: str | float = "auto"):
     """A Dask cluster on this machine: ``workers`` single-threaded workers (processes, or
     threads of this process), every socket on 127.0.0.1 (TCP, so other clients can reach
     its scheduler), no dashboard (the scheduler's health and metrics endpoint listens on
-    127.0.0.1 too), quiet logs."""
+    127.0.0.1 too), quiet logs. ``memory_limit``: per worker, as Dask takes it ("2 GiB";
+    "auto": the machine's memory shared out); a worker past it is restarted by its
+    nanny, and the task it ran fails."""
     import logging
 
     from distributed import LocalCluster
@@ -394,7 +420,7 @@ def local_cluster(workers: int = DEFAULT_WORKERS, processes: bool = True):
     return LocalCluster(n_workers=workers, threads_per_worker=1, processes=processes,
                         host="127.0.0.1", protocol="tcp://", dashboard_address=None,
                         scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
-                        silence_logs=logging.ERROR)
+                        silence_logs=logging.ERROR, memory_limit=memory_limit)
 
 
 def run_fleet(logs: Sequence[FleetLog], options: dict[str, Any], client,
@@ -413,10 +439,7 @@ def run_fleet(logs: Sequence[FleetLog], options: dict[str, Any], client,
         try:
             results[i] = future.result()
         except Exception as exc:
-            log = logs[i]
-            results[i] = [{"log": log.path, "vehicle": log.vehicle, "date": log.date,
-                           "start_utc": log.start_utc, "date_from": log.date_from,
-                           ERROR_COLUMN: f"{type(exc).__name__}: {exc}"}]
+            results[i] = error_rows(logs[i], exc)
         done += 1
         if progress is not None:
             progress(done, len(futures))

@@ -92,6 +92,18 @@ def test_a_session_folder_is_its_telemetry_alone(tmp_path):
     assert logs[0].date == "2026-03-04"
 
 
+def test_a_stations_record_folder_is_one_vehicles(tmp_path):
+    """``sessions/<stamp>/telemetry.tlog`` (a station's record folder given as DIR):
+    every session is DIR's vehicle, as a log directly in DIR is, not a vehicle each."""
+    record = tmp_path / "rig-a"
+    for stamp in ("20260304-101500", "20260305-090000"):
+        (record / stamp).mkdir(parents=True)
+        (record / stamp / "telemetry.tlog").write_bytes(b"")
+    (record / "loose.csv").write_bytes(b"")
+    assert {f.vehicle for f in find_logs([record])} == {"rig-a"}
+    assert {f.vehicle for f in find_logs([tmp_path])} == {"rig-a"}  # DIR/<vehicle>/...
+
+
 def test_one_row_per_log_and_axis_with_the_truth_inside_the_bounds(table, fleet):
     _, truth = fleet
     _, rows = table

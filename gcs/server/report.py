@@ -947,11 +947,9 @@ def figure_png(folder: Path, model: RegressionModel) -> bytes | None:
     return overview_figure(read_session(folder), model)
 
 
-def write_archive(folder: str | Path, path: str | Path, model: RegressionModel,
-                  live: Mapping[str, Any] | None = None) -> Path:
-    """Zip the session folder with its report and figures; returns the archive's path."""
-    folder, path = Path(folder), Path(path)
-    record = read_session(folder)
+def report_figures(record: SessionRecord, model: RegressionModel) -> dict[str, bytes]:
+    """The report's figures as PNG: one per axis with something drawn, and the
+    ``overview``."""
     figures: dict[str, bytes] = {}
     for axis in model.axes:
         png = axis_figure(record, model, axis.axis)
@@ -960,6 +958,15 @@ def write_archive(folder: str | Path, path: str | Path, model: RegressionModel,
     overview = overview_figure(record, model)
     if overview is not None:
         figures["overview"] = overview
+    return figures
+
+
+def write_archive(folder: str | Path, path: str | Path, model: RegressionModel,
+                  live: Mapping[str, Any] | None = None) -> Path:
+    """Zip the session folder with its report and figures; returns the archive's path."""
+    folder, path = Path(folder), Path(path)
+    record = read_session(folder)
+    figures = report_figures(record, model)
     part = path.with_name(f".{path.name}.part")
     try:
         with zipfile.ZipFile(part, "w", compression=zipfile.ZIP_DEFLATED) as archive:
@@ -984,12 +991,28 @@ def export_session(folder: str | Path, out: str | Path | None = None) -> Path:
     session ended in; ``out`` defaults to ``<folder>.zip`` beside it. ValueError when
     ``folder`` is not a session folder."""
     folder = Path(folder)
+    model = session_model(folder)
+    out = Path(out) if out is not None else folder.parent / f"{folder.name}.zip"
+    return write_archive(folder, out, model)
+
+
+def session_model(folder: Path) -> RegressionModel:
+    """The model a recorded session folder was estimated in (its settings' frame, else
+    plus). ValueError when ``folder`` is not a session folder."""
     if not folder.is_dir():
         raise ValueError(f"{folder}: not a folder")
     if not any((folder / name).is_file() for name in (TLOG, ESTIMATES, EVENTS)):
         raise ValueError(f"{folder}: no recorded session here (no {TLOG}, {ESTIMATES} "
                          f"or {EVENTS})")
     settings = read_settings(folder) or {}
-    frame = settings.get("frame") if settings.get("frame") in FRAMES else "plus"
-    out = Path(out) if out is not None else folder.parent / f"{folder.name}.zip"
-    return write_archive(folder, out, model_for(frame))
+    return model_for(settings.get("frame") if settings.get("frame") in FRAMES else "plus")
+
+
+def session_report_html(folder: str | Path) -> str:
+    """The report of a recorded session folder as one self-contained HTML page (the
+    archive's ``report.html``), made from its files alone. ValueError when ``folder``
+    is not a session folder."""
+    folder = Path(folder)
+    model = session_model(folder)
+    record = read_session(folder)
+    return report_html(record, model, None, report_figures(record, model))
