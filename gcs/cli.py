@@ -41,6 +41,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     _add_export_command(sub)
     _add_onboard_command(sub)
     _add_fleet_command(sub)
+    _add_campaign_command(sub)
     _add_card_command(sub)
     return parser
 
@@ -853,7 +854,25 @@ def _add_fleet_command(sub: argparse._SubParsersAction) -> None:
                        help="a flagged drop also exceeds this fraction of the reference "
                             "(default 0.10)")
     fleet.add_argument("--json", action="store_true", help="print the summary as JSON")
-    est = fleet.add_argument_group("estimation (as gcs estimate)")
+    _add_estimation_options(fleet, "the logs")
+
+    def run(args: argparse.Namespace) -> int:
+        from gcs.fleet import run as run_fleet
+
+        return run_fleet(args.paths, args.out, csv=args.csv, scheduler=args.scheduler,
+                         workers=args.workers, min_drop=args.min_drop,
+                         json_summary=args.json, options=_estimation_options(args))
+
+    fleet.set_defaults(handler=run)
+
+
+_ESTIMATION_OPTIONS = ("frame", "estimator", "window_s", "forgetting", "bins", "motor_delay_s",
+                       "motor_lag_s", "excited")
+
+
+def _add_estimation_options(parser: argparse.ArgumentParser, logs: str) -> None:
+    """The options of ``gcs estimate`` a command running many logs passes on to each."""
+    est = parser.add_argument_group("estimation (as gcs estimate)")
     est.add_argument("--frame", choices=("plus", "x"),
                      help="frame type (default: each log's, else plus)")
     est.add_argument("--estimator", choices=("ftr", "rls"), default="ftr",
@@ -869,19 +888,41 @@ def _add_fleet_command(sub: argparse._SubParsersAction) -> None:
     est.add_argument("--motor-lag", dest="motor_lag_s", type=float, metavar="S",
                      help="the motors' first-order time constant, s")
     est.add_argument("--excited", action="store_true",
-                     help="the logs were flown with an excitation they hold no record of")
+                     help=f"{logs} were flown with an excitation they hold no record of")
+
+
+def _estimation_options(args: argparse.Namespace) -> dict:
+    return {k: v for k, v in vars(args).items() if k in _ESTIMATION_OPTIONS and v is not None}
+
+
+def _add_campaign_command(sub: argparse._SubParsersAction) -> None:
+    """``gcs campaign DIR``: the sessions page of a folder of flights (``gcs.campaign``)."""
+    campaign = sub.add_parser(
+        "campaign",
+        help="the sessions page of a folder of flights: listed, compared, trended",
+        description=(
+            "Serves the sessions page of DIR on 127.0.0.1: every station session folder "
+            "and flight log found (.tlog, .bin, .csv; DIR/<vehicle>/... naming the "
+            "vehicle) estimated through gcs fleet's code on a local Dask cluster or an "
+            "existing one, cached by content in DIR/.campaign (a reload or a new flight "
+            "estimates only what changed); each flight's verdicts, what was flown, its "
+            "report; every model term compared across flights and trended with the "
+            "fleet's flags; the table as CSV and Parquet; logs uploaded from the browser "
+            "(with the operator token)."),
+    )
+    from gcs.campaign.command import add_arguments as add_campaign_arguments
+
+    add_campaign_arguments(campaign)
+    _add_estimation_options(campaign, "the logs")
 
     def run(args: argparse.Namespace) -> int:
-        from gcs.fleet import run as run_fleet
+        from gcs.campaign.command import run as run_campaign
 
-        options = {k: v for k, v in vars(args).items()
-                   if k in ("frame", "estimator", "window_s", "forgetting", "bins",
-                            "motor_delay_s", "motor_lag_s", "excited") and v is not None}
-        return run_fleet(args.paths, args.out, csv=args.csv, scheduler=args.scheduler,
-                         workers=args.workers, min_drop=args.min_drop,
-                         json_summary=args.json, options=options)
+        return run_campaign(args, _estimation_options(args))
 
-    fleet.set_defaults(handler=run)
+    campaign.set_defaults(handler=run)
+
+
 def _add_card_command(sub: argparse._SubParsersAction) -> None:
     """``gcs card run [CARD.toml]``: a flight-test card, headless (``gcs.card.headless``)."""
     card = sub.add_parser("card", help="flight-test cards: run one headless",
