@@ -582,6 +582,7 @@ def _run_station(settings, args: argparse.Namespace, command: str, dashboard: bo
         if "dashboard" in urls:
             print(f"  dashboard  {urls['dashboard']}")
         print(f"  REST API   {urls['rest']}  (OpenAPI: {urls['docs']})")
+        print(f"  sessions   {urls['sessions']}")
         if station.token_generated:
             print(f"  operator token (this run only): {station.token}")
         else:

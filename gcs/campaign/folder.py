@@ -21,6 +21,7 @@ one; a new option or version estimates everything again.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -45,13 +46,27 @@ def file_digest(path: Path) -> str:
         return hashlib.file_digest(f, lambda: hashlib.blake2b(digest_size=20)).hexdigest()
 
 
+NOT_IN_THE_NUMBERS = ("log_path", "json", "csv_path", "threads")
+"""Estimation options that change no number of the estimate (``threads``: a long log's
+segments give the same sums), left out of the key."""
+
+
+def options_key(options: Mapping[str, Any]) -> dict[str, Any]:
+    """The options as ``gcs estimate`` completes them (every default filled in), so that
+    the same estimate asked for in other words has one key."""
+    from gcs.estimate import EstimateOptions
+
+    full = dataclasses.asdict(EstimateOptions(log_path="-", **dict(options)))
+    return {k: v for k, v in full.items() if k not in NOT_IN_THE_NUMBERS}
+
+
 def flight_key(digests: Iterable[tuple[str, str]], options: Mapping[str, Any],
                record_format: int) -> str:
     """The cache key of a flight: its files' (name, digest) pairs, the options, the
     package's version and the formats (module docstring)."""
     h = hashlib.blake2b(digest_size=16)
     h.update(json.dumps({"cache": CACHE_FORMAT, "record": record_format,
-                         "version": gcs.__version__, "options": dict(options)},
+                         "version": gcs.__version__, "options": options_key(options)},
                         sort_keys=True, default=str).encode())
     for name, digest in sorted(digests):
         h.update(f"\0{name}\0{digest}".encode())

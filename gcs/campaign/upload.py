@@ -90,6 +90,16 @@ def check_names(vehicle: str | None, name: str | None) -> tuple[str, str]:
     return vehicle, name
 
 
+def check_destination(folder: CampaignFolder, vehicle: str) -> Path:
+    """The vehicle's folder in the campaign folder, or ``UploadError`` (400) when it is
+    a link (out of the folder, maybe) or a file."""
+    target = folder.root / vehicle
+    if target.is_symlink() or (target.exists() and not target.is_dir()):
+        raise UploadError(400, f"{vehicle} in the campaign folder is not a folder of its own "
+                               "(a link or a file): nothing was written")
+    return target
+
+
 def sniff(head: bytes) -> tuple[str | None, str]:
     """The log type of a file from its first bytes: (suffix, what it is) or (None, what
     was found instead)."""
@@ -201,10 +211,7 @@ class Receiver:
     def store(self, vehicle: str, name: str, suffix: str, who: str) -> Stored:
         """Move the checked part to its place (module docstring, step 6)."""
         root = self.folder.root
-        folder = root / vehicle
-        if folder.is_symlink() or (folder.exists() and not folder.is_dir()):
-            raise UploadError(400, f"{vehicle} in the campaign folder is not a folder of "
-                                   "its own (a link or a file): nothing was written")
+        folder = check_destination(self.folder, vehicle)
         folder.mkdir(exist_ok=True)
         if folder.resolve().parent != root:
             raise UploadError(400, f"{vehicle} does not resolve inside the campaign folder")

@@ -45,7 +45,13 @@ from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
 from gcs.campaign import views
 from gcs.campaign.engine import REPORT_TIMEOUT_S, Campaign, CampaignError
 from gcs.campaign.pages import flight_page
-from gcs.campaign.upload import DEFAULT_MAX_BYTES, Receiver, UploadError, check_names
+from gcs.campaign.upload import (
+    DEFAULT_MAX_BYTES,
+    Receiver,
+    UploadError,
+    check_destination,
+    check_names,
+)
 from gcs.server import http_guard
 from gcs.server.auth import (
     FORBIDDEN_DETAIL,
@@ -272,6 +278,7 @@ def campaign_app(campaign: Campaign, operator_token: str, *, hosts: Iterable[str
         c = ready()
         try:
             vehicle, name = check_names(vehicle, name)
+            check_destination(c.folder, vehicle)
             length = request.headers.get("content-length")
             if length is not None and (not length.isdigit() or int(length) > max_upload_bytes):
                 raise UploadError(413, f"the file is over the upload limit of "

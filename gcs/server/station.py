@@ -7,7 +7,9 @@ the environment); without one a fresh token is made for this run and shown once 
 whoever started the station. The REST API and the dashboard share one wrong-token
 lockout (``gcs.server.http_guard.FailureLimiter``). The test cards' default is the card
 shipped as ``card`` (``gcs demo``: ``demo.toml``, for its vehicle that allows fault
-injection), else the default card. ``say`` (the console's print, for ``gcs serve``) hears
+injection), else the default card. Its recorded sessions are listed, compared and
+trended on the sessions page (``gcs.campaign``) under ``/campaign/`` of the REST
+port. ``say`` (the console's print, for ``gcs serve``) hears
 the session's notices as they come: ``12:03:10 link lost: no vehicle heartbeat for
 3 s``, ``12:03:12 serial device /dev/ttyUSB0 reopened after 2.1 s``, ``12:04:40 not
 recording: disk full (0.0 MB free) ...``.
@@ -79,7 +81,13 @@ class Station:
             self.limiter = FailureLimiter()
             app = create_app(self.session, self.token, hosts=(s.rest_host,),
                              limiter=self.limiter, extensions=(card_routes(self.cards),))
-            self._rest = serve(app, s.rest_host, s.rest_port)
+            from gcs.campaign.web import mount as mount_campaign
+
+            # the sessions page of record_dir under /campaign/, beside the REST API
+            self._rest = serve(mount_campaign(app, s.record_dir, self.token, hosts=(s.rest_host,),
+                                              limiter=self.limiter,
+                                              busy=lambda: (self.record_dir,)),
+                               s.rest_host, s.rest_port)
             if self._with_dashboard:
                 from gcs.ui.dashboard import Dashboard
 
@@ -101,6 +109,7 @@ class Station:
             host, port = bound_address(self._rest[0])
             out["rest"] = f"http://{host}:{port}/api/state"
             out["docs"] = f"http://{host}:{port}/docs"
+            out["sessions"] = f"http://{host}:{port}/campaign/"
         if self.dashboard is not None:
             out["dashboard"] = self.dashboard.url
         return out
