@@ -50,7 +50,7 @@ def test_the_contract_imports_only_pymavlink_and_the_core():
     assert not bad, f"the contract must not import {bad}"
 
 
-@pytest.mark.parametrize("package", ["telemetry", "server", "ui", "logs", "card"])
+@pytest.mark.parametrize("package", ["telemetry", "server", "ui", "logs", "card", "campaign"])
 def test_the_station_never_imports_the_vehicle(package):
     if not (ROOT / package).is_dir():
         pytest.skip(f"gcs/{package} does not exist")
