@@ -391,6 +391,12 @@ def test_uploads_are_refused_with_a_reason_and_nothing_is_written_outside(flight
     for url, body, extra, status, reason in refused:
         got, doc = _post(url, body, **extra)
         assert (got, reason in doc.get("detail", "")) == (status, True), (url, got, doc)
+    parts = urllib.parse.urlsplit(server)  # a page rebound to another name: refused
+    conn = http.client.HTTPConnection(parts.hostname, parts.port, timeout=30)
+    conn.request("POST", "/api/upload?vehicle=v07&name=f.csv", body=log,
+                 headers={"Host": "evil.example", "Authorization": f"Bearer {TOKEN}"})
+    assert conn.getresponse().status == 400
+    conn.close()
     assert _files(outside) - {"fleet/.campaign/digests.json"} == before
     assert not list((root / ".campaign" / "incoming").iterdir())
     assert not list((tmp_path / "elsewhere").iterdir())

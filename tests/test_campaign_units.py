@@ -81,7 +81,8 @@ def test_a_file_unchanged_in_size_and_time_is_not_read_again(tmp_path, monkeypat
     cache.save_digests()
     again = CampaignFolder(tmp_path).create()  # a re-visit: the record on disk
     assert again.digest(log) == first and len(reads) == 1
-    log.write_bytes(b"t,p,q,r,u1,u2,u3,u4\n0,0,0,0,1,1,1,1\n")
+    log.write_bytes(b"t,p,q,r,u1,u2,u3,u5\n")  # the same size, another content and time
+    os.utime(log, ns=(log.stat().st_atime_ns, log.stat().st_mtime_ns + 10**9))
     assert again.digest(log) != first and len(reads) == 2
 
 
