@@ -304,6 +304,7 @@ class Poller:
         lost = self.last["link"]["lost_packets"] - self.first["link"]["lost_packets"]
         expected = vt * IMU_RATE_HZ
         loss = 100.0 * (1.0 - samples / expected) if expected > 0 else float("nan")
+        loss = 0.0 if abs(loss) < 0.005 else loss  # not "-0.00 %"
         p95 = lat[min(len(lat) - 1, int(0.95 * len(lat)))]
         return (f"samples {samples} over {vt:.0f} s of vehicle time: loss {loss:.2f} % "
                 f"(link: {lost} packets lost); REST median {1e3 * statistics.median(lat):.1f} "

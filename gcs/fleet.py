@@ -406,15 +406,25 @@ def check_output(path: Path, what: str) -> None:
 
 # -- the run --------------------------------------------------------------------------
 def local_cluster(workers: int = DEFAULT_WORKERS, processes: bool = True,
-                  memory_limit: str | float = "auto"):
+                  memory_limit: str | float = "auto", scheduler_process: bool = False):
     """A Dask cluster on this machine: ``workers`` single-threaded workers (processes, or
     threads of this process), every socket on 127.0.0.1 (TCP, so other clients can reach
     its scheduler), no dashboard (the scheduler's health and metrics endpoint listens on
     127.0.0.1 too), quiet logs. ``memory_limit``: per worker, as Dask takes it ("2 GiB";
     "auto": the machine's memory shared out); a worker past it is restarted by its
-    nanny, and the task it ran fails."""
+    nanny, and the task it ran fails. ``scheduler_process``: the scheduler in a process
+    of its own too (Dask's ``SubprocessCluster``), so that nothing of the cluster runs in
+    this process but the client: what a live station serving its sessions page needs."""
     import logging
 
+    if scheduler_process:
+        from distributed.deploy.subprocess import SubprocessCluster
+
+        return SubprocessCluster(host="127.0.0.1", n_workers=workers, threads_per_worker=1,
+                                 dashboard_address=None,
+                                 scheduler_kwargs={"dashboard_address": None},
+                                 worker_kwargs={"memory_limit": memory_limit},
+                                 silence_logs=logging.ERROR)
     from distributed import LocalCluster
 
     return LocalCluster(n_workers=workers, threads_per_worker=1, processes=processes,

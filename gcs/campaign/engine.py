@@ -20,7 +20,9 @@ live session).
 The work runs in other processes, never in this one: a local Dask cluster
 (``gcs.fleet.local_cluster``: ``workers`` single-threaded worker processes on
 127.0.0.1, each under ``memory_limit``, their priority lowered by ``nice`` so that a
-live station on the same machine keeps its cores), started when there is work, or an
+live station on the same machine keeps its cores; ``scheduler_process``: its scheduler
+in a process of its own too, for a station serving the page), started when there is
+work, or an
 existing cluster (``scheduler``: its address; its workers must reach the same paths,
 as ``gcs fleet --scheduler``'s do). A worker that dies on a log (its memory limit) is
 that log's error. The session reports (``gcs.server.report``, matplotlib) and the
@@ -163,6 +165,7 @@ class Campaign:
                  memory_limit: str | float = DEFAULT_MEMORY_LIMIT, nice: int = DEFAULT_NICE,
                  rescan_s: float = DEFAULT_RESCAN_S, settle_s: float = DEFAULT_SETTLE_S,
                  busy: Callable[[], Collection[Path | None]] | None = None,
+                 scheduler_process: bool = False,
                  clock: Callable[[], float] = time.time) -> None:
         if workers < 1:
             raise ValueError("workers must be at least 1")
@@ -176,6 +179,7 @@ class Campaign:
         self.rescan_s = rescan_s
         self.settle_s = settle_s
         self._busy = busy or (lambda: ())
+        self.scheduler_process = scheduler_process
         self._clock = clock
         self._lock = threading.RLock()
         self._flights: dict[str, Flight] = {}
@@ -384,8 +388,9 @@ class Campaign:
                 self._set_cluster(f"cluster at {self.scheduler}")
             else:
                 self._set_cluster("starting a local cluster")
-                self._cluster = fleet.local_cluster(self.workers,
-                                                    memory_limit=self.memory_limit)
+                self._cluster = fleet.local_cluster(
+                    self.workers, memory_limit=self.memory_limit,
+                    scheduler_process=self.scheduler_process)
                 client = Client(self._cluster, set_as_default=False)
                 if self.nice:
                     from gcs.campaign.worker import LowerPriority

@@ -355,12 +355,14 @@ def mount(rest: Callable, record_dir: Any, operator_token: str, *, hosts: Iterab
           busy: Callable[[], Iterable[Any]] | None = None, workers: int = 1) -> Mounted:
     """The station's sessions page: ``rest`` (its REST app) with a campaign over its
     ``record_dir`` under ``/campaign/``, started when first opened, on ``workers`` local
-    worker process(es) of low priority; ``busy()`` names the session being recorded."""
+    worker process(es) of low priority with the cluster's scheduler in a process of its
+    own (the station's process holds the client only); ``busy()`` names the session
+    being recorded."""
     from pathlib import Path
 
     record_dir = Path(record_dir)
     record_dir.mkdir(parents=True, exist_ok=True)
-    campaign = Campaign(record_dir, workers=workers, busy=busy)
+    campaign = Campaign(record_dir, workers=workers, busy=busy, scheduler_process=True)
     app = campaign_app(campaign, operator_token, hosts=hosts, limiter=limiter,
                        title=f"sessions of this station ({record_dir})", start=False)
     return Mounted(rest, app)
