@@ -133,11 +133,12 @@ def _add_estimate_command(sub: argparse._SubParsersAction) -> None:
             "as the live station would. Prints the final estimates with 2-sigma bounds "
             "per axis, and says clearly when an axis must not be trusted. Logs: MAVLink "
             ".tlog (HIGHRES_IMU + SERVO_OUTPUT_RAW), ArduPilot DataFlash .bin (IMU + RCOU), "
-            "or CSV with columns t,p,q,r,u1,u2,u3,u4 (s, rad/s, us)."
+            "PX4 ULog .ulg (sensor_combined + actuator_outputs), or CSV with columns "
+            "t,p,q,r,u1,u2,u3,u4 (s, rad/s, us)."
         ),
     )
     estimate.add_argument("log", metavar="LOG",
-                          help="the flight log to read (.tlog, .bin or .csv), or a station "
+                          help="the flight log to read (.tlog, .bin, .ulg or .csv), or a station "
                                "session folder (its telemetry.tlog, estimated as it was live)")
     model = estimate.add_argument_group("model")
     model.add_argument("--frame", choices=("plus", "x"),
@@ -830,7 +831,7 @@ def _add_fleet_command(sub: argparse._SubParsersAction) -> None:
         "fleet",
         help="estimate every log of a fleet in parallel (Dask) into one Parquet table",
         description=(
-            "Runs every flight log found (.tlog, .bin, .csv; folders searched "
+            "Runs every flight log found (.tlog, .bin, .ulg, .csv; folders searched "
             "recursively, DIR/<vehicle>/... naming the vehicle) through the same code as "
             "gcs estimate, in parallel on a Dask cluster: a local one on 127.0.0.1 by "
             "default, or an existing one with --scheduler. Writes one row per log and "
@@ -903,7 +904,7 @@ def _add_campaign_command(sub: argparse._SubParsersAction) -> None:
         help="the sessions page of a folder of flights: listed, compared, trended",
         description=(
             "Serves the sessions page of DIR on 127.0.0.1: every station session folder "
-            "and flight log found (.tlog, .bin, .csv; DIR/<vehicle>/... naming the "
+            "and flight log found (.tlog, .bin, .ulg, .csv; DIR/<vehicle>/... naming the "
             "vehicle) estimated through gcs fleet's code on a local Dask cluster or an "
             "existing one, cached by content in DIR/.campaign (a reload or a new flight "
             "estimates only what changed); each flight's verdicts, what was flown, its "

@@ -66,15 +66,16 @@ def test_the_checks_see_imports():
 
 def test_the_log_readers_read_files_only():
     """``gcs.logs`` sits beside the core: it reads files, never the link, the vehicle or
-    the station; pymavlink (for .tlog and .bin) and pyarrow (for large CSVs) are
-    imported on first use, so importing the readers stays cheap."""
+    the station; pymavlink (for .tlog and .bin), pyarrow (for large CSVs) and pyulog
+    (for .ulg) are imported on first use, so importing the readers stays cheap."""
     import subprocess
 
-    allowed = (STDLIB - IO) | {"numpy", "pymavlink", "pyarrow"}
+    allowed = (STDLIB - IO) | {"numpy", "pymavlink", "pyarrow", "pyulog"}
     ours = ("gcs.logs", "gcs.estimator", "gcs.controller", "gcs.contract")
     bad = [(f, m) for f, m in _imports("logs") if not (_top(m) in allowed or m.startswith(ours))]
     assert not bad, f"the log readers must not import {bad}"
     done = subprocess.run([sys.executable, "-c", "import sys, gcs.logs; "
-                           "print('pymavlink' in sys.modules, 'pyarrow' in sys.modules)"],
+                           "print('pymavlink' in sys.modules, 'pyarrow' in sys.modules, "
+                           "'pyulog' in sys.modules)"],
                           capture_output=True, text=True, check=True)
-    assert done.stdout.split() == ["False", "False"]
+    assert done.stdout.split() == ["False", "False", "False"]

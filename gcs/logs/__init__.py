@@ -5,8 +5,9 @@ cleaned ``FlightLog`` out (``read_log`` picks the reader by the file's suffix).
 - ``csvlog``:     CSV ``t,p,q,r,u1,u2,u3,u4`` (``.csv``);
 - ``tlog``:       MAVLink telemetry logs (``.tlog``), file format in ``tlogformat``;
 - ``dataflash``:  ArduPilot DataFlash logs (``.bin``);
-- ``binary``:     what the two binary readers share (pairing rates with motor
-  commands, ArduPilot's frame parameters).
+- ``ulog``:       PX4 ULogs (``.ulg``, pyulog);
+- ``binary``:     what the binary readers share (pairing rates with motor commands,
+  the autopilots' frame parameters).
 
 A reader's ``frame`` argument applies only when the file does not say its frame.
 """
@@ -26,3 +27,4 @@ from gcs.logs.tlog import TlogParameter as TlogParameter
 from gcs.logs.tlog import read_tlog as read_tlog
 from gcs.logs.tlog import tlog_packets as tlog_packets
 from gcs.logs.tlog import tlog_parameters as tlog_parameters
+from gcs.logs.ulog import read_ulog as read_ulog
