@@ -12,7 +12,10 @@ headless Chromium (software WebGL, as docs/testing.md says) takes the pictures:
   the marked 3D view;
 - ``dashboard-tablet.png``: the same station on a tablet, 820 x 1180;
 - ``dashboard-card.png``: ``gcs demo``'s test card at its push, waiting for the operator;
-- ``report.png``: the top of the exported session's HTML report.
+- ``report.png``: the top of the exported session's HTML report;
+- ``campaign.png``: the sessions page (``gcs campaign``) of 24 linear-model flights of six
+  vehicles, one with motor 2 cut on its last flight: the flag, a term's trend, the
+  table, 1400 x 900 (``--campaign-only`` makes this one alone).
 
 The pictures are quantized to 256 colours to keep them small.
 
@@ -25,6 +28,7 @@ import argparse
 import sys
 import tempfile
 import threading
+import time
 import zipfile
 from pathlib import Path
 
@@ -79,10 +83,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent)
     parser.add_argument("--settle", type=float, default=30.0,
                         help="seconds of excited flight before the first picture")
+    parser.add_argument("--campaign-only", action="store_true",
+                        help="the sessions page's picture alone")
     args = parser.parse_args(argv)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     from playwright.sync_api import sync_playwright
+
+    if args.campaign_only:
+        campaign_picture(out)
+        return 0
 
     record = Path(tempfile.mkdtemp(prefix="gcs-screenshots-")) / "20261215-093000"
     port = free_port()
@@ -169,7 +179,51 @@ def main(argv: list[str] | None = None) -> int:
         session.stop()
         link.stop()
         endpoint.close()
+    campaign_picture(out)
     return 0
+
+
+def campaign_picture(out: Path) -> None:
+    """``campaign.png``: the sessions page over a small fleet's flights."""
+    from playwright.sync_api import sync_playwright
+
+    from gcs.campaign.engine import Campaign
+    from gcs.campaign.web import campaign_app
+    from gcs.server.app import bound_address, serve, stop
+    from gcs.sim.logbook import fly_linear_csv
+
+    root = Path(tempfile.mkdtemp(prefix="gcs-screenshots-campaign-")) / "week-22"
+    for v in range(6):
+        for k in range(4):
+            path = root / f"quad-{chr(ord('a') + v)}" / f"2026-05-{26 + k:02d}-flight{k}.csv"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fly_linear_csv(path, seed=10 * v + k, duration_s=40.0,
+                           degraded_motor=2 if (v, k) == (2, 3) else None)
+    campaign = Campaign(root)
+    server = serve(campaign_app(campaign, TOKEN, title="Flight-test campaign: week 22"),
+                   "127.0.0.1", 0)
+    host, port = bound_address(server[0])
+    try:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and campaign.progress()["by_state"]["done"] < 24:
+            time.sleep(0.5)
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, headless=True,
+                                        args=CHROMIUM_ARGS, timeout=60_000)
+            page = browser.new_page(viewport={"width": 1400, "height": 900})
+            page.goto(f"http://{host}:{port}/")
+            page.wait_for_selector("#flights tbody tr")
+            page.get_by_role("button", name="Draw trend").click()
+            page.wait_for_selector("#trend svg")
+            page.wait_for_timeout(500)
+            path = out / "campaign.png"
+            page.screenshot(path=str(path))
+            _small(path)
+            print(f"  {path} ({path.stat().st_size // 1024} kB)")
+            browser.close()
+    finally:
+        stop(*server)
+        campaign.close()
 
 
 if __name__ == "__main__":

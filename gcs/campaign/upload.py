@@ -161,7 +161,10 @@ class Receiver:
 
     async def receive(self, chunks: AsyncIterator[bytes]) -> None:
         """Write the body; ``UploadError`` (413) as soon as it passes ``max_bytes``, 507
-        when the disk refuses."""
+        when the disk refuses. The disk is written on a thread: the event loop (the
+        station's REST API's too) never waits for it."""
+        import asyncio
+
         async for chunk in chunks:
             if not chunk:
                 continue
@@ -171,15 +174,25 @@ class Receiver:
                                        f"{_mb(self.max_bytes)}: nothing was kept")
             if len(self.head) < SNIFF_BYTES:
                 self.head += chunk[:SNIFF_BYTES - len(self.head)]
-            self._hash.update(chunk)
-            view = memoryview(chunk)
-            try:
-                while view:
-                    view = view[os.write(self._fd, view):]
-            except OSError as exc:
-                raise UploadError(507, f"the campaign folder cannot take the file: "
-                                       f"{failure_reason(exc)}") from None
-        os.fsync(self._fd)
+            await asyncio.to_thread(self._write, chunk)
+        await asyncio.to_thread(self._close)
+
+    def _write(self, chunk: bytes) -> None:
+        self._hash.update(chunk)
+        view = memoryview(chunk)
+        try:
+            while view:
+                view = view[os.write(self._fd, view):]
+        except OSError as exc:
+            raise UploadError(507, f"the campaign folder cannot take the file: "
+                                   f"{failure_reason(exc)}") from None
+
+    def _close(self) -> None:
+        try:
+            os.fsync(self._fd)
+        except OSError as exc:
+            raise UploadError(507, f"the campaign folder cannot take the file: "
+                                   f"{failure_reason(exc)}") from None
         os.close(self._fd)
         self._fd = None
 

@@ -236,11 +236,14 @@ def campaign_app(campaign: Campaign, operator_token: str, *, hosts: Iterable[str
 
     @app.get("/flight/{flight_id}", response_class=HTMLResponse)
     async def flight(flight_id: str) -> Response:
-        row = find(flight_id)
+        # the event loop is the station's REST API's too: the reading is done on a thread
+        row = await asyncio.to_thread(find, flight_id)
         if row is None:
             return not_found("No flight of that id in the campaign.")
         if row["kind"] != "session":
-            return HTMLResponse(flight_page(row, campaign.record(flight_id)))
+            page = await asyncio.to_thread(
+                lambda: flight_page(row, campaign.record(flight_id)))
+            return HTMLResponse(page)
         try:
             future = campaign.report(flight_id)
             path = await asyncio.wait_for(asyncio.wrap_future(future), REPORT_TIMEOUT_S)
@@ -286,7 +289,7 @@ def campaign_app(campaign: Campaign, operator_token: str, *, hosts: Iterable[str
             with Receiver(c.folder, max_upload_bytes) as received:
                 await received.receive(request.stream())
                 suffix = received.kind()
-                held = c.holding(received.digest)
+                held = await asyncio.to_thread(c.holding, received.digest)
                 if held is not None:
                     raise UploadError(409, f"this log is in the campaign already: {held}")
                 checked = received.named(suffix)
@@ -295,7 +298,8 @@ def campaign_app(campaign: Campaign, operator_token: str, *, hosts: Iterable[str
                 if error is not None:
                     raise UploadError(422, "not a readable flight log: "
                                            + error.replace(str(checked), name))
-                stored = received.store(vehicle, name, suffix, f"campaign:{key}")
+                stored = await asyncio.to_thread(received.store, vehicle, name, suffix,
+                                                 f"campaign:{key}")
         except UploadError as exc:
             return _refuse(exc.status, str(exc), {"connection": "close"})
         except (CampaignError, TimeoutError, concurrent.futures.CancelledError) as exc:
