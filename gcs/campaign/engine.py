@@ -198,8 +198,15 @@ class Campaign:
 
     # -- life -------------------------------------------------------------------------------
     def start(self) -> Campaign:
-        """Create the cache, find the logs (listed at once), start the work's thread."""
-        self.folder.create()
+        """Create the cache, find the logs (listed at once), start the work's thread. A
+        folder that cannot be written (an archive mounted read-only) is still listed and
+        estimated, with nothing cached, and the progress says so."""
+        if not self.root.is_dir():
+            raise FileNotFoundError(f"{self.root}: no such folder")
+        try:
+            self.folder.create()
+        except OSError as exc:  # read-only, or not ours
+            self._set_cluster(self._progress.cluster, f"nothing is cached: {exc}")
         self._find()
         self._thread = threading.Thread(target=self._run, name="gcs-campaign", daemon=True)
         self._thread.start()
@@ -544,14 +551,18 @@ class Campaign:
                     del self._futures[flight_id]
             if flight is None or flight.key != key or future.cancelled():
                 continue
+            cache = True
             try:
                 doc = future.result()
-            except Exception as exc:  # the worker died on it (its memory limit) or so
+            except Exception as exc:  # the worker died on it (its memory limit) or so:
+                # the log's error for this run, not cached (another run tries again)
                 doc = {"format": RECORD_FORMAT, "history": None,
                        "rows": fleet.error_rows(flight.log, exc),
                        "flown": {"recorded": False}}
+                cache = False
             try:
-                self.folder.write_result(key, doc)
+                if cache:
+                    self.folder.write_result(key, doc)
             except OSError as exc:
                 log.warning("campaign: cannot cache %s: %s", flight.path, exc)
             self._finish(flight, doc, None)

@@ -151,9 +151,13 @@ class Receiver:
         self._fd: int | None = None
 
     def __enter__(self) -> Receiver:
-        self.folder.incoming.mkdir(parents=True, exist_ok=True)
-        self._fd = os.open(self.part, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC
-                           | getattr(os, "O_NOFOLLOW", 0), 0o600)
+        try:
+            self.folder.incoming.mkdir(parents=True, exist_ok=True)
+            self._fd = os.open(self.part, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC
+                               | getattr(os, "O_NOFOLLOW", 0), 0o600)
+        except OSError as exc:
+            raise UploadError(507, f"the campaign folder cannot take a file: "
+                                   f"{failure_reason(exc)}") from None
         return self
 
     def __exit__(self, *exc: Any) -> None:
