@@ -89,10 +89,10 @@ class FleetLog:
 
 
 def find_logs(paths: Iterable[str | Path]) -> list[FleetLog]:
-    """The logs named or found (recursively, by the readers' suffixes; a station's
-    session folder by its telemetry.tlog alone) under ``paths``, each with its vehicle
-    and date; sorted by vehicle, date and path. A path that does not exist is kept, so
-    that its run records the error."""
+    """The logs named or found (recursively, by the readers' suffixes, hidden folders
+    left out; a station's session folder by its telemetry.tlog alone) under ``paths``,
+    each with its vehicle and date; sorted by vehicle, date and path. A path that does
+    not exist is kept, so that its run records the error."""
     from gcs.logs import supported_suffixes
     from gcs.session_folder import TLOG
 
@@ -101,8 +101,11 @@ def find_logs(paths: Iterable[str | Path]) -> list[FleetLog]:
     for given in paths:
         root = Path(given)
         if root.is_dir():
+            # a hidden folder (.git, a campaign's .campaign cache) holds no flight
             files = sorted(p for p in root.rglob("*") if p.is_file()
-                           and p.name.lower().endswith(suffixes))
+                           and p.name.lower().endswith(suffixes)
+                           and not any(part.startswith(".")
+                                       for part in p.relative_to(root).parts[:-1]))
             # a station's session folder is one log, its telemetry (its estimates.csv is
             # the live history, not a flight log)
             sessions = {p.parent for p in files if p.name == TLOG}

@@ -260,6 +260,8 @@ def test_the_page_lists_filters_compares_trends_and_opens_reports(browser, listi
 
     _, rows = listing
     context = browser.new_context(viewport={"width": 1400, "height": 900})
+    asked: list[str] = []  # every request the page makes: this server only (offline)
+    context.on("request", lambda request: asked.append(request.url))
     try:
         page = context.new_page()
         page.goto(server)
@@ -312,6 +314,16 @@ def test_the_page_lists_filters_compares_trends_and_opens_reports(browser, listi
         expect(log_page.locator("svg.history")).to_have_count(len(PLUS_TERMS))
         expect(log_page.get_by_text("Flagged: v04: motor 2 (Br").first).to_be_visible()
 
+        # an upload from the page: a file that is not a log, refused in words
+        page.set_input_files("#upload-file", files=[{
+            "name": "minutes.tlog", "mimeType": "application/octet-stream",
+            "buffer": b"minutes of the morning briefing\n" * 10}])
+        page.fill("#upload-vehicle", "v01")
+        page.fill("#upload-token", TOKEN)
+        page.get_by_role("button", name="Upload").click()
+        expect(page.locator("#upload-result.refused")).to_contain_text(
+            "refused (415): not a flight log: text that is not a CSV log")
+
         tablet = context.new_page()
         tablet.set_viewport_size({"width": 820, "height": 1180})
         tablet.goto(server)
@@ -321,6 +333,7 @@ def test_the_page_lists_filters_compares_trends_and_opens_reports(browser, listi
         assert _no_overflow(tablet), "the table is wider than the page at 820 x 1180"
     finally:
         context.close()
+    assert asked and all(url.startswith((server, "data:")) for url in asked), sorted(set(asked))[:5]
 
 
 # -- uploads -------------------------------------------------------------------------------

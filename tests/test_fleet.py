@@ -102,6 +102,9 @@ def test_a_stations_record_folder_is_one_vehicles(tmp_path):
     (record / "loose.csv").write_bytes(b"")
     assert {f.vehicle for f in find_logs([record])} == {"rig-a"}
     assert {f.vehicle for f in find_logs([tmp_path])} == {"rig-a"}  # DIR/<vehicle>/...
+    (record / ".campaign" / "incoming").mkdir(parents=True)  # a hidden folder: no flights
+    (record / ".campaign" / "incoming" / "upload.csv").write_bytes(b"")
+    assert len(find_logs([record])) == 3
 
 
 def test_one_row_per_log_and_axis_with_the_truth_inside_the_bounds(table, fleet):

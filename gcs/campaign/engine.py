@@ -50,7 +50,7 @@ from typing import Any
 
 from gcs import fleet
 from gcs.campaign.flights import RECORD_FORMAT, flight_record
-from gcs.campaign.folder import STATE_DIR, CampaignFolder, flight_key
+from gcs.campaign.folder import CampaignFolder, flight_key
 from gcs.campaign.listing import listing_row
 from gcs.session_folder import ESTIMATES, EVENTS, PARAMS_AFTER, PARAMS_BEFORE, SETTINGS, TLOG
 
@@ -437,8 +437,7 @@ class Campaign:
 
     def _find(self) -> list[Flight]:
         """The folder's logs as flights (known ones kept); gone ones dropped."""
-        logs = [f for f in fleet.find_logs([self.root])
-                if STATE_DIR not in Path(f.path).relative_to(self.root).parts]
+        logs = fleet.find_logs([self.root])  # hidden folders (the cache's) left out
         found: dict[str, Flight] = {}
         with self._lock:
             for entry in logs:

@@ -49,9 +49,15 @@ def point(row: Mapping[str, Any], term: str) -> dict[str, Any] | None:
             "pushes_text": row.get("pushes", ""), "faults_text": row.get("faults", "")}
 
 
+COMPARE_WIDTH = 360
+COMPARE_PER_FLIGHT = 30
+"""A compare figure is this wide, or wider by this much a flight for more than ten."""
+
+
 def compare(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     """Every term of the chosen flights, one picture each, the flights numbered in the
-    order given."""
+    order given (a vehicle's twenty flights get a figure wide enough to read)."""
+    width = max(COMPARE_WIDTH, min(1400, 70 + COMPARE_PER_FLIGHT * len(rows)))
     terms = term_order([t for r in rows for t in (r.get("terms") or {})])
     key = [{"n": i, "id": r.get("id"), "vehicle": r.get("vehicle"),
             "start_utc": r.get("start_utc"), "path": r.get("path"), "kind": r.get("kind"),
@@ -60,8 +66,9 @@ def compare(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     pictures = []
     for term in terms:
         items = [point(r, term) or {"id": r.get("id"), "value": None} for r in rows]
-        pictures.append({"term": term, "axis": axis_of(term), "svg": svg.compare_svg(term, items)})
-    return {"flights": key, "terms": pictures}
+        pictures.append({"term": term, "axis": axis_of(term),
+                         "svg": svg.compare_svg(term, items, width=width)})
+    return {"flights": key, "terms": pictures, "width": width}
 
 
 def trend(rows: Sequence[Mapping[str, Any]], term: str,

@@ -324,7 +324,8 @@ async function drawCompare() {
     ...doc.flights.map((f) => el("tr", {}, el("td", { text: f.n }), el("td", { text: f.vehicle }),
       el("td", { text: String(f.start_utc || "").replace("T", " ") }), el("td", { text: f.card || "—" }),
       el("td", { text: f.faults || "—" }), el("td", { text: f.pushes || "—" }))));
-    const grid = el("div", { class: "grid" }, ...doc.terms.map((t) => svgFigure(t.svg, "term")));
+    const grid = el("div", { class: "grid", style: `grid-template-columns: repeat(auto-fill, minmax(${Math.min(doc.width, panel.clientWidth - 24) - 40}px, 1fr))` },
+      ...doc.terms.map((t) => svgFigure(t.svg, "term")));
     panel.replaceChildren(closeButton(panel),
       el("h2", { text: `${doc.flights.length} flights compared, every model term` }),
       el("p", { class: "note", text: "Each flight's estimate ±2σ (hollow grey: its axis not usable), the model it flew (black bar; white: after a push in flight), ▼ a push, ✕ a fault." }),
