@@ -362,6 +362,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--baseline", type=float, default=30.0,
                         help="seconds of the live station alone")
     parser.add_argument("--skip-live", action="store_true", help="the campaign figures only")
+    parser.add_argument("--live-only", action="store_true",
+                        help="the live station's figures only, over the logs in --dir")
     parser.add_argument("--quick", action="store_true", help="12 logs of 2 minutes")
     args = parser.parse_args(argv)
     if args.quick:
@@ -372,8 +374,12 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="gcs-bench-campaign-") as tmp:
         root = (args.dir or Path(tmp) / "fleet").resolve()
         root.mkdir(parents=True, exist_ok=True)
-        logs = make_logs(root, args.logs, args.minutes)
-        campaign_runs(root, logs, args.minutes, args.workers)
+        if args.live_only:
+            logs = sorted(str(p) for p in root.glob("*/*.csv"))
+            print(f"  the {len(logs)} logs in {root}")
+        else:
+            logs = make_logs(root, args.logs, args.minutes)
+            campaign_runs(root, logs, args.minutes, args.workers)
         if not args.skip_live:
             live_station(root, len(logs), args.baseline, args.workers)
     print(f"  load average at the end {os.getloadavg()[0]:.1f}")

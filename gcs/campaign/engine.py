@@ -17,7 +17,8 @@ A log written to within the last ``settle_s`` (a session being recorded, a copy 
 way) waits until it is quiet, and so does any path ``busy()`` names (the station's
 live session).
 
-The work runs in other processes, never in this one: a local Dask cluster
+The work runs in other processes, never in this one (this thread, which digests the
+files and writes the cache, runs at the workers' lowered priority): a local Dask cluster
 (``gcs.fleet.local_cluster``: ``workers`` single-threaded worker processes on
 127.0.0.1, each under ``memory_limit``, their priority lowered by ``nice`` so that a
 live station on the same machine keeps its cores; ``scheduler_process``: its scheduler
@@ -39,7 +40,9 @@ import concurrent.futures
 import hashlib
 import logging
 import math
+import os
 import queue
+import sys
 import threading
 import time
 from collections.abc import Callable, Collection, Mapping
@@ -143,6 +146,19 @@ def _start_s(flight: Flight) -> float:
         return datetime.fromisoformat(flight.log.start_utc).timestamp()
     except ValueError:
         return 0.0
+
+
+def _lower_thread_priority(nice: int) -> None:
+    """This thread's scheduling priority lowered by ``nice`` (Linux schedules threads
+    one by one): the index's digests and writes yield the cores to a live station's
+    threads in the same process."""
+    if not nice or not sys.platform.startswith("linux"):
+        return
+    tid = threading.get_native_id()
+    try:
+        os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + nice)
+    except OSError:  # not permitted here: the work still runs
+        pass
 
 
 def check_log(path: str) -> str | None:
@@ -415,6 +431,7 @@ class Campaign:
 
     # -- the thread -------------------------------------------------------------------------
     def _run(self) -> None:
+        _lower_thread_priority(self.nice)
         next_scan = 0.0
         while not self._stop.is_set():
             self._drain()
