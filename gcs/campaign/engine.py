@@ -267,9 +267,11 @@ class Campaign:
     def snapshot(self) -> dict[str, Any]:
         """Rows (newest first), progress, flags and the vehicles and terms known."""
         summary = self.summary()
+        # each drop in the fleet's words, its log named as it is in the campaign folder
+        drops = [(d, replace(d, log=self.relative(d.log)).describe()) for d in summary.drops]
         reasons: dict[str, list[str]] = {}
-        for drop in summary.drops:
-            reasons.setdefault(drop.log, []).append(drop.describe())
+        for drop, reason in drops:
+            reasons.setdefault(drop.log, []).append(reason)
         with self._lock:
             flights = sorted(self._flights.values(), key=lambda f: (_start_s(f), f.path),
                              reverse=True)
@@ -283,8 +285,8 @@ class Campaign:
                 "flags": [{"vehicle": d.vehicle, "log": self.relative(d.log),
                            "id": self._id_of(d.log), "parameter": d.parameter,
                            "motor": d.motor, "reference": d.reference,
-                           "drop_fraction": d.drop_fraction, "reason": d.describe()}
-                          for d in summary.drops],
+                           "drop_fraction": d.drop_fraction, "reason": reason}
+                          for d, reason in drops],
                 "judged": {v: self.relative(p) for v, p in summary.judged.items()},
                 "vehicles": sorted({r["vehicle"] for r in rows}), "terms": list(terms)}
 
