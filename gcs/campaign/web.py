@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures
+import hmac
 import io
 import threading
 from collections.abc import Callable, Iterable
@@ -56,7 +57,7 @@ from gcs.server import http_guard
 from gcs.server.auth import (
     FORBIDDEN_DETAIL,
     UNAUTHORIZED_DETAIL,
-    bearer_matches,
+    bearer_token,
     check_token_strength,
     presents_bearer,
 )
@@ -271,7 +272,7 @@ def campaign_app(campaign: Campaign, operator_token: str, *, hosts: Iterable[str
                                 f"again in {seconds} s", {"retry-after": str(seconds),
                                                           "connection": "close"})
         authorization = request.headers.get("authorization")
-        if not bearer_matches(authorization, expected):
+        if not hmac.compare_digest((bearer_token(authorization) or "").encode(), expected):
             if not presents_bearer(authorization):
                 return _refuse(401, UNAUTHORIZED_DETAIL, {"www-authenticate": "Bearer",
                                                           "connection": "close"})
