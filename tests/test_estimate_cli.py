@@ -210,7 +210,7 @@ def test_json_is_strict(capsys, unexcited):
         (["{good}", "--csv", "{nodir}"], "no such directory"),
         (["{short}"], "too short"),
         (["{binary}"], "not a text CSV log"),
-        (["{ulog}"], "no reader for this file type"),
+        (["{unsupported}"], "no reader for this file type"),
     ],
 )
 def test_user_errors_exit_2_with_one_clear_line(capsys, tmp_path, excited, argv, message):
@@ -223,7 +223,7 @@ def test_user_errors_exit_2_with_one_clear_line(capsys, tmp_path, excited, argv,
     binary.write_bytes(bytes(range(256)))
     paths = {
         "missing": tmp_path / "nope.csv", "nocol": nocol, "good": excited, "short": short,
-        "binary": binary, "nodir": tmp_path / "no" / "h.csv", "ulog": tmp_path / "a.ulg",
+        "binary": binary, "nodir": tmp_path / "no" / "h.csv", "unsupported": tmp_path / "a.px4log",
     }
     code = main(["estimate", *(a.format(**paths) for a in argv)])
     out, err = capsys.readouterr()

@@ -158,7 +158,7 @@ def test_empty_files_raise_clear_errors(tmp_path, content, expected):
 
 
 def test_unknown_suffix_lists_the_supported_ones(tmp_path):
-    path = tmp_path / "flight.ulg"
+    path = tmp_path / "flight.px4log"
     path.write_text("whatever")
     with pytest.raises(LogFormatError, match="no reader for this file type") as err:
         read_log(path)
