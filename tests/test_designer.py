@@ -16,7 +16,9 @@ def _same(a, b) -> None:
     assert a.period_s == b.period_s
     for mine, theirs in zip(a.harmonics + a.phases_rad + a.component_amplitudes,
                             b.harmonics + b.phases_rad + b.component_amplitudes, strict=True):
-        np.testing.assert_array_equal(mine, theirs)
+        # the same design; the optimiser's last bits may differ between processes (its
+        # linear algebra's threads): 1e-12, not bit for bit
+        np.testing.assert_allclose(mine, theirs, rtol=1e-12, atol=1e-12)
 
 
 def test_a_new_design_from_the_worker_equals_one_built_here_and_is_built_once():
