@@ -325,7 +325,8 @@ def test_a_new_operator_reads_one_meaning_per_colour_and_reaches_everything(brow
         page.get_by_role("button", name="Acknowledge all active").click()
         expect(strip).to_contain_text("1 ACKNOWLEDGED")
         recovered = page.locator(".gcs-alarm-recovered").first
-        assert recovered.evaluate("e => getComputedStyle(e).color") == BLUE_RGB
+        # (retried: the alarm list may be drawn again between locating and reading it)
+        expect(recovered).to_have_css("color", BLUE_RGB)
         # 8: the alarm table and the strip's tiles fit their panel.
         fits = page.evaluate("""() => { const t = document.querySelector('.gcs-alarms');
             const s = document.querySelector('.gcs-strip').getBoundingClientRect();
