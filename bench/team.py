@@ -1,5 +1,5 @@
 """The station for a team: twenty viewers, the operator's browser and four vehicles, against
-today's one vehicle and one browser (``make bench``; issue 21, part 3).
+today's one vehicle and one browser (``make bench``).
 
 Prints figures, asserts nothing. Each phase is real processes on loopback (plain http and
 ws: the station binds 127.0.0.1, where it serves without TLS as it always has):
@@ -16,22 +16,32 @@ ws: the station binds 127.0.0.1, where it serves without TLS as it always has):
   observer: the status strip's vehicle time, painted), and the operator switching alpha's
   excitation off and on again over REST half way through.
 
-Phase A is today: one vehicle, one browser, no viewers. Phase B is the team: four
-vehicles (alpha and bravo on one UDP port, charlie and delta on another, so both kinds of
-sharing are in it), twenty viewers and the browser. Figures, side by side: the browser's
-update rate and its tick-to-paint latency, the REST latency, the operator's action, each
-vehicle's samples taken by the station against the ticks it sent (a vehicle that stops
-leaves its last two or three ticks in the station's reorder window,
-``gcs.telemetry.samples``: they count as lost here), the station's CPU and the machine's
-load (the vehicles are real time only if the machine keeps up: the ticks sent say so).
+Four phases, against today's (A: one vehicle, one browser, no viewers): B adds the twenty
+viewers (the goal: the operator's browser and the REST API within today's goals
+while they watch), C the four vehicles instead (alpha and bravo on one UDP port,
+charlie and delta on another, so both kinds of sharing are in it; the goal: no
+sample lost), D both at once, the team. Figures, side by side: the browser's update rate
+and its tick-to-paint latency, the REST latency, the operator's action, each vehicle's
+samples taken by the station against the ticks it sent (a vehicle that stops leaves its
+last ``HELD`` ticks in the station's reorder window, ``gcs.telemetry.samples``: not
+counted as lost), the CPU of each part and the machine's load.
 
-    python bench/team.py [--seconds 60] [--viewers 20] [--vehicles 4] [--quick]
+The vehicles, the viewers and the pollers stand for other machines (the vehicles' own
+computers, the observers' laptops, a script on the field network), so they run at a
+lower priority (``--nice``, default 10) and the station has the first call on the two
+cores, as on the field laptop; the browser is the operator's, on the station's laptop,
+and runs at the system's priority. Whether the harness kept up is in the figures (alpha's
+ticks per second, the viewers' messages, the requests answered); ``--nice 0`` runs
+everything alike.
+
+    python bench/team.py [--seconds 60] [--viewers 20] [--vehicles 4] [--nice 10] [--quick]
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import inspect
 import json
 import multiprocessing as mp
 import os
@@ -43,6 +53,7 @@ import tempfile
 import threading
 import time
 import urllib.request
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -50,15 +61,22 @@ from dashboard import CHROMIUM, CHROMIUM_ARGS, OBSERVER
 from rest_load import poll
 from stamped import free_port
 
+from gcs.telemetry.samples import SampleAssembler
+
 TOKEN = "bench-team-operator-token-0123456789"
 NAMES = ("alpha", "bravo", "charlie", "delta", "echo", "foxtrot")
 SEED = 0
+# The ticks a stopped vehicle leaves in the station's reorder window (its last 20 ms of
+# vehicle time and the one being paired, ``gcs.telemetry.samples``): never taken, not lost.
+HELD = 1 + round(100 * inspect.signature(SampleAssembler).parameters["max_reorder_s"].default)
 
 
 # -- alpha: the watched vehicle, stamped (its own process) -----------------------------------
-def fly_stamped(port: int, sysid: int, name: str, done, out) -> None:
+def fly_stamped(port: int, sysid: int, name: str, done, out, nice: int = 0) -> None:
     """The simulated vehicle as ``gcs sim --excite`` flies it, sending to ``port`` until
-    ``done``; sends back the wall time (``time.time()``) of each tick by vehicle ms."""
+    ``done`` (at ``nice``); sends back the wall time (``time.time()``) of each tick by
+    vehicle ms."""
+    os.nice(nice)
     from gcs.sim.endpoint import VehicleEndpoint, run
     from gcs.sim.vehicle import SimulatedVehicle
 
@@ -79,12 +97,13 @@ def fly_stamped(port: int, sysid: int, name: str, done, out) -> None:
     out.send({"ticks": vehicle.ticks, "sent_wall": sent_wall})
 
 
-def gcs_sim(port: int, sysid: int, name: str) -> subprocess.Popen:
-    """``gcs sim`` as system ``sysid`` named ``name`` to ``port``, until SIGINT."""
+def gcs_sim(port: int, sysid: int, name: str, nice: int = 0) -> subprocess.Popen:
+    """``gcs sim`` as system ``sysid`` named ``name`` to ``port`` (at ``nice``), until
+    SIGINT."""
     return subprocess.Popen(
-        [sys.executable, "-m", "gcs.cli", "sim", "--sysid", str(sysid), "--name", name,
-         "--seed", str(SEED), "--connect", f"udpout:127.0.0.1:{port}", "--excite",
-         "--duration", "3600"],
+        ["nice", "-n", str(nice), sys.executable, "-m", "gcs.cli", "sim", "--sysid",
+         str(sysid), "--name", name, "--seed", str(SEED), "--connect",
+         f"udpout:127.0.0.1:{port}", "--excite", "--duration", "3600"],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
 
 
@@ -107,10 +126,11 @@ def sim_ticks(processes: dict[int, subprocess.Popen]) -> dict[int, int | None]:
 
 
 # -- the viewers (their own process) ---------------------------------------------------------
-def watch(url: str, viewers: int, done, out) -> None:
-    """``viewers`` websocket clients on the dashboard at ``url``, each reading every
-    message until ``done``; sends "watching" once all are connected, then per client
-    (messages, bytes, how it ended)."""
+def watch(url: str, viewers: int, done, out, nice: int = 0) -> None:
+    """``viewers`` websocket clients on the dashboard at ``url`` (at ``nice``), each
+    reading every message until ``done``; sends "watching" once all are connected, then
+    per client (messages, bytes, how it ended)."""
+    os.nice(nice)
     import viser
     from websockets.asyncio.client import connect
 
@@ -143,6 +163,61 @@ def watch(url: str, viewers: int, done, out) -> None:
         return counts
 
     out.send(asyncio.run(main()))
+
+
+def poll_at(nice: int, *args) -> None:
+    """``bench/rest_load.py``'s pollers at ``nice``."""
+    os.nice(nice)
+    poll(*args)
+
+
+# -- CPU, per part of the phase ---------------------------------------------------------------
+def cpu_s(pid: int) -> float:
+    """A process's CPU seconds so far (user + system; 0 once it is gone)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def descendants(root: int) -> set[int]:
+    """Every process under ``root`` (the browser's, started by Playwright's driver)."""
+    children: dict[int, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+            children.setdefault(ppid, []).append(int(entry.name))
+    out, todo = set(), [root]
+    while todo:
+        for child in children.get(todo.pop(), ()):
+            if child not in out:
+                out.add(child)
+                todo.append(child)
+    return out
+
+
+class CpuMeter:
+    """CPU seconds per part (station, vehicles, viewers, pollers, browser) between
+    ``start`` and ``stop``, as a share of one core."""
+
+    def __init__(self, parts: dict[str, Callable[[], set[int]]]) -> None:
+        self.parts = parts
+        self._pids: dict[str, set[int]] = {}
+        self._before: dict[int, float] = {}
+
+    def start(self) -> None:
+        self._pids = {name: pids() for name, pids in self.parts.items()}
+        self._before = {pid: cpu_s(pid) for pids in self._pids.values() for pid in pids}
+        self._t0 = time.monotonic()
+
+    def stop(self) -> dict[str, float]:
+        span = time.monotonic() - self._t0
+        return {name: sum(cpu_s(pid) - self._before[pid] for pid in pids) / span
+                for name, pids in self._pids.items()}
 
 
 # -- the station (its own process) -----------------------------------------------------------
@@ -204,11 +279,6 @@ class Serve:
             doc = json.load(exc)
         return time.monotonic() - started, bool(doc.get("ok")), str(doc.get("message"))
 
-    def cpu_s(self) -> float:
-        """The process's CPU seconds so far (user + system)."""
-        fields = Path(f"/proc/{self.process.pid}/stat").read_text().rsplit(")", 1)[1].split()
-        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
     def stop(self) -> None:
         if self.process.poll() is None:
             self.process.send_signal(signal.SIGTERM)
@@ -251,9 +321,10 @@ def _trace(what: str) -> None:
 
 
 def run_phase(n_vehicles: int, viewers: int, pollers: int, rate_hz: float, seconds: float,
-              settle_s: float) -> dict:
+              settle_s: float, nice: int) -> dict:
     """The station, its vehicles, pollers, viewers and the browser for ``seconds`` after
-    ``settle_s`` of the page loading; every figure of the phase."""
+    ``settle_s`` of the page loading; every figure of the phase. The vehicles, viewers
+    and pollers run at ``nice``; the station and the browser at the system's priority."""
     from playwright.sync_api import sync_playwright
 
     ctx = mp.get_context("spawn")
@@ -267,21 +338,33 @@ def run_phase(n_vehicles: int, viewers: int, pollers: int, rate_hz: float, secon
     poll_rx, poll_tx = ctx.Pipe(duplex=False)
     watch_rx, watch_tx = ctx.Pipe(duplex=False)
     alpha = sims = poller = watcher = None
-    out: dict = {"vehicles": vehicles, "ports": ports, "port_of": port_of}
+    out: dict = {"vehicles": vehicles, "ports": ports, "port_of": port_of,
+                 "viewer_count": viewers}
     try:
         station.wait_up()
         _trace("station up")
-        alpha = ctx.Process(target=fly_stamped,
-                            args=(port_of[1], 1, vehicles[0][1], done_flying, alpha_tx))
+        alpha = ctx.Process(target=fly_stamped, args=(port_of[1], 1, vehicles[0][1],
+                                                      done_flying, alpha_tx, nice))
         alpha.start()
-        sims = {sysid: gcs_sim(port_of[sysid], sysid, name) for sysid, name in vehicles[1:]}
-        poller = ctx.Process(target=poll, args=(station.rest_port, pollers, rate_hz,
-                                                done_load, poll_tx))
+        sims = {sysid: gcs_sim(port_of[sysid], sysid, name, nice)
+                for sysid, name in vehicles[1:]}
+        poller = ctx.Process(target=poll_at, args=(nice, station.rest_port, pollers,
+                                                   rate_hz, done_load, poll_tx))
         poller.start()
         if viewers:
             watcher = ctx.Process(target=watch, args=(station.dashboard_url, viewers,
-                                                      done_load, watch_tx))
+                                                      done_load, watch_tx, nice))
             watcher.start()
+        others = {station.process.pid, alpha.pid, poller.pid,
+                  *(p.pid for p in sims.values()), *([watcher.pid] if watcher else [])}
+        meter = CpuMeter({
+            "station": lambda: {station.process.pid},
+            "vehicles": lambda: {alpha.pid, *(p.pid for p in sims.values())}
+            | {d for p in sims.values() for d in descendants(p.pid)},
+            "viewers": lambda: {watcher.pid} if watcher is not None else set(),
+            "pollers": lambda: {poller.pid},
+            "browser": lambda: descendants(os.getpid()) - others
+            - {d for pid in others for d in descendants(pid)}})
         seen: list = []
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, headless=True,
@@ -297,7 +380,8 @@ def run_phase(n_vehicles: int, viewers: int, pollers: int, rate_hz: float, secon
             page.wait_for_timeout(1e3 * settle_s)  # the page and the first plots settle
             page.evaluate("window.__gcsBench.drain()")
             _trace("measuring")
-            started, cpu0, from_mono = time.time(), station.cpu_s(), time.monotonic()
+            started, from_mono = time.time(), time.monotonic()
+            meter.start()
             load_before = os.getloadavg()[0]
             operator = threading.Thread(target=act, args=(station, n_vehicles, out),
                                         daemon=True)
@@ -307,7 +391,7 @@ def run_phase(n_vehicles: int, viewers: int, pollers: int, rate_hz: float, secon
                 seen += page.evaluate("window.__gcsBench.drain()")
                 if operator.ident is None and time.time() - started >= seconds / 2:
                     operator.start()  # the operator acts on alpha, half way through
-            out["cpu"] = (station.cpu_s() - cpu0) / (time.time() - started)
+            out["cpu"] = meter.stop()
             operator.join(60.0)
             to_mono = time.monotonic()
             out["load"] = (load_before, os.getloadavg()[0])
@@ -359,8 +443,8 @@ def _p1(values: np.ndarray, q: float) -> str:
     return f"{np.percentile(values, q):.1f}" if values.size else "-"
 
 
-def _row(label: str, a: str, b: str) -> str:
-    return f"  {label:<38} {a:>22} {b:>22}"
+def _row(label: str, *cells: str) -> str:
+    return f"  {label:<40}" + "".join(f" {c:>23}" for c in cells)
 
 
 def _samples(m: dict, sysid: int) -> str:
@@ -368,7 +452,7 @@ def _samples(m: dict, sysid: int) -> str:
     taken, missing = m["taken"].get(sysid, (None, None))
     if ticks is None or taken is None:
         return "-"
-    return f"{taken}/{ticks} ({ticks - taken} lost, {missing} seq)"
+    return f"{taken}/{ticks} ({max(0, ticks - taken - HELD)} lost, {missing} seq)"
 
 
 def _viewers(m: dict) -> str:
@@ -384,14 +468,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=60.0,
                         help="seconds measured per phase (default 60)")
     parser.add_argument("--viewers", type=int, default=20,
-                        help="websocket viewers in the team phase (default 20)")
+                        help="websocket viewers in phases B and D (default 20)")
     parser.add_argument("--vehicles", type=int, default=4, choices=range(1, len(NAMES) + 1),
-                        metavar="N", help="vehicles in the team phase (default 4)")
+                        metavar="N", help="vehicles in phases C and D (default 4)")
     parser.add_argument("--pollers", type=int, default=10, help="REST clients (default 10)")
     parser.add_argument("--rate", type=float, default=20.0,
                         help="requests per second per REST client (default 20)")
+    parser.add_argument("--nice", type=int, default=10, choices=range(20), metavar="N",
+                        help="the vehicles', viewers' and pollers' nice (default 10: they "
+                             "stand for other machines; 0: all share the cores alike)")
     parser.add_argument("--quick", action="store_true",
-                        help="3 s per phase, 2 vehicles and 3 viewers (the smoke test)")
+                        help="3 s per phase, phases A and D only, 2 vehicles and 3 viewers "
+                             "(the smoke test)")
     args = parser.parse_args(argv)
     if not os.path.exists(CHROMIUM):
         print(f"{CHROMIUM} is missing (apt-get install -y chromium; make test does it)")
@@ -400,49 +488,66 @@ def main(argv: list[str] | None = None) -> int:
     settle_s = 1.0 if args.quick else 10.0
     n_team = 2 if args.quick else args.vehicles
     viewers = 3 if args.quick else args.viewers
+    shapes = {"A: today": (1, 0), "B: the observers": (1, viewers),
+              "C: the vehicles": (n_team, 0), "D: the team": (n_team, viewers)}
+    names = ["A: today", "D: the team"] if args.quick else list(shapes)
 
     print(f"== the team against today: {seconds:g} s measured per phase, {os.cpu_count()} "
-          f"cores, plain http/ws on loopback ==", flush=True)
-    a = run_phase(1, 0, args.pollers, args.rate, seconds, settle_s)
-    b = run_phase(n_team, viewers, args.pollers, args.rate, seconds, settle_s)
-    ports_b = " + ".join(
-        str(sum(1 for s in b["port_of"].values() if s == port)) for port in b["ports"])
-    print(_row("", "A: today", "B: the team"))
-    print(_row("vehicles at 100 Hz (per UDP port)", "1 (1)", f"{n_team} ({ports_b})"))
-    print(_row("websocket viewers + browsers", "0 + 1", f"{viewers} + 1"))
-    print(_row("REST pollers", f"{args.pollers} x {args.rate:g} Hz",
-               f"{args.pollers} x {args.rate:g} Hz"))
+          f"cores, plain http/ws on loopback; vehicles, viewers and pollers at nice "
+          f"{args.nice}, the station and the browser at the system's ==", flush=True)
+    runs = {}
+    for name in names:
+        vehicles, watching = shapes[name]
+        runs[name] = run_phase(vehicles, watching, args.pollers, args.rate, seconds,
+                               settle_s, args.nice)
+    m = [runs[name] for name in names]
+
+    def ports(r: dict) -> str:
+        return " + ".join(str(sum(1 for s in r["port_of"].values() if s == port))
+                          for port in r["ports"])
+
+    print(_row("", *names))
+    print(_row("vehicles at 100 Hz (per UDP port)",
+               *(f"{len(r['vehicles'])} ({ports(r)})" for r in m)))
+    print(_row("websocket viewers + browsers", *(f"{r['viewer_count']} + 1" for r in m)))
+    print(_row("REST pollers", *(f"{args.pollers} x {args.rate:g} Hz" for _ in m)))
     print("browser (alpha's status strip, tick to paint, ms)")
-    print(_row("updates per second (goal >= 5)", f"{a['rate']:.1f}", f"{b['rate']:.1f}"))
+    print(_row("updates per second (goal >= 5)", *(f"{r['rate']:.1f}" for r in m)))
     for q, goal in ((50, ""), (95, " (goal <= 150)")):
-        print(_row(f"p{q}{goal}", _p(a["latency"], q), _p(b["latency"], q)))
-    print(_row("max", _p(a["latency"], 100), _p(b["latency"], 100)))
-    print(_row("updates measured", str(a["latency"].size), str(b["latency"].size)))
+        print(_row(f"p{q}{goal}", *(_p(r["latency"], q) for r in m)))
+    print(_row("max", *(_p(r["latency"], 100) for r in m)))
+    print(_row("updates measured", *(str(r["latency"].size) for r in m)))
     print("REST GET /api/state (ms)")
     for q, goal in ((50, ""), (95, " (goal <= 50)")):
-        print(_row(f"p{q}{goal}", _p1(a["rest"], q), _p1(b["rest"], q)))
-    print(_row("max", _p1(a["rest"], 100), _p1(b["rest"], 100)))
-    print(_row("requests answered (not 200)", f"{a['rest'].size} ({a['refused']})",
-               f"{b['rest'].size} ({b['refused']})"))
+        print(_row(f"p{q}{goal}", *(_p1(r["rest"], q) for r in m)))
+    print(_row("max", *(_p1(r["rest"], 100) for r in m)))
+    print(_row("requests answered (not 200)",
+               *(f"{r['rest'].size} ({r['refused']})" for r in m)))
     print("operator: alpha's excitation off, then on (s, ok)")
     for k, what in enumerate(("off", "on")):
-        fa, fb = a.get("action", [None, None])[k], b.get("action", [None, None])[k]
-        text = [f"{f[0]:.2f} {'ok' if f[1] else 'refused: ' + f[2][:30]}" if f else "-"
-                for f in (fa, fb)]
-        print(_row(f"excitation {what}", *text))
+        cells = []
+        for r in m:
+            f = r.get("action", [None, None])[k]
+            cells.append(f"{f[0]:.2f} {'ok' if f[1] else 'refused: ' + f[2][:12]}"
+                         if f else "-")
+        print(_row(f"excitation {what}", *cells))
     print("samples taken by the station / ticks sent (lost; MAVLink packets missing by "
           "sequence, which counts a gap modulo 256: a long overflow undercounts)")
-    for sysid, name in b["vehicles"]:
-        print(_row(f"{sysid} {name}", _samples(a, sysid) if sysid == 1 else "",
-                   _samples(b, sysid)))
-    print(_row("alpha's ticks per second (100: real time)", f"{a['alpha_hz']:.0f}",
-               f"{b['alpha_hz']:.0f}"))
-    print("station")
-    print(_row("CPU of one core (gcs serve)", f"{100 * a['cpu']:.0f} %",
-               f"{100 * b['cpu']:.0f} %"))
-    print(_row("load average before, after", "{:.1f}, {:.1f}".format(*a["load"]),
-               "{:.1f}, {:.1f}".format(*b["load"])))
-    print(_row("viewers", "-", _viewers(b)))
+    for sysid, name in max(m, key=lambda r: len(r["vehicles"]))["vehicles"]:
+        print(_row(f"{sysid} {name}", *(_samples(r, sysid) if sysid in r["ticks"] else ""
+                                         for r in m)))
+    print(_row(f"lost, all (goal 0; each's last {HELD} held)", *(
+        str(sum(max(0, r["ticks"][s] - r["taken"][s][0] - HELD) for s, _ in r["vehicles"]
+                if r["ticks"].get(s) is not None)) for r in m)))
+    print(_row("alpha's ticks per second (100: real time)",
+               *(f"{r['alpha_hz']:.0f}" for r in m)))
+    print("CPU, share of one core (2 cores: 200 %)")
+    for part in ("station", "vehicles", "viewers", "pollers", "browser"):
+        print(_row(part + (" (gcs serve)" if part == "station" else ""),
+                   *(f"{100 * r['cpu'][part]:.0f} %" for r in m)))
+    print(_row("load average before, after",
+               *("{:.1f}, {:.1f}".format(*r["load"]) for r in m)))
+    print(_row("viewers", *(_viewers(r) for r in m)))
     sys.stdout.flush()
     return 0
 

@@ -20,12 +20,13 @@ def test_quick_team_bench_runs_and_prints_its_figures():
                           text=True, timeout=400)
     assert done.returncode == 0, done.stderr
     out = done.stdout
-    for line in ("== the team against today", "A: today", "B: the team",
+    for line in ("== the team against today", "A: today", "D: the team",
                  "vehicles at 100 Hz (per UDP port)", "websocket viewers + browsers",
                  "browser (alpha's status strip, tick to paint, ms)", "p95 (goal <= 150)",
                  "REST GET /api/state (ms)", "p95 (goal <= 50)",
                  "operator: alpha's excitation off, then on", "excitation off",
                  "samples taken by the station / ticks sent", "1 alpha", "2 bravo",
-                 "alpha's ticks per second", "CPU of one core (gcs serve)", "3/3 stayed"):
+                 "alpha's ticks per second", "station (gcs serve)", "lost, all (goal 0",
+                 "browser", "3/3 stayed"):
         assert line in out, f"missing {line!r} in:\n{out}"
     assert "Traceback" not in done.stderr
