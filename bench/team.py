@@ -30,9 +30,10 @@ The vehicles, the viewers and the pollers stand for other machines (the vehicles
 computers, the observers' laptops, a script on the field network), so they run at a
 lower priority (``--nice``, default 10) and the station has the first call on the two
 cores, as on the field laptop; the browser is the operator's, on the station's laptop,
-and runs at the system's priority. Whether the harness kept up is in the figures (alpha's
-ticks per second, the viewers' messages, the requests answered); ``--nice 0`` runs
-everything alike.
+and runs at the system's priority (Chromium raises some of its threads to -8, which only
+root can do: the bench sets them back to 0, as on the operator's laptop). Whether the
+harness kept up is in the figures (alpha's ticks per second, the viewers' messages, the
+requests answered); ``--nice 0`` runs everything alike.
 
     python bench/team.py [--seconds 60] [--viewers 20] [--vehicles 4] [--nice 10] [--quick]
 """
@@ -200,6 +201,27 @@ def descendants(root: int) -> set[int]:
     return out
 
 
+def level(pids: set[int]) -> int:
+    """Bring every thread of ``pids`` with a negative nice back to 0, as a user's laptop
+    runs them; returns how many were. Chromium raises some of its threads (the GPU
+    process, the compositors, IO) to -8 when it can, which only root can: here the
+    bench is root, on a field laptop the operator is not."""
+    raised = 0
+    for pid in pids:
+        try:
+            tasks = [int(t.name) for t in Path(f"/proc/{pid}/task").iterdir()]
+        except OSError:
+            continue
+        for tid in tasks:
+            try:
+                if os.getpriority(os.PRIO_PROCESS, tid) < 0:
+                    os.setpriority(os.PRIO_PROCESS, tid, 0)
+                    raised += 1
+            except OSError:
+                pass  # the thread ended
+    return raised
+
+
 class CpuMeter:
     """CPU seconds per part (station, vehicles, viewers, pollers, browser) between
     ``start`` and ``stop``, as a share of one core."""
@@ -357,14 +379,17 @@ def run_phase(n_vehicles: int, viewers: int, pollers: int, rate_hz: float, secon
             watcher.start()
         others = {station.process.pid, alpha.pid, poller.pid,
                   *(p.pid for p in sims.values()), *([watcher.pid] if watcher else [])}
+        def browser_pids() -> set[int]:
+            return (descendants(os.getpid()) - others
+                    - {d for pid in others for d in descendants(pid)})
+
         meter = CpuMeter({
             "station": lambda: {station.process.pid},
             "vehicles": lambda: {alpha.pid, *(p.pid for p in sims.values())}
             | {d for p in sims.values() for d in descendants(p.pid)},
             "viewers": lambda: {watcher.pid} if watcher is not None else set(),
             "pollers": lambda: {poller.pid},
-            "browser": lambda: descendants(os.getpid()) - others
-            - {d for pid in others for d in descendants(pid)}})
+            "browser": browser_pids})
         seen: list = []
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, headless=True,
@@ -373,6 +398,7 @@ def run_phase(n_vehicles: int, viewers: int, pollers: int, rate_hz: float, secon
             page.add_init_script(OBSERVER)
             page.goto(station.dashboard_url, timeout=60_000)
             page.wait_for_selector(".gcs-strip", timeout=60_000)
+            out["browser_raised"] = level(browser_pids())
             _trace("page shown")
             poll_rx.recv()  # every poller answered
             if watcher is not None:
@@ -389,6 +415,7 @@ def run_phase(n_vehicles: int, viewers: int, pollers: int, rate_hz: float, secon
                 page.wait_for_timeout(min(2_000, max(100, 1e3 * (seconds - (time.time()
                                                                           - started)))))
                 seen += page.evaluate("window.__gcsBench.drain()")
+                out["browser_raised"] += level(browser_pids())  # threads started since
                 if operator.ident is None and time.time() - started >= seconds / 2:
                     operator.start()  # the operator acts on alpha, half way through
             out["cpu"] = meter.stop()
@@ -545,6 +572,8 @@ def main(argv: list[str] | None = None) -> int:
     for part in ("station", "vehicles", "viewers", "pollers", "browser"):
         print(_row(part + (" (gcs serve)" if part == "station" else ""),
                    *(f"{100 * r['cpu'][part]:.0f} %" for r in m)))
+    print(_row("browser threads raised, set back to 0", *(str(r["browser_raised"])
+                                                          for r in m)))
     print(_row("load average before, after",
                *("{:.1f}, {:.1f}".format(*r["load"]) for r in m)))
     print(_row("viewers", *(_viewers(r) for r in m)))
