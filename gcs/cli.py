@@ -600,7 +600,11 @@ def _run_station(settings, args: argparse.Namespace, command: str, dashboard: bo
         if "dashboard" in urls:
             print(f"  dashboard  {urls['dashboard']}")
         print(f"  REST API   {urls['rest']}  (OpenAPI: {urls['docs']})")
-        print(f"  sessions   {urls['sessions']}")
+        if "sessions" in urls:
+            print(f"  sessions   {urls['sessions']}")
+        else:  # its guards know the operator token, not the network's roles
+            print(f"  sessions   not served over the network: gcs campaign "
+                  f"{station.settings.record_dir} on this laptop")
         if station.token_generated:
             print(f"  operator token (this run only): {station.token}")
         else:

@@ -346,3 +346,46 @@ def test_gcs_users_add_prints_the_token_once_with_the_link(tmp_path, capsys):
     assert main(["serve", "--tls", "off", "--rest-host", "0.0.0.0", "--state-dir",
                  str(tmp_path)]) == 2
     assert "beyond loopback and tls is off" in capsys.readouterr().err
+
+
+def test_gcs_serve_over_tls_starts_and_says_what_to_hand_the_observers(tmp_path):
+    """The command itself, as a field laptop runs it (``tls = always`` on loopback stands
+    for the field network): it comes up, prints the certificate's fingerprint and pin,
+    the viewer token and the observers' link, and says the sessions page is not served
+    over the network, then serves a viewer over https."""
+    import os
+    import subprocess
+    import sys
+
+    state, rest_port = tmp_path / "state", _free_port()
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "GCS_OPERATOR_TOKEN": OPERATOR_TOKEN,
+           "GCS_TLS": "always", "GCS_STATE_DIR": str(state)}
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        mav_port = s.getsockname()[1]
+    process = subprocess.Popen(
+        [sys.executable, "-m", "gcs.cli", "serve", "--no-dashboard", "--rest-host", HOST,
+         "--rest-port", str(rest_port), "--record-dir", str(tmp_path / "record"),
+         "--connect", f"udpin:127.0.0.1:{mav_port}", "--duration", "60"],
+        env=env, text=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    lines: list[str] = []
+    try:
+        for line in process.stdout:
+            lines.append(line.rstrip("\n"))
+            if "Ctrl-C" in line or "running for" in line:
+                break
+        out = "\n".join(lines)
+        assert process.poll() is None, out
+        assert f"REST API   https://{HOST}:{rest_port}/api/state" in out, out
+        assert "TLS        " in out and "--pinnedpubkey sha256//" in out, out
+        viewer = next(line.rsplit(":", 1)[1].strip() for line in lines
+                      if "viewer token (this run only):" in line)
+        assert "sessions   not served over the network: gcs campaign" in out, out
+        context = ssl.create_default_context(cafile=str(state / "tls" / "station.crt"))
+        conn = http.client.HTTPSConnection(HOST, rest_port, context=context, timeout=10)
+        conn.request("GET", "/api/health", headers={"Authorization": f"Bearer {viewer}"})
+        assert conn.getresponse().status == 200
+        conn.close()
+    finally:
+        process.terminate()
+        process.wait(timeout=30)
