@@ -57,26 +57,40 @@ def fly(port: int, seconds: float, params: dict[str, float], go, out) -> None:
 
 
 # -- the pollers (their own process) ---------------------------------------------------------
-def poll(port: int, pollers: int, rate_hz: float, done, out) -> None:
+def poll(port: int, pollers: int, rate_hz: float, done, out, cafile: str | None = None,
+         token: str | None = None) -> None:
     """``pollers`` threads, each GET /api/state at ``rate_hz`` on one keep-alive
-    connection until ``done``; sends "polling" once every thread has had an answer, then
+    connection until ``done`` (over https trusting ``cafile`` when given, with ``token``
+    as the Bearer); sends "polling" once every thread has had an answer, then
     (monotonic time sent, latency s, status) per request."""
     results: list[list[tuple[float, float, int]]] = [[] for _ in range(pollers)]
     answered = threading.Barrier(pollers + 1)
+    headers = {} if token is None else {"Authorization": f"Bearer {token}"}
+    if cafile is None:
+        def connect() -> http.client.HTTPConnection:
+            return http.client.HTTPConnection("127.0.0.1", port, timeout=5.0)
+    else:
+        import ssl
+
+        context = ssl.create_default_context(cafile=cafile)
+
+        def connect() -> http.client.HTTPConnection:
+            return http.client.HTTPSConnection("127.0.0.1", port, timeout=5.0,
+                                               context=context)
 
     def one(mine: list[tuple[float, float, int]]) -> None:
-        conn = http.client.HTTPConnection("127.0.0.1", port, timeout=5.0)
+        conn = connect()
         due = time.monotonic()
         while not done.is_set():
             sent = time.monotonic()
             try:
-                conn.request("GET", "/api/state")
+                conn.request("GET", "/api/state", headers=headers)
                 response = conn.getresponse()
                 response.read()
                 status = response.status
             except (OSError, http.client.HTTPException):
                 conn.close()
-                conn = http.client.HTTPConnection("127.0.0.1", port, timeout=5.0)
+                conn = connect()
                 status = 0
             mine.append((sent, time.monotonic() - sent, status))
             if len(mine) == 1:

@@ -2,7 +2,10 @@
 today's one vehicle and one browser (``make bench``).
 
 Prints figures, asserts nothing. Each phase is real processes on loopback (plain http and
-ws: the station binds 127.0.0.1, where it serves without TLS as it always has):
+ws: the station binds 127.0.0.1, where it serves without TLS as it always has; with
+``--tls`` as it serves the field network, ``tls = always``: https and wss through its TLS
+front, its self-signed certificate trusted by every client, the viewer token for the
+viewers and pollers, the operator's token once in the browser's link):
 
 - ``gcs serve`` (dashboard and REST API) with the vehicles listed by system id;
 - the vehicles at 100 Hz in real time, excitation on, onboard FTR on: alpha, the one the
@@ -35,7 +38,8 @@ root can do: the bench sets them back to 0, as on the operator's laptop). Whethe
 harness kept up is in the figures (alpha's ticks per second, the viewers' messages, the
 requests answered); ``--nice 0`` runs everything alike.
 
-    python bench/team.py [--seconds 60] [--viewers 20] [--vehicles 4] [--nice 10] [--quick]
+    python bench/team.py [--seconds 60] [--viewers 20] [--vehicles 4] [--nice 10] [--tls]
+                         [--quick]
 """
 
 from __future__ import annotations
@@ -127,21 +131,29 @@ def sim_ticks(processes: dict[int, subprocess.Popen]) -> dict[int, int | None]:
 
 
 # -- the viewers (their own process) ---------------------------------------------------------
-def watch(url: str, viewers: int, done, out, nice: int = 0) -> None:
-    """``viewers`` websocket clients on the dashboard at ``url`` (at ``nice``), each
-    reading every message until ``done``; sends "watching" once all are connected, then
-    per client (messages, bytes, how it ended)."""
+def watch(url: str, viewers: int, done, out, nice: int = 0, cafile: str | None = None,
+          token: str | None = None) -> None:
+    """``viewers`` websocket clients on the dashboard at ``url`` (at ``nice``; over wss
+    trusting ``cafile`` with ``token`` as the Bearer, as a script on the field network
+    does), each reading every message until ``done``; sends "watching" once all are
+    connected, then per client (messages, bytes, how it ended)."""
     os.nice(nice)
     import viser
     from websockets.asyncio.client import connect
 
     protocol = f"viser-v{viser.__version__}"
-    ws_url = url.replace("http://", "ws://", 1)
+    ws_url = url.replace("http://", "ws://", 1).replace("https://", "wss://", 1)
+    secure: dict = {}
+    if cafile is not None:
+        import ssl
+
+        secure = {"ssl": ssl.create_default_context(cafile=cafile),
+                  "additional_headers": {"Authorization": f"Bearer {token}"}}
 
     async def one(counts: list) -> None:
         try:
             async with connect(ws_url, subprotocols=[protocol], max_size=None,
-                               compression=None, open_timeout=30) as ws:
+                               compression=None, open_timeout=30, **secure) as ws:
                 counts[2] = "open"
                 while not done.is_set():
                     try:
@@ -166,10 +178,10 @@ def watch(url: str, viewers: int, done, out, nice: int = 0) -> None:
     out.send(asyncio.run(main()))
 
 
-def poll_at(nice: int, *args) -> None:
+def poll_at(nice: int, *args, **kwargs) -> None:
     """``bench/rest_load.py``'s pollers at ``nice``."""
     os.nice(nice)
-    poll(*args)
+    poll(*args, **kwargs)
 
 
 # -- CPU, per part of the phase ---------------------------------------------------------------
@@ -244,9 +256,19 @@ class CpuMeter:
 
 # -- the station (its own process) -----------------------------------------------------------
 class Serve:
-    """``gcs serve`` with the dashboard, ``vehicles`` listed, on the UDP ``ports``."""
+    """``gcs serve`` with the dashboard, ``vehicles`` listed, on the UDP ``ports``; with
+    ``tls``, as it serves the field network (``tls = always``: https and wss through its
+    TLS front, a token on every request; its self-signed certificate made in ``root``)."""
 
-    def __init__(self, root: Path, ports: list[int], vehicles: list[tuple[int, str]]) -> None:
+    def __init__(self, root: Path, ports: list[int], vehicles: list[tuple[int, str]],
+                 tls: bool = False) -> None:
+        self.tls = tls
+        self.cafile = str(root / "state" / "tls" / "station.crt") if tls else None
+        env = {**os.environ, "GCS_OPERATOR_TOKEN": TOKEN}
+        if tls:
+            env.update(GCS_TLS="always", GCS_STATE_DIR=str(root / "state"))
+        self.viewer_token: str | None = None  # the run's, printed at start
+        self.spki: str | None = None  # the certificate's key pin, printed at start
         self.rest_port = free_port(socket.SOCK_STREAM)
         self.dashboard_port = free_port(socket.SOCK_STREAM)
         args = [a for p in ports for a in ("--connect", f"udpin:127.0.0.1:{p}")]
@@ -255,8 +277,7 @@ class Serve:
             [sys.executable, "-m", "gcs.cli", "serve", "--rest-port", str(self.rest_port),
              "--dashboard-port", str(self.dashboard_port), "--record-dir", str(root),
              "--duration", "3600", *args],
-            env={**os.environ, "GCS_OPERATOR_TOKEN": TOKEN}, stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT, text=True)
+            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         self.lines: list[str] = []
         self.dashboard_url: str | None = None
         self._reader = threading.Thread(target=self._read, daemon=True)
@@ -267,13 +288,17 @@ class Serve:
             self.lines.append(line.rstrip("\n"))
             if line.strip().startswith("dashboard "):
                 self.dashboard_url = line.split()[1]
+            elif "viewer token (this run only):" in line:
+                self.viewer_token = line.rsplit(":", 1)[1].strip()
+            elif "--pinnedpubkey sha256//" in line:
+                self.spki = line.split("sha256//", 1)[1].rstrip(")\n ")
 
     def wait_up(self, timeout_s: float = 60.0) -> None:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if self.process.poll() is not None:
                 raise RuntimeError("gcs serve ended:\n" + "\n".join(self.lines))
-            if self.dashboard_url is not None:
+            if self.dashboard_url is not None and (not self.tls or self.spki is not None):
                 try:
                     self.get("/api/vehicles")
                     return
@@ -282,20 +307,34 @@ class Serve:
             time.sleep(0.2)
         raise RuntimeError("gcs serve did not come up:\n" + "\n".join(self.lines))
 
+    def _open(self, request: urllib.request.Request, timeout_s: float):
+        context = None
+        if self.tls:
+            import ssl
+
+            context = ssl.create_default_context(cafile=self.cafile)
+        return urllib.request.urlopen(request, timeout=timeout_s, context=context)
+
+    @property
+    def rest_url(self) -> str:
+        return f"{'https' if self.tls else 'http'}://127.0.0.1:{self.rest_port}"
+
     def get(self, path: str) -> dict:
-        with urllib.request.urlopen(f"http://127.0.0.1:{self.rest_port}{path}",
-                                    timeout=10) as reply:
+        """A view, as an observer reads it (the viewer token over TLS)."""
+        headers = {"Authorization": f"Bearer {self.viewer_token}"} if self.tls else {}
+        with self._open(urllib.request.Request(self.rest_url + path, headers=headers),
+                        10) as reply:
             return json.load(reply)
 
     def post(self, path: str, body: dict) -> tuple[float, bool, str]:
         """(seconds taken, ok, message) of an operator action."""
         request = urllib.request.Request(
-            f"http://127.0.0.1:{self.rest_port}{path}", json.dumps(body).encode(),
+            self.rest_url + path, json.dumps(body).encode(),
             method="POST", headers={"Authorization": f"Bearer {TOKEN}",
                                     "X-Operator": "bench", "Content-Type": "application/json"})
         started = time.monotonic()
         try:
-            with urllib.request.urlopen(request, timeout=30) as reply:
+            with self._open(request, 30) as reply:
                 doc = json.load(reply)
         except urllib.error.HTTPError as exc:
             doc = json.load(exc)
@@ -343,7 +382,7 @@ def _trace(what: str) -> None:
 
 
 def run_phase(n_vehicles: int, viewers: int, pollers: int, rate_hz: float, seconds: float,
-              settle_s: float, nice: int) -> dict:
+              settle_s: float, nice: int, tls: bool = False) -> dict:
     """The station, its vehicles, pollers, viewers and the browser for ``seconds`` after
     ``settle_s`` of the page loading; every figure of the phase. The vehicles, viewers
     and pollers run at ``nice``; the station and the browser at the system's priority."""
@@ -354,7 +393,7 @@ def run_phase(n_vehicles: int, viewers: int, pollers: int, rate_hz: float, secon
     vehicles = [(k + 1, NAMES[k]) for k in range(n_vehicles)]
     port_of = {sysid: ports[min(k // 2, len(ports) - 1)]
                for k, (sysid, _) in enumerate(vehicles)}
-    station = Serve(Path(tempfile.mkdtemp(prefix="gcs-bench-team-")), ports, vehicles)
+    station = Serve(Path(tempfile.mkdtemp(prefix="gcs-bench-team-")), ports, vehicles, tls)
     done_flying, done_load = ctx.Event(), ctx.Event()
     alpha_rx, alpha_tx = ctx.Pipe(duplex=False)
     poll_rx, poll_tx = ctx.Pipe(duplex=False)
@@ -370,12 +409,15 @@ def run_phase(n_vehicles: int, viewers: int, pollers: int, rate_hz: float, secon
         alpha.start()
         sims = {sysid: gcs_sim(port_of[sysid], sysid, name, nice)
                 for sysid, name in vehicles[1:]}
+        secure = {"cafile": station.cafile, "token": station.viewer_token}
         poller = ctx.Process(target=poll_at, args=(nice, station.rest_port, pollers,
-                                                   rate_hz, done_load, poll_tx))
+                                                   rate_hz, done_load, poll_tx),
+                             kwargs=secure)
         poller.start()
         if viewers:
             watcher = ctx.Process(target=watch, args=(station.dashboard_url, viewers,
-                                                      done_load, watch_tx, nice))
+                                                      done_load, watch_tx, nice),
+                                  kwargs=secure)
             watcher.start()
         others = {station.process.pid, alpha.pid, poller.pid,
                   *(p.pid for p in sims.values()), *([watcher.pid] if watcher else [])}
@@ -392,11 +434,15 @@ def run_phase(n_vehicles: int, viewers: int, pollers: int, rate_hz: float, secon
             "browser": browser_pids})
         seen: list = []
         with sync_playwright() as p:
+            pin = ([f"--ignore-certificate-errors-spki-list={station.spki}"] if tls
+                   else [])
             browser = p.chromium.launch(executable_path=CHROMIUM, headless=True,
-                                        args=CHROMIUM_ARGS, timeout=60_000)
+                                        args=[*CHROMIUM_ARGS, *pin], timeout=60_000)
             page = browser.new_page(viewport={"width": 1280, "height": 720})
             page.add_init_script(OBSERVER)
-            page.goto(station.dashboard_url, timeout=60_000)
+            # the operator's link: the token once, then the front's session cookie
+            page.goto(station.dashboard_url + (f"?token={TOKEN}" if tls else ""),
+                      timeout=60_000)
             page.wait_for_selector(".gcs-strip", timeout=60_000)
             out["browser_raised"] = level(browser_pids())
             _trace("page shown")
@@ -504,6 +550,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--nice", type=int, default=10, choices=range(20), metavar="N",
                         help="the vehicles', viewers' and pollers' nice (default 10: they "
                              "stand for other machines; 0: all share the cores alike)")
+    parser.add_argument("--tls", action="store_true",
+                        help="every phase over https/wss through the station's TLS front "
+                             "(tls = always), as observers on the field network connect")
     parser.add_argument("--quick", action="store_true",
                         help="3 s per phase, phases A and D only, 2 vehicles and 3 viewers "
                              "(the smoke test)")
@@ -519,14 +568,16 @@ def main(argv: list[str] | None = None) -> int:
               "C: the vehicles": (n_team, 0), "D: the team": (n_team, viewers)}
     names = ["A: today", "D: the team"] if args.quick else list(shapes)
 
+    wire = ("https/wss through the station's TLS front" if args.tls
+            else "plain http/ws")
     print(f"== the team against today: {seconds:g} s measured per phase, {os.cpu_count()} "
-          f"cores, plain http/ws on loopback; vehicles, viewers and pollers at nice "
+          f"cores, {wire} on loopback; vehicles, viewers and pollers at nice "
           f"{args.nice}, the station and the browser at the system's ==", flush=True)
     runs = {}
     for name in names:
         vehicles, watching = shapes[name]
         runs[name] = run_phase(vehicles, watching, args.pollers, args.rate, seconds,
-                               settle_s, args.nice)
+                               settle_s, args.nice, args.tls)
     m = [runs[name] for name in names]
 
     def ports(r: dict) -> str:

@@ -1,4 +1,5 @@
-"""``bench/team.py --quick`` runs to the end and prints every heading and row.
+"""``bench/team.py --quick --tls`` runs to the end and prints every heading and row (over
+the station's TLS front: the field network's path, which the plain one is a part of).
 
 Figures only, no timing assertions: a slow or busy machine must not fail the tests.
 """
@@ -16,11 +17,12 @@ BENCH = Path(__file__).resolve().parents[1] / "bench" / "team.py"
 
 @pytest.mark.slow
 def test_quick_team_bench_runs_and_prints_its_figures():
-    done = subprocess.run([sys.executable, str(BENCH), "--quick"], capture_output=True,
+    done = subprocess.run([sys.executable, str(BENCH), "--quick", "--tls"], capture_output=True,
                           text=True, timeout=400)
     assert done.returncode == 0, done.stderr
     out = done.stdout
-    for line in ("== the team against today", "A: today", "D: the team",
+    for line in ("== the team against today", "https/wss through the station's TLS front",
+                 "A: today", "D: the team",
                  "vehicles at 100 Hz (per UDP port)", "websocket viewers + browsers",
                  "browser (alpha's status strip, tick to paint, ms)", "p95 (goal <= 150)",
                  "REST GET /api/state (ms)", "p95 (goal <= 50)",
