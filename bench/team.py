@@ -553,6 +553,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--tls", action="store_true",
                         help="every phase over https/wss through the station's TLS front "
                              "(tls = always), as observers on the field network connect")
+    parser.add_argument("--phases", default="ABCD",
+                        help="which phases to run, e.g. AC (default ABCD; --quick: AD)")
     parser.add_argument("--quick", action="store_true",
                         help="3 s per phase, phases A and D only, 2 vehicles and 3 viewers "
                              "(the smoke test)")
@@ -566,7 +568,10 @@ def main(argv: list[str] | None = None) -> int:
     viewers = 3 if args.quick else args.viewers
     shapes = {"A: today": (1, 0), "B: the observers": (1, viewers),
               "C: the vehicles": (n_team, 0), "D: the team": (n_team, viewers)}
-    names = ["A: today", "D: the team"] if args.quick else list(shapes)
+    wanted = "AD" if args.quick else args.phases.upper()
+    names = [name for name in shapes if name[0] in wanted]
+    if not names:
+        parser.error(f"--phases {args.phases!r} names none of A, B, C, D")
 
     wire = ("https/wss through the station's TLS front" if args.tls
             else "plain http/ws")
