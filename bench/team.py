@@ -25,9 +25,11 @@ while they watch), C the four vehicles instead (alpha and bravo on one UDP port,
 charlie and delta on another, so both kinds of sharing are in it; the goal: no
 sample lost), D both at once, the team. Figures, side by side: the browser's update rate
 and its tick-to-paint latency, the REST latency, the operator's action, each vehicle's
-samples taken by the station against the ticks it sent (a vehicle that stops leaves its
-last ``HELD`` ticks in the station's reorder window, ``gcs.telemetry.samples``: not
-counted as lost), the CPU of each part and the machine's load.
+samples taken by the station against the ticks it sent (lost: the ticks up to the last
+sample taken, at vehicle time T, ``1 + 100 T`` at 100 Hz from 0, less those taken: a
+vehicle that stops leaves its last few ticks in the station's reorder window,
+``gcs.telemetry.samples``, never taken and not lost), the CPU of each part and the
+machine's load.
 
 The vehicles, the viewers and the pollers stand for other machines (the vehicles' own
 computers, the observers' laptops, a script on the field network), so they run at a
@@ -46,7 +48,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import inspect
 import json
 import multiprocessing as mp
 import os
@@ -66,14 +67,10 @@ from dashboard import CHROMIUM, CHROMIUM_ARGS, OBSERVER
 from rest_load import poll
 from stamped import free_port
 
-from gcs.telemetry.samples import SampleAssembler
-
 TOKEN = "bench-team-operator-token-0123456789"
 NAMES = ("alpha", "bravo", "charlie", "delta", "echo", "foxtrot")
 SEED = 0
-# The ticks a stopped vehicle leaves in the station's reorder window (its last 20 ms of
-# vehicle time and the one being paired, ``gcs.telemetry.samples``): never taken, not lost.
-HELD = 1 + round(100 * inspect.signature(SampleAssembler).parameters["max_reorder_s"].default)
+TICK_HZ = 100  # the vehicles' rate: tick k at vehicle time k / TICK_HZ, from 0
 
 
 # -- alpha: the watched vehicle, stamped (its own process) -----------------------------------
@@ -352,15 +349,17 @@ class Serve:
 
 
 def settled_counts(station: Serve, sysids: list[int], limit_s: float = 20.0) -> dict:
-    """Per vehicle (samples taken, MAVLink packets missing by sequence), once the
-    station's counts have not moved for 1.5 s (a busy station still has datagrams queued
-    when the vehicles stop, and its snapshot can lag; at most ``limit_s``)."""
+    """Per vehicle (samples taken, MAVLink packets missing by sequence, the vehicle time
+    of the last sample taken), once the station's counts have not moved for 1.5 s (a
+    busy station still has datagrams queued when the vehicles stop, and its snapshot can
+    lag; at most ``limit_s``)."""
     deadline, last, still = time.monotonic() + limit_s, None, 0
     while True:
         counts = {}
         for sysid in sysids:
             state = station.get(f"/api/vehicles/{sysid}/state")
-            counts[sysid] = (state["samples"], state["link"]["lost_packets"])
+            counts[sysid] = (state["samples"], state["link"]["lost_packets"],
+                             state["vehicle_time_s"])
         still = still + 1 if counts == last else 0
         if still >= 3 or time.monotonic() > deadline:
             return counts
@@ -520,12 +519,20 @@ def _row(label: str, *cells: str) -> str:
     return f"  {label:<40}" + "".join(f" {c:>23}" for c in cells)
 
 
+def _lost(m: dict, sysid: int) -> int | None:
+    """Ticks up to the last sample the station took that it did not take."""
+    taken, _, last_t = m["taken"].get(sysid, (None, None, None))
+    if taken is None or last_t is None:
+        return None
+    return 1 + round(TICK_HZ * last_t) - taken
+
+
 def _samples(m: dict, sysid: int) -> str:
     ticks = m["ticks"].get(sysid)
-    taken, missing = m["taken"].get(sysid, (None, None))
+    taken, missing, _ = m["taken"].get(sysid, (None, None, None))
     if ticks is None or taken is None:
         return "-"
-    return f"{taken}/{ticks} ({max(0, ticks - taken - HELD)} lost, {missing} seq)"
+    return f"{taken}/{ticks} ({_lost(m, sysid)} lost, {missing} seq)"
 
 
 def _viewers(m: dict) -> str:
@@ -619,9 +626,8 @@ def main(argv: list[str] | None = None) -> int:
     for sysid, name in max(m, key=lambda r: len(r["vehicles"]))["vehicles"]:
         print(_row(f"{sysid} {name}", *(_samples(r, sysid) if sysid in r["ticks"] else ""
                                          for r in m)))
-    print(_row(f"lost, all (goal 0; each's last {HELD} held)", *(
-        str(sum(max(0, r["ticks"][s] - r["taken"][s][0] - HELD) for s, _ in r["vehicles"]
-                if r["ticks"].get(s) is not None)) for r in m)))
+    print(_row("lost, every vehicle (goal 0)", *(
+        str(sum(_lost(r, s) or 0 for s, _ in r["vehicles"])) for r in m)))
     print(_row("alpha's ticks per second (100: real time)",
                *(f"{r['alpha_hz']:.0f}" for r in m)))
     print("CPU, share of one core (2 cores: 200 %)")

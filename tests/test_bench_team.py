@@ -28,7 +28,7 @@ def test_quick_team_bench_runs_and_prints_its_figures():
                  "REST GET /api/state (ms)", "p95 (goal <= 50)",
                  "operator: alpha's excitation off, then on", "excitation off",
                  "samples taken by the station / ticks sent", "1 alpha", "2 bravo",
-                 "alpha's ticks per second", "station (gcs serve)", "lost, all (goal 0",
-                 "browser", "3/3 stayed"):
+                 "alpha's ticks per second", "station (gcs serve)",
+                 "lost, every vehicle (goal 0)", "browser", "3/3 stayed"):
         assert line in out, f"missing {line!r} in:\n{out}"
     assert "Traceback" not in done.stderr
