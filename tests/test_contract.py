@@ -100,6 +100,25 @@ def test_estimator_bins_are_the_designs_harmonics_without_designing(monkeypatch)
     assert config.actuator == excitation.VEHICLE_ACTUATOR
 
 
+def test_the_reference_at_an_instant_is_its_batch_from_its_phase_zero():
+    """``ExcitationReference.at`` (a sample at a time, as the live estimators take it)
+    equals ``batch`` over a record to 1e-12 of the amplitude: zero before the phase
+    zero, each motor at its amplitude after (the plus frame's roll motors alone here)."""
+    from gcs.controller.frames import geometry
+
+    params = {parameters.EXC_AXES: 1.0}  # roll
+    design = excitation.excitation_design(params)
+    amplitudes = excitation.excitation_amplitudes_us(
+        params, geometry("plus").torque_directions())
+    reference = excitation.ExcitationReference(design, amplitudes, 12.3)
+    t = np.arange(10.0, 40.0, 0.01)
+    expected = reference.batch(t)
+    got = np.array([reference.at(float(x)) for x in t])
+    assert np.abs(got - expected).max() <= 1e-12 * amplitudes.max()
+    assert np.all(got[t < 12.3] == 0.0)
+    assert np.abs(got[t >= 12.3]).max(axis=0) == pytest.approx(amplitudes, rel=0.05)
+
+
 def test_a_long_period_is_cheap_for_the_station():
     config = excitation.estimator_config({parameters.EXC_PERIOD: 60.0})
     assert len(config.frequencies_hz) == 85  # 0.1..1.5 Hz in 1/60 Hz steps

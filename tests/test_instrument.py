@@ -131,9 +131,51 @@ def test_a_batch_run_is_the_sample_by_sample_monitor():
     U_b, E_b = batch.transforms()
     U_l, E_l = live.transforms()
     scale = np.abs(U_l).max()
-    assert np.abs(U_b - U_l).max() < 1e-9 * scale
-    assert np.abs(E_b - E_l).max() < 1e-9 * scale
-    assert batch.check(ROLL).share == pytest.approx(live.check(ROLL).share, rel=1e-9)
+    assert np.abs(U_b - U_l).max() < 1e-11 * scale  # 1e-13 measured (the sums' orders)
+    assert np.abs(E_b - E_l).max() < 1e-11 * scale
+    assert batch.check(ROLL).share == pytest.approx(live.check(ROLL).share, rel=1e-10)
+
+
+def test_each_sample_is_scipys_band_filter_then_eq_20():
+    """``add`` (a compiled step) against its definitions, sample by sample: the band
+    filter is ``scipy.signal.sosfilt`` (started at the first sample's steady state) to
+    1e-12, and the spectra are eq. 20 written in numpy, ``X = d X + y exp(-j w t)``, to
+    1e-12, on jittered times with a gap (the decay varies) and the excitation off for
+    the first second and the last two (its channels zero)."""
+    from scipy.signal import sosfilt, sosfilt_zi
+
+    from gcs.estimator.instrument import band_filter
+
+    rng = np.random.default_rng(5)
+    t = np.cumsum(DT * (1.0 + 0.3 * rng.uniform(-1.0, 1.0, 1200)))
+    t[700:] += 0.37
+    motors = 1500.0 + 30.0 * rng.standard_normal((t.size, 4))
+    excitation = 10.0 * rng.standard_normal((t.size, 4))
+    off = (np.arange(t.size) < 100) | (np.arange(t.size) >= 1000)
+    excitation[off] = 0.0
+    monitor = _monitor()
+    w = 2 * np.pi * BINS
+    expected = np.zeros((BINS.size + 1, 9), dtype=complex)
+    filtered = np.empty((t.size, 8))
+    for k in range(t.size):
+        monitor.add(float(t[k]), motors[k], None if off[k] else excitation[k])
+        y = monitor._y.copy()
+        assert y[0] == 1.0
+        filtered[k] = y[1:]
+        decay = 0.0 if k == 0 else LAMBDA ** ((t[k] - t[k - 1]) / DT)
+        expected *= decay
+        expected[0] += y
+        expected[1:] += np.exp(-1j * w * t[k])[:, None] * y[None, :]
+        if k % 97 == 0 or k == t.size - 1:
+            scale = np.abs(expected).max(axis=0)
+            assert np.all(np.abs(monitor._spectra - expected) <= 1e-12 * scale), k
+    x = np.concatenate([motors, excitation], axis=1)
+    sos = band_filter(BINS.max(), DT)
+    reference, _ = sosfilt(sos, x, axis=0, zi=sosfilt_zi(sos)[:, :, None] * x[0])
+    scale = np.abs(reference).max(axis=0)
+    assert np.all(np.abs(filtered - reference) <= 1e-12 * scale)
+    assert np.abs(filtered[:, 4:]).max() > 1.0  # the excitation's channels carry it
+    assert np.abs(filtered[-1, 4:]).max() < 0.1  # and forget it once it stops
 
 
 def test_content_above_the_band_does_not_count_as_feedback():

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import pickle
 import subprocess
 import sys
 from pathlib import Path
@@ -316,6 +317,27 @@ def test_signals_at_any_time(paper_design):
     assert np.allclose(d.signals(t[idx]), u[idx], atol=1e-12)
     assert d.signals(0.5).shape == (1, 4) and d.at(0.5).shape == (4,)
     assert np.allclose(d.at(t[idx]), u[idx], atol=1e-12)
+
+
+def test_one_instant_is_the_vectorized_signals(paper_design):
+    """``at`` (compiled: the per-sample paths evaluate one instant at a time) is
+    ``signals`` to 1e-12 of the amplitude, across periods, before t = 0 and an hour into
+    a flight, times a scale per input, and so is a pickled copy's (its arrays arrive
+    writable, as a design from the worker process does)."""
+    d = paper_design
+    rng = np.random.default_rng(11)
+    t = np.concatenate([rng.uniform(-3 * d.period_s, 3 * d.period_s, 300),
+                        3600.0 + rng.uniform(0.0, d.period_s, 100), [0.0, d.period_s]])
+    expected = d.signals(t)
+    scale = np.array([1.0, 0.25, 0.0, 2.0])
+    for each in (d, pickle.loads(pickle.dumps(d))):
+        got = np.array([each.at(float(x)) for x in t])
+        assert np.abs(got - expected).max() <= 1e-12 * AMPLITUDE_US
+        scaled = np.array([each.at(x, scale) for x in t])
+        assert np.abs(scaled - expected * scale).max() <= 1e-12 * AMPLITUDE_US
+    assert np.abs(expected).max() > 0.9 * AMPLITUDE_US  # every input: its peak
+    with pytest.raises(ValueError, match="shape"):
+        d.at(0.1, np.ones(3))
 
 
 def test_to_dict_is_json_ready(paper_design):

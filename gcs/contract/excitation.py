@@ -154,7 +154,7 @@ class ExcitationReference:
         s = t - self.reference_t
         if s < 0.0:
             return np.zeros(N_MOTORS)
-        return self.design.signals(s)[0] * self.amplitudes_us
+        return self.design.at(s, self.amplitudes_us)
 
     def batch(self, t: np.ndarray) -> np.ndarray:
         """(N, 4) for the times ``t`` (N,)."""

@@ -1030,6 +1030,32 @@ def _run_segments(model, config, t, signals, period, prior, progress, plan, subm
     return first.history()
 
 
+def _exercise_excitation(t: np.ndarray, signals: np.ndarray) -> None:
+    """The excitation's per-sample kernels (``gcs.estimator.kernels``): the monitor's
+    step, and the multisine at an instant with its arrays read-only (as designs are
+    handed out) or writable (a design's pickled copy, as from the worker process), with
+    and without a scale."""
+    import pickle
+
+    from gcs.estimator.instrument import ExcitationMonitor
+    from gcs.estimator.multisine import MultisineDesign
+
+    monitor = ExcitationMonitor((0.5, 1.0, 1.5), 0.999, 0.01)
+    for ti, si in zip(t, signals, strict=True):
+        monitor.add(ti, si[3:], si[3:] - 1500.0)
+    monitor.add(t[-1] + 0.01, signals[-1, 3:], None)
+    design = MultisineDesign(
+        period_s=2.0, f_min_hz=0.5, f_max_hz=1.0, sample_period_s=0.01,
+        amplitudes=np.ones(2), harmonics=(np.array([1]), np.array([2])),
+        phases_rad=(np.zeros(1), np.zeros(1)), component_amplitudes=(np.ones(1), np.ones(1)),
+        rpf=np.ones(2))
+    scale = np.ones(2)
+    for each in (design, pickle.loads(pickle.dumps(design))):
+        for writeable in (True, False):
+            scale.flags.writeable = writeable
+            each.at(0.3, scale)
+
+
 def compile_kernels() -> None:
     """Compile (or load from the disk cache) every kernel both paths use, on a tiny
     synthetic record: the first real call then starts at once (``make`` runs this at
@@ -1046,6 +1072,7 @@ def compile_kernels() -> None:
     for ti, si in zip(t, signals, strict=True):
         live.update(ti, si)
     live.estimates()
+    _exercise_excitation(t, signals)
     with batch_kernel("jit"):  # cached too: it runs where no kernel was built ahead
         _exercise_batch()
         for writeable in (True, False):  # read-only is a type of its own (the readers')

@@ -94,11 +94,16 @@ class ExcitationMonitor:
         self.w = 2 * np.pi * np.asarray(frequencies_hz, dtype=float)
         self.forgetting = float(forgetting)
         self.sample_period_s = float(sample_period_s)
-        self._sos = band_filter(float(np.max(frequencies_hz)), sample_period_s)
+        self._sos = np.ascontiguousarray(
+            band_filter(float(np.max(frequencies_hz)), sample_period_s))
         from scipy.signal import sosfilt_zi
 
+        from gcs.estimator import kernels
+
+        self._step = kernels.monitor_step  # compiled: numpy's small calls cost 20 us a sample
         self._zi_step = sosfilt_zi(self._sos)  # (sections, 2): the state a unit step holds
         self._zi: np.ndarray | None = None  # the filter runs on, across resets
+        self._x = np.zeros(2 * len(MOTOR_SIGNALS))  # a sample's commands and excitation
         self.reset()
 
     def reset(self) -> None:
@@ -115,22 +120,23 @@ class ExcitationMonitor:
 
     def add(self, t: float, motors: np.ndarray, excitation: np.ndarray | None) -> None:
         n = len(MOTOR_SIGNALS)
-        x = np.empty(2 * n)
+        x = self._x  # one array of one type into the kernel, whatever the caller's are
         x[:n] = motors
-        x[n:] = 0.0 if excitation is None else excitation
+        if excitation is None:
+            x[n:] = 0.0
+        else:
+            x[n:] = excitation
         if self._zi is None:  # start as if the signals had always been where they are
             self._zi = self._zi_step[:, :, None] * x[None, None, :]
-        self._y[1:] = _sos_step(self._sos, self._zi, x)
+        t = float(t)
         decay = 0.0 if self._last_t is None else self.forgetting ** (
             (t - self._last_t) / self.sample_period_s)
         self._last_t = t
         excited = excitation is not None
         self._excited_weight = decay * self._excited_weight + (1.0 if excited else 0.0)
         self._excited_now = excited
-        # eq. 20 for each column
-        self._spectra *= decay
-        self._spectra[0] += self._y
-        self._spectra[1:] += np.exp(-1j * self.w * t)[:, None] * self._y[None, :]
+        # the band filter, then eq. 20 for each column
+        self._step(self._sos, self._zi, x, t, decay, self.w, self._y, self._spectra)
 
     def run(self, t: np.ndarray, motors: np.ndarray, excitation: np.ndarray) -> None:
         """``add`` over a whole record at once (the same numbers, to rounding): t (N,),
@@ -145,7 +151,8 @@ class ExcitationMonitor:
         x = np.concatenate([motors, np.where(excited[:, None], excitation, 0.0)], axis=1)
         if self._zi is None:
             self._zi = self._zi_step[:, :, None] * x[0][None, None, :]
-        y, self._zi = sosfilt(self._sos, x, axis=0, zi=self._zi)
+        y, zi = sosfilt(self._sos, x, axis=0, zi=self._zi)
+        self._zi = np.ascontiguousarray(zi)  # the layout ``add``'s kernel is compiled for
         starts = np.flatnonzero(excited & ~np.concatenate([[False], excited[:-1]]))
         first = int(starts[-1]) if starts.size else 0
         if first > 0:
@@ -199,19 +206,6 @@ def band_filter(top_bin_hz: float, sample_period_s: float) -> np.ndarray:
     nyquist = 0.5 / sample_period_s
     cutoff = min(1.2 * top_bin_hz, 0.9 * nyquist)
     return butter(6, cutoff / nyquist, output="sos")
-
-
-def _sos_step(sos: np.ndarray, zi: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """One sample through second-order sections (transposed direct form II, as
-    ``scipy.signal.sosfilt``), every channel at once; ``zi`` (sections, 2, channels)
-    is updated in place."""
-    for k in range(sos.shape[0]):
-        b0, b1, b2, _, a1, a2 = sos[k]
-        y = b0 * x + zi[k, 0]
-        zi[k, 0] = b1 * x - a1 * y + zi[k, 1]
-        zi[k, 1] = b2 * x - a2 * y
-        x = y
-    return x
 
 
 def check_axis(axis: AxisModel, U: np.ndarray, E: np.ndarray,

@@ -20,6 +20,10 @@ What is here (the algebra is in ``gcs.estimator.ftr``'s module docstring, sectio
 - ``transform_step`` and ``solve_direct``: the live ``FourierRegression``'s eq. 20
   update and its direct solve (spectra, kernel matrices, residuals, as written);
 - ``slope_window``: the six-point slope (eq. 19) of one window;
+- ``monitor_step`` and ``multisine_at``: the excitation's per-sample pieces, the check
+  against it (``gcs.estimator.instrument``: its band filter and eq. 20) and the
+  multisine at one instant (``gcs.estimator.multisine``), each about a microsecond where
+  numpy's small calls took 20 and 6;
 - ``front_step``: the sample front end every estimator shares (screening, actuator,
   settling, slope; ``gcs.estimator.preprocess``), in strict arithmetic, inlined into its
   three drivers: ``front_sample`` (the live estimators, a sample a call), ``front_run``
@@ -621,6 +625,48 @@ def block_transforms(t, y, t_ref, w0, dw, m, block, out):
                 out[b, a, c] += p * y[i, c]
             p *= step
 
+
+# -- the excitation's per-sample pieces --------------------------------------------------
+@njit(**_JIT)
+def monitor_step(sos, zi, x, t, decay, w, y, spectra):
+    """One sample of ``gcs.estimator.instrument.ExcitationMonitor``, in place: the
+    channels ``x`` (the 4 commands, then the 4 excitations, us) through the band filter's
+    second-order sections ``sos`` (transposed direct form II, the arithmetic of
+    ``scipy.signal.sosfilt``; ``zi`` (sections, 2, channels) its state) into
+    ``y[1:]`` (``y[0]`` is the constant 1 of the mean removal), then eq. 20 for every
+    column: ``X = d X + y exp(-j w t)`` at w = 0 (row 0) and the bins ``w``."""
+    for c in range(x.size):
+        v = x[c]
+        for k in range(sos.shape[0]):
+            out = sos[k, 0] * v + zi[k, 0, c]
+            zi[k, 0, c] = sos[k, 1] * v - sos[k, 4] * out + zi[k, 1, c]
+            zi[k, 1, c] = sos[k, 2] * v - sos[k, 5] * out
+            v = out
+        y[1 + c] = v
+    n_cols = y.size
+    for c in range(n_cols):
+        spectra[0, c] = spectra[0, c] * decay + y[c]
+    for a in range(w.size):
+        ph = w[a] * t
+        p = complex(math.cos(ph), -math.sin(ph))
+        for c in range(n_cols):
+            spectra[a + 1, c] = spectra[a + 1, c] * decay + p * y[c]
+
+
+@njit(**_JIT)
+def multisine_at(t, period_s, terms, scale, out):
+    """A multisine at the one instant ``t`` (s), in place: ``out[j] = scale[j] * sum over
+    input j's components i of a_i sin(2 pi k_i s + phi_i)``, ``s = (t mod T) / T``
+    (``gcs.estimator.multisine``), with the components' ``terms`` packed in rows: k,
+    phi, a and the input (as a float)."""
+    s = (t % period_s) / period_s
+    for j in range(out.size):
+        out[j] = 0.0
+    for i in range(terms.shape[1]):
+        phase = 2.0 * math.pi * (s * terms[0, i]) + terms[1, i]
+        out[int(terms[3, i])] += terms[2, i] * math.sin(phase)
+    for j in range(out.size):
+        out[j] *= scale[j]
 
 # -- the batch path ----------------------------------------------------------------------
 # Float state (fs) and integer state (ist) slots of ``batch_run``.

@@ -382,6 +382,14 @@ def _optimized_shape(harmonics: tuple[int, ...]) -> tuple[np.ndarray, float, flo
 
 
 # -- the design ---------------------------------------------------------------------------
+@functools.cache
+def _multisine_at():
+    """The compiled kernel of ``MultisineDesign.at``, imported (numba with it) on first use."""
+    from gcs.estimator.kernels import multisine_at
+
+    return multisine_at
+
+
 def _frozen(a: np.ndarray, dtype: type) -> np.ndarray:
     a = np.array(a, dtype=dtype)
     a.setflags(write=False)
@@ -445,6 +453,10 @@ class MultisineDesign:
         object.__setattr__(self, "_k", everything.astype(float))
         object.__setattr__(self, "_phi", np.concatenate(phases))
         object.__setattr__(self, "_mixer", np.concatenate(comps)[:, None] * membership)
+        # The same, packed for at()'s kernel: rows k, phi, a and the input
+        object.__setattr__(self, "_terms", _frozen(
+            [self._k, self._phi, np.concatenate(comps), owner], float))
+        object.__setattr__(self, "_unit", _frozen(np.ones(m), float))
 
     @property
     def n_inputs(self) -> int:
@@ -475,9 +487,20 @@ class MultisineDesign:
         s = np.mod(t, self.period_s) / self.period_s
         return np.sin(2.0 * np.pi * np.outer(s, self._k) + self._phi) @ self._mixer
 
-    def at(self, t: float) -> np.ndarray:
-        """Inputs at one time ``t`` (s): (n_inputs,)."""
-        return self.signals(t)[0]
+    def at(self, t: float, scale: np.ndarray | None = None) -> np.ndarray:
+        """Inputs at one time ``t`` (s): (n_inputs,), each times ``scale`` (n_inputs,) when
+        given. ``signals`` to rounding, compiled (``gcs.estimator.kernels``): about a
+        microsecond where ``signals`` at one instant takes several (numpy's small calls),
+        for the paths that evaluate it a sample at a time."""
+        if scale is None:
+            scale = self._unit
+        else:
+            scale = np.asarray(scale, dtype=float)
+            if scale.shape != self._unit.shape:
+                raise ValueError(f"scale must have shape {self._unit.shape}, got {scale.shape}")
+        out = np.empty(self.n_inputs)
+        _multisine_at()(float(t), float(self.period_s), self._terms, scale, out)
+        return out
 
     def sampled(self) -> tuple[np.ndarray, np.ndarray]:
         """One period at ``sample_period_s``: t (N,) and signals (N, n_inputs)."""
