@@ -178,6 +178,38 @@ def test_each_sample_is_scipys_band_filter_then_eq_20():
     assert np.abs(filtered[-1, 4:]).max() < 0.1  # and forget it once it stops
 
 
+def test_the_adaptive_estimators_check_of_each_axis_is_the_batch_monitors():
+    """``ChangeDetectingEstimator`` with ``check_excitation`` (the live path: one sample
+    at a time, the window afresh when the excitation starts) checks every axis as the
+    batch monitor over the same record does, to 1e-9: its fraction on, its shares."""
+    from gcs.estimator.change import ChangeDetectingEstimator
+    from gcs.estimator.ftr import FtrConfig
+
+    t, motors, excitation = _signals(25.0, 8.0, 6.0, seed=4)
+    excitation[t < 6.0] = np.nan
+    rng = np.random.default_rng(4)
+    rates = 1e-3 * (motors - 1500.0)[:, :3] + 0.01 * rng.standard_normal((t.size, 3))
+    signals = np.column_stack([rates, motors])
+    config = FtrConfig(frequencies_hz=tuple(BINS), sample_period_s=DT,
+                       window_s=DT / (1.0 - LAMBDA))
+    live = ChangeDetectingEstimator(plus_model(), config, check_excitation=True)
+    for k in range(t.size):
+        on = not np.isnan(excitation[k]).any()
+        live.update(float(t[k]), signals[k], excitation[k] if on else None)
+    batch = ExcitationMonitor(BINS, config.forgetting, DT)
+    batch.run(t, motors, excitation)
+    checked = {e.axis: e.excitation for e in live.estimates()}
+    assert set(checked) == {"roll", "pitch", "yaw"}
+    for axis in plus_model().axes:
+        expected = batch.check(axis)
+        got = checked[axis.axis]
+        assert got.excited_fraction == pytest.approx(expected.excited_fraction, rel=1e-9)
+        assert got.excited_fraction > 0.99
+        assert got.shares.keys() == expected.shares.keys() and got.shares
+        for term, share in expected.shares.items():
+            assert got.shares[term] == pytest.approx(share, rel=1e-9), (axis.axis, term)
+
+
 def test_content_above_the_band_does_not_count_as_feedback():
     """A limit cycle at twice the top bin, large against the excitation, is cut by the
     band filter: the share stays what the in-band feedback makes it."""

@@ -359,7 +359,6 @@ class _AxisTracker:
         # ratio, not the value before the loss: that value was only as good as the fit
         # then, and a fault soon after the start leaves a poor one)
         self.losses: dict[int, float] = {}
-        self.monitor: ExcitationMonitor | None = None  # the check against the excitation
         self.regressors = list(axis.regressor_indices)
         self.output = axis.output_index
         self._dense_of: np.ndarray | None = None  # the gamma self._dense spreads
@@ -417,11 +416,12 @@ class ChangeDetectingEstimator:
                          self.detector)
             for a in model.axes
         ]
-        if self.check_excitation:
-            for tracker in self._axes:
-                tracker.monitor = ExcitationMonitor(
-                    self.config.frequencies_hz, self.config.forgetting,
-                    self.config.sample_period_s)
+        # The check against the excitation: one for every axis, as each axis's would see
+        # the same commands and excitation through the same filter into the same bins
+        # (an axis reads its own motors' bins, at ``check``).
+        self._monitor = ExcitationMonitor(
+            self.config.frequencies_hz, self.config.forgetting,
+            self.config.sample_period_s) if self.check_excitation else None
         # One front end for every axis and for the innovations; the buffer keeps its
         # aligned samples, so a restart replays what the motors did.
         self._front = Preprocessor(self.config.actuator, self.config.max_gap_s)
@@ -445,8 +445,7 @@ class ChangeDetectingEstimator:
             if excited and not self._excited:
                 self._start_afresh(float(t))  # the excitation starts: a window of its own
             self._excited = excited
-            for tracker in self._axes:
-                tracker.monitor.add(float(t), motors, reference)
+            self._monitor.add(float(t), motors, reference)
         if aligned is None:
             return None
         self._buffer.append(aligned)
@@ -609,7 +608,8 @@ class ChangeDetectingEstimator:
             tracker.isolation = None
             tracker.release_at = None
             tracker.restarting = False
-            tracker.monitor.reset()
+        if self._monitor is not None:
+            self._monitor.reset()
 
     def _restart(self, tracker: _AxisTracker, onset_t: float,
                  isolation: Isolation | None) -> None:
@@ -660,7 +660,7 @@ class ChangeDetectingEstimator:
             if tracker.restarting and fit.ok:
                 tracker.restarting = False  # the restarted fit stands on its own
             estimate = self._with_isolation(tracker, fit)
-            check = tracker.monitor.check(tracker.axis) if tracker.monitor is not None else None
+            check = self._monitor.check(tracker.axis) if self._monitor is not None else None
             trust = estimate.ok and (self.detect_unexcited or check is None
                                      or check.judge()[0] == "ok")
             if trust:
