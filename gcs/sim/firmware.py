@@ -611,8 +611,7 @@ class Firmware:
         assert self._design is not None
         if self._excitation_start is None:
             self._excitation_start = t  # the design starts and ends near zero
-        unit = self._design.signals(t - self._excitation_start)[0]
-        return unit * self.excitation_amplitudes_us()
+        return self._design.at(t - self._excitation_start, self.excitation_amplitudes_us())
 
     def _adapt(self, estimates: list[AxisEstimate]) -> None:
         """Adopt an axis's motor terms together, only when all of them are tight (a
