@@ -45,6 +45,7 @@ lint: $(STAMP)
 
 bench: $(KERNELS)
 	$(BIN)/python bench/estimator.py
+	$(BIN)/python bench/sample_path.py
 	$(BIN)/python bench/readers.py
 	$(BIN)/python bench/scenarios.py
 	$(BIN)/python bench/card_prediction.py

@@ -18,7 +18,7 @@ kernels loaded first:
 
 Prints figures, asserts nothing (the machine is shared: figures move by tens of %).
 
-    python bench/sample_path.py [--seconds 60]
+    python bench/sample_path.py [--seconds 60] [--quick]
 """
 
 from __future__ import annotations
@@ -92,7 +92,10 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0,
                         help="simulated flight, s (default 60)")
+    parser.add_argument("--quick", action="store_true", help="a 5 s flight (a smoke run)")
     args = parser.parse_args()
+    if args.quick:
+        args.seconds = 5.0
     compile_kernels()
     params: dict[str, float] = {}  # the contract's defaults: its multisine
     config = estimator_config(params)

@@ -1,5 +1,5 @@
-"""``bench/estimator.py --quick`` and ``bench/dashboard.py --quick`` run to the end and
-print every section.
+"""``bench/estimator.py --quick``, ``bench/dashboard.py --quick`` and the others' quick
+runs run to the end and print every section.
 
 Figures only, no timing assertions: a slow or busy machine must not fail the tests.
 """
@@ -54,3 +54,16 @@ def test_the_fuzz_bench_runs_and_the_station_survives():
     assert done.returncode == 0, done.stderr
     assert "station survived      yes" in done.stdout, done.stdout
     assert "estimates usable" in done.stdout
+
+
+def test_the_sample_path_bench_times_every_piece():
+    done = subprocess.run(
+        [sys.executable, str(BENCH.parent / "sample_path.py"), "--quick"],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert done.returncode == 0, done.stderr
+    for piece in ("ExcitationReference.at", "ExcitationMonitor.add",
+                  "ChangeDetectingEstimator.update", "StationSession._on_sample"):
+        assert f"{piece}" in done.stdout, f"missing {piece!r} in:\n{done.stdout}"
+    assert done.stdout.count("us a sample") == 4
+    assert "Traceback" not in done.stderr
