@@ -495,7 +495,7 @@ class MultisineDesign:
         if scale is None:
             scale = self._unit
         else:
-            scale = np.asarray(scale, dtype=float)
+            scale = np.ascontiguousarray(scale, dtype=float)  # the layout compiled for
             if scale.shape != self._unit.shape:
                 raise ValueError(f"scale must have shape {self._unit.shape}, got {scale.shape}")
         out = np.empty(self.n_inputs)
