@@ -496,7 +496,7 @@ def test_server_binds_loopback_serves_the_page_and_lays_out_per_window(served):
     wait_for(lambda: dashboard.updates > 0 and dashboard.plot_updates > 0, 5.0, "an update")
     assert dashboard.update_errors == 0
     assert "ALARMS" in laptop.status.content and "1 ACTIVE" in laptop.status.content
-    assert dashboard.scene.rotor_rgb[1] == (230, 30, 30)  # motor 2 red
+    assert laptop.scene.rotor_rgb[1] == (230, 30, 30)  # motor 2 red
     x = laptop.plots.handles["yaw"].data[0]
     assert x[0] == -60.0 and x[-1] == 0.0 and len(x) <= dashboard.max_plot_points
 

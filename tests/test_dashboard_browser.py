@@ -139,7 +139,8 @@ def test_laptop_shows_every_state_of_the_station(browser):
         grey = page.evaluate("""() => getComputedStyle(document.querySelector(
             '.uplot-container')).opacity""")
         assert float(grey) < 0.6  # the estimates greyed
-        _wait(lambda: dashboard.scene.frozen_text == "LINK LOST 4.2 s", 5.0, "the 3D mark")
+        _wait(lambda: dashboard.views()[0].scene.frozen_text == "LINK LOST 4.2 s", 5.0,
+              "the 3D mark")
 
         # Wrong tokens: said so, counted, then a lockout with its time.
         field = page.locator("xpath=//label[normalize-space()='Operator token']"

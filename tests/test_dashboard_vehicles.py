@@ -97,8 +97,6 @@ def test_a_tab_looks_at_one_vehicle_and_acts_on_it_only(browser, fleet):  # noqa
     expect(tiles).to_contain_text("2 bravo · shown")
     [view] = dashboard.views()
     assert view.feed.session is station.roster.find(2).session
-    expect(page.locator(".gcs-fleet-scene")).to_contain_text(
-        "The 3D view shows vehicle 1 (alpha), the primary vehicle")
     page.get_by_role("button", name="Start default card").click()  # the card flies vehicle 1
     expect(page.get_by_text("the test card flies vehicle 1 (alpha) and this tab looks at "
                             "vehicle 2 (bravo)").first).to_be_visible()

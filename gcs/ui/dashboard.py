@@ -11,7 +11,7 @@ widgets (STYLE 13):
 - ``controls``: token gate, toggles showing the vehicle's state, hold-to-confirm;
 - ``alarms``: the change events with their life, and acknowledgement;
 - ``plots``: per axis the estimates with ±2σ bands and the flown model, and a readout;
-- ``scene``: the 3D attitude view, marked when not live;
+- ``scene``: the 3D attitude view, one per tab (its vehicle), marked when not live;
 - ``export``: the session archive as a download;
 - ``card``: the test card (with a ``CardService``): step, criterion, countdown, confirm.
 
@@ -31,15 +31,15 @@ name (``gcs.ui.page``).
 Several vehicles (with the station's ``Roster``, ``gcs.server.roster``): each vehicle
 served has its own feed (``VehicleFeed``: its latest snapshot, link assessment, flown
 model, announced events). Each tab looks at one vehicle at a time, the primary when it
-connects: its status strip, operator controls, alarms, export, plots and readouts follow
-that vehicle's session; a "Vehicle" selector turns the tab to another, and a fleet strip
+connects: its status strip, operator controls, alarms, export, plots, readouts and 3D
+view follow that vehicle's session; a "Vehicle" selector turns the tab to another, and a fleet strip
 (``gcs.ui.fleet``) shows every served vehicle at a glance (id, name, link, health,
 usable verdicts) and those waiting for an operator to accept them. Both stay hidden while
 the station serves one vehicle and none waits, so a single vehicle's dashboard is as it
 always was. Every action names the tab's vehicle and a confirm offered for one vehicle is
-refused once the tab looks at another (``gcs.ui.controls``). The 3D view is the
-server's one scene, shared by every tab: it shows the primary vehicle, and says so on a
-tab looking at another.
+refused once the tab looks at another (``gcs.ui.controls``). The 3D view is the tab's
+own (viser's per-client scene, ``gcs.ui.scene``): turned to another vehicle, it shows
+that vehicle's attitude, rotors and failed motors at once.
 
 Serving the network, the dashboard stays on 127.0.0.1 (``start`` refuses an address
 beyond loopback: viser has no TLS) behind the station's TLS front, which admits a
@@ -49,17 +49,17 @@ and is named after them on the operator log (``tab_who``).
 
 Threads: ``StationSession`` calls ``_on_snapshot`` on its publisher thread; it only
 stores the latest snapshot and wakes the update thread. That thread pushes the newest
-snapshot's status strip at most at ``status_rate_hz`` (8/s) and the 3D view at most at
-``scene_rate_hz`` (4/s), and runs the confirm countdowns; a second thread pushes the
-plots, readouts and alarms at ``plot_rate_hz`` (2/s). Repeated updates collapse to the
-latest (STYLE 8). The rates are set for a browser drawing WebGL in software on two
-shared cores (measured with ``bench/dashboard.py``): each 3D frame costs it most, and
-viser's page delays a message that follows the previous one by less than 100 ms to
-pace them, so a strip every 125 ms reaches the screen soonest. With a GPU the 3D view
-can go faster (``scene_rate_hz``). viser runs GUI callbacks in its
-thread pool; session calls (which wait for the vehicle) are made there, outside any
-dashboard lock. Memory stays flat: plots are a bounded window of the session's
-bounded history.
+snapshot's status strip at most at ``status_rate_hz`` (8/s) and, per vehicle, its tabs'
+3D views at most at ``scene_rate_hz`` (4/s; only what changed, ``gcs.ui.scene``), and
+runs the confirm countdowns; a second thread pushes the plots, readouts and alarms at
+``plot_rate_hz`` (2/s). Repeated updates collapse to the latest (STYLE 8). The rates are
+set for a browser drawing WebGL in software on two shared cores (measured with
+``bench/dashboard.py``): each 3D frame costs it most, and viser's page delays a message
+that follows the previous one by less than 100 ms to pace them, so a strip every 125 ms
+reaches the screen soonest. With a GPU the 3D view can go faster (``scene_rate_hz``).
+viser runs GUI callbacks in its thread pool; session calls (which wait for the vehicle)
+are made there, outside any dashboard lock. Memory stays flat: plots are a bounded
+window of the session's bounded history.
 """
 
 from __future__ import annotations
@@ -151,6 +151,7 @@ class VehicleFeed:
         self.unused = UnusedEstimates(plot_window_s + 5.0)
         self.announced: set[int] | None = None
         self.last_status: status_mod.StatusView | None = None
+        self.frozen: str | None = None  # why its last snapshot is not live (None: live)
         self.unsubscribe: Callable[[], None] | None = None
         self.fresh = False  # a snapshot arrived that is not shown yet
         self.shown: Any = None
@@ -235,9 +236,9 @@ class ClientView:
         with self.estimates.add_tab("Estimates"):
             self.plots = PlotsPanel(gui, dashboard.model, dashboard.plot_window_s,
                                     dashboard.max_plot_points, self.layout.plot_height_px)
+        self.scene = SceneView(client.scene, dashboard.model.frame)  # this tab's own
         if self.layout.name == "stacked" and camera is not None:  # a narrow view: back off
-            camera.position = tuple(2.0 * c for c in SceneView.CAMERA_POSITION)
-            camera.look_at = (0.0, 0.0, 0.0)
+            SceneView.aim(camera, 2.0)
         main = gui.main_panel
         main.dock_right()
         main.set_width(self.layout.control_width_px)
@@ -361,7 +362,6 @@ class Dashboard:
         self._fresh = threading.Event()  # a snapshot arrived that is not shown yet
         self._threads: list[threading.Thread] = []
         self.server: viser.ViserServer | None = None
-        self.scene: SceneView | None = None
         self.update_errors = 0
         self.updates = 0
         self.plot_updates = 0
@@ -382,7 +382,7 @@ class Dashboard:
                                         show_share_button=False)
         self.server.gui.set_panel_label("gcs station")
         self.server.gui.add_html(PAGE_HTML, order=-1.0)
-        self.scene = SceneView(self.server, self.model.frame)
+        SceneView.aim(self.server.initial_camera)  # every tab's first view and Reset View
         self.server.on_client_connect(self._note_peer)  # awaited first, in the handler
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
@@ -410,8 +410,7 @@ class Dashboard:
             try:  # the last word to every tab: not "link up"
                 for view in self.views():
                     view.status.show(stopped_html())
-                if self.scene is not None:
-                    self.scene.mark("STATION STOPPED")
+                    view.scene.mark("STATION STOPPED")
                 self.server.flush()
                 time.sleep(0.2)
             except Exception:
@@ -527,6 +526,7 @@ class Dashboard:
             if feed.last_status is not None:
                 view.status.show(feed.last_status.html)
             view.controls.show(snap)
+            view.scene.show(snap, feed.frozen)
             self.refresh_plots(snap, [view], feed)
         except Exception:
             self.update_errors += 1
@@ -572,7 +572,7 @@ class Dashboard:
                     # its banner ages and its watchdog stays quiet.
                     since = now - feed.status_at
                     if (snap is not feed.shown and since >= status_gap) or since >= 0.5:
-                        scene = feed.primary and now - feed.scene_at >= scene_gap
+                        scene = now - feed.scene_at >= scene_gap
                         self.refresh(snap, scene=scene, feed=feed)
                         feed.status_at = now
                         if scene:
@@ -604,7 +604,7 @@ class Dashboard:
 
     def refresh(self, snap: Any, scene: bool = True, feed: VehicleFeed | None = None) -> None:
         """Push one snapshot of ``feed``'s vehicle (default the primary) to the tabs
-        looking at it: the strip, the toggles, and the 3D view when ``scene``."""
+        looking at it: the strip, the toggles, and their 3D views when ``scene``."""
         feed = feed or self._primary()
         if feed is None:
             return
@@ -612,11 +612,14 @@ class Dashboard:
         link = feed.assessor.assess(snap.link, snap.wall_time_s)
         view_ = status_view(snap, link, now)
         feed.last_status = view_
+        feed.frozen = status_mod.not_live(snap, link, now)
         views = self._watching(feed)
         for v in views:  # first what the operator watches
             v.status.show(view_.html)
-        if scene and self.scene is not None:
-            self.scene.show(snap, status_mod.not_live(snap, link, now))
+        if scene:
+            for v in views:
+                if v.feed is feed:  # not turned to another vehicle meanwhile
+                    v.scene.show(snap, feed.frozen)
         feed.flown.note(snap.vehicle_time_s, snap.params, feed.motor_terms)
         notices = tuple(getattr(snap, "notices", ()))
         for v in views:
@@ -676,13 +679,9 @@ class Dashboard:
             return
         waiting = status.get("waiting") or []
         several = len(feeds) > 1 or bool(waiting)
-        primary = feeds[0] if feeds else None
         for v in self.views() if views is None else views:
-            shared = None if v.feed is None or v.feed.primary or primary is None \
-                else primary.label()
             html = fleet_html(status["vehicles"], waiting,
-                              None if v.feed is None else v.feed.session.identity()["sysid"],
-                              scene_of=shared)
+                              None if v.feed is None else v.feed.session.identity()["sysid"])
             v.show_fleet(html, feeds, several)
 
     def _frames(self, snap: Any, feed: VehicleFeed) -> tuple[dict, dict, str, dict]:

@@ -6,8 +6,7 @@ the same words as ``GET /api/vehicles``): its system id and name, its link (``up
 ``degraded`` / ``lost``), the session's health, how many axes' verdicts are usable; the
 tile of the vehicle the tab looks at is outlined and says so. A waiting vehicle gets a
 grey tile, "waiting for acceptance", with what it says it is: it has no session and no
-action until an operator accepts it (REST ``POST /api/vehicles/{sysid}/accept``). The 3D
-view is one for every tab and shows the primary vehicle: a tab looking at another is told.
+action until an operator accepts it (REST ``POST /api/vehicles/{sysid}/accept``).
 """
 
 from __future__ import annotations
@@ -30,11 +29,9 @@ def _tile(level: str, body: str, watched: bool, sysid: int) -> str:
 
 
 def fleet_html(vehicles: Sequence[dict[str, Any]], waiting: Sequence[dict[str, Any]],
-               watched_sysid: int | None, scene_of: str | None = None) -> str:
+               watched_sysid: int | None) -> str:
     """The strip: a tile per served vehicle (``vehicles``: ``vehicle_status`` documents),
-    then one per waiting vehicle (``Roster.waiting``'s); ``watched_sysid`` is outlined.
-    ``scene_of``: the vehicle the shared 3D view shows, said when it is not the watched
-    one."""
+    then one per waiting vehicle (``Roster.waiting``'s); ``watched_sysid`` is outlined."""
     tiles = []
     for v in vehicles:
         link = str(v.get("link") or "lost")
@@ -53,9 +50,5 @@ def fleet_html(vehicles: Sequence[dict[str, Any]], waiting: Sequence[dict[str, A
         body = (f"<b>{w.get('sysid')}{named}</b><br>waiting for acceptance<br>"
                 f"{fmt.esc(says.get('type') or 'no heartbeat yet')}")
         tiles.append(_tile("off", body, False, int(w.get("sysid") or 0)))
-    note = ("" if scene_of is None else
-            '<div class="gcs-fleet-scene" style="font-size:0.75em;color:#495057">The 3D '
-            f"view shows {fmt.esc(scene_of)}, the primary vehicle (one view for every "
-            "tab).</div>")
     return ('<div class="gcs-fleet" style="display:flex;flex-wrap:wrap">'
-            + "".join(tiles) + "</div>" + note)
+            + "".join(tiles) + "</div>")

@@ -15,11 +15,26 @@ is z-up; the dashboard's world is x north, y west, z up (``W``), and the model i
 in the body's FLU frame (x forward, y left, z up). Both conversions are the same 180°
 turn about x, ``D = diag(1, -1, -1)``, so ``R_w_flu = D R_ned_frd D``; as a quaternion
 (wxyz) that conjugation keeps w and x and negates y and z.
+
+One view per browser tab (``SceneView`` is built on a client's own scene API,
+``client.scene``, viser 1.1): each tab draws the vehicle it looks at, and with several
+vehicles two tabs show two vehicles. What a tab costs: building its view sends about 30
+messages once (the ground, the model, the labels); then each push sends only what
+changed. The orientation goes when it moved by more than ``ATTITUDE_STEP_RAD`` (0.1°,
+below what the eye sees on a 0.45 m model), a rotor's colour when it crosses one of
+``ROTOR_LEVELS`` steps of command (100 us each: a hovering rotor's jitter does not repaint
+it at every push), the mark's label while its age counts. At the dashboard's 4 pushes a
+second a live tab gets at most 4 orientation messages a second plus the rotors' crossings:
+measured on the simulated vehicle hovering with its multisine on, 7 to 9 messages a
+second per tab (20 without the steps: every push repainted every rotor), a few tens of
+bytes each, the same with 20 tabs; a vehicle at rest costs nothing. ``messages`` counts
+them.
 """
 
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Iterable, Sequence
 from typing import Any
 
@@ -37,6 +52,10 @@ MOTOR_UNKNOWN_RGB = (150, 150, 150)
 FROZEN_RGB = (170, 170, 175)
 FROZEN_OPACITY = 0.35
 GROUND_Z = -0.25
+ROTOR_LEVELS = 10
+"""A rotor's colour moves in this many steps from 1000 to 2000 us (100 us each)."""
+ATTITUDE_STEP_RAD = math.radians(0.1)
+"""The smallest turn of the model that is sent to a tab."""
 
 
 def attitude_wxyz(attitude_rad: Sequence[float] | None) -> np.ndarray:
@@ -70,12 +89,14 @@ def failed_motors(events: Iterable[Any]) -> set[int]:
 
 
 def motor_color(command_us: float | None, failed: bool = False) -> tuple[int, int, int]:
-    """A rotor's RGB: red when failed, else dark (1000 us) to bright (2000 us)."""
+    """A rotor's RGB: red when failed, else dark (1000 us) to bright (2000 us) in
+    ``ROTOR_LEVELS`` steps."""
     if failed:
         return MOTOR_FAILED_RGB
     if command_us is None or not math.isfinite(command_us):
         return MOTOR_UNKNOWN_RGB
     f = min(1.0, max(0.0, (command_us - 1000.0) / 1000.0))
+    f = round(f * ROTOR_LEVELS) / ROTOR_LEVELS  # a step, not every jitter of the command
     return tuple(round(a + f * (b - a)) for a, b in zip(MOTOR_IDLE_RGB, MOTOR_FULL_RGB,
                                                          strict=True))
 
@@ -85,16 +106,28 @@ def frozen_label(word: str, age_s: float | None) -> str:
     return word if age_s is None else f"{word} {fmt.duration(age_s)}"
 
 
+def turned_rad(a_wxyz: np.ndarray, b_wxyz: np.ndarray) -> float:
+    """The angle between two unit quaternions' orientations (rad)."""
+    return 2.0 * math.acos(min(1.0, abs(float(np.dot(a_wxyz, b_wxyz)))))
+
+
 class SceneView:
-    """The shared 3D view (one scene for every tab)."""
+    """One tab's 3D view, built on ``scene`` (a viser client's scene API), showing the
+    vehicle its tab looks at; safe to push from several threads (one at a time)."""
 
     CAMERA_POSITION = (-0.75, -0.3, 0.45)
 
-    def __init__(self, server: Any, frame: str) -> None:
-        scene = server.scene
+    @classmethod
+    def aim(cls, camera: Any, distance: float = 1.0) -> None:
+        """Point ``camera`` (viser's ``initial_camera``, or a client's camera) at the
+        vehicle from ``distance`` times the usual distance."""
+        camera.position = tuple(distance * c for c in cls.CAMERA_POSITION)
+        camera.look_at = (0.0, 0.0, 0.0)
+
+    def __init__(self, scene: Any, frame: str) -> None:
+        self._lock = threading.Lock()
+        self.messages = 0  # property updates sent since built (module docstring)
         scene.set_up_direction("+z")
-        server.initial_camera.position = self.CAMERA_POSITION
-        server.initial_camera.look_at = (0.0, 0.0, 0.0)
         # The ground as plain lines: viser's shaded grid costs a software-WebGL
         # browser nearly all its time (measured: 98 % of the main thread against 14 %).
         ticks = np.linspace(-1.0, 1.0, 9)
@@ -132,22 +165,33 @@ class SceneView:
                                       visible=False)
         self.rotor_rgb: list[tuple[int, int, int] | None] = [None] * len(self.rotors)
         self.frozen_text: str | None = None
+        self.wxyz: np.ndarray | None = None  # the orientation last sent
 
     def show(self, snap: Any, frozen_text: str | None) -> None:
-        """The live view of one snapshot; ``frozen_text`` marks it as not live."""
-        self.vehicle.wxyz = attitude_wxyz(snap.attitude_rad)
+        """The view of one snapshot; ``frozen_text`` marks it as not live. Sends only what
+        changed since the last push."""
+        wxyz = attitude_wxyz(snap.attitude_rad)
         failed = failed_motors(snap.events)
         motors = snap.motors_us or (None,) * len(self.rotors)
-        for i, rotor in enumerate(self.rotors):
-            rgb = (FROZEN_RGB if frozen_text is not None and (i + 1) not in failed
-                   else motor_color(motors[i], failed=(i + 1) in failed))
-            if rgb != self.rotor_rgb[i]:
-                rotor.color = rgb
-                self.rotor_rgb[i] = rgb
-        self.mark(frozen_text)
+        with self._lock:
+            if self.wxyz is None or turned_rad(wxyz, self.wxyz) > ATTITUDE_STEP_RAD:
+                self.vehicle.wxyz = self.wxyz = wxyz
+                self.messages += 1
+            for i, rotor in enumerate(self.rotors):
+                rgb = (FROZEN_RGB if frozen_text is not None and (i + 1) not in failed
+                       else motor_color(motors[i], failed=(i + 1) in failed))
+                if rgb != self.rotor_rgb[i]:
+                    rotor.color = rgb
+                    self.rotor_rgb[i] = rgb
+                    self.messages += 1
+            self._mark(frozen_text)
 
     def mark(self, frozen_text: str | None) -> None:
         """Grey, see-through and labelled while ``frozen_text``; as built otherwise."""
+        with self._lock:
+            self._mark(frozen_text)
+
+    def _mark(self, frozen_text: str | None) -> None:
         was = self.frozen_text
         self.frozen_text = frozen_text
         if (was is None) != (frozen_text is None):
@@ -158,5 +202,7 @@ class SceneView:
             for rotor in self.rotors:
                 rotor.opacity = opacity
             self.status.visible = frozen_text is not None
+            self.messages += 2 * len(self._parts) + len(self.rotors) + 1
         if frozen_text is not None and frozen_text != was:
             self.status.text = frozen_text
+            self.messages += 1

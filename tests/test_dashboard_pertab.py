@@ -1,0 +1,166 @@
+"""Per-tab views of a team station's dashboard (several vehicles, one station): each
+tab's 3D view shows the vehicle that tab looks at.
+
+A real viser server with a fake roster of two fake sessions (tests/test_dashboard_vehicles.py's)
+and two tabs as real websocket clients that decode what viser sends them (its wire format:
+two sizes, zstd-compressed msgpack): what a tab's scene shows is read from the messages
+that reached that tab, not only from the server's bookkeeping. Every wait is bounded."""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from dashboard_fakes import make_snapshot
+from test_dashboard import _Client
+from test_dashboard_vehicles import _Named, _Roster
+from test_rest_vehicles import TOKEN, wait_for
+
+from gcs.server.events import EventLog
+from gcs.ui.dashboard import Dashboard
+from gcs.ui.scene import MOTOR_FAILED_RGB, attitude_wxyz
+
+ALPHA_RAD = (0.3, 0.0, 0.0)  # vehicle 1 rolled right
+BRAVO_RAD = (0.0, -0.4, 1.0)  # vehicle 2 nose down, heading east of north
+
+
+class _Tab(_Client):
+    """A tab that keeps, per scene node, the last orientation and properties viser sent
+    it (its own scene: client-scoped messages carry its owner id)."""
+
+    def __init__(self, url: str) -> None:
+        self.nodes: dict[str, dict] = {}
+        self.scene_messages = 0
+        self._lock = threading.Lock()
+        super().__init__(url)
+
+    def _drain(self) -> None:
+        import msgspec
+        import zstandard
+
+        unzip = zstandard.ZstdDecompressor()
+        try:
+            while True:
+                raw = self.ws.recv()
+                if not isinstance(raw, bytes):
+                    continue
+                size, packed = int.from_bytes(raw[:8], "little"), int.from_bytes(raw[8:16],
+                                                                                 "little")
+                inner = msgspec.msgpack.decode(unzip.decompress(raw[16:16 + packed],
+                                                                max_output_size=size))
+                with self._lock:
+                    for m in inner["messages"]:
+                        name = m.get("name")
+                        if m["type"] == "SetOrientationMessage" and name:
+                            self.nodes.setdefault(name, {})["wxyz"] = tuple(m["wxyz"])
+                            self.scene_messages += 1
+                        elif m["type"] == "SceneNodeUpdateMessage":
+                            self.nodes.setdefault(name, {}).update(m["updates"])
+                            self.scene_messages += 1
+        except Exception:
+            return
+
+    def node(self, name: str) -> dict:
+        with self._lock:
+            return dict(self.nodes.get(name, {}))
+
+    def turned_to(self, attitude_rad) -> bool:
+        wxyz = self.node("/vehicle").get("wxyz")
+        return wxyz is not None and abs(float(np.dot(wxyz, attitude_wxyz(attitude_rad)))) \
+            > 1 - 1e-9
+
+
+def _vehicle(sysid: int, name: str, attitude_rad) -> _Named:
+    """A fake vehicle flying level-or-not at ``attitude_rad`` with no change event yet."""
+    session = _Named(sysid, name)
+    session.events = EventLog(lambda _e: None, time.time)
+    session.snap = replace(make_snapshot(events=()), attitude_rad=attitude_rad)
+    return session
+
+
+@pytest.fixture
+def two_tabs():
+    """Vehicles 1 and 2 served, a tab on each (the second turned to vehicle 2)."""
+    one, two = _vehicle(1, "alpha", ALPHA_RAD), _vehicle(2, "bravo", BRAVO_RAD)
+    dashboard = Dashboard(one, TOKEN, port=0, roster=_Roster(one, two)).start()
+    tabs: list[_Tab] = []
+    try:
+        views = []
+        for _ in range(2):
+            before = {v.client_id for v in dashboard.views()}
+            tabs.append(_Tab(dashboard.url))
+            wait_for(lambda before=before: {v.client_id for v in dashboard.views()} - before,
+                     5.0, "a tab's panels")
+            [new] = {v.client_id for v in dashboard.views()} - before
+            views.append(dashboard.view(new))
+        feed_one, feed_two = dashboard.feeds()
+        assert feed_two.session is two
+        dashboard.watch(views[1], feed_two)
+        yield dashboard, (one, two), (feed_one, feed_two), views, tabs
+    finally:
+        for tab in tabs:
+            tab.close()
+        dashboard.stop()
+
+
+def _publish_until(sessions, predicate, what: str, timeout_s: float = 5.0) -> None:
+    """Publish every session's snapshot (25 a second, as a station) until ``predicate``."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for session in sessions:
+            session.publish()
+        if predicate():
+            return
+        time.sleep(0.04)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def test_each_tab_draws_its_own_vehicle_and_its_failed_motor(two_tabs):
+    dashboard, (one, two), (feed_one, feed_two), (view_a, view_b), (tab_a, tab_b) = two_tabs
+    assert view_a.scene is not view_b.scene  # one 3D view per tab
+    _publish_until((one, two), lambda: tab_a.turned_to(ALPHA_RAD) and tab_b.turned_to(BRAVO_RAD),
+                   "each tab's model at its own vehicle's attitude")
+    assert np.allclose(view_a.scene.wxyz, attitude_wxyz(ALPHA_RAD))
+    assert np.allclose(view_b.scene.wxyz, attitude_wxyz(BRAVO_RAD))
+
+    # Vehicle 2 loses motor 3: red in the tab on vehicle 2 only.
+    two.events.report("onboard", "cut", "roll", 31.0, 3, -0.3)
+    _publish_until((one, two),
+                   lambda: tuple(tab_b.node("/vehicle/rotor3").get("color", ())) ==
+                   MOTOR_FAILED_RGB, "rotor 3 red in vehicle 2's tab")
+    time.sleep(0.3)  # a scene period more: tab A would have had its push by now
+    for session in (one, two):
+        session.publish()
+    time.sleep(0.3)
+    assert view_b.scene.rotor_rgb[2] == MOTOR_FAILED_RGB
+    assert view_a.scene.rotor_rgb[2] != MOTOR_FAILED_RGB
+    assert tuple(tab_a.node("/vehicle/rotor3").get("color", ())) != MOTOR_FAILED_RGB
+    assert tab_a.turned_to(ALPHA_RAD)  # still vehicle 1
+
+    # Tab A turns to vehicle 2: its view shows vehicle 2 at once, failed motor included,
+    # with nothing new published.
+    dashboard.watch(view_a, feed_two)
+    assert view_a.scene.rotor_rgb[2] == MOTOR_FAILED_RGB
+    assert np.allclose(view_a.scene.wxyz, attitude_wxyz(BRAVO_RAD))
+    wait_for(lambda: tab_a.turned_to(BRAVO_RAD) and tuple(
+        tab_a.node("/vehicle/rotor3").get("color", ())) == MOTOR_FAILED_RGB,
+        5.0, "tab A's model at vehicle 2's attitude, rotor 3 red")
+
+
+def test_a_lost_link_marks_the_tabs_of_that_vehicle_and_a_stop_marks_every_tab(two_tabs):
+    dashboard, (one, two), _feeds, (view_a, view_b), (tab_a, tab_b) = two_tabs
+    two.snap = replace(two.snap, stale=True, sample_age_s=4.2,
+                       link=replace(two.snap.link, connected=False, heartbeat_age_s=4.2,
+                                    message_age_s=4.2))
+    _publish_until((one, two), lambda: (tab_b.node("/status").get("text") or "").startswith(
+        "LINK LOST"), "vehicle 2's tab marked LINK LOST")
+    assert view_b.scene.frozen_text.startswith("LINK LOST")
+    assert view_a.scene.frozen_text is None and tab_a.node("/status").get("text") in (None, "")
+    dashboard.stop()
+    for view, tab in ((view_a, tab_a), (view_b, tab_b)):
+        assert view.scene.frozen_text == "STATION STOPPED"
+        wait_for(lambda tab=tab: tab.node("/status").get("text") == "STATION STOPPED", 5.0,
+                 "STATION STOPPED on every tab")
