@@ -164,3 +164,72 @@ def test_a_lost_link_marks_the_tabs_of_that_vehicle_and_a_stop_marks_every_tab(t
         assert view.scene.frozen_text == "STATION STOPPED"
         wait_for(lambda tab=tab: tab.node("/status").get("text") == "STATION STOPPED", 5.0,
                  "STATION STOPPED on every tab")
+
+
+# -- an action goes to the vehicle the panel showed ----------------------------------------
+@pytest.fixture
+def gui():
+    import viser
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        yield server.gui
+    finally:
+        server.stop()
+
+
+ACTIONS = ("set_excitation", "clear_fault", "set_adaptive", "inject_fault", "plan_push",
+           "push_plan")
+
+
+def test_an_action_goes_to_the_vehicle_the_panel_last_drew(gui):
+    """viser's thread pool may handle a click made on vehicle 1's panel after the tab's
+    turn to vehicle 2: before vehicle 2 is drawn it is refused, then it goes to vehicle 2."""
+    from types import SimpleNamespace
+
+    from gcs.ui.controls import HoldToConfirm, OperatorControls, TokenGate
+
+    one, two = _vehicle(1, "alpha", ALPHA_RAD), _vehicle(2, "bravo", BRAVO_RAD)
+    now = [0.0]
+    panel = OperatorControls(gui, one, "dashboard:7", TokenGate(TOKEN), clock=lambda: now[0],
+                             confirm=HoldToConfirm(0.0, 10.0))
+    panel.several = True
+    panel.show(one.snapshot(), one)
+    assert panel.enter_token(TOKEN)
+    assert "Acting on **vehicle 1**" in panel.vehicle_text.content
+
+    panel.follow(two)  # the tab turned to vehicle 2; its panel is not drawn yet
+    clicks = (("excitation", lambda: panel.set_excitation(True)),
+              ("clear fault", panel.clear_fault), ("adaptive", panel.set_adaptive_off),
+              ("fault", lambda: panel.request_fault(2)), ("adaptive", panel.request_adaptive),
+              ("push", lambda: panel.request_push("station")))
+    for action, click in clicks:
+        click()
+        assert panel.result.content.startswith(
+            f"**REFUSED** {action}: asked while this tab showed vehicle 1 (alpha), but it has "
+            "turned to vehicle 2 (bravo), not drawn yet; nothing was sent"), action
+        assert panel.pending_view().state == "idle"  # no confirm opened
+    panel.excitation.value = True  # the box clicked, as viser hands it to the callback
+    panel._excitation_clicked(SimpleNamespace(client=object()))
+    assert "REFUSED** excitation: asked while" in panel.result.content
+    assert panel.excitation.value is False  # back to what the vehicle drawn has (unknown)
+    panel.show(one.snapshot(), one)  # a late snapshot of vehicle 1: not drawn as the panel's
+    panel.clear_fault()
+    assert "REFUSED** clear fault: asked while" in panel.result.content
+    for session in (one, two):
+        assert [c for c in session.calls if c[0] in ACTIONS] == []
+    logged = one.of("note_operator")
+    assert [action for _, _who, action, _m in logged] == [
+        "excitation", "clear fault", "adaptive", "fault", "adaptive", "push", "excitation",
+        "clear fault"]
+    assert all("nothing was sent" in m and who == "dashboard:7" for _, who, _a, m in logged)
+    assert two.of("note_operator") == []
+
+    panel.show(two.snapshot(), two)  # vehicle 2 drawn: actions go to it
+    assert "Acting on **vehicle 2**" in panel.vehicle_text.content
+    panel.set_excitation(True)
+    panel.request_fault(3)
+    panel.confirm_pending()
+    assert two.of("set_excitation") == [("set_excitation", True, "dashboard:7")]
+    assert two.of("inject_fault") == [("inject_fault", 3, "dashboard:7", True)]
+    assert [c for c in one.calls if c[0] in ACTIONS] == []

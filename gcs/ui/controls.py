@@ -43,7 +43,12 @@ one): the panel acts on the vehicle its tab looks at (``follow``), named above t
 controls; a confirm names it too, and carries the session it was offered for: confirming
 it after the tab turned to another vehicle is refused (nothing sent, on the offered
 vehicle's operator log), so an action never lands on a vehicle the operator is not
-looking at.
+looking at. viser runs callbacks on a thread pool, so a click made while the panel showed
+one vehicle may be handled after the tab's turn to another: every action (the toggles,
+clear fault, and the requests that open a confirm) goes to the vehicle whose state the
+panel last drew (``show``, with its "Acting on vehicle N"), and one arriving after the
+panel followed another vehicle but before it drew that vehicle is refused, naming both
+(nothing sent; on the operator log of the vehicle the click was meant for).
 
 No control carries a hover hint: a tooltip opens over the control above it (it covered
 "Lock controls"); what the boxes mean is written beside them.
@@ -299,6 +304,8 @@ class OperatorControls:
         self._busy: str | None = None
         self._confirm = confirm or HoldToConfirm()
         self._vehicle: Any = None
+        # the session whose state the panel last drew (``show``); its tab shows it at once
+        self._shown_session: Any = session
         self._fault_scale = P.default(P.FAIL_MOT_SCALE)
         self._fault_note: str | None = None
         self._fault_motor: int | None = None
@@ -430,6 +437,27 @@ class OperatorControls:
             self._vehicle = None
         self._vehicle_label = ""
 
+    def _target(self, action: str) -> Any:
+        """The session an action goes to: the one whose state the panel last drew. None
+        (refused: said here, naming both vehicles, and on the log of the one shown) when
+        the panel has followed another vehicle and not drawn it yet."""
+        with self._lock:
+            shown, following = self._shown_session, self.session
+        if shown is following:
+            return shown
+        was = self.vehicle_words(shown) or "another vehicle"
+        now = self.vehicle_words(following) or "another vehicle"
+        text = (f"{action}: asked while this tab showed {was}, but it has turned to {now}, "
+                f"not drawn yet; nothing was sent (ask again on the vehicle you mean)")
+        self._show_result(False, text)
+        note = getattr(shown, "note_operator", None)
+        if note is not None:
+            try:
+                note(self.who, action, text, {"turned_to": now}, Refusal.INVALID)
+            except Exception:  # the log failed: the refusal stands
+                pass
+        return None
+
     def vehicle_words(self, session: Any = None) -> str | None:
         """``vehicle 2 (bravo)``: the vehicle of ``session`` (default this panel's), or
         None for a session that cannot say."""
@@ -442,9 +470,17 @@ class OperatorControls:
                                               else "")
 
     # -- the vehicle's state in, at each snapshot ----------------------------------------
-    def show(self, snap: Any) -> None:
-        """Toggles and labels from the vehicle's state, and which vehicle it is."""
-        identity = getattr(self.session, "identity", None)
+    def show(self, snap: Any, session: Any = None) -> None:
+        """Toggles and labels from the vehicle's state, and which vehicle it is: ``snap``
+        of ``session`` (default the one followed); a snapshot of a vehicle the panel no
+        longer follows is not drawn. Actions go to the session drawn (``_target``)."""
+        with self._lock:
+            following = self.session
+        if session is None:
+            session = following
+        if session is not following:
+            return  # the tab turned to another vehicle meanwhile
+        identity = getattr(session, "identity", None)
         if callable(identity):
             which = identity()
             label = f"Acting on **vehicle {which['sysid']}**" + (
@@ -479,6 +515,9 @@ class OperatorControls:
             else "Clear fault"
         if self.clear.label != label:
             self.clear.label = label
+        with self._lock:
+            if self.session is session:  # drawn: actions go to it from now on
+                self._shown_session = session
 
     @staticmethod
     def _set_box(box: Any, value: bool | None, label: str) -> None:
@@ -497,10 +536,11 @@ class OperatorControls:
         if event.client is None:
             return  # the dashboard set it from the vehicle's state
         wanted = bool(self.excitation.value)
-        if not self._check_unlocked():
+        session = self._target("excitation") if self._check_unlocked() else None
+        if session is None:
             self.excitation.value = self._vehicle_flag("excitation")
             return
-        result = self._run("excitation", lambda: self.session.set_excitation(wanted, self.who))
+        result = self._run("excitation", lambda: session.set_excitation(wanted, self.who))
         if result is None or not result.ok:  # refused: back to what the vehicle has
             self.excitation.value = self._vehicle_flag("excitation")
 
@@ -518,16 +558,19 @@ class OperatorControls:
 
     # -- actions -------------------------------------------------------------------------
     def set_excitation(self, on: bool) -> None:
-        if self._check_unlocked():
-            self._run("excitation", lambda: self.session.set_excitation(on, self.who))
+        session = self._target("excitation") if self._check_unlocked() else None
+        if session is not None:
+            self._run("excitation", lambda: session.set_excitation(on, self.who))
 
     def clear_fault(self) -> None:
-        if self._check_unlocked():
-            self._run("clear fault", lambda: self.session.clear_fault(self.who))
+        session = self._target("clear fault") if self._check_unlocked() else None
+        if session is not None:
+            self._run("clear fault", lambda: session.clear_fault(self.who))
 
     def set_adaptive_off(self) -> None:
-        if self._check_unlocked():
-            self._run("adaptive", lambda: self.session.set_adaptive(False, self.who))
+        session = self._target("adaptive") if self._check_unlocked() else None
+        if session is not None:
+            self._run("adaptive", lambda: session.set_adaptive(False, self.who))
 
     def request_fault(self, motor: int) -> None:
         if motor not in MOTORS:
@@ -545,15 +588,16 @@ class OperatorControls:
                   "the NDI.")
 
     def request_push(self, source: str) -> None:
-        if not self._check_unlocked():
+        session = self._target("push") if self._check_unlocked() else None
+        if session is None:
             return
         try:
-            plan = self.session.plan_push(source)
+            plan = session.plan_push(source)
         except ValueError as exc:
             self._show_result(False, f"push: {exc}")
             return
         problems = "".join(f"\n\n⚠ {p}" for p in plan.problems)
-        self._ask(_Pending("push", plan.id, f"push plan {plan.id}"),
+        self._ask(_Pending("push", plan.id, f"push plan {plan.id}", session),
                   f"**Push plan {plan.id} ({source}) to the NDI?** The rows marked *sent* "
                   f"go, staged and committed together, then read back.\n\n"
                   f"{plan_table(plan.rows)}{problems}")
@@ -626,11 +670,14 @@ class OperatorControls:
 
     # -- internals -------------------------------------------------------------------------
     def _ask(self, pending: _Pending, prompt: str) -> None:
+        """Open a confirm for ``pending`` on the vehicle the panel shows (``pending``'s
+        session when it was chosen already: the push plan's)."""
         if not self._check_unlocked():
             return
+        session = pending.session or self._target(pending.action)
+        if session is None:
+            return
         self.result.content = ""  # the last outcome is not this request's
-        with self._lock:
-            session = self.session
         pending = replace(pending, session=session)
         words = self.vehicle_words(session) if self.several else None
         if words is not None:

@@ -525,7 +525,7 @@ class Dashboard:
         try:
             if feed.last_status is not None:
                 view.status.show(feed.last_status.html)
-            view.controls.show(snap)
+            view.controls.show(snap, feed.session)
             view.scene.show(snap, feed.frozen)
             self.refresh_plots(snap, [view], feed)
         except Exception:
@@ -624,7 +624,7 @@ class Dashboard:
         notices = tuple(getattr(snap, "notices", ()))
         for v in views:
             if v.feed is feed:  # not turned to another vehicle meanwhile
-                v.controls.show(snap)
+                v.controls.show(snap, feed.session)
                 v.tell(notices)
         self.updates += 1
 
