@@ -1,10 +1,16 @@
-"""Per-tab views of a team station's dashboard (several vehicles, one station): each
-tab's 3D view shows the vehicle that tab looks at.
+"""Per-tab views of a team station's dashboard (several vehicles, one station).
 
-A real viser server with a fake roster of two fake sessions (tests/test_dashboard_vehicles.py's)
-and two tabs as real websocket clients that decode what viser sends them (its wire format:
-two sizes, zstd-compressed msgpack): what a tab's scene shows is read from the messages
-that reached that tab, not only from the server's bookkeeping. Every wait is bounded."""
+- The 3D view: a real viser server with a fake roster of two fake sessions
+  (tests/test_dashboard_vehicles.py's) and two tabs as real websocket clients that decode
+  what viser sends them (its wire format: two sizes, zstd-compressed msgpack), so what a
+  tab's scene shows is read from the messages that reached that tab: each tab draws its
+  own vehicle's attitude and failed motor, turns at once, and is marked when not live.
+- An action goes to the vehicle the panel last drew (viser's callbacks run on a thread
+  pool): the operator controls and the card panel on a real viser GUI with fake sessions.
+- Test cards per vehicle: a real station serving two fake pymavlink vehicles (a third
+  waiting), its REST API's per-vehicle card routes and its dashboard's card panels.
+
+Every wait is bounded."""
 
 from __future__ import annotations
 
@@ -16,8 +22,8 @@ import numpy as np
 import pytest
 from dashboard_fakes import make_snapshot
 from test_dashboard import _Client
-from test_dashboard_vehicles import _Named, _Roster
-from test_rest_vehicles import TOKEN, wait_for
+from test_dashboard_vehicles import _Named, _Roster, fleet  # noqa: F401 (the fixture)
+from test_rest_vehicles import TOKEN, Api, wait_for
 
 from gcs.server.events import EventLog
 from gcs.ui.dashboard import Dashboard
@@ -233,3 +239,115 @@ def test_an_action_goes_to_the_vehicle_the_panel_last_drew(gui):
     assert two.of("set_excitation") == [("set_excitation", True, "dashboard:7")]
     assert two.of("inject_fault") == [("inject_fault", 3, "dashboard:7", True)]
     assert [c for c in one.calls if c[0] in ACTIONS] == []
+
+
+# -- test cards per vehicle ------------------------------------------------------------
+def test_each_vehicle_flies_its_own_card(fleet):  # noqa: F811 (the fixture)
+    """A real station serving vehicles 1 and 2 (3 waiting), its REST API and dashboard."""
+    station, dashboard, _fakes = fleet
+    api = Api(station)
+    status, doc = api.call("POST", "/api/card/start", {})  # unnamed: which vehicle?
+    assert status == 409 and "name the vehicle, POST /api/vehicles/{sysid}/card/start" \
+        in doc["message"]
+    status, doc = api.call("POST", "/api/vehicles/2/card/start", {})
+    assert status == 200 and doc["ok"] and doc["run"]["state"] == "running", doc
+    name = doc["run"]["card"]
+    assert api.call("GET", "/api/vehicles/2/card")[1]["run"]["card"] == name
+    assert api.call("GET", "/api/vehicles/1/card")[1]["run"] is None  # vehicle 1: none
+    assert api.call("GET", "/api/card")[1]["run"] is None  # the unnamed view: the primary's
+    assert station.cards.status()["run"] is None
+    assert api.call("GET", "/api/vehicles/1/card/prediction")[0] == 200
+    status, doc = api.call("POST", "/api/vehicles/2/card/start", {})
+    assert status == 409 and "still running" in doc["detail"]
+
+    # Two tabs, one per vehicle: each card panel shows its vehicle's card.
+    views = []
+    clients = []
+    try:
+        for _ in range(2):
+            before = {v.client_id for v in dashboard.views()}
+            clients.append(_Client(dashboard.url))
+            wait_for(lambda before=before: {v.client_id for v in dashboard.views()} - before,
+                     10.0, "a tab's panels")
+            [new] = {v.client_id for v in dashboard.views()} - before
+            views.append(dashboard.view(new))
+        on_one, on_two = views
+        [feed_two] = [f for f in dashboard.feeds() if f.session is station.roster.find(2).session]
+        dashboard.watch(on_two, feed_two)
+        wait_for(lambda: f"Card <b>{name}</b>" in on_two.card.text.content, 10.0,
+                 "vehicle 2's run on the tab looking at it")
+        assert "RUNNING" in on_two.card.text.content
+        assert "No card running" in on_one.card.text.content
+
+        # The tab on vehicle 1 starts vehicle 1's card; vehicle 2's runs on.
+        assert on_one.controls.enter_token(TOKEN)
+        on_one.card.start_card()
+        assert "card started by dashboard:" in on_one.controls.result.content
+        assert "on vehicle 1 (alpha)" in on_one.controls.result.content
+        assert station.cards.status()["run"]["state"] == "running"
+        assert api.call("GET", "/api/vehicles/2/card")[1]["run"]["state"] == "running"
+        assert on_two.controls.enter_token(TOKEN)
+        on_two.card.abort_card()  # vehicle 2's card, from its tab
+        wait_for(lambda: api.call("GET", "/api/vehicles/2/card")[1]["run"]["state"]
+                 == "aborted", 10.0, "vehicle 2's card aborted")
+        assert station.cards.status()["run"]["state"] == "running"  # vehicle 1's runs on
+    finally:
+        for client in clients:
+            client.close()
+
+    # A vehicle accepted while the station runs gets its own cards.
+    status, doc = api.call("POST", "/api/vehicles/3/accept", {"confirm": True})
+    assert status == 200, doc
+    status, doc = api.call("GET", "/api/vehicles/3/card")
+    assert status == 200 and doc["run"] is None and doc["default_card"]["steps"]
+
+
+class _Cards:
+    """A vehicle's test cards as the card panel uses them; records what it is asked."""
+
+    def __init__(self, session) -> None:
+        self.session, self.asked, self.running = session, [], False
+
+    def status(self) -> dict:
+        run = ({"card": "roll card", "state": "running", "steps": [], "current": 0,
+                "current_step": None, "awaiting_confirmation": None} if self.running else None)
+        return {"run": run, "prediction": [],
+                "default_card": {"name": "roll card", "steps": ["a"]}}
+
+    def start(self, who):
+        self.asked.append(("start", who))
+        self.running = True
+        return type("Run", (), {"card": type("Card", (), {"name": "roll card"})})()
+
+    def abort(self, who) -> str:
+        self.asked.append(("abort", who))
+        self.running = False
+        return "aborted"
+
+
+def test_a_card_action_goes_to_the_card_the_panel_last_drew(gui):
+    from gcs.ui.card import CardPanel
+    from gcs.ui.controls import HoldToConfirm
+
+    one, two = _Cards(_Named(1, "alpha")), _Cards(_Named(2, "bravo"))
+    reports: list[tuple[bool, str]] = []
+    panel = CardPanel(gui, one, lambda: "dashboard:7", lambda ok, text: reports.append(
+        (ok, text)), confirm=HoldToConfirm(0.0, 10.0), clock=time.monotonic,
+        vehicle=lambda: None)
+    panel.show()
+    panel.follow(two)  # the tab turned to vehicle 2: its card not drawn yet
+    panel.start_card()
+    assert reports[-1] == (False, "card start: asked while this tab showed the card of "
+                                  "vehicle 1 (alpha), but it has turned to vehicle 2 (bravo), "
+                                  "not drawn yet; nothing was done")
+    assert one.asked == two.asked == []
+    panel.show()  # vehicle 2's card drawn
+    assert "No card running" in panel.text.content
+    panel.start_card()
+    assert reports[-1][0] and two.asked == [("start", "dashboard:7")] and one.asked == []
+    assert "RUNNING" in panel.text.content
+    panel.follow(None)  # a vehicle without cards
+    panel.show()
+    assert "none for this vehicle" in panel.text.content and not panel.start.visible
+    panel.abort_card()
+    assert reports[-1] == (False, "card abort: this vehicle has no test cards")

@@ -6,10 +6,9 @@ loopback UDP port (tests/test_rest_vehicles.py's), a third waiting to be accepte
 One page: the fleet strip shows both served vehicles and the waiting one; the tab turns
 to vehicle 2 and its strip and operator panel are vehicle 2's; a fault offered for
 vehicle 1, confirmed after the tab turned to vehicle 2, is refused (on vehicle 1's
-operator log, nothing sent), and so is the test card, which flies vehicle 1; an action
-then goes to vehicle 2 only. Without a browser (fast): with one vehicle the strip and
-the selector stay hidden and the confirm reads as always; a second vehicle brings them.
-Every wait is bounded."""
+operator log, nothing sent); an action then goes to vehicle 2 only. Without a browser
+(fast): with one vehicle the strip and the selector stay hidden and the confirm reads as
+always; a second vehicle brings them. Every wait is bounded."""
 
 from __future__ import annotations
 
@@ -52,7 +51,8 @@ def fleet(tmp_path):
     dashboard = None
     try:
         dashboard = Dashboard(station.session, TOKEN, port=0, roster=station.roster,
-                              cards=station.cards, confirm_arm_s=0.5, confirm_window_s=30.0).start()
+                              cards=station.card_services, confirm_arm_s=0.5,
+                              confirm_window_s=30.0).start()
         wait_for(lambda: all(v.session.snapshot().link.connected
                              for v in station.roster.served())
                  and [w["sysid"] for w in station.roster.waiting()[0]] == [3],
@@ -97,10 +97,6 @@ def test_a_tab_looks_at_one_vehicle_and_acts_on_it_only(browser, fleet):  # noqa
     expect(tiles).to_contain_text("2 bravo · shown")
     [view] = dashboard.views()
     assert view.feed.session is station.roster.find(2).session
-    page.get_by_role("button", name="Start default card").click()  # the card flies vehicle 1
-    expect(page.get_by_text("the test card flies vehicle 1 (alpha) and this tab looks at "
-                            "vehicle 2 (bravo)").first).to_be_visible()
-    assert station.cards.status().get("run") is None
 
     # The confirm offered for vehicle 1 is refused: said here and on vehicle 1's log.
     live.click()

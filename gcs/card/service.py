@@ -5,6 +5,10 @@ live time-to-accuracy forecast for its converge step's terms, so the countdown s
 whenever the excitation runs, card or not; while a run is on, its own converge step's
 terms and target are the forecast. The dashboard's card panel and the REST routes
 (``gcs.card.rest``) both act through it.
+
+A station serving several vehicles has one per vehicle (``VehicleCards``, told apart by
+the vehicle's session): each vehicle flies its own card with its own forecast, made when
+the station serves the vehicle (at start, or accepted later) and closed when it stops.
 """
 
 from __future__ import annotations
@@ -13,7 +17,7 @@ import threading
 from collections.abc import Callable
 from typing import Any
 
-from gcs.card.card import Card, Step, load_card
+from gcs.card.card import DEFAULT_CARD, Card, Step, load_card
 from gcs.card.runner import CardRun
 from gcs.card.tracker import AccuracyTracker, prediction_json
 
@@ -81,3 +85,45 @@ class CardService:
             run.close()
         if self._tracker is not None:
             self._tracker.close()
+
+
+class VehicleCards:
+    """The test cards of every vehicle a station serves: one ``CardService`` per
+    vehicle's session (``add`` when it is served, ``of`` to find it, ``close`` with the
+    station). ``shipped``: the card every vehicle gets as its default
+    (``gcs.card.card.load_card``)."""
+
+    def __init__(self, shipped: str = DEFAULT_CARD) -> None:
+        self.shipped = shipped
+        self._lock = threading.Lock()
+        self._services: dict[int, CardService] = {}  # id(session) -> its cards
+
+    @classmethod
+    def holding(cls, service: CardService) -> VehicleCards:
+        """One vehicle's cards, ``service`` (a lone session's)."""
+        cards = cls()
+        cards._services[id(service.session)] = service
+        return cards
+
+    def add(self, session: Any) -> CardService:
+        """The cards of a vehicle just served (its default card from its model's
+        terms); the one it has already, if any."""
+        with self._lock:
+            service = self._services.get(id(session))
+            if service is None:
+                service = CardService(session, default_card=load_card(
+                    model_terms=tuple(session.model.parameter_names), shipped=self.shipped))
+                self._services[id(session)] = service
+            return service
+
+    def of(self, session: Any) -> CardService | None:
+        """The cards of ``session``'s vehicle (None: it has none)."""
+        with self._lock:
+            return self._services.get(id(session))
+
+    def close(self) -> None:
+        """Close every vehicle's cards (a run's thread, the forecast's subscription)."""
+        with self._lock:
+            services, self._services = list(self._services.values()), {}
+        for service in services:
+            service.close()

@@ -120,6 +120,13 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 T = TypeVar("T")
+VehicleRoutes = Callable[[FastAPI, APIRouter, str, Callable[..., Any], Callable[..., Any],
+                          "list[str] | None"], None]
+"""``mount(app, operator_router, prefix, view_session, act_session, tags)``: adds one
+vehicle's routes under ``/api{prefix}`` (views, on the app) and ``{prefix}`` (actions, on
+the operator router), on the session each resolver (a dependency) gives: ``prefix`` is
+``""`` for the primary's (its ``act_session`` refuses while several vehicles are served)
+and ``/vehicles/{sysid}`` for each vehicle's."""
 Source = Literal["station", "onboard"]
 CONFIRMATION_REQUIRED = "confirmation required"
 
@@ -401,7 +408,7 @@ def _needs_confirmation(action: str, why: str, record: Callable[[], Any],
 def create_app(session: StationSession, operator_token: str, *, hosts: Iterable[str] = (),
                limits: http_guard.GuardLimits | None = None,
                limiter: http_guard.FailureLimiter | None = None,
-               extensions: Iterable[Callable[[FastAPI, APIRouter], None]] = (),
+               vehicle_routes: Iterable[VehicleRoutes] = (),
                credentials: Credentials | None = None,
                roster: Roster | None = None) -> FastAPI:
     """The REST app over ``session``; ``operator_token`` unlocks the action routes.
@@ -409,8 +416,10 @@ def create_app(session: StationSession, operator_token: str, *, hosts: Iterable[
     ``hosts``: names the server answers to besides the loopback ones (the configured REST
     host); ``limits``: the guards' thresholds (``gcs.server.http_guard``); ``limiter``:
     the wrong-token lockout shared with the dashboard (else one of ``limits``);
-    ``extensions``: each called with the app and the operator router (routes added to
-    the router need the token, as the actions do: the test card's); ``credentials``:
+    ``vehicle_routes``: more routes of one vehicle (the test card's, ``gcs.card.rest``),
+    each mounted as the session's own are: for the primary and for every vehicle served
+    (``VehicleRoutes``; routes added to the operator router need the token, as the
+    actions do); ``credentials``:
     every token accepted and whose (``gcs.server.users``: viewers, named people; else
     the operator token alone); ``roster``: the vehicles the station serves
     (``gcs.server.roster``): ``/api/vehicles`` and each one's routes under
@@ -463,12 +472,13 @@ def create_app(session: StationSession, operator_token: str, *, hosts: Iterable[
     app.state.guard = http_guard.install(app, operator_token, hosts, protected=actions.routes,
                                          limits=limits, limiter=limiter,
                                          on_wrong_token=wrong_token, credentials=credentials)
+    vehicle_routes = tuple(vehicle_routes)
     _add_actions(actions, "", primary_to_act)
+    for mount in vehicle_routes:
+        mount(app, actions, "", primary, primary_to_act, None)
     app.add_exception_handler(NotServed, _not_served)
     if roster is not None:
-        _add_vehicles(app, actions, roster, session)
-    for extend in extensions:
-        extend(app, actions)
+        _add_vehicles(app, actions, roster, session, vehicle_routes)
     app.include_router(actions)
     return app
 
@@ -501,9 +511,11 @@ class AcceptRequest(_Body):
                                          "says it has, if any)")
 
 
-def _add_vehicles(app: FastAPI, actions: APIRouter, roster: Roster, session: Any) -> None:
+def _add_vehicles(app: FastAPI, actions: APIRouter, roster: Roster, session: Any,
+                  vehicle_routes: tuple[VehicleRoutes, ...] = ()) -> None:
     """``GET /api/vehicles``, each vehicle's views and actions under
-    ``/api/vehicles/{sysid}`` (the same routes as the primary's), and accepting one."""
+    ``/api/vehicles/{sysid}`` (the same routes as the primary's, ``vehicle_routes``
+    too), and accepting one."""
 
     def vehicle(sysid: int, action: str = "") -> Any:
         """The session of system ``sysid``; NotServed for one not served."""
@@ -549,6 +561,8 @@ def _add_vehicles(app: FastAPI, actions: APIRouter, roster: Roster, session: Any
 
     _add_views(app, "/api/vehicles/{sysid}", to_view, tags=["vehicles"])
     _add_actions(actions, "/vehicles/{sysid}", to_act, tags=["vehicles"])
+    for mount in vehicle_routes:
+        mount(app, actions, "/vehicles/{sysid}", to_view, to_act, ["vehicles"])
 
     @actions.post("/vehicles/{sysid}/accept", tags=["vehicles"],
                   summary="Accept a waiting vehicle: its own session and actions (confirm)",

@@ -5,10 +5,11 @@ vehicle).
 Each connection given (``connect``) is one ``Transport``; the vehicles served on them
 are the ``Roster``'s (``gcs.server.roster``: the first heard, as for a single vehicle,
 or those the settings list, and any an operator accepts). ``link`` and ``session`` are
-the primary vehicle's: the one a dashboard tab shows first, the test cards fly and the REST
-routes without a vehicle mean. The REST API serves every vehicle
-(``/api/vehicles/{sysid}/...``); the dashboard shows them all at a glance and each tab
-the vehicle it picked (``gcs.ui.dashboard``).
+the primary vehicle's: the one a dashboard tab shows first and the REST routes without a
+vehicle mean. The REST API serves every vehicle (``/api/vehicles/{sysid}/...``); the
+dashboard shows them all at a glance and each tab the vehicle it picked
+(``gcs.ui.dashboard``). Each vehicle has its own test cards (``card_services``, a
+``CardService`` each, made when the roster serves it; ``cards`` is the primary's).
 
 Each station run records into its own folder under ``record_dir`` (named by its UTC
 start time): the primary's session, and each other vehicle's in ``vehicle-<sysid>/``
@@ -71,7 +72,8 @@ class Station:
         self.roster: Roster | None = None
         self.link: Link | None = None  # the primary vehicle's
         self.session: StationSession | None = None  # the primary vehicle's
-        self.cards = None  # the test cards (gcs.card.service.CardService)
+        self.cards = None  # the primary's test cards (gcs.card.service.CardService)
+        self.card_services = None  # every vehicle's (gcs.card.service.VehicleCards)
         self.dashboard = None
         self._rest = None
         self._fronts: dict[str, TlsFront] = {}
@@ -116,6 +118,13 @@ class Station:
         stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
         self.record_dir = Path(s.record_dir) / stamp
         try:
+            from gcs.card.card import DEFAULT_CARD
+            from gcs.card.rest import card_routes
+            from gcs.card.service import VehicleCards
+            from gcs.server.http_guard import FailureLimiter
+
+            # before the roster: each vehicle's cards are made with its session
+            self.card_services = VehicleCards(shipped=self._card or DEFAULT_CARD)
             for connection in s.connections:
                 self.transports.append(
                     Transport(connection, signing_key=s.signing_key_bytes).start())
@@ -124,18 +133,12 @@ class Station:
                                  say=self._say).start()
             primary = self.roster.primary
             self.link, self.session = primary.link, primary.session
-            from gcs.card.card import DEFAULT_CARD, load_card
-            from gcs.card.rest import card_routes
-            from gcs.card.service import CardService
-            from gcs.server.http_guard import FailureLimiter
-
-            default_card = load_card(model_terms=tuple(self.session.model.parameter_names),
-                                     shipped=self._card or DEFAULT_CARD)
-            self.cards = CardService(self.session, default_card=default_card)
+            self.cards = self.card_services.of(self.session)
             # one wrong-token lockout for the REST API and the dashboard
             self.limiter = FailureLimiter()
             app = create_app(self.session, self.token, hosts=(s.rest_host,),
-                             limiter=self.limiter, extensions=(card_routes(self.cards),),
+                             limiter=self.limiter,
+                             vehicle_routes=(card_routes(self.card_services),),
                              credentials=self.credentials, roster=self.roster)
             if "rest" not in network:
                 from gcs.campaign.web import mount as mount_campaign
@@ -157,7 +160,7 @@ class Station:
                 self.dashboard = Dashboard(
                     self.session, self.token,
                     host="127.0.0.1" if behind else s.dashboard_host,
-                    port=0 if behind else s.dashboard_port, cards=self.cards,
+                    port=0 if behind else s.dashboard_port, cards=self.card_services,
                     limiter=self.limiter, credentials=self.credentials,
                     roster=self.roster)
                 self.dashboard.start()
@@ -193,7 +196,13 @@ class Station:
             named = not primary or bool(s.vehicles)
             session.subscribe_notices(lambda notice: self._tell(
                 notice, session.identity() if named else None))
-        return session.start()
+        session.start()
+        try:
+            self.card_services.add(session)  # its own test cards, from now on
+        except BaseException:
+            session.stop()
+            raise
+        return session
 
     def _tell(self, notice: Notice, vehicle: dict | None = None) -> None:
         who = ""
@@ -238,9 +247,9 @@ class Station:
         if self._rest is not None:
             stop_rest(*self._rest)
             self._rest = None
-        if self.cards is not None:
-            self.cards.close()
-            self.cards = None
+        if self.card_services is not None:
+            self.card_services.close()
+            self.card_services = self.cards = None
         if self.roster is not None:
             self.roster.stop(reason)
             self.roster = None

@@ -7,6 +7,13 @@ snapshot: the card's own state machine is the source. Acting needs the tab unloc
 (``acting_as()`` of the operator controls); the confirmation of a push or a fault
 is the dashboard's hold-to-confirm (a first press arms a countdown, a second press
 while live confirms), as for the operator controls' own dangerous actions.
+
+With several vehicles each flies its own card (``gcs.card.service.VehicleCards``): the
+panel shows and acts on the card of the vehicle its tab looks at (``follow``), and says
+which. As for the operator controls, an action goes to the card the panel last drew: one
+arriving after the tab turned to another vehicle and before the panel drew that
+vehicle's card is refused (nothing done), and a confirm armed for one vehicle's card is
+withdrawn when the tab turns.
 """
 
 from __future__ import annotations
@@ -98,17 +105,32 @@ def card_html(status: dict[str, Any]) -> str:
             + "".join(parts) + "</div>")
 
 
+def _vehicle_of(cards: Any) -> str:
+    """``vehicle 2 (bravo)``: whose ``cards`` (a ``CardService``) are."""
+    identity = getattr(getattr(cards, "session", None), "identity", None)
+    if not callable(identity):
+        return "another vehicle"
+    which = identity()
+    return f"vehicle {which['sysid']}" + (f" ({which['name']})" if which.get("name") else "")
+
+
+NO_CARDS = {"run": None, "prediction": [], "default_card": {"name": "none for this vehicle",
+                                                            "steps": []}}
+"""What the panel shows for a vehicle without test cards."""
+
+
 class CardPanel:
-    """One tab's card panel over ``cards`` (a ``CardService``)."""
+    """One tab's card panel over ``cards`` (a ``CardService``: the card of the vehicle
+    the tab looks at; None: that vehicle has none). ``vehicle()``: the vehicle's name in
+    words (``vehicle 2 (bravo)``), or None while the station serves one."""
 
     def __init__(self, gui: Any, cards: Any, acting_as: Callable[[], str | None],
                  report: Callable[[bool, str], None], *, confirm: HoldToConfirm,
                  clock: Callable[[], float], order: float = 1.5,
-                 elsewhere: Callable[[], str | None] | None = None) -> None:
+                 vehicle: Callable[[], str | None] | None = None) -> None:
         self.cards = cards
-        # why this tab may not act on the card now (it looks at another vehicle than
-        # the one the card flies), or None
-        self._elsewhere = elsewhere or (lambda: None)
+        self._drawn = cards  # the cards the panel last drew: actions go to them
+        self._vehicle = vehicle or (lambda: None)
         self._acting_as = acting_as
         self._report = report
         self._confirm = confirm
@@ -116,27 +138,67 @@ class CardPanel:
         self._lock = threading.Lock()
         self._shown: tuple | None = None
         with gui.add_folder("Test card", order=order):
-            self.text = gui.add_html(card_html(cards.status()))
+            self.text = gui.add_html(card_html(self._status(cards)))
             self.start = gui.add_button("Start default card", color="blue")
             self.confirm = gui.add_button("Confirm…", color="red", visible=False)
             self.skip = gui.add_button("Skip step", visible=False)
             self.abort = gui.add_button("Abort card", color="orange", visible=False)
-        self.start.on_click(lambda _e: self._act("start", lambda who: self.cards.start(
-            who).card.name and f"card started by {who}"))
+        self.start.on_click(lambda _e: self.start_card())
         self.confirm.on_click(lambda _e: self.press_confirm())
-        self.skip.on_click(lambda _e: self._act("skip", self.cards.skip))
-        self.abort.on_click(lambda _e: self._act("abort", self.cards.abort))
+        self.skip.on_click(lambda _e: self._act("skip", lambda cards, who: cards.skip(who)))
+        self.abort.on_click(lambda _e: self.abort_card())
 
-    def _act(self, what: str, call: Callable[[str], str]) -> None:
+    def start_card(self) -> None:
+        """Start the default card (its button)."""
+        self._act("start", lambda cards, who: cards.start(who).card.name
+                  and f"card started by {who}{self._on()}")
+
+    def abort_card(self) -> None:
+        """Abort the card running (its button)."""
+        self._act("abort", lambda cards, who: cards.abort(who))
+
+    @staticmethod
+    def _status(cards: Any) -> dict[str, Any]:
+        return NO_CARDS if cards is None else cards.status()
+
+    def _on(self) -> str:
+        words = self._vehicle()
+        return "" if words is None else f" on {words}"
+
+    def follow(self, cards: Any) -> None:
+        """Show and act on ``cards`` (the tab turned to another vehicle): a confirm armed
+        for the card left behind is withdrawn; the next ``show`` draws the new card."""
+        with self._lock:
+            self.cards = cards
+            self._confirm.cancel()
+            self._shown = None
+
+    def _target(self, what: str) -> Any:
+        """The cards an action goes to (those the panel last drew), or None: refused,
+        and said, when there are none or the tab turned and the panel has not drawn the
+        new vehicle's card yet."""
+        with self._lock:
+            drawn, following = self._drawn, self.cards
+        if drawn is not following:
+            self._report(False, f"card {what}: asked while this tab showed the card of "
+                                f"{_vehicle_of(drawn)}, but it has turned to "
+                                f"{_vehicle_of(following)}, not drawn yet; nothing was done")
+            return None
+        if drawn is None:
+            self._report(False, f"card {what}: {self._vehicle() or 'this vehicle'} has no "
+                                "test cards")
+        return drawn
+
+    def _act(self, what: str, call: Callable[[Any, str], str]) -> None:
         who = self._acting_as()
-        if (why := self._elsewhere()) is not None:
-            self._report(False, f"card {what}: {why}")
-            return
         if who is None:
             self._report(False, f"card {what}: locked: enter the operator token first")
             return
+        cards = self._target(what)
+        if cards is None:
+            return
         try:
-            message = call(who)
+            message = call(cards, who)
         except ValueError as exc:
             self._report(False, f"card {what}: {exc}")
             return
@@ -146,13 +208,13 @@ class CardPanel:
     def press_confirm(self) -> None:
         """First press: arm the countdown; a press while live: confirm."""
         who = self._acting_as()
-        if (why := self._elsewhere()) is not None:
-            self._report(False, f"card confirm: {why}")
-            return
         if who is None:
             self._report(False, "card confirm: locked: enter the operator token first")
             return
-        run = self.cards.status().get("run") or {}
+        cards = self._target("confirm")
+        if cards is None:
+            return
+        run = cards.status().get("run") or {}
         pending = run.get("awaiting_confirmation")
         with self._lock:
             view = self._confirm.view(self._clock())
@@ -168,12 +230,14 @@ class CardPanel:
             if outcome.payload is None:
                 self._report(False, f"card confirm: {outcome.message}")
             else:
-                self._act("confirm", self.cards.confirm)
+                self._act("confirm", lambda cards, who: cards.confirm(who))
         self.show()
 
     def show(self) -> None:
         """Refresh from the card service (the dashboard's plot thread, and each action)."""
-        status = self.cards.status()
+        with self._lock:
+            cards = self.cards
+        status = self._status(cards)
         run = status.get("run")
         running = run is not None and run["state"] == "running"
         pending = run.get("awaiting_confirmation") if run else None
@@ -190,11 +254,15 @@ class CardPanel:
             label = "Confirm…"
         html = card_html(status)
         key = (html, running, pending is not None, label, view.state)
-        if key == self._shown:
-            return
-        self._shown = key
+        with self._lock:
+            if cards is not self.cards:
+                return  # the tab turned meanwhile: the next show draws the new card
+            self._drawn = cards
+            if key == self._shown:
+                return
+            self._shown = key
         self.text.content = html
-        self.start.visible = not running
+        self.start.visible = not running and cards is not None
         self.skip.visible = self.abort.visible = running
         self.confirm.visible = pending is not None
         self.confirm.label = label

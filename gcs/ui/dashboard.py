@@ -13,7 +13,8 @@ widgets (STYLE 13):
 - ``plots``: per axis the estimates with ±2σ bands and the flown model, and a readout;
 - ``scene``: the 3D attitude view, one per tab (its vehicle), marked when not live;
 - ``export``: the session archive as a download;
-- ``card``: the test card (with a ``CardService``): step, criterion, countdown, confirm.
+- ``card``: the test card (with the cards, ``gcs.card.service``): step, criterion,
+  countdown, confirm.
 
 Layout (per tab, chosen from the size of its window when it connects): the control
 panel (status, operator, alarms, export) docks on the right; on a window at least
@@ -31,15 +32,16 @@ name (``gcs.ui.page``).
 Several vehicles (with the station's ``Roster``, ``gcs.server.roster``): each vehicle
 served has its own feed (``VehicleFeed``: its latest snapshot, link assessment, flown
 model, announced events). Each tab looks at one vehicle at a time, the primary when it
-connects: its status strip, operator controls, alarms, export, plots, readouts and 3D
-view follow that vehicle's session; a "Vehicle" selector turns the tab to another, and a fleet strip
-(``gcs.ui.fleet``) shows every served vehicle at a glance (id, name, link, health,
-usable verdicts) and those waiting for an operator to accept them. Both stay hidden while
-the station serves one vehicle and none waits, so a single vehicle's dashboard is as it
-always was. Every action names the tab's vehicle and a confirm offered for one vehicle is
-refused once the tab looks at another (``gcs.ui.controls``). The 3D view is the tab's
-own (viser's per-client scene, ``gcs.ui.scene``): turned to another vehicle, it shows
-that vehicle's attitude, rotors and failed motors at once.
+connects: its status strip, operator controls, test card, alarms, export, plots,
+readouts and 3D view follow that vehicle's session (each vehicle flies its own card); a
+"Vehicle" selector turns the tab to another, and a fleet strip (``gcs.ui.fleet``) shows
+every served vehicle at a glance (id, name, link, health, usable verdicts) and those
+waiting for an operator to accept them. Both stay hidden while the station serves one
+vehicle and none waits, so a single vehicle's dashboard is as it always was. Every
+action names the tab's vehicle and a confirm offered for one vehicle is refused once the
+tab looks at another (``gcs.ui.controls``). The 3D view is the tab's own (viser's
+per-client scene, ``gcs.ui.scene``): turned to another vehicle, it shows that vehicle's
+attitude, rotors and failed motors at once.
 
 Serving the network, the dashboard stays on 127.0.0.1 (``start`` refuses an address
 beyond loopback: viser has no TLS) behind the station's TLS front, which admits a
@@ -229,9 +231,12 @@ class ClientView:
             from gcs.ui.card import CardPanel
 
             self.card = CardPanel(
-                gui, dashboard.cards, self.controls.acting_as, self.controls.report,
+                gui, dashboard.cards.of(session), self.controls.acting_as,
+                self.controls.report,
                 confirm=HoldToConfirm(dashboard.confirm_arm_s, dashboard.confirm_window_s),
-                clock=dashboard.clock, order=1.5, elsewhere=self._card_elsewhere)
+                clock=dashboard.clock, order=1.5,
+                vehicle=lambda: (self.controls.vehicle_words() if self.controls.several
+                                 else None))
         self.estimates = gui.add_panel(order=2.0)
         with self.estimates.add_tab("Estimates"):
             self.plots = PlotsPanel(gui, dashboard.model, dashboard.plot_window_s,
@@ -269,16 +274,6 @@ class ClientView:
             self.fleet.visible = several
         self.controls.several = len(picks) > 1
 
-    def _card_elsewhere(self) -> str | None:
-        """Why this tab may not act on the test card: it flies the primary vehicle."""
-        feed = self.feed
-        if feed is None or feed.primary:
-            return None
-        primary = self.dashboard._primary()
-        flies = primary.label() if primary is not None else "the primary vehicle"
-        return (f"the test card flies {flies} and this tab looks at {feed.label()}: "
-                "turn the tab to it first")
-
     def _picked(self, event: Any) -> None:
         if getattr(event, "client", None) is None:
             return  # the dashboard set it
@@ -292,6 +287,8 @@ class ClientView:
         self.controls.follow(feed.session)
         self.alarms.follow(feed.session)
         self.export.session = feed.session
+        if self.card is not None:
+            self.card.follow(self.dashboard.cards.of(feed.session))
 
     @property
     def who(self) -> str:
@@ -340,7 +337,11 @@ class Dashboard:
                               limiter)
         self.session = session
         self.roster = roster  # the station's vehicles (gcs.server.roster.Roster), or None
-        self.cards = cards  # the test cards (gcs.card.service.CardService), or None
+        if cards is not None and not hasattr(cards, "of"):  # one vehicle's CardService
+            from gcs.card.service import VehicleCards
+
+            cards = VehicleCards.holding(cards)
+        self.cards = cards  # every vehicle's test cards (gcs.card.service.VehicleCards)
         self.host = host
         self.port = int(port)
         self.plot_rate_hz = float(plot_rate_hz)
