@@ -172,6 +172,31 @@ def test_a_lost_link_marks_the_tabs_of_that_vehicle_and_a_stop_marks_every_tab(t
                  "STATION STOPPED on every tab")
 
 
+def test_a_push_in_flight_for_the_vehicle_left_behind_is_not_drawn():
+    """The update thread may have picked a tab for vehicle 1's push just before the tab
+    turned to vehicle 2 and drew it: that late push must not repaint the tab."""
+    import viser
+
+    from gcs.ui.scene import SceneView
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        view = SceneView(server.scene, "plus")
+        alpha, bravo = object(), object()  # the two vehicles' feeds
+        fault = EventLog(lambda _e: None, time.time)
+        fault.report("onboard", "cut", "roll", 31.0, 3, -0.3)
+        view.follow(bravo)
+        view.show(replace(make_snapshot(events=fault.events()), attitude_rad=BRAVO_RAD),
+                  None, bravo)
+        sent = view.messages
+        view.show(replace(make_snapshot(events=()), attitude_rad=ALPHA_RAD), None, alpha)
+        assert view.messages == sent  # nothing sent for vehicle 1
+        assert np.allclose(view.wxyz, attitude_wxyz(BRAVO_RAD))
+        assert view.rotor_rgb[2] == MOTOR_FAILED_RGB
+    finally:
+        server.stop()
+
+
 # -- an action goes to the vehicle the panel showed ----------------------------------------
 @pytest.fixture
 def gui():

@@ -242,6 +242,7 @@ class ClientView:
             self.plots = PlotsPanel(gui, dashboard.model, dashboard.plot_window_s,
                                     dashboard.max_plot_points, self.layout.plot_height_px)
         self.scene = SceneView(client.scene, dashboard.model.frame)  # this tab's own
+        self.scene.follow(feed)
         if self.layout.name == "stacked" and camera is not None:  # a narrow view: back off
             SceneView.aim(camera, 2.0)
         main = gui.main_panel
@@ -284,6 +285,7 @@ class ClientView:
     def follow(self, feed: VehicleFeed) -> None:
         """Look at ``feed``'s vehicle: the panels act on its session from now on."""
         self.feed = feed
+        self.scene.follow(feed)
         self.controls.follow(feed.session)
         self.alarms.follow(feed.session)
         self.export.session = feed.session
@@ -527,7 +529,7 @@ class Dashboard:
             if feed.last_status is not None:
                 view.status.show(feed.last_status.html)
             view.controls.show(snap, feed.session)
-            view.scene.show(snap, feed.frozen)
+            view.scene.show(snap, feed.frozen, feed)
             self.refresh_plots(snap, [view], feed)
         except Exception:
             self.update_errors += 1
@@ -620,7 +622,7 @@ class Dashboard:
         if scene:
             for v in views:
                 if v.feed is feed:  # not turned to another vehicle meanwhile
-                    v.scene.show(snap, feed.frozen)
+                    v.scene.show(snap, feed.frozen, feed)
         feed.flown.note(snap.vehicle_time_s, snap.params, feed.motor_terms)
         notices = tuple(getattr(snap, "notices", ()))
         for v in views:

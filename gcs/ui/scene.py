@@ -166,14 +166,23 @@ class SceneView:
         self.rotor_rgb: list[tuple[int, int, int] | None] = [None] * len(self.rotors)
         self.frozen_text: str | None = None
         self.wxyz: np.ndarray | None = None  # the orientation last sent
+        self.source: Any = None  # whose snapshots it draws (``follow``; None: any)
 
-    def show(self, snap: Any, frozen_text: str | None) -> None:
-        """The view of one snapshot; ``frozen_text`` marks it as not live. Sends only what
-        changed since the last push."""
+    def follow(self, source: Any) -> None:
+        """Draw ``source``'s snapshots from now on (the tab turned to another vehicle):
+        a push of another's still in flight is dropped."""
+        with self._lock:
+            self.source = source
+
+    def show(self, snap: Any, frozen_text: str | None, source: Any = None) -> None:
+        """The view of one snapshot (of ``source``: dropped unless it is the one followed);
+        ``frozen_text`` marks it as not live. Sends only what changed since the last push."""
         wxyz = attitude_wxyz(snap.attitude_rad)
         failed = failed_motors(snap.events)
         motors = snap.motors_us or (None,) * len(self.rotors)
         with self._lock:
+            if source is not self.source:
+                return  # a vehicle the tab has turned from
             if self.wxyz is None or turned_rad(wxyz, self.wxyz) > ATTITUDE_STEP_RAD:
                 self.vehicle.wxyz = self.wxyz = wxyz
                 self.messages += 1
