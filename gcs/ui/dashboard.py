@@ -11,9 +11,10 @@ widgets (STYLE 13):
 - ``controls``: token gate, toggles showing the vehicle's state, hold-to-confirm;
 - ``alarms``: the change events with their life, and acknowledgement;
 - ``plots``: per axis the estimates with ±2σ bands and the flown model, and a readout;
-- ``scene``: the 3D attitude view, marked when not live;
+- ``scene``: the 3D attitude view, one per tab (its vehicle), marked when not live;
 - ``export``: the session archive as a download;
-- ``card``: the test card (with a ``CardService``): step, criterion, countdown, confirm.
+- ``card``: the test card (with the cards, ``gcs.card.service``): step, criterion,
+  countdown, confirm.
 
 Layout (per tab, chosen from the size of its window when it connects): the control
 panel (status, operator, alarms, export) docks on the right; on a window at least
@@ -31,15 +32,16 @@ name (``gcs.ui.page``).
 Several vehicles (with the station's ``Roster``, ``gcs.server.roster``): each vehicle
 served has its own feed (``VehicleFeed``: its latest snapshot, link assessment, flown
 model, announced events). Each tab looks at one vehicle at a time, the primary when it
-connects: its status strip, operator controls, alarms, export, plots and readouts follow
-that vehicle's session; a "Vehicle" selector turns the tab to another, and a fleet strip
-(``gcs.ui.fleet``) shows every served vehicle at a glance (id, name, link, health,
-usable verdicts) and those waiting for an operator to accept them. Both stay hidden while
-the station serves one vehicle and none waits, so a single vehicle's dashboard is as it
-always was. Every action names the tab's vehicle and a confirm offered for one vehicle is
-refused once the tab looks at another (``gcs.ui.controls``). The 3D view is the
-server's one scene, shared by every tab: it shows the primary vehicle, and says so on a
-tab looking at another.
+connects: its status strip, operator controls, test card, alarms, export, plots,
+readouts and 3D view follow that vehicle's session (each vehicle flies its own card); a
+"Vehicle" selector turns the tab to another, and a fleet strip (``gcs.ui.fleet``) shows
+every served vehicle at a glance (id, name, link, health, usable verdicts) and those
+waiting for an operator to accept them. Both stay hidden while the station serves one
+vehicle and none waits, so a single vehicle's dashboard is as it always was. Every
+action names the tab's vehicle and a confirm offered for one vehicle is refused once the
+tab looks at another (``gcs.ui.controls``). The 3D view is the tab's own (viser's
+per-client scene, ``gcs.ui.scene``): turned to another vehicle, it shows that vehicle's
+attitude, rotors and failed motors at once.
 
 Serving the network, the dashboard stays on 127.0.0.1 (``start`` refuses an address
 beyond loopback: viser has no TLS) behind the station's TLS front, which admits a
@@ -49,17 +51,17 @@ and is named after them on the operator log (``tab_who``).
 
 Threads: ``StationSession`` calls ``_on_snapshot`` on its publisher thread; it only
 stores the latest snapshot and wakes the update thread. That thread pushes the newest
-snapshot's status strip at most at ``status_rate_hz`` (8/s) and the 3D view at most at
-``scene_rate_hz`` (4/s), and runs the confirm countdowns; a second thread pushes the
-plots, readouts and alarms at ``plot_rate_hz`` (2/s). Repeated updates collapse to the
-latest (STYLE 8). The rates are set for a browser drawing WebGL in software on two
-shared cores (measured with ``bench/dashboard.py``): each 3D frame costs it most, and
-viser's page delays a message that follows the previous one by less than 100 ms to
-pace them, so a strip every 125 ms reaches the screen soonest. With a GPU the 3D view
-can go faster (``scene_rate_hz``). viser runs GUI callbacks in its
-thread pool; session calls (which wait for the vehicle) are made there, outside any
-dashboard lock. Memory stays flat: plots are a bounded window of the session's
-bounded history.
+snapshot's status strip at most at ``status_rate_hz`` (8/s) and, per vehicle, its tabs'
+3D views at most at ``scene_rate_hz`` (4/s; only what changed, ``gcs.ui.scene``), and
+runs the confirm countdowns; a second thread pushes the plots, readouts and alarms at
+``plot_rate_hz`` (2/s). Repeated updates collapse to the latest (STYLE 8). The rates are
+set for a browser drawing WebGL in software on two shared cores (measured with
+``bench/dashboard.py``): each 3D frame costs it most, and viser's page delays a message
+that follows the previous one by less than 100 ms to pace them, so a strip every 125 ms
+reaches the screen soonest. With a GPU the 3D view can go faster (``scene_rate_hz``).
+viser runs GUI callbacks in its thread pool; session calls (which wait for the vehicle)
+are made there, outside any dashboard lock. Memory stays flat: plots are a bounded
+window of the session's bounded history.
 """
 
 from __future__ import annotations
@@ -151,6 +153,7 @@ class VehicleFeed:
         self.unused = UnusedEstimates(plot_window_s + 5.0)
         self.announced: set[int] | None = None
         self.last_status: status_mod.StatusView | None = None
+        self.frozen: str | None = None  # why its last snapshot is not live (None: live)
         self.unsubscribe: Callable[[], None] | None = None
         self.fresh = False  # a snapshot arrived that is not shown yet
         self.shown: Any = None
@@ -228,16 +231,20 @@ class ClientView:
             from gcs.ui.card import CardPanel
 
             self.card = CardPanel(
-                gui, dashboard.cards, self.controls.acting_as, self.controls.report,
+                gui, dashboard.cards.of(session), self.controls.acting_as,
+                self.controls.report,
                 confirm=HoldToConfirm(dashboard.confirm_arm_s, dashboard.confirm_window_s),
-                clock=dashboard.clock, order=1.5, elsewhere=self._card_elsewhere)
+                clock=dashboard.clock, order=1.5,
+                vehicle=lambda: (self.controls.vehicle_words() if self.controls.several
+                                 else None))
         self.estimates = gui.add_panel(order=2.0)
         with self.estimates.add_tab("Estimates"):
             self.plots = PlotsPanel(gui, dashboard.model, dashboard.plot_window_s,
                                     dashboard.max_plot_points, self.layout.plot_height_px)
+        self.scene = SceneView(client.scene, dashboard.model.frame)  # this tab's own
+        self.scene.follow(feed)
         if self.layout.name == "stacked" and camera is not None:  # a narrow view: back off
-            camera.position = tuple(2.0 * c for c in SceneView.CAMERA_POSITION)
-            camera.look_at = (0.0, 0.0, 0.0)
+            SceneView.aim(camera, 2.0)
         main = gui.main_panel
         main.dock_right()
         main.set_width(self.layout.control_width_px)
@@ -268,16 +275,6 @@ class ClientView:
             self.fleet.visible = several
         self.controls.several = len(picks) > 1
 
-    def _card_elsewhere(self) -> str | None:
-        """Why this tab may not act on the test card: it flies the primary vehicle."""
-        feed = self.feed
-        if feed is None or feed.primary:
-            return None
-        primary = self.dashboard._primary()
-        flies = primary.label() if primary is not None else "the primary vehicle"
-        return (f"the test card flies {flies} and this tab looks at {feed.label()}: "
-                "turn the tab to it first")
-
     def _picked(self, event: Any) -> None:
         if getattr(event, "client", None) is None:
             return  # the dashboard set it
@@ -288,9 +285,12 @@ class ClientView:
     def follow(self, feed: VehicleFeed) -> None:
         """Look at ``feed``'s vehicle: the panels act on its session from now on."""
         self.feed = feed
+        self.scene.follow(feed)
         self.controls.follow(feed.session)
         self.alarms.follow(feed.session)
         self.export.session = feed.session
+        if self.card is not None:
+            self.card.follow(self.dashboard.cards.of(feed.session))
 
     @property
     def who(self) -> str:
@@ -339,7 +339,11 @@ class Dashboard:
                               limiter)
         self.session = session
         self.roster = roster  # the station's vehicles (gcs.server.roster.Roster), or None
-        self.cards = cards  # the test cards (gcs.card.service.CardService), or None
+        if cards is not None and not hasattr(cards, "of"):  # one vehicle's CardService
+            from gcs.card.service import VehicleCards
+
+            cards = VehicleCards.holding(cards)
+        self.cards = cards  # every vehicle's test cards (gcs.card.service.VehicleCards)
         self.host = host
         self.port = int(port)
         self.plot_rate_hz = float(plot_rate_hz)
@@ -361,7 +365,6 @@ class Dashboard:
         self._fresh = threading.Event()  # a snapshot arrived that is not shown yet
         self._threads: list[threading.Thread] = []
         self.server: viser.ViserServer | None = None
-        self.scene: SceneView | None = None
         self.update_errors = 0
         self.updates = 0
         self.plot_updates = 0
@@ -382,7 +385,7 @@ class Dashboard:
                                         show_share_button=False)
         self.server.gui.set_panel_label("gcs station")
         self.server.gui.add_html(PAGE_HTML, order=-1.0)
-        self.scene = SceneView(self.server, self.model.frame)
+        SceneView.aim(self.server.initial_camera)  # every tab's first view and Reset View
         self.server.on_client_connect(self._note_peer)  # awaited first, in the handler
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
@@ -410,8 +413,7 @@ class Dashboard:
             try:  # the last word to every tab: not "link up"
                 for view in self.views():
                     view.status.show(stopped_html())
-                if self.scene is not None:
-                    self.scene.mark("STATION STOPPED")
+                    view.scene.mark("STATION STOPPED")
                 self.server.flush()
                 time.sleep(0.2)
             except Exception:
@@ -526,7 +528,8 @@ class Dashboard:
         try:
             if feed.last_status is not None:
                 view.status.show(feed.last_status.html)
-            view.controls.show(snap)
+            view.controls.show(snap, feed.session)
+            view.scene.show(snap, feed.frozen, feed)
             self.refresh_plots(snap, [view], feed)
         except Exception:
             self.update_errors += 1
@@ -572,7 +575,7 @@ class Dashboard:
                     # its banner ages and its watchdog stays quiet.
                     since = now - feed.status_at
                     if (snap is not feed.shown and since >= status_gap) or since >= 0.5:
-                        scene = feed.primary and now - feed.scene_at >= scene_gap
+                        scene = now - feed.scene_at >= scene_gap
                         self.refresh(snap, scene=scene, feed=feed)
                         feed.status_at = now
                         if scene:
@@ -604,7 +607,7 @@ class Dashboard:
 
     def refresh(self, snap: Any, scene: bool = True, feed: VehicleFeed | None = None) -> None:
         """Push one snapshot of ``feed``'s vehicle (default the primary) to the tabs
-        looking at it: the strip, the toggles, and the 3D view when ``scene``."""
+        looking at it: the strip, the toggles, and their 3D views when ``scene``."""
         feed = feed or self._primary()
         if feed is None:
             return
@@ -612,16 +615,19 @@ class Dashboard:
         link = feed.assessor.assess(snap.link, snap.wall_time_s)
         view_ = status_view(snap, link, now)
         feed.last_status = view_
+        feed.frozen = status_mod.not_live(snap, link, now)
         views = self._watching(feed)
         for v in views:  # first what the operator watches
             v.status.show(view_.html)
-        if scene and self.scene is not None:
-            self.scene.show(snap, status_mod.not_live(snap, link, now))
+        if scene:
+            for v in views:
+                if v.feed is feed:  # not turned to another vehicle meanwhile
+                    v.scene.show(snap, feed.frozen, feed)
         feed.flown.note(snap.vehicle_time_s, snap.params, feed.motor_terms)
         notices = tuple(getattr(snap, "notices", ()))
         for v in views:
             if v.feed is feed:  # not turned to another vehicle meanwhile
-                v.controls.show(snap)
+                v.controls.show(snap, feed.session)
                 v.tell(notices)
         self.updates += 1
 
@@ -676,13 +682,9 @@ class Dashboard:
             return
         waiting = status.get("waiting") or []
         several = len(feeds) > 1 or bool(waiting)
-        primary = feeds[0] if feeds else None
         for v in self.views() if views is None else views:
-            shared = None if v.feed is None or v.feed.primary or primary is None \
-                else primary.label()
             html = fleet_html(status["vehicles"], waiting,
-                              None if v.feed is None else v.feed.session.identity()["sysid"],
-                              scene_of=shared)
+                              None if v.feed is None else v.feed.session.identity()["sysid"])
             v.show_fleet(html, feeds, several)
 
     def _frames(self, snap: Any, feed: VehicleFeed) -> tuple[dict, dict, str, dict]:
