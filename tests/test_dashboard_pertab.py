@@ -376,3 +376,17 @@ def test_a_card_action_goes_to_the_card_the_panel_last_drew(gui):
     assert "none for this vehicle" in panel.text.content and not panel.start.visible
     panel.abort_card()
     assert reports[-1] == (False, "card abort: this vehicle has no test cards")
+
+
+# -- the operator's pick is not undone by the dashboard's own refresh -----------------------
+def test_a_pick_on_its_way_is_not_undone_by_the_fleet_refresh(two_tabs):
+    """viser stores the selector's new value, then runs ``_picked`` on its thread pool; a
+    fleet refresh in between (the plot loop's) must not put the old vehicle back, or the
+    operator's pick is lost under load."""
+    dashboard, _sessions, (feed_one, feed_two), (view_a, _view_b), _tabs = two_tabs
+    assert view_a.feed is feed_one
+    view_a.picker.value = feed_two.label()  # the browser's pick has arrived
+    dashboard._show_fleet([view_a])  # the plot loop's refresh, before the callback
+    view_a._picked(type("Event", (), {"client": object()})())  # the callback, late
+    assert view_a.feed is feed_two
+    assert view_a.picker.value == feed_two.label()

@@ -207,6 +207,7 @@ class ClientView:
         self.status = StatusPanel(gui, order=0.0)
         self.fleet = self.picker = None
         self._picks: dict[str, VehicleFeed] = {}
+        self._set_pick: str | None = None  # the selector's value as the dashboard set it
         if dashboard.roster is not None:  # hidden until a second vehicle is served or waits
             self.fleet = gui.add_html("", order=0.5, visible=False)
             self.picker = gui.add_dropdown("Vehicle", ("-",), initial_value="-", order=0.6,
@@ -265,9 +266,13 @@ class ClientView:
         if set(picks) != set(self._picks):
             self._picks = picks
             self.picker.options = tuple(picks)
+            self._set_pick = None  # new choices: viser may have moved the value
         current = next((label for label, feed in picks.items() if feed is self.feed), None)
-        if current is not None and self.picker.value != current:
+        # Set only when the tab's vehicle changed here, never because the selector holds
+        # another value: that is the operator's pick, still on its way to _picked.
+        if current is not None and current != self._set_pick:
             self.picker.value = current
+            self._set_pick = current
         show_picker = several and len(picks) > 1
         if self.picker.visible != show_picker:
             self.picker.visible = show_picker
