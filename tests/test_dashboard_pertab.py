@@ -390,3 +390,38 @@ def test_a_pick_on_its_way_is_not_undone_by_the_fleet_refresh(two_tabs):
     view_a._picked(type("Event", (), {"client": object()})())  # the callback, late
     assert view_a.feed is feed_two
     assert view_a.picker.value == feed_two.label()
+
+
+def test_a_click_acts_on_the_value_the_client_sent_not_one_set_since():
+    """``on_client_value`` reads the value in viser's message handler; the work runs on a
+    thread, after the dashboard may already have set the widget back from a snapshot."""
+    import asyncio
+    import threading
+
+    from gcs.ui.controls import on_client_value
+
+    class Box:  # viser's handle, as far as on_client_value uses it
+        value = False
+
+        def on_update(self, callback):
+            self.callback = callback
+
+    box, release, seen = Box(), threading.Event(), []
+
+    def clicked(event, value):
+        release.wait(5.0)  # the thread pool is busy: the snapshot's refresh comes first
+        seen.append((event.client, value, box.value))
+
+    on_client_value(box, clicked)
+
+    async def client_clicks() -> None:
+        box.value = True  # viser stores what the client sent ...
+        event = type("Event", (), {"client": "tab", "target": box})()
+        await box.callback(event)  # ... and runs the async callback at once
+        box.value = False  # the dashboard's refresh from the vehicle's state
+        release.set()
+        await asyncio.sleep(0)
+
+    asyncio.run(client_clicks())
+    wait_for(lambda: seen, 5.0, "the click handled")
+    assert seen == [("tab", True, False)]  # the operator's True, though the box says False

@@ -56,10 +56,12 @@ No control carries a hover hint: a tooltip opens over the control above it (it c
 
 from __future__ import annotations
 
+import asyncio
 import hmac
 import math
 import threading
 import time
+import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
@@ -72,6 +74,28 @@ from gcs.ui import format as fmt
 
 MOTORS = (1, 2, 3, 4)
 SOURCES = ("station", "onboard")
+
+
+def on_client_value(handle: Any, callback: Callable[[Any, Any], None]) -> None:
+    """``callback(event, value)`` on a worker thread for each change a client makes to
+    ``handle``, ``value`` being what the client sent. viser stores a client's value, then
+    queues plain callbacks on its thread pool: by the time one runs the dashboard may have
+    set the widget again from a snapshot, and reading ``handle.value`` there would act on
+    the dashboard's value, not the operator's. An async callback runs in the message's own
+    handler right after the value is stored, so it reads the operator's, and hands the
+    work to a thread (never awaited: an action may wait seconds for the vehicle, and the
+    tab's other messages must not wait behind it)."""
+
+    def told(done: Any) -> None:
+        if done.exception() is not None:  # as viser's own pool says it: never silent
+            traceback.print_exception(done.exception())
+
+    async def read_then_hand_off(event: Any) -> None:
+        value = event.target.value
+        asyncio.get_running_loop().run_in_executor(
+            None, callback, event, value).add_done_callback(told)
+
+    handle.on_update(read_then_hand_off)
 
 
 def token_matches(entered: str, token: str) -> bool:
@@ -354,8 +378,8 @@ class OperatorControls:
 
         self.unlock.on_click(lambda _e: self.enter_token(str(self.token.value)))
         self.lock_button.on_click(lambda _e: self.lock())
-        self.excitation.on_update(self._excitation_clicked)
-        self.adaptive.on_update(self._adaptive_clicked)
+        on_client_value(self.excitation, self._excitation_clicked)
+        on_client_value(self.adaptive, self._adaptive_clicked)
         self.fault.on_click(lambda _e: self.request_fault(int(self.fault_motor.value)))
         self.clear.on_click(lambda _e: self.clear_fault())
         self.review_push.on_click(lambda _e: self.request_push(str(self.push_source.value)))
@@ -532,10 +556,11 @@ class OperatorControls:
             vehicle = self._vehicle
         return bool(getattr(vehicle, name, None)) if vehicle is not None else False
 
-    def _excitation_clicked(self, event: Any) -> None:
+    def _excitation_clicked(self, event: Any, value: Any = None) -> None:
+        """A click on the box; ``value``: what the client sent (``on_client_value``)."""
         if event.client is None:
             return  # the dashboard set it from the vehicle's state
-        wanted = bool(self.excitation.value)
+        wanted = bool(self.excitation.value if value is None else value)
         session = self._target("excitation") if self._check_unlocked() else None
         if session is None:
             self.excitation.value = self._vehicle_flag("excitation")
@@ -544,10 +569,10 @@ class OperatorControls:
         if result is None or not result.ok:  # refused: back to what the vehicle has
             self.excitation.value = self._vehicle_flag("excitation")
 
-    def _adaptive_clicked(self, event: Any) -> None:
+    def _adaptive_clicked(self, event: Any, value: Any = None) -> None:
         if event.client is None:
             return
-        wanted = bool(self.adaptive.value)
+        wanted = bool(self.adaptive.value if value is None else value)
         self.adaptive.value = self._vehicle_flag("adaptive")
         if not self._check_unlocked():
             return

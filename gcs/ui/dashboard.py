@@ -82,7 +82,7 @@ from gcs.settings import is_loopback_host
 from gcs.ui import origin
 from gcs.ui import status as status_mod
 from gcs.ui.alarms import AlarmPanel, alarm_rows, alarms_html, is_alarm, watch_notes
-from gcs.ui.controls import HoldToConfirm, OperatorControls, TokenGate
+from gcs.ui.controls import HoldToConfirm, OperatorControls, TokenGate, on_client_value
 from gcs.ui.export import ExportPanel
 from gcs.ui.fleet import fleet_html
 from gcs.ui.page import PAGE_HTML
@@ -212,7 +212,7 @@ class ClientView:
             self.fleet = gui.add_html("", order=0.5, visible=False)
             self.picker = gui.add_dropdown("Vehicle", ("-",), initial_value="-", order=0.6,
                                            visible=False)
-            self.picker.on_update(self._picked)
+            on_client_value(self.picker, self._picked)
         self.controls = OperatorControls(
             gui, session, who, dashboard.gate, clock=dashboard.clock,
             confirm=HoldToConfirm(dashboard.confirm_arm_s, dashboard.confirm_window_s),
@@ -280,10 +280,11 @@ class ClientView:
             self.fleet.visible = several
         self.controls.several = len(picks) > 1
 
-    def _picked(self, event: Any) -> None:
+    def _picked(self, event: Any, value: Any = None) -> None:
+        """The operator's pick; ``value``: what the client sent (``on_client_value``)."""
         if getattr(event, "client", None) is None:
             return  # the dashboard set it
-        feed = self._picks.get(str(self.picker.value))
+        feed = self._picks.get(str(self.picker.value if value is None else value))
         if feed is not None and feed is not self.feed:
             self.dashboard.watch(self, feed)
 
