@@ -397,6 +397,7 @@ def test_a_click_acts_on_the_value_the_client_sent_not_one_set_since():
     thread, after the dashboard may already have set the widget back from a snapshot."""
     import asyncio
     import threading
+    from concurrent.futures import ThreadPoolExecutor
 
     from gcs.ui.controls import on_client_value
 
@@ -407,21 +408,17 @@ def test_a_click_acts_on_the_value_the_client_sent_not_one_set_since():
             self.callback = callback
 
     box, release, seen = Box(), threading.Event(), []
-
-    def clicked(event, value):
-        release.wait(5.0)  # the thread pool is busy: the snapshot's refresh comes first
-        seen.append((event.client, value, box.value))
-
-    on_client_value(box, clicked)
+    on_client_value(box, lambda event, value: seen.append((event.client, value, box.value)))
 
     async def client_clicks() -> None:
+        loop = asyncio.get_running_loop()
+        loop.set_default_executor(ThreadPoolExecutor(max_workers=1))
+        loop.run_in_executor(None, release.wait, 5.0)  # the pool is busy with another
         box.value = True  # viser stores what the client sent ...
         event = type("Event", (), {"client": "tab", "target": box})()
         await box.callback(event)  # ... and runs the async callback at once
-        box.value = False  # the dashboard's refresh from the vehicle's state
+        box.value = False  # the dashboard's refresh from the vehicle's state, meanwhile
         release.set()
-        await asyncio.sleep(0)
 
-    asyncio.run(client_clicks())
-    wait_for(lambda: seen, 5.0, "the click handled")
+    asyncio.run(client_clicks())  # waits for the pool's work to end
     assert seen == [("tab", True, False)]  # the operator's True, though the box says False
