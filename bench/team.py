@@ -13,8 +13,9 @@ viewers and pollers, the operator's token once in the browser's link):
   in a process of this bench that also notes the wall time of each tick it sends (the
   browser latency needs it); every other vehicle is a ``gcs sim`` process;
 - the REST pollers of ``bench/rest_load.py`` (``GET /api/state``, keep-alive, 20 Hz each);
-- the viewers: websocket clients on the dashboard (viser's protocol), each reading every
-  message as a browser tab does, in one process;
+- the viewers: websocket clients on the dashboard (viser's protocol), each reporting a
+  camera as a browser does (so the dashboard builds it a tab: panels, plots, its own 3D
+  view) and reading every message, in one process;
 - the operator's headless Chromium on the dashboard (``bench/dashboard.py``'s page
   observer: the status strip's vehicle time, painted), and the operator switching alpha's
   excitation off and on again over REST half way through.
@@ -135,6 +136,7 @@ def watch(url: str, viewers: int, done, out, nice: int = 0, cafile: str | None =
     does), each reading every message until ``done``; sends "watching" once all are
     connected, then per client (messages, bytes, how it ended)."""
     os.nice(nice)
+    import msgspec
     import viser
     from websockets.asyncio.client import connect
 
@@ -151,6 +153,13 @@ def watch(url: str, viewers: int, done, out, nice: int = 0, cafile: str | None =
         try:
             async with connect(ws_url, subprotocols=[protocol], max_size=None,
                                compression=None, open_timeout=30, **secure) as ws:
+                # a camera, as a browser reports it first: viser counts a client as a
+                # tab (and the dashboard builds its panels and 3D view) only from then
+                await ws.send(msgspec.msgpack.encode({
+                    "type": "ViewerCameraMessage", "wxyz": (1.0, 0.0, 0.0, 0.0),
+                    "position": (0.0, 0.0, 1.0), "fov": 1.0, "near": 0.01, "far": 100.0,
+                    "image_height": 720, "image_width": 1280, "look_at": (0.0, 0.0, 0.0),
+                    "up_direction": (0.0, 0.0, 1.0)}))
                 counts[2] = "open"
                 while not done.is_set():
                     try:
@@ -464,6 +473,7 @@ def run_phase(n_vehicles: int, viewers: int, pollers: int, rate_hz: float, secon
                 if operator.ident is None and time.time() - started >= seconds / 2:
                     operator.start()  # the operator acts on alpha, half way through
             out["cpu"] = meter.stop()
+            out["span_s"] = time.time() - started
             operator.join(60.0)
             to_mono = time.monotonic()
             out["load"] = (load_before, os.getloadavg()[0])
@@ -540,7 +550,9 @@ def _viewers(m: dict) -> str:
         return "-"
     stayed = sum(1 for c in m["viewers"] if c[2] == "stayed to the end")
     messages = np.array([c[0] for c in m["viewers"]])
-    return f"{stayed}/{len(m['viewers'])} stayed, {np.median(messages):.0f} msgs"
+    kb_s = np.array([c[1] for c in m["viewers"]]) / 1e3 / m["span_s"]
+    return (f"{stayed}/{len(m['viewers'])}, {np.median(messages):.0f} msgs, "
+            f"{np.median(kb_s):.0f} kB/s")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -638,7 +650,7 @@ def main(argv: list[str] | None = None) -> int:
                                                           for r in m)))
     print(_row("load average before, after",
                *("{:.1f}, {:.1f}".format(*r["load"]) for r in m)))
-    print(_row("viewers", *(_viewers(r) for r in m)))
+    print(_row("viewers stayed, each: messages, kB/s", *(_viewers(r) for r in m)))
     sys.stdout.flush()
     return 0
 

@@ -29,6 +29,7 @@ def test_quick_team_bench_runs_and_prints_its_figures():
                  "operator: alpha's excitation off, then on", "excitation off",
                  "samples taken by the station / ticks sent", "1 alpha", "2 bravo",
                  "alpha's ticks per second", "station (gcs serve)",
-                 "lost, every vehicle (goal 0)", "browser", "3/3 stayed"):
+                 "lost, every vehicle (goal 0)", "browser",
+                 "viewers stayed, each: messages, kB/s", " 3/3, "):
         assert line in out, f"missing {line!r} in:\n{out}"
     assert "Traceback" not in done.stderr
