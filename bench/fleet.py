@@ -53,7 +53,7 @@ DEGRADED = {  # vehicle -> (motor, flights from this index on)
 }
 WORKERS = 2
 SHELL_LOOP_LOGS = 10  # gcs estimate processes timed for the shell loop's figure
-QUICK = {"VEHICLES": 4, "FLIGHTS": 3, "FLIGHT_S": 15.0, "SHELL_LOOP_LOGS": 2,
+QUICK = {"VEHICLES": 4, "FLIGHTS": 3, "FLIGHT_S": 10.0, "SHELL_LOOP_LOGS": 1,
          "DEGRADED": {"v01": (2, 2), "v03": (1, 0)}}  # --quick: a smoke run
 MODEL = plus_model()
 MANIFEST = "fleet.json"
