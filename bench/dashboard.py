@@ -101,7 +101,8 @@ def _percentiles(ms: np.ndarray) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minutes", type=float, default=5.0, help="minutes to fly and watch")
-    parser.add_argument("--quick", action="store_true", help="8 s (the smoke test)")
+    parser.add_argument("--quick", action="store_true",
+                        help="3 s to settle, 5 s watched (the smoke test)")
     parser.add_argument("--plot-rate", type=float, default=None,
                         help="plots per second (default: the dashboard's)")
     parser.add_argument("--status-rate", type=float, default=None,
@@ -109,7 +110,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scene-rate", type=float, default=None,
                         help="3D view updates per second at most (default: the dashboard's)")
     args = parser.parse_args(argv)
-    seconds = 8.0 if args.quick else 60.0 * args.minutes
+    seconds = 5.0 if args.quick else 60.0 * args.minutes
+    settle_s = 3.0 if args.quick else 10.0
     if not os.path.exists(CHROMIUM):
         print(f"{CHROMIUM} is missing (apt-get install -y chromium; make test does it)")
         return 1
@@ -141,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
             renderer = None
             page.goto(dashboard.url, timeout=60_000)
             page.wait_for_selector(".gcs-strip", timeout=60_000)
-            page.wait_for_timeout(10_000)  # the page and the first plots settle
+            page.wait_for_timeout(1e3 * settle_s)  # the page and the first plots settle
             page.evaluate("window.__gcsBench.drain()")
             page.evaluate("window.__gcsBench.long()")
             started = time.time()

@@ -35,7 +35,7 @@ def test_quick_bench_runs_and_prints_its_headings():
 
 
 def test_quick_dashboard_bench_measures_in_the_browser():
-    """``bench/dashboard.py --quick``: 8 s in Chromium with software WebGL, figures only."""
+    """``bench/dashboard.py --quick``: 5 s in Chromium with software WebGL, figures only."""
     bench = BENCH.parent / "dashboard.py"
     done = subprocess.run([sys.executable, str(bench), "--quick"], capture_output=True,
                           text=True, timeout=300)
