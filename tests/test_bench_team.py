@@ -16,8 +16,10 @@ BENCH = Path(__file__).resolve().parents[1] / "bench" / "team.py"
 
 @pytest.mark.slow
 def test_quick_team_bench_runs_and_prints_its_figures():
-    done = subprocess.run([sys.executable, str(BENCH), "--quick"], capture_output=True,
-                          text=True, timeout=400)
+    # two REST pollers at 10 Hz (the bench's ten at 20 Hz load a shared machine for
+    # figures this test does not judge): every figure's code still runs
+    done = subprocess.run([sys.executable, str(BENCH), "--quick", "--pollers", "2", "--rate",
+                           "10"], capture_output=True, text=True, timeout=400)
     assert done.returncode == 0, done.stderr
     out = done.stdout
     for line in ("== the team against today", "A: today", "B: the team",
