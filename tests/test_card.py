@@ -105,8 +105,10 @@ def test_without_the_operator_token_the_card_does_not_fly(tmp_path):
 @pytest.mark.slow
 def test_the_default_card_against_gcs_sim_end_to_end(tmp_path):
     port = free_udp_port()
+    # twice real time: the card's converge and verify steps wait on the vehicle's data
     sim = subprocess.Popen([sys.executable, "-m", "gcs.cli", "sim", "--connect",
-                            f"udpout:127.0.0.1:{port}", "--seed", "3", "--duration", "200"],
+                            f"udpout:127.0.0.1:{port}", "--seed", "3", "--duration", "200",
+                            "--speed", "2"],
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         done = _card_run(port, tmp_path / "sessions", "--yes")
