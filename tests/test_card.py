@@ -217,7 +217,8 @@ def test_the_countdown_and_the_card_over_rest(tmp_path):
     from gcs.settings import Settings
 
     params = {"EXC_ENABLE": 0, "SYS_FAILURE_EN": 0}
-    with FlyingVehicle(speed=1.0, seed=5, max_wall_s=90, params=params) as fv:
+    # twice real time: the forecast waits on the vehicle's data
+    with FlyingVehicle(speed=2.0, seed=5, max_wall_s=90, params=params) as fv:
         settings = Settings(connect=fv.station_connection, rest_port=0,
                             record_dir=str(tmp_path), operator_token=TOKEN)
         with Station(settings, dashboard=False) as station:
