@@ -207,3 +207,30 @@ def test_a_new_forgetting_factor_restarts_the_station_estimator(flight, tmp_path
     # the new fit stands on its own again
     wait_for(lambda: (e := session.snapshot().station.get("roll")) is not None and e.ok,
              30.0, "a trusted estimate from the new estimator")
+
+
+def test_a_stopped_session_asks_the_vehicle_for_nothing_more():
+    """Stopping the session ends its parameter thread there and then: it used to read
+    the vehicle's whole list again on its way out (a vehicle already gone cost the
+    fetch's retries, and ``stop()`` waited 3 s for them)."""
+    with FlyingVehicle(speed=3.0, seed=3) as flying:
+        link = Link(flying.station_connection).start()
+        session = StationSession(link).start()
+        try:
+            wait_for(lambda: session.snapshot().station.get("roll") is not None, 20.0,
+                     "the station's estimator, built from the vehicle's parameters")
+            sent: list[str] = []
+            send = link.send
+
+            def noted(msg, *args, **kwargs):
+                sent.append(msg.get_type())
+                return send(msg, *args, **kwargs)
+
+            link.send = noted
+            session.stop()
+            [fetcher] = [t for t in session._threads if t.name.endswith("_fetch_parameters")]
+            assert not fetcher.is_alive()
+            assert "PARAM_REQUEST_LIST" not in sent, sent
+        finally:
+            session.stop()
+            link.stop()

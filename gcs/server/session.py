@@ -807,6 +807,9 @@ class StationSession:
             self._fetch_until_known()
             while not self._stop.is_set() and not self._refetch.wait(0.2):
                 pass
+            if self._stop.is_set():
+                return  # stopping: nothing to read again (a vehicle gone would cost the
+                # whole fetch's retries, and stop() would wait for them)
             self._refetch.clear()
             with self._lock:
                 relisted = self._estimator is not None
