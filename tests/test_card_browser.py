@@ -58,9 +58,7 @@ def test_card_panel_advances_confirms_and_aborts(browser):  # noqa: F811
     from playwright.sync_api import expect
 
     params = {"EXC_ENABLE": 0, "SYS_FAILURE_EN": 1}  # as gcs demo flies it
-    # twice real time: the steps wait on vehicle time (the estimates' data), the
-    # operator's hold-to-confirm on the wall clock, as in the field
-    with FlyingVehicle(speed=2.0, seed=4, max_wall_s=150, params=params) as fv:
+    with FlyingVehicle(speed=1.0, seed=4, max_wall_s=150, params=params) as fv:
         link = Link(fv.station_connection).start()
         session = StationSession(link).start()
         card = loads_card(QUICK_CARD, "quick", tuple(session.model.parameter_names))
