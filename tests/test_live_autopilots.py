@@ -66,11 +66,30 @@ def _state(base: str) -> dict | None:
         return None
 
 
-def _station(argv: list[str]) -> tuple[threading.Thread, list[int]]:
+def _station(argv: list[str], monkeypatch) -> tuple[threading.Thread, list[int], list]:
+    """``gcs ARGV`` on a thread: the thread, its exit code once it ends, and the station
+    it started (so that the test stops it once it has what it needs, instead of waiting
+    out ``--duration``, the bound should the test fail)."""
+    from gcs.server.station import Station
+
     code: list[int] = []
+    started: list = []
+    start = Station.start
+
+    def noted(self, *args, **kwargs):
+        started.append(self)
+        return start(self, *args, **kwargs)
+
+    monkeypatch.setattr(Station, "start", noted)
     thread = threading.Thread(target=lambda: code.append(main(argv)), daemon=True)
     thread.start()
-    return thread, code
+    return thread, code, started
+
+
+def _stop(started: list) -> None:
+    """End the station's wait, as Ctrl-C would: it stops and ``gcs`` returns."""
+    for station in started:
+        station.request_stop()
 
 
 def _state_near(base: str, vehicle_t: float, timeout_s: float) -> dict:
@@ -96,15 +115,16 @@ def _not_offered(state: dict) -> dict[str, str]:
 
 
 @needs_log171
-def test_an_ardupilot_flight_streamed_into_gcs_serve(tmp_path, capsys):
+def test_an_ardupilot_flight_streamed_into_gcs_serve(tmp_path, capsys, monkeypatch):
     start_s, end_s, speed = 60.0, 110.0, 5.0
     flight = read_dataflash_log(LOG171)
     log_rate_hz = (len(flight.t) - 1) / (flight.t[-1] - flight.t[0])
     port, rest = free_udp_port(), _free_tcp_port()
     # the stream lasts (end_s - start_s) / speed = 10 s; the station, a margin more
-    thread, code = _station(["serve", "--no-dashboard", "--duration", "18", "--rest-port",
-                             str(rest), "--connect", f"udpin:127.0.0.1:{port}",
-                             "--record-dir", str(tmp_path), "--operator-token", TOKEN])
+    thread, code, started = _station(
+        ["serve", "--no-dashboard", "--duration", "18", "--rest-port", str(rest), "--connect",
+         f"udpin:127.0.0.1:{port}", "--record-dir", str(tmp_path), "--operator-token", TOKEN],
+        monkeypatch)
     base = f"http://127.0.0.1:{rest}"
     wait_for(lambda: _state(base) is not None, 15.0, "gcs serve's REST API")
     replay = LogReplay(LOG171, f"udpout:127.0.0.1:{port}", speed=speed, start_s=start_s,
@@ -121,6 +141,7 @@ def test_an_ardupilot_flight_streamed_into_gcs_serve(tmp_path, capsys):
     finally:
         streaming.join(timeout=30.0)
         replay.close()
+        _stop(started)  # the stream has ended: nothing more to read
         thread.join(timeout=60.0)
     assert code == [0]
     vehicle = state["vehicle"]
@@ -177,26 +198,34 @@ def _get_status(url: str) -> tuple[int, dict]:
         return exc.code, json.loads(exc.read() or b"{}")
 
 
-def test_a_px4_flight_through_gcs_replay(tmp_path, capsys):
+def test_a_px4_flight_through_gcs_replay(tmp_path, capsys, monkeypatch):
     speed = 4.0
     stream = open_log_stream(PX4_LOG)
     imu_t = stream.t_s[stream.kinds == 1]  # HIGHRES_IMU, the first table after HEARTBEAT
     log_rate_hz = (imu_t.size - 1) / (imu_t[-1] - imu_t[0])
     port, rest = free_udp_port(), _free_tcp_port()
     # the log lasts 31 s, 8 s at this speed; the station, a margin more
-    thread, code = _station(["replay", str(PX4_LOG), "--speed", str(speed), "--no-dashboard",
-                             "--duration", "15", "--rest-port", str(rest), "--connect",
-                             f"udpin:127.0.0.1:{port}", "--record-dir", str(tmp_path),
-                             "--operator-token", TOKEN])
+    thread, code, started = _station(
+        ["replay", str(PX4_LOG), "--speed", str(speed), "--no-dashboard", "--duration", "15",
+         "--rest-port", str(rest), "--connect", f"udpin:127.0.0.1:{port}", "--record-dir",
+         str(tmp_path), "--operator-token", TOKEN], monkeypatch)
     base = f"http://127.0.0.1:{rest}"
+    said: list[str] = []
+
+    def finished() -> bool:
+        said.append(capsys.readouterr().out)
+        return "replay finished" in "".join(said)
+
     try:
         state = _state_near(base, float(stream.t_s[0]) + 0.9 * (stream.t_s[-1]
                                                                 - stream.t_s[0]), 30.0)
         adaptive = _post(base + "/api/adaptive", {"on": True, "confirm": True})
+        wait_for(finished, 15.0, "the replay's end", poll_s=0.1)
     finally:
+        _stop(started)  # the replay has ended: nothing more to read
         thread.join(timeout=60.0)
     assert code == [0]
-    out = capsys.readouterr().out
+    out = "".join(said) + capsys.readouterr().out
     assert "replay finished" in out
     vehicle = state["vehicle"]
     assert vehicle["autopilot"] == "px4" and vehicle["frame"] == "x"
