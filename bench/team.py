@@ -563,9 +563,10 @@ def main(argv: list[str] | None = None) -> int:
                         help="websocket viewers in phases B and D (default 20)")
     parser.add_argument("--vehicles", type=int, default=4, choices=range(1, len(NAMES) + 1),
                         metavar="N", help="vehicles in phases C and D (default 4)")
-    parser.add_argument("--pollers", type=int, default=10, help="REST clients (default 10)")
-    parser.add_argument("--rate", type=float, default=20.0,
-                        help="requests per second per REST client (default 20)")
+    parser.add_argument("--pollers", type=int, default=None,
+                        help="REST clients (default 10; --quick: 2)")
+    parser.add_argument("--rate", type=float, default=None,
+                        help="requests per second per REST client (default 20; --quick: 10)")
     parser.add_argument("--nice", type=int, default=10, choices=range(20), metavar="N",
                         help="the vehicles', viewers' and pollers' nice (default 10: they "
                              "stand for other machines; 0: all share the cores alike)")
@@ -575,9 +576,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--phases", default="ABCD",
                         help="which phases to run, e.g. AC (default ABCD; --quick: AD)")
     parser.add_argument("--quick", action="store_true",
-                        help="3 s per phase, phases A and D only, 2 vehicles and 3 viewers "
-                             "(the smoke test)")
+                        help="3 s per phase, phases A and D only, 2 vehicles, 3 viewers and "
+                             "2 pollers at 10 Hz (the smoke test: every figure's code runs)")
     args = parser.parse_args(argv)
+    if args.pollers is None:
+        args.pollers = 2 if args.quick else 10
+    if args.rate is None:
+        args.rate = 10.0 if args.quick else 20.0
     if not os.path.exists(CHROMIUM):
         print(f"{CHROMIUM} is missing (apt-get install -y chromium; make test does it)")
         return 1

@@ -105,8 +105,10 @@ def test_without_the_operator_token_the_card_does_not_fly(tmp_path):
 @pytest.mark.slow
 def test_the_default_card_against_gcs_sim_end_to_end(tmp_path):
     port = free_udp_port()
+    # twice real time: the card's converge and verify steps wait on the vehicle's data
     sim = subprocess.Popen([sys.executable, "-m", "gcs.cli", "sim", "--connect",
-                            f"udpout:127.0.0.1:{port}", "--seed", "3", "--duration", "200"],
+                            f"udpout:127.0.0.1:{port}", "--seed", "3", "--duration", "200",
+                            "--speed", "2"],
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         done = _card_run(port, tmp_path / "sessions", "--yes")
@@ -215,7 +217,8 @@ def test_the_countdown_and_the_card_over_rest(tmp_path):
     from gcs.settings import Settings
 
     params = {"EXC_ENABLE": 0, "SYS_FAILURE_EN": 0}
-    with FlyingVehicle(speed=1.0, seed=5, max_wall_s=90, params=params) as fv:
+    # twice real time: the forecast waits on the vehicle's data
+    with FlyingVehicle(speed=2.0, seed=5, max_wall_s=90, params=params) as fv:
         settings = Settings(connect=fv.station_connection, rest_port=0,
                             record_dir=str(tmp_path), operator_token=TOKEN)
         with Station(settings, dashboard=False) as station:
