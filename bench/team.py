@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import multiprocessing as mp
 import os
@@ -390,7 +391,7 @@ def _trace(what: str) -> None:
 
 
 def run_phase(n_vehicles: int, viewers: int, pollers: int, rate_hz: float, seconds: float,
-              settle_s: float, nice: int, tls: bool = False) -> dict:
+              settle_s: float, nice: int, tls: bool = False, browser_on: bool = True) -> dict:
     """The station, its vehicles, pollers, viewers and the browser for ``seconds`` after
     ``settle_s`` of the page loading; every figure of the phase. The vehicles, viewers
     and pollers run at ``nice``; the station and the browser at the system's priority."""
@@ -441,24 +442,37 @@ def run_phase(n_vehicles: int, viewers: int, pollers: int, rate_hz: float, secon
             "pollers": lambda: {poller.pid},
             "browser": browser_pids})
         seen: list = []
-        with sync_playwright() as p:
-            pin = ([f"--ignore-certificate-errors-spki-list={station.spki}"] if tls
-                   else [])
-            browser = p.chromium.launch(executable_path=CHROMIUM, headless=True,
-                                        args=[*CHROMIUM_ARGS, *pin], timeout=60_000)
-            page = browser.new_page(viewport={"width": 1280, "height": 720})
-            page.add_init_script(OBSERVER)
-            # the operator's link: the token once, then the front's session cookie
-            page.goto(station.dashboard_url + (f"?token={TOKEN}" if tls else ""),
-                      timeout=60_000)
-            page.wait_for_selector(".gcs-strip", timeout=60_000)
-            out["browser_raised"] = level(browser_pids())
-            _trace("page shown")
+        with contextlib.ExitStack() as stack:
+            page = None
+            out["browser_raised"] = 0
+            if browser_on:
+                p = stack.enter_context(sync_playwright())
+                pin = ([f"--ignore-certificate-errors-spki-list={station.spki}"] if tls
+                       else [])
+                browser = p.chromium.launch(executable_path=CHROMIUM, headless=True,
+                                            args=[*CHROMIUM_ARGS, *pin], timeout=60_000)
+                stack.callback(browser.close)
+                page = browser.new_page(viewport={"width": 1280, "height": 720})
+                page.add_init_script(OBSERVER)
+                # the operator's link: the token once, then the front's session cookie
+                page.goto(station.dashboard_url + (f"?token={TOKEN}" if tls else ""),
+                          timeout=60_000)
+                page.wait_for_selector(".gcs-strip", timeout=60_000)
+                out["browser_raised"] = level(browser_pids())
+                _trace("page shown")
+
+            def wait_s(seconds_: float) -> None:
+                if page is not None:
+                    page.wait_for_timeout(1e3 * seconds_)
+                else:
+                    time.sleep(seconds_)
+
             poll_rx.recv()  # every poller answered
             if watcher is not None:
                 watch_rx.recv()  # every viewer connected
-            page.wait_for_timeout(1e3 * settle_s)  # the page and the first plots settle
-            page.evaluate("window.__gcsBench.drain()")
+            wait_s(settle_s)  # the page and the first plots settle
+            if page is not None:
+                page.evaluate("window.__gcsBench.drain()")
             _trace("measuring")
             started, from_mono = time.time(), time.monotonic()
             meter.start()
@@ -466,10 +480,10 @@ def run_phase(n_vehicles: int, viewers: int, pollers: int, rate_hz: float, secon
             operator = threading.Thread(target=act, args=(station, n_vehicles, out),
                                         daemon=True)
             while time.time() - started < seconds:
-                page.wait_for_timeout(min(2_000, max(100, 1e3 * (seconds - (time.time()
-                                                                          - started)))))
-                seen += page.evaluate("window.__gcsBench.drain()")
-                out["browser_raised"] += level(browser_pids())  # threads started since
+                wait_s(min(2.0, max(0.1, seconds - (time.time() - started))))
+                if page is not None:
+                    seen += page.evaluate("window.__gcsBench.drain()")
+                    out["browser_raised"] += level(browser_pids())  # threads started since
                 if operator.ident is None and time.time() - started >= seconds / 2:
                     operator.start()  # the operator acts on alpha, half way through
             out["cpu"] = meter.stop()
@@ -477,7 +491,6 @@ def run_phase(n_vehicles: int, viewers: int, pollers: int, rate_hz: float, secon
             operator.join(60.0)
             to_mono = time.monotonic()
             out["load"] = (load_before, os.getloadavg()[0])
-            browser.close()
         done_load.set()
         out["requests"] = np.array(poll_rx.recv())
         out["viewers"] = watch_rx.recv() if watcher is not None else []
@@ -573,6 +586,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--tls", action="store_true",
                         help="every phase over https/wss through the station's TLS front "
                              "(tls = always), as observers on the field network connect")
+    parser.add_argument("--no-browser", action="store_true",
+                        help="no operator's browser (its software WebGL takes about a core "
+                             "here): the station's own share of the machine")
     parser.add_argument("--phases", default="ABCD",
                         help="which phases to run, e.g. AC (default ABCD; --quick: AD)")
     parser.add_argument("--quick", action="store_true",
@@ -606,7 +622,7 @@ def main(argv: list[str] | None = None) -> int:
     for name in names:
         vehicles, watching = shapes[name]
         runs[name] = run_phase(vehicles, watching, args.pollers, args.rate, seconds,
-                               settle_s, args.nice, args.tls)
+                               settle_s, args.nice, args.tls, not args.no_browser)
     m = [runs[name] for name in names]
 
     def ports(r: dict) -> str:
@@ -616,10 +632,12 @@ def main(argv: list[str] | None = None) -> int:
     print(_row("", *names))
     print(_row("vehicles at 100 Hz (per UDP port)",
                *(f"{len(r['vehicles'])} ({ports(r)})" for r in m)))
-    print(_row("websocket viewers + browsers", *(f"{r['viewer_count']} + 1" for r in m)))
+    print(_row("websocket viewers + browsers",
+               *(f"{r['viewer_count']} + {0 if args.no_browser else 1}" for r in m)))
     print(_row("REST pollers", *(f"{args.pollers} x {args.rate:g} Hz" for _ in m)))
     print("browser (alpha's status strip, tick to paint, ms)")
-    print(_row("updates per second (goal >= 5)", *(f"{r['rate']:.1f}" for r in m)))
+    print(_row("updates per second (goal >= 5)",
+               *(f"{r['rate']:.1f}" if r["latency"].size else "-" for r in m)))
     for q, goal in ((50, ""), (95, " (goal <= 150)")):
         print(_row(f"p{q}{goal}", *(_p(r["latency"], q) for r in m)))
     print(_row("max", *(_p(r["latency"], 100) for r in m)))
