@@ -233,11 +233,19 @@ class CardPanel:
                 self._act("confirm", lambda cards, who: cards.confirm(who))
         self.show()
 
-    def show(self) -> None:
-        """Refresh from the card service (the dashboard's plot thread, and each action)."""
+    def show(self, statuses: dict | None = None) -> None:
+        """Refresh from the card service (the dashboard's threads, and each action).
+        ``statuses``: the card's status and page by service, shared by the tabs drawn in
+        one pass, so twenty tabs read a vehicle's card once, not twenty times."""
         with self._lock:
             cards = self.cards
-        status = self._status(cards)
+        shared = statuses.get(id(cards)) if statuses is not None else None
+        if shared is None:
+            status = self._status(cards)
+            shared = (status, card_html(status))
+            if statuses is not None:
+                statuses[id(cards)] = shared
+        status, html = shared
         run = status.get("run")
         running = run is not None and run["state"] == "running"
         pending = run.get("awaiting_confirmation") if run else None
@@ -252,7 +260,6 @@ class CardPanel:
             label = f"CONFIRM ({math.ceil(view.seconds_left):.0f} s)"
         else:
             label = "Confirm…"
-        html = card_html(status)
         key = (html, running, pending is not None, label, view.state)
         with self._lock:
             if cards is not self.cards:

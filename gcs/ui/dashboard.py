@@ -105,6 +105,9 @@ NOTIFICATIONS = {"ok": ("Done", "green", 6.0), "refused": ("Refused", "red", 6.0
 refused, timed out), a new change alarm, information (a motor's recovery)."""
 
 
+CARD_RATE_HZ = 4.0  # the card panels' refresh in the live loop (besides the plots' 2/s)
+
+
 @dataclass(frozen=True)
 class Layout:
     """Where a tab's panels go: ``wide`` (estimates in a left column of
@@ -560,6 +563,7 @@ class Dashboard:
         # with jitter, and one arriving a little early must not wait a whole period.
         status_gap = 0.75 / self.status_rate_hz
         scene_gap = 0.75 / self.scene_rate_hz
+        card_at = -1e9
         while not self._stop.is_set():
             self._fresh.wait(0.1)
             self._fresh.clear()
@@ -567,10 +571,17 @@ class Dashboard:
                 break
             try:
                 self._sync_feeds()
+                # The card panels (their confirm countdown counts whole seconds) at most
+                # CARD_RATE_HZ, each vehicle's card read once for all its tabs: this loop
+                # wakes at every snapshot of every vehicle.
+                cards_now = time.monotonic() - card_at >= 1.0 / CARD_RATE_HZ
+                statuses: dict = {}
                 for view in self.views():
                     view.controls.tick()
-                    if view.card is not None:
-                        view.card.show()
+                    if view.card is not None and cards_now:
+                        view.card.show(statuses)
+                if cards_now:
+                    card_at = time.monotonic()
                 for feed in self.feeds():
                     with self._lock:
                         snap = feed.latest
@@ -647,13 +658,14 @@ class Dashboard:
         targets = self._watching(feed) if views is None else views
         if targets:
             data, readouts, alarms, reasons = self._frames(snap, feed)
+            statuses: dict = {}  # the card's, read once for every tab
             for v in targets:
                 if v.feed is not feed:
                     continue
                 v.plots.show(data, readouts, reasons)
                 v.alarms.show(snap.events, alarms)
                 if v.card is not None:
-                    v.card.show()
+                    v.card.show(statuses)
         if views is None:
             self._announce(snap.events, feed)
         self.plot_updates += 1
