@@ -79,6 +79,16 @@ class _Tab(_Client):
             > 1 - 1e-9
 
 
+def _open_tab(dashboard, client_type, timeout_s: float):
+    """A new websocket tab on ``dashboard`` and the panels the dashboard built for it."""
+    before = {v.client_id for v in dashboard.views()}
+    client = client_type(dashboard.url)
+    wait_for(lambda: {v.client_id for v in dashboard.views()} - before, timeout_s,
+             "a tab's panels")
+    [new] = {v.client_id for v in dashboard.views()} - before
+    return client, dashboard.view(new)
+
+
 def _vehicle(sysid: int, name: str, attitude_rad) -> _Named:
     """A fake vehicle flying level-or-not at ``attitude_rad`` with no change event yet."""
     session = _Named(sysid, name)
@@ -96,12 +106,9 @@ def two_tabs():
     try:
         views = []
         for _ in range(2):
-            before = {v.client_id for v in dashboard.views()}
-            tabs.append(_Tab(dashboard.url))
-            wait_for(lambda before=before: {v.client_id for v in dashboard.views()} - before,
-                     5.0, "a tab's panels")
-            [new] = {v.client_id for v in dashboard.views()} - before
-            views.append(dashboard.view(new))
+            tab, view = _open_tab(dashboard, _Tab, 5.0)
+            tabs.append(tab)
+            views.append(view)
         feed_one, feed_two = dashboard.feeds()
         assert feed_two.session is two
         dashboard.watch(views[1], feed_two)
@@ -290,12 +297,9 @@ def test_each_vehicle_flies_its_own_card(fleet):  # noqa: F811 (the fixture)
     clients = []
     try:
         for _ in range(2):
-            before = {v.client_id for v in dashboard.views()}
-            clients.append(_Client(dashboard.url))
-            wait_for(lambda before=before: {v.client_id for v in dashboard.views()} - before,
-                     10.0, "a tab's panels")
-            [new] = {v.client_id for v in dashboard.views()} - before
-            views.append(dashboard.view(new))
+            client, view = _open_tab(dashboard, _Client, 10.0)
+            clients.append(client)
+            views.append(view)
         on_one, on_two = views
         [feed_two] = [f for f in dashboard.feeds() if f.session is station.roster.find(2).session]
         dashboard.watch(on_two, feed_two)
