@@ -8,6 +8,9 @@ BIN      := $(VENV)/bin
 STAMP    := $(VENV)/.installed
 KERNELS  := $(VENV)/.kernels
 CHROMIUM ?= /usr/bin/chromium
+# the suite's workers (pytest-xdist); each test file runs whole on one of them, so a
+# module's fixture (a flight, a station) is set up once
+TEST_WORKERS ?= 2
 SUDO     := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 .PHONY: demo test lint bench browser clean
@@ -32,7 +35,7 @@ demo: $(KERNELS)
 
 test: $(KERNELS) browser
 	$(BIN)/ruff check gcs tests bench
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile
 
 browser:
 	@if [ ! -x $(CHROMIUM) ]; then \
