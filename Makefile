@@ -8,8 +8,8 @@ BIN      := $(VENV)/bin
 STAMP    := $(VENV)/.installed
 KERNELS  := $(VENV)/.kernels
 CHROMIUM ?= /usr/bin/chromium
-# the suite's workers (pytest-xdist); each test file runs whole on one of them, so a
-# module's fixture (a flight, a station) is set up once
+# the suite's workers (pytest-xdist); each test file runs whole on one of them, and the
+# files that drive the browser on the same one (tests/conftest.py)
 TEST_WORKERS ?= 2
 SUDO     := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
@@ -35,7 +35,7 @@ demo: $(KERNELS)
 
 test: $(KERNELS) browser
 	$(BIN)/ruff check gcs tests bench
-	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadgroup
 
 browser:
 	@if [ ! -x $(CHROMIUM) ]; then \

@@ -10,6 +10,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.browser  # one worker drives Chromium (tests/conftest.py)
+
 BENCH = Path(__file__).resolve().parents[1] / "bench" / "estimator.py"
 HEADINGS = (
     "== machine ==",

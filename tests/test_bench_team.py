@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.browser  # one worker drives Chromium (tests/conftest.py)
+
 BENCH = Path(__file__).resolve().parents[1] / "bench" / "team.py"
 
 

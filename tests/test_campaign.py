@@ -48,6 +48,8 @@ from gcs.campaign.engine import Campaign
 from gcs.fleet import FleetLog, estimate_log, local_cluster
 from gcs.sim.logbook import fly_linear_csv
 
+pytestmark = pytest.mark.browser  # one worker drives Chromium (tests/conftest.py)
+
 TOKEN = "campaign-operator-token-0123456789"
 MAX_UPLOAD_MB = 2
 PLUS_TERMS = ["Ar", "Br", "Cr", "Ap", "Bp", "Cp", "Ay", "By1", "By2", "By3", "By4"]

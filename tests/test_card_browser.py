@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import re
 
+import pytest
 from flying import FlyingVehicle, wait_for
 from test_dashboard_browser import TOKEN, _page, browser  # noqa: F401 (the fixture)
 
@@ -21,6 +22,8 @@ from gcs.card.service import CardService
 from gcs.server.session import StationSession
 from gcs.telemetry.link import Link
 from gcs.ui.dashboard import Dashboard
+
+pytestmark = pytest.mark.browser  # one worker drives Chromium (tests/conftest.py)
 
 QUICK_CARD = """
 name = "Quick card"

@@ -23,6 +23,8 @@ from dashboard_fakes import FakeSession, Feeder, link, make_snapshot, write_sess
 
 from gcs.ui.dashboard import Dashboard
 
+pytestmark = pytest.mark.browser  # one worker drives Chromium (tests/conftest.py)
+
 TOKEN = "correct horse battery staple"
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--headless=new", "--no-sandbox", "--disable-background-networking",

@@ -26,6 +26,8 @@ from gcs.server.station import Station
 from gcs.settings import Settings
 from gcs.ui.dashboard import Dashboard
 
+pytestmark = pytest.mark.browser  # one worker drives Chromium (tests/conftest.py)
+
 
 def _pick(page, label: str) -> None:
     """Choose ``label`` in the tab's "Vehicle" selector (viser's dropdown)."""

@@ -25,6 +25,8 @@ import urllib.request
 import pytest
 from flying import free_udp_port
 
+pytestmark = pytest.mark.browser  # one worker drives Chromium (tests/conftest.py)
+
 LAG_S, DELAY_S, RATE_HZ = 0.06, 0.012, 200.0
 SPEED = 2.0
 """Simulated time flown per wall second: the test takes half as long; the 30 s are the

@@ -40,6 +40,8 @@ from gcs.server.tls import TlsError, station_identity
 from gcs.server.users import Credentials, UsersError, add_user, read_users, remove_user
 from gcs.settings import Settings, SettingsError
 
+pytestmark = pytest.mark.browser  # one worker drives Chromium (tests/conftest.py)
+
 HOST = "127.0.0.2"
 OPERATOR_TOKEN = "the-operator-token-of-this-test"
 CHROMIUM = "/usr/bin/chromium"
