@@ -458,6 +458,12 @@ def run_phase(n_vehicles: int, viewers: int, pollers: int, rate_hz: float, secon
                 page.goto(station.dashboard_url + (f"?token={TOKEN}" if tls else ""),
                           timeout=60_000)
                 page.wait_for_selector(".gcs-strip", timeout=60_000)
+                # the operator unlocks the controls, as on the field laptop: the
+                # dashboard serves the operator's tabs before the observers'
+                page.locator("xpath=//label[normalize-space()='Operator token']"
+                             "/ancestor::div[.//input][1]//input").fill(TOKEN)
+                page.get_by_role("button", name="Unlock").click()
+                page.get_by_text("UNLOCKED", exact=True).first.wait_for(timeout=30_000)
                 out["browser_raised"] = level(browser_pids())
                 _trace("page shown")
 

@@ -31,7 +31,7 @@ from gcs.server.state import ChangeReport, VehicleStatus
 from gcs.ui import format as fmt
 from gcs.ui.alarms import alarm_row, alarm_rows, alarms_html, unacknowledged
 from gcs.ui.controls import HoldToConfirm, TokenGate, plan_table, readback_table, token_matches
-from gcs.ui.dashboard import Dashboard, choose_layout
+from gcs.ui.dashboard import Dashboard, choose_layout, operator_first
 from gcs.ui.plots import (
     SERIES_PER_TERM,
     FlownModel,
@@ -360,6 +360,17 @@ def test_layout_for_a_laptop_and_a_tablet():
     assert tablet.name == "stacked" and tablet.plots_width_px is None
     assert 820 - tablet.control_width_px >= 360  # room for the 3D view
 
+
+
+def test_the_operators_tabs_are_drawn_before_the_observers():
+    """Each push goes to the tabs with the operator token entered first, the others in
+    the order they connected: twenty observers' tabs queue behind the operator's."""
+    from types import SimpleNamespace
+
+    tabs = [SimpleNamespace(name=n, controls=SimpleNamespace(unlocked=u))
+            for n, u in (("o1", False), ("op", True), ("o2", False), ("op2", True))]
+    assert [t.name for t in operator_first(tabs)] == ["op", "op2", "o1", "o2"]
+    assert [t.name for t in operator_first(tabs[::2])] == ["o1", "o2"]
 
 # -- the token gate and hold-to-confirm ----------------------------------------------------
 def test_token_gate_counts_wrong_tries_and_locks_out():

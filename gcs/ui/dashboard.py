@@ -108,6 +108,13 @@ refused, timed out), a new change alarm, information (a motor's recovery)."""
 CARD_RATE_HZ = 4.0  # the card panels' refresh in the live loop (besides the plots' 2/s)
 
 
+def operator_first(views: list[ClientView]) -> list[ClientView]:
+    """``views`` with the tabs whose operator token is entered first, so what the
+    operator watches is queued before the observers' tabs (sorted is stable: the rest
+    keep the order they connected in)."""
+    return sorted(views, key=lambda view: not view.controls.unlocked)
+
+
 @dataclass(frozen=True)
 class Layout:
     """Where a tab's panels go: ``wide`` (estimates in a left column of
@@ -618,9 +625,10 @@ class Dashboard:
                 self.update_errors += 1
 
     def _watching(self, feed: VehicleFeed) -> list[ClientView]:
-        """The tabs looking at ``feed``'s vehicle."""
+        """The tabs looking at ``feed``'s vehicle, the operator's first."""
         with self._lock:
-            return [v for v in self._views.values() if v.feed is feed]
+            views = [v for v in self._views.values() if v.feed is feed]
+        return operator_first(views)
 
     def refresh(self, snap: Any, scene: bool = True, feed: VehicleFeed | None = None) -> None:
         """Push one snapshot of ``feed``'s vehicle (default the primary) to the tabs
@@ -633,7 +641,7 @@ class Dashboard:
         view_ = status_view(snap, link, now)
         feed.last_status = view_
         feed.frozen = status_mod.not_live(snap, link, now)
-        views = self._watching(feed)
+        views = self._watching(feed)  # the operator's tabs first
         for v in views:  # first what the operator watches
             v.status.show(view_.html)
         if scene:
