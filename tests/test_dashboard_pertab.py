@@ -273,6 +273,44 @@ def test_an_action_goes_to_the_vehicle_the_panel_last_drew(gui):
     assert [c for c in one.calls if c[0] in ACTIONS] == []
 
 
+
+def test_an_acknowledgement_goes_to_the_vehicle_whose_alarms_the_panel_last_drew(gui):
+    """Both vehicles have an alarm #1. A click made on vehicle 1's list and handled after
+    the tab's turn to vehicle 2 is refused until vehicle 2's list is drawn; a late list
+    of vehicle 1 is not drawn over it; the acknowledgement goes to vehicle 2's #1 only."""
+    from gcs.ui.alarms import AlarmPanel, alarm_rows, alarms_html
+
+    one, two = _vehicle(1, "alpha", ALPHA_RAD), _vehicle(2, "bravo", BRAVO_RAD)
+    one.events.report("station", "cut", "roll", 10.0, 2, -0.3)  # #1 of vehicle 1
+    two.events.report("onboard", "cut", "pitch", 12.0, 3, -0.3)  # #1 of vehicle 2
+    reports: list[tuple[bool, str]] = []
+    panel = AlarmPanel(gui, one, lambda: "dashboard:7",
+                       lambda ok, text: reports.append((ok, text)))
+
+    def draw(session) -> None:
+        events = session.events.events()
+        panel.show(events, alarms_html(*alarm_rows(events)), session)
+
+    draw(one)
+    assert panel.choice.value.startswith("#1") and "roll" in panel.table.content
+    panel.follow(two)  # the tab turned to vehicle 2; its list is not drawn yet
+    for click, action in ((panel.acknowledge_selected, "acknowledge"),
+                          (panel.acknowledge_every, "acknowledge all")):
+        click()
+        assert reports[-1] == (False, f"{action}: asked while this tab showed the alarms "
+                                      "of vehicle 1 (alpha), but it has turned to vehicle 2 "
+                                      "(bravo), not drawn yet; nothing was acknowledged")
+    assert one.of("acknowledge_event") == two.of("acknowledge_event") == []
+
+    draw(two)
+    draw(one)  # a late list of vehicle 1 (a pass that began before the turn): not drawn
+    assert "pitch" in panel.table.content and "roll" not in panel.table.content
+    panel.acknowledge_selected()
+    assert reports[-1][0], reports[-1]
+    assert two.of("acknowledge_event") == [("acknowledge_event", 1, "dashboard:7")]
+    assert one.of("acknowledge_event") == []
+    assert one.events.events()[0].acknowledged_by is None
+
 # -- test cards per vehicle ------------------------------------------------------------
 def test_each_vehicle_flies_its_own_card(fleet):  # noqa: F811 (the fixture)
     """A real station serving vehicles 1 and 2 (3 waiting), its REST API and dashboard."""

@@ -171,13 +171,20 @@ class AlarmPanel:
 
     ``who()`` is the operator this tab acts as, or None while it is locked;
     ``report(ok, text)`` shows an action's outcome to the operator.
+
+    With several vehicles an acknowledgement goes to the vehicle whose list the panel
+    last drew (event ids are each vehicle's own: #3 of vehicle 1 is not #3 of vehicle
+    2). viser hands a click to its thread pool, so one made on vehicle 1's list can
+    arrive after the tab turned to vehicle 2: before vehicle 2's list is drawn it is
+    refused, naming both; a list of the vehicle the tab has left is never drawn.
     """
 
     NONE = "(no unacknowledged alarm)"
 
     def __init__(self, gui: Any, session: Any, who: Callable[[], str | None],
                  report: Callable[[bool, str], None], order: float = 5.0) -> None:
-        self.session = session
+        self.session = session  # the vehicle followed
+        self._drawn = session  # the vehicle whose list is on screen (and in _choices)
         self._who = who
         self._report = report
         self._lock = threading.Lock()
@@ -192,46 +199,67 @@ class AlarmPanel:
         self.acknowledge_all.on_click(lambda _e: self.acknowledge_every())
 
     def follow(self, session: Any) -> None:
-        """Acknowledge on ``session`` from now on (the tab looks at another vehicle);
-        its list is redrawn from that vehicle's events at the next ``show``."""
+        """Acknowledge on ``session`` once its list is drawn (the tab looks at another
+        vehicle): the next ``show`` of its events draws it."""
         with self._lock:
             self.session = session
-            self._choices = {}
             self._shown_html = None
 
-    def show(self, events: Sequence[Any], table_html: str) -> None:
-        """Refresh from the snapshot's events (``table_html`` made once for all tabs)."""
+    def show(self, events: Sequence[Any], table_html: str, session: Any = None) -> None:
+        """Refresh from the snapshot's events (``table_html`` made once for all tabs) of
+        ``session`` (default the vehicle followed): one of a vehicle the panel no
+        longer follows is not drawn."""
+        with self._lock:
+            if session is None:
+                session = self.session
+            elif session is not self.session:
+                return  # the tab turned meanwhile: the next show draws the new list
         if table_html != self._shown_html:
             self.table.content = table_html
             self._shown_html = table_html
         pending = unacknowledged(events)
         choices = {choice_label(e): e.id for e in pending}
         with self._lock:
-            if choices == self._choices:
+            if choices == self._choices and session is self._drawn:
                 return
-            self._choices = choices
+            self._choices, self._drawn = choices, session
         options = tuple(choices) or (self.NONE,)
         current = self.choice.value
         self.choice.options = options
         self.choice.value = current if current in choices else options[0]
 
-    def acknowledge_selected(self) -> None:
+    def _drawn_list(self, action: str) -> tuple[Any, dict[str, int]] | None:
+        """The vehicle whose list is on screen and its choices; None (refused, and said)
+        when the tab turned to another vehicle and has not drawn its list yet."""
         with self._lock:
-            event_id = self._choices.get(str(self.choice.value))
-            session = self.session  # the vehicle whose list the id came from
+            drawn, following, choices = self._drawn, self.session, dict(self._choices)
+        if drawn is not following:
+            self._report(False, fmt.turned_refusal(action, drawn, following,
+                                                   "the alarms of ",
+                                                   "nothing was acknowledged"))
+            return None
+        return drawn, choices
+
+    def acknowledge_selected(self) -> None:
+        drawn = self._drawn_list("acknowledge")
+        if drawn is None:
+            return
+        session, choices = drawn
+        event_id = choices.get(str(self.choice.value))
         if event_id is None:
             self._report(False, "acknowledge: no unacknowledged alarm selected")
             return
         self._acknowledge([event_id], session)
 
     def acknowledge_every(self) -> None:
-        with self._lock:
-            ids = list(self._choices.values())
-            session = self.session
-        if not ids:
+        drawn = self._drawn_list("acknowledge all")
+        if drawn is None:
+            return
+        session, choices = drawn
+        if not choices:
             self._report(False, "acknowledge: no unacknowledged alarm")
             return
-        self._acknowledge(ids, session)
+        self._acknowledge(list(choices.values()), session)
 
     def _acknowledge(self, ids: Sequence[int], session: Any) -> None:
         who = self._who()

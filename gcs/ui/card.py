@@ -105,15 +105,6 @@ def card_html(status: dict[str, Any]) -> str:
             + "".join(parts) + "</div>")
 
 
-def _vehicle_of(cards: Any) -> str:
-    """``vehicle 2 (bravo)``: whose ``cards`` (a ``CardService``) are."""
-    identity = getattr(getattr(cards, "session", None), "identity", None)
-    if not callable(identity):
-        return "another vehicle"
-    which = identity()
-    return f"vehicle {which['sysid']}" + (f" ({which['name']})" if which.get("name") else "")
-
-
 NO_CARDS = {"run": None, "prediction": [], "default_card": {"name": "none for this vehicle",
                                                             "steps": []}}
 """What the panel shows for a vehicle without test cards."""
@@ -180,9 +171,9 @@ class CardPanel:
         with self._lock:
             drawn, following = self._drawn, self.cards
         if drawn is not following:
-            self._report(False, f"card {what}: asked while this tab showed the card of "
-                                f"{_vehicle_of(drawn)}, but it has turned to "
-                                f"{_vehicle_of(following)}, not drawn yet; nothing was done")
+            self._report(False, fmt.turned_refusal(
+                f"card {what}", getattr(drawn, "session", None),
+                getattr(following, "session", None), "the card of ", "nothing was done"))
             return None
         if drawn is None:
             self._report(False, f"card {what}: {self._vehicle() or 'this vehicle'} has no "

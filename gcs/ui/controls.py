@@ -469,10 +469,9 @@ class OperatorControls:
             shown, following = self._shown_session, self.session
         if shown is following:
             return shown
-        was = self.vehicle_words(shown) or "another vehicle"
         now = self.vehicle_words(following) or "another vehicle"
-        text = (f"{action}: asked while this tab showed {was}, but it has turned to {now}, "
-                f"not drawn yet; nothing was sent (ask again on the vehicle you mean)")
+        text = fmt.turned_refusal(action, shown, following,
+                                  outcome="nothing was sent (ask again on the vehicle you mean)")
         self._show_result(False, text)
         note = getattr(shown, "note_operator", None)
         if note is not None:
@@ -485,13 +484,7 @@ class OperatorControls:
     def vehicle_words(self, session: Any = None) -> str | None:
         """``vehicle 2 (bravo)``: the vehicle of ``session`` (default this panel's), or
         None for a session that cannot say."""
-        identity = getattr(session if session is not None else self.session, "identity",
-                           None)
-        if not callable(identity):
-            return None
-        which = identity()
-        return f"vehicle {which['sysid']}" + (f" ({which['name']})" if which.get("name")
-                                              else "")
+        return fmt.vehicle_words(session if session is not None else self.session)
 
     # -- the vehicle's state in, at each snapshot ----------------------------------------
     def show(self, snap: Any, session: Any = None) -> None:

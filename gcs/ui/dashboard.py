@@ -671,7 +671,7 @@ class Dashboard:
                 if v.feed is not feed:
                     continue
                 v.plots.show(data, readouts, reasons)
-                v.alarms.show(snap.events, alarms)
+                v.alarms.show(snap.events, alarms, feed.session)
                 if v.card is not None:
                     v.card.show(statuses)
         if views is None:

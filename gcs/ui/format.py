@@ -19,6 +19,7 @@ import html
 import math
 import time
 from collections.abc import Sequence
+from typing import Any
 
 LEVELS = ("ok", "warn", "alarm", "off", "info")
 LEVEL_COLORS = {"ok": "#2b8a3e", "warn": "#e67700", "alarm": "#c92a2a", "off": "#868e96",
@@ -107,6 +108,28 @@ def attitude(attitude_rad: Sequence[float] | None) -> str:
         return "roll — pitch — yaw —"
     roll, pitch, yaw = attitude_rad
     return f"roll {degrees(roll)} pitch {degrees(pitch)} yaw {degrees(yaw)}"
+
+
+def vehicle_words(session: Any) -> str | None:
+    """``vehicle 2 (bravo)``: the vehicle of ``session`` (its ``identity()``), or None
+    for one that cannot say (a lone session, a test's stand-in)."""
+    identity = getattr(session, "identity", None)
+    if not callable(identity):
+        return None
+    which = identity()
+    return f"vehicle {which['sysid']}" + (f" ({which['name']})" if which.get("name") else "")
+
+
+def turned_refusal(action: str, shown: Any, following: Any, what: str = "",
+                   outcome: str = "nothing was sent") -> str:
+    """An action refused because it was asked of what the tab showed for the vehicle of
+    ``shown`` after the tab turned to that of ``following``, not drawn yet (viser hands
+    a click to its thread pool: it can arrive after the turn). ``what``: what of the
+    vehicle the tab showed (``"the card of "``)."""
+    was = vehicle_words(shown) or "another vehicle"
+    now = vehicle_words(following) or "another vehicle"
+    return (f"{action}: asked while this tab showed {what}{was}, but it has turned to {now}, "
+            f"not drawn yet; {outcome}")
 
 
 def esc(text: object) -> str:
