@@ -311,6 +311,26 @@ def test_an_acknowledgement_goes_to_the_vehicle_whose_alarms_the_panel_last_drew
     assert one.of("acknowledge_event") == []
     assert one.events.events()[0].acknowledged_by is None
 
+
+def test_the_export_says_whose_archive_it_made(gui, tmp_path):
+    """An archive downloaded from a tab is named after its session and said to be that
+    vehicle's: a click handled after the tab's turn exports the vehicle turned to, and
+    the operator reads which."""
+    from dashboard_fakes import write_session_folder
+
+    from gcs.ui.export import ExportPanel
+
+    one, two = _vehicle(1, "alpha", ALPHA_RAD), _vehicle(2, "bravo", BRAVO_RAD)
+    one.record_dir = write_session_folder(tmp_path / "20261224-100000", 5.0)
+    two.record_dir = write_session_folder(tmp_path / "20261224-100500", 5.0)
+    sent: list[str] = []
+    panel = ExportPanel(gui, one, lambda name, _content: sent.append(name),
+                        lambda: "dashboard:7", lambda ok, text: None)
+    panel.session = two  # the tab turned (ClientView.follow)
+    assert panel.download()
+    assert sent == ["gcs-session-20261224-100500.zip"] and one.of("export") == []
+    assert "gcs-session-20261224-100500.zip (vehicle 2 (bravo)):" in panel.status.content
+
 # -- test cards per vehicle ------------------------------------------------------------
 def test_each_vehicle_flies_its_own_card(fleet):  # noqa: F811 (the fixture)
     """A real station serving vehicles 1 and 2 (3 waiting), its REST API and dashboard."""

@@ -64,10 +64,15 @@ class ExportPanel:
             self._say(None, "preparing the archive (report and figures of the whole "
                             "session)…")
             started = time.monotonic()
-            path = Path(self.session.export(folder / archive_name(session=self.session)))
+            session = self.session  # read once: the tab may turn to another vehicle
+            path = Path(session.export(folder / archive_name(session=session)))
             content = path.read_bytes()
             self._send(path.name, content)
-            self._say(True, f"{path.name}: {size_text(len(content))}, made in "
+            # whose archive it is, in words: a click handled after the tab's turn to
+            # another vehicle exports that vehicle's session (reading is harmless)
+            whose = fmt.vehicle_words(session)
+            self._say(True, f"{path.name}{f' ({whose})' if whose else ''}: "
+                            f"{size_text(len(content))}, made in "
                             f"{time.monotonic() - started:.1f} s")
             return True
         except Exception as exc:  # not recorded, disk full: say so, keep the panel
