@@ -166,12 +166,13 @@ def test_the_actuator_is_identified_and_roll_and_pitch_usable_within_30_s(flown)
           f"{1e3 * actuator['lag_s']:.1f} ±{2e3 * actuator['lag_sd_s']:.1f} ms (truth "
           f"{1e3 * lag_truth:.1f}), delay {1e3 * actuator['delay_s']:.1f} "
           f"±{2e3 * actuator['delay_sd_s']:.1f} ms (truth {1e3 * delay_truth:.1f})")
-    # At its first determination the lag and the delay trade against each other (one
-    # run read 72.7 ±9.4 / 6.0 ±6.5 ms for 60 / 14.5): each within 3σ of what the
-    # identification says of itself, and within 15 ms of the truth.
+    # The first determination: each within 2σ of what the identification says of itself
+    # and within 10 ms of the truth. (While a lag's standard error up to 8 ms counted as
+    # determined, the first answer could come from too little of the sweep: one run read
+    # 72.7 ±9.4 / 6.0 ±6.5 ms for 60 / 14.5, lag and delay traded along their ridge.)
     for name, truth_s in (("lag", lag_truth), ("delay", delay_truth)):
         error_s = abs(actuator[f"{name}_s"] - truth_s)
-        assert error_s < 3 * actuator[f"{name}_sd_s"] and error_s < 0.015, (name, actuator)
+        assert error_s < 2 * actuator[f"{name}_sd_s"] and error_s < 0.010, (name, actuator)
     assert took_actuator <= WITHIN_S
     # the estimator compensates it once known
     later = [x for x in states if x["vehicle_time_s"] >= identified["vehicle_time_s"] + 1.0]

@@ -144,10 +144,14 @@ DELAY_GRID_S = np.round(np.arange(0.0, 0.0401, 0.002), 6)
 PRIOR_SD_S = 0.02
 """The uncertainty carried into the terms for an actuator the data do not determine (the
 configured one, or none), per value."""
-DETERMINED_SD_S = (0.008, 0.005)
+DETERMINED_SD_S = (0.005, 0.0035)
 """(lag, delay): an identified actuator whose standard errors exceed these is not
-determined by the data (a band too low to see the motors' roll-off): the prior, or
-none, is used, its uncertainty carried as ``PRIOR_SD_S``."""
+determined by the data (a band too low to see the motors' roll-off, or too little of
+it yet): the prior, or none, is used, its uncertainty carried as ``PRIOR_SD_S``. Past
+them the likelihood is no longer quadratic enough for its curvature to give its width:
+on 60 ms motors swept 21-23 s (six seeds), the first answers with a lag's standard
+error of 5.4-7.9 ms were 2.7-4.1 of them off (the lag taken for the delay along their
+ridge, one with the delay at its bound of 0); below 5 ms every answer was within 1.1."""
 DETERMINED_CORRELATION = 0.98
 """Nor is one whose lag and delay lie on so narrow a ridge (below the motors' corner
 frequency both are only a phase: their sum is known, not each) that the quadratic fit
