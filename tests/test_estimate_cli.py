@@ -47,7 +47,10 @@ def _json(capsys, *argv):
     code = main(["estimate", *map(str, argv), "--json", "--excited"])
     out, err = capsys.readouterr()
     assert code == 0, err
-    return json.loads(out)
+    # The document from its first line: a viser server another test stopped may still
+    # say "(viser) Server stopped" from its own thread while this test captures (seen
+    # with two workers, where any file may run before this one).
+    return json.loads(out[out.index("{\n"):] if "{\n" in out else out)
 
 
 def _relative_errors(roll):

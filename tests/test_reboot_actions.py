@@ -47,7 +47,10 @@ def test_an_action_the_vehicle_fell_silent_in_names_the_reboot_that_followed():
         assert result.refusal == Refusal.INTERRUPTED, result
         assert result.message.startswith("interrupted: the vehicle rebooted at "), \
             result.message
-        assert "no PARAM_VALUE for EXC_ENABLE" in result.message
+        # the retries were not sent into the silence: a vehicle silent past an answer's
+        # wait may be booting again
+        assert "silent for" in result.message and "not sent" in result.message \
+            and "while setting EXC_ENABLE" in result.message, result.message
         assert took < OFF_S + 3.0
         wait_for(lambda: (r := session.snapshot().vehicle.reboot) is not None
                  and not r.rereading, 5.0, "the re-read")

@@ -44,9 +44,11 @@ without one. Plans made before a reboot are stale, and no plan is made while the
 vehicle's values are being re-read. Nothing that changes the vehicle is sent (or sent
 again) to a vehicle whose boot is in doubt: before each send of a set or a command
 the clients ask ``_gate``, which holds the send while the vehicle's boot clock has not
-been heard going on for ``CLOCK_HEARD_S`` (it fell silent; at most an answer's wait), and
-stops it once the vehicle rebooted since the action began, so that a retry never
-lands in the rebooted vehicle.
+been heard going on for ``CLOCK_HEARD_S`` (it fell silent), for at most an answer's
+wait: a vehicle still silent then is not sent to (a reboot takes seconds, and a retry
+sent at the end of the hold landed in the new boot), and once the vehicle rebooted
+since the action began the action stops, so that a retry never lands in the rebooted
+vehicle.
 
 What the vehicle offers decides first (``capabilities()``, ``gcs.contract.autopilots``):
 an action it lacks (no NDI to push into on ArduPilot, no multisine of ours on PX4...)
@@ -571,15 +573,22 @@ class OperatorActions:
     def _gate(self) -> str | None:
         """Asked before each send of a set or a command (module docstring): None to
         send; the reboot, in words, once the vehicle rebooted since the action began.
-        Holds the send (at most ``timeout_s``) while its boot is in doubt."""
+        Holds the send (at most ``timeout_s``) while its boot is in doubt, and does not
+        send it if the doubt outlasts the hold: a vehicle silent that long may be
+        booting again (a retry sent after 1 s of a 2 s reboot landed in the new boot
+        and staged the old boot's value there)."""
         deadline = time.monotonic() + self.timeout_s
         while True:
             now = self._epoch()
             if now.boot != self._action_boot:
                 return now.reboot or "the vehicle rebooted"
             age = _quiet_s(now)
-            if age is None or age <= CLOCK_HEARD_S or time.monotonic() >= deadline:
+            if age is None or age <= CLOCK_HEARD_S:
                 return None
+            if time.monotonic() >= deadline:
+                return (f"the vehicle has been silent for {age:.1f} s: a lost link or a "
+                        "reboot, not known which; not sent, so nothing lands in a vehicle "
+                        "booting again")
             time.sleep(0.02)
 
     def _confirmed(self, values: Mapping[str, float]) -> None:
