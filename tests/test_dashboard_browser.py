@@ -65,7 +65,9 @@ def _page(browser, dashboard, width, height):
     context.set_default_timeout(WAIT_MS)
     page = context.new_page()
     page.goto(dashboard.url, timeout=30_000)
-    page.wait_for_selector(".gcs-strip")
+    # The first strip waits for viser's page (its 0.8 MB script, WebGL in software) to
+    # start: beside the other worker's tests that took over 20 s twice in clean runs.
+    page.wait_for_selector(".gcs-strip", timeout=60_000)
     return page
 
 
