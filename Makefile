@@ -8,9 +8,10 @@ BIN      := $(VENV)/bin
 STAMP    := $(VENV)/.installed
 KERNELS  := $(VENV)/.kernels
 CHROMIUM ?= /usr/bin/chromium
-# the suite's workers (pytest-xdist); each test file runs whole on one of them, and the
-# files that drive the browser on the same one (tests/conftest.py)
-TEST_WORKERS ?= 2
+# the suite's workers (pytest-xdist; 1: one process, as CI runs it); with more, each test
+# file runs whole on one of them, and the files that drive the browser on the same one
+# (tests/conftest.py)
+TEST_WORKERS ?= 1
 SUDO     := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 .PHONY: demo test lint bench browser clean
@@ -35,7 +36,7 @@ demo: $(KERNELS)
 
 test: $(KERNELS) browser
 	$(BIN)/ruff check gcs tests bench
-	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadgroup
+	$(BIN)/python -m pytest $(if $(filter-out 1,$(TEST_WORKERS)),-n $(TEST_WORKERS) --dist loadgroup)
 
 browser:
 	@if [ ! -x $(CHROMIUM) ]; then \
