@@ -361,7 +361,6 @@ def test_layout_for_a_laptop_and_a_tablet():
     assert 820 - tablet.control_width_px >= 360  # room for the 3D view
 
 
-
 def test_the_operators_tabs_are_drawn_before_the_observers():
     """Each push goes to the tabs with the operator token entered first, the others in
     the order they connected: twenty observers' tabs queue behind the operator's."""
@@ -371,6 +370,7 @@ def test_the_operators_tabs_are_drawn_before_the_observers():
             for n, u in (("o1", False), ("op", True), ("o2", False), ("op2", True))]
     assert [t.name for t in operator_first(tabs)] == ["op", "op2", "o1", "o2"]
     assert [t.name for t in operator_first(tabs[::2])] == ["o1", "o2"]
+
 
 # -- the token gate and hold-to-confirm ----------------------------------------------------
 def test_token_gate_counts_wrong_tries_and_locks_out():

@@ -79,6 +79,7 @@ from gcs.estimator.model import RegressionModel, model_for
 from gcs.server.http_guard import client_key
 from gcs.server.users import Person
 from gcs.settings import is_loopback_host
+from gcs.ui import format as fmt
 from gcs.ui import origin
 from gcs.ui import status as status_mod
 from gcs.ui.alarms import AlarmPanel, alarm_rows, alarms_html, is_alarm, watch_notes
@@ -177,12 +178,7 @@ class VehicleFeed:
         """``vehicle 2 (bravo)``: how the selector and the fleet strip name it."""
         if self.served is not None:
             return self.served.label()
-        identity = getattr(self.session, "identity", None)
-        if not callable(identity):
-            return "vehicle"
-        which = identity()
-        return f"vehicle {which['sysid']}" + (f" ({which['name']})" if which.get("name")
-                                              else "")
+        return fmt.vehicle_words(self.session) or "vehicle"
 
 
 class ClientView:
@@ -641,7 +637,7 @@ class Dashboard:
         view_ = status_view(snap, link, now)
         feed.last_status = view_
         feed.frozen = status_mod.not_live(snap, link, now)
-        views = self._watching(feed)  # the operator's tabs first
+        views = self._watching(feed)
         for v in views:  # first what the operator watches
             v.status.show(view_.html)
         if scene:
