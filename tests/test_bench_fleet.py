@@ -6,11 +6,14 @@ Figures only, no timing assertions: a slow or busy machine must not fail the tes
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+
+import gcs
 
 BENCH = Path(__file__).resolve().parents[1] / "bench" / "fleet.py"
 
@@ -26,4 +29,8 @@ def test_quick_fleet_bench_flags_the_degraded_vehicles_only():
         assert heading in out, f"missing {heading!r} in:\n{out}"
     assert "flagged v01, v03; degraded v01, v03: all flagged and no other" in out
     assert "the command's summary the same: True" in out
-    assert "Traceback" not in done.stderr
+    # No traceback through our code. Dask's own may appear: a worker's heartbeat that
+    # meets the scheduler already closed, on a loaded machine, is logged with its stack.
+    ours = [str(Path(gcs.__file__).parent), str(BENCH.parent)]
+    frames = re.findall(r'File "([^"]+)"', done.stderr)
+    assert not [f for f in frames if any(f.startswith(root) for root in ours)], done.stderr

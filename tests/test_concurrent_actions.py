@@ -106,7 +106,7 @@ def _plan(operator: Operator) -> dict | None:
 
 def _a_plan(operator: Operator) -> dict:
     plans: list = []
-    wait_for(lambda: plans.append(_plan(operator)) or plans[-1] is not None, 60.0,
+    wait_for(lambda: plans.append(_plan(operator)) or plans[-1] is not None, 180.0,
              f"a plan for {operator.name}")
     return plans[-1]
 

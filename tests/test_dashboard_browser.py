@@ -30,7 +30,10 @@ CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--headless=new", "--no-sandbox", "--disable-background-networking",
                  "--disable-component-update", "--disable-sync", "--no-first-run",
                  "--disable-quic"]
-WAIT_MS = 20_000
+# Upper bounds, not expectations: a page answers in well under a second alone, but
+# beside the other worker's tests (make test TEST_WORKERS=2) software WebGL took over 20 s.
+WAIT_MS = 60_000
+WAIT_S = WAIT_MS / 1000
 CHARTS = """() => Object.values((window.__viserTestpoints || {}).uplots || {}).map(e => {
   const c = e.chart, r = c.root.getBoundingClientRect();
   return {x: [c.scales.x.min, c.scales.x.max], y: [c.scales.y.min, c.scales.y.max],
@@ -64,10 +67,8 @@ def _page(browser, dashboard, width, height):
                                   accept_downloads=True)
     context.set_default_timeout(WAIT_MS)
     page = context.new_page()
-    page.goto(dashboard.url, timeout=30_000)
-    # The first strip waits for viser's page (its 0.8 MB script, WebGL in software) to
-    # start: beside the other worker's tests that took over 20 s twice in clean runs.
-    page.wait_for_selector(".gcs-strip", timeout=60_000)
+    page.goto(dashboard.url)
+    page.wait_for_selector(".gcs-strip")  # viser's page (0.8 MB of script) started
     return page
 
 
@@ -122,7 +123,7 @@ def test_laptop_shows_every_state_of_the_station(browser):
         strip = page.locator(".gcs-strip").first
         expect(strip).to_contain_text("UP 100 Hz")
         expect(strip).to_contain_text("ARMED · STABILIZE")
-        charts = _wait(lambda: _charts_settled(page), 20.0, "three plots over the window")
+        charts = _wait(lambda: _charts_settled(page), WAIT_S, "three plots over the window")
         assert all(c["bottom"] <= 720 and c["top"] >= 0 for c in charts)  # no scrolling
         # Every y tick label fits its axis, the minus sign included (it used to be cut).
         labels = page.evaluate(TICKS)
@@ -228,7 +229,7 @@ def test_tablet_keeps_the_3d_view_clear_and_the_plots_under_the_controls(browser
     try:
         page = _page(browser, dashboard, 820, 1180)
         assert [v.layout.name for v in dashboard.views()] == ["stacked"]
-        charts = _wait(lambda: _charts_settled(page), 20.0, "three plots over the window")
+        charts = _wait(lambda: _charts_settled(page), WAIT_S, "three plots over the window")
         canvas = page.evaluate("""() => { const r = document.querySelector('canvas')
             .getBoundingClientRect(); return [r.left, r.right, r.top, r.bottom]; }""")
         left, right = canvas[0], canvas[1]
@@ -305,7 +306,7 @@ def test_a_new_operator_reads_one_meaning_per_colour_and_reaches_everything(brow
         # 5: the unexcited roll drawn grey, with the reason on the plot.
         expect(page.locator(".gcs-plot-reason").first).to_contain_text(
             "roll: station not excited")
-        _wait(lambda: page.evaluate(UNUSABLE_DRAWN, "Br station not usable") > 10, 20.0,
+        _wait(lambda: page.evaluate(UNUSABLE_DRAWN, "Br station not usable") > 10, WAIT_S,
               "the unusable roll estimate drawn")
         # 10: the alarm list says which changes may go unnamed.
         expect(page.locator(".gcs-alarm-watch", has_text="yaw:")).to_contain_text(
@@ -356,7 +357,7 @@ def test_a_new_operator_reads_one_meaning_per_colour_and_reaches_everything(brow
         # 7: a plan nobody confirmed timed out (not "refused"), and the next one's
         # Confirm does not sit over that old word.
         outcome = page.locator("p", has_text="push plan plan1: not confirmed within 6 s")
-        expect(outcome).to_contain_text("TIMED OUT", timeout=15_000)
+        expect(outcome).to_contain_text("TIMED OUT")
         expect(outcome).to_contain_text("nothing was sent")
         expect(page.locator("p", has_text="REFUSED")).to_have_count(0)
         assert session.of("note_operator")[-1][2] == "push"  # on the operator log

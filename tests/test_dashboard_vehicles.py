@@ -104,14 +104,14 @@ def test_a_tab_looks_at_one_vehicle_and_acts_on_it_only(browser, fleet):  # noqa
     live.click()
     expect(page.get_by_text("offered for vehicle 1 (alpha), but this tab now looks at "
                             "vehicle 2 (bravo); nothing was sent").first).to_be_visible()
-    wait_for(lambda: _log(api, 1, "fault"), 5.0, "the refusal on vehicle 1's log")
+    wait_for(lambda: _log(api, 1, "fault"), 30.0, "the refusal on vehicle 1's log")
     [refused] = _log(api, 1, "fault")
     assert not refused["ok"] and refused["vehicle"]["sysid"] == 1
     assert _log(api, 2, "fault") == []
 
     # An action now goes to vehicle 2 only (the fakes do not answer: it fails there).
     page.get_by_role("checkbox", name=re.compile("^Excitation")).click()
-    wait_for(lambda: _log(api, 2, "excitation"), 10.0, "the excitation on vehicle 2's log")
+    wait_for(lambda: _log(api, 2, "excitation"), 30.0, "the excitation on vehicle 2's log")
     time.sleep(0.3)
     assert "PARAM_SET" in fakes[2].kinds()
     assert "PARAM_SET" not in fakes[1].kinds() and "PARAM_SET" not in fakes[3].kinds()
@@ -161,7 +161,7 @@ def test_one_vehicle_looks_as_always_and_a_second_brings_the_picker():
     client = None
     try:
         client = _Client(dashboard.url)
-        wait_for(lambda: dashboard.views(), 5.0, "the tab's panels")
+        wait_for(lambda: dashboard.views(), 30.0, "the tab's panels")
         [view] = dashboard.views()
         panel = view.controls
         time.sleep(0.7)  # a plot period: the fleet strip's look
@@ -174,7 +174,7 @@ def test_one_vehicle_looks_as_always_and_a_second_brings_the_picker():
         panel.cancel_pending()
 
         roster.list = (*roster.list, _Served(two, False))  # an operator accepted bravo
-        wait_for(lambda: view.picker.visible, 5.0, "the selector")
+        wait_for(lambda: view.picker.visible, 30.0, "the selector")
         assert view.fleet.visible and panel.several
         assert view.picker.options == ("vehicle 1 (alpha)", "vehicle 2 (bravo)")
         panel.request_fault(2)
