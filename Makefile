@@ -8,10 +8,10 @@ BIN      := $(VENV)/bin
 STAMP    := $(VENV)/.installed
 KERNELS  := $(VENV)/.kernels
 CHROMIUM ?= /usr/bin/chromium
-# the suite's workers (pytest-xdist; 1: one process, as CI runs it); with more, each test
+# the suite's workers (pytest-xdist; 2 on CI's two cores; 1: one process); with more, each test
 # file runs whole on one of them, and the files that drive the browser on the same one
 # (tests/conftest.py)
-TEST_WORKERS ?= 1
+TEST_WORKERS ?= 2
 SUDO     := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 .PHONY: demo test lint bench browser clean
