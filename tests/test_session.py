@@ -86,12 +86,15 @@ def test_excitation_switch_is_confirmed_by_the_vehicle(flight):
 
 def test_a_confirmed_push_lands_whole(flight):
     flying, session = flight
-    # both axes: the excitation switched off and on just before restarts both fits
-    wait_for(lambda: all((e := session.snapshot().station.get(axis)) is not None and e.ok
-                         for axis in ("roll", "pitch")), 20.0, "trusted station estimates")
-    plan = session.plan_push("station")
-    sent = {r.name for r in plan.rows if r.included}
-    assert sent >= {"NDI_BR", "NDI_CR", "NDI_BP", "NDI_CP"}
+    # Both axes: the excitation switched off and on just before restarts both fits, and
+    # a term joins the plan once its verdict says usable (on a loaded machine the real-
+    # time flight gets there later than a trusted estimate).
+    wanted = {"NDI_BR", "NDI_CR", "NDI_BP", "NDI_CP"}
+    plans: list = []
+    wait_for(lambda: plans.append(session.plan_push("station")) or wanted <= {
+        r.name for r in plans[-1].rows if r.included}, 120.0,
+        f"a plan with {sorted(wanted)}")
+    plan = plans[-1]
     result = session.push_plan(plan.id, who="test", confirm=True)
     assert result.ok, result.message
     assert [r["name"] for r in result.detail["readback"]] == [

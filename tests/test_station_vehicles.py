@@ -374,11 +374,12 @@ class Fleet:
                 process.send_signal(signal.SIGINT)  # the vehicle prints its counts
         for name, process in self.processes.items():
             try:
-                _, err = process.communicate(timeout=15)
+                _, err = process.communicate(timeout=60)
             except subprocess.TimeoutExpired:
                 process.kill()
                 _, err = process.communicate()
-            self.exits[name] = err
+                err += "\n(killed: no exit 60 s after Ctrl-C)"
+            self.exits[name] = f"{err}\n(exit {process.returncode})"
         for station in (self.station, self.alone_station):
             if station is not None:
                 station.stop()  # after the vehicles: the recordings hold their exits
@@ -519,7 +520,9 @@ def test_nothing_for_one_vehicle_reaches_another(fleet):
     fleet.stop()
     assert set(fleet.exits) == {"alone", "alpha", "bravo", "charlie"}
     for name, err in fleet.exits.items():
-        assert "0 for another system" in err.strip().splitlines()[-1], (name, err)
+        counts = [line for line in err.splitlines() if line.startswith("gcs sim: ")
+                  and "ticks," in line]
+        assert counts and "0 for another system" in counts[-1], (name, err)
 
 
 def test_an_action_without_a_vehicle_is_refused_while_several_are_served(fleet):
