@@ -42,6 +42,7 @@ harness kept up is in the figures (alpha's ticks per second, the viewers' messag
 requests answered); ``--nice 0`` runs everything alike.
 
     python bench/team.py [--seconds 60] [--viewers 20] [--vehicles 4] [--nice 10] [--tls]
+                         [--scene-rate HZ]
                          [--quick]
 """
 
@@ -592,6 +593,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--tls", action="store_true",
                         help="every phase over https/wss through the station's TLS front "
                              "(tls = always), as observers on the field network connect")
+    parser.add_argument("--scene-rate", type=float, default=None, metavar="HZ",
+                        help="the dashboard's 3D view updates per second at most (the "
+                             "station's dashboard_scene_rate_hz; default its 4)")
     parser.add_argument("--no-browser", action="store_true",
                         help="no operator's browser (its software WebGL takes about a core "
                              "here): the station's own share of the machine")
@@ -608,6 +612,8 @@ def main(argv: list[str] | None = None) -> int:
     if not os.path.exists(CHROMIUM):
         print(f"{CHROMIUM} is missing (apt-get install -y chromium; make test does it)")
         return 1
+    if args.scene_rate is not None:  # gcs serve reads its settings from the environment too
+        os.environ["GCS_DASHBOARD_SCENE_RATE_HZ"] = str(args.scene_rate)
     seconds = 3.0 if args.quick else args.seconds
     settle_s = 1.0 if args.quick else 10.0
     n_team = 2 if args.quick else args.vehicles
@@ -623,7 +629,9 @@ def main(argv: list[str] | None = None) -> int:
             else "plain http/ws")
     print(f"== the team against today: {seconds:g} s measured per phase, {os.cpu_count()} "
           f"cores, {wire} on loopback; vehicles, viewers and pollers at nice "
-          f"{args.nice}, the station and the browser at the system's ==", flush=True)
+          f"{args.nice}, the station and the browser at the system's; the 3D view at most "
+          f"{os.environ.get('GCS_DASHBOARD_SCENE_RATE_HZ', '4')} updates a second ==",
+          flush=True)
     runs = {}
     for name in names:
         vehicles, watching = shapes[name]

@@ -128,6 +128,10 @@ class Settings:
     rest_port: int = _setting(8000, "REST API port (OpenAPI at /docs)")
     dashboard_host: str = _setting("127.0.0.1", "address the dashboard binds to")
     dashboard_port: int = _setting(8080, "dashboard (viser) port")
+    dashboard_scene_rate_hz: float = _setting(
+        4.0, "the dashboard's 3D view updates per second at most (1-30): each costs a "
+        "browser drawing WebGL in software about 250 ms of frames, so 4 keeps such a "
+        "browser busy all the time; a laptop with a GPU can take more")
     operator_token: str = _setting(
         "", "token for operator actions (REST: Authorization: Bearer; dashboard: typed "
         "in); at least 16 characters; empty: a fresh one is made and printed (prefer "
@@ -201,6 +205,9 @@ class Settings:
             if not 0 <= getattr(self, name) <= 1.0:
                 raise SettingsError(f"{name} must be between 0 and 1 s, got "
                                     f"{getattr(self, name)}")
+        if not 1.0 <= self.dashboard_scene_rate_hz <= 30.0:
+            raise SettingsError(f"dashboard_scene_rate_hz must be 1-30, got "
+                                f"{self.dashboard_scene_rate_hz}")
         if not self.record_min_free_mb >= 0:
             raise SettingsError(f"record_min_free_mb must be 0 or more, got "
                                 f"{self.record_min_free_mb}")

@@ -31,7 +31,7 @@ from gcs.server.state import ChangeReport, VehicleStatus
 from gcs.ui import format as fmt
 from gcs.ui.alarms import alarm_row, alarm_rows, alarms_html, unacknowledged
 from gcs.ui.controls import HoldToConfirm, TokenGate, plan_table, readback_table, token_matches
-from gcs.ui.dashboard import Dashboard, choose_layout, operator_first
+from gcs.ui.dashboard import Dashboard, choose_layout, due_tabs, operator_first
 from gcs.ui.plots import (
     SERIES_PER_TERM,
     FlownModel,
@@ -534,6 +534,56 @@ def test_token_unlocks_only_that_client_and_wrong_tokens_say_so(served):
     assert "EXC_ENABLE = 1" in a.result.content and "EXC_ENABLE" not in b.result.content
     a.lock()
     assert all(h.disabled for h in a.controls)
+
+
+def test_observers_get_the_plots_and_strip_at_their_own_pace():
+    """The operator's tab (token entered) gets every plot pass and strip; an observer's
+    gets them at the observers' rates (1 and 4 a second by default: the station serves
+    twenty observers at about half the cost). A tab that unlocks is served in full from
+    the next pass; one just connected is drawn at once whatever its role."""
+    from types import SimpleNamespace
+
+    def tab(unlocked: bool) -> SimpleNamespace:
+        return SimpleNamespace(controls=SimpleNamespace(unlocked=unlocked), plots_at=-1e9)
+
+    op, watcher = tab(True), tab(False)
+    # plot passes every 0.5 s; the observer's gap 0.75 s (0.75 of its 1 s period)
+    passes = [due_tabs([op, watcher], "plots_at", 0.75, now) for now in (0.0, 0.5, 1.0, 1.5)]
+    assert passes == [[op, watcher], [op], [op, watcher], [op]]
+    assert op.plots_at == 1.5 and watcher.plots_at == 1.0
+    watcher.controls.unlocked = True  # the observer enters the token
+    assert due_tabs([op, watcher], "plots_at", 0.75, 1.6) == [op, watcher]
+
+    with pytest.raises(ValueError, match="observers' rates"):
+        Dashboard(FakeSession(), TOKEN, observer_plot_rate_hz=3.0)  # above the operator's 2
+
+
+def test_an_observers_tab_is_served_at_its_rate_on_the_real_server(served):
+    session, dashboard, connect, _now = served
+    operator, observer = connect(), connect()
+    assert operator.controls.enter_token(TOKEN)
+    def counting(panel, tally: dict, name: str) -> None:
+        show = panel.show
+
+        def counted(*args, **kwargs):
+            tally[name] += 1
+            return show(*args, **kwargs)
+
+        panel.show = counted
+
+    mine, theirs = {"plots": 0, "strip": 0}, {"plots": 0, "strip": 0}
+    for view, tally in ((operator, mine), (observer, theirs)):
+        counting(view.plots, tally, "plots")
+        counting(view.status, tally, "strip")
+    deadline = time.monotonic() + 4.0
+    while time.monotonic() < deadline:  # snapshots at 25 a second, as the session's
+        session.publish()
+        time.sleep(0.04)
+    counts = {"operator": mine, "observer": theirs}
+    assert dashboard.update_errors == 0
+    assert 6 <= mine["plots"] <= 10 and 2 <= theirs["plots"] <= 5, counts  # 2/s, 1/s
+    assert mine["strip"] >= 24 and theirs["strip"] <= 18, counts  # 8/s, 4/s at most
+    assert theirs["strip"] >= 10 and theirs["plots"] >= 2  # served, not starved
 
 
 def test_the_strip_says_which_autopilot_and_frame():

@@ -70,6 +70,7 @@ def test_config_file_from_the_environment_and_the_working_directory(tmp_path, mo
     ("action_timeout_s = 0\n", "positive"),
     ("estimate_rate_hz = 30.0\n", "must not exceed publish_rate_hz"),
     ("motor_lag_s = -0.01\n", "motor_lag_s must be between 0 and 1 s"),
+    ("dashboard_scene_rate_hz = 0.5\n", "dashboard_scene_rate_hz must be 1-30"),
 ])
 def test_bad_files_are_one_clear_error(tmp_path, content, message):
     path = tmp_path / "bad.toml"

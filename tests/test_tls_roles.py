@@ -67,8 +67,10 @@ def team(tmp_path_factory):
             connect=flying.station_connection, rest_host=HOST, rest_port=_free_port(),
             dashboard_host=HOST, dashboard_port=_free_port(), tls="always",
             state_dir=str(state), record_dir=str(tmp_path_factory.mktemp("record")),
-            operator_token=OPERATOR_TOKEN)
+            operator_token=OPERATOR_TOKEN,
+            dashboard_scene_rate_hz=2.0)  # (the browser's 3D view at half the default)
         with Station(settings) as station:
+            assert station.dashboard.scene_rate_hz == 2.0  # the setting reaches it
             station.tokens = tokens
             station.flying = flying
             wait_for(lambda: station.session.snapshot().params.get("EXC_ENABLE") == 1.0,

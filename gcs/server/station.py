@@ -160,7 +160,8 @@ class Station:
                 self.dashboard = Dashboard(
                     self.session, self.token,
                     host="127.0.0.1" if behind else s.dashboard_host,
-                    port=0 if behind else s.dashboard_port, cards=self.card_services,
+                    port=0 if behind else s.dashboard_port,
+                    scene_rate_hz=s.dashboard_scene_rate_hz, cards=self.card_services,
                     limiter=self.limiter, credentials=self.credentials,
                     roster=self.roster)
                 self.dashboard.start()

@@ -54,11 +54,18 @@ stores the latest snapshot and wakes the update thread. That thread pushes the n
 snapshot's status strip at most at ``status_rate_hz`` (8/s) and, per vehicle, its tabs'
 3D views at most at ``scene_rate_hz`` (4/s; only what changed, ``gcs.ui.scene``), and
 runs the confirm countdowns; a second thread pushes the plots, readouts and alarms at
-``plot_rate_hz`` (2/s). Repeated updates collapse to the latest (STYLE 8). The rates are
+``plot_rate_hz`` (2/s). A tab without the operator token entered, an observer's, gets
+its plots at ``observer_plot_rate_hz`` (1/s) and its strip at ``observer_status_rate_hz``
+(4/s) (``due_tabs``): the plot arrays are cast, copied and serialized once per tab, and
+an observer following a test needs no more. Repeated updates collapse to the latest
+(STYLE 8). The rates are
 set for a browser drawing WebGL in software on two shared cores (measured with
 ``bench/dashboard.py``): each 3D frame costs it most, and viser's page delays a message
 that follows the previous one by less than 100 ms to pace them, so a strip every 125 ms
-reaches the screen soonest. With a GPU the 3D view can go faster (``scene_rate_hz``).
+reaches the screen soonest. With a GPU the 3D view can go faster (``scene_rate_hz``,
+the station's ``dashboard_scene_rate_hz``); on a browser drawing in software each 3D
+update opens viser's 250 ms window of continuous frames, so at 4 a second that browser
+renders all the time (measured: about three quarters of a core in its GPU process).
 viser runs GUI callbacks in its thread pool; session calls (which wait for the vehicle)
 are made there, outside any dashboard lock. Memory stays flat: plots are a bounded
 window of the session's bounded history.
@@ -107,6 +114,19 @@ refused, timed out), a new change alarm, information (a motor's recovery)."""
 
 
 CARD_RATE_HZ = 4.0  # the card panels' refresh in the live loop (besides the plots' 2/s)
+
+
+def due_tabs(views: list[ClientView], stamp: str, gap_s: float,
+             now: float) -> list[ClientView]:
+    """Of ``views``, the tabs to serve now: every tab whose operator token is entered,
+    and an observer's once ``gap_s`` has passed since the time in its ``stamp``
+    attribute; the tabs returned get ``now`` there. The observers' slower pace is what
+    lets twenty of them watch without slowing the operator's own page (module
+    docstring)."""
+    due = [v for v in views if v.controls.unlocked or now - getattr(v, stamp) >= gap_s]
+    for v in due:
+        setattr(v, stamp, now)
+    return due
 
 
 def operator_first(views: list[ClientView]) -> list[ClientView]:
@@ -191,6 +211,7 @@ class ClientView:
         self.feed = feed
         self.client = client
         self.client_id = client.client_id
+        self.status_at = self.plots_at = -1e9  # monotonic time of its last strip, plots
         camera = getattr(client, "camera", None)
         self.layout = choose_layout(int(getattr(camera, "image_width", 0) or 0),
                                     int(getattr(camera, "image_height", 0) or 0))
@@ -334,8 +355,9 @@ class Dashboard:
 
     def __init__(self, session: Any, operator_token: str, host: str = "127.0.0.1",
                  port: int = 8080, *, plot_rate_hz: float = 2.0, status_rate_hz: float = 8.0,
-                 scene_rate_hz: float = 4.0,
-                 plot_window_s: float = 60.0, max_plot_points: int = 120,
+                 scene_rate_hz: float = 4.0, observer_plot_rate_hz: float = 1.0,
+                 observer_status_rate_hz: float = 4.0, plot_window_s: float = 60.0,
+                 max_plot_points: int = 120,
                  confirm_arm_s: float = 3.0, confirm_window_s: float = 10.0,
                  clock: Callable[[], float] = time.monotonic, verbose: bool = False,
                  cards: Any = None, limiter: Any = None, credentials: Any = None,
@@ -344,6 +366,10 @@ class Dashboard:
             raise ValueError("plot_rate_hz must be in (0, 10]")
         if not (0 < scene_rate_hz <= 60 and 0 < status_rate_hz <= 60):
             raise ValueError("scene_rate_hz and status_rate_hz must be in (0, 60]")
+        if not (0 < observer_plot_rate_hz <= plot_rate_hz
+                and 0 < observer_status_rate_hz <= status_rate_hz):
+            raise ValueError("the observers' rates must be positive and at most the "
+                             "operator's (plot_rate_hz, status_rate_hz)")
         if not plot_window_s > 0 or max_plot_points < 3:
             raise ValueError("plot_window_s must be positive and max_plot_points >= 3")
         # the REST API's lockout, if shared; every operator's token, with credentials
@@ -361,6 +387,8 @@ class Dashboard:
         self.plot_rate_hz = float(plot_rate_hz)
         self.scene_rate_hz = float(scene_rate_hz)
         self.status_rate_hz = float(status_rate_hz)
+        self.observer_plot_rate_hz = float(observer_plot_rate_hz)
+        self.observer_status_rate_hz = float(observer_status_rate_hz)
         self.plot_window_s = float(plot_window_s)
         self.max_plot_points = int(max_plot_points)
         self.confirm_arm_s = float(confirm_arm_s)
@@ -638,7 +666,9 @@ class Dashboard:
         feed.last_status = view_
         feed.frozen = status_mod.not_live(snap, link, now)
         views = self._watching(feed)
-        for v in views:  # first what the operator watches
+        # (0.75 of the period, as the update loop's pace: a snapshot comes with jitter)
+        for v in due_tabs(views, "status_at", 0.75 / self.observer_status_rate_hz,
+                          time.monotonic()):  # first what the operator watches
             v.status.show(view_.html)
         if scene:
             for v in views:
@@ -659,7 +689,14 @@ class Dashboard:
         feed = feed or self._primary()
         if feed is None:
             return
-        targets = self._watching(feed) if views is None else views
+        now = time.monotonic()
+        if views is None:
+            targets = due_tabs(self._watching(feed), "plots_at",
+                               0.75 / self.observer_plot_rate_hz, now)
+        else:  # a tab just connected or turned to this vehicle: at once
+            targets = views
+            for v in views:
+                v.plots_at = now
         if targets:
             data, readouts, alarms, reasons = self._frames(snap, feed)
             statuses: dict = {}  # the card's, read once for every tab
