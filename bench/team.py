@@ -104,7 +104,7 @@ def fly_stamped(port: int, sysid: int, name: str, done, out, nice: int = 0) -> N
 
 def gcs_sim(port: int, sysid: int, name: str, nice: int = 0) -> subprocess.Popen:
     """``gcs sim`` as system ``sysid`` named ``name`` to ``port`` (at ``nice``), until
-    SIGINT."""
+    SIGTERM."""
     return subprocess.Popen(
         ["nice", "-n", str(nice), sys.executable, "-m", "gcs.cli", "sim", "--sysid",
          str(sysid), "--name", name, "--seed", str(SEED), "--connect",
@@ -113,10 +113,10 @@ def gcs_sim(port: int, sysid: int, name: str, nice: int = 0) -> subprocess.Popen
 
 
 def sim_ticks(processes: dict[int, subprocess.Popen]) -> dict[int, int | None]:
-    """Stop each ``gcs sim`` (SIGINT, as Ctrl-C; all at once) and read the ticks each
-    says it sent."""
+    """Stop each ``gcs sim`` (SIGTERM, which it takes as Ctrl-C; all at once) and read
+    the ticks each says it sent."""
     for process in processes.values():
-        process.send_signal(signal.SIGINT)
+        process.send_signal(signal.SIGTERM)
     out: dict[int, int | None] = {}
     for sysid, process in processes.items():
         try:

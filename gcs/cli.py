@@ -645,6 +645,36 @@ def _network_lines(station) -> list[str]:
 
 
 @contextlib.contextmanager
+def _stop_on_signal():
+    """Ctrl-C or SIGTERM asks a loop to stop at its next step (yields the question)
+    rather than raising KeyboardInterrupt wherever the main thread happens to be: a
+    library that catches every exception on its way would swallow that, and the
+    simulated vehicle flew on. A second Ctrl-C interrupts at once."""
+    import signal
+    import threading
+
+    came = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield came.is_set
+        return
+
+    def ask(_signum, _frame) -> None:
+        came.set()
+        if signal.getsignal(signal.SIGINT) is ask:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+
+    # (SIGINT left ignored where the process was started so: a script's `gcs sim &`)
+    signals = [signal.SIGTERM] + ([signal.SIGINT] if signal.getsignal(signal.SIGINT)
+                                  is not signal.SIG_IGN else [])
+    previous = {sig: signal.signal(sig, ask) for sig in signals}
+    try:
+        yield came.is_set
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+@contextlib.contextmanager
 def _stop_on_terminate(station):
     """SIGTERM (a service manager, ``kill``) ends ``station.wait`` as Ctrl-C does, so
     the session closes its recording (parameters after, a closing event) instead of
@@ -810,9 +840,11 @@ def _add_sim_command(sub: argparse._SubParsersAction) -> None:
                                                                               "multisine"):
             print(f"gcs sim: {_vehicle_line(description)}", flush=True)
         try:
-            run_endpoint(vehicle, endpoint, duration, speed=args.speed)
+            with _stop_on_signal() as stopping:
+                run_endpoint(vehicle, endpoint, duration, should_stop=stopping,
+                             speed=args.speed)
         except KeyboardInterrupt:
-            pass  # Ctrl-C is how an open-ended run ends
+            pass  # a second Ctrl-C: at once
         finally:
             endpoint.close()
         s = endpoint.stats

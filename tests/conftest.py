@@ -1,5 +1,5 @@
-"""How the suite shares two workers (``make test TEST_WORKERS=2``: pytest-xdist,
-``--dist loadgroup``).
+"""How the suite shares two workers (``make test``: pytest-xdist, ``--dist loadgroup``,
+``TEST_WORKERS=2``).
 
 Each test file runs whole on one worker, so a module's fixture (a flight, a station, a
 browser) is set up once; the files that drive Chromium (``pytest.mark.browser``) all go to

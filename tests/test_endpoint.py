@@ -517,6 +517,34 @@ def test_cli_sim_runs_for_its_duration_and_exits_zero(capsys):
         station.close()
 
 
+@pytest.mark.parametrize("how", ["SIGINT", "SIGTERM", "SIGTERM, SIGINT ignored"])
+def test_gcs_sim_stops_on_ctrl_c_or_sigterm_and_prints_its_counts(how):
+    """Ctrl-C or SIGTERM ends an open-ended ``gcs sim`` at its next tick, with its counts
+    (a flag the loop reads: a KeyboardInterrupt can be swallowed by a library on its way
+    out). Started with SIGINT ignored (a script's ``gcs sim &``), SIGTERM still does."""
+    import signal
+    import subprocess
+    import sys
+
+    ignore = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if "ignored" in how \
+        else None
+    process = subprocess.Popen(
+        [sys.executable, "-m", "gcs.cli", "sim", "--connect", f"udpout:127.0.0.1:{free_port()}",
+         "--no-onboard-estimation"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True, preexec_fn=ignore)
+    try:
+        assert "gcs sim: vehicle sysid 1" in process.stdout.readline()  # flying
+        process.send_signal(signal.SIGINT if how == "SIGINT" else signal.SIGTERM)
+        _, err = process.communicate(timeout=30)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.communicate()
+    assert process.returncode == 0, err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("gcs sim: ") and "ticks," in last and "Traceback" not in err
+
+
 @pytest.mark.parametrize("argv", [
     ["sim", "--signing-key", "abc"],
     ["sim", "--signing-key", "zz" * 32],

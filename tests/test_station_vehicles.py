@@ -371,7 +371,9 @@ class Fleet:
         self.stopped = True
         for process in self.processes.values():
             if process.poll() is None:
-                process.send_signal(signal.SIGINT)  # the vehicle prints its counts
+                # The vehicle prints its counts. SIGTERM, not SIGINT: a process started
+                # in the background of a script inherits SIGINT ignored.
+                process.send_signal(signal.SIGTERM)
         for name, process in self.processes.items():
             try:
                 _, err = process.communicate(timeout=60)
