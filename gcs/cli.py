@@ -831,16 +831,18 @@ def _add_sim_command(sub: argparse._SubParsersAction) -> None:
             return fail(f"cannot open {args.connect!r}: {exc}")
         until = "until Ctrl-C" if math.isinf(duration) else f"for {duration:g} s"
         named = f" ({args.name})" if args.name else ""
-        print(f"gcs sim: vehicle sysid {args.sysid}{named} on {args.connect} "
-              f"(signing {'on' if key else 'off'}, onboard FTR {'on' if args.onboard else 'off'}"
-              f", {'disarmed' if args.disarmed else 'armed'}"
-              + (f", {args.speed:g}x real time" if args.speed != 1.0 else "")
-              + f"), {until}", flush=True)
-        if description.name != "paper" or description.excitation.kind not in ("none",
-                                                                              "multisine"):
-            print(f"gcs sim: {_vehicle_line(description)}", flush=True)
         try:
+            # Stopped by a signal from here on: the line below says the vehicle is up.
             with _stop_on_signal() as stopping:
+                print(f"gcs sim: vehicle sysid {args.sysid}{named} on {args.connect} "
+                      f"(signing {'on' if key else 'off'}, onboard FTR "
+                      f"{'on' if args.onboard else 'off'}, "
+                      f"{'disarmed' if args.disarmed else 'armed'}"
+                      + (f", {args.speed:g}x real time" if args.speed != 1.0 else "")
+                      + f"), {until}", flush=True)
+                if description.name != "paper" or description.excitation.kind not in (
+                        "none", "multisine"):
+                    print(f"gcs sim: {_vehicle_line(description)}", flush=True)
                 run_endpoint(vehicle, endpoint, duration, should_stop=stopping,
                              speed=args.speed)
         except KeyboardInterrupt:

@@ -526,12 +526,12 @@ def test_gcs_sim_stops_on_ctrl_c_or_sigterm_and_prints_its_counts(how):
     import subprocess
     import sys
 
-    ignore = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if "ignored" in how \
-        else None
+    # (SIGINT as a terminal's Ctrl-C finds it, whatever this test's runner inherited)
+    sigint = signal.SIG_IGN if "ignored" in how else signal.SIG_DFL
     process = subprocess.Popen(
         [sys.executable, "-m", "gcs.cli", "sim", "--connect", f"udpout:127.0.0.1:{free_port()}",
          "--no-onboard-estimation"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-        text=True, preexec_fn=ignore)
+        text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, sigint))
     try:
         assert "gcs sim: vehicle sysid 1" in process.stdout.readline()  # flying
         process.send_signal(signal.SIGINT if how == "SIGINT" else signal.SIGTERM)
