@@ -646,10 +646,11 @@ def _network_lines(station) -> list[str]:
 
 @contextlib.contextmanager
 def _stop_on_signal():
-    """Ctrl-C or SIGTERM asks a loop to stop at its next step (yields the question)
-    rather than raising KeyboardInterrupt wherever the main thread happens to be: a
-    library that catches every exception on its way would swallow that, and the
-    simulated vehicle flew on. A second Ctrl-C interrupts at once."""
+    """Ctrl-C or SIGTERM asks a loop to stop at its next step (yields the question), so
+    it ends the same way whichever comes: SIGTERM (a service manager, a test harness)
+    used to kill the simulated vehicle before it printed its counts, and a
+    KeyboardInterrupt is raised wherever the main thread happens to be. A second Ctrl-C
+    interrupts at once."""
     import signal
     import threading
 
