@@ -576,6 +576,24 @@ def token_origin_text(origin: dict[str, str] | None) -> str:
     return "from the settings"
 
 
+def _freeze_startup_heap() -> None:
+    """Leave what start-up made (some 245,000 objects: modules, functions, classes of
+    pymavlink, numba, FastAPI, viser) out of the garbage collector's scans from now on
+    (``gc.freeze``). A running station adds few objects, but each full collection
+    scanned all of those while holding the GIL: 150-300 ms, every few seconds, during
+    which no telemetry was read, no REST request answered and no tab updated (measured
+    in ``bench/team.py``; now about 16 ms with 21 tabs open). Collected first, so no
+    garbage is frozen with them. Only for the process's own command (its main thread):
+    a station run inside another program (a test) leaves that program's collector as
+    it is."""
+    import gc
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        gc.collect()
+        gc.freeze()
+
+
 def _run_station(settings, args: argparse.Namespace, command: str, dashboard: bool,
                  vehicle: str, on_started=None, card: str | None = None) -> int:
     from gcs.server.station import Station
@@ -593,6 +611,7 @@ def _run_station(settings, args: argparse.Namespace, command: str, dashboard: bo
         return 2
     if on_started is not None:
         on_started()
+    _freeze_startup_heap()
     why = "failed"
     try:
         urls = station.urls()

@@ -92,6 +92,31 @@ def test_demo_flies_the_vehicle_and_serves_the_station(tmp_path, capsys):
     assert any(e.get("operator", {}).get("action") == "excitation" for e in events)
 
 
+def test_the_station_leaves_its_start_up_heap_out_of_the_collectors_scans():
+    """``gcs serve`` and ``gcs demo`` freeze what start-up made (``gc.freeze``) once the
+    station runs: the objects a full collection still scans fall from the whole start-up
+    heap (about 245,000) to what the run adds. In a thread (a station inside a test),
+    the collector is left alone."""
+    import subprocess
+    import sys
+
+    probe = """
+import gc, threading
+from gcs.cli import _freeze_startup_heap
+import gcs.server.station, gcs.ui.dashboard  # what gcs serve imports to start
+before = len(gc.get_objects())
+t = threading.Thread(target=_freeze_startup_heap); t.start(); t.join()
+in_thread = gc.get_freeze_count()
+_freeze_startup_heap()
+print(before, in_thread, gc.get_freeze_count(), len(gc.get_objects()))
+"""
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                         timeout=120, check=True).stdout.split()
+    before, in_thread, frozen, scanned = map(int, out)
+    assert in_thread == 0  # not from a thread
+    assert before > 50_000 and frozen > 0.9 * before and scanned < 0.02 * before, out
+
+
 def test_serve_attaches_to_a_vehicle_and_prints_a_fresh_token(tmp_path, capsys):
     rest = _free_tcp_port()
     with FlyingVehicle(speed=1.0) as flying:
