@@ -10,11 +10,12 @@ import json
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from flying import FlyingVehicle, free_udp_port, wait_for
 
 from gcs import cli
-from gcs.estimate import EstimateOptions, run
+from gcs.estimate import EstimateOptions, estimate_file, run
 from gcs.server import recording
 from gcs.server.report import read_estimates
 from gcs.server.session import StationSession
@@ -110,7 +111,7 @@ def test_gcs_replay_of_the_recording_gives_the_live_numbers(live, tmp_path):
 def rebuilt(tmp_path_factory):
     """A flight whose station rebuilt its estimator (another client set FTR_LAMBDA to
     0.9998, a 50 s window, at 6 s) before the excitation was switched on (at 16 s),
-    then 28 s of excited flight; the live station's final (value, sigma) per term."""
+    then 28 s of excited flight; the live station's final estimate per axis."""
     folder = tmp_path_factory.mktemp("rebuilt")
     with FlyingVehicle(speed=4.0, seed=6, max_wall_s=40.0,
                        params={"EXC_ENABLE": 0}) as flying:
@@ -128,28 +129,32 @@ def rebuilt(tmp_path_factory):
     snap = session.snapshot()
     session.stop()
     link.stop()
-    final = {n: (v, s) for axis in ("roll", "pitch") for n, v, s in zip(
-        snap.station[axis].parameters, snap.station[axis].values,
-        snap.station[axis].sigmas, strict=True)}
-    return folder, final
+    return folder, {axis: snap.station[axis] for axis in ("roll", "pitch")}
 
 
 def test_a_rebuilt_estimator_and_a_late_excitation_are_repeated(rebuilt):
     """Offline, the last estimator (its forgetting and the samples after it, from
-    events.jsonl) and the fit from the excitation's start: every roll and pitch term
-    within 0.2 sigma of the live one and its sigma within 3 % (measured: 0.1 sigma and
-    1 %; with settings.json's first estimator, sigmas 17-60 % wider; with the fit over
-    the hover before the excitation, terms up to 0.47 sigma off and sigmas 5-9 % wider)."""
-    folder, final = rebuilt
-    out, err = io.StringIO(), io.StringIO()
-    assert run(EstimateOptions(log_path=str(folder), json=True), out, err) == 0, err.getvalue()
-    doc = json.loads(out.getvalue())
-    assert doc["settings"]["forgetting"] == pytest.approx(0.9998)
-    assert 5.5 < doc["settings"]["samples_after_t"] < 7.0
-    assert 15.5 < doc["settings"]["fit_from_t"] < 17.0
-    for axis in ("roll", "pitch"):
-        assert doc["axes"][axis]["trusted"], doc["axes"][axis]["warning"]
-        for name, p in doc["axes"][axis]["parameters"].items():
-            value, sigma = final[name]
-            assert abs(p["value"] - value) < 0.2 * sigma, (name, p["value"], value, sigma)
-            assert p["sigma"] == pytest.approx(sigma, rel=0.03), name
+    events.jsonl) and the fit from the excitation's start with the front end running on
+    before it, as live: at the live station's last estimate every roll and pitch term and
+    its sigma as live, to rounding, however late the station's reference of the
+    excitation was ready (with settings.json's first estimator, sigmas 17-60 % wider;
+    with the fit over the hover before the excitation, terms up to 0.47 sigma off and
+    sigmas 5-9 % wider; with the front end started afresh at the excitation's start,
+    sigmas 1-3 % narrower)."""
+    folder, live = rebuilt
+    # every sample published, so that one row is at the live estimate's time
+    result = estimate_file(EstimateOptions(log_path=str(folder), publish_rate_hz=1000.0))
+    settings = result.settings
+    assert settings.ftr.forgetting == pytest.approx(0.9998)
+    assert 5.5 < settings.start_after_t < 7.0
+    assert 15.5 < settings.fit_from_t < 17.0
+    history = result.history
+    for axis, estimate in live.items():
+        index = history.axis_index(axis)
+        assert estimate.ok, estimate.status
+        [[row]] = np.nonzero(np.isclose(history.t, estimate.t, rtol=0, atol=1e-9))
+        assert str(history.status[index][row]) == "ok"
+        np.testing.assert_allclose(history.values[index][row], estimate.values,
+                                   rtol=1e-9, atol=1e-12, err_msg=axis)
+        np.testing.assert_allclose(history.sigmas[index][row], estimate.sigmas,
+                                   rtol=1e-9, err_msg=axis)

@@ -75,23 +75,25 @@ def estimate(log: FlightLog, settings: EstimateSettings,
     identification = None
     if settings.identify:
         identification, settings = identify_log(t, signals, settings)
-    fit_t, fit_signals = t, signals
-    if settings.fit_from_t is not None:  # the live fit started afresh there
-        keep = t >= settings.fit_from_t
-        fit_t, fit_signals = t[keep], signals[keep]
+    # The live fit started afresh at fit_from_t (the excitation started) while its front
+    # end ran on: so here too, or the first samples of the fit would be other ones.
+    fit_from = settings.fit_from_t
     if settings.ftr is not None:
         # A long log is cut into a segment per thread (``ftr_batch``: the same numbers);
         # the compiled kernel releases the GIL, so they run side by side.
         with ThreadPoolExecutor(max(1, settings.threads - 1),
                                 thread_name_prefix="gcs-ftr-segment") as pool:
             history: FtrHistory | RlsHistory = ftr_batch(
-                settings.model, settings.ftr, fit_t, fit_signals,
+                settings.model, settings.ftr, t, signals,
                 publish_period_s=publish_period, progress=progress,
-                segments=settings.threads, submit=pool.submit,
+                segments=settings.threads, submit=pool.submit, fit_from_t=fit_from,
             )
     else:
         tau, aligned, accel, _, _, front_rejected = preprocess_record(
             t, signals, settings.actuator, MAX_GAP_S)
+        if fit_from is not None:
+            fitted = tau >= fit_from
+            tau, aligned, accel = tau[fitted], aligned[fitted], accel[fitted]
         estimator = RecursiveLeastSquares(settings.model, **settings.rls_options)
         history = estimator.update_batch(tau, aligned, accel, publish_period, progress)
     if history.t.size == 0:

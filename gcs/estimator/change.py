@@ -85,6 +85,11 @@ from gcs.estimator.model import (
 )
 from gcs.estimator.preprocess import Preprocessor
 
+LATE_REFERENCE_S = 5.0
+"""Aligned samples kept (with ``check_excitation``) for a fit that starts afresh where
+the excitation started although its reference came later (``update``'s ``started_t``):
+a station designs a multisine it has not built before in a second or two."""
+
 
 @dataclass(frozen=True)
 class ChangeDetectorConfig:
@@ -426,15 +431,22 @@ class ChangeDetectingEstimator:
         # aligned samples, so a restart replays what the motors did.
         self._front = Preprocessor(self.config.actuator, self.config.max_gap_s)
         self._buffer: deque[AlignedSample] = deque()
+        self._buffer_s = (max(self.detector.buffer_s, LATE_REFERENCE_S) if self.check_excitation
+                          else self.detector.buffer_s)
         self._excited = False
         self.events: list[ChangeEvent] = []
         for tracker in self._axes:  # motors known to be down (``motor_losses``)
             tracker.losses = dict((losses or {}).get(tracker.axis.axis, {}))
 
     def update(self, t: float, signals: np.ndarray,
-               reference: np.ndarray | None = None) -> ChangeEvent | None:
+               reference: np.ndarray | None = None,
+               started_t: float | None = None) -> ChangeEvent | None:
         """One raw sample; ``reference``: the (4,) excitation in its motor commands (us),
-        None while there is none (used with ``check_excitation``)."""
+        None while there is none (used with ``check_excitation``); ``started_t``: when
+        that excitation started (its phase zero), if known. The fit starts afresh there,
+        from the samples kept since, when the reference comes later than the excitation
+        (a station learns it from the vehicle's announcement and builds its design
+        first), so the live fit does not depend on how late that was."""
         aligned = self._front.update(t, signals)
         if not self._front.accepted:
             return None
@@ -442,14 +454,14 @@ class ChangeDetectingEstimator:
             motors = np.asarray(signals, dtype=float)[-len(MOTOR_SIGNALS):]  # as reported
             reference = None if reference is None else np.asarray(reference, dtype=float)
             excited = reference is not None
-            if excited and not self._excited:
-                self._start_afresh(float(t))  # the excitation starts: a window of its own
+            if excited and not self._excited:  # the excitation starts: a window of its own
+                self._start_afresh(float(t) if started_t is None else min(float(t), started_t))
             self._excited = excited
             self._monitor.add(float(t), motors, reference)
         if aligned is None:
             return None
         self._buffer.append(aligned)
-        while self._buffer and self._buffer[0].t < aligned.t - self.detector.buffer_s:
+        while self._buffer and self._buffer[0].t < aligned.t - self._buffer_s:
             self._buffer.popleft()
         event = None
         for tracker in self._axes:
@@ -594,8 +606,10 @@ class ChangeDetectingEstimator:
         )
 
     def _start_afresh(self, t: float) -> None:
-        """Every axis's fit from ``t`` on (the excitation started); the values held
-        until the new fit stands are the last trusted ones."""
+        """Every axis's fit from ``t`` on (the excitation started; the samples kept
+        since, too); the values held until the new fit stands are the last trusted
+        ones."""
+        kept = [aligned for aligned in self._buffer if aligned.t >= t]
         for tracker in self._axes:
             before = tracker.trusted
             tracker.est.reset(hold=[before.values] if before is not None else None)
@@ -608,6 +622,8 @@ class ChangeDetectingEstimator:
             tracker.isolation = None
             tracker.release_at = None
             tracker.restarting = False
+            for aligned in kept:
+                tracker.est.add_aligned(aligned)
         if self._monitor is not None:
             self._monitor.reset()
 
@@ -623,9 +639,11 @@ class ChangeDetectingEstimator:
         tracker.fit_from = onset_t + self.config.actuator.settling_time_s
         # (the excitation monitor runs on: a changed motor changes the fit, not how much
         # of the commands the excitation is)
-        for aligned in self._buffer:
-            if aligned.t >= tracker.fit_from:
-                est.add_aligned(aligned)
+        if self._buffer:  # the detector's buffer: its last buffer_s of what is kept
+            since = max(tracker.fit_from, self._buffer[-1].t - self.detector.buffer_s)
+            for aligned in self._buffer:
+                if aligned.t >= since:
+                    est.add_aligned(aligned)
         tracker.restarting = True
         tracker.cusum.reset()
         tracker.trusted = None

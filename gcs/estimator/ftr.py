@@ -100,6 +100,7 @@ and solve must cost microseconds, and an hour of log must replay in under a seco
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -674,7 +675,7 @@ class _BatchRun:
     front end's and the moments' state, and the history rows so far."""
 
     def __init__(self, model: RegressionModel, config: FtrConfig, publish_period_s: float,
-                 prior: ModelParams | None) -> None:
+                 prior: ModelParams | None, fit_from_t: float | None = None) -> None:
         k = _batch_kernels()
         self.k = k
         layout = _Layout(model, config)
@@ -694,6 +695,8 @@ class _BatchRun:
         cf[k.CF_PERIOD] = publish_period_s
         cf[k.CF_MAX_COND] = config.max_condition
         cf[k.CF_REQUIRED] = config.required_samples
+        if fit_from_t is not None:
+            cf[k.CF_FIT_FROM] = fit_from_t
         self.ci, self.cf = ci, cf
         n_cols = layout.n_cols
         self.front = FrontState(k)
@@ -846,16 +849,23 @@ no solves (measured: the solves at 50 Hz are half of the work)."""
 def segment_lead_s(config: FtrConfig) -> float:
     """Seconds a segment runs before its own rows begin, so that its state equals the
     whole record's to ``SEGMENT_FORGOTTEN``: the spectra's decay over a time tau is
-    ``lam ** (tau / T_s)`` (eq. 20, whatever the jitter and the gaps), the actuator's
-    lag decays as exp(-t / lag), its delay and settling are exact after their time, and
-    the six-point slope after six samples (inf without forgetting: never split)."""
+    ``lam ** (tau / T_s)`` (eq. 20, whatever the jitter and the gaps), and the front end
+    needs ``front_lead_s`` (inf without forgetting: never split)."""
     if not config.forgetting < 1.0:
         return math.inf
     forgotten = math.log(SEGMENT_FORGOTTEN)
     decay_s = config.sample_period_s * forgotten / math.log(config.forgetting)
+    return decay_s + front_lead_s(config)
+
+
+def front_lead_s(config: FtrConfig) -> float:
+    """Seconds of record after which the front end's state equals the whole record's
+    to ``SEGMENT_FORGOTTEN``: the actuator's lag decays as exp(-t / lag), its delay and
+    settling are exact after their time, and the six-point slope after six samples."""
     actuator = config.actuator
-    actuator_s = -forgotten * actuator.lag_s + actuator.delay_s + actuator.settling_time_s
-    return decay_s + actuator_s + 6 * config.sample_period_s
+    actuator_s = (-math.log(SEGMENT_FORGOTTEN) * actuator.lag_s + actuator.delay_s
+                  + actuator.settling_time_s)
+    return actuator_s + 6 * config.sample_period_s
 
 
 def _segment_plan(t: np.ndarray, config: FtrConfig, segments: int) -> list[tuple[int, int, int]]:
@@ -902,8 +912,14 @@ def ftr_batch(
     progress=None,
     segments: int = 1,
     submit=None,
+    fit_from_t: float | None = None,
 ) -> FtrHistory:
     """FTR over a whole record; the same numbers as ``FourierRegression``.
+
+    ``fit_from_t``: the fit takes the aligned samples from this time on while the front
+    end runs from before it, as in a live ``ChangeDetectingEstimator`` whose fit started
+    afresh there (the excitation started); the record is entered ``front_lead_s``
+    before it, where the front end's state is already the live one's.
 
     Estimates are published after the first processed sample at or beyond each
     multiple of ``publish_period_s`` from the first one (50 Hz by default, the
@@ -930,14 +946,27 @@ def ftr_batch(
     if not publish_period_s > 0:
         raise ValueError("publish_period_s must be positive")
     period = float(publish_period_s)
+    if fit_from_t is not None:
+        enter = int(np.searchsorted(t, fit_from_t - front_lead_s(config)))
+        if enter > 0 and np.all(np.diff(t[:enter + 1]) > 0):  # (in order up to there)
+            history = _ftr_run(model, config, t[enter:], signals[enter:], period, prior,
+                               progress, segments, submit, fit_from_t)
+            return dataclasses.replace(history, raw_index=history.raw_index + enter)
+    return _ftr_run(model, config, t, signals, period, prior, progress, segments, submit,
+                    fit_from_t)
+
+
+def _ftr_run(model, config, t, signals, period, prior, progress, segments, submit,
+             fit_from_t) -> FtrHistory:
+    """``ftr_batch`` once its arguments are checked."""
     n = t.size
     plan = _segment_plan(t, config, segments)
     if len(plan) > 1:
         joined = _run_segments(model, config, t, signals, period, prior, progress, plan,
-                               submit)
+                               submit, fit_from_t)
         if joined is not None:
             return joined
-    run = _BatchRun(model, config, period, prior)
+    run = _BatchRun(model, config, period, prior, fit_from_t)
     # At most one row per publish period of the record's span (and per sample).
     run.allocate(int(min(n, _finite_span(t) / period + 2)))
     for i0 in range(0, n, BATCH_CHUNK):
@@ -948,11 +977,12 @@ def ftr_batch(
     return run.history()
 
 
-def _run_segments(model, config, t, signals, period, prior, progress, plan, submit):
+def _run_segments(model, config, t, signals, period, prior, progress, plan, submit,
+                  fit_from_t=None):
     """``ftr_batch`` split as ``plan`` says; None if a segment's lead proved too short
     on the record's real times (then the caller runs it unsplit)."""
     n = t.size
-    first = _BatchRun(model, config, period, prior)
+    first = _BatchRun(model, config, period, prior, fit_from_t)
     first.allocate(int(min(n, _finite_span(t) / period + 2)))
     k = first.k
     # The first segment runs until it has transformed a sample: the publish grid and the
@@ -974,7 +1004,7 @@ def _run_segments(model, config, t, signals, period, prior, progress, plan, subm
         start, own, end = plan[j]
         # The lead publishes once, at its first sample (where it starts, for the check
         # below); its state is what it is for, not its solves.
-        seg = _BatchRun(model, config, LEAD_PERIOD_S, prior)
+        seg = _BatchRun(model, config, LEAD_PERIOD_S, prior, fit_from_t)
         seg.allocate(int(min(end - start, _finite_span(t[own:end]) / period + 3)))
         seg.fs[k.FS_LAST_RAW_T] = latest_accepted_before(t, signals, start)
         seg.fs[k.FS_TAU0] = first.fs[k.FS_TAU0]

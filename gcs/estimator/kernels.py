@@ -677,8 +677,8 @@ FS_SIZE = 5
 IS_SIZE = 10
 # Float settings (cf) and integer settings (ci).
 (CF_LAMBDA, CF_TS, CF_MAX_GAP, CF_DELAY, CF_LAG, CF_SETTLING, CF_PERIOD, CF_MAX_COND,
- CF_REQUIRED, CF_MAX_RATE, CF_PWM_LO, CF_PWM_HI) = range(12)
-CF_SIZE = 12
+ CF_REQUIRED, CF_MAX_RATE, CF_PWM_LO, CF_PWM_HI, CF_FIT_FROM) = range(13)
+CF_SIZE = 13
 CI_SLOPE6, CI_BIAS, CI_CORRECTED, CI_GRID = range(4)
 CI_SIZE = 4
 T_COLS = 8  # One and the 7 signals: the columns the sandwich can involve
@@ -1558,8 +1558,8 @@ def batch_run(t, signals, i0, i1, ci, cf, w, klay, kidx, axl, fs, ist, act_v, ac
         if code == FRONT_FULL:
             reached = i
             break
-        if code != FRONT_READY:
-            continue
+        if code != FRONT_READY or tau < cf[CF_FIT_FROM]:
+            continue  # (before the fit's start the front end runs, the fit does not)
         y = buf_y[nb]
         y[0] = 1.0
         for c in range(n_sig):

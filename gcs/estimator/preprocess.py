@@ -64,6 +64,7 @@ def front_settings(actuator: Actuator, max_gap_s: float, k=None) -> np.ndarray:
     cf[k.CF_SETTLING] = actuator.settling_time_s
     cf[k.CF_MAX_RATE] = MAX_RATE_RAD_S
     cf[k.CF_PWM_LO], cf[k.CF_PWM_HI] = PWM_RANGE_US
+    cf[k.CF_FIT_FROM] = -np.inf  # the batch pipeline's: every aligned sample is fitted
     return cf
 
 

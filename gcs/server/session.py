@@ -735,9 +735,12 @@ class StationSession:
                 self._station = {}
                 self._epoch += 1
             reference = self._reference
-            excitation = (reference.at(sample.t_s) if reference is not None
-                          and sample.t_s >= reference.reference_t else None)
-            event = self._estimator.update(sample.t_s, sample.signals, excitation)
+            excited = reference is not None and sample.t_s >= reference.reference_t
+            excitation = reference.at(sample.t_s) if excited else None
+            # (started_t: the fit starts where the excitation did, not where its design
+            # was ready)
+            event = self._estimator.update(sample.t_s, sample.signals, excitation,
+                                           reference.reference_t if excited else None)
             events = list(self._estimator.events) if event is not None else None
             epoch = self._epoch
         if events is not None:
