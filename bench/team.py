@@ -70,6 +70,8 @@ from dashboard import CHROMIUM, CHROMIUM_ARGS, OBSERVER
 from rest_load import poll
 from stamped import free_port
 
+from gcs.settings import Settings
+
 TOKEN = "bench-team-operator-token-0123456789"
 NAMES = ("alpha", "bravo", "charlie", "delta", "echo", "foxtrot")
 SEED = 0
@@ -630,7 +632,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"== the team against today: {seconds:g} s measured per phase, {os.cpu_count()} "
           f"cores, {wire} on loopback; vehicles, viewers and pollers at nice "
           f"{args.nice}, the station and the browser at the system's; the 3D view at most "
-          f"{os.environ.get('GCS_DASHBOARD_SCENE_RATE_HZ', '4')} updates a second ==",
+          f"{os.environ.get('GCS_DASHBOARD_SCENE_RATE_HZ', Settings().dashboard_scene_rate_hz)}"
+          " updates a second ==",
           flush=True)
     runs = {}
     for name in names:

@@ -6,6 +6,7 @@ import argparse
 import contextlib
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 # Set before numpy is imported; a setting of the user's own wins. The large arrays here
@@ -633,7 +634,7 @@ def _run_station(settings, args: argparse.Namespace, command: str, dashboard: bo
                 print(f"  {line}")
         print("  Ctrl-C to stop" if duration is None else f"  running for {duration:g} s",
               flush=True)
-        with _stop_on_terminate(station) as terminated:
+        with _stop_on_signal(ctrl_c=False, then=station.request_stop) as terminated:
             try:
                 station.wait(duration)
                 why = "terminated (SIGTERM)" if terminated() else "its duration ran out"
@@ -664,12 +665,14 @@ def _network_lines(station) -> list[str]:
 
 
 @contextlib.contextmanager
-def _stop_on_signal():
-    """Ctrl-C or SIGTERM asks a loop to stop at its next step (yields the question), so
-    it ends the same way whichever comes: SIGTERM (a service manager, a test harness)
-    used to kill the simulated vehicle before it printed its counts, and a
-    KeyboardInterrupt is raised wherever the main thread happens to be. A second Ctrl-C
-    interrupts at once."""
+def _stop_on_signal(ctrl_c: bool = True, then: Callable[[], None] | None = None):
+    """SIGTERM (a service manager, ``kill``, a test harness), and Ctrl-C with ``ctrl_c``,
+    ask a loop to stop at its next step: yields the question, and calls ``then()`` when
+    a signal comes. The loop then ends as it ends on its own, closing what it holds (a
+    recording, the simulated vehicle's counts), instead of the process dying, or a
+    KeyboardInterrupt raised wherever the main thread happens to be. A second Ctrl-C
+    interrupts at once. Ctrl-C is left alone if the process inherited it ignored (a
+    script's ``gcs sim &``); nothing is installed off the main thread."""
     import signal
     import threading
 
@@ -682,40 +685,18 @@ def _stop_on_signal():
         came.set()
         if signal.getsignal(signal.SIGINT) is ask:
             signal.signal(signal.SIGINT, signal.default_int_handler)
+        if then is not None:
+            then()
 
-    # (SIGINT left ignored where the process was started so: a script's `gcs sim &`)
-    signals = [signal.SIGTERM] + ([signal.SIGINT] if signal.getsignal(signal.SIGINT)
-                                  is not signal.SIG_IGN else [])
+    signals = [signal.SIGTERM]
+    if ctrl_c and signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
+        signals.append(signal.SIGINT)
     previous = {sig: signal.signal(sig, ask) for sig in signals}
     try:
         yield came.is_set
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-
-
-@contextlib.contextmanager
-def _stop_on_terminate(station):
-    """SIGTERM (a service manager, ``kill``) ends ``station.wait`` as Ctrl-C does, so
-    the session closes its recording (parameters after, a closing event) instead of
-    the process dying mid-write. Yields whether SIGTERM came."""
-    import signal
-    import threading
-
-    came = threading.Event()
-    if threading.current_thread() is not threading.main_thread():
-        yield came.is_set
-        return
-
-    def terminate(_signum, _frame) -> None:
-        came.set()
-        station.request_stop()
-
-    previous = signal.signal(signal.SIGTERM, terminate)
-    try:
-        yield came.is_set
-    finally:
-        signal.signal(signal.SIGTERM, previous)
 
 
 def _add_sim_command(sub: argparse._SubParsersAction) -> None:
