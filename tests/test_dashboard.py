@@ -754,6 +754,38 @@ def test_a_page_served_elsewhere_cannot_open_the_dashboards_websocket(served):
         assert page.status == 200
 
 
+def test_a_connection_that_leaves_before_its_request_is_no_error(served, caplog):
+    """A browser's spare connection (opened ahead, dropped unused) or a port check made
+    websockets log "opening handshake failed" with its traceback on the station's
+    console; it is one debug line now, and a request that is not HTTP stays an error."""
+    import logging
+    import socket
+
+    _session, dashboard, _connect, _now = served
+    port = dashboard.server.get_port()
+    caplog.set_level(logging.DEBUG)
+    with socket.create_connection(("127.0.0.1", port), timeout=5):
+        pass  # connected, nothing sent, closed
+    wait_for(lambda: any("closed before its request" in r.getMessage()
+                         for r in caplog.records), 10.0, "the debug line")
+    assert not any(r.getMessage() == "opening handshake failed" for r in caplog.records)
+    # any other failed handshake (a request that is not HTTP) is still an error, in full
+    from websockets.exceptions import InvalidMessage
+
+    from gcs.ui.origin import _LeftBeforeItsRequest
+
+    def record(cause: BaseException) -> logging.LogRecord:
+        exc = InvalidMessage("did not receive a valid HTTP request")
+        exc.__cause__ = cause
+        return logging.LogRecord("websockets.server", logging.ERROR, __file__, 1,
+                                 "opening handshake failed", (), (type(exc), exc, None))
+
+    left = _LeftBeforeItsRequest()
+    assert left.filter(record(ValueError("unsupported protocol")))
+    assert not left.filter(record(EOFError("connection closed while reading")))
+    assert not left.filter(record(ConnectionResetError()))
+
+
 def test_the_actuator_chip_says_what_is_compensated_and_where_it_came_from():
     """Identified: the lag and delay with their 2σ, green; given: GIVEN, green; a
     default standing because nothing determined the vehicle's own: ASSUMED, blue, its

@@ -98,6 +98,21 @@ def guarded_serve(serve: Any) -> Any:
     return wrapped
 
 
+class _LeftBeforeItsRequest(logging.Filter):
+    """websockets logs, with its traceback, every connection that closed before it sent
+    a request: a browser's spare connection (Chromium opens one ahead and drops it
+    unused), a port check. Nothing failed: one line at debug level instead."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.getMessage() != "opening handshake failed" or not record.exc_info:
+            return True
+        exc = record.exc_info[1]
+        if isinstance(getattr(exc, "__cause__", None), EOFError | ConnectionError):
+            log.debug("dashboard: a connection closed before its request (%s)", exc)
+            return False
+        return True
+
+
 def install() -> None:
     """Put the checks in front of viser's server (once per process; idempotent)."""
     global _done
@@ -107,6 +122,8 @@ def install() -> None:
         import websockets
         import websockets.asyncio.server
         from viser.infra import _infra
+
+        logging.getLogger("websockets.server").addFilter(_LeftBeforeItsRequest())
 
         server = websockets.asyncio.server
         _infra.websockets = _View(
