@@ -62,6 +62,7 @@ non-finite altitude input drops to thrust hold with attitude control kept, and a
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -303,7 +304,13 @@ def _wrap_pi(angle: float) -> float:
 def _finite(*values: object) -> bool:
     """All values are finite numbers (never raises: ``None`` or junk is not finite)."""
     try:
-        return all(bool(np.all(np.isfinite(np.asarray(v, dtype=float)))) for v in values)
+        for v in values:
+            if type(v) is float:  # (most of them, every tick: the quick way)
+                if not math.isfinite(v):
+                    return False
+            elif not np.isfinite(np.asarray(v, dtype=float)).all():
+                return False
+        return True
     except (TypeError, ValueError):
         return False
 

@@ -673,12 +673,13 @@ class ChangeDetectingEstimator:
         restarted fit stands on its own, and, with ``check_excitation``, whether the
         fit is the excitation's (``gcs.estimator.instrument``)."""
         out = []
-        for tracker in self._axes:
+        checks = (self._monitor.checks([t.axis for t in self._axes]) if self._monitor is not None
+                  else [None] * len(self._axes))
+        for tracker, check in zip(self._axes, checks, strict=True):
             fit = tracker.est.estimates()[0]
             if tracker.restarting and fit.ok:
                 tracker.restarting = False  # the restarted fit stands on its own
             estimate = self._with_isolation(tracker, fit)
-            check = self._monitor.check(tracker.axis) if self._monitor is not None else None
             trust = estimate.ok and (self.detect_unexcited or check is None
                                      or check.judge()[0] == "ok")
             if trust:

@@ -31,6 +31,7 @@ fits start to miss the truth by more than their bounds.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -174,11 +175,16 @@ class ExcitationMonitor:
         self._last_t = float(t[-1])
 
     def check(self, axis: AxisModel) -> ExcitationCheck:
+        return self.checks([axis])[0]
+
+    def checks(self, axes: Sequence[AxisModel]) -> list[ExcitationCheck]:
+        """``check`` of each of ``axes``, from one set of transforms."""
         weight = self._spectra[0, 0].real
         excited = self._excited_weight / weight if (self._excited_now and weight > 0) else 0.0
         if excited <= 0.0:
-            return ExcitationCheck(excited)
-        return check_axis(axis, *self.transforms(), excited)
+            return [ExcitationCheck(excited) for _ in axes]
+        transforms = self.transforms()
+        return [check_axis(axis, *transforms, excited) for axis in axes]
 
     def transforms(self) -> tuple[np.ndarray, np.ndarray]:
         """(U, E): the (M, 4) band-filtered transforms of the commands and of the

@@ -297,6 +297,9 @@ class Firmware:
         )
         self.ndi = NdiController(initial_model, self.config.frame, base_gains)
         self._gains_key: tuple[float, ...] | None = None  # applied on the first tick
+        self._applied_version = -1  # the parameters' version the loop last applied
+        # (the parameters' version, excitation on, its amplitudes per motor): per change
+        self._excitation_settings: tuple[int, bool, np.ndarray | None] | None = None
         self._commits_seen = 0
         self._output_scale = np.ones(4)
         self._pending: np.ndarray | None = None
@@ -573,6 +576,10 @@ class Firmware:
         return tuple(self.params.get(n) for n in GAIN_PARAMS)
 
     def _apply_parameters(self) -> None:
+        version = self.params.version
+        if version == self._applied_version:
+            return  # nothing changed since the last tick
+        self._applied_version = version
         gains = self._gain_values()
         if gains != self._gains_key:
             self._gains_key = gains
@@ -604,14 +611,21 @@ class Firmware:
                                              self.config.control_rate_hz)
 
     def _excitation(self, t: float) -> np.ndarray:
-        if not excitation_on(self.params.snapshot()):
+        version = self.params.version
+        if self._excitation_settings is None or self._excitation_settings[0] != version:
+            on = excitation_on(self.params.snapshot())
+            if on:
+                self._refresh_design()
+            self._excitation_settings = (version, on,
+                                         self.excitation_amplitudes_us() if on else None)
+        _, on, amplitudes = self._excitation_settings
+        if not on:
             self._excitation_start = None
             return np.zeros(4)
-        self._refresh_design()
         assert self._design is not None
         if self._excitation_start is None:
             self._excitation_start = t  # the design starts and ends near zero
-        return self._design.at(t - self._excitation_start, self.excitation_amplitudes_us())
+        return self._design.at(t - self._excitation_start, amplitudes)
 
     def _adapt(self, estimates: list[AxisEstimate]) -> None:
         """Adopt an axis's motor terms together, only when all of them are tight (a

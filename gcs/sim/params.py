@@ -62,6 +62,8 @@ class ParameterStore:
         self._committed_model = initial_model
         self._committed = self._staged_values()
         self._commits = 0
+        self._version = 0  # counts every change; the read-backs are derived once for each
+        self._derived_version = -1
         for name, value in (overrides or {}).items():
             result = self.set(name, value)
             if not result.accepted:
@@ -86,6 +88,13 @@ class ParameterStore:
         """The model the NDI should fly (changes only on a successful commit)."""
         with self._lock:
             return self._committed_model
+
+    @property
+    def version(self) -> int:
+        """Changes so far (a set, a commit, a model reflected): what is derived from the
+        parameters need not be derived again while it stands (the control loop reads
+        them every tick)."""
+        return self._version
 
     @property
     def commits(self) -> int:
@@ -126,6 +135,7 @@ class ParameterStore:
                 return SetResult(False, self.get(name), f"{name}={spec.text(value)}: {why}")
         with self._lock:
             self._values[name] = value
+            self._version += 1
         return SetResult(True, value)
 
     def reflect_model(self, flown: ModelParams) -> None:
@@ -138,6 +148,7 @@ class ParameterStore:
                 self._values[model_param_name(p)] = flown.value(self.model, p)
             self._committed_model = flown
             self._committed = self._staged_values()
+            self._version += 1
 
     # -- internals (with the lock held) ------------------------------------------------
     def _staged_values(self) -> tuple[float, ...]:
@@ -147,8 +158,11 @@ class ParameterStore:
 
     def _derive(self) -> None:
         """The read-only read-backs: NDI_COMMIT (staged = committed) and NDI_COMMITS."""
+        if self._derived_version == self._version:
+            return
         self._values[COMMIT] = 1.0 if self._staged_values() == self._committed else 0.0
         self._values[COMMITS] = float(self._commits)
+        self._derived_version = self._version
 
     def _commit(self) -> SetResult:
         staged = self.staged_model()
@@ -168,6 +182,7 @@ class ParameterStore:
             self._committed_model = staged
             self._committed = values
             self._commits += 1
+            self._version += 1
             return SetResult(True, 1.0)
 
     def _read(self, name: str) -> float:

@@ -41,6 +41,7 @@ levelled, yaw kept).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 from dataclasses import dataclass, field
@@ -103,6 +104,10 @@ class PlantState:
     def euler_rad(self) -> tuple[float, float, float]:
         """(roll, pitch, yaw), ZYX."""
         return euler_from_quaternion(self.quaternion_wxyz)
+
+
+STATE_FIELDS = tuple(f.name for f in dataclasses.fields(PlantState))
+"""PlantState's arrays, in the order of the plant's state vector."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -274,8 +279,20 @@ class Plant:
 
     @property
     def state(self) -> PlantState:
-        x = self._x
-        return PlantState(x[0:3], x[3:6], x[6:10], x[10:13], x[13:17])
+        x = np.array(self._x[:17], dtype=float)
+        parts = (x[0:3], x[3:6], x[6:10], x[10:13], x[13:17])
+        q = parts[2]
+        norm = math.sqrt(float(q.dot(q)))
+        if not (np.isfinite(x).all() and norm > 0):
+            return PlantState(*parts)  # (which says what is wrong)
+        # The plant's own vector: finite, the right shapes; only made read-only and
+        # normalized, as the checked constructor would (it was a tenth of a tick).
+        state = object.__new__(PlantState)
+        for name, part in zip(STATE_FIELDS, parts, strict=True):
+            part = part / norm if name == "quaternion_wxyz" else part
+            part.setflags(write=False)
+            object.__setattr__(state, name, part)
+        return state
 
     def thrusts_n(self) -> np.ndarray:
         """(4,) current thrust of each motor, N (including any thrust scale)."""
