@@ -90,6 +90,25 @@ class PlantState:
         set_(self, "quaternion_wxyz", q)
 
     @classmethod
+    def from_vector(cls, x: np.ndarray) -> PlantState:
+        """The state from the plant's (17+,) state vector (position, velocity,
+        quaternion, rates, motors): the same checks as the constructor, made on the
+        whole vector at once (the constructor's five separate checks were a tenth of a
+        simulated tick)."""
+        x = np.array(x[:17], dtype=float)
+        q = x[6:10]
+        norm = math.sqrt(float(q.dot(q)))
+        if not (x.shape == (17,) and np.isfinite(x).all() and norm > 0):
+            return cls(x[0:3], x[3:6], q, x[10:13], x[13:17])  # (which says what is wrong)
+        q /= norm
+        x.setflags(write=False)  # before the views are taken: they are read-only too
+        parts = (x[0:3], x[3:6], x[6:10], x[10:13], x[13:17])
+        state = object.__new__(cls)
+        for f, part in zip(dataclasses.fields(cls), parts, strict=True):
+            object.__setattr__(state, f.name, part)
+        return state
+
+    @classmethod
     def hover(
         cls, config: VehicleConfig, altitude_m: float = 10.0, yaw_rad: float = 0.0
     ) -> PlantState:
@@ -104,10 +123,6 @@ class PlantState:
     def euler_rad(self) -> tuple[float, float, float]:
         """(roll, pitch, yaw), ZYX."""
         return euler_from_quaternion(self.quaternion_wxyz)
-
-
-STATE_FIELDS = tuple(f.name for f in dataclasses.fields(PlantState))
-"""PlantState's arrays, in the order of the plant's state vector."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -279,20 +294,7 @@ class Plant:
 
     @property
     def state(self) -> PlantState:
-        x = np.array(self._x[:17], dtype=float)
-        parts = (x[0:3], x[3:6], x[6:10], x[10:13], x[13:17])
-        q = parts[2]
-        norm = math.sqrt(float(q.dot(q)))
-        if not (np.isfinite(x).all() and norm > 0):
-            return PlantState(*parts)  # (which says what is wrong)
-        # The plant's own vector: finite, the right shapes; only made read-only and
-        # normalized, as the checked constructor would (it was a tenth of a tick).
-        state = object.__new__(PlantState)
-        for name, part in zip(STATE_FIELDS, parts, strict=True):
-            part = part / norm if name == "quaternion_wxyz" else part
-            part.setflags(write=False)
-            object.__setattr__(state, name, part)
-        return state
+        return PlantState.from_vector(self._x)
 
     def thrusts_n(self) -> np.ndarray:
         """(4,) current thrust of each motor, N (including any thrust scale)."""
