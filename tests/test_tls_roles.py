@@ -198,7 +198,7 @@ def test_wrong_tokens_are_locked_out_across_rest_and_the_dashboard(team):
         team.limiter.reset()
 
 
-@pytest.mark.filterwarnings("ignore:Queued a GuiUpdateMessage on a closed")  # a tab that left
+@pytest.mark.filterwarnings(r"ignore:Queued a \w+ on a closed connection")  # a tab that left
 def test_the_dashboard_over_https_in_chromium(team):
     if not Path(CHROMIUM).exists():
         pytest.fail(f"{CHROMIUM} is missing: `make test` installs Debian's chromium")

@@ -412,8 +412,9 @@ class Dashboard:
 
     # -- lifecycle -------------------------------------------------------------------------
     def start(self) -> Dashboard:
-        # A tab that just left still gets the update in flight: nothing to warn about.
-        warnings.filterwarnings("ignore", message="Queued a GuiUpdateMessage on a closed",
+        # A tab that just left still gets the update in flight, whatever it updates (its
+        # controls, its 3D view): nothing to warn about.
+        warnings.filterwarnings("ignore", message=r"Queued a \w+ on a closed connection",
                                 category=UserWarning)
         if not is_loopback_host(self.host):
             raise ValueError(f"the dashboard binds {self.host}, beyond loopback, and has no "
