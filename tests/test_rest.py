@@ -33,6 +33,9 @@ from gcs.telemetry.params import DiffRow
 
 TOKEN = "test-operator-token-0123456789"
 TIMEOUT_S = 5.0
+ARCHIVE_TIMEOUT_S = 60.0
+"""A real session's archive is its report's figures, made in a process started for the
+first export: seconds, longer on a loaded machine (a client waits for its download)."""
 
 
 # -- the fake session ----------------------------------------------------------------------
@@ -202,7 +205,8 @@ def strict_loads(data: bytes) -> Any:
 
 
 def request(base: str, method: str, path: str, body: Any = None, *, token: str | None = TOKEN,
-            raw: bytes | None = None, auth: str | None = None) -> Reply:
+            raw: bytes | None = None, auth: str | None = None,
+            timeout_s: float = TIMEOUT_S) -> Reply:
     data = raw if raw is not None else (None if body is None else json.dumps(body).encode())
     req = urllib.request.Request(base + path, data=data, method=method)
     if data is not None:
@@ -212,7 +216,7 @@ def request(base: str, method: str, path: str, body: Any = None, *, token: str |
     elif token is not None:
         req.add_header("Authorization", f"Bearer {token}")
     try:
-        with urllib.request.urlopen(req, timeout=TIMEOUT_S) as resp:
+        with urllib.request.urlopen(req, timeout=timeout_s) as resp:
             return Reply(resp.status, resp.headers, resp.read())
     except urllib.error.HTTPError as err:
         with err:
@@ -627,7 +631,8 @@ def test_the_real_session_over_rest(tmp_path):
             plan = request(base, "GET", "/api/push/plan")
             assert plan.status == 200
             assert {"NDI_BR", "NDI_CR"} <= {row["name"] for row in plan.json()["rows"]}
-            assert request(base, "POST", "/api/export").body.startswith(b"PK")
+            archive = request(base, "POST", "/api/export", timeout_s=ARCHIVE_TIMEOUT_S)
+            assert archive.status == 200 and archive.body.startswith(b"PK")
         finally:
             stop(server, thread)
             station.stop()

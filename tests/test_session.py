@@ -69,6 +69,10 @@ def test_dangerous_actions_need_confirmation_and_are_logged(flight):
     assert not refused.ok and "confirmation required" in refused.message
     assert flying.vehicle.firmware.output_scale.tolist() == [1.0] * 4
     wait_for(lambda: session.snapshot().params, 10.0, "the vehicle's parameters")
+    # a plan to push needs a trustworthy row: on a loaded machine the flight's first
+    # usable fit comes later than its parameters
+    wait_for(lambda: session.snapshot().verdict("station", "roll") is not None
+             and session.snapshot().verdict("station", "roll").usable, 20.0, "usable roll")
     plan = session.plan_push("station")
     result = session.push_plan(plan.id, who="test")
     assert not result.ok and "confirmation required" in result.message

@@ -215,6 +215,8 @@ class StationSession:
             raise ValueError(f"actuator_mode must be identify or fixed, got {actuator_mode!r}")
         self._configured_actuator = actuator  # None: each vehicle's own default
         self._worker = Worker("gcs-station-worker")  # designs and identifications
+        # archives apart: an export does not wait behind a minute's identification
+        self._archiver = Worker("gcs-station-archiver")
         self.actuator_mode = actuator_mode
         self._identification: Identification | None = None
         self._identification_logged: tuple | None = None
@@ -318,6 +320,7 @@ class StationSession:
         self._identifier.stop()
         self._designer.close()
         self._worker.close()
+        self._archiver.close()
         for thread in self._threads:
             thread.join(timeout=3.0)
         self.feed.close()
@@ -441,7 +444,12 @@ class StationSession:
             refusal, None if snap is None else snap.vehicle_time_s, vehicle))
 
     def export(self, path: str | Path) -> Path:
-        """Zip the recording with a report and a figure; returns the archive's path."""
+        """Zip the recording with a report and its figures; returns the archive's path.
+
+        Made in a process of its own (``gcs.server.worker``): the figures are seconds of
+        matplotlib, which on a thread here held the interpreter against the live link
+        and estimators, and took three times as long for it (3 s against 1 s for a short
+        session). Where no process can start, it is made here."""
         if self.recorder is None or self.record_dir is None:
             raise ValueError("this session is not recorded (no record_dir)")
         self.recorder.params(PARAMS_AFTER, self._known_params())
@@ -449,7 +457,12 @@ class StationSession:
         snap = self.snapshot()
         live = {"vehicle time": snap.vehicle_time_s, "samples": snap.samples,
                 "link": snap.link.describe(), "recording": self.recorder.status.text}
-        return report.write_archive(self.record_dir, path, self.model, live)
+        job = {"folder": str(self.record_dir), "path": str(path), "model": self.model,
+               "live": live}
+        written = self._archiver.call("archive", job, self._stop.is_set, timeout_s=600.0)
+        if written is None:
+            written = report.write_archive(**job)
+        return Path(written)
 
     # -- what the actions see ---------------------------------------------------------
     def capabilities(self) -> Capabilities:

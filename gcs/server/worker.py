@@ -1,5 +1,6 @@
 """The station's heavy work in a process of its own: a new multisine's phase
-optimisation, a vehicle's identification from its recent data.
+optimisation, a vehicle's identification from its recent data, a session's archive
+(its report's figures are seconds of matplotlib).
 
 Why a process. Either job is seconds of numerical Python; on a thread of the station's
 process it holds the interpreter lock against the link's receive thread, the publisher
@@ -39,7 +40,14 @@ def _identify(payload):
     return identify_buffer(**payload)
 
 
-JOBS: dict[str, Callable[[Any], Any]] = {"design": _design, "identify": _identify}
+def _archive(payload):
+    from gcs.server.report import write_archive
+
+    return str(write_archive(**payload))
+
+
+JOBS: dict[str, Callable[[Any], Any]] = {"design": _design, "identify": _identify,
+                                         "archive": _archive}
 
 
 def _serve(requests: Connection) -> None:
@@ -64,8 +72,12 @@ def _serve(requests: Connection) -> None:
             return
         try:
             answer: tuple[str, Any] = ("done", JOBS[job](payload))
+        except OSError as exc:
+            answer = ("failed", (exc.errno, exc.strerror or str(exc)))
         except (ValueError, KeyError) as exc:
             answer = ("refused", str(exc))
+        except Exception as exc:  # a job's own bug: told to the station, the worker lives
+            answer = ("refused", f"{type(exc).__name__}: {exc}")
         requests.send(answer)
 
 
@@ -100,6 +112,9 @@ class Worker:
             except (EOFError, OSError):
                 self._stop()
                 return None
+        if kind == "failed":
+            errno, message = value
+            raise OSError(errno, message) if errno is not None else OSError(message)
         if kind == "refused":
             raise ValueError(value)
         return value
