@@ -31,6 +31,7 @@ import time
 import urllib.error
 import urllib.request
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pytest
@@ -218,19 +219,51 @@ def motor_errors(state: dict, model) -> dict[str, float]:
     return out
 
 
-def tracking(history: dict, alone: dict, since_s: float) -> float:
+TRACK_SIGMAS = 3.0
+"""Where a station lost packets (a starved machine), its estimates are of other data than
+the lone vehicle's: they must then agree within their bounds, this many combined
+standard deviations, at every time compared."""
+
+
+class Tracking(NamedTuple):
+    relative: float
     """The largest relative gap between a vehicle's station estimates of the motor terms
-    and the lone vehicle's, at the lone vehicle's times after ``since_s``."""
+    and the lone vehicle's."""
+    sigmas: float
+    """The largest gap in combined standard deviations."""
+    lost: int
+    """Packets either station lost from its vehicle, at the end of the comparison."""
+
+    def holds(self, relative_bound: float) -> bool:
+        """Fed the same data, the two stations agree to ``relative_bound``; else (packets
+        lost) to ``TRACK_SIGMAS`` of their bounds."""
+        if self.lost == 0:
+            return self.relative < relative_bound
+        return self.sigmas < TRACK_SIGMAS
+
+
+def tracking(history: dict, alone: dict, since_s: float, lost: int) -> Tracking:
+    """A vehicle's station estimates of the motor terms against the lone vehicle's, at the
+    lone vehicle's times after ``since_s``."""
     t_alone, t = np.array(alone["t"]), np.array(history["t"])
     keep = (t_alone >= since_s) & (t_alone <= t[-1]) & (t_alone >= t[0])
     assert keep.sum() >= 5, f"too few estimates to compare ({keep.sum()})"
-    worst = 0.0
+    relative = sigmas = 0.0
     for name in MOTOR_TERMS:
         key = f"station.{name}"
         ours = np.interp(t_alone[keep], t, np.array(history[key], dtype=float))
+        ours_sd = np.interp(t_alone[keep], t, np.array(history[f"{key}.sd"], dtype=float))
         theirs = np.array(alone[key], dtype=float)[keep]
-        worst = max(worst, float(np.nanmax(np.abs(ours / theirs - 1.0))))
-    return worst
+        theirs_sd = np.array(alone[f"{key}.sd"], dtype=float)[keep]
+        relative = max(relative, float(np.nanmax(np.abs(ours / theirs - 1.0))))
+        sigmas = max(sigmas, float(np.nanmax(np.abs(ours - theirs)
+                                             / np.hypot(ours_sd, theirs_sd))))
+    return Tracking(relative, sigmas, lost)
+
+
+def lost_packets(*states: dict) -> int:
+    """The packets the stations of these states lost from their vehicles."""
+    return sum(int(state["link"]["lost_packets"]) for state in states)
 
 
 class Fleet:
@@ -302,14 +335,16 @@ class Fleet:
         time.sleep(3.0)  # the station's CPU over three seconds of three vehicles
         cpu = (self.station.cpu_s() - cpu0) / (time.monotonic() - wall0)
         alone = self.alone.state("/api/history?seconds=30")
-        out = {"cpu": cpu, "alone": motor_errors(self.alone.state("/api/state"), self.model),
+        alone_state = self.alone.state("/api/state")
+        out = {"cpu": cpu, "alone": motor_errors(alone_state, self.model),
                "errors": {}, "tracking": {}, "states": {}}
         for n in (1, 2, 3):
             state = self.rest.state(f"/api/vehicles/{n}/state")
             out["states"][n] = state
             out["errors"][n] = motor_errors(state, self.model)
             history = self.rest.state(f"/api/vehicles/{n}/history?seconds=30")
-            out["tracking"][n] = tracking(history, alone, CONVERGED_S - TRACK_WINDOW_S)
+            out["tracking"][n] = tracking(history, alone, CONVERGED_S - TRACK_WINDOW_S,
+                                          lost_packets(state, alone_state))
         out["vehicles"] = self.rest.state("/api/vehicles")
         return out
 
@@ -333,9 +368,10 @@ class Fleet:
         time.sleep(2.0)  # alpha compared over the fault's first seconds and more
         alone = self.alone.state("/api/history?seconds=30")
         alpha = self.rest.state("/api/vehicles/1/history?seconds=30")
-        out["alpha tracking"] = tracking(alpha, alone, since)
         out["events"] = {n: self.rest.state(f"/api/vehicles/{n}/events") for n in (1, 2, 3)}
         out["states"] = {n: self.rest.state(f"/api/vehicles/{n}/state") for n in (1, 2, 3)}
+        out["alpha tracking"] = tracking(alpha, alone, since, lost_packets(
+            out["states"][1], self.alone.state("/api/state")))
         return out
 
     # -- phase 4: a push to alpha, then everything stopped -----------------------------------
@@ -461,9 +497,8 @@ def test_each_vehicle_is_as_accurate_as_flown_alone(fleet):
             assert abs(errors[name]) <= max(0.02, 1.5 * abs(alone[name])) + 0.005, (
                 n, name, errors[name], alone[name])
     # alpha and bravo from the start, charlie accepted a few seconds late
-    assert converged["tracking"][1] < 0.02 and converged["tracking"][2] < 0.02, converged[
-        "tracking"]
-    assert converged["tracking"][3] < 0.03, converged["tracking"]
+    track = converged["tracking"]
+    assert track[1].holds(0.02) and track[2].holds(0.02) and track[3].holds(0.03), track
     for vehicle in converged["vehicles"]["vehicles"]:
         # (not always "up": on a busy machine the IMU rate on arrival may dip below 80 %)
         assert vehicle["link"] != "lost", vehicle
@@ -494,10 +529,16 @@ def test_a_fault_on_bravo_changes_nothing_on_alpha(fleet):
     assert alarms and {c["axis"] for c in alarms} == {"roll"}, alarms
     assert all(c["onset_t"] >= faulted["since"] - 0.5 for c in alarms), alarms
     assert faulted["events"][1]["changes"] == [] and faulted["events"][3]["changes"] == []
-    assert faulted["alpha tracking"] < 0.02  # alpha still flies what the lone vehicle flies
+    # alpha still flies what the lone vehicle flies (bravo's fault moved bravo's roll
+    # terms tens of sigmas, below)
+    assert faulted["alpha tracking"].holds(0.02), faulted["alpha tracking"]
     bravo_roll = faulted["states"][2]["estimates"]["station"]["roll"]["parameters"]["Br"]
     alpha_roll = faulted["states"][1]["estimates"]["station"]["roll"]["parameters"]["Br"]
-    assert abs(bravo_roll["value"] / alpha_roll["value"] - 1.0) > 0.05  # bravo's did move
+    assert abs(bravo_roll["value"] / alpha_roll["value"] - 1.0) > 0.05  # bravo's did move,
+    # by more sigmas than a lossy link lets alpha stray (the check above has the power)
+    moved = abs(bravo_roll["value"] - alpha_roll["value"]) / np.hypot(bravo_roll["sigma"],
+                                                                      alpha_roll["sigma"])
+    assert moved > 2 * TRACK_SIGMAS, (moved, bravo_roll, alpha_roll)
 
 
 def test_a_push_to_alpha_never_reaches_bravo(fleet):
