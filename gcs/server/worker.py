@@ -2,7 +2,7 @@
 optimisation, a vehicle's identification from its recent data, a session's archive
 (its report's figures are seconds of matplotlib).
 
-Why a process. Either job is seconds of numerical Python; on a thread of the station's
+Why a process. Each job is seconds of numerical Python; on a thread of the station's
 process it holds the interpreter lock against the link's receive thread, the publisher
 and the REST API (``bench/rest_load.py``: p95 latency 640 ms while a 60 s multisine
 was built on a thread, 25 ms with the build in its own process). The worker is started
